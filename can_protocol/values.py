@@ -1,0 +1,60 @@
+"""Value tables of the protocol: CiA 402 states and commands, fault codes.
+
+These numbers are on the wire (DBC ``VAL_`` tables); their names are contracts (design.md).
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class State(IntEnum):
+    """CiA 402 power drive system states, as sent in ``Status.state``."""
+
+    NOT_READY_TO_SWITCH_ON = 0
+    SWITCH_ON_DISABLED = 1
+    READY_TO_SWITCH_ON = 2
+    SWITCHED_ON = 3
+    OPERATION_ENABLED = 4
+    QUICK_STOP_ACTIVE = 5
+    FAULT_REACTION_ACTIVE = 6
+    FAULT = 7
+
+
+class Request(IntEnum):
+    """CiA 402 device-control commands, as sent in ``Control.request``."""
+
+    SHUTDOWN = 0
+    SWITCH_ON = 1
+    ENABLE_OPERATION = 2
+    DISABLE_VOLTAGE = 3
+    QUICK_STOP = 4
+    FAULT_RESET = 5
+    DISABLE_OPERATION = 6
+
+
+class Fault(IntEnum):
+    """Fault codes, as sent in ``Status.fault``."""
+
+    NONE = 0
+    OVERCURRENT = 1
+    OVERSPEED = 2
+    OVERVOLTAGE = 3
+    UNDERVOLTAGE = 4
+    WATCHDOG = 5
+    E2E = 6
+    ENCODER = 7
+    HOST_HEARTBEAT_LOST = 8
+    FEEDBACK_LOST = 9
+    INTERNAL = 10
+
+
+class HostState(IntEnum):
+    """Host supervisor states, as sent in ``HostHeartbeat.state``."""
+
+    STARTING = 0
+    HANDSHAKE = 1
+    RUNNING = 2
+    STOPPING = 3
+    STOPPED = 4
+    FAULT = 5

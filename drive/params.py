@@ -1,0 +1,149 @@
+"""Physical parameters of the motor, the encoder and the inverter.
+
+Table 1 of the paper gives the defaults. The DC link (540 V) is the rectified 380 V mains, which
+the paper does not state (paper-notes.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+"""r/min per rad/s: multiply a mechanical speed in rad/s by this to get r/min."""
+
+
+def rpm_to_rad_s(speed_rpm: float) -> float:
+    """Mechanical speed in r/min to rad/s."""
+    return speed_rpm / RPM_PER_RAD_S
+
+
+def rad_s_to_rpm(w_m: float) -> float:
+    """Mechanical speed in rad/s to r/min."""
+    return w_m * RPM_PER_RAD_S
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """Physical parameters of a surface (or, with L_d != L_q, interior) PMSM.
+
+    Parameters
+    ----------
+    R : float
+        Phase resistance, ohm.
+    L_d, L_q : float
+        d- and q-axis inductances, H. The paper's motor has L_d = L_q = L.
+    psi_f : float
+        Permanent-magnet flux linkage, Wb (peak, amplitude-invariant frame).
+    p : int
+        Pole pairs.
+    J : float
+        Rotor inertia, kg m^2.
+    B : float
+        Viscous friction, N m s.
+    """
+
+    R: float = 2.857
+    L_d: float = 8.5e-3
+    L_q: float = 8.5e-3
+    psi_f: float = 0.175
+    p: int = 4
+    J: float = 0.003
+    B: float = 0.008
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{f.name} must be a positive finite number, got {value!r}")
+        if int(self.p) != self.p:
+            raise ValueError(f"p must be an integer number of pole pairs, got {self.p!r}")
+
+    @property
+    def L(self) -> float:
+        """Inductance of a surface PMSM, H (mean of L_d and L_q)."""
+        return 0.5 * (self.L_d + self.L_q)
+
+    @property
+    def k_t(self) -> float:
+        """Torque constant 1.5 p psi_f, N m/A (eq. 2)."""
+        return 1.5 * self.p * self.psi_f
+
+    @property
+    def b0(self) -> float:
+        """Speed-loop input gain k_t / J, (rad/s^2)/A (eq. 4)."""
+        return self.k_t / self.J
+
+    def scaled(
+        self,
+        *,
+        R: float = 1.0,
+        L: float = 1.0,
+        psi_f: float = 1.0,
+        J: float = 1.0,
+        B: float = 1.0,
+    ) -> MotorParams:
+        """The same motor with parameters multiplied by the given ratios (L scales both axes)."""
+        return replace(
+            self,
+            R=self.R * R,
+            L_d=self.L_d * L,
+            L_q=self.L_q * L,
+            psi_f=self.psi_f * psi_f,
+            J=self.J * J,
+            B=self.B * B,
+        )
+
+
+@dataclass(frozen=True)
+class EncoderParams:
+    """Incremental/absolute encoder on the rotor shaft.
+
+    Parameters
+    ----------
+    counts_per_rev : int
+        Counts of one mechanical turn.
+    offset : float
+        Electrical angle of the encoder's zero, rad: ``theta_e = p * 2 pi count / counts_per_rev
+        + offset``.
+    """
+
+    counts_per_rev: int = 16384
+    offset: float = 0.0
+
+    def __post_init__(self) -> None:
+        if int(self.counts_per_rev) != self.counts_per_rev or self.counts_per_rev < 4:
+            raise ValueError(f"counts_per_rev must be an integer >= 4, got {self.counts_per_rev!r}")
+        if not math.isfinite(self.offset):
+            raise ValueError(f"offset must be a finite number, got {self.offset!r}")
+
+    def theta_e(self, count: int, p: int) -> float:
+        """Electrical angle in [0, 2 pi) of an encoder count, rad."""
+        return (p * 2.0 * math.pi * count / self.counts_per_rev + self.offset) % (2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class InverterParams:
+    """Two-level voltage-source inverter with space-vector modulation.
+
+    Parameters
+    ----------
+    u_dc : float
+        DC-link voltage, V. The largest voltage vector is 2/3 u_dc at a hexagon vertex and
+        u_dc / sqrt(3) on the inscribed circle.
+    t_dead : float
+        Dead time, s (0 disables the dead-time voltage error).
+    """
+
+    u_dc: float = 540.0
+    t_dead: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.u_dc) and self.u_dc > 0):
+            raise ValueError(f"u_dc must be a positive finite number, got {self.u_dc!r}")
+        if not (math.isfinite(self.t_dead) and self.t_dead >= 0):
+            raise ValueError(f"t_dead must be a non-negative finite number, got {self.t_dead!r}")
+
+
+TABLE_1 = MotorParams()
+"""The paper's motor (Table 1)."""
