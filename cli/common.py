@@ -1,0 +1,68 @@
+"""What every command shares: one-line errors with exit code 2, JSON on stdout, logs on stderr."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any, NoReturn
+
+import typer
+from rich.console import Console
+
+from drive.controller import ControllerConfig
+from drive.motor_file import MotorFile, MotorFileError, load_motor_file
+from drive.params import EncoderParams, MotorParams
+from drive.presets import PRESETS
+
+stderr = Console(stderr=True)
+"""Progress and logs: never on stdout, which carries results."""
+
+
+def fail(message: str) -> NoReturn:
+    """Print one line to stderr and exit with code 2."""
+    stderr.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=2)
+
+
+def _clean(value: Any) -> Any:
+    # JSON has no NaN or infinity: a metric that never settled is null.
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    return value
+
+
+def print_json(obj: dict[str, Any]) -> None:
+    """Exactly one JSON object on stdout."""
+    sys.stdout.write(json.dumps(_clean(obj), indent=2, sort_keys=False) + "\n")
+    sys.stdout.flush()
+
+
+def motor_from_option(path: Path | None) -> MotorFile:
+    """The motor file given by --motor, or Table 1 with the default encoder."""
+    if path is None:
+        return MotorFile(MotorParams(), EncoderParams())
+    try:
+        return load_motor_file(path)
+    except MotorFileError as exc:
+        fail(str(exc))
+
+
+def controller_from_option(name: str) -> ControllerConfig:
+    """A controller preset by name."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        fail(f"unknown controller {name!r}; choose one of {', '.join(PRESETS)}")
+
+
+def sample_period(rate_hz: float) -> float:
+    """T_s from --rate, refusing nonsense."""
+    if not (math.isfinite(rate_hz) and 100.0 <= rate_hz <= 100_000.0):
+        fail(f"--rate must lie between 100 and 100000 Hz, got {rate_hz}")
+    return 1.0 / rate_hz

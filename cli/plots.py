@@ -1,0 +1,91 @@
+"""Figures in the manner of the paper's: baseline and improved side by side, same axes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+from drive.trace import Trace
+
+FIGURES: dict[str, tuple[str, tuple[str, ...], str]] = {
+    # scenario: (file stem, signals, title)
+    "speed_step": ("fig9_speed_step", ("speed_rpm", "speed_ref_rpm"), "Fig. 9: speed step"),
+    "load_step": ("fig10_load_step", ("speed_rpm",), "Fig. 10: 5 N m load at 300 r/min"),
+    "load_step_200": ("fig11_load_step_200", ("i_d", "i_q"), "Fig. 11: load at 200 r/min"),
+    "inductance_2x": ("fig7_inductance_2x", ("i_q",), "Fig. 7: plant L = 2x model"),
+    "inductance_0p5x": ("fig7b_inductance_0p5x", ("i_q",), "plant L = 0.5x model"),
+}
+UNITS = {"speed_rpm": "r/min", "speed_ref_rpm": "r/min", "i_d": "A", "i_q": "A"}
+
+
+def plot_comparison(
+    traces: dict[str, Trace], signals: tuple[str, ...], title: str, path: Path
+) -> None:
+    """One column per controller, one row per unit, shared axes."""
+    names = list(traces)
+    units = sorted({UNITS.get(s, "") for s in signals})
+    fig, axes = plt.subplots(
+        len(units),
+        len(names),
+        figsize=(5 * len(names), 2.8 * len(units)),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+    )
+    for col, name in enumerate(names):
+        tr = traces[name]
+        for row, unit in enumerate(units):
+            ax = axes[row][col]
+            for s in signals:
+                if UNITS.get(s, "") == unit:
+                    ax.plot(tr.t, tr[s], lw=0.8, label=s)
+            ax.set_ylabel(unit)
+            ax.grid(True, alpha=0.3)
+            if row == 0:
+                ax.set_title(name)
+            if row == len(units) - 1:
+                ax.set_xlabel("t (s)")
+            ax.legend(loc="best", fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_paper_figures(traces: dict[str, dict[str, Trace]], out_dir: Path) -> list[Path]:
+    """The figures of every scenario that has one; returns the files written."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for scenario, (stem, signals, title) in FIGURES.items():
+        if scenario in traces:
+            path = out_dir / f"{stem}.png"
+            plot_comparison(traces[scenario], signals, title, path)
+            written.append(path)
+    return written
+
+
+def plot_run(trace: Trace, title: str, path: Path) -> None:
+    """Speed, currents, voltages and observer outputs of one run over time."""
+    groups = (
+        (("speed_rpm", "speed_ref_rpm"), "r/min"),
+        (("i_d", "i_q", "i_q_ref"), "A"),
+        (("u_d", "u_q"), "V"),
+        (("g_d_hat", "g_q_hat"), "A/s"),
+        (("f_hat",), "rad/s^2"),
+    )
+    fig, axes = plt.subplots(len(groups), 1, figsize=(9, 2.0 * len(groups)), sharex=True)
+    for ax, (sigs, unit) in zip(axes, groups, strict=True):
+        for s in sigs:
+            ax.plot(trace.t, trace[s], lw=0.8, label=s)
+        ax.set_ylabel(unit)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,230 @@
+"""The host's per-period control: encoder and currents in, the next period's voltage out.
+
+One object composes the speed estimator, the speed controller, the current controller and the
+modulation limit for either scheme of the paper:
+
+- baseline: PI speed loop + deadbeat MPCC (eq. 3, with the chosen delay handling);
+- improved: simplified linear ADRC with the dual ESO (eqs. 5-8) + deadbeat MPCC compensated by
+  the adaptive-bandwidth current disturbance observer (eqs. 18-31, corrected).
+
+The object is a sans-I/O core: ``step`` takes the samples of t_k and returns the alpha-beta
+voltage to apply over [t_(k+1), t_(k+2)); the host node and the in-process simulation call it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+from drive.current_control import DeadbeatCurrentController
+from drive.current_observer import CurrentDisturbanceObserver
+from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
+from drive.speed_control import AdrcSpeedController, PiSpeedController
+from drive.speed_estimator import SpeedEstimator
+from drive.transforms import clarke, hexagon_limit, inverse_park, park
+from drive.tuning import (
+    AdrcSpeedTuning,
+    CurrentLimits,
+    CurrentObserverTuning,
+    DelayMode,
+    PiSpeedTuning,
+    SpeedEstimatorTuning,
+)
+
+TWO_PI = 2.0 * math.pi
+
+
+class Scheme(str, Enum):
+    """The two control schemes compared by the paper."""
+
+    BASELINE = "baseline"
+    IMPROVED = "improved"
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything that tunes the host's control law.
+
+    Parameters
+    ----------
+    scheme : Scheme
+        Baseline (PI + deadbeat) or improved (ADRC + observer-compensated deadbeat).
+    delay_mode : DelayMode
+        Computation-delay handling of the deadbeat law; the improved scheme needs ``TWO_STEP``.
+    """
+
+    scheme: Scheme = Scheme.IMPROVED
+    delay_mode: DelayMode = DelayMode.TWO_STEP
+    pi: PiSpeedTuning = field(default_factory=PiSpeedTuning)
+    adrc: AdrcSpeedTuning = field(default_factory=AdrcSpeedTuning)
+    current_observer: CurrentObserverTuning = field(default_factory=CurrentObserverTuning)
+    estimator: SpeedEstimatorTuning = field(default_factory=SpeedEstimatorTuning)
+    limits: CurrentLimits = field(default_factory=CurrentLimits)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the ECU samples at t_k (the ``Feedback`` frame).
+
+    Attributes
+    ----------
+    i_a, i_b : float
+        Phase currents, A.
+    encoder_count : int
+        Raw encoder count of a mechanical turn.
+    """
+
+    i_a: float
+    i_b: float
+    encoder_count: int
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """The voltage to apply and the controller's internals for one period.
+
+    Attributes
+    ----------
+    u_alpha, u_beta : float
+        Voltage to apply over [t_(k+1), t_(k+2)), limited to the SVM hexagon, V.
+    speed_rpm, speed_ref_rpm : float
+        Estimated and reference mechanical speed, r/min.
+    i_d, i_q : float
+        Measured dq currents, A.
+    i_q_ref : float
+        Limited q-axis reference, A.
+    u_d, u_q : float
+        Applied dq voltage (after the limit), V.
+    g_d_hat, g_q_hat : float
+        Current-observer disturbances, A/s.
+    w_c0 : float
+        Current-observer bandwidth, rad/s.
+    f_hat : float
+        Speed-loop disturbance estimate h(t), rad/s^2.
+    theta_e : float
+        Measured electrical angle, rad.
+    """
+
+    u_alpha: float
+    u_beta: float
+    speed_rpm: float
+    speed_ref_rpm: float
+    i_d: float
+    i_q: float
+    i_q_ref: float
+    u_d: float
+    u_q: float
+    g_d_hat: float
+    g_q_hat: float
+    w_c0: float
+    f_hat: float
+    theta_e: float
+
+
+class DriveController:
+    """Speed and current control of one axis for one scheme.
+
+    Parameters
+    ----------
+    motor : MotorParams
+        The controller's estimate of the motor (from the motor file).
+    encoder : EncoderParams
+        Encoder resolution and offset.
+    inverter : InverterParams
+        DC link of the modulation limit.
+    config : ControllerConfig
+        Scheme and tuning.
+    T_s : float
+        Sampling period, s.
+    """
+
+    def __init__(
+        self,
+        motor: MotorParams,
+        encoder: EncoderParams,
+        inverter: InverterParams,
+        config: ControllerConfig,
+        T_s: float,
+    ) -> None:
+        self.motor = motor
+        self.encoder = encoder
+        self.inverter = inverter
+        self.config = config
+        self.T_s = T_s
+        self.estimator = SpeedEstimator(config.estimator, T_s)
+        self.speed: PiSpeedController | AdrcSpeedController
+        observer = None
+        if config.scheme is Scheme.IMPROVED:
+            self.speed = AdrcSpeedController(motor, config.adrc, config.limits, T_s)
+            observer = CurrentDisturbanceObserver(motor, config.current_observer, T_s)
+        else:
+            self.speed = PiSpeedController(config.pi, config.limits, T_s)
+        self.current = DeadbeatCurrentController(motor, config.delay_mode, T_s, observer)
+        self._advance = config.delay_mode.angle_advance * T_s
+        self._count_to_rad = TWO_PI / encoder.counts_per_rev
+
+    def theta_m(self, encoder_count: int) -> float:
+        """Mechanical angle of an encoder count, rad (the encoder's own zero)."""
+        return encoder_count * self._count_to_rad
+
+    def reset(self, meas: Measurement, w_m: float | None = None) -> None:
+        """Initialise the loops on the present measurement (a flying start is allowed).
+
+        Parameters
+        ----------
+        meas : Measurement
+            The samples of the period the loops start in.
+        w_m : float or None
+            Speed to start from, rad/s; None keeps the estimator's own (``track`` it first).
+        """
+        theta_e = self.encoder.theta_e(meas.encoder_count, self.motor.p)
+        i_d, i_q = park(*clarke(meas.i_a, meas.i_b), theta_e)
+        if w_m is not None:
+            self.estimator.reset(self.theta_m(meas.encoder_count), w_m)
+        w_m = self.estimator.w_m
+        self.speed.reset(w_m, i_q)
+        self.current.reset(i_d, i_q, self.motor.p * w_m)
+
+    def track(self, meas: Measurement) -> float:
+        """Follow the encoder while the power stage is off; returns the speed, rad/s."""
+        return self.estimator.update(self.theta_m(meas.encoder_count))
+
+    def step(self, meas: Measurement, w_m_ref: float) -> ControlOutput:
+        """One control period: the samples of t_k and the speed reference (rad/s) in."""
+        p = self.motor.p
+        theta_e = self.encoder.theta_e(meas.encoder_count, p)
+        i_d, i_q = park(*clarke(meas.i_a, meas.i_b), theta_e)
+        w_m = self.estimator.update(self.theta_m(meas.encoder_count))
+        w_e = p * w_m
+
+        speed_cmd = self.speed.compute(w_m_ref, w_m)
+        i_q_ref = speed_cmd.i_q_ref
+        self.speed.update(w_m_ref, w_m, speed_cmd, i_q_ref)
+
+        cur = self.current.compute(i_d, i_q, w_e, 0.0, i_q_ref)
+        # The voltage is held in the stationary frame while the rotor turns: rotating it by the
+        # angle at the middle of its application period makes its mean in the rotor frame right.
+        theta_u = theta_e + self._advance * w_e
+        u_alpha, u_beta = hexagon_limit(
+            *inverse_park(cur.u_d, cur.u_q, theta_u), self.inverter.u_dc
+        )
+        u_d, u_q = park(u_alpha, u_beta, theta_u)
+        self.current.update(cur, u_d, u_q)
+
+        return ControlOutput(
+            u_alpha=u_alpha,
+            u_beta=u_beta,
+            speed_rpm=rad_s_to_rpm(w_m),
+            speed_ref_rpm=rad_s_to_rpm(w_m_ref),
+            i_d=i_d,
+            i_q=i_q,
+            i_q_ref=i_q_ref,
+            u_d=u_d,
+            u_q=u_q,
+            g_d_hat=cur.g_d_hat,
+            g_q_hat=cur.g_q_hat,
+            w_c0=cur.w_c0,
+            f_hat=speed_cmd.f_hat,
+            theta_e=theta_e,
+        )

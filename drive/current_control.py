@@ -1,0 +1,131 @@
+"""Deadbeat model predictive current control (eq. 3), with or without the disturbance observer.
+
+The law solves the discrete current model (eq. 12) for the voltage that brings the current to
+its reference in one period. A digital drive applies that voltage one period late (design.md's
+timing contract), which eq. 3 ignores; ``DelayMode`` selects how this is handled
+(paper-notes.md, "Computation delay"). With the observer (eq. 18) the predicted current and the
+disturbance come from the observer's one-step-ahead estimate z_1(k+1), z_2(k+1), which is at the
+same time the delay compensation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from drive.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.params import MotorParams
+from drive.tuning import DelayMode
+
+
+@dataclass(frozen=True)
+class CurrentCommand:
+    """Output of the current controller for one period.
+
+    Attributes
+    ----------
+    u_d, u_q : float
+        Commanded dq voltage, V (before the inverter limit).
+    g_d_hat, g_q_hat : float
+        Disturbance estimates of eq. 17 used in eq. 18, A/s (0 without the observer).
+    w_c0 : float
+        Current-observer bandwidth, rad/s (0 without the observer).
+    observer : ObserverState | None
+        The observer's new estimate, stored by ``update``.
+    w_e_filtered : float
+        The observer's new filtered electrical speed, rad/s.
+    """
+
+    u_d: float
+    u_q: float
+    g_d_hat: float
+    g_q_hat: float
+    w_c0: float
+    observer: ObserverState | None
+    w_e_filtered: float
+
+
+class DeadbeatCurrentController:
+    """Deadbeat current control, baseline (eq. 3) or disturbance-compensated (eq. 18).
+
+    Parameters
+    ----------
+    motor : MotorParams
+        The controller's estimate of the motor.
+    delay_mode : DelayMode
+        How the computation delay is handled; the observer requires ``TWO_STEP``.
+    T_s : float
+        Sampling period, s.
+    observer : CurrentDisturbanceObserver | None
+        The disturbance observer of section 5, or None for the baseline.
+    """
+
+    def __init__(
+        self,
+        motor: MotorParams,
+        delay_mode: DelayMode,
+        T_s: float,
+        observer: CurrentDisturbanceObserver | None = None,
+    ) -> None:
+        if observer is not None and delay_mode is not DelayMode.TWO_STEP:
+            raise ValueError("the disturbance observer needs the two-step delay compensation")
+        self.motor = motor
+        self.delay_mode = delay_mode
+        self.T_s = T_s
+        self.observer = observer
+        self._l_d_ts = motor.L_d / T_s
+        self._l_q_ts = motor.L_q / T_s
+        self._a_d = 1.0 - motor.R * T_s / motor.L_d
+        self._a_q = 1.0 - motor.R * T_s / motor.L_q
+        # The voltage being applied now, over [t_k, t_(k+1)): last period's limited command.
+        self.u_d_prev = 0.0
+        self.u_q_prev = 0.0
+
+    def reset(self, i_d: float, i_q: float, w_e: float = 0.0) -> None:
+        """Start from rest: no voltage in flight, the observer on the measured currents."""
+        self.u_d_prev = 0.0
+        self.u_q_prev = 0.0
+        if self.observer is not None:
+            self.observer.reset(i_d, i_q, w_e)
+
+    def compute(
+        self, i_d: float, i_q: float, w_e: float, i_d_ref: float, i_q_ref: float
+    ) -> CurrentCommand:
+        """The dq voltage for the currents measured at t_k and the reference, V.
+
+        Changes nothing; call ``update`` with the voltage really applied.
+        """
+        m = self.motor
+        g_d = g_q = w_c0 = 0.0
+        obs_state = None
+        w_e_f = 0.0
+        if self.observer is not None:
+            obs_state, w_e_f = self.observer.step(i_d, i_q, w_e, self.u_d_prev, self.u_q_prev)
+            i_d0, i_q0 = obs_state.z1_d, obs_state.z1_q
+            g_d, g_q, w_c0 = obs_state.z2_d, obs_state.z2_q, obs_state.w_c0
+        elif self.delay_mode is DelayMode.TWO_STEP:
+            # Eq. 12 with the model's parameters: where the voltage in flight takes the current.
+            ts = self.T_s
+            i_d0 = self._a_d * i_d + self.u_d_prev / self._l_d_ts + ts * w_e * i_q * m.L_q / m.L_d
+            i_q0 = (
+                self._a_q * i_q
+                + self.u_q_prev / self._l_q_ts
+                - ts * w_e * (i_d * m.L_d + m.psi_f) / m.L_q
+            )
+        else:
+            i_d0, i_q0 = i_d, i_q
+        # Eq. 3 (eq. 18 with the observer's g): u = L/T_s i* + (R - L/T_s) i0 + coupling - L g.
+        u_d = self._l_d_ts * (i_d_ref - i_d0) + m.R * i_d0 - w_e * m.L_q * i_q0 - m.L_d * g_d
+        u_q = (
+            self._l_q_ts * (i_q_ref - i_q0)
+            + m.R * i_q0
+            + w_e * (m.L_d * i_d0 + m.psi_f)
+            - m.L_q * g_q
+        )
+        return CurrentCommand(u_d, u_q, g_d, g_q, w_c0, obs_state, w_e_f)
+
+    def update(self, cmd: CurrentCommand, u_d_applied: float, u_q_applied: float) -> None:
+        """Store the voltage really applied (after the inverter limit) and the observer's step."""
+        self.u_d_prev = u_d_applied
+        self.u_q_prev = u_q_applied
+        if self.observer is not None and cmd.observer is not None:
+            self.observer.commit(cmd.observer, cmd.w_e_filtered)

@@ -1,0 +1,133 @@
+"""The current disturbance observer of section 5 (eqs. 19-31), as corrected in paper-notes.md.
+
+Per axis, in discrete time (eq. 31 with its corrections):
+
+    e_1      = z_1(k) - i(k)
+    z_1(k+1) = (1 - R T_s / L) z_1(k) + T_s / L u(k) + T_s c(k) + T_s z_2(k) - beta_1 T_s e_1
+    z_2(k+1) = z_2(k) - w_c0^2 T_s e_1
+
+with beta_1 = 2 w_c0 - R / L (eq. 23: beta_1 - A = 2 w_c0; eqs. 30-31 drop the -R/L), and the
+cross-coupling c = w_e i_q on d, c = -w_e i_d - w_e psi_f / L on q (eq. 19; eq. 31 is the d axis,
+the q axis is written here). Forward Euler then places the error dynamics' poles at a double
+pole 1 - w_c0 T_s: deadbeat-like and well damped for w_c0 T_s up to about 0.3.
+
+u(k) is the voltage *really* applied over [t_k, t_(k+1)) after the inverter's limit: the
+observer must see what the motor saw, or a saturated transient is mistaken for a disturbance.
+
+The adaptive bandwidth (eq. 29 corrected for units: w_c0 = w_e sqrt(psi_f / (L e_max))) is
+driven by a low-pass-filtered w_e and clipped to [w_c0_min, w_c0_max], since at standstill the
+law gives 0 and beta_1 turns negative.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from drive.params import MotorParams
+from drive.tuning import BandwidthMode, CurrentObserverTuning
+
+
+@dataclass(frozen=True)
+class ObserverState:
+    """One-step-ahead estimate of the observer.
+
+    Attributes
+    ----------
+    z1_d, z1_q : float
+        Predicted dq currents at t_(k+1), A.
+    z2_d, z2_q : float
+        Estimated disturbances g_d, g_q of eq. 17 at t_(k+1), A/s.
+    w_c0 : float
+        Bandwidth used for this step, rad/s.
+    """
+
+    z1_d: float
+    z1_q: float
+    z2_d: float
+    z2_q: float
+    w_c0: float
+
+
+class CurrentDisturbanceObserver:
+    """Both axes of the adaptive-bandwidth current ESO.
+
+    Parameters
+    ----------
+    motor : MotorParams
+        The controller's estimate of the motor (R, L, psi_f, p).
+    tuning : CurrentObserverTuning
+        Bandwidth law and its limits.
+    T_s : float
+        Sampling period, s.
+    """
+
+    def __init__(self, motor: MotorParams, tuning: CurrentObserverTuning, T_s: float) -> None:
+        self.motor = motor
+        self.tuning = tuning
+        self.T_s = T_s
+        self._a = 1.0 - motor.R * T_s / motor.L
+        self._b = T_s / motor.L
+        self._psi_over_l = motor.psi_f / motor.L
+        self._r_over_l = motor.R / motor.L
+        self._adaptive_k = math.sqrt(motor.psi_f / (motor.L * tuning.e_max))
+        # Exact discretisation of the first-order w_e filter.
+        self._alpha = 1.0 - math.exp(-T_s / tuning.tau_w_e)
+        self.w_e_filtered = 0.0
+        self.state = ObserverState(0.0, 0.0, 0.0, 0.0, self.bandwidth(0.0))
+
+    def reset(self, i_d: float, i_q: float, w_e: float = 0.0) -> None:
+        """Start with the estimate on the measured currents (A) and no disturbance."""
+        self.w_e_filtered = w_e
+        self.state = ObserverState(i_d, i_q, 0.0, 0.0, self.bandwidth(w_e))
+
+    def bandwidth(self, w_e_filtered: float) -> float:
+        """The observer bandwidth w_c0 for a filtered electrical speed, rad/s (eq. 29)."""
+        t = self.tuning
+        if t.mode is BandwidthMode.FIXED:
+            return t.w_c0_fixed
+        w = abs(w_e_filtered) * self._adaptive_k
+        return t.w_c0_min if w < t.w_c0_min else t.w_c0_max if w > t.w_c0_max else w
+
+    def step(
+        self, i_d: float, i_q: float, w_e: float, u_d: float, u_q: float
+    ) -> tuple[ObserverState, float]:
+        """Predict t_(k+1) from the sample at t_k and the voltage applied over [t_k, t_(k+1)).
+
+        Changes nothing; ``commit`` stores the result. Returns the new estimate and the new
+        filtered w_e.
+
+        Parameters
+        ----------
+        i_d, i_q : float
+            Measured currents at t_k, A.
+        w_e : float
+            Electrical speed, rad/s.
+        u_d, u_q : float
+            Voltage applied over [t_k, t_(k+1)) (the previous period's limited command), V.
+        """
+        s = self.state
+        w_e_f = self.w_e_filtered + self._alpha * (w_e - self.w_e_filtered)
+        w_c0 = self.bandwidth(w_e_f)
+        ts = self.T_s
+        beta1_ts = (2.0 * w_c0 - self._r_over_l) * ts
+        beta2_ts = w_c0 * w_c0 * ts
+        e_d = s.z1_d - i_d
+        e_q = s.z1_q - i_q
+        z1_d = self._a * s.z1_d + self._b * u_d + ts * w_e * i_q + ts * s.z2_d - beta1_ts * e_d
+        z1_q = (
+            self._a * s.z1_q
+            + self._b * u_q
+            - ts * w_e * (i_d + self._psi_over_l)
+            + ts * s.z2_q
+            - beta1_ts * e_q
+        )
+        return (
+            ObserverState(z1_d, z1_q, s.z2_d - beta2_ts * e_d, s.z2_q - beta2_ts * e_q, w_c0),
+            w_e_f,
+        )
+
+    def commit(self, state: ObserverState, w_e_filtered: float) -> None:
+        """Store the estimate returned by ``step``."""
+        self.state = state
+        self.w_e_filtered = w_e_filtered

@@ -1,0 +1,128 @@
+"""Figures of merit of the paper's experiments, computed from a run's trace.
+
+They use what the host itself sees (estimated speed, measured currents), so that the same
+numbers come out of a simulation, a run over the bus and a run on a real bench. The speed is
+averaged over 1 ms before the +-2 r/min band checks, as an oscilloscope's averaging would: the
+estimate of a 16384-count encoder carries about 0.5 r/min rms of quantisation noise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from drive.trace import Trace
+
+BAND_RPM = 2.0
+"""Settling band of design.md, r/min."""
+AVERAGE_S = 1e-3
+"""Averaging window of the speed for band checks, s."""
+
+
+def smoothed_speed(trace: Trace) -> np.ndarray:
+    """The speed estimate averaged over ``AVERAGE_S`` (a causal moving mean), r/min."""
+    dt = float(trace.t[1] - trace.t[0]) if len(trace) > 1 else 1.0
+    n = max(1, round(AVERAGE_S / dt))
+    w = trace["speed_rpm"]
+    c = np.cumsum(np.concatenate(([0.0], w)))
+    out = np.empty_like(w)
+    out[n - 1 :] = (c[n:] - c[:-n]) / n
+    out[: n - 1] = c[1:n] / np.arange(1, n)
+    return out
+
+
+def time_back_in_band(t: np.ndarray, err: np.ndarray, t0: float, t1: float) -> float:
+    """Time from t0 until |err| stays within the band up to t1, s (NaN if it never does)."""
+    m = (t >= t0) & (t < t1)
+    tt = t[m]
+    out = np.abs(err[m]) > BAND_RPM
+    if not out.any():
+        return 0.0
+    last = int(np.nonzero(out)[0][-1])
+    if last == len(tt) - 1:
+        return math.nan
+    return float(tt[last + 1] - t0)
+
+
+def speed_step(trace: Trace, t_step: float, target_rpm: float) -> dict[str, float]:
+    """Overshoot and settling of a speed step (Fig. 9).
+
+    Returns overshoot_rpm (largest excursion beyond the new reference), settling_s (from the
+    step until the speed stays within +-2 r/min) and rise_s (10 % to 90 %).
+    """
+    t = trace.t
+    w = smoothed_speed(trace)
+    after = t >= t_step
+    before = w[(t < t_step) & (t >= t_step - 0.02)]
+    start = float(before.mean()) if before.size else float(w[0])
+    direction = 1.0 if target_rpm >= start else -1.0
+    overshoot = max(0.0, float(np.max(direction * (w[after] - target_rpm))))
+    settling = time_back_in_band(t, w - target_rpm, t_step, float(t[-1]) + 1.0)
+    span = target_rpm - start
+    progress = (w[after] - start) / span if span else np.ones(int(after.sum()))
+    ta = t[after]
+    i10 = np.argmax(progress >= 0.1)
+    i90 = np.argmax(progress >= 0.9)
+    return {
+        "overshoot_rpm": overshoot,
+        "settling_s": settling,
+        "rise_s": float(ta[i90] - ta[i10]),
+    }
+
+
+def load_step(
+    trace: Trace, t_on: float, t_off: float, ref_rpm: float, id_window_s: float = 0.05
+) -> dict[str, float]:
+    """Dip, rise and recovery of a load applied at t_on and removed at t_off (Figs. 10, 11).
+
+    Returns dip_rpm and rise_rpm (largest deviations after loading and after unloading),
+    recovery_s (from loading until the speed stays within +-2 r/min before t_off), id_pp_a
+    (the largest peak-to-peak i_d within ``id_window_s`` of either load change) and iq_pp_a
+    likewise for i_q beyond its step.
+    """
+    t = trace.t
+    w = smoothed_speed(trace)
+    on = (t >= t_on) & (t < t_off)
+    off = t >= t_off
+    i_d = trace["i_d"]
+    id_pp = 0.0
+    for tc in (t_on, t_off):
+        win = (t >= tc) & (t < tc + id_window_s)
+        if win.any():
+            id_pp = max(id_pp, float(np.ptp(i_d[win])))
+    return {
+        "dip_rpm": float(ref_rpm - np.min(w[on])),
+        "rise_rpm": float(np.max(w[off]) - ref_rpm) if off.any() else math.nan,
+        "recovery_s": time_back_in_band(t, w - ref_rpm, t_on, t_off),
+        "id_pp_a": id_pp,
+    }
+
+
+def steady_ripple(trace: Trace, t_from: float, ref_rpm: float) -> dict[str, float | bool]:
+    """Current ripple and stability in steady state (Fig. 7).
+
+    Returns iq_pp_a (peak-to-peak i_q), iq_rms_ripple_a (rms of i_q about its mean), iq_mean_a,
+    id_pp_a, speed_pp_rpm, speed_error_rpm (mean speed minus reference) and stable: finite,
+    the mean speed within the band of the reference, and the ripple not growing (the rms of the
+    window's second half at most 1.5 times the first half's plus 50 mA).
+    """
+    m = trace.t >= t_from
+    i_q = trace["i_q"][m]
+    i_d = trace["i_d"][m]
+    w = trace["speed_rpm"][m]
+    finite = bool(np.all(np.isfinite(i_q)) and np.all(np.isfinite(w)))
+    half = len(i_q) // 2
+    rms1 = float(np.std(i_q[:half])) if half else 0.0
+    rms2 = float(np.std(i_q[half:])) if half else 0.0
+    err = float(np.mean(w) - ref_rpm) if finite else math.nan
+    stable = finite and abs(err) < BAND_RPM and rms2 <= 1.5 * rms1 + 0.05
+    return {
+        "iq_pp_a": float(np.ptp(i_q)),
+        "iq_rms_ripple_a": float(np.std(i_q)),
+        "iq_mean_a": float(np.mean(i_q)),
+        "id_pp_a": float(np.ptp(i_d)),
+        "speed_pp_rpm": float(np.ptp(w)),
+        "speed_error_rpm": err,
+        "stable": stable,
+    }

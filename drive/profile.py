@@ -1,0 +1,240 @@
+"""Piecewise functions of time made of steps and linear ramps: references, loads, parameters.
+
+A ``Profile`` is a list of knots ``(t_i, v_i)`` joined by straight lines. Two knots at the same
+instant make a step there (the later one holds from that instant on: right-continuous). Before
+the first knot the profile holds its first value, after the last knot its last value. ``value``
+is a bisection over precomputed breakpoints, cheap enough for a call every period.
+
+Plain data (``Profile.from_data``, e.g. from a TOML scenario file) takes one of three forms:
+
+- a number: a constant, ``300.0``;
+- a table of points: ``{"points": [[t, v], ...], "ramp": false}`` holds each value from its
+  instant on (steps); with ``"ramp": true`` the points are joined by straight lines (a repeated
+  instant is then a step);
+- a list of segments: ``[{"t": 0.0, "value": 200.0}, {"t": 0.5, "value": 400.0, "ramp": 0.1}]``:
+  each entry changes the value at ``t`` (s), as a step, or, with ``ramp`` (s), linearly over that
+  duration. The first entry sets the initial value and cannot ramp.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def _number(x: object, what: str) -> float:
+    # bool is an int in Python; in a scenario file it is surely a mistake for a number.
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        raise ValueError(f"{what} must be a finite number, got {x!r}")
+    return float(x)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Piecewise-linear function of time with steps.
+
+    Parameters
+    ----------
+    times : tuple of float
+        Knot instants, s, non-decreasing; an instant may appear twice (a step), not more.
+    values : tuple of float
+        Value at each knot, in the unit of whatever the profile describes.
+
+    Raises
+    ------
+    ValueError
+        If the knots are empty, of different lengths, not finite, decreasing or repeated more
+        than twice.
+    """
+
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+    _slopes: tuple[float, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        times = tuple(_number(t, f"profile time {i}") for i, t in enumerate(self.times))
+        values = tuple(_number(v, f"profile value {i}") for i, v in enumerate(self.values))
+        if not times:
+            raise ValueError("a profile needs at least one point")
+        if len(times) != len(values):
+            raise ValueError(f"profile has {len(times)} times but {len(values)} values")
+        for i in range(1, len(times)):
+            if times[i] < times[i - 1]:
+                raise ValueError(
+                    f"profile times must not decrease: t[{i}] = {times[i]} < t[{i - 1}] = "
+                    f"{times[i - 1]}"
+                )
+            if i >= 2 and times[i] == times[i - 2]:
+                raise ValueError(f"profile time {times[i]} appears more than twice")
+        slopes = tuple(
+            (values[i + 1] - values[i]) / (times[i + 1] - times[i])
+            if times[i + 1] > times[i]
+            else 0.0
+            for i in range(len(times) - 1)
+        )
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "values", values)
+        object.__setattr__(self, "_slopes", slopes)
+
+    # -- construction -----------------------------------------------------------------------
+
+    @classmethod
+    def constant(cls, value: float) -> Profile:
+        """The same value at all times."""
+        return cls((0.0,), (value,))
+
+    @classmethod
+    def steps(cls, points: Iterable[tuple[float, float]]) -> Profile:
+        """Value ``v_i`` from ``t_i`` on (``[(t0, v0), (t1, v1), ...]``, t strictly increasing).
+
+        Before ``t0`` the profile holds ``v0``.
+        """
+        pts = [(_number(t, "step time"), _number(v, "step value")) for t, v in points]
+        if not pts:
+            raise ValueError("a step profile needs at least one (t, value) pair")
+        times: list[float] = [pts[0][0]]
+        values: list[float] = [pts[0][1]]
+        for t, v in pts[1:]:
+            if t <= times[-1]:
+                raise ValueError(f"step times must increase strictly: {t} after {times[-1]}")
+            times += [t, t]
+            values += [values[-1], v]
+        return cls(tuple(times), tuple(values))
+
+    @classmethod
+    def points(cls, points: Iterable[tuple[float, float]]) -> Profile:
+        """Straight lines through ``[(t0, v0), (t1, v1), ...]``; a repeated t makes a step."""
+        pts = list(points)
+        return cls(tuple(p[0] for p in pts), tuple(p[1] for p in pts))
+
+    @classmethod
+    def ramp(cls, t0: float, t1: float, v0: float, v1: float) -> Profile:
+        """``v0`` until ``t0``, linear to ``v1`` at ``t1`` (s, t1 > t0), then ``v1``."""
+        if not t1 > t0:
+            raise ValueError(f"a ramp must end after it starts: t0 = {t0}, t1 = {t1}")
+        return cls((t0, t1), (v0, v1))
+
+    @classmethod
+    def from_data(cls, data: Any) -> Profile:
+        """A profile from plain data (see the module docstring for the three forms).
+
+        Raises
+        ------
+        ValueError
+            With a message naming the entry and the key at fault.
+        """
+        if isinstance(data, Profile):
+            return data
+        if isinstance(data, (int, float)) and not isinstance(data, bool):
+            return cls.constant(_number(data, "profile constant"))
+        if isinstance(data, Mapping):
+            return cls._from_points_table(data)
+        if isinstance(data, Sequence) and not isinstance(data, (str, bytes)):
+            return cls._from_segments(data)
+        raise ValueError(
+            "a profile must be a number, a table with 'points' or a list of segments, got "
+            f"{type(data).__name__}"
+        )
+
+    @classmethod
+    def _from_points_table(cls, data: Mapping[str, Any]) -> Profile:
+        unknown = sorted(set(data) - {"points", "ramp"})
+        if unknown:
+            raise ValueError(f"profile: unknown key {unknown[0]!r} (allowed: points, ramp)")
+        if "points" not in data:
+            raise ValueError("profile: missing key 'points'")
+        ramp = data.get("ramp", False)
+        if not isinstance(ramp, bool):
+            raise ValueError(f"profile: 'ramp' must be true or false, got {ramp!r}")
+        raw = data["points"]
+        if not isinstance(raw, Sequence) or isinstance(raw, (str, bytes)) or not raw:
+            raise ValueError("profile: 'points' must be a non-empty list of [t, value] pairs")
+        pts: list[tuple[float, float]] = []
+        for i, p in enumerate(raw):
+            if not isinstance(p, Sequence) or isinstance(p, (str, bytes)) or len(p) != 2:
+                raise ValueError(f"profile point {i}: expected [t, value], got {p!r}")
+            pts.append((_number(p[0], f"profile point {i}: t"), _number(p[1], f"point {i}: value")))
+        for i in range(1, len(pts)):
+            if pts[i][0] < pts[i - 1][0] or (not ramp and pts[i][0] == pts[i - 1][0]):
+                raise ValueError(
+                    f"profile point {i}: t = {pts[i][0]} must come after {pts[i - 1][0]}"
+                )
+        return cls.points(pts) if ramp else cls.steps(pts)
+
+    @classmethod
+    def _from_segments(cls, data: Sequence[Any]) -> Profile:
+        if not data:
+            raise ValueError("profile: an empty list of segments")
+        times: list[float] = []
+        values: list[float] = []
+        prev_t = 0.0
+        for i, entry in enumerate(data):
+            if not isinstance(entry, Mapping):
+                raise ValueError(f"profile entry {i}: expected a table, got {entry!r}")
+            unknown = sorted(set(entry) - {"t", "value", "ramp"})
+            if unknown:
+                raise ValueError(
+                    f"profile entry {i}: unknown key {unknown[0]!r} (allowed: t, value, ramp)"
+                )
+            for key in ("t", "value"):
+                if key not in entry:
+                    raise ValueError(f"profile entry {i}: missing key {key!r}")
+            t = _number(entry["t"], f"profile entry {i}: 't'")
+            v = _number(entry["value"], f"profile entry {i}: 'value'")
+            ramp = _number(entry.get("ramp", 0.0), f"profile entry {i}: 'ramp'")
+            if ramp < 0:
+                raise ValueError(f"profile entry {i}: 'ramp' must be >= 0 s, got {ramp}")
+            if i == 0:
+                if ramp:
+                    raise ValueError("profile entry 0 sets the initial value and cannot ramp")
+                times.append(t)
+                values.append(v)
+                prev_t = t
+                continue
+            if t <= prev_t or t < times[-1]:
+                raise ValueError(
+                    f"profile entry {i}: t = {t} s must come after the previous entry "
+                    f"(t = {prev_t} s) and its ramp (ends at {times[-1]} s)"
+                )
+            if t > times[-1]:
+                times.append(t)
+                values.append(values[-1])
+            # t == times[-1] here means the previous ramp ends at t: a step (ramp 0) or a new
+            # ramp can start right there.
+            times.append(t + ramp)
+            values.append(v)
+            prev_t = t
+        return cls(tuple(times), tuple(values))
+
+    def to_data(self) -> dict[str, Any]:
+        """Plain data that ``from_data`` turns back into this profile."""
+        return {
+            "points": [[t, v] for t, v in zip(self.times, self.values, strict=True)],
+            "ramp": True,
+        }
+
+    # -- evaluation -------------------------------------------------------------------------
+
+    def value(self, t: float) -> float:
+        """Value at time t (s); right-continuous at steps."""
+        times = self.times
+        j = bisect_right(times, t)
+        if j == 0:
+            return self.values[0]
+        if j == len(times):
+            return self.values[-1]
+        # times[j-1] <= t < times[j], so the segment has a positive length.
+        return self.values[j - 1] + self._slopes[j - 1] * (t - times[j - 1])
+
+    @property
+    def start(self) -> float:
+        """Instant of the first knot, s."""
+        return self.times[0]
+
+    @property
+    def end(self) -> float:
+        """Instant of the last knot, s: the profile is constant from here on."""
+        return self.times[-1]

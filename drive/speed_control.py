@@ -1,0 +1,224 @@
+"""Speed controllers: the baseline PI and the simplified linear ADRC with its dual ESO.
+
+Both follow the compute/update split: ``compute`` returns the i_q reference (limited) and
+changes nothing; ``update`` moves the state with the i_q that was really applied, which is what
+keeps the integrator (PI) and the observers (ADRC) from winding up at the current limit
+(paper-notes.md, eq. 8).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from drive.params import RPM_PER_RAD_S, MotorParams
+from drive.tuning import AdrcSpeedTuning, CurrentLimits, PiSpeedTuning, SpeedObserverKind
+
+
+def _clip(x: float, limit: float) -> float:
+    return limit if x > limit else -limit if x < -limit else x
+
+
+@dataclass(frozen=True)
+class SpeedCommand:
+    """Output of a speed controller for one period.
+
+    Attributes
+    ----------
+    i_q_ref : float
+        Limited q-axis current reference, A.
+    i_q_unlimited : float
+        The reference before the limit, A.
+    f_hat : float
+        Estimated total disturbance of eq. 4 acting on the speed, rad/s^2 (0 for the PI).
+    """
+
+    i_q_ref: float
+    i_q_unlimited: float
+    f_hat: float
+
+
+class PiSpeedController:
+    """Baseline PI speed controller with an i_q limit and tracking anti-windup.
+
+    The paper's gains act on the speed error in r/min and give amperes (paper-notes.md).
+
+    Parameters
+    ----------
+    tuning : PiSpeedTuning
+        kp (A per r/min) and ki (A per r/min s).
+    limits : CurrentLimits
+        The i_q limit.
+    T_s : float
+        Sampling period, s.
+    """
+
+    def __init__(self, tuning: PiSpeedTuning, limits: CurrentLimits, T_s: float) -> None:
+        self.tuning = tuning
+        self.limits = limits
+        self.T_s = T_s
+        self.integral = 0.0
+
+    def reset(self, w_m: float, i_q: float = 0.0) -> None:
+        """Start bumplessly from the present current, A."""
+        del w_m
+        self.integral = i_q
+
+    def compute(self, w_m_ref: float, w_m: float) -> SpeedCommand:
+        """The i_q reference for a speed reference and a measured speed, both rad/s."""
+        e_rpm = (w_m_ref - w_m) * RPM_PER_RAD_S
+        i_q = self.tuning.kp * e_rpm + self.integral
+        return SpeedCommand(_clip(i_q, self.limits.i_q_max), i_q, 0.0)
+
+    def update(self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float) -> None:
+        """Integrate, and track the applied current when the output was limited."""
+        e_rpm = (w_m_ref - w_m) * RPM_PER_RAD_S
+        # Tracking with full gain: at the limit the integrator holds exactly what keeps the output
+        # at the limit, so it resumes without windup when the error changes sign.
+        self.integral += self.tuning.ki * self.T_s * e_rpm + (i_q_applied - cmd.i_q_unlimited)
+
+
+class AdrcSpeedController:
+    """Simplified linear ADRC of eqs. 5-8 with the dual ESO of eqs. 6-7.
+
+    Observer 1 (eq. 6) is implemented without a numerical derivative: with
+    z_s2 = zeta + 2 w0 e_s1 and d(zeta)/dt = w0^2 e_s1 it is the same system
+    (paper-notes.md), with poles at -0.27 w0 and -3.73 w0. Observer 2 (eq. 7) uses
+    h = weight z_s2 + (1 - weight) z_2; the conventional LESO (eq. 10) is observer 2 alone
+    with weight 0. Eq. 8: i_q = (kp (w* - w) - h) / b0.
+
+    The four observer states x = [z_s1, zeta, z_1, z_2] form one linear system driven by the
+    measured speed and the applied i_q; it is discretised exactly once at construction. The
+    speed is a sampled continuous signal, so it gets a first-order (triangle) hold: with a
+    zero-order hold the state lags the sample by half a period, and observer 1's
+    2 w0 (w - z_s1) feed-through turns that lag into a 3 % gain error at 30 rad/s. The i_q
+    reference really is held, so it gets a zero-order hold.
+
+    Parameters
+    ----------
+    motor : MotorParams
+        The controller's estimate of the motor (b0 = 1.5 p psi_f / J).
+    tuning : AdrcSpeedTuning
+        kp, w0, weight, observer kind.
+    limits : CurrentLimits
+        The i_q limit.
+    T_s : float
+        Sampling period, s.
+    """
+
+    def __init__(
+        self, motor: MotorParams, tuning: AdrcSpeedTuning, limits: CurrentLimits, T_s: float
+    ) -> None:
+        self.tuning = tuning
+        self.limits = limits
+        self.T_s = T_s
+        self.b0 = motor.b0
+        a_c, b_c, c_h, d_h = continuous_observer(self.b0, tuning)
+        ad, gamma1, gamma2 = discretise_foh(a_c, b_c, T_s)
+        # Causal form of the triangle hold on w (input 0): xi = x - Gamma2_w w.
+        g2w = gamma2[:, 0]
+        b_w = gamma1[:, 0] + ad @ g2w - g2w
+        b_u = gamma1[:, 1]
+        self._g2w = tuple(float(v) for v in g2w)
+        # Plain tuples: the per-period update is 24 multiply-adds on floats.
+        self._ad = tuple(tuple(float(v) for v in row) for row in ad)
+        self._bd = tuple((float(bw), float(bu)) for bw, bu in zip(b_w, b_u, strict=True))
+        self._c_h = c_h
+        self._d_h = d_h + float(np.dot(c_h, g2w))
+        self.x = [0.0] * 4
+
+    def reset(self, w_m: float, i_q: float = 0.0) -> None:
+        """Start with the observers at rest on the measured speed (rad/s)."""
+        del i_q
+        g = self._g2w
+        self.x = [w_m - g[0] * w_m, -g[1] * w_m, w_m - g[2] * w_m, -g[3] * w_m]
+
+    def h(self, w_m: float) -> float:
+        """The disturbance estimate h(t) used by the control law, rad/s^2."""
+        c = self._c_h
+        x = self.x
+        return c[0] * x[0] + c[1] * x[1] + c[2] * x[2] + c[3] * x[3] + self._d_h * w_m
+
+    def compute(self, w_m_ref: float, w_m: float) -> SpeedCommand:
+        """The i_q reference of eq. 8 for a speed reference and a measured speed, rad/s."""
+        f_hat = self.h(w_m)
+        i_q = (self.tuning.kp * (w_m_ref - w_m) - f_hat) / self.b0
+        return SpeedCommand(_clip(i_q, self.limits.i_q_max), i_q, f_hat)
+
+    def update(self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float) -> None:
+        """Advance the observers one period with the measured speed and the applied i_q."""
+        del w_m_ref, cmd
+        x = self.x
+        ad = self._ad
+        bd = self._bd
+        self.x = [
+            ad[i][0] * x[0]
+            + ad[i][1] * x[1]
+            + ad[i][2] * x[2]
+            + ad[i][3] * x[3]
+            + bd[i][0] * w_m
+            + bd[i][1] * i_q_applied
+            for i in range(4)
+        ]
+
+
+def discretise_foh(
+    a: np.ndarray, b: np.ndarray, T_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact discretisation of x' = A x + B u for a piecewise-linear u.
+
+    x(k+1) = Phi x(k) + Gamma1 u(k) + Gamma2 (u(k+1) - u(k)); for a held u the last term is
+    zero (zero-order hold). One matrix exponential of the block matrix
+    [[A T, B T, 0], [0, 0, I], [0, 0, 0]] gives all three.
+
+    Returns
+    -------
+    Phi, Gamma1, Gamma2
+    """
+    n, m = b.shape
+    blk = np.zeros((n + 2 * m, n + 2 * m))
+    blk[:n, :n] = a * T_s
+    blk[:n, n : n + m] = b * T_s
+    blk[n : n + m, n + m :] = np.eye(m)
+    e = expm(blk)
+    return e[:n, :n], e[:n, n : n + m], e[:n, n + m :]
+
+
+def continuous_observer(
+    b0: float, tuning: AdrcSpeedTuning
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float, float], float]:
+    """State-space model of the ADRC observers in continuous time.
+
+    States [z_s1, zeta, z_1, z_2], inputs [w_m, u]; output h = C x + D w_m.
+
+    Returns
+    -------
+    A, B, C, D
+        ``A`` (4x4), ``B`` (4x2), the output row ``C`` and feedthrough ``D`` of h.
+    """
+    w0 = tuning.w0
+    c = 0.0 if tuning.observer is SpeedObserverKind.LESO else tuning.weight
+    # Observer 1 (eq. 6): z_s1' = z_s2 + 2 w0 e + b0 u, z_s2 = zeta + 2 w0 e, zeta' = w0^2 e,
+    # e = w - z_s1. Observer 2 (eq. 7): z_1' = b0 u + 2 w0 e_1 + h, z_2' = w0^2 e_1,
+    # h = c z_s2 + (1 - c) z_2, e_1 = w - z_1.
+    a = np.array(
+        [
+            [-4.0 * w0, 1.0, 0.0, 0.0],
+            [-(w0**2), 0.0, 0.0, 0.0],
+            [-2.0 * c * w0, c, -2.0 * w0, 1.0 - c],
+            [0.0, 0.0, -(w0**2), 0.0],
+        ]
+    )
+    b = np.array(
+        [
+            [4.0 * w0, b0],
+            [w0**2, 0.0],
+            [2.0 * w0 + 2.0 * c * w0, b0],
+            [w0**2, 0.0],
+        ]
+    )
+    c_h = (-2.0 * c * w0, c, 0.0, 1.0 - c)
+    d_h = 2.0 * c * w0
+    return a, b, c_h, d_h

@@ -1,0 +1,69 @@
+"""A run's per-period record of the host's signals, as columns.
+
+Appending plain floats to lists is the cheapest thing a 10 kHz loop can do; the columns become
+NumPy arrays once, when the run is over.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from drive.controller import ControlOutput
+
+SIGNALS: tuple[str, ...] = tuple(
+    f.name for f in fields(ControlOutput) if f.name not in ("u_alpha", "u_beta", "theta_e")
+)
+"""The ControlOutput fields kept in a trace (the telemetry signal names of design.md)."""
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Columns of a run, one row per control period.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Sampling instants t_k, s.
+    tau_load : numpy.ndarray
+        Load torque commanded to the dynamometer, N m (NaN where unknown).
+    signals : dict of str to numpy.ndarray
+        One column per name of ``SIGNALS``: speed_rpm, speed_ref_rpm, i_d, i_q, i_q_ref, u_d,
+        u_q, g_d_hat, g_q_hat, w_c0, f_hat.
+    """
+
+    t: np.ndarray
+    tau_load: np.ndarray
+    signals: dict[str, np.ndarray]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.signals[name]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+class TraceRecorder:
+    """Collects ControlOutputs period by period and builds a Trace at the end."""
+
+    def __init__(self) -> None:
+        self._t: list[float] = []
+        self._tau: list[float] = []
+        self._cols: dict[str, list[float]] = {name: [] for name in SIGNALS}
+        self._appenders = [(name, self._cols[name].append) for name in SIGNALS]
+
+    def append(self, t: float, out: ControlOutput, tau_load: float = float("nan")) -> None:
+        """Record one period."""
+        self._t.append(t)
+        self._tau.append(tau_load)
+        for name, add in self._appenders:
+            add(getattr(out, name))
+
+    def build(self) -> Trace:
+        """The columns as arrays."""
+        return Trace(
+            t=np.asarray(self._t),
+            tau_load=np.asarray(self._tau),
+            signals={name: np.asarray(col) for name, col in self._cols.items()},
+        )

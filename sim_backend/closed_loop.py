@@ -1,0 +1,90 @@
+"""The host's control law against the simulated bench, in one process and without a bus.
+
+This is the reference the bus runs are compared with: the same DriveController, the same
+MotorBench, the same one period of computation delay as design.md's timing contract (the voltage
+computed from the samples of t_k is applied over [t_(k+1), t_(k+2))), with no framing between
+them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from drive.controller import ControllerConfig, DriveController, Measurement
+from drive.params import EncoderParams, InverterParams, MotorParams, rpm_to_rad_s
+from drive.trace import Trace, TraceRecorder
+from sim_backend.bench import MotorBench
+from sim_backend.scenarios import Scenario
+from sim_backend.sensors import CurrentSensorParams
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What the simulated bench is made of, besides the motor.
+
+    Parameters
+    ----------
+    T_s : float
+        Sampling period, s (10 kHz as in the paper).
+    inverter, encoder, sensors
+        The inverter, the encoder and the current sensors.
+    seed : int
+        Seed of the sensor noise.
+    """
+
+    T_s: float = 1e-4
+    inverter: InverterParams = field(default_factory=InverterParams)
+    encoder: EncoderParams = field(default_factory=EncoderParams)
+    sensors: CurrentSensorParams = field(default_factory=CurrentSensorParams)
+    seed: int = 0
+
+
+def make_bench(scenario: Scenario, motor: MotorParams, bench: BenchConfig) -> MotorBench:
+    """The simulated bench of a scenario: the true motor, spinning at the initial speed."""
+    true_motor = scenario.plant.apply(motor)
+    mb = MotorBench(
+        true_motor,
+        inverter=bench.inverter,
+        encoder=bench.encoder,
+        sensors=bench.sensors,
+        seed=bench.seed,
+    )
+    mb.plant.state.w_m = rpm_to_rad_s(scenario.initial_speed_rpm)
+    return mb
+
+
+def run_in_process(
+    scenario: Scenario,
+    config: ControllerConfig,
+    motor: MotorParams,
+    bench: BenchConfig | None = None,
+) -> Trace:
+    """Run a scenario with the controller's model ``motor`` and return the host's trace.
+
+    The plant's true motor is ``scenario.plant`` applied to ``motor``.
+    """
+    bench = bench or BenchConfig()
+    mb = make_bench(scenario, motor, bench)
+    ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
+    rec = TraceRecorder()
+    ts = bench.T_s
+    delay = config.delay_mode.delay_periods
+    speed_ref = scenario.speed_ref_rpm.value
+    tau_load = scenario.tau_load.value
+    first = True
+    u_pending = (0.0, 0.0)
+    for k in range(round(scenario.duration / ts)):
+        t = k * ts
+        s = mb.sample()
+        meas = Measurement(s.i_a, s.i_b, s.encoder_count)
+        if first:
+            ctrl.reset(meas, rpm_to_rad_s(scenario.initial_speed_rpm))
+            first = False
+        out = ctrl.step(meas, rpm_to_rad_s(speed_ref(t)))
+        load = tau_load(t)
+        rec.append(t, out, load)
+        u_now = (out.u_alpha, out.u_beta)
+        if delay:
+            u_now, u_pending = u_pending, u_now
+        mb.step(u_now, load, ts)
+    return rec.build()
