@@ -103,11 +103,15 @@ def steady_ripple(trace: Trace, t_from: float, ref_rpm: float) -> dict[str, floa
     """Current ripple and stability in steady state (Fig. 7).
 
     Returns iq_pp_a (peak-to-peak i_q), iq_rms_ripple_a (rms of i_q about its mean), iq_mean_a,
-    id_pp_a, speed_pp_rpm, speed_error_rpm (mean speed minus reference) and stable: finite,
+    id_pp_a, iq_track_rms_a (rms of i_q(k) - i_q_ref(k-2): the current loop's own error, apart
+    from the speed loop's noise in its reference; the deadbeat target is two periods ahead),
+    speed_pp_rpm, speed_error_rpm (mean speed minus reference) and stable: finite,
     the mean speed within the band of the reference, and the ripple not growing (the rms of the
     window's second half at most 1.5 times the first half's plus 50 mA).
     """
     m = trace.t >= t_from
+    track = trace["i_q"][2:] - trace["i_q_ref"][:-2]
+    track = track[m[2:]]
     i_q = trace["i_q"][m]
     i_d = trace["i_d"][m]
     w = trace["speed_rpm"][m]
@@ -122,6 +126,7 @@ def steady_ripple(trace: Trace, t_from: float, ref_rpm: float) -> dict[str, floa
         "iq_rms_ripple_a": float(np.std(i_q)),
         "iq_mean_a": float(np.mean(i_q)),
         "id_pp_a": float(np.ptp(i_d)),
+        "iq_track_rms_a": float(np.sqrt(np.mean(track**2))),
         "speed_pp_rpm": float(np.ptp(w)),
         "speed_error_rpm": err,
         "stable": stable,

@@ -1,0 +1,278 @@
+"""Bus load of a drive configuration, and the highest control rate that fits.
+
+Frame lengths (11-bit identifiers, 3-bit interframe space included, worst-case stuffing):
+
+Classic CAN, n data bytes
+    SOF 1, ID 11, RTR 1, IDE 1, r0 1, DLC 4, data 8n, CRC 15, CRC delimiter 1, ACK 1,
+    ACK delimiter 1, EOF 7, IFS 3: ``47 + 8n`` bits. Stuffing applies from SOF to the end of
+    the CRC (``34 + 8n`` bits) and adds at most ``floor((34 + 8n - 1) / 4)`` bits: 111 and
+    135 bits for n = 8.
+CAN FD, n data bytes (n <= 16: CRC-17; else CRC-21)
+    Arbitration phase, at the nominal bitrate: SOF 1, ID 11, RRS 1, IDE 1, FDF 1, res 1,
+    BRS 1 (17 bits) and, after the data phase, CRC delimiter 1, ACK 1, ACK delimiter 1, EOF 7,
+    IFS 3 (13 bits). Data phase, at the data bitrate: ESI 1, DLC 4, data 8n, stuff count 4,
+    CRC 17 or 21, and the fixed stuff bits of the CRC field (one before the stuff count and one
+    after every 4 bits: 6 with CRC-17, 7 with CRC-21). Dynamic stuffing covers SOF to the end
+    of the data field (``22 + 8n`` bits, at most ``floor((22 + 8n - 1) / 4)`` stuff bits); the
+    4 that can fall in the 17 arbitration bits are counted at the nominal rate, the rest at the
+    data rate. BRS and the CRC delimiter, where the rate switches, are counted at the nominal
+    (slower) rate: an upper bound.
+
+At 1 Mbit/s classic CAN, one Feedback and one VoltageCommand per period (2 x 135 bits) fit
+3.70 kHz at 100 % load; CAN FD at 1/5 Mbit/s (2 x (34 + 113/5) bit-times of 1 us) 8.83 kHz.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .codec import LAYOUTS
+
+DEFAULT_LOAD_LIMIT_PERCENT = 80.0
+"""Highest bus load a configuration may plan for: headroom for retransmissions and events."""
+
+FD_DATA_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameBits:
+    """Length of one frame, split by the bitrate each part is sent at.
+
+    Attributes
+    ----------
+    nominal : int
+        Bits at the nominal (arbitration) bitrate; all of a classic frame.
+    data : int
+        Bits at the data bitrate (CAN FD data phase); 0 for classic CAN.
+    """
+
+    nominal: int
+    data: int = 0
+
+    @property
+    def total(self) -> int:
+        """All bits of the frame."""
+        return self.nominal + self.data
+
+    def duration_s(self, bitrate: float, data_bitrate: float | None = None) -> float:
+        """Time on the bus, s, at ``bitrate`` (and ``data_bitrate`` for the data phase), bit/s."""
+        return self.nominal / bitrate + self.data / (data_bitrate or bitrate)
+
+
+def classic_frame_bits(n_bytes: int, worst_case_stuffing: bool = True) -> int:
+    """Bits of a classic CAN standard data frame with ``n_bytes`` (0..8) data bytes, with IFS."""
+    if not 0 <= n_bytes <= 8:
+        raise ValueError(f"a classic CAN frame has 0..8 data bytes, got {n_bytes}")
+    bits = 47 + 8 * n_bytes
+    if worst_case_stuffing:
+        bits += (34 + 8 * n_bytes - 1) // 4
+    return bits
+
+
+def fd_frame_bits(n_bytes: int, worst_case_stuffing: bool = True) -> FrameBits:
+    """Bits of a CAN FD standard data frame with bit-rate switching, split by phase."""
+    if n_bytes not in FD_DATA_LENGTHS:
+        raise ValueError(f"a CAN FD frame has one of {FD_DATA_LENGTHS} data bytes, got {n_bytes}")
+    crc_bits = 17 if n_bytes <= 16 else 21
+    fixed_stuff = 1 + (4 + crc_bits) // 4
+    arbitration, tail = 17, 13
+    data = 1 + 4 + 8 * n_bytes + 4 + crc_bits + fixed_stuff
+    if worst_case_stuffing:
+        stuff_total = (22 + 8 * n_bytes - 1) // 4
+        stuff_arbitration = (arbitration - 1) // 4
+        arbitration += stuff_arbitration
+        data += stuff_total - stuff_arbitration
+    return FrameBits(nominal=arbitration + tail, data=data)
+
+
+def frame_bits(n_bytes: int, fd: bool = False, worst_case_stuffing: bool = True) -> FrameBits:
+    """Bits of a standard data frame, classic or CAN FD (see the module docstring)."""
+    if fd:
+        return fd_frame_bits(n_bytes, worst_case_stuffing)
+    return FrameBits(nominal=classic_frame_bits(n_bytes, worst_case_stuffing))
+
+
+@dataclass(frozen=True, slots=True)
+class BusTraffic:
+    """The frames a drive configuration puts on one bus.
+
+    Parameters
+    ----------
+    rate_hz : float
+        Control rate: Feedback and VoltageCommand frames per second, per node.
+    bitrate : int
+        Nominal bitrate, bit/s.
+    fd : bool
+        CAN FD frames (with bit-rate switching when ``data_bitrate`` is given).
+    data_bitrate : int, optional
+        CAN FD data-phase bitrate, bit/s; None means the nominal bitrate.
+    telemetry_frames_per_s : float
+        Telemetry frames per second, per node.
+    status_hz, heartbeat_hz : float
+        Status and HostHeartbeat frames per second, per node.
+    nodes : int
+        Drives (node ids) on the bus, each with this traffic.
+    """
+
+    rate_hz: float
+    bitrate: int = 1_000_000
+    fd: bool = False
+    data_bitrate: int | None = None
+    telemetry_frames_per_s: float = 0.0
+    status_hz: float = 100.0
+    heartbeat_hz: float = 100.0
+    nodes: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "telemetry_frames_per_s", "status_hz", "heartbeat_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.bitrate <= 0 or (self.data_bitrate is not None and self.data_bitrate <= 0):
+            raise ValueError("bitrates must be positive")
+        if self.nodes < 1:
+            raise ValueError(f"nodes must be >= 1, got {self.nodes}")
+
+    def frame_time_s(self, message_name: str) -> float:
+        """Worst-case time on the bus of one frame of a DBC message, s."""
+        bits = frame_bits(LAYOUTS[message_name].dlc, self.fd)
+        return bits.duration_s(self.bitrate, self.data_bitrate if self.fd else None)
+
+    def period_time_s(self) -> float:
+        """Bus time of the per-period frames of all nodes for one period, s."""
+        return self.nodes * (self.frame_time_s("Feedback") + self.frame_time_s("VoltageCommand"))
+
+    def background_load(self) -> float:
+        """Bus load (fraction) of everything but the per-period frames."""
+        return self.nodes * (
+            self.status_hz * self.frame_time_s("Status")
+            + self.heartbeat_hz * self.frame_time_s("HostHeartbeat")
+            + self.telemetry_frames_per_s * self.frame_time_s("TelemetrySpeed")
+        )
+
+
+def bus_load_percent(traffic: BusTraffic) -> float:
+    """Bus load of ``traffic`` with worst-case stuffing, percent."""
+    return 100.0 * (traffic.rate_hz * traffic.period_time_s() + traffic.background_load())
+
+
+def max_control_rate_hz(
+    traffic: BusTraffic, limit_percent: float = DEFAULT_LOAD_LIMIT_PERCENT
+) -> float:
+    """Highest control rate whose load stays within ``limit_percent`` (``rate_hz`` is ignored).
+
+    Returns
+    -------
+    float
+        Hz; 0 when the background traffic alone exceeds the limit.
+    """
+    headroom = limit_percent / 100.0 - traffic.background_load()
+    return max(0.0, headroom / traffic.period_time_s())
+
+
+class BusBudgetError(ValueError):
+    """A configuration does not fit the bus. The message gives the numbers.
+
+    Attributes
+    ----------
+    load_percent, limit_percent, max_rate_hz : float
+        The planned load, the limit and the highest control rate that fits.
+    """
+
+    def __init__(self, traffic: BusTraffic, load_percent: float, limit_percent: float) -> None:
+        self.traffic = traffic
+        self.load_percent = load_percent
+        self.limit_percent = limit_percent
+        self.max_rate_hz = max_control_rate_hz(traffic, limit_percent)
+        kind = (
+            f"CAN FD {traffic.bitrate / 1e6:g}/{(traffic.data_bitrate or traffic.bitrate) / 1e6:g}"
+            " Mbit/s"
+            if traffic.fd
+            else f"classic CAN {traffic.bitrate / 1e3:g} kbit/s"
+        )
+        super().__init__(
+            f"bus load {load_percent:.1f} % exceeds the {limit_percent:g} % limit at"
+            f" {traffic.rate_hz:g} Hz on {kind} ({traffic.nodes} node(s),"
+            f" {traffic.telemetry_frames_per_s:g} telemetry frames/s); the highest control rate"
+            f" that fits is {math.floor(self.max_rate_hz):d} Hz"
+        )
+
+
+def check_bus_budget(
+    traffic: BusTraffic, limit_percent: float = DEFAULT_LOAD_LIMIT_PERCENT
+) -> float:
+    """Refuse a configuration that does not fit.
+
+    Returns
+    -------
+    float
+        The bus load, percent, when it is within ``limit_percent``.
+
+    Raises
+    ------
+    BusBudgetError
+        When it is not; the message gives the load, the limit and the highest rate that fits.
+    """
+    load = bus_load_percent(traffic)
+    if load > limit_percent:
+        raise BusBudgetError(traffic, load, limit_percent)
+    return load
+
+
+@dataclass(frozen=True, slots=True)
+class BudgetRow:
+    """One line of the bus-budget table of ``docs/protocol.md``."""
+
+    name: str
+    bits_no_stuffing: FrameBits
+    bits_worst_case: FrameBits
+    max_rate_100_hz: float
+    max_rate_80_hz: float
+
+
+REFERENCE_BUSES: tuple[tuple[str, BusTraffic], ...] = (
+    ("classic CAN 1 Mbit/s", BusTraffic(0.0, 1_000_000)),
+    ("classic CAN 500 kbit/s", BusTraffic(0.0, 500_000)),
+    ("CAN FD 1/5 Mbit/s", BusTraffic(0.0, 1_000_000, fd=True, data_bitrate=5_000_000)),
+)
+"""The buses of the documented budget table: one node, Status and HostHeartbeat at 100 Hz."""
+
+
+def budget_table() -> list[BudgetRow]:
+    """Bits of an 8-byte frame and the highest control rate at 100 % and 80 % load.
+
+    The rates count one Feedback and one VoltageCommand per period plus Status and
+    HostHeartbeat at 100 Hz, no telemetry, one node.
+    """
+    rows = []
+    for name, traffic in REFERENCE_BUSES:
+        rows.append(
+            BudgetRow(
+                name=name,
+                bits_no_stuffing=frame_bits(8, traffic.fd, worst_case_stuffing=False),
+                bits_worst_case=frame_bits(8, traffic.fd),
+                max_rate_100_hz=max_control_rate_hz(traffic, 100.0),
+                max_rate_80_hz=max_control_rate_hz(traffic, 80.0),
+            )
+        )
+    return rows
+
+
+def _bits(bits: FrameBits) -> str:
+    return f"{bits.nominal} + {bits.data} (data phase)" if bits.data else str(bits.nominal)
+
+
+def budget_table_markdown() -> str:
+    """``budget_table()`` as the Markdown table of ``docs/protocol.md``."""
+    lines = [
+        "| bus | bits per 8-byte frame, no stuffing | worst-case stuffing"
+        " | max control rate at 100 % | at 80 % |",
+        "|---|---|---|---|---|",
+    ]
+    for r in budget_table():
+        lines.append(
+            f"| {r.name} | {_bits(r.bits_no_stuffing)} | {_bits(r.bits_worst_case)}"
+            f" | {math.floor(r.max_rate_100_hz)} Hz | {math.floor(r.max_rate_80_hz)} Hz |"
+        )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,220 @@
+"""Opening a python-can bus, in one place, with errors a user can act on.
+
+Options are python-can's own (``interface``, ``channel``, ``bitrate``, ``fd``,
+``data_bitrate``); whatever is not given comes from python-can's configuration (the ``CAN_*``
+environment variables and ``~/.canrc`` / ``~/.can`` / ``/etc/can.conf``, via
+``can.util.load_config``). With nothing configured anywhere the bus is ``virtual``: an
+in-process bus that needs no hardware.
+
+Two processes on one machine without SocketCAN use ``udp_multicast`` on an interface-local IPv6
+group (``ff11::/16`` scope: never leaves the host). IPv4 groups are refused. python-can needs
+``msgpack`` for this interface (its ``multicast`` extra).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import itertools
+import os
+from typing import Any
+
+import can
+
+DEFAULT_INTERFACE = "virtual"
+"""The interface used when neither the caller nor python-can's configuration names one."""
+
+DEFAULT_VIRTUAL_CHANNEL = "pmsm-drive"
+"""Channel of the default virtual bus: every bus opened in-process on it is connected."""
+
+UDP_MULTICAST_GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
+"""Interface-local IPv6 multicast group for two processes on one host (python-can's own group
+with the scope nibble set to 1, interface-local, instead of 5, site-local)."""
+
+SOCKETCAN_SETUP = "ip link set {channel} up type can bitrate {bitrate} restart-ms 100"
+VCAN_SETUP = "modprobe vcan; ip link add dev {channel} type vcan; ip link set up {channel}"
+
+
+class BusOpenError(RuntimeError):
+    """A bus could not be opened. ``str(error)`` is one line naming interface and channel."""
+
+    def __init__(self, message: str, interface: str | None, channel: object) -> None:
+        super().__init__(message)
+        self.interface = interface
+        self.channel = channel
+
+
+_channel_numbers = itertools.count()
+
+
+def unique_virtual_channel(prefix: str = "test") -> str:
+    """A virtual channel name used by no other bus in this or any other process.
+
+    Tests use one per test, so that buses of different tests never see each other's frames.
+    """
+    return f"{prefix}-{os.getpid()}-{next(_channel_numbers)}"
+
+
+def resolve_config(
+    interface: str | None = None,
+    channel: str | int | None = None,
+    bitrate: int | None = None,
+    fd: bool | None = None,
+    data_bitrate: int | None = None,
+    *,
+    config_file: str | None = None,
+    context: str | None = None,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """The bus configuration that ``open_bus`` would use, without opening anything.
+
+    Given options win over python-can's configuration; ``virtual`` (channel
+    ``DEFAULT_VIRTUAL_CHANNEL``) is the fallback interface and ``UDP_MULTICAST_GROUP`` the
+    fallback channel of ``udp_multicast``.
+
+    Raises
+    ------
+    BusOpenError
+        Unknown interface, an IPv4 group for ``udp_multicast``, or an unreadable configuration.
+    """
+    given: dict[str, Any] = {
+        k: v
+        for k, v in {
+            "interface": interface,
+            "channel": channel,
+            "bitrate": bitrate,
+            "fd": fd,
+            "data_bitrate": data_bitrate,
+        }.items()
+        if v is not None
+    }
+    given.update(kwargs)
+    # As in python-can's own tools, the configuration fills in only what the caller left open.
+    try:
+        try:
+            config: dict[str, Any] = dict(
+                can.util.load_config(path=config_file, config=given or None, context=context)
+            )
+        except can.CanInterfaceNotImplementedError as err:
+            # load_config refuses "no interface anywhere" with the same exception as a bad
+            # name (``Unknown interface type "None"``); only the former falls back to virtual.
+            if interface is not None or '"None"' not in str(err):
+                raise
+            config = dict(
+                can.util.load_config(
+                    path=config_file,
+                    config={**given, "interface": DEFAULT_INTERFACE},
+                    context=context,
+                )
+            )
+    except can.CanInterfaceNotImplementedError as err:
+        raise BusOpenError(
+            f"cannot open CAN bus: interface={interface!r} channel={channel!r}: {err}"
+            f" (known interfaces: {', '.join(sorted(can.VALID_INTERFACES))})",
+            interface,
+            channel,
+        ) from err
+    except (ValueError, TypeError, OSError) as err:
+        raise BusOpenError(
+            f"cannot open CAN bus: bad python-can configuration: {err}", interface, channel
+        ) from err
+    if config["interface"] == DEFAULT_INTERFACE and config.get("channel") is None:
+        config["channel"] = DEFAULT_VIRTUAL_CHANNEL
+    if config["interface"] == "udp_multicast":
+        if config.get("channel") is None:
+            config["channel"] = UDP_MULTICAST_GROUP
+        _check_ipv6_group(str(config["channel"]))
+    return config
+
+
+def _check_ipv6_group(channel: str) -> None:
+    try:
+        address = ipaddress.ip_address(channel)
+    except ValueError as err:
+        raise BusOpenError(
+            f"cannot open CAN bus: interface='udp_multicast' channel={channel!r}: not an IP"
+            f" address; use an interface-local IPv6 group such as {UDP_MULTICAST_GROUP}",
+            "udp_multicast",
+            channel,
+        ) from err
+    if address.version != 6 or not address.is_multicast:
+        raise BusOpenError(
+            f"cannot open CAN bus: interface='udp_multicast' channel={channel!r}: only IPv6"
+            f" multicast groups are used (never IPv4); use e.g. {UDP_MULTICAST_GROUP}",
+            "udp_multicast",
+            channel,
+        )
+
+
+def _hint(interface: str, channel: object, bitrate: object) -> str:
+    if interface == "socketcan":
+        name = channel if isinstance(channel, str) and channel else "can0"
+        rate = bitrate if isinstance(bitrate, int) else 1_000_000
+        if name.startswith("vcan"):
+            return f"; create it with `{VCAN_SETUP.format(channel=name)}`"
+        return (
+            f"; bring the interface up with `{SOCKETCAN_SETUP.format(channel=name, bitrate=rate)}`"
+            f" or create a virtual one with `{VCAN_SETUP.format(channel='vcan0')}`"
+        )
+    if interface == "udp_multicast":
+        return "; udp_multicast needs python-can's 'multicast' extra (msgpack) and IPv6 on lo"
+    return ""
+
+
+def open_bus(
+    interface: str | None = None,
+    channel: str | int | None = None,
+    bitrate: int | None = None,
+    fd: bool | None = None,
+    data_bitrate: int | None = None,
+    *,
+    config_file: str | None = None,
+    context: str | None = None,
+    **kwargs: Any,
+) -> can.BusABC:
+    """Open a python-can bus.
+
+    Parameters
+    ----------
+    interface, channel, bitrate, fd, data_bitrate
+        python-can's options (bit/s for the rates); None means "from python-can's
+        configuration", and failing that the in-process ``virtual`` bus.
+    config_file : str, optional
+        A python-can configuration file to read instead of the default locations.
+    context : str, optional
+        Section of the configuration file (python-can's ``context``).
+    **kwargs
+        Passed to ``can.Bus`` (e.g. ``receive_own_messages``, ``can_filters``).
+
+    Returns
+    -------
+    can.BusABC
+        The open bus; the caller shuts it down.
+
+    Raises
+    ------
+    BusOpenError
+        With one line naming interface and channel, and for SocketCAN how to bring the
+        interface up.
+    """
+    config = resolve_config(
+        interface,
+        channel,
+        bitrate,
+        fd,
+        data_bitrate,
+        config_file=config_file,
+        context=context,
+        **kwargs,
+    )
+    name = str(config["interface"])
+    ch = config.get("channel")
+    try:
+        return can.Bus(**config)
+    except (can.CanError, OSError, ValueError, TypeError, ImportError, NotImplementedError) as err:
+        detail = " ".join(str(err).split()) or type(err).__name__
+        raise BusOpenError(
+            f"cannot open CAN bus: interface={name!r} channel={ch!r}: {detail}"
+            + _hint(name, ch, config.get("bitrate")),
+            name,
+            ch,
+        ) from err

@@ -1,0 +1,669 @@
+"""The hot-path codec: messages to frames and back, with E2E, precompiled from the DBC.
+
+At import the DBC is read with cantools and, for every message, a pair of small specialised
+functions is generated (Python source, compiled once): one ``struct`` call, an unrolled CRC and
+the scaling constants of the DBC inlined. That is several times faster than a generic
+interpreter of the signal list, which matters at two frames per 100 us period. Nothing in the
+layout is copied by hand: positions, widths, signedness, scale, offset and ranges all come from
+the DBC, and the tests prove the result byte-identical to cantools on random messages.
+``generated_source(name)`` shows the code of one message.
+
+Encoding saturates: a physical value outside the signal's range (the DBC's ``[min|max]``,
+intersected with what the raw field can hold) is sent as the range's end, so a controller that
+asks for 700 V gets the largest representable voltage, not a wrapped negative one. Floats are
+rounded to the nearest step as cantools does (Python's ``round``: ties to even). NaN cannot be
+saturated and raises ValueError: a NaN command is a bug upstream, not something to put on a bus.
+
+Decoding never raises: any arbitration ID and any payload give either a ``Decoded`` or a
+``Rejection``.
+
+Supported layouts (checked at import): little-endian signals that are either byte-aligned and
+8, 16 or 32 bits wide, or unsigned and contained in one byte.
+"""
+
+from __future__ import annotations
+
+import struct
+import typing
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, fields
+from enum import Enum, IntEnum
+from types import MappingProxyType
+from typing import Any, NamedTuple
+
+from cantools.database import Database
+from cantools.database import Message as DbcMessage
+
+from . import e2e
+from .dbc import (
+    DATA_ID_ATTRIBUTE,
+    DEFAULT_NODE,
+    MAX_DELTA_ATTRIBUTE,
+    MAX_STANDARD_ID,
+    NODE_BITS,
+    NODE_MASK,
+    check_node,
+    load_database,
+)
+from .messages import MESSAGE_CLASSES, Message
+
+CRC_SIGNAL = "crc"
+COUNTER_SIGNAL = "counter"
+
+NO_COUNTER = -1
+"""``Decoded.counter`` of a message without E2E protection (``LoadCommand``)."""
+
+
+class Rejection(Enum):
+    """Why a frame was rejected; the value is the key of the rejection counters."""
+
+    UNKNOWN_ID = "unknown_id"
+    """Extended ID, ID above 0x7FF, node id 0 or a message type that the DBC does not define."""
+    LENGTH = "length"
+    """DLC differs from the DBC's."""
+    CRC = "crc"
+    """E2E CRC mismatch."""
+    COUNTER = "counter"
+    """Repeated alive counter or one that jumped by more than max_delta (``Receiver`` only)."""
+    VALUE = "value"
+    """Correct CRC but an enumerated signal holds a value outside its DBC value table."""
+
+
+REJECTION_KEYS: tuple[str, ...] = tuple(r.value for r in Rejection)
+"""Keys of ``Receiver.rejected``: crc, counter, length, unknown_id (contract) and value."""
+
+
+class Decoded(NamedTuple):
+    """A frame that passed the codec's checks.
+
+    A NamedTuple rather than a dataclass: it is built for every received frame and tuple
+    construction costs about half as much.
+
+    Attributes
+    ----------
+    message : Message
+        The decoded message, SI units.
+    node : int
+        Node id from the arbitration ID, 1..15.
+    counter : int
+        E2E alive counter, 0..15, or ``NO_COUNTER`` (-1) for a message without E2E.
+    """
+
+    message: Message
+    node: int
+    counter: int
+
+
+@dataclass(frozen=True, slots=True)
+class SignalLayout:
+    """One signal as the codec uses it, read from the DBC.
+
+    Attributes
+    ----------
+    name : str
+        DBC signal name (= dataclass field name).
+    start, length : int
+        Little-endian start bit (LSB) and width, bits.
+    signed : bool
+        Two's complement raw value.
+    scale, offset : float
+        physical = raw * scale + offset.
+    minimum, maximum : float
+        Physical range used for saturation: the DBC range intersected with the raw range.
+    kind : str
+        ``"float"``, ``"int"`` or ``"enum"``, from the dataclass field type.
+    unit : str
+        DBC unit string.
+    """
+
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    kind: str
+    unit: str
+
+
+@dataclass(frozen=True, slots=True)
+class MessageLayout:
+    """One message as the codec uses it, read from the DBC.
+
+    Attributes
+    ----------
+    name : str
+        DBC message name (= class name).
+    cls : type
+        The message dataclass.
+    message_type : int
+        Type number, ID bits 10..4.
+    dlc : int
+        Payload length, bytes.
+    e2e : bool
+        CRC in byte 0 and alive counter in byte 1 bits 0..3.
+    max_delta : int
+        Largest accepted counter step (0 when not protected).
+    signals : tuple of SignalLayout
+        The message's signals, E2E signals included, by start bit.
+    """
+
+    name: str
+    cls: type
+    message_type: int
+    dlc: int
+    e2e: bool
+    max_delta: int
+    signals: tuple[SignalLayout, ...]
+
+    def frame_id(self, node_id: int = DEFAULT_NODE) -> int:
+        """Arbitration ID (= E2E data ID) of this message for a node."""
+        return (self.message_type << NODE_BITS) | check_node(node_id)
+
+
+_STRUCT_CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h"}
+_STRUCT_CODES.update({(32, False): "I", (32, True): "i"})
+
+
+def _raw_range(length: int, signed: bool) -> tuple[int, int]:
+    if signed:
+        return -(1 << (length - 1)), (1 << (length - 1)) - 1
+    return 0, (1 << length) - 1
+
+
+def _field_kinds(cls: type) -> dict[str, tuple[str, type[IntEnum] | None]]:
+    hints = typing.get_type_hints(cls)
+    kinds: dict[str, tuple[str, type[IntEnum] | None]] = {}
+    for f in fields(cls):
+        t = hints[f.name]
+        if isinstance(t, type) and issubclass(t, IntEnum):
+            kinds[f.name] = ("enum", t)
+        elif t is int:
+            kinds[f.name] = ("int", None)
+        elif t is float:
+            kinds[f.name] = ("float", None)
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name}: unsupported field type {t!r}")
+    return kinds
+
+
+def _signal_layout(sig: Any, kind: str) -> SignalLayout:
+    if sig.byte_order != "little_endian":
+        raise ValueError(f"signal {sig.name}: only little-endian signals are supported")
+    raw_lo, raw_hi = _raw_range(sig.length, sig.is_signed)
+    scale, offset = sig.scale, sig.offset
+    lo, hi = raw_lo * scale + offset, raw_hi * scale + offset
+    if sig.minimum is not None:
+        lo = max(lo, sig.minimum)
+    if sig.maximum is not None:
+        hi = min(hi, sig.maximum)
+    return SignalLayout(
+        name=sig.name,
+        start=sig.start,
+        length=sig.length,
+        signed=sig.is_signed,
+        scale=scale,
+        offset=offset,
+        minimum=lo,
+        maximum=hi,
+        kind=kind,
+        unit=sig.unit or "",
+    )
+
+
+def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
+    kinds = _field_kinds(cls)
+    names = {s.name for s in msg.signals}
+    e2e_protected = CRC_SIGNAL in names
+    if e2e_protected != (COUNTER_SIGNAL in names):
+        raise ValueError(f"{msg.name}: E2E needs both a crc and a counter signal")
+    expected = names - {CRC_SIGNAL, COUNTER_SIGNAL}
+    if expected != set(kinds):
+        raise ValueError(f"{msg.name}: DBC signals {sorted(expected)} != fields {sorted(kinds)}")
+    signals = []
+    for sig in sorted(msg.signals, key=lambda s: s.start):
+        kind = kinds[sig.name][0] if sig.name in kinds else "int"
+        signals.append(_signal_layout(sig, kind))
+    attributes = msg.dbc.attributes if msg.dbc is not None else {}
+    max_delta = 0
+    if e2e_protected:
+        by_name = {s.name: s for s in signals}
+        crc, ctr = by_name[CRC_SIGNAL], by_name[COUNTER_SIGNAL]
+        if (crc.start, crc.length, ctr.start, ctr.length) != (0, 8, 8, 4):
+            raise ValueError(f"{msg.name}: E2E needs crc at bits 0..7 and counter at bits 8..11")
+        data_id = attributes[DATA_ID_ATTRIBUTE].value if DATA_ID_ATTRIBUTE in attributes else -1
+        if data_id != msg.frame_id:
+            raise ValueError(f"{msg.name}: {DATA_ID_ATTRIBUTE} must equal the frame ID")
+        if MAX_DELTA_ATTRIBUTE in attributes:
+            max_delta = int(attributes[MAX_DELTA_ATTRIBUTE].value)
+        e2e.CounterCheck(max_delta)  # validates the range at import
+    return MessageLayout(
+        name=msg.name,
+        cls=cls,
+        message_type=msg.frame_id >> NODE_BITS,
+        dlc=msg.length,
+        e2e=e2e_protected,
+        max_delta=max_delta,
+        signals=tuple(signals),
+    )
+
+
+class _Slot(NamedTuple):
+    """A struct field of the payload: one aligned signal, or one byte holding sub-byte signals."""
+
+    code: str
+    signals: tuple[SignalLayout, ...]
+
+
+def _slots(layout: MessageLayout) -> list[_Slot]:
+    slots: list[_Slot] = []
+    byte = 0
+    signals = list(layout.signals)
+    while byte < layout.dlc:
+        first = signals[0] if signals else None
+        if first is not None and first.start == 8 * byte and first.length in (8, 16, 32):
+            slots.append(_Slot(_STRUCT_CODES[(first.length, first.signed)], (first,)))
+            signals.pop(0)
+            byte += first.length // 8
+            continue
+        inside = []
+        while signals and signals[0].start // 8 == byte:
+            s = signals.pop(0)
+            if (s.start + s.length - 1) // 8 != byte or s.signed:
+                raise ValueError(f"{layout.name}.{s.name}: unsupported (unaligned) layout")
+            inside.append(s)
+        slots.append(_Slot("B" if inside else "x", tuple(inside)))
+        byte += 1
+    if signals:
+        raise ValueError(f"{layout.name}: signals beyond the DLC: {[s.name for s in signals]}")
+    return slots
+
+
+def _clamp_lines(var: str, lo: object, hi: object) -> list[str]:
+    return [f"    if {var} > {hi!r}: {var} = {hi!r}", f"    elif {var} < {lo!r}: {var} = {lo!r}"]
+
+
+def _raw_expr(s: SignalLayout, var: str) -> str:
+    """Physical -> raw of a float field, written as cantools computes it (identical results)."""
+    if s.scale == 1 and s.offset == 0:
+        return f"round({var})"
+    if s.offset == 0:
+        return f"round({var} / {s.scale!r})"
+    return f"round(({var} - {s.offset!r}) / {s.scale!r})"
+
+
+def _phys_expr(s: SignalLayout, raw: str) -> str:
+    if s.kind != "float":
+        return raw
+    if s.offset == 0:
+        return f"{raw} * {float(s.scale)!r}"
+    return f"{raw} * {float(s.scale)!r} + {float(s.offset)!r}"
+
+
+def _crc_expr(start: str, names: list[str]) -> str:
+    expr = start
+    for n in names:
+        expr = f"_T[{expr} ^ {n}]"
+    return expr
+
+
+def _generate(layout: MessageLayout) -> str:
+    """Python source of ``_encode_<name>`` and ``_decode_<name>`` for one message."""
+    slots = _slots(layout)
+    name = layout.name
+    base = layout.message_type << NODE_BITS
+    body_slots = slots[1:] if layout.e2e else slots
+    lines = [
+        f"def _encode_{name}(m, counter, node):",
+        "    if not 0 < node < 16:",
+        "        raise ValueError(f'node id must be in 1..15, got {node!r}')",
+        f"    fid = {base} | node",
+    ]
+    pack_args = []
+    for i, slot in enumerate(body_slots):
+        if slot.code == "x":
+            continue
+        parts = []
+        for s in slot.signals:
+            var = f"r{i}_{s.start}"
+            if s.name == COUNTER_SIGNAL:
+                lines.append(f"    {var} = counter & 15")
+            else:
+                lo, hi = (s.minimum, s.maximum) if s.kind == "float" else _int_range(s)
+                lines.append(f"    {var} = m.{s.name}")
+                lines += _clamp_lines(var, lo, hi)
+                if s.kind == "float":
+                    lines.append(f"    {var} = {_raw_expr(s, var)}")
+            shift = s.start % 8
+            parts.append(f"({var} << {shift})" if shift else var)
+        pack_args.append(" | ".join(parts))
+    lines.append(f"    body = _PACK_{name}({', '.join(pack_args)})")
+    if layout.e2e:
+        byte_names = [f"b{i}" for i in range(1, layout.dlc)]
+        lines += [
+            f"    {', '.join(byte_names)}, = body",
+            f"    return fid, _BYTE[{_crc_expr('_START[fid]', byte_names)} ^ 255] + body",
+        ]
+    else:
+        lines.append("    return fid, body")
+
+    # Decoding: length, then CRC over the raw bytes, then one struct call for every field.
+    lines += [
+        "",
+        "",
+        f"def _decode_{name}(fid, data):",
+        f"    if len(data) != {layout.dlc}:",
+        "        return _LENGTH",
+    ]
+    if layout.e2e:
+        byte_names = [f"b{i}" for i in range(1, layout.dlc)]
+        lines += [
+            f"    crc, {', '.join(byte_names)}, = data",
+            f"    if {_crc_expr('_START[fid]', byte_names)} ^ 255 != crc:",
+            "        return _CRC",
+        ]
+    unpack_vars = [f"v{i}" for i, slot in enumerate(slots) if slot.code != "x"]
+    if layout.e2e:
+        unpack_vars = unpack_vars[1:]  # the CRC byte is skipped ('x') on unpack
+    target = ", ".join(unpack_vars) + ("," if len(unpack_vars) == 1 else "")
+    lines.append(f"    {target} = _UNPACK_{name}(data)")
+    values: dict[str, str] = {}
+    counter_expr = str(NO_COUNTER)
+    for i, slot in enumerate(slots):
+        if slot.code == "x" or (layout.e2e and i == 0):
+            continue
+        for s in slot.signals:
+            raw = f"v{i}"
+            if slot.code == "B" and s.length < 8:
+                shifted = f"(v{i} >> {s.start % 8})" if s.start % 8 else raw
+                raw = f"{shifted} & {(1 << s.length) - 1}"
+            if s.name == COUNTER_SIGNAL:
+                counter_expr = f"({raw})" if " " in raw else raw
+            elif s.kind == "enum":
+                lines += [
+                    f"    e_{s.name} = _ENUM_{name}_{s.name}.get({raw})",
+                    f"    if e_{s.name} is None:",
+                    "        return _VALUE",
+                ]
+                values[s.name] = f"e_{s.name}"
+            else:
+                values[s.name] = _phys_expr(s, f"({raw})" if " " in raw else raw)
+    # The instance is built as pickle does, through object.__new__ and the slot descriptors:
+    # a frozen dataclass's __init__ goes through object.__setattr__ per field and costs twice
+    # as much. The message classes have no __post_init__, so the result is the same object.
+    lines.append(f"    o = _new(_CLS_{name})")
+    for f in fields(layout.cls):
+        lines.append(f"    _SET_{name}_{f.name}(o, {values[f.name]})")
+    lines.append(f"    return _Decoded(o, fid & {NODE_MASK}, {counter_expr})")
+    return "\n".join(lines) + "\n"
+
+
+def _int_range(s: SignalLayout) -> tuple[int, int]:
+    raw_lo, raw_hi = _raw_range(s.length, s.signed)
+    # A DBC range narrower than the raw field also limits what is sent.
+    lo = max(raw_lo, round((s.minimum - s.offset) / s.scale))
+    hi = min(raw_hi, round((s.maximum - s.offset) / s.scale))
+    return lo, hi
+
+
+_Encoder = Callable[[Any, int, int], tuple[int, bytes]]
+_Decoder = Callable[[int, Any], Decoded | Rejection]
+
+
+def _compile(
+    db: Database,
+) -> tuple[dict[str, MessageLayout], dict[type, _Encoder], list[_Decoder | None], dict[str, str]]:
+    classes = {cls.__name__: cls for cls in MESSAGE_CLASSES}
+    if {m.name for m in db.messages} != set(classes):
+        raise ValueError("DBC messages and message classes differ")
+    layouts: dict[str, MessageLayout] = {}
+    encoders: dict[type, _Encoder] = {}
+    decoders: list[_Decoder | None] = [None] * ((MAX_STANDARD_ID >> NODE_BITS) + 1)
+    sources: dict[str, str] = {}
+    for msg in db.messages:
+        cls = classes[msg.name]
+        layout = _message_layout(msg, cls)
+        if decoders[layout.message_type] is not None:
+            raise ValueError(f"{msg.name}: message type {layout.message_type} used twice")
+        slots = _slots(layout)
+        codes = "".join(s.code for s in slots)
+        namespace: dict[str, Any] = {
+            "_T": e2e.CRC8H2F_TABLE,
+            "_START": _START,
+            "_BYTE": _BYTE,
+            "_LENGTH": Rejection.LENGTH,
+            "_CRC": Rejection.CRC,
+            "_VALUE": Rejection.VALUE,
+            "_Decoded": Decoded,
+            f"_CLS_{msg.name}": cls,
+            "_new": object.__new__,
+            f"_PACK_{msg.name}": struct.Struct("<" + (codes[1:] if layout.e2e else codes)).pack,
+            f"_UNPACK_{msg.name}": struct.Struct(
+                "<" + ("x" + codes[1:] if layout.e2e else codes)
+            ).unpack,
+        }
+        for f_name in _field_kinds(cls):
+            namespace[f"_SET_{msg.name}_{f_name}"] = getattr(cls, f_name).__set__
+        for f_name, (kind, enum_cls) in _field_kinds(cls).items():
+            if kind == "enum" and enum_cls is not None:
+                dbc_choices: Mapping[int, object] = msg.get_signal_by_name(f_name).choices or {}
+                table = {int(v): enum_cls(int(v)) for v in dbc_choices}
+                wanted = {int(e): e.name for e in enum_cls}
+                if {k: str(v) for k, v in dbc_choices.items()} != wanted:
+                    raise ValueError(f"{msg.name}.{f_name}: DBC VAL_ table != {enum_cls.__name__}")
+                namespace[f"_ENUM_{msg.name}_{f_name}"] = table
+        source = _generate(layout)
+        exec(compile(source, f"<can_protocol.codec:{msg.name}>", "exec"), namespace)
+        layouts[msg.name] = layout
+        encoders[cls] = namespace[f"_encode_{msg.name}"]
+        decoders[layout.message_type] = namespace[f"_decode_{msg.name}"]
+        sources[msg.name] = source
+    return layouts, encoders, decoders, sources
+
+
+# CRC register after each possible data ID (= arbitration ID), and every one-byte ``bytes``.
+_START: tuple[int, ...] = tuple(e2e.crc_start(i) for i in range(MAX_STANDARD_ID + 1))
+_BYTE: tuple[bytes, ...] = tuple(bytes((i,)) for i in range(256))
+
+DATABASE: Database = load_database()
+"""The shipped DBC (node 1), loaded once; treat as read-only."""
+
+_layouts, _ENCODERS, _decoder_list, _SOURCES = _compile(DATABASE)
+_DECODERS: tuple[_Decoder | None, ...] = tuple(_decoder_list)
+
+LAYOUTS: Mapping[str, MessageLayout] = MappingProxyType(_layouts)
+"""Every message's layout by name, as read from the DBC."""
+
+LAYOUT_OF: Mapping[type, MessageLayout] = MappingProxyType({v.cls: v for v in _layouts.values()})
+"""Every message's layout by message class."""
+
+
+def generated_source(name: str) -> str:
+    """The generated encode/decode source of a message, for reading and debugging."""
+    return _SOURCES[name]
+
+
+def encode(message: Message, counter: int = 0, node: int = DEFAULT_NODE) -> tuple[int, bytes]:
+    """Encode a message into one classic CAN frame, E2E included.
+
+    Parameters
+    ----------
+    message : Message
+        Any message dataclass. Values outside a signal's range saturate to the range.
+    counter : int
+        E2E alive counter, taken modulo 16; ignored for ``LoadCommand``. ``Transmitter`` keeps
+        it for you.
+    node : int
+        Node id, 1..15.
+
+    Returns
+    -------
+    tuple of (int, bytes)
+        The 11-bit arbitration ID and the payload (length = the DBC's DLC).
+
+    Raises
+    ------
+    TypeError
+        ``message`` is not a protocol message.
+    ValueError
+        Invalid node id, or a NaN in a float field.
+    """
+    encoder = _ENCODERS.get(type(message))
+    if encoder is None:
+        raise TypeError(f"not a protocol message: {type(message).__name__}")
+    return encoder(message, counter, node)
+
+
+def decode(
+    arbitration_id: int, data: bytes | bytearray | memoryview, is_extended_id: bool = False
+) -> Decoded | Rejection:
+    """Decode one frame and check its length and CRC. Never raises.
+
+    Parameters
+    ----------
+    arbitration_id : int
+        The frame's identifier.
+    data : bytes-like
+        The payload.
+    is_extended_id : bool
+        Whether the frame uses a 29-bit identifier (never ours).
+
+    Returns
+    -------
+    Decoded or Rejection
+        The message with its node id and alive counter, or why it was rejected
+        (``UNKNOWN_ID``, ``LENGTH``, ``CRC``, ``VALUE``). The counter sequence is not checked
+        here: that needs state, see ``Receiver``.
+    """
+    if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
+        return Rejection.UNKNOWN_ID
+    decoder = _DECODERS[arbitration_id >> NODE_BITS]
+    if decoder is None or not arbitration_id & NODE_MASK:
+        return Rejection.UNKNOWN_ID
+    return decoder(arbitration_id, data)
+
+
+class Transmitter:
+    """Sender side of one node: encodes messages with a per-message alive counter.
+
+    Parameters
+    ----------
+    node : int
+        Node id, 1..15.
+    """
+
+    __slots__ = ("_counters", "node")
+
+    def __init__(self, node: int = DEFAULT_NODE) -> None:
+        self.node = check_node(node)
+        self._counters = {cls: e2e.AliveCounter() for cls in MESSAGE_CLASSES}
+
+    def encode(self, message: Message) -> tuple[int, bytes]:
+        """Encode ``message`` with the next alive counter of its type (see ``encode``)."""
+        counter = self._counters.get(type(message))
+        if counter is None:
+            raise TypeError(f"not a protocol message: {type(message).__name__}")
+        return _ENCODERS[type(message)](message, counter.next(), self.node)
+
+    def next_counter(self, message_class: type[Message]) -> int:
+        """The counter the next message of ``message_class`` will carry (0..15)."""
+        return self._counters[message_class].value
+
+
+class Receiver:
+    """Receiver side: decodes, filters, checks E2E per (message, node) and counts rejections.
+
+    A frame of a known message type for another node, or of a type not in ``accept``, is
+    ignored (counted in ``ignored``): on a shared bus that is other nodes' normal traffic, not
+    an error. Every other frame is either returned (accepted) or rejected and counted by reason
+    in ``rejected``; a rejected frame is never returned.
+
+    Parameters
+    ----------
+    node : int or None
+        Node id whose frames to receive, or None for every node (a bus monitor).
+    accept : iterable of message classes, optional
+        The message types to receive; all by default.
+
+    Attributes
+    ----------
+    rejected : dict of str to int
+        Rejections by reason: ``crc``, ``counter``, ``length``, ``unknown_id``, ``value``.
+    accepted, ignored, lost : int
+        Accepted frames, ignored frames, and frames known lost from counter gaps the E2E
+        tolerance accepted (``OK_SOME_LOST``).
+    last : E2EResult or Rejection or None
+        Verdict on the last frame not ignored.
+    """
+
+    __slots__ = ("_accept", "_checks", "accepted", "ignored", "last", "lost", "node", "rejected")
+
+    def __init__(
+        self, node: int | None = DEFAULT_NODE, accept: Iterable[type[Message]] | None = None
+    ) -> None:
+        self.node = None if node is None else check_node(node)
+        classes = MESSAGE_CLASSES if accept is None else tuple(accept)
+        self._accept = frozenset(LAYOUT_OF[c].message_type for c in classes)
+        self._checks: dict[int, e2e.CounterCheck] = {}
+        self.rejected: dict[str, int] = dict.fromkeys(REJECTION_KEYS, 0)
+        self.accepted = 0
+        self.ignored = 0
+        self.lost = 0
+        self.last: e2e.E2EResult | Rejection | None = None
+
+    def reset(self) -> None:
+        """Forget every alive counter (the next frame of each message resynchronises)."""
+        self._checks.clear()
+
+    def receive(
+        self,
+        arbitration_id: int,
+        data: bytes | bytearray | memoryview,
+        is_extended_id: bool = False,
+    ) -> Decoded | None:
+        """Take one frame from the bus. Never raises.
+
+        Returns
+        -------
+        Decoded or None
+            The frame if accepted; None if ignored or rejected (see ``rejected`` and ``last``).
+        """
+        # Filter before decoding: other nodes' traffic is neither decoded nor counted.
+        if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
+            self._reject(Rejection.UNKNOWN_ID)
+            return None
+        decoder = _DECODERS[arbitration_id >> NODE_BITS]
+        if decoder is None or not arbitration_id & NODE_MASK:
+            self._reject(Rejection.UNKNOWN_ID)
+            return None
+        if (arbitration_id >> NODE_BITS) not in self._accept or (
+            self.node is not None and arbitration_id & NODE_MASK != self.node
+        ):
+            self.ignored += 1
+            return None
+        result = decoder(arbitration_id, data)
+        if isinstance(result, Rejection):
+            self._reject(result)
+            return None
+        decoded = result
+        if decoded.counter != NO_COUNTER:
+            check = self._checks.get(arbitration_id)
+            if check is None:
+                layout = LAYOUT_OF[type(decoded.message)]
+                check = self._checks[arbitration_id] = e2e.CounterCheck(layout.max_delta)
+            verdict = check.check(decoded.counter)
+            self.last = verdict
+            if not verdict.accepted:
+                self.rejected[Rejection.COUNTER.value] += 1
+                return None
+            self.lost += verdict.lost
+        else:
+            self.last = e2e.RESULT_OK
+        self.accepted += 1
+        return decoded
+
+    def _reject(self, reason: Rejection) -> None:
+        self.last = reason
+        self.rejected[reason.value] += 1

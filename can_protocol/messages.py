@@ -1,0 +1,205 @@
+"""One frozen dataclass per DBC message, with the physical signals in SI units.
+
+The E2E signals (``crc``, ``counter``) are not fields: the codec writes them on encode and
+returns the counter beside the message on decode (``codec.Decoded``). Field names equal the DBC
+signal names; the codec checks that at import. Ranges and resolutions are the DBC's; out-of-range
+values saturate on encode (``codec.encode``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TypeAlias
+
+from .values import Fault, HostState, Request, State
+
+
+@dataclass(frozen=True, slots=True)
+class Feedback:
+    """ECU -> host, every period: the samples taken at t_k.
+
+    Parameters
+    ----------
+    i_a, i_b : float
+        Phase currents a and b, A (0.005 A resolution, +-163.84 A).
+    encoder_count : int
+        Raw encoder position, counts of one mechanical turn (0..65535).
+    """
+
+    i_a: float
+    i_b: float
+    encoder_count: int
+
+
+@dataclass(frozen=True, slots=True)
+class VoltageCommand:
+    """Host -> ECU, every period: the voltage to apply over [t_(k+1), t_(k+2)).
+
+    Parameters
+    ----------
+    feedback_counter : int
+        Alive counter of the ``Feedback`` k this command answers (0..15).
+    u_alpha, u_beta : float
+        Stationary-frame voltage references, V (0.02 V resolution, +-655.36 V).
+    """
+
+    feedback_counter: int
+    u_alpha: float
+    u_beta: float
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    """Host -> ECU, on event: a CiA 402 device-control command.
+
+    Parameters
+    ----------
+    request : Request
+        The command.
+    """
+
+    request: Request
+
+
+@dataclass(frozen=True, slots=True)
+class Status:
+    """ECU -> host, about 100 Hz and on change.
+
+    Parameters
+    ----------
+    state : State
+        CiA 402 state.
+    fault : Fault
+        Active fault (``Fault.NONE`` when none).
+    u_dc : float
+        DC-link voltage, V (0.1 V resolution, 0..6553.5 V).
+    missed_deadlines : int
+        Late commands since start, saturating at 65535.
+    """
+
+    state: State
+    fault: Fault
+    u_dc: float
+    missed_deadlines: int
+
+
+@dataclass(frozen=True, slots=True)
+class HostHeartbeat:
+    """Host -> ECU, about 100 Hz: the host supervisor is alive.
+
+    Parameters
+    ----------
+    state : HostState
+        Host supervisor state.
+    """
+
+    state: HostState
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetrySpeed:
+    """Host telemetry, decimated: speed loop.
+
+    Parameters
+    ----------
+    speed_rpm, speed_ref_rpm : float
+        Mechanical speed and its reference, r/min (0.1 r/min resolution, +-3276.8 r/min).
+    f_hat : float
+        ADRC total-disturbance estimate, rad/s^2 (0.5 rad/s^2 resolution, +-16384 rad/s^2).
+    """
+
+    speed_rpm: float
+    speed_ref_rpm: float
+    f_hat: float
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryCurrent:
+    """Host telemetry, decimated: rotor-frame currents.
+
+    Parameters
+    ----------
+    i_d, i_q, i_q_ref : float
+        d and q currents and the q reference, A (0.005 A resolution, +-163.84 A).
+    """
+
+    i_d: float
+    i_q: float
+    i_q_ref: float
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryVoltage:
+    """Host telemetry, decimated: rotor-frame voltages and the ADRC observer bandwidth.
+
+    Parameters
+    ----------
+    u_d, u_q : float
+        d and q voltage references, V (0.02 V resolution, +-655.36 V).
+    w_c0 : float
+        ADRC extended-state observer bandwidth, rad/s (1 rad/s resolution, 0..65535 rad/s).
+    """
+
+    u_d: float
+    u_q: float
+    w_c0: float
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryObserver:
+    """Host telemetry, decimated: disturbance observer outputs.
+
+    Parameters
+    ----------
+    g_d_hat, g_q_hat : float
+        Lumped disturbances of the d and q current equations, A/s (2 A/s resolution,
+        +-65536 A/s).
+    tau_load_hat : float
+        Load-torque estimate, N m (0.01 N m resolution, +-327.68 N m).
+    """
+
+    g_d_hat: float
+    g_q_hat: float
+    tau_load_hat: float
+
+
+@dataclass(frozen=True, slots=True)
+class LoadCommand:
+    """Bench -> simulated ECU, on event: dynamometer load torque. No E2E protection.
+
+    Parameters
+    ----------
+    torque_load : float
+        Load torque, N m (0.01 N m resolution, +-327.68 N m).
+    """
+
+    torque_load: float
+
+
+Message: TypeAlias = (
+    Feedback
+    | VoltageCommand
+    | Control
+    | Status
+    | HostHeartbeat
+    | TelemetrySpeed
+    | TelemetryCurrent
+    | TelemetryVoltage
+    | TelemetryObserver
+    | LoadCommand
+)
+"""Any message of the protocol."""
+
+MESSAGE_CLASSES: tuple[type[Message], ...] = (
+    Feedback,
+    VoltageCommand,
+    Control,
+    Status,
+    HostHeartbeat,
+    TelemetrySpeed,
+    TelemetryCurrent,
+    TelemetryVoltage,
+    TelemetryObserver,
+    LoadCommand,
+)
+"""Every message class; each class name is its DBC message name."""

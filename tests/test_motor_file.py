@@ -1,0 +1,72 @@
+"""The motor file of design.md: round trip, and one clear line for every bad value."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from drive.motor_file import MotorFile, MotorFileError, format_motor_file, parse_motor_file
+from drive.params import EncoderParams, MotorParams
+
+GOOD = """[motor]
+R = 2.857
+L = 8.5e-3
+psi_f = 0.175
+pole_pairs = 4
+J = 0.003
+B = 0.008
+[encoder]
+counts_per_rev = 16384
+offset = 0.0
+"""
+
+
+def test_design_example_parses_to_table_1() -> None:
+    mf = parse_motor_file(GOOD)
+    assert mf.motor == MotorParams()
+    assert mf.encoder == EncoderParams()
+
+
+positive = st.floats(min_value=1e-6, max_value=1e3, allow_nan=False)
+
+
+@given(
+    R=positive, L_d=positive, L_q=positive, psi_f=positive, J=positive, B=positive,
+    p=st.integers(1, 50), cpr=st.integers(4, 1 << 20),
+    offset=st.floats(-10, 10, allow_nan=False),
+)
+def test_round_trip(R, L_d, L_q, psi_f, J, B, p, cpr, offset) -> None:
+    mf = MotorFile(MotorParams(R, L_d, L_q, psi_f, p, J, B), EncoderParams(cpr, offset))
+    assert parse_motor_file(format_motor_file(mf, "commissioned\nby a test")) == mf
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (("R = 2.857\n", ""), "R: missing"),
+        (("R = 2.857", "R = 0"), "R: must be positive"),
+        (("psi_f = 0.175", "psi_f = -0.1"), "psi_f: must be positive"),
+        (("J = 0.003", 'J = "heavy"'), "J: not a number"),
+        (("pole_pairs = 4", "pole_pairs = 4.5"), "pole_pairs: must be a whole number"),
+        (("L = 8.5e-3", "L = nan"), "L: not finite"),
+        (("B = 0.008", "B = true"), "B: not a number"),
+        (("counts_per_rev = 16384", "counts_per_rev = 0"), "counts_per_rev: must be positive"),
+        (("[motor]", "[motr]"), "[motor]: missing table"),
+        (("R = 2.857", "R = = 2"), "not valid TOML"),
+    ],
+)
+def test_bad_values_name_the_key_in_one_line(edit: tuple[str, str], key: str) -> None:
+    text = GOOD.replace(*edit)
+    with pytest.raises(MotorFileError) as exc:
+        parse_motor_file(text, "m.toml")
+    message = str(exc.value)
+    assert key in message
+    assert message.startswith("m.toml: ")
+    assert "\n" not in message
+
+
+def test_general_case_with_separate_inductances() -> None:
+    text = GOOD.replace("L = 8.5e-3", "L_d = 7e-3\nL_q = 9e-3")
+    mf = parse_motor_file(text)
+    assert (mf.motor.L_d, mf.motor.L_q) == (7e-3, 9e-3)

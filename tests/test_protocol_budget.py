@@ -1,0 +1,83 @@
+"""Bus budget: frame lengths, the design's rate limits, and refusal of what cannot fit."""
+
+from __future__ import annotations
+
+import pytest
+
+from can_protocol import budget
+from can_protocol.budget import BusBudgetError, BusTraffic
+
+
+def test_classic_frame_bits() -> None:
+    assert budget.classic_frame_bits(8, worst_case_stuffing=False) == 111
+    assert budget.classic_frame_bits(8) == 135
+    assert budget.classic_frame_bits(0) == 47 + 8  # floor(33 / 4) = 8 stuff bits
+    with pytest.raises(ValueError):
+        budget.classic_frame_bits(9)
+
+
+def test_fd_frame_bits() -> None:
+    bits = budget.fd_frame_bits(8)
+    # nominal: 17 arbitration + 4 stuff + 13 tail; data: ESI, DLC, 64, 17 stuff, 4 + 17 + 6 CRC
+    assert (bits.nominal, bits.data) == (34, 113)
+    assert budget.fd_frame_bits(8, worst_case_stuffing=False) == budget.FrameBits(30, 96)
+    assert budget.fd_frame_bits(64).data > budget.fd_frame_bits(16).data + 8 * 48  # CRC-21
+    with pytest.raises(ValueError):
+        budget.fd_frame_bits(9)
+
+
+def test_design_rate_limits_at_full_load() -> None:
+    classic = BusTraffic(0.0, 1_000_000, status_hz=0.0, heartbeat_hz=0.0)
+    assert budget.max_control_rate_hz(classic, 100.0) == pytest.approx(1e6 / 270)  # ~3.7 kHz
+    fd = BusTraffic(
+        0.0, 1_000_000, fd=True, data_bitrate=5_000_000, status_hz=0.0, heartbeat_hz=0.0
+    )
+    assert budget.max_control_rate_hz(fd, 100.0) == pytest.approx(8834, abs=1)  # ~8.8 kHz
+
+
+def test_load_is_linear_and_consistent_with_max_rate() -> None:
+    traffic = BusTraffic(2000.0, 1_000_000, telemetry_frames_per_s=500.0)
+    load = budget.bus_load_percent(traffic)
+    expected = 100 * (2000 * 270e-6 + 100 * 135e-6 + 100 * 85e-6 + 500 * 135e-6)
+    assert load == pytest.approx(expected)
+    best = budget.max_control_rate_hz(traffic, 80.0)
+    at_best = BusTraffic(best, 1_000_000, telemetry_frames_per_s=500.0)
+    assert budget.bus_load_percent(at_best) == pytest.approx(80.0)
+
+
+def test_two_nodes_halve_the_rate() -> None:
+    one = budget.max_control_rate_hz(BusTraffic(0.0, status_hz=0, heartbeat_hz=0), 100.0)
+    two = budget.max_control_rate_hz(BusTraffic(0.0, status_hz=0, heartbeat_hz=0, nodes=2), 100.0)
+    assert two == pytest.approx(one / 2)
+
+
+def test_check_refuses_with_numbers() -> None:
+    traffic = BusTraffic(10_000.0, 1_000_000)
+    with pytest.raises(BusBudgetError) as info:
+        budget.check_bus_budget(traffic)
+    err = info.value
+    assert err.load_percent > 80.0
+    assert err.max_rate_hz == pytest.approx(budget.max_control_rate_hz(traffic))
+    message = str(err)
+    assert "10000 Hz" in message and "80 % limit" in message
+    assert f"{int(err.max_rate_hz)} Hz" in message
+    assert "\n" not in message
+
+
+def test_check_accepts_what_fits() -> None:
+    load = budget.check_bus_budget(BusTraffic(2000.0, 1_000_000))
+    assert 0 < load <= 80.0
+
+
+def test_background_alone_over_limit_gives_zero_rate() -> None:
+    traffic = BusTraffic(0.0, 125_000, telemetry_frames_per_s=1000.0)
+    assert budget.max_control_rate_hz(traffic, 80.0) == 0.0
+
+
+def test_invalid_traffic_is_refused() -> None:
+    with pytest.raises(ValueError):
+        BusTraffic(-1.0)
+    with pytest.raises(ValueError):
+        BusTraffic(100.0, bitrate=0)
+    with pytest.raises(ValueError):
+        BusTraffic(100.0, nodes=0)

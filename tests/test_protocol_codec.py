@@ -1,0 +1,313 @@
+"""The fast codec: golden bytes, equivalence with cantools, saturation, robustness, receiver."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from can_protocol import codec, dbc, e2e
+from can_protocol.messages import (
+    MESSAGE_CLASSES,
+    Control,
+    Feedback,
+    HostHeartbeat,
+    LoadCommand,
+    Message,
+    Status,
+    TelemetryCurrent,
+    TelemetryObserver,
+    TelemetrySpeed,
+    TelemetryVoltage,
+    VoltageCommand,
+)
+from can_protocol.values import Fault, HostState, Request, State
+
+# Encoded with counter 5 on node 1. Checked by hand for the scaled fields, e.g. Feedback:
+# i_a 1.0 A / 0.005 = 200 = c8 00, i_b -2.5 A = -500 = 0c fe, encoder 16383 = ff 3f.
+GOLDEN: list[tuple[Message, int, str]] = [
+    (Feedback(1.0, -2.5, 16383), 0x011, "c3 05 c8 00 0c fe ff 3f"),
+    (VoltageCommand(9, 120.5, -310.24), 0x021, "f3 95 89 17 68 c3 00 00"),
+    (Control(Request.ENABLE_OPERATION), 0x031, "5f 05 02"),
+    (
+        Status(State.OPERATION_ENABLED, Fault.OVERCURRENT, 540.0, 3),
+        0x041,
+        "89 05 04 01 18 15 03 00",
+    ),
+    (HostHeartbeat(HostState.RUNNING), 0x051, "44 05 02"),
+    (TelemetrySpeed(300.0, -200.5, 1234.5), 0x081, "9f 05 b8 0b 2b f8 a5 09"),
+    (TelemetryCurrent(0.5, -10.0, 12.345), 0x091, "da 05 64 00 30 f8 a5 09"),
+    (TelemetryVoltage(24.0, -48.5, 300.0), 0x0A1, "ef 05 b0 04 87 f6 2c 01"),
+    (TelemetryObserver(1000.0, -2000.0, 5.25), 0x0B1, "6c 05 f4 01 18 fc 0d 02"),
+    (LoadCommand(-5.0), 0x701, "0c fe"),
+]
+
+
+def assert_close(decoded: Message, expected: Message) -> None:
+    """Field by field, within one LSB of the field's signal."""
+    layout = codec.LAYOUT_OF[type(expected)]
+    scales = {s.name: s.scale for s in layout.signals}
+    assert type(decoded) is type(expected)
+    for f in dataclasses.fields(expected):
+        got, want = getattr(decoded, f.name), getattr(expected, f.name)
+        assert abs(got - want) <= scales[f.name] * (1 + 1e-9), (f.name, got, want)
+
+
+def test_golden_covers_every_message() -> None:
+    assert {type(m) for m, _, _ in GOLDEN} == set(MESSAGE_CLASSES)
+
+
+@pytest.mark.parametrize(("message", "frame_id", "hex_data"), GOLDEN, ids=lambda x: "")
+def test_golden_bytes(message: Message, frame_id: int, hex_data: str) -> None:
+    data = bytes.fromhex(hex_data)
+    assert codec.encode(message, counter=5) == (frame_id, data)
+    result = codec.decode(frame_id, data)
+    assert isinstance(result, codec.Decoded)
+    assert result.node == 1
+    assert result.counter == (codec.NO_COUNTER if isinstance(message, LoadCommand) else 5)
+    assert_close(result.message, message)
+    if codec.LAYOUT_OF[type(message)].e2e:
+        assert data[0] == e2e.e2e_crc(frame_id, data)
+
+
+def test_decoded_enum_fields_are_enums() -> None:
+    fid, data = codec.encode(Status(State.FAULT, Fault.WATCHDOG, 0.0, 0))
+    result = codec.decode(fid, data)
+    assert isinstance(result, codec.Decoded)
+    assert result.message == Status(State.FAULT, Fault.WATCHDOG, 0.0, 0)
+    assert isinstance(result.message, Status) and type(result.message.state) is State
+
+
+# ---- equivalence with cantools on the same DBC -------------------------------------------
+
+
+def _field_strategy(cls: type, name: str) -> st.SearchStrategy[Any]:
+    layout = codec.LAYOUT_OF[cls]
+    sig = next(s for s in layout.signals if s.name == name)
+    if sig.kind == "enum":
+        hints = {f.name: f.type for f in dataclasses.fields(cls)}
+        enum_cls = {"State": State, "Fault": Fault, "Request": Request, "HostState": HostState}[
+            str(hints[name])
+        ]
+        return st.sampled_from(list(enum_cls))
+    if sig.kind == "int":
+        return st.integers(int(sig.minimum), int(sig.maximum))
+    return st.floats(sig.minimum, sig.maximum, allow_nan=False)
+
+
+def message_strategy(cls: type) -> st.SearchStrategy[Any]:
+    return st.builds(cls, **{f.name: _field_strategy(cls, f.name) for f in dataclasses.fields(cls)})
+
+
+any_message = st.one_of(*(message_strategy(c) for c in MESSAGE_CLASSES))
+DATABASES = {n: dbc.dbc_for_node(n) for n in (1, 2, 15)}
+
+
+def cantools_encode(message: Message, counter: int, node: int) -> tuple[int, bytes]:
+    """Reference: cantools on the DBC for ``node``, CRC computed bit by bit."""
+    dbc_message = DATABASES[node].get_message_by_name(type(message).__name__)
+    values: dict[str, Any] = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
+    protected = codec.LAYOUT_OF[type(message)].e2e
+    if protected:
+        values.update(crc=0, counter=counter)
+    data = bytearray(dbc_message.encode(values))
+    if protected:
+        c = 0xFF
+        for byte in bytes((dbc_message.frame_id & 0xFF, dbc_message.frame_id >> 8)) + data[1:]:
+            c ^= byte
+            for _ in range(8):
+                c = ((c << 1) ^ 0x2F) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        data[0] = c ^ 0xFF
+    return dbc_message.frame_id, bytes(data)
+
+
+@settings(max_examples=200, deadline=None)
+@given(any_message, st.integers(0, 15), st.sampled_from([1, 2, 15]))
+def test_encode_byte_identical_to_cantools(message: Message, counter: int, node: int) -> None:
+    assert codec.encode(message, counter, node) == cantools_encode(message, counter, node)
+
+
+@settings(max_examples=200, deadline=None)
+@given(any_message, st.integers(0, 15), st.sampled_from([1, 2, 15]))
+def test_round_trip(message: Message, counter: int, node: int) -> None:
+    fid, data = codec.encode(message, counter, node)
+    result = codec.decode(fid, data)
+    assert isinstance(result, codec.Decoded)
+    assert result.node == node
+    assert_close(result.message, message)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(MESSAGE_CLASSES), st.binary(min_size=8, max_size=8), st.integers(1, 15))
+def test_decode_equals_cantools_on_random_payloads(cls: type, raw: bytes, node: int) -> None:
+    layout = codec.LAYOUT_OF[cls]
+    fid = layout.frame_id(node)
+    data = raw[: layout.dlc]
+    if layout.e2e:
+        data = e2e.protect(fid, data, raw[1] & 0x0F)
+    db_message = dbc.dbc_for_node(node).get_message_by_name(layout.name)
+    reference: dict[str, Any] = dict(
+        db_message.decode(data, decode_choices=False, scaling=True)  # type: ignore[arg-type]
+    )
+    result = codec.decode(fid, data)
+    enums_ok = all(
+        reference[s.name] in {int(v) for v in (db_message.get_signal_by_name(s.name).choices or {})}
+        for s in layout.signals
+        if s.kind == "enum"
+    )
+    if not enums_ok:
+        assert result is codec.Rejection.VALUE
+        return
+    assert isinstance(result, codec.Decoded)
+    for s in layout.signals:
+        if s.name == "counter":
+            assert result.counter == reference["counter"]
+        elif s.name != "crc":
+            got = getattr(result.message, s.name)
+            assert got == pytest.approx(reference[s.name], abs=s.scale * 1e-6), s.name
+
+
+# ---- saturation and bad values ------------------------------------------------------------
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-1e12, 1e12, allow_nan=False), st.floats(allow_nan=False))
+def test_out_of_range_values_saturate(u_alpha: float, u_beta: float) -> None:
+    sig = {s.name: s for s in codec.LAYOUTS["VoltageCommand"].signals}["u_alpha"]
+    clamp = min(max(u_alpha, sig.minimum), sig.maximum), min(max(u_beta, sig.minimum), sig.maximum)
+    assert codec.encode(VoltageCommand(0, u_alpha, u_beta)) == cantools_encode(
+        VoltageCommand(0, *clamp), 0, 1
+    )
+
+
+def test_saturation_extremes() -> None:
+    _, data = codec.encode(Feedback(1e9, -1e9, 70000))
+    assert data[2:] == bytes.fromhex("ff 7f 00 80 ff ff")
+    _, data = codec.encode(Status(State.FAULT, Fault.NONE, -3.0, 10**6))
+    assert data[4:] == bytes.fromhex("00 00 ff ff")
+    _, data = codec.encode(VoltageCommand(99, 0.0, 0.0))
+    assert data[1] >> 4 == 15
+
+
+def test_encode_refuses_nan_bad_node_and_foreign_objects() -> None:
+    with pytest.raises(ValueError):
+        codec.encode(Feedback(math.nan, 0.0, 0))
+    for node in (0, 16, -1):
+        with pytest.raises(ValueError):
+            codec.encode(Feedback(0.0, 0.0, 0), node=node)
+    with pytest.raises(TypeError):
+        codec.encode(object())  # type: ignore[arg-type]
+
+
+def test_counter_is_taken_modulo_16() -> None:
+    assert codec.encode(Control(Request.SHUTDOWN), 17) == codec.encode(Control(Request.SHUTDOWN), 1)
+
+
+# ---- robustness --------------------------------------------------------------------------
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.integers(-(2**40), 2**40), st.binary(max_size=64), st.booleans())
+def test_decode_never_raises(arbitration_id: int, data: bytes, extended: bool) -> None:
+    result = codec.decode(arbitration_id, data, extended)
+    assert isinstance(result, codec.Decoded | codec.Rejection)
+    receiver = codec.Receiver(node=None)
+    assert receiver.receive(arbitration_id, data, extended) is None or not extended
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(MESSAGE_CLASSES), st.integers(1, 15), st.binary(max_size=16))
+def test_decode_random_payload_on_known_ids(cls: type, node: int, data: bytes) -> None:
+    layout = codec.LAYOUT_OF[cls]
+    result = codec.decode(layout.frame_id(node), data)
+    if len(data) != layout.dlc:
+        assert result is codec.Rejection.LENGTH
+    elif layout.e2e and e2e.e2e_crc(layout.frame_id(node), data) != data[0]:
+        assert result is codec.Rejection.CRC
+    else:
+        assert isinstance(result, codec.Decoded) or result is codec.Rejection.VALUE
+
+
+def test_decode_rejections() -> None:
+    fid, data = codec.encode(Feedback(1.0, 2.0, 3))
+    assert codec.decode(fid, data[:7]) is codec.Rejection.LENGTH
+    assert codec.decode(fid, data + b"\x00") is codec.Rejection.LENGTH
+    assert codec.decode(fid, bytes([data[0] ^ 0x80]) + data[1:]) is codec.Rejection.CRC
+    assert codec.decode(fid + 1, data) is codec.Rejection.CRC  # other node: other data ID
+    assert codec.decode(0x010, data) is codec.Rejection.UNKNOWN_ID  # node 0 is reserved
+    assert codec.decode(0x7F1, data) is codec.Rejection.UNKNOWN_ID  # undefined type
+    assert codec.decode(0x800, data) is codec.Rejection.UNKNOWN_ID
+    assert codec.decode(fid, data, is_extended_id=True) is codec.Rejection.UNKNOWN_ID
+    assert isinstance(codec.decode(fid, bytearray(data)), codec.Decoded)
+    assert isinstance(codec.decode(fid, memoryview(data)), codec.Decoded)
+    bad_state = e2e.protect(0x041, bytes.fromhex("00 00 09 00 00 00 00 00"), 0)
+    assert codec.decode(0x041, bad_state) is codec.Rejection.VALUE
+
+
+# ---- transmitter and receiver ------------------------------------------------------------
+
+
+def test_transmitter_counts_per_message() -> None:
+    tx = codec.Transmitter(node=2)
+    counters = []
+    for _ in range(17):
+        fid, data = tx.encode(Feedback(0.0, 0.0, 0))
+        counters.append(data[1] & 0x0F)
+        assert fid == 0x012
+    assert counters == [*range(16), 0]
+    assert tx.next_counter(Status) == 0
+    with pytest.raises(ValueError):
+        codec.Transmitter(node=0)
+
+
+def test_receiver_counts_rejections_by_reason() -> None:
+    tx = codec.Transmitter(node=1)
+    rx = codec.Receiver(node=1, accept=[Feedback, Status])
+    assert set(rx.rejected) >= {"crc", "counter", "length", "unknown_id"}
+    frames = [tx.encode(Feedback(float(k), 0.0, k)) for k in range(6)]
+    assert rx.receive(*frames[0]) is not None  # INITIAL
+    assert rx.receive(*frames[1]) is not None
+    assert rx.receive(*frames[1]) is None  # repeated
+    assert rx.receive(*frames[3]) is not None  # one lost: tolerated (max_delta 2)
+    assert rx.lost == 1
+    fid, data = frames[4]
+    assert rx.receive(fid, bytes([data[0] ^ 1]) + data[1:]) is None  # bad CRC
+    assert rx.receive(fid, data[:5]) is None  # wrong length
+    assert rx.receive(0x7F1, data) is None  # unknown id
+    assert rx.receive(*frames[4]) is not None
+    assert rx.rejected == {"crc": 1, "counter": 1, "length": 1, "unknown_id": 1, "value": 0}
+    assert rx.accepted == 4
+    # Other nodes' frames and message types not accepted are ignored, not rejected.
+    assert rx.receive(*codec.Transmitter(node=2).encode(Feedback(0.0, 0.0, 0))) is None
+    assert rx.receive(*tx.encode(Control(Request.SHUTDOWN))) is None
+    assert rx.ignored == 2
+    assert sum(rx.rejected.values()) == 4
+
+
+def test_receiver_control_rejects_any_gap() -> None:
+    tx = codec.Transmitter()
+    rx = codec.Receiver()
+    frames = [tx.encode(Control(Request.SWITCH_ON)) for _ in range(4)]
+    assert rx.receive(*frames[0]) is not None
+    assert rx.receive(*frames[2]) is None  # a lost command: the sequence is not acted on
+    assert rx.rejected["counter"] == 1
+    assert rx.receive(*frames[3]) is not None  # resynchronised
+
+
+def test_receiver_checks_counters_per_node() -> None:
+    rx = codec.Receiver(node=None)
+    tx1, tx2 = codec.Transmitter(1), codec.Transmitter(2)
+    for _ in range(3):
+        assert rx.receive(*tx1.encode(Feedback(0.0, 0.0, 0))) is not None
+        assert rx.receive(*tx2.encode(Feedback(0.0, 0.0, 0))) is not None
+    assert rx.rejected["counter"] == 0
+    assert rx.receive(*codec.encode(LoadCommand(1.0))) is not None  # no E2E
+
+
+def test_generated_source_is_readable() -> None:
+    source = codec.generated_source("Feedback")
+    assert "def _encode_Feedback" in source and "def _decode_Feedback" in source
