@@ -194,6 +194,10 @@ class Profile:
                 values.append(v)
                 prev_t = t
                 continue
+            if times[-1] - 1e-9 * max(1.0, abs(t)) <= t < times[-1]:
+                # 0.2 + 0.1 > 0.3 in floating point: a ramp meant to end exactly where the next
+                # entry starts must not be refused for a rounding error.
+                times[-1] = t
             if t <= prev_t or t < times[-1]:
                 raise ValueError(
                     f"profile entry {i}: t = {t} s must come after the previous entry "

@@ -1,0 +1,341 @@
+"""The simulated PMSM: electrical (eq. 1) and mechanical (eq. 2) dynamics, one period at a time.
+
+The plant holds the motor's *true* parameters (``drive.params.MotorParams``); controllers hold
+their own estimates. Its state lives in the stationary frame (``i_alpha``, ``i_beta``) because that
+is what stays continuous when a parameter profile swaps the motor mid-run (``set_motor``) and
+because the inverter holds an alpha-beta voltage constant over a period.
+
+Integration
+-----------
+Surface motor (``L_d == L_q``), the paper's case. Over one period the electrical speed is taken
+constant at its period mean ``w_e = p (theta_m(T) - theta_m(0)) / T``, so that the linear angle
+``theta_e0 + w_e t`` is right at both ends of the period. Eq. 1 is then linear with a rotating
+forcing and has a closed form in complex dq notation (``x = x_d + j x_q`` in that frame):
+
+    di/dt = -(R/L + j w_e) i + (u0 e^{-j w_e t} - j w_e psi_f) / L,
+
+    i(t) = e^{-s t} i0 + (u0/R) (e^{-j w_e t} - e^{-s t}) + c (1 - e^{-s t}),
+    s = R/L + j w_e,  c = -j w_e psi_f / (L s),
+
+and its period mean gives the mean torque (eq. 2) for the mechanics, which are solved exactly for
+a constant torque. The mean speed needs the torque and the torque needs the speed: a cheap
+predictor (Taylor series of i_q) gives the mean speed, the closed form is the corrector. Two
+first-order corrections keep the error near 1e-7 of rated current per period even at rated
+acceleration: the true angle lags the linear one by ``0.5 acc_e t (T - t)`` within the period
+(i_q is 20 A/rad sensitive to the frame angle), and the rotor angle depends on the torque's shape
+within the period, not only on its mean. The cost is about 2.7 us per step on the reference
+machine (``benchmarks/plant_step.py``).
+
+Interior motor (``L_d != L_q``): classic RK4 on the four states in the rotor frame with
+``substeps`` steps per period (default 4): about 1e-9 of rated current per period at the highest
+speed a 540 V DC link allows, at about 10 us per step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from drive.params import MotorParams
+from drive.transforms import inverse_park, park
+
+TWO_PI = 2.0 * math.pi
+
+
+def _wrap_2pi(x: float) -> float:
+    """Wrap to [0, 2 pi); ``%`` alone returns 2 pi for tiny negative x."""
+    y = x % TWO_PI
+    return 0.0 if y >= TWO_PI else y
+
+
+@dataclass(slots=True)
+class PlantState:
+    """Mutable state of the plant at one instant.
+
+    Parameters
+    ----------
+    i_alpha, i_beta : float
+        Stator current in the stationary frame, A (amplitude invariant: ``i_alpha = i_a``).
+    w_m : float
+        Mechanical angular speed, rad/s.
+    theta_m : float
+        Mechanical rotor angle, rad, in [0, 2 pi). Electrical angle is ``p * theta_m``.
+    """
+
+    i_alpha: float = 0.0
+    i_beta: float = 0.0
+    w_m: float = 0.0
+    theta_m: float = 0.0
+
+
+class PmsmPlant:
+    """Surface or interior PMSM with rigid mechanics (eqs. 1-2).
+
+    Parameters
+    ----------
+    motor : MotorParams
+        True physical parameters of the simulated motor.
+    state : PlantState, optional
+        Initial state (copied into the plant's own ``state``); rest at angle zero if omitted.
+    substeps : int
+        RK4 steps per period for the interior (``L_d != L_q``) case; ignored for ``L_d == L_q``.
+
+    Notes
+    -----
+    Equations, rotor frame, with ``w_e = p w_m`` and ``theta_e = p theta_m``::
+
+        L_d di_d/dt = u_d - R i_d + w_e L_q i_q                                (eq. 1)
+        L_q di_q/dt = u_q - R i_q - w_e L_d i_d - w_e psi_f                    (eq. 1)
+        T_e = 1.5 p (psi_f i_q + (L_d - L_q) i_d i_q)                          (eq. 2)
+        J dw_m/dt = T_e - tau_load - B w_m,   dtheta_m/dt = w_m                (eq. 2)
+
+    ``tau_load`` is a signed torque subtracted as in eq. 2: positive brakes positive rotation and
+    drives negative rotation. It does not follow the sign of the speed; a brake that always opposes
+    motion is the caller's ``copysign(tau, w_m)``. With ``L_d == L_q`` the reluctance term vanishes
+    and eq. 1 reduces to the paper's form.
+    """
+
+    def __init__(
+        self, motor: MotorParams, state: PlantState | None = None, *, substeps: int = 4
+    ) -> None:
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        self._substeps = int(substeps)
+        self._state = PlantState()
+        if state is not None:
+            self.reset(state)
+        self._motor = motor
+        self._cached_T_s = math.nan
+        self._coef: tuple[float, ...] = ()
+        self._surface = motor.L_d == motor.L_q
+
+    @property
+    def state(self) -> PlantState:
+        """The live state (mutable in place; the object itself is fixed, see ``reset``)."""
+        return self._state
+
+    def reset(self, state: PlantState) -> None:
+        """Copy ``state`` into the live state (theta_m wrapped to [0, 2 pi))."""
+        st = self._state
+        st.i_alpha = float(state.i_alpha)
+        st.i_beta = float(state.i_beta)
+        st.w_m = float(state.w_m)
+        st.theta_m = _wrap_2pi(float(state.theta_m))
+
+    # -- parameters -------------------------------------------------------------------------
+
+    @property
+    def motor(self) -> MotorParams:
+        """True parameters in force now."""
+        return self._motor
+
+    def set_motor(self, motor: MotorParams) -> None:
+        """Replace the true parameters from the next step on.
+
+        Currents, speed and angle are kept as they are (currents, not flux linkages, are
+        continuous), which is how a parameter profile describes a drifting motor.
+        """
+        self._motor = motor
+        self._cached_T_s = math.nan
+
+    def _coefficients(self, T_s: float) -> tuple[float, ...]:
+        # Exponentials that depend only on the parameters and the period: computed once per
+        # (motor, T_s), not per step.
+        m = self._motor
+        a = m.R / m.L_d
+        b = m.B / m.J
+        x = b * T_s
+        k_b = -math.expm1(-x)
+        if x < 1e-2:
+            # T - (1 - e^{-bT})/b cancels to ~bT^2/2; the series keeps full precision.
+            h_b = T_s * 0.5 * x * (1.0 - x / 3.0 + x * x / 12.0 - x * x * x / 60.0)
+        else:
+            h_b = T_s - k_b / b
+        self._coef = (
+            a,
+            math.exp(-a * T_s),
+            1.0 / m.R,
+            m.psi_f / m.L_d,
+            1.5 * m.p * m.psi_f,
+            float(m.p),
+            m.B,
+            m.J,
+            k_b,
+            h_b,
+            a * T_s,
+            T_s * T_s,
+            T_s * T_s / (12.0 * m.J),
+        )
+        self._cached_T_s = T_s
+        self._surface = m.L_d == m.L_q
+        return self._coef
+
+    # -- derived quantities -----------------------------------------------------------------
+
+    @property
+    def theta_e(self) -> float:
+        """Electrical angle ``p * theta_m`` in [0, 2 pi), rad."""
+        return _wrap_2pi(self._motor.p * self._state.theta_m)
+
+    @property
+    def w_e(self) -> float:
+        """Electrical angular speed ``p * w_m``, rad/s."""
+        return self._motor.p * self._state.w_m
+
+    @property
+    def i_dq(self) -> tuple[float, float]:
+        """Stator current in the rotor frame (i_d, i_q), A."""
+        s = self._state
+        return park(s.i_alpha, s.i_beta, self._motor.p * s.theta_m)
+
+    @property
+    def torque(self) -> float:
+        """Instantaneous electromagnetic torque T_e, N m (eq. 2 plus reluctance term)."""
+        m = self._motor
+        i_d, i_q = self.i_dq
+        return 1.5 * m.p * (m.psi_f + (m.L_d - m.L_q) * i_d) * i_q
+
+    # -- dynamics ---------------------------------------------------------------------------
+
+    def step(self, u_ab: tuple[float, float], tau_load: float, T_s: float) -> None:
+        """Advance the state by one period with the voltage held constant over it.
+
+        Parameters
+        ----------
+        u_ab : tuple of float
+            Stationary-frame voltage (u_alpha, u_beta) actually applied over the period, V
+            (zero-order hold of the inverter).
+        tau_load : float
+            Load torque over the period, N m, signed and subtracted as in eq. 2.
+        T_s : float
+            Length of the period, s.
+        """
+        # One function body for the hot surface-motor path: at ~30 ns per Python operation a
+        # helper call or a complex() constructor is worth avoiding (see benchmarks/plant_step.py).
+        if T_s != self._cached_T_s:
+            if not T_s > 0.0:
+                raise ValueError(f"T_s must be positive, got {T_s!r}")
+            self._coefficients(T_s)
+        if not self._surface:
+            self._step_rk4(u_ab, tau_load, T_s)
+            return
+        a, e_a, inv_r, psi_l, k_t, p, B, J, k_b, h_b, aT, TT, shape_j = self._coef
+        st = self._state
+        w0 = st.w_m
+        th0 = p * st.theta_m
+        rot0 = complex(math.cos(th0), math.sin(th0))  # e^{j theta_e0}
+        rot0c = rot0.conjugate()
+        # Rotor frame at the start of the period.
+        i0 = complex(st.i_alpha, st.i_beta) * rot0c
+        u0r = complex(u_ab[0], u_ab[1]) * rot0c * inv_r  # u0 / R, A
+        id0 = i0.real
+        iq0 = i0.imag
+        te0 = k_t * iq0
+        T = T_s
+
+        # Predictor: second-order Taylor series of i_q(t), only to get the mean speed to about
+        # 1e-5 rad/s (the corrector depends on it by psi_f T / L = 2e-3 A per rad/s). From
+        # di/dt = -(a + j w_e) i + a (u0/R) e^{-j w_e t} - j w_e psi_f/L, a = R/L.
+        w_e = p * w0
+        acc_e = p * (te0 - tau_load - B * w0) / J
+        aur = a * u0r.real
+        d1d = aur - a * id0 + w_e * iq0
+        d1q = a * u0r.imag - a * iq0 - w_e * (id0 + psi_l)
+        d2q = -a * d1q - w_e * (d1d + aur) - acc_e * (id0 + psi_l)
+        iq_mean = iq0 + 0.5 * T * d1q + TT / 6.0 * d2q
+        w_inf = (k_t * iq_mean - tau_load) / B
+        dw = w_inf - w0
+        # The torque's shape (below) needs only a rough end value: first order.
+        dtheta = w0 * T + dw * h_b - k_t * T * d1q * shape_j
+
+        # Corrector: with w_e the exact mean speed, theta_e0 + w_e t matches the true angle at
+        # both ends of the period and eq. 1 has the closed form of the module docstring.
+        wT = p * dtheta
+        w_e = wT / T
+        acc_e = p * dw * k_b / T
+        cw = math.cos(wT)
+        sw = math.sin(wT)
+        ej = complex(cw, -sw)  # e^{-j w_e T}
+        E = e_a * ej  # e^{-(a + j w_e) T}
+        sT = complex(aT, wT)
+        # Period means of e^{-(a + j w_e) t} and of e^{-j w_e t} (series near w_e T = 0).
+        m1 = (1.0 - E) / sT
+        if -1e-3 < wT < 1e-3:
+            x2 = wT * wT
+            m2 = complex(1.0 - x2 / 6.0 + x2 * x2 / 120.0, wT * (x2 / 24.0 - 0.5))
+        else:
+            m2 = complex(sw / wT, (cw - 1.0) / wT)
+        c_psi = (-wT * psi_l) * 1j / sT  # particular solution of the back-EMF forcing, A
+        i_mean = i0 * m1 + u0r * (m2 - m1) + c_psi * (1.0 - m1)
+        # Under acceleration the true angle lags the linear one by 0.5 acc_e t (T - t), and i_q
+        # is psi_f/L = 20 A/rad sensitive to it (4e-4 A at rated torque): first-order correction
+        # -lag * (i_d + psi_f/L) from the frame, and the lag's small effect on the flux via R.
+        c_lag = acc_e * TT / 12.0
+        iq_mean = i_mean.imag + c_lag * (i_mean.real + psi_l * (1.0 - 0.5 * aT))
+        c_lag *= aT * psi_l
+        i_end_r = i0 * E + u0r * (ej - E) + c_psi * (1.0 - E) - c_lag * (0.5 * wT + 1j)
+        # Mechanics at the mean torque, exact for a constant torque (w -> w_inf at rate B/J).
+        # The angle also depends on the torque's shape: a quadratic torque through its start,
+        # mean and end values adds (te0 - te_end) T^2 / 12J, and friction on that extra angle
+        # takes B/J of it off the speed.
+        w_inf = (k_t * iq_mean - tau_load) / B
+        dw = w_inf - w0
+        d_shape = (te0 - k_t * i_end_r.imag) * shape_j
+        # Back to alpha-beta at the end angle theta_e0 + w_e T.
+        i_end = i_end_r * rot0 * ej.conjugate()
+        st.i_alpha = i_end.real
+        st.i_beta = i_end.imag
+        st.w_m = w0 + dw * k_b - B / J * d_shape
+        th = (st.theta_m + w0 * T + dw * h_b + d_shape) % TWO_PI
+        st.theta_m = 0.0 if th >= TWO_PI else th
+
+    def _step_rk4(self, u_ab: tuple[float, float], tau_load: float, T_s: float) -> None:
+        m = self._motor
+        R, L_d, L_q, psi_f, J, B = m.R, m.L_d, m.L_q, m.psi_f, m.J, m.B
+        p = float(m.p)
+        k_t = 1.5 * p * psi_f
+        k_r = 1.5 * p * (L_d - L_q)
+        u_a, u_b = u_ab
+        cos, sin = math.cos, math.sin
+
+        def f(i_d: float, i_q: float, w: float, th: float) -> tuple[float, float, float, float]:
+            c = cos(p * th)
+            s = sin(p * th)
+            u_d = c * u_a + s * u_b
+            u_q = -s * u_a + c * u_b
+            w_e = p * w
+            return (
+                (u_d - R * i_d + w_e * L_q * i_q) / L_d,
+                (u_q - R * i_q - w_e * (L_d * i_d + psi_f)) / L_q,
+                ((k_t + k_r * i_d) * i_q - tau_load - B * w) / J,
+                w,
+            )
+
+        st = self._state
+        th = st.theta_m
+        i_d, i_q = park(st.i_alpha, st.i_beta, p * th)
+        w = st.w_m
+        h = T_s / self._substeps
+        for _ in range(self._substeps):
+            k1 = f(i_d, i_q, w, th)
+            k2 = f(
+                i_d + 0.5 * h * k1[0],
+                i_q + 0.5 * h * k1[1],
+                w + 0.5 * h * k1[2],
+                th + 0.5 * h * k1[3],
+            )
+            k3 = f(
+                i_d + 0.5 * h * k2[0],
+                i_q + 0.5 * h * k2[1],
+                w + 0.5 * h * k2[2],
+                th + 0.5 * h * k2[3],
+            )
+            k4 = f(i_d + h * k3[0], i_q + h * k3[1], w + h * k3[2], th + h * k3[3])
+            g = h / 6.0
+            i_d += g * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+            i_q += g * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+            w += g * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+            th += g * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
+        st.i_alpha, st.i_beta = inverse_park(i_d, i_q, p * th)
+        st.w_m = w
+        st.theta_m = _wrap_2pi(th)
