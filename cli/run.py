@@ -35,9 +35,8 @@ def resolve_scenario(name: str | None, speed_rpm: float | None, duration: float 
             except ValueError as exc:
                 fail(str(exc))
         else:
-            fail(
-                f"unknown scenario {name!r}; choose from {', '.join(PAPER_SCENARIOS)} or a .toml file"
-            )
+            choices = ", ".join(PAPER_SCENARIOS)
+            fail(f"unknown scenario {name!r}; choose from {choices} or a .toml file")
     if duration is not None:
         if not duration > 0:
             fail(f"--duration must be positive, got {duration}")
