@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from cli import bench
+from cli.dbc import dbc
 from cli.common import controller_from_option, motor_from_option, print_json, sample_period, stderr
 from cli.plots import plot_run
 from cli.run import resolve_scenario, write_trace_csv
@@ -20,6 +21,7 @@ app = typer.Typer(
     add_completion=False,
 )
 app.add_typer(bench.app, name="bench")
+app.command("dbc")(dbc)
 
 
 @app.command()

@@ -18,6 +18,8 @@ BAND_RPM = 2.0
 """Settling band of design.md, r/min."""
 AVERAGE_S = 1e-3
 """Averaging window of the speed for band checks, s."""
+MIN_HOLD_S = 0.02
+"""A speed counts as settled only if it then stays in the band this long before the window ends."""
 
 
 def smoothed_speed(trace: Trace) -> np.ndarray:
@@ -33,14 +35,18 @@ def smoothed_speed(trace: Trace) -> np.ndarray:
 
 
 def time_back_in_band(t: np.ndarray, err: np.ndarray, t0: float, t1: float) -> float:
-    """Time from t0 until |err| stays within the band up to t1, s (NaN if it never does)."""
+    """Time from t0 until |err| stays within the band up to t1, s.
+
+    NaN if it never does, or if it is back in the band for less than ``MIN_HOLD_S`` before
+    the window ends: a signal caught inside the band by the end of the record has not settled.
+    """
     m = (t >= t0) & (t < t1)
     tt = t[m]
     out = np.abs(err[m]) > BAND_RPM
     if not out.any():
         return 0.0
     last = int(np.nonzero(out)[0][-1])
-    if last == len(tt) - 1:
+    if last == len(tt) - 1 or tt[-1] - tt[last + 1] < MIN_HOLD_S:
         return math.nan
     return float(tt[last + 1] - t0)
 

@@ -1,0 +1,83 @@
+"""The paper's claims, measured on the in-process closed loop (no bus), seeded."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from drive.controller import ControllerConfig, Scheme
+from drive.params import MotorParams
+from drive.presets import PRESETS
+from drive.tuning import DelayMode
+from sim_backend.closed_loop import BenchConfig, run_in_process
+from sim_backend.scenarios import PAPER_SCENARIOS
+
+MOTOR = MotorParams()
+BENCH = BenchConfig()
+
+
+def run(name: str, controller: str) -> dict[str, float | bool]:
+    sc = PAPER_SCENARIOS[name]
+    return sc.evaluate(run_in_process(sc, PRESETS[controller], MOTOR, BENCH))
+
+
+def test_speed_step_no_overshoot_and_faster_than_baseline() -> None:
+    base = run("speed_step", "baseline")
+    imp = run("speed_step", "improved")
+    assert imp["overshoot_rpm"] <= 1.0
+    assert imp["settling_s"] < base["settling_s"]
+
+
+def test_load_dip_below_0p6_of_baseline() -> None:
+    base = run("load_step", "baseline")
+    imp = run("load_step", "improved")
+    assert imp["dip_rpm"] < 0.6 * base["dip_rpm"]
+    assert imp["recovery_s"] < base["recovery_s"]
+
+
+@pytest.mark.parametrize(
+    "name", ["inductance_2x", "inductance_0p5x", "resistance_2x", "flux_0p8x", "nominal_1000"]
+)
+@pytest.mark.parametrize("controller", list(PRESETS))
+def test_stable_in_every_mismatch_scenario(name: str, controller: str) -> None:
+    m = run(name, controller)
+    assert m["stable"] is True
+
+
+def test_observer_suppresses_the_fs4_oscillation_of_the_doubled_model_inductance() -> None:
+    # r = L_model / L_true = 2: two-step prediction alone has poles z^2 = -1 (paper-notes.md).
+    base = run("inductance_0p5x", "baseline")
+    imp = run("inductance_0p5x", "improved_paper")
+    assert imp["id_pp_a"] < 0.5 * base["id_pp_a"]
+    assert imp["iq_track_rms_a"] < 0.6 * base["iq_track_rms_a"]
+
+
+def test_literal_eq3_with_the_real_delay_oscillates_at_fs_over_6() -> None:
+    sc = replace(PAPER_SCENARIOS["nominal_1000"], duration=0.15)
+    cfg = ControllerConfig(scheme=Scheme.BASELINE, delay_mode=DelayMode.LITERAL)
+    tr = run_in_process(sc, cfg, MOTOR, BENCH)
+    i_d = tr["i_d"][tr.t > 0.05]
+    spectrum = np.abs(np.fft.rfft(i_d - i_d.mean()))
+    f = np.fft.rfftfreq(len(i_d), BENCH.T_s)
+    assert f[np.argmax(spectrum)] == pytest.approx(1.0 / BENCH.T_s / 6.0, rel=0.03)
+    two_step = run_in_process(sc, PRESETS["baseline"], MOTOR, BENCH)
+    assert np.ptp(i_d) > 3.0 * np.ptp(two_step["i_d"][two_step.t > 0.05])
+
+
+def test_ideal_plant_without_delay_is_deadbeat() -> None:
+    sc = replace(PAPER_SCENARIOS["nominal_1000"], duration=0.15)
+    cfg = ControllerConfig(scheme=Scheme.BASELINE, delay_mode=DelayMode.NONE)
+    m = sc.evaluate(run_in_process(sc, cfg, MOTOR, BENCH))
+    assert m["stable"] is True
+    assert m["iq_track_rms_a"] < 0.2
+
+
+def test_runs_are_seeded_and_repeatable() -> None:
+    sc = replace(PAPER_SCENARIOS["load_step"], duration=0.15)
+    a = run_in_process(sc, PRESETS["improved"], MOTOR, BENCH)
+    b = run_in_process(sc, PRESETS["improved"], MOTOR, BENCH)
+    c = run_in_process(sc, PRESETS["improved"], MOTOR, replace(BENCH, seed=1))
+    assert np.array_equal(a["i_q"], b["i_q"])
+    assert not np.array_equal(a["i_q"], c["i_q"])

@@ -1,0 +1,85 @@
+"""Figures of merit on synthetic traces whose answers are known by construction."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drive import metrics
+from drive.trace import SIGNALS, Trace
+
+T_S = 1e-4
+
+
+def trace_of(t: np.ndarray, **cols: np.ndarray) -> Trace:
+    zero = np.zeros_like(t)
+    return Trace(t, zero * math.nan, {s: cols.get(s, zero) for s in SIGNALS})
+
+
+def test_speed_step_first_order_with_overshoot() -> None:
+    t = np.arange(0, 0.3, T_S)
+    # 200 -> 400 at 0.05 s: a second-order response, overshoot 10 r/min, then exact.
+    x = np.clip(t - 0.05, 0, None)
+    w = np.where(
+        t < 0.05,
+        200.0,
+        400.0 - 200.0 * np.exp(-x / 0.005) + 10.0 * np.sin(x / 0.01) * np.exp(-x / 0.02),
+    )
+    m = metrics.speed_step(trace_of(t, speed_rpm=w), 0.05, 400.0)
+    assert m["overshoot_rpm"] == pytest.approx(float(np.max(w - 400.0)), rel=0.02)
+    # Independent: the last time the 1 ms mean of the speed is out of +-2 r/min.
+    assert 0.0 < m["settling_s"] < 0.25
+    assert m["rise_s"] > 0
+
+
+def test_settling_is_nan_when_never_settled() -> None:
+    t = np.arange(0, 0.1, T_S)
+    w = 400.0 + 5.0 * np.sin(2 * np.pi * 50 * t)
+    m = metrics.speed_step(trace_of(t, speed_rpm=w), 0.0, 400.0)
+    assert math.isnan(m["settling_s"])
+
+
+def test_load_step_dip_rise_recovery() -> None:
+    t = np.arange(0, 0.5, T_S)
+    w = np.full_like(t, 300.0)
+    on = (t >= 0.1) & (t < 0.3)
+    w[on] -= (
+        20.0 * np.exp(-(t[on] - 0.1) / 0.01) * np.sin(np.minimum((t[on] - 0.1) / 0.002, np.pi / 2))
+    )
+    off = t >= 0.3
+    w[off] += (
+        12.0
+        * np.exp(-(t[off] - 0.3) / 0.01)
+        * np.sin(np.minimum((t[off] - 0.3) / 0.002, np.pi / 2))
+    )
+    i_d = np.where((t > 0.1) & (t < 0.11), 0.4, 0.0)
+    m = metrics.load_step(trace_of(t, speed_rpm=w, i_d=i_d), 0.1, 0.3, 300.0)
+    # The 1 ms mean shaves a little off the raw extremes.
+    assert m["dip_rpm"] == pytest.approx(float(np.max(300.0 - w[on])), rel=0.03)
+    assert m["rise_rpm"] == pytest.approx(float(np.max(w[off] - 300.0)), rel=0.03)
+    # |20 e^{-x/0.01}| < 2 after x = 0.01 ln 10 = 23 ms (plus the averaging).
+    assert m["recovery_s"] == pytest.approx(0.01 * math.log(10), abs=0.002)
+    assert m["id_pp_a"] == pytest.approx(0.4)
+
+
+def test_steady_ripple_and_stability() -> None:
+    t = np.arange(0, 0.3, T_S)
+    i_q = 5.0 + 0.25 * np.sin(2 * np.pi * 500 * t)
+    m = metrics.steady_ripple(
+        trace_of(t, i_q=i_q, i_q_ref=np.full_like(t, 5.0), speed_rpm=np.full_like(t, 1000.0)),
+        0.1,
+        1000.0,
+    )
+    assert m["iq_pp_a"] == pytest.approx(0.5, rel=1e-3)
+    assert m["iq_rms_ripple_a"] == pytest.approx(0.25 / math.sqrt(2), rel=1e-2)
+    assert m["iq_track_rms_a"] == pytest.approx(0.25 / math.sqrt(2), rel=1e-2)
+    assert m["stable"] is True
+    growing = 5.0 + 0.01 * np.exp(t / 0.02) * np.sin(2 * np.pi * 2500 * t)
+    m2 = metrics.steady_ripple(
+        trace_of(t, i_q=growing, speed_rpm=np.full_like(t, 1000.0)), 0.1, 1000.0
+    )
+    assert m2["stable"] is False
+    off = metrics.steady_ripple(trace_of(t, i_q=i_q, speed_rpm=np.full_like(t, 990.0)), 0.1, 1000.0)
+    assert off["stable"] is False
