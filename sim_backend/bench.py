@@ -147,3 +147,24 @@ class MotorBench:
         self._t += T_s
         self._k += 1
         return u
+
+    def step_open(self, tau_load: float, T_s: float, hold_speed: bool) -> None:
+        """Advance over [t_k, t_k + T_s) with the power stage off (every switch open).
+
+        The currents are zero and the mechanics see friction and the load only (see
+        ``PmsmPlant.step_open`` for why the diodes do not conduct in this machine's range).
+        Counts as one period in ``t`` and ``k``, exactly as ``step``.
+
+        Parameters
+        ----------
+        tau_load : float
+            Load (dynamometer) torque over the period, N m, signed as in eq. 2.
+        T_s : float
+            Period, s.
+        hold_speed : bool
+            The dynamometer holds the present speed (the angle advances at it) instead of
+            applying ``tau_load``.
+        """
+        self.plant.step_open(tau_load, T_s, hold_speed=hold_speed)
+        self._t += T_s
+        self._k += 1

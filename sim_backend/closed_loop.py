@@ -26,6 +26,10 @@ class BenchConfig:
     ----------
     T_s : float
         Sampling period, s (10 kHz as in the paper).
+    pre_roll_s : float
+        Encoder tracking before the loops start, s, as the host's handshake does: the
+        dynamometer holds the initial speed with the power stage off, then the loops start on
+        the converged speed estimate (a flying start).
     inverter, encoder, sensors
         The inverter, the encoder and the current sensors.
     seed : int
@@ -33,6 +37,7 @@ class BenchConfig:
     """
 
     T_s: float = 1e-4
+    pre_roll_s: float = 0.02
     inverter: InverterParams = field(default_factory=InverterParams)
     encoder: EncoderParams = field(default_factory=EncoderParams)
     sensors: CurrentSensorParams = field(default_factory=CurrentSensorParams)
@@ -71,6 +76,10 @@ def run_in_process(
     delay = config.delay_mode.delay_periods
     speed_ref = scenario.speed_ref_rpm.value
     tau_load = scenario.tau_load.value
+    for _ in range(round(bench.pre_roll_s / ts)):
+        s = mb.sample()
+        ctrl.track(Measurement(s.i_a, s.i_b, s.encoder_count))
+        mb.step_open(tau_load(0.0), ts, hold_speed=True)
     first = True
     u_pending = (0.0, 0.0)
     for k in range(round(scenario.duration / ts)):
@@ -78,7 +87,7 @@ def run_in_process(
         s = mb.sample()
         meas = Measurement(s.i_a, s.i_b, s.encoder_count)
         if first:
-            ctrl.reset(meas, rpm_to_rad_s(scenario.initial_speed_rpm))
+            ctrl.reset(meas)
             first = False
         out = ctrl.step(meas, rpm_to_rad_s(speed_ref(t)))
         load = tau_load(t)

@@ -289,6 +289,49 @@ class PmsmPlant:
         th = (st.theta_m + w0 * T + dw * h_b + d_shape) % TWO_PI
         st.theta_m = 0.0 if th >= TWO_PI else th
 
+    def step_open(self, tau_load: float, T_s: float, *, hold_speed: bool = False) -> None:
+        """Advance one period with every inverter switch open (power stage off).
+
+        With the gates off the phases can only conduct through the freewheeling diodes, and
+        they do so only while the line back-EMF ``sqrt(3) p w_m psi_f`` exceeds the DC link:
+        4250 r/min for Table 1's motor on 540 V, above the ECU's overspeed limit, so in this
+        machine's range the currents are zero and no torque is produced. The current present
+        when the switches open is taken to vanish at once: through the diodes against the DC
+        link it falls at about ``u_dc / L`` = 64 kA/s, a couple of periods, which this model
+        does not resolve.
+
+        Parameters
+        ----------
+        tau_load : float
+            Load torque over the period, N m, signed and subtracted as in eq. 2; with
+            ``hold_speed`` the dynamometer holds the speed instead and it is not used.
+        T_s : float
+            Length of the period, s.
+        hold_speed : bool
+            The dynamometer holds the present speed: ``w_m`` is kept and the angle advances
+            at it. Otherwise the rotor coasts under friction and ``tau_load`` (exact solution
+            of ``J dw_m/dt = -tau_load - B w_m``).
+        """
+        if T_s != self._cached_T_s:
+            if not T_s > 0.0:
+                raise ValueError(f"T_s must be positive, got {T_s!r}")
+            self._coefficients(T_s)
+        st = self._state
+        st.i_alpha = 0.0
+        st.i_beta = 0.0
+        w0 = st.w_m
+        if hold_speed:
+            th = (st.theta_m + w0 * T_s) % TWO_PI
+        else:
+            B = self._motor.B
+            k_b = self._coef[8]
+            h_b = self._coef[9]
+            # Same exact constant-torque mechanics as step(), with zero electrical torque.
+            dw = -tau_load / B - w0
+            st.w_m = w0 + dw * k_b
+            th = (st.theta_m + w0 * T_s + dw * h_b) % TWO_PI
+        st.theta_m = 0.0 if th >= TWO_PI else th
+
     def _step_rk4(self, u_ab: tuple[float, float], tau_load: float, T_s: float) -> None:
         m = self._motor
         R, L_d, L_q, psi_f, J, B = m.R, m.L_d, m.L_q, m.psi_f, m.J, m.B

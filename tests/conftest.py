@@ -32,9 +32,7 @@ def no_leaked_bus_or_thread() -> Iterator[None]:
     deadline = time.monotonic() + 2.0
     extra: list[threading.Thread] = []
     while time.monotonic() < deadline:
-        extra = [
-            t for t in threading.enumerate() if t not in threads_before and t.is_alive()
-        ]
+        extra = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
         if not extra:
             break
         time.sleep(0.01)

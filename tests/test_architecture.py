@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# Modules of drive that move frames between a bus and a core: the only ones allowed I/O.
-DRIVE_RUNNERS = {"runner"}
+# drive has no runner of its own: can_protocol.runner moves frames for every node.
+DRIVE_RUNNERS: set[str] = set()
 CORE_FORBIDDEN = {"can", "threading", "time", "asyncio", "multiprocessing", "socket"}
 
 

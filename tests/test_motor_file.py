@@ -32,8 +32,14 @@ positive = st.floats(min_value=1e-6, max_value=1e3, allow_nan=False)
 
 
 @given(
-    R=positive, L_d=positive, L_q=positive, psi_f=positive, J=positive, B=positive,
-    p=st.integers(1, 50), cpr=st.integers(4, 1 << 20),
+    R=positive,
+    L_d=positive,
+    L_q=positive,
+    psi_f=positive,
+    J=positive,
+    B=positive,
+    p=st.integers(1, 50),
+    cpr=st.integers(4, 1 << 20),
     offset=st.floats(-10, 10, allow_nan=False),
 )
 def test_round_trip(R, L_d, L_q, psi_f, J, B, p, cpr, offset) -> None:

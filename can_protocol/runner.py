@@ -1,0 +1,163 @@
+"""Thin runners: move frames between python-can buses and sans-I/O nodes.
+
+A node is any object with ``on_frame(arbitration_id, data, now) -> frames`` and
+``tick(now) -> frames`` (frames are ``(arbitration_id, data)`` pairs). The host, the simulated
+ECU and the dynamometer are such nodes; nothing in them knows about buses, threads or clocks.
+These runners are the only code that does.
+
+- ``Lockstep``: one thread shuttles frames between several nodes, each on its own python-can
+  bus on one shared channel (a virtual bus in-process). Every node sees every other node's
+  frames in the order they were sent, and nothing depends on the wall clock but the watchdogs,
+  so two runs put exactly the same frames on the bus.
+- ``run_realtime``: one node on one bus against the wall clock: frames as they arrive, ``tick``
+  every ``tick_period_s``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import can
+
+Frame = tuple[int, bytes]
+"""(arbitration_id, data) of a classic CAN frame."""
+
+
+class Node(Protocol):
+    """A sans-I/O protocol endpoint."""
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """Take one received frame; return the frames to send."""
+        ...
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes; return the frames to send."""
+        ...
+
+
+def to_message(frame: Frame, timestamp: float) -> can.Message:
+    """A python-can message for a frame (classic CAN, standard ID)."""
+    return can.Message(
+        arbitration_id=frame[0],
+        data=frame[1],
+        is_extended_id=False,
+        timestamp=timestamp,
+        check=False,
+    )
+
+
+class LockstepStalled(RuntimeError):
+    """No node had anything to do for the wall-clock timeout."""
+
+
+@dataclass
+class Lockstep:
+    """Single-threaded scheduler of several nodes on one bus channel.
+
+    Parameters
+    ----------
+    buses : sequence of can.BusABC
+        One bus per node, all on the same channel, so that each receives the others' frames.
+    nodes : sequence of Node
+        The nodes, in the order they are served in each round.
+    timestamp : callable
+        Simulation time stamped on each frame sent, s (the ECU's t_k): logs are then
+        identical from run to run. Buses must preserve timestamps (virtual:
+        ``preserve_timestamps=True``).
+    monitor : callable or None
+        Called with every message sent, in order (a raw-frame logger, say).
+    clock : callable
+        Wall clock handed to the nodes for their watchdogs.
+    """
+
+    buses: Sequence[can.BusABC]
+    nodes: Sequence[Node]
+    timestamp: Callable[[], float]
+    monitor: Callable[[can.Message], None] | None = None
+    clock: Callable[[], float] = time.monotonic
+    sent: int = field(default=0, init=False)
+
+    def _send(self, bus: can.BusABC, frames: list[Frame]) -> None:
+        if not frames:
+            return
+        ts = self.timestamp()
+        for frame in frames:
+            msg = to_message(frame, ts)
+            bus.send(msg)
+            self.sent += 1
+            if self.monitor is not None:
+                self.monitor(msg)
+
+    def start(self, frames_per_node: Sequence[list[Frame]]) -> None:
+        """Send each node's first frames (what its ``start`` returned)."""
+        for bus, frames in zip(self.buses, frames_per_node, strict=True):
+            self._send(bus, frames)
+
+    def run(self, done: Callable[[], bool], stall_timeout_s: float = 5.0) -> int:
+        """Serve the nodes round by round until ``done()``; returns the rounds served.
+
+        Raises
+        ------
+        LockstepStalled
+            If no frame moved for ``stall_timeout_s`` of wall clock.
+        """
+        rounds = 0
+        last_progress = self.clock()
+        pairs = list(zip(self.buses, self.nodes, strict=True))
+        while not done():
+            moved = False
+            for bus, node in pairs:
+                now = self.clock()
+                while (msg := bus.recv(timeout=0.0)) is not None:
+                    moved = True
+                    self._send(bus, node.on_frame(msg.arbitration_id, bytes(msg.data), now))
+                out = node.tick(now)
+                if out:
+                    moved = True
+                    self._send(bus, out)
+            rounds += 1
+            now = self.clock()
+            if moved:
+                last_progress = now
+            elif now - last_progress > stall_timeout_s:
+                raise LockstepStalled(f"no frame moved for {stall_timeout_s:g} s")
+        return rounds
+
+
+def run_realtime(
+    bus: can.BusABC,
+    node: Node,
+    tick_period_s: float,
+    stop: Callable[[], bool],
+    clock: Callable[[], float] = time.monotonic,
+    first_frames: list[Frame] | None = None,
+) -> None:
+    """Serve one node on a bus against the wall clock until ``stop()``.
+
+    Frames are handed over as they arrive; ``tick`` is called at every multiple of
+    ``tick_period_s`` from the start (several missed boundaries give one call each, bounded,
+    so a stalled process catches up instead of drifting). python-can errors propagate to the
+    caller, which decides how to stop.
+    """
+    start = clock()
+    if first_frames:
+        for frame in first_frames:
+            bus.send(to_message(frame, start))
+    next_tick = start + tick_period_s
+    while not stop():
+        now = clock()
+        wait = next_tick - now
+        msg = bus.recv(timeout=wait if wait > 0.0 else 0.0)
+        now = clock()
+        if msg is not None:
+            for frame in node.on_frame(msg.arbitration_id, bytes(msg.data), now):
+                bus.send(to_message(frame, now))
+        if now >= next_tick:
+            for frame in node.tick(now):
+                bus.send(to_message(frame, now))
+            next_tick += tick_period_s
+            if now - next_tick > 100 * tick_period_s:
+                next_tick = now + tick_period_s  # far behind: resynchronise

@@ -1,0 +1,294 @@
+"""The host node: the supervisor and the control loop as a sans-I/O protocol endpoint.
+
+Frames in, frames out; no bus, no clock, no thread. A runner (real-time, on any python-can bus)
+or the lockstep scheduler feeds it every frame it receives and calls ``tick`` for time.
+
+What it does, in order:
+
+1. answers every ``Feedback`` with a ``VoltageCommand`` (zero while not running: the ECU
+   ignores the voltage while its power stage is off, and in lockstep it advances only on an
+   answer), and tracks the encoder angle from the first Feedback on;
+2. once it has seen the ECU's ``Status``, walks the CiA 402 states to OPERATION_ENABLED with
+   ``Control`` requests, resending a request that does not show up in Status, clearing a fault
+   latched from before it started with one FAULT_RESET, and asking for ENABLE_OPERATION only
+   after ``pre_roll_s`` of angle tracking, so the speed estimate has converged (flying start);
+3. runs the control law for ``duration_s`` of ECU time from the first Feedback after
+   OPERATION_ENABLED (scenario time t = 0), sends decimated ``Telemetry*`` frames and a
+   ``HostHeartbeat`` every ``heartbeat_period_s``;
+4. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
+
+A fault reported by the ECU while running stops the run (the ECU has already switched its
+power stage off); the host records it and walks the ECU back to SWITCH_ON_DISABLED.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from can_protocol import (
+    Control,
+    E2EResult,
+    Feedback,
+    HostHeartbeat,
+    Receiver,
+    Status,
+    TelemetryCurrent,
+    TelemetryObserver,
+    TelemetrySpeed,
+    TelemetryVoltage,
+    Transmitter,
+    VoltageCommand,
+)
+from can_protocol.values import Fault, HostState, Request, State
+from drive.cia402 import next_request_towards
+from drive.controller import ControlOutput, DriveController, Measurement, Scheme
+from drive.params import rpm_to_rad_s
+from drive.trace import TraceRecorder
+
+Frame = tuple[int, bytes]
+"""(arbitration_id, data) of a classic CAN frame."""
+
+
+@dataclass(frozen=True)
+class HostConfig:
+    """Supervision settings of the host.
+
+    Parameters
+    ----------
+    node_id : int
+        Node id of the axis (1..15).
+    T_s : float
+        Sampling period of the ECU, s.
+    telemetry_decimation : int
+        One set of the four Telemetry frames every this many periods (0 disables telemetry).
+    heartbeat_period_s : float
+        HostHeartbeat period, s of ECU time.
+    pre_roll_s : float
+        Angle tracking before ENABLE_OPERATION is requested, s.
+    resend_after_s : float
+        A Control request not reflected in Status after this long is sent again, s.
+    """
+
+    node_id: int = 1
+    T_s: float = 1e-4
+    telemetry_decimation: int = 10
+    heartbeat_period_s: float = 0.01
+    pre_roll_s: float = 0.02
+    resend_after_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.T_s) and self.T_s > 0):
+            raise ValueError(f"T_s must be positive, got {self.T_s!r}")
+        if self.telemetry_decimation < 0:
+            raise ValueError("telemetry_decimation must be >= 0")
+
+
+@dataclass
+class HostReport:
+    """What the host saw of a run, for the summary of ``drive run --json``."""
+
+    final_state: State | None = None
+    faults: list[str] = field(default_factory=list)
+    sent: int = 0
+    received: int = 0
+    feedback_periods: int = 0
+    running_periods: int = 0
+    missed_deadlines: int = 0
+
+
+class HostNode:
+    """One axis of the host: supervisor, control loop and telemetry.
+
+    Parameters
+    ----------
+    controller : DriveController
+        The control law (baseline or improved) with the controller's motor model.
+    speed_ref_rpm : callable
+        Mechanical speed reference over scenario time, r/min.
+    duration_s : float
+        How long to run once enabled, s.
+    config : HostConfig
+        Supervision settings.
+    record : bool
+        Keep a per-period trace of the controller's signals.
+    """
+
+    def __init__(
+        self,
+        controller: DriveController,
+        speed_ref_rpm: Callable[[float], float],
+        duration_s: float,
+        config: HostConfig | None = None,
+        record: bool = True,
+    ) -> None:
+        self.config = config or HostConfig(T_s=controller.T_s)
+        self.controller = controller
+        self.speed_ref_rpm = speed_ref_rpm
+        self.duration_s = duration_s
+        self.tx = Transmitter(self.config.node_id)
+        self.rx = Receiver(self.config.node_id, accept=(Feedback, Status))
+        self.recorder = TraceRecorder() if record else None
+        self.report = HostReport()
+        self.state = HostState.HANDSHAKE
+        self.ecu_state: State | None = None
+        self.ecu_fault = Fault.NONE
+        self._k = -1  # ECU period of the last Feedback, counted with the E2E losses
+        self._k0 = -1  # period of scenario time zero
+        self._tracked = 0
+        self._pending: Request | None = None
+        self._pending_since = 0
+        self._reset_sent = False
+        self._started = False
+        self._heartbeat_every = max(1, round(self.config.heartbeat_period_s / self.config.T_s))
+        self._resend_every = max(1, round(self.config.resend_after_s / self.config.T_s))
+        self._pre_roll = round(self.config.pre_roll_s / self.config.T_s)
+        self._is_improved = controller.config.scheme is Scheme.IMPROVED
+
+    @property
+    def done(self) -> bool:
+        """The run is over and the ECU's power stage is off."""
+        return self.state in (HostState.STOPPED, HostState.FAULT) and (
+            self.ecu_state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
+        )
+
+    @property
+    def t(self) -> float:
+        """Scenario time of the last Feedback, s (negative before the start)."""
+        if self._k0 < 0:
+            return -1.0
+        return (self._k - self._k0) * self.config.T_s
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """Take one received frame; return the frames to send."""
+        del now
+        self.report.received += 1
+        decoded = self.rx.receive(arbitration_id, data)
+        if decoded is None:
+            return []
+        msg = decoded.message
+        if isinstance(msg, Feedback):
+            # A counter gap the E2E check tolerated means lost Feedback periods.
+            last = self.rx.last
+            self._k += 1 + (last.lost if isinstance(last, E2EResult) else 0)
+            return self._on_feedback(msg, decoded.counter)
+        assert isinstance(msg, Status)
+        return self._on_status(msg)
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes (the host is driven by Feedback: nothing to do on time yet)."""
+        del now
+        return []
+
+    # -- supervision -----------------------------------------------------------------------
+
+    def _on_status(self, msg: Status) -> list[Frame]:
+        state = State(msg.state)
+        changed = state is not self.ecu_state
+        self.ecu_state = state
+        self.report.final_state = state
+        self.report.missed_deadlines = msg.missed_deadlines
+        fault = Fault(msg.fault)
+        if fault is not Fault.NONE and fault is not self.ecu_fault:
+            if self._started or self._reset_sent:
+                self.report.faults.append(fault.name)
+            self.ecu_fault = fault
+        elif fault is Fault.NONE:
+            self.ecu_fault = Fault.NONE
+        if state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and self.state is HostState.RUNNING:
+            self.state = HostState.FAULT
+        if not changed:
+            return []  # a periodic Status: a request in flight is resent on its own timer
+        self._pending = None
+        return self._request_next()
+
+    def _target(self) -> State | None:
+        if self.state is HostState.HANDSHAKE:
+            if self._tracked < self._pre_roll and self.ecu_state is State.SWITCHED_ON:
+                return None  # wait for the speed estimate before enabling
+            return State.OPERATION_ENABLED
+        if self.state in (HostState.STOPPING, HostState.FAULT):
+            return State.SWITCH_ON_DISABLED
+        return None
+
+    def _request_next(self) -> list[Frame]:
+        state = self.ecu_state
+        if state is None:
+            return []
+        if state is State.FAULT:
+            if self.state is HostState.HANDSHAKE and not self._reset_sent:
+                self._reset_sent = True
+                self.report.faults.append(f"{self.ecu_fault.name} (latched before start, reset)")
+                return self._send_request(Request.FAULT_RESET)
+            if self.state is HostState.FAULT:
+                return []  # latched: a person decides to reset, not the host
+        if self.state is HostState.STOPPING and state is State.SWITCH_ON_DISABLED:
+            self.state = HostState.STOPPED
+            return []
+        target = self._target()
+        if target is None or state is target:
+            return []
+        request = next_request_towards(state, target)
+        return [] if request is None else self._send_request(request)
+
+    def _send_request(self, request: Request) -> list[Frame]:
+        self._pending = request
+        self._pending_since = self._k
+        return [self._send(Control(request))]
+
+    def _send(self, message: object) -> Frame:
+        self.report.sent += 1
+        return self.tx.encode(message)  # type: ignore[arg-type]
+
+    # -- control ---------------------------------------------------------------------------
+
+    def _on_feedback(self, fb: Feedback, counter: int) -> list[Frame]:
+        self.report.feedback_periods += 1
+        meas = Measurement(fb.i_a, fb.i_b, fb.encoder_count)
+        out: list[Frame] = []
+        running = self.state is HostState.RUNNING
+        if self.state is HostState.HANDSHAKE and self.ecu_state is State.OPERATION_ENABLED:
+            self.controller.reset(meas)
+            self._k0 = self._k
+            self._started = True
+            self.state = HostState.RUNNING
+            running = True
+        if running and self.ecu_state is not State.OPERATION_ENABLED:
+            running = False
+        if running and self.t >= self.duration_s:
+            self.state = HostState.STOPPING
+            running = False
+            out.extend(self._request_next())
+        if running:
+            t = self.t
+            ctrl = self.controller.step(meas, rpm_to_rad_s(self.speed_ref_rpm(t)))
+            self.report.running_periods += 1
+            out.append(self._send(VoltageCommand(counter, ctrl.u_alpha, ctrl.u_beta)))
+            if self.recorder is not None:
+                self.recorder.append(t, ctrl)
+            dec = self.config.telemetry_decimation
+            if dec and (self._k - self._k0) % dec == 0:
+                out.extend(self._telemetry(ctrl))
+        else:
+            self.controller.track(meas)
+            self._tracked += 1
+            out.append(self._send(VoltageCommand(counter, 0.0, 0.0)))
+            if self._pending is not None and self._k - self._pending_since >= self._resend_every:
+                out.extend(self._send_request(self._pending))
+            elif self._pending is None and self.state is HostState.HANDSHAKE:
+                out.extend(self._request_next())
+        if self._k % self._heartbeat_every == 0:
+            out.append(self._send(HostHeartbeat(self.state)))
+        return out
+
+    def _telemetry(self, c: ControlOutput) -> list[Frame]:
+        m = self.controller.motor
+        # The ESO's f = -(tau_load + B w) / J (eq. 4) gives a load estimate; the PI has none.
+        tau_hat = -m.J * c.f_hat - m.B * rpm_to_rad_s(c.speed_rpm) if self._is_improved else 0.0
+        return [
+            self._send(TelemetrySpeed(c.speed_rpm, c.speed_ref_rpm, c.f_hat)),
+            self._send(TelemetryCurrent(c.i_d, c.i_q, c.i_q_ref)),
+            self._send(TelemetryVoltage(c.u_d, c.u_q, c.w_c0)),
+            self._send(TelemetryObserver(c.g_d_hat, c.g_q_hat, tau_hat)),
+        ]

@@ -1,0 +1,107 @@
+"""The whole stack in one process: host, simulated ECU and dynamometer on a python-can bus.
+
+The embedded default of ``drive run`` and the path of ``drive bench control``: the same
+HostNode that drives a real board talks, through the codec, E2E and a python-can virtual bus,
+to an EcuNode around the MotorBench, in lockstep. Every frame can be logged in any python-can
+log format.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import can
+
+from can_protocol.bus import unique_virtual_channel
+from can_protocol.runner import Lockstep
+from drive.controller import ControllerConfig, DriveController
+from drive.host import HostConfig, HostNode, HostReport
+from drive.params import MotorParams
+from drive.trace import Trace
+from sim_backend.closed_loop import BenchConfig, make_bench
+from sim_backend.dyno import DynoNode
+from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.scenarios import Scenario
+
+
+@dataclass(frozen=True)
+class FrameCounts:
+    """Frames of a run as the host saw them (design.md's ``frames`` object)."""
+
+    sent: int
+    received: int
+    rejected: dict[str, int]
+
+
+@dataclass(frozen=True)
+class BusRunResult:
+    """What a run over the bus produced."""
+
+    trace: Trace
+    host: HostReport
+    frames: FrameCounts
+    ecu_rejected: dict[str, int]
+    ecu_state: str
+    ecu_fault: str
+    missed_deadlines: int
+    periods: int
+    bus_frames: int
+
+
+def run_lockstep(
+    scenario: Scenario,
+    config: ControllerConfig,
+    motor: MotorParams,
+    bench: BenchConfig | None = None,
+    *,
+    host_config: HostConfig | None = None,
+    log: can.Listener | None = None,
+    channel: str | None = None,
+) -> BusRunResult:
+    """Run a scenario over a virtual bus, host and ECU in lockstep.
+
+    Parameters
+    ----------
+    log : can.Listener or None
+        Receives every frame on the bus (for example a ``can.Logger`` writing .blf or .log).
+    channel : str or None
+        Virtual channel; a fresh unique one by default, so runs never hear each other.
+    """
+    bench = bench or BenchConfig()
+    hc = host_config or HostConfig(T_s=bench.T_s, pre_roll_s=bench.pre_roll_s)
+    mb = make_bench(scenario, motor, bench)
+    ecu = EcuNode(
+        mb,
+        EcuConfig(node_id=hc.node_id, T_s=bench.T_s, lockstep=True, hold_speed_while_disabled=True),
+    )
+    ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
+    host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc)
+    dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
+    channel = channel or unique_virtual_channel("run")
+    buses = [
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(3)
+    ]
+    try:
+        sched = Lockstep(
+            buses,
+            [ecu, host, dyno],
+            timestamp=lambda: ecu.t,
+            monitor=log.on_message_received if log is not None else None,
+        )
+        sched.start([ecu.start(sched.clock()), [], dyno.start()])
+        sched.run(lambda: host.done)
+    finally:
+        for b in buses:
+            b.shutdown()
+    assert host.recorder is not None
+    return BusRunResult(
+        trace=host.recorder.build(),
+        host=host.report,
+        frames=FrameCounts(host.report.sent, host.report.received, dict(host.rx.rejected)),
+        ecu_rejected=dict(ecu.rejected),
+        ecu_state=ecu.state.name,
+        ecu_fault=ecu.fault.name,
+        missed_deadlines=ecu.missed_deadlines,
+        periods=ecu.k,
+        bus_frames=sched.sent,
+    )

@@ -1,0 +1,74 @@
+"""The bench's dynamometer controller: plays a scenario's load profile with LoadCommand frames.
+
+A sans-I/O node like the others. Scenario time starts, as for the host, at the first Feedback
+after the ECU reports OPERATION_ENABLED; before that the profile's initial value is commanded
+once. A LoadCommand goes out only when the commanded torque changes, so an unchanged profile
+costs no bus time. The ECU applies a LoadCommand from the period after the Feedback it answers,
+as the in-process simulation applies tau_load(t_k) over [t_k, t_(k+1)).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from can_protocol import E2EResult, Feedback, LoadCommand, Receiver, Status, encode
+from can_protocol.values import State
+
+Frame = tuple[int, bytes]
+
+
+class DynoNode:
+    """Load-torque commander of the simulated dynamometer.
+
+    Parameters
+    ----------
+    tau_load : callable
+        Load torque over scenario time, N m.
+    T_s : float
+        Sampling period of the ECU, s.
+    node_id : int
+        Node id of the axis it loads.
+    """
+
+    def __init__(self, tau_load: Callable[[float], float], T_s: float, node_id: int = 1) -> None:
+        self.tau_load = tau_load
+        self.T_s = T_s
+        self.node_id = node_id
+        self.rx = Receiver(node_id, accept=(Feedback, Status))
+        self._enabled = False
+        self._k = -1
+        self._k0 = -1
+        self._last: float | None = None
+
+    def start(self) -> list[Frame]:
+        """The load before the run starts."""
+        return self._command(self.tau_load(0.0))
+
+    def _command(self, torque: float) -> list[Frame]:
+        if torque == self._last:
+            return []
+        self._last = torque
+        return [encode(LoadCommand(torque), node=self.node_id)]
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """Follow Status and Feedback; return a LoadCommand when the load changes."""
+        del now
+        decoded = self.rx.receive(arbitration_id, data)
+        if decoded is None:
+            return []
+        msg = decoded.message
+        if isinstance(msg, Status):
+            self._enabled = msg.state == State.OPERATION_ENABLED
+            return []
+        last = self.rx.last
+        self._k += 1 + (last.lost if isinstance(last, E2EResult) else 0)
+        if not self._enabled:
+            return []
+        if self._k0 < 0:
+            self._k0 = self._k
+        return self._command(self.tau_load((self._k - self._k0) * self.T_s))
+
+    def tick(self, now: float) -> list[Frame]:
+        """Nothing happens on time alone."""
+        del now
+        return []

@@ -1,0 +1,545 @@
+"""The simulated ECU node: the inverter/encoder board's firmware, as a sans-I/O object.
+
+``EcuNode`` implements, on a ``MotorBench``, what ``docs/protocol.md`` asks of the real board:
+the CiA 402 state machine (``drive.cia402``), the timing contract, the watchdogs, the limits and
+the fault reactions, every frame through the codec's ``Transmitter`` and ``Receiver``. It also
+plays the bench's dynamometer (``LoadCommand``). It holds no bus, reads no clock and starts no
+thread: a runner hands it frames and the time, and puts the frames it returns on a bus.
+
+Timing (design.md)
+------------------
+At t_k the ECU samples and sends ``Feedback`` k. The ``VoltageCommand`` answering it (its
+``feedback_counter`` equals ``Feedback`` k's alive counter, which is k mod 16: the ECU sends
+exactly one ``Feedback`` per period from counter 0) is applied over [t_(k+1), t_(k+2)).
+
+Lockstep (``EcuConfig.lockstep``)
+    ``tick`` advances one period, and only once the answer to ``Feedback`` k has arrived, in
+    every state (the host answers every ``Feedback``, with zeros while the power stage is off:
+    that is what paces a lockstep run). Frames handed in before the tick act from the period
+    the tick steps. If no answer arrives for ``lockstep_timeout_s`` of wall clock (``now``),
+    the ECU advances anyway: with the power stage on that is a missed deadline and ``WATCHDOG``;
+    with it off it is just one open-terminal period, so that a host that (re)starts late still
+    receives a fresh ``Feedback`` to answer.
+Real-time
+    Period boundaries are ``now_0 + k T_s`` from ``start(now_0)``; ``tick(now)`` processes
+    every boundary at or before ``now``. At boundary t_(k+1) the voltage for
+    [t_(k+1), t_(k+2)) is the answer to ``Feedback`` k if it arrived (``on_frame``'s ``now``)
+    before the boundary; otherwise, while the power stage is on, the boundary is a missed
+    deadline: counted, the last valid voltage is held for the period (fallback), and
+    ``max_missed_deadlines`` consecutive misses trip ``WATCHDOG``. A tick that finds several
+    boundaries passed catches up, each one a miss, simulating at most
+    ``max_missed_deadlines + 1`` periods (enough to trip the watchdog) and sending their
+    ``Feedback`` frames; older boundaries are dropped and the schedule is re-anchored to the
+    wall clock, so the work per tick is bounded.
+
+A command answering an older ``Feedback`` than the latest, or arriving after its deadline in
+real time, is late: counted in ``late_commands``, never applied. Missed deadlines are counted
+only while the power stage is on (with it off nothing is applied, so nothing is missed).
+
+Faults
+------
+Checked on every sample (every state): ``OVERCURRENT`` (any of the three sampled phase
+currents beyond ``i_max``), ``OVERSPEED`` (speed from the encoder's count difference over one
+period), ``ENCODER`` (a count jump beyond what ``overspeed_rpm`` with margin allows),
+``OVERVOLTAGE``/``UNDERVOLTAGE`` (the measured DC link, see ``set_u_dc``), ``HOST_HEARTBEAT_LOST``
+(``HostHeartbeat`` silent for ``heartbeat_timeout_s`` of ECU time, once one has been seen);
+and, as they happen, ``WATCHDOG`` and ``E2E`` (``max_consecutive_e2e_errors`` rejected frames
+in a row, counting only frames addressed to this node). A fault switches the power stage off at
+once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the next period) and latches until
+``FAULT_RESET``; a fault while one is latched keeps the first.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from can_protocol import (
+    Control,
+    Fault,
+    Feedback,
+    HostHeartbeat,
+    LoadCommand,
+    Receiver,
+    Request,
+    State,
+    Status,
+    Transmitter,
+    VoltageCommand,
+)
+from drive import cia402
+from drive.params import rpm_to_rad_s
+from sim_backend.bench import MotorBench
+
+TWO_PI = 2.0 * math.pi
+
+Frame = tuple[int, bytes]
+"""A frame to send: (arbitration_id, data)."""
+
+
+@dataclass(frozen=True)
+class EcuConfig:
+    """Configuration of the simulated ECU.
+
+    Parameters
+    ----------
+    node_id : int
+        CAN node id, 1..15.
+    T_s : float
+        Sampling (= PWM) period, s.
+    lockstep : bool
+        Lockstep (advance on the host's answer) or real-time (advance on the wall clock).
+    status_period_s : float
+        Period of the cyclic ``Status``, s of ECU time (also sent on every change).
+    max_missed_deadlines : int
+        Consecutive missed deadlines (real-time, power stage on) that trip ``WATCHDOG``;
+        20 is 2 ms at 10 kHz.
+    lockstep_timeout_s : float
+        Wall-clock time without an answer after which a lockstep ECU advances anyway
+        (``WATCHDOG`` if the power stage is on), s.
+    heartbeat_timeout_s : float
+        Longest gap between ``HostHeartbeat`` frames, s of ECU time (5 beats at 100 Hz).
+    max_consecutive_e2e_errors : int
+        Rejected frames in a row (addressed to this node) that trip ``E2E``.
+    i_max : float
+        Overcurrent limit, A, phase peak (2.4 times the rated 14.3 A of Table 1's motor, within
+        the current sensors' +-50 A).
+    overspeed_rpm : float
+        Overspeed limit, r/min (mechanical). Keep it below the speed at which the line
+        back-EMF reaches the DC link (4250 r/min for Table 1 on 540 V): above it the open
+        inverter's diodes would conduct, which the open-terminal model does not include.
+    u_dc_min, u_dc_max : float
+        DC-link under- and overvoltage limits, V.
+    encoder_max_jump : int or None
+        Largest plausible encoder count change in one period; None derives it from
+        ``overspeed_rpm`` with ``encoder_jump_margin`` (see ``max_encoder_jump``).
+    encoder_jump_margin : float
+        Ratio of the derived implausible jump to the count change at ``overspeed_rpm``.
+    hold_speed_while_disabled : bool
+        With the power stage off the dynamometer holds the present speed (the angle advances
+        at it) instead of applying the load torque.
+    """
+
+    node_id: int = 1
+    T_s: float = 1e-4
+    lockstep: bool = True
+    status_period_s: float = 0.01
+    max_missed_deadlines: int = 20
+    lockstep_timeout_s: float = 2.0
+    heartbeat_timeout_s: float = 0.05
+    max_consecutive_e2e_errors: int = 10
+    i_max: float = 35.0
+    overspeed_rpm: float = 4000.0
+    u_dc_min: float = 400.0
+    u_dc_max: float = 700.0
+    encoder_max_jump: int | None = None
+    encoder_jump_margin: float = 2.0
+    hold_speed_while_disabled: bool = False
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 15):
+            raise ValueError(f"node_id must be in 1..15, got {self.node_id!r}")
+        positive = (
+            "T_s",
+            "status_period_s",
+            "lockstep_timeout_s",
+            "heartbeat_timeout_s",
+            "i_max",
+            "overspeed_rpm",
+            "u_dc_min",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        for name in ("max_missed_deadlines", "max_consecutive_e2e_errors"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        if not (math.isfinite(self.u_dc_max) and self.u_dc_max > self.u_dc_min):
+            raise ValueError(f"u_dc_max must exceed u_dc_min, got {self.u_dc_max!r}")
+        if not (math.isfinite(self.encoder_jump_margin) and self.encoder_jump_margin >= 1.0):
+            raise ValueError(f"encoder_jump_margin must be >= 1, got {self.encoder_jump_margin!r}")
+        if self.encoder_max_jump is not None and self.encoder_max_jump < 1:
+            raise ValueError(f"encoder_max_jump must be >= 1, got {self.encoder_max_jump!r}")
+
+    def overspeed_counts(self, counts_per_rev: int) -> float:
+        """Encoder count change in one period at ``overspeed_rpm``, counts."""
+        return rpm_to_rad_s(self.overspeed_rpm) * self.T_s * counts_per_rev / TWO_PI
+
+    def max_encoder_jump(self, counts_per_rev: int) -> int:
+        """Largest plausible count change in one period, counts.
+
+        ``encoder_max_jump`` if set, else ``ceil(margin * overspeed_counts) + 1``: 220 counts
+        for 4000 r/min, 16384 counts per turn and 100 us. A larger change cannot be motion
+        (the drive would have tripped ``OVERSPEED`` first) and is an ``ENCODER`` fault.
+        """
+        if self.encoder_max_jump is not None:
+            return int(self.encoder_max_jump)
+        return math.ceil(self.encoder_jump_margin * self.overspeed_counts(counts_per_rev)) + 1
+
+
+_ACCEPTED = (Control, VoltageCommand, HostHeartbeat, LoadCommand)
+_ZERO = (0.0, 0.0)
+
+
+class EcuNode:
+    """The simulated ECU: frames and time in, frames out.
+
+    Parameters
+    ----------
+    bench : MotorBench
+        The motor, inverter and sensors this ECU drives (and whose dynamometer it commands).
+    config : EcuConfig
+        Timing, limits and mode.
+
+    Raises
+    ------
+    ValueError
+        If the implausible-jump threshold is not below half a turn (a jump is then ambiguous).
+    """
+
+    def __init__(self, bench: MotorBench, config: EcuConfig = EcuConfig()) -> None:
+        self.bench = bench
+        self.config = config
+        cpr = bench.encoder.params.counts_per_rev
+        self._cpr = cpr
+        self._half_cpr = cpr // 2
+        self._max_jump = config.max_encoder_jump(cpr)
+        if self._max_jump >= self._half_cpr:
+            raise ValueError(
+                f"encoder jump threshold {self._max_jump} must be below half a turn ({cpr // 2})"
+            )
+        self._overspeed_counts = config.overspeed_counts(cpr)
+        self._status_every = max(1, round(config.status_period_s / config.T_s))
+        # In whole periods: ECU time is k T_s, and an integer test has no rounding edge.
+        self._heartbeat_periods = max(1, round(config.heartbeat_timeout_s / config.T_s))
+        self._catch_up = config.max_missed_deadlines + 1
+        self._tx = Transmitter(config.node_id)
+        self._rx = Receiver(config.node_id, accept=_ACCEPTED)
+
+        self._state = cia402.INITIAL_STATE
+        self._fault = Fault.NONE
+        self._started = False
+        self._k = 0
+        self._u_dc = bench.inverter.params.u_dc
+        self._tau_load = 0.0
+        # Voltage in force over [t_k, t_(k+1)) and the answer to Feedback k received so far.
+        self._u_apply: tuple[float, float] = _ZERO
+        self._answer: tuple[float, float] | None = None
+        self._last_u_applied: tuple[float, float] | None = None
+        self._prev_count: int | None = None
+        self._anchor = 0.0  # wall clock of ECU time 0 (real time) ...
+        self._fb_sent_at = 0.0  # ... and when Feedback k went out (lockstep timeout)
+        self._missed = 0
+        self._consecutive_missed = 0
+        self._late = 0
+        self._ignored_requests = 0
+        self._e2e_streak = 0
+        self._heartbeat_k: int | None = None
+        self._last_status_k = 0
+        self._sent_status: tuple[State, Fault] | None = None
+
+    # -- read-only views ------------------------------------------------------------------
+
+    @property
+    def state(self) -> State:
+        """CiA 402 state."""
+        return self._state
+
+    @property
+    def fault(self) -> Fault:
+        """Latched fault (``Fault.NONE`` when none)."""
+        return self._fault
+
+    @property
+    def k(self) -> int:
+        """Index of the last sampling instant (the last ``Feedback`` sent)."""
+        return self._k
+
+    @property
+    def t(self) -> float:
+        """ECU time ``k * T_s``, s."""
+        return self._k * self.config.T_s
+
+    @property
+    def missed_deadlines(self) -> int:
+        """Periods entered with the power stage on and no valid answer in time."""
+        return self._missed
+
+    @property
+    def late_commands(self) -> int:
+        """``VoltageCommand`` frames that answered an older ``Feedback`` or came too late."""
+        return self._late
+
+    @property
+    def ignored_requests(self) -> int:
+        """``Control`` requests not allowed in the state they arrived in."""
+        return self._ignored_requests
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """The receiver's rejection counts (crc, counter, length, unknown_id, value); a copy."""
+        return dict(self._rx.rejected)
+
+    @property
+    def tau_load(self) -> float:
+        """Dynamometer load torque in force, N m."""
+        return self._tau_load
+
+    @property
+    def power_stage_on(self) -> bool:
+        """Whether the inverter switches (only in ``OPERATION_ENABLED``)."""
+        return cia402.power_stage_on(self._state)
+
+    @property
+    def u_dc(self) -> float:
+        """Measured DC-link voltage, V."""
+        return self._u_dc
+
+    @property
+    def u_ab_cmd(self) -> tuple[float, float]:
+        """Voltage (u_alpha, u_beta) in force over the coming period if the stage is on, V."""
+        return self._u_apply
+
+    @property
+    def u_ab_applied(self) -> tuple[float, float] | None:
+        """Voltage really applied over the last period (None: terminals open), V."""
+        return self._last_u_applied
+
+    # -- inputs ---------------------------------------------------------------------------
+
+    def set_u_dc(self, u_dc: float) -> None:
+        """Set the measured DC-link voltage, V (fault injection); checked at the next sample.
+
+        This is the ECU's measurement; the bench's inverter keeps the DC link it modulates on.
+        """
+        self._u_dc = float(u_dc)
+
+    def start(self, now: float) -> list[Frame]:
+        """Finish initialisation at t_0: sample, and send ``Status`` and ``Feedback`` 0.
+
+        Parameters
+        ----------
+        now : float
+            Wall-clock time, s (the real-time schedule and the lockstep timeout start here).
+
+        Returns
+        -------
+        list of (int, bytes)
+            ``Feedback`` 0 and the first ``Status`` (``SWITCH_ON_DISABLED`` unless a limit
+            is already violated).
+        """
+        if self._started:
+            raise RuntimeError("EcuNode.start called twice")
+        self._started = True
+        self._anchor = now
+        self._fb_sent_at = now
+        auto = cia402.automatic_transition(self._state)
+        if auto is not None:
+            self._state = auto
+        out: list[Frame] = []
+        self._sample_and_send(out)
+        self._send_status(out)
+        return out
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """Take one frame from the bus.
+
+        Parameters
+        ----------
+        arbitration_id : int
+            The frame's 11-bit identifier.
+        data : bytes
+            Its payload.
+        now : float
+            Wall-clock time of reception, s (decides whether a command is in time).
+
+        Returns
+        -------
+        list of (int, bytes)
+            A ``Status`` if the frame changed the state or the fault, else nothing.
+        """
+        self._require_started()
+        rx = self._rx
+        ignored = rx.ignored
+        decoded = rx.receive(arbitration_id, data)
+        if decoded is None:
+            if rx.ignored == ignored:  # rejected, not merely another node's traffic
+                self._e2e_streak += 1
+                if self._e2e_streak >= self.config.max_consecutive_e2e_errors:
+                    self._trip(Fault.E2E)
+            return self._status_if_changed()
+        self._e2e_streak = 0
+        msg = decoded.message
+        if isinstance(msg, VoltageCommand):
+            self._on_voltage(msg, now)
+        elif isinstance(msg, Control):
+            self._on_request(msg.request)
+        elif isinstance(msg, HostHeartbeat):
+            self._heartbeat_k = self._k
+        elif isinstance(msg, LoadCommand):
+            self._tau_load = msg.torque_load
+        return self._status_if_changed()
+
+    def tick(self, now: float) -> list[Frame]:
+        """Let time pass: advance to the next sampling instant(s) when due (see module doc).
+
+        Parameters
+        ----------
+        now : float
+            Wall-clock time, s.
+
+        Returns
+        -------
+        list of (int, bytes)
+            For every period advanced, its ``Feedback`` and, when due or changed, a ``Status``;
+            empty if no period was due.
+        """
+        self._require_started()
+        out: list[Frame] = []
+        if self.config.lockstep:
+            self._tick_lockstep(now, out)
+        else:
+            self._tick_realtime(now, out)
+        return out
+
+    # -- time -----------------------------------------------------------------------------
+
+    def _tick_lockstep(self, now: float, out: list[Frame]) -> None:
+        answer = self._answer
+        if answer is None:
+            if now - self._fb_sent_at < self.config.lockstep_timeout_s:
+                return
+            if self.power_stage_on:
+                self._missed += 1
+                self._trip(Fault.WATCHDOG)
+        self._advance(answer, out)
+        self._fb_sent_at = now
+
+    def _tick_realtime(self, now: float, out: list[Frame]) -> None:
+        T_s = self.config.T_s
+        n = 0
+        while now >= self._anchor + (self._k + 1) * T_s and n < self._catch_up:
+            # on_frame kept only an answer that arrived before this boundary.
+            self._advance(self._answer, out)
+            n += 1
+        behind = now - (self._anchor + (self._k + 1) * T_s)
+        if behind >= 0.0:
+            # Too far behind to simulate every period: drop the rest and re-anchor. With the
+            # power stage on the catch-up above has already tripped the watchdog.
+            dropped = math.floor(behind / T_s) + 1
+            if self.power_stage_on:
+                self._missed += dropped
+                self._trip(Fault.WATCHDOG)
+                self._status_if_changed(out)
+            self._anchor += dropped * T_s
+
+    def _advance(self, answer: tuple[float, float] | None, out: list[Frame]) -> None:
+        """Step the bench over [t_k, t_(k+1)), take ``answer`` (to Feedback k) for the next
+        period, sample at t_(k+1) and send Feedback k+1 (and Status when due or changed)."""
+        bench = self.bench
+        cfg = self.config
+        T_s = cfg.T_s
+        if cia402.power_stage_on(self._state):
+            self._last_u_applied = bench.step(self._u_apply, self._tau_load, T_s)
+        else:
+            bench.step_open(self._tau_load, T_s, cfg.hold_speed_while_disabled)
+            self._last_u_applied = None
+        self._k += 1
+        self._answer = None
+        # A transient state has had its period with the power stage off: move on, before any
+        # fault found below (which must get its own period of reaction).
+        auto = cia402.automatic_transition(self._state)
+        if auto is not None:
+            self._state = auto
+        if answer is not None:
+            self._u_apply = answer
+            self._consecutive_missed = 0
+        elif cia402.power_stage_on(self._state):
+            # Fallback: _u_apply is kept, i.e. the last valid voltage is held for the period.
+            self._missed += 1
+            self._consecutive_missed += 1
+            if self._consecutive_missed >= cfg.max_missed_deadlines:
+                self._trip(Fault.WATCHDOG)
+        hb = self._heartbeat_k
+        if hb is not None and self._k - hb > self._heartbeat_periods:
+            self._trip(Fault.HOST_HEARTBEAT_LOST)
+        self._sample_and_send(out)
+        if self._k - self._last_status_k >= self._status_every:
+            self._send_status(out)
+        else:
+            self._status_if_changed(out)
+
+    def _sample_and_send(self, out: list[Frame]) -> None:
+        i_a, i_b, count = self.bench.sample()
+        cfg = self.config
+        i_max = cfg.i_max
+        if abs(i_a) > i_max or abs(i_b) > i_max or abs(i_a + i_b) > i_max:
+            self._trip(Fault.OVERCURRENT)
+        u_dc = self._u_dc
+        if u_dc > cfg.u_dc_max:
+            self._trip(Fault.OVERVOLTAGE)
+        elif u_dc < cfg.u_dc_min:
+            self._trip(Fault.UNDERVOLTAGE)
+        prev = self._prev_count
+        if prev is not None:
+            # Shortest signed difference on the circle of one turn.
+            delta = abs((count - prev + self._half_cpr) % self._cpr - self._half_cpr)
+            if delta > self._max_jump:
+                self._trip(Fault.ENCODER)
+            elif delta > self._overspeed_counts:
+                self._trip(Fault.OVERSPEED)
+        self._prev_count = count
+        out.append(self._tx.encode(Feedback(i_a, i_b, count)))
+
+    # -- frames ---------------------------------------------------------------------------
+
+    def _on_voltage(self, msg: VoltageCommand, now: float) -> None:
+        k = self._k
+        if msg.feedback_counter != k % 16:
+            self._late += 1  # answers an older Feedback
+            return
+        if not self.config.lockstep and now >= self._anchor + (k + 1) * self.config.T_s:
+            self._late += 1  # right Feedback, but after the boundary that needed it
+            return
+        # A second answer to the same Feedback replaces the first.
+        self._answer = (msg.u_alpha, msg.u_beta)
+
+    def _on_request(self, request: Request) -> None:
+        nxt = cia402.apply_request(self._state, request)
+        if nxt is None:
+            self._ignored_requests += 1
+            return
+        was_on = self.power_stage_on
+        self._state = nxt
+        if request is Request.FAULT_RESET:
+            self._fault = Fault.NONE
+        if self.power_stage_on and not was_on:
+            self._consecutive_missed = 0
+        elif was_on and not self.power_stage_on:
+            self._u_apply = _ZERO
+
+    def _trip(self, fault: Fault) -> None:
+        if self._fault is not Fault.NONE:
+            return  # the first fault stays latched
+        self._fault = fault
+        self._state = cia402.on_fault(self._state)
+        # Never resume with a voltage from before the fault.
+        self._u_apply = _ZERO
+
+    def _send_status(self, out: list[Frame]) -> None:
+        st = (self._state, self._fault)
+        out.append(self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed)))
+        self._sent_status = st
+        self._last_status_k = self._k
+
+    def _status_if_changed(self, out: list[Frame] | None = None) -> list[Frame]:
+        if out is None:
+            out = []
+        if self._sent_status != (self._state, self._fault):
+            self._send_status(out)
+        return out
+
+    def _require_started(self) -> None:
+        if not self._started:
+            raise RuntimeError("EcuNode.start must be called first")

@@ -1,0 +1,481 @@
+"""The simulated ECU driven frame by frame by a scripted host: no bus, every byte from the codec."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import pytest
+
+from can_protocol import (
+    Control,
+    Fault,
+    Feedback,
+    HostHeartbeat,
+    HostState,
+    LoadCommand,
+    Receiver,
+    Request,
+    State,
+    Status,
+    Transmitter,
+    VoltageCommand,
+    decode,
+    encode,
+)
+from can_protocol.codec import Decoded
+from drive.params import TABLE_1, rpm_to_rad_s
+from sim_backend.bench import MotorBench
+from sim_backend.ecu import EcuConfig, EcuNode, Frame
+from sim_backend.plant import PlantState
+
+T_S = 1e-4
+HANDSHAKE = (Request.SHUTDOWN, Request.SWITCH_ON, Request.ENABLE_OPERATION)
+
+
+class Host:
+    """A scripted host: encodes with its own Transmitter, decodes what the ECU sends."""
+
+    def __init__(self, node: int = 1) -> None:
+        self.tx = Transmitter(node)
+        self.rx = Receiver(node, accept=[Feedback, Status])
+        self.feedback: list[Decoded] = []
+        self.samples: list[Feedback] = []
+        self.status: list[Status] = []
+
+    def take(self, frames: list[Frame]) -> None:
+        for fid, data in frames:
+            d = self.rx.receive(fid, data)
+            assert d is not None, f"ECU sent a frame its host rejects: {fid:#x} {data.hex()}"
+            if isinstance(d.message, Feedback):
+                self.feedback.append(d)
+                self.samples.append(d.message)
+            else:
+                assert isinstance(d.message, Status)
+                self.status.append(d.message)
+
+    def control(self, request: Request) -> Frame:
+        return self.tx.encode(Control(request))
+
+    def answer(self, u_ab: tuple[float, float] = (0.0, 0.0)) -> Frame:
+        return self.tx.encode(VoltageCommand(self.feedback[-1].counter, *u_ab))
+
+    def heartbeat(self) -> Frame:
+        return self.tx.encode(HostHeartbeat(HostState.RUNNING))
+
+    def load(self, torque: float) -> Frame:
+        return encode(LoadCommand(torque), node=self.tx.node)
+
+
+def send(ecu: EcuNode, host: Host, frame: Frame, now: float = 0.0) -> list[Frame]:
+    out = ecu.on_frame(*frame, now)
+    host.take(out)
+    return out
+
+
+def started(
+    config: EcuConfig = EcuConfig(),  # noqa: B008 - frozen
+    bench: MotorBench | None = None,
+    now: float = 0.0,
+) -> tuple[EcuNode, Host]:
+    ecu = EcuNode(MotorBench(TABLE_1, seed=3) if bench is None else bench, config)
+    host = Host(config.node_id)
+    host.take(ecu.start(now))
+    return ecu, host
+
+
+def period(
+    ecu: EcuNode, host: Host, u_ab: tuple[float, float] = (0.0, 0.0), now: float = 0.0
+) -> list[Frame]:
+    """One lockstep period: answer the latest Feedback, tick."""
+    send(ecu, host, host.answer(u_ab), now)
+    out = ecu.tick(now)
+    host.take(out)
+    return out
+
+
+def enable_lockstep(ecu: EcuNode, host: Host) -> None:
+    for request in HANDSHAKE:
+        send(ecu, host, host.control(request))
+        period(ecu, host)
+    assert ecu.state is State.OPERATION_ENABLED
+
+
+def run(
+    ecu: EcuNode, host: Host, n: int, u: Callable[[int], tuple[float, float]] | None = None
+) -> None:
+    for _ in range(n):
+        period(ecu, host, (0.0, 0.0) if u is None else u(ecu.k))
+
+
+# -- state machine over the wire ------------------------------------------------------------
+
+
+def test_start_sends_feedback_0_and_status() -> None:
+    ecu = EcuNode(MotorBench(TABLE_1), EcuConfig())
+    assert ecu.state is State.NOT_READY_TO_SWITCH_ON
+    with pytest.raises(RuntimeError):
+        ecu.tick(0.0)
+    host = Host()
+    host.take(ecu.start(0.0))
+    assert [d.counter for d in host.feedback] == [0]
+    assert host.status == [Status(State.SWITCH_ON_DISABLED, Fault.NONE, 540.0, 0)]
+    assert (ecu.k, ecu.t, ecu.state, ecu.fault) == (0, 0.0, State.SWITCH_ON_DISABLED, Fault.NONE)
+    with pytest.raises(RuntimeError):
+        ecu.start(0.0)
+
+
+def test_handshake_with_status_on_every_change() -> None:
+    ecu, host = started()
+    states = (State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED)
+    for request, state in zip(HANDSHAKE, states, strict=True):
+        out = send(ecu, host, host.control(request))
+        assert len(out) == 1 and host.status[-1].state is state
+        assert ecu.power_stage_on is (state is State.OPERATION_ENABLED)
+    # A request the state does not allow: ignored, counted, no Status.
+    assert send(ecu, host, host.control(Request.FAULT_RESET)) == []
+    assert ecu.ignored_requests == 1 and ecu.state is State.OPERATION_ENABLED
+    send(ecu, host, host.control(Request.DISABLE_VOLTAGE))
+    assert host.status[-1].state is State.SWITCH_ON_DISABLED
+
+
+def test_cyclic_status_and_feedback_every_period() -> None:
+    ecu, host = started()
+    run(ecu, host, 300)
+    assert [d.counter for d in host.feedback] == [k % 16 for k in range(301)]
+    assert len(host.status) == 1 + 3  # start, then every 100 periods (10 ms)
+
+
+def test_power_stage_off_unless_operation_enabled() -> None:
+    ecu, host = started()
+    big = (100.0, -50.0)
+    for request in (Request.SHUTDOWN, Request.SWITCH_ON):
+        send(ecu, host, host.control(request))
+        run(ecu, host, 5, lambda _k: big)
+        st = ecu.bench.plant.state
+        assert (st.i_alpha, st.i_beta) == (0.0, 0.0) and ecu.u_ab_applied is None
+    assert max(abs(f.i_a) for f in host.samples) < 0.2  # sensor noise only
+    send(ecu, host, host.control(Request.ENABLE_OPERATION))
+    run(ecu, host, 3, lambda _k: big)
+    assert ecu.u_ab_applied == pytest.approx(big) and ecu.bench.plant.state.i_alpha > 1.0
+    # Quick stop: the pulses stop at once, SWITCH_ON_DISABLED one period later.
+    send(ecu, host, host.control(Request.QUICK_STOP))
+    assert ecu.state is State.QUICK_STOP_ACTIVE and not ecu.power_stage_on
+    period(ecu, host, big)
+    assert ecu.state is State.SWITCH_ON_DISABLED and ecu.bench.plant.state.i_alpha == 0.0
+    assert [s.state for s in host.status[-2:]] == [
+        State.QUICK_STOP_ACTIVE,
+        State.SWITCH_ON_DISABLED,
+    ]
+
+
+# -- timing ---------------------------------------------------------------------------------
+
+
+def test_lockstep_applies_the_answer_to_k_over_the_period_after_next() -> None:
+    """Bit-exact against a bench stepped by hand with the same seed."""
+    ecu, host = started(bench=MotorBench(TABLE_1, seed=11))
+    answers: list[tuple[float, float]] = []  # answers[j]: the voltage answering Feedback j
+    loads: dict[int, float] = {}  # period j -> load torque delivered before its tick
+
+    def step(u_ab: tuple[float, float]) -> None:
+        fid, data = host.answer(u_ab)
+        cmd = decode(fid, data)
+        assert isinstance(cmd, Decoded) and isinstance(cmd.message, VoltageCommand)
+        answers.append((cmd.message.u_alpha, cmd.message.u_beta))
+        send(ecu, host, (fid, data))
+        host.take(ecu.tick(0.0))
+
+    for request in HANDSHAKE:  # periods 0, 1 open; 2 on (with the answer to 1, zeros)
+        send(ecu, host, host.control(request))
+        step((0.0, 0.0))
+    for k in range(3, 60):
+        if k == 20:
+            send(ecu, host, host.load(2.5))
+            loads[k] = 2.5
+        step((40.0 * math.cos(0.2 * k), 40.0 * math.sin(0.2 * k)))
+    assert ecu.tau_load == 2.5 and ecu.k == 60
+
+    def replica(shift: int) -> tuple[list[Frame], PlantState]:
+        bench = MotorBench(TABLE_1, seed=11)
+        frames = []
+        tau = 0.0
+        for j in range(ecu.k + 1):
+            frames.append(encode(Feedback(*bench.sample()), counter=j % 16))
+            if j == ecu.k:
+                break
+            tau = loads.get(j, tau)
+            if j < 2:
+                bench.step_open(tau, T_S, hold_speed=False)
+            else:
+                bench.step(answers[j - shift], tau, T_S)
+        return frames, bench.plant.state
+
+    sent = [encode(d.message, counter=d.counter) for d in host.feedback]
+    frames, state = replica(shift=1)
+    assert sent == frames
+    assert ecu.bench.plant.state == state
+    # The same replica with no computation delay differs: the test sees the alignment.
+    assert replica(shift=0)[0] != frames
+
+
+def test_lockstep_waits_for_the_answer_to_the_latest_feedback() -> None:
+    ecu, host = started()
+    assert ecu.tick(0.0) == [] and ecu.k == 0
+    period(ecu, host)
+    stale = host.tx.encode(VoltageCommand(0, 1.0, 1.0))  # answers Feedback 0, not the latest 1
+    send(ecu, host, stale)
+    assert ecu.late_commands == 1
+    assert ecu.tick(0.1) == [] and ecu.k == 1
+
+
+def test_lockstep_wall_clock_timeout_is_a_watchdog_fault() -> None:
+    ecu, host = started(EcuConfig(lockstep_timeout_s=2.0))
+    enable_lockstep(ecu, host)
+    period(ecu, host, now=10.0)  # Feedback k sent at wall clock 10 s
+    assert ecu.tick(11.9) == []
+    out = ecu.tick(12.0)
+    host.take(out)
+    assert ecu.fault is Fault.WATCHDOG and not ecu.power_stage_on
+    assert host.status[-1].fault is Fault.WATCHDOG and ecu.missed_deadlines == 1
+    assert len(host.feedback) == ecu.k + 1  # advanced anyway: a fresh Feedback to answer
+
+
+def test_lockstep_timeout_with_power_stage_off_just_advances() -> None:
+    ecu, host = started()
+    assert ecu.tick(1.0) == []
+    host.take(ecu.tick(2.0))
+    assert ecu.k == 1 and ecu.fault is Fault.NONE and ecu.missed_deadlines == 0
+
+
+def realtime_enabled(max_missed_deadlines: int = 20) -> tuple[EcuNode, Host]:
+    ecu, host = started(EcuConfig(lockstep=False, max_missed_deadlines=max_missed_deadlines))
+    for request in HANDSHAKE:
+        send(ecu, host, host.control(request), now=0.3 * T_S)
+        send(ecu, host, host.answer(), now=0.4 * T_S)
+        host.take(ecu.tick((ecu.k + 1.0) * T_S + 1e-9))
+    assert ecu.state is State.OPERATION_ENABLED
+    return ecu, host
+
+
+def boundary(ecu: EcuNode, frac: float = 0.0) -> float:
+    """Wall clock of the next period boundary (plus a fraction of a period)."""
+    return (ecu.k + 1 + frac) * T_S
+
+
+def test_realtime_missed_deadline_holds_the_last_voltage_then_watchdog() -> None:
+    ecu, host = realtime_enabled(max_missed_deadlines=20)
+    v1 = (30.0, -10.0)
+    send(ecu, host, host.answer(v1), now=boundary(ecu, -0.5))
+    host.take(ecu.tick(boundary(ecu)))
+    assert ecu.u_ab_cmd == pytest.approx(v1) and ecu.missed_deadlines == 0
+    for n in range(1, 6):  # no answers: the fallback holds v1
+        host.take(ecu.tick(boundary(ecu)))
+        assert ecu.missed_deadlines == n and ecu.u_ab_applied == pytest.approx(v1)
+    # An answer after its boundary is late: counted, not applied, and the boundary is missed.
+    # Here the tick itself runs late, as a busy runner's would: the frame's time decides.
+    send(ecu, host, host.answer((-30.0, 0.0)), now=boundary(ecu, 0.1))
+    host.take(ecu.tick(boundary(ecu, 0.2)))
+    assert ecu.late_commands == 1 and ecu.missed_deadlines == 6
+    assert ecu.u_ab_cmd == pytest.approx(v1)
+    older = VoltageCommand((ecu.k - 1) % 16, 1.0, 1.0)
+    send(ecu, host, host.tx.encode(older), now=boundary(ecu, -0.5))
+    assert ecu.late_commands == 2  # answers an older Feedback
+    # Back in time: the streak restarts, so 19 misses more do not trip ...
+    send(ecu, host, host.answer(v1), now=boundary(ecu, -0.5))
+    host.take(ecu.tick(boundary(ecu)))
+    for _ in range(19):
+        host.take(ecu.tick(boundary(ecu)))
+    assert ecu.fault is Fault.NONE and ecu.missed_deadlines == 25
+    # ... and the 20th consecutive does.
+    host.take(ecu.tick(boundary(ecu)))
+    assert ecu.fault is Fault.WATCHDOG and ecu.state is State.FAULT_REACTION_ACTIVE
+    assert host.status[-1] == Status(State.FAULT_REACTION_ACTIVE, Fault.WATCHDOG, 540.0, 26)
+    host.take(ecu.tick(boundary(ecu)))
+    assert ecu.state is State.FAULT and ecu.bench.plant.state.i_alpha == 0.0
+    assert ecu.missed_deadlines == 26  # not counted with the power stage off
+
+
+def test_realtime_catch_up_is_bounded_and_reanchors() -> None:
+    ecu, host = realtime_enabled(max_missed_deadlines=20)
+    k0 = ecu.k
+    out = ecu.tick(1.0)  # 10 000 boundaries late
+    host.take(out)
+    assert ecu.k - k0 == 21 and len([f for f in out if f[0] == 0x011]) == 21
+    assert ecu.fault is Fault.WATCHDOG
+    assert ecu.tick(1.0) == []  # the rest was dropped ...
+    host.take(ecu.tick(1.0 + 1.01 * T_S))  # ... and the schedule follows the wall clock again
+    assert ecu.k - k0 == 22
+
+
+def test_realtime_without_power_stage_counts_nothing() -> None:
+    ecu, host = started(EcuConfig(lockstep=False))
+    for k in range(1, 50):
+        host.take(ecu.tick(k * T_S + 1e-9))
+    assert ecu.k == 49 and ecu.missed_deadlines == 0 and ecu.fault is Fault.NONE
+
+
+# -- faults ---------------------------------------------------------------------------------
+
+
+def test_heartbeat_lost() -> None:
+    ecu, host = started()
+    run(ecu, host, 200)  # no heartbeat seen yet: no supervision
+    for _ in range(10):
+        send(ecu, host, host.heartbeat())
+        run(ecu, host, 100)  # 100 Hz
+    assert ecu.fault is Fault.NONE
+    last = ecu.k - 100
+    run(ecu, host, 400)
+    assert ecu.fault is Fault.NONE
+    run(ecu, host, 1)
+    assert ecu.k - last == 501 and ecu.fault is Fault.HOST_HEARTBEAT_LOST
+    assert host.status[-1].fault is Fault.HOST_HEARTBEAT_LOST
+
+
+def reset_and_reenable(ecu: EcuNode, host: Host) -> None:
+    period(ecu, host)
+    assert ecu.state is State.FAULT
+    send(ecu, host, host.control(Request.FAULT_RESET))
+    assert (ecu.state, ecu.fault) == (State.SWITCH_ON_DISABLED, Fault.NONE)
+    assert host.status[-1] == Status(State.SWITCH_ON_DISABLED, Fault.NONE, ecu.u_dc, 0)
+    enable_lockstep(ecu, host)
+
+
+def test_overcurrent_latched_first_fault_kept_and_reset() -> None:
+    ecu, host = started()
+    enable_lockstep(ecu, host)
+    n = 0
+    while ecu.fault is Fault.NONE and n < 50:
+        period(ecu, host, (300.0, 0.0))  # about 3.5 A more per period at standstill
+        n += 1
+    assert ecu.fault is Fault.OVERCURRENT and 9 <= n <= 14
+    assert host.samples[-1].i_a > 35.0 and not ecu.power_stage_on
+    ecu.set_u_dc(300.0)  # a second fault while latched: the first stays
+    period(ecu, host)
+    assert ecu.fault is Fault.OVERCURRENT and ecu.bench.plant.state.i_alpha == 0.0
+    ecu.set_u_dc(540.0)
+    send(ecu, host, host.control(Request.FAULT_RESET))
+    assert ecu.state is State.SWITCH_ON_DISABLED
+    enable_lockstep(ecu, host)
+    run(ecu, host, 5, lambda _k: (10.0, 0.0))
+    assert ecu.fault is Fault.NONE
+
+
+@pytest.mark.parametrize(("speed_rpm", "fault"), [(1900.0, Fault.NONE), (2100.0, Fault.OVERSPEED)])
+def test_overspeed(speed_rpm: float, fault: Fault) -> None:
+    bench = MotorBench(TABLE_1, state=PlantState(w_m=rpm_to_rad_s(speed_rpm)))
+    ecu, host = started(EcuConfig(overspeed_rpm=2000.0, hold_speed_while_disabled=True), bench)
+    run(ecu, host, 20)
+    assert ecu.fault is fault
+    w_m = rpm_to_rad_s(speed_rpm)
+    assert bench.plant.state.w_m == w_m  # the dynamometer held it, the angle advanced at it
+    assert bench.plant.state.theta_m == pytest.approx(w_m * 20 * T_S, rel=1e-12)
+    assert (bench.k, bench.t) == (ecu.k, pytest.approx(ecu.t))
+
+
+@pytest.mark.parametrize(
+    ("u_dc", "fault"),
+    [(350.0, Fault.UNDERVOLTAGE), (720.0, Fault.OVERVOLTAGE), (650.0, Fault.NONE)],
+)
+def test_dc_link_limits(u_dc: float, fault: Fault) -> None:
+    ecu, host = started()
+    enable_lockstep(ecu, host)
+    ecu.set_u_dc(u_dc)
+    period(ecu, host)
+    assert ecu.fault is fault and ecu.power_stage_on is (fault is Fault.NONE)
+    if fault is not Fault.NONE:
+        assert host.status[-1] == Status(State.FAULT_REACTION_ACTIVE, fault, u_dc, 0)
+        ecu.set_u_dc(540.0)
+        period(ecu, host)
+        assert ecu.fault is fault  # latched after the cause went away
+        send(ecu, host, host.control(Request.FAULT_RESET))
+        enable_lockstep(ecu, host)
+
+
+def test_encoder_jump() -> None:
+    ecu, host = started()
+    enable_lockstep(ecu, host)
+    ecu.bench.encoder.glitch(221)  # above the derived 220 counts: not motion
+    period(ecu, host)
+    assert ecu.fault is Fault.ENCODER
+    reset_and_reenable(ecu, host)
+    ecu.bench.encoder.glitch(200)  # plausible as a count step, but faster than overspeed
+    period(ecu, host)
+    assert ecu.fault is Fault.OVERSPEED
+
+
+def test_encoder_threshold_is_derived_from_overspeed() -> None:
+    config = EcuConfig()
+    assert config.overspeed_counts(16384) == pytest.approx(4000 / 60 * 16384 * T_S)
+    assert config.max_encoder_jump(16384) == 220  # ceil(2 x 109.2) + 1
+    assert EcuConfig(encoder_max_jump=50).max_encoder_jump(16384) == 50
+    with pytest.raises(ValueError, match="half a turn"):
+        EcuNode(MotorBench(TABLE_1), EcuConfig(encoder_max_jump=8192))
+
+
+# -- E2E --------------------------------------------------------------------------------------
+
+
+def flip(frame: Frame, bit: int) -> Frame:
+    fid, data = frame
+    raw = bytearray(data)
+    raw[bit // 8] ^= 1 << (bit % 8)
+    return fid, bytes(raw)
+
+
+def test_corrupted_frames_are_rejected_counted_and_never_acted_on() -> None:
+    ecu, host = started()
+    for bit in range(24):  # every bit of a Control SHUTDOWN
+        assert send(ecu, host, flip(encode(Control(Request.SHUTDOWN), counter=0), bit)) == []
+        send(ecu, host, host.heartbeat())  # a good frame between: no E2E fault
+    assert ecu.state is State.SWITCH_ON_DISABLED and ecu.fault is Fault.NONE
+    assert ecu.rejected["crc"] == 24
+    # A corrupted answer does not release the lockstep ECU; a corrupted load is not taken.
+    send(ecu, host, flip(host.answer((50.0, 0.0)), 17))
+    assert ecu.tick(0.0) == [] and ecu.k == 0
+    send(ecu, host, (0x701, b"\x10"))  # LoadCommand has no CRC: a wrong length is caught
+    assert ecu.tau_load == 0.0
+    assert ecu.rejected == {"crc": 25, "counter": 0, "length": 1, "unknown_id": 0, "value": 0}
+
+
+def test_e2e_fault_after_consecutive_rejections() -> None:
+    ecu, host = started(EcuConfig(max_consecutive_e2e_errors=10))
+    garbage = flip(host.heartbeat(), 20)
+    for _ in range(9):
+        send(ecu, host, garbage)
+    send(ecu, host, host.heartbeat())  # resets the streak
+    for _ in range(9):
+        send(ecu, host, garbage)
+    assert ecu.fault is Fault.NONE
+    out = send(ecu, host, garbage)
+    assert ecu.fault is Fault.E2E and host.status[-1].fault is Fault.E2E and len(out) == 1
+
+
+def test_load_command_sets_the_dynamometer_torque() -> None:
+    ecu, host = started()
+    send(ecu, host, host.load(3.0))
+    assert ecu.tau_load == 3.0
+    run(ecu, host, 10)
+    # At rest with the power stage off, a positive load drives negative rotation (eq. 2).
+    b_j = TABLE_1.B / TABLE_1.J
+    w_exact = -3.0 / TABLE_1.B * -math.expm1(-b_j * 10 * T_S)
+    assert ecu.bench.plant.state.w_m == pytest.approx(w_exact, rel=1e-12)
+
+
+def test_two_nodes_ignore_each_other() -> None:
+    ecu1, _ = started(EcuConfig(node_id=1))
+    ecu2, host2 = started(EcuConfig(node_id=2))
+    shutdown2 = host2.control(Request.SHUTDOWN)
+    for ecu in (ecu1, ecu2):
+        ecu.on_frame(*shutdown2, 0.0)
+        ecu.on_frame(*host2.load(1.0), 0.0)
+    out1 = ecu1.tick(0.0)
+    ecu2.on_frame(*host2.answer(), 0.0)
+    host2.take(ecu2.tick(0.0))
+    for fid, data in out1:  # node 1's own Feedback and Status, seen by node 2
+        assert ecu2.on_frame(fid, data, 0.0) == []
+    assert (ecu1.state, ecu1.tau_load) == (State.SWITCH_ON_DISABLED, 0.0)
+    assert (ecu2.state, ecu2.tau_load) == (State.READY_TO_SWITCH_ON, 1.0)
+    assert sum(ecu1.rejected.values()) == sum(ecu2.rejected.values()) == 0
+    assert host2.feedback[-1].node == 2 and ecu2.k == 1 and ecu1.k == 0
