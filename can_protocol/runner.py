@@ -9,7 +9,7 @@ These runners are the only code that does.
   bus on one shared channel (a virtual bus in-process). Every node sees every other node's
   frames in the order they were sent, and nothing depends on the wall clock but the watchdogs,
   so two runs put exactly the same frames on the bus.
-- ``run_realtime``: one node on one bus against the wall clock: frames as they arrive, ``tick``
+- ``run_realtime``: nodes on one bus against the wall clock: frames as they arrive, ``tick``
   every ``tick_period_s``.
 """
 
@@ -129,23 +129,37 @@ class Lockstep:
 
 def run_realtime(
     bus: can.BusABC,
-    node: Node,
+    nodes: Sequence[Node],
     tick_period_s: float,
     stop: Callable[[], bool],
     clock: Callable[[], float] = time.monotonic,
     first_frames: list[Frame] | None = None,
+    monitor: Callable[[can.Message], None] | None = None,
 ) -> None:
-    """Serve one node on a bus against the wall clock until ``stop()``.
+    """Serve nodes on one bus against the wall clock until ``stop()``.
 
-    Frames are handed over as they arrive; ``tick`` is called at every multiple of
-    ``tick_period_s`` from the start (several missed boundaries give one call each, bounded,
-    so a stalled process catches up instead of drifting). python-can errors propagate to the
-    caller, which decides how to stop.
+    Every received frame goes to every node (each filters its own); ``tick`` is called at every
+    multiple of ``tick_period_s`` from the start (missed boundaries are caught up one call each,
+    and after 100 the schedule resynchronises instead of drifting). Nodes sharing the bus do not
+    hear each other's frames, as on a real bus where a controller does not receive its own.
+    python-can errors propagate to the caller, which decides how to stop.
+
+    Parameters
+    ----------
+    monitor : callable or None
+        Called with every message received and sent (a raw-frame logger, say).
     """
     start = clock()
+
+    def send(frames: list[Frame], now: float) -> None:
+        for frame in frames:
+            msg = to_message(frame, now)
+            bus.send(msg)
+            if monitor is not None:
+                monitor(msg)
+
     if first_frames:
-        for frame in first_frames:
-            bus.send(to_message(frame, start))
+        send(first_frames, start)
     next_tick = start + tick_period_s
     while not stop():
         now = clock()
@@ -153,11 +167,14 @@ def run_realtime(
         msg = bus.recv(timeout=wait if wait > 0.0 else 0.0)
         now = clock()
         if msg is not None:
-            for frame in node.on_frame(msg.arbitration_id, bytes(msg.data), now):
-                bus.send(to_message(frame, now))
+            if monitor is not None:
+                monitor(msg)
+            data = bytes(msg.data)
+            for node in nodes:
+                send(node.on_frame(msg.arbitration_id, data, now), now)
         if now >= next_tick:
-            for frame in node.tick(now):
-                bus.send(to_message(frame, now))
+            for node in nodes:
+                send(node.tick(now), now)
             next_tick += tick_period_s
             if now - next_tick > 100 * tick_period_s:
-                next_tick = now + tick_period_s  # far behind: resynchronise
+                next_tick = now + tick_period_s

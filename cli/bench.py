@@ -12,11 +12,23 @@ from rich.table import Table
 from cli.common import motor_from_option, print_json, sample_period, stderr
 from cli.plots import plot_paper_figures
 from drive.presets import PRESETS
-from sim_backend.closed_loop import BenchConfig
+from drive.controller import ControllerConfig
+from drive.params import MotorParams
+from drive.trace import Trace
+from sim_backend.bus_run import run_lockstep
+from sim_backend.closed_loop import BenchConfig, run_in_process
 from sim_backend.experiments import motor_json, run_experiments
+from sim_backend.scenarios import Scenario
 from sim_backend.scenarios import PAPER_SCENARIOS
 
 app = typer.Typer(help="Benchmarks: the paper's experiments and the stack's speed.")
+
+
+def bus_runner(
+    sc: Scenario, cfg: ControllerConfig, motor: MotorParams, bench: BenchConfig
+) -> Trace:
+    """One scenario through the whole stack: host and simulated ECU on a virtual bus."""
+    return run_lockstep(sc, cfg, motor, bench).trace
 
 
 def _fmt(v: object) -> str:
@@ -46,6 +58,12 @@ def control(
     motor: Annotated[Path | None, typer.Option("--motor", help="Motor file (TOML).")] = None,
     rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 10_000.0,
     seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed.")] = 0,
+    in_process: Annotated[
+        bool,
+        typer.Option(
+            "--in-process", help="Skip the bus: controller and plant in one loop (the reference)."
+        ),
+    ] = False,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
     from cli.common import fail
@@ -72,6 +90,7 @@ def control(
             {c: PRESETS[c] for c in ctrl_names},
             mf.motor,
             bench,
+            runner=run_in_process if in_process else bus_runner,
             progress=advance,
         )
     if plot is not None:
@@ -84,6 +103,7 @@ def control(
                 "motor": motor_json(mf.motor),
                 "sample_rate_hz": rate,
                 "controllers": list(ctrl_names),
+                "path": "in_process" if in_process else "lockstep_virtual_bus",
             }
         )
         return

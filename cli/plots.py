@@ -11,19 +11,20 @@ import matplotlib.pyplot as plt
 
 from drive.trace import Trace
 
-FIGURES: dict[str, tuple[str, tuple[str, ...], str]] = {
-    # scenario: (file stem, signals, title)
-    "speed_step": ("fig9_speed_step", ("speed_rpm", "speed_ref_rpm"), "Fig. 9: speed step"),
-    "load_step": ("fig10_load_step", ("speed_rpm",), "Fig. 10: 5 N m load at 300 r/min"),
-    "load_step_200": ("fig11_load_step_200", ("i_d", "i_q"), "Fig. 11: load at 200 r/min"),
-    "inductance_2x": ("fig7_inductance_2x", ("i_q",), "Fig. 7: plant L = 2x model"),
-    "inductance_0p5x": ("fig7b_inductance_0p5x", ("i_q",), "plant L = 0.5x model"),
+FIGURES: dict[str, tuple[str, tuple[str, ...], str, float]] = {
+    # scenario: (file stem, signals, title, start of the time axis in s)
+    "speed_step": ("fig9_speed_step", ("speed_rpm", "speed_ref_rpm"), "Fig. 9: speed step", 0.0),
+    "load_step": ("fig10_load_step", ("speed_rpm",), "Fig. 10: 5 N m load at 300 r/min", 0.0),
+    "load_step_200": ("fig11_load_step_200", ("i_d", "i_q"), "Fig. 11: load at 200 r/min", 0.0),
+    # Fig. 7 shows the steady state: the window the ripple metrics use.
+    "inductance_2x": ("fig7_inductance_2x", ("i_q",), "Fig. 7: plant L = 2x model", 0.1),
+    "inductance_0p5x": ("fig7b_inductance_0p5x", ("i_q",), "plant L = 0.5x model", 0.1),
 }
 UNITS = {"speed_rpm": "r/min", "speed_ref_rpm": "r/min", "i_d": "A", "i_q": "A"}
 
 
 def plot_comparison(
-    traces: dict[str, Trace], signals: tuple[str, ...], title: str, path: Path
+    traces: dict[str, Trace], signals: tuple[str, ...], title: str, path: Path, t_from: float = 0.0
 ) -> None:
     """One column per controller, one row per unit, shared axes."""
     names = list(traces)
@@ -38,11 +39,12 @@ def plot_comparison(
     )
     for col, name in enumerate(names):
         tr = traces[name]
+        m = tr.t >= t_from
         for row, unit in enumerate(units):
             ax = axes[row][col]
             for s in signals:
                 if UNITS.get(s, "") == unit:
-                    ax.plot(tr.t, tr[s], lw=0.8, label=s)
+                    ax.plot(tr.t[m], tr[s][m], lw=0.8, label=s)
             ax.set_ylabel(unit)
             ax.grid(True, alpha=0.3)
             if row == 0:
@@ -60,10 +62,10 @@ def plot_paper_figures(traces: dict[str, dict[str, Trace]], out_dir: Path) -> li
     """The figures of every scenario that has one; returns the files written."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for scenario, (stem, signals, title) in FIGURES.items():
+    for scenario, (stem, signals, title, t_from) in FIGURES.items():
         if scenario in traces:
             path = out_dir / f"{stem}.png"
-            plot_comparison(traces[scenario], signals, title, path)
+            plot_comparison(traces[scenario], signals, title, path, t_from)
             written.append(path)
     return written
 

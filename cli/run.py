@@ -1,54 +1,252 @@
-"""`drive run`: run the control loop for a scenario or a held speed, and report it."""
+"""`drive run`: run the control loop for a scenario or a held speed, and report it.
+
+Without a bus it runs the embedded default: the simulated ECU and dynamometer in this process,
+on a python-can virtual bus, in lockstep. With ``-i``/``-c`` (or python-can's configuration)
+it runs the host alone against whatever is on that bus: ``drive sim`` in another process, or a
+real board, in real time.
+"""
 
 from __future__ import annotations
 
 import csv
+import signal
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
+from typing import Annotated, Any
 
-from cli.common import fail
+import can
+import typer
+
+from can_protocol.runner import run_realtime
+from cli.busopts import (
+    Bitrate,
+    Channel,
+    DataBitrate,
+    Fd,
+    Interface,
+    bus_given,
+    check_budget_or_fail,
+    open_bus_or_fail,
+)
+from cli.common import (
+    controller_from_option,
+    fail,
+    motor_from_option,
+    print_json,
+    sample_period,
+    stderr,
+)
+from cli.plots import plot_run
+from drive.controller import DriveController
+from drive.host import HostConfig, HostNode
+from drive.params import InverterParams
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
+from sim_backend.bus_run import run_lockstep
+from sim_backend.closed_loop import BenchConfig
+from sim_backend.dyno import DynoNode
 from sim_backend.scenarios import PAPER_SCENARIOS, MetricKind, Scenario, load_scenario_file
+
+FRAMES_LOG = "frames.log"
+"""Raw frames of a run (candump -L format; any python-can log format converts from it)."""
 
 
 def resolve_scenario(name: str | None, speed_rpm: float | None, duration: float | None) -> Scenario:
     """The scenario of --scenario NAME|FILE or --speed RPM, with --duration applied."""
     if name is not None and speed_rpm is not None:
         fail("give either --scenario or --speed, not both")
+    if duration is not None and not duration > 0:
+        fail(f"--duration must be positive, got {duration}")
     if speed_rpm is not None:
-        sc = Scenario(
+        length = duration or 1.0
+        return Scenario(
             name="hold",
             description=f"hold {speed_rpm:g} r/min",
-            duration=duration or 1.0,
+            duration=length,
             speed_ref_rpm=Profile.constant(speed_rpm),
             tau_load=Profile.constant(0.0),
             kind=MetricKind.RIPPLE,
-            events=(min(0.1, 0.5 * (duration or 1.0)),),
+            events=(min(0.1, 0.5 * length),),
         )
+    name = name or "load_step"
+    if name in PAPER_SCENARIOS:
+        sc = PAPER_SCENARIOS[name]
+    elif Path(name).suffix == ".toml":
+        try:
+            sc = load_scenario_file(Path(name))
+        except ValueError as exc:
+            fail(str(exc))
     else:
-        name = name or "load_step"
-        if name in PAPER_SCENARIOS:
-            sc = PAPER_SCENARIOS[name]
-        elif Path(name).suffix == ".toml":
-            try:
-                sc = load_scenario_file(Path(name))
-            except ValueError as exc:
-                fail(str(exc))
-        else:
-            choices = ", ".join(PAPER_SCENARIOS)
-            fail(f"unknown scenario {name!r}; choose from {choices} or a .toml file")
-    if duration is not None:
-        if not duration > 0:
-            fail(f"--duration must be positive, got {duration}")
-        sc = Scenario(**{**sc.__dict__, "duration": duration})
-    return sc
+        choices = ", ".join(PAPER_SCENARIOS)
+        fail(f"unknown scenario {name!r}; choose from {choices} or a .toml file")
+    return replace(sc, duration=duration) if duration is not None else sc
 
 
 def write_trace_csv(trace: Trace, path: Path) -> None:
-    """The host's signals per period: t, tau_load, then the telemetry signals."""
+    """The host's signals per period: t, then the telemetry signals."""
     with path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["t", "tau_load", *SIGNALS])
-        cols = [trace.t, trace.tau_load, *(trace[s] for s in SIGNALS)]
+        w.writerow(["t", *SIGNALS])
+        cols = [trace.t, *(trace[s] for s in SIGNALS)]
         for row in zip(*cols, strict=True):
             w.writerow([f"{v:.6g}" for v in row])
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Treat SIGTERM like Ctrl-C, so that both stop the drive in order."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def run_remote(
+    host: HostNode, dyno: DynoNode | None, bus: can.BusABC, log: can.Listener | None
+) -> None:
+    """Serve the host (and the bench's dynamometer) on a real-time bus until done.
+
+    Ctrl-C asks the ECU to switch its power stage off and waits, briefly, for it to say so.
+    """
+    nodes = [host] if dyno is None else [host, dyno]
+    first = [] if dyno is None else dyno.start()
+    monitor = log.on_message_received if log is not None else None
+    try:
+        run_realtime(bus, nodes, 1e-3, lambda: host.done, first_frames=first, monitor=monitor)
+    except KeyboardInterrupt:
+        stderr.print("interrupted: switching the power stage off")
+        host.abort()
+        deadline = time.monotonic() + 0.5
+        run_realtime(
+            bus,
+            [host],
+            1e-3,
+            lambda: host.done or time.monotonic() > deadline,
+            monitor=monitor,
+        )
+        raise
+
+
+def run(
+    controller: Annotated[
+        str, typer.Option("--controller", help="baseline, improved or improved_paper.")
+    ] = "improved",
+    scenario: Annotated[
+        str | None, typer.Option("--scenario", help="A paper scenario's name or a TOML file.")
+    ] = None,
+    speed: Annotated[
+        float | None,
+        typer.Option("--speed", help="Hold this speed, r/min (instead of a scenario)."),
+    ] = None,
+    duration: Annotated[float | None, typer.Option("--duration", help="Run time, s.")] = None,
+    rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 10_000.0,
+    motor: Annotated[Path | None, typer.Option("--motor", help="Motor file (TOML).")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", help="Write raw frames, host trace, telemetry CSV and a plot to DIR."
+        ),
+    ] = None,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+    seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
+    telemetry_decimation: Annotated[
+        int, typer.Option("--telemetry-decimation", help="Telemetry every N periods (0: off).")
+    ] = 10,
+    node: Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")] = 1,
+    dyno: Annotated[
+        bool,
+        typer.Option("--dyno/--no-dyno", help="On a bus: command the bench's load profile too."),
+    ] = False,
+    interface: Interface = None,
+    channel: Channel = None,
+    bitrate: Bitrate = None,
+    fd: Fd = False,
+    data_bitrate: DataBitrate = None,
+) -> None:
+    """Run the control loop for a scenario and report its metrics.
+
+    With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
+    """
+    cfg = controller_from_option(controller)
+    mf = motor_from_option(motor)
+    sc = resolve_scenario(scenario, speed, duration)
+    T_s = sample_period(rate)
+    if telemetry_decimation < 0:
+        fail(f"--telemetry-decimation must be >= 0, got {telemetry_decimation}")
+    if not 1 <= node <= 15:
+        fail(f"--node must lie in 1..15, got {node}")
+    telemetry_fps = 4.0 * rate / telemetry_decimation if telemetry_decimation else 0.0
+    remote = bus_given(interface, channel)
+    load = None
+    if remote:
+        load = check_budget_or_fail(
+            interface, channel, bitrate, fd, data_bitrate, rate, telemetry_fps
+        )
+    hc = HostConfig(node_id=node, T_s=T_s, telemetry_decimation=telemetry_decimation)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    log = can.Logger(str(out / FRAMES_LOG)) if out is not None else None
+    where = "embedded simulated ECU (lockstep)" if not remote else "the bus (real time)"
+    stderr.print(f"running {sc.name} ({sc.description}) with {controller} on {where}")
+    summary: dict[str, Any]
+    try:
+        with sigterm_as_interrupt():
+            if not remote:
+                bench = BenchConfig(T_s=T_s, encoder=mf.encoder, seed=seed)
+                res = run_lockstep(sc, cfg, mf.motor, bench, host_config=hc, log=log)
+                report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
+                missed = res.missed_deadlines
+            else:
+                bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+                try:
+                    ctrl = DriveController(mf.motor, mf.encoder, InverterParams(), cfg, T_s)
+                    host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc)
+                    dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
+                    run_remote(host, dn, bus, log)
+                finally:
+                    bus.shutdown()
+                assert host.recorder is not None
+                report, trace, rx_rejected = host.report, host.recorder.build(), host.rx.rejected
+                missed = report.missed_deadlines
+    except KeyboardInterrupt:
+        fail("interrupted; the power stage was switched off")
+    except can.CanError as exc:
+        fail(f"CAN error: {exc}")
+    finally:
+        if log is not None:
+            log.stop()
+    metrics = sc.evaluate(trace) if len(trace) > 2 else {}
+    if out is not None:
+        write_trace_csv(trace, out / "trace.csv")
+        if len(trace) > 2:
+            plot_run(trace, f"{sc.name} / {controller}", out / "run.png")
+        stderr.print(f"wrote {out}/{{{FRAMES_LOG}, trace.csv, run.png}}")
+    summary = {
+        "controller": controller,
+        "scenario": sc.name,
+        "periods": report.running_periods,
+        "final_state": report.final_state.name if report.final_state is not None else None,
+        "faults": report.faults,
+        "frames": {"sent": report.sent, "received": report.received, "rejected": rx_rejected},
+        "injected": {},
+        "missed_deadlines": missed,
+        "metrics": metrics,
+        "bus_load_percent": load,
+        "out_dir": str(out) if out is not None else None,
+    }
+    if json_out:
+        print_json(summary)
+        return
+    for k, v in metrics.items():
+        typer.echo(f"{k:>20}: {v}")
+    typer.echo(f"{'final_state':>20}: {summary['final_state']}  faults: {report.faults or 'none'}")

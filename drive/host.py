@@ -176,6 +176,13 @@ class HostNode:
         assert isinstance(msg, Status)
         return self._on_status(msg)
 
+    def abort(self) -> None:
+        """Stop now (Ctrl-C, an error): DISABLE_VOLTAGE goes out with the next Feedback."""
+        if self.state in (HostState.HANDSHAKE, HostState.RUNNING):
+            self.state = HostState.STOPPING
+            self._pending = Request.DISABLE_VOLTAGE
+            self._pending_since = self._k - self._resend_every
+
     def tick(self, now: float) -> list[Frame]:
         """Time passes (the host is driven by Feedback: nothing to do on time yet)."""
         del now

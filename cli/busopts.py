@@ -1,0 +1,82 @@
+"""Bus options as python-can's own tools spell them, shared by every command that opens a bus."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import can
+import typer
+
+from can_protocol.budget import BusBudgetError, BusTraffic, check_bus_budget
+from can_protocol.bus import BusOpenError, open_bus, resolve_config
+from cli.common import fail, stderr
+
+Interface = Annotated[
+    str | None,
+    typer.Option("-i", "--interface", help="python-can interface (socketcan, udp_multicast, ...)."),
+]
+Channel = Annotated[
+    str | None, typer.Option("-c", "--channel", help="python-can channel (can0, an ff11:: group).")
+]
+Bitrate = Annotated[int | None, typer.Option("-b", "--bitrate", help="Nominal bitrate, bit/s.")]
+Fd = Annotated[bool, typer.Option("--fd", help="CAN FD frames.")]
+DataBitrate = Annotated[
+    int | None, typer.Option("--data-bitrate", help="CAN FD data-phase bitrate, bit/s.")
+]
+
+
+def bus_given(interface: str | None, channel: str | None) -> bool:
+    """Whether the user named a bus (on the command line or in python-can's configuration)."""
+    if interface is not None or channel is not None:
+        return True
+    try:
+        cfg = can.util.load_config()
+    except can.CanInterfaceNotImplementedError:
+        return False  # python-can says 'Unknown interface type "None"': nothing configured
+    return "interface" in cfg
+
+
+def open_bus_or_fail(
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    fd: bool,
+    data_bitrate: int | None,
+) -> can.BusABC:
+    """Open the bus, or exit 2 with one line naming interface and channel."""
+    try:
+        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate)
+    except BusOpenError as exc:
+        fail(str(exc))
+    cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
+    stderr.print(f"bus: {cfg.get('interface')} {cfg.get('channel')}")
+    return bus
+
+
+def check_budget_or_fail(
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    fd: bool,
+    data_bitrate: int | None,
+    rate_hz: float,
+    telemetry_frames_per_s: float,
+) -> float | None:
+    """Refuse, before the bus is opened, a configuration the bus cannot carry.
+
+    Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
+    """
+    cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
+    if cfg.get("interface") in ("virtual", "udp_multicast"):
+        return None
+    traffic = BusTraffic(
+        rate_hz=rate_hz,
+        bitrate=int(cfg.get("bitrate") or 1_000_000),
+        fd=bool(cfg.get("fd")),
+        data_bitrate=cfg.get("data_bitrate"),
+        telemetry_frames_per_s=telemetry_frames_per_s,
+    )
+    try:
+        return check_bus_budget(traffic)
+    except BusBudgetError as exc:
+        fail(str(exc))
