@@ -9,17 +9,16 @@ import typer
 from rich.progress import Progress
 from rich.table import Table
 
-from cli.common import motor_from_option, print_json, sample_period, stderr
+from cli.common import fail, motor_from_option, print_json, sample_period, stderr
 from cli.plots import plot_paper_figures
-from drive.presets import PRESETS
 from drive.controller import ControllerConfig
 from drive.params import MotorParams
+from drive.presets import PRESETS
 from drive.trace import Trace
 from sim_backend.bus_run import run_lockstep
 from sim_backend.closed_loop import BenchConfig, run_in_process
 from sim_backend.experiments import motor_json, run_experiments
-from sim_backend.scenarios import Scenario
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
 
 app = typer.Typer(help="Benchmarks: the paper's experiments and the stack's speed.")
 
@@ -66,7 +65,6 @@ def control(
     ] = False,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
-    from cli.common import fail
 
     names = scenario or list(PAPER_SCENARIOS)
     unknown = [n for n in names if n not in PAPER_SCENARIOS]
