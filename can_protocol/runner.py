@@ -135,6 +135,7 @@ def run_realtime(
     clock: Callable[[], float] = time.monotonic,
     first_frames: list[Frame] | None = None,
     monitor: Callable[[can.Message], None] | None = None,
+    tick_after_frame: bool = False,
 ) -> None:
     """Serve nodes on one bus against the wall clock until ``stop()``.
 
@@ -148,6 +149,9 @@ def run_realtime(
     ----------
     monitor : callable or None
         Called with every message received and sent (a raw-frame logger, say).
+    tick_after_frame : bool
+        Also tick right after each received frame: a lockstep ECU advances on the answer it
+        was waiting for, not at the next tick boundary.
     """
     start = clock()
 
@@ -172,6 +176,9 @@ def run_realtime(
             data = bytes(msg.data)
             for node in nodes:
                 send(node.on_frame(msg.arbitration_id, data, now), now)
+            if tick_after_frame:
+                for node in nodes:
+                    send(node.tick(now), now)
         if now >= next_tick:
             for node in nodes:
                 send(node.tick(now), now)

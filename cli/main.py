@@ -9,6 +9,7 @@ from cli.dbc import dbc
 from cli.dump import dump
 from cli.plot_csv import plot
 from cli.run import run
+from cli.sim import sim
 
 app = typer.Typer(
     help="PMSM drive supervisor over CAN: commission, run, supervise and observe a drive.",
@@ -18,6 +19,7 @@ app = typer.Typer(
 )
 app.add_typer(bench.app, name="bench")
 app.command("run")(run)
+app.command("sim")(sim)
 app.command("dbc")(dbc)
 app.command("dump")(dump)
 app.command("plot")(plot)

@@ -1,0 +1,157 @@
+"""`drive dump` in its own process, listening to a run sent by another process.
+
+The sender sends N Feedback periods (correct E2E counters, 10 kHz, a Status every 100
+periods) over ``udp_multicast`` on an interface-local IPv6 group of its own, so that parallel
+tests never hear each other. The dump must hold one CSV row for every period, and no gap.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import random
+import selectors
+import signal
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("msgpack") is None,
+    reason="python-can's udp_multicast needs msgpack (pip install 'python-can[multicast]')",
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+DRIVE = [sys.executable, "-m", "cli.main"]
+RATE_HZ = 10_000.0
+
+SENDER = """
+import sys, time
+from can_protocol import Fault, Feedback, State, Status, Transmitter, open_bus
+from can_protocol.runner import to_message
+
+group, n, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+bus = open_bus("udp_multicast", group)
+try:
+    tx = Transmitter(node=1)
+    print("ready", flush=True)
+    sys.stdin.readline()
+    period = 1.0 / rate
+    t0 = time.perf_counter()
+    for k in range(n):
+        while time.perf_counter() < t0 + k * period:
+            pass
+        fb = Feedback(i_a=0.005 * (k % 1000), i_b=-0.005 * (k % 700), encoder_count=k % 65536)
+        bus.send(to_message(tx.encode(fb), 0.0))
+        if k % 100 == 0:
+            st = Status(State.OPERATION_ENABLED, Fault.NONE, 48.0, 0)
+            bus.send(to_message(tx.encode(st), 0.0))
+finally:
+    bus.shutdown()
+"""
+
+
+def unique_group() -> str:
+    """An interface-local (ff11::/16) group used by this test only."""
+    return f"ff11::7079:{os.getpid() & 0xFFFF:x}:{random.randrange(1 << 16):x}"
+
+
+def wait_line(stream: object, expected: str, timeout: float = 20.0) -> str:
+    """Read one line from a subprocess pipe, failing after ``timeout`` seconds."""
+    sel = selectors.DefaultSelector()
+    sel.register(stream, selectors.EVENT_READ)  # type: ignore[arg-type]
+    try:
+        assert sel.select(timeout), f"no {expected!r} line within {timeout} s"
+    finally:
+        sel.close()
+    line: str = stream.readline()  # type: ignore[attr-defined]
+    assert expected in line, f"expected {expected!r}, got {line!r}"
+    return line
+
+
+def run_dump_against_sender(
+    tmp_path: Path, n: int, dump_args: list[str], interrupt: bool
+) -> tuple[dict[str, Any], list[dict[str, str]], Path]:
+    group = unique_group()
+    out, log = tmp_path / "dump.csv", tmp_path / "dump.blf"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}
+    args = [*DRIVE, "dump", "-i", "udp_multicast", "-c", group, "--json"]
+    args += ["--out", str(out), "--log", str(log), *dump_args]
+    dump = subprocess.Popen(
+        args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    sender = subprocess.Popen(
+        [sys.executable, "-c", SENDER, group, str(n), str(RATE_HZ)],
+        cwd=ROOT,
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_line(dump.stderr, "listening on udp_multicast")
+        wait_line(sender.stdout, "ready")
+        assert sender.stdin is not None
+        sender.stdin.write("go\n")
+        sender.stdin.flush()
+        assert sender.wait(timeout=30) == 0
+        if interrupt:
+            dump.send_signal(signal.SIGINT)
+        stdout, stderr = dump.communicate(timeout=30)
+    finally:
+        for p in (sender, dump):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert dump.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    with out.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    return json.loads(stdout), rows, log
+
+
+def check_whole_run(summary: dict[str, Any], rows: list[dict[str, str]], n: int) -> None:
+    by_message = Counter(r["message"] for r in rows)
+    assert by_message == {"Feedback": n, "Status": n // 100}
+    feedback = [r for r in rows if r["message"] == "Feedback"]
+    assert [int(r["counter"]) for r in feedback] == [k % 16 for k in range(n)]
+    assert [int(r["encoder_count"]) for r in feedback] == list(range(n))
+    assert {r["state"] for r in rows if r["message"] == "Status"} == {"OPERATION_ENABLED"}
+    assert summary["counter_gaps"] == {"gaps": 0, "lost": 0}
+    per_message = summary["frames_per_message"]
+    assert (per_message["Feedback"], per_message["Status"]) == (n, n // 100)
+    assert sum(per_message.values()) == n + n // 100
+    assert sum(summary["rejected"].values()) == 0
+    rate = summary["messages"]["Feedback"]["rate_hz"]
+    assert 0.5 * RATE_HZ < rate < 1.5 * RATE_HZ
+
+
+def test_dump_of_a_whole_run_has_every_feedback_period(tmp_path: Path) -> None:
+    n = 4000
+    summary, rows, log = run_dump_against_sender(tmp_path, n, ["--duration", "3"], False)
+    check_whole_run(summary, rows, n)
+    assert summary["interrupted"] is False
+    with can.LogReader(str(log)) as reader:
+        assert sum(1 for _ in reader) == n + n // 100
+
+
+def test_ctrl_c_stops_with_complete_files(tmp_path: Path) -> None:
+    n = 2000
+    summary, rows, log = run_dump_against_sender(tmp_path, n, ["-m", "Feedback"], True)
+    assert summary["interrupted"] is True
+    assert Counter(r["message"] for r in rows) == {"Feedback": n}
+    assert summary["frames"] == {  # Status is filtered out of the decode, not of the raw log
+        "received": n + n // 100,
+        "accepted": n,
+        "ignored": n // 100,
+        "rejected": 0,
+    }
+    with can.LogReader(str(log)) as reader:
+        assert sum(1 for _ in reader) == n + n // 100
