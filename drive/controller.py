@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import NamedTuple
 
 from drive.current_control import DeadbeatCurrentController
 from drive.current_observer import CurrentDisturbanceObserver
@@ -63,9 +64,11 @@ class ControllerConfig:
     limits: CurrentLimits = field(default_factory=CurrentLimits)
 
 
-@dataclass(frozen=True)
-class Measurement:
+class Measurement(NamedTuple):
     """What the ECU samples at t_k (the ``Feedback`` frame).
+
+    Per-period records are NamedTuples: immutable and typed like a frozen dataclass, at half
+    its construction cost, which counts at 10 kHz.
 
     Attributes
     ----------
@@ -80,8 +83,7 @@ class Measurement:
     encoder_count: int
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     """The voltage to apply and the controller's internals for one period.
 
     Attributes

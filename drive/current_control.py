@@ -10,16 +10,15 @@ same time the delay compensation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from drive.current_observer import CurrentDisturbanceObserver, ObserverState
 from drive.params import MotorParams
 from drive.tuning import DelayMode
 
 
-@dataclass(frozen=True)
-class CurrentCommand:
-    """Output of the current controller for one period.
+class CurrentCommand(NamedTuple):
+    """Output of the current controller for one period (a NamedTuple: built every period).
 
     Attributes
     ----------

@@ -22,15 +22,14 @@ law gives 0 and beta_1 turns negative.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from drive.params import MotorParams
 from drive.tuning import BandwidthMode, CurrentObserverTuning
 
 
-@dataclass(frozen=True)
-class ObserverState:
-    """One-step-ahead estimate of the observer.
+class ObserverState(NamedTuple):
+    """One-step-ahead estimate of the observer (a NamedTuple: built every period).
 
     Attributes
     ----------

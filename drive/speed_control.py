@@ -8,7 +8,7 @@ keeps the integrator (PI) and the observers (ADRC) from winding up at the curren
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import expm
@@ -21,9 +21,8 @@ def _clip(x: float, limit: float) -> float:
     return limit if x > limit else -limit if x < -limit else x
 
 
-@dataclass(frozen=True)
-class SpeedCommand:
-    """Output of a speed controller for one period.
+class SpeedCommand(NamedTuple):
+    """Output of a speed controller for one period (a NamedTuple: built every period).
 
     Attributes
     ----------
@@ -150,17 +149,16 @@ class AdrcSpeedController:
     def update(self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float) -> None:
         """Advance the observers one period with the measured speed and the applied i_q."""
         del w_m_ref, cmd
-        x = self.x
-        ad = self._ad
-        bd = self._bd
+        x0, x1, x2, x3 = self.x
+        # Unrolled: a loop over rows costs twice as much in CPython.
+        a0, a1, a2, a3 = self._ad
+        b0, b1, b2, b3 = self._bd
+        w, u = w_m, i_q_applied
         self.x = [
-            ad[i][0] * x[0]
-            + ad[i][1] * x[1]
-            + ad[i][2] * x[2]
-            + ad[i][3] * x[3]
-            + bd[i][0] * w_m
-            + bd[i][1] * i_q_applied
-            for i in range(4)
+            a0[0] * x0 + a0[1] * x1 + a0[2] * x2 + a0[3] * x3 + b0[0] * w + b0[1] * u,
+            a1[0] * x0 + a1[1] * x1 + a1[2] * x2 + a1[3] * x3 + b1[0] * w + b1[1] * u,
+            a2[0] * x0 + a2[1] * x1 + a2[2] * x2 + a2[3] * x3 + b2[0] * w + b2[1] * u,
+            a3[0] * x0 + a3[1] * x1 + a3[2] * x2 + a3[3] * x3 + b3[0] * w + b3[1] * u,
         ]
 
 

@@ -6,14 +6,14 @@ NumPy arrays once, when the run is over.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
 from drive.controller import ControlOutput
 
 SIGNALS: tuple[str, ...] = tuple(
-    f.name for f in fields(ControlOutput) if f.name not in ("u_alpha", "u_beta", "theta_e")
+    name for name in ControlOutput._fields if name not in ("u_alpha", "u_beta", "theta_e")
 )
 """The ControlOutput fields kept in a trace (the telemetry signal names of design.md)."""
 
@@ -51,14 +51,16 @@ class TraceRecorder:
         self._t: list[float] = []
         self._tau: list[float] = []
         self._cols: dict[str, list[float]] = {name: [] for name in SIGNALS}
-        self._appenders = [(name, self._cols[name].append) for name in SIGNALS]
+        self._appenders = [
+            (ControlOutput._fields.index(name), self._cols[name].append) for name in SIGNALS
+        ]
 
     def append(self, t: float, out: ControlOutput, tau_load: float = float("nan")) -> None:
         """Record one period."""
         self._t.append(t)
         self._tau.append(tau_load)
-        for name, add in self._appenders:
-            add(getattr(out, name))
+        for index, add in self._appenders:
+            add(out[index])
 
     def build(self) -> Trace:
         """The columns as arrays."""
