@@ -58,8 +58,10 @@ def speed_step(trace: Trace, t_step: float, target_rpm: float) -> dict[str, floa
     step until the speed stays within +-2 r/min) and rise_s (10 % to 90 %).
     """
     t = trace.t
-    w = smoothed_speed(trace)
     after = t >= t_step
+    if int(after.sum()) < 2:
+        return dict.fromkeys(("overshoot_rpm", "settling_s", "rise_s"), math.nan)
+    w = smoothed_speed(trace)
     before = w[(t < t_step) & (t >= t_step - 0.02)]
     start = float(before.mean()) if before.size else float(w[0])
     direction = 1.0 if target_rpm >= start else -1.0
@@ -88,9 +90,11 @@ def load_step(
     likewise for i_q beyond its step.
     """
     t = trace.t
-    w = smoothed_speed(trace)
     on = (t >= t_on) & (t < t_off)
     off = t >= t_off
+    if not on.any():
+        return dict.fromkeys(("dip_rpm", "rise_rpm", "recovery_s", "id_pp_a"), math.nan)
+    w = smoothed_speed(trace)
     i_d = trace["i_d"]
     id_pp = 0.0
     for tc in (t_on, t_off):
@@ -116,6 +120,12 @@ def steady_ripple(trace: Trace, t_from: float, ref_rpm: float) -> dict[str, floa
     window's second half at most 1.5 times the first half's plus 50 mA).
     """
     m = trace.t >= t_from
+    if int(m.sum()) < 3:
+        # Nothing to judge (a run stopped early): every figure unknown, and not stable.
+        keys = ("iq_pp_a", "iq_rms_ripple_a", "iq_mean_a", "id_pp_a", "iq_track_rms_a")
+        unknown: dict[str, float | bool] = dict.fromkeys(keys, math.nan)
+        unknown.update(speed_pp_rpm=math.nan, speed_error_rpm=math.nan, stable=False)
+        return unknown
     track = trace["i_q"][2:] - trace["i_q_ref"][:-2]
     track = track[m[2:]]
     i_q = trace["i_q"][m]

@@ -83,3 +83,17 @@ def test_steady_ripple_and_stability() -> None:
     assert m2["stable"] is False
     off = metrics.steady_ripple(trace_of(t, i_q=i_q, speed_rpm=np.full_like(t, 990.0)), 0.1, 1000.0)
     assert off["stable"] is False
+
+
+def test_a_window_without_samples_is_unknown_and_not_stable() -> None:
+    t = np.arange(0, 0.05, T_S)
+    m = metrics.steady_ripple(trace_of(t, speed_rpm=np.full_like(t, 1000.0)), 0.1, 1000.0)
+    assert m["stable"] is False
+    assert math.isnan(m["iq_pp_a"])
+
+
+def test_runs_stopped_before_their_events_give_unknown_figures() -> None:
+    t = np.arange(0, 0.05, T_S)
+    tr = trace_of(t, speed_rpm=np.full_like(t, 300.0))
+    assert all(math.isnan(v) for v in metrics.speed_step(tr, 0.1, 400.0).values())
+    assert all(math.isnan(v) for v in metrics.load_step(tr, 0.1, 0.3, 300.0).values())
