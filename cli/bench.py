@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
@@ -113,6 +114,113 @@ def control(
         for key in next(iter(by_ctrl.values())):
             table.add_row(key, *(_fmt(by_ctrl[c][key]) for c in by_ctrl))
         typer.echo("")
-        from rich.console import Console
-
         Console().print(table)
+
+
+@app.command("loop")
+def loop(
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write the latency histogram PNG to DIR.")
+    ] = None,
+    rate: Annotated[float, typer.Option("--rate", help="Real-time test rate, Hz.")] = 2000.0,
+    periods: Annotated[
+        int, typer.Option("--periods", help="Real-time test length, periods.")
+    ] = 20_000,
+    lockstep_s: Annotated[
+        float, typer.Option("--lockstep-s", help="Simulated seconds per lockstep run.")
+    ] = 1.0,
+    repeats: Annotated[int, typer.Option("--repeats", help="Runs per figure (median).")] = 5,
+    no_realtime: Annotated[
+        bool, typer.Option("--no-realtime", help="Skip the two-process real-time test.")
+    ] = False,
+) -> None:
+    """Throughput and timing of the stack: lockstep, per-part costs, real-time latency."""
+    from can_protocol.budget import BusTraffic, max_control_rate_hz
+    from sim_backend import perf
+
+    if repeats < 1 or periods < 100 or not lockstep_s > 0:
+        fail("--repeats must be >= 1, --periods >= 100 and --lockstep-s > 0")
+    steps = ["control step", "codec", "plant", "bus frame", "lockstep"]
+    if not no_realtime:
+        steps.append(f"real time at {rate:g} Hz ({periods} periods)")
+    with Progress(console=stderr, transient=True) as progress:
+        task = progress.add_task("bench loop", total=len(steps))
+
+        def done(i: int) -> None:
+            progress.update(task, completed=i + 1, description=steps[min(i + 1, len(steps) - 1)])
+
+        control = perf.control_step_us(repeats=repeats)
+        done(0)
+        codec_us = perf.codec_roundtrip_us(repeats=repeats)
+        done(1)
+        plant = perf.plant_step_us(repeats=repeats)
+        done(2)
+        bus_us = perf.bus_frame_us(repeats=repeats)
+        done(3)
+        ls = perf.lockstep(lockstep_s, repeats)
+        done(4)
+        rt = None if no_realtime else perf.realtime(rate, periods)
+        done(5)
+    period_us = 1e6 / ls.periods_per_s
+    parts = {
+        "control_us": control,
+        "plant_us": plant,
+        "codec_us": codec_us * ls.frames_per_period,
+        "bus_us": bus_us * ls.frames_per_period,
+    }
+    parts["supervisor_and_rest_us"] = period_us - sum(parts.values())
+    limits = {
+        name: max_control_rate_hz(BusTraffic(rate_hz=1.0, **kw), limit_percent=100.0)
+        for name, kw in (
+            ("classic_1mbit", {"bitrate": 1_000_000}),
+            ("classic_500kbit", {"bitrate": 500_000}),
+            ("fd_1_5mbit", {"bitrate": 1_000_000, "fd": True, "data_bitrate": 5_000_000}),
+        )
+    }
+    out: dict[str, object] = {
+        "lockstep_periods_per_s": ls.periods_per_s,
+        "lockstep_runs": ls.runs,
+        "control_step_us": control,
+        "codec_roundtrip_us": codec_us,
+        "plant_step_us": plant,
+        "bus_frame_us": bus_us,
+        "frames_per_period": ls.frames_per_period,
+        "breakdown_us_per_period": {"period_us": period_us, **parts},
+        "bus_limit_hz_at_100_percent": limits,
+    }
+    if rt is not None:
+        out["realtime"] = {
+            "rate_hz": rt.rate_hz,
+            "periods": rt.periods,
+            "missed_deadlines": rt.missed_deadlines,
+            "late_commands": rt.late_commands,
+            "latency_p50_us": rt.latency_p50_us,
+            "latency_p99_us": rt.latency_p99_us,
+            "latency_max_us": rt.latency_max_us,
+            "setup": rt.setup,
+            "histogram_us": perf.histogram(rt.latency_us),
+        }
+        if plot is not None:
+            from cli.plots import plot_latency_histogram
+
+            plot.mkdir(parents=True, exist_ok=True)
+            path = plot / "latency_histogram.png"
+            plot_latency_histogram(rt.latency_us, rt.rate_hz, path)
+            stderr.print(f"wrote {path}")
+    if json_out:
+        print_json(out)
+        return
+    table = Table(title="drive bench loop (medians)")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for key, value in out.items():
+        if isinstance(value, dict):
+            for k2, v2 in value.items():
+                if k2 != "histogram_us":
+                    table.add_row(f"{key}.{k2}", _fmt(v2))
+        elif not isinstance(value, list):
+            table.add_row(key, _fmt(value))
+    Console().print(table)

@@ -91,3 +91,18 @@ def plot_run(trace: Trace, title: str, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_latency_histogram(latencies_us: list[float], rate_hz: float, path: Path) -> None:
+    """Histogram of Feedback-to-VoltageCommand latency, log count axis, deadline marked."""
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.hist(latencies_us, bins=100, log=True)
+    ax.axvline(1e6 / rate_hz, color="r", lw=1, label=f"deadline ({1e6 / rate_hz:g} us)")
+    ax.axvline(200.0, color="k", ls="--", lw=1, label="p99 target (200 us)")
+    ax.set_xlabel("Feedback -> VoltageCommand latency at the ECU (us)")
+    ax.set_ylabel("periods")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,279 @@
+"""Where a period's time goes: the measurements behind ``drive bench loop``.
+
+Every figure is a median of several runs (the machines are shared and noisy); each run is the
+mean over many calls. Nothing here asserts a speed: tests never time anything.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+import statistics
+import subprocess
+import sys
+import time
+import timeit
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import can
+
+from can_protocol import Feedback, VoltageCommand, decode, encode
+from can_protocol.bus import UDP_MULTICAST_GROUP, open_bus, unique_virtual_channel
+from can_protocol.realtime import realtime_process
+from can_protocol.runner import run_realtime
+from drive.controller import DriveController, Measurement
+from drive.params import TABLE_1, EncoderParams, InverterParams, rpm_to_rad_s
+from drive.presets import PRESETS
+from sim_backend.bench import MotorBench
+from sim_backend.bus_run import run_lockstep
+from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.plant import PlantState
+from sim_backend.scenarios import PAPER_SCENARIOS
+
+T_S = 1e-4
+
+
+def median_us(fn: Callable[[], object], calls: int, repeats: int) -> float:
+    """Median over ``repeats`` of the mean time of one call of ``fn``, us."""
+    return statistics.median(
+        t / calls * 1e6 for t in timeit.repeat(fn, number=calls, repeat=repeats)
+    )
+
+
+def control_step_us(controller: str = "improved", repeats: int = 7) -> float:
+    """One DriveController.step: both loops, both observers (improved), the modulation limit."""
+    ctrl = DriveController(TABLE_1, EncoderParams(), InverterParams(), PRESETS[controller], T_S)
+    meas = Measurement(3.1, -1.2, 4321)
+    ctrl.reset(meas, 30.0)
+    return median_us(lambda: ctrl.step(meas, 31.4), 20_000, repeats)
+
+
+def codec_roundtrip_us(repeats: int = 7) -> float:
+    """Encode and decode one Feedback frame with E2E (CRC-8 and alive counter)."""
+    msg = Feedback(i_a=12.345, i_b=-6.789, encoder_count=8191)
+    return median_us(lambda: decode(*encode(msg, 7, 1)), 20_000, repeats)
+
+
+def plant_step_us(repeats: int = 7, periods: int = 20_000) -> float:
+    """MotorBench.sample + step at 1000 r/min and 5 A, sensor noise and dead time on."""
+    w_m = rpm_to_rad_s(1000.0)
+    w_e = TABLE_1.p * w_m
+    u_dq = complex(-w_e * TABLE_1.L_q * 5.0, TABLE_1.R * 5.0 + w_e * TABLE_1.psi_f)
+    rot = cmath.exp(1j * w_e * T_S)
+    tau = TABLE_1.k_t * 5.0 - TABLE_1.B * w_m
+    u = u_dq * cmath.exp(0.5j * w_e * T_S)
+    seq = []
+    for _ in range(periods):
+        seq.append((u.real, u.imag))
+        u *= rot
+    times = []
+    for _ in range(repeats):
+        bench = MotorBench(
+            TABLE_1, inverter=InverterParams(t_dead=2e-6), state=PlantState(0.0, 5.0, w_m, 0.0)
+        )
+
+        def run(bench: MotorBench = bench) -> None:
+            sample, step = bench.sample, bench.step
+            for u_ab in seq:
+                sample()
+                step(u_ab, tau, T_S)
+
+        times.append(timeit.timeit(run, number=1) / periods * 1e6)
+    return statistics.median(times)
+
+
+def bus_frame_us(receivers: int = 2, repeats: int = 7) -> float:
+    """One frame through python-can's virtual bus: Message, send, and every receiver's recv.
+
+    The embedded stack has three nodes on the channel (ECU, host, dynamometer), so each frame
+    is copied to two receivers.
+    """
+    channel = unique_virtual_channel("perf")
+    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    rxs = [
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        for _ in range(receivers)
+    ]
+    data = bytes(range(8))
+    try:
+
+        def one() -> None:
+            tx.send(can.Message(arbitration_id=0x11, data=data, is_extended_id=False, check=False))
+            for rx in rxs:
+                rx.recv(0.0)
+
+        return median_us(one, 20_000, repeats)
+    finally:
+        tx.shutdown()
+        for rx in rxs:
+            rx.shutdown()
+
+
+@dataclass(frozen=True)
+class LockstepFigures:
+    """Throughput of the whole stack in lockstep."""
+
+    periods_per_s: float
+    frames_per_period: float
+    runs: list[float]
+
+
+def lockstep(duration_s: float = 1.0, repeats: int = 5) -> LockstepFigures:
+    """The whole stack in one process: E2E, supervisor, improved controller with both
+    observers, telemetry every 10 periods, plant with sensors, python-can virtual bus."""
+    sc = replace(PAPER_SCENARIOS["load_step"], duration=duration_s)
+    rates = []
+    frames = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = run_lockstep(sc, PRESETS["improved"], TABLE_1)
+        dt = time.perf_counter() - t0
+        rates.append(res.periods / dt)
+        frames = res.bus_frames / res.periods
+    return LockstepFigures(statistics.median(rates), frames, rates)
+
+
+@dataclass(frozen=True)
+class RealtimeFigures:
+    """Host and ECU in two processes on loopback, the ECU on the wall clock."""
+
+    rate_hz: float
+    periods: int
+    missed_deadlines: int
+    late_commands: int
+    latency_us: list[float]
+    latency_p50_us: float
+    latency_p99_us: float
+    latency_max_us: float
+    setup: dict[str, str]
+
+
+class TimedEcu:
+    """An ECU node that notes when each Feedback leaves and when its answer arrives."""
+
+    def __init__(self, ecu: EcuNode) -> None:
+        self.ecu = ecu
+        self.measuring = False
+        self.latencies_us: list[float] = []
+        self._sent_at: dict[int, float] = {}
+        self._feedback_id = encode(Feedback(0.0, 0.0, 0), 0, ecu.config.node_id)[0]
+
+    def note(self, frames: list[tuple[int, bytes]], now: float) -> list[tuple[int, bytes]]:
+        """Stamp the Feedback frames about to be sent."""
+        for fid, data in frames:
+            if fid == self._feedback_id:
+                self._sent_at[data[1] & 0x0F] = now  # the alive counter's nibble
+        return frames
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[tuple[int, bytes]]:
+        """Time the answer, then hand the frame to the ECU."""
+        if self.measuring:
+            res = decode(arbitration_id, data)
+            if isinstance(res, tuple) and isinstance(res.message, VoltageCommand):
+                t0 = self._sent_at.pop(res.message.feedback_counter, None)
+                if t0 is not None:
+                    self.latencies_us.append((now - t0) * 1e6)
+        return self.note(self.ecu.on_frame(arbitration_id, data, now), now)
+
+    def tick(self, now: float) -> list[tuple[int, bytes]]:
+        """Time passes for the ECU."""
+        return self.note(self.ecu.tick(now), now)
+
+
+def realtime(
+    rate_hz: float = 2000.0,
+    periods: int = 20_000,
+    channel: str | None = None,
+    ecu_cpu: int | None = None,
+) -> RealtimeFigures:
+    """The ECU here in real time, ``drive run`` as the host in another process, both on
+    ``udp_multicast`` over an interface-local IPv6 group.
+
+    Latency is measured at the ECU, from sending Feedback k to receiving the VoltageCommand
+    that answers it: both processes, the kernel's loopback and the codec in between.
+    """
+    group = channel or UDP_MULTICAST_GROUP
+    T_s = 1.0 / rate_hz
+    duration = periods * T_s
+    bench = MotorBench(TABLE_1, seed=0)
+    bench.plant.state.w_m = rpm_to_rad_s(300.0)
+    ecu = EcuNode(
+        bench,
+        EcuConfig(
+            T_s=T_s, lockstep=False, hold_speed_while_disabled=True, max_missed_deadlines=10**9
+        ),
+    )
+    timed = TimedEcu(ecu)
+    host = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "run",
+            "-i",
+            "udp_multicast",
+            "-c",
+            group,
+            "--speed",
+            "300",
+            "--rate",
+            f"{rate_hz:g}",
+            "--duration",
+            f"{duration:g}",
+            "--telemetry-decimation",
+            "0",
+            "--json",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    bus = open_bus("udp_multicast", group)
+    clock = time.monotonic
+    try:
+        with realtime_process(cpu=ecu_cpu) as setup:
+
+            def stop() -> bool:
+                timed.measuring = ecu.power_stage_on
+                return host.poll() is not None
+
+            first = timed.note(ecu.start(clock()), clock())
+            run_realtime(bus, [timed], T_s, stop, clock=clock, first_frames=first)
+    finally:
+        bus.shutdown()
+        if host.poll() is None:
+            host.kill()
+        host.wait()
+    lat = sorted(timed.latencies_us)
+
+    def pct(q: float) -> float:
+        return lat[min(len(lat) - 1, int(q * len(lat)))] if lat else math.nan
+
+    return RealtimeFigures(
+        rate_hz=rate_hz,
+        periods=len(lat),
+        missed_deadlines=ecu.missed_deadlines,
+        late_commands=ecu.late_commands,
+        latency_us=lat,
+        latency_p50_us=pct(0.5),
+        latency_p99_us=pct(0.99),
+        latency_max_us=lat[-1] if lat else math.nan,
+        setup=setup,
+    )
+
+
+def histogram(
+    latencies_us: list[float],
+    edges_us: tuple[float, ...] = (25.0, 50.0, 100.0, 150.0, 200.0, 300.0, 500.0, 1000.0, 2000.0),
+) -> dict[str, int]:
+    """Counts of latencies per bin, keyed by the bin's upper edge ("<=50", ..., ">2000")."""
+    counts = {f"<={e:g}": 0 for e in edges_us}
+    counts[f">{edges_us[-1]:g}"] = 0
+    for x in latencies_us:
+        for e in edges_us:
+            if x <= e:
+                counts[f"<={e:g}"] += 1
+                break
+        else:
+            counts[f">{edges_us[-1]:g}"] += 1
+    return counts

@@ -1,0 +1,35 @@
+"""`drive bench loop` runs and reports the keys of design.md (no timing is asserted)."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from cli.main import app
+from sim_backend.perf import histogram
+
+
+def test_bench_loop_json_keys() -> None:
+    res = CliRunner().invoke(
+        app, ["bench", "loop", "--json", "--no-realtime", "--repeats", "1", "--lockstep-s", "0.05"]
+    )
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    for key in ("lockstep_periods_per_s", "control_step_us", "codec_roundtrip_us", "plant_step_us"):
+        assert out[key] > 0
+    parts = out["breakdown_us_per_period"]
+    assert set(parts) >= {"period_us", "control_us", "plant_us", "codec_us", "bus_us"}
+    assert abs(sum(v for k, v in parts.items() if k != "period_us") - parts["period_us"]) < 1e-6
+    limits = out["bus_limit_hz_at_100_percent"]
+    assert 3500 < limits["classic_1mbit"] < 3750
+    assert 8500 < limits["fd_1_5mbit"] < 8900
+
+
+def test_histogram_bins() -> None:
+    h = histogram([10.0, 60.0, 60.0, 250.0, 5000.0])
+    assert h["<=25"] == 1
+    assert h["<=100"] == 2
+    assert h["<=300"] == 1
+    assert h[">2000"] == 1
+    assert sum(h.values()) == 5
