@@ -8,7 +8,10 @@ These runners are the only code that does.
 - ``Lockstep``: one thread shuttles frames between several nodes, each on its own python-can
   bus on one shared channel (a virtual bus in-process). Every node sees every other node's
   frames in the order they were sent, and nothing depends on the wall clock but the watchdogs,
-  so two runs put exactly the same frames on the bus.
+  so two runs put exactly the same frames on the bus. A round that moves no frame at all is
+  quiescence: every node waits for a frame that will not come (it was lost). The scheduler
+  then calls ``deadline(now)`` of the pacing node (the ECU): the period's deadline has passed,
+  deterministically, without waiting for any wall-clock timeout.
 - ``run_realtime``: nodes on one bus against the wall clock: frames as they arrive, ``tick``
   every ``tick_period_s``.
 """
@@ -38,6 +41,14 @@ class Node(Protocol):
         ...
 
 
+class PacedNode(Node, Protocol):
+    """A node that paces a lockstep run and can be told that its deadline has passed."""
+
+    def deadline(self, now: float) -> list[Frame]:
+        """No frame will come before the deadline: act as if it passed; frames to send."""
+        ...
+
+
 def to_message(frame: Frame, timestamp: float) -> can.Message:
     """A python-can message for a frame (classic CAN, standard ID)."""
     return can.Message(
@@ -47,6 +58,14 @@ def to_message(frame: Frame, timestamp: float) -> can.Message:
         timestamp=timestamp,
         check=False,
     )
+
+
+CAN_ERR_BUSOFF = 0x40
+"""Error-class bit of a SocketCAN error frame's identifier: the controller went bus-off."""
+
+
+class BusOff(can.CanOperationError):
+    """The CAN controller reported bus-off (an error frame with ``CAN_ERR_BUSOFF``)."""
 
 
 class LockstepStalled(RuntimeError):
@@ -70,7 +89,13 @@ class Lockstep:
     monitor : callable or None
         Called with every message sent, in order (a raw-frame logger, say).
     clock : callable
-        Wall clock handed to the nodes for their watchdogs.
+        Wall clock of the stall timeout, and handed to the nodes unless ``node_clock`` is
+        given.
+    node_clock : callable or None
+        Time handed to the nodes (``on_frame``, ``tick``, ``deadline``): a simulation time
+        (the ECU's t_k) keeps their timeouts deterministic.
+    pacer : PacedNode or None
+        One of ``nodes``: called with ``deadline`` after every round that moved no frame.
     """
 
     buses: Sequence[can.BusABC]
@@ -78,7 +103,10 @@ class Lockstep:
     timestamp: Callable[[], float]
     monitor: Callable[[can.Message], None] | None = None
     clock: Callable[[], float] = time.monotonic
+    node_clock: Callable[[], float] | None = None
+    pacer: PacedNode | None = None
     sent: int = field(default=0, init=False)
+    deadlines: int = field(default=0, init=False)
 
     def _send(self, bus: can.BusABC, frames: list[Frame]) -> None:
         if not frames:
@@ -107,10 +135,14 @@ class Lockstep:
         rounds = 0
         last_progress = self.clock()
         pairs = list(zip(self.buses, self.nodes, strict=True))
+        node_clock = self.node_clock or self.clock
+        pacer_bus = None
+        if self.pacer is not None:
+            pacer_bus = next(b for b, n in pairs if n is self.pacer)
         while not done():
             moved = False
             for bus, node in pairs:
-                now = self.clock()
+                now = node_clock()
                 while (msg := bus.recv(timeout=0.0)) is not None:
                     moved = True
                     self._send(bus, node.on_frame(msg.arbitration_id, bytes(msg.data), now))
@@ -119,6 +151,12 @@ class Lockstep:
                     moved = True
                     self._send(bus, out)
             rounds += 1
+            if not moved and self.pacer is not None and pacer_bus is not None:
+                self.deadlines += 1
+                out = self.pacer.deadline(node_clock())
+                if out:
+                    moved = True
+                    self._send(pacer_bus, out)
             now = self.clock()
             if moved:
                 last_progress = now
@@ -143,6 +181,7 @@ def run_realtime(
     multiple of ``tick_period_s`` from the start (missed boundaries are caught up one call each,
     and after 100 the schedule resynchronises instead of drifting). Nodes sharing the bus do not
     hear each other's frames, as on a real bus where a controller does not receive its own.
+    Error frames are not handed to the nodes; one reporting bus-off raises ``BusOff``.
     python-can errors propagate to the caller, which decides how to stop.
 
     Parameters
@@ -170,6 +209,10 @@ def run_realtime(
         wait = next_tick - now
         msg = bus.recv(timeout=wait if wait > 0.0 else 0.0)
         now = clock()
+        if msg is not None and msg.is_error_frame:
+            if msg.arbitration_id & CAN_ERR_BUSOFF:
+                raise BusOff("the CAN controller reported bus-off")
+            msg = None
         if msg is not None:
             if monitor is not None:
                 monitor(msg)

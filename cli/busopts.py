@@ -66,7 +66,10 @@ def check_budget_or_fail(
 
     Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
     """
-    cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
+    try:
+        cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
+    except BusOpenError as exc:  # an unknown interface, an IPv4 group: one line, exit 2
+        fail(str(exc))
     if cfg.get("interface") in ("virtual", "udp_multicast"):
         return None
     traffic = BusTraffic(

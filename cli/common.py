@@ -10,6 +10,7 @@ from typing import Any, NoReturn
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from drive.controller import ControllerConfig
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
@@ -22,7 +23,8 @@ stderr = Console(stderr=True)
 
 def fail(message: str) -> NoReturn:
     """Print one line to stderr and exit with code 2."""
-    stderr.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    # Escaped: a message naming "[motor]" must not be read as rich markup and vanish.
+    stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
 
 

@@ -12,7 +12,7 @@ import csv
 import signal
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
@@ -20,6 +20,7 @@ from typing import Annotated, Any
 import can
 import typer
 
+from can_protocol.inject import InjectionSpec, parse_injection
 from can_protocol.runner import run_realtime
 from cli.busopts import (
     Bitrate,
@@ -52,6 +53,33 @@ from sim_backend.scenarios import PAPER_SCENARIOS, MetricKind, Scenario, load_sc
 
 FRAMES_LOG = "frames.log"
 """Raw frames of a run (candump -L format; any python-can log format converts from it)."""
+
+Inject = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--inject",
+        help="Fault injection KIND=VALUE (repeatable): loss, corrupt, garble, duplicate"
+        " (probabilities), delay_us, jitter_us, stall_after_s, encoder_glitch, seed.",
+    ),
+]
+
+BUS_ERRORS = (can.CanError, OSError)
+"""What a failing bus raises: python-can's errors (bus-off, a send that fails) and the OS's
+(the interface went away)."""
+
+
+def injection_from_option(specs: list[str] | None) -> InjectionSpec:
+    """The ``--inject`` options, or exit 2 with one line naming the bad one."""
+    try:
+        return parse_injection(specs or [])
+    except ValueError as exc:
+        fail(str(exc))
+
+
+def bus_error_line(exc: BaseException) -> str:
+    """One line for a bus failure: its type and its message, whitespace folded."""
+    detail = " ".join(str(exc).split()) or "no detail"
+    return f"CAN bus failed ({type(exc).__name__}: {detail})"
 
 
 def resolve_scenario(name: str | None, speed_rpm: float | None, duration: float | None) -> Scenario:
@@ -121,6 +149,15 @@ def run_remote(
     monitor = log.on_message_received if log is not None else None
     try:
         run_realtime(bus, nodes, 1e-3, lambda: host.done, first_frames=first, monitor=monitor)
+    except BUS_ERRORS:
+        # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches
+        # the power stage off anyway when the commands stop), then let the caller report.
+        for frame in host.stop_request():
+            try:
+                bus.send(can.Message(arbitration_id=frame[0], data=frame[1], is_extended_id=False))
+            except BUS_ERRORS:
+                break
+        raise
     except KeyboardInterrupt:
         stderr.print("interrupted: switching the power stage off")
         host.abort()
@@ -167,6 +204,7 @@ def run(
         bool,
         typer.Option("--dyno/--no-dyno", help="On a bus: command the bench's load profile too."),
     ] = False,
+    inject: Inject = None,
     interface: Interface = None,
     channel: Channel = None,
     bitrate: Bitrate = None,
@@ -177,6 +215,7 @@ def run(
 
     With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
     """
+    spec = injection_from_option(inject)
     cfg = controller_from_option(controller)
     mf = motor_from_option(motor)
     sc = resolve_scenario(scenario, speed, duration)
@@ -187,6 +226,8 @@ def run(
         fail(f"--node must lie in 1..15, got {node}")
     telemetry_fps = 4.0 * rate / telemetry_decimation if telemetry_decimation else 0.0
     remote = bus_given(interface, channel)
+    if remote and spec.active:
+        fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
     load = None
     if remote:
         load = check_budget_or_fail(
@@ -199,13 +240,25 @@ def run(
     where = "embedded simulated ECU (lockstep)" if not remote else "the bus (real time)"
     stderr.print(f"running {sc.name} ({sc.description}) with {controller} on {where}")
     summary: dict[str, Any]
+    injected: dict[str, Any] = {}
+    extra: dict[str, Any] = {}
     try:
         with sigterm_as_interrupt():
             if not remote:
                 bench = BenchConfig(T_s=T_s, encoder=mf.encoder, seed=seed)
-                res = run_lockstep(sc, cfg, mf.motor, bench, host_config=hc, log=log)
+                res = run_lockstep(sc, cfg, mf.motor, bench, host_config=hc, log=log, inject=spec)
                 report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
                 missed = res.missed_deadlines
+                injected = res.injected if spec.active else {}
+                extra = {
+                    "ecu": {
+                        "state": res.ecu_state,
+                        "fault": res.ecu_fault,
+                        "rejected": res.ecu_rejected,
+                        "late_commands": res.late_commands,
+                    },
+                    "injected_by_direction": res.injected_by_direction,
+                }
             else:
                 bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
                 try:
@@ -214,14 +267,16 @@ def run(
                     dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
                     run_remote(host, dn, bus, log)
                 finally:
-                    bus.shutdown()
+                    # A bus that already failed may fail to close too: reported below.
+                    with suppress(*BUS_ERRORS):
+                        bus.shutdown()
                 assert host.recorder is not None
                 report, trace, rx_rejected = host.report, host.recorder.build(), host.rx.rejected
                 missed = report.missed_deadlines
     except KeyboardInterrupt:
         fail("interrupted; the power stage was switched off")
-    except can.CanError as exc:
-        fail(f"CAN error: {exc}")
+    except BUS_ERRORS as exc:
+        fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
     finally:
         if log is not None:
             log.stop()
@@ -237,12 +292,15 @@ def run(
         "periods": report.running_periods,
         "final_state": report.final_state.name if report.final_state is not None else None,
         "faults": report.faults,
+        "host_fault": report.host_fault,
         "frames": {"sent": report.sent, "received": report.received, "rejected": rx_rejected},
-        "injected": {},
+        "injected": injected,
         "missed_deadlines": missed,
+        "coasted_periods": report.coasted_periods,
         "metrics": metrics,
         "bus_load_percent": load,
         "out_dir": str(out) if out is not None else None,
+        **extra,
     }
     if json_out:
         print_json(summary)
@@ -250,3 +308,7 @@ def run(
     for k, v in metrics.items():
         typer.echo(f"{k:>20}: {v}")
     typer.echo(f"{'final_state':>20}: {summary['final_state']}  faults: {report.faults or 'none'}")
+    if report.host_fault is not None:
+        typer.echo(f"{'host_fault':>20}: {report.host_fault}")
+    if injected:
+        typer.echo(f"{'injected':>20}: {injected}")

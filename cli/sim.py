@@ -1,21 +1,34 @@
-"""`drive sim`: the simulated ECU (motor, inverter, sensors, dynamometer) on a bus."""
+"""`drive sim`: the simulated ECU (motor, inverter, sensors, dynamometer) on a bus.
+
+With ``--inject`` the ECU's traffic (both directions) and its encoder are subject to the
+faults of ``docs/faults.md``, timed by the wall clock from the start (``stall_after_s``) or,
+with ``--lockstep``, by the ECU's own time.
+"""
 
 from __future__ import annotations
 
 import time
+from contextlib import suppress
 from pathlib import Path
 from typing import Annotated
 
-import can
 import typer
 
 from can_protocol.runner import run_realtime
-from cli.busopts import Bitrate, Channel, DataBitrate, Fd, Interface, open_bus_or_fail
+from cli.busopts import (
+    Bitrate,
+    Channel,
+    DataBitrate,
+    Fd,
+    Interface,
+    check_budget_or_fail,
+    open_bus_or_fail,
+)
 from cli.common import fail, motor_from_option, print_json, sample_period, stderr
-from cli.run import sigterm_as_interrupt
+from cli.run import BUS_ERRORS, Inject, bus_error_line, injection_from_option, sigterm_as_interrupt
 from drive.params import rpm_to_rad_s
 from sim_backend.bench import MotorBench
-from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
 
 LOCKSTEP_IDLE_S = 0.1
 """Lockstep: with no answer for this long the ECU advances anyway (WATCHDOG if powered)."""
@@ -45,6 +58,15 @@ def sim(
     json_out: Annotated[
         bool, typer.Option("--json", help="Print a JSON summary on stdout when stopped.")
     ] = False,
+    lockstep_timeout: Annotated[
+        float,
+        typer.Option(
+            "--lockstep-timeout",
+            help="Lockstep: advance anyway after this long without an answer, s (WATCHDOG"
+            " if powered). Raise it on a loaded machine, where a process can stall 0.1 s.",
+        ),
+    ] = LOCKSTEP_IDLE_S,
+    inject: Inject = None,
     interface: Interface = None,
     channel: Channel = None,
     bitrate: Bitrate = None,
@@ -52,24 +74,31 @@ def sim(
     data_bitrate: DataBitrate = None,
 ) -> None:
     """Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration)."""
+    spec = injection_from_option(inject)
     mf = motor_from_option(motor)
     T_s = sample_period(rate)
     if not 1 <= node <= 15:
         fail(f"--node must lie in 1..15, got {node}")
     if duration is not None and not duration > 0:
         fail(f"--duration must be positive, got {duration}")
+    if not lockstep_timeout > 0:
+        fail(f"--lockstep-timeout must be positive, got {lockstep_timeout}")
+    # The per-period frames must fit whatever the host adds; refused before the bus opens.
+    check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, 0.0)
     bench = MotorBench(mf.motor, encoder=mf.encoder, seed=seed)
     bench.plant.state.w_m = rpm_to_rad_s(initial_speed)
-    ecu = EcuNode(
-        bench,
-        EcuConfig(
-            node_id=node,
-            T_s=T_s,
-            lockstep=lockstep,
-            lockstep_timeout_s=LOCKSTEP_IDLE_S,
-            hold_speed_while_disabled=True,
-        ),
+    ecu_config = EcuConfig(
+        node_id=node,
+        T_s=T_s,
+        lockstep=lockstep,
+        lockstep_timeout_s=lockstep_timeout,
+        hold_speed_while_disabled=True,
     )
+    try:
+        ecu = EcuNode(bench, ecu_config)
+    except ValueError as exc:  # e.g. a rate so low that the encoder check is ambiguous
+        fail(f"--rate {rate:g} Hz: {exc}")
+    node_ = InjectedEcu(ecu, spec) if spec.active else ecu
     bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
     mode = "lockstep" if lockstep else f"real time at {rate:g} Hz"
     stderr.print(f"simulated ECU node {node} running ({mode}); Ctrl-C stops it")
@@ -79,18 +108,19 @@ def sim(
         with sigterm_as_interrupt():
             run_realtime(
                 bus,
-                [ecu],
+                [node_],
                 LOCKSTEP_IDLE_S / 10 if lockstep else T_s,
                 lambda: t_end is not None and time.monotonic() >= t_end,
-                first_frames=ecu.start(time.monotonic()),
+                first_frames=node_.start(time.monotonic()),
                 tick_after_frame=lockstep,
             )
     except KeyboardInterrupt:
         stderr.print("stopped")
-    except can.CanError as exc:
-        error = f"CAN error: {exc}"
+    except BUS_ERRORS as exc:
+        error = bus_error_line(exc)
     finally:
-        bus.shutdown()
+        with suppress(*BUS_ERRORS):  # a failed bus may fail to close as well
+            bus.shutdown()
     summary = {
         "periods": ecu.k,
         "state": ecu.state.name,
@@ -98,6 +128,10 @@ def sim(
         "missed_deadlines": ecu.missed_deadlines,
         "late_commands": ecu.late_commands,
         "rejected": ecu.rejected,
+        "injected": node_.injected if isinstance(node_, InjectedEcu) else {},
+        "injected_by_direction": (
+            node_.injected_by_direction if isinstance(node_, InjectedEcu) else {}
+        ),
     }
     if json_out:
         print_json(summary)

@@ -14,7 +14,7 @@ voltage to apply over [t_(k+1), t_(k+2)); the host node and the in-process simul
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import NamedTuple
 
@@ -124,6 +124,48 @@ class ControlOutput(NamedTuple):
     theta_e: float
 
 
+RATE_REFERENCE_HZ = 10_000.0
+"""The rate the paper's gains are for; below it the bandwidths are capped (``rate_limited``)."""
+
+
+def rate_limited(config: ControllerConfig, T_s: float) -> ControllerConfig:
+    """The configuration with every bandwidth capped to what the sampling period supports.
+
+    The paper's gains are for 10 kHz, where none of the caps bites. A bus that carries only
+    2-3.7 kHz (classic CAN, design.md) needs slower loops, in a fixed order of bandwidths:
+
+    - the encoder speed estimator at most 0.5 / T_s (its Euler double pole at 1 - w_b T_s stays
+      at or above 0.5);
+    - the speed loop at most 0.15 of the estimator's bandwidth (ADRC kp; the PI's kp scaled
+      by the same factor and its ki by the square, which keeps the PI's zero below the
+      crossover), and the speed ESO at most 0.75 of it: a speed loop faster than its speed
+      measurement is unstable;
+    - the current observer's bandwidth at most 0.25 / T_s (its double pole 1 - w_c0 T_s).
+
+    At 10 kHz the result equals ``config``.
+    """
+    est_bw = min(config.estimator.bandwidth, 0.5 / T_s)
+    ratio = est_bw / config.estimator.bandwidth
+    w_c0_cap = 0.25 / T_s
+    obs = config.current_observer
+    return replace(
+        config,
+        estimator=replace(config.estimator, bandwidth=est_bw),
+        adrc=replace(
+            config.adrc,
+            kp=min(config.adrc.kp, 0.15 * est_bw),
+            w0=min(config.adrc.w0, 0.75 * est_bw),
+        ),
+        pi=replace(config.pi, kp=config.pi.kp * ratio, ki=config.pi.ki * ratio * ratio),
+        current_observer=replace(
+            obs,
+            w_c0_fixed=min(obs.w_c0_fixed, w_c0_cap),
+            w_c0_min=min(obs.w_c0_min, w_c0_cap),
+            w_c0_max=min(obs.w_c0_max, w_c0_cap),
+        ),
+    )
+
+
 class DriveController:
     """Speed and current control of one axis for one scheme.
 
@@ -152,7 +194,8 @@ class DriveController:
         self.motor = motor
         self.encoder = encoder
         self.inverter = inverter
-        self.config = config
+        self.requested = config
+        config = self.config = rate_limited(config, T_s)
         self.T_s = T_s
         self.estimator = SpeedEstimator(config.estimator, T_s)
         self.speed: PiSpeedController | AdrcSpeedController
@@ -191,6 +234,29 @@ class DriveController:
     def track(self, meas: Measurement) -> float:
         """Follow the encoder while the power stage is off; returns the speed, rad/s."""
         return self.estimator.update(self.theta_m(meas.encoder_count))
+
+    def coast(self) -> None:
+        """Advance over one period whose ``Feedback`` never arrived (lost, corrupted).
+
+        No sample and no command this period: the ECU's fallback held the last voltage in the
+        stationary frame. The states move on with what was applied, so that the next
+        ``step`` sees a consistent past: the speed estimator predicts the angle; the current
+        observer predicts one step with no innovation (its own estimate stands in for the
+        missing sample); the voltage in flight, which the two-step prediction and the observer
+        use, becomes the held alpha-beta voltage seen from the rotor one period further on,
+        i.e. the previous one turned back by ``w_e T_s``. The speed loop keeps its state: one
+        period is far below its time constants. ``step`` and ``track`` are unchanged.
+        """
+        w_e = self.motor.p * self.estimator.w_m
+        self.estimator.predict()
+        cur = self.current
+        obs = cur.observer
+        if obs is not None:
+            s = obs.state
+            state, w_e_f = obs.step(s.z1_d, s.z1_q, w_e, cur.u_d_prev, cur.u_q_prev)
+            obs.commit(state, w_e_f)
+        # park(inverse_park(u_dq, theta), theta + d) is u_dq turned by -d, i.e. park(u_dq, d).
+        cur.u_d_prev, cur.u_q_prev = park(cur.u_d_prev, cur.u_q_prev, w_e * self.T_s)
 
     def step(self, meas: Measurement, w_m_ref: float) -> ControlOutput:
         """One control period: the samples of t_k and the speed reference (rad/s) in."""

@@ -19,6 +19,17 @@ What it does, in order:
 
 A fault reported by the ECU while running stops the run (the ECU has already switched its
 power stage off); the host records it and walks the ECU back to SWITCH_ON_DISABLED.
+
+Robustness (``docs/faults.md``):
+
+- a Feedback that never arrived (a gap in its alive counter, which the host follows itself,
+  so a gap that the E2E check rejected one frame over is still counted right) is coasted
+  over: ``DriveController.coast`` advances the loops with what the ECU applied (its
+  fallback held the last voltage), then the Feedback at hand is handled normally;
+- ``tick(now)`` supervises the peer: no accepted Feedback for ``feedback_timeout_s`` of
+  ``now``, or no Status for ``status_timeout_s`` of ECU time while Feedback flows (or none at
+  all within ``connect_timeout_s``), is ``FEEDBACK_LOST``: recorded in the report, a
+  DISABLE_VOLTAGE is sent (the ECU may still hear), and the host is done.
 """
 
 from __future__ import annotations
@@ -29,7 +40,6 @@ from dataclasses import dataclass, field
 
 from can_protocol import (
     Control,
-    E2EResult,
     Feedback,
     HostHeartbeat,
     Receiver,
@@ -69,6 +79,15 @@ class HostConfig:
         Angle tracking before ENABLE_OPERATION is requested, s.
     resend_after_s : float
         A Control request not reflected in Status after this long is sent again, s.
+    feedback_timeout_s : float
+        No accepted Feedback for this long of ``now`` (the runner's clock) is
+        ``FEEDBACK_LOST``, s.
+    status_timeout_s : float
+        No accepted Status for this long of ECU time (counted in Feedback periods, so that a
+        lockstep ECU slower than real time is judged fairly) is ``FEEDBACK_LOST``, s.
+    connect_timeout_s : float
+        Time from the first ``tick`` or frame within which the first Feedback and Status must
+        come, s.
     """
 
     node_id: int = 1
@@ -77,10 +96,15 @@ class HostConfig:
     heartbeat_period_s: float = 0.01
     pre_roll_s: float = 0.02
     resend_after_s: float = 0.005
+    feedback_timeout_s: float = 0.05
+    status_timeout_s: float = 0.05
+    connect_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.T_s) and self.T_s > 0):
-            raise ValueError(f"T_s must be positive, got {self.T_s!r}")
+        for name in ("T_s", "feedback_timeout_s", "status_timeout_s", "connect_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value!r}")
         if self.telemetry_decimation < 0:
             raise ValueError("telemetry_decimation must be >= 0")
 
@@ -96,6 +120,8 @@ class HostReport:
     feedback_periods: int = 0
     running_periods: int = 0
     missed_deadlines: int = 0
+    coasted_periods: int = 0
+    host_fault: str | None = None
 
 
 class HostNode:
@@ -145,12 +171,19 @@ class HostNode:
         self._resend_every = max(1, round(self.config.resend_after_s / self.config.T_s))
         self._pre_roll = round(self.config.pre_roll_s / self.config.T_s)
         self._is_improved = controller.config.scheme is Scheme.IMPROVED
+        self._fb_counter = -1  # alive counter of the last Feedback acted on
+        self._t0: float | None = None
+        self._fb_at: float | None = None
+        self._status_k: int | None = None
+        self._status_periods = max(1, round(self.config.status_timeout_s / self.config.T_s))
+        self._lost: str | None = None
 
     @property
     def done(self) -> bool:
-        """The run is over and the ECU's power stage is off."""
-        return self.state in (HostState.STOPPED, HostState.FAULT) and (
-            self.ecu_state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
+        """The run is over and the ECU's power stage is off, or the ECU fell silent."""
+        return self._lost is not None or (
+            self.state in (HostState.STOPPED, HostState.FAULT)
+            and self.ecu_state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
         )
 
     @property
@@ -162,18 +195,26 @@ class HostNode:
 
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Take one received frame; return the frames to send."""
-        del now
+        if self._t0 is None:
+            self._t0 = now
         self.report.received += 1
         decoded = self.rx.receive(arbitration_id, data)
-        if decoded is None:
+        if decoded is None or self._lost is not None:
             return []
         msg = decoded.message
         if isinstance(msg, Feedback):
-            # A counter gap the E2E check tolerated means lost Feedback periods.
-            last = self.rx.last
-            self._k += 1 + (last.lost if isinstance(last, E2EResult) else 0)
-            return self._on_feedback(msg, decoded.counter)
+            self._fb_at = now
+            counter = decoded.counter
+            # Periods whose Feedback never reached us: from our own last counter, so that a
+            # frame the E2E check rejected (two losses in a row) is counted as well.
+            gap = 0 if self._fb_counter < 0 else (counter - self._fb_counter - 1) & 0x0F
+            self._fb_counter = counter
+            self._k += 1 + gap
+            if gap:
+                self._coast(gap)
+            return self._on_feedback(msg, counter)
         assert isinstance(msg, Status)
+        self._status_k = self._k
         return self._on_status(msg)
 
     def abort(self) -> None:
@@ -183,10 +224,54 @@ class HostNode:
             self._pending = Request.DISABLE_VOLTAGE
             self._pending_since = self._k - self._resend_every
 
+    def stop_request(self) -> list[Frame]:
+        """Stop at once and return a DISABLE_VOLTAGE request to send now, without waiting for
+        a Feedback (the bus is failing: one best-effort frame before giving up)."""
+        self.abort()
+        return [self._send(Control(Request.DISABLE_VOLTAGE))]
+
     def tick(self, now: float) -> list[Frame]:
-        """Time passes (the host is driven by Feedback: nothing to do on time yet)."""
-        del now
+        """Time passes: supervise the ECU (see ``HostConfig``'s timeouts).
+
+        Returns
+        -------
+        list of (int, bytes)
+            A DISABLE_VOLTAGE request when the ECU has just been found silent, else nothing.
+        """
+        if self._t0 is None:
+            self._t0 = now
+        if self._lost is not None or self.done:
+            return []
+        cfg = self.config
+        if self._fb_at is None:
+            if now - self._t0 > cfg.connect_timeout_s:
+                return self._peer_lost(f"no Feedback within {cfg.connect_timeout_s:g} s")
+        elif now - self._fb_at > cfg.feedback_timeout_s:
+            return self._peer_lost(f"no Feedback for {1e3 * (now - self._fb_at):.0f} ms")
+        if self._status_k is None:
+            if now - self._t0 > cfg.connect_timeout_s:
+                return self._peer_lost(f"no Status within {cfg.connect_timeout_s:g} s")
+        elif self._k - self._status_k > self._status_periods:
+            ms = 1e3 * (self._k - self._status_k) * cfg.T_s
+            return self._peer_lost(f"no Status for {ms:.0f} ms of ECU time")
         return []
+
+    def _peer_lost(self, why: str) -> list[Frame]:
+        self._lost = why
+        self.report.faults.append(Fault.FEEDBACK_LOST.name)
+        self.report.host_fault = f"{Fault.FEEDBACK_LOST.name}: {why}"
+        self.state = HostState.FAULT
+        # The ECU may still hear us (only its transmit path may be gone): ask it to stop.
+        return [self._send(Control(Request.DISABLE_VOLTAGE))]
+
+    def _coast(self, gap: int) -> None:
+        if self.state is HostState.RUNNING:
+            for _ in range(gap):
+                self.controller.coast()
+            self.report.coasted_periods += gap
+        else:
+            for _ in range(gap):
+                self.controller.estimator.predict()
 
     # -- supervision -----------------------------------------------------------------------
 
@@ -228,6 +313,10 @@ class HostNode:
                 self._reset_sent = True
                 self.report.faults.append(f"{self.ecu_fault.name} (latched before start, reset)")
                 return self._send_request(Request.FAULT_RESET)
+            if self.state is HostState.HANDSHAKE:
+                # Latched again after our one reset: the cause persists (a DC link out of
+                # range, say). Resetting in a loop would hide it; stop and report.
+                self.state = HostState.FAULT
             if self.state is HostState.FAULT:
                 return []  # latched: a person decides to reset, not the host
         if self.state is HostState.STOPPING and state is State.SWITCH_ON_DISABLED:

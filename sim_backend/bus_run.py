@@ -4,15 +4,22 @@ The embedded default of ``drive run`` and the path of ``drive bench control``: t
 HostNode that drives a real board talks, through the codec, E2E and a python-can virtual bus,
 to an EcuNode around the MotorBench, in lockstep. Every frame can be logged in any python-can
 log format.
+
+Time in the run is the ECU's: the nodes get ``t_k`` as ``now``, and a round of the scheduler
+that moves no frame (a frame was lost, or the ECU fell silent) is the ECU's deadline
+(``EcuNode.deadline``), so that a lossy run is as deterministic as a clean one and never
+waits for a wall-clock timeout. Fault injection (``inject``) wraps the ECU in
+``InjectedEcu``: both directions of its traffic, and its encoder.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import can
 
 from can_protocol.bus import unique_virtual_channel
+from can_protocol.inject import NO_INJECTION, InjectionSpec, empty_counts
 from can_protocol.runner import Lockstep
 from drive.controller import ControllerConfig, DriveController
 from drive.host import HostConfig, HostNode, HostReport
@@ -20,7 +27,7 @@ from drive.params import MotorParams
 from drive.trace import Trace
 from sim_backend.closed_loop import BenchConfig, make_bench
 from sim_backend.dyno import DynoNode
-from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
 from sim_backend.scenarios import Scenario
 
 
@@ -46,6 +53,10 @@ class BusRunResult:
     missed_deadlines: int
     periods: int
     bus_frames: int
+    injected: dict[str, int]
+    injected_by_direction: dict[str, dict[str, int]]
+    late_commands: int = 0
+    deadlines: int = 0
 
 
 def run_lockstep(
@@ -57,11 +68,17 @@ def run_lockstep(
     host_config: HostConfig | None = None,
     log: can.Listener | None = None,
     channel: str | None = None,
+    inject: InjectionSpec = NO_INJECTION,
+    ecu_config: EcuConfig | None = None,
 ) -> BusRunResult:
     """Run a scenario over a virtual bus, host and ECU in lockstep.
 
     Parameters
     ----------
+    inject : InjectionSpec
+        Faults to inject on the ECU's frames (both directions) and encoder.
+    ecu_config : EcuConfig or None
+        The ECU's limits and timing; node id, T_s and lockstep mode are taken from the run.
     log : can.Listener or None
         Receives every frame on the bus (for example a ``can.Logger`` writing .blf or .log).
     channel : str or None
@@ -70,10 +87,10 @@ def run_lockstep(
     bench = bench or BenchConfig()
     hc = host_config or HostConfig(T_s=bench.T_s, pre_roll_s=bench.pre_roll_s)
     mb = make_bench(scenario, motor, bench)
-    ecu = EcuNode(
-        mb,
-        EcuConfig(node_id=hc.node_id, T_s=bench.T_s, lockstep=True, hold_speed_while_disabled=True),
-    )
+    ec = ecu_config or EcuConfig(hold_speed_while_disabled=True)
+    ecu = EcuNode(mb, replace(ec, node_id=hc.node_id, T_s=bench.T_s, lockstep=True))
+    faulty = InjectedEcu(ecu, inject) if inject.active else None
+    node = faulty if faulty is not None else ecu
     ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
     host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc)
     dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
@@ -84,11 +101,13 @@ def run_lockstep(
     try:
         sched = Lockstep(
             buses,
-            [ecu, host, dyno],
+            [node, host, dyno],
             timestamp=lambda: ecu.t,
             monitor=log.on_message_received if log is not None else None,
+            node_clock=lambda: ecu.t,
+            pacer=node,
         )
-        sched.start([ecu.start(sched.clock()), [], dyno.start()])
+        sched.start([node.start(0.0), [], dyno.start()])
         sched.run(lambda: host.done)
     finally:
         for b in buses:
@@ -104,4 +123,8 @@ def run_lockstep(
         missed_deadlines=ecu.missed_deadlines,
         periods=ecu.k,
         bus_frames=sched.sent,
+        injected=faulty.injected if faulty is not None else empty_counts(),
+        injected_by_direction=faulty.injected_by_direction if faulty is not None else {},
+        late_commands=ecu.late_commands,
+        deadlines=sched.deadlines,
     )

@@ -19,14 +19,18 @@ Lockstep (``EcuConfig.lockstep``)
     the tick steps. If no answer arrives for ``lockstep_timeout_s`` of wall clock (``now``),
     the ECU advances anyway: with the power stage on that is a missed deadline and ``WATCHDOG``;
     with it off it is just one open-terminal period, so that a host that (re)starts late still
-    receives a fresh ``Feedback`` to answer.
+    receives a fresh ``Feedback`` to answer. A scheduler that knows the answer cannot come any
+    more (the lockstep scheduler, when a whole round moved no frame: the command was lost)
+    calls ``deadline``: the period boundary has passed without an answer, and the ECU applies
+    its real-time fallback at once, deterministically, instead of waiting for the timeout.
 Real-time
     Period boundaries are ``now_0 + k T_s`` from ``start(now_0)``; ``tick(now)`` processes
     every boundary at or before ``now``. At boundary t_(k+1) the voltage for
     [t_(k+1), t_(k+2)) is the answer to ``Feedback`` k if it arrived (``on_frame``'s ``now``)
     before the boundary; otherwise, while the power stage is on, the boundary is a missed
     deadline: counted, the last valid voltage is held for the period (fallback), and
-    ``max_missed_deadlines`` consecutive misses trip ``WATCHDOG``. A tick that finds several
+    ``watchdog_periods`` consecutive misses (``max_missed_deadlines``, capped to
+    ``watchdog_max_s`` of periods) trip ``WATCHDOG``. A tick that finds several
     boundaries passed catches up, each one a miss, simulating at most
     ``max_missed_deadlines + 1`` periods (enough to trip the watchdog) and sending their
     ``Feedback`` frames; older boundaries are dropped and the schedule is re-anchored to the
@@ -52,9 +56,11 @@ once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the next period) and latches 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import random
+from dataclasses import dataclass, replace
 
 from can_protocol import (
+    LAYOUT_OF,
     Control,
     Fault,
     Feedback,
@@ -66,7 +72,9 @@ from can_protocol import (
     Status,
     Transmitter,
     VoltageCommand,
+    frame_id,
 )
+from can_protocol.inject import DelayLine, InjectionSpec, Injector, add_counts
 from drive import cia402
 from drive.params import rpm_to_rad_s
 from sim_backend.bench import MotorBench
@@ -92,8 +100,11 @@ class EcuConfig:
     status_period_s : float
         Period of the cyclic ``Status``, s of ECU time (also sent on every change).
     max_missed_deadlines : int
-        Consecutive missed deadlines (real-time, power stage on) that trip ``WATCHDOG``;
-        20 is 2 ms at 10 kHz.
+        Consecutive missed deadlines (power stage on) that trip ``WATCHDOG``; 20 is 2 ms at
+        10 kHz.
+    watchdog_max_s : float
+        Upper bound of that count in time, s: at low rates the count is reduced so that
+        ``watchdog_periods * T_s <= watchdog_max_s`` (at least 1 period). See ``docs/faults.md``.
     lockstep_timeout_s : float
         Wall-clock time without an answer after which a lockstep ECU advances anyway
         (``WATCHDOG`` if the power stage is on), s.
@@ -125,6 +136,7 @@ class EcuConfig:
     lockstep: bool = True
     status_period_s: float = 0.01
     max_missed_deadlines: int = 20
+    watchdog_max_s: float = 0.05
     lockstep_timeout_s: float = 2.0
     heartbeat_timeout_s: float = 0.05
     max_consecutive_e2e_errors: int = 10
@@ -142,6 +154,7 @@ class EcuConfig:
         positive = (
             "T_s",
             "status_period_s",
+            "watchdog_max_s",
             "lockstep_timeout_s",
             "heartbeat_timeout_s",
             "i_max",
@@ -161,6 +174,17 @@ class EcuConfig:
             raise ValueError(f"encoder_jump_margin must be >= 1, got {self.encoder_jump_margin!r}")
         if self.encoder_max_jump is not None and self.encoder_max_jump < 1:
             raise ValueError(f"encoder_max_jump must be >= 1, got {self.encoder_max_jump!r}")
+
+    @property
+    def watchdog_periods(self) -> int:
+        """Consecutive missed deadlines that trip ``WATCHDOG``.
+
+        ``min(max_missed_deadlines, floor(watchdog_max_s / T_s))``, at least 1: 20 periods
+        (2 ms) at 10 kHz, 20 (20 ms) at 1 kHz, 5 (50 ms) at 100 Hz.
+        """
+        # The small epsilon keeps 0.05 / 1e-2 from flooring to 4 on binary rounding.
+        by_time = math.floor(self.watchdog_max_s / self.T_s + 1e-9)
+        return max(1, min(int(self.max_missed_deadlines), by_time))
 
     def overspeed_counts(self, counts_per_rev: int) -> float:
         """Encoder count change in one period at ``overspeed_rpm``, counts."""
@@ -213,7 +237,8 @@ class EcuNode:
         self._status_every = max(1, round(config.status_period_s / config.T_s))
         # In whole periods: ECU time is k T_s, and an integer test has no rounding edge.
         self._heartbeat_periods = max(1, round(config.heartbeat_timeout_s / config.T_s))
-        self._catch_up = config.max_missed_deadlines + 1
+        self._watchdog_periods = config.watchdog_periods
+        self._catch_up = self._watchdog_periods + 1
         self._tx = Transmitter(config.node_id)
         self._rx = Receiver(config.node_id, accept=_ACCEPTED)
 
@@ -403,6 +428,26 @@ class EcuNode:
             self._tick_realtime(now, out)
         return out
 
+    def deadline(self, now: float) -> list[Frame]:
+        """Lockstep: the boundary t_(k+1) has passed and no answer will come; advance now.
+
+        The real-time fallback, made deterministic: with the power stage on the period is a
+        missed deadline (the last valid voltage is held; ``watchdog_periods`` in a row trip
+        ``WATCHDOG``), with it off an open-terminal period. Does nothing in real-time mode,
+        where the wall clock decides.
+
+        Returns
+        -------
+        list of (int, bytes)
+            What the advance sends: ``Feedback`` k+1 and, when due or changed, a ``Status``.
+        """
+        self._require_started()
+        out: list[Frame] = []
+        if self.config.lockstep:
+            self._advance(self._answer, out)
+            self._fb_sent_at = now
+        return out
+
     # -- time -----------------------------------------------------------------------------
 
     def _tick_lockstep(self, now: float, out: list[Frame]) -> None:
@@ -459,7 +504,7 @@ class EcuNode:
             # Fallback: _u_apply is kept, i.e. the last valid voltage is held for the period.
             self._missed += 1
             self._consecutive_missed += 1
-            if self._consecutive_missed >= cfg.max_missed_deadlines:
+            if self._consecutive_missed >= self._watchdog_periods:
                 self._trip(Fault.WATCHDOG)
         hb = self._heartbeat_k
         if hb is not None and self._k - hb > self._heartbeat_periods:
@@ -543,3 +588,132 @@ class EcuNode:
     def _require_started(self) -> None:
         if not self._started:
             raise RuntimeError("EcuNode.start must be called first")
+
+
+_INJECTED_RX = (Control, VoltageCommand, HostHeartbeat)
+"""Frames the injector's receive side acts on: what the ECU consumes from its host. The
+bench's ``LoadCommand`` is test equipment, not the device under test, and passes untouched;
+other traffic (telemetry, other nodes) is ignored by the ECU whatever happens to it."""
+
+
+class InjectedEcu:
+    """An ``EcuNode`` behind fault injection in both directions; a node like the ECU itself.
+
+    Frames the ECU sends go through one ``Injector`` (stream 1), frames it receives from its
+    host through another (stream 2, without ``stall_after_s``: a silent node still listens),
+    and ``encoder_glitch`` adds, with that probability per period, a quarter-turn jump to the
+    next encoder reading (an implausible jump: the ECU trips ``ENCODER``).
+
+    Time of the injectors, s since ``start``:
+
+    Lockstep
+        ECU time. A frame crosses at the sampling instant t_k of the period it is in (a frame
+        from the host: when the host received the frame it answers, so a round trip adds up
+        both delays) and is delivered within the period if ``deliver_at < t_(k+1)``, else in
+        the period containing ``deliver_at``: a command delayed past its boundary is late
+        (the ECU has applied its fallback by then). Bit-reproducible from the seed.
+    Real time
+        Wall clock from ``start``; frames are delivered at the first call at or after their
+        time (``tick`` every period), with their own arrival time as ``now``.
+
+    Parameters
+    ----------
+    ecu : EcuNode
+        The ECU, not started.
+    spec : InjectionSpec
+        What to inject.
+    """
+
+    def __init__(self, ecu: EcuNode, spec: InjectionSpec) -> None:
+        self.ecu = ecu
+        self.spec = spec
+        self.tx = Injector(spec, stream=1)
+        self.rx = Injector(replace(spec, stall_after_s=None), stream=2)
+        self._glitch_rng = random.Random(spec.seed * 64 + 3)
+        self._glitch_jump = ecu.bench.encoder.params.counts_per_rev // 4
+        self.encoder_glitches = 0
+        self._frames = spec.on_frames
+        self._lockstep = ecu.config.lockstep
+        self._T_s = ecu.config.T_s
+        self._tx_line = DelayLine()
+        self._rx_line = DelayLine()
+        self._anchor = 0.0
+        self._host_at = 0.0
+        self._k = 0
+        node = ecu.config.node_id
+        self._rx_ids = frozenset(frame_id(LAYOUT_OF[c].message_type, node) for c in _INJECTED_RX)
+
+    @property
+    def injected(self) -> dict[str, int]:
+        """Injected faults per kind, both directions and the encoder together."""
+        return add_counts(
+            self.tx.injected, self.rx.injected, {"encoder_glitch": self.encoder_glitches}
+        )
+
+    @property
+    def injected_by_direction(self) -> dict[str, dict[str, int]]:
+        """Injected faults per kind on the ECU's transmit and receive sides."""
+        return {"ecu_tx": dict(self.tx.injected), "ecu_rx": dict(self.rx.injected)}
+
+    def start(self, now: float) -> list[Frame]:
+        """Start the ECU (see ``EcuNode.start``)."""
+        self._anchor = now
+        return self._route(self.ecu.start(now), now)
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """A frame from the bus: through the receive injector, then (when due) to the ECU."""
+        if not self._frames or arbitration_id not in self._rx_ids:
+            return self._route(self.ecu.on_frame(arbitration_id, data, now), now)
+        t = max(self.ecu.t, self._host_at) if self._lockstep else now - self._anchor
+        for at, frame in self.rx.process((arbitration_id, data), t):
+            self._rx_line.push(at, frame)
+        return self._route([], now)
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes (see ``EcuNode.tick``); delayed frames are delivered when due."""
+        out = self._route([], now)  # frames due before the ECU looks at its boundaries
+        return out + self._route(self.ecu.tick(now), now)
+
+    def deadline(self, now: float) -> list[Frame]:
+        """Lockstep: no answer will come this period (see ``EcuNode.deadline``)."""
+        return self._route(self.ecu.deadline(now), now)
+
+    def _due(self, line: DelayLine, now: float) -> list[tuple[float, Frame]]:
+        if self._lockstep:
+            # Within the ECU's present period [t_k, t_(k+1)).
+            return line.pop_due(self.ecu.t + self._T_s, inclusive=False)
+        return line.pop_due(now - self._anchor)
+
+    def _route(self, sent: list[Frame], now: float) -> list[Frame]:
+        """The ECU's frames through the transmit injector, due received frames to the ECU
+        (whose answers go the same way), and the transmitted frames that are due."""
+        ecu = self.ecu
+        self._glitch()
+        if not self._frames:
+            return sent
+        pending = sent
+        while True:
+            t = ecu.t if self._lockstep else now - self._anchor
+            for frame in pending:
+                for at, out in self.tx.process(frame, t):
+                    self._tx_line.push(at, out)
+            due = self._due(self._rx_line, now)
+            if not due:
+                break
+            pending = []
+            for at, (fid, data) in due:
+                arrived = now if self._lockstep else self._anchor + at
+                pending.extend(ecu.on_frame(fid, data, arrived))
+        released = self._due(self._tx_line, now)
+        if released and self._lockstep:
+            self._host_at = released[-1][0]
+        return [frame for _, frame in released]
+
+    def _glitch(self) -> None:
+        p = self.spec.encoder_glitch
+        k = self.ecu.k
+        while self._k < k:
+            self._k += 1
+            if p and self._glitch_rng.random() < p:
+                self.encoder_glitches += 1
+                self.ecu.bench.encoder.glitch(self._glitch_jump)

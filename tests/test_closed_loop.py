@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from drive.controller import ControllerConfig, Scheme
+from drive.controller import ControllerConfig, Scheme, rate_limited
 from drive.params import MotorParams
 from drive.presets import PRESETS
 from drive.tuning import DelayMode
@@ -81,3 +81,21 @@ def test_runs_are_seeded_and_repeatable() -> None:
     c = run_in_process(sc, PRESETS["improved"], MOTOR, replace(BENCH, seed=1))
     assert np.array_equal(a["i_q"], b["i_q"])
     assert not np.array_equal(a["i_q"], c["i_q"])
+
+
+def test_rate_limits_leave_the_paper_rate_alone() -> None:
+    for cfg in PRESETS.values():
+        assert rate_limited(cfg, 1e-4) == cfg
+
+
+@pytest.mark.parametrize("rate_hz", [2000.0])
+@pytest.mark.parametrize("controller", list(PRESETS))
+def test_every_preset_settles_at_the_rates_a_classic_can_bus_carries(
+    rate_hz: float, controller: str
+) -> None:
+    bench = replace(BENCH, T_s=1.0 / rate_hz)
+    sc = PAPER_SCENARIOS["speed_step"]
+    m = sc.evaluate(run_in_process(sc, PRESETS[controller], MOTOR, bench))
+    assert m["settling_s"] < 0.25
+    sc = PAPER_SCENARIOS["inductance_2x"]
+    assert sc.evaluate(run_in_process(sc, PRESETS[controller], MOTOR, bench))["stable"] is True

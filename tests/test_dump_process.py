@@ -81,7 +81,14 @@ def run_dump_against_sender(
 ) -> tuple[dict[str, Any], list[dict[str, str]], Path]:
     group = unique_group()
     out, log = tmp_path / "dump.csv", tmp_path / "dump.blf"
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}
+    # A port of its own too: Linux hands a socket bound to a port the datagrams of every group
+    # joined on that port, so other runs on the machine would otherwise be heard.
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(ROOT),
+        "COLUMNS": "200",
+        "CAN_CONFIG": json.dumps({"port": random.randrange(40000, 60000)}),
+    }
     args = [*DRIVE, "dump", "-i", "udp_multicast", "-c", group, "--json"]
     args += ["--out", str(out), "--log", str(log), *dump_args]
     dump = subprocess.Popen(

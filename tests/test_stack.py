@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import subprocess
 import sys
 from dataclasses import replace
@@ -15,7 +16,6 @@ import pytest
 from typer.testing import CliRunner
 
 from can_protocol import Receiver
-from can_protocol.bus import UDP_MULTICAST_GROUP
 from cli.main import app
 from drive.params import MotorParams
 from drive.presets import PRESETS
@@ -163,8 +163,10 @@ def _msgpack() -> bool:
 
 @pytest.mark.skipif(not _msgpack(), reason="udp_multicast needs msgpack (python-can[multicast])")
 def test_host_and_drive_sim_in_two_processes_over_udp_multicast() -> None:
-    group = UDP_MULTICAST_GROUP
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # A group and a UDP port of its own, so that other runs on the machine are never heard.
+    group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{random.randrange(1 << 16):x}"
+    port = random.randrange(40000, 60000)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "CAN_CONFIG": json.dumps({"port": port})}
     drive = [sys.executable, "-m", "cli.main"]
     sim = subprocess.Popen(
         [

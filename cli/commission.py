@@ -1,0 +1,277 @@
+"""`drive commission`: identify the motor over the bus and write its motor file.
+
+Without a bus it commissions the embedded simulated ECU (in this process, on a python-can
+virtual bus, in lockstep), whose motor is ``--sim-motor`` (Table 1 by default). With
+``-i``/``-c`` (or python-can's configuration) it runs against whatever is on that bus: ``drive
+sim`` in another process, or a real board. Either way the power stage is switched off
+(DISABLE_VOLTAGE) before the command exits, on success, on an error and on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from contextlib import suppress
+from pathlib import Path
+from typing import Annotated, Any
+
+import can
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn
+from rich.table import Table
+
+from can_protocol.bus import unique_virtual_channel
+from can_protocol.runner import Lockstep, LockstepStalled, run_realtime, to_message
+from cli.busopts import (
+    Bitrate,
+    Channel,
+    DataBitrate,
+    Fd,
+    Interface,
+    bus_given,
+    check_budget_or_fail,
+    open_bus_or_fail,
+)
+from cli.common import fail, motor_from_option, print_json, sample_period, stderr
+from cli.run import sigterm_as_interrupt
+from drive.commission import (
+    METHODS,
+    CommissionConfig,
+    CommissionLimits,
+    CommissionNode,
+    CommissionResult,
+)
+from drive.motor_file import save_motor_file
+from sim_backend.bench import MotorBench
+from sim_backend.ecu import EcuConfig, EcuNode
+
+STOP_GRACE_S = 0.5
+"""After Ctrl-C, how long to wait for the ECU to report its power stage off, s."""
+
+UNITS = {
+    "R_ohm": "ohm",
+    "L_h": "H",
+    "psi_f_wb": "Wb",
+    "J_kgm2": "kg m^2",
+    "B_nms": "N m s",
+    "encoder_offset_rad": "rad",
+    "pole_pairs": "",
+}
+
+
+class _Progress:
+    """Step progress on stderr: a bar while the terminal shows it, one line per finished step."""
+
+    def __init__(self, node: CommissionNode, bar: Progress) -> None:
+        self.node = node
+        self.bar = bar
+        self.task = bar.add_task("starting", total=len(node.plan))
+        self.last: tuple[int, int, str] | None = None
+        self.logged = 0
+
+    def __call__(self) -> bool:
+        node = self.node
+        p = node.progress
+        if p != self.last:
+            self.last = p
+            while self.logged < len(node.log):
+                self.bar.console.print(f"  {node.log[self.logged]}", highlight=False)
+                self.logged += 1
+            self.bar.update(self.task, completed=p[0], description=p[2])
+            self.bar.refresh()
+        return node.done
+
+
+def _send_now(bus: can.BusABC, frames: list[tuple[int, bytes]]) -> None:
+    for frame in frames:
+        bus.send(to_message(frame, 0.0))
+
+
+def _run_embedded(
+    node: CommissionNode, sim_motor: Path | None, seed: int, T_s: float, done: Callable[[], bool]
+) -> None:
+    mf = motor_from_option(sim_motor)
+    bench = MotorBench(mf.motor, encoder=mf.encoder, seed=seed)
+    ecu = EcuNode(
+        bench,
+        EcuConfig(node_id=node.config.node_id, T_s=T_s, hold_speed_while_disabled=True),
+    )
+    channel = unique_virtual_channel("commission")
+    buses = [
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(2)
+    ]
+    try:
+        sched = Lockstep(buses, [ecu, node], timestamp=lambda: ecu.t)
+        sched.start([ecu.start(sched.clock()), []])
+        try:
+            sched.run(done)
+        except KeyboardInterrupt:
+            _send_now(buses[1], node.abort())
+            # Bounded: an interrupt can land anywhere, and the way out must never hang.
+            deadline = time.monotonic() + STOP_GRACE_S
+            with suppress(LockstepStalled):
+                sched.run(
+                    lambda: node.done or time.monotonic() > deadline,
+                    stall_timeout_s=STOP_GRACE_S,
+                )
+            raise
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
+def _run_remote(node: CommissionNode, bus: can.BusABC, done: Callable[[], bool]) -> None:
+    try:
+        run_realtime(bus, [node], 1e-3, done)
+    except KeyboardInterrupt:
+        _send_now(bus, node.abort())
+        deadline = time.monotonic() + STOP_GRACE_S
+        run_realtime(bus, [node], 1e-3, lambda: node.done or time.monotonic() > deadline)
+        raise
+
+
+def _report(result: CommissionResult) -> Table:
+    table = Table(title="commissioning result")
+    table.add_column("parameter")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    table.add_column("method")
+    rows: dict[str, Any] = {**result.as_dict(), "pole_pairs": result.pole_pairs}
+    for key, value in rows.items():
+        text = f"{value:.6g}" if isinstance(value, float) else str(value)
+        table.add_row(key, text, UNITS[key], METHODS[key])
+    return table
+
+
+def commission(
+    pole_pairs: Annotated[
+        int, typer.Option("--pole-pairs", help="Pole pairs of the motor (checked by the encoder).")
+    ] = 4,
+    counts_per_rev: Annotated[
+        int, typer.Option("--counts-per-rev", help="Encoder counts of a mechanical turn.")
+    ] = 16384,
+    out: Annotated[Path, typer.Option("--out", help="Motor file to write (TOML).")] = Path(
+        "motor.toml"
+    ),
+    max_current: Annotated[
+        float, typer.Option("--max-current", help="Current never exceeded, A (vector, peak).")
+    ] = CommissionLimits.i_max,
+    max_speed: Annotated[
+        float, typer.Option("--max-speed", help="Speed never exceeded, r/min.")
+    ] = CommissionLimits.speed_max_rpm,
+    max_voltage: Annotated[
+        float, typer.Option("--max-voltage", help="Voltage never commanded beyond, V.")
+    ] = CommissionLimits.u_max,
+    rate: Annotated[float, typer.Option("--rate", help="Sampling rate of the ECU, Hz.")] = 10_000.0,
+    node_id: Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")] = 1,
+    sim_motor: Annotated[
+        Path | None,
+        typer.Option("--sim-motor", help="Embedded ECU only: the simulated motor (TOML)."),
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+    interface: Interface = None,
+    channel: Channel = None,
+    bitrate: Bitrate = None,
+    fd: Fd = False,
+    data_bitrate: DataBitrate = None,
+) -> None:
+    """Identify R, L, psi_f, J, B and the encoder offset over the bus; write the motor file.
+
+    With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
+    """
+    T_s = sample_period(rate)
+    try:
+        limits = CommissionLimits(i_max=max_current, speed_max_rpm=max_speed, u_max=max_voltage)
+        config = CommissionConfig(
+            pole_pairs=pole_pairs,
+            counts_per_rev=counts_per_rev,
+            limits=limits,
+            node_id=node_id,
+            T_s=T_s,
+        )
+    except ValueError as exc:
+        fail(str(exc))
+    remote = bus_given(interface, channel)
+    if remote and sim_motor is not None:
+        fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
+    if not out.parent.is_dir():
+        fail(f"--out: directory {out.parent} does not exist")
+    node = CommissionNode(config)
+    where = "the bus (real time)" if remote else "embedded simulated ECU (lockstep)"
+    stderr.print(
+        f"commissioning on {where}: limits {max_current:g} A, {max_speed:g} r/min,"
+        f" {max_voltage:g} V"
+    )
+    started = time.monotonic()
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} steps"),
+        console=stderr,
+        auto_refresh=False,  # refreshed on each change: no thread of its own
+        transient=True,
+    )
+    try:
+        with sigterm_as_interrupt(), bar:
+            progress = _Progress(node, bar)
+            if remote:
+                check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, 0.0)
+                bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+                try:
+                    _run_remote(node, bus, progress)
+                finally:
+                    bus.shutdown()
+            else:
+                _run_embedded(node, sim_motor, seed, T_s, progress)
+            progress()
+    except KeyboardInterrupt:
+        state = node.ecu_state.name if node.ecu_state is not None else "unknown"
+        fail(f"interrupted; DISABLE_VOLTAGE sent, the ECU reports {state}")
+    except (can.CanError, OSError) as exc:
+        # The bus itself failed: nothing more can be sent; the ECU's watchdog switches off.
+        node.abort(f"CAN error: {exc}")
+        fail(f"CAN bus failed ({type(exc).__name__}: {exc}); the ECU's watchdog stops it")
+    result = node.result
+    if node.error is not None or result is None:
+        fail(f"commissioning stopped: {node.error}; the power stage is off")
+    mf = result.motor_file()
+    save_motor_file(
+        out,
+        mf,
+        comment=(
+            f"written by drive commission\npole pairs seen by the encoder: {result.p_measured:.3f}"
+        ),
+    )
+    elapsed = time.monotonic() - started
+    stderr.print(f"wrote {out} ({elapsed:.1f} s)")
+    if json_out:
+        st = node.stats
+        print_json(
+            {
+                **result.as_dict(),
+                "motor_file": str(out),
+                "pole_pairs": result.pole_pairs,
+                "pole_pairs_measured": result.p_measured,
+                "counts_per_rev": result.counts_per_rev,
+                "notes": dict(result.notes),
+                "limits": {
+                    "i_max_a": max_current,
+                    "speed_max_rpm": max_speed,
+                    "u_max_v": max_voltage,
+                },
+                "seen": {
+                    "i_max_a": st.i_max,
+                    "speed_max_rpm": st.speed_max_rpm,
+                    "u_max_v": st.u_max,
+                    "enabled_periods": st.enabled_periods,
+                },
+                "final_state": node.ecu_state.name if node.ecu_state is not None else None,
+                "wall_s": elapsed,
+            }
+        )
+        return
+    Console().print(_report(result))

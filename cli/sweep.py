@@ -1,0 +1,507 @@
+"""`drive sweep`: robustness maps, a scenario over a grid of plant/model parameter ratios.
+
+Each grid point is a full run through the whole stack (``sim_backend.sweep``); the points run on
+Dask: a local cluster of worker processes by default, an existing cluster with ``--scheduler``,
+or serially in this process with ``--local``. The results do not depend on which: every point
+has its own seed and virtual bus, and the table is kept in grid order.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import typer
+from matplotlib.colors import BoundaryNorm, Colormap, ListedColormap, LogNorm, Normalize
+from matplotlib.patches import Patch
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from cli.common import fail, motor_from_option, print_json, sample_period, stderr
+from drive.presets import PRESETS
+from sim_backend.closed_loop import BenchConfig
+from sim_backend.experiments import motor_json
+from sim_backend.scenarios import PAPER_SCENARIOS, MetricKind, Scenario, load_scenario_file
+from sim_backend.sweep import (
+    DASK_MISSING,
+    METRIC_KEYS,
+    RATIO_NAMES,
+    DaskMissingError,
+    Grid,
+    GridError,
+    PointResult,
+    Sweep,
+    dask_client,
+    default_workers,
+    require_dask,
+    resolve_scenario,
+    run_on_client,
+    run_serial,
+)
+
+BOTH = ("baseline", "improved")
+"""What ``--controller both`` stands for."""
+
+MAP_METRICS: dict[MetricKind, tuple[str, ...]] = {
+    MetricKind.RIPPLE: ("iq_pp_a", "iq_rms_ripple_a"),
+    MetricKind.LOAD_STEP: ("dip_rpm",),
+    MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s"),
+}
+"""The heat maps drawn per scenario kind, besides the stability map."""
+
+LABELS = {
+    "iq_pp_a": "peak-to-peak i_q (A)",
+    "iq_rms_ripple_a": "rms i_q ripple (A)",
+    "dip_rpm": "speed dip under load (r/min)",
+    "overshoot_rpm": "overshoot (r/min)",
+    "settling_s": "settling time (s)",
+}
+
+HEADLINE: dict[MetricKind, tuple[str, ...]] = {
+    MetricKind.RIPPLE: ("iq_pp_a", "iq_rms_ripple_a", "speed_error_rpm"),
+    MetricKind.LOAD_STEP: ("dip_rpm", "recovery_s", "rise_rpm"),
+    MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s"),
+}
+"""Columns of the terminal table (the JSON and --out have every metric)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Options
+
+
+def _scenario(name: str) -> Scenario:
+    if name in PAPER_SCENARIOS:
+        return PAPER_SCENARIOS[name]
+    if Path(name).suffix == ".toml":
+        try:
+            return load_scenario_file(Path(name))
+        except ValueError as exc:
+            fail(str(exc))
+    fail(f"unknown scenario {name!r}; choose from {', '.join(PAPER_SCENARIOS)} or a .toml file")
+
+
+def _controllers(names: Sequence[str]) -> tuple[str, ...]:
+    out: list[str] = []
+    for n in names:
+        for c in BOTH if n == "both" else (n,):
+            if c not in PRESETS:
+                fail(f"unknown controller {c!r}; choose from both, {', '.join(PRESETS)}")
+            if c not in out:
+                out.append(c)
+    return tuple(out)
+
+
+def _table_format(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        return "csv"
+    if suffix == ".parquet":
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            fail("--out FILE.parquet needs pyarrow: pip install pyarrow (or write a .csv)")
+        return "parquet"
+    fail(f"--out {path}: give a .csv or a .parquet file")
+
+
+# ---------------------------------------------------------------------------------------------
+# The table
+
+
+def table_rows(results: Sequence[PointResult]) -> list[dict[str, Any]]:
+    """One flat row per point: scenario, controller, the five ratios, metrics, faults."""
+    rows = []
+    for r in results:
+        row: dict[str, Any] = {"scenario": r.scenario, "controller": r.controller}
+        row.update({n: r.plant[n] for n in RATIO_NAMES})
+        row.update(r.metrics)
+        row["faults"] = ";".join(r.faults)
+        rows.append(row)
+    return rows
+
+
+def write_table(results: Sequence[PointResult], path: Path, fmt: str) -> None:
+    """The sweep's table as CSV (floats in full precision) or Parquet."""
+    rows = table_rows(results)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if fmt == "parquet":
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        pq.write_table(pa.Table.from_pylist(rows), path)
+        return
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        # repr of a float round-trips exactly; the table is the sweep's record, not a summary.
+        w.writerows(
+            {k: repr(v) if isinstance(v, float) else v for k, v in row.items()} for row in rows
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Heat maps
+
+
+def _axis_label(name: str) -> str:
+    return f"{name} ratio (plant / model)"
+
+
+def _slices(grid: Grid) -> list[dict[str, float]]:
+    # The first two parameters are the map's axes; any further ones make one figure per value.
+    rest = grid.axes[2:]
+    if not rest:
+        return [{}]
+    return Grid(rest).points()
+
+
+def _cells(
+    results: Sequence[PointResult],
+    grid: Grid,
+    controller: str,
+    metric: str,
+    fixed: dict[str, float],
+) -> np.ndarray:
+    x = grid.axes[0]
+    y = grid.axes[1] if len(grid.axes) > 1 else None
+    z = np.full((len(y.values) if y else 1, len(x.values)), np.nan)
+    for r in results:
+        if r.controller != controller or any(r.params[k] != v for k, v in fixed.items()):
+            continue
+        i = y.values.index(r.params[y.name]) if y else 0
+        j = x.values.index(r.params[x.name])
+        value = r.metrics[metric]
+        if metric == "stable":
+            # 0: did not complete (a fault), 1: unstable, 2: stable.
+            value = 0.0 if not r.metrics["completed"] else (2.0 if value else 1.0)
+        z[i, j] = float(value)
+    return z
+
+
+def _decorate(ax: Any, grid: Grid) -> None:
+    x = grid.axes[0]
+    ax.set_xticks(range(len(x.values)), [f"{v:g}" for v in x.values])
+    ax.set_xlabel(_axis_label(x.name))
+    ny = 1
+    if len(grid.axes) > 1:
+        y = grid.axes[1]
+        ny = len(y.values)
+        ax.set_yticks(range(ny), [f"{v:g}" for v in y.values])
+        ax.set_ylabel(_axis_label(y.name))
+    else:
+        ax.set_yticks([])
+    # thin white lines between cells, so that a map of one colour still shows its grid
+    ax.set_xticks(np.arange(len(x.values) + 1) - 0.5, minor=True)
+    ax.set_yticks(np.arange(ny + 1) - 0.5, minor=True)
+    ax.grid(which="minor", color="white", linewidth=0.6)
+    ax.tick_params(which="minor", length=0)
+    if len(x.values) > 10:
+        ax.tick_params(axis="x", labelrotation=90)
+
+
+def _annotate(ax: Any, z: np.ndarray, norm: Normalize) -> None:
+    if z.size > 300:
+        return
+    size = 7 if z.shape[1] <= 8 else 5
+    for (i, j), v in np.ndenumerate(z):
+        if not math.isfinite(v):
+            ax.text(j, i, "fault", ha="center", va="center", fontsize=size, color="black")
+            continue
+        # light text on the dark end of viridis, dark text on the light end
+        color = "white" if float(norm(v)) < 0.55 else "black"
+        ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=size, color=color)
+
+
+def plot_sweep(results: Sequence[PointResult], sweep: Sweep, out_dir: Path) -> list[Path]:
+    """Heat maps of the sweep, one panel per controller side by side with one colour scale.
+
+    Returns the files written: per slice of any third parameter, one map per metric of the
+    scenario's kind (``MAP_METRICS``) and one stability map.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sc, grid, ctrls = sweep.scenario, sweep.grid, sweep.controllers
+    written = []
+    for fixed in _slices(grid):
+        suffix = "".join(f"_{k}{v:g}" for k, v in fixed.items())
+        where = ", ".join(f"{k} = {v:g}" for k, v in fixed.items())
+        for metric in (*MAP_METRICS[sc.kind], "stable"):
+            zs = [_cells(results, grid, c, metric, fixed) for c in ctrls]
+            nx = len(grid.axes[0].values)
+            ny = len(grid.axes[1].values) if len(grid.axes) > 1 else 1
+            fig, axes = plt.subplots(
+                1,
+                len(ctrls),
+                figsize=(1.2 + max(4.4, 0.42 * nx + 1.2) * len(ctrls), max(3.8, 0.3 * ny + 2.2)),
+                squeeze=False,
+                sharey=True,
+                layout="constrained",
+            )
+            if metric == "stable":
+                cmap: Colormap = ListedColormap(["#555555", "#d62728", "#2ca02c"])
+                norm: Normalize = BoundaryNorm([-0.5, 0.5, 1.5, 2.5], cmap.N)
+                title = "stability"
+            else:
+                finite = np.concatenate([z[np.isfinite(z)] for z in zs])
+                lo = float(finite.min()) if finite.size else 0.0
+                hi = float(finite.max()) if finite.size else 1.0
+                # Ripple spans decades across a map (a limit cycle against a clean loop):
+                # a log scale keeps both ends readable.
+                log = lo > 0 and hi / lo >= 10
+                norm = LogNorm(lo, hi) if log else Normalize(lo, hi if hi > lo else lo + 1)
+                cmap = plt.get_cmap("viridis").with_extremes(bad="#bbbbbb")
+                title = LABELS.get(metric, metric)
+            image = None
+            for ax, c, z in zip(axes[0], ctrls, zs, strict=True):
+                image = ax.imshow(
+                    np.ma.masked_invalid(z), origin="lower", aspect="auto", cmap=cmap, norm=norm
+                )
+                _decorate(ax, grid)
+                ax.set_title(c)
+                if metric != "stable":
+                    _annotate(ax, z, norm)
+            if metric == "stable":
+                fig.legend(
+                    handles=[
+                        Patch(color="#2ca02c", label="stable"),
+                        Patch(color="#d62728", label="unstable"),
+                        Patch(color="#555555", label="fault"),
+                    ],
+                    loc="outside lower center",
+                    ncol=3,
+                    fontsize=8,
+                )
+            elif image is not None:
+                fig.colorbar(image, ax=axes[0].tolist(), shrink=0.9, label=title)
+            fig.suptitle(f"{sc.name}: {title}" + (f" ({where})" if where else ""))
+            path = out_dir / f"sweep_{sc.name}_{metric}{suffix}.png"
+            fig.savefig(path, dpi=110)
+            plt.close(fig)
+            written.append(path)
+    return written
+
+
+# ---------------------------------------------------------------------------------------------
+# The command
+
+
+def _summary(results: Sequence[PointResult], ctrls: Sequence[str]) -> dict[str, dict[str, int]]:
+    out = {}
+    for c in ctrls:
+        mine = [r for r in results if r.controller == c]
+        out[c] = {
+            "points": len(mine),
+            "completed": sum(bool(r.metrics["completed"]) for r in mine),
+            "stable": sum(bool(r.metrics["stable"]) for r in mine),
+        }
+    return out
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}"
+
+
+def sweep(
+    scenario: Annotated[
+        str, typer.Option("--scenario", "-s", help="A paper scenario's name or a TOML file.")
+    ],
+    param: Annotated[
+        list[str],
+        typer.Option(
+            "--param",
+            "-p",
+            help="NAME=START:STOP:N, a ratio plant/model swept over N values (repeatable); "
+            "NAME is one of R, L, psi_f, J, B.",
+        ),
+    ],
+    controller: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--controller", help="baseline, improved, improved_paper or both (repeatable)."
+        ),
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="Length of each run, s.")
+    ] = None,
+    json_out: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write heat maps (PNG) to DIR.")
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Write the table to FILE.csv or FILE.parquet.")
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="Run on an existing Dask cluster: tcp://HOST:PORT."),
+    ] = None,
+    local: Annotated[
+        bool, typer.Option("--local", help="No Dask: run the points one by one in this process.")
+    ] = False,
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", help="Worker processes of the local cluster (default: cores)."),
+    ] = None,
+    motor: Annotated[
+        Path | None, typer.Option("--motor", help="The controller's motor model (TOML).")
+    ] = None,
+    rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 10_000.0,
+    seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed of every point.")] = 0,
+) -> None:
+    """Run a scenario over a grid of plant/model parameter ratios and map the results."""
+    if local and scheduler is not None:
+        fail("give either --local or --scheduler, not both")
+    if workers is not None and (local or scheduler is not None):
+        fail("--workers sizes the local Dask cluster; it does not go with --local or --scheduler")
+    if workers is not None and workers < 1:
+        fail(f"--workers must be at least 1, got {workers}")
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        fail(f"--duration must be positive, got {duration}")
+    try:
+        grid = Grid.parse(param)
+    except GridError as exc:
+        fail(str(exc))
+    ctrls = _controllers(controller or ["both"])
+    try:
+        sc = resolve_scenario(_scenario(scenario), duration)
+    except ValueError as exc:
+        fail(str(exc))
+    fmt = _table_format(out) if out is not None else None
+    if not local:
+        try:
+            require_dask()
+        except DaskMissingError:
+            fail(DASK_MISSING)
+    mf = motor_from_option(motor)
+    sw = Sweep(
+        sc, grid, ctrls, seed, mf.motor, BenchConfig(T_s=sample_period(rate), encoder=mf.encoder)
+    )
+    tasks = sw.tasks()
+
+    progress = Progress(
+        TextColumn("[bold]sweep {task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} done, {task.fields[left]} left"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=stderr,
+        transient=True,
+    )
+    task_id = progress.add_task(sc.name, total=len(tasks), left=len(tasks))
+
+    def advance(done: int, total: int) -> None:
+        progress.update(task_id, completed=done, left=total - done)
+
+    executor: dict[str, Any]
+    t0 = time.perf_counter()
+    with progress:
+        if local:
+            executor = {"kind": "serial", "workers": 1, "scheduler": None}
+            t_run = time.perf_counter()
+            results = run_serial(tasks, advance)
+        else:
+            kind = "scheduler" if scheduler is not None else "local_cluster"
+            try:
+                with dask_client(scheduler, workers) as client:
+                    executor = {
+                        "kind": kind,
+                        "workers": len(client.scheduler_info().get("workers", {})),
+                        "scheduler": client.scheduler.address,
+                    }
+                    t_run = time.perf_counter()
+                    results = run_on_client(client, tasks, advance)
+            except (OSError, TimeoutError) as exc:
+                where = scheduler or "the local cluster"
+                fail(f"cannot reach the Dask scheduler at {where}: {_first_line(exc)}")
+            except Exception as exc:
+                # A point failed on a worker (e.g. a worker without this project installed).
+                fail(f"the sweep failed on the cluster: {_first_line(exc)}")
+    t_end = time.perf_counter()
+    if executor["kind"] == "local_cluster" and not executor["workers"]:
+        executor["workers"] = workers or default_workers()
+    wall_s, run_s = t_end - t0, t_end - t_run
+
+    if out is not None and fmt is not None:
+        write_table(results, out, fmt)
+        stderr.print(f"wrote {out}")
+    if plot is not None:
+        for path in plot_sweep(results, sw, plot):
+            stderr.print(f"wrote {path}")
+    summary = _summary(results, ctrls)
+    if json_out:
+        print_json(
+            {
+                "scenario": sc.name,
+                "description": sc.description,
+                "kind": sc.kind.value,
+                "duration_s": sc.duration,
+                "seed": seed,
+                "sample_rate_hz": rate,
+                "grid": {a.name: list(a.values) for a in grid.axes},
+                "base_plant": {n: getattr(sc.plant, n) for n in RATIO_NAMES},
+                "controllers": list(ctrls),
+                "points": [
+                    {
+                        "params": r.params,
+                        "plant": r.plant,
+                        "controller": r.controller,
+                        "metrics": r.metrics,
+                        "faults": list(r.faults),
+                    }
+                    for r in results
+                ],
+                "summary": summary,
+                "executor": executor,
+                "wall_s": wall_s,
+                "run_s": run_s,
+                "points_per_s": len(results) / run_s if run_s > 0 else None,
+                "motor": motor_json(mf.motor),
+            }
+        )
+        return
+    console = Console()
+    cols = [k for k in HEADLINE[sc.kind] if k in METRIC_KEYS[sc.kind]]
+    table = Table(title=f"{sc.name}: {sc.description}")
+    for n in grid.names:
+        table.add_column(n, justify="right")
+    table.add_column("controller")
+    for k in cols:
+        table.add_column(k, justify="right")
+    table.add_column("stable")
+    table.add_column("faults")
+    for r in results:
+        table.add_row(
+            *(f"{r.params[n]:g}" for n in grid.names),
+            r.controller,
+            *(_fmt(r.metrics[k]) for k in cols),
+            _fmt(r.metrics["stable"]),
+            ", ".join(r.faults),
+        )
+    console.print(table)
+    for c, s in summary.items():
+        console.print(
+            f"{c}: {s['stable']} of {s['points']} points stable, {s['completed']} completed"
+        )
+    console.print(
+        f"{len(results)} points in {wall_s:.1f} s ({executor['kind']}, "
+        f"{executor['workers']} worker(s); {len(results) / run_s:.2f} points/s once running)"
+    )

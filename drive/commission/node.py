@@ -1,0 +1,466 @@
+"""The commissioning host node: a sans-I/O protocol endpoint like ``drive.host.HostNode``.
+
+Frames in, frames out; no bus, no clock, no thread. It
+
+1. answers every ``Feedback`` with a ``VoltageCommand`` (zeros while the power stage is off:
+   in lockstep the ECU advances only on an answer) and sends a ``HostHeartbeat`` every
+   ``heartbeat_period_s`` of ECU time, counted in Feedback periods as the host does;
+2. checks that the rotor is at rest, then walks the CiA 402 states to OPERATION_ENABLED with
+   ``Control`` requests (``drive.cia402.next_request_towards``), resending a request that does
+   not show up in ``Status`` and clearing a fault latched from before with one FAULT_RESET;
+3. runs the identification steps of ``drive.commission.steps`` one after the other, clipping
+   every command to the voltage limit and stopping on any current or speed beyond the limits;
+4. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
+
+Any error (a step's, a limit, an ECU fault, silence for ``feedback_timeout_s`` of the ``now``
+handed in) and ``abort`` (Ctrl-C) take the same way out: the power stage goes off first.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from can_protocol import (
+    Control,
+    E2EResult,
+    Feedback,
+    HostHeartbeat,
+    Receiver,
+    Status,
+    Transmitter,
+    VoltageCommand,
+)
+from can_protocol.values import Fault, HostState, Request, State
+from drive.cia402 import next_request_towards
+from drive.commission.config import CommissionConfig
+from drive.commission.steps import (
+    CommissionError,
+    Findings,
+    PeriodInput,
+    Step,
+    StepFactory,
+    default_plan,
+)
+from drive.motor_file import MotorFile
+from drive.params import EncoderParams, MotorParams, rad_s_to_rpm
+from drive.speed_estimator import SpeedEstimator
+from drive.transforms import SQRT3, clarke
+from drive.tuning import SpeedEstimatorTuning
+
+Frame = tuple[int, bytes]
+"""(arbitration_id, data) of a classic CAN frame."""
+
+METHODS: Mapping[str, str] = MappingProxyType(
+    {
+        "R_ohm": "DC injection on the d axis at 4 levels: slope of u(i)",
+        "L_h": "5 voltage steps on the d axis: flux area R int(i_end - i) dt / di",
+        "psi_f_wb": "back-EMF at constant speed, i_d = 0: (u_q - R i_q) / w_e",
+        "J_kgm2": "acceleration at constant i_q, steady speed and coast-down: LS fit",
+        "B_nms": "same fit (coast-down at zero current)",
+        "encoder_offset_rad": "d-axis alignment at 0 and pi/2 electrical",
+        "pole_pairs": "given; checked by 2.25 electrical turns against the encoder",
+    }
+)
+"""How each reported parameter is measured (the report's method column)."""
+
+PRE_ROLL_S = 0.02
+"""Encoder tracking before ENABLE_OPERATION, s: the speed estimate for the standstill check."""
+
+
+class _Stopping(Exception):
+    """Internal: leave the feedback path and stop (the reason is already recorded)."""
+
+
+@dataclass(frozen=True)
+class CommissionResult:
+    """What commissioning found (SI units).
+
+    Attributes
+    ----------
+    R, L, psi_f, J, B : float
+        Phase resistance (ohm), inductance (H), flux linkage (Wb), inertia (kg m^2), viscous
+        friction (N m s).
+    encoder_offset : float
+        Electrical angle of the encoder's zero, rad, in [-pi, pi).
+    pole_pairs : int
+        The pole pairs given (and confirmed).
+    p_measured : float
+        Pole pairs seen by the encoder during the rotation check.
+    counts_per_rev : int
+        Encoder counts of a mechanical turn.
+    notes : mapping of str to float
+        Side results: first R, inverter drop, spread of the L steps and of the offsets, test
+        speed, steady-state friction.
+    """
+
+    R: float
+    L: float
+    psi_f: float
+    J: float
+    B: float
+    encoder_offset: float
+    pole_pairs: int
+    p_measured: float
+    counts_per_rev: int
+    notes: Mapping[str, float] = field(default_factory=dict)
+
+    def motor_file(self) -> MotorFile:
+        """The motor file of design.md for these values."""
+        return MotorFile(
+            MotorParams(
+                R=self.R,
+                L_d=self.L,
+                L_q=self.L,
+                psi_f=self.psi_f,
+                p=self.pole_pairs,
+                J=self.J,
+                B=self.B,
+            ),
+            EncoderParams(counts_per_rev=self.counts_per_rev, offset=self.encoder_offset),
+        )
+
+    def as_dict(self) -> dict[str, float]:
+        """The values under the keys of design.md's ``drive commission --json``."""
+        return {
+            "R_ohm": self.R,
+            "L_h": self.L,
+            "psi_f_wb": self.psi_f,
+            "J_kgm2": self.J,
+            "B_nms": self.B,
+            "encoder_offset_rad": self.encoder_offset,
+        }
+
+
+@dataclass
+class CommissionStats:
+    """Extremes the host saw while the power stage was on (for the limit checks).
+
+    Attributes
+    ----------
+    u_max : float
+        Largest voltage vector magnitude commanded, V.
+    i_max : float
+        Largest measured current vector magnitude, A.
+    speed_max_rpm : float
+        Largest |speed| estimated, r/min.
+    enabled_periods : int
+        Periods served with the power stage on.
+    """
+
+    u_max: float = 0.0
+    i_max: float = 0.0
+    speed_max_rpm: float = 0.0
+    enabled_periods: int = 0
+
+
+class CommissionNode:
+    """The commissioning host of one axis.
+
+    Parameters
+    ----------
+    config : CommissionConfig
+        Pole pairs, encoder resolution, limits and timing.
+    plan : sequence of (name, factory), optional
+        The steps to run; ``steps.default_plan()`` by default.
+
+    Attributes
+    ----------
+    result : CommissionResult or None
+        Set when every step has finished.
+    error : str or None
+        Why the run stopped early (one line), or None.
+    stats : CommissionStats
+        Extremes seen with the power stage on.
+    log : list of str
+        One line per finished step (progress for the user).
+    """
+
+    def __init__(
+        self, config: CommissionConfig, plan: Sequence[tuple[str, StepFactory]] | None = None
+    ) -> None:
+        self.config = config
+        self.plan = list(plan if plan is not None else default_plan())
+        self.tx = Transmitter(config.node_id)
+        self.rx = Receiver(config.node_id, accept=(Feedback, Status))
+        self.findings = Findings(config)
+        self.result: CommissionResult | None = None
+        self.error: str | None = None
+        self.stats = CommissionStats()
+        self.log: list[str] = []
+        self.state = HostState.HANDSHAKE
+        self.ecu_state: State | None = None
+        self.ecu_fault = Fault.NONE
+        self.u_dc: float | None = None
+        self.sent = 0
+        self.received = 0
+        self._step: Step | None = None
+        self._step_index = -1
+        self._k = -1
+        self._pending: Request | None = None
+        self._pending_since = 0
+        self._reset_sent = False
+        self._gave_up = False
+        self._last_rx: float | None = None
+        self._count: int | None = None
+        self._raw_count = 0
+        self._tracked = 0
+        self._half = config.counts_per_rev // 2
+        self._estimator = SpeedEstimator(SpeedEstimatorTuning(bandwidth=500.0), config.T_s)
+        self._heartbeat_every = config.periods(config.heartbeat_period_s)
+        self._resend_every = config.periods(config.resend_after_s)
+        self._pre_roll = config.periods(PRE_ROLL_S)
+        self._limits = config.limits
+
+    # -- the node interface ------------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        """Commissioning is over (finished or failed) and the ECU's power stage is off."""
+        if self._gave_up:
+            return True
+        return self.state in (HostState.STOPPED, HostState.FAULT) and (
+            self.ecu_state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
+        )
+
+    @property
+    def progress(self) -> tuple[int, int, str]:
+        """(steps finished, steps in all, what runs now)."""
+        total = len(self.plan)
+        if self._step is not None:
+            return self._step_index, total, self._step.title
+        if self.state is HostState.HANDSHAKE:
+            return 0, total, "switching the power stage on"
+        return min(max(self._step_index, 0), total), total, "switching the power stage off"
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """Take one received frame; return the frames to send."""
+        self._last_rx = now
+        self.received += 1
+        decoded = self.rx.receive(arbitration_id, data)
+        if decoded is None:
+            return []
+        msg = decoded.message
+        if isinstance(msg, Feedback):
+            last = self.rx.last
+            lost = last.lost if isinstance(last, E2EResult) else 0
+            self._k += 1 + lost
+            return self._on_feedback(msg, decoded.counter, lost)
+        assert isinstance(msg, Status)
+        return self._on_status(msg)
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes: a silent ECU for ``feedback_timeout_s`` ends the run as an error."""
+        if self._last_rx is None:
+            self._last_rx = now
+        if self.done or now - self._last_rx < self.config.feedback_timeout_s:
+            return []
+        self._fail(f"no frame from the ECU for {self.config.feedback_timeout_s:g} s")
+        self._gave_up = True
+        # Nobody may be listening, but if the ECU is only slow it must switch off.
+        return [self._send(Control(Request.DISABLE_VOLTAGE))]
+
+    def abort(self, reason: str = "interrupted") -> list[Frame]:
+        """Stop now (Ctrl-C, an error outside); returns the DISABLE_VOLTAGE to send at once.
+
+        Send it right away: an interrupt may have swallowed the answer the ECU waits for, and
+        then no next Feedback comes to carry the request. It is resent with the Feedback
+        frames that follow until Status shows the power stage off.
+        """
+        was_on = self.state in (HostState.HANDSHAKE, HostState.RUNNING)
+        self._fail(reason)
+        if not was_on or self.done:
+            return []
+        return self._send_request(Request.DISABLE_VOLTAGE)
+
+    # -- supervision -------------------------------------------------------------------------
+
+    def _fail(self, message: str) -> None:
+        if self.error is None and self.result is None:
+            self.error = message
+            self.log.append(f"stopped: {message}")
+        if self.state in (HostState.HANDSHAKE, HostState.RUNNING):
+            self.state = HostState.FAULT
+            self._step = None
+            self._pending = Request.DISABLE_VOLTAGE
+            self._pending_since = self._k - self._resend_every  # sent with the next Feedback
+
+    def _on_status(self, msg: Status) -> list[Frame]:
+        state = State(msg.state)
+        changed = state is not self.ecu_state
+        self.ecu_state = state
+        self.u_dc = msg.u_dc
+        fault = Fault(msg.fault)
+        if fault is not Fault.NONE and fault is not self.ecu_fault:
+            self.ecu_fault = fault
+            if self.state is HostState.RUNNING or self._reset_sent:
+                self._fail(f"the ECU reports {fault.name}")
+        elif fault is Fault.NONE:
+            self.ecu_fault = Fault.NONE
+        if self.state is HostState.RUNNING and state is not State.OPERATION_ENABLED:
+            self._fail(f"the ECU left OPERATION_ENABLED ({state.name})")
+        if not changed:
+            return []
+        self._pending = None
+        return self._request_next()
+
+    def _target(self) -> State | None:
+        if self.state is HostState.HANDSHAKE:
+            if self.ecu_state is State.SWITCHED_ON and self._tracked < self._pre_roll:
+                return None  # the standstill check needs a converged speed estimate
+            return State.OPERATION_ENABLED
+        if self.state in (HostState.STOPPING, HostState.FAULT):
+            return State.SWITCH_ON_DISABLED
+        return None
+
+    def _request_next(self) -> list[Frame]:
+        state = self.ecu_state
+        if state is None:
+            return []
+        if state is State.FAULT:
+            if self.state is HostState.HANDSHAKE and not self._reset_sent:
+                self._reset_sent = True
+                self.log.append(f"cleared {self.ecu_fault.name}, latched before the start")
+                return self._send_request(Request.FAULT_RESET)
+            if self.state is not HostState.HANDSHAKE:
+                return []  # latched, power stage off: a person decides to reset
+        if self.state is HostState.STOPPING and state is State.SWITCH_ON_DISABLED:
+            self.state = HostState.STOPPED
+            return []
+        target = self._target()
+        if target is None or state is target:
+            return []
+        request = next_request_towards(state, target)
+        return [] if request is None else self._send_request(request)
+
+    def _send_request(self, request: Request) -> list[Frame]:
+        self._pending = request
+        self._pending_since = self._k
+        return [self._send(Control(request))]
+
+    def _send(self, message: object) -> Frame:
+        self.sent += 1
+        return self.tx.encode(message)  # type: ignore[arg-type]
+
+    # -- the period -------------------------------------------------------------------------
+
+    def _track(self, raw: int, lost: int) -> None:
+        cpr = self.config.counts_per_rev
+        if self._count is None:
+            self._count = raw
+            theta = 2.0 * math.pi * raw / cpr
+            self._estimator.reset(theta)
+        else:
+            # Shortest way round: the count moves far less than half a turn per period.
+            self._count += (raw - self._raw_count + self._half) % cpr - self._half
+            for _ in range(lost):
+                self._estimator.predict()
+            self._estimator.update(2.0 * math.pi * raw / cpr)
+        self._raw_count = raw
+        self._tracked += 1
+
+    def _on_feedback(self, fb: Feedback, counter: int, lost: int) -> list[Frame]:
+        self._track(fb.encoder_count, lost)
+        out: list[Frame] = []
+        u = (0.0, 0.0)
+        if self.state is HostState.HANDSHAKE:
+            w = self._estimator.w_m
+            if (
+                self._tracked >= self._pre_roll
+                and abs(rad_s_to_rpm(w)) > self.config.standstill_rpm
+            ):
+                self._fail(
+                    f"the rotor turns ({rad_s_to_rpm(w):.0f} r/min): commissioning needs it at rest"
+                )
+            elif self.ecu_state is State.OPERATION_ENABLED:
+                self.state = HostState.RUNNING
+                self._next_step()
+        if self.state is HostState.RUNNING:
+            try:
+                u = self._run_step(fb)
+            except (CommissionError, _Stopping) as exc:
+                if isinstance(exc, CommissionError):
+                    self._fail(str(exc))
+                u = (0.0, 0.0)
+        out.append(self._send(VoltageCommand(counter, u[0], u[1])))
+        if self.state is not HostState.RUNNING:
+            if self._pending is not None and self._k - self._pending_since >= self._resend_every:
+                out.extend(self._send_request(self._pending))
+            elif self._pending is None and self.state is not HostState.STOPPED:
+                out.extend(self._request_next())
+        if self._k % self._heartbeat_every == 0:
+            out.append(self._send(HostHeartbeat(self.state)))
+        return out
+
+    def _u_lim(self) -> float:
+        u_dc = self.u_dc or 0.0
+        # The inscribed circle of the hexagon: every direction realisable, so the voltage
+        # commanded is the voltage applied, which the identification relies on.
+        return min(self._limits.u_max, 0.95 * u_dc / SQRT3)
+
+    def _run_step(self, fb: Feedback) -> tuple[float, float]:
+        lim = self._limits
+        i_alpha, i_beta = clarke(fb.i_a, fb.i_b)
+        i_mag = math.hypot(i_alpha, i_beta)
+        w_m = self._estimator.w_m
+        st = self.stats
+        st.enabled_periods += 1
+        st.i_max = max(st.i_max, i_mag)
+        st.speed_max_rpm = max(st.speed_max_rpm, abs(rad_s_to_rpm(w_m)))
+        if i_mag > lim.i_max:
+            raise CommissionError(f"current {i_mag:.2f} A beyond the limit of {lim.i_max:g} A")
+        if abs(w_m) > lim.speed_max:
+            raise CommissionError(
+                f"speed {rad_s_to_rpm(w_m):.0f} r/min beyond the limit of {lim.speed_max_rpm:g}"
+            )
+        step = self._step
+        if step is None:
+            raise _Stopping
+        u_lim = self._u_lim()
+        assert self._count is not None
+        u_a, u_b = step.update(PeriodInput(i_alpha, i_beta, self._count, w_m, u_lim))
+        if step.n > self.config.periods(step.max_s):
+            raise CommissionError(f"{step.title}: not finished within {step.max_s:g} s")
+        mag = math.hypot(u_a, u_b)
+        if not math.isfinite(mag):
+            raise CommissionError(f"{step.title}: a command that is not a number")
+        if mag > u_lim:
+            # Every command is clipped here whatever the step asked: the limit is the node's.
+            k = u_lim / mag
+            u_a, u_b, mag = u_a * k, u_b * k, u_lim
+        st.u_max = max(st.u_max, mag)
+        if step.done:
+            summary = step.summary()
+            self.log.append(f"{step.title}: {summary or 'done'}")
+            self._next_step()
+        return u_a, u_b
+
+    def _next_step(self) -> None:
+        self._step_index += 1
+        if self._step_index < len(self.plan):
+            _, factory = self.plan[self._step_index]
+            self._step = factory(self.findings)
+            return
+        self._step = None
+        self.result = self._build_result()
+        self.state = HostState.STOPPING
+        self._pending = Request.DISABLE_VOLTAGE
+        self._pending_since = self._k - self._resend_every
+
+    def _build_result(self) -> CommissionResult:
+        f = self.findings
+        cfg = self.config
+        return CommissionResult(
+            R=f.need("R", f.R),
+            L=f.need("L", f.L),
+            psi_f=f.need("psi_f", f.psi_f),
+            J=f.need("J", f.J),
+            B=f.need("B", f.B),
+            encoder_offset=f.need("offset", f.offset),
+            pole_pairs=cfg.pole_pairs,
+            p_measured=f.need("p_measured", f.p_measured),
+            counts_per_rev=cfg.counts_per_rev,
+            notes=dict(f.notes),
+        )

@@ -1,0 +1,741 @@
+"""The identification steps: small objects that say, period by period, what voltage to command.
+
+Each step gets the samples of one period (``PeriodInput``) and returns the alpha-beta voltage
+to apply over the period after next (the one-period computation delay of design.md: the
+voltage returned for the samples of t_k acts over [t_(k+1), t_(k+2))). When it has seen enough
+it sets ``done`` and writes what it estimated into the shared ``Findings``; later steps are
+built from those findings (a step is constructed only when its turn comes), so each is tuned
+from the estimates found before it.
+
+Everything here is deterministic from the inputs: no clock, no randomness, no I/O. Only what
+the host sees is used: the currents and encoder counts of ``Feedback``, the voltage commanded,
+the DC link of ``Status`` (through ``u_lim``) and the pole pairs the user states.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from drive.commission.config import CommissionConfig
+from drive.commission.fit import circular_mean, line_fit, mechanical_fit, step_area
+from drive.commission.loops import CurrentLoop, SpeedLoop, advance
+from drive.params import rad_s_to_rpm
+from drive.transforms import inverse_park, park, wrap_angle
+
+TWO_PI = 2.0 * math.pi
+
+REFERENCE_FRACTION = 0.8
+"""Largest current reference as a fraction of the current limit: room for ripple and noise."""
+
+
+class CommissionError(RuntimeError):
+    """Commissioning cannot go on; the message is one line for the user."""
+
+
+class PeriodInput(NamedTuple):
+    """What the host knows at one sampling instant t_k.
+
+    Attributes
+    ----------
+    i_alpha, i_beta : float
+        Measured stator current (Clarke of the Feedback's i_a, i_b), A.
+    position : int
+        Unwrapped encoder count (continues past a turn in either direction), counts.
+    w_m : float
+        Mechanical speed estimated from the counts, rad/s.
+    u_lim : float
+        Largest voltage vector magnitude allowed now, V.
+    """
+
+    i_alpha: float
+    i_beta: float
+    position: int
+    w_m: float
+    u_lim: float
+
+
+@dataclass
+class Findings:
+    """What has been measured so far; ``None`` until the step that measures it has finished.
+
+    Attributes besides the parameters: ``u_drop`` is the intercept of the resistance line (the
+    inverter's voltage drop, V), ``i_align`` the alignment current (A), ``align_count`` the
+    settled count of the first alignment, ``offsets`` the offset seen at each settled
+    alignment (rad), ``w_test`` the back-EMF test speed (rad/s), ``b0`` the speed loop's
+    input gain from the acceleration ((rad/s^2)/A), ``mech_theta``/``mech_iq`` the record of
+    angle (rad) and q current (A) for the inertia and friction fit, and ``notes`` extra
+    figures for the report.
+    """
+
+    config: CommissionConfig
+    R_rough: float | None = None
+    R: float | None = None
+    u_drop: float = 0.0
+    L: float | None = None
+    offset: float | None = None
+    offsets: list[float] = field(default_factory=list)
+    p_measured: float | None = None
+    i_align: float = 0.0
+    align_count: float | None = None
+    psi_f: float | None = None
+    w_test: float | None = None
+    b0: float | None = None
+    J: float | None = None
+    B: float | None = None
+    mech_theta: list[float] = field(default_factory=list)
+    mech_iq: list[float] = field(default_factory=list)
+    notes: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def i_ref_max(self) -> float:
+        """Largest current reference, A."""
+        return REFERENCE_FRACTION * self.config.limits.i_max
+
+    def theta_m(self, count: float) -> float:
+        """Mechanical angle of an (unwrapped) count, rad."""
+        return TWO_PI * count / self.config.counts_per_rev
+
+    def theta_e(self, count: float) -> float:
+        """Electrical angle of a count with the offset found, rad (unwrapped)."""
+        return self.config.pole_pairs * self.theta_m(count) + self.need("offset", self.offset)
+
+    def need(self, name: str, value: float | None) -> float:
+        """A finding a step depends on; a missing one is a bug in the step order."""
+        if value is None:
+            raise CommissionError(f"internal: {name} is needed before it has been measured")
+        return value
+
+
+class Step:
+    """One identification step. Subclasses implement ``update`` and set ``done``.
+
+    Attributes
+    ----------
+    name : str
+        Short identifier (also the progress label).
+    title : str
+        What the step does, for progress lines.
+    max_s : float
+        Longest it may take, s of ECU time; beyond that the run stops with an error.
+    """
+
+    name = "step"
+    title = "step"
+    max_s = 5.0
+
+    def __init__(self, f: Findings) -> None:
+        self.f = f
+        self.cfg = f.config
+        self.T_s = f.config.T_s
+        self.done = False
+        self.n = 0  # periods served so far
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        """Take the samples of t_k; return (u_alpha, u_beta) for [t_(k+1), t_(k+2)), V."""
+        raise NotImplementedError
+
+    def periods(self, seconds: float) -> int:
+        """Whole periods in ``seconds``."""
+        return self.cfg.periods(seconds)
+
+    def summary(self) -> str:
+        """What the step found, one short line (once done)."""
+        return ""
+
+
+def _along(u: float, gamma: float) -> tuple[float, float]:
+    return u * math.cos(gamma), u * math.sin(gamma)
+
+
+def _project(inp: PeriodInput, gamma: float) -> float:
+    return inp.i_alpha * math.cos(gamma) + inp.i_beta * math.sin(gamma)
+
+
+class _Settle:
+    """Whether the rotor has stopped: counts within ``band`` over the last ``window`` periods."""
+
+    def __init__(self, window: int, band: int = 2) -> None:
+        self.counts: deque[int] = deque(maxlen=window)
+        self.band = band
+
+    def update(self, count: int) -> bool:
+        self.counts.append(count)
+        c = self.counts
+        return len(c) == c.maxlen and max(c) - min(c) <= self.band
+
+    @property
+    def mean(self) -> float:
+        return sum(self.counts) / len(self.counts)
+
+
+def _offset_at(f: Findings, gamma: float, mean_count: float) -> float:
+    # A count truncates the angle: the rotor lies on average half a count above it.
+    return wrap_angle(gamma - f.config.pole_pairs * f.theta_m(mean_count + 0.5))
+
+
+class AlignStep(Step):
+    """d-axis alignment: a DC voltage vector at electrical angle ``gamma`` pulls the rotor's d
+    axis onto it; once at rest, the count there gives the encoder offset.
+
+    Voltage mode on purpose: the rotor swinging into place induces back-EMF currents that
+    damp the swing (an imposed current would leave the rotor a nearly undamped pendulum). The
+    magnitude grows geometrically (doubling every 10 ms, whatever R is) until the current
+    reaches half the target, then an integral loop normalised by the measured u/i trims it to
+    the target. Also gives a first resistance, ``u/i`` at rest.
+    """
+
+    name = "align"
+    title = "d-axis alignment"
+    max_s = 4.0
+
+    def __init__(self, f: Findings, gamma: float = 0.0) -> None:
+        super().__init__(f)
+        self.gamma = gamma
+        self.i_target = 0.5 * f.i_ref_max
+        f.i_align = self.i_target
+        self.u = 0.01
+        self.i_f = 0.0
+        self.trimming = False
+        self.n_trim = 0
+        self.n_limited = 0
+        self.settle = _Settle(self.periods(0.05))
+        self._i_par: deque[float] = deque(maxlen=self.periods(0.05))
+        self._grow = 1.0 + self.T_s * math.log(2.0) / 0.01
+        self._k_f = self.T_s / 0.002
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        i_mag = math.hypot(inp.i_alpha, inp.i_beta)
+        self.i_f += self._k_f * (i_mag - self.i_f)
+        self._i_par.append(_project(inp, self.gamma))
+        if not self.trimming:
+            self.u *= self._grow
+            self.trimming = self.i_f >= 0.5 * self.i_target
+        else:
+            self.n_trim += 1
+            r_est = self.u / max(self.i_f, 1e-3)
+            self.u += self.T_s * 50.0 * r_est * (self.i_target - self.i_f)
+        if self.i_f > 1.2 * self.i_target:
+            self.u *= 0.99  # a swing's back-EMF current on top: back off, never overshoot
+        if self.u >= inp.u_lim:
+            self.u = inp.u_lim
+            self.n_limited += 1
+            if not self.trimming and self.n_limited >= self.periods(0.1):
+                raise CommissionError(
+                    f"{self.title}: {inp.u_lim:.3g} V drives only {self.i_f:.3g} A, short of"
+                    f" {self.i_target:.3g} A: raise the voltage limit or lower the current limit"
+                )
+        settled = self.settle.update(inp.position)
+        if (
+            settled
+            and self.n_trim >= self.periods(0.1)
+            and abs(self.i_f - self.i_target) < 0.03 * self.i_target
+        ):
+            self.finish()
+        return _along(self.u, self.gamma)
+
+    def finish(self) -> None:
+        f = self.f
+        i_par = sum(self._i_par) / len(self._i_par)
+        if i_par < 0.5 * self.i_target:
+            raise CommissionError(f"{self.title}: no current along the commanded vector")
+        f.R_rough = self.u / i_par
+        f.align_count = self.settle.mean
+        f.offsets.append(_offset_at(f, self.gamma, self.settle.mean))
+        f.offset = f.offsets[-1]
+        f.notes["R_rough_ohm"] = f.R_rough
+        self.done = True
+
+    def summary(self) -> str:
+        return f"offset {self.f.offsets[-1]:.4f} rad, first R {self.f.R_rough:.4g} ohm"
+
+
+class ResistanceStep(Step):
+    """R by DC injection along the aligned d axis at several current levels.
+
+    At each level an integral loop (slow, scaled by the first R) brings the current near the
+    level, then the voltage is frozen and current and voltage are averaged in steady state.
+    The slope of the line through (i, u) is R; its intercept is the inverter's voltage drop,
+    which therefore cancels out of R. The rotor does not move: the current is on its d axis.
+    """
+
+    name = "resistance"
+    title = "R by DC injection"
+    max_s = 2.0
+    LEVELS = (0.25, 0.5, 0.75, 1.0)
+
+    def __init__(self, f: Findings, gamma: float = 0.0) -> None:
+        super().__init__(f)
+        self.gamma = gamma
+        self.r0 = f.need("R_rough", f.R_rough)
+        self.levels = [x * f.i_ref_max for x in self.LEVELS]
+        self.n_trim = self.periods(0.04)
+        self.n_wait = self.periods(0.015)
+        self.n_avg = self.periods(0.045)
+        self.level = 0
+        self.u = self.r0 * self.levels[0]
+        self.sum_i = 0.0
+        self.points: list[tuple[float, float]] = []
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        per = self.n_trim + self.n_wait + self.n_avg
+        phase = (self.n - 1) % per
+        target = self.levels[self.level]
+        i_par = _project(inp, self.gamma)
+        if phase < self.n_trim:
+            self.u += self.T_s * 100.0 * self.r0 * (target - i_par)
+            self.u = min(self.u, inp.u_lim)
+        elif phase >= self.n_trim + self.n_wait:
+            self.sum_i += i_par
+        if phase == per - 1:
+            self.points.append((self.sum_i / self.n_avg, self.u))
+            self.sum_i = 0.0
+            self.level += 1
+            if self.level == len(self.levels):
+                self.finish()
+            else:
+                self.u = self.r0 * self.levels[self.level]
+        return _along(self.u, self.gamma)
+
+    def finish(self) -> None:
+        i, u = zip(*self.points, strict=True)
+        R, drop = line_fit(i, u)
+        if not R > 0:
+            raise CommissionError(f"{self.title}: the voltage does not grow with the current")
+        self.f.R = R
+        self.f.u_drop = drop
+        self.f.notes["u_drop_v"] = drop
+        self.done = True
+
+    def summary(self) -> str:
+        return f"R {self.f.R:.5g} ohm, drop {self.f.u_drop:.3g} V"
+
+
+class InductanceStep(Step):
+    """L by voltage steps along the aligned d axis (the flux-linkage or area method).
+
+    The voltage alternates between two levels (R and the drop known, so the currents land
+    near 0.3 and 1.0 of the largest reference). After each step, ``L di/dt = u - R i - drop``
+    gives ``L (i_1 - i_0) = R * int (i_1 - i) dt``: the area between the response and its new
+    steady state, which needs no model of the delay (the integral starts at the instant the
+    new voltage acts, one period after it was sent) and averages the sensor noise.
+
+    Holds start at 40 ms; each completed step measures the time constant tau. The first sets
+    the integration window to ``10 tau`` (the rest of the area is below 5e-5 of it) and the
+    hold to 1.5 times that (at least 20 ms more); a later one that finds the window too short
+    widens it, and steps integrated over a window far from the final one are not used. The
+    steady state is the mean of the hold after the window: an error in it counts times the
+    window, so the window is kept short and the mean long. The mean of five steps is reported.
+    """
+
+    name = "inductance"
+    title = "L by voltage steps"
+    max_s = 4.0
+    STEPS = 5
+
+    def __init__(self, f: Findings, gamma: float = 0.0) -> None:
+        super().__init__(f)
+        self.gamma = gamma
+        self.R = f.need("R", f.R)
+        lo, hi = 0.3 * f.i_ref_max, f.i_ref_max
+        self.u_levels = (self.R * hi + f.u_drop, self.R * lo + f.u_drop)
+        self.hold = self.periods(0.04)
+        self.window = (3 * self.hold) // 4  # until tau is known: the hold's first 3/4
+        self.x: list[float] = []
+        # (first call, length, integration window) of every hold begun; hold 0 only sets up
+        # the first steady state.
+        self.holds: list[tuple[int, int, int]] = [(0, self.hold, self.window)]
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        self.x.append(_project(inp, self.gamma))
+        m = len(self.x) - 1  # call index; x[m] its sample
+        start, length, _ = self.holds[-1]
+        if m == start + length:
+            self.holds.append((m, self.hold, self.window))
+        elif m == start + 1 and len(self.holds) >= 3:
+            # Hold j's voltage, first sent at call start_j, acts from sample start_j + 1 on
+            # (which still carries the previous steady state) to sample start_j + length + 1:
+            # the hold before the present one is complete now.
+            self._completed(len(self.holds) - 2)
+        j = len(self.holds) - 1
+        return _along(min(self.u_levels[j % 2], inp.u_lim), self.gamma)
+
+    def _completed(self, j: int) -> None:
+        tau = self._area(j) / self._delta(j)
+        if not 0.0 < tau < 0.05:
+            raise CommissionError(f"{self.title}: implausible time constant {tau:g} s")
+        needed = math.ceil(10.0 * tau / self.T_s)
+        # The first step sets the window either way; later ones only widen it.
+        if j == 1 or needed > 1.05 * self.window:
+            self.window = needed
+            self.hold = max(needed + max(needed // 2, self.periods(0.02)), self.periods(0.02))
+            start, _, _ = self.holds[-1]
+            self.holds[-1] = (start, self.hold, self.window)  # it has only just begun
+        if len(self._usable()) == self.STEPS:
+            self.finish()
+
+    def _usable(self) -> list[int]:
+        complete = range(1, len(self.holds) - 1)
+        # A step with a window too short misses area; one far too long adds noise.
+        w = self.window
+        return [j for j in complete if w <= 1.05 * self.holds[j][2] <= 1.6 * w]
+
+    def _steady(self, j: int) -> float:
+        start, length, window = self.holds[j]
+        return float(np.mean(self.x[start + 1 + window : start + length + 2]))
+
+    def _delta(self, j: int) -> float:
+        return self._steady(j) - self._steady(j - 1)
+
+    def _area(self, j: int) -> float:
+        start, _, window = self.holds[j]
+        return step_area(self.x[start + 1 : start + window + 2], self._steady(j), self.T_s)
+
+    def finish(self) -> None:
+        values = [self.R * self._area(j) / self._delta(j) for j in self._usable()]
+        L = float(np.mean(values))
+        if not L > 0:
+            raise CommissionError(f"{self.title}: no inductive response")
+        self.f.L = L
+        self.f.notes["L_spread_percent"] = 100.0 * float(np.std(values)) / L
+        self.done = True
+
+    def summary(self) -> str:
+        return f"L {self.f.L:.5g} H (steps within {self.f.notes['L_spread_percent']:.1f} %)"
+
+
+def _cycloid(s: float) -> tuple[float, float]:
+    """Position and rate of a rest-to-rest move over s in [0, 1] (zero speed at both ends)."""
+    return s - math.sin(TWO_PI * s) / TWO_PI, 1.0 - math.cos(TWO_PI * s)
+
+
+class RotateStep(Step):
+    """Turns the current vector slowly through a few electrical turns and aligns again.
+
+    The vector moves on a rest-to-rest profile with a PI current loop in the vector's own
+    frame (tuned from R and L), so the rotor follows it with a small lag. At the end the
+    vector stays at ``gamma_to`` in voltage mode until the rotor is at rest: the count change
+    since the first alignment checks the pole pairs (and that the encoder counts with the
+    phase sequence), and the settled count gives a second offset.
+    """
+
+    name = "rotate"
+    title = "rotation check and second alignment"
+    max_s = 5.0
+
+    def __init__(
+        self,
+        f: Findings,
+        gamma_from: float = 0.0,
+        gamma_to: float = 4.5 * math.pi,
+        duration_s: float = 0.5,
+    ) -> None:
+        super().__init__(f)
+        self.g0 = gamma_from
+        self.g1 = gamma_to
+        self.n_move = self.periods(duration_s)
+        self.R = f.need("R", f.R)
+        self.loop = CurrentLoop(self.R, f.need("L", f.L), self.T_s, self.cfg.current_bandwidth)
+        self.loop.reset(self.R * f.i_align + f.u_drop, 0.0)
+        self.u_hold = self.R * f.i_align + f.u_drop
+        self.settle = _Settle(self.periods(0.05))
+        self.n_hold = 0
+
+    def _gamma(self, n: float) -> tuple[float, float]:
+        s = min(max(n / self.n_move, 0.0), 1.0)
+        pos, rate = _cycloid(s)
+        span = self.g1 - self.g0
+        return self.g0 + span * pos, span * rate / (self.n_move * self.T_s)
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        if self.n <= self.n_move:
+            g, w = self._gamma(self.n - 1)
+            i_x, i_y = park(inp.i_alpha, inp.i_beta, g)
+            u_x, u_y = self.loop.step(i_x, i_y, self.f.i_align, 0.0, inp.u_lim)
+            return inverse_park(u_x, u_y, advance(g, w, self.T_s))
+        self.n_hold += 1
+        if self.settle.update(inp.position) and self.n_hold >= self.periods(0.15):
+            self.finish()
+        return _along(min(self.u_hold, inp.u_lim), self.g1)
+
+    def finish(self) -> None:
+        f = self.f
+        p = self.cfg.pole_pairs
+        moved = self.settle.mean - f.need("align_count", f.align_count)
+        if moved == 0:
+            raise CommissionError(f"{self.title}: the encoder did not move with the rotor")
+        elec_turns = (self.g1 - self.g0) / TWO_PI
+        p_measured = elec_turns * self.cfg.counts_per_rev / moved
+        f.p_measured = p_measured
+        if p_measured < 0:
+            raise CommissionError(
+                f"{self.title}: the encoder counts backwards against the phase sequence"
+                " (swap two motor phases or the encoder's A/B)"
+            )
+        if abs(p_measured - p) > 0.2:
+            raise CommissionError(
+                f"{self.title}: the encoder says {p_measured:.2f} pole pairs, not {p}"
+                f" ({abs(moved):.0f} counts for {elec_turns:g} electrical turns)"
+            )
+        f.offsets.append(_offset_at(f, self.g1, self.settle.mean))
+        spread = abs(wrap_angle(f.offsets[-1] - f.offsets[0]))
+        f.notes["offset_spread_rad"] = spread
+        if spread > 0.05:
+            raise CommissionError(
+                f"{self.title}: the two alignments disagree by {spread:.3f} rad"
+                " (a load or cogging holds the rotor?)"
+            )
+        f.offset = circular_mean(f.offsets)
+        self.done = True
+
+    def summary(self) -> str:
+        return f"{self.f.p_measured:.3f} pole pairs seen, offset {self.f.offset:.4f} rad"
+
+
+class _DqStep(Step):
+    """A step in the rotor's dq frame (encoder angle plus the offset found), current-controlled
+    with R and L found and the back-EMF fed forward once psi_f is known."""
+
+    def __init__(self, f: Findings) -> None:
+        super().__init__(f)
+        self.R = f.need("R", f.R)
+        self.L = f.need("L", f.L)
+        self.p = self.cfg.pole_pairs
+        self.loop = CurrentLoop(self.R, self.L, self.T_s, self.cfg.current_bandwidth)
+        self.psi_ff = f.psi_f or 0.0
+        self.u_d = 0.0
+        self.u_q = 0.0
+        self.i_d = 0.0
+        self.i_q = 0.0
+
+    def control(self, inp: PeriodInput, i_q_ref: float) -> tuple[float, float]:
+        """Current control to (0, i_q_ref) for this period; remembers u_dq and i_dq."""
+        theta = self.f.theta_e(inp.position)
+        w_e = self.p * inp.w_m
+        i_d, i_q = park(inp.i_alpha, inp.i_beta, theta)
+        ff_d = -w_e * self.L * i_q
+        ff_q = w_e * (self.L * i_d + self.psi_ff)
+        u_d, u_q = self.loop.step(i_d, i_q, 0.0, i_q_ref, inp.u_lim, ff_d, ff_q)
+        self.i_d, self.i_q, self.u_d, self.u_q = i_d, i_q, u_d, u_q
+        return inverse_park(u_d, u_q, advance(theta, w_e, self.T_s))
+
+    def record(self, inp: PeriodInput) -> None:
+        """Append this period's angle and q current to the record of the mechanical fit."""
+        self.f.mech_theta.append(self.f.theta_m(inp.position))
+        self.f.mech_iq.append(self.i_q)
+
+
+class SpinUpStep(_DqStep):
+    """Acceleration from rest at a constant torque current (i_d = 0) to the test speed.
+
+    Ends at 0.95 of half the speed limit, or earlier if the voltage reaches 70 % of its limit
+    (the back-EMF test then runs at the speed reached). Its record is the acceleration part
+    of the inertia fit; a quick fit of the angle to ``a t^2 / 2`` gives the speed loop's gain.
+    """
+
+    name = "spin_up"
+    title = "acceleration at constant torque"
+    max_s = 5.0
+
+    def __init__(self, f: Findings) -> None:
+        super().__init__(f)
+        self.i_q_ref = 0.75 * f.i_ref_max
+        self.w_test = 0.5 * self.cfg.limits.speed_max
+        self.theta0: float | None = None
+        self.t2: list[float] = []
+        self.dth: list[float] = []
+        self.u_f = 0.0  # filtered |u|: the current step's proportional kick is not back-EMF
+        self._k_f = self.T_s / 0.005
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        u = self.control(inp, self.i_q_ref)
+        self.record(inp)
+        th = self.f.theta_m(inp.position)
+        if self.theta0 is None:
+            self.theta0 = th
+        t = (self.n - 1) * self.T_s
+        self.t2.append(0.5 * t * t)
+        self.dth.append(th - self.theta0)
+        self.u_f += self._k_f * (math.hypot(self.u_d, self.u_q) - self.u_f)
+        at_speed = inp.w_m >= 0.95 * self.w_test
+        at_voltage = self.n > self.periods(0.02) and self.u_f >= 0.7 * inp.u_lim
+        if at_speed or at_voltage:
+            self.finish(inp.w_m)
+        return u
+
+    def finish(self, w_m: float) -> None:
+        if w_m < 0.2 * self.w_test:
+            raise CommissionError(
+                f"{self.title}: the voltage limit is reached at {rad_s_to_rpm(w_m):.0f} r/min"
+            )
+        acc, _ = line_fit(self.t2, self.dth)
+        i_q = float(np.mean(self.f.mech_iq))
+        if not (acc > 0 and i_q > 0):
+            raise CommissionError(f"{self.title}: the rotor does not accelerate")
+        self.f.b0 = acc / i_q
+        self.f.w_test = min(w_m / 0.95, self.w_test)
+        self.done = True
+
+    def summary(self) -> str:
+        return f"test speed {rad_s_to_rpm(self.f.need('w_test', self.f.w_test)):.0f} r/min"
+
+
+class BackEmfStep(_DqStep):
+    """psi_f from the back-EMF at a speed held by a PI speed loop, with i_d = 0.
+
+    In steady state ``u_q = R i_q + w_e L i_d + w_e psi_f``; averaged over 0.2 s the current
+    noise and the speed ripple vanish, and the mean speed is exact from the counts at the ends
+    of the window. The voltage used is the commanded one, turned to dq at the angle of the
+    middle of the period it acts over, i.e. the rotor frame it really acts in.
+    """
+
+    name = "back_emf"
+    title = "back-EMF at constant speed"
+    max_s = 3.0
+
+    def __init__(self, f: Findings) -> None:
+        super().__init__(f)
+        self.w_ref = f.need("w_test", f.w_test)
+        self.speed = SpeedLoop(
+            f.need("b0", f.b0), self.T_s, self.cfg.speed_bandwidth, 0.75 * f.i_ref_max
+        )
+        self.speed.reset(0.0)  # friction only at constant speed: start near it, no overshoot
+        self.n_settle = self.periods(0.12)
+        self.n_avg = self.periods(0.2)
+        self.sums = np.zeros(4)
+        self.count0 = 0
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        i_q_ref = self.speed.step(self.w_ref, inp.w_m)
+        u = self.control(inp, i_q_ref)
+        self.record(inp)
+        if self.n == self.n_settle:
+            self.count0 = inp.position
+        elif self.n > self.n_settle:
+            w_e = self.p * inp.w_m
+            self.sums += (self.u_q, self.i_q, w_e * self.i_d, self.i_q)
+            if self.n == self.n_settle + self.n_avg:
+                self.finish(inp.position)
+        return u
+
+    def finish(self, count: int) -> None:
+        f = self.f
+        u_q, i_q, we_id, _ = self.sums / self.n_avg
+        w_m = (f.theta_m(count) - f.theta_m(self.count0)) / (self.n_avg * self.T_s)
+        w_e = self.p * w_m
+        if w_e <= 0:
+            raise CommissionError(f"{self.title}: the rotor is not turning")
+        psi_f = (u_q - self.R * i_q - self.L * we_id) / w_e
+        if not psi_f > 0:
+            raise CommissionError(f"{self.title}: no back-EMF ({psi_f:g} Wb)")
+        f.psi_f = float(psi_f)
+        f.notes["test_speed_rpm"] = rad_s_to_rpm(w_m)
+        # Steady state also says B = k_t i_q / w: a cross-check of the fit that follows.
+        f.notes["B_steady_nms"] = float(1.5 * self.p * psi_f * i_q / w_m)
+        self.done = True
+
+    def summary(self) -> str:
+        return f"psi_f {self.f.psi_f:.5g} Wb"
+
+
+class CoastStep(_DqStep):
+    """Coast-down with the current regulated to zero (not open terminals: the inverter stays
+    in control), so that only friction decelerates; then the fit of J and B over the whole
+    record (acceleration, constant speed, coast-down) with ``k_t = 1.5 p psi_f``."""
+
+    name = "coast_down"
+    title = "coast-down at zero current"
+    max_s = 3.0
+
+    def __init__(self, f: Findings) -> None:
+        super().__init__(f)
+        self.w_start: float | None = None
+        self.n_min = self.periods(0.1)
+        self.n_max = self.periods(1.5)
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        if self.w_start is None:
+            self.w_start = inp.w_m
+        u = self.control(inp, 0.0)
+        self.record(inp)
+        if self.n >= self.n_max or (self.n >= self.n_min and inp.w_m < 0.4 * self.w_start):
+            self.finish()
+        return u
+
+    def finish(self) -> None:
+        f = self.f
+        k_t = 1.5 * self.p * f.need("psi_f", f.psi_f)
+        J, B = mechanical_fit(f.mech_theta, f.mech_iq, self.T_s, k_t)
+        if not (J > 0 and B > 0):
+            raise CommissionError(
+                f"{self.title}: the mechanical fit gives J = {J:g} kg m^2, B = {B:g} N m s"
+            )
+        f.J, f.B = J, B
+        self.done = True
+
+    def summary(self) -> str:
+        return f"J {self.f.J:.5g} kg m^2, B {self.f.B:.4g} N m s"
+
+
+class StopStep(_DqStep):
+    """Brings the rotor to rest with the speed loop (now tuned from J and psi_f found): the
+    speed reference ramps to zero at 3/4 of the deceleration the current limit allows."""
+
+    name = "stop"
+    title = "stop"
+    max_s = 5.0
+
+    def __init__(self, f: Findings) -> None:
+        super().__init__(f)
+        i_lim = 0.75 * f.i_ref_max
+        J = f.need("J", f.J)
+        k_t = 1.5 * self.p * f.need("psi_f", f.psi_f)
+        self.speed = SpeedLoop(k_t / J, self.T_s, self.cfg.speed_bandwidth, i_lim)
+        self.rate = 0.75 * k_t * i_lim / J * self.T_s  # rad/s per period
+        self.w_ref: float | None = None
+        self.n_rest = 0
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        if self.w_ref is None:
+            self.w_ref = inp.w_m
+        self.w_ref = max(0.0, self.w_ref - self.rate) if self.w_ref > 0 else 0.0
+        u = self.control(inp, self.speed.step(self.w_ref, inp.w_m))
+        at_rest = self.w_ref == 0.0 and abs(rad_s_to_rpm(inp.w_m)) < 1.0
+        self.n_rest = self.n_rest + 1 if at_rest else 0
+        if self.n_rest >= self.periods(0.05):
+            self.done = True
+        return u
+
+
+StepFactory = Callable[[Findings], Step]
+
+
+def default_plan() -> list[tuple[str, StepFactory]]:
+    """The steps of a commissioning run in order, as (name, factory) pairs.
+
+    Alignment at 0, R and L along that axis, the rotation check ending at pi/2 (2.25
+    electrical turns: a second alignment at another angle), then the mechanical tests.
+    """
+    return [
+        (AlignStep.name, AlignStep),
+        (ResistanceStep.name, ResistanceStep),
+        (InductanceStep.name, InductanceStep),
+        (RotateStep.name, RotateStep),
+        (SpinUpStep.name, SpinUpStep),
+        (BackEmfStep.name, BackEmfStep),
+        (CoastStep.name, CoastStep),
+        (StopStep.name, StopStep),
+    ]

@@ -1,0 +1,533 @@
+"""`drive commission` in one process: the CommissionNode against a simulated ECU in lockstep.
+
+The simulated motors are far from Table 1 (R, L, psi_f, J off by 20-70 %, B off too, the
+encoder offset about a radian, the rotor not at the encoder's zero) with the default sensor
+noise; the node sees only the frames. Checked: the accuracy targets of the issue, the limits
+(on the plant's true currents, speed and applied voltage, not only on what the host saw), the
+ways a run stops early (each with the power stage off), the CLI, and the round trip: the paper's
+scenarios run with the motor file found come out close to runs with the true parameters.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+from typer.testing import CliRunner
+
+from can_protocol import State
+from can_protocol.bus import unique_virtual_channel
+from can_protocol.runner import Frame, Lockstep, to_message
+from cli.main import app
+from drive.commission import (
+    CommissionConfig,
+    CommissionLimits,
+    CommissionNode,
+    Findings,
+    PeriodInput,
+    Step,
+)
+from drive.commission.fit import line_fit, mechanical_fit, step_area
+from drive.controller import DriveController
+from drive.host import HostConfig, HostNode
+from drive.motor_file import MotorFile, load_motor_file, save_motor_file
+from drive.params import TABLE_1, EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
+from drive.presets import PRESETS
+from sim_backend.bench import MotorBench
+from sim_backend.closed_loop import BenchConfig, make_bench
+from sim_backend.dyno import DynoNode
+from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
+
+TARGETS = {"R": 0.02, "L": 0.03, "psi_f": 0.02, "J": 0.05, "B": 0.25}
+"""Largest relative error of each parameter (the issue's targets)."""
+OFFSET_TOL = 0.02
+"""Largest encoder offset error, rad."""
+
+FAR_UP = MotorFile(
+    TABLE_1.scaled(R=1.45, L=0.6, psi_f=1.3, J=1.7, B=1.5), EncoderParams(offset=1.0)
+)
+FAR_DOWN = MotorFile(
+    TABLE_1.scaled(R=0.7, L=1.6, psi_f=0.75, J=0.6, B=0.6), EncoderParams(offset=-1.2)
+)
+
+
+class Recorder:
+    """Wraps the ECU node and records the plant's true extremes after every frame and tick."""
+
+    def __init__(self, ecu: EcuNode) -> None:
+        self.ecu = ecu
+        self.i_max = 0.0
+        self.w_max = 0.0
+        self.u_max = 0.0
+
+    def _look(self) -> None:
+        st = self.ecu.bench.plant.state
+        self.i_max = max(self.i_max, math.hypot(st.i_alpha, st.i_beta))
+        self.w_max = max(self.w_max, abs(st.w_m))
+        u = self.ecu.u_ab_applied
+        if u is not None:
+            self.u_max = max(self.u_max, math.hypot(*u))
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        out = self.ecu.on_frame(arbitration_id, data, now)
+        self._look()
+        return out
+
+    def tick(self, now: float) -> list[Frame]:
+        out = self.ecu.tick(now)
+        self._look()
+        return out
+
+
+@dataclass
+class Run:
+    node: CommissionNode
+    ecu: EcuNode
+    rec: Recorder
+    true: MotorFile
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def commission(
+    true: MotorFile,
+    *,
+    limits: CommissionLimits | None = None,
+    pole_pairs: int | None = None,
+    theta_m0: float = 0.35,
+    w_m0: float = 0.0,
+    seed: int = 1,
+    node: CommissionNode | None = None,
+    stop_after: int | None = None,
+    on_period: Any = None,
+) -> Run:
+    """Commission a simulated motor in lockstep; ``stop_after`` ECU periods aborts the run."""
+    bench = MotorBench(true.motor, encoder=true.encoder, seed=seed)
+    bench.plant.state.theta_m = theta_m0
+    bench.plant.state.w_m = w_m0
+    ecu = EcuNode(bench, EcuConfig(lockstep=True, hold_speed_while_disabled=True))
+    rec = Recorder(ecu)
+    cfg = CommissionConfig(
+        pole_pairs=pole_pairs or true.motor.p, limits=limits or CommissionLimits()
+    )
+    node = node or CommissionNode(cfg)
+    channel = unique_virtual_channel("commission-test")
+    buses = [
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(2)
+    ]
+
+    def done() -> bool:
+        if on_period is not None:
+            on_period(ecu, node)
+        if stop_after is not None and ecu.k >= stop_after and node.error is None:
+            # As the CLI does on Ctrl-C: the request goes out at once.
+            for frame in node.abort():
+                buses[1].send(to_message(frame, ecu.t))
+        return node.done
+
+    try:
+        sched = Lockstep(buses, [rec, node], timestamp=lambda: ecu.t)
+        sched.start([ecu.start(sched.clock()), []])
+        sched.run(done)
+    finally:
+        for b in buses:
+            b.shutdown()
+    return Run(node, ecu, rec, true)
+
+
+def errors(run: Run) -> dict[str, float]:
+    """Relative errors of the parameters and the offset error (rad)."""
+    r = run.node.result
+    assert r is not None, run.node.error
+    m = run.true.motor
+    return {
+        "R": r.R / m.R - 1.0,
+        "L": r.L / m.L - 1.0,
+        "psi_f": r.psi_f / m.psi_f - 1.0,
+        "J": r.J / m.J - 1.0,
+        "B": r.B / m.B - 1.0,
+        "offset": math.remainder(r.encoder_offset - run.true.encoder.offset, 2.0 * math.pi),
+    }
+
+
+def assert_on_target(run: Run) -> None:
+    err = errors(run)
+    for name, tol in TARGETS.items():
+        assert abs(err[name]) < tol, f"{name} off by {100 * err[name]:+.2f} %: {err}"
+    assert abs(err["offset"]) < OFFSET_TOL, err
+    r = run.node.result
+    assert r is not None
+    assert abs(r.p_measured - run.true.motor.p) < 0.05
+
+
+def assert_power_off(run: Run) -> None:
+    assert run.node.done
+    assert run.ecu.state in (State.SWITCH_ON_DISABLED, State.FAULT)
+    assert not run.ecu.power_stage_on
+
+
+def assert_within(run: Run, limits: CommissionLimits) -> None:
+    # The plant's truth, sampled at every frame: nothing the host could hide.
+    assert run.rec.i_max <= limits.i_max, run.rec.i_max
+    assert run.rec.w_max <= limits.speed_max, rad_s_to_rpm(run.rec.w_max)
+    assert run.rec.u_max <= limits.u_max + 1e-9, run.rec.u_max
+    st = run.node.stats
+    assert st.i_max <= limits.i_max
+    assert st.speed_max_rpm <= limits.speed_max_rpm
+    assert st.u_max <= limits.u_max + 1e-9
+
+
+@pytest.fixture(scope="module")
+def far_run() -> Run:
+    """FAR_UP commissioned once for the module (FAR_DOWN is the CLI test's motor)."""
+    return commission(FAR_UP, theta_m0=0.35)
+
+
+# -- accuracy -------------------------------------------------------------------------------
+
+
+def test_far_motor_is_identified_within_the_targets(far_run: Run) -> None:
+    assert far_run.node.error is None
+    assert_on_target(far_run)
+    assert_power_off(far_run)
+    assert far_run.ecu.state is State.SWITCH_ON_DISABLED
+    assert far_run.ecu.fault.name == "NONE"
+    # The rotor was brought to rest before the power stage went off.
+    assert abs(far_run.ecu.bench.plant.state.w_m) < 0.5
+
+
+def test_progress_walks_every_step_in_order(far_run: Run) -> None:
+    node = far_run.node
+    assert node.progress[0] == node.progress[1] == len(node.plan)
+    titles = [line.split(":")[0] for line in node.log]
+    assert len(titles) == len(node.plan)
+    assert "psi_f" in node.log[5] and "J " in node.log[6]
+
+
+def test_default_limits_are_never_exceeded(far_run: Run) -> None:
+    assert_within(far_run, CommissionLimits())
+    # ... and the tests did come near them: the references use most of the room.
+    assert far_run.rec.i_max > 0.7 * CommissionLimits().i_max
+
+
+def test_tight_limits_are_never_exceeded_and_the_targets_still_met() -> None:
+    limits = CommissionLimits(i_max=3.0, speed_max_rpm=600.0, u_max=40.0)
+    run = commission(FAR_UP, limits=limits, theta_m0=1.0, seed=4)
+    assert_within(run, limits)
+    assert_on_target(run)
+    # 40 V is below the back-EMF at half of 600 r/min (+ margin): the test speed drops.
+    r = run.node.result
+    assert r is not None
+    assert r.notes["test_speed_rpm"] < 300.0
+    assert run.node.stats.u_max > 0.6 * limits.u_max
+
+
+def test_same_frames_same_findings() -> None:
+    # Through alignment, R, L and into the rotation: the same frames give the same numbers.
+    a = commission(FAR_UP, theta_m0=1.5, stop_after=11000)
+    b = commission(FAR_UP, theta_m0=1.5, stop_after=11000)
+    fa, fb = a.node.findings, b.node.findings
+    assert fa.L is not None
+    assert (fa.R, fa.L, fa.offsets, fa.notes) == (fb.R, fb.L, fb.offsets, fb.notes)
+    assert a.node.log == b.node.log
+
+
+# -- the ways out -------------------------------------------------------------------------
+
+
+def test_wrong_pole_pairs_stop_with_the_power_stage_off() -> None:
+    run = commission(FAR_UP, pole_pairs=3)
+    assert run.node.result is None
+    assert run.node.error is not None
+    assert "pole pairs, not 3" in run.node.error
+    assert "4.00" in run.node.error
+    assert_power_off(run)
+
+
+def test_a_turning_rotor_is_refused_before_the_power_stage_goes_on() -> None:
+    run = commission(FAR_UP, w_m0=10.0)
+    assert run.node.error is not None
+    assert "rotor turns" in run.node.error
+    assert run.node.stats.enabled_periods == 0
+    assert_power_off(run)
+
+
+def test_abort_switches_the_power_stage_off() -> None:
+    run = commission(FAR_UP, stop_after=3000)
+    assert run.node.error == "interrupted"
+    assert run.node.result is None
+    assert_power_off(run)
+    assert run.ecu.k <= 3002  # off at the next period
+
+
+def test_a_voltage_limit_too_low_for_the_current_is_a_clear_error() -> None:
+    run = commission(FAR_UP, limits=CommissionLimits(u_max=1.0))
+    assert run.node.error is not None
+    assert "raise the voltage limit" in run.node.error
+    assert run.rec.u_max <= 1.0
+    assert_power_off(run)
+
+
+def test_an_ecu_fault_stops_the_run() -> None:
+    def overvoltage(ecu: EcuNode, node: CommissionNode) -> None:
+        if ecu.k == 5000:
+            ecu.set_u_dc(800.0)
+
+    run = commission(FAR_UP, on_period=overvoltage)
+    assert run.node.error == "the ECU reports OVERVOLTAGE"
+    assert_power_off(run)
+
+
+class Runaway(Step):
+    """A broken step: asks for 1 kV forever."""
+
+    name = "runaway"
+    title = "runaway"
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        return 1000.0, 0.0
+
+
+def test_every_command_is_clipped_and_overcurrent_stops_the_run() -> None:
+    limits = CommissionLimits(u_max=20.0)
+    node = CommissionNode(CommissionConfig(limits=limits), plan=[("runaway", Runaway)])
+    run = commission(FAR_UP, node=node)
+    assert node.stats.u_max == pytest.approx(limits.u_max)
+    assert run.rec.u_max <= limits.u_max + 1e-9
+    assert node.error is not None
+    assert "beyond the limit of 5 A" in node.error
+    assert_power_off(run)
+
+
+def test_limits_and_config_are_checked() -> None:
+    with pytest.raises(ValueError, match="i_max"):
+        CommissionLimits(i_max=0.0)
+    with pytest.raises(ValueError, match="u_max"):
+        CommissionLimits(u_max=float("nan"))
+    with pytest.raises(ValueError, match="pole_pairs"):
+        CommissionConfig(pole_pairs=0)
+    with pytest.raises(ValueError, match="counts_per_rev"):
+        CommissionConfig(counts_per_rev=10)
+
+
+# -- the fits on plain numbers -------------------------------------------------------------
+
+
+def test_line_fit_slope_ignores_the_offset() -> None:
+    slope, intercept = line_fit([1.0, 2.0, 3.0, 4.0], [3.7, 6.5, 9.3, 12.1])
+    assert slope == pytest.approx(2.8)
+    assert intercept == pytest.approx(0.9)
+    with pytest.raises(ValueError):
+        line_fit([1.0, 1.0], [2.0, 3.0])
+
+
+def test_step_area_of_a_sampled_exponential_is_tau_times_the_step() -> None:
+    T_s, tau = 1e-4, 3e-3
+    i = [2.0 - 1.5 * math.exp(-k * T_s / tau) for k in range(400)]
+    assert step_area(i, 2.0, T_s) / 1.5 == pytest.approx(tau, rel=1e-3)
+
+
+def test_mechanical_fit_recovers_j_and_b_of_an_exact_record() -> None:
+    J, B, k_t, T_s = 0.004, 0.01, 1.1, 1e-4
+    theta, iq, w, th = [], [], 0.0, 0.0
+    for k in range(8000):
+        i = 3.0 if k < 1500 else 0.0
+        theta.append(th)
+        iq.append(i)
+        # Exact constant-torque step of J dw/dt = k_t i - B w over one period.
+        w_inf = k_t * i / B
+        a = math.exp(-B / J * T_s)
+        th += w_inf * T_s + (w - w_inf) * J / B * (1.0 - a)
+        w = w_inf + (w - w_inf) * a
+    J_hat, B_hat = mechanical_fit(theta, iq, T_s, k_t)
+    assert J_hat == pytest.approx(J, rel=1e-3)
+    assert B_hat == pytest.approx(B, rel=1e-3)
+
+
+def test_findings_refuse_a_value_not_measured_yet() -> None:
+    from drive.commission import CommissionError
+
+    f = Findings(CommissionConfig())
+    with pytest.raises(CommissionError, match="offset"):
+        f.theta_e(100)
+
+
+# -- the command line ----------------------------------------------------------------------
+
+
+def test_cli_embedded_writes_the_motor_file_and_the_json(tmp_path: Path) -> None:
+    true = tmp_path / "true.toml"
+    save_motor_file(true, FAR_DOWN)
+    out = tmp_path / "found.toml"
+    res = CliRunner().invoke(
+        app, ["commission", "--sim-motor", str(true), "--out", str(out), "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    keys = {"R_ohm", "L_h", "psi_f_wb", "J_kgm2", "B_nms", "encoder_offset_rad", "motor_file"}
+    assert keys <= summary.keys()
+    assert summary["motor_file"] == str(out)
+    found = load_motor_file(out)
+    assert (found.motor.R, found.encoder.offset) == (
+        summary["R_ohm"],
+        summary["encoder_offset_rad"],
+    )
+    m = FAR_DOWN.motor
+    got = {"R": found.motor.R, "L": found.motor.L, "psi_f": found.motor.psi_f}
+    got |= {"J": found.motor.J, "B": found.motor.B}
+    for name, tol in TARGETS.items():
+        assert abs(got[name] / getattr(m, name) - 1) < tol, (name, got, m)
+    offset_error = math.remainder(found.encoder.offset - FAR_DOWN.encoder.offset, 2 * math.pi)
+    assert abs(offset_error) < OFFSET_TOL
+    assert found.motor.p == 4
+    assert summary["final_state"] == "SWITCH_ON_DISABLED"
+    assert summary["seen"]["i_max_a"] <= summary["limits"]["i_max_a"]
+
+
+def test_cli_wrong_pole_pairs_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    out = tmp_path / "found.toml"
+    res = CliRunner().invoke(app, ["commission", "--pole-pairs", "2", "--out", str(out)])
+    assert res.exit_code == 2
+    errors_ = [line for line in res.output.splitlines() if line.startswith("error:")]
+    assert len(errors_) == 1
+    assert "pole pairs, not 2" in errors_[0]
+    assert "power stage is off" in errors_[0]
+    assert not out.exists()
+
+
+def test_cli_refuses_bad_limits(tmp_path: Path) -> None:
+    res = CliRunner().invoke(app, ["commission", "--max-current", "-1", "--out", str(tmp_path)])
+    assert res.exit_code == 2
+    assert "i_max must be a positive" in res.output
+
+
+# -- the round trip ------------------------------------------------------------------------
+
+
+def run_scenario(sc: Scenario, model: MotorFile, true: MotorFile) -> dict[str, Any]:
+    """A paper scenario with the controller built from ``model`` on a plant that is ``true``.
+
+    ``drive run``'s embedded ECU simulates the motor file it is given, so it cannot show a
+    model error; this is the same wiring (``sim_backend.bus_run``) with plant and model apart.
+    """
+    T_s = 1e-4
+    bench = BenchConfig(T_s=T_s, encoder=true.encoder)
+    mb = make_bench(sc, true.motor, bench)
+    ecu = EcuNode(mb, EcuConfig(lockstep=True, hold_speed_while_disabled=True))
+    ctrl = DriveController(model.motor, model.encoder, InverterParams(), PRESETS["improved"], T_s)
+    host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, HostConfig(T_s=T_s))
+    dyno = DynoNode(sc.tau_load.value, T_s, 1)
+    channel = unique_virtual_channel("roundtrip")
+    buses = [
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(3)
+    ]
+    try:
+        sched = Lockstep(
+            buses, [ecu, host, dyno], timestamp=lambda: ecu.t, node_clock=lambda: ecu.t
+        )
+        sched.start([ecu.start(0.0), [], dyno.start()])
+        sched.run(lambda: host.done)
+    finally:
+        for b in buses:
+            b.shutdown()
+    assert host.report.faults == [], host.report.faults
+    assert host.recorder is not None
+    return sc.evaluate(host.recorder.build())
+
+
+ROUND_TRIP_TOLERANCE = {
+    # Absolute tolerances: the true-parameter metrics are a few r/min and tens of ms.
+    "overshoot_rpm": 1.0,
+    "settling_s": 0.01,
+    "dip_rpm": 1.0,
+    "rise_rpm": 1.0,
+    "recovery_s": 0.01,
+    "id_pp_a": 0.3,
+}
+
+
+def assert_round_trip(found: MotorFile, true: MotorFile) -> dict[str, dict[str, Any]]:
+    """Speed step and load step with the found file close to the same runs with the truth."""
+    out: dict[str, dict[str, Any]] = {}
+    for name in ("speed_step", "load_step"):
+        sc = PAPER_SCENARIOS[name]
+        with_true = run_scenario(sc, true, true)
+        with_found = run_scenario(sc, found, true)
+        out[name] = {"true": with_true, "found": with_found}
+        for key, tol in ROUND_TRIP_TOLERANCE.items():
+            if key in with_true:
+                a, b = with_true[key], with_found[key]
+                assert a is not None and math.isfinite(a), (name, key, with_true)
+                assert abs(b - a) <= tol, (name, key, with_true, with_found)
+    return out
+
+
+def test_round_trip_found_file_runs_the_paper_scenarios_like_the_truth(
+    far_run: Run, tmp_path: Path
+) -> None:
+    r = far_run.node.result
+    assert r is not None
+    path = tmp_path / "found.toml"
+    save_motor_file(path, r.motor_file())
+    found = load_motor_file(path)
+    assert found == r.motor_file()
+    assert_round_trip(found, far_run.true)
+
+
+def test_round_trip_check_can_fail_on_a_wrong_model() -> None:
+    # The comparison is not vacuous: a model with J off by 60 % is caught.
+    wrong = MotorFile(
+        MotorParams(**{**vars(FAR_UP.motor), "J": FAR_UP.motor.J * 0.4}), FAR_UP.encoder
+    )
+    with pytest.raises(AssertionError):
+        assert_round_trip(wrong, FAR_UP)
+
+
+def test_ctrl_c_switches_the_power_stage_off_before_exit(tmp_path: Path) -> None:
+    import os
+    import selectors
+    import signal
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root), "PYTHONUNBUFFERED": "1"}
+    out = tmp_path / "found.toml"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli.main", "commission", "--out", str(out)],
+        cwd=root,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        bufsize=0,
+    )
+    try:
+        assert proc.stderr is not None
+        sel = selectors.DefaultSelector()
+        sel.register(proc.stderr, selectors.EVENT_READ)
+        seen = b""
+        try:
+            while b"R by DC injection" not in seen:  # the power stage is on by then
+                assert sel.select(30.0), seen
+                chunk = os.read(proc.stderr.fileno(), 4096)
+                assert chunk, seen
+                seen += chunk
+        finally:
+            sel.close()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    text = (seen + err).decode()
+    assert proc.returncode == 2, text
+    assert "interrupted; DISABLE_VOLTAGE sent, the ECU reports SWITCH_ON_DISABLED" in text, text
+    assert "Traceback" not in text
+    assert not out.exists()

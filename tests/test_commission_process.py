@@ -1,0 +1,155 @@
+"""`drive commission` against `drive sim` in another process, over udp_multicast.
+
+The true motor (far from Table 1, the encoder offset over a radian) exists only in the
+simulator's process; the commissioning process sees frames. Each test run uses a group of its
+own on an interface-local IPv6 address (ff11::, never IPv4) and a UDP port of its own (through
+python-can's configuration, ``CAN_CONFIG``), so that it never hears other runs on the machine:
+Linux hands a socket bound to a port the datagrams of every group joined on that port.
+
+Then the round trip: the motor file written drives the paper's scenarios on the true plant
+with metrics close to those of the true parameters.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+import random
+import selectors
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import IO
+
+import pytest
+
+from drive.motor_file import MotorFile, load_motor_file, save_motor_file
+from drive.params import TABLE_1, EncoderParams
+from tests.test_commission import OFFSET_TOL, TARGETS, assert_round_trip
+
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("msgpack") is None,
+    reason="python-can's udp_multicast needs msgpack (pip install 'python-can[multicast]')",
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+DRIVE = [sys.executable, "-m", "cli.main"]
+TRUE = MotorFile(TABLE_1.scaled(R=1.3, L=0.7, psi_f=0.8, J=1.5, B=0.75), EncoderParams(offset=1.1))
+LOCKSTEP_TIMEOUT_S = 0.5
+"""drive sim's lockstep timeout: a machine under load can stall a process for 0.1 s."""
+
+
+def wait_for(stream: IO[bytes], expected: str, timeout: float = 30.0) -> None:
+    """Read a subprocess pipe until ``expected`` shows up.
+
+    Raw reads, not ``readline``: a buffered reader may already hold the line asked for while
+    ``select`` waits on an empty pipe.
+    """
+    sel = selectors.DefaultSelector()
+    sel.register(stream, selectors.EVENT_READ)
+    seen = b""
+    try:
+        while expected.encode() not in seen:
+            assert sel.select(timeout), f"no {expected!r} within {timeout} s: {seen!r}"
+            chunk = os.read(stream.fileno(), 4096)
+            assert chunk, f"the process ended before {expected!r}: {seen!r}"
+            seen += chunk
+    finally:
+        sel.close()
+
+
+@pytest.fixture(scope="module")
+def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
+    """Commission TRUE over udp_multicast: (commission JSON, sim JSON, found file)."""
+    tmp = tmp_path_factory.mktemp("commission")
+    true_file, found_file = tmp / "TRUE.toml", tmp / "FOUND.toml"
+    save_motor_file(true_file, TRUE)
+    group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{random.randrange(1 << 16):x}"
+    port = random.randrange(40000, 60000)
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(ROOT),
+        "PYTHONUNBUFFERED": "1",
+        "CAN_CONFIG": json.dumps({"port": port}),
+    }
+    bus = ["-i", "udp_multicast", "-c", group]
+    sim_opts = ["--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S)]
+    sim = subprocess.Popen(
+        [*DRIVE, "sim", *bus, "--motor", str(true_file), "--duration", "120", "--json", *sim_opts],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        bufsize=0,
+    )
+    try:
+        assert sim.stderr is not None
+        wait_for(sim.stderr, "running")
+        host = subprocess.run(
+            [*DRIVE, "commission", *bus, "--pole-pairs", "4", "--out", str(found_file), "--json"],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGINT)
+        try:
+            sim_out, sim_err = sim.communicate(timeout=20)
+        finally:
+            if sim.poll() is None:
+                sim.kill()
+                sim.communicate()
+    assert host.returncode == 0, host.stderr
+    assert "Traceback" not in host.stderr
+    assert "Traceback" not in sim_err.decode(), sim_err
+    return json.loads(host.stdout), json.loads(sim_out), found_file
+
+
+def test_commission_over_udp_multicast_meets_the_targets(
+    over_the_bus: tuple[dict, dict, Path],
+) -> None:
+    summary, ecu, found_file = over_the_bus
+    keys = {"R_ohm", "L_h", "psi_f_wb", "J_kgm2", "B_nms", "encoder_offset_rad", "motor_file"}
+    assert keys <= summary.keys()
+    m = TRUE.motor
+    truth = {"R": m.R, "L": m.L, "psi_f": m.psi_f, "J": m.J, "B": m.B}
+    got = {
+        "R": summary["R_ohm"],
+        "L": summary["L_h"],
+        "psi_f": summary["psi_f_wb"],
+        "J": summary["J_kgm2"],
+        "B": summary["B_nms"],
+    }
+    for name, tol in TARGETS.items():
+        assert abs(got[name] / truth[name] - 1.0) < tol, (name, got, truth)
+    offset_error = math.remainder(summary["encoder_offset_rad"] - TRUE.encoder.offset, 2 * math.pi)
+    assert abs(offset_error) < OFFSET_TOL
+    # The file says what the JSON says, in design.md's format.
+    assert summary["motor_file"] == str(found_file)
+    found = load_motor_file(found_file)
+    assert (got["R"], got["L"]) == (found.motor.R, found.motor.L)
+    assert found.motor.p == 4 and found.encoder.counts_per_rev == 16384
+    assert found.encoder.offset == summary["encoder_offset_rad"]
+    # Both sides agree the run ended cleanly, power stage off.
+    assert summary["final_state"] == "SWITCH_ON_DISABLED"
+    assert ecu["state"] == "SWITCH_ON_DISABLED"
+    assert ecu["fault"] == "NONE"
+    assert ecu["missed_deadlines"] == 0
+    # Never beyond the default limits.
+    seen, limits = summary["seen"], summary["limits"]
+    assert seen["i_max_a"] <= limits["i_max_a"]
+    assert seen["speed_max_rpm"] <= limits["speed_max_rpm"]
+    assert seen["u_max_v"] <= limits["u_max_v"]
+
+
+def test_round_trip_with_the_file_found_over_the_bus(
+    over_the_bus: tuple[dict, dict, Path],
+) -> None:
+    _, _, found_file = over_the_bus
+    assert_round_trip(load_motor_file(found_file), TRUE)

@@ -1,0 +1,290 @@
+"""The host across faults: coasting, supervision of a silent ECU, failing buses, a killed host."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from collections import deque
+from typing import Any
+
+import can
+import pytest
+from typer.testing import CliRunner
+
+from can_protocol import Control, Fault, Receiver, Request, State, Status, decode
+from can_protocol.runner import CAN_ERR_BUSOFF
+from cli.main import app
+from drive.controller import DriveController, Measurement
+from drive.host import HostConfig, HostNode
+from drive.params import TABLE_1, EncoderParams, InverterParams
+from drive.presets import PRESETS
+from sim_backend.bench import MotorBench
+from sim_backend.ecu import EcuConfig, EcuNode
+
+T_S = 1e-4
+
+
+def controller() -> DriveController:
+    return DriveController(TABLE_1, EncoderParams(), InverterParams(), PRESETS["improved"], T_S)
+
+
+# -- coasting over a lost Feedback ------------------------------------------------------------
+
+
+def test_coast_predicts_the_estimator_and_observer_and_turns_the_held_voltage() -> None:
+    ctrl = controller()
+    meas = Measurement(1.0, -0.5, 100)
+    for _ in range(50):
+        ctrl.track(meas)
+    ctrl.estimator.reset(0.3, 100.0)  # a known speed: w_e = 400 rad/s
+    ctrl.reset(meas)
+    ctrl.step(meas, 100.0)
+    cur, est, obs = ctrl.current, ctrl.estimator, ctrl.current.observer
+    assert obs is not None
+    u_before = (cur.u_d_prev, cur.u_q_prev)
+    theta, w_m, z = est.theta_hat, est.w_m, obs.state
+    ctrl.coast()
+    assert est.theta_hat == pytest.approx(theta + w_m * T_S)
+    assert est.w_m == w_m
+    assert (obs.state.z2_d, obs.state.z2_q) == (z.z2_d, z.z2_q)  # no innovation
+    assert obs.state.z1_q != z.z1_q  # but the current was predicted a period on
+    d = 4 * w_m * T_S
+    assert math.hypot(cur.u_d_prev, cur.u_q_prev) == pytest.approx(math.hypot(*u_before))
+    angle = math.atan2(cur.u_q_prev, cur.u_d_prev) - math.atan2(u_before[1], u_before[0])
+    assert angle == pytest.approx(-d)
+
+
+# -- supervision -----------------------------------------------------------------------------
+
+
+def host_and_ecu(**config: Any) -> tuple[HostNode, EcuNode]:
+    host = HostNode(controller(), lambda t: 0.0, 10.0, HostConfig(T_s=T_S, **config))
+    ecu = EcuNode(MotorBench(TABLE_1), EcuConfig())
+    return host, ecu
+
+
+def exchange(host: HostNode, ecu: EcuNode, frames: list[tuple[int, bytes]], now: float) -> None:
+    """The ECU's frames to the host and its answers back (one lockstep period by hand)."""
+    for fid, data in frames:
+        for answer in host.on_frame(fid, data, now):
+            ecu.on_frame(*answer, now)
+
+
+def is_disable_voltage(frame: tuple[int, bytes]) -> bool:
+    d = decode(*frame)
+    return isinstance(d, tuple) and d.message == Control(Request.DISABLE_VOLTAGE)
+
+
+def test_host_reports_feedback_lost_after_50_ms_without_feedback() -> None:
+    host, ecu = host_and_ecu()
+    exchange(host, ecu, ecu.start(0.0), 0.0)
+    for k in range(1, 300):
+        host.tick(k * T_S)
+        exchange(host, ecu, ecu.tick(k * T_S), k * T_S)
+    last = 299 * T_S
+    assert host.tick(last + 0.049) == [] and not host.done
+    out = host.tick(last + 0.051)
+    assert [is_disable_voltage(f) for f in out] == [True]
+    assert host.done and host.report.faults == [Fault.FEEDBACK_LOST.name]
+    assert host.report.host_fault == "FEEDBACK_LOST: no Feedback for 51 ms"
+    assert host.tick(last + 1.0) == []  # reported once
+
+
+def test_host_reports_feedback_lost_when_status_stops_while_feedback_flows() -> None:
+    host, ecu = host_and_ecu()
+    rx = Receiver()
+
+    def no_status(frames: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:
+        kept = []
+        for f in frames:
+            d = rx.receive(*f)
+            if d is None or not isinstance(d.message, Status):
+                kept.append(f)
+        return kept
+
+    exchange(host, ecu, ecu.start(0.0), 0.0)  # the first Status only
+    k = 0
+    while not host.done and k < 2000:
+        k += 1
+        host.tick(k * T_S)
+        exchange(host, ecu, no_status(ecu.tick(k * T_S)), k * T_S)
+    assert host.done and host.report.faults == ["FEEDBACK_LOST"]
+    assert "no Status for 50 ms of ECU time" in str(host.report.host_fault)
+    assert 500 <= k <= 503
+
+
+def test_host_gives_up_waiting_for_a_first_feedback_after_the_connect_timeout() -> None:
+    host, _ = host_and_ecu(connect_timeout_s=0.5)
+    host.tick(0.0)
+    assert host.tick(0.49) == [] and not host.done
+    assert len(host.tick(0.51)) == 1 and host.done
+    assert host.report.host_fault == "FEEDBACK_LOST: no Feedback within 0.5 s"
+
+
+# -- python-can errors on the host -------------------------------------------------------------
+
+
+class FlakyBus(can.BusABC):
+    """A python-can interface with a lockstep simulated ECU behind it that fails on cue."""
+
+    def __init__(self, fail: str, after: int) -> None:
+        super().__init__(channel="flaky")
+        self.ecu = EcuNode(MotorBench(TABLE_1), EcuConfig(hold_speed_while_disabled=True))
+        self.queue = deque(self.ecu.start(0.0))
+        self.fail = fail
+        self.after = after
+        self.sent = 0
+        self.polls = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent += 1
+        if self.fail == "send" and self.sent > self.after:
+            raise can.CanOperationError("Failed to transmit: No buffer space available [Errno 105]")
+        self.queue.extend(self.ecu.on_frame(msg.arbitration_id, bytes(msg.data), 0.0))
+        self.queue.extend(self.ecu.tick(0.0))
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self.polls += 1
+        if self.sent > self.after:
+            if self.fail == "recv":
+                raise can.CanOperationError("Error receiving: Network is down [Errno 100]")
+            if self.fail == "busoff":
+                return can.Message(is_error_frame=True, arbitration_id=CAN_ERR_BUSOFF), False
+        if self.queue:
+            fid, data = self.queue.popleft()
+            return can.Message(arbitration_id=fid, data=data, is_extended_id=False), False
+        return None, False
+
+
+@pytest.mark.parametrize(
+    ("fail", "says"),
+    [
+        ("send", "CanOperationError: Failed to transmit"),
+        ("recv", "CanOperationError: Error receiving: Network is down"),
+        ("busoff", "BusOff: the CAN controller reported bus-off"),
+    ],
+)
+def test_a_failing_bus_stops_the_host_in_order_with_one_line(
+    monkeypatch: pytest.MonkeyPatch, fail: str, says: str
+) -> None:
+    buses: list[FlakyBus] = []
+
+    def open_flaky(*args: object) -> FlakyBus:
+        bus = FlakyBus(fail, after=3000)  # mid-run: the handshake takes about 300 frames
+        buses.append(bus)
+        return bus
+
+    monkeypatch.setattr("cli.run.open_bus_or_fail", open_flaky)
+    t0 = time.monotonic()
+    res = CliRunner().invoke(
+        app, ["run", "-i", "virtual", "-c", "flaky", "--speed", "300", "--duration", "5"]
+    )
+    assert time.monotonic() - t0 < 10.0
+    assert res.exit_code == 2, res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+    lines = res.stderr.strip().splitlines()
+    assert lines[-1].startswith("error: CAN bus failed") and says in lines[-1]
+    assert "Traceback" not in res.output and "stopped, DISABLE_VOLTAGE requested" in lines[-1]
+    (bus,) = buses
+    assert bus._is_shutdown
+    assert bus.ecu.k > 2000  # it was running
+    if fail != "send":  # the one frame after the failure reached the ECU: power off
+        assert bus.ecu.state is State.SWITCH_ON_DISABLED
+    else:
+        assert bus.ecu.state is State.OPERATION_ENABLED  # its watchdog takes over
+
+
+# -- a host killed in the middle of a real-time run --------------------------------------------
+
+
+def _msgpack() -> bool:
+    try:
+        import msgpack  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.skipif(not _msgpack(), reason="udp_multicast needs msgpack (python-can[multicast])")
+def test_sigkill_of_the_host_trips_the_ecu_watchdog_within_100_ms() -> None:
+    # A group and port of our own, so that concurrent runs of the suite never hear each other.
+    rnd = random.Random()
+    group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{rnd.getrandbits(16):x}"
+    port = rnd.randint(40000, 49999)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "CAN_CONFIG": json.dumps({"port": port})}
+    drive = [sys.executable, "-m", "cli.main"]
+    # 2 kHz: slow enough for Python on two cores, fast enough for the control law (which
+    # is tuned for 10 kHz and does not hold at 1 kHz); holding standstill keeps it tame.
+    bus_opts = ["-i", "udp_multicast", "-c", group, "--rate", "2000"]
+    listen = can.Bus(interface="udp_multicast", channel=group, port=port)
+    sim = host = None
+    try:
+        sim = subprocess.Popen(
+            [*drive, "sim", "--realtime", *bus_opts, "--json"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=env,
+            text=True,
+        )
+        host = subprocess.Popen(
+            [
+                *drive,
+                "run",
+                *bus_opts,
+                "--speed",
+                "300",
+                "--duration",
+                "60",
+                "--telemetry-decimation=0",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+        )
+        rx = Receiver(1, accept=[Status])
+
+        def next_status(deadline: float) -> Status | None:
+            while time.monotonic() < deadline:
+                msg = listen.recv(timeout=0.05)
+                if msg is not None:
+                    d = rx.receive(msg.arbitration_id, bytes(msg.data))
+                    if d is not None:
+                        assert isinstance(d.message, Status)
+                        return d.message
+            return None
+
+        # Wait until the host runs the drive, then let it run a little.
+        deadline = time.monotonic() + 40.0
+        st = next_status(deadline)
+        while st is not None and st.state != State.OPERATION_ENABLED:
+            st = next_status(deadline)
+        assert st is not None, "the drive never reached OPERATION_ENABLED"
+        # Kill at once: Python on two cores barely keeps a real-time 2 kHz loop, so a longer
+        # run would risk a WATCHDOG of the ECU's own before the kill (docs/faults.md).
+        host.send_signal(signal.SIGKILL)
+        t_kill = time.monotonic()
+        st = next_status(t_kill + 2.0)
+        while st is not None and st.state == State.OPERATION_ENABLED:
+            st = next_status(t_kill + 2.0)
+        t_fault = time.monotonic()
+        assert st is not None and st.fault == Fault.WATCHDOG, st
+        assert st.state in (State.FAULT_REACTION_ACTIVE, State.FAULT)
+        # 20 missed periods at 2 kHz = 10 ms, plus the processes' scheduling.
+        assert t_fault - t_kill < 0.1
+        sim.send_signal(signal.SIGTERM)
+        out, err = sim.communicate(timeout=20)
+        summary = json.loads(out)
+        assert summary["fault"] == "WATCHDOG", err
+        assert summary["state"] in ("FAULT_REACTION_ACTIVE", "FAULT"), err
+    finally:
+        listen.shutdown()
+        for proc in (host, sim):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.communicate(timeout=20)
