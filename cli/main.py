@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import sys
+
 import typer
+
+# Typer carries its own copy of click; its exceptions are the ones the parser raises.
+from typer._click import exceptions as click_exceptions
 
 from cli import bench
 from cli.commission import commission
@@ -29,5 +34,18 @@ app.command("plot")(plot)
 app.command("sweep")(sweep)
 
 
+def main() -> None:
+    """The console script: click's usage errors become one line and exit code 2."""
+    try:
+        code = app(standalone_mode=False)
+    except click_exceptions.NoArgsIsHelpError:
+        sys.exit(0)  # the help has been printed
+    except click_exceptions.UsageError as exc:
+        where = exc.ctx.command_path if exc.ctx is not None else "drive"
+        print(f"error: {exc.format_message()} (see {where} --help)", file=sys.stderr)
+        sys.exit(2)
+    sys.exit(code if isinstance(code, int) else 0)
+
+
 if __name__ == "__main__":
-    app()
+    main()

@@ -201,7 +201,12 @@ def realtime(
     ecu = EcuNode(
         bench,
         EcuConfig(
-            T_s=T_s, lockstep=False, hold_speed_while_disabled=True, max_missed_deadlines=10**9
+            T_s=T_s,
+            lockstep=False,
+            hold_speed_while_disabled=True,
+            # Count every miss and never trip: the benchmark measures, the watchdog is tested.
+            max_missed_deadlines=10**9,
+            watchdog_max_s=1e9,
         ),
     )
     timed = TimedEcu(ecu)
