@@ -79,9 +79,14 @@ class Lockstep:
     Parameters
     ----------
     buses : sequence of can.BusABC
-        One bus per node, all on the same channel, so that each receives the others' frames.
-    nodes : sequence of Node
-        The nodes, in the order they are served in each round.
+        One bus per entry of ``nodes``, all on the same channel, so that each receives the
+        others' frames.
+    nodes : sequence of Node, or of sequences of Node
+        The nodes, in the order they are served in each round. An entry that is a sequence
+        shares one bus: each of its nodes gets every frame the bus receives, and they do not
+        hear each other, as controllers on one bus do not hear their own frames. Fewer buses
+        mean fewer copies: python-can's virtual bus deep-copies every frame for every other
+        bus on the channel.
     timestamp : callable
         Simulation time stamped on each frame sent, s (the ECU's t_k): logs are then
         identical from run to run. Buses must preserve timestamps (virtual:
@@ -99,7 +104,7 @@ class Lockstep:
     """
 
     buses: Sequence[can.BusABC]
-    nodes: Sequence[Node]
+    nodes: Sequence[Node | Sequence[Node]]
     timestamp: Callable[[], float]
     monitor: Callable[[can.Message], None] | None = None
     clock: Callable[[], float] = time.monotonic
@@ -107,20 +112,36 @@ class Lockstep:
     pacer: PacedNode | None = None
     sent: int = field(default=0, init=False)
     deadlines: int = field(default=0, init=False)
+    _pending: dict[int, int] = field(default_factory=dict, init=False, repr=False)
 
     def _send(self, bus: can.BusABC, frames: list[Frame]) -> None:
         if not frames:
             return
         ts = self.timestamp()
+        pending = self._pending
         for frame in frames:
             msg = to_message(frame, ts)
             bus.send(msg)
             self.sent += 1
+            # Every other bus of the channel now holds one more frame: counting them spares
+            # the empty polls (a timed-out queue read costs as much as a frame).
+            for key in pending:
+                if key != id(bus):
+                    pending[key] += 1
             if self.monitor is not None:
                 self.monitor(msg)
 
+    def _groups(self) -> list[tuple[can.BusABC, tuple[Node, ...]]]:
+        groups = []
+        for bus, entry in zip(self.buses, self.nodes, strict=True):
+            group = (entry,) if hasattr(entry, "on_frame") else tuple(entry)  # type: ignore[arg-type]
+            groups.append((bus, group))
+        self._pending.update({id(bus): self._pending.get(id(bus), 0) for bus in self.buses})
+        return groups
+
     def start(self, frames_per_node: Sequence[list[Frame]]) -> None:
-        """Send each node's first frames (what its ``start`` returned)."""
+        """Send each bus's first frames (what its nodes' ``start`` returned)."""
+        self._groups()
         for bus, frames in zip(self.buses, frames_per_node, strict=True):
             self._send(bus, frames)
 
@@ -134,22 +155,32 @@ class Lockstep:
         """
         rounds = 0
         last_progress = self.clock()
-        pairs = list(zip(self.buses, self.nodes, strict=True))
+        groups = self._groups()
+        pending = self._pending
         node_clock = self.node_clock or self.clock
         pacer_bus = None
         if self.pacer is not None:
-            pacer_bus = next(b for b, n in pairs if n is self.pacer)
+            pacer_bus = next(b for b, g in groups if self.pacer in g)
         while not done():
             moved = False
-            for bus, node in pairs:
+            for bus, group in groups:
                 now = node_clock()
-                while (msg := bus.recv(timeout=0.0)) is not None:
+                key = id(bus)
+                while pending[key]:
+                    pending[key] -= 1
+                    msg = bus.recv(timeout=0.0)
+                    if msg is None:  # someone else read it: nothing more is queued
+                        pending[key] = 0
+                        break
                     moved = True
-                    self._send(bus, node.on_frame(msg.arbitration_id, bytes(msg.data), now))
-                out = node.tick(now)
-                if out:
-                    moved = True
-                    self._send(bus, out)
+                    data = bytes(msg.data)
+                    for node in group:
+                        self._send(bus, node.on_frame(msg.arbitration_id, data, now))
+                for node in group:
+                    out = node.tick(now)
+                    if out:
+                        moved = True
+                        self._send(bus, out)
             rounds += 1
             if not moved and self.pacer is not None and pacer_bus is not None:
                 self.deadlines += 1

@@ -95,19 +95,21 @@ def run_lockstep(
     host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc)
     dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
     channel = channel or unique_virtual_channel("run")
+    # Two buses: the ECU's, and one shared by the host and the bench's dynamometer, which need
+    # only the ECU's frames (each frame is then copied once, not twice).
     buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(3)
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(2)
     ]
     try:
         sched = Lockstep(
             buses,
-            [node, host, dyno],
+            [node, (host, dyno)],
             timestamp=lambda: ecu.t,
             monitor=log.on_message_received if log is not None else None,
             node_clock=lambda: ecu.t,
             pacer=node,
         )
-        sched.start([node.start(0.0), [], dyno.start()])
+        sched.start([node.start(0.0), dyno.start()])
         sched.run(lambda: host.done)
     finally:
         for b in buses:
