@@ -132,9 +132,9 @@ class Lockstep:
                 self.monitor(msg)
 
     def _groups(self) -> list[tuple[can.BusABC, tuple[Node, ...]]]:
-        groups = []
+        groups: list[tuple[can.BusABC, tuple[Node, ...]]] = []
         for bus, entry in zip(self.buses, self.nodes, strict=True):
-            group = (entry,) if hasattr(entry, "on_frame") else tuple(entry)  # type: ignore[arg-type]
+            group: tuple[Node, ...] = tuple(entry) if isinstance(entry, Sequence) else (entry,)
             groups.append((bus, group))
         self._pending.update({id(bus): self._pending.get(id(bus), 0) for bus in self.buses})
         return groups

@@ -200,6 +200,13 @@ def run(
         int, typer.Option("--telemetry-decimation", help="Telemetry every N periods (0: off).")
     ] = 10,
     node: Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")] = 1,
+    peer_timeout: Annotated[
+        float,
+        typer.Option(
+            "--peer-timeout",
+            help="No Feedback (wall clock) or Status (ECU time) for this long: FEEDBACK_LOST, s.",
+        ),
+    ] = 0.05,
     dyno: Annotated[
         bool,
         typer.Option("--dyno/--no-dyno", help="On a bus: command the bench's load profile too."),
@@ -233,7 +240,15 @@ def run(
         load = check_budget_or_fail(
             interface, channel, bitrate, fd, data_bitrate, rate, telemetry_fps
         )
-    hc = HostConfig(node_id=node, T_s=T_s, telemetry_decimation=telemetry_decimation)
+    if not peer_timeout > 0:
+        fail(f"--peer-timeout must be positive, got {peer_timeout}")
+    hc = HostConfig(
+        node_id=node,
+        T_s=T_s,
+        telemetry_decimation=telemetry_decimation,
+        feedback_timeout_s=peer_timeout,
+        status_timeout_s=peer_timeout,
+    )
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     log = can.Logger(str(out / FRAMES_LOG)) if out is not None else None

@@ -180,6 +180,10 @@ def test_host_and_drive_sim_in_two_processes_over_udp_multicast() -> None:
             "300",
             "--duration",
             "30",
+            # This machine is shared: a process can stall for 0.1 s, which is not the fault
+            # under test here (docs/faults.md tests the timeouts themselves).
+            "--lockstep-timeout",
+            "1.0",
             "--json",
         ],
         stdout=subprocess.PIPE,
@@ -201,6 +205,8 @@ def test_host_and_drive_sim_in_two_processes_over_udp_multicast() -> None:
                 "--duration",
                 "0.3",
                 "--dyno",
+                "--peer-timeout",
+                "1.0",
                 "--json",
             ],
             capture_output=True,
