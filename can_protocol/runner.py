@@ -157,6 +157,10 @@ class Lockstep:
         last_progress = self.clock()
         groups = self._groups()
         pending = self._pending
+        # Poll every bus until empty in the first round: a run interrupted between a send and
+        # its count (Ctrl-C lands anywhere) must not leave a frame unread in the next run.
+        for key in pending:
+            pending[key] = 1 << 30
         node_clock = self.node_clock or self.clock
         pacer_bus = None
         if self.pacer is not None:

@@ -47,6 +47,9 @@ from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 
 STOP_GRACE_S = 0.5
+EMBEDDED_STOP_GRACE_S = 3.0
+"""Wall clock the embedded lockstep gets to walk the ECU off after Ctrl-C: it needs a few
+hundred periods, which a loaded machine can take a second or two to compute."""
 """After Ctrl-C, how long to wait for the ECU to report its power stage off, s."""
 
 UNITS = {
@@ -109,11 +112,11 @@ def _run_embedded(
         except KeyboardInterrupt:
             _send_now(buses[1], node.abort())
             # Bounded: an interrupt can land anywhere, and the way out must never hang.
-            deadline = time.monotonic() + STOP_GRACE_S
+            deadline = time.monotonic() + EMBEDDED_STOP_GRACE_S
             with suppress(LockstepStalled):
                 sched.run(
                     lambda: node.done or time.monotonic() > deadline,
-                    stall_timeout_s=STOP_GRACE_S,
+                    stall_timeout_s=EMBEDDED_STOP_GRACE_S,
                 )
             raise
     finally:

@@ -9,6 +9,7 @@ real board, in real time.
 from __future__ import annotations
 
 import csv
+import os
 import signal
 import time
 from collections.abc import Iterator
@@ -21,6 +22,7 @@ import can
 import typer
 
 from can_protocol.inject import InjectionSpec, parse_injection
+from can_protocol.realtime import realtime_process
 from can_protocol.runner import run_realtime
 from cli.busopts import (
     Bitrate,
@@ -148,7 +150,10 @@ def run_remote(
     first = [] if dyno is None else dyno.start()
     monitor = log.on_message_received if log is not None else None
     try:
-        run_realtime(bus, nodes, 1e-3, lambda: host.done, first_frames=first, monitor=monitor)
+        # The host takes the lowest core, an ECU simulated on this machine the highest.
+        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
+            stderr.print(f"real time: {', '.join(applied.values())}")
+            run_realtime(bus, nodes, 1e-3, lambda: host.done, first_frames=first, monitor=monitor)
     except BUS_ERRORS:
         # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches
         # the power stage off anyway when the commands stop), then let the caller report.

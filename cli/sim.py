@@ -14,6 +14,7 @@ from typing import Annotated
 
 import typer
 
+from can_protocol.realtime import realtime_process
 from can_protocol.runner import run_realtime
 from cli.busopts import (
     Bitrate,
@@ -105,7 +106,7 @@ def sim(
     t_end = None if duration is None else time.monotonic() + duration
     error = None
     try:
-        with sigterm_as_interrupt():
+        with sigterm_as_interrupt(), realtime_process(fifo_priority=None if lockstep else 10):
             run_realtime(
                 bus,
                 [node_],

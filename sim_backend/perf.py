@@ -83,11 +83,11 @@ def plant_step_us(repeats: int = 7, periods: int = 20_000) -> float:
     return statistics.median(times)
 
 
-def bus_frame_us(receivers: int = 2, repeats: int = 7) -> float:
+def bus_frame_us(receivers: int = 1, repeats: int = 7) -> float:
     """One frame through python-can's virtual bus: Message, send, and every receiver's recv.
 
-    The embedded stack has three nodes on the channel (ECU, host, dynamometer), so each frame
-    is copied to two receivers.
+    The embedded stack has two buses on the channel (the ECU's, and one that the host and the
+    dynamometer share), so each frame is copied to one receiver.
     """
     channel = unique_virtual_channel("perf")
     tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
