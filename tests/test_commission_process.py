@@ -12,7 +12,6 @@ with metrics close to those of the true parameters.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
@@ -29,11 +28,9 @@ import pytest
 from drive.motor_file import MotorFile, load_motor_file, save_motor_file
 from drive.params import TABLE_1, EncoderParams
 from tests.test_commission import OFFSET_TOL, TARGETS, assert_round_trip
+from tests.udp import requires_msgpack
 
-pytestmark = pytest.mark.skipif(
-    importlib.util.find_spec("msgpack") is None,
-    reason="python-can's udp_multicast needs msgpack (pip install 'python-can[multicast]')",
-)
+pytestmark = requires_msgpack
 
 ROOT = Path(__file__).resolve().parents[1]
 DRIVE = [sys.executable, "-m", "cli.main"]

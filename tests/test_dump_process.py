@@ -8,7 +8,6 @@ tests never hear each other. The dump must hold one CSV row for every period, an
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import os
 import random
@@ -21,12 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import can
-import pytest
 
-pytestmark = pytest.mark.skipif(
-    importlib.util.find_spec("msgpack") is None,
-    reason="python-can's udp_multicast needs msgpack (pip install 'python-can[multicast]')",
-)
+from tests.udp import requires_msgpack
+
+pytestmark = requires_msgpack
 
 ROOT = Path(__file__).resolve().parents[1]
 DRIVE = [sys.executable, "-m", "cli.main"]

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import random
 import signal
 import subprocess
 import sys
@@ -26,6 +24,7 @@ from drive.params import TABLE_1, EncoderParams, InverterParams
 from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
+from tests.udp import private_udp, requires_msgpack
 
 T_S = 1e-4
 
@@ -203,21 +202,9 @@ def test_a_failing_bus_stops_the_host_in_order_with_one_line(
 # -- a host killed in the middle of a real-time run --------------------------------------------
 
 
-def _msgpack() -> bool:
-    try:
-        import msgpack  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not _msgpack(), reason="udp_multicast needs msgpack (python-can[multicast])")
+@requires_msgpack
 def test_sigkill_of_the_host_trips_the_ecu_watchdog_within_100_ms() -> None:
-    # A group and port of our own, so that concurrent runs of the suite never hear each other.
-    rnd = random.Random()
-    group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{rnd.getrandbits(16):x}"
-    port = rnd.randint(40000, 49999)
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "CAN_CONFIG": json.dumps({"port": port})}
+    group, port, env = private_udp()
     drive = [sys.executable, "-m", "cli.main"]
     # 2 kHz: slow enough for Python on two cores, fast enough for the control law (which
     # is tuned for 10 kHz and does not hold at 1 kHz); holding standstill keeps it tame.

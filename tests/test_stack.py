@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import random
 import subprocess
 import sys
 from dataclasses import replace
@@ -23,6 +21,7 @@ from sim_backend.bus_run import run_lockstep
 from sim_backend.closed_loop import BenchConfig, run_in_process
 from sim_backend.scenarios import PAPER_SCENARIOS
 from sim_backend.sensors import CurrentSensorParams
+from tests.udp import private_udp, requires_msgpack
 
 MOTOR = MotorParams()
 IDEAL = BenchConfig(sensors=CurrentSensorParams.ideal())
@@ -153,20 +152,9 @@ def test_a_rate_over_the_bus_budget_is_refused_before_the_bus_is_opened() -> Non
     assert "highest control rate that fits is" in res.output
 
 
-def _msgpack() -> bool:
-    try:
-        import msgpack  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not _msgpack(), reason="udp_multicast needs msgpack (python-can[multicast])")
+@requires_msgpack
 def test_host_and_drive_sim_in_two_processes_over_udp_multicast() -> None:
-    # A group and a UDP port of its own, so that other runs on the machine are never heard.
-    group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{random.randrange(1 << 16):x}"
-    port = random.randrange(40000, 60000)
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "CAN_CONFIG": json.dumps({"port": port})}
+    group, _, env = private_udp()
     drive = [sys.executable, "-m", "cli.main"]
     sim = subprocess.Popen(
         [
