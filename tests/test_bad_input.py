@@ -112,9 +112,11 @@ def test_an_unknown_interface(command: str) -> None:
 
 
 @pytest.mark.parametrize("command", ["run", "sim"])
-def test_an_ipv4_multicast_group_is_refused(command: str) -> None:
-    res = CliRunner().invoke(app, [command, "-i", "udp_multicast", "-c", "239.0.0.1"])
-    refused(res, "239.0.0.1", "IPv6")
+def test_an_ipv4_channel_is_refused(command: str) -> None:
+    # Any IPv4 address is refused before a socket exists (IPv4 groups included); a
+    # documentation address (RFC 5737) keeps IPv4 multicast groups out of the tree.
+    res = CliRunner().invoke(app, [command, "-i", "udp_multicast", "-c", "192.0.2.1"])
+    refused(res, "192.0.2.1", "IPv6")
 
 
 @pytest.mark.parametrize(

@@ -106,8 +106,10 @@ def test_socketcan_vcan_round_trip() -> None:
 
 
 def test_udp_multicast_refuses_ipv4() -> None:
+    # Any IPv4 address takes the same refusal as an IPv4 group; a documentation address
+    # (RFC 5737) keeps IPv4 multicast groups out of the tree altogether.
     with pytest.raises(bus.BusOpenError, match="IPv4"):
-        bus.open_bus("udp_multicast", "239.74.163.2")
+        bus.open_bus("udp_multicast", "192.0.2.1")
     with pytest.raises(bus.BusOpenError, match="not an IP"):
         bus.open_bus("udp_multicast", "can0")
 
