@@ -189,3 +189,42 @@ def next_request_towards(state: State, target: State) -> Request | None:
     if state == target:
         return None
     return _FIRST_STEP.get((state, target))
+
+
+class PendingRequest:
+    """The ``Control`` request a host has in flight, and when to send it again.
+
+    A Control frame can be lost, and with Control's max_delta of 1 the frame after a lost one
+    is rejected too, so a request whose effect does not show in ``Status`` is repeated. Time is
+    counted in Feedback periods ``k``, which keeps lockstep runs deterministic.
+
+    Parameters
+    ----------
+    resend_every : int
+        Periods after which an unanswered request is due again (at least 1).
+    """
+
+    def __init__(self, resend_every: int) -> None:
+        self.resend_every = max(1, resend_every)
+        self.request: Request | None = None
+        self._since = 0
+
+    def sent(self, request: Request, k: int) -> None:
+        """``request`` went out in period ``k``."""
+        self.request = request
+        self._since = k
+
+    def queue(self, request: Request, k: int) -> None:
+        """Make ``request`` due at once, to go out with the next Feedback after period ``k``."""
+        self.request = request
+        self._since = k - self.resend_every
+
+    def clear(self) -> None:
+        """The ECU's state changed: nothing is in flight any more."""
+        self.request = None
+
+    def due(self, k: int) -> Request | None:
+        """The request to send again in period ``k``, if one is overdue."""
+        if self.request is not None and k - self._since >= self.resend_every:
+            return self.request
+        return None

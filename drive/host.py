@@ -52,7 +52,7 @@ from can_protocol import (
     VoltageCommand,
 )
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import next_request_towards
+from drive.cia402 import PendingRequest, next_request_towards
 from drive.controller import ControlOutput, DriveController, Measurement, Scheme
 from drive.params import rpm_to_rad_s
 from drive.trace import TraceRecorder
@@ -163,12 +163,10 @@ class HostNode:
         self._k = -1  # ECU period of the last Feedback, counted with the E2E losses
         self._k0 = -1  # period of scenario time zero
         self._tracked = 0
-        self._pending: Request | None = None
-        self._pending_since = 0
+        self._pending = PendingRequest(round(self.config.resend_after_s / self.config.T_s))
         self._reset_sent = False
         self._started = False
         self._heartbeat_every = max(1, round(self.config.heartbeat_period_s / self.config.T_s))
-        self._resend_every = max(1, round(self.config.resend_after_s / self.config.T_s))
         self._pre_roll = round(self.config.pre_roll_s / self.config.T_s)
         self._is_improved = controller.config.scheme is Scheme.IMPROVED
         self._fb_counter = -1  # alive counter of the last Feedback acted on
@@ -221,8 +219,7 @@ class HostNode:
         """Stop now (Ctrl-C, an error): DISABLE_VOLTAGE goes out with the next Feedback."""
         if self.state in (HostState.HANDSHAKE, HostState.RUNNING):
             self.state = HostState.STOPPING
-            self._pending = Request.DISABLE_VOLTAGE
-            self._pending_since = self._k - self._resend_every
+            self._pending.queue(Request.DISABLE_VOLTAGE, self._k)
 
     def stop_request(self) -> list[Frame]:
         """Stop at once and return a DISABLE_VOLTAGE request to send now, without waiting for
@@ -292,7 +289,7 @@ class HostNode:
             self.state = HostState.FAULT
         if not changed:
             return []  # a periodic Status: a request in flight is resent on its own timer
-        self._pending = None
+        self._pending.clear()
         return self._request_next()
 
     def _target(self) -> State | None:
@@ -329,8 +326,7 @@ class HostNode:
         return [] if request is None else self._send_request(request)
 
     def _send_request(self, request: Request) -> list[Frame]:
-        self._pending = request
-        self._pending_since = self._k
+        self._pending.sent(request, self._k)
         return [self._send(Control(request))]
 
     def _send(self, message: object) -> Frame:
@@ -370,9 +366,9 @@ class HostNode:
             self.controller.track(meas)
             self._tracked += 1
             out.append(self._send(VoltageCommand(counter, 0.0, 0.0)))
-            if self._pending is not None and self._k - self._pending_since >= self._resend_every:
-                out.extend(self._send_request(self._pending))
-            elif self._pending is None and self.state is HostState.HANDSHAKE:
+            if (again := self._pending.due(self._k)) is not None:
+                out.extend(self._send_request(again))
+            elif self._pending.request is None and self.state is HostState.HANDSHAKE:
                 out.extend(self._request_next())
         if self._k % self._heartbeat_every == 0:
             out.append(self._send(HostHeartbeat(self.state)))

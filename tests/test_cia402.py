@@ -128,3 +128,17 @@ def test_every_steady_target_is_reachable_from_everywhere(state: State, target: 
 def test_transient_targets_are_refused(target: State) -> None:
     with pytest.raises(ValueError, match="target"):
         cia402.next_request_towards(SOD, target)
+
+
+def test_pending_request_is_resent_when_overdue_and_forgotten_on_a_state_change() -> None:
+    from drive.cia402 import PendingRequest
+
+    p = PendingRequest(resend_every=5)
+    assert p.due(0) is None
+    p.sent(Request.SWITCH_ON, 10)
+    assert p.due(14) is None
+    assert p.due(15) is Request.SWITCH_ON
+    p.clear()
+    assert p.due(100) is None
+    p.queue(Request.DISABLE_VOLTAGE, 20)
+    assert p.due(21) is Request.DISABLE_VOLTAGE  # due with the very next Feedback

@@ -34,7 +34,7 @@ from can_protocol import (
     VoltageCommand,
 )
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import next_request_towards
+from drive.cia402 import PendingRequest, next_request_towards
 from drive.commission.config import CommissionConfig
 from drive.commission.steps import (
     CommissionError,
@@ -199,8 +199,6 @@ class CommissionNode:
         self._step: Step | None = None
         self._step_index = -1
         self._k = -1
-        self._pending: Request | None = None
-        self._pending_since = 0
         self._reset_sent = False
         self._gave_up = False
         self._last_rx: float | None = None
@@ -210,7 +208,7 @@ class CommissionNode:
         self._half = config.counts_per_rev // 2
         self._estimator = SpeedEstimator(SpeedEstimatorTuning(bandwidth=500.0), config.T_s)
         self._heartbeat_every = config.periods(config.heartbeat_period_s)
-        self._resend_every = config.periods(config.resend_after_s)
+        self._pending = PendingRequest(config.periods(config.resend_after_s))
         self._pre_roll = config.periods(PRE_ROLL_S)
         self._limits = config.limits
 
@@ -284,8 +282,7 @@ class CommissionNode:
         if self.state in (HostState.HANDSHAKE, HostState.RUNNING):
             self.state = HostState.FAULT
             self._step = None
-            self._pending = Request.DISABLE_VOLTAGE
-            self._pending_since = self._k - self._resend_every  # sent with the next Feedback
+            self._pending.queue(Request.DISABLE_VOLTAGE, self._k)
 
     def _on_status(self, msg: Status) -> list[Frame]:
         state = State(msg.state)
@@ -303,7 +300,7 @@ class CommissionNode:
             self._fail(f"the ECU left OPERATION_ENABLED ({state.name})")
         if not changed:
             return []
-        self._pending = None
+        self._pending.clear()
         return self._request_next()
 
     def _target(self) -> State | None:
@@ -336,8 +333,7 @@ class CommissionNode:
         return [] if request is None else self._send_request(request)
 
     def _send_request(self, request: Request) -> list[Frame]:
-        self._pending = request
-        self._pending_since = self._k
+        self._pending.sent(request, self._k)
         return [self._send(Control(request))]
 
     def _send(self, message: object) -> Frame:
@@ -386,9 +382,9 @@ class CommissionNode:
                 u = (0.0, 0.0)
         out.append(self._send(VoltageCommand(counter, u[0], u[1])))
         if self.state is not HostState.RUNNING:
-            if self._pending is not None and self._k - self._pending_since >= self._resend_every:
-                out.extend(self._send_request(self._pending))
-            elif self._pending is None and self.state is not HostState.STOPPED:
+            if (again := self._pending.due(self._k)) is not None:
+                out.extend(self._send_request(again))
+            elif self._pending.request is None and self.state is not HostState.STOPPED:
                 out.extend(self._request_next())
         if self._k % self._heartbeat_every == 0:
             out.append(self._send(HostHeartbeat(self.state)))
@@ -446,8 +442,7 @@ class CommissionNode:
         self._step = None
         self.result = self._build_result()
         self.state = HostState.STOPPING
-        self._pending = Request.DISABLE_VOLTAGE
-        self._pending_since = self._k - self._resend_every
+        self._pending.queue(Request.DISABLE_VOLTAGE, self._k)
 
     def _build_result(self) -> CommissionResult:
         f = self.findings
