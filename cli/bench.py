@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from cli.common import fail, motor_from_option, print_json, sample_period, stderr
+from cli.common import JsonOut, fail, motor_from_option, print_json, sample_period, stderr
 from cli.plots import plot_paper_figures
 from drive.controller import ControllerConfig
 from drive.params import MotorParams
@@ -41,9 +41,7 @@ def _fmt(v: object) -> str:
 
 @app.command("control")
 def control(
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_out: JsonOut = False,
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Write PNG figures (Figs. 7, 9-11) to DIR.")
     ] = None,
@@ -119,9 +117,7 @@ def control(
 
 @app.command("loop")
 def loop(
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_out: JsonOut = False,
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Write the latency histogram PNG to DIR.")
     ] = None,

@@ -33,7 +33,7 @@ from cli.busopts import (
     check_budget_or_fail,
     open_bus_or_fail,
 )
-from cli.common import fail, motor_from_option, print_json, sample_period, stderr
+from cli.common import JsonOut, fail, motor_from_option, print_json, sample_period, stderr
 from cli.run import sigterm_as_interrupt
 from drive.commission import (
     METHODS,
@@ -173,9 +173,7 @@ def commission(
         typer.Option("--sim-motor", help="Embedded ECU only: the simulated motor (TOML)."),
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_out: JsonOut = False,
     interface: Interface = None,
     channel: Channel = None,
     bitrate: Bitrate = None,

@@ -6,7 +6,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
@@ -16,6 +16,9 @@ from drive.controller import ControllerConfig
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
 from drive.params import EncoderParams, MotorParams
 from drive.presets import PRESETS
+
+JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+"""The ``--json`` flag of every command that reports: one object on stdout, logs on stderr."""
 
 stderr = Console(stderr=True)
 """Progress and logs: never on stdout, which carries results."""

@@ -35,6 +35,7 @@ from cli.busopts import (
     open_bus_or_fail,
 )
 from cli.common import (
+    JsonOut,
     controller_from_option,
     fail,
     motor_from_option,
@@ -197,9 +198,7 @@ def run(
             "--out", help="Write raw frames, host trace, telemetry CSV and a plot to DIR."
         ),
     ] = None,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_out: JsonOut = False,
     seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
     telemetry_decimation: Annotated[
         int, typer.Option("--telemetry-decimation", help="Telemetry every N periods (0: off).")

@@ -27,7 +27,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from cli.common import fail, motor_from_option, print_json, sample_period, stderr
+from cli.common import JsonOut, fail, motor_from_option, print_json, sample_period, stderr
 from drive.presets import PRESETS
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.experiments import motor_json
@@ -341,9 +341,7 @@ def sweep(
     duration: Annotated[
         float | None, typer.Option("--duration", help="Length of each run, s.")
     ] = None,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object on stdout.")
-    ] = False,
+    json_out: JsonOut = False,
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Write heat maps (PNG) to DIR.")
     ] = None,
