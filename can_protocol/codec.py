@@ -655,7 +655,8 @@ class Receiver:
                 check = self._checks[arbitration_id] = e2e.CounterCheck(layout.max_delta)
             verdict = check.check(decoded.counter)
             self.last = verdict
-            if not verdict.accepted:
+            # Identity first: ``accepted`` hashes an Enum, which costs a Python call.
+            if verdict is not e2e.RESULT_OK and not verdict.accepted:
                 self.rejected[Rejection.COUNTER.value] += 1
                 return None
             self.lost += verdict.lost

@@ -18,6 +18,7 @@ These runners are the only code that does.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -49,9 +50,38 @@ class PacedNode(Node, Protocol):
         ...
 
 
+class FrameMessage(can.Message):
+    """A ``can.Message`` with a deep copy five times cheaper, and as deep.
+
+    python-can's virtual bus deep-copies every frame for every other bus on the channel, and
+    ``can.Message.__deepcopy__`` copies the payload through ``copy.deepcopy``'s generic reduce
+    protocol: about 4 us of a frame's 5 us trip. The payload is a bytearray of ints, so
+    ``bytearray(data)`` is already a complete copy.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, object] | None) -> FrameMessage:
+        return FrameMessage(
+            timestamp=self.timestamp,
+            arbitration_id=self.arbitration_id,
+            is_extended_id=self.is_extended_id,
+            is_remote_frame=self.is_remote_frame,
+            is_error_frame=self.is_error_frame,
+            channel=self.channel,
+            dlc=self.dlc,
+            data=bytearray(self.data),
+            is_fd=self.is_fd,
+            is_rx=self.is_rx,
+            bitrate_switch=self.bitrate_switch,
+            error_state_indicator=self.error_state_indicator,
+            check=False,
+        )
+
+
 def to_message(frame: Frame, timestamp: float) -> can.Message:
     """A python-can message for a frame (classic CAN, standard ID)."""
-    return can.Message(
+    return FrameMessage(
         arbitration_id=frame[0],
         data=frame[1],
         is_extended_id=False,
@@ -112,38 +142,50 @@ class Lockstep:
     pacer: PacedNode | None = None
     sent: int = field(default=0, init=False)
     deadlines: int = field(default=0, init=False)
-    _pending: dict[int, int] = field(default_factory=dict, init=False, repr=False)
+    # Frames each bus holds unread, by position in ``buses``: counting them spares the empty
+    # polls (a timed-out queue read costs as much as a frame).
+    _pending: list[int] = field(default_factory=list, init=False, repr=False)
 
-    def _send(self, bus: can.BusABC, frames: list[Frame]) -> None:
-        if not frames:
-            return
-        ts = self.timestamp()
+    def _sender(self, index: int) -> Callable[[list[Frame]], None]:
+        """The function that puts a node group's frames on its bus, counting them for the
+        other buses of the channel."""
+        send = self.buses[index].send
+        others = [i for i in range(len(self.buses)) if i != index]
         pending = self._pending
-        for frame in frames:
-            msg = to_message(frame, ts)
-            bus.send(msg)
-            self.sent += 1
-            # Every other bus of the channel now holds one more frame: counting them spares
-            # the empty polls (a timed-out queue read costs as much as a frame).
-            for key in pending:
-                if key != id(bus):
-                    pending[key] += 1
-            if self.monitor is not None:
-                self.monitor(msg)
+        timestamp = self.timestamp
+        monitor = self.monitor
 
-    def _groups(self) -> list[tuple[can.BusABC, tuple[Node, ...]]]:
-        groups: list[tuple[can.BusABC, tuple[Node, ...]]] = []
-        for bus, entry in zip(self.buses, self.nodes, strict=True):
+        def sender(frames: list[Frame]) -> None:
+            ts = timestamp()
+            for fid, data in frames:
+                msg = FrameMessage(
+                    arbitration_id=fid, data=data, is_extended_id=False, timestamp=ts, check=False
+                )
+                send(msg)
+                for i in others:
+                    pending[i] += 1
+                if monitor is not None:
+                    monitor(msg)
+            self.sent += len(frames)
+
+        return sender
+
+    def _groups(self) -> list[tuple[Callable[[list[Frame]], None], tuple[Node, ...]]]:
+        if len(self._pending) != len(self.buses):
+            self._pending[:] = [0] * len(self.buses)
+        groups = []
+        for i, entry in enumerate(self.nodes):
             group: tuple[Node, ...] = tuple(entry) if isinstance(entry, Sequence) else (entry,)
-            groups.append((bus, group))
-        self._pending.update({id(bus): self._pending.get(id(bus), 0) for bus in self.buses})
+            groups.append((self._sender(i), group))
+        if len(groups) != len(self.buses):
+            raise ValueError(f"{len(self.buses)} buses for {len(groups)} node groups")
         return groups
 
     def start(self, frames_per_node: Sequence[list[Frame]]) -> None:
         """Send each bus's first frames (what its nodes' ``start`` returned)."""
-        self._groups()
-        for bus, frames in zip(self.buses, frames_per_node, strict=True):
-            self._send(bus, frames)
+        for (send, _), frames in zip(self._groups(), frames_per_node, strict=True):
+            if frames:
+                send(frames)
 
     def run(self, done: Callable[[], bool], stall_timeout_s: float = 5.0) -> int:
         """Serve the nodes round by round until ``done()``; returns the rounds served.
@@ -155,47 +197,52 @@ class Lockstep:
         """
         rounds = 0
         last_progress = self.clock()
-        groups = self._groups()
         pending = self._pending
+        served = []
+        pacer_send = None
+        for i, (send, group) in enumerate(self._groups()):
+            on_frames = tuple(node.on_frame for node in group)
+            ticks = tuple(node.tick for node in group)
+            served.append((i, self.buses[i].recv, send, on_frames, ticks))
+            if self.pacer is not None and self.pacer in group:
+                pacer_send = send
         # Poll every bus until empty in the first round: a run interrupted between a send and
         # its count (Ctrl-C lands anywhere) must not leave a frame unread in the next run.
-        for key in pending:
-            pending[key] = 1 << 30
+        pending[:] = [1 << 30] * len(pending)
         node_clock = self.node_clock or self.clock
-        pacer_bus = None
-        if self.pacer is not None:
-            pacer_bus = next(b for b, g in groups if self.pacer in g)
         while not done():
             moved = False
-            for bus, group in groups:
+            for i, recv, send, on_frames, ticks in served:
                 now = node_clock()
-                key = id(bus)
-                while pending[key]:
-                    pending[key] -= 1
-                    msg = bus.recv(timeout=0.0)
+                while pending[i]:
+                    pending[i] -= 1
+                    msg = recv(0.0)
                     if msg is None:  # someone else read it: nothing more is queued
-                        pending[key] = 0
+                        pending[i] = 0
                         break
                     moved = True
+                    fid = msg.arbitration_id
                     data = bytes(msg.data)
-                    for node in group:
-                        self._send(bus, node.on_frame(msg.arbitration_id, data, now))
-                for node in group:
-                    out = node.tick(now)
+                    for on_frame in on_frames:
+                        out = on_frame(fid, data, now)
+                        if out:
+                            send(out)
+                for tick in ticks:
+                    out = tick(now)
                     if out:
                         moved = True
-                        self._send(bus, out)
+                        send(out)
             rounds += 1
-            if not moved and self.pacer is not None and pacer_bus is not None:
+            if not moved and pacer_send is not None:
+                assert self.pacer is not None
                 self.deadlines += 1
                 out = self.pacer.deadline(node_clock())
                 if out:
                     moved = True
-                    self._send(pacer_bus, out)
-            now = self.clock()
+                    pacer_send(out)
             if moved:
-                last_progress = now
-            elif now - last_progress > stall_timeout_s:
+                last_progress = self.clock()
+            elif self.clock() - last_progress > stall_timeout_s:
                 raise LockstepStalled(f"no frame moved for {stall_timeout_s:g} s")
         return rounds
 
@@ -209,6 +256,9 @@ def run_realtime(
     first_frames: list[Frame] | None = None,
     monitor: Callable[[can.Message], None] | None = None,
     tick_after_frame: bool = False,
+    spin_s: float = 0.0,
+    await_s: float = 0.0,
+    rx_period_s: float | None = None,
 ) -> None:
     """Serve nodes on one bus against the wall clock until ``stop()``.
 
@@ -226,22 +276,43 @@ def run_realtime(
     tick_after_frame : bool
         Also tick right after each received frame: a lockstep ECU advances on the answer it
         was waiting for, not at the next tick boundary.
+    spin_s : float
+        Busy-wait tail, s: within ``spin_s`` of the next tick, and of the next frame expected
+        (``rx_period_s``), the bus is polled without blocking instead of waited on. A blocked
+        process wakes up late (tens of microseconds on bare metal, hundreds in a virtual
+        machine whose idle vCPU halts); a polling one sees a frame as soon as the kernel has
+        it. ``spin_s >= tick_period_s`` polls all the time: one core busy, the lowest latency.
+    await_s : float
+        Also poll for this long after sending: the answer to what was sent is due (an ECU
+        waiting for the command that answers its Feedback).
+    rx_period_s : float or None
+        Frames are expected every ``rx_period_s`` (a host receiving Feedback): poll from
+        ``spin_s`` before the next one is due until a frame comes.
+
+    Polling only in these windows keeps a SCHED_FIFO loop under the kernel's real-time
+    throttling (``sched_rt_runtime_us``, 95 % by default), which stops a loop that never
+    sleeps for 50 ms of every second.
     """
     start = clock()
+    poll_until = start
 
     def send(frames: list[Frame], now: float) -> None:
+        nonlocal poll_until
         for frame in frames:
             msg = to_message(frame, now)
             bus.send(msg)
             if monitor is not None:
                 monitor(msg)
+        if frames and await_s:
+            poll_until = max(poll_until, now + await_s)
 
     if first_frames:
         send(first_frames, start)
     next_tick = start + tick_period_s
+    next_rx = math.inf
     while not stop():
         now = clock()
-        wait = next_tick - now
+        wait = 0.0 if now < poll_until else min(next_tick, next_rx) - now - spin_s
         msg = bus.recv(timeout=wait if wait > 0.0 else 0.0)
         now = clock()
         if msg is not None and msg.is_error_frame:
@@ -249,6 +320,8 @@ def run_realtime(
                 raise BusOff("the CAN controller reported bus-off")
             msg = None
         if msg is not None:
+            if rx_period_s is not None:
+                next_rx = now + rx_period_s
             if monitor is not None:
                 monitor(msg)
             data = bytes(msg.data)

@@ -23,6 +23,22 @@ Fd = Annotated[bool, typer.Option("--fd", help="CAN FD frames.")]
 DataBitrate = Annotated[
     int | None, typer.Option("--data-bitrate", help="CAN FD data-phase bitrate, bit/s.")
 ]
+SpinUs = Annotated[
+    float,
+    typer.Option(
+        "--spin-us",
+        help="Real time: poll the bus without blocking for N us before each tick and each"
+        " frame due (the host: before each Feedback; the ECU: before each period and after"
+        " each Feedback, for its answer). 0 blocks; a larger N costs CPU and saves wake-ups.",
+    ),
+]
+
+
+def spin_s_or_fail(spin_us: float) -> float:
+    """The busy-wait tail in seconds, refused if negative."""
+    if not spin_us >= 0:
+        fail(f"--spin-us must be >= 0, got {spin_us:g}")
+    return spin_us * 1e-6
 
 
 def bus_given(interface: str | None, channel: str | None) -> bool:

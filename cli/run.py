@@ -30,9 +30,11 @@ from cli.busopts import (
     DataBitrate,
     Fd,
     Interface,
+    SpinUs,
     bus_given,
     check_budget_or_fail,
     open_bus_or_fail,
+    spin_s_or_fail,
 )
 from cli.common import (
     JsonOut,
@@ -141,11 +143,17 @@ def sigterm_as_interrupt() -> Iterator[None]:
 
 
 def run_remote(
-    host: HostNode, dyno: DynoNode | None, bus: can.BusABC, log: can.Listener | None
+    host: HostNode,
+    dyno: DynoNode | None,
+    bus: can.BusABC,
+    log: can.Listener | None,
+    spin_s: float = 0.0,
 ) -> None:
     """Serve the host (and the bench's dynamometer) on a real-time bus until done.
 
     Ctrl-C asks the ECU to switch its power stage off and waits, briefly, for it to say so.
+    ``spin_s`` is the runner's busy-wait window before each tick and each Feedback due (see
+    ``run_realtime``).
     """
     nodes = [host] if dyno is None else [host, dyno]
     first = [] if dyno is None else dyno.start()
@@ -154,7 +162,16 @@ def run_remote(
         # The host takes the lowest core, an ECU simulated on this machine the highest.
         with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
             stderr.print(f"real time: {', '.join(applied.values())}")
-            run_realtime(bus, nodes, 1e-3, lambda: host.done, first_frames=first, monitor=monitor)
+            run_realtime(
+                bus,
+                nodes,
+                1e-3,
+                lambda: host.done,
+                first_frames=first,
+                monitor=monitor,
+                spin_s=spin_s,
+                rx_period_s=host.config.T_s if spin_s else None,
+            )
     except BUS_ERRORS:
         # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches
         # the power stage off anyway when the commands stop), then let the caller report.
@@ -221,12 +238,14 @@ def run(
     bitrate: Bitrate = None,
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
+    spin_us: SpinUs = 0.0,
 ) -> None:
     """Run the control loop for a scenario and report its metrics.
 
     With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
     """
     spec = injection_from_option(inject)
+    spin_s = spin_s_or_fail(spin_us)
     cfg = controller_from_option(controller)
     mf = motor_from_option(motor)
     sc = resolve_scenario(scenario, speed, duration)
@@ -284,7 +303,7 @@ def run(
                     ctrl = DriveController(mf.motor, mf.encoder, InverterParams(), cfg, T_s)
                     host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc)
                     dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
-                    run_remote(host, dn, bus, log)
+                    run_remote(host, dn, bus, log, spin_s)
                 finally:
                     # A bus that already failed may fail to close too: reported below.
                     with suppress(*BUS_ERRORS):

@@ -22,8 +22,10 @@ from cli.busopts import (
     DataBitrate,
     Fd,
     Interface,
+    SpinUs,
     check_budget_or_fail,
     open_bus_or_fail,
+    spin_s_or_fail,
 )
 from cli.common import fail, motor_from_option, print_json, sample_period, stderr
 from cli.run import BUS_ERRORS, Inject, bus_error_line, injection_from_option, sigterm_as_interrupt
@@ -73,9 +75,11 @@ def sim(
     bitrate: Bitrate = None,
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
+    spin_us: SpinUs = 0.0,
 ) -> None:
     """Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration)."""
     spec = injection_from_option(inject)
+    spin_s = spin_s_or_fail(spin_us)
     mf = motor_from_option(motor)
     T_s = sample_period(rate)
     if not 1 <= node <= 15:
@@ -114,6 +118,8 @@ def sim(
                 lambda: t_end is not None and time.monotonic() >= t_end,
                 first_frames=node_.start(time.monotonic()),
                 tick_after_frame=lockstep,
+                spin_s=spin_s,
+                await_s=spin_s,
             )
     except KeyboardInterrupt:
         stderr.print("stopped")

@@ -243,9 +243,9 @@ class DriveController:
         ``step`` sees a consistent past: the speed estimator predicts the angle; the current
         observer predicts one step with no innovation (its own estimate stands in for the
         missing sample); the voltage in flight, which the two-step prediction and the observer
-        use, becomes the held alpha-beta voltage seen from the rotor one period further on,
-        i.e. the previous one turned back by ``w_e T_s``. The speed loop keeps its state: one
-        period is far below its time constants. ``step`` and ``track`` are unchanged.
+        use, stays what it was in the rotor frame, as the ECU's fallback holds it there (turned
+        with the encoder's angle). The speed loop keeps its state: one period is far below its
+        time constants. ``step`` and ``track`` are unchanged.
         """
         w_e = self.motor.p * self.estimator.w_m
         self.estimator.predict()
@@ -255,8 +255,6 @@ class DriveController:
             s = obs.state
             state, w_e_f = obs.step(s.z1_d, s.z1_q, w_e, cur.u_d_prev, cur.u_q_prev)
             obs.commit(state, w_e_f)
-        # park(inverse_park(u_dq, theta), theta + d) is u_dq turned by -d, i.e. park(u_dq, d).
-        cur.u_d_prev, cur.u_q_prev = park(cur.u_d_prev, cur.u_q_prev, w_e * self.T_s)
 
     def step(self, meas: Measurement, w_m_ref: float) -> ControlOutput:
         """One control period: the samples of t_k and the speed reference (rad/s) in."""

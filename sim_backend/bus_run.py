@@ -59,6 +59,40 @@ class BusRunResult:
     deadlines: int = 0
 
 
+@dataclass(frozen=True)
+class StackNodes:
+    """The nodes of an embedded run, before any bus: what ``run_lockstep`` puts on one."""
+
+    ecu: EcuNode
+    ecu_node: EcuNode | InjectedEcu
+    """The node on the ECU's bus: the ECU, or the ECU behind fault injection."""
+    host: HostNode
+    dyno: DynoNode
+
+
+def make_nodes(
+    scenario: Scenario,
+    config: ControllerConfig,
+    motor: MotorParams,
+    bench: BenchConfig | None = None,
+    host_config: HostConfig | None = None,
+    inject: InjectionSpec = NO_INJECTION,
+    ecu_config: EcuConfig | None = None,
+) -> StackNodes:
+    """The host, the simulated ECU around the bench, and the dynamometer of a scenario
+    (parameters as for ``run_lockstep``)."""
+    bench = bench or BenchConfig()
+    hc = host_config or HostConfig(T_s=bench.T_s, pre_roll_s=bench.pre_roll_s)
+    mb = make_bench(scenario, motor, bench)
+    ec = ecu_config or EcuConfig(hold_speed_while_disabled=True)
+    ecu = EcuNode(mb, replace(ec, node_id=hc.node_id, T_s=bench.T_s, lockstep=True))
+    node = InjectedEcu(ecu, inject) if inject.active else ecu
+    ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
+    host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc)
+    dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
+    return StackNodes(ecu, node, host, dyno)
+
+
 def run_lockstep(
     scenario: Scenario,
     config: ControllerConfig,
@@ -84,16 +118,9 @@ def run_lockstep(
     channel : str or None
         Virtual channel; a fresh unique one by default, so runs never hear each other.
     """
-    bench = bench or BenchConfig()
-    hc = host_config or HostConfig(T_s=bench.T_s, pre_roll_s=bench.pre_roll_s)
-    mb = make_bench(scenario, motor, bench)
-    ec = ecu_config or EcuConfig(hold_speed_while_disabled=True)
-    ecu = EcuNode(mb, replace(ec, node_id=hc.node_id, T_s=bench.T_s, lockstep=True))
-    faulty = InjectedEcu(ecu, inject) if inject.active else None
-    node = faulty if faulty is not None else ecu
-    ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
-    host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc)
-    dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
+    nodes = make_nodes(scenario, config, motor, bench, host_config, inject, ecu_config)
+    ecu, node, host, dyno = nodes.ecu, nodes.ecu_node, nodes.host, nodes.dyno
+    faulty = node if isinstance(node, InjectedEcu) else None
     channel = channel or unique_virtual_channel("run")
     # Two buses: the ECU's, and one shared by the host and the bench's dynamometer, which need
     # only the ECU's frames (each frame is then copied once, not twice).

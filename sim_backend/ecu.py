@@ -28,7 +28,8 @@ Real-time
     every boundary at or before ``now``. At boundary t_(k+1) the voltage for
     [t_(k+1), t_(k+2)) is the answer to ``Feedback`` k if it arrived (``on_frame``'s ``now``)
     before the boundary; otherwise, while the power stage is on, the boundary is a missed
-    deadline: counted, the last valid voltage is held for the period (fallback), and
+    deadline: counted, the last valid voltage is held for the period in the rotor frame
+    (fallback: turned by the angle the encoder saw over the last period), and
     ``watchdog_periods`` consecutive misses (``max_missed_deadlines``, capped to
     ``watchdog_max_s`` of periods) trip ``WATCHDOG``. A tick that finds several
     boundaries passed catches up, each one a miss, simulating at most
@@ -228,6 +229,7 @@ class EcuNode:
         cpr = bench.encoder.params.counts_per_rev
         self._cpr = cpr
         self._half_cpr = cpr // 2
+        self._rad_e_per_count = 2.0 * math.pi * bench.motor.p / cpr
         self._max_jump = config.max_encoder_jump(cpr)
         if self._max_jump >= self._half_cpr:
             raise ValueError(
@@ -253,6 +255,7 @@ class EcuNode:
         self._answer: tuple[float, float] | None = None
         self._last_u_applied: tuple[float, float] | None = None
         self._prev_count: int | None = None
+        self._counts_moved = 0  # encoder counts the rotor moved over the last period
         self._anchor = 0.0  # wall clock of ECU time 0 (real time) ...
         self._fb_sent_at = 0.0  # ... and when Feedback k went out (lockstep timeout)
         self._missed = 0
@@ -501,7 +504,14 @@ class EcuNode:
             self._u_apply = answer
             self._consecutive_missed = 0
         elif cia402.power_stage_on(self._state):
-            # Fallback: _u_apply is kept, i.e. the last valid voltage is held for the period.
+            # Fallback: the last valid voltage held in the rotor frame, i.e. turned by the
+            # angle the encoder saw the rotor move over the last period. Held in the stationary
+            # frame it would slip against the rotor by w_e T_s a period, and a burst of misses
+            # at speed (a stalled host) would drive the currents to OVERCURRENT.
+            u_a, u_b = self._u_apply
+            turn = self._counts_moved * self._rad_e_per_count
+            c, s = math.cos(turn), math.sin(turn)
+            self._u_apply = (c * u_a - s * u_b, s * u_a + c * u_b)
             self._missed += 1
             self._consecutive_missed += 1
             if self._consecutive_missed >= self._watchdog_periods:
@@ -529,11 +539,14 @@ class EcuNode:
         prev = self._prev_count
         if prev is not None:
             # Shortest signed difference on the circle of one turn.
-            delta = abs((count - prev + self._half_cpr) % self._cpr - self._half_cpr)
+            signed = (count - prev + self._half_cpr) % self._cpr - self._half_cpr
+            delta = abs(signed)
             if delta > self._max_jump:
                 self._trip(Fault.ENCODER)
             elif delta > self._overspeed_counts:
                 self._trip(Fault.OVERSPEED)
+            else:
+                self._counts_moved = signed
         self._prev_count = count
         out.append(self._tx.encode(Feedback(i_a, i_b, count)))
 

@@ -26,7 +26,8 @@ from drive.controller import DriveController, Measurement
 from drive.params import TABLE_1, EncoderParams, InverterParams, rpm_to_rad_s
 from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
-from sim_backend.bus_run import run_lockstep
+from sim_backend.bus_run import StackNodes, make_nodes, run_lockstep
+from sim_backend.closed_loop import run_in_process
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.plant import PlantState
 from sim_backend.scenarios import PAPER_SCENARIOS
@@ -112,26 +113,83 @@ def bus_frame_us(receivers: int = 1, repeats: int = 7) -> float:
 
 @dataclass(frozen=True)
 class LockstepFigures:
-    """Throughput of the whole stack in lockstep."""
+    """Throughput of the whole stack in lockstep, and of the same run with layers taken out.
+
+    The three runs of a repeat follow each other, so that their differences are measured on
+    the same machine state: ``maths_us`` is the controller and the plant alone (the
+    in-process loop), ``nodes_us`` adds the codec, E2E, the host's supervision, the ECU and
+    the dynamometer (frames handed from node to node, no bus), ``period_us`` adds the
+    python-can virtual bus and the scheduler. Medians over the repeats, us per period.
+    """
 
     periods_per_s: float
     frames_per_period: float
     runs: list[float]
+    period_us: float
+    nodes_us: float
+    maths_us: float
+
+
+def shuttle(nodes: StackNodes) -> int:
+    """``run_lockstep``'s schedule with the bus taken out: frames go from node to node.
+
+    Same order as ``Lockstep`` (the ECU, then the host and the dynamometer; the ECU's
+    deadline after a round that moved nothing); returns the periods run.
+    """
+    ecu, host, dyno = nodes.ecu_node, nodes.host, nodes.dyno
+    to_ecu = dyno.start()
+    to_host = ecu.start(0.0)
+    while not host.done:
+        now = nodes.ecu.t
+        moved = bool(to_ecu)
+        for fid, data in to_ecu:
+            to_host += ecu.on_frame(fid, data, now)
+        to_ecu = []
+        out = ecu.tick(now)
+        moved = moved or bool(out) or bool(to_host)
+        to_host += out
+        for fid, data in to_host:
+            to_ecu += host.on_frame(fid, data, now)
+            to_ecu += dyno.on_frame(fid, data, now)
+        to_host = []
+        out = host.tick(now) + dyno.tick(now)
+        moved = moved or bool(out)
+        to_ecu += out
+        if not moved:
+            to_host = ecu.deadline(nodes.ecu.t)
+    return nodes.ecu.k
 
 
 def lockstep(duration_s: float = 1.0, repeats: int = 5) -> LockstepFigures:
     """The whole stack in one process: E2E, supervisor, improved controller with both
-    observers, telemetry every 10 periods, plant with sensors, python-can virtual bus."""
+    observers, telemetry every 10 periods, plant with sensors, python-can virtual bus; and the
+    same scenario without the bus and without the nodes (see ``LockstepFigures``)."""
     sc = replace(PAPER_SCENARIOS["load_step"], duration=duration_s)
-    rates = []
+    config = PRESETS["improved"]
+    rates, maths, nodes = [], [], []
     frames = 0.0
     for _ in range(repeats):
         t0 = time.perf_counter()
-        res = run_lockstep(sc, PRESETS["improved"], TABLE_1)
-        dt = time.perf_counter() - t0
-        rates.append(res.periods / dt)
+        run_in_process(sc, config, TABLE_1)
+        t1 = time.perf_counter()
+        periods = shuttle(make_nodes(sc, config, TABLE_1))
+        t2 = time.perf_counter()
+        res = run_lockstep(sc, config, TABLE_1)
+        t3 = time.perf_counter()
+        # The in-process loop has no handshake: its periods are the scenario's.
+        maths.append((t1 - t0) / round(duration_s / T_S) * 1e6)
+        nodes.append((t2 - t1) / periods * 1e6)
+        rates.append(res.periods / (t3 - t2))
         frames = res.bus_frames / res.periods
-    return LockstepFigures(statistics.median(rates), frames, rates)
+    rate = statistics.median(rates)
+    return LockstepFigures(
+        periods_per_s=rate,
+        frames_per_period=frames,
+        runs=rates,
+        period_us=1e6 / rate,
+        nodes_us=statistics.median(nodes),
+        maths_us=statistics.median(maths),
+    )
 
 
 @dataclass(frozen=True)
@@ -186,18 +244,35 @@ def realtime(
     periods: int = 20_000,
     channel: str | None = None,
     ecu_cpu: int | None = None,
+    spin_us: float | None = None,
+    ecu_fifo: bool = False,
+    speed_rpm: float = 300.0,
 ) -> RealtimeFigures:
     """The ECU here in real time, ``drive run`` as the host in another process, both on
     ``udp_multicast`` over an interface-local IPv6 group.
 
     Latency is measured at the ECU, from sending Feedback k to receiving the VoltageCommand
     that answers it: both processes, the kernel's loopback and the codec in between.
+
+    Parameters
+    ----------
+    spin_us : float or None
+        Busy-wait tail of both runners (``--spin-us``), us; None polls all the time (one
+        period for the ECU, 1 ms for the host): a blocked process in this virtual machine
+        wakes up hundreds of us late.
+    ecu_fifo : bool
+        Run the ECU under SCHED_FIFO. A SCHED_FIFO loop that polls all the time is throttled
+        by the kernel (``sched_rt_runtime_us``: 50 ms stopped every second), so polling runs
+        under SCHED_OTHER on its own core.
+    speed_rpm : float
+        Speed the host holds (the bench starts there). The latency does not depend on it;
+        whether the loop rides through a burst of missed deadlines does.
     """
     group = channel or UDP_MULTICAST_GROUP
     T_s = 1.0 / rate_hz
     duration = periods * T_s
     bench = MotorBench(TABLE_1, seed=0)
-    bench.plant.state.w_m = rpm_to_rad_s(300.0)
+    bench.plant.state.w_m = rpm_to_rad_s(speed_rpm)
     ecu = EcuNode(
         bench,
         EcuConfig(
@@ -207,6 +282,7 @@ def realtime(
             # Count every miss and never trip: the benchmark measures, the watchdog is tested.
             max_missed_deadlines=10**9,
             watchdog_max_s=1e9,
+            heartbeat_timeout_s=1e9,
         ),
     )
     timed = TimedEcu(ecu)
@@ -221,13 +297,19 @@ def realtime(
             "-c",
             group,
             "--speed",
-            "300",
+            f"{speed_rpm:g}",
             "--rate",
             f"{rate_hz:g}",
             "--duration",
             f"{duration:g}",
             "--telemetry-decimation",
             "0",
+            # Count every stall and ride through it, as the ECU here does: the benchmark
+            # measures the loop, the supervision is tested.
+            "--peer-timeout",
+            "10",
+            "--spin-us",
+            f"{1e3 if spin_us is None else spin_us:g}",
             "--json",
         ],
         stdout=subprocess.DEVNULL,
@@ -236,14 +318,23 @@ def realtime(
     bus = open_bus("udp_multicast", group)
     clock = time.monotonic
     try:
-        with realtime_process(cpu=ecu_cpu) as setup:
+        with realtime_process(cpu=ecu_cpu, fifo_priority=10 if ecu_fifo else None) as setup:
 
             def stop() -> bool:
                 timed.measuring = ecu.power_stage_on
                 return host.poll() is not None
 
             first = timed.note(ecu.start(clock()), clock())
-            run_realtime(bus, [timed], T_s, stop, clock=clock, first_frames=first)
+            run_realtime(
+                bus,
+                [timed],
+                T_s,
+                stop,
+                clock=clock,
+                first_frames=first,
+                spin_s=T_s if spin_us is None else spin_us * 1e-6,
+                await_s=T_s if spin_us is None else spin_us * 1e-6,
+            )
     finally:
         bus.shutdown()
         if host.poll() is None:

@@ -24,7 +24,7 @@ from can_protocol import (
     encode,
 )
 from can_protocol.codec import Decoded
-from drive.params import TABLE_1, rpm_to_rad_s
+from drive.params import TABLE_1, EncoderParams, rpm_to_rad_s
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode, Frame
 from sim_backend.plant import PlantState
@@ -269,15 +269,24 @@ def test_realtime_missed_deadline_holds_the_last_voltage_then_watchdog() -> None
     send(ecu, host, host.answer(v1), now=boundary(ecu, -0.5))
     host.take(ecu.tick(boundary(ecu)))
     assert ecu.u_ab_cmd == pytest.approx(v1) and ecu.missed_deadlines == 0
-    for n in range(1, 6):  # no answers: the fallback holds v1
+    held = v1
+    for n in range(1, 6):  # no answers: the fallback holds v1 in the rotor frame
+        counts = [d.message.encoder_count for d in host.feedback[-2:]]
         host.take(ecu.tick(boundary(ecu)))
-        assert ecu.missed_deadlines == n and ecu.u_ab_applied == pytest.approx(v1)
+        # Turned by the angle the encoder saw over the last period.
+        turn = (counts[1] - counts[0]) * 2 * math.pi * TABLE_1.p / EncoderParams().counts_per_rev
+        held = (
+            math.cos(turn) * held[0] - math.sin(turn) * held[1],
+            math.sin(turn) * held[0] + math.cos(turn) * held[1],
+        )
+        assert ecu.missed_deadlines == n and ecu.u_ab_cmd == pytest.approx(held)
+    assert held != pytest.approx(v1)  # the rotor did turn
     # An answer after its boundary is late: counted, not applied, and the boundary is missed.
     # Here the tick itself runs late, as a busy runner's would: the frame's time decides.
     send(ecu, host, host.answer((-30.0, 0.0)), now=boundary(ecu, 0.1))
     host.take(ecu.tick(boundary(ecu, 0.2)))
     assert ecu.late_commands == 1 and ecu.missed_deadlines == 6
-    assert ecu.u_ab_cmd == pytest.approx(v1)
+    assert math.hypot(*ecu.u_ab_cmd) == pytest.approx(math.hypot(*v1))  # still v1, held
     older = VoltageCommand((ecu.k - 1) % 16, 1.0, 1.0)
     send(ecu, host, host.tx.encode(older), now=boundary(ecu, -0.5))
     assert ecu.late_commands == 2  # answers an older Feedback

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -27,7 +29,8 @@ def test_lockstep_deadline_holds_the_last_voltage_and_trips_after_the_watchdog_c
     for n in range(1, 20):
         host.take(ecu.deadline(0.0))  # the answer was lost
         assert ecu.missed_deadlines == n and ecu.fault is Fault.NONE
-        assert ecu.u_ab_applied == pytest.approx(v)  # held
+        # Held: the same magnitude, turned with the rotor (see test_ecu for the angle).
+        assert math.hypot(*ecu.u_ab_applied) == pytest.approx(math.hypot(*v))
     period(ecu, host, (0.0, 0.0))  # an answer in time resets the streak
     for _ in range(19):
         host.take(ecu.deadline(0.0))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import signal
 import subprocess
 import sys
@@ -36,7 +35,7 @@ def controller() -> DriveController:
 # -- coasting over a lost Feedback ------------------------------------------------------------
 
 
-def test_coast_predicts_the_estimator_and_observer_and_turns_the_held_voltage() -> None:
+def test_coast_predicts_the_estimator_and_observer_and_keeps_the_rotor_frame_voltage() -> None:
     ctrl = controller()
     meas = Measurement(1.0, -0.5, 100)
     for _ in range(50):
@@ -53,10 +52,8 @@ def test_coast_predicts_the_estimator_and_observer_and_turns_the_held_voltage() 
     assert est.w_m == w_m
     assert (obs.state.z2_d, obs.state.z2_q) == (z.z2_d, z.z2_q)  # no innovation
     assert obs.state.z1_q != z.z1_q  # but the current was predicted a period on
-    d = 4 * w_m * T_S
-    assert math.hypot(cur.u_d_prev, cur.u_q_prev) == pytest.approx(math.hypot(*u_before))
-    angle = math.atan2(cur.u_q_prev, cur.u_d_prev) - math.atan2(u_before[1], u_before[0])
-    assert angle == pytest.approx(-d)
+    # The ECU holds the voltage in the rotor frame: the dq voltage in flight is unchanged.
+    assert (cur.u_d_prev, cur.u_q_prev) == u_before
 
 
 # -- supervision -----------------------------------------------------------------------------
