@@ -141,7 +141,11 @@ def loop(
         fail("--repeats must be >= 1, --periods >= 100 and --lockstep-s > 0")
     steps = ["control step", "codec", "plant", "bus frame", "lockstep"]
     if not no_realtime:
-        steps.append(f"real time at {rate:g} Hz ({periods} periods)")
+        steps += [
+            f"real time at {rate:g} Hz ({periods} periods)",
+            f"transport alone at {rate:g} Hz",
+            "scheduling gaps",
+        ]
     with Progress(console=stderr, transient=True) as progress:
         task = progress.add_task("bench loop", total=len(steps))
 
@@ -158,8 +162,14 @@ def loop(
         done(3)
         ls = perf.lockstep(lockstep_s, repeats)
         done(4)
-        rt = None if no_realtime else perf.realtime(rate, periods)
-        done(5)
+        rt = floor = gaps = None
+        if not no_realtime:
+            rt = perf.realtime(rate, periods)
+            done(5)
+            floor = perf.transport(rate, periods)
+            done(6)
+            gaps = perf.scheduling_gaps()
+            done(7)
     period_us = 1e6 / ls.periods_per_s
     parts = {
         "control_us": control,
@@ -168,6 +178,14 @@ def loop(
         "bus_us": bus_us * ls.frames_per_period,
     }
     parts["supervisor_and_rest_us"] = period_us - sum(parts.values())
+    # The same layers measured in place, run after run (see perf.LockstepFigures): a part
+    # costs more in the stack than alone, where its code and data stay in the caches.
+    in_situ = {
+        "period_us": ls.period_us,
+        "control_and_plant_us": ls.maths_us,
+        "codec_e2e_nodes_us": ls.nodes_us - ls.maths_us,
+        "bus_and_scheduler_us": ls.period_us - ls.nodes_us,
+    }
     limits = {
         name: max_control_rate_hz(BusTraffic(rate_hz=1.0, **kw), limit_percent=100.0)
         for name, kw in (
@@ -185,6 +203,8 @@ def loop(
         "bus_frame_us": bus_us,
         "frames_per_period": ls.frames_per_period,
         "breakdown_us_per_period": {"period_us": period_us, **parts},
+        "breakdown_in_situ_us_per_period": in_situ,
+        "nodes_without_bus_periods_per_s": 1e6 / ls.nodes_us,
         "bus_limit_hz_at_100_percent": limits,
     }
     if rt is not None:
@@ -197,15 +217,28 @@ def loop(
             "latency_p99_us": rt.latency_p99_us,
             "latency_max_us": rt.latency_max_us,
             "setup": rt.setup,
+            "ecu_periods": rt.ecu_periods,
+            "ecu_fault": rt.ecu_fault,
             "histogram_us": perf.histogram(rt.latency_us),
         }
-        if plot is not None:
-            from cli.plots import plot_latency_histogram
+    if floor is not None and gaps is not None:
+        out["transport"] = {
+            "rate_hz": floor.rate_hz,
+            "pings": floor.pings,
+            "lost": floor.lost,
+            "over_period": floor.over_period,
+            "latency_p50_us": floor.latency_p50_us,
+            "latency_p99_us": floor.latency_p99_us,
+            "latency_max_us": floor.latency_max_us,
+        }
+        out["scheduling_gaps"] = gaps
+    if rt is not None and plot is not None:
+        from cli.plots import plot_latency_histogram
 
-            plot.mkdir(parents=True, exist_ok=True)
-            path = plot / "latency_histogram.png"
-            plot_latency_histogram(rt.latency_us, rt.rate_hz, path)
-            stderr.print(f"wrote {path}")
+        plot.mkdir(parents=True, exist_ok=True)
+        path = plot / "latency_histogram.png"
+        plot_latency_histogram(rt.latency_us, rt.rate_hz, path, floor.latency_us if floor else None)
+        stderr.print(f"wrote {path}")
     if json_out:
         print_json(out)
         return

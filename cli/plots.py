@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -93,13 +94,32 @@ def plot_run(trace: Trace, title: str, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_latency_histogram(latencies_us: list[float], rate_hz: float, path: Path) -> None:
-    """Histogram of Feedback-to-VoltageCommand latency, log count axis, deadline marked."""
+def plot_latency_histogram(
+    latencies_us: list[float], rate_hz: float, path: Path, floor_us: list[float] | None = None
+) -> None:
+    """Histogram of Feedback-to-VoltageCommand latency, log count axis, deadline marked.
+
+    ``floor_us``: the transport's own round trips (ping and echo, nothing computed), drawn
+    over it on the same bins.
+    """
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.hist(latencies_us, bins=100, log=True)
+    values = latencies_us + (floor_us or [])
+    # Log-spaced bins on a log axis: the body (tens of us) and the tail (ms) both show.
+    bins = np.geomspace(10.0, max(max(values, default=1e3), 1e3) * 1.01, 80)
+    ax.hist(np.clip(latencies_us, 10.0, None), bins=bins, log=True, label="whole stack")
+    if floor_us:
+        ax.hist(
+            np.clip(floor_us, 10.0, None),
+            bins=bins,
+            log=True,
+            histtype="step",
+            color="g",
+            label="transport alone (ping/echo)",
+        )
     ax.axvline(1e6 / rate_hz, color="r", lw=1, label=f"deadline ({1e6 / rate_hz:g} us)")
     ax.axvline(200.0, color="k", ls="--", lw=1, label="p99 target (200 us)")
-    ax.set_xlabel("Feedback -> VoltageCommand latency at the ECU (us)")
+    ax.set_xscale("log")
+    ax.set_xlabel("round trip at the ECU (us)")
     ax.set_ylabel("periods")
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)

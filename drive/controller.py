@@ -238,8 +238,8 @@ class DriveController:
     def coast(self) -> None:
         """Advance over one period whose ``Feedback`` never arrived (lost, corrupted).
 
-        No sample and no command this period: the ECU's fallback held the last voltage in the
-        stationary frame. The states move on with what was applied, so that the next
+        No sample and no command this period: the ECU's fallback held the last voltage. The
+        states move on with what was applied, so that the next
         ``step`` sees a consistent past: the speed estimator predicts the angle; the current
         observer predicts one step with no innovation (its own estimate stands in for the
         missing sample); the voltage in flight, which the two-step prediction and the observer

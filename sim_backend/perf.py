@@ -28,6 +28,7 @@ from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
 from sim_backend.bus_run import StackNodes, make_nodes, run_lockstep
 from sim_backend.closed_loop import run_in_process
+from sim_backend.echo import PING_ID, PONG_ID
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.plant import PlantState
 from sim_backend.scenarios import PAPER_SCENARIOS
@@ -205,6 +206,11 @@ class RealtimeFigures:
     latency_p99_us: float
     latency_max_us: float
     setup: dict[str, str]
+    ecu_periods: int
+    """Periods the ECU ran, the handshake included (``periods``: those with the power stage
+    on, each with a latency)."""
+    ecu_fault: str
+    """The fault that ended the run early, or NONE."""
 
 
 class TimedEcu:
@@ -342,20 +348,161 @@ def realtime(
         host.wait()
     lat = sorted(timed.latencies_us)
 
-    def pct(q: float) -> float:
-        return lat[min(len(lat) - 1, int(q * len(lat)))] if lat else math.nan
-
     return RealtimeFigures(
         rate_hz=rate_hz,
         periods=len(lat),
         missed_deadlines=ecu.missed_deadlines,
         late_commands=ecu.late_commands,
         latency_us=lat,
-        latency_p50_us=pct(0.5),
-        latency_p99_us=pct(0.99),
+        latency_p50_us=percentile(lat, 0.5),
+        latency_p99_us=percentile(lat, 0.99),
         latency_max_us=lat[-1] if lat else math.nan,
         setup=setup,
+        ecu_periods=ecu.k,
+        ecu_fault=ecu.fault.name,
     )
+
+
+@dataclass(frozen=True)
+class TransportFigures:
+    """Round trip of the runner, python-can and the kernel alone: a ping and its echo."""
+
+    rate_hz: float
+    pings: int
+    lost: int
+    over_period: int
+    latency_us: list[float]
+    latency_p50_us: float
+    latency_p99_us: float
+    latency_max_us: float
+
+
+class PingNode:
+    """Sends a ping every tick, ``limit`` in all, and times their echoes (``sim_backend.echo``).
+
+    Parameters
+    ----------
+    limit : int
+        Pings to send.
+    linger_s : float
+        How long after the last ping ``done`` waits for its echo, s.
+    """
+
+    def __init__(self, limit: int, linger_s: float = 0.05) -> None:
+        self.limit = limit
+        self.linger_s = linger_s
+        self.latencies_us: list[float] = []
+        self.sent = 0
+        self._sent_at: dict[int, float] = {}
+        self._last_at = math.inf
+
+    def done(self, now: float) -> bool:
+        """All pings sent, and the last one's echo had ``linger_s`` to come back."""
+        return self.sent >= self.limit and now - self._last_at >= self.linger_s
+
+    def tick(self, now: float) -> list[tuple[int, bytes]]:
+        """One ping, numbered in its payload, until the limit."""
+        if self.sent >= self.limit:
+            return []
+        self.sent += 1
+        self._sent_at[self.sent] = self._last_at = now
+        return [(PING_ID, self.sent.to_bytes(8, "little"))]
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[tuple[int, bytes]]:
+        """Time an echo."""
+        if arbitration_id == PONG_ID:
+            t0 = self._sent_at.pop(int.from_bytes(data, "little"), None)
+            if t0 is not None:
+                self.latencies_us.append((now - t0) * 1e6)
+        return []
+
+
+def percentile(sorted_values: list[float], q: float) -> float:
+    """The q-quantile of sorted values (nearest rank below), NaN if there are none."""
+    if not sorted_values:
+        return math.nan
+    return sorted_values[min(len(sorted_values) - 1, int(q * len(sorted_values)))]
+
+
+def transport(
+    rate_hz: float = 2000.0,
+    pings: int = 20_000,
+    spin_us: float | None = None,
+    channel: str | None = None,
+) -> TransportFigures:
+    """Ping-pong between this process and an echo process over ``udp_multicast``.
+
+    The same runner, settings and cores as ``realtime`` (this side as the ECU, the echo as the
+    host), with nothing to compute: the floor under the whole stack's latency.
+    """
+    group = channel or UDP_MULTICAST_GROUP
+    T_s = 1.0 / rate_hz
+    spin = T_s if spin_us is None else spin_us * 1e-6
+    duration = pings * T_s
+    # The echo's runner ticks every 1 ms like the host's, and polls as ``realtime``'s host does.
+    echo_spin_us = 1e3 if spin_us is None else spin_us
+    echo = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sim_backend.echo",
+            group,
+            f"{duration + 3.0:g}",
+            f"{echo_spin_us:g}",
+        ]
+    )
+    bus = open_bus("udp_multicast", group)
+    node = PingNode(pings)
+    try:
+        time.sleep(1.0)  # the echo's bus is open
+        with realtime_process(fifo_priority=None):
+            run_realtime(
+                bus,
+                [node],
+                T_s,
+                lambda: node.done(time.monotonic()),
+                spin_s=spin,
+                await_s=spin,
+            )
+    finally:
+        bus.shutdown()
+        echo.kill()
+        echo.wait()
+    lat = sorted(node.latencies_us)
+    return TransportFigures(
+        rate_hz=rate_hz,
+        pings=node.sent,
+        lost=node.sent - len(lat),
+        over_period=sum(1 for x in lat if x > T_s * 1e6),
+        latency_us=lat,
+        latency_p50_us=percentile(lat, 0.5),
+        latency_p99_us=percentile(lat, 0.99),
+        latency_max_us=lat[-1] if lat else math.nan,
+    )
+
+
+def scheduling_gaps(duration_s: float = 5.0, cpu: int | None = None) -> dict[str, float]:
+    """How long a Python loop that never blocks is kept off its core, on the ECU's core.
+
+    The loop only reads the clock; every gap above 100 us between two reads is time the kernel
+    or the hypervisor took. No runner, bus or syscall: a floor under every real-time figure.
+    """
+    gaps: list[float] = []
+    with realtime_process(cpu=cpu, fifo_priority=None):
+        clock = time.monotonic
+        prev = clock()
+        end = prev + duration_s
+        while prev < end:
+            now = clock()
+            if now - prev > 1e-4:
+                gaps.append((now - prev) * 1e6)
+            prev = now
+    return {
+        "duration_s": duration_s,
+        "gaps_over_100us": len(gaps),
+        "gaps_over_500us": sum(1 for g in gaps if g > 500.0),
+        "max_gap_us": max(gaps, default=0.0),
+    }
 
 
 def histogram(

@@ -21,6 +21,15 @@ def test_bench_loop_json_keys() -> None:
     parts = out["breakdown_us_per_period"]
     assert set(parts) >= {"period_us", "control_us", "plant_us", "codec_us", "bus_us"}
     assert abs(sum(v for k, v in parts.items() if k != "period_us") - parts["period_us"]) < 1e-6
+    in_situ = out["breakdown_in_situ_us_per_period"]
+    assert set(in_situ) == {
+        "period_us",
+        "control_and_plant_us",
+        "codec_e2e_nodes_us",
+        "bus_and_scheduler_us",
+    }
+    assert abs(sum(in_situ.values()) - 2 * in_situ["period_us"]) < 1e-6
+    assert out["nodes_without_bus_periods_per_s"] > 0
     limits = out["bus_limit_hz_at_100_percent"]
     assert 3500 < limits["classic_1mbit"] < 3750
     assert 8500 < limits["fd_1_5mbit"] < 8900
