@@ -259,13 +259,16 @@ def run_realtime(
     spin_s: float = 0.0,
     await_s: float = 0.0,
     rx_period_s: float | None = None,
+    rx_timestamps: bool = False,
+    start: float | None = None,
 ) -> None:
     """Serve nodes on one bus against the wall clock until ``stop()``.
 
     Every received frame goes to every node (each filters its own); ``tick`` is called at every
-    multiple of ``tick_period_s`` from the start (missed boundaries are caught up one call each,
-    and after 100 the schedule resynchronises instead of drifting). Nodes sharing the bus do not
-    hear each other's frames, as on a real bus where a controller does not receive its own.
+    multiple of ``tick_period_s`` from ``start`` (missed boundaries are caught up one call
+    each; after 100 the schedule skips ahead by whole periods, keeping its phase). Nodes
+    sharing the bus do not hear each other's frames, as on a real bus where a controller does
+    not receive its own.
     Error frames are not handed to the nodes; one reporting bus-off raises ``BusOff``.
     python-can errors propagate to the caller, which decides how to stop.
 
@@ -288,13 +291,24 @@ def run_realtime(
     rx_period_s : float or None
         Frames are expected every ``rx_period_s`` (a host receiving Feedback): poll from
         ``spin_s`` before the next one is due until a frame comes.
+    start : float or None
+        Origin of the tick schedule on ``clock`` (default: now). An ECU started at ``t_0``
+        passes ``t_0``, so that the ticks fall on its period boundaries, not beside them.
+    rx_timestamps : bool
+        Hand ``on_frame`` the frame's reception timestamp (SocketCAN and udp_multicast stamp
+        frames in the kernel, on the ``time.time`` clock; it is mapped onto ``clock``), not the
+        moment the loop woke up to read it: an ECU then judges a command by when it arrived,
+        as a CAN controller's timestamp would, not by when its process was scheduled.
 
     Polling only in these windows keeps a SCHED_FIFO loop under the kernel's real-time
     throttling (``sched_rt_runtime_us``, 95 % by default), which stops a loop that never
     sleeps for 50 ms of every second.
     """
-    start = clock()
-    poll_until = start
+    now = clock()
+    if start is None:
+        start = now
+    poll_until = now
+    epoch_offset = time.time() - now
 
     def send(frames: list[Frame], now: float) -> None:
         nonlocal poll_until
@@ -307,7 +321,7 @@ def run_realtime(
             poll_until = max(poll_until, now + await_s)
 
     if first_frames:
-        send(first_frames, start)
+        send(first_frames, now)
     next_tick = start + tick_period_s
     next_rx = math.inf
     while not stop():
@@ -325,8 +339,11 @@ def run_realtime(
             if monitor is not None:
                 monitor(msg)
             data = bytes(msg.data)
+            at = now
+            if rx_timestamps and msg.timestamp:
+                at = min(now, msg.timestamp - epoch_offset)
             for node in nodes:
-                send(node.on_frame(msg.arbitration_id, data, now), now)
+                send(node.on_frame(msg.arbitration_id, data, at), now)
             if tick_after_frame:
                 for node in nodes:
                     send(node.tick(now), now)
@@ -335,4 +352,4 @@ def run_realtime(
                 send(node.tick(now), now)
             next_tick += tick_period_s
             if now - next_tick > 100 * tick_period_s:
-                next_tick = now + tick_period_s
+                next_tick += math.ceil((now - next_tick) / tick_period_s) * tick_period_s

@@ -76,11 +76,13 @@ def control(
     mf = motor_from_option(motor)
     bench = BenchConfig(T_s=sample_period(rate), encoder=mf.encoder, seed=seed)
     total = len(names) * len(ctrl_names)
-    with Progress(console=stderr, transient=True) as progress:
+    # Refreshed on each step, with no thread of its own: a refresh thread takes the GIL from
+    # the measured loop ten times a second (up to the 5 ms switch interval each time).
+    with Progress(console=stderr, transient=True, auto_refresh=False) as progress:
         task = progress.add_task("bench control", total=total)
 
         def advance(sc: str, c: str) -> None:
-            progress.update(task, advance=1, description=f"{sc} / {c}")
+            progress.update(task, advance=1, description=f"{sc} / {c}", refresh=True)
 
         result = run_experiments(
             [PAPER_SCENARIOS[n] for n in names],
@@ -144,13 +146,20 @@ def loop(
         steps += [
             f"real time at {rate:g} Hz ({periods} periods)",
             f"transport alone at {rate:g} Hz",
-            "scheduling gaps",
+            "scheduling gaps (one, then two busy cores)",
         ]
-    with Progress(console=stderr, transient=True) as progress:
+    # Refreshed on each step, with no thread of its own: a refresh thread takes the GIL from
+    # the measured loop ten times a second (up to the 5 ms switch interval each time).
+    with Progress(console=stderr, transient=True, auto_refresh=False) as progress:
         task = progress.add_task("bench loop", total=len(steps))
 
         def done(i: int) -> None:
-            progress.update(task, completed=i + 1, description=steps[min(i + 1, len(steps) - 1)])
+            progress.update(
+                task,
+                completed=i + 1,
+                description=steps[min(i + 1, len(steps) - 1)],
+                refresh=True,
+            )
 
         control = perf.control_step_us(repeats=repeats)
         done(0)
@@ -168,7 +177,10 @@ def loop(
             done(5)
             floor = perf.transport(rate, periods)
             done(6)
-            gaps = perf.scheduling_gaps()
+            gaps = {
+                "one_busy_cpu": perf.scheduling_gaps(busy_cpus=1),
+                "two_busy_cpus": perf.scheduling_gaps(busy_cpus=2),
+            }
             done(7)
     period_us = 1e6 / ls.periods_per_s
     parts = {
@@ -217,6 +229,8 @@ def loop(
             "latency_p99_us": rt.latency_p99_us,
             "latency_max_us": rt.latency_max_us,
             "setup": rt.setup,
+            "feedback_lag_p50_us": rt.feedback_lag_p50_us,
+            "feedback_lag_p99_us": rt.feedback_lag_p99_us,
             "ecu_periods": rt.ecu_periods,
             "ecu_fault": rt.ecu_fault,
             "histogram_us": perf.histogram(rt.latency_us),

@@ -111,15 +111,18 @@ def sim(
     error = None
     try:
         with sigterm_as_interrupt(), realtime_process(fifo_priority=None if lockstep else 10):
+            t_0 = time.monotonic()
             run_realtime(
                 bus,
                 [node_],
                 LOCKSTEP_IDLE_S / 10 if lockstep else T_s,
                 lambda: t_end is not None and time.monotonic() >= t_end,
-                first_frames=node_.start(time.monotonic()),
+                first_frames=node_.start(t_0),
+                start=t_0,
                 tick_after_frame=lockstep,
                 spin_s=spin_s,
                 await_s=spin_s,
+                rx_timestamps=not lockstep,
             )
     except KeyboardInterrupt:
         stderr.print("stopped")

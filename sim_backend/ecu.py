@@ -290,6 +290,12 @@ class EcuNode:
         return self._k * self.config.T_s
 
     @property
+    def sampled_at(self) -> float:
+        """Real time: the wall-clock boundary of the present sampling instant t_k, s (the
+        schedule's, whenever the runner got there)."""
+        return self._anchor + self._k * self.config.T_s
+
+    @property
     def missed_deadlines(self) -> int:
         """Periods entered with the power stage on and no valid answer in time."""
         return self._missed

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import cmath
 import math
+import multiprocessing
+import os
 import statistics
 import subprocess
 import sys
@@ -206,6 +208,10 @@ class RealtimeFigures:
     latency_p99_us: float
     latency_max_us: float
     setup: dict[str, str]
+    feedback_lag_p50_us: float
+    feedback_lag_p99_us: float
+    """How late after its boundary a Feedback left: the deadline is the next boundary, so
+    this eats into the round trip's budget."""
     ecu_periods: int
     """Periods the ECU ran, the handshake included (``periods``: those with the power stage
     on, each with a latency)."""
@@ -220,6 +226,8 @@ class TimedEcu:
         self.ecu = ecu
         self.measuring = False
         self.latencies_us: list[float] = []
+        self.feedback_lag_us: list[float] = []
+        """How long after its boundary each Feedback left (the runner's punctuality)."""
         self._sent_at: dict[int, float] = {}
         self._feedback_id = encode(Feedback(0.0, 0.0, 0), 0, ecu.config.node_id)[0]
 
@@ -228,6 +236,8 @@ class TimedEcu:
         for fid, data in frames:
             if fid == self._feedback_id:
                 self._sent_at[data[1] & 0x0F] = now  # the alive counter's nibble
+                if self.measuring:
+                    self.feedback_lag_us.append((now - self.ecu.sampled_at) * 1e6)
         return frames
 
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[tuple[int, bytes]]:
@@ -250,8 +260,9 @@ def realtime(
     periods: int = 20_000,
     channel: str | None = None,
     ecu_cpu: int | None = None,
-    spin_us: float | None = None,
-    ecu_fifo: bool = False,
+    host_spin_us: float = 1e3,
+    ecu_spin_us: float = 150.0,
+    ecu_fifo: bool = True,
     speed_rpm: float = 300.0,
 ) -> RealtimeFigures:
     """The ECU here in real time, ``drive run`` as the host in another process, both on
@@ -262,14 +273,18 @@ def realtime(
 
     Parameters
     ----------
-    spin_us : float or None
-        Busy-wait tail of both runners (``--spin-us``), us; None polls all the time (one
-        period for the ECU, 1 ms for the host): a blocked process in this virtual machine
-        wakes up hundreds of us late.
+    host_spin_us, ecu_spin_us : float
+        Busy-wait windows of the two runners (``--spin-us``), us. The defaults are what this
+        machine allows: a blocked process wakes up 50-300 us late here (an idle vCPU halts),
+        so the host polls all the time (its tick is 1 ms); but two processes that poll all
+        the time exceed the virtual machine's CPU quota, and the hypervisor then stops the
+        whole machine for up to 100 ms in every 100 ms (``scheduling_gaps(busy_cpus=2)``).
+        The ECU therefore polls only within 150 us of each boundary and for 150 us after
+        each Feedback, while its answer is due.
     ecu_fifo : bool
         Run the ECU under SCHED_FIFO. A SCHED_FIFO loop that polls all the time is throttled
-        by the kernel (``sched_rt_runtime_us``: 50 ms stopped every second), so polling runs
-        under SCHED_OTHER on its own core.
+        by the kernel (``sched_rt_runtime_us``: 50 ms stopped every second); one that polls
+        in windows stays under the limit.
     speed_rpm : float
         Speed the host holds (the bench starts there). The latency does not depend on it;
         whether the loop rides through a burst of missed deadlines does.
@@ -315,7 +330,7 @@ def realtime(
             "--peer-timeout",
             "10",
             "--spin-us",
-            f"{1e3 if spin_us is None else spin_us:g}",
+            f"{host_spin_us:g}",
             "--json",
         ],
         stdout=subprocess.DEVNULL,
@@ -330,7 +345,8 @@ def realtime(
                 timed.measuring = ecu.power_stage_on
                 return host.poll() is not None
 
-            first = timed.note(ecu.start(clock()), clock())
+            t_0 = clock()
+            first = timed.note(ecu.start(t_0), t_0)
             run_realtime(
                 bus,
                 [timed],
@@ -338,8 +354,10 @@ def realtime(
                 stop,
                 clock=clock,
                 first_frames=first,
-                spin_s=T_s if spin_us is None else spin_us * 1e-6,
-                await_s=T_s if spin_us is None else spin_us * 1e-6,
+                start=t_0,
+                spin_s=ecu_spin_us * 1e-6,
+                await_s=ecu_spin_us * 1e-6,
+                rx_timestamps=True,
             )
     finally:
         bus.shutdown()
@@ -358,6 +376,8 @@ def realtime(
         latency_p99_us=percentile(lat, 0.99),
         latency_max_us=lat[-1] if lat else math.nan,
         setup=setup,
+        feedback_lag_p50_us=percentile(sorted(timed.feedback_lag_us), 0.5),
+        feedback_lag_p99_us=percentile(sorted(timed.feedback_lag_us), 0.99),
         ecu_periods=ecu.k,
         ecu_fault=ecu.fault.name,
     )
@@ -427,7 +447,9 @@ def percentile(sorted_values: list[float], q: float) -> float:
 def transport(
     rate_hz: float = 2000.0,
     pings: int = 20_000,
-    spin_us: float | None = None,
+    host_spin_us: float = 1e3,
+    ecu_spin_us: float = 150.0,
+    ecu_fifo: bool = True,
     channel: str | None = None,
 ) -> TransportFigures:
     """Ping-pong between this process and an echo process over ``udp_multicast``.
@@ -437,10 +459,8 @@ def transport(
     """
     group = channel or UDP_MULTICAST_GROUP
     T_s = 1.0 / rate_hz
-    spin = T_s if spin_us is None else spin_us * 1e-6
+    spin = ecu_spin_us * 1e-6
     duration = pings * T_s
-    # The echo's runner ticks every 1 ms like the host's, and polls as ``realtime``'s host does.
-    echo_spin_us = 1e3 if spin_us is None else spin_us
     echo = subprocess.Popen(
         [
             sys.executable,
@@ -448,14 +468,14 @@ def transport(
             "sim_backend.echo",
             group,
             f"{duration + 3.0:g}",
-            f"{echo_spin_us:g}",
+            f"{host_spin_us:g}",
         ]
     )
     bus = open_bus("udp_multicast", group)
     node = PingNode(pings)
     try:
         time.sleep(1.0)  # the echo's bus is open
-        with realtime_process(fifo_priority=None):
+        with realtime_process(fifo_priority=10 if ecu_fifo else None):
             run_realtime(
                 bus,
                 [node],
@@ -463,6 +483,7 @@ def transport(
                 lambda: node.done(time.monotonic()),
                 spin_s=spin,
                 await_s=spin,
+                rx_timestamps=True,
             )
     finally:
         bus.shutdown()
@@ -481,27 +502,51 @@ def transport(
     )
 
 
-def scheduling_gaps(duration_s: float = 5.0, cpu: int | None = None) -> dict[str, float]:
-    """How long a Python loop that never blocks is kept off its core, on the ECU's core.
+def _busy(duration_s: float, cpu: int) -> None:
+    """Keep a core busy for a while (a second polling process, for ``scheduling_gaps``)."""
+    os.sched_setaffinity(0, {cpu})
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        pass
+
+
+def scheduling_gaps(
+    duration_s: float = 5.0, busy_cpus: int = 1, cpu: int | None = None
+) -> dict[str, float]:
+    """How long a Python loop that never blocks is kept off its core.
 
     The loop only reads the clock; every gap above 100 us between two reads is time the kernel
     or the hypervisor took. No runner, bus or syscall: a floor under every real-time figure.
+    With ``busy_cpus=2`` another process spins on the other core meanwhile, as two polling
+    runners would.
     """
     gaps: list[float] = []
-    with realtime_process(cpu=cpu, fifo_priority=None):
-        clock = time.monotonic
-        prev = clock()
-        end = prev + duration_s
-        while prev < end:
-            now = clock()
-            if now - prev > 1e-4:
-                gaps.append((now - prev) * 1e6)
-            prev = now
+    others = [
+        multiprocessing.get_context("spawn").Process(target=_busy, args=(duration_s + 0.5, c))
+        for c in range(busy_cpus - 1)
+    ]
+    for p in others:
+        p.start()
+    try:
+        with realtime_process(cpu=cpu, fifo_priority=None):
+            clock = time.monotonic
+            prev = clock()
+            end = prev + duration_s
+            while prev < end:
+                now = clock()
+                if now - prev > 1e-4:
+                    gaps.append((now - prev) * 1e6)
+                prev = now
+    finally:
+        for p in others:
+            p.join()
     return {
         "duration_s": duration_s,
+        "busy_cpus": busy_cpus,
         "gaps_over_100us": len(gaps),
         "gaps_over_500us": sum(1 for g in gaps if g > 500.0),
         "max_gap_us": max(gaps, default=0.0),
+        "time_lost_percent": 100.0 * sum(gaps) * 1e-6 / duration_s,
     }
 
 
