@@ -15,6 +15,8 @@ import pytest
         (["run", "--bogus"], "No such option: --bogus"),
         (["nope"], "No such command 'nope'"),
         (["bench", "control", "--scenario", "nope"], "unknown scenario 'nope'"),
+        (["run", "--spin-us", "-1"], "--spin-us must be >= 0, got -1"),
+        (["sim", "--spin-us", "-5"], "--spin-us must be >= 0, got -5"),
     ],
 )
 def test_bad_options_give_one_line_and_exit_2(args: list[str], words: str) -> None:

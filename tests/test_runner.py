@@ -166,3 +166,38 @@ def test_echo_answers_pings_only_and_the_pinger_times_them() -> None:
     ping.on_frame(*pong, 1.000125)
     ping.on_frame(*pong, 1.0003)  # a duplicate echo is not timed twice
     assert ping.latencies_us == [pytest.approx(125.0)]
+
+
+def test_ticks_fall_on_the_boundaries_of_the_given_start() -> None:
+    bus = ScriptedBus([0.0], [])
+    clock = bus.clock
+    with bus:
+        run_realtime(
+            bus,
+            [Ticker()],
+            1e-3,
+            lambda: clock[0] >= 0.0025,
+            clock=lambda: clock[0],
+            start=-3e-4,  # an ECU started 300 us before the runner
+        )
+    assert [round(at * 1e3, 6) for at, _ in bus.sent] == [0.7, 1.7, 2.7]
+
+
+def test_a_long_stall_skips_whole_periods_and_keeps_the_phase() -> None:
+    bus = ScriptedBus([0.0], [])
+    clock = bus.clock
+    stalled = [False]
+
+    class Staller(Ticker):
+        def tick(self, now: float) -> list[Frame]:
+            if not stalled[0]:
+                stalled[0] = True
+                clock[0] += 0.2503  # the process was away for 250 ticks
+            return super().tick(now)
+
+    with bus:
+        run_realtime(bus, [Staller()], 1e-3, lambda: clock[0] >= 0.2545, clock=lambda: clock[0])
+    ticks = [at * 1e3 for at, _ in bus.sent]
+    # Over 100 ticks behind: no catching up tick by tick, but back on the 1 ms grid at once.
+    assert len(ticks) < 10
+    assert all(min(t % 1.0, 1.0 - t % 1.0) < 1e-6 for t in ticks[-3:])
