@@ -10,7 +10,15 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from cli.common import JsonOut, fail, motor_from_option, print_json, sample_period, stderr
+from cli.common import (
+    JsonOut,
+    fail,
+    motor_from_option,
+    print_json,
+    sample_period,
+    stderr,
+    table_cell,
+)
 from cli.plots import plot_paper_figures
 from drive.controller import ControllerConfig
 from drive.params import MotorParams
@@ -29,14 +37,6 @@ def bus_runner(
 ) -> Trace:
     """One scenario through the whole stack: host and simulated ECU on a virtual bus."""
     return run_lockstep(sc, cfg, motor, bench).trace
-
-
-def _fmt(v: object) -> str:
-    if isinstance(v, bool):
-        return "yes" if v else "NO"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
 
 
 @app.command("control")
@@ -112,7 +112,7 @@ def control(
         for c in by_ctrl:
             table.add_column(c, justify="right")
         for key in next(iter(by_ctrl.values())):
-            table.add_row(key, *(_fmt(by_ctrl[c][key]) for c in by_ctrl))
+            table.add_row(key, *(table_cell(by_ctrl[c][key]) for c in by_ctrl))
         typer.echo("")
         Console().print(table)
 
@@ -263,7 +263,7 @@ def loop(
         if isinstance(value, dict):
             for k2, v2 in value.items():
                 if k2 != "histogram_us":
-                    table.add_row(f"{key}.{k2}", _fmt(v2))
+                    table.add_row(f"{key}.{k2}", table_cell(v2))
         elif not isinstance(value, list):
-            table.add_row(key, _fmt(value))
+            table.add_row(key, table_cell(value))
     Console().print(table)

@@ -42,6 +42,15 @@ def _clean(value: Any) -> Any:
     return value
 
 
+def table_cell(value: object) -> str:
+    """A value as a table shows it: booleans as yes/NO, floats to 4 significant digits."""
+    if isinstance(value, bool):
+        return "yes" if value else "NO"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
 def print_json(obj: dict[str, Any]) -> None:
     """Exactly one JSON object on stdout."""
     sys.stdout.write(json.dumps(_clean(obj), indent=2, sort_keys=False) + "\n")

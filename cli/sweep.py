@@ -27,7 +27,15 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from cli.common import JsonOut, fail, motor_from_option, print_json, sample_period, stderr
+from cli.common import (
+    JsonOut,
+    fail,
+    motor_from_option,
+    print_json,
+    sample_period,
+    stderr,
+    table_cell,
+)
 from drive.presets import PRESETS
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.experiments import motor_json
@@ -306,14 +314,6 @@ def _summary(results: Sequence[PointResult], ctrls: Sequence[str]) -> dict[str, 
     return out
 
 
-def _fmt(v: object) -> str:
-    if isinstance(v, bool):
-        return "yes" if v else "NO"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-
-
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return f"{type(exc).__name__}: {text[0] if text else ''}"
@@ -490,8 +490,8 @@ def sweep(
         table.add_row(
             *(f"{r.params[n]:g}" for n in grid.names),
             r.controller,
-            *(_fmt(r.metrics[k]) for k in cols),
-            _fmt(r.metrics["stable"]),
+            *(table_cell(r.metrics[k]) for k in cols),
+            table_cell(r.metrics["stable"]),
             ", ".join(r.faults),
         )
     console.print(table)
