@@ -157,10 +157,8 @@ class Lockstep:
 
         def sender(frames: list[Frame]) -> None:
             ts = timestamp()
-            for fid, data in frames:
-                msg = FrameMessage(
-                    arbitration_id=fid, data=data, is_extended_id=False, timestamp=ts, check=False
-                )
+            for frame in frames:
+                msg = to_message(frame, ts)
                 send(msg)
                 for i in others:
                     pending[i] += 1
@@ -171,14 +169,14 @@ class Lockstep:
         return sender
 
     def _groups(self) -> list[tuple[Callable[[list[Frame]], None], tuple[Node, ...]]]:
+        if len(self.nodes) != len(self.buses):
+            raise ValueError(f"{len(self.buses)} buses for {len(self.nodes)} node groups")
         if len(self._pending) != len(self.buses):
             self._pending[:] = [0] * len(self.buses)
         groups = []
         for i, entry in enumerate(self.nodes):
             group: tuple[Node, ...] = tuple(entry) if isinstance(entry, Sequence) else (entry,)
             groups.append((self._sender(i), group))
-        if len(groups) != len(self.buses):
-            raise ValueError(f"{len(self.buses)} buses for {len(groups)} node groups")
         return groups
 
     def start(self, frames_per_node: Sequence[list[Frame]]) -> None:
@@ -199,13 +197,13 @@ class Lockstep:
         last_progress = self.clock()
         pending = self._pending
         served = []
-        pacer_send = None
+        pacer = None  # the pacer's deadline, and the sender of its bus
         for i, (send, group) in enumerate(self._groups()):
             on_frames = tuple(node.on_frame for node in group)
             ticks = tuple(node.tick for node in group)
             served.append((i, self.buses[i].recv, send, on_frames, ticks))
             if self.pacer is not None and self.pacer in group:
-                pacer_send = send
+                pacer = (self.pacer.deadline, send)
         # Poll every bus until empty in the first round: a run interrupted between a send and
         # its count (Ctrl-C lands anywhere) must not leave a frame unread in the next run.
         pending[:] = [1 << 30] * len(pending)
@@ -233,13 +231,12 @@ class Lockstep:
                         moved = True
                         send(out)
             rounds += 1
-            if not moved and pacer_send is not None:
-                assert self.pacer is not None
+            if not moved and pacer is not None:
                 self.deadlines += 1
-                out = self.pacer.deadline(node_clock())
+                out = pacer[0](node_clock())
                 if out:
                     moved = True
-                    pacer_send(out)
+                    pacer[1](out)
             if moved:
                 last_progress = self.clock()
             elif self.clock() - last_progress > stall_timeout_s:

@@ -10,6 +10,7 @@ Run as ``python -m sim_backend.echo GROUP DURATION_S SPIN_US`` (``udp_multicast`
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -44,7 +45,7 @@ def main(argv: list[str]) -> int:
     end = time.monotonic() + duration_s
     try:
         # The host's core, as ``drive run`` takes it; SCHED_OTHER like the host.
-        with realtime_process(cpu=0, fifo_priority=None):
+        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
             run_realtime(
                 bus,
                 [EchoNode()],

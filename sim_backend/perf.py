@@ -365,7 +365,7 @@ def realtime(
             host.kill()
         host.wait()
     lat = sorted(timed.latencies_us)
-
+    lag = sorted(timed.feedback_lag_us)
     return RealtimeFigures(
         rate_hz=rate_hz,
         periods=len(lat),
@@ -374,10 +374,10 @@ def realtime(
         latency_us=lat,
         latency_p50_us=percentile(lat, 0.5),
         latency_p99_us=percentile(lat, 0.99),
-        latency_max_us=lat[-1] if lat else math.nan,
+        latency_max_us=percentile(lat, 1.0),
         setup=setup,
-        feedback_lag_p50_us=percentile(sorted(timed.feedback_lag_us), 0.5),
-        feedback_lag_p99_us=percentile(sorted(timed.feedback_lag_us), 0.99),
+        feedback_lag_p50_us=percentile(lag, 0.5),
+        feedback_lag_p99_us=percentile(lag, 0.99),
         ecu_periods=ecu.k,
         ecu_fault=ecu.fault.name,
     )
@@ -438,7 +438,8 @@ class PingNode:
 
 
 def percentile(sorted_values: list[float], q: float) -> float:
-    """The q-quantile of sorted values (nearest rank below), NaN if there are none."""
+    """The q-quantile of sorted values (nearest rank below; 1.0: the largest), NaN if there
+    are none."""
     if not sorted_values:
         return math.nan
     return sorted_values[min(len(sorted_values) - 1, int(q * len(sorted_values)))]
@@ -498,7 +499,7 @@ def transport(
         latency_us=lat,
         latency_p50_us=percentile(lat, 0.5),
         latency_p99_us=percentile(lat, 0.99),
-        latency_max_us=lat[-1] if lat else math.nan,
+        latency_max_us=percentile(lat, 1.0),
     )
 
 
