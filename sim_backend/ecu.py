@@ -78,6 +78,7 @@ from can_protocol import (
 from can_protocol.inject import DelayLine, InjectionSpec, Injector, add_counts
 from drive import cia402
 from drive.params import rpm_to_rad_s
+from drive.transforms import inverse_park
 from sim_backend.bench import MotorBench
 
 TWO_PI = 2.0 * math.pi
@@ -514,10 +515,8 @@ class EcuNode:
             # angle the encoder saw the rotor move over the last period. Held in the stationary
             # frame it would slip against the rotor by w_e T_s a period, and a burst of misses
             # at speed (a stalled host) would drive the currents to OVERCURRENT.
-            u_a, u_b = self._u_apply
-            turn = self._counts_moved * self._rad_e_per_count
-            c, s = math.cos(turn), math.sin(turn)
-            self._u_apply = (c * u_a - s * u_b, s * u_a + c * u_b)
+            # inverse_park turns a vector forward by an angle.
+            self._u_apply = inverse_park(*self._u_apply, self._counts_moved * self._rad_e_per_count)
             self._missed += 1
             self._consecutive_missed += 1
             if self._consecutive_missed >= self._watchdog_periods:
