@@ -7,7 +7,6 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import Progress
 from rich.table import Table
 
 from cli.common import (
@@ -15,6 +14,7 @@ from cli.common import (
     fail,
     motor_from_option,
     print_json,
+    progress_bar,
     sample_period,
     stderr,
     table_cell,
@@ -76,9 +76,7 @@ def control(
     mf = motor_from_option(motor)
     bench = BenchConfig(T_s=sample_period(rate), encoder=mf.encoder, seed=seed)
     total = len(names) * len(ctrl_names)
-    # Refreshed on each step, with no thread of its own: a refresh thread takes the GIL from
-    # the measured loop ten times a second (up to the 5 ms switch interval each time).
-    with Progress(console=stderr, transient=True, auto_refresh=False) as progress:
+    with progress_bar() as progress:
         task = progress.add_task("bench control", total=total)
 
         def advance(sc: str, c: str) -> None:
@@ -148,9 +146,7 @@ def loop(
             f"transport alone at {rate:g} Hz",
             "scheduling gaps (one, then two busy cores)",
         ]
-    # Refreshed on each step, with no thread of its own: a refresh thread takes the GIL from
-    # the measured loop ten times a second (up to the 5 ms switch interval each time).
-    with Progress(console=stderr, transient=True, auto_refresh=False) as progress:
+    with progress_bar() as progress:
         task = progress.add_task("bench loop", total=len(steps))
 
         def done(i: int) -> None:

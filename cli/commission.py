@@ -33,7 +33,15 @@ from cli.busopts import (
     check_budget_or_fail,
     open_bus_or_fail,
 )
-from cli.common import JsonOut, fail, motor_from_option, print_json, sample_period, stderr
+from cli.common import (
+    JsonOut,
+    fail,
+    motor_from_option,
+    print_json,
+    progress_bar,
+    sample_period,
+    stderr,
+)
 from cli.run import sigterm_as_interrupt
 from drive.commission import (
     METHODS,
@@ -208,13 +216,10 @@ def commission(
         f" {max_voltage:g} V"
     )
     started = time.monotonic()
-    bar = Progress(
+    bar = progress_bar(
         TextColumn("{task.description}"),
         BarColumn(),
         TextColumn("{task.completed}/{task.total} steps"),
-        console=stderr,
-        auto_refresh=False,  # refreshed on each change: no thread of its own
-        transient=True,
     )
     try:
         with sigterm_as_interrupt(), bar:

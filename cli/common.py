@@ -11,6 +11,7 @@ from typing import Annotated, Any, NoReturn
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import Progress, ProgressColumn
 
 from drive.controller import ControllerConfig
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
@@ -40,6 +41,16 @@ def _clean(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [_clean(v) for v in value]
     return value
+
+
+def progress_bar(*columns: str | ProgressColumn) -> Progress:
+    """A transient progress bar on stderr that refreshes only when told to (``refresh=True``
+    on ``update``, or ``refresh()``).
+
+    rich's default refresh thread would take the GIL from the loop being run or measured ten
+    times a second, up to the 5 ms switch interval each time.
+    """
+    return Progress(*columns, console=stderr, transient=True, auto_refresh=False)
 
 
 def table_cell(value: object) -> str:

@@ -24,7 +24,7 @@ import typer
 from matplotlib.colors import BoundaryNorm, Colormap, ListedColormap, LogNorm, Normalize
 from matplotlib.patches import Patch
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from cli.common import (
@@ -32,6 +32,7 @@ from cli.common import (
     fail,
     motor_from_option,
     print_json,
+    progress_bar,
     sample_period,
     stderr,
     table_cell,
@@ -395,19 +396,17 @@ def sweep(
     )
     tasks = sw.tasks()
 
-    progress = Progress(
+    progress = progress_bar(
         TextColumn("[bold]sweep {task.description}"),
         BarColumn(),
         TextColumn("{task.completed}/{task.total} done, {task.fields[left]} left"),
         TimeElapsedColumn(),
         TimeRemainingColumn(),
-        console=stderr,
-        transient=True,
     )
     task_id = progress.add_task(sc.name, total=len(tasks), left=len(tasks))
 
     def advance(done: int, total: int) -> None:
-        progress.update(task_id, completed=done, left=total - done)
+        progress.update(task_id, completed=done, left=total - done, refresh=True)
 
     executor: dict[str, Any]
     t0 = time.perf_counter()
