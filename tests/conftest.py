@@ -2,22 +2,39 @@
 
 from __future__ import annotations
 
-import gc
+import functools
 import threading
 import time
+import weakref
 from collections.abc import Iterator
 
 import can
 import pytest
 
+_OPENED: weakref.WeakSet[can.BusABC] = weakref.WeakSet()
+"""Every python-can bus constructed in this process (a registry, not a heap scan: every
+interface's constructor runs ``BusABC.__init__``)."""
+
+
+def _register_buses() -> None:
+    original = can.BusABC.__init__
+    if getattr(original, "_registers", False):
+        return
+
+    @functools.wraps(original)
+    def init(self: can.BusABC, *args: object, **kwargs: object) -> None:
+        original(self, *args, **kwargs)  # type: ignore[arg-type]
+        _OPENED.add(self)
+
+    init._registers = True  # type: ignore[attr-defined]
+    can.BusABC.__init__ = init  # type: ignore[method-assign]
+
+
+_register_buses()
+
 
 def _open_buses() -> list[can.BusABC]:
-    gc.collect()
-    return [
-        obj
-        for obj in gc.get_objects()
-        if isinstance(obj, can.BusABC) and not getattr(obj, "_is_shutdown", True)
-    ]
+    return [bus for bus in list(_OPENED) if not getattr(bus, "_is_shutdown", True)]
 
 
 @pytest.fixture(autouse=True)
