@@ -103,10 +103,16 @@ def _run_embedded(
     node: CommissionNode, sim_motor: Path | None, seed: int, T_s: float, done: Callable[[], bool]
 ) -> None:
     mf = motor_from_option(sim_motor)
-    bench = MotorBench(mf.motor, encoder=mf.encoder, seed=seed)
+    bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
     ecu = EcuNode(
         bench,
-        EcuConfig(node_id=node.config.node_id, T_s=T_s, hold_speed_while_disabled=True),
+        EcuConfig.sized_for(
+            mf.inverter,
+            mf.limits,
+            node_id=node.config.node_id,
+            T_s=T_s,
+            hold_speed_while_disabled=True,
+        ),
     )
     channel = unique_virtual_channel("commission")
     buses = [

@@ -48,7 +48,6 @@ from cli.common import (
 from cli.plots import plot_run
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode
-from drive.params import InverterParams
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
 from sim_backend.bus_run import run_lockstep
@@ -283,7 +282,7 @@ def run(
     try:
         with sigterm_as_interrupt():
             if not remote:
-                bench = BenchConfig(T_s=T_s, encoder=mf.encoder, seed=seed)
+                bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
                 res = run_lockstep(sc, cfg, mf.motor, bench, host_config=hc, log=log, inject=spec)
                 report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
                 missed = res.missed_deadlines
@@ -300,7 +299,7 @@ def run(
             else:
                 bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
                 try:
-                    ctrl = DriveController(mf.motor, mf.encoder, InverterParams(), cfg, T_s)
+                    ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s)
                     host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc)
                     dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
                     run_remote(host, dn, bus, log, spin_s)

@@ -90,9 +90,11 @@ def sim(
         fail(f"--lockstep-timeout must be positive, got {lockstep_timeout}")
     # The per-period frames must fit whatever the host adds; refused before the bus opens.
     check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, 0.0)
-    bench = MotorBench(mf.motor, encoder=mf.encoder, seed=seed)
+    bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
     bench.plant.state.w_m = rpm_to_rad_s(initial_speed)
-    ecu_config = EcuConfig(
+    ecu_config = EcuConfig.sized_for(
+        mf.inverter,
+        mf.limits,
         node_id=node,
         T_s=T_s,
         lockstep=lockstep,

@@ -12,6 +12,12 @@
     [encoder]
     counts_per_rev = 16384
     offset = 0.0     # rad, electrical angle of the encoder's zero
+    [inverter]       # optional: the drive the motor is run from
+    u_dc = 540.0     # V, nominal DC link (the measured one comes from Status)
+    t_dead = 0.0     # s, dead time of the power stage
+    [limits]         # optional: the motor's ratings
+    i_max = 20.0     # A, peak phase current (the current-vector limit)
+    speed_max_rpm = 3000.0
 
 A value that is missing, not a number, zero or negative where that is impossible is refused with
 a ``MotorFileError`` whose message is one line naming the key; the CLI turns it into exit code 2.
@@ -26,7 +32,7 @@ from typing import Any
 
 import tomllib
 
-from drive.params import EncoderParams, MotorParams
+from drive.params import EncoderParams, InverterParams, MotorParams, RatedLimits
 
 
 class MotorFileError(ValueError):
@@ -39,6 +45,9 @@ class MotorFile:
 
     motor: MotorParams
     encoder: EncoderParams
+    inverter: InverterParams = InverterParams()  # noqa: RUF009 - frozen, shared safely
+    limits: RatedLimits | None = None
+    """The motor's ratings, when the file gives them."""
 
 
 def _number(table: dict[str, Any], section: str, key: str, *, positive: bool) -> float:
@@ -101,9 +110,38 @@ def parse_motor_file(text: str, source: str = "motor file") -> MotorFile:
             else EncoderParams.counts_per_rev,
             offset=_number(e, "encoder", "offset", positive=False) if "offset" in e else 0.0,
         )
+        inverter = _inverter(_table(data, "inverter"))
+        limits = _limits(_table(data, "limits"))
     except MotorFileError as exc:
         raise MotorFileError(f"{source}: {exc}") from None
-    return MotorFile(motor, encoder)
+    return MotorFile(motor, encoder, inverter, limits)
+
+
+def _table(data: dict[str, Any], section: str) -> dict[str, Any] | None:
+    table = data.get(section)
+    if table is not None and not isinstance(table, dict):
+        raise MotorFileError(f"[{section}]: not a table")
+    return table
+
+
+def _inverter(t: dict[str, Any] | None) -> InverterParams:
+    if t is None:
+        return InverterParams()
+    default = InverterParams()
+    u_dc = _number(t, "inverter", "u_dc", positive=True) if "u_dc" in t else default.u_dc
+    t_dead = _number(t, "inverter", "t_dead", positive=False) if "t_dead" in t else default.t_dead
+    if t_dead < 0:
+        raise MotorFileError(f"[inverter] t_dead: must not be negative, got {t_dead!r}")
+    return InverterParams(u_dc=u_dc, t_dead=t_dead)
+
+
+def _limits(t: dict[str, Any] | None) -> RatedLimits | None:
+    if t is None:
+        return None
+    return RatedLimits(
+        i_max=_number(t, "limits", "i_max", positive=True),
+        speed_max_rpm=_number(t, "limits", "speed_max_rpm", positive=True),
+    )
 
 
 def load_motor_file(path: Path) -> MotorFile:
@@ -134,6 +172,16 @@ def format_motor_file(mf: MotorFile, comment: str = "") -> str:
         f"[encoder]\n"
         f"counts_per_rev = {e.counts_per_rev}\n"
         f"offset = {e.offset!r}     # rad, electrical angle of the encoder's zero\n"
+        f"[inverter]\n"
+        f"u_dc = {mf.inverter.u_dc!r}     # V, nominal DC link\n"
+        f"t_dead = {mf.inverter.t_dead!r}   # s, dead time\n"
+        + (
+            ""
+            if mf.limits is None
+            else f"[limits]\n"
+            f"i_max = {mf.limits.i_max!r}     # A, peak phase current\n"
+            f"speed_max_rpm = {mf.limits.speed_max_rpm!r}\n"
+        )
     )
 
 

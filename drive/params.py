@@ -145,5 +145,28 @@ class InverterParams:
             raise ValueError(f"t_dead must be a non-negative finite number, got {self.t_dead!r}")
 
 
+@dataclass(frozen=True)
+class RatedLimits:
+    """The motor's ratings.
+
+    Parameters
+    ----------
+    i_max : float
+        Peak phase current the motor (and its drive) may carry, A: the radius of the
+        current-vector limit.
+    speed_max_rpm : float
+        Highest mechanical speed, r/min.
+    """
+
+    i_max: float
+    speed_max_rpm: float
+
+    def __post_init__(self) -> None:
+        for name in ("i_max", "speed_max_rpm"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+
+
 TABLE_1 = MotorParams()
 """The paper's motor (Table 1)."""

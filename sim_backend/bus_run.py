@@ -84,7 +84,7 @@ def make_nodes(
     bench = bench or BenchConfig()
     hc = host_config or HostConfig(T_s=bench.T_s, pre_roll_s=bench.pre_roll_s)
     mb = make_bench(scenario, motor, bench)
-    ec = ecu_config or EcuConfig(hold_speed_while_disabled=True)
+    ec = ecu_config or EcuConfig.sized_for(bench.inverter, hold_speed_while_disabled=True)
     ecu = EcuNode(mb, replace(ec, node_id=hc.node_id, T_s=bench.T_s, lockstep=True))
     node = InjectedEcu(ecu, inject) if inject.active else ecu
     ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)

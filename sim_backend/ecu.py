@@ -77,7 +77,7 @@ from can_protocol import (
 )
 from can_protocol.inject import DelayLine, InjectionSpec, Injector, add_counts
 from drive import cia402
-from drive.params import rpm_to_rad_s
+from drive.params import InverterParams, RatedLimits, rpm_to_rad_s
 from drive.transforms import inverse_park
 from sim_backend.bench import MotorBench
 
@@ -176,6 +176,27 @@ class EcuConfig:
             raise ValueError(f"encoder_jump_margin must be >= 1, got {self.encoder_jump_margin!r}")
         if self.encoder_max_jump is not None and self.encoder_max_jump < 1:
             raise ValueError(f"encoder_max_jump must be >= 1, got {self.encoder_max_jump!r}")
+
+    @classmethod
+    def sized_for(
+        cls, inverter: InverterParams, limits: RatedLimits | None = None, **fields: object
+    ) -> EcuConfig:
+        """A configuration whose supervision limits suit the motor and drive it simulates.
+
+        The DC-link window is 0.74-1.3 times the nominal ``u_dc`` (400-702 V at 540 V); with
+        the motor's ratings, the overcurrent trip is 1.75 times its peak current (35 A for
+        Table 1's 20 A) and the overspeed trip 4/3 of its top speed (4000 r/min for 3000).
+        Without ratings the defaults stand. ``fields`` override any of these.
+        """
+        sized: dict[str, object] = {
+            "u_dc_min": 0.74 * inverter.u_dc,
+            "u_dc_max": 1.3 * inverter.u_dc,
+        }
+        if limits is not None:
+            sized["i_max"] = 1.75 * limits.i_max
+            sized["overspeed_rpm"] = limits.speed_max_rpm * 4.0 / 3.0
+        sized.update(fields)
+        return cls(**sized)  # type: ignore[arg-type]
 
     @property
     def watchdog_periods(self) -> int:

@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drive.motor_file import MotorFile, MotorFileError, format_motor_file, parse_motor_file
-from drive.params import EncoderParams, MotorParams
+from drive.motor_file import (
+    MotorFile,
+    MotorFileError,
+    format_motor_file,
+    load_motor_file,
+    parse_motor_file,
+)
+from drive.params import EncoderParams, InverterParams, MotorParams, RatedLimits
+from sim_backend.ecu import EcuConfig
 
 GOOD = """[motor]
 R = 2.857
@@ -76,3 +85,34 @@ def test_general_case_with_separate_inductances() -> None:
     text = GOOD.replace("L = 8.5e-3", "L_d = 7e-3\nL_q = 9e-3")
     mf = parse_motor_file(text)
     assert (mf.motor.L_d, mf.motor.L_q) == (7e-3, 9e-3)
+
+
+EXAMPLES = sorted((Path(__file__).parent.parent / "examples" / "motors").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
+def test_shipped_example_motors_load_and_round_trip(path: Path) -> None:
+    mf = load_motor_file(path)
+    assert mf.limits is not None
+    assert parse_motor_file(format_motor_file(mf)) == mf
+
+
+def test_inverter_and_limits_tables_are_optional_and_checked() -> None:
+    base = "[motor]\nR = 1\nL = 1e-3\npsi_f = 0.1\npole_pairs = 4\nJ = 1e-3\nB = 1e-3\n"
+    mf = parse_motor_file(base)
+    assert mf.inverter == InverterParams() and mf.limits is None
+    mf = parse_motor_file(
+        base + "[inverter]\nu_dc = 48\n[limits]\ni_max = 5\nspeed_max_rpm = 3e3\n"
+    )
+    assert mf.inverter.u_dc == 48.0 and mf.limits == RatedLimits(5.0, 3000.0)
+    with pytest.raises(MotorFileError, match=r"\[inverter\] t_dead"):
+        parse_motor_file(base + "[inverter]\nt_dead = -1e-6\n")
+    with pytest.raises(MotorFileError, match=r"\[limits\] speed_max_rpm: missing"):
+        parse_motor_file(base + "[limits]\ni_max = 5\n")
+
+
+def test_the_simulated_ecu_supervises_the_drive_it_simulates() -> None:
+    cfg = EcuConfig.sized_for(InverterParams(u_dc=48.0), RatedLimits(15.0, 3000.0))
+    assert (cfg.u_dc_min, cfg.u_dc_max) == pytest.approx((35.52, 62.4))
+    assert cfg.i_max == pytest.approx(26.25) and cfg.overspeed_rpm == pytest.approx(4000.0)
+    assert EcuConfig.sized_for(InverterParams(), node_id=3).i_max == EcuConfig().i_max
