@@ -250,11 +250,25 @@ def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
     )
 
 
+class _Piece(NamedTuple):
+    """Bits ``[at_signal, at_signal + bits)`` of a signal, at bit ``at_slot`` of a slot."""
+
+    signal: SignalLayout
+    at_slot: int
+    at_signal: int
+    bits: int
+
+
 class _Slot(NamedTuple):
-    """A struct field of the payload: one aligned signal, or one byte holding sub-byte signals."""
+    """A struct field of the payload: one aligned signal, one byte holding sub-byte signals (or
+    the first bits of an unsigned signal that runs on), or the aligned rest of such a signal."""
 
     code: str
-    signals: tuple[SignalLayout, ...]
+    pieces: tuple[_Piece, ...]
+
+    @property
+    def signals(self) -> tuple[SignalLayout, ...]:
+        return tuple(p.signal for p in self.pieces)
 
 
 def _slots(layout: MessageLayout) -> list[_Slot]:
@@ -264,18 +278,32 @@ def _slots(layout: MessageLayout) -> list[_Slot]:
     while byte < layout.dlc:
         first = signals[0] if signals else None
         if first is not None and first.start == 8 * byte and first.length in (8, 16, 32):
-            slots.append(_Slot(_STRUCT_CODES[(first.length, first.signed)], (first,)))
+            piece = _Piece(first, 0, 0, first.length)
+            slots.append(_Slot(_STRUCT_CODES[(first.length, first.signed)], (piece,)))
             signals.pop(0)
             byte += first.length // 8
             continue
-        inside = []
+        inside: list[_Piece] = []
+        rest: _Slot | None = None
         while signals and signals[0].start // 8 == byte:
             s = signals.pop(0)
-            if (s.start + s.length - 1) // 8 != byte or s.signed:
+            shift = s.start % 8
+            if (s.start + s.length - 1) // 8 == byte and not s.signed:
+                inside.append(_Piece(s, shift, 0, s.length))
+                continue
+            # An unsigned signal from inside this byte up to the end of 1, 2 or 4 more bytes
+            # (e.g. a 20-bit count after a 4-bit counter): its head here, its rest aligned.
+            head = 8 - shift
+            if s.signed or shift == 0 or (s.length - head) not in (8, 16, 32):
                 raise ValueError(f"{layout.name}.{s.name}: unsupported (unaligned) layout")
-            inside.append(s)
+            inside.append(_Piece(s, shift, 0, head))
+            tail = s.length - head
+            rest = _Slot(_STRUCT_CODES[(tail, False)], (_Piece(s, 0, head, tail),))
         slots.append(_Slot("B" if inside else "x", tuple(inside)))
         byte += 1
+        if rest is not None:
+            slots.append(rest)
+            byte += rest.pieces[0].bits // 8
     if signals:
         raise ValueError(f"{layout.name}: signals beyond the DLC: {[s.name for s in signals]}")
     return slots
@@ -326,18 +354,24 @@ def _generate(layout: MessageLayout) -> str:
         if slot.code == "x":
             continue
         parts = []
-        for s in slot.signals:
-            var = f"r{i}_{s.start}"
-            if s.name == COUNTER_SIGNAL:
-                lines.append(f"    {var} = counter & 15")
-            else:
-                lo, hi = (s.minimum, s.maximum) if s.kind == "float" else _int_range(s)
-                lines.append(f"    {var} = m.{s.name}")
-                lines += _clamp_lines(var, lo, hi)
-                if s.kind == "float":
-                    lines.append(f"    {var} = {_raw_expr(s, var)}")
-            shift = s.start % 8
-            parts.append(f"({var} << {shift})" if shift else var)
+        for p in slot.pieces:
+            s = p.signal
+            var = f"r_{s.start}"
+            if p.at_signal == 0:
+                if s.name == COUNTER_SIGNAL:
+                    lines.append(f"    {var} = counter & 15")
+                else:
+                    lo, hi = (s.minimum, s.maximum) if s.kind == "float" else _int_range(s)
+                    lines.append(f"    {var} = m.{s.name}")
+                    lines += _clamp_lines(var, lo, hi)
+                    if s.kind == "float":
+                        lines.append(f"    {var} = {_raw_expr(s, var)}")
+            part = var
+            if p.at_signal:
+                part = f"({part} >> {p.at_signal})"
+            elif p.bits < s.length:
+                part = f"({part} & {(1 << p.bits) - 1})"
+            parts.append(f"({part} << {p.at_slot})" if p.at_slot else part)
         pack_args.append(" | ".join(parts))
     lines.append(f"    body = _PACK_{name}({', '.join(pack_args)})")
     if layout.e2e:
@@ -371,14 +405,22 @@ def _generate(layout: MessageLayout) -> str:
     lines.append(f"    {target} = _UNPACK_{name}(data)")
     values: dict[str, str] = {}
     counter_expr = str(NO_COUNTER)
+    split: dict[str, str] = {}
     for i, slot in enumerate(slots):
         if slot.code == "x" or (layout.e2e and i == 0):
             continue
-        for s in slot.signals:
+        for p in slot.pieces:
+            s = p.signal
             raw = f"v{i}"
-            if slot.code == "B" and s.length < 8:
-                shifted = f"(v{i} >> {s.start % 8})" if s.start % 8 else raw
-                raw = f"{shifted} & {(1 << s.length) - 1}"
+            if slot.code == "B" and p.bits < 8:
+                shifted = f"(v{i} >> {p.at_slot})" if p.at_slot else raw
+                raw = f"{shifted} & {(1 << p.bits) - 1}"
+            if p.bits < s.length:
+                # A signal in two slots: its head (this byte), then its rest (the next slot).
+                if p.at_signal == 0:
+                    split[s.name] = raw
+                    continue
+                raw = f"({split.pop(s.name)}) | (v{i} << {p.at_signal})"
             if s.name == COUNTER_SIGNAL:
                 counter_expr = f"({raw})" if " " in raw else raw
             elif s.kind == "enum":

@@ -23,7 +23,7 @@ class Feedback:
     i_a, i_b : float
         Phase currents a and b, A (0.005 A resolution, +-163.84 A).
     encoder_count : int
-        Raw encoder position, counts of one mechanical turn (0..65535).
+        Raw encoder position, counts of one mechanical turn (0..2^20 - 1: 20 bits).
     """
 
     i_a: float

@@ -20,14 +20,15 @@ FEEDBACK_ID = 0x011  # Feedback, node 1
 STATUS_ID = 0x041  # Status, node 1
 # Feedback(i_a=1.0 A, i_b=-0.5 A, encoder_count=1234) with counter 0, written out by hand:
 # CRC, counter, i_a raw 200, i_b raw -100, encoder 1234, little-endian.
-GOLDEN_FEEDBACK = b"'\x00\xc8\x00\x9c\xff\xd2\x04"
-FEEDBACK_TAIL = b"\xc8\x00\x9c\xff\xd2\x04"
+# byte 1: counter | the count's low nibble (1234 = 0x4d2: 2) << 4; bytes 2-3: 0x4d; then i_a, i_b.
+GOLDEN_FEEDBACK = b"\x48\x20\x4d\x00\xc8\x00\x9c\xff"
+FEEDBACK_BODY = b"\x20\x4d\x00\xc8\x00\x9c\xff"
 
 
 def feedback(counter: int, node: int = 1) -> tuple[int, bytes]:
     """A valid Feedback frame with the given alive counter (reference E2E, not the codec)."""
     fid = 0x010 | node
-    return fid, e2e.protect(fid, b"\x00\x00" + FEEDBACK_TAIL, counter)
+    return fid, e2e.protect(fid, b"\x00" + FEEDBACK_BODY, counter)
 
 
 def test_golden_frame_decodes_to_record() -> None:
@@ -40,7 +41,7 @@ def test_golden_frame_decodes_to_record() -> None:
         "Feedback",
         1,
         0,
-        0x27,
+        0x48,
     )
     assert rec.values == {"i_a": 1.0, "i_b": -0.5, "encoder_count": 1234}
     stats = mon.stats[("Feedback", 1)]
@@ -160,7 +161,7 @@ def test_agrees_with_receiver_on_a_noisy_stream() -> None:
 def test_csv_layout_columns_are_the_dbc_union() -> None:
     layout = CsvLayout()
     assert layout.columns[:3] == FIXED_COLUMNS == ("timestamp", "message", "node")
-    assert layout.columns[3:8] == ("crc", "counter", "i_a", "i_b", "encoder_count")
+    assert layout.columns[3:8] == ("crc", "counter", "encoder_count", "i_a", "i_b")
     assert layout.columns.count("state") == 1  # Status and HostHeartbeat share it
     assert layout.columns[-1] == "torque_load"
     assert CsvLayout(["Feedback"]).columns == (
@@ -169,9 +170,9 @@ def test_csv_layout_columns_are_the_dbc_union() -> None:
         "node",
         "crc",
         "counter",
+        "encoder_count",
         "i_a",
         "i_b",
-        "encoder_count",
     )
     assert set(MESSAGE_NAMES) >= {"Feedback", "Status", "LoadCommand"}
 
@@ -184,7 +185,7 @@ def test_csv_cells_exact_values_and_enum_names() -> None:
     assert isinstance(fb, Record) and isinstance(st, Record)
     row = dict(zip(layout.columns, layout.cells(fb), strict=True))
     assert row["timestamp"] == "1.250000"
-    assert (row["message"], row["node"], row["crc"], row["counter"]) == ("Feedback", "1", "39", "0")
+    assert (row["message"], row["node"], row["crc"], row["counter"]) == ("Feedback", "1", "72", "0")
     assert (row["i_a"], row["i_b"], row["encoder_count"]) == ("1.000", "-0.500", "1234")
     assert row["state"] == "" and row["u_dc"] == ""
     row = dict(zip(layout.columns, layout.cells(st), strict=True))

@@ -28,9 +28,12 @@ from can_protocol.messages import (
 from can_protocol.values import Fault, HostState, Request, State
 
 # Encoded with counter 5 on node 1. Checked by hand for the scaled fields, e.g. Feedback:
-# i_a 1.0 A / 0.005 = 200 = c8 00, i_b -2.5 A = -500 = 0c fe, encoder 16383 = ff 3f.
+# byte 1 = counter 5 | the encoder's low nibble (16383 = 0x3fff: f) << 4 = f5, bytes 2-3 the
+# encoder's other 16 bits (0x3ff = ff 03), i_a 1.0 A / 0.005 = 200 = c8 00, i_b -2.5 A = -500 =
+# 0c fe; the second Feedback carries the largest 20-bit count, 2^20 - 1 = 0xfffff.
 GOLDEN: list[tuple[Message, int, str]] = [
-    (Feedback(1.0, -2.5, 16383), 0x011, "c3 05 c8 00 0c fe ff 3f"),
+    (Feedback(1.0, -2.5, 16383), 0x011, "b1 f5 ff 03 c8 00 0c fe"),
+    (Feedback(0.0, 0.0, (1 << 20) - 1), 0x011, "eb f5 ff ff 00 00 00 00"),
     (VoltageCommand(9, 120.5, -310.24), 0x021, "f3 95 89 17 68 c3 00 00"),
     (Control(Request.ENABLE_OPERATION), 0x031, "5f 05 02"),
     (
@@ -185,8 +188,9 @@ def test_out_of_range_values_saturate(u_alpha: float, u_beta: float) -> None:
 
 
 def test_saturation_extremes() -> None:
-    _, data = codec.encode(Feedback(1e9, -1e9, 70000))
-    assert data[2:] == bytes.fromhex("ff 7f 00 80 ff ff")
+    _, data = codec.encode(Feedback(1e9, -1e9, 1 << 21))
+    assert data[1] >> 4 == 15
+    assert data[2:] == bytes.fromhex("ff ff ff 7f 00 80")
     _, data = codec.encode(Status(State.FAULT, Fault.NONE, -3.0, 10**6))
     assert data[4:] == bytes.fromhex("00 00 ff ff")
     _, data = codec.encode(VoltageCommand(99, 0.0, 0.0))
