@@ -350,7 +350,7 @@ def _generate(layout: MessageLayout) -> str:
         f"    fid = {base} | node",
     ]
     pack_args = []
-    for i, slot in enumerate(body_slots):
+    for slot in body_slots:
         if slot.code == "x":
             continue
         parts = []
