@@ -35,6 +35,8 @@ from cli.busopts import (
 )
 from cli.common import (
     JsonOut,
+    atomic_write_text,
+    check_output_file,
     fail,
     motor_from_option,
     print_json,
@@ -50,7 +52,7 @@ from drive.commission import (
     CommissionNode,
     CommissionResult,
 )
-from drive.motor_file import save_motor_file
+from drive.motor_file import format_motor_file
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 
@@ -213,8 +215,7 @@ def commission(
     remote = bus_given(interface, channel)
     if remote and sim_motor is not None:
         fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
-    if not out.parent.is_dir():
-        fail(f"--out: directory {out.parent} does not exist")
+    check_output_file(out)
     node = CommissionNode(config)
     where = "the bus (real time)" if remote else "embedded simulated ECU (lockstep)"
     stderr.print(
@@ -250,14 +251,13 @@ def commission(
     result = node.result
     if node.error is not None or result is None:
         fail(f"commissioning stopped: {node.error}; the power stage is off")
-    mf = result.motor_file()
-    save_motor_file(
-        out,
-        mf,
-        comment=(
-            f"written by drive commission\npole pairs seen by the encoder: {result.p_measured:.3f}"
-        ),
+    comment = (
+        f"written by drive commission\npole pairs seen by the encoder: {result.p_measured:.3f}"
     )
+    try:
+        atomic_write_text(out, format_motor_file(result.motor_file(), comment))
+    except OSError as exc:
+        fail(f"--out: cannot write {out} ({exc.strerror or exc}); the power stage is off")
     elapsed = time.monotonic() - started
     stderr.print(f"wrote {out} ({elapsed:.1f} s)")
     if json_out:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import sys
+import tempfile
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -91,3 +94,33 @@ def sample_period(rate_hz: float) -> float:
     if not (math.isfinite(rate_hz) and 100.0 <= rate_hz <= 100_000.0):
         fail(f"--rate must lie between 100 and 100000 Hz, got {rate_hz}")
     return 1.0 / rate_hz
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that a reader sees the old file or the new one, never a
+    part: a temporary file in the same directory, flushed to disk, then ``os.replace``. On any
+    failure the temporary file is removed and the previous file is left as it was."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def check_output_file(path: Path, option: str = "--out") -> None:
+    """Refuse, before anything starts, an output file that cannot be written (exit 2)."""
+    if path.is_dir():
+        fail(f"{option}: {path} is a directory")
+    parent = path.parent
+    if not parent.is_dir():
+        fail(f"{option}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        fail(f"{option}: directory {parent} is not writable")
+    if path.exists() and not os.access(path, os.W_OK):
+        fail(f"{option}: {path} is not writable")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 
 from can_protocol import State
 from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Frame, Lockstep, to_message
+from can_protocol.runner import Lockstep
 from cli.main import app
 from drive.commission import (
     CommissionConfig,
@@ -32,14 +32,14 @@ from drive.commission import (
     PeriodInput,
     Step,
 )
-from drive.commission.fit import line_fit, mechanical_fit, step_area
+from drive.commission.fit import line_fit, mechanical_fit, step_time_constant
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode
 from drive.motor_file import MotorFile, load_motor_file, save_motor_file
 from drive.params import TABLE_1, EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
 from drive.presets import PRESETS
-from sim_backend.bench import MotorBench
 from sim_backend.closed_loop import BenchConfig, make_bench
+from sim_backend.commission_run import TruthRecorder, commission_simulated
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
@@ -52,44 +52,32 @@ OFFSET_TOL = 0.02
 FAR_UP = MotorFile(
     TABLE_1.scaled(R=1.45, L=0.6, psi_f=1.3, J=1.7, B=1.5), EncoderParams(offset=1.0)
 )
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "motors"
+DEAD_TIME = InverterParams(t_dead=2e-6)
+
+
+def example(
+    name: str, offset: float, counts: int, p: int | None = None, **scale: float
+) -> MotorFile:
+    """An example motor with its parameters moved off the file's, an offset and an encoder."""
+    mf = load_motor_file(EXAMPLES / f"{name}.toml")
+    motor = mf.motor.scaled(**scale)
+    if p is not None:
+        motor = replace(motor, p=p)
+    enc = EncoderParams(counts_per_rev=counts, offset=offset)
+    return replace(mf, motor=motor, encoder=enc, inverter=replace(mf.inverter, t_dead=2e-6))
+
+
 FAR_DOWN = MotorFile(
     TABLE_1.scaled(R=0.7, L=1.6, psi_f=0.75, J=0.6, B=0.6), EncoderParams(offset=-1.2)
 )
-
-
-class Recorder:
-    """Wraps the ECU node and records the plant's true extremes after every frame and tick."""
-
-    def __init__(self, ecu: EcuNode) -> None:
-        self.ecu = ecu
-        self.i_max = 0.0
-        self.w_max = 0.0
-        self.u_max = 0.0
-
-    def _look(self) -> None:
-        st = self.ecu.bench.plant.state
-        self.i_max = max(self.i_max, math.hypot(st.i_alpha, st.i_beta))
-        self.w_max = max(self.w_max, abs(st.w_m))
-        u = self.ecu.u_ab_applied
-        if u is not None:
-            self.u_max = max(self.u_max, math.hypot(*u))
-
-    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
-        out = self.ecu.on_frame(arbitration_id, data, now)
-        self._look()
-        return out
-
-    def tick(self, now: float) -> list[Frame]:
-        out = self.ecu.tick(now)
-        self._look()
-        return out
 
 
 @dataclass
 class Run:
     node: CommissionNode
     ecu: EcuNode
-    rec: Recorder
+    rec: TruthRecorder
     true: MotorFile
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -105,39 +93,34 @@ def commission(
     node: CommissionNode | None = None,
     stop_after: int | None = None,
     on_period: Any = None,
+    rate: float = 10_000.0,
+    inverter: InverterParams | None = None,
 ) -> Run:
     """Commission a simulated motor in lockstep; ``stop_after`` ECU periods aborts the run."""
-    bench = MotorBench(true.motor, encoder=true.encoder, seed=seed)
-    bench.plant.state.theta_m = theta_m0
-    bench.plant.state.w_m = w_m0
-    ecu = EcuNode(bench, EcuConfig(lockstep=True, hold_speed_while_disabled=True))
-    rec = Recorder(ecu)
     cfg = CommissionConfig(
-        pole_pairs=pole_pairs or true.motor.p, limits=limits or CommissionLimits()
+        pole_pairs=pole_pairs or true.motor.p,
+        counts_per_rev=true.encoder.counts_per_rev,
+        limits=limits or CommissionLimits(),
+        T_s=1.0 / rate,
     )
     node = node or CommissionNode(cfg)
-    channel = unique_virtual_channel("commission-test")
-    buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(2)
-    ]
 
-    def done() -> bool:
+    def each_round(ecu: EcuNode, node: CommissionNode, send: Any) -> None:
         if on_period is not None:
             on_period(ecu, node)
         if stop_after is not None and ecu.k >= stop_after and node.error is None:
-            # As the CLI does on Ctrl-C: the request goes out at once.
-            for frame in node.abort():
-                buses[1].send(to_message(frame, ecu.t))
-        return node.done
+            send(node.abort())  # as the CLI does on Ctrl-C: the request goes out at once
 
-    try:
-        sched = Lockstep(buses, [rec, node], timestamp=lambda: ecu.t)
-        sched.start([ecu.start(sched.clock()), []])
-        sched.run(done)
-    finally:
-        for b in buses:
-            b.shutdown()
-    return Run(node, ecu, rec, true)
+    sim = commission_simulated(
+        node,
+        true,
+        inverter=inverter,
+        theta_m0=theta_m0,
+        w_m0=w_m0,
+        seed=seed,
+        on_period=each_round,
+    )
+    return Run(sim.node, sim.ecu, sim.truth, true)
 
 
 def errors(run: Run) -> dict[str, float]:
@@ -327,10 +310,14 @@ def test_line_fit_slope_ignores_the_offset() -> None:
         line_fit([1.0, 1.0], [2.0, 3.0])
 
 
-def test_step_area_of_a_sampled_exponential_is_tau_times_the_step() -> None:
-    T_s, tau = 1e-4, 3e-3
-    i = [2.0 - 1.5 * math.exp(-k * T_s / tau) for k in range(400)]
-    assert step_area(i, 2.0, T_s) / 1.5 == pytest.approx(tau, rel=1e-3)
+@pytest.mark.parametrize("tau_periods", [0.8, 1.0, 30.0])
+def test_step_time_constant_is_exact_on_a_sampled_exponential(tau_periods: float) -> None:
+    # Exact at any ratio of tau to T_s; the area under the samples is 9 % off at tau = T_s.
+    T_s = 1e-3
+    tau = tau_periods * T_s
+    i = [2.0 - 1.5 * math.exp(-k * T_s / tau) for k in range(2000)]  # i[0]: the old state
+    assert step_time_constant(i, 0.5, 2.0, T_s) == pytest.approx(tau, rel=1e-9)
+    assert step_time_constant([0.5, 2.0, 2.0], 0.5, 2.0, T_s) == 0.0  # settled in a period
 
 
 def test_mechanical_fit_recovers_j_and_b_of_an_exact_record() -> None:
@@ -531,3 +518,75 @@ def test_ctrl_c_switches_the_power_stage_off_before_exit(tmp_path: Path) -> None
     assert "interrupted; DISABLE_VOLTAGE sent, the ECU reports SWITCH_ON_DISABLED" in text, text
     assert "Traceback" not in text
     assert not out.exists()
+
+
+# -- any motor, at the rates of a classic CAN bus --------------------------------------------
+
+CELLS = {
+    # The issue's failure: 3 pole pairs, 8192 counts, offset -2.1 rad (the stop never settled).
+    "3pp_8192_-2.1rad_2kHz": (
+        example("paper_table1", -2.1, 8192, p=3, R=1.2, L=0.8, psi_f=1.1, J=1.3, B=0.8),
+        2000.0,
+        CommissionLimits(i_max=5.0, speed_max_rpm=1000.0),
+    ),
+    "servo_7pp_2kHz": (
+        example("servo_48v_7pp", 2.6, 4096, R=0.8, L=1.25, psi_f=1.1, J=0.8, B=1.3),
+        2000.0,
+        CommissionLimits(i_max=12.0, speed_max_rpm=1000.0),
+    ),
+    "industrial_2pp_2^20_2.5kHz": (
+        example("industrial_600v_2pp", -0.7, 1 << 20, R=0.85, L=1.2, psi_f=1.1, J=0.7, B=1.2),
+        2500.0,
+        CommissionLimits(i_max=3.0, speed_max_rpm=1000.0),
+    ),
+}
+
+
+@pytest.fixture(scope="module", params=list(CELLS))
+def cell_run(request: pytest.FixtureRequest) -> tuple[Run, CommissionLimits]:
+    true, rate, limits = CELLS[request.param]
+    return commission(true, limits=limits, rate=rate, theta_m0=0.8), limits
+
+
+def test_any_motor_at_a_classic_can_rate_meets_the_targets(
+    cell_run: tuple[Run, CommissionLimits],
+) -> None:
+    run, _ = cell_run
+    assert run.node.error is None, run.node.log
+    assert_on_target(run)
+    assert_power_off(run)
+
+
+def test_any_motor_stays_within_the_limits_in_the_plant(
+    cell_run: tuple[Run, CommissionLimits],
+) -> None:
+    run, limits = cell_run
+    assert_within(run, limits)
+
+
+def test_reported_speed_is_the_true_one(cell_run: tuple[Run, CommissionLimits]) -> None:
+    run, _ = cell_run
+    true_peak = rad_s_to_rpm(run.rec.w_max)
+    assert run.node.stats.speed_max_rpm == pytest.approx(true_peak, rel=0.02)
+    r = run.node.result
+    assert r is not None
+    # The back-EMF test speed, from the counts, against the plant's speed then (held).
+    assert r.notes["test_speed_rpm"] <= true_peak * 1.02
+
+
+def test_a_rate_too_low_for_the_time_constant_is_refused_naming_the_rate() -> None:
+    # L/R = 0.43 ms: 1 kHz cannot resolve it.
+    true = example("servo_48v_7pp", 0.3, 4096, L=0.4)
+    limits = CommissionLimits(i_max=12.0, speed_max_rpm=1000.0)
+    run = commission(true, limits=limits, rate=1000.0)
+    assert run.node.error is not None
+    assert "too short to be resolved at 1000 Hz; commission at" in run.node.error
+    assert run.node.result is None
+    assert_power_off(run)
+    assert run.rec.i_max <= limits.i_max
+    # The refusal comes at the first voltage step, before the rotor is turned on purpose.
+    assert [line.split(":")[0] for line in run.node.log] == [
+        "d-axis alignment",
+        "R by DC injection",
+        "stopped",
+    ]

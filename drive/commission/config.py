@@ -119,6 +119,12 @@ class CommissionConfig:
             "standstill_rpm",
         )
 
+    @property
+    def speed_estimate_bandwidth(self) -> float:
+        """Bandwidth of the host's tracking speed estimate, rad/s: 500, or 0.25/T_s at low
+        rates (its forward-Euler double pole at ``1 - w_b T_s`` stays at or above 0.75)."""
+        return min(500.0, 0.25 / self.T_s)
+
     def periods(self, seconds: float) -> int:
         """Whole sampling periods in ``seconds`` (at least one)."""
         return max(1, round(seconds / self.T_s))

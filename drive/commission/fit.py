@@ -6,6 +6,7 @@ average out, and each is linear in its unknowns (no iteration, no starting guess
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -38,32 +39,46 @@ def cumulative_trapezoid(y: FloatArray, dt: float) -> FloatArray:
     return out
 
 
-def step_area(i: Sequence[float], i_final: float, T_s: float) -> float:
-    """Area between a step response and its final value, A s.
+def step_time_constant(i: Sequence[float], i_start: float, i_final: float, T_s: float) -> float:
+    """Time constant of a sampled first-order step response, s (0 if it is not resolved).
 
     Parameters
     ----------
     i : sequence of float
-        Samples from the first instant the new voltage acts (the first sample still carries
-        the old steady state) to the end of the hold, A.
-    i_final : float
-        Steady state after the step, A.
+        Samples from the instant the new voltage starts to act (that sample still carries the
+        old steady state) until the response has settled, A.
+    i_start, i_final : float
+        Steady states before and after the step, A.
     T_s : float
         Sample spacing, s.
 
     Notes
     -----
-    For ``L di/dt = u - R i - u_drop`` after a voltage step the area ``int (i_final - i) dt``
-    equals ``L (i_final - i_0) / R`` whatever the drop, as long as it is the same at both ends:
-    the classic voltage-step (flux-linkage) test. The trapezoid rule on an exponential sampled
-    30 times per time constant is exact to 1e-4.
+    A voltage held constant over whole periods drives ``L di/dt = u - R i - u_drop`` exactly
+    to ``e(k+1) = a e(k)`` with ``e = i_final - i`` and ``a = exp(-T_s / tau)``, whatever the
+    drop (as long as it is the same at both ends). The sum of the errors is then
+    ``(i_final - i_start) / (1 - a)``, so ``a = 1 - (i_final - i_start) / sum(e)``: exact at
+    any ratio of tau to T_s (the area under the sampled exponential, the classic flux-linkage
+    test, is off by 9 % at tau = T_s), and the sum averages the sensors' noise. A response
+    that settles within a period (``a <= 0``) gives 0.
     """
-    e = i_final - np.asarray(i, dtype=float)
-    return float(T_s * (np.sum(e) - 0.5 * (e[0] + e[-1])))
+    delta = i_final - i_start
+    total = float(np.sum(i_final - np.asarray(i, dtype=float)))
+    if delta == 0.0 or total / delta <= 0.0:
+        return 0.0
+    a = 1.0 - delta / total
+    if not 0.0 < a < 1.0:
+        return 0.0
+    return -T_s / math.log(a)
 
 
 def mechanical_fit(
-    theta_m: Sequence[float], i_q: Sequence[float], T_s: float, k_t: float
+    theta_m: Sequence[float],
+    i_q: Sequence[float],
+    T_s: float,
+    k_t: float,
+    starts: Sequence[int] = (0,),
+    noise: tuple[float, float, float] | None = None,
 ) -> tuple[float, float]:
     """Inertia and viscous friction from a record of angle and torque current.
 
@@ -77,6 +92,12 @@ def mechanical_fit(
         Sample spacing, s.
     k_t : float
         Torque constant ``1.5 p psi_f``, N m/A.
+    starts : sequence of int
+        First sample of each contiguous segment of the record (the first is 0): a segment
+        begins where a part of the run was left out.
+    noise : (sigma_theta, sigma_i, J_guess), optional
+        Angle noise (rad, e.g. the encoder's step), current noise (A rms per sample) and a
+        first guess of J (kg m^2): the rows are then weighted by their expected error (below).
 
     Returns
     -------
@@ -85,28 +106,46 @@ def mechanical_fit(
 
     Notes
     -----
-    ``J dw/dt + B w = k_t i_q`` integrated twice from the first sample reads
+    ``J dw/dt + B w = k_t i_q`` integrated twice from the first sample of a segment reads
 
         J (theta(t) - theta_0 - w_0 t) + B int_0^t (theta - theta_0) = k_t int_0^t int_0 i_q,
 
-    linear in (J, J w_0, B) with regressors made of the measured angle only: no speed has to
-    be differentiated out of a quantised encoder, and the current noise enters integrated.
-    An acceleration at constant current fixes J, a coast-down at zero current fixes B/J, and
-    a steady speed fixes B/k_t: the record should hold all three.
+    linear in (J, B and one J w_0 per segment) with regressors made of the measured angle
+    only: no speed has to be differentiated out of a quantised encoder, and the current noise
+    enters integrated. An acceleration at constant current fixes J, a coast-down at zero
+    current fixes B/J, and a steady speed fixes B/k_t: the record should hold at least the
+    first two. White current noise integrated twice grows like ``t^1.5`` from a segment's
+    start, so a long coast-down's late rows carry far more noise than a short spin-up's; with
+    ``noise`` each row is weighted by ``1 / (J sigma_theta + k_t sigma_i sqrt(T_s / 3)
+    t^1.5)``, without it all rows count alike.
     """
     th = np.asarray(theta_m, dtype=float)
     iq = np.asarray(i_q, dtype=float)
     if th.size != iq.size or th.size < 10:
         raise ValueError("mechanical_fit needs matching records of at least 10 samples")
-    t = np.arange(th.size) * T_s
-    dth = th - th[0]
-    y = k_t * cumulative_trapezoid(cumulative_trapezoid(iq, T_s), T_s)
-    a = np.column_stack([dth, -t, cumulative_trapezoid(dth, T_s)])
-    # Columns differ by orders of magnitude (rad, s, rad s): scale them for a well-posed solve.
+    bounds = [*starts, th.size]
+    if bounds[0] != 0 or any(b - a < 2 for a, b in itertools.pairwise(bounds)):
+        raise ValueError("mechanical_fit: segments must start at 0 and hold 2 samples or more")
+    n_seg = len(bounds) - 1
+    y = np.empty(th.size)
+    a = np.zeros((th.size, 2 + n_seg))
+    for s, (lo, hi) in enumerate(itertools.pairwise(bounds)):
+        dth = th[lo:hi] - th[lo]
+        y[lo:hi] = k_t * cumulative_trapezoid(cumulative_trapezoid(iq[lo:hi], T_s), T_s)
+        a[lo:hi, 0] = dth
+        a[lo:hi, 1] = cumulative_trapezoid(dth, T_s)
+        a[lo:hi, 2 + s] = -np.arange(hi - lo) * T_s
+    if noise is not None:
+        sigma_theta, sigma_i, J_guess = noise
+        t = np.concatenate([np.arange(b - a_) * T_s for a_, b in itertools.pairwise(bounds)])
+        w = 1.0 / (J_guess * sigma_theta + k_t * sigma_i * math.sqrt(T_s / 3.0) * t**1.5)
+        a = a * w[:, None]
+        y = y * w
+    # Columns differ by orders of magnitude (rad, rad s, s): scale them for a well-posed solve.
     scale = np.linalg.norm(a, axis=0)
     scale[scale == 0.0] = 1.0
     coef, *_ = np.linalg.lstsq(a / scale, y, rcond=None)
-    J, _, B = coef / scale
+    J, B = coef[:2] / scale[:2]
     return float(J), float(B)
 
 

@@ -10,13 +10,21 @@ import math
 
 
 class CurrentLoop:
-    """PI current control in a rotating frame (the rotor's dq frame, or any chosen angle).
+    """PI current control in a rotating frame (the rotor's dq frame, or any chosen angle),
+    designed in discrete time for the sampling period and the one-period computation delay.
 
-    Gains by pole-zero cancellation of the R-L load: ``K_p = L w_c``, ``K_i = R w_c``, so the
-    closed loop is first order with bandwidth ``w_c`` up to the delay. The delay is handled
-    where it matters: the voltage computed from the samples of t_k acts over
-    [t_(k+1), t_(k+2)), so the caller turns it back to alpha-beta at the frame angle of the
-    middle of that period, ``theta_k + 1.5 w_e T_s`` (see ``advance``).
+    The R-L load sampled with a zero-order hold is ``i(k+1) = a i(k) + (1 - a) u / R`` with
+    ``a = exp(-R T_s / L)``, and the voltage computed from the samples of t_k acts from
+    t_(k+1): ``G(z) = (1 - a) / (R z (z - a))``. The PI ``C(z) = g (z - a) / (z - 1)`` cancels
+    the load's pole, so the loop is ``K / (z (z - 1))`` with ``K = g (1 - a) / R`` and the
+    closed loop ``K / (z^2 - z + K)``: two real poles ``p`` and ``1 - p`` for ``K = p (1 - p)
+    <= 1/4``, and no zero, so a reference step never overshoots. The slower pole is placed at
+    ``exp(-w_c T_s)``, but never faster than 1/2 (the double pole at ``K = 1/4``), which is
+    what a low rate can do: at 1 kHz the loop settles in about 8 periods whatever ``w_c``.
+
+    With estimates off by a few per cent the poles move a little and stay real. The caller
+    turns the output back to alpha-beta at the frame angle of the middle of the period it acts
+    over, ``theta_k + 1.5 w_e T_s`` (see ``advance``).
 
     Parameters
     ----------
@@ -25,12 +33,16 @@ class CurrentLoop:
     T_s : float
         Sampling period, s.
     bandwidth : float
-        ``w_c``, rad/s.
+        ``w_c``, rad/s: the slower closed-loop pole where the rate allows it.
     """
 
     def __init__(self, R: float, L: float, T_s: float, bandwidth: float) -> None:
-        self.k_p = L * bandwidth
-        self.k_i_ts = R * bandwidth * T_s
+        a = math.exp(-R * T_s / L)
+        p = max(0.5, math.exp(-bandwidth * T_s))
+        g = p * (1.0 - p) * R / (1.0 - a)
+        # u = k_p e + x, x += k_i_ts e: C(z) = (k_p + k_i_ts) (z - k_p / (k_p + k_i_ts)) / (z - 1).
+        self.k_p = g * a
+        self.k_i_ts = g * (1.0 - a)
         self.x_d = 0.0
         self.x_q = 0.0
 

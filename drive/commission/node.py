@@ -19,6 +19,7 @@ handed in) and ``abort`` (Ctrl-C) take the same way out: the power stage goes of
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -45,7 +46,7 @@ from drive.commission.steps import (
     default_plan,
 )
 from drive.motor_file import MotorFile
-from drive.params import EncoderParams, MotorParams, rad_s_to_rpm
+from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
 from drive.speed_estimator import SpeedEstimator
 from drive.transforms import SQRT3, clarke
 from drive.tuning import SpeedEstimatorTuning
@@ -67,7 +68,12 @@ METHODS: Mapping[str, str] = MappingProxyType(
 """How each reported parameter is measured (the report's method column)."""
 
 PRE_ROLL_S = 0.02
-"""Encoder tracking before ENABLE_OPERATION, s: the speed estimate for the standstill check."""
+"""Encoder tracking before ENABLE_OPERATION, s: the count change over it is the standstill
+check (a count span does not depend on where the rotor rests between two counts)."""
+
+SPEED_WINDOW_S = 0.01
+"""Window of the count-difference speed, s: the speed reported and checked against the limit
+besides the tracking estimate (which lags an acceleration by 2 a / w_b)."""
 
 
 class _Stopping(Exception):
@@ -91,6 +97,8 @@ class CommissionResult:
         Pole pairs seen by the encoder during the rotation check.
     counts_per_rev : int
         Encoder counts of a mechanical turn.
+    u_dc : float
+        DC link reported in ``Status`` while commissioning, V (0 if never reported).
     notes : mapping of str to float
         Side results: first R, inverter drop, spread of the L steps and of the offsets, test
         speed, steady-state friction.
@@ -105,10 +113,12 @@ class CommissionResult:
     pole_pairs: int
     p_measured: float
     counts_per_rev: int
+    u_dc: float = 0.0
     notes: Mapping[str, float] = field(default_factory=dict)
 
     def motor_file(self) -> MotorFile:
-        """The motor file of design.md for these values."""
+        """The motor file of design.md for these values (the DC link as the ECU reported it;
+        no dead time and no ratings: commissioning does not measure them)."""
         return MotorFile(
             MotorParams(
                 R=self.R,
@@ -120,6 +130,7 @@ class CommissionResult:
                 B=self.B,
             ),
             EncoderParams(counts_per_rev=self.counts_per_rev, offset=self.encoder_offset),
+            InverterParams(u_dc=self.u_dc) if self.u_dc > 0 else InverterParams(),
         )
 
     def as_dict(self) -> dict[str, float]:
@@ -206,7 +217,11 @@ class CommissionNode:
         self._raw_count = 0
         self._tracked = 0
         self._half = config.counts_per_rev // 2
-        self._estimator = SpeedEstimator(SpeedEstimatorTuning(bandwidth=500.0), config.T_s)
+        self._estimator = SpeedEstimator(
+            SpeedEstimatorTuning(bandwidth=config.speed_estimate_bandwidth), config.T_s
+        )
+        self._window: deque[tuple[int, int]] = deque(maxlen=config.periods(SPEED_WINDOW_S) + 1)
+        self._pre: deque[tuple[int, int]] = deque(maxlen=config.periods(PRE_ROLL_S) + 1)
         self._heartbeat_every = config.periods(config.heartbeat_period_s)
         self._pending = PendingRequest(config.periods(config.resend_after_s))
         self._pre_roll = config.periods(PRE_ROLL_S)
@@ -356,13 +371,25 @@ class CommissionNode:
             self._estimator.update(2.0 * math.pi * raw / cpr)
         self._raw_count = raw
         self._tracked += 1
+        self._window.append((self._k, self._count))
+        if self.state is HostState.HANDSHAKE:
+            self._pre.append((self._k, self._count))
+
+    def _count_speed(self, record: deque[tuple[int, int]]) -> float:
+        """Mean speed over a record of (period, count), rad/s (0 before two entries)."""
+        (k0, c0), (k1, c1) = record[0], record[-1]
+        if k1 == k0:
+            return 0.0
+        return (
+            2.0 * math.pi * (c1 - c0) / self.config.counts_per_rev / ((k1 - k0) * self.config.T_s)
+        )
 
     def _on_feedback(self, fb: Feedback, counter: int, lost: int) -> list[Frame]:
         self._track(fb.encoder_count, lost)
         out: list[Frame] = []
         u = (0.0, 0.0)
         if self.state is HostState.HANDSHAKE:
-            w = self._estimator.w_m
+            w = self._count_speed(self._pre)
             if (
                 self._tracked >= self._pre_roll
                 and abs(rad_s_to_rpm(w)) > self.config.standstill_rpm
@@ -401,15 +428,16 @@ class CommissionNode:
         i_alpha, i_beta = clarke(fb.i_a, fb.i_b)
         i_mag = math.hypot(i_alpha, i_beta)
         w_m = self._estimator.w_m
+        w_seen = max(abs(w_m), abs(self._count_speed(self._window)))
         st = self.stats
         st.enabled_periods += 1
         st.i_max = max(st.i_max, i_mag)
-        st.speed_max_rpm = max(st.speed_max_rpm, abs(rad_s_to_rpm(w_m)))
+        st.speed_max_rpm = max(st.speed_max_rpm, abs(rad_s_to_rpm(self._count_speed(self._window))))
         if i_mag > lim.i_max:
             raise CommissionError(f"current {i_mag:.2f} A beyond the limit of {lim.i_max:g} A")
-        if abs(w_m) > lim.speed_max:
+        if w_seen > lim.speed_max:
             raise CommissionError(
-                f"speed {rad_s_to_rpm(w_m):.0f} r/min beyond the limit of {lim.speed_max_rpm:g}"
+                f"speed {rad_s_to_rpm(w_seen):.0f} r/min beyond the limit of {lim.speed_max_rpm:g}"
             )
         step = self._step
         if step is None:
@@ -457,5 +485,6 @@ class CommissionNode:
             pole_pairs=cfg.pole_pairs,
             p_measured=f.need("p_measured", f.p_measured),
             counts_per_rev=cfg.counts_per_rev,
+            u_dc=self.u_dc or 0.0,
             notes=dict(f.notes),
         )

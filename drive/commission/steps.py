@@ -22,8 +22,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from can_protocol import LAYOUTS
 from drive.commission.config import CommissionConfig
-from drive.commission.fit import circular_mean, line_fit, mechanical_fit, step_area
+from drive.commission.fit import circular_mean, line_fit, mechanical_fit, step_time_constant
 from drive.commission.loops import CurrentLoop, SpeedLoop, advance
 from drive.params import rad_s_to_rpm
 from drive.transforms import inverse_park, park, wrap_angle
@@ -32,6 +33,31 @@ TWO_PI = 2.0 * math.pi
 
 REFERENCE_FRACTION = 0.8
 """Largest current reference as a fraction of the current limit: room for ripple and noise."""
+
+VOLTAGE_LSB = next(s.scale for s in LAYOUTS["VoltageCommand"].signals if s.name == "u_alpha")
+"""Resolution of a commanded voltage on the bus, V: a voltage held for a measurement is rounded
+to it, so that the voltage applied is the voltage the fit uses."""
+
+MIN_TAU_PERIODS = 1.5
+"""Shortest electrical time constant L/R the steps resolve, in sampling periods: below it the
+current settles within one period, so a voltage step tells nothing about L."""
+
+SPIN_UP_S = 0.3
+"""Planned duration of the acceleration to the test speed, s: long enough for the inertia fit
+and for the speed estimate's lag (2 a / w_b) to stay below 1 % of the speed at the end."""
+
+
+DEAD_TIME_ROTATING = 3.0 / math.pi
+"""Fundamental of the dead-time error of a turning current vector, relative to the error of a
+direct current along phase a (which the resistance line's intercept measures): (4/pi) / (4/3)."""
+
+MAX_TURN_PER_PERIOD = 0.2
+"""Largest electrical angle the rotor turns in one period at the test speed, rad (31 samples
+an electrical turn)."""
+
+
+def _quantised(u: float) -> float:
+    return round(u / VOLTAGE_LSB) * VOLTAGE_LSB
 
 
 class CommissionError(RuntimeError):
@@ -69,8 +95,9 @@ class Findings:
     settled count of the first alignment, ``offsets`` the offset seen at each settled
     alignment (rad), ``w_test`` the back-EMF test speed (rad/s), ``b0`` the speed loop's
     input gain from the acceleration ((rad/s^2)/A), ``mech_theta``/``mech_iq`` the record of
-    angle (rad) and q current (A) for the inertia and friction fit, and ``notes`` extra
-    figures for the report.
+    angle (rad) and q current (A) for the inertia and friction fit, ``u_dq`` the current
+    loop's integrators at the end of a dq step (V: the next one starts from them, bumpless),
+    and ``notes`` extra figures for the report.
     """
 
     config: CommissionConfig
@@ -90,6 +117,8 @@ class Findings:
     B: float | None = None
     mech_theta: list[float] = field(default_factory=list)
     mech_iq: list[float] = field(default_factory=list)
+    mech_starts: list[int] = field(default_factory=lambda: [0])
+    u_dq: tuple[float, float] = (0.0, 0.0)
     notes: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -157,6 +186,19 @@ def _project(inp: PeriodInput, gamma: float) -> float:
     return inp.i_alpha * math.cos(gamma) + inp.i_beta * math.sin(gamma)
 
 
+STANDSTILL_COUNTS = 2
+STANDSTILL_RAD = 0.003
+"""At rest: the count stays within ``STANDSTILL_COUNTS``, or within ``STANDSTILL_RAD`` of a
+fine encoder if that is more counts, for 50 ms (3 mrad in 50 ms is 0.6 r/min). A count span
+does not depend on where the rotor rests between two counts; a speed estimate can flicker by
+several r/min on a rotor that rests on the edge between two."""
+
+
+def _settle(f: Findings, window_s: float = 0.05) -> _Settle:
+    band = max(STANDSTILL_COUNTS, round(STANDSTILL_RAD / f.theta_m(1.0)))
+    return _Settle(f.config.periods(window_s), band)
+
+
 class _Settle:
     """Whether the rotor has stopped: counts within ``band`` over the last ``window`` periods."""
 
@@ -204,7 +246,7 @@ class AlignStep(Step):
         self.trimming = False
         self.n_trim = 0
         self.n_limited = 0
-        self.settle = _Settle(self.periods(0.05))
+        self.settle = _settle(f, 0.2)  # a heavy rotor swings slowly
         self._i_par: deque[float] = deque(maxlen=self.periods(0.05))
         self._grow = 1.0 + self.T_s * math.log(2.0) / 0.01
         self._k_f = self.T_s / 0.002
@@ -260,7 +302,9 @@ class ResistanceStep(Step):
     """R by DC injection along the aligned d axis at several current levels.
 
     At each level an integral loop (slow, scaled by the first R) brings the current near the
-    level, then the voltage is frozen and current and voltage are averaged in steady state.
+    level, starting from the voltage of the level before (plus the slope found so far times
+    the step, from the third level on), then the voltage is frozen (rounded to the bus's
+    resolution) and current and voltage are averaged in steady state.
     The slope of the line through (i, u) is R; its intercept is the inverter's voltage drop,
     which therefore cancels out of R. The rotor does not move: the current is on its d axis.
     """
@@ -292,6 +336,8 @@ class ResistanceStep(Step):
         if phase < self.n_trim:
             self.u += self.T_s * 100.0 * self.r0 * (target - i_par)
             self.u = min(self.u, inp.u_lim)
+            if phase == self.n_trim - 1:
+                self.u = _quantised(self.u)  # frozen from here on: applied exactly
         elif phase >= self.n_trim + self.n_wait:
             self.sum_i += i_par
         if phase == per - 1:
@@ -300,8 +346,11 @@ class ResistanceStep(Step):
             self.level += 1
             if self.level == len(self.levels):
                 self.finish()
-            else:
-                self.u = self.r0 * self.levels[self.level]
+            elif len(self.points) >= 2:
+                # From the line so far: the first R (u/i) holds the inverter's drop and,
+                # with a large dead time, is several times R; a jump by it would overshoot.
+                (i0, u0), (i1, u1) = self.points[-2:]
+                self.u += (u1 - u0) / (i1 - i0) * (self.levels[self.level] - i1)
         return _along(self.u, self.gamma)
 
     def finish(self) -> None:
@@ -319,20 +368,22 @@ class ResistanceStep(Step):
 
 
 class InductanceStep(Step):
-    """L by voltage steps along the aligned d axis (the flux-linkage or area method).
+    """L by voltage steps along the aligned d axis.
 
     The voltage alternates between two levels (R and the drop known, so the currents land
-    near 0.3 and 1.0 of the largest reference). After each step, ``L di/dt = u - R i - drop``
-    gives ``L (i_1 - i_0) = R * int (i_1 - i) dt``: the area between the response and its new
-    steady state, which needs no model of the delay (the integral starts at the instant the
-    new voltage acts, one period after it was sent) and averages the sensor noise.
+    near 0.3 and 1.0 of the largest reference; held voltages are rounded to the bus's
+    resolution, so the applied voltage is known exactly). After each step the sum of the
+    errors to the new steady state gives the time constant exactly, at any rate
+    (``fit.step_time_constant``: the drop cancels, no model of the delay is needed, the sum
+    averages the sensor noise), and ``L = R tau``.
 
-    Holds start at 40 ms; each completed step measures the time constant tau. The first sets
-    the integration window to ``10 tau`` (the rest of the area is below 5e-5 of it) and the
-    hold to 1.5 times that (at least 20 ms more); a later one that finds the window too short
-    widens it, and steps integrated over a window far from the final one are not used. The
-    steady state is the mean of the hold after the window: an error in it counts times the
-    window, so the window is kept short and the mean long. The mean of five steps is reported.
+    Holds start at 40 ms; each completed step measures tau. The first sets the summation
+    window to ``10 tau`` (at least 6 periods: the rest is below 5e-5 of the sum) and the hold
+    to 1.5 times that (at least 20 ms more); a later one that finds the window too short
+    widens it, and steps summed over a window far from the final one are not used. The
+    steady state is the mean of the hold after the window. The mean of five steps is
+    reported. A time constant below ``MIN_TAU_PERIODS`` periods cannot be resolved at this
+    rate: the run stops, naming the rate that would do.
     """
 
     name = "inductance"
@@ -345,7 +396,7 @@ class InductanceStep(Step):
         self.gamma = gamma
         self.R = f.need("R", f.R)
         lo, hi = 0.3 * f.i_ref_max, f.i_ref_max
-        self.u_levels = (self.R * hi + f.u_drop, self.R * lo + f.u_drop)
+        self.u_levels = (_quantised(self.R * hi + f.u_drop), _quantised(self.R * lo + f.u_drop))
         self.hold = self.periods(0.04)
         self.window = (3 * self.hold) // 4  # until tau is known: the hold's first 3/4
         self.x: list[float] = []
@@ -369,10 +420,18 @@ class InductanceStep(Step):
         return _along(min(self.u_levels[j % 2], inp.u_lim), self.gamma)
 
     def _completed(self, j: int) -> None:
-        tau = self._area(j) / self._delta(j)
-        if not 0.0 < tau < 0.05:
+        tau = self._tau(j)
+        if tau < MIN_TAU_PERIODS * self.T_s:
+            shown = f"{1e3 * tau:.3g} ms" if tau > 0 else "under a period"
+            need = MIN_TAU_PERIODS / tau if tau > 0 else 4.0 / self.T_s
+            raise CommissionError(
+                f"{self.title}: the electrical time constant L/R ({shown}) is too short to be"
+                f" resolved at {1.0 / self.T_s:.0f} Hz; commission at {math.ceil(need):.0f} Hz"
+                " or more"
+            )
+        if not tau < 0.05:
             raise CommissionError(f"{self.title}: implausible time constant {tau:g} s")
-        needed = math.ceil(10.0 * tau / self.T_s)
+        needed = max(6, math.ceil(10.0 * tau / self.T_s))
         # The first step sets the window either way; later ones only widen it.
         if j == 1 or needed > 1.05 * self.window:
             self.window = needed
@@ -392,20 +451,20 @@ class InductanceStep(Step):
         start, length, window = self.holds[j]
         return float(np.mean(self.x[start + 1 + window : start + length + 2]))
 
-    def _delta(self, j: int) -> float:
-        return self._steady(j) - self._steady(j - 1)
-
-    def _area(self, j: int) -> float:
+    def _tau(self, j: int) -> float:
         start, _, window = self.holds[j]
-        return step_area(self.x[start + 1 : start + window + 2], self._steady(j), self.T_s)
+        return step_time_constant(
+            self.x[start + 1 : start + window + 2], self._steady(j - 1), self._steady(j), self.T_s
+        )
 
     def finish(self) -> None:
-        values = [self.R * self._area(j) / self._delta(j) for j in self._usable()]
+        values = [self.R * self._tau(j) for j in self._usable()]
         L = float(np.mean(values))
         if not L > 0:
             raise CommissionError(f"{self.title}: no inductive response")
         self.f.L = L
         self.f.notes["L_spread_percent"] = 100.0 * float(np.std(values)) / L
+        self.f.notes["tau_periods"] = L / self.R / self.T_s
         self.done = True
 
     def summary(self) -> str:
@@ -421,7 +480,9 @@ class RotateStep(Step):
     """Turns the current vector slowly through a few electrical turns and aligns again.
 
     The vector moves on a rest-to-rest profile with a PI current loop in the vector's own
-    frame (tuned from R and L), so the rotor follows it with a small lag. At the end the
+    frame (tuned from R and L), so the rotor follows it with a small lag; the profile slows
+    down for good as soon as the rotor lags or leads by more (down to 20 % of its pace at
+    ``MAX_LAG_RAD``): the inertia is not known yet. At the end the
     vector stays at ``gamma_to`` in voltage mode until the rotor is at rest: the count change
     since the first alignment checks the pole pairs (and that the encoder counts with the
     phase sequence), and the settled count gives a second offset.
@@ -429,7 +490,7 @@ class RotateStep(Step):
 
     name = "rotate"
     title = "rotation check and second alignment"
-    max_s = 5.0
+    max_s = 8.0
 
     def __init__(
         self,
@@ -446,19 +507,30 @@ class RotateStep(Step):
         self.loop = CurrentLoop(self.R, f.need("L", f.L), self.T_s, self.cfg.current_bandwidth)
         self.loop.reset(self.R * f.i_align + f.u_drop, 0.0)
         self.u_hold = self.R * f.i_align + f.u_drop
-        self.settle = _Settle(self.periods(0.05))
+        self.settle = _settle(f, 0.2)  # a heavy rotor swings slowly
         self.n_hold = 0
+        self.s = 0.0  # progress along the profile, 0..1
+        self.pace = 1.0  # progress per period, in units of the nominal
 
-    def _gamma(self, n: float) -> tuple[float, float]:
-        s = min(max(n / self.n_move, 0.0), 1.0)
-        pos, rate = _cycloid(s)
+    MAX_LAG_RAD = 0.6
+    """Electrical lag of the rotor behind the vector at which the vector stops, rad."""
+
+    def _gamma(self, s: float, pace: float) -> tuple[float, float]:
+        pos, rate = _cycloid(min(max(s, 0.0), 1.0))
         span = self.g1 - self.g0
-        return self.g0 + span * pos, span * rate / (self.n_move * self.T_s)
+        return self.g0 + span * pos, pace * span * rate / (self.n_move * self.T_s)
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         self.n += 1
-        if self.n <= self.n_move:
-            g, w = self._gamma(self.n - 1)
+        if self.s < 1.0:
+            g, _ = self._gamma(self.s, 1.0)
+            # The inertia is not known yet: the vector waits for a rotor that lags (a heavy
+            # one would slip a pole pair and fake the count), time warped by the lag.
+            # The pace only ever drops, so that the deceleration too is one the rotor follows.
+            lag = wrap_angle(g - self.f.theta_e(inp.position))
+            self.pace = min(self.pace, max(0.2, 1.0 - abs(lag) / self.MAX_LAG_RAD))
+            self.s += self.pace / self.n_move
+            g, w = self._gamma(self.s, self.pace)
             i_x, i_y = park(inp.i_alpha, inp.i_beta, g)
             u_x, u_y = self.loop.step(i_x, i_y, self.f.i_align, 0.0, inp.u_lim)
             return inverse_park(u_x, u_y, advance(g, w, self.T_s))
@@ -503,7 +575,11 @@ class RotateStep(Step):
 
 class _DqStep(Step):
     """A step in the rotor's dq frame (encoder angle plus the offset found), current-controlled
-    with R and L found and the back-EMF fed forward once psi_f is known."""
+    with R and L found, the back-EMF fed forward once psi_f is known, and the integrators
+    handed on from the dq step before (bumpless: the back-EMF a step leaves is in them)."""
+
+    I_D_FRACTION = 0.0
+    """d-axis current of the step as a fraction of the largest reference."""
 
     def __init__(self, f: Findings) -> None:
         super().__init__(f)
@@ -512,77 +588,132 @@ class _DqStep(Step):
         self.p = self.cfg.pole_pairs
         self.loop = CurrentLoop(self.R, self.L, self.T_s, self.cfg.current_bandwidth)
         self.psi_ff = f.psi_f or 0.0
+        self._handed_over = False
+        self.i_d_ref = self.I_D_FRACTION * f.i_ref_max
         self.u_d = 0.0
         self.u_q = 0.0
         self.i_d = 0.0
         self.i_q = 0.0
 
     def control(self, inp: PeriodInput, i_q_ref: float) -> tuple[float, float]:
-        """Current control to (0, i_q_ref) for this period; remembers u_dq and i_dq."""
+        """Current control to (i_d_ref, i_q_ref) for this period; remembers u_dq and i_dq."""
         theta = self.f.theta_e(inp.position)
         w_e = self.p * inp.w_m
         i_d, i_q = park(inp.i_alpha, inp.i_beta, theta)
-        ff_d = -w_e * self.L * i_q
-        ff_q = w_e * (self.L * i_d + self.psi_ff)
-        u_d, u_q = self.loop.step(i_d, i_q, 0.0, i_q_ref, inp.u_lim, ff_d, ff_q)
+        if not self._handed_over:
+            # The integrators of the step before, less the back-EMF now fed forward.
+            u_d0, u_q0 = self.f.u_dq
+            self.loop.reset(u_d0, u_q0 - w_e * self.psi_ff)
+            self._handed_over = True
+        # Decoupled on the references: the measured currents are a period old when the
+        # voltage acts, and fed back through w_e L they destabilise a low rate's loop.
+        ff_d = -w_e * self.L * i_q_ref
+        ff_q = w_e * (self.L * self.i_d_ref + self.psi_ff)
+        u_d, u_q = self.loop.step(i_d, i_q, self.i_d_ref, i_q_ref, inp.u_lim, ff_d, ff_q)
         self.i_d, self.i_q, self.u_d, self.u_q = i_d, i_q, u_d, u_q
+        self.f.u_dq = (self.loop.x_d, self.loop.x_q + w_e * self.psi_ff)
         return inverse_park(u_d, u_q, advance(theta, w_e, self.T_s))
 
     def record(self, inp: PeriodInput) -> None:
         """Append this period's angle and q current to the record of the mechanical fit."""
-        self.f.mech_theta.append(self.f.theta_m(inp.position))
-        self.f.mech_iq.append(self.i_q)
+        f = self.f
+        if self.n == 1 and f.mech_theta and not self.RECORD_CONTINUES:
+            f.mech_starts.append(len(f.mech_theta))
+        f.mech_theta.append(f.theta_m(inp.position))
+        f.mech_iq.append(self.i_q)
+
+    RECORD_CONTINUES = True
+    """Whether this step's record continues the one before (else it starts a segment)."""
 
 
 class SpinUpStep(_DqStep):
-    """Acceleration from rest at a constant torque current (i_d = 0) to the test speed.
+    """Acceleration from rest to the test speed (half the speed limit), planned from a probe.
 
-    Ends at 0.95 of half the speed limit, or earlier if the voltage reaches 70 % of its limit
-    (the back-EMF test then runs at the speed reached). Its record is the acceleration part
-    of the inertia fit; a quick fit of the angle to ``a t^2 / 2`` gives the speed loop's gain.
+    The inertia is not known yet, and a light rotor reaches any speed within milliseconds at
+    the current limit. So the torque current first ramps up slowly from zero (the probe) until
+    the rotor has turned by ``PROBE_TURN_RAD`` or reached a tenth of the test speed; a fit of
+    the angle to ``b0 int int i_q`` gives the input gain ``b0 = k_t / J``. The rest of the way
+    is then planned: the constant current that covers it in ``SPIN_UP_S`` (at most 0.75 of
+    the largest reference), which keeps the speed estimate's lag ``2 a / w_b`` to a per cent
+    and leaves the stop a deceleration the current limit can always give. The step ends when
+    the speed, corrected for that lag, reaches 0.95 of the test speed, or earlier if the
+    voltage reaches 70 % of its limit (the back-EMF test then runs at the speed reached). Its
+    record is the acceleration part of the inertia fit.
     """
 
     name = "spin_up"
     title = "acceleration at constant torque"
     max_s = 5.0
+    PROBE_TURN_RAD = 0.2
+    PROBE_RAMP_S = 2.0
 
     def __init__(self, f: Findings) -> None:
         super().__init__(f)
-        self.i_q_ref = 0.75 * f.i_ref_max
-        self.w_test = 0.5 * self.cfg.limits.speed_max
+        self.i_q_max = 0.75 * f.i_ref_max
+        # Half the speed limit, and at most MAX_TURN_PER_PERIOD electrical radians a period:
+        # the dq current loop is designed for a frame that barely turns within one period.
+        self.w_test = min(
+            0.5 * self.cfg.limits.speed_max, MAX_TURN_PER_PERIOD / (self.p * self.T_s)
+        )
         self.theta0: float | None = None
-        self.t2: list[float] = []
+        self.i_q_ref = 0.0
+        self.probing = True
+        self.planned: float | None = None
+        self.w_b = self.cfg.speed_estimate_bandwidth
+        self._int1 = 0.0  # int i_q dt
+        self._int2 = 0.0  # int int i_q dt dt
+        self.y: list[float] = []
         self.dth: list[float] = []
         self.u_f = 0.0  # filtered |u|: the current step's proportional kick is not back-EMF
         self._k_f = self.T_s / 0.005
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         self.n += 1
+        if self.probing:
+            self.i_q_ref = min(
+                self.i_q_max, self.i_q_ref + self.i_q_max * self.T_s / self.PROBE_RAMP_S
+            )
         u = self.control(inp, self.i_q_ref)
         self.record(inp)
         th = self.f.theta_m(inp.position)
         if self.theta0 is None:
             self.theta0 = th
-        t = (self.n - 1) * self.T_s
-        self.t2.append(0.5 * t * t)
+        self._int2 += self.T_s * self._int1
+        self._int1 += self.T_s * self.i_q
+        self.y.append(self._int2)
         self.dth.append(th - self.theta0)
         self.u_f += self._k_f * (math.hypot(self.u_d, self.u_q) - self.u_f)
-        at_speed = inp.w_m >= 0.95 * self.w_test
-        at_voltage = self.n > self.periods(0.02) and self.u_f >= 0.7 * inp.u_lim
+        if self.probing:
+            turned = th - self.theta0 >= self.PROBE_TURN_RAD or inp.w_m >= 0.1 * self.w_test
+            if turned and self.n > 10:
+                self._plan(inp.w_m)
+            return u
+        lag = 2.0 * self.f.need("b0", self.f.b0) * self.i_q / self.w_b
+        at_speed = inp.w_m + lag >= 0.95 * self.w_test
+        at_voltage = self.u_f >= 0.7 * inp.u_lim
         if at_speed or at_voltage:
-            self.finish(inp.w_m)
+            self.finish(inp.w_m + lag)
         return u
+
+    def _plan(self, w_m: float) -> None:
+        b0 = float(np.dot(self.y, self.dth) / np.dot(self.y, self.y))
+        if not b0 > 0:
+            raise CommissionError(f"{self.title}: the rotor does not accelerate")
+        self.f.b0 = b0
+        i_q = (self.w_test - w_m) / (b0 * SPIN_UP_S)
+        self.i_q_ref = min(self.i_q_max, max(i_q, self.i_q_ref))
+        self.f.notes["spin_up_i_q_a"] = self.i_q_ref
+        self.probing = False
 
     def finish(self, w_m: float) -> None:
         if w_m < 0.2 * self.w_test:
             raise CommissionError(
                 f"{self.title}: the voltage limit is reached at {rad_s_to_rpm(w_m):.0f} r/min"
             )
-        acc, _ = line_fit(self.t2, self.dth)
-        i_q = float(np.mean(self.f.mech_iq))
-        if not (acc > 0 and i_q > 0):
+        b0 = float(np.dot(self.y, self.dth) / np.dot(self.y, self.y))
+        if not b0 > 0:
             raise CommissionError(f"{self.title}: the rotor does not accelerate")
-        self.f.b0 = acc / i_q
+        self.f.b0 = b0
         self.f.w_test = min(w_m / 0.95, self.w_test)
         self.done = True
 
@@ -591,17 +722,28 @@ class SpinUpStep(_DqStep):
 
 
 class BackEmfStep(_DqStep):
-    """psi_f from the back-EMF at a speed held by a PI speed loop, with i_d = 0.
+    """psi_f from the back-EMF at a speed held by a PI speed loop.
 
-    In steady state ``u_q = R i_q + w_e L i_d + w_e psi_f``; averaged over 0.2 s the current
-    noise and the speed ripple vanish, and the mean speed is exact from the counts at the ends
-    of the window. The voltage used is the commanded one, turned to dq at the angle of the
-    middle of the period it acts over, i.e. the rotor frame it really acts in.
+    In steady state ``u_q = R i_q + w_e L i_d + w_e psi_f + e_q``; averaged over 0.2 s the
+    current noise and the speed ripple vanish, and the mean speed is exact from the counts at
+    the ends of the window. The voltage used is the commanded one, turned to dq at the angle
+    of the middle of the period it acts over, i.e. the rotor frame it really acts in.
+    ``e_q`` is the inverter's dead-time error: a vector of nearly constant size opposite to
+    the current. At constant speed i_q is only the friction's, a few mA on a small motor, so
+    the error would land on q in full; a d-axis current of half the largest reference (no
+    torque on a surface PMSM) turns it onto d, leaving ``e_q = drop i_q / |i|`` on q, which
+    is subtracted with the drop found by the resistance step (times ``3 / pi``: the
+    fundamental of the six-step error of a turning current against the error of a current
+    along phase a).
+    The step is left out of the mechanical record: with a d current, the q current sampled at
+    t_k differs from its mean over the period (the frame turns w_e T_s meanwhile) by about
+    ``w_e T_s i_d / 2``, as much as a small motor's friction current.
     """
 
     name = "back_emf"
     title = "back-EMF at constant speed"
     max_s = 3.0
+    I_D_FRACTION = 0.5
 
     def __init__(self, f: Findings) -> None:
         super().__init__(f)
@@ -610,6 +752,8 @@ class BackEmfStep(_DqStep):
             f.need("b0", f.b0), self.T_s, self.cfg.speed_bandwidth, 0.75 * f.i_ref_max
         )
         self.speed.reset(0.0)  # friction only at constant speed: start near it, no overshoot
+        self.i_d_bias = self.i_d_ref
+        self.n_ramp = self.periods(0.04)
         self.n_settle = self.periods(0.12)
         self.n_avg = self.periods(0.2)
         self.sums = np.zeros(4)
@@ -617,9 +761,10 @@ class BackEmfStep(_DqStep):
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         self.n += 1
+        # The d current ramps up: a step would kick q through the decoupling (and the speed).
+        self.i_d_ref = self.i_d_bias * min(1.0, self.n / self.n_ramp)
         i_q_ref = self.speed.step(self.w_ref, inp.w_m)
         u = self.control(inp, i_q_ref)
-        self.record(inp)
         if self.n == self.n_settle:
             self.count0 = inp.position
         elif self.n > self.n_settle:
@@ -636,7 +781,10 @@ class BackEmfStep(_DqStep):
         w_e = self.p * w_m
         if w_e <= 0:
             raise CommissionError(f"{self.title}: the rotor is not turning")
-        psi_f = (u_q - self.R * i_q - self.L * we_id) / w_e
+        # The dead-time error's share on q (see the class notes), 3/pi of the drop found
+        # along d for a current vector that turns.
+        e_q = DEAD_TIME_ROTATING * f.u_drop * i_q / math.hypot(self.i_d_ref, i_q)
+        psi_f = (u_q - self.R * i_q - self.L * we_id - e_q) / w_e
         if not psi_f > 0:
             raise CommissionError(f"{self.title}: no back-EMF ({psi_f:g} Wb)")
         f.psi_f = float(psi_f)
@@ -651,18 +799,19 @@ class BackEmfStep(_DqStep):
 
 class CoastStep(_DqStep):
     """Coast-down with the current regulated to zero (not open terminals: the inverter stays
-    in control), so that only friction decelerates; then the fit of J and B over the whole
-    record (acceleration, constant speed, coast-down) with ``k_t = 1.5 p psi_f``."""
+    in control), so that only friction decelerates; then the fit of J and B over the record
+    (acceleration, and the coast-down as a segment of its own) with ``k_t = 1.5 p psi_f``."""
 
     name = "coast_down"
     title = "coast-down at zero current"
-    max_s = 3.0
+    max_s = 3.5
+    RECORD_CONTINUES = False
 
     def __init__(self, f: Findings) -> None:
         super().__init__(f)
         self.w_start: float | None = None
         self.n_min = self.periods(0.1)
-        self.n_max = self.periods(1.5)
+        self.n_max = self.periods(3.0)
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         self.n += 1
@@ -677,7 +826,13 @@ class CoastStep(_DqStep):
     def finish(self) -> None:
         f = self.f
         k_t = 1.5 * self.p * f.need("psi_f", f.psi_f)
-        J, B = mechanical_fit(f.mech_theta, f.mech_iq, self.T_s, k_t)
+        coast = np.asarray(f.mech_iq[f.mech_starts[-1] :])
+        noise = (
+            f.theta_m(1.0),
+            max(float(np.std(coast)), 1e-4),
+            k_t / f.need("b0", f.b0),
+        )
+        J, B = mechanical_fit(f.mech_theta, f.mech_iq, self.T_s, k_t, f.mech_starts, noise)
         if not (J > 0 and B > 0):
             raise CommissionError(
                 f"{self.title}: the mechanical fit gives J = {J:g} kg m^2, B = {B:g} N m s"
@@ -690,8 +845,11 @@ class CoastStep(_DqStep):
 
 
 class StopStep(_DqStep):
-    """Brings the rotor to rest with the speed loop (now tuned from J and psi_f found): the
-    speed reference ramps to zero at 3/4 of the deceleration the current limit allows."""
+    """Brings the rotor to rest with the speed loop (now tuned from J and psi_f found).
+
+    The speed reference ramps to zero at the gentler of half the deceleration the current
+    limit allows and the one that takes ``SPIN_UP_S``. At rest: see ``STANDSTILL_RAD``.
+    """
 
     name = "stop"
     title = "stop"
@@ -703,19 +861,23 @@ class StopStep(_DqStep):
         J = f.need("J", f.J)
         k_t = 1.5 * self.p * f.need("psi_f", f.psi_f)
         self.speed = SpeedLoop(k_t / J, self.T_s, self.cfg.speed_bandwidth, i_lim)
-        self.rate = 0.75 * k_t * i_lim / J * self.T_s  # rad/s per period
+        self.a_max = 0.5 * k_t * i_lim / J  # rad/s^2
+        self.rate = 0.0  # rad/s per period, set from the speed at the start
         self.w_ref: float | None = None
-        self.n_rest = 0
+        self.settle = _settle(f)
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         self.n += 1
         if self.w_ref is None:
             self.w_ref = inp.w_m
-        self.w_ref = max(0.0, self.w_ref - self.rate) if self.w_ref > 0 else 0.0
+            self.rate = min(self.a_max, abs(inp.w_m) / SPIN_UP_S) * self.T_s
+        if self.w_ref > 0:
+            self.w_ref = max(0.0, self.w_ref - self.rate)
+        elif self.w_ref < 0:
+            self.w_ref = min(0.0, self.w_ref + self.rate)
         u = self.control(inp, self.speed.step(self.w_ref, inp.w_m))
-        at_rest = self.w_ref == 0.0 and abs(rad_s_to_rpm(inp.w_m)) < 1.0
-        self.n_rest = self.n_rest + 1 if at_rest else 0
-        if self.n_rest >= self.periods(0.05):
+        at_rest = self.settle.update(inp.position)
+        if self.w_ref == 0.0 and at_rest:
             self.done = True
         return u
 
