@@ -352,8 +352,21 @@ def test_cli_embedded_writes_the_motor_file_and_the_json(tmp_path: Path) -> None
     true = tmp_path / "true.toml"
     save_motor_file(true, FAR_DOWN)
     out = tmp_path / "found.toml"
+    out.write_text("previous\n")  # replaced whole, atomically
     res = CliRunner().invoke(
-        app, ["commission", "--sim-motor", str(true), "--out", str(out), "--json"]
+        app,
+        [
+            "commission",
+            "--sim-motor",
+            str(true),
+            "--out",
+            str(out),
+            "--json",
+            "--rate",
+            "2500",
+            "--max-current",
+            "3",
+        ],
     )
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
@@ -375,6 +388,42 @@ def test_cli_embedded_writes_the_motor_file_and_the_json(tmp_path: Path) -> None
     assert found.motor.p == 4
     assert summary["final_state"] == "SWITCH_ON_DISABLED"
     assert summary["seen"]["i_max_a"] <= summary["limits"]["i_max_a"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["found.toml", "true.toml"]
+    assert found.inverter.u_dc == pytest.approx(540.0, abs=0.1)  # the DC link from Status
+
+
+def test_cli_out_is_checked_before_anything_is_energised(tmp_path: Path) -> None:
+    for out, words in (
+        (tmp_path, "is a directory"),
+        (tmp_path / "missing" / "found.toml", "does not exist"),
+    ):
+        res = CliRunner().invoke(app, ["commission", "--out", str(out)])
+        assert res.exit_code == 2, res.output
+        lines = [line for line in res.output.splitlines() if line.strip()]
+        assert len(lines) == 1 and lines[0].startswith("error: --out"), res.output
+        assert words in lines[0]
+        assert "commissioning on" not in res.output  # nothing started
+
+
+def test_atomic_write_keeps_the_previous_file_on_any_failure(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import os
+
+    from cli.common import atomic_write_text
+
+    path = tmp_path / "motor.toml"
+    atomic_write_text(path, "first\n")
+    assert path.read_text() == "first\n"
+
+    def broken_replace(src: str, dst: str) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", broken_replace)
+    with pytest.raises(OSError):
+        atomic_write_text(path, "second\n")
+    assert path.read_text() == "first\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["motor.toml"]  # no temporary file left
 
 
 def test_cli_wrong_pole_pairs_is_one_line_and_exit_2(tmp_path: Path) -> None:

@@ -35,6 +35,8 @@ pytestmark = requires_msgpack
 ROOT = Path(__file__).resolve().parents[1]
 DRIVE = [sys.executable, "-m", "cli.main"]
 TRUE = MotorFile(TABLE_1.scaled(R=1.3, L=0.7, psi_f=0.8, J=1.5, B=0.75), EncoderParams(offset=1.1))
+RATE_HZ = 2000
+"""A rate a classic CAN bus carries (at most 2.9 kHz at 80 % load at 1 Mbit/s)."""
 LOCKSTEP_TIMEOUT_S = 0.5
 """drive sim's lockstep timeout: a machine under load can stall a process for 0.1 s."""
 
@@ -73,7 +75,7 @@ def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, 
         "CAN_CONFIG": json.dumps({"port": port}),
     }
     bus = ["-i", "udp_multicast", "-c", group]
-    sim_opts = ["--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S)]
+    sim_opts = ["--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--rate", str(RATE_HZ)]
     sim = subprocess.Popen(
         [*DRIVE, "sim", *bus, "--motor", str(true_file), "--duration", "120", "--json", *sim_opts],
         cwd=ROOT,
@@ -86,7 +88,18 @@ def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, 
         assert sim.stderr is not None
         wait_for(sim.stderr, "running")
         host = subprocess.run(
-            [*DRIVE, "commission", *bus, "--pole-pairs", "4", "--out", str(found_file), "--json"],
+            [
+                *DRIVE,
+                "commission",
+                *bus,
+                "--pole-pairs",
+                "4",
+                "--rate",
+                str(RATE_HZ),
+                "--out",
+                str(found_file),
+                "--json",
+            ],
             cwd=ROOT,
             env=env,
             capture_output=True,
