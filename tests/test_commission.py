@@ -488,10 +488,12 @@ ROUND_TRIP_TOLERANCE = {
 }
 
 
-def assert_round_trip(found: MotorFile, true: MotorFile) -> dict[str, dict[str, Any]]:
+def assert_round_trip(
+    found: MotorFile, true: MotorFile, scenarios: tuple[str, ...] = ("speed_step", "load_step")
+) -> dict[str, dict[str, Any]]:
     """Speed step and load step with the found file close to the same runs with the truth."""
     out: dict[str, dict[str, Any]] = {}
-    for name in ("speed_step", "load_step"):
+    for name in scenarios:
         sc = PAPER_SCENARIOS[name]
         with_true = run_scenario(sc, true, true)
         with_found = run_scenario(sc, found, true)
@@ -621,6 +623,16 @@ def test_reported_speed_is_the_true_one(cell_run: tuple[Run, CommissionLimits]) 
     assert r is not None
     # The back-EMF test speed, from the counts, against the plant's speed then (held).
     assert r.notes["test_speed_rpm"] <= true_peak * 1.02
+
+
+def test_round_trip_of_any_motor_runs_like_its_true_file(
+    cell_run: tuple[Run, CommissionLimits],
+) -> None:
+    # The speed step only: the paper's 5 N m load step is beyond the small motors' torque.
+    run, _ = cell_run
+    r = run.node.result
+    assert r is not None
+    assert_round_trip(r.motor_file(), run.true, ("speed_step",))
 
 
 def test_a_rate_too_low_for_the_time_constant_is_refused_naming_the_rate() -> None:
