@@ -419,9 +419,8 @@ class InductanceStep(Step):
         j = len(self.holds) - 1
         return _along(min(self.u_levels[j % 2], inp.u_lim), self.gamma)
 
-    def _completed(self, j: int) -> None:
-        tau = self._tau(j)
-        if tau < MIN_TAU_PERIODS * self.T_s:
+    def _refuse_below(self, tau: float, periods: float) -> None:
+        if tau < periods * self.T_s:
             shown = f"{1e3 * tau:.3g} ms" if tau > 0 else "under a period"
             need = MIN_TAU_PERIODS / tau if tau > 0 else 4.0 / self.T_s
             raise CommissionError(
@@ -429,6 +428,12 @@ class InductanceStep(Step):
                 f" resolved at {1.0 / self.T_s:.0f} Hz; commission at {math.ceil(need):.0f} Hz"
                 " or more"
             )
+
+    def _completed(self, j: int) -> None:
+        tau = self._tau(j)
+        # One step is noisy (its window is long until tau is known): only a clear case stops
+        # the run here, the mean of the steps decides at the end.
+        self._refuse_below(tau, 0.7 * MIN_TAU_PERIODS)
         if not tau < 0.05:
             raise CommissionError(f"{self.title}: implausible time constant {tau:g} s")
         needed = max(6, math.ceil(10.0 * tau / self.T_s))
@@ -462,6 +467,7 @@ class InductanceStep(Step):
         L = float(np.mean(values))
         if not L > 0:
             raise CommissionError(f"{self.title}: no inductive response")
+        self._refuse_below(L / self.R, MIN_TAU_PERIODS)
         self.f.L = L
         self.f.notes["L_spread_percent"] = 100.0 * float(np.std(values)) / L
         self.f.notes["tau_periods"] = L / self.R / self.T_s
@@ -848,7 +854,8 @@ class StopStep(_DqStep):
     """Brings the rotor to rest with the speed loop (now tuned from J and psi_f found).
 
     The speed reference ramps to zero at the gentler of half the deceleration the current
-    limit allows and the one that takes ``SPIN_UP_S``. At rest: see ``STANDSTILL_RAD``.
+    limit allows and the one that takes ``SPIN_UP_S``; below 5 % of the starting speed the
+    loop only damps (no integrator). At rest: see ``STANDSTILL_RAD``.
     """
 
     name = "stop"
@@ -864,17 +871,24 @@ class StopStep(_DqStep):
         self.a_max = 0.5 * k_t * i_lim / J  # rad/s^2
         self.rate = 0.0  # rad/s per period, set from the speed at the start
         self.w_ref: float | None = None
+        self.w_start = 0.0
         self.settle = _settle(f)
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         self.n += 1
         if self.w_ref is None:
             self.w_ref = inp.w_m
+            self.w_start = max(abs(inp.w_m), 1e-3)
             self.rate = min(self.a_max, abs(inp.w_m) / SPIN_UP_S) * self.T_s
         if self.w_ref > 0:
             self.w_ref = max(0.0, self.w_ref - self.rate)
         elif self.w_ref < 0:
             self.w_ref = min(0.0, self.w_ref + self.rate)
+        if self.w_ref == 0.0 and self.speed.k_i_ts and abs(inp.w_m) < 0.05 * self.w_start:
+            # Nearly at rest: damping only. An integrator would keep the rotor hunting around
+            # its rest (the dead time makes the current loop sluggish near zero current).
+            self.speed.k_i_ts = 0.0
+            self.speed.reset(0.0)
         u = self.control(inp, self.speed.step(self.w_ref, inp.w_m))
         at_rest = self.settle.update(inp.position)
         if self.w_ref == 0.0 and at_rest:
