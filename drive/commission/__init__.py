@@ -10,22 +10,30 @@ step           method
 align          a DC voltage vector at electrical angle 0 pulls the d axis onto it (voltage mode:
                the back-EMF damps the swing); the count at rest gives the encoder offset
 resistance     DC injection on the aligned d axis at four current levels; R is the slope of
-               u(i), so the inverter's drop (the intercept) cancels
-inductance     voltage steps on the d axis; L = R int (i_end - i) dt / (i_end - i_start), which
-               needs no model of the one-period delay
-rotate         a PI-controlled current vector turns 2.25 electrical turns: the count change
-               checks the pole pairs and the direction; aligned again at pi/2: second offset
-spin_up        constant i_q (i_d = 0) from rest: the acceleration record of the inertia fit
-back_emf       a PI speed loop holds half the speed limit; psi_f = (u_q - R i_q) / w_e averaged
+               u(i), so the inverter's drop (the intercept, dead time included) cancels
+inductance     voltage steps on the d axis; the sum of the errors to the new steady state gives
+               tau exactly at any rate, L = R tau; a tau the rate cannot resolve stops the run,
+               naming the rate that would do
+rotate         a current vector turns 2.25 electrical turns, paced by the rotor's lag: the count
+               change checks the pole pairs and the direction; aligned again at pi/2
+spin_up        a slow current ramp probes k_t / J, then the constant i_q that reaches half the
+               speed limit in 0.3 s: the acceleration record of the inertia fit
+back_emf       a PI speed loop holds the test speed with a d-axis bias current (the dead-time
+               error then falls on d); psi_f = (u_q - R i_q - w_e L i_d - e_q) / w_e averaged
 coast_down     i_d = i_q = 0 (regulated, not open terminals): only friction decelerates; then
-               J and B by least squares over acceleration, steady speed and coast-down
-stop           the speed loop, now tuned from J, brings the rotor to rest
+               J and B by a noise-weighted least-squares fit of acceleration and coast-down
+stop           the speed loop, now tuned from J, ramps the rotor to rest at a planned rate
 =============  ================================================================================
+
+Every current loop is designed in discrete time for the sampling period and the one-period
+computation delay (``loops.CurrentLoop``: real closed-loop poles, no overshoot), so the steps
+run at the 1-4 kHz a classic CAN bus carries as well as at 10 kHz.
 
 ``CommissionNode`` is the sans-I/O node (``on_frame``/``tick``, like ``drive.host.HostNode``);
 ``can_protocol.runner`` moves its frames. Limits (``CommissionLimits``) are never exceeded:
-every command is clipped to the voltage limit, references stay at 80 % of the current limit
-and at half the speed limit, and a measurement beyond a limit stops the run.
+every command is clipped to the voltage limit (and to the DC link of ``Status``), references
+stay at 80 % of the current limit and at half the speed limit, and a measurement beyond a limit
+stops the run.
 """
 
 from __future__ import annotations

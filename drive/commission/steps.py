@@ -767,20 +767,25 @@ class BackEmfStep(_DqStep):
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         self.n += 1
-        # The d current ramps up: a step would kick q through the decoupling (and the speed).
-        self.i_d_ref = self.i_d_bias * min(1.0, self.n / self.n_ramp)
+        # The d current ramps up and, once measured, down again: a step would kick q through
+        # the decoupling (and the speed), and the coast-down that follows must start clean.
+        n_end = self.n_settle + self.n_avg
+        ramp = min(self.n, max(0, n_end + self.n_ramp - self.n)) / self.n_ramp
+        self.i_d_ref = self.i_d_bias * min(1.0, ramp)
         i_q_ref = self.speed.step(self.w_ref, inp.w_m)
         u = self.control(inp, i_q_ref)
         if self.n == self.n_settle:
             self.count0 = inp.position
-        elif self.n > self.n_settle:
+        elif self.n_settle < self.n <= n_end:
             w_e = self.p * inp.w_m
             self.sums += (self.u_q, self.i_q, w_e * self.i_d, self.i_q)
-            if self.n == self.n_settle + self.n_avg:
-                self.finish(inp.position)
+            if self.n == n_end:
+                self.measure(inp.position)
+        elif self.n >= n_end + self.n_ramp:
+            self.done = True
         return u
 
-    def finish(self, count: int) -> None:
+    def measure(self, count: int) -> None:
         f = self.f
         u_q, i_q, we_id, _ = self.sums / self.n_avg
         w_m = (f.theta_m(count) - f.theta_m(self.count0)) / (self.n_avg * self.T_s)
@@ -797,7 +802,6 @@ class BackEmfStep(_DqStep):
         f.notes["test_speed_rpm"] = rad_s_to_rpm(w_m)
         # Steady state also says B = k_t i_q / w: a cross-check of the fit that follows.
         f.notes["B_steady_nms"] = float(1.5 * self.p * psi_f * i_q / w_m)
-        self.done = True
 
     def summary(self) -> str:
         return f"psi_f {self.f.psi_f:.5g} Wb"
