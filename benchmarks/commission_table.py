@@ -111,13 +111,17 @@ def run_cell(name: str, rate: float, t_dead: float, seed: int) -> dict[str, obje
 def row(cell: dict[str, object]) -> str:
     lim = cell["limits"]
     assert isinstance(lim, list)
+    true_rpm = cell["true_speed_max_rpm"]
+    assert isinstance(true_rpm, float)
+    seen = cell["seen_speed_max_rpm"]
+    assert isinstance(seen, float)
     extremes = (
-        f"{cell['true_i_max_a']:.2f}/{lim[0]:g} A, {cell['true_speed_max_rpm']:.0f}/{lim[1]:g}"
-        f" r/min"
+        f"{cell['true_i_max_a']:.2f}/{lim[0]:g} A, {true_rpm:.0f}/{lim[1]:g} r/min"
+        f" | {100 * (seen / true_rpm - 1):+.1f}"
     )
     head = f"| {cell['motor']} | {cell['rate_hz']:.0f} |"
     if "error" in cell:
-        return f"{head} failed: {cell['error']} | | | | | | {extremes} | {cell['wall_s']:.1f} |"
+        return f"{head} stopped: {cell['error']} | | | | | | {extremes} | {cell['wall_s']:.1f} |"
     e = cell["errors_percent"]
     assert isinstance(e, dict)
     errs = " | ".join(f"{e[k]:+.2f}" for k in ("R", "L", "psi_f", "J", "B"))
@@ -135,9 +139,9 @@ def main() -> None:
     cells = []
     print(
         "| motor | rate (Hz) | R % | L % | psi_f % | J % | B % | offset (rad)"
-        " | true peak i, speed / limit | wall (s) |"
+        " | true peak i, speed / limit | reported peak speed % | wall (s) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.motors:
         for rate in args.rates:
             cell = run_cell(name, rate, args.t_dead, args.seed)
