@@ -76,8 +76,9 @@ class CommissionConfig:
         up as an error, s. Longer than a lockstep ECU's own timeout (after which it sends a
         fresh Feedback to a host that started late), far longer than any real period.
     current_bandwidth : float
-        Bandwidth of the PI current loop, rad/s (tuned from the R and L found). 2000 rad/s
-        keeps 73 degrees of phase margin with the 1.5 periods of delay at 10 kHz.
+        Slower closed-loop pole of the PI current loop, rad/s (designed from the R and L found,
+        the rate and the one-period delay: ``loops.CurrentLoop``); below about 2.9 kHz the rate,
+        not this number, sets the loop (the fastest real double pole, at z = 1/2).
     speed_bandwidth : float
         Bandwidth of the speed loop of the back-EMF and stop steps, rad/s.
     standstill_rpm : float
