@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from contextlib import suppress
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -21,8 +20,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
-from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Lockstep, LockstepStalled, run_realtime, to_message
+from can_protocol.runner import run_realtime, to_message
 from cli.busopts import (
     Bitrate,
     Channel,
@@ -53,8 +51,7 @@ from drive.commission import (
     CommissionResult,
 )
 from drive.motor_file import format_motor_file
-from sim_backend.bench import MotorBench
-from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.commission_run import commission_simulated
 
 STOP_GRACE_S = 0.5
 EMBEDDED_STOP_GRACE_S = 3.0
@@ -102,42 +99,12 @@ def _send_now(bus: can.BusABC, frames: list[tuple[int, bytes]]) -> None:
 
 
 def _run_embedded(
-    node: CommissionNode, sim_motor: Path | None, seed: int, T_s: float, done: Callable[[], bool]
+    node: CommissionNode, sim_motor: Path | None, seed: int, done: Callable[[], bool]
 ) -> None:
     mf = motor_from_option(sim_motor)
-    bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
-    ecu = EcuNode(
-        bench,
-        EcuConfig.sized_for(
-            mf.inverter,
-            mf.limits,
-            node_id=node.config.node_id,
-            T_s=T_s,
-            hold_speed_while_disabled=True,
-        ),
+    commission_simulated(
+        node, mf, theta_m0=0.0, seed=seed, done=done, stop_grace_s=EMBEDDED_STOP_GRACE_S
     )
-    channel = unique_virtual_channel("commission")
-    buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(2)
-    ]
-    try:
-        sched = Lockstep(buses, [ecu, node], timestamp=lambda: ecu.t)
-        sched.start([ecu.start(sched.clock()), []])
-        try:
-            sched.run(done)
-        except KeyboardInterrupt:
-            _send_now(buses[1], node.abort())
-            # Bounded: an interrupt can land anywhere, and the way out must never hang.
-            deadline = time.monotonic() + EMBEDDED_STOP_GRACE_S
-            with suppress(LockstepStalled):
-                sched.run(
-                    lambda: node.done or time.monotonic() > deadline,
-                    stall_timeout_s=EMBEDDED_STOP_GRACE_S,
-                )
-            raise
-    finally:
-        for b in buses:
-            b.shutdown()
 
 
 def _run_remote(node: CommissionNode, bus: can.BusABC, done: Callable[[], bool]) -> None:
@@ -239,7 +206,7 @@ def commission(
                 finally:
                     bus.shutdown()
             else:
-                _run_embedded(node, sim_motor, seed, T_s, progress)
+                _run_embedded(node, sim_motor, seed, progress)
             progress()
     except KeyboardInterrupt:
         state = node.ecu_state.name if node.ecu_state is not None else "unknown"

@@ -1,6 +1,7 @@
 """A commissioning run against the simulated ECU in lockstep, with the plant's truth recorded.
 
-The harness of the commissioning tests and of ``benchmarks/commission_table.py``: the
+``drive commission``'s embedded simulator, and the harness of the commissioning tests and of
+``benchmarks/commission_table.py``: the
 ``CommissionNode`` talks to an ``EcuNode`` around a ``MotorBench`` over a python-can virtual
 bus, while ``TruthRecorder`` looks at the plant after every frame and tick, so that the limits
 can be checked on the true current, speed and applied voltage, not on the host's estimates.
@@ -9,13 +10,15 @@ can be checked on the true current, speed and applied voltage, not on the host's
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
+from contextlib import suppress
 from dataclasses import dataclass
 
 import can
 
 from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Frame, Lockstep, to_message
+from can_protocol.runner import Frame, Lockstep, LockstepStalled, to_message
 from drive.commission import CommissionNode
 from drive.motor_file import MotorFile
 from drive.params import InverterParams
@@ -70,6 +73,8 @@ def commission_simulated(
     seed: int = 1,
     on_period: Callable[[EcuNode, CommissionNode, Callable[[list[Frame]], None]], None]
     | None = None,
+    done: Callable[[], bool] | None = None,
+    stop_grace_s: float = 3.0,
 ) -> SimCommission:
     """Commission the simulated motor ``true`` with ``node`` in lockstep until it is done.
 
@@ -89,6 +94,14 @@ def commission_simulated(
     on_period : callable, optional
         Called before every scheduler round with the ECU, the node and a function that sends
         the host's frames at once (as Ctrl-C does).
+    done : callable, optional
+        Called before every round instead of ``node.done`` (e.g. to show progress); the run
+        ends when it returns True.
+    stop_grace_s : float
+        On ``KeyboardInterrupt``: the node's DISABLE_VOLTAGE goes out at once, then the run
+        goes on until the ECU reports its power stage off or this much wall clock has passed
+        (an interrupt can land anywhere, and the way out must never hang); the interrupt is
+        then raised again.
     """
     inv = inverter if inverter is not None else true.inverter
     bench = MotorBench(true.motor, inverter=inv, encoder=true.encoder, seed=seed)
@@ -114,15 +127,25 @@ def commission_simulated(
         for frame in frames:
             buses[1].send(to_message(frame, ecu.t))
 
-    def done() -> bool:
+    def finished() -> bool:
         if on_period is not None:
             on_period(ecu, node, send)
-        return node.done
+        return done() if done is not None else node.done
 
     try:
         sched = Lockstep(buses, [truth, node], timestamp=lambda: ecu.t)
         sched.start([ecu.start(sched.clock()), []])
-        sched.run(done)
+        try:
+            sched.run(finished)
+        except KeyboardInterrupt:
+            send(node.abort())
+            deadline = time.monotonic() + stop_grace_s
+            with suppress(LockstepStalled):
+                sched.run(
+                    lambda: node.done or time.monotonic() > deadline,
+                    stall_timeout_s=stop_grace_s,
+                )
+            raise
     finally:
         for b in buses:
             b.shutdown()
