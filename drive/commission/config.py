@@ -76,8 +76,9 @@ class CommissionConfig:
         up as an error, s. Longer than a lockstep ECU's own timeout (after which it sends a
         fresh Feedback to a host that started late), far longer than any real period.
     current_bandwidth : float
-        Bandwidth of the PI current loop, rad/s (tuned from the R and L found). 2000 rad/s
-        keeps 73 degrees of phase margin with the 1.5 periods of delay at 10 kHz.
+        Slower closed-loop pole of the PI current loop, rad/s (designed from the R and L found,
+        the rate and the one-period delay: ``loops.CurrentLoop``); below about 2.9 kHz the rate,
+        not this number, sets the loop (the fastest real double pole, at z = 1/2).
     speed_bandwidth : float
         Bandwidth of the speed loop of the back-EMF and stop steps, rad/s.
     standstill_rpm : float
@@ -118,6 +119,12 @@ class CommissionConfig:
             "speed_bandwidth",
             "standstill_rpm",
         )
+
+    @property
+    def speed_estimate_bandwidth(self) -> float:
+        """Bandwidth of the host's tracking speed estimate, rad/s: 500, or 0.25/T_s at low
+        rates (its forward-Euler double pole at ``1 - w_b T_s`` stays at or above 0.75)."""
+        return min(500.0, 0.25 / self.T_s)
 
     def periods(self, seconds: float) -> int:
         """Whole sampling periods in ``seconds`` (at least one)."""
