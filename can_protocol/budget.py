@@ -32,6 +32,18 @@ from .codec import LAYOUTS
 DEFAULT_LOAD_LIMIT_PERCENT = 80.0
 """Highest bus load a configuration may plan for: headroom for retransmissions and events."""
 
+ANNOUNCED = ("Identity", "Limits", "Encoder", "Diagnostics")
+"""The ECU's low-rate frames: identity and limits at 1 Hz, Diagnostics at 10 Hz (DBC cycle
+times; the extra copies an ECU sends at start and for a new host are negligible)."""
+
+
+def _cycle_s(name: str) -> float:
+    cycle = LAYOUTS[name].cycle_time_s
+    if cycle is None:
+        raise ValueError(f"{name} has no GenMsgCycleTime in the DBC")
+    return cycle
+
+
 FD_DATA_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
 
@@ -111,6 +123,9 @@ class BusTraffic:
         Telemetry frames per second, per node.
     status_hz, heartbeat_hz : float
         Status and HostHeartbeat frames per second, per node.
+    ecu_info : bool
+        Count the ECU's low-rate frames (``ANNOUNCED``: Identity, Limits, Encoder at 1 Hz,
+        Diagnostics at 10 Hz, the DBC's cycle times), per node.
     nodes : int
         Drives (node ids) on the bus, each with this traffic.
     """
@@ -123,6 +138,7 @@ class BusTraffic:
     status_hz: float = 100.0
     heartbeat_hz: float = 100.0
     nodes: int = 1
+    ecu_info: bool = True
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "telemetry_frames_per_s", "status_hz", "heartbeat_hz"):
@@ -149,6 +165,7 @@ class BusTraffic:
             self.status_hz * self.frame_time_s("Status")
             + self.heartbeat_hz * self.frame_time_s("HostHeartbeat")
             + self.telemetry_frames_per_s * self.frame_time_s("TelemetrySpeed")
+            + (sum(self.frame_time_s(n) / _cycle_s(n) for n in ANNOUNCED) if self.ecu_info else 0)
         )
 
 

@@ -42,6 +42,7 @@ from .dbc import (
     MAX_STANDARD_ID,
     NODE_BITS,
     NODE_MASK,
+    PROTOCOL_VERSION_ATTRIBUTE,
     check_node,
     load_database,
 )
@@ -148,6 +149,8 @@ class MessageLayout:
         Largest accepted counter step (0 when not protected).
     signals : tuple of SignalLayout
         The message's signals, E2E signals included, by start bit.
+    cycle_time_s : float or None
+        The DBC's ``GenMsgCycleTime``, s; None for frames sent every period or on event.
     """
 
     name: str
@@ -157,6 +160,7 @@ class MessageLayout:
     e2e: bool
     max_delta: int
     signals: tuple[SignalLayout, ...]
+    cycle_time_s: float | None = None
 
     def frame_id(self, node_id: int = DEFAULT_NODE) -> int:
         """Arbitration ID (= E2E data ID) of this message for a node."""
@@ -247,6 +251,7 @@ def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
         e2e=e2e_protected,
         max_delta=max_delta,
         signals=tuple(signals),
+        cycle_time_s=msg.cycle_time / 1000.0 if msg.cycle_time else None,
     )
 
 
@@ -478,6 +483,17 @@ LAYOUTS: Mapping[str, MessageLayout] = MappingProxyType(_layouts)
 
 LAYOUT_OF: Mapping[type, MessageLayout] = MappingProxyType({v.cls: v for v in _layouts.values()})
 """Every message's layout by message class."""
+
+
+def _protocol_version(db: Database) -> int:
+    if db.dbc is None or PROTOCOL_VERSION_ATTRIBUTE not in db.dbc.attributes:
+        raise ValueError(f"the DBC has no {PROTOCOL_VERSION_ATTRIBUTE} network attribute")
+    return int(db.dbc.attributes[PROTOCOL_VERSION_ATTRIBUTE].value)
+
+
+PROTOCOL_VERSION: int = _protocol_version(DATABASE)
+"""The protocol version of the shipped DBC (network attribute ``ProtocolVersion``), which an
+ECU announces in ``Identity.protocol_version``."""
 
 
 def generated_source(name: str) -> str:

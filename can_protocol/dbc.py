@@ -23,6 +23,9 @@ MAX_STANDARD_ID = 0x7FF
 
 DATA_ID_ATTRIBUTE = "E2EDataID"
 MAX_DELTA_ATTRIBUTE = "E2EMaxDeltaCounter"
+PROTOCOL_VERSION_ATTRIBUTE = "ProtocolVersion"
+CYCLE_TIME_ATTRIBUTE = "GenMsgCycleTime"
+"""Cycle time of a cyclic frame, ms (the usual DBC attribute; 0 or absent: not cyclic)."""
 
 
 def dbc_text() -> str:

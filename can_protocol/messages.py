@@ -164,6 +164,87 @@ class TelemetryObserver:
 
 
 @dataclass(frozen=True, slots=True)
+class Identity:
+    """ECU -> host, at start, on a host's first ``HostHeartbeat`` and every 1 s: who it is.
+
+    Parameters
+    ----------
+    protocol_version : int
+        Protocol version the ECU implements (``PROTOCOL_VERSION``), 0..255.
+    watchdog_periods : int
+        Consecutive missed deadlines, power stage on, that trip ``WATCHDOG`` (0..255).
+    T_s : float
+        Control (sampling) period, s (1 us resolution, up to 65.535 ms).
+    heartbeat_timeout : float
+        Longest ``HostHeartbeat`` gap before ``HOST_HEARTBEAT_LOST``, s (0.1 ms resolution).
+    """
+
+    protocol_version: int
+    watchdog_periods: int
+    T_s: float
+    heartbeat_timeout: float
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """ECU -> host, with ``Identity``: the electrical trip thresholds the ECU supervises.
+
+    Parameters
+    ----------
+    i_max : float
+        Overcurrent trip, A phase peak (0.01 A resolution, up to 655.35 A).
+    u_dc_min, u_dc_max : float
+        Under- and overvoltage trips of the measured DC link, V (0.1 V resolution).
+    """
+
+    i_max: float
+    u_dc_min: float
+    u_dc_max: float
+
+
+@dataclass(frozen=True, slots=True)
+class Encoder:
+    """ECU -> host, with ``Identity``: encoder resolution and the overspeed trip.
+
+    Parameters
+    ----------
+    counts_per_rev : int
+        Encoder counts of one mechanical turn (``Feedback.encoder_count`` < this).
+    speed_max_rpm : float
+        Overspeed trip, r/min mechanical (1 r/min resolution).
+    """
+
+    counts_per_rev: int
+    speed_max_rpm: float
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnostics:
+    """ECU -> host, every 100 ms: the ECU receiver's counters since start, each modulo 256.
+
+    Parameters
+    ----------
+    rejected_value : int
+        Frames with a correct CRC whose enumerated signal is outside its value table, modulo 16.
+    rejected_crc, rejected_counter, rejected_length, rejected_unknown_id : int
+        Frames rejected, by reason (``codec.Rejection``), modulo 256.
+    lost_frames : int
+        Frames known lost from accepted alive-counter gaps.
+    late_commands : int
+        ``VoltageCommand`` frames that answered an older ``Feedback`` or came after their
+        deadline.
+    """
+
+    rejected_value: int
+    rejected_crc: int
+    rejected_counter: int
+    rejected_length: int
+    rejected_unknown_id: int
+    lost_frames: int
+    late_commands: int
+
+
+@dataclass(frozen=True, slots=True)
 class LoadCommand:
     """Bench -> simulated ECU, on event: dynamometer load torque. No E2E protection.
 
@@ -186,6 +267,10 @@ Message: TypeAlias = (
     | TelemetryCurrent
     | TelemetryVoltage
     | TelemetryObserver
+    | Identity
+    | Limits
+    | Encoder
+    | Diagnostics
     | LoadCommand
 )
 """Any message of the protocol."""
@@ -200,6 +285,10 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     TelemetryCurrent,
     TelemetryVoltage,
     TelemetryObserver,
+    Identity,
+    Limits,
+    Encoder,
+    Diagnostics,
     LoadCommand,
 )
 """Every message class; each class name is its DBC message name."""

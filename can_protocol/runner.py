@@ -27,7 +27,13 @@ from typing import Protocol
 import can
 
 Frame = tuple[int, bytes]
-"""(arbitration_id, data) of a classic CAN frame."""
+"""(arbitration_id, data) of a classic CAN frame; an extended (29-bit) identifier carries
+``CAN_EFF_FLAG``."""
+
+CAN_EFF_FLAG = 0x8000_0000
+"""Marks an extended identifier in a frame's ``arbitration_id``, as SocketCAN does: nodes
+receive 29-bit frames as ids above 0x7FF (which no standard frame has, so a receiver rejects
+them as unknown) and send one by setting the flag."""
 
 
 class Node(Protocol):
@@ -79,12 +85,19 @@ class FrameMessage(can.Message):
         )
 
 
+def frame_id_of(msg: can.Message) -> int:
+    """The ``arbitration_id`` a node receives: ``CAN_EFF_FLAG`` marks an extended identifier."""
+    return msg.arbitration_id | CAN_EFF_FLAG if msg.is_extended_id else msg.arbitration_id
+
+
 def to_message(frame: Frame, timestamp: float) -> can.Message:
-    """A python-can message for a frame (classic CAN, standard ID)."""
+    """A python-can message for a frame (classic CAN; extended if ``CAN_EFF_FLAG`` is set)."""
+    fid = frame[0]
+    extended = fid >= CAN_EFF_FLAG
     return FrameMessage(
-        arbitration_id=frame[0],
+        arbitration_id=fid & ~CAN_EFF_FLAG if extended else fid,
         data=frame[1],
-        is_extended_id=False,
+        is_extended_id=extended,
         timestamp=timestamp,
         check=False,
     )
@@ -219,7 +232,7 @@ class Lockstep:
                         pending[i] = 0
                         break
                     moved = True
-                    fid = msg.arbitration_id
+                    fid = frame_id_of(msg)
                     data = bytes(msg.data)
                     for on_frame in on_frames:
                         out = on_frame(fid, data, now)
@@ -339,8 +352,9 @@ def run_realtime(
             at = now
             if rx_timestamps and msg.timestamp:
                 at = min(now, msg.timestamp - epoch_offset)
+            fid = frame_id_of(msg)
             for node in nodes:
-                send(node.on_frame(msg.arbitration_id, data, at), now)
+                send(node.on_frame(fid, data, at), now)
             if tick_after_frame:
                 for node in nodes:
                     send(node.tick(now), now)

@@ -317,6 +317,10 @@ def run(
     finally:
         if log is not None:
             log.stop()
+    for warning in report.warnings:
+        stderr.print(f"warning: {warning}")
+    if report.refused is not None:  # nothing was energised: bad input, one line
+        fail(f"refused to enable the drive: {report.refused}")
     metrics = sc.evaluate(trace) if len(trace) > 2 else {}
     if out is not None:
         write_trace_csv(trace, out / "trace.csv")
@@ -336,6 +340,8 @@ def run(
         "coasted_periods": report.coasted_periods,
         "metrics": metrics,
         "bus_load_percent": load,
+        "warnings": report.warnings,
+        "startup": {"first_feedback_s": report.first_feedback_s, "identity_s": report.identity_s},
         "out_dir": str(out) if out is not None else None,
         **extra,
     }

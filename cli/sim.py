@@ -31,10 +31,7 @@ from cli.common import fail, motor_from_option, print_json, sample_period, stder
 from cli.run import BUS_ERRORS, Inject, bus_error_line, injection_from_option, sigterm_as_interrupt
 from drive.params import rpm_to_rad_s
 from sim_backend.bench import MotorBench
-from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
-
-LOCKSTEP_IDLE_S = 0.1
-"""Lockstep: with no answer for this long the ECU advances anyway (WATCHDOG if powered)."""
+from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, InjectedEcu
 
 
 def sim(
@@ -68,7 +65,7 @@ def sim(
             help="Lockstep: advance anyway after this long without an answer, s (WATCHDOG"
             " if powered). Raise it on a loaded machine, where a process can stall 0.1 s.",
         ),
-    ] = LOCKSTEP_IDLE_S,
+    ] = LOCKSTEP_TIMEOUT_S,
     inject: Inject = None,
     interface: Interface = None,
     channel: Channel = None,
@@ -117,7 +114,7 @@ def sim(
             run_realtime(
                 bus,
                 [node_],
-                LOCKSTEP_IDLE_S / 10 if lockstep else T_s,
+                LOCKSTEP_TIMEOUT_S / 10 if lockstep else T_s,
                 lambda: t_end is not None and time.monotonic() >= t_end,
                 first_frames=node_.start(t_0),
                 start=t_0,

@@ -8,14 +8,19 @@ What it does, in order:
 1. answers every ``Feedback`` with a ``VoltageCommand`` (zero while not running: the ECU
    ignores the voltage while its power stage is off, and in lockstep it advances only on an
    answer), and tracks the encoder angle from the first Feedback on;
-2. once it has seen the ECU's ``Status``, walks the CiA 402 states to OPERATION_ENABLED with
-   ``Control`` requests, resending a request that does not show up in Status, clearing a fault
-   latched from before it started with one FAULT_RESET, and asking for ENABLE_OPERATION only
-   after ``pre_roll_s`` of angle tracking, so the speed estimate has converged (flying start);
-3. runs the control law for ``duration_s`` of ECU time from the first Feedback after
+2. checks the ECU's ``Identity``, ``Limits`` and ``Encoder`` frames against its own
+   configuration and refuses, with a named reason, to enable a drive whose protocol version,
+   control period or encoder resolution differ (``check_identity``, ``HostReport.refused``);
+   limits its configuration will run into are warnings (``check_limits``);
+3. once it has seen the ECU's ``Status`` and accepted its identity, walks the CiA 402 states
+   to OPERATION_ENABLED with ``Control`` requests, resending a request that does not show up
+   in Status, clearing a fault latched from before it started with one FAULT_RESET, and
+   asking for ENABLE_OPERATION only after ``pre_roll_s`` of angle tracking, so the speed
+   estimate has converged (flying start);
+4. runs the control law for ``duration_s`` of ECU time from the first Feedback after
    OPERATION_ENABLED (scenario time t = 0), sends decimated ``Telemetry*`` frames and a
    ``HostHeartbeat`` every ``heartbeat_period_s``;
-4. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
+5. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
 
 A fault reported by the ECU while running stops the run (the ECU has already switched its
 power stage off); the host records it and walks the ECU back to SWITCH_ON_DISABLED.
@@ -39,9 +44,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from can_protocol import (
+    PROTOCOL_VERSION,
     Control,
+    Encoder,
     Feedback,
     HostHeartbeat,
+    Identity,
+    Limits,
     Receiver,
     Status,
     TelemetryCurrent,
@@ -122,6 +131,14 @@ class HostReport:
     missed_deadlines: int = 0
     coasted_periods: int = 0
     host_fault: str | None = None
+    refused: str | None = None
+    """Why the host refused to enable the ECU (its identity does not match), or None."""
+    warnings: list[str] = field(default_factory=list)
+    """Where the host's configuration will run into the ECU's announced limits."""
+    first_feedback_s: float | None = None
+    """Time from the host's first call to its first Feedback, s of the runner's clock."""
+    identity_s: float | None = None
+    """Time from the host's first call until the ECU's identity and limits were checked, s."""
 
 
 class HostNode:
@@ -154,7 +171,11 @@ class HostNode:
         self.speed_ref_rpm = speed_ref_rpm
         self.duration_s = duration_s
         self.tx = Transmitter(self.config.node_id)
-        self.rx = Receiver(self.config.node_id, accept=(Feedback, Status))
+        self.rx = Receiver(
+            self.config.node_id, accept=(Feedback, Status, Identity, Limits, Encoder)
+        )
+        self._announced: dict[type, Identity | Limits | Encoder] = {}
+        self._identity_ok = False
         self.recorder = TraceRecorder() if record else None
         self.report = HostReport()
         self.state = HostState.HANDSHAKE
@@ -179,9 +200,13 @@ class HostNode:
     @property
     def done(self) -> bool:
         """The run is over and the ECU's power stage is off, or the ECU fell silent."""
-        return self._lost is not None or (
-            self.state in (HostState.STOPPED, HostState.FAULT)
-            and self.ecu_state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
+        return (
+            self._lost is not None
+            or self.report.refused is not None
+            or (
+                self.state in (HostState.STOPPED, HostState.FAULT)
+                and self.ecu_state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
+            )
         )
 
     @property
@@ -201,6 +226,8 @@ class HostNode:
             return []
         msg = decoded.message
         if isinstance(msg, Feedback):
+            if self._fb_at is None:
+                self.report.first_feedback_s = now - self._t0
             self._fb_at = now
             counter = decoded.counter
             # Periods whose Feedback never reached us: from our own last counter, so that a
@@ -211,9 +238,79 @@ class HostNode:
             if gap:
                 self._coast(gap)
             return self._on_feedback(msg, counter)
+        if isinstance(msg, (Identity, Limits, Encoder)):
+            self._on_announced(msg, now)
+            return []
         assert isinstance(msg, Status)
         self._status_k = self._k
         return self._on_status(msg)
+
+    def check_identity(self, identity: Identity, encoder: Encoder) -> str | None:
+        """Why this host must not enable the ECU that announced these frames, or None.
+
+        The protocol version, the control period (to the frame's 1 us) and the encoder's
+        counts per turn must equal the host's: with any of them wrong the control law computes
+        with wrong numbers.
+        """
+        T_s = self.config.T_s
+        if identity.protocol_version != PROTOCOL_VERSION:
+            return (
+                f"protocol version: the ECU speaks {identity.protocol_version},"
+                f" this host {PROTOCOL_VERSION}"
+            )
+        if abs(identity.T_s - T_s) > 1e-6:
+            return (
+                f"control period: the ECU runs at {1.0 / identity.T_s:.0f} Hz"
+                f" ({identity.T_s * 1e6:.0f} us), this host at {1.0 / T_s:.0f} Hz"
+                f" ({T_s * 1e6:.0f} us)"
+            )
+        cpr = self.controller.encoder.counts_per_rev
+        if encoder.counts_per_rev != cpr:
+            return (
+                f"encoder: the ECU counts {encoder.counts_per_rev} per turn, the motor file {cpr}"
+            )
+        return None
+
+    def check_limits(self, limits: Limits) -> list[str]:
+        """Where the host's configuration will run into the ECU's trips (warnings, not refusals:
+        the ECU protects itself, and these faults are what a bench may want to see).
+
+        The controller's current limit should lie below the overcurrent trip, and the nominal
+        DC link of the host's inverter model inside the ECU's window.
+        """
+        ctrl = self.controller
+        warnings = []
+        i_q_max = ctrl.config.limits.i_q_max
+        if i_q_max >= limits.i_max:
+            warnings.append(
+                f"current limit: the controller may ask {i_q_max:g} A, the ECU trips at"
+                f" {limits.i_max:g} A"
+            )
+        u_dc = ctrl.inverter.u_dc
+        if not limits.u_dc_min <= u_dc <= limits.u_dc_max:
+            warnings.append(
+                f"DC link: the motor file's {u_dc:g} V is outside the ECU's"
+                f" {limits.u_dc_min:g}..{limits.u_dc_max:g} V window"
+            )
+        return warnings
+
+    def _on_announced(self, msg: Identity | Limits | Encoder, now: float) -> None:
+        self._announced[type(msg)] = msg
+        if self._identity_ok or len(self._announced) < 3:
+            return
+        a = self._announced
+        why = self.check_identity(a[Identity], a[Encoder])  # type: ignore[arg-type]
+        self.report.warnings = self.check_limits(a[Limits])  # type: ignore[arg-type]
+        self.report.identity_s = now - (self._t0 or now)
+        if why is None:
+            self._identity_ok = True
+        elif self.state is HostState.HANDSHAKE:
+            self._refuse(why)
+
+    def _refuse(self, why: str) -> None:
+        self.report.refused = why
+        self.report.host_fault = f"REFUSED: {why}"
+        self.state = HostState.FAULT
 
     def abort(self) -> None:
         """Stop now (Ctrl-C, an error): DISABLE_VOLTAGE goes out with the next Feedback."""
@@ -251,6 +348,14 @@ class HostNode:
         elif self._k - self._status_k > self._status_periods:
             ms = 1e3 * (self._k - self._status_k) * cfg.T_s
             return self._peer_lost(f"no Status for {ms:.0f} ms of ECU time")
+        if not self._identity_ok and now - self._t0 > cfg.connect_timeout_s:
+            missing = ", ".join(
+                c.__name__ for c in (Identity, Limits, Encoder) if c not in self._announced
+            )
+            self._refuse(
+                f"no {missing} from the ECU within {cfg.connect_timeout_s:g} s"
+                f" (protocol version {PROTOCOL_VERSION} announces them)"
+            )
         return []
 
     def _peer_lost(self, why: str) -> list[Frame]:
@@ -303,7 +408,7 @@ class HostNode:
 
     def _request_next(self) -> list[Frame]:
         state = self.ecu_state
-        if state is None:
+        if state is None or (self.state is HostState.HANDSHAKE and not self._identity_ok):
             return []
         if state is State.FAULT:
             if self.state is HostState.HANDSHAKE and not self._reset_sent:

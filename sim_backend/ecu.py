@@ -62,10 +62,15 @@ from dataclasses import dataclass, replace
 
 from can_protocol import (
     LAYOUT_OF,
+    PROTOCOL_VERSION,
     Control,
+    Diagnostics,
+    Encoder,
     Fault,
     Feedback,
     HostHeartbeat,
+    Identity,
+    Limits,
     LoadCommand,
     Receiver,
     Request,
@@ -85,6 +90,13 @@ TWO_PI = 2.0 * math.pi
 
 Frame = tuple[int, bytes]
 """A frame to send: (arbitration_id, data)."""
+
+LOCKSTEP_TIMEOUT_S = 0.1
+"""Lockstep: wall-clock time without an answer after which the ECU advances anyway, s (the
+default of ``EcuConfig`` and of ``drive sim --lockstep-timeout``; docs/protocol.md)."""
+
+ANNOUNCED = (Identity, Limits, Encoder)
+"""The frames that tell a host who the ECU is and what it supervises, sent together."""
 
 
 @dataclass(frozen=True)
@@ -139,7 +151,7 @@ class EcuConfig:
     status_period_s: float = 0.01
     max_missed_deadlines: int = 20
     watchdog_max_s: float = 0.05
-    lockstep_timeout_s: float = 2.0
+    lockstep_timeout_s: float = LOCKSTEP_TIMEOUT_S
     heartbeat_timeout_s: float = 0.05
     max_consecutive_e2e_errors: int = 10
     i_max: float = 35.0
@@ -259,6 +271,8 @@ class EcuNode:
             )
         self._overspeed_counts = config.overspeed_counts(cpr)
         self._status_every = max(1, round(config.status_period_s / config.T_s))
+        self._announce_every = self._periods_of(Identity)
+        self._diagnostics_every = self._periods_of(Diagnostics)
         # In whole periods: ECU time is k T_s, and an integer test has no rounding edge.
         self._heartbeat_periods = max(1, round(config.heartbeat_timeout_s / config.T_s))
         self._watchdog_periods = config.watchdog_periods
@@ -288,6 +302,12 @@ class EcuNode:
         self._heartbeat_k: int | None = None
         self._last_status_k = 0
         self._sent_status: tuple[State, Fault] | None = None
+
+    def _periods_of(self, message: type) -> int:
+        """A cyclic frame's DBC cycle time in whole periods (at least 1)."""
+        cycle = LAYOUT_OF[message].cycle_time_s
+        assert cycle is not None, f"{message.__name__} has no cycle time in the DBC"
+        return max(1, round(cycle / self.config.T_s))
 
     # -- read-only views ------------------------------------------------------------------
 
@@ -336,6 +356,33 @@ class EcuNode:
     def rejected(self) -> dict[str, int]:
         """The receiver's rejection counts (crc, counter, length, unknown_id, value); a copy."""
         return dict(self._rx.rejected)
+
+    @property
+    def lost_frames(self) -> int:
+        """Frames known lost from the gaps of accepted alive counters."""
+        return self._rx.lost
+
+    def identity(self) -> tuple[Identity, Limits, Encoder]:
+        """What the ECU announces of itself: protocol, timing, watchdog bounds and limits."""
+        cfg = self.config
+        return (
+            Identity(PROTOCOL_VERSION, self._watchdog_periods, cfg.T_s, cfg.heartbeat_timeout_s),
+            Limits(cfg.i_max, cfg.u_dc_min, cfg.u_dc_max),
+            Encoder(self._cpr, cfg.overspeed_rpm),
+        )
+
+    def diagnostics(self) -> Diagnostics:
+        """The receiver's counters as the ``Diagnostics`` frame carries them (modulo 256)."""
+        r = self._rx.rejected
+        return Diagnostics(
+            rejected_value=r["value"] & 0x0F,
+            rejected_crc=r["crc"] & 0xFF,
+            rejected_counter=r["counter"] & 0xFF,
+            rejected_length=r["length"] & 0xFF,
+            rejected_unknown_id=r["unknown_id"] & 0xFF,
+            lost_frames=self._rx.lost & 0xFF,
+            late_commands=self._late & 0xFF,
+        )
 
     @property
     def tau_load(self) -> float:
@@ -396,6 +443,7 @@ class EcuNode:
         out: list[Frame] = []
         self._sample_and_send(out)
         self._send_status(out)
+        self._announce(out)
         return out
 
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
@@ -432,7 +480,11 @@ class EcuNode:
         elif isinstance(msg, Control):
             self._on_request(msg.request)
         elif isinstance(msg, HostHeartbeat):
+            hb = self._heartbeat_k
             self._heartbeat_k = self._k
+            if hb is None or self._k - hb > self._heartbeat_periods:
+                # A host (re)appears: tell it at once who we are, not at the next cycle.
+                return self._announce(self._status_if_changed())
         elif isinstance(msg, LoadCommand):
             self._tau_load = msg.torque_load
         return self._status_if_changed()
@@ -550,6 +602,10 @@ class EcuNode:
             self._send_status(out)
         else:
             self._status_if_changed(out)
+        if self._k % self._diagnostics_every == 0:
+            out.append(self._tx.encode(self.diagnostics()))
+        if self._k % self._announce_every == 0:
+            self._announce(out)
 
     def _sample_and_send(self, out: list[Frame]) -> None:
         i_a, i_b, count = self.bench.sample()
@@ -616,6 +672,10 @@ class EcuNode:
         out.append(self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed)))
         self._sent_status = st
         self._last_status_k = self._k
+
+    def _announce(self, out: list[Frame]) -> list[Frame]:
+        out.extend(self._tx.encode(m) for m in self.identity())
+        return out
 
     def _status_if_changed(self, out: list[Frame] | None = None) -> list[Frame]:
         if out is None:

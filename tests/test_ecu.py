@@ -9,11 +9,16 @@ import pytest
 
 from can_protocol import (
     Control,
+    Diagnostics,
+    Encoder,
     Fault,
     Feedback,
     HostHeartbeat,
     HostState,
+    Identity,
+    Limits,
     LoadCommand,
+    Message,
     Receiver,
     Request,
     State,
@@ -26,10 +31,11 @@ from can_protocol import (
 from can_protocol.codec import Decoded
 from drive.params import TABLE_1, EncoderParams, rpm_to_rad_s
 from sim_backend.bench import MotorBench
-from sim_backend.ecu import EcuConfig, EcuNode, Frame
+from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, Frame
 from sim_backend.plant import PlantState
 
 T_S = 1e-4
+ECU_INFO = (Identity, Limits, Encoder, Diagnostics)
 HANDSHAKE = (Request.SHUTDOWN, Request.SWITCH_ON, Request.ENABLE_OPERATION)
 
 
@@ -38,7 +44,8 @@ class Host:
 
     def __init__(self, node: int = 1) -> None:
         self.tx = Transmitter(node)
-        self.rx = Receiver(node, accept=[Feedback, Status])
+        self.rx = Receiver(node, accept=[Feedback, Status, *ECU_INFO])
+        self.info: list[Message] = []  # Identity, Limits, Encoder, Diagnostics
         self.feedback: list[Decoded] = []
         self.samples: list[Feedback] = []
         self.status: list[Status] = []
@@ -50,6 +57,8 @@ class Host:
             if isinstance(d.message, Feedback):
                 self.feedback.append(d)
                 self.samples.append(d.message)
+            elif isinstance(d.message, ECU_INFO):
+                self.info.append(d.message)
             else:
                 assert isinstance(d.message, Status)
                 self.status.append(d.message)
@@ -226,7 +235,7 @@ def test_lockstep_waits_for_the_answer_to_the_latest_feedback() -> None:
     stale = host.tx.encode(VoltageCommand(0, 1.0, 1.0))  # answers Feedback 0, not the latest 1
     send(ecu, host, stale)
     assert ecu.late_commands == 1
-    assert ecu.tick(0.1) == [] and ecu.k == 1
+    assert ecu.tick(0.09) == [] and ecu.k == 1
 
 
 def test_lockstep_wall_clock_timeout_is_a_watchdog_fault() -> None:
@@ -243,8 +252,9 @@ def test_lockstep_wall_clock_timeout_is_a_watchdog_fault() -> None:
 
 def test_lockstep_timeout_with_power_stage_off_just_advances() -> None:
     ecu, host = started()
-    assert ecu.tick(1.0) == []
-    host.take(ecu.tick(2.0))
+    assert ecu.config.lockstep_timeout_s == LOCKSTEP_TIMEOUT_S == 0.1
+    assert ecu.tick(0.09) == []
+    host.take(ecu.tick(0.1))
     assert ecu.k == 1 and ecu.fault is Fault.NONE and ecu.missed_deadlines == 0
 
 

@@ -27,10 +27,16 @@ def test_fd_frame_bits() -> None:
 
 
 def test_design_rate_limits_at_full_load() -> None:
-    classic = BusTraffic(0.0, 1_000_000, status_hz=0.0, heartbeat_hz=0.0)
+    classic = BusTraffic(0.0, 1_000_000, status_hz=0.0, heartbeat_hz=0.0, ecu_info=False)
     assert budget.max_control_rate_hz(classic, 100.0) == pytest.approx(1e6 / 270)  # ~3.7 kHz
     fd = BusTraffic(
-        0.0, 1_000_000, fd=True, data_bitrate=5_000_000, status_hz=0.0, heartbeat_hz=0.0
+        0.0,
+        1_000_000,
+        fd=True,
+        data_bitrate=5_000_000,
+        status_hz=0.0,
+        heartbeat_hz=0.0,
+        ecu_info=False,
     )
     assert budget.max_control_rate_hz(fd, 100.0) == pytest.approx(8834, abs=1)  # ~8.8 kHz
 
@@ -38,7 +44,8 @@ def test_design_rate_limits_at_full_load() -> None:
 def test_load_is_linear_and_consistent_with_max_rate() -> None:
     traffic = BusTraffic(2000.0, 1_000_000, telemetry_frames_per_s=500.0)
     load = budget.bus_load_percent(traffic)
-    expected = 100 * (2000 * 270e-6 + 100 * 135e-6 + 100 * 85e-6 + 500 * 135e-6)
+    # Identity, Limits and Encoder at 1 Hz, Diagnostics at 10 Hz: 13 frames/s of 135 bits.
+    expected = 100 * (2000 * 270e-6 + 100 * 135e-6 + 100 * 85e-6 + 500 * 135e-6 + 13 * 135e-6)
     assert load == pytest.approx(expected)
     best = budget.max_control_rate_hz(traffic, 80.0)
     at_best = BusTraffic(best, 1_000_000, telemetry_frames_per_s=500.0)
@@ -46,8 +53,9 @@ def test_load_is_linear_and_consistent_with_max_rate() -> None:
 
 
 def test_two_nodes_halve_the_rate() -> None:
-    one = budget.max_control_rate_hz(BusTraffic(0.0, status_hz=0, heartbeat_hz=0), 100.0)
-    two = budget.max_control_rate_hz(BusTraffic(0.0, status_hz=0, heartbeat_hz=0, nodes=2), 100.0)
+    quiet = {"status_hz": 0, "heartbeat_hz": 0, "ecu_info": False}
+    one = budget.max_control_rate_hz(BusTraffic(0.0, **quiet), 100.0)  # type: ignore[arg-type]
+    two = budget.max_control_rate_hz(BusTraffic(0.0, nodes=2, **quiet), 100.0)  # type: ignore[arg-type]
     assert two == pytest.approx(one / 2)
 
 

@@ -14,8 +14,12 @@ from can_protocol import codec, dbc, e2e
 from can_protocol.messages import (
     MESSAGE_CLASSES,
     Control,
+    Diagnostics,
+    Encoder,
     Feedback,
     HostHeartbeat,
+    Identity,
+    Limits,
     LoadCommand,
     Message,
     Status,
@@ -43,6 +47,14 @@ GOLDEN: list[tuple[Message, int, str]] = [
     (TelemetryCurrent(0.5, -10.0, 12.345), 0x091, "da 05 64 00 30 f8 a5 09"),
     (TelemetryVoltage(24.0, -48.5, 300.0), 0x0A1, "ef 05 b0 04 87 f6 2c 01"),
     (TelemetryObserver(1000.0, -2000.0, 5.25), 0x0B1, "6c 05 f4 01 18 fc 0d 02"),
+    # Identity: version 2, 20 periods, T_s 100 us = 100 = 64 00, heartbeat 0.05 s / 1e-4 = 500.
+    (Identity(2, 20, 1e-4, 0.05), 0x601, "e6 05 02 14 64 00 f4 01"),
+    # Limits: 35 A / 0.01 = 3500 = ac 0d, 400 V / 0.1 = 4000 = a0 0f, 700 V = 7000 = 58 1b.
+    (Limits(35.0, 400.0, 700.0), 0x611, "21 05 ac 0d a0 0f 58 1b"),
+    # Encoder: 65536 counts (a 16-bit encoder) = 00 00 01 00, 4000 r/min = a0 0f.
+    (Encoder(65536, 4000.0), 0x621, "3b 05 00 00 01 00 a0 0f"),
+    # Diagnostics: rejected_value 3 in the high nibble of byte 1 beside counter 5.
+    (Diagnostics(3, 1, 2, 3, 4, 5, 6), 0x631, "e1 35 01 02 03 04 05 06"),
     (LoadCommand(-5.0), 0x701, "0c fe"),
 ]
 

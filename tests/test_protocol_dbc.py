@@ -22,6 +22,10 @@ EXPECTED_TYPES = {
     "TelemetryCurrent": 9,
     "TelemetryVoltage": 10,
     "TelemetryObserver": 11,
+    "Identity": 0x60,
+    "Limits": 0x61,
+    "Encoder": 0x62,
+    "Diagnostics": 0x63,
     "LoadCommand": 0x70,
 }
 
