@@ -29,7 +29,17 @@ from dataclasses import dataclass, field, fields
 from enum import IntEnum
 from typing import Any
 
-from .codec import DATABASE, LAYOUTS, NO_COUNTER, REJECTION_KEYS, Decoded, Rejection, decode
+from .codec import (
+    COUNTER_SIGNAL,
+    CRC_SIGNAL,
+    DATABASE,
+    LAYOUTS,
+    NO_COUNTER,
+    REJECTION_KEYS,
+    Decoded,
+    Rejection,
+    decode,
+)
 from .dbc import MAX_STANDARD_ID, NODE_BITS, NODE_MASK, check_node
 from .e2e import COUNTER_MODULO, CounterCheck, E2EStatus
 
@@ -197,6 +207,8 @@ class MonitorSummary:
         Rejected ``unknown_id`` frames by arbitration ID.
     first_timestamp, last_timestamp : float or None
         Span of the frames fed.
+    ecu_counters : dict of int to dict of str to int
+        Per ECU node, what its receiver counted over the capture (``DiagnosticsTally``).
     """
 
     received: int
@@ -209,6 +221,7 @@ class MonitorSummary:
     unknown_ids: dict[int, int]
     first_timestamp: float | None
     last_timestamp: float | None
+    ecu_counters: dict[int, dict[str, int]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready form.
@@ -241,7 +254,40 @@ class MonitorSummary:
             "unknown_ids": {f"0x{k:03X}": v for k, v in sorted(self.unknown_ids.items())},
             "first_timestamp": self.first_timestamp,
             "last_timestamp": self.last_timestamp,
+            "ecu_counters": {str(k): dict(v) for k, v in sorted(self.ecu_counters.items())},
         }
+
+
+_DIAGNOSTICS_MODULI: dict[str, int] = {
+    s.name: 1 << s.length
+    for s in LAYOUTS["Diagnostics"].signals
+    if s.name not in (CRC_SIGNAL, COUNTER_SIGNAL)
+}
+"""The free-running counters of ``Diagnostics`` and their moduli (256; 16 for rejected_value)."""
+
+
+class DiagnosticsTally:
+    """What an ECU's receiver counted while the monitor listened, from its ``Diagnostics``.
+
+    The frame's counters run modulo 256 (16 for ``rejected_value``) since the ECU started;
+    the tally adds the difference of each frame to the previous one, so it holds the ECU's
+    counts over the capture, however long, as long as no more than 255 of a kind happen
+    between two frames (100 ms apart).
+    """
+
+    __slots__ = ("_last", "counts")
+
+    def __init__(self) -> None:
+        self._last: dict[str, int] | None = None
+        self.counts: dict[str, int] = dict.fromkeys(_DIAGNOSTICS_MODULI, 0)
+
+    def feed(self, values: Mapping[str, SignalValue]) -> None:
+        """Take one Diagnostics frame's decoded values."""
+        now = {k: int(values[k]) for k in _DIAGNOSTICS_MODULI}
+        if self._last is not None:
+            for k, modulus in _DIAGNOSTICS_MODULI.items():
+                self.counts[k] += (now[k] - self._last[k]) % modulus
+        self._last = now
 
 
 def _field_names(message: str) -> tuple[str, ...]:
@@ -272,6 +318,8 @@ class BusMonitor:
         ``unknown_id``, plus ``value``).
     unknown_ids : dict of int to int
         ``unknown_id`` rejections by arbitration ID (-1 for extended IDs).
+    ecu : dict of int to DiagnosticsTally
+        Per ECU node, its receiver's counts over the capture (from its ``Diagnostics``).
     received, accepted, ignored, gaps, lost : int
         Totals.
 
@@ -290,6 +338,7 @@ class BusMonitor:
         self.stats: dict[tuple[str, int], MessageStats] = {}
         self.rejected: dict[str, int] = _zero_rejections()
         self.unknown_ids: dict[int, int] = {}
+        self.ecu: dict[int, DiagnosticsTally] = {}
         self.received = 0
         self.accepted = 0
         self.ignored = 0
@@ -404,6 +453,8 @@ class BusMonitor:
         if counter != NO_COUNTER:
             stats.latest["counter"] = counter
         stats.latest.update(values)
+        if stats.message == "Diagnostics":
+            self.ecu.setdefault(decoded.node, DiagnosticsTally()).feed(values)
         return Record(
             timestamp=timestamp,
             message=stats.message,
@@ -444,6 +495,7 @@ class BusMonitor:
             unknown_ids=dict(self.unknown_ids),
             first_timestamp=self.first_timestamp,
             last_timestamp=self.last_timestamp,
+            ecu_counters={n: dict(t.counts) for n, t in self.ecu.items()},
         )
 
 

@@ -222,6 +222,10 @@ class LiveView:
                 str(sum(s.rejected.values())),
                 latest,
             )
+        for node, tally in sorted(m.ecu.items()):
+            table.add_row(
+                "ECU receiver", str(node), "", "", "", "", "", ecu_counts_line(tally.counts)
+            )
         for arbitration_id, n in sorted(m.unknown_ids.items()):
             label = "extended" if arbitration_id < 0 else f"0x{arbitration_id:03X}"
             table.add_row(f"unknown {label}", "", "", "", "", "", str(n), "")
@@ -261,6 +265,13 @@ def _print_summary(summary: MonitorSummary, result: CaptureResult) -> None:
             f" (lost {m.lost})  rejected {sum(m.rejected.values())}"
         )
     typer.echo("rejected: " + ", ".join(f"{k} {v}" for k, v in summary.rejected.items()))
+    for node, counts in sorted(summary.ecu_counters.items()):
+        typer.echo(f"ECU node {node} receiver during the capture: {ecu_counts_line(counts)}")
+
+
+def ecu_counts_line(counts: dict[str, int]) -> str:
+    """An ECU receiver's counts (``Diagnostics``, over the capture) as one line."""
+    return ", ".join(f"{k.removeprefix('rejected_')} {v}" for k, v in counts.items())
 
 
 def dump(

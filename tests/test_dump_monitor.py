@@ -6,7 +6,7 @@ import random
 
 import pytest
 
-from can_protocol import Fault, Receiver, Rejection, State, Status, e2e, encode
+from can_protocol import Diagnostics, Fault, Receiver, Rejection, State, Status, e2e, encode
 from can_protocol.monitor import (
     FIXED_COLUMNS,
     MESSAGE_NAMES,
@@ -209,3 +209,25 @@ def test_summary_keys() -> None:
     assert d["messages"]["Feedback"]["rate_hz"] == pytest.approx(2 / 0.3)
     assert d["unknown_ids"] == {"0x7F1": 1}
     assert (d["first_timestamp"], d["last_timestamp"]) == (0.0, 0.5)
+
+
+def test_ecu_receiver_counters_are_tallied_across_the_modulo_256_wrap() -> None:
+    mon = BusMonitor()
+    frames = [
+        Diagnostics(15, 250, 0, 0, 0, 7, 1),  # counts since the ECU started: the baseline
+        Diagnostics(2, 4, 3, 1, 2, 7, 1),  # +3 value (wraps at 16), +10 crc (wraps at 256)
+        Diagnostics(2, 5, 3, 1, 2, 9, 4),
+    ]
+    for counter, diag in enumerate(frames):
+        assert isinstance(mon.feed(0.1 * counter, *encode(diag, counter, node=3)), Record)
+    expected = {
+        "rejected_value": 3,
+        "rejected_crc": 11,
+        "rejected_counter": 3,
+        "rejected_length": 1,
+        "rejected_unknown_id": 2,
+        "lost_frames": 2,
+        "late_commands": 3,
+    }
+    assert mon.ecu[3].counts == expected
+    assert mon.summary().to_dict()["ecu_counters"] == {"3": expected}
