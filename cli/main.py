@@ -11,6 +11,7 @@ from typer._click import exceptions as click_exceptions
 
 from cli import bench
 from cli.commission import commission
+from cli.conformance import conformance
 from cli.dbc import dbc
 from cli.dump import dump
 from cli.plot_csv import plot
@@ -28,6 +29,7 @@ app.add_typer(bench.app, name="bench")
 app.command("run")(run)
 app.command("sim")(sim)
 app.command("commission")(commission)
+app.command("conformance")(conformance)
 app.command("dbc")(dbc)
 app.command("dump")(dump)
 app.command("plot")(plot)

@@ -1,0 +1,134 @@
+"""`drive conformance`: test an ECU on a bus (or the embedded simulated one) against the protocol.
+
+One line per check, PASS or FAIL with what was measured; ``--json`` prints one report object.
+Exit code 0 when every check passed, 3 when one failed, 2 for bad input. Without bus options
+the embedded simulated ECU is tested, in lockstep on a virtual bus (``--defect NAME`` builds it
+with one of the deliberate defects of ``sim_backend.defects``, to see a check catch it).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+import can
+import typer
+
+from can_protocol.realtime import realtime_process
+from can_protocol.runner import run_realtime, to_message
+from cli.busopts import (
+    Bitrate,
+    Channel,
+    DataBitrate,
+    Fd,
+    Interface,
+    bus_given,
+    check_budget_or_fail,
+    open_bus_or_fail,
+)
+from cli.common import JsonOut, fail, motor_from_option, print_json, sample_period, stderr
+from cli.run import BUS_ERRORS, bus_error_line, sigterm_as_interrupt
+from drive.conformance import ConformanceConfig, ConformanceNode
+from sim_backend.bench import MotorBench
+from sim_backend.conformance_run import run_conformance
+from sim_backend.defects import DEFECTS
+from sim_backend.ecu import EcuConfig
+
+
+def _on_bus(conf: ConformanceNode, bus: can.BusABC) -> None:
+    try:
+        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
+            run_realtime(bus, [conf], 1e-3, lambda: conf.done, rx_timestamps=True)
+    except KeyboardInterrupt:
+        stderr.print("interrupted: switching the power stage off")
+        for frame in conf.stop_frames():
+            bus.send(to_message(frame, 0.0))
+        raise
+
+
+def conformance(
+    node: Annotated[int, typer.Option("--node", help="Node id of the ECU (1..15).")] = 1,
+    rate: Annotated[
+        float | None,
+        typer.Option("--rate", help="Expected control rate, Hz (default: as announced)."),
+    ] = None,
+    motor: Annotated[
+        Path | None,
+        typer.Option("--motor", help="Motor file: its counts_per_rev is expected (TOML)."),
+    ] = None,
+    defect: Annotated[
+        str | None,
+        typer.Option(
+            "--defect", help=f"Embedded ECU only: build it with a defect ({', '.join(DEFECTS)})."
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
+    json_out: JsonOut = False,
+    interface: Interface = None,
+    channel: Channel = None,
+    bitrate: Bitrate = None,
+    fd: Fd = False,
+    data_bitrate: DataBitrate = None,
+) -> None:
+    """Test an ECU against docs/protocol.md; exit 0 only when every check passes.
+
+    On a real drive: rotor at rest; every command is 0 V and the power stage is on for a few
+    periods at a time.
+    """
+    if not 1 <= node <= 15:
+        fail(f"--node must lie in 1..15, got {node}")
+    T_s = sample_period(rate) if rate is not None else None
+    mf = motor_from_option(motor)
+    remote = bus_given(interface, channel)
+    if defect is not None and defect not in DEFECTS:
+        fail(f"unknown defect {defect!r}; choose from {', '.join(DEFECTS)}")
+    if defect is not None and remote:
+        fail("--defect builds the embedded simulated ECU; it cannot act on a bus")
+    if remote:
+        check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate or 1e3, 0.0)
+        cfg = ConformanceConfig(
+            node_id=node,
+            T_s=T_s,
+            counts_per_rev=mf.encoder.counts_per_rev if motor is not None else None,
+        )
+        conf = ConformanceNode(cfg)
+        bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+        where = "the bus (real time)"
+        try:
+            with sigterm_as_interrupt():
+                _on_bus(conf, bus)
+        except KeyboardInterrupt:
+            fail("interrupted; DISABLE_VOLTAGE sent")
+        except BUS_ERRORS as exc:
+            fail(bus_error_line(exc))
+        finally:
+            bus.shutdown()
+    else:
+        T_s = T_s or 1e-4
+        bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
+        ecu_config = EcuConfig.sized_for(
+            mf.inverter, mf.limits, node_id=node, T_s=T_s, hold_speed_while_disabled=True
+        )
+        cfg = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=mf.encoder.counts_per_rev)
+        where = "embedded simulated ECU (lockstep)" + (f", defect {defect}" if defect else "")
+        conf = run_conformance(bench, ecu_config, cfg, defect=defect)
+    failed = [r for r in conf.results if not r.passed]
+    if json_out:
+        print_json(
+            {
+                "target": where,
+                "node": node,
+                "passed": conf.passed,
+                "counts": {"passed": len(conf.results) - len(failed), "failed": len(failed)},
+                "checks": [r.to_dict() for r in conf.results],
+            }
+        )
+    else:
+        stderr.print(f"conformance of node {node} on {where}")
+        for r in conf.results:
+            verdict = "PASS" if r.passed else "FAIL"
+            typer.echo(f"{verdict} {r.name}: {r.measured} (expected {r.expected})")
+        typer.echo(f"{len(conf.results) - len(failed)} passed, {len(failed)} failed")
+    if not conf.passed:
+        raise typer.Exit(code=3)

@@ -1,0 +1,837 @@
+"""Conformance test of an ECU against docs/protocol.md: a host node that judges what it hears.
+
+``ConformanceNode`` is a sans-I/O node like ``HostNode`` (``on_frame``, ``tick``, ``done``):
+a runner puts it on a bus with the ECU under test, in lockstep against the simulated ECU or in
+real time against a board. It plays a host that follows a script (``_script``): it listens,
+checks the ECU's identity and limits, sends deliberately bad frames, walks the state machine,
+stops answering to trip the watchdogs, and compares what the ECU did and counted with what
+the protocol requires. Every check ends as one ``CheckResult`` with the number measured.
+
+Safe on a real drive by construction: every ``VoltageCommand`` it sends is 0 V, the power
+stage is on only for a few periods at a time (``ConformanceConfig.enable_s``), and the faults
+it provokes (``WATCHDOG``, ``HOST_HEARTBEAT_LOST``, ``E2E``) switch the power stage off.
+Rotor at rest, please: 0 V on a spinning PMSM is a short circuit of its back-EMF.
+
+Time is the runner's clock (``now``); a lockstep runner hands the ECU's own time, which makes
+the verdicts deterministic. Frames are decoded with the codec's CRC and length checks only:
+the node keeps its own account of alive counters, so that it keeps working (and judging)
+when an ECU's counters are wrong.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Generator
+from dataclasses import dataclass, field
+
+from can_protocol import (
+    LAYOUT_OF,
+    PROTOCOL_VERSION,
+    Control,
+    Diagnostics,
+    Encoder,
+    Feedback,
+    HostHeartbeat,
+    Identity,
+    Limits,
+    Rejection,
+    Status,
+    Transmitter,
+    VoltageCommand,
+    decode,
+    frame_id,
+)
+from can_protocol.codec import LAYOUTS
+from can_protocol.e2e import e2e_crc
+from can_protocol.values import Fault, HostState, Request, State
+from drive.cia402 import AUTOMATIC, TRANSITIONS, next_request_towards
+
+Frame = tuple[int, bytes]
+"""(arbitration_id, data); ``EXTENDED`` set in the id marks a 29-bit identifier."""
+
+EXTENDED = 0x8000_0000
+"""The runners' mark of an extended identifier (``can_protocol.runner.CAN_EFF_FLAG``)."""
+
+ECU_MESSAGES = (Feedback, Status, Identity, Limits, Encoder, Diagnostics)
+"""What an ECU sends."""
+
+MAX_WATCHDOG_S = 0.05
+"""Longest command watchdog the protocol allows: watchdog_periods * T_s."""
+HEARTBEAT_TIMEOUT_RANGE_S = (0.02, 0.1)
+"""Allowed ``Identity.heartbeat_timeout``: at least two heartbeat periods, at most 100 ms."""
+E2E_FAULT_AFTER = 10
+"""Consecutive rejected frames that trip ``E2E`` (docs/protocol.md)."""
+HEARTBEAT_PERIOD_S = 0.01
+CYCLE_TOLERANCE = 1.5
+"""A cyclic frame's longest gap may be this many times its DBC cycle time."""
+
+
+@dataclass(frozen=True)
+class ConformanceConfig:
+    """What to expect and how long to wait.
+
+    Parameters
+    ----------
+    node_id : int
+        The ECU's node id.
+    T_s : float or None
+        Expected control period, s; None accepts the announced one.
+    counts_per_rev : int or None
+        Expected encoder counts per turn (a motor file's); None accepts the announced one.
+    connect_timeout_s : float
+        Time for the first Feedback and Status to arrive, s.
+    settle_s : float
+        Time given to the ECU to react to a frame (or to show that it does not), s.
+    observe_s : float
+        Listening time before the first stimulus, s (cycle times and counters).
+    enable_s : float
+        Time in ``OPERATION_ENABLED`` at each visit of the state walk, s.
+    """
+
+    node_id: int = 1
+    T_s: float | None = None
+    counts_per_rev: int | None = None
+    connect_timeout_s: float = 2.0
+    settle_s: float = 0.02
+    observe_s: float = 0.05
+    enable_s: float = 0.002
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """One verdict.
+
+    Attributes
+    ----------
+    name : str
+        Dotted name of the check (``rx.bad_crc``).
+    passed : bool
+        Whether the ECU conforms.
+    measured : str
+        What was measured, with units.
+    expected : str
+        What the protocol requires.
+    """
+
+    name: str
+    passed: bool
+    measured: str
+    expected: str
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready form."""
+        return {
+            "name": self.name,
+            "passed": self.passed,
+            "measured": self.measured,
+            "expected": self.expected,
+        }
+
+
+@dataclass(frozen=True)
+class _Wait:
+    until: Callable[[], bool]
+    timeout_s: float
+
+
+@dataclass
+class _Stream:
+    """Alive-counter account of one ECU message: frames, and steps other than +1."""
+
+    frames: int = 0
+    bad_steps: int = 0
+    last: int | None = None
+    times: list[float] = field(default_factory=list)
+
+    def take(self, counter: int, now: float) -> None:
+        if self.last is not None and (counter - self.last) % 16 != 1:
+            self.bad_steps += 1
+        self.last = counter
+        self.frames += 1
+        self.times.append(now)
+
+    def longest_gap(self) -> float:
+        t = self.times
+        return max((b - a for a, b in itertools.pairwise(t)), default=math.inf)
+
+
+Script = Generator[_Wait, bool, None]
+
+
+class ConformanceNode:
+    """A host that tests an ECU against the protocol; sans-I/O.
+
+    Parameters
+    ----------
+    config : ConformanceConfig
+        Expectations and waiting times.
+    """
+
+    def __init__(self, config: ConformanceConfig | None = None) -> None:
+        self.config = cfg = config or ConformanceConfig()
+        self.node = cfg.node_id
+        self.results: list[CheckResult] = []
+        self._tx = Transmitter(cfg.node_id)
+        self._ids = {
+            frame_id(LAYOUT_OF[c].message_type, cfg.node_id): c.__name__ for c in ECU_MESSAGES
+        }
+        self._control_id = frame_id(LAYOUT_OF[Control].message_type, cfg.node_id)
+        self._ctl_last: int | None = None  # the ECU's Control counter, as a conforming ECU keeps it
+        self._out: list[Frame] = []
+        self.streams: dict[str, _Stream] = {c.__name__: _Stream() for c in ECU_MESSAGES}
+        self.rejected: dict[str, int] = {r.value: 0 for r in Rejection}
+        self.latest: dict[str, object] = {}
+        self.status_log: list[tuple[float, int, State, Fault, int]] = []
+        self.feedbacks = 0
+        self.max_count = 0
+        self._fb_counter: int | None = None
+        self._answering = True
+        self._skip = 0
+        self._late_once = False
+        self._heartbeat = True
+        self._next_beat: float | None = None
+        self._beat_at: float | None = None
+        self._t0: float | None = None
+        self._first_beat: float | None = None
+        self._announced_at: float | None = None
+        self._sent_bad_crc = 0  # bad-CRC frames of the E2E check, for the Diagnostics check
+        self._script: Script = self._run()
+        self._wait: _Wait | None = None
+        self._wait_until = 0.0
+        self._now = 0.0
+        self.done = False
+
+    # -- node interface ------------------------------------------------------------------
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """Take one frame from the bus; return the frames to send."""
+        self._now = now
+        self._start(now)
+        name = self._ids.get(arbitration_id)
+        if name is not None:
+            result = decode(arbitration_id, data)
+            if isinstance(result, Rejection):
+                self.rejected[result.value] += 1
+            else:
+                self._observe(name, result.message, result.counter, now)
+        self._resume(now)
+        return self._flush()
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes: heartbeats and timeouts."""
+        self._now = now
+        self._start(now)
+        if self._heartbeat and self._next_beat is not None and now >= self._next_beat:
+            self._send(HostHeartbeat(HostState.HANDSHAKE))
+            self._beat_at = now
+            if self._first_beat is None:
+                self._first_beat = now
+            self._next_beat = now + HEARTBEAT_PERIOD_S
+        self._resume(now)
+        return self._flush()
+
+    # -- observation ---------------------------------------------------------------------
+
+    def _start(self, now: float) -> None:
+        if self._t0 is None:
+            self._t0 = now
+            self._next_beat = now
+
+    def _observe(self, name: str, msg: object, counter: int, now: float) -> None:
+        self.streams[name].take(counter, now)
+        self.latest[name] = msg
+        if isinstance(msg, Feedback):
+            self.feedbacks += 1
+            self.max_count = max(self.max_count, msg.encoder_count)
+            self._fb_counter = counter
+            self._answer(counter)
+        elif isinstance(msg, Status):
+            self.status_log.append(
+                (now, self.feedbacks, msg.state, msg.fault, msg.missed_deadlines)
+            )
+        elif (
+            isinstance(msg, (Identity, Limits, Encoder))
+            and self._announced_at is None
+            and all(c.__name__ in self.latest for c in (Identity, Limits, Encoder))
+        ):
+            self._announced_at = now
+
+    def _answer(self, counter: int) -> None:
+        if not self._answering:
+            return
+        if self._skip:
+            self._skip -= 1
+            return
+        if self._late_once:
+            self._late_once = False
+            self._send(VoltageCommand((counter - 1) % 16, 0.0, 0.0))  # answers the one before
+        self._send(VoltageCommand(counter, 0.0, 0.0))
+
+    @property
+    def state(self) -> State | None:
+        """The ECU's state in its latest Status."""
+        return self.status_log[-1][2] if self.status_log else None
+
+    @property
+    def fault(self) -> Fault:
+        """The ECU's fault in its latest Status."""
+        return self.status_log[-1][3] if self.status_log else Fault.NONE
+
+    def _states_since(self, mark: int) -> list[State]:
+        return [s for _, _, s, _, _ in self.status_log[mark:]]
+
+    # -- sending -------------------------------------------------------------------------
+
+    def _send(self, message: object) -> None:
+        self._out.append(self._tx.encode(message))  # type: ignore[arg-type]
+
+    def _flush(self) -> list[Frame]:
+        out, self._out = self._out, []
+        return out
+
+    def _control_frame(self, request: int, counter: int) -> Frame:
+        fid = self._control_id
+        body = bytearray(3)
+        body[1] = counter & 0x0F
+        body[2] = request
+        body[0] = e2e_crc(fid, body)
+        return fid, bytes(body)
+
+    def _next_ctl(self) -> int:
+        return 0 if self._ctl_last is None else (self._ctl_last + 1) % 16
+
+    def _control(self, request: Request) -> None:
+        """A valid Control frame with the counter a conforming ECU expects next."""
+        c = self._next_ctl()
+        self._out.append(self._control_frame(request, c))
+        self._ctl_last = c
+
+    # -- waiting -------------------------------------------------------------------------
+
+    def _resume(self, now: float) -> None:
+        while not self.done:
+            if self._wait is not None:
+                satisfied = self._wait.until()
+                if not satisfied and now < self._wait_until:
+                    return
+                value = satisfied
+            else:
+                value = True
+            try:
+                self._wait = (
+                    self._script.send(value) if self._wait is not None else next(self._script)
+                )
+            except StopIteration:
+                self.done = True
+                self._wait = None
+                return
+            self._wait_until = now + self._wait.timeout_s
+
+    def _settle(self, seconds: float | None = None) -> _Wait:
+        return _Wait(lambda: False, self.config.settle_s if seconds is None else seconds)
+
+    def _check(self, name: str, passed: bool, measured: str, expected: str) -> None:
+        self.results.append(CheckResult(name, passed, measured, expected))
+
+    def _request(self, request: Request, want: State) -> Generator[_Wait, bool, bool]:
+        """Send a request; wait for ``want`` (or its automatic successor) in a Status."""
+        mark = len(self.status_log)
+        self._control(request)
+        after = AUTOMATIC.get(want)
+
+        def reached() -> bool:
+            seen = self._states_since(mark)
+            return want in seen or (after is not None and after in seen)
+
+        return (yield _Wait(reached, self.config.settle_s))
+
+    def _state_moved_from(self, state: State) -> Callable[[], bool]:
+        return lambda: self.state is not state
+
+    def _goto(self, target: State) -> Generator[_Wait, bool, bool]:
+        """Walk the ECU to a steady state with the handshake of ``next_request_towards``."""
+        for _ in range(6):
+            state = self.state
+            if state is target:
+                return True
+            if state is None:
+                return False
+            request = next_request_towards(state, target)
+            if request is None:  # transient: it moves on by itself
+                ok = yield _Wait(self._state_moved_from(state), self.config.settle_s)
+            else:
+                nxt = TRANSITIONS.get((state, request), state)
+                ok = yield from self._request(request, nxt)
+            if not ok:
+                return False
+        return self.state is target
+
+    def _unchanged_after(self, frames: list[Frame]) -> Generator[_Wait, bool, list[State]]:
+        """Send frames, wait ``settle_s``; the states reported meanwhile."""
+        mark = len(self.status_log)
+        self._out.extend(frames)
+        yield self._settle()
+        return self._states_since(mark)
+
+    # -- the script ----------------------------------------------------------------------
+
+    def _run(self) -> Script:
+        yield from self._tests()
+        self._frame_checks()  # also when the tests stopped early: they may tell why
+
+    def _tests(self) -> Script:
+        cfg = self.config
+        ok = yield _Wait(
+            lambda: self.feedbacks > 0 and self.state is not None, cfg.connect_timeout_s
+        )
+        t0 = self._t0 or 0.0
+        self._check(
+            "start.feedback_and_status",
+            ok,
+            f"{1e3 * (self._now - t0):.1f} ms" if ok else "none",
+            f"Feedback and Status within {cfg.connect_timeout_s:g} s",
+        )
+        if not ok:
+            return
+        announced = yield _Wait(lambda: self._announced_at is not None, 1.5)
+        yield from self._identity_checks(announced)
+        ident = self.latest.get("Identity")
+        T_s = ident.T_s if isinstance(ident, Identity) and ident.T_s > 0 else (cfg.T_s or 1e-4)
+        diag0 = yield from self._fresh_diagnostics(wait_s=max(cfg.observe_s, 0.15))
+        self._check(
+            "state.initial",
+            self.state is State.SWITCH_ON_DISABLED,
+            str(self.state.name if self.state else None),
+            "SWITCH_ON_DISABLED",
+        )
+        if self.state is State.FAULT:
+            yield from self._request(Request.FAULT_RESET, State.SWITCH_ON_DISABLED)
+        sent = yield from self._receiver_rules()
+        yield from self._state_walk()
+        yield from self._deadlines(T_s)
+        yield from self._command_watchdog(T_s)
+        yield from self._heartbeat_watchdog(T_s)
+        yield from self._e2e_fault()
+        diag1 = yield from self._fresh_diagnostics(wait_s=0.25)
+        self._counted(diag0, diag1, sent)
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+
+    def _identity_checks(self, announced: bool) -> Generator[_Wait, bool, None]:
+        cfg = self.config
+        ident, limits, enc = (self.latest.get(n) for n in ("Identity", "Limits", "Encoder"))
+        since = self._first_beat if self._first_beat is not None else (self._t0 or 0.0)
+        self._check(
+            "identity.announced",
+            announced,
+            f"{1e3 * ((self._announced_at or self._now) - since):.1f} ms after the first"
+            " HostHeartbeat"
+            if announced
+            else "missing: "
+            + ", ".join(n for n in ("Identity", "Limits", "Encoder") if n not in self.latest),
+            "Identity, Limits and Encoder within 1.5 s of a host's first HostHeartbeat",
+        )
+        if not (
+            isinstance(ident, Identity) and isinstance(limits, Limits) and isinstance(enc, Encoder)
+        ):
+            return
+        self._check(
+            "identity.protocol_version",
+            ident.protocol_version == PROTOCOL_VERSION,
+            str(ident.protocol_version),
+            str(PROTOCOL_VERSION),
+        )
+        # The Feedback period as the runner's clock sees it, over the frames so far.
+        yield self._settle(cfg.observe_s)
+        times = self.streams["Feedback"].times
+        measured = (times[-1] - times[0]) / (len(times) - 1) if len(times) > 1 else math.nan
+        want = cfg.T_s if cfg.T_s is not None else ident.T_s
+        ok = abs(ident.T_s - want) <= 1e-6 and abs(measured - ident.T_s) <= 0.01 * ident.T_s
+        self._check(
+            "identity.control_period",
+            ok,
+            f"announced {ident.T_s * 1e6:.0f} us, Feedback every {measured * 1e6:.1f} us",
+            f"{want * 1e6:.0f} us"
+            + ("" if cfg.T_s is not None else " (as announced)")
+            + ", Feedback within 1 % of it",
+        )
+        want_cpr = cfg.counts_per_rev if cfg.counts_per_rev is not None else enc.counts_per_rev
+        self._check(
+            "identity.counts_per_rev",
+            enc.counts_per_rev == want_cpr and self.max_count < enc.counts_per_rev,
+            f"announced {enc.counts_per_rev}, largest encoder_count {self.max_count}",
+            f"{want_cpr}"
+            + ("" if cfg.counts_per_rev is not None else " (as announced)")
+            + ", every encoder_count below it",
+        )
+        status = self.latest.get("Status")
+        u_dc = status.u_dc if isinstance(status, Status) else math.nan
+        self._check(
+            "limits.plausible",
+            limits.i_max > 0 and enc.speed_max_rpm > 0 and limits.u_dc_min < u_dc < limits.u_dc_max,
+            f"i_max {limits.i_max:g} A, speed_max {enc.speed_max_rpm:g} r/min,"
+            f" u_dc {u_dc:g} V in {limits.u_dc_min:g}..{limits.u_dc_max:g} V",
+            "positive limits, the measured DC link inside the window",
+        )
+        wd_s = ident.watchdog_periods * ident.T_s
+        lo, hi = HEARTBEAT_TIMEOUT_RANGE_S
+        self._check(
+            "limits.watchdog_bounds",
+            ident.watchdog_periods >= 1
+            and wd_s <= MAX_WATCHDOG_S + 1e-9
+            and lo <= ident.heartbeat_timeout <= hi,
+            f"watchdog {ident.watchdog_periods} periods ({1e3 * wd_s:g} ms), heartbeat timeout"
+            f" {1e3 * ident.heartbeat_timeout:g} ms",
+            f"watchdog 1 period .. {1e3 * MAX_WATCHDOG_S:g} ms, heartbeat timeout"
+            f" {1e3 * lo:g}..{1e3 * hi:g} ms",
+        )
+
+    def _fresh_diagnostics(self, wait_s: float) -> Generator[_Wait, bool, Diagnostics | None]:
+        """The next Diagnostics frame (after at least ``observe_s``), or None."""
+        n = self.streams["Diagnostics"].frames
+        yield _Wait(lambda: self.streams["Diagnostics"].frames > n, wait_s)
+        d = self.latest.get("Diagnostics")
+        return d if isinstance(d, Diagnostics) and self.streams["Diagnostics"].frames > n else None
+
+    def _receiver_rules(self) -> Generator[_Wait, bool, dict[str, int]]:
+        """Bad frames in SWITCH_ON_DISABLED (power stage off): none may be acted on."""
+        sent = {"crc": 0, "length": 0, "unknown_id": 0, "counter": 0, "value": 0}
+        shutdown = int(Request.SHUTDOWN)
+        fid = self._control_id
+
+        def stimulus(name: str, frame: Frame, kind: str, expected: str) -> Script:
+            counter = frame[1][1] & 0x0F
+            states = yield from self._unchanged_after([frame])
+            sent[kind] += 1
+            acted = State.READY_TO_SWITCH_ON in states
+            self._check(
+                f"rx.{name}",
+                not acted,
+                "acted on: " + " -> ".join(s.name for s in states) if acted else "not acted on",
+                expected,
+            )
+            if acted:  # it took the frame, counter and all; back to where the next one expects it
+                self._ctl_last = counter
+                yield from self._goto(State.SWITCH_ON_DISABLED)
+
+        good = self._control_frame(shutdown, self._next_ctl())
+        yield from stimulus(
+            "bad_crc", (fid, bytes([good[1][0] ^ 0x5A]) + good[1][1:]), "crc", "rejected"
+        )
+        yield from stimulus("wrong_dlc", (fid, good[1] + b"\x00"), "length", "rejected")
+        yield from stimulus("extended_id", (fid | EXTENDED, good[1]), "unknown_id", "ignored")
+        unknown = self._unknown_id()
+        yield from stimulus("unknown_id", (unknown, bytes(8)), "unknown_id", "rejected")
+        bad_value = self._control_frame(0xEE, self._next_ctl())
+        yield from stimulus("bad_value", bad_value, "value", "rejected (no such request)")
+        # Counters: one accepted frame, a repeat of its counter, then a jump beyond max_delta.
+        ok = yield from self._request(Request.SHUTDOWN, State.READY_TO_SWITCH_ON)
+        c = self._ctl_last if self._ctl_last is not None else 0
+        states = yield from self._unchanged_after(
+            [self._control_frame(int(Request.DISABLE_VOLTAGE), c)]
+        )
+        sent["counter"] += 1
+        self._check(
+            "rx.repeated_counter",
+            ok and State.SWITCH_ON_DISABLED not in states,
+            "acted on" if State.SWITCH_ON_DISABLED in states else "not acted on",
+            "rejected (the counter of the last accepted Control)",
+        )
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+        jump = (self._next_ctl() + 1) % 16  # delta 2 > Control's max_delta 1
+        states = yield from self._unchanged_after([self._control_frame(shutdown, jump)])
+        sent["counter"] += 1
+        self._check(
+            "rx.skipped_counter",
+            State.READY_TO_SWITCH_ON not in states,
+            "acted on" if State.READY_TO_SWITCH_ON in states else "not acted on",
+            "rejected (counter jumped by 2, Control's max_delta is 1)",
+        )
+        if State.READY_TO_SWITCH_ON in states:
+            self._ctl_last = jump
+            yield from self._goto(State.SWITCH_ON_DISABLED)
+        else:
+            self._ctl_last = jump  # a conforming ECU resynchronises to the rejected counter
+            ok = yield from self._request(Request.SHUTDOWN, State.READY_TO_SWITCH_ON)
+            self._check(
+                "rx.counter_resync",
+                ok,
+                "accepted" if ok else "rejected",
+                "the frame after a jump is accepted (counter compared with the rejected one)",
+            )
+            yield from self._goto(State.SWITCH_ON_DISABLED)
+        return sent
+
+    def _unknown_id(self) -> int:
+        used = {layout.message_type for layout in LAYOUTS.values()}
+        free = max(t for t in range(0x10, 0x70) if t not in used)
+        return frame_id(free, self.node)
+
+    def _state_walk(self) -> Script:
+        """Every transition of the table reachable with requests, each from its own state."""
+        edges = [
+            (s, r, n)
+            for (s, r), n in TRANSITIONS.items()
+            if s not in (State.FAULT, State.QUICK_STOP_ACTIVE)
+        ]
+        failed = []
+        for state, request, nxt in edges:
+            if not (yield from self._goto(state)):
+                failed.append(f"{state.name} unreachable")
+                continue
+            if state is State.OPERATION_ENABLED:
+                yield self._settle(self.config.enable_s)
+            ok = yield from self._request(request, nxt)
+            if not ok:
+                failed.append(f"{state.name} + {request.name} -> {self.state}")
+        refused = yield from self._refused_request()
+        self._check(
+            "state.transitions",
+            not failed,
+            f"{len(edges) - len(failed)} of {len(edges)}" + (f"; {failed[0]}" if failed else ""),
+            "every (state, request) of the table leads to its next state",
+        )
+        self._check(
+            "state.refused_request",
+            refused,
+            "state unchanged" if refused else "acted on",
+            "ENABLE_OPERATION in SWITCH_ON_DISABLED is ignored",
+        )
+
+    def _refused_request(self) -> Generator[_Wait, bool, bool]:
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+        mark = len(self.status_log)
+        self._control(Request.ENABLE_OPERATION)
+        yield self._settle()
+        return all(s is State.SWITCH_ON_DISABLED for s in self._states_since(mark))
+
+    def _enable(self) -> Generator[_Wait, bool, bool]:
+        return (yield from self._goto(State.OPERATION_ENABLED))
+
+    def _missed_now(self) -> int:
+        return self.status_log[-1][4] if self.status_log else 0
+
+    def _next_status(self) -> Generator[_Wait, bool, None]:
+        n = len(self.status_log)
+        yield _Wait(lambda: len(self.status_log) > n, 0.05)
+
+    def _deadlines(self, T_s: float) -> Script:
+        """Unanswered periods with the power stage on are missed deadlines, one each; a late
+        answer counts as late and its boundary as missed."""
+        if not (yield from self._enable()):
+            self._check("timing.missed_deadlines", False, "could not enable", "-")
+            return
+        yield from self._next_status()
+        before = self._missed_now()
+        self._skip = 3
+        yield _Wait(lambda: self._skip == 0, 0.05)
+        yield self._settle(2 * T_s)
+        yield from self._next_status()
+        missed = self._missed_now() - before
+        self._check(
+            "timing.missed_deadlines",
+            missed == 3,
+            f"+{missed} for 3 unanswered periods",
+            "+3 (one per period entered without a valid answer, power stage on)",
+        )
+        before = self._missed_now()
+        self._skip = 1
+        self._late_once = True
+        yield _Wait(lambda: not self._late_once, 0.05)
+        yield self._settle(2 * T_s)
+        yield from self._next_status()
+        missed = self._missed_now() - before
+        self._check(
+            "timing.late_command_boundary",
+            missed == 1,
+            f"+{missed} missed deadline for one late answer",
+            "+1 (the boundary the late answer missed); the late answer itself counts in"
+            " Diagnostics.late_commands",
+        )
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+
+    def _command_watchdog(self, T_s: float) -> Script:
+        ident = self.latest.get("Identity")
+        periods = ident.watchdog_periods if isinstance(ident, Identity) else 20
+        if not (yield from self._enable()):
+            self._check("watchdog.command", False, "could not enable", "-")
+            return
+        start = self.feedbacks
+        self._answering = False
+        mark = len(self.status_log)
+
+        def tripped() -> bool:
+            return any(f is Fault.WATCHDOG for _, _, _, f, _ in self.status_log[mark:])
+
+        ok = yield _Wait(tripped, (2 * periods + 10) * T_s + self.config.settle_s)
+        self._answering = True
+        at = next((k for _, k, _, f, _ in self.status_log[mark:] if f is Fault.WATCHDOG), None)
+        n = None if at is None else at - start - 1  # Feedback start was answered
+        self._check(
+            "watchdog.command",
+            ok and n is not None and abs(n - periods) <= 1,
+            f"WATCHDOG after {n} unanswered periods" if n is not None else "no WATCHDOG",
+            f"WATCHDOG after {periods} (announced) +-1",
+        )
+        yield from self._fault_reaction(mark, "watchdog")
+
+    def _fault_reaction(self, mark: int, what: str) -> Script:
+        """After a fault: FAULT_REACTION_ACTIVE, FAULT one period later, ENABLE_OPERATION
+        refused, FAULT_RESET back to SWITCH_ON_DISABLED."""
+        yield _Wait(lambda: self.state is State.FAULT, self.config.settle_s)
+        log = self.status_log[mark:]
+        fra = next((k for _, k, s, _, _ in log if s is State.FAULT_REACTION_ACTIVE), None)
+        flt = next((k for _, k, s, _, _ in log if s is State.FAULT), None)
+        n = None if fra is None or flt is None else flt - fra
+        self._check(
+            f"fault.reaction.{what}",
+            n == 1,
+            f"FAULT {n} period(s) after FAULT_REACTION_ACTIVE"
+            if n is not None
+            else "states " + " -> ".join(s.name for _, _, s, _, _ in log[:4]),
+            "FAULT_REACTION_ACTIVE (power stage off), FAULT one period later",
+        )
+        if self.state is State.FAULT:
+            mark2 = len(self.status_log)
+            self._control(Request.ENABLE_OPERATION)
+            yield self._settle()
+            latched = all(s is State.FAULT for s in self._states_since(mark2))
+            ok = yield from self._request(Request.FAULT_RESET, State.SWITCH_ON_DISABLED)
+            self._check(
+                f"fault.reset.{what}",
+                latched and ok,
+                f"latched against ENABLE_OPERATION: {latched}; FAULT_RESET: {self.state}",
+                "latched until FAULT_RESET, which leads to SWITCH_ON_DISABLED",
+            )
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+
+    def _heartbeat_watchdog(self, T_s: float) -> Script:
+        ident = self.latest.get("Identity")
+        timeout = ident.heartbeat_timeout if isinstance(ident, Identity) else 0.05
+        mark = len(self.status_log)
+        self._heartbeat = False
+        last = self._beat_at if self._beat_at is not None else self._now
+
+        def lost() -> bool:
+            return any(f is Fault.HOST_HEARTBEAT_LOST for _, _, _, f, _ in self.status_log[mark:])
+
+        ok = yield _Wait(lost, 3 * timeout + self.config.settle_s)
+        at = next(
+            (t for t, _, _, f, _ in self.status_log[mark:] if f is Fault.HOST_HEARTBEAT_LOST), None
+        )
+        self._heartbeat = True
+        self._next_beat = self._now
+        gap = None if at is None else at - last
+        slack = max(2 * T_s, 0.005)
+        self._check(
+            "watchdog.heartbeat",
+            ok and gap is not None and timeout <= gap + 1e-9 <= timeout + slack + 1e-9,
+            f"HOST_HEARTBEAT_LOST {1e3 * gap:.1f} ms after the last HostHeartbeat"
+            if gap is not None
+            else "no HOST_HEARTBEAT_LOST",
+            f"after {1e3 * timeout:g} ms (announced) .. +{1e3 * slack:g} ms",
+        )
+        yield self._settle(2 * HEARTBEAT_PERIOD_S)
+        yield from self._fault_reaction(mark, "heartbeat")
+
+    def _e2e_fault(self) -> Script:
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+        good = self._control_frame(int(Request.SHUTDOWN), self._next_ctl())
+        bad = (self._control_id, bytes([good[1][0] ^ 0x33]) + good[1][1:])
+        mark = len(self.status_log)
+        self._out.extend([bad] * (E2E_FAULT_AFTER - 1))
+        yield self._settle()
+        early = any(f is Fault.E2E for _, _, _, f, _ in self.status_log[mark:])
+        mark = len(self.status_log)
+        self._out.extend([bad] * E2E_FAULT_AFTER)
+
+        def tripped() -> bool:
+            return any(f is Fault.E2E for _, _, _, f, _ in self.status_log[mark:])
+
+        ok = yield _Wait(tripped, self.config.settle_s)
+        self._sent_bad_crc = 2 * E2E_FAULT_AFTER - 1
+        self._check(
+            "e2e.fault",
+            ok and not early,
+            f"{E2E_FAULT_AFTER - 1} rejected in a row: {'E2E' if early else 'no fault'};"
+            f" {E2E_FAULT_AFTER}: {'E2E' if ok else 'no fault'}",
+            f"E2E after {E2E_FAULT_AFTER} consecutive rejected frames, not before",
+        )
+        if ok:
+            yield from self._fault_reaction(mark, "e2e")
+
+    def _counted(
+        self, before: Diagnostics | None, after: Diagnostics | None, sent: dict[str, int]
+    ) -> None:
+        if before is None or after is None:
+            self._check(
+                "rx.counted", False, "no Diagnostics frame", "Diagnostics every 100 ms (DBC)"
+            )
+            return
+        want = {
+            "rejected_crc": sent["crc"] + self._sent_bad_crc,
+            "rejected_length": sent["length"],
+            "rejected_unknown_id": sent["unknown_id"],
+            "rejected_counter": sent["counter"],
+            "rejected_value": sent["value"],
+            "late_commands": 1,
+            "lost_frames": 0,
+        }
+        got = {}
+        for name in want:
+            modulus = 16 if name == "rejected_value" else 256
+            got[name] = (getattr(after, name) - getattr(before, name)) % modulus
+        wrong = [f"{k} +{got[k]} (sent {want[k]})" for k in want if got[k] != want[k]]
+        self._check(
+            "rx.counted",
+            not wrong,
+            ", ".join(f"{k.removeprefix('rejected_')} +{v}" for k, v in got.items())
+            if not wrong
+            else "; ".join(wrong),
+            "Diagnostics counts every stimulus once, by kind",
+        )
+
+    def _frame_checks(self) -> None:
+        """Over the whole run: CRC, length, counters and cycle times of the ECU's frames."""
+        total = sum(s.frames for s in self.streams.values())
+        self._check(
+            "frames.crc",
+            self.rejected["crc"] == 0,
+            f"{self.rejected['crc']} bad CRC of {total + self.rejected['crc']}",
+            "0 (CRC8H2F over the frame id and bytes 1..DLC-1)",
+        )
+        self._check(
+            "frames.length",
+            self.rejected["length"] == 0 and self.rejected["value"] == 0,
+            f"{self.rejected['length']} wrong DLC, {self.rejected['value']} out-of-table values",
+            "0",
+        )
+        bad = {n: s.bad_steps for n, s in self.streams.items() if s.bad_steps}
+        self._check(
+            "frames.counter",
+            not bad and total > 0,
+            ", ".join(f"{n} {v}" for n, v in bad.items()) + " steps other than +1"
+            if bad
+            else (f"every step +1 over {total} frames" if total else "no frame decoded"),
+            "alive counter +1 per frame of each message, wrapping 15 -> 0",
+        )
+        for name in ("Status", "Diagnostics"):
+            cycle = LAYOUTS[name].cycle_time_s or 0.0
+            gap = self.streams[name].longest_gap()
+            self._check(
+                f"timing.{name.lower()}_cycle",
+                gap <= CYCLE_TOLERANCE * cycle,
+                f"longest gap {1e3 * gap:.1f} ms",
+                f"<= {CYCLE_TOLERANCE:g} x {1e3 * cycle:g} ms (GenMsgCycleTime)",
+            )
+
+    def stop_frames(self) -> list[Frame]:
+        """A ``DISABLE_VOLTAGE`` to send when the test is interrupted, and the script ended."""
+        self.done = True
+        self._control(Request.DISABLE_VOLTAGE)
+        return self._flush()
+
+    @property
+    def passed(self) -> bool:
+        """Whether every check passed (and there was at least one)."""
+        return bool(self.results) and all(r.passed for r in self.results)

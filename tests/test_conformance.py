@@ -1,0 +1,83 @@
+"""`drive conformance`: all checks pass against the simulated ECU, and each deliberate defect
+of ``sim_backend.defects`` is caught by its own check."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from drive.conformance import ConformanceConfig, ConformanceNode
+from drive.params import TABLE_1
+from sim_backend.bench import MotorBench
+from sim_backend.conformance_run import run_conformance
+from sim_backend.defects import DEFECTS
+from sim_backend.ecu import EcuConfig
+
+T_S = 5e-4  # 2 kHz: the same checks in a fifth of the periods
+
+
+def judge(defect: str | None = None) -> ConformanceNode:
+    bench = MotorBench(TABLE_1, seed=0)
+    ecu = EcuConfig.sized_for(bench.inverter.params, T_s=T_S, hold_speed_while_disabled=True)
+    return run_conformance(
+        bench, ecu, ConformanceConfig(T_s=T_S, counts_per_rev=16384), defect=defect
+    )
+
+
+def test_the_simulated_ecu_passes_every_check_and_the_verdicts_repeat() -> None:
+    conf = judge()
+    failed = [r for r in conf.results if not r.passed]
+    assert conf.passed, failed
+    names = [r.name for r in conf.results]
+    assert len(names) == len(set(names)) >= 30
+    for family in ("identity.", "limits.", "rx.", "state.", "timing.", "watchdog.", "fault."):
+        assert any(n.startswith(family) for n in names), family
+    assert {"frames.crc", "frames.counter", "e2e.fault", "rx.counted"} <= set(names)
+    by_name = {r.name: r for r in conf.results}
+    assert by_name["watchdog.command"].measured == "WATCHDOG after 20 unanswered periods"
+    assert by_name["rx.counted"].measured.startswith("crc +20, length +1, unknown_id +2")
+    assert [r.to_dict() for r in judge().results] == [r.to_dict() for r in conf.results]
+
+
+@pytest.mark.parametrize("defect", sorted(DEFECTS))
+def test_each_defect_is_caught_by_its_check(defect: str) -> None:
+    conf = judge(defect)
+    verdict = {r.name: r for r in conf.results}
+    check = DEFECTS[defect].caught_by
+    assert check in verdict, sorted(verdict)
+    assert not verdict[check].passed, verdict[check]
+    assert not conf.passed
+
+
+def test_cli_json_report_and_exit_codes() -> None:
+    runner = CliRunner()
+    ok = runner.invoke(app, ["conformance", "--rate", "2000", "--json"])
+    assert ok.exit_code == 0, ok.output
+    report = json.loads(ok.stdout)
+    assert report["passed"] is True and report["counts"]["failed"] == 0
+    assert {"name", "passed", "measured", "expected"} == set(report["checks"][0])
+    bad = runner.invoke(app, ["conformance", "--rate", "2000", "--defect", "no_e2e_fault"])
+    assert bad.exit_code == 3
+    fails = [line for line in bad.stdout.splitlines() if line.startswith("FAIL ")]
+    assert fails == [
+        "FAIL e2e.fault: 9 rejected in a row: no fault; 10: no fault (expected E2E after 10"
+        " consecutive rejected frames, not before)"
+    ]
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--defect", "nope"], "unknown defect 'nope'"),
+        (["-i", "virtual", "-c", "x", "--defect", "no_watchdog"], "--defect builds the embedded"),
+        (["--node", "0"], "--node must lie in 1..15"),
+    ],
+)
+def test_cli_bad_input_exits_2_with_one_line(args: list[str], words: str) -> None:
+    res = CliRunner().invoke(app, ["conformance", *args])
+    assert res.exit_code == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0]
