@@ -47,7 +47,7 @@ from cli.common import (
 )
 from cli.plots import plot_run
 from drive.controller import DriveController
-from drive.host import HostConfig, HostNode
+from drive.host import HostConfig, HostNode, HostReport
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
 from sim_backend.bus_run import run_lockstep
@@ -194,6 +194,17 @@ def run_remote(
         raise
 
 
+def startup_times(report: HostReport, origin: float) -> dict[str, float | None]:
+    """When the first Feedback came and the ECU's identity was checked, s after ``origin``
+    (the command's start on a bus, after Python's imports; ECU time 0 in lockstep)."""
+    return {
+        "first_feedback_s": None
+        if report.first_feedback_at is None
+        else report.first_feedback_at - origin,
+        "identity_s": None if report.identity_at is None else report.identity_at - origin,
+    }
+
+
 def run(
     controller: Annotated[
         str, typer.Option("--controller", help="baseline, improved or improved_paper.")
@@ -243,6 +254,7 @@ def run(
 
     With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
     """
+    t_command = time.monotonic()  # the origin of the start-up times on a bus
     spec = injection_from_option(inject)
     spin_s = spin_s_or_fail(spin_us)
     cfg = controller_from_option(controller)
@@ -341,7 +353,7 @@ def run(
         "metrics": metrics,
         "bus_load_percent": load,
         "warnings": report.warnings,
-        "startup": {"first_feedback_s": report.first_feedback_s, "identity_s": report.identity_s},
+        "startup": startup_times(report, t_command if remote else 0.0),
         "out_dir": str(out) if out is not None else None,
         **extra,
     }

@@ -781,14 +781,20 @@ class ConformanceNode:
         for name in want:
             modulus = 16 if name == "rejected_value" else 256
             got[name] = (getattr(after, name) - getattr(before, name)) % modulus
-        wrong = [f"{k} +{got[k]} (sent {want[k]})" for k in want if got[k] != want[k]]
+        # In real time a host's answers can also be late by themselves: at least the one.
+        wrong = [
+            f"{k} +{got[k]} (sent {want[k]})"
+            for k in want
+            if (got[k] < want[k] if k == "late_commands" else got[k] != want[k])
+        ]
         self._check(
             "rx.counted",
             not wrong,
             ", ".join(f"{k.removeprefix('rejected_')} +{v}" for k, v in got.items())
             if not wrong
             else "; ".join(wrong),
-            "Diagnostics counts every stimulus once, by kind",
+            "Diagnostics counts every stimulus once, by kind (late_commands: at least the"
+            " deliberate one; in real time an answer can be late by itself)",
         )
 
     def _frame_checks(self) -> None:

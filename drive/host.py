@@ -135,10 +135,10 @@ class HostReport:
     """Why the host refused to enable the ECU (its identity does not match), or None."""
     warnings: list[str] = field(default_factory=list)
     """Where the host's configuration will run into the ECU's announced limits."""
-    first_feedback_s: float | None = None
-    """Time from the host's first call to its first Feedback, s of the runner's clock."""
-    identity_s: float | None = None
-    """Time from the host's first call until the ECU's identity and limits were checked, s."""
+    first_feedback_at: float | None = None
+    """When the first Feedback came, s of the runner's clock (``now``)."""
+    identity_at: float | None = None
+    """When the ECU's Identity, Limits and Encoder were all in and checked, s (``now``)."""
 
 
 class HostNode:
@@ -227,7 +227,7 @@ class HostNode:
         msg = decoded.message
         if isinstance(msg, Feedback):
             if self._fb_at is None:
-                self.report.first_feedback_s = now - self._t0
+                self.report.first_feedback_at = now
             self._fb_at = now
             counter = decoded.counter
             # Periods whose Feedback never reached us: from our own last counter, so that a
@@ -301,7 +301,7 @@ class HostNode:
         a = self._announced
         why = self.check_identity(a[Identity], a[Encoder])  # type: ignore[arg-type]
         self.report.warnings = self.check_limits(a[Limits])  # type: ignore[arg-type]
-        self.report.identity_s = now - (self._t0 or now)
+        self.report.identity_at = now
         if why is None:
             self._identity_ok = True
         elif self.state is HostState.HANDSHAKE:

@@ -104,7 +104,7 @@ def test_a_matching_host_walks_to_operation_enabled() -> None:
     h = host()
     sent = serve(h, ecu(), 600)
     assert requests(sent)[:3] == ["SHUTDOWN", "SWITCH_ON", "ENABLE_OPERATION"]
-    assert h.report.refused is None and h.report.identity_s == 0.0
+    assert h.report.refused is None and h.report.identity_at == 0.0
     assert h.ecu_state is State.OPERATION_ENABLED
 
 
