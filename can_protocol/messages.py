@@ -74,7 +74,8 @@ class Status:
     u_dc : float
         DC-link voltage, V (0.1 V resolution, 0..6553.5 V).
     missed_deadlines : int
-        Late commands since start, saturating at 65535.
+        Periods entered with the power stage on and no valid answer in time, since start,
+        saturating at 65535 (a late answer itself counts in ``Diagnostics.late_commands``).
     """
 
     state: State

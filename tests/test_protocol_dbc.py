@@ -117,4 +117,4 @@ def test_protocol_doc_budget_table_is_current() -> None:
     doc = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
     text = doc.read_text(encoding="utf-8")
     assert budget.budget_table_markdown() in text
-    assert "## State machine and timing" in text
+    assert "## State machine" in text and "## Timing" in text

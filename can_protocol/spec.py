@@ -1,0 +1,54 @@
+"""The parts of ``docs/protocol.md`` that are generated from the DBC (and tested to match).
+
+``frame_table_markdown(name)`` is a message's signal table; ``cycle_table_markdown()`` the
+cycle times of the DBC's ``GenMsgCycleTime``; ``PROTOCOL_VERSION_LINE`` the sentence that
+states the protocol version. ``tests/test_protocol_spec.py`` checks that the page holds each
+of them verbatim, so the page cannot drift from the file firmware is built from.
+"""
+
+from __future__ import annotations
+
+from .codec import LAYOUTS, PROTOCOL_VERSION
+
+PROTOCOL_VERSION_LINE = f"This page describes **protocol version {PROTOCOL_VERSION}**."
+"""The sentence of docs/protocol.md that names the protocol version."""
+
+
+def frame_table_markdown(name: str) -> str:
+    """The heading and signal table of one message, as docs/protocol.md shows it."""
+    layout = LAYOUTS[name]
+    fid = layout.frame_id()
+    lines = [
+        f"### {name} (type {layout.message_type}, ID 0x{fid:03X} for node 1, DLC {layout.dlc})",
+        "",
+        "| signal | byte | bits | type | scale | range | unit |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in layout.signals:
+        first, last = s.start // 8, (s.start + s.length - 1) // 8
+        byte = f"{first}" if first == last else f"{first}..{last}"
+        bits = "all" if s.length % 8 == 0 else f"{s.start % 8}..{s.start % 8 + s.length - 1}"
+        kind = f"{'int' if s.signed else 'uint'}{s.length}"
+        span = "value table" if s.kind == "enum" else f"{s.minimum:.10g} .. {s.maximum:.10g}"
+        lines.append(
+            f"| `{s.name}` | {byte} | {bits} | {kind} | {s.scale:g} | {span} | {s.unit or '-'} |"
+        )
+    lines.append("")
+    if layout.e2e:
+        lines.append(
+            f"E2E data ID 0x{fid:04X} (= the frame ID; node n: (type << 4) | n),"
+            f" max_delta {layout.max_delta}."
+        )
+    else:
+        lines.append("No E2E protection.")
+    return "\n".join(lines) + "\n"
+
+
+def cycle_table_markdown() -> str:
+    """Every message's cycle time (DBC ``GenMsgCycleTime``), as docs/protocol.md shows it."""
+    lines = ["| message | GenMsgCycleTime |", "|---|---|"]
+    for name, layout in LAYOUTS.items():
+        cycle = layout.cycle_time_s
+        text = f"{1e3 * cycle:g} ms" if cycle is not None else "- (per period or on event)"
+        lines.append(f"| `{name}` | {text} |")
+    return "\n".join(lines) + "\n"
