@@ -21,6 +21,11 @@ MAX_NODE = NODE_MASK
 """Node ids are 1..15; 0 is reserved (never sent, rejected as an unknown id on reception)."""
 MAX_STANDARD_ID = 0x7FF
 
+CAN_EFF_FLAG = 0x8000_0000
+"""Marks an extended identifier in a frame's ``arbitration_id``, as SocketCAN does: the runners
+hand nodes 29-bit frames as ids above 0x7FF (which no standard frame has, so a receiver
+rejects them as unknown), and a node sends one by setting the flag."""
+
 DATA_ID_ATTRIBUTE = "E2EDataID"
 MAX_DELTA_ATTRIBUTE = "E2EMaxDeltaCounter"
 PROTOCOL_VERSION_ATTRIBUTE = "ProtocolVersion"

@@ -26,14 +26,11 @@ from typing import Protocol
 
 import can
 
+from .dbc import CAN_EFF_FLAG
+
 Frame = tuple[int, bytes]
 """(arbitration_id, data) of a classic CAN frame; an extended (29-bit) identifier carries
 ``CAN_EFF_FLAG``."""
-
-CAN_EFF_FLAG = 0x8000_0000
-"""Marks an extended identifier in a frame's ``arbitration_id``, as SocketCAN does: nodes
-receive 29-bit frames as ids above 0x7FF (which no standard frame has, so a receiver rejects
-them as unknown) and send one by setting the flag."""
 
 
 class Node(Protocol):

@@ -43,15 +43,13 @@ from can_protocol import (
     frame_id,
 )
 from can_protocol.codec import LAYOUTS
+from can_protocol.dbc import CAN_EFF_FLAG
 from can_protocol.e2e import e2e_crc
 from can_protocol.values import Fault, HostState, Request, State
 from drive.cia402 import AUTOMATIC, TRANSITIONS, next_request_towards
 
 Frame = tuple[int, bytes]
-"""(arbitration_id, data); ``EXTENDED`` set in the id marks a 29-bit identifier."""
-
-EXTENDED = 0x8000_0000
-"""The runners' mark of an extended identifier (``can_protocol.runner.CAN_EFF_FLAG``)."""
+"""(arbitration_id, data); ``CAN_EFF_FLAG`` set in the id marks a 29-bit identifier."""
 
 ECU_MESSAGES = (Feedback, Status, Identity, Limits, Encoder, Diagnostics)
 """What an ECU sends."""
@@ -487,7 +485,7 @@ class ConformanceNode:
         )
 
     def _fresh_diagnostics(self, wait_s: float) -> Generator[_Wait, bool, Diagnostics | None]:
-        """The next Diagnostics frame (after at least ``observe_s``), or None."""
+        """The next Diagnostics frame, if one comes within ``wait_s``, else None."""
         n = self.streams["Diagnostics"].frames
         yield _Wait(lambda: self.streams["Diagnostics"].frames > n, wait_s)
         d = self.latest.get("Diagnostics")
@@ -519,7 +517,7 @@ class ConformanceNode:
             "bad_crc", (fid, bytes([good[1][0] ^ 0x5A]) + good[1][1:]), "crc", "rejected"
         )
         yield from stimulus("wrong_dlc", (fid, good[1] + b"\x00"), "length", "rejected")
-        yield from stimulus("extended_id", (fid | EXTENDED, good[1]), "unknown_id", "ignored")
+        yield from stimulus("extended_id", (fid | CAN_EFF_FLAG, good[1]), "unknown_id", "ignored")
         unknown = self._unknown_id()
         yield from stimulus("unknown_id", (unknown, bytes(8)), "unknown_id", "rejected")
         bad_value = self._control_frame(0xEE, self._next_ctl())

@@ -12,8 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from can_protocol import LAYOUT_OF, Control, Encoder, Feedback, Identity, decode, encode
+from can_protocol.dbc import CAN_EFF_FLAG
 from can_protocol.e2e import e2e_crc
-from can_protocol.runner import CAN_EFF_FLAG
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode, Frame
 
