@@ -15,6 +15,7 @@ from sim_backend.bench import MotorBench
 from sim_backend.conformance_run import run_conformance
 from sim_backend.defects import DEFECTS
 from sim_backend.ecu import EcuConfig
+from tests.test_fault_host import FlakyBus
 
 T_S = 5e-4  # 2 kHz: the same checks in a fifth of the periods
 
@@ -81,3 +82,24 @@ def test_cli_bad_input_exits_2_with_one_line(args: list[str], words: str) -> Non
     assert res.exit_code == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0]
+
+
+def test_cli_on_a_bus_runs_the_same_checks_in_real_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The bus path (real-time runner, wall clock): a lockstep ECU behind a python-can
+    interface that advances on each answer, so the receiver and state-machine checks pass and
+    the timing checks judge an ECU that does not keep time."""
+    buses: list[FlakyBus] = []
+
+    def open_board(*_: object) -> FlakyBus:
+        bus = FlakyBus("none", after=10**9)
+        buses.append(bus)
+        return bus
+
+    monkeypatch.setattr("cli.conformance.open_bus_or_fail", open_board)
+    res = CliRunner().invoke(app, ["conformance", "-i", "virtual", "-c", "board", "--json"])
+    assert res.exit_code in (0, 3), res.output
+    verdict = {c["name"]: c["passed"] for c in json.loads(res.stdout)["checks"]}
+    for name in ("identity.protocol_version", "rx.bad_crc", "rx.extended_id", "state.transitions"):
+        assert verdict[name], name
+    (bus,) = buses
+    assert bus._is_shutdown and bus.ecu.rejected["unknown_id"] == 2

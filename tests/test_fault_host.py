@@ -15,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 from can_protocol import Control, Fault, Receiver, Request, State, Status, decode
-from can_protocol.runner import CAN_ERR_BUSOFF
+from can_protocol.runner import CAN_ERR_BUSOFF, frame_id_of
 from cli.main import app
 from drive.controller import DriveController, Measurement
 from drive.host import HostConfig, HostNode
@@ -142,7 +142,7 @@ class FlakyBus(can.BusABC):
         self.sent += 1
         if self.fail == "send" and self.sent > self.after:
             raise can.CanOperationError("Failed to transmit: No buffer space available [Errno 105]")
-        self.queue.extend(self.ecu.on_frame(msg.arbitration_id, bytes(msg.data), 0.0))
+        self.queue.extend(self.ecu.on_frame(frame_id_of(msg), bytes(msg.data), 0.0))
         self.queue.extend(self.ecu.tick(0.0))
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
