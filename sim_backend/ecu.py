@@ -37,6 +37,14 @@ Real-time
     ``Feedback`` frames; older boundaries are dropped and the schedule is re-anchored to the
     wall clock, so the work per tick is bounded.
 
+Announcements
+-------------
+``Identity``, ``Limits`` and ``Encoder`` (``identity()``: protocol version, period, watchdog
+bounds and the limits of this configuration) go out together at start, in answer to a
+``HostHeartbeat`` that follows none or a gap beyond the heartbeat timeout (a host appears),
+and every 1 s of ECU time; ``Diagnostics`` (``diagnostics()``: the receiver's counters modulo
+256) every 100 ms. The cycles are the DBC's ``GenMsgCycleTime``, counted in whole periods.
+
 A command answering an older ``Feedback`` than the latest, or arriving after its deadline in
 real time, is late: counted in ``late_commands``, never applied. Missed deadlines are counted
 only while the power stage is on (with it off nothing is applied, so nothing is missed).
