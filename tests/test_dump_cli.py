@@ -10,9 +10,11 @@ from pathlib import Path
 
 import can
 import pytest
+from rich.console import Console
 from typer.testing import CliRunner
 
 from can_protocol import (
+    Diagnostics,
     Fault,
     Feedback,
     State,
@@ -22,11 +24,12 @@ from can_protocol import (
     TelemetrySpeed,
     TelemetryVoltage,
     Transmitter,
+    encode,
     open_bus,
     unique_virtual_channel,
 )
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
-from cli.dump import capture
+from cli.dump import LiveView, capture, ecu_counts_line
 from cli.main import app
 from cli.plot_csv import PANELS, plot_dump, read_dump_csv
 
@@ -214,3 +217,16 @@ def test_plot_bad_file_is_one_line(
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], lines
     assert not (tmp_path / "bad.png").exists()
+
+
+def test_the_live_table_and_summary_show_each_ecu_receiver() -> None:
+    mon = BusMonitor()
+    for counter, crc in enumerate((10, 12)):
+        mon.feed(0.1 * counter, *encode(Diagnostics(0, crc, 0, 0, 1, 0, 0), counter, node=2))
+    console = Console(width=200, record=True)
+    console.print(LiveView(mon, "test").render(1.0))
+    assert "ECU receiver" in console.export_text()
+    line = ecu_counts_line(mon.summary().ecu_counters[2])
+    assert line == (
+        "value 0, crc 2, counter 0, length 0, unknown_id 0, lost_frames 0, late_commands 0"
+    )
