@@ -22,6 +22,10 @@ EXPECTED_TYPES = {
     "TelemetryCurrent": 9,
     "TelemetryVoltage": 10,
     "TelemetryObserver": 11,
+    "Identity": 0x60,
+    "Limits": 0x61,
+    "Encoder": 0x62,
+    "Diagnostics": 0x63,
     "LoadCommand": 0x70,
 }
 
@@ -113,4 +117,4 @@ def test_protocol_doc_budget_table_is_current() -> None:
     doc = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
     text = doc.read_text(encoding="utf-8")
     assert budget.budget_table_markdown() in text
-    assert "## State machine and timing" in text
+    assert "## State machine" in text and "## Timing" in text
