@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -13,10 +14,12 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import Progress, ProgressColumn
 
-from drive.controller import ControllerConfig
+from drive.controller import ControllerConfig, resolve
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
 from drive.params import EncoderParams, MotorParams
 from drive.presets import PRESETS
+from drive.rules import TuningError
+from drive.tuning_file import TuningFileError, load_tuning, with_overrides
 
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 """The ``--json`` flag of every command that reports: one object on stdout, logs on stderr."""
@@ -84,6 +87,53 @@ def controller_from_option(name: str) -> ControllerConfig:
         return PRESETS[name]
     except KeyError:
         fail(f"unknown controller {name!r}; choose one of {', '.join(PRESETS)}")
+
+
+TuningOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--tuning", help="TOML file with a [tuning] table of bandwidths (docs/tuning.md)."
+    ),
+]
+"""``--tuning FILE``: bandwidth overrides for the rule-based presets."""
+BandwidthOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--bandwidth",
+        help="Override one bandwidth, NAME=RAD_S (current, current_observer, speed, eso, "
+        "estimator, reference_filter); repeatable, wins over --tuning.",
+    ),
+]
+"""``--bandwidth NAME=RAD_S``, repeatable."""
+
+
+def tuned_controller_or_fail(
+    name: str,
+    mf: MotorFile,
+    T_s: float,
+    tuning: Path | None = None,
+    bandwidth: list[str] | None = None,
+) -> ControllerConfig:
+    """The preset ``name`` with the bandwidth overrides, checked for the motor and the rate.
+
+    Everything is checked here, before a bus is opened: a rate that does not resolve the
+    motor or a bandwidth the rate does not support is one line and exit 2.
+    """
+    cfg = controller_from_option(name)
+    if tuning is not None or bandwidth:
+        if cfg.rule is None:
+            rule_based = ", ".join(k for k, v in PRESETS.items() if v.rule is not None)
+            fail(f"--tuning and --bandwidth apply to the rule-based presets ({rule_based})")
+        try:
+            bw = load_tuning(tuning) if tuning is not None else cfg.rule
+            cfg = replace(cfg, rule=with_overrides(bw, bandwidth or []))
+        except TuningFileError as exc:
+            fail(str(exc))
+    try:
+        resolve(cfg, mf.motor, mf.encoder, T_s)
+    except TuningError as exc:
+        fail(str(exc))
+    return cfg
 
 
 def sample_period(rate_hz: float) -> float:

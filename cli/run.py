@@ -37,13 +37,15 @@ from cli.busopts import (
     spin_s_or_fail,
 )
 from cli.common import (
+    BandwidthOpt,
     JsonOut,
-    controller_from_option,
+    TuningOpt,
     fail,
     motor_from_option,
     print_json,
     sample_period,
     stderr,
+    tuned_controller_or_fail,
 )
 from cli.plots import plot_run
 from drive.controller import DriveController
@@ -196,7 +198,10 @@ def run_remote(
 
 def run(
     controller: Annotated[
-        str, typer.Option("--controller", help="baseline, improved or improved_paper.")
+        str,
+        typer.Option(
+            "--controller", help="baseline, improved (rule-based), baseline_paper, improved_paper."
+        ),
     ] = "improved",
     scenario: Annotated[
         str | None, typer.Option("--scenario", help="A paper scenario's name or a TOML file.")
@@ -238,6 +243,8 @@ def run(
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
     spin_us: SpinUs = 0.0,
+    tuning: TuningOpt = None,
+    bandwidth: BandwidthOpt = None,
 ) -> None:
     """Run the control loop for a scenario and report its metrics.
 
@@ -245,10 +252,10 @@ def run(
     """
     spec = injection_from_option(inject)
     spin_s = spin_s_or_fail(spin_us)
-    cfg = controller_from_option(controller)
     mf = motor_from_option(motor)
     sc = resolve_scenario(scenario, speed, duration)
     T_s = sample_period(rate)
+    cfg = tuned_controller_or_fail(controller, mf, T_s, tuning, bandwidth)
     if telemetry_decimation < 0:
         fail(f"--telemetry-decimation must be >= 0, got {telemetry_decimation}")
     if not 1 <= node <= 15:

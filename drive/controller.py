@@ -21,12 +21,15 @@ from typing import NamedTuple
 from drive.current_control import DeadbeatCurrentController
 from drive.current_observer import CurrentDisturbanceObserver
 from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
+from drive.rules import check_rate, design
 from drive.speed_control import AdrcSpeedController, PiSpeedController
 from drive.speed_estimator import SpeedEstimator
 from drive.transforms import clarke, hexagon_limit, inverse_park, park
 from drive.tuning import (
     AdrcSpeedTuning,
+    Bandwidths,
     CurrentLimits,
+    CurrentLoopTuning,
     CurrentObserverTuning,
     DelayMode,
     PiSpeedTuning,
@@ -53,10 +56,17 @@ class ControllerConfig:
         Baseline (PI + deadbeat) or improved (ADRC + observer-compensated deadbeat).
     delay_mode : DelayMode
         Computation-delay handling of the deadbeat law; the improved scheme needs ``TWO_STEP``.
+    rule : Bandwidths or None
+        If given, the gains below are not used as they stand: ``drive.rules.design`` computes
+        them from the motor, the encoder and the control rate when the controller is built,
+        starting from these bandwidths (None in a field: the rule's). None keeps the gains as
+        written (the paper's presets), capped to the rate by ``rate_limited``.
     """
 
     scheme: Scheme = Scheme.IMPROVED
     delay_mode: DelayMode = DelayMode.TWO_STEP
+    rule: Bandwidths | None = None
+    current: CurrentLoopTuning = field(default_factory=CurrentLoopTuning)
     pi: PiSpeedTuning = field(default_factory=PiSpeedTuning)
     adrc: AdrcSpeedTuning = field(default_factory=AdrcSpeedTuning)
     current_observer: CurrentObserverTuning = field(default_factory=CurrentObserverTuning)
@@ -166,6 +176,42 @@ def rate_limited(config: ControllerConfig, T_s: float) -> ControllerConfig:
     )
 
 
+def resolve(
+    config: ControllerConfig, motor: MotorParams, encoder: EncoderParams, T_s: float
+) -> ControllerConfig:
+    """The configuration with every gain fixed for a motor and a rate.
+
+    A rule-based configuration (``rule`` set) gets its gains from ``drive.rules.design``; one
+    with written gains is capped to the rate (``rate_limited``).
+
+    Raises
+    ------
+    drive.rules.TuningError
+        The rate does not resolve the motor, or a bandwidth exceeds what the rate supports.
+    """
+    check_rate(motor, T_s)
+    if config.rule is None:
+        return rate_limited(config, T_s)
+    d = design(
+        config.rule,
+        motor,
+        encoder,
+        T_s,
+        config.limits.i_q_max,
+        config.adrc,
+        config.current_observer,
+    )
+    return replace(
+        config,
+        pi=d.pi,
+        adrc=d.adrc,
+        current_observer=d.current_observer,
+        estimator=d.estimator,
+        current=d.current,
+        rule=d.bandwidths,
+    )
+
+
 class DriveController:
     """Speed and current control of one axis for one scheme.
 
@@ -195,7 +241,7 @@ class DriveController:
         self.encoder = encoder
         self.inverter = inverter
         self.requested = config
-        config = self.config = rate_limited(config, T_s)
+        config = self.config = resolve(config, motor, encoder, T_s)
         self.T_s = T_s
         self.estimator = SpeedEstimator(config.estimator, T_s)
         self.speed: PiSpeedController | AdrcSpeedController
@@ -205,7 +251,13 @@ class DriveController:
             observer = CurrentDisturbanceObserver(motor, config.current_observer, T_s)
         else:
             self.speed = PiSpeedController(config.pi, config.limits, T_s)
-        self.current = DeadbeatCurrentController(motor, config.delay_mode, T_s, observer)
+        self.current = DeadbeatCurrentController(
+            motor, config.delay_mode, T_s, observer, config.current.bandwidth
+        )
+        w_f = config.current.reference_filter
+        # Exact discretisation of the first-order reference filter (1: no filter).
+        self._ref_alpha = 1.0 if w_f is None else 1.0 - math.exp(-w_f * T_s)
+        self.i_q_ref_filtered = 0.0
         self._advance = config.delay_mode.angle_advance * T_s
         self._count_to_rad = TWO_PI / encoder.counts_per_rev
 
@@ -229,6 +281,7 @@ class DriveController:
             self.estimator.reset(self.theta_m(meas.encoder_count), w_m)
         w_m = self.estimator.w_m
         self.speed.reset(w_m, i_q)
+        self.i_q_ref_filtered = i_q
         self.current.reset(i_d, i_q, self.motor.p * w_m)
 
     def track(self, meas: Measurement) -> float:
@@ -266,7 +319,10 @@ class DriveController:
 
         speed_cmd = self.speed.compute(w_m_ref, w_m)
         i_q_ref = speed_cmd.i_q_ref
-        self.speed.update(w_m_ref, w_m, speed_cmd, i_q_ref)
+        self.speed.update(w_m_ref, w_m, speed_cmd, i_q_ref, i_q)
+        i_q_ref = self.i_q_ref_filtered = self.i_q_ref_filtered + self._ref_alpha * (
+            i_q_ref - self.i_q_ref_filtered
+        )
 
         cur = self.current.compute(i_d, i_q, w_e, 0.0, i_q_ref)
         # The voltage is held in the stationary frame while the rotor turns: rotating it by the

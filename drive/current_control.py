@@ -10,6 +10,7 @@ same time the delay compensation.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 from drive.current_observer import CurrentDisturbanceObserver, ObserverState
@@ -56,6 +57,8 @@ class DeadbeatCurrentController:
         Sampling period, s.
     observer : CurrentDisturbanceObserver | None
         The disturbance observer of section 5, or None for the baseline.
+    bandwidth : float or None
+        Closed-loop bandwidth alpha_c, rad/s (``CurrentLoopTuning``); None is deadbeat.
     """
 
     def __init__(
@@ -64,6 +67,7 @@ class DeadbeatCurrentController:
         delay_mode: DelayMode,
         T_s: float,
         observer: CurrentDisturbanceObserver | None = None,
+        bandwidth: float | None = None,
     ) -> None:
         if observer is not None and delay_mode is not DelayMode.TWO_STEP:
             raise ValueError("the disturbance observer needs the two-step delay compensation")
@@ -71,8 +75,12 @@ class DeadbeatCurrentController:
         self.delay_mode = delay_mode
         self.T_s = T_s
         self.observer = observer
+        # The fraction of the predicted error corrected per period: 1 is deadbeat.
+        self.gain = 1.0 if bandwidth is None else 1.0 - math.exp(-bandwidth * T_s)
         self._l_d_ts = motor.L_d / T_s
         self._l_q_ts = motor.L_q / T_s
+        self._k_d = self.gain * self._l_d_ts
+        self._k_q = self.gain * self._l_q_ts
         self._a_d = 1.0 - motor.R * T_s / motor.L_d
         self._a_q = 1.0 - motor.R * T_s / motor.L_q
         # The voltage being applied now, over [t_k, t_(k+1)): last period's limited command.
@@ -112,13 +120,11 @@ class DeadbeatCurrentController:
             )
         else:
             i_d0, i_q0 = i_d, i_q
-        # Eq. 3 (eq. 18 with the observer's g): u = L/T_s i* + (R - L/T_s) i0 + coupling - L g.
-        u_d = self._l_d_ts * (i_d_ref - i_d0) + m.R * i_d0 - w_e * m.L_q * i_q0 - m.L_d * g_d
+        # Eq. 3 (eq. 18 with the observer's g): u = L/T_s i* + (R - L/T_s) i0 + coupling - L g,
+        # with the error term scaled by the loop's gain fraction (1: deadbeat).
+        u_d = self._k_d * (i_d_ref - i_d0) + m.R * i_d0 - w_e * m.L_q * i_q0 - m.L_d * g_d
         u_q = (
-            self._l_q_ts * (i_q_ref - i_q0)
-            + m.R * i_q0
-            + w_e * (m.L_d * i_d0 + m.psi_f)
-            - m.L_q * g_q
+            self._k_q * (i_q_ref - i_q0) + m.R * i_q0 + w_e * (m.L_d * i_d0 + m.psi_f) - m.L_q * g_q
         )
         return CurrentCommand(u_d, u_q, g_d, g_q, w_c0, obs_state, w_e_f)
 

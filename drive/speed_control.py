@@ -1,9 +1,12 @@
 """Speed controllers: the baseline PI and the simplified linear ADRC with its dual ESO.
 
 Both follow the compute/update split: ``compute`` returns the i_q reference (limited) and
-changes nothing; ``update`` moves the state with the i_q that was really applied, which is what
-keeps the integrator (PI) and the observers (ADRC) from winding up at the current limit
-(paper-notes.md, eq. 8).
+changes nothing; ``update`` moves the state with what really happened: the PI's integrator
+tracks the limited reference (no windup at the current limit), and the ADRC observers take the
+current that flows, measured, not the reference. A current loop is never ideal (a plant whose L
+is 2.5-4x the model's lags its reference by several periods); an ESO fed the reference takes
+that lag for a disturbance and, at a high w0, goes unstable. Fed the flowing current it
+estimates only what really acts on the shaft.
 """
 
 from __future__ import annotations
@@ -58,21 +61,26 @@ class PiSpeedController:
         self.tuning = tuning
         self.limits = limits
         self.T_s = T_s
+        self._kr = tuning.kp if tuning.kr is None else tuning.kr
         self.integral = 0.0
 
     def reset(self, w_m: float, i_q: float = 0.0) -> None:
-        """Start bumplessly from the present current, A."""
-        del w_m
-        self.integral = i_q
+        """Start bumplessly from the present current (A) at the present speed (rad/s)."""
+        self.integral = i_q - (self._kr - self.tuning.kp) * w_m * RPM_PER_RAD_S
 
     def compute(self, w_m_ref: float, w_m: float) -> SpeedCommand:
         """The i_q reference for a speed reference and a measured speed, both rad/s."""
-        e_rpm = (w_m_ref - w_m) * RPM_PER_RAD_S
-        i_q = self.tuning.kp * e_rpm + self.integral
+        i_q = (self._kr * w_m_ref - self.tuning.kp * w_m) * RPM_PER_RAD_S + self.integral
         return SpeedCommand(_clip(i_q, self.limits.i_q_max), i_q, 0.0)
 
-    def update(self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float) -> None:
-        """Integrate, and track the applied current when the output was limited."""
+    def update(
+        self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float, i_q: float
+    ) -> None:
+        """Integrate, and track the applied reference (A) when the output was limited.
+
+        ``i_q``, the measured current, is not used: the PI has no model of the current loop.
+        """
+        del i_q
         e_rpm = (w_m_ref - w_m) * RPM_PER_RAD_S
         # Tracking with full gain: at the limit the integrator holds exactly what keeps the output
         # at the limit, so it resumes without windup when the error changes sign.
@@ -146,14 +154,21 @@ class AdrcSpeedController:
         i_q = (self.tuning.kp * (w_m_ref - w_m) - f_hat) / self.b0
         return SpeedCommand(_clip(i_q, self.limits.i_q_max), i_q, f_hat)
 
-    def update(self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float) -> None:
-        """Advance the observers one period with the measured speed and the applied i_q."""
-        del w_m_ref, cmd
+    def update(
+        self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float, i_q: float
+    ) -> None:
+        """Advance the observers one period with the measured speed and current (A).
+
+        ``i_q_applied`` (the limited reference) is not used: the observers take the current
+        that flows, ``i_q``, so that a slow or saturated current loop is not mistaken for a
+        load, and the reference's limit needs no anti-windup of its own.
+        """
+        del w_m_ref, cmd, i_q_applied
         x0, x1, x2, x3 = self.x
         # Unrolled: a loop over rows costs twice as much in CPython.
         a0, a1, a2, a3 = self._ad
         b0, b1, b2, b3 = self._bd
-        w, u = w_m, i_q_applied
+        w, u = w_m, i_q
         self.x = [
             a0[0] * x0 + a0[1] * x1 + a0[2] * x2 + a0[3] * x3 + b0[0] * w + b0[1] * u,
             a1[0] * x0 + a1[1] * x1 + a1[2] * x2 + a1[3] * x3 + b1[0] * w + b1[1] * u,

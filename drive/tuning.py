@@ -95,13 +95,19 @@ class PiSpeedTuning:
         Proportional gain, A per r/min.
     ki : float
         Integral gain, A per (r/min s).
+    kr : float or None
+        Proportional gain on the reference, A per r/min (a 2DOF PI: i_q = kr w* - kp w +
+        integral). None is kp, the paper's 1DOF PI, whose zero at ki/kp overshoots a step.
     """
 
     kp: float = 0.14
     ki: float = 6.4
+    kr: float | None = None
 
     def __post_init__(self) -> None:
         _check_positive(self, "kp", "ki")
+        if self.kr is not None:
+            _check_positive(self, "kr")
 
 
 @dataclass(frozen=True)
@@ -168,6 +174,34 @@ class CurrentObserverTuning:
 
 
 @dataclass(frozen=True)
+class CurrentLoopTuning:
+    """Bandwidth of the deadbeat current loop and the filter on its reference.
+
+    Parameters
+    ----------
+    bandwidth : float or None
+        Closed-loop bandwidth alpha_c of the current loop, rad/s. With exact parameters the
+        two-step law then places the error pole at exp(-alpha_c T_s) instead of 0: the voltage
+        corrects a fraction g = 1 - exp(-alpha_c T_s) of the predicted error each period. None
+        is the paper's deadbeat (g = 1), which tolerates a plant L only down to half the
+        model's (error poles z^2 + (g - 1) z + g (r - 1) = 0, r = L_model / L_true, stable
+        for r < 1 + 1/g) and passes every step of the reference to the voltage with the gain
+        L / T_s.
+    reference_filter : float or None
+        Bandwidth of a first-order low-pass on the i_q reference, rad/s (None: no filter).
+        It keeps the speed estimate's quantisation noise out of the voltage.
+    """
+
+    bandwidth: float | None = None
+    reference_filter: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("bandwidth", "reference_filter"):
+            if getattr(self, name) is not None:
+                _check_positive(self, name)
+
+
+@dataclass(frozen=True)
 class SpeedEstimatorTuning:
     """Tracking observer that turns encoder counts into speed.
 
@@ -182,6 +216,42 @@ class SpeedEstimatorTuning:
 
     def __post_init__(self) -> None:
         _check_positive(self, "bandwidth")
+
+
+@dataclass(frozen=True)
+class Bandwidths:
+    """The bandwidths the tuning rules start from, rad/s; None lets the rule choose.
+
+    ``drive.rules`` turns them into every gain of a scheme (docs/tuning.md). A value given
+    here overrides its rule and is checked against what the control rate supports.
+
+    Parameters
+    ----------
+    current : float or None
+        Current-loop bandwidth alpha_c.
+    current_observer : float or None
+        Floor of the current observer's adaptive bandwidth w_c0.
+    speed : float or None
+        Speed-loop bandwidth alpha_s (the PI's double closed-loop pole, ADRC's kp).
+    eso : float or None
+        Speed ESO bandwidth w0.
+    estimator : float or None
+        Encoder speed estimator bandwidth w_b.
+    reference_filter : float or None
+        Bandwidth of the low-pass on the i_q reference.
+    """
+
+    current: float | None = None
+    current_observer: float | None = None
+    speed: float | None = None
+    eso: float | None = None
+    estimator: float | None = None
+    reference_filter: float | None = None
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if getattr(self, f.name) is not None:
+                _check_positive(self, f.name)
 
 
 def describe(obj: object) -> dict[str, object]:

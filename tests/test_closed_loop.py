@@ -12,7 +12,7 @@ from drive.params import MotorParams
 from drive.presets import PRESETS
 from drive.tuning import DelayMode
 from sim_backend.closed_loop import BenchConfig, run_in_process
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.scenarios import PAPER_SCENARIOS, PlantRatios
 
 MOTOR = MotorParams()
 BENCH = BenchConfig()
@@ -30,11 +30,12 @@ def test_speed_step_no_overshoot_and_faster_than_baseline() -> None:
     assert imp["settling_s"] < base["settling_s"]
 
 
-def test_load_dip_below_0p6_of_baseline() -> None:
+def test_load_dip_below_the_baselines_at_the_same_speed_bandwidth() -> None:
+    # Both rule-based presets share alpha_s (docs/tuning.md): the dual ESO's w0 = 5 alpha_s
+    # is what makes the dip smaller, not a faster loop.
     base = run("load_step", "baseline")
     imp = run("load_step", "improved")
-    assert imp["dip_rpm"] < 0.6 * base["dip_rpm"]
-    assert imp["recovery_s"] < base["recovery_s"]
+    assert imp["dip_rpm"] < base["dip_rpm"]
 
 
 @pytest.mark.parametrize(
@@ -48,7 +49,7 @@ def test_stable_in_every_mismatch_scenario(name: str, controller: str) -> None:
 
 def test_observer_suppresses_the_fs4_oscillation_of_the_doubled_model_inductance() -> None:
     # r = L_model / L_true = 2: two-step prediction alone has poles z^2 = -1 (paper-notes.md).
-    base = run("inductance_0p5x", "baseline")
+    base = run("inductance_0p5x", "baseline_paper")
     imp = run("inductance_0p5x", "improved_paper")
     assert imp["id_pp_a"] < 0.5 * base["id_pp_a"]
     assert imp["iq_track_rms_a"] < 0.6 * base["iq_track_rms_a"]
@@ -62,7 +63,7 @@ def test_literal_eq3_with_the_real_delay_oscillates_at_fs_over_6() -> None:
     spectrum = np.abs(np.fft.rfft(i_d - i_d.mean()))
     f = np.fft.rfftfreq(len(i_d), BENCH.T_s)
     assert f[np.argmax(spectrum)] == pytest.approx(1.0 / BENCH.T_s / 6.0, rel=0.03)
-    two_step = run_in_process(sc, PRESETS["baseline"], MOTOR, BENCH)
+    two_step = run_in_process(sc, PRESETS["baseline_paper"], MOTOR, BENCH)
     assert np.ptp(i_d) > 3.0 * np.ptp(two_step["i_d"][two_step.t > 0.05])
 
 
@@ -85,7 +86,8 @@ def test_runs_are_seeded_and_repeatable() -> None:
 
 def test_rate_limits_leave_the_paper_rate_alone() -> None:
     for cfg in PRESETS.values():
-        assert rate_limited(cfg, 1e-4) == cfg
+        if cfg.rule is None:
+            assert rate_limited(cfg, 1e-4) == cfg
 
 
 @pytest.mark.parametrize("rate_hz", [2000.0])
@@ -99,3 +101,17 @@ def test_every_preset_settles_at_the_rates_a_classic_can_bus_carries(
     assert m["settling_s"] < 0.25
     sc = PAPER_SCENARIOS["inductance_2x"]
     assert sc.evaluate(run_in_process(sc, PRESETS[controller], MOTOR, bench))["stable"] is True
+
+
+@pytest.mark.parametrize(("L", "R"), [(0.25, 0.5), (0.25, 2.0), (4.0, 0.5), (4.0, 2.0)])
+@pytest.mark.parametrize("controller", ["baseline", "improved"])
+def test_rule_based_presets_hold_over_plant_L_0p25_to_4x_and_R_0p5_to_2x(
+    controller: str, L: float, R: float
+) -> None:
+    # The corners of the range at 1000 r/min, 5 N m. Deadbeat (the paper's presets) cannot:
+    # at L = 0.25x its error poles are z^2 = 1 - 4. The ripple bound is 30 % of the load
+    # current: a limit cycle held by the voltage limit passes the "stable" check alone.
+    sc = replace(PAPER_SCENARIOS["nominal_1000"], plant=PlantRatios(L=L, R=R), duration=0.2)
+    m = sc.evaluate(run_in_process(sc, PRESETS[controller], MOTOR, BENCH))
+    assert m["stable"] is True
+    assert m["iq_pp_a"] < 0.3 * m["iq_mean_a"]

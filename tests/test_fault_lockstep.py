@@ -67,7 +67,9 @@ def test_load_step_with_1pct_corruption_and_0p2pct_loss_is_close_to_clean(
     assert got["id_pp_a"] == pytest.approx(clean["id_pp_a"], abs=0.05)
     monkeypatch.setattr(DriveController, "coast", lambda self: None)
     blind = LOAD_STEP.evaluate(lockstep(spec, LOAD_STEP).trace)
-    assert blind["dip_rpm"] > clean["dip_rpm"] + 5.0
+    # With the rule-based preset (filtered reference, alpha_c below deadbeat) the dip barely
+    # moves without coasting; the cost shows as a speed that never settles back in the band.
+    assert not blind["recovery_s"] <= clean["recovery_s"] + 5e-3
 
 
 def test_faulty_runs_are_reproducible_from_the_seed() -> None:

@@ -62,7 +62,7 @@ def measured_response(tuning: AdrcSpeedTuning, w: float) -> complex:
     cmd = SpeedCommand(0.0, 0.0, 0.0)
     for j in range(n):
         h[j] = ctrl.h(wm[j])
-        ctrl.update(0.0, wm[j], cmd, 0.0)
+        ctrl.update(0.0, wm[j], cmd, 0.0, 0.0)
     tail = k >= n // 2
     return complex(2.0 * np.mean(h[tail] * np.exp(-1j * w * k[tail] * T_S)))
 
@@ -121,7 +121,7 @@ def _mechanical_loop(ctrl, w_ref: float, tau_load: float, n: int) -> tuple[float
     cmd = None
     for _ in range(n):
         cmd = ctrl.compute(w_ref, w)
-        ctrl.update(w_ref, w, cmd, cmd.i_q_ref)
+        ctrl.update(w_ref, w, cmd, cmd.i_q_ref, cmd.i_q_ref)
         w += T_S * (MOTOR.k_t * cmd.i_q_ref - tau_load - MOTOR.B * w) / MOTOR.J
     assert cmd is not None
     return w, cmd.f_hat
@@ -147,7 +147,7 @@ def test_pi_rejects_a_constant_load_and_does_not_wind_up() -> None:
     pi.reset(0.0)
     for _ in range(5000):
         cmd = pi.compute(1000.0, 0.0)
-        pi.update(1000.0, 0.0, cmd, cmd.i_q_ref)
+        pi.update(1000.0, 0.0, cmd, cmd.i_q_ref, 0.0)
     assert cmd.i_q_ref == limits.i_q_max
     # ...and the output leaves the limit the moment the error changes sign.
     cmd = pi.compute(0.0, 1.0)

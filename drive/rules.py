@@ -1,0 +1,209 @@
+"""Tuning rules: every gain of both schemes from the motor, the encoder and the control rate.
+
+Each loop is parametrised by one bandwidth, in the manner of motulator (Aalto Electric Drives)
+and Harnefors' bandwidth design: the gains follow from the bandwidth and the model, and the
+bandwidths follow from one another, fastest inside, each a fixed ratio below what contains it.
+The equations and the reasons for every ratio are in docs/tuning.md; the names of the
+constants below are the rules' names there.
+
+Rules, with T_s the sampling period, q = 2 pi / counts the encoder's angle step:
+
+- resolve: T_s <= L / (2 R) (the discrete model's pole 1 - R T_s / L stays >= 0.5);
+- current: alpha_c = 0.3 / T_s (two-step error pole exp(-alpha_c T_s) = 0.74), at most
+  1 / T_s;
+- current observer: w_c0 in [0.12 / T_s, 0.25 / T_s] (the adaptive law's floor and ceiling);
+- estimator: w_b q = 0.77 rad/s (one count of angle error moves the estimate by 7.4 r/min),
+  at most 0.5 / T_s;
+- speed: alpha_s = min(alpha_c / 9, w_b / 6, noise bound), the noise bound keeping the
+  proportional gain's response to one count of angle error through the estimator below a
+  current budget: 2 alpha_s J / k_t * w_b q <= 0.05 i_max;
+- PI: double closed-loop pole at -alpha_s, k_p = 2 alpha_s J / k_t, k_i = alpha_s^2 J / k_t,
+  and the reference through k_r = alpha_s J / k_t (2DOF: a first-order step response);
+- ADRC: kp = alpha_s (the closed-loop pole of eq. 8), w0 = 5 kp, at most 0.75 w_b;
+- reference filter: w_f = 2 max(w0, kp), a first-order low-pass on i_q_ref.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from drive.params import RPM_PER_RAD_S, EncoderParams, MotorParams
+from drive.tuning import (
+    AdrcSpeedTuning,
+    Bandwidths,
+    CurrentLoopTuning,
+    CurrentObserverTuning,
+    PiSpeedTuning,
+    SpeedEstimatorTuning,
+)
+
+RESOLVE_RT_OVER_L = 0.5
+"""Largest R T_s / L the rules accept (resolve rule)."""
+CURRENT_PER_RATE = 0.3
+"""alpha_c T_s of the current rule."""
+CURRENT_MAX_PER_RATE = 1.0
+"""Largest alpha_c T_s accepted (error pole exp(-1) = 0.37; plant L down to 0.39x the model's)."""
+OBSERVER_FLOOR_PER_RATE = 0.12
+"""Floor of the current observer's w_c0, times 1 / T_s."""
+OBSERVER_CEILING_PER_RATE = 0.25
+"""Ceiling of w_c0, times 1 / T_s: the Euler double pole 1 - w_c0 T_s stays >= 0.75."""
+ESTIMATOR_COUNT_BUDGET = 0.77
+"""w_b q of the estimator rule, rad/s: its answer to one count of angle error (7.4 r/min)."""
+ESTIMATOR_MAX_PER_RATE = 0.5
+"""Largest w_b T_s accepted (Euler double pole 1 - w_b T_s >= 0.5)."""
+SPEED_PER_CURRENT = 1.0 / 9.0
+"""alpha_s / alpha_c: the speed loop sees the current loop as a gain of one."""
+SPEED_PER_ESTIMATOR = 1.0 / 6.0
+"""alpha_s / w_b: the speed loop sees the estimator's lag as small."""
+NOISE_BUDGET_PER_I_MAX = 0.05
+"""Current the proportional path may answer one count of angle error with, times i_max."""
+SPEED_MAX_PER_CURRENT = 0.25
+"""Largest alpha_s / alpha_c accepted."""
+ADRC_KP_PER_SPEED = 1.0
+"""ADRC kp / alpha_s: the closed-loop pole of eq. 8 with an exact b0 at alpha_s."""
+ESO_PER_KP = 5.0
+"""w0 / kp of the ADRC rule."""
+ESO_MAX_PER_ESTIMATOR = 0.75
+"""Largest w0 / w_b accepted: an ESO faster than its speed measurement is unstable."""
+FILTER_PER_SPEED_LOOP = 2.0
+"""Reference filter w_f over the fastest pole the speed loop places (w0, or 2 alpha_s for PI)."""
+
+
+class TuningError(ValueError):
+    """A bandwidth or a motor the rules cannot accept; the message is one line."""
+
+
+@dataclass(frozen=True)
+class Design:
+    """Every tuning the rules produce, with the bandwidths they started from.
+
+    Attributes
+    ----------
+    bandwidths : Bandwidths
+        Every bandwidth, rad/s, none left to choose.
+    pi, adrc, current_observer, estimator, current
+        The controllers' tunings.
+    """
+
+    bandwidths: Bandwidths
+    pi: PiSpeedTuning
+    adrc: AdrcSpeedTuning
+    current_observer: CurrentObserverTuning
+    estimator: SpeedEstimatorTuning
+    current: CurrentLoopTuning
+
+
+def min_rate_hz(motor: MotorParams) -> float:
+    """The lowest control rate the resolve rule accepts for a motor, Hz."""
+    return motor.R / (RESOLVE_RT_OVER_L * min(motor.L_d, motor.L_q))
+
+
+def check_rate(motor: MotorParams, T_s: float) -> None:
+    """Refuse a rate that does not resolve the motor's electrical time constant.
+
+    Raises
+    ------
+    TuningError
+        One line with the rule and the lowest rate that would do.
+    """
+    lmin = min(motor.L_d, motor.L_q)
+    if motor.R * T_s / lmin > RESOLVE_RT_OVER_L:
+        tau_ms = 1e3 * lmin / motor.R
+        raise TuningError(
+            f"a control rate of {1.0 / T_s:.0f} Hz does not resolve the motor's electrical time "
+            f"constant L/R = {tau_ms:.3g} ms: the rules need T_s <= L/(2 R), a rate of at least "
+            f"{math.ceil(min_rate_hz(motor))} Hz"
+        )
+
+
+def _pick(name: str, given: float | None, rule: float, ceiling: float, what: str) -> float:
+    if given is None:
+        return min(rule, ceiling)
+    if given > ceiling:
+        raise TuningError(
+            f"tuning {name} = {given:g} rad/s exceeds what {what} supports: at most {ceiling:.4g}"
+        )
+    return given
+
+
+def design(
+    bw: Bandwidths,
+    motor: MotorParams,
+    encoder: EncoderParams,
+    T_s: float,
+    i_max: float,
+    base: AdrcSpeedTuning,
+    observer_base: CurrentObserverTuning,
+) -> Design:
+    """Apply the rules; ``base`` and ``observer_base`` give the fields no rule sets.
+
+    Parameters
+    ----------
+    bw : Bandwidths
+        Bandwidths given by the user (None: the rule's), rad/s.
+    motor, encoder
+        The controller's motor model and the encoder.
+    T_s : float
+        Sampling period, s.
+    i_max : float
+        Current limit, A (sets the noise budget).
+
+    Raises
+    ------
+    TuningError
+        The rate does not resolve the motor, or a bandwidth exceeds what the rate supports.
+    """
+    check_rate(motor, T_s)
+    rate = f"a {1.0 / T_s:.0f} Hz rate"
+    alpha_c = _pick("current", bw.current, CURRENT_PER_RATE / T_s, CURRENT_MAX_PER_RATE / T_s, rate)
+    q = 2.0 * math.pi / encoder.counts_per_rev
+    w_b = _pick(
+        "estimator", bw.estimator, ESTIMATOR_COUNT_BUDGET / q, ESTIMATOR_MAX_PER_RATE / T_s, rate
+    )
+    w_c0_cap = OBSERVER_CEILING_PER_RATE / T_s
+    w_c0_min = _pick(
+        "current_observer", bw.current_observer, OBSERVER_FLOOR_PER_RATE / T_s, w_c0_cap, rate
+    )
+    noise_bound = NOISE_BUDGET_PER_I_MAX * i_max * motor.k_t / (2.0 * motor.J * w_b * q)
+    alpha_s = _pick(
+        "speed",
+        bw.speed,
+        min(SPEED_PER_CURRENT * alpha_c, SPEED_PER_ESTIMATOR * w_b, noise_bound),
+        SPEED_MAX_PER_CURRENT * alpha_c,
+        f"a current loop of {alpha_c:.4g} rad/s",
+    )
+    kp = ADRC_KP_PER_SPEED * alpha_s
+    w0 = _pick(
+        "eso",
+        bw.eso,
+        ESO_PER_KP * kp,
+        ESO_MAX_PER_ESTIMATOR * w_b,
+        f"a speed estimator of {w_b:.4g} rad/s",
+    )
+    w_f = bw.reference_filter or FILTER_PER_SPEED_LOOP * max(w0, kp)
+    # The PI's gains act on r/min (the paper's units): A per (rad/s) divided by RPM_PER_RAD_S.
+    k_p = 2.0 * alpha_s * motor.J / motor.k_t / RPM_PER_RAD_S
+    k_i = alpha_s**2 * motor.J / motor.k_t / RPM_PER_RAD_S
+    return Design(
+        bandwidths=Bandwidths(
+            current=alpha_c,
+            current_observer=w_c0_min,
+            speed=alpha_s,
+            eso=w0,
+            estimator=w_b,
+            reference_filter=w_f,
+        ),
+        pi=PiSpeedTuning(kp=k_p, ki=k_i, kr=0.5 * k_p),
+        adrc=AdrcSpeedTuning(kp=kp, w0=w0, weight=base.weight, observer=base.observer),
+        current_observer=CurrentObserverTuning(
+            mode=observer_base.mode,
+            w_c0_fixed=w_c0_min,
+            e_max=observer_base.e_max,
+            w_c0_min=w_c0_min,
+            w_c0_max=max(w_c0_min, w_c0_cap),
+            tau_w_e=observer_base.tau_w_e,
+        ),
+        estimator=SpeedEstimatorTuning(bandwidth=w_b),
+        current=CurrentLoopTuning(bandwidth=alpha_c, reference_filter=w_f),
+    )

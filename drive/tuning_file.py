@@ -1,0 +1,92 @@
+"""Bandwidth overrides for the rule-based presets: a ``[tuning]`` TOML table and NAME=VALUE pairs.
+
+::
+
+    [tuning]                  # rad/s; any subset, the rules choose the rest (docs/tuning.md)
+    current = 3000.0          # current loop alpha_c
+    current_observer = 1200.0 # floor of the current observer's adaptive bandwidth
+    speed = 200.0             # speed loop alpha_s
+    eso = 1000.0              # speed ESO w0
+    estimator = 2000.0        # encoder speed estimator w_b
+    reference_filter = 2000.0 # low-pass on i_q_ref
+
+A key that is unknown, not a number, or not positive is refused with a ``TuningFileError``
+whose message is one line naming it; whether a value suits the control rate is checked by
+``drive.rules.design`` when the controller is built.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from drive.tuning import Bandwidths
+
+KEYS = tuple(f.name for f in fields(Bandwidths))
+"""The bandwidths a tuning file or option may set."""
+
+
+class TuningFileError(ValueError):
+    """Tuning input that cannot be used; the message is one line."""
+
+
+def _value(source: str, key: str, value: Any) -> float:
+    if key not in KEYS:
+        raise TuningFileError(f"{source}: unknown bandwidth {key!r}; choose from {', '.join(KEYS)}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TuningFileError(f"{source}: {key} is not a number ({value!r})")
+    if not (math.isfinite(value) and value > 0):
+        raise TuningFileError(f"{source}: {key} must be a positive number of rad/s, got {value!r}")
+    return float(value)
+
+
+def parse_tuning(text: str, source: str = "tuning file") -> Bandwidths:
+    """The ``[tuning]`` table of a TOML text.
+
+    Raises
+    ------
+    TuningFileError
+        One line naming the source and the key.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise TuningFileError(f"{source}: {exc}") from exc
+    table = data.get("tuning")
+    if not isinstance(table, dict):
+        raise TuningFileError(f"{source}: no [tuning] table")
+    return Bandwidths(**{k: _value(f"{source} [tuning]", k, v) for k, v in table.items()})
+
+
+def load_tuning(path: Path) -> Bandwidths:
+    """The ``[tuning]`` table of a file (see ``parse_tuning``)."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise TuningFileError(f"tuning file {path}: {exc.strerror or exc}") from exc
+    return parse_tuning(text, f"tuning file {path}")
+
+
+def with_overrides(base: Bandwidths, pairs: list[str]) -> Bandwidths:
+    """``base`` with NAME=RAD_S pairs (``--bandwidth speed=200``) applied.
+
+    Raises
+    ------
+    TuningFileError
+        One line naming the pair.
+    """
+    values: dict[str, float] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep:
+            raise TuningFileError(f"--bandwidth {pair!r}: expected NAME=RAD_S")
+        try:
+            number: Any = float(raw)
+        except ValueError:
+            number = raw
+        values[key.strip()] = _value("--bandwidth", key.strip(), number)
+    return replace(base, **values)

@@ -1,0 +1,143 @@
+"""The tuning rules and the tuning file: gains against independent computations, bad input."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from drive.controller import resolve
+from drive.current_control import DeadbeatCurrentController
+from drive.motor_file import load_motor_file
+from drive.params import RPM_PER_RAD_S, EncoderParams, MotorParams
+from drive.presets import PRESETS
+from drive.rules import TuningError, min_rate_hz
+from drive.tuning import Bandwidths, DelayMode
+from drive.tuning_file import TuningFileError, parse_tuning, with_overrides
+
+T_S = 1e-4
+MOTORS = sorted(Path(__file__).parent.parent.joinpath("examples", "motors").glob("*.toml"))
+
+
+def current_step(motor: MotorParams, plant: MotorParams, alpha_c: float, n: int) -> np.ndarray:
+    """i_q after a 1 A step of the reference, on an Euler R-L plant with one period of delay."""
+    ctrl = DeadbeatCurrentController(motor, DelayMode.TWO_STEP, T_S, bandwidth=alpha_c)
+    ctrl.reset(0.0, 0.0)
+    i = 0.0
+    u_now = 0.0
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = i
+        cmd = ctrl.compute(0.0, i, 0.0, 0.0, 1.0)
+        ctrl.update(cmd, cmd.u_d, cmd.u_q)
+        i = (1.0 - plant.R * T_S / plant.L_q) * i + T_S / plant.L_q * u_now
+        u_now = cmd.u_q
+    return out
+
+
+def test_the_current_rule_bandwidth_is_recovered_from_a_step_response() -> None:
+    cfg = resolve(PRESETS["baseline"], MotorParams(), EncoderParams(), T_S)
+    alpha_c = cfg.current.bandwidth
+    assert alpha_c == pytest.approx(0.3 / T_S)
+    i = current_step(MotorParams(), MotorParams(), alpha_c, 40)
+    e = 1.0 - i[3:]
+    ratio = e[1:] / e[:-1]
+    np.testing.assert_allclose(-np.log(ratio) / T_S, alpha_c, rtol=1e-9)
+
+
+@pytest.mark.parametrize("r", [0.25, 2.0, 4.0])
+def test_current_error_poles_under_an_inductance_mismatch(r: float) -> None:
+    # z^2 + (g - 1) z + g (r - 1) = 0 with R negligible (docs/tuning.md).
+    model = MotorParams(R=1e-9)
+    plant = MotorParams(R=1e-9, L_d=model.L_d / r, L_q=model.L_q / r)
+    alpha_c = 0.3 / T_S
+    g = 1.0 - math.exp(-alpha_c * T_S)
+    e = 1.0 - current_step(model, plant, alpha_c, 60)[2:]
+    # The error obeys e(k+2) + (g - 1) e(k+1) + g (r - 1) e(k) = 0 for k >= 1.
+    np.testing.assert_allclose(
+        e[3:] + (g - 1.0) * e[2:-1] + g * (r - 1.0) * e[1:-2], 0.0, atol=1e-9
+    )
+    roots = np.roots([1.0, g - 1.0, g * (r - 1.0)])
+    assert max(abs(roots)) < 1.0  # the rule's g keeps 0.25x-4x stable
+
+
+def test_pi_rule_places_a_double_pole_at_alpha_s() -> None:
+    m = MotorParams()
+    cfg = resolve(PRESETS["baseline"], m, EncoderParams(), T_S)
+    alpha_s = cfg.rule.speed
+    # J w' = k_t (k_p e + k_i int e) with gains in A per rad/s: s^2 + k_t k_p / J s + k_t k_i / J.
+    k_p = cfg.pi.kp * RPM_PER_RAD_S
+    k_i = cfg.pi.ki * RPM_PER_RAD_S
+    poles = np.roots([1.0, m.k_t * k_p / m.J, m.k_t * k_i / m.J])
+    np.testing.assert_allclose(poles, [-alpha_s, -alpha_s], rtol=1e-6)
+    assert cfg.pi.kr == pytest.approx(0.5 * cfg.pi.kp)
+
+
+@pytest.mark.parametrize("path", MOTORS, ids=lambda p: p.stem)
+def test_every_example_motor_gets_gains_at_every_rate_it_resolves(path: Path) -> None:
+    mf = load_motor_file(path)
+    for rate in (10_000.0, 4000.0, 2000.0, 1000.0):
+        if rate < min_rate_hz(mf.motor):
+            with pytest.raises(TuningError, match=f"at least {math.ceil(min_rate_hz(mf.motor))}"):
+                resolve(PRESETS["improved"], mf.motor, mf.encoder, 1.0 / rate)
+            continue
+        cfg = resolve(PRESETS["improved"], mf.motor, mf.encoder, 1.0 / rate)
+        bw = cfg.rule
+        assert bw.speed < bw.current / 4 and bw.eso <= 0.75 * bw.estimator
+        assert bw.estimator <= 0.5 * rate
+
+
+def test_a_bandwidth_above_what_the_rate_supports_is_refused() -> None:
+    cfg = PRESETS["improved"]
+    bad = type(cfg)(scheme=cfg.scheme, rule=Bandwidths(current=2.0 / T_S))
+    with pytest.raises(TuningError, match="current = 20000 rad/s exceeds"):
+        resolve(bad, MotorParams(), EncoderParams(), T_S)
+    cfg = resolve(
+        type(cfg)(scheme=cfg.scheme, rule=Bandwidths(eso=1500.0)),
+        MotorParams(),
+        EncoderParams(),
+        T_S,
+    )
+    assert cfg.adrc.w0 == 1500.0
+
+
+def test_tuning_file_and_options() -> None:
+    bw = parse_tuning("[tuning]\nspeed = 200\neso = 1000.0\n")
+    assert bw == Bandwidths(speed=200.0, eso=1000.0)
+    assert with_overrides(bw, ["eso=1500"]) == Bandwidths(speed=200.0, eso=1500.0)
+    for text, message in [
+        ("[tuning]\nfoo = 1\n", "unknown bandwidth 'foo'"),
+        ("[tuning]\nspeed = 'fast'\n", "speed is not a number"),
+        ("[tuning]\nspeed = -1\n", "speed must be a positive"),
+        ("[motor]\nR = 1\n", "no \\[tuning\\] table"),
+        ("[tuning\n", "tuning file"),
+    ]:
+        with pytest.raises(TuningFileError, match=message):
+            parse_tuning(text)
+    with pytest.raises(TuningFileError, match="expected NAME=RAD_S"):
+        with_overrides(bw, ["speed"])
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--bandwidth", "current=50000"], "exceeds what a 10000 Hz rate supports"),
+        (["--bandwidth", "foo=3"], "unknown bandwidth"),
+        (["--controller", "improved_paper", "--bandwidth", "eso=300"], "rule-based presets"),
+        (
+            ["--motor", str(MOTORS[-1]), "--rate", "1000"],
+            "does not resolve the motor's electrical time constant",
+        ),
+    ],
+)
+def test_drive_run_refuses_bad_tuning_with_one_line_and_exit_2(
+    args: list[str], message: str
+) -> None:
+    result = CliRunner().invoke(app, ["run", "--speed", "300", "--duration", "0.01", *args])
+    assert result.exit_code == 2
+    assert message in result.stderr
+    assert "running" not in result.stderr  # refused before anything started
