@@ -34,6 +34,23 @@ def smoothed_speed(trace: Trace) -> np.ndarray:
     return out
 
 
+def hf_rms(x: np.ndarray, dt: float, window_s: float = AVERAGE_S) -> float:
+    """rms of a signal minus its centred moving mean over ``window_s``: its high-frequency part.
+
+    What a period-to-period chatter adds on top of the signal's own course (the quantisation
+    noise a speed loop passes into u_q or i_q); the edges, where the window is incomplete, are
+    left out.
+    """
+    n = max(1, round(window_s / dt))
+    half = n // 2
+    if len(x) <= 2 * half + 1:
+        return math.nan
+    k = 2 * half + 1
+    c = np.cumsum(np.concatenate(([0.0], x)))
+    mean = (c[k:] - c[:-k]) / k
+    return float(np.sqrt(np.mean((x[half : len(x) - half] - mean) ** 2)))
+
+
 def time_back_in_band(t: np.ndarray, err: np.ndarray, t0: float, t1: float) -> float:
     """Time from t0 until |err| stays within the band up to t1, s.
 

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from drive.controller import ControllerConfig, Scheme, rate_limited
-from drive.params import MotorParams
+from drive.metrics import hf_rms
+from drive.params import EncoderParams, MotorParams
 from drive.presets import PRESETS
+from drive.profile import Profile
 from drive.tuning import DelayMode
 from sim_backend.closed_loop import BenchConfig, run_in_process
 from sim_backend.scenarios import PAPER_SCENARIOS, PlantRatios
@@ -115,3 +117,25 @@ def test_rule_based_presets_hold_over_plant_L_0p25_to_4x_and_R_0p5_to_2x(
     m = sc.evaluate(run_in_process(sc, PRESETS[controller], MOTOR, BENCH))
     assert m["stable"] is True
     assert m["iq_pp_a"] < 0.3 * m["iq_mean_a"]
+
+
+@pytest.mark.parametrize(
+    ("counts", "speed_rpm", "iq_ref_pp_max"),
+    [(16384, 300.0, 0.5), (16384, 366.2109375, 1.2), (10000, 300.0, 1.0)],
+    ids=["16384-300rpm", "16384-10-counts-per-period", "10000-300rpm"],
+)
+@pytest.mark.parametrize("controller", ["baseline", "improved"])
+def test_encoder_quantisation_does_not_become_torque_ripple(
+    controller: str, counts: int, speed_rpm: float, iq_ref_pp_max: float
+) -> None:
+    sc = replace(
+        PAPER_SCENARIOS["nominal_1000"],
+        speed_ref_rpm=Profile.constant(speed_rpm),
+        tau_load=Profile.constant(0.0),
+        duration=0.15,
+    )
+    bench = replace(BENCH, encoder=EncoderParams(counts_per_rev=counts))
+    tr = run_in_process(sc, PRESETS[controller], MOTOR, bench)
+    m = tr.t >= 0.05
+    assert np.ptp(tr["i_q_ref"][m]) <= iq_ref_pp_max
+    assert hf_rms(tr["u_q"][m], BENCH.T_s) <= 8.0

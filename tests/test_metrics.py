@@ -97,3 +97,12 @@ def test_runs_stopped_before_their_events_give_unknown_figures() -> None:
     tr = trace_of(t, speed_rpm=np.full_like(t, 300.0))
     assert all(math.isnan(v) for v in metrics.speed_step(tr, 0.1, 400.0).values())
     assert all(math.isnan(v) for v in metrics.load_step(tr, 0.1, 0.3, 300.0).values())
+
+
+def test_hf_rms_removes_the_course_and_keeps_the_chatter() -> None:
+    k = np.arange(400)
+    ramp = 3.0 + 0.01 * k
+    assert metrics.hf_rms(ramp, 1e-4) == pytest.approx(0.0, abs=1e-12)
+    # An alternating +-1: 11 centred samples hold six of the opposite sign, so the mean is
+    # -(-1)^k / 11 and the residual (-1)^k (1 + 1/11).
+    assert metrics.hf_rms(ramp + (-1.0) ** k, 1e-4) == pytest.approx(12.0 / 11.0, rel=1e-12)
