@@ -16,9 +16,10 @@ from rich.progress import Progress, ProgressColumn
 
 from drive.controller import ControllerConfig, resolve
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
-from drive.params import EncoderParams, MotorParams
+from drive.params import T_DEAD_DEFAULT, EncoderParams, InverterParams, MotorParams
 from drive.presets import PRESETS
 from drive.rules import TuningError
+from drive.tuning import CurrentLimits
 from drive.tuning_file import TuningFileError, load_tuning, with_overrides
 
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
@@ -81,6 +82,15 @@ def motor_from_option(path: Path | None) -> MotorFile:
         fail(str(exc))
 
 
+def bench_motor_from_option(path: Path | None) -> MotorFile:
+    """As ``motor_from_option``, but Table 1 runs on the simulated control bench's inverter,
+    with its 1.5 us of dead time (``drive.params.T_DEAD_DEFAULT``), which the controller
+    compensates."""
+    if path is None:
+        return MotorFile(MotorParams(), EncoderParams(), InverterParams(t_dead=T_DEAD_DEFAULT))
+    return motor_from_option(path)
+
+
 def controller_from_option(name: str) -> ControllerConfig:
     """A controller preset by name."""
     try:
@@ -116,10 +126,13 @@ def tuned_controller_or_fail(
 ) -> ControllerConfig:
     """The preset ``name`` with the bandwidth overrides, checked for the motor and the rate.
 
-    Everything is checked here, before a bus is opened: a rate that does not resolve the
-    motor or a bandwidth the rate does not support is one line and exit 2.
+    The motor file's ``[limits] i_max`` becomes the current-vector limit. Everything is
+    checked here, before a bus is opened: a rate that does not resolve the motor or a
+    bandwidth the rate does not support is one line and exit 2.
     """
     cfg = controller_from_option(name)
+    if mf.limits is not None:
+        cfg = replace(cfg, limits=CurrentLimits(i_q_max=mf.limits.i_max))
     if tuning is not None or bandwidth:
         if cfg.rule is None:
             rule_based = ", ".join(k for k, v in PRESETS.items() if v.rule is not None)

@@ -40,8 +40,8 @@ from cli.common import (
     BandwidthOpt,
     JsonOut,
     TuningOpt,
+    bench_motor_from_option,
     fail,
-    motor_from_option,
     print_json,
     sample_period,
     stderr,
@@ -252,7 +252,7 @@ def run(
     """
     spec = injection_from_option(inject)
     spin_s = spin_s_or_fail(spin_us)
-    mf = motor_from_option(motor)
+    mf = bench_motor_from_option(motor)
     sc = resolve_scenario(scenario, speed, duration)
     T_s = sample_period(rate)
     cfg = tuned_controller_or_fail(controller, mf, T_s, tuning, bandwidth)

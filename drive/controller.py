@@ -24,7 +24,14 @@ from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rp
 from drive.rules import check_rate, design
 from drive.speed_control import AdrcSpeedController, PiSpeedController
 from drive.speed_estimator import SpeedEstimator
-from drive.transforms import clarke, hexagon_limit, inverse_park, park
+from drive.transforms import (
+    INV_SQRT3,
+    clarke,
+    dead_time_error,
+    hexagon_limit,
+    inverse_park,
+    park,
+)
 from drive.tuning import (
     AdrcSpeedTuning,
     Bandwidths,
@@ -134,6 +141,12 @@ class ControlOutput(NamedTuple):
     theta_e: float
 
 
+FW_VOLTAGE_MARGIN = 0.95
+"""Field weakening starts where the commanded voltage exceeds this share of u_dc / sqrt 3:
+the rest is the current loop's headroom."""
+FW_I_D_FRACTION = 0.9
+"""Deepest field-weakening current, times the current limit (i_q keeps the rest)."""
+
 RATE_REFERENCE_HZ = 10_000.0
 """The rate the paper's gains are for; below it the bandwidths are capped (``rate_limited``)."""
 
@@ -200,6 +213,7 @@ def resolve(
         config.limits.i_q_max,
         config.adrc,
         config.current_observer,
+        config.current,
     )
     return replace(
         config,
@@ -254,12 +268,29 @@ class DriveController:
         self.current = DeadbeatCurrentController(
             motor, config.delay_mode, T_s, observer, config.current.bandwidth
         )
+        self.u_dc = inverter.u_dc
+        self._i_max2 = config.limits.i_q_max**2
+        self._i_d_min = -FW_I_D_FRACTION * config.limits.i_q_max
+        fw = config.current.field_weakening
+        self._fw_k = 0.0 if fw is None else fw * T_s
+        self._dead_time = inverter.t_dead / T_s
+        self.i_d_ref = 0.0
+        self.saturated = False
         w_f = config.current.reference_filter
         # Exact discretisation of the first-order reference filter (1: no filter).
         self._ref_alpha = 1.0 if w_f is None else 1.0 - math.exp(-w_f * T_s)
         self.i_q_ref_filtered = 0.0
         self._advance = config.delay_mode.angle_advance * T_s
         self._count_to_rad = TWO_PI / encoder.counts_per_rev
+
+    def set_u_dc(self, u_dc: float) -> None:
+        """Take the DC-link voltage the ECU measured (``Status.u_dc``), V.
+
+        Every voltage decision uses it: the modulation limit, d-axis priority, field
+        weakening and the dead-time compensation. A non-positive reading is ignored.
+        """
+        if u_dc > 0.0:
+            self.u_dc = u_dc
 
     def theta_m(self, encoder_count: int) -> float:
         """Mechanical angle of an encoder count, rad (the encoder's own zero)."""
@@ -282,6 +313,8 @@ class DriveController:
         w_m = self.estimator.w_m
         self.speed.reset(w_m, i_q)
         self.i_q_ref_filtered = i_q
+        self.i_d_ref = 0.0
+        self.saturated = False
         self.current.reset(i_d, i_q, self.motor.p * w_m)
 
     def track(self, meas: Measurement) -> float:
@@ -317,21 +350,45 @@ class DriveController:
         w_m = self.estimator.update(self.theta_m(meas.encoder_count))
         w_e = p * w_m
 
+        i_d_ref = self.i_d_ref
         speed_cmd = self.speed.compute(w_m_ref, w_m)
-        i_q_ref = speed_cmd.i_q_ref
-        self.speed.update(w_m_ref, w_m, speed_cmd, i_q_ref, i_q)
+        # The current-vector limit: the d axis first, i_q within the rest of the circle.
+        i_q_room = math.sqrt(max(self._i_max2 - i_d_ref * i_d_ref, 0.0))
+        i_q_ref = max(-i_q_room, min(i_q_room, speed_cmd.i_q_ref))
+        # Under voltage saturation the current does not follow its reference: the speed loop
+        # is told what flows instead (the PI's tracking anti-windup; the ESO takes i_q always).
+        self.speed.update(w_m_ref, w_m, speed_cmd, i_q if self.saturated else i_q_ref, i_q)
         i_q_ref = self.i_q_ref_filtered = self.i_q_ref_filtered + self._ref_alpha * (
             i_q_ref - self.i_q_ref_filtered
         )
 
-        cur = self.current.compute(i_d, i_q, w_e, 0.0, i_q_ref)
+        cur = self.current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref)
+        u_max = self.u_dc * INV_SQRT3
+        # d-axis priority on the circle the modulator realises in every direction: u_d holds
+        # the flux (and field weakening), u_q gets what is left.
+        u_d = max(-u_max, min(u_max, cur.u_d))
+        u_q_room = math.sqrt(u_max * u_max - u_d * u_d)
+        u_q = max(-u_q_room, min(u_q_room, cur.u_q))
+        self.saturated = u_q != cur.u_q or u_d != cur.u_d
+        if self._fw_k:
+            # Field weakening: integrate i_d down while the command exceeds the margin.
+            err = math.hypot(cur.u_d, cur.u_q) - FW_VOLTAGE_MARGIN * u_max
+            gain = self._fw_k / math.hypot(self.motor.R, w_e * self.motor.L_d)
+            self.i_d_ref = max(self._i_d_min, min(0.0, i_d_ref - gain * err))
         # The voltage is held in the stationary frame while the rotor turns: rotating it by the
         # angle at the middle of its application period makes its mean in the rotor frame right.
         theta_u = theta_e + self._advance * w_e
-        u_alpha, u_beta = hexagon_limit(
-            *inverse_park(cur.u_d, cur.u_q, theta_u), self.inverter.u_dc
-        )
-        u_d, u_q = park(u_alpha, u_beta, theta_u)
+        u_alpha, u_beta = inverse_park(u_d, u_q, theta_u)
+        if self._dead_time:
+            # Dead-time compensation: add the inverter's expected error back, with the sign of
+            # the current expected over the application period (the reference's).
+            e_alpha, e_beta = dead_time_error(
+                *inverse_park(i_d_ref, i_q_ref, theta_u),
+                self.u_dc * self._dead_time,
+                self.config.current.dead_time_band,
+            )
+            u_alpha, u_beta = hexagon_limit(u_alpha - e_alpha, u_beta - e_beta, self.u_dc)
+        # The motor sees the limited voltage (the compensation only cancels the dead time).
         self.current.update(cur, u_d, u_q)
 
         return ControlOutput(

@@ -278,6 +278,7 @@ class HostNode:
         self.ecu_state = state
         self.report.final_state = state
         self.report.missed_deadlines = msg.missed_deadlines
+        self.controller.set_u_dc(msg.u_dc)
         fault = Fault(msg.fault)
         if fault is not Fault.NONE and fault is not self.ecu_fault:
             if self._started or self._reset_sent:
@@ -334,6 +335,11 @@ class HostNode:
         return self.tx.encode(message)  # type: ignore[arg-type]
 
     # -- control ---------------------------------------------------------------------------
+
+    @property
+    def started_period(self) -> int:
+        """ECU period of scenario time zero (the first controlled Feedback), -1 before it."""
+        return self._k0
 
     def _on_feedback(self, fb: Feedback, counter: int) -> list[Frame]:
         self.report.feedback_periods += 1

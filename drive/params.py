@@ -132,7 +132,8 @@ class InverterParams:
         DC-link voltage, V. The largest voltage vector is 2/3 u_dc at a hexagon vertex and
         u_dc / sqrt(3) on the inscribed circle.
     t_dead : float
-        Dead time, s (0 disables the dead-time voltage error).
+        Dead time, s (0 disables the dead-time voltage error). The controller compensates
+        what it is told.
     """
 
     u_dc: float = 540.0
@@ -167,6 +168,10 @@ class RatedLimits:
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
 
+
+T_DEAD_DEFAULT = 1.5e-6
+"""Dead time of the simulated control bench unless told otherwise, s: a typical blanking time of
+an IGBT stage on a 400-600 V link."""
 
 TABLE_1 = MotorParams()
 """The paper's motor (Table 1)."""

@@ -20,7 +20,8 @@ Rules, with T_s the sampling period, q = 2 pi / counts the encoder's angle step:
 - PI: double closed-loop pole at -alpha_s, k_p = 2 alpha_s J / k_t, k_i = alpha_s^2 J / k_t,
   and the reference through k_r = alpha_s J / k_t (2DOF: a first-order step response);
 - ADRC: kp = alpha_s (the closed-loop pole of eq. 8), w0 = 5 kp, at most 0.75 w_b;
-- reference filter: w_f = 2 max(w0, kp), a first-order low-pass on i_q_ref.
+- reference filter: w_f = 2 max(w0, kp), a first-order low-pass on i_q_ref;
+- field weakening: a voltage-feedback loop on i_d of bandwidth alpha_c / 15.
 """
 
 from __future__ import annotations
@@ -66,6 +67,8 @@ ESO_PER_KP = 5.0
 """w0 / kp of the ADRC rule."""
 ESO_MAX_PER_ESTIMATOR = 0.75
 """Largest w0 / w_b accepted: an ESO faster than its speed measurement is unstable."""
+FIELD_WEAKENING_PER_CURRENT = 1.0 / 15.0
+"""Field-weakening loop bandwidth / alpha_c (200 rad/s at 10 kHz)."""
 FILTER_PER_SPEED_LOOP = 2.0
 """Reference filter w_f over the fastest pole the speed loop places (w0, or 2 alpha_s for PI)."""
 
@@ -135,8 +138,9 @@ def design(
     i_max: float,
     base: AdrcSpeedTuning,
     observer_base: CurrentObserverTuning,
+    base_current: CurrentLoopTuning,
 ) -> Design:
-    """Apply the rules; ``base`` and ``observer_base`` give the fields no rule sets.
+    """Apply the rules; the ``base`` tunings give the fields no rule sets.
 
     Parameters
     ----------
@@ -205,5 +209,10 @@ def design(
             tau_w_e=observer_base.tau_w_e,
         ),
         estimator=SpeedEstimatorTuning(bandwidth=w_b),
-        current=CurrentLoopTuning(bandwidth=alpha_c, reference_filter=w_f),
+        current=CurrentLoopTuning(
+            bandwidth=alpha_c,
+            reference_filter=w_f,
+            field_weakening=FIELD_WEAKENING_PER_CURRENT * alpha_c,
+            dead_time_band=base_current.dead_time_band,
+        ),
     )

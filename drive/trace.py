@@ -31,11 +31,27 @@ class Trace:
     signals : dict of str to numpy.ndarray
         One column per name of ``SIGNALS``: speed_rpm, speed_ref_rpm, i_d, i_q, i_q_ref, u_d,
         u_q, g_d_hat, g_q_hat, w_c0, f_hat.
+    true_speed_rpm : numpy.ndarray or None
+        The plant's true shaft speed at each t_k, r/min, where the run had a simulated plant
+        to read it from (in process, lockstep); None on a real bench.
     """
 
     t: np.ndarray
     tau_load: np.ndarray
     signals: dict[str, np.ndarray]
+    true_speed_rpm: np.ndarray | None = None
+
+    def with_true_speed(self) -> Trace:
+        """The same trace with the true shaft speed in place of the host's estimate.
+
+        Raises
+        ------
+        ValueError
+            If the trace has no true speed.
+        """
+        if self.true_speed_rpm is None:
+            raise ValueError("this trace has no true shaft speed")
+        return Trace(self.t, self.tau_load, {**self.signals, "speed_rpm": self.true_speed_rpm})
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.signals[name]

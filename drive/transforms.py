@@ -10,6 +10,7 @@ import math
 
 SQRT3 = math.sqrt(3.0)
 INV_SQRT3 = 1.0 / SQRT3
+TWO_THIRDS = 2.0 / 3.0
 
 
 def clarke(i_a: float, i_b: float) -> tuple[float, float]:
@@ -56,6 +57,25 @@ def hexagon_limit(u_alpha: float, u_beta: float, u_dc: float) -> tuple[float, fl
         return u_alpha, u_beta
     k = u_dc / span
     return u_alpha * k, u_beta * k
+
+
+def dead_time_error(i_alpha: float, i_beta: float, du: float, band: float) -> tuple[float, float]:
+    """Mean voltage error of an inverter's dead time, alpha-beta, V.
+
+    Per phase x the dead time shifts the mean pole voltage by -sgn(i_x) du, du = u_dc t_dead /
+    T_s (the current, not the gate signal, decides which diode conducts while both switches are
+    off); sgn fades out linearly below ``band`` amperes. The zero sequence of the three errors
+    does not reach the motor and the amplitude-invariant Clarke transform drops it.
+    """
+    k = 1.0 / band
+    i_a, i_b, i_c = inverse_clarke(i_alpha, i_beta)
+    s_a = i_a * k
+    s_b = i_b * k
+    s_c = i_c * k
+    s_a = 1.0 if s_a > 1.0 else (-1.0 if s_a < -1.0 else s_a)
+    s_b = 1.0 if s_b > 1.0 else (-1.0 if s_b < -1.0 else s_b)
+    s_c = 1.0 if s_c > 1.0 else (-1.0 if s_c < -1.0 else s_c)
+    return -du * TWO_THIRDS * (s_a - 0.5 * (s_b + s_c)), -du * INV_SQRT3 * (s_b - s_c)
 
 
 def wrap_angle(x: float) -> float:

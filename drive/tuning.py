@@ -75,8 +75,11 @@ class CurrentLimits:
     Parameters
     ----------
     i_q_max : float
-        Torque-current limit, A. The paper gives none, yet a 200 r/min step under ADRC with
-        kp = 300 asks about 18 A; 20 A (1.4x the rated 14.3 A) lets that step through unclipped.
+        Radius of the current-vector limit, A: |i_dq| <= i_q_max, the d axis (field
+        weakening) first, i_q within what is left. The name stays from when it limited i_q
+        alone. The paper gives none, yet a 200 r/min step under ADRC with kp = 300 asks about
+        18 A; 20 A (1.4x the rated 14.3 A) lets that step through unclipped. A motor file's
+        ``[limits] i_max`` replaces it.
     """
 
     i_q_max: float = 20.0
@@ -190,15 +193,27 @@ class CurrentLoopTuning:
     reference_filter : float or None
         Bandwidth of a first-order low-pass on the i_q reference, rad/s (None: no filter).
         It keeps the speed estimate's quantisation noise out of the voltage.
+    field_weakening : float or None
+        Bandwidth of the field-weakening loop, rad/s (None: no field weakening). Where the
+        commanded voltage exceeds ``FW_VOLTAGE_MARGIN`` of the modulation limit u_dc / sqrt 3,
+        an integrator drives i_d negative, with its gain scheduled by the plant's
+        d|u|/d(i_d) = sqrt(R^2 + (w_e L)^2) so that the loop's bandwidth is this value at any
+        speed.
+    dead_time_band : float
+        Phase current below which the dead-time compensation fades out linearly, A (the
+        simulated inverter's own error fades out below 0.1 A).
     """
 
     bandwidth: float | None = None
     reference_filter: float | None = None
+    field_weakening: float | None = 200.0
+    dead_time_band: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("bandwidth", "reference_filter"):
+        for name in ("bandwidth", "reference_filter", "field_weakening"):
             if getattr(self, name) is not None:
                 _check_positive(self, name)
+        _check_positive(self, "dead_time_band")
 
 
 @dataclass(frozen=True)

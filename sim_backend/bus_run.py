@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import can
+import numpy as np
 
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import NO_INJECTION, InjectionSpec, empty_counts
@@ -25,7 +26,7 @@ from drive.controller import ControllerConfig, DriveController
 from drive.host import HostConfig, HostNode, HostReport
 from drive.params import MotorParams
 from drive.trace import Trace
-from sim_backend.closed_loop import BenchConfig, make_bench
+from sim_backend.closed_loop import BenchConfig, ProbedBench, make_bench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
 from sim_backend.scenarios import Scenario
@@ -142,8 +143,12 @@ def run_lockstep(
         for b in buses:
             b.shutdown()
     assert host.recorder is not None
+    trace = host.recorder.build()
+    if isinstance(ecu.bench, ProbedBench) and host.started_period >= 0:
+        k = host.started_period + np.rint(trace.t / host.config.T_s).astype(int)
+        trace = replace(trace, true_speed_rpm=ecu.bench.true_speed_rpm(k))
     return BusRunResult(
-        trace=host.recorder.build(),
+        trace=trace,
         host=host.report,
         frames=FrameCounts(host.report.sent, host.report.received, dict(host.rx.rejected)),
         ecu_rejected=dict(ecu.rejected),

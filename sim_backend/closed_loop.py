@@ -8,12 +8,23 @@ them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
 
 from drive.controller import ControllerConfig, DriveController, Measurement
-from drive.params import EncoderParams, InverterParams, MotorParams, rpm_to_rad_s
+from drive.params import (
+    RPM_PER_RAD_S,
+    T_DEAD_DEFAULT,
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+    rpm_to_rad_s,
+)
 from drive.trace import Trace, TraceRecorder
-from sim_backend.bench import MotorBench
+from sim_backend.bench import MotorBench, Sample
 from sim_backend.scenarios import Scenario
 from sim_backend.sensors import CurrentSensorParams
 
@@ -31,23 +42,46 @@ class BenchConfig:
         dynamometer holds the initial speed with the power stage off, then the loops start on
         the converged speed estimate (a flying start).
     inverter, encoder, sensors
-        The inverter, the encoder and the current sensors.
+        The inverter (540 V, 1.5 us of dead time by default: ``T_DEAD_DEFAULT``), the encoder
+        and the current sensors.
     seed : int
         Seed of the sensor noise.
     """
 
     T_s: float = 1e-4
     pre_roll_s: float = 0.02
-    inverter: InverterParams = field(default_factory=InverterParams)
+    inverter: InverterParams = field(default_factory=lambda: InverterParams(t_dead=T_DEAD_DEFAULT))
     encoder: EncoderParams = field(default_factory=EncoderParams)
     sensors: CurrentSensorParams = field(default_factory=CurrentSensorParams)
     seed: int = 0
 
 
-def make_bench(scenario: Scenario, motor: MotorParams, bench: BenchConfig) -> MotorBench:
+class ProbedBench(MotorBench):
+    """A bench that remembers the true shaft speed at every sample, for metrics.
+
+    ``true_w_m[k]`` is the plant's speed (rad/s) when the bench was sampled at period k, as
+    the ECU samples it for Feedback k.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.true_w_m: dict[int, float] = {}
+
+    def sample(self) -> Sample:
+        """As ``MotorBench.sample``, recording the true speed of this instant."""
+        self.true_w_m[self.k] = self.plant.state.w_m
+        return super().sample()
+
+    def true_speed_rpm(self, k: np.ndarray) -> np.ndarray:
+        """The recorded true speed at sample periods ``k``, r/min (NaN where not sampled)."""
+        w = self.true_w_m
+        return np.array([w.get(int(i), math.nan) * RPM_PER_RAD_S for i in k])
+
+
+def make_bench(scenario: Scenario, motor: MotorParams, bench: BenchConfig) -> ProbedBench:
     """The simulated bench of a scenario: the true motor, spinning at the initial speed."""
     true_motor = scenario.plant.apply(motor)
-    mb = MotorBench(
+    mb = ProbedBench(
         true_motor,
         inverter=bench.inverter,
         encoder=bench.encoder,
@@ -72,6 +106,7 @@ def run_in_process(
     mb = make_bench(scenario, motor, bench)
     ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
     rec = TraceRecorder()
+    true_rpm: list[float] = []
     ts = bench.T_s
     delay = config.delay_mode.delay_periods
     speed_ref = scenario.speed_ref_rpm.value
@@ -89,6 +124,7 @@ def run_in_process(
         if first:
             ctrl.reset(meas)
             first = False
+        true_rpm.append(mb.plant.state.w_m * RPM_PER_RAD_S)
         out = ctrl.step(meas, rpm_to_rad_s(speed_ref(t)))
         load = tau_load(t)
         rec.append(t, out, load)
@@ -96,4 +132,4 @@ def run_in_process(
         if delay:
             u_now, u_pending = u_pending, u_now
         mb.step(u_now, load, ts)
-    return rec.build()
+    return replace(rec.build(), true_speed_rpm=np.asarray(true_rpm))

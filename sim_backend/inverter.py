@@ -7,9 +7,7 @@ held constant over one period (zero-order hold: the plant integrates it as such)
 from __future__ import annotations
 
 from drive.params import InverterParams
-from drive.transforms import INV_SQRT3, hexagon_limit, inverse_clarke
-
-TWO_THIRDS = 2.0 / 3.0
+from drive.transforms import dead_time_error, hexagon_limit, inverse_clarke
 
 
 class Inverter:
@@ -74,21 +72,8 @@ class Inverter:
             return u_alpha, u_beta
         if not T_s > 0.0:
             raise ValueError(f"T_s must be positive, got {T_s!r}")
-        # Inline rather than dead_time_phase_errors(): this runs every period.
-        du = u_dc * t_dead / T_s
-        k = 1.0 / self.current_band
-        i_a, i_b, i_c = inverse_clarke(i_ab[0], i_ab[1])
-        s_a = i_a * k
-        s_b = i_b * k
-        s_c = i_c * k
-        s_a = 1.0 if s_a > 1.0 else (-1.0 if s_a < -1.0 else s_a)
-        s_b = 1.0 if s_b > 1.0 else (-1.0 if s_b < -1.0 else s_b)
-        s_c = 1.0 if s_c > 1.0 else (-1.0 if s_c < -1.0 else s_c)
-        # Clarke of the pole-voltage errors -du * s_x; the zero sequence drops out.
-        return (
-            u_alpha - du * TWO_THIRDS * (s_a - 0.5 * (s_b + s_c)),
-            u_beta - du * INV_SQRT3 * (s_b - s_c),
-        )
+        e_alpha, e_beta = dead_time_error(i_ab[0], i_ab[1], u_dc * t_dead / T_s, self.current_band)
+        return u_alpha + e_alpha, u_beta + e_beta
 
     def dead_time_phase_errors(
         self, i_ab: tuple[float, float], T_s: float

@@ -90,7 +90,21 @@ class Scenario:
         return self.speed_ref_rpm.value(0.0)
 
     def evaluate(self, trace: Trace) -> dict[str, float | bool]:
-        """The scenario's figures of merit for a run's trace."""
+        """The scenario's figures of merit for a run's trace.
+
+        The design's keys (``dip_rpm``, ``overshoot_rpm``, ...) judge the host's own speed
+        estimate, as on a real bench. Where the trace has the plant's true shaft speed, the
+        speed metrics are computed from it too, under the same names with ``_true`` before the
+        unit (``dip_true_rpm``, ``recovery_true_s``, ...).
+        """
+        out = self._evaluate(trace)
+        if trace.true_speed_rpm is not None:
+            true = self._evaluate(trace.with_true_speed())
+            for key in TRUE_SPEED_KEYS[self.kind]:
+                out[true_key(key)] = true[key]
+        return out
+
+    def _evaluate(self, trace: Trace) -> dict[str, float | bool]:
         if self.kind is MetricKind.SPEED_STEP:
             (t_step,) = self.events
             return dict(metrics.speed_step(trace, t_step, self.speed_ref_rpm.value(t_step)))
@@ -99,6 +113,20 @@ class Scenario:
             return dict(metrics.load_step(trace, t_on, t_off, self.speed_ref_rpm.value(t_on)))
         (t_from,) = self.events
         return metrics.steady_ripple(trace, t_from, self.speed_ref_rpm.value(t_from))
+
+
+TRUE_SPEED_KEYS: dict[MetricKind, tuple[str, ...]] = {
+    MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s", "rise_s"),
+    MetricKind.LOAD_STEP: ("dip_rpm", "rise_rpm", "recovery_s"),
+    MetricKind.RIPPLE: ("speed_pp_rpm", "speed_error_rpm"),
+}
+"""The metrics that depend on the speed, reported again from the true shaft speed."""
+
+
+def true_key(key: str) -> str:
+    """The name of a speed metric computed from the true shaft speed: dip_rpm -> dip_true_rpm."""
+    name, _, unit = key.rpartition("_")
+    return f"{name}_true_{unit}"
 
 
 def _ripple(name: str, description: str, plant: PlantRatios) -> Scenario:

@@ -47,7 +47,14 @@ from drive.presets import PRESETS
 from drive.trace import Trace
 from sim_backend.bus_run import BusRunResult, run_lockstep
 from sim_backend.closed_loop import BenchConfig
-from sim_backend.scenarios import PAPER_SCENARIOS, MetricKind, PlantRatios, Scenario
+from sim_backend.scenarios import (
+    PAPER_SCENARIOS,
+    TRUE_SPEED_KEYS,
+    MetricKind,
+    PlantRatios,
+    Scenario,
+    true_key,
+)
 
 RATIO_NAMES: tuple[str, ...] = ("R", "L", "psi_f", "J", "B")
 """Parameters a grid may sweep: the fields of ``PlantRatios``."""
@@ -58,7 +65,7 @@ MAX_POINTS_PER_AXIS = 1000
 DASK_MISSING = "drive sweep needs Dask: pip install '.[cluster]'"
 """The one line a user sees when Dask is not installed."""
 
-METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
+_HOST_METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
     # What Scenario.evaluate returns per kind; a point that did not complete reports the same
     # keys as NaN, so every row of a sweep's table has the same columns. A test keeps this in
     # step with drive.metrics.
@@ -74,6 +81,11 @@ METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
         "speed_error_rpm",
     ),
 }
+METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
+    kind: (*keys, *(true_key(k) for k in TRUE_SPEED_KEYS[kind]))
+    for kind, keys in _HOST_METRIC_KEYS.items()
+}
+"""Every key of a point's metrics: the host's, then the true shaft speed's (lockstep runs)."""
 
 Metrics = dict[str, float | bool]
 

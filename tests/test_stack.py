@@ -61,6 +61,8 @@ def test_bus_gives_the_in_process_metrics_within_codec_quantisation(
     sc = PAPER_SCENARIOS[name]
     bus = sc.evaluate(run_lockstep(sc, PRESETS[controller], MOTOR, IDEAL).trace)
     ref = sc.evaluate(run_in_process(sc, PRESETS[controller], MOTOR, IDEAL))
+    # Both paths read the plant's true shaft speed too (the ECU's bench, aligned by period).
+    assert set(bus) == set(ref) and any("_true_" in key for key in ref)
     for key, want in ref.items():
         got = bus[key]
         if isinstance(want, bool):
