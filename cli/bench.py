@@ -19,7 +19,7 @@ from cli.common import (
     stderr,
     table_cell,
 )
-from cli.plots import plot_paper_figures
+from cli.plots import plot_matrix, plot_paper_figures
 from drive.controller import ControllerConfig
 from drive.params import MotorParams
 from drive.presets import PRESETS
@@ -27,6 +27,7 @@ from drive.trace import Trace
 from sim_backend.bus_run import run_lockstep
 from sim_backend.closed_loop import BenchConfig, run_in_process
 from sim_backend.experiments import motor_json, run_experiments
+from sim_backend.matrix import RATES_HZ, Cell, run_matrix
 from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
 
 app = typer.Typer(help="Benchmarks: the paper's experiments and the stack's speed.")
@@ -62,8 +63,23 @@ def control(
             "--in-process", help="Skip the bus: controller and plant in one loop (the reference)."
         ),
     ] = False,
+    matrix: Annotated[
+        bool,
+        typer.Option(
+            "--matrix",
+            help="Every motor file (--matrix-motor, default examples/motors) x 10/4/2/1 kHz x "
+            "every preset: a load step scaled to the motor, over the bus.",
+        ),
+    ] = False,
+    matrix_motor: Annotated[
+        list[Path] | None,
+        typer.Option("--matrix-motor", help="A motor file of the matrix (repeatable)."),
+    ] = None,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
+    if matrix:
+        run_matrix_command(matrix_motor, controller, json_out, plot)
+        return
 
     names = scenario or list(PAPER_SCENARIOS)
     unknown = [n for n in names if n not in PAPER_SCENARIOS]
@@ -113,6 +129,66 @@ def control(
             table.add_row(key, *(table_cell(by_ctrl[c][key]) for c in by_ctrl))
         typer.echo("")
         Console().print(table)
+
+
+EXAMPLE_MOTORS = Path(__file__).resolve().parents[1] / "examples" / "motors"
+"""The example motor files the matrix runs by default."""
+
+
+def run_matrix_command(
+    motors: list[Path] | None, controller: list[str] | None, json_out: bool, plot: Path | None
+) -> None:
+    """``drive bench control --matrix``: see ``sim_backend.matrix``."""
+    paths = motors or sorted(EXAMPLE_MOTORS.glob("*.toml"))
+    if not paths:
+        fail(f"no motor files in {EXAMPLE_MOTORS}; give --matrix-motor FILE")
+    for path in paths:
+        motor_from_option(path)  # one line and exit 2 for a bad file, before anything runs
+    ctrl_names = controller or list(PRESETS)
+    bad = [c for c in ctrl_names if c not in PRESETS]
+    if bad:
+        fail(f"unknown controller {bad[0]!r}; choose from {', '.join(PRESETS)}")
+    total = len(paths) * len(RATES_HZ) * len(ctrl_names)
+    with progress_bar() as progress:
+        task = progress.add_task("bench control --matrix", total=total)
+
+        def advance(cell: Cell) -> None:
+            what = f"{cell.motor} {cell.rate_hz:g} Hz {cell.preset}"
+            progress.update(task, advance=1, description=what, refresh=True)
+
+        cells = run_matrix(paths, {c: PRESETS[c] for c in ctrl_names}, progress=advance)
+    if plot is not None:
+        path = plot / "matrix.png"
+        plot_matrix(cells, path)
+        stderr.print(f"wrote {path}")
+    if json_out:
+        print_json(
+            {
+                "matrix": [c.json() for c in cells],
+                "motors": [p.stem for p in paths],
+                "rates_hz": list(RATES_HZ),
+                "controllers": ctrl_names,
+                "path": "lockstep_virtual_bus",
+            }
+        )
+        return
+    table = Table(title="matrix: load step at 0.1 top speed, true shaft speed")
+    for col in ("motor", "rate Hz", "preset", "stable", "error r/min", "dip r/min"):
+        table.add_column(col)
+    for col in ("recovery s", "u_q hf V", "i_q hf A", "faults / refused"):
+        table.add_column(col)
+    for c in cells:
+        table.add_row(
+            c.motor,
+            f"{c.rate_hz:g}",
+            c.preset,
+            table_cell(c.stable) if c.refused is None else "-",
+            *(table_cell(v) for v in (c.speed_error_rpm, c.dip_true_rpm, c.recovery_true_s)),
+            table_cell(c.uq_hf_rms_v),
+            table_cell(c.iq_hf_rms_a),
+            c.refused or " ".join(c.faults),
+        )
+    Console().print(table)
 
 
 @app.command("loop")

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from drive.trace import Trace
+from sim_backend.matrix import Cell
 
 FIGURES: dict[str, tuple[str, tuple[str, ...], str, float]] = {
     # scenario: (file stem, signals, title, start of the time axis in s)
@@ -125,4 +126,38 @@ def plot_latency_histogram(
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_matrix(cells: list[Cell], path: Path) -> None:
+    """The matrix benchmark: one panel per motor, dip of the true speed per rate and preset;
+    refused cells hatched grey, unstable or faulted cells marked with a cross."""
+    motors = list(dict.fromkeys(c.motor for c in cells))
+    presets = list(dict.fromkeys(c.preset for c in cells))
+    rates = list(dict.fromkeys(c.rate_hz for c in cells))
+    fig, axes = plt.subplots(1, len(motors), figsize=(4.2 * len(motors), 3.6), squeeze=False)
+    width = 0.8 / len(presets)
+    for ax, motor in zip(axes[0], motors, strict=True):
+        by = {(c.rate_hz, c.preset): c for c in cells if c.motor == motor}
+        for j, preset in enumerate(presets):
+            for i, rate in enumerate(rates):
+                c = by.get((rate, preset))
+                x = i + (j - (len(presets) - 1) / 2) * width
+                if c is None or c.refused is not None:
+                    ax.bar(x, 0.0, width, color="0.8")
+                    ax.text(x, 0.0, "r", ha="center", va="bottom", fontsize=7, color="0.4")
+                    continue
+                ax.bar(x, c.dip_true_rpm, width, color=f"C{j}", label=preset if i == 0 else None)
+                if not c.stable:
+                    ax.plot(x, c.dip_true_rpm, "kx", markersize=8)
+        ax.set_xticks(range(len(rates)), [f"{r / 1000:g} kHz" for r in rates])
+        ax.set_title(motor, fontsize=9)
+        ax.set_ylabel("load dip, true speed (r/min)")
+        ax.set_yscale("log")
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("matrix: r = refused by the rules, x = not stable or faulted", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -21,7 +21,7 @@ from typing import NamedTuple
 from drive.current_control import DeadbeatCurrentController
 from drive.current_observer import CurrentDisturbanceObserver
 from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
-from drive.rules import check_rate, design
+from drive.rules import check_paper_motor, check_rate, design
 from drive.speed_control import AdrcSpeedController, PiSpeedController
 from drive.speed_estimator import SpeedEstimator
 from drive.transforms import (
@@ -204,6 +204,7 @@ def resolve(
     """
     check_rate(motor, T_s)
     if config.rule is None:
+        check_paper_motor(motor)
         return rate_limited(config, T_s)
     d = design(
         config.rule,

@@ -77,12 +77,22 @@ class DeadbeatCurrentController:
         self.observer = observer
         # The fraction of the predicted error corrected per period: 1 is deadbeat.
         self.gain = 1.0 if bandwidth is None else 1.0 - math.exp(-bandwidth * T_s)
-        self._l_d_ts = motor.L_d / T_s
-        self._l_q_ts = motor.L_q / T_s
-        self._k_d = self.gain * self._l_d_ts
-        self._k_q = self.gain * self._l_q_ts
-        self._a_d = 1.0 - motor.R * T_s / motor.L_d
-        self._a_q = 1.0 - motor.R * T_s / motor.L_q
+        if bandwidth is None:
+            # Eq. 12 as printed: forward Euler, a = 1 - R T_s / L, b = T_s / L.
+            a_d = 1.0 - motor.R * T_s / motor.L_d
+            a_q = 1.0 - motor.R * T_s / motor.L_q
+            b_d, b_q = T_s / motor.L_d, T_s / motor.L_q
+        else:
+            # The exact zero-order-hold model, a = exp(-R T_s / L), b = (1 - a) / R: at the
+            # low rates a bandwidth is given for (R T_s / L up to 0.5) Euler's a is 18 % off.
+            a_d = math.exp(-motor.R * T_s / motor.L_d)
+            a_q = math.exp(-motor.R * T_s / motor.L_q)
+            b_d = -math.expm1(-motor.R * T_s / motor.L_d) / motor.R
+            b_q = -math.expm1(-motor.R * T_s / motor.L_q) / motor.R
+        self._a_d, self._a_q = a_d, a_q
+        self._b_d, self._b_q = b_d, b_q
+        self._k_d = self.gain / b_d
+        self._k_q = self.gain / b_q
         # The voltage being applied now, over [t_k, t_(k+1)): last period's limited command.
         self.u_d_prev = 0.0
         self.u_q_prev = 0.0
@@ -111,17 +121,12 @@ class DeadbeatCurrentController:
             g_d, g_q, w_c0 = obs_state.z2_d, obs_state.z2_q, obs_state.w_c0
         elif self.delay_mode is DelayMode.TWO_STEP:
             # Eq. 12 with the model's parameters: where the voltage in flight takes the current.
-            ts = self.T_s
-            i_d0 = self._a_d * i_d + self.u_d_prev / self._l_d_ts + ts * w_e * i_q * m.L_q / m.L_d
-            i_q0 = (
-                self._a_q * i_q
-                + self.u_q_prev / self._l_q_ts
-                - ts * w_e * (i_d * m.L_d + m.psi_f) / m.L_q
-            )
+            i_d0 = self._a_d * i_d + self._b_d * (self.u_d_prev + w_e * m.L_q * i_q)
+            i_q0 = self._a_q * i_q + self._b_q * (self.u_q_prev - w_e * (m.L_d * i_d + m.psi_f))
         else:
             i_d0, i_q0 = i_d, i_q
         # Eq. 3 (eq. 18 with the observer's g): u = L/T_s i* + (R - L/T_s) i0 + coupling - L g,
-        # with the error term scaled by the loop's gain fraction (1: deadbeat).
+        # with the error term scaled by the loop's gain fraction (1: deadbeat) and L/T_s = 1/b.
         u_d = self._k_d * (i_d_ref - i_d0) + m.R * i_d0 - w_e * m.L_q * i_q0 - m.L_d * g_d
         u_q = (
             self._k_q * (i_q_ref - i_q0) + m.R * i_q0 + w_e * (m.L_d * i_d0 + m.psi_f) - m.L_q * g_q

@@ -39,9 +39,10 @@ def hf_rms(x: np.ndarray, dt: float, window_s: float = AVERAGE_S) -> float:
 
     What a period-to-period chatter adds on top of the signal's own course (the quantisation
     noise a speed loop passes into u_q or i_q); the edges, where the window is incomplete, are
-    left out.
+    left out. The window spans at least three samples (at 1 kHz a 1 ms window would hold one
+    sample and leave nothing).
     """
-    n = max(1, round(window_s / dt))
+    n = max(3, round(window_s / dt))
     half = n // 2
     if len(x) <= 2 * half + 1:
         return math.nan

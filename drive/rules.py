@@ -120,6 +120,35 @@ def check_rate(motor: MotorParams, T_s: float) -> None:
         )
 
 
+PAPER_MOTOR_TOLERANCE = 2.0
+"""How far (a ratio) a motor may be from Table 1's for the paper's printed gains to be used."""
+
+
+def check_paper_motor(motor: MotorParams) -> None:
+    """Refuse the paper's printed gains on a motor far from Table 1's.
+
+    Raises
+    ------
+    TuningError
+        One line naming the parameter furthest off.
+    """
+    ref = MotorParams()
+    pairs = {
+        "R": (motor.R, ref.R),
+        "L": (motor.L, ref.L),
+        "psi_f": (motor.psi_f, ref.psi_f),
+        "J": (motor.J, ref.J),
+        "pole pairs": (motor.p, ref.p),
+    }
+    name, ratio = max(((k, max(a / b, b / a)) for k, (a, b) in pairs.items()), key=lambda kv: kv[1])
+    if ratio > PAPER_MOTOR_TOLERANCE:
+        raise TuningError(
+            f"the paper's printed gains are for Table 1's motor; this one's {name} is "
+            f"{ratio:.3g}x off (at most {PAPER_MOTOR_TOLERANCE:g}x): use baseline or improved, "
+            "whose gains follow the motor"
+        )
+
+
 def _pick(name: str, given: float | None, rule: float, ceiling: float, what: str) -> float:
     if given is None:
         return min(rule, ceiling)

@@ -18,13 +18,15 @@ from drive.presets import PRESETS
 from drive.rules import TuningError, min_rate_hz
 from drive.tuning import Bandwidths, DelayMode
 from drive.tuning_file import TuningFileError, parse_tuning, with_overrides
+from sim_backend.matrix import run_cell
 
 T_S = 1e-4
 MOTORS = sorted(Path(__file__).parent.parent.joinpath("examples", "motors").glob("*.toml"))
 
 
 def current_step(motor: MotorParams, plant: MotorParams, alpha_c: float, n: int) -> np.ndarray:
-    """i_q after a 1 A step of the reference, on an Euler R-L plant with one period of delay."""
+    """i_q after a 1 A step of the reference, on an R-L plant (exact zero-order hold, as the
+    rule-based current loop models it) with one period of delay."""
     ctrl = DeadbeatCurrentController(motor, DelayMode.TWO_STEP, T_S, bandwidth=alpha_c)
     ctrl.reset(0.0, 0.0)
     i = 0.0
@@ -34,7 +36,8 @@ def current_step(motor: MotorParams, plant: MotorParams, alpha_c: float, n: int)
         out[k] = i
         cmd = ctrl.compute(0.0, i, 0.0, 0.0, 1.0)
         ctrl.update(cmd, cmd.u_d, cmd.u_q)
-        i = (1.0 - plant.R * T_S / plant.L_q) * i + T_S / plant.L_q * u_now
+        a = math.exp(-plant.R * T_S / plant.L_q)
+        i = a * i + -math.expm1(-plant.R * T_S / plant.L_q) / plant.R * u_now
         u_now = cmd.u_q
     return out
 
@@ -141,3 +144,17 @@ def test_drive_run_refuses_bad_tuning_with_one_line_and_exit_2(
     assert result.exit_code == 2
     assert message in result.stderr
     assert "running" not in result.stderr  # refused before anything started
+
+
+def test_matrix_smoke_one_cell_runs_and_one_is_refused() -> None:
+    # The whole matrix is a benchmark (`drive bench control --matrix`); one cell of each kind.
+    by_name = {p.stem: p for p in MOTORS}
+    table1 = load_motor_file(by_name["paper_table1"])
+    cell = run_cell("paper_table1", table1, 10_000.0, "improved", PRESETS["improved"])
+    assert cell.refused is None and cell.faults == () and cell.stable
+    assert cell.dip_true_rpm > 0.0
+    servo = load_motor_file(by_name["servo_48v_7pp"])
+    refused = run_cell("servo_48v_7pp", servo, 1000.0, "baseline", PRESETS["baseline"])
+    assert refused.refused is not None and "at least 1867 Hz" in refused.refused
+    paper = run_cell("servo_48v_7pp", servo, 10_000.0, "baseline_paper", PRESETS["baseline_paper"])
+    assert paper.refused is not None and "printed gains are for Table 1" in paper.refused
