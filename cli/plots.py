@@ -155,7 +155,11 @@ def plot_matrix(cells: list[Cell], path: Path) -> None:
         ax.set_ylabel("load dip, true speed (r/min)")
         ax.set_yscale("log")
         ax.grid(True, axis="y", alpha=0.3)
-    axes[0][0].legend(fontsize=7)
+    handles = {}
+    for ax in axes[0]:
+        for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, h)
+    fig.legend(handles.values(), handles.keys(), loc="upper right", fontsize=7)
     fig.suptitle("matrix: r = refused by the rules, x = not stable or faulted", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
