@@ -187,3 +187,49 @@ def test_speed_estimator_wraps_across_the_encoder_zero() -> None:
     out = est.update(0.0)  # 0.01 rad later, across the wrap
     assert abs(out - 100.0) < 50.0
     assert cmath.isfinite(out)
+
+
+def eso_response_to_a_current_loop(
+    tuning: AdrcSpeedTuning, w: float, alpha: float, fed_measured: bool
+) -> tuple[complex, complex]:
+    """h per unit of a sinusoidal i_q reference through a current loop G = alpha / (s + alpha)
+    on w' = b0 i_q (no disturbance): the ESO fed the current that flows or the reference.
+
+    Returns the measured complex gain and G(j w)."""
+    ctrl = AdrcSpeedController(MOTOR, tuning, CurrentLimits(), T_S)
+    ctrl.reset(0.0)
+    g = alpha / (1j * w + alpha)
+    n = round(40 * 2 * math.pi / w / T_S)
+    k = np.arange(n)
+    rot = np.exp(1j * w * k * T_S)
+    i_ref = rot.real
+    i_q = (g * rot).real
+    speed = (MOTOR.b0 * g / (1j * w) * rot).real
+    h = np.empty(n)
+    cmd = SpeedCommand(0.0, 0.0, 0.0)
+    for j in range(n):
+        h[j] = ctrl.h(speed[j])
+        ctrl.update(0.0, speed[j], cmd, i_ref[j], i_q[j] if fed_measured else i_ref[j])
+    tail = k >= n // 2
+    return complex(2.0 * np.mean(h[tail] * np.conj(rot[tail]))), g
+
+
+@pytest.mark.parametrize("w", [100.0, 600.0])
+def test_eso_fed_the_reference_takes_the_current_loops_lag_for_a_load(w: float) -> None:
+    # LESO: h / u = -b0 w0^2 / (s + w0)^2 (derived by hand from eq. 10's observer with w = 0).
+    # With no disturbance, fed the current that flows, h is zero at every frequency; fed the
+    # reference, h = H_u(s) (1 - G(s)): the lag of a slow current loop (alpha = 600 rad/s, a
+    # plant L four times the model's) appears as a disturbance, and the loop answers it.
+    tuning = AdrcSpeedTuning(observer=SpeedObserverKind.LESO)
+    h_u = -MOTOR.b0 * W0**2 / (1j * w + W0) ** 2
+    got_ref, g = eso_response_to_a_current_loop(tuning, w, 600.0, fed_measured=False)
+    want = h_u * (1.0 - g)
+    # h is the small difference of the speed path and the current path: the current's
+    # zero-order hold (half a period) errs by w T_s / 2 of the current path, |H_u|.
+    assert abs(got_ref - want) <= (0.01 + w * T_S) * abs(h_u)
+    assert abs(want) > 0.1 * abs(h_u)
+    got_meas, _ = eso_response_to_a_current_loop(tuning, w, 600.0, fed_measured=True)
+    assert abs(got_meas) <= (0.01 + w * T_S) * abs(h_u * g)
+    # The paper's dual ESO has the same property: fed what flows, nothing is a disturbance.
+    dual, _ = eso_response_to_a_current_loop(AdrcSpeedTuning(), w, 600.0, fed_measured=True)
+    assert abs(dual) <= (0.01 + w * T_S) * abs(h_u * g)
