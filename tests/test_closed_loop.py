@@ -38,6 +38,8 @@ def test_load_dip_below_the_baselines_at_the_same_speed_bandwidth() -> None:
     base = run("load_step", "baseline")
     imp = run("load_step", "improved")
     assert imp["dip_rpm"] < base["dip_rpm"]
+    assert imp["dip_true_rpm"] < base["dip_true_rpm"]
+    assert imp["recovery_s"] < base["recovery_s"]
 
 
 @pytest.mark.parametrize(
