@@ -115,6 +115,11 @@ BandwidthOpt = Annotated[
     ),
 ]
 """``--bandwidth NAME=RAD_S``, repeatable."""
+IMaxOpt = Annotated[
+    float | None,
+    typer.Option("--i-max", help="Current-vector limit, A peak (default: the motor file's)."),
+]
+"""``--i-max A``: the radius of the current-vector limit."""
 
 
 def tuned_controller_or_fail(
@@ -123,15 +128,21 @@ def tuned_controller_or_fail(
     T_s: float,
     tuning: Path | None = None,
     bandwidth: list[str] | None = None,
+    i_max: float | None = None,
 ) -> ControllerConfig:
     """The preset ``name`` with the bandwidth overrides, checked for the motor and the rate.
 
-    The motor file's ``[limits] i_max`` becomes the current-vector limit. Everything is
+    ``--i-max``, or else the motor file's ``[limits] i_max``, becomes the current-vector
+    limit. Everything is
     checked here, before a bus is opened: a rate that does not resolve the motor or a
     bandwidth the rate does not support is one line and exit 2.
     """
     cfg = controller_from_option(name)
-    if mf.limits is not None:
+    if i_max is not None:
+        if not (math.isfinite(i_max) and i_max > 0):
+            fail(f"--i-max must be a positive number of amperes, got {i_max}")
+        cfg = replace(cfg, limits=CurrentLimits(i_q_max=i_max))
+    elif mf.limits is not None:
         cfg = replace(cfg, limits=CurrentLimits(i_q_max=mf.limits.i_max))
     if tuning is not None or bandwidth:
         if cfg.rule is None:

@@ -38,6 +38,7 @@ from cli.busopts import (
 )
 from cli.common import (
     BandwidthOpt,
+    IMaxOpt,
     JsonOut,
     TuningOpt,
     bench_motor_from_option,
@@ -245,6 +246,7 @@ def run(
     spin_us: SpinUs = 0.0,
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
+    i_max: IMaxOpt = None,
 ) -> None:
     """Run the control loop for a scenario and report its metrics.
 
@@ -255,7 +257,7 @@ def run(
     mf = bench_motor_from_option(motor)
     sc = resolve_scenario(scenario, speed, duration)
     T_s = sample_period(rate)
-    cfg = tuned_controller_or_fail(controller, mf, T_s, tuning, bandwidth)
+    cfg = tuned_controller_or_fail(controller, mf, T_s, tuning, bandwidth, i_max)
     if telemetry_decimation < 0:
         fail(f"--telemetry-decimation must be >= 0, got {telemetry_decimation}")
     if not 1 <= node <= 15:
