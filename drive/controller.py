@@ -21,12 +21,22 @@ from typing import NamedTuple
 from drive.current_control import DeadbeatCurrentController
 from drive.current_observer import CurrentDisturbanceObserver
 from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
+from drive.rules import check_paper_motor, check_rate, design
 from drive.speed_control import AdrcSpeedController, PiSpeedController
 from drive.speed_estimator import SpeedEstimator
-from drive.transforms import clarke, hexagon_limit, inverse_park, park
+from drive.transforms import (
+    INV_SQRT3,
+    clarke,
+    dead_time_error,
+    hexagon_limit,
+    inverse_park,
+    park,
+)
 from drive.tuning import (
     AdrcSpeedTuning,
+    Bandwidths,
     CurrentLimits,
+    CurrentLoopTuning,
     CurrentObserverTuning,
     DelayMode,
     PiSpeedTuning,
@@ -53,10 +63,17 @@ class ControllerConfig:
         Baseline (PI + deadbeat) or improved (ADRC + observer-compensated deadbeat).
     delay_mode : DelayMode
         Computation-delay handling of the deadbeat law; the improved scheme needs ``TWO_STEP``.
+    rule : Bandwidths or None
+        If given, the gains below are not used as they stand: ``drive.rules.design`` computes
+        them from the motor, the encoder and the control rate when the controller is built,
+        starting from these bandwidths (None in a field: the rule's). None keeps the gains as
+        written (the paper's presets), capped to the rate by ``rate_limited``.
     """
 
     scheme: Scheme = Scheme.IMPROVED
     delay_mode: DelayMode = DelayMode.TWO_STEP
+    rule: Bandwidths | None = None
+    current: CurrentLoopTuning = field(default_factory=CurrentLoopTuning)
     pi: PiSpeedTuning = field(default_factory=PiSpeedTuning)
     adrc: AdrcSpeedTuning = field(default_factory=AdrcSpeedTuning)
     current_observer: CurrentObserverTuning = field(default_factory=CurrentObserverTuning)
@@ -124,6 +141,12 @@ class ControlOutput(NamedTuple):
     theta_e: float
 
 
+FW_VOLTAGE_MARGIN = 0.95
+"""Field weakening starts where the commanded voltage exceeds this share of u_dc / sqrt 3:
+the rest is the current loop's headroom."""
+FW_I_D_FRACTION = 0.9
+"""Deepest field-weakening current, times the current limit (i_q keeps the rest)."""
+
 RATE_REFERENCE_HZ = 10_000.0
 """The rate the paper's gains are for; below it the bandwidths are capped (``rate_limited``)."""
 
@@ -166,6 +189,44 @@ def rate_limited(config: ControllerConfig, T_s: float) -> ControllerConfig:
     )
 
 
+def resolve(
+    config: ControllerConfig, motor: MotorParams, encoder: EncoderParams, T_s: float
+) -> ControllerConfig:
+    """The configuration with every gain fixed for a motor and a rate.
+
+    A rule-based configuration (``rule`` set) gets its gains from ``drive.rules.design``; one
+    with written gains is capped to the rate (``rate_limited``).
+
+    Raises
+    ------
+    drive.rules.TuningError
+        The rate does not resolve the motor, or a bandwidth exceeds what the rate supports.
+    """
+    check_rate(motor, T_s)
+    if config.rule is None:
+        check_paper_motor(motor)
+        return rate_limited(config, T_s)
+    d = design(
+        config.rule,
+        motor,
+        encoder,
+        T_s,
+        config.limits.i_q_max,
+        config.adrc,
+        config.current_observer,
+        config.current,
+    )
+    return replace(
+        config,
+        pi=d.pi,
+        adrc=d.adrc,
+        current_observer=d.current_observer,
+        estimator=d.estimator,
+        current=d.current,
+        rule=d.bandwidths,
+    )
+
+
 class DriveController:
     """Speed and current control of one axis for one scheme.
 
@@ -195,7 +256,7 @@ class DriveController:
         self.encoder = encoder
         self.inverter = inverter
         self.requested = config
-        config = self.config = rate_limited(config, T_s)
+        config = self.config = resolve(config, motor, encoder, T_s)
         self.T_s = T_s
         self.estimator = SpeedEstimator(config.estimator, T_s)
         self.speed: PiSpeedController | AdrcSpeedController
@@ -205,9 +266,32 @@ class DriveController:
             observer = CurrentDisturbanceObserver(motor, config.current_observer, T_s)
         else:
             self.speed = PiSpeedController(config.pi, config.limits, T_s)
-        self.current = DeadbeatCurrentController(motor, config.delay_mode, T_s, observer)
+        self.current = DeadbeatCurrentController(
+            motor, config.delay_mode, T_s, observer, config.current.bandwidth
+        )
+        self.u_dc = inverter.u_dc
+        self._i_max2 = config.limits.i_q_max**2
+        self._i_d_min = -FW_I_D_FRACTION * config.limits.i_q_max
+        fw = config.current.field_weakening
+        self._fw_k = 0.0 if fw is None else fw * T_s
+        self._dead_time = inverter.t_dead / T_s
+        self.i_d_ref = 0.0
+        self.saturated = False
+        w_f = config.current.reference_filter
+        # Exact discretisation of the first-order reference filter (1: no filter).
+        self._ref_alpha = 1.0 if w_f is None else 1.0 - math.exp(-w_f * T_s)
+        self.i_q_ref_filtered = 0.0
         self._advance = config.delay_mode.angle_advance * T_s
         self._count_to_rad = TWO_PI / encoder.counts_per_rev
+
+    def set_u_dc(self, u_dc: float) -> None:
+        """Take the DC-link voltage the ECU measured (``Status.u_dc``), V.
+
+        Every voltage decision uses it: the modulation limit, d-axis priority, field
+        weakening and the dead-time compensation. A non-positive reading is ignored.
+        """
+        if u_dc > 0.0:
+            self.u_dc = u_dc
 
     def theta_m(self, encoder_count: int) -> float:
         """Mechanical angle of an encoder count, rad (the encoder's own zero)."""
@@ -229,6 +313,9 @@ class DriveController:
             self.estimator.reset(self.theta_m(meas.encoder_count), w_m)
         w_m = self.estimator.w_m
         self.speed.reset(w_m, i_q)
+        self.i_q_ref_filtered = i_q
+        self.i_d_ref = 0.0
+        self.saturated = False
         self.current.reset(i_d, i_q, self.motor.p * w_m)
 
     def track(self, meas: Measurement) -> float:
@@ -264,18 +351,45 @@ class DriveController:
         w_m = self.estimator.update(self.theta_m(meas.encoder_count))
         w_e = p * w_m
 
+        i_d_ref = self.i_d_ref
         speed_cmd = self.speed.compute(w_m_ref, w_m)
-        i_q_ref = speed_cmd.i_q_ref
-        self.speed.update(w_m_ref, w_m, speed_cmd, i_q_ref)
+        # The current-vector limit: the d axis first, i_q within the rest of the circle.
+        i_q_room = math.sqrt(max(self._i_max2 - i_d_ref * i_d_ref, 0.0))
+        i_q_ref = max(-i_q_room, min(i_q_room, speed_cmd.i_q_ref))
+        # Under voltage saturation the current does not follow its reference: the speed loop
+        # is told what flows instead (the PI's tracking anti-windup; the ESO takes i_q always).
+        self.speed.update(w_m_ref, w_m, speed_cmd, i_q if self.saturated else i_q_ref, i_q)
+        i_q_ref = self.i_q_ref_filtered = self.i_q_ref_filtered + self._ref_alpha * (
+            i_q_ref - self.i_q_ref_filtered
+        )
 
-        cur = self.current.compute(i_d, i_q, w_e, 0.0, i_q_ref)
+        cur = self.current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref)
+        u_max = self.u_dc * INV_SQRT3
+        # d-axis priority on the circle the modulator realises in every direction: u_d holds
+        # the flux (and field weakening), u_q gets what is left.
+        u_d = max(-u_max, min(u_max, cur.u_d))
+        u_q_room = math.sqrt(u_max * u_max - u_d * u_d)
+        u_q = max(-u_q_room, min(u_q_room, cur.u_q))
+        self.saturated = u_q != cur.u_q or u_d != cur.u_d
+        if self._fw_k:
+            # Field weakening: integrate i_d down while the command exceeds the margin.
+            err = math.hypot(cur.u_d, cur.u_q) - FW_VOLTAGE_MARGIN * u_max
+            gain = self._fw_k / math.hypot(self.motor.R, w_e * self.motor.L_d)
+            self.i_d_ref = max(self._i_d_min, min(0.0, i_d_ref - gain * err))
         # The voltage is held in the stationary frame while the rotor turns: rotating it by the
         # angle at the middle of its application period makes its mean in the rotor frame right.
         theta_u = theta_e + self._advance * w_e
-        u_alpha, u_beta = hexagon_limit(
-            *inverse_park(cur.u_d, cur.u_q, theta_u), self.inverter.u_dc
-        )
-        u_d, u_q = park(u_alpha, u_beta, theta_u)
+        u_alpha, u_beta = inverse_park(u_d, u_q, theta_u)
+        if self._dead_time:
+            # Dead-time compensation: add the inverter's expected error back, with the sign of
+            # the current expected over the application period (the reference's).
+            e_alpha, e_beta = dead_time_error(
+                *inverse_park(i_d_ref, i_q_ref, theta_u),
+                self.u_dc * self._dead_time,
+                self.config.current.dead_time_band,
+            )
+            u_alpha, u_beta = hexagon_limit(u_alpha - e_alpha, u_beta - e_beta, self.u_dc)
+        # The motor sees the limited voltage (the compensation only cancels the dead time).
         self.current.update(cur, u_d, u_q)
 
         return ControlOutput(

@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 
 from drive.controller import ControllerConfig, Scheme, rate_limited
-from drive.params import MotorParams
+from drive.metrics import hf_rms
+from drive.params import EncoderParams, MotorParams
 from drive.presets import PRESETS
+from drive.profile import Profile
 from drive.tuning import DelayMode
 from sim_backend.closed_loop import BenchConfig, run_in_process
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.scenarios import PAPER_SCENARIOS, PlantRatios
 
 MOTOR = MotorParams()
 BENCH = BenchConfig()
@@ -30,10 +32,13 @@ def test_speed_step_no_overshoot_and_faster_than_baseline() -> None:
     assert imp["settling_s"] < base["settling_s"]
 
 
-def test_load_dip_below_0p6_of_baseline() -> None:
+def test_load_dip_below_the_baselines_at_the_same_speed_bandwidth() -> None:
+    # Both rule-based presets share alpha_s (docs/tuning.md): the dual ESO's w0 = 5 alpha_s
+    # is what makes the dip smaller, not a faster loop.
     base = run("load_step", "baseline")
     imp = run("load_step", "improved")
-    assert imp["dip_rpm"] < 0.6 * base["dip_rpm"]
+    assert imp["dip_rpm"] < base["dip_rpm"]
+    assert imp["dip_true_rpm"] < base["dip_true_rpm"]
     assert imp["recovery_s"] < base["recovery_s"]
 
 
@@ -48,7 +53,7 @@ def test_stable_in_every_mismatch_scenario(name: str, controller: str) -> None:
 
 def test_observer_suppresses_the_fs4_oscillation_of_the_doubled_model_inductance() -> None:
     # r = L_model / L_true = 2: two-step prediction alone has poles z^2 = -1 (paper-notes.md).
-    base = run("inductance_0p5x", "baseline")
+    base = run("inductance_0p5x", "baseline_paper")
     imp = run("inductance_0p5x", "improved_paper")
     assert imp["id_pp_a"] < 0.5 * base["id_pp_a"]
     assert imp["iq_track_rms_a"] < 0.6 * base["iq_track_rms_a"]
@@ -62,7 +67,7 @@ def test_literal_eq3_with_the_real_delay_oscillates_at_fs_over_6() -> None:
     spectrum = np.abs(np.fft.rfft(i_d - i_d.mean()))
     f = np.fft.rfftfreq(len(i_d), BENCH.T_s)
     assert f[np.argmax(spectrum)] == pytest.approx(1.0 / BENCH.T_s / 6.0, rel=0.03)
-    two_step = run_in_process(sc, PRESETS["baseline"], MOTOR, BENCH)
+    two_step = run_in_process(sc, PRESETS["baseline_paper"], MOTOR, BENCH)
     assert np.ptp(i_d) > 3.0 * np.ptp(two_step["i_d"][two_step.t > 0.05])
 
 
@@ -85,7 +90,8 @@ def test_runs_are_seeded_and_repeatable() -> None:
 
 def test_rate_limits_leave_the_paper_rate_alone() -> None:
     for cfg in PRESETS.values():
-        assert rate_limited(cfg, 1e-4) == cfg
+        if cfg.rule is None:
+            assert rate_limited(cfg, 1e-4) == cfg
 
 
 @pytest.mark.parametrize("rate_hz", [2000.0])
@@ -99,3 +105,39 @@ def test_every_preset_settles_at_the_rates_a_classic_can_bus_carries(
     assert m["settling_s"] < 0.25
     sc = PAPER_SCENARIOS["inductance_2x"]
     assert sc.evaluate(run_in_process(sc, PRESETS[controller], MOTOR, bench))["stable"] is True
+
+
+@pytest.mark.parametrize(("L", "R"), [(0.25, 0.5), (0.25, 2.0), (4.0, 0.5), (4.0, 2.0)])
+@pytest.mark.parametrize("controller", ["baseline", "improved"])
+def test_rule_based_presets_hold_over_plant_L_0p25_to_4x_and_R_0p5_to_2x(
+    controller: str, L: float, R: float
+) -> None:
+    # The corners of the range at 1000 r/min, 5 N m. Deadbeat (the paper's presets) cannot:
+    # at L = 0.25x its error poles are z^2 = 1 - 4. The ripple bound is 30 % of the load
+    # current: a limit cycle held by the voltage limit passes the "stable" check alone.
+    sc = replace(PAPER_SCENARIOS["nominal_1000"], plant=PlantRatios(L=L, R=R), duration=0.2)
+    m = sc.evaluate(run_in_process(sc, PRESETS[controller], MOTOR, BENCH))
+    assert m["stable"] is True
+    assert m["iq_pp_a"] < 0.3 * m["iq_mean_a"]
+
+
+@pytest.mark.parametrize(
+    ("counts", "speed_rpm", "iq_ref_pp_max"),
+    [(16384, 300.0, 0.5), (16384, 366.2109375, 1.2), (10000, 300.0, 1.0)],
+    ids=["16384-300rpm", "16384-10-counts-per-period", "10000-300rpm"],
+)
+@pytest.mark.parametrize("controller", ["baseline", "improved"])
+def test_encoder_quantisation_does_not_become_torque_ripple(
+    controller: str, counts: int, speed_rpm: float, iq_ref_pp_max: float
+) -> None:
+    sc = replace(
+        PAPER_SCENARIOS["nominal_1000"],
+        speed_ref_rpm=Profile.constant(speed_rpm),
+        tau_load=Profile.constant(0.0),
+        duration=0.15,
+    )
+    bench = replace(BENCH, encoder=EncoderParams(counts_per_rev=counts))
+    tr = run_in_process(sc, PRESETS[controller], MOTOR, bench)
+    m = tr.t >= 0.05
+    assert np.ptp(tr["i_q_ref"][m]) <= iq_ref_pp_max
+    assert hf_rms(tr["u_q"][m], BENCH.T_s) <= 8.0
