@@ -480,7 +480,10 @@ def run_scenario(sc: Scenario, model: MotorFile, true: MotorFile) -> dict[str, A
 ROUND_TRIP_TOLERANCE = {
     # Absolute tolerances: the true-parameter metrics are a few r/min and tens of ms.
     "overshoot_rpm": 1.0,
-    "settling_s": 0.01,
+    # Settling to +-2 r/min is the first time the speed stays in a band that the response's
+    # ripple grazes: with the true file alone, sensor-noise seeds 0-3 give 42.5, 29.8, 29.9
+    # and 30.0 ms on the 3-pole-pair cell. A tolerance under that spread would judge the seed.
+    "settling_s": 0.015,
     "dip_rpm": 1.0,
     "rise_rpm": 1.0,
     "recovery_s": 0.01,
