@@ -26,6 +26,7 @@ from .bus import (
 )
 from .codec import (
     DATABASE,
+    FOREIGN_KEYS,
     LAYOUT_OF,
     LAYOUTS,
     NO_COUNTER,
@@ -41,6 +42,7 @@ from .codec import (
 )
 from .dbc import (
     DEFAULT_NODE,
+    EXTENDED_FLAG,
     dbc_for_node,
     dbc_text,
     dbc_text_for_node,
@@ -69,6 +71,8 @@ from .values import Fault, HostState, Request, State
 __all__ = [
     "DATABASE",
     "DEFAULT_NODE",
+    "EXTENDED_FLAG",
+    "FOREIGN_KEYS",
     "LAYOUTS",
     "LAYOUT_OF",
     "MESSAGE_CLASSES",

@@ -58,7 +58,10 @@ class Rejection(Enum):
     """Why a frame was rejected; the value is the key of the rejection counters."""
 
     UNKNOWN_ID = "unknown_id"
-    """Extended ID, ID above 0x7FF, node id 0 or a message type that the DBC does not define."""
+    """Extended ID, ID above 0x7FF, node id 0 or a message type that the DBC does not define.
+
+    ``decode`` returns it; a ``Receiver`` counts such frames as ``foreign`` instead (other
+    devices' traffic), never as rejections."""
     LENGTH = "length"
     """DLC differs from the DBC's."""
     CRC = "crc"
@@ -71,6 +74,12 @@ class Rejection(Enum):
 
 REJECTION_KEYS: tuple[str, ...] = tuple(r.value for r in Rejection)
 """Keys of ``Receiver.rejected``: crc, counter, length, unknown_id (contract) and value."""
+
+FOREIGN_KEYS: tuple[str, ...] = ("extended_id", "unknown_id", "not_addressed")
+"""Keys of ``Receiver.foreign``: frames of other devices, which a node never acts on and which
+never count as errors: extended (29-bit) identifiers, standard identifiers outside the DBC
+(node 0 or an undefined message type), and the protocol's frames not addressed to this receiver
+(another node id, or a message type it does not take)."""
 
 
 class Decoded(NamedTuple):
@@ -575,10 +584,13 @@ class Transmitter:
 class Receiver:
     """Receiver side: decodes, filters, checks E2E per (message, node) and counts rejections.
 
-    A frame of a known message type for another node, or of a type not in ``accept``, is
-    ignored (counted in ``ignored``): on a shared bus that is other nodes' normal traffic, not
-    an error. Every other frame is either returned (accepted) or rejected and counted by reason
-    in ``rejected``; a rejected frame is never returned.
+    Only frames of this receiver's message types and node, with standard identifiers, take part
+    in E2E supervision. Every other frame is foreign (counted in ``foreign`` by kind, never
+    decoded, never an error): an extended identifier (``is_extended_id`` or ``EXTENDED_FLAG``
+    in ``arbitration_id``, whatever its low 11 bits), a standard identifier outside the DBC,
+    another node's frame or a type not in ``accept``: on a shared bus that is other devices'
+    normal traffic. Every frame of its own is either returned (accepted) or rejected and
+    counted by reason in ``rejected``; a rejected frame is never returned.
 
     Parameters
     ----------
@@ -590,15 +602,29 @@ class Receiver:
     Attributes
     ----------
     rejected : dict of str to int
-        Rejections by reason: ``crc``, ``counter``, ``length``, ``unknown_id``, ``value``.
-    accepted, ignored, lost : int
-        Accepted frames, ignored frames, and frames known lost from counter gaps the E2E
-        tolerance accepted (``OK_SOME_LOST``).
+        Rejections by reason: ``crc``, ``counter``, ``length``, ``unknown_id`` (always 0: such
+        frames are foreign), ``value``.
+    foreign : dict of str to int
+        Frames not for this receiver, by kind (``FOREIGN_KEYS``).
+    accepted, ignored, lost, rejections : int
+        Accepted frames, frames not addressed to this receiver (``foreign["not_addressed"]``),
+        frames known lost from counter gaps the E2E tolerance accepted (``OK_SOME_LOST``), and
+        all rejections together.
     last : E2EResult or Rejection or None
         Verdict on the last frame not ignored.
     """
 
-    __slots__ = ("_accept", "_checks", "accepted", "ignored", "last", "lost", "node", "rejected")
+    __slots__ = (
+        "_accept",
+        "_checks",
+        "accepted",
+        "foreign",
+        "last",
+        "lost",
+        "node",
+        "rejected",
+        "rejections",
+    )
 
     def __init__(
         self, node: int | None = DEFAULT_NODE, accept: Iterable[type[Message]] | None = None
@@ -608,8 +634,9 @@ class Receiver:
         self._accept = frozenset(LAYOUT_OF[c].message_type for c in classes)
         self._checks: dict[int, e2e.CounterCheck] = {}
         self.rejected: dict[str, int] = dict.fromkeys(REJECTION_KEYS, 0)
+        self.foreign: dict[str, int] = dict.fromkeys(FOREIGN_KEYS, 0)
         self.accepted = 0
-        self.ignored = 0
+        self.rejections = 0
         self.lost = 0
         self.last: e2e.E2EResult | Rejection | None = None
 
@@ -628,20 +655,21 @@ class Receiver:
         Returns
         -------
         Decoded or None
-            The frame if accepted; None if ignored or rejected (see ``rejected`` and ``last``).
+            The frame if accepted; None if foreign or rejected (see ``foreign``, ``rejected``
+            and ``last``).
         """
-        # Filter before decoding: other nodes' traffic is neither decoded nor counted.
+        # Filter before decoding: other devices' traffic is neither decoded nor checked.
         if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
-            self._reject(Rejection.UNKNOWN_ID)
+            self.foreign["extended_id"] += 1
             return None
         decoder = _DECODERS[arbitration_id >> NODE_BITS]
         if decoder is None or not arbitration_id & NODE_MASK:
-            self._reject(Rejection.UNKNOWN_ID)
+            self.foreign["unknown_id"] += 1
             return None
         if (arbitration_id >> NODE_BITS) not in self._accept or (
             self.node is not None and arbitration_id & NODE_MASK != self.node
         ):
-            self.ignored += 1
+            self.foreign["not_addressed"] += 1
             return None
         result = decoder(arbitration_id, data)
         if isinstance(result, Rejection):
@@ -658,6 +686,7 @@ class Receiver:
             # Identity first: ``accepted`` hashes an Enum, which costs a Python call.
             if verdict is not e2e.RESULT_OK and not verdict.accepted:
                 self.rejected[Rejection.COUNTER.value] += 1
+                self.rejections += 1
                 return None
             self.lost += verdict.lost
         else:
@@ -665,6 +694,12 @@ class Receiver:
         self.accepted += 1
         return decoded
 
+    @property
+    def ignored(self) -> int:
+        """Frames of the protocol not addressed to this receiver (another node, another type)."""
+        return self.foreign["not_addressed"]
+
     def _reject(self, reason: Rejection) -> None:
         self.last = reason
         self.rejected[reason.value] += 1
+        self.rejections += 1

@@ -20,6 +20,10 @@ MIN_NODE = 1
 MAX_NODE = NODE_MASK
 """Node ids are 1..15; 0 is reserved (never sent, rejected as an unknown id on reception)."""
 MAX_STANDARD_ID = 0x7FF
+EXTENDED_FLAG = 0x80000000
+"""Set in a node-side ``arbitration_id`` for a 29-bit (extended) identifier, as SocketCAN's
+``CAN_EFF_FLAG`` does: nodes see frames as ``(arbitration_id, data)``, and an extended frame
+whose low 11 bits equal one of ours must never pass for it."""
 
 DATA_ID_ATTRIBUTE = "E2EDataID"
 MAX_DELTA_ATTRIBUTE = "E2EMaxDeltaCounter"

@@ -189,12 +189,15 @@ class MonitorSummary:
         Frames decoded and frames left out by the filters.
     rejected : dict of str to int
         Rejections by reason: ``crc``, ``counter``, ``length``, ``unknown_id``, ``value``.
+    foreign : dict of str to int
+        Other devices' frames: ``extended_id`` (29-bit) and ``unknown_id`` (standard, outside
+        the DBC); never rejections.
     gaps, lost : int
         Counter gaps and frames known lost, every message and node.
     messages : dict of str to MessageSummary
         Per message selected by the filters or seen (accepted or rejected), in DBC order.
     unknown_ids : dict of int to int
-        Rejected ``unknown_id`` frames by arbitration ID.
+        Foreign frames by arbitration ID (-1 for all extended IDs).
     first_timestamp, last_timestamp : float or None
         Span of the frames fed.
     """
@@ -203,6 +206,7 @@ class MonitorSummary:
     accepted: int
     ignored: int
     rejected: dict[str, int]
+    foreign: dict[str, int]
     gaps: int
     lost: int
     messages: dict[str, MessageSummary]
@@ -222,7 +226,9 @@ class MonitorSummary:
                 "accepted": self.accepted,
                 "ignored": self.ignored,
                 "rejected": sum(self.rejected.values()),
+                "foreign": sum(self.foreign.values()),
             },
+            "foreign": dict(self.foreign),
             "frames_per_message": {k: m.frames for k, m in self.messages.items()},
             "rejected": dict(self.rejected),
             "counter_gaps": {"gaps": self.gaps, "lost": self.lost},
@@ -269,9 +275,11 @@ class BusMonitor:
         Per (message, node), in order of first appearance.
     rejected : dict of str to int
         Every rejection by reason (contract keys ``crc``, ``counter``, ``length``,
-        ``unknown_id``, plus ``value``).
+        ``unknown_id``, plus ``value``); ``unknown_id`` stays 0: such frames are foreign.
+    foreign : dict of str to int
+        Other devices' frames by kind: ``extended_id``, ``unknown_id`` (as ``Receiver``).
     unknown_ids : dict of int to int
-        ``unknown_id`` rejections by arbitration ID (-1 for extended IDs).
+        Foreign frames by arbitration ID (-1 for extended IDs).
     received, accepted, ignored, gaps, lost : int
         Totals.
 
@@ -289,6 +297,7 @@ class BusMonitor:
         self._checks: dict[int, CounterCheck] = {}
         self.stats: dict[tuple[str, int], MessageStats] = {}
         self.rejected: dict[str, int] = _zero_rejections()
+        self.foreign: dict[str, int] = {"extended_id": 0, "unknown_id": 0}
         self.unknown_ids: dict[int, int] = {}
         self.received = 0
         self.accepted = 0
@@ -329,28 +338,26 @@ class BusMonitor:
         data : bytes-like
             The payload.
         is_extended_id : bool
-            29-bit identifier (never ours: rejected as ``unknown_id``).
+            29-bit identifier (never ours: a foreign frame).
 
         Returns
         -------
         Record or Rejection or None
-            The decoded frame if accepted; the reason if rejected; None if the filters leave
-            it out.
+            The decoded frame if accepted; the reason if rejected (``UNKNOWN_ID`` for a
+            foreign frame, which is counted in ``foreign``, not in ``rejected``); None if the
+            filters leave it out.
         """
         self.received += 1
         if self.first_timestamp is None:
             self.first_timestamp = timestamp
         self.last_timestamp = timestamp
         if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
-            key = -1 if is_extended_id else arbitration_id
-            self.unknown_ids[key] = self.unknown_ids.get(key, 0) + 1
-            return self._reject(Rejection.UNKNOWN_ID, None)
+            return self._foreign("extended_id", -1)
         message_type = arbitration_id >> NODE_BITS
         node = arbitration_id & NODE_MASK
         name = _NAME_OF_TYPE.get(message_type)
         if name is None or node == 0:
-            self.unknown_ids[arbitration_id] = self.unknown_ids.get(arbitration_id, 0) + 1
-            return self._reject(Rejection.UNKNOWN_ID, None)
+            return self._foreign("unknown_id", arbitration_id)
         if message_type not in self._accept or (self.node is not None and node != self.node):
             self.ignored += 1
             return None
@@ -359,6 +366,11 @@ class BusMonitor:
         if isinstance(result, Rejection):
             return self._reject(result, stats)
         return self._accept_frame(timestamp, arbitration_id, bytes(data[:1]), result, stats)
+
+    def _foreign(self, kind: str, key: int) -> Rejection:
+        self.foreign[kind] += 1
+        self.unknown_ids[key] = self.unknown_ids.get(key, 0) + 1
+        return Rejection.UNKNOWN_ID
 
     def _accept_frame(
         self,
@@ -438,6 +450,7 @@ class BusMonitor:
             accepted=self.accepted,
             ignored=self.ignored,
             rejected=dict(self.rejected),
+            foreign=dict(self.foreign),
             gaps=self.gaps,
             lost=self.lost,
             messages=messages,

@@ -26,8 +26,11 @@ from typing import Protocol
 
 import can
 
+from .dbc import EXTENDED_FLAG
+
 Frame = tuple[int, bytes]
-"""(arbitration_id, data) of a classic CAN frame."""
+"""(arbitration_id, data) of a classic CAN frame; ``EXTENDED_FLAG`` set in the identifier for a
+29-bit one (as SocketCAN marks it), so that nodes never mistake it for a standard frame."""
 
 
 class Node(Protocol):
@@ -80,14 +83,22 @@ class FrameMessage(can.Message):
 
 
 def to_message(frame: Frame, timestamp: float) -> can.Message:
-    """A python-can message for a frame (classic CAN, standard ID)."""
+    """A python-can message for a frame (classic CAN; extended when ``EXTENDED_FLAG`` is set)."""
+    fid = frame[0]
+    extended = fid >= EXTENDED_FLAG
     return FrameMessage(
-        arbitration_id=frame[0],
+        arbitration_id=fid & ~EXTENDED_FLAG if extended else fid,
         data=frame[1],
-        is_extended_id=False,
+        is_extended_id=extended,
         timestamp=timestamp,
         check=False,
     )
+
+
+def frame_id_of(msg: can.Message) -> int:
+    """The identifier a node sees for a received message: ``EXTENDED_FLAG`` marks a 29-bit one."""
+    fid: int = msg.arbitration_id
+    return fid | EXTENDED_FLAG if msg.is_extended_id else fid
 
 
 CAN_ERR_BUSOFF = 0x40
@@ -219,7 +230,7 @@ class Lockstep:
                         pending[i] = 0
                         break
                     moved = True
-                    fid = msg.arbitration_id
+                    fid = frame_id_of(msg)
                     data = bytes(msg.data)
                     for on_frame in on_frames:
                         out = on_frame(fid, data, now)
@@ -339,8 +350,9 @@ def run_realtime(
             at = now
             if rx_timestamps and msg.timestamp:
                 at = min(now, msg.timestamp - epoch_offset)
+            fid = frame_id_of(msg)
             for node in nodes:
-                send(node.on_frame(msg.arbitration_id, data, at), now)
+                send(node.on_frame(fid, data, at), now)
             if tick_after_frame:
                 for node in nodes:
                     send(node.tick(now), now)

@@ -47,6 +47,8 @@ class Fault(IntEnum):
     HOST_HEARTBEAT_LOST = 8
     FEEDBACK_LOST = 9
     INTERNAL = 10
+    SECOND_MASTER = 11
+    """Another node sends this node's host commands (VoltageCommand, Control, HostHeartbeat)."""
 
 
 class HostState(IntEnum):

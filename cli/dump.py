@@ -199,7 +199,8 @@ class LiveView:
         table = Table(
             title=f"{self.title}  {elapsed:.1f} s  {m.received} frames",
             caption=f"rejected: {rejected}; counter gaps {m.gaps} ({m.lost} frames lost);"
-            f" filtered out {m.ignored}",
+            f" filtered out {m.ignored}; foreign (other devices): extended ids"
+            f" {m.foreign['extended_id']}, unknown ids {m.foreign['unknown_id']}",
             expand=False,
         )
         table.add_column("message")
@@ -223,8 +224,8 @@ class LiveView:
                 latest,
             )
         for arbitration_id, n in sorted(m.unknown_ids.items()):
-            label = "extended" if arbitration_id < 0 else f"0x{arbitration_id:03X}"
-            table.add_row(f"unknown {label}", "", "", "", "", "", str(n), "")
+            label = "extended ids" if arbitration_id < 0 else f"0x{arbitration_id:03X}"
+            table.add_row(f"foreign {label}", "", str(n), "", "", "", "", "")
         return table
 
 
@@ -251,7 +252,7 @@ def _print_summary(summary: MonitorSummary, result: CaptureResult) -> None:
     typer.echo(
         f"{result.frames} frames in {result.duration_s:.2f} s: {summary.accepted} decoded,"
         f" {sum(summary.rejected.values())} rejected, {summary.ignored} filtered out,"
-        f" {result.error_frames} error frames"
+        f" {sum(summary.foreign.values())} foreign, {result.error_frames} error frames"
     )
     for name, m in summary.messages.items():
         if not (m.frames or any(m.rejected.values())):
@@ -261,6 +262,7 @@ def _print_summary(summary: MonitorSummary, result: CaptureResult) -> None:
             f" (lost {m.lost})  rejected {sum(m.rejected.values())}"
         )
     typer.echo("rejected: " + ", ".join(f"{k} {v}" for k, v in summary.rejected.items()))
+    typer.echo("foreign: " + ", ".join(f"{k} {v}" for k, v in summary.foreign.items()))
 
 
 def dump(

@@ -286,6 +286,7 @@ def run(
                 bench = BenchConfig(T_s=T_s, encoder=mf.encoder, seed=seed)
                 res = run_lockstep(sc, cfg, mf.motor, bench, host_config=hc, log=log, inject=spec)
                 report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
+                rx_foreign = res.frames.foreign
                 missed = res.missed_deadlines
                 injected = res.injected if spec.active else {}
                 extra = {
@@ -293,6 +294,7 @@ def run(
                         "state": res.ecu_state,
                         "fault": res.ecu_fault,
                         "rejected": res.ecu_rejected,
+                        "foreign": res.ecu_foreign,
                         "late_commands": res.late_commands,
                     },
                     "injected_by_direction": res.injected_by_direction,
@@ -310,6 +312,7 @@ def run(
                         bus.shutdown()
                 assert host.recorder is not None
                 report, trace, rx_rejected = host.report, host.recorder.build(), host.rx.rejected
+                rx_foreign = host.rx.foreign
                 missed = report.missed_deadlines
     except KeyboardInterrupt:
         fail("interrupted; the power stage was switched off")
@@ -331,7 +334,12 @@ def run(
         "final_state": report.final_state.name if report.final_state is not None else None,
         "faults": report.faults,
         "host_fault": report.host_fault,
-        "frames": {"sent": report.sent, "received": report.received, "rejected": rx_rejected},
+        "frames": {
+            "sent": report.sent,
+            "received": report.received,
+            "rejected": rx_rejected,
+            "foreign": rx_foreign,
+        },
         "injected": injected,
         "missed_deadlines": missed,
         "coasted_periods": report.coasted_periods,

@@ -138,6 +138,7 @@ def sim(
         "missed_deadlines": ecu.missed_deadlines,
         "late_commands": ecu.late_commands,
         "rejected": ecu.rejected,
+        "foreign": ecu.foreign,
         "injected": node_.injected if isinstance(node_, InjectedEcu) else {},
         "injected_by_direction": (
             node_.injected_by_direction if isinstance(node_, InjectedEcu) else {}

@@ -20,6 +20,13 @@ What it does, in order:
 A fault reported by the ECU while running stops the run (the ECU has already switched its
 power stage off); the host records it and walks the ECU back to SWITCH_ON_DISABLED.
 
+One master: the host is the only sender of its node's ``VoltageCommand``, ``Control`` and
+``HostHeartbeat``. Hearing one of them (with a correct CRC) that it did not send itself (a bus
+that echoes the sender's frames, as udp_multicast does, hands back only what it sent), or a
+``Status`` whose state moves where none of its requests leads (not a fault, not a transition the
+drive takes by itself), is ``SECOND_MASTER``: recorded, and the host stops the drive as for a
+fault (DISABLE_VOLTAGE until SWITCH_ON_DISABLED).
+
 Robustness (``docs/faults.md``):
 
 - a Feedback that never arrived (a gap in its alive counter, which the host follows itself,
@@ -35,10 +42,12 @@ Robustness (``docs/faults.md``):
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from can_protocol import (
+    LAYOUT_OF,
     Control,
     Feedback,
     HostHeartbeat,
@@ -50,15 +59,29 @@ from can_protocol import (
     TelemetryVoltage,
     Transmitter,
     VoltageCommand,
+    decode,
+    frame_id,
 )
+from can_protocol.codec import Rejection
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import PendingRequest, next_request_towards
+from drive.cia402 import (
+    PendingRequest,
+    apply_request,
+    automatic_transition,
+    next_request_towards,
+)
 from drive.controller import ControlOutput, DriveController, Measurement, Scheme
 from drive.params import rpm_to_rad_s
 from drive.trace import TraceRecorder
 
 Frame = tuple[int, bytes]
 """(arbitration_id, data) of a classic CAN frame."""
+
+_MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
+"""What only this host sends to its node."""
+
+_ECHO_DEPTH = 16
+"""Frames of each command remembered as sent: an echo arrives within one counter cycle."""
 
 
 @dataclass(frozen=True)
@@ -175,6 +198,13 @@ class HostNode:
         self._status_k: int | None = None
         self._status_periods = max(1, round(self.config.status_timeout_s / self.config.T_s))
         self._lost: str | None = None
+        self._requested: set[Request] = set()  # requests sent since the drive's last change
+        node = self.config.node_id
+        # What this host sent of each command, to tell a bus's echo from a second master.
+        self._sent_recently: dict[int, deque[bytes]] = {
+            frame_id(LAYOUT_OF[c].message_type, node): deque(maxlen=_ECHO_DEPTH)
+            for c in _MASTER_COMMANDS
+        }
 
     @property
     def done(self) -> bool:
@@ -196,6 +226,8 @@ class HostNode:
         if self._t0 is None:
             self._t0 = now
         self.report.received += 1
+        if arbitration_id in self._sent_recently:
+            return self._heard_command(arbitration_id, data)
         decoded = self.rx.receive(arbitration_id, data)
         if decoded is None or self._lost is not None:
             return []
@@ -253,6 +285,27 @@ class HostNode:
             return self._peer_lost(f"no Status for {ms:.0f} ms of ECU time")
         return []
 
+    def _heard_command(self, fid: int, data: bytes) -> list[Frame]:
+        """One of this node's host commands on the bus: our own echo, or a second master."""
+        if data in self._sent_recently[fid]:
+            return []  # the bus hands our own frame back
+        decoded = decode(fid, data)
+        if isinstance(decoded, Rejection):
+            return []  # noise, which no receiver acts on
+        name = type(decoded.message).__name__
+        return self._second_master(f"another node sends this node's {name} (ID 0x{fid:03X})")
+
+    def _second_master(self, why: str) -> list[Frame]:
+        """Stop the drive as for a fault: someone else commands it too."""
+        if self._lost is not None or Fault.SECOND_MASTER.name in self.report.faults:
+            return []
+        self.report.faults.append(Fault.SECOND_MASTER.name)
+        self.report.host_fault = f"{Fault.SECOND_MASTER.name}: {why}"
+        if self.state is not HostState.STOPPED:
+            self.state = HostState.FAULT
+        self._pending.clear()
+        return self._request_next()
+
     def _peer_lost(self, why: str) -> list[Frame]:
         self._lost = why
         self.report.faults.append(Fault.FEEDBACK_LOST.name)
@@ -274,7 +327,9 @@ class HostNode:
 
     def _on_status(self, msg: Status) -> list[Frame]:
         state = State(msg.state)
-        changed = state is not self.ecu_state
+        previous = self.ecu_state
+        changed = state is not previous
+        unexplained = changed and previous is not None and not self._explained(previous, state)
         self.ecu_state = state
         self.report.final_state = state
         self.report.missed_deadlines = msg.missed_deadlines
@@ -289,8 +344,23 @@ class HostNode:
             self.state = HostState.FAULT
         if not changed:
             return []  # a periodic Status: a request in flight is resent on its own timer
+        self._requested.clear()
+        if unexplained:
+            assert previous is not None
+            return self._second_master(
+                f"Status went from {previous.name} to {state.name} without a request of this host"
+            )
         self._pending.clear()
         return self._request_next()
+
+    def _explained(self, previous: State, state: State) -> bool:
+        """Whether a change of the drive's state is one this host asked for (with a request
+        sent since the last change), a fault, or a transition the drive takes by itself."""
+        if state in (State.FAULT_REACTION_ACTIVE, State.FAULT):
+            return True
+        if automatic_transition(previous) is state:
+            return True
+        return any(apply_request(previous, r) is state for r in self._requested)
 
     def _target(self) -> State | None:
         if self.state is HostState.HANDSHAKE:
@@ -331,7 +401,13 @@ class HostNode:
 
     def _send(self, message: object) -> Frame:
         self.report.sent += 1
-        return self.tx.encode(message)  # type: ignore[arg-type]
+        frame = self.tx.encode(message)  # type: ignore[arg-type]
+        if isinstance(message, Control):
+            self._requested.add(message.request)
+        sent = self._sent_recently.get(frame[0])
+        if sent is not None:
+            sent.append(frame[1])
+        return frame
 
     # -- control ---------------------------------------------------------------------------
 

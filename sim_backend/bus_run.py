@@ -38,6 +38,8 @@ class FrameCounts:
     sent: int
     received: int
     rejected: dict[str, int]
+    foreign: dict[str, int]
+    """Other devices' frames, never acted on (``can_protocol.FOREIGN_KEYS``)."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,7 @@ class BusRunResult:
     host: HostReport
     frames: FrameCounts
     ecu_rejected: dict[str, int]
+    ecu_foreign: dict[str, int]
     ecu_state: str
     ecu_fault: str
     missed_deadlines: int
@@ -145,8 +148,11 @@ def run_lockstep(
     return BusRunResult(
         trace=host.recorder.build(),
         host=host.report,
-        frames=FrameCounts(host.report.sent, host.report.received, dict(host.rx.rejected)),
+        frames=FrameCounts(
+            host.report.sent, host.report.received, dict(host.rx.rejected), dict(host.rx.foreign)
+        ),
         ecu_rejected=dict(ecu.rejected),
+        ecu_foreign=ecu.foreign,
         ecu_state=ecu.state.name,
         ecu_fault=ecu.fault.name,
         missed_deadlines=ecu.missed_deadlines,

@@ -48,10 +48,15 @@ currents beyond ``i_max``), ``OVERSPEED`` (speed from the encoder's count differ
 period), ``ENCODER`` (a count jump beyond what ``overspeed_rpm`` with margin allows),
 ``OVERVOLTAGE``/``UNDERVOLTAGE`` (the measured DC link, see ``set_u_dc``), ``HOST_HEARTBEAT_LOST``
 (``HostHeartbeat`` silent for ``heartbeat_timeout_s`` of ECU time, once one has been seen);
-and, as they happen, ``WATCHDOG`` and ``E2E`` (``max_consecutive_e2e_errors`` rejected frames
-in a row, counting only frames addressed to this node). A fault switches the power stage off at
-once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the next period) and latches until
-``FAULT_RESET``; a fault while one is latched keeps the first.
+and, as they happen, ``WATCHDOG``, ``E2E`` (``max_consecutive_e2e_errors`` rejected frames
+in a row, counting only frames addressed to this node: other devices' frames, extended ones
+included, are foreign and never count) and ``SECOND_MASTER``: a second sender of this node's
+host commands, recognised by a frame (with a correct CRC) that one host never sends: a second
+``VoltageCommand`` answering the same ``Feedback`` with another alive counter, or a
+``VoltageCommand``, ``Control`` or ``HostHeartbeat`` that repeats the last accepted one's
+alive counter with other content (a bus's duplicate of a frame repeats its content too).
+A fault switches the power stage off at once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the
+next period) and latches until ``FAULT_RESET``; a fault while one is latched keeps the first.
 """
 
 from __future__ import annotations
@@ -63,6 +68,7 @@ from dataclasses import dataclass, replace
 from can_protocol import (
     LAYOUT_OF,
     Control,
+    Decoded,
     Fault,
     Feedback,
     HostHeartbeat,
@@ -73,8 +79,10 @@ from can_protocol import (
     Status,
     Transmitter,
     VoltageCommand,
+    decode,
     frame_id,
 )
+from can_protocol.e2e import E2EResult, E2EStatus
 from can_protocol.inject import DelayLine, InjectionSpec, Injector, add_counts
 from drive import cia402
 from drive.params import rpm_to_rad_s
@@ -204,7 +212,9 @@ class EcuConfig:
         return math.ceil(self.encoder_jump_margin * self.overspeed_counts(counts_per_rev)) + 1
 
 
-_ACCEPTED = (Control, VoltageCommand, HostHeartbeat, LoadCommand)
+_HOST_COMMANDS = (Control, VoltageCommand, HostHeartbeat)
+"""What one host, and only one, sends to this node."""
+_ACCEPTED = (*_HOST_COMMANDS, LoadCommand)
 _ZERO = (0.0, 0.0)
 
 
@@ -244,6 +254,13 @@ class EcuNode:
         self._catch_up = self._watchdog_periods + 1
         self._tx = Transmitter(config.node_id)
         self._rx = Receiver(config.node_id, accept=_ACCEPTED)
+        node = config.node_id
+        self._voltage_id = frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
+        # The last accepted frame of each of the host's commands: what a repeat is compared to.
+        self._host_frames: dict[int, bytes] = {
+            frame_id(LAYOUT_OF[c].message_type, node): b"" for c in _HOST_COMMANDS
+        }
+        self._answer_counter = -1  # alive counter of the accepted answer to Feedback k
 
         self._state = cia402.INITIAL_STATE
         self._fault = Fault.NONE
@@ -315,6 +332,11 @@ class EcuNode:
     def rejected(self) -> dict[str, int]:
         """The receiver's rejection counts (crc, counter, length, unknown_id, value); a copy."""
         return dict(self._rx.rejected)
+
+    @property
+    def foreign(self) -> dict[str, int]:
+        """Frames of other devices seen and never acted on, by kind (``FOREIGN_KEYS``); a copy."""
+        return dict(self._rx.foreign)
 
     @property
     def tau_load(self) -> float:
@@ -396,18 +418,23 @@ class EcuNode:
         """
         self._require_started()
         rx = self._rx
-        ignored = rx.ignored
+        rejections = rx.rejections
         decoded = rx.receive(arbitration_id, data)
         if decoded is None:
-            if rx.ignored == ignored:  # rejected, not merely another node's traffic
+            if rx.rejections != rejections:  # rejected, not merely other devices' traffic
+                last = rx.last
+                if isinstance(last, E2EResult) and arbitration_id in self._host_frames:
+                    self._check_second_master(arbitration_id, data, last.status)
                 self._e2e_streak += 1
                 if self._e2e_streak >= self.config.max_consecutive_e2e_errors:
                     self._trip(Fault.E2E)
             return self._status_if_changed()
         self._e2e_streak = 0
         msg = decoded.message
+        if arbitration_id in self._host_frames:
+            self._host_frames[arbitration_id] = data
         if isinstance(msg, VoltageCommand):
-            self._on_voltage(msg, now)
+            self._on_voltage(msg, decoded.counter, now)
         elif isinstance(msg, Control):
             self._on_request(msg.request)
         elif isinstance(msg, HostHeartbeat):
@@ -557,7 +584,7 @@ class EcuNode:
 
     # -- frames ---------------------------------------------------------------------------
 
-    def _on_voltage(self, msg: VoltageCommand, now: float) -> None:
+    def _on_voltage(self, msg: VoltageCommand, counter: int, now: float) -> None:
         k = self._k
         if msg.feedback_counter != k % 16:
             self._late += 1  # answers an older Feedback
@@ -565,8 +592,30 @@ class EcuNode:
         if not self.config.lockstep and now >= self._anchor + (k + 1) * self.config.T_s:
             self._late += 1  # right Feedback, but after the boundary that needed it
             return
-        # A second answer to the same Feedback replaces the first.
+        if self._answer is not None and counter != self._answer_counter:
+            # One host answers each Feedback once: this answer comes from another sender.
+            self._trip(Fault.SECOND_MASTER)
+            return
         self._answer = (msg.u_alpha, msg.u_beta)
+        self._answer_counter = counter
+
+    def _check_second_master(self, fid: int, data: bytes, status: E2EStatus) -> None:
+        """A host command with a correct CRC was rejected on its alive counter: was it sent
+        by a second master?"""
+        if status is E2EStatus.REPEATED:
+            if data != self._host_frames[fid]:  # the same counter, other content
+                self._trip(Fault.SECOND_MASTER)
+            return
+        if fid != self._voltage_id or self._answer is None:
+            return
+        decoded = decode(fid, data)
+        # Out of sequence and answering the Feedback that already has its answer.
+        if (
+            isinstance(decoded, Decoded)
+            and isinstance(decoded.message, VoltageCommand)
+            and decoded.message.feedback_counter == self._k % 16
+        ):
+            self._trip(Fault.SECOND_MASTER)
 
     def _on_request(self, request: Request) -> None:
         nxt = cia402.apply_request(self._state, request)

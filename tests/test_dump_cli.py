@@ -105,7 +105,13 @@ def test_dump_empty_bus_json_and_files(tmp_path: Path) -> None:
     result = runner.invoke(app, [*args, "--out", str(out), "--log", str(log), "-m", "Status"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
-    assert summary["frames"] == {"received": 0, "accepted": 0, "ignored": 0, "rejected": 0}
+    assert summary["frames"] == {
+        "received": 0,
+        "accepted": 0,
+        "ignored": 0,
+        "rejected": 0,
+        "foreign": 0,
+    }
     assert summary["frames_per_message"] == {"Status": 0}
     assert summary["counter_gaps"] == {"gaps": 0, "lost": 0}
     assert set(summary["rejected"]) >= {"crc", "counter", "length", "unknown_id"}

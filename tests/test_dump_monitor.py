@@ -87,9 +87,9 @@ def test_rejections_by_reason() -> None:
     frames = [
         (FEEDBACK_ID, bad_crc, False),  # crc
         (FEEDBACK_ID, GOLDEN_FEEDBACK[:7], False),  # length
-        (0x7F1, bytes(8), False),  # no such message type: unknown_id
-        (0x010, GOLDEN_FEEDBACK, False),  # node 0: unknown_id
-        (0x011, GOLDEN_FEEDBACK, True),  # extended id: unknown_id
+        (0x7F1, bytes(8), False),  # no such message type: foreign, unknown_id
+        (0x010, GOLDEN_FEEDBACK, False),  # node 0: foreign, unknown_id
+        (0x011, GOLDEN_FEEDBACK, True),  # extended id, low bits ours: foreign, extended_id
         (STATUS_ID, status_bad_state, False),  # state 99 not in the VAL_ table: value
     ]
     results = [mon.feed(0.0, fid, data, ext) for fid, data, ext in frames]
@@ -101,7 +101,8 @@ def test_rejections_by_reason() -> None:
         Rejection.UNKNOWN_ID,
         Rejection.VALUE,
     ]
-    assert mon.rejected == {"unknown_id": 3, "length": 1, "crc": 1, "counter": 0, "value": 1}
+    assert mon.rejected == {"unknown_id": 0, "length": 1, "crc": 1, "counter": 0, "value": 1}
+    assert mon.foreign == {"extended_id": 1, "unknown_id": 2}
     assert mon.unknown_ids == {0x7F1: 1, 0x010: 1, -1: 1}
     assert mon.stats[("Feedback", 1)].rejected["crc"] == 1
     assert mon.stats[("Status", 1)].rejected["value"] == 1
@@ -153,6 +154,7 @@ def test_agrees_with_receiver_on_a_noisy_stream() -> None:
         want = rx.receive(fid, bytes(raw))
         assert isinstance(got, Record) == (want is not None)
     assert mon.rejected == rx.rejected
+    assert mon.foreign == {k: rx.foreign[k] for k in mon.foreign}
     assert mon.accepted == rx.accepted
     assert mon.lost >= rx.lost > 0
 
@@ -201,9 +203,16 @@ def test_summary_keys() -> None:
         mon.feed(0.1 * c, *feedback(c))
     mon.feed(0.5, 0x7F1, b"")
     d = mon.summary().to_dict()
-    assert d["frames"] == {"received": 4, "accepted": 3, "ignored": 0, "rejected": 1}
+    assert d["frames"] == {
+        "received": 4,
+        "accepted": 3,
+        "ignored": 0,
+        "rejected": 0,
+        "foreign": 1,
+    }
     assert d["frames_per_message"] == {"Feedback": 3, "Status": 0}
-    assert d["rejected"]["unknown_id"] == 1
+    assert d["rejected"]["unknown_id"] == 0
+    assert d["foreign"] == {"extended_id": 0, "unknown_id": 1}
     assert d["counter_gaps"] == {"gaps": 1, "lost": 1}
     assert list(d["messages"]) == ["Feedback"]
     assert d["messages"]["Feedback"]["rate_hz"] == pytest.approx(2 / 0.3)

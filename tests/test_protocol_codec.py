@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from can_protocol import codec, dbc, e2e
+from can_protocol import EXTENDED_FLAG, codec, dbc, e2e
 from can_protocol.messages import (
     MESSAGE_CLASSES,
     Control,
@@ -277,15 +277,20 @@ def test_receiver_counts_rejections_by_reason() -> None:
     fid, data = frames[4]
     assert rx.receive(fid, bytes([data[0] ^ 1]) + data[1:]) is None  # bad CRC
     assert rx.receive(fid, data[:5]) is None  # wrong length
-    assert rx.receive(0x7F1, data) is None  # unknown id
     assert rx.receive(*frames[4]) is not None
-    assert rx.rejected == {"crc": 1, "counter": 1, "length": 1, "unknown_id": 1, "value": 0}
-    assert rx.accepted == 4
-    # Other nodes' frames and message types not accepted are ignored, not rejected.
+    assert rx.rejected == {"crc": 1, "counter": 1, "length": 1, "unknown_id": 0, "value": 0}
+    assert rx.accepted == 4 and rx.rejections == 3
+    # Other devices' frames, other nodes' frames and message types not accepted are foreign:
+    # counted, never rejected, never decoded.
+    assert rx.receive(0x7F1, data) is None  # an id outside the DBC
+    assert rx.receive(0x0C1, data) is None  # undefined type, node nibble 1
+    assert rx.receive(fid, data, is_extended_id=True) is None  # extended, low bits = ours
+    assert rx.receive(fid | EXTENDED_FLAG, data) is None  # the same, flagged as runners do
     assert rx.receive(*codec.Transmitter(node=2).encode(Feedback(0.0, 0.0, 0))) is None
     assert rx.receive(*tx.encode(Control(Request.SHUTDOWN))) is None
+    assert rx.foreign == {"extended_id": 2, "unknown_id": 2, "not_addressed": 2}
     assert rx.ignored == 2
-    assert sum(rx.rejected.values()) == 4
+    assert rx.rejections == 3 and sum(rx.rejected.values()) == 3
 
 
 def test_receiver_control_rejects_any_gap() -> None:
