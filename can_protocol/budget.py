@@ -7,6 +7,9 @@ Classic CAN, n data bytes
     ACK delimiter 1, EOF 7, IFS 3: ``47 + 8n`` bits. Stuffing applies from SOF to the end of
     the CRC (``34 + 8n`` bits) and adds at most ``floor((34 + 8n - 1) / 4)`` bits: 111 and
     135 bits for n = 8.
+Classic CAN, extended (29-bit) identifier
+    SRR 1, IDE 1 and 18 more identifier bits: ``67 + 8n`` bits, of which ``54 + 8n`` are
+    stuffed (at most ``floor((54 + 8n - 1) / 4)`` stuff bits): 131 and 160 bits for n = 8.
 CAN FD, n data bytes (n <= 16: CRC-17; else CRC-21)
     Arbitration phase, at the nominal bitrate: SOF 1, ID 11, RRS 1, IDE 1, FDF 1, res 1,
     BRS 1 (17 bits) and, after the data phase, CRC delimiter 1, ACK 1, ACK delimiter 1, EOF 7,
@@ -60,13 +63,17 @@ class FrameBits:
         return self.nominal / bitrate + self.data / (data_bitrate or bitrate)
 
 
-def classic_frame_bits(n_bytes: int, worst_case_stuffing: bool = True) -> int:
-    """Bits of a classic CAN standard data frame with ``n_bytes`` (0..8) data bytes, with IFS."""
+def classic_frame_bits(
+    n_bytes: int, worst_case_stuffing: bool = True, extended: bool = False
+) -> int:
+    """Bits of a classic CAN data frame with ``n_bytes`` (0..8) data bytes, with IFS; a
+    standard (11-bit) identifier, or an extended (29-bit) one."""
     if not 0 <= n_bytes <= 8:
         raise ValueError(f"a classic CAN frame has 0..8 data bytes, got {n_bytes}")
-    bits = 47 + 8 * n_bytes
+    extra = 20 if extended else 0  # SRR, IDE and 18 identifier bits, all stuffed
+    bits = 47 + extra + 8 * n_bytes
     if worst_case_stuffing:
-        bits += (34 + 8 * n_bytes - 1) // 4
+        bits += (34 + extra + 8 * n_bytes - 1) // 4
     return bits
 
 
@@ -113,6 +120,9 @@ class BusTraffic:
         Status and HostHeartbeat frames per second, per node.
     nodes : int
         Drives (node ids) on the bus, each with this traffic.
+    other_load_percent : float
+        Other devices' traffic on the same bus, percent of the nominal bitrate (for example
+        a simulated background node, ``drive sim --background``).
     """
 
     rate_hz: float
@@ -123,9 +133,11 @@ class BusTraffic:
     status_hz: float = 100.0
     heartbeat_hz: float = 100.0
     nodes: int = 1
+    other_load_percent: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("rate_hz", "telemetry_frames_per_s", "status_hz", "heartbeat_hz"):
+        names = ("rate_hz", "telemetry_frames_per_s", "status_hz", "heartbeat_hz")
+        for name in (*names, "other_load_percent"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -144,8 +156,9 @@ class BusTraffic:
         return self.nodes * (self.frame_time_s("Feedback") + self.frame_time_s("VoltageCommand"))
 
     def background_load(self) -> float:
-        """Bus load (fraction) of everything but the per-period frames."""
-        return self.nodes * (
+        """Bus load (fraction) of everything but the per-period frames, other devices'
+        traffic included."""
+        return self.other_load_percent / 100.0 + self.nodes * (
             self.status_hz * self.frame_time_s("Status")
             + self.heartbeat_hz * self.frame_time_s("HostHeartbeat")
             + self.telemetry_frames_per_s * self.frame_time_s("TelemetrySpeed")
@@ -194,8 +207,13 @@ class BusBudgetError(ValueError):
         super().__init__(
             f"bus load {load_percent:.1f} % exceeds the {limit_percent:g} % limit at"
             f" {traffic.rate_hz:g} Hz on {kind} ({traffic.nodes} node(s),"
-            f" {traffic.telemetry_frames_per_s:g} telemetry frames/s); the highest control rate"
-            f" that fits is {math.floor(self.max_rate_hz):d} Hz"
+            f" {traffic.telemetry_frames_per_s:g} telemetry frames/s"
+            + (
+                f", {traffic.other_load_percent:g} % other traffic"
+                if traffic.other_load_percent
+                else ""
+            )
+            + f"); the highest control rate that fits is {math.floor(self.max_rate_hz):d} Hz"
         )
 
 

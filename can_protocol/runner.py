@@ -53,6 +53,51 @@ class PacedNode(Node, Protocol):
         ...
 
 
+class Segment:
+    """Nodes behind one bus connection that hear each other, as controllers on one bus do.
+
+    ``run_realtime`` hands a received frame to each of its nodes but never one node's frames to
+    another (they share the connection, and a controller does not hear its own frames). Nodes
+    that stand for separate devices, such as a simulated ECU and the other devices of its bus,
+    go into one ``Segment``: every frame one of them sends is handed to the others at once, and
+    what they answer goes round the same way; all of it goes on the bus.
+
+    Parameters
+    ----------
+    nodes : sequence of Node
+        The devices.
+    """
+
+    def __init__(self, nodes: Sequence[Node]) -> None:
+        self.nodes = tuple(nodes)
+
+    def _spread(self, source: int, frames: list[Frame], now: float) -> list[Frame]:
+        out = list(frames)
+        queue = [(source, frame) for frame in frames]
+        while queue:
+            sender, (fid, data) = queue.pop(0)
+            for i, node in enumerate(self.nodes):
+                if i != sender:
+                    answers = node.on_frame(fid, data, now)
+                    out.extend(answers)
+                    queue.extend((i, a) for a in answers)
+        return out
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """A frame from the bus, to every device; what they send, to the bus and each other."""
+        out: list[Frame] = []
+        for i, node in enumerate(self.nodes):
+            out.extend(self._spread(i, node.on_frame(arbitration_id, data, now), now))
+        return out
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes for every device; what they send, to the bus and each other."""
+        out: list[Frame] = []
+        for i, node in enumerate(self.nodes):
+            out.extend(self._spread(i, node.tick(now), now))
+        return out
+
+
 class FrameMessage(can.Message):
     """A ``can.Message`` with a deep copy five times cheaper, and as deep.
 

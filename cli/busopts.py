@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 import can
 import typer
@@ -23,6 +23,33 @@ Fd = Annotated[bool, typer.Option("--fd", help="CAN FD frames.")]
 DataBitrate = Annotated[
     int | None, typer.Option("--data-bitrate", help="CAN FD data-phase bitrate, bit/s.")
 ]
+BusKwargs = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--bus-kwargs",
+        metavar="KEY=VALUE",
+        help="An option of the python-can interface (repeatable), e.g. --bus-kwargs port=43113"
+        " for udp_multicast's UDP port; values that look like an int, a float or a bool are"
+        " converted, as python-can's own tools do.",
+    ),
+]
+
+_OWN_OPTIONS = ("interface", "channel", "bitrate", "fd", "data_bitrate")
+
+
+def bus_kwargs_or_fail(items: list[str] | None) -> dict[str, Any]:
+    """The ``--bus-kwargs`` options as keyword arguments of ``can.Bus``, or exit 2."""
+    options: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.isidentifier():
+            fail(f"--bus-kwargs {item!r}: expected KEY=VALUE, e.g. port=43113")
+        if key in _OWN_OPTIONS:
+            fail(f"--bus-kwargs {item!r}: give {key} with its own option")
+        options[key] = can.util.cast_from_string(value)
+    return options
+
+
 SpinUs = Annotated[
     float,
     typer.Option(
@@ -58,13 +85,16 @@ def open_bus_or_fail(
     bitrate: int | None,
     fd: bool,
     data_bitrate: int | None,
+    options: dict[str, Any] | None = None,
 ) -> can.BusABC:
-    """Open the bus, or exit 2 with one line naming interface and channel."""
+    """Open the bus (``options``: the ``--bus-kwargs``), or exit 2 with one line naming
+    interface and channel."""
+    options = options or {}
     try:
-        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate)
+        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
     except BusOpenError as exc:
         fail(str(exc))
-    cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
+    cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
     stderr.print(f"bus: {cfg.get('interface')} {cfg.get('channel')}")
     return bus
 
@@ -77,13 +107,18 @@ def check_budget_or_fail(
     data_bitrate: int | None,
     rate_hz: float,
     telemetry_frames_per_s: float,
+    options: dict[str, Any] | None = None,
+    other_load_percent: float = 0.0,
 ) -> float | None:
-    """Refuse, before the bus is opened, a configuration the bus cannot carry.
+    """Refuse, before the bus is opened, a configuration the bus cannot carry (other devices'
+    traffic, ``other_load_percent``, included).
 
     Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
     """
     try:
-        cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
+        cfg = resolve_config(
+            interface, channel, bitrate, fd or None, data_bitrate, **(options or {})
+        )
     except BusOpenError as exc:  # an unknown interface, an IPv4 group: one line, exit 2
         fail(str(exc))
     if cfg.get("interface") in ("virtual", "udp_multicast"):
@@ -94,6 +129,7 @@ def check_budget_or_fail(
         fd=bool(cfg.get("fd")),
         data_bitrate=cfg.get("data_bitrate"),
         telemetry_frames_per_s=telemetry_frames_per_s,
+        other_load_percent=other_load_percent,
     )
     try:
         return check_bus_budget(traffic)

@@ -25,11 +25,13 @@ from can_protocol.bus import unique_virtual_channel
 from can_protocol.runner import Lockstep, LockstepStalled, run_realtime, to_message
 from cli.busopts import (
     Bitrate,
+    BusKwargs,
     Channel,
     DataBitrate,
     Fd,
     Interface,
     bus_given,
+    bus_kwargs_or_fail,
     check_budget_or_fail,
     open_bus_or_fail,
 )
@@ -187,6 +189,7 @@ def commission(
     bitrate: Bitrate = None,
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
+    bus_kwargs: BusKwargs = None,
 ) -> None:
     """Identify R, L, psi_f, J, B and the encoder offset over the bus; write the motor file.
 
@@ -205,6 +208,7 @@ def commission(
     except ValueError as exc:
         fail(str(exc))
     remote = bus_given(interface, channel)
+    options = bus_kwargs_or_fail(bus_kwargs)
     if remote and sim_motor is not None:
         fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
     if not out.parent.is_dir():
@@ -225,8 +229,10 @@ def commission(
         with sigterm_as_interrupt(), bar:
             progress = _Progress(node, bar)
             if remote:
-                check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, 0.0)
-                bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+                check_budget_or_fail(
+                    interface, channel, bitrate, fd, data_bitrate, rate, 0.0, options
+                )
+                bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
                 try:
                     _run_remote(node, bus, progress)
                 finally:

@@ -35,6 +35,7 @@ from rich.table import Table
 
 from can_protocol.bus import BusOpenError, open_bus, resolve_config
 from can_protocol.monitor import BusMonitor, CsvLayout, MonitorSummary, Record, format_value
+from cli.busopts import BusKwargs, bus_kwargs_or_fail
 from cli.common import fail, print_json, stderr
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
@@ -278,6 +279,7 @@ def dump(
     data_bitrate: Annotated[
         int | None, typer.Option("--data-bitrate", help="CAN FD data phase bit/s.")
     ] = None,
+    bus_kwargs: BusKwargs = None,
     out: Annotated[
         Path | None,
         typer.Option("--out", "-o", help="Decoded signals to FILE.csv, one row per frame."),
@@ -311,9 +313,10 @@ def dump(
     except ValueError as exc:
         fail(str(exc))
     layout = CsvLayout(monitor.messages)
+    options = bus_kwargs_or_fail(bus_kwargs)
     try:
-        config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
-        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate)
+        config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
+        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
     except BusOpenError as exc:
         fail(str(exc))
     title = f"{config['interface']} {config.get('channel')}"

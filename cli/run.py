@@ -26,12 +26,14 @@ from can_protocol.realtime import realtime_process
 from can_protocol.runner import run_realtime
 from cli.busopts import (
     Bitrate,
+    BusKwargs,
     Channel,
     DataBitrate,
     Fd,
     Interface,
     SpinUs,
     bus_given,
+    bus_kwargs_or_fail,
     check_budget_or_fail,
     open_bus_or_fail,
     spin_s_or_fail,
@@ -51,6 +53,7 @@ from drive.host import HostConfig, HostNode
 from drive.params import InverterParams
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
+from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bus_run import run_lockstep
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
@@ -68,6 +71,16 @@ Inject = Annotated[
     ),
 ]
 
+Background = Annotated[
+    float | None,
+    typer.Option(
+        "--background",
+        metavar="PERCENT",
+        help="Other devices on the bus at this load, percent (up to 30): standard ids outside"
+        " the protocol and J1939-style extended frames, random payloads, seeded by --seed.",
+    ),
+]
+
 BUS_ERRORS = (can.CanError, OSError)
 """What a failing bus raises: python-can's errors (bus-off, a send that fails) and the OS's
 (the interface went away)."""
@@ -79,6 +92,19 @@ def injection_from_option(specs: list[str] | None) -> InjectionSpec:
         return parse_injection(specs or [])
     except ValueError as exc:
         fail(str(exc))
+
+
+def background_from_option(
+    load_percent: float | None, seed: int, node: int, bitrate: int | None = None
+) -> BackgroundNode | None:
+    """The ``--background`` node, or exit 2 with one line for a load out of range."""
+    if load_percent is None:
+        return None
+    try:
+        config = BackgroundConfig(load_percent, bitrate or 1_000_000, seed, node)
+    except ValueError as exc:
+        fail(f"--background: {exc}")
+    return BackgroundNode(config)
 
 
 def bus_error_line(exc: BaseException) -> str:
@@ -233,11 +259,13 @@ def run(
         typer.Option("--dyno/--no-dyno", help="On a bus: command the bench's load profile too."),
     ] = False,
     inject: Inject = None,
+    background: Background = None,
     interface: Interface = None,
     channel: Channel = None,
     bitrate: Bitrate = None,
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
+    bus_kwargs: BusKwargs = None,
     spin_us: SpinUs = 0.0,
 ) -> None:
     """Run the control loop for a scenario and report its metrics.
@@ -258,10 +286,14 @@ def run(
     remote = bus_given(interface, channel)
     if remote and spec.active:
         fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
+    if remote and background is not None:
+        fail("--background simulates the embedded ECU's bus; on a bus, give it to `drive sim`")
+    others = background_from_option(background, seed, node)
+    options = bus_kwargs_or_fail(bus_kwargs)
     load = None
     if remote:
         load = check_budget_or_fail(
-            interface, channel, bitrate, fd, data_bitrate, rate, telemetry_fps
+            interface, channel, bitrate, fd, data_bitrate, rate, telemetry_fps, options
         )
     if not peer_timeout > 0:
         fail(f"--peer-timeout must be positive, got {peer_timeout}")
@@ -284,7 +316,16 @@ def run(
         with sigterm_as_interrupt():
             if not remote:
                 bench = BenchConfig(T_s=T_s, encoder=mf.encoder, seed=seed)
-                res = run_lockstep(sc, cfg, mf.motor, bench, host_config=hc, log=log, inject=spec)
+                res = run_lockstep(
+                    sc,
+                    cfg,
+                    mf.motor,
+                    bench,
+                    host_config=hc,
+                    log=log,
+                    inject=spec,
+                    others=[] if others is None else [others],
+                )
                 report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
                 rx_foreign = res.frames.foreign
                 missed = res.missed_deadlines
@@ -299,8 +340,10 @@ def run(
                     },
                     "injected_by_direction": res.injected_by_direction,
                 }
+                if others is not None:
+                    extra["background"] = {"load_percent": background, "frames": others.sent}
             else:
-                bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+                bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
                 try:
                     ctrl = DriveController(mf.motor, mf.encoder, InverterParams(), cfg, T_s)
                     host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc)

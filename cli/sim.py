@@ -15,20 +15,30 @@ from typing import Annotated
 import typer
 
 from can_protocol.realtime import realtime_process
-from can_protocol.runner import run_realtime
+from can_protocol.runner import Segment, run_realtime
 from cli.busopts import (
     Bitrate,
+    BusKwargs,
     Channel,
     DataBitrate,
     Fd,
     Interface,
     SpinUs,
+    bus_kwargs_or_fail,
     check_budget_or_fail,
     open_bus_or_fail,
     spin_s_or_fail,
 )
 from cli.common import fail, motor_from_option, print_json, sample_period, stderr
-from cli.run import BUS_ERRORS, Inject, bus_error_line, injection_from_option, sigterm_as_interrupt
+from cli.run import (
+    BUS_ERRORS,
+    Background,
+    Inject,
+    background_from_option,
+    bus_error_line,
+    injection_from_option,
+    sigterm_as_interrupt,
+)
 from drive.params import rpm_to_rad_s
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
@@ -70,11 +80,13 @@ def sim(
         ),
     ] = LOCKSTEP_IDLE_S,
     inject: Inject = None,
+    background: Background = None,
     interface: Interface = None,
     channel: Channel = None,
     bitrate: Bitrate = None,
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
+    bus_kwargs: BusKwargs = None,
     spin_us: SpinUs = 0.0,
 ) -> None:
     """Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration)."""
@@ -88,8 +100,13 @@ def sim(
         fail(f"--duration must be positive, got {duration}")
     if not lockstep_timeout > 0:
         fail(f"--lockstep-timeout must be positive, got {lockstep_timeout}")
-    # The per-period frames must fit whatever the host adds; refused before the bus opens.
-    check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, 0.0)
+    options = bus_kwargs_or_fail(bus_kwargs)
+    others = background_from_option(background, seed, node, bitrate)
+    # The per-period frames (and the background) must fit whatever the host adds; refused
+    # before the bus opens.
+    check_budget_or_fail(
+        interface, channel, bitrate, fd, data_bitrate, rate, 0.0, options, background or 0.0
+    )
     bench = MotorBench(mf.motor, encoder=mf.encoder, seed=seed)
     bench.plant.state.w_m = rpm_to_rad_s(initial_speed)
     ecu_config = EcuConfig(
@@ -104,7 +121,9 @@ def sim(
     except ValueError as exc:  # e.g. a rate so low that the encoder check is ambiguous
         fail(f"--rate {rate:g} Hz: {exc}")
     node_ = InjectedEcu(ecu, spec) if spec.active else ecu
-    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+    # The ECU hears the other devices it shares the bus with, as on a real bus.
+    served = node_ if others is None else Segment([node_, others])
+    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
     mode = "lockstep" if lockstep else f"real time at {rate:g} Hz"
     stderr.print(f"simulated ECU node {node} running ({mode}); Ctrl-C stops it")
     t_end = None if duration is None else time.monotonic() + duration
@@ -114,7 +133,7 @@ def sim(
             t_0 = time.monotonic()
             run_realtime(
                 bus,
-                [node_],
+                [served],
                 LOCKSTEP_IDLE_S / 10 if lockstep else T_s,
                 lambda: t_end is not None and time.monotonic() >= t_end,
                 first_frames=node_.start(t_0),
@@ -139,6 +158,7 @@ def sim(
         "late_commands": ecu.late_commands,
         "rejected": ecu.rejected,
         "foreign": ecu.foreign,
+        "background_frames": others.sent if others is not None else 0,
         "injected": node_.injected if isinstance(node_, InjectedEcu) else {},
         "injected_by_direction": (
             node_.injected_by_direction if isinstance(node_, InjectedEcu) else {}

@@ -14,13 +14,14 @@ waits for a wall-clock timeout. Fault injection (``inject``) wraps the ECU in
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import can
 
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import NO_INJECTION, InjectionSpec, empty_counts
-from can_protocol.runner import Lockstep
+from can_protocol.runner import Lockstep, Node
 from drive.controller import ControllerConfig, DriveController
 from drive.host import HostConfig, HostNode, HostReport
 from drive.params import MotorParams
@@ -107,11 +108,15 @@ def run_lockstep(
     channel: str | None = None,
     inject: InjectionSpec = NO_INJECTION,
     ecu_config: EcuConfig | None = None,
+    others: Sequence[Node] = (),
 ) -> BusRunResult:
     """Run a scenario over a virtual bus, host and ECU in lockstep.
 
     Parameters
     ----------
+    others : sequence of Node
+        Other devices on the bus, each on a bus of its own (so that the host and the ECU hear
+        them): a ``BackgroundNode``, say. They get the ECU's time, as every node does.
     inject : InjectionSpec
         Faults to inject on the ECU's frames (both directions) and encoder.
     ecu_config : EcuConfig or None
@@ -128,18 +133,19 @@ def run_lockstep(
     # Two buses: the ECU's, and one shared by the host and the bench's dynamometer, which need
     # only the ECU's frames (each frame is then copied once, not twice).
     buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(2)
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        for _ in range(2 + len(others))
     ]
     try:
         sched = Lockstep(
             buses,
-            [node, (host, dyno)],
+            [node, (host, dyno), *others],
             timestamp=lambda: ecu.t,
             monitor=log.on_message_received if log is not None else None,
             node_clock=lambda: ecu.t,
             pacer=node,
         )
-        sched.start([node.start(0.0), dyno.start()])
+        sched.start([node.start(0.0), dyno.start(), *([] for _ in others)])
         sched.run(lambda: host.done)
     finally:
         for b in buses:

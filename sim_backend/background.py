@@ -1,0 +1,155 @@
+"""Other devices on the drive's bus: a background-traffic node, sans-I/O like the others.
+
+A real CAN bus carries more than one drive's frames: a vehicle's J1939 devices (extended,
+29-bit identifiers), other equipment on standard identifiers, at tens of percent of the bus.
+``BackgroundNode`` puts such traffic on the bus at a chosen load, so that the stack is tested
+as it will run: every one of these frames must be foreign to the host and the ECU (counted,
+never acted on, never an error).
+
+What it sends, from one seeded generator (the same seed gives the same frames at the same
+times):
+
+- half the frames on standard identifiers outside the protocol (a message type the DBC does
+  not define, or node id 0), among them identifiers whose low four bits equal the drive's node
+  id; 0..8 random data bytes;
+- half J1939-style extended frames: priority 3 or 6, a PGN of the usual engine and vehicle
+  broadcasts (EEC1, EEC2, CCVS, ET1, LFE), a random source address, 8 random data bytes; one in
+  two of them has its low 11 bits replaced by one of the drive's own identifiers (Control,
+  VoltageCommand, HostHeartbeat of its node), the aliasing a receiver that drops the
+  ``is_extended_id`` flag would fall for.
+
+Load: each frame occupies its worst-case length (stuffing included, ``can_protocol.budget``)
+at ``bitrate``; frames are spaced so that these lengths add up to ``load_percent`` of the bus
+time, exactly the load the bus budget counts for it (``BusTraffic.other_load_percent``). Time is
+the ``now`` of ``tick``: the ECU's time in a lockstep run, the wall clock in real time.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+
+from can_protocol import (
+    EXTENDED_FLAG,
+    LAYOUT_OF,
+    Control,
+    HostHeartbeat,
+    Rejection,
+    VoltageCommand,
+    decode,
+    frame_id,
+)
+from can_protocol.budget import classic_frame_bits
+
+Frame = tuple[int, bytes]
+
+MAX_LOAD_PERCENT = 30.0
+"""Highest background load offered: what a busy shared bus carries besides a drive."""
+
+J1939_PGNS = (0xF004, 0xF003, 0xFEF1, 0xFEEE, 0xFEF2)
+"""EEC1, EEC2, CCVS, ET1, LFE: broadcasts found on most J1939 buses."""
+
+FOREIGN_STANDARD_IDS: tuple[int, ...] = tuple(
+    i for i in range(0x800) if decode(i, b"") is Rejection.UNKNOWN_ID
+)
+"""Every standard identifier that is not one of the protocol's (for any node)."""
+
+
+@dataclass(frozen=True)
+class BackgroundConfig:
+    """Traffic of the other devices.
+
+    Parameters
+    ----------
+    load_percent : float
+        Bus load of the background traffic, percent of ``bitrate`` (0 < load <= 30).
+    bitrate : int
+        Nominal bitrate the load refers to, bit/s (a virtual or UDP bus has none of its own).
+    seed : int
+        Seed of the frame generator.
+    node_id : int
+        The drive's node id, whose identifiers the traffic imitates without using them.
+    """
+
+    load_percent: float
+    bitrate: int = 1_000_000
+    seed: int = 0
+    node_id: int = 1
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.load_percent) and 0 < self.load_percent <= MAX_LOAD_PERCENT):
+            raise ValueError(
+                f"background load must lie in (0, {MAX_LOAD_PERCENT:g}] %, got {self.load_percent}"
+            )
+        if self.bitrate <= 0:
+            raise ValueError(f"bitrate must be positive, got {self.bitrate}")
+
+
+class BackgroundNode:
+    """Other devices' frames at a chosen bus load; hears nothing, sends on time.
+
+    Parameters
+    ----------
+    config : BackgroundConfig
+        Load, bitrate, seed and the drive's node id.
+
+    Attributes
+    ----------
+    sent : int
+        Frames sent so far.
+    bits : int
+        Their worst-case length in bits, all together.
+    """
+
+    def __init__(self, config: BackgroundConfig) -> None:
+        self.config = config
+        self._rng = random.Random(config.seed)
+        self._bit_time = 100.0 / (config.load_percent * config.bitrate)  # bus s per frame bit
+        node = config.node_id
+        low = [i for i in FOREIGN_STANDARD_IDS if i & 0xF == node]
+        # The drive's node nibble on foreign types: one in two standard frames.
+        self._standard = (FOREIGN_STANDARD_IDS, tuple(low))
+        self._aliases = tuple(
+            frame_id(LAYOUT_OF[c].message_type, node)
+            for c in (Control, VoltageCommand, HostHeartbeat)
+        )
+        self._next: float | None = None
+        self.sent = 0
+        self.bits = 0
+
+    def start(self) -> list[Frame]:
+        """Nothing before the first tick, which sets the origin of the schedule."""
+        return []
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """Other devices do not answer the drive."""
+        del arbitration_id, data, now
+        return []
+
+    def tick(self, now: float) -> list[Frame]:
+        """The frames due by ``now``."""
+        if self._next is None:
+            self._next = now
+        out: list[Frame] = []
+        while self._next <= now:
+            frame, bits = self._frame()
+            out.append(frame)
+            self.sent += 1
+            self.bits += bits
+            self._next += bits * self._bit_time
+        return out
+
+    def _frame(self) -> tuple[Frame, int]:
+        rng = self._rng
+        if rng.random() < 0.5:
+            ids = self._standard[rng.random() < 0.5]
+            n = rng.randint(0, 8)
+            fid = ids[rng.randrange(len(ids))]
+            return (fid, rng.randbytes(n)), classic_frame_bits(n)
+        priority = rng.choice((3, 6))
+        pgn = J1939_PGNS[rng.randrange(len(J1939_PGNS))]
+        fid = (priority << 26) | (pgn << 8) | rng.randrange(254)
+        if rng.random() < 0.5:
+            fid = (fid & ~0x7FF) | self._aliases[rng.randrange(len(self._aliases))]
+        return (fid | EXTENDED_FLAG, rng.randbytes(8)), classic_frame_bits(8, extended=True)
