@@ -2,8 +2,8 @@
 
 The true motor (far from Table 1, the encoder offset over a radian) exists only in the
 simulator's process; the commissioning process sees frames. Each test run uses a group of its
-own on an interface-local IPv6 address (ff11::, never IPv4) and a UDP port of its own (through
-python-can's configuration, ``CAN_CONFIG``), so that it never hears other runs on the machine:
+own on an interface-local IPv6 address (ff11::, never IPv4) and a UDP port of its own
+(``--bus-kwargs port=N``, ``tests/udp.py``), so that it never hears other runs on the machine:
 Linux hands a socket bound to a port the datagrams of every group joined on that port.
 
 Then the round trip: the motor file written drives the paper's scenarios on the true plant
@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import selectors
 import signal
 import subprocess
@@ -28,7 +27,7 @@ import pytest
 from drive.motor_file import MotorFile, load_motor_file, save_motor_file
 from drive.params import TABLE_1, EncoderParams
 from tests.test_commission import OFFSET_TOL, TARGETS, assert_round_trip
-from tests.udp import requires_msgpack
+from tests.udp import private_udp, requires_msgpack, udp_bus_args
 
 pytestmark = requires_msgpack
 
@@ -64,15 +63,8 @@ def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, 
     tmp = tmp_path_factory.mktemp("commission")
     true_file, found_file = tmp / "TRUE.toml", tmp / "FOUND.toml"
     save_motor_file(true_file, TRUE)
-    group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{random.randrange(1 << 16):x}"
-    port = random.randrange(40000, 60000)
-    env = {
-        **os.environ,
-        "PYTHONPATH": str(ROOT),
-        "PYTHONUNBUFFERED": "1",
-        "CAN_CONFIG": json.dumps({"port": port}),
-    }
-    bus = ["-i", "udp_multicast", "-c", group]
+    group, port, env = private_udp()
+    bus = udp_bus_args(group, port)
     sim_opts = ["--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S)]
     sim = subprocess.Popen(
         [*DRIVE, "sim", *bus, "--motor", str(true_file), "--duration", "120", "--json", *sim_opts],

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import random
 import selectors
 import signal
 import subprocess
@@ -21,7 +19,7 @@ from typing import Any
 
 import can
 
-from tests.udp import requires_msgpack
+from tests.udp import private_udp, requires_msgpack, udp_bus_args
 
 pytestmark = requires_msgpack
 
@@ -34,8 +32,8 @@ import sys, time
 from can_protocol import Fault, Feedback, State, Status, Transmitter, open_bus
 from can_protocol.runner import to_message
 
-group, n, rate = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-bus = open_bus("udp_multicast", group)
+group, port, n, rate = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+bus = open_bus("udp_multicast", group, port=port)
 try:
     tx = Transmitter(node=1)
     print("ready", flush=True)
@@ -55,11 +53,6 @@ finally:
 """
 
 
-def unique_group() -> str:
-    """An interface-local (ff11::/16) group used by this test only."""
-    return f"ff11::7079:{os.getpid() & 0xFFFF:x}:{random.randrange(1 << 16):x}"
-
-
 def wait_line(stream: object, expected: str, timeout: float = 20.0) -> str:
     """Read one line from a subprocess pipe, failing after ``timeout`` seconds."""
     sel = selectors.DefaultSelector()
@@ -76,23 +69,18 @@ def wait_line(stream: object, expected: str, timeout: float = 20.0) -> str:
 def run_dump_against_sender(
     tmp_path: Path, n: int, dump_args: list[str], interrupt: bool
 ) -> tuple[dict[str, Any], list[dict[str, str]], Path]:
-    group = unique_group()
-    out, log = tmp_path / "dump.csv", tmp_path / "dump.blf"
     # A port of its own too: Linux hands a socket bound to a port the datagrams of every group
     # joined on that port, so other runs on the machine would otherwise be heard.
-    env = {
-        **os.environ,
-        "PYTHONPATH": str(ROOT),
-        "COLUMNS": "200",
-        "CAN_CONFIG": json.dumps({"port": random.randrange(40000, 60000)}),
-    }
-    args = [*DRIVE, "dump", "-i", "udp_multicast", "-c", group, "--json"]
+    group, port, env = private_udp()
+    env["COLUMNS"] = "200"
+    out, log = tmp_path / "dump.csv", tmp_path / "dump.blf"
+    args = [*DRIVE, "dump", *udp_bus_args(group, port), "--json"]
     args += ["--out", str(out), "--log", str(log), *dump_args]
     dump = subprocess.Popen(
         args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     sender = subprocess.Popen(
-        [sys.executable, "-c", SENDER, group, str(n), str(RATE_HZ)],
+        [sys.executable, "-c", SENDER, group, str(port), str(n), str(RATE_HZ)],
         cwd=ROOT,
         env=env,
         stdin=subprocess.PIPE,
@@ -156,6 +144,7 @@ def test_ctrl_c_stops_with_complete_files(tmp_path: Path) -> None:
         "accepted": n,
         "ignored": n // 100,
         "rejected": 0,
+        "foreign": 0,
     }
     with can.LogReader(str(log)) as reader:
         assert sum(1 for _ in reader) == n + n // 100

@@ -23,7 +23,7 @@ from drive.params import TABLE_1, EncoderParams, InverterParams
 from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
-from tests.udp import private_udp, requires_msgpack
+from tests.udp import private_udp, requires_msgpack, udp_bus_args
 
 T_S = 1e-4
 
@@ -205,7 +205,7 @@ def test_sigkill_of_the_host_trips_the_ecu_watchdog_within_100_ms() -> None:
     drive = [sys.executable, "-m", "cli.main"]
     # 2 kHz: slow enough for Python on two cores, fast enough for the control law (which
     # is tuned for 10 kHz and does not hold at 1 kHz); holding standstill keeps it tame.
-    bus_opts = ["-i", "udp_multicast", "-c", group, "--rate", "2000"]
+    bus_opts = [*udp_bus_args(group, port), "--rate", "2000"]
     listen = can.Bus(interface="udp_multicast", channel=group, port=port)
     sim = host = None
     try:

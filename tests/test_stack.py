@@ -21,7 +21,7 @@ from sim_backend.bus_run import run_lockstep
 from sim_backend.closed_loop import BenchConfig, run_in_process
 from sim_backend.scenarios import PAPER_SCENARIOS
 from sim_backend.sensors import CurrentSensorParams
-from tests.udp import private_udp, requires_msgpack
+from tests.udp import private_udp, requires_msgpack, udp_bus_args
 
 MOTOR = MotorParams()
 IDEAL = BenchConfig(sensors=CurrentSensorParams.ideal())
@@ -154,16 +154,13 @@ def test_a_rate_over_the_bus_budget_is_refused_before_the_bus_is_opened() -> Non
 
 @requires_msgpack
 def test_host_and_drive_sim_in_two_processes_over_udp_multicast() -> None:
-    group, _, env = private_udp()
+    group, port, env = private_udp()
     drive = [sys.executable, "-m", "cli.main"]
     sim = subprocess.Popen(
         [
             *drive,
             "sim",
-            "-i",
-            "udp_multicast",
-            "-c",
-            group,
+            *udp_bus_args(group, port),
             "--initial-speed",
             "300",
             "--duration",
@@ -184,10 +181,7 @@ def test_host_and_drive_sim_in_two_processes_over_udp_multicast() -> None:
             [
                 *drive,
                 "run",
-                "-i",
-                "udp_multicast",
-                "-c",
-                group,
+                *udp_bus_args(group, port),
                 "--scenario",
                 "load_step",
                 "--duration",

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
 import random
+from pathlib import Path
 
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
 
 requires_msgpack = pytest.mark.skipif(
     importlib.util.find_spec("msgpack") is None,
@@ -17,14 +19,21 @@ requires_msgpack = pytest.mark.skipif(
 
 
 def private_udp() -> tuple[str, int, dict[str, str]]:
-    """An interface-local group, a UDP port, and an environment that makes them the default.
+    """An interface-local group, a UDP port of its own, and the environment of a child process.
 
     A group of its own is not enough: Linux hands a socket bound to a port the datagrams of
     every group joined on that port, so other runs on the machine would be heard. The port goes
-    to child processes through python-can's ``CAN_CONFIG``.
+    to ``drive`` with ``--bus-kwargs port=N`` (``udp_bus_args``); python-can's configuration
+    is cleared from the environment, so that nothing else chooses it.
     """
     rnd = random.Random()
     group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{rnd.getrandbits(16):x}"
     port = rnd.randint(40000, 59999)
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "CAN_CONFIG": json.dumps({"port": port})}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env.update({"PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)})
     return group, port, env
+
+
+def udp_bus_args(group: str, port: int) -> list[str]:
+    """The bus options of a ``drive`` command on that group and port."""
+    return ["-i", "udp_multicast", "-c", group, "--bus-kwargs", f"port={port}"]
