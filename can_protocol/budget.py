@@ -123,6 +123,8 @@ class BusTraffic:
     other_load_percent : float
         Other devices' traffic on the same bus, percent of the nominal bitrate (for example
         a simulated background node, ``drive sim --background``).
+    authenticated : bool
+        SecOC on: the ECU adds one ``FreshnessSync`` per cyclic ``Status``.
     """
 
     rate_hz: float
@@ -134,6 +136,7 @@ class BusTraffic:
     heartbeat_hz: float = 100.0
     nodes: int = 1
     other_load_percent: float = 0.0
+    authenticated: bool = False
 
     def __post_init__(self) -> None:
         names = ("rate_hz", "telemetry_frames_per_s", "status_hz", "heartbeat_hz")
@@ -162,6 +165,7 @@ class BusTraffic:
             self.status_hz * self.frame_time_s("Status")
             + self.heartbeat_hz * self.frame_time_s("HostHeartbeat")
             + self.telemetry_frames_per_s * self.frame_time_s("TelemetrySpeed")
+            + (self.status_hz * self.frame_time_s("FreshnessSync") if self.authenticated else 0.0)
         )
 
 
@@ -253,8 +257,10 @@ REFERENCE_BUSES: tuple[tuple[str, BusTraffic], ...] = (
     ("classic CAN 1 Mbit/s", BusTraffic(0.0, 1_000_000)),
     ("classic CAN 500 kbit/s", BusTraffic(0.0, 500_000)),
     ("CAN FD 1/5 Mbit/s", BusTraffic(0.0, 1_000_000, fd=True, data_bitrate=5_000_000)),
+    ("classic CAN 1 Mbit/s, SecOC on", BusTraffic(0.0, 1_000_000, authenticated=True)),
 )
-"""The buses of the documented budget table: one node, Status and HostHeartbeat at 100 Hz."""
+"""The buses of the documented budget table: one node, Status and HostHeartbeat at 100 Hz
+(and, with SecOC, one FreshnessSync per Status)."""
 
 
 def budget_table() -> list[BudgetRow]:

@@ -49,6 +49,9 @@ from .messages import MESSAGE_CLASSES, Message
 
 CRC_SIGNAL = "crc"
 COUNTER_SIGNAL = "counter"
+SECOC_SIGNALS = ("authenticated", "freshness", "mac")
+"""Signals of an authenticated message that ``secoc`` writes: the codec sends them as 0."""
+SECOC_LAYOUT = {"authenticated": (12, 1), "freshness": (24, 8), "mac": (32, 32)}
 
 NO_COUNTER = -1
 """``Decoded.counter`` of a message without E2E protection (``LoadCommand``)."""
@@ -70,6 +73,10 @@ class Rejection(Enum):
     """Repeated alive counter or one that jumped by more than max_delta (``Receiver`` only)."""
     VALUE = "value"
     """Correct CRC but an enumerated signal holds a value outside its DBC value table."""
+    AUTH = "auth"
+    """SecOC: the MAC does not verify with a freshness value newer than the last accepted one
+    (a replayed, reordered or forged frame), or the frame is not authenticated where it must
+    be. Never returned by ``decode``; counted by the receiver that checks it."""
 
 
 REJECTION_KEYS: tuple[str, ...] = tuple(r.value for r in Rejection)
@@ -120,7 +127,8 @@ class SignalLayout:
     minimum, maximum : float
         Physical range used for saturation: the DBC range intersected with the raw range.
     kind : str
-        ``"float"``, ``"int"`` or ``"enum"``, from the dataclass field type.
+        ``"float"``, ``"int"`` or ``"enum"``, from the dataclass field type; ``"secoc"`` for
+        a SecOC signal (sent as 0 by the codec).
     unit : str
         DBC unit string.
     """
@@ -155,6 +163,8 @@ class MessageLayout:
         CRC in byte 0 and alive counter in byte 1 bits 0..3.
     max_delta : int
         Largest accepted counter step (0 when not protected).
+    secoc : bool
+        Carries SecOC's ``authenticated`` flag, ``freshness`` and ``mac`` (``secoc.py``).
     signals : tuple of SignalLayout
         The message's signals, E2E signals included, by start bit.
     """
@@ -165,6 +175,7 @@ class MessageLayout:
     dlc: int
     e2e: bool
     max_delta: int
+    secoc: bool
     signals: tuple[SignalLayout, ...]
 
     def frame_id(self, node_id: int = DEFAULT_NODE) -> int:
@@ -228,12 +239,22 @@ def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
     e2e_protected = CRC_SIGNAL in names
     if e2e_protected != (COUNTER_SIGNAL in names):
         raise ValueError(f"{msg.name}: E2E needs both a crc and a counter signal")
-    expected = names - {CRC_SIGNAL, COUNTER_SIGNAL}
+    secoc = set(SECOC_SIGNALS) <= names
+    if not secoc and names & set(SECOC_SIGNALS):
+        raise ValueError(f"{msg.name}: SecOC needs all of {', '.join(SECOC_SIGNALS)}")
+    if secoc and not e2e_protected:
+        raise ValueError(f"{msg.name}: SecOC needs E2E protection")
+    expected = names - {CRC_SIGNAL, COUNTER_SIGNAL} - (set(SECOC_SIGNALS) if secoc else set())
     if expected != set(kinds):
         raise ValueError(f"{msg.name}: DBC signals {sorted(expected)} != fields {sorted(kinds)}")
     signals = []
     for sig in sorted(msg.signals, key=lambda s: s.start):
-        kind = kinds[sig.name][0] if sig.name in kinds else "int"
+        if secoc and sig.name in SECOC_LAYOUT:
+            if (sig.start, sig.length) != SECOC_LAYOUT[sig.name]:
+                raise ValueError(f"{msg.name}.{sig.name}: SecOC signals are {SECOC_LAYOUT}")
+            kind = "secoc"
+        else:
+            kind = kinds[sig.name][0] if sig.name in kinds else "int"
         signals.append(_signal_layout(sig, kind))
     attributes = msg.dbc.attributes if msg.dbc is not None else {}
     max_delta = 0
@@ -255,6 +276,7 @@ def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
         dlc=msg.length,
         e2e=e2e_protected,
         max_delta=max_delta,
+        secoc=secoc,
         signals=tuple(signals),
     )
 
@@ -339,6 +361,8 @@ def _generate(layout: MessageLayout) -> str:
             var = f"r{i}_{s.start}"
             if s.name == COUNTER_SIGNAL:
                 lines.append(f"    {var} = counter & 15")
+            elif s.kind == "secoc":
+                lines.append(f"    {var} = 0")
             else:
                 lo, hi = (s.minimum, s.maximum) if s.kind == "float" else _int_range(s)
                 lines.append(f"    {var} = m.{s.name}")
@@ -390,6 +414,8 @@ def _generate(layout: MessageLayout) -> str:
                 raw = f"{shifted} & {(1 << s.length) - 1}"
             if s.name == COUNTER_SIGNAL:
                 counter_expr = f"({raw})" if " " in raw else raw
+            elif s.kind == "secoc":
+                continue
             elif s.kind == "enum":
                 lines += [
                     f"    e_{s.name} = _ENUM_{name}_{s.name}.get({raw})",
@@ -698,6 +724,10 @@ class Receiver:
     def ignored(self) -> int:
         """Frames of the protocol not addressed to this receiver (another node, another type)."""
         return self.foreign["not_addressed"]
+
+    def reject(self, reason: Rejection) -> None:
+        """Count a rejection found outside the codec (``Rejection.AUTH``: SecOC)."""
+        self._reject(reason)
 
     def _reject(self, reason: Rejection) -> None:
         self.last = reason

@@ -1,7 +1,9 @@
 """One frozen dataclass per DBC message, with the physical signals in SI units.
 
 The E2E signals (``crc``, ``counter``) are not fields: the codec writes them on encode and
-returns the counter beside the message on decode (``codec.Decoded``). Field names equal the DBC
+returns the counter beside the message on decode (``codec.Decoded``). Nor are the SecOC
+signals of ``Control`` and ``HostHeartbeat`` (``authenticated``, ``freshness``, ``mac``): the
+codec sends them as 0 and ``can_protocol.secoc`` writes and checks them. Field names equal the DBC
 signal names; the codec checks that at import. Ranges and resolutions are the DBC's; out-of-range
 values saturate on encode (``codec.encode``).
 """
@@ -75,12 +77,15 @@ class Status:
         DC-link voltage, V (0.1 V resolution, 0..6553.5 V).
     missed_deadlines : int
         Late commands since start, saturating at 65535.
+    authentication : int
+        1 when the ECU has a key and acts only on authenticated commands (SecOC), else 0.
     """
 
     state: State
     fault: Fault
     u_dc: float
     missed_deadlines: int
+    authentication: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +99,22 @@ class HostHeartbeat:
     """
 
     state: HostState
+
+
+@dataclass(frozen=True, slots=True)
+class FreshnessSync:
+    """ECU -> host, only with SecOC on: the freshness an authenticated message must exceed.
+
+    Parameters
+    ----------
+    data_type : int
+        Message type of the authenticated message (3 ``Control``, 5 ``HostHeartbeat``).
+    freshness_value : int
+        The last freshness value the ECU accepted for it, from this node (0: none yet).
+    """
+
+    data_type: int
+    freshness_value: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,6 +203,7 @@ Message: TypeAlias = (
     | Control
     | Status
     | HostHeartbeat
+    | FreshnessSync
     | TelemetrySpeed
     | TelemetryCurrent
     | TelemetryVoltage
@@ -196,6 +218,7 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     Control,
     Status,
     HostHeartbeat,
+    FreshnessSync,
     TelemetrySpeed,
     TelemetryCurrent,
     TelemetryVoltage,

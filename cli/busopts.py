@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Any
 
 import can
@@ -9,6 +10,7 @@ import typer
 
 from can_protocol.budget import BusBudgetError, BusTraffic, check_bus_budget
 from can_protocol.bus import BusOpenError, open_bus, resolve_config
+from can_protocol.secoc import KeyFileError, load_key
 from cli.common import fail, stderr
 
 Interface = Annotated[
@@ -33,6 +35,28 @@ BusKwargs = Annotated[
         " converted, as python-can's own tools do.",
     ),
 ]
+
+KeyFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--key",
+        metavar="FILE",
+        help="SecOC: authenticate Control and HostHeartbeat with this node's 128-bit key (one"
+        " line of 32 hex digits, in a file only its owner may read). Both ends need the same"
+        " key, or neither: a mixed configuration is refused.",
+    ),
+]
+
+
+def key_or_fail(path: Path | None) -> bytes | None:
+    """The ``--key`` file's key, or exit 2 with one line (unreadable, shared, malformed)."""
+    if path is None:
+        return None
+    try:
+        return load_key(path)
+    except KeyFileError as exc:
+        fail(str(exc))
+
 
 _OWN_OPTIONS = ("interface", "channel", "bitrate", "fd", "data_bitrate")
 
@@ -109,6 +133,7 @@ def check_budget_or_fail(
     telemetry_frames_per_s: float,
     options: dict[str, Any] | None = None,
     other_load_percent: float = 0.0,
+    authenticated: bool = False,
 ) -> float | None:
     """Refuse, before the bus is opened, a configuration the bus cannot carry (other devices'
     traffic, ``other_load_percent``, included).
@@ -130,6 +155,7 @@ def check_budget_or_fail(
         data_bitrate=cfg.get("data_bitrate"),
         telemetry_frames_per_s=telemetry_frames_per_s,
         other_load_percent=other_load_percent,
+        authenticated=authenticated,
     )
     try:
         return check_bus_budget(traffic)

@@ -24,6 +24,7 @@ import typer
 from can_protocol.inject import InjectionSpec, parse_injection
 from can_protocol.realtime import realtime_process
 from can_protocol.runner import run_realtime
+from can_protocol.secoc import SecOC
 from cli.busopts import (
     Bitrate,
     BusKwargs,
@@ -31,10 +32,12 @@ from cli.busopts import (
     DataBitrate,
     Fd,
     Interface,
+    KeyFile,
     SpinUs,
     bus_given,
     bus_kwargs_or_fail,
     check_budget_or_fail,
+    key_or_fail,
     open_bus_or_fail,
     spin_s_or_fail,
 )
@@ -260,6 +263,7 @@ def run(
     ] = False,
     inject: Inject = None,
     background: Background = None,
+    key_file: KeyFile = None,
     interface: Interface = None,
     channel: Channel = None,
     bitrate: Bitrate = None,
@@ -290,10 +294,19 @@ def run(
         fail("--background simulates the embedded ECU's bus; on a bus, give it to `drive sim`")
     others = background_from_option(background, seed, node)
     options = bus_kwargs_or_fail(bus_kwargs)
+    key = key_or_fail(key_file)
     load = None
     if remote:
         load = check_budget_or_fail(
-            interface, channel, bitrate, fd, data_bitrate, rate, telemetry_fps, options
+            interface,
+            channel,
+            bitrate,
+            fd,
+            data_bitrate,
+            rate,
+            telemetry_fps,
+            options,
+            authenticated=key is not None,
         )
     if not peer_timeout > 0:
         fail(f"--peer-timeout must be positive, got {peer_timeout}")
@@ -325,6 +338,7 @@ def run(
                     log=log,
                     inject=spec,
                     others=[] if others is None else [others],
+                    key=key,
                 )
                 report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
                 rx_foreign = res.frames.foreign
@@ -346,7 +360,8 @@ def run(
                 bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
                 try:
                     ctrl = DriveController(mf.motor, mf.encoder, InverterParams(), cfg, T_s)
-                    host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc)
+                    secoc = None if key is None else SecOC(key)
+                    host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc, secoc=secoc)
                     dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
                     run_remote(host, dn, bus, log, spin_s)
                 finally:
@@ -364,6 +379,8 @@ def run(
     finally:
         if log is not None:
             log.stop()
+    if report.refused is not None:
+        fail(report.refused)
     metrics = sc.evaluate(trace) if len(trace) > 2 else {}
     if out is not None:
         write_trace_csv(trace, out / "trace.csv")

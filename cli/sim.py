@@ -16,6 +16,7 @@ import typer
 
 from can_protocol.realtime import realtime_process
 from can_protocol.runner import Segment, run_realtime
+from can_protocol.secoc import SecOC
 from cli.busopts import (
     Bitrate,
     BusKwargs,
@@ -23,9 +24,11 @@ from cli.busopts import (
     DataBitrate,
     Fd,
     Interface,
+    KeyFile,
     SpinUs,
     bus_kwargs_or_fail,
     check_budget_or_fail,
+    key_or_fail,
     open_bus_or_fail,
     spin_s_or_fail,
 )
@@ -81,6 +84,7 @@ def sim(
     ] = LOCKSTEP_IDLE_S,
     inject: Inject = None,
     background: Background = None,
+    key_file: KeyFile = None,
     interface: Interface = None,
     channel: Channel = None,
     bitrate: Bitrate = None,
@@ -101,11 +105,21 @@ def sim(
     if not lockstep_timeout > 0:
         fail(f"--lockstep-timeout must be positive, got {lockstep_timeout}")
     options = bus_kwargs_or_fail(bus_kwargs)
+    key = key_or_fail(key_file)
     others = background_from_option(background, seed, node, bitrate)
     # The per-period frames (and the background) must fit whatever the host adds; refused
     # before the bus opens.
     check_budget_or_fail(
-        interface, channel, bitrate, fd, data_bitrate, rate, 0.0, options, background or 0.0
+        interface,
+        channel,
+        bitrate,
+        fd,
+        data_bitrate,
+        rate,
+        0.0,
+        options,
+        background or 0.0,
+        authenticated=key is not None,
     )
     bench = MotorBench(mf.motor, encoder=mf.encoder, seed=seed)
     bench.plant.state.w_m = rpm_to_rad_s(initial_speed)
@@ -117,7 +131,7 @@ def sim(
         hold_speed_while_disabled=True,
     )
     try:
-        ecu = EcuNode(bench, ecu_config)
+        ecu = EcuNode(bench, ecu_config, None if key is None else SecOC(key))
     except ValueError as exc:  # e.g. a rate so low that the encoder check is ambiguous
         fail(f"--rate {rate:g} Hz: {exc}")
     node_ = InjectedEcu(ecu, spec) if spec.active else ecu
@@ -135,7 +149,10 @@ def sim(
                 bus,
                 [served],
                 LOCKSTEP_IDLE_S / 10 if lockstep else T_s,
-                lambda: t_end is not None and time.monotonic() >= t_end,
+                lambda: (
+                    ecu.mixed_configuration is not None
+                    or (t_end is not None and time.monotonic() >= t_end)
+                ),
                 first_frames=node_.start(t_0),
                 start=t_0,
                 tick_after_frame=lockstep,
@@ -170,3 +187,5 @@ def sim(
         stderr.print(summary)
     if error is not None:
         fail(error)
+    if ecu.mixed_configuration is not None:
+        fail(ecu.mixed_configuration)

@@ -27,6 +27,12 @@ that echoes the sender's frames, as udp_multicast does, hands back only what it 
 drive takes by itself), is ``SECOND_MASTER``: recorded, and the host stops the drive as for a
 fault (DISABLE_VOLTAGE until SWITCH_ON_DISABLED).
 
+SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` go out
+authenticated, each only once the ECU's ``FreshnessSync`` for it has been heard (the freshness
+then continues above the ECU's). A ``Status`` whose ``authentication`` disagrees with the host's
+(a key here and none on the ECU, or the reverse) is a mixed configuration: the host sends
+nothing more and records one line in ``HostReport.refused``.
+
 Robustness (``docs/faults.md``):
 
 - a Feedback that never arrived (a gap in its alive counter, which the host follows itself,
@@ -50,6 +56,7 @@ from can_protocol import (
     LAYOUT_OF,
     Control,
     Feedback,
+    FreshnessSync,
     HostHeartbeat,
     Receiver,
     Status,
@@ -63,6 +70,7 @@ from can_protocol import (
     frame_id,
 )
 from can_protocol.codec import Rejection
+from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
 from drive.cia402 import (
     PendingRequest,
@@ -80,8 +88,35 @@ Frame = tuple[int, bytes]
 _MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
 """What only this host sends to its node."""
 
-_ECHO_DEPTH = 16
-"""Frames of each command remembered as sent: an echo arrives within one counter cycle."""
+_ECHO_DEPTH = 256
+"""Frames of each command remembered as sent. A bus that echoes (udp_multicast) queues the echo
+behind whatever was already waiting: a host working off a backlog of Feedback frames may send
+dozens of commands before their echoes come back."""
+
+
+class _RecentFrames:
+    """The last ``depth`` payloads sent on one identifier, with constant-time membership."""
+
+    __slots__ = ("_count", "_depth", "_order")
+
+    def __init__(self, depth: int) -> None:
+        self._order: deque[bytes] = deque()
+        self._count: dict[bytes, int] = {}
+        self._depth = depth
+
+    def add(self, data: bytes) -> None:
+        self._order.append(data)
+        self._count[data] = self._count.get(data, 0) + 1
+        if len(self._order) > self._depth:
+            old = self._order.popleft()
+            left = self._count[old] - 1
+            if left:
+                self._count[old] = left
+            else:
+                del self._count[old]
+
+    def __contains__(self, data: object) -> bool:
+        return data in self._count
 
 
 @dataclass(frozen=True)
@@ -145,6 +180,8 @@ class HostReport:
     missed_deadlines: int = 0
     coasted_periods: int = 0
     host_fault: str | None = None
+    refused: str | None = None
+    """One line when the host refused to run: a mixed SecOC configuration."""
 
 
 class HostNode:
@@ -162,6 +199,8 @@ class HostNode:
         Supervision settings.
     record : bool
         Keep a per-period trace of the controller's signals.
+    secoc : SecOC or None
+        The node's key and freshness state: authenticate Control and HostHeartbeat.
     """
 
     def __init__(
@@ -171,13 +210,16 @@ class HostNode:
         duration_s: float,
         config: HostConfig | None = None,
         record: bool = True,
+        secoc: SecOC | None = None,
     ) -> None:
         self.config = config or HostConfig(T_s=controller.T_s)
         self.controller = controller
         self.speed_ref_rpm = speed_ref_rpm
         self.duration_s = duration_s
         self.tx = Transmitter(self.config.node_id)
-        self.rx = Receiver(self.config.node_id, accept=(Feedback, Status))
+        self.rx = Receiver(self.config.node_id, accept=(Feedback, Status, FreshnessSync))
+        self.secoc = secoc
+        self._synced: set[int] = set()  # authenticated messages whose FreshnessSync came
         self.recorder = TraceRecorder() if record else None
         self.report = HostReport()
         self.state = HostState.HANDSHAKE
@@ -201,8 +243,8 @@ class HostNode:
         self._requested: set[Request] = set()  # requests sent since the drive's last change
         node = self.config.node_id
         # What this host sent of each command, to tell a bus's echo from a second master.
-        self._sent_recently: dict[int, deque[bytes]] = {
-            frame_id(LAYOUT_OF[c].message_type, node): deque(maxlen=_ECHO_DEPTH)
+        self._sent_recently: dict[int, _RecentFrames] = {
+            frame_id(LAYOUT_OF[c].message_type, node): _RecentFrames(_ECHO_DEPTH)
             for c in _MASTER_COMMANDS
         }
 
@@ -232,6 +274,12 @@ class HostNode:
         if decoded is None or self._lost is not None:
             return []
         msg = decoded.message
+        if isinstance(msg, FreshnessSync):
+            if self.secoc is not None:
+                fid = frame_id(msg.data_type, self.config.node_id)
+                self.secoc.sync(fid, msg.freshness_value)
+                self._synced.add(fid)
+            return []
         if isinstance(msg, Feedback):
             self._fb_at = now
             counter = decoded.counter
@@ -245,6 +293,14 @@ class HostNode:
             return self._on_feedback(msg, counter)
         assert isinstance(msg, Status)
         self._status_k = self._k
+        if bool(msg.authentication) != (self.secoc is not None):
+            return self._refuse(
+                "mixed configuration: this host has a key (--key) but the ECU does not"
+                " authenticate commands"
+                if self.secoc is not None
+                else "mixed configuration: the ECU authenticates commands (SecOC) but this host"
+                " has no key (--key)"
+            )
         return self._on_status(msg)
 
     def abort(self) -> None:
@@ -257,7 +313,7 @@ class HostNode:
         """Stop at once and return a DISABLE_VOLTAGE request to send now, without waiting for
         a Feedback (the bus is failing: one best-effort frame before giving up)."""
         self.abort()
-        return [self._send(Control(Request.DISABLE_VOLTAGE))]
+        return self._command(Control(Request.DISABLE_VOLTAGE))
 
     def tick(self, now: float) -> list[Frame]:
         """Time passes: supervise the ECU (see ``HostConfig``'s timeouts).
@@ -306,13 +362,20 @@ class HostNode:
         self._pending.clear()
         return self._request_next()
 
+    def _refuse(self, why: str) -> list[Frame]:
+        """A configuration this host must not run with: say why, send nothing more."""
+        self.report.refused = why
+        self._lost = why
+        self.state = HostState.FAULT
+        return []
+
     def _peer_lost(self, why: str) -> list[Frame]:
         self._lost = why
         self.report.faults.append(Fault.FEEDBACK_LOST.name)
         self.report.host_fault = f"{Fault.FEEDBACK_LOST.name}: {why}"
         self.state = HostState.FAULT
         # The ECU may still hear us (only its transmit path may be gone): ask it to stop.
-        return [self._send(Control(Request.DISABLE_VOLTAGE))]
+        return self._command(Control(Request.DISABLE_VOLTAGE))
 
     def _coast(self, gap: int) -> None:
         if self.state is HostState.RUNNING:
@@ -396,17 +459,31 @@ class HostNode:
         return [] if request is None else self._send_request(request)
 
     def _send_request(self, request: Request) -> list[Frame]:
-        self._pending.sent(request, self._k)
-        return [self._send(Control(request))]
+        frames = self._command(Control(request))
+        if frames:  # else it stays due, and goes out once it can
+            self._pending.sent(request, self._k)
+        return frames
 
-    def _send(self, message: object) -> Frame:
+    def _command(self, message: Control | HostHeartbeat) -> list[Frame]:
+        """A command to the ECU, authenticated with a key (once its freshness is synced)."""
+        secoc = self.secoc
+        if secoc is None:
+            return [self._send(message)]
+        fid = frame_id(LAYOUT_OF[type(message)].message_type, self.config.node_id)
+        if fid not in self._synced:
+            return []
+        return [self._send(message, secoc)]
+
+    def _send(self, message: object, secoc: SecOC | None = None) -> Frame:
         self.report.sent += 1
         frame = self.tx.encode(message)  # type: ignore[arg-type]
+        if secoc is not None:
+            frame = (frame[0], secoc.protect(*frame))
         if isinstance(message, Control):
             self._requested.add(message.request)
         sent = self._sent_recently.get(frame[0])
         if sent is not None:
-            sent.append(frame[1])
+            sent.add(frame[1])
         return frame
 
     # -- control ---------------------------------------------------------------------------
@@ -447,7 +524,7 @@ class HostNode:
             elif self._pending.request is None and self.state is HostState.HANDSHAKE:
                 out.extend(self._request_next())
         if self._k % self._heartbeat_every == 0:
-            out.append(self._send(HostHeartbeat(self.state)))
+            out.extend(self._command(HostHeartbeat(self.state)))
         return out
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:

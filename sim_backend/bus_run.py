@@ -22,6 +22,7 @@ import can
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import NO_INJECTION, InjectionSpec, empty_counts
 from can_protocol.runner import Lockstep, Node
+from can_protocol.secoc import SecOC
 from drive.controller import ControllerConfig, DriveController
 from drive.host import HostConfig, HostNode, HostReport
 from drive.params import MotorParams
@@ -82,6 +83,7 @@ def make_nodes(
     host_config: HostConfig | None = None,
     inject: InjectionSpec = NO_INJECTION,
     ecu_config: EcuConfig | None = None,
+    key: bytes | None = None,
 ) -> StackNodes:
     """The host, the simulated ECU around the bench, and the dynamometer of a scenario
     (parameters as for ``run_lockstep``)."""
@@ -89,10 +91,11 @@ def make_nodes(
     hc = host_config or HostConfig(T_s=bench.T_s, pre_roll_s=bench.pre_roll_s)
     mb = make_bench(scenario, motor, bench)
     ec = ecu_config or EcuConfig(hold_speed_while_disabled=True)
-    ecu = EcuNode(mb, replace(ec, node_id=hc.node_id, T_s=bench.T_s, lockstep=True))
+    ecu_secoc, host_secoc = (None, None) if key is None else (SecOC(key), SecOC(key))
+    ecu = EcuNode(mb, replace(ec, node_id=hc.node_id, T_s=bench.T_s, lockstep=True), ecu_secoc)
     node = InjectedEcu(ecu, inject) if inject.active else ecu
     ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
-    host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc)
+    host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc, secoc=host_secoc)
     dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
     return StackNodes(ecu, node, host, dyno)
 
@@ -109,6 +112,7 @@ def run_lockstep(
     inject: InjectionSpec = NO_INJECTION,
     ecu_config: EcuConfig | None = None,
     others: Sequence[Node] = (),
+    key: bytes | None = None,
 ) -> BusRunResult:
     """Run a scenario over a virtual bus, host and ECU in lockstep.
 
@@ -117,6 +121,8 @@ def run_lockstep(
     others : sequence of Node
         Other devices on the bus, each on a bus of its own (so that the host and the ECU hear
         them): a ``BackgroundNode``, say. They get the ECU's time, as every node does.
+    key : bytes or None
+        A 128-bit SecOC key shared by the host and the ECU: authenticated commands.
     inject : InjectionSpec
         Faults to inject on the ECU's frames (both directions) and encoder.
     ecu_config : EcuConfig or None
@@ -126,7 +132,7 @@ def run_lockstep(
     channel : str or None
         Virtual channel; a fresh unique one by default, so runs never hear each other.
     """
-    nodes = make_nodes(scenario, config, motor, bench, host_config, inject, ecu_config)
+    nodes = make_nodes(scenario, config, motor, bench, host_config, inject, ecu_config, key)
     ecu, node, host, dyno = nodes.ecu, nodes.ecu_node, nodes.host, nodes.dyno
     faulty = node if isinstance(node, InjectedEcu) else None
     channel = channel or unique_virtual_channel("run")

@@ -55,6 +55,14 @@ host commands, recognised by a frame (with a correct CRC) that one host never se
 ``VoltageCommand`` answering the same ``Feedback`` with another alive counter, or a
 ``VoltageCommand``, ``Control`` or ``HostHeartbeat`` that repeats the last accepted one's
 alive counter with other content (a bus's duplicate of a frame repeats its content too).
+
+SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` are acted on only
+if their MAC verifies with a fresh freshness value; every other one (replayed, reordered,
+forged, or not authenticated at all) is rejected and counted (``auth``). ``Status`` says
+``authentication`` = 1, and ``FreshnessSync`` frames go out at start (one per authenticated
+message) and with every cyclic ``Status`` (one, in turn). A host whose commands say otherwise
+than this ECU's configuration (authenticated without a key here, or not with one) is a mixed
+configuration: never acted on, and named in ``mixed_configuration``.
 A fault switches the power stage off at once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the
 next period) and latches until ``FAULT_RESET``; a fault while one is latched keeps the first.
 """
@@ -71,9 +79,11 @@ from can_protocol import (
     Decoded,
     Fault,
     Feedback,
+    FreshnessSync,
     HostHeartbeat,
     LoadCommand,
     Receiver,
+    Rejection,
     Request,
     State,
     Status,
@@ -84,6 +94,7 @@ from can_protocol import (
 )
 from can_protocol.e2e import E2EResult, E2EStatus
 from can_protocol.inject import DelayLine, InjectionSpec, Injector, add_counts
+from can_protocol.secoc import SecOC, is_authenticated
 from drive import cia402
 from drive.params import rpm_to_rad_s
 from drive.transforms import inverse_park
@@ -227,6 +238,8 @@ class EcuNode:
         The motor, inverter and sensors this ECU drives (and whose dynamometer it commands).
     config : EcuConfig
         Timing, limits and mode.
+    secoc : SecOC or None
+        The node's key and freshness state: only authenticated commands are acted on.
 
     Raises
     ------
@@ -234,9 +247,13 @@ class EcuNode:
         If the implausible-jump threshold is not below half a turn (a jump is then ambiguous).
     """
 
-    def __init__(self, bench: MotorBench, config: EcuConfig = EcuConfig()) -> None:
+    def __init__(
+        self, bench: MotorBench, config: EcuConfig = EcuConfig(), secoc: SecOC | None = None
+    ) -> None:
         self.bench = bench
         self.config = config
+        self.secoc = secoc
+        self._mixed: str | None = None
         cpr = bench.encoder.params.counts_per_rev
         self._cpr = cpr
         self._half_cpr = cpr // 2
@@ -261,6 +278,9 @@ class EcuNode:
             frame_id(LAYOUT_OF[c].message_type, node): b"" for c in _HOST_COMMANDS
         }
         self._answer_counter = -1  # alive counter of the accepted answer to Feedback k
+        self._auth_types = tuple(LAYOUT_OF[c].message_type for c in (Control, HostHeartbeat))
+        self._auth_ids = frozenset(frame_id(t, node) for t in self._auth_types)
+        self._syncs_sent = 0
 
         self._state = cia402.INITIAL_STATE
         self._fault = Fault.NONE
@@ -334,6 +354,11 @@ class EcuNode:
         return dict(self._rx.rejected)
 
     @property
+    def mixed_configuration(self) -> str | None:
+        """One line when the host's commands and this ECU disagree on authentication."""
+        return self._mixed
+
+    @property
     def foreign(self) -> dict[str, int]:
         """Frames of other devices seen and never acted on, by kind (``FOREIGN_KEYS``); a copy."""
         return dict(self._rx.foreign)
@@ -396,6 +421,9 @@ class EcuNode:
             self._state = auto
         out: list[Frame] = []
         self._sample_and_send(out)
+        if self.secoc is not None:
+            for _ in self._auth_types:
+                self._send_sync(out)
         self._send_status(out)
         return out
 
@@ -419,7 +447,11 @@ class EcuNode:
         self._require_started()
         rx = self._rx
         rejections = rx.rejections
-        decoded = rx.receive(arbitration_id, data)
+        if arbitration_id in self._auth_ids and not self._authentic(arbitration_id, data):
+            rx.reject(Rejection.AUTH)
+            decoded = None
+        else:
+            decoded = rx.receive(arbitration_id, data)
         if decoded is None:
             if rx.rejections != rejections:  # rejected, not merely other devices' traffic
                 last = rx.last
@@ -553,6 +585,8 @@ class EcuNode:
             self._trip(Fault.HOST_HEARTBEAT_LOST)
         self._sample_and_send(out)
         if self._k - self._last_status_k >= self._status_every:
+            if self.secoc is not None:
+                self._send_sync(out)
             self._send_status(out)
         else:
             self._status_if_changed(out)
@@ -599,6 +633,28 @@ class EcuNode:
         self._answer = (msg.u_alpha, msg.u_beta)
         self._answer_counter = counter
 
+    def _authentic(self, fid: int, data: bytes) -> bool:
+        """SecOC before E2E's counter: whether a command with a correct CRC may go on to the
+        receiver. A frame that fails the CRC goes on too, to be counted as such."""
+        if not isinstance(decode(fid, data), Decoded):
+            return True
+        flagged = is_authenticated(data)
+        if self.secoc is None:
+            if flagged and self._mixed is None:
+                self._mixed = (
+                    "mixed configuration: the host authenticates its commands (SecOC) but this"
+                    " ECU has no key (--key)"
+                )
+            return not flagged
+        if not flagged:
+            if self._mixed is None:
+                self._mixed = (
+                    "mixed configuration: this ECU has a key (--key) but the host's commands are"
+                    " not authenticated"
+                )
+            return False
+        return self.secoc.verify(fid, data)
+
     def _check_second_master(self, fid: int, data: bytes, status: E2EStatus) -> None:
         """A host command with a correct CRC was rejected on its alive counter: was it sent
         by a second master?"""
@@ -639,9 +695,19 @@ class EcuNode:
         # Never resume with a voltage from before the fault.
         self._u_apply = _ZERO
 
+    def _send_sync(self, out: list[Frame]) -> None:
+        """One FreshnessSync: the authenticated messages in turn."""
+        assert self.secoc is not None
+        message_type = self._auth_types[self._syncs_sent % len(self._auth_types)]
+        self._syncs_sent += 1
+        fid = frame_id(message_type, self.config.node_id)
+        fv = self.secoc.accepted.get(fid, 0)
+        out.append(self._tx.encode(FreshnessSync(message_type, fv)))
+
     def _send_status(self, out: list[Frame]) -> None:
         st = (self._state, self._fault)
-        out.append(self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed)))
+        auth = 0 if self.secoc is None else 1
+        out.append(self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed, auth)))
         self._sent_status = st
         self._last_status_k = self._k
 

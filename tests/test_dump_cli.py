@@ -118,7 +118,9 @@ def test_dump_empty_bus_json_and_files(tmp_path: Path) -> None:
     assert 0.1 <= summary["duration_s"] < 2.0
     assert (summary["csv"], summary["log"]) == (str(out), str(log))
     header = out.read_text().splitlines()
-    assert header == ["timestamp,message,node,crc,counter,state,fault,u_dc,missed_deadlines"]
+    assert header == [
+        "timestamp,message,node,crc,counter,authentication,state,fault,u_dc,missed_deadlines"
+    ]
     assert log.exists()
     assert "listening on virtual" in result.stderr
 

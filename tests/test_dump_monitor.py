@@ -101,7 +101,14 @@ def test_rejections_by_reason() -> None:
         Rejection.UNKNOWN_ID,
         Rejection.VALUE,
     ]
-    assert mon.rejected == {"unknown_id": 0, "length": 1, "crc": 1, "counter": 0, "value": 1}
+    assert mon.rejected == {
+        "unknown_id": 0,
+        "length": 1,
+        "crc": 1,
+        "counter": 0,
+        "value": 1,
+        "auth": 0,
+    }
     assert mon.foreign == {"extended_id": 1, "unknown_id": 2}
     assert mon.unknown_ids == {0x7F1: 1, 0x010: 1, -1: 1}
     assert mon.stats[("Feedback", 1)].rejected["crc"] == 1

@@ -445,7 +445,14 @@ def test_corrupted_frames_are_rejected_counted_and_never_acted_on() -> None:
     assert ecu.tick(0.0) == [] and ecu.k == 0
     send(ecu, host, (0x701, b"\x10"))  # LoadCommand has no CRC: a wrong length is caught
     assert ecu.tau_load == 0.0
-    assert ecu.rejected == {"crc": 25, "counter": 0, "length": 1, "unknown_id": 0, "value": 0}
+    assert ecu.rejected == {
+        "crc": 25,
+        "counter": 0,
+        "length": 1,
+        "unknown_id": 0,
+        "value": 0,
+        "auth": 0,
+    }
 
 
 def test_e2e_fault_after_consecutive_rejections() -> None:

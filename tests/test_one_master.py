@@ -168,6 +168,18 @@ def test_host_ignores_its_own_echo_but_not_another_senders_frame() -> None:
     assert any(fid == CONTROL_ID for fid, _ in sent)
     for fid, data in sent:  # the echo
         host.on_frame(fid, data, 0.0)
+    # A backlog: 40 Feedback frames answered before the first answer's echo comes back.
+    answers, pending = list(sent), list(sent)
+    for _ in range(40):
+        for frame in pending:
+            ecu.on_frame(*frame, 0.0)
+        pending = []
+        for fid, data in ecu.tick(0.0):
+            pending += host.on_frame(fid, data, 0.0)
+        answers += pending
+    assert len(answers) >= 40
+    for fid, data in answers:
+        host.on_frame(fid, data, 0.0)
     assert host.report.faults == []
     out = host.on_frame(*Transmitter(1).encode(VoltageCommand(3, 0.0, 0.0)), 0.0)
     assert host.report.faults == [Fault.SECOND_MASTER.name]

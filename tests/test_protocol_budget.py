@@ -38,11 +38,19 @@ def test_design_rate_limits_at_full_load() -> None:
 def test_load_is_linear_and_consistent_with_max_rate() -> None:
     traffic = BusTraffic(2000.0, 1_000_000, telemetry_frames_per_s=500.0)
     load = budget.bus_load_percent(traffic)
-    expected = 100 * (2000 * 270e-6 + 100 * 135e-6 + 100 * 85e-6 + 500 * 135e-6)
+    # Status and HostHeartbeat (8 bytes since protocol version 2) at 100 Hz
+    expected = 100 * (2000 * 270e-6 + 100 * 135e-6 + 100 * 135e-6 + 500 * 135e-6)
     assert load == pytest.approx(expected)
     best = budget.max_control_rate_hz(traffic, 80.0)
     at_best = BusTraffic(best, 1_000_000, telemetry_frames_per_s=500.0)
     assert budget.bus_load_percent(at_best) == pytest.approx(80.0)
+
+
+def test_secoc_adds_its_freshness_sync_at_the_status_rate() -> None:
+    plain = BusTraffic(2000.0, 1_000_000)
+    secured = BusTraffic(2000.0, 1_000_000, authenticated=True)
+    extra = budget.bus_load_percent(secured) - budget.bus_load_percent(plain)
+    assert extra == pytest.approx(100 * 100 * 135e-6)  # one FreshnessSync per Status
 
 
 def test_two_nodes_halve_the_rate() -> None:

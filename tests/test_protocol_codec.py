@@ -15,6 +15,7 @@ from can_protocol.messages import (
     MESSAGE_CLASSES,
     Control,
     Feedback,
+    FreshnessSync,
     HostHeartbeat,
     LoadCommand,
     Message,
@@ -29,16 +30,25 @@ from can_protocol.values import Fault, HostState, Request, State
 
 # Encoded with counter 5 on node 1. Checked by hand for the scaled fields, e.g. Feedback:
 # i_a 1.0 A / 0.005 = 200 = c8 00, i_b -2.5 A = -500 = 0c fe, encoder 16383 = ff 3f.
+# Protocol version 2: Control and HostHeartbeat are 8 bytes, with SecOC's flag (byte 1 bit 4),
+# freshness (byte 3) and MAC (bytes 4..7) sent as 0 by the codec (secoc.py writes them);
+# Status carries the ECU's authentication flag in byte 1 bit 4 (0x15 = flag 1, counter 5).
 GOLDEN: list[tuple[Message, int, str]] = [
     (Feedback(1.0, -2.5, 16383), 0x011, "c3 05 c8 00 0c fe ff 3f"),
     (VoltageCommand(9, 120.5, -310.24), 0x021, "f3 95 89 17 68 c3 00 00"),
-    (Control(Request.ENABLE_OPERATION), 0x031, "5f 05 02"),
+    (Control(Request.ENABLE_OPERATION), 0x031, "48 05 02 00 00 00 00 00"),
     (
         Status(State.OPERATION_ENABLED, Fault.OVERCURRENT, 540.0, 3),
         0x041,
         "89 05 04 01 18 15 03 00",
     ),
-    (HostHeartbeat(HostState.RUNNING), 0x051, "44 05 02"),
+    (
+        Status(State.OPERATION_ENABLED, Fault.OVERCURRENT, 540.0, 3, authentication=1),
+        0x041,
+        "53 15 04 01 18 15 03 00",
+    ),
+    (HostHeartbeat(HostState.RUNNING), 0x051, "b2 05 02 00 00 00 00 00"),
+    (FreshnessSync(3, 0x01020304), 0x061, "d1 05 03 00 04 03 02 01"),
     (TelemetrySpeed(300.0, -200.5, 1234.5), 0x081, "9f 05 b8 0b 2b f8 a5 09"),
     (TelemetryCurrent(0.5, -10.0, 12.345), 0x091, "da 05 64 00 30 f8 a5 09"),
     (TelemetryVoltage(24.0, -48.5, 300.0), 0x0A1, "ef 05 b0 04 87 f6 2c 01"),
@@ -114,6 +124,8 @@ def cantools_encode(message: Message, counter: int, node: int) -> tuple[int, byt
     protected = codec.LAYOUT_OF[type(message)].e2e
     if protected:
         values.update(crc=0, counter=counter)
+    if codec.LAYOUT_OF[type(message)].secoc:
+        values.update(dict.fromkeys(codec.SECOC_SIGNALS, 0))
     data = bytearray(dbc_message.encode(values))
     if protected:
         c = 0xFF
@@ -166,7 +178,7 @@ def test_decode_equals_cantools_on_random_payloads(cls: type, raw: bytes, node: 
     for s in layout.signals:
         if s.name == "counter":
             assert result.counter == reference["counter"]
-        elif s.name != "crc":
+        elif s.name != "crc" and s.kind != "secoc":  # secoc.py reads those
             got = getattr(result.message, s.name)
             assert got == pytest.approx(reference[s.name], abs=s.scale * 1e-6), s.name
 
@@ -278,7 +290,14 @@ def test_receiver_counts_rejections_by_reason() -> None:
     assert rx.receive(fid, bytes([data[0] ^ 1]) + data[1:]) is None  # bad CRC
     assert rx.receive(fid, data[:5]) is None  # wrong length
     assert rx.receive(*frames[4]) is not None
-    assert rx.rejected == {"crc": 1, "counter": 1, "length": 1, "unknown_id": 0, "value": 0}
+    assert rx.rejected == {
+        "crc": 1,
+        "counter": 1,
+        "length": 1,
+        "unknown_id": 0,
+        "value": 0,
+        "auth": 0,
+    }
     assert rx.accepted == 4 and rx.rejections == 3
     # Other devices' frames, other nodes' frames and message types not accepted are foreign:
     # counted, never rejected, never decoded.

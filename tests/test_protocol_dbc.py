@@ -18,6 +18,7 @@ EXPECTED_TYPES = {
     "Control": 3,
     "Status": 4,
     "HostHeartbeat": 5,
+    "FreshnessSync": 6,
     "TelemetrySpeed": 8,
     "TelemetryCurrent": 9,
     "TelemetryVoltage": 10,
@@ -50,6 +51,7 @@ def test_per_period_frames_of_every_node_win_arbitration() -> None:
     assert worst_per_period < best_other
     order = sorted(codec.LAYOUTS, key=lambda name: codec.LAYOUTS[name].message_type)
     assert order[:5] == ["Feedback", "VoltageCommand", "Control", "Status", "HostHeartbeat"]
+    assert order[5] == "FreshnessSync"
     assert order[-1] == "LoadCommand"
 
 
