@@ -116,3 +116,13 @@ def test_protocol_doc_budget_table_is_current() -> None:
     text = doc.read_text(encoding="utf-8")
     assert budget.budget_table_markdown() in text
     assert "## State machine and timing" in text
+
+
+def test_dbc_and_protocol_doc_carry_the_same_protocol_version() -> None:
+    db = dbc.load_database()
+    version = db.dbc.attributes["ProtocolVersion"].value if db.dbc is not None else None
+    assert version == 2 and db.version == f"pmsm-drive {version}"
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text("utf-8")
+    assert f"**Protocol version {version}**" in doc
+    assert f"- **Version {version}** (this one)." in doc
+    assert "SECOND_MASTER" in dbc.dbc_text()
