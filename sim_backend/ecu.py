@@ -350,7 +350,8 @@ class EcuNode:
 
     @property
     def rejected(self) -> dict[str, int]:
-        """The receiver's rejection counts (crc, counter, length, unknown_id, value); a copy."""
+        """The receiver's rejection counts (crc, counter, length, unknown_id, value, auth); a
+        copy."""
         return dict(self._rx.rejected)
 
     @property

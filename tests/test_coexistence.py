@@ -8,6 +8,7 @@ from dataclasses import replace
 import can
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from can_protocol import (
     EXTENDED_FLAG,
@@ -21,6 +22,8 @@ from can_protocol import (
     unique_virtual_channel,
 )
 from can_protocol.runner import Segment, run_realtime
+from cli.busopts import bus_kwargs_or_fail
+from cli.main import app
 from drive.params import TABLE_1
 from drive.presets import PRESETS
 from sim_backend.background import BackgroundConfig, BackgroundNode
@@ -171,3 +174,30 @@ def test_a_segment_lets_its_nodes_hear_each_other() -> None:
     out = segment.tick(0.0) + segment.tick(1e-3)
     assert len(out) == background.sent > 0  # the lockstep ECU waits; the others talk
     assert ecu.foreign["extended_id"] + ecu.foreign["unknown_id"] == background.sent
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "--background", "31"], "--background: background load must lie in (0, 30] %"),
+        (["sim", "--background", "0"], "--background: background load must lie in (0, 30] %"),
+        (["run", "-i", "virtual", "-c", "x", "--background", "5"], "give it to `drive sim`"),
+        (["dump", "--bus-kwargs", "port"], "--bus-kwargs 'port': expected KEY=VALUE"),
+        (["sim", "--bus-kwargs", "channel=vcan0"], "give channel with its own option"),
+    ],
+)
+def test_bad_background_and_bus_kwargs_are_refused_in_one_line(
+    args: list[str], message: str
+) -> None:
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    assert message in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def test_bus_kwargs_are_converted_as_python_can_does() -> None:
+    assert bus_kwargs_or_fail(["port=43113", "hop_limit=1.5", "loopback=false", "name=x"]) == {
+        "port": 43113,
+        "hop_limit": 1.5,
+        "loopback": False,
+        "name": "x",
+    }
