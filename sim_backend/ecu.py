@@ -54,7 +54,8 @@ included, are foreign and never count) and ``SECOND_MASTER``: a second sender of
 host commands, recognised by a frame (with a correct CRC) that one host never sends: a second
 ``VoltageCommand`` answering the same ``Feedback`` with another alive counter, or a
 ``VoltageCommand``, ``Control`` or ``HostHeartbeat`` that repeats the last accepted one's
-alive counter with other content (a bus's duplicate of a frame repeats its content too).
+alive counter with other content while the power stage is on (a bus's duplicate of a frame
+repeats its content too; a host restarted with the power stage off begins its counters anew).
 
 SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` are acted on only
 if their MAC verifies with a fresh freshness value; every other one (replayed, reordered,
@@ -660,7 +661,9 @@ class EcuNode:
         """A host command with a correct CRC was rejected on its alive counter: was it sent
         by a second master?"""
         if status is E2EStatus.REPEATED:
-            if data != self._host_frames[fid]:  # the same counter, other content
+            # The same counter, other content. Only with the power stage on, under one host's
+            # command: a host that (re)starts with it off begins its counters anew.
+            if self.power_stage_on and data != self._host_frames[fid]:
                 self._trip(Fault.SECOND_MASTER)
             return
         if fid != self._voltage_id or self._answer is None:

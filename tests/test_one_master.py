@@ -139,23 +139,44 @@ def test_ecu_out_of_sequence_second_answer_is_a_second_master() -> None:
     assert ecu.fault is Fault.SECOND_MASTER
 
 
-def test_ecu_a_duplicate_is_not_a_second_master_but_other_content_is() -> None:
+def enabled_ecu() -> tuple[EcuNode, Transmitter]:
     ecu, tx, _ = started_ecu()
-    frame = tx.encode(HostHeartbeat(HostState.HANDSHAKE))
+    for request in (Request.SHUTDOWN, Request.SWITCH_ON, Request.ENABLE_OPERATION):
+        ecu.on_frame(*tx.encode(Control(request)), 0.0)
+    assert ecu.state is State.OPERATION_ENABLED
+    return ecu, tx
+
+
+def test_ecu_a_duplicate_is_not_a_second_master_but_other_content_is() -> None:
+    ecu, tx = enabled_ecu()
+    frame = tx.encode(HostHeartbeat(HostState.RUNNING))
     ecu.on_frame(*frame, 0.0)
     ecu.on_frame(*frame, 0.0)  # a bus's duplicate: the same bytes
     assert ecu.rejected["counter"] == 1 and ecu.fault is Fault.NONE
-    forged = Transmitter(1).encode(HostHeartbeat(HostState.RUNNING))  # counter 0, other state
+    forged = Transmitter(1).encode(HostHeartbeat(HostState.STOPPING))  # counter 0, other state
     ecu.on_frame(*forged, 0.0)
     assert ecu.fault is Fault.SECOND_MASTER
 
 
 def test_ecu_control_with_a_repeated_counter_and_another_request() -> None:
+    ecu, _ = enabled_ecu()
+    other = Transmitter(1)
+    for _ in range(2):
+        other.encode(Control(Request.SHUTDOWN))
+    ecu.on_frame(*other.encode(Control(Request.QUICK_STOP)), 0.0)  # counter 2, as the last
+    assert ecu.fault is Fault.SECOND_MASTER and ecu.state is State.FAULT_REACTION_ACTIVE
+
+
+def test_ecu_a_host_restarted_with_the_power_stage_off_is_not_a_second_master() -> None:
     ecu, tx, _ = started_ecu()
-    ecu.on_frame(*tx.encode(Control(Request.SHUTDOWN)), 0.0)
+    ecu.on_frame(*tx.encode(Control(Request.SHUTDOWN)), 0.0)  # the old host's counter 0
+    ecu.on_frame(*tx.encode(Control(Request.DISABLE_VOLTAGE)), 0.0)  # and 1; then it stops
+    restarted = Transmitter(1)
+    restarted.encode(Control(Request.SHUTDOWN))  # a new process, from counter 0 ...
+    ecu.on_frame(*restarted.encode(Control(Request.SHUTDOWN)), 0.0)  # ... 1 = the last one's
+    assert ecu.fault is Fault.NONE and ecu.rejected["counter"] == 1
+    ecu.on_frame(*restarted.encode(Control(Request.SHUTDOWN)), 0.0)  # in sequence again
     assert ecu.state is State.READY_TO_SWITCH_ON
-    ecu.on_frame(*Transmitter(1).encode(Control(Request.QUICK_STOP)), 0.0)
-    assert ecu.fault is Fault.SECOND_MASTER
 
 
 def test_host_ignores_its_own_echo_but_not_another_senders_frame() -> None:
