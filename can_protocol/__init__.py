@@ -26,6 +26,7 @@ from .bus import (
 )
 from .codec import (
     DATABASE,
+    FOREIGN_KEYS,
     LAYOUT_OF,
     LAYOUTS,
     NO_COUNTER,
@@ -42,6 +43,7 @@ from .codec import (
 )
 from .dbc import (
     DEFAULT_NODE,
+    EXTENDED_FLAG,
     dbc_for_node,
     dbc_text,
     dbc_text_for_node,
@@ -57,6 +59,7 @@ from .messages import (
     Diagnostics,
     Encoder,
     Feedback,
+    FreshnessSync,
     HostHeartbeat,
     Identity,
     Limits,
@@ -74,6 +77,8 @@ from .values import Fault, HostState, Request, State
 __all__ = [
     "DATABASE",
     "DEFAULT_NODE",
+    "EXTENDED_FLAG",
+    "FOREIGN_KEYS",
     "LAYOUTS",
     "LAYOUT_OF",
     "MESSAGE_CLASSES",
@@ -96,6 +101,7 @@ __all__ = [
     "Fault",
     "Feedback",
     "FrameBits",
+    "FreshnessSync",
     "HostHeartbeat",
     "HostState",
     "Identity",

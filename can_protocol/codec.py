@@ -50,6 +50,9 @@ from .messages import MESSAGE_CLASSES, Message
 
 CRC_SIGNAL = "crc"
 COUNTER_SIGNAL = "counter"
+SECOC_SIGNALS = ("authenticated", "freshness", "mac")
+"""Signals of an authenticated message that ``secoc`` writes: the codec sends them as 0."""
+SECOC_LAYOUT = {"authenticated": (12, 1), "freshness": (24, 8), "mac": (32, 32)}
 
 NO_COUNTER = -1
 """``Decoded.counter`` of a message without E2E protection (``LoadCommand``)."""
@@ -59,7 +62,10 @@ class Rejection(Enum):
     """Why a frame was rejected; the value is the key of the rejection counters."""
 
     UNKNOWN_ID = "unknown_id"
-    """Extended ID, ID above 0x7FF, node id 0 or a message type that the DBC does not define."""
+    """Extended ID, ID above 0x7FF, node id 0 or a message type that the DBC does not define.
+
+    ``decode`` returns it; a ``Receiver`` counts such frames as ``foreign`` instead (other
+    devices' traffic), never as rejections."""
     LENGTH = "length"
     """DLC differs from the DBC's."""
     CRC = "crc"
@@ -68,10 +74,20 @@ class Rejection(Enum):
     """Repeated alive counter or one that jumped by more than max_delta (``Receiver`` only)."""
     VALUE = "value"
     """Correct CRC but an enumerated signal holds a value outside its DBC value table."""
+    AUTH = "auth"
+    """SecOC: the MAC does not verify with a freshness value newer than the last accepted one
+    (a replayed, reordered or forged frame), or the frame is not authenticated where it must
+    be. Never returned by ``decode``; counted by the receiver that checks it."""
 
 
 REJECTION_KEYS: tuple[str, ...] = tuple(r.value for r in Rejection)
 """Keys of ``Receiver.rejected``: crc, counter, length, unknown_id (contract) and value."""
+
+FOREIGN_KEYS: tuple[str, ...] = ("extended_id", "unknown_id", "not_addressed")
+"""Keys of ``Receiver.foreign``: frames of other devices, which a node never acts on and which
+never count as errors: extended (29-bit) identifiers, standard identifiers outside the DBC
+(node 0 or an undefined message type), and the protocol's frames not addressed to this receiver
+(another node id, or a message type it does not take)."""
 
 
 class Decoded(NamedTuple):
@@ -112,7 +128,8 @@ class SignalLayout:
     minimum, maximum : float
         Physical range used for saturation: the DBC range intersected with the raw range.
     kind : str
-        ``"float"``, ``"int"`` or ``"enum"``, from the dataclass field type.
+        ``"float"``, ``"int"`` or ``"enum"``, from the dataclass field type; ``"secoc"`` for
+        a SecOC signal (sent as 0 by the codec).
     unit : str
         DBC unit string.
     """
@@ -147,6 +164,8 @@ class MessageLayout:
         CRC in byte 0 and alive counter in byte 1 bits 0..3.
     max_delta : int
         Largest accepted counter step (0 when not protected).
+    secoc : bool
+        Carries SecOC's ``authenticated`` flag, ``freshness`` and ``mac`` (``secoc.py``).
     signals : tuple of SignalLayout
         The message's signals, E2E signals included, by start bit.
     cycle_time_s : float or None
@@ -159,6 +178,7 @@ class MessageLayout:
     dlc: int
     e2e: bool
     max_delta: int
+    secoc: bool
     signals: tuple[SignalLayout, ...]
     cycle_time_s: float | None = None
 
@@ -223,12 +243,22 @@ def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
     e2e_protected = CRC_SIGNAL in names
     if e2e_protected != (COUNTER_SIGNAL in names):
         raise ValueError(f"{msg.name}: E2E needs both a crc and a counter signal")
-    expected = names - {CRC_SIGNAL, COUNTER_SIGNAL}
+    secoc = set(SECOC_SIGNALS) <= names
+    if not secoc and names & set(SECOC_SIGNALS):
+        raise ValueError(f"{msg.name}: SecOC needs all of {', '.join(SECOC_SIGNALS)}")
+    if secoc and not e2e_protected:
+        raise ValueError(f"{msg.name}: SecOC needs E2E protection")
+    expected = names - {CRC_SIGNAL, COUNTER_SIGNAL} - (set(SECOC_SIGNALS) if secoc else set())
     if expected != set(kinds):
         raise ValueError(f"{msg.name}: DBC signals {sorted(expected)} != fields {sorted(kinds)}")
     signals = []
     for sig in sorted(msg.signals, key=lambda s: s.start):
-        kind = kinds[sig.name][0] if sig.name in kinds else "int"
+        if secoc and sig.name in SECOC_LAYOUT:
+            if (sig.start, sig.length) != SECOC_LAYOUT[sig.name]:
+                raise ValueError(f"{msg.name}.{sig.name}: SecOC signals are {SECOC_LAYOUT}")
+            kind = "secoc"
+        else:
+            kind = kinds[sig.name][0] if sig.name in kinds else "int"
         signals.append(_signal_layout(sig, kind))
     attributes = msg.dbc.attributes if msg.dbc is not None else {}
     max_delta = 0
@@ -250,6 +280,7 @@ def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
         dlc=msg.length,
         e2e=e2e_protected,
         max_delta=max_delta,
+        secoc=secoc,
         signals=tuple(signals),
         cycle_time_s=msg.cycle_time / 1000.0 if msg.cycle_time else None,
     )
@@ -365,6 +396,8 @@ def _generate(layout: MessageLayout) -> str:
             if p.at_signal == 0:
                 if s.name == COUNTER_SIGNAL:
                     lines.append(f"    {var} = counter & 15")
+                elif s.kind == "secoc":
+                    lines.append(f"    {var} = 0")
                 else:
                     lo, hi = (s.minimum, s.maximum) if s.kind == "float" else _int_range(s)
                     lines.append(f"    {var} = m.{s.name}")
@@ -428,6 +461,8 @@ def _generate(layout: MessageLayout) -> str:
                 raw = f"({split.pop(s.name)}) | (v{i} << {p.at_signal})"
             if s.name == COUNTER_SIGNAL:
                 counter_expr = f"({raw})" if " " in raw else raw
+            elif s.kind == "secoc":
+                continue
             elif s.kind == "enum":
                 lines += [
                     f"    e_{s.name} = _ENUM_{name}_{s.name}.get({raw})",
@@ -633,10 +668,13 @@ class Transmitter:
 class Receiver:
     """Receiver side: decodes, filters, checks E2E per (message, node) and counts rejections.
 
-    A frame of a known message type for another node, or of a type not in ``accept``, is
-    ignored (counted in ``ignored``): on a shared bus that is other nodes' normal traffic, not
-    an error. Every other frame is either returned (accepted) or rejected and counted by reason
-    in ``rejected``; a rejected frame is never returned.
+    Only frames of this receiver's message types and node, with standard identifiers, take part
+    in E2E supervision. Every other frame is foreign (counted in ``foreign`` by kind, never
+    decoded, never an error): an extended identifier (``is_extended_id`` or ``EXTENDED_FLAG``
+    in ``arbitration_id``, whatever its low 11 bits), a standard identifier outside the DBC,
+    another node's frame or a type not in ``accept``: on a shared bus that is other devices'
+    normal traffic. Every frame of its own is either returned (accepted) or rejected and
+    counted by reason in ``rejected``; a rejected frame is never returned.
 
     Parameters
     ----------
@@ -648,15 +686,29 @@ class Receiver:
     Attributes
     ----------
     rejected : dict of str to int
-        Rejections by reason: ``crc``, ``counter``, ``length``, ``unknown_id``, ``value``.
-    accepted, ignored, lost : int
-        Accepted frames, ignored frames, and frames known lost from counter gaps the E2E
-        tolerance accepted (``OK_SOME_LOST``).
+        Rejections by reason: ``crc``, ``counter``, ``length``, ``unknown_id`` (always 0: such
+        frames are foreign), ``value``.
+    foreign : dict of str to int
+        Frames not for this receiver, by kind (``FOREIGN_KEYS``).
+    accepted, ignored, lost, rejections : int
+        Accepted frames, frames not addressed to this receiver (``foreign["not_addressed"]``),
+        frames known lost from counter gaps the E2E tolerance accepted (``OK_SOME_LOST``), and
+        all rejections together.
     last : E2EResult or Rejection or None
         Verdict on the last frame not ignored.
     """
 
-    __slots__ = ("_accept", "_checks", "accepted", "ignored", "last", "lost", "node", "rejected")
+    __slots__ = (
+        "_accept",
+        "_checks",
+        "accepted",
+        "foreign",
+        "last",
+        "lost",
+        "node",
+        "rejected",
+        "rejections",
+    )
 
     def __init__(
         self, node: int | None = DEFAULT_NODE, accept: Iterable[type[Message]] | None = None
@@ -666,8 +718,9 @@ class Receiver:
         self._accept = frozenset(LAYOUT_OF[c].message_type for c in classes)
         self._checks: dict[int, e2e.CounterCheck] = {}
         self.rejected: dict[str, int] = dict.fromkeys(REJECTION_KEYS, 0)
+        self.foreign: dict[str, int] = dict.fromkeys(FOREIGN_KEYS, 0)
         self.accepted = 0
-        self.ignored = 0
+        self.rejections = 0
         self.lost = 0
         self.last: e2e.E2EResult | Rejection | None = None
 
@@ -686,20 +739,21 @@ class Receiver:
         Returns
         -------
         Decoded or None
-            The frame if accepted; None if ignored or rejected (see ``rejected`` and ``last``).
+            The frame if accepted; None if foreign or rejected (see ``foreign``, ``rejected``
+            and ``last``).
         """
-        # Filter before decoding: other nodes' traffic is neither decoded nor counted.
+        # Filter before decoding: other devices' traffic is neither decoded nor checked.
         if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
-            self._reject(Rejection.UNKNOWN_ID)
+            self.foreign["extended_id"] += 1
             return None
         decoder = _DECODERS[arbitration_id >> NODE_BITS]
         if decoder is None or not arbitration_id & NODE_MASK:
-            self._reject(Rejection.UNKNOWN_ID)
+            self.foreign["unknown_id"] += 1
             return None
         if (arbitration_id >> NODE_BITS) not in self._accept or (
             self.node is not None and arbitration_id & NODE_MASK != self.node
         ):
-            self.ignored += 1
+            self.foreign["not_addressed"] += 1
             return None
         result = decoder(arbitration_id, data)
         if isinstance(result, Rejection):
@@ -716,6 +770,7 @@ class Receiver:
             # Identity first: ``accepted`` hashes an Enum, which costs a Python call.
             if verdict is not e2e.RESULT_OK and not verdict.accepted:
                 self.rejected[Rejection.COUNTER.value] += 1
+                self.rejections += 1
                 return None
             self.lost += verdict.lost
         else:
@@ -723,6 +778,16 @@ class Receiver:
         self.accepted += 1
         return decoded
 
+    @property
+    def ignored(self) -> int:
+        """Frames of the protocol not addressed to this receiver (another node, another type)."""
+        return self.foreign["not_addressed"]
+
+    def reject(self, reason: Rejection) -> None:
+        """Count a rejection found outside the codec (``Rejection.AUTH``: SecOC)."""
+        self._reject(reason)
+
     def _reject(self, reason: Rejection) -> None:
         self.last = reason
         self.rejected[reason.value] += 1
+        self.rejections += 1

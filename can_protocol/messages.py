@@ -1,7 +1,9 @@
 """One frozen dataclass per DBC message, with the physical signals in SI units.
 
 The E2E signals (``crc``, ``counter``) are not fields: the codec writes them on encode and
-returns the counter beside the message on decode (``codec.Decoded``). Field names equal the DBC
+returns the counter beside the message on decode (``codec.Decoded``). Nor are the SecOC
+signals of ``Control`` and ``HostHeartbeat`` (``authenticated``, ``freshness``, ``mac``): the
+codec sends them as 0 and ``can_protocol.secoc`` writes and checks them. Field names equal the DBC
 signal names; the codec checks that at import. Ranges and resolutions are the DBC's; out-of-range
 values saturate on encode (``codec.encode``).
 """
@@ -76,12 +78,15 @@ class Status:
     missed_deadlines : int
         Periods entered with the power stage on and no valid answer in time, since start,
         saturating at 65535 (a late answer itself counts in ``Diagnostics.late_commands``).
+    authentication : int
+        1 when the ECU has a key and acts only on authenticated commands (SecOC), else 0.
     """
 
     state: State
     fault: Fault
     u_dc: float
     missed_deadlines: int
+    authentication: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +100,22 @@ class HostHeartbeat:
     """
 
     state: HostState
+
+
+@dataclass(frozen=True, slots=True)
+class FreshnessSync:
+    """ECU -> host, only with SecOC on: the freshness an authenticated message must exceed.
+
+    Parameters
+    ----------
+    data_type : int
+        Message type of the authenticated message (3 ``Control``, 5 ``HostHeartbeat``).
+    freshness_value : int
+        The last freshness value the ECU accepted for it, from this node (0: none yet).
+    """
+
+    data_type: int
+    freshness_value: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,8 +248,11 @@ class Diagnostics:
     ----------
     rejected_value : int
         Frames with a correct CRC whose enumerated signal is outside its value table, modulo 16.
-    rejected_crc, rejected_counter, rejected_length, rejected_unknown_id : int
+    rejected_crc, rejected_counter, rejected_length : int
         Frames rejected, by reason (``codec.Rejection``), modulo 256.
+    foreign : int
+        Frames with an extended identifier or a standard identifier outside the DBC, seen and
+        never acted on (``Receiver.foreign``), modulo 256.
     lost_frames : int
         Frames known lost from accepted alive-counter gaps.
     late_commands : int
@@ -240,7 +264,7 @@ class Diagnostics:
     rejected_crc: int
     rejected_counter: int
     rejected_length: int
-    rejected_unknown_id: int
+    foreign: int
     lost_frames: int
     late_commands: int
 
@@ -264,6 +288,7 @@ Message: TypeAlias = (
     | Control
     | Status
     | HostHeartbeat
+    | FreshnessSync
     | TelemetrySpeed
     | TelemetryCurrent
     | TelemetryVoltage
@@ -282,6 +307,7 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     Control,
     Status,
     HostHeartbeat,
+    FreshnessSync,
     TelemetrySpeed,
     TelemetryCurrent,
     TelemetryVoltage,

@@ -26,11 +26,11 @@ from typing import Protocol
 
 import can
 
-from .dbc import CAN_EFF_FLAG
+from .dbc import EXTENDED_FLAG
 
 Frame = tuple[int, bytes]
-"""(arbitration_id, data) of a classic CAN frame; an extended (29-bit) identifier carries
-``CAN_EFF_FLAG``."""
+"""(arbitration_id, data) of a classic CAN frame; ``EXTENDED_FLAG`` set in the identifier for a
+29-bit one (as SocketCAN marks it), so that nodes never mistake it for a standard frame."""
 
 
 class Node(Protocol):
@@ -51,6 +51,51 @@ class PacedNode(Node, Protocol):
     def deadline(self, now: float) -> list[Frame]:
         """No frame will come before the deadline: act as if it passed; frames to send."""
         ...
+
+
+class Segment:
+    """Nodes behind one bus connection that hear each other, as controllers on one bus do.
+
+    ``run_realtime`` hands a received frame to each of its nodes but never one node's frames to
+    another (they share the connection, and a controller does not hear its own frames). Nodes
+    that stand for separate devices, such as a simulated ECU and the other devices of its bus,
+    go into one ``Segment``: every frame one of them sends is handed to the others at once, and
+    what they answer goes round the same way; all of it goes on the bus.
+
+    Parameters
+    ----------
+    nodes : sequence of Node
+        The devices.
+    """
+
+    def __init__(self, nodes: Sequence[Node]) -> None:
+        self.nodes = tuple(nodes)
+
+    def _spread(self, source: int, frames: list[Frame], now: float) -> list[Frame]:
+        out = list(frames)
+        queue = [(source, frame) for frame in frames]
+        while queue:
+            sender, (fid, data) = queue.pop(0)
+            for i, node in enumerate(self.nodes):
+                if i != sender:
+                    answers = node.on_frame(fid, data, now)
+                    out.extend(answers)
+                    queue.extend((i, a) for a in answers)
+        return out
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """A frame from the bus, to every device; what they send, to the bus and each other."""
+        out: list[Frame] = []
+        for i, node in enumerate(self.nodes):
+            out.extend(self._spread(i, node.on_frame(arbitration_id, data, now), now))
+        return out
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes for every device; what they send, to the bus and each other."""
+        out: list[Frame] = []
+        for i, node in enumerate(self.nodes):
+            out.extend(self._spread(i, node.tick(now), now))
+        return out
 
 
 class FrameMessage(can.Message):
@@ -83,16 +128,17 @@ class FrameMessage(can.Message):
 
 
 def frame_id_of(msg: can.Message) -> int:
-    """The ``arbitration_id`` a node receives: ``CAN_EFF_FLAG`` marks an extended identifier."""
-    return msg.arbitration_id | CAN_EFF_FLAG if msg.is_extended_id else msg.arbitration_id
+    """The ``arbitration_id`` a node receives: ``EXTENDED_FLAG`` marks an extended identifier."""
+    fid: int = msg.arbitration_id
+    return fid | EXTENDED_FLAG if msg.is_extended_id else fid
 
 
 def to_message(frame: Frame, timestamp: float) -> can.Message:
-    """A python-can message for a frame (classic CAN; extended if ``CAN_EFF_FLAG`` is set)."""
+    """A python-can message for a frame (classic CAN; extended when ``EXTENDED_FLAG`` is set)."""
     fid = frame[0]
-    extended = fid >= CAN_EFF_FLAG
+    extended = fid >= EXTENDED_FLAG
     return FrameMessage(
-        arbitration_id=fid & ~CAN_EFF_FLAG if extended else fid,
+        arbitration_id=fid & ~EXTENDED_FLAG if extended else fid,
         data=frame[1],
         is_extended_id=extended,
         timestamp=timestamp,

@@ -35,6 +35,7 @@ from rich.table import Table
 
 from can_protocol.bus import BusOpenError, open_bus, resolve_config
 from can_protocol.monitor import BusMonitor, CsvLayout, MonitorSummary, Record, format_value
+from cli.busopts import BusKwargs, bus_kwargs_or_fail
 from cli.common import fail, print_json, stderr
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
@@ -199,7 +200,8 @@ class LiveView:
         table = Table(
             title=f"{self.title}  {elapsed:.1f} s  {m.received} frames",
             caption=f"rejected: {rejected}; counter gaps {m.gaps} ({m.lost} frames lost);"
-            f" filtered out {m.ignored}",
+            f" filtered out {m.ignored}; foreign (other devices): extended ids"
+            f" {m.foreign['extended_id']}, unknown ids {m.foreign['unknown_id']}",
             expand=False,
         )
         table.add_column("message")
@@ -227,8 +229,8 @@ class LiveView:
                 "ECU receiver", str(node), "", "", "", "", "", ecu_counts_line(tally.counts)
             )
         for arbitration_id, n in sorted(m.unknown_ids.items()):
-            label = "extended" if arbitration_id < 0 else f"0x{arbitration_id:03X}"
-            table.add_row(f"unknown {label}", "", "", "", "", "", str(n), "")
+            label = "extended ids" if arbitration_id < 0 else f"0x{arbitration_id:03X}"
+            table.add_row(f"foreign {label}", "", str(n), "", "", "", "", "")
         return table
 
 
@@ -255,7 +257,7 @@ def _print_summary(summary: MonitorSummary, result: CaptureResult) -> None:
     typer.echo(
         f"{result.frames} frames in {result.duration_s:.2f} s: {summary.accepted} decoded,"
         f" {sum(summary.rejected.values())} rejected, {summary.ignored} filtered out,"
-        f" {result.error_frames} error frames"
+        f" {sum(summary.foreign.values())} foreign, {result.error_frames} error frames"
     )
     for name, m in summary.messages.items():
         if not (m.frames or any(m.rejected.values())):
@@ -265,6 +267,7 @@ def _print_summary(summary: MonitorSummary, result: CaptureResult) -> None:
             f" (lost {m.lost})  rejected {sum(m.rejected.values())}"
         )
     typer.echo("rejected: " + ", ".join(f"{k} {v}" for k, v in summary.rejected.items()))
+    typer.echo("foreign: " + ", ".join(f"{k} {v}" for k, v in summary.foreign.items()))
     for node, counts in sorted(summary.ecu_counters.items()):
         typer.echo(f"ECU node {node} receiver during the capture: {ecu_counts_line(counts)}")
 
@@ -287,6 +290,7 @@ def dump(
     data_bitrate: Annotated[
         int | None, typer.Option("--data-bitrate", help="CAN FD data phase bit/s.")
     ] = None,
+    bus_kwargs: BusKwargs = None,
     out: Annotated[
         Path | None,
         typer.Option("--out", "-o", help="Decoded signals to FILE.csv, one row per frame."),
@@ -320,9 +324,10 @@ def dump(
     except ValueError as exc:
         fail(str(exc))
     layout = CsvLayout(monitor.messages)
+    options = bus_kwargs_or_fail(bus_kwargs)
     try:
-        config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
-        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate)
+        config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
+        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
     except BusOpenError as exc:
         fail(str(exc))
     title = f"{config['interface']} {config.get('channel')}"

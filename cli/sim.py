@@ -15,20 +15,33 @@ from typing import Annotated
 import typer
 
 from can_protocol.realtime import realtime_process
-from can_protocol.runner import run_realtime
+from can_protocol.runner import Segment, run_realtime
+from can_protocol.secoc import SecOC
 from cli.busopts import (
     Bitrate,
+    BusKwargs,
     Channel,
     DataBitrate,
     Fd,
     Interface,
+    KeyFile,
     SpinUs,
+    bus_kwargs_or_fail,
     check_budget_or_fail,
+    key_or_fail,
     open_bus_or_fail,
     spin_s_or_fail,
 )
 from cli.common import fail, motor_from_option, print_json, sample_period, stderr
-from cli.run import BUS_ERRORS, Inject, bus_error_line, injection_from_option, sigterm_as_interrupt
+from cli.run import (
+    BUS_ERRORS,
+    Background,
+    Inject,
+    background_from_option,
+    bus_error_line,
+    injection_from_option,
+    sigterm_as_interrupt,
+)
 from drive.params import rpm_to_rad_s
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, InjectedEcu
@@ -67,11 +80,14 @@ def sim(
         ),
     ] = LOCKSTEP_TIMEOUT_S,
     inject: Inject = None,
+    background: Background = None,
+    key_file: KeyFile = None,
     interface: Interface = None,
     channel: Channel = None,
     bitrate: Bitrate = None,
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
+    bus_kwargs: BusKwargs = None,
     spin_us: SpinUs = 0.0,
 ) -> None:
     """Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration)."""
@@ -85,8 +101,23 @@ def sim(
         fail(f"--duration must be positive, got {duration}")
     if not lockstep_timeout > 0:
         fail(f"--lockstep-timeout must be positive, got {lockstep_timeout}")
-    # The per-period frames must fit whatever the host adds; refused before the bus opens.
-    check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, 0.0)
+    options = bus_kwargs_or_fail(bus_kwargs)
+    key = key_or_fail(key_file)
+    others = background_from_option(background, seed, node, bitrate)
+    # The per-period frames (and the background) must fit whatever the host adds; refused
+    # before the bus opens.
+    check_budget_or_fail(
+        interface,
+        channel,
+        bitrate,
+        fd,
+        data_bitrate,
+        rate,
+        0.0,
+        options,
+        background or 0.0,
+        authenticated=key is not None,
+    )
     bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
     bench.plant.state.w_m = rpm_to_rad_s(initial_speed)
     ecu_config = EcuConfig.sized_for(
@@ -99,11 +130,13 @@ def sim(
         hold_speed_while_disabled=True,
     )
     try:
-        ecu = EcuNode(bench, ecu_config)
+        ecu = EcuNode(bench, ecu_config, None if key is None else SecOC(key))
     except ValueError as exc:  # e.g. a rate so low that the encoder check is ambiguous
         fail(f"--rate {rate:g} Hz: {exc}")
     node_ = InjectedEcu(ecu, spec) if spec.active else ecu
-    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+    # The ECU hears the other devices it shares the bus with, as on a real bus.
+    served = node_ if others is None else Segment([node_, others])
+    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
     mode = "lockstep" if lockstep else f"real time at {rate:g} Hz"
     stderr.print(f"simulated ECU node {node} running ({mode}); Ctrl-C stops it")
     t_end = None if duration is None else time.monotonic() + duration
@@ -113,9 +146,12 @@ def sim(
             t_0 = time.monotonic()
             run_realtime(
                 bus,
-                [node_],
+                [served],
                 LOCKSTEP_TIMEOUT_S / 10 if lockstep else T_s,
-                lambda: t_end is not None and time.monotonic() >= t_end,
+                lambda: (
+                    ecu.mixed_configuration is not None
+                    or (t_end is not None and time.monotonic() >= t_end)
+                ),
                 first_frames=node_.start(t_0),
                 start=t_0,
                 tick_after_frame=lockstep,
@@ -137,6 +173,8 @@ def sim(
         "missed_deadlines": ecu.missed_deadlines,
         "late_commands": ecu.late_commands,
         "rejected": ecu.rejected,
+        "foreign": ecu.foreign,
+        "background_frames": others.sent if others is not None else 0,
         "injected": node_.injected if isinstance(node_, InjectedEcu) else {},
         "injected_by_direction": (
             node_.injected_by_direction if isinstance(node_, InjectedEcu) else {}
@@ -148,3 +186,5 @@ def sim(
         stderr.print(summary)
     if error is not None:
         fail(error)
+    if ecu.mixed_configuration is not None:
+        fail(ecu.mixed_configuration)

@@ -43,13 +43,13 @@ from can_protocol import (
     frame_id,
 )
 from can_protocol.codec import LAYOUTS
-from can_protocol.dbc import CAN_EFF_FLAG
+from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.e2e import e2e_crc
 from can_protocol.values import Fault, HostState, Request, State
 from drive.cia402 import AUTOMATIC, TRANSITIONS, next_request_towards
 
 Frame = tuple[int, bytes]
-"""(arbitration_id, data); ``CAN_EFF_FLAG`` set in the id marks a 29-bit identifier."""
+"""(arbitration_id, data); ``EXTENDED_FLAG`` set in the id marks a 29-bit identifier."""
 
 ECU_MESSAGES = (Feedback, Status, Identity, Limits, Encoder, Diagnostics)
 """What an ECU sends."""
@@ -290,7 +290,7 @@ class ConformanceNode:
 
     def _control_frame(self, request: int, counter: int) -> Frame:
         fid = self._control_id
-        body = bytearray(3)
+        body = bytearray(LAYOUT_OF[Control].dlc)  # SecOC's fields 0: unauthenticated
         body[1] = counter & 0x0F
         body[2] = request
         body[0] = e2e_crc(fid, body)
@@ -517,7 +517,7 @@ class ConformanceNode:
             "bad_crc", (fid, bytes([good[1][0] ^ 0x5A]) + good[1][1:]), "crc", "rejected"
         )
         yield from stimulus("wrong_dlc", (fid, good[1] + b"\x00"), "length", "rejected")
-        yield from stimulus("extended_id", (fid | CAN_EFF_FLAG, good[1]), "unknown_id", "ignored")
+        yield from stimulus("extended_id", (fid | EXTENDED_FLAG, good[1]), "unknown_id", "ignored")
         unknown = self._unknown_id()
         yield from stimulus("unknown_id", (unknown, bytes(8)), "unknown_id", "rejected")
         bad_value = self._control_frame(0xEE, self._next_ctl())
@@ -769,7 +769,7 @@ class ConformanceNode:
         want = {
             "rejected_crc": sent["crc"] + self._sent_bad_crc,
             "rejected_length": sent["length"],
-            "rejected_unknown_id": sent["unknown_id"],
+            "foreign": sent["unknown_id"],
             "rejected_counter": sent["counter"],
             "rejected_value": sent["value"],
             "late_commands": 1,

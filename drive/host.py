@@ -25,6 +25,19 @@ What it does, in order:
 A fault reported by the ECU while running stops the run (the ECU has already switched its
 power stage off); the host records it and walks the ECU back to SWITCH_ON_DISABLED.
 
+One master: the host is the only sender of its node's ``VoltageCommand``, ``Control`` and
+``HostHeartbeat``. Hearing one of them (with a correct CRC) that it did not send itself (a bus
+that echoes the sender's frames, as udp_multicast does, hands back only what it sent), or a
+``Status`` whose state moves where none of its requests leads (not a fault, not a transition the
+drive takes by itself), is ``SECOND_MASTER``: recorded, and the host stops the drive as for a
+fault (DISABLE_VOLTAGE until SWITCH_ON_DISABLED).
+
+SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` go out
+authenticated, each only once the ECU's ``FreshnessSync`` for it has been heard (the freshness
+then continues above the ECU's). A ``Status`` whose ``authentication`` disagrees with the host's
+(a key here and none on the ECU, or the reverse) is a mixed configuration: the host sends
+nothing more and records one line in ``HostReport.refused``.
+
 Robustness (``docs/faults.md``):
 
 - a Feedback that never arrived (a gap in its alive counter, which the host follows itself,
@@ -40,14 +53,17 @@ Robustness (``docs/faults.md``):
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from can_protocol import (
+    LAYOUT_OF,
     PROTOCOL_VERSION,
     Control,
     Encoder,
     Feedback,
+    FreshnessSync,
     HostHeartbeat,
     Identity,
     Limits,
@@ -59,15 +75,57 @@ from can_protocol import (
     TelemetryVoltage,
     Transmitter,
     VoltageCommand,
+    decode,
+    frame_id,
 )
+from can_protocol.codec import Rejection
+from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import PendingRequest, next_request_towards
+from drive.cia402 import (
+    PendingRequest,
+    apply_request,
+    automatic_transition,
+    next_request_towards,
+)
 from drive.controller import ControlOutput, DriveController, Measurement, Scheme
 from drive.params import rpm_to_rad_s
 from drive.trace import TraceRecorder
 
 Frame = tuple[int, bytes]
 """(arbitration_id, data) of a classic CAN frame."""
+
+_MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
+"""What only this host sends to its node."""
+
+_ECHO_DEPTH = 256
+"""Frames of each command remembered as sent. A bus that echoes (udp_multicast) queues the echo
+behind whatever was already waiting: a host working off a backlog of Feedback frames may send
+dozens of commands before their echoes come back."""
+
+
+class _RecentFrames:
+    """The last ``depth`` payloads sent on one identifier, with constant-time membership."""
+
+    __slots__ = ("_count", "_depth", "_order")
+
+    def __init__(self, depth: int) -> None:
+        self._order: deque[bytes] = deque()
+        self._count: dict[bytes, int] = {}
+        self._depth = depth
+
+    def add(self, data: bytes) -> None:
+        self._order.append(data)
+        self._count[data] = self._count.get(data, 0) + 1
+        if len(self._order) > self._depth:
+            old = self._order.popleft()
+            left = self._count[old] - 1
+            if left:
+                self._count[old] = left
+            else:
+                del self._count[old]
+
+    def __contains__(self, data: object) -> bool:
+        return data in self._count
 
 
 @dataclass(frozen=True)
@@ -132,7 +190,8 @@ class HostReport:
     coasted_periods: int = 0
     host_fault: str | None = None
     refused: str | None = None
-    """Why the host refused to enable the ECU (its identity does not match), or None."""
+    """Why the host refused to enable the ECU (its identity does not match, or a mixed SecOC
+    configuration), or None."""
     warnings: list[str] = field(default_factory=list)
     """Where the host's configuration will run into the ECU's announced limits."""
     first_feedback_at: float | None = None
@@ -156,6 +215,8 @@ class HostNode:
         Supervision settings.
     record : bool
         Keep a per-period trace of the controller's signals.
+    secoc : SecOC or None
+        The node's key and freshness state: authenticate Control and HostHeartbeat.
     """
 
     def __init__(
@@ -165,6 +226,7 @@ class HostNode:
         duration_s: float,
         config: HostConfig | None = None,
         record: bool = True,
+        secoc: SecOC | None = None,
     ) -> None:
         self.config = config or HostConfig(T_s=controller.T_s)
         self.controller = controller
@@ -172,10 +234,12 @@ class HostNode:
         self.duration_s = duration_s
         self.tx = Transmitter(self.config.node_id)
         self.rx = Receiver(
-            self.config.node_id, accept=(Feedback, Status, Identity, Limits, Encoder)
+            self.config.node_id, accept=(Feedback, Status, Identity, Limits, Encoder, FreshnessSync)
         )
         self._announced: dict[type, Identity | Limits | Encoder] = {}
         self._identity_ok = False
+        self.secoc = secoc
+        self._synced: set[int] = set()  # authenticated messages whose FreshnessSync came
         self.recorder = TraceRecorder() if record else None
         self.report = HostReport()
         self.state = HostState.HANDSHAKE
@@ -196,6 +260,13 @@ class HostNode:
         self._status_k: int | None = None
         self._status_periods = max(1, round(self.config.status_timeout_s / self.config.T_s))
         self._lost: str | None = None
+        self._requested: set[Request] = set()  # requests sent since the drive's last change
+        node = self.config.node_id
+        # What this host sent of each command, to tell a bus's echo from a second master.
+        self._sent_recently: dict[int, _RecentFrames] = {
+            frame_id(LAYOUT_OF[c].message_type, node): _RecentFrames(_ECHO_DEPTH)
+            for c in _MASTER_COMMANDS
+        }
 
     @property
     def done(self) -> bool:
@@ -221,10 +292,18 @@ class HostNode:
         if self._t0 is None:
             self._t0 = now
         self.report.received += 1
+        if arbitration_id in self._sent_recently:
+            return self._heard_command(arbitration_id, data)
         decoded = self.rx.receive(arbitration_id, data)
         if decoded is None or self._lost is not None:
             return []
         msg = decoded.message
+        if isinstance(msg, FreshnessSync):
+            if self.secoc is not None:
+                fid = frame_id(msg.data_type, self.config.node_id)
+                self.secoc.sync(fid, msg.freshness_value)
+                self._synced.add(fid)
+            return []
         if isinstance(msg, Feedback):
             if self._fb_at is None:
                 self.report.first_feedback_at = now
@@ -243,6 +322,14 @@ class HostNode:
             return []
         assert isinstance(msg, Status)
         self._status_k = self._k
+        if bool(msg.authentication) != (self.secoc is not None):
+            return self._refuse(
+                "mixed configuration: this host has a key (--key) but the ECU does not"
+                " authenticate commands"
+                if self.secoc is not None
+                else "mixed configuration: the ECU authenticates commands (SecOC) but this host"
+                " has no key (--key)"
+            )
         return self._on_status(msg)
 
     def check_identity(self, identity: Identity, encoder: Encoder) -> str | None:
@@ -307,11 +394,6 @@ class HostNode:
         elif self.state is HostState.HANDSHAKE:
             self._refuse(why)
 
-    def _refuse(self, why: str) -> None:
-        self.report.refused = why
-        self.report.host_fault = f"REFUSED: {why}"
-        self.state = HostState.FAULT
-
     def abort(self) -> None:
         """Stop now (Ctrl-C, an error): DISABLE_VOLTAGE goes out with the next Feedback."""
         if self.state in (HostState.HANDSHAKE, HostState.RUNNING):
@@ -322,7 +404,7 @@ class HostNode:
         """Stop at once and return a DISABLE_VOLTAGE request to send now, without waiting for
         a Feedback (the bus is failing: one best-effort frame before giving up)."""
         self.abort()
-        return [self._send(Control(Request.DISABLE_VOLTAGE))]
+        return self._command(Control(Request.DISABLE_VOLTAGE))
 
     def tick(self, now: float) -> list[Frame]:
         """Time passes: supervise the ECU (see ``HostConfig``'s timeouts).
@@ -358,13 +440,43 @@ class HostNode:
             )
         return []
 
+    def _heard_command(self, fid: int, data: bytes) -> list[Frame]:
+        """One of this node's host commands on the bus: our own echo, or a second master."""
+        if data in self._sent_recently[fid]:
+            return []  # the bus hands our own frame back
+        decoded = decode(fid, data)
+        if isinstance(decoded, Rejection):
+            return []  # noise, which no receiver acts on
+        name = type(decoded.message).__name__
+        return self._second_master(f"another node sends this node's {name} (ID 0x{fid:03X})")
+
+    def _second_master(self, why: str) -> list[Frame]:
+        """Stop the drive as for a fault: someone else commands it too."""
+        if self._lost is not None or Fault.SECOND_MASTER.name in self.report.faults:
+            return []
+        self.report.faults.append(Fault.SECOND_MASTER.name)
+        self.report.host_fault = f"{Fault.SECOND_MASTER.name}: {why}"
+        if self.state is not HostState.STOPPED:
+            self.state = HostState.FAULT
+        self._pending.clear()
+        return self._request_next()
+
+    def _refuse(self, why: str) -> list[Frame]:
+        """A board or configuration this host must not run with (an identity that does not
+        match, a mixed SecOC set-up): say why, enable nothing, send nothing more."""
+        self.report.refused = why
+        self.report.host_fault = f"REFUSED: {why}"
+        self._lost = why
+        self.state = HostState.FAULT
+        return []
+
     def _peer_lost(self, why: str) -> list[Frame]:
         self._lost = why
         self.report.faults.append(Fault.FEEDBACK_LOST.name)
         self.report.host_fault = f"{Fault.FEEDBACK_LOST.name}: {why}"
         self.state = HostState.FAULT
         # The ECU may still hear us (only its transmit path may be gone): ask it to stop.
-        return [self._send(Control(Request.DISABLE_VOLTAGE))]
+        return self._command(Control(Request.DISABLE_VOLTAGE))
 
     def _coast(self, gap: int) -> None:
         if self.state is HostState.RUNNING:
@@ -379,7 +491,9 @@ class HostNode:
 
     def _on_status(self, msg: Status) -> list[Frame]:
         state = State(msg.state)
-        changed = state is not self.ecu_state
+        previous = self.ecu_state
+        changed = state is not previous
+        unexplained = changed and previous is not None and not self._explained(previous, state)
         self.ecu_state = state
         self.report.final_state = state
         self.report.missed_deadlines = msg.missed_deadlines
@@ -395,8 +509,23 @@ class HostNode:
             self.state = HostState.FAULT
         if not changed:
             return []  # a periodic Status: a request in flight is resent on its own timer
+        self._requested.clear()
+        if unexplained:
+            assert previous is not None
+            return self._second_master(
+                f"Status went from {previous.name} to {state.name} without a request of this host"
+            )
         self._pending.clear()
         return self._request_next()
+
+    def _explained(self, previous: State, state: State) -> bool:
+        """Whether a change of the drive's state is one this host asked for (with a request
+        sent since the last change), a fault, or a transition the drive takes by itself."""
+        if state in (State.FAULT_REACTION_ACTIVE, State.FAULT):
+            return True
+        if automatic_transition(previous) is state:
+            return True
+        return any(apply_request(previous, r) is state for r in self._requested)
 
     def _target(self) -> State | None:
         if self.state is HostState.HANDSHAKE:
@@ -432,12 +561,32 @@ class HostNode:
         return [] if request is None else self._send_request(request)
 
     def _send_request(self, request: Request) -> list[Frame]:
-        self._pending.sent(request, self._k)
-        return [self._send(Control(request))]
+        frames = self._command(Control(request))
+        if frames:  # else it stays due, and goes out once it can
+            self._pending.sent(request, self._k)
+        return frames
 
-    def _send(self, message: object) -> Frame:
+    def _command(self, message: Control | HostHeartbeat) -> list[Frame]:
+        """A command to the ECU, authenticated with a key (once its freshness is synced)."""
+        secoc = self.secoc
+        if secoc is None:
+            return [self._send(message)]
+        fid = frame_id(LAYOUT_OF[type(message)].message_type, self.config.node_id)
+        if fid not in self._synced:
+            return []
+        return [self._send(message, secoc)]
+
+    def _send(self, message: object, secoc: SecOC | None = None) -> Frame:
         self.report.sent += 1
-        return self.tx.encode(message)  # type: ignore[arg-type]
+        frame = self.tx.encode(message)  # type: ignore[arg-type]
+        if secoc is not None:
+            frame = (frame[0], secoc.protect(*frame))
+        if isinstance(message, Control):
+            self._requested.add(message.request)
+        sent = self._sent_recently.get(frame[0])
+        if sent is not None:
+            sent.add(frame[1])
+        return frame
 
     # -- control ---------------------------------------------------------------------------
 
@@ -482,7 +631,7 @@ class HostNode:
             elif self._pending.request is None and self.state is HostState.HANDSHAKE:
                 out.extend(self._request_next())
         if self._k % self._heartbeat_every == 0:
-            out.append(self._send(HostHeartbeat(self.state)))
+            out.extend(self._command(HostHeartbeat(self.state)))
         return out
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:

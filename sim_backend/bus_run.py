@@ -14,6 +14,7 @@ waits for a wall-clock timeout. Fault injection (``inject``) wraps the ECU in
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import can
@@ -21,7 +22,8 @@ import numpy as np
 
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import NO_INJECTION, InjectionSpec, empty_counts
-from can_protocol.runner import Lockstep
+from can_protocol.runner import Lockstep, Node
+from can_protocol.secoc import SecOC
 from drive.controller import ControllerConfig, DriveController
 from drive.host import HostConfig, HostNode, HostReport
 from drive.params import MotorParams
@@ -39,6 +41,8 @@ class FrameCounts:
     sent: int
     received: int
     rejected: dict[str, int]
+    foreign: dict[str, int]
+    """Other devices' frames, never acted on (``can_protocol.FOREIGN_KEYS``)."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,7 @@ class BusRunResult:
     host: HostReport
     frames: FrameCounts
     ecu_rejected: dict[str, int]
+    ecu_foreign: dict[str, int]
     ecu_state: str
     ecu_fault: str
     missed_deadlines: int
@@ -79,6 +84,7 @@ def make_nodes(
     host_config: HostConfig | None = None,
     inject: InjectionSpec = NO_INJECTION,
     ecu_config: EcuConfig | None = None,
+    key: bytes | None = None,
 ) -> StackNodes:
     """The host, the simulated ECU around the bench, and the dynamometer of a scenario
     (parameters as for ``run_lockstep``)."""
@@ -86,10 +92,11 @@ def make_nodes(
     hc = host_config or HostConfig(T_s=bench.T_s, pre_roll_s=bench.pre_roll_s)
     mb = make_bench(scenario, motor, bench)
     ec = ecu_config or EcuConfig.sized_for(bench.inverter, hold_speed_while_disabled=True)
-    ecu = EcuNode(mb, replace(ec, node_id=hc.node_id, T_s=bench.T_s, lockstep=True))
+    ecu_secoc, host_secoc = (None, None) if key is None else (SecOC(key), SecOC(key))
+    ecu = EcuNode(mb, replace(ec, node_id=hc.node_id, T_s=bench.T_s, lockstep=True), ecu_secoc)
     node = InjectedEcu(ecu, inject) if inject.active else ecu
     ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
-    host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc)
+    host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc, secoc=host_secoc)
     dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
     return StackNodes(ecu, node, host, dyno)
 
@@ -105,11 +112,18 @@ def run_lockstep(
     channel: str | None = None,
     inject: InjectionSpec = NO_INJECTION,
     ecu_config: EcuConfig | None = None,
+    others: Sequence[Node] = (),
+    key: bytes | None = None,
 ) -> BusRunResult:
     """Run a scenario over a virtual bus, host and ECU in lockstep.
 
     Parameters
     ----------
+    others : sequence of Node
+        Other devices on the bus, each on a bus of its own (so that the host and the ECU hear
+        them): a ``BackgroundNode``, say. They get the ECU's time, as every node does.
+    key : bytes or None
+        A 128-bit SecOC key shared by the host and the ECU: authenticated commands.
     inject : InjectionSpec
         Faults to inject on the ECU's frames (both directions) and encoder.
     ecu_config : EcuConfig or None
@@ -119,25 +133,26 @@ def run_lockstep(
     channel : str or None
         Virtual channel; a fresh unique one by default, so runs never hear each other.
     """
-    nodes = make_nodes(scenario, config, motor, bench, host_config, inject, ecu_config)
+    nodes = make_nodes(scenario, config, motor, bench, host_config, inject, ecu_config, key)
     ecu, node, host, dyno = nodes.ecu, nodes.ecu_node, nodes.host, nodes.dyno
     faulty = node if isinstance(node, InjectedEcu) else None
     channel = channel or unique_virtual_channel("run")
     # Two buses: the ECU's, and one shared by the host and the bench's dynamometer, which need
     # only the ECU's frames (each frame is then copied once, not twice).
     buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(2)
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        for _ in range(2 + len(others))
     ]
     try:
         sched = Lockstep(
             buses,
-            [node, (host, dyno)],
+            [node, (host, dyno), *others],
             timestamp=lambda: ecu.t,
             monitor=log.on_message_received if log is not None else None,
             node_clock=lambda: ecu.t,
             pacer=node,
         )
-        sched.start([node.start(0.0), dyno.start()])
+        sched.start([node.start(0.0), dyno.start(), *([] for _ in others)])
         sched.run(lambda: host.done)
     finally:
         for b in buses:
@@ -150,8 +165,11 @@ def run_lockstep(
     return BusRunResult(
         trace=trace,
         host=host.report,
-        frames=FrameCounts(host.report.sent, host.report.received, dict(host.rx.rejected)),
+        frames=FrameCounts(
+            host.report.sent, host.report.received, dict(host.rx.rejected), dict(host.rx.foreign)
+        ),
         ecu_rejected=dict(ecu.rejected),
+        ecu_foreign=ecu.foreign,
         ecu_state=ecu.state.name,
         ecu_fault=ecu.fault.name,
         missed_deadlines=ecu.missed_deadlines,

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from can_protocol import LAYOUT_OF, Control, Encoder, Feedback, Identity, decode, encode
-from can_protocol.dbc import CAN_EFF_FLAG
+from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.e2e import e2e_crc
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode, Frame
@@ -51,7 +51,7 @@ def _stuck_counter(frame: Frame) -> Frame:
 def _strip_extended(frame: Frame) -> Frame:
     """The 29-bit identifier's low 11 bits taken for a standard one."""
     fid, data = frame
-    return (fid & 0x7FF, data) if fid & CAN_EFF_FLAG else frame
+    return (fid & 0x7FF, data) if fid & EXTENDED_FLAG else frame
 
 
 class _Renumber:

@@ -56,10 +56,24 @@ currents beyond ``i_max``), ``OVERSPEED`` (speed from the encoder's count differ
 period), ``ENCODER`` (a count jump beyond what ``overspeed_rpm`` with margin allows),
 ``OVERVOLTAGE``/``UNDERVOLTAGE`` (the measured DC link, see ``set_u_dc``), ``HOST_HEARTBEAT_LOST``
 (``HostHeartbeat`` silent for ``heartbeat_timeout_s`` of ECU time, once one has been seen);
-and, as they happen, ``WATCHDOG`` and ``E2E`` (``max_consecutive_e2e_errors`` rejected frames
-in a row, counting only frames addressed to this node). A fault switches the power stage off at
-once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the next period) and latches until
-``FAULT_RESET``; a fault while one is latched keeps the first.
+and, as they happen, ``WATCHDOG``, ``E2E`` (``max_consecutive_e2e_errors`` rejected frames
+in a row, counting only frames addressed to this node: other devices' frames, extended ones
+included, are foreign and never count) and ``SECOND_MASTER``: a second sender of this node's
+host commands, recognised by a frame (with a correct CRC) that one host never sends: a second
+``VoltageCommand`` answering the same ``Feedback`` with another alive counter, or a
+``VoltageCommand``, ``Control`` or ``HostHeartbeat`` that repeats the last accepted one's
+alive counter with other content while the power stage is on (a bus's duplicate of a frame
+repeats its content too; a host restarted with the power stage off begins its counters anew).
+
+SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` are acted on only
+if their MAC verifies with a fresh freshness value; every other one (replayed, reordered,
+forged, or not authenticated at all) is rejected and counted (``auth``). ``Status`` says
+``authentication`` = 1, and ``FreshnessSync`` frames go out at start (one per authenticated
+message) and with every cyclic ``Status`` (one, in turn). A host whose commands say otherwise
+than this ECU's configuration (authenticated without a key here, or not with one) is a mixed
+configuration: never acted on, and named in ``mixed_configuration``.
+A fault switches the power stage off at once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the
+next period) and latches until ``FAULT_RESET``; a fault while one is latched keeps the first.
 """
 
 from __future__ import annotations
@@ -72,23 +86,29 @@ from can_protocol import (
     LAYOUT_OF,
     PROTOCOL_VERSION,
     Control,
+    Decoded,
     Diagnostics,
     Encoder,
     Fault,
     Feedback,
+    FreshnessSync,
     HostHeartbeat,
     Identity,
     Limits,
     LoadCommand,
     Receiver,
+    Rejection,
     Request,
     State,
     Status,
     Transmitter,
     VoltageCommand,
+    decode,
     frame_id,
 )
+from can_protocol.e2e import E2EResult, E2EStatus
 from can_protocol.inject import DelayLine, InjectionSpec, Injector, add_counts
+from can_protocol.secoc import SecOC, is_authenticated
 from drive import cia402
 from drive.params import InverterParams, RatedLimits, rpm_to_rad_s
 from drive.transforms import inverse_park
@@ -245,7 +265,9 @@ class EcuConfig:
         return math.ceil(self.encoder_jump_margin * self.overspeed_counts(counts_per_rev)) + 1
 
 
-_ACCEPTED = (Control, VoltageCommand, HostHeartbeat, LoadCommand)
+_HOST_COMMANDS = (Control, VoltageCommand, HostHeartbeat)
+"""What one host, and only one, sends to this node."""
+_ACCEPTED = (*_HOST_COMMANDS, LoadCommand)
 _ZERO = (0.0, 0.0)
 
 
@@ -258,6 +280,8 @@ class EcuNode:
         The motor, inverter and sensors this ECU drives (and whose dynamometer it commands).
     config : EcuConfig
         Timing, limits and mode.
+    secoc : SecOC or None
+        The node's key and freshness state: only authenticated commands are acted on.
 
     Raises
     ------
@@ -265,9 +289,13 @@ class EcuNode:
         If the implausible-jump threshold is not below half a turn (a jump is then ambiguous).
     """
 
-    def __init__(self, bench: MotorBench, config: EcuConfig = EcuConfig()) -> None:
+    def __init__(
+        self, bench: MotorBench, config: EcuConfig = EcuConfig(), secoc: SecOC | None = None
+    ) -> None:
         self.bench = bench
         self.config = config
+        self.secoc = secoc
+        self._mixed: str | None = None
         cpr = bench.encoder.params.counts_per_rev
         self._cpr = cpr
         self._half_cpr = cpr // 2
@@ -287,6 +315,16 @@ class EcuNode:
         self._catch_up = self._watchdog_periods + 1
         self._tx = Transmitter(config.node_id)
         self._rx = Receiver(config.node_id, accept=_ACCEPTED)
+        node = config.node_id
+        self._voltage_id = frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
+        # The last accepted frame of each of the host's commands: what a repeat is compared to.
+        self._host_frames: dict[int, bytes] = {
+            frame_id(LAYOUT_OF[c].message_type, node): b"" for c in _HOST_COMMANDS
+        }
+        self._answer_counter = -1  # alive counter of the accepted answer to Feedback k
+        self._auth_types = tuple(LAYOUT_OF[c].message_type for c in (Control, HostHeartbeat))
+        self._auth_ids = frozenset(frame_id(t, node) for t in self._auth_types)
+        self._syncs_sent = 0
 
         self._state = cia402.INITIAL_STATE
         self._fault = Fault.NONE
@@ -362,7 +400,8 @@ class EcuNode:
 
     @property
     def rejected(self) -> dict[str, int]:
-        """The receiver's rejection counts (crc, counter, length, unknown_id, value); a copy."""
+        """The receiver's rejection counts (crc, counter, length, unknown_id, value, auth); a
+        copy."""
         return dict(self._rx.rejected)
 
     @property
@@ -387,10 +426,20 @@ class EcuNode:
             rejected_crc=r["crc"] & 0xFF,
             rejected_counter=r["counter"] & 0xFF,
             rejected_length=r["length"] & 0xFF,
-            rejected_unknown_id=r["unknown_id"] & 0xFF,
+            foreign=(self._rx.foreign["extended_id"] + self._rx.foreign["unknown_id"]) & 0xFF,
             lost_frames=self._rx.lost & 0xFF,
             late_commands=self._late & 0xFF,
         )
+
+    @property
+    def mixed_configuration(self) -> str | None:
+        """One line when the host's commands and this ECU disagree on authentication."""
+        return self._mixed
+
+    @property
+    def foreign(self) -> dict[str, int]:
+        """Frames of other devices seen and never acted on, by kind (``FOREIGN_KEYS``); a copy."""
+        return dict(self._rx.foreign)
 
     @property
     def tau_load(self) -> float:
@@ -450,6 +499,9 @@ class EcuNode:
             self._state = auto
         out: list[Frame] = []
         self._sample_and_send(out)
+        if self.secoc is not None:
+            for _ in self._auth_types:
+                self._send_sync(out)
         self._send_status(out)
         self._announce(out)
         return out
@@ -473,18 +525,27 @@ class EcuNode:
         """
         self._require_started()
         rx = self._rx
-        ignored = rx.ignored
-        decoded = rx.receive(arbitration_id, data)
+        rejections = rx.rejections
+        if arbitration_id in self._auth_ids and not self._authentic(arbitration_id, data):
+            rx.reject(Rejection.AUTH)
+            decoded = None
+        else:
+            decoded = rx.receive(arbitration_id, data)
         if decoded is None:
-            if rx.ignored == ignored:  # rejected, not merely another node's traffic
+            if rx.rejections != rejections:  # rejected, not merely other devices' traffic
+                last = rx.last
+                if isinstance(last, E2EResult) and arbitration_id in self._host_frames:
+                    self._check_second_master(arbitration_id, data, last.status)
                 self._e2e_streak += 1
                 if self._e2e_streak >= self.config.max_consecutive_e2e_errors:
                     self._trip(Fault.E2E)
             return self._status_if_changed()
         self._e2e_streak = 0
         msg = decoded.message
+        if arbitration_id in self._host_frames:
+            self._host_frames[arbitration_id] = data
         if isinstance(msg, VoltageCommand):
-            self._on_voltage(msg, now)
+            self._on_voltage(msg, decoded.counter, now)
         elif isinstance(msg, Control):
             self._on_request(msg.request)
         elif isinstance(msg, HostHeartbeat):
@@ -607,6 +668,8 @@ class EcuNode:
             self._trip(Fault.HOST_HEARTBEAT_LOST)
         self._sample_and_send(out)
         if self._k - self._last_status_k >= self._status_every:
+            if self.secoc is not None:
+                self._send_sync(out)
             self._send_status(out)
         else:
             self._status_if_changed(out)
@@ -642,7 +705,7 @@ class EcuNode:
 
     # -- frames ---------------------------------------------------------------------------
 
-    def _on_voltage(self, msg: VoltageCommand, now: float) -> None:
+    def _on_voltage(self, msg: VoltageCommand, counter: int, now: float) -> None:
         k = self._k
         if msg.feedback_counter != k % 16:
             self._late += 1  # answers an older Feedback
@@ -650,8 +713,54 @@ class EcuNode:
         if not self.config.lockstep and now >= self._anchor + (k + 1) * self.config.T_s:
             self._late += 1  # right Feedback, but after the boundary that needed it
             return
-        # A second answer to the same Feedback replaces the first.
+        if self._answer is not None and counter != self._answer_counter:
+            # One host answers each Feedback once: this answer comes from another sender.
+            self._trip(Fault.SECOND_MASTER)
+            return
         self._answer = (msg.u_alpha, msg.u_beta)
+        self._answer_counter = counter
+
+    def _authentic(self, fid: int, data: bytes) -> bool:
+        """SecOC before E2E's counter: whether a command with a correct CRC may go on to the
+        receiver. A frame that fails the CRC goes on too, to be counted as such."""
+        if not isinstance(decode(fid, data), Decoded):
+            return True
+        flagged = is_authenticated(data)
+        if self.secoc is None:
+            if flagged and self._mixed is None:
+                self._mixed = (
+                    "mixed configuration: the host authenticates its commands (SecOC) but this"
+                    " ECU has no key (--key)"
+                )
+            return not flagged
+        if not flagged:
+            if self._mixed is None:
+                self._mixed = (
+                    "mixed configuration: this ECU has a key (--key) but the host's commands are"
+                    " not authenticated"
+                )
+            return False
+        return self.secoc.verify(fid, data)
+
+    def _check_second_master(self, fid: int, data: bytes, status: E2EStatus) -> None:
+        """A host command with a correct CRC was rejected on its alive counter: was it sent
+        by a second master?"""
+        if status is E2EStatus.REPEATED:
+            # The same counter, other content. Only with the power stage on, under one host's
+            # command: a host that (re)starts with it off begins its counters anew.
+            if self.power_stage_on and data != self._host_frames[fid]:
+                self._trip(Fault.SECOND_MASTER)
+            return
+        if fid != self._voltage_id or self._answer is None:
+            return
+        decoded = decode(fid, data)
+        # Out of sequence and answering the Feedback that already has its answer.
+        if (
+            isinstance(decoded, Decoded)
+            and isinstance(decoded.message, VoltageCommand)
+            and decoded.message.feedback_counter == self._k % 16
+        ):
+            self._trip(Fault.SECOND_MASTER)
 
     def _on_request(self, request: Request) -> None:
         nxt = cia402.apply_request(self._state, request)
@@ -675,9 +784,19 @@ class EcuNode:
         # Never resume with a voltage from before the fault.
         self._u_apply = _ZERO
 
+    def _send_sync(self, out: list[Frame]) -> None:
+        """One FreshnessSync: the authenticated messages in turn."""
+        assert self.secoc is not None
+        message_type = self._auth_types[self._syncs_sent % len(self._auth_types)]
+        self._syncs_sent += 1
+        fid = frame_id(message_type, self.config.node_id)
+        fv = self.secoc.accepted.get(fid, 0)
+        out.append(self._tx.encode(FreshnessSync(message_type, fv)))
+
     def _send_status(self, out: list[Frame]) -> None:
         st = (self._state, self._fault)
-        out.append(self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed)))
+        auth = 0 if self.secoc is None else 1
+        out.append(self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed, auth)))
         self._sent_status = st
         self._last_status_k = self._k
 

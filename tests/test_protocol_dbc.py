@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from enum import IntEnum
 from pathlib import Path
 
@@ -18,6 +19,7 @@ EXPECTED_TYPES = {
     "Control": 3,
     "Status": 4,
     "HostHeartbeat": 5,
+    "FreshnessSync": 6,
     "TelemetrySpeed": 8,
     "TelemetryCurrent": 9,
     "TelemetryVoltage": 10,
@@ -54,6 +56,7 @@ def test_per_period_frames_of_every_node_win_arbitration() -> None:
     assert worst_per_period < best_other
     order = sorted(codec.LAYOUTS, key=lambda name: codec.LAYOUTS[name].message_type)
     assert order[:5] == ["Feedback", "VoltageCommand", "Control", "Status", "HostHeartbeat"]
+    assert order[5] == "FreshnessSync"
     assert order[-1] == "LoadCommand"
 
 
@@ -118,3 +121,13 @@ def test_protocol_doc_budget_table_is_current() -> None:
     text = doc.read_text(encoding="utf-8")
     assert budget.budget_table_markdown() in text
     assert "## State machine" in text and "## Timing" in text
+
+
+def test_dbc_and_protocol_doc_carry_the_same_protocol_version() -> None:
+    db = dbc.load_database()
+    version = db.dbc.attributes["ProtocolVersion"].value if db.dbc is not None else None
+    assert version == 2 and db.version == f"pmsm-drive {version}"
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text("utf-8")
+    assert f"**Protocol version {version}**" in doc
+    assert re.search(rf"^### {version}$", doc, re.M)
+    assert "SECOND_MASTER" in dbc.dbc_text()
