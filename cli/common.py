@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import secrets
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -66,6 +70,46 @@ def print_json(obj: dict[str, Any]) -> None:
     """Exactly one JSON object on stdout."""
     sys.stdout.write(json.dumps(_clean(obj), indent=2, sort_keys=False) + "\n")
     sys.stdout.flush()
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary file beside ``path`` that replaces it when the block ends without error.
+
+    The temporary name keeps ``path``'s suffixes (a writer that picks its format by the
+    extension, as python-can's ``Logger`` and matplotlib's ``savefig`` do, picks the same one)
+    and lies in the same directory (``os.replace`` is atomic only within one file system). A
+    reader never sees a half-written ``path``: it sees the old file or the whole new one. If
+    the block raises, the temporary file is removed and ``path`` is left as it was.
+    """
+    tmp = path.with_name(f".tmp-{secrets.token_hex(4)}-{path.name}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file, flushed to disk, then renamed.
+
+    Raises
+    ------
+    OSError
+        If the directory is missing or read-only, the disk full, the file-size limit reached;
+        ``path`` is then untouched.
+    """
+    with atomic_path(path) as tmp, tmp.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def atomic_write_text(path: Path, text: str, encoding: str = "utf-8") -> None:
+    """Write ``text`` to ``path`` atomically (see ``atomic_write_bytes``)."""
+    atomic_write_bytes(path, text.encode(encoding))
 
 
 def motor_from_option(path: Path | None) -> MotorFile:
