@@ -1,50 +1,67 @@
-"""The `drive` command line."""
+"""The console script ``drive`` (``cli.main:main``).
+
+This module imports only the standard library at the top: the application's imports (numpy,
+scipy, matplotlib, python-can: seconds on a loaded machine) run inside ``main``, where a Ctrl-C
+among them is an interruption like any other (exit 130, one line), not a traceback.
+"""
 
 from __future__ import annotations
 
 import sys
+from typing import Any
 
-import typer
+from cli import exitcodes
 
-# Typer carries its own copy of click; its exceptions are the ones the parser raises.
-from typer._click import exceptions as click_exceptions
 
-from cli import bench
-from cli.commission import commission
-from cli.dbc import dbc
-from cli.dump import dump
-from cli.plot_csv import plot
-from cli.run import run
-from cli.sim import sim
-from cli.sweep import sweep
-
-app = typer.Typer(
-    help="PMSM drive supervisor over CAN: commission, run, supervise and observe a drive.",
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    add_completion=False,
-)
-app.add_typer(bench.app, name="bench")
-app.command("run")(run)
-app.command("sim")(sim)
-app.command("commission")(commission)
-app.command("dbc")(dbc)
-app.command("dump")(dump)
-app.command("plot")(plot)
-app.command("sweep")(sweep)
+def _line(message: str) -> None:
+    print(message, file=sys.stderr)
 
 
 def main() -> None:
-    """The console script: click's usage errors become one line and exit code 2."""
+    """Run ``drive``; every way out is one line on stderr at most and an exit code of
+    ``cli.exitcodes``."""
+    try:
+        code = _main()
+    except KeyboardInterrupt:
+        _line("interrupted")
+        code = exitcodes.INTERRUPTED
+    sys.exit(code)
+
+
+def _main() -> int:
+    # Typer carries its own copy of click; its exceptions are the ones the parser raises.
+    import typer
+    from typer._click import exceptions as click_exceptions
+
+    from cli.app import app
+
     try:
         code = app(standalone_mode=False)
     except click_exceptions.NoArgsIsHelpError:
-        sys.exit(0)  # the help has been printed
+        return exitcodes.OK  # the help has been printed
     except click_exceptions.UsageError as exc:
         where = exc.ctx.command_path if exc.ctx is not None else "drive"
-        print(f"error: {exc.format_message()} (see {where} --help)", file=sys.stderr)
-        sys.exit(2)
-    sys.exit(code if isinstance(code, int) else 0)
+        _line(f"error: {exc.format_message()} (see {where} --help)")
+        return exitcodes.BAD_INPUT
+    except typer.Abort:  # end of input at a prompt
+        _line("aborted")
+        return exitcodes.BAD_INPUT
+    except BrokenPipeError:  # `drive dbc | head`: the reader has gone, nothing to say
+        return exitcodes.OK
+    except Exception as exc:
+        detail = " ".join(str(exc).split()) or "no detail"
+        _line(f"internal error ({type(exc).__name__}: {detail}); please report it")
+        return exitcodes.INTERNAL_ERROR
+    return code if isinstance(code, int) else exitcodes.OK
+
+
+def __getattr__(name: str) -> Any:
+    # `from cli.main import app` (tests, typer's CliRunner) without importing it for `main`.
+    if name == "app":
+        from cli.app import app
+
+        return app
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 if __name__ == "__main__":

@@ -19,24 +19,66 @@
     i_max = 20.0     # A, peak phase current (the current-vector limit)
     speed_max_rpm = 3000.0
 
-A value that is missing, not a number, zero or negative where that is impossible is refused with
-a ``MotorFileError`` whose message is one line naming the key; the CLI turns it into exit code 2.
+Every key is checked against the range below (``MOTOR_RANGES`` and friends; docs/motor-file.md
+gives the same table); a key that is missing, unknown, not a finite number or out of its range
+is refused with a ``MotorFileError`` whose message is one line naming the file, the table and
+the key; the CLI turns it into exit code 2.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
+from drive.inputs import (
+    InputFileError,
+    Range,
+    check_keys,
+    number,
+    optional_number,
+    parse_toml,
+    read_toml,
+    table,
+)
 from drive.params import EncoderParams, InverterParams, MotorParams, RatedLimits
 
 
-class MotorFileError(ValueError):
+class MotorFileError(InputFileError):
     """A motor file that cannot be used; the message names the file and the key."""
+
+
+MOTOR_RANGES: dict[str, Range] = {
+    "R": Range(1e-4, 1e3, "ohm"),
+    "L": Range(1e-6, 10.0, "H"),
+    "L_d": Range(1e-6, 10.0, "H"),
+    "L_q": Range(1e-6, 10.0, "H"),
+    "psi_f": Range(1e-5, 10.0, "Wb"),
+    "pole_pairs": Range(1, 100, integer=True),
+    "J": Range(1e-8, 1e3, "kg m^2"),
+    "B": Range(1e-9, 1e3, "N m s"),
+}
+"""``[motor]``: plausible for anything from a hobby gimbal motor to a large industrial one."""
+
+ENCODER_RANGES: dict[str, Range] = {
+    "counts_per_rev": Range(4, 2**20, integer=True),
+    "offset": Range(-100.0, 100.0, "rad"),
+}
+"""``[encoder]`` (optional; 16384 counts and offset 0 by default)."""
+
+INVERTER_RANGES: dict[str, Range] = {
+    "u_dc": Range(1.0, 2000.0, "V"),
+    "t_dead": Range(0.0, 1e-5, "s"),
+}
+"""``[inverter]`` (optional; 540 V and no dead time by default)."""
+
+LIMITS_RANGES: dict[str, Range] = {
+    "i_max": Range(1e-3, 1e4, "A"),
+    "speed_max_rpm": Range(1.0, 2e5, "r/min"),
+}
+"""``[limits]`` (optional; both keys together)."""
+
+TABLES = ("motor", "encoder", "inverter", "limits")
 
 
 @dataclass(frozen=True)
@@ -50,27 +92,6 @@ class MotorFile:
     """The motor's ratings, when the file gives them."""
 
 
-def _number(table: dict[str, Any], section: str, key: str, *, positive: bool) -> float:
-    if key not in table:
-        raise MotorFileError(f"[{section}] {key}: missing")
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise MotorFileError(f"[{section}] {key}: not a number ({value!r})")
-    value = float(value)
-    if not math.isfinite(value):
-        raise MotorFileError(f"[{section}] {key}: not finite ({value!r})")
-    if positive and value <= 0:
-        raise MotorFileError(f"[{section}] {key}: must be positive, got {value!r}")
-    return value
-
-
-def _integer(table: dict[str, Any], section: str, key: str) -> int:
-    value = _number(table, section, key, positive=True)
-    if value != int(value):
-        raise MotorFileError(f"[{section}] {key}: must be a whole number, got {value!r}")
-    return int(value)
-
-
 def parse_motor_file(text: str, source: str = "motor file") -> MotorFile:
     """Parse and check the text of a motor file.
 
@@ -80,77 +101,62 @@ def parse_motor_file(text: str, source: str = "motor file") -> MotorFile:
         One line naming the source and the offending key.
     """
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MotorFileError(f"{source}: not valid TOML ({exc})") from exc
-    try:
-        m = data.get("motor")
-        if not isinstance(m, dict):
-            raise MotorFileError("[motor]: missing table")
-        if "L_d" in m or "L_q" in m:
-            L_d = _number(m, "motor", "L_d", positive=True)
-            L_q = _number(m, "motor", "L_q", positive=True)
-        else:
-            L_d = L_q = _number(m, "motor", "L", positive=True)
-        motor = MotorParams(
-            R=_number(m, "motor", "R", positive=True),
-            L_d=L_d,
-            L_q=L_q,
-            psi_f=_number(m, "motor", "psi_f", positive=True),
-            p=_integer(m, "motor", "pole_pairs"),
-            J=_number(m, "motor", "J", positive=True),
-            B=_number(m, "motor", "B", positive=True),
-        )
-        e = data.get("encoder", {})
-        if not isinstance(e, dict):
-            raise MotorFileError("[encoder]: not a table")
-        encoder = EncoderParams(
-            counts_per_rev=_integer(e, "encoder", "counts_per_rev")
-            if "counts_per_rev" in e
-            else EncoderParams.counts_per_rev,
-            offset=_number(e, "encoder", "offset", positive=False) if "offset" in e else 0.0,
-        )
-        inverter = _inverter(_table(data, "inverter"))
-        limits = _limits(_table(data, "limits"))
-    except MotorFileError as exc:
+        return _motor_file(parse_toml(text, source))
+    except InputFileError as exc:
         raise MotorFileError(f"{source}: {exc}") from None
+
+
+def _motor_file(data: dict[str, Any]) -> MotorFile:
+    check_keys(data, "", TABLES)
+    m = table(data, "motor", required=True)
+    assert m is not None
+    inductances = ("L_d", "L_q") if "L_d" in m or "L_q" in m else ("L",)
+    keys = ("R", *inductances, "psi_f", "pole_pairs", "J", "B")
+    check_keys(m, "[motor]", keys)
+    v = {k: number(m, "[motor]", k, MOTOR_RANGES[k]) for k in keys}
+    L_d = v.get("L_d", v.get("L"))
+    L_q = v.get("L_q", v.get("L"))
+    assert L_d is not None and L_q is not None
+    motor = MotorParams(
+        R=v["R"], L_d=L_d, L_q=L_q, psi_f=v["psi_f"], p=int(v["pole_pairs"]), J=v["J"], B=v["B"]
+    )
+    e = table(data, "encoder") or {}
+    check_keys(e, "[encoder]", ENCODER_RANGES)
+    encoder = EncoderParams(
+        counts_per_rev=int(
+            optional_number(
+                e, "[encoder]", "counts_per_rev", ENCODER_RANGES["counts_per_rev"], 16384
+            )
+        ),
+        offset=optional_number(e, "[encoder]", "offset", ENCODER_RANGES["offset"], 0.0),
+    )
+    inv = table(data, "inverter") or {}
+    check_keys(inv, "[inverter]", INVERTER_RANGES)
+    default = InverterParams()
+    inverter = InverterParams(
+        u_dc=optional_number(inv, "[inverter]", "u_dc", INVERTER_RANGES["u_dc"], default.u_dc),
+        t_dead=optional_number(
+            inv, "[inverter]", "t_dead", INVERTER_RANGES["t_dead"], default.t_dead
+        ),
+    )
+    lim = table(data, "limits")
+    limits = None
+    if lim is not None:
+        check_keys(lim, "[limits]", LIMITS_RANGES)
+        limits = RatedLimits(**{k: number(lim, "[limits]", k, r) for k, r in LIMITS_RANGES.items()})
     return MotorFile(motor, encoder, inverter, limits)
 
 
-def _table(data: dict[str, Any], section: str) -> dict[str, Any] | None:
-    table = data.get(section)
-    if table is not None and not isinstance(table, dict):
-        raise MotorFileError(f"[{section}]: not a table")
-    return table
-
-
-def _inverter(t: dict[str, Any] | None) -> InverterParams:
-    if t is None:
-        return InverterParams()
-    default = InverterParams()
-    u_dc = _number(t, "inverter", "u_dc", positive=True) if "u_dc" in t else default.u_dc
-    t_dead = _number(t, "inverter", "t_dead", positive=False) if "t_dead" in t else default.t_dead
-    if t_dead < 0:
-        raise MotorFileError(f"[inverter] t_dead: must not be negative, got {t_dead!r}")
-    return InverterParams(u_dc=u_dc, t_dead=t_dead)
-
-
-def _limits(t: dict[str, Any] | None) -> RatedLimits | None:
-    if t is None:
-        return None
-    return RatedLimits(
-        i_max=_number(t, "limits", "i_max", positive=True),
-        speed_max_rpm=_number(t, "limits", "speed_max_rpm", positive=True),
-    )
-
-
 def load_motor_file(path: Path) -> MotorFile:
-    """Read and check a motor file; unreadable files raise MotorFileError too."""
+    """Read and check a motor file (UTF-8 TOML); unreadable files raise MotorFileError too."""
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise MotorFileError(f"{path}: cannot read ({exc.strerror})") from exc
-    return parse_motor_file(text, str(path))
+        return _motor_file(read_toml(path))
+    except MotorFileError:
+        raise
+    except InputFileError as exc:
+        message = str(exc)
+        prefix = "" if message.startswith(str(path)) else f"{path}: "
+        raise MotorFileError(f"{prefix}{message}") from None
 
 
 def format_motor_file(mf: MotorFile, comment: str = "") -> str:
@@ -186,5 +192,6 @@ def format_motor_file(mf: MotorFile, comment: str = "") -> str:
 
 
 def save_motor_file(path: Path, mf: MotorFile, comment: str = "") -> None:
-    """Write a motor file."""
-    path.write_text(format_motor_file(mf, comment))
+    """Write a motor file (UTF-8). Not atomic: the command line writes through its own
+    atomic helper (``cli.common.atomic_write_text``) with ``format_motor_file``."""
+    path.write_text(format_motor_file(mf, comment), encoding="utf-8")

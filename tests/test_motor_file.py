@@ -9,6 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from drive.motor_file import (
+    MOTOR_RANGES,
     MotorFile,
     MotorFileError,
     format_motor_file,
@@ -37,17 +38,20 @@ def test_design_example_parses_to_table_1() -> None:
     assert mf.encoder == EncoderParams()
 
 
-positive = st.floats(min_value=1e-6, max_value=1e3, allow_nan=False)
+def within(key: str) -> st.SearchStrategy[float]:
+    """Any value the file accepts for a [motor] key (its documented range)."""
+    r = MOTOR_RANGES[key]
+    return st.floats(min_value=r.lo, max_value=r.hi, allow_nan=False)
 
 
 @given(
-    R=positive,
-    L_d=positive,
-    L_q=positive,
-    psi_f=positive,
-    J=positive,
-    B=positive,
-    p=st.integers(1, 50),
+    R=within("R"),
+    L_d=within("L_d"),
+    L_q=within("L_q"),
+    psi_f=within("psi_f"),
+    J=within("J"),
+    B=within("B"),
+    p=st.integers(1, 100),
     cpr=st.integers(4, 1 << 20),
     offset=st.floats(-10, 10, allow_nan=False),
 )
@@ -67,7 +71,16 @@ def test_round_trip(R, L_d, L_q, psi_f, J, B, p, cpr, offset) -> None:
         (("L = 8.5e-3", "L = nan"), "L: not finite"),
         (("B = 0.008", "B = true"), "B: not a number"),
         (("counts_per_rev = 16384", "counts_per_rev = 0"), "counts_per_rev: must be positive"),
-        (("[motor]", "[motr]"), "[motor]: missing table"),
+        (("[motor]", "[motr]"), "motr: unknown key (allowed: motor, encoder"),
+        (("[encoder]", "[motor]"), "not valid TOML"),
+        (("B = 0.008", "B = 0.008\nK = 1"), "[motor] K: unknown key"),
+        (("offset = 0.0", "offest = 0.0"), "[encoder] offest: unknown key"),
+        (("R = 2.857", "R = 1e300"), "[motor] R: must lie in 0.0001..1000 ohm, got 1e+300"),
+        (("J = 0.003", "J = 1e-300"), "[motor] J: must lie in 1e-08..1000 kg m^2"),
+        (("L = 8.5e-3", "L = 1e-300"), "[motor] L: must lie in 1e-06..10 H"),
+        (("counts_per_rev = 16384", "counts_per_rev = 1"), "counts_per_rev: must lie in 4..1"),
+        (("counts_per_rev = 16384", "counts_per_rev = 1048577"), "4..1048576"),
+        (("pole_pairs = 4", "pole_pairs = 101"), "pole_pairs: must lie in 1..100"),
         (("R = 2.857", "R = = 2"), "not valid TOML"),
     ],
 )
@@ -79,6 +92,44 @@ def test_bad_values_name_the_key_in_one_line(edit: tuple[str, str], key: str) ->
     assert key in message
     assert message.startswith("m.toml: ")
     assert "\n" not in message
+
+
+def test_an_empty_file_names_the_missing_table() -> None:
+    with pytest.raises(MotorFileError, match=r"^m.toml: \[motor\]: missing table$"):
+        parse_motor_file("", "m.toml")
+
+
+def test_the_widest_encoder_is_accepted() -> None:
+    text = GOOD.replace("counts_per_rev = 16384", f"counts_per_rev = {2**20}")
+    assert parse_motor_file(text).encoder.counts_per_rev == 2**20
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        (b"\x00\x01\x02binary", "binary file"),
+        (GOOD.encode("utf-16"), "UTF-16"),
+        (b"R = \xe9\n", "not UTF-8"),
+        (b"\xef\xbb\xbf" + GOOD.encode(), None),  # a UTF-8 byte-order mark is fine
+    ],
+)
+def test_files_must_be_utf8_toml(tmp_path: Path, content: bytes, words: str | None) -> None:
+    path = tmp_path / "m.toml"
+    path.write_bytes(content)
+    if words is None:
+        assert load_motor_file(path).motor == MotorParams()
+        return
+    with pytest.raises(MotorFileError) as exc:
+        load_motor_file(path)
+    assert words in str(exc.value) and str(exc.value).startswith(str(path))
+    assert "\n" not in str(exc.value)
+
+
+def test_a_directory_or_a_missing_file_is_one_line(tmp_path: Path) -> None:
+    with pytest.raises(MotorFileError, match="is a directory"):
+        load_motor_file(tmp_path)
+    with pytest.raises(MotorFileError, match="cannot read"):
+        load_motor_file(tmp_path / "nope.toml")
 
 
 def test_general_case_with_separate_inductances() -> None:
