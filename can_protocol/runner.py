@@ -243,6 +243,23 @@ class Lockstep:
                 raise LockstepStalled(f"no frame moved for {stall_timeout_s:g} s")
         return rounds
 
+    def wind_down(self, done: Callable[[], bool], grace_s: float) -> bool:
+        """Go on serving the nodes until ``done()`` (a node walking its peer to a safe state
+        after an interrupt or an error), for at most ``grace_s`` of wall clock: the way out
+        never hangs, and a second Ctrl-C ends it at once.
+
+        Returns
+        -------
+        bool
+            Whether ``done()`` became true in time.
+        """
+        deadline = self.clock() + grace_s
+        try:
+            self.run(lambda: done() or self.clock() > deadline, stall_timeout_s=grace_s)
+        except (LockstepStalled, KeyboardInterrupt):
+            return False
+        return done()
+
 
 def run_realtime(
     bus: can.BusABC,

@@ -9,7 +9,8 @@ import typer
 
 from can_protocol.budget import BusBudgetError, BusTraffic, check_bus_budget
 from can_protocol.bus import BusOpenError, open_bus, resolve_config
-from cli.common import fail, stderr
+from cli.common import fail, in_range_or_fail, stderr
+from drive.inputs import Range
 
 Interface = Annotated[
     str | None,
@@ -34,11 +35,26 @@ SpinUs = Annotated[
 ]
 
 
+SPIN_US = Range(0.0, 1e6, "us")
+"""``--spin-us``: up to a second (beyond the longest tick period, it polls all the time)."""
+
+BITRATE = Range(1000, 10_000_000, "bit/s", integer=True)
+"""``-b`` and ``--data-bitrate``: what CAN and CAN FD controllers run at."""
+
+
 def spin_s_or_fail(spin_us: float) -> float:
-    """The busy-wait tail in seconds, refused if negative."""
+    """The busy-wait tail in seconds, refused if negative, not finite or beyond a second."""
     if not spin_us >= 0:
         fail(f"--spin-us must be >= 0, got {spin_us:g}")
-    return spin_us * 1e-6
+    return in_range_or_fail("--spin-us", spin_us, SPIN_US) * 1e-6
+
+
+def bitrates_or_fail(bitrate: int | None, data_bitrate: int | None) -> None:
+    """Refuse a bitrate outside ``BITRATE`` before anything else uses it."""
+    if bitrate is not None:
+        in_range_or_fail("-b/--bitrate", bitrate, BITRATE)
+    if data_bitrate is not None:
+        in_range_or_fail("--data-bitrate", data_bitrate, BITRATE)
 
 
 def bus_given(interface: str | None, channel: str | None) -> bool:
@@ -82,6 +98,7 @@ def check_budget_or_fail(
 
     Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
     """
+    bitrates_or_fail(bitrate, data_bitrate)
     try:
         cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
     except BusOpenError as exc:  # an unknown interface, an IPv4 group: one line, exit 2

@@ -17,7 +17,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import Progress, ProgressColumn
 
+from cli import exitcodes
 from drive.controller import ControllerConfig
+from drive.inputs import InputFileError, Range
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
 from drive.params import EncoderParams, MotorParams
 from drive.presets import PRESETS
@@ -34,6 +36,57 @@ def fail(message: str) -> NoReturn:
     # Escaped: a message naming "[motor]" must not be read as rich markup and vanish.
     stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
+
+
+def interrupted(message: str) -> NoReturn:
+    """Print one line to stderr and exit with code 130 (the power stage is already off)."""
+    stderr.print(f"interrupted: {escape(message)}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=exitcodes.INTERRUPTED)
+
+
+SEED = Range(0, 2**63 - 1, integer=True)
+"""``--seed``: numpy's generators take a non-negative integer."""
+
+NODE = Range(1, 15, integer=True)
+"""``--node``: the low nibble of every identifier; 0 is not a node."""
+
+
+def in_range_or_fail(option: str, value: float, rng: Range) -> float:
+    """``value`` of ``option`` if it is finite and within ``rng``, else exit 2 naming both."""
+    try:
+        return rng.check(value, option)
+    except InputFileError as exc:
+        fail(str(exc))
+
+
+def path_option(option: str, value: str | None) -> Path | None:
+    """A path given on the command line, or None; an empty string is refused (typer would
+    turn it into the current directory)."""
+    if value is None:
+        return None
+    if not value.strip():
+        fail(f"{option}: an empty path")
+    return Path(value)
+
+
+def out_dir_or_fail(option: str, path: Path | None) -> Path | None:
+    """Create the output directory now, before anything is opened or energised, or exit 2."""
+    if path is None:
+        return None
+    if path.exists() and not path.is_dir():
+        fail(f"{option} {path}: exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        fail(f"{option} {path}: cannot create the directory ({exc.strerror or exc})")
+    if not os.access(path, os.W_OK | os.X_OK):
+        fail(f"{option} {path}: the directory is not writable")
+    return path
+
+
+def write_failed(path: Path, exc: OSError) -> NoReturn:
+    """Exit 2 with one line for a file that could not be written (nothing of it is left)."""
+    fail(f"cannot write {path}: {exc.strerror or exc}")
 
 
 def _clean(value: Any) -> Any:
@@ -73,23 +126,28 @@ def print_json(obj: dict[str, Any]) -> None:
 
 
 @contextmanager
-def atomic_path(path: Path) -> Iterator[Path]:
+def atomic_path(path: Path, keep_on_error: bool = False) -> Iterator[Path]:
     """A temporary file beside ``path`` that replaces it when the block ends without error.
 
     The temporary name keeps ``path``'s suffixes (a writer that picks its format by the
     extension, as python-can's ``Logger`` and matplotlib's ``savefig`` do, picks the same one)
     and lies in the same directory (``os.replace`` is atomic only within one file system). A
     reader never sees a half-written ``path``: it sees the old file or the whole new one. If
-    the block raises, the temporary file is removed and ``path`` is left as it was.
+    the block raises, the temporary file is removed and ``path`` is left as it was; with
+    ``keep_on_error`` (a stream whose writer the block closes on every way out, such as the
+    frames of an interrupted run) it replaces ``path`` all the same.
     """
     tmp = path.with_name(f".tmp-{secrets.token_hex(4)}-{path.name}")
     try:
         yield tmp
-        os.replace(tmp, path)
     except BaseException:
         with suppress(OSError):
-            tmp.unlink()
+            if keep_on_error and tmp.exists():
+                os.replace(tmp, path)
+            else:
+                tmp.unlink()
         raise
+    os.replace(tmp, path)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -9,6 +9,8 @@ real board, in real time.
 from __future__ import annotations
 
 import csv
+import io
+import math
 import os
 import signal
 import time
@@ -24,6 +26,7 @@ import typer
 from can_protocol.inject import InjectionSpec, parse_injection
 from can_protocol.realtime import realtime_process
 from can_protocol.runner import run_realtime
+from cli import exitcodes
 from cli.busopts import (
     Bitrate,
     Channel,
@@ -31,29 +34,47 @@ from cli.busopts import (
     Fd,
     Interface,
     SpinUs,
+    bitrates_or_fail,
     bus_given,
     check_budget_or_fail,
     open_bus_or_fail,
     spin_s_or_fail,
 )
 from cli.common import (
+    NODE,
+    SEED,
     JsonOut,
+    atomic_path,
+    atomic_write_text,
     controller_from_option,
     fail,
+    in_range_or_fail,
+    interrupted,
     motor_from_option,
+    out_dir_or_fail,
+    path_option,
     print_json,
     sample_period,
     stderr,
+    write_failed,
 )
 from cli.plots import plot_run
+from drive.cia402 import State
 from drive.controller import DriveController
-from drive.host import HostConfig, HostNode
+from drive.host import HostConfig, HostNode, HostReport
+from drive.inputs import Range
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
-from sim_backend.bus_run import run_lockstep
+from sim_backend.bus_run import make_nodes, run_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
-from sim_backend.scenarios import PAPER_SCENARIOS, MetricKind, Scenario, load_scenario_file
+from sim_backend.scenarios import (
+    PAPER_SCENARIOS,
+    SPEED_RPM,
+    MetricKind,
+    Scenario,
+    load_scenario_file,
+)
 
 FRAMES_LOG = "frames.log"
 """Raw frames of a run (candump -L format; any python-can log format converts from it)."""
@@ -66,6 +87,16 @@ Inject = Annotated[
         " (probabilities), delay_us, jitter_us, stall_after_s, encoder_glitch, seed.",
     ),
 ]
+
+MAX_RUN_PERIODS = 2_000_000
+"""Longest run, in control periods (200 s at 10 kHz): the host keeps every period's trace in
+memory for the metrics and ``trace.csv``."""
+
+PEER_TIMEOUT = Range(0.0, 10.0, "s", open_lo=True)
+"""``--peer-timeout``."""
+
+DECIMATION = Range(0, 1_000_000, integer=True)
+"""``--telemetry-decimation`` (0: no telemetry)."""
 
 BUS_ERRORS = (can.CanError, OSError)
 """What a failing bus raises: python-can's errors (bus-off, a send that fails) and the OS's
@@ -86,13 +117,29 @@ def bus_error_line(exc: BaseException) -> str:
     return f"CAN bus failed ({type(exc).__name__}: {detail})"
 
 
-def resolve_scenario(name: str | None, speed_rpm: float | None, duration: float | None) -> Scenario:
-    """The scenario of --scenario NAME|FILE or --speed RPM, with --duration applied."""
+def resolve_scenario(
+    name: str | None, speed_rpm: float | None, duration: float | None, T_s: float
+) -> Scenario:
+    """The scenario of --scenario NAME|FILE or --speed RPM, with --duration applied, and no
+    longer than ``MAX_RUN_PERIODS`` periods of ``T_s``."""
+    sc = _scenario(name, speed_rpm, duration)
+    if sc.duration / T_s > MAX_RUN_PERIODS:
+        fail(
+            f"a run of {sc.duration:g} s at {1 / T_s:g} Hz is over {MAX_RUN_PERIODS} periods;"
+            f" the longest is {MAX_RUN_PERIODS * T_s:g} s"
+        )
+    return sc
+
+
+def _scenario(name: str | None, speed_rpm: float | None, duration: float | None) -> Scenario:
     if name is not None and speed_rpm is not None:
         fail("give either --scenario or --speed, not both")
     if duration is not None and not duration > 0:
         fail(f"--duration must be positive, got {duration}")
+    if duration is not None:
+        in_range_or_fail("--duration", duration, Range(0.0, math.inf, "s", open_lo=True))
     if speed_rpm is not None:
+        in_range_or_fail("--speed", speed_rpm, SPEED_RPM)
         length = duration or 1.0
         return Scenario(
             name="hold",
@@ -103,7 +150,7 @@ def resolve_scenario(name: str | None, speed_rpm: float | None, duration: float 
             kind=MetricKind.RIPPLE,
             events=(min(0.1, 0.5 * length),),
         )
-    name = name or "load_step"
+    name = "load_step" if name is None else name
     if name in PAPER_SCENARIOS:
         sc = PAPER_SCENARIOS[name]
     elif Path(name).suffix == ".toml":
@@ -114,17 +161,39 @@ def resolve_scenario(name: str | None, speed_rpm: float | None, duration: float 
     else:
         choices = ", ".join(PAPER_SCENARIOS)
         fail(f"unknown scenario {name!r}; choose from {choices} or a .toml file")
-    return replace(sc, duration=duration) if duration is not None else sc
+    if duration is None:
+        return sc
+    if duration <= sc.events[0]:
+        fail(f"--duration {duration:g} s ends before {sc.name}'s first event at {sc.events[0]:g} s")
+    try:
+        return replace(sc, duration=duration)
+    except ValueError as exc:
+        fail(f"--duration {duration:g}: {exc}")
 
 
 def write_trace_csv(trace: Trace, path: Path) -> None:
-    """The host's signals per period: t, then the telemetry signals."""
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["t", *SIGNALS])
-        cols = [trace.t, *(trace[s] for s in SIGNALS)]
-        for row in zip(*cols, strict=True):
-            w.writerow([f"{v:.6g}" for v in row])
+    """The host's signals per period: t, then the telemetry signals (written atomically)."""
+    f = io.StringIO(newline="")
+    w = csv.writer(f)
+    w.writerow(["t", *SIGNALS])
+    cols = [trace.t, *(trace[s] for s in SIGNALS)]
+    for row in zip(*cols, strict=True):
+        w.writerow([f"{v:.6g}" for v in row])
+    atomic_write_text(path, f.getvalue())
+
+
+def outcome(report: HostReport, metrics: dict[str, Any]) -> str:
+    """How a run ended: ``completed``, ``fault`` (the drive or the host faulted) or
+    ``unstable`` (no fault, but the scenario's metrics say the loop did not hold)."""
+    if (
+        report.faults
+        or report.host_fault is not None
+        or report.final_state in (State.FAULT, State.FAULT_REACTION_ACTIVE)
+    ):
+        return "fault"
+    if metrics.get("stable") is False:
+        return "unstable"
+    return "completed"
 
 
 @contextmanager
@@ -209,7 +278,7 @@ def run(
     rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 10_000.0,
     motor: Annotated[Path | None, typer.Option("--motor", help="Motor file (TOML).")] = None,
     out: Annotated[
-        Path | None,
+        str | None,
         typer.Option(
             "--out", help="Write raw frames, host trace, telemetry CSV and a plot to DIR."
         ),
@@ -243,16 +312,18 @@ def run(
 
     With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
     """
+    # Every option and file is checked before anything is opened or energised.
     spec = injection_from_option(inject)
     spin_s = spin_s_or_fail(spin_us)
     cfg = controller_from_option(controller)
     mf = motor_from_option(motor)
-    sc = resolve_scenario(scenario, speed, duration)
     T_s = sample_period(rate)
-    if telemetry_decimation < 0:
-        fail(f"--telemetry-decimation must be >= 0, got {telemetry_decimation}")
-    if not 1 <= node <= 15:
-        fail(f"--node must lie in 1..15, got {node}")
+    sc = resolve_scenario(scenario, speed, duration, T_s)
+    in_range_or_fail("--telemetry-decimation", telemetry_decimation, DECIMATION)
+    in_range_or_fail("--node", node, NODE)
+    in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
+    in_range_or_fail("--seed", seed, SEED)
+    bitrates_or_fail(bitrate, data_bitrate)
     telemetry_fps = 4.0 * rate / telemetry_decimation if telemetry_decimation else 0.0
     remote = bus_given(interface, channel)
     if remote and spec.active:
@@ -262,8 +333,6 @@ def run(
         load = check_budget_or_fail(
             interface, channel, bitrate, fd, data_bitrate, rate, telemetry_fps
         )
-    if not peer_timeout > 0:
-        fail(f"--peer-timeout must be positive, got {peer_timeout}")
     hc = HostConfig(
         node_id=node,
         T_s=T_s,
@@ -271,61 +340,67 @@ def run(
         feedback_timeout_s=peer_timeout,
         status_timeout_s=peer_timeout,
     )
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-    log = can.Logger(str(out / FRAMES_LOG)) if out is not None else None
+    if remote:
+        dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
+        host = HostNode(
+            DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s),
+            sc.speed_ref_rpm.value,
+            sc.duration,
+            hc,
+        )
+    else:
+        bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
+        try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
+            nodes = make_nodes(sc, cfg, mf.motor, bench, hc, spec)
+        except ValueError as exc:
+            fail(f"cannot simulate this drive: {exc}")
+    out_dir = out_dir_or_fail("--out", path_option("--out", out))
     where = "embedded simulated ECU (lockstep)" if not remote else "the bus (real time)"
     stderr.print(f"running {sc.name} ({sc.description}) with {controller} on {where}")
-    summary: dict[str, Any]
     injected: dict[str, Any] = {}
     extra: dict[str, Any] = {}
-    try:
-        with sigterm_as_interrupt():
-            if not remote:
-                bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
-                res = run_lockstep(sc, cfg, mf.motor, bench, host_config=hc, log=log, inject=spec)
-                report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
-                missed = res.missed_deadlines
-                injected = res.injected if spec.active else {}
-                extra = {
-                    "ecu": {
-                        "state": res.ecu_state,
-                        "fault": res.ecu_fault,
-                        "rejected": res.ecu_rejected,
-                        "late_commands": res.late_commands,
-                    },
-                    "injected_by_direction": res.injected_by_direction,
-                }
-            else:
-                bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
-                try:
-                    ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s)
-                    host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc)
-                    dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
-                    run_remote(host, dn, bus, log, spin_s)
-                finally:
-                    # A bus that already failed may fail to close too: reported below.
-                    with suppress(*BUS_ERRORS):
-                        bus.shutdown()
-                assert host.recorder is not None
-                report, trace, rx_rejected = host.report, host.recorder.build(), host.rx.rejected
-                missed = report.missed_deadlines
-    except KeyboardInterrupt:
-        fail("interrupted; the power stage was switched off")
-    except BUS_ERRORS as exc:
-        fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
-    finally:
-        if log is not None:
-            log.stop()
+    with frames_log(out_dir) as log:
+        try:
+            with sigterm_as_interrupt():
+                if not remote:
+                    res = run_nodes(nodes, log=log)
+                    report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
+                    missed = res.missed_deadlines
+                    injected = res.injected if spec.active else {}
+                    extra = {
+                        "ecu": {
+                            "state": res.ecu_state,
+                            "fault": res.ecu_fault,
+                            "rejected": res.ecu_rejected,
+                            "late_commands": res.late_commands,
+                        },
+                        "injected_by_direction": res.injected_by_direction,
+                    }
+                else:
+                    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+                    try:
+                        run_remote(host, dn, bus, log, spin_s)
+                    finally:
+                        # A bus that already failed may fail to close too: reported below.
+                        with suppress(*BUS_ERRORS):
+                            bus.shutdown()
+                    assert host.recorder is not None
+                    report, trace = host.report, host.recorder.build()
+                    rx_rejected, missed = host.rx.rejected, host.report.missed_deadlines
+        except KeyboardInterrupt:
+            ecu_state = nodes.ecu.state if not remote else host.ecu_state
+            said = ecu_state.name if ecu_state is not None else "nothing"
+            interrupted(f"DISABLE_VOLTAGE sent; the ECU reports {said}")
+        except BUS_ERRORS as exc:
+            fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
     metrics = sc.evaluate(trace) if len(trace) > 2 else {}
-    if out is not None:
-        write_trace_csv(trace, out / "trace.csv")
-        if len(trace) > 2:
-            plot_run(trace, f"{sc.name} / {controller}", out / "run.png")
-        stderr.print(f"wrote {out}/{{{FRAMES_LOG}, trace.csv, run.png}}")
+    ended = outcome(report, metrics)
+    if out_dir is not None:
+        write_outputs(out_dir, trace, f"{sc.name} / {controller}")
     summary = {
         "controller": controller,
         "scenario": sc.name,
+        "outcome": ended,
         "periods": report.running_periods,
         "final_state": report.final_state.name if report.final_state is not None else None,
         "faults": report.faults,
@@ -336,16 +411,54 @@ def run(
         "coasted_periods": report.coasted_periods,
         "metrics": metrics,
         "bus_load_percent": load,
-        "out_dir": str(out) if out is not None else None,
+        "out_dir": str(out_dir) if out_dir is not None else None,
         **extra,
     }
     if json_out:
         print_json(summary)
+    else:
+        for k, v in metrics.items():
+            typer.echo(f"{k:>20}: {v}")
+        typer.echo(
+            f"{'final_state':>20}: {summary['final_state']}  faults: {report.faults or 'none'}"
+        )
+        if report.host_fault is not None:
+            typer.echo(f"{'host_fault':>20}: {report.host_fault}")
+        if injected:
+            typer.echo(f"{'injected':>20}: {injected}")
+        typer.echo(f"{'outcome':>20}: {ended}")
+    if ended != "completed":
+        raise typer.Exit(exitcodes.FAULT)
+
+
+@contextmanager
+def frames_log(out_dir: Path | None) -> Iterator[can.Listener | None]:
+    """The raw frames of the run to ``out_dir/frames.log`` (atomically, kept when the run is
+    interrupted or fails: they show how it ended), or None without ``--out``."""
+    if out_dir is None:
+        yield None
         return
-    for k, v in metrics.items():
-        typer.echo(f"{k:>20}: {v}")
-    typer.echo(f"{'final_state':>20}: {summary['final_state']}  faults: {report.faults or 'none'}")
-    if report.host_fault is not None:
-        typer.echo(f"{'host_fault':>20}: {report.host_fault}")
-    if injected:
-        typer.echo(f"{'injected':>20}: {injected}")
+    path = out_dir / FRAMES_LOG
+    try:
+        with atomic_path(path, keep_on_error=True) as tmp:
+            log = can.Logger(str(tmp))
+            try:
+                yield log
+            finally:
+                log.stop()
+    except OSError as exc:
+        write_failed(path, exc)
+
+
+def write_outputs(out_dir: Path, trace: Trace, title: str) -> None:
+    """``trace.csv`` and ``run.png`` into ``out_dir``, each atomically, or exit 2."""
+    path = out_dir / "trace.csv"
+    try:
+        write_trace_csv(trace, path)
+        if len(trace) > 2:
+            path = out_dir / "run.png"
+            with atomic_path(path) as tmp:
+                plot_run(trace, title, tmp)
+    except OSError as exc:
+        write_failed(path, exc)
+    stderr.print(f"wrote {out_dir}/{{{FRAMES_LOG}, trace.csv, run.png}}")

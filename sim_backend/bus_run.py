@@ -30,6 +30,10 @@ from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
 from sim_backend.scenarios import Scenario
 
+STOP_GRACE_S = 3.0
+"""Wall clock an interrupted lockstep gets to walk the ECU's power stage off: a few hundred
+periods, which a loaded machine can take a second or two to compute."""
+
 
 @dataclass(frozen=True)
 class FrameCounts:
@@ -119,6 +123,18 @@ def run_lockstep(
         Virtual channel; a fresh unique one by default, so runs never hear each other.
     """
     nodes = make_nodes(scenario, config, motor, bench, host_config, inject, ecu_config)
+    return run_nodes(nodes, log=log, channel=channel)
+
+
+def run_nodes(
+    nodes: StackNodes, *, log: can.Listener | None = None, channel: str | None = None
+) -> BusRunResult:
+    """Run the nodes of ``make_nodes`` over a virtual bus in lockstep (see ``run_lockstep``).
+
+    Ctrl-C (``KeyboardInterrupt``) anywhere in the run: the host asks for DISABLE_VOLTAGE and
+    the lockstep goes on, for at most ``STOP_GRACE_S`` of wall clock, until the ECU reports its
+    power stage off; then the interrupt propagates. The log's last Status says so.
+    """
     ecu, node, host, dyno = nodes.ecu, nodes.ecu_node, nodes.host, nodes.dyno
     faulty = node if isinstance(node, InjectedEcu) else None
     channel = channel or unique_virtual_channel("run")
@@ -137,7 +153,12 @@ def run_lockstep(
             pacer=node,
         )
         sched.start([node.start(0.0), dyno.start()])
-        sched.run(lambda: host.done)
+        try:
+            sched.run(lambda: host.done)
+        except KeyboardInterrupt:
+            host.abort()
+            sched.wind_down(lambda: host.done, STOP_GRACE_S)
+            raise
     finally:
         for b in buses:
             b.shutdown()

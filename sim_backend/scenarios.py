@@ -14,9 +14,8 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
 from drive import metrics
+from drive.inputs import InputFileError, Range, check_keys, read_toml
 from drive.params import MotorParams
 from drive.profile import Profile
 from drive.trace import Trace
@@ -28,6 +27,26 @@ class MetricKind(str, Enum):
     SPEED_STEP = "speed_step"
     LOAD_STEP = "load_step"
     RIPPLE = "ripple"
+
+
+EVENTS: dict[MetricKind, tuple[str, ...]] = {
+    MetricKind.SPEED_STEP: ("the speed step",),
+    MetricKind.LOAD_STEP: ("load on", "load off"),
+    MetricKind.RIPPLE: ("the start of the ripple window",),
+}
+"""What each event of a scenario kind is, in order: their number is the kind's."""
+
+DURATION = Range(0.0, 3600.0, "s", open_lo=True)
+"""A scenario's length (the command line bounds a run further by its number of periods)."""
+
+SPEED_RPM = Range(-1e5, 1e5, "r/min")
+"""Values of a speed reference."""
+
+TORQUE = Range(-1e5, 1e5, "N m")
+"""Values of a load torque profile."""
+
+RATIO = Range(0.01, 100.0)
+"""A plant/model parameter ratio."""
 
 
 @dataclass(frozen=True)
@@ -42,9 +61,7 @@ class PlantRatios:
 
     def __post_init__(self) -> None:
         for name in ("R", "L", "psi_f", "J", "B"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"plant ratio {name} must be a positive number, got {value!r}")
+            RATIO.check(getattr(self, name), f"plant ratio {name}")
 
     def apply(self, motor: MotorParams) -> MotorParams:
         """The true motor for a controller model."""
@@ -73,6 +90,7 @@ class Scenario:
         True motor relative to the model.
     events : tuple of float
         Times the metrics refer to: the speed step; load on and off; the ripple window's start.
+        A run may end before them (a short test run): their figures are then unknown.
     """
 
     name: str
@@ -83,6 +101,39 @@ class Scenario:
     kind: MetricKind
     plant: PlantRatios = field(default_factory=PlantRatios)
     events: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        """Refuse a scenario that cannot run to its figures: a duration that is not finite,
+        positive and bounded, events that do not match the kind or lie outside the run,
+        profiles beyond the physical ranges.
+
+        Raises
+        ------
+        ValueError
+            One line naming the scenario and the field.
+        """
+        where = f"scenario {self.name}"
+        DURATION.check(self.duration, f"{where}: duration")
+        if not isinstance(self.kind, MetricKind):
+            raise InputFileError(f"{where}: kind {self.kind!r} is not a MetricKind")
+        names = EVENTS[self.kind]
+        if len(self.events) != len(names):
+            raise InputFileError(
+                f"{where}: a {self.kind.value} scenario has {len(names)} event(s)"
+                f" ({', '.join(names)}), got {len(self.events)}"
+            )
+        previous = -math.inf
+        for name, t in zip(names, self.events, strict=True):
+            t = Range(0.0, math.inf, "s").check(t, f"{where}: event {name}")
+            if t <= previous:
+                raise InputFileError(f"{where}: event {name} at {t:g} s must follow the previous")
+            previous = t
+        for label, profile, rng in (
+            ("speed_ref_rpm", self.speed_ref_rpm, SPEED_RPM),
+            ("tau_load", self.tau_load, TORQUE),
+        ):
+            for v in profile.values:
+                rng.check(v, f"{where}: {label} value")
 
     @property
     def initial_speed_rpm(self) -> float:
@@ -161,34 +212,76 @@ PAPER_SCENARIOS: dict[str, Scenario] = {
 }
 
 
+SCENARIO_KEYS = (
+    "name",
+    "description",
+    "duration",
+    "kind",
+    "events",
+    "speed_ref_rpm",
+    "tau_load",
+    "plant",
+)
+"""The keys of a scenario file."""
+
+
 def load_scenario_file(path: Path) -> Scenario:
-    """A scenario from a TOML file.
+    """A scenario from a TOML file (UTF-8).
 
     The file holds ``name``, ``duration`` (s), ``kind`` (speed_step, load_step or ripple),
-    ``events`` (s), ``[speed_ref_rpm]`` and ``[tau_load]`` profiles (``points = [[t, v], ...]``,
-    optionally ``ramp = true``) and an optional ``[plant]`` table of ratios.
+    ``events`` (s: one for speed_step and ripple, two for load_step), ``[speed_ref_rpm]`` and
+    ``[tau_load]`` profiles (``points = [[t, v], ...]``, optionally ``ramp = true``) and an
+    optional ``[plant]`` table of ratios. Every key is checked; unknown ones are refused.
 
     Raises
     ------
     ValueError
-        With one line naming the problem.
+        With one line naming the file and the problem.
     """
     try:
-        data: dict[str, Any] = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"scenario file {path}: {exc}") from exc
-    try:
-        return Scenario(
-            name=str(data.get("name", path.stem)),
-            description=str(data.get("description", f"from {path.name}")),
-            duration=float(data["duration"]),
-            speed_ref_rpm=Profile.from_data(data["speed_ref_rpm"]),
-            tau_load=Profile.from_data(data.get("tau_load", {"points": [[0.0, 0.0]]})),
-            kind=MetricKind(data.get("kind", "ripple")),
-            plant=PlantRatios(**data.get("plant", {})),
-            events=tuple(float(x) for x in data.get("events", [0.0])),
-        )
-    except KeyError as exc:
-        raise ValueError(f"scenario file {path}: missing key {exc.args[0]!r}") from exc
+        return _scenario(read_toml(path), path)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"scenario file {path}: {exc}") from exc
+        message = " ".join(str(exc).split())
+        prefix = "" if message.startswith(str(path)) else f"scenario file {path}: "
+        raise InputFileError(f"{prefix}{message}") from None
+
+
+def _text(data: dict[str, Any], key: str, default: str) -> str:
+    value = data.get(key, default)
+    if not isinstance(value, str) or not value.strip():
+        raise InputFileError(f"{key}: must be a non-empty string, got {value!r}")
+    return value
+
+
+def _scenario(data: dict[str, Any], path: Path) -> Scenario:
+    check_keys(data, "", SCENARIO_KEYS)
+    for key in ("duration", "speed_ref_rpm"):
+        if key not in data:
+            raise InputFileError(f"missing key {key!r}")
+    kind = data.get("kind", "ripple")
+    choices = ", ".join(k.value for k in MetricKind)
+    if kind not in {k.value for k in MetricKind}:
+        raise InputFileError(f"kind: must be one of {choices}, got {kind!r}")
+    plant = data.get("plant", {})
+    if not isinstance(plant, dict):
+        raise InputFileError("[plant]: not a table")
+    check_keys(plant, "[plant]", ("R", "L", "psi_f", "J", "B"))
+    events = data.get("events", [0.0])
+    if not isinstance(events, list):
+        raise InputFileError(f"events: must be a list of times in s, got {events!r}")
+    sc = Scenario(
+        name=_text(data, "name", path.stem),
+        description=_text(data, "description", f"from {path.name}"),
+        duration=DURATION.check(data["duration"], "duration"),
+        speed_ref_rpm=Profile.from_data(data["speed_ref_rpm"]),
+        tau_load=Profile.from_data(data.get("tau_load", {"points": [[0.0, 0.0]]})),
+        kind=MetricKind(kind),
+        plant=PlantRatios(**{k: RATIO.check(v, f"[plant] {k}") for k, v in plant.items()}),
+        events=tuple(Range(0.0, math.inf, "s").check(t, "events") for t in events),
+    )
+    if sc.events[-1] >= sc.duration:
+        raise InputFileError(
+            f"events: the last one ({sc.events[-1]:g} s) must come before the end of the run"
+            f" (duration {sc.duration:g} s)"
+        )
+    return sc

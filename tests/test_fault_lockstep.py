@@ -145,8 +145,9 @@ def test_encoder_glitch_trips_encoder_and_is_reported_in_drive_run() -> None:
             *("--inject", "encoder_glitch=0.002", "--inject", "seed=5"),
         ],
     )
-    assert res.exit_code == 0, res.output
+    assert res.exit_code == 3, res.output  # the drive faulted
     summary = json.loads(res.stdout)
+    assert summary["outcome"] == "fault"
     assert summary["faults"] == ["ENCODER"]
     assert summary["final_state"] == "FAULT"
     assert summary["injected"]["encoder_glitch"] >= 1

@@ -193,7 +193,7 @@ def test_point_is_reproducible_and_depends_on_the_seed() -> None:
 def test_point_refuses_bad_parameters() -> None:
     with pytest.raises(ValueError, match="unknown parameter 'X'"):
         run_point("inductance_2x", {"X": 1.0}, "baseline", 0.12)
-    with pytest.raises(ValueError, match="plant ratio L must be a positive number"):
+    with pytest.raises(ValueError, match="plant ratio L: must be positive"):
         run_point("inductance_2x", {"L": -1.0}, "baseline", 0.12)
     with pytest.raises(ValueError, match="unknown controller 'pid'"):
         run_point("inductance_2x", {"L": 1.0}, "pid", 0.12)
