@@ -65,7 +65,7 @@ from drive.host import HostConfig, HostNode, HostReport
 from drive.inputs import Range
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
-from sim_backend.bus_run import make_nodes, run_nodes
+from sim_backend.bus_run import STOP_GRACE_S, make_nodes, run_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
 from sim_backend.scenarios import (
@@ -219,7 +219,8 @@ def run_remote(
 ) -> None:
     """Serve the host (and the bench's dynamometer) on a real-time bus until done.
 
-    Ctrl-C asks the ECU to switch its power stage off and waits, briefly, for it to say so.
+    Ctrl-C asks the ECU to switch its power stage off and waits, at most ``STOP_GRACE_S``, for
+    it to say so.
     ``spin_s`` is the runner's busy-wait window before each tick and each Feedback due (see
     ``run_realtime``).
     """
@@ -252,7 +253,7 @@ def run_remote(
     except KeyboardInterrupt:
         stderr.print("interrupted: switching the power stage off")
         host.abort()
-        deadline = time.monotonic() + 0.5
+        deadline = time.monotonic() + STOP_GRACE_S
         run_realtime(
             bus,
             [host],

@@ -12,10 +12,12 @@ from contextlib import suppress
 from pathlib import Path
 from typing import Annotated
 
+import can
 import typer
 
 from can_protocol.realtime import realtime_process
-from can_protocol.runner import run_realtime
+from can_protocol.runner import run_realtime, to_message
+from cli import exitcodes
 from cli.busopts import (
     Bitrate,
     Channel,
@@ -27,14 +29,31 @@ from cli.busopts import (
     open_bus_or_fail,
     spin_s_or_fail,
 )
-from cli.common import fail, motor_from_option, print_json, sample_period, stderr
+from cli.common import (
+    NODE,
+    SEED,
+    fail,
+    in_range_or_fail,
+    motor_from_option,
+    print_json,
+    sample_period,
+    stderr,
+)
 from cli.run import BUS_ERRORS, Inject, bus_error_line, injection_from_option, sigterm_as_interrupt
+from drive.inputs import Range
 from drive.params import rpm_to_rad_s
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
+from sim_backend.scenarios import SPEED_RPM
 
 LOCKSTEP_IDLE_S = 0.1
 """Lockstep: with no answer for this long the ECU advances anyway (WATCHDOG if powered)."""
+
+WALL_DURATION = Range(0.0, 7 * 86400.0, "s", open_lo=True)
+"""``--duration`` of the commands that run on the wall clock: up to a week."""
+
+LOCKSTEP_TIMEOUT = Range(0.0, 60.0, "s", open_lo=True)
+"""``--lockstep-timeout``."""
 
 
 def sim(
@@ -82,12 +101,12 @@ def sim(
     spin_s = spin_s_or_fail(spin_us)
     mf = motor_from_option(motor)
     T_s = sample_period(rate)
-    if not 1 <= node <= 15:
-        fail(f"--node must lie in 1..15, got {node}")
-    if duration is not None and not duration > 0:
-        fail(f"--duration must be positive, got {duration}")
-    if not lockstep_timeout > 0:
-        fail(f"--lockstep-timeout must be positive, got {lockstep_timeout}")
+    in_range_or_fail("--node", node, NODE)
+    in_range_or_fail("--initial-speed", initial_speed, SPEED_RPM)
+    in_range_or_fail("--seed", seed, SEED)
+    if duration is not None:
+        in_range_or_fail("--duration", duration, WALL_DURATION)
+    in_range_or_fail("--lockstep-timeout", lockstep_timeout, LOCKSTEP_TIMEOUT)
     # The per-period frames must fit whatever the host adds; refused before the bus opens.
     check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, 0.0)
     bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
@@ -111,32 +130,42 @@ def sim(
     stderr.print(f"simulated ECU node {node} running ({mode}); Ctrl-C stops it")
     t_end = None if duration is None else time.monotonic() + duration
     error = None
+    stopped = False
     try:
         with sigterm_as_interrupt(), realtime_process(fifo_priority=None if lockstep else 10):
             t_0 = time.monotonic()
-            run_realtime(
-                bus,
-                [node_],
-                LOCKSTEP_IDLE_S / 10 if lockstep else T_s,
-                lambda: t_end is not None and time.monotonic() >= t_end,
-                first_frames=node_.start(t_0),
-                start=t_0,
-                tick_after_frame=lockstep,
-                spin_s=spin_s,
-                await_s=spin_s,
-                rx_timestamps=not lockstep,
-            )
+            try:
+                run_realtime(
+                    bus,
+                    [node_],
+                    LOCKSTEP_IDLE_S / 10 if lockstep else T_s,
+                    lambda: t_end is not None and time.monotonic() >= t_end,
+                    first_frames=node_.start(t_0),
+                    start=t_0,
+                    tick_after_frame=lockstep,
+                    spin_s=spin_s,
+                    await_s=spin_s,
+                    rx_timestamps=not lockstep,
+                )
+            finally:
+                # Every way out (the end, Ctrl-C, SIGTERM, a failing bus): the power stage off,
+                # and the last Status on the bus says so (past any fault injection).
+                power_off(bus, ecu)
     except KeyboardInterrupt:
         stderr.print("stopped")
+        stopped = True
     except BUS_ERRORS as exc:
         error = bus_error_line(exc)
     finally:
         with suppress(*BUS_ERRORS):  # a failed bus may fail to close as well
             bus.shutdown()
+    ended = "fault" if ecu.fault.name != "NONE" else "completed"
     summary = {
+        "outcome": "interrupted" if stopped else ended,
         "periods": ecu.k,
         "state": ecu.state.name,
         "fault": ecu.fault.name,
+        "power_stage_on": ecu.power_stage_on,
         "missed_deadlines": ecu.missed_deadlines,
         "late_commands": ecu.late_commands,
         "rejected": ecu.rejected,
@@ -151,3 +180,15 @@ def sim(
         stderr.print(summary)
     if error is not None:
         fail(error)
+    if stopped:
+        raise typer.Exit(exitcodes.INTERRUPTED)
+    if ended == "fault":
+        raise typer.Exit(exitcodes.FAULT)
+
+
+def power_off(bus: can.BusABC, ecu: EcuNode) -> None:
+    """Switch the simulated power stage off and put its Status on the bus (best effort: a bus
+    that has failed cannot carry it, and the host's own timeouts take over)."""
+    for frame in ecu.power_off():
+        with suppress(*BUS_ERRORS):
+            bus.send(to_message(frame, time.monotonic()))

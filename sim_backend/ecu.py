@@ -459,6 +459,23 @@ class EcuNode:
             self._tick_realtime(now, out)
         return out
 
+    def power_off(self) -> list[Frame]:
+        """The simulator stops (Ctrl-C, SIGTERM, an error, the end of its run): switch the power
+        stage off as a local DISABLE_VOLTAGE would (a latched fault stays latched) and return
+        the Status that says so, the last frame this node sends.
+
+        Returns
+        -------
+        list of (int, bytes)
+            One ``Status``, sent whether or not the state changed.
+        """
+        self._require_started()
+        if cia402.apply_request(self._state, Request.DISABLE_VOLTAGE) is not None:
+            self._on_request(Request.DISABLE_VOLTAGE)
+        out: list[Frame] = []
+        self._send_status(out)
+        return out
+
     def deadline(self, now: float) -> list[Frame]:
         """Lockstep: the boundary t_(k+1) has passed and no answer will come; advance now.
 
