@@ -47,6 +47,10 @@ def interrupted(message: str) -> NoReturn:
 SEED = Range(0, 2**63 - 1, integer=True)
 """``--seed``: numpy's generators take a non-negative integer."""
 
+WALL_DURATION = Range(0.0, 7 * 86400.0, "s", open_lo=True)
+"""``--duration`` of the commands that run on the wall clock (``drive sim``, ``drive dump``):
+up to a week."""
+
 NODE = Range(1, 15, integer=True)
 """``--node``: the low nibble of every identifier; 0 is not a node."""
 

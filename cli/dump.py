@@ -15,8 +15,11 @@ and every file is flushed and closed, so a dump stopped by hand is complete.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import csv
+import importlib.util
+import io
 import os
 import signal
 import socket
@@ -26,7 +29,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Annotated, Any, TextIO
+from typing import Annotated, Any
 
 import can
 import typer
@@ -35,7 +38,17 @@ from rich.table import Table
 
 from can_protocol.bus import BusOpenError, open_bus, resolve_config
 from can_protocol.monitor import BusMonitor, CsvLayout, MonitorSummary, Record, format_value
-from cli.common import fail, print_json, stderr
+from cli.busopts import bitrates_or_fail
+from cli.common import (
+    NODE,
+    WALL_DURATION,
+    atomic_path,
+    fail,
+    in_range_or_fail,
+    path_option,
+    print_json,
+    stderr,
+)
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 """Socket receive buffer asked for (the kernel caps it at net.core.rmem_max)."""
@@ -184,6 +197,114 @@ def capture(
     return CaptureResult(end - start, frames, errors, interrupted)
 
 
+class RowFile:
+    """The CSV of a dump, written whole rows at a time and renamed into place at the end, so
+    that neither a reader nor a full disk nor the file-size limit ever sees half a row.
+
+    ``add`` keeps a row in memory; ``flush`` (each refresh, and on close) formats the rows kept
+    and writes them in one piece. If that write fails, the file is cut back to the end of the
+    last whole row (every row written before stays readable), ``failed`` is set and the
+    ``OSError`` raised; nothing more is written. A context manager: the temporary file is
+    created on entry (header first), flushed, closed and renamed to ``path`` on exit, also
+    when the block raises (what it holds is whole rows).
+
+    Attributes
+    ----------
+    written : int
+        Rows on disk, header excluded.
+    failed : bool
+        A write has failed.
+    """
+
+    def __init__(self, path: Path, layout: CsvLayout) -> None:
+        self.path = path
+        self.layout_cells = layout.cells
+        self.columns = layout.columns
+        self.written = 0
+        self.failed = False
+        self._rows: list[list[str]] = []
+        self._fd = -1
+        self._size = 0
+        self._atomic = contextlib.ExitStack()
+
+    def __enter__(self) -> RowFile:
+        with contextlib.ExitStack() as stack:
+            tmp = stack.enter_context(atomic_path(self.path, keep_on_error=True))
+            self._fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            stack.callback(os.close, self._fd)
+            self._write([list(self.columns)])
+            self.written = 0  # the header is not a row of data
+            self._atomic = stack.pop_all()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        with self._atomic:  # closes, then renames
+            if not self.failed:
+                self.flush()
+
+    def add(self, row: list[str]) -> None:
+        """Keep one row for the next flush."""
+        self._rows.append(row)
+
+    def flush(self) -> None:
+        """Write the rows kept; see the class for what a failure leaves."""
+        if self.failed or not self._rows:
+            return
+        rows, self._rows = self._rows, []
+        self.written += self._write(rows)
+
+    def _write(self, rows: list[list[str]]) -> int:
+        """Write rows in one piece; return how many; on a failure, cut the file back to the
+        last whole row on disk, count those, and raise."""
+        buf = io.StringIO(newline="")
+        writer = csv.writer(buf)
+        ends = []  # where each row ends in the text, characters
+        for row in rows:
+            writer.writerow(row)
+            ends.append(buf.tell())
+        text = buf.getvalue()
+        data = memoryview(text.encode("utf-8"))
+        done = 0
+        try:
+            while done < len(data):
+                done += os.write(self._fd, data[done:])
+        except OSError:
+            self.failed = True
+            ascii_only = len(data) == len(text)
+
+            def on_disk(i: int) -> bool:
+                end = ends[i] if ascii_only else len(text[: ends[i]].encode("utf-8"))
+                return end <= done
+
+            whole = bisect.bisect_left(range(len(rows)), True, key=lambda i: not on_disk(i))
+            if whole:
+                end = ends[whole - 1]
+                self._size += end if ascii_only else len(text[:end].encode("utf-8"))
+            self.written += whole
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._fd, self._size)
+            raise
+        self._size += done
+        return len(rows)
+
+
+def log_format_or_fail(path: Path) -> None:
+    """Refuse, before the bus is opened, a raw-log format python-can cannot write here (an
+    unknown suffix, or .mf4 without asammdf)."""
+    suffixes = [s.lower() for s in path.suffixes]
+    if suffixes and suffixes[-1] == ".gz":
+        suffixes.pop()
+    suffix = suffixes[-1] if suffixes else ""
+    known = can.io.logger.MESSAGE_WRITERS
+    if suffix not in known:
+        fail(
+            f"--log {path}: unknown log format {suffix or '(no suffix)'!r};"
+            f" choose one of {', '.join(sorted(known))} (optionally .gz)"
+        )
+    if suffix == ".mf4" and importlib.util.find_spec("asammdf") is None:
+        fail(f"--log {path}: MF4 needs asammdf: pip install 'pmsm-drive[mf4]'")
+
+
 class LiveView:
     """The live table: per message and node, latest values, rates, gaps and rejections."""
 
@@ -263,6 +384,75 @@ def _print_summary(summary: MonitorSummary, result: CaptureResult) -> None:
     typer.echo("rejected: " + ", ".join(f"{k} {v}" for k, v in summary.rejected.items()))
 
 
+def _record(
+    bus: can.BusABC,
+    monitor: BusMonitor,
+    title: str,
+    rows: RowFile | None,
+    log_path: Path | None,
+    duration: float | None,
+    live: bool,
+) -> CaptureResult:
+    """Capture into the files until stopped; the bus is shut down and every file closed and
+    renamed into place on every way out (an ``OSError`` of a write propagates after that)."""
+    with contextlib.ExitStack() as stack:
+        stack.callback(bus.shutdown)
+        on_record: Callable[[Record], None] | None = None
+        raw: Callable[[can.Message], None] | None = None
+        try:
+            if rows is not None:
+                stack.enter_context(rows)
+                cells = rows.layout_cells
+                add = rows.add
+
+                def on_record(record: Record) -> None:
+                    add(cells(record))
+
+            if log_path is not None:
+                tmp_log = stack.enter_context(atomic_path(log_path, keep_on_error=True))
+                logger = can.Logger(str(tmp_log))
+                stack.callback(logger.stop)
+                raw = logger.on_message_received
+        except ValueError as exc:
+            fail(f"cannot write {log_path}: {exc}")
+        except OSError as exc:
+            where = rows.path if rows is not None and rows.failed else log_path
+            fail(f"cannot write {where}: {exc.strerror or exc}")
+        enlarge_receive_buffer(bus)
+        view = LiveView(monitor, title)
+        shown = (
+            stack.enter_context(Live(console=stderr, auto_refresh=False, transient=False))
+            if live and stderr.is_terminal
+            else None
+        )
+
+        def refresh(elapsed: float) -> None:
+            if rows is not None:
+                rows.flush()
+            if shown is not None:
+                shown.update(view.render(elapsed), refresh=True)
+
+        stderr.print(
+            f"listening on {title}"
+            + (f" for {duration:g} s" if duration is not None else " (Ctrl-C to stop)"),
+            highlight=False,
+            soft_wrap=True,
+        )
+        with stop_on_signals() as stop:
+            try:
+                return capture(
+                    bus,
+                    monitor,
+                    on_record=on_record,
+                    raw=raw,
+                    duration=duration,
+                    stop=stop,
+                    on_refresh=refresh,
+                )
+            except can.CanError as exc:
+                fail(f"bus error on {title}: {' '.join(str(exc).split())}")
+
+
 def dump(
     interface: Annotated[
         str | None,
@@ -277,13 +467,15 @@ def dump(
         int | None, typer.Option("--data-bitrate", help="CAN FD data phase bit/s.")
     ] = None,
     out: Annotated[
-        Path | None,
+        str | None,
         typer.Option("--out", "-o", help="Decoded signals to FILE.csv, one row per frame."),
     ] = None,
     log: Annotated[
-        Path | None,
+        str | None,
         typer.Option(
-            "--log", help="Raw frames (all of them) to FILE.log|.asc|.blf|... (python-can)."
+            "--log",
+            help="Raw frames (all of them) to FILE.log|.asc|.blf|.trc|.csv|.db|.mf4 (with"
+            " asammdf), optionally .gz (python-can).",
         ),
     ] = None,
     duration: Annotated[
@@ -301,81 +493,50 @@ def dump(
         bool, typer.Option("--json", help="Print one JSON summary object on stdout.")
     ] = False,
 ) -> None:
-    """Listen to a bus and decode every frame: live table, CSV of signals, raw log."""
-    if duration is not None and not duration > 0:
-        fail(f"--duration must be positive, got {duration}")
+    """Listen to a bus and decode every frame: live table, CSV of signals, raw log.
+
+    The files are written beside their names and renamed into place when the dump stops
+    (Ctrl-C, SIGTERM, --duration, an error): a reader never sees half a file, and the CSV
+    holds whole rows only, also when the disk fills up or the file-size limit is reached.
+    """
+    if duration is not None:
+        in_range_or_fail("--duration", duration, WALL_DURATION)
+    if node is not None:
+        in_range_or_fail("--node", node, NODE)
+    bitrates_or_fail(bitrate, data_bitrate)
+    out_path = path_option("--out", out)
+    log_path = path_option("--log", log)
+    if out_path is not None and out_path.suffix.lower() != ".csv":
+        fail(f"--out {out_path}: drive dump writes CSV; give a .csv file")
+    if log_path is not None:
+        log_format_or_fail(log_path)
     try:
         monitor = BusMonitor(messages=message or None, node=node)
     except ValueError as exc:
         fail(str(exc))
     layout = CsvLayout(monitor.messages)
+    if out_path is not None and not out_path.parent.is_dir():
+        fail(f"cannot write {out_path}: directory {out_path.parent} does not exist")
+    if log_path is not None:
+        try:
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            fail(f"cannot write {log_path}: {exc.strerror or exc}")
     try:
         config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate)
         bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate)
     except BusOpenError as exc:
         fail(str(exc))
     title = f"{config['interface']} {config.get('channel')}"
-    with contextlib.ExitStack() as stack:
-        stack.callback(bus.shutdown)
-        csv_file: TextIO | None = None
-        on_record: Callable[[Record], None] | None = None
-        raw: Callable[[can.Message], None] | None = None
-        try:
-            if out is not None:
-                csv_file = stack.enter_context(out.open("w", newline="", encoding="utf-8"))
-                writer = csv.writer(csv_file)
-                writer.writerow(layout.columns)
-                cells = layout.cells
-                writerow = writer.writerow
-
-                def on_record(record: Record) -> None:
-                    writerow(cells(record))
-
-            if log is not None:
-                log.parent.mkdir(parents=True, exist_ok=True)
-                logger = can.Logger(str(log))
-                stack.callback(logger.stop)
-                raw = logger.on_message_received
-        except ValueError as exc:
-            fail(f"cannot write {log}: {exc}")
-        except OSError as exc:
-            fail(f"cannot write {exc.filename or out or log}: {exc.strerror or exc}")
-        enlarge_receive_buffer(bus)
-        live_on = not no_live and stderr.is_terminal
-        view = LiveView(monitor, title)
-        live = (
-            stack.enter_context(Live(console=stderr, auto_refresh=False, transient=False))
-            if live_on
-            else None
-        )
-
-        def refresh(elapsed: float) -> None:
-            if csv_file is not None:
-                csv_file.flush()
-            if live is not None:
-                live.update(view.render(elapsed), refresh=True)
-
-        stderr.print(
-            f"listening on {title}"
-            + (f" for {duration:g} s" if duration is not None else " (Ctrl-C to stop)"),
-            highlight=False,
-            soft_wrap=True,
-        )
-        with stop_on_signals() as stop:
-            try:
-                result = capture(
-                    bus,
-                    monitor,
-                    on_record=on_record,
-                    raw=raw,
-                    duration=duration,
-                    stop=stop,
-                    on_refresh=refresh,
-                )
-            except can.CanError as exc:
-                fail(f"bus error on {title}: {' '.join(str(exc).split())}")
+    rows = RowFile(out_path, layout) if out_path is not None else None
+    try:
+        result = _record(bus, monitor, title, rows, log_path, duration, live=not no_live)
+    except OSError as exc:  # the disk is full, the file-size limit is reached
+        where = out_path if rows is not None and rows.failed else log_path
+        kept = f"; {rows.written} rows kept in {out_path}" if rows is not None else ""
+        fail(f"cannot write {where}: {exc.strerror or exc}; stopped{kept}")
     summary = monitor.summary()
-    written = [str(p) for p in (out, log) if p is not None]
+    written = [str(p) for p in (out_path, log_path) if p is not None]
     if written:
         stderr.print(f"wrote {' and '.join(written)}", highlight=False, soft_wrap=True)
     if json_out:
@@ -385,8 +546,8 @@ def dump(
             "interrupted": result.interrupted,
             "error_frames": result.error_frames,
             **summary.to_dict(),
-            "csv": str(out) if out is not None else None,
-            "log": str(log) if log is not None else None,
+            "csv": str(out_path) if out_path is not None else None,
+            "log": str(log_path) if log_path is not None else None,
         }
         print_json(report)
     else:

@@ -32,6 +32,7 @@ from cli.busopts import (
 from cli.common import (
     NODE,
     SEED,
+    WALL_DURATION,
     fail,
     in_range_or_fail,
     motor_from_option,
@@ -48,9 +49,6 @@ from sim_backend.scenarios import SPEED_RPM
 
 LOCKSTEP_IDLE_S = 0.1
 """Lockstep: with no answer for this long the ECU advances anyway (WATCHDOG if powered)."""
-
-WALL_DURATION = Range(0.0, 7 * 86400.0, "s", open_lo=True)
-"""``--duration`` of the commands that run on the wall clock: up to a week."""
 
 LOCKSTEP_TIMEOUT = Range(0.0, 60.0, "s", open_lo=True)
 """``--lockstep-timeout``."""
