@@ -10,9 +10,13 @@ from rich.console import Console
 from rich.table import Table
 
 from cli.common import (
+    MAX_RUN_PERIODS,
+    SEED,
     JsonOut,
     fail,
+    in_range_or_fail,
     motor_from_option,
+    out_dir_or_fail,
     print_json,
     progress_bar,
     sample_period,
@@ -21,6 +25,7 @@ from cli.common import (
 )
 from cli.plots import plot_paper_figures
 from drive.controller import ControllerConfig
+from drive.inputs import Range
 from drive.params import MotorParams
 from drive.presets import PRESETS
 from drive.trace import Trace
@@ -73,6 +78,8 @@ def control(
     bad = [c for c in ctrl_names if c not in PRESETS]
     if bad:
         fail(f"unknown controller {bad[0]!r}; choose from {', '.join(PRESETS)}")
+    in_range_or_fail("--seed", seed, SEED)
+    out_dir_or_fail("--plot", plot)
     mf = motor_from_option(motor)
     bench = BenchConfig(T_s=sample_period(rate), encoder=mf.encoder, seed=seed)
     total = len(names) * len(ctrl_names)
@@ -139,6 +146,11 @@ def loop(
 
     if repeats < 1 or periods < 100 or not lockstep_s > 0:
         fail("--repeats must be >= 1, --periods >= 100 and --lockstep-s > 0")
+    in_range_or_fail("--repeats", repeats, Range(1, 100, integer=True))
+    in_range_or_fail("--periods", periods, Range(100, MAX_RUN_PERIODS, integer=True))
+    in_range_or_fail("--lockstep-s", lockstep_s, Range(0.0, 600.0, "s", open_lo=True))
+    sample_period(rate)
+    out_dir_or_fail("--plot", plot)
     steps = ["control step", "codec", "plant", "bus frame", "lockstep"]
     if not no_realtime:
         steps += [

@@ -55,6 +55,20 @@ NODE = Range(1, 15, integer=True)
 """``--node``: the low nibble of every identifier; 0 is not a node."""
 
 
+MAX_RUN_PERIODS = 2_000_000
+"""Longest run, in control periods (200 s at 10 kHz): the host keeps every period's trace in
+memory for the metrics and the trace file."""
+
+
+def periods_or_fail(duration: float, T_s: float) -> None:
+    """Refuse a run longer than ``MAX_RUN_PERIODS`` periods of ``T_s``."""
+    if duration / T_s > MAX_RUN_PERIODS:
+        fail(
+            f"a run of {duration:g} s at {1 / T_s:g} Hz is over {MAX_RUN_PERIODS} periods;"
+            f" the longest is {MAX_RUN_PERIODS * T_s:g} s"
+        )
+
+
 def in_range_or_fail(option: str, value: float, rng: Range) -> float:
     """``value`` of ``option`` if it is finite and within ``rng``, else exit 2 naming both."""
     try:

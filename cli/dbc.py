@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from can_protocol.dbc import dbc_text_for_node
-from cli.common import fail, stderr
+from cli.common import atomic_write_text, fail, stderr, write_failed
 
 
 def dbc(
@@ -25,7 +25,7 @@ def dbc(
         sys.stdout.write(text)
         return
     try:
-        out.write_text(text)
+        atomic_write_text(out, text)
     except OSError as exc:
-        fail(f"cannot write {out}: {exc.strerror}")
+        write_failed(out, exc)
     stderr.print(f"wrote {out}")

@@ -15,7 +15,10 @@ from typing import Annotated
 
 import typer
 
-from cli.common import fail, stderr
+from cli.common import NODE, fail, in_range_or_fail, path_option, stderr
+
+IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
+"""What ``drive plot --out`` writes (matplotlib's Agg backend, by the suffix)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,10 +116,9 @@ def read_dump_csv(path: Path, wanted: set[str], node: int | None = None) -> dict
 
 def plot_dump(series: dict[str, Series], title: str, path: Path) -> list[Panel]:
     """Draw every panel that has data into a PNG; return the panels drawn."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from cli.plots import save_figure
 
     panels = [p for p in PANELS if any(s in series for s in p.signals)]
     fig, axes = plt.subplots(
@@ -134,21 +136,27 @@ def plot_dump(series: dict[str, Series], title: str, path: Path) -> list[Panel]:
     axes[-1, 0].set_xlabel("t (s)")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return panels
 
 
 def plot(
     file: Annotated[Path, typer.Argument(help="A CSV written by `drive dump --out`.")],
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="PNG to write (default: FILE.png).")
+        str | None, typer.Option("--out", "-o", help="PNG to write (default: FILE.png).")
     ] = None,
     node: Annotated[
         int | None, typer.Option("--node", help="Only this node's rows (shared bus).")
     ] = None,
 ) -> None:
     """Draw speed, currents, voltages and observer outputs of a dump CSV over time."""
+    if node is not None:
+        in_range_or_fail("--node", node, NODE)
+    target = path_option("--out", out) or file.with_suffix(".png")
+    if target.suffix.lower() not in IMAGE_SUFFIXES:
+        fail(f"--out {target}: give one of {', '.join(IMAGE_SUFFIXES)}")
+    if not target.parent.is_dir():
+        fail(f"cannot write {target}: directory {target.parent} does not exist")
     wanted = {name for p in PANELS for name in p.signals}
     try:
         series = read_dump_csv(file, wanted, node)
@@ -159,7 +167,6 @@ def plot(
     bad = [n for n, s in series.items() if not all(math.isfinite(v) for v in s.values)]
     if bad:
         fail(f"{file}: non-finite values in {', '.join(bad)}")
-    target = out if out is not None else file.with_suffix(".png")
     try:
         plot_dump(series, file.name, target)
     except OSError as exc:

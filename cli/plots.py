@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 import numpy as np
@@ -10,7 +11,18 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from cli.common import atomic_path
 from drive.trace import Trace
+
+
+def save_figure(fig: Any, path: Path) -> None:
+    """Save a figure (format from the suffix) atomically and close it."""
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
+
 
 FIGURES: dict[str, tuple[str, tuple[str, ...], str, float]] = {
     # scenario: (file stem, signals, title, start of the time axis in s)
@@ -55,8 +67,7 @@ def plot_comparison(
             ax.legend(loc="best", fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_paper_figures(traces: dict[str, dict[str, Trace]], out_dir: Path) -> list[Path]:
@@ -90,8 +101,7 @@ def plot_run(trace: Trace, title: str, path: Path) -> None:
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_latency_histogram(
@@ -124,5 +134,4 @@ def plot_latency_histogram(
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -53,6 +53,7 @@ from cli.common import (
     motor_from_option,
     out_dir_or_fail,
     path_option,
+    periods_or_fail,
     print_json,
     sample_period,
     stderr,
@@ -88,10 +89,6 @@ Inject = Annotated[
     ),
 ]
 
-MAX_RUN_PERIODS = 2_000_000
-"""Longest run, in control periods (200 s at 10 kHz): the host keeps every period's trace in
-memory for the metrics and ``trace.csv``."""
-
 PEER_TIMEOUT = Range(0.0, 10.0, "s", open_lo=True)
 """``--peer-timeout``."""
 
@@ -123,11 +120,7 @@ def resolve_scenario(
     """The scenario of --scenario NAME|FILE or --speed RPM, with --duration applied, and no
     longer than ``MAX_RUN_PERIODS`` periods of ``T_s``."""
     sc = _scenario(name, speed_rpm, duration)
-    if sc.duration / T_s > MAX_RUN_PERIODS:
-        fail(
-            f"a run of {sc.duration:g} s at {1 / T_s:g} Hz is over {MAX_RUN_PERIODS} periods;"
-            f" the longest is {MAX_RUN_PERIODS * T_s:g} s"
-        )
+    periods_or_fail(sc.duration, T_s)
     return sc
 
 

@@ -9,6 +9,7 @@ has its own seed and virtual bus, and the table is kept in grid order.
 from __future__ import annotations
 
 import csv
+import io
 import math
 import time
 from collections.abc import Sequence
@@ -28,19 +29,33 @@ from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainin
 from rich.table import Table
 
 from cli.common import (
+    SEED,
     JsonOut,
+    atomic_path,
+    atomic_write_text,
     fail,
+    in_range_or_fail,
     motor_from_option,
+    out_dir_or_fail,
+    periods_or_fail,
     print_json,
     progress_bar,
     sample_period,
     stderr,
     table_cell,
 )
+from cli.plots import save_figure
+from drive.inputs import Range
 from drive.presets import PRESETS
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.experiments import motor_json
-from sim_backend.scenarios import PAPER_SCENARIOS, MetricKind, Scenario, load_scenario_file
+from sim_backend.scenarios import (
+    DURATION,
+    PAPER_SCENARIOS,
+    MetricKind,
+    Scenario,
+    load_scenario_file,
+)
 from sim_backend.sweep import (
     DASK_MISSING,
     METRIC_KEYS,
@@ -57,6 +72,9 @@ from sim_backend.sweep import (
     run_on_client,
     run_serial,
 )
+
+WORKERS = Range(1, 256, integer=True)
+"""``--workers`` of a local cluster."""
 
 BOTH = ("baseline", "improved")
 """What ``--controller both`` stands for."""
@@ -118,7 +136,7 @@ def _table_format(path: Path) -> str:
         try:
             import pyarrow  # noqa: F401
         except ImportError:
-            fail("--out FILE.parquet needs pyarrow: pip install pyarrow (or write a .csv)")
+            fail("--out FILE.parquet needs pyarrow: pip install 'pmsm-drive[parquet]' (or a .csv)")
         return "parquet"
     fail(f"--out {path}: give a .csv or a .parquet file")
 
@@ -140,22 +158,22 @@ def table_rows(results: Sequence[PointResult]) -> list[dict[str, Any]]:
 
 
 def write_table(results: Sequence[PointResult], path: Path, fmt: str) -> None:
-    """The sweep's table as CSV (floats in full precision) or Parquet."""
+    """The sweep's table as CSV (floats in full precision) or Parquet, written atomically."""
     rows = table_rows(results)
     path.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "parquet":
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        pq.write_table(pa.Table.from_pylist(rows), path)
+        with atomic_path(path) as tmp:
+            pq.write_table(pa.Table.from_pylist(rows), tmp)
         return
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        # repr of a float round-trips exactly; the table is the sweep's record, not a summary.
-        w.writerows(
-            {k: repr(v) if isinstance(v, float) else v for k, v in row.items()} for row in rows
-        )
+    f = io.StringIO(newline="")
+    w = csv.DictWriter(f, fieldnames=list(rows[0]))
+    w.writeheader()
+    # repr of a float round-trips exactly; the table is the sweep's record, not a summary.
+    w.writerows({k: repr(v) if isinstance(v, float) else v for k, v in row.items()} for row in rows)
+    atomic_write_text(path, f.getvalue())
 
 
 # ---------------------------------------------------------------------------------------------
@@ -293,8 +311,7 @@ def plot_sweep(results: Sequence[PointResult], sweep: Sweep, out_dir: Path) -> l
                 fig.colorbar(image, ax=axes[0].tolist(), shrink=0.9, label=title)
             fig.suptitle(f"{sc.name}: {title}" + (f" ({where})" if where else ""))
             path = out_dir / f"sweep_{sc.name}_{metric}{suffix}.png"
-            fig.savefig(path, dpi=110)
-            plt.close(fig)
+            save_figure(fig, path)
             written.append(path)
     return written
 
@@ -371,10 +388,11 @@ def sweep(
         fail("give either --local or --scheduler, not both")
     if workers is not None and (local or scheduler is not None):
         fail("--workers sizes the local Dask cluster; it does not go with --local or --scheduler")
-    if workers is not None and workers < 1:
-        fail(f"--workers must be at least 1, got {workers}")
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        fail(f"--duration must be positive, got {duration}")
+    if workers is not None:
+        in_range_or_fail("--workers", workers, WORKERS)
+    if duration is not None:
+        in_range_or_fail("--duration", duration, DURATION)
+    in_range_or_fail("--seed", seed, SEED)
     try:
         grid = Grid.parse(param)
     except GridError as exc:
@@ -385,15 +403,18 @@ def sweep(
     except ValueError as exc:
         fail(str(exc))
     fmt = _table_format(out) if out is not None else None
+    out_dir_or_fail("--plot", plot)
+    if out is not None:
+        out_dir_or_fail("--out", out.parent)
     if not local:
         try:
             require_dask()
         except DaskMissingError:
             fail(DASK_MISSING)
     mf = motor_from_option(motor)
-    sw = Sweep(
-        sc, grid, ctrls, seed, mf.motor, BenchConfig(T_s=sample_period(rate), encoder=mf.encoder)
-    )
+    T_s = sample_period(rate)
+    periods_or_fail(sc.duration, T_s)
+    sw = Sweep(sc, grid, ctrls, seed, mf.motor, BenchConfig(T_s=T_s, encoder=mf.encoder))
     tasks = sw.tasks()
 
     progress = progress_bar(

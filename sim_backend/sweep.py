@@ -47,13 +47,16 @@ from drive.presets import PRESETS
 from drive.trace import Trace
 from sim_backend.bus_run import BusRunResult, run_lockstep
 from sim_backend.closed_loop import BenchConfig
-from sim_backend.scenarios import PAPER_SCENARIOS, MetricKind, PlantRatios, Scenario
+from sim_backend.scenarios import PAPER_SCENARIOS, RATIO, MetricKind, PlantRatios, Scenario
 
 RATIO_NAMES: tuple[str, ...] = ("R", "L", "psi_f", "J", "B")
 """Parameters a grid may sweep: the fields of ``PlantRatios``."""
 
 MAX_POINTS_PER_AXIS = 1000
 """An axis with more points is surely a typo (one run is a fraction of a second to seconds)."""
+
+MAX_POINTS = 100_000
+"""Points of a whole grid: every run is bounded."""
 
 DASK_MISSING = "drive sweep needs Dask: pip install '.[cluster]'"
 """The one line a user sees when Dask is not installed."""
@@ -113,6 +116,8 @@ def _ratio(text: str, what: str, spec: str) -> float:
         raise GridError(f"--param {spec!r}: {what} {text!r} is not a number") from None
     if not (math.isfinite(value) and value > 0):
         raise GridError(f"--param {spec!r}: {what} must be a positive ratio, got {text}")
+    if not RATIO.lo <= value <= RATIO.hi:
+        raise GridError(f"--param {spec!r}: {what} must lie in {RATIO}, got {text}")
     return value
 
 
@@ -167,6 +172,9 @@ class Grid:
         for n in names:
             if names.count(n) > 1:
                 raise GridError(f"--param {n} is given more than once")
+        points = math.prod(len(a.values) for a in self.axes)
+        if points > MAX_POINTS:
+            raise GridError(f"the grid has {points} points; at most {MAX_POINTS}")
 
     @classmethod
     def parse(cls, specs: Sequence[str]) -> Grid:

@@ -288,11 +288,16 @@ def test_cli_controller_both_and_improved_paper() -> None:
         (["-p", "L=0.5:2"], "expected NAME=START:STOP:N"),
         (["-p", "L=1", "--local", "--scheduler", "tcp://127.0.0.1:1"], "either --local or"),
         (["-p", "L=1", "--local", "--workers", "2"], "--workers sizes the local Dask cluster"),
-        (["-p", "L=1", "--workers", "0"], "--workers must be at least 1"),
+        (["-p", "L=1", "--workers", "0"], "--workers: must be positive"),
+        (["-p", "L=1", "--workers", "100000"], "--workers: must lie in 1..256"),
+        (["-p", "L=1e300", "--local"], "value must lie in 0.01..100"),
+        (["-p", "L=1", "-p", "R=1:2:1000", "-p", "J=1:2:1000", "--local"], "at most 100000"),
+        (["-p", "L=1", "--duration", "inf", "--local"], "--duration: not finite"),
+        (["-p", "L=1", "--seed", "-3", "--local"], "--seed: must be non-negative"),
         (["-p", "L=1", "--controller", "pid"], "unknown controller 'pid'"),
         (["-p", "L=1", "--out", "x.txt", "--local"], "give a .csv or a .parquet file"),
         (["-p", "L=1", "--duration", "0.05", "--local"], "give at least 0.12 s"),
-        (["-p", "L=1", "--duration", "-1", "--local"], "--duration must be positive"),
+        (["-p", "L=1", "--duration", "-1", "--local"], "--duration: must be positive"),
     ],
 )
 def test_cli_refuses_with_one_line_and_exit_2(args: list[str], message: str) -> None:
@@ -331,7 +336,7 @@ def test_cli_parquet_without_pyarrow_says_how_to_get_it(tmp_path: Path) -> None:
         app, ["sweep", "--scenario", "inductance_2x", *SMALL, "--local", "--out", str(out)]
     )
     assert result.exit_code == 2
-    assert "needs pyarrow: pip install pyarrow" in result.stderr
+    assert "needs pyarrow: pip install 'pmsm-drive[parquet]'" in result.stderr
     assert not out.exists()
 
 
