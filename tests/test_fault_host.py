@@ -8,13 +8,24 @@ import subprocess
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import can
 import pytest
 from typer.testing import CliRunner
 
-from can_protocol import Control, Fault, Receiver, Request, State, Status, decode
+from can_protocol import (
+    Control,
+    Fault,
+    Feedback,
+    Receiver,
+    Request,
+    State,
+    Status,
+    VoltageCommand,
+    decode,
+)
 from can_protocol.runner import CAN_ERR_BUSOFF
 from cli.main import app
 from drive.controller import DriveController, Measurement
@@ -201,16 +212,40 @@ def test_a_failing_bus_stops_the_host_in_order_with_one_line(
 
 @requires_msgpack
 def test_sigkill_of_the_host_trips_the_ecu_watchdog_within_100_ms() -> None:
+    """At the first period without an answer, counted on the bus: whatever the load.
+
+    What is checked does not depend on how a loaded machine schedules the two processes: the
+    simulated ECU runs in lockstep (it advances on each answer, and only a wall-clock silence
+    of ``--lockstep-timeout`` counts as a missed deadline), with that timeout and the host's
+    ``--peer-timeout`` longer than any stall of a shared machine, so nothing can miss or trip
+    before the kill. After it, the reaction is counted in ECU periods, as Feedback frames on
+    the bus between the host's last VoltageCommand and the Status that reports WATCHDOG: one
+    period (0.5 ms of ECU time at 2 kHz, well within 100 ms). The real-time reaction (within
+    min(20 periods, 50 ms) of missed deadlines) is tested in process (test_fault_ecu.py), and
+    measured across processes in docs/faults.md.
+    """
     group, port, env = private_udp()
     drive = [sys.executable, "-m", "cli.main"]
-    # 2 kHz: slow enough for Python on two cores, fast enough for the control law (which
-    # is tuned for 10 kHz and does not hold at 1 kHz); holding standstill keeps it tame.
     bus_opts = ["-i", "udp_multicast", "-c", group, "--rate", "2000"]
     listen = can.Bus(interface="udp_multicast", channel=group, port=port)
+    frames: list[object] = []  # decoded messages of node 1, in bus order
     sim = host = None
+
+    def read_until(done: Callable[[], bool], timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not done() and time.monotonic() < deadline:
+            msg = listen.recv(timeout=0.05)
+            if msg is not None:
+                d = decode(msg.arbitration_id, bytes(msg.data))
+                if isinstance(d, tuple) and d.node == 1:
+                    frames.append(d.message)
+
+    def statuses() -> list[Status]:
+        return [m for m in frames if isinstance(m, Status)]
+
     try:
         sim = subprocess.Popen(
-            [*drive, "sim", "--realtime", *bus_opts, "--json"],
+            [*drive, "sim", "--lockstep", "--lockstep-timeout", "3", *bus_opts, "--json"],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             env=env,
@@ -222,7 +257,7 @@ def test_sigkill_of_the_host_trips_the_ecu_watchdog_within_100_ms() -> None:
                 "run",
                 *bus_opts,
                 "--speed",
-                "300",
+                "0",
                 "--duration",
                 "60",
                 "--telemetry-decimation=0",
@@ -231,41 +266,27 @@ def test_sigkill_of_the_host_trips_the_ecu_watchdog_within_100_ms() -> None:
             stderr=subprocess.DEVNULL,
             env=env,
         )
-        rx = Receiver(1, accept=[Status])
-
-        def next_status(deadline: float) -> Status | None:
-            while time.monotonic() < deadline:
-                msg = listen.recv(timeout=0.05)
-                if msg is not None:
-                    d = rx.receive(msg.arbitration_id, bytes(msg.data))
-                    if d is not None:
-                        assert isinstance(d.message, Status)
-                        return d.message
-            return None
-
-        # Wait until the host runs the drive, then let it run a little.
-        deadline = time.monotonic() + 40.0
-        st = next_status(deadline)
-        while st is not None and st.state != State.OPERATION_ENABLED:
-            st = next_status(deadline)
-        assert st is not None, "the drive never reached OPERATION_ENABLED"
-        # Kill at once: Python on two cores barely keeps a real-time 2 kHz loop, so a longer
-        # run would risk a WATCHDOG of the ECU's own before the kill (docs/faults.md).
+        # Wait until the host runs the drive, then kill it at once.
+        read_until(lambda: any(s.state == State.OPERATION_ENABLED for s in statuses()), 60.0)
+        assert any(s.state == State.OPERATION_ENABLED for s in statuses()), "never enabled"
         host.send_signal(signal.SIGKILL)
-        t_kill = time.monotonic()
-        st = next_status(t_kill + 2.0)
-        while st is not None and st.state == State.OPERATION_ENABLED:
-            st = next_status(t_kill + 2.0)
-        t_fault = time.monotonic()
-        assert st is not None and st.fault == Fault.WATCHDOG, st
+        host.wait(timeout=20)
+        read_until(lambda: any(s.fault != Fault.NONE for s in statuses()), 30.0)
+        trip = next(i for i, m in enumerate(frames) if isinstance(m, Status) and m.fault)
+        st = frames[trip]
+        assert isinstance(st, Status) and st.fault == Fault.WATCHDOG, st
         assert st.state in (State.FAULT_REACTION_ACTIVE, State.FAULT)
-        # 20 missed periods at 2 kHz = 10 ms, plus the processes' scheduling.
-        assert t_fault - t_kill < 0.1
+        last_command = max(i for i, m in enumerate(frames[:trip]) if isinstance(m, VoltageCommand))
+        # The Feedback the last command answered, then the period that had no answer.
+        periods = sum(isinstance(m, Feedback) for m in frames[last_command:trip])
+        assert periods <= 2, periods
         sim.send_signal(signal.SIGTERM)
         out, err = sim.communicate(timeout=20)
+        assert sim.returncode == 130, err
         summary = json.loads(out)
         assert summary["fault"] == "WATCHDOG", err
         assert summary["state"] in ("FAULT_REACTION_ACTIVE", "FAULT"), err
+        assert not summary["power_stage_on"]
     finally:
         listen.shutdown()
         for proc in (host, sim):
