@@ -36,6 +36,7 @@ from cli.busopts import (
 from cli.common import (
     JsonOut,
     fail,
+    interrupted,
     motor_from_option,
     print_json,
     progress_bar,
@@ -242,7 +243,7 @@ def commission(
             progress()
     except KeyboardInterrupt:
         state = node.ecu_state.name if node.ecu_state is not None else "unknown"
-        fail(f"interrupted; DISABLE_VOLTAGE sent, the ECU reports {state}")
+        interrupted(f"DISABLE_VOLTAGE sent; the ECU reports {state}")
     except (can.CanError, OSError) as exc:
         # The bus itself failed: nothing more can be sent; the ECU's watchdog switches off.
         node.abort(f"CAN error: {exc}")

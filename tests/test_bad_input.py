@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -151,3 +152,95 @@ def test_sim_at_a_rate_too_low_for_the_encoder_check(channel: tuple[str, can.Bus
     res = CliRunner().invoke(app, ["sim", "-i", "virtual", "-c", name, "--rate", "150"])
     refused(res, "--rate 150 Hz", "encoder")
     nothing_sent(bus)
+
+
+@pytest.mark.parametrize(
+    ("args", "names"),
+    [
+        (["--duration", "inf"], ["--duration", "not finite"]),
+        (["--duration", "nan"], ["--duration"]),
+        (["--duration", "1e9"], ["--duration", "3600"]),
+        (["--speed", "nan"], ["--speed", "not finite"]),
+        (["--speed", "inf"], ["--speed", "not finite"]),
+        (["--speed", "1e6"], ["--speed", "must lie in"]),
+        (["--peer-timeout", "inf"], ["--peer-timeout", "not finite"]),
+        (["--spin-us", "inf"], ["--spin-us", "not finite"]),
+        (["-b", "-1"], ["-b/--bitrate", "must be positive"]),
+        (["--seed", "-1"], ["--seed", "non-negative"]),
+        (["--scenario", ""], ["unknown scenario ''"]),
+        (["--out", ""], ["--out: an empty path"]),
+        (["--out", "/dev/null/x"], ["--out /dev/null/x"]),
+        (["--scenario", "load_step", "--duration", "0.05"], ["ends before", "0.1 s"]),
+        (["--speed", "100", "--duration", "300", "--rate", "10000"], ["2000000 periods"]),
+    ],
+)
+def test_bad_run_options_are_refused_before_anything_runs(
+    tmp_path: Path, args: list[str], names: list[str]
+) -> None:
+    refused(CliRunner().invoke(app, ["run", *args]), *names)
+
+
+SCENARIO = """name = "mine"
+duration = 0.2
+kind = "load_step"
+events = [0.05, 0.1]
+[speed_ref_rpm]
+points = [[0.0, 300.0]]
+[tau_load]
+points = [[0.0, 0.0], [0.05, 2.0], [0.1, 0.0]]
+"""
+
+
+@pytest.mark.parametrize(
+    ("edit", "names"),
+    [
+        (("duration = 0.2", "duration = inf"), ["duration", "not finite"]),
+        (("duration = 0.2", "duration = nan"), ["duration", "not finite"]),
+        (("duration = 0.2", "duration = -1"), ["duration", "must be positive"]),
+        (("duration = 0.2", "duration = 0"), ["duration", "must be positive"]),
+        (("events = [0.05, 0.1]", "events = [nan, 0.1]"), ["events", "not finite"]),
+        (("events = [0.05, 0.1]", "events = [-5.0, 0.1]"), ["events", "non-negative"]),
+        (("events = [0.05, 0.1]", "events = [0.05]"), ["load_step scenario has 2 event(s)"]),
+        (("events = [0.05, 0.1]", "events = [0.1, 0.05]"), ["load off", "must follow"]),
+        (("events = [0.05, 0.1]", "events = [0.05, 0.3]"), ["before the end of the run"]),
+        (('kind = "load_step"', 'kind = "loadstep"'), ["kind: must be one of"]),
+        (("[tau_load]", "[tau_lod]"), ["tau_lod: unknown key"]),
+        (("name =", "nmae ="), ["nmae: unknown key"]),
+        (("[tau_load]", "[plant]\nX = 2\n[tau_load]"), ["[plant] X: unknown key"]),
+        (("[tau_load]", "[plant]\nL = 1e9\n[tau_load]"), ["[plant] L: must lie in"]),
+        (("[0.0, 300.0]", "[0.0, 1e9]"), ["speed_ref_rpm value", "must lie in"]),
+    ],
+)
+def test_bad_scenario_files_are_refused_naming_the_key(
+    tmp_path: Path, edit: tuple[str, str], names: list[str]
+) -> None:
+    path = tmp_path / "mine.toml"
+    text = SCENARIO.replace(*edit)
+    assert text != SCENARIO
+    path.write_text(text)
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["run", "--scenario", str(path), "--out", str(out)])
+    refused(res, str(path), *names)
+    assert not out.exists()
+
+
+def test_a_good_scenario_file_runs(tmp_path: Path) -> None:
+    path = tmp_path / "mine.toml"
+    path.write_text(SCENARIO)
+    res = CliRunner().invoke(app, ["run", "--scenario", str(path), "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["outcome"] == "completed"
+
+
+@pytest.mark.parametrize("content", [b"\x00\x01binary", "[motor]\n".encode("utf-16")])
+def test_binary_and_utf16_scenario_files_are_one_line(tmp_path: Path, content: bytes) -> None:
+    path = tmp_path / "s.toml"
+    path.write_bytes(content)
+    refused(CliRunner().invoke(app, ["run", "--scenario", str(path)]), str(path))
+    refused(CliRunner().invoke(app, ["run", "--scenario", str(tmp_path)]), "unknown scenario")
+
+
+def test_a_directory_as_scenario_file_is_one_line(tmp_path: Path) -> None:
+    d = tmp_path / "dir.toml"
+    d.mkdir()
+    refused(CliRunner().invoke(app, ["run", "--scenario", str(d)]), "is a directory")

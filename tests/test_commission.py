@@ -527,7 +527,7 @@ def test_ctrl_c_switches_the_power_stage_off_before_exit(tmp_path: Path) -> None
             proc.kill()
             proc.communicate()
     text = (seen + err).decode()
-    assert proc.returncode == 2, text
-    assert "interrupted; DISABLE_VOLTAGE sent, the ECU reports SWITCH_ON_DISABLED" in text, text
+    assert proc.returncode == 130, text
+    assert "interrupted: DISABLE_VOLTAGE sent; the ECU reports SWITCH_ON_DISABLED" in text, text
     assert "Traceback" not in text
     assert not out.exists()
