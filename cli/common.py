@@ -23,6 +23,7 @@ from drive.inputs import InputFileError, Range
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
 from drive.params import EncoderParams, MotorParams
 from drive.presets import PRESETS
+from sim_backend.scenarios import PAPER_SCENARIOS, Scenario, load_scenario_file
 
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 """The ``--json`` flag of every command that reports: one object on stdout, logs on stderr."""
@@ -196,6 +197,19 @@ def motor_from_option(path: Path | None) -> MotorFile:
         return load_motor_file(path)
     except MotorFileError as exc:
         fail(str(exc))
+
+
+def scenario_or_fail(name: str) -> Scenario:
+    """A paper scenario by name, or a scenario file (``.toml``), or exit 2 with one line."""
+    if name in PAPER_SCENARIOS:
+        return PAPER_SCENARIOS[name]
+    if Path(name).suffix == ".toml":
+        try:
+            return load_scenario_file(Path(name))
+        except ValueError as exc:
+            fail(str(exc))
+    choices = ", ".join(PAPER_SCENARIOS)
+    fail(f"unknown scenario {name!r}; choose from {choices} or a .toml file")
 
 
 def controller_from_option(name: str) -> ControllerConfig:

@@ -56,6 +56,7 @@ from cli.common import (
     periods_or_fail,
     print_json,
     sample_period,
+    scenario_or_fail,
     stderr,
     write_failed,
 )
@@ -69,13 +70,7 @@ from drive.trace import SIGNALS, Trace
 from sim_backend.bus_run import STOP_GRACE_S, make_nodes, run_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
-from sim_backend.scenarios import (
-    PAPER_SCENARIOS,
-    SPEED_RPM,
-    MetricKind,
-    Scenario,
-    load_scenario_file,
-)
+from sim_backend.scenarios import SPEED_RPM, MetricKind, Scenario
 
 FRAMES_LOG = "frames.log"
 """Raw frames of a run (candump -L format; any python-can log format converts from it)."""
@@ -127,8 +122,6 @@ def resolve_scenario(
 def _scenario(name: str | None, speed_rpm: float | None, duration: float | None) -> Scenario:
     if name is not None and speed_rpm is not None:
         fail("give either --scenario or --speed, not both")
-    if duration is not None and not duration > 0:
-        fail(f"--duration must be positive, got {duration}")
     if duration is not None:
         in_range_or_fail("--duration", duration, Range(0.0, math.inf, "s", open_lo=True))
     if speed_rpm is not None:
@@ -143,17 +136,7 @@ def _scenario(name: str | None, speed_rpm: float | None, duration: float | None)
             kind=MetricKind.RIPPLE,
             events=(min(0.1, 0.5 * length),),
         )
-    name = "load_step" if name is None else name
-    if name in PAPER_SCENARIOS:
-        sc = PAPER_SCENARIOS[name]
-    elif Path(name).suffix == ".toml":
-        try:
-            sc = load_scenario_file(Path(name))
-        except ValueError as exc:
-            fail(str(exc))
-    else:
-        choices = ", ".join(PAPER_SCENARIOS)
-        fail(f"unknown scenario {name!r}; choose from {choices} or a .toml file")
+    sc = scenario_or_fail("load_step" if name is None else name)
     if duration is None:
         return sc
     if duration <= sc.events[0]:
@@ -334,20 +317,16 @@ def run(
         feedback_timeout_s=peer_timeout,
         status_timeout_s=peer_timeout,
     )
-    if remote:
-        dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
-        host = HostNode(
-            DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s),
-            sc.speed_ref_rpm.value,
-            sc.duration,
-            hc,
-        )
-    else:
-        bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
-        try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
+    try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
+        if remote:
+            dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
+            ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s)
+            host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc)
+        else:
+            bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
             nodes = make_nodes(sc, cfg, mf.motor, bench, hc, spec)
-        except ValueError as exc:
-            fail(f"cannot simulate this drive: {exc}")
+    except ValueError as exc:
+        fail(f"cannot {'control' if remote else 'simulate'} this drive: {exc}")
     out_dir = out_dir_or_fail("--out", path_option("--out", out))
     where = "embedded simulated ECU (lockstep)" if not remote else "the bus (real time)"
     stderr.print(f"running {sc.name} ({sc.description}) with {controller} on {where}")
@@ -408,21 +387,26 @@ def run(
         "out_dir": str(out_dir) if out_dir is not None else None,
         **extra,
     }
-    if json_out:
-        print_json(summary)
-    else:
-        for k, v in metrics.items():
-            typer.echo(f"{k:>20}: {v}")
-        typer.echo(
-            f"{'final_state':>20}: {summary['final_state']}  faults: {report.faults or 'none'}"
-        )
-        if report.host_fault is not None:
-            typer.echo(f"{'host_fault':>20}: {report.host_fault}")
-        if injected:
-            typer.echo(f"{'injected':>20}: {injected}")
-        typer.echo(f"{'outcome':>20}: {ended}")
+    report_run(summary, json_out)
     if ended != "completed":
         raise typer.Exit(exitcodes.FAULT)
+
+
+def report_run(summary: dict[str, Any], json_out: bool) -> None:
+    """The summary as one JSON object, or as lines for a terminal."""
+    if json_out:
+        print_json(summary)
+        return
+    for k, v in summary["metrics"].items():
+        typer.echo(f"{k:>20}: {v}")
+    typer.echo(
+        f"{'final_state':>20}: {summary['final_state']}  faults: {summary['faults'] or 'none'}"
+    )
+    if summary["host_fault"] is not None:
+        typer.echo(f"{'host_fault':>20}: {summary['host_fault']}")
+    if summary["injected"]:
+        typer.echo(f"{'injected':>20}: {summary['injected']}")
+    typer.echo(f"{'outcome':>20}: {summary['outcome']}")
 
 
 @contextmanager

@@ -41,6 +41,7 @@ from cli.common import (
     print_json,
     progress_bar,
     sample_period,
+    scenario_or_fail,
     stderr,
     table_cell,
 )
@@ -51,10 +52,7 @@ from sim_backend.closed_loop import BenchConfig
 from sim_backend.experiments import motor_json
 from sim_backend.scenarios import (
     DURATION,
-    PAPER_SCENARIOS,
     MetricKind,
-    Scenario,
-    load_scenario_file,
 )
 from sim_backend.sweep import (
     DASK_MISSING,
@@ -104,17 +102,6 @@ HEADLINE: dict[MetricKind, tuple[str, ...]] = {
 
 # ---------------------------------------------------------------------------------------------
 # Options
-
-
-def _scenario(name: str) -> Scenario:
-    if name in PAPER_SCENARIOS:
-        return PAPER_SCENARIOS[name]
-    if Path(name).suffix == ".toml":
-        try:
-            return load_scenario_file(Path(name))
-        except ValueError as exc:
-            fail(str(exc))
-    fail(f"unknown scenario {name!r}; choose from {', '.join(PAPER_SCENARIOS)} or a .toml file")
 
 
 def _controllers(names: Sequence[str]) -> tuple[str, ...]:
@@ -399,7 +386,7 @@ def sweep(
         fail(str(exc))
     ctrls = _controllers(controller or ["both"])
     try:
-        sc = resolve_scenario(_scenario(scenario), duration)
+        sc = resolve_scenario(scenario_or_fail(scenario), duration)
     except ValueError as exc:
         fail(str(exc))
     fmt = _table_format(out) if out is not None else None
