@@ -38,6 +38,7 @@ from rich.table import Table
 
 from can_protocol.bus import BusOpenError, open_bus, resolve_config
 from can_protocol.monitor import BusMonitor, CsvLayout, MonitorSummary, Record, format_value
+from cli import exitcodes
 from cli.busopts import bitrates_or_fail
 from cli.common import (
     NODE,
@@ -552,3 +553,5 @@ def dump(
         print_json(report)
     else:
         _print_summary(summary, result)
+    if result.interrupted:
+        raise typer.Exit(exitcodes.INTERRUPTED)

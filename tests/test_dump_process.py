@@ -114,7 +114,7 @@ def run_dump_against_sender(
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    assert dump.returncode == 0, stderr
+    assert dump.returncode == (130 if interrupt else 0), stderr  # the files are whole either way
     assert "Traceback" not in stderr
     with out.open(newline="") as f:
         rows = list(csv.DictReader(f))
