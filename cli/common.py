@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -156,6 +157,8 @@ def atomic_path(path: Path, keep_on_error: bool = False) -> Iterator[Path]:
     ``keep_on_error`` (a stream whose writer the block closes on every way out, such as the
     frames of an interrupted run) it replaces ``path`` all the same.
     """
+    if not path.name or path.is_dir():  # '.', '..', '/', or a directory: nowhere to rename to
+        raise IsADirectoryError(errno.EISDIR, "Is a directory", str(path))
     tmp = path.with_name(f".tmp-{secrets.token_hex(4)}-{path.name}")
     try:
         yield tmp

@@ -36,3 +36,9 @@ def test_the_temporary_keeps_the_suffixes_that_choose_a_format(tmp_path: Path) -
 def test_a_missing_directory_raises_oserror(tmp_path: Path) -> None:
     with pytest.raises(OSError):
         atomic_write_text(tmp_path / "nope" / "x.toml", "x")
+
+
+@pytest.mark.parametrize("where", [".", "/", "{tmp}"])
+def test_a_directory_is_not_a_file_to_write(tmp_path: Path, where: str) -> None:
+    with pytest.raises(IsADirectoryError):
+        atomic_write_text(Path(where.format(tmp=tmp_path)), "x")

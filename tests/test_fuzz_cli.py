@@ -37,7 +37,7 @@ GOOD_NUMBERS = ["1", "2", "100", "2000"]
 SHORT = ["0.07", "1e-300"]
 """Valid durations that keep a run short."""
 
-BAD_PATHS = ["", "/nonexistent/dir/x", "/dev/null/x", "/proc/version"]
+BAD_PATHS = ["", ".", "/", "/nonexistent/dir/x", "/dev/null/x", "/proc/version"]
 
 
 @dataclass(frozen=True)
