@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-import contextlib
+import errno
 import json
 import math
 import os
+import secrets
 import sys
-import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
@@ -17,13 +19,16 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import Progress, ProgressColumn
 
+from cli import exitcodes
 from drive.controller import ControllerConfig, resolve
+from drive.inputs import InputFileError, Range
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
 from drive.params import T_DEAD_DEFAULT, EncoderParams, InverterParams, MotorParams
 from drive.presets import PRESETS
 from drive.rules import TuningError
 from drive.tuning import CurrentLimits
 from drive.tuning_file import TuningFileError, load_tuning, with_overrides
+from sim_backend.scenarios import PAPER_SCENARIOS, Scenario, load_scenario_file
 
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 """The ``--json`` flag of every command that reports: one object on stdout, logs on stderr."""
@@ -37,6 +42,75 @@ def fail(message: str) -> NoReturn:
     # Escaped: a message naming "[motor]" must not be read as rich markup and vanish.
     stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
+
+
+def interrupted(message: str) -> NoReturn:
+    """Print one line to stderr and exit with code 130 (the power stage is already off)."""
+    stderr.print(f"interrupted: {escape(message)}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=exitcodes.INTERRUPTED)
+
+
+SEED = Range(0, 2**63 - 1, integer=True)
+"""``--seed``: numpy's generators take a non-negative integer."""
+
+WALL_DURATION = Range(0.0, 7 * 86400.0, "s", open_lo=True)
+"""``--duration`` of the commands that run on the wall clock (``drive sim``, ``drive dump``):
+up to a week."""
+
+NODE = Range(1, 15, integer=True)
+"""``--node``: the low nibble of every identifier; 0 is not a node."""
+
+
+MAX_RUN_PERIODS = 2_000_000
+"""Longest run, in control periods (200 s at 10 kHz): the host keeps every period's trace in
+memory for the metrics and the trace file."""
+
+
+def periods_or_fail(duration: float, T_s: float) -> None:
+    """Refuse a run longer than ``MAX_RUN_PERIODS`` periods of ``T_s``."""
+    if duration / T_s > MAX_RUN_PERIODS:
+        fail(
+            f"a run of {duration:g} s at {1 / T_s:g} Hz is over {MAX_RUN_PERIODS} periods;"
+            f" the longest is {MAX_RUN_PERIODS * T_s:g} s"
+        )
+
+
+def in_range_or_fail(option: str, value: float, rng: Range) -> float:
+    """``value`` of ``option`` if it is finite and within ``rng``, else exit 2 naming both."""
+    try:
+        return rng.check(value, option)
+    except InputFileError as exc:
+        fail(str(exc))
+
+
+def path_option(option: str, value: str | None) -> Path | None:
+    """A path given on the command line, or None; an empty string is refused (typer would
+    turn it into the current directory)."""
+    if value is None:
+        return None
+    if not value.strip():
+        fail(f"{option}: an empty path")
+    return Path(value)
+
+
+def out_dir_or_fail(option: str, path: Path | None) -> Path | None:
+    """Create the output directory now, before anything is opened or energised, or exit 2."""
+    if path is None:
+        return None
+    if path.exists() and not path.is_dir():
+        fail(f"{option} {path}: exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        fail(f"{option} {path}: cannot create the directory ({exc.strerror or exc})")
+    if not os.access(path, os.W_OK | os.X_OK):
+        fail(f"{option} {path}: the directory is not writable")
+    return path
+
+
+def write_failed(path: Path, exc: OSError) -> NoReturn:
+    """Exit 2 with one line for a file that could not be written (nothing of it is left)."""
+    fail(f"cannot write {path}: {exc.strerror or exc}")
 
 
 def _clean(value: Any) -> Any:
@@ -75,6 +149,53 @@ def print_json(obj: dict[str, Any]) -> None:
     sys.stdout.flush()
 
 
+@contextmanager
+def atomic_path(path: Path, keep_on_error: bool = False) -> Iterator[Path]:
+    """A temporary file beside ``path`` that replaces it when the block ends without error.
+
+    The temporary name keeps ``path``'s suffixes (a writer that picks its format by the
+    extension, as python-can's ``Logger`` and matplotlib's ``savefig`` do, picks the same one)
+    and lies in the same directory (``os.replace`` is atomic only within one file system). A
+    reader never sees a half-written ``path``: it sees the old file or the whole new one. If
+    the block raises, the temporary file is removed and ``path`` is left as it was; with
+    ``keep_on_error`` (a stream whose writer the block closes on every way out, such as the
+    frames of an interrupted run) it replaces ``path`` all the same.
+    """
+    if not path.name or path.is_dir():  # '.', '..', '/', or a directory: nowhere to rename to
+        raise IsADirectoryError(errno.EISDIR, "Is a directory", str(path))
+    tmp = path.with_name(f".tmp-{secrets.token_hex(4)}-{path.name}")
+    try:
+        yield tmp
+    except BaseException:
+        with suppress(OSError):
+            if keep_on_error and tmp.exists():
+                os.replace(tmp, path)
+            else:
+                tmp.unlink()
+        raise
+    os.replace(tmp, path)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file, flushed to disk, then renamed.
+
+    Raises
+    ------
+    OSError
+        If the directory is missing or read-only, the disk full, the file-size limit reached;
+        ``path`` is then untouched.
+    """
+    with atomic_path(path) as tmp, tmp.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def atomic_write_text(path: Path, text: str, encoding: str = "utf-8") -> None:
+    """Write ``text`` to ``path`` atomically (see ``atomic_write_bytes``)."""
+    atomic_write_bytes(path, text.encode(encoding))
+
+
 def motor_from_option(path: Path | None) -> MotorFile:
     """The motor file given by --motor, or Table 1 with the default encoder."""
     if path is None:
@@ -92,6 +213,19 @@ def bench_motor_from_option(path: Path | None) -> MotorFile:
     if path is None:
         return MotorFile(MotorParams(), EncoderParams(), InverterParams(t_dead=T_DEAD_DEFAULT))
     return motor_from_option(path)
+
+
+def scenario_or_fail(name: str) -> Scenario:
+    """A paper scenario by name, or a scenario file (``.toml``), or exit 2 with one line."""
+    if name in PAPER_SCENARIOS:
+        return PAPER_SCENARIOS[name]
+    if Path(name).suffix == ".toml":
+        try:
+            return load_scenario_file(Path(name))
+        except ValueError as exc:
+            fail(str(exc))
+    choices = ", ".join(PAPER_SCENARIOS)
+    fail(f"unknown scenario {name!r}; choose from {choices} or a .toml file")
 
 
 def controller_from_option(name: str) -> ControllerConfig:
@@ -168,23 +302,6 @@ def sample_period(rate_hz: float) -> float:
     if not (math.isfinite(rate_hz) and 100.0 <= rate_hz <= 100_000.0):
         fail(f"--rate must lie between 100 and 100000 Hz, got {rate_hz}")
     return 1.0 / rate_hz
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that a reader sees the old file or the new one, never a
-    part: a temporary file in the same directory, flushed to disk, then ``os.replace``. On any
-    failure the temporary file is removed and the previous file is left as it was."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def check_output_file(path: Path, option: str = "--out") -> None:

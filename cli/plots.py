@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 import numpy as np
@@ -10,8 +11,19 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from cli.common import atomic_path
 from drive.trace import Trace
 from sim_backend.matrix import Cell
+
+
+def save_figure(fig: Any, path: Path, dpi: int = 110) -> None:
+    """Save a figure (format from the suffix) atomically and close it."""
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi)
+    finally:
+        plt.close(fig)
+
 
 FIGURES: dict[str, tuple[str, tuple[str, ...], str, float]] = {
     # scenario: (file stem, signals, title, start of the time axis in s)
@@ -56,8 +68,7 @@ def plot_comparison(
             ax.legend(loc="best", fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_paper_figures(traces: dict[str, dict[str, Trace]], out_dir: Path) -> list[Path]:
@@ -91,8 +102,7 @@ def plot_run(trace: Trace, title: str, path: Path) -> None:
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_latency_histogram(
@@ -125,8 +135,7 @@ def plot_latency_histogram(
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_matrix(cells: list[Cell], path: Path) -> None:
@@ -162,6 +171,4 @@ def plot_matrix(cells: list[Cell], path: Path) -> None:
     fig.legend(handles.values(), handles.keys(), loc="upper right", fontsize=7)
     fig.suptitle("matrix: r = refused by the rules, x = not stable or faulted", fontsize=9)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)

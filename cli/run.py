@@ -9,6 +9,8 @@ real board, in real time.
 from __future__ import annotations
 
 import csv
+import io
+import math
 import os
 import signal
 import time
@@ -25,6 +27,7 @@ from can_protocol.inject import InjectionSpec, parse_injection
 from can_protocol.realtime import realtime_process
 from can_protocol.runner import run_realtime
 from can_protocol.secoc import SecOC
+from cli import exitcodes
 from cli.busopts import (
     Bitrate,
     BusKwargs,
@@ -34,6 +37,7 @@ from cli.busopts import (
     Interface,
     KeyFile,
     SpinUs,
+    bitrates_or_fail,
     bus_given,
     bus_kwargs_or_fail,
     check_budget_or_fail,
@@ -42,27 +46,40 @@ from cli.busopts import (
     spin_s_or_fail,
 )
 from cli.common import (
+    NODE,
+    SEED,
     BandwidthOpt,
     IMaxOpt,
     JsonOut,
     TuningOpt,
+    atomic_path,
+    atomic_write_text,
     bench_motor_from_option,
     fail,
+    in_range_or_fail,
+    interrupted,
+    out_dir_or_fail,
+    path_option,
+    periods_or_fail,
     print_json,
     sample_period,
+    scenario_or_fail,
     stderr,
     tuned_controller_or_fail,
+    write_failed,
 )
 from cli.plots import plot_run
+from drive.cia402 import State
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode, HostReport
+from drive.inputs import Range
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
 from sim_backend.background import BackgroundConfig, BackgroundNode
-from sim_backend.bus_run import run_lockstep
+from sim_backend.bus_run import STOP_GRACE_S, make_nodes, run_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
-from sim_backend.scenarios import PAPER_SCENARIOS, MetricKind, Scenario, load_scenario_file
+from sim_backend.scenarios import SPEED_RPM, MetricKind, Scenario
 
 FRAMES_LOG = "frames.log"
 """Raw frames of a run (candump -L format; any python-can log format converts from it)."""
@@ -75,6 +92,12 @@ Inject = Annotated[
         " (probabilities), delay_us, jitter_us, stall_after_s, encoder_glitch, seed.",
     ),
 ]
+
+PEER_TIMEOUT = Range(0.0, 10.0, "s", open_lo=True)
+"""``--peer-timeout``."""
+
+DECIMATION = Range(0, 1_000_000, integer=True)
+"""``--telemetry-decimation`` (0: no telemetry)."""
 
 Background = Annotated[
     float | None,
@@ -118,13 +141,23 @@ def bus_error_line(exc: BaseException) -> str:
     return f"CAN bus failed ({type(exc).__name__}: {detail})"
 
 
-def resolve_scenario(name: str | None, speed_rpm: float | None, duration: float | None) -> Scenario:
-    """The scenario of --scenario NAME|FILE or --speed RPM, with --duration applied."""
+def resolve_scenario(
+    name: str | None, speed_rpm: float | None, duration: float | None, T_s: float
+) -> Scenario:
+    """The scenario of --scenario NAME|FILE or --speed RPM, with --duration applied, and no
+    longer than ``MAX_RUN_PERIODS`` periods of ``T_s``."""
+    sc = _scenario(name, speed_rpm, duration)
+    periods_or_fail(sc.duration, T_s)
+    return sc
+
+
+def _scenario(name: str | None, speed_rpm: float | None, duration: float | None) -> Scenario:
     if name is not None and speed_rpm is not None:
         fail("give either --scenario or --speed, not both")
-    if duration is not None and not duration > 0:
-        fail(f"--duration must be positive, got {duration}")
+    if duration is not None:
+        in_range_or_fail("--duration", duration, Range(0.0, math.inf, "s", open_lo=True))
     if speed_rpm is not None:
+        in_range_or_fail("--speed", speed_rpm, SPEED_RPM)
         length = duration or 1.0
         return Scenario(
             name="hold",
@@ -135,28 +168,40 @@ def resolve_scenario(name: str | None, speed_rpm: float | None, duration: float 
             kind=MetricKind.RIPPLE,
             events=(min(0.1, 0.5 * length),),
         )
-    name = name or "load_step"
-    if name in PAPER_SCENARIOS:
-        sc = PAPER_SCENARIOS[name]
-    elif Path(name).suffix == ".toml":
-        try:
-            sc = load_scenario_file(Path(name))
-        except ValueError as exc:
-            fail(str(exc))
-    else:
-        choices = ", ".join(PAPER_SCENARIOS)
-        fail(f"unknown scenario {name!r}; choose from {choices} or a .toml file")
-    return replace(sc, duration=duration) if duration is not None else sc
+    sc = scenario_or_fail("load_step" if name is None else name)
+    if duration is None:
+        return sc
+    if duration <= sc.events[0]:
+        fail(f"--duration {duration:g} s ends before {sc.name}'s first event at {sc.events[0]:g} s")
+    try:
+        return replace(sc, duration=duration)
+    except ValueError as exc:
+        fail(f"--duration {duration:g}: {exc}")
 
 
 def write_trace_csv(trace: Trace, path: Path) -> None:
-    """The host's signals per period: t, then the telemetry signals."""
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["t", *SIGNALS])
-        cols = [trace.t, *(trace[s] for s in SIGNALS)]
-        for row in zip(*cols, strict=True):
-            w.writerow([f"{v:.6g}" for v in row])
+    """The host's signals per period: t, then the telemetry signals (written atomically)."""
+    f = io.StringIO(newline="")
+    w = csv.writer(f)
+    w.writerow(["t", *SIGNALS])
+    cols = [trace.t, *(trace[s] for s in SIGNALS)]
+    for row in zip(*cols, strict=True):
+        w.writerow([f"{v:.6g}" for v in row])
+    atomic_write_text(path, f.getvalue())
+
+
+def outcome(report: HostReport, metrics: dict[str, Any]) -> str:
+    """How a run ended: ``completed``, ``fault`` (the drive or the host faulted) or
+    ``unstable`` (no fault, but the scenario's metrics say the loop did not hold)."""
+    if (
+        report.faults
+        or report.host_fault is not None
+        or report.final_state in (State.FAULT, State.FAULT_REACTION_ACTIVE)
+    ):
+        return "fault"
+    if metrics.get("stable") is False:
+        return "unstable"
+    return "completed"
 
 
 @contextmanager
@@ -182,7 +227,8 @@ def run_remote(
 ) -> None:
     """Serve the host (and the bench's dynamometer) on a real-time bus until done.
 
-    Ctrl-C asks the ECU to switch its power stage off and waits, briefly, for it to say so.
+    Ctrl-C asks the ECU to switch its power stage off and waits, at most ``STOP_GRACE_S``, for
+    it to say so.
     ``spin_s`` is the runner's busy-wait window before each tick and each Feedback due (see
     ``run_realtime``).
     """
@@ -215,7 +261,7 @@ def run_remote(
     except KeyboardInterrupt:
         stderr.print("interrupted: switching the power stage off")
         host.abort()
-        deadline = time.monotonic() + 0.5
+        deadline = time.monotonic() + STOP_GRACE_S
         run_realtime(
             bus,
             [host],
@@ -255,7 +301,7 @@ def run(
     rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 10_000.0,
     motor: Annotated[Path | None, typer.Option("--motor", help="Motor file (TOML).")] = None,
     out: Annotated[
-        Path | None,
+        str | None,
         typer.Option(
             "--out", help="Write raw frames, host trace, telemetry CSV and a plot to DIR."
         ),
@@ -296,16 +342,18 @@ def run(
     With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
     """
     t_command = time.monotonic()  # the origin of the start-up times on a bus
+    # Every option and file is checked before anything is opened or energised.
     spec = injection_from_option(inject)
     spin_s = spin_s_or_fail(spin_us)
     mf = bench_motor_from_option(motor)
-    sc = resolve_scenario(scenario, speed, duration)
     T_s = sample_period(rate)
+    sc = resolve_scenario(scenario, speed, duration, T_s)
     cfg = tuned_controller_or_fail(controller, mf, T_s, tuning, bandwidth, i_max)
-    if telemetry_decimation < 0:
-        fail(f"--telemetry-decimation must be >= 0, got {telemetry_decimation}")
-    if not 1 <= node <= 15:
-        fail(f"--node must lie in 1..15, got {node}")
+    in_range_or_fail("--telemetry-decimation", telemetry_decimation, DECIMATION)
+    in_range_or_fail("--node", node, NODE)
+    in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
+    in_range_or_fail("--seed", seed, SEED)
+    bitrates_or_fail(bitrate, data_bitrate)
     telemetry_fps = 4.0 * rate / telemetry_decimation if telemetry_decimation else 0.0
     remote = bus_given(interface, channel)
     if remote and spec.active:
@@ -328,8 +376,6 @@ def run(
             options,
             authenticated=key is not None,
         )
-    if not peer_timeout > 0:
-        fail(f"--peer-timeout must be positive, got {peer_timeout}")
     hc = HostConfig(
         node_id=node,
         T_s=T_s,
@@ -337,81 +383,73 @@ def run(
         feedback_timeout_s=peer_timeout,
         status_timeout_s=peer_timeout,
     )
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-    log = can.Logger(str(out / FRAMES_LOG)) if out is not None else None
+    try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
+        if remote:
+            dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
+            ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s)
+            secoc = None if key is None else SecOC(key)
+            host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc, secoc=secoc)
+        else:
+            bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
+            nodes = make_nodes(sc, cfg, mf.motor, bench, hc, spec, key=key)
+    except ValueError as exc:
+        fail(f"cannot {'control' if remote else 'simulate'} this drive: {exc}")
+    out_dir = out_dir_or_fail("--out", path_option("--out", out))
     where = "embedded simulated ECU (lockstep)" if not remote else "the bus (real time)"
     stderr.print(f"running {sc.name} ({sc.description}) with {controller} on {where}")
-    summary: dict[str, Any]
     injected: dict[str, Any] = {}
     extra: dict[str, Any] = {}
-    try:
-        with sigterm_as_interrupt():
-            if not remote:
-                bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
-                res = run_lockstep(
-                    sc,
-                    cfg,
-                    mf.motor,
-                    bench,
-                    host_config=hc,
-                    log=log,
-                    inject=spec,
-                    others=[] if others is None else [others],
-                    key=key,
-                )
-                report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
-                rx_foreign = res.frames.foreign
-                missed = res.missed_deadlines
-                injected = res.injected if spec.active else {}
-                extra = {
-                    "ecu": {
-                        "state": res.ecu_state,
-                        "fault": res.ecu_fault,
-                        "rejected": res.ecu_rejected,
-                        "foreign": res.ecu_foreign,
-                        "late_commands": res.late_commands,
-                    },
-                    "injected_by_direction": res.injected_by_direction,
-                }
-                if others is not None:
-                    extra["background"] = {"load_percent": background, "frames": others.sent}
-            else:
-                bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
-                try:
-                    ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s)
-                    secoc = None if key is None else SecOC(key)
-                    host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc, secoc=secoc)
-                    dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
-                    run_remote(host, dn, bus, log, spin_s)
-                finally:
-                    # A bus that already failed may fail to close too: reported below.
-                    with suppress(*BUS_ERRORS):
-                        bus.shutdown()
-                assert host.recorder is not None
-                report, trace, rx_rejected = host.report, host.recorder.build(), host.rx.rejected
-                rx_foreign = host.rx.foreign
-                missed = report.missed_deadlines
-    except KeyboardInterrupt:
-        fail("interrupted; the power stage was switched off")
-    except BUS_ERRORS as exc:
-        fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
-    finally:
-        if log is not None:
-            log.stop()
+    with frames_log(out_dir) as log:
+        try:
+            with sigterm_as_interrupt():
+                if not remote:
+                    res = run_nodes(nodes, log=log, others=[] if others is None else [others])
+                    report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
+                    rx_foreign = res.frames.foreign
+                    missed = res.missed_deadlines
+                    injected = res.injected if spec.active else {}
+                    extra = {
+                        "ecu": {
+                            "state": res.ecu_state,
+                            "fault": res.ecu_fault,
+                            "rejected": res.ecu_rejected,
+                            "foreign": res.ecu_foreign,
+                            "late_commands": res.late_commands,
+                        },
+                        "injected_by_direction": res.injected_by_direction,
+                    }
+                    if others is not None:
+                        extra["background"] = {"load_percent": background, "frames": others.sent}
+                else:
+                    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
+                    try:
+                        run_remote(host, dn, bus, log, spin_s)
+                    finally:
+                        # A bus that already failed may fail to close too: reported below.
+                        with suppress(*BUS_ERRORS):
+                            bus.shutdown()
+                    assert host.recorder is not None
+                    report, trace = host.report, host.recorder.build()
+                    rx_rejected, missed = host.rx.rejected, host.report.missed_deadlines
+                    rx_foreign = host.rx.foreign
+        except KeyboardInterrupt:
+            ecu_state = nodes.ecu.state if not remote else host.ecu_state
+            said = ecu_state.name if ecu_state is not None else "nothing"
+            interrupted(f"DISABLE_VOLTAGE sent; the ECU reports {said}")
+        except BUS_ERRORS as exc:
+            fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
     for warning in report.warnings:
         stderr.print(f"warning: {warning}")
     if report.refused is not None:  # nothing was energised: bad input, one line
         fail(f"refused to enable the drive: {report.refused}")
     metrics = sc.evaluate(trace) if len(trace) > 2 else {}
-    if out is not None:
-        write_trace_csv(trace, out / "trace.csv")
-        if len(trace) > 2:
-            plot_run(trace, f"{sc.name} / {controller}", out / "run.png")
-        stderr.print(f"wrote {out}/{{{FRAMES_LOG}, trace.csv, run.png}}")
+    ended = outcome(report, metrics)
+    if out_dir is not None:
+        write_outputs(out_dir, trace, f"{sc.name} / {controller}")
     summary = {
         "controller": controller,
         "scenario": sc.name,
+        "outcome": ended,
         "periods": report.running_periods,
         "final_state": report.final_state.name if report.final_state is not None else None,
         "faults": report.faults,
@@ -429,16 +467,59 @@ def run(
         "bus_load_percent": load,
         "warnings": report.warnings,
         "startup": startup_times(report, t_command if remote else 0.0),
-        "out_dir": str(out) if out is not None else None,
+        "out_dir": str(out_dir) if out_dir is not None else None,
         **extra,
     }
+    report_run(summary, json_out)
+    if ended != "completed":
+        raise typer.Exit(exitcodes.FAULT)
+
+
+def report_run(summary: dict[str, Any], json_out: bool) -> None:
+    """The summary as one JSON object, or as lines for a terminal."""
     if json_out:
         print_json(summary)
         return
-    for k, v in metrics.items():
+    for k, v in summary["metrics"].items():
         typer.echo(f"{k:>20}: {v}")
-    typer.echo(f"{'final_state':>20}: {summary['final_state']}  faults: {report.faults or 'none'}")
-    if report.host_fault is not None:
-        typer.echo(f"{'host_fault':>20}: {report.host_fault}")
-    if injected:
-        typer.echo(f"{'injected':>20}: {injected}")
+    typer.echo(
+        f"{'final_state':>20}: {summary['final_state']}  faults: {summary['faults'] or 'none'}"
+    )
+    if summary["host_fault"] is not None:
+        typer.echo(f"{'host_fault':>20}: {summary['host_fault']}")
+    if summary["injected"]:
+        typer.echo(f"{'injected':>20}: {summary['injected']}")
+    typer.echo(f"{'outcome':>20}: {summary['outcome']}")
+
+
+@contextmanager
+def frames_log(out_dir: Path | None) -> Iterator[can.Listener | None]:
+    """The raw frames of the run to ``out_dir/frames.log`` (atomically, kept when the run is
+    interrupted or fails: they show how it ended), or None without ``--out``."""
+    if out_dir is None:
+        yield None
+        return
+    path = out_dir / FRAMES_LOG
+    try:
+        with atomic_path(path, keep_on_error=True) as tmp:
+            log = can.Logger(str(tmp))
+            try:
+                yield log
+            finally:
+                log.stop()
+    except OSError as exc:
+        write_failed(path, exc)
+
+
+def write_outputs(out_dir: Path, trace: Trace, title: str) -> None:
+    """``trace.csv`` and ``run.png`` into ``out_dir``, each atomically, or exit 2."""
+    path = out_dir / "trace.csv"
+    try:
+        write_trace_csv(trace, path)
+        if len(trace) > 2:
+            path = out_dir / "run.png"
+            with atomic_path(path) as tmp:
+                plot_run(trace, title, tmp)
+    except OSError as exc:
+        write_failed(path, exc)
+    stderr.print(f"wrote {out_dir}/{{{FRAMES_LOG}, trace.csv, run.png}}")
