@@ -173,7 +173,12 @@ def atomic_path(path: Path, keep_on_error: bool = False) -> Iterator[Path]:
             else:
                 tmp.unlink()
         raise
-    os.replace(tmp, path)
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        with suppress(OSError):
+            tmp.unlink()  # the rename failed: the old file stands, and no temporary is left
+        raise
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
