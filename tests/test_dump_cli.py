@@ -240,5 +240,5 @@ def test_the_live_table_and_summary_show_each_ecu_receiver() -> None:
     assert "ECU receiver" in console.export_text()
     line = ecu_counts_line(mon.summary().ecu_counters[2])
     assert line == (
-        "value 0, crc 2, counter 0, length 0, unknown_id 0, lost_frames 0, late_commands 0"
+        "value 0, crc 2, counter 0, length 0, foreign 0, lost_frames 0, late_commands 0"
     )

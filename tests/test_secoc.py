@@ -230,12 +230,14 @@ def test_key_files_are_checked(tmp_path: Path) -> None:
 def test_drive_run_refuses_a_shared_key_file_and_runs_with_a_private_one(tmp_path: Path) -> None:
     runner = CliRunner()
     shared = write_key(tmp_path / "shared.key", KEY.hex(), 0o640)
-    res = runner.invoke(app, ["run", "--key", str(shared), "--duration", "0.05"])
+    res = runner.invoke(app, ["run", "--key", str(shared), "--speed", "100", "--duration", "0.05"])
     assert res.exit_code == 2
     assert "accessible by group or others (mode 0640)" in res.output
     assert len(res.output.strip().splitlines()) == 1
     private = write_key(tmp_path / "node1.key", KEY.hex(), 0o600)
-    res = runner.invoke(app, ["run", "--key", str(private), "--duration", "0.05", "--json"])
+    res = runner.invoke(
+        app, ["run", "--key", str(private), "--speed", "100", "--duration", "0.05", "--json"]
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
     assert summary["faults"] == [] and summary["ecu"]["rejected"]["auth"] == 0
@@ -270,7 +272,18 @@ def test_a_mixed_configuration_across_processes_is_refused_in_one_line(
     )
     try:
         host = subprocess.run(
-            [*drive, "run", *bus, "--duration", "0.1", "--peer-timeout", "1.0", *run_key],
+            [
+                *drive,
+                "run",
+                *bus,
+                "--speed",
+                "100",
+                "--duration",
+                "0.1",
+                "--peer-timeout",
+                "1.0",
+                *run_key,
+            ],
             capture_output=True,
             text=True,
             env=env,
