@@ -21,7 +21,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 typecheck: $(STAMP)
-	$(BIN)/mypy drive can_protocol sim_backend
+	$(BIN)/mypy drive can_protocol sim_backend dashboard
 
 test: $(STAMP) lint typecheck
 	$(BIN)/python -m pytest

@@ -11,6 +11,7 @@ from typer._click import exceptions as click_exceptions
 
 from cli import bench
 from cli.commission import commission
+from cli.dashboard import dashboard
 from cli.dbc import dbc
 from cli.dump import dump
 from cli.plot_csv import plot
@@ -32,6 +33,7 @@ app.command("dbc")(dbc)
 app.command("dump")(dump)
 app.command("plot")(plot)
 app.command("sweep")(sweep)
+app.command("dashboard")(dashboard)
 
 
 def main() -> None:

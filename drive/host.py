@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from can_protocol import (
     Control,
@@ -52,8 +52,8 @@ from can_protocol import (
     VoltageCommand,
 )
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import PendingRequest, next_request_towards
-from drive.controller import ControlOutput, DriveController, Measurement, Scheme
+from drive.cia402 import PendingRequest, apply_request, next_request_towards
+from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
 from drive.params import rpm_to_rad_s
 from drive.trace import TraceRecorder
 
@@ -107,6 +107,10 @@ class HostConfig:
                 raise ValueError(f"{name} must be positive, got {value!r}")
         if self.telemetry_decimation < 0:
             raise ValueError("telemetry_decimation must be >= 0")
+
+
+class CommandRefused(ValueError):
+    """A command of ``HostNode``'s command API that the supervisor refuses; one line why."""
 
 
 @dataclass
@@ -384,3 +388,145 @@ class HostNode:
             self._send(TelemetryVoltage(c.u_d, c.u_q, c.w_c0)),
             self._send(TelemetryObserver(c.g_d_hat, c.g_q_hat, tau_hat)),
         ]
+
+    # -- command API (an operator at a console or a dashboard) ------------------------------
+    #
+    # Every command changes what the supervisor aims for; the CiA 402 requests go out through
+    # the same path as the handshake's (with the next Feedback, resent until Status shows
+    # them). A command that is not safe or not valid now raises CommandRefused and changes
+    # nothing.
+
+    speed_limit_rpm: float = math.inf
+    """Largest speed setpoint ``set_speed_ref_rpm`` accepts, r/min (both directions)."""
+
+    @property
+    def enabled(self) -> bool:
+        """The host is walking the drive to, or running in, OPERATION_ENABLED."""
+        return self.state in (HostState.HANDSHAKE, HostState.RUNNING)
+
+    def _refuse_if_lost(self) -> None:
+        if self._lost is not None:
+            raise CommandRefused(f"the ECU fell silent ({self._lost}); reset the fault first")
+
+    def request_enable(self) -> None:
+        """Walk the drive to OPERATION_ENABLED and run the loops (from a stop, or at once).
+
+        Scenario time starts again at 0 when the drive reports OPERATION_ENABLED.
+        """
+        self._refuse_if_lost()
+        if self.enabled:
+            return
+        if self.ecu_state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+            raise CommandRefused(f"the drive is in {self.ecu_state.name}; reset the fault first")
+        self.state = HostState.HANDSHAKE
+        self._k0 = -1
+        self._pending.clear()
+
+    def request_disable(self) -> None:
+        """Switch the power stage off with DISABLE_VOLTAGE and stay stopped."""
+        self._stop_with(Request.DISABLE_VOLTAGE)
+
+    def request_quick_stop(self) -> None:
+        """QUICK_STOP: the ECU inhibits the pulses at once, then goes to SWITCH_ON_DISABLED."""
+        self._stop_with(Request.QUICK_STOP)
+
+    def _stop_with(self, request: Request) -> None:
+        if self.state in (HostState.STOPPED, HostState.FAULT) and self._pending.request is None:
+            return  # already stopped (or latched): nothing is switching
+        state = self.ecu_state
+        self.state = HostState.STOPPING
+        if state is None:
+            self._pending.clear()  # the first Status decides what to send (_request_next)
+        elif apply_request(state, request) is not None:
+            self._pending.queue(request, self._k)
+        elif state is State.SWITCH_ON_DISABLED:
+            # Stopped, unless a SHUTDOWN is in flight: then the next Status walks back.
+            in_flight = self._pending.request is not None
+            self.state = HostState.STOPPING if in_flight else HostState.STOPPED
+            self._pending.clear()
+        else:
+            # A transient state (QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE) moves on by itself;
+            # the next Status walks the rest.
+            self._pending.clear()
+
+    def request_fault_reset(self) -> None:
+        """FAULT_RESET a latched fault (the ECU's or the host's own FEEDBACK_LOST); the host
+        then stays stopped until enabled."""
+        if self._lost is not None:
+            self._lost = None
+            self.report.host_fault = None
+            self._fb_at = None
+            self._status_k = None
+            self._t0 = None
+            self.state = HostState.STOPPING
+            self._pending.queue(Request.FAULT_RESET, self._k)
+            return
+        if self.ecu_state is not State.FAULT:
+            raise CommandRefused(f"no fault latched (the drive is in {self._ecu_state_name})")
+        self.state = HostState.STOPPING
+        self._pending.queue(Request.FAULT_RESET, self._k)
+
+    @property
+    def _ecu_state_name(self) -> str:
+        return "no state yet" if self.ecu_state is None else self.ecu_state.name
+
+    def set_speed_ref_rpm(self, speed_rpm: float) -> None:
+        """Hold a new mechanical speed reference from now on, r/min.
+
+        Raises
+        ------
+        CommandRefused
+            Not a finite number, or beyond ``speed_limit_rpm``.
+        """
+        if not math.isfinite(speed_rpm):
+            raise CommandRefused(f"speed setpoint must be a finite number, got {speed_rpm!r}")
+        if abs(speed_rpm) > self.speed_limit_rpm:
+            raise CommandRefused(
+                f"speed setpoint {speed_rpm:g} r/min beyond the limit of "
+                f"+-{self.speed_limit_rpm:g} r/min"
+            )
+        value = float(speed_rpm)
+        self.speed_ref_rpm = lambda t: value
+
+    def set_controller(self, config: ControllerConfig) -> None:
+        """Replace the control law (another preset or tuning); only with the drive stopped.
+
+        The loops' states (observers, integrators) belong to one tuning; swapping them under a
+        running motor would step the current reference, so the switch waits for a stop.
+        """
+        if self.state not in (HostState.STOPPED, HostState.FAULT) or self.ecu_state in (
+            State.OPERATION_ENABLED,
+            State.QUICK_STOP_ACTIVE,
+        ):
+            raise CommandRefused("the controller can be changed only with the drive disabled")
+        c = self.controller
+        self.controller = DriveController(c.motor, c.encoder, c.inverter, config, c.T_s)
+        self._is_improved = config.scheme is Scheme.IMPROVED
+        self._tracked = 0  # the new speed estimator converges before the next enable
+
+    def set_speed_kp(self, kp: float) -> float:
+        """Change the speed loop's bandwidth (ADRC kp of eq. 8, 1/s), also while running.
+
+        kp multiplies only the speed error in eq. 8; the ESO's states do not depend on it, so
+        the change is bumpless. It is capped as at start-up (0.15 of the speed estimator's
+        bandwidth, ``rate_limited``).
+
+        Returns
+        -------
+        float
+            The kp in force.
+
+        Raises
+        ------
+        CommandRefused
+            The baseline PI is running (its gains are changed with the drive stopped, through
+            ``set_controller``), or kp is not a positive number within the cap.
+        """
+        speed = self.controller.speed
+        if not self._is_improved:
+            raise CommandRefused("the speed bandwidth is ADRC's kp; the baseline has none")
+        cap = 0.15 * self.controller.config.estimator.bandwidth
+        if not (math.isfinite(kp) and 0.0 < kp <= cap):
+            raise CommandRefused(f"speed kp must lie in (0, {cap:g}] 1/s, got {kp!r}")
+        speed.tuning = replace(speed.tuning, kp=float(kp))
+        return float(kp)

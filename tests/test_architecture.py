@@ -1,6 +1,7 @@
 """The dependency direction of design.md, checked by parsing every module's imports.
 
 cli -> (drive, sim_backend) -> can_protocol; drive never imports sim_backend or cli;
+dashboard (the live view's server and loop threads) sits beside cli and never imports it;
 can_protocol imports neither drive nor sim_backend; drive's cores (everything but its bus
 runners) import neither python-can, nor threads, nor the clock.
 """
@@ -43,6 +44,7 @@ def top(name: str) -> str:
         ("drive", {"sim_backend", "cli"}),
         ("can_protocol", {"drive", "sim_backend", "cli"}),
         ("sim_backend", {"cli"}),
+        ("dashboard", {"cli"}),
     ],
 )
 def test_dependency_direction(package: str, forbidden: set[str]) -> None:

@@ -1,0 +1,609 @@
+"""The loop side of the dashboard: the drive in its own thread, commands in, frames out.
+
+- ``FrameRing``: every frame of the bus, appended by the loop, drained by the server. Bounded:
+  a server that falls behind loses the oldest frames (counted), never slows the loop.
+- ``Command`` and ``CommandQueue``: what the page asks for, queued by the server and applied
+  by the loop between two periods, through ``HostNode``'s command API (the same supervisor,
+  limits and CiA 402 requests as ``drive run``).
+- ``KeepAlive``: the page's heartbeat. While the drive is enabled, ``timeout_s`` (1 s) without
+  one makes the loop request QUICK_STOP (docs/dashboard.md).
+- ``SupervisedHost``: the host node as the runners see it, with the command queue and the
+  keep-alive checked on every ``tick``.
+- ``EmbeddedDrive``, ``BusDrive``, ``ListenOnly``: the three loops (``run(stop)``), each meant
+  for a thread of its own.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import can
+
+from can_protocol.bus import unique_virtual_channel
+from can_protocol.runner import Frame, Lockstep, run_realtime
+from drive.controller import DriveController
+from drive.host import CommandRefused, HostConfig, HostNode
+from drive.motor_file import MotorFile
+from drive.params import rad_s_to_rpm
+from drive.presets import PRESETS
+from drive.profile import Profile
+from sim_backend.bus_run import make_nodes
+from sim_backend.closed_loop import BenchConfig
+from sim_backend.dyno import DynoNode
+from sim_backend.ecu import EcuNode
+from sim_backend.scenarios import MetricKind, Scenario
+
+KEEPALIVE_TIMEOUT_S = 1.0
+"""No keep-alive from any page for this long while the drive is enabled: QUICK_STOP."""
+
+KEEPALIVE_PERIOD_S = 0.25
+"""How often the page sends one (four chances before the timeout)."""
+
+COMMANDS = (
+    "enable",
+    "disable",
+    "quick_stop",
+    "fault_reset",
+    "speed",
+    "load",
+    "preset",
+    "speed_kp",
+)
+"""What the page can ask for; ``speed``, ``load``, ``speed_kp`` take a number, ``preset`` a
+preset's name."""
+
+
+class FrameRing:
+    """Frames of the bus, from the loop thread to the server thread.
+
+    A ``deque`` with a maximum length: ``append`` and ``popleft`` are atomic in CPython, so
+    neither side takes a lock, and the writer never waits.
+
+    Parameters
+    ----------
+    capacity : int
+        Frames held; the oldest are dropped beyond it.
+    """
+
+    def __init__(self, capacity: int = 1 << 16) -> None:
+        self._q: deque[tuple[float, int, bytes]] = deque(maxlen=capacity)
+        self.pushed = 0
+        self.taken = 0
+
+    def push(self, timestamp: float, arbitration_id: int, data: bytes) -> None:
+        """Append one frame (loop thread)."""
+        self._q.append((timestamp, arbitration_id, data))
+        self.pushed += 1
+
+    def drain(self, limit: int = 1 << 30) -> list[tuple[float, int, bytes]]:
+        """Take up to ``limit`` frames, oldest first (server thread)."""
+        out: list[tuple[float, int, bytes]] = []
+        popleft = self._q.popleft
+        try:
+            while len(out) < limit:
+                out.append(popleft())
+        except IndexError:
+            pass
+        self.taken += len(out)
+        return out
+
+    @property
+    def dropped(self) -> int:
+        """Frames lost because the reader fell behind by more than the capacity."""
+        return max(0, self.pushed - self.taken - len(self._q))
+
+
+@dataclass(frozen=True)
+class Command:
+    """One request of the page.
+
+    Parameters
+    ----------
+    name : str
+        One of ``COMMANDS``.
+    value : float or str or None
+        The number of ``speed`` (r/min), ``load`` (N m) and ``speed_kp`` (1/s), the preset
+        name of ``preset``.
+    ident : int
+        The page's number for it, echoed in the answer.
+    """
+
+    name: str
+    value: float | str | None = None
+    ident: int = 0
+
+
+def parse_command(obj: Any) -> Command:
+    """A command from the page's JSON (``{"cmd": ..., "value": ..., "id": ...}``).
+
+    Raises
+    ------
+    CommandRefused
+        Not an object, an unknown command, or a value of the wrong kind.
+    """
+    if not isinstance(obj, dict):
+        raise CommandRefused("a command is a JSON object")
+    name = obj.get("cmd")
+    if name not in COMMANDS:
+        raise CommandRefused(f"unknown command {name!r}; one of {', '.join(COMMANDS)}")
+    ident = obj.get("id", 0)
+    ident = ident if isinstance(ident, int) and not isinstance(ident, bool) else 0
+    value = obj.get("value")
+    if name in ("speed", "load", "speed_kp"):
+        if isinstance(value, str):
+            try:
+                value = float(value)
+            except ValueError:
+                raise CommandRefused(f"{name}: not a number ({value!r})") from None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise CommandRefused(f"{name}: not a number ({value!r})")
+        return Command(name, float(value), ident)
+    if name == "preset":
+        if not isinstance(value, str):
+            raise CommandRefused(f"preset: a name, one of {', '.join(PRESETS)}")
+        return Command(name, value, ident)
+    return Command(name, None, ident)
+
+
+@dataclass(frozen=True)
+class Answer:
+    """What became of a command: applied, or refused and why (one line)."""
+
+    ident: int
+    name: str
+    ok: bool
+    message: str
+
+
+class KeepAlive:
+    """The page's heartbeat, written by the server thread and read by the loop thread.
+
+    One float attribute: its assignment is atomic, no lock is needed.
+    """
+
+    def __init__(
+        self, timeout_s: float = KEEPALIVE_TIMEOUT_S, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self.timeout_s = timeout_s
+        self.clock = clock
+        self.last: float | None = None
+
+    def beat(self) -> None:
+        """A page is there (server thread)."""
+        self.last = self.clock()
+
+    def expired(self) -> bool:
+        """No beat for ``timeout_s`` (or none ever)."""
+        last = self.last
+        return last is None or self.clock() - last > self.timeout_s
+
+
+@dataclass
+class LoopStats:
+    """What the loop measures of itself, for the page and the benchmark.
+
+    Attributes
+    ----------
+    lag_s : deque of float
+        Recent lags of simulated time behind the wall clock (embedded drive), s.
+    late_slices : int
+        Slices whose end was more than ``LATE_S`` behind the wall clock.
+    commands, refused : int
+        Commands applied and refused.
+    keepalive_stops : int
+        QUICK_STOPs requested because the page went silent.
+    """
+
+    lag_s: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+    late_slices: int = 0
+    slices: int = 0
+    commands: int = 0
+    refused: int = 0
+    keepalive_stops: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: the lag's median, 99th percentile and maximum over the recent slices."""
+        lags = sorted(self.lag_s)
+
+        def pct(q: float) -> float | None:
+            return None if not lags else 1e3 * lags[min(len(lags) - 1, int(q * len(lags)))]
+
+        return {
+            "slices": self.slices,
+            "late_slices": self.late_slices,
+            "lag_p50_ms": pct(0.5),
+            "lag_p99_ms": pct(0.99),
+            "lag_max_ms": pct(1.0),
+            "commands": self.commands,
+            "refused": self.refused,
+            "keepalive_stops": self.keepalive_stops,
+        }
+
+
+class SupervisedHost:
+    """The host node with the page's commands and keep-alive, as a runner's node.
+
+    ``on_frame`` is the host's own (no extra call per frame); ``tick`` first applies the
+    queued commands, then checks the keep-alive, then lets the host supervise the ECU.
+
+    Parameters
+    ----------
+    host : HostNode
+        The supervisor.
+    keepalive : KeepAlive
+        The page's heartbeat.
+    dyno : DynoNode or None
+        The simulated dynamometer (``load`` is refused without one).
+    tau_load_max : float
+        Largest load torque accepted, N m (both directions).
+    """
+
+    def __init__(
+        self,
+        host: HostNode,
+        keepalive: KeepAlive,
+        dyno: DynoNode | None = None,
+        tau_load_max: float = math.inf,
+    ) -> None:
+        self.host = host
+        self.keepalive = keepalive
+        self.dyno = dyno
+        self.tau_load_max = tau_load_max
+        self.commands: queue.SimpleQueue[Command] = queue.SimpleQueue()
+        self.answers: deque[Answer] = deque(maxlen=256)
+        self.stats = LoopStats()
+        self.preset = ""
+        self.tau_load = 0.0
+        self.on_frame = host.on_frame
+
+    def submit(self, command: Command) -> None:
+        """Queue a command (server thread)."""
+        self.commands.put(command)
+
+    def tick(self, now: float) -> list[Frame]:
+        """Apply the queued commands, watch the keep-alive, supervise the ECU."""
+        host = self.host
+        if not self.commands.empty():
+            self._drain()
+        if host.enabled and self.keepalive.expired():
+            host.request_quick_stop()
+            self.stats.keepalive_stops += 1
+            self.answers.append(Answer(0, "quick_stop", True, "page silent: QUICK_STOP"))
+        return host.tick(now)
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                command = self.commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                message = self.apply(command)
+            except CommandRefused as exc:
+                self.stats.refused += 1
+                self.answers.append(Answer(command.ident, command.name, False, str(exc)))
+            else:
+                self.stats.commands += 1
+                self.answers.append(Answer(command.ident, command.name, True, message))
+
+    def apply(self, command: Command) -> str:
+        """Apply one command now (loop thread); returns what was done.
+
+        Raises
+        ------
+        CommandRefused
+            The supervisor refuses it (unsafe now, out of limits, unknown).
+        """
+        host = self.host
+        name, value = command.name, command.value
+        if name == "enable":
+            self.keepalive.beat()  # the command itself shows the page is there
+            host.request_enable()
+            return "enabling"
+        if name == "disable":
+            host.request_disable()
+            return "DISABLE_VOLTAGE"
+        if name == "quick_stop":
+            host.request_quick_stop()
+            return "QUICK_STOP"
+        if name == "fault_reset":
+            host.request_fault_reset()
+            return "FAULT_RESET"
+        if name == "speed":
+            assert isinstance(value, float)
+            host.set_speed_ref_rpm(value)
+            return f"speed setpoint {value:g} r/min"
+        if name == "speed_kp":
+            assert isinstance(value, float)
+            return f"speed kp {host.set_speed_kp(value):g} 1/s"
+        if name == "preset":
+            if value not in PRESETS:
+                raise CommandRefused(f"unknown preset {value!r}; one of {', '.join(PRESETS)}")
+            host.set_controller(PRESETS[str(value)])
+            self.preset = str(value)
+            return f"controller {value}"
+        if name == "load":
+            assert isinstance(value, float)
+            return self._set_load(value)
+        raise CommandRefused(f"unknown command {name!r}")
+
+    def _set_load(self, tau: float) -> str:
+        if self.dyno is None:
+            raise CommandRefused("load torque is the simulated dynamometer's; none here")
+        if not (math.isfinite(tau) and abs(tau) <= self.tau_load_max):
+            raise CommandRefused(
+                f"load torque must lie within +-{self.tau_load_max:.3g} N m, got {tau:g}"
+            )
+        self.dyno.tau_load = Profile.constant(tau).value
+        self.tau_load = tau
+        return f"load {tau:g} N m"
+
+    def snapshot(self) -> dict[str, Any]:
+        """What the page shows besides the frames (read from the server thread)."""
+        host = self.host
+        speed = host.controller.speed
+        return {
+            "host_state": host.state.name,
+            "enabled": host.enabled,
+            "preset": self.preset,
+            "speed_kp": getattr(speed.tuning, "kp", None),
+            "speed_ref_rpm": host.speed_ref_rpm(0.0),
+            "tau_load": self.tau_load if self.dyno is not None else None,
+            "host_fault": host.report.host_fault,
+            "faults": list(host.report.faults[-8:]),
+            "loop": self.stats.to_dict(),
+        }
+
+
+def peak_torque(mf: MotorFile, config_i_q_max: float) -> float:
+    """The torque at the current limit, 1.5 p psi_f i_q_max, N m: the largest load the drive
+    can hold, and the bound of the dashboard's load command."""
+    i_max = config_i_q_max if mf.limits is None else min(config_i_q_max, mf.limits.i_max)
+    return 1.5 * mf.motor.p * mf.motor.psi_f * i_max
+
+
+def idle_scenario(duration: float = math.inf) -> Scenario:
+    """The dashboard's scenario: speed 0 and no load until the page says otherwise."""
+    return Scenario(
+        name="dashboard",
+        description="setpoints from the page",
+        duration=duration,
+        speed_ref_rpm=Profile.constant(0.0),
+        tau_load=Profile.constant(0.0),
+        kind=MetricKind.RIPPLE,
+    )
+
+
+def new_host(host: HostNode, speed_limit_rpm: float) -> HostNode:
+    """Make a fresh host the dashboard's: no trace (it runs for hours), the speed limit, and
+    stopped until the page enables it."""
+    host.recorder = None
+    host.speed_limit_rpm = speed_limit_rpm
+    host.request_disable()
+    return host
+
+
+class EmbeddedDrive:
+    """Host, simulated ECU and dynamometer on a virtual bus, paced to the wall clock.
+
+    The lockstep scheduler runs in slices: each slice serves the nodes until the ECU's time
+    has caught up with the wall clock, then the thread sleeps until the next slice. The run
+    is the same as ``drive run``'s (deterministic frames, the ECU never misses a deadline),
+    only held back to real time; a slice that ends behind the wall clock by more than
+    ``LATE_S`` counts as late.
+
+    Parameters
+    ----------
+    mf : MotorFile
+        The motor (controller's model and simulated plant).
+    preset : str
+        Controller preset at start.
+    T_s : float
+        Sampling period, s.
+    seed : int
+        Sensor-noise seed.
+    ring : FrameRing
+        Receives every frame.
+    keepalive : KeepAlive
+        The page's heartbeat.
+    speed_limit_rpm : float
+        Largest speed setpoint, r/min.
+    channel : str or None
+        Virtual channel (a unique one by default); a test listens on it.
+    slice_s : float
+        Length of a slice, s.
+    telemetry_decimation : int
+        Telemetry every N periods.
+    """
+
+    LATE_S = 0.02
+
+    def __init__(
+        self,
+        mf: MotorFile,
+        preset: str,
+        T_s: float,
+        seed: int,
+        ring: FrameRing,
+        keepalive: KeepAlive,
+        speed_limit_rpm: float,
+        channel: str | None = None,
+        slice_s: float = 0.002,
+        telemetry_decimation: int = 10,
+    ) -> None:
+        bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
+        hc = HostConfig(
+            T_s=T_s, pre_roll_s=bench.pre_roll_s, telemetry_decimation=telemetry_decimation
+        )
+        nodes = make_nodes(idle_scenario(), PRESETS[preset], mf.motor, bench, host_config=hc)
+        self.ecu: EcuNode = nodes.ecu
+        self.host = new_host(nodes.host, speed_limit_rpm)
+        self.dyno = nodes.dyno
+        limits = PRESETS[preset].limits
+        self.node = SupervisedHost(self.host, keepalive, self.dyno, peak_torque(mf, limits.i_q_max))
+        self.node.preset = preset
+        self.ring = ring
+        self.channel = channel or unique_virtual_channel("dashboard")
+        self.slice_s = slice_s
+        self.true_speed: deque[tuple[float, float, float]] = deque(maxlen=1 << 14)
+        """(ECU time s, the plant's true speed r/min, the load torque N m), once a slice."""
+        self.error: BaseException | None = None
+
+    def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
+        """Serve until ``stop`` is set, then stop the drive in order."""
+        buses = [
+            can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
+            for _ in range(2)
+        ]
+        ecu, ring, stats = self.ecu, self.ring, self.node.stats
+
+        def monitor(msg: can.Message) -> None:
+            ring.push(msg.timestamp, msg.arbitration_id, bytes(msg.data))
+
+        try:
+            sched = Lockstep(
+                buses,
+                [ecu, (self.node, self.dyno)],
+                timestamp=lambda: ecu.t,
+                monitor=monitor,
+                node_clock=lambda: ecu.t,
+                pacer=ecu,
+            )
+            sched.start([ecu.start(0.0), self.dyno.start()])
+            t_0 = clock()
+            target = 0.0
+
+            def caught_up() -> bool:
+                return ecu.t >= target
+
+            while not stop.is_set():
+                target += self.slice_s
+                sched.run(caught_up)
+                self._sample()
+                lag = clock() - t_0 - ecu.t
+                stats.slices += 1
+                stats.lag_s.append(max(0.0, lag))
+                if lag > self.LATE_S:
+                    stats.late_slices += 1
+                    if lag > 1.0:  # far behind (the machine stalled): do not race to catch up
+                        t_0 += lag
+                        target = ecu.t
+                elif lag < 0.0:
+                    time.sleep(-lag)
+            self.host.request_disable()
+            sched.run(lambda: self.host.done, stall_timeout_s=1.0)
+            self._sample()
+        except BaseException as exc:  # reported by the server, which then exits
+            self.error = exc
+            raise
+        finally:
+            for b in buses:
+                b.shutdown()
+
+    def _sample(self) -> None:
+        state = self.ecu.bench.plant.state
+        self.true_speed.append((self.ecu.t, rad_s_to_rpm(state.w_m), self.node.tau_load))
+
+
+class BusDrive:
+    """The host of a drive on a real bus (or ``drive sim`` in another process), in real time.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The opened bus.
+    host : HostNode
+        The supervisor, fresh.
+    ring, keepalive, speed_limit_rpm, preset
+        As for ``EmbeddedDrive``.
+    spin_s : float
+        The runner's busy-wait window (``--spin-us``).
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        host: HostNode,
+        ring: FrameRing,
+        keepalive: KeepAlive,
+        speed_limit_rpm: float,
+        preset: str,
+        spin_s: float = 0.0,
+    ) -> None:
+        self.bus = bus
+        self.host = new_host(host, speed_limit_rpm)
+        self.node = SupervisedHost(self.host, keepalive)
+        self.node.preset = preset
+        self.ring = ring
+        self.spin_s = spin_s
+        self.error: BaseException | None = None
+
+    def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
+        """Serve until ``stop`` is set, then DISABLE_VOLTAGE and wait up to 0.5 s for it."""
+        ring = self.ring
+
+        def monitor(msg: can.Message) -> None:
+            # One clock for both directions: the loop's (a received frame's own timestamp is
+            # on the kernel's epoch clock, a sent one on the loop's).
+            ring.push(clock(), msg.arbitration_id, bytes(msg.data))
+
+        host = self.host
+        try:
+            run_realtime(
+                self.bus,
+                [self.node],
+                1e-3,
+                stop.is_set,
+                clock=clock,
+                monitor=monitor,
+                spin_s=self.spin_s,
+                rx_period_s=host.config.T_s if self.spin_s else None,
+            )
+            host.request_disable()
+            deadline = clock() + 0.5
+            run_realtime(
+                self.bus, [self.node], 1e-3, lambda: host.done or clock() > deadline, clock=clock
+            )
+        except BaseException as exc:
+            self.error = exc
+            for frame in host.stop_request():  # one best-effort DISABLE_VOLTAGE
+                try:
+                    self.bus.send(
+                        can.Message(arbitration_id=frame[0], data=frame[1], is_extended_id=False)
+                    )
+                except (can.CanError, OSError):
+                    break
+            raise
+
+
+class ListenOnly:
+    """Only listens: every frame of the bus into the ring, nothing sent."""
+
+    def __init__(self, bus: can.BusABC, ring: FrameRing) -> None:
+        self.bus = bus
+        self.ring = ring
+        self.error: BaseException | None = None
+
+    def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
+        """Receive until ``stop`` is set."""
+        try:
+            while not stop.is_set():
+                msg = self.bus.recv(timeout=0.05)
+                if msg is not None and not msg.is_error_frame:
+                    self.ring.push(clock(), msg.arbitration_id, bytes(msg.data))
+        except BaseException as exc:
+            self.error = exc
+            raise
+
+
+def host_for(mf: MotorFile, preset: str, T_s: float, hc: HostConfig) -> HostNode:
+    """A host on a bus for the motor file and preset (no scenario: setpoints from the page)."""
+    ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, PRESETS[preset], T_s)
+    return HostNode(ctrl, Profile.constant(0.0).value, math.inf, replace(hc, T_s=T_s))
