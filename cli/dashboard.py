@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
+import sys
 import threading
 from contextlib import suppress
 from pathlib import Path
@@ -31,9 +33,23 @@ from cli.busopts import (
 )
 from cli.common import controller_from_option, fail, motor_from_option, sample_period, stderr
 from cli.run import BUS_ERRORS, bus_error_line, sigterm_as_interrupt
-from dashboard.live import BusDrive, EmbeddedDrive, FrameRing, KeepAlive, ListenOnly, host_for
+from dashboard.live import (
+    BusDrive,
+    EmbeddedDrive,
+    FrameRing,
+    KeepAlive,
+    ListenOnly,
+    host_for,
+    pin_process,
+)
 from dashboard.server import Dashboard, Source
 from drive.host import HostConfig
+
+SWITCH_INTERVAL_S = 1e-4
+"""The interpreter's thread switch interval in ``drive dashboard``: a thread waiting for the GIL
+asks the running one to drop it after this long (CPython's default is 5 ms, ten periods at
+2 kHz). The loop thread, waiting while the server thread decodes a batch of frames, then waits
+at most about this long (docs/dashboard.md, measured)."""
 
 DEFAULT_RATE_HZ = 2000.0
 """The embedded drive's rate: the paced lockstep then needs a fifth of a core here, leaving
@@ -65,6 +81,13 @@ def dashboard(
     telemetry_decimation: Annotated[
         int, typer.Option("--telemetry-decimation", help="Telemetry every N periods (1..).")
     ] = 10,
+    peer_timeout: Annotated[
+        float,
+        typer.Option(
+            "--peer-timeout",
+            help="No Feedback (wall clock) or Status (ECU time) for this long: FEEDBACK_LOST, s.",
+        ),
+    ] = 0.05,
     duration: Annotated[
         float | None, typer.Option("--duration", help="Stop after S seconds (default: Ctrl-C).")
     ] = None,
@@ -88,6 +111,8 @@ def dashboard(
         fail(f"--telemetry-decimation must be >= 1, got {telemetry_decimation}")
     if duration is not None and not duration > 0:
         fail(f"--duration must be positive, got {duration}")
+    if not peer_timeout > 0:
+        fail(f"--peer-timeout must be positive, got {peer_timeout}")
     if speed_limit is None:
         speed_limit = mf.limits.speed_max_rpm if mf.limits is not None else 3000.0
     if not (math.isfinite(speed_limit) and speed_limit > 0):
@@ -114,12 +139,20 @@ def dashboard(
             loop = ListenOnly(bus, ring)
             source = Source(ring, "listen-only", None, keepalive, node, info=info)
         else:
-            hc = HostConfig(node_id=node, T_s=T_s, telemetry_decimation=telemetry_decimation)
+            hc = HostConfig(
+                node_id=node,
+                T_s=T_s,
+                telemetry_decimation=telemetry_decimation,
+                feedback_timeout_s=peer_timeout,
+                status_timeout_s=peer_timeout,
+            )
             host = host_for(mf, controller, T_s, hc)
             loop = BusDrive(bus, host, ring, keepalive, speed_limit, controller, spin_s)
             source = Source(ring, "bus", loop.node, keepalive, node, info=info)
     source.error = lambda: loop.error
     stop = threading.Event()
+    sys.setswitchinterval(float(os.environ.get("DRIVE_DASHBOARD_SWITCH_S", SWITCH_INTERVAL_S)))
+    stderr.print(f"threads of this process: {pin_process()}")
     thread = threading.Thread(target=loop.run, args=(stop,), name="drive-loop", daemon=True)
     app = Dashboard(source)
     interrupted = False

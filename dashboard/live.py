@@ -15,7 +15,9 @@
 
 from __future__ import annotations
 
+import gc
 import math
+import os
 import queue
 import threading
 import time
@@ -27,7 +29,7 @@ from typing import Any
 import can
 
 from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Frame, Lockstep, run_realtime
+from can_protocol.runner import Frame, FrameMessage, Lockstep, run_realtime
 from drive.controller import DriveController
 from drive.host import CommandRefused, HostConfig, HostNode
 from drive.motor_file import MotorFile
@@ -548,11 +550,20 @@ class BusDrive:
     def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
         """Serve until ``stop`` is set, then DISABLE_VOLTAGE and wait up to 0.5 s for it."""
         ring = self.ring
+        sent: deque[tuple[int, bytes]] = deque(maxlen=64)
 
         def monitor(msg: can.Message) -> None:
             # One clock for both directions: the loop's (a received frame's own timestamp is
-            # on the kernel's epoch clock, a sent one on the loop's).
-            ring.push(clock(), msg.arbitration_id, bytes(msg.data))
+            # on the kernel's epoch clock, a sent one on the loop's). Some interfaces
+            # (udp_multicast) hand a bus's own frames back to it: such an echo of a frame
+            # just sent is not a second frame on the bus.
+            key = (msg.arbitration_id, bytes(msg.data))
+            if isinstance(msg, FrameMessage):
+                sent.append(key)
+            elif key in sent:
+                sent.remove(key)
+                return
+            ring.push(clock(), *key)
 
         host = self.host
         try:
@@ -581,6 +592,26 @@ class BusDrive:
                 except (can.CanError, OSError):
                     break
             raise
+
+
+def pin_process() -> str:
+    """Pin this process, every thread of it, to the lowest core, as ``drive run`` pins its
+    host, and freeze the objects built so far out of the garbage collector's sight.
+
+    Call it before the threads start (they inherit the affinity). All on one core because the
+    threads share the GIL: a server thread holding it on a core where something of higher
+    priority runs (``drive sim``'s SCHED_FIFO ECU takes the highest core) would keep the loop
+    thread waiting for milliseconds (measured, docs/dashboard.md). The collector stays on,
+    unlike in ``realtime_process``: the server allocates for hours; frozen, the long-lived
+    objects of the imports are no longer traversed by each full collection.
+    """
+    gc.freeze()
+    try:
+        cpu = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+    except (AttributeError, OSError) as exc:
+        return f"affinity not set ({type(exc).__name__})"
+    return f"cpu {cpu}"
 
 
 class ListenOnly:

@@ -57,7 +57,8 @@ def embedded_dashboard(rate_hz: float = 2000.0) -> Iterator[Running]:
     mf = MotorFile(MotorParams(), EncoderParams())
     channel = unique_virtual_channel("dash")
     drive = EmbeddedDrive(mf, "improved", 1.0 / rate_hz, 0, ring, keepalive, 3000.0, channel)
-    source = Source(ring, "simulated", drive.node, keepalive, 1, drive.true_speed, {"rate": "x"})
+    info = {"rate": f"{rate_hz:g} Hz"}
+    source = Source(ring, "simulated", drive.node, keepalive, 1, drive.true_speed, info)
     app = Dashboard(source)
     listen = can.Bus(interface="virtual", channel=channel)
     stop = threading.Event()

@@ -55,7 +55,11 @@ function onData(msg) {
   setBadge("host-state", host ? host.host_state : msg.heartbeat_state,
            (host ? host.host_state : msg.heartbeat_state) === "RUNNING" ? "ok" : "off");
   busTable(msg);
-  if (host && !kpShown && host.speed_kp != null) { document.getElementById("in-kp").value = host.speed_kp; kpShown = true; }
+  if (host && !kpShown) {  // the inputs start from what is in force
+    if (host.speed_kp != null) document.getElementById("in-kp").value = host.speed_kp;
+    if (host.preset) document.getElementById("in-preset").value = host.preset;
+    kpShown = true;
+  }
   document.getElementById("updates").textContent = String(updates);
   document.getElementById("t-latest").textContent = tLatest.toFixed(3);
   const sp = series.get("TelemetrySpeed.speed_rpm");
@@ -194,13 +198,13 @@ function send(cmd, value) {
 
 function onHello(msg) {
   hello = msg;
+  kpShown = false;
   setBadge("mode", msg.mode, msg.mode === "listen-only" ? "warn" : "ok");
   document.getElementById("info").textContent = Object.entries(msg.info).map(([k, v]) => k + " " + v).join(" · ");
   document.getElementById("controls").classList.toggle("hidden", !msg.controls);
   for (const el of document.querySelectorAll(".sim-only")) el.classList.toggle("hidden", !msg.simulated);
   const preset = document.getElementById("in-preset");
   preset.replaceChildren(...msg.presets.map((p) => { const o = document.createElement("option"); o.value = p; o.textContent = p; return o; }));
-  if (msg.info.controller) preset.value = msg.info.controller;
   const sel = document.getElementById("in-signal");
   sel.replaceChildren(...Object.entries(msg.signals).map(([m, sigs]) => {
     const grp = document.createElement("optgroup"); grp.label = m;
