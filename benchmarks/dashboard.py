@@ -6,8 +6,8 @@ answers it; ``drive dashboard -i udp_multicast`` is the host in another process,
 through its HTTP API; a third process either only sends the keep-alives (no page) or opens
 the page in headless Chromium (a page: 25 updates a second, nine plots drawn). Reported: the
 ECU's missed deadlines and late commands, the latency's median, 99th percentile and maximum.
-The same measurement with ``drive run`` as the host (no dashboard, ``sim_backend.perf``) runs
-first, so that the three are taken under the same load of this shared machine.
+The same measurement with ``drive run`` as the host (no dashboard) runs first, so that the
+three are taken one after the other under the same load of the machine.
 
 Embedded: ``drive dashboard`` with its simulated drive, with and without a page; reported:
 how far the paced lockstep falls behind the wall clock (``/api/state``: lag percentiles over
@@ -41,7 +41,6 @@ from drive.params import MotorParams, rpm_to_rad_s  # noqa: E402
 from sim_backend.bench import MotorBench  # noqa: E402
 from sim_backend.ecu import EcuConfig, EcuNode  # noqa: E402
 from sim_backend.perf import TimedEcu, percentile  # noqa: E402
-from sim_backend.perf import realtime as realtime_drive_run  # noqa: E402
 
 CHROMIUM_FLAGS = (
     "--headless",
@@ -124,10 +123,15 @@ def private_group() -> tuple[str, dict[str, str]]:
     return group, env
 
 
-def realtime_with_dashboard(
-    page: bool, rate_hz: float, periods: int, speed_rpm: float = 300.0
+HOSTS = ("drive run", "dashboard", "dashboard + page")
+"""The three hosts compared: no dashboard at all, a dashboard with no page, with a page."""
+
+
+def realtime_with_host(
+    host_kind: str, rate_hz: float, periods: int, speed_rpm: float = 300.0
 ) -> dict[str, Any]:
-    """The ECU here, ``drive dashboard`` as its host; latency and missed deadlines."""
+    """The ECU here, ``drive run`` or ``drive dashboard`` as its host; latency and missed
+    deadlines."""
     group, env = private_group()
     os.environ["CAN_CONFIG"] = env["CAN_CONFIG"]
     T_s = 1.0 / rate_hz
@@ -139,24 +143,30 @@ def realtime_with_dashboard(
             T_s=T_s,
             lockstep=False,
             hold_speed_while_disabled=True,
-            # Count every miss and never trip: the benchmark measures, the watchdog is tested.
+            # Count every miss and never trip (a late command on a loaded machine drives the
+            # currents up): the benchmark measures, the watchdog and the limits are tested.
             max_missed_deadlines=10**9,
             watchdog_max_s=1e9,
             heartbeat_timeout_s=1e9,
+            i_max=1e4,
+            overspeed_rpm=2e4,
         ),
     )
     timed = TimedEcu(ecu)
     bus = open_bus("udp_multicast", group)
-    host, url = _start_dashboard(
-        [
-            *("-i", "udp_multicast", "-c", group, "--rate", f"{rate_hz:g}", "--spin-us", "1000"),
-            # Ride through stalls, as the ECU here does: the benchmark measures the loop.
-            *("--peer-timeout", "10"),
-        ],
-        env,
-    )
     seconds = periods * T_s + 10.0
-    attached = _start_client(url, page, seconds, speed_rpm)
+    common = ("-i", "udp_multicast", "-c", group, "--rate", f"{rate_hz:g}", "--spin-us", "1000")
+    # Ride through stalls, as the ECU here does: the benchmark measures the loop.
+    common += ("--peer-timeout", "10")
+    url = None
+    if host_kind == "drive run":
+        argv = [sys.executable, "-m", "cli.main", "run", *common, "--speed", f"{speed_rpm:g}"]
+        argv += ["--duration", f"{seconds:g}"]
+        host = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        attached = host
+    else:
+        host, url = _start_dashboard(list(common), env)
+        attached = _start_client(url, host_kind.endswith("page"), seconds, speed_rpm)
     measured_from = None
     try:
         with realtime_process(fifo_priority=10) as setup:
@@ -180,7 +190,7 @@ def realtime_with_dashboard(
                 await_s=150e-6,
                 rx_timestamps=True,
             )
-        state = _api(url, "/api/state")
+        state = _api(url, "/api/state") if url is not None else None
     finally:
         bus.shutdown()
         for p in (attached, host):
@@ -189,7 +199,7 @@ def realtime_with_dashboard(
             p.wait(30)
     lat = sorted(timed.latencies_us)
     return {
-        "page": page,
+        "host": host_kind,
         "rate_hz": rate_hz,
         "periods": len(lat),
         "missed_deadlines": ecu.missed_deadlines - (measured_from or 0),
@@ -198,12 +208,17 @@ def realtime_with_dashboard(
         "latency_p99_us": percentile(lat, 0.99),
         "latency_max_us": percentile(lat, 1.0),
         "ecu_setup": setup,
-        "host_rejected": state["bus"]["rejected"],
-        "host_state": state["host"]["host_state"],
-        "host_faults": state["host"]["faults"],
         "ecu_state": ecu.state.name,
-        "ring_dropped": state["bus"]["ring_dropped"],
         "ecu_fault": ecu.fault.name,
+        **(
+            {}
+            if state is None
+            else {
+                "host_state": state["host"]["host_state"],
+                "host_faults": state["host"]["faults"],
+                "ring_dropped": state["bus"]["ring_dropped"],
+            }
+        ),
     }
 
 
@@ -238,22 +253,10 @@ def main() -> None:
         return
     out: dict[str, Any] = {"load_average_at_start": os.getloadavg(), "realtime": []}
     out["embedded"] = []
-    if not args.no_baseline:
-        fig = realtime_drive_run(rate_hz=args.rate, periods=args.periods)
-        out["drive_run"] = {
-            "periods": fig.periods,
-            "missed_deadlines": fig.missed_deadlines,
-            "late_commands": fig.late_commands,
-            "latency_p50_us": fig.latency_p50_us,
-            "latency_p99_us": fig.latency_p99_us,
-            "latency_max_us": fig.latency_max_us,
-            "ecu_fault": fig.ecu_fault,
-        }
-        print(f"drive run as host: {out['drive_run']}", file=sys.stderr)
-    for page in (False, True):
-        r = realtime_with_dashboard(page, args.rate, args.periods)
+    for kind in HOSTS[1:] if args.no_baseline else HOSTS:
+        r = realtime_with_host(kind, args.rate, args.periods)
         out["realtime"].append(r)
-        print(f"real time, page={page}: {r}", file=sys.stderr)
+        print(f"real time, {kind}: {r}", file=sys.stderr)
     for page in (False, True):
         e = embedded(page, args.seconds)
         out["embedded"].append(e)

@@ -152,7 +152,8 @@ def dashboard(
     source.error = lambda: loop.error
     stop = threading.Event()
     sys.setswitchinterval(float(os.environ.get("DRIVE_DASHBOARD_SWITCH_S", SWITCH_INTERVAL_S)))
-    stderr.print(f"threads of this process: {pin_process()}")
+    if remote:  # the embedded drive has no deadline on the wall clock: the OS balances it
+        stderr.print(f"threads of this process: {pin_process()}")
     thread = threading.Thread(target=loop.run, args=(stop,), name="drive-loop", daemon=True)
     app = Dashboard(source)
     interrupted = False

@@ -50,10 +50,17 @@ class Running:
 
 
 @contextmanager
-def embedded_dashboard(rate_hz: float = 2000.0) -> Iterator[Running]:
-    """``drive dashboard`` without a bus: server and loop threads, plus a bus listener."""
+def embedded_dashboard(
+    rate_hz: float = 2000.0, keepalive_timeout_s: float = 5.0
+) -> Iterator[Running]:
+    """``drive dashboard`` without a bus: server and loop threads, plus a bus listener.
+
+    The keep-alive's timeout is longer than the dashboard's 1 s by default: on a loaded
+    machine a browser can stall for a second, and the rule itself is tested with a clock of
+    the test's own (test_dashboard.py).
+    """
     ring = FrameRing()
-    keepalive = KeepAlive()
+    keepalive = KeepAlive(keepalive_timeout_s)
     mf = MotorFile(MotorParams(), EncoderParams())
     channel = unique_virtual_channel("dash")
     drive = EmbeddedDrive(mf, "improved", 1.0 / rate_hz, 0, ring, keepalive, 3000.0, channel)

@@ -28,6 +28,7 @@ webdriver = pytest.importorskip("selenium.webdriver")
 if not (CHROMIUM.exists() and CHROMEDRIVER.exists()):
     pytest.skip("no Chromium (apt-get install chromium chromium-driver)", allow_module_level=True)
 
+from selenium.common.exceptions import TimeoutException  # noqa: E402
 from selenium.webdriver.chrome.service import Service  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.remote.webdriver import WebDriver  # noqa: E402
@@ -65,7 +66,11 @@ def browser() -> Iterator[WebDriver]:
 
 
 def wait(driver: WebDriver, cond: Callable[[], object], what: str) -> None:
-    WebDriverWait(driver, WAIT_S, poll_frequency=0.05).until(lambda _: cond(), what)
+    try:
+        WebDriverWait(driver, WAIT_S, poll_frequency=0.05).until(lambda _: cond())
+    except TimeoutException:
+        shown = {i: text(driver, i) for i in ("ecu-state", "host-state", "link", "answers")}
+        raise AssertionError(f"{what}: not within {WAIT_S:g} s; the page shows {shown}") from None
 
 
 def text(driver: WebDriver, element_id: str) -> str:
