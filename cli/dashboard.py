@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-import os
+import signal
 import sys
 import threading
 from contextlib import suppress
@@ -32,7 +32,7 @@ from cli.busopts import (
     spin_s_or_fail,
 )
 from cli.common import controller_from_option, fail, motor_from_option, sample_period, stderr
-from cli.run import BUS_ERRORS, bus_error_line, sigterm_as_interrupt
+from cli.run import BUS_ERRORS, bus_error_line
 from dashboard.live import (
     BusDrive,
     EmbeddedDrive,
@@ -151,23 +151,20 @@ def dashboard(
             source = Source(ring, "bus", loop.node, keepalive, node, info=info)
     source.error = lambda: loop.error
     stop = threading.Event()
-    sys.setswitchinterval(float(os.environ.get("DRIVE_DASHBOARD_SWITCH_S", SWITCH_INTERVAL_S)))
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     if remote:  # the embedded drive has no deadline on the wall clock: the OS balances it
         stderr.print(f"threads of this process: {pin_process()}")
     thread = threading.Thread(target=loop.run, args=(stop,), name="drive-loop", daemon=True)
     app = Dashboard(source)
     interrupted = False
     try:
-        with sigterm_as_interrupt():
-            try:
-                asyncio.run(_serve(app, port, thread, duration))
-            except KeyboardInterrupt:
-                interrupted = True
-                stderr.print("interrupted: stopping the drive")
-            except OSError as exc:
-                if not thread.is_alive():
-                    fail(f"cannot serve on 127.0.0.1:{port} ({exc.strerror or exc})")
-                raise
+        interrupted = asyncio.run(_serve(app, port, thread, duration))
+    except KeyboardInterrupt:  # before the signal handlers were in place
+        interrupted = True
+    except OSError as exc:
+        if thread.is_alive():
+            raise
+        fail(f"cannot serve on 127.0.0.1:{port} ({exc.strerror or exc})")
     finally:
         stop.set()
         if thread.is_alive():
@@ -185,15 +182,23 @@ def dashboard(
 
 async def _serve(
     app: Dashboard, port: int, thread: threading.Thread, duration: float | None
-) -> None:
+) -> bool:
+    """Serve until Ctrl-C or SIGTERM (returns True), ``duration`` or the loop's end."""
     url = await app.start(port)
+    loop = asyncio.get_running_loop()
+    signalled = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, signalled.set)
     thread.start()
     print(f"dashboard: {url}", flush=True)
     stderr.print(f"serving {app.source.mode} drive on 127.0.0.1:{app.port}; Ctrl-C stops it")
-    loop = asyncio.get_running_loop()
-    end = None if duration is None else loop.time() + duration
+    end = math.inf if duration is None else loop.time() + duration
     try:
-        while thread.is_alive() and (end is None or loop.time() < end):
-            await asyncio.sleep(0.1)
+        while thread.is_alive() and not signalled.is_set() and loop.time() < end:
+            with suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(signalled.wait(), 0.1)
     finally:
         await app.stop()
+    if signalled.is_set():
+        stderr.print("interrupted: stopping the drive")
+    return signalled.is_set()

@@ -3,8 +3,8 @@
 - ``FrameRing``: every frame of the bus, appended by the loop, drained by the server. Bounded:
   a server that falls behind loses the oldest frames (counted), never slows the loop.
 - ``Command``: what the page asks for, queued by the server (``SupervisedHost.submit``, a
-  ``queue.SimpleQueue``) and applied by the loop between two frames, through ``HostNode``'s command API (the same supervisor,
-  limits and CiA 402 requests as ``drive run``).
+  ``queue.SimpleQueue``) and applied by the loop between two frames, through ``HostNode``'s
+  command API (the same supervisor, limits and CiA 402 requests as ``drive run``).
 - ``KeepAlive``: the page's heartbeat. While the drive is enabled, ``timeout_s`` (1 s) without
   one makes the loop request QUICK_STOP (docs/dashboard.md).
 - ``SupervisedHost``: the host node as the runners see it, with the command queue and the

@@ -373,7 +373,10 @@ class Dashboard:
 
     async def start(self, port: int = 0) -> str:
         """Listen on 127.0.0.1 (``port`` 0: a free one) and start streaming; returns the URL."""
-        self._runner = web.AppRunner(self.app, access_log=None, handle_signals=False)
+        # Stopping waits at most 1 s for requests in flight (aiohttp's default: 60 s).
+        self._runner = web.AppRunner(
+            self.app, access_log=None, handle_signals=False, shutdown_timeout=1.0
+        )
         await self._runner.setup()
         site = web.TCPSite(self._runner, "127.0.0.1", port, reuse_address=True)
         await site.start()
