@@ -580,7 +580,12 @@ class BusDrive:
             host.request_disable()
             deadline = clock() + 0.5
             run_realtime(
-                self.bus, [self.node], 1e-3, lambda: host.done or clock() > deadline, clock=clock
+                self.bus,
+                [self.node],
+                1e-3,
+                lambda: host.done or clock() > deadline,
+                clock=clock,
+                monitor=monitor,
             )
         except BaseException as exc:
             self.error = exc

@@ -332,3 +332,96 @@ def test_command_line_refuses(args: list[str], why: str) -> None:
     res = CliRunner().invoke(app, ["dashboard", *args])
     assert res.exit_code == 2
     assert why in res.output
+
+
+def _wait_for(cond: object, limit_s: float = 20.0) -> bool:
+    """Poll ``cond`` until true or ``limit_s`` of wall clock (a bound, not a measurement)."""
+    import time
+
+    end = time.monotonic() + limit_s
+    while time.monotonic() < end:
+        if cond():  # type: ignore[operator]
+            return True
+        time.sleep(0.01)
+    return bool(cond())  # type: ignore[operator]
+
+
+def test_bus_host_and_listen_only_on_a_bus() -> None:
+    """``drive dashboard -i ...`` and ``--listen-only``: the host against a lockstep ECU served
+    by the real-time runner in a thread (as ``drive sim --lockstep`` serves it), a listener
+    beside them that must send nothing."""
+    import threading
+
+    from can_protocol.runner import run_realtime
+    from dashboard.live import BusDrive, ListenOnly, host_for
+    from sim_backend.bench import MotorBench
+    from sim_backend.ecu import EcuConfig, EcuNode
+
+    ch = unique_virtual_channel("dash-bus")
+    ecu_bus, host_bus, listen_bus, spy = (can.Bus(interface="virtual", channel=ch) for _ in "1234")
+    ecu = EcuNode(MotorBench(MF.motor, seed=0), EcuConfig(T_s=T_S, lockstep=True))
+    keepalive = KeepAlive(30.0)
+    drive = BusDrive(
+        host_bus,
+        host_for(MF, "improved", T_S, HostConfig(T_s=T_S, feedback_timeout_s=5.0)),
+        FrameRing(),
+        keepalive,
+        1000.0,
+        "improved",
+    )
+    listen_ring = FrameRing()
+    listener = ListenOnly(listen_bus, listen_ring)
+    stop, stop_ecu, stop_listen = threading.Event(), threading.Event(), threading.Event()
+
+    def serve_ecu() -> None:
+        first = ecu.start(0.0)
+        run_realtime(
+            ecu_bus, [ecu], 0.01, stop_ecu.is_set, first_frames=first, tick_after_frame=True
+        )
+
+    threads = [
+        threading.Thread(target=drive.run, args=(stop,), daemon=True),
+        threading.Thread(target=serve_ecu, daemon=True),
+        threading.Thread(target=listener.run, args=(stop_listen,), daemon=True),
+    ]
+    try:
+        for t in threads:
+            t.start()
+        keepalive.beat()
+        drive.node.submit(Command("enable"))
+        assert _wait_for(lambda: ecu.state is State.OPERATION_ENABLED)
+        drive.node.submit(Command("load", 1.0))
+        assert _wait_for(lambda: len(drive.node.answers) >= 2)
+        assert "dynamometer" in drive.node.answers[-1].message  # no bench on a real bus
+        stop.set()  # the dashboard stops: DISABLE_VOLTAGE, then SWITCH_ON_DISABLED
+        threads[0].join(10.0)
+        assert ecu.state is State.SWITCH_ON_DISABLED
+        stop_ecu.set()
+        threads[1].join(10.0)
+        sent = []
+        while (m := spy.recv(0.0)) is not None:
+            sent.append(m)
+        # The listener heard every frame and said nothing: all are the ECU's or the host's.
+        assert _wait_for(lambda: listen_ring.pushed == len(sent))
+    finally:
+        for e in (stop, stop_ecu, stop_listen):
+            e.set()
+        for t in threads:
+            t.join(10.0)
+        for b in (ecu_bus, host_bus, listen_bus, spy):
+            b.shutdown()
+    requests = [
+        Request(r.message.request).name
+        for m in sent
+        if isinstance(r := decode(m.arbitration_id, bytes(m.data)), tuple)
+        and isinstance(r.message, Control)
+    ]
+    assert requests == ["SHUTDOWN", "SWITCH_ON", "ENABLE_OPERATION", "DISABLE_VOLTAGE"]
+    # The host's ring holds each of its own frames once (and the ECU's until it stopped).
+    ecu_ids = {0x11, 0x41}  # Feedback and Status of node 1
+    ring_own = [(fid, data) for _, fid, data in drive.ring.drain() if fid not in ecu_ids]
+    bus_own = [(m.arbitration_id, bytes(m.data)) for m in sent if m.arbitration_id not in ecu_ids]
+    assert ring_own == bus_own
+    src = Source(listen_ring, "listen-only", None, KeepAlive())
+    answer = Dashboard(src).submit({"cmd": "enable", "id": 3})
+    assert answer is not None and not answer["ok"] and "listen-only" in answer["message"]
