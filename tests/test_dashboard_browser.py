@@ -34,7 +34,7 @@ from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.remote.webdriver import WebDriver  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
-WAIT_S = 30.0
+WAIT_S = 60.0
 """Bound of every wait (a loaded machine is slow; nothing here measures speed)."""
 
 
@@ -124,6 +124,8 @@ def test_page_plots_live_data_and_its_buttons_reach_the_bus(browser: WebDriver) 
         press(browser, "btn-pause")
         assert paused_at == "Resume" and text(browser, "btn-pause") == "Pause"
         if shot := os.environ.get("DASHBOARD_SCREENSHOT"):
+            # The whole run in view: the enable, the speed step, the load step.
+            browser.find_element(By.CSS_SELECTOR, "#in-window option[value='60']").click()
             browser.execute_script("window.scrollTo(0, 0)")
             browser.save_screenshot(shot)
 
