@@ -149,7 +149,6 @@ def dashboard(
             host = host_for(mf, controller, T_s, hc)
             loop = BusDrive(bus, host, ring, keepalive, speed_limit, controller, spin_s)
             source = Source(ring, "bus", loop.node, keepalive, node, info=info)
-    source.error = lambda: loop.error
     stop = threading.Event()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     if remote:  # the embedded drive has no deadline on the wall clock: the OS balances it

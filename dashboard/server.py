@@ -89,7 +89,6 @@ class Source:
     node_id: int = 1
     true_speed: Any = None
     info: dict[str, Any] = field(default_factory=dict)
-    error: Callable[[], BaseException | None] = lambda: None
 
 
 class Streamer:
