@@ -7,6 +7,7 @@ import typer
 from cli import bench
 from cli.commission import commission
 from cli.conformance import conformance
+from cli.dashboard import dashboard
 from cli.dbc import dbc
 from cli.dump import dump
 from cli.exitcodes import EPILOG
@@ -32,5 +33,6 @@ for name, command in (
     ("dump", dump),
     ("plot", plot),
     ("sweep", sweep),
+    ("dashboard", dashboard),
 ):
     app.command(name, epilog=EPILOG)(command)
