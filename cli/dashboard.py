@@ -33,7 +33,7 @@ from cli.busopts import (
 )
 from cli.common import controller_from_option, fail, motor_from_option, sample_period, stderr
 from cli.run import BUS_ERRORS, bus_error_line
-from dashboard.live import (
+from cli.web.live import (
     BusDrive,
     EmbeddedDrive,
     FrameRing,
@@ -42,7 +42,7 @@ from dashboard.live import (
     host_for,
     pin_process,
 )
-from dashboard.server import Dashboard, Source
+from cli.web.server import Dashboard, Source
 from drive.host import HostConfig
 
 SWITCH_INTERVAL_S = 1e-4

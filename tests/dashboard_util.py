@@ -11,8 +11,8 @@ import can
 
 from can_protocol import Control, LoadCommand, Message, TelemetrySpeed, decode
 from can_protocol.bus import unique_virtual_channel
-from dashboard.live import EmbeddedDrive, FrameRing, KeepAlive
-from dashboard.server import Dashboard, ServerThread, Source
+from cli.web.live import EmbeddedDrive, FrameRing, KeepAlive
+from cli.web.server import Dashboard, ServerThread, Source
 from drive.motor_file import MotorFile
 from drive.params import EncoderParams, MotorParams
 

@@ -1,7 +1,7 @@
 """The dependency direction of design.md, checked by parsing every module's imports.
 
 cli -> (drive, sim_backend) -> can_protocol; drive never imports sim_backend or cli;
-dashboard (the live view's server and loop threads) sits beside cli and never imports it;
+cli.web (the live view's server and loop threads) imports no other part of cli;
 can_protocol imports neither drive nor sim_backend; drive's cores (everything but its bus
 runners) import neither python-can, nor threads, nor the clock.
 """
@@ -44,7 +44,6 @@ def top(name: str) -> str:
         ("drive", {"sim_backend", "cli"}),
         ("can_protocol", {"drive", "sim_backend", "cli"}),
         ("sim_backend", {"cli"}),
-        ("dashboard", {"cli"}),
     ],
 )
 def test_dependency_direction(package: str, forbidden: set[str]) -> None:
@@ -53,6 +52,16 @@ def test_dependency_direction(package: str, forbidden: set[str]) -> None:
         for path in modules(package)
         for name in imports_of(path)
         if top(name) in forbidden
+    ]
+    assert not offenders, offenders
+
+
+def test_the_web_view_imports_no_other_part_of_cli() -> None:
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in modules("cli/web")
+        for name in imports_of(path)
+        if top(name) == "cli" and not name.startswith("cli.web")
     ]
     assert not offenders, offenders
 

@@ -25,7 +25,7 @@ from can_protocol import (
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.runner import Lockstep
 from can_protocol.values import HostState, Request, State
-from dashboard.live import (
+from cli.web.live import (
     Command,
     CommandRefused,
     FrameRing,
@@ -36,7 +36,7 @@ from dashboard.live import (
     parse_command,
     peak_torque,
 )
-from dashboard.server import Dashboard, ServerThread, Source, Streamer
+from cli.web.server import Dashboard, ServerThread, Source, Streamer
 from drive.controller import Scheme
 from drive.host import HostConfig
 from drive.motor_file import MotorFile
@@ -353,7 +353,7 @@ def test_bus_host_and_listen_only_on_a_bus() -> None:
     import threading
 
     from can_protocol.runner import run_realtime
-    from dashboard.live import BusDrive, ListenOnly, host_for
+    from cli.web.live import BusDrive, ListenOnly, host_for
     from sim_backend.bench import MotorBench
     from sim_backend.ecu import EcuConfig, EcuNode
 
@@ -418,7 +418,8 @@ def test_bus_host_and_listen_only_on_a_bus() -> None:
     ]
     assert requests == ["SHUTDOWN", "SWITCH_ON", "ENABLE_OPERATION", "DISABLE_VOLTAGE"]
     # The host's ring holds each of its own frames once (and the ECU's until it stopped).
-    ecu_ids = {0x11, 0x41}  # Feedback and Status of node 1
+    # Feedback, Status, FreshnessSync, Identity, Limits, Encoder and Diagnostics of node 1
+    ecu_ids = {0x11, 0x41, 0x61, 0x601, 0x611, 0x621, 0x631}
     ring_own = [(fid, data) for _, fid, data in drive.ring.drain() if fid not in ecu_ids]
     bus_own = [(m.arbitration_id, bytes(m.data)) for m in sent if m.arbitration_id not in ecu_ids]
     assert ring_own == bus_own

@@ -40,7 +40,7 @@ from sim_backend.bus_run import make_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuNode
-from sim_backend.scenarios import MetricKind, Scenario
+from sim_backend.scenarios import DURATION, MetricKind, Scenario
 
 KEEPALIVE_TIMEOUT_S = 1.0
 """No keep-alive from any page for this long while the drive is enabled: QUICK_STOP."""
@@ -371,8 +371,10 @@ def peak_torque(mf: MotorFile, config_i_q_max: float) -> float:
     return 1.5 * mf.motor.p * mf.motor.psi_f * i_max
 
 
-def idle_scenario(duration: float = math.inf) -> Scenario:
-    """The dashboard's scenario: speed 0 and no load until the page says otherwise."""
+def idle_scenario(duration: float = DURATION.hi) -> Scenario:
+    """The dashboard's scenario: speed 0 and no load until the page says otherwise (the
+    longest a scenario may last; the dashboard's host runs on until stopped, see
+    ``new_host``)."""
     return Scenario(
         name="dashboard",
         description="setpoints from the page",
@@ -380,6 +382,7 @@ def idle_scenario(duration: float = math.inf) -> Scenario:
         speed_ref_rpm=Profile.constant(0.0),
         tau_load=Profile.constant(0.0),
         kind=MetricKind.RIPPLE,
+        events=(duration / 2,),  # a ripple window's start; the dashboard reports no metrics
     )
 
 
@@ -387,6 +390,7 @@ def new_host(host: HostNode, speed_limit_rpm: float) -> HostNode:
     """Make a fresh host the dashboard's: no trace (it runs for hours), the speed limit, and
     stopped until the page enables it."""
     host.recorder = None
+    host.duration_s = math.inf  # until Ctrl-C, SIGTERM, --duration or a fault
     host.speed_limit_rpm = speed_limit_rpm
     host.request_disable()
     return host

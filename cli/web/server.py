@@ -32,7 +32,7 @@ from aiohttp import WSMsgType, web
 
 from can_protocol.monitor import MESSAGE_NAMES, BusMonitor, Record, signal_names
 from can_protocol.values import Fault, HostState, State
-from dashboard.live import (
+from cli.web.live import (
     KEEPALIVE_PERIOD_S,
     KEEPALIVE_TIMEOUT_S,
     Command,
@@ -400,7 +400,7 @@ def _answer(ident: Any, name: str, ok: bool, message: str) -> dict[str, Any]:
 
 
 def _asset(name: str) -> web.Response:
-    data = resources.files("dashboard").joinpath("static", name).read_bytes()
+    data = resources.files("cli.web").joinpath("static", name).read_bytes()
     kind = {"html": "text/html", "js": "text/javascript", "css": "text/css"}[name.split(".")[-1]]
     return web.Response(
         body=data,
