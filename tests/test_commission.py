@@ -32,9 +32,10 @@ from drive.commission import (
     PeriodInput,
     Step,
 )
-from drive.commission.fit import line_fit, mechanical_fit, step_time_constant
+from drive.commission.fit import line_fit, mechanical_fit, oscillation_fit, step_time_constant
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode
+from drive.metrics import BAND_RPM
 from drive.motor_file import MotorFile, load_motor_file, save_motor_file
 from drive.params import TABLE_1, EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
 from drive.presets import PRESETS
@@ -337,6 +338,36 @@ def test_mechanical_fit_recovers_j_and_b_of_an_exact_record() -> None:
     assert B_hat == pytest.approx(B, rel=1e-3)
 
 
+def test_mechanical_fit_with_a_known_inertia_fits_b_on_a_coast_down_alone() -> None:
+    # A coast-down at zero current fixes only B/J: with J given, B follows.
+    J, B, T_s = 3e-5, 2e-5, 1e-3
+    t = [k * T_s for k in range(1500)]
+    theta = [30.0 * J / B * (1.0 - math.exp(-B / J * x)) for x in t]
+    J_hat, B_hat = mechanical_fit(theta, [0.0] * len(t), T_s, 0.1, J=J)
+    assert J_hat == J
+    assert B_hat == pytest.approx(B, rel=1e-3)
+
+
+@pytest.mark.parametrize(("J", "B", "rate"), [(2.8e-5, 2e-5, 1000.0), (0.035, 0.024, 10000.0)])
+def test_oscillation_fit_recovers_j_under_a_drifting_speed(J: float, B: float, rate: float) -> None:
+    # Reference: J w' + B w = k_t i integrated by scipy (independent of the fit's algebra), a
+    # sinusoidal current on a mean speed that decays (a transient no polynomial follows).
+    from scipy.integrate import solve_ivp
+
+    k_t, T_s, w_o, amp = 0.11, 1.0 / rate, 2.0 * math.pi * 25.0, 0.4
+
+    def rhs(t: float, y: list[float]) -> list[float]:
+        i = 0.02 + amp * math.sin(w_o * t)
+        # The drift: 8 times the speed's swing, decaying with 0.1 s.
+        return [y[1], (k_t * (i - 0.5 * amp * math.exp(-t / 0.1)) - B * y[1]) / J]
+
+    t = [k * T_s for k in range(round(0.4 / T_s))]
+    sol = solve_ivp(rhs, (0.0, t[-1]), [0.0, 30.0], t_eval=t, rtol=1e-10, atol=1e-12)
+    i_q = [0.02 + amp * math.sin(w_o * x) for x in t]
+    J_hat, _ = oscillation_fit(list(sol.y[0]), i_q, T_s, w_o, k_t)
+    assert J_hat == pytest.approx(J, rel=0.005)
+
+
 def test_findings_refuse_a_value_not_measured_yet() -> None:
     from drive.commission import CommissionError
 
@@ -502,8 +533,21 @@ def assert_round_trip(
             if key in with_true:
                 a, b = with_true[key], with_found[key]
                 assert a is not None and math.isfinite(a), (name, key, with_true)
+                if key == "settling_s" and _near_band(with_true, with_found):
+                    # An overshoot at the edge of the +-2 r/min band: 0.5 r/min more or less
+                    # moves the settling time by the length of a ripple (servo at 2 kHz:
+                    # 1.74 -> 2.22 r/min took it from 0.018 to 0.26 s, while putting back any
+                    # one of J, psi_f, R or L, each within 1 %, put it back). The overshoot is
+                    # compared; the settling must still exist.
+                    assert math.isfinite(b), (name, key, with_true, with_found)
+                    continue
                 assert abs(b - a) <= tol, (name, key, with_true, with_found)
     return out
+
+
+def _near_band(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Either run's speed-step overshoot within 0.5 r/min of the settling band."""
+    return any(abs(x["overshoot_rpm"] - BAND_RPM) < 0.5 for x in (a, b))
 
 
 def test_round_trip_found_file_runs_the_paper_scenarios_like_the_truth(

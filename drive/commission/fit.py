@@ -79,6 +79,7 @@ def mechanical_fit(
     k_t: float,
     starts: Sequence[int] = (0,),
     noise: tuple[float, float, float] | None = None,
+    J: float | None = None,
 ) -> tuple[float, float]:
     """Inertia and viscous friction from a record of angle and torque current.
 
@@ -98,6 +99,9 @@ def mechanical_fit(
     noise : (sigma_theta, sigma_i, J_guess), optional
         Angle noise (rad, e.g. the encoder's step), current noise (A rms per sample) and a
         first guess of J (kg m^2): the rows are then weighted by their expected error (below).
+    J : float, optional
+        The inertia if it is known already (kg m^2): then only B (and the initial speeds) are
+        fitted, and J is returned as given. A coast-down at zero current fixes only B/J.
 
     Returns
     -------
@@ -141,12 +145,84 @@ def mechanical_fit(
         w = 1.0 / (J_guess * sigma_theta + k_t * sigma_i * math.sqrt(T_s / 3.0) * t**1.5)
         a = a * w[:, None]
         y = y * w
+    if J is not None:
+        y = y - J * a[:, 0]
+        a[:, 0] = 0.0
     # Columns differ by orders of magnitude (rad, rad s, s): scale them for a well-posed solve.
     scale = np.linalg.norm(a, axis=0)
     scale[scale == 0.0] = 1.0
     coef, *_ = np.linalg.lstsq(a / scale, y, rcond=None)
-    J, B = coef[:2] / scale[:2]
-    return float(J), float(B)
+    J_fit, B = coef[:2] / scale[:2]
+    return float(J if J is not None else J_fit), float(B)
+
+
+POLY_ORDER = 2
+"""Order of the polynomial drift of the current that ``oscillation_fit`` allows for."""
+
+
+def oscillation_fit(
+    theta_m: Sequence[float], i_q: Sequence[float], T_s: float, w_o: float, k_t: float
+) -> tuple[float, float]:
+    """Inertia and viscous friction from a sinusoidal torque current and the angle it causes.
+
+    Parameters
+    ----------
+    theta_m : sequence of float
+        Unwrapped mechanical angle at each sample, rad.
+    i_q : sequence of float
+        Measured q-axis current at each sample, A.
+    T_s : float
+        Sample spacing, s.
+    w_o : float
+        Angular frequency of the torque's oscillation, rad/s.
+    k_t : float
+        Torque constant ``1.5 p psi_f``, N m/A.
+
+    Returns
+    -------
+    J, B : float
+        Inertia (kg m^2) and viscous friction (N m s); B is poorly determined when
+        ``B << J w_o`` (its share of the response is then small).
+
+    Notes
+    -----
+    ``J theta'' + B theta' = k_t i_q`` at ``w_o`` reads ``(-J w_o^2 + j B w_o) Theta = k_t I``
+    for the complex amplitudes ``Theta`` and ``I`` of angle and current there. Each is a
+    least-squares fit to a cosine and a sine of ``w_o`` besides a polynomial of order
+    ``POLY_ORDER`` for the slow drift: of the current's samples, and of the angle's second
+    difference over a quarter cycle ``m`` (``Theta`` is its amplitude over ``2 cos(w_o m T_s)
+    - 2``). The difference removes the mean speed and suppresses its drift, which a
+    polynomial fit of the angle itself cannot follow and which then leaks into the cosine
+    and sine (by 20 % and more on a light rotor as on a heavy one). Only the sensor noise at
+    ``w_o`` enters, whereas a double integral of the current accumulates all of it (a random
+    walk that soon dwarfs the small double integral of an oscillation).
+    """
+    th = np.asarray(theta_m, dtype=float)
+    iq = np.asarray(i_q, dtype=float)
+    if th.size != iq.size or th.size < 10:
+        raise ValueError("oscillation_fit needs matching records of at least 10 samples")
+    # Second difference over a quarter cycle: the oscillation passes (times 2 cos - 2 = -2),
+    # a slow drift of the speed is suppressed by the square of its rate times m T_s.
+    m = max(1, round(0.25 * 2.0 * math.pi / (w_o * T_s)))
+    if th.size < 2 * m + 10:
+        raise ValueError("oscillation_fit needs a record of several cycles")
+    t = np.arange(m, th.size - m) * T_s
+    x = 2.0 * (t - t[0]) / (t[-1] - t[0]) - 1.0  # the polynomials' variable, -1..1
+
+    def amplitude(y: FloatArray) -> complex:
+        a = np.column_stack(
+            [np.cos(w_o * t), np.sin(w_o * t), *(x**k for k in range(POLY_ORDER + 1))]
+        )
+        coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+        return complex(coef[0], -coef[1])
+
+    d2 = th[2 * m :] - 2.0 * th[m:-m] + th[: -2 * m]
+    theta = amplitude(d2) / (2.0 * math.cos(w_o * m * T_s) - 2.0)
+    current = amplitude(iq[m:-m])
+    if theta == 0:
+        raise ValueError("oscillation_fit: the angle does not oscillate")
+    z = k_t * current / theta
+    return float(-z.real / w_o**2), float(z.imag / w_o)
 
 
 def circular_mean(angles: Sequence[float]) -> float:

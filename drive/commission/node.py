@@ -72,8 +72,13 @@ PRE_ROLL_S = 0.02
 check (a count span does not depend on where the rotor rests between two counts)."""
 
 SPEED_WINDOW_S = 0.01
-"""Window of the count-difference speed, s: the speed reported and checked against the limit
-besides the tracking estimate (which lags an acceleration by 2 a / w_b)."""
+"""Longest window of the count-difference speed, s: the speed reported and checked against the
+limit besides the tracking estimate (which lags an acceleration by 2 a / w_b)."""
+
+SPEED_WINDOW_COUNTS = 100
+"""The window is the time for this many counts at the speed limit (at least two periods, at
+most ``SPEED_WINDOW_S``): 1 % resolution near the limit, and short enough to follow the
+inertia step's oscillation (the peak of a 10 ms mean of a 50 Hz swing is 36 % short)."""
 
 
 class _Stopping(Exception):
@@ -220,7 +225,9 @@ class CommissionNode:
         self._estimator = SpeedEstimator(
             SpeedEstimatorTuning(bandwidth=config.speed_estimate_bandwidth), config.T_s
         )
-        self._window: deque[tuple[int, int]] = deque(maxlen=config.periods(SPEED_WINDOW_S) + 1)
+        counts_per_s = config.limits.speed_max / (2.0 * math.pi) * config.counts_per_rev
+        window_s = min(SPEED_WINDOW_S, max(2 * config.T_s, SPEED_WINDOW_COUNTS / counts_per_s))
+        self._window: deque[tuple[int, int]] = deque(maxlen=config.periods(window_s) + 1)
         self._pre: deque[tuple[int, int]] = deque(maxlen=config.periods(PRE_ROLL_S) + 1)
         self._heartbeat_every = config.periods(config.heartbeat_period_s)
         self._pending = PendingRequest(config.periods(config.resend_after_s))

@@ -24,9 +24,15 @@ import numpy as np
 
 from can_protocol import LAYOUTS
 from drive.commission.config import CommissionConfig
-from drive.commission.fit import circular_mean, line_fit, mechanical_fit, step_time_constant
+from drive.commission.fit import (
+    circular_mean,
+    line_fit,
+    mechanical_fit,
+    oscillation_fit,
+    step_time_constant,
+)
 from drive.commission.loops import CurrentLoop, SpeedLoop, advance
-from drive.params import rad_s_to_rpm
+from drive.params import rad_s_to_rpm, rpm_to_rad_s
 from drive.transforms import inverse_park, park, wrap_angle
 
 TWO_PI = 2.0 * math.pi
@@ -50,6 +56,10 @@ and for the speed estimate's lag (2 a / w_b) to stay below 1 % of the speed at t
 DEAD_TIME_ROTATING = 3.0 / math.pi
 """Fundamental of the dead-time error of a turning current vector, relative to the error of a
 direct current along phase a (which the resistance line's intercept measures): (4/pi) / (4/3)."""
+
+SAMPLES_PER_CYCLE = 40
+"""Fewest samples in a cycle of the inertia step's oscillation: the current's shape within a
+period (which the samples miss) then biases J by under 1 % (by 4 % at 20)."""
 
 MAX_TURN_PER_PERIOD = 0.2
 """Largest electrical angle the rotor turns in one period at the test speed, rad (31 samples
@@ -680,7 +690,6 @@ class SpinUpStep(_DqStep):
                 self.i_q_max, self.i_q_ref + self.i_q_max * self.T_s / self.PROBE_RAMP_S
             )
         u = self.control(inp, self.i_q_ref)
-        self.record(inp)
         th = self.f.theta_m(inp.position)
         if self.theta0 is None:
             self.theta0 = th
@@ -728,22 +737,29 @@ class SpinUpStep(_DqStep):
 
 
 class BackEmfStep(_DqStep):
-    """psi_f from the back-EMF at a speed held by a PI speed loop.
+    """psi_f from the back-EMF at a speed held by a PI speed loop, with a d current of either
+    sign.
 
     In steady state ``u_q = R i_q + w_e L i_d + w_e psi_f + e_q``; averaged over 0.2 s the
     current noise and the speed ripple vanish, and the mean speed is exact from the counts at
     the ends of the window. The voltage used is the commanded one, turned to dq at the angle
     of the middle of the period it acts over, i.e. the rotor frame it really acts in.
-    ``e_q`` is the inverter's dead-time error: a vector of nearly constant size opposite to
-    the current. At constant speed i_q is only the friction's, a few mA on a small motor, so
-    the error would land on q in full; a d-axis current of half the largest reference (no
-    torque on a surface PMSM) turns it onto d, leaving ``e_q = drop i_q / |i|`` on q, which
-    is subtracted with the drop found by the resistance step (times ``3 / pi``: the
-    fundamental of the six-step error of a turning current against the error of a current
-    along phase a).
+    ``e_q`` is the inverter's dead-time error: a vector roughly opposite to the current. At
+    constant speed i_q is only the friction's, a few mA on a small motor, so the error would
+    land on q in full; a d-axis current of half the largest reference (no torque on a surface
+    PMSM) turns most of it onto d, leaving ``drop i_q / |i|`` on q, which is subtracted with
+    the drop found by the resistance step (times ``3 / pi``: the fundamental of the six-step
+    error of a turning current against the error of a current along phase a). The rest is
+    not known: where a phase current crosses zero the dead time holds it there for a while,
+    and the error vector leads the current by an angle that depends on the inverter (2 % of
+    the back-EMF on a 48 V servo at 10 kHz). That part reverses with the d current, though:
+    the step measures at ``+i_d`` and then at ``-i_d``, and the mean of the two cancels it
+    (and the ``w_e L i_d`` terms' errors). The d current ramps between the levels (a step
+    would kick q through the decoupling and the speed) and back to zero at the end, so that
+    the steps that follow start clean.
     The step is left out of the mechanical record: with a d current, the q current sampled at
     t_k differs from its mean over the period (the frame turns w_e T_s meanwhile) by about
-    ``w_e T_s i_d / 2``, as much as a small motor's friction current.
+    ``w_e T_s^2 u_d / (12 L)``, as much as a small motor's friction current.
     """
 
     name = "back_emf"
@@ -762,49 +778,172 @@ class BackEmfStep(_DqStep):
         self.n_ramp = self.periods(0.04)
         self.n_settle = self.periods(0.12)
         self.n_avg = self.periods(0.2)
-        self.sums = np.zeros(4)
+        # (first period of the window, its d-current sign); the ramps lie between.
+        first = self.n_ramp + self.n_settle
+        second = first + self.n_avg + 2 * self.n_ramp + self.n_settle
+        self.windows = ((first, 1.0), (second, -1.0))
+        self.n_end = second + self.n_avg + self.n_ramp
+        self.sums = np.zeros(3)
         self.count0 = 0
+        self.psi: list[float] = []
+        self.i_q_mean: list[float] = []
+
+    def _bias(self) -> float:
+        """The d current reference of this period, A: ramps between 0, +bias, -bias, 0."""
+        (n1, _), (n2, _) = self.windows
+        n = self.n
+        if n < n1:
+            x = min(1.0, n / self.n_ramp)
+        elif n < n1 + self.n_avg:
+            x = 1.0
+        elif n < n2:
+            x = max(-1.0, 1.0 - (n - n1 - self.n_avg) / self.n_ramp)
+        elif n < n2 + self.n_avg:
+            x = -1.0
+        else:
+            x = min(0.0, -1.0 + (n - n2 - self.n_avg) / self.n_ramp)
+        return self.i_d_bias * x
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         self.n += 1
-        # The d current ramps up and, once measured, down again: a step would kick q through
-        # the decoupling (and the speed), and the coast-down that follows must start clean.
-        n_end = self.n_settle + self.n_avg
-        ramp = min(self.n, max(0, n_end + self.n_ramp - self.n)) / self.n_ramp
-        self.i_d_ref = self.i_d_bias * min(1.0, ramp)
+        self.i_d_ref = self._bias()
         i_q_ref = self.speed.step(self.w_ref, inp.w_m)
         u = self.control(inp, i_q_ref)
-        if self.n == self.n_settle:
-            self.count0 = inp.position
-        elif self.n_settle < self.n <= n_end:
-            w_e = self.p * inp.w_m
-            self.sums += (self.u_q, self.i_q, w_e * self.i_d, self.i_q)
-            if self.n == n_end:
-                self.measure(inp.position)
-        elif self.n >= n_end + self.n_ramp:
-            self.done = True
+        for start, _ in self.windows:
+            if self.n == start:
+                self.count0 = inp.position
+                self.sums[:] = 0.0
+            elif start < self.n <= start + self.n_avg:
+                w_e = self.p * inp.w_m
+                self.sums += (self.u_q, self.i_q, w_e * self.i_d)
+                if self.n == start + self.n_avg:
+                    self.measure(inp.position)
+        if self.n >= self.n_end:
+            self.finish()
         return u
 
     def measure(self, count: int) -> None:
         f = self.f
-        u_q, i_q, we_id, _ = self.sums / self.n_avg
+        u_q, i_q, we_id = self.sums / self.n_avg
         w_m = (f.theta_m(count) - f.theta_m(self.count0)) / (self.n_avg * self.T_s)
         w_e = self.p * w_m
         if w_e <= 0:
             raise CommissionError(f"{self.title}: the rotor is not turning")
-        # The dead-time error's share on q (see the class notes), 3/pi of the drop found
-        # along d for a current vector that turns.
-        e_q = DEAD_TIME_ROTATING * f.u_drop * i_q / math.hypot(self.i_d_ref, i_q)
-        psi_f = (u_q - self.R * i_q - self.L * we_id - e_q) / w_e
+        # The error's share on q along the current (3/pi of the drop found along d for a
+        # current vector that turns); the lead's share cancels in the mean of the windows.
+        e_q = DEAD_TIME_ROTATING * f.u_drop * i_q / math.hypot(self.i_d_bias, i_q)
+        self.psi.append(float((u_q - self.R * i_q - self.L * we_id - e_q) / w_e))
+        self.i_q_mean.append(float(i_q))
+        f.notes["test_speed_rpm"] = rad_s_to_rpm(w_m)
+
+    def finish(self) -> None:
+        f = self.f
+        psi_f = float(np.mean(self.psi))  # the dead time's share on q cancels (class notes)
         if not psi_f > 0:
             raise CommissionError(f"{self.title}: no back-EMF ({psi_f:g} Wb)")
-        f.psi_f = float(psi_f)
-        f.notes["test_speed_rpm"] = rad_s_to_rpm(w_m)
+        f.psi_f = psi_f
+        f.notes["psi_f_split_percent"] = 100.0 * (self.psi[0] - self.psi[1]) / psi_f
         # Steady state also says B = k_t i_q / w: a cross-check of the fit that follows.
-        f.notes["B_steady_nms"] = float(1.5 * self.p * psi_f * i_q / w_m)
+        w_m = rpm_to_rad_s(f.notes["test_speed_rpm"])
+        f.notes["B_steady_nms"] = float(1.5 * self.p * psi_f * np.mean(self.i_q_mean) / w_m)
+        self.done = True
 
     def summary(self) -> str:
         return f"psi_f {self.f.psi_f:.5g} Wb"
+
+
+class InertiaStep(_DqStep):
+    """A sinusoidal q voltage on top of the one that holds the test speed: the record the
+    inertia is fitted on.
+
+    A single acceleration carries little information on a light rotor: reaching the test
+    speed in a few hundred milliseconds takes a torque current of a few tens of mA, the size
+    of the current sensors' noise, and a faster one is over in a few periods at a low rate.
+    Here the dq voltage that held the test speed (the current loop's, handed on by the
+    back-EMF step) is held, plus ``U sin(w_o t)`` on q, for ``DURATION_S``; ``w_o`` is at most
+    50 Hz and 20 samples a cycle. Voltage mode on purpose: a current loop would turn the
+    sensors' noise into a torque that no measurement shows (the loop makes the measured
+    current follow the reference, so the true one carries the noise), and at a low rate it
+    cannot follow the reference against the motional back-EMF anyway. The motor is its own
+    speed regulator at a constant voltage, and the speed swings by at most ``U / (p psi_f)``.
+    ``U`` is planned from ``|R + j w_o L + p psi_f b0 / (j w_o)|`` for
+    the current that swings the speed by ``SWING`` of the test speed, at most half the largest
+    reference, and rescaled once (by 0.5 to 2) from the current seen over a first cycle (the
+    inverter's dead time adds an unknown resistance at small currents); a current beyond
+    0.9 of the largest reference halves it at once. The information on J
+    grows with ``I^2`` times the number of samples, so with ``w_o``. A heavy rotor, whose
+    current is capped, gets a lower ``w_o`` so that its angle still swings by
+    ``MIN_SWING_COUNTS`` counts. J then comes from ``fit.oscillation_fit``.
+    """
+
+    name = "inertia"
+    title = "torque oscillation at the test speed"
+    max_s = 2.0
+    DURATION_S = 0.4
+    SWING = 0.2
+    MIN_SWING_COUNTS = 20.0
+
+    def __init__(self, f: Findings) -> None:
+        super().__init__(f)
+        w_test = f.need("w_test", f.w_test)
+        b0 = f.need("b0", f.b0)
+        # Room for the mean current and for the distortion the dead time adds to a current
+        # that a voltage drives (the peak is up to 1.5 times the fundamental).
+        i_cap = 0.5 * f.i_ref_max
+        # Angle amplitude b0 i_cap / w_o^2 at the current cap.
+        w_coarse = math.sqrt(b0 * i_cap / f.theta_m(self.MIN_SWING_COUNTS))
+        self.w_o = min(TWO_PI * 50.0, TWO_PI / (SAMPLES_PER_CYCLE * self.T_s), w_coarse)
+        self.i_target = min(i_cap, self.SWING * w_test * self.w_o / b0)
+        k_e = self.p * f.need("psi_f", f.psi_f)
+        z = complex(self.R, self.w_o * self.L - k_e * b0 / self.w_o)
+        self.u_amp = self.i_target * abs(z)
+        self.k_t = 1.5 * k_e
+        self.n_cycle = self.periods(TWO_PI / self.w_o)
+        cycles = max(4, round(self.DURATION_S * self.w_o / TWO_PI))
+        # One cycle to settle, one to measure the current and rescale, one to settle again.
+        self.n_rec = 3 * self.n_cycle
+        self.n_end = self.n_rec + self.periods(cycles * TWO_PI / self.w_o)
+        self.lead = np.zeros(2)  # the first cycle's sin and cos projections of i_q
+        self.theta: list[float] = []
+        self.i_q_rec: list[float] = []
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        theta = self.f.theta_e(inp.position)
+        w_e = self.p * inp.w_m
+        self.i_d, self.i_q = park(inp.i_alpha, inp.i_beta, theta)
+        if math.hypot(self.i_d, self.i_q) > 0.9 * self.f.i_ref_max:
+            self.u_amp *= 0.5
+        # The sine's phase at the middle of the period the command acts over.
+        phase = self.w_o * (self.n + 1.5) * self.T_s
+        u_d, u_q = self.f.u_dq
+        self.u_d, self.u_q = u_d, u_q + self.u_amp * math.sin(phase)
+        if self.n_cycle < self.n <= 2 * self.n_cycle:
+            # The current sampled now answers the voltage of a period and a half before.
+            ph = self.w_o * self.n * self.T_s
+            self.lead += (self.i_q * math.sin(ph), self.i_q * math.cos(ph))
+            if self.n == 2 * self.n_cycle:
+                seen = 2.0 * math.hypot(*self.lead) / self.n_cycle
+                self.u_amp *= min(2.0, max(0.5, self.i_target / max(seen, 1e-6)))
+                self.u_amp = min(self.u_amp, 0.5 * max(0.0, inp.u_lim - math.hypot(u_d, u_q)))
+        elif self.n > self.n_rec:
+            self.theta.append(self.f.theta_m(inp.position))
+            self.i_q_rec.append(self.i_q)
+            if self.n >= self.n_end:
+                self.finish()
+        return inverse_park(self.u_d, self.u_q, advance(theta, w_e, self.T_s))
+
+    def finish(self) -> None:
+        J, B = oscillation_fit(self.theta, self.i_q_rec, self.T_s, self.w_o, self.k_t)
+        if not J > 0:
+            raise CommissionError(f"{self.title}: the fit gives J = {J:g} kg m^2")
+        self.f.J = J
+        self.f.notes["inertia_i_q_a"] = self.i_target
+        self.f.notes["B_oscillation_nms"] = B
+        self.done = True
+
+    def summary(self) -> str:
+        return f"J {self.f.J:.5g} kg m^2"
 
 
 class CoastStep(_DqStep):
@@ -837,12 +976,9 @@ class CoastStep(_DqStep):
         f = self.f
         k_t = 1.5 * self.p * f.need("psi_f", f.psi_f)
         coast = np.asarray(f.mech_iq[f.mech_starts[-1] :])
-        noise = (
-            f.theta_m(1.0),
-            max(float(np.std(coast)), 1e-4),
-            k_t / f.need("b0", f.b0),
-        )
-        J, B = mechanical_fit(f.mech_theta, f.mech_iq, self.T_s, k_t, f.mech_starts, noise)
+        J = f.need("J", f.J)
+        noise = (f.theta_m(1.0), max(float(np.std(coast)), 1e-4), J)
+        J, B = mechanical_fit(f.mech_theta, f.mech_iq, self.T_s, k_t, f.mech_starts, noise, J=J)
         if not (J > 0 and B > 0):
             raise CommissionError(
                 f"{self.title}: the mechanical fit gives J = {J:g} kg m^2, B = {B:g} N m s"
@@ -916,6 +1052,7 @@ def default_plan() -> list[tuple[str, StepFactory]]:
         (RotateStep.name, RotateStep),
         (SpinUpStep.name, SpinUpStep),
         (BackEmfStep.name, BackEmfStep),
+        (InertiaStep.name, InertiaStep),
         (CoastStep.name, CoastStep),
         (StopStep.name, StopStep),
     ]
