@@ -1,13 +1,14 @@
 """`drive commission` against `drive sim` in another process, over udp_multicast.
 
-The true motor (far from Table 1, the encoder offset over a radian) exists only in the
-simulator's process; the commissioning process sees frames. Each test run uses a group of its
+The true motor (a 48 V servo, 7 pole pairs, its parameters moved off its example file, an
+8192-count encoder at -2.1 rad, 2 us of inverter dead time) exists only in the simulator's
+process; the commissioning process sees frames. Each test run uses a group of its
 own on an interface-local IPv6 address (ff11::, never IPv4) and a UDP port of its own (through
 python-can's configuration, ``CAN_CONFIG``), so that it never hears other runs on the machine:
 Linux hands a socket bound to a port the datagrams of every group joined on that port.
 
-Then the round trip: the motor file written drives the paper's scenarios on the true plant
-with metrics close to those of the true parameters.
+Then the round trip: the motor file written drives the paper's speed step on the true plant
+with metrics close to those of the true parameters (its 5 N m load step is beyond the servo).
 """
 
 from __future__ import annotations
@@ -25,16 +26,16 @@ from typing import IO
 
 import pytest
 
-from drive.motor_file import MotorFile, load_motor_file, save_motor_file
-from drive.params import TABLE_1, EncoderParams
-from tests.test_commission import OFFSET_TOL, TARGETS, assert_round_trip
+from drive.motor_file import load_motor_file, save_motor_file
+from tests.test_commission import OFFSET_TOL, TARGETS, assert_round_trip, example
 from tests.udp import requires_msgpack
 
 pytestmark = requires_msgpack
 
 ROOT = Path(__file__).resolve().parents[1]
 DRIVE = [sys.executable, "-m", "cli.main"]
-TRUE = MotorFile(TABLE_1.scaled(R=1.3, L=0.7, psi_f=0.8, J=1.5, B=0.75), EncoderParams(offset=1.1))
+TRUE = example("servo_48v_7pp", -2.1, 8192, R=0.8, L=1.25, psi_f=1.1, J=0.8, B=1.3)
+LIMITS = ["--max-current", "12", "--max-speed", "1000"]
 RATE_HZ = 2000
 """A rate a classic CAN bus carries (at most 2.9 kHz at 80 % load at 1 Mbit/s)."""
 LOCKSTEP_TIMEOUT_S = 0.5
@@ -93,7 +94,10 @@ def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, 
                 "commission",
                 *bus,
                 "--pole-pairs",
-                "4",
+                "7",
+                "--counts-per-rev",
+                "8192",
+                *LIMITS,
                 "--rate",
                 str(RATE_HZ),
                 "--out",
@@ -144,14 +148,14 @@ def test_commission_over_udp_multicast_meets_the_targets(
     assert summary["motor_file"] == str(found_file)
     found = load_motor_file(found_file)
     assert (got["R"], got["L"]) == (found.motor.R, found.motor.L)
-    assert found.motor.p == 4 and found.encoder.counts_per_rev == 16384
+    assert found.motor.p == 7 and found.encoder.counts_per_rev == 8192
     assert found.encoder.offset == summary["encoder_offset_rad"]
     # Both sides agree the run ended cleanly, power stage off.
     assert summary["final_state"] == "SWITCH_ON_DISABLED"
     assert ecu["state"] == "SWITCH_ON_DISABLED"
     assert ecu["fault"] == "NONE"
     assert ecu["missed_deadlines"] == 0
-    # Never beyond the default limits.
+    # Never beyond the limits given.
     seen, limits = summary["seen"], summary["limits"]
     assert seen["i_max_a"] <= limits["i_max_a"]
     assert seen["speed_max_rpm"] <= limits["speed_max_rpm"]
@@ -162,4 +166,4 @@ def test_round_trip_with_the_file_found_over_the_bus(
     over_the_bus: tuple[dict, dict, Path],
 ) -> None:
     _, _, found_file = over_the_bus
-    assert_round_trip(load_motor_file(found_file), TRUE)
+    assert_round_trip(load_motor_file(found_file), TRUE, ("speed_step",))

@@ -17,11 +17,15 @@ inductance     voltage steps on the d axis; the sum of the errors to the new ste
 rotate         a current vector turns 2.25 electrical turns, paced by the rotor's lag: the count
                change checks the pole pairs and the direction; aligned again at pi/2
 spin_up        a slow current ramp probes k_t / J, then the constant i_q that reaches half the
-               speed limit in 0.3 s: the acceleration record of the inertia fit
-back_emf       a PI speed loop holds the test speed with a d-axis bias current (the dead-time
-               error then falls on d); psi_f = (u_q - R i_q - w_e L i_d - e_q) / w_e averaged
+               speed limit in 0.3 s
+back_emf       a PI speed loop holds the test speed with a d-axis bias current, +i_d then -i_d
+               (the dead-time error falls on d, and what it leaves on q reverses with i_d);
+               psi_f = (u_q - R i_q - w_e L i_d - e_q) / w_e, the mean of the two
+inertia        a sinusoidal q voltage on top of the one holding the test speed (voltage mode:
+               the sensors' noise is not turned into torque); J from the complex amplitudes
+               of angle and current at that frequency (``fit.oscillation_fit``)
 coast_down     i_d = i_q = 0 (regulated, not open terminals): only friction decelerates; then
-               J and B by a noise-weighted least-squares fit of acceleration and coast-down
+               B by a noise-weighted least-squares fit with J known
 stop           the speed loop, now tuned from J, ramps the rotor to rest at a planned rate
 =============  ================================================================================
 

@@ -58,9 +58,9 @@ METHODS: Mapping[str, str] = MappingProxyType(
     {
         "R_ohm": "DC injection on the d axis at 4 levels: slope of u(i)",
         "L_h": "5 voltage steps on the d axis: tau = -T_s / ln(1 - di / sum e), L = R tau",
-        "psi_f_wb": "back-EMF at constant speed, i_d bias: (u_q - R i_q - e_dead,q) / w_e",
-        "J_kgm2": "planned acceleration and coast-down: noise-weighted LS fit",
-        "B_nms": "same fit (coast-down at zero current)",
+        "psi_f_wb": "back-EMF at constant speed, i_d bias of both signs: (u_q - R i_q) / w_e",
+        "J_kgm2": "sinusoidal q voltage at the test speed: amplitudes of angle and i_q",
+        "B_nms": "coast-down at zero current: noise-weighted LS fit with J known",
         "encoder_offset_rad": "d-axis alignment at 0 and pi/2 electrical",
         "pole_pairs": "given; checked by 2.25 electrical turns against the encoder",
     }
