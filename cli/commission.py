@@ -46,10 +46,12 @@ from cli.run import sigterm_as_interrupt
 from drive.commission import (
     METHODS,
     CommissionConfig,
+    CommissionError,
     CommissionLimits,
     CommissionNode,
     CommissionResult,
 )
+from drive.commission.steps import refuse_unresolved
 from drive.motor_file import format_motor_file
 from sim_backend.commission_run import commission_simulated
 
@@ -156,6 +158,14 @@ def commission(
         typer.Option("--sim-motor", help="Embedded ECU only: the simulated motor (TOML)."),
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
+    expect_motor: Annotated[
+        Path | None,
+        typer.Option(
+            "--expect-motor",
+            help="The motor expected (a datasheet's values, TOML): a rate too low for its L/R"
+            " is refused before anything is energised.",
+        ),
+    ] = None,
     json_out: JsonOut = False,
     interface: Interface = None,
     channel: Channel = None,
@@ -183,6 +193,12 @@ def commission(
     if remote and sim_motor is not None:
         fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
     check_output_file(out)
+    if expect_motor is not None:
+        expected = motor_from_option(expect_motor).motor
+        try:
+            refuse_unresolved(expected.L_d / expected.R, T_s, f"--expect-motor {expect_motor}")
+        except CommissionError as exc:
+            fail(f"{exc}; nothing was energised")
     node = CommissionNode(config)
     where = "the bus (real time)" if remote else "embedded simulated ECU (lockstep)"
     stderr.print(

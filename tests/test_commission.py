@@ -468,6 +468,22 @@ def test_cli_wrong_pole_pairs_is_one_line_and_exit_2(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+def test_cli_refuses_a_rate_too_low_for_the_expected_motor_before_energising(
+    tmp_path: Path,
+) -> None:
+    # The outrunner's datasheet L/R is 1 ms: 1 kHz cannot resolve it, 1.5 kHz could. The
+    # refusal comes before any bus or simulator is started (the embedded one would run).
+    out = tmp_path / "found.toml"
+    expected = EXAMPLES / "outrunner_24v_14pp.toml"
+    args = ["commission", "--expect-motor", str(expected), "--pole-pairs", "14"]
+    res = CliRunner().invoke(app, [*args, "--rate", "1000", "--out", str(out)])
+    assert res.exit_code == 2, res.output
+    assert "too short to be resolved at 1000 Hz; commission at 1500 Hz or more" in res.output
+    assert "nothing was energised" in res.output
+    assert "commissioning on" not in res.output  # the run never began
+    assert not out.exists()
+
+
 def test_cli_refuses_bad_limits(tmp_path: Path) -> None:
     res = CliRunner().invoke(app, ["commission", "--max-current", "-1", "--out", str(tmp_path)])
     assert res.exit_code == 2

@@ -430,14 +430,7 @@ class InductanceStep(Step):
         return _along(min(self.u_levels[j % 2], inp.u_lim), self.gamma)
 
     def _refuse_below(self, tau: float, periods: float) -> None:
-        if tau < periods * self.T_s:
-            shown = f"{1e3 * tau:.3g} ms" if tau > 0 else "under a period"
-            need = MIN_TAU_PERIODS / tau if tau > 0 else 4.0 / self.T_s
-            raise CommissionError(
-                f"{self.title}: the electrical time constant L/R ({shown}) is too short to be"
-                f" resolved at {1.0 / self.T_s:.0f} Hz; commission at {math.ceil(need):.0f} Hz"
-                " or more"
-            )
+        refuse_unresolved(tau, self.T_s, self.title, periods)
 
     def _completed(self, j: int) -> None:
         tau = self._tau(j)
@@ -485,6 +478,23 @@ class InductanceStep(Step):
 
     def summary(self) -> str:
         return f"L {self.f.L:.5g} H (steps within {self.f.notes['L_spread_percent']:.1f} %)"
+
+
+def refuse_unresolved(tau: float, T_s: float, title: str, periods: float = MIN_TAU_PERIODS) -> None:
+    """Stop (``CommissionError``, naming the rate that would do) if the electrical time
+    constant ``tau`` (s) is shorter than ``periods`` sampling periods ``T_s`` (s).
+
+    Used on the measured L/R, and before anything is energised on the L/R of a motor file
+    the user expects (a datasheet): at the rate given the voltage steps could tell nothing.
+    """
+    if tau < periods * T_s:
+        shown = f"{1e3 * tau:.3g} ms" if tau > 0 else "under a period"
+        need = MIN_TAU_PERIODS / tau if tau > 0 else 4.0 / T_s
+        raise CommissionError(
+            f"{title}: the electrical time constant L/R ({shown}) is too short to be"
+            f" resolved at {1.0 / T_s:.0f} Hz; commission at {math.ceil(need):.0f} Hz"
+            " or more"
+        )
 
 
 def _cycloid(s: float) -> tuple[float, float]:
