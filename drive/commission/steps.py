@@ -663,8 +663,9 @@ class SpinUpStep(_DqStep):
     the largest reference), which keeps the speed estimate's lag ``2 a / w_b`` to a per cent
     and leaves the stop a deceleration the current limit can always give. The step ends when
     the speed, corrected for that lag, reaches 0.95 of the test speed, or earlier if the
-    voltage reaches 70 % of its limit (the back-EMF test then runs at the speed reached). Its
-    record is the acceleration part of the inertia fit.
+    voltage reaches 70 % of its limit (the back-EMF test then runs at the speed reached). The
+    fit of the whole acceleration refines ``b0``, which plans the inertia step (a light
+    rotor's spin-up current is too close to the sensors' noise for J itself).
     """
 
     name = "spin_up"
@@ -958,8 +959,8 @@ class InertiaStep(_DqStep):
 
 class CoastStep(_DqStep):
     """Coast-down with the current regulated to zero (not open terminals: the inverter stays
-    in control), so that only friction decelerates; then the fit of J and B over the record
-    (acceleration, and the coast-down as a segment of its own) with ``k_t = 1.5 p psi_f``."""
+    in control), so that only friction decelerates; then the fit of B over its record with
+    ``k_t = 1.5 p psi_f`` and J from the inertia step (a coast-down fixes only B/J)."""
 
     name = "coast_down"
     title = "coast-down at zero current"
