@@ -20,7 +20,7 @@ copy is always one CRC rejection (``injected["corrupt"]`` equals the receivers' 
 rejections exactly, the CRC8H2F having Hamming distance 4 at 64 bits), and an intact second
 copy is one counter rejection (``REPEATED``).
 
-``parse_injection`` reads the ``--inject KIND=VALUE`` options of design.md and refuses a bad
+``parse_injection`` reads the ``--inject KIND=VALUE`` options of docs/design.md and refuses a bad
 one with a ``ValueError`` whose message is one line naming the option.
 """
 
@@ -50,7 +50,7 @@ COUNTED_KINDS = tuple(k for k in KINDS if k != "seed")
 
 @dataclass(frozen=True)
 class InjectionSpec:
-    """What to inject (design.md: ``--inject KIND=VALUE``).
+    """What to inject (docs/design.md: ``--inject KIND=VALUE``).
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """Value tables of the protocol: CiA 402 states and commands, fault codes.
 
-These numbers are on the wire (DBC ``VAL_`` tables); their names are contracts (design.md).
+These numbers are on the wire (DBC ``VAL_`` tables); their names are contracts (docs/design.md).
 """
 
 from __future__ import annotations

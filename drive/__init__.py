@@ -16,7 +16,7 @@ Frames
     the torque is ``1.5 * p * psi_f * i_q`` (eq. 2).
 Time
     Sampling instants ``t_k = k * T_s``. The voltage computed from the samples taken at t_k is
-    applied over [t_(k+1), t_(k+2)): one period of computation delay (design.md, timing).
+    applied over [t_(k+1), t_(k+2)): one period of computation delay (docs/design.md, timing).
 Parameters
     Physical parameters (``MotorParams``) are frozen dataclasses and describe one motor. The plant
     holds the motor's true parameters; each controller holds its own estimate. Tuning (gains,

@@ -155,7 +155,7 @@ def rate_limited(config: ControllerConfig, T_s: float) -> ControllerConfig:
     """The configuration with every bandwidth capped to what the sampling period supports.
 
     The paper's gains are for 10 kHz, where none of the caps bites. A bus that carries only
-    2-3.7 kHz (classic CAN, design.md) needs slower loops, in a fixed order of bandwidths:
+    2-3.7 kHz (classic CAN, docs/design.md) needs slower loops, in a fixed order of bandwidths:
 
     - the encoder speed estimator at most 0.5 / T_s (its Euler double pole at 1 - w_b T_s stays
       at or above 0.5);

@@ -1,9 +1,9 @@
 """Deadbeat model predictive current control (eq. 3), with or without the disturbance observer.
 
 The law solves the discrete current model (eq. 12) for the voltage that brings the current to
-its reference in one period. A digital drive applies that voltage one period late (design.md's
+its reference in one period. A digital drive applies that voltage one period late (docs/design.md's
 timing contract), which eq. 3 ignores; ``DelayMode`` selects how this is handled
-(paper-notes.md, "Computation delay"). With the observer (eq. 18) the predicted current and the
+(docs/control.md, "Computation delay"). With the observer (eq. 18) the predicted current and the
 disturbance come from the observer's one-step-ahead estimate z_1(k+1), z_2(k+1), which is at the
 same time the delay compensation.
 """

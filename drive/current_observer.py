@@ -1,4 +1,4 @@
-"""The current disturbance observer of section 5 (eqs. 19-31), as corrected in paper-notes.md.
+"""The current disturbance observer of section 5 (eqs. 19-31), as corrected in docs/control.md.
 
 Per axis, in discrete time (eq. 31 with its corrections):
 

@@ -15,7 +15,7 @@ import numpy as np
 from drive.trace import Trace
 
 BAND_RPM = 2.0
-"""Settling band of design.md, r/min."""
+"""Settling band of docs/design.md, r/min."""
 AVERAGE_S = 1e-3
 """Averaging window of the speed for band checks, s."""
 MIN_HOLD_S = 0.02

@@ -1,4 +1,4 @@
-"""The motor file of design.md (TOML): read, checked, and written.
+"""The motor file of docs/design.md (TOML): read, checked, and written.
 
 ::
 
@@ -19,8 +19,8 @@
     i_max = 20.0     # A, peak phase current (the current-vector limit)
     speed_max_rpm = 3000.0
 
-Every key is checked against the range below (``MOTOR_RANGES`` and friends; docs/motor-file.md
-gives the same table); a key that is missing, unknown, not a finite number or out of its range
+Every key is checked against the range below (``MOTOR_RANGES`` and friends; docs/inputs.md
+gives the same table, "Motor files"); a key that is missing, unknown, not a finite number or out of its range
 is refused with a ``MotorFileError`` whose message is one line naming the file, the table and
 the key; the CLI turns it into exit code 2.
 """

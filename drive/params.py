@@ -1,7 +1,7 @@
 """Physical parameters of the motor, the encoder and the inverter.
 
 Table 1 of the paper gives the defaults. The DC link (540 V) is the rectified 380 V mains, which
-the paper does not state (paper-notes.md).
+the paper does not state (docs/control.md).
 """
 
 from __future__ import annotations

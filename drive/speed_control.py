@@ -45,7 +45,7 @@ class SpeedCommand(NamedTuple):
 class PiSpeedController:
     """Baseline PI speed controller with an i_q limit and tracking anti-windup.
 
-    The paper's gains act on the speed error in r/min and give amperes (paper-notes.md).
+    The paper's gains act on the speed error in r/min and give amperes (docs/control.md).
 
     Parameters
     ----------
@@ -92,7 +92,7 @@ class AdrcSpeedController:
 
     Observer 1 (eq. 6) is implemented without a numerical derivative: with
     z_s2 = zeta + 2 w0 e_s1 and d(zeta)/dt = w0^2 e_s1 it is the same system
-    (paper-notes.md), with poles at -0.27 w0 and -3.73 w0. Observer 2 (eq. 7) uses
+    (docs/control.md), with poles at -0.27 w0 and -3.73 w0. Observer 2 (eq. 7) uses
     h = weight z_s2 + (1 - weight) z_2; the conventional LESO (eq. 10) is observer 2 alone
     with weight 0. Eq. 8: i_q = (kp (w* - w) - h) / b0.
 

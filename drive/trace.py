@@ -15,7 +15,7 @@ from drive.controller import ControlOutput
 SIGNALS: tuple[str, ...] = tuple(
     name for name in ControlOutput._fields if name not in ("u_alpha", "u_beta", "theta_e")
 )
-"""The ControlOutput fields kept in a trace (the telemetry signal names of design.md)."""
+"""The ControlOutput fields kept in a trace (the telemetry signal names of docs/design.md)."""
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """Tuning of the controllers and observers: gains, bandwidths and limits.
 
 The defaults are the paper's (section 6): PI kp = 0.14, ki = 6.4 with the speed error in r/min and
-the output in A (the only reading that reproduces the reported dip, paper-notes.md); ADRC
+the output in A (the only reading that reproduces the reported dip, docs/control.md); ADRC
 kp = 300 1/s and ESO bandwidth 300 rad/s; current-observer bandwidth 1500 rad/s. What the paper
 leaves open (current limit, speed estimator, adaptive-bandwidth floor and ceiling) is chosen here
 and explained beside each field.
@@ -29,7 +29,7 @@ class DelayMode(str, Enum):
         drive always has the delay).
     LITERAL
         Eq. 3 as printed on a plant with the real delay: the error poles are z^2 - z + r = 0,
-        a sustained oscillation at f_s/6 even with exact parameters (paper-notes.md).
+        a sustained oscillation at f_s/6 even with exact parameters (docs/control.md).
     TWO_STEP
         Predict i(k+1) from i(k) and the voltage being applied now, then solve for the voltage
         that reaches the reference at k+2: error poles z^2 = 1 - r, deadbeat at r = 1.
@@ -142,7 +142,7 @@ class AdrcSpeedTuning:
 
 @dataclass(frozen=True)
 class CurrentObserverTuning:
-    """Current disturbance observer, eqs. 19-31 as corrected in paper-notes.md.
+    """Current disturbance observer, eqs. 19-31 as corrected in docs/control.md.
 
     Parameters
     ----------

@@ -2,7 +2,7 @@
 
 ``MotorBench`` is what the simulated ECU drives each period: ``sample()`` at t_k, then
 ``step(u, tau_load, T_s)`` over [t_k, t_(k+1)). The one-period computation delay of the timing
-contract (design.md) is *not* modelled here: the caller decides which command it applies when.
+contract (docs/design.md) is *not* modelled here: the caller decides which command it applies when.
 """
 
 from __future__ import annotations

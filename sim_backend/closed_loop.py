@@ -1,9 +1,9 @@
 """The host's control law against the simulated bench, in one process and without a bus.
 
 This is the reference the bus runs are compared with: the same DriveController, the same
-MotorBench, the same one period of computation delay as design.md's timing contract (the voltage
-computed from the samples of t_k is applied over [t_(k+1), t_(k+2))), with no framing between
-them.
+MotorBench, the same one period of computation delay as docs/design.md's timing contract (the
+voltage computed from the samples of t_k is applied over [t_(k+1), t_(k+2))), with no framing
+between them.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ the fault reactions, every frame through the codec's ``Transmitter`` and ``Recei
 plays the bench's dynamometer (``LoadCommand``). It holds no bus, reads no clock and starts no
 thread: a runner hands it frames and the time, and puts the frames it returns on a bus.
 
-Timing (design.md)
+Timing (docs/design.md)
 ------------------
 At t_k the ECU samples and sends ``Feedback`` k. The ``VoltageCommand`` answering it (its
 ``feedback_counter`` equals ``Feedback`` k's alive counter, which is k mod 16: the ECU sends

@@ -1,4 +1,4 @@
-"""The paper's experiments for several controllers: runs, metrics, the JSON of design.md."""
+"""The paper's experiments for several controllers: runs, metrics, the JSON of docs/design.md."""
 
 from __future__ import annotations
 

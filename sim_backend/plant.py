@@ -24,7 +24,7 @@ first-order corrections keep the error near 1e-7 of rated current per period eve
 acceleration: the true angle lags the linear one by ``0.5 acc_e t (T - t)`` within the period
 (i_q is 20 A/rad sensitive to the frame angle), and the rotor angle depends on the torque's shape
 within the period, not only on its mean. The cost is about 2.7 us per step on the reference
-machine (``benchmarks/plant_step.py``).
+machine (``plant_step_us`` of ``drive bench loop``).
 
 Interior motor (``L_d != L_q``): classic RK4 on the four states in the rotor frame with
 ``substeps`` steps per period (default 4): about 1e-9 of rated current per period at the highest
@@ -211,7 +211,8 @@ class PmsmPlant:
             Length of the period, s.
         """
         # One function body for the hot surface-motor path: at ~30 ns per Python operation a
-        # helper call or a complex() constructor is worth avoiding (see benchmarks/plant_step.py).
+        # helper call or a complex() constructor is worth avoiding (``drive bench loop``
+        # measures the step).
         if T_s != self._cached_T_s:
             if not T_s > 0.0:
                 raise ValueError(f"T_s must be positive, got {T_s!r}")

@@ -1,4 +1,4 @@
-"""The dependency direction of design.md, checked by parsing every module's imports.
+"""The dependency direction of docs/design.md, checked by parsing every module's imports.
 
 cli -> (drive, sim_backend) -> can_protocol; drive never imports sim_backend or cli;
 cli.web (the live view's server and loop threads) imports no other part of cli;

@@ -1,4 +1,4 @@
-"""`drive bench loop` runs and reports the keys of design.md (no timing is asserted)."""
+"""`drive bench loop` runs and reports the keys of docs/design.md (no timing is asserted)."""
 
 from __future__ import annotations
 

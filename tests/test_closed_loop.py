@@ -52,7 +52,7 @@ def test_stable_in_every_mismatch_scenario(name: str, controller: str) -> None:
 
 
 def test_observer_suppresses_the_fs4_oscillation_of_the_doubled_model_inductance() -> None:
-    # r = L_model / L_true = 2: two-step prediction alone has poles z^2 = -1 (paper-notes.md).
+    # r = L_model / L_true = 2: two-step prediction alone has poles z^2 = -1 (docs/control.md).
     base = run("inductance_0p5x", "baseline_paper")
     imp = run("inductance_0p5x", "improved_paper")
     assert imp["id_pp_a"] < 0.5 * base["id_pp_a"]

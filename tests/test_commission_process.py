@@ -136,7 +136,7 @@ def test_commission_over_udp_multicast_meets_the_targets(
         assert abs(got[name] / truth[name] - 1.0) < tol, (name, got, truth)
     offset_error = math.remainder(summary["encoder_offset_rad"] - TRUE.encoder.offset, 2 * math.pi)
     assert abs(offset_error) < OFFSET_TOL
-    # The file says what the JSON says, in design.md's format.
+    # The file says what the JSON says, in docs/design.md's format.
     assert summary["motor_file"] == str(found_file)
     found = load_motor_file(found_file)
     assert (got["R"], got["L"]) == (found.motor.R, found.motor.L)

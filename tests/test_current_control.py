@@ -2,7 +2,7 @@
 
 The closed loop of one axis at standstill (w_e = 0) is linear. Its matrix is identified by
 driving the real controller objects with unit states and an exact (zero-order-hold) RL plant,
-and its eigenvalues are compared with paper-notes.md's analysis: literal eq. 3 with the delay,
+and its eigenvalues are compared with docs/control.md's analysis: literal eq. 3 with the delay,
 z^2 - z + r = 0; two-step prediction, z^2 = 1 - r; with r = L_model / L_true.
 """
 
@@ -132,7 +132,7 @@ def test_observer_compensated_deadbeat_is_stable_over_mismatch(r: float) -> None
 
 
 def test_observer_error_dynamics_double_pole_at_1_minus_wc0_ts() -> None:
-    """beta_1 = 2 w_c0 - R / L (paper-notes.md, eq. 23): a double pole at 1 - w_c0 T_s."""
+    """beta_1 = 2 w_c0 - R / L (docs/control.md, eq. 23): a double pole at 1 - w_c0 T_s."""
     motor = MotorParams()
     w_c0 = 1500.0
     cols = []
@@ -194,7 +194,7 @@ def test_adaptive_bandwidth_follows_eq29_within_floor_and_ceiling() -> None:
     tuning = CurrentObserverTuning()
     obs = CurrentDisturbanceObserver(motor, tuning, T_S)
     w_e_1000 = 4 * 1000 * 2 * math.pi / 60
-    # e_max = 1.6 A gives about 1500 rad/s at 1000 r/min (paper-notes.md).
+    # e_max = 1.6 A gives about 1500 rad/s at 1000 r/min (docs/control.md).
     assert obs.bandwidth(w_e_1000) == pytest.approx(1500.0, rel=0.01)
     assert obs.bandwidth(0.0) == tuning.w_c0_min
     assert obs.bandwidth(-1e5) == tuning.w_c0_max

@@ -1,4 +1,4 @@
-"""The motor file of design.md: round trip, and one clear line for every bad value."""
+"""The motor file of docs/design.md: round trip, and one clear line for every bad value."""
 
 from __future__ import annotations
 

@@ -86,7 +86,7 @@ def test_observer_frequency_response(tuning: AdrcSpeedTuning, reference, w: floa
 
 
 def test_coupled_observer_tracks_the_disturbance_with_unit_dc_gain() -> None:
-    # With w' = f (u = 0), h / f = H(s) / s; its DC gain is 1 (paper-notes.md).
+    # With w' = f (u = 0), h / f = H(s) / s; its DC gain is 1 (docs/control.md).
     for c in (0.0, 0.5, 1.0):
         s = 1j * 1e-3
         assert abs(g_coupled(s, c) / s - 1.0) < 1e-4

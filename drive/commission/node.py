@@ -122,7 +122,7 @@ class CommissionResult:
     notes: Mapping[str, float] = field(default_factory=dict)
 
     def motor_file(self) -> MotorFile:
-        """The motor file of design.md for these values (the DC link as the ECU reported it;
+        """The motor file of docs/design.md for these values (the DC link as the ECU reported it;
         no dead time and no ratings: commissioning does not measure them)."""
         return MotorFile(
             MotorParams(
@@ -139,7 +139,7 @@ class CommissionResult:
         )
 
     def as_dict(self) -> dict[str, float]:
-        """The values under the keys of design.md's ``drive commission --json``."""
+        """The values under the keys of docs/design.md's ``drive commission --json``."""
         return {
             "R_ohm": self.R,
             "L_h": self.L,

@@ -1,7 +1,7 @@
 """The identification steps: small objects that say, period by period, what voltage to command.
 
 Each step gets the samples of one period (``PeriodInput``) and returns the alpha-beta voltage
-to apply over the period after next (the one-period computation delay of design.md: the
+to apply over the period after next (the one-period computation delay of docs/design.md: the
 voltage returned for the samples of t_k acts over [t_(k+1), t_(k+2))). When it has seen enough
 it sets ``done`` and writes what it estimated into the shared ``Findings``; later steps are
 built from those findings (a step is constructed only when its turn comes), so each is tuned
