@@ -500,10 +500,15 @@ def run_scenario(sc: Scenario, model: MotorFile, true: MotorFile) -> dict[str, A
     model error; this is the same wiring (``sim_backend.bus_run``) with plant and model apart.
     """
     T_s = 1e-4
-    bench = BenchConfig(T_s=T_s, encoder=true.encoder)
+    bench = BenchConfig(T_s=T_s, inverter=true.inverter, encoder=true.encoder)
     mb = make_bench(sc, true.motor, bench)
-    ecu = EcuNode(mb, EcuConfig(lockstep=True, hold_speed_while_disabled=True))
-    ctrl = DriveController(model.motor, model.encoder, InverterParams(), PRESETS["improved"], T_s)
+    ecu_config = EcuConfig.sized_for(
+        true.inverter, true.limits, lockstep=True, hold_speed_while_disabled=True
+    )
+    ecu = EcuNode(mb, ecu_config)
+    # The drive's data that commissioning does not measure (dead time, ratings) are the user's.
+    inverter = replace(model.inverter, t_dead=true.inverter.t_dead)
+    ctrl = DriveController(model.motor, model.encoder, inverter, PRESETS["improved"], T_s)
     host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, HostConfig(T_s=T_s))
     dyno = DynoNode(sc.tau_load.value, T_s, 1)
     channel = unique_virtual_channel("roundtrip")
@@ -525,7 +530,8 @@ def run_scenario(sc: Scenario, model: MotorFile, true: MotorFile) -> dict[str, A
 
 
 ROUND_TRIP_TOLERANCE = {
-    # Absolute tolerances: the true-parameter metrics are a few r/min and tens of ms.
+    # Absolute tolerances for metrics of a few r/min and tens of ms; speed deviations are
+    # also allowed 5 % of their size (``_tolerance``), for drives whose response is large.
     "overshoot_rpm": 1.0,
     # Settling to +-2 r/min is the first time the speed stays in a band that the response's
     # ripple grazes: with the true file alone, sensor-noise seeds 0-3 give 42.5, 29.8, 29.9
@@ -560,8 +566,15 @@ def assert_round_trip(
                     # compared; the settling must still exist.
                     assert math.isfinite(b), (name, key, with_true, with_found)
                     continue
-                assert abs(b - a) <= tol, (name, key, with_true, with_found)
+                assert abs(b - a) <= _tolerance(key, tol, a), (name, key, with_true, with_found)
     return out
+
+
+def _tolerance(key: str, absolute: float, value: float) -> float:
+    """The round trip's tolerance: absolute, or for a speed deviation 5 % of its size when
+    that is larger (the 48 V servo's 200 r/min step overshoots by about 100 r/min under the
+    rule-based preset: 1 r/min would ask the identified file for 1 %)."""
+    return max(absolute, 0.05 * abs(value)) if key.endswith("_rpm") else absolute
 
 
 def _near_band(a: dict[str, Any], b: dict[str, Any]) -> bool:
