@@ -187,6 +187,14 @@ class Lockstep:
         (the ECU's t_k) keeps their timeouts deterministic.
     pacer : PacedNode or None
         One of ``nodes``: called with ``deadline`` after every round that moved no frame.
+    pacers : sequence of PacedNode
+        Several axes on one bus, each paced by its own node (instead of ``pacer``): after a
+        round in which no frame of an axis moved (sent or received), that axis's pacer is
+        called with ``deadline``, whatever the other axes did, so that each axis runs as it
+        would alone on the bus.
+    axis_of : callable or None
+        With ``pacers``: the index in ``pacers`` of the axis a frame identifier belongs to, or
+        None for a frame of no axis (another device's).
     """
 
     buses: Sequence[can.BusABC]
@@ -196,11 +204,21 @@ class Lockstep:
     clock: Callable[[], float] = time.monotonic
     node_clock: Callable[[], float] | None = None
     pacer: PacedNode | None = None
+    pacers: Sequence[PacedNode] = ()
+    axis_of: Callable[[int], int | None] | None = None
     sent: int = field(default=0, init=False)
     deadlines: int = field(default=0, init=False)
     # Frames each bus holds unread, by position in ``buses``: counting them spares the empty
     # polls (a timed-out queue read costs as much as a frame).
     _pending: list[int] = field(default_factory=list, init=False, repr=False)
+    # Per axis of ``pacers``: whether a frame of it moved in the present round.
+    _moved: list[bool] = field(default_factory=list, init=False, repr=False)
+
+    def _note(self, fid: int) -> None:
+        assert self.axis_of is not None
+        axis = self.axis_of(fid)
+        if axis is not None:
+            self._moved[axis] = True
 
     def _sender(self, index: int) -> Callable[[list[Frame]], None]:
         """The function that puts a node group's frames on its bus, counting them for the
@@ -210,10 +228,13 @@ class Lockstep:
         pending = self._pending
         timestamp = self.timestamp
         monitor = self.monitor
+        note = self._note if self.pacers else None
 
         def sender(frames: list[Frame]) -> None:
             ts = timestamp()
             for frame in frames:
+                if note is not None:
+                    note(frame[0])
                 msg = to_message(frame, ts)
                 send(msg)
                 for i in others:
@@ -229,6 +250,9 @@ class Lockstep:
             raise ValueError(f"{len(self.buses)} buses for {len(self.nodes)} node groups")
         if len(self._pending) != len(self.buses):
             self._pending[:] = [0] * len(self.buses)
+        if self.pacers and (self.pacer is not None or self.axis_of is None):
+            raise ValueError("pacers need axis_of, and replace pacer")
+        self._moved[:] = [False] * len(self.pacers)
         groups = []
         for i, entry in enumerate(self.nodes):
             group: tuple[Node, ...] = tuple(entry) if isinstance(entry, Sequence) else (entry,)
@@ -254,12 +278,16 @@ class Lockstep:
         pending = self._pending
         served = []
         pacer = None  # the pacer's deadline, and the sender of its bus
-        for i, (send, group) in enumerate(self._groups()):
+        groups = self._groups()
+        for i, (send, group) in enumerate(groups):
             on_frames = tuple(node.on_frame for node in group)
             ticks = tuple(node.tick for node in group)
             served.append((i, self.buses[i].recv, send, on_frames, ticks))
             if self.pacer is not None and self.pacer in group:
                 pacer = (self.pacer.deadline, send)
+        axes = [(p.deadline, self._sender_of(p, groups)) for p in self.pacers]
+        axis_moved = self._moved
+        note = self._note if axes else None
         # Poll every bus until empty in the first round: a run interrupted between a send and
         # its count (Ctrl-C lands anywhere) must not leave a frame unread in the next run.
         pending[:] = [1 << 30] * len(pending)
@@ -276,6 +304,8 @@ class Lockstep:
                         break
                     moved = True
                     fid = frame_id_of(msg)
+                    if note is not None:
+                        note(fid)
                     data = bytes(msg.data)
                     for on_frame in on_frames:
                         out = on_frame(fid, data, now)
@@ -287,6 +317,14 @@ class Lockstep:
                         moved = True
                         send(out)
             rounds += 1
+            for a, (deadline, send) in enumerate(axes):
+                if not axis_moved[a]:
+                    self.deadlines += 1
+                    out = deadline(node_clock())
+                    if out:
+                        moved = True
+                        send(out)
+                axis_moved[a] = False
             if not moved and pacer is not None:
                 self.deadlines += 1
                 out = pacer[0](node_clock())
@@ -298,6 +336,16 @@ class Lockstep:
             elif self.clock() - last_progress > stall_timeout_s:
                 raise LockstepStalled(f"no frame moved for {stall_timeout_s:g} s")
         return rounds
+
+    @staticmethod
+    def _sender_of(
+        node: Node, groups: list[tuple[Callable[[list[Frame]], None], tuple[Node, ...]]]
+    ) -> Callable[[list[Frame]], None]:
+        """The sender of the bus that ``node`` is on."""
+        for send, group in groups:
+            if node in group:
+                return send
+        raise ValueError("every pacer must be one of the nodes")
 
     def wind_down(self, done: Callable[[], bool], grace_s: float) -> bool:
         """Go on serving the nodes until ``done()`` (a node walking its peer to a safe state

@@ -14,16 +14,18 @@ waits for a wall-clock timeout. Fault injection (``inject``) wraps the ECU in
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import can
 import numpy as np
 
+from can_protocol import LAYOUT_OF, frame_id
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import NO_INJECTION, InjectionSpec, empty_counts
-from can_protocol.runner import Lockstep, Node
+from can_protocol.runner import Frame, Lockstep, Node
 from can_protocol.secoc import SecOC
+from drive.axes import AxesSupervisor, OnFault
 from drive.controller import ControllerConfig, DriveController
 from drive.host import HostConfig, HostNode, HostReport
 from drive.params import MotorParams
@@ -155,7 +157,6 @@ def run_nodes(
     power stage off; then the interrupt propagates. The log's last Status says so.
     """
     ecu, node, host, dyno = nodes.ecu, nodes.ecu_node, nodes.host, nodes.dyno
-    faulty = node if isinstance(node, InjectedEcu) else None
     channel = channel or unique_virtual_channel("run")
     # Two buses: the ECU's, and one shared by the host and the bench's dynamometer, which need
     # only the ECU's frames (each frame is then copied once, not twice).
@@ -182,6 +183,13 @@ def run_nodes(
     finally:
         for b in buses:
             b.shutdown()
+    return _result(nodes, sched)
+
+
+def _result(nodes: StackNodes, sched: Lockstep) -> BusRunResult:
+    """What one axis of a finished lockstep run produced."""
+    ecu, node, host = nodes.ecu, nodes.ecu_node, nodes.host
+    faulty = node if isinstance(node, InjectedEcu) else None
     assert host.recorder is not None
     trace = host.recorder.build()
     if isinstance(ecu.bench, ProbedBench) and host.started_period >= 0:
@@ -205,3 +213,104 @@ def run_nodes(
         late_commands=ecu.late_commands,
         deadlines=sched.deadlines,
     )
+
+
+class OnAxisClock:
+    """A node of one axis, handed its own ECU's time (t_k) whatever the scheduler's clock.
+
+    Axes on one lockstep bus advance in the same rounds while their frames flow, but one whose
+    command was lost waits for its deadline alone: each axis's timeouts then stay what they
+    would be on a bus of its own.
+    """
+
+    def __init__(self, node: Node, ecu: EcuNode) -> None:
+        self.node = node
+        self.ecu = ecu
+        self._deadline: Callable[[float], list[Frame]] | None = getattr(node, "deadline", None)
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """A frame, at the axis's time."""
+        return self.node.on_frame(arbitration_id, data, self.ecu.t)
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes, the axis's time."""
+        return self.node.tick(self.ecu.t)
+
+    def deadline(self, now: float) -> list[Frame]:
+        """The axis's pacing ECU: no answer will come this period."""
+        assert self._deadline is not None
+        return self._deadline(self.ecu.t)
+
+
+def axis_index(node_ids: Sequence[int]) -> Callable[[int], int | None]:
+    """The position in ``node_ids`` of the axis a frame identifier belongs to (any message of
+    the protocol for that node), or None for another device's frame."""
+    index = {
+        frame_id(layout.message_type, node): i
+        for i, node in enumerate(node_ids)
+        for layout in LAYOUT_OF.values()
+    }
+    return index.get
+
+
+def run_axes(
+    axes: Sequence[StackNodes],
+    *,
+    on_fault: OnFault = OnFault.STOP_ALL,
+    log: can.Listener | None = None,
+    channel: str | None = None,
+    others: Sequence[Node] = (),
+) -> tuple[list[BusRunResult], AxesSupervisor]:
+    """Run several axes (each from ``make_nodes``, distinct node ids) on one virtual bus in
+    lockstep, one host process serving every axis.
+
+    The simulated ECUs share one bus connection, the hosts and dynamometers another: two buses
+    whatever the number of axes, so that the cost per axis stays flat (python-can's virtual
+    bus copies every frame once per other bus). Each axis is paced by its own ECU and sees its
+    own ECU's time, so that, with the same seeds, an axis puts the same frames on the bus as
+    it would alone (``run_nodes``). ``on_fault`` decides whether a fault on one axis stops the
+    others (``AxesSupervisor``). Ctrl-C stops every axis as ``run_nodes`` stops one.
+
+    Returns
+    -------
+    results : list of BusRunResult
+        One per axis, in the order of ``axes``; ``bus_frames`` and ``deadlines`` are the bus's.
+    supervisor : AxesSupervisor
+        Which axes the policy stopped (``stopped_by``).
+    """
+    ecus = [a.ecu for a in axes]
+    pacers = [OnAxisClock(a.ecu_node, a.ecu) for a in axes]
+    hosts = [OnAxisClock(n, a.ecu) for a in axes for n in (a.host, a.dyno)]
+    supervisor = AxesSupervisor([a.host for a in axes], on_fault)
+    channel = channel or unique_virtual_channel("axes")
+    buses = [
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        for _ in range(2 + len(others))
+    ]
+    try:
+        sched = Lockstep(
+            buses,
+            [pacers, hosts, *others],
+            timestamp=lambda: max(e.t for e in ecus),
+            monitor=log.on_message_received if log is not None else None,
+            node_clock=lambda: max(e.t for e in ecus),
+            pacers=pacers,
+            axis_of=axis_index([a.host.config.node_id for a in axes]),
+        )
+        sched.start(
+            [
+                [f for a in axes for f in a.ecu_node.start(0.0)],
+                [f for a in axes for f in a.dyno.start()],
+                *([] for _ in others),
+            ]
+        )
+        try:
+            sched.run(supervisor.poll)
+        except KeyboardInterrupt:
+            supervisor.abort()
+            sched.wind_down(lambda: all(a.host.done for a in axes), STOP_GRACE_S)
+            raise
+    finally:
+        for b in buses:
+            b.shutdown()
+    return [_result(a, sched) for a in axes], supervisor

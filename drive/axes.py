@@ -1,0 +1,68 @@
+"""Several axes driven by one host: what a fault on one of them does to the others.
+
+A rig (a dynamometer, a dual-motor bench, a robot's joints) wants every axis stopped when one
+faults: ``OnFault.STOP_ALL``. A fleet test, whose axes are independent samples, wants the others
+to run on: ``OnFault.STOP_AXIS``. The faulted axis's own ``HostNode`` has already stopped it
+safely (DISABLE_VOLTAGE on a fault, or on a silent ECU); the policy only decides about the
+others. Sans-I/O: the runner calls ``poll`` once per round or loop iteration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from enum import StrEnum
+
+from drive.cia402 import State
+from drive.host import HostNode, HostReport
+
+
+class OnFault(StrEnum):
+    """What a fault on one axis does to the others (``drive run --on-fault``)."""
+
+    STOP_ALL = "stop-all"
+    STOP_AXIS = "stop-axis"
+
+
+def faulted(report: HostReport) -> bool:
+    """The drive or the host faulted (a fault reported, the ECU fell silent, a second master)."""
+    return bool(
+        report.faults
+        or report.host_fault is not None
+        or report.final_state in (State.FAULT, State.FAULT_REACTION_ACTIVE)
+    )
+
+
+class AxesSupervisor:
+    """The hosts of several axes on one bus, and the fault policy between them.
+
+    Parameters
+    ----------
+    hosts : sequence of HostNode
+        One per axis, each supervising its own ECU.
+    on_fault : OnFault
+        Whether a fault on one axis stops the others.
+    """
+
+    def __init__(self, hosts: Sequence[HostNode], on_fault: OnFault = OnFault.STOP_ALL) -> None:
+        self.hosts = tuple(hosts)
+        self.on_fault = on_fault
+        self.stopped_by: list[int | None] = [None] * len(self.hosts)
+        """Per axis: the node id of the faulted axis that stopped it, or None."""
+        self._tripped = False
+
+    def poll(self) -> bool:
+        """Apply the policy to what the hosts saw so far; True once every axis is done."""
+        if self.on_fault is OnFault.STOP_ALL and not self._tripped:
+            culprit = next((h for h in self.hosts if faulted(h.report)), None)
+            if culprit is not None:
+                self._tripped = True
+                for i, host in enumerate(self.hosts):
+                    if host is not culprit and not host.done:
+                        self.stopped_by[i] = culprit.config.node_id
+                        host.abort()
+        return all(h.done for h in self.hosts)
+
+    def abort(self) -> None:
+        """Stop every axis (Ctrl-C, an error)."""
+        for host in self.hosts:
+            host.abort()
