@@ -150,9 +150,10 @@ def check_budget_or_fail(
     options: dict[str, Any] | None = None,
     other_load_percent: float = 0.0,
     authenticated: bool = False,
+    nodes: int = 1,
 ) -> float | None:
     """Refuse, before the bus is opened, a configuration the bus cannot carry (other devices'
-    traffic, ``other_load_percent``, included).
+    traffic, ``other_load_percent``, included; ``nodes`` axes, each with this traffic).
 
     Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
     """
@@ -173,6 +174,7 @@ def check_budget_or_fail(
         telemetry_frames_per_s=telemetry_frames_per_s,
         other_load_percent=other_load_percent,
         authenticated=authenticated,
+        nodes=nodes,
     )
     try:
         return check_bus_budget(traffic)

@@ -14,7 +14,7 @@ import math
 import os
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import replace
 from pathlib import Path
@@ -25,9 +25,10 @@ import typer
 
 from can_protocol.inject import InjectionSpec, parse_injection
 from can_protocol.realtime import realtime_process
-from can_protocol.runner import run_realtime
+from can_protocol.runner import Node, run_realtime
 from can_protocol.secoc import SecOC
 from cli import exitcodes
+from cli.axes import AxisSpec, axes_or_fail
 from cli.busopts import (
     Bitrate,
     BusKwargs,
@@ -69,14 +70,14 @@ from cli.common import (
     write_failed,
 )
 from cli.plots import plot_run
-from drive.cia402 import State
+from drive.axes import AxesSupervisor, OnFault, faulted
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode, HostReport
 from drive.inputs import Range
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
 from sim_backend.background import BackgroundConfig, BackgroundNode
-from sim_backend.bus_run import STOP_GRACE_S, make_nodes, run_nodes
+from sim_backend.bus_run import STOP_GRACE_S, BusRunResult, make_nodes, run_axes, run_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
 from sim_backend.scenarios import SPEED_RPM, MetricKind, Scenario
@@ -108,6 +109,35 @@ Background = Annotated[
         " the protocol and J1939-style extended frames, random payloads, seeded by --seed.",
     ),
 ]
+
+AxisOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--axis",
+        metavar="NODE[:MOTOR.toml]",
+        help="Drive this node (repeatable: several axes from one host, one bus), with its own"
+        " motor file (default --motor). Replaces --node.",
+    ),
+]
+AxesFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--axes",
+        help="TOML file with an [axes] table, one [axes.NODE] per axis: motor, controller,"
+        " scenario or speed_rpm, seed, inject (docs/axes.md).",
+    ),
+]
+OnFaultOpt = Annotated[
+    OnFault,
+    typer.Option(
+        "--on-fault",
+        help="Several axes: a fault on one stops it; stop-all stops the others too (a rig),"
+        " stop-axis lets them run on (a fleet test).",
+    ),
+]
+
+OUTCOME_RANK = ("completed", "stopped", "unstable", "fault")
+"""Outcomes from best to worst: the top level of a several-axes run reports the worst axis."""
 
 BUS_ERRORS = (can.CanError, OSError)
 """What a failing bus raises: python-can's errors (bus-off, a send that fails) and the OS's
@@ -193,11 +223,7 @@ def write_trace_csv(trace: Trace, path: Path) -> None:
 def outcome(report: HostReport, metrics: dict[str, Any]) -> str:
     """How a run ended: ``completed``, ``fault`` (the drive or the host faulted) or
     ``unstable`` (no fault, but the scenario's metrics say the loop did not hold)."""
-    if (
-        report.faults
-        or report.host_fault is not None
-        or report.final_state in (State.FAULT, State.FAULT_REACTION_ACTIVE)
-    ):
+    if faulted(report):
         return "fault"
     if metrics.get("stable") is False:
         return "unstable"
@@ -219,21 +245,23 @@ def sigterm_as_interrupt() -> Iterator[None]:
 
 
 def run_remote(
-    host: HostNode,
-    dyno: DynoNode | None,
+    axes: AxesSupervisor,
+    dynos: Sequence[DynoNode],
     bus: can.BusABC,
     log: can.Listener | None,
     spin_s: float = 0.0,
 ) -> None:
-    """Serve the host (and the bench's dynamometer) on a real-time bus until done.
+    """Serve the hosts of the axes (and the bench's dynamometers) on a real-time bus until
+    every axis is done, the fault policy applied on the way (``AxesSupervisor.poll``).
 
-    Ctrl-C asks the ECU to switch its power stage off and waits, at most ``STOP_GRACE_S``, for
-    it to say so.
+    Ctrl-C asks every ECU to switch its power stage off and waits, at most ``STOP_GRACE_S``,
+    for them to say so.
     ``spin_s`` is the runner's busy-wait window before each tick and each Feedback due (see
     ``run_realtime``).
     """
-    nodes = [host] if dyno is None else [host, dyno]
-    first = [] if dyno is None else dyno.start()
+    hosts = axes.hosts
+    nodes: list[Node] = [*hosts, *dynos]
+    first = [f for d in dynos for f in d.start()]
     monitor = log.on_message_received if log is not None else None
     try:
         # The host takes the lowest core, an ECU simulated on this machine the highest.
@@ -243,16 +271,16 @@ def run_remote(
                 bus,
                 nodes,
                 1e-3,
-                lambda: host.done,
+                axes.poll,
                 first_frames=first,
                 monitor=monitor,
                 spin_s=spin_s,
-                rx_period_s=host.config.T_s if spin_s else None,
+                rx_period_s=hosts[0].config.T_s if spin_s else None,
             )
     except BUS_ERRORS:
         # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches
         # the power stage off anyway when the commands stop), then let the caller report.
-        for frame in host.stop_request():
+        for frame in (f for host in hosts for f in host.stop_request()):
             try:
                 bus.send(can.Message(arbitration_id=frame[0], data=frame[1], is_extended_id=False))
             except BUS_ERRORS:
@@ -260,13 +288,13 @@ def run_remote(
         raise
     except KeyboardInterrupt:
         stderr.print("interrupted: switching the power stage off")
-        host.abort()
+        axes.abort()
         deadline = time.monotonic() + STOP_GRACE_S
         run_realtime(
             bus,
-            [host],
+            hosts,
             1e-3,
-            lambda: host.done or time.monotonic() > deadline,
+            lambda: all(h.done for h in hosts) or time.monotonic() > deadline,
             monitor=monitor,
         )
         raise
@@ -312,6 +340,9 @@ def run(
         int, typer.Option("--telemetry-decimation", help="Telemetry every N periods (0: off).")
     ] = 10,
     node: Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")] = 1,
+    axis: AxisOpt = None,
+    axes_file: AxesFile = None,
+    on_fault: OnFaultOpt = OnFault.STOP_ALL,
     peer_timeout: Annotated[
         float,
         typer.Option(
@@ -360,9 +391,21 @@ def run(
         fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
     if remote and background is not None:
         fail("--background simulates the embedded ECU's bus; on a bus, give it to `drive sim`")
-    others = background_from_option(background, seed, node)
     options = bus_kwargs_or_fail(bus_kwargs)
     key = key_or_fail(key_file)
+    axes = axes_or_fail(
+        axis,
+        path_option("--axes", str(axes_file)) if axes_file is not None else None,
+        motor=motor,
+        controller=controller,
+        scenario=scenario,
+        speed_rpm=speed,
+        seed=seed,
+        inject=inject,
+    )
+    if axes and node != 1:
+        fail("give --node for one axis, or --axis/--axes for several, not both")
+    others = background_from_option(background, seed, axes[0].node if axes else node)
     load = None
     if remote:
         load = check_budget_or_fail(
@@ -375,6 +418,7 @@ def run(
             telemetry_fps,
             options,
             authenticated=key is not None,
+            nodes=max(1, len(axes)),
         )
     hc = HostConfig(
         node_id=node,
@@ -383,6 +427,24 @@ def run(
         feedback_timeout_s=peer_timeout,
         status_timeout_s=peer_timeout,
     )
+    if axes:
+        run_several(
+            axes,
+            hc,
+            duration,
+            (tuning, bandwidth, i_max),
+            on_fault=on_fault,
+            dyno=dyno,
+            others=others,
+            key=key,
+            bus=(interface, channel, bitrate, fd, data_bitrate, options) if remote else None,
+            spin_s=spin_s,
+            out=out,
+            json_out=json_out,
+            load=load,
+            t_command=t_command,
+        )
+        return
     try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
         if remote:
             dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
@@ -423,7 +485,9 @@ def run(
                 else:
                     bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
                     try:
-                        run_remote(host, dn, bus, log, spin_s)
+                        run_remote(
+                            AxesSupervisor([host]), [] if dn is None else [dn], bus, log, spin_s
+                        )
                     finally:
                         # A bus that already failed may fail to close too: reported below.
                         with suppress(*BUS_ERRORS):
@@ -447,6 +511,33 @@ def run(
     if out_dir is not None:
         write_outputs(out_dir, trace, f"{sc.name} / {controller}")
     summary = {
+        **run_summary(
+            controller, sc, report, ended, (rx_rejected, rx_foreign), injected, missed, metrics
+        ),
+        "bus_load_percent": load,
+        "warnings": report.warnings,
+        "startup": startup_times(report, t_command if remote else 0.0),
+        "out_dir": str(out_dir) if out_dir is not None else None,
+        **extra,
+    }
+    report_run(summary, json_out)
+    if ended != "completed":
+        raise typer.Exit(exitcodes.FAULT)
+
+
+def run_summary(
+    controller: str,
+    sc: Scenario,
+    report: HostReport,
+    ended: str,
+    rx: tuple[dict[str, int], dict[str, int]],
+    injected: dict[str, int],
+    missed: int,
+    metrics: dict[str, Any],
+) -> dict[str, Any]:
+    """The summary of one axis (design.md's keys, ``controller`` to ``metrics``); ``rx`` is
+    the host's rejected and foreign frame counts."""
+    return {
         "controller": controller,
         "scenario": sc.name,
         "outcome": ended,
@@ -457,22 +548,14 @@ def run(
         "frames": {
             "sent": report.sent,
             "received": report.received,
-            "rejected": rx_rejected,
-            "foreign": rx_foreign,
+            "rejected": rx[0],
+            "foreign": rx[1],
         },
         "injected": injected,
         "missed_deadlines": missed,
         "coasted_periods": report.coasted_periods,
         "metrics": metrics,
-        "bus_load_percent": load,
-        "warnings": report.warnings,
-        "startup": startup_times(report, t_command if remote else 0.0),
-        "out_dir": str(out_dir) if out_dir is not None else None,
-        **extra,
     }
-    report_run(summary, json_out)
-    if ended != "completed":
-        raise typer.Exit(exitcodes.FAULT)
 
 
 def report_run(summary: dict[str, Any], json_out: bool) -> None:
@@ -523,3 +606,148 @@ def write_outputs(out_dir: Path, trace: Trace, title: str) -> None:
     except OSError as exc:
         write_failed(path, exc)
     stderr.print(f"wrote {out_dir}/{{{FRAMES_LOG}, trace.csv, run.png}}")
+
+
+def run_several(
+    axes: list[AxisSpec],
+    hc: HostConfig,
+    duration: float | None,
+    tune: tuple[Path | None, list[str] | None, float | None],
+    *,
+    on_fault: OnFault,
+    dyno: bool,
+    others: BackgroundNode | None,
+    key: bytes | None,
+    bus: tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]] | None,
+    spin_s: float,
+    out: str | None,
+    json_out: bool,
+    load: float | None,
+    t_command: float,
+) -> None:
+    """`drive run` with several axes: every input checked, then one loop serving them all,
+    on the embedded bus (lockstep) or on ``bus`` (real time); the summary of the worst axis
+    at the top, with ``"axes"``, one entry per axis."""
+    T_s = hc.T_s
+    plans = []
+    for a in axes:
+        mf = bench_motor_from_option(a.motor)
+        sc = resolve_scenario(a.scenario, a.speed_rpm, duration, T_s)
+        cfg = tuned_controller_or_fail(a.controller, mf, T_s, *tune)
+        spec = injection_from_option(a.inject)
+        if bus is not None and spec.active:
+            fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
+        plans.append((a, mf, sc, cfg, spec, replace(hc, node_id=a.node)))
+    try:
+        if bus is None:
+            stacks = [
+                make_nodes(
+                    sc,
+                    cfg,
+                    mf.motor,
+                    BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=a.seed),
+                    ahc,
+                    spec,
+                    key=key,
+                )
+                for a, mf, sc, cfg, spec, ahc in plans
+            ]
+            hosts = [st.host for st in stacks]
+        else:
+            hosts = [
+                HostNode(
+                    DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s),
+                    sc.speed_ref_rpm.value,
+                    sc.duration,
+                    ahc,
+                    secoc=None if key is None else SecOC(key),
+                )
+                for a, mf, sc, cfg, spec, ahc in plans
+            ]
+            dynos = [DynoNode(sc.tau_load.value, T_s, a.node) for a, _, sc, *_ in plans if dyno]
+    except ValueError as exc:
+        fail(f"cannot {'control' if bus is not None else 'simulate'} this drive: {exc}")
+    out_dir = out_dir_or_fail("--out", path_option("--out", out))
+    where = "embedded simulated ECUs (lockstep)" if bus is None else "the bus (real time)"
+    stderr.print(
+        f"running {len(axes)} axes (nodes {', '.join(str(a.node) for a in axes)}) on {where}"
+    )
+    results: list[BusRunResult] = []
+    with frames_log(out_dir) as log:
+        try:
+            with sigterm_as_interrupt():
+                if bus is None:
+                    results, supervisor = run_axes(
+                        stacks,
+                        on_fault=on_fault,
+                        log=log,
+                        others=[] if others is None else [others],
+                    )
+                else:
+                    supervisor = AxesSupervisor(hosts, on_fault)
+                    opened = open_bus_or_fail(*bus)
+                    try:
+                        run_remote(supervisor, dynos, opened, log, spin_s)
+                    finally:
+                        with suppress(*BUS_ERRORS):
+                            opened.shutdown()
+        except KeyboardInterrupt:
+            said = [
+                f"{h.config.node_id}: {h.ecu_state.name if h.ecu_state is not None else 'nothing'}"
+                for h in hosts
+            ]
+            interrupted(f"DISABLE_VOLTAGE sent; the ECUs report {', '.join(said)}")
+        except BUS_ERRORS as exc:
+            fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
+    entries = []
+    for i, ((a, _, sc, _, spec, _), host) in enumerate(zip(plans, hosts, strict=True)):
+        report = host.report
+        for warning in report.warnings:
+            stderr.print(f"warning: node {a.node}: {warning}")
+        if report.refused is not None:
+            fail(f"refused to enable the drive of node {a.node}: {report.refused}")
+        if bus is None:
+            res = results[i]
+            trace, missed, rx = res.trace, res.missed_deadlines, res.frames
+            counts = (rx.rejected, rx.foreign)
+            injected = res.injected if spec.active else {}
+            extra = {"ecu": {"state": res.ecu_state, "fault": res.ecu_fault}}
+        else:
+            assert host.recorder is not None
+            trace, missed = host.recorder.build(), report.missed_deadlines
+            counts = (dict(host.rx.rejected), dict(host.rx.foreign))
+            injected, extra = {}, {}
+        metrics = sc.evaluate(trace) if len(trace) > 2 else {}
+        ended = outcome(report, metrics)
+        stopped_by = supervisor.stopped_by[i]
+        if ended == "completed" and stopped_by is not None:
+            ended = "stopped"
+        if out_dir is not None:
+            try:
+                (out_dir / f"node{a.node}").mkdir(exist_ok=True)
+            except OSError as exc:
+                write_failed(out_dir / f"node{a.node}", exc)
+            write_outputs(
+                out_dir / f"node{a.node}", trace, f"node {a.node}: {sc.name} / {a.controller}"
+            )
+        entries.append(
+            {
+                "node": a.node,
+                **run_summary(a.controller, sc, report, ended, counts, injected, missed, metrics),
+                "warnings": report.warnings,
+                "stopped_by": stopped_by,
+                "startup": startup_times(report, t_command if bus is not None else 0.0),
+                **extra,
+            }
+        )
+    worst = max(entries, key=lambda e: OUTCOME_RANK.index(e["outcome"]))
+    summary = {
+        **{k: v for k, v in worst.items() if k not in ("stopped_by",)},
+        "bus_load_percent": load,
+        "on_fault": on_fault.value,
+        "out_dir": str(out_dir) if out_dir is not None else None,
+        "axes": entries,
+    }
+    report_run(summary, json_out)
+    if worst["outcome"] != "completed":
+        raise typer.Exit(exitcodes.FAULT)

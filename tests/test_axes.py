@@ -3,13 +3,21 @@ policy between them."""
 
 from __future__ import annotations
 
+import json
+import re
 from dataclasses import replace
+from pathlib import Path
+from typing import Any
 
 import can
 import pytest
+from typer.testing import CliRunner
 
+from can_protocol.budget import BusTraffic, bus_load_percent
 from can_protocol.dbc import NODE_MASK
 from can_protocol.inject import NO_INJECTION, InjectionSpec, parse_injection
+from cli import exitcodes
+from cli.main import app
 from drive.axes import OnFault
 from drive.host import HostConfig
 from drive.params import MotorParams
@@ -94,3 +102,85 @@ def test_a_silent_ecu_stops_its_axis_and_the_policy_decides_the_others(policy: O
             assert supervisor.stopped_by[i] is None
             assert host.running_periods == full
     assert supervisor.stopped_by[1] is None
+
+
+def drive_run(*args: str) -> tuple[int, dict[str, Any] | None, str]:
+    res = CliRunner().invoke(app, ["run", *args])
+    out = res.stdout.strip()
+    return res.exit_code, json.loads(out) if out.startswith("{") else None, res.output
+
+
+@pytest.mark.parametrize("policy", list(OnFault))
+def test_drive_run_axes_file_reports_every_axis_and_the_worst_at_the_top(
+    tmp_path: Path, policy: OnFault
+) -> None:
+    axes = tmp_path / "axes.toml"
+    axes.write_text(
+        '[axes.3]\ncontroller = "baseline"\n'
+        '[axes.5]\nspeed_rpm = 900\ninject = ["stall_after_s=0.03"]\n'
+    )
+    code, summary, _ = drive_run(
+        "--axes", str(axes), "--duration", "0.12", "--on-fault", policy.value, "--json"
+    )
+    assert code == exitcodes.FAULT
+    assert summary is not None
+    first, second = summary["axes"]
+    assert (first["node"], first["controller"], second["scenario"]) == (3, "baseline", "hold")
+    assert second["outcome"] == "fault" and "FEEDBACK_LOST" in second["faults"]
+    assert first["final_state"] == "SWITCH_ON_DISABLED" and first["faults"] == []
+    expected = "stopped" if policy is OnFault.STOP_ALL else "completed"
+    assert (first["outcome"], first["stopped_by"]) == (
+        expected,
+        5 if policy is OnFault.STOP_ALL else None,
+    )
+    assert (summary["node"], summary["outcome"], summary["on_fault"]) == (5, "fault", policy.value)
+
+
+def test_several_axes_over_the_bus_budget_are_refused_with_the_highest_rate_that_fits() -> None:
+    bus = ["-i", "socketcan", "-c", "can0", "-b", "1000000", "--telemetry-decimation", "0"]
+    axes = [a for n in range(1, 5) for a in ("--axis", str(n))]
+    code, _, output = drive_run(*bus, "--rate", "1000", *axes)
+    assert code == exitcodes.BAD_INPUT
+    assert "4 node(s)" in output
+    match = re.search(r"highest control rate that fits is (\d+) Hz", output)
+    assert match is not None
+    best = int(match.group(1))
+    # Only four axes fail: one axis at 1 kHz fits that bus.
+    assert bus_load_percent(BusTraffic(rate_hz=1000, nodes=1)) <= 80.0
+    assert bus_load_percent(BusTraffic(rate_hz=best, nodes=4)) <= 80.0
+    assert bus_load_percent(BusTraffic(rate_hz=best + 1, nodes=4)) > 80.0
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--axis", "0"], "node id"),
+        (["--axis", "x:m.toml"], "NODE[:MOTOR.toml]"),
+        (["--axis", "2", "--axis", "2"], "node 2 is given twice"),
+        (["--axis", "2", "--node", "3"], "not both"),
+        (["--axis", "2:"], "no motor file"),
+    ],
+)
+def test_bad_axes_are_one_line_and_exit_2(args: list[str], says: str) -> None:
+    code, _, output = drive_run(*args, "--speed", "100")
+    assert code == exitcodes.BAD_INPUT
+    assert says in output and len(output.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("[axes.1]\nmotr = 'm.toml'\n", "[axes.1] motr: unknown key"),
+        ("[axes.16]\n", "must lie in 1..15"),
+        ("[axes.1]\nspeed_rpm = 'fast'\n", "speed_rpm: not a number"),
+        ("[axes.1]\nscenario = 'load_step'\nspeed_rpm = 100\n", "not both"),
+        ("[axes]\n", "has no axis"),
+        ("[axis.1]\n", "axis: unknown key"),
+    ],
+)
+def test_a_bad_axes_file_is_one_line_and_exit_2(tmp_path: Path, text: str, says: str) -> None:
+    axes = tmp_path / "axes.toml"
+    axes.write_text(text)
+    code, _, output = drive_run("--axes", str(axes), "--speed", "100")
+    assert code == exitcodes.BAD_INPUT
+    assert says in output and len(output.strip().splitlines()) == 1
