@@ -573,6 +573,12 @@ def report_run(summary: dict[str, Any], json_out: bool) -> None:
     if summary["injected"]:
         typer.echo(f"{'injected':>20}: {summary['injected']}")
     typer.echo(f"{'outcome':>20}: {summary['outcome']}")
+    for axis in summary.get("axes", []):
+        stopped = f", stopped by node {axis['stopped_by']}" if axis["stopped_by"] else ""
+        typer.echo(
+            f"{'node ' + str(axis['node']):>20}: {axis['outcome']}{stopped}, {axis['final_state']},"
+            f" faults: {axis['faults'] or 'none'}"
+        )
 
 
 @contextmanager
@@ -594,8 +600,9 @@ def frames_log(out_dir: Path | None) -> Iterator[can.Listener | None]:
         write_failed(path, exc)
 
 
-def write_outputs(out_dir: Path, trace: Trace, title: str) -> None:
-    """``trace.csv`` and ``run.png`` into ``out_dir``, each atomically, or exit 2."""
+def write_outputs(out_dir: Path, trace: Trace, title: str, with_log: bool = True) -> None:
+    """``trace.csv`` and ``run.png`` into ``out_dir``, each atomically, or exit 2 (``with_log``:
+    the frames log is there too, says the message)."""
     path = out_dir / "trace.csv"
     try:
         write_trace_csv(trace, path)
@@ -605,7 +612,8 @@ def write_outputs(out_dir: Path, trace: Trace, title: str) -> None:
                 plot_run(trace, title, tmp)
     except OSError as exc:
         write_failed(path, exc)
-    stderr.print(f"wrote {out_dir}/{{{FRAMES_LOG}, trace.csv, run.png}}")
+    log = f"{FRAMES_LOG}, " if with_log else ""
+    stderr.print(f"wrote {out_dir}/{{{log}trace.csv, run.png}}")
 
 
 def run_several(
@@ -727,9 +735,8 @@ def run_several(
                 (out_dir / f"node{a.node}").mkdir(exist_ok=True)
             except OSError as exc:
                 write_failed(out_dir / f"node{a.node}", exc)
-            write_outputs(
-                out_dir / f"node{a.node}", trace, f"node {a.node}: {sc.name} / {a.controller}"
-            )
+            title = f"node {a.node}: {sc.name} / {a.controller}"
+            write_outputs(out_dir / f"node{a.node}", trace, title, with_log=False)
         entries.append(
             {
                 "node": a.node,
