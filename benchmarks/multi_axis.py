@@ -87,7 +87,9 @@ def single(duration: float, repeat: int) -> dict[str, float]:
     return {"periods": periods, "wall_s": round(wall, 3), "periods_per_s": round(periods / wall)}
 
 
-def realtime(n_axes: int, rate_hz: float, duration: float) -> dict[str, Any]:
+def realtime(
+    n_axes: int, rate_hz: float, duration: float, host_spin_us: float, ecu_spin_us: float
+) -> dict[str, Any]:
     """N ``drive sim`` processes and one ``drive run`` host over a private udp_multicast bus."""
     rnd = random.Random()
     group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{rnd.getrandbits(16):x}"
@@ -99,7 +101,7 @@ def realtime(n_axes: int, rate_hz: float, duration: float) -> dict[str, Any]:
         subprocess.Popen(
             [
                 *(*drive, "sim", *bus, "--realtime", "--rate", f"{rate_hz:g}", "--node", str(n)),
-                *("--duration", f"{duration + 30:g}", "--json"),
+                *("--duration", f"{duration + 30:g}", "--spin-us", f"{ecu_spin_us:g}", "--json"),
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
@@ -116,6 +118,7 @@ def realtime(n_axes: int, rate_hz: float, duration: float) -> dict[str, Any]:
                 *(*drive, "run", *bus, *axes, "--speed", "300", "--rate", f"{rate_hz:g}"),
                 *("--duration", f"{duration:g}", "--telemetry-decimation", "0"),
                 *("--peer-timeout", "10", "--on-fault", "stop-axis", "--json"),
+                *("--spin-us", f"{host_spin_us:g}"),
             ],
             capture_output=True,
             text=True,
@@ -132,6 +135,8 @@ def realtime(n_axes: int, rate_hz: float, duration: float) -> dict[str, Any]:
     return {
         "axes": n_axes,
         "rate_hz": rate_hz,
+        "host_spin_us": host_spin_us,
+        "ecu_spin_us": ecu_spin_us,
         "host_exit": host.returncode,
         "host_outcomes": [a["outcome"] for a in summary.get("axes", [])],
         "host_periods": [a["periods"] for a in summary.get("axes", [])],
@@ -151,11 +156,16 @@ def main() -> None:
     ap.add_argument("--realtime", type=int, nargs="*", help="axes counts for real time")
     ap.add_argument("--rate", type=float, default=1000.0, help="real-time rate, Hz")
     ap.add_argument("--rt-duration", type=float, default=10.0, help="real-time run, s")
+    ap.add_argument("--host-spin-us", type=float, default=0.0, help="drive run --spin-us")
+    ap.add_argument("--ecu-spin-us", type=float, default=0.0, help="drive sim --spin-us")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.realtime:
         out: dict[str, Any] = {
-            "realtime": [realtime(n, args.rate, args.rt_duration) for n in args.realtime]
+            "realtime": [
+                realtime(n, args.rate, args.rt_duration, args.host_spin_us, args.ecu_spin_us)
+                for n in args.realtime
+            ]
         }
     else:
         out = {

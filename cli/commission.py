@@ -140,9 +140,14 @@ def commission(
     counts_per_rev: Annotated[
         int, typer.Option("--counts-per-rev", help="Encoder counts of a mechanical turn.")
     ] = 16384,
-    out: Annotated[Path, typer.Option("--out", help="Motor file to write (TOML).")] = Path(
-        "motor.toml"
-    ),
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out",
+            help="Motor file to write (TOML); with several nodes a name with {node} in it"
+            " (default motor{node}.toml).",
+        ),
+    ] = Path("motor.toml"),
     max_current: Annotated[
         float, typer.Option("--max-current", help="Current never exceeded, A (vector, peak).")
     ] = CommissionLimits.i_max,
@@ -153,7 +158,13 @@ def commission(
         float, typer.Option("--max-voltage", help="Voltage never commanded beyond, V.")
     ] = CommissionLimits.u_max,
     rate: Annotated[float, typer.Option("--rate", help="Sampling rate of the ECU, Hz.")] = 10_000.0,
-    node_id: Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")] = 1,
+    node_ids: Annotated[
+        list[int] | None,
+        typer.Option(
+            "--node",
+            help="Node id of the axis (1..15); repeatable: the nodes in turn, one file each.",
+        ),
+    ] = None,
     sim_motor: Annotated[
         Path | None,
         typer.Option("--sim-motor", help="Embedded ECU only: the simulated motor (TOML)."),
@@ -172,22 +183,75 @@ def commission(
     With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
     """
     T_s = sample_period(rate)
+    nodes = node_ids or [1]
+    for n in nodes:
+        if nodes.count(n) > 1:
+            fail(f"--node {n} is given twice")
     try:
         limits = CommissionLimits(i_max=max_current, speed_max_rpm=max_speed, u_max=max_voltage)
-        config = CommissionConfig(
-            pole_pairs=pole_pairs,
-            counts_per_rev=counts_per_rev,
-            limits=limits,
-            node_id=node_id,
-            T_s=T_s,
-        )
+        configs = [
+            CommissionConfig(
+                pole_pairs=pole_pairs,
+                counts_per_rev=counts_per_rev,
+                limits=limits,
+                node_id=n,
+                T_s=T_s,
+            )
+            for n in nodes
+        ]
     except ValueError as exc:
         fail(str(exc))
     remote = bus_given(interface, channel)
     options = bus_kwargs_or_fail(bus_kwargs)
     if remote and sim_motor is not None:
         fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
-    check_output_file(out)
+    outs = [out] if len(nodes) == 1 else node_files(out, nodes)
+    for path in outs:
+        check_output_file(path)
+    reports = []
+    for config, path in zip(configs, outs, strict=True):
+        if len(nodes) > 1:
+            stderr.print(f"node {config.node_id}:")
+        reports.append(
+            _commission_one(
+                config,
+                path,
+                remote,
+                (interface, channel, bitrate, fd, data_bitrate, options),
+                sim_motor,
+                seed,
+                rate,
+                json_out,
+            )
+        )
+    if json_out:
+        several = [{"node": n, **r} for n, r in zip(nodes, reports, strict=True)]
+        print_json(reports[0] if len(nodes) == 1 else {"nodes": several})
+
+
+def node_files(out: Path, nodes: list[int]) -> list[Path]:
+    """One motor file per node: ``out`` with ``{node}`` replaced (``motor{node}.toml`` for the
+    default ``motor.toml``), or exit 2."""
+    pattern = "motor{node}.toml" if out == Path("motor.toml") else str(out)
+    if "{node}" not in pattern:
+        fail(f"--out {out}: with several nodes, a name with {{node}} in it (one file per node)")
+    return [Path(pattern.replace("{node}", str(n))) for n in nodes]
+
+
+def _commission_one(
+    config: CommissionConfig,
+    out: Path,
+    remote: bool,
+    bus_args: tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]],
+    sim_motor: Path | None,
+    seed: int,
+    rate: float,
+    json_out: bool,
+) -> dict[str, Any]:
+    """Commission one node and write its motor file; the JSON summary of it."""
+    interface, channel, bitrate, fd, data_bitrate, options = bus_args
+    limits = config.limits
+    max_current, max_speed, max_voltage = limits.i_max, limits.speed_max_rpm, limits.u_max
     node = CommissionNode(config)
     where = "the bus (real time)" if remote else "embedded simulated ECU (lockstep)"
     stderr.print(
@@ -234,30 +298,27 @@ def commission(
         fail(f"--out: cannot write {out} ({exc.strerror or exc}); the power stage is off")
     elapsed = time.monotonic() - started
     stderr.print(f"wrote {out} ({elapsed:.1f} s)")
-    if json_out:
-        st = node.stats
-        print_json(
-            {
-                **result.as_dict(),
-                "motor_file": str(out),
-                "pole_pairs": result.pole_pairs,
-                "pole_pairs_measured": result.p_measured,
-                "counts_per_rev": result.counts_per_rev,
-                "notes": dict(result.notes),
-                "limits": {
-                    "i_max_a": max_current,
-                    "speed_max_rpm": max_speed,
-                    "u_max_v": max_voltage,
-                },
-                "seen": {
-                    "i_max_a": st.i_max,
-                    "speed_max_rpm": st.speed_max_rpm,
-                    "u_max_v": st.u_max,
-                    "enabled_periods": st.enabled_periods,
-                },
-                "final_state": node.ecu_state.name if node.ecu_state is not None else None,
-                "wall_s": elapsed,
-            }
-        )
-        return
-    Console().print(_report(result))
+    st = node.stats
+    if not json_out:
+        Console().print(_report(result))
+    return {
+        **result.as_dict(),
+        "motor_file": str(out),
+        "pole_pairs": result.pole_pairs,
+        "pole_pairs_measured": result.p_measured,
+        "counts_per_rev": result.counts_per_rev,
+        "notes": dict(result.notes),
+        "limits": {
+            "i_max_a": max_current,
+            "speed_max_rpm": max_speed,
+            "u_max_v": max_voltage,
+        },
+        "seen": {
+            "i_max_a": st.i_max,
+            "speed_max_rpm": st.speed_max_rpm,
+            "u_max_v": st.u_max,
+            "enabled_periods": st.enabled_periods,
+        },
+        "final_state": node.ecu_state.name if node.ecu_state is not None else None,
+        "wall_s": elapsed,
+    }

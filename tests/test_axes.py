@@ -20,6 +20,7 @@ from cli import exitcodes
 from cli.main import app
 from drive.axes import OnFault
 from drive.host import HostConfig
+from drive.motor_file import load_motor_file
 from drive.params import MotorParams
 from drive.presets import PRESETS
 from sim_backend.bus_run import BusRunResult, StackNodes, make_nodes, run_axes, run_nodes
@@ -184,3 +185,28 @@ def test_a_bad_axes_file_is_one_line_and_exit_2(tmp_path: Path, text: str, says:
     code, _, output = drive_run("--axes", str(axes), "--speed", "100")
     assert code == exitcodes.BAD_INPUT
     assert says in output and len(output.strip().splitlines()) == 1
+
+
+def test_drive_commission_takes_several_nodes_in_turn_one_motor_file_each(
+    tmp_path: Path,
+) -> None:
+    pattern = str(tmp_path / "joint{node}.toml")
+    res = CliRunner().invoke(
+        app, ["commission", "--node", "2", "--node", "5", "--out", pattern, "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    nodes = json.loads(res.stdout)["nodes"]
+    assert [n["node"] for n in nodes] == [2, 5]
+    for n in nodes:
+        path = tmp_path / f"joint{n['node']}.toml"
+        assert n["motor_file"] == str(path)
+        assert load_motor_file(path).motor.p == n["pole_pairs"]
+        assert n["final_state"] == "SWITCH_ON_DISABLED"
+
+
+def test_several_nodes_need_a_file_name_per_node(tmp_path: Path) -> None:
+    out = tmp_path / "motor_a.toml"
+    res = CliRunner().invoke(app, ["commission", "--node", "2", "--node", "3", "--out", str(out)])
+    assert res.exit_code == exitcodes.BAD_INPUT
+    assert "{node}" in res.output
+    assert not out.exists()
