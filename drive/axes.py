@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from enum import StrEnum
 
+from can_protocol.values import HostState
 from drive.cia402 import State
 from drive.host import HostNode, HostReport
 
@@ -51,13 +52,18 @@ class AxesSupervisor:
         self._tripped = False
 
     def poll(self) -> bool:
-        """Apply the policy to what the hosts saw so far; True once every axis is done."""
+        """Apply the policy to what the hosts saw so far; True once every axis is done.
+
+        What stops the others is a fault that stopped its axis (the host in
+        ``HostState.FAULT``: a drive fault while running, a silent ECU, a second master, a
+        refusal), not one latched before the start and reset, after which the axis runs on.
+        """
         if self.on_fault is OnFault.STOP_ALL and not self._tripped:
-            culprit = next((h for h in self.hosts if faulted(h.report)), None)
+            culprit = next((h for h in self.hosts if h.state is HostState.FAULT), None)
             if culprit is not None:
                 self._tripped = True
                 for i, host in enumerate(self.hosts):
-                    if host is not culprit and not host.done:
+                    if host.state is not HostState.FAULT and not host.done:
                         self.stopped_by[i] = culprit.config.node_id
                         host.abort()
         return all(h.done for h in self.hosts)
