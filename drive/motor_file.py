@@ -20,9 +20,9 @@
     speed_max_rpm = 3000.0
 
 Every key is checked against the range below (``MOTOR_RANGES`` and friends; docs/inputs.md
-gives the same table, "Motor files"); a key that is missing, unknown, not a finite number or out of its range
-is refused with a ``MotorFileError`` whose message is one line naming the file, the table and
-the key; the CLI turns it into exit code 2.
+gives the same table, "Motor files"); a key that is missing, unknown, not a finite number or
+out of its range is refused with a ``MotorFileError`` whose message is one line naming the
+file, the table and the key; the CLI turns it into exit code 2.
 """
 
 from __future__ import annotations
