@@ -10,7 +10,12 @@ ROOT = Path(__file__).resolve().parent.parent
 TRACKED = subprocess.run(
     ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
 ).stdout.split()
-TEXT = [p for p in TRACKED if p.endswith((".py", ".md", ".toml", ".dbc", "Makefile", "run"))]
+SELF = str(Path(__file__).resolve().relative_to(ROOT))  # its probes name missing files
+TEXT = [
+    p
+    for p in TRACKED
+    if p.endswith((".py", ".md", ".toml", ".dbc", "Makefile", "run")) and p != SELF
+]
 BASENAMES = {Path(p).name for p in TRACKED}
 TOP = ("benchmarks", "can_protocol", "cli", "docs", "drive", "examples", "sim_backend", "tests")
 
