@@ -50,6 +50,6 @@ def test_every_named_file_is_in_the_repository() -> None:
 
 
 def test_the_check_finds_a_missing_file(tmp_path: Path) -> None:
-    assert MD_NAME.findall("see paper-notes.md, section 2") == ["paper-notes.md"]
+    assert MD_NAME.findall("see the-missing-page.md, section 2") == ["the-missing-page.md"]
     assert REPO_PATH.findall("run benchmarks/plant_step.py first") == ["benchmarks/plant_step.py"]
     assert MD_LINK.findall("[x](docs/nowhere.md#top)") == ["docs/nowhere.md"]
