@@ -35,6 +35,7 @@ from cli.busopts import (
 )
 from cli.common import (
     JsonOut,
+    SeedOpt,
     atomic_write_text,
     check_output_file,
     fail,
@@ -171,7 +172,7 @@ def commission(
         Path | None,
         typer.Option("--sim-motor", help="Embedded ECU only: the simulated motor (TOML)."),
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
+    seed: SeedOpt = 0,
     expect_motor: Annotated[
         Path | None,
         typer.Option(

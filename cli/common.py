@@ -33,6 +33,19 @@ from sim_backend.scenarios import PAPER_SCENARIOS, Scenario, load_scenario_file
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 """The ``--json`` flag of every command that reports: one object on stdout, logs on stderr."""
 
+NodeOpt = Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")]
+"""``--node`` of the commands that host one axis."""
+SeedOpt = Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")]
+"""``--seed`` of the commands that can run the embedded simulated ECU."""
+PeerTimeoutOpt = Annotated[
+    float,
+    typer.Option(
+        "--peer-timeout",
+        help="No Feedback (wall clock) or Status (ECU time) for this long: FEEDBACK_LOST, s.",
+    ),
+]
+"""``--peer-timeout`` of the commands that host a drive."""
+
 stderr = Console(stderr=True)
 """Progress and logs: never on stdout, which carries results."""
 

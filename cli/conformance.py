@@ -27,7 +27,7 @@ from cli.busopts import (
     check_budget_or_fail,
     open_bus_or_fail,
 )
-from cli.common import JsonOut, fail, motor_from_option, print_json, sample_period, stderr
+from cli.common import JsonOut, SeedOpt, fail, motor_from_option, print_json, sample_period, stderr
 from cli.run import BUS_ERRORS, bus_error_line, sigterm_as_interrupt
 from drive.conformance import ConformanceConfig, ConformanceNode
 from sim_backend.bench import MotorBench
@@ -63,7 +63,7 @@ def conformance(
             "--defect", help=f"Embedded ECU only: build it with a defect ({', '.join(DEFECTS)})."
         ),
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
+    seed: SeedOpt = 0,
     json_out: JsonOut = False,
     interface: Interface = None,
     channel: Channel = None,

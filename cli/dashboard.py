@@ -31,7 +31,16 @@ from cli.busopts import (
     open_bus_or_fail,
     spin_s_or_fail,
 )
-from cli.common import controller_from_option, fail, motor_from_option, sample_period, stderr
+from cli.common import (
+    NodeOpt,
+    PeerTimeoutOpt,
+    SeedOpt,
+    controller_from_option,
+    fail,
+    motor_from_option,
+    sample_period,
+    stderr,
+)
 from cli.run import BUS_ERRORS, bus_error_line
 from cli.web.live import (
     BusDrive,
@@ -76,18 +85,12 @@ def dashboard(
             "else 3000).",
         ),
     ] = None,
-    node: Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")] = 1,
-    seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
+    node: NodeOpt = 1,
+    seed: SeedOpt = 0,
     telemetry_decimation: Annotated[
         int, typer.Option("--telemetry-decimation", help="Telemetry every N periods (1..).")
     ] = 10,
-    peer_timeout: Annotated[
-        float,
-        typer.Option(
-            "--peer-timeout",
-            help="No Feedback (wall clock) or Status (ECU time) for this long: FEEDBACK_LOST, s.",
-        ),
-    ] = 0.05,
+    peer_timeout: PeerTimeoutOpt = 0.05,
     duration: Annotated[
         float | None, typer.Option("--duration", help="Stop after S seconds (default: Ctrl-C).")
     ] = None,

@@ -52,6 +52,9 @@ from cli.common import (
     BandwidthOpt,
     IMaxOpt,
     JsonOut,
+    NodeOpt,
+    PeerTimeoutOpt,
+    SeedOpt,
     TuningOpt,
     atomic_path,
     atomic_write_text,
@@ -335,21 +338,15 @@ def run(
         ),
     ] = None,
     json_out: JsonOut = False,
-    seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")] = 0,
+    seed: SeedOpt = 0,
     telemetry_decimation: Annotated[
         int, typer.Option("--telemetry-decimation", help="Telemetry every N periods (0: off).")
     ] = 10,
-    node: Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")] = 1,
+    node: NodeOpt = 1,
     axis: AxisOpt = None,
     axes_file: AxesFile = None,
     on_fault: OnFaultOpt = OnFault.STOP_ALL,
-    peer_timeout: Annotated[
-        float,
-        typer.Option(
-            "--peer-timeout",
-            help="No Feedback (wall clock) or Status (ECU time) for this long: FEEDBACK_LOST, s.",
-        ),
-    ] = 0.05,
+    peer_timeout: PeerTimeoutOpt = 0.05,
     dyno: Annotated[
         bool,
         typer.Option("--dyno/--no-dyno", help="On a bus: command the bench's load profile too."),
