@@ -1,36 +1,129 @@
-"""The typer application ``drive``: every command, registered once."""
+"""The typer application ``drive``: every command, registered once, each loaded when used.
+
+A command's module (numpy, scipy, matplotlib, python-can, cantools: seconds on a loaded machine)
+is imported only when that command runs or shows its own help; ``drive --help`` lists the
+commands from the summaries below, which ``tests/test_help.py`` checks against each command's
+docstring.
+"""
 
 from __future__ import annotations
 
-import typer
+import importlib
+from importlib import metadata
+from typing import Annotated, Any
 
-from cli import bench
-from cli.commission import commission
-from cli.conformance import conformance
-from cli.dbc import dbc
-from cli.dump import dump
+import typer
+from typer.core import TyperGroup
+from typer.main import get_command
+
 from cli.exitcodes import EPILOG
-from cli.plot_csv import plot
-from cli.run import run
-from cli.sim import sim
-from cli.sweep import sweep
+
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "run": ("cli.run", "run", "Run the control loop for a scenario and report its metrics."),
+    "sim": (
+        "cli.sim",
+        "sim",
+        "Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration).",
+    ),
+    "commission": (
+        "cli.commission",
+        "commission",
+        "Identify R, L, psi_f, J, B and the encoder offset over the bus; write the motor file.",
+    ),
+    "conformance": (
+        "cli.conformance",
+        "conformance",
+        "Test an ECU against docs/protocol.md; exit 0 only when every check passes.",
+    ),
+    "dbc": (
+        "cli.dbc",
+        "dbc",
+        "Print the DBC describing every frame on the bus, or write it with --out.",
+    ),
+    "dump": (
+        "cli.dump",
+        "dump",
+        "Listen to a bus and decode every frame: live table, CSV of signals, raw log.",
+    ),
+    "plot": (
+        "cli.plot_csv",
+        "plot",
+        "Draw speed, currents, voltages and observer outputs of a dump CSV over time.",
+    ),
+    "sweep": (
+        "cli.sweep",
+        "sweep",
+        "Run a scenario over a grid of plant/model parameter ratios and map the results.",
+    ),
+    "bench": ("cli.bench", "app", "Benchmarks: the paper's experiments and the stack's speed."),
+}
+"""name -> (module, attribute: a command function or a typer sub-application, summary)."""
+
+
+def load_command(name: str) -> Any:
+    """The click command ``name``, importing its module."""
+    module, attribute, _ = COMMANDS[name]
+    obj = getattr(importlib.import_module(module), attribute)
+    if not isinstance(obj, typer.Typer):
+        # A typer application of one command and no callback is that command itself.
+        single = typer.Typer(pretty_exceptions_enable=False, add_completion=False)
+        single.command(name, epilog=EPILOG)(obj)
+        obj = single
+    command = get_command(obj)
+    command.name = name
+    return command
+
+
+class _Summary(typer.core.TyperCommand):
+    """What the command list of ``drive --help`` needs of a command: its name and summary."""
+
+
+class LazyGroup(TyperGroup):
+    """A group whose commands are imported when one is looked up to run, not to be listed."""
+
+    _listing = False
+
+    def list_commands(self, ctx: Any) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
+        if cmd_name not in COMMANDS:
+            return None
+        if self._listing:
+            return _Summary(name=cmd_name, help=COMMANDS[cmd_name][2])
+        return load_command(cmd_name)
+
+    def format_help(self, ctx: Any, formatter: Any) -> None:
+        self._listing = True
+        try:
+            super().format_help(ctx, formatter)
+        finally:
+            self._listing = False
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"drive (pmsm-drive) {metadata.version('pmsm-drive')}")
+        raise typer.Exit()
+
 
 app = typer.Typer(
-    help="PMSM drive supervisor over CAN: commission, run, supervise and observe a drive.",
+    cls=LazyGroup,
     epilog=EPILOG,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
 )
-app.add_typer(bench.app, name="bench")
-for name, command in (
-    ("run", run),
-    ("sim", sim),
-    ("commission", commission),
-    ("conformance", conformance),
-    ("dbc", dbc),
-    ("dump", dump),
-    ("plot", plot),
-    ("sweep", sweep),
-):
-    app.command(name, epilog=EPILOG)(command)
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """PMSM drive supervisor over CAN: commission, run, supervise and observe a drive."""
