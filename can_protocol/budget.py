@@ -127,7 +127,10 @@ class BusTraffic:
     data_bitrate : int, optional
         CAN FD data-phase bitrate, bit/s; None means the nominal bitrate.
     telemetry_frames_per_s : float
-        Telemetry frames per second, per node.
+        Telemetry frames per second at a fixed rate, per node.
+    telemetry_frames_per_period : float
+        Telemetry frames per control period, per node (the host's telemetry, 4 frames every
+        N periods: its share grows with the rate).
     status_hz, heartbeat_hz : float
         Status and HostHeartbeat frames per second, per node.
     ecu_info : bool
@@ -147,6 +150,7 @@ class BusTraffic:
     fd: bool = False
     data_bitrate: int | None = None
     telemetry_frames_per_s: float = 0.0
+    telemetry_frames_per_period: float = 0.0
     status_hz: float = 100.0
     heartbeat_hz: float = 100.0
     nodes: int = 1
@@ -155,7 +159,13 @@ class BusTraffic:
     authenticated: bool = False
 
     def __post_init__(self) -> None:
-        names = ("rate_hz", "telemetry_frames_per_s", "status_hz", "heartbeat_hz")
+        names = (
+            "rate_hz",
+            "telemetry_frames_per_s",
+            "telemetry_frames_per_period",
+            "status_hz",
+            "heartbeat_hz",
+        )
         for name in (*names, "other_load_percent"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -172,7 +182,11 @@ class BusTraffic:
 
     def period_time_s(self) -> float:
         """Bus time of the per-period frames of all nodes for one period, s."""
-        return self.nodes * (self.frame_time_s("Feedback") + self.frame_time_s("VoltageCommand"))
+        return self.nodes * (
+            self.frame_time_s("Feedback")
+            + self.frame_time_s("VoltageCommand")
+            + self.telemetry_frames_per_period * self.frame_time_s("TelemetrySpeed")
+        )
 
     def background_load(self) -> float:
         """Bus load (fraction) of everything but the per-period frames, other devices'
@@ -219,6 +233,9 @@ class BusBudgetError(ValueError):
         self.load_percent = load_percent
         self.limit_percent = limit_percent
         self.max_rate_hz = max_control_rate_hz(traffic, limit_percent)
+        telemetry_fps = (
+            traffic.telemetry_frames_per_s + traffic.telemetry_frames_per_period * traffic.rate_hz
+        )
         kind = (
             f"CAN FD {traffic.bitrate / 1e6:g}/{(traffic.data_bitrate or traffic.bitrate) / 1e6:g}"
             " Mbit/s"
@@ -228,7 +245,7 @@ class BusBudgetError(ValueError):
         super().__init__(
             f"bus load {load_percent:.1f} % exceeds the {limit_percent:g} % limit at"
             f" {traffic.rate_hz:g} Hz on {kind} ({traffic.nodes} node(s),"
-            f" {traffic.telemetry_frames_per_s:g} telemetry frames/s"
+            f" {telemetry_fps:g} telemetry frames/s"
             + (
                 f", {traffic.other_load_percent:g} % other traffic"
                 if traffic.other_load_percent

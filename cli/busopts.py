@@ -170,7 +170,9 @@ def check_budget_or_fail(
         bitrate=int(cfg.get("bitrate") or 1_000_000),
         fd=bool(cfg.get("fd")),
         data_bitrate=cfg.get("data_bitrate"),
-        telemetry_frames_per_s=telemetry_frames_per_s,
+        # The host's telemetry goes every N periods: per period, so that the highest rate that
+        # fits is that of the telemetry the rate asked would bring.
+        telemetry_frames_per_period=telemetry_frames_per_s / rate_hz if rate_hz else 0.0,
         other_load_percent=other_load_percent,
         authenticated=authenticated,
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import typer
 
 from can_protocol import budget
 from can_protocol.budget import BusBudgetError, BusTraffic
@@ -97,3 +98,39 @@ def test_invalid_traffic_is_refused() -> None:
         BusTraffic(100.0, bitrate=0)
     with pytest.raises(ValueError):
         BusTraffic(100.0, nodes=0)
+
+
+@pytest.mark.parametrize("decimation", [0, 10, 1])
+def test_the_suggested_rate_is_independent_of_the_rate_asked_and_fits(decimation: int) -> None:
+    """The suggestion of ``drive run``'s refusal (telemetry every ``decimation`` periods: its
+    frames per second follow the rate) is one rate whatever the rate asked, the load there is
+    the limit, and it is accepted while one hertz more is refused."""
+    from cli.busopts import check_budget_or_fail
+
+    per_period = 4.0 / decimation if decimation else 0.0
+    # By hand: 80 % less the fixed-rate frames (Status, HostHeartbeat at 100 Hz, 13 frames/s of
+    # announcements, 135 bits each) over a period's Feedback, VoltageCommand and telemetry.
+    by_hand = (0.8 - 213 * 135e-6) / (270e-6 + per_period * 135e-6)
+    suggestions = set()
+    for asked in (3_000.0, 10_000.0, 40_000.0):
+        traffic = BusTraffic(asked, 1_000_000, telemetry_frames_per_period=per_period)
+        with pytest.raises(BusBudgetError) as info:
+            budget.check_bus_budget(traffic)
+        best = info.value.max_rate_hz
+        suggestions.add(round(best, 6))
+        at_best = BusTraffic(best, 1_000_000, telemetry_frames_per_period=per_period)
+        assert budget.bus_load_percent(at_best) == pytest.approx(80.0)
+        assert f"fits is {int(best)} Hz" in str(info.value)
+    assert len(suggestions) == 1
+    best = suggestions.pop()
+    assert best == pytest.approx(by_hand)
+
+    def fps(rate_hz: float) -> float:  # telemetry frames per second as drive run gives them
+        return 4.0 * rate_hz / decimation if decimation else 0.0
+
+    args = ("socketcan", "can0", 1_000_000, False, None)
+    load = check_budget_or_fail(*args, float(int(best)), fps(int(best)))
+    assert load is not None and load <= 80.0
+    with pytest.raises(typer.Exit) as refused:
+        check_budget_or_fail(*args, float(int(best) + 1), fps(int(best) + 1))
+    assert refused.value.exit_code == 2
