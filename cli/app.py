@@ -45,10 +45,15 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "dump",
         "Listen to a bus and decode every frame: live table, CSV of signals, raw log.",
     ),
+    "decode": (
+        "cli.decode",
+        "decode",
+        "Decode a python-can log file (.log, .asc, .blf, ...) through the DBC into a CSV.",
+    ),
     "plot": (
         "cli.plot_csv",
         "plot",
-        "Draw speed, currents, voltages and observer outputs of a dump CSV over time.",
+        "Plot a dump CSV, a run's trace.csv or a python-can log over time.",
     ),
     "sweep": (
         "cli.sweep",

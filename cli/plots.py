@@ -25,28 +25,64 @@ def save_figure(fig: Any, path: Path, dpi: int = 110) -> None:
         plt.close(fig)
 
 
-FIGURES: dict[str, tuple[str, tuple[str, ...], str, float]] = {
-    # scenario: (file stem, signals, title, start of the time axis in s)
-    "speed_step": ("fig9_speed_step", ("speed_rpm", "speed_ref_rpm"), "Fig. 9: speed step", 0.0),
-    "load_step": ("fig10_load_step", ("speed_rpm",), "Fig. 10: 5 N m load at 300 r/min", 0.0),
-    "load_step_200": ("fig11_load_step_200", ("i_d", "i_q"), "Fig. 11: load at 200 r/min", 0.0),
+FIGURES: dict[str, tuple[str, tuple[tuple[str, ...], ...], str, float]] = {
+    # scenario: (file stem, signals of each row, title, start of the time axis in s)
+    "speed_step": (
+        "fig9_speed_step",
+        (("speed_rpm", "speed_ref_rpm"),),
+        "Fig. 9: speed step",
+        0.0,
+    ),
+    "load_step": (
+        "fig10_load_step",
+        (("speed_rpm", "speed_ref_rpm"), ("tau_load",)),
+        "Fig. 10: 5 N m load at 300 r/min",
+        0.0,
+    ),
+    # i_d and i_q on rows of their own: i_d's ripple is invisible on i_q's scale.
+    "load_step_200": (
+        "fig11_load_step_200",
+        (("i_q", "i_q_ref"), ("i_d",)),
+        "Fig. 11: load at 200 r/min",
+        0.0,
+    ),
     # Fig. 7 shows the steady state: the window the ripple metrics use.
-    "inductance_2x": ("fig7_inductance_2x", ("i_q",), "Fig. 7: plant L = 2x model", 0.1),
-    "inductance_0p5x": ("fig7b_inductance_0p5x", ("i_q",), "plant L = 0.5x model", 0.1),
+    "inductance_2x": ("fig7_inductance_2x", (("i_q",),), "Fig. 7: plant L = 2x model", 0.1),
+    "inductance_0p5x": ("fig7b_inductance_0p5x", (("i_q",),), "plant L = 0.5x model", 0.1),
 }
-UNITS = {"speed_rpm": "r/min", "speed_ref_rpm": "r/min", "i_d": "A", "i_q": "A"}
+AXES: dict[str, str] = {
+    "speed_rpm": "speed (r/min)",
+    "tau_load": "load torque (N m)",
+    "i_q": "i_q (A)",
+    "i_d": "i_d (A)",
+}
+"""The axis label of a row, by its first signal."""
+
+
+def _series(trace: Trace, name: str) -> Any:
+    return trace.tau_load if name == "tau_load" else trace[name]
 
 
 def plot_comparison(
-    traces: dict[str, Trace], signals: tuple[str, ...], title: str, path: Path, t_from: float = 0.0
+    traces: dict[str, Trace],
+    rows: tuple[tuple[str, ...], ...],
+    title: str,
+    path: Path,
+    t_from: float = 0.0,
 ) -> None:
-    """One column per controller, one row per unit, shared axes."""
+    """One column per controller, one row per group of signals, shared axes; references
+    dashed under the measured traces."""
+    from cli.plot_csv import LABELS, is_reference
+
     names = list(traces)
-    units = sorted({UNITS.get(s, "") for s in signals})
+    # The load torque is known only where the dynamometer's was recorded (a bus run).
+    rows = tuple(
+        r for r in rows if any(np.isfinite(_series(tr, r[0])).any() for tr in traces.values())
+    )
     fig, axes = plt.subplots(
-        len(units),
+        len(rows),
         len(names),
-        figsize=(5 * len(names), 2.8 * len(units)),
+        figsize=(4.6 * len(names), 2.6 * len(rows) + 1.0),
         sharex=True,
         sharey="row",
         squeeze=False,
@@ -54,19 +90,31 @@ def plot_comparison(
     for col, name in enumerate(names):
         tr = traces[name]
         m = tr.t >= t_from
-        for row, unit in enumerate(units):
+        for row, signals in enumerate(rows):
             ax = axes[row][col]
-            for s in signals:
-                if UNITS.get(s, "") == unit:
-                    ax.plot(tr.t[m], tr[s][m], lw=0.8, label=s)
-            ax.set_ylabel(unit)
+            for k, s in enumerate(signals):
+                reference = is_reference(s)
+                ax.plot(
+                    tr.t[m],
+                    _series(tr, s)[m],
+                    color="0.35" if reference else f"C{k}",
+                    ls="--" if reference else "-",
+                    lw=1.2 if reference else 0.9,
+                    zorder=1 if reference else 2,
+                    label=LABELS.get(s, s),
+                )
+            if col == 0:
+                ax.set_ylabel(AXES.get(signals[0], signals[0]), fontsize=9)
             ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=9)
+            ax.set_xlim(float(tr.t[m][0]), float(tr.t[m][-1]))
             if row == 0:
-                ax.set_title(name)
-            if row == len(units) - 1:
-                ax.set_xlabel("t (s)")
-            ax.legend(loc="best", fontsize=7)
-    fig.suptitle(title)
+                ax.set_title(name, fontsize=10)
+            if row == len(rows) - 1:
+                ax.set_xlabel("time (s)", fontsize=9)
+            if len(signals) > 1:
+                ax.legend(loc="best", fontsize=8)
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     save_figure(fig, path)
 
@@ -75,34 +123,24 @@ def plot_paper_figures(traces: dict[str, dict[str, Trace]], out_dir: Path) -> li
     """The figures of every scenario that has one; returns the files written."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for scenario, (stem, signals, title, t_from) in FIGURES.items():
+    for scenario, (stem, rows, title, t_from) in FIGURES.items():
         if scenario in traces:
             path = out_dir / f"{stem}.png"
-            plot_comparison(traces[scenario], signals, title, path, t_from)
+            plot_comparison(traces[scenario], rows, title, path, t_from)
             written.append(path)
     return written
 
 
 def plot_run(trace: Trace, title: str, path: Path) -> None:
-    """Speed, currents, voltages and observer outputs of one run over time."""
-    groups = (
-        (("speed_rpm", "speed_ref_rpm"), "r/min"),
-        (("i_d", "i_q", "i_q_ref"), "A"),
-        (("u_d", "u_q"), "V"),
-        (("g_d_hat", "g_q_hat"), "A/s"),
-        (("f_hat",), "rad/s^2"),
-    )
-    fig, axes = plt.subplots(len(groups), 1, figsize=(9, 2.0 * len(groups)), sharex=True)
-    for ax, (sigs, unit) in zip(axes, groups, strict=True):
-        for s in sigs:
-            ax.plot(trace.t, trace[s], lw=0.8, label=s)
-        ax.set_ylabel(unit)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=7)
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    save_figure(fig, path)
+    """Speed, load torque, currents, voltages and observer outputs of one run over time (the
+    panels of ``drive plot``)."""
+    from cli.plot_csv import Series, plot_series
+
+    t = trace.t.tolist()
+    series = {name: Series(t, column.tolist()) for name, column in trace.signals.items()}
+    if np.isfinite(trace.tau_load).all():
+        series["torque_load"] = Series(t, trace.tau_load.tolist())
+    plot_series(series, title, path)
 
 
 def plot_latency_histogram(

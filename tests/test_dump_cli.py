@@ -182,7 +182,7 @@ def write_dump_csv(path: Path, periods: int = 200) -> None:
 def test_plot_reads_the_dump_format(tmp_path: Path) -> None:
     path = tmp_path / "run.csv"
     write_dump_csv(path)
-    wanted = {s for p in PANELS for s in p.signals}
+    wanted = {s for p in PANELS for s in p.signals} - {"tau_load_hat"}
     series = read_dump_csv(path, wanted)
     assert len(series["i_a"].values) == 200 and len(series["speed_rpm"].values) == 20
     assert series["speed_rpm"].t[0] == 0.0
@@ -210,7 +210,7 @@ def test_plot_writes_png(tmp_path: Path) -> None:
     ("content", "message"),
     [
         (None, "cannot read"),
-        ("a,b\n1,2\n", "no timestamp column"),
+        ("a,b\n1,2\n", "no timestamp or t column"),
         ("timestamp,message,node,speed_rpm\n0.0,TelemetrySpeed,1,fast\n", "not a number"),
         ("timestamp,message,node,state\n0.0,Status,1,FAULT\n", "none of the plotted signals"),
         (b"\xff\xfe\x00garbage", "not a text CSV"),
@@ -240,5 +240,5 @@ def test_the_live_table_and_summary_show_each_ecu_receiver() -> None:
     assert "ECU receiver" in console.export_text()
     line = ecu_counts_line(mon.summary().ecu_counters[2])
     assert line == (
-        "value 0, crc 2, counter 0, length 0, unknown_id 0, lost_frames 0, late_commands 0"
+        "value 0, crc 2, counter 0, length 0, foreign 0, lost_frames 0, late_commands 0"
     )
