@@ -159,34 +159,53 @@ def load_motor_file(path: Path) -> MotorFile:
         raise MotorFileError(f"{prefix}{message}") from None
 
 
+SIGNIFICANT_DIGITS = 6
+"""Digits a motor file keeps of a parameter: far finer than any identification resolves."""
+
+OFFSET_DECIMALS = 6
+"""Decimals of rad a motor file keeps of the encoder offset (1e-6 rad; a 2^20-count encoder's
+step is 6e-6 mechanical rad)."""
+
+
+def _rounded(value: float) -> str:
+    """``value`` to ``SIGNIFICANT_DIGITS``, as a TOML float."""
+    return repr(float(f"{value:.{SIGNIFICANT_DIGITS}g}") + 0.0)  # + 0.0: never "-0.0"
+
+
+def _offset(value: float) -> str:
+    return repr(round(value, OFFSET_DECIMALS) + 0.0)
+
+
 def format_motor_file(mf: MotorFile, comment: str = "") -> str:
-    """The TOML text of a motor file (round-trips through ``parse_motor_file``)."""
+    """The TOML text of a motor file, each parameter rounded to ``SIGNIFICANT_DIGITS`` and the
+    encoder offset to ``OFFSET_DECIMALS`` decimals (what a reader reads, not 4.44e-16 rad or
+    349.99999999999994); formatting what ``parse_motor_file`` reads back gives the same text."""
     m, e = mf.motor, mf.encoder
     head = "".join(f"# {line}\n" for line in comment.splitlines())
     if m.L_d == m.L_q:
-        inductance = f"L = {m.L_d!r}        # H\n"
+        inductance = f"L = {_rounded(m.L_d)}        # H\n"
     else:
-        inductance = f"L_d = {m.L_d!r}      # H\nL_q = {m.L_q!r}      # H\n"
+        inductance = f"L_d = {_rounded(m.L_d)}      # H\nL_q = {_rounded(m.L_q)}      # H\n"
     return (
         f"{head}[motor]          # SI units\n"
-        f"R = {m.R!r}        # ohm, phase resistance\n"
+        f"R = {_rounded(m.R)}        # ohm, phase resistance\n"
         f"{inductance}"
-        f"psi_f = {m.psi_f!r}    # Wb\n"
+        f"psi_f = {_rounded(m.psi_f)}    # Wb\n"
         f"pole_pairs = {m.p}\n"
-        f"J = {m.J!r}        # kg m^2\n"
-        f"B = {m.B!r}        # N m s\n"
+        f"J = {_rounded(m.J)}        # kg m^2\n"
+        f"B = {_rounded(m.B)}        # N m s\n"
         f"[encoder]\n"
         f"counts_per_rev = {e.counts_per_rev}\n"
-        f"offset = {e.offset!r}     # rad, electrical angle of the encoder's zero\n"
+        f"offset = {_offset(e.offset)}     # rad, electrical angle of the encoder's zero\n"
         f"[inverter]\n"
-        f"u_dc = {mf.inverter.u_dc!r}     # V, nominal DC link\n"
-        f"t_dead = {mf.inverter.t_dead!r}   # s, dead time\n"
+        f"u_dc = {_rounded(mf.inverter.u_dc)}     # V, nominal DC link\n"
+        f"t_dead = {_rounded(mf.inverter.t_dead)}   # s, dead time\n"
         + (
             ""
             if mf.limits is None
             else f"[limits]\n"
-            f"i_max = {mf.limits.i_max!r}     # A, peak phase current\n"
-            f"speed_max_rpm = {mf.limits.speed_max_rpm!r}\n"
+            f"i_max = {_rounded(mf.limits.i_max)}     # A, peak phase current\n"
+            f"speed_max_rpm = {_rounded(mf.limits.speed_max_rpm)}\n"
         )
     )
 

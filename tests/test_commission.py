@@ -35,7 +35,7 @@ from drive.commission import (
 from drive.commission.fit import line_fit, mechanical_fit, step_time_constant
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode
-from drive.motor_file import MotorFile, load_motor_file, save_motor_file
+from drive.motor_file import MotorFile, format_motor_file, load_motor_file, save_motor_file
 from drive.params import TABLE_1, EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
 from drive.presets import PRESETS
 from sim_backend.closed_loop import BenchConfig, make_bench
@@ -374,10 +374,9 @@ def test_cli_embedded_writes_the_motor_file_and_the_json(tmp_path: Path) -> None
     assert keys <= summary.keys()
     assert summary["motor_file"] == str(out)
     found = load_motor_file(out)
-    assert (found.motor.R, found.encoder.offset) == (
-        summary["R_ohm"],
-        summary["encoder_offset_rad"],
-    )
+    # The JSON keeps full precision, the file what is read (6 digits, offsets to 1e-6 rad).
+    assert pytest.approx(summary["R_ohm"], rel=5e-6) == found.motor.R
+    assert abs(found.encoder.offset - summary["encoder_offset_rad"]) <= 5e-7
     m = FAR_DOWN.motor
     got = {"R": found.motor.R, "L": found.motor.L, "psi_f": found.motor.psi_f}
     got |= {"J": found.motor.J, "B": found.motor.B}
@@ -517,7 +516,7 @@ def test_round_trip_found_file_runs_the_paper_scenarios_like_the_truth(
     path = tmp_path / "found.toml"
     save_motor_file(path, r.motor_file())
     found = load_motor_file(path)
-    assert found == r.motor_file()
+    assert format_motor_file(found) == format_motor_file(r.motor_file())
     assert_round_trip(found, far_run.true)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -57,7 +58,27 @@ def within(key: str) -> st.SearchStrategy[float]:
 )
 def test_round_trip(R, L_d, L_q, psi_f, J, B, p, cpr, offset) -> None:
     mf = MotorFile(MotorParams(R, L_d, L_q, psi_f, p, J, B), EncoderParams(cpr, offset))
-    assert parse_motor_file(format_motor_file(mf, "commissioned\nby a test")) == mf
+    text = format_motor_file(mf, "commissioned\nby a test")
+    back = parse_motor_file(text)
+    assert format_motor_file(back, "commissioned\nby a test") == text  # rounding is stable
+    m, b = mf.motor, back.motor
+    for name in ("R", "L_d", "L_q", "psi_f", "J", "B"):
+        assert getattr(b, name) == pytest.approx(getattr(m, name), rel=5e-6)
+    assert (b.p, back.encoder.counts_per_rev) == (p, cpr)
+    assert abs(back.encoder.offset - offset) <= 5e-7
+
+
+def test_written_numbers_are_rounded_to_their_resolution() -> None:
+    mf = parse_motor_file(GOOD)
+    noisy = MotorFile(
+        dataclasses.replace(mf.motor, R=0.28541730782044907, J=349.99999999999994e-5),
+        EncoderParams(16384, 4.440892098500626e-16),
+        mf.inverter,
+        mf.limits,
+    )
+    text = format_motor_file(noisy)
+    assert "R = 0.285417 " in text and "J = 0.0035 " in text and "offset = 0.0 " in text
+    assert "e-16" not in text and "99999" not in text
 
 
 @pytest.mark.parametrize(
