@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -343,11 +343,20 @@ def loop(
     table = Table(title="drive bench loop (medians)")
     table.add_column("figure")
     table.add_column("value", justify="right")
-    for key, value in out.items():
-        if isinstance(value, dict):
-            for k2, v2 in value.items():
-                if k2 != "histogram_us":
-                    table.add_row(f"{key}.{k2}", table_cell(v2))
-        elif not isinstance(value, list):
-            table.add_row(key, table_cell(value))
+    for key, value in _flat(out):
+        table.add_row(key, table_cell(value))
     Console().print(table)
+
+
+def _flat(obj: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """The scalars of a nested report as (dotted key, value) rows: a table cell never holds a
+    dict; lists and the latency histogram are left to the JSON and the plot."""
+    rows: list[tuple[str, Any]] = []
+    for key, value in obj.items():
+        if key == "histogram_us":
+            continue
+        if isinstance(value, dict):
+            rows += _flat(value, f"{prefix}{key}.")
+        elif not isinstance(value, list):
+            rows.append((f"{prefix}{key}", value))
+    return rows

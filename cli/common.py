@@ -135,10 +135,16 @@ def progress_bar(*columns: str | ProgressColumn) -> Progress:
 
 
 def table_cell(value: object) -> str:
-    """A value as a table shows it: booleans as yes/NO, floats to 4 significant digits."""
+    """A value as a table shows it: booleans as yes/NO, floats to 4 significant digits, in
+    fixed point from 1e-3 to 1e7 (10940, not 1.094e+04), in exponent form beyond."""
     if isinstance(value, bool):
         return "yes" if value else "NO"
     if isinstance(value, float):
+        if value == 0.0 or not math.isfinite(value):
+            return f"{value:g}"
+        magnitude = math.floor(math.log10(abs(float(f"{value:.4g}"))))
+        if -3 <= magnitude < 7:
+            return f"{value:.{max(0, 3 - magnitude)}f}"
         return f"{value:.4g}"
     return str(value)
 

@@ -33,10 +33,12 @@ from typing import Annotated, Any
 
 import can
 import typer
+from rich import box
 from rich.live import Live
 from rich.table import Table
 
 from can_protocol.bus import BusOpenError, open_bus, resolve_config
+from can_protocol.codec import LAYOUTS
 from can_protocol.monitor import BusMonitor, CsvLayout, MonitorSummary, Record, format_value
 from cli import exitcodes
 from cli.busopts import BusKwargs, bitrates_or_fail, bus_kwargs_or_fail
@@ -306,8 +308,21 @@ def log_format_or_fail(path: Path) -> None:
         fail(f"--log {path}: MF4 needs asammdf: pip install 'pmsm-drive[mf4]'")
 
 
+UNITS: dict[str, str] = {"rpm": "r/min", "rad/s^2": "rad/s²", "kg m^2": "kg·m²"}
+"""DBC unit strings as the live table writes them."""
+
+
+def _unit(message: str, signal: str) -> str:
+    for sig in LAYOUTS[message].signals:
+        if sig.name == signal:
+            return UNITS.get(sig.unit, sig.unit)
+    return ""
+
+
 class LiveView:
-    """The live table: per message and node, latest values, rates, gaps and rejections."""
+    """The live table: per message and node, latest values with their units, rates, losses
+    and rejections; readable in 80 columns (the values wrap within their cell, nothing is
+    cut)."""
 
     def __init__(self, monitor: BusMonitor, title: str) -> None:
         self.monitor = monitor
@@ -323,35 +338,38 @@ class LiveView:
             caption=f"rejected: {rejected}; counter gaps {m.gaps} ({m.lost} frames lost);"
             f" filtered out {m.ignored}; foreign (other devices): extended ids"
             f" {m.foreign['extended_id']}, unknown ids {m.foreign['unknown_id']}",
-            expand=False,
+            box=box.SIMPLE_HEAD,
+            padding=(0, 1),
+            expand=True,
         )
-        table.add_column("message")
-        for name in ("node", "frames", "rate Hz", "gaps", "lost", "rejected"):
+        table.add_column("message", no_wrap=True)
+        for name in ("node", "frames", "Hz", "lost/rej"):
             table.add_column(name, justify="right", no_wrap=True)
-        table.add_column("latest")
+        table.add_column("latest values", ratio=1, overflow="fold")
         for key, s in m.stats.items():
             frames_before, t_before = self._previous.get(key, (0, 0.0))
             dt = elapsed - t_before
             rate = (s.frames - frames_before) / dt if dt > 0 else 0.0
             self._previous[key] = (s.frames, elapsed)
-            latest = " ".join(f"{k}={format_value(s.message, k, v)}" for k, v in s.latest.items())
+            # name=value+unit with no space: a value is never wrapped away from its name.
+            latest = " ".join(
+                f"{k}={format_value(s.message, k, v)}{_unit(s.message, k).replace(' ', '·')}"
+                for k, v in s.latest.items()
+                if k != "counter"  # its gaps are the lost column
+            )
             table.add_row(
                 s.message,
                 str(s.node),
                 str(s.frames),
                 f"{rate:.0f}",
-                str(s.gaps),
-                str(s.lost),
-                str(sum(s.rejected.values())),
+                f"{s.lost}/{sum(s.rejected.values())}",
                 latest,
             )
         for node, tally in sorted(m.ecu.items()):
-            table.add_row(
-                "ECU receiver", str(node), "", "", "", "", "", ecu_counts_line(tally.counts)
-            )
+            table.add_row("ECU receiver", str(node), "", "", "", ecu_counts_line(tally.counts))
         for arbitration_id, n in sorted(m.unknown_ids.items()):
             label = "extended ids" if arbitration_id < 0 else f"0x{arbitration_id:03X}"
-            table.add_row(f"foreign {label}", "", str(n), "", "", "", "", "")
+            table.add_row(f"foreign {label}", "", str(n), "", "", "")
         return table
 
 

@@ -42,3 +42,20 @@ def test_histogram_bins() -> None:
     assert h["<=300"] == 1
     assert h[">2000"] == 1
     assert sum(h.values()) == 5
+
+
+def test_table_cells_are_rounded_to_four_digits_without_needless_exponents() -> None:
+    from cli.common import table_cell
+
+    cells = [table_cell(x) for x in (10940.3, 7.1564, 0.0075201, 0.007000000000000006, 1.5e-5)]
+    assert cells == ["10940", "7.156", "0.007520", "0.007000", "1.5e-05"]
+    assert [table_cell(x) for x in (True, False, 0.0, 3)] == ["yes", "NO", "0", "3"]
+
+
+def test_the_loop_table_has_no_dict_in_a_cell() -> None:
+    result = CliRunner().invoke(
+        app, ["bench", "loop", "--no-realtime", "--repeats", "1", "--lockstep-s", "0.05"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "{" not in result.stdout
+    assert "bus_limit_hz_at_100_percent.classic_1mbit" in result.stdout

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from collections.abc import Iterator
@@ -242,3 +243,22 @@ def test_the_live_table_and_summary_show_each_ecu_receiver() -> None:
     assert line == (
         "value 0, crc 2, counter 0, length 0, foreign 0, lost_frames 0, late_commands 0"
     )
+
+
+def test_the_live_table_fits_80_columns_with_every_value_and_its_unit() -> None:
+    mon = BusMonitor()
+    t = Transmitter(node=1)
+    frames = [
+        t.encode(TelemetrySpeed(300.0, 310.0, -99.0)),
+        encode(Diagnostics(0, 1, 0, 0, 0, 0, 0), 0, node=1),
+    ]
+    for fid, data in frames:
+        mon.feed(0.0, fid, data)
+    console = Console(width=80, record=True, file=io.StringIO())
+    console.print(LiveView(mon, "virtual test").render(1.0))
+    text = console.export_text()
+    assert max(len(line) for line in text.splitlines()) <= 80
+    assert "…" not in text
+    joined = "".join(text.split())  # a folded value is whole once the wrapping is undone
+    for shown in ("speed_rpm=300.0r/min", "speed_ref_rpm=310.0r/min", "f_hat=-99.0rad/s²"):
+        assert shown in joined
