@@ -149,6 +149,21 @@ def table_cell(value: object) -> str:
     return str(value)
 
 
+def summary_lines(summary: dict[str, Any]) -> list[str]:
+    """A JSON-ready summary as aligned ``key: value`` lines for a terminal: numbers as table
+    cells show them, a nested object on its line as ``name value, ...``, never a repr."""
+
+    def text(value: Any) -> str:
+        if isinstance(value, dict):
+            return ", ".join(f"{k} {text(v)}" for k, v in value.items()) or "none"
+        if isinstance(value, list):
+            return ", ".join(text(v) for v in value) or "none"
+        return table_cell(value)
+
+    width = max((len(k) for k in summary), default=0)
+    return [f"{k:>{width}}: {text(v)}" for k, v in summary.items()]
+
+
 def print_json(obj: dict[str, Any]) -> None:
     """Exactly one JSON object on stdout."""
     sys.stdout.write(json.dumps(_clean(obj), indent=2, sort_keys=False) + "\n")

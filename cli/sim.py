@@ -44,6 +44,7 @@ from cli.common import (
     print_json,
     sample_period,
     stderr,
+    summary_lines,
 )
 from cli.run import (
     BUS_ERRORS,
@@ -210,7 +211,8 @@ def sim(
     if json_out:
         print_json(summary)
     else:
-        stderr.print(summary)
+        for line in summary_lines(summary):
+            stderr.print(line, highlight=False, soft_wrap=True)
     if error is not None:
         fail(error)
     if ecu.mixed_configuration is not None:

@@ -59,3 +59,17 @@ def test_the_loop_table_has_no_dict_in_a_cell() -> None:
     assert result.exit_code == 0, result.output
     assert "{" not in result.stdout
     assert "bus_limit_hz_at_100_percent.classic_1mbit" in result.stdout
+
+
+def test_summary_lines_show_nested_objects_without_a_repr() -> None:
+    from cli.common import summary_lines
+
+    lines = summary_lines(
+        {"outcome": "completed", "rejected": {"crc": 2, "auth": 0}, "injected": {}, "x": 0.0070001}
+    )
+    assert lines == [
+        " outcome: completed",
+        "rejected: crc 2, auth 0",
+        "injected: none",
+        "       x: 0.007000",
+    ]
