@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 from drive.controller import ControllerConfig
 from drive.params import MotorParams
@@ -52,9 +52,17 @@ def run_experiments(
     return ExperimentResult(metrics, traces)
 
 
-def motor_json(motor: MotorParams) -> dict[str, float]:
-    """The motor's parameters as JSON-ready values, with the derived k_t and b0."""
-    out = {k: float(v) for k, v in asdict(motor).items()}
-    out["k_t"] = motor.k_t
-    out["b0"] = motor.b0
-    return out
+def motor_json(motor: MotorParams) -> dict[str, float | int]:
+    """The motor's parameters as JSON-ready values, with the derived k_t and b0, named with
+    their units as ``drive commission`` names them."""
+    return {
+        "R_ohm": motor.R,
+        "L_d_h": motor.L_d,
+        "L_q_h": motor.L_q,
+        "psi_f_wb": motor.psi_f,
+        "pole_pairs": motor.p,
+        "J_kgm2": motor.J,
+        "B_nms": motor.B,
+        "k_t_nm_per_a": motor.k_t,
+        "b0_rad_s2_per_a": motor.b0,
+    }
