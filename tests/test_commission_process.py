@@ -132,12 +132,13 @@ def test_commission_over_udp_multicast_meets_the_targets(
         assert abs(got[name] / truth[name] - 1.0) < tol, (name, got, truth)
     offset_error = math.remainder(summary["encoder_offset_rad"] - TRUE.encoder.offset, 2 * math.pi)
     assert abs(offset_error) < OFFSET_TOL
-    # The file says what the JSON says, in design.md's format.
+    # The file says what the JSON says, rounded (6 digits, the offset to 1e-6 rad).
     assert summary["motor_file"] == str(found_file)
     found = load_motor_file(found_file)
-    assert (got["R"], got["L"]) == (found.motor.R, found.motor.L)
+    assert pytest.approx(got["R"], rel=5e-6) == found.motor.R
+    assert pytest.approx(got["L"], rel=5e-6) == found.motor.L
     assert found.motor.p == 4 and found.encoder.counts_per_rev == 16384
-    assert found.encoder.offset == summary["encoder_offset_rad"]
+    assert abs(found.encoder.offset - summary["encoder_offset_rad"]) <= 5e-7
     # Both sides agree the run ended cleanly, power stage off.
     assert summary["final_state"] == "SWITCH_ON_DISABLED"
     assert ecu["state"] == "SWITCH_ON_DISABLED"
