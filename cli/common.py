@@ -148,12 +148,33 @@ def progress_bar(*columns: str | ProgressColumn) -> Progress:
 
 
 def table_cell(value: object) -> str:
-    """A value as a table shows it: booleans as yes/NO, floats to 4 significant digits."""
+    """A value as a table shows it: booleans as yes/NO, floats to 4 significant digits, in
+    fixed point from 1e-3 to 1e7 (10940, not 1.094e+04), in exponent form beyond."""
     if isinstance(value, bool):
         return "yes" if value else "NO"
     if isinstance(value, float):
+        if value == 0.0 or not math.isfinite(value):
+            return f"{value:g}"
+        magnitude = math.floor(math.log10(abs(float(f"{value:.4g}"))))
+        if -3 <= magnitude < 7:
+            return f"{value:.{max(0, 3 - magnitude)}f}"
         return f"{value:.4g}"
     return str(value)
+
+
+def summary_lines(summary: dict[str, Any]) -> list[str]:
+    """A JSON-ready summary as aligned ``key: value`` lines for a terminal: numbers as table
+    cells show them, a nested object on its line as ``name value, ...``, never a repr."""
+
+    def text(value: Any) -> str:
+        if isinstance(value, dict):
+            return ", ".join(f"{k} {text(v)}" for k, v in value.items()) or "none"
+        if isinstance(value, list):
+            return ", ".join(text(v) for v in value) or "none"
+        return table_cell(value)
+
+    width = max((len(k) for k in summary), default=0)
+    return [f"{k:>{width}}: {text(v)}" for k, v in summary.items()]
 
 
 def print_json(obj: dict[str, Any]) -> None:
