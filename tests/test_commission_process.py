@@ -15,19 +15,16 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import selectors
 import signal
 import subprocess
 import sys
 from pathlib import Path
-from typing import IO
 
 import pytest
 
 from drive.motor_file import load_motor_file, save_motor_file
 from tests.test_commission import OFFSET_TOL, TARGETS, assert_round_trip, example
-from tests.udp import private_udp, requires_msgpack, udp_bus_args
+from tests.udp import private_udp, requires_msgpack, udp_bus_args, wait_for
 
 pytestmark = requires_msgpack
 
@@ -39,25 +36,6 @@ RATE_HZ = 2000
 """A rate a classic CAN bus carries (at most 2.9 kHz at 80 % load at 1 Mbit/s)."""
 LOCKSTEP_TIMEOUT_S = 0.5
 """drive sim's lockstep timeout: a machine under load can stall a process for 0.1 s."""
-
-
-def wait_for(stream: IO[bytes], expected: str, timeout: float = 30.0) -> None:
-    """Read a subprocess pipe until ``expected`` shows up.
-
-    Raw reads, not ``readline``: a buffered reader may already hold the line asked for while
-    ``select`` waits on an empty pipe.
-    """
-    sel = selectors.DefaultSelector()
-    sel.register(stream, selectors.EVENT_READ)
-    seen = b""
-    try:
-        while expected.encode() not in seen:
-            assert sel.select(timeout), f"no {expected!r} within {timeout} s: {seen!r}"
-            chunk = os.read(stream.fileno(), 4096)
-            assert chunk, f"the process ended before {expected!r}: {seen!r}"
-            seen += chunk
-    finally:
-        sel.close()
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +57,7 @@ def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, 
     )
     try:
         assert sim.stderr is not None
-        wait_for(sim.stderr, "running")
+        wait_for(sim.stderr, "running", 30.0)
         host = subprocess.run(
             [
                 *DRIVE,

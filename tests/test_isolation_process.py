@@ -9,36 +9,17 @@ background traffic from `drive sim --background`, which must change nothing eith
 from __future__ import annotations
 
 import json
-import os
-import selectors
 import subprocess
 import sys
-from typing import IO, Any
+from typing import Any
 
 import pytest
 
-from tests.udp import private_udp, requires_msgpack, udp_bus_args
+from tests.udp import private_udp, requires_msgpack, udp_bus_args, wait_for
 
 pytestmark = requires_msgpack
 
 DRIVE = [sys.executable, "-m", "cli.main"]
-
-
-def wait_for(stream: IO[str], expected: str, timeout: float = 60.0) -> None:
-    """Read a subprocess pipe until ``expected`` shows up (a loaded machine can take seconds to
-    start a Python process: the host must not time out waiting for the ECU). Raw reads: a
-    buffered reader may hold the line while ``select`` waits on an empty pipe."""
-    sel = selectors.DefaultSelector()
-    sel.register(stream, selectors.EVENT_READ)
-    seen = b""
-    try:
-        while expected.encode() not in seen:
-            assert sel.select(timeout), f"no {expected!r} within {timeout} s: {seen!r}"
-            chunk = os.read(stream.fileno(), 4096)
-            assert chunk, f"the process ended before {expected!r}: {seen!r}"
-            seen += chunk
-    finally:
-        sel.close()
 
 
 def start_pair(group: str, port: int, env: dict[str, str], sim_extra: list[str]) -> tuple:
@@ -53,7 +34,7 @@ def start_pair(group: str, port: int, env: dict[str, str], sim_extra: list[str])
         text=True,
     )
     assert sim.stderr is not None
-    wait_for(sim.stderr, "running")
+    wait_for(sim.stderr, "running", 60.0)
     host_args = ["--scenario", "load_step", "--duration", "0.3", "--dyno", "--peer-timeout", "2.0"]
     host = subprocess.Popen(
         [*DRIVE, "run", *bus, *host_args, "--json"],

@@ -5,7 +5,9 @@ from __future__ import annotations
 import importlib.util
 import os
 import random
+import selectors
 from pathlib import Path
+from typing import IO
 
 import pytest
 
@@ -37,3 +39,21 @@ def private_udp() -> tuple[str, int, dict[str, str]]:
 def udp_bus_args(group: str, port: int) -> list[str]:
     """The bus options of a ``drive`` command on that group and port."""
     return ["-i", "udp_multicast", "-c", group, "--bus-kwargs", f"port={port}"]
+
+
+def wait_for(stream: IO[bytes] | IO[str], expected: str, timeout: float) -> None:
+    """Read a subprocess pipe until ``expected`` shows up, failing after ``timeout`` seconds
+    without output or when the process ends first (a loaded machine can take seconds to start
+    a Python process). Raw reads, not ``readline``: a buffered reader may already hold the line
+    asked for while ``select`` waits on an empty pipe."""
+    sel = selectors.DefaultSelector()
+    sel.register(stream, selectors.EVENT_READ)
+    seen = b""
+    try:
+        while expected.encode() not in seen:
+            assert sel.select(timeout), f"no {expected!r} within {timeout} s: {seen!r}"
+            chunk = os.read(stream.fileno(), 4096)
+            assert chunk, f"the process ended before {expected!r}: {seen!r}"
+            seen += chunk
+    finally:
+        sel.close()
