@@ -33,6 +33,13 @@ from sim_backend.scenarios import PAPER_SCENARIOS, Scenario, load_scenario_file
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 """The ``--json`` flag of every command that reports: one object on stdout, logs on stderr."""
 
+MessageFilterOpt = Annotated[
+    list[str] | None,
+    typer.Option("--message", "-m", help="Decode only this message (repeatable)."),
+]
+"""``--message`` of the commands that decode a bus or a log."""
+NodeFilterOpt = Annotated[int | None, typer.Option("--node", help="Only this node id (1..15).")]
+"""``--node`` of the commands that decode a bus or a log."""
 NodeOpt = Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")]
 """``--node`` of the commands that host one axis."""
 SeedOpt = Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")]

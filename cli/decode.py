@@ -18,7 +18,17 @@ import can
 import typer
 
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
-from cli.common import NODE, fail, in_range_or_fail, path_option, print_json, stderr
+from cli.common import (
+    NODE,
+    JsonOut,
+    MessageFilterOpt,
+    NodeFilterOpt,
+    fail,
+    in_range_or_fail,
+    path_option,
+    print_json,
+    stderr,
+)
 
 
 class LogFileError(ValueError):
@@ -77,14 +87,9 @@ def decode(
         str | None,
         typer.Option("--out", "-o", help="The CSV to write (default: LOG with .csv)."),
     ] = None,
-    message: Annotated[
-        list[str] | None,
-        typer.Option("--message", "-m", help="Decode only this message (repeatable)."),
-    ] = None,
-    node: Annotated[int | None, typer.Option("--node", help="Only this node id (1..15).")] = None,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON summary object on stdout.")
-    ] = False,
+    message: MessageFilterOpt = None,
+    node: NodeFilterOpt = None,
+    json_out: JsonOut = False,
 ) -> None:
     """Decode a python-can log file (.log, .asc, .blf, ...) through the DBC into a CSV.
 

@@ -45,6 +45,9 @@ from cli.busopts import BusKwargs, bitrates_or_fail, bus_kwargs_or_fail
 from cli.common import (
     NODE,
     WALL_DURATION,
+    JsonOut,
+    MessageFilterOpt,
+    NodeFilterOpt,
     atomic_path,
     fail,
     in_range_or_fail,
@@ -514,17 +517,12 @@ def dump(
     duration: Annotated[
         float | None, typer.Option("--duration", help="Capture time, s (default: Ctrl-C).")
     ] = None,
-    message: Annotated[
-        list[str] | None,
-        typer.Option("--message", "-m", help="Decode only this message (repeatable)."),
-    ] = None,
-    node: Annotated[int | None, typer.Option("--node", help="Only this node id (1..15).")] = None,
+    message: MessageFilterOpt = None,
+    node: NodeFilterOpt = None,
     no_live: Annotated[
         bool, typer.Option("--no-live", help="No live table (also off when not a terminal).")
     ] = False,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON summary object on stdout.")
-    ] = False,
+    json_out: JsonOut = False,
 ) -> None:
     """Listen to a bus and decode every frame: live table, CSV of signals, raw log.
 
