@@ -467,6 +467,19 @@ def test_cli_wrong_pole_pairs_is_one_line_and_exit_2(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.parametrize("counts", ["0", "63", "1048577", "99999999"])
+def test_cli_refuses_encoder_counts_the_protocol_cannot_carry_before_energising(
+    tmp_path: Path, counts: str
+) -> None:
+    out = tmp_path / "found.toml"
+    res = CliRunner().invoke(app, ["commission", "--counts-per-rev", counts, "--out", str(out)])
+    assert res.exit_code == 2
+    errors_ = [line for line in res.output.splitlines() if line.startswith("error:")]
+    assert errors_ == [f"error: counts_per_rev must be a whole number in 64..1048576, got {counts}"]
+    assert "R by DC injection" not in res.output  # nothing was energised
+    assert not out.exists()
+
+
 def test_cli_refuses_a_rate_too_low_for_the_expected_motor_before_energising(
     tmp_path: Path,
 ) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from drive.motor_file import ENCODER_RANGES
 from drive.params import rpm_to_rad_s
 
 
@@ -103,9 +104,13 @@ class CommissionConfig:
             raise ValueError(f"pole_pairs must be a whole number, got {self.pole_pairs!r}")
         if not 1 <= self.pole_pairs <= 64:
             raise ValueError(f"pole_pairs must lie in 1..64, got {self.pole_pairs!r}")
-        if int(self.counts_per_rev) != self.counts_per_rev or self.counts_per_rev < 64:
+        # Up to what a motor file and Feedback's 20-bit encoder_count carry.
+        most = int(ENCODER_RANGES["counts_per_rev"].hi)
+        if int(self.counts_per_rev) != self.counts_per_rev or not (
+            64 <= self.counts_per_rev <= most
+        ):
             raise ValueError(
-                f"counts_per_rev must be a whole number >= 64, got {self.counts_per_rev!r}"
+                f"counts_per_rev must be a whole number in 64..{most}, got {self.counts_per_rev!r}"
             )
         if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 15):
             raise ValueError(f"node_id must lie in 1..15, got {self.node_id!r}")
