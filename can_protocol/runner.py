@@ -19,8 +19,11 @@ These runners are the only code that does.
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -472,3 +475,31 @@ def run_realtime(
             next_tick += tick_period_s
             if now - next_tick > 100 * tick_period_s:
                 next_tick += math.ceil((now - next_tick) / tick_period_s) * tick_period_s
+
+
+@contextmanager
+def interrupts_between_rounds() -> Iterator[Callable[[], bool]]:
+    """Hold Ctrl-C and SIGTERM for the scheduler's next round instead of raising where they land.
+
+    A ``KeyboardInterrupt`` raised inside a bus operation (python-can's virtual bus puts frames
+    in a ``queue.Queue``, whose lock it then leaves held) deadlocks the very next send, which is
+    the ``DISABLE_VOLTAGE`` of the way out (measured: the 7th of 7 Ctrl-C sent to `drive commission`
+    hung it there). Inside
+    the block both signals only set a flag; the caller polls it (the yielded function) in its
+    ``done`` test, stops the run at a round boundary, and winds down. Outside the main thread,
+    where handlers cannot be set, the flag stays false and signals act as before.
+    """
+    hit = [False]
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+
+    def hold(signum: int, frame: object) -> None:
+        hit[0] = True
+
+    previous = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield lambda: hit[0]
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -23,7 +23,7 @@ import numpy as np
 from can_protocol import LAYOUT_OF, frame_id
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import NO_INJECTION, InjectionSpec, empty_counts
-from can_protocol.runner import Frame, Lockstep, Node
+from can_protocol.runner import Frame, Lockstep, Node, interrupts_between_rounds
 from can_protocol.secoc import SecOC
 from drive.axes import AxesSupervisor, OnFault
 from drive.controller import ControllerConfig, DriveController
@@ -175,7 +175,10 @@ def run_nodes(
         )
         sched.start([node.start(0.0), dyno.start(), *([] for _ in others)])
         try:
-            sched.run(lambda: host.done)
+            with interrupts_between_rounds() as interrupted:
+                sched.run(lambda: interrupted() or host.done)
+            if interrupted():
+                raise KeyboardInterrupt
         except KeyboardInterrupt:
             host.abort()
             sched.wind_down(lambda: host.done, STOP_GRACE_S)

@@ -18,7 +18,13 @@ from dataclasses import dataclass
 import can
 
 from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Frame, Lockstep, LockstepStalled, to_message
+from can_protocol.runner import (
+    Frame,
+    Lockstep,
+    LockstepStalled,
+    interrupts_between_rounds,
+    to_message,
+)
 from drive.commission import CommissionNode
 from drive.motor_file import MotorFile
 from drive.params import InverterParams
@@ -136,7 +142,10 @@ def commission_simulated(
         sched = Lockstep(buses, [truth, node], timestamp=lambda: ecu.t)
         sched.start([ecu.start(sched.clock()), []])
         try:
-            sched.run(finished)
+            with interrupts_between_rounds() as interrupted:
+                sched.run(lambda: interrupted() or finished())
+            if interrupted():
+                raise KeyboardInterrupt
         except KeyboardInterrupt:
             send(node.abort())
             deadline = time.monotonic() + stop_grace_s

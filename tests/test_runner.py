@@ -201,3 +201,18 @@ def test_a_long_stall_skips_whole_periods_and_keeps_the_phase() -> None:
     # Over 100 ticks behind: no catching up tick by tick, but back on the 1 ms grid at once.
     assert len(ticks) < 10
     assert all(min(t % 1.0, 1.0 - t % 1.0) < 1e-6 for t in ticks[-3:])
+
+
+def test_interrupts_between_rounds_hold_sigint_and_sigterm_for_the_caller() -> None:
+    import os
+    import signal
+
+    from can_protocol.runner import interrupts_between_rounds
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with interrupts_between_rounds() as interrupted:
+        assert not interrupted()
+        os.kill(os.getpid(), signal.SIGINT)  # no KeyboardInterrupt here, in the middle
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert interrupted()
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
