@@ -99,7 +99,11 @@ def test_cli_on_a_bus_runs_the_same_checks_in_real_time(monkeypatch: pytest.Monk
     res = CliRunner().invoke(app, ["conformance", "-i", "virtual", "-c", "board", "--json"])
     assert res.exit_code in (0, 3), res.output
     verdict = {c["name"]: c["passed"] for c in json.loads(res.stdout)["checks"]}
-    for name in ("identity.protocol_version", "rx.bad_crc", "rx.extended_id", "state.transitions"):
+    assert "state.transitions" in verdict  # run on the bus too
+    # Checks that wait for nothing to change pass whatever the machine's load; those that wait
+    # for a Status within settle_s (20 ms) of wall clock, state.transitions among them, judge
+    # the load here (one failure in six full-suite runs) and are judged in lockstep above.
+    for name in ("identity.protocol_version", "rx.bad_crc", "rx.extended_id"):
         assert verdict[name], name
     (bus,) = buses
     assert bus._is_shutdown and bus.ecu.foreign["extended_id"] + bus.ecu.foreign["unknown_id"] == 2
