@@ -48,6 +48,10 @@ from .dbc import (
 )
 from .messages import MESSAGE_CLASSES, Message
 
+Frame = tuple[int, bytes]
+"""One classic CAN frame as the cores exchange it: (arbitration id, payload). An extended
+identifier carries ``EXTENDED_FLAG``."""
+
 CRC_SIGNAL = "crc"
 COUNTER_SIGNAL = "counter"
 SECOC_SIGNALS = ("authenticated", "freshness", "mac")
@@ -578,7 +582,7 @@ def generated_source(name: str) -> str:
     return _SOURCES[name]
 
 
-def encode(message: Message, counter: int = 0, node: int = DEFAULT_NODE) -> tuple[int, bytes]:
+def encode(message: Message, counter: int = 0, node: int = DEFAULT_NODE) -> Frame:
     """Encode a message into one classic CAN frame, E2E included.
 
     Parameters
@@ -653,7 +657,7 @@ class Transmitter:
         self.node = check_node(node)
         self._counters = {cls: e2e.AliveCounter() for cls in MESSAGE_CLASSES}
 
-    def encode(self, message: Message) -> tuple[int, bytes]:
+    def encode(self, message: Message) -> Frame:
         """Encode ``message`` with the next alive counter of its type (see ``encode``)."""
         counter = self._counters.get(type(message))
         if counter is None:

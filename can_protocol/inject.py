@@ -32,8 +32,7 @@ import random
 from collections.abc import Iterable
 from dataclasses import dataclass, fields
 
-Frame = tuple[int, bytes]
-"""(arbitration_id, data) of a classic CAN frame."""
+from .codec import Frame
 
 PROBABILITY_KINDS = ("loss", "corrupt", "garble", "duplicate", "encoder_glitch")
 """Kinds whose value is a probability in [0, 1] (per frame; per period for encoder_glitch)."""

@@ -29,11 +29,8 @@ from typing import Protocol
 
 import can
 
+from .codec import Frame
 from .dbc import EXTENDED_FLAG
-
-Frame = tuple[int, bytes]
-"""(arbitration_id, data) of a classic CAN frame; ``EXTENDED_FLAG`` set in the identifier for a
-29-bit one (as SocketCAN marks it), so that nodes never mistake it for a standard frame."""
 
 
 class Node(Protocol):

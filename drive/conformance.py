@@ -32,6 +32,7 @@ from can_protocol import (
     Diagnostics,
     Encoder,
     Feedback,
+    Frame,
     HostHeartbeat,
     Identity,
     Limits,
@@ -47,9 +48,6 @@ from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.e2e import e2e_crc
 from can_protocol.values import Fault, HostState, Request, State
 from drive.cia402 import AUTOMATIC, TRANSITIONS, next_request_towards
-
-Frame = tuple[int, bytes]
-"""(arbitration_id, data); ``EXTENDED_FLAG`` set in the id marks a 29-bit identifier."""
 
 ECU_MESSAGES = (Feedback, Status, Identity, Limits, Encoder, Diagnostics)
 """What an ECU sends."""

@@ -63,6 +63,7 @@ from can_protocol import (
     Control,
     Encoder,
     Feedback,
+    Frame,
     FreshnessSync,
     HostHeartbeat,
     Identity,
@@ -90,9 +91,6 @@ from drive.cia402 import (
 from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
 from drive.params import rpm_to_rad_s
 from drive.trace import TraceRecorder
-
-Frame = tuple[int, bytes]
-"""(arbitration_id, data) of a classic CAN frame."""
 
 _MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
 """What only this host sends to its node."""

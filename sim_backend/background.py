@@ -34,6 +34,7 @@ from can_protocol import (
     EXTENDED_FLAG,
     LAYOUT_OF,
     Control,
+    Frame,
     HostHeartbeat,
     Rejection,
     VoltageCommand,
@@ -41,8 +42,6 @@ from can_protocol import (
     frame_id,
 )
 from can_protocol.budget import classic_frame_bits
-
-Frame = tuple[int, bytes]
 
 MAX_LOAD_PERCENT = 30.0
 """Highest background load offered: what a busy shared bus carries besides a drive."""

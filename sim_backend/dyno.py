@@ -11,10 +11,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from can_protocol import E2EResult, Feedback, LoadCommand, Receiver, Status, encode
+from can_protocol import E2EResult, Feedback, Frame, LoadCommand, Receiver, Status, encode
 from can_protocol.values import State
-
-Frame = tuple[int, bytes]
 
 
 class DynoNode:

@@ -91,6 +91,7 @@ from can_protocol import (
     Encoder,
     Fault,
     Feedback,
+    Frame,
     FreshnessSync,
     HostHeartbeat,
     Identity,
@@ -116,8 +117,6 @@ from sim_backend.bench import MotorBench
 
 TWO_PI = 2.0 * math.pi
 
-Frame = tuple[int, bytes]
-"""A frame to send: (arbitration_id, data)."""
 
 LOCKSTEP_TIMEOUT_S = 0.1
 """Lockstep: wall-clock time without an answer after which the ECU advances anyway, s (the

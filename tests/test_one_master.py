@@ -9,6 +9,7 @@ from can_protocol import (
     Control,
     Fault,
     Feedback,
+    Frame,
     HostHeartbeat,
     HostState,
     Receiver,
@@ -28,7 +29,6 @@ from sim_backend.bus_run import run_lockstep
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.scenarios import PAPER_SCENARIOS
 
-Frame = tuple[int, bytes]
 SHORT = replace(PAPER_SCENARIOS["load_step"], duration=0.25)
 CONTROL_ID = frame_id(LAYOUT_OF[Control].message_type, 1)
 

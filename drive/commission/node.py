@@ -28,6 +28,7 @@ from can_protocol import (
     Control,
     E2EResult,
     Feedback,
+    Frame,
     HostHeartbeat,
     Receiver,
     Status,
@@ -50,9 +51,6 @@ from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rp
 from drive.speed_estimator import SpeedEstimator
 from drive.transforms import SQRT3, clarke
 from drive.tuning import SpeedEstimatorTuning
-
-Frame = tuple[int, bytes]
-"""(arbitration_id, data) of a classic CAN frame."""
 
 METHODS: Mapping[str, str] = MappingProxyType(
     {

@@ -1,0 +1,142 @@
+"""The frames of seeded lockstep runs, pinned as digests: a refactor of the stack (supervisor,
+runtime, codec speed-ups) must put exactly these bytes on the bus, in this order.
+
+A digest here changes only when behaviour is meant to change; the commit that changes one says
+why. Each run is short (a few thousand periods) but goes through the states that matter: the
+CiA 402 walk, the speed profile, a load step, lost frames, SecOC, other traffic, two axes and a
+commissioning run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import replace
+from typing import Any
+
+import can
+import pytest
+
+from can_protocol.inject import parse_injection
+from drive.commission import CommissionConfig, CommissionNode
+from drive.host import HostConfig
+from drive.motor_file import load_motor_file
+from drive.params import MotorParams
+from drive.presets import PRESETS
+from sim_backend.background import BackgroundConfig, BackgroundNode
+from sim_backend.bus_run import make_nodes, run_axes, run_lockstep
+from sim_backend.closed_loop import BenchConfig
+from sim_backend.commission_run import commission_simulated
+from sim_backend.scenarios import PAPER_SCENARIOS
+from tests.test_commission import EXAMPLES
+
+MOTOR = MotorParams()
+LOAD = replace(PAPER_SCENARIOS["load_step"], duration=0.12)
+SPEED = replace(PAPER_SCENARIOS["speed_step"], duration=0.12)
+KEY = bytes(range(16))
+
+
+class Digest(can.Listener):
+    """SHA-256 over every frame on the bus: identifier, then payload, in bus order."""
+
+    def __init__(self) -> None:
+        self.hash = hashlib.sha256()
+        self.count = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.add(msg.arbitration_id, bytes(msg.data))
+
+    def add(self, arbitration_id: int, data: bytes) -> None:
+        self.hash.update(arbitration_id.to_bytes(4, "little") + len(data).to_bytes(1) + data)
+        self.count += 1
+
+    @property
+    def hex(self) -> str:
+        return self.hash.hexdigest()[:16]
+
+
+def _single(controller: str, **kw: Any) -> Digest:
+    d = Digest()
+    run_lockstep(kw.pop("scenario", LOAD), PRESETS[controller], MOTOR, log=d, **kw)
+    return d
+
+
+RUNS = {
+    "improved_load_step": lambda: _single("improved"),
+    "baseline_speed_step": lambda: _single("baseline", scenario=SPEED),
+    "improved_paper_1khz": lambda: _single(
+        "improved_paper", bench=BenchConfig(T_s=1e-3, seed=4), host_config=HostConfig(T_s=1e-3)
+    ),
+    "lossy_corrupt": lambda: _single(
+        "improved", inject=parse_injection(["loss=0.02", "corrupt=0.01", "seed=7"])
+    ),
+    "secoc": lambda: _single("baseline", key=KEY),
+    "background": lambda: _single(
+        "improved", others=[BackgroundNode(BackgroundConfig(20.0, seed=3))]
+    ),
+}
+
+
+def _two_axes() -> Digest:
+    d = Digest()
+    axes = [
+        make_nodes(LOAD, PRESETS["improved"], MOTOR, BenchConfig(seed=1), HostConfig(node_id=1)),
+        make_nodes(SPEED, PRESETS["baseline"], MOTOR, BenchConfig(seed=2), HostConfig(node_id=5)),
+    ]
+    run_axes(axes, log=d)
+    return d
+
+
+class Recording:
+    """A commissioning node that adds every frame it hears and sends to a digest."""
+
+    def __init__(self, node: CommissionNode, digest: Digest) -> None:
+        self._node, self._digest = node, digest
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._node, name)
+
+    def _out(self, frames: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:
+        for fid, data in frames:
+            self._digest.add(fid, data)
+        return frames
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[tuple[int, bytes]]:
+        self._digest.add(arbitration_id, data)
+        return self._out(self._node.on_frame(arbitration_id, data, now))
+
+    def tick(self, now: float) -> list[tuple[int, bytes]]:
+        return self._out(self._node.tick(now))
+
+
+def _commission() -> Digest:
+    d = Digest()
+    true = load_motor_file(EXAMPLES / "servo_48v_7pp.toml")
+    cfg = CommissionConfig(
+        pole_pairs=true.motor.p, counts_per_rev=true.encoder.counts_per_rev, T_s=1.0 / 4000
+    )
+    node = CommissionNode(cfg)
+    sim = commission_simulated(Recording(node, d), true, seed=2)  # type: ignore[arg-type]
+    assert sim.node.result is not None, sim.node.error
+    return d
+
+
+RUNS["two_axes"] = _two_axes
+RUNS["commission_servo_4khz"] = _commission
+
+GOLDEN = {
+    "improved_load_step": ("a414e037cb88131d", 3330),
+    "baseline_speed_step": ("c4ea2749913f1806", 3329),
+    "improved_paper_1khz": ("0c43f71c9f13c616", 378),
+    "lossy_corrupt": ("a0f1d099ca3af624", 3246),
+    "secoc": ("7582697d63cd38a6", 3344),
+    "background": ("90faa28b85e238d8", 3558),
+    "two_axes": ("384cbe0a73a064bb", 6659),
+    "commission_servo_4khz": ("2bc1575ddaefdb3b", 47876),
+}
+
+
+@pytest.mark.parametrize("name", sorted(RUNS))
+def test_seeded_run_puts_the_pinned_frames_on_the_bus(name: str) -> None:
+    d = RUNS[name]()
+    assert d.count > 300
+    assert (d.hex, d.count) == GOLDEN[name]
