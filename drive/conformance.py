@@ -36,6 +36,7 @@ from can_protocol import (
     HostHeartbeat,
     Identity,
     Limits,
+    Message,
     Rejection,
     Status,
     Transmitter,
@@ -279,8 +280,8 @@ class ConformanceNode:
 
     # -- sending -------------------------------------------------------------------------
 
-    def _send(self, message: object) -> None:
-        self._out.append(self._tx.encode(message))  # type: ignore[arg-type]
+    def _send(self, message: Message) -> None:
+        self._out.append(self._tx.encode(message))
 
     def _flush(self) -> list[Frame]:
         out, self._out = self._out, []

@@ -68,6 +68,7 @@ from can_protocol import (
     HostHeartbeat,
     Identity,
     Limits,
+    Message,
     Receiver,
     Status,
     TelemetryCurrent,
@@ -238,7 +239,9 @@ class HostNode:
         self.rx = Receiver(
             self.config.node_id, accept=(Feedback, Status, Identity, Limits, Encoder, FreshnessSync)
         )
-        self._announced: dict[type, Identity | Limits | Encoder] = {}
+        self._identity: Identity | None = None
+        self._limits: Limits | None = None
+        self._encoder: Encoder | None = None
         self._identity_ok = False
         self.secoc = secoc
         self._synced: set[int] = set()  # authenticated messages whose FreshnessSync came
@@ -384,12 +387,17 @@ class HostNode:
         return warnings
 
     def _on_announced(self, msg: Identity | Limits | Encoder, now: float) -> None:
-        self._announced[type(msg)] = msg
-        if self._identity_ok or len(self._announced) < 3:
+        if isinstance(msg, Identity):
+            self._identity = msg
+        elif isinstance(msg, Limits):
+            self._limits = msg
+        else:
+            self._encoder = msg
+        identity, limits, encoder = self._identity, self._limits, self._encoder
+        if self._identity_ok or identity is None or limits is None or encoder is None:
             return
-        a = self._announced
-        why = self.check_identity(a[Identity], a[Encoder])  # type: ignore[arg-type]
-        self.report.warnings = self.check_limits(a[Limits])  # type: ignore[arg-type]
+        why = self.check_identity(identity, encoder)
+        self.report.warnings = self.check_limits(limits)
         self.report.identity_at = now
         if why is None:
             self._identity_ok = True
@@ -433,9 +441,12 @@ class HostNode:
             ms = 1e3 * (self._k - self._status_k) * cfg.T_s
             return self._peer_lost(f"no Status for {ms:.0f} ms of ECU time")
         if not self._identity_ok and now - self._t0 > cfg.connect_timeout_s:
-            missing = ", ".join(
-                c.__name__ for c in (Identity, Limits, Encoder) if c not in self._announced
+            announced = (
+                (Identity, self._identity),
+                (Limits, self._limits),
+                (Encoder, self._encoder),
             )
+            missing = ", ".join(c.__name__ for c, m in announced if m is None)
             self._refuse(
                 f"no {missing} from the ECU within {cfg.connect_timeout_s:g} s"
                 f" (protocol version {PROTOCOL_VERSION} announces them)"
@@ -578,9 +589,9 @@ class HostNode:
             return []
         return [self._send(message, secoc)]
 
-    def _send(self, message: object, secoc: SecOC | None = None) -> Frame:
+    def _send(self, message: Message, secoc: SecOC | None = None) -> Frame:
         self.report.sent += 1
-        frame = self.tx.encode(message)  # type: ignore[arg-type]
+        frame = self.tx.encode(message)
         if secoc is not None:
             frame = (frame[0], secoc.protect(*frame))
         if isinstance(message, Control):

@@ -30,6 +30,7 @@ from can_protocol import (
     Feedback,
     Frame,
     HostHeartbeat,
+    Message,
     Receiver,
     Status,
     Transmitter,
@@ -356,9 +357,9 @@ class CommissionNode:
         self._pending.sent(request, self._k)
         return [self._send(Control(request))]
 
-    def _send(self, message: object) -> Frame:
+    def _send(self, message: Message) -> Frame:
         self.sent += 1
-        return self.tx.encode(message)  # type: ignore[arg-type]
+        return self.tx.encode(message)
 
     # -- the period -------------------------------------------------------------------------
 
