@@ -83,14 +83,10 @@ from can_protocol import (
 from can_protocol.codec import Rejection
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import (
-    PendingRequest,
-    apply_request,
-    automatic_transition,
-    next_request_towards,
-)
+from drive.cia402 import apply_request
 from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
 from drive.params import rpm_to_rad_s
+from drive.supervisor import FaultPolicy, Heard, LossCount, Supervisor, SupervisorConfig
 from drive.trace import TraceRecorder
 
 _MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
@@ -174,6 +170,25 @@ class HostConfig:
         if self.telemetry_decimation < 0:
             raise ValueError("telemetry_decimation must be >= 0")
 
+    def supervisor(self) -> SupervisorConfig:
+        """The supervisor's settings: periods of ``T_s`` as the host has always rounded them;
+        lost Feedback counted from its alive counter (the coasting needs every period); an
+        accepted Feedback and a periodic Status show the ECU alive; a fault latched again after
+        the one reset before the start stops the run (``FaultPolicy.RESET_ONCE``)."""
+        T_s = self.T_s
+        return SupervisorConfig(
+            T_s=T_s,
+            resend_periods=max(1, round(self.resend_after_s / T_s)),
+            heartbeat_periods=max(1, round(self.heartbeat_period_s / T_s)),
+            pre_roll_periods=max(0, round(self.pre_roll_s / T_s)),
+            silence_timeout_s=self.feedback_timeout_s,
+            connect_timeout_s=self.connect_timeout_s,
+            status_timeout_periods=max(1, round(self.status_timeout_s / T_s)),
+            heard=Heard.FEEDBACK,
+            loss_count=LossCount.ALIVE_COUNTER,
+            fault_policy=FaultPolicy.RESET_ONCE,
+        )
+
 
 class CommandRefused(ValueError):
     """A command of ``HostNode``'s command API that the supervisor refuses; one line why."""
@@ -242,30 +257,16 @@ class HostNode:
         self._identity: Identity | None = None
         self._limits: Limits | None = None
         self._encoder: Encoder | None = None
-        self._identity_ok = False
         self.secoc = secoc
         self._synced: set[int] = set()  # authenticated messages whose FreshnessSync came
         self.recorder = TraceRecorder() if record else None
         self.report = HostReport()
-        self.state = HostState.HANDSHAKE
-        self.ecu_state: State | None = None
-        self.ecu_fault = Fault.NONE
-        self._k = -1  # ECU period of the last Feedback, counted with the E2E losses
+        self.sup = Supervisor(self.config.supervisor(), self._command, self._reset_latched)
+        self.sup.may_start = False  # until the ECU's identity is in and matches
         self._k0 = -1  # period of scenario time zero
-        self._tracked = 0
-        self._pending = PendingRequest(round(self.config.resend_after_s / self.config.T_s))
-        self._reset_sent = False
         self._started = False
-        self._heartbeat_every = max(1, round(self.config.heartbeat_period_s / self.config.T_s))
-        self._pre_roll = round(self.config.pre_roll_s / self.config.T_s)
         self._is_improved = controller.config.scheme is Scheme.IMPROVED
-        self._fb_counter = -1  # alive counter of the last Feedback acted on
-        self._t0: float | None = None
-        self._fb_at: float | None = None
-        self._status_k: int | None = None
-        self._status_periods = max(1, round(self.config.status_timeout_s / self.config.T_s))
         self._lost: str | None = None
-        self._requested: set[Request] = set()  # requests sent since the drive's last change
         node = self.config.node_id
         # What this host sent of each command, to tell a bus's echo from a second master.
         self._sent_recently: dict[int, _RecentFrames] = {
@@ -274,28 +275,35 @@ class HostNode:
         }
 
     @property
+    def state(self) -> HostState:
+        """The host's phase (the supervisor's)."""
+        return self.sup.state
+
+    @property
+    def ecu_state(self) -> State | None:
+        """The drive's state in its last Status, None before the first."""
+        return self.sup.ecu_state
+
+    @property
+    def ecu_fault(self) -> Fault:
+        """The drive's fault in its last Status."""
+        return self.sup.ecu_fault
+
+    @property
     def done(self) -> bool:
         """The run is over and the ECU's power stage is off, or the ECU fell silent."""
-        return (
-            self._lost is not None
-            or self.report.refused is not None
-            or (
-                self.state in (HostState.STOPPED, HostState.FAULT)
-                and self.ecu_state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
-            )
-        )
+        return self._lost is not None or self.report.refused is not None or self.sup.stopped
 
     @property
     def t(self) -> float:
         """Scenario time of the last Feedback, s (negative before the start)."""
         if self._k0 < 0:
             return -1.0
-        return (self._k - self._k0) * self.config.T_s
+        return (self.sup.k - self._k0) * self.config.T_s
 
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Take one received frame; return the frames to send."""
-        if self._t0 is None:
-            self._t0 = now
+        self.sup.seen(now)
         self.report.received += 1
         if arbitration_id in self._sent_recently:
             return self._heard_command(arbitration_id, data)
@@ -310,23 +318,16 @@ class HostNode:
                 self._synced.add(fid)
             return []
         if isinstance(msg, Feedback):
-            if self._fb_at is None:
+            if self.sup.feedback_at is None:
                 self.report.first_feedback_at = now
-            self._fb_at = now
-            counter = decoded.counter
-            # Periods whose Feedback never reached us: from our own last counter, so that a
-            # frame the E2E check rejected (two losses in a row) is counted as well.
-            gap = 0 if self._fb_counter < 0 else (counter - self._fb_counter - 1) & 0x0F
-            self._fb_counter = counter
-            self._k += 1 + gap
+            gap = self.sup.on_feedback(decoded.counter, self.rx.last, now)
             if gap:
                 self._coast(gap)
-            return self._on_feedback(msg, counter)
+            return self._on_feedback(msg, decoded.counter)
         if isinstance(msg, (Identity, Limits, Encoder)):
             self._on_announced(msg, now)
             return []
         assert isinstance(msg, Status)
-        self._status_k = self._k
         if bool(msg.authentication) != (self.secoc is not None):
             return self._refuse(
                 "mixed configuration: this host has a key (--key) but the ECU does not"
@@ -394,27 +395,27 @@ class HostNode:
         else:
             self._encoder = msg
         identity, limits, encoder = self._identity, self._limits, self._encoder
-        if self._identity_ok or identity is None or limits is None or encoder is None:
+        if self.sup.may_start or identity is None or limits is None or encoder is None:
             return
         why = self.check_identity(identity, encoder)
         self.report.warnings = self.check_limits(limits)
         self.report.identity_at = now
         if why is None:
-            self._identity_ok = True
+            self.sup.may_start = True
         elif self.state is HostState.HANDSHAKE:
             self._refuse(why)
 
     def abort(self) -> None:
         """Stop now (Ctrl-C, an error): DISABLE_VOLTAGE goes out with the next Feedback."""
         if self.state in (HostState.HANDSHAKE, HostState.RUNNING):
-            self.state = HostState.STOPPING
-            self._pending.queue(Request.DISABLE_VOLTAGE, self._k)
+            self.sup.state = HostState.STOPPING
+            self.sup.queue(Request.DISABLE_VOLTAGE)
 
     def stop_request(self) -> list[Frame]:
         """Stop at once and return a DISABLE_VOLTAGE request to send now, without waiting for
         a Feedback (the bus is failing: one best-effort frame before giving up)."""
         self.abort()
-        return self._command(Control(Request.DISABLE_VOLTAGE))
+        return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
     def tick(self, now: float) -> list[Frame]:
         """Time passes: supervise the ECU (see ``HostConfig``'s timeouts).
@@ -424,23 +425,15 @@ class HostNode:
         list of (int, bytes)
             A DISABLE_VOLTAGE request when the ECU has just been found silent, else nothing.
         """
-        if self._t0 is None:
-            self._t0 = now
+        silent = self.sup.silence(now)
         if self._lost is not None or self.done:
             return []
+        if silent is not None:
+            return self._peer_lost(silent)
         cfg = self.config
-        if self._fb_at is None:
-            if now - self._t0 > cfg.connect_timeout_s:
-                return self._peer_lost(f"no Feedback within {cfg.connect_timeout_s:g} s")
-        elif now - self._fb_at > cfg.feedback_timeout_s:
-            return self._peer_lost(f"no Feedback for {1e3 * (now - self._fb_at):.0f} ms")
-        if self._status_k is None:
-            if now - self._t0 > cfg.connect_timeout_s:
-                return self._peer_lost(f"no Status within {cfg.connect_timeout_s:g} s")
-        elif self._k - self._status_k > self._status_periods:
-            ms = 1e3 * (self._k - self._status_k) * cfg.T_s
-            return self._peer_lost(f"no Status for {ms:.0f} ms of ECU time")
-        if not self._identity_ok and now - self._t0 > cfg.connect_timeout_s:
+        t0 = self.sup.t0
+        assert t0 is not None  # set by silence()
+        if not self.sup.may_start and now - t0 > cfg.connect_timeout_s:
             announced = (
                 (Identity, self._identity),
                 (Limits, self._limits),
@@ -470,9 +463,9 @@ class HostNode:
         self.report.faults.append(Fault.SECOND_MASTER.name)
         self.report.host_fault = f"{Fault.SECOND_MASTER.name}: {why}"
         if self.state is not HostState.STOPPED:
-            self.state = HostState.FAULT
-        self._pending.clear()
-        return self._request_next()
+            self.sup.state = HostState.FAULT
+        self.sup.pending.clear()
+        return self.sup.request_next()
 
     def _refuse(self, why: str) -> list[Frame]:
         """A board or configuration this host must not run with (an identity that does not
@@ -480,16 +473,16 @@ class HostNode:
         self.report.refused = why
         self.report.host_fault = f"REFUSED: {why}"
         self._lost = why
-        self.state = HostState.FAULT
+        self.sup.state = HostState.FAULT
         return []
 
     def _peer_lost(self, why: str) -> list[Frame]:
         self._lost = why
         self.report.faults.append(Fault.FEEDBACK_LOST.name)
         self.report.host_fault = f"{Fault.FEEDBACK_LOST.name}: {why}"
-        self.state = HostState.FAULT
+        self.sup.state = HostState.FAULT
         # The ECU may still hear us (only its transmit path may be gone): ask it to stop.
-        return self._command(Control(Request.DISABLE_VOLTAGE))
+        return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
     def _coast(self, gap: int) -> None:
         if self.state is HostState.RUNNING:
@@ -503,81 +496,28 @@ class HostNode:
     # -- supervision -----------------------------------------------------------------------
 
     def _on_status(self, msg: Status) -> list[Frame]:
+        sup = self.sup
         state = State(msg.state)
-        previous = self.ecu_state
-        changed = state is not previous
-        unexplained = changed and previous is not None and not self._explained(previous, state)
-        self.ecu_state = state
+        seen = sup.on_status(state, Fault(msg.fault))
         self.report.final_state = state
         self.report.missed_deadlines = msg.missed_deadlines
         self.controller.set_u_dc(msg.u_dc)
-        fault = Fault(msg.fault)
-        if fault is not Fault.NONE and fault is not self.ecu_fault:
-            if self._started or self._reset_sent:
-                self.report.faults.append(fault.name)
-            self.ecu_fault = fault
-        elif fault is Fault.NONE:
-            self.ecu_fault = Fault.NONE
-        if state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and self.state is HostState.RUNNING:
-            self.state = HostState.FAULT
-        if not changed:
+        if seen.new_fault is not None and (self._started or sup.reset_sent):
+            self.report.faults.append(seen.new_fault.name)
+        if state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and sup.state is HostState.RUNNING:
+            sup.state = HostState.FAULT
+        if not seen.changed:
             return []  # a periodic Status: a request in flight is resent on its own timer
-        self._requested.clear()
-        if unexplained:
-            assert previous is not None
+        if seen.unexplained:
+            assert seen.previous is not None
             return self._second_master(
-                f"Status went from {previous.name} to {state.name} without a request of this host"
+                f"Status went from {seen.previous.name} to {state.name} without a request of"
+                " this host"
             )
-        self._pending.clear()
-        return self._request_next()
+        return sup.restart_walk()
 
-    def _explained(self, previous: State, state: State) -> bool:
-        """Whether a change of the drive's state is one this host asked for (with a request
-        sent since the last change), a fault, or a transition the drive takes by itself."""
-        if state in (State.FAULT_REACTION_ACTIVE, State.FAULT):
-            return True
-        if automatic_transition(previous) is state:
-            return True
-        return any(apply_request(previous, r) is state for r in self._requested)
-
-    def _target(self) -> State | None:
-        if self.state is HostState.HANDSHAKE:
-            if self._tracked < self._pre_roll and self.ecu_state is State.SWITCHED_ON:
-                return None  # wait for the speed estimate before enabling
-            return State.OPERATION_ENABLED
-        if self.state in (HostState.STOPPING, HostState.FAULT):
-            return State.SWITCH_ON_DISABLED
-        return None
-
-    def _request_next(self) -> list[Frame]:
-        state = self.ecu_state
-        if state is None or (self.state is HostState.HANDSHAKE and not self._identity_ok):
-            return []
-        if state is State.FAULT:
-            if self.state is HostState.HANDSHAKE and not self._reset_sent:
-                self._reset_sent = True
-                self.report.faults.append(f"{self.ecu_fault.name} (latched before start, reset)")
-                return self._send_request(Request.FAULT_RESET)
-            if self.state is HostState.HANDSHAKE:
-                # Latched again after our one reset: the cause persists (a DC link out of
-                # range, say). Resetting in a loop would hide it; stop and report.
-                self.state = HostState.FAULT
-            if self.state is HostState.FAULT:
-                return []  # latched: a person decides to reset, not the host
-        if self.state is HostState.STOPPING and state is State.SWITCH_ON_DISABLED:
-            self.state = HostState.STOPPED
-            return []
-        target = self._target()
-        if target is None or state is target:
-            return []
-        request = next_request_towards(state, target)
-        return [] if request is None else self._send_request(request)
-
-    def _send_request(self, request: Request) -> list[Frame]:
-        frames = self._command(Control(request))
-        if frames:  # else it stays due, and goes out once it can
-            self._pending.sent(request, self._k)
-        return frames
+    def _reset_latched(self, fault: Fault) -> None:
+        self.report.faults.append(f"{fault.name} (latched before start, reset)")
 
     def _command(self, message: Control | HostHeartbeat) -> list[Frame]:
         """A command to the ECU, authenticated with a key (once its freshness is synced)."""
@@ -594,8 +534,6 @@ class HostNode:
         frame = self.tx.encode(message)
         if secoc is not None:
             frame = (frame[0], secoc.protect(*frame))
-        if isinstance(message, Control):
-            self._requested.add(message.request)
         sent = self._sent_recently.get(frame[0])
         if sent is not None:
             sent.add(frame[1])
@@ -612,19 +550,20 @@ class HostNode:
         self.report.feedback_periods += 1
         meas = Measurement(fb.i_a, fb.i_b, fb.encoder_count)
         out: list[Frame] = []
-        running = self.state is HostState.RUNNING
-        if self.state is HostState.HANDSHAKE and self.ecu_state is State.OPERATION_ENABLED:
+        sup = self.sup
+        running = sup.state is HostState.RUNNING
+        if sup.state is HostState.HANDSHAKE and sup.ecu_state is State.OPERATION_ENABLED:
             self.controller.reset(meas)
-            self._k0 = self._k
+            self._k0 = sup.k
             self._started = True
-            self.state = HostState.RUNNING
+            sup.state = HostState.RUNNING
             running = True
-        if running and self.ecu_state is not State.OPERATION_ENABLED:
+        if running and sup.ecu_state is not State.OPERATION_ENABLED:
             running = False
         if running and self.t >= self.duration_s:
-            self.state = HostState.STOPPING
+            sup.state = HostState.STOPPING
             running = False
-            out.extend(self._request_next())
+            out.extend(sup.request_next())
         if running:
             t = self.t
             ctrl = self.controller.step(meas, rpm_to_rad_s(self.speed_ref_rpm(t)))
@@ -633,18 +572,14 @@ class HostNode:
             if self.recorder is not None:
                 self.recorder.append(t, ctrl)
             dec = self.config.telemetry_decimation
-            if dec and (self._k - self._k0) % dec == 0:
+            if dec and (sup.k - self._k0) % dec == 0:
                 out.extend(self._telemetry(ctrl))
         else:
             self.controller.track(meas)
-            self._tracked += 1
+            sup.tracked += 1
             out.append(self._send(VoltageCommand(counter, 0.0, 0.0)))
-            if (again := self._pending.due(self._k)) is not None:
-                out.extend(self._send_request(again))
-            elif self._pending.request is None and self.state is HostState.HANDSHAKE:
-                out.extend(self._request_next())
-        if self._k % self._heartbeat_every == 0:
-            out.extend(self._command(HostHeartbeat(self.state)))
+            out.extend(sup.walk())
+        out.extend(sup.heartbeat())
         return out
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:
@@ -687,9 +622,9 @@ class HostNode:
             return
         if self.ecu_state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
             raise CommandRefused(f"the drive is in {self.ecu_state.name}; reset the fault first")
-        self.state = HostState.HANDSHAKE
+        self.sup.state = HostState.HANDSHAKE
         self._k0 = -1
-        self._pending.clear()
+        self.sup.pending.clear()
 
     def request_disable(self) -> None:
         """Switch the power stage off with DISABLE_VOLTAGE and stay stopped."""
@@ -700,23 +635,24 @@ class HostNode:
         self._stop_with(Request.QUICK_STOP)
 
     def _stop_with(self, request: Request) -> None:
-        if self.state in (HostState.STOPPED, HostState.FAULT) and self._pending.request is None:
+        sup = self.sup
+        if sup.state in (HostState.STOPPED, HostState.FAULT) and sup.pending.request is None:
             return  # already stopped (or latched): nothing is switching
-        state = self.ecu_state
-        self.state = HostState.STOPPING
+        state = sup.ecu_state
+        sup.state = HostState.STOPPING
         if state is None:
-            self._pending.clear()  # the first Status decides what to send (_request_next)
+            sup.pending.clear()  # the first Status decides what to send (request_next)
         elif apply_request(state, request) is not None:
-            self._pending.queue(request, self._k)
+            sup.queue(request)
         elif state is State.SWITCH_ON_DISABLED:
             # Stopped, unless a SHUTDOWN is in flight: then the next Status walks back.
-            in_flight = self._pending.request is not None
-            self.state = HostState.STOPPING if in_flight else HostState.STOPPED
-            self._pending.clear()
+            in_flight = sup.pending.request is not None
+            sup.state = HostState.STOPPING if in_flight else HostState.STOPPED
+            sup.pending.clear()
         else:
             # A transient state (QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE) moves on by itself;
             # the next Status walks the rest.
-            self._pending.clear()
+            sup.pending.clear()
 
     def request_fault_reset(self) -> None:
         """FAULT_RESET a latched fault (the ECU's or the host's own FEEDBACK_LOST); the host
@@ -724,16 +660,14 @@ class HostNode:
         if self._lost is not None:
             self._lost = None
             self.report.host_fault = None
-            self._fb_at = None
-            self._status_k = None
-            self._t0 = None
-            self.state = HostState.STOPPING
-            self._pending.queue(Request.FAULT_RESET, self._k)
+            self.sup.forget_peer()
+            self.sup.state = HostState.STOPPING
+            self.sup.queue(Request.FAULT_RESET)
             return
         if self.ecu_state is not State.FAULT:
             raise CommandRefused(f"no fault latched (the drive is in {self._ecu_state_name})")
-        self.state = HostState.STOPPING
-        self._pending.queue(Request.FAULT_RESET, self._k)
+        self.sup.state = HostState.STOPPING
+        self.sup.queue(Request.FAULT_RESET)
 
     @property
     def _ecu_state_name(self) -> str:
@@ -771,7 +705,7 @@ class HostNode:
         c = self.controller
         self.controller = DriveController(c.motor, c.encoder, c.inverter, config, c.T_s)
         self._is_improved = config.scheme is Scheme.IMPROVED
-        self._tracked = 0  # the new speed estimator converges before the next enable
+        self.sup.tracked = 0  # the new speed estimator converges before the next enable
 
     def set_speed_kp(self, kp: float) -> float:
         """Change the speed loop's bandwidth (ADRC kp of eq. 8, 1/s), also while running.
