@@ -2,6 +2,9 @@
 
 Frames in, frames out; no bus, no clock, no thread. A runner (real-time, on any python-can bus)
 or the lockstep scheduler feeds it every frame it receives and calls ``tick`` for time.
+The CiA 402 walk, the resend of requests, the heartbeat, the count of lost Feedback and the
+silence check are ``drive.supervisor.Supervisor``'s, shared with commissioning; the host adds
+the control loop, the identity check, SecOC and the one-master rule.
 
 What it does, in order:
 

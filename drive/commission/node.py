@@ -4,16 +4,21 @@ Frames in, frames out; no bus, no clock, no thread. It
 
 1. answers every ``Feedback`` with a ``VoltageCommand`` (zeros while the power stage is off:
    in lockstep the ECU advances only on an answer) and sends a ``HostHeartbeat`` every
-   ``heartbeat_period_s`` of ECU time, counted in Feedback periods as the host does;
+   ``heartbeat_period_s`` of ECU time, counted in Feedback periods;
 2. checks that the rotor is at rest, then walks the CiA 402 states to OPERATION_ENABLED with
-   ``Control`` requests (``drive.cia402.next_request_towards``), resending a request that does
-   not show up in ``Status`` and clearing a fault latched from before with one FAULT_RESET;
+   ``Control`` requests, resending a request that does not show up in ``Status`` and clearing
+   a fault latched from before with FAULT_RESET;
 3. runs the identification steps of ``drive.commission.steps`` one after the other, clipping
    every command to the voltage limit and stopping on any current or speed beyond the limits;
 4. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
 
 Any error (a step's, a limit, an ECU fault, silence for ``feedback_timeout_s`` of the ``now``
 handed in) and ``abort`` (Ctrl-C) take the same way out: the power stage goes off first.
+
+The walk, the resend, the heartbeat and the silence check are the host's
+(``drive.supervisor.Supervisor``); where commissioning's rules differ (any frame shows the ECU
+alive, lost Feedback as the E2E check counts it, FAULT_RESET as long as the start lasts) its
+``SupervisorConfig`` says so.
 """
 
 from __future__ import annotations
@@ -25,11 +30,8 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 from can_protocol import (
-    Control,
-    E2EResult,
     Feedback,
     Frame,
-    HostHeartbeat,
     Message,
     Receiver,
     Status,
@@ -37,7 +39,6 @@ from can_protocol import (
     VoltageCommand,
 )
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import PendingRequest, next_request_towards
 from drive.commission.config import CommissionConfig
 from drive.commission.steps import (
     CommissionError,
@@ -50,6 +51,14 @@ from drive.commission.steps import (
 from drive.motor_file import MotorFile
 from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
 from drive.speed_estimator import SpeedEstimator
+from drive.supervisor import (
+    Command,
+    FaultPolicy,
+    Heard,
+    LossCount,
+    Supervisor,
+    SupervisorConfig,
+)
 from drive.transforms import SQRT3, clarke
 from drive.tuning import SpeedEstimatorTuning
 
@@ -205,21 +214,15 @@ class CommissionNode:
         self.error: str | None = None
         self.stats = CommissionStats()
         self.log: list[str] = []
-        self.state = HostState.HANDSHAKE
-        self.ecu_state: State | None = None
-        self.ecu_fault = Fault.NONE
+        self.sup = Supervisor(self._supervisor_config(), self._command, self._reset_latched)
         self.u_dc: float | None = None
         self.sent = 0
         self.received = 0
         self._step: Step | None = None
         self._step_index = -1
-        self._k = -1
-        self._reset_sent = False
         self._gave_up = False
-        self._last_rx: float | None = None
         self._count: int | None = None
         self._raw_count = 0
-        self._tracked = 0
         self._half = config.counts_per_rev // 2
         self._estimator = SpeedEstimator(
             SpeedEstimatorTuning(bandwidth=config.speed_estimate_bandwidth), config.T_s
@@ -228,21 +231,44 @@ class CommissionNode:
         window_s = min(SPEED_WINDOW_S, max(2 * config.T_s, SPEED_WINDOW_COUNTS / counts_per_s))
         self._window: deque[tuple[int, int]] = deque(maxlen=config.periods(window_s) + 1)
         self._pre: deque[tuple[int, int]] = deque(maxlen=config.periods(PRE_ROLL_S) + 1)
-        self._heartbeat_every = config.periods(config.heartbeat_period_s)
-        self._pending = PendingRequest(config.periods(config.resend_after_s))
         self._pre_roll = config.periods(PRE_ROLL_S)
         self._limits = config.limits
+
+    def _supervisor_config(self) -> SupervisorConfig:
+        """The supervisor's settings: any frame shows the ECU alive, within the one long
+        ``feedback_timeout_s`` (a lockstep ECU may be slow to start; Status is not supervised on
+        its own); lost Feedback as the E2E check counted it; FAULT_RESET as long as the start
+        lasts (a fresh fault after the reset fails the run in ``_on_status``)."""
+        cfg = self.config
+        return SupervisorConfig(
+            T_s=cfg.T_s,
+            resend_periods=cfg.periods(cfg.resend_after_s),
+            heartbeat_periods=cfg.periods(cfg.heartbeat_period_s),
+            pre_roll_periods=cfg.periods(PRE_ROLL_S),
+            silence_timeout_s=cfg.feedback_timeout_s,
+            connect_timeout_s=cfg.feedback_timeout_s,
+            status_timeout_periods=None,
+            heard=Heard.ANY_FRAME,
+            loss_count=LossCount.E2E,
+            fault_policy=FaultPolicy.RESET_WHILE_STARTING,
+        )
 
     # -- the node interface ------------------------------------------------------------------
 
     @property
+    def state(self) -> HostState:
+        """The node's phase (the supervisor's)."""
+        return self.sup.state
+
+    @property
+    def ecu_state(self) -> State | None:
+        """The drive's state in its last Status, None before the first."""
+        return self.sup.ecu_state
+
+    @property
     def done(self) -> bool:
         """Commissioning is over (finished or failed) and the ECU's power stage is off."""
-        if self._gave_up:
-            return True
-        return self.state in (HostState.STOPPED, HostState.FAULT) and (
-            self.ecu_state in (State.SWITCH_ON_DISABLED, State.FAULT, None)
-        )
+        return self._gave_up or self.sup.stopped
 
     @property
     def progress(self) -> tuple[int, int, str]:
@@ -256,30 +282,27 @@ class CommissionNode:
 
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Take one received frame; return the frames to send."""
-        self._last_rx = now
+        self.sup.seen(now)
         self.received += 1
         decoded = self.rx.receive(arbitration_id, data)
         if decoded is None:
             return []
         msg = decoded.message
         if isinstance(msg, Feedback):
-            last = self.rx.last
-            lost = last.lost if isinstance(last, E2EResult) else 0
-            self._k += 1 + lost
+            lost = self.sup.on_feedback(decoded.counter, self.rx.last, now)
             return self._on_feedback(msg, decoded.counter, lost)
         assert isinstance(msg, Status)
         return self._on_status(msg)
 
     def tick(self, now: float) -> list[Frame]:
         """Time passes: a silent ECU for ``feedback_timeout_s`` ends the run as an error."""
-        if self._last_rx is None:
-            self._last_rx = now
-        if self.done or now - self._last_rx < self.config.feedback_timeout_s:
+        silent = self.sup.silence(now)
+        if self.done or silent is None:
             return []
-        self._fail(f"no frame from the ECU for {self.config.feedback_timeout_s:g} s")
+        self._fail(silent)
         self._gave_up = True
         # Nobody may be listening, but if the ECU is only slow it must switch off.
-        return [self._send(Control(Request.DISABLE_VOLTAGE))]
+        return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
     def abort(self, reason: str = "interrupted") -> list[Frame]:
         """Stop now (Ctrl-C, an error outside); returns the DISABLE_VOLTAGE to send at once.
@@ -292,7 +315,7 @@ class CommissionNode:
         self._fail(reason)
         if not was_on or self.done:
             return []
-        return self._send_request(Request.DISABLE_VOLTAGE)
+        return self.sup.send_request(Request.DISABLE_VOLTAGE)
 
     # -- supervision -------------------------------------------------------------------------
 
@@ -301,61 +324,27 @@ class CommissionNode:
             self.error = message
             self.log.append(f"stopped: {message}")
         if self.state in (HostState.HANDSHAKE, HostState.RUNNING):
-            self.state = HostState.FAULT
+            self.sup.state = HostState.FAULT
             self._step = None
-            self._pending.queue(Request.DISABLE_VOLTAGE, self._k)
+            self.sup.queue(Request.DISABLE_VOLTAGE)
 
     def _on_status(self, msg: Status) -> list[Frame]:
         state = State(msg.state)
-        changed = state is not self.ecu_state
-        self.ecu_state = state
+        seen = self.sup.on_status(state, Fault(msg.fault))
         self.u_dc = msg.u_dc
-        fault = Fault(msg.fault)
-        if fault is not Fault.NONE and fault is not self.ecu_fault:
-            self.ecu_fault = fault
-            if self.state is HostState.RUNNING or self._reset_sent:
-                self._fail(f"the ECU reports {fault.name}")
-        elif fault is Fault.NONE:
-            self.ecu_fault = Fault.NONE
+        if seen.new_fault is not None and (self.state is HostState.RUNNING or self.sup.reset_sent):
+            self._fail(f"the ECU reports {seen.new_fault.name}")
         if self.state is HostState.RUNNING and state is not State.OPERATION_ENABLED:
             self._fail(f"the ECU left OPERATION_ENABLED ({state.name})")
-        if not changed:
+        if not seen.changed:
             return []
-        self._pending.clear()
-        return self._request_next()
+        return self.sup.restart_walk()
 
-    def _target(self) -> State | None:
-        if self.state is HostState.HANDSHAKE:
-            if self.ecu_state is State.SWITCHED_ON and self._tracked < self._pre_roll:
-                return None  # the standstill check needs a converged speed estimate
-            return State.OPERATION_ENABLED
-        if self.state in (HostState.STOPPING, HostState.FAULT):
-            return State.SWITCH_ON_DISABLED
-        return None
+    def _reset_latched(self, fault: Fault) -> None:
+        self.log.append(f"cleared {fault.name}, latched before the start")
 
-    def _request_next(self) -> list[Frame]:
-        state = self.ecu_state
-        if state is None:
-            return []
-        if state is State.FAULT:
-            if self.state is HostState.HANDSHAKE and not self._reset_sent:
-                self._reset_sent = True
-                self.log.append(f"cleared {self.ecu_fault.name}, latched before the start")
-                return self._send_request(Request.FAULT_RESET)
-            if self.state is not HostState.HANDSHAKE:
-                return []  # latched, power stage off: a person decides to reset
-        if self.state is HostState.STOPPING and state is State.SWITCH_ON_DISABLED:
-            self.state = HostState.STOPPED
-            return []
-        target = self._target()
-        if target is None or state is target:
-            return []
-        request = next_request_towards(state, target)
-        return [] if request is None else self._send_request(request)
-
-    def _send_request(self, request: Request) -> list[Frame]:
-        self._pending.sent(request, self._k)
-        return [self._send(Control(request))]
+    def _command(self, message: Command) -> list[Frame]:
+        return [self._send(message)]
 
     def _send(self, message: Message) -> Frame:
         self.sent += 1
@@ -376,10 +365,10 @@ class CommissionNode:
                 self._estimator.predict()
             self._estimator.update(2.0 * math.pi * raw / cpr)
         self._raw_count = raw
-        self._tracked += 1
-        self._window.append((self._k, self._count))
+        self.sup.tracked += 1
+        self._window.append((self.sup.k, self._count))
         if self.state is HostState.HANDSHAKE:
-            self._pre.append((self._k, self._count))
+            self._pre.append((self.sup.k, self._count))
 
     def _count_speed(self, record: deque[tuple[int, int]]) -> float:
         """Mean speed over a record of (period, count), rad/s (0 before two entries)."""
@@ -397,14 +386,14 @@ class CommissionNode:
         if self.state is HostState.HANDSHAKE:
             w = self._count_speed(self._pre)
             if (
-                self._tracked >= self._pre_roll
+                self.sup.tracked >= self._pre_roll
                 and abs(rad_s_to_rpm(w)) > self.config.standstill_rpm
             ):
                 self._fail(
                     f"the rotor turns ({rad_s_to_rpm(w):.0f} r/min): commissioning needs it at rest"
                 )
             elif self.ecu_state is State.OPERATION_ENABLED:
-                self.state = HostState.RUNNING
+                self.sup.state = HostState.RUNNING
                 self._next_step()
         if self.state is HostState.RUNNING:
             try:
@@ -415,12 +404,8 @@ class CommissionNode:
                 u = (0.0, 0.0)
         out.append(self._send(VoltageCommand(counter, u[0], u[1])))
         if self.state is not HostState.RUNNING:
-            if (again := self._pending.due(self._k)) is not None:
-                out.extend(self._send_request(again))
-            elif self._pending.request is None and self.state is not HostState.STOPPED:
-                out.extend(self._request_next())
-        if self._k % self._heartbeat_every == 0:
-            out.append(self._send(HostHeartbeat(self.state)))
+            out.extend(self.sup.walk())
+        out.extend(self.sup.heartbeat())
         return out
 
     def _u_lim(self) -> float:
@@ -475,8 +460,8 @@ class CommissionNode:
             return
         self._step = None
         self.result = self._build_result()
-        self.state = HostState.STOPPING
-        self._pending.queue(Request.DISABLE_VOLTAGE, self._k)
+        self.sup.state = HostState.STOPPING
+        self.sup.queue(Request.DISABLE_VOLTAGE)
 
     def _build_result(self) -> CommissionResult:
         f = self.findings
