@@ -231,7 +231,6 @@ class CommissionNode:
         window_s = min(SPEED_WINDOW_S, max(2 * config.T_s, SPEED_WINDOW_COUNTS / counts_per_s))
         self._window: deque[tuple[int, int]] = deque(maxlen=config.periods(window_s) + 1)
         self._pre: deque[tuple[int, int]] = deque(maxlen=config.periods(PRE_ROLL_S) + 1)
-        self._pre_roll = config.periods(PRE_ROLL_S)
         self._limits = config.limits
 
     def _supervisor_config(self) -> SupervisorConfig:
@@ -386,7 +385,7 @@ class CommissionNode:
         if self.state is HostState.HANDSHAKE:
             w = self._count_speed(self._pre)
             if (
-                self.sup.tracked >= self._pre_roll
+                self.sup.tracked >= self.sup.config.pre_roll_periods
                 and abs(rad_s_to_rpm(w)) > self.config.standstill_rpm
             ):
                 self._fail(
