@@ -89,7 +89,14 @@ from can_protocol.values import Fault, HostState, Request, State
 from drive.cia402 import apply_request
 from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
 from drive.params import rpm_to_rad_s
-from drive.supervisor import FaultPolicy, Heard, LossCount, Supervisor, SupervisorConfig
+from drive.supervisor import (
+    Command,
+    FaultPolicy,
+    Heard,
+    LossCount,
+    Supervisor,
+    SupervisorConfig,
+)
 from drive.trace import TraceRecorder
 
 _MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
@@ -522,7 +529,7 @@ class HostNode:
     def _reset_latched(self, fault: Fault) -> None:
         self.report.faults.append(f"{fault.name} (latched before start, reset)")
 
-    def _command(self, message: Control | HostHeartbeat) -> list[Frame]:
+    def _command(self, message: Command) -> list[Frame]:
         """A command to the ECU, authenticated with a key (once its freshness is synced)."""
         secoc = self.secoc
         if secoc is None:

@@ -184,7 +184,9 @@ class Supervisor:
         ``now`` of the last accepted Feedback and of the last frame of any kind.
     """
 
-    def __init__(self, config: SupervisorConfig, send: Send, on_reset: Callable[[Fault], None]):
+    def __init__(
+        self, config: SupervisorConfig, send: Send, on_reset: Callable[[Fault], None]
+    ) -> None:
         self.config = config
         self._send = send
         self._on_reset = on_reset
