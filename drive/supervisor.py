@@ -204,6 +204,9 @@ class Supervisor:
         self.frame_at: float | None = None
         self._status_k: int | None = None
         self._fb_counter = -1  # alive counter of the last Feedback (LossCount.ALIVE_COUNTER)
+        # Read with every Feedback: looked up once.
+        self._own_count = config.loss_count is LossCount.ALIVE_COUNTER
+        self._heartbeat_every = config.heartbeat_periods
         self._requested: set[Request] = set()  # requests sent since the drive's last change
 
     @property
@@ -241,7 +244,7 @@ class Supervisor:
             Periods whose Feedback never came before this one.
         """
         self.feedback_at = now
-        if self.config.loss_count is LossCount.ALIVE_COUNTER:
+        if self._own_count:
             last = self._fb_counter
             gap = 0 if last < 0 else (counter - last - 1) & 0x0F
             self._fb_counter = counter
@@ -350,7 +353,7 @@ class Supervisor:
 
     def heartbeat(self) -> list[Frame]:
         """The HostHeartbeat of this period, if one is due (with each Feedback)."""
-        if self.k % self.config.heartbeat_periods:
+        if self.k % self._heartbeat_every:
             return []
         return self._send(HostHeartbeat(self.state))
 
