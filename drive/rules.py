@@ -9,14 +9,22 @@ constants below are the rules' names there.
 Rules, with T_s the sampling period, q = 2 pi / counts the encoder's angle step:
 
 - resolve: T_s <= L / (2 R) (the discrete model's pole 1 - R T_s / L stays >= 0.5);
+- coupling: the current loop, seen by the motor as a resistance of R_v = g / b (V/A, below),
+  damps the electromechanical mode of L, J and the back-EMF: zeta = R_v / (2 sqrt(k_t k_e L / J))
+  >= 0.3, k_e = p psi_f (a light rotor on a stiff magnet needs a fast current loop);
 - current: alpha_c = 0.3 / T_s (two-step error pole exp(-alpha_c T_s) = 0.74), at most
   1 / T_s;
 - current observer: w_c0 in [0.12 / T_s, 0.25 / T_s] (the adaptive law's floor and ceiling);
-- estimator: w_b q = 0.77 rad/s (one count of angle error moves the estimate by 7.4 r/min),
-  at most 0.5 / T_s;
-- speed: alpha_s = min(alpha_c / 9, w_b / 6, noise bound), the noise bound keeping the
-  proportional gain's response to one count of angle error through the estimator below a
-  current budget: 2 alpha_s J / k_t * w_b q <= 0.05 i_max;
+- estimator ceiling: w_b q <= 0.77 rad/s (one count of angle error moves the estimate by
+  7.4 r/min), w_b <= 0.5 / T_s;
+- noise budget: the proportional gain's response to one count of angle error through the
+  estimator stays below a current budget, 2 alpha_s J / k_t * w_b q <= 0.05 i_max, i.e.
+  alpha_s w_b <= N; alpha_s and w_b share it;
+- speed: alpha_s = min(alpha_c / 9, w_b_max / 6, the largest alpha_s with
+  alpha_s min(w_b_max, 9 alpha_s) <= N);
+- estimator: w_b = min(w_b_max, max(N / alpha_s, 9 alpha_s)): what the budget leaves, never
+  below 9 alpha_s (a high-resolution encoder buys speed-loop bandwidth, not estimator
+  bandwidth the loop does not need);
 - PI: double closed-loop pole at -alpha_s, k_p = 2 alpha_s J / k_t, k_i = alpha_s^2 J / k_t,
   and the reference through k_r = alpha_s J / k_t (2DOF: a first-order step response);
 - ADRC: kp = alpha_s (the closed-loop pole of eq. 8), w0 = 5 kp, at most 0.75 w_b;
@@ -41,6 +49,8 @@ from drive.tuning import (
 
 RESOLVE_RT_OVER_L = 0.5
 """Largest R T_s / L the rules accept (resolve rule)."""
+COUPLING_DAMPING = 0.3
+"""Smallest damping ratio of the electromechanical mode the coupling rule accepts."""
 CURRENT_PER_RATE = 0.3
 """alpha_c T_s of the current rule."""
 CURRENT_MAX_PER_RATE = 1.0
@@ -56,7 +66,10 @@ ESTIMATOR_MAX_PER_RATE = 0.5
 SPEED_PER_CURRENT = 1.0 / 9.0
 """alpha_s / alpha_c: the speed loop sees the current loop as a gain of one."""
 SPEED_PER_ESTIMATOR = 1.0 / 6.0
-"""alpha_s / w_b: the speed loop sees the estimator's lag as small."""
+"""alpha_s / w_b_max: the speed loop sees the estimator's lag as small."""
+ESTIMATOR_PER_SPEED = 9.0
+"""Smallest w_b / alpha_s the noise budget may bring the estimator down to (an ESO at 5 kp
+stays below 0.75 w_b with a margin of 1.35)."""
 NOISE_BUDGET_PER_I_MAX = 0.05
 """Current the proportional path may answer one count of angle error with, times i_max."""
 SPEED_MAX_PER_CURRENT = 0.25
@@ -118,6 +131,56 @@ def check_rate(motor: MotorParams, T_s: float) -> None:
             f"constant L/R = {tau_ms:.3g} ms: the rules need T_s <= L/(2 R), a rate of at least "
             f"{math.ceil(min_rate_hz(motor))} Hz"
         )
+
+
+def current_stiffness(motor: MotorParams, T_s: float, alpha_c: float) -> float:
+    """R_v = g / b, V/A: the voltage the rule-based current loop answers a current error with.
+
+    g = 1 - exp(-alpha_c T_s) is the share of the error corrected per period and
+    b = (1 - exp(-R T_s / L)) / R the exact zero-order-hold gain of the R-L circuit; a
+    voltage disturbance d leaves a steady current error d / R_v (docs/tuning.md).
+    """
+    lmin = min(motor.L_d, motor.L_q)
+    b = -math.expm1(-motor.R * T_s / lmin) / motor.R
+    return -math.expm1(-alpha_c * T_s) / b
+
+
+def coupling_damping(motor: MotorParams, T_s: float, alpha_c: float) -> float:
+    """Damping ratio of the electromechanical mode under the current loop (coupling rule).
+
+    Where the speed estimate is too slow to follow the mode, the back-EMF k_e w acts on a
+    current loop that looks like a resistance R_v: s^2 + (R_v / L) s + k_t k_e / (J L) = 0.
+    """
+    k_e = motor.p * motor.psi_f
+    return current_stiffness(motor, T_s, alpha_c) / (
+        2.0 * math.sqrt(motor.k_t * k_e * min(motor.L_d, motor.L_q) / motor.J)
+    )
+
+
+def check_coupling(motor: MotorParams, T_s: float, alpha_c: float) -> None:
+    """Refuse a rate whose current loop cannot damp the motor's electromechanical mode.
+
+    Raises
+    ------
+    TuningError
+        One line with the damping, the rule and the lowest rate at the rule's alpha_c.
+    """
+    zeta = coupling_damping(motor, T_s, alpha_c)
+    if zeta >= COUPLING_DAMPING:
+        return
+    # The rule's R_v at T_s: g R / (1 - exp(-R T_s / L)) >= R_min, solved for T_s.
+    lmin = min(motor.L_d, motor.L_q)
+    r_min = current_stiffness(motor, T_s, alpha_c) * COUPLING_DAMPING / zeta
+    g = -math.expm1(-CURRENT_PER_RATE)
+    t_max = -lmin / motor.R * math.log1p(-g * motor.R / r_min)
+    w_em = math.sqrt(motor.k_t * motor.p * motor.psi_f / (motor.J * lmin))
+    raise TuningError(
+        f"a control rate of {1.0 / T_s:.0f} Hz cannot damp the motor's electromechanical mode "
+        f"(sqrt(k_t k_e / (J L)) = {w_em:.4g} rad/s): the current loop's stiffness "
+        f"{current_stiffness(motor, T_s, alpha_c):.3g} V/A gives it a damping ratio of "
+        f"{zeta:.2f}; the rules need at least {COUPLING_DAMPING:g}, a rate of at least "
+        f"{math.ceil(1.0 / t_max)} Hz"
+    )
 
 
 PAPER_MOTOR_TOLERANCE = 2.0
@@ -190,22 +253,32 @@ def design(
     check_rate(motor, T_s)
     rate = f"a {1.0 / T_s:.0f} Hz rate"
     alpha_c = _pick("current", bw.current, CURRENT_PER_RATE / T_s, CURRENT_MAX_PER_RATE / T_s, rate)
+    check_coupling(motor, T_s, alpha_c)
     q = 2.0 * math.pi / encoder.counts_per_rev
-    w_b = _pick(
+    w_b_max = _pick(
         "estimator", bw.estimator, ESTIMATOR_COUNT_BUDGET / q, ESTIMATOR_MAX_PER_RATE / T_s, rate
     )
     w_c0_cap = OBSERVER_CEILING_PER_RATE / T_s
     w_c0_min = _pick(
         "current_observer", bw.current_observer, OBSERVER_FLOOR_PER_RATE / T_s, w_c0_cap, rate
     )
-    noise_bound = NOISE_BUDGET_PER_I_MAX * i_max * motor.k_t / (2.0 * motor.J * w_b * q)
+    # The noise budget alpha_s w_b <= N, shared by the speed loop and the estimator.
+    budget = NOISE_BUDGET_PER_I_MAX * i_max * motor.k_t / (2.0 * motor.J * q)
+    if budget >= w_b_max**2 / ESTIMATOR_PER_SPEED:
+        noise_bound = budget / w_b_max
+    else:
+        noise_bound = math.sqrt(budget / ESTIMATOR_PER_SPEED)
     alpha_s = _pick(
         "speed",
         bw.speed,
-        min(SPEED_PER_CURRENT * alpha_c, SPEED_PER_ESTIMATOR * w_b, noise_bound),
+        min(SPEED_PER_CURRENT * alpha_c, SPEED_PER_ESTIMATOR * w_b_max, noise_bound),
         SPEED_MAX_PER_CURRENT * alpha_c,
         f"a current loop of {alpha_c:.4g} rad/s",
     )
+    if bw.estimator is None:
+        w_b = min(w_b_max, max(budget / alpha_s, ESTIMATOR_PER_SPEED * alpha_s))
+    else:
+        w_b = w_b_max
     kp = ADRC_KP_PER_SPEED * alpha_s
     w0 = _pick(
         "eso",

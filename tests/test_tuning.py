@@ -80,18 +80,53 @@ def test_pi_rule_places_a_double_pole_at_alpha_s() -> None:
     assert cfg.pi.kr == pytest.approx(0.5 * cfg.pi.kp)
 
 
+def electromechanical_damping(m: MotorParams, T_s: float) -> float:
+    """Damping ratio of the roots of L J s^2 + R_v J s + k_t k_e, R_v the rule's current-loop
+    stiffness g / b (an independent computation of the coupling rule's figure)."""
+    g = 1.0 - math.exp(-0.3)
+    b = (1.0 - math.exp(-m.R * T_s / m.L_q)) / m.R
+    root = np.roots([m.L_q * m.J, g / b * m.J, m.k_t * m.p * m.psi_f])[0]
+    return float(-root.real / abs(root))
+
+
 @pytest.mark.parametrize("path", MOTORS, ids=lambda p: p.stem)
 def test_every_example_motor_gets_gains_at_every_rate_it_resolves(path: Path) -> None:
     mf = load_motor_file(path)
-    for rate in (10_000.0, 4000.0, 2000.0, 1000.0):
+    i_max = 20.0  # the presets' default current limit
+    q = 2.0 * math.pi / mf.encoder.counts_per_rev
+    speeds = []
+    for rate in (1000.0, 2000.0, 4000.0, 10_000.0):
         if rate < min_rate_hz(mf.motor):
             with pytest.raises(TuningError, match=f"at least {math.ceil(min_rate_hz(mf.motor))}"):
+                resolve(PRESETS["improved"], mf.motor, mf.encoder, 1.0 / rate)
+            continue
+        if electromechanical_damping(mf.motor, 1.0 / rate) < 0.3:
+            with pytest.raises(TuningError, match="cannot damp the motor's electromechanical"):
                 resolve(PRESETS["improved"], mf.motor, mf.encoder, 1.0 / rate)
             continue
         cfg = resolve(PRESETS["improved"], mf.motor, mf.encoder, 1.0 / rate)
         bw = cfg.rule
         assert bw.speed < bw.current / 4 and bw.eso <= 0.75 * bw.estimator
         assert bw.estimator <= 0.5 * rate
+        # The noise budget: one count through the estimator and the proportional gain.
+        assert 2.0 * bw.speed * mf.motor.J / mf.motor.k_t * bw.estimator * q <= 0.05 * i_max * (
+            1.0 + 1e-9
+        )
+        speeds.append(bw.speed)
+    # A faster rate never slows the speed loop down (the estimator does not take the budget).
+    assert speeds == sorted(speeds)
+
+
+def test_the_coupling_refusal_names_the_rate_that_damps_the_mode() -> None:
+    mf = load_motor_file(MOTORS[[p.stem for p in MOTORS].index("outrunner_24v_14pp")])
+    with pytest.raises(TuningError) as exc:
+        resolve(PRESETS["baseline"], mf.motor, mf.encoder, 1.0 / 4000.0)
+    msg = str(exc.value)
+    assert "\n" not in msg and "damping ratio of 0.22" in msg
+    rate = int(msg.rsplit("at least ", 1)[1].split()[0])
+    assert electromechanical_damping(mf.motor, 1.0 / rate) >= 0.3
+    assert electromechanical_damping(mf.motor, 1.0 / (rate - 2)) < 0.3
+    resolve(PRESETS["baseline"], mf.motor, mf.encoder, 1.0 / rate)
 
 
 def test_a_bandwidth_above_what_the_rate_supports_is_refused() -> None:
