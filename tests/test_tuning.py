@@ -16,6 +16,7 @@ from drive.motor_file import load_motor_file
 from drive.params import RPM_PER_RAD_S, EncoderParams, MotorParams
 from drive.presets import PRESETS
 from drive.rules import TuningError, min_rate_hz
+from drive.speed_control import AdrcSpeedController, PiSpeedController
 from drive.tuning import Bandwidths, DelayMode
 from drive.tuning_file import TuningFileError, parse_tuning, with_overrides
 from sim_backend.matrix import run_cell
@@ -194,3 +195,51 @@ def test_matrix_smoke_one_cell_runs_and_one_is_refused() -> None:
     assert refused.refused is not None and "at least 1867 Hz" in refused.refused
     paper = run_cell("servo_48v_7pp", servo, 10_000.0, "baseline_paper", PRESETS["baseline_paper"])
     assert paper.refused is not None and "printed gains are for Table 1" in paper.refused
+
+
+def speed_step(
+    cfg_name: str, motor: MotorParams, encoder: EncoderParams, w_ref: float, tau: float, n: int
+) -> np.ndarray:
+    """Speed of a rigid rotor (no friction, ideal current loop, exact speed) under a preset's speed
+    controller as the rules tune it: a reference step of ``w_ref`` or a load step of ``tau``."""
+    cfg = resolve(PRESETS[cfg_name], motor, encoder, T_S)
+    ctrl: PiSpeedController | AdrcSpeedController
+    if cfg_name == "baseline":
+        ctrl = PiSpeedController(cfg.pi, cfg.limits, T_S)
+    else:
+        ctrl = AdrcSpeedController(motor, cfg.adrc, cfg.limits, T_S)
+    ctrl.reset(0.0)
+    w = 0.0
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = w
+        cmd = ctrl.compute(w_ref, w)
+        ctrl.update(w_ref, w, cmd, cmd.i_q_ref, cmd.i_q_ref)
+        w += T_S * (motor.k_t * cmd.i_q_ref - tau) / motor.J
+    return out
+
+
+@pytest.mark.parametrize("preset", ["baseline", "improved"])
+@pytest.mark.parametrize("motor_name", ["paper_table1", "industrial_600v_2pp"])
+def test_the_speed_rule_bandwidth_is_recovered_from_a_step_response(
+    preset: str, motor_name: str
+) -> None:
+    # Both schemes answer a reference step as alpha_s / (s + alpha_s): the 2DOF PI (double
+    # pole at alpha_s, reference through k_r) and eq. 8 with an exact b0.
+    mf = load_motor_file(MOTORS[[p.stem for p in MOTORS].index(motor_name)])
+    alpha_s = resolve(PRESETS[preset], mf.motor, mf.encoder, T_S).rule.speed
+    n = round(4.0 / alpha_s / T_S)
+    w = speed_step(preset, mf.motor, mf.encoder, 1.0, 0.0, n)
+    t = np.arange(n) * T_S
+    fit = (t > 0.3 / alpha_s) & (t < 3.0 / alpha_s)
+    slope = np.polyfit(t[fit], np.log(1.0 - w[fit]), 1)[0]
+    assert -slope == pytest.approx(alpha_s, rel=0.03)
+
+
+def test_the_pi_rule_load_response_peaks_at_one_over_alpha_s() -> None:
+    # Double pole at -alpha_s: the speed answers a load step with t exp(-alpha_s t), whose
+    # largest deviation is at t = 1 / alpha_s.
+    motor = MotorParams()
+    alpha_s = resolve(PRESETS["baseline"], motor, EncoderParams(), T_S).rule.speed
+    w = speed_step("baseline", motor, EncoderParams(), 0.0, 1.0, round(5.0 / alpha_s / T_S))
+    assert np.argmin(w) * T_S == pytest.approx(1.0 / alpha_s, rel=0.03)
