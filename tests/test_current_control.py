@@ -82,7 +82,7 @@ def test_eq3_without_delay_is_deadbeat() -> None:
     assert spectral_radius(m) < 1e-6
 
 
-@pytest.mark.parametrize("r", [0.5, 1.0, 1.5, 2.0])
+@pytest.mark.parametrize("r", [0.5, 1.0, 1.5, 2.0, 4.0])
 def test_two_step_prediction_poles_are_z2_equal_1_minus_r(r: float) -> None:
     true = IDEAL.scaled(L=1.0 / r)  # r = L_model / L_true
     m = closed_loop_matrix(IDEAL, true, DelayMode.TWO_STEP, observer=False)
@@ -129,6 +129,18 @@ def test_observer_compensated_deadbeat_is_stable_over_mismatch(r: float) -> None
     true = MotorParams().scaled(L=1.0 / r)
     m = closed_loop_matrix(MotorParams(), true, DelayMode.TWO_STEP, observer=True)
     assert spectral_radius(m) < 0.97
+
+
+def test_the_papers_current_loops_at_a_quarter_of_the_model_inductance() -> None:
+    # Plant L = 0.25x (r = 4): the deadbeat's poles z^2 = 1 - 4 lie at radius sqrt 3 (1.63
+    # with Table 1's R), so baseline_paper cannot hold it by construction; the observer
+    # (improved_paper) pulls them inside the unit circle (docs/tuning.md).
+    bare = closed_loop_matrix(IDEAL, IDEAL.scaled(L=0.25), DelayMode.TWO_STEP, observer=False)
+    assert spectral_radius(bare) == pytest.approx(math.sqrt(3.0), rel=1e-6)
+    true = MotorParams().scaled(L=0.25)
+    assert spectral_radius(closed_loop_matrix(MotorParams(), true, DelayMode.TWO_STEP, False)) > 1.6
+    dob = closed_loop_matrix(MotorParams(), true, DelayMode.TWO_STEP, observer=True)
+    assert spectral_radius(dob) < 0.95
 
 
 def test_observer_error_dynamics_double_pole_at_1_minus_wc0_ts() -> None:
