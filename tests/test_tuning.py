@@ -22,7 +22,8 @@ from drive.tuning_file import TuningFileError, parse_tuning, with_overrides
 from sim_backend.matrix import run_cell
 
 T_S = 1e-4
-MOTORS = sorted(Path(__file__).parent.parent.joinpath("examples", "motors").glob("*.toml"))
+EXAMPLES = Path(__file__).parent.parent / "examples" / "motors"
+MOTORS = sorted(EXAMPLES.glob("*.toml"))
 
 
 def current_step(motor: MotorParams, plant: MotorParams, alpha_c: float, n: int) -> np.ndarray:
@@ -119,7 +120,7 @@ def test_every_example_motor_gets_gains_at_every_rate_it_resolves(path: Path) ->
 
 
 def test_the_coupling_refusal_names_the_rate_that_damps_the_mode() -> None:
-    mf = load_motor_file(MOTORS[[p.stem for p in MOTORS].index("outrunner_24v_14pp")])
+    mf = load_motor_file(EXAMPLES / "outrunner_24v_14pp.toml")
     with pytest.raises(TuningError) as exc:
         resolve(PRESETS["baseline"], mf.motor, mf.encoder, 1.0 / 4000.0)
     msg = str(exc.value)
@@ -171,6 +172,10 @@ def test_tuning_file_and_options() -> None:
         (
             ["--motor", str(MOTORS[-1]), "--rate", "1000"],
             "does not resolve the motor's electrical time constant",
+        ),
+        (
+            ["--motor", str(EXAMPLES / "outrunner_24v_14pp.toml"), "--rate", "4000"],
+            "cannot damp the motor's electromechanical mode",
         ),
     ],
 )
@@ -226,7 +231,7 @@ def test_the_speed_rule_bandwidth_is_recovered_from_a_step_response(
 ) -> None:
     # Both schemes answer a reference step as alpha_s / (s + alpha_s): the 2DOF PI (double
     # pole at alpha_s, reference through k_r) and eq. 8 with an exact b0.
-    mf = load_motor_file(MOTORS[[p.stem for p in MOTORS].index(motor_name)])
+    mf = load_motor_file(EXAMPLES / f"{motor_name}.toml")
     alpha_s = resolve(PRESETS[preset], mf.motor, mf.encoder, T_S).rule.speed
     n = round(4.0 / alpha_s / T_S)
     w = speed_step(preset, mf.motor, mf.encoder, 1.0, 0.0, n)
