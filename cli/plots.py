@@ -178,7 +178,7 @@ def plot_latency_histogram(
 
 def plot_matrix(cells: list[Cell], path: Path) -> None:
     """The matrix benchmark: one panel per motor, dip of the true speed per rate and preset;
-    refused cells hatched grey, unstable or faulted cells marked with a cross."""
+    refused cells marked r at the foot, unstable or faulted cells marked with a cross."""
     motors = list(dict.fromkeys(c.motor for c in cells))
     presets = list(dict.fromkeys(c.preset for c in cells))
     rates = list(dict.fromkeys(c.rate_hz for c in cells))
@@ -191,8 +191,17 @@ def plot_matrix(cells: list[Cell], path: Path) -> None:
                 c = by.get((rate, preset))
                 x = i + (j - (len(presets) - 1) / 2) * width
                 if c is None or c.refused is not None:
-                    ax.bar(x, 0.0, width, color="0.8")
-                    ax.text(x, 0.0, "r", ha="center", va="bottom", fontsize=7, color="0.4")
+                    # At the foot of the axes: a log scale has no 0 to put it at.
+                    ax.text(
+                        x,
+                        0.02,
+                        "r",
+                        ha="center",
+                        va="bottom",
+                        fontsize=7,
+                        color="0.4",
+                        transform=ax.get_xaxis_transform(),
+                    )
                     continue
                 ax.bar(x, c.dip_true_rpm, width, color=f"C{j}", label=preset if i == 0 else None)
                 if not c.stable:
@@ -201,6 +210,10 @@ def plot_matrix(cells: list[Cell], path: Path) -> None:
         ax.set_title(motor, fontsize=9)
         ax.set_ylabel("load dip, true speed (r/min)")
         ax.set_yscale("log")
+        dips = [c.dip_true_rpm for c in by.values() if c.refused is None and c.dip_true_rpm > 0]
+        if dips:
+            # Bars start at 0, which a log scale cannot show: start the axis below the least.
+            ax.set_ylim(bottom=0.5 * min(dips))
         ax.grid(True, axis="y", alpha=0.3)
     handles = {}
     for ax in axes[0]:
