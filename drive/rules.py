@@ -248,7 +248,8 @@ def design(
     Raises
     ------
     TuningError
-        The rate does not resolve the motor, or a bandwidth exceeds what the rate supports.
+        The rate does not resolve the motor or cannot damp its electromechanical mode, or a
+        bandwidth exceeds what the rate supports.
     """
     check_rate(motor, T_s)
     rate = f"a {1.0 / T_s:.0f} Hz rate"
