@@ -16,12 +16,14 @@ from drive.motor_file import load_motor_file
 from drive.params import RPM_PER_RAD_S, EncoderParams, MotorParams
 from drive.presets import PRESETS
 from drive.rules import TuningError, min_rate_hz
+from drive.speed_control import AdrcSpeedController, PiSpeedController
 from drive.tuning import Bandwidths, DelayMode
 from drive.tuning_file import TuningFileError, parse_tuning, with_overrides
 from sim_backend.matrix import run_cell
 
 T_S = 1e-4
-MOTORS = sorted(Path(__file__).parent.parent.joinpath("examples", "motors").glob("*.toml"))
+EXAMPLES = Path(__file__).parent.parent / "examples" / "motors"
+MOTORS = sorted(EXAMPLES.glob("*.toml"))
 
 
 def current_step(motor: MotorParams, plant: MotorParams, alpha_c: float, n: int) -> np.ndarray:
@@ -80,18 +82,53 @@ def test_pi_rule_places_a_double_pole_at_alpha_s() -> None:
     assert cfg.pi.kr == pytest.approx(0.5 * cfg.pi.kp)
 
 
+def electromechanical_damping(m: MotorParams, T_s: float) -> float:
+    """Damping ratio of the roots of L J s^2 + R_v J s + k_t k_e, R_v the rule's current-loop
+    stiffness g / b (an independent computation of the coupling rule's figure)."""
+    g = 1.0 - math.exp(-0.3)
+    b = (1.0 - math.exp(-m.R * T_s / m.L_q)) / m.R
+    root = np.roots([m.L_q * m.J, g / b * m.J, m.k_t * m.p * m.psi_f])[0]
+    return float(-root.real / abs(root))
+
+
 @pytest.mark.parametrize("path", MOTORS, ids=lambda p: p.stem)
 def test_every_example_motor_gets_gains_at_every_rate_it_resolves(path: Path) -> None:
     mf = load_motor_file(path)
-    for rate in (10_000.0, 4000.0, 2000.0, 1000.0):
+    i_max = 20.0  # the presets' default current limit
+    q = 2.0 * math.pi / mf.encoder.counts_per_rev
+    speeds = []
+    for rate in (1000.0, 2000.0, 4000.0, 10_000.0):
         if rate < min_rate_hz(mf.motor):
             with pytest.raises(TuningError, match=f"at least {math.ceil(min_rate_hz(mf.motor))}"):
+                resolve(PRESETS["improved"], mf.motor, mf.encoder, 1.0 / rate)
+            continue
+        if electromechanical_damping(mf.motor, 1.0 / rate) < 0.3:
+            with pytest.raises(TuningError, match="cannot damp the motor's electromechanical"):
                 resolve(PRESETS["improved"], mf.motor, mf.encoder, 1.0 / rate)
             continue
         cfg = resolve(PRESETS["improved"], mf.motor, mf.encoder, 1.0 / rate)
         bw = cfg.rule
         assert bw.speed < bw.current / 4 and bw.eso <= 0.75 * bw.estimator
         assert bw.estimator <= 0.5 * rate
+        # The noise budget: one count through the estimator and the proportional gain.
+        assert 2.0 * bw.speed * mf.motor.J / mf.motor.k_t * bw.estimator * q <= 0.05 * i_max * (
+            1.0 + 1e-9
+        )
+        speeds.append(bw.speed)
+    # A faster rate never slows the speed loop down (the estimator does not take the budget).
+    assert speeds == sorted(speeds)
+
+
+def test_the_coupling_refusal_names_the_rate_that_damps_the_mode() -> None:
+    mf = load_motor_file(EXAMPLES / "outrunner_24v_14pp.toml")
+    with pytest.raises(TuningError) as exc:
+        resolve(PRESETS["baseline"], mf.motor, mf.encoder, 1.0 / 4000.0)
+    msg = str(exc.value)
+    assert "\n" not in msg and "damping ratio of 0.22" in msg
+    rate = int(msg.rsplit("at least ", 1)[1].split()[0])
+    assert electromechanical_damping(mf.motor, 1.0 / rate) >= 0.3
+    assert electromechanical_damping(mf.motor, 1.0 / (rate - 2)) < 0.3
+    resolve(PRESETS["baseline"], mf.motor, mf.encoder, 1.0 / rate)
 
 
 def test_a_bandwidth_above_what_the_rate_supports_is_refused() -> None:
@@ -136,6 +173,10 @@ def test_tuning_file_and_options() -> None:
             ["--motor", str(MOTORS[-1]), "--rate", "1000"],
             "does not resolve the motor's electrical time constant",
         ),
+        (
+            ["--motor", str(EXAMPLES / "outrunner_24v_14pp.toml"), "--rate", "4000"],
+            "cannot damp the motor's electromechanical mode",
+        ),
     ],
 )
 def test_drive_run_refuses_bad_tuning_with_one_line_and_exit_2(
@@ -159,3 +200,51 @@ def test_matrix_smoke_one_cell_runs_and_one_is_refused() -> None:
     assert refused.refused is not None and "at least 1867 Hz" in refused.refused
     paper = run_cell("servo_48v_7pp", servo, 10_000.0, "baseline_paper", PRESETS["baseline_paper"])
     assert paper.refused is not None and "printed gains are for Table 1" in paper.refused
+
+
+def speed_step(
+    cfg_name: str, motor: MotorParams, encoder: EncoderParams, w_ref: float, tau: float, n: int
+) -> np.ndarray:
+    """Speed of a rigid rotor (no friction, ideal current loop, exact speed) under a preset's speed
+    controller as the rules tune it: a reference step of ``w_ref`` or a load step of ``tau``."""
+    cfg = resolve(PRESETS[cfg_name], motor, encoder, T_S)
+    ctrl: PiSpeedController | AdrcSpeedController
+    if cfg_name == "baseline":
+        ctrl = PiSpeedController(cfg.pi, cfg.limits, T_S)
+    else:
+        ctrl = AdrcSpeedController(motor, cfg.adrc, cfg.limits, T_S)
+    ctrl.reset(0.0)
+    w = 0.0
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = w
+        cmd = ctrl.compute(w_ref, w)
+        ctrl.update(w_ref, w, cmd, cmd.i_q_ref, cmd.i_q_ref)
+        w += T_S * (motor.k_t * cmd.i_q_ref - tau) / motor.J
+    return out
+
+
+@pytest.mark.parametrize("preset", ["baseline", "improved"])
+@pytest.mark.parametrize("motor_name", ["paper_table1", "industrial_600v_2pp"])
+def test_the_speed_rule_bandwidth_is_recovered_from_a_step_response(
+    preset: str, motor_name: str
+) -> None:
+    # Both schemes answer a reference step as alpha_s / (s + alpha_s): the 2DOF PI (double
+    # pole at alpha_s, reference through k_r) and eq. 8 with an exact b0.
+    mf = load_motor_file(EXAMPLES / f"{motor_name}.toml")
+    alpha_s = resolve(PRESETS[preset], mf.motor, mf.encoder, T_S).rule.speed
+    n = round(4.0 / alpha_s / T_S)
+    w = speed_step(preset, mf.motor, mf.encoder, 1.0, 0.0, n)
+    t = np.arange(n) * T_S
+    fit = (t > 0.3 / alpha_s) & (t < 3.0 / alpha_s)
+    slope = np.polyfit(t[fit], np.log(1.0 - w[fit]), 1)[0]
+    assert -slope == pytest.approx(alpha_s, rel=0.03)
+
+
+def test_the_pi_rule_load_response_peaks_at_one_over_alpha_s() -> None:
+    # Double pole at -alpha_s: the speed answers a load step with t exp(-alpha_s t), whose
+    # largest deviation is at t = 1 / alpha_s.
+    motor = MotorParams()
+    alpha_s = resolve(PRESETS["baseline"], motor, EncoderParams(), T_S).rule.speed
+    w = speed_step("baseline", motor, EncoderParams(), 0.0, 1.0, round(5.0 / alpha_s / T_S))
+    assert np.argmin(w) * T_S == pytest.approx(1.0 / alpha_s, rel=0.03)
