@@ -530,6 +530,39 @@ def dump(
     (Ctrl-C, SIGTERM, --duration, an error): a reader never sees half a file, and the CSV
     holds whole rows only, also when the disk fills up or the file-size limit is reached.
     """
+    out_path, log_path, monitor, options = _plan_dump(
+        out, log, duration, message, node, bitrate, data_bitrate, bus_kwargs
+    )
+    try:
+        config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
+        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
+    except BusOpenError as exc:
+        fail(str(exc))
+    title = f"{config['interface']} {config.get('channel')}"
+    rows = RowFile(out_path, CsvLayout(monitor.messages)) if out_path is not None else None
+    try:
+        result = _record(bus, monitor, title, rows, log_path, duration, live=not no_live)
+    except OSError as exc:  # the disk is full, the file-size limit is reached
+        where = out_path if rows is not None and rows.failed else log_path
+        kept = f"; {rows.written} rows kept in {out_path}" if rows is not None else ""
+        fail(f"cannot write {where}: {exc.strerror or exc}; stopped{kept}")
+    _report_dump(monitor.summary(), result, title, out_path, log_path, json_out)
+    if result.interrupted:
+        raise typer.Exit(exitcodes.INTERRUPTED)
+
+
+def _plan_dump(
+    out: str | None,
+    log: str | None,
+    duration: float | None,
+    message: list[str] | None,
+    node: int | None,
+    bitrate: int | None,
+    data_bitrate: int | None,
+    bus_kwargs: list[str] | None,
+) -> tuple[Path | None, Path | None, BusMonitor, dict[str, Any]]:
+    """Check every option before the bus is opened: the CSV and log paths (the log's
+    directory created), the monitor of the filters and the ``--bus-kwargs``; or exit 2."""
     if duration is not None:
         in_range_or_fail("--duration", duration, WALL_DURATION)
     if node is not None:
@@ -545,7 +578,6 @@ def dump(
         monitor = BusMonitor(messages=message or None, node=node)
     except ValueError as exc:
         fail(str(exc))
-    layout = CsvLayout(monitor.messages)
     options = bus_kwargs_or_fail(bus_kwargs)
     if out_path is not None and not out_path.parent.is_dir():
         fail(f"cannot write {out_path}: directory {out_path.parent} does not exist")
@@ -554,20 +586,18 @@ def dump(
             log_path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             fail(f"cannot write {log_path}: {exc.strerror or exc}")
-    try:
-        config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
-        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
-    except BusOpenError as exc:
-        fail(str(exc))
-    title = f"{config['interface']} {config.get('channel')}"
-    rows = RowFile(out_path, layout) if out_path is not None else None
-    try:
-        result = _record(bus, monitor, title, rows, log_path, duration, live=not no_live)
-    except OSError as exc:  # the disk is full, the file-size limit is reached
-        where = out_path if rows is not None and rows.failed else log_path
-        kept = f"; {rows.written} rows kept in {out_path}" if rows is not None else ""
-        fail(f"cannot write {where}: {exc.strerror or exc}; stopped{kept}")
-    summary = monitor.summary()
+    return out_path, log_path, monitor, options
+
+
+def _report_dump(
+    summary: MonitorSummary,
+    result: CaptureResult,
+    title: str,
+    out_path: Path | None,
+    log_path: Path | None,
+    json_out: bool,
+) -> None:
+    """The files written (stderr), then the capture's summary as JSON or as lines."""
     written = [str(p) for p in (out_path, log_path) if p is not None]
     if written:
         stderr.print(f"wrote {' and '.join(written)}", highlight=False, soft_wrap=True)
@@ -584,5 +614,3 @@ def dump(
         print_json(report)
     else:
         _print_summary(summary, result)
-    if result.interrupted:
-        raise typer.Exit(exitcodes.INTERRUPTED)

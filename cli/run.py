@@ -16,7 +16,7 @@ import signal
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, suppress
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -74,13 +74,21 @@ from cli.common import (
 )
 from cli.plots import plot_run
 from drive.axes import AxesSupervisor, OnFault, faulted
-from drive.controller import DriveController
+from drive.controller import ControllerConfig, DriveController
 from drive.host import HostConfig, HostNode, HostReport
 from drive.inputs import Range
+from drive.motor_file import MotorFile
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
 from sim_backend.background import BackgroundConfig, BackgroundNode
-from sim_backend.bus_run import STOP_GRACE_S, BusRunResult, make_nodes, run_axes, run_nodes
+from sim_backend.bus_run import (
+    STOP_GRACE_S,
+    BusRunResult,
+    StackNodes,
+    make_nodes,
+    run_axes,
+    run_nodes,
+)
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
 from sim_backend.scenarios import SPEED_RPM, MetricKind, Scenario
@@ -370,13 +378,143 @@ def run(
     With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
     """
     t_command = time.monotonic()  # the origin of the start-up times on a bus
-    # Every option and file is checked before anything is opened or energised.
+    plan = plan_run(
+        controller=controller,
+        scenario=scenario,
+        speed=speed,
+        duration=duration,
+        rate=rate,
+        motor=motor,
+        seed=seed,
+        telemetry_decimation=telemetry_decimation,
+        node=node,
+        axis=axis,
+        axes_file=axes_file,
+        peer_timeout=peer_timeout,
+        inject=inject,
+        background=background,
+        key_file=key_file,
+        bus=(interface, channel, bitrate, fd, data_bitrate, bus_kwargs),
+        spin_us=spin_us,
+        tune=(tuning, bandwidth, i_max),
+    )
+    if plan.axes:
+        run_several(
+            plan.axes,
+            plan.hc,
+            duration,
+            (tuning, bandwidth, i_max),
+            on_fault=on_fault,
+            dyno=dyno,
+            others=plan.others,
+            key=plan.key,
+            bus=plan.bus,
+            spin_s=plan.spin_s,
+            out=out,
+            json_out=json_out,
+            load=plan.load,
+            t_command=t_command,
+        )
+        return
+    stack = build_one(plan, dyno)
+    out_dir = out_dir_or_fail("--out", path_option("--out", out))
+    where = "embedded simulated ECU (lockstep)" if plan.bus is None else "the bus (real time)"
+    stderr.print(f"running {plan.sc.name} ({plan.sc.description}) with {controller} on {where}")
+    ran = execute_one(plan, stack, out_dir)
+    for warning in ran.report.warnings:
+        stderr.print(f"warning: {warning}")
+    if ran.report.refused is not None:  # nothing was energised: bad input, one line
+        fail(f"refused to enable the drive: {ran.report.refused}")
+    metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
+    ended = outcome(ran.report, metrics)
+    if out_dir is not None:
+        write_outputs(out_dir, ran.trace, f"{plan.sc.name} / {controller}")
+    summary = {
+        **run_summary(
+            controller,
+            plan.sc,
+            ran.report,
+            ended,
+            (ran.rejected, ran.foreign),
+            ran.injected,
+            ran.missed,
+            metrics,
+        ),
+        "bus_load_percent": plan.load,
+        "warnings": ran.report.warnings,
+        "startup": startup_times(ran.report, t_command if plan.bus is not None else 0.0),
+        "out_dir": str(out_dir) if out_dir is not None else None,
+        **ran.extra,
+    }
+    report_run(summary, json_out)
+    if ended != "completed":
+        raise typer.Exit(exitcodes.FAULT)
+
+
+BusSpec = tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]]
+"""A bus to open: interface, channel, bitrate, FD, data bitrate, ``--bus-kwargs``."""
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Every input of a `drive run`, checked: nothing is opened or energised yet.
+
+    Attributes
+    ----------
+    axes : list of AxisSpec
+        The axes of ``--axis``/``--axes``; empty for one axis (the other fields).
+    bus : BusSpec or None
+        The bus to run on in real time, or None for the embedded simulated ECU.
+    load : float or None
+        The planned bus load of a bitrate-limited bus, percent.
+    """
+
+    controller: str
+    sc: Scenario
+    mf: MotorFile
+    cfg: ControllerConfig
+    spec: InjectionSpec
+    hc: HostConfig
+    axes: list[AxisSpec]
+    others: BackgroundNode | None
+    background: float | None
+    key: bytes | None
+    bus: BusSpec | None
+    load: float | None
+    spin_s: float
+    seed: int
+
+
+def plan_run(
+    *,
+    controller: str,
+    scenario: str | None,
+    speed: float | None,
+    duration: float | None,
+    rate: float,
+    motor: Path | None,
+    seed: int,
+    telemetry_decimation: int,
+    node: int,
+    axis: list[str] | None,
+    axes_file: Path | None,
+    peer_timeout: float,
+    inject: list[str] | None,
+    background: float | None,
+    key_file: Path | None,
+    bus: tuple[str | None, str | None, int | None, bool, int | None, list[str] | None],
+    spin_us: float,
+    tune: tuple[Path | None, list[str] | None, float | None],
+) -> RunPlan:
+    """Check every option and file of `drive run`, before anything is opened or energised;
+    exit 2 with one line for the first bad one."""
+    interface, channel, bitrate, fd, data_bitrate, bus_kwargs = bus
     spec = injection_from_option(inject)
     spin_s = spin_s_or_fail(spin_us)
     mf = bench_motor_from_option(motor)
     T_s = sample_period(rate)
     sc = resolve_scenario(scenario, speed, duration, T_s)
-    cfg = tuned_controller_or_fail(controller, mf, T_s, tuning, bandwidth, i_max)
+    cfg = tuned_controller_or_fail(controller, mf, T_s, *tune)
     in_range_or_fail("--telemetry-decimation", telemetry_decimation, DECIMATION)
     in_range_or_fail("--node", node, NODE)
     in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
@@ -424,102 +562,134 @@ def run(
         feedback_timeout_s=peer_timeout,
         status_timeout_s=peer_timeout,
     )
-    if axes:
-        run_several(
-            axes,
-            hc,
-            duration,
-            (tuning, bandwidth, i_max),
-            on_fault=on_fault,
-            dyno=dyno,
-            others=others,
-            key=key,
-            bus=(interface, channel, bitrate, fd, data_bitrate, options) if remote else None,
-            spin_s=spin_s,
-            out=out,
-            json_out=json_out,
-            load=load,
-            t_command=t_command,
-        )
-        return
+    return RunPlan(
+        controller,
+        sc,
+        mf,
+        cfg,
+        spec,
+        hc,
+        axes,
+        others,
+        background,
+        key,
+        (interface, channel, bitrate, fd, data_bitrate, options) if remote else None,
+        load,
+        spin_s,
+        seed,
+    )
+
+
+@dataclass(frozen=True)
+class RemoteStack:
+    """The host of one axis on a real bus, and the bench's dynamometer (``--dyno``)."""
+
+    host: HostNode
+    dyno: DynoNode | None
+
+
+def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
+    """The nodes of a one-axis run: the whole embedded stack, or the host (and the
+    dynamometer) for a bus; exit 2 with one line for a drive that cannot be built."""
+    T_s, mf, hc = plan.hc.T_s, plan.mf, plan.hc
     try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
-        if remote:
-            dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
-            ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s)
-            secoc = None if key is None else SecOC(key)
-            host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc, secoc=secoc)
-        else:
-            bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
-            nodes = make_nodes(sc, cfg, mf.motor, bench, hc, spec, key=key)
+        if plan.bus is None:
+            bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=plan.seed)
+            return make_nodes(plan.sc, plan.cfg, mf.motor, bench, hc, plan.spec, key=plan.key)
+        dn = DynoNode(plan.sc.tau_load.value, T_s, hc.node_id) if dyno else None
+        ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, plan.cfg, T_s)
+        secoc = None if plan.key is None else SecOC(plan.key)
+        host = HostNode(ctrl, plan.sc.speed_ref_rpm.value, plan.sc.duration, hc, secoc=secoc)
+        return RemoteStack(host, dn)
     except ValueError as exc:
-        fail(f"cannot {'control' if remote else 'simulate'} this drive: {exc}")
-    out_dir = out_dir_or_fail("--out", path_option("--out", out))
-    where = "embedded simulated ECU (lockstep)" if not remote else "the bus (real time)"
-    stderr.print(f"running {sc.name} ({sc.description}) with {controller} on {where}")
-    injected: dict[str, Any] = {}
-    extra: dict[str, Any] = {}
+        fail(f"cannot {'control' if plan.bus is not None else 'simulate'} this drive: {exc}")
+
+
+@dataclass(frozen=True)
+class OneRun:
+    """What a one-axis run produced, as the summary needs it."""
+
+    report: HostReport
+    trace: Trace
+    rejected: dict[str, int]
+    foreign: dict[str, int]
+    missed: int
+    injected: dict[str, int]
+    extra: dict[str, Any]
+    """The keys only an embedded run has (``ecu``, ``injected_by_direction``, ...)."""
+
+
+def execute_one(plan: RunPlan, stack: StackNodes | RemoteStack, out_dir: Path | None) -> OneRun:
+    """Run one axis to its end, the frames logged into ``out_dir``; Ctrl-C or SIGTERM: the
+    power stage off, then exit 130; a failing bus: exit 2."""
     with frames_log(out_dir) as log:
         try:
             with sigterm_as_interrupt():
-                if not remote:
-                    res = run_nodes(nodes, log=log, others=[] if others is None else [others])
-                    report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
-                    rx_foreign = res.frames.foreign
-                    missed = res.missed_deadlines
-                    injected = res.injected if spec.active else {}
-                    extra = {
-                        "ecu": {
-                            "state": res.ecu_state,
-                            "fault": res.ecu_fault,
-                            "rejected": res.ecu_rejected,
-                            "foreign": res.ecu_foreign,
-                            "late_commands": res.late_commands,
-                        },
-                        "injected_by_direction": res.injected_by_direction,
-                    }
-                    if others is not None:
-                        extra["background"] = {"load_percent": background, "frames": others.sent}
-                else:
-                    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
-                    try:
-                        run_remote(
-                            AxesSupervisor([host]), [] if dn is None else [dn], bus, log, spin_s
-                        )
-                    finally:
-                        # A bus that already failed may fail to close too: reported below.
-                        with suppress(*BUS_ERRORS):
-                            bus.shutdown()
-                    assert host.recorder is not None
-                    report, trace = host.report, host.recorder.build()
-                    rx_rejected, missed = host.rx.rejected, host.report.missed_deadlines
-                    rx_foreign = host.rx.foreign
+                if isinstance(stack, StackNodes):
+                    return _run_embedded(plan, stack, log)
+                return _run_on_bus(plan, stack, log)
         except KeyboardInterrupt:
-            ecu_state = nodes.ecu.state if not remote else host.ecu_state
+            ecu_state = stack.ecu.state if isinstance(stack, StackNodes) else stack.host.ecu_state
             said = ecu_state.name if ecu_state is not None else "nothing"
             interrupted(f"DISABLE_VOLTAGE sent; the ECU reports {said}")
         except BUS_ERRORS as exc:
             fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
-    for warning in report.warnings:
-        stderr.print(f"warning: {warning}")
-    if report.refused is not None:  # nothing was energised: bad input, one line
-        fail(f"refused to enable the drive: {report.refused}")
-    metrics = sc.evaluate(trace) if len(trace) > 2 else {}
-    ended = outcome(report, metrics)
-    if out_dir is not None:
-        write_outputs(out_dir, trace, f"{sc.name} / {controller}")
-    summary = {
-        **run_summary(
-            controller, sc, report, ended, (rx_rejected, rx_foreign), injected, missed, metrics
-        ),
-        "bus_load_percent": load,
-        "warnings": report.warnings,
-        "startup": startup_times(report, t_command if remote else 0.0),
-        "out_dir": str(out_dir) if out_dir is not None else None,
-        **extra,
+
+
+def _run_embedded(plan: RunPlan, nodes: StackNodes, log: can.Listener | None) -> OneRun:
+    """One axis against the embedded simulated ECU, in lockstep."""
+    others = plan.others
+    res = run_nodes(nodes, log=log, others=[] if others is None else [others])
+    extra: dict[str, Any] = {
+        "ecu": {
+            "state": res.ecu_state,
+            "fault": res.ecu_fault,
+            "rejected": res.ecu_rejected,
+            "foreign": res.ecu_foreign,
+            "late_commands": res.late_commands,
+        },
+        "injected_by_direction": res.injected_by_direction,
     }
-    report_run(summary, json_out)
-    if ended != "completed":
-        raise typer.Exit(exitcodes.FAULT)
+    if others is not None:
+        extra["background"] = {"load_percent": plan.background, "frames": others.sent}
+    return OneRun(
+        res.host,
+        res.trace,
+        res.frames.rejected,
+        res.frames.foreign,
+        res.missed_deadlines,
+        res.injected if plan.spec.active else {},
+        extra,
+    )
+
+
+def _run_on_bus(plan: RunPlan, stack: RemoteStack, log: can.Listener | None) -> OneRun:
+    """One axis against whatever is on the bus, in real time."""
+    assert plan.bus is not None
+    host = stack.host
+    bus = open_bus_or_fail(*plan.bus)
+    try:
+        run_remote(
+            AxesSupervisor([host]),
+            [] if stack.dyno is None else [stack.dyno],
+            bus,
+            log,
+            plan.spin_s,
+        )
+    finally:
+        # A bus that already failed may fail to close too: reported by the caller.
+        with suppress(*BUS_ERRORS):
+            bus.shutdown()
+    assert host.recorder is not None
+    return OneRun(
+        host.report,
+        host.recorder.build(),
+        host.rx.rejected,
+        host.rx.foreign,
+        host.report.missed_deadlines,
+        {},
+        {},
+    )
 
 
 def run_summary(
@@ -623,7 +793,7 @@ def run_several(
     dyno: bool,
     others: BackgroundNode | None,
     key: bytes | None,
-    bus: tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]] | None,
+    bus: BusSpec | None,
     spin_s: float,
     out: str | None,
     json_out: bool,

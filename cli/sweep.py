@@ -47,6 +47,7 @@ from cli.common import (
 )
 from cli.plots import save_figure
 from drive.inputs import Range
+from drive.motor_file import MotorFile
 from drive.presets import PRESETS
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.experiments import motor_json
@@ -371,6 +372,78 @@ def sweep(
     seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed of every point.")] = 0,
 ) -> None:
     """Run a scenario over a grid of plant/model parameter ratios and map the results."""
+    sw, fmt, mf = _plan(
+        scenario,
+        param,
+        controller,
+        duration,
+        plot,
+        out,
+        scheduler,
+        local,
+        workers,
+        motor,
+        rate,
+        seed,
+    )
+    results, executor, wall_s, run_s = _execute(sw, local, scheduler, workers)
+    if out is not None and fmt is not None:
+        write_table(results, out, fmt)
+        stderr.print(f"wrote {out}")
+    if plot is not None:
+        for path in plot_sweep(results, sw, plot):
+            stderr.print(f"wrote {path}")
+    summary = _summary(results, sw.controllers)
+    if json_out:
+        print_json(
+            {
+                "scenario": sw.scenario.name,
+                "description": sw.scenario.description,
+                "kind": sw.scenario.kind.value,
+                "duration_s": sw.scenario.duration,
+                "seed": seed,
+                "sample_rate_hz": rate,
+                "grid": {a.name: list(a.values) for a in sw.grid.axes},
+                "base_plant": {n: getattr(sw.scenario.plant, n) for n in RATIO_NAMES},
+                "controllers": list(sw.controllers),
+                "points": [
+                    {
+                        "params": r.params,
+                        "plant": r.plant,
+                        "controller": r.controller,
+                        "metrics": r.metrics,
+                        "faults": list(r.faults),
+                    }
+                    for r in results
+                ],
+                "summary": summary,
+                "executor": executor,
+                "wall_s": wall_s,
+                "run_s": run_s,
+                "points_per_s": len(results) / run_s if run_s > 0 else None,
+                "motor": motor_json(mf.motor),
+            }
+        )
+        return
+    _print_report(results, sw, summary, executor, (wall_s, run_s))
+
+
+def _plan(
+    scenario: str,
+    param: list[str],
+    controller: list[str] | None,
+    duration: float | None,
+    plot: Path | None,
+    out: Path | None,
+    scheduler: str | None,
+    local: bool,
+    workers: int | None,
+    motor: Path | None,
+    rate: float,
+    seed: int,
+) -> tuple[Sweep, str | None, MotorFile]:
+    """Every option checked, before any point runs: the sweep, the table's format (or None
+    without ``--out``) and the controller's motor file; or exit 2 with one line."""
     if local and scheduler is not None:
         fail("give either --local or --scheduler, not both")
     if workers is not None and (local or scheduler is not None):
@@ -402,8 +475,18 @@ def sweep(
     T_s = sample_period(rate)
     periods_or_fail(sc.duration, T_s)
     sw = Sweep(sc, grid, ctrls, seed, mf.motor, BenchConfig(T_s=T_s, encoder=mf.encoder))
-    tasks = sw.tasks()
+    return sw, fmt, mf
 
+
+def _execute(
+    sw: Sweep, local: bool, scheduler: str | None, workers: int | None
+) -> tuple[list[PointResult], dict[str, Any], float, float]:
+    """Run every point with a progress bar: serially, on a local cluster or on ``scheduler``.
+
+    Returns the results in grid order, the executor's description (``executor`` of the
+    JSON), the wall-clock time and the time spent running points, s.
+    """
+    tasks = sw.tasks()
     progress = progress_bar(
         TextColumn("[bold]sweep {task.description}"),
         BarColumn(),
@@ -411,7 +494,7 @@ def sweep(
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     )
-    task_id = progress.add_task(sc.name, total=len(tasks), left=len(tasks))
+    task_id = progress.add_task(sw.scenario.name, total=len(tasks), left=len(tasks))
 
     def advance(done: int, total: int) -> None:
         progress.update(task_id, completed=done, left=total - done, refresh=True)
@@ -443,46 +526,19 @@ def sweep(
     t_end = time.perf_counter()
     if executor["kind"] == "local_cluster" and not executor["workers"]:
         executor["workers"] = workers or default_workers()
-    wall_s, run_s = t_end - t0, t_end - t_run
+    return results, executor, t_end - t0, t_end - t_run
 
-    if out is not None and fmt is not None:
-        write_table(results, out, fmt)
-        stderr.print(f"wrote {out}")
-    if plot is not None:
-        for path in plot_sweep(results, sw, plot):
-            stderr.print(f"wrote {path}")
-    summary = _summary(results, ctrls)
-    if json_out:
-        print_json(
-            {
-                "scenario": sc.name,
-                "description": sc.description,
-                "kind": sc.kind.value,
-                "duration_s": sc.duration,
-                "seed": seed,
-                "sample_rate_hz": rate,
-                "grid": {a.name: list(a.values) for a in grid.axes},
-                "base_plant": {n: getattr(sc.plant, n) for n in RATIO_NAMES},
-                "controllers": list(ctrls),
-                "points": [
-                    {
-                        "params": r.params,
-                        "plant": r.plant,
-                        "controller": r.controller,
-                        "metrics": r.metrics,
-                        "faults": list(r.faults),
-                    }
-                    for r in results
-                ],
-                "summary": summary,
-                "executor": executor,
-                "wall_s": wall_s,
-                "run_s": run_s,
-                "points_per_s": len(results) / run_s if run_s > 0 else None,
-                "motor": motor_json(mf.motor),
-            }
-        )
-        return
+
+def _print_report(
+    results: Sequence[PointResult],
+    sw: Sweep,
+    summary: dict[str, dict[str, int]],
+    executor: dict[str, Any],
+    times: tuple[float, float],
+) -> None:
+    """The sweep as a terminal table, one line per preset, and the time it took."""
+    sc, grid = sw.scenario, sw.grid
+    wall_s, run_s = times
     console = Console()
     cols = [k for k in HEADLINE[sc.kind] if k in METRIC_KEYS[sc.kind]]
     table = Table(title=f"{sc.name}: {sc.description}")
