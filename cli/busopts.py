@@ -139,6 +139,25 @@ def open_bus_or_fail(
     return bus
 
 
+def channel_or_fail(
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    fd: bool,
+    data_bitrate: int | None,
+    options: dict[str, Any] | None = None,
+) -> str:
+    """The channel the bus will be opened on, given or from python-can's configuration (a
+    frames log names it), or exit 2 with one line."""
+    try:
+        cfg = resolve_config(
+            interface, channel, bitrate, fd or None, data_bitrate, **(options or {})
+        )
+    except BusOpenError as exc:
+        fail(str(exc))
+    return str(cfg.get("channel"))
+
+
 def check_budget_or_fail(
     interface: str | None,
     channel: str | None,

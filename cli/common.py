@@ -144,14 +144,14 @@ def _clean(value: Any) -> Any:
     return value
 
 
-def progress_bar(*columns: str | ProgressColumn) -> Progress:
-    """A transient progress bar on stderr that refreshes only when told to (``refresh=True``
-    on ``update``, or ``refresh()``).
+def progress_bar(*columns: str | ProgressColumn, console: Console | None = None) -> Progress:
+    """A transient progress bar on stderr (or ``console``) that refreshes only when told to
+    (``refresh=True`` on ``update``, or ``refresh()``).
 
     rich's default refresh thread would take the GIL from the loop being run or measured ten
     times a second, up to the 5 ms switch interval each time.
     """
-    return Progress(*columns, console=stderr, transient=True, auto_refresh=False)
+    return Progress(*columns, console=console or stderr, transient=True, auto_refresh=False)
 
 
 def table_cell(value: object) -> str:
@@ -167,6 +167,33 @@ def table_cell(value: object) -> str:
             return f"{value:.{max(0, 3 - magnitude)}f}"
         return f"{value:.4g}"
     return str(value)
+
+
+RESOLUTION: tuple[tuple[str, float], ...] = (
+    ("_rpm", 0.01),
+    ("_a", 0.001),
+    ("_v", 0.01),
+    ("_percent", 0.1),
+)
+"""The step to which a value is shown, by the unit suffix of its name: speeds to 0.01 r/min,
+currents to 1 mA (a sample's step is 5 mA; peak-to-peak and rms figures of many samples
+resolve below it), voltages to 10 mV, shares to 0.1 %."""
+
+
+def reading(name: str, value: object, T_s: float | None = None) -> str:
+    """A named value as a terminal line shows it, rounded to its resolution (``RESOLUTION``;
+    a time in s, ``_s``, to the control period ``T_s``: it is measured in periods); any other
+    value as ``table_cell`` shows it (booleans yes/NO)."""
+    if not isinstance(value, float) or not math.isfinite(value):
+        return table_cell(value)
+    step = T_s if name.endswith("_s") else None
+    for suffix, resolution in RESOLUTION:
+        if name.endswith(suffix):
+            step = resolution
+    if step is None:
+        return table_cell(value)
+    decimals = max(0, math.ceil(-math.log10(step) - 1e-9))
+    return f"{round(value, decimals) + 0.0:.{decimals}f}"  # + 0.0: no "-0.00"
 
 
 def summary_lines(summary: dict[str, Any]) -> list[str]:

@@ -23,6 +23,7 @@ from typing import Annotated, Any
 import can
 import typer
 
+from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import InjectionSpec, parse_injection
 from can_protocol.realtime import realtime_process
 from can_protocol.runner import Node, run_realtime
@@ -41,6 +42,7 @@ from cli.busopts import (
     bitrates_or_fail,
     bus_given,
     bus_kwargs_or_fail,
+    channel_or_fail,
     check_budget_or_fail,
     key_or_fail,
     open_bus_or_fail,
@@ -66,6 +68,7 @@ from cli.common import (
     path_option,
     periods_or_fail,
     print_json,
+    reading,
     sample_period,
     scenario_or_fail,
     stderr,
@@ -73,6 +76,7 @@ from cli.common import (
     write_failed,
 )
 from cli.plots import plot_run
+from cli.runview import FramesLog, watched
 from drive.axes import AxesSupervisor, OnFault, faulted
 from drive.controller import ControllerConfig, DriveController
 from drive.host import HostConfig, HostNode, HostReport
@@ -218,6 +222,19 @@ def _scenario(name: str | None, speed_rpm: float | None, duration: float | None)
         return replace(sc, duration=duration)
     except ValueError as exc:
         fail(f"--duration {duration:g}: {exc}")
+
+
+def load_source_or_fail(sc: Scenario, remote: bool, dyno: bool, where: str = "") -> None:
+    """Refuse a scenario that loads the shaft on a bus where nothing would apply the load:
+    its metrics (a dip, a recovery) would describe a load that never came. The embedded
+    bench always has its dynamometer; on a bus, ``--dyno`` commands the bench's."""
+    peak = max(abs(v) for v in sc.tau_load.values)
+    if remote and not dyno and peak > 0.0:
+        fail(
+            f"{where}scenario {sc.name} applies a load torque of up to {peak:g} N m, and nothing"
+            " on the bus would apply it: add --dyno to command the bench's dynamometer"
+            " (`drive sim` has one), or run a scenario without load"
+        )
 
 
 def write_trace_csv(trace: Trace, path: Path) -> None:
@@ -372,6 +389,12 @@ def run(
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
     i_max: IMaxOpt = None,
+    quiet: Annotated[
+        bool,
+        typer.Option(
+            "--quiet", "-q", help="No progress display (off anyway when stderr is no terminal)."
+        ),
+    ] = False,
 ) -> None:
     """Run the control loop for a scenario and report its metrics.
 
@@ -397,6 +420,8 @@ def run(
         bus=(interface, channel, bitrate, fd, data_bitrate, bus_kwargs),
         spin_us=spin_us,
         tune=(tuning, bandwidth, i_max),
+        dyno=dyno,
+        quiet=quiet,
     )
     if plan.axes:
         run_several(
@@ -414,6 +439,7 @@ def run(
             json_out=json_out,
             load=plan.load,
             t_command=t_command,
+            view=(plan.channel, plan.quiet),
         )
         return
     stack = build_one(plan, dyno)
@@ -446,7 +472,7 @@ def run(
         "out_dir": str(out_dir) if out_dir is not None else None,
         **ran.extra,
     }
-    report_run(summary, json_out)
+    report_run(summary, json_out, plan.hc.T_s)
     if ended != "completed":
         raise typer.Exit(exitcodes.FAULT)
 
@@ -483,6 +509,9 @@ class RunPlan:
     load: float | None
     spin_s: float
     seed: int
+    channel: str
+    """The bus's channel, as the frames log names it (embedded: the virtual bus's)."""
+    quiet: bool
 
 
 def plan_run(
@@ -505,6 +534,8 @@ def plan_run(
     bus: tuple[str | None, str | None, int | None, bool, int | None, list[str] | None],
     spin_us: float,
     tune: tuple[Path | None, list[str] | None, float | None],
+    dyno: bool,
+    quiet: bool,
 ) -> RunPlan:
     """Check every option and file of `drive run`, before anything is opened or energised;
     exit 2 with one line for the first bad one."""
@@ -542,7 +573,9 @@ def plan_run(
         fail("give --node for one axis, or --axis/--axes for several, not both")
     others = background_from_option(background, seed, axes[0].node if axes else node)
     load = None
+    channel_name = unique_virtual_channel("run")
     if remote:
+        channel_name = channel_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
         load = check_budget_or_fail(
             interface,
             channel,
@@ -555,6 +588,7 @@ def plan_run(
             authenticated=key is not None,
             nodes=max(1, len(axes)),
         )
+    load_source_or_fail(sc, remote, dyno)
     hc = HostConfig(
         node_id=node,
         T_s=T_s,
@@ -577,6 +611,8 @@ def plan_run(
         load,
         spin_s,
         seed,
+        channel_name,
+        quiet,
     )
 
 
@@ -622,12 +658,14 @@ class OneRun:
 def execute_one(plan: RunPlan, stack: StackNodes | RemoteStack, out_dir: Path | None) -> OneRun:
     """Run one axis to its end, the frames logged into ``out_dir``; Ctrl-C or SIGTERM: the
     power stage off, then exit 130; a failing bus: exit 2."""
-    with frames_log(out_dir) as log:
+    host = stack.host
+    periods = round(plan.sc.duration / plan.hc.T_s)
+    with frames_log(out_dir, plan.channel, [plan.hc.node_id]) as log:
         try:
-            with sigterm_as_interrupt():
+            with sigterm_as_interrupt(), watched(log, [host], periods, plan.quiet) as listener:
                 if isinstance(stack, StackNodes):
-                    return _run_embedded(plan, stack, log)
-                return _run_on_bus(plan, stack, log)
+                    return _run_embedded(plan, stack, listener)
+                return _run_on_bus(plan, stack, listener)
         except KeyboardInterrupt:
             ecu_state = stack.ecu.state if isinstance(stack, StackNodes) else stack.host.ecu_state
             said = ecu_state.name if ecu_state is not None else "nothing"
@@ -639,7 +677,7 @@ def execute_one(plan: RunPlan, stack: StackNodes | RemoteStack, out_dir: Path | 
 def _run_embedded(plan: RunPlan, nodes: StackNodes, log: can.Listener | None) -> OneRun:
     """One axis against the embedded simulated ECU, in lockstep."""
     others = plan.others
-    res = run_nodes(nodes, log=log, others=[] if others is None else [others])
+    res = run_nodes(nodes, log=log, channel=plan.channel, others=[] if others is None else [others])
     extra: dict[str, Any] = {
         "ecu": {
             "state": res.ecu_state,
@@ -725,20 +763,22 @@ def run_summary(
     }
 
 
-def report_run(summary: dict[str, Any], json_out: bool) -> None:
-    """The summary as one JSON object, or as lines for a terminal."""
+def report_run(summary: dict[str, Any], json_out: bool, T_s: float) -> None:
+    """The summary as one JSON object (full precision), or as lines for a terminal, each
+    number rounded to its resolution (``reading``; times to the control period ``T_s``)."""
     if json_out:
         print_json(summary)
         return
     for k, v in summary["metrics"].items():
-        typer.echo(f"{k:>20}: {v}")
+        typer.echo(f"{k:>20}: {reading(k, v, T_s)}")
     typer.echo(
         f"{'final_state':>20}: {summary['final_state']}  faults: {summary['faults'] or 'none'}"
     )
     if summary["host_fault"] is not None:
         typer.echo(f"{'host_fault':>20}: {summary['host_fault']}")
     if summary["injected"]:
-        typer.echo(f"{'injected':>20}: {summary['injected']}")
+        injected = ", ".join(f"{kind} {n}" for kind, n in summary["injected"].items())
+        typer.echo(f"{'injected':>20}: {injected}")
     typer.echo(f"{'outcome':>20}: {summary['outcome']}")
     for axis in summary.get("axes", []):
         stopped = f", stopped by node {axis['stopped_by']}" if axis["stopped_by"] else ""
@@ -749,16 +789,20 @@ def report_run(summary: dict[str, Any], json_out: bool) -> None:
 
 
 @contextmanager
-def frames_log(out_dir: Path | None) -> Iterator[can.Listener | None]:
+def frames_log(
+    out_dir: Path | None, channel: str, nodes: Sequence[int]
+) -> Iterator[can.Listener | None]:
     """The raw frames of the run to ``out_dir/frames.log`` (atomically, kept when the run is
-    interrupted or fails: they show how it ended), or None without ``--out``."""
+    interrupted or fails: they show how it ended), or None without ``--out``: named with
+    ``channel``, the frames this process sends for ``nodes`` marked transmitted
+    (``FramesLog``)."""
     if out_dir is None:
         yield None
         return
     path = out_dir / FRAMES_LOG
     try:
         with atomic_path(path, keep_on_error=True) as tmp:
-            log = can.Logger(str(tmp))
+            log = FramesLog(can.Logger(str(tmp)), channel, nodes)
             try:
                 yield log
             finally:
@@ -799,6 +843,7 @@ def run_several(
     json_out: bool,
     load: float | None,
     t_command: float,
+    view: tuple[str, bool],
 ) -> None:
     """`drive run` with several axes: every input checked, then one loop serving them all,
     on the embedded bus (lockstep) or on ``bus`` (real time); the summary of the worst axis
@@ -812,6 +857,7 @@ def run_several(
         spec = injection_from_option(a.inject)
         if bus is not None and spec.active:
             fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
+        load_source_or_fail(sc, bus is not None, dyno, f"node {a.node}: ")
         plans.append((a, mf, sc, cfg, spec, replace(hc, node_id=a.node)))
     try:
         if bus is None:
@@ -848,21 +894,24 @@ def run_several(
         f"running {len(axes)} axes (nodes {', '.join(str(a.node) for a in axes)}) on {where}"
     )
     results: list[BusRunResult] = []
-    with frames_log(out_dir) as log:
+    channel, quiet = view
+    periods = max(round(sc.duration / T_s) for _, _, sc, *_ in plans)
+    with frames_log(out_dir, channel, [a.node for a in axes]) as log:
         try:
-            with sigterm_as_interrupt():
+            with sigterm_as_interrupt(), watched(log, hosts, periods, quiet) as listener:
                 if bus is None:
                     results, supervisor = run_axes(
                         stacks,
                         on_fault=on_fault,
-                        log=log,
+                        log=listener,
+                        channel=channel,
                         others=[] if others is None else [others],
                     )
                 else:
                     supervisor = AxesSupervisor(hosts, on_fault)
                     opened = open_bus_or_fail(*bus)
                     try:
-                        run_remote(supervisor, dynos, opened, log, spin_s)
+                        run_remote(supervisor, dynos, opened, listener, spin_s)
                     finally:
                         with suppress(*BUS_ERRORS):
                             opened.shutdown()
@@ -922,6 +971,6 @@ def run_several(
         "out_dir": str(out_dir) if out_dir is not None else None,
         "axes": entries,
     }
-    report_run(summary, json_out)
+    report_run(summary, json_out, T_s)
     if worst["outcome"] != "completed":
         raise typer.Exit(exitcodes.FAULT)
