@@ -238,12 +238,10 @@ class MonitorSummary:
                 "received": self.received,
                 "accepted": self.accepted,
                 "ignored": self.ignored,
-                "rejected": sum(self.rejected.values()),
-                "foreign": sum(self.foreign.values()),
+                "rejected": dict(self.rejected),
+                "foreign": dict(self.foreign),
             },
-            "foreign": dict(self.foreign),
             "frames_per_message": {k: m.frames for k, m in self.messages.items()},
-            "rejected": dict(self.rejected),
             "counter_gaps": {"gaps": self.gaps, "lost": self.lost},
             "messages": {
                 k: {

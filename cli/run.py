@@ -680,7 +680,7 @@ def _run_embedded(plan: RunPlan, nodes: StackNodes, log: can.Listener | None) ->
     res = run_nodes(nodes, log=log, channel=plan.channel, others=[] if others is None else [others])
     extra: dict[str, Any] = {
         "ecu": {
-            "state": res.ecu_state,
+            "final_state": res.ecu_state,
             "fault": res.ecu_fault,
             "rejected": res.ecu_rejected,
             "foreign": res.ecu_foreign,
@@ -935,7 +935,7 @@ def run_several(
             trace, missed, rx = res.trace, res.missed_deadlines, res.frames
             counts = (rx.rejected, rx.foreign)
             injected = res.injected if spec.active else {}
-            extra = {"ecu": {"state": res.ecu_state, "fault": res.ecu_fault}}
+            extra = {"ecu": {"final_state": res.ecu_state, "fault": res.ecu_fault}}
         else:
             assert host.recorder is not None
             trace, missed = host.recorder.build(), report.missed_deadlines

@@ -195,7 +195,7 @@ def sim(
     summary = {
         "outcome": "interrupted" if stopped else ended,
         "periods": ecu.k,
-        "state": ecu.state.name,
+        "final_state": ecu.state.name,
         "fault": ecu.fault.name,
         "power_stage_on": ecu.power_stage_on,
         "missed_deadlines": ecu.missed_deadlines,

@@ -123,7 +123,7 @@ def test_commission_over_udp_multicast_meets_the_targets(
     assert abs(found.encoder.offset - summary["encoder_offset_rad"]) <= 5e-7
     # Both sides agree the run ended cleanly, power stage off.
     assert summary["final_state"] == "SWITCH_ON_DISABLED"
-    assert ecu["state"] == "SWITCH_ON_DISABLED"
+    assert ecu["final_state"] == "SWITCH_ON_DISABLED"
     assert ecu["fault"] == "NONE"
     assert ecu["missed_deadlines"] == 0
     # Never beyond the limits given.

@@ -109,16 +109,12 @@ def test_dump_empty_bus_json_and_files(tmp_path: Path) -> None:
     result = runner.invoke(app, [*args, "--out", str(out), "--log", str(log), "-m", "Status"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
-    assert summary["frames"] == {
-        "received": 0,
-        "accepted": 0,
-        "ignored": 0,
-        "rejected": 0,
-        "foreign": 0,
-    }
+    frames = summary["frames"]
+    assert (frames["received"], frames["accepted"], frames["ignored"]) == (0, 0, 0)
+    assert set(frames["rejected"]) >= {"crc", "counter", "length", "unknown_id"}
+    assert sum(frames["rejected"].values()) == sum(frames["foreign"].values()) == 0
     assert summary["frames_per_message"] == {"Status": 0}
     assert summary["counter_gaps"] == {"gaps": 0, "lost": 0}
-    assert set(summary["rejected"]) >= {"crc", "counter", "length", "unknown_id"}
     assert 0.1 <= summary["duration_s"] < 2.0
     assert (summary["csv"], summary["log"]) == (str(out), str(log))
     header = out.read_text().splitlines()

@@ -211,16 +211,11 @@ def test_summary_keys() -> None:
         mon.feed(0.1 * c, *feedback(c))
     mon.feed(0.5, 0x7F1, b"")
     d = mon.summary().to_dict()
-    assert d["frames"] == {
-        "received": 4,
-        "accepted": 3,
-        "ignored": 0,
-        "rejected": 0,
-        "foreign": 1,
-    }
+    frames = d["frames"]
+    assert (frames["received"], frames["accepted"], frames["ignored"]) == (4, 3, 0)
+    assert frames["rejected"]["unknown_id"] == 0 and sum(frames["rejected"].values()) == 0
+    assert frames["foreign"] == {"extended_id": 0, "unknown_id": 1}
     assert d["frames_per_message"] == {"Feedback": 3, "Status": 0}
-    assert d["rejected"]["unknown_id"] == 0
-    assert d["foreign"] == {"extended_id": 0, "unknown_id": 1}
     assert d["counter_gaps"] == {"gaps": 1, "lost": 1}
     assert list(d["messages"]) == ["Feedback"]
     assert d["messages"]["Feedback"]["rate_hz"] == pytest.approx(2 / 0.3)

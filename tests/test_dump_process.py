@@ -120,7 +120,7 @@ def check_whole_run(summary: dict[str, Any], rows: list[dict[str, str]], n: int)
     per_message = summary["frames_per_message"]
     assert (per_message["Feedback"], per_message["Status"]) == (n, n // 100)
     assert sum(per_message.values()) == n + n // 100
-    assert sum(summary["rejected"].values()) == 0
+    assert sum(summary["frames"]["rejected"].values()) == 0
     rate = summary["messages"]["Feedback"]["rate_hz"]
     assert 0.5 * RATE_HZ < rate < 1.5 * RATE_HZ
 
@@ -139,12 +139,12 @@ def test_ctrl_c_stops_with_complete_files(tmp_path: Path) -> None:
     summary, rows, log = run_dump_against_sender(tmp_path, n, ["-m", "Feedback"], True)
     assert summary["interrupted"] is True
     assert Counter(r["message"] for r in rows) == {"Feedback": n}
-    assert summary["frames"] == {  # Status is filtered out of the decode, not of the raw log
-        "received": n + n // 100,
-        "accepted": n,
-        "ignored": n // 100,
-        "rejected": 0,
-        "foreign": 0,
-    }
+    frames = summary["frames"]  # Status is filtered out of the decode, not of the raw log
+    assert (frames["received"], frames["accepted"], frames["ignored"]) == (
+        n + n // 100,
+        n,
+        n // 100,
+    )
+    assert sum(frames["rejected"].values()) == sum(frames["foreign"].values()) == 0
     with can.LogReader(str(log)) as reader:
         assert sum(1 for _ in reader) == n + n // 100

@@ -287,7 +287,7 @@ def test_sigkill_of_the_host_trips_the_ecu_watchdog_within_100_ms() -> None:
         assert sim.returncode == 130, err
         summary = json.loads(out)
         assert summary["fault"] == "WATCHDOG", err
-        assert summary["state"] in ("FAULT_REACTION_ACTIVE", "FAULT"), err
+        assert summary["final_state"] in ("FAULT_REACTION_ACTIVE", "FAULT"), err
         assert not summary["power_stage_on"]
     finally:
         listen.shutdown()

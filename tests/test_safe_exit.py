@@ -123,7 +123,7 @@ def test_drive_sim_stopped_by_a_signal_switches_off_and_says_so(signum: int) -> 
     assert seen[-1].state is State.SWITCH_ON_DISABLED
     summary = json.loads(res.stdout)
     assert summary["outcome"] == "interrupted"
-    assert summary["state"] == "SWITCH_ON_DISABLED" and not summary["power_stage_on"]
+    assert summary["final_state"] == "SWITCH_ON_DISABLED" and not summary["power_stage_on"]
 
 
 def test_drive_sim_at_the_end_of_its_duration_switches_off_and_says_so() -> None:
@@ -134,7 +134,7 @@ def test_drive_sim_at_the_end_of_its_duration_switches_off_and_says_so() -> None
     seen = statuses(frames)
     assert any(s.state is State.OPERATION_ENABLED for s in seen)
     assert seen[-1].state is State.SWITCH_ON_DISABLED
-    assert json.loads(res.stdout)["state"] == "SWITCH_ON_DISABLED"
+    assert json.loads(res.stdout)["final_state"] == "SWITCH_ON_DISABLED"
 
 
 class FailingRecvBus(can.BusABC):
