@@ -306,14 +306,15 @@ class BusMonitor:
     messages : iterable of str, optional
         DBC message names to decode; all by default. Frames of other known messages are
         ignored (counted in ``ignored``), as ``Receiver`` does.
-    node : int, optional
-        Only this node's frames (1..15); every node by default.
+    node : int or iterable of int, optional
+        Only the frames of this node, or of these nodes (several axes; 1..15); every node by
+        default.
 
     Attributes
     ----------
     messages : tuple of str
         The selected messages, DBC order.
-    node : int or None
+    nodes : frozenset of int or None
         The node filter.
     stats : dict of (str, int) to MessageStats
         Per (message, node), in order of first appearance.
@@ -335,9 +336,12 @@ class BusMonitor:
         Unknown message name or invalid node id.
     """
 
-    def __init__(self, messages: Iterable[str] | None = None, node: int | None = None) -> None:
+    def __init__(
+        self, messages: Iterable[str] | None = None, node: int | Iterable[int] | None = None
+    ) -> None:
         self.messages = MESSAGE_NAMES if messages is None else check_message_names(messages)
-        self.node = None if node is None else check_node(node)
+        nodes = (node,) if isinstance(node, int) else node
+        self.nodes = None if nodes is None else frozenset(check_node(n) for n in nodes)
         self._accept = frozenset(LAYOUTS[m].message_type for m in self.messages)
         self._fields = {m: _field_names(m) for m in MESSAGE_NAMES}
         self._checks: dict[int, CounterCheck] = {}
@@ -405,7 +409,7 @@ class BusMonitor:
         name = _NAME_OF_TYPE.get(message_type)
         if name is None or node == 0:
             return self._foreign("unknown_id", arbitration_id)
-        if message_type not in self._accept or (self.node is not None and node != self.node):
+        if message_type not in self._accept or (self.nodes is not None and node not in self.nodes):
             self.ignored += 1
             return None
         stats = self._stats(name, node)

@@ -38,8 +38,11 @@ MessageFilterOpt = Annotated[
     typer.Option("--message", "-m", help="Decode only this message (repeatable)."),
 ]
 """``--message`` of the commands that decode a bus or a log."""
-NodeFilterOpt = Annotated[int | None, typer.Option("--node", help="Only this node id (1..15).")]
-"""``--node`` of the commands that decode a bus or a log."""
+NodeFilterOpt = Annotated[
+    list[int] | None,
+    typer.Option("--node", help="Only this node id, 1..15 (repeatable: several axes)."),
+]
+"""``--node`` of the commands that decode a bus, a log or a dump: the axes to show."""
 NodeOpt = Annotated[int, typer.Option("--node", help="Node id of the axis (1..15).")]
 """``--node`` of the commands that host one axis."""
 SeedOpt = Annotated[int, typer.Option("--seed", help="Sensor-noise seed (embedded ECU).")]
@@ -101,6 +104,15 @@ def in_range_or_fail(option: str, value: float, rng: Range) -> float:
         return rng.check(value, option)
     except InputFileError as exc:
         fail(str(exc))
+
+
+def nodes_or_fail(nodes: list[int] | None) -> list[int] | None:
+    """The ``--node`` ids (None: every node), each checked, or exit 2 naming the bad one."""
+    if not nodes:
+        return None
+    for node in nodes:
+        in_range_or_fail("--node", node, NODE)
+    return list(dict.fromkeys(nodes))
 
 
 def path_option(option: str, value: str | None) -> Path | None:

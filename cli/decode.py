@@ -19,12 +19,11 @@ import typer
 
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
 from cli.common import (
-    NODE,
     JsonOut,
     MessageFilterOpt,
     NodeFilterOpt,
     fail,
-    in_range_or_fail,
+    nodes_or_fail,
     path_option,
     print_json,
     stderr,
@@ -71,12 +70,10 @@ def read_log(path: Path, monitor: BusMonitor) -> Iterator[Record]:
         raise LogFileError(f"{path}: not a readable log ({' '.join(str(exc).split())})") from None
 
 
-def monitor_or_fail(message: list[str] | None, node: int | None) -> BusMonitor:
-    """The decoder of ``--message`` and ``--node``, or one line and exit 2."""
-    if node is not None:
-        in_range_or_fail("--node", node, NODE)
+def monitor_or_fail(message: list[str] | None, nodes: list[int] | None) -> BusMonitor:
+    """The decoder of ``--message`` and ``--node`` (repeatable), or one line and exit 2."""
     try:
-        return BusMonitor(messages=message or None, node=node)
+        return BusMonitor(messages=message or None, node=nodes_or_fail(nodes))
     except ValueError as exc:
         fail(str(exc))
 

@@ -39,11 +39,17 @@ from rich.table import Table
 
 from can_protocol.bus import BusOpenError, open_bus, resolve_config
 from can_protocol.codec import LAYOUTS
-from can_protocol.monitor import BusMonitor, CsvLayout, MonitorSummary, Record, format_value
+from can_protocol.monitor import (
+    MESSAGE_NAMES,
+    BusMonitor,
+    CsvLayout,
+    MonitorSummary,
+    Record,
+    format_value,
+)
 from cli import exitcodes
 from cli.busopts import BusKwargs, bitrates_or_fail, bus_kwargs_or_fail
 from cli.common import (
-    NODE,
     WALL_DURATION,
     JsonOut,
     MessageFilterOpt,
@@ -51,6 +57,7 @@ from cli.common import (
     atomic_path,
     fail,
     in_range_or_fail,
+    nodes_or_fail,
     path_option,
     print_json,
     stderr,
@@ -325,7 +332,8 @@ def _unit(message: str, signal: str) -> str:
 class LiveView:
     """The live table: per message and node, latest values with their units, rates, losses
     and rejections; readable in 80 columns (the values wrap within their cell, nothing is
-    cut)."""
+    cut). Several axes: one section per node, its messages in DBC order, then its ECU
+    receiver's counts."""
 
     def __init__(self, monitor: BusMonitor, title: str) -> None:
         self.monitor = monitor
@@ -349,7 +357,14 @@ class LiveView:
         for name in ("node", "frames", "Hz", "lost/rej"):
             table.add_column(name, justify="right", no_wrap=True)
         table.add_column("latest values", ratio=1, overflow="fold")
-        for key, s in m.stats.items():
+        order = {name: i for i, name in enumerate(MESSAGE_NAMES)}
+        by_node = sorted(m.stats.items(), key=lambda item: (item[0][1], order[item[0][0]]))
+        node_before = None
+        for key, s in by_node:
+            if node_before is not None and s.node != node_before:
+                self._ecu_row(table, node_before)
+                table.add_section()
+            node_before = s.node
             frames_before, t_before = self._previous.get(key, (0, 0.0))
             dt = elapsed - t_before
             rate = (s.frames - frames_before) / dt if dt > 0 else 0.0
@@ -368,12 +383,18 @@ class LiveView:
                 f"{s.lost}/{sum(s.rejected.values())}",
                 latest,
             )
-        for node, tally in sorted(m.ecu.items()):
-            table.add_row("ECU receiver", str(node), "", "", "", ecu_counts_line(tally.counts))
+        if node_before is not None:
+            self._ecu_row(table, node_before)
         for arbitration_id, n in sorted(m.unknown_ids.items()):
             label = "extended ids" if arbitration_id < 0 else f"0x{arbitration_id:03X}"
             table.add_row(f"foreign {label}", "", str(n), "", "", "")
         return table
+
+    def _ecu_row(self, table: Table, node: int) -> None:
+        """The node's ECU receiver counts (its ``Diagnostics``), if any came."""
+        tally = self.monitor.ecu.get(node)
+        if tally is not None:
+            table.add_row("ECU receiver", str(node), "", "", "", ecu_counts_line(tally.counts))
 
 
 @contextlib.contextmanager
@@ -404,9 +425,10 @@ def _print_summary(summary: MonitorSummary, result: CaptureResult) -> None:
     for name, m in summary.messages.items():
         if not (m.frames or any(m.rejected.values())):
             continue
+        nodes = ",".join(str(n) for n in m.nodes)
         typer.echo(
             f"{name:>18}: {m.frames:8d} frames {m.rate_hz:9.1f} Hz  gaps {m.gaps}"
-            f" (lost {m.lost})  rejected {sum(m.rejected.values())}"
+            f" (lost {m.lost})  rejected {sum(m.rejected.values())}  node {nodes}"
         )
     typer.echo("rejected: " + ", ".join(f"{k} {v}" for k, v in summary.rejected.items()))
     typer.echo("foreign: " + ", ".join(f"{k} {v}" for k, v in summary.foreign.items()))
@@ -556,7 +578,7 @@ def _plan_dump(
     log: str | None,
     duration: float | None,
     message: list[str] | None,
-    node: int | None,
+    node: list[int] | None,
     bitrate: int | None,
     data_bitrate: int | None,
     bus_kwargs: list[str] | None,
@@ -565,8 +587,7 @@ def _plan_dump(
     directory created), the monitor of the filters and the ``--bus-kwargs``; or exit 2."""
     if duration is not None:
         in_range_or_fail("--duration", duration, WALL_DURATION)
-    if node is not None:
-        in_range_or_fail("--node", node, NODE)
+    nodes = nodes_or_fail(node)
     bitrates_or_fail(bitrate, data_bitrate)
     out_path = path_option("--out", out)
     log_path = path_option("--log", log)
@@ -575,7 +596,7 @@ def _plan_dump(
     if log_path is not None:
         log_format_or_fail(log_path)
     try:
-        monitor = BusMonitor(messages=message or None, node=node)
+        monitor = BusMonitor(messages=message or None, node=nodes)
     except ValueError as exc:
         fail(str(exc))
     options = bus_kwargs_or_fail(bus_kwargs)

@@ -6,6 +6,8 @@ The file is one of: the CSV of ``drive dump --out`` or ``drive decode`` (``times
 python-can log (``.log``, ``.asc``, ``.blf``, ...: decoded through the DBC as ``drive decode``
 does). Every panel with a signal in the file is drawn (``--signal`` chooses), references dashed
 under the measured trace; time runs from the first row and the axis spans the data drawn.
+A file of several axes (nodes) gets one column of panels per node (``--node`` chooses), on
+one time axis.
 """
 
 from __future__ import annotations
@@ -14,11 +16,11 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-from cli.common import NODE, fail, in_range_or_fail, path_option, stderr
+from cli.common import NodeFilterOpt, fail, nodes_or_fail, path_option, stderr
 
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
 """What ``drive plot --out`` writes (matplotlib's Agg backend, by the suffix)."""
@@ -83,8 +85,18 @@ class Series:
     values: list[float]
 
 
-def read_dump_csv(path: Path, wanted: set[str], node: int | None = None) -> dict[str, Series]:
-    """The samples of the wanted signals present in a dump CSV or a run's trace.
+Axes = dict[int | None, dict[str, Series]]
+"""Per node (None: a file without a node column, a run's trace), the samples per signal."""
+
+
+def _add(axes: Axes, node: int | None, name: str, t: float, value: float) -> None:
+    s = axes.setdefault(node, {}).setdefault(name, Series([], []))
+    s.t.append(t)
+    s.values.append(value)
+
+
+def read_dump_csv(path: Path, wanted: set[str], nodes: list[int] | None = None) -> Axes:
+    """The samples of the wanted signals present in a dump CSV or a run's trace, per node.
 
     Parameters
     ----------
@@ -92,13 +104,15 @@ def read_dump_csv(path: Path, wanted: set[str], node: int | None = None) -> dict
         A CSV written by ``drive dump --out``, ``drive decode`` or ``drive run --out``.
     wanted : set of str
         Signal names to read; absent columns are skipped.
-    node : int, optional
-        Only the rows of this node (a shared bus); all rows by default.
+    nodes : list of int, optional
+        Only the rows of these nodes (axes of a shared bus); all rows by default.
 
     Returns
     -------
-    dict of str to Series
-        Per signal found with at least one value.
+    Axes
+        Per node with at least one value (None for a file without a node column), per
+        signal found with at least one value; time from the file's first row, whatever its
+        node.
 
     Raises
     ------
@@ -115,9 +129,9 @@ def read_dump_csv(path: Path, wanted: set[str], node: int | None = None) -> dict
                     f"{path}: not a drive dump CSV or run trace (no timestamp or t column)"
                 )
             t_col = header.index(time_column)
-            node_col = header.index("node") if node is not None and "node" in header else None
+            node_col = header.index("node") if "node" in header else None
             columns = [(i, name) for i, name in enumerate(header) if name in wanted]
-            series = {name: Series([], []) for _, name in columns}
+            axes: Axes = {}
             t0: float | None = None
             for line, row in enumerate(reader, start=2):
                 if not row:
@@ -126,14 +140,13 @@ def read_dump_csv(path: Path, wanted: set[str], node: int | None = None) -> dict
                     t = float(row[t_col])
                     if t0 is None:
                         t0 = t
-                    if node_col is not None and int(row[node_col]) != node:
+                    node = None if node_col is None else int(row[node_col])
+                    if nodes is not None and node is not None and node not in nodes:
                         continue
                     for i, name in columns:
                         cell = row[i] if i < len(row) else ""
                         if cell:
-                            s = series[name]
-                            s.values.append(float(cell))
-                            s.t.append(t - t0)
+                            _add(axes, node, name, t - t0, float(cell))
                 except (ValueError, IndexError) as exc:
                     raise DumpFileError(f"{path}:{line}: not a number ({exc})") from None
     except OSError as exc:
@@ -142,11 +155,12 @@ def read_dump_csv(path: Path, wanted: set[str], node: int | None = None) -> dict
         raise DumpFileError(f"{path}: not a text CSV file") from None
     except csv.Error as exc:
         raise DumpFileError(f"{path}: bad CSV ({exc})") from None
-    return {name: s for name, s in series.items() if s.values}
+    return axes
 
 
-def read_log_series(path: Path, wanted: set[str], node: int | None = None) -> dict[str, Series]:
-    """The samples of the wanted signals in a python-can log, decoded through the DBC.
+def read_log_series(path: Path, wanted: set[str], nodes: list[int] | None = None) -> Axes:
+    """The samples of the wanted signals in a python-can log, decoded through the DBC, per
+    node (as ``read_dump_csv``).
 
     Raises
     ------
@@ -155,27 +169,25 @@ def read_log_series(path: Path, wanted: set[str], node: int | None = None) -> di
     """
     from cli.decode import LogFileError, monitor_or_fail, read_log
 
-    series: dict[str, Series] = {}
+    axes: Axes = {}
     t0: float | None = None
     try:
-        for record in read_log(path, monitor_or_fail(None, node)):
+        for record in read_log(path, monitor_or_fail(None, nodes)):
             if t0 is None:
                 t0 = record.timestamp
             for name, value in record.values.items():
                 if name in wanted and isinstance(value, int | float):
-                    s = series.setdefault(name, Series([], []))
-                    s.values.append(float(value))
-                    s.t.append(record.timestamp - t0)
+                    _add(axes, record.node, name, record.timestamp - t0, float(value))
     except LogFileError as exc:
         raise DumpFileError(str(exc)) from None
-    return series
+    return axes
 
 
-def read_series(path: Path, wanted: set[str], node: int | None = None) -> dict[str, Series]:
+def read_series(path: Path, wanted: set[str], nodes: list[int] | None = None) -> Axes:
     """A CSV (dump or trace) by its suffix ``.csv``; any other file as a python-can log."""
     if path.suffix.lower() == ".csv":
-        return read_dump_csv(path, wanted, node)
-    return read_log_series(path, wanted, node)
+        return read_dump_csv(path, wanted, nodes)
+    return read_log_series(path, wanted, nodes)
 
 
 def crop(series: dict[str, Series], t_from: float, t_to: float) -> dict[str, Series]:
@@ -203,23 +215,56 @@ def panels_of(signals: tuple[str, ...]) -> list[Panel]:
 def plot_series(
     series: dict[str, Series], title: str, path: Path, panels: list[Panel] | None = None
 ) -> list[Panel]:
-    """Draw the panels (by default every panel with data) into an image; return them.
+    """Draw the panels of one axis (by default every panel with data) into an image; return
+    them (see ``plot_axes``)."""
+    return plot_axes({None: series}, title, path, panels)
+
+
+def plot_axes(
+    axes_series: Axes, title: str, path: Path, panels: list[Panel] | None = None
+) -> list[Panel]:
+    """Draw the panels (by default every panel with data on some axis) into an image, one
+    column per node, each titled with its node when the file names nodes; return them.
 
     References are dashed and drawn under the measured traces; each axis is labelled with
-    its quantity and unit; the time axis spans the samples drawn.
+    its quantity and unit; one time axis for every column, spanning the samples drawn; the
+    columns of a row share their value axis, so that axes compare at a glance.
     """
     import matplotlib.pyplot as plt
 
     from cli.plots import save_figure
 
     if panels is None:
-        panels = [p for p in PANELS if any(s in series for s in p.signals)]
-    fig, axes = plt.subplots(
-        len(panels), 1, figsize=(10, 2.4 * len(panels) + 0.8), sharex=True, squeeze=False
+        panels = [p for p in PANELS if any(s in a for a in axes_series.values() for s in p.signals)]
+    nodes = sorted(axes_series, key=lambda n: -1 if n is None else n)
+    width = 10.0 if len(nodes) == 1 else 6.0 * len(nodes)
+    fig, grid = plt.subplots(
+        len(panels),
+        len(nodes),
+        figsize=(width, 2.4 * len(panels) + 0.8),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
     )
-    t_lo = min(s.t[0] for s in series.values())
-    t_hi = max(s.t[-1] for s in series.values())
-    for ax, panel in zip(axes[:, 0], panels, strict=True):
+    every = [s for a in axes_series.values() for s in a.values()]
+    t_lo = min(s.t[0] for s in every)
+    t_hi = max(s.t[-1] for s in every)
+    for column, node in enumerate(nodes):
+        _draw_column(grid[:, column], panels, axes_series[node], node)
+        grid[-1, column].set_xlabel("time (s)", fontsize=9)
+        if t_hi > t_lo:
+            grid[-1, column].set_xlim(t_lo, t_hi)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    save_figure(fig, path)
+    return panels
+
+
+def _draw_column(
+    column: Any, panels: list[Panel], series: dict[str, Series], node: int | None
+) -> None:
+    """One node's panels, top to bottom."""
+    for ax, panel in zip(column, panels, strict=True):
         for k, name in enumerate(panel.signals):
             if name in series:
                 s = series[name]
@@ -236,17 +281,12 @@ def plot_series(
                 )
         quantity = panel.quantity or panel.title
         ax.set_ylabel(f"{quantity} ({panel.unit})" if panel.unit else quantity, fontsize=9)
-        ax.set_title(panel.title, fontsize=10, loc="left")
+        where = "" if node is None else f"node {node}: "
+        ax.set_title(where + panel.title, fontsize=10, loc="left")
         ax.grid(True, alpha=0.3)
         ax.tick_params(labelsize=9)
-        ax.legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("time (s)", fontsize=9)
-    if t_hi > t_lo:
-        axes[-1, 0].set_xlim(t_lo, t_hi)
-    fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    save_figure(fig, path)
-    return panels
+        if ax.lines:
+            ax.legend(loc="upper right", fontsize=8)
 
 
 def plot_dump(series: dict[str, Series], title: str, path: Path) -> list[Panel]:
@@ -275,13 +315,13 @@ def plot(
     t_to: Annotated[
         float | None, typer.Option("--to", help="End of the time window, s from the first row.")
     ] = None,
-    node: Annotated[
-        int | None, typer.Option("--node", help="Only this node's rows (shared bus).")
-    ] = None,
+    node: NodeFilterOpt = None,
 ) -> None:
-    """Plot a dump CSV, a run's trace.csv or a python-can log over time."""
-    if node is not None:
-        in_range_or_fail("--node", node, NODE)
+    """Plot a dump CSV, a run's trace.csv or a python-can log over time.
+
+    Several axes (nodes) in the file: one column of panels per node; --node chooses.
+    """
+    nodes = nodes_or_fail(node)
     for name, value in (("--from", t_from), ("--to", t_to)):
         if value is not None and not math.isfinite(value):
             fail(f"{name} must be a finite number of seconds, got {value}")
@@ -297,24 +337,32 @@ def plot(
     known = {name for p in PANELS for name in p.signals}
     wanted = set(signal) if signal else known
     try:
-        series = read_series(file, wanted, node)
+        axes = read_series(file, wanted, nodes)
     except DumpFileError as exc:
         fail(str(exc))
+    if nodes is not None and None in axes:
+        fail(f"{file}: a run's trace is one axis (no node column); --node does not apply")
+    absent = [str(n) for n in nodes or [] if n not in axes]
+    if absent:
+        fail(f"{file}: no value of node {', '.join(absent)} in the file")
+    found = {name for series in axes.values() for name in series}
     if signal:
-        missing = [name for name in signal if name not in series]
+        missing = [name for name in signal if name not in found]
         if missing:
             fail(f"{file}: no value of {', '.join(missing)} in the file")
-    elif not series:
+    elif not found:
         fail(f"{file}: none of the plotted signals ({', '.join(sorted(wanted))}) has a value")
-    bad = [n for n, s in series.items() if not all(math.isfinite(v) for v in s.values)]
+    bad = sorted(
+        {n for a in axes.values() for n, s in a.items() if not all(map(math.isfinite, s.values))}
+    )
     if bad:
         fail(f"{file}: non-finite values in {', '.join(bad)}")
-    series = crop(series, lo, hi)
-    if not series:
+    axes = {n: c for n, a in axes.items() if (c := crop(a, lo, hi))}
+    if not axes:
         fail(f"{file}: no sample between {lo:g} s and {hi:g} s")
     panels = panels_of(tuple(dict.fromkeys(signal))) if signal else None
     try:
-        plot_series(series, file.name, target, panels)
+        plot_axes(axes, file.name, target, panels)
     except OSError as exc:
         fail(f"cannot write {target}: {exc.strerror or exc}")
     stderr.print(f"wrote {target}", highlight=False, soft_wrap=True)

@@ -180,14 +180,14 @@ def test_plot_reads_the_dump_format(tmp_path: Path) -> None:
     path = tmp_path / "run.csv"
     write_dump_csv(path)
     wanted = {s for p in PANELS for s in p.signals} - {"tau_load_hat"}
-    series = read_dump_csv(path, wanted)
+    series = read_dump_csv(path, wanted)[1]
     assert len(series["i_a"].values) == 200 and len(series["speed_rpm"].values) == 20
     assert series["speed_rpm"].t[0] == 0.0
     assert series["speed_rpm"].t[1] == pytest.approx(1e-3)
     assert series["speed_rpm"].values[1] == pytest.approx(5.0)
     assert "tau_load_hat" not in series  # not asked for
-    assert read_dump_csv(path, wanted, node=2) == {}
-    assert len(read_dump_csv(path, wanted, node=1)["i_a"].values) == 200
+    assert read_dump_csv(path, wanted, nodes=[2]) == {}
+    assert len(read_dump_csv(path, wanted, nodes=[1])[1]["i_a"].values) == 200
     drawn = plot_dump({"i_a": series["i_a"]}, "t", tmp_path / "fb.png")
     assert [p.title for p in drawn] == ["phase currents"]
 

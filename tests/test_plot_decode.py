@@ -53,8 +53,8 @@ def test_plot_takes_a_log_of_any_format_and_the_trace(run_dir: Path, name: str) 
 
 
 def test_a_log_and_the_trace_give_the_same_speed_reference(run_dir: Path) -> None:
-    from_log = read_series(run_dir / "frames.log", {"speed_ref_rpm"})["speed_ref_rpm"]
-    from_trace = read_series(run_dir / "trace.csv", {"speed_ref_rpm"})["speed_ref_rpm"]
+    from_log = read_series(run_dir / "frames.log", {"speed_ref_rpm"})[1]["speed_ref_rpm"]
+    from_trace = read_series(run_dir / "trace.csv", {"speed_ref_rpm"})[None]["speed_ref_rpm"]
     assert set(from_log.values) == set(from_trace.values) == {300.0}
     assert from_trace.t[0] == 0.0 and from_trace.t[-1] == pytest.approx(0.05, abs=2e-3)
 
