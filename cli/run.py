@@ -425,21 +425,14 @@ def run(
     )
     if plan.axes:
         run_several(
-            plan.axes,
-            plan.hc,
+            plan,
             duration,
             (tuning, bandwidth, i_max),
             on_fault=on_fault,
             dyno=dyno,
-            others=plan.others,
-            key=plan.key,
-            bus=plan.bus,
-            spin_s=plan.spin_s,
             out=out,
             json_out=json_out,
-            load=plan.load,
             t_command=t_command,
-            view=(plan.channel, plan.quiet),
         )
         return
     stack = build_one(plan, dyno)
@@ -718,6 +711,11 @@ def _run_on_bus(plan: RunPlan, stack: RemoteStack, log: can.Listener | None) -> 
         # A bus that already failed may fail to close too: reported by the caller.
         with suppress(*BUS_ERRORS):
             bus.shutdown()
+    return _host_run(host)
+
+
+def _host_run(host: HostNode) -> OneRun:
+    """What a host on a bus saw of its axis (no ECU of ours to ask)."""
     assert host.recorder is not None
     return OneRun(
         host.report,
@@ -828,93 +826,100 @@ def write_outputs(out_dir: Path, trace: Trace, title: str, with_log: bool = True
 
 
 def run_several(
-    axes: list[AxisSpec],
-    hc: HostConfig,
+    plan: RunPlan,
     duration: float | None,
     tune: tuple[Path | None, list[str] | None, float | None],
     *,
     on_fault: OnFault,
     dyno: bool,
-    others: BackgroundNode | None,
-    key: bytes | None,
-    bus: BusSpec | None,
-    spin_s: float,
     out: str | None,
     json_out: bool,
-    load: float | None,
     t_command: float,
-    view: tuple[str, bool],
 ) -> None:
     """`drive run` with several axes: every input checked, then one loop serving them all,
-    on the embedded bus (lockstep) or on ``bus`` (real time); the summary of the worst axis
-    at the top, with ``"axes"``, one entry per axis."""
-    T_s = hc.T_s
-    plans = []
-    for a in axes:
-        mf = bench_motor_from_option(a.motor)
-        sc = resolve_scenario(a.scenario, a.speed_rpm, duration, T_s)
-        cfg = tuned_controller_or_fail(a.controller, mf, T_s, *tune)
-        spec = injection_from_option(a.inject)
-        if bus is not None and spec.active:
-            fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
-        load_source_or_fail(sc, bus is not None, dyno, f"node {a.node}: ")
-        plans.append((a, mf, sc, cfg, spec, replace(hc, node_id=a.node)))
-    try:
-        if bus is None:
-            stacks = [
-                make_nodes(
-                    sc,
-                    cfg,
-                    mf.motor,
-                    BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=a.seed),
-                    ahc,
-                    spec,
-                    key=key,
-                )
-                for a, mf, sc, cfg, spec, ahc in plans
-            ]
-            hosts = [st.host for st in stacks]
-        else:
-            hosts = [
-                HostNode(
-                    DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s),
-                    sc.speed_ref_rpm.value,
-                    sc.duration,
-                    ahc,
-                    secoc=None if key is None else SecOC(key),
-                )
-                for a, mf, sc, cfg, spec, ahc in plans
-            ]
-            dynos = [DynoNode(sc.tau_load.value, T_s, a.node) for a, _, sc, *_ in plans if dyno]
-    except ValueError as exc:
-        fail(f"cannot {'control' if bus is not None else 'simulate'} this drive: {exc}")
+    on the embedded bus (lockstep) or on the plan's bus (real time); the summary of the worst
+    axis at the top, with ``"axes"``, one entry per axis."""
+    plans = [plan_axis(plan, a, duration, tune, dyno) for a in plan.axes]
+    stacks = [build_one(p, dyno) for p in plans]
     out_dir = out_dir_or_fail("--out", path_option("--out", out))
-    where = "embedded simulated ECUs (lockstep)" if bus is None else "the bus (real time)"
-    stderr.print(
-        f"running {len(axes)} axes (nodes {', '.join(str(a.node) for a in axes)}) on {where}"
+    where = "embedded simulated ECUs (lockstep)" if plan.bus is None else "the bus (real time)"
+    nodes = ", ".join(str(p.hc.node_id) for p in plans)
+    stderr.print(f"running {len(plans)} axes (nodes {nodes}) on {where}")
+    runs, supervisor = execute_axes(plan, stacks, on_fault, out_dir)
+    entries = [
+        axis_entry(p, ran, stopped_by, out_dir, t_command if plan.bus is not None else 0.0)
+        for p, ran, stopped_by in zip(plans, runs, supervisor.stopped_by, strict=True)
+    ]
+    worst = max(entries, key=lambda e: OUTCOME_RANK.index(e["outcome"]))
+    summary = {
+        **{k: v for k, v in worst.items() if k not in ("stopped_by",)},
+        "bus_load_percent": plan.load,
+        "on_fault": on_fault.value,
+        "out_dir": str(out_dir) if out_dir is not None else None,
+        "axes": entries,
+    }
+    report_run(summary, json_out, plan.hc.T_s)
+    if worst["outcome"] != "completed":
+        raise typer.Exit(exitcodes.FAULT)
+
+
+def plan_axis(
+    plan: RunPlan,
+    axis: AxisSpec,
+    duration: float | None,
+    tune: tuple[Path | None, list[str] | None, float | None],
+    dyno: bool,
+) -> RunPlan:
+    """One axis of a several-axes run, its own inputs checked: the run's plan with the
+    axis's node, motor, scenario, controller, seed and injection."""
+    T_s = plan.hc.T_s
+    mf = bench_motor_from_option(axis.motor)
+    sc = resolve_scenario(axis.scenario, axis.speed_rpm, duration, T_s)
+    cfg = tuned_controller_or_fail(axis.controller, mf, T_s, *tune)
+    spec = injection_from_option(axis.inject)
+    if plan.bus is not None and spec.active:
+        fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
+    load_source_or_fail(sc, plan.bus is not None, dyno, f"node {axis.node}: ")
+    hc = replace(plan.hc, node_id=axis.node)
+    return replace(
+        plan, controller=axis.controller, sc=sc, mf=mf, cfg=cfg, spec=spec, hc=hc, seed=axis.seed
     )
-    results: list[BusRunResult] = []
-    channel, quiet = view
-    periods = max(round(sc.duration / T_s) for _, _, sc, *_ in plans)
-    with frames_log(out_dir, channel, [a.node for a in axes]) as log:
+
+
+def execute_axes(
+    plan: RunPlan,
+    stacks: Sequence[StackNodes | RemoteStack],
+    on_fault: OnFault,
+    out_dir: Path | None,
+) -> tuple[list[OneRun], AxesSupervisor]:
+    """Run every axis in one loop to its end, the frames logged into ``out_dir``, the fault
+    policy applied; Ctrl-C or SIGTERM: every power stage off, then exit 130; a failing bus:
+    exit 2."""
+    hosts = [s.host for s in stacks]
+    periods = max(round(h.duration_s / h.config.T_s) for h in hosts)
+    with frames_log(out_dir, plan.channel, [h.config.node_id for h in hosts]) as log:
         try:
-            with sigterm_as_interrupt(), watched(log, hosts, periods, quiet) as listener:
-                if bus is None:
+            with sigterm_as_interrupt(), watched(log, hosts, periods, plan.quiet) as listener:
+                embedded = [s for s in stacks if isinstance(s, StackNodes)]
+                if plan.bus is None:
+                    others = plan.others
                     results, supervisor = run_axes(
-                        stacks,
+                        embedded,
                         on_fault=on_fault,
                         log=listener,
-                        channel=channel,
+                        channel=plan.channel,
                         others=[] if others is None else [others],
                     )
-                else:
-                    supervisor = AxesSupervisor(hosts, on_fault)
-                    opened = open_bus_or_fail(*bus)
-                    try:
-                        run_remote(supervisor, dynos, opened, listener, spin_s)
-                    finally:
-                        with suppress(*BUS_ERRORS):
-                            opened.shutdown()
+                    return [_axis_run(r) for r in results], supervisor
+                supervisor = AxesSupervisor(hosts, on_fault)
+                dynos = [s.dyno for s in stacks if isinstance(s, RemoteStack) and s.dyno]
+                opened = open_bus_or_fail(*plan.bus)
+                try:
+                    run_remote(supervisor, dynos, opened, listener, plan.spin_s)
+                finally:
+                    with suppress(*BUS_ERRORS):
+                        opened.shutdown()
+                return [_host_run(h) for h in hosts], supervisor
         except KeyboardInterrupt:
             said = [
                 f"{h.config.node_id}: {h.ecu_state.name if h.ecu_state is not None else 'nothing'}"
@@ -923,54 +928,52 @@ def run_several(
             interrupted(f"DISABLE_VOLTAGE sent; the ECUs report {', '.join(said)}")
         except BUS_ERRORS as exc:
             fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
-    entries = []
-    for i, ((a, _, sc, _, spec, _), host) in enumerate(zip(plans, hosts, strict=True)):
-        report = host.report
-        for warning in report.warnings:
-            stderr.print(f"warning: node {a.node}: {warning}")
-        if report.refused is not None:
-            fail(f"refused to enable the drive of node {a.node}: {report.refused}")
-        if bus is None:
-            res = results[i]
-            trace, missed, rx = res.trace, res.missed_deadlines, res.frames
-            counts = (rx.rejected, rx.foreign)
-            injected = res.injected if spec.active else {}
-            extra = {"ecu": {"final_state": res.ecu_state, "fault": res.ecu_fault}}
-        else:
-            assert host.recorder is not None
-            trace, missed = host.recorder.build(), report.missed_deadlines
-            counts = (dict(host.rx.rejected), dict(host.rx.foreign))
-            injected, extra = {}, {}
-        metrics = sc.evaluate(trace) if len(trace) > 2 else {}
-        ended = outcome(report, metrics)
-        stopped_by = supervisor.stopped_by[i]
-        if ended == "completed" and stopped_by is not None:
-            ended = "stopped"
-        if out_dir is not None:
-            try:
-                (out_dir / f"node{a.node}").mkdir(exist_ok=True)
-            except OSError as exc:
-                write_failed(out_dir / f"node{a.node}", exc)
-            title = f"node {a.node}: {sc.name} / {a.controller}"
-            write_outputs(out_dir / f"node{a.node}", trace, title, with_log=False)
-        entries.append(
-            {
-                "node": a.node,
-                **run_summary(a.controller, sc, report, ended, counts, injected, missed, metrics),
-                "warnings": report.warnings,
-                "stopped_by": stopped_by,
-                "startup": startup_times(report, t_command if bus is not None else 0.0),
-                **extra,
-            }
-        )
-    worst = max(entries, key=lambda e: OUTCOME_RANK.index(e["outcome"]))
-    summary = {
-        **{k: v for k, v in worst.items() if k not in ("stopped_by",)},
-        "bus_load_percent": load,
-        "on_fault": on_fault.value,
-        "out_dir": str(out_dir) if out_dir is not None else None,
-        "axes": entries,
+
+
+def _axis_run(res: BusRunResult) -> OneRun:
+    """One axis of an embedded several-axes run (its injected faults are filled in by
+    ``axis_entry``, which knows whether any were asked for)."""
+    return OneRun(
+        res.host,
+        res.trace,
+        res.frames.rejected,
+        res.frames.foreign,
+        res.missed_deadlines,
+        res.injected,
+        {"ecu": {"final_state": res.ecu_state, "fault": res.ecu_fault}},
+    )
+
+
+def axis_entry(
+    plan: RunPlan, ran: OneRun, stopped_by: int | None, out_dir: Path | None, origin: float
+) -> dict[str, Any]:
+    """One axis's entry of ``"axes"`` (its trace and plot written into ``out_dir/nodeN``);
+    exit 2 if its ECU was refused."""
+    node, report = plan.hc.node_id, ran.report
+    for warning in report.warnings:
+        stderr.print(f"warning: node {node}: {warning}")
+    if report.refused is not None:
+        fail(f"refused to enable the drive of node {node}: {report.refused}")
+    metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
+    ended = outcome(report, metrics)
+    if ended == "completed" and stopped_by is not None:
+        ended = "stopped"
+    if out_dir is not None:
+        try:
+            (out_dir / f"node{node}").mkdir(exist_ok=True)
+        except OSError as exc:
+            write_failed(out_dir / f"node{node}", exc)
+        title = f"node {node}: {plan.sc.name} / {plan.controller}"
+        write_outputs(out_dir / f"node{node}", ran.trace, title, with_log=False)
+    injected = ran.injected if plan.spec.active else {}
+    counts = (ran.rejected, ran.foreign)
+    return {
+        "node": node,
+        **run_summary(
+            plan.controller, plan.sc, report, ended, counts, injected, ran.missed, metrics
+        ),
+        "warnings": report.warnings,
+        "stopped_by": stopped_by,
+        "startup": startup_times(report, origin),
+        **ran.extra,
     }
-    report_run(summary, json_out, T_s)
-    if worst["outcome"] != "completed":
-        raise typer.Exit(exitcodes.FAULT)
