@@ -16,13 +16,14 @@ import signal
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, suppress
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated, Any
 
 import can
 import typer
 
+from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import InjectionSpec, parse_injection
 from can_protocol.realtime import realtime_process
 from can_protocol.runner import Node, run_realtime
@@ -41,6 +42,7 @@ from cli.busopts import (
     bitrates_or_fail,
     bus_given,
     bus_kwargs_or_fail,
+    channel_or_fail,
     check_budget_or_fail,
     key_or_fail,
     open_bus_or_fail,
@@ -66,6 +68,7 @@ from cli.common import (
     path_option,
     periods_or_fail,
     print_json,
+    reading,
     sample_period,
     scenario_or_fail,
     stderr,
@@ -73,14 +76,23 @@ from cli.common import (
     write_failed,
 )
 from cli.plots import plot_run
+from cli.runview import FramesLog, watched
 from drive.axes import AxesSupervisor, OnFault, faulted
-from drive.controller import DriveController
+from drive.controller import ControllerConfig, DriveController
 from drive.host import HostConfig, HostNode, HostReport
 from drive.inputs import Range
+from drive.motor_file import MotorFile
 from drive.profile import Profile
 from drive.trace import SIGNALS, Trace
 from sim_backend.background import BackgroundConfig, BackgroundNode
-from sim_backend.bus_run import STOP_GRACE_S, BusRunResult, make_nodes, run_axes, run_nodes
+from sim_backend.bus_run import (
+    STOP_GRACE_S,
+    BusRunResult,
+    StackNodes,
+    make_nodes,
+    run_axes,
+    run_nodes,
+)
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
 from sim_backend.scenarios import SPEED_RPM, MetricKind, Scenario
@@ -210,6 +222,19 @@ def _scenario(name: str | None, speed_rpm: float | None, duration: float | None)
         return replace(sc, duration=duration)
     except ValueError as exc:
         fail(f"--duration {duration:g}: {exc}")
+
+
+def load_source_or_fail(sc: Scenario, remote: bool, dyno: bool, where: str = "") -> None:
+    """Refuse a scenario that loads the shaft on a bus where nothing would apply the load:
+    its metrics (a dip, a recovery) would describe a load that never came. The embedded
+    bench always has its dynamometer; on a bus, ``--dyno`` commands the bench's."""
+    peak = max(abs(v) for v in sc.tau_load.values)
+    if remote and not dyno and peak > 0.0:
+        fail(
+            f"{where}scenario {sc.name} applies a load torque of up to {peak:g} N m, and nothing"
+            " on the bus would apply it: add --dyno to command the bench's dynamometer"
+            " (`drive sim` has one), or run a scenario without load"
+        )
 
 
 def write_trace_csv(trace: Trace, path: Path) -> None:
@@ -364,19 +389,156 @@ def run(
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
     i_max: IMaxOpt = None,
+    quiet: Annotated[
+        bool,
+        typer.Option(
+            "--quiet", "-q", help="No progress display (off anyway when stderr is no terminal)."
+        ),
+    ] = False,
 ) -> None:
     """Run the control loop for a scenario and report its metrics.
 
     With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
     """
     t_command = time.monotonic()  # the origin of the start-up times on a bus
-    # Every option and file is checked before anything is opened or energised.
+    plan = plan_run(
+        controller=controller,
+        scenario=scenario,
+        speed=speed,
+        duration=duration,
+        rate=rate,
+        motor=motor,
+        seed=seed,
+        telemetry_decimation=telemetry_decimation,
+        node=node,
+        axis=axis,
+        axes_file=axes_file,
+        peer_timeout=peer_timeout,
+        inject=inject,
+        background=background,
+        key_file=key_file,
+        bus=(interface, channel, bitrate, fd, data_bitrate, bus_kwargs),
+        spin_us=spin_us,
+        tune=(tuning, bandwidth, i_max),
+        dyno=dyno,
+        quiet=quiet,
+    )
+    if plan.axes:
+        run_several(
+            plan,
+            duration,
+            (tuning, bandwidth, i_max),
+            on_fault=on_fault,
+            dyno=dyno,
+            out=out,
+            json_out=json_out,
+            t_command=t_command,
+        )
+        return
+    stack = build_one(plan, dyno)
+    out_dir = out_dir_or_fail("--out", path_option("--out", out))
+    where = "embedded simulated ECU (lockstep)" if plan.bus is None else "the bus (real time)"
+    stderr.print(f"running {plan.sc.name} ({plan.sc.description}) with {controller} on {where}")
+    ran = execute_one(plan, stack, out_dir)
+    for warning in ran.report.warnings:
+        stderr.print(f"warning: {warning}")
+    if ran.report.refused is not None:  # nothing was energised: bad input, one line
+        fail(f"refused to enable the drive: {ran.report.refused}")
+    metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
+    ended = outcome(ran.report, metrics)
+    if out_dir is not None:
+        write_outputs(out_dir, ran.trace, f"{plan.sc.name} / {controller}")
+    summary = {
+        **run_summary(
+            controller,
+            plan.sc,
+            ran.report,
+            ended,
+            (ran.rejected, ran.foreign),
+            ran.injected,
+            ran.missed,
+            metrics,
+        ),
+        "bus_load_percent": plan.load,
+        "warnings": ran.report.warnings,
+        "startup": startup_times(ran.report, t_command if plan.bus is not None else 0.0),
+        "out_dir": str(out_dir) if out_dir is not None else None,
+        **ran.extra,
+    }
+    report_run(summary, json_out, plan.hc.T_s)
+    if ended != "completed":
+        raise typer.Exit(exitcodes.FAULT)
+
+
+BusSpec = tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]]
+"""A bus to open: interface, channel, bitrate, FD, data bitrate, ``--bus-kwargs``."""
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Every input of a `drive run`, checked: nothing is opened or energised yet.
+
+    Attributes
+    ----------
+    axes : list of AxisSpec
+        The axes of ``--axis``/``--axes``; empty for one axis (the other fields).
+    bus : BusSpec or None
+        The bus to run on in real time, or None for the embedded simulated ECU.
+    load : float or None
+        The planned bus load of a bitrate-limited bus, percent.
+    """
+
+    controller: str
+    sc: Scenario
+    mf: MotorFile
+    cfg: ControllerConfig
+    spec: InjectionSpec
+    hc: HostConfig
+    axes: list[AxisSpec]
+    others: BackgroundNode | None
+    background: float | None
+    key: bytes | None
+    bus: BusSpec | None
+    load: float | None
+    spin_s: float
+    seed: int
+    channel: str
+    """The bus's channel, as the frames log names it (embedded: the virtual bus's)."""
+    quiet: bool
+
+
+def plan_run(
+    *,
+    controller: str,
+    scenario: str | None,
+    speed: float | None,
+    duration: float | None,
+    rate: float,
+    motor: Path | None,
+    seed: int,
+    telemetry_decimation: int,
+    node: int,
+    axis: list[str] | None,
+    axes_file: Path | None,
+    peer_timeout: float,
+    inject: list[str] | None,
+    background: float | None,
+    key_file: Path | None,
+    bus: tuple[str | None, str | None, int | None, bool, int | None, list[str] | None],
+    spin_us: float,
+    tune: tuple[Path | None, list[str] | None, float | None],
+    dyno: bool,
+    quiet: bool,
+) -> RunPlan:
+    """Check every option and file of `drive run`, before anything is opened or energised;
+    exit 2 with one line for the first bad one."""
+    interface, channel, bitrate, fd, data_bitrate, bus_kwargs = bus
     spec = injection_from_option(inject)
     spin_s = spin_s_or_fail(spin_us)
     mf = bench_motor_from_option(motor)
     T_s = sample_period(rate)
     sc = resolve_scenario(scenario, speed, duration, T_s)
-    cfg = tuned_controller_or_fail(controller, mf, T_s, tuning, bandwidth, i_max)
+    cfg = tuned_controller_or_fail(controller, mf, T_s, *tune)
     in_range_or_fail("--telemetry-decimation", telemetry_decimation, DECIMATION)
     in_range_or_fail("--node", node, NODE)
     in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
@@ -404,7 +566,9 @@ def run(
         fail("give --node for one axis, or --axis/--axes for several, not both")
     others = background_from_option(background, seed, axes[0].node if axes else node)
     load = None
+    channel_name = unique_virtual_channel("run")
     if remote:
+        channel_name = channel_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
         load = check_budget_or_fail(
             interface,
             channel,
@@ -417,6 +581,7 @@ def run(
             authenticated=key is not None,
             nodes=max(1, len(axes)),
         )
+    load_source_or_fail(sc, remote, dyno)
     hc = HostConfig(
         node_id=node,
         T_s=T_s,
@@ -424,102 +589,143 @@ def run(
         feedback_timeout_s=peer_timeout,
         status_timeout_s=peer_timeout,
     )
-    if axes:
-        run_several(
-            axes,
-            hc,
-            duration,
-            (tuning, bandwidth, i_max),
-            on_fault=on_fault,
-            dyno=dyno,
-            others=others,
-            key=key,
-            bus=(interface, channel, bitrate, fd, data_bitrate, options) if remote else None,
-            spin_s=spin_s,
-            out=out,
-            json_out=json_out,
-            load=load,
-            t_command=t_command,
-        )
-        return
+    return RunPlan(
+        controller,
+        sc,
+        mf,
+        cfg,
+        spec,
+        hc,
+        axes,
+        others,
+        background,
+        key,
+        (interface, channel, bitrate, fd, data_bitrate, options) if remote else None,
+        load,
+        spin_s,
+        seed,
+        channel_name,
+        quiet,
+    )
+
+
+@dataclass(frozen=True)
+class RemoteStack:
+    """The host of one axis on a real bus, and the bench's dynamometer (``--dyno``)."""
+
+    host: HostNode
+    dyno: DynoNode | None
+
+
+def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
+    """The nodes of a one-axis run: the whole embedded stack, or the host (and the
+    dynamometer) for a bus; exit 2 with one line for a drive that cannot be built."""
+    T_s, mf, hc = plan.hc.T_s, plan.mf, plan.hc
     try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
-        if remote:
-            dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
-            ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s)
-            secoc = None if key is None else SecOC(key)
-            host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc, secoc=secoc)
-        else:
-            bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
-            nodes = make_nodes(sc, cfg, mf.motor, bench, hc, spec, key=key)
+        if plan.bus is None:
+            bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=plan.seed)
+            return make_nodes(plan.sc, plan.cfg, mf.motor, bench, hc, plan.spec, key=plan.key)
+        dn = DynoNode(plan.sc.tau_load.value, T_s, hc.node_id) if dyno else None
+        ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, plan.cfg, T_s)
+        secoc = None if plan.key is None else SecOC(plan.key)
+        host = HostNode(ctrl, plan.sc.speed_ref_rpm.value, plan.sc.duration, hc, secoc=secoc)
+        return RemoteStack(host, dn)
     except ValueError as exc:
-        fail(f"cannot {'control' if remote else 'simulate'} this drive: {exc}")
-    out_dir = out_dir_or_fail("--out", path_option("--out", out))
-    where = "embedded simulated ECU (lockstep)" if not remote else "the bus (real time)"
-    stderr.print(f"running {sc.name} ({sc.description}) with {controller} on {where}")
-    injected: dict[str, Any] = {}
-    extra: dict[str, Any] = {}
-    with frames_log(out_dir) as log:
+        fail(f"cannot {'control' if plan.bus is not None else 'simulate'} this drive: {exc}")
+
+
+@dataclass(frozen=True)
+class OneRun:
+    """What a one-axis run produced, as the summary needs it."""
+
+    report: HostReport
+    trace: Trace
+    rejected: dict[str, int]
+    foreign: dict[str, int]
+    missed: int
+    injected: dict[str, int]
+    extra: dict[str, Any]
+    """The keys only an embedded run has (``ecu``, ``injected_by_direction``, ...)."""
+
+
+def execute_one(plan: RunPlan, stack: StackNodes | RemoteStack, out_dir: Path | None) -> OneRun:
+    """Run one axis to its end, the frames logged into ``out_dir``; Ctrl-C or SIGTERM: the
+    power stage off, then exit 130; a failing bus: exit 2."""
+    host = stack.host
+    periods = round(plan.sc.duration / plan.hc.T_s)
+    with frames_log(out_dir, plan.channel, [plan.hc.node_id]) as log:
         try:
-            with sigterm_as_interrupt():
-                if not remote:
-                    res = run_nodes(nodes, log=log, others=[] if others is None else [others])
-                    report, trace, rx_rejected = res.host, res.trace, res.frames.rejected
-                    rx_foreign = res.frames.foreign
-                    missed = res.missed_deadlines
-                    injected = res.injected if spec.active else {}
-                    extra = {
-                        "ecu": {
-                            "state": res.ecu_state,
-                            "fault": res.ecu_fault,
-                            "rejected": res.ecu_rejected,
-                            "foreign": res.ecu_foreign,
-                            "late_commands": res.late_commands,
-                        },
-                        "injected_by_direction": res.injected_by_direction,
-                    }
-                    if others is not None:
-                        extra["background"] = {"load_percent": background, "frames": others.sent}
-                else:
-                    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
-                    try:
-                        run_remote(
-                            AxesSupervisor([host]), [] if dn is None else [dn], bus, log, spin_s
-                        )
-                    finally:
-                        # A bus that already failed may fail to close too: reported below.
-                        with suppress(*BUS_ERRORS):
-                            bus.shutdown()
-                    assert host.recorder is not None
-                    report, trace = host.report, host.recorder.build()
-                    rx_rejected, missed = host.rx.rejected, host.report.missed_deadlines
-                    rx_foreign = host.rx.foreign
+            with sigterm_as_interrupt(), watched(log, [host], periods, plan.quiet) as listener:
+                if isinstance(stack, StackNodes):
+                    return _run_embedded(plan, stack, listener)
+                return _run_on_bus(plan, stack, listener)
         except KeyboardInterrupt:
-            ecu_state = nodes.ecu.state if not remote else host.ecu_state
+            ecu_state = stack.ecu.state if isinstance(stack, StackNodes) else stack.host.ecu_state
             said = ecu_state.name if ecu_state is not None else "nothing"
             interrupted(f"DISABLE_VOLTAGE sent; the ECU reports {said}")
         except BUS_ERRORS as exc:
             fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
-    for warning in report.warnings:
-        stderr.print(f"warning: {warning}")
-    if report.refused is not None:  # nothing was energised: bad input, one line
-        fail(f"refused to enable the drive: {report.refused}")
-    metrics = sc.evaluate(trace) if len(trace) > 2 else {}
-    ended = outcome(report, metrics)
-    if out_dir is not None:
-        write_outputs(out_dir, trace, f"{sc.name} / {controller}")
-    summary = {
-        **run_summary(
-            controller, sc, report, ended, (rx_rejected, rx_foreign), injected, missed, metrics
-        ),
-        "bus_load_percent": load,
-        "warnings": report.warnings,
-        "startup": startup_times(report, t_command if remote else 0.0),
-        "out_dir": str(out_dir) if out_dir is not None else None,
-        **extra,
+
+
+def _run_embedded(plan: RunPlan, nodes: StackNodes, log: can.Listener | None) -> OneRun:
+    """One axis against the embedded simulated ECU, in lockstep."""
+    others = plan.others
+    res = run_nodes(nodes, log=log, channel=plan.channel, others=[] if others is None else [others])
+    extra: dict[str, Any] = {
+        "ecu": {
+            "final_state": res.ecu_state,
+            "fault": res.ecu_fault,
+            "rejected": res.ecu_rejected,
+            "foreign": res.ecu_foreign,
+            "late_commands": res.late_commands,
+        },
+        "injected_by_direction": res.injected_by_direction,
     }
-    report_run(summary, json_out)
-    if ended != "completed":
-        raise typer.Exit(exitcodes.FAULT)
+    if others is not None:
+        extra["background"] = {"load_percent": plan.background, "frames": others.sent}
+    return OneRun(
+        res.host,
+        res.trace,
+        res.frames.rejected,
+        res.frames.foreign,
+        res.missed_deadlines,
+        res.injected if plan.spec.active else {},
+        extra,
+    )
+
+
+def _run_on_bus(plan: RunPlan, stack: RemoteStack, log: can.Listener | None) -> OneRun:
+    """One axis against whatever is on the bus, in real time."""
+    assert plan.bus is not None
+    host = stack.host
+    bus = open_bus_or_fail(*plan.bus)
+    try:
+        run_remote(
+            AxesSupervisor([host]),
+            [] if stack.dyno is None else [stack.dyno],
+            bus,
+            log,
+            plan.spin_s,
+        )
+    finally:
+        # A bus that already failed may fail to close too: reported by the caller.
+        with suppress(*BUS_ERRORS):
+            bus.shutdown()
+    return _host_run(host)
+
+
+def _host_run(host: HostNode) -> OneRun:
+    """What a host on a bus saw of its axis (no ECU of ours to ask)."""
+    assert host.recorder is not None
+    return OneRun(
+        host.report,
+        host.recorder.build(),
+        host.rx.rejected,
+        host.rx.foreign,
+        host.report.missed_deadlines,
+        {},
+        {},
+    )
 
 
 def run_summary(
@@ -555,20 +761,22 @@ def run_summary(
     }
 
 
-def report_run(summary: dict[str, Any], json_out: bool) -> None:
-    """The summary as one JSON object, or as lines for a terminal."""
+def report_run(summary: dict[str, Any], json_out: bool, T_s: float) -> None:
+    """The summary as one JSON object (full precision), or as lines for a terminal, each
+    number rounded to its resolution (``reading``; times to the control period ``T_s``)."""
     if json_out:
         print_json(summary)
         return
     for k, v in summary["metrics"].items():
-        typer.echo(f"{k:>20}: {v}")
+        typer.echo(f"{k:>20}: {reading(k, v, T_s)}")
     typer.echo(
         f"{'final_state':>20}: {summary['final_state']}  faults: {summary['faults'] or 'none'}"
     )
     if summary["host_fault"] is not None:
         typer.echo(f"{'host_fault':>20}: {summary['host_fault']}")
     if summary["injected"]:
-        typer.echo(f"{'injected':>20}: {summary['injected']}")
+        injected = ", ".join(f"{kind} {n}" for kind, n in summary["injected"].items())
+        typer.echo(f"{'injected':>20}: {injected}")
     typer.echo(f"{'outcome':>20}: {summary['outcome']}")
     for axis in summary.get("axes", []):
         stopped = f", stopped by node {axis['stopped_by']}" if axis["stopped_by"] else ""
@@ -579,16 +787,20 @@ def report_run(summary: dict[str, Any], json_out: bool) -> None:
 
 
 @contextmanager
-def frames_log(out_dir: Path | None) -> Iterator[can.Listener | None]:
+def frames_log(
+    out_dir: Path | None, channel: str, nodes: Sequence[int]
+) -> Iterator[can.Listener | None]:
     """The raw frames of the run to ``out_dir/frames.log`` (atomically, kept when the run is
-    interrupted or fails: they show how it ended), or None without ``--out``."""
+    interrupted or fails: they show how it ended), or None without ``--out``: named with
+    ``channel``, the frames this process sends for ``nodes`` marked transmitted
+    (``FramesLog``)."""
     if out_dir is None:
         yield None
         return
     path = out_dir / FRAMES_LOG
     try:
         with atomic_path(path, keep_on_error=True) as tmp:
-            log = can.Logger(str(tmp))
+            log = FramesLog(can.Logger(str(tmp)), channel, nodes)
             try:
                 yield log
             finally:
@@ -614,88 +826,100 @@ def write_outputs(out_dir: Path, trace: Trace, title: str, with_log: bool = True
 
 
 def run_several(
-    axes: list[AxisSpec],
-    hc: HostConfig,
+    plan: RunPlan,
     duration: float | None,
     tune: tuple[Path | None, list[str] | None, float | None],
     *,
     on_fault: OnFault,
     dyno: bool,
-    others: BackgroundNode | None,
-    key: bytes | None,
-    bus: tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]] | None,
-    spin_s: float,
     out: str | None,
     json_out: bool,
-    load: float | None,
     t_command: float,
 ) -> None:
     """`drive run` with several axes: every input checked, then one loop serving them all,
-    on the embedded bus (lockstep) or on ``bus`` (real time); the summary of the worst axis
-    at the top, with ``"axes"``, one entry per axis."""
-    T_s = hc.T_s
-    plans = []
-    for a in axes:
-        mf = bench_motor_from_option(a.motor)
-        sc = resolve_scenario(a.scenario, a.speed_rpm, duration, T_s)
-        cfg = tuned_controller_or_fail(a.controller, mf, T_s, *tune)
-        spec = injection_from_option(a.inject)
-        if bus is not None and spec.active:
-            fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
-        plans.append((a, mf, sc, cfg, spec, replace(hc, node_id=a.node)))
-    try:
-        if bus is None:
-            stacks = [
-                make_nodes(
-                    sc,
-                    cfg,
-                    mf.motor,
-                    BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=a.seed),
-                    ahc,
-                    spec,
-                    key=key,
-                )
-                for a, mf, sc, cfg, spec, ahc in plans
-            ]
-            hosts = [st.host for st in stacks]
-        else:
-            hosts = [
-                HostNode(
-                    DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s),
-                    sc.speed_ref_rpm.value,
-                    sc.duration,
-                    ahc,
-                    secoc=None if key is None else SecOC(key),
-                )
-                for a, mf, sc, cfg, spec, ahc in plans
-            ]
-            dynos = [DynoNode(sc.tau_load.value, T_s, a.node) for a, _, sc, *_ in plans if dyno]
-    except ValueError as exc:
-        fail(f"cannot {'control' if bus is not None else 'simulate'} this drive: {exc}")
+    on the embedded bus (lockstep) or on the plan's bus (real time); the summary of the worst
+    axis at the top, with ``"axes"``, one entry per axis."""
+    plans = [plan_axis(plan, a, duration, tune, dyno) for a in plan.axes]
+    stacks = [build_one(p, dyno) for p in plans]
     out_dir = out_dir_or_fail("--out", path_option("--out", out))
-    where = "embedded simulated ECUs (lockstep)" if bus is None else "the bus (real time)"
-    stderr.print(
-        f"running {len(axes)} axes (nodes {', '.join(str(a.node) for a in axes)}) on {where}"
+    where = "embedded simulated ECUs (lockstep)" if plan.bus is None else "the bus (real time)"
+    nodes = ", ".join(str(p.hc.node_id) for p in plans)
+    stderr.print(f"running {len(plans)} axes (nodes {nodes}) on {where}")
+    runs, supervisor = execute_axes(plan, stacks, on_fault, out_dir)
+    entries = [
+        axis_entry(p, ran, stopped_by, out_dir, t_command if plan.bus is not None else 0.0)
+        for p, ran, stopped_by in zip(plans, runs, supervisor.stopped_by, strict=True)
+    ]
+    worst = max(entries, key=lambda e: OUTCOME_RANK.index(e["outcome"]))
+    summary = {
+        **{k: v for k, v in worst.items() if k not in ("stopped_by",)},
+        "bus_load_percent": plan.load,
+        "on_fault": on_fault.value,
+        "out_dir": str(out_dir) if out_dir is not None else None,
+        "axes": entries,
+    }
+    report_run(summary, json_out, plan.hc.T_s)
+    if worst["outcome"] != "completed":
+        raise typer.Exit(exitcodes.FAULT)
+
+
+def plan_axis(
+    plan: RunPlan,
+    axis: AxisSpec,
+    duration: float | None,
+    tune: tuple[Path | None, list[str] | None, float | None],
+    dyno: bool,
+) -> RunPlan:
+    """One axis of a several-axes run, its own inputs checked: the run's plan with the
+    axis's node, motor, scenario, controller, seed and injection."""
+    T_s = plan.hc.T_s
+    mf = bench_motor_from_option(axis.motor)
+    sc = resolve_scenario(axis.scenario, axis.speed_rpm, duration, T_s)
+    cfg = tuned_controller_or_fail(axis.controller, mf, T_s, *tune)
+    spec = injection_from_option(axis.inject)
+    if plan.bus is not None and spec.active:
+        fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
+    load_source_or_fail(sc, plan.bus is not None, dyno, f"node {axis.node}: ")
+    hc = replace(plan.hc, node_id=axis.node)
+    return replace(
+        plan, controller=axis.controller, sc=sc, mf=mf, cfg=cfg, spec=spec, hc=hc, seed=axis.seed
     )
-    results: list[BusRunResult] = []
-    with frames_log(out_dir) as log:
+
+
+def execute_axes(
+    plan: RunPlan,
+    stacks: Sequence[StackNodes | RemoteStack],
+    on_fault: OnFault,
+    out_dir: Path | None,
+) -> tuple[list[OneRun], AxesSupervisor]:
+    """Run every axis in one loop to its end, the frames logged into ``out_dir``, the fault
+    policy applied; Ctrl-C or SIGTERM: every power stage off, then exit 130; a failing bus:
+    exit 2."""
+    hosts = [s.host for s in stacks]
+    periods = max(round(h.duration_s / h.config.T_s) for h in hosts)
+    with frames_log(out_dir, plan.channel, [h.config.node_id for h in hosts]) as log:
         try:
-            with sigterm_as_interrupt():
-                if bus is None:
+            with sigterm_as_interrupt(), watched(log, hosts, periods, plan.quiet) as listener:
+                embedded = [s for s in stacks if isinstance(s, StackNodes)]
+                if plan.bus is None:
+                    others = plan.others
                     results, supervisor = run_axes(
-                        stacks,
+                        embedded,
                         on_fault=on_fault,
-                        log=log,
+                        log=listener,
+                        channel=plan.channel,
                         others=[] if others is None else [others],
                     )
-                else:
-                    supervisor = AxesSupervisor(hosts, on_fault)
-                    opened = open_bus_or_fail(*bus)
-                    try:
-                        run_remote(supervisor, dynos, opened, log, spin_s)
-                    finally:
-                        with suppress(*BUS_ERRORS):
-                            opened.shutdown()
+                    return [_axis_run(r) for r in results], supervisor
+                supervisor = AxesSupervisor(hosts, on_fault)
+                dynos = [s.dyno for s in stacks if isinstance(s, RemoteStack) and s.dyno]
+                opened = open_bus_or_fail(*plan.bus)
+                try:
+                    run_remote(supervisor, dynos, opened, listener, plan.spin_s)
+                finally:
+                    with suppress(*BUS_ERRORS):
+                        opened.shutdown()
+                return [_host_run(h) for h in hosts], supervisor
         except KeyboardInterrupt:
             said = [
                 f"{h.config.node_id}: {h.ecu_state.name if h.ecu_state is not None else 'nothing'}"
@@ -704,54 +928,52 @@ def run_several(
             interrupted(f"DISABLE_VOLTAGE sent; the ECUs report {', '.join(said)}")
         except BUS_ERRORS as exc:
             fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
-    entries = []
-    for i, ((a, _, sc, _, spec, _), host) in enumerate(zip(plans, hosts, strict=True)):
-        report = host.report
-        for warning in report.warnings:
-            stderr.print(f"warning: node {a.node}: {warning}")
-        if report.refused is not None:
-            fail(f"refused to enable the drive of node {a.node}: {report.refused}")
-        if bus is None:
-            res = results[i]
-            trace, missed, rx = res.trace, res.missed_deadlines, res.frames
-            counts = (rx.rejected, rx.foreign)
-            injected = res.injected if spec.active else {}
-            extra = {"ecu": {"state": res.ecu_state, "fault": res.ecu_fault}}
-        else:
-            assert host.recorder is not None
-            trace, missed = host.recorder.build(), report.missed_deadlines
-            counts = (dict(host.rx.rejected), dict(host.rx.foreign))
-            injected, extra = {}, {}
-        metrics = sc.evaluate(trace) if len(trace) > 2 else {}
-        ended = outcome(report, metrics)
-        stopped_by = supervisor.stopped_by[i]
-        if ended == "completed" and stopped_by is not None:
-            ended = "stopped"
-        if out_dir is not None:
-            try:
-                (out_dir / f"node{a.node}").mkdir(exist_ok=True)
-            except OSError as exc:
-                write_failed(out_dir / f"node{a.node}", exc)
-            title = f"node {a.node}: {sc.name} / {a.controller}"
-            write_outputs(out_dir / f"node{a.node}", trace, title, with_log=False)
-        entries.append(
-            {
-                "node": a.node,
-                **run_summary(a.controller, sc, report, ended, counts, injected, missed, metrics),
-                "warnings": report.warnings,
-                "stopped_by": stopped_by,
-                "startup": startup_times(report, t_command if bus is not None else 0.0),
-                **extra,
-            }
-        )
-    worst = max(entries, key=lambda e: OUTCOME_RANK.index(e["outcome"]))
-    summary = {
-        **{k: v for k, v in worst.items() if k not in ("stopped_by",)},
-        "bus_load_percent": load,
-        "on_fault": on_fault.value,
-        "out_dir": str(out_dir) if out_dir is not None else None,
-        "axes": entries,
+
+
+def _axis_run(res: BusRunResult) -> OneRun:
+    """One axis of an embedded several-axes run (its injected faults are filled in by
+    ``axis_entry``, which knows whether any were asked for)."""
+    return OneRun(
+        res.host,
+        res.trace,
+        res.frames.rejected,
+        res.frames.foreign,
+        res.missed_deadlines,
+        res.injected,
+        {"ecu": {"final_state": res.ecu_state, "fault": res.ecu_fault}},
+    )
+
+
+def axis_entry(
+    plan: RunPlan, ran: OneRun, stopped_by: int | None, out_dir: Path | None, origin: float
+) -> dict[str, Any]:
+    """One axis's entry of ``"axes"`` (its trace and plot written into ``out_dir/nodeN``);
+    exit 2 if its ECU was refused."""
+    node, report = plan.hc.node_id, ran.report
+    for warning in report.warnings:
+        stderr.print(f"warning: node {node}: {warning}")
+    if report.refused is not None:
+        fail(f"refused to enable the drive of node {node}: {report.refused}")
+    metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
+    ended = outcome(report, metrics)
+    if ended == "completed" and stopped_by is not None:
+        ended = "stopped"
+    if out_dir is not None:
+        try:
+            (out_dir / f"node{node}").mkdir(exist_ok=True)
+        except OSError as exc:
+            write_failed(out_dir / f"node{node}", exc)
+        title = f"node {node}: {plan.sc.name} / {plan.controller}"
+        write_outputs(out_dir / f"node{node}", ran.trace, title, with_log=False)
+    injected = ran.injected if plan.spec.active else {}
+    counts = (ran.rejected, ran.foreign)
+    return {
+        "node": node,
+        **run_summary(
+            plan.controller, plan.sc, report, ended, counts, injected, ran.missed, metrics
+        ),
+        "warnings": report.warnings,
+        "stopped_by": stopped_by,
+        "startup": startup_times(report, origin),
+        **ran.extra,
     }
-    report_run(summary, json_out)
-    if worst["outcome"] != "completed":
-        raise typer.Exit(exitcodes.FAULT)

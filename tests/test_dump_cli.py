@@ -109,16 +109,12 @@ def test_dump_empty_bus_json_and_files(tmp_path: Path) -> None:
     result = runner.invoke(app, [*args, "--out", str(out), "--log", str(log), "-m", "Status"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
-    assert summary["frames"] == {
-        "received": 0,
-        "accepted": 0,
-        "ignored": 0,
-        "rejected": 0,
-        "foreign": 0,
-    }
+    frames = summary["frames"]
+    assert (frames["received"], frames["accepted"], frames["ignored"]) == (0, 0, 0)
+    assert set(frames["rejected"]) >= {"crc", "counter", "length", "unknown_id"}
+    assert sum(frames["rejected"].values()) == sum(frames["foreign"].values()) == 0
     assert summary["frames_per_message"] == {"Status": 0}
     assert summary["counter_gaps"] == {"gaps": 0, "lost": 0}
-    assert set(summary["rejected"]) >= {"crc", "counter", "length", "unknown_id"}
     assert 0.1 <= summary["duration_s"] < 2.0
     assert (summary["csv"], summary["log"]) == (str(out), str(log))
     header = out.read_text().splitlines()
@@ -184,14 +180,14 @@ def test_plot_reads_the_dump_format(tmp_path: Path) -> None:
     path = tmp_path / "run.csv"
     write_dump_csv(path)
     wanted = {s for p in PANELS for s in p.signals} - {"tau_load_hat"}
-    series = read_dump_csv(path, wanted)
+    series = read_dump_csv(path, wanted)[1]
     assert len(series["i_a"].values) == 200 and len(series["speed_rpm"].values) == 20
     assert series["speed_rpm"].t[0] == 0.0
     assert series["speed_rpm"].t[1] == pytest.approx(1e-3)
     assert series["speed_rpm"].values[1] == pytest.approx(5.0)
     assert "tau_load_hat" not in series  # not asked for
-    assert read_dump_csv(path, wanted, node=2) == {}
-    assert len(read_dump_csv(path, wanted, node=1)["i_a"].values) == 200
+    assert read_dump_csv(path, wanted, nodes=[2]) == {}
+    assert len(read_dump_csv(path, wanted, nodes=[1])[1]["i_a"].values) == 200
     drawn = plot_dump({"i_a": series["i_a"]}, "t", tmp_path / "fb.png")
     assert [p.title for p in drawn] == ["phase currents"]
 
