@@ -29,7 +29,6 @@ import can
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from can_protocol.bus import unique_virtual_channel
-from can_protocol.inject import InjectionSpec, add_counts
 from can_protocol.runner import Lockstep
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode
@@ -38,6 +37,7 @@ from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
+from sim_backend.inject import InjectionSpec, add_counts
 
 T_S = 1e-4
 

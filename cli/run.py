@@ -23,7 +23,6 @@ from typing import Annotated, Any
 import can
 import typer
 
-from can_protocol.inject import InjectionSpec, parse_injection
 from can_protocol.realtime import realtime_process
 from can_protocol.runner import Node, run_realtime
 from can_protocol.secoc import SecOC
@@ -83,6 +82,7 @@ from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bus_run import STOP_GRACE_S, BusRunResult, make_nodes, run_axes, run_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
+from sim_backend.inject import InjectionSpec, parse_injection
 from sim_backend.scenarios import SPEED_RPM, MetricKind, Scenario
 
 FRAMES_LOG = "frames.log"

@@ -22,7 +22,6 @@ import numpy as np
 
 from can_protocol import LAYOUT_OF, frame_id
 from can_protocol.bus import unique_virtual_channel
-from can_protocol.inject import NO_INJECTION, InjectionSpec, empty_counts
 from can_protocol.runner import Frame, Lockstep, Node, interrupts_between_rounds
 from can_protocol.secoc import SecOC
 from drive.axes import AxesSupervisor, OnFault
@@ -33,6 +32,7 @@ from drive.trace import Trace
 from sim_backend.closed_loop import BenchConfig, ProbedBench, make_bench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
+from sim_backend.inject import NO_INJECTION, InjectionSpec, empty_counts
 from sim_backend.scenarios import Scenario
 
 STOP_GRACE_S = 3.0

@@ -108,12 +108,12 @@ from can_protocol import (
     frame_id,
 )
 from can_protocol.e2e import E2EResult, E2EStatus
-from can_protocol.inject import DelayLine, InjectionSpec, Injector, add_counts
 from can_protocol.secoc import SecOC, is_authenticated
 from drive import cia402
 from drive.params import InverterParams, RatedLimits, rpm_to_rad_s
 from drive.transforms import inverse_park
 from sim_backend.bench import MotorBench
+from sim_backend.inject import DelayLine, InjectionSpec, Injector, add_counts
 
 TWO_PI = 2.0 * math.pi
 

@@ -15,7 +15,6 @@ from typer.testing import CliRunner
 
 from can_protocol.budget import BusTraffic, bus_load_percent
 from can_protocol.dbc import NODE_MASK
-from can_protocol.inject import NO_INJECTION, InjectionSpec, parse_injection
 from cli import exitcodes
 from cli.main import app
 from drive.axes import OnFault
@@ -25,6 +24,7 @@ from drive.params import MotorParams
 from drive.presets import PRESETS
 from sim_backend.bus_run import BusRunResult, StackNodes, make_nodes, run_axes, run_nodes
 from sim_backend.closed_loop import BenchConfig
+from sim_backend.inject import NO_INJECTION, InjectionSpec, parse_injection
 from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
 
 MOTOR = MotorParams()

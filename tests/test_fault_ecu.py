@@ -9,7 +9,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from can_protocol import LAYOUTS, Fault, Request, State
-from can_protocol.inject import InjectionSpec
 from drive.controller import DriveController
 from drive.host import HostNode
 from drive.params import TABLE_1, EncoderParams, InverterParams
@@ -17,6 +16,7 @@ from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
+from sim_backend.inject import InjectionSpec
 from tests.test_ecu import HANDSHAKE, enable_lockstep, period, send, started
 
 

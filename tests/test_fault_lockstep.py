@@ -9,13 +9,13 @@ import can
 import pytest
 from typer.testing import CliRunner
 
-from can_protocol.inject import InjectionSpec
 from cli.main import app
 from drive.controller import DriveController
 from drive.params import MotorParams
 from drive.presets import PRESETS
 from sim_backend.bus_run import BusRunResult, run_lockstep
 from sim_backend.ecu import EcuConfig
+from sim_backend.inject import InjectionSpec
 from sim_backend.scenarios import PAPER_SCENARIOS
 
 MOTOR = MotorParams()

@@ -16,7 +16,6 @@ from typing import Any
 import can
 import pytest
 
-from can_protocol.inject import parse_injection
 from drive.commission import CommissionConfig, CommissionNode
 from drive.host import HostConfig
 from drive.motor_file import load_motor_file
@@ -26,6 +25,7 @@ from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bus_run import make_nodes, run_axes, run_lockstep
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.commission_run import commission_simulated
+from sim_backend.inject import parse_injection
 from sim_backend.scenarios import PAPER_SCENARIOS
 from tests.test_commission import EXAMPLES
 

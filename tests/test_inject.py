@@ -15,7 +15,7 @@ from can_protocol import (
     decode,
 )
 from can_protocol.e2e import protect
-from can_protocol.inject import (
+from sim_backend.inject import (
     COUNTED_KINDS,
     DelayLine,
     InjectionSpec,

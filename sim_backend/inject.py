@@ -32,7 +32,7 @@ import random
 from collections.abc import Iterable
 from dataclasses import dataclass, fields
 
-from .codec import Frame
+from can_protocol.codec import Frame
 
 PROBABILITY_KINDS = ("loss", "corrupt", "garble", "duplicate", "encoder_glitch")
 """Kinds whose value is a probability in [0, 1] (per frame; per period for encoder_glitch)."""
