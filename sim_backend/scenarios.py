@@ -14,11 +14,11 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from drive import metrics
 from drive.inputs import InputFileError, Range, check_keys, read_toml
 from drive.params import MotorParams
 from drive.profile import Profile
 from drive.trace import Trace
+from sim_backend import metrics
 
 
 class MetricKind(str, Enum):

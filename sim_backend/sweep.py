@@ -12,7 +12,7 @@ Every point first has to be ``completed``: the run lasted its whole duration wit
 from either node, and the host's speed and currents stayed finite. Then, by scenario kind:
 
 ripple
-    the scenario's own ``stable`` (``drive.metrics.steady_ripple``): the mean speed within
+    the scenario's own ``stable`` (``sim_backend.metrics.steady_ripple``): the mean speed within
     +-2 r/min of the reference and the i_q ripple not growing over the window. A bounded limit
     cycle (voltage saturation caps an oscillating current loop) passes this test: read the
     ``iq_pp_a`` map beside the stability map.
@@ -41,12 +41,12 @@ from typing import Any
 
 import numpy as np
 
-from drive.metrics import BAND_RPM, MIN_HOLD_S, smoothed_speed
 from drive.params import MotorParams
 from drive.presets import PRESETS
 from drive.trace import Trace
 from sim_backend.bus_run import BusRunResult, run_lockstep
 from sim_backend.closed_loop import BenchConfig
+from sim_backend.metrics import BAND_RPM, MIN_HOLD_S, smoothed_speed
 from sim_backend.scenarios import (
     PAPER_SCENARIOS,
     RATIO,
@@ -72,7 +72,7 @@ DASK_MISSING = "drive sweep needs Dask: pip install '.[cluster]'"
 _HOST_METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
     # What Scenario.evaluate returns per kind; a point that did not complete reports the same
     # keys as NaN, so every row of a sweep's table has the same columns. A test keeps this in
-    # step with drive.metrics.
+    # step with sim_backend.metrics.
     MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s", "rise_s"),
     MetricKind.LOAD_STEP: ("dip_rpm", "rise_rpm", "recovery_s", "id_pp_a"),
     MetricKind.RIPPLE: (

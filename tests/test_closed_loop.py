@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from drive.controller import ControllerConfig, Scheme, rate_limited
-from drive.metrics import hf_rms
 from drive.params import EncoderParams, MotorParams
 from drive.presets import PRESETS
 from drive.profile import Profile
 from drive.tuning import DelayMode
 from sim_backend.closed_loop import BenchConfig, run_in_process
+from sim_backend.metrics import hf_rms
 from sim_backend.scenarios import PAPER_SCENARIOS, PlantRatios
 
 MOTOR = MotorParams()

@@ -35,7 +35,6 @@ from drive.commission import (
 from drive.commission.fit import line_fit, mechanical_fit, oscillation_fit, step_time_constant
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode
-from drive.metrics import BAND_RPM
 from drive.motor_file import MotorFile, format_motor_file, load_motor_file, save_motor_file
 from drive.params import TABLE_1, EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
 from drive.presets import PRESETS
@@ -43,6 +42,7 @@ from sim_backend.closed_loop import BenchConfig, make_bench
 from sim_backend.commission_run import TruthRecorder, commission_simulated
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.metrics import BAND_RPM
 from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
 
 TARGETS = {"R": 0.02, "L": 0.03, "psi_f": 0.02, "J": 0.05, "B": 0.25}

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from drive import metrics
 from drive.trace import SIGNALS, Trace
+from sim_backend import metrics
 
 T_S = 1e-4
 
