@@ -12,8 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from enum import StrEnum
 
-from can_protocol.values import HostState
-from drive.cia402 import State
+from can_protocol.values import HostState, State
 from drive.host import HostNode, HostReport
 
 

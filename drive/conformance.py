@@ -43,11 +43,12 @@ from can_protocol import (
     decode,
     frame_id,
 )
+from can_protocol.cia402 import AUTOMATIC, TRANSITIONS
 from can_protocol.codec import LAYOUTS
 from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.e2e import e2e_crc
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import AUTOMATIC, TRANSITIONS, next_request_towards
+from drive.cia402 import next_request_towards
 
 ECU_MESSAGES = (Feedback, Status, Identity, Limits, Encoder, Diagnostics)
 """What an ECU sends."""

@@ -79,15 +79,11 @@ from can_protocol import (
     decode,
     frame_id,
 )
+from can_protocol.cia402 import apply_request, automatic_transition
 from can_protocol.codec import Rejection
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import (
-    PendingRequest,
-    apply_request,
-    automatic_transition,
-    next_request_towards,
-)
+from drive.cia402 import PendingRequest, next_request_towards
 from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
 from drive.params import rpm_to_rad_s
 from drive.trace import TraceRecorder

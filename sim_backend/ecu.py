@@ -1,7 +1,7 @@
 """The simulated ECU node: the inverter/encoder board's firmware, as a sans-I/O object.
 
 ``EcuNode`` implements, on a ``MotorBench``, what ``docs/protocol.md`` asks of the real board:
-the CiA 402 state machine (``drive.cia402``), the timing contract, the watchdogs, the limits and
+the CiA 402 state machine (``cia402``), the timing contract, the watchdogs, the limits and
 the fault reactions, every frame through the codec's ``Transmitter`` and ``Receiver``. It also
 plays the bench's dynamometer (``LoadCommand``). It holds no bus, reads no clock and starts no
 thread: a runner hands it frames and the time, and puts the frames it returns on a bus.
@@ -104,12 +104,12 @@ from can_protocol import (
     Status,
     Transmitter,
     VoltageCommand,
+    cia402,
     decode,
     frame_id,
 )
 from can_protocol.e2e import E2EResult, E2EStatus
 from can_protocol.secoc import SecOC, is_authenticated
-from drive import cia402
 from drive.params import InverterParams, RatedLimits, rpm_to_rad_s
 from drive.transforms import inverse_park
 from sim_backend.bench import MotorBench

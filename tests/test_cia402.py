@@ -6,8 +6,8 @@ import itertools
 
 import pytest
 
-from can_protocol import Request, State
-from drive import cia402
+from can_protocol import Request, State, cia402
+from drive.cia402 import PendingRequest, next_request_towards
 
 S = State
 R = Request
@@ -90,10 +90,10 @@ def walk(state: State, target: State) -> list[Request]:
     for _step in range(10):
         auto = cia402.automatic_transition(state)
         if auto is not None:
-            assert cia402.next_request_towards(state, target) is None
+            assert next_request_towards(state, target) is None
             state = auto
             continue
-        request = cia402.next_request_towards(state, target)
+        request = next_request_towards(state, target)
         if request is None:
             break
         nxt = cia402.apply_request(state, request)
@@ -127,12 +127,10 @@ def test_every_steady_target_is_reachable_from_everywhere(state: State, target: 
 @pytest.mark.parametrize("target", [S.FAULT, S.FAULT_REACTION_ACTIVE, S.QUICK_STOP_ACTIVE])
 def test_transient_targets_are_refused(target: State) -> None:
     with pytest.raises(ValueError, match="target"):
-        cia402.next_request_towards(SOD, target)
+        next_request_towards(SOD, target)
 
 
 def test_pending_request_is_resent_when_overdue_and_forgotten_on_a_state_change() -> None:
-    from drive.cia402 import PendingRequest
-
     p = PendingRequest(resend_every=5)
     assert p.due(0) is None
     p.sent(Request.SWITCH_ON, 10)

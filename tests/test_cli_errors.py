@@ -67,8 +67,8 @@ def test_ctrl_c_during_the_imports_is_one_line_and_exit_130() -> None:
 
 
 def test_outcome_tells_a_fault_from_an_unstable_run_from_a_good_one() -> None:
+    from can_protocol import State
     from cli.run import outcome
-    from drive.cia402 import State
     from drive.host import HostReport
 
     good = HostReport(final_state=State.SWITCH_ON_DISABLED)
