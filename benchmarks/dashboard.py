@@ -34,13 +34,13 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.perf import TimedEcu, percentile  # noqa: E402
 from can_protocol.bus import open_bus  # noqa: E402
 from can_protocol.realtime import realtime_process  # noqa: E402
 from can_protocol.runner import run_realtime  # noqa: E402
 from drive.params import MotorParams, rpm_to_rad_s  # noqa: E402
 from sim_backend.bench import MotorBench  # noqa: E402
 from sim_backend.ecu import EcuConfig, EcuNode  # noqa: E402
-from sim_backend.perf import TimedEcu, percentile  # noqa: E402
 
 CHROMIUM_FLAGS = (
     "--headless",

@@ -217,8 +217,8 @@ def loop(
     ] = False,
 ) -> None:
     """Throughput and timing of the stack: lockstep, per-part costs, real-time latency."""
+    from benchmarks import perf
     from can_protocol.budget import BusTraffic, max_control_rate_hz
-    from sim_backend import perf
 
     if repeats < 1 or periods < 100 or not lockstep_s > 0:
         fail("--repeats must be >= 1, --periods >= 100 and --lockstep-s > 0")

@@ -6,8 +6,8 @@ import json
 
 from typer.testing import CliRunner
 
+from benchmarks.perf import histogram
 from cli.main import app
-from sim_backend.perf import histogram
 
 
 def test_bench_loop_json_keys() -> None:

@@ -8,13 +8,13 @@ from dataclasses import replace
 import can
 import pytest
 
+from benchmarks.echo import PING_ID, PONG_ID, EchoNode
+from benchmarks.perf import PingNode, shuttle
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.runner import Frame, FrameMessage, run_realtime, to_message
 from drive.params import TABLE_1
 from drive.presets import PRESETS
 from sim_backend.bus_run import make_nodes, run_lockstep
-from sim_backend.echo import PING_ID, PONG_ID, EchoNode
-from sim_backend.perf import PingNode, shuttle
 from sim_backend.scenarios import PAPER_SCENARIOS
 
 # -- FrameMessage ----------------------------------------------------------------------------

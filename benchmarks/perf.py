@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 
 import can
 
+from benchmarks.echo import PING_ID, PONG_ID
 from can_protocol import Feedback, VoltageCommand, decode, encode
 from can_protocol.bus import UDP_MULTICAST_GROUP, open_bus, unique_virtual_channel
 from can_protocol.realtime import realtime_process
@@ -30,7 +31,6 @@ from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
 from sim_backend.bus_run import StackNodes, make_nodes, run_lockstep
 from sim_backend.closed_loop import run_in_process
-from sim_backend.echo import PING_ID, PONG_ID
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.plant import PlantState
 from sim_backend.scenarios import PAPER_SCENARIOS
@@ -398,7 +398,7 @@ class TransportFigures:
 
 
 class PingNode:
-    """Sends a ping every tick, ``limit`` in all, and times their echoes (``sim_backend.echo``).
+    """Sends a ping every tick, ``limit`` in all, and times their echoes (``benchmarks.echo``).
 
     Parameters
     ----------
@@ -466,7 +466,7 @@ def transport(
         [
             sys.executable,
             "-m",
-            "sim_backend.echo",
+            "benchmarks.echo",
             group,
             f"{duration + 3.0:g}",
             f"{host_spin_us:g}",
