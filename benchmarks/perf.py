@@ -1,7 +1,8 @@
-"""Where a period's time goes: the measurements behind ``drive bench loop``.
+"""Where a period's time goes: the measurements behind ``drive bench loop``, and their report.
 
 Every figure is a median of several runs (the machines are shared and noisy); each run is the
-mean over many calls. Nothing here asserts a speed: tests never time anything.
+mean over many calls. Nothing here asserts a speed: tests never time anything. The processes
+this harness starts run library code (``host_process``, ``benchmarks.echo``), never the CLI.
 """
 
 from __future__ import annotations
@@ -22,12 +23,15 @@ import can
 
 from benchmarks.echo import PING_ID, PONG_ID
 from can_protocol import Feedback, VoltageCommand, decode, encode
+from can_protocol.budget import BusTraffic, max_control_rate_hz
 from can_protocol.bus import UDP_MULTICAST_GROUP, open_bus, unique_virtual_channel
 from can_protocol.realtime import realtime_process
 from can_protocol.runner import run_realtime
 from drive.controller import DriveController, Measurement
-from drive.params import TABLE_1, EncoderParams, InverterParams, rpm_to_rad_s
+from drive.host import HostConfig, HostNode
+from drive.params import T_DEAD_DEFAULT, TABLE_1, EncoderParams, InverterParams, rpm_to_rad_s
 from drive.presets import PRESETS
+from drive.profile import Profile
 from sim_backend.bench import MotorBench
 from sim_backend.bus_run import StackNodes, make_nodes, run_lockstep
 from sim_backend.closed_loop import run_in_process
@@ -265,8 +269,8 @@ def realtime(
     ecu_fifo: bool = True,
     speed_rpm: float = 300.0,
 ) -> RealtimeFigures:
-    """The ECU here in real time, ``drive run`` as the host in another process, both on
-    ``udp_multicast`` over an interface-local IPv6 group.
+    """The ECU here in real time, the host (``host_process``, what ``drive run`` runs) in
+    another process, both on ``udp_multicast`` over an interface-local IPv6 group.
 
     Latency is measured at the ECU, from sending Feedback k to receiving the VoltageCommand
     that answers it: both processes, the kernel's loopback and the codec in between.
@@ -307,35 +311,10 @@ def realtime(
         ),
     )
     timed = TimedEcu(ecu)
-    host = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "cli.main",
-            "run",
-            "-i",
-            "udp_multicast",
-            "-c",
-            group,
-            "--speed",
-            f"{speed_rpm:g}",
-            "--rate",
-            f"{rate_hz:g}",
-            "--duration",
-            f"{duration:g}",
-            "--telemetry-decimation",
-            "0",
-            # Count every stall and ride through it, as the ECU here does: the benchmark
-            # measures the loop, the supervision is tested.
-            "--peer-timeout",
-            "10",
-            "--spin-us",
-            f"{host_spin_us:g}",
-            "--json",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+    host = multiprocessing.get_context("spawn").Process(
+        target=host_process, args=(group, rate_hz, duration, speed_rpm, host_spin_us)
     )
+    host.start()
     bus = open_bus("udp_multicast", group)
     clock = time.monotonic
     try:
@@ -343,7 +322,7 @@ def realtime(
 
             def stop() -> bool:
                 timed.measuring = ecu.power_stage_on
-                return host.poll() is not None
+                return not host.is_alive()
 
             t_0 = clock()
             first = timed.note(ecu.start(t_0), t_0)
@@ -361,9 +340,9 @@ def realtime(
             )
     finally:
         bus.shutdown()
-        if host.poll() is None:
+        if host.is_alive():
             host.kill()
-        host.wait()
+        host.join()
     lat = sorted(timed.latencies_us)
     lag = sorted(timed.feedback_lag_us)
     return RealtimeFigures(
@@ -381,6 +360,40 @@ def realtime(
         ecu_periods=ecu.k,
         ecu_fault=ecu.fault.name,
     )
+
+
+def host_process(
+    group: str, rate_hz: float, duration_s: float, speed_rpm: float, spin_us: float
+) -> None:
+    """The host of ``realtime``, in a process of its own: what ``drive run -i udp_multicast
+    --speed RPM --telemetry-decimation 0 --peer-timeout 10 --spin-us N`` runs, built here from
+    the library (Table 1 on the control bench's inverter, the improved preset).
+
+    Its peer timeouts are 10 s, so it counts every stall and rides through it, as the ECU of
+    ``realtime`` does: the benchmark measures the loop, the supervision is tested.
+    """
+    T_s = 1.0 / rate_hz
+    controller = DriveController(
+        TABLE_1, EncoderParams(), InverterParams(t_dead=T_DEAD_DEFAULT), PRESETS["improved"], T_s
+    )
+    config = HostConfig(
+        T_s=T_s, telemetry_decimation=0, feedback_timeout_s=10.0, status_timeout_s=10.0
+    )
+    host = HostNode(controller, Profile.constant(speed_rpm).value, duration_s, config)
+    bus = open_bus("udp_multicast", group)
+    try:
+        # The lowest core, as ``drive run`` takes it (the ECU here takes the highest).
+        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
+            run_realtime(
+                bus,
+                [host],
+                1e-3,
+                lambda: host.done,
+                spin_s=spin_us * 1e-6,
+                rx_period_s=T_s if spin_us else None,
+            )
+    finally:
+        bus.shutdown()
 
 
 @dataclass(frozen=True)
@@ -566,3 +579,103 @@ def histogram(
         else:
             counts[f">{edges_us[-1]:g}"] += 1
     return counts
+
+
+@dataclass(frozen=True)
+class PartCosts:
+    """Each part of a period measured alone, us: a call of each, or one frame for the codec
+    and the bus (``control_step_us``, ``codec_roundtrip_us``, ``plant_step_us``,
+    ``bus_frame_us``)."""
+
+    control_us: float
+    codec_us: float
+    plant_us: float
+    bus_us: float
+
+
+def breakdown(parts: PartCosts, ls: LockstepFigures) -> dict[str, float]:
+    """A lockstep period split into its parts as measured alone, the codec and the bus once
+    per frame; ``supervisor_and_rest_us`` is what the parts leave of the period (the host's
+    and the ECU's supervision, the scheduler, and what the caches cost in place), us."""
+    out = {
+        "control_us": parts.control_us,
+        "plant_us": parts.plant_us,
+        "codec_us": parts.codec_us * ls.frames_per_period,
+        "bus_us": parts.bus_us * ls.frames_per_period,
+    }
+    out["supervisor_and_rest_us"] = ls.period_us - sum(out.values())
+    return {"period_us": ls.period_us, **out}
+
+
+def breakdown_in_situ(ls: LockstepFigures) -> dict[str, float]:
+    """The same period split by taking layers out, run after run (``LockstepFigures``), us:
+    a part costs more in the stack than alone, where its code and data stay in the caches."""
+    return {
+        "period_us": ls.period_us,
+        "control_and_plant_us": ls.maths_us,
+        "codec_e2e_nodes_us": ls.nodes_us - ls.maths_us,
+        "bus_and_scheduler_us": ls.period_us - ls.nodes_us,
+    }
+
+
+def bus_limits_hz() -> dict[str, float]:
+    """The highest control rate of one axis at 100 % bus load, Hz, on three buses: the
+    physical limit beside the lockstep figures."""
+    buses = {
+        "classic_1mbit": BusTraffic(rate_hz=1.0, bitrate=1_000_000),
+        "classic_500kbit": BusTraffic(rate_hz=1.0, bitrate=500_000),
+        "fd_1_5mbit": BusTraffic(rate_hz=1.0, bitrate=1_000_000, fd=True, data_bitrate=5_000_000),
+    }
+    return {name: max_control_rate_hz(bus, limit_percent=100.0) for name, bus in buses.items()}
+
+
+def report(
+    parts: PartCosts,
+    ls: LockstepFigures,
+    rt: RealtimeFigures | None = None,
+    floor: TransportFigures | None = None,
+    gaps: dict[str, dict[str, float]] | None = None,
+) -> dict[str, object]:
+    """``drive bench loop --json``: the keys of docs/json.md, from the figures measured."""
+    out: dict[str, object] = {
+        "lockstep_periods_per_s": ls.periods_per_s,
+        "lockstep_runs": ls.runs,
+        "control_step_us": parts.control_us,
+        "codec_roundtrip_us": parts.codec_us,
+        "plant_step_us": parts.plant_us,
+        "bus_frame_us": parts.bus_us,
+        "frames_per_period": ls.frames_per_period,
+        "breakdown_us_per_period": breakdown(parts, ls),
+        "breakdown_in_situ_us_per_period": breakdown_in_situ(ls),
+        "nodes_without_bus_periods_per_s": 1e6 / ls.nodes_us,
+        "bus_limit_hz_at_100_percent": bus_limits_hz(),
+    }
+    if rt is not None:
+        out["realtime"] = {
+            "rate_hz": rt.rate_hz,
+            "periods": rt.periods,
+            "missed_deadlines": rt.missed_deadlines,
+            "late_commands": rt.late_commands,
+            "latency_p50_us": rt.latency_p50_us,
+            "latency_p99_us": rt.latency_p99_us,
+            "latency_max_us": rt.latency_max_us,
+            "setup": rt.setup,
+            "feedback_lag_p50_us": rt.feedback_lag_p50_us,
+            "feedback_lag_p99_us": rt.feedback_lag_p99_us,
+            "ecu_periods": rt.ecu_periods,
+            "ecu_fault": rt.ecu_fault,
+            "histogram_us": histogram(rt.latency_us),
+        }
+    if floor is not None:
+        out["transport"] = {
+            "rate_hz": floor.rate_hz,
+            "pings": floor.pings,
+            "lost": floor.lost,
+            "over_period": floor.over_period,
+            "latency_p50_us": floor.latency_p50_us,
+            "latency_p99_us": floor.latency_p99_us,
+            "latency_max_us": floor.latency_max_us,
+        }
+    if gaps is not None:
+        out["scheduling_gaps"] = gaps
+    return out

@@ -217,8 +217,13 @@ def loop(
     ] = False,
 ) -> None:
     """Throughput and timing of the stack: lockstep, per-part costs, real-time latency."""
-    from benchmarks import perf
-    from can_protocol.budget import BusTraffic, max_control_rate_hz
+    try:
+        from benchmarks import perf
+    except ModuleNotFoundError as exc:
+        if exc.name != "benchmarks":
+            raise
+        # An installation made before pmsm-drive shipped its benchmarks package.
+        fail("drive bench loop needs the benchmarks package of pmsm-drive: reinstall it")
 
     if repeats < 1 or periods < 100 or not lockstep_s > 0:
         fail("--repeats must be >= 1, --periods >= 100 and --lockstep-s > 0")
@@ -266,70 +271,8 @@ def loop(
                 "two_busy_cpus": perf.scheduling_gaps(busy_cpus=2),
             }
             done(7)
-    period_us = 1e6 / ls.periods_per_s
-    parts = {
-        "control_us": control,
-        "plant_us": plant,
-        "codec_us": codec_us * ls.frames_per_period,
-        "bus_us": bus_us * ls.frames_per_period,
-    }
-    parts["supervisor_and_rest_us"] = period_us - sum(parts.values())
-    # The same layers measured in place, run after run (see perf.LockstepFigures): a part
-    # costs more in the stack than alone, where its code and data stay in the caches.
-    in_situ = {
-        "period_us": ls.period_us,
-        "control_and_plant_us": ls.maths_us,
-        "codec_e2e_nodes_us": ls.nodes_us - ls.maths_us,
-        "bus_and_scheduler_us": ls.period_us - ls.nodes_us,
-    }
-    limits = {
-        name: max_control_rate_hz(BusTraffic(rate_hz=1.0, **kw), limit_percent=100.0)
-        for name, kw in (
-            ("classic_1mbit", {"bitrate": 1_000_000}),
-            ("classic_500kbit", {"bitrate": 500_000}),
-            ("fd_1_5mbit", {"bitrate": 1_000_000, "fd": True, "data_bitrate": 5_000_000}),
-        )
-    }
-    out: dict[str, object] = {
-        "lockstep_periods_per_s": ls.periods_per_s,
-        "lockstep_runs": ls.runs,
-        "control_step_us": control,
-        "codec_roundtrip_us": codec_us,
-        "plant_step_us": plant,
-        "bus_frame_us": bus_us,
-        "frames_per_period": ls.frames_per_period,
-        "breakdown_us_per_period": {"period_us": period_us, **parts},
-        "breakdown_in_situ_us_per_period": in_situ,
-        "nodes_without_bus_periods_per_s": 1e6 / ls.nodes_us,
-        "bus_limit_hz_at_100_percent": limits,
-    }
-    if rt is not None:
-        out["realtime"] = {
-            "rate_hz": rt.rate_hz,
-            "periods": rt.periods,
-            "missed_deadlines": rt.missed_deadlines,
-            "late_commands": rt.late_commands,
-            "latency_p50_us": rt.latency_p50_us,
-            "latency_p99_us": rt.latency_p99_us,
-            "latency_max_us": rt.latency_max_us,
-            "setup": rt.setup,
-            "feedback_lag_p50_us": rt.feedback_lag_p50_us,
-            "feedback_lag_p99_us": rt.feedback_lag_p99_us,
-            "ecu_periods": rt.ecu_periods,
-            "ecu_fault": rt.ecu_fault,
-            "histogram_us": perf.histogram(rt.latency_us),
-        }
-    if floor is not None and gaps is not None:
-        out["transport"] = {
-            "rate_hz": floor.rate_hz,
-            "pings": floor.pings,
-            "lost": floor.lost,
-            "over_period": floor.over_period,
-            "latency_p50_us": floor.latency_p50_us,
-            "latency_p99_us": floor.latency_p99_us,
-            "latency_max_us": floor.latency_max_us,
-        }
-        out["scheduling_gaps"] = gaps
+    parts = perf.PartCosts(control_us=control, codec_us=codec_us, plant_us=plant, bus_us=bus_us)
+    out = perf.report(parts, ls, rt, floor, gaps)
     if rt is not None and plot is not None:
         from cli.plots import plot_latency_histogram
 

@@ -6,7 +6,7 @@ import json
 
 from typer.testing import CliRunner
 
-from benchmarks.perf import histogram
+from benchmarks.perf import LockstepFigures, PartCosts, breakdown, breakdown_in_situ, histogram
 from cli.main import app
 
 
@@ -20,7 +20,6 @@ def test_bench_loop_json_keys() -> None:
         assert out[key] > 0
     parts = out["breakdown_us_per_period"]
     assert set(parts) >= {"period_us", "control_us", "plant_us", "codec_us", "bus_us"}
-    assert abs(sum(v for k, v in parts.items() if k != "period_us") - parts["period_us"]) < 1e-6
     in_situ = out["breakdown_in_situ_us_per_period"]
     assert set(in_situ) == {
         "period_us",
@@ -28,11 +27,38 @@ def test_bench_loop_json_keys() -> None:
         "codec_e2e_nodes_us",
         "bus_and_scheduler_us",
     }
-    assert abs(sum(in_situ.values()) - 2 * in_situ["period_us"]) < 1e-6
     assert out["nodes_without_bus_periods_per_s"] > 0
     limits = out["bus_limit_hz_at_100_percent"]
     assert 3500 < limits["classic_1mbit"] < 3750
     assert 8500 < limits["fd_1_5mbit"] < 8900
+
+
+def test_breakdowns_split_the_period_into_the_parts_measured() -> None:
+    # 12,500 periods/s is 80 us; 2.5 frames a period: codec 2 x 2.5 = 5, bus 3 x 2.5 = 7.5,
+    # and 80 - 6 - 4 - 5 - 7.5 = 57.5 left; in place, 15 (maths), 45 - 15 (nodes), 80 - 45.
+    ls = LockstepFigures(
+        periods_per_s=12_500.0,
+        frames_per_period=2.5,
+        runs=[12_500.0],
+        period_us=80.0,
+        nodes_us=45.0,
+        maths_us=15.0,
+    )
+    parts = PartCosts(control_us=6.0, codec_us=2.0, plant_us=4.0, bus_us=3.0)
+    assert breakdown(parts, ls) == {
+        "period_us": 80.0,
+        "control_us": 6.0,
+        "plant_us": 4.0,
+        "codec_us": 5.0,
+        "bus_us": 7.5,
+        "supervisor_and_rest_us": 57.5,
+    }
+    assert breakdown_in_situ(ls) == {
+        "period_us": 80.0,
+        "control_and_plant_us": 15.0,
+        "codec_e2e_nodes_us": 30.0,
+        "bus_and_scheduler_us": 35.0,
+    }
 
 
 def test_histogram_bins() -> None:
