@@ -13,6 +13,7 @@ from cli.common import (
     MAX_RUN_PERIODS,
     SEED,
     JsonOut,
+    controller_from_option,
     fail,
     in_range_or_fail,
     motor_from_option,
@@ -20,6 +21,7 @@ from cli.common import (
     print_json,
     progress_bar,
     sample_period,
+    scenario_or_fail,
     stderr,
     table_cell,
 )
@@ -86,19 +88,13 @@ def control(
         run_matrix_command(matrix_motor, controller, json_out, plot)
         return
 
-    names = scenario or list(PAPER_SCENARIOS)
-    unknown = [n for n in names if n not in PAPER_SCENARIOS]
-    if unknown:
-        fail(f"unknown scenario {unknown[0]!r}; choose from {', '.join(PAPER_SCENARIOS)}")
-    ctrl_names = controller or list(PRESETS)
-    bad = [c for c in ctrl_names if c not in PRESETS]
-    if bad:
-        fail(f"unknown controller {bad[0]!r}; choose from {', '.join(PRESETS)}")
+    scenarios = {sc.name: sc for sc in map(scenario_or_fail, scenario or PAPER_SCENARIOS)}
+    controllers = {c: controller_from_option(c) for c in controller or PRESETS}
     in_range_or_fail("--seed", seed, SEED)
     out_dir_or_fail("--plot", plot)
     mf = motor_from_option(motor)
     bench = BenchConfig(T_s=sample_period(rate), encoder=mf.encoder, seed=seed)
-    total = len(names) * len(ctrl_names)
+    total = len(scenarios) * len(controllers)
     with progress_bar() as progress:
         task = progress.add_task("bench control", total=total)
 
@@ -106,8 +102,8 @@ def control(
             progress.update(task, advance=1, description=f"{sc} / {c}", refresh=True)
 
         result = run_experiments(
-            [PAPER_SCENARIOS[n] for n in names],
-            {c: PRESETS[c] for c in ctrl_names},
+            scenarios.values(),
+            controllers,
             mf.motor,
             bench,
             runner=run_in_process if in_process else bus_runner,
@@ -122,13 +118,13 @@ def control(
                 "scenarios": result.metrics,
                 "motor": motor_json(mf.motor),
                 "sample_rate_hz": rate,
-                "controllers": list(ctrl_names),
+                "controllers": list(controllers),
                 "path": "in_process" if in_process else "lockstep_virtual_bus",
             }
         )
         return
     for sc_name, by_ctrl in result.metrics.items():
-        table = Table(title=f"{sc_name}: {PAPER_SCENARIOS[sc_name].description}")
+        table = Table(title=f"{sc_name}: {scenarios[sc_name].description}")
         table.add_column("metric")
         for c in by_ctrl:
             table.add_column(c, justify="right")
@@ -151,11 +147,8 @@ def run_matrix_command(
         fail(f"no motor files in {EXAMPLE_MOTORS}; give --matrix-motor FILE")
     for path in paths:
         motor_from_option(path)  # one line and exit 2 for a bad file, before anything runs
-    ctrl_names = controller or list(PRESETS)
-    bad = [c for c in ctrl_names if c not in PRESETS]
-    if bad:
-        fail(f"unknown controller {bad[0]!r}; choose from {', '.join(PRESETS)}")
-    total = len(paths) * len(RATES_HZ) * len(ctrl_names)
+    controllers = {c: controller_from_option(c) for c in controller or PRESETS}
+    total = len(paths) * len(RATES_HZ) * len(controllers)
     with progress_bar() as progress:
         task = progress.add_task("bench control --matrix", total=total)
 
@@ -163,7 +156,7 @@ def run_matrix_command(
             what = f"{cell.motor} {cell.rate_hz:g} Hz {cell.preset}"
             progress.update(task, advance=1, description=what, refresh=True)
 
-        cells = run_matrix(paths, {c: PRESETS[c] for c in ctrl_names}, progress=advance)
+        cells = run_matrix(paths, controllers, progress=advance)
     if plot is not None:
         path = plot / "matrix.png"
         plot_matrix(cells, path)
@@ -174,7 +167,7 @@ def run_matrix_command(
                 "matrix": [c.json() for c in cells],
                 "motors": [p.stem for p in paths],
                 "rates_hz": list(RATES_HZ),
-                "controllers": ctrl_names,
+                "controllers": list(controllers),
                 "path": "lockstep_virtual_bus",
             }
         )

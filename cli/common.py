@@ -24,11 +24,11 @@ from drive.controller import ControllerConfig, resolve
 from drive.inputs import InputFileError, Range
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
 from drive.params import T_DEAD_DEFAULT, EncoderParams, InverterParams, MotorParams
-from drive.presets import PRESETS
+from drive.presets import PRESETS, preset
 from drive.rules import TuningError
 from drive.tuning import CurrentLimits
 from drive.tuning_file import TuningFileError, load_tuning, with_overrides
-from sim_backend.scenarios import PAPER_SCENARIOS, Scenario, load_scenario_file
+from sim_backend.scenarios import Scenario, find_scenario
 
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 """The ``--json`` flag of every command that reports: one object on stdout, logs on stderr."""
@@ -261,25 +261,21 @@ def bench_motor_from_option(path: Path | None) -> MotorFile:
     return motor_from_option(path)
 
 
-def scenario_or_fail(name: str) -> Scenario:
-    """A paper scenario by name, or a scenario file (``.toml``), or exit 2 with one line."""
-    if name in PAPER_SCENARIOS:
-        return PAPER_SCENARIOS[name]
-    if Path(name).suffix == ".toml":
-        try:
-            return load_scenario_file(Path(name))
-        except ValueError as exc:
-            fail(str(exc))
-    choices = ", ".join(PAPER_SCENARIOS)
-    fail(f"unknown scenario {name!r}; choose from {choices} or a .toml file")
-
-
-def controller_from_option(name: str) -> ControllerConfig:
-    """A controller preset by name."""
+def scenario_or_fail(name: str, option: str = "--scenario") -> Scenario:
+    """A paper scenario by name, or a scenario file (``.toml``), or exit 2 with one line that
+    names ``option``."""
     try:
-        return PRESETS[name]
-    except KeyError:
-        fail(f"unknown controller {name!r}; choose one of {', '.join(PRESETS)}")
+        return find_scenario(name)
+    except ValueError as exc:
+        fail(f"{option}: {exc}")
+
+
+def controller_from_option(name: str, option: str = "--controller") -> ControllerConfig:
+    """A controller preset by name, or exit 2 with one line that names ``option``."""
+    try:
+        return preset(name)
+    except ValueError as exc:
+        fail(f"{option}: {exc}")
 
 
 TuningOpt = Annotated[
@@ -333,9 +329,12 @@ def tuned_controller_or_fail(
             fail(f"--tuning and --bandwidth apply to the rule-based presets ({rule_based})")
         try:
             bw = load_tuning(tuning) if tuning is not None else cfg.rule
+        except TuningFileError as exc:
+            fail(f"--tuning: {exc}")
+        try:
             cfg = replace(cfg, rule=with_overrides(bw, bandwidth or []))
         except TuningFileError as exc:
-            fail(str(exc))
+            fail(f"--bandwidth {exc}")
     try:
         resolve(cfg, mf.motor, mf.encoder, T_s)
     except TuningError as exc:

@@ -152,7 +152,7 @@ def injection_from_option(specs: list[str] | None) -> InjectionSpec:
     try:
         return parse_injection(specs or [])
     except ValueError as exc:
-        fail(str(exc))
+        fail(f"--inject {exc}")
 
 
 def background_from_option(

@@ -47,7 +47,7 @@ from cli.common import (
 )
 from cli.plots import save_figure
 from drive.inputs import Range
-from drive.presets import PRESETS
+from drive.presets import preset
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.experiments import motor_json
 from sim_backend.scenarios import (
@@ -108,8 +108,10 @@ def _controllers(names: Sequence[str]) -> tuple[str, ...]:
     out: list[str] = []
     for n in names:
         for c in BOTH if n == "both" else (n,):
-            if c not in PRESETS:
-                fail(f"unknown controller {c!r}; choose from both, {', '.join(PRESETS)}")
+            try:
+                preset(c)
+            except ValueError as exc:
+                fail(f"--controller: {exc} (or both)")
             if c not in out:
                 out.append(c)
     return tuple(out)
@@ -383,7 +385,7 @@ def sweep(
     try:
         grid = Grid.parse(param)
     except GridError as exc:
-        fail(str(exc))
+        fail(f"--param: {exc}")
     ctrls = _controllers(controller or ["both"])
     try:
         sc = resolve_scenario(scenario_or_fail(scenario), duration)

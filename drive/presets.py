@@ -19,3 +19,17 @@ PRESETS: dict[str, ControllerConfig] = {
     "improved_paper": ControllerConfig(scheme=Scheme.IMPROVED),
 }
 """Controller configurations by name."""
+
+
+def preset(name: str) -> ControllerConfig:
+    """The configuration named ``name``.
+
+    Raises
+    ------
+    ValueError
+        One line: the unknown name and the names there are.
+    """
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown controller {name!r}; choose from {', '.join(PRESETS)}") from None

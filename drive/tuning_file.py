@@ -72,21 +72,21 @@ def load_tuning(path: Path) -> Bandwidths:
 
 
 def with_overrides(base: Bandwidths, pairs: list[str]) -> Bandwidths:
-    """``base`` with NAME=RAD_S pairs (``--bandwidth speed=200``) applied.
+    """``base`` with NAME=RAD_S pairs (``speed=200``, as ``--bandwidth`` gives them) applied.
 
     Raises
     ------
     TuningFileError
-        One line naming the pair.
+        One line that starts with the pair.
     """
     values: dict[str, float] = {}
     for pair in pairs:
         key, sep, raw = pair.partition("=")
         if not sep:
-            raise TuningFileError(f"--bandwidth {pair!r}: expected NAME=RAD_S")
+            raise TuningFileError(f"{pair!r}: expected NAME=RAD_S")
         try:
             number: Any = float(raw)
         except ValueError:
             number = raw
-        values[key.strip()] = _value("--bandwidth", key.strip(), number)
+        values[key.strip()] = _value(repr(pair), key.strip(), number)
     return replace(base, **values)

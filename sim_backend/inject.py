@@ -20,8 +20,9 @@ copy is always one CRC rejection (``injected["corrupt"]`` equals the receivers' 
 rejections exactly, the CRC8H2F having Hamming distance 4 at 64 bits), and an intact second
 copy is one counter rejection (``REPEATED``).
 
-``parse_injection`` reads the ``--inject KIND=VALUE`` options of docs/design.md and refuses a bad
-one with a ``ValueError`` whose message is one line naming the option.
+``parse_injection`` reads ``KIND=VALUE`` texts (``drive run --inject``) and refuses a bad one
+with a ``ValueError`` whose message is one line that starts with the text; the command line
+puts its option's name in front.
 """
 
 from __future__ import annotations
@@ -88,14 +89,14 @@ class InjectionSpec:
         for name in PROBABILITY_KINDS:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-                raise ValueError(f"--inject {name}={v!r}: a probability must lie in [0, 1]")
+                raise ValueError(f"{name}={v!r}: a probability must lie in [0, 1]")
         for name in ("delay_us", "jitter_us"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"--inject {name}={v!r}: must be a non-negative number of us")
+                raise ValueError(f"{name}={v!r}: must be a non-negative number of us")
         s = self.stall_after_s
         if s is not None and not (math.isfinite(s) and s >= 0.0):
-            raise ValueError(f"--inject stall_after_s={s!r}: must be a non-negative number of s")
+            raise ValueError(f"stall_after_s={s!r}: must be a non-negative number of s")
 
     @property
     def on_frames(self) -> bool:
@@ -132,9 +133,9 @@ def parse_injection(specs: Iterable[str]) -> InjectionSpec:
         kind, sep, text = spec.partition("=")
         kind = kind.strip()
         if not sep:
-            raise ValueError(f"--inject {spec!r}: expected KIND=VALUE, KIND one of {_kinds()}")
+            raise ValueError(f"{spec!r}: expected KIND=VALUE, KIND one of {_kinds()}")
         if kind not in KINDS:
-            raise ValueError(f"--inject {spec!r}: unknown kind {kind!r}; choose from {_kinds()}")
+            raise ValueError(f"{spec!r}: unknown kind {kind!r}; choose from {_kinds()}")
         text = text.strip()
         try:
             if kind == "seed":
@@ -143,9 +144,9 @@ def parse_injection(specs: Iterable[str]) -> InjectionSpec:
                 values[kind] = float(text)
         except ValueError:
             what = "an integer" if kind == "seed" else "a number"
-            raise ValueError(f"--inject {spec!r}: {text!r} is not {what}") from None
+            raise ValueError(f"{spec!r}: {text!r} is not {what}") from None
         if kind != "seed" and not math.isfinite(values[kind]):
-            raise ValueError(f"--inject {spec!r}: {text!r} is not finite")
+            raise ValueError(f"{spec!r}: {text!r} is not finite")
     return InjectionSpec(**values)  # type: ignore[arg-type]
 
 

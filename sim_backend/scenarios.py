@@ -274,6 +274,24 @@ def load_scenario_file(path: Path) -> Scenario:
         raise InputFileError(f"{prefix}{message}") from None
 
 
+def find_scenario(name: str) -> Scenario:
+    """A paper scenario by name, or a scenario file: a name that ends in ``.toml``.
+
+    Raises
+    ------
+    ValueError
+        One line: an unknown name and the names there are, or what is wrong with the file
+        (``InputFileError``).
+    """
+    if name in PAPER_SCENARIOS:
+        return PAPER_SCENARIOS[name]
+    if Path(name).suffix == ".toml":
+        return load_scenario_file(Path(name))
+    raise ValueError(
+        f"unknown scenario {name!r}; choose from {', '.join(PAPER_SCENARIOS)} or a .toml file"
+    )
+
+
 def _text(data: dict[str, Any], key: str, default: str) -> str:
     value = data.get(key, default)
     if not isinstance(value, str) or not value.strip():

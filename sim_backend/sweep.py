@@ -42,18 +42,18 @@ from typing import Any
 import numpy as np
 
 from drive.params import MotorParams
-from drive.presets import PRESETS
+from drive.presets import PRESETS, preset
 from drive.trace import Trace
 from sim_backend.bus_run import BusRunResult, run_lockstep
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.metrics import BAND_RPM, MIN_HOLD_S, smoothed_speed
 from sim_backend.scenarios import (
-    PAPER_SCENARIOS,
     RATIO,
     TRUE_SPEED_KEYS,
     MetricKind,
     PlantRatios,
     Scenario,
+    find_scenario,
     true_key,
 )
 
@@ -126,11 +126,11 @@ def _ratio(text: str, what: str, spec: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise GridError(f"--param {spec!r}: {what} {text!r} is not a number") from None
+        raise GridError(f"{spec!r}: {what} {text!r} is not a number") from None
     if not (math.isfinite(value) and value > 0):
-        raise GridError(f"--param {spec!r}: {what} must be a positive ratio, got {text}")
+        raise GridError(f"{spec!r}: {what} must be a positive ratio, got {text}")
     if not RATIO.lo <= value <= RATIO.hi:
-        raise GridError(f"--param {spec!r}: {what} must lie in {RATIO}, got {text}")
+        raise GridError(f"{spec!r}: {what} must lie in {RATIO}, got {text}")
     return value
 
 
@@ -148,26 +148,26 @@ def parse_axis(spec: str) -> Axis:
     name, sep, rng = spec.partition("=")
     name = name.strip()
     if not sep or not name:
-        raise GridError(f"--param {spec!r}: expected NAME=START:STOP:N, e.g. L=0.5:2.0:7")
+        raise GridError(f"{spec!r}: expected NAME=START:STOP:N, e.g. L=0.5:2.0:7")
     if name not in RATIO_NAMES:
         raise GridError(
-            f"--param {spec!r}: unknown parameter {name!r}; choose from " + ", ".join(RATIO_NAMES)
+            f"{spec!r}: unknown parameter {name!r}; choose from " + ", ".join(RATIO_NAMES)
         )
     parts = rng.split(":")
     if len(parts) == 1:
         return Axis(name, (_ratio(parts[0], "value", spec),))
     if len(parts) != 3:
-        raise GridError(f"--param {spec!r}: expected NAME=START:STOP:N, e.g. L=0.5:2.0:7")
+        raise GridError(f"{spec!r}: expected NAME=START:STOP:N, e.g. L=0.5:2.0:7")
     start = _ratio(parts[0], "START", spec)
     stop = _ratio(parts[1], "STOP", spec)
     try:
         n = int(parts[2])
     except ValueError:
-        raise GridError(f"--param {spec!r}: N {parts[2]!r} is not a whole number") from None
+        raise GridError(f"{spec!r}: N {parts[2]!r} is not a whole number") from None
     if not 1 <= n <= MAX_POINTS_PER_AXIS:
-        raise GridError(f"--param {spec!r}: N must lie between 1 and {MAX_POINTS_PER_AXIS}")
+        raise GridError(f"{spec!r}: N must lie between 1 and {MAX_POINTS_PER_AXIS}")
     if n == 1 and start != stop:
-        raise GridError(f"--param {spec!r}: N = 1 needs START = STOP (or give NAME=VALUE)")
+        raise GridError(f"{spec!r}: N = 1 needs START = STOP (or give NAME=VALUE)")
     values = tuple(float(f"{v:.12g}") for v in np.linspace(start, stop, n))
     return Axis(name, values)
 
@@ -180,11 +180,11 @@ class Grid:
 
     def __post_init__(self) -> None:
         if not self.axes:
-            raise GridError("give at least one --param NAME=START:STOP:N")
+            raise GridError("give at least one parameter, NAME=START:STOP:N")
         names = [a.name for a in self.axes]
         for n in names:
             if names.count(n) > 1:
-                raise GridError(f"--param {n} is given more than once")
+                raise GridError(f"{n} is given more than once")
         points = math.prod(len(a.values) for a in self.axes)
         if points > MAX_POINTS:
             raise GridError(f"the grid has {points} points; at most {MAX_POINTS}")
@@ -285,7 +285,8 @@ def min_tail_s(kind: MetricKind) -> float:
 
 
 def resolve_scenario(scenario: str | Scenario, duration: float | None = None) -> Scenario:
-    """A paper scenario by name (or a Scenario as is), with ``duration`` applied.
+    """A scenario by name or file (``find_scenario``; a Scenario as is), with ``duration``
+    applied.
 
     Raises
     ------
@@ -294,11 +295,7 @@ def resolve_scenario(scenario: str | Scenario, duration: float | None = None) ->
         last event.
     """
     if isinstance(scenario, str):
-        if scenario not in PAPER_SCENARIOS:
-            raise ValueError(
-                f"unknown scenario {scenario!r}; choose from {', '.join(PAPER_SCENARIOS)}"
-            )
-        scenario = PAPER_SCENARIOS[scenario]
+        scenario = find_scenario(scenario)
     if duration is not None:
         scenario = replace(scenario, duration=duration)
     last = max(scenario.events, default=0.0)
@@ -346,16 +343,12 @@ def assess(scenario: Scenario, run: BusRunResult, T_s: float) -> Metrics:
 
 def run_task(task: PointTask) -> PointResult:
     """Run one grid point over a fresh virtual bus (what a Dask worker executes)."""
-    if task.controller not in PRESETS:
-        raise ValueError(
-            f"unknown controller {task.controller!r}; choose from {', '.join(PRESETS)}"
-        )
     plant = replace(task.scenario.plant, **task.params)
     scenario = replace(task.scenario, plant=plant)
     bench = replace(task.bench, seed=task.seed)
     # run_lockstep opens a unique channel (pid and counter) per run: points running side by
     # side in one process, or in several, never hear each other's frames.
-    run = run_lockstep(scenario, PRESETS[task.controller], task.motor, bench)
+    run = run_lockstep(scenario, preset(task.controller), task.motor, bench)
     faults = list(run.host.faults)
     if run.ecu_fault != "NONE" and run.ecu_fault not in faults:
         faults.append(run.ecu_fault)
@@ -425,11 +418,10 @@ class Sweep:
     bench: BenchConfig = field(default_factory=BenchConfig)
 
     def __post_init__(self) -> None:
-        bad = [c for c in self.controllers if c not in PRESETS]
-        if bad or not self.controllers:
-            raise ValueError(
-                f"unknown controller {bad[0] if bad else ''!r}; choose from {', '.join(PRESETS)}"
-            )
+        if not self.controllers:
+            raise ValueError(f"no controller; choose from {', '.join(PRESETS)}")
+        for name in self.controllers:
+            preset(name)
 
     def tasks(self) -> list[PointTask]:
         """Every run, in sweep order: controller outermost, then the grid's order."""

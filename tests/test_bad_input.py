@@ -244,3 +244,55 @@ def test_a_directory_as_scenario_file_is_one_line(tmp_path: Path) -> None:
     d = tmp_path / "dir.toml"
     d.mkdir()
     refused(CliRunner().invoke(app, ["run", "--scenario", str(d)]), "is a directory")
+
+
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
+        (["run", "--scenario", "nope"], "--scenario: unknown scenario 'nope'; choose from"),
+        (["bench", "control", "--scenario", "nope"], "--scenario: unknown scenario 'nope'"),
+        (["sweep", "--scenario", "nope", "-p", "L=1"], "--scenario: unknown scenario 'nope'"),
+        (["run", "--controller", "pid"], "--controller: unknown controller 'pid'; choose from"),
+        (["bench", "control", "--controller", "pid"], "--controller: unknown controller 'pid'"),
+        (["bench", "control", "--matrix", "--controller", "pid"], "--controller: unknown"),
+        (["sweep", "-s", "load_step", "-p", "L=1", "--controller", "pid"], "--controller: unkn"),
+        (["run", "--inject", "loss=2"], "--inject loss=2.0: a probability"),
+        (["run", "--bandwidth", "speed=x"], "--bandwidth 'speed=x': speed is not a number"),
+        (["sweep", "-s", "load_step", "-p", "L=abc"], "--param: 'L=abc': value 'abc' is not a"),
+    ],
+)
+def test_the_command_line_names_the_option_in_front_of_the_librarys_error(
+    args: list[str], line: str
+) -> None:
+    refused(CliRunner().invoke(app, args), line)
+
+
+def test_library_errors_name_no_command_line_option() -> None:
+    from drive.presets import preset
+    from drive.tuning import Bandwidths
+    from drive.tuning_file import with_overrides
+    from sim_backend.inject import parse_injection
+    from sim_backend.scenarios import find_scenario
+    from sim_backend.sweep import Grid, Sweep, resolve_scenario
+
+    grid = Grid.parse(["L=1"])
+    calls = [
+        lambda: find_scenario("nope"),
+        lambda: resolve_scenario("nope"),
+        lambda: preset("pid"),
+        lambda: Sweep(find_scenario("load_step"), grid, ("pid",)),
+        lambda: Sweep(find_scenario("load_step"), grid, ()),
+        lambda: parse_injection(["loss=2"]),
+        lambda: parse_injection(["bogus=1"]),
+        lambda: parse_injection(["seed"]),
+        lambda: parse_injection(["stall_after_s=-1"]),
+        lambda: Grid.parse([]),
+        lambda: Grid.parse(["L=1", "L=2"]),
+        lambda: Grid.parse(["L=0.5:2"]),
+        lambda: with_overrides(Bandwidths(), ["speed"]),
+        lambda: with_overrides(Bandwidths(), ["speed=-1"]),
+    ]
+    for call in calls:
+        with pytest.raises(ValueError) as info:
+            call()
+        assert "--" not in str(info.value), str(info.value)

@@ -107,9 +107,9 @@ def test_grid_points_in_order_first_axis_outermost() -> None:
 
 
 def test_grid_refuses_duplicates_and_emptiness() -> None:
-    with pytest.raises(GridError, match="--param L is given more than once"):
+    with pytest.raises(GridError, match="L is given more than once"):
         Grid.parse(["L=1:2:2", "L=3"])
-    with pytest.raises(GridError, match="at least one --param"):
+    with pytest.raises(GridError, match="at least one parameter"):
         Grid.parse([])
 
 
