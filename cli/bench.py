@@ -13,6 +13,7 @@ from cli.common import (
     MAX_RUN_PERIODS,
     SEED,
     JsonOut,
+    controller_from_option,
     fail,
     in_range_or_fail,
     motor_from_option,
@@ -20,6 +21,7 @@ from cli.common import (
     print_json,
     progress_bar,
     sample_period,
+    scenario_or_fail,
     stderr,
     table_cell,
 )
@@ -86,19 +88,13 @@ def control(
         run_matrix_command(matrix_motor, controller, json_out, plot)
         return
 
-    names = scenario or list(PAPER_SCENARIOS)
-    unknown = [n for n in names if n not in PAPER_SCENARIOS]
-    if unknown:
-        fail(f"unknown scenario {unknown[0]!r}; choose from {', '.join(PAPER_SCENARIOS)}")
-    ctrl_names = controller or list(PRESETS)
-    bad = [c for c in ctrl_names if c not in PRESETS]
-    if bad:
-        fail(f"unknown controller {bad[0]!r}; choose from {', '.join(PRESETS)}")
+    scenarios = {sc.name: sc for sc in map(scenario_or_fail, scenario or PAPER_SCENARIOS)}
+    controllers = {c: controller_from_option(c) for c in controller or PRESETS}
     in_range_or_fail("--seed", seed, SEED)
     out_dir_or_fail("--plot", plot)
     mf = motor_from_option(motor)
     bench = BenchConfig(T_s=sample_period(rate), encoder=mf.encoder, seed=seed)
-    total = len(names) * len(ctrl_names)
+    total = len(scenarios) * len(controllers)
     with progress_bar() as progress:
         task = progress.add_task("bench control", total=total)
 
@@ -106,8 +102,8 @@ def control(
             progress.update(task, advance=1, description=f"{sc} / {c}", refresh=True)
 
         result = run_experiments(
-            [PAPER_SCENARIOS[n] for n in names],
-            {c: PRESETS[c] for c in ctrl_names},
+            scenarios.values(),
+            controllers,
             mf.motor,
             bench,
             runner=run_in_process if in_process else bus_runner,
@@ -122,13 +118,13 @@ def control(
                 "scenarios": result.metrics,
                 "motor": motor_json(mf.motor),
                 "sample_rate_hz": rate,
-                "controllers": list(ctrl_names),
+                "controllers": list(controllers),
                 "path": "in_process" if in_process else "lockstep_virtual_bus",
             }
         )
         return
     for sc_name, by_ctrl in result.metrics.items():
-        table = Table(title=f"{sc_name}: {PAPER_SCENARIOS[sc_name].description}")
+        table = Table(title=f"{sc_name}: {scenarios[sc_name].description}")
         table.add_column("metric")
         for c in by_ctrl:
             table.add_column(c, justify="right")
@@ -151,11 +147,8 @@ def run_matrix_command(
         fail(f"no motor files in {EXAMPLE_MOTORS}; give --matrix-motor FILE")
     for path in paths:
         motor_from_option(path)  # one line and exit 2 for a bad file, before anything runs
-    ctrl_names = controller or list(PRESETS)
-    bad = [c for c in ctrl_names if c not in PRESETS]
-    if bad:
-        fail(f"unknown controller {bad[0]!r}; choose from {', '.join(PRESETS)}")
-    total = len(paths) * len(RATES_HZ) * len(ctrl_names)
+    controllers = {c: controller_from_option(c) for c in controller or PRESETS}
+    total = len(paths) * len(RATES_HZ) * len(controllers)
     with progress_bar() as progress:
         task = progress.add_task("bench control --matrix", total=total)
 
@@ -163,7 +156,7 @@ def run_matrix_command(
             what = f"{cell.motor} {cell.rate_hz:g} Hz {cell.preset}"
             progress.update(task, advance=1, description=what, refresh=True)
 
-        cells = run_matrix(paths, {c: PRESETS[c] for c in ctrl_names}, progress=advance)
+        cells = run_matrix(paths, controllers, progress=advance)
     if plot is not None:
         path = plot / "matrix.png"
         plot_matrix(cells, path)
@@ -174,7 +167,7 @@ def run_matrix_command(
                 "matrix": [c.json() for c in cells],
                 "motors": [p.stem for p in paths],
                 "rates_hz": list(RATES_HZ),
-                "controllers": ctrl_names,
+                "controllers": list(controllers),
                 "path": "lockstep_virtual_bus",
             }
         )
@@ -217,8 +210,13 @@ def loop(
     ] = False,
 ) -> None:
     """Throughput and timing of the stack: lockstep, per-part costs, real-time latency."""
-    from can_protocol.budget import BusTraffic, max_control_rate_hz
-    from sim_backend import perf
+    try:
+        from benchmarks import perf
+    except ModuleNotFoundError as exc:
+        if exc.name != "benchmarks":
+            raise
+        # An installation made before pmsm-drive shipped its benchmarks package.
+        fail("drive bench loop needs the benchmarks package of pmsm-drive: reinstall it")
 
     if repeats < 1 or periods < 100 or not lockstep_s > 0:
         fail("--repeats must be >= 1, --periods >= 100 and --lockstep-s > 0")
@@ -266,70 +264,8 @@ def loop(
                 "two_busy_cpus": perf.scheduling_gaps(busy_cpus=2),
             }
             done(7)
-    period_us = 1e6 / ls.periods_per_s
-    parts = {
-        "control_us": control,
-        "plant_us": plant,
-        "codec_us": codec_us * ls.frames_per_period,
-        "bus_us": bus_us * ls.frames_per_period,
-    }
-    parts["supervisor_and_rest_us"] = period_us - sum(parts.values())
-    # The same layers measured in place, run after run (see perf.LockstepFigures): a part
-    # costs more in the stack than alone, where its code and data stay in the caches.
-    in_situ = {
-        "period_us": ls.period_us,
-        "control_and_plant_us": ls.maths_us,
-        "codec_e2e_nodes_us": ls.nodes_us - ls.maths_us,
-        "bus_and_scheduler_us": ls.period_us - ls.nodes_us,
-    }
-    limits = {
-        name: max_control_rate_hz(BusTraffic(rate_hz=1.0, **kw), limit_percent=100.0)
-        for name, kw in (
-            ("classic_1mbit", {"bitrate": 1_000_000}),
-            ("classic_500kbit", {"bitrate": 500_000}),
-            ("fd_1_5mbit", {"bitrate": 1_000_000, "fd": True, "data_bitrate": 5_000_000}),
-        )
-    }
-    out: dict[str, object] = {
-        "lockstep_periods_per_s": ls.periods_per_s,
-        "lockstep_runs": ls.runs,
-        "control_step_us": control,
-        "codec_roundtrip_us": codec_us,
-        "plant_step_us": plant,
-        "bus_frame_us": bus_us,
-        "frames_per_period": ls.frames_per_period,
-        "breakdown_us_per_period": {"period_us": period_us, **parts},
-        "breakdown_in_situ_us_per_period": in_situ,
-        "nodes_without_bus_periods_per_s": 1e6 / ls.nodes_us,
-        "bus_limit_hz_at_100_percent": limits,
-    }
-    if rt is not None:
-        out["realtime"] = {
-            "rate_hz": rt.rate_hz,
-            "periods": rt.periods,
-            "missed_deadlines": rt.missed_deadlines,
-            "late_commands": rt.late_commands,
-            "latency_p50_us": rt.latency_p50_us,
-            "latency_p99_us": rt.latency_p99_us,
-            "latency_max_us": rt.latency_max_us,
-            "setup": rt.setup,
-            "feedback_lag_p50_us": rt.feedback_lag_p50_us,
-            "feedback_lag_p99_us": rt.feedback_lag_p99_us,
-            "ecu_periods": rt.ecu_periods,
-            "ecu_fault": rt.ecu_fault,
-            "histogram_us": perf.histogram(rt.latency_us),
-        }
-    if floor is not None and gaps is not None:
-        out["transport"] = {
-            "rate_hz": floor.rate_hz,
-            "pings": floor.pings,
-            "lost": floor.lost,
-            "over_period": floor.over_period,
-            "latency_p50_us": floor.latency_p50_us,
-            "latency_p99_us": floor.latency_p99_us,
-            "latency_max_us": floor.latency_max_us,
-        }
-        out["scheduling_gaps"] = gaps
+    parts = perf.PartCosts(control_us=control, codec_us=codec_us, plant_us=plant, bus_us=bus_us)
+    out = perf.report(parts, ls, rt, floor, gaps)
     if rt is not None and plot is not None:
         from cli.plots import plot_latency_histogram
 

@@ -24,7 +24,6 @@ import can
 import typer
 
 from can_protocol.bus import unique_virtual_channel
-from can_protocol.inject import InjectionSpec, parse_injection
 from can_protocol.realtime import realtime_process
 from can_protocol.runner import Node, run_realtime
 from can_protocol.secoc import SecOC
@@ -95,6 +94,7 @@ from sim_backend.bus_run import (
 )
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
+from sim_backend.inject import InjectionSpec, parse_injection
 from sim_backend.scenarios import SPEED_RPM, MetricKind, Scenario
 
 FRAMES_LOG = "frames.log"
@@ -164,7 +164,7 @@ def injection_from_option(specs: list[str] | None) -> InjectionSpec:
     try:
         return parse_injection(specs or [])
     except ValueError as exc:
-        fail(str(exc))
+        fail(f"--inject {exc}")
 
 
 def background_from_option(

@@ -83,10 +83,10 @@ from can_protocol import (
     decode,
     frame_id,
 )
+from can_protocol.cia402 import apply_request
 from can_protocol.codec import Rejection
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import apply_request
 from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
 from drive.params import rpm_to_rad_s
 from drive.supervisor import (

@@ -33,8 +33,9 @@ from enum import Enum
 from typing import NamedTuple
 
 from can_protocol import Control, E2EResult, Frame, HostHeartbeat, Rejection
+from can_protocol.cia402 import apply_request, automatic_transition
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import PendingRequest, apply_request, automatic_transition, next_request_towards
+from drive.cia402 import PendingRequest, next_request_towards
 
 Command = Control | HostHeartbeat
 """What the supervisor sends."""

@@ -14,11 +14,11 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from drive import metrics
 from drive.inputs import InputFileError, Range, check_keys, read_toml
 from drive.params import MotorParams
 from drive.profile import Profile
 from drive.trace import Trace
+from sim_backend import metrics
 
 
 class MetricKind(str, Enum):
@@ -272,6 +272,24 @@ def load_scenario_file(path: Path) -> Scenario:
         message = " ".join(str(exc).split())
         prefix = "" if message.startswith(str(path)) else f"scenario file {path}: "
         raise InputFileError(f"{prefix}{message}") from None
+
+
+def find_scenario(name: str) -> Scenario:
+    """A paper scenario by name, or a scenario file: a name that ends in ``.toml``.
+
+    Raises
+    ------
+    ValueError
+        One line: an unknown name and the names there are, or what is wrong with the file
+        (``InputFileError``).
+    """
+    if name in PAPER_SCENARIOS:
+        return PAPER_SCENARIOS[name]
+    if Path(name).suffix == ".toml":
+        return load_scenario_file(Path(name))
+    raise ValueError(
+        f"unknown scenario {name!r}; choose from {', '.join(PAPER_SCENARIOS)} or a .toml file"
+    )
 
 
 def _text(data: dict[str, Any], key: str, default: str) -> str:

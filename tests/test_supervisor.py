@@ -20,9 +20,9 @@ from can_protocol import (
     Transmitter,
     decode,
 )
+from can_protocol.cia402 import apply_request, automatic_transition
 from can_protocol.codec import Rejection
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import apply_request, automatic_transition
 from drive.supervisor import (
     Command,
     FaultPolicy,
