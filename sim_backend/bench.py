@@ -67,7 +67,7 @@ class MotorBench:
         state: PlantState | None = None,
     ) -> None:
         self.plant = PmsmPlant(motor, state)
-        self.inverter = Inverter(inverter)
+        self.inverter = Inverter(inverter, motor=motor)
         self.rng = random.Random(seed)
         self.current_sensor = CurrentSensor(sensors, self.rng)
         self.encoder = Encoder(encoder, motor.p)
@@ -108,6 +108,7 @@ class MotorBench:
                 f"pole pairs cannot change mid-run ({self.plant.motor.p} -> {motor.p})"
             )
         self.plant.set_motor(motor)
+        self.inverter.set_motor(motor)
 
     def sample(self) -> Sample:
         """Measure the phase currents and the encoder at the present instant t_k.

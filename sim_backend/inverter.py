@@ -6,7 +6,9 @@ held constant over one period (zero-order hold: the plant integrates it as such)
 
 from __future__ import annotations
 
-from drive.params import InverterParams
+import math
+
+from drive.params import InverterParams, MotorParams
 from drive.transforms import dead_time_error, hexagon_limit, inverse_clarke
 
 
@@ -22,6 +24,9 @@ class Inverter:
         snubber and device capacitances make the error shrink near zero current; numerically a
         hard sign would chatter around zero crossings. 0.1 A by default (a few percent of the
         rated 14.3 A of Table 1's motor, a typical width of the real effect).
+    motor : MotorParams, optional
+        The motor the inverter drives: the band then widens where the period-held error
+        would otherwise throw a small current through zero (Notes).
 
     Notes
     -----
@@ -31,14 +36,57 @@ class Inverter:
     part of the three errors does not reach the motor; the amplitude-invariant Clarke transform of
     the three drops it. A phase whose modulator saturates does not switch and so has no dead-time
     error; that case is ignored (the error is added after the hexagon limit).
+
+    Near zero current the real error acts on the instantaneous current: a phase current
+    smaller than the change the dead interval's voltage makes (about ``u_dc t_dead / L``)
+    reaches zero inside the interval and stays there while the diodes block, so the dead time
+    damps a small current towards zero and never throws it through (zero-current clamping).
+    Here the error is decided by the current at the start of the period and held over it;
+    inside the band it is a resistance ``R_dt = (u_dc t_dead / T_s) / band`` in series, and
+    held over a period it takes ``(1 - a) R_dt / R`` of the current away besides the decay
+    ``a = exp(-R T_s / L)``. When that exceeds ``a + 1/2`` the held error throws the current
+    through zero by more than half of it, every period: on a low-inductance motor it grows
+    into an oscillation at half the sampling rate that no inverter makes (the 24 V outrunner
+    with 2 us: about 0.5 A at any rate, with a 0.1 A band). With ``motor`` the band is
+    therefore at least ``(u_dc t_dead / T_s) (1 - a) / ((a + 1/2) R)``, of the order of
+    ``u_dc t_dead / L`` (0.68 A for the outrunner at 2 kHz), where the held error halves an
+    in-band current and the current decays as it does with the real error. Where the 0.1 A
+    band is wider already nothing changes (Table 1's motor: 0.064 A at 10 kHz, 0.067 A at
+    1 kHz, both with 1.5 us).
     """
 
-    def __init__(self, params: InverterParams, *, current_band: float = 0.1) -> None:
+    def __init__(
+        self,
+        params: InverterParams,
+        *,
+        current_band: float = 0.1,
+        motor: MotorParams | None = None,
+    ) -> None:
         if not current_band > 0.0:
             raise ValueError(f"current_band must be positive, got {current_band!r}")
         self.params = params
         self.current_band = current_band
         self._r2 = params.u_dc * params.u_dc / 3.0
+        self._motor = motor
+        self._band_T_s = 0.0  # the period the cached band is for
+        self._band = current_band
+
+    def set_motor(self, motor: MotorParams) -> None:
+        """The motor driven from now on (its R and L size the band near zero current)."""
+        self._motor = motor
+        self._band_T_s = 0.0
+
+    def band(self, T_s: float) -> float:
+        """Phase current below which the dead-time error fades out, A, at period ``T_s`` (s)."""
+        if T_s != self._band_T_s:
+            self._band_T_s = T_s
+            self._band = self.current_band
+            m = self._motor
+            if m is not None and self.params.t_dead > 0.0:
+                a = math.exp(-m.R * T_s / min(m.L_d, m.L_q))
+                du = self.params.u_dc * self.params.t_dead / T_s
+                self._band = max(self.current_band, du * (1.0 - a) / ((a + 0.5) * m.R))
+        return self._band
 
     def apply(
         self, u_ab_cmd: tuple[float, float], i_ab: tuple[float, float], T_s: float
@@ -72,7 +120,7 @@ class Inverter:
             return u_alpha, u_beta
         if not T_s > 0.0:
             raise ValueError(f"T_s must be positive, got {T_s!r}")
-        e_alpha, e_beta = dead_time_error(i_ab[0], i_ab[1], u_dc * t_dead / T_s, self.current_band)
+        e_alpha, e_beta = dead_time_error(i_ab[0], i_ab[1], u_dc * t_dead / T_s, self.band(T_s))
         return u_alpha + e_alpha, u_beta + e_beta
 
     def dead_time_phase_errors(
@@ -82,7 +130,7 @@ class Inverter:
         if not T_s > 0.0:
             raise ValueError(f"T_s must be positive, got {T_s!r}")
         du = self.params.u_dc * self.params.t_dead / T_s
-        k = 1.0 / self.current_band
+        k = 1.0 / self.band(T_s)
         i_a, i_b, i_c = inverse_clarke(i_ab[0], i_ab[1])
         return (
             -du * max(-1.0, min(1.0, i_a * k)),

@@ -43,6 +43,7 @@ from sim_backend.closed_loop import BenchConfig, make_bench
 from sim_backend.commission_run import TruthRecorder, commission_simulated
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.matrix import matrix_scenario
 from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
 
 TARGETS = {"R": 0.02, "L": 0.03, "psi_f": 0.02, "J": 0.05, "B": 0.25}
@@ -556,13 +557,22 @@ ROUND_TRIP_TOLERANCE = {
 }
 
 
+def motor_scenarios(true: MotorFile) -> tuple[Scenario, Scenario]:
+    """The paper's speed step and the motor's own load step (``drive bench control
+    --matrix``'s: a quarter of its peak torque at a tenth of its top speed; the paper's 5 N m
+    is beyond a small motor's torque)."""
+    return PAPER_SCENARIOS["speed_step"], matrix_scenario(true)
+
+
 def assert_round_trip(
-    found: MotorFile, true: MotorFile, scenarios: tuple[str, ...] = ("speed_step", "load_step")
+    found: MotorFile, true: MotorFile, scenarios: tuple[Scenario, ...] | None = None
 ) -> dict[str, dict[str, Any]]:
-    """Speed step and load step with the found file close to the same runs with the truth."""
+    """Speed step and load step (the paper's by default) with the found file close to the same
+    runs with the truth."""
     out: dict[str, dict[str, Any]] = {}
-    for name in scenarios:
-        sc = PAPER_SCENARIOS[name]
+    paper = (PAPER_SCENARIOS["speed_step"], PAPER_SCENARIOS["load_step"])
+    for sc in scenarios or paper:
+        name = sc.name
         with_true = run_scenario(sc, true, true)
         with_found = run_scenario(sc, found, true)
         out[name] = {"true": with_true, "found": with_found}
@@ -585,8 +595,16 @@ def assert_round_trip(
 def _tolerance(key: str, absolute: float, value: float) -> float:
     """The round trip's tolerance: absolute, or for a speed deviation 5 % of its size when
     that is larger (the 48 V servo's 200 r/min step overshoots by about 100 r/min under the
-    rule-based preset: 1 r/min would ask the identified file for 1 %)."""
-    return max(absolute, 0.05 * abs(value)) if key.endswith("_rpm") else absolute
+    rule-based preset: 1 r/min would ask the identified file for 1 %), and for the recovery
+    20 % of it: after a motor's own load step (an 85 r/min dip on the servo at 2 kHz) the
+    recovery into the +-2 r/min band ends on the slow tail of the response, where a fraction
+    of a r/min moves it by milliseconds (69.1 ms with the true file, 81.4 ms with the one
+    found, for dips of 85.48 and 85.68 r/min)."""
+    if key.endswith("_rpm"):
+        return max(absolute, 0.05 * abs(value))
+    if key == "recovery_s":
+        return max(absolute, 0.2 * abs(value))
+    return absolute
 
 
 def _near_band(a: dict[str, Any], b: dict[str, Any]) -> bool:
@@ -716,11 +734,12 @@ def test_reported_speed_is_the_true_one(cell_run: tuple[Run, CommissionLimits]) 
 def test_round_trip_of_any_motor_runs_like_its_true_file(
     cell_run: tuple[Run, CommissionLimits],
 ) -> None:
-    # The speed step only: the paper's 5 N m load step is beyond the small motors' torque.
     run, _ = cell_run
     r = run.node.result
     assert r is not None
-    assert_round_trip(r.motor_file(), run.true, ("speed_step",))
+    out = assert_round_trip(r.motor_file(), run.true, motor_scenarios(run.true))
+    # The load step is a real one for the motor: it moves the speed by more than the noise.
+    assert out["matrix_load_step"]["true"]["dip_rpm"] > 2.0 * ROUND_TRIP_TOLERANCE["dip_rpm"]
 
 
 def test_a_rate_too_low_for_the_time_constant_is_refused_naming_the_rate() -> None:

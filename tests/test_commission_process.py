@@ -8,7 +8,9 @@ own on an interface-local IPv6 address (ff11::, never IPv4) and a UDP port of it
 Linux hands a socket bound to a port the datagrams of every group joined on that port.
 
 Then the round trip: the motor file written drives the paper's speed step on the true plant
-with metrics close to those of the true parameters (its 5 N m load step is beyond the servo).
+with metrics close to those of the true parameters, and so does the servo's own load step (a
+quarter of its peak torque, as in ``drive bench control --matrix``: the paper's 5 N m is beyond
+the servo).
 """
 
 from __future__ import annotations
@@ -23,7 +25,13 @@ from pathlib import Path
 import pytest
 
 from drive.motor_file import load_motor_file, save_motor_file
-from tests.test_commission import OFFSET_TOL, TARGETS, assert_round_trip, example
+from tests.test_commission import (
+    OFFSET_TOL,
+    TARGETS,
+    assert_round_trip,
+    example,
+    motor_scenarios,
+)
 from tests.udp import private_udp, requires_msgpack, udp_bus_args, wait_for
 
 pytestmark = requires_msgpack
@@ -137,4 +145,4 @@ def test_round_trip_with_the_file_found_over_the_bus(
     over_the_bus: tuple[dict, dict, Path],
 ) -> None:
     _, _, found_file = over_the_bus
-    assert_round_trip(load_motor_file(found_file), TRUE, ("speed_step",))
+    assert_round_trip(load_motor_file(found_file), TRUE, motor_scenarios(TRUE))

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drive.params import InverterParams
+from drive.params import InverterParams, MotorParams
+from sim_backend.bench import MotorBench
 from sim_backend.inverter import Inverter
+from sim_backend.plant import PmsmPlant
 
 T_S = 1e-4
 U_DC = 540.0
@@ -81,3 +84,44 @@ def test_rejects_bad_arguments() -> None:
         Inverter(InverterParams(), current_band=0.0)
     with pytest.raises(ValueError, match="T_s"):
         Inverter(InverterParams(t_dead=1e-6)).apply((0.0, 0.0), (1.0, 0.0), 0.0)
+
+
+OUTRUNNER = MotorParams(R=0.05, L_d=50e-6, L_q=50e-6, psi_f=0.0035, p=14, J=1e-5, B=5e-6)
+"""examples/motors/outrunner_24v_14pp.toml: 50 mohm, 50 uH on 24 V."""
+
+
+@pytest.mark.parametrize("rate", [2000.0, 10000.0])
+@pytest.mark.parametrize("i_alpha0", [0.02, -0.05, 0.3])
+def test_dead_time_damps_a_small_current_on_a_low_inductance_motor(
+    rate: float, i_alpha0: float
+) -> None:
+    # 2 us on 24 V moves a 50 uH phase by about u_dc t_dead / L = 0.96 A per interval. With a
+    # 0.1 A band the error held over a period threw 20 mA to about -0.5 A, and back, for ever;
+    # the band sized for the motor lets it decay, by at least half every period.
+    bench = MotorBench(OUTRUNNER, inverter=InverterParams(u_dc=24.0, t_dead=2e-6))
+    T_s = 1.0 / rate
+    assert bench.inverter.band(T_s) > 0.5
+    bench.plant.state.i_alpha = i_alpha0
+    i_before = i_alpha0
+    for _ in range(8):
+        bench.step((0.0, 0.0), 0.0, T_s)
+        i_now = bench.plant.state.i_alpha
+        assert abs(i_now) <= 0.5 * abs(i_before) + 1e-12, (i_before, i_now)
+        i_before = i_now
+    # The 0.1 A band alone, for comparison: the current does not decay.
+    plain = Inverter(InverterParams(u_dc=24.0, t_dead=2e-6))
+    plant = PmsmPlant(OUTRUNNER)
+    plant.state.i_alpha = 0.02
+    for _ in range(8):
+        u = plain.apply((0.0, 0.0), (plant.state.i_alpha, plant.state.i_beta), T_s)
+        plant.step(u, 0.0, T_s)
+    assert abs(plant.state.i_alpha) > 0.1
+
+
+def test_the_band_stays_where_it_is_wide_enough_already() -> None:
+    # Table 1 on 540 V with 1.5 us needs 0.064 A at 10 kHz and 0.067 A at 1 kHz: 0.1 A stays.
+    inv = Inverter(InverterParams(t_dead=1.5e-6), motor=MotorParams())
+    assert inv.band(1e-4) == inv.band(1e-3) == 0.1
+    inv.set_motor(replace(MotorParams(), L_d=1e-3, L_q=1e-3))
+    assert inv.band(1e-4) > 0.1
+    assert Inverter(InverterParams(), motor=OUTRUNNER).band(5e-4) == 0.1  # no dead time
