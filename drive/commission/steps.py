@@ -960,7 +960,15 @@ class InertiaStep(_DqStep):
 class CoastStep(_DqStep):
     """Coast-down with the current regulated to zero (not open terminals: the inverter stays
     in control), so that only friction decelerates; then the fit of B over its record with
-    ``k_t = 1.5 p psi_f`` and J from the inertia step (a coast-down fixes only B/J)."""
+    ``k_t = 1.5 p psi_f`` and J from the inertia step (a coast-down fixes only B/J).
+
+    The back-EMF is not fed forward here: it is handed over in the integrators and, as friction
+    slows the rotor, changes by a millivolt a period or less, which they follow. Fed
+    forward from the speed estimate, it closes a loop through the estimate's dynamics that ran
+    away on a motor whose electromechanical time constant ``J R / (k_e k_t)`` is shorter than
+    a period (the 24 V outrunner: 0.29 ms; at 2 kHz it sped up from 260 to 600 r/min
+    "at zero current", 13 mA measured on average).
+    """
 
     name = "coast_down"
     title = "coast-down at zero current"
@@ -969,6 +977,7 @@ class CoastStep(_DqStep):
 
     def __init__(self, f: Findings) -> None:
         super().__init__(f)
+        self.psi_ff = 0.0
         self.w_start: float | None = None
         self.n_min = self.periods(0.1)
         self.n_max = self.periods(3.0)
