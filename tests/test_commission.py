@@ -758,3 +758,20 @@ def test_a_rate_too_low_for_the_time_constant_is_refused_naming_the_rate() -> No
         "R by DC injection",
         "stopped",
     ]
+
+
+def test_a_light_low_inductance_motor_at_2500_hz_stays_within_its_limits() -> None:
+    # The 24 V outrunner (J R / (k_e k_t) = 0.29 ms, under a period): its coast-down used to
+    # run away to the speed limit "at zero current" (and the simulated dead time used to throw
+    # its small currents through zero every period). Its B (1.7 mA of friction current) is
+    # beyond this rate, so only the electrical parameters, J and the limits are judged here.
+    true = example("outrunner_24v_14pp", 2.5, 4096, R=1.2, L=1.3, psi_f=0.9, J=1.4, B=0.8)
+    limits = CommissionLimits(i_max=10.0, speed_max_rpm=600.0)
+    run = commission(true, limits=limits, rate=2500.0)
+    assert run.node.error is None, run.node.log
+    err = errors(run)
+    for name in ("R", "L", "psi_f", "J"):
+        assert abs(err[name]) < TARGETS[name], (name, err)
+    assert abs(err["offset"]) < OFFSET_TOL
+    assert_within(run, limits)
+    assert_power_off(run)
