@@ -34,10 +34,10 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from can_protocol.bus import open_bus  # noqa: E402
-from can_protocol.realtime import realtime_process  # noqa: E402
-from can_protocol.runner import run_realtime  # noqa: E402
 from drive.params import MotorParams, rpm_to_rad_s  # noqa: E402
+from drive.runtime.bus import open_bus  # noqa: E402
+from drive.runtime.realtime import realtime_process  # noqa: E402
+from drive.runtime.runner import run_realtime  # noqa: E402
 from sim_backend.bench import MotorBench  # noqa: E402
 from sim_backend.ecu import EcuConfig, EcuNode  # noqa: E402
 from sim_backend.perf import TimedEcu, percentile  # noqa: E402

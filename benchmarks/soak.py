@@ -24,17 +24,15 @@ import tracemalloc
 from collections import Counter
 from pathlib import Path
 
-import can
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import InjectionSpec, add_counts
-from can_protocol.runner import Lockstep
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode
 from drive.params import InverterParams, MotorParams
 from drive.presets import PRESETS
+from drive.runtime.bus import open_virtual_buses, unique_virtual_channel
+from drive.runtime.runner import Lockstep
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
@@ -81,9 +79,7 @@ def soak(periods: int, seed: int) -> dict[str, object]:
     ecu = EcuNode(bench, EcuConfig(T_s=T_S, hold_speed_while_disabled=True))
     node = InjectedEcu(ecu, spec)
     channel = unique_virtual_channel("soak")
-    buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(3)
-    ]
+    buses = open_virtual_buses(channel, 3)
     rejected_host: Counter[str] = Counter()
     faults: list[str] = []
     hosts = 0

@@ -1,9 +1,10 @@
-"""The drive's CAN protocol: the DBC, the codec, E2E protection, bus opening and the bus budget.
+"""The drive's CAN protocol: the DBC, the codec, E2E protection and the bus budget; no I/O.
 
 ``drive.dbc`` (in this package) is the single source of truth for every frame; ``codec`` is a
 fast encoder/decoder generated from it at import and proved byte-identical to cantools;
-``e2e`` holds the CRC8H2F and alive-counter rules; ``bus`` opens python-can buses; ``budget``
-computes bus load. Nothing here imports ``drive`` or ``sim_backend``. See ``docs/protocol.md``.
+``e2e`` holds the CRC8H2F and alive-counter rules; ``budget`` computes bus load. Nothing here
+opens a bus or reads a clock (that is ``drive.runtime``), nor imports ``drive`` or
+``sim_backend``. See ``docs/protocol.md``.
 """
 
 from __future__ import annotations
@@ -16,13 +17,6 @@ from .budget import (
     check_bus_budget,
     frame_bits,
     max_control_rate_hz,
-)
-from .bus import (
-    UDP_MULTICAST_GROUP,
-    BusOpenError,
-    open_bus,
-    resolve_config,
-    unique_virtual_channel,
 )
 from .codec import (
     DATABASE,
@@ -86,10 +80,8 @@ __all__ = [
     "NO_COUNTER",
     "PROTOCOL_VERSION",
     "REJECTION_KEYS",
-    "UDP_MULTICAST_GROUP",
     "AliveCounter",
     "BusBudgetError",
-    "BusOpenError",
     "BusTraffic",
     "Control",
     "CounterCheck",
@@ -138,7 +130,4 @@ __all__ = [
     "max_control_rate_hz",
     "message_type_of",
     "node_of",
-    "open_bus",
-    "resolve_config",
-    "unique_virtual_channel",
 ]

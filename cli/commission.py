@@ -20,7 +20,6 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
-from can_protocol.runner import run_realtime, to_message
 from cli.busopts import (
     Bitrate,
     BusKwargs,
@@ -57,6 +56,7 @@ from drive.commission import (
 )
 from drive.commission.steps import refuse_unresolved
 from drive.motor_file import format_motor_file
+from drive.runtime.runner import run_realtime, to_message
 from sim_backend.commission_run import commission_simulated
 
 STOP_GRACE_S = 0.5

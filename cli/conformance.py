@@ -15,8 +15,6 @@ from typing import Annotated
 import can
 import typer
 
-from can_protocol.realtime import realtime_process
-from can_protocol.runner import run_realtime, to_message
 from cli.busopts import (
     Bitrate,
     Channel,
@@ -30,6 +28,8 @@ from cli.busopts import (
 from cli.common import JsonOut, SeedOpt, fail, motor_from_option, print_json, sample_period, stderr
 from cli.run import BUS_ERRORS, bus_error_line, sigterm_as_interrupt
 from drive.conformance import ConformanceConfig, ConformanceNode
+from drive.runtime.realtime import realtime_process
+from drive.runtime.runner import run_realtime, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.conformance_run import run_conformance
 from sim_backend.defects import DEFECTS

@@ -37,7 +37,6 @@ from rich import box
 from rich.live import Live
 from rich.table import Table
 
-from can_protocol.bus import BusOpenError, open_bus, resolve_config
 from can_protocol.codec import LAYOUTS
 from can_protocol.monitor import BusMonitor, CsvLayout, MonitorSummary, Record, format_value
 from cli import exitcodes
@@ -55,6 +54,7 @@ from cli.common import (
     print_json,
     stderr,
 )
+from drive.runtime.bus import BusOpenError, open_bus, resolve_config
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 """Socket receive buffer asked for (the kernel caps it at net.core.rmem_max)."""

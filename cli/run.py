@@ -11,11 +11,10 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
 import signal
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager, suppress
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
@@ -24,9 +23,6 @@ import can
 import typer
 
 from can_protocol.inject import InjectionSpec, parse_injection
-from can_protocol.realtime import realtime_process
-from can_protocol.runner import Node, run_realtime
-from can_protocol.secoc import SecOC
 from cli import exitcodes
 from cli.axes import AxisSpec, axes_or_fail
 from cli.busopts import (
@@ -43,7 +39,6 @@ from cli.busopts import (
     bus_kwargs_or_fail,
     check_budget_or_fail,
     key_or_fail,
-    open_bus_or_fail,
     spin_s_or_fail,
 )
 from cli.common import (
@@ -73,14 +68,15 @@ from cli.common import (
     write_failed,
 )
 from cli.plots import plot_run
-from drive.axes import AxesSupervisor, OnFault, faulted
-from drive.controller import DriveController
-from drive.host import HostConfig, HostNode, HostReport
+from drive.axes import OnFault, faulted
+from drive.host import HostConfig, HostReport
 from drive.inputs import Range
 from drive.profile import Profile
+from drive.runtime.app import OnBus, build_host, run_drive
+from drive.runtime.bus import BUS_ERRORS, BusOpenError
 from drive.trace import SIGNALS, Trace
 from sim_backend.background import BackgroundConfig, BackgroundNode
-from sim_backend.bus_run import STOP_GRACE_S, BusRunResult, make_nodes, run_axes, run_nodes
+from sim_backend.bus_run import BusRunResult, make_nodes, run_axes, run_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
 from sim_backend.scenarios import SPEED_RPM, MetricKind, Scenario
@@ -142,7 +138,6 @@ OnFaultOpt = Annotated[
 OUTCOME_RANK = ("completed", "stopped", "unstable", "fault")
 """Outcomes from best to worst: the top level of a several-axes run reports the worst axis."""
 
-BUS_ERRORS = (can.CanError, OSError)
 """What a failing bus raises: python-can's errors (bus-off, a send that fails) and the OS's
 (the interface went away)."""
 
@@ -245,62 +240,6 @@ def sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
-
-
-def run_remote(
-    axes: AxesSupervisor,
-    dynos: Sequence[DynoNode],
-    bus: can.BusABC,
-    log: can.Listener | None,
-    spin_s: float = 0.0,
-) -> None:
-    """Serve the hosts of the axes (and the bench's dynamometers) on a real-time bus until
-    every axis is done, the fault policy applied on the way (``AxesSupervisor.poll``).
-
-    Ctrl-C asks every ECU to switch its power stage off and waits, at most ``STOP_GRACE_S``,
-    for them to say so.
-    ``spin_s`` is the runner's busy-wait window before each tick and each Feedback due (see
-    ``run_realtime``).
-    """
-    hosts = axes.hosts
-    nodes: list[Node] = [*hosts, *dynos]
-    first = [f for d in dynos for f in d.start()]
-    monitor = log.on_message_received if log is not None else None
-    try:
-        # The host takes the lowest core, an ECU simulated on this machine the highest.
-        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
-            stderr.print(f"real time: {', '.join(applied.values())}")
-            run_realtime(
-                bus,
-                nodes,
-                1e-3,
-                axes.poll,
-                first_frames=first,
-                monitor=monitor,
-                spin_s=spin_s,
-                rx_period_s=hosts[0].config.T_s if spin_s else None,
-            )
-    except BUS_ERRORS:
-        # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches
-        # the power stage off anyway when the commands stop), then let the caller report.
-        for frame in (f for host in hosts for f in host.stop_request()):
-            try:
-                bus.send(can.Message(arbitration_id=frame[0], data=frame[1], is_extended_id=False))
-            except BUS_ERRORS:
-                break
-        raise
-    except KeyboardInterrupt:
-        stderr.print("interrupted: switching the power stage off")
-        axes.abort()
-        deadline = time.monotonic() + STOP_GRACE_S
-        run_realtime(
-            bus,
-            hosts,
-            1e-3,
-            lambda: all(h.done for h in hosts) or time.monotonic() > deadline,
-            monitor=monitor,
-        )
-        raise
 
 
 def startup_times(report: HostReport, origin: float) -> dict[str, float | None]:
@@ -434,8 +373,9 @@ def run(
             dyno=dyno,
             others=others,
             key=key,
-            bus=(interface, channel, bitrate, fd, data_bitrate, options) if remote else None,
-            spin_s=spin_s,
+            bus=OnBus(interface, channel, bitrate, fd, data_bitrate, options, spin_s)
+            if remote
+            else None,
             out=out,
             json_out=json_out,
             load=load,
@@ -445,9 +385,17 @@ def run(
     try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
         if remote:
             dn = DynoNode(sc.tau_load.value, T_s, node) if dyno else None
-            ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s)
-            secoc = None if key is None else SecOC(key)
-            host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, hc, secoc=secoc)
+            host = build_host(
+                mf.motor,
+                mf.encoder,
+                mf.inverter,
+                cfg,
+                T_s,
+                sc.speed_ref_rpm.value,
+                sc.duration,
+                hc,
+                key,
+            )
         else:
             bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
             nodes = make_nodes(sc, cfg, mf.motor, bench, hc, spec, key=key)
@@ -480,15 +428,9 @@ def run(
                     if others is not None:
                         extra["background"] = {"load_percent": background, "frames": others.sent}
                 else:
-                    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
-                    try:
-                        run_remote(
-                            AxesSupervisor([host]), [] if dn is None else [dn], bus, log, spin_s
-                        )
-                    finally:
-                        # A bus that already failed may fail to close too: reported below.
-                        with suppress(*BUS_ERRORS):
-                            bus.shutdown()
+                    on_bus = OnBus(interface, channel, bitrate, fd, data_bitrate, options, spin_s)
+                    devices = [[] if dn is None else [dn]]
+                    run_drive([host], on_bus, devices=devices, log=log, say=stderr.print)
                     assert host.recorder is not None
                     report, trace = host.report, host.recorder.build()
                     rx_rejected, missed = host.rx.rejected, host.report.missed_deadlines
@@ -497,6 +439,8 @@ def run(
             ecu_state = nodes.ecu.state if not remote else host.ecu_state
             said = ecu_state.name if ecu_state is not None else "nothing"
             interrupted(f"DISABLE_VOLTAGE sent; the ECU reports {said}")
+        except BusOpenError as exc:
+            fail(str(exc))
         except BUS_ERRORS as exc:
             fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
     for warning in report.warnings:
@@ -623,8 +567,7 @@ def run_several(
     dyno: bool,
     others: BackgroundNode | None,
     key: bytes | None,
-    bus: tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]] | None,
-    spin_s: float,
+    bus: OnBus | None,
     out: str | None,
     json_out: bool,
     load: float | None,
@@ -660,16 +603,22 @@ def run_several(
             hosts = [st.host for st in stacks]
         else:
             hosts = [
-                HostNode(
-                    DriveController(mf.motor, mf.encoder, mf.inverter, cfg, T_s),
+                build_host(
+                    mf.motor,
+                    mf.encoder,
+                    mf.inverter,
+                    cfg,
+                    T_s,
                     sc.speed_ref_rpm.value,
                     sc.duration,
                     ahc,
-                    secoc=None if key is None else SecOC(key),
+                    key,
                 )
                 for a, mf, sc, cfg, spec, ahc in plans
             ]
-            dynos = [DynoNode(sc.tau_load.value, T_s, a.node) for a, _, sc, *_ in plans if dyno]
+            dynos = [
+                [DynoNode(sc.tau_load.value, T_s, a.node)] if dyno else [] for a, _, sc, *_ in plans
+            ]
     except ValueError as exc:
         fail(f"cannot {'control' if bus is not None else 'simulate'} this drive: {exc}")
     out_dir = out_dir_or_fail("--out", path_option("--out", out))
@@ -689,19 +638,17 @@ def run_several(
                         others=[] if others is None else [others],
                     )
                 else:
-                    supervisor = AxesSupervisor(hosts, on_fault)
-                    opened = open_bus_or_fail(*bus)
-                    try:
-                        run_remote(supervisor, dynos, opened, log, spin_s)
-                    finally:
-                        with suppress(*BUS_ERRORS):
-                            opened.shutdown()
+                    supervisor = run_drive(
+                        hosts, bus, devices=dynos, on_fault=on_fault, log=log, say=stderr.print
+                    ).supervisor
         except KeyboardInterrupt:
             said = [
                 f"{h.config.node_id}: {h.ecu_state.name if h.ecu_state is not None else 'nothing'}"
                 for h in hosts
             ]
             interrupted(f"DISABLE_VOLTAGE sent; the ECUs report {', '.join(said)}")
+        except BusOpenError as exc:
+            fail(str(exc))
         except BUS_ERRORS as exc:
             fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
     entries = []

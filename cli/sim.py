@@ -15,8 +15,6 @@ from typing import Annotated
 import can
 import typer
 
-from can_protocol.realtime import realtime_process
-from can_protocol.runner import Segment, run_realtime, to_message
 from can_protocol.secoc import SecOC
 from cli import exitcodes
 from cli.busopts import (
@@ -57,6 +55,8 @@ from cli.run import (
 )
 from drive.inputs import Range
 from drive.params import rpm_to_rad_s
+from drive.runtime.realtime import realtime_process
+from drive.runtime.runner import Segment, run_realtime, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, InjectedEcu
 from sim_backend.scenarios import SPEED_RPM

@@ -20,24 +20,19 @@ from dataclasses import dataclass, replace
 import can
 import numpy as np
 
-from can_protocol import LAYOUT_OF, frame_id
-from can_protocol.bus import unique_virtual_channel
 from can_protocol.inject import NO_INJECTION, InjectionSpec, empty_counts
-from can_protocol.runner import Frame, Lockstep, Node, interrupts_between_rounds
 from can_protocol.secoc import SecOC
 from drive.axes import AxesSupervisor, OnFault
-from drive.controller import ControllerConfig, DriveController
+from drive.controller import ControllerConfig
 from drive.host import HostConfig, HostNode, HostReport
 from drive.params import MotorParams
+from drive.runtime.app import DriveRun, Embedded, build_host, run_drive
+from drive.runtime.runner import Node
 from drive.trace import Trace
 from sim_backend.closed_loop import BenchConfig, ProbedBench, make_bench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
 from sim_backend.scenarios import Scenario
-
-STOP_GRACE_S = 3.0
-"""Wall clock an interrupted lockstep gets to walk the ECU's power stage off: a few hundred
-periods, which a loaded machine can take a second or two to compute."""
 
 
 @dataclass(frozen=True)
@@ -98,11 +93,20 @@ def make_nodes(
     hc = host_config or HostConfig(T_s=bench.T_s, pre_roll_s=bench.pre_roll_s)
     mb = make_bench(scenario, motor, bench)
     ec = ecu_config or EcuConfig.sized_for(bench.inverter, hold_speed_while_disabled=True)
-    ecu_secoc, host_secoc = (None, None) if key is None else (SecOC(key), SecOC(key))
+    ecu_secoc = None if key is None else SecOC(key)
     ecu = EcuNode(mb, replace(ec, node_id=hc.node_id, T_s=bench.T_s, lockstep=True), ecu_secoc)
     node = InjectedEcu(ecu, inject) if inject.active else ecu
-    ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
-    host = HostNode(ctrl, scenario.speed_ref_rpm.value, scenario.duration, hc, secoc=host_secoc)
+    host = build_host(
+        motor,
+        bench.encoder,
+        bench.inverter,
+        config,
+        bench.T_s,
+        scenario.speed_ref_rpm.value,
+        scenario.duration,
+        hc,
+        key,
+    )
     dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
     return StackNodes(ecu, node, host, dyno)
 
@@ -156,40 +160,13 @@ def run_nodes(
     the lockstep goes on, for at most ``STOP_GRACE_S`` of wall clock, until the ECU reports its
     power stage off; then the interrupt propagates. The log's last Status says so.
     """
-    ecu, node, host, dyno = nodes.ecu, nodes.ecu_node, nodes.host, nodes.dyno
-    channel = channel or unique_virtual_channel("run")
-    # Two buses: the ECU's, and one shared by the host and the bench's dynamometer, which need
-    # only the ECU's frames (each frame is then copied once, not twice).
-    buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        for _ in range(2 + len(others))
-    ]
-    try:
-        sched = Lockstep(
-            buses,
-            [node, (host, dyno), *others],
-            timestamp=lambda: ecu.t,
-            monitor=log.on_message_received if log is not None else None,
-            node_clock=lambda: ecu.t,
-            pacer=node,
-        )
-        sched.start([node.start(0.0), dyno.start(), *([] for _ in others)])
-        try:
-            with interrupts_between_rounds() as interrupted:
-                sched.run(lambda: interrupted() or host.done)
-            if interrupted():
-                raise KeyboardInterrupt
-        except KeyboardInterrupt:
-            host.abort()
-            sched.wind_down(lambda: host.done, STOP_GRACE_S)
-            raise
-    finally:
-        for b in buses:
-            b.shutdown()
-    return _result(nodes, sched)
+    ecu = nodes.ecu
+    where = Embedded([nodes.ecu_node], [lambda: ecu.t], others, channel)
+    run = run_drive([nodes.host], where, devices=[[nodes.dyno]], log=log)
+    return _result(nodes, run)
 
 
-def _result(nodes: StackNodes, sched: Lockstep) -> BusRunResult:
+def _result(nodes: StackNodes, run: DriveRun) -> BusRunResult:
     """What one axis of a finished lockstep run produced."""
     ecu, node, host = nodes.ecu, nodes.ecu_node, nodes.host
     faulty = node if isinstance(node, InjectedEcu) else None
@@ -210,50 +187,12 @@ def _result(nodes: StackNodes, sched: Lockstep) -> BusRunResult:
         ecu_fault=ecu.fault.name,
         missed_deadlines=ecu.missed_deadlines,
         periods=ecu.k,
-        bus_frames=sched.sent,
+        bus_frames=run.bus_frames,
         injected=faulty.injected if faulty is not None else empty_counts(),
         injected_by_direction=faulty.injected_by_direction if faulty is not None else {},
         late_commands=ecu.late_commands,
-        deadlines=sched.deadlines,
+        deadlines=run.deadlines,
     )
-
-
-class OnAxisClock:
-    """A node of one axis, handed its own ECU's time (t_k) whatever the scheduler's clock.
-
-    Axes on one lockstep bus advance in the same rounds while their frames flow, but one whose
-    command was lost waits for its deadline alone: each axis's timeouts then stay what they
-    would be on a bus of its own.
-    """
-
-    def __init__(self, node: Node, ecu: EcuNode) -> None:
-        self.node = node
-        self.ecu = ecu
-        self._deadline: Callable[[float], list[Frame]] | None = getattr(node, "deadline", None)
-
-    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
-        """A frame, at the axis's time."""
-        return self.node.on_frame(arbitration_id, data, self.ecu.t)
-
-    def tick(self, now: float) -> list[Frame]:
-        """Time passes, the axis's time."""
-        return self.node.tick(self.ecu.t)
-
-    def deadline(self, now: float) -> list[Frame]:
-        """The axis's pacing ECU: no answer will come this period."""
-        assert self._deadline is not None
-        return self._deadline(self.ecu.t)
-
-
-def axis_index(node_ids: Sequence[int]) -> Callable[[int], int | None]:
-    """The position in ``node_ids`` of the axis a frame identifier belongs to (any message of
-    the protocol for that node), or None for another device's frame."""
-    index = {
-        frame_id(layout.message_type, node): i
-        for i, node in enumerate(node_ids)
-        for layout in LAYOUT_OF.values()
-    }
-    return index.get
 
 
 def run_axes(
@@ -281,39 +220,14 @@ def run_axes(
     supervisor : AxesSupervisor
         Which axes the policy stopped (``stopped_by``).
     """
-    ecus = [a.ecu for a in axes]
-    pacers = [OnAxisClock(a.ecu_node, a.ecu) for a in axes]
-    hosts = [OnAxisClock(n, a.ecu) for a in axes for n in (a.host, a.dyno)]
-    supervisor = AxesSupervisor([a.host for a in axes], on_fault)
-    channel = channel or unique_virtual_channel("axes")
-    buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        for _ in range(2 + len(others))
-    ]
-    try:
-        sched = Lockstep(
-            buses,
-            [pacers, hosts, *others],
-            timestamp=lambda: max(e.t for e in ecus),
-            monitor=log.on_message_received if log is not None else None,
-            node_clock=lambda: max(e.t for e in ecus),
-            pacers=pacers,
-            axis_of=axis_index([a.host.config.node_id for a in axes]),
-        )
-        sched.start(
-            [
-                [f for a in axes for f in a.ecu_node.start(0.0)],
-                [f for a in axes for f in a.dyno.start()],
-                *([] for _ in others),
-            ]
-        )
-        try:
-            sched.run(supervisor.poll)
-        except KeyboardInterrupt:
-            supervisor.abort()
-            sched.wind_down(lambda: all(a.host.done for a in axes), STOP_GRACE_S)
-            raise
-    finally:
-        for b in buses:
-            b.shutdown()
-    return [_result(a, sched) for a in axes], supervisor
+    clocks = [_clock_of(a.ecu) for a in axes]
+    where = Embedded([a.ecu_node for a in axes], clocks, others, channel)
+    run = run_drive(
+        [a.host for a in axes], where, devices=[[a.dyno] for a in axes], on_fault=on_fault, log=log
+    )
+    return [_result(a, run) for a in axes], run.supervisor
+
+
+def _clock_of(ecu: EcuNode) -> Callable[[], float]:
+    """The ECU's time, t_k, s."""
+    return lambda: ecu.t

@@ -10,24 +10,19 @@ can be checked on the true current, speed and applied voltage, not on the host's
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
-from contextlib import suppress
 from dataclasses import dataclass
 
-import can
-
-from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import (
-    Frame,
-    Lockstep,
-    LockstepStalled,
-    interrupts_between_rounds,
-    to_message,
-)
 from drive.commission import CommissionNode
 from drive.motor_file import MotorFile
 from drive.params import InverterParams
+from drive.runtime.bus import unique_virtual_channel, virtual_buses
+from drive.runtime.runner import (
+    Frame,
+    Lockstep,
+    interrupts_between_rounds,
+    to_message,
+)
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 
@@ -125,20 +120,17 @@ def commission_simulated(
     )
     truth = TruthRecorder(ecu)
     channel = unique_virtual_channel("commission-sim")
-    buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(2)
-    ]
+    with virtual_buses(channel, 2) as buses:
 
-    def send(frames: list[Frame]) -> None:
-        for frame in frames:
-            buses[1].send(to_message(frame, ecu.t))
+        def send(frames: list[Frame]) -> None:
+            for frame in frames:
+                buses[1].send(to_message(frame, ecu.t))
 
-    def finished() -> bool:
-        if on_period is not None:
-            on_period(ecu, node, send)
-        return done() if done is not None else node.done
+        def finished() -> bool:
+            if on_period is not None:
+                on_period(ecu, node, send)
+            return done() if done is not None else node.done
 
-    try:
         sched = Lockstep(buses, [truth, node], timestamp=lambda: ecu.t)
         sched.start([ecu.start(sched.clock()), []])
         try:
@@ -148,14 +140,6 @@ def commission_simulated(
                 raise KeyboardInterrupt
         except KeyboardInterrupt:
             send(node.abort())
-            deadline = time.monotonic() + stop_grace_s
-            with suppress(LockstepStalled):
-                sched.run(
-                    lambda: node.done or time.monotonic() > deadline,
-                    stall_timeout_s=stop_grace_s,
-                )
+            sched.wind_down(lambda: node.done, stop_grace_s)
             raise
-    finally:
-        for b in buses:
-            b.shutdown()
     return SimCommission(node, ecu, truth)

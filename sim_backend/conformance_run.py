@@ -9,11 +9,9 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import can
-
-from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Lockstep
 from drive.conformance import ConformanceConfig, ConformanceNode
+from drive.runtime.bus import unique_virtual_channel, virtual_buses
+from drive.runtime.runner import Lockstep
 from sim_backend.bench import MotorBench
 from sim_backend.defects import DefectiveEcu, defective_ecu
 from sim_backend.ecu import EcuConfig, EcuNode
@@ -53,10 +51,7 @@ def run_conformance(
     )
     ecu = node if isinstance(node, EcuNode) else node.ecu
     channel = channel or unique_virtual_channel("conformance")
-    buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(2)
-    ]
-    try:
+    with virtual_buses(channel, 2) as buses:
         sched = Lockstep(
             buses,
             [node, conf],
@@ -66,7 +61,4 @@ def run_conformance(
         )
         sched.start([node.start(0.0), []])
         sched.run(lambda: conf.done)
-    finally:
-        for b in buses:
-            b.shutdown()
     return conf

@@ -14,9 +14,9 @@ import os
 import sys
 import time
 
-from can_protocol.bus import open_bus
-from can_protocol.realtime import realtime_process
-from can_protocol.runner import Frame, run_realtime
+from drive.runtime.bus import open_bus
+from drive.runtime.realtime import realtime_process
+from drive.runtime.runner import Frame, run_realtime
 
 PING_ID = 0x7E0
 """Identifier of a ping: outside the drive's identifiers, so no drive node acts on it."""

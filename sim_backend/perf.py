@@ -21,12 +21,17 @@ from dataclasses import dataclass, replace
 import can
 
 from can_protocol import Feedback, VoltageCommand, decode, encode
-from can_protocol.bus import UDP_MULTICAST_GROUP, open_bus, unique_virtual_channel
-from can_protocol.realtime import realtime_process
-from can_protocol.runner import run_realtime
 from drive.controller import DriveController, Measurement
 from drive.params import TABLE_1, EncoderParams, InverterParams, rpm_to_rad_s
 from drive.presets import PRESETS
+from drive.runtime.bus import (
+    UDP_MULTICAST_GROUP,
+    open_bus,
+    open_virtual_buses,
+    unique_virtual_channel,
+)
+from drive.runtime.realtime import realtime_process
+from drive.runtime.runner import run_realtime
 from sim_backend.bench import MotorBench
 from sim_backend.bus_run import StackNodes, make_nodes, run_lockstep
 from sim_backend.closed_loop import run_in_process
@@ -94,11 +99,7 @@ def bus_frame_us(receivers: int = 1, repeats: int = 7) -> float:
     dynamometer share), so each frame is copied to one receiver.
     """
     channel = unique_virtual_channel("perf")
-    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    rxs = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        for _ in range(receivers)
-    ]
+    tx, *rxs = open_virtual_buses(channel, 1 + receivers)
     data = bytes(range(8))
     try:
 

@@ -10,11 +10,11 @@ from dataclasses import dataclass, field
 import can
 
 from can_protocol import Control, LoadCommand, Message, TelemetrySpeed, decode
-from can_protocol.bus import unique_virtual_channel
 from cli.web.live import EmbeddedDrive, FrameRing, KeepAlive
 from cli.web.server import Dashboard, ServerThread, Source
 from drive.motor_file import MotorFile
 from drive.params import EncoderParams, MotorParams
+from drive.runtime.bus import unique_virtual_channel
 
 
 @dataclass

@@ -2,8 +2,11 @@
 
 cli -> (drive, sim_backend) -> can_protocol; drive never imports sim_backend or cli;
 cli.web (the live view's server and loop threads) imports no other part of cli;
-can_protocol imports neither drive nor sim_backend; drive's cores (everything but its bus
-runners) import neither python-can, nor threads, nor the clock.
+can_protocol imports neither drive nor sim_backend, and is pure: no python-can, no thread, no
+clock. I/O has one place, ``drive.runtime``: it alone constructs python-can buses, and drive's
+other modules (the cores) import neither python-can, nor threads, nor the clock, nor the
+runtime. The simulator's devices and harnesses (sim_backend) do no scheduling of their own:
+no clock, no thread, no signal.
 """
 
 from __future__ import annotations
@@ -14,9 +17,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# drive has no runner of its own: can_protocol.runner moves frames for every node.
-DRIVE_RUNNERS: set[str] = set()
+RUNTIME = ROOT / "drive" / "runtime"
 CORE_FORBIDDEN = {"can", "threading", "time", "asyncio", "multiprocessing", "socket"}
+SCHEDULING = {"threading", "time", "asyncio", "multiprocessing", "socket", "signal"}
+LIBRARY = ("drive", "can_protocol", "sim_backend", "cli", "benchmarks")
+# The performance harness of `drive bench loop` (moving to benchmarks/): it times the stack and
+# runs a process of its own.
+BENCH_HARNESS = {ROOT / "sim_backend" / "perf.py", ROOT / "sim_backend" / "echo.py"}
+# python-can's bus classes: constructing one opens a bus.
+BUS_CLASSES = {"Bus", "ThreadSafeBus", "VirtualBus", "BusABC"}
 
 
 def imports_of(path: Path) -> set[str]:
@@ -66,18 +75,92 @@ def test_the_web_view_imports_no_other_part_of_cli() -> None:
     assert not offenders, offenders
 
 
+def in_runtime(path: Path) -> bool:
+    return path.is_relative_to(RUNTIME)
+
+
 def test_drive_cores_do_no_io() -> None:
     offenders = [
         f"{path.relative_to(ROOT)} imports {name}"
         for path in modules("drive")
-        if path.stem not in DRIVE_RUNNERS
+        if not in_runtime(path)
         for name in imports_of(path)
-        if top(name) in CORE_FORBIDDEN
+        if top(name) in CORE_FORBIDDEN or name.startswith("drive.runtime")
     ]
     assert not offenders, offenders
+
+
+def test_the_protocol_package_is_pure() -> None:
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in modules("can_protocol")
+        for name in imports_of(path)
+        if top(name) in CORE_FORBIDDEN | SCHEDULING
+    ]
+    assert not offenders, offenders
+
+
+def test_the_simulator_schedules_nothing_itself() -> None:
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in modules("sim_backend")
+        if path not in BENCH_HARNESS
+        for name in imports_of(path)
+        if top(name) in SCHEDULING
+    ]
+    assert not offenders, offenders
+
+
+def buses_opened_by(path: Path) -> list[int]:
+    """Lines that construct a python-can bus: ``can.Bus(...)``, ``can.interface.Bus(...)``,
+    or a bus class imported from python-can and called."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    imported = {
+        alias.asname or alias.name
+        for node in ast.walk(tree)
+        if isinstance(node, ast.ImportFrom) and node.module and top(node.module) == "can"
+        for alias in node.names
+        if alias.name in BUS_CLASSES
+    }
+    lines = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call):
+            continue
+        f = node.func
+        if isinstance(f, ast.Attribute) and f.attr in BUS_CLASSES:
+            base = f.value
+            while isinstance(base, ast.Attribute):
+                base = base.value
+            if isinstance(base, ast.Name) and base.id == "can":
+                lines.append(node.lineno)
+        elif isinstance(f, ast.Name) and f.id in imported:
+            lines.append(node.lineno)
+    return lines
+
+
+def test_only_the_runtime_opens_buses() -> None:
+    offenders = [
+        f"{path.relative_to(ROOT)}:{line} opens a python-can bus"
+        for package in LIBRARY
+        for path in modules(package)
+        if not in_runtime(path)
+        for line in buses_opened_by(path)
+    ]
+    assert not offenders, offenders
+    assert buses_opened_by(RUNTIME / "bus.py"), "the checker no longer sees the runtime's own"
 
 
 def test_the_checker_sees_imports(tmp_path: Path) -> None:
     probe = tmp_path / "probe.py"
     probe.write_text("import can\nfrom sim_backend.plant import PmsmPlant\nfrom . import x\n")
     assert imports_of(probe) == {"can", "sim_backend.plant"}
+
+
+def test_the_checker_sees_buses_opened(tmp_path: Path) -> None:
+    probe = tmp_path / "probe.py"
+    probe.write_text(
+        "import can\nfrom can import ThreadSafeBus as T\n"
+        "a = can.Bus(interface='virtual')\nb = can.interface.Bus()\nc = T()\n"
+        "d = can.Message()\ne = other.Bus()\n"
+    )
+    assert buses_opened_by(probe) == [3, 4, 5]

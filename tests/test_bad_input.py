@@ -10,8 +10,8 @@ import can
 import pytest
 from typer.testing import CliRunner, Result
 
-from can_protocol.bus import unique_virtual_channel
 from cli.main import app
+from drive.runtime.bus import unique_virtual_channel
 
 GOOD = """[motor]
 R = 2.857

@@ -19,13 +19,13 @@ from can_protocol import (
     Transmitter,
     budget,
     decode,
-    unique_virtual_channel,
 )
-from can_protocol.runner import Segment, run_realtime
 from cli.busopts import bus_kwargs_or_fail
 from cli.main import app
 from drive.params import TABLE_1
 from drive.presets import PRESETS
+from drive.runtime.bus import unique_virtual_channel
+from drive.runtime.runner import Segment, run_realtime
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bench import MotorBench
 from sim_backend.bus_run import run_lockstep

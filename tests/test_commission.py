@@ -21,8 +21,6 @@ import pytest
 from typer.testing import CliRunner
 
 from can_protocol import State
-from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Lockstep
 from cli.main import app
 from drive.commission import (
     CommissionConfig,
@@ -39,6 +37,8 @@ from drive.metrics import BAND_RPM
 from drive.motor_file import MotorFile, format_motor_file, load_motor_file, save_motor_file
 from drive.params import TABLE_1, EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
 from drive.presets import PRESETS
+from drive.runtime.bus import unique_virtual_channel
+from drive.runtime.runner import Lockstep
 from sim_backend.closed_loop import BenchConfig, make_bench
 from sim_backend.commission_run import TruthRecorder, commission_simulated
 from sim_backend.dyno import DynoNode

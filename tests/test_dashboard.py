@@ -22,8 +22,6 @@ from can_protocol import (
     decode,
     encode,
 )
-from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Lockstep
 from can_protocol.values import HostState, Request, State
 from cli.web.live import (
     Command,
@@ -42,6 +40,8 @@ from drive.host import HostConfig
 from drive.motor_file import MotorFile
 from drive.params import EncoderParams, MotorParams
 from drive.presets import PRESETS
+from drive.runtime.bus import unique_virtual_channel
+from drive.runtime.runner import Lockstep
 from sim_backend.bus_run import make_nodes
 from sim_backend.closed_loop import BenchConfig
 
@@ -352,8 +352,8 @@ def test_bus_host_and_listen_only_on_a_bus() -> None:
     beside them that must send nothing."""
     import threading
 
-    from can_protocol.runner import run_realtime
     from cli.web.live import BusDrive, ListenOnly, host_for
+    from drive.runtime.runner import run_realtime
     from sim_backend.bench import MotorBench
     from sim_backend.ecu import EcuConfig, EcuNode
 

@@ -26,13 +26,12 @@ from can_protocol import (
     TelemetryVoltage,
     Transmitter,
     encode,
-    open_bus,
-    unique_virtual_channel,
 )
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
 from cli.dump import LiveView, capture, ecu_counts_line
 from cli.main import app
 from cli.plot_csv import PANELS, plot_dump, read_dump_csv
+from drive.runtime.bus import open_bus, unique_virtual_channel
 
 runner = CliRunner()
 

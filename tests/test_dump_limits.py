@@ -13,8 +13,8 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from can_protocol import unique_virtual_channel
 from cli.main import app
+from drive.runtime.bus import unique_virtual_channel
 
 LIMIT = 64 * 1024
 """File-size limit of the dump process, bytes."""

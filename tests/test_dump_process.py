@@ -29,8 +29,9 @@ RATE_HZ = 10_000.0
 
 SENDER = """
 import sys, time
-from can_protocol import Fault, Feedback, State, Status, Transmitter, open_bus
-from can_protocol.runner import to_message
+from can_protocol import Fault, Feedback, State, Status, Transmitter
+from drive.runtime.bus import open_bus
+from drive.runtime.runner import to_message
 
 group, port, n, rate = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
 bus = open_bus("udp_multicast", group, port=port)

@@ -26,12 +26,12 @@ from can_protocol import (
     VoltageCommand,
     decode,
 )
-from can_protocol.runner import CAN_ERR_BUSOFF, frame_id_of
 from cli.main import app
 from drive.controller import DriveController, Measurement
 from drive.host import HostConfig, HostNode
 from drive.params import TABLE_1, EncoderParams, InverterParams
 from drive.presets import PRESETS
+from drive.runtime.runner import CAN_ERR_BUSOFF, frame_id_of
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 from tests.udp import private_udp, requires_msgpack, udp_bus_args
@@ -182,12 +182,12 @@ def test_a_failing_bus_stops_the_host_in_order_with_one_line(
 ) -> None:
     buses: list[FlakyBus] = []
 
-    def open_flaky(*args: object) -> FlakyBus:
+    def open_flaky(*args: object, **kwargs: object) -> FlakyBus:
         bus = FlakyBus(fail, after=3000)  # mid-run: the handshake takes about 300 frames
         buses.append(bus)
         return bus
 
-    monkeypatch.setattr("cli.run.open_bus_or_fail", open_flaky)
+    monkeypatch.setattr("drive.runtime.app.open_bus", open_flaky)
     t0 = time.monotonic()
     res = CliRunner().invoke(
         app, ["run", "-i", "virtual", "-c", "flaky", "--speed", "300", "--duration", "5"]

@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from can_protocol.bus import unique_virtual_channel
 from cli.main import main
+from drive.runtime.bus import unique_virtual_channel
 
 FUZZ = settings(
     max_examples=25,

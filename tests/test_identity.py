@@ -184,14 +184,14 @@ def test_drive_run_refuses_a_mismatched_board_with_exit_2_and_one_line(
 ) -> None:
     buses: list[FlakyBus] = []
 
-    def open_board(*_: object) -> FlakyBus:
+    def open_board(*_: object, **__: object) -> FlakyBus:
         bus = FlakyBus("none", after=10**9)  # never fails: a board at 10 kHz, 16384 counts
         bus.ecu = ecu(T_s=1e-4)
         bus.queue = deque(bus.ecu.start(0.0))
         buses.append(bus)
         return bus
 
-    monkeypatch.setattr("cli.run.open_bus_or_fail", open_board)
+    monkeypatch.setattr("drive.runtime.app.open_bus", open_board)
     res = CliRunner().invoke(app, ["run", "-i", "virtual", "-c", "board", "--speed", "100", *args])
     assert res.exit_code == 2, res.output
     lines = res.stderr.strip().splitlines()

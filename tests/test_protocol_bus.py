@@ -9,7 +9,7 @@ from pathlib import Path
 import can
 import pytest
 
-from can_protocol import bus
+from drive.runtime import bus
 
 
 @pytest.fixture

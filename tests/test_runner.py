@@ -8,10 +8,10 @@ from dataclasses import replace
 import can
 import pytest
 
-from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Frame, FrameMessage, run_realtime, to_message
 from drive.params import TABLE_1
 from drive.presets import PRESETS
+from drive.runtime.bus import unique_virtual_channel
+from drive.runtime.runner import Frame, FrameMessage, run_realtime, to_message
 from sim_backend.bus_run import make_nodes, run_lockstep
 from sim_backend.echo import PING_ID, PONG_ID, EchoNode
 from sim_backend.perf import PingNode, shuttle
@@ -207,7 +207,7 @@ def test_interrupts_between_rounds_hold_sigint_and_sigterm_for_the_caller() -> N
     import os
     import signal
 
-    from can_protocol.runner import interrupts_between_rounds
+    from drive.runtime.runner import interrupts_between_rounds
 
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     with interrupts_between_rounds() as interrupted:

@@ -16,13 +16,13 @@ import pytest
 from typer.testing import CliRunner
 
 from can_protocol import Decoded, State, Status, decode
-from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import run_realtime
 from cli.main import app
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode
 from drive.params import TABLE_1, EncoderParams, InverterParams
 from drive.presets import PRESETS
+from drive.runtime.bus import unique_virtual_channel
+from drive.runtime.runner import run_realtime
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode

@@ -28,14 +28,14 @@ from typing import Any
 
 import can
 
-from can_protocol.bus import unique_virtual_channel
-from can_protocol.runner import Frame, FrameMessage, Lockstep, run_realtime
 from drive.controller import DriveController
 from drive.host import CommandRefused, HostConfig, HostNode
 from drive.motor_file import MotorFile
 from drive.params import rad_s_to_rpm
 from drive.presets import PRESETS
 from drive.profile import Profile
+from drive.runtime.bus import open_virtual_buses, unique_virtual_channel
+from drive.runtime.runner import Frame, FrameMessage, Lockstep, run_realtime
 from sim_backend.bus_run import make_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
@@ -464,10 +464,7 @@ class EmbeddedDrive:
 
     def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
         """Serve until ``stop`` is set, then stop the drive in order."""
-        buses = [
-            can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
-            for _ in range(2)
-        ]
+        buses = open_virtual_buses(self.channel, 2)
         ecu, ring, stats = self.ecu, self.ring, self.node.stats
 
         def monitor(msg: can.Message) -> None:

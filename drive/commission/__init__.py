@@ -34,7 +34,7 @@ computation delay (``loops.CurrentLoop``: real closed-loop poles, no overshoot),
 run at the 1-4 kHz a classic CAN bus carries as well as at 10 kHz.
 
 ``CommissionNode`` is the sans-I/O node (``on_frame``/``tick``, like ``drive.host.HostNode``);
-``can_protocol.runner`` moves its frames. Limits (``CommissionLimits``) are never exceeded:
+``drive.runtime.runner`` moves its frames. Limits (``CommissionLimits``) are never exceeded:
 every command is clipped to the voltage limit (and to the DC link of ``Status``), references
 stay at 80 % of the current limit and at half the speed limit, and a measurement beyond a limit
 stops the run.

@@ -29,8 +29,8 @@ from typing import Protocol
 
 import can
 
-from .codec import Frame
-from .dbc import EXTENDED_FLAG
+from can_protocol.codec import Frame
+from can_protocol.dbc import EXTENDED_FLAG
 
 
 class Node(Protocol):

@@ -16,6 +16,8 @@ from __future__ import annotations
 import ipaddress
 import itertools
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import can
@@ -32,6 +34,10 @@ with the scope nibble set to 1, interface-local, instead of 5, site-local)."""
 
 SOCKETCAN_SETUP = "ip link set {channel} up type can bitrate {bitrate} restart-ms 100"
 VCAN_SETUP = "modprobe vcan; ip link add dev {channel} type vcan; ip link set up {channel}"
+
+
+BUS_ERRORS = (can.CanError, OSError)
+"""What a failing bus raises while it is used (python-can's errors, and the OS's beneath)."""
 
 
 class BusOpenError(RuntimeError):
@@ -52,6 +58,30 @@ def unique_virtual_channel(prefix: str = "test") -> str:
     Tests use one per test, so that buses of different tests never see each other's frames.
     """
     return f"{prefix}-{os.getpid()}-{next(_channel_numbers)}"
+
+
+def open_virtual_buses(channel: str, count: int) -> list[can.BusABC]:
+    """``count`` connections to one in-process virtual channel, for a lockstep run.
+
+    Each connection hears the others' frames (python-can's virtual bus copies every frame for
+    every other connection), and a frame keeps the timestamp it was sent with: the simulation
+    time a lockstep run stamps, so that its logs are the same from run to run.
+    """
+    return [
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        for _ in range(count)
+    ]
+
+
+@contextmanager
+def virtual_buses(channel: str, count: int) -> Iterator[list[can.BusABC]]:
+    """``open_virtual_buses`` for the duration of the block; every bus shut down after."""
+    buses = open_virtual_buses(channel, count)
+    try:
+        yield buses
+    finally:
+        for bus in buses:
+            bus.shutdown()
 
 
 def resolve_config(

@@ -1,0 +1,360 @@
+"""A drive run: the host stack and a bus, against simulated devices or a real board.
+
+``drive run`` (one axis or several), the experiments and the benchmarks all go through
+``build_host`` (the controller inside the supervising host node) and ``run_drive`` (a bus and
+a scheduler around the hosts):
+
+- ``Embedded``: devices simulated in this process (the ECU, anything else on its bus), handed
+  in as nodes, on a python-can virtual bus in lockstep. Time is each ECU's ``t_k``, and a
+  round of the scheduler that moves no frame of an axis is that ECU's deadline, so that a run
+  is repeatable to the bit;
+- ``OnBus``: a python-can bus to open; the hosts serve it against the wall clock, in a process
+  set up for real time.
+
+Ctrl-C (or SIGTERM) in either: every host asks its ECU for DISABLE_VOLTAGE and the run goes on,
+for at most ``STOP_GRACE_S`` of wall clock, until the ECUs report their power stage off; then
+the ``KeyboardInterrupt`` propagates.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from contextlib import suppress
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import can
+
+from can_protocol import LAYOUT_OF, Frame, frame_id
+from can_protocol.secoc import SecOC
+from drive.axes import AxesSupervisor, OnFault
+from drive.controller import ControllerConfig, DriveController
+from drive.host import HostConfig, HostNode
+from drive.params import EncoderParams, InverterParams, MotorParams
+from drive.runtime.bus import (
+    BUS_ERRORS,
+    open_bus,
+    resolve_config,
+    unique_virtual_channel,
+    virtual_buses,
+)
+from drive.runtime.realtime import realtime_process
+from drive.runtime.runner import Lockstep, Node, interrupts_between_rounds, run_realtime, to_message
+
+STOP_GRACE_S = 3.0
+"""Wall clock an interrupted run gets to walk the ECUs' power stages off: a few hundred
+periods, which a loaded machine can take a second or two to compute."""
+
+REALTIME_TICK_S = 1e-3
+"""Tick period of the hosts on a real bus, s: their heartbeat and timeouts; the control law
+runs on each Feedback as it arrives."""
+
+
+def build_host(
+    motor: MotorParams,
+    encoder: EncoderParams,
+    inverter: InverterParams,
+    config: ControllerConfig,
+    T_s: float,
+    speed_ref_rpm: Callable[[float], float],
+    duration_s: float,
+    host_config: HostConfig,
+    key: bytes | None = None,
+) -> HostNode:
+    """The host stack of one axis: the controller (the host's estimates of motor, encoder and
+    inverter, period ``T_s`` in s) in the node that supervises the ECU; ``key``: the axis's
+    128-bit SecOC key, or None.
+
+    Raises
+    ------
+    ValueError
+        A motor and rate the controller cannot serve.
+    """
+    ctrl = DriveController(motor, encoder, inverter, config, T_s)
+    secoc = None if key is None else SecOC(key)
+    return HostNode(ctrl, speed_ref_rpm, duration_s, host_config, secoc=secoc)
+
+
+class Device(Node, Protocol):
+    """A device beside a host (the bench's dynamometer): a node with first frames of its own."""
+
+    def start(self) -> list[Frame]:
+        """The frames it sends before anything else."""
+        ...
+
+
+class SimulatedEcu(Node, Protocol):
+    """A simulated ECU as a lockstep run serves it: it sends first and paces its axis."""
+
+    def start(self, now: float) -> list[Frame]:
+        """Its first frames (identity, first Status and Feedback) at time ``now``, s."""
+        ...
+
+    def deadline(self, now: float) -> list[Frame]:
+        """No frame will come before its period's deadline: act as if it passed."""
+        ...
+
+
+@dataclass(frozen=True)
+class Embedded:
+    """Devices simulated in this process, served in lockstep over a virtual bus.
+
+    Parameters
+    ----------
+    ecus : sequence of SimulatedEcu
+        One per host, in the same order: the ECU of that axis (or the ECU behind fault
+        injection), which paces its axis.
+    clocks : sequence of callable
+        Per axis, that ECU's time (its ``t_k``), s: what the axis's nodes get as ``now``, and
+        what the frames are stamped with.
+    others : sequence of Node
+        Other devices on the bus (background traffic), each on a bus of its own so that the
+        hosts and the ECUs hear them; they get the latest axis's time.
+    channel : str or None
+        Virtual channel; a unique one by default, so that runs never hear each other.
+    """
+
+    ecus: Sequence[SimulatedEcu]
+    clocks: Sequence[Callable[[], float]]
+    others: Sequence[Node] = ()
+    channel: str | None = None
+
+
+@dataclass(frozen=True)
+class OnBus:
+    """A bus to open (python-can's options; ``options``: further keyword arguments of
+    ``can.Bus``), served in real time; ``spin_s``: the busy-wait window before each tick and
+    each Feedback due, s (``run_realtime``)."""
+
+    interface: str | None = None
+    channel: str | None = None
+    bitrate: int | None = None
+    fd: bool = False
+    data_bitrate: int | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+    spin_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class DriveRun:
+    """What ``run_drive`` leaves: the supervisor of the axes (which policy stopped which), and
+    in lockstep the frames the scheduler moved and the deadlines it declared (0 on a bus)."""
+
+    supervisor: AxesSupervisor
+    bus_frames: int = 0
+    deadlines: int = 0
+
+
+def _ignore(line: str) -> None:
+    """Say nothing."""
+
+
+def run_drive(
+    hosts: Sequence[HostNode],
+    where: Embedded | OnBus,
+    *,
+    devices: Sequence[Sequence[Device]] = (),
+    on_fault: OnFault = OnFault.STOP_ALL,
+    log: can.Listener | None = None,
+    say: Callable[[str], None] = _ignore,
+) -> DriveRun:
+    """Run the hosts until every axis is done, with the fault policy ``on_fault`` across them.
+
+    Parameters
+    ----------
+    hosts : sequence of HostNode
+        One per axis, distinct node ids.
+    where : Embedded or OnBus
+        The simulated devices, or the bus to open.
+    devices : sequence of sequences of Device
+        Per axis, devices served beside its host (the bench's dynamometer); empty for none.
+    log : can.Listener or None
+        Receives every frame on the bus (a ``can.Logger`` writing .blf or .log, say).
+    say : callable
+        Takes the lines a user may want to read (the bus opened, the real-time settings, an
+        interrupt being handled).
+
+    Raises
+    ------
+    BusOpenError
+        ``OnBus``: the bus cannot be opened.
+    can.CanError, OSError
+        ``OnBus``: the bus failed during the run (one best-effort DISABLE_VOLTAGE was sent).
+    KeyboardInterrupt
+        After the power stages were switched off, or ``STOP_GRACE_S`` passed.
+    """
+    per_axis = list(devices) or [[] for _ in hosts]
+    if len(per_axis) != len(hosts):
+        raise ValueError(f"{len(per_axis)} device lists for {len(hosts)} hosts")
+    supervisor = AxesSupervisor(hosts, on_fault)
+    monitor = log.on_message_received if log is not None else None
+    if isinstance(where, OnBus):
+        _serve_bus(supervisor, [d for axis in per_axis for d in axis], where, monitor, say)
+        return DriveRun(supervisor)
+    if len(where.ecus) != len(hosts) or len(where.clocks) != len(hosts):
+        raise ValueError(
+            f"{len(where.ecus)} ECUs and {len(where.clocks)} clocks for {len(hosts)} hosts"
+        )
+    sched = _lockstep(supervisor, per_axis, where, monitor)
+    return DriveRun(supervisor, sched.sent, sched.deadlines)
+
+
+def _lockstep(
+    supervisor: AxesSupervisor,
+    devices: list[Sequence[Device]],
+    where: Embedded,
+    monitor: Callable[[can.Message], None] | None,
+) -> Lockstep:
+    """The axes and ``where``'s devices on a virtual bus, in lockstep; the scheduler after."""
+    hosts = supervisor.hosts
+    channel = where.channel or unique_virtual_channel("run" if len(hosts) == 1 else "axes")
+    starts = [
+        [f for e in where.ecus for f in e.start(0.0)],
+        [f for d in devices for n in d for f in n.start()],
+    ]
+    # Two buses whatever the number of axes, and one per other device: the ECUs' and one that
+    # the hosts share with their dynamometers, which need only the ECUs' frames (python-can's
+    # virtual bus copies every frame once per other bus).
+    with virtual_buses(channel, 2 + len(where.others)) as buses:
+        if len(hosts) == 1:
+            clock = where.clocks[0]
+            done: Callable[[], bool] = lambda: hosts[0].done  # noqa: E731
+            sched = Lockstep(
+                buses,
+                [where.ecus[0], (hosts[0], *devices[0]), *where.others],
+                timestamp=clock,
+                monitor=monitor,
+                node_clock=clock,
+                pacer=where.ecus[0],
+            )
+        else:
+            # Each axis is paced by its own ECU and sees its own ECU's time, so that, with the
+            # same seeds, an axis puts the same frames on the bus as it would alone.
+            pacers = [OnAxisClock(e, c) for e, c in zip(where.ecus, where.clocks, strict=True)]
+            served = [
+                OnAxisClock(n, c)
+                for host, axis, c in zip(hosts, devices, where.clocks, strict=True)
+                for n in (host, *axis)
+            ]
+            clocks = where.clocks
+
+            def latest() -> float:
+                return max(c() for c in clocks)
+
+            done = supervisor.poll
+            sched = Lockstep(
+                buses,
+                [pacers, served, *where.others],
+                timestamp=latest,
+                monitor=monitor,
+                node_clock=latest,
+                pacers=pacers,
+                axis_of=axis_index([h.config.node_id for h in hosts]),
+            )
+        sched.start([*starts, *([] for _ in where.others)])
+        try:
+            with interrupts_between_rounds() as interrupted:
+                sched.run(lambda: interrupted() or done())
+            if interrupted():
+                raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            supervisor.abort()
+            sched.wind_down(lambda: all(h.done for h in hosts), STOP_GRACE_S)
+            raise
+    return sched
+
+
+def _serve_bus(
+    supervisor: AxesSupervisor,
+    devices: list[Device],
+    where: OnBus,
+    monitor: Callable[[can.Message], None] | None,
+    say: Callable[[str], None],
+) -> None:
+    """The hosts (and ``devices``) on the bus of ``where`` in real time until every axis is
+    done; the bus shut down after."""
+    hosts = supervisor.hosts
+    options = (where.interface, where.channel, where.bitrate, where.fd or None, where.data_bitrate)
+    bus = open_bus(*options, **where.options)
+    config = resolve_config(*options, **where.options)
+    say(f"bus: {config.get('interface')} {config.get('channel')}")
+    try:
+        try:
+            # The host takes the lowest core, an ECU simulated on this machine the highest.
+            with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
+                say(f"real time: {', '.join(applied.values())}")
+                run_realtime(
+                    bus,
+                    [*hosts, *devices],
+                    REALTIME_TICK_S,
+                    supervisor.poll,
+                    first_frames=[f for d in devices for f in d.start()],
+                    monitor=monitor,
+                    spin_s=where.spin_s,
+                    rx_period_s=hosts[0].config.T_s if where.spin_s else None,
+                )
+        except BUS_ERRORS:
+            # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches
+            # the power stage off anyway when the commands stop), then let the caller report.
+            for frame in (f for host in hosts for f in host.stop_request()):
+                try:
+                    bus.send(to_message(frame, time.time()))
+                except BUS_ERRORS:
+                    break
+            raise
+        except KeyboardInterrupt:
+            say("interrupted: switching the power stage off")
+            supervisor.abort()
+            deadline = time.monotonic() + STOP_GRACE_S
+            run_realtime(
+                bus,
+                hosts,
+                REALTIME_TICK_S,
+                lambda: all(h.done for h in hosts) or time.monotonic() > deadline,
+                monitor=monitor,
+            )
+            raise
+    finally:
+        # A bus that already failed may fail to close too: the caller reports the first error.
+        with suppress(*BUS_ERRORS):
+            bus.shutdown()
+
+
+class OnAxisClock:
+    """A node of one axis, handed its own ECU's time (t_k) whatever the scheduler's clock.
+
+    Axes on one lockstep bus advance in the same rounds while their frames flow, but one whose
+    command was lost waits for its deadline alone: each axis's timeouts then stay what they
+    would be on a bus of its own.
+    """
+
+    def __init__(self, node: Node, clock: Callable[[], float]) -> None:
+        self.node = node
+        self.clock = clock
+        self._deadline: Callable[[float], list[Frame]] | None = getattr(node, "deadline", None)
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """A frame, at the axis's time."""
+        return self.node.on_frame(arbitration_id, data, self.clock())
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes, the axis's time."""
+        return self.node.tick(self.clock())
+
+    def deadline(self, now: float) -> list[Frame]:
+        """The axis's pacing ECU: no answer will come this period."""
+        assert self._deadline is not None
+        return self._deadline(self.clock())
+
+
+def axis_index(node_ids: Sequence[int]) -> Callable[[int], int | None]:
+    """The position in ``node_ids`` of the axis a frame identifier belongs to (any message of
+    the protocol for that node), or None for another device's frame."""
+    index = {
+        frame_id(layout.message_type, node): i
+        for i, node in enumerate(node_ids)
+        for layout in LAYOUT_OF.values()
+    }
+    return index.get
