@@ -115,6 +115,21 @@ class Decoded(NamedTuple):
     counter: int
 
 
+class Checked(NamedTuple):
+    """A frame that passed the codec's checks, not decoded (``Receiver.verify``).
+
+    Attributes
+    ----------
+    node : int
+        Node id from the arbitration ID, 1..15.
+    counter : int
+        E2E alive counter, 0..15, or ``NO_COUNTER`` (-1) for a message without E2E.
+    """
+
+    node: int
+    counter: int
+
+
 @dataclass(frozen=True, slots=True)
 class SignalLayout:
     """One signal as the codec uses it, read from the DBC.
@@ -426,9 +441,9 @@ def _generate(layout: MessageLayout) -> str:
         lines.append("    return fid, body")
 
     # Decoding: length, then CRC over the raw bytes, then one struct call for every field.
+    lines += ["", ""]
+    decode_at = len(lines)
     lines += [
-        "",
-        "",
         f"def _decode_{name}(fid, data):",
         f"    if len(data) != {layout.dlc}:",
         "        return _LENGTH",
@@ -479,10 +494,15 @@ def _generate(layout: MessageLayout) -> str:
     # The instance is built as pickle does, through object.__new__ and the slot descriptors:
     # a frozen dataclass's __init__ goes through object.__setattr__ per field and costs twice
     # as much. The message classes have no __post_init__, so the result is the same object.
+    # Checking: the same tests (length, CRC, enumerations), without building the message.
+    checks = lines[decode_at:]
+    checks[0] = f"def _check_{name}(fid, data):"
+    checks.append(f"    return _Checked(fid & {NODE_MASK}, {counter_expr})")
     lines.append(f"    o = _new(_CLS_{name})")
     for f in fields(layout.cls):
         lines.append(f"    _SET_{name}_{f.name}(o, {values[f.name]})")
     lines.append(f"    return _Decoded(o, fid & {NODE_MASK}, {counter_expr})")
+    lines += ["", "", *checks]
     return "\n".join(lines) + "\n"
 
 
@@ -496,17 +516,25 @@ def _int_range(s: SignalLayout) -> tuple[int, int]:
 
 _Encoder = Callable[[Any, int, int], tuple[int, bytes]]
 _Decoder = Callable[[int, Any], Decoded | Rejection]
+_Checker = Callable[[int, Any], Checked | Rejection]
 
 
 def _compile(
     db: Database,
-) -> tuple[dict[str, MessageLayout], dict[type, _Encoder], list[_Decoder | None], dict[str, str]]:
+) -> tuple[
+    dict[str, MessageLayout],
+    dict[type, _Encoder],
+    list[_Decoder | None],
+    list[_Checker | None],
+    dict[str, str],
+]:
     classes = {cls.__name__: cls for cls in MESSAGE_CLASSES}
     if {m.name for m in db.messages} != set(classes):
         raise ValueError("DBC messages and message classes differ")
     layouts: dict[str, MessageLayout] = {}
     encoders: dict[type, _Encoder] = {}
     decoders: list[_Decoder | None] = [None] * ((MAX_STANDARD_ID >> NODE_BITS) + 1)
+    checkers: list[_Checker | None] = [None] * len(decoders)
     sources: dict[str, str] = {}
     for msg in db.messages:
         cls = classes[msg.name]
@@ -523,6 +551,7 @@ def _compile(
             "_CRC": Rejection.CRC,
             "_VALUE": Rejection.VALUE,
             "_Decoded": Decoded,
+            "_Checked": Checked,
             f"_CLS_{msg.name}": cls,
             "_new": object.__new__,
             f"_PACK_{msg.name}": struct.Struct("<" + (codes[1:] if layout.e2e else codes)).pack,
@@ -545,8 +574,9 @@ def _compile(
         layouts[msg.name] = layout
         encoders[cls] = namespace[f"_encode_{msg.name}"]
         decoders[layout.message_type] = namespace[f"_decode_{msg.name}"]
+        checkers[layout.message_type] = namespace[f"_check_{msg.name}"]
         sources[msg.name] = source
-    return layouts, encoders, decoders, sources
+    return layouts, encoders, decoders, checkers, sources
 
 
 # CRC register after each possible data ID (= arbitration ID), and every one-byte ``bytes``.
@@ -556,8 +586,10 @@ _BYTE: tuple[bytes, ...] = tuple(bytes((i,)) for i in range(256))
 DATABASE: Database = load_database()
 """The shipped DBC (node 1), loaded once; treat as read-only."""
 
-_layouts, _ENCODERS, _decoder_list, _SOURCES = _compile(DATABASE)
+_layouts, _ENCODERS, _decoder_list, _checker_list, _SOURCES = _compile(DATABASE)
 _DECODERS: tuple[_Decoder | None, ...] = tuple(_decoder_list)
+_CHECKERS: tuple[_Checker | None, ...] = tuple(_checker_list)
+_LAYOUT_OF_TYPE: dict[int, MessageLayout] = {v.message_type: v for v in _layouts.values()}
 
 LAYOUTS: Mapping[str, MessageLayout] = MappingProxyType(_layouts)
 """Every message's layout by name, as read from the DBC."""
@@ -746,11 +778,34 @@ class Receiver:
             The frame if accepted; None if foreign or rejected (see ``foreign``, ``rejected``
             and ``last``).
         """
+        return self._take(arbitration_id, data, is_extended_id, _DECODERS)
+
+    def verify(self, arbitration_id: int, data: bytes | bytearray | memoryview) -> bool:
+        """Take one frame from the bus as ``receive`` does, checks and counts included, without
+        decoding it: for a node that needs only to know that a frame came, and how many of
+        its kind were lost (``last``). Never raises.
+
+        Returns
+        -------
+        bool
+            Whether the frame was accepted.
+        """
+        return self._take(arbitration_id, data, False, _CHECKERS) is not None
+
+    def _take(
+        self,
+        arbitration_id: int,
+        data: bytes | bytearray | memoryview,
+        is_extended_id: bool,
+        table: tuple[_Decoder | None, ...] | tuple[_Checker | None, ...],
+    ) -> Any:
+        """``receive`` and ``verify``, with ``table``'s decoders or checkers: the accepted
+        ``Decoded`` or ``Checked``, or None."""
         # Filter before decoding: other devices' traffic is neither decoded nor checked.
         if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
             self.foreign["extended_id"] += 1
             return None
-        decoder = _DECODERS[arbitration_id >> NODE_BITS]
+        decoder = table[arbitration_id >> NODE_BITS]
         if decoder is None or not arbitration_id & NODE_MASK:
             self.foreign["unknown_id"] += 1
             return None
@@ -767,7 +822,7 @@ class Receiver:
         if decoded.counter != NO_COUNTER:
             check = self._checks.get(arbitration_id)
             if check is None:
-                layout = LAYOUT_OF[type(decoded.message)]
+                layout = _LAYOUT_OF_TYPE[arbitration_id >> NODE_BITS]
                 check = self._checks[arbitration_id] = e2e.CounterCheck(layout.max_delta)
             verdict = check.check(decoded.counter)
             self.last = verdict

@@ -10,8 +10,8 @@ values saturate on encode (``codec.encode``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TypeAlias
+from dataclasses import MISSING, dataclass, fields
+from typing import Any, TypeAlias
 
 from .values import Fault, HostState, Request, State
 
@@ -319,3 +319,35 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     LoadCommand,
 )
 """Every message class; each class name is its DBC message name."""
+
+
+def _direct_init(cls: type) -> None:
+    """Replace a frozen slotted dataclass's ``__init__`` with one that stores each field
+    through its slot descriptor, with the same parameters and defaults.
+
+    The dataclass's own ``__init__`` goes through ``object.__setattr__`` per field (that is how
+    a frozen class gets past its own ``__setattr__``) and costs about 1.6x as much; a message is
+    built for every frame sent. The classes have no ``__post_init__``: the object is the same.
+    """
+    params, body = [], []
+    namespace: dict[str, Any] = {}
+    for f in fields(cls):
+        namespace[f"_set_{f.name}"] = getattr(cls, f.name).__set__
+        if f.default is MISSING:
+            params.append(f.name)
+        else:
+            namespace[f"_default_{f.name}"] = f.default
+            params.append(f"{f.name}=_default_{f.name}")
+        body.append(f"    _set_{f.name}(self, {f.name})")
+    source = f"def __init__(self, {', '.join(params)}):\n" + "\n".join(body) + "\n"
+    exec(compile(source, f"<can_protocol.messages:{cls.__name__}>", "exec"), namespace)
+    init = namespace["__init__"]
+    original = vars(cls)["__init__"]
+    init.__qualname__ = original.__qualname__
+    init.__doc__ = original.__doc__
+    init.__annotations__ = dict(original.__annotations__)
+    cls.__init__ = init  # type: ignore[misc]
+
+
+for _cls in MESSAGE_CLASSES:
+    _direct_init(_cls)

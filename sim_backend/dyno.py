@@ -11,7 +11,17 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from can_protocol import E2EResult, Feedback, Frame, LoadCommand, Receiver, Status, encode
+from can_protocol import (
+    LAYOUT_OF,
+    E2EResult,
+    Feedback,
+    Frame,
+    LoadCommand,
+    Receiver,
+    Status,
+    encode,
+    frame_id,
+)
 from can_protocol.values import State
 
 
@@ -33,6 +43,7 @@ class DynoNode:
         self.T_s = T_s
         self.node_id = node_id
         self.rx = Receiver(node_id, accept=(Feedback, Status))
+        self._feedback_id = frame_id(LAYOUT_OF[Feedback].message_type, node_id)
         self._enabled = False
         self._k = -1
         self._k0 = -1
@@ -51,12 +62,15 @@ class DynoNode:
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Follow Status and Feedback; return a LoadCommand when the load changes."""
         del now
-        decoded = self.rx.receive(arbitration_id, data)
-        if decoded is None:
+        # A Feedback only counts a period: checked (CRC, alive counter), never decoded.
+        if arbitration_id != self._feedback_id:
+            decoded = self.rx.receive(arbitration_id, data)
+            if decoded is not None:
+                msg = decoded.message
+                assert isinstance(msg, Status)
+                self._enabled = msg.state == State.OPERATION_ENABLED
             return []
-        msg = decoded.message
-        if isinstance(msg, Status):
-            self._enabled = msg.state == State.OPERATION_ENABLED
+        if not self.rx.verify(arbitration_id, data):
             return []
         last = self.rx.last
         self._k += 1 + (last.lost if isinstance(last, E2EResult) else 0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from typing import Any
 
@@ -351,3 +352,62 @@ def test_receiver_checks_counters_per_node() -> None:
 def test_generated_source_is_readable() -> None:
     source = codec.generated_source("Feedback")
     assert "def _encode_Feedback" in source and "def _decode_Feedback" in source
+
+
+def receiver_state(rx: codec.Receiver) -> tuple[Any, ...]:
+    return (rx.accepted, rx.lost, rx.rejections, rx.last, dict(rx.rejected), dict(rx.foreign))
+
+
+# A frame: a message of the protocol (its counter, its node), then how to spoil it.
+frame_plans = st.tuples(
+    any_message,
+    st.integers(0, 15),
+    st.sampled_from([1, 2]),
+    st.sampled_from(["none", "crc", "length", "extended", "random"]),
+    st.binary(min_size=8, max_size=8),
+)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(frame_plans, max_size=30), st.sampled_from([None, (Feedback, Status)]))
+def test_verify_takes_every_frame_as_receive_does(
+    plans: list[tuple[Message, int, int, str, bytes]], accept: tuple[type, ...] | None
+) -> None:
+    """The same verdicts, counts and ``last``, frame by frame, as decoding would give."""
+    decoding, checking = codec.Receiver(1, accept), codec.Receiver(1, accept)
+    for message, counter, node, spoil, raw in plans:
+        fid, data = codec.encode(message, counter, node)
+        if spoil == "crc":
+            data = bytes([data[0] ^ 0x10]) + data[1:]
+        elif spoil == "length":
+            data = data[:-1]
+        elif spoil == "extended":
+            fid |= EXTENDED_FLAG
+        elif spoil == "random":
+            data = raw[: len(data)]
+        accepted = decoding.receive(fid, data) is not None
+        assert checking.verify(fid, data) is accepted
+        assert receiver_state(checking) == receiver_state(decoding)
+
+
+@pytest.mark.parametrize("cls", MESSAGE_CLASSES)
+def test_messages_are_built_as_their_dataclass_declares(cls: type) -> None:
+    """The messages' direct ``__init__``: the fields' parameters, in order, with defaults."""
+    fields = dataclasses.fields(cls)
+    params = inspect.signature(cls).parameters
+    assert list(params) == [f.name for f in fields]
+    for f in fields:
+        assert params[f.name].default is f.default or (
+            f.default is dataclasses.MISSING and params[f.name].default is inspect.Parameter.empty
+        )
+    values = list(range(1, len(fields) + 1))
+    by_position, by_name = (
+        cls(*values),
+        cls(**{f.name: v for f, v in zip(fields, values, strict=True)}),
+    )
+    assert by_position == by_name
+    assert [getattr(by_position, f.name) for f in fields] == values
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(by_position, fields[0].name, 0)
+    with pytest.raises(TypeError):
+        cls(*values, 0)

@@ -8,16 +8,19 @@ from dataclasses import replace
 import can
 import pytest
 
+from can_protocol import EXTENDED_FLAG
 from drive.params import TABLE_1
 from drive.presets import PRESETS
-from drive.runtime.bus import unique_virtual_channel
-from drive.runtime.runner import Frame, FrameMessage, run_realtime, to_message
+from drive.runtime.bus import unique_virtual_channel, virtual_buses
+from drive.runtime.runner import Frame, FrameMessage, _reader, run_realtime, to_message
 from sim_backend.bus_run import make_nodes, run_lockstep
 from sim_backend.echo import PING_ID, PONG_ID, EchoNode
 from sim_backend.perf import PingNode, shuttle
 from sim_backend.scenarios import PAPER_SCENARIOS
 
 # -- FrameMessage ----------------------------------------------------------------------------
+
+SLOTS = [n for n in can.Message.__slots__ if n != "__weakref__"]
 
 
 def test_frame_message_deep_copy_is_complete_and_independent() -> None:
@@ -26,10 +29,25 @@ def test_frame_message_deep_copy_is_complete_and_independent() -> None:
     dup = copy.deepcopy(msg)
     assert type(dup) is FrameMessage and dup is not msg
     assert dup.equals(msg, timestamp_delta=0.0)  # every field, the channel included
+    assert [getattr(dup, n) for n in SLOTS] == [getattr(msg, n) for n in SLOTS]
     dup.data[0] = 0xFF
     assert msg.data[0] == 0  # the payload was copied, not shared
     # The same copy as python-can's own, only cheaper.
     assert can.Message.__deepcopy__(msg, {}).equals(msg.__deepcopy__({}), timestamp_delta=0.0)
+
+
+@pytest.mark.parametrize("fid", [0x123, 0x18FF_0001 | EXTENDED_FLAG])
+def test_to_message_builds_what_can_message_builds(fid: int) -> None:
+    extended = fid >= EXTENDED_FLAG
+    want = can.Message(
+        arbitration_id=fid & ~EXTENDED_FLAG,
+        data=b"\x01\x02\x03",
+        is_extended_id=extended,
+        timestamp=2.5,
+    )
+    got = to_message((fid, b"\x01\x02\x03"), 2.5)
+    assert got.equals(want, timestamp_delta=0.0)
+    assert [getattr(got, n) for n in SLOTS] == [getattr(want, n) for n in SLOTS]
 
 
 def test_virtual_bus_delivers_frame_messages_unchanged() -> None:
@@ -45,6 +63,21 @@ def test_virtual_bus_delivers_frame_messages_unchanged() -> None:
     assert got is not None and isinstance(got, FrameMessage)
     assert (got.arbitration_id, bytes(got.data), got.timestamp) == (0x21, b"\x01\x02\x03", 2.0)
     assert not got.is_extended_id and got.is_rx
+
+
+@pytest.mark.parametrize("filtered", [False, True])
+def test_the_lockstep_reads_a_virtual_bus_as_recv_would(filtered: bool) -> None:
+    """Past ``recv`` on a bus without filters; through it, filters applied, on one with."""
+    with virtual_buses(unique_virtual_channel("filters"), 2) as (a, b):
+        if filtered:
+            b.set_filters([{"can_id": 0x10, "can_mask": 0x7FF, "extended": False}])
+        read = _reader(b)
+        heard = []
+        for fid in (0x10, 0x20):
+            a.send(to_message((fid, b"\x01"), 0.0))
+            msg = read(0.0)[0]
+            heard.append(None if msg is None else msg.arbitration_id)
+    assert heard == ([0x10, None] if filtered else [0x10, 0x20])
 
 
 # -- run_realtime: when it polls and when it blocks ------------------------------------------

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 from can_protocol.codec import Frame
 from can_protocol.dbc import EXTENDED_FLAG
@@ -98,33 +99,37 @@ class Segment:
         return out
 
 
+_new = object.__new__
+
+
 class FrameMessage(can.Message):
-    """A ``can.Message`` with a deep copy five times cheaper, and as deep.
+    """A ``can.Message`` with a deep copy fifteen times cheaper, and as deep.
 
     python-can's virtual bus deep-copies every frame for every other bus on the channel, and
     ``can.Message.__deepcopy__`` copies the payload through ``copy.deepcopy``'s generic reduce
     protocol: about 4 us of a frame's 5 us trip. The payload is a bytearray of ints, so
-    ``bytearray(data)`` is already a complete copy.
+    ``bytearray(data)`` is already a complete copy; the other attributes are immutable. The
+    copy sets the attributes itself: ``can.Message.__init__``'s keyword arguments cost more
+    than the assignments.
     """
 
     __slots__ = ()
 
     def __deepcopy__(self, memo: dict[int, object] | None) -> FrameMessage:
-        return FrameMessage(
-            timestamp=self.timestamp,
-            arbitration_id=self.arbitration_id,
-            is_extended_id=self.is_extended_id,
-            is_remote_frame=self.is_remote_frame,
-            is_error_frame=self.is_error_frame,
-            channel=self.channel,
-            dlc=self.dlc,
-            data=bytearray(self.data),
-            is_fd=self.is_fd,
-            is_rx=self.is_rx,
-            bitrate_switch=self.bitrate_switch,
-            error_state_indicator=self.error_state_indicator,
-            check=False,
-        )
+        m: FrameMessage = _new(FrameMessage)
+        m.timestamp = self.timestamp
+        m.arbitration_id = self.arbitration_id
+        m.is_extended_id = self.is_extended_id
+        m.is_remote_frame = self.is_remote_frame
+        m.is_error_frame = self.is_error_frame
+        m.channel = self.channel
+        m.dlc = self.dlc
+        m.data = bytearray(self.data)
+        m.is_fd = self.is_fd
+        m.is_rx = self.is_rx
+        m.bitrate_switch = self.bitrate_switch
+        m.error_state_indicator = self.error_state_indicator
+        return m
 
 
 def frame_id_of(msg: can.Message) -> int:
@@ -134,16 +139,49 @@ def frame_id_of(msg: can.Message) -> int:
 
 
 def to_message(frame: Frame, timestamp: float) -> can.Message:
-    """A python-can message for a frame (classic CAN; extended when ``EXTENDED_FLAG`` is set)."""
-    fid = frame[0]
-    extended = fid >= EXTENDED_FLAG
-    return FrameMessage(
-        arbitration_id=fid & ~EXTENDED_FLAG if extended else fid,
-        data=frame[1],
-        is_extended_id=extended,
-        timestamp=timestamp,
-        check=False,
-    )
+    """A python-can message for a frame (classic CAN; extended when ``EXTENDED_FLAG`` is set).
+
+    What ``can.Message(arbitration_id=..., data=..., is_extended_id=..., timestamp=...)``
+    makes, with the attributes set directly (see ``FrameMessage``): it is built for every
+    frame sent.
+    """
+    fid, data = frame
+    m: FrameMessage = _new(FrameMessage)
+    m.timestamp = timestamp
+    if fid >= EXTENDED_FLAG:
+        m.arbitration_id = fid & ~EXTENDED_FLAG
+        m.is_extended_id = True
+    else:
+        m.arbitration_id = fid
+        m.is_extended_id = False
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.data = bytearray(data)
+    m.dlc = len(m.data)
+    m.is_fd = False
+    m.is_rx = True
+    m.bitrate_switch = False
+    m.error_state_indicator = False
+    return m
+
+
+def _reader(bus: can.BusABC) -> Callable[[float], tuple[can.Message | None, bool]]:
+    """The read of ``bus`` as ``BusABC._recv_internal`` does it: (message or None, filtered).
+
+    On a virtual bus without filters that is the bus's own ``_recv_internal``, which
+    ``BusABC.recv`` would call: ``recv`` adds the clock read, the filter test and a log call
+    per frame, a third of a lockstep frame's read. Any other bus is read through ``recv``.
+    """
+    if isinstance(bus, VirtualBus) and bus.filters is None:
+        internal: Callable[[float], tuple[can.Message | None, bool]] = bus._recv_internal
+        return internal
+    recv = bus.recv
+
+    def read(timeout: float) -> tuple[can.Message | None, bool]:
+        return recv(timeout), True
+
+    return read
 
 
 CAN_ERR_BUSOFF = 0x40
@@ -282,7 +320,7 @@ class Lockstep:
         for i, (send, group) in enumerate(groups):
             on_frames = tuple(node.on_frame for node in group)
             ticks = tuple(node.tick for node in group)
-            served.append((i, self.buses[i].recv, send, on_frames, ticks))
+            served.append((i, _reader(self.buses[i]), send, on_frames, ticks))
             if self.pacer is not None and self.pacer in group:
                 pacer = (self.pacer.deadline, send)
         axes = [(p.deadline, self._sender_of(p, groups)) for p in self.pacers]
@@ -298,7 +336,7 @@ class Lockstep:
                 now = node_clock()
                 while pending[i]:
                     pending[i] -= 1
-                    msg = recv(0.0)
+                    msg = recv(0.0)[0]
                     if msg is None:  # someone else read it: nothing more is queued
                         pending[i] = 0
                         break
