@@ -1,0 +1,129 @@
+"""The lockstep's time per period, this checkout against an earlier commit, in one run.
+
+On a shared machine the same measurement moves by tens of percent from one minute to the next,
+so a before/after comparison is only fair when both are measured together: this script
+extracts ``--base`` (a git revision) into a temporary directory and runs both trees in
+alternation, each run in a fresh process. Each run measures, one after the other, the layers of
+``drive bench loop``'s in-situ breakdown on the paper's load step: the controller and the plant
+alone (the in-process loop), the nodes with frames handed from node to node (codec, E2E,
+supervision, ECU, dynamometer; no bus), and the whole stack on python-can's virtual bus.
+Medians over ``--repeats`` runs, in CPU time of the process (less disturbed by other processes
+than the wall clock, which is reported too).
+
+    .venv/bin/python benchmarks/lockstep_ab.py --base d7c8356 --repeats 9 --duration 0.5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+from dataclasses import replace
+from drive.params import TABLE_1
+from drive.presets import PRESETS
+from sim_backend.bus_run import make_nodes, run_lockstep
+from sim_backend.closed_loop import run_in_process
+from sim_backend.perf import shuttle
+from sim_backend.scenarios import PAPER_SCENARIOS
+
+duration = float(sys.argv[2])
+sc = replace(PAPER_SCENARIOS["load_step"], duration=duration)
+cfg = PRESETS["improved"]
+run_lockstep(replace(sc, duration=0.05), cfg, TABLE_1)  # imports and caches warm
+
+
+def timed(fn):
+    w, c = time.perf_counter(), time.process_time()
+    result = fn()
+    return result, time.perf_counter() - w, time.process_time() - c
+
+
+out = {}
+_, w, c = timed(lambda: run_in_process(sc, cfg, TABLE_1))
+n = round(duration / 1e-4)  # the in-process loop has no handshake
+out["maths"] = [w / n * 1e6, c / n * 1e6]
+n, w, c = timed(lambda: shuttle(make_nodes(sc, cfg, TABLE_1)))
+out["nodes"] = [w / n * 1e6, c / n * 1e6]
+res, w, c = timed(lambda: run_lockstep(sc, cfg, TABLE_1))
+out["stack"] = [w / res.periods * 1e6, c / res.periods * 1e6]
+print(json.dumps(out))
+"""
+
+
+def run_once(tree: Path, duration: float) -> dict[str, list[float]]:
+    """One child process's three runs, us per period as [wall, cpu] by layer."""
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, str(tree), str(duration)],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=tempfile.gettempdir(),  # not the checkout: its modules must come from ``tree``
+    )
+    result: dict[str, list[float]] = json.loads(out.stdout)
+    return result
+
+
+def summary(runs: list[dict[str, list[float]]], clock: int) -> dict[str, float]:
+    """Medians of the layers, us per period (``clock``: 0 wall, 1 CPU)."""
+
+    def med(key: str) -> float:
+        return statistics.median(r[key][clock] for r in runs)
+
+    maths, nodes, stack = med("maths"), med("nodes"), med("stack")
+    return {
+        "control_and_plant_us": round(maths, 1),
+        "codec_e2e_nodes_us": round(nodes - maths, 1),
+        "bus_and_scheduler_us": round(stack - nodes, 1),
+        "period_us": round(stack, 1),
+        "periods_per_s": round(1e6 / stack),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--base", required=True, help="git revision to compare against")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--duration", type=float, default=0.5, help="simulated s per run")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = Path(tmp) / "base.tar"
+        subprocess.run(
+            ["git", "-C", str(ROOT), "archive", "-o", str(archive), args.base], check=True
+        )
+        base = Path(tmp) / "base"
+        with tarfile.open(archive) as tar:
+            tar.extractall(base, filter="data")
+        trees = {"base": base, "this": ROOT}
+        runs: dict[str, list[dict[str, list[float]]]] = {name: [] for name in trees}
+        for i in range(args.repeats):
+            # Alternate the order, so that neither tree always runs first.
+            for name in trees if i % 2 == 0 else reversed(list(trees)):
+                runs[name].append(run_once(trees[name], args.duration))
+    report = {name: {"cpu": summary(r, 1), "wall": summary(r, 0)} for name, r in runs.items()}
+    speed_up = {
+        clock: round(
+            report["this"][clock]["periods_per_s"] / report["base"][clock]["periods_per_s"], 3
+        )
+        for clock in ("cpu", "wall")
+    }
+    print(
+        json.dumps(
+            {"base_revision": args.base, "repeats": args.repeats, **report, "speed_up": speed_up},
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
