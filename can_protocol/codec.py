@@ -736,7 +736,7 @@ class Receiver:
 
     __slots__ = (
         "_accept",
-        "_checks",
+        "_routes",
         "accepted",
         "foreign",
         "last",
@@ -752,7 +752,10 @@ class Receiver:
         self.node = None if node is None else check_node(node)
         classes = MESSAGE_CLASSES if accept is None else tuple(accept)
         self._accept = frozenset(LAYOUT_OF[c].message_type for c in classes)
-        self._checks: dict[int, e2e.CounterCheck] = {}
+        # What to do with each standard identifier seen so far: the foreign kind to count, or
+        # the message type with its alive-counter check (None without E2E). Decided once per
+        # identifier, not per frame.
+        self._routes: dict[int, str | tuple[int, e2e.CounterCheck | None]] = {}
         self.rejected: dict[str, int] = dict.fromkeys(REJECTION_KEYS, 0)
         self.foreign: dict[str, int] = dict.fromkeys(FOREIGN_KEYS, 0)
         self.accepted = 0
@@ -762,7 +765,19 @@ class Receiver:
 
     def reset(self) -> None:
         """Forget every alive counter (the next frame of each message resynchronises)."""
-        self._checks.clear()
+        self._routes.clear()
+
+    def _route(self, arbitration_id: int) -> str | tuple[int, e2e.CounterCheck | None]:
+        """The route of a standard identifier (see ``_routes``)."""
+        message_type = arbitration_id >> NODE_BITS
+        if _DECODERS[message_type] is None or not arbitration_id & NODE_MASK:
+            return "unknown_id"
+        if message_type not in self._accept or (
+            self.node is not None and arbitration_id & NODE_MASK != self.node
+        ):
+            return "not_addressed"
+        layout = _LAYOUT_OF_TYPE[message_type]
+        return message_type, e2e.CounterCheck(layout.max_delta) if layout.e2e else None
 
     def receive(
         self,
@@ -805,25 +820,22 @@ class Receiver:
         if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
             self.foreign["extended_id"] += 1
             return None
-        decoder = table[arbitration_id >> NODE_BITS]
-        if decoder is None or not arbitration_id & NODE_MASK:
-            self.foreign["unknown_id"] += 1
+        route = self._routes.get(arbitration_id)
+        if route is None:
+            route = self._routes[arbitration_id] = self._route(arbitration_id)
+        if isinstance(route, str):
+            self.foreign[route] += 1
             return None
-        if (arbitration_id >> NODE_BITS) not in self._accept or (
-            self.node is not None and arbitration_id & NODE_MASK != self.node
-        ):
-            self.foreign["not_addressed"] += 1
-            return None
+        message_type, check = route
+        decoder = table[message_type]
+        assert decoder is not None
         result = decoder(arbitration_id, data)
         if isinstance(result, Rejection):
             self._reject(result)
             return None
         decoded = result
         if decoded.counter != NO_COUNTER:
-            check = self._checks.get(arbitration_id)
-            if check is None:
-                layout = _LAYOUT_OF_TYPE[arbitration_id >> NODE_BITS]
-                check = self._checks[arbitration_id] = e2e.CounterCheck(layout.max_delta)
+            assert check is not None  # a message with an alive counter has E2E
             verdict = check.check(decoded.counter)
             self.last = verdict
             # Identity first: ``accepted`` hashes an Enum, which costs a Python call.

@@ -411,3 +411,15 @@ def test_messages_are_built_as_their_dataclass_declares(cls: type) -> None:
         setattr(by_position, fields[0].name, 0)
     with pytest.raises(TypeError):
         cls(*values, 0)
+
+
+def test_receiver_reset_resynchronises_every_counter_and_keeps_its_filters() -> None:
+    tx = codec.Transmitter(node=1)
+    rx = codec.Receiver(node=1, accept=[Feedback])
+    frames = [tx.encode(Feedback(0.0, 0.0, k)) for k in range(8)]
+    assert rx.receive(*frames[0]) is not None
+    assert rx.receive(*frames[7]) is None  # a jump of 7: wrong sequence
+    rx.reset()
+    assert rx.receive(*frames[7]) is not None and rx.last is e2e.RESULT_INITIAL
+    assert rx.receive(*tx.encode(Status(State.FAULT, Fault.NONE, 0.0, 0))) is None
+    assert rx.foreign["not_addressed"] == 1 and rx.rejected["counter"] == 1
