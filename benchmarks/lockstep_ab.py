@@ -7,8 +7,9 @@ alternation, each run in a fresh process. Each run measures, one after the other
 ``drive bench loop``'s in-situ breakdown on the paper's load step: the controller and the plant
 alone (the in-process loop), the nodes with frames handed from node to node (codec, E2E,
 supervision, ECU, dynamometer; no bus), and the whole stack on python-can's virtual bus.
-Medians over ``--repeats`` runs, in CPU time of the process (less disturbed by other processes
-than the wall clock, which is reported too).
+Medians over ``--repeats`` runs, in CPU time of the measuring thread (``time.thread_time``:
+less disturbed by other processes than the wall clock, which is reported too; not the
+process's, which counts numpy's helper threads as well).
 
     .venv/bin/python benchmarks/lockstep_ab.py --base d7c8356 --repeats 9 --duration 0.5
 """
@@ -44,9 +45,9 @@ run_lockstep(replace(sc, duration=0.05), cfg, TABLE_1)  # imports and caches war
 
 
 def timed(fn):
-    w, c = time.perf_counter(), time.process_time()
+    w, c = time.perf_counter(), time.thread_time()
     result = fn()
-    return result, time.perf_counter() - w, time.process_time() - c
+    return result, time.perf_counter() - w, time.thread_time() - c
 
 
 out = {}

@@ -784,8 +784,12 @@ class Receiver:
         arbitration_id: int,
         data: bytes | bytearray | memoryview,
         is_extended_id: bool = False,
+        _codec: tuple[Any, ...] = _DECODERS,
     ) -> Decoded | None:
         """Take one frame from the bus. Never raises.
+
+        ``_codec`` is internal: ``verify`` passes the checkers that stand in for the decoders
+        (one function, not two copies of the filtering and E2E rules).
 
         Returns
         -------
@@ -793,29 +797,6 @@ class Receiver:
             The frame if accepted; None if foreign or rejected (see ``foreign``, ``rejected``
             and ``last``).
         """
-        return self._take(arbitration_id, data, is_extended_id, _DECODERS)
-
-    def verify(self, arbitration_id: int, data: bytes | bytearray | memoryview) -> bool:
-        """Take one frame from the bus as ``receive`` does, checks and counts included, without
-        decoding it: for a node that needs only to know that a frame came, and how many of
-        its kind were lost (``last``). Never raises.
-
-        Returns
-        -------
-        bool
-            Whether the frame was accepted.
-        """
-        return self._take(arbitration_id, data, False, _CHECKERS) is not None
-
-    def _take(
-        self,
-        arbitration_id: int,
-        data: bytes | bytearray | memoryview,
-        is_extended_id: bool,
-        table: tuple[_Decoder | None, ...] | tuple[_Checker | None, ...],
-    ) -> Any:
-        """``receive`` and ``verify``, with ``table``'s decoders or checkers: the accepted
-        ``Decoded`` or ``Checked``, or None."""
         # Filter before decoding: other devices' traffic is neither decoded nor checked.
         if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
             self.foreign["extended_id"] += 1
@@ -827,9 +808,7 @@ class Receiver:
             self.foreign[route] += 1
             return None
         message_type, check = route
-        decoder = table[message_type]
-        assert decoder is not None
-        result = decoder(arbitration_id, data)
+        result = _codec[message_type](arbitration_id, data)
         if isinstance(result, Rejection):
             self._reject(result)
             return None
@@ -848,6 +827,18 @@ class Receiver:
             self.last = e2e.RESULT_OK
         self.accepted += 1
         return decoded
+
+    def verify(self, arbitration_id: int, data: bytes | bytearray | memoryview) -> bool:
+        """Take one frame from the bus as ``receive`` does, checks and counts included, without
+        decoding it: for a node that needs only to know that a frame came, and how many of
+        its kind were lost (``last``). Never raises.
+
+        Returns
+        -------
+        bool
+            Whether the frame was accepted.
+        """
+        return self.receive(arbitration_id, data, False, _CHECKERS) is not None
 
     @property
     def ignored(self) -> int:
