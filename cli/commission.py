@@ -56,7 +56,7 @@ from drive.commission import (
 )
 from drive.commission.steps import refuse_unresolved
 from drive.motor_file import format_motor_file
-from drive.runtime.runner import run_realtime, to_message
+from drive.runtime.runner import run_realtime, to_message, wind_down_realtime
 from sim_backend.commission_run import commission_simulated
 
 STOP_GRACE_S = 0.5
@@ -118,8 +118,7 @@ def _run_remote(node: CommissionNode, bus: can.BusABC, done: Callable[[], bool])
         run_realtime(bus, [node], 1e-3, done)
     except KeyboardInterrupt:
         _send_now(bus, node.abort())
-        deadline = time.monotonic() + STOP_GRACE_S
-        run_realtime(bus, [node], 1e-3, lambda: node.done or time.monotonic() > deadline)
+        wind_down_realtime(bus, [node], lambda: node.done, STOP_GRACE_S)
         raise
 
 

@@ -41,7 +41,14 @@ from drive.runtime.bus import (
     virtual_buses,
 )
 from drive.runtime.realtime import realtime_process
-from drive.runtime.runner import Lockstep, Node, interrupts_between_rounds, run_realtime, to_message
+from drive.runtime.runner import (
+    Lockstep,
+    Node,
+    interrupts_between_rounds,
+    run_realtime,
+    to_message,
+    wind_down_realtime,
+)
 
 STOP_GRACE_S = 3.0
 """Wall clock an interrupted run gets to walk the ECUs' power stages off: a few hundred
@@ -307,13 +314,13 @@ def _serve_bus(
         except KeyboardInterrupt:
             say("interrupted: switching the power stage off")
             supervisor.abort()
-            deadline = time.monotonic() + STOP_GRACE_S
-            run_realtime(
+            wind_down_realtime(
                 bus,
                 hosts,
+                lambda: all(h.done for h in hosts),
+                STOP_GRACE_S,
                 REALTIME_TICK_S,
-                lambda: all(h.done for h in hosts) or time.monotonic() > deadline,
-                monitor=monitor,
+                monitor,
             )
             raise
     finally:

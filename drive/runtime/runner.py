@@ -512,6 +512,34 @@ def run_realtime(
                 next_tick += math.ceil((now - next_tick) / tick_period_s) * tick_period_s
 
 
+def wind_down_realtime(
+    bus: can.BusABC,
+    nodes: Sequence[Node],
+    done: Callable[[], bool],
+    grace_s: float,
+    tick_period_s: float = 1e-3,
+    monitor: Callable[[can.Message], None] | None = None,
+) -> bool:
+    """``run_realtime`` until ``done()`` (a node walking its peer to a safe state after an
+    interrupt or an error), for at most ``grace_s`` of wall clock, so that the way out never
+    hangs; ``Lockstep.wind_down`` on a real bus.
+
+    Returns
+    -------
+    bool
+        Whether ``done()`` became true in time.
+    """
+    deadline = time.monotonic() + grace_s
+    run_realtime(
+        bus,
+        nodes,
+        tick_period_s,
+        lambda: done() or time.monotonic() > deadline,
+        monitor=monitor,
+    )
+    return done()
+
+
 @contextmanager
 def interrupts_between_rounds() -> Iterator[Callable[[], bool]]:
     """Hold Ctrl-C and SIGTERM for the scheduler's next round instead of raising where they land.
