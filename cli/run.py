@@ -138,9 +138,6 @@ OnFaultOpt = Annotated[
 OUTCOME_RANK = ("completed", "stopped", "unstable", "fault")
 """Outcomes from best to worst: the top level of a several-axes run reports the worst axis."""
 
-"""What a failing bus raises: python-can's errors (bus-off, a send that fails) and the OS's
-(the interface went away)."""
-
 
 def injection_from_option(specs: list[str] | None) -> InjectionSpec:
     """The ``--inject`` options, or exit 2 with one line naming the bad one."""

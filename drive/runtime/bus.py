@@ -37,7 +37,8 @@ VCAN_SETUP = "modprobe vcan; ip link add dev {channel} type vcan; ip link set up
 
 
 BUS_ERRORS = (can.CanError, OSError)
-"""What a failing bus raises while it is used (python-can's errors, and the OS's beneath)."""
+"""What a failing bus raises: python-can's errors (bus-off, a send that fails) and the OS's
+(the interface went away)."""
 
 
 class BusOpenError(RuntimeError):
