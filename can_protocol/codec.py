@@ -115,6 +115,21 @@ class Decoded(NamedTuple):
     counter: int
 
 
+class Checked(NamedTuple):
+    """A frame that passed the codec's checks, not decoded (``Receiver.verify``).
+
+    Attributes
+    ----------
+    node : int
+        Node id from the arbitration ID, 1..15.
+    counter : int
+        E2E alive counter, 0..15, or ``NO_COUNTER`` (-1) for a message without E2E.
+    """
+
+    node: int
+    counter: int
+
+
 @dataclass(frozen=True, slots=True)
 class SignalLayout:
     """One signal as the codec uses it, read from the DBC.
@@ -426,9 +441,9 @@ def _generate(layout: MessageLayout) -> str:
         lines.append("    return fid, body")
 
     # Decoding: length, then CRC over the raw bytes, then one struct call for every field.
+    lines += ["", ""]
+    decode_at = len(lines)
     lines += [
-        "",
-        "",
         f"def _decode_{name}(fid, data):",
         f"    if len(data) != {layout.dlc}:",
         "        return _LENGTH",
@@ -479,10 +494,15 @@ def _generate(layout: MessageLayout) -> str:
     # The instance is built as pickle does, through object.__new__ and the slot descriptors:
     # a frozen dataclass's __init__ goes through object.__setattr__ per field and costs twice
     # as much. The message classes have no __post_init__, so the result is the same object.
+    # Checking: the same tests (length, CRC, enumerations), without building the message.
+    checks = lines[decode_at:]
+    checks[0] = f"def _check_{name}(fid, data):"
+    checks.append(f"    return _Checked(fid & {NODE_MASK}, {counter_expr})")
     lines.append(f"    o = _new(_CLS_{name})")
     for f in fields(layout.cls):
         lines.append(f"    _SET_{name}_{f.name}(o, {values[f.name]})")
     lines.append(f"    return _Decoded(o, fid & {NODE_MASK}, {counter_expr})")
+    lines += ["", "", *checks]
     return "\n".join(lines) + "\n"
 
 
@@ -496,17 +516,25 @@ def _int_range(s: SignalLayout) -> tuple[int, int]:
 
 _Encoder = Callable[[Any, int, int], tuple[int, bytes]]
 _Decoder = Callable[[int, Any], Decoded | Rejection]
+_Checker = Callable[[int, Any], Checked | Rejection]
 
 
 def _compile(
     db: Database,
-) -> tuple[dict[str, MessageLayout], dict[type, _Encoder], list[_Decoder | None], dict[str, str]]:
+) -> tuple[
+    dict[str, MessageLayout],
+    dict[type, _Encoder],
+    list[_Decoder | None],
+    list[_Checker | None],
+    dict[str, str],
+]:
     classes = {cls.__name__: cls for cls in MESSAGE_CLASSES}
     if {m.name for m in db.messages} != set(classes):
         raise ValueError("DBC messages and message classes differ")
     layouts: dict[str, MessageLayout] = {}
     encoders: dict[type, _Encoder] = {}
     decoders: list[_Decoder | None] = [None] * ((MAX_STANDARD_ID >> NODE_BITS) + 1)
+    checkers: list[_Checker | None] = [None] * len(decoders)
     sources: dict[str, str] = {}
     for msg in db.messages:
         cls = classes[msg.name]
@@ -523,6 +551,7 @@ def _compile(
             "_CRC": Rejection.CRC,
             "_VALUE": Rejection.VALUE,
             "_Decoded": Decoded,
+            "_Checked": Checked,
             f"_CLS_{msg.name}": cls,
             "_new": object.__new__,
             f"_PACK_{msg.name}": struct.Struct("<" + (codes[1:] if layout.e2e else codes)).pack,
@@ -545,8 +574,9 @@ def _compile(
         layouts[msg.name] = layout
         encoders[cls] = namespace[f"_encode_{msg.name}"]
         decoders[layout.message_type] = namespace[f"_decode_{msg.name}"]
+        checkers[layout.message_type] = namespace[f"_check_{msg.name}"]
         sources[msg.name] = source
-    return layouts, encoders, decoders, sources
+    return layouts, encoders, decoders, checkers, sources
 
 
 # CRC register after each possible data ID (= arbitration ID), and every one-byte ``bytes``.
@@ -556,8 +586,10 @@ _BYTE: tuple[bytes, ...] = tuple(bytes((i,)) for i in range(256))
 DATABASE: Database = load_database()
 """The shipped DBC (node 1), loaded once; treat as read-only."""
 
-_layouts, _ENCODERS, _decoder_list, _SOURCES = _compile(DATABASE)
+_layouts, _ENCODERS, _decoder_list, _checker_list, _SOURCES = _compile(DATABASE)
 _DECODERS: tuple[_Decoder | None, ...] = tuple(_decoder_list)
+_CHECKERS: tuple[_Checker | None, ...] = tuple(_checker_list)
+_LAYOUT_OF_TYPE: dict[int, MessageLayout] = {v.message_type: v for v in _layouts.values()}
 
 LAYOUTS: Mapping[str, MessageLayout] = MappingProxyType(_layouts)
 """Every message's layout by name, as read from the DBC."""
@@ -704,7 +736,7 @@ class Receiver:
 
     __slots__ = (
         "_accept",
-        "_checks",
+        "_routes",
         "accepted",
         "foreign",
         "last",
@@ -720,7 +752,10 @@ class Receiver:
         self.node = None if node is None else check_node(node)
         classes = MESSAGE_CLASSES if accept is None else tuple(accept)
         self._accept = frozenset(LAYOUT_OF[c].message_type for c in classes)
-        self._checks: dict[int, e2e.CounterCheck] = {}
+        # What to do with each standard identifier seen so far: the foreign kind to count, or
+        # the message type with its alive-counter check (None without E2E). Decided once per
+        # identifier, not per frame.
+        self._routes: dict[int, str | tuple[int, e2e.CounterCheck | None]] = {}
         self.rejected: dict[str, int] = dict.fromkeys(REJECTION_KEYS, 0)
         self.foreign: dict[str, int] = dict.fromkeys(FOREIGN_KEYS, 0)
         self.accepted = 0
@@ -730,15 +765,31 @@ class Receiver:
 
     def reset(self) -> None:
         """Forget every alive counter (the next frame of each message resynchronises)."""
-        self._checks.clear()
+        self._routes.clear()
+
+    def _route(self, arbitration_id: int) -> str | tuple[int, e2e.CounterCheck | None]:
+        """The route of a standard identifier (see ``_routes``)."""
+        message_type = arbitration_id >> NODE_BITS
+        if _DECODERS[message_type] is None or not arbitration_id & NODE_MASK:
+            return "unknown_id"
+        if message_type not in self._accept or (
+            self.node is not None and arbitration_id & NODE_MASK != self.node
+        ):
+            return "not_addressed"
+        layout = _LAYOUT_OF_TYPE[message_type]
+        return message_type, e2e.CounterCheck(layout.max_delta) if layout.e2e else None
 
     def receive(
         self,
         arbitration_id: int,
         data: bytes | bytearray | memoryview,
         is_extended_id: bool = False,
+        _codec: tuple[Any, ...] = _DECODERS,
     ) -> Decoded | None:
         """Take one frame from the bus. Never raises.
+
+        ``_codec`` is internal: ``verify`` passes the checkers that stand in for the decoders
+        (one function, not two copies of the filtering and E2E rules).
 
         Returns
         -------
@@ -750,25 +801,20 @@ class Receiver:
         if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
             self.foreign["extended_id"] += 1
             return None
-        decoder = _DECODERS[arbitration_id >> NODE_BITS]
-        if decoder is None or not arbitration_id & NODE_MASK:
-            self.foreign["unknown_id"] += 1
+        route = self._routes.get(arbitration_id)
+        if route is None:
+            route = self._routes[arbitration_id] = self._route(arbitration_id)
+        if isinstance(route, str):
+            self.foreign[route] += 1
             return None
-        if (arbitration_id >> NODE_BITS) not in self._accept or (
-            self.node is not None and arbitration_id & NODE_MASK != self.node
-        ):
-            self.foreign["not_addressed"] += 1
-            return None
-        result = decoder(arbitration_id, data)
+        message_type, check = route
+        result = _codec[message_type](arbitration_id, data)
         if isinstance(result, Rejection):
             self._reject(result)
             return None
         decoded = result
         if decoded.counter != NO_COUNTER:
-            check = self._checks.get(arbitration_id)
-            if check is None:
-                layout = LAYOUT_OF[type(decoded.message)]
-                check = self._checks[arbitration_id] = e2e.CounterCheck(layout.max_delta)
+            assert check is not None  # a message with an alive counter has E2E
             verdict = check.check(decoded.counter)
             self.last = verdict
             # Identity first: ``accepted`` hashes an Enum, which costs a Python call.
@@ -781,6 +827,18 @@ class Receiver:
             self.last = e2e.RESULT_OK
         self.accepted += 1
         return decoded
+
+    def verify(self, arbitration_id: int, data: bytes | bytearray | memoryview) -> bool:
+        """Take one frame from the bus as ``receive`` does, checks and counts included, without
+        decoding it: for a node that needs only to know that a frame came, and how many of
+        its kind were lost (``last``). Never raises.
+
+        Returns
+        -------
+        bool
+            Whether the frame was accepted.
+        """
+        return self.receive(arbitration_id, data, False, _CHECKERS) is not None
 
     @property
     def ignored(self) -> int:

@@ -11,11 +11,10 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
 import signal
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager, suppress
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated, Any
@@ -23,10 +22,6 @@ from typing import Annotated, Any
 import can
 import typer
 
-from can_protocol.bus import unique_virtual_channel
-from can_protocol.realtime import realtime_process
-from can_protocol.runner import Node, run_realtime
-from can_protocol.secoc import SecOC
 from cli import exitcodes
 from cli.axes import AxisSpec, axes_or_fail
 from cli.busopts import (
@@ -44,7 +39,6 @@ from cli.busopts import (
     channel_or_fail,
     check_budget_or_fail,
     key_or_fail,
-    open_bus_or_fail,
     spin_s_or_fail,
 )
 from cli.common import (
@@ -77,15 +71,16 @@ from cli.common import (
 from cli.plots import plot_run
 from cli.runview import FramesLog, watched
 from drive.axes import AxesSupervisor, OnFault, faulted
-from drive.controller import ControllerConfig, DriveController
+from drive.controller import ControllerConfig
 from drive.host import HostConfig, HostNode, HostReport
 from drive.inputs import Range
 from drive.motor_file import MotorFile
 from drive.profile import Profile
+from drive.runtime.app import OnBus, build_host, run_drive
+from drive.runtime.bus import BUS_ERRORS, BusOpenError, unique_virtual_channel
 from drive.trace import SIGNALS, Trace
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bus_run import (
-    STOP_GRACE_S,
     BusRunResult,
     StackNodes,
     make_nodes,
@@ -153,10 +148,6 @@ OnFaultOpt = Annotated[
 
 OUTCOME_RANK = ("completed", "stopped", "unstable", "fault")
 """Outcomes from best to worst: the top level of a several-axes run reports the worst axis."""
-
-BUS_ERRORS = (can.CanError, OSError)
-"""What a failing bus raises: python-can's errors (bus-off, a send that fails) and the OS's
-(the interface went away)."""
 
 
 def injection_from_option(specs: list[str] | None) -> InjectionSpec:
@@ -270,62 +261,6 @@ def sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
-
-
-def run_remote(
-    axes: AxesSupervisor,
-    dynos: Sequence[DynoNode],
-    bus: can.BusABC,
-    log: can.Listener | None,
-    spin_s: float = 0.0,
-) -> None:
-    """Serve the hosts of the axes (and the bench's dynamometers) on a real-time bus until
-    every axis is done, the fault policy applied on the way (``AxesSupervisor.poll``).
-
-    Ctrl-C asks every ECU to switch its power stage off and waits, at most ``STOP_GRACE_S``,
-    for them to say so.
-    ``spin_s`` is the runner's busy-wait window before each tick and each Feedback due (see
-    ``run_realtime``).
-    """
-    hosts = axes.hosts
-    nodes: list[Node] = [*hosts, *dynos]
-    first = [f for d in dynos for f in d.start()]
-    monitor = log.on_message_received if log is not None else None
-    try:
-        # The host takes the lowest core, an ECU simulated on this machine the highest.
-        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
-            stderr.print(f"real time: {', '.join(applied.values())}")
-            run_realtime(
-                bus,
-                nodes,
-                1e-3,
-                axes.poll,
-                first_frames=first,
-                monitor=monitor,
-                spin_s=spin_s,
-                rx_period_s=hosts[0].config.T_s if spin_s else None,
-            )
-    except BUS_ERRORS:
-        # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches
-        # the power stage off anyway when the commands stop), then let the caller report.
-        for frame in (f for host in hosts for f in host.stop_request()):
-            try:
-                bus.send(can.Message(arbitration_id=frame[0], data=frame[1], is_extended_id=False))
-            except BUS_ERRORS:
-                break
-        raise
-    except KeyboardInterrupt:
-        stderr.print("interrupted: switching the power stage off")
-        axes.abort()
-        deadline = time.monotonic() + STOP_GRACE_S
-        run_realtime(
-            bus,
-            hosts,
-            1e-3,
-            lambda: all(h.done for h in hosts) or time.monotonic() > deadline,
-            monitor=monitor,
-        )
-        raise
 
 
 def startup_times(report: HostReport, origin: float) -> dict[str, float | None]:
@@ -470,7 +405,6 @@ def run(
         raise typer.Exit(exitcodes.FAULT)
 
 
-BusSpec = tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]]
 """A bus to open: interface, channel, bitrate, FD, data bitrate, ``--bus-kwargs``."""
 
 
@@ -482,7 +416,7 @@ class RunPlan:
     ----------
     axes : list of AxisSpec
         The axes of ``--axis``/``--axes``; empty for one axis (the other fields).
-    bus : BusSpec or None
+    bus : OnBus or None
         The bus to run on in real time, or None for the embedded simulated ECU.
     load : float or None
         The planned bus load of a bitrate-limited bus, percent.
@@ -498,9 +432,8 @@ class RunPlan:
     others: BackgroundNode | None
     background: float | None
     key: bytes | None
-    bus: BusSpec | None
+    bus: OnBus | None
     load: float | None
-    spin_s: float
     seed: int
     channel: str
     """The bus's channel, as the frames log names it (embedded: the virtual bus's)."""
@@ -600,9 +533,8 @@ def plan_run(
         others,
         background,
         key,
-        (interface, channel, bitrate, fd, data_bitrate, options) if remote else None,
+        OnBus(interface, channel, bitrate, fd, data_bitrate, options, spin_s) if remote else None,
         load,
-        spin_s,
         seed,
         channel_name,
         quiet,
@@ -626,9 +558,17 @@ def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
             bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=plan.seed)
             return make_nodes(plan.sc, plan.cfg, mf.motor, bench, hc, plan.spec, key=plan.key)
         dn = DynoNode(plan.sc.tau_load.value, T_s, hc.node_id) if dyno else None
-        ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, plan.cfg, T_s)
-        secoc = None if plan.key is None else SecOC(plan.key)
-        host = HostNode(ctrl, plan.sc.speed_ref_rpm.value, plan.sc.duration, hc, secoc=secoc)
+        host = build_host(
+            mf.motor,
+            mf.encoder,
+            mf.inverter,
+            plan.cfg,
+            T_s,
+            plan.sc.speed_ref_rpm.value,
+            plan.sc.duration,
+            hc,
+            plan.key,
+        )
         return RemoteStack(host, dn)
     except ValueError as exc:
         fail(f"cannot {'control' if plan.bus is not None else 'simulate'} this drive: {exc}")
@@ -663,6 +603,8 @@ def execute_one(plan: RunPlan, stack: StackNodes | RemoteStack, out_dir: Path | 
             ecu_state = stack.ecu.state if isinstance(stack, StackNodes) else stack.host.ecu_state
             said = ecu_state.name if ecu_state is not None else "nothing"
             interrupted(f"DISABLE_VOLTAGE sent; the ECU reports {said}")
+        except BusOpenError as exc:
+            fail(str(exc))
         except BUS_ERRORS as exc:
             fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
 
@@ -698,19 +640,8 @@ def _run_on_bus(plan: RunPlan, stack: RemoteStack, log: can.Listener | None) -> 
     """One axis against whatever is on the bus, in real time."""
     assert plan.bus is not None
     host = stack.host
-    bus = open_bus_or_fail(*plan.bus)
-    try:
-        run_remote(
-            AxesSupervisor([host]),
-            [] if stack.dyno is None else [stack.dyno],
-            bus,
-            log,
-            plan.spin_s,
-        )
-    finally:
-        # A bus that already failed may fail to close too: reported by the caller.
-        with suppress(*BUS_ERRORS):
-            bus.shutdown()
+    devices = [[] if stack.dyno is None else [stack.dyno]]
+    run_drive([host], plan.bus, devices=devices, log=log, say=stderr.print)
     return _host_run(host)
 
 
@@ -911,21 +842,27 @@ def execute_axes(
                         others=[] if others is None else [others],
                     )
                     return [_axis_run(r) for r in results], supervisor
-                supervisor = AxesSupervisor(hosts, on_fault)
-                dynos = [s.dyno for s in stacks if isinstance(s, RemoteStack) and s.dyno]
-                opened = open_bus_or_fail(*plan.bus)
-                try:
-                    run_remote(supervisor, dynos, opened, listener, plan.spin_s)
-                finally:
-                    with suppress(*BUS_ERRORS):
-                        opened.shutdown()
-                return [_host_run(h) for h in hosts], supervisor
+                dynos = [
+                    [s.dyno] if isinstance(s, RemoteStack) and s.dyno is not None else []
+                    for s in stacks
+                ]
+                ran = run_drive(
+                    hosts,
+                    plan.bus,
+                    devices=dynos,
+                    on_fault=on_fault,
+                    log=listener,
+                    say=stderr.print,
+                )
+                return [_host_run(h) for h in hosts], ran.supervisor
         except KeyboardInterrupt:
             said = [
                 f"{h.config.node_id}: {h.ecu_state.name if h.ecu_state is not None else 'nothing'}"
                 for h in hosts
             ]
             interrupted(f"DISABLE_VOLTAGE sent; the ECUs report {', '.join(said)}")
+        except BusOpenError as exc:
+            fail(str(exc))
         except BUS_ERRORS as exc:
             fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
 
