@@ -50,13 +50,12 @@ from cli.run import sigterm_as_interrupt
 from drive.commission import (
     METHODS,
     CommissionConfig,
-    CommissionError,
     CommissionLimits,
     CommissionNode,
     CommissionResult,
 )
-from drive.commission.steps import refuse_unresolved
 from drive.motor_file import format_motor_file
+from drive.rules import TuningError, check_rate
 from sim_backend.commission_run import commission_simulated
 
 STOP_GRACE_S = 0.5
@@ -177,8 +176,8 @@ def commission(
         Path | None,
         typer.Option(
             "--expect-motor",
-            help="The motor expected (a datasheet's values, TOML): a rate too low for its L/R"
-            " is refused before anything is energised.",
+            help="The motor expected (a datasheet's values, TOML): a rate drive run would"
+            " refuse for its L/R (T_s <= L/(2 R)) is refused before anything is energised.",
         ),
     ] = None,
     json_out: JsonOut = False,
@@ -220,11 +219,11 @@ def commission(
     for path in outs:
         check_output_file(path)
     if expect_motor is not None:
-        expected = motor_from_option(expect_motor).motor
+        # drive run's resolve rule, so that the motor file found can be run at this rate.
         try:
-            refuse_unresolved(expected.L_d / expected.R, T_s, f"--expect-motor {expect_motor}")
-        except CommissionError as exc:
-            fail(f"{exc}; nothing was energised")
+            check_rate(motor_from_option(expect_motor).motor, T_s)
+        except TuningError as exc:
+            fail(f"--expect-motor {expect_motor}: {exc}; nothing was energised")
     reports = []
     for config, path in zip(configs, outs, strict=True):
         if len(nodes) > 1:

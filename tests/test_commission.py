@@ -480,18 +480,24 @@ def test_cli_refuses_encoder_counts_the_protocol_cannot_carry_before_energising(
     assert not out.exists()
 
 
+@pytest.mark.parametrize("rate", ["1000", "1500"])
 def test_cli_refuses_a_rate_too_low_for_the_expected_motor_before_energising(
-    tmp_path: Path,
+    tmp_path: Path, rate: str
 ) -> None:
-    # The outrunner's datasheet L/R is 1 ms: 1 kHz cannot resolve it, 1.5 kHz could. The
-    # refusal comes before any bus or simulator is started (the embedded one would run).
+    # The outrunner's datasheet L/R is 1 ms: drive run's resolve rule (T_s <= L/(2 R)) needs
+    # 2 kHz; 1.5 kHz would let the voltage steps find L, but not drive run use it. The refusal
+    # comes before any bus or simulator is started (the embedded one would run).
     out = tmp_path / "found.toml"
     expected = EXAMPLES / "outrunner_24v_14pp.toml"
     args = ["commission", "--expect-motor", str(expected), "--pole-pairs", "14"]
-    res = CliRunner().invoke(app, [*args, "--rate", "1000", "--out", str(out)])
+    res = CliRunner().invoke(app, [*args, "--rate", rate, "--out", str(out)])
     assert res.exit_code == 2, res.output
-    assert "too short to be resolved at 1000 Hz; commission at 1500 Hz or more" in res.output
-    assert "nothing was energised" in res.output
+    errors_ = [line for line in res.output.splitlines() if line.startswith("error:")]
+    assert errors_ == [
+        f"error: --expect-motor {expected}: a control rate of {rate} Hz does not resolve the"
+        " motor's electrical time constant L/R = 1 ms: the rules need T_s <= L/(2 R), a rate of"
+        " at least 2000 Hz; nothing was energised"
+    ]
     assert "commissioning on" not in res.output  # the run never began
     assert not out.exists()
 
