@@ -10,18 +10,19 @@ what the host knows of the drive (state and fault from ``Status``, the ECU's per
   show it within ``resend_periods``;
 - waits ``pre_roll_periods`` of encoder tracking in SWITCHED_ON before ENABLE_OPERATION;
 - clears a fault latched before the start with one FAULT_RESET; what it does when the fault
-  latches again is the ``FaultPolicy``;
+  latches again is the ``FaultPolicy``; a fault latched later (while running or stopping) it
+  leaves latched for the operator;
 - sends a ``HostHeartbeat`` every ``heartbeat_periods``;
 - counts the ECU's periods from Feedback, lost ones included (``LossCount``);
 - finds a silent ECU (``silence``), by the rule of ``Heard``.
 
 Time is counted in Feedback periods, which keeps lockstep runs deterministic; only silence is
 judged on the runner's clock ``now``. The supervisor and its node share the node's phase
-``state`` (a ``HostState``): the supervisor moves it on a fault that latches again (FAULT) and
-at the end of a stop (STOPPED), the node for its own reasons (RUNNING once enabled, STOPPING at
-the end of its work, FAULT on an error of its own). Frames go out through the node's ``send``,
-which may hold a command back (SecOC, before the ECU's freshness is heard); a request counts as
-in flight only once a frame went out, so it stays due until then.
+``state`` (a ``HostState``): the supervisor moves it on a fault that latches again or while
+stopping (FAULT) and at the end of a stop (STOPPED), the node for its own reasons (RUNNING once
+enabled, STOPPING at the end of its work, FAULT on an error of its own). Frames go out through
+the node's ``send``, which may hold a command back (SecOC, before the ECU's freshness is heard);
+a request counts as in flight only once a frame went out, so it stays due until then.
 """
 
 from __future__ import annotations
@@ -64,20 +65,22 @@ class Heard(Enum):
 
 
 class FaultPolicy(Enum):
-    """What the walk does with a fault latched in the drive (``Status.state`` FAULT).
+    """What the walk does with a fault latched in the drive (``Status.state`` FAULT) while it
+    starts.
 
-    Under both, a fault latched before the start gets one FAULT_RESET.
+    Under both, a fault latched before the start gets one FAULT_RESET. Past the start the walk
+    resets nothing: a fault latched while running or stopping stays latched (a drive in FAULT
+    has its power stage off, so a stop ends there, in ``HostState.FAULT``); only a FAULT_RESET
+    that the node queues (an operator's fault reset) clears it.
     """
 
     RESET_ONCE = "reset_once"
     """Latched again after that reset, the cause persists (a DC link out of range, say):
     resetting in a loop would hide it, so the supervisor goes to FAULT and leaves the fault
-    latched. A stop asked for while the drive is in FAULT (an operator's fault reset) walks to
-    SWITCH_ON_DISABLED through FAULT_RESET."""
+    latched."""
     RESET_WHILE_STARTING = "reset_while_starting"
     """While the start lasts, FAULT_RESET again each time the fault latches (the node judges a
-    fresh fault itself: commissioning fails on one); once past the start, a latched fault stays
-    latched, also while stopping."""
+    fresh fault itself: commissioning fails on one)."""
 
 
 @dataclass(frozen=True)
@@ -302,13 +305,15 @@ class Supervisor:
                 self.reset_sent = True
                 self._on_reset(self.ecu_fault)
                 return self.send_request(Request.FAULT_RESET)
-            if self.config.fault_policy is FaultPolicy.RESET_ONCE:
-                if self.state is HostState.HANDSHAKE:
-                    self.state = HostState.FAULT
-                if self.state is HostState.FAULT:
-                    return []  # latched: a person decides to reset, not the host
-            elif self.state is not HostState.HANDSHAKE:
-                return []
+            # A fault latched while stopping ends the stop: the power stage is off, and the
+            # fault stays latched for the operator to see and reset (``queue(FAULT_RESET)``).
+            if self.state is HostState.STOPPING or (
+                self.state is HostState.HANDSHAKE
+                and self.config.fault_policy is FaultPolicy.RESET_ONCE
+            ):
+                self.state = HostState.FAULT
+            if self.state is not HostState.HANDSHAKE:
+                return []  # latched: a person decides to reset, not the host
         if self.state is HostState.STOPPING and state is State.SWITCH_ON_DISABLED:
             self.state = HostState.STOPPED
             return []

@@ -20,7 +20,7 @@ import can
 import pytest
 from typer.testing import CliRunner
 
-from can_protocol import State
+from can_protocol import Fault, HostState, State
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.runner import Lockstep
 from cli.main import app
@@ -265,6 +265,56 @@ def test_an_ecu_fault_stops_the_run() -> None:
     run = commission(FAR_UP, on_period=overvoltage)
     assert run.node.error == "the ECU reports OVERVOLTAGE"
     assert_power_off(run)
+
+
+HOLD_S = 0.02
+
+
+class HoldThenFound(Step):
+    """A stand-in for the plan: 2 V on the alpha axis for ``HOLD_S`` (a current flows), then
+    the true parameters as its findings, so that the run goes on to switch off."""
+
+    name = "hold"
+    title = "hold"
+
+    def update(self, inp: PeriodInput) -> tuple[float, float]:
+        self.n += 1
+        if self.n >= self.periods(HOLD_S):
+            m, f = FAR_UP.motor, self.f
+            f.R, f.L, f.psi_f, f.J, f.B = m.R, m.L_d, m.psi_f, m.J, m.B
+            f.offset, f.p_measured = FAR_UP.encoder.offset, float(m.p)
+            self.done = True
+        return 2.0, 0.0
+
+
+def test_an_ecu_fault_while_switching_off_ends_the_run_with_the_power_stage_off() -> None:
+    node = CommissionNode(CommissionConfig(), plan=[("hold", HoldThenFound)])
+    last = node.config.periods(HOLD_S)
+    at_fault: list[State] = []
+    last_k = [0]
+
+    def overvoltage_at_the_stop(ecu: EcuNode, node: CommissionNode, send: Any) -> None:
+        last_k[0] = ecu.k
+        # The DC link goes out of range for the ECU's next sample, whose Feedback ends the last
+        # step: the host asks for DISABLE_VOLTAGE, then hears of the fault in the Status after.
+        if node.stats.enabled_periods == last - 1 and not at_fault:
+            at_fault.append(ecu.state)
+            ecu.set_u_dc(800.0)
+
+    # Bounded, so that a stop that never ends fails here instead of hanging.
+    sim = commission_simulated(
+        node, FAR_UP, on_period=overvoltage_at_the_stop, done=lambda: node.done or last_k[0] > 2000
+    )
+    assert at_fault == [State.OPERATION_ENABLED]  # the drive faulted before it was off
+    assert node.done and node.state is HostState.FAULT
+    assert node.error == "the ECU reports OVERVOLTAGE while switching off"
+    assert node.result is None
+    assert (sim.ecu.state, sim.ecu.fault) == (State.FAULT, Fault.OVERVOLTAGE)  # left latched
+    assert sim.ecu.k < 500
+    # The plant's truth: a current flowed while the step ran, and none flows now.
+    assert sim.truth.i_max > 0.1
+    plant = sim.ecu.bench.plant.state
+    assert sim.ecu.u_ab_applied is None and (plant.i_alpha, plant.i_beta) == (0.0, 0.0)
 
 
 class Runaway(Step):

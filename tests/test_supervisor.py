@@ -131,10 +131,11 @@ TO_STOP = {
     S.SWITCHED_ON: [R.DISABLE_VOLTAGE],
     S.OPERATION_ENABLED: [R.DISABLE_VOLTAGE],
     S.QUICK_STOP_ACTIVE: [],
-    S.FAULT_REACTION_ACTIVE: [R.FAULT_RESET],
-    S.FAULT: [R.FAULT_RESET],
+    S.FAULT_REACTION_ACTIVE: [],
+    S.FAULT: [],
 }
-"""Requests of the stop's walk to SWITCH_ON_DISABLED under ``RESET_ONCE``, from each state."""
+"""Requests of the stop's walk to SWITCH_ON_DISABLED, from each state, under either policy (a
+latched fault ends the stop: it is left latched)."""
 
 
 @pytest.mark.parametrize("policy", list(FaultPolicy), ids=NAME)
@@ -150,23 +151,40 @@ def test_the_start_walks_from_every_state_to_operation_enabled(
     assert host.resets == ([Fault.OVERCURRENT] if latched else [])
 
 
+@pytest.mark.parametrize("policy", list(FaultPolicy), ids=NAME)
 @pytest.mark.parametrize("start", list(State), ids=NAME)
-def test_the_stop_walks_from_every_state_to_switch_on_disabled(start: State) -> None:
-    host = Host()
+def test_the_stop_walks_from_every_state_to_switch_on_disabled_or_a_latched_fault(
+    start: State, policy: FaultPolicy
+) -> None:
+    host = Host(replace(CONFIG, fault_policy=policy))
     host.sup.state = HostState.STOPPING
     requests, end = run_walk(host, start)
     assert requests == TO_STOP[start]
-    assert end is S.SWITCH_ON_DISABLED and host.sup.state is HostState.STOPPED and host.sup.stopped
+    latched = start in (S.FAULT, S.FAULT_REACTION_ACTIVE)
+    assert end is (S.FAULT if latched else S.SWITCH_ON_DISABLED)
+    assert host.sup.state is (HostState.FAULT if latched else HostState.STOPPED)
+    assert host.sup.stopped and host.resets == []
 
 
-@pytest.mark.parametrize("start", [S.FAULT, S.FAULT_REACTION_ACTIVE], ids=NAME)
-def test_a_stop_leaves_a_fault_latched_under_reset_while_starting(start: State) -> None:
-    host = Host(replace(CONFIG, fault_policy=FaultPolicy.RESET_WHILE_STARTING))
+@pytest.mark.parametrize("policy", list(FaultPolicy), ids=NAME)
+def test_a_fault_while_stopping_stays_latched_until_the_operator_resets_it(
+    policy: FaultPolicy,
+) -> None:
+    host = Host(replace(CONFIG, fault_policy=policy))
+    host.status(S.OPERATION_ENABLED)
     host.sup.state = HostState.STOPPING
-    requests, end = run_walk(host, start)
-    assert requests == [] and end is S.FAULT
-    assert Host.requests(host.feedback(20)) == []
-    assert host.sup.state is HostState.STOPPING and not host.sup.stopped
+    host.sup.queue(R.DISABLE_VOLTAGE)
+    assert Host.requests(host.feedback()) == [R.DISABLE_VOLTAGE]
+    assert host.status(S.FAULT_REACTION_ACTIVE, Fault.OVERCURRENT) == []
+    assert host.status(S.FAULT, Fault.OVERCURRENT) == []
+    assert host.sup.state is HostState.FAULT and host.sup.stopped
+    assert Host.requests(host.feedback(20)) == []  # neither resent nor reset
+    # The operator's fault reset (HostNode.request_fault_reset) is a command of its own.
+    host.sup.state = HostState.STOPPING
+    host.sup.queue(R.FAULT_RESET)
+    assert Host.requests(host.feedback()) == [R.FAULT_RESET]
+    assert host.status(S.SWITCH_ON_DISABLED) == []
+    assert host.sup.state is HostState.STOPPED and host.sup.stopped
 
 
 def test_a_fault_latched_again_after_the_reset_stops_the_start_under_reset_once() -> None:

@@ -10,7 +10,8 @@ Frames in, frames out; no bus, no clock, no thread. It
    a fault latched from before with FAULT_RESET;
 3. runs the identification steps of ``drive.commission.steps`` one after the other, clipping
    every command to the voltage limit and stopping on any current or speed beyond the limits;
-4. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
+4. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED,
+   or FAULT: a fault on the way out fails the run and is left latched.
 
 Any error (a step's, a limit, an ECU fault, silence for ``feedback_timeout_s`` of the ``now``
 handed in) and ``abort`` (Ctrl-C) take the same way out: the power stage goes off first.
@@ -193,9 +194,9 @@ class CommissionNode:
     Attributes
     ----------
     result : CommissionResult or None
-        Set when every step has finished.
+        Set when every step has finished; None again if the ECU faults while switching off.
     error : str or None
-        Why the run stopped early (one line), or None.
+        Why the run stopped early or failed (one line), or None.
     stats : CommissionStats
         Extremes seen with the power stage on.
     log : list of str
@@ -331,7 +332,14 @@ class CommissionNode:
         state = State(msg.state)
         seen = self.sup.on_status(state, Fault(msg.fault))
         self.u_dc = msg.u_dc
-        if seen.new_fault is not None and (self.state is HostState.RUNNING or self.sup.reset_sent):
+        if seen.new_fault is not None and self.state is HostState.STOPPING:
+            # Every step finished, but a drive that faults on the way out is not fit to run:
+            # the run fails (no result), and the stop ends with the fault latched.
+            self.result = None
+            self._fail(f"the ECU reports {seen.new_fault.name} while switching off")
+        elif seen.new_fault is not None and (
+            self.state is HostState.RUNNING or self.sup.reset_sent
+        ):
             self._fail(f"the ECU reports {seen.new_fault.name}")
         if self.state is HostState.RUNNING and state is not State.OPERATION_ENABLED:
             self._fail(f"the ECU left OPERATION_ENABLED ({state.name})")
