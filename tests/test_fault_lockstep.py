@@ -9,12 +9,14 @@ import can
 import pytest
 from typer.testing import CliRunner
 
+from can_protocol import Control, Frame, HostState, Request, decode
+from can_protocol.codec import Rejection
 from can_protocol.inject import InjectionSpec
 from cli.main import app
 from drive.controller import DriveController
 from drive.params import MotorParams
 from drive.presets import PRESETS
-from sim_backend.bus_run import BusRunResult, run_lockstep
+from sim_backend.bus_run import BusRunResult, StackNodes, make_nodes, run_lockstep, run_nodes
 from sim_backend.ecu import EcuConfig
 from sim_backend.scenarios import PAPER_SCENARIOS
 
@@ -104,6 +106,41 @@ def test_a_silent_ecu_trips_watchdog_and_the_host_reports_feedback_lost() -> Non
     assert res.missed_deadlines == ECU.watchdog_periods == 20
     # The host stopped after its Feedback timeout: 50 ms of ECU time after the last one.
     assert res.periods * 1e-4 == pytest.approx(stall + 0.05, abs=2.5e-4)
+
+
+class OvervoltageAtTheStop:
+    """A device that hears the bus, takes down the host's requests, and puts the ECU's DC link
+    out of range for the sample whose Feedback ends the scenario: the host asks for
+    DISABLE_VOLTAGE with its answer, and hears of the fault in the Status after it."""
+
+    def __init__(self, nodes: StackNodes) -> None:
+        self.ecu, self.host = nodes.ecu, nodes.host
+        self.requests: list[Request] = []
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        d = decode(arbitration_id, data)
+        if not isinstance(d, Rejection) and isinstance(d.message, Control):
+            self.requests.append(Request(d.message.request))
+        k0, T_s = self.host.started_period, self.host.config.T_s
+        # The host's scenario time of the ECU's next Feedback, as the host counts it.
+        if k0 >= 0 and (self.ecu.k + 1 - k0) * T_s >= self.host.duration_s:
+            self.ecu.set_u_dc(800.0)
+        return []
+
+    def tick(self, now: float) -> list[Frame]:
+        return []
+
+
+def test_a_fault_while_the_host_stops_is_left_latched_for_the_operator() -> None:
+    nodes = make_nodes(
+        replace(LOAD_STEP, duration=0.05), PRESETS["improved"], MOTOR, ecu_config=ECU
+    )
+    bus = OvervoltageAtTheStop(nodes)
+    res = run_nodes(nodes, others=[bus])
+    assert bus.requests[-1] is Request.DISABLE_VOLTAGE  # the stop, and nothing after it
+    assert Request.FAULT_RESET not in bus.requests
+    assert (res.ecu_state, res.ecu_fault) == ("FAULT", "OVERVOLTAGE")
+    assert res.host.faults == ["OVERVOLTAGE"] and nodes.host.state is HostState.FAULT
 
 
 @pytest.mark.parametrize(("delay_us", "fault"), [(30.0, "NONE"), (60.0, "WATCHDOG")])
