@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from can_protocol import E2EResult, Feedback, Frame, LoadCommand, Receiver, Status, encode
+from can_protocol import Feedback, Frame, LoadCommand, Receiver, Status, encode
 from can_protocol.values import State
 
 
@@ -32,9 +32,10 @@ class DynoNode:
         self.tau_load = tau_load
         self.T_s = T_s
         self.node_id = node_id
-        self.rx = Receiver(node_id, accept=(Feedback, Status))
+        # One receiver per message: the Feedback one's counts are the ECU's periods.
+        self.rx = Receiver(node_id, accept=(Feedback,))
+        self.rx_status = Receiver(node_id, accept=(Status,))
         self._enabled = False
-        self._k = -1
         self._k0 = -1
         self._last: float | None = None
 
@@ -51,20 +52,19 @@ class DynoNode:
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Follow Status and Feedback; return a LoadCommand when the load changes."""
         del now
-        decoded = self.rx.receive(arbitration_id, data)
-        if decoded is None:
+        rx = self.rx
+        if rx.receive(arbitration_id, data) is None:
+            decoded = self.rx_status.receive(arbitration_id, data)
+            if decoded is not None and isinstance(msg := decoded.message, Status):
+                self._enabled = msg.state == State.OPERATION_ENABLED
             return []
-        msg = decoded.message
-        if isinstance(msg, Status):
-            self._enabled = msg.state == State.OPERATION_ENABLED
-            return []
-        last = self.rx.last
-        self._k += 1 + (last.lost if isinstance(last, E2EResult) else 0)
         if not self._enabled:
             return []
+        # ECU period of this Feedback: every Feedback accepted or known lost before it.
+        k = rx.accepted + rx.lost - 1
         if self._k0 < 0:
-            self._k0 = self._k
-        return self._command(self.tau_load((self._k - self._k0) * self.T_s))
+            self._k0 = k
+        return self._command(self.tau_load((k - self._k0) * self.T_s))
 
     def tick(self, now: float) -> list[Frame]:
         """Nothing happens on time alone."""
