@@ -29,7 +29,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 typecheck: $(STAMP)
-	$(BIN)/mypy drive can_protocol sim_backend cli/web benchmarks/__init__.py benchmarks/perf.py benchmarks/echo.py
+	$(BIN)/mypy drive can_protocol sim_backend cli/web benchmarks
 
 test: $(STAMP) lint typecheck
 	$(BIN)/python -m pytest

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from drive import rules
 from drive.motor_file import load_motor_file
 from drive.presets import PRESETS
-from sim_backend.matrix import run_cell
+from sim_backend.matrix import Cell, run_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RATES_HZ = (2000.0, 3000.0, 4000.0, 5000.0, 6000.0, 7000.0, 8000.0, 10_000.0)
@@ -37,32 +37,36 @@ def main() -> None:
     mf = load_motor_file(args.motor)
     floor = rules.COUPLING_DAMPING
     rules.COUPLING_DAMPING = 0.0  # the rule off: run what it would refuse
-    rows = []
+    rows: list[tuple[float, float, dict[str, Cell]]] = []  # rate, damping, cell of each preset
     for rate in RATES_HZ:
         zeta = rules.coupling_damping(mf.motor, 1.0 / rate, rules.CURRENT_PER_RATE * rate)
-        row: dict[str, object] = {"rate_hz": rate, "damping": zeta, "refused": zeta < floor}
-        for name in PRESET_NAMES:
-            row[name] = run_cell(args.motor.stem, mf, rate, name, PRESETS[name]).json()
-        rows.append(row)
+        cells = {n: run_cell(args.motor.stem, mf, rate, n, PRESETS[n]) for n in PRESET_NAMES}
+        rows.append((rate, zeta, cells))
     if args.json:
-        print(json.dumps(rows, indent=2))
+        out = [
+            {
+                "rate_hz": rate,
+                "damping": zeta,
+                "refused": zeta < floor,
+                **{n: c.json() for n, c in cells.items()},
+            }
+            for rate, zeta, cells in rows
+        ]
+        print(json.dumps(out, indent=2))
         return
     print(f"{args.motor.stem}: rule-based current loop, coupling rule off (floor {floor:g})\n")
     head = " | ".join(f"{n}: stable, error, dip, recovery" for n in PRESET_NAMES)
     print(f"| rate | damping | refused | {head} |")
     print("|---|---|---|" + "---|" * len(PRESET_NAMES))
-    for row in rows:
-        cells = []
-        for name in PRESET_NAMES:
-            c = row[name]
-            assert isinstance(c, dict)
-            cells.append(
-                f"{'yes' if c['stable'] else 'NO'}, {c['speed_error_rpm']:.2f} r/min, "
-                f"{c['dip_true_rpm']:.1f} r/min, {c['recovery_true_s']:.3f} s"
-            )
+    for rate, zeta, cells in rows:
+        text = [
+            f"{'yes' if c.stable else 'NO'}, {c.speed_error_rpm:.2f} r/min, "
+            f"{c.dip_true_rpm:.1f} r/min, {c.recovery_true_s:.3f} s"
+            for c in cells.values()
+        ]
         print(
-            f"| {row['rate_hz'] / 1e3:g} kHz | {row['damping']:.2f} | "
-            f"{'yes' if row['refused'] else 'no'} | " + " | ".join(cells) + " |"
+            f"| {rate / 1e3:g} kHz | {zeta:.2f} | "
+            f"{'yes' if zeta < floor else 'no'} | " + " | ".join(text) + " |"
         )
 
 

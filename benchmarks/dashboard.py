@@ -155,17 +155,19 @@ def realtime_with_host(
     timed = TimedEcu(ecu)
     bus = open_bus("udp_multicast", group)
     seconds = periods * T_s + 10.0
-    common = ("-i", "udp_multicast", "-c", group, "--rate", f"{rate_hz:g}", "--spin-us", "1000")
+    common = ["-i", "udp_multicast", "-c", group, "--rate", f"{rate_hz:g}", "--spin-us", "1000"]
     # Ride through stalls, as the ECU here does: the benchmark measures the loop.
-    common += ("--peer-timeout", "10")
+    common += ["--peer-timeout", "10"]
     url = None
     if host_kind == "drive run":
         argv = [sys.executable, "-m", "cli.main", "run", *common, "--speed", f"{speed_rpm:g}"]
         argv += ["--duration", f"{seconds:g}"]
-        host = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        host = subprocess.Popen(
+            argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, text=True
+        )
         attached = host
     else:
-        host, url = _start_dashboard(list(common), env)
+        host, url = _start_dashboard(common, env)
         attached = _start_client(url, host_kind.endswith("page"), seconds, speed_rpm)
     measured_from = None
     try:

@@ -65,7 +65,8 @@ def field_weakening() -> None:
         r = run_lockstep(sc, cfg, MOTOR, bench, ecu_config=ecu)
         tr = r.trace
         tail = tr.t > 0.55
-        speed = float(np.mean(tr.true_speed_rpm[tail])) if tail.any() else math.nan
+        true_rpm = tr.with_true_speed()["speed_rpm"]  # a lockstep run records the shaft's
+        speed = float(np.mean(true_rpm[tail])) if tail.any() else math.nan
         i_d = float(np.mean(tr["i_d"][tail])) if tail.any() else math.nan
         i_abs = float(np.max(np.hypot(tr["i_d"], tr["i_q"])))
         print(

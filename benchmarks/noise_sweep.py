@@ -61,23 +61,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = ap.parse_args()
-    rows = []
+    by: dict[tuple[int, float, str], dict[str, float]] = {}  # (counts, r/min, preset)
     for counts in (16384, 10000):
         speeds = sorted({*SPEEDS_RPM, *whole_count_speeds(counts)})
         for speed in speeds:
             for preset in PRESETS:
-                row = {"counts": counts, "speed_rpm": round(speed, 2), "preset": preset}
-                row.update(measure(preset, counts, speed))
-                rows.append(row)
+                by[(counts, round(speed, 2), preset)] = measure(preset, counts, speed)
                 print(f"{counts} {speed:8.2f} {preset}", file=sys.stderr)
     if args.json:
+        rows = [{"counts": c, "speed_rpm": s, "preset": p, **m} for (c, s, p), m in by.items()]
         print(json.dumps({"rows": rows}, indent=1))
         return
     names = list(PRESETS)
     print("| counts | r/min | counts/period | " + " | ".join(names) + " |")
     print("|---|---|---|" + "---|" * len(names))
-    by = {(r["counts"], r["speed_rpm"], r["preset"]): r for r in rows}
-    for counts, speed in sorted({(r["counts"], r["speed_rpm"]) for r in rows}, reverse=False):
+    for counts, speed in sorted({(c, s) for c, s, _ in by}):
         cells = []
         for p in names:
             r = by[(counts, speed, p)]

@@ -79,7 +79,10 @@ def est(w0: float) -> float | None:
 def sweep() -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for alpha_s in SPEEDS:
-        tunings = [("baseline", Bandwidths(speed=alpha_s), None)]
+        # (preset, bandwidths, ESO bandwidth per kp; None for the PI, which has no ESO)
+        tunings: list[tuple[str, Bandwidths, float | None]] = [
+            ("baseline", Bandwidths(speed=alpha_s), None)
+        ]
         # An ESO above 0.75 of the estimator's bandwidth needs a faster estimator (more noise).
         tunings += [
             ("improved", Bandwidths(speed=alpha_s, eso=r * alpha_s, estimator=est(r * alpha_s)), r)
