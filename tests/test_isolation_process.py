@@ -77,8 +77,9 @@ def start_pair(group: str, port: int, env: dict[str, str], sim_extra: list[str])
         text=True,
     )
     assert host.stderr is not None
-    # Printed once the host's bus is open: from here it hears every frame of the ECU.
-    wait_for(host.stderr, "real time", 60.0)
+    # Printed once the host's bus is open (not its "running ... (real time)" before that):
+    # from here it hears every frame of the ECU.
+    wait_for(host.stderr, "real time:", 60.0)
     sim.stdin.write("start\n")
     sim.stdin.flush()
     return sim, host
