@@ -182,7 +182,7 @@ def format_motor_file(mf: MotorFile, comment: str = "") -> str:
     349.99999999999994); formatting what ``parse_motor_file`` reads back gives the same text."""
     m, e = mf.motor, mf.encoder
     head = "".join(f"# {line}\n" for line in comment.splitlines())
-    if m.L_d == m.L_q:
+    if _rounded(m.L_d) == _rounded(m.L_q):  # equal as written, so one L (round trip stable)
         inductance = f"L = {_rounded(m.L_d)}        # H\n"
     else:
         inductance = f"L_d = {_rounded(m.L_d)}      # H\nL_q = {_rounded(m.L_q)}      # H\n"

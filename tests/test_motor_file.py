@@ -6,7 +6,7 @@ import dataclasses
 from pathlib import Path
 
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from drive.motor_file import (
@@ -55,6 +55,17 @@ def within(key: str) -> st.SearchStrategy[float]:
     p=st.integers(1, 100),
     cpr=st.integers(4, 1 << 20),
     offset=st.floats(-10, 10, allow_nan=False),
+)
+@example(  # L_d and L_q that differ below the written resolution: one L, stable on re-read
+    R=1.0,
+    L_d=1.0000000000000002e-06,
+    L_q=1e-06,
+    psi_f=0.1,
+    J=1e-3,
+    B=1e-4,
+    p=4,
+    cpr=4096,
+    offset=0.0,
 )
 def test_round_trip(R, L_d, L_q, psi_f, J, B, p, cpr, offset) -> None:
     mf = MotorFile(MotorParams(R, L_d, L_q, psi_f, p, J, B), EncoderParams(cpr, offset))
