@@ -157,7 +157,10 @@ def run_process_cell(name: str, rate: float, t_dead: float) -> dict[str, object]
             *("--max-voltage", str(limits.u_max)),
         ]
         started = time.monotonic()
-        sim_opts = ["--duration", "600", "--lockstep-timeout", "0.5", "--rate", str(rate)]
+        sim_opts = [
+            *("--duration", "600", "--lockstep-timeout", "0.5", "--rate", str(rate)),
+            "--free-shaft",
+        ]
         sim = subprocess.Popen(
             [*drive, "sim", *bus, "--motor", str(true_file), *sim_opts],
             cwd=ROOT,

@@ -81,6 +81,14 @@ def sim(
         float,
         typer.Option("--initial-speed", help="Speed the dynamometer holds until enabled, r/min."),
     ] = 0.0,
+    free_shaft: Annotated[
+        bool,
+        typer.Option(
+            "--free-shaft",
+            help="No dynamometer: with the power stage off the rotor coasts under its own"
+            " friction instead of being held at its speed (drive commission's coast-down).",
+        ),
+    ] = False,
     node: Annotated[int, typer.Option("--node", help="Node id (1..15).")] = 1,
     duration: Annotated[
         float | None, typer.Option("--duration", help="Stop after S seconds of wall clock.")
@@ -145,7 +153,7 @@ def sim(
         T_s=T_s,
         lockstep=lockstep,
         lockstep_timeout_s=lockstep_timeout,
-        hold_speed_while_disabled=True,
+        hold_speed_while_disabled=not free_shaft,
     )
     try:
         ecu = EcuNode(bench, ecu_config, None if key is None else SecOC(key))

@@ -120,7 +120,6 @@ def commission_simulated(
             true.limits,
             node_id=node.config.node_id,
             T_s=node.config.T_s,
-            hold_speed_while_disabled=True,
         ),
     )
     truth = TruthRecorder(ecu)

@@ -20,7 +20,7 @@ import can
 import pytest
 from typer.testing import CliRunner
 
-from can_protocol import State
+from can_protocol import HostState, State
 from can_protocol.bus import unique_virtual_channel
 from can_protocol.runner import Lockstep
 from cli.main import app
@@ -367,6 +367,34 @@ def test_oscillation_fit_recovers_j_under_a_drifting_speed(J: float, B: float, r
     i_q = [0.02 + amp * math.sin(w_o * x) for x in t]
     J_hat, _ = oscillation_fit(list(sol.y[0]), i_q, T_s, w_o, k_t)
     assert J_hat == pytest.approx(J, rel=0.005)
+
+
+def test_oscillation_fit_corrects_for_the_current_between_the_samples() -> None:
+    # The 48 V servo at 1 kHz, driven by a sinusoidal q voltage held over each period (as the
+    # inertia step does): L/R 1.7 ms and J R / (k_e k_t) 1.2 ms, so the current changes
+    # shape between the samples. Reference: the q-axis equations integrated by scipy period
+    # by period (independent of the fit's discrete model).
+    from scipy.integrate import solve_ivp
+
+    R, L, k_e, J, B = 0.336, 5.6e-4, 0.0732, 2.8e-5, 2e-5
+    k_t, T_s, w_o = 1.5 * k_e, 1e-3, 2.0 * math.pi * 25.0
+    u0, amp = 2.0, 0.3
+    w0 = k_t * u0 / (R * B + k_e * k_t)
+    y = [B * w0 / k_t, w0, 0.0]
+    theta, i_q = [], []
+    for k in range(400):
+        theta.append(y[2])
+        i_q.append(y[0])
+        u = u0 + amp * math.sin(w_o * (k + 0.5) * T_s)
+
+        def rhs(t: float, x: list[float], u: float = u) -> list[float]:
+            return [(u - R * x[0] - k_e * x[1]) / L, (k_t * x[0] - B * x[1]) / J, x[1]]
+
+        y = list(solve_ivp(rhs, (0.0, T_s), y, rtol=1e-10, atol=1e-12).y[:, -1])
+    J_plain, _ = oscillation_fit(theta, i_q, T_s, w_o, k_t)
+    J_hat, _ = oscillation_fit(theta, i_q, T_s, w_o, k_t, (R, L, k_e))
+    assert abs(J_plain / J - 1.0) > 0.02  # the bias the correction is there for
+    assert J_hat == pytest.approx(J, rel=0.003)
 
 
 def test_findings_refuse_a_value_not_measured_yet() -> None:
@@ -760,18 +788,29 @@ def test_a_rate_too_low_for_the_time_constant_is_refused_naming_the_rate() -> No
     ]
 
 
-def test_a_light_low_inductance_motor_at_2500_hz_stays_within_its_limits() -> None:
-    # The 24 V outrunner (J R / (k_e k_t) = 0.29 ms, under a period): its coast-down used to
-    # run away to the speed limit "at zero current" (and the simulated dead time used to throw
-    # its small currents through zero every period). Its B (1.7 mA of friction current) is
-    # beyond this rate, so only the electrical parameters, J and the limits are judged here.
+@pytest.mark.parametrize("rate", [2000.0, 2500.0])
+def test_a_light_low_inductance_motor_coasts_with_the_bridge_open_and_meets_the_targets(
+    rate: float,
+) -> None:
+    # The 24 V outrunner (J R / (k_e k_t) = 0.29 ms, under a period): its friction current,
+    # 1.7 mA, is far below the current sensors' noise, so the coast-down must carry no current
+    # at all. The plant's currents are checked while the ECU reports the bridge open.
     true = example("outrunner_24v_14pp", 2.5, 4096, R=1.2, L=1.3, psi_f=0.9, J=1.4, B=0.8)
     limits = CommissionLimits(i_max=10.0, speed_max_rpm=600.0)
-    run = commission(true, limits=limits, rate=2500.0)
+    opened: list[float] = []
+
+    def look(ecu: EcuNode, node: CommissionNode) -> None:
+        if node.state is HostState.RUNNING and ecu.state is State.SWITCHED_ON:
+            st = ecu.bench.plant.state
+            opened.append(math.hypot(st.i_alpha, st.i_beta))
+
+    run = commission(true, limits=limits, rate=rate, on_period=look)
     assert run.node.error is None, run.node.log
-    err = errors(run)
-    for name in ("R", "L", "psi_f", "J"):
-        assert abs(err[name]) < TARGETS[name], (name, err)
-    assert abs(err["offset"]) < OFFSET_TOL
+    assert_on_target(run)
     assert_within(run, limits)
     assert_power_off(run)
+    r = run.node.result
+    assert r is not None
+    # Open for the whole record of the coast (its notes say how long), and without current.
+    assert len(opened) * run.node.config.T_s >= r.notes["coast_s"]
+    assert max(opened) == 0.0

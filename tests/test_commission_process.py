@@ -54,7 +54,11 @@ def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, 
     save_motor_file(true_file, TRUE)
     group, port, env = private_udp()
     bus = udp_bus_args(group, port)
-    sim_opts = ["--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--rate", str(RATE_HZ)]
+    # A free shaft: the coast-down runs with the power stage off.
+    sim_opts = [
+        *("--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--rate", str(RATE_HZ)),
+        "--free-shaft",
+    ]
     sim = subprocess.Popen(
         [*DRIVE, "sim", *bus, "--motor", str(true_file), "--duration", "120", "--json", *sim_opts],
         cwd=ROOT,

@@ -131,7 +131,7 @@ GOLDEN = {
     "secoc": ("7582697d63cd38a6", 3344),
     "background": ("90faa28b85e238d8", 3558),
     "two_axes": ("384cbe0a73a064bb", 6659),
-    "commission_servo_4khz": ("1001f7cb71bc7479", 54367),
+    "commission_servo_4khz": ("b6c81c9dfaebe2e8", 47034),
 }
 
 

@@ -24,8 +24,9 @@ back_emf       a PI speed loop holds the test speed with a d-axis bias current, 
 inertia        a sinusoidal q voltage on top of the one holding the test speed (voltage mode:
                the sensors' noise is not turned into torque); J from the complex amplitudes
                of angle and current at that frequency (``fit.oscillation_fit``)
-coast_down     i_d = i_q = 0 (regulated, not open terminals): only friction decelerates; then
-               B by a noise-weighted least-squares fit with J known
+coast_down     the power stage off (DISABLE_OPERATION: the bridge open, no current, Feedback
+               still sent): friction alone decelerates; B = J / tau from the angle's decay,
+               then ENABLE_OPERATION again at speed with the back-EMF as the first voltage
 stop           the speed loop, now tuned from J, ramps the rotor to rest at a planned rate
 =============  ================================================================================
 

@@ -6,12 +6,12 @@ average out, and each is linear in its unknowns (no iteration, no starting guess
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import expm
 
 FloatArray = NDArray[np.float64]
 
@@ -77,8 +77,6 @@ def mechanical_fit(
     i_q: Sequence[float],
     T_s: float,
     k_t: float,
-    starts: Sequence[int] = (0,),
-    noise: tuple[float, float, float] | None = None,
     J: float | None = None,
 ) -> tuple[float, float]:
     """Inertia and viscous friction from a record of angle and torque current.
@@ -88,20 +86,14 @@ def mechanical_fit(
     theta_m : sequence of float
         Unwrapped mechanical angle at each sample, rad.
     i_q : sequence of float
-        Measured q-axis current at each sample, A.
+        q-axis current at each sample, A (zeros for a coast-down with the bridge open).
     T_s : float
         Sample spacing, s.
     k_t : float
         Torque constant ``1.5 p psi_f``, N m/A.
-    starts : sequence of int
-        First sample of each contiguous segment of the record (the first is 0): a segment
-        begins where a part of the run was left out.
-    noise : (sigma_theta, sigma_i, J_guess), optional
-        Angle noise (rad, e.g. the encoder's step), current noise (A rms per sample) and a
-        first guess of J (kg m^2): the rows are then weighted by their expected error (below).
     J : float, optional
-        The inertia if it is known already (kg m^2): then only B (and the initial speeds) are
-        fitted, and J is returned as given. A coast-down at zero current fixes only B/J.
+        The inertia if it is known already (kg m^2): then only B (and the initial speed) are
+        fitted, and J is returned as given. A coast-down without current fixes only B/J.
 
     Returns
     -------
@@ -110,41 +102,21 @@ def mechanical_fit(
 
     Notes
     -----
-    ``J dw/dt + B w = k_t i_q`` integrated twice from the first sample of a segment reads
+    ``J dw/dt + B w = k_t i_q`` integrated twice from the first sample reads
 
         J (theta(t) - theta_0 - w_0 t) + B int_0^t (theta - theta_0) = k_t int_0^t int_0 i_q,
 
-    linear in (J, B and one J w_0 per segment) with regressors made of the measured angle
-    only: no speed has to be differentiated out of a quantised encoder, and the current noise
-    enters integrated. An acceleration at constant current fixes J, a coast-down at zero
-    current fixes B/J, and a steady speed fixes B/k_t: the record should hold at least the
-    first two. White current noise integrated twice grows like ``t^1.5`` from a segment's
-    start, so a long coast-down's late rows carry far more noise than a short spin-up's; with
-    ``noise`` each row is weighted by ``1 / (J sigma_theta + k_t sigma_i sqrt(T_s / 3)
-    t^1.5)``, without it all rows count alike.
+    linear in (J, B, J w_0) with regressors made of the measured angle only: no speed has to
+    be differentiated out of a quantised encoder. An acceleration at constant current fixes
+    J, a coast-down without current fixes B/J, and a steady speed fixes B/k_t.
     """
     th = np.asarray(theta_m, dtype=float)
     iq = np.asarray(i_q, dtype=float)
     if th.size != iq.size or th.size < 10:
         raise ValueError("mechanical_fit needs matching records of at least 10 samples")
-    bounds = [*starts, th.size]
-    if bounds[0] != 0 or any(b - a < 2 for a, b in itertools.pairwise(bounds)):
-        raise ValueError("mechanical_fit: segments must start at 0 and hold 2 samples or more")
-    n_seg = len(bounds) - 1
-    y = np.empty(th.size)
-    a = np.zeros((th.size, 2 + n_seg))
-    for s, (lo, hi) in enumerate(itertools.pairwise(bounds)):
-        dth = th[lo:hi] - th[lo]
-        y[lo:hi] = k_t * cumulative_trapezoid(cumulative_trapezoid(iq[lo:hi], T_s), T_s)
-        a[lo:hi, 0] = dth
-        a[lo:hi, 1] = cumulative_trapezoid(dth, T_s)
-        a[lo:hi, 2 + s] = -np.arange(hi - lo) * T_s
-    if noise is not None:
-        sigma_theta, sigma_i, J_guess = noise
-        t = np.concatenate([np.arange(b - a_) * T_s for a_, b in itertools.pairwise(bounds)])
-        w = 1.0 / (J_guess * sigma_theta + k_t * sigma_i * math.sqrt(T_s / 3.0) * t**1.5)
-        a = a * w[:, None]
-        y = y * w
+    dth = th - th[0]
+    y = k_t * cumulative_trapezoid(cumulative_trapezoid(iq, T_s), T_s)
+    a = np.column_stack([dth, cumulative_trapezoid(dth, T_s), -np.arange(th.size) * T_s])
     if J is not None:
         y = y - J * a[:, 0]
         a[:, 0] = 0.0
@@ -160,8 +132,62 @@ POLY_ORDER = 2
 """Order of the polynomial drift of the current that ``oscillation_fit`` allows for."""
 
 
+def held_voltage_ratio(
+    J: float, B: float, electrical: tuple[float, float, float], k_t: float, T_s: float, w_o: float
+) -> complex:
+    """How far ``k_t I / Theta`` of the samples is from ``-J w_o^2 + j B w_o`` when a voltage
+    held over each period drives the motor (``oscillation_fit``'s correction).
+
+    Parameters
+    ----------
+    J, B : float
+        Inertia (kg m^2) and viscous friction (N m s).
+    electrical : (R, L, k_e)
+        Resistance (ohm), inductance (H) and back-EMF constant ``p psi_f`` (V s/rad).
+    k_t : float
+        Torque constant, N m/A.
+    T_s, w_o : float
+        Sampling period (s) and the oscillation's angular frequency (rad/s).
+
+    Returns
+    -------
+    complex
+        ``(k_t I_s / Theta_s) / (-J w_o^2 + j B w_o)`` for the amplitudes ``I_s`` and
+        ``Theta_s`` of the sampled current and angle.
+
+    Notes
+    -----
+    Within a period the voltage is constant, and the current follows the q-axis equations
+    ``L di/dt = u - R i - k_e w``, ``J dw/dt = k_t i - B w``, ``dtheta/dt = w``: when the
+    electrical and electromechanical time constants are near the period, it changes shape
+    between the samples, and the torque (the current's mean over the period) is not the
+    sampled current (5 % more at 40 samples a cycle on the 48 V servo at 1 kHz, whose
+    ``J R / (k_e k_t)`` is 1.2 ms). The exact discrete model, ``x_(k+1) = Phi x_k + Gamma u_k``
+    with ``[Phi Gamma] = expm([A b; 0 0] T_s)``, gives the sampled amplitudes at ``z =
+    exp(j w_o T_s)``: ``X = (z - Phi)^-1 Gamma U``.
+    """
+    R, L, k_e = electrical
+    a = np.array(
+        [
+            [-R / L, -k_e / L, 0.0, 1.0 / L],
+            [k_t / J, -B / J, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0],
+        ]
+    )
+    e = expm(a * T_s)
+    z = complex(math.cos(w_o * T_s), math.sin(w_o * T_s))
+    x = np.linalg.solve(z * np.eye(3) - e[:3, :3], e[:3, 3].astype(complex))
+    return complex(k_t * x[0] / x[2]) / complex(-J * w_o**2, B * w_o)
+
+
 def oscillation_fit(
-    theta_m: Sequence[float], i_q: Sequence[float], T_s: float, w_o: float, k_t: float
+    theta_m: Sequence[float],
+    i_q: Sequence[float],
+    T_s: float,
+    w_o: float,
+    k_t: float,
+    electrical: tuple[float, float, float] | None = None,
 ) -> tuple[float, float]:
     """Inertia and viscous friction from a sinusoidal torque current and the angle it causes.
 
@@ -177,6 +203,10 @@ def oscillation_fit(
         Angular frequency of the torque's oscillation, rad/s.
     k_t : float
         Torque constant ``1.5 p psi_f``, N m/A.
+    electrical : (R, L, k_e), optional
+        Resistance (ohm), inductance (H) and ``p psi_f`` (V s/rad) of a motor driven by a
+        voltage held over each period: the fit then corrects for the current's shape between
+        the samples (``held_voltage_ratio``, three fixed-point passes from the plain fit).
 
     Returns
     -------
@@ -222,7 +252,13 @@ def oscillation_fit(
     if theta == 0:
         raise ValueError("oscillation_fit: the angle does not oscillate")
     z = k_t * current / theta
-    return float(-z.real / w_o**2), float(z.imag / w_o)
+    J, B = -z.real / w_o**2, z.imag / w_o
+    if electrical is not None and J > 0:
+        for _ in range(3):
+            # B is a small share of the response: a negative one would only be noise.
+            zc = z / held_voltage_ratio(J, max(B, 0.0), electrical, k_t, T_s, w_o)
+            J, B = -zc.real / w_o**2, zc.imag / w_o
+    return float(J), float(B)
 
 
 def circular_mean(angles: Sequence[float]) -> float:

@@ -68,7 +68,7 @@ METHODS: Mapping[str, str] = MappingProxyType(
         "L_h": "5 voltage steps on the d axis: tau = -T_s / ln(1 - di / sum e), L = R tau",
         "psi_f_wb": "back-EMF at constant speed, i_d bias of both signs: (u_q - R i_q) / w_e",
         "J_kgm2": "sinusoidal q voltage at the test speed: amplitudes of angle and i_q",
-        "B_nms": "coast-down at zero current: noise-weighted LS fit with J known",
+        "B_nms": "coast-down with the power stage off: LS fit of the angle's decay, J known",
         "encoder_offset_rad": "d-axis alignment at 0 and pi/2 electrical",
         "pole_pairs": "given; checked by 2.25 electrical turns against the encoder",
     }
@@ -333,7 +333,8 @@ class CommissionNode:
         self.u_dc = msg.u_dc
         if seen.new_fault is not None and (self.state is HostState.RUNNING or self.sup.reset_sent):
             self._fail(f"the ECU reports {seen.new_fault.name}")
-        if self.state is HostState.RUNNING and state is not State.OPERATION_ENABLED:
+        opened = state is State.SWITCHED_ON and self._step is not None and self._step.OPENS_BRIDGE
+        if self.state is HostState.RUNNING and state is not State.OPERATION_ENABLED and not opened:
             self._fail(f"the ECU left OPERATION_ENABLED ({state.name})")
         if not seen.changed:
             return []
@@ -402,10 +403,25 @@ class CommissionNode:
                     self._fail(str(exc))
                 u = (0.0, 0.0)
         out.append(self._send(VoltageCommand(counter, u[0], u[1])))
+        out.extend(self._power_request())
         if self.state is not HostState.RUNNING:
             out.extend(self.sup.walk())
         out.extend(self.sup.heartbeat())
         return out
+
+    def _power_request(self) -> list[Frame]:
+        """The request that takes the power stage where the running step wants it (the
+        coast-down opens the bridge and closes it again), resent like the walk's."""
+        step = self._step
+        if step is None or self.state is not HostState.RUNNING:
+            return []
+        if step.power_on is (self.ecu_state is State.OPERATION_ENABLED):
+            return []
+        request = Request.ENABLE_OPERATION if step.power_on else Request.DISABLE_OPERATION
+        pending = self.sup.pending
+        if pending.request is request and pending.due(self.sup.k) is None:
+            return []
+        return self.sup.send_request(request)
 
     def _u_lim(self) -> float:
         u_dc = self.u_dc or 0.0
@@ -420,7 +436,8 @@ class CommissionNode:
         w_m = self._estimator.w_m
         w_seen = max(abs(w_m), abs(self._count_speed(self._window)))
         st = self.stats
-        st.enabled_periods += 1
+        powered = self.ecu_state is State.OPERATION_ENABLED
+        st.enabled_periods += powered
         st.i_max = max(st.i_max, i_mag)
         st.speed_max_rpm = max(st.speed_max_rpm, abs(rad_s_to_rpm(self._count_speed(self._window))))
         if i_mag > lim.i_max:
@@ -434,7 +451,7 @@ class CommissionNode:
             raise _Stopping
         u_lim = self._u_lim()
         assert self._count is not None
-        u_a, u_b = step.update(PeriodInput(i_alpha, i_beta, self._count, w_m, u_lim))
+        u_a, u_b = step.update(PeriodInput(i_alpha, i_beta, self._count, w_m, u_lim, powered))
         if step.n > self.config.periods(step.max_s):
             raise CommissionError(f"{step.title}: not finished within {step.max_s:g} s")
         mag = math.hypot(u_a, u_b)

@@ -53,6 +53,10 @@ SPIN_UP_S = 0.3
 and for the speed estimate's lag (2 a / w_b) to stay below 1 % of the speed at the end."""
 
 
+MIN_COAST_LOSS = 1e-3
+"""Least share of the speed the coast-down must lose over its record (``B t / J``): below it
+the rotor is held (a dynamometer) or the friction is beyond what the record resolves."""
+
 DEAD_TIME_ROTATING = 3.0 / math.pi
 """Fundamental of the dead-time error of a turning current vector, relative to the error of a
 direct current along phase a (which the resistance line's intercept measures): (4/pi) / (4/3)."""
@@ -87,6 +91,8 @@ class PeriodInput(NamedTuple):
         Mechanical speed estimated from the counts, rad/s.
     u_lim : float
         Largest voltage vector magnitude allowed now, V.
+    power_on : bool
+        The ECU's last Status showed the power stage on (OPERATION_ENABLED).
     """
 
     i_alpha: float
@@ -94,6 +100,7 @@ class PeriodInput(NamedTuple):
     position: int
     w_m: float
     u_lim: float
+    power_on: bool = True
 
 
 @dataclass
@@ -104,8 +111,7 @@ class Findings:
     inverter's voltage drop, V), ``i_align`` the alignment current (A), ``align_count`` the
     settled count of the first alignment, ``offsets`` the offset seen at each settled
     alignment (rad), ``w_test`` the back-EMF test speed (rad/s), ``b0`` the speed loop's
-    input gain from the acceleration ((rad/s^2)/A), ``mech_theta``/``mech_iq`` the record of
-    angle (rad) and q current (A) for the inertia and friction fit, ``u_dq`` the current
+    input gain from the acceleration ((rad/s^2)/A), ``u_dq`` the current
     loop's integrators at the end of a dq step (V: the next one starts from them, bumpless),
     and ``notes`` extra figures for the report.
     """
@@ -125,9 +131,6 @@ class Findings:
     b0: float | None = None
     J: float | None = None
     B: float | None = None
-    mech_theta: list[float] = field(default_factory=list)
-    mech_iq: list[float] = field(default_factory=list)
-    mech_starts: list[int] = field(default_factory=lambda: [0])
     u_dq: tuple[float, float] = (0.0, 0.0)
     notes: dict[str, float] = field(default_factory=dict)
 
@@ -162,11 +165,15 @@ class Step:
         What the step does, for progress lines.
     max_s : float
         Longest it may take, s of ECU time; beyond that the run stops with an error.
+    OPENS_BRIDGE : bool
+        The step may switch the power stage off (CiA 402 DISABLE_OPERATION: the bridge open,
+        Feedback still coming) and on again; ``power_on`` says what it wants now.
     """
 
     name = "step"
     title = "step"
     max_s = 5.0
+    OPENS_BRIDGE = False
 
     def __init__(self, f: Findings) -> None:
         self.f = f
@@ -174,6 +181,7 @@ class Step:
         self.T_s = f.config.T_s
         self.done = False
         self.n = 0  # periods served so far
+        self.power_on = True
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         """Take the samples of t_k; return (u_alpha, u_beta) for [t_(k+1), t_(k+2)), V."""
@@ -640,17 +648,6 @@ class _DqStep(Step):
         self.f.u_dq = (self.loop.x_d, self.loop.x_q + w_e * self.psi_ff)
         return inverse_park(u_d, u_q, advance(theta, w_e, self.T_s))
 
-    def record(self, inp: PeriodInput) -> None:
-        """Append this period's angle and q current to the record of the mechanical fit."""
-        f = self.f
-        if self.n == 1 and f.mech_theta and not self.RECORD_CONTINUES:
-            f.mech_starts.append(len(f.mech_theta))
-        f.mech_theta.append(f.theta_m(inp.position))
-        f.mech_iq.append(self.i_q)
-
-    RECORD_CONTINUES = True
-    """Whether this step's record continues the one before (else it starts a segment)."""
-
 
 class SpinUpStep(_DqStep):
     """Acceleration from rest to the test speed (half the speed limit), planned from a probe.
@@ -768,9 +765,6 @@ class BackEmfStep(_DqStep):
     (and the ``w_e L i_d`` terms' errors). The d current ramps between the levels (a step
     would kick q through the decoupling and the speed) and back to zero at the end, so that
     the steps that follow start clean.
-    The step is left out of the mechanical record: with a d current, the q current sampled at
-    t_k differs from its mean over the period (the frame turns w_e T_s meanwhile) by about
-    ``w_e T_s^2 u_d / (12 L)``, as much as a small motor's friction current.
     """
 
     name = "back_emf"
@@ -945,7 +939,10 @@ class InertiaStep(_DqStep):
         return inverse_park(self.u_d, self.u_q, advance(theta, w_e, self.T_s))
 
     def finish(self) -> None:
-        J, B = oscillation_fit(self.theta, self.i_q_rec, self.T_s, self.w_o, self.k_t)
+        k_e = self.p * self.f.need("psi_f", self.f.psi_f)
+        J, B = oscillation_fit(
+            self.theta, self.i_q_rec, self.T_s, self.w_o, self.k_t, (self.R, self.L, k_e)
+        )
         if not J > 0:
             raise CommissionError(f"{self.title}: the fit gives J = {J:g} kg m^2")
         self.f.J = J
@@ -958,56 +955,84 @@ class InertiaStep(_DqStep):
 
 
 class CoastStep(_DqStep):
-    """Coast-down with the current regulated to zero (not open terminals: the inverter stays
-    in control), so that only friction decelerates; then the fit of B over its record with
-    ``k_t = 1.5 p psi_f`` and J from the inertia step (a coast-down fixes only B/J).
+    """Coast-down with the power stage off, as a drive does it: DISABLE_OPERATION opens the
+    bridge (no current at all, Feedback still comes), the rotor decelerates under friction
+    alone, and B/J comes from the encoder's angle only; with J from the inertia step,
+    ``B = J / tau``.
 
-    The back-EMF is not fed forward here: it is handed over in the integrators and, as friction
-    slows the rotor, changes by a millivolt a period or less, which they follow. Fed
-    forward from the speed estimate, it closes a loop through the estimate's dynamics that ran
-    away on a motor whose electromechanical time constant ``J R / (k_e k_t)`` is shorter than
-    a period (the 24 V outrunner: 0.29 ms; at 2 kHz it sped up from 260 to 600 r/min
-    "at zero current", 13 mA measured on average).
+    A coast regulated to zero current is not free of current: the loop makes the measured
+    current follow zero, so the true one carries the sensors' noise and the dead time's error
+    (on the 24 V outrunner 20 mA of noise and a 24 mA LSB against 1.7 mA of friction current;
+    the fit then gave B off by -38 % or negative). With the bridge open the freewheeling
+    diodes conduct only while the line back-EMF ``sqrt(3) p w_m psi_f`` exceeds the DC link,
+    and the test speed is planned to at most 0.7 of the voltage limit ``0.95 u_dc / sqrt(3)``,
+    so the line back-EMF stays below 0.67 u_dc: no current flows.
+
+    Until the ECU reports the bridge open the current is regulated to zero (the back-EMF is in
+    the integrators, not fed forward: see below). While it is open the step commands, each
+    period, the voltage that keeps the current at zero should the bridge close over the next
+    one (the back-EMF ``w_e psi_f`` on q at the angle the period acts at), and hands it on as
+    the next step's integrators: the re-enable at speed is bumpless whichever period the
+    ECU's ENABLE_OPERATION takes effect in. The record ends below 0.4 of the starting speed
+    or after ``RECORD_S``; the step ends when Status shows the power stage on again.
+
+    ``J (theta - theta_0 - w_0 t) + B int (theta - theta_0) = 0`` is ``fit.mechanical_fit``
+    with zero current and J known. Fed forward from the speed estimate during a regulated
+    coast, the back-EMF closed a loop through the estimate's dynamics that ran away on a motor
+    whose electromechanical time constant ``J R / (k_e k_t)`` is shorter than a period (the
+    outrunner: 0.29 ms); that is why it stays in the integrators before the bridge opens.
     """
 
     name = "coast_down"
-    title = "coast-down at zero current"
+    title = "coast-down with the power stage off"
     max_s = 3.5
-    RECORD_CONTINUES = False
+    RECORD_S = 3.0
+    OPENS_BRIDGE = True
 
     def __init__(self, f: Findings) -> None:
         super().__init__(f)
+        self.psi_f = f.need("psi_f", f.psi_f)
         self.psi_ff = 0.0
+        self.power_on = False
         self.w_start: float | None = None
         self.n_min = self.periods(0.1)
-        self.n_max = self.periods(3.0)
+        self.n_max = self.periods(self.RECORD_S)
+        self.theta: list[float] = []
 
     def update(self, inp: PeriodInput) -> tuple[float, float]:
         self.n += 1
-        if self.w_start is None:
-            self.w_start = inp.w_m
-        u = self.control(inp, 0.0)
-        self.record(inp)
-        if self.n >= self.n_max or (self.n >= self.n_min and inp.w_m < 0.4 * self.w_start):
-            self.finish()
-        return u
+        if inp.power_on and not self.theta:
+            return self.control(inp, 0.0)  # the ECU has not opened the bridge yet
+        if inp.power_on:
+            self.done = True  # re-enabled: the next step starts from the back-EMF handed on
+        elif not self.power_on:
+            if self.w_start is None:
+                self.w_start = inp.w_m
+            self.theta.append(self.f.theta_m(inp.position))
+            slow = len(self.theta) >= self.n_min and inp.w_m < 0.4 * self.w_start
+            if slow or len(self.theta) >= self.n_max:
+                self.finish()
+        theta = self.f.theta_e(inp.position)
+        w_e = self.p * inp.w_m
+        self.f.u_dq = (0.0, w_e * self.psi_f)
+        return inverse_park(0.0, w_e * self.psi_f, advance(theta, w_e, self.T_s))
 
     def finish(self) -> None:
-        f = self.f
-        k_t = 1.5 * self.p * f.need("psi_f", f.psi_f)
-        coast = np.asarray(f.mech_iq[f.mech_starts[-1] :])
-        J = f.need("J", f.J)
-        noise = (f.theta_m(1.0), max(float(np.std(coast)), 1e-4), J)
-        J, B = mechanical_fit(f.mech_theta, f.mech_iq, self.T_s, k_t, f.mech_starts, noise, J=J)
-        if not (J > 0 and B > 0):
+        J = self.f.need("J", self.f.J)
+        # With the bridge open the current is zero: the fit's torque side vanishes.
+        _, B = mechanical_fit(self.theta, [0.0] * len(self.theta), self.T_s, 1.0, J=J)
+        t_rec = len(self.theta) * self.T_s
+        if not B * t_rec / J > MIN_COAST_LOSS:
             raise CommissionError(
-                f"{self.title}: the mechanical fit gives J = {J:g} kg m^2, B = {B:g} N m s"
+                f"{self.title}: the rotor does not slow down (B = {B:g} N m s):"
+                " is the shaft held, e.g. by a dynamometer?"
             )
-        f.J, f.B = J, B
-        self.done = True
+        self.f.B = B
+        self.f.notes["coast_s"] = t_rec
+        self.power_on = True
 
     def summary(self) -> str:
-        return f"J {self.f.J:.5g} kg m^2, B {self.f.B:.4g} N m s"
+        return f"B {self.f.B:.4g} N m s"
 
 
 class StopStep(_DqStep):
