@@ -5,6 +5,8 @@
 ``CommissionNode`` talks to an ``EcuNode`` around a ``MotorBench`` over a python-can virtual
 bus, while ``TruthRecorder`` looks at the plant after every frame and tick, so that the limits
 can be checked on the true current, speed and applied voltage, not on the host's estimates.
+The shaft is free (no dynamometer): with the power stage off the rotor coasts under its own
+friction, which the coast-down measures.
 """
 
 from __future__ import annotations

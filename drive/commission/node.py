@@ -10,6 +10,8 @@ Frames in, frames out; no bus, no clock, no thread. It
    a fault latched from before with FAULT_RESET;
 3. runs the identification steps of ``drive.commission.steps`` one after the other, clipping
    every command to the voltage limit and stopping on any current or speed beyond the limits;
+   a step that opens the bridge (the coast-down) gets DISABLE_OPERATION and then
+   ENABLE_OPERATION sent for it, and SWITCHED_ON in between is no error;
 4. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
 
 Any error (a step's, a limit, an ECU fault, silence for ``feedback_timeout_s`` of the ``now``
