@@ -1,5 +1,10 @@
 """`drive sim`: the simulated ECU (motor, inverter, sensors, dynamometer) on a bus.
 
+With ``--node`` repeated, or ``--axes`` (the axes file of `drive run`), one process simulates
+one ECU per node, each on its own motor file and seed, behind one bus connection in one loop,
+as a board of several axes does. Each ECU times the round trip from its Feedback to the
+command answering it (``latency_*_us`` in the summary).
+
 With ``--inject`` the ECU's traffic (both directions) and its encoder are subject to the
 faults of ``docs/faults.md``, timed by the wall clock from the start (``stall_after_s``) or,
 with ``--lockstep``, by the ECU's own time.
@@ -7,18 +12,23 @@ with ``--lockstep``, by the ECU's own time.
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Sequence
 from contextlib import suppress
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import can
 import typer
 
+from can_protocol import Frame
 from can_protocol.realtime import realtime_process
-from can_protocol.runner import Segment, run_realtime, to_message
+from can_protocol.runner import Node, Segment, run_realtime, to_message
 from can_protocol.secoc import SecOC
 from cli import exitcodes
+from cli.axes import AxisSpec, axes_or_fail
 from cli.busopts import (
     Bitrate,
     BusKwargs,
@@ -41,6 +51,7 @@ from cli.common import (
     fail,
     in_range_or_fail,
     motor_from_option,
+    path_option,
     print_json,
     sample_period,
     stderr,
@@ -59,10 +70,60 @@ from drive.inputs import Range
 from drive.params import rpm_to_rad_s
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, InjectedEcu
+from sim_backend.perf import Histogram, TimedEcu
 from sim_backend.scenarios import SPEED_RPM
 
 LOCKSTEP_TIMEOUT = Range(0.0, 60.0, "s", open_lo=True)
 """``--lockstep-timeout``."""
+
+SimNodeOpt = Annotated[
+    list[int] | None,
+    typer.Option(
+        "--node",
+        help="Node id (1..15; default 1). Repeatable: one ECU per node, a board of several axes"
+        " on one bus connection.",
+    ),
+]
+SimAxesFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--axes",
+        help="The axes file of drive run (docs/axes.md): one ECU per [axes.NODE], with its"
+        " motor, seed and inject (the host's keys are not the ECU's and are ignored).",
+    ),
+]
+
+
+@dataclass
+class SimAxis:
+    """One simulated ECU of the board, the node it is served as, and its timing."""
+
+    ecu: EcuNode
+    timed: TimedEcu
+    latency: Histogram
+    lag: Histogram
+
+    @property
+    def injected(self) -> InjectedEcu | None:
+        """The ECU's fault injection, if it has one."""
+        node = self.timed.node
+        return node if isinstance(node, InjectedEcu) else None
+
+
+class Board:
+    """Several axes behind one CAN controller, as on a dual-axis board: each axis gets every
+    frame from the bus and none hears the others' (a controller does not receive its own)."""
+
+    def __init__(self, nodes: Sequence[Node]) -> None:
+        self.nodes = tuple(nodes)
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """A frame from the bus, to every axis."""
+        return [f for n in self.nodes for f in n.on_frame(arbitration_id, data, now)]
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes for every axis."""
+        return [f for n in self.nodes for f in n.tick(now)]
 
 
 def sim(
@@ -81,11 +142,14 @@ def sim(
         float,
         typer.Option("--initial-speed", help="Speed the dynamometer holds until enabled, r/min."),
     ] = 0.0,
-    node: Annotated[int, typer.Option("--node", help="Node id (1..15).")] = 1,
+    node: SimNodeOpt = None,
+    axes_file: SimAxesFile = None,
     duration: Annotated[
         float | None, typer.Option("--duration", help="Stop after S seconds of wall clock.")
     ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Sensor-noise seed (of each further node: plus one).")
+    ] = 0,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print a JSON summary on stdout when stopped.")
     ] = False,
@@ -109,21 +173,18 @@ def sim(
     spin_us: SpinUs = 0.0,
 ) -> None:
     """Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration)."""
-    spec = injection_from_option(inject)
     spin_s = spin_s_or_fail(spin_us)
-    mf = motor_from_option(motor)
     T_s = sample_period(rate)
-    in_range_or_fail("--node", node, NODE)
+    specs = sim_axes_or_fail(node, axes_file, motor, seed, inject)
     in_range_or_fail("--initial-speed", initial_speed, SPEED_RPM)
-    in_range_or_fail("--seed", seed, SEED)
     if duration is not None:
         in_range_or_fail("--duration", duration, WALL_DURATION)
     in_range_or_fail("--lockstep-timeout", lockstep_timeout, LOCKSTEP_TIMEOUT)
     options = bus_kwargs_or_fail(bus_kwargs)
     key = key_or_fail(key_file)
-    others = background_from_option(background, seed, node, bitrate)
-    # The per-period frames (and the background) must fit whatever the host adds; refused
-    # before the bus opens.
+    others = background_from_option(background, seed, specs[0].node, bitrate)
+    # The per-period frames of every axis (and the background) must fit whatever the host
+    # adds; refused before the bus opens.
     check_budget_or_fail(
         interface,
         channel,
@@ -135,28 +196,22 @@ def sim(
         options,
         background or 0.0,
         authenticated=key is not None,
+        nodes=len(specs),
     )
-    bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
-    bench.plant.state.w_m = rpm_to_rad_s(initial_speed)
-    ecu_config = EcuConfig.sized_for(
-        mf.inverter,
-        mf.limits,
-        node_id=node,
-        T_s=T_s,
-        lockstep=lockstep,
-        lockstep_timeout_s=lockstep_timeout,
-        hold_speed_while_disabled=True,
-    )
-    try:
-        ecu = EcuNode(bench, ecu_config, None if key is None else SecOC(key))
-    except ValueError as exc:  # e.g. a rate so low that the encoder check is ambiguous
-        fail(f"--rate {rate:g} Hz: {exc}")
-    node_ = InjectedEcu(ecu, spec) if spec.active else ecu
-    # The ECU hears the other devices it shares the bus with, as on a real bus.
-    served = node_ if others is None else Segment([node_, others])
+    timing = {  # every ECU's; its motor file sizes its limits
+        "T_s": T_s,
+        "lockstep": lockstep,
+        "lockstep_timeout_s": lockstep_timeout,
+        "hold_speed_while_disabled": True,
+    }
+    axes = [sim_axis(s, initial_speed, key, timing) for s in specs]
+    board = Board([a.timed for a in axes])
+    # The ECUs hear the other devices they share the bus with, as on a real bus.
+    served: Node = board if others is None else Segment([board, others])
     bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
     mode = "lockstep" if lockstep else f"real time at {rate:g} Hz"
-    stderr.print(f"simulated ECU node {node} running ({mode}); Ctrl-C stops it")
+    names = ", ".join(str(s.node) for s in specs)
+    stderr.print(f"simulated ECU node {names} running ({mode}); Ctrl-C stops it")
     t_end = None if duration is None else time.monotonic() + duration
     error = None
     stopped = False
@@ -169,10 +224,10 @@ def sim(
                     [served],
                     LOCKSTEP_TIMEOUT_S / 10 if lockstep else T_s,
                     lambda: (
-                        ecu.mixed_configuration is not None
+                        any(a.ecu.mixed_configuration is not None for a in axes)
                         or (t_end is not None and time.monotonic() >= t_end)
                     ),
-                    first_frames=node_.start(t_0),
+                    first_frames=[f for a in axes for f in a.timed.start(t_0)],
                     start=t_0,
                     tick_after_frame=lockstep,
                     spin_s=spin_s,
@@ -180,9 +235,10 @@ def sim(
                     rx_timestamps=not lockstep,
                 )
             finally:
-                # Every way out (the end, Ctrl-C, SIGTERM, a failing bus): the power stage off,
-                # and the last Status on the bus says so (past any fault injection).
-                power_off(bus, ecu)
+                # Every way out (the end, Ctrl-C, SIGTERM, a failing bus): the power stages
+                # off, and the last Status of each on the bus says so (past any injection).
+                for a in axes:
+                    power_off(bus, a.ecu)
     except KeyboardInterrupt:
         stderr.print("stopped")
         stopped = True
@@ -191,9 +247,77 @@ def sim(
     finally:
         with suppress(*BUS_ERRORS):  # a failed bus may fail to close as well
             bus.shutdown()
-    ended = "fault" if ecu.fault.name != "NONE" else "completed"
-    summary = {
-        "outcome": "interrupted" if stopped else ended,
+    report_sim(axes, stopped, others.sent if others is not None else 0, json_out)
+    if error is not None:
+        fail(error)
+    for a in axes:
+        if a.ecu.mixed_configuration is not None:
+            fail(a.ecu.mixed_configuration)
+    if stopped:
+        raise typer.Exit(exitcodes.INTERRUPTED)
+    if any(a.ecu.fault.name != "NONE" for a in axes):
+        raise typer.Exit(exitcodes.FAULT)
+
+
+def sim_axes_or_fail(
+    node: list[int] | None,
+    axes_file: Path | None,
+    motor: Path | None,
+    seed: int,
+    inject: list[str] | None,
+) -> list[AxisSpec]:
+    """The ECUs to simulate: ``--node`` (repeatable, default 1) or ``--axes``, each node's
+    motor file, seed (``--seed`` plus its position unless the file says) and injection; or
+    exit 2 with one line."""
+    if node and axes_file is not None:
+        fail("give either --node or --axes, not both")
+    in_range_or_fail("--seed", seed, SEED)
+    for n in node or []:
+        in_range_or_fail("--node", n, NODE)
+    return axes_or_fail(
+        [str(n) for n in node or [1]] if axes_file is None else None,
+        path_option("--axes", str(axes_file)) if axes_file is not None else None,
+        motor=motor,
+        controller="",  # the host's: not the ECU's
+        scenario=None,
+        speed_rpm=None,
+        seed=seed,
+        inject=inject,
+    )
+
+
+def sim_axis(
+    spec: AxisSpec,
+    initial_speed: float,
+    key: bytes | None,
+    timing: dict[str, Any],
+) -> SimAxis:
+    """One axis's ECU on its own motor bench and seed, behind its fault injection, timed."""
+    injection = injection_from_option(spec.inject)
+    mf = motor_from_option(spec.motor)
+    bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=spec.seed)
+    bench.plant.state.w_m = rpm_to_rad_s(initial_speed)
+    try:
+        config = EcuConfig.sized_for(mf.inverter, mf.limits, node_id=spec.node, **timing)
+        ecu = EcuNode(bench, config, None if key is None else SecOC(key))
+    except ValueError as exc:  # e.g. a rate so low that the encoder check is ambiguous
+        fail(f"--rate {1.0 / timing['T_s']:g} Hz: {exc}")
+    latency, lag = Histogram(), Histogram()
+    node_ = InjectedEcu(ecu, injection) if injection.active else ecu
+    timed = TimedEcu(ecu, node_, latency=latency.add, lag=lag.add)
+    timed.measuring = True
+    return SimAxis(ecu, timed, latency, lag)
+
+
+def axis_summary(axis: SimAxis, stopped: bool) -> dict[str, Any]:
+    """What one ECU reports (docs/json.md): its state, counters and timing."""
+    ecu, injected = axis.ecu, axis.injected
+    entry = {
+        "outcome": "interrupted"
+        if stopped
+        else "fault"
+        if ecu.fault.name != "NONE"
+        else "completed",
         "periods": ecu.k,
         "final_state": ecu.state.name,
         "fault": ecu.fault.name,
@@ -202,25 +326,38 @@ def sim(
         "late_commands": ecu.late_commands,
         "rejected": ecu.rejected,
         "foreign": ecu.foreign,
-        "background_frames": others.sent if others is not None else 0,
-        "injected": node_.injected if isinstance(node_, InjectedEcu) else {},
-        "injected_by_direction": (
-            node_.injected_by_direction if isinstance(node_, InjectedEcu) else {}
-        ),
+        "injected": injected.injected if injected is not None else {},
+        "injected_by_direction": injected.injected_by_direction if injected is not None else {},
+        "answers_timed": axis.latency.count,
+        "latency_p50_us": axis.latency.quantile(0.5),
+        "latency_p99_us": axis.latency.quantile(0.99),
+        "latency_max_us": axis.latency.max if axis.latency.count else math.nan,
     }
+    if not ecu.config.lockstep:  # a lockstep ECU's periods are not on the wall clock
+        entry["feedback_lag_p50_us"] = axis.lag.quantile(0.5)
+        entry["feedback_lag_p99_us"] = axis.lag.quantile(0.99)
+    return entry
+
+
+def report_sim(axes: list[SimAxis], stopped: bool, background_frames: int, json_out: bool) -> None:
+    """The summary: one ECU's, or with several the worst's (a faulted one, else the first)
+    with its ``node``, and ``axes``, one entry per ECU."""
+    entries = [axis_summary(a, stopped) for a in axes]
+    if len(axes) == 1:
+        summary = {**entries[0], "background_frames": background_frames}
+    else:
+        entries = [{"node": a.ecu.config.node_id, **e} for a, e in zip(axes, entries, strict=True)]
+        worst = next((e for e in entries if e["fault"] != "NONE"), entries[0])
+        summary = {**worst, "background_frames": background_frames, "axes": entries}
     if json_out:
         print_json(summary)
     else:
-        for line in summary_lines(summary):
+        for line in summary_lines({k: v for k, v in summary.items() if k != "axes"}):
             stderr.print(line, highlight=False, soft_wrap=True)
-    if error is not None:
-        fail(error)
-    if ecu.mixed_configuration is not None:
-        fail(ecu.mixed_configuration)
-    if stopped:
-        raise typer.Exit(exitcodes.INTERRUPTED)
-    if ended == "fault":
-        raise typer.Exit(exitcodes.FAULT)
+        for e in summary.get("axes", []):
+            stderr.print(f"node {e['node']}:", highlight=False)
+            for line in summary_lines({k: v for k, v in e.items() if k != "node"}):
+                stderr.print(f"  {line}", highlight=False, soft_wrap=True)
 
 
 def power_off(bus: can.BusABC, ecu: EcuNode) -> None:

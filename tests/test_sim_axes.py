@@ -1,0 +1,97 @@
+"""One `drive sim` process simulating several ECUs (a board of several axes) on one bus
+connection, driven by one `drive run` host in another process over udp_multicast."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from cli.main import app
+from tests.udp import ROOT, private_udp, requires_msgpack, udp_bus_args
+
+DRIVE = [sys.executable, "-m", "cli.main"]
+
+
+@requires_msgpack
+def test_one_sim_process_serves_two_axes_each_with_its_own_motor(tmp_path: Path) -> None:
+    # Node 5's motor file has another encoder resolution than the default: a host refuses an
+    # ECU that announces another one, so node 5 runs only if its ECU simulates that motor.
+    rig = tmp_path / "rig.toml"
+    motor = ROOT / "examples" / "motors" / "industrial_600v_2pp.toml"
+    rig.write_text(f'[axes.2]\nseed = 4\n[axes.5]\nmotor = "{motor}"\n')
+    group, port, env = private_udp()
+    sim = subprocess.Popen(
+        [
+            *DRIVE,
+            "sim",
+            *udp_bus_args(group, port),
+            "--axes",
+            str(rig),
+            "--initial-speed",
+            "300",
+            "--duration",
+            "30",
+            # A shared machine can stall a process for 0.1 s: not the fault under test.
+            "--lockstep-timeout",
+            "1.0",
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        text=True,
+    )
+    try:
+        host = subprocess.run(
+            [
+                *DRIVE,
+                "run",
+                *udp_bus_args(group, port),
+                "--axes",
+                str(rig),
+                "--speed",
+                "300",
+                "--duration",
+                "0.1",
+                "--peer-timeout",
+                "1.0",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=60,
+        )
+    finally:
+        sim.terminate()
+        sim_out, sim_err = sim.communicate(timeout=20)
+    assert host.returncode == 0, host.stderr
+    axes = json.loads(host.stdout)["axes"]
+    assert [(a["node"], a["outcome"], a["faults"], a["periods"]) for a in axes] == [
+        (2, "completed", [], 1000),
+        (5, "completed", [], 1000),
+    ]
+    ecus = json.loads(sim_out)
+    assert [e["node"] for e in ecus["axes"]] == [2, 5], sim_err
+    for ecu in ecus["axes"]:
+        assert (ecu["fault"], ecu["missed_deadlines"], ecu["power_stage_on"]) == ("NONE", 0, False)
+        # Each ECU answers only its own node's commands, and every one it was sent is timed.
+        assert ecu["periods"] >= 1000 and ecu["answers_timed"] >= 1000
+        assert 0.0 < ecu["latency_p50_us"] <= ecu["latency_p99_us"] <= ecu["latency_max_us"]
+    assert ecus["node"] == 2 and ecus["outcome"] == "interrupted"
+
+
+def test_sim_nodes_and_axes_file_are_refused_together_and_twice(tmp_path: Path) -> None:
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[axes.1]\n")
+    runner = CliRunner()
+    both = runner.invoke(app, ["sim", "--node", "1", "--axes", str(rig)])
+    assert (both.exit_code, "give either --node or --axes" in both.output) == (2, True)
+    twice = runner.invoke(app, ["sim", "--node", "3", "--node", "3"])
+    assert (twice.exit_code, "node 3 is given twice" in twice.output) == (2, True)
+    bad = runner.invoke(app, ["sim", "--node", "1", "--node", "16"])
+    assert bad.exit_code == 2 and "--node" in bad.output
