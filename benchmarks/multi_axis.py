@@ -5,10 +5,13 @@ controller holding 1500 r/min at 10 kHz) on the embedded virtual bus, one proces
 of ``--repeat`` runs of ``--duration`` s of ECU time each. A bus period serves every axis once,
 so periods/s falls as axes are added; the cost per axis-period is what should stay flat.
 
-Real time (``--realtime``): one ``drive sim`` process per axis (nodes 1..N, real-time mode) and
-one ``drive run --axis 1 ... --axis N`` host, over udp_multicast on a private port and an
-interface-local ff11:: group, at ``--rate`` Hz: each ECU's missed deadlines and late commands
-(answers that arrived after their period boundary) and the host's view.
+Real time (``--realtime``): one ``drive sim --node 1 ... --node N`` process simulating every
+ECU (``--sim-per-axis``: one process per axis) and one ``drive run --axis 1 ... --axis N`` host,
+over udp_multicast on a private port and an interface-local ff11:: group, at ``--rate`` Hz:
+each ECU's missed deadlines, late commands (answers that arrived after their period boundary)
+and round-trip latency (Feedback sent to its VoltageCommand received, timed by the ECU), the
+host's view, and the 1-minute load average before and after; ``--rt-repeat`` runs each, and
+the median over runs of each run's worst axis.
 
     .venv/bin/python benchmarks/multi_axis.py --json
     .venv/bin/python benchmarks/multi_axis.py --realtime 2 4 --json
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import statistics
@@ -88,19 +92,28 @@ def single(duration: float, repeat: int) -> dict[str, float]:
 
 
 def realtime(
-    n_axes: int, rate_hz: float, duration: float, host_spin_us: float, ecu_spin_us: float
+    n_axes: int,
+    rate_hz: float,
+    duration: float,
+    host_spin_us: float,
+    ecu_spin_us: float,
+    sim_per_axis: bool = False,
 ) -> dict[str, Any]:
-    """N ``drive sim`` processes and one ``drive run`` host over a private udp_multicast bus."""
+    """One ``drive sim`` process for every ECU (or one per axis) and one ``drive run`` host over
+    a private udp_multicast bus."""
     rnd = random.Random()
     group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{rnd.getrandbits(16):x}"
     bus = ["-i", "udp_multicast", "-c", group, "--bus-kwargs", f"port={rnd.randint(40000, 59999)}"]
     env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
     env.update({"PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)})
     drive = [sys.executable, "-m", "cli.main"]
+    nodes = [[str(n)] for n in range(1, n_axes + 1)]
+    boards = nodes if sim_per_axis else [[n for b in nodes for n in b]]
     sims = [
         subprocess.Popen(
             [
-                *(*drive, "sim", *bus, "--realtime", "--rate", f"{rate_hz:g}", "--node", str(n)),
+                *(*drive, "sim", *bus, "--realtime", "--rate", f"{rate_hz:g}"),
+                *(a for n in board for a in ("--node", n)),
                 *("--duration", f"{duration + 30:g}", "--spin-us", f"{ecu_spin_us:g}", "--json"),
             ],
             stdout=subprocess.PIPE,
@@ -108,10 +121,11 @@ def realtime(
             env=env,
             text=True,
         )
-        for n in range(1, n_axes + 1)
+        for board in boards
     ]
     try:
         time.sleep(2.0)  # the simulators' imports
+        load_before = os.getloadavg()[0]
         axes = [a for n in range(1, n_axes + 1) for a in ("--axis", str(n))]
         host = subprocess.run(
             [
@@ -125,27 +139,70 @@ def realtime(
             env=env,
             timeout=duration + 120,
         )
+        load_after = os.getloadavg()[0]
     finally:
         outs = []
         for sim in sims:
             sim.terminate()
             outs.append(sim.communicate(timeout=30)[0])
     summary = json.loads(host.stdout) if host.stdout.strip().startswith("{") else {}
-    ecus = [json.loads(o) if o.strip().startswith("{") else {} for o in outs]
+    ecus = []
+    for out in outs:
+        sim_summary = json.loads(out) if out.strip().startswith("{") else {}
+        ecus += sim_summary.get("axes", [sim_summary])
     return {
         "axes": n_axes,
+        "sim_processes": len(sims),
         "rate_hz": rate_hz,
         "host_spin_us": host_spin_us,
         "ecu_spin_us": ecu_spin_us,
+        "load_average_1min": [round(load_before, 2), round(load_after, 2)],
         "host_exit": host.returncode,
         "host_outcomes": [a["outcome"] for a in summary.get("axes", [])],
         "host_periods": [a["periods"] for a in summary.get("axes", [])],
         "host_coasted": [a["coasted_periods"] for a in summary.get("axes", [])],
-        "ecu_periods": [e.get("periods") for e in ecus],
-        "ecu_missed_deadlines": [e.get("missed_deadlines") for e in ecus],
-        "ecu_late_commands": [e.get("late_commands") for e in ecus],
-        "ecu_fault": [e.get("fault") for e in ecus],
+        "host_missed_deadlines": [a["missed_deadlines"] for a in summary.get("axes", [])],
+        **{f"ecu_{key}": [e.get(key) for e in ecus] for key in ECU_KEYS},
     }
+
+
+ECU_KEYS = (
+    "periods",
+    "missed_deadlines",
+    "late_commands",
+    "fault",
+    "answers_timed",
+    "latency_p50_us",
+    "latency_p99_us",
+    "latency_max_us",
+    "feedback_lag_p99_us",
+)
+"""What each simulated ECU reports (``drive sim --json``), as ``ecu_<key>`` lists."""
+
+
+def realtime_runs(repeat: int, **kwargs: Any) -> dict[str, Any]:
+    """``repeat`` runs of ``realtime``, and the median over runs of each per-run figure (the
+    worst axis of a run: its most missed deadlines and late commands, its highest latency
+    percentiles; and the axes that completed)."""
+    runs = [realtime(**kwargs) for _ in range(repeat)]
+
+    def worst(run: dict[str, Any], key: str) -> float:
+        values = [v for v in run[f"ecu_{key}"] if v is not None]
+        return max(values) if values else math.nan
+
+    median = {
+        "axes_completed": statistics.median(r["host_outcomes"].count("completed") for r in runs),
+        "ecu_periods_min": statistics.median(
+            min((p for p in r["ecu_periods"] if p is not None), default=0) for r in runs
+        ),
+        **{
+            f"{key}_worst": statistics.median(worst(r, key) for r in runs)
+            for key in ("missed_deadlines", "late_commands", "latency_p50_us", "latency_p99_us")
+        },
+        "latency_max_us_worst": statistics.median(worst(r, "latency_max_us") for r in runs),
+        "load_average_1min": statistics.median(x for r in runs for x in r["load_average_1min"]),
+    }
+    return {"median_of_runs": median, "runs": runs}
 
 
 def main() -> None:
@@ -158,12 +215,24 @@ def main() -> None:
     ap.add_argument("--rt-duration", type=float, default=10.0, help="real-time run, s")
     ap.add_argument("--host-spin-us", type=float, default=0.0, help="drive run --spin-us")
     ap.add_argument("--ecu-spin-us", type=float, default=0.0, help="drive sim --spin-us")
+    ap.add_argument("--rt-repeat", type=int, default=3, help="real-time runs per axes count")
+    ap.add_argument(
+        "--sim-per-axis", action="store_true", help="one drive sim process per axis, not one"
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.realtime:
         out: dict[str, Any] = {
             "realtime": [
-                realtime(n, args.rate, args.rt_duration, args.host_spin_us, args.ecu_spin_us)
+                realtime_runs(
+                    args.rt_repeat,
+                    n_axes=n,
+                    rate_hz=args.rate,
+                    duration=args.rt_duration,
+                    host_spin_us=args.host_spin_us,
+                    ecu_spin_us=args.ecu_spin_us,
+                    sim_per_axis=args.sim_per_axis,
+                )
                 for n in args.realtime
             ]
         }
