@@ -29,7 +29,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 typecheck: $(STAMP)
-	$(BIN)/mypy drive can_protocol sim_backend cli/web
+	$(BIN)/mypy drive can_protocol sim_backend cli
 
 test: $(STAMP) lint typecheck
 	$(BIN)/python -m pytest

@@ -283,11 +283,14 @@ def loop(
         "bus_and_scheduler_us": ls.period_us - ls.nodes_us,
     }
     limits = {
-        name: max_control_rate_hz(BusTraffic(rate_hz=1.0, **kw), limit_percent=100.0)
-        for name, kw in (
-            ("classic_1mbit", {"bitrate": 1_000_000}),
-            ("classic_500kbit", {"bitrate": 500_000}),
-            ("fd_1_5mbit", {"bitrate": 1_000_000, "fd": True, "data_bitrate": 5_000_000}),
+        name: max_control_rate_hz(traffic, limit_percent=100.0)
+        for name, traffic in (
+            ("classic_1mbit", BusTraffic(rate_hz=1.0, bitrate=1_000_000)),
+            ("classic_500kbit", BusTraffic(rate_hz=1.0, bitrate=500_000)),
+            (
+                "fd_1_5mbit",
+                BusTraffic(rate_hz=1.0, bitrate=1_000_000, fd=True, data_bitrate=5_000_000),
+            ),
         )
     }
     out: dict[str, object] = {

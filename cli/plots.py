@@ -10,6 +10,7 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.artist import Artist
 
 from cli.common import atomic_path
 from drive.trace import Trace
@@ -154,7 +155,7 @@ def plot_latency_histogram(
     fig, ax = plt.subplots(figsize=(7, 3.5))
     values = latencies_us + (floor_us or [])
     # Log-spaced bins on a log axis: the body (tens of us) and the tail (ms) both show.
-    bins = np.geomspace(10.0, max(max(values, default=1e3), 1e3) * 1.01, 80)
+    bins = np.geomspace(10.0, max(max(values, default=1e3), 1e3) * 1.01, 80).tolist()
     ax.hist(np.clip(latencies_us, 10.0, None), bins=bins, log=True, label="whole stack")
     if floor_us:
         ax.hist(
@@ -215,11 +216,11 @@ def plot_matrix(cells: list[Cell], path: Path) -> None:
             # Bars start at 0, which a log scale cannot show: start the axis below the least.
             ax.set_ylim(bottom=0.5 * min(dips))
         ax.grid(True, axis="y", alpha=0.3)
-    handles = {}
+    handles: dict[str, Artist] = {}
     for ax in axes[0]:
         for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
             handles.setdefault(label, h)
-    fig.legend(handles.values(), handles.keys(), loc="upper right", fontsize=7)
+    fig.legend(list(handles.values()), list(handles), loc="upper right", fontsize=7)
     fig.suptitle("matrix: r = refused by the rules, x = not stable or faulted", fontsize=9)
     fig.tight_layout()
     save_figure(fig, path, dpi=100)
