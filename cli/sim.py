@@ -312,12 +312,9 @@ def sim_axis(
 def axis_summary(axis: SimAxis, stopped: bool) -> dict[str, Any]:
     """What one ECU reports (docs/json.md): its state, counters and timing."""
     ecu, injected = axis.ecu, axis.injected
+    ended = "fault" if ecu.fault.name != "NONE" else "completed"
     entry = {
-        "outcome": "interrupted"
-        if stopped
-        else "fault"
-        if ecu.fault.name != "NONE"
-        else "completed",
+        "outcome": "interrupted" if stopped else ended,
         "periods": ecu.k,
         "final_state": ecu.state.name,
         "fault": ecu.fault.name,
