@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 import can
 
 from benchmarks.echo import PING_ID, PONG_ID
-from can_protocol import Feedback, VoltageCommand, decode, encode
+from can_protocol import Feedback, decode, encode
 from can_protocol.budget import BusTraffic, max_control_rate_hz
 from drive.controller import DriveController, Measurement
 from drive.host import HostConfig, HostNode
@@ -43,6 +43,7 @@ from sim_backend.closed_loop import run_in_process
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.plant import PlantState
 from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.timing import TimedEcu
 
 T_S = 1e-4
 
@@ -222,42 +223,6 @@ class RealtimeFigures:
     on, each with a latency)."""
     ecu_fault: str
     """The fault that ended the run early, or NONE."""
-
-
-class TimedEcu:
-    """An ECU node that notes when each Feedback leaves and when its answer arrives."""
-
-    def __init__(self, ecu: EcuNode) -> None:
-        self.ecu = ecu
-        self.measuring = False
-        self.latencies_us: list[float] = []
-        self.feedback_lag_us: list[float] = []
-        """How long after its boundary each Feedback left (the runner's punctuality)."""
-        self._sent_at: dict[int, float] = {}
-        self._feedback_id = encode(Feedback(0.0, 0.0, 0), 0, ecu.config.node_id)[0]
-
-    def note(self, frames: list[tuple[int, bytes]], now: float) -> list[tuple[int, bytes]]:
-        """Stamp the Feedback frames about to be sent."""
-        for fid, data in frames:
-            if fid == self._feedback_id:
-                self._sent_at[data[1] & 0x0F] = now  # the alive counter's nibble
-                if self.measuring:
-                    self.feedback_lag_us.append((now - self.ecu.sampled_at) * 1e6)
-        return frames
-
-    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[tuple[int, bytes]]:
-        """Time the answer, then hand the frame to the ECU."""
-        if self.measuring:
-            res = decode(arbitration_id, data)
-            if isinstance(res, tuple) and isinstance(res.message, VoltageCommand):
-                t0 = self._sent_at.pop(res.message.feedback_counter, None)
-                if t0 is not None:
-                    self.latencies_us.append((now - t0) * 1e6)
-        return self.note(self.ecu.on_frame(arbitration_id, data, now), now)
-
-    def tick(self, now: float) -> list[tuple[int, bytes]]:
-        """Time passes for the ECU."""
-        return self.note(self.ecu.tick(now), now)
 
 
 def realtime(
