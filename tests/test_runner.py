@@ -67,7 +67,8 @@ def test_virtual_bus_delivers_frame_messages_unchanged() -> None:
 
 @pytest.mark.parametrize("filtered", [False, True])
 def test_the_lockstep_reads_a_virtual_bus_as_recv_would(filtered: bool) -> None:
-    """Past ``recv`` on a bus without filters; through it, filters applied, on one with."""
+    """Past ``recv`` on a bus without filters (the queue at once); through it, filters applied,
+    on one with."""
     with virtual_buses(unique_virtual_channel("filters"), 2) as (a, b):
         if filtered:
             b.set_filters([{"can_id": 0x10, "can_mask": 0x7FF, "extended": False}])
@@ -75,9 +76,16 @@ def test_the_lockstep_reads_a_virtual_bus_as_recv_would(filtered: bool) -> None:
         heard = []
         for fid in (0x10, 0x20):
             a.send(to_message((fid, b"\x01"), 0.0))
-            msg = read(0.0)[0]
-            heard.append(None if msg is None else msg.arbitration_id)
-    assert heard == ([0x10, None] if filtered else [0x10, 0x20])
+            heard.append([msg.arbitration_id for msg in read(2)])
+        for fid in (0x30, 0x31, 0x32):
+            a.send(to_message((fid, b"\x01"), 0.0))
+        # At most as many as asked for, in the queue's order; the rest stays queued.
+        heard.append([msg.arbitration_id for msg in read(2)])
+        heard.append([msg.arbitration_id for msg in read(2)])
+    if filtered:
+        assert heard == [[0x10], [], [], []]
+    else:
+        assert heard == [[0x10], [0x20], [0x30, 0x31], [0x32]]
 
 
 # -- run_realtime: when it polls and when it blocks ------------------------------------------

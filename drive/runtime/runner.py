@@ -166,20 +166,43 @@ def to_message(frame: Frame, timestamp: float) -> can.Message:
     return m
 
 
-def _reader(bus: can.BusABC) -> Callable[[float], tuple[can.Message | None, bool]]:
-    """The read of ``bus`` as ``BusABC._recv_internal`` does it: (message or None, filtered).
+def _reader(bus: can.BusABC) -> Callable[[int], list[can.Message]]:
+    """The read of ``bus`` in the lockstep: up to ``n`` frames, fewer if fewer are queued.
 
-    On a virtual bus without filters that is the bus's own ``_recv_internal``, which
-    ``BusABC.recv`` would call: ``recv`` adds the clock read, the filter test and a log call
-    per frame, a third of a lockstep frame's read. Any other bus is read through ``recv``.
+    A virtual bus without filters and with an unbounded queue (python-can's default) is
+    read as ``BusABC.recv`` would, through ``_recv_internal``'s queue, but all of it under one
+    hold of the queue's lock: ``recv`` adds a clock read, a filter test and a log call per
+    frame, ``queue.Queue.get`` its lock, condition and clock read per frame (a third of a
+    frame's trip in the lockstep). Frames come in the queue's order either way. Any other bus
+    is read frame by frame through ``recv``.
     """
-    if isinstance(bus, VirtualBus) and bus.filters is None:
-        internal: Callable[[float], tuple[can.Message | None, bool]] = bus._recv_internal
-        return internal
+    if isinstance(bus, VirtualBus) and bus.filters is None and not bus.queue.maxsize:
+        check_if_open = bus._check_if_open
+        mutex = bus.queue.mutex
+        held = bus.queue.queue  # the deque behind Queue.get; unbounded: no put waits on it
+        popleft = held.popleft
+
+        def take(n: int) -> list[can.Message]:
+            check_if_open()
+            with mutex:
+                if len(held) <= n:
+                    msgs = list(held)
+                    held.clear()
+                else:
+                    msgs = [popleft() for _ in range(n)]
+            return msgs
+
+        return take
     recv = bus.recv
 
-    def read(timeout: float) -> tuple[can.Message | None, bool]:
-        return recv(timeout), True
+    def read(n: int) -> list[can.Message]:
+        msgs: list[can.Message] = []
+        while len(msgs) < n:
+            msg = recv(0.0)
+            if msg is None:  # nothing more is queued (someone else may have read it)
+                break
+            msgs.append(msg)
+        return msgs
 
     return read
 
@@ -334,14 +357,15 @@ class Lockstep:
             moved = False
             for i, recv, send, on_frames, ticks in served:
                 now = node_clock()
-                while pending[i]:
-                    pending[i] -= 1
-                    msg = recv(0.0)[0]
-                    if msg is None:  # someone else read it: nothing more is queued
-                        pending[i] = 0
-                        break
+                # Frames are only queued here by the other groups' sends, so reading this
+                # group's count at once hands them out in the same order as one by one.
+                n = pending[i]
+                pending[i] = 0
+                for msg in recv(n) if n else ():
                     moved = True
-                    fid = frame_id_of(msg)
+                    fid = msg.arbitration_id
+                    if msg.is_extended_id:
+                        fid |= EXTENDED_FLAG
                     if note is not None:
                         note(fid)
                     data = bytes(msg.data)
