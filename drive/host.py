@@ -570,12 +570,13 @@ class HostNode:
             running = True
         if running and sup.ecu_state is not State.OPERATION_ENABLED:
             running = False
-        if running and self.t >= self.duration_s:
-            sup.state = HostState.STOPPING
-            running = False
-            out.extend(sup.request_next())
         if running:
             t = self.t
+            if t >= self.duration_s:
+                sup.state = HostState.STOPPING
+                running = False
+                out.extend(sup.request_next())
+        if running:
             ctrl = self.controller.step(meas, rpm_to_rad_s(self.speed_ref_rpm(t)))
             self.report.running_periods += 1
             out.append(self._send(VoltageCommand(counter, ctrl.u_alpha, ctrl.u_beta)))

@@ -1,12 +1,13 @@
 """A run's per-period record of the host's signals, as columns.
 
-Appending plain floats to lists is the cheapest thing a 10 kHz loop can do; the columns become
-NumPy arrays once, when the run is over.
+Appending one tuple of plain floats a period to a list is the cheapest thing a 10 kHz loop can
+do; the columns become NumPy arrays once, when the run is over.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import itemgetter
 
 import numpy as np
 
@@ -64,24 +65,20 @@ class TraceRecorder:
     """Collects ControlOutputs period by period and builds a Trace at the end."""
 
     def __init__(self) -> None:
-        self._t: list[float] = []
-        self._tau: list[float] = []
-        self._cols: dict[str, list[float]] = {name: [] for name in SIGNALS}
-        self._appenders = [
-            (ControlOutput._fields.index(name), self._cols[name].append) for name in SIGNALS
-        ]
+        # One row per period, the kept fields picked by one C call and stored with one
+        # append: a list per column costs a Python-level loop iteration per signal.
+        self._rows: list[tuple[float, ...]] = []
+        self._pick = itemgetter(*(ControlOutput._fields.index(name) for name in SIGNALS))
 
     def append(self, t: float, out: ControlOutput, tau_load: float = float("nan")) -> None:
         """Record one period."""
-        self._t.append(t)
-        self._tau.append(tau_load)
-        for index, add in self._appenders:
-            add(out[index])
+        self._rows.append((t, tau_load, *self._pick(out)))
 
     def build(self) -> Trace:
         """The columns as arrays."""
+        cols = list(zip(*self._rows, strict=True)) or [()] * (2 + len(SIGNALS))
         return Trace(
-            t=np.asarray(self._t),
-            tau_load=np.asarray(self._tau),
-            signals={name: np.asarray(col) for name, col in self._cols.items()},
+            t=np.asarray(cols[0]),
+            tau_load=np.asarray(cols[1]),
+            signals={name: np.asarray(col) for name, col in zip(SIGNALS, cols[2:], strict=True)},
         )

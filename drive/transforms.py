@@ -10,6 +10,7 @@ import math
 
 SQRT3 = math.sqrt(3.0)
 INV_SQRT3 = 1.0 / SQRT3
+HALF_SQRT3 = 0.5 * SQRT3
 TWO_THIRDS = 2.0 / 3.0
 
 
@@ -20,7 +21,7 @@ def clarke(i_a: float, i_b: float) -> tuple[float, float]:
 
 def inverse_clarke(x_alpha: float, x_beta: float) -> tuple[float, float, float]:
     """Alpha-beta to the three phase quantities a, b, c, amplitude invariant."""
-    half_sqrt3_beta = 0.5 * SQRT3 * x_beta
+    half_sqrt3_beta = HALF_SQRT3 * x_beta
     return x_alpha, -0.5 * x_alpha + half_sqrt3_beta, -0.5 * x_alpha - half_sqrt3_beta
 
 
@@ -51,8 +52,21 @@ def hexagon_limit(u_alpha: float, u_beta: float, u_dc: float) -> tuple[float, fl
         The realisable (u_alpha, u_beta), V.
     """
     # In the phase frame the hexagon is max(u_x) - min(u_x) <= u_dc over the three phases.
-    u_a, u_b, u_c = inverse_clarke(u_alpha, u_beta)
-    span = max(u_a, u_b, u_c) - min(u_a, u_b, u_c)
+    # inverse_clarke and max/min of three, inline (the same operations, in the same order): two
+    # calls and a tuple cost more than the arithmetic.
+    half_sqrt3_beta = HALF_SQRT3 * u_beta
+    hi = lo = u_alpha
+    u_b = -0.5 * u_alpha + half_sqrt3_beta
+    if u_b > hi:
+        hi = u_b
+    elif u_b < lo:
+        lo = u_b
+    u_c = -0.5 * u_alpha - half_sqrt3_beta
+    if u_c > hi:
+        hi = u_c
+    elif u_c < lo:
+        lo = u_c
+    span = hi - lo
     if span <= u_dc:
         return u_alpha, u_beta
     k = u_dc / span
@@ -68,10 +82,10 @@ def dead_time_error(i_alpha: float, i_beta: float, du: float, band: float) -> tu
     does not reach the motor and the amplitude-invariant Clarke transform drops it.
     """
     k = 1.0 / band
-    i_a, i_b, i_c = inverse_clarke(i_alpha, i_beta)
-    s_a = i_a * k
-    s_b = i_b * k
-    s_c = i_c * k
+    half_sqrt3_beta = HALF_SQRT3 * i_beta  # inverse_clarke, inline
+    s_a = i_alpha * k
+    s_b = (-0.5 * i_alpha + half_sqrt3_beta) * k
+    s_c = (-0.5 * i_alpha - half_sqrt3_beta) * k
     s_a = 1.0 if s_a > 1.0 else (-1.0 if s_a < -1.0 else s_a)
     s_b = 1.0 if s_b > 1.0 else (-1.0 if s_b < -1.0 else s_b)
     s_c = 1.0 if s_c > 1.0 else (-1.0 if s_c < -1.0 else s_c)

@@ -11,12 +11,11 @@ import random
 from typing import NamedTuple
 
 from drive.params import EncoderParams, InverterParams, MotorParams
-from drive.transforms import SQRT3
+from drive.transforms import HALF_SQRT3
 from sim_backend.inverter import Inverter
 from sim_backend.plant import PlantState, PmsmPlant
 from sim_backend.sensors import CurrentSensor, CurrentSensorParams, Encoder
 
-HALF_SQRT3 = 0.5 * SQRT3
 _new_tuple = tuple.__new__
 
 
