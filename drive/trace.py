@@ -1,7 +1,7 @@
 """A run's per-period record of the host's signals, as columns.
 
-Appending one tuple of plain floats a period to a list is the cheapest thing a 10 kHz loop can
-do; the columns become NumPy arrays once, when the run is over.
+Appending plain floats to lists is the cheapest thing a 10 kHz loop can do; the columns become
+NumPy arrays once, when the run is over.
 """
 
 from __future__ import annotations
@@ -65,20 +65,26 @@ class TraceRecorder:
     """Collects ControlOutputs period by period and builds a Trace at the end."""
 
     def __init__(self) -> None:
-        # One row per period, the kept fields picked by one C call and stored with one
-        # append: a list per column costs a Python-level loop iteration per signal.
-        self._rows: list[tuple[float, ...]] = []
+        self._t: list[float] = []
+        self._tau: list[float] = []
+        # The kept fields of every period, one row after the other in one flat list of
+        # floats: picked by one C call and stored by one extend, where a list per column costs
+        # a Python loop iteration per signal (and a tuple per period, the garbage collector's
+        # visits).
+        self._flat: list[float] = []
         self._pick = itemgetter(*(ControlOutput._fields.index(name) for name in SIGNALS))
 
     def append(self, t: float, out: ControlOutput, tau_load: float = float("nan")) -> None:
         """Record one period."""
-        self._rows.append((t, tau_load, *self._pick(out)))
+        self._t.append(t)
+        self._tau.append(tau_load)
+        self._flat.extend(self._pick(out))
 
     def build(self) -> Trace:
         """The columns as arrays."""
-        cols = list(zip(*self._rows, strict=True)) or [()] * (2 + len(SIGNALS))
+        rows = np.asarray(self._flat, dtype=float).reshape(-1, len(SIGNALS))
         return Trace(
-            t=np.asarray(cols[0]),
-            tau_load=np.asarray(cols[1]),
-            signals={name: np.asarray(col) for name, col in zip(SIGNALS, cols[2:], strict=True)},
+            t=np.asarray(self._t),
+            tau_load=np.asarray(self._tau),
+            signals={name: rows[:, j].copy() for j, name in enumerate(SIGNALS)},
         )
