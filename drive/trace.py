@@ -7,6 +7,7 @@ NumPy arrays once, when the run is over.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import itemgetter
 
 import numpy as np
 
@@ -66,22 +67,24 @@ class TraceRecorder:
     def __init__(self) -> None:
         self._t: list[float] = []
         self._tau: list[float] = []
-        self._cols: dict[str, list[float]] = {name: [] for name in SIGNALS}
-        self._appenders = [
-            (ControlOutput._fields.index(name), self._cols[name].append) for name in SIGNALS
-        ]
+        # The kept fields of every period, one row after the other in one flat list of
+        # floats: picked by one C call and stored by one extend, where a list per column costs
+        # a Python loop iteration per signal (and a tuple per period, the garbage collector's
+        # visits).
+        self._flat: list[float] = []
+        self._pick = itemgetter(*(ControlOutput._fields.index(name) for name in SIGNALS))
 
     def append(self, t: float, out: ControlOutput, tau_load: float = float("nan")) -> None:
         """Record one period."""
         self._t.append(t)
         self._tau.append(tau_load)
-        for index, add in self._appenders:
-            add(out[index])
+        self._flat.extend(self._pick(out))
 
     def build(self) -> Trace:
         """The columns as arrays."""
+        rows = np.asarray(self._flat, dtype=float).reshape(-1, len(SIGNALS))
         return Trace(
             t=np.asarray(self._t),
             tau_load=np.asarray(self._tau),
-            signals={name: np.asarray(col) for name, col in self._cols.items()},
+            signals={name: rows[:, j].copy() for j, name in enumerate(SIGNALS)},
         )
