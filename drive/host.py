@@ -416,10 +416,19 @@ class HostNode:
             self._refuse(why)
 
     def abort(self) -> None:
-        """Stop now (Ctrl-C, an error): DISABLE_VOLTAGE goes out with the next Feedback."""
-        if self.state in (HostState.HANDSHAKE, HostState.RUNNING):
-            self.sup.state = HostState.STOPPING
-            self.sup.queue(Request.DISABLE_VOLTAGE)
+        """Stop now (Ctrl-C, an error): DISABLE_VOLTAGE goes out with the next Feedback.
+
+        A drive in FAULT (a latched fault whose reset has not gone out yet) has its power
+        stage off and ignores DISABLE_VOLTAGE: the stop is over at once, the fault left latched.
+        """
+        if self.state not in (HostState.HANDSHAKE, HostState.RUNNING):
+            return
+        if self.ecu_state is State.FAULT:
+            self.sup.state = HostState.FAULT
+            self.sup.pending.clear()
+            return
+        self.sup.state = HostState.STOPPING
+        self.sup.queue(Request.DISABLE_VOLTAGE)
 
     def stop_request(self) -> list[Frame]:
         """Stop at once and return a DISABLE_VOLTAGE request to send now, without waiting for

@@ -19,10 +19,12 @@ from can_protocol import (
     Control,
     Fault,
     Feedback,
+    HostState,
     Receiver,
     Request,
     State,
     Status,
+    Transmitter,
     VoltageCommand,
     decode,
 )
@@ -132,6 +134,27 @@ def test_host_gives_up_waiting_for_a_first_feedback_after_the_connect_timeout() 
     assert host.tick(0.49) == [] and not host.done
     assert len(host.tick(0.51)) == 1 and host.done
     assert host.report.host_fault == "FEEDBACK_LOST: no Feedback within 0.5 s"
+
+
+def test_an_interrupt_while_a_latched_fault_awaits_its_reset_ends_the_stop_at_once() -> None:
+    """Ctrl-C before the ECU's identity is in (so its latched fault is not reset yet): the
+    drive in FAULT has its power stage off and ignores DISABLE_VOLTAGE, so the stop is over;
+    no request goes out for it, as it did before, resent until the runner's grace ran out."""
+    host, _ = host_and_ecu()
+    ecu = Transmitter()
+    status = Status(State.FAULT, Fault.OVERVOLTAGE, 48.0, 0)
+    host.on_frame(*ecu.encode(Feedback(0.0, 0.0, 0)), 0.0)
+    host.on_frame(*ecu.encode(status), 0.0)
+    host.abort()
+    assert host.done and host.state is HostState.FAULT
+    sent = []
+    for k in range(1, 3 * host.sup.config.resend_periods):
+        for fid, data in (ecu.encode(Feedback(0.0, 0.0, 0)), ecu.encode(status)):
+            sent += host.on_frame(fid, data, k * T_S)
+    assert not any(
+        isinstance(d := decode(*f), tuple) and isinstance(d.message, Control) for f in sent
+    )
+    assert host.report.final_state is State.FAULT and host.report.refused is None
 
 
 # -- python-can errors on the host -------------------------------------------------------------
