@@ -72,7 +72,7 @@ from cli.plots import plot_run
 from cli.runview import FramesLog, watched
 from drive.axes import AxesSupervisor, OnFault, faulted
 from drive.controller import ControllerConfig
-from drive.host import HostConfig, HostNode, HostReport
+from drive.host import HostConfig, HostNode, HostReport, Refusal
 from drive.inputs import Range
 from drive.motor_file import MotorFile
 from drive.profile import Profile
@@ -239,6 +239,13 @@ def write_trace_csv(trace: Trace, path: Path) -> None:
     atomic_write_text(path, f.getvalue())
 
 
+def refusal_line(report: HostReport, drive: str) -> str:
+    """The host's refusal to enable ``drive`` in one line, naming ``--key`` first when a mixed
+    SecOC configuration is the cause."""
+    line = f"refused to enable {drive}: {report.refused}"
+    return f"--key: {line}" if report.refusal is Refusal.KEY else line
+
+
 def outcome(report: HostReport, metrics: dict[str, Any]) -> str:
     """How a run ended: ``completed``, ``fault`` (the drive or the host faulted) or
     ``unstable`` (no fault, but the scenario's metrics say the loop did not hold)."""
@@ -378,7 +385,7 @@ def run(
     for warning in ran.report.warnings:
         stderr.print(f"warning: {warning}")
     if ran.report.refused is not None:  # nothing was energised: bad input, one line
-        fail(f"refused to enable the drive: {ran.report.refused}")
+        fail(refusal_line(ran.report, "the drive"))
     metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
     ended = outcome(ran.report, metrics)
     if out_dir is not None:
@@ -890,7 +897,7 @@ def axis_entry(
     for warning in report.warnings:
         stderr.print(f"warning: node {node}: {warning}")
     if report.refused is not None:
-        fail(f"refused to enable the drive of node {node}: {report.refused}")
+        fail(refusal_line(report, f"the drive of node {node}"))
     metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
     ended = outcome(report, metrics)
     if ended == "completed" and stopped_by is not None:

@@ -39,7 +39,8 @@ SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` go
 authenticated, each only once the ECU's ``FreshnessSync`` for it has been heard (the freshness
 then continues above the ECU's). A ``Status`` whose ``authentication`` disagrees with the host's
 (a key here and none on the ECU, or the reverse) is a mixed configuration: the host sends
-nothing more and records one line in ``HostReport.refused``.
+nothing more and records one line in ``HostReport.refused`` (``HostReport.refusal`` is
+``Refusal.KEY``: a front end names its key option).
 
 Robustness (``docs/faults.md``):
 
@@ -59,6 +60,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from enum import Enum
 
 from can_protocol import (
     LAYOUT_OF,
@@ -200,6 +202,16 @@ class HostConfig:
         )
 
 
+class Refusal(Enum):
+    """What the host's refusal to enable the ECU is about (``HostReport.refusal``)."""
+
+    IDENTITY = "identity"
+    """The ECU announced a protocol version, control period or encoder resolution other than
+    this host's, or did not announce them."""
+    KEY = "key"
+    """A mixed SecOC configuration: one end has a key, the other none."""
+
+
 class CommandRefused(ValueError):
     """A command of ``HostNode``'s command API that the supervisor refuses; one line why."""
 
@@ -220,6 +232,8 @@ class HostReport:
     refused: str | None = None
     """Why the host refused to enable the ECU (its identity does not match, or a mixed SecOC
     configuration), or None."""
+    refusal: Refusal | None = None
+    """What ``refused`` is about, or None."""
     warnings: list[str] = field(default_factory=list)
     """Where the host's configuration will run into the ECU's announced limits."""
     first_feedback_at: float | None = None
@@ -340,11 +354,12 @@ class HostNode:
         assert isinstance(msg, Status)
         if bool(msg.authentication) != (self.secoc is not None):
             return self._refuse(
-                "mixed configuration: this host has a key (--key) but the ECU does not"
+                "mixed configuration: this host has a SecOC key but the ECU does not"
                 " authenticate commands"
                 if self.secoc is not None
                 else "mixed configuration: the ECU authenticates commands (SecOC) but this host"
-                " has no key (--key)"
+                " has no key",
+                Refusal.KEY,
             )
         return self._on_status(msg)
 
@@ -486,10 +501,11 @@ class HostNode:
         self.sup.pending.clear()
         return self.sup.request_next()
 
-    def _refuse(self, why: str) -> list[Frame]:
+    def _refuse(self, why: str, refusal: Refusal = Refusal.IDENTITY) -> list[Frame]:
         """A board or configuration this host must not run with (an identity that does not
         match, a mixed SecOC set-up): say why, enable nothing, send nothing more."""
         self.report.refused = why
+        self.report.refusal = refusal
         self.report.host_fault = f"REFUSED: {why}"
         self._lost = why
         self.sup.state = HostState.FAULT

@@ -432,7 +432,8 @@ class EcuNode:
 
     @property
     def mixed_configuration(self) -> str | None:
-        """One line when the host's commands and this ECU disagree on authentication."""
+        """One line when the host's commands and this ECU disagree on authentication (always
+        about the key: a front end names its key option before it)."""
         return self._mixed
 
     @property
@@ -746,13 +747,13 @@ class EcuNode:
             if flagged and self._mixed is None:
                 self._mixed = (
                     "mixed configuration: the host authenticates its commands (SecOC) but this"
-                    " ECU has no key (--key)"
+                    " ECU has no key"
                 )
             return not flagged
         if not flagged:
             if self._mixed is None:
                 self._mixed = (
-                    "mixed configuration: this ECU has a key (--key) but the host's commands are"
+                    "mixed configuration: this ECU has a SecOC key but the host's commands are"
                     " not authenticated"
                 )
             return False

@@ -22,7 +22,7 @@ from can_protocol import (
 )
 from cli.main import app
 from drive.controller import DriveController
-from drive.host import HostConfig, HostNode
+from drive.host import HostConfig, HostNode, Refusal
 from drive.params import TABLE_1, EncoderParams, InverterParams, RatedLimits
 from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
@@ -129,7 +129,7 @@ def test_a_mismatch_is_refused_with_its_reason_and_nothing_is_enabled(
 ) -> None:
     h, e = make_host(), make_ecu()  # type: ignore[operator]
     sent = serve(h, e, 600)
-    assert h.report.refused == reason
+    assert h.report.refused == reason and h.report.refusal is Refusal.IDENTITY
     assert h.done and requests(sent) == []
     assert e.state is State.SWITCH_ON_DISABLED
 

@@ -38,6 +38,7 @@ from can_protocol.secoc import (
     reconstruct,
 )
 from cli.main import app
+from drive.host import Refusal
 from drive.params import TABLE_1
 from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
@@ -192,7 +193,10 @@ def test_mixed_configurations_are_named_at_both_ends() -> None:
     ecu, _ = started_ecu(SecOC(KEY))
     ecu.on_frame(*Transmitter(1).encode(Control(Request.SHUTDOWN)), 0.0)
     assert ecu.state is State.SWITCH_ON_DISABLED and ecu.rejected["auth"] == 1
-    assert ecu.mixed_configuration is not None and "this ECU has a key" in ecu.mixed_configuration
+    assert (
+        ecu.mixed_configuration is not None
+        and "this ECU has a SecOC key" in ecu.mixed_configuration
+    )
     # Host with a key, ECU without: the same, the other way round.
     ecu, _ = started_ecu(None)
     ecu.on_frame(*frames(1, SecOC(KEY), Control(Request.SHUTDOWN))[0], 0.0)
@@ -205,6 +209,7 @@ def test_mixed_configurations_are_named_at_both_ends() -> None:
         _, out = started_ecu(None if ecu_key is None else SecOC(ecu_key))
         sent = [f for fid, data in out for f in host.on_frame(fid, data, 0.0)]
         assert host.report.refused is not None and "mixed configuration" in host.report.refused
+        assert host.report.refusal is Refusal.KEY and "--key" not in host.report.refused
         assert host.done and not any(fid == CONTROL_ID for fid, _ in sent)
 
 
@@ -294,5 +299,5 @@ def test_a_mixed_configuration_across_processes_is_refused_in_one_line(
         sim.communicate(timeout=20)
     assert host.returncode == 2, host.stderr
     last = host.stderr.strip().splitlines()[-1]
-    assert last.startswith("error: refused to enable the drive: mixed configuration: ")
-    assert ("this host has a key" in last) == (keyed == "run")
+    assert last.startswith("error: --key: refused to enable the drive: mixed configuration: ")
+    assert ("this host has a SecOC key" in last) == (keyed == "run")
