@@ -260,7 +260,7 @@ def sim(
         fail(error)
     for a in axes:
         if a.ecu.mixed_configuration is not None:
-            fail(a.ecu.mixed_configuration)
+            fail(f"--key: {a.ecu.mixed_configuration}")
     if stopped:
         raise typer.Exit(exitcodes.INTERRUPTED)
     if any(a.ecu.fault.name != "NONE" for a in axes):
