@@ -34,13 +34,10 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.perf import percentile  # noqa: E402
-from drive.params import MotorParams, rpm_to_rad_s  # noqa: E402
+from benchmarks.perf import measuring_ecu, percentile  # noqa: E402
 from drive.runtime.bus import open_bus  # noqa: E402
 from drive.runtime.realtime import realtime_process  # noqa: E402
 from drive.runtime.runner import run_realtime  # noqa: E402
-from sim_backend.bench import MotorBench  # noqa: E402
-from sim_backend.ecu import EcuConfig, EcuNode  # noqa: E402
 from sim_backend.timing import TimedEcu  # noqa: E402
 
 CHROMIUM_FLAGS = (
@@ -136,23 +133,7 @@ def realtime_with_host(
     group, env = private_group()
     os.environ["CAN_CONFIG"] = env["CAN_CONFIG"]
     T_s = 1.0 / rate_hz
-    bench = MotorBench(MotorParams(), seed=0)
-    bench.plant.state.w_m = rpm_to_rad_s(speed_rpm)
-    ecu = EcuNode(
-        bench,
-        EcuConfig(
-            T_s=T_s,
-            lockstep=False,
-            hold_speed_while_disabled=True,
-            # Count every miss and never trip (a late command on a loaded machine drives the
-            # currents up): the benchmark measures, the watchdog and the limits are tested.
-            max_missed_deadlines=10**9,
-            watchdog_max_s=1e9,
-            heartbeat_timeout_s=1e9,
-            i_max=1e4,
-            overspeed_rpm=2e4,
-        ),
-    )
+    ecu = measuring_ecu(T_s, speed_rpm, ride_through_limits=True)
     timed = TimedEcu(ecu)
     bus = open_bus("udp_multicast", group)
     seconds = periods * T_s + 10.0

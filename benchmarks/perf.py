@@ -225,6 +225,37 @@ class RealtimeFigures:
     """The fault that ended the run early, or NONE."""
 
 
+def measuring_ecu(T_s: float, speed_rpm: float, ride_through_limits: bool = False) -> EcuNode:
+    """The free-running ECU of the real-time benchmarks (Table 1 motor, seed 0), at speed.
+
+    It counts every missed deadline and never trips on them, nor on a lost watchdog or
+    heartbeat: the benchmark measures, the tests test the watchdog.
+
+    Parameters
+    ----------
+    T_s : float
+        Control period, s.
+    speed_rpm : float
+        Shaft speed the bench starts at, r/min.
+    ride_through_limits : bool
+        Also never trip on overcurrent or overspeed: a host that runs late on a loaded
+        machine drives the currents up, and the benchmark measures its loop, not the limits.
+    """
+    bench = MotorBench(TABLE_1, seed=0)
+    bench.plant.state.w_m = rpm_to_rad_s(speed_rpm)
+    cfg = EcuConfig(
+        T_s=T_s,
+        lockstep=False,
+        hold_speed_while_disabled=True,
+        max_missed_deadlines=10**9,
+        watchdog_max_s=1e9,
+        heartbeat_timeout_s=1e9,
+    )
+    if ride_through_limits:
+        cfg = replace(cfg, i_max=1e4, overspeed_rpm=2e4)
+    return EcuNode(bench, cfg)
+
+
 def realtime(
     rate_hz: float = 2000.0,
     periods: int = 20_000,
@@ -262,20 +293,7 @@ def realtime(
     group = channel or UDP_MULTICAST_GROUP
     T_s = 1.0 / rate_hz
     duration = periods * T_s
-    bench = MotorBench(TABLE_1, seed=0)
-    bench.plant.state.w_m = rpm_to_rad_s(speed_rpm)
-    ecu = EcuNode(
-        bench,
-        EcuConfig(
-            T_s=T_s,
-            lockstep=False,
-            hold_speed_while_disabled=True,
-            # Count every miss and never trip: the benchmark measures, the watchdog is tested.
-            max_missed_deadlines=10**9,
-            watchdog_max_s=1e9,
-            heartbeat_timeout_s=1e9,
-        ),
-    )
+    ecu = measuring_ecu(T_s, speed_rpm)
     timed = TimedEcu(ecu)
     host = multiprocessing.get_context("spawn").Process(
         target=host_process, args=(group, rate_hz, duration, speed_rpm, host_spin_us)

@@ -21,6 +21,7 @@ from rich.progress import Progress, ProgressColumn
 
 from cli import exitcodes
 from drive.controller import ControllerConfig, resolve
+from drive.host import HostConfig
 from drive.inputs import InputFileError, Range
 from drive.motor_file import MotorFile, MotorFileError, load_motor_file
 from drive.params import T_DEAD_DEFAULT, EncoderParams, InverterParams, MotorParams
@@ -55,6 +56,21 @@ PeerTimeoutOpt = Annotated[
     ),
 ]
 """``--peer-timeout`` of the commands that host a drive."""
+
+
+def host_config(
+    node: int, T_s: float, telemetry_decimation: int, peer_timeout: float
+) -> HostConfig:
+    """The host of a command that hosts a drive: ``--node``, ``--telemetry-decimation`` and
+    ``--peer-timeout`` (s) for both the Feedback and the Status timeout; ``T_s`` in s."""
+    return HostConfig(
+        node_id=node,
+        T_s=T_s,
+        telemetry_decimation=telemetry_decimation,
+        feedback_timeout_s=peer_timeout,
+        status_timeout_s=peer_timeout,
+    )
+
 
 stderr = Console(stderr=True)
 """Progress and logs: never on stdout, which carries results."""

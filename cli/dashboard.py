@@ -37,6 +37,7 @@ from cli.common import (
     SeedOpt,
     controller_from_option,
     fail,
+    host_config,
     motor_from_option,
     sample_period,
     stderr,
@@ -52,7 +53,6 @@ from cli.web.live import (
     pin_process,
 )
 from cli.web.server import Dashboard, Source
-from drive.host import HostConfig
 
 SWITCH_INTERVAL_S = 1e-4
 """The interpreter's thread switch interval in ``drive dashboard``: a thread waiting for the GIL
@@ -142,13 +142,7 @@ def dashboard(
             loop = ListenOnly(bus, ring)
             source = Source(ring, "listen-only", None, keepalive, node, info=info)
         else:
-            hc = HostConfig(
-                node_id=node,
-                T_s=T_s,
-                telemetry_decimation=telemetry_decimation,
-                feedback_timeout_s=peer_timeout,
-                status_timeout_s=peer_timeout,
-            )
+            hc = host_config(node, T_s, telemetry_decimation, peer_timeout)
             host = host_for(mf, controller, T_s, hc)
             loop = BusDrive(bus, host, ring, keepalive, speed_limit, controller, spin_s)
             source = Source(ring, "bus", loop.node, keepalive, node, info=info)

@@ -55,6 +55,7 @@ from cli.common import (
     atomic_write_text,
     bench_motor_from_option,
     fail,
+    host_config,
     in_range_or_fail,
     interrupted,
     out_dir_or_fail,
@@ -515,13 +516,7 @@ def plan_run(
             nodes=max(1, len(axes)),
         )
     load_source_or_fail(sc, remote, dyno)
-    hc = HostConfig(
-        node_id=node,
-        T_s=T_s,
-        telemetry_decimation=telemetry_decimation,
-        feedback_timeout_s=peer_timeout,
-        status_timeout_s=peer_timeout,
-    )
+    hc = host_config(node, T_s, telemetry_decimation, peer_timeout)
     return RunPlan(
         controller,
         sc,
