@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -45,7 +43,7 @@ from sim_backend.bus_run import run_lockstep
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.scenarios import PAPER_SCENARIOS
 from tests.test_one_master import Replayer, new_host
-from tests.udp import private_udp, requires_msgpack, udp_bus_args
+from tests.udp import requires_msgpack, run_against_sim
 
 RFC_KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
 RFC_MESSAGE = bytes.fromhex(
@@ -257,41 +255,10 @@ def test_secoc_signals_sit_where_the_dbc_says() -> None:
 def test_a_mixed_configuration_across_processes_is_refused_in_one_line(
     tmp_path: Path, keyed: str
 ) -> None:
-    group, port, env = private_udp()
     key = write_key(tmp_path / "node1.key", KEY.hex(), 0o600)
-    drive = [sys.executable, "-m", "cli.main"]
-    bus = udp_bus_args(group, port)
     sim_key = ["--key", str(key)] if keyed == "sim" else []
     run_key = ["--key", str(key)] if keyed == "run" else []
-    sim = subprocess.Popen(
-        [*drive, "sim", *bus, "--duration", "30", "--lockstep-timeout", "1.0", *sim_key],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        env=env,
-        text=True,
-    )
-    try:
-        host = subprocess.run(
-            [
-                *drive,
-                "run",
-                *bus,
-                "--speed",
-                "100",
-                "--duration",
-                "0.1",
-                "--peer-timeout",
-                "1.0",
-                *run_key,
-            ],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=60,
-        )
-    finally:
-        sim.terminate()
-        sim.communicate(timeout=20)
+    host, _, _ = run_against_sim(sim_key, ["--speed", "100", "--duration", "0.1", *run_key])
     assert host.returncode == 2, host.stderr
     last = host.stderr.strip().splitlines()[-1]
     assert last.startswith("error: refused to enable the drive: mixed configuration: ")

@@ -4,16 +4,12 @@ connection, driven by one `drive run` host in another process over udp_multicast
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 from typer.testing import CliRunner
 
 from cli.main import app
-from tests.udp import ROOT, private_udp, requires_msgpack, udp_bus_args
-
-DRIVE = [sys.executable, "-m", "cli.main"]
+from tests.udp import ROOT, requires_msgpack, run_against_sim
 
 
 @requires_msgpack
@@ -23,52 +19,10 @@ def test_one_sim_process_serves_two_axes_each_with_its_own_motor(tmp_path: Path)
     rig = tmp_path / "rig.toml"
     motor = ROOT / "examples" / "motors" / "industrial_600v_2pp.toml"
     rig.write_text(f'[axes.2]\nseed = 4\n[axes.5]\nmotor = "{motor}"\n')
-    group, port, env = private_udp()
-    sim = subprocess.Popen(
-        [
-            *DRIVE,
-            "sim",
-            *udp_bus_args(group, port),
-            "--axes",
-            str(rig),
-            "--initial-speed",
-            "300",
-            "--duration",
-            "30",
-            # A shared machine can stall a process for 0.1 s: not the fault under test.
-            "--lockstep-timeout",
-            "1.0",
-            "--json",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        env=env,
-        text=True,
+    host, sim_out, sim_err = run_against_sim(
+        ["--axes", str(rig), "--initial-speed", "300", "--json"],
+        ["--axes", str(rig), "--speed", "300", "--duration", "0.1", "--json"],
     )
-    try:
-        host = subprocess.run(
-            [
-                *DRIVE,
-                "run",
-                *udp_bus_args(group, port),
-                "--axes",
-                str(rig),
-                "--speed",
-                "300",
-                "--duration",
-                "0.1",
-                "--peer-timeout",
-                "1.0",
-                "--json",
-            ],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=60,
-        )
-    finally:
-        sim.terminate()
-        sim_out, sim_err = sim.communicate(timeout=20)
     assert host.returncode == 0, host.stderr
     axes = json.loads(host.stdout)["axes"]
     assert [(a["node"], a["outcome"], a["faults"], a["periods"]) for a in axes] == [

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,7 +19,7 @@ from sim_backend.bus_run import run_lockstep
 from sim_backend.closed_loop import BenchConfig, run_in_process
 from sim_backend.scenarios import PAPER_SCENARIOS
 from sim_backend.sensors import CurrentSensorParams
-from tests.udp import private_udp, requires_msgpack, udp_bus_args
+from tests.udp import requires_msgpack, run_against_sim
 
 MOTOR = MotorParams()
 IDEAL = BenchConfig(sensors=CurrentSensorParams.ideal())
@@ -156,51 +154,10 @@ def test_a_rate_over_the_bus_budget_is_refused_before_the_bus_is_opened() -> Non
 
 @requires_msgpack
 def test_host_and_drive_sim_in_two_processes_over_udp_multicast() -> None:
-    group, port, env = private_udp()
-    drive = [sys.executable, "-m", "cli.main"]
-    sim = subprocess.Popen(
-        [
-            *drive,
-            "sim",
-            *udp_bus_args(group, port),
-            "--initial-speed",
-            "300",
-            "--duration",
-            "30",
-            # This machine is shared: a process can stall for 0.1 s, which is not the fault
-            # under test here (docs/faults.md tests the timeouts themselves).
-            "--lockstep-timeout",
-            "1.0",
-            "--json",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        env=env,
-        text=True,
+    host, sim_out, sim_err = run_against_sim(
+        ["--initial-speed", "300", "--json"],
+        ["--scenario", "load_step", "--duration", "0.3", "--dyno", "--json"],
     )
-    try:
-        host = subprocess.run(
-            [
-                *drive,
-                "run",
-                *udp_bus_args(group, port),
-                "--scenario",
-                "load_step",
-                "--duration",
-                "0.3",
-                "--dyno",
-                "--peer-timeout",
-                "1.0",
-                "--json",
-            ],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=60,
-        )
-    finally:
-        sim.terminate()
-        sim_out, sim_err = sim.communicate(timeout=20)
     assert host.returncode == 0, host.stderr
     summary = json.loads(host.stdout)
     assert summary["final_state"] == "SWITCH_ON_DISABLED"

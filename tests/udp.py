@@ -6,6 +6,8 @@ import importlib.util
 import os
 import random
 import selectors
+import subprocess
+import sys
 from pathlib import Path
 from typing import IO
 
@@ -39,6 +41,42 @@ def private_udp() -> tuple[str, int, dict[str, str]]:
 def udp_bus_args(group: str, port: int) -> list[str]:
     """The bus options of a ``drive`` command on that group and port."""
     return ["-i", "udp_multicast", "-c", group, "--bus-kwargs", f"port={port}"]
+
+
+DRIVE = [sys.executable, "-m", "cli.main"]
+"""The ``drive`` command in a process of its own."""
+
+
+def run_against_sim(
+    sim_args: list[str], run_args: list[str]
+) -> tuple[subprocess.CompletedProcess[str], str, str]:
+    """``drive sim`` in the background on a private bus (``private_udp``), ``drive run``
+    against it, then the sim stopped: the host's finished process and the sim's stdout and stderr.
+
+    Both sides wait 1 s for each other (``--lockstep-timeout``, ``--peer-timeout``): a shared
+    machine can stall a process for 0.1 s, which is not the fault under test here.
+    """
+    group, port, env = private_udp()
+    bus = udp_bus_args(group, port)
+    sim = subprocess.Popen(
+        [*DRIVE, "sim", *bus, "--duration", "30", "--lockstep-timeout", "1.0", *sim_args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        text=True,
+    )
+    try:
+        host = subprocess.run(
+            [*DRIVE, "run", *bus, "--peer-timeout", "1.0", *run_args],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=60,
+        )
+    finally:
+        sim.terminate()
+        sim_out, sim_err = sim.communicate(timeout=20)
+    return host, sim_out, sim_err
 
 
 def wait_for(stream: IO[bytes] | IO[str], expected: str, timeout: float) -> None:
