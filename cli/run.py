@@ -620,15 +620,7 @@ def _run_embedded(plan: RunPlan, nodes: StackNodes, log: can.Listener | None) ->
     }
     if others is not None:
         extra["background"] = {"load_percent": plan.background, "frames": others.sent}
-    return OneRun(
-        res.host,
-        res.trace,
-        res.frames.rejected,
-        res.frames.foreign,
-        res.missed_deadlines,
-        res.injected if plan.spec.active else {},
-        extra,
-    )
+    return _axis_run(res, res.injected if plan.spec.active else {}, extra)
 
 
 def _run_on_bus(plan: RunPlan, stack: RemoteStack, log: can.Listener | None) -> OneRun:
@@ -836,7 +828,16 @@ def execute_axes(
                         channel=plan.channel,
                         others=[] if others is None else [others],
                     )
-                    return [_axis_run(r) for r in results], supervisor
+                    # axis_entry drops the injected faults when none were asked for.
+                    runs = [
+                        _axis_run(
+                            r,
+                            r.injected,
+                            {"ecu": {"final_state": r.ecu_state, "fault": r.ecu_fault}},
+                        )
+                        for r in results
+                    ]
+                    return runs, supervisor
                 dynos = [
                     [s.dyno] if isinstance(s, RemoteStack) and s.dyno is not None else []
                     for s in stacks
@@ -862,17 +863,17 @@ def execute_axes(
             fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
 
 
-def _axis_run(res: BusRunResult) -> OneRun:
-    """One axis of an embedded several-axes run (its injected faults are filled in by
-    ``axis_entry``, which knows whether any were asked for)."""
+def _axis_run(res: BusRunResult, injected: dict[str, int], extra: dict[str, Any]) -> OneRun:
+    """One axis of an embedded (lockstep) run, with its injected faults and the keys only an
+    embedded run has."""
     return OneRun(
         res.host,
         res.trace,
         res.frames.rejected,
         res.frames.foreign,
         res.missed_deadlines,
-        res.injected,
-        {"ecu": {"final_state": res.ecu_state, "fault": res.ecu_fault}},
+        injected,
+        extra,
     )
 
 
