@@ -844,6 +844,10 @@ def test_a_rate_too_low_for_the_time_constant_is_refused_naming_the_rate() -> No
     ]
 
 
+OUTRUNNER = example("outrunner_24v_14pp", 2.5, 4096, R=1.2, L=1.3, psi_f=0.9, J=1.4, B=0.8)
+OUTRUNNER_LIMITS = CommissionLimits(i_max=10.0, speed_max_rpm=600.0)
+
+
 @pytest.mark.parametrize("rate", [2000.0, 2500.0])
 def test_a_light_low_inductance_motor_coasts_with_the_bridge_open_and_meets_the_targets(
     rate: float,
@@ -851,8 +855,8 @@ def test_a_light_low_inductance_motor_coasts_with_the_bridge_open_and_meets_the_
     # The 24 V outrunner (J R / (k_e k_t) = 0.29 ms, under a period): its friction current,
     # 1.7 mA, is far below the current sensors' noise, so the coast-down must carry no current
     # at all. The plant's currents are checked while the ECU reports the bridge open.
-    true = example("outrunner_24v_14pp", 2.5, 4096, R=1.2, L=1.3, psi_f=0.9, J=1.4, B=0.8)
-    limits = CommissionLimits(i_max=10.0, speed_max_rpm=600.0)
+    true = OUTRUNNER
+    limits = OUTRUNNER_LIMITS
     opened: list[float] = []
 
     def look(ecu: EcuNode, node: CommissionNode) -> None:
@@ -870,3 +874,26 @@ def test_a_light_low_inductance_motor_coasts_with_the_bridge_open_and_meets_the_
     # Open for the whole record of the coast (its notes say how long), and without current.
     assert len(opened) * run.node.config.T_s >= r.notes["coast_s"]
     assert max(opened) == 0.0
+
+
+def test_round_trip_of_the_outrunner_found_at_2_khz_runs_at_10_khz_like_its_true_file(
+    tmp_path: Path,
+) -> None:
+    # drive run refuses the outrunner below 5.7 kHz (the coupling rule), so the file found at
+    # the rate of a classic CAN bus (1 Mbit/s carries 2.4 kHz at 80 % load) is run at 10 kHz,
+    # read back from disk as drive run --motor reads it. The inverter is the file's own MOSFET
+    # stage (0.3 us): with the 2 us of the cells above, the drive holds no steady speed on this
+    # motor at no load at 10 kHz, with the true file too (a limit cycle, 140-278 r/min around
+    # 200), and the load step's dip would time the cycle's phase, not the model.
+    true = replace(
+        OUTRUNNER, inverter=load_motor_file(EXAMPLES / "outrunner_24v_14pp.toml").inverter
+    )
+    run = commission(true, limits=OUTRUNNER_LIMITS, rate=2000.0)
+    assert run.node.error is None, run.node.log
+    assert_on_target(run)
+    r = run.node.result
+    assert r is not None
+    path = tmp_path / "found.toml"
+    save_motor_file(path, r.motor_file())
+    out = assert_round_trip(load_motor_file(path), true, motor_scenarios(true))
+    assert out["matrix_load_step"]["true"]["dip_rpm"] > 2.0 * ROUND_TRIP_TOLERANCE["dip_rpm"]
