@@ -880,7 +880,7 @@ def test_round_trip_of_the_outrunner_found_at_2_khz_runs_at_10_khz_like_its_true
     tmp_path: Path,
 ) -> None:
     # drive run refuses the outrunner below 5.7 kHz (the coupling rule), so the file found at
-    # the rate of a classic CAN bus (1 Mbit/s carries 2.4 kHz at 80 % load) is run at 10 kHz,
+    # the rate of a classic CAN bus (1 Mbit/s: 2.4-2.9 kHz at 80 % load) is run at 10 kHz,
     # read back from disk as drive run --motor reads it. The inverter is the file's own MOSFET
     # stage (0.3 us): with the 2 us of the cells above, the drive holds no steady speed on this
     # motor at no load at 10 kHz, with the true file too (a limit cycle, 140-278 r/min around
