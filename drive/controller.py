@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from enum import Enum
+from enum import StrEnum
 from typing import NamedTuple
 
 from drive.current_control import DeadbeatCurrentController
@@ -46,7 +46,7 @@ from drive.tuning import (
 TWO_PI = 2.0 * math.pi
 
 
-class Scheme(str, Enum):
+class Scheme(StrEnum):
     """The two control schemes compared by the paper."""
 
     BASELINE = "baseline"

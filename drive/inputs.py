@@ -10,12 +10,11 @@ key; the command line turns it into exit code 2 before anything is opened or ene
 from __future__ import annotations
 
 import math
+import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 
 class InputFileError(ValueError):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from enum import Enum
+from enum import Enum, StrEnum
 
 
 def _check_positive(obj: object, *names: str) -> None:
@@ -21,7 +21,7 @@ def _check_positive(obj: object, *names: str) -> None:
             raise ValueError(f"{name} must be a positive finite number, got {value!r}")
 
 
-class DelayMode(str, Enum):
+class DelayMode(StrEnum):
     """How the deadbeat law treats the one period of computation delay.
 
     NONE
@@ -50,7 +50,7 @@ class DelayMode(str, Enum):
         return 1.5 if self is DelayMode.TWO_STEP else 0.5
 
 
-class SpeedObserverKind(str, Enum):
+class SpeedObserverKind(StrEnum):
     """Disturbance observer of the ADRC speed loop."""
 
     DUAL = "dual"
@@ -59,7 +59,7 @@ class SpeedObserverKind(str, Enum):
     """A conventional linear ESO (the transfer function of eq. 10)."""
 
 
-class BandwidthMode(str, Enum):
+class BandwidthMode(StrEnum):
     """Bandwidth law of the current disturbance observer."""
 
     ADAPTIVE = "adaptive"

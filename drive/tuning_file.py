@@ -18,11 +18,10 @@ whose message is one line naming it; whether a value suits the control rate is c
 from __future__ import annotations
 
 import math
+import tomllib
 from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 from drive.tuning import Bandwidths
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +21,7 @@ from drive.trace import Trace
 from sim_backend import metrics
 
 
-class MetricKind(str, Enum):
+class MetricKind(StrEnum):
     """Which figures of merit a scenario reports."""
 
     SPEED_STEP = "speed_step"
