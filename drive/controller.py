@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 from drive.current_control import DeadbeatCurrentController
 from drive.current_observer import CurrentDisturbanceObserver
-from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
+from drive.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.rules import check_paper_motor, check_rate, design
 from drive.speed_control import AdrcSpeedController, PiSpeedController
 from drive.speed_estimator import SpeedEstimator
@@ -44,6 +44,7 @@ from drive.tuning import (
 )
 
 TWO_PI = 2.0 * math.pi
+_new_tuple = tuple.__new__
 
 
 class Scheme(str, Enum):
@@ -283,6 +284,12 @@ class DriveController:
         self.i_q_ref_filtered = 0.0
         self._advance = config.delay_mode.angle_advance * T_s
         self._count_to_rad = TWO_PI / encoder.counts_per_rev
+        # EncoderParams.theta_e's operands, fixed per controller: step computes the same
+        # expression without the call (p * 2.0 * pi is its first product, left to right).
+        self._p_2pi = motor.p * 2.0 * math.pi
+        self._counts_per_rev = encoder.counts_per_rev
+        self._offset = encoder.offset
+        self._dead_time_band = config.current.dead_time_band
 
     def set_u_dc(self, u_dc: float) -> None:
         """Take the DC-link voltage the ECU measured (``Status.u_dc``), V.
@@ -345,35 +352,44 @@ class DriveController:
 
     def step(self, meas: Measurement, w_m_ref: float) -> ControlOutput:
         """One control period: the samples of t_k and the speed reference (rad/s) in."""
-        p = self.motor.p
-        theta_e = self.encoder.theta_e(meas.encoder_count, p)
-        i_d, i_q = park(*clarke(meas.i_a, meas.i_b), theta_e)
-        w_m = self.estimator.update(self.theta_m(meas.encoder_count))
-        w_e = p * w_m
+        # Attributes read once into locals and EncoderParams.theta_e, theta_m and clarke
+        # inline: the same operations, without the calls and lookups (10 kHz).
+        count = meas.encoder_count
+        theta_e = (self._p_2pi * count / self._counts_per_rev + self._offset) % TWO_PI
+        i_alpha = meas.i_a
+        i_d, i_q = park(i_alpha, (i_alpha + 2.0 * meas.i_b) * INV_SQRT3, theta_e)
+        w_m = self.estimator.update(count * self._count_to_rad)
+        w_e = self.motor.p * w_m
 
+        speed = self.speed
         i_d_ref = self.i_d_ref
-        speed_cmd = self.speed.compute(w_m_ref, w_m)
+        speed_cmd = speed.compute(w_m_ref, w_m)
         # The current-vector limit: the d axis first, i_q within the rest of the circle.
         i_q_room = math.sqrt(max(self._i_max2 - i_d_ref * i_d_ref, 0.0))
-        i_q_ref = max(-i_q_room, min(i_q_room, speed_cmd.i_q_ref))
+        i_q_ref = max(-i_q_room, min(i_q_room, speed_cmd[0]))
         # Under voltage saturation the current does not follow its reference: the speed loop
         # is told what flows instead (the PI's tracking anti-windup; the ESO takes i_q always).
-        self.speed.update(w_m_ref, w_m, speed_cmd, i_q if self.saturated else i_q_ref, i_q)
-        i_q_ref = self.i_q_ref_filtered = self.i_q_ref_filtered + self._ref_alpha * (
-            i_q_ref - self.i_q_ref_filtered
+        speed.update(w_m_ref, w_m, speed_cmd, i_q if self.saturated else i_q_ref, i_q)
+        i_q_ref_filtered = self.i_q_ref_filtered
+        i_q_ref = self.i_q_ref_filtered = i_q_ref_filtered + self._ref_alpha * (
+            i_q_ref - i_q_ref_filtered
         )
 
-        cur = self.current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref)
-        u_max = self.u_dc * INV_SQRT3
+        current = self.current
+        cur = current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref)
+        cur_u_d = cur.u_d
+        cur_u_q = cur.u_q
+        u_dc = self.u_dc
+        u_max = u_dc * INV_SQRT3
         # d-axis priority on the circle the modulator realises in every direction: u_d holds
         # the flux (and field weakening), u_q gets what is left.
-        u_d = max(-u_max, min(u_max, cur.u_d))
+        u_d = max(-u_max, min(u_max, cur_u_d))
         u_q_room = math.sqrt(u_max * u_max - u_d * u_d)
-        u_q = max(-u_q_room, min(u_q_room, cur.u_q))
-        self.saturated = u_q != cur.u_q or u_d != cur.u_d
+        u_q = max(-u_q_room, min(u_q_room, cur_u_q))
+        self.saturated = u_q != cur_u_q or u_d != cur_u_d
         if self._fw_k:
             # Field weakening: integrate i_d down while the command exceeds the margin.
-            err = math.hypot(cur.u_d, cur.u_q) - FW_VOLTAGE_MARGIN * u_max
+            err = math.hypot(cur_u_d, cur_u_q) - FW_VOLTAGE_MARGIN * u_max
             gain = self._fw_k / math.hypot(self.motor.R, w_e * self.motor.L_d)
             self.i_d_ref = max(self._i_d_min, min(0.0, i_d_ref - gain * err))
         # The voltage is held in the stationary frame while the rotor turns: rotating it by the
@@ -385,26 +401,30 @@ class DriveController:
             # the current expected over the application period (the reference's).
             e_alpha, e_beta = dead_time_error(
                 *inverse_park(i_d_ref, i_q_ref, theta_u),
-                self.u_dc * self._dead_time,
-                self.config.current.dead_time_band,
+                u_dc * self._dead_time,
+                self._dead_time_band,
             )
-            u_alpha, u_beta = hexagon_limit(u_alpha - e_alpha, u_beta - e_beta, self.u_dc)
+            u_alpha, u_beta = hexagon_limit(u_alpha - e_alpha, u_beta - e_beta, u_dc)
         # The motor sees the limited voltage (the compensation only cancels the dead time).
-        self.current.update(cur, u_d, u_q)
+        current.update(cur, u_d, u_q)
 
-        return ControlOutput(
-            u_alpha=u_alpha,
-            u_beta=u_beta,
-            speed_rpm=rad_s_to_rpm(w_m),
-            speed_ref_rpm=rad_s_to_rpm(w_m_ref),
-            i_d=i_d,
-            i_q=i_q,
-            i_q_ref=i_q_ref,
-            u_d=u_d,
-            u_q=u_q,
-            g_d_hat=cur.g_d_hat,
-            g_q_hat=cur.g_q_hat,
-            w_c0=cur.w_c0,
-            f_hat=speed_cmd.f_hat,
-            theta_e=theta_e,
+        # tuple.__new__ skips NamedTuple's Python-level __new__; the order is ControlOutput's.
+        return _new_tuple(
+            ControlOutput,
+            (
+                u_alpha,
+                u_beta,
+                w_m * RPM_PER_RAD_S,
+                w_m_ref * RPM_PER_RAD_S,
+                i_d,
+                i_q,
+                i_q_ref,
+                u_d,
+                u_q,
+                cur.g_d_hat,
+                cur.g_q_hat,
+                cur.w_c0,
+                speed_cmd[2],
+                theta_e,
+            ),
         )
