@@ -19,6 +19,8 @@ from scipy.linalg import expm
 from drive.params import RPM_PER_RAD_S, MotorParams
 from drive.tuning import AdrcSpeedTuning, CurrentLimits, PiSpeedTuning, SpeedObserverKind
 
+_new_tuple = tuple.__new__
+
 
 def _clip(x: float, limit: float) -> float:
     return limit if x > limit else -limit if x < -limit else x
@@ -62,6 +64,7 @@ class PiSpeedController:
         self.limits = limits
         self.T_s = T_s
         self._kr = tuning.kp if tuning.kr is None else tuning.kr
+        self._i_q_max = limits.i_q_max
         self.integral = 0.0
 
     def reset(self, w_m: float, i_q: float = 0.0) -> None:
@@ -71,7 +74,8 @@ class PiSpeedController:
     def compute(self, w_m_ref: float, w_m: float) -> SpeedCommand:
         """The i_q reference for a speed reference and a measured speed, both rad/s."""
         i_q = (self._kr * w_m_ref - self.tuning.kp * w_m) * RPM_PER_RAD_S + self.integral
-        return SpeedCommand(_clip(i_q, self.limits.i_q_max), i_q, 0.0)
+        # tuple.__new__ skips NamedTuple's Python-level __new__ (built every period).
+        return _new_tuple(SpeedCommand, (_clip(i_q, self._i_q_max), i_q, 0.0))
 
     def update(
         self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float, i_q: float
@@ -134,6 +138,7 @@ class AdrcSpeedController:
         self._bd = tuple((float(bw), float(bu)) for bw, bu in zip(b_w, b_u, strict=True))
         self._c_h = c_h
         self._d_h = d_h + float(np.dot(c_h, g2w))
+        self._i_q_max = limits.i_q_max
         self.x = [0.0] * 4
 
     def reset(self, w_m: float, i_q: float = 0.0) -> None:
@@ -150,9 +155,12 @@ class AdrcSpeedController:
 
     def compute(self, w_m_ref: float, w_m: float) -> SpeedCommand:
         """The i_q reference of eq. 8 for a speed reference and a measured speed, rad/s."""
-        f_hat = self.h(w_m)
+        # h inline (the same sum), and tuple.__new__ instead of NamedTuple's __new__.
+        c = self._c_h
+        x0, x1, x2, x3 = self.x
+        f_hat = c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + self._d_h * w_m
         i_q = (self.tuning.kp * (w_m_ref - w_m) - f_hat) / self.b0
-        return SpeedCommand(_clip(i_q, self.limits.i_q_max), i_q, f_hat)
+        return _new_tuple(SpeedCommand, (_clip(i_q, self._i_q_max), i_q, f_hat))
 
     def update(
         self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float, i_q: float
