@@ -365,8 +365,13 @@ class DriveController:
         i_d_ref = self.i_d_ref
         speed_cmd = speed.compute(w_m_ref, w_m)
         # The current-vector limit: the d axis first, i_q within the rest of the circle.
-        i_q_room = math.sqrt(max(self._i_max2 - i_d_ref * i_d_ref, 0.0))
-        i_q_ref = max(-i_q_room, min(i_q_room, speed_cmd[0]))
+        # The clamps below are max(lo, min(hi, x)) written out: the same choice (builtin min
+        # keeps its first argument unless the second is smaller), without two calls each.
+        room2 = self._i_max2 - i_d_ref * i_d_ref
+        i_q_room = math.sqrt(0.0 if room2 < 0.0 else room2)
+        i_q_ref = speed_cmd[0]
+        i_q_ref = i_q_ref if i_q_ref < i_q_room else i_q_room
+        i_q_ref = i_q_ref if i_q_ref > -i_q_room else -i_q_room
         # Under voltage saturation the current does not follow its reference: the speed loop
         # is told what flows instead (the PI's tracking anti-windup; the ESO takes i_q always).
         speed.update(w_m_ref, w_m, speed_cmd, i_q if self.saturated else i_q_ref, i_q)
@@ -383,9 +388,11 @@ class DriveController:
         u_max = u_dc * INV_SQRT3
         # d-axis priority on the circle the modulator realises in every direction: u_d holds
         # the flux (and field weakening), u_q gets what is left.
-        u_d = max(-u_max, min(u_max, cur_u_d))
+        u_d = cur_u_d if cur_u_d < u_max else u_max
+        u_d = u_d if u_d > -u_max else -u_max
         u_q_room = math.sqrt(u_max * u_max - u_d * u_d)
-        u_q = max(-u_q_room, min(u_q_room, cur_u_q))
+        u_q = cur_u_q if cur_u_q < u_q_room else u_q_room
+        u_q = u_q if u_q > -u_q_room else -u_q_room
         self.saturated = u_q != cur_u_q or u_d != cur_u_d
         if self._fw_k:
             # Field weakening: integrate i_d down while the command exceeds the margin.
