@@ -9,6 +9,7 @@ docstring.
 from __future__ import annotations
 
 import importlib
+import re
 from importlib import metadata
 from typing import Annotated, Any
 
@@ -81,7 +82,39 @@ def load_command(name: str) -> Any:
         obj = single
     command = get_command(obj)
     command.name = name
+    _plain_metavars(command)
     return command
+
+
+def _plain_metavars(command: Any) -> None:
+    """Help that says what to type: a flag takes no value (typer would show ``<bool>``), and a
+    repeatable option one value each time (``<str>...``, not ``<list[str]>``)."""
+    ctx = command.context_class(command)
+    show_help_bare(command)
+    for param in command.params:
+        if not isinstance(param, typer.core.TyperOption) or param.metavar is not None:
+            continue
+        if param.is_flag:
+            param.metavar = ""
+        elif param.multiple:
+            shown = param.display_type_rich(ctx) or ""
+            param.metavar = re.sub(r"^<list\[(.*)\]>$", r"<\1>...", shown)
+    for sub in getattr(command, "commands", {}).values():
+        _plain_metavars(sub)
+
+
+def show_help_bare(command: Any) -> None:
+    """``--help``/``-h`` shown as a flag: click makes that option when help is asked for,
+    with the context's names, so it is marked as it is made."""
+    made = command.get_help_option
+
+    def get_help_option(ctx: Any) -> Any:
+        option = made(ctx)
+        if option is not None:
+            option.metavar = ""
+        return option
+
+    command.get_help_option = get_help_option
 
 
 class _Summary(typer.core.TyperCommand):
@@ -102,6 +135,12 @@ class LazyGroup(TyperGroup):
         if self._listing:
             return _Summary(name=cmd_name, help=COMMANDS[cmd_name][2])
         return load_command(cmd_name)
+
+    def get_help_option(self, ctx: Any) -> Any:
+        option = super().get_help_option(ctx)
+        if option is not None:
+            option.metavar = ""  # a flag, as every command's (``show_help_bare``)
+        return option
 
     def format_help(self, ctx: Any, formatter: Any) -> None:
         self._listing = True
@@ -132,7 +171,11 @@ def _main(
     version: Annotated[
         bool,
         typer.Option(
-            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+            "--version",
+            callback=_version,
+            is_eager=True,
+            metavar="",
+            help="Print the version and exit.",
         ),
     ] = False,
 ) -> None:

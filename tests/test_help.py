@@ -64,3 +64,16 @@ def test_the_listed_summary_is_the_commands_own(name: str) -> None:
     assert command.name == name
     first_paragraph = " ".join(inspect.cleandoc(command.help).split("\n\n")[0].split())
     assert COMMANDS[name][2] == first_paragraph
+
+
+def test_help_shows_what_to_type_flags_bare_and_repeatable_options_per_value() -> None:
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    runner = CliRunner()
+    for args in (["--help"], ["run", "--help"], ["bench", "control", "-h"], ["dump", "-h"]):
+        out = runner.invoke(app, args, terminal_width=100).output
+        assert "Usage:" in out, args
+        assert "<bool>" not in out and "<list[" not in out, (args, out)
+    assert "<str>..." in runner.invoke(app, ["bench", "control", "-h"], terminal_width=100).output
