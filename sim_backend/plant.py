@@ -39,6 +39,9 @@ from dataclasses import dataclass
 from drive.params import MotorParams
 from drive.transforms import inverse_park, park
 
+cos = math.cos
+sin = math.sin
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -151,20 +154,32 @@ class PmsmPlant:
             h_b = T_s * 0.5 * x * (1.0 - x / 3.0 + x * x / 12.0 - x * x * x / 60.0)
         else:
             h_b = T_s - k_b / b
+        psi_l = m.psi_f / m.L_d
+        k_t = 1.5 * m.p * m.psi_f
+        aT = a * T_s
+        TT = T_s * T_s
         self._coef = (
             a,
-            math.exp(-a * T_s),
+            math.exp(-aT),
             1.0 / m.R,
-            m.psi_f / m.L_d,
-            1.5 * m.p * m.psi_f,
+            psi_l,
+            k_t,
             float(m.p),
             m.B,
             m.J,
             k_b,
             h_b,
-            a * T_s,
-            T_s * T_s,
-            T_s * T_s / (12.0 * m.J),
+            aT,
+            TT,
+            TT / (12.0 * m.J),
+            # Products of constants that step's expressions start with (left to right), so
+            # that step computes each as it always did, only once per (motor, T_s).
+            0.5 * T_s,
+            TT / 6.0,
+            k_t * T_s,
+            psi_l * (1.0 - 0.5 * aT),
+            aT * psi_l,
+            b,
         )
         self._cached_T_s = T_s
         self._surface = m.L_d == m.L_q
@@ -210,9 +225,12 @@ class PmsmPlant:
         T_s : float
             Length of the period, s.
         """
-        # One function body for the hot surface-motor path: at ~30 ns per Python operation a
-        # helper call or a complex() constructor is worth avoiding (``drive bench loop``
-        # measures the step).
+        # One function body for the hot surface-motor path, in real arithmetic: at ~30 ns per
+        # Python operation a helper call or a complex() is worth avoiding (``drive bench
+        # loop`` measures the step). Each complex operation of the closed form is written out
+        # as CPython evaluates it (products (a c - b d, a d + b c), quotients by Smith's
+        # method, the same operands in the same order), so the floats are the same; only the
+        # sign of an exact zero may differ where a float meets a complex.
         if T_s != self._cached_T_s:
             if not T_s > 0.0:
                 raise ValueError(f"T_s must be positive, got {T_s!r}")
@@ -220,17 +238,40 @@ class PmsmPlant:
         if not self._surface:
             self._step_rk4(u_ab, tau_load, T_s)
             return
-        a, e_a, inv_r, psi_l, k_t, p, B, J, k_b, h_b, aT, TT, shape_j = self._coef
+        (
+            a,
+            e_a,
+            inv_r,
+            psi_l,
+            k_t,
+            p,
+            B,
+            J,
+            k_b,
+            h_b,
+            aT,
+            TT,
+            shape_j,
+            half_T,
+            TT_6,
+            k_t_T,
+            psi_lag,
+            aT_psi_l,
+            B_J,
+        ) = self._coef
         st = self._state
         w0 = st.w_m
         th0 = p * st.theta_m
-        rot0 = complex(math.cos(th0), math.sin(th0))  # e^{j theta_e0}
-        rot0c = rot0.conjugate()
-        # Rotor frame at the start of the period.
-        i0 = complex(st.i_alpha, st.i_beta) * rot0c
-        u0r = complex(u_ab[0], u_ab[1]) * rot0c * inv_r  # u0 / R, A
-        id0 = i0.real
-        iq0 = i0.imag
+        c0 = cos(th0)  # rot0 = e^{j theta_e0}
+        s0 = sin(th0)
+        # Rotor frame at the start of the period: i0 = i_ab rot0*, u0r = u_ab rot0* / R.
+        i_alpha = st.i_alpha
+        i_beta = st.i_beta
+        id0 = i_alpha * c0 + i_beta * s0
+        iq0 = i_beta * c0 - i_alpha * s0
+        u_alpha, u_beta = u_ab
+        ur = (u_alpha * c0 + u_beta * s0) * inv_r
+        ui = (u_beta * c0 - u_alpha * s0) * inv_r
         te0 = k_t * iq0
         T = T_s
 
@@ -239,54 +280,82 @@ class PmsmPlant:
         # di/dt = -(a + j w_e) i + a (u0/R) e^{-j w_e t} - j w_e psi_f/L, a = R/L.
         w_e = p * w0
         acc_e = p * (te0 - tau_load - B * w0) / J
-        aur = a * u0r.real
+        aur = a * ur
         d1d = aur - a * id0 + w_e * iq0
-        d1q = a * u0r.imag - a * iq0 - w_e * (id0 + psi_l)
+        d1q = a * ui - a * iq0 - w_e * (id0 + psi_l)
         d2q = -a * d1q - w_e * (d1d + aur) - acc_e * (id0 + psi_l)
-        iq_mean = iq0 + 0.5 * T * d1q + TT / 6.0 * d2q
+        iq_mean = iq0 + half_T * d1q + TT_6 * d2q
         w_inf = (k_t * iq_mean - tau_load) / B
         dw = w_inf - w0
         # The torque's shape (below) needs only a rough end value: first order.
-        dtheta = w0 * T + dw * h_b - k_t * T * d1q * shape_j
+        dtheta = w0 * T + dw * h_b - k_t_T * d1q * shape_j
 
         # Corrector: with w_e the exact mean speed, theta_e0 + w_e t matches the true angle at
         # both ends of the period and eq. 1 has the closed form of the module docstring.
         wT = p * dtheta
-        w_e = wT / T
         acc_e = p * dw * k_b / T
-        cw = math.cos(wT)
-        sw = math.sin(wT)
-        ej = complex(cw, -sw)  # e^{-j w_e T}
-        E = e_a * ej  # e^{-(a + j w_e) T}
-        sT = complex(aT, wT)
-        # Period means of e^{-(a + j w_e) t} and of e^{-j w_e t} (series near w_e T = 0).
-        m1 = (1.0 - E) / sT
+        cw = cos(wT)  # e^{-j w_e T} = cw - j sw
+        sw = sin(wT)
+        Er = e_a * cw  # E = e^{-(a + j w_e) T}
+        Ei = e_a * -sw
+        nr = 1.0 - Er  # 1 - E
+        ni = 0.0 - Ei
+        # Period mean of e^{-(a + j w_e) t}, m1 = (1 - E) / sT with sT = aT + j wT, and the
+        # particular solution of the back-EMF forcing c_psi = -j wT psi_l / sT (A); aT > 0.
+        c_im = -wT * psi_l
+        if aT >= abs(wT):
+            ratio = wT / aT
+            denom = aT + wT * ratio
+            m1r = (nr + ni * ratio) / denom
+            m1i = (ni - nr * ratio) / denom
+            cpr = c_im * ratio / denom
+            cpi = c_im / denom
+        else:
+            ratio = aT / wT
+            denom = aT * ratio + wT
+            m1r = (nr * ratio + ni) / denom
+            m1i = (ni * ratio - nr) / denom
+            cpr = c_im / denom
+            cpi = c_im * ratio / denom
+        # Period mean of e^{-j w_e t} (series near w_e T = 0).
         if -1e-3 < wT < 1e-3:
             x2 = wT * wT
-            m2 = complex(1.0 - x2 / 6.0 + x2 * x2 / 120.0, wT * (x2 / 24.0 - 0.5))
+            m2r = 1.0 - x2 / 6.0 + x2 * x2 / 120.0
+            m2i = wT * (x2 / 24.0 - 0.5)
         else:
-            m2 = complex(sw / wT, (cw - 1.0) / wT)
-        c_psi = (-wT * psi_l) * 1j / sT  # particular solution of the back-EMF forcing, A
-        i_mean = i0 * m1 + u0r * (m2 - m1) + c_psi * (1.0 - m1)
+            m2r = sw / wT
+            m2i = (cw - 1.0) / wT
+        # i_mean = i0 m1 + u0r (m2 - m1) + c_psi (1 - m1)
+        dmr = m2r - m1r
+        dmi = m2i - m1i
+        omr = 1.0 - m1r
+        omi = 0.0 - m1i
+        im_r = id0 * m1r - iq0 * m1i + (ur * dmr - ui * dmi) + (cpr * omr - cpi * omi)
+        im_i = id0 * m1i + iq0 * m1r + (ur * dmi + ui * dmr) + (cpr * omi + cpi * omr)
         # Under acceleration the true angle lags the linear one by 0.5 acc_e t (T - t), and i_q
         # is psi_f/L = 20 A/rad sensitive to it (4e-4 A at rated torque): first-order correction
         # -lag * (i_d + psi_f/L) from the frame, and the lag's small effect on the flux via R.
         c_lag = acc_e * TT / 12.0
-        iq_mean = i_mean.imag + c_lag * (i_mean.real + psi_l * (1.0 - 0.5 * aT))
-        c_lag *= aT * psi_l
-        i_end_r = i0 * E + u0r * (ej - E) + c_psi * (1.0 - E) - c_lag * (0.5 * wT + 1j)
+        iq_mean = im_i + c_lag * (im_r + psi_lag)
+        c_lag *= aT_psi_l
+        # i_end_r = i0 E + u0r (ej - E) + c_psi (1 - E) - c_lag (0.5 wT + j)
+        ar = cw - Er
+        ai = -sw - Ei
+        er = id0 * Er - iq0 * Ei + (ur * ar - ui * ai) + (cpr * nr - cpi * ni) - c_lag * (0.5 * wT)
+        ei = id0 * Ei + iq0 * Er + (ur * ai + ui * ar) + (cpr * ni + cpi * nr) - c_lag
         # Mechanics at the mean torque, exact for a constant torque (w -> w_inf at rate B/J).
         # The angle also depends on the torque's shape: a quadratic torque through its start,
         # mean and end values adds (te0 - te_end) T^2 / 12J, and friction on that extra angle
         # takes B/J of it off the speed.
         w_inf = (k_t * iq_mean - tau_load) / B
         dw = w_inf - w0
-        d_shape = (te0 - k_t * i_end_r.imag) * shape_j
-        # Back to alpha-beta at the end angle theta_e0 + w_e T.
-        i_end = i_end_r * rot0 * ej.conjugate()
-        st.i_alpha = i_end.real
-        st.i_beta = i_end.imag
-        st.w_m = w0 + dw * k_b - B / J * d_shape
+        d_shape = (te0 - k_t * ei) * shape_j
+        # Back to alpha-beta at the end angle theta_e0 + w_e T: i_end_r rot0 e^{j w_e T}.
+        tr = er * c0 - ei * s0
+        ti = er * s0 + ei * c0
+        st.i_alpha = tr * cw - ti * sw
+        st.i_beta = tr * sw + ti * cw
+        st.w_m = w0 + dw * k_b - B_J * d_shape
         th = (st.theta_m + w0 * T + dw * h_b + d_shape) % TWO_PI
         st.theta_m = 0.0 if th >= TWO_PI else th
 
