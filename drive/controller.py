@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
+from math import cos, hypot, sin, sqrt
 from typing import NamedTuple
 
 from drive.current_control import DeadbeatCurrentController
@@ -24,14 +25,7 @@ from drive.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorPara
 from drive.rules import check_paper_motor, check_rate, design
 from drive.speed_control import AdrcSpeedController, PiSpeedController
 from drive.speed_estimator import SpeedEstimator
-from drive.transforms import (
-    INV_SQRT3,
-    clarke,
-    dead_time_error,
-    hexagon_limit,
-    inverse_park,
-    park,
-)
+from drive.transforms import INV_SQRT3, clarke, dead_time_error, hexagon_limit, park
 from drive.tuning import (
     AdrcSpeedTuning,
     Bandwidths,
@@ -290,6 +284,9 @@ class DriveController:
         self._counts_per_rev = encoder.counts_per_rev
         self._offset = encoder.offset
         self._dead_time_band = config.current.dead_time_band
+        self._p = motor.p
+        self._R = motor.R
+        self._L_d = motor.L_d
 
     def set_u_dc(self, u_dc: float) -> None:
         """Take the DC-link voltage the ECU measured (``Status.u_dc``), V.
@@ -352,14 +349,17 @@ class DriveController:
 
     def step(self, meas: Measurement, w_m_ref: float) -> ControlOutput:
         """One control period: the samples of t_k and the speed reference (rad/s) in."""
-        # Attributes read once into locals and EncoderParams.theta_e, theta_m and clarke
-        # inline: the same operations, without the calls and lookups (10 kHz).
-        count = meas.encoder_count
+        # Attributes read once into locals and EncoderParams.theta_e, theta_m, clarke, park
+        # and inverse_park inline: the same operations, without the calls and lookups (10 kHz).
+        i_alpha, i_b, count = meas
         theta_e = (self._p_2pi * count / self._counts_per_rev + self._offset) % TWO_PI
-        i_alpha = meas.i_a
-        i_d, i_q = park(i_alpha, (i_alpha + 2.0 * meas.i_b) * INV_SQRT3, theta_e)
+        i_beta = (i_alpha + 2.0 * i_b) * INV_SQRT3
+        c = cos(theta_e)
+        s = sin(theta_e)
+        i_d = c * i_alpha + s * i_beta
+        i_q = -s * i_alpha + c * i_beta
         w_m = self.estimator.update(count * self._count_to_rad)
-        w_e = self.motor.p * w_m
+        w_e = self._p * w_m
 
         speed = self.speed
         i_d_ref = self.i_d_ref
@@ -368,7 +368,7 @@ class DriveController:
         # The clamps below are max(lo, min(hi, x)) written out: the same choice (builtin min
         # keeps its first argument unless the second is smaller), without two calls each.
         room2 = self._i_max2 - i_d_ref * i_d_ref
-        i_q_room = math.sqrt(0.0 if room2 < 0.0 else room2)
+        i_q_room = sqrt(0.0 if room2 < 0.0 else room2)
         i_q_ref = speed_cmd[0]
         i_q_ref = i_q_ref if i_q_ref < i_q_room else i_q_room
         i_q_ref = i_q_ref if i_q_ref > -i_q_room else -i_q_room
@@ -382,32 +382,40 @@ class DriveController:
 
         current = self.current
         cur = current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref)
-        cur_u_d = cur.u_d
-        cur_u_q = cur.u_q
+        cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur
         u_dc = self.u_dc
         u_max = u_dc * INV_SQRT3
         # d-axis priority on the circle the modulator realises in every direction: u_d holds
         # the flux (and field weakening), u_q gets what is left.
         u_d = cur_u_d if cur_u_d < u_max else u_max
         u_d = u_d if u_d > -u_max else -u_max
-        u_q_room = math.sqrt(u_max * u_max - u_d * u_d)
+        u_q_room = sqrt(u_max * u_max - u_d * u_d)
         u_q = cur_u_q if cur_u_q < u_q_room else u_q_room
         u_q = u_q if u_q > -u_q_room else -u_q_room
         self.saturated = u_q != cur_u_q or u_d != cur_u_d
-        if self._fw_k:
-            # Field weakening: integrate i_d down while the command exceeds the margin.
-            err = math.hypot(cur_u_d, cur_u_q) - FW_VOLTAGE_MARGIN * u_max
-            gain = self._fw_k / math.hypot(self.motor.R, w_e * self.motor.L_d)
-            self.i_d_ref = max(self._i_d_min, min(0.0, i_d_ref - gain * err))
+        fw_k = self._fw_k
+        if fw_k:
+            # Field weakening: integrate i_d down while the command exceeds the margin, within
+            # [i_d_min, 0] (max(i_d_min, min(0.0, x)) written out as above).
+            err = hypot(cur_u_d, cur_u_q) - FW_VOLTAGE_MARGIN * u_max
+            gain = fw_k / hypot(self._R, w_e * self._L_d)
+            i_d_new = i_d_ref - gain * err
+            i_d_new = i_d_new if i_d_new < 0.0 else 0.0
+            i_d_min = self._i_d_min
+            self.i_d_ref = i_d_new if i_d_new > i_d_min else i_d_min
         # The voltage is held in the stationary frame while the rotor turns: rotating it by the
         # angle at the middle of its application period makes its mean in the rotor frame right.
         theta_u = theta_e + self._advance * w_e
-        u_alpha, u_beta = inverse_park(u_d, u_q, theta_u)
+        c = cos(theta_u)
+        s = sin(theta_u)
+        u_alpha = c * u_d - s * u_q
+        u_beta = s * u_d + c * u_q
         if self._dead_time:
             # Dead-time compensation: add the inverter's expected error back, with the sign of
             # the current expected over the application period (the reference's).
             e_alpha, e_beta = dead_time_error(
-                *inverse_park(i_d_ref, i_q_ref, theta_u),
+                c * i_d_ref - s * i_q_ref,
+                s * i_d_ref + c * i_q_ref,
                 u_dc * self._dead_time,
                 self._dead_time_band,
             )
@@ -428,9 +436,9 @@ class DriveController:
                 i_q_ref,
                 u_d,
                 u_q,
-                cur.g_d_hat,
-                cur.g_q_hat,
-                cur.w_c0,
+                g_d_hat,
+                g_q_hat,
+                w_c0,
                 speed_cmd[2],
                 theta_e,
             ),

@@ -17,6 +17,8 @@ from drive.current_observer import CurrentDisturbanceObserver, ObserverState
 from drive.params import MotorParams
 from drive.tuning import DelayMode
 
+_new_tuple = tuple.__new__
+
 
 class CurrentCommand(NamedTuple):
     """Output of the current controller for one period (a NamedTuple: built every period).
@@ -93,6 +95,12 @@ class DeadbeatCurrentController:
         self._b_d, self._b_q = b_d, b_q
         self._k_d = self.gain / b_d
         self._k_q = self.gain / b_q
+        # The model's parameters as plain attributes: compute reads each every period.
+        self._R = motor.R
+        self._L_d = motor.L_d
+        self._L_q = motor.L_q
+        self._psi_f = motor.psi_f
+        self._two_step = delay_mode is DelayMode.TWO_STEP
         # The voltage being applied now, over [t_k, t_(k+1)): last period's limited command.
         self.u_d_prev = 0.0
         self.u_q_prev = 0.0
@@ -111,27 +119,30 @@ class DeadbeatCurrentController:
 
         Changes nothing; call ``update`` with the voltage really applied.
         """
-        m = self.motor
-        g_d = g_q = w_c0 = 0.0
-        obs_state = None
-        w_e_f = 0.0
-        if self.observer is not None:
-            obs_state, w_e_f = self.observer.step(i_d, i_q, w_e, self.u_d_prev, self.u_q_prev)
-            i_d0, i_q0 = obs_state.z1_d, obs_state.z1_q
-            g_d, g_q, w_c0 = obs_state.z2_d, obs_state.z2_q, obs_state.w_c0
-        elif self.delay_mode is DelayMode.TWO_STEP:
-            # Eq. 12 with the model's parameters: where the voltage in flight takes the current.
-            i_d0 = self._a_d * i_d + self._b_d * (self.u_d_prev + w_e * m.L_q * i_q)
-            i_q0 = self._a_q * i_q + self._b_q * (self.u_q_prev - w_e * (m.L_d * i_d + m.psi_f))
+        R = self._R
+        L_d = self._L_d
+        L_q = self._L_q
+        psi_f = self._psi_f
+        observer = self.observer
+        if observer is not None:
+            obs_state, w_e_f = observer.step(i_d, i_q, w_e, self.u_d_prev, self.u_q_prev)
+            i_d0, i_q0, g_d, g_q, w_c0 = obs_state
         else:
-            i_d0, i_q0 = i_d, i_q
+            g_d = g_q = w_c0 = w_e_f = 0.0
+            obs_state = None
+            if self._two_step:
+                # Eq. 12 with the model's parameters: where the voltage in flight takes the
+                # current.
+                i_d0 = self._a_d * i_d + self._b_d * (self.u_d_prev + w_e * L_q * i_q)
+                i_q0 = self._a_q * i_q + self._b_q * (self.u_q_prev - w_e * (L_d * i_d + psi_f))
+            else:
+                i_d0, i_q0 = i_d, i_q
         # Eq. 3 (eq. 18 with the observer's g): u = L/T_s i* + (R - L/T_s) i0 + coupling - L g,
         # with the error term scaled by the loop's gain fraction (1: deadbeat) and L/T_s = 1/b.
-        u_d = self._k_d * (i_d_ref - i_d0) + m.R * i_d0 - w_e * m.L_q * i_q0 - m.L_d * g_d
-        u_q = (
-            self._k_q * (i_q_ref - i_q0) + m.R * i_q0 + w_e * (m.L_d * i_d0 + m.psi_f) - m.L_q * g_q
-        )
-        return CurrentCommand(u_d, u_q, g_d, g_q, w_c0, obs_state, w_e_f)
+        u_d = self._k_d * (i_d_ref - i_d0) + R * i_d0 - w_e * L_q * i_q0 - L_d * g_d
+        u_q = self._k_q * (i_q_ref - i_q0) + R * i_q0 + w_e * (L_d * i_d0 + psi_f) - L_q * g_q
+        # tuple.__new__ skips NamedTuple's Python-level __new__ (built every period).
+        return _new_tuple(CurrentCommand, (u_d, u_q, g_d, g_q, w_c0, obs_state, w_e_f))
 
     def update(self, cmd: CurrentCommand, u_d_applied: float, u_q_applied: float) -> None:
         """Store the voltage really applied (after the inverter limit) and the observer's step."""

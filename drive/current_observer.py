@@ -27,6 +27,8 @@ from typing import NamedTuple
 from drive.params import MotorParams
 from drive.tuning import BandwidthMode, CurrentObserverTuning
 
+_new_tuple = tuple.__new__
+
 
 class ObserverState(NamedTuple):
     """One-step-ahead estimate of the observer (a NamedTuple: built every period).
@@ -72,6 +74,9 @@ class CurrentDisturbanceObserver:
         self._adaptive_k = math.sqrt(motor.psi_f / (motor.L * tuning.e_max))
         # Exact discretisation of the first-order w_e filter.
         self._alpha = 1.0 - math.exp(-T_s / tuning.tau_w_e)
+        self._w_c0_fixed = tuning.w_c0_fixed if tuning.mode is BandwidthMode.FIXED else None
+        self._w_c0_min = tuning.w_c0_min
+        self._w_c0_max = tuning.w_c0_max
         self.w_e_filtered = 0.0
         self.state = ObserverState(0.0, 0.0, 0.0, 0.0, self.bandwidth(0.0))
 
@@ -82,11 +87,12 @@ class CurrentDisturbanceObserver:
 
     def bandwidth(self, w_e_filtered: float) -> float:
         """The observer bandwidth w_c0 for a filtered electrical speed, rad/s (eq. 29)."""
-        t = self.tuning
-        if t.mode is BandwidthMode.FIXED:
-            return t.w_c0_fixed
+        if self._w_c0_fixed is not None:
+            return self._w_c0_fixed
         w = abs(w_e_filtered) * self._adaptive_k
-        return t.w_c0_min if w < t.w_c0_min else t.w_c0_max if w > t.w_c0_max else w
+        lo = self._w_c0_min
+        hi = self._w_c0_max
+        return lo if w < lo else hi if w > hi else w
 
     def step(
         self, i_d: float, i_q: float, w_e: float, u_d: float, u_q: float
@@ -105,26 +111,26 @@ class CurrentDisturbanceObserver:
         u_d, u_q : float
             Voltage applied over [t_k, t_(k+1)) (the previous period's limited command), V.
         """
-        s = self.state
-        w_e_f = self.w_e_filtered + self._alpha * (w_e - self.w_e_filtered)
+        # The state unpacked once, ts * w_e computed once, ObserverState via tuple.__new__:
+        # the same operations with fewer lookups (10 kHz).
+        z1_d0, z1_q0, z2_d0, z2_q0, _ = self.state
+        w_e_f0 = self.w_e_filtered
+        w_e_f = w_e_f0 + self._alpha * (w_e - w_e_f0)
         w_c0 = self.bandwidth(w_e_f)
         ts = self.T_s
+        a = self._a
+        b = self._b
         beta1_ts = (2.0 * w_c0 - self._r_over_l) * ts
         beta2_ts = w_c0 * w_c0 * ts
-        e_d = s.z1_d - i_d
-        e_q = s.z1_q - i_q
-        z1_d = self._a * s.z1_d + self._b * u_d + ts * w_e * i_q + ts * s.z2_d - beta1_ts * e_d
-        z1_q = (
-            self._a * s.z1_q
-            + self._b * u_q
-            - ts * w_e * (i_d + self._psi_over_l)
-            + ts * s.z2_q
-            - beta1_ts * e_q
+        e_d = z1_d0 - i_d
+        e_q = z1_q0 - i_q
+        ts_w_e = ts * w_e
+        z1_d = a * z1_d0 + b * u_d + ts_w_e * i_q + ts * z2_d0 - beta1_ts * e_d
+        z1_q = a * z1_q0 + b * u_q - ts_w_e * (i_d + self._psi_over_l) + ts * z2_q0 - beta1_ts * e_q
+        state = _new_tuple(
+            ObserverState, (z1_d, z1_q, z2_d0 - beta2_ts * e_d, z2_q0 - beta2_ts * e_q, w_c0)
         )
-        return (
-            ObserverState(z1_d, z1_q, s.z2_d - beta2_ts * e_d, s.z2_q - beta2_ts * e_q, w_c0),
-            w_e_f,
-        )
+        return state, w_e_f
 
     def commit(self, state: ObserverState, w_e_filtered: float) -> None:
         """Store the estimate returned by ``step``."""

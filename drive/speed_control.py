@@ -22,10 +22,6 @@ from drive.tuning import AdrcSpeedTuning, CurrentLimits, PiSpeedTuning, SpeedObs
 _new_tuple = tuple.__new__
 
 
-def _clip(x: float, limit: float) -> float:
-    return limit if x > limit else -limit if x < -limit else x
-
-
 class SpeedCommand(NamedTuple):
     """Output of a speed controller for one period (a NamedTuple: built every period).
 
@@ -74,8 +70,11 @@ class PiSpeedController:
     def compute(self, w_m_ref: float, w_m: float) -> SpeedCommand:
         """The i_q reference for a speed reference and a measured speed, both rad/s."""
         i_q = (self._kr * w_m_ref - self.tuning.kp * w_m) * RPM_PER_RAD_S + self.integral
-        # tuple.__new__ skips NamedTuple's Python-level __new__ (built every period).
-        return _new_tuple(SpeedCommand, (_clip(i_q, self._i_q_max), i_q, 0.0))
+        # The limit as a conditional expression, and tuple.__new__ instead of NamedTuple's
+        # __new__: no calls (built every period).
+        lim = self._i_q_max
+        i_q_ref = lim if i_q > lim else -lim if i_q < -lim else i_q
+        return _new_tuple(SpeedCommand, (i_q_ref, i_q, 0.0))
 
     def update(
         self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float, i_q: float
@@ -155,12 +154,15 @@ class AdrcSpeedController:
 
     def compute(self, w_m_ref: float, w_m: float) -> SpeedCommand:
         """The i_q reference of eq. 8 for a speed reference and a measured speed, rad/s."""
-        # h inline (the same sum), and tuple.__new__ instead of NamedTuple's __new__.
+        # h inline (the same sum), the limit as a conditional expression, and tuple.__new__
+        # instead of NamedTuple's __new__.
         c = self._c_h
         x0, x1, x2, x3 = self.x
         f_hat = c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + self._d_h * w_m
         i_q = (self.tuning.kp * (w_m_ref - w_m) - f_hat) / self.b0
-        return _new_tuple(SpeedCommand, (_clip(i_q, self._i_q_max), i_q, f_hat))
+        lim = self._i_q_max
+        i_q_ref = lim if i_q > lim else -lim if i_q < -lim else i_q
+        return _new_tuple(SpeedCommand, (i_q_ref, i_q, f_hat))
 
     def update(
         self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float, i_q: float

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import math
 
-from drive.transforms import wrap_angle
 from drive.tuning import SpeedEstimatorTuning
+
+PI = math.pi
+TWO_PI = 2.0 * math.pi
 
 
 class SpeedEstimator:
@@ -39,19 +41,21 @@ class SpeedEstimator:
 
     def reset(self, theta_m: float, w_m: float = 0.0) -> None:
         """Start tracking from a known angle (rad) and speed (rad/s)."""
-        self.theta_hat = theta_m % (2.0 * math.pi)
+        self.theta_hat = theta_m % TWO_PI
         self.w_m = w_m
 
     def update(self, theta_m: float) -> float:
         """Take the angle measured at t_k (rad) and return the speed estimate (rad/s)."""
-        err = wrap_angle(theta_m - self.theta_hat)
+        theta_hat = self.theta_hat
+        w_m = self.w_m
+        # wrap_angle inline (the same operations; the call costs more than its arithmetic).
+        err = (theta_m - theta_hat + PI) % TWO_PI - PI
         # Forward Euler of the continuous loop: a double pole at 1 - w_b T_s.
-        self.theta_hat = (self.theta_hat + self.T_s * self.w_m + self._k1_ts * err) % (
-            2.0 * math.pi
-        )
-        self.w_m += self._k2_ts * err
-        return self.w_m
+        self.theta_hat = (theta_hat + self.T_s * w_m + self._k1_ts * err) % TWO_PI
+        w_m += self._k2_ts * err
+        self.w_m = w_m
+        return w_m
 
     def predict(self) -> None:
         """Advance one period without a measurement (a lost Feedback frame)."""
-        self.theta_hat = (self.theta_hat + self.T_s * self.w_m) % (2.0 * math.pi)
+        self.theta_hat = (self.theta_hat + self.T_s * self.w_m) % TWO_PI
