@@ -142,6 +142,10 @@ the rest is the current loop's headroom."""
 FW_I_D_FRACTION = 0.9
 """Deepest field-weakening current, times the current limit (i_q keeps the rest)."""
 
+INSIDE_HEXAGON = 1.0 - 1e-6
+"""A voltage within this share of (u_dc / sqrt 3)^2, squared magnitude, is inside the SVM
+hexagon whatever the rounding: the hexagon test is skipped."""
+
 RATE_REFERENCE_HZ = 10_000.0
 """The rate the paper's gains are for; below it the bandwidths are capped (``rate_limited``)."""
 
@@ -385,11 +389,12 @@ class DriveController:
         cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur
         u_dc = self.u_dc
         u_max = u_dc * INV_SQRT3
+        u_max2 = u_max * u_max
         # d-axis priority on the circle the modulator realises in every direction: u_d holds
         # the flux (and field weakening), u_q gets what is left.
         u_d = cur_u_d if cur_u_d < u_max else u_max
         u_d = u_d if u_d > -u_max else -u_max
-        u_q_room = sqrt(u_max * u_max - u_d * u_d)
+        u_q_room = sqrt(u_max2 - u_d * u_d)
         u_q = cur_u_q if cur_u_q < u_q_room else u_q_room
         u_q = u_q if u_q > -u_q_room else -u_q_room
         self.saturated = u_q != cur_u_q or u_d != cur_u_d
@@ -419,7 +424,12 @@ class DriveController:
                 u_dc * self._dead_time,
                 self._dead_time_band,
             )
-            u_alpha, u_beta = hexagon_limit(u_alpha - e_alpha, u_beta - e_beta, u_dc)
+            u_alpha -= e_alpha
+            u_beta -= e_beta
+            # Well inside the circle the hexagon is drawn around, hexagon_limit returns the
+            # vector unchanged (the margin is far above rounding): the test spares the call.
+            if u_alpha * u_alpha + u_beta * u_beta > INSIDE_HEXAGON * u_max2:
+                u_alpha, u_beta = hexagon_limit(u_alpha, u_beta, u_dc)
         # The motor sees the limited voltage (the compensation only cancels the dead time).
         current.update(cur, u_d, u_q)
 
