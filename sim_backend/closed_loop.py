@@ -28,6 +28,8 @@ from sim_backend.bench import MotorBench, Sample
 from sim_backend.scenarios import Scenario
 from sim_backend.sensors import CurrentSensorParams
 
+_new_tuple = tuple.__new__
+
 
 @dataclass(frozen=True)
 class BenchConfig:
@@ -69,8 +71,10 @@ class ProbedBench(MotorBench):
 
     def sample(self) -> Sample:
         """As ``MotorBench.sample``, recording the true speed of this instant."""
-        self.true_w_m[self.k] = self.plant.state.w_m
-        return super().sample()
+        # The fields behind ``k`` and ``plant.state``, and the base method by name: no
+        # property or super() calls, once per period.
+        self.true_w_m[self._k] = self._state.w_m
+        return MotorBench.sample(self)
 
     def true_speed_rpm(self, k: np.ndarray) -> np.ndarray:
         """The recorded true speed at sample periods ``k``, r/min (NaN where not sampled)."""
@@ -115,21 +119,25 @@ def run_in_process(
         s = mb.sample()
         ctrl.track(Measurement(s.i_a, s.i_b, s.encoder_count))
         mb.step_open(tau_load(0.0), ts, hold_speed=True)
+    # Bound methods and the plant's (fixed) state object looked up once: the loop below is
+    # the in-process reference's whole per-period cost.
+    sample, bench_step, ctrl_step, record = mb.sample, mb.step, ctrl.step, rec.append
+    state = mb.plant.state
     first = True
     u_pending = (0.0, 0.0)
     for k in range(round(scenario.duration / ts)):
         t = k * ts
-        s = mb.sample()
-        meas = Measurement(s.i_a, s.i_b, s.encoder_count)
+        # A Sample has Measurement's fields in Measurement's order.
+        meas = _new_tuple(Measurement, sample())
         if first:
             ctrl.reset(meas)
             first = False
-        true_rpm.append(mb.plant.state.w_m * RPM_PER_RAD_S)
-        out = ctrl.step(meas, rpm_to_rad_s(speed_ref(t)))
+        true_rpm.append(state.w_m * RPM_PER_RAD_S)
+        out = ctrl_step(meas, speed_ref(t) / RPM_PER_RAD_S)  # rpm_to_rad_s inline
         load = tau_load(t)
-        rec.append(t, out, load)
+        record(t, out, load)
         u_now = (out.u_alpha, out.u_beta)
         if delay:
             u_now, u_pending = u_pending, u_now
-        mb.step(u_now, load, ts)
+        bench_step(u_now, load, ts)
     return replace(rec.build(), true_speed_rpm=np.asarray(true_rpm))

@@ -67,26 +67,36 @@ class Inverter:
         self.params = params
         self.current_band = current_band
         self._r2 = params.u_dc * params.u_dc / 3.0
+        self._u_dc = params.u_dc
+        self._t_dead = params.t_dead
         self._motor = motor
-        self._band_T_s = 0.0  # the period the cached band is for
+        self._band_T_s = math.nan  # the period the cached band and dead-time error are for
         self._band = current_band
+        self._du = 0.0
 
     def set_motor(self, motor: MotorParams) -> None:
         """The motor driven from now on (its R and L size the band near zero current)."""
         self._motor = motor
-        self._band_T_s = 0.0
+        self._band_T_s = math.nan
 
     def band(self, T_s: float) -> float:
         """Phase current below which the dead-time error fades out, A, at period ``T_s`` (s)."""
         if T_s != self._band_T_s:
-            self._band_T_s = T_s
-            self._band = self.current_band
-            m = self._motor
-            if m is not None and self.params.t_dead > 0.0:
-                a = math.exp(-m.R * T_s / min(m.L_d, m.L_q))
-                du = self.params.u_dc * self.params.t_dead / T_s
-                self._band = max(self.current_band, du * (1.0 - a) / ((a + 0.5) * m.R))
+            self._retime(T_s)
         return self._band
+
+    def _retime(self, T_s: float) -> None:
+        # The band and the dead-time error |u| = u_dc t_dead / T_s depend on the period only.
+        self._band_T_s = T_s
+        self._band = self.current_band
+        self._du = 0.0
+        t_dead = self.params.t_dead
+        if t_dead > 0.0:
+            du = self._du = self.params.u_dc * t_dead / T_s
+            m = self._motor
+            if m is not None:
+                a = math.exp(-m.R * T_s / min(m.L_d, m.L_q))
+                self._band = max(self.current_band, du * (1.0 - a) / ((a + 0.5) * m.R))
 
     def apply(
         self, u_ab_cmd: tuple[float, float], i_ab: tuple[float, float], T_s: float
@@ -109,18 +119,19 @@ class Inverter:
             Applied (u_alpha, u_beta), V: the command limited to the hexagon of ``u_dc``, plus
             the dead-time error when ``t_dead > 0``.
         """
-        u_dc = self.params.u_dc
         u_alpha, u_beta = u_ab_cmd
         # Inside the inscribed circle (radius u_dc / sqrt 3) a vector is surely realisable: three
         # multiplications spare the hexagon test in the usual case.
         if u_alpha * u_alpha + u_beta * u_beta > self._r2:
-            u_alpha, u_beta = hexagon_limit(u_alpha, u_beta, u_dc)
-        t_dead = self.params.t_dead
-        if t_dead == 0.0:
+            u_alpha, u_beta = hexagon_limit(u_alpha, u_beta, self._u_dc)
+        if self._t_dead == 0.0:
             return u_alpha, u_beta
-        if not T_s > 0.0:
-            raise ValueError(f"T_s must be positive, got {T_s!r}")
-        e_alpha, e_beta = dead_time_error(i_ab[0], i_ab[1], u_dc * t_dead / T_s, self.band(T_s))
+        if T_s != self._band_T_s:
+            if not T_s > 0.0:
+                raise ValueError(f"T_s must be positive, got {T_s!r}")
+            self._retime(T_s)
+        i_alpha, i_beta = i_ab
+        e_alpha, e_beta = dead_time_error(i_alpha, i_beta, self._du, self._band)
         return u_alpha + e_alpha, u_beta + e_beta
 
     def dead_time_phase_errors(

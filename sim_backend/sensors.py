@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
+from math import cos, floor, log, sin, sqrt
 
 from drive.params import EncoderParams
 
@@ -109,19 +110,20 @@ class CurrentSensor:
         sigma = self._sigma
         if sigma:
             rnd = self._uniform
-            r = sigma * math.sqrt(-2.0 * math.log(1.0 - rnd()))
+            r = sigma * sqrt(-2.0 * log(1.0 - rnd()))
             phi = TWO_PI * rnd()
-            x_a += r * math.cos(phi)
-            x_b += r * math.sin(phi)
-        if self._lsb:
+            x_a += r * cos(phi)
+            x_b += r * sin(phi)
+        lsb = self._lsb
+        if lsb:
             k = self._inv_lsb
             lo = self._code_min
             hi = self._code_max
-            c_a = math.floor(x_a * k + 0.5)
-            c_b = math.floor(x_b * k + 0.5)
+            c_a = floor(x_a * k + 0.5)
+            c_b = floor(x_b * k + 0.5)
             c_a = hi if c_a > hi else (lo if c_a < lo else c_a)
             c_b = hi if c_b > hi else (lo if c_b < lo else c_b)
-            return c_a * self._lsb, c_b * self._lsb
+            return c_a * lsb, c_b * lsb
         fs = self._fs
         return (
             fs if x_a > fs else (-fs if x_a < -fs else x_a),
@@ -164,7 +166,7 @@ class Encoder:
 
     def count(self, theta_m: float) -> int:
         """Count in [0, counts_per_rev) at the mechanical angle theta_m (rad)."""
-        c = math.floor(((theta_m - self._zero) % TWO_PI) * self._scale) + self._slip
+        c = floor(((theta_m - self._zero) % TWO_PI) * self._scale) + self._slip
         if self._pending:
             c += self._pending
             self._pending = 0
