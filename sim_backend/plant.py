@@ -23,12 +23,13 @@ predictor (Taylor series of i_q) gives the mean speed, the closed form is the co
 first-order corrections keep the error near 1e-7 of rated current per period even at rated
 acceleration: the true angle lags the linear one by ``0.5 acc_e t (T - t)`` within the period
 (i_q is 20 A/rad sensitive to the frame angle), and the rotor angle depends on the torque's shape
-within the period, not only on its mean. The cost is about 2.7 us per step on the reference
-machine (``plant_step_us`` of ``drive bench loop``).
+within the period, not only on its mean. The cost is about a fifth of the interior motor's RK4
+below (6.6 against 33 us per step on a shared development machine; ``plant_step_us`` of ``drive
+bench loop`` measures it with the sensors and the inverter).
 
 Interior motor (``L_d != L_q``): classic RK4 on the four states in the rotor frame with
 ``substeps`` steps per period (default 4): about 1e-9 of rated current per period at the highest
-speed a 540 V DC link allows, at about 10 us per step.
+speed a 540 V DC link allows.
 """
 
 from __future__ import annotations
