@@ -230,8 +230,9 @@ class Profile:
             return self.values[0]
         if j == len(times):
             return self.values[-1]
-        # times[j-1] <= t < times[j], so the segment has a positive length.
-        return self.values[j - 1] + self._slopes[j - 1] * (t - times[j - 1])
+        # times[j] <= t < times[j+1], so the segment has a positive length.
+        j -= 1
+        return self.values[j] + self._slopes[j] * (t - times[j])
 
     @property
     def start(self) -> float:
