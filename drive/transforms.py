@@ -55,13 +55,14 @@ def hexagon_limit(u_alpha: float, u_beta: float, u_dc: float) -> tuple[float, fl
     # inverse_clarke and max/min of three, inline (the same operations, in the same order): two
     # calls and a tuple cost more than the arithmetic.
     half_sqrt3_beta = HALF_SQRT3 * u_beta
+    half_alpha = -0.5 * u_alpha
     hi = lo = u_alpha
-    u_b = -0.5 * u_alpha + half_sqrt3_beta
+    u_b = half_alpha + half_sqrt3_beta
     if u_b > hi:
         hi = u_b
     elif u_b < lo:
         lo = u_b
-    u_c = -0.5 * u_alpha - half_sqrt3_beta
+    u_c = half_alpha - half_sqrt3_beta
     if u_c > hi:
         hi = u_c
     elif u_c < lo:
@@ -83,13 +84,15 @@ def dead_time_error(i_alpha: float, i_beta: float, du: float, band: float) -> tu
     """
     k = 1.0 / band
     half_sqrt3_beta = HALF_SQRT3 * i_beta  # inverse_clarke, inline
+    half_alpha = -0.5 * i_alpha
     s_a = i_alpha * k
-    s_b = (-0.5 * i_alpha + half_sqrt3_beta) * k
-    s_c = (-0.5 * i_alpha - half_sqrt3_beta) * k
+    s_b = (half_alpha + half_sqrt3_beta) * k
+    s_c = (half_alpha - half_sqrt3_beta) * k
     s_a = 1.0 if s_a > 1.0 else (-1.0 if s_a < -1.0 else s_a)
     s_b = 1.0 if s_b > 1.0 else (-1.0 if s_b < -1.0 else s_b)
     s_c = 1.0 if s_c > 1.0 else (-1.0 if s_c < -1.0 else s_c)
-    return -du * TWO_THIRDS * (s_a - 0.5 * (s_b + s_c)), -du * INV_SQRT3 * (s_b - s_c)
+    neg_du = -du
+    return neg_du * TWO_THIRDS * (s_a - 0.5 * (s_b + s_c)), neg_du * INV_SQRT3 * (s_b - s_c)
 
 
 def wrap_angle(x: float) -> float:

@@ -283,13 +283,15 @@ class PmsmPlant:
         acc_e = p * (te0 - tau_load - B * w0) / J
         aur = a * ur
         d1d = aur - a * id0 + w_e * iq0
-        d1q = a * ui - a * iq0 - w_e * (id0 + psi_l)
-        d2q = -a * d1q - w_e * (d1d + aur) - acc_e * (id0 + psi_l)
+        id0_psi = id0 + psi_l
+        d1q = a * ui - a * iq0 - w_e * id0_psi
+        d2q = -a * d1q - w_e * (d1d + aur) - acc_e * id0_psi
         iq_mean = iq0 + half_T * d1q + TT_6 * d2q
         w_inf = (k_t * iq_mean - tau_load) / B
         dw = w_inf - w0
         # The torque's shape (below) needs only a rough end value: first order.
-        dtheta = w0 * T + dw * h_b - k_t_T * d1q * shape_j
+        w0_T = w0 * T
+        dtheta = w0_T + dw * h_b - k_t_T * d1q * shape_j
 
         # Corrector: with w_e the exact mean speed, theta_e0 + w_e t matches the true angle at
         # both ends of the period and eq. 1 has the closed form of the module docstring.
@@ -298,7 +300,8 @@ class PmsmPlant:
         cw = cos(wT)  # e^{-j w_e T} = cw - j sw
         sw = sin(wT)
         Er = e_a * cw  # E = e^{-(a + j w_e) T}
-        Ei = e_a * -sw
+        neg_sw = -sw
+        Ei = e_a * neg_sw
         nr = 1.0 - Er  # 1 - E
         ni = 0.0 - Ei
         # Period mean of e^{-(a + j w_e) t}, m1 = (1 - E) / sT with sT = aT + j wT, and the
@@ -341,7 +344,7 @@ class PmsmPlant:
         c_lag *= aT_psi_l
         # i_end_r = i0 E + u0r (ej - E) + c_psi (1 - E) - c_lag (0.5 wT + j)
         ar = cw - Er
-        ai = -sw - Ei
+        ai = neg_sw - Ei
         er = id0 * Er - iq0 * Ei + (ur * ar - ui * ai) + (cpr * nr - cpi * ni) - c_lag * (0.5 * wT)
         ei = id0 * Ei + iq0 * Er + (ur * ai + ui * ar) + (cpr * ni + cpi * nr) - c_lag
         # Mechanics at the mean torque, exact for a constant torque (w -> w_inf at rate B/J).
@@ -357,7 +360,7 @@ class PmsmPlant:
         st.i_alpha = tr * cw - ti * sw
         st.i_beta = tr * sw + ti * cw
         st.w_m = w0 + dw * k_b - B_J * d_shape
-        th = (st.theta_m + w0 * T + dw * h_b + d_shape) % TWO_PI
+        th = (st.theta_m + w0_T + dw * h_b + d_shape) % TWO_PI
         st.theta_m = 0.0 if th >= TWO_PI else th
 
     def step_open(self, tau_load: float, T_s: float, *, hold_speed: bool = False) -> None:
