@@ -143,8 +143,8 @@ FW_I_D_FRACTION = 0.9
 """Deepest field-weakening current, times the current limit (i_q keeps the rest)."""
 
 INSIDE_HEXAGON = 1.0 - 1e-6
-"""A voltage within this share of (u_dc / sqrt 3)^2, squared magnitude, is inside the SVM
-hexagon whatever the rounding: the hexagon test is skipped."""
+"""A voltage whose squared magnitude is below this share of (u_dc / sqrt 3)^2 lies inside the
+SVM hexagon whatever the rounding: ``step`` skips the hexagon test for it."""
 
 RATE_REFERENCE_HZ = 10_000.0
 """The rate the paper's gains are for; below it the bandwidths are capped (``rate_limited``)."""
