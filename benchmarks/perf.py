@@ -19,8 +19,6 @@ import timeit
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-import can
-
 from benchmarks.echo import PING_ID, PONG_ID
 from can_protocol import Feedback, decode, encode
 from can_protocol.budget import BusTraffic, max_control_rate_hz
@@ -36,7 +34,7 @@ from drive.runtime.bus import (
     unique_virtual_channel,
 )
 from drive.runtime.realtime import realtime_process
-from drive.runtime.runner import run_realtime
+from drive.runtime.runner import bus_reader, run_realtime, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.bus_run import StackNodes, make_nodes, run_lockstep
 from sim_backend.closed_loop import run_in_process
@@ -98,20 +96,25 @@ def plant_step_us(repeats: int = 7, periods: int = 20_000) -> float:
 
 
 def bus_frame_us(receivers: int = 1, repeats: int = 7) -> float:
-    """One frame through python-can's virtual bus: Message, send, and every receiver's recv.
+    """One frame through python-can's virtual bus as the lockstep moves it: the message built
+    (``to_message``), ``VirtualBus.send`` (a deep copy and a queue put per receiver), and every
+    receiver's read (``bus_reader``), us.
 
-    The embedded stack has two buses on the channel (the ECU's, and one that the host and the
-    dynamometer share), so each frame is copied to one receiver.
+    This is python-can's share of a frame and our least wrapping of it: the part of a lockstep
+    period no node code can save. The embedded stack has two buses on the channel (the ECU's,
+    and one that the host and the dynamometer share), so each frame is copied to one receiver.
     """
     channel = unique_virtual_channel("perf")
     tx, *rxs = open_virtual_buses(channel, 1 + receivers)
-    data = bytes(range(8))
+    reads = [bus_reader(rx) for rx in rxs]
+    frame = (0x11, bytes(range(8)))
+    send = tx.send
     try:
 
         def one() -> None:
-            tx.send(can.Message(arbitration_id=0x11, data=data, is_extended_id=False, check=False))
-            for rx in rxs:
-                rx.recv(0.0)
+            send(to_message(frame, 0.0))
+            for read in reads:
+                read(1)
 
         return median_us(one, 20_000, repeats)
     finally:
@@ -581,14 +584,26 @@ def breakdown(parts: PartCosts, ls: LockstepFigures) -> dict[str, float]:
     """A lockstep period split into its parts as measured alone, the codec and the bus once
     per frame; ``supervisor_and_rest_us`` is what the parts leave of the period (the host's
     and the ECU's supervision, the scheduler, and what the caches cost in place), us."""
-    out = {
-        "control_us": parts.control_us,
-        "plant_us": parts.plant_us,
-        "codec_us": parts.codec_us * ls.frames_per_period,
-        "bus_us": parts.bus_us * ls.frames_per_period,
-    }
+    out = parts_us(parts, ls.frames_per_period)
     out["supervisor_and_rest_us"] = ls.period_us - sum(out.values())
     return {"period_us": ls.period_us, **out}
+
+
+def parts_us(parts: PartCosts, frames_per_period: float) -> dict[str, float]:
+    """What a period's parts cost alone, us: one control step and one plant step, the codec
+    and the bus once per frame."""
+    return {
+        "control_us": parts.control_us,
+        "plant_us": parts.plant_us,
+        "codec_us": parts.codec_us * frames_per_period,
+        "bus_us": parts.bus_us * frames_per_period,
+    }
+
+
+def ceiling_periods_per_s(parts: PartCosts, frames_per_period: float) -> float:
+    """The lockstep's rate if nothing but its parts cost time (no supervision, no scheduler,
+    no cache misses), periods/s: a bound on this machine that no work on the rest can pass."""
+    return 1e6 / sum(parts_us(parts, frames_per_period).values())
 
 
 def breakdown_in_situ(ls: LockstepFigures) -> dict[str, float]:
@@ -631,6 +646,7 @@ def report(
         "frames_per_period": ls.frames_per_period,
         "breakdown_us_per_period": breakdown(parts, ls),
         "breakdown_in_situ_us_per_period": breakdown_in_situ(ls),
+        "ceiling_periods_per_s": ceiling_periods_per_s(parts, ls.frames_per_period),
         "nodes_without_bus_periods_per_s": 1e6 / ls.nodes_us,
         "bus_limit_hz_at_100_percent": bus_limits_hz(),
     }

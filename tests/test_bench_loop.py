@@ -6,7 +6,14 @@ import json
 
 from typer.testing import CliRunner
 
-from benchmarks.perf import LockstepFigures, PartCosts, breakdown, breakdown_in_situ, histogram
+from benchmarks.perf import (
+    LockstepFigures,
+    PartCosts,
+    breakdown,
+    breakdown_in_situ,
+    ceiling_periods_per_s,
+    histogram,
+)
 from cli.main import app
 
 
@@ -28,6 +35,7 @@ def test_bench_loop_json_keys() -> None:
         "bus_and_scheduler_us",
     }
     assert out["nodes_without_bus_periods_per_s"] > 0
+    assert out["ceiling_periods_per_s"] > out["lockstep_periods_per_s"]
     limits = out["bus_limit_hz_at_100_percent"]
     assert 3500 < limits["classic_1mbit"] < 3750
     assert 8500 < limits["fd_1_5mbit"] < 8900
@@ -59,6 +67,8 @@ def test_breakdowns_split_the_period_into_the_parts_measured() -> None:
         "codec_e2e_nodes_us": 30.0,
         "bus_and_scheduler_us": 35.0,
     }
+    # The parts alone: 6 + 4 + 5 + 7.5 = 22.5 us, so at most 1e6 / 22.5 periods/s.
+    assert ceiling_periods_per_s(parts, ls.frames_per_period) == 1e6 / 22.5
 
 
 def test_histogram_bins() -> None:

@@ -14,7 +14,7 @@ from can_protocol import EXTENDED_FLAG
 from drive.params import TABLE_1
 from drive.presets import PRESETS
 from drive.runtime.bus import unique_virtual_channel, virtual_buses
-from drive.runtime.runner import Frame, FrameMessage, _reader, run_realtime, to_message
+from drive.runtime.runner import Frame, FrameMessage, bus_reader, run_realtime, to_message
 from sim_backend.bus_run import make_nodes, run_lockstep
 from sim_backend.scenarios import PAPER_SCENARIOS
 
@@ -72,7 +72,7 @@ def test_the_lockstep_reads_a_virtual_bus_as_recv_would(filtered: bool) -> None:
     with virtual_buses(unique_virtual_channel("filters"), 2) as (a, b):
         if filtered:
             b.set_filters([{"can_id": 0x10, "can_mask": 0x7FF, "extended": False}])
-        read = _reader(b)
+        read = bus_reader(b)
         heard = []
         for fid in (0x10, 0x20):
             a.send(to_message((fid, b"\x01"), 0.0))

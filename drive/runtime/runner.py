@@ -166,7 +166,7 @@ def to_message(frame: Frame, timestamp: float) -> can.Message:
     return m
 
 
-def _reader(bus: can.BusABC) -> Callable[[int], list[can.Message]]:
+def bus_reader(bus: can.BusABC) -> Callable[[int], list[can.Message]]:
     """The read of ``bus`` in the lockstep: up to ``n`` frames, fewer if fewer are queued.
 
     A virtual bus without filters and with an unbounded queue (python-can's default) is
@@ -298,11 +298,12 @@ class Lockstep:
                     note(frame[0])
                 msg = to_message(frame, ts)
                 send(msg)
-                for i in others:
-                    pending[i] += 1
                 if monitor is not None:
                     monitor(msg)
-            self.sent += len(frames)
+            n = len(frames)
+            for i in others:
+                pending[i] += n
+            self.sent += n
 
         return sender
 
@@ -343,7 +344,7 @@ class Lockstep:
         for i, (send, group) in enumerate(groups):
             on_frames = tuple(node.on_frame for node in group)
             ticks = tuple(node.tick for node in group)
-            served.append((i, _reader(self.buses[i]), send, on_frames, ticks))
+            served.append((i, bus_reader(self.buses[i]), send, on_frames, ticks))
             if self.pacer is not None and self.pacer in group:
                 pacer = (self.pacer.deadline, send)
         axes = [(p.deadline, self._sender_of(p, groups)) for p in self.pacers]
