@@ -28,6 +28,7 @@ import typing
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, fields
 from enum import Enum, IntEnum
+from functools import partial
 from types import MappingProxyType
 from typing import Any, NamedTuple
 
@@ -60,6 +61,8 @@ SECOC_LAYOUT = {"authenticated": (12, 1), "freshness": (24, 8), "mac": (32, 32)}
 
 NO_COUNTER = -1
 """``Decoded.counter`` of a message without E2E protection (``LoadCommand``)."""
+
+_RESULT_OK = e2e.RESULT_OK
 
 
 class Rejection(Enum):
@@ -392,20 +395,21 @@ def _crc_expr(start: str, names: list[str]) -> str:
     return expr
 
 
-def _generate(layout: MessageLayout) -> str:
-    """Python source of ``_encode_<name>`` and ``_decode_<name>`` for one message."""
-    slots = _slots(layout)
+def _encoder_lines(layout: MessageLayout, slots: list[_Slot], value_of: str) -> list[str]:
+    """The body of an encoder: clamp, scale and pack the fields, then the CRC.
+
+    ``value_of`` formats a field name into the expression that reads its value, and ``counter``
+    and ``node`` are in scope: the same body serves ``_encode_`` (from a message) and ``_send_``
+    (from the field values).
+    """
     name = layout.name
-    base = layout.message_type << NODE_BITS
-    body_slots = slots[1:] if layout.e2e else slots
     lines = [
-        f"def _encode_{name}(m, counter, node):",
         "    if not 0 < node < 16:",
         "        raise ValueError(f'node id must be in 1..15, got {node!r}')",
-        f"    fid = {base} | node",
+        f"    fid = {layout.message_type << NODE_BITS} | node",
     ]
     pack_args = []
-    for slot in body_slots:
+    for slot in slots[1:] if layout.e2e else slots:
         if slot.code == "x":
             continue
         parts = []
@@ -419,7 +423,7 @@ def _generate(layout: MessageLayout) -> str:
                     lines.append(f"    {var} = 0")
                 else:
                     lo, hi = (s.minimum, s.maximum) if s.kind == "float" else _int_range(s)
-                    lines.append(f"    {var} = m.{s.name}")
+                    lines.append(f"    {var} = {value_of.format(s.name)}")
                     lines += _clamp_lines(var, lo, hi)
                     if s.kind == "float":
                         lines.append(f"    {var} = {_raw_expr(s, var)}")
@@ -439,6 +443,31 @@ def _generate(layout: MessageLayout) -> str:
         ]
     else:
         lines.append("    return fid, body")
+    return lines
+
+
+def _generate(layout: MessageLayout) -> str:
+    """Python source of one message's generated functions.
+
+    ``_encode_<name>(m, counter, node)`` and ``_send_<name>(alive, node, *fields)`` (the values
+    in field order; advances the ``AliveCounter`` ``alive``) encode; ``_decode_<name>(fid,
+    data)`` returns a ``Decoded``, ``_fields_<name>`` the tuple of the field values followed by
+    the alive counter, ``_check_<name>`` a ``Checked``, or each the ``Rejection``.
+    """
+    slots = _slots(layout)
+    name = layout.name
+    field_names = [f.name for f in fields(layout.cls)]
+    params = ", ".join(f"f_{f}" for f in field_names)
+    lines = [
+        f"def _encode_{name}(m, counter, node):",
+        *_encoder_lines(layout, slots, "m.{}"),
+        "",
+        "",
+        f"def _send_{name}(alive, node, {params}):",
+        "    counter = alive.value",
+        "    alive.value = (counter + 1) & 15",
+        *_encoder_lines(layout, slots, "f_{}"),
+    ]
 
     # Decoding: length, then CRC over the raw bytes, then one struct call for every field.
     lines += ["", ""]
@@ -494,15 +523,19 @@ def _generate(layout: MessageLayout) -> str:
     # The instance is built as pickle does, through object.__new__ and the slot descriptors:
     # a frozen dataclass's __init__ goes through object.__setattr__ per field and costs twice
     # as much. The message classes have no __post_init__, so the result is the same object.
-    # Checking: the same tests (length, CRC, enumerations), without building the message.
+    # Unpacking and checking: the same tests (length, CRC, enumerations), without building
+    # the message.
     checks = lines[decode_at:]
     checks[0] = f"def _check_{name}(fid, data):"
     checks.append(f"    return _Checked(fid & {NODE_MASK}, {counter_expr})")
+    unpacks = lines[decode_at:]
+    unpacks[0] = f"def _fields_{name}(fid, data):"
+    unpacks.append(f"    return {', '.join(values[f] for f in field_names)}, {counter_expr}")
     lines.append(f"    o = _new(_CLS_{name})")
-    for f in fields(layout.cls):
-        lines.append(f"    _SET_{name}_{f.name}(o, {values[f.name]})")
+    for f in field_names:
+        lines.append(f"    _SET_{name}_{f}(o, {values[f]})")
     lines.append(f"    return _Decoded(o, fid & {NODE_MASK}, {counter_expr})")
-    lines += ["", "", *checks]
+    lines += ["", "", *unpacks, "", "", *checks]
     return "\n".join(lines) + "\n"
 
 
@@ -515,31 +548,35 @@ def _int_range(s: SignalLayout) -> tuple[int, int]:
 
 
 _Encoder = Callable[[Any, int, int], tuple[int, bytes]]
+_Sender = Callable[..., tuple[int, bytes]]
 _Decoder = Callable[[int, Any], Decoded | Rejection]
+_Unpacker = Callable[[int, Any], tuple[Any, ...] | Rejection]
 _Checker = Callable[[int, Any], Checked | Rejection]
 
 
-def _compile(
-    db: Database,
-) -> tuple[
-    dict[str, MessageLayout],
-    dict[type, _Encoder],
-    list[_Decoder | None],
-    list[_Checker | None],
-    dict[str, str],
-]:
+class _Compiled(NamedTuple):
+    """The generated functions of every message: by class, or by message type (None where the
+    DBC defines no message)."""
+
+    layouts: dict[str, MessageLayout]
+    encoders: dict[type, _Encoder]
+    senders: dict[type, _Sender]
+    decoders: list[_Decoder | None]
+    unpackers: list[_Unpacker | None]
+    checkers: list[_Checker | None]
+    sources: dict[str, str]
+
+
+def _compile(db: Database) -> _Compiled:
     classes = {cls.__name__: cls for cls in MESSAGE_CLASSES}
     if {m.name for m in db.messages} != set(classes):
         raise ValueError("DBC messages and message classes differ")
-    layouts: dict[str, MessageLayout] = {}
-    encoders: dict[type, _Encoder] = {}
-    decoders: list[_Decoder | None] = [None] * ((MAX_STANDARD_ID >> NODE_BITS) + 1)
-    checkers: list[_Checker | None] = [None] * len(decoders)
-    sources: dict[str, str] = {}
+    types = (MAX_STANDARD_ID >> NODE_BITS) + 1
+    out = _Compiled({}, {}, {}, [None] * types, [None] * types, [None] * types, {})
     for msg in db.messages:
         cls = classes[msg.name]
         layout = _message_layout(msg, cls)
-        if decoders[layout.message_type] is not None:
+        if out.decoders[layout.message_type] is not None:
             raise ValueError(f"{msg.name}: message type {layout.message_type} used twice")
         slots = _slots(layout)
         codes = "".join(s.code for s in slots)
@@ -571,12 +608,14 @@ def _compile(
                 namespace[f"_ENUM_{msg.name}_{f_name}"] = table
         source = _generate(layout)
         exec(compile(source, f"<can_protocol.codec:{msg.name}>", "exec"), namespace)
-        layouts[msg.name] = layout
-        encoders[cls] = namespace[f"_encode_{msg.name}"]
-        decoders[layout.message_type] = namespace[f"_decode_{msg.name}"]
-        checkers[layout.message_type] = namespace[f"_check_{msg.name}"]
-        sources[msg.name] = source
-    return layouts, encoders, decoders, checkers, sources
+        out.layouts[msg.name] = layout
+        out.encoders[cls] = namespace[f"_encode_{msg.name}"]
+        out.senders[cls] = namespace[f"_send_{msg.name}"]
+        out.decoders[layout.message_type] = namespace[f"_decode_{msg.name}"]
+        out.unpackers[layout.message_type] = namespace[f"_fields_{msg.name}"]
+        out.checkers[layout.message_type] = namespace[f"_check_{msg.name}"]
+        out.sources[msg.name] = source
+    return out
 
 
 # CRC register after each possible data ID (= arbitration ID), and every one-byte ``bytes``.
@@ -586,9 +625,16 @@ _BYTE: tuple[bytes, ...] = tuple(bytes((i,)) for i in range(256))
 DATABASE: Database = load_database()
 """The shipped DBC (node 1), loaded once; treat as read-only."""
 
-_layouts, _ENCODERS, _decoder_list, _checker_list, _SOURCES = _compile(DATABASE)
-_DECODERS: tuple[_Decoder | None, ...] = tuple(_decoder_list)
-_CHECKERS: tuple[_Checker | None, ...] = tuple(_checker_list)
+_compiled = _compile(DATABASE)
+_layouts, _ENCODERS, _SENDERS, _SOURCES = (
+    _compiled.layouts,
+    _compiled.encoders,
+    _compiled.senders,
+    _compiled.sources,
+)
+_DECODERS: tuple[_Decoder | None, ...] = tuple(_compiled.decoders)
+_UNPACKERS: tuple[_Unpacker | None, ...] = tuple(_compiled.unpackers)
+_CHECKERS: tuple[_Checker | None, ...] = tuple(_compiled.checkers)
 _LAYOUT_OF_TYPE: dict[int, MessageLayout] = {v.message_type: v for v in _layouts.values()}
 
 LAYOUTS: Mapping[str, MessageLayout] = MappingProxyType(_layouts)
@@ -696,6 +742,23 @@ class Transmitter:
             raise TypeError(f"not a protocol message: {type(message).__name__}")
         return _ENCODERS[type(message)](message, counter.next(), self.node)
 
+    def sender(self, message_class: type[Message]) -> Callable[..., Frame]:
+        """A function that sends a ``message_class`` given its field values, in field order.
+
+        ``sender(Feedback)(i_a, i_b, encoder_count)`` returns the frame that ``encode`` gives
+        for ``Feedback(i_a, i_b, encoder_count)``, and advances the same alive counter. For a
+        node's cyclic frames: no message is built only to be taken apart again.
+
+        Raises
+        ------
+        TypeError
+            ``message_class`` is not a protocol message.
+        """
+        counter = self._counters.get(message_class)
+        if counter is None:
+            raise TypeError(f"not a protocol message: {message_class.__name__}")
+        return partial(_SENDERS[message_class], counter, self.node)
+
     def next_counter(self, message_class: type[Message]) -> int:
         """The counter the next message of ``message_class`` will carry (0..15)."""
         return self._counters[message_class].value
@@ -753,9 +816,9 @@ class Receiver:
         classes = MESSAGE_CLASSES if accept is None else tuple(accept)
         self._accept = frozenset(LAYOUT_OF[c].message_type for c in classes)
         # What to do with each standard identifier seen so far: the foreign kind to count, or
-        # the message type with its alive-counter check (None without E2E). Decided once per
-        # identifier, not per frame.
-        self._routes: dict[int, str | tuple[int, e2e.CounterCheck | None]] = {}
+        # the message type with its alive-counter check (a bound ``CounterCheck.check``, None
+        # without E2E). Decided once per identifier, not per frame.
+        self._routes: dict[int, str | tuple[int, Callable[[int], e2e.E2EResult] | None]] = {}
         self.rejected: dict[str, int] = dict.fromkeys(REJECTION_KEYS, 0)
         self.foreign: dict[str, int] = dict.fromkeys(FOREIGN_KEYS, 0)
         self.accepted = 0
@@ -767,17 +830,25 @@ class Receiver:
         """Forget every alive counter (the next frame of each message resynchronises)."""
         self._routes.clear()
 
-    def _route(self, arbitration_id: int) -> str | tuple[int, e2e.CounterCheck | None]:
-        """The route of a standard identifier (see ``_routes``)."""
+    def _route(
+        self, arbitration_id: int, is_extended_id: bool
+    ) -> str | tuple[int, Callable[[int], e2e.E2EResult] | None]:
+        """The route of an identifier (see ``_routes``), kept if it is a standard one."""
+        if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
+            return "extended_id"  # not kept: the extended identifiers are many
         message_type = arbitration_id >> NODE_BITS
+        route: str | tuple[int, Callable[[int], e2e.E2EResult] | None]
         if _DECODERS[message_type] is None or not arbitration_id & NODE_MASK:
-            return "unknown_id"
-        if message_type not in self._accept or (
+            route = "unknown_id"
+        elif message_type not in self._accept or (
             self.node is not None and arbitration_id & NODE_MASK != self.node
         ):
-            return "not_addressed"
-        layout = _LAYOUT_OF_TYPE[message_type]
-        return message_type, e2e.CounterCheck(layout.max_delta) if layout.e2e else None
+            route = "not_addressed"
+        else:
+            layout = _LAYOUT_OF_TYPE[message_type]
+            route = message_type, e2e.CounterCheck(layout.max_delta).check if layout.e2e else None
+        self._routes[arbitration_id] = route
+        return route
 
     def receive(
         self,
@@ -788,8 +859,9 @@ class Receiver:
     ) -> Decoded | None:
         """Take one frame from the bus. Never raises.
 
-        ``_codec`` is internal: ``verify`` passes the checkers that stand in for the decoders
-        (one function, not two copies of the filtering and E2E rules).
+        ``_codec`` is internal: ``verify`` and ``unpack`` pass the checkers or the unpackers
+        that stand in for the decoders (one function, not three copies of the filtering and
+        E2E rules). Each returns its result with the alive counter last.
 
         Returns
         -------
@@ -797,13 +869,11 @@ class Receiver:
             The frame if accepted; None if foreign or rejected (see ``foreign``, ``rejected``
             and ``last``).
         """
-        # Filter before decoding: other devices' traffic is neither decoded nor checked.
-        if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
-            self.foreign["extended_id"] += 1
-            return None
-        route = self._routes.get(arbitration_id)
+        # Filter before decoding: other devices' traffic is neither decoded nor checked. An
+        # extended identifier is never in ``_routes``, whatever its low bits.
+        route = None if is_extended_id else self._routes.get(arbitration_id)
         if route is None:
-            route = self._routes[arbitration_id] = self._route(arbitration_id)
+            route = self._route(arbitration_id, is_extended_id)
         if isinstance(route, str):
             self.foreign[route] += 1
             return None
@@ -812,21 +882,36 @@ class Receiver:
         if isinstance(result, Rejection):
             self._reject(result)
             return None
-        decoded = result
-        if decoded.counter != NO_COUNTER:
-            assert check is not None  # a message with an alive counter has E2E
-            verdict = check.check(decoded.counter)
+        if check is not None:
+            verdict = check(result[-1])
             self.last = verdict
             # Identity first: ``accepted`` hashes an Enum, which costs a Python call.
-            if verdict is not e2e.RESULT_OK and not verdict.accepted:
-                self.rejected[Rejection.COUNTER.value] += 1
-                self.rejections += 1
-                return None
-            self.lost += verdict.lost
+            if verdict is not _RESULT_OK:
+                if not verdict.accepted:
+                    self.rejected[Rejection.COUNTER.value] += 1
+                    self.rejections += 1
+                    return None
+                self.lost += verdict.lost
         else:
-            self.last = e2e.RESULT_OK
+            self.last = _RESULT_OK
         self.accepted += 1
-        return decoded
+        return result
+
+    def unpack(
+        self, arbitration_id: int, data: bytes | bytearray | memoryview
+    ) -> tuple[Any, ...] | None:
+        """Take one frame from the bus as ``receive`` does, checks and counts included, and
+        return its message's field values without building the message: for a node that
+        takes the values apart at once. Never raises.
+
+        Returns
+        -------
+        tuple or None
+            The field values in field order, then the alive counter (``NO_COUNTER`` without
+            E2E): ``(i_a, i_b, encoder_count, counter)`` for a ``Feedback``; None if the frame
+            is foreign or rejected.
+        """
+        return self.receive(arbitration_id, data, False, _UNPACKERS)
 
     def verify(self, arbitration_id: int, data: bytes | bytearray | memoryview) -> bool:
         """Take one frame from the bus as ``receive`` does, checks and counts included, without

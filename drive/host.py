@@ -57,7 +57,6 @@ Robustness (``docs/faults.md``):
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import Enum
@@ -101,6 +100,8 @@ from drive.supervisor import (
 )
 from drive.trace import TraceRecorder
 
+_new_tuple = tuple.__new__
+
 _MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
 """What only this host sends to its node."""
 
@@ -111,28 +112,32 @@ dozens of commands before their echoes come back."""
 
 
 class _RecentFrames:
-    """The last ``depth`` payloads sent on one identifier, with constant-time membership."""
+    """The last ``depth`` payloads sent on one identifier, with constant-time membership.
 
-    __slots__ = ("_count", "_depth", "_order")
+    Each payload maps to the number of the last add that sent it: it is among the last
+    ``depth`` while that number is. One dict store per add (the VoltageCommand of every
+    period); the payloads that fell out are dropped in one pass every few ``depth`` adds.
+    """
+
+    __slots__ = ("_depth", "_last", "_limit", "_n")
 
     def __init__(self, depth: int) -> None:
-        self._order: deque[bytes] = deque()
-        self._count: dict[bytes, int] = {}
+        self._last: dict[bytes, int] = {}
         self._depth = depth
+        self._limit = 4 * depth
+        self._n = 0
 
     def add(self, data: bytes) -> None:
-        self._order.append(data)
-        self._count[data] = self._count.get(data, 0) + 1
-        if len(self._order) > self._depth:
-            old = self._order.popleft()
-            left = self._count[old] - 1
-            if left:
-                self._count[old] = left
-            else:
-                del self._count[old]
+        n = self._n = self._n + 1
+        last = self._last
+        last[data] = n
+        if len(last) > self._limit:
+            depth = self._depth
+            self._last = {d: i for d, i in last.items() if n - i < depth}
 
     def __contains__(self, data: object) -> bool:
-        return data in self._count
+        i = self._last.get(data)  # type: ignore[call-overload]
+        return i is not None and self._n - i < self._depth
 
 
 @dataclass(frozen=True)
@@ -297,6 +302,17 @@ class HostNode:
             frame_id(LAYOUT_OF[c].message_type, node): _RecentFrames(_ECHO_DEPTH)
             for c in _MASTER_COMMANDS
         }
+        # The frames of every period, bound once: Feedback in, VoltageCommand and telemetry out
+        # from their values (no message built only to be taken apart).
+        self._feedback_id = frame_id(LAYOUT_OF[Feedback].message_type, node)
+        self._voltage_sent = self._sent_recently[
+            frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
+        ]
+        self._send_voltage = self.tx.sender(VoltageCommand)
+        self._send_speed = self.tx.sender(TelemetrySpeed)
+        self._send_current = self.tx.sender(TelemetryCurrent)
+        self._send_voltages = self.tx.sender(TelemetryVoltage)
+        self._send_observer = self.tx.sender(TelemetryObserver)
 
     @property
     def state(self) -> HostState:
@@ -327,8 +343,21 @@ class HostNode:
 
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Take one received frame; return the frames to send."""
-        self.sup.seen(now)
+        sup = self.sup
+        sup.seen(now)
         self.report.received += 1
+        if arbitration_id == self._feedback_id:
+            fields = self.rx.unpack(arbitration_id, data)
+            if fields is None or self._lost is not None:
+                return []
+            i_a, i_b, encoder_count, counter = fields
+            if sup.feedback_at is None:
+                self.report.first_feedback_at = now
+            gap = sup.on_feedback(counter, self.rx.last, now)
+            if gap:
+                self._coast(gap)
+            # tuple.__new__ skips NamedTuple's Python-level __new__; the order is Measurement's.
+            return self._on_feedback(_new_tuple(Measurement, (i_a, i_b, encoder_count)), counter)
         if arbitration_id in self._sent_recently:
             return self._heard_command(arbitration_id, data)
         decoded = self.rx.receive(arbitration_id, data)
@@ -341,13 +370,6 @@ class HostNode:
                 self.secoc.sync(fid, msg.freshness_value)
                 self._synced.add(fid)
             return []
-        if isinstance(msg, Feedback):
-            if self.sup.feedback_at is None:
-                self.report.first_feedback_at = now
-            gap = self.sup.on_feedback(decoded.counter, self.rx.last, now)
-            if gap:
-                self._coast(gap)
-            return self._on_feedback(msg, decoded.counter)
         if isinstance(msg, (Identity, Limits, Encoder)):
             self._on_announced(msg, now)
             return []
@@ -581,9 +603,9 @@ class HostNode:
         """ECU period of scenario time zero (the first controlled Feedback), -1 before it."""
         return self._k0
 
-    def _on_feedback(self, fb: Feedback, counter: int) -> list[Frame]:
-        self.report.feedback_periods += 1
-        meas = Measurement(fb.i_a, fb.i_b, fb.encoder_count)
+    def _on_feedback(self, meas: Measurement, counter: int) -> list[Frame]:
+        report = self.report
+        report.feedback_periods += 1
         out: list[Frame] = []
         sup = self.sup
         running = sup.state is HostState.RUNNING
@@ -603,30 +625,36 @@ class HostNode:
                 out.extend(sup.request_next())
         if running:
             ctrl = self.controller.step(meas, rpm_to_rad_s(self.speed_ref_rpm(t)))
-            self.report.running_periods += 1
-            out.append(self._send(VoltageCommand(counter, ctrl.u_alpha, ctrl.u_beta)))
+            report.running_periods += 1
+            frame = self._send_voltage(counter, ctrl.u_alpha, ctrl.u_beta)
+        else:
+            self.controller.track(meas)
+            sup.tracked += 1
+            frame = self._send_voltage(counter, 0.0, 0.0)
+        report.sent += 1
+        self._voltage_sent.add(frame[1])
+        out.append(frame)
+        if running:
             if self.recorder is not None:
                 self.recorder.append(t, ctrl)
             dec = self.config.telemetry_decimation
             if dec and (sup.k - self._k0) % dec == 0:
-                out.extend(self._telemetry(ctrl))
+                out += self._telemetry(ctrl)
         else:
-            self.controller.track(meas)
-            sup.tracked += 1
-            out.append(self._send(VoltageCommand(counter, 0.0, 0.0)))
-            out.extend(sup.walk())
-        out.extend(sup.heartbeat())
+            out += sup.walk()
+        out += sup.heartbeat()
         return out
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:
         m = self.controller.motor
         # The ESO's f = -(tau_load + B w) / J (eq. 4) gives a load estimate; the PI has none.
         tau_hat = -m.J * c.f_hat - m.B * rpm_to_rad_s(c.speed_rpm) if self._is_improved else 0.0
+        self.report.sent += 4
         return [
-            self._send(TelemetrySpeed(c.speed_rpm, c.speed_ref_rpm, c.f_hat)),
-            self._send(TelemetryCurrent(c.i_d, c.i_q, c.i_q_ref)),
-            self._send(TelemetryVoltage(c.u_d, c.u_q, c.w_c0)),
-            self._send(TelemetryObserver(c.g_d_hat, c.g_q_hat, tau_hat)),
+            self._send_speed(c.speed_rpm, c.speed_ref_rpm, c.f_hat),
+            self._send_current(c.i_d, c.i_q, c.i_q_ref),
+            self._send_voltages(c.u_d, c.u_q, c.w_c0),
+            self._send_observer(c.g_d_hat, c.g_q_hat, tau_hat),
         ]
 
     # -- command API (an operator at a console or a dashboard) ------------------------------

@@ -316,6 +316,8 @@ class EcuNode:
         self._rx = Receiver(config.node_id, accept=_ACCEPTED)
         node = config.node_id
         self._voltage_id = frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
+        # Feedback goes out from its values every period: no message built to be taken apart.
+        self._send_feedback = self._tx.sender(Feedback)
         # The last accepted frame of each of the host's commands: what a repeat is compared to.
         self._host_frames: dict[int, bytes] = {
             frame_id(LAYOUT_OF[c].message_type, node): b"" for c in _HOST_COMMANDS
@@ -523,30 +525,39 @@ class EcuNode:
         list of (int, bytes)
             A ``Status`` if the frame changed the state or the fault, else nothing.
         """
-        self._require_started()
+        if not self._started:
+            self._require_started()
         rx = self._rx
         rejections = rx.rejections
-        if arbitration_id in self._auth_ids and not self._authentic(arbitration_id, data):
+        decoded: Decoded | None = None
+        if arbitration_id == self._voltage_id:
+            # The frame of every period: its values straight from the codec.
+            fields = rx.unpack(arbitration_id, data)
+            if fields is not None:
+                self._e2e_streak = 0
+                self._host_frames[arbitration_id] = data
+                feedback_counter, u_alpha, u_beta, counter = fields
+                self._on_voltage(feedback_counter, u_alpha, u_beta, counter, now)
+                return self._status_if_changed()
+        elif arbitration_id in self._auth_ids and not self._authentic(arbitration_id, data):
             rx.reject(Rejection.AUTH)
-            decoded = None
         else:
             decoded = rx.receive(arbitration_id, data)
         if decoded is None:
-            if rx.rejections != rejections:  # rejected, not merely other devices' traffic
-                last = rx.last
-                if isinstance(last, E2EResult) and arbitration_id in self._host_frames:
-                    self._check_second_master(arbitration_id, data, last.status)
-                self._e2e_streak += 1
-                if self._e2e_streak >= self.config.max_consecutive_e2e_errors:
-                    self._trip(Fault.E2E)
+            if rx.rejections == rejections:
+                return []  # other devices' traffic, never acted on: nothing changed
+            last = rx.last
+            if isinstance(last, E2EResult) and arbitration_id in self._host_frames:
+                self._check_second_master(arbitration_id, data, last.status)
+            self._e2e_streak += 1
+            if self._e2e_streak >= self.config.max_consecutive_e2e_errors:
+                self._trip(Fault.E2E)
             return self._status_if_changed()
         self._e2e_streak = 0
         msg = decoded.message
         if arbitration_id in self._host_frames:
             self._host_frames[arbitration_id] = data
-        if isinstance(msg, VoltageCommand):
-            self._on_voltage(msg, decoded.counter, now)
-        elif isinstance(msg, Control):
+        if isinstance(msg, Control):
             self._on_request(msg.request)
         elif isinstance(msg, HostHeartbeat):
             hb = self._heartbeat_k
@@ -718,13 +729,16 @@ class EcuNode:
             else:
                 self._counts_moved = signed
         self._prev_count = count
-        out.append(self._tx.encode(Feedback(i_a, i_b, count)))
+        out.append(self._send_feedback(i_a, i_b, count))
 
     # -- frames ---------------------------------------------------------------------------
 
-    def _on_voltage(self, msg: VoltageCommand, counter: int, now: float) -> None:
+    def _on_voltage(
+        self, feedback_counter: int, u_alpha: float, u_beta: float, counter: int, now: float
+    ) -> None:
+        """A ``VoltageCommand`` (its fields and alive counter) received at ``now``."""
         k = self._k
-        if msg.feedback_counter != k % 16:
+        if feedback_counter != k % 16:
             self._late += 1  # answers an older Feedback
             return
         if not self.config.lockstep and now >= self._anchor + (k + 1) * self.config.T_s:
@@ -734,7 +748,7 @@ class EcuNode:
             # One host answers each Feedback once: this answer comes from another sender.
             self._trip(Fault.SECOND_MASTER)
             return
-        self._answer = (msg.u_alpha, msg.u_beta)
+        self._answer = (u_alpha, u_beta)
         self._answer_counter = counter
 
     def _authentic(self, fid: int, data: bytes) -> bool:

@@ -293,6 +293,26 @@ def test_transmitter_counts_per_message() -> None:
         codec.Transmitter(node=0)
 
 
+@given(st.lists(any_message, max_size=40), st.sampled_from([1, 2, 15]))
+def test_sender_sends_what_encode_sends(messages: list[Message], node: int) -> None:
+    """The same frames, and the same alive counters, from the field values as from messages."""
+    encoding, sending = codec.Transmitter(node), codec.Transmitter(node)
+    senders = {cls: sending.sender(cls) for cls in MESSAGE_CLASSES}
+    for message in messages:
+        values = [getattr(message, f.name) for f in dataclasses.fields(message)]
+        assert senders[type(message)](*values) == encoding.encode(message)
+    for cls in MESSAGE_CLASSES:
+        assert sending.next_counter(cls) == encoding.next_counter(cls)
+
+
+def test_sender_refuses_nan_and_foreign_classes() -> None:
+    send = codec.Transmitter(1).sender(VoltageCommand)
+    with pytest.raises(ValueError):
+        send(0, math.nan, 0.0)
+    with pytest.raises(TypeError):
+        codec.Transmitter(1).sender(int)  # type: ignore[arg-type]
+
+
 def test_receiver_counts_rejections_by_reason() -> None:
     tx = codec.Transmitter(node=1)
     rx = codec.Receiver(node=1, accept=[Feedback, Status])
@@ -370,11 +390,13 @@ frame_plans = st.tuples(
 
 @settings(max_examples=100, deadline=None)
 @given(st.lists(frame_plans, max_size=30), st.sampled_from([None, (Feedback, Status)]))
-def test_verify_takes_every_frame_as_receive_does(
+def test_verify_and_unpack_take_every_frame_as_receive_does(
     plans: list[tuple[Message, int, int, str, bytes]], accept: tuple[type, ...] | None
 ) -> None:
-    """The same verdicts, counts and ``last``, frame by frame, as decoding would give."""
+    """The same verdicts, counts and ``last``, frame by frame, as decoding would give; and
+    unpacking gives the decoded message's field values, then its alive counter."""
     decoding, checking = codec.Receiver(1, accept), codec.Receiver(1, accept)
+    unpacking = codec.Receiver(1, accept)
     for message, counter, node, spoil, raw in plans:
         fid, data = codec.encode(message, counter, node)
         if spoil == "crc":
@@ -385,9 +407,17 @@ def test_verify_takes_every_frame_as_receive_does(
             fid |= EXTENDED_FLAG
         elif spoil == "random":
             data = raw[: len(data)]
-        accepted = decoding.receive(fid, data) is not None
-        assert checking.verify(fid, data) is accepted
+        decoded = decoding.receive(fid, data)
+        assert checking.verify(fid, data) is (decoded is not None)
         assert receiver_state(checking) == receiver_state(decoding)
+        unpacked = unpacking.unpack(fid, data)
+        assert receiver_state(unpacking) == receiver_state(decoding)
+        if decoded is None:
+            assert unpacked is None
+        else:
+            m = decoded.message
+            values = tuple(getattr(m, f.name) for f in dataclasses.fields(m))
+            assert unpacked == (*values, decoded.counter)
 
 
 @pytest.mark.parametrize("cls", MESSAGE_CLASSES)
