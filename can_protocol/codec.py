@@ -398,16 +398,12 @@ def _crc_expr(start: str, names: list[str]) -> str:
 def _encoder_lines(layout: MessageLayout, slots: list[_Slot], value_of: str) -> list[str]:
     """The body of an encoder: clamp, scale and pack the fields, then the CRC.
 
-    ``value_of`` formats a field name into the expression that reads its value, and ``counter``
-    and ``node`` are in scope: the same body serves ``_encode_`` (from a message) and ``_send_``
+    ``value_of`` formats a field name into the expression that reads its value; ``counter`` and
+    ``fid`` are in scope: the same body serves ``_encode_`` (from a message) and ``_send_``
     (from the field values).
     """
     name = layout.name
-    lines = [
-        "    if not 0 < node < 16:",
-        "        raise ValueError(f'node id must be in 1..15, got {node!r}')",
-        f"    fid = {layout.message_type << NODE_BITS} | node",
-    ]
+    lines = []
     pack_args = []
     for slot in slots[1:] if layout.e2e else slots:
         if slot.code == "x":
@@ -449,10 +445,11 @@ def _encoder_lines(layout: MessageLayout, slots: list[_Slot], value_of: str) -> 
 def _generate(layout: MessageLayout) -> str:
     """Python source of one message's generated functions.
 
-    ``_encode_<name>(m, counter, node)`` and ``_send_<name>(alive, node, *fields)`` (the values
-    in field order; advances the ``AliveCounter`` ``alive``) encode; ``_decode_<name>(fid,
-    data)`` returns a ``Decoded``, ``_fields_<name>`` the tuple of the field values followed by
-    the alive counter, ``_check_<name>`` a ``Checked``, or each the ``Rejection``.
+    ``_encode_<name>(m, counter, node)`` and ``_send_<name>(alive, fid, *fields)`` (the field
+    values in field order and the arbitration ID; advances the ``AliveCounter`` ``alive``)
+    encode. ``_decode_<name>(fid, data)`` returns a ``Decoded``, ``_fields_<name>`` the field
+    values followed by the alive counter, ``_check_<name>`` a ``Checked``; each returns the
+    ``Rejection`` instead if the frame fails.
     """
     slots = _slots(layout)
     name = layout.name
@@ -460,10 +457,14 @@ def _generate(layout: MessageLayout) -> str:
     params = ", ".join(f"f_{f}" for f in field_names)
     lines = [
         f"def _encode_{name}(m, counter, node):",
+        "    if not 0 < node < 16:",
+        "        raise ValueError(f'node id must be in 1..15, got {node!r}')",
+        f"    fid = {layout.message_type << NODE_BITS} | node",
         *_encoder_lines(layout, slots, "m.{}"),
         "",
         "",
-        f"def _send_{name}(alive, node, {params}):",
+        # A Transmitter's sender, bound to its checked node's arbitration ID.
+        f"def _send_{name}(alive, fid, {params}):",
         "    counter = alive.value",
         "    alive.value = (counter + 1) & 15",
         *_encoder_lines(layout, slots, "f_{}"),
@@ -757,7 +758,8 @@ class Transmitter:
         counter = self._counters.get(message_class)
         if counter is None:
             raise TypeError(f"not a protocol message: {message_class.__name__}")
-        return partial(_SENDERS[message_class], counter, self.node)
+        fid = LAYOUT_OF[message_class].frame_id(self.node)
+        return partial(_SENDERS[message_class], counter, fid)
 
     def next_counter(self, message_class: type[Message]) -> int:
         """The counter the next message of ``message_class`` will carry (0..15)."""

@@ -305,6 +305,8 @@ class HostNode:
         # The frames of every period, bound once: Feedback in, VoltageCommand and telemetry out
         # from their values (no message built only to be taken apart).
         self._feedback_id = frame_id(LAYOUT_OF[Feedback].message_type, node)
+        self._T_s = self.config.T_s
+        self._decimation = self.config.telemetry_decimation
         self._voltage_sent = self._sent_recently[
             frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
         ]
@@ -481,15 +483,18 @@ class HostNode:
         list of (int, bytes)
             A DISABLE_VOLTAGE request when the ECU has just been found silent, else nothing.
         """
-        silent = self.sup.silence(now)
-        if self._lost is not None or self.done:
+        sup = self.sup
+        silent = sup.silence(now)
+        if self.done:
             return []
         if silent is not None:
             return self._peer_lost(silent)
+        if sup.may_start:
+            return []
         cfg = self.config
-        t0 = self.sup.t0
+        t0 = sup.t0
         assert t0 is not None  # set by silence()
-        if not self.sup.may_start and now - t0 > cfg.connect_timeout_s:
+        if now - t0 > cfg.connect_timeout_s:
             announced = (
                 (Identity, self._identity),
                 (Limits, self._limits),
@@ -618,7 +623,7 @@ class HostNode:
         if running and sup.ecu_state is not State.OPERATION_ENABLED:
             running = False
         if running:
-            t = self.t
+            t = (sup.k - self._k0) * self._T_s  # self.t, inline: every period
             if t >= self.duration_s:
                 sup.state = HostState.STOPPING
                 running = False
@@ -637,7 +642,7 @@ class HostNode:
         if running:
             if self.recorder is not None:
                 self.recorder.append(t, ctrl)
-            dec = self.config.telemetry_decimation
+            dec = self._decimation
             if dec and (sup.k - self._k0) % dec == 0:
                 out += self._telemetry(ctrl)
         else:

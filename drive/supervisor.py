@@ -38,6 +38,11 @@ from can_protocol.cia402 import apply_request, automatic_transition
 from can_protocol.values import Fault, HostState, Request, State
 from drive.cia402 import PendingRequest, next_request_towards
 
+_THROUGH = (HostState.STOPPED, HostState.FAULT)
+_POWER_OFF = (State.SWITCH_ON_DISABLED, State.FAULT, None)
+"""``Supervisor.stopped``: the node's phases that are through, the drive's states with the power
+stage off (None: no Status yet), checked with every tick."""
+
 Command = Control | HostHeartbeat
 """What the supervisor sends."""
 
@@ -208,19 +213,18 @@ class Supervisor:
         self.frame_at: float | None = None
         self._status_k: int | None = None
         self._fb_counter = -1  # alive counter of the last Feedback (LossCount.ALIVE_COUNTER)
-        # Read with every Feedback: looked up once.
+        # Read with every Feedback (and silence with every tick): looked up once.
         self._own_count = config.loss_count is LossCount.ALIVE_COUNTER
         self._heartbeat_every = config.heartbeat_periods
+        self._feedback_heard = config.heard is Heard.FEEDBACK
+        self._silence_timeout_s = config.silence_timeout_s
+        self._status_timeout_periods = config.status_timeout_periods
         self._requested: set[Request] = set()  # requests sent since the drive's last change
 
     @property
     def stopped(self) -> bool:
         """The node is through (STOPPED or FAULT) and the drive's power stage is off."""
-        return self.state in (HostState.STOPPED, HostState.FAULT) and self.ecu_state in (
-            State.SWITCH_ON_DISABLED,
-            State.FAULT,
-            None,
-        )
+        return self.state in _THROUGH and self.ecu_state in _POWER_OFF
 
     # -- what the node hears -------------------------------------------------------------
 
@@ -375,22 +379,24 @@ class Supervisor:
         if self.t0 is None:
             self.t0 = now
         cfg = self.config
-        feedback = cfg.heard is Heard.FEEDBACK
+        feedback = self._feedback_heard
         last = self.feedback_at if feedback else self.frame_at
-        what = "Feedback" if feedback else "frame from the ECU"
         if last is None:
             if now - self.t0 > cfg.connect_timeout_s:
+                what = "Feedback" if feedback else "frame from the ECU"
                 return f"no {what} within {cfg.connect_timeout_s:g} s"
-        elif now - last > cfg.silence_timeout_s:
+        elif now - last > self._silence_timeout_s:
+            what = "Feedback" if feedback else "frame from the ECU"
             return f"no {what} for {1e3 * (now - last):.0f} ms"
-        periods = cfg.status_timeout_periods
+        periods = self._status_timeout_periods
         if periods is None:
             return None
-        if self._status_k is None:
+        status_k = self._status_k
+        if status_k is None:
             if now - self.t0 > cfg.connect_timeout_s:
                 return f"no Status within {cfg.connect_timeout_s:g} s"
-        elif self.k - self._status_k > periods:
-            return f"no Status for {1e3 * (self.k - self._status_k) * cfg.T_s:.0f} ms of ECU time"
+        elif self.k - status_k > periods:
+            return f"no Status for {1e3 * (self.k - status_k) * cfg.T_s:.0f} ms of ECU time"
         return None
 
     def forget_peer(self) -> None:

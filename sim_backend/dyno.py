@@ -70,15 +70,17 @@ class DynoNode:
                 assert isinstance(msg, Status)
                 self._enabled = msg.state == State.OPERATION_ENABLED
             return []
-        if not self.rx.verify(arbitration_id, data):
+        rx = self.rx
+        if not rx.verify(arbitration_id, data):
             return []
-        last = self.rx.last
+        last = rx.last
         self._k += 1 + (last.lost if isinstance(last, E2EResult) else 0)
         if not self._enabled:
             return []
         if self._k0 < 0:
             self._k0 = self._k
-        return self._command(self.tau_load((self._k - self._k0) * self.T_s))
+        torque = self.tau_load((self._k - self._k0) * self.T_s)
+        return [] if torque == self._last else self._command(torque)  # the call only on a change
 
     def tick(self, now: float) -> list[Frame]:
         """Nothing happens on time alone."""

@@ -318,6 +318,7 @@ class EcuNode:
         self._voltage_id = frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
         # Feedback goes out from its values every period: no message built to be taken apart.
         self._send_feedback = self._tx.sender(Feedback)
+        self._lockstep = config.lockstep
         # The last accepted frame of each of the host's commands: what a repeat is compared to.
         self._host_frames: dict[int, bytes] = {
             frame_id(LAYOUT_OF[c].message_type, node): b"" for c in _HOST_COMMANDS
@@ -583,9 +584,10 @@ class EcuNode:
             For every period advanced, its ``Feedback`` and, when due or changed, a ``Status``;
             empty if no period was due.
         """
-        self._require_started()
+        if not self._started:
+            self._require_started()
         out: list[Frame] = []
-        if self.config.lockstep:
+        if self._lockstep:
             self._tick_lockstep(now, out)
         else:
             self._tick_realtime(now, out)
@@ -674,7 +676,7 @@ class EcuNode:
         self._answer = None
         # A transient state has had its period with the power stage off: move on, before any
         # fault found below (which must get its own period of reaction).
-        auto = cia402.automatic_transition(self._state)
+        auto = cia402.AUTOMATIC.get(self._state)
         if auto is not None:
             self._state = auto
         if answer is not None:
@@ -699,8 +701,8 @@ class EcuNode:
             if self.secoc is not None:
                 self._send_sync(out)
             self._send_status(out)
-        else:
-            self._status_if_changed(out)
+        elif self._sent_status != (self._state, self._fault):
+            self._send_status(out)
         if self._k % self._diagnostics_every == 0:
             out.append(self._tx.encode(self.diagnostics()))
         if self._k % self._announce_every == 0:
