@@ -489,6 +489,7 @@ def _generate(layout: MessageLayout) -> str:
     if layout.e2e:
         unpack_vars = unpack_vars[1:]  # the CRC byte is skipped ('x') on unpack
     target = ", ".join(unpack_vars) + ("," if len(unpack_vars) == 1 else "")
+    unpack_at = len(lines)
     lines.append(f"    {target} = _UNPACK_{name}(data)")
     values: dict[str, str] = {}
     counter_expr = str(NO_COUNTER)
@@ -525,17 +526,24 @@ def _generate(layout: MessageLayout) -> str:
     # a frozen dataclass's __init__ goes through object.__setattr__ per field and costs twice
     # as much. The message classes have no __post_init__, so the result is the same object.
     # Unpacking and checking: the same tests (length, CRC, enumerations), without building
-    # the message.
-    checks = lines[decode_at:]
+    # the message; without enumerations to check, checking unpacks nothing (the counter is
+    # byte 1's low nibble, where _message_layout requires it). The NamedTuples are built by
+    # tuple.__new__, without their Python-level __new__.
+    if any(s.kind == "enum" for s in layout.signals):
+        checks = lines[decode_at:]
+        counter_check_expr = counter_expr
+    else:
+        checks = lines[decode_at:unpack_at]
+        counter_check_expr = "b1 & 15" if layout.e2e else str(NO_COUNTER)
     checks[0] = f"def _check_{name}(fid, data):"
-    checks.append(f"    return _Checked(fid & {NODE_MASK}, {counter_expr})")
+    checks.append(f"    return _tuple_new(_Checked, (fid & {NODE_MASK}, {counter_check_expr}))")
     unpacks = lines[decode_at:]
     unpacks[0] = f"def _fields_{name}(fid, data):"
     unpacks.append(f"    return {', '.join(values[f] for f in field_names)}, {counter_expr}")
     lines.append(f"    o = _new(_CLS_{name})")
     for f in field_names:
         lines.append(f"    _SET_{name}_{f}(o, {values[f]})")
-    lines.append(f"    return _Decoded(o, fid & {NODE_MASK}, {counter_expr})")
+    lines.append(f"    return _tuple_new(_Decoded, (o, fid & {NODE_MASK}, {counter_expr}))")
     lines += ["", "", *unpacks, "", "", *checks]
     return "\n".join(lines) + "\n"
 
@@ -592,6 +600,7 @@ def _compile(db: Database) -> _Compiled:
             "_Checked": Checked,
             f"_CLS_{msg.name}": cls,
             "_new": object.__new__,
+            "_tuple_new": tuple.__new__,
             f"_PACK_{msg.name}": struct.Struct("<" + (codes[1:] if layout.e2e else codes)).pack,
             f"_UNPACK_{msg.name}": struct.Struct(
                 "<" + ("x" + codes[1:] if layout.e2e else codes)
