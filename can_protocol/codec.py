@@ -23,6 +23,7 @@ Supported layouts (checked at import): little-endian signals that are either byt
 
 from __future__ import annotations
 
+import re
 import struct
 import typing
 from collections.abc import Callable, Iterable, Mapping
@@ -388,11 +389,42 @@ def _phys_expr(s: SignalLayout, raw: str) -> str:
     return f"{raw} * {float(s.scale)!r} + {float(s.offset)!r}"
 
 
-def _crc_expr(start: str, names: list[str]) -> str:
-    expr = start
-    for n in names:
-        expr = f"_T[{expr} ^ {n}]"
-    return expr
+_SIZES = {"B": 1, "b": 1, "x": 1, "H": 2, "h": 2, "I": 4, "i": 4}
+
+
+def _crc_expr(layout: MessageLayout, slots: list[_Slot], values: list[str | None]) -> str:
+    """The E2E CRC register of a frame, before the final XOR, from its struct fields' values.
+
+    One term per field (``e2e.crc_terms``: ``_P<after>`` for a byte, ``_W<after>`` for a 16-bit
+    word, two words for 32 bits) and the start register's (``_S<n>[fid]``), where a generic
+    CRC would take one table step per byte after unpacking them. ``values[i]`` is the
+    expression of slot i's raw value; None for an encoder's padding, whose zero bytes add
+    nothing. Slot 0 is the CRC itself.
+    """
+    n = layout.dlc - 1
+    terms = [f"_S{n}[fid]"]
+    at = 1
+    for slot, value in zip(slots[1:], values[1:], strict=True):
+        size = _SIZES[slot.code]
+        after = n - (at + size - 1)  # bytes after the field's last
+        if value is not None:
+            if size == 1:
+                terms.append(f"_P{after}[{value}]")
+            elif size == 2:
+                terms.append(f"_W{after}[{value}]")
+            else:
+                terms.append(f"_W{after + 2}[{value} & 65535] ^ _W{after}[{value} >> 16]")
+        at += size
+    return " ^ ".join(terms)
+
+
+def _crc_table(name: str) -> tuple[int, ...]:
+    """A table that ``_crc_expr`` names: ``_P<after>``, ``_W<after>`` or ``_S<n>``."""
+    kind, number = name[1], int(name[2:])
+    if kind == "S":
+        terms = e2e.crc_terms(number - 1)
+        return tuple(terms[s] for s in _START)
+    return e2e.crc_terms(number, 2 if kind == "W" else 1)
 
 
 def _encoder_lines(layout: MessageLayout, slots: list[_Slot], value_of: str) -> list[str]:
@@ -405,8 +437,10 @@ def _encoder_lines(layout: MessageLayout, slots: list[_Slot], value_of: str) -> 
     name = layout.name
     lines = []
     pack_args = []
+    crc_values: list[str | None] = [None]
     for slot in slots[1:] if layout.e2e else slots:
         if slot.code == "x":
+            crc_values.append(None)
             continue
         parts = []
         for p in slot.pieces:
@@ -429,16 +463,19 @@ def _encoder_lines(layout: MessageLayout, slots: list[_Slot], value_of: str) -> 
             elif p.bits < s.length:
                 part = f"({part} & {(1 << p.bits) - 1})"
             parts.append(f"({part} << {p.at_slot})" if p.at_slot else part)
-        pack_args.append(" | ".join(parts))
-    lines.append(f"    body = _PACK_{name}({', '.join(pack_args)})")
+        arg = " | ".join(parts)
+        if layout.e2e and not arg.isidentifier():  # read twice: by the CRC and by pack
+            lines.append(f"    a_{len(crc_values)} = {arg}")
+            arg = f"a_{len(crc_values)}"
+        pack_args.append(arg)
+        crc_values.append(arg)
     if layout.e2e:
-        byte_names = [f"b{i}" for i in range(1, layout.dlc)]
         lines += [
-            f"    {', '.join(byte_names)}, = body",
-            f"    return fid, _BYTE[{_crc_expr('_START[fid]', byte_names)} ^ 255] + body",
+            f"    crc = {_crc_expr(layout, slots, crc_values)} ^ 255",
+            f"    return fid, _PACK_{name}(crc, {', '.join(pack_args)})",
         ]
     else:
-        lines.append("    return fid, body")
+        lines.append(f"    return fid, _PACK_{name}({', '.join(pack_args)})")
     return lines
 
 
@@ -470,7 +507,8 @@ def _generate(layout: MessageLayout) -> str:
         *_encoder_lines(layout, slots, "f_{}"),
     ]
 
-    # Decoding: length, then CRC over the raw bytes, then one struct call for every field.
+    # Decoding: length, then one struct call for every field (the CRC and, with E2E, padding
+    # included, which the CRC covers), then the CRC.
     lines += ["", ""]
     decode_at = len(lines)
     lines += [
@@ -479,18 +517,16 @@ def _generate(layout: MessageLayout) -> str:
         "        return _LENGTH",
     ]
     if layout.e2e:
-        byte_names = [f"b{i}" for i in range(1, layout.dlc)]
-        lines += [
-            f"    crc, {', '.join(byte_names)}, = data",
-            f"    if {_crc_expr('_START[fid]', byte_names)} ^ 255 != crc:",
-            "        return _CRC",
-        ]
-    unpack_vars = [f"v{i}" for i, slot in enumerate(slots) if slot.code != "x"]
-    if layout.e2e:
-        unpack_vars = unpack_vars[1:]  # the CRC byte is skipped ('x') on unpack
+        unpack_vars = ["crc", *(f"v{i}" for i in range(1, len(slots)))]
+    else:
+        unpack_vars = [f"v{i}" for i, slot in enumerate(slots) if slot.code != "x"]
     target = ", ".join(unpack_vars) + ("," if len(unpack_vars) == 1 else "")
     unpack_at = len(lines)
     lines.append(f"    {target} = _UNPACK_{name}(data)")
+    if layout.e2e:
+        crc = _crc_expr(layout, slots, list(unpack_vars))
+        lines += [f"    if {crc} ^ 255 != crc:", "        return _CRC"]
+    checked_at = len(lines)
     values: dict[str, str] = {}
     counter_expr = str(NO_COUNTER)
     split: dict[str, str] = {}
@@ -526,17 +562,15 @@ def _generate(layout: MessageLayout) -> str:
     # a frozen dataclass's __init__ goes through object.__setattr__ per field and costs twice
     # as much. The message classes have no __post_init__, so the result is the same object.
     # Unpacking and checking: the same tests (length, CRC, enumerations), without building
-    # the message; without enumerations to check, checking unpacks nothing (the counter is
-    # byte 1's low nibble, where _message_layout requires it). The NamedTuples are built by
-    # tuple.__new__, without their Python-level __new__.
+    # the message (without enumerations, checking ends with the CRC; without E2E, it unpacks
+    # nothing). The NamedTuples are built by tuple.__new__, without their Python-level
+    # __new__.
     if any(s.kind == "enum" for s in layout.signals):
         checks = lines[decode_at:]
-        counter_check_expr = counter_expr
     else:
-        checks = lines[decode_at:unpack_at]
-        counter_check_expr = "b1 & 15" if layout.e2e else str(NO_COUNTER)
+        checks = lines[decode_at : checked_at if layout.e2e else unpack_at]
     checks[0] = f"def _check_{name}(fid, data):"
-    checks.append(f"    return _tuple_new(_Checked, (fid & {NODE_MASK}, {counter_check_expr}))")
+    checks.append(f"    return _tuple_new(_Checked, (fid & {NODE_MASK}, {counter_expr}))")
     unpacks = lines[decode_at:]
     unpacks[0] = f"def _fields_{name}(fid, data):"
     unpacks.append(f"    return {', '.join(values[f] for f in field_names)}, {counter_expr}")
@@ -582,6 +616,7 @@ def _compile(db: Database) -> _Compiled:
         raise ValueError("DBC messages and message classes differ")
     types = (MAX_STANDARD_ID >> NODE_BITS) + 1
     out = _Compiled({}, {}, {}, [None] * types, [None] * types, [None] * types, {})
+    crc_tables: dict[str, tuple[int, ...]] = {}  # shared by the messages
     for msg in db.messages:
         cls = classes[msg.name]
         layout = _message_layout(msg, cls)
@@ -590,9 +625,6 @@ def _compile(db: Database) -> _Compiled:
         slots = _slots(layout)
         codes = "".join(s.code for s in slots)
         namespace: dict[str, Any] = {
-            "_T": e2e.CRC8H2F_TABLE,
-            "_START": _START,
-            "_BYTE": _BYTE,
             "_LENGTH": Rejection.LENGTH,
             "_CRC": Rejection.CRC,
             "_VALUE": Rejection.VALUE,
@@ -601,9 +633,9 @@ def _compile(db: Database) -> _Compiled:
             f"_CLS_{msg.name}": cls,
             "_new": object.__new__,
             "_tuple_new": tuple.__new__,
-            f"_PACK_{msg.name}": struct.Struct("<" + (codes[1:] if layout.e2e else codes)).pack,
+            f"_PACK_{msg.name}": struct.Struct("<" + codes).pack,
             f"_UNPACK_{msg.name}": struct.Struct(
-                "<" + ("x" + codes[1:] if layout.e2e else codes)
+                "<" + (codes.replace("x", "B") if layout.e2e else codes)
             ).unpack,
         }
         for f_name in _field_kinds(cls):
@@ -617,6 +649,10 @@ def _compile(db: Database) -> _Compiled:
                     raise ValueError(f"{msg.name}.{f_name}: DBC VAL_ table != {enum_cls.__name__}")
                 namespace[f"_ENUM_{msg.name}_{f_name}"] = table
         source = _generate(layout)
+        for table in set(re.findall(r"\b_[PWS]\d+\b", source)):
+            if table not in crc_tables:
+                crc_tables[table] = _crc_table(table)
+            namespace[table] = crc_tables[table]
         exec(compile(source, f"<can_protocol.codec:{msg.name}>", "exec"), namespace)
         out.layouts[msg.name] = layout
         out.encoders[cls] = namespace[f"_encode_{msg.name}"]
@@ -628,9 +664,8 @@ def _compile(db: Database) -> _Compiled:
     return out
 
 
-# CRC register after each possible data ID (= arbitration ID), and every one-byte ``bytes``.
+# CRC register after each possible data ID (= arbitration ID).
 _START: tuple[int, ...] = tuple(e2e.crc_start(i) for i in range(MAX_STANDARD_ID + 1))
-_BYTE: tuple[bytes, ...] = tuple(bytes((i,)) for i in range(256))
 
 DATABASE: Database = load_database()
 """The shipped DBC (node 1), loaded once; treat as read-only."""

@@ -116,6 +116,40 @@ def crc_start(data_id: int) -> int:
     return t[t[CRC8H2F_INIT ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)]
 
 
+def crc_terms(after: int, width: int = 1) -> tuple[int, ...]:
+    """What a little-endian field adds to the CRC8H2F register at the end of a message.
+
+    The table-driven CRC is linear over GF(2): with ``T`` one table step and n bytes
+    b_0 .. b_(n-1) shifted in after the register s, the register at the end is
+    T^n(s) xor T^n(b_0) xor T^(n-1)(b_1) xor ... xor T(b_(n-1)). Each byte, and so each field,
+    adds a term of its own: one lookup per field instead of one per byte, read straight from
+    the field's raw value (the codec's generated functions).
+
+    Parameters
+    ----------
+    after : int
+        Bytes that follow the field in the message (0 for the last one). The term of a start
+        register s before n bytes is ``crc_terms(n - 1)[s]``.
+    width : int
+        1 (256 entries) or 2 (65536, indexed by the little-endian 16-bit value). A negative
+        index is the two's complement value, as Python's tuple indexing wraps.
+
+    Returns
+    -------
+    tuple of int
+        The term of every value, before the final XOR.
+    """
+    if width not in (1, 2) or after < 0:
+        raise ValueError(f"no terms for width {width} with {after} bytes after the field")
+    terms = [CRC8H2F_TABLE]  # terms[k]: T^(k+1), a byte with k bytes after it
+    for _ in range(after + width - 1):
+        terms.append(tuple(CRC8H2F_TABLE[c] for c in terms[-1]))
+    if width == 1:
+        return terms[after]
+    low, high = terms[after + 1], terms[after]
+    return tuple(h ^ lo for h in high for lo in low)
+
+
 def e2e_crc(data_id: int, payload: bytes | bytearray | memoryview) -> int:
     """E2E CRC of a frame: CRC8H2F over the data ID and ``payload[1:]``.
 

@@ -51,6 +51,32 @@ def test_table_crc_equals_bitwise(data: bytes) -> None:
 
 
 @settings(max_examples=200)
+@given(st.integers(0, 0x7FF), st.binary(min_size=2, max_size=8), st.data())
+def test_crc_terms_add_up_to_the_crc(data_id: int, payload: bytes, data: st.DataObject) -> None:
+    """The start register's term and one term per field (bytes, or 16-bit little-endian words,
+    read signed or not) XOR to the register that the byte-wise CRC ends with."""
+    n = len(payload) - 1
+    register = e2e.crc_terms(n - 1)[e2e.crc_start(data_id)]
+    i = 1
+    while i <= n:
+        if i < n and data.draw(st.booleans()):
+            word = int.from_bytes(payload[i : i + 2], "little", signed=data.draw(st.booleans()))
+            register ^= e2e.crc_terms(n - i - 1, 2)[word]
+            i += 2
+        else:
+            register ^= e2e.crc_terms(n - i)[payload[i]]
+            i += 1
+    assert register ^ e2e.CRC8H2F_XOR_OUT == e2e.e2e_crc(data_id, payload)
+
+
+def test_crc_terms_refuse_what_has_no_table() -> None:
+    with pytest.raises(ValueError):
+        e2e.crc_terms(-1)
+    with pytest.raises(ValueError):
+        e2e.crc_terms(3, 4)
+
+
+@settings(max_examples=200)
 @given(st.integers(0, 0xFFFF), st.binary(min_size=2, max_size=8))
 def test_e2e_crc_covers_data_id_low_byte_first(data_id: int, payload: bytes) -> None:
     stream = bytes((data_id & 0xFF, data_id >> 8)) + payload[1:]
