@@ -1,9 +1,12 @@
 """The hot-path codec: messages to frames and back, with E2E, precompiled from the DBC.
 
-At import the DBC is read with cantools and, for every message, a pair of small specialised
-functions is generated (Python source, compiled once): one ``struct`` call, an unrolled CRC and
-the scaling constants of the DBC inlined. That is several times faster than a generic
-interpreter of the signal list, which matters at two frames per 100 us period. Nothing in the
+At import the DBC is read with cantools and, for every message, small specialised functions
+are generated (Python source, compiled once): one ``struct`` call, a CRC of one table term per
+field (``e2e.crc_terms``) and the scaling constants of the DBC inlined. That is several times
+faster than a generic interpreter of the signal list, which matters at two frames per 100 us
+period. Besides messages in and out (``encode``, ``decode``), a node's frames of every period
+can go out from their field values (``Transmitter.sender``) and come in as field values
+(``Receiver.unpack``), without a message built only to be taken apart. Nothing in the
 layout is copied by hand: positions, widths, signedness, scale, offset and ranges all come from
 the DBC, and the tests prove the result byte-identical to cantools on random messages.
 ``generated_source(name)`` shows the code of one message.

@@ -538,8 +538,7 @@ class EcuNode:
                 self._e2e_streak = 0
                 self._host_frames[arbitration_id] = data
                 feedback_counter, u_alpha, u_beta, counter = fields
-                self._on_voltage(feedback_counter, u_alpha, u_beta, counter, now)
-                return self._status_if_changed()
+                return self._on_voltage(feedback_counter, u_alpha, u_beta, counter, now)
         elif arbitration_id in self._auth_ids and not self._authentic(arbitration_id, data):
             rx.reject(Rejection.AUTH)
         else:
@@ -737,21 +736,23 @@ class EcuNode:
 
     def _on_voltage(
         self, feedback_counter: int, u_alpha: float, u_beta: float, counter: int, now: float
-    ) -> None:
-        """A ``VoltageCommand`` (its fields and alive counter) received at ``now``."""
+    ) -> list[Frame]:
+        """A ``VoltageCommand`` (its fields and alive counter) received at ``now``; returns the
+        Status to send (only the trip below changes the state)."""
         k = self._k
         if feedback_counter != k % 16:
             self._late += 1  # answers an older Feedback
-            return
-        if not self.config.lockstep and now >= self._anchor + (k + 1) * self.config.T_s:
+            return []
+        if not self._lockstep and now >= self._anchor + (k + 1) * self.config.T_s:
             self._late += 1  # right Feedback, but after the boundary that needed it
-            return
+            return []
         if self._answer is not None and counter != self._answer_counter:
             # One host answers each Feedback once: this answer comes from another sender.
             self._trip(Fault.SECOND_MASTER)
-            return
+            return self._status_if_changed()
         self._answer = (u_alpha, u_beta)
         self._answer_counter = counter
+        return []
 
     def _authentic(self, fid: int, data: bytes) -> bool:
         """SecOC before E2E's counter: whether a command with a correct CRC may go on to the
