@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+from benchmarks.dashboard import CHROMIUM_FLAGS
 from tests.dashboard_util import Running, embedded_dashboard
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -43,18 +44,7 @@ def browser() -> Iterator[WebDriver]:
     profile = tempfile.mkdtemp(prefix="chromium-")
     opts = webdriver.ChromeOptions()
     opts.binary_location = str(CHROMIUM)
-    for flag in (
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        f"--user-data-dir={profile}",
-        "--window-size=1400,1400",
-    ):
+    for flag in (*CHROMIUM_FLAGS, f"--user-data-dir={profile}"):
         opts.add_argument(flag)
     # The driver given by path: selenium then never looks for (or downloads) one.
     driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=opts)

@@ -8,10 +8,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from scipy.optimize import brentq
 
+from benchmarks.drive_limits import base_speed_rpm
 from drive.controller import DriveController, Measurement
-from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
+from drive.params import EncoderParams, InverterParams, MotorParams
 from drive.presets import PRESETS
 from drive.profile import Profile
 from drive.tuning import CurrentLimits
@@ -20,17 +20,6 @@ from sim_backend.scenarios import PAPER_SCENARIOS
 
 MOTOR = MotorParams()
 RULE_BASED = ["baseline", "improved"]
-
-
-def base_speed_rpm(m: MotorParams, u_dc: float, tau: float) -> float:
-    """Highest speed at which i_d = 0 carries tau within u_dc / sqrt 3 (steady state)."""
-
-    def excess(w_m: float) -> float:
-        w_e = m.p * w_m
-        i_q = (tau + m.B * w_m) / m.k_t
-        return math.hypot(w_e * m.L_q * i_q, m.R * i_q + w_e * m.psi_f) - u_dc / math.sqrt(3)
-
-    return rad_s_to_rpm(brentq(excess, 1.0, 5000.0))
 
 
 @pytest.mark.parametrize("controller", RULE_BASED)
