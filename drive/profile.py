@@ -53,6 +53,8 @@ class Profile:
     times: tuple[float, ...]
     values: tuple[float, ...]
     _slopes: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _end: float = field(init=False, repr=False, compare=False)
+    _last: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         times = tuple(_number(t, f"profile time {i}") for i, t in enumerate(self.times))
@@ -78,6 +80,8 @@ class Profile:
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "_slopes", slopes)
+        object.__setattr__(self, "_end", times[-1])
+        object.__setattr__(self, "_last", values[-1])
 
     # -- construction -----------------------------------------------------------------------
 
@@ -224,12 +228,14 @@ class Profile:
 
     def value(self, t: float) -> float:
         """Value at time t (s); right-continuous at steps."""
+        # From the last knot on (a constant profile always), the last value without the
+        # bisection: bisect_right returns len(times) for exactly these t (and for a NaN).
+        if not t < self._end:
+            return self._last
         times = self.times
         j = bisect_right(times, t)
         if j == 0:
             return self.values[0]
-        if j == len(times):
-            return self.values[-1]
         # times[j] <= t < times[j+1], so the segment has a positive length.
         j -= 1
         return self.values[j] + self._slopes[j] * (t - times[j])
