@@ -865,9 +865,9 @@ class Receiver:
         classes = MESSAGE_CLASSES if accept is None else tuple(accept)
         self._accept = frozenset(LAYOUT_OF[c].message_type for c in classes)
         # What to do with each standard identifier seen so far: the foreign kind to count, or
-        # the message type with its alive-counter check (a bound ``CounterCheck.check``, None
-        # without E2E). Decided once per identifier, not per frame.
-        self._routes: dict[int, str | tuple[int, Callable[[int], e2e.E2EResult] | None]] = {}
+        # the message type with its alive-counter check (a ``CounterCheck``, None without
+        # E2E). Decided once per identifier, not per frame.
+        self._routes: dict[int, str | tuple[int, e2e.CounterCheck | None]] = {}
         self.rejected: dict[str, int] = dict.fromkeys(REJECTION_KEYS, 0)
         self.foreign: dict[str, int] = dict.fromkeys(FOREIGN_KEYS, 0)
         self.accepted = 0
@@ -881,12 +881,12 @@ class Receiver:
 
     def _route(
         self, arbitration_id: int, is_extended_id: bool
-    ) -> str | tuple[int, Callable[[int], e2e.E2EResult] | None]:
+    ) -> str | tuple[int, e2e.CounterCheck | None]:
         """The route of an identifier (see ``_routes``), kept if it is a standard one."""
         if is_extended_id or not 0 <= arbitration_id <= MAX_STANDARD_ID:
             return "extended_id"  # not kept: the extended identifiers are many
         message_type = arbitration_id >> NODE_BITS
-        route: str | tuple[int, Callable[[int], e2e.E2EResult] | None]
+        route: str | tuple[int, e2e.CounterCheck | None]
         if _DECODERS[message_type] is None or not arbitration_id & NODE_MASK:
             route = "unknown_id"
         elif message_type not in self._accept or (
@@ -895,7 +895,7 @@ class Receiver:
             route = "not_addressed"
         else:
             layout = _LAYOUT_OF_TYPE[message_type]
-            route = message_type, e2e.CounterCheck(layout.max_delta).check if layout.e2e else None
+            route = message_type, e2e.CounterCheck(layout.max_delta) if layout.e2e else None
         self._routes[arbitration_id] = route
         return route
 
@@ -932,15 +932,22 @@ class Receiver:
             self._reject(result)
             return None
         if check is not None:
-            verdict = check(result[-1])
-            self.last = verdict
-            # Identity first: ``accepted`` hashes an Enum, which costs a Python call.
-            if verdict is not _RESULT_OK:
-                if not verdict.accepted:
-                    self.rejected[Rejection.COUNTER.value] += 1
-                    self.rejections += 1
-                    return None
-                self.lost += verdict.lost
+            counter = result[-1]  # 0..15
+            last = check._last
+            if last >= 0 and counter == (last + 1) & 15:
+                # CounterCheck.check's verdict on the next counter, inline: every frame.
+                check._last = counter
+                self.last = _RESULT_OK
+            else:
+                verdict = check.check(counter)
+                self.last = verdict
+                # Identity first: ``accepted`` hashes an Enum, which costs a Python call.
+                if verdict is not _RESULT_OK:
+                    if not verdict.accepted:
+                        self.rejected[Rejection.COUNTER.value] += 1
+                        self.rejections += 1
+                        return None
+                    self.lost += verdict.lost
         else:
             self.last = _RESULT_OK
         self.accepted += 1
