@@ -89,7 +89,7 @@ from can_protocol.codec import Rejection
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
 from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
-from drive.params import rpm_to_rad_s
+from drive.params import RPM_PER_RAD_S, rpm_to_rad_s
 from drive.supervisor import (
     Command,
     FaultPolicy,
@@ -101,6 +101,11 @@ from drive.supervisor import (
 from drive.trace import TraceRecorder
 
 _new_tuple = tuple.__new__
+
+# Enum members read with every Feedback, bound once: on Python 3.11 a member read through its
+# class (``HostState.RUNNING``) goes through a descriptor, ten times a global's cost.
+_RUNNING, _HANDSHAKE = HostState.RUNNING, HostState.HANDSHAKE
+_ENABLED = State.OPERATION_ENABLED
 
 _MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
 """What only this host sends to its node."""
@@ -311,6 +316,7 @@ class HostNode:
             frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
         ]
         self._send_voltage = self.tx.sender(VoltageCommand)
+        self._heartbeat_every = self.sup.config.heartbeat_periods
         self._send_speed = self.tx.sender(TelemetrySpeed)
         self._send_current = self.tx.sender(TelemetryCurrent)
         self._send_voltages = self.tx.sender(TelemetryVoltage)
@@ -346,7 +352,10 @@ class HostNode:
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Take one received frame; return the frames to send."""
         sup = self.sup
-        sup.seen(now)
+        # sup.seen(now), inline: every frame.
+        if sup.t0 is None:
+            sup.t0 = now
+        sup.frame_at = now
         self.report.received += 1
         if arbitration_id == self._feedback_id:
             fields = self.rx.unpack(arbitration_id, data)
@@ -613,14 +622,14 @@ class HostNode:
         report.feedback_periods += 1
         out: list[Frame] = []
         sup = self.sup
-        running = sup.state is HostState.RUNNING
-        if sup.state is HostState.HANDSHAKE and sup.ecu_state is State.OPERATION_ENABLED:
+        running = sup.state is _RUNNING
+        if sup.state is _HANDSHAKE and sup.ecu_state is _ENABLED:
             self.controller.reset(meas)
             self._k0 = sup.k
             self._started = True
-            sup.state = HostState.RUNNING
+            sup.state = _RUNNING
             running = True
-        if running and sup.ecu_state is not State.OPERATION_ENABLED:
+        if running and sup.ecu_state is not _ENABLED:
             running = False
         if running:
             t = (sup.k - self._k0) * self._T_s  # self.t, inline: every period
@@ -629,7 +638,8 @@ class HostNode:
                 running = False
                 out.extend(sup.request_next())
         if running:
-            ctrl = self.controller.step(meas, rpm_to_rad_s(self.speed_ref_rpm(t)))
+            # rpm_to_rad_s, inline: every period.
+            ctrl = self.controller.step(meas, self.speed_ref_rpm(t) / RPM_PER_RAD_S)
             report.running_periods += 1
             frame = self._send_voltage(counter, ctrl.u_alpha, ctrl.u_beta)
         else:
@@ -647,7 +657,8 @@ class HostNode:
                 out += self._telemetry(ctrl)
         else:
             out += sup.walk()
-        out += sup.heartbeat()
+        if not sup.k % self._heartbeat_every:  # sup.heartbeat()'s test, without the call
+            out += sup.heartbeat()
         return out
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:

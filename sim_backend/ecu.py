@@ -268,6 +268,9 @@ _HOST_COMMANDS = (Control, VoltageCommand, HostHeartbeat)
 """What one host, and only one, sends to this node."""
 _ACCEPTED = (*_HOST_COMMANDS, LoadCommand)
 _ZERO = (0.0, 0.0)
+_ENABLED = State.OPERATION_ENABLED
+"""Read with every period, bound once: on Python 3.11 an Enum member read through its class
+goes through a descriptor, ten times a global's cost."""
 
 
 class EcuNode:
@@ -666,7 +669,8 @@ class EcuNode:
         bench = self.bench
         cfg = self.config
         T_s = cfg.T_s
-        if cia402.power_stage_on(self._state):
+        # cia402.power_stage_on, inline here and below: every period.
+        if self._state is _ENABLED:
             self._last_u_applied = bench.step(self._u_apply, self._tau_load, T_s)
         else:
             bench.step_open(self._tau_load, T_s, cfg.hold_speed_while_disabled)
@@ -681,7 +685,7 @@ class EcuNode:
         if answer is not None:
             self._u_apply = answer
             self._consecutive_missed = 0
-        elif cia402.power_stage_on(self._state):
+        elif self._state is _ENABLED:
             # Fallback: the last valid voltage held in the rotor frame, i.e. turned by the
             # angle the encoder saw the rotor move over the last period. Held in the stationary
             # frame it would slip against the rotor by w_e T_s a period, and a burst of misses
