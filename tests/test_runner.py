@@ -14,7 +14,14 @@ from can_protocol import EXTENDED_FLAG
 from drive.params import TABLE_1
 from drive.presets import PRESETS
 from drive.runtime.bus import unique_virtual_channel, virtual_buses
-from drive.runtime.runner import Frame, FrameMessage, bus_reader, run_realtime, to_message
+from drive.runtime.runner import (
+    Frame,
+    FrameMessage,
+    SharedFrameMessage,
+    bus_reader,
+    run_realtime,
+    to_message,
+)
 from sim_backend.bus_run import make_nodes, run_lockstep
 from sim_backend.scenarios import PAPER_SCENARIOS
 
@@ -34,6 +41,21 @@ def test_frame_message_deep_copy_is_complete_and_independent() -> None:
     assert msg.data[0] == 0  # the payload was copied, not shared
     # The same copy as python-can's own, only cheaper.
     assert can.Message.__deepcopy__(msg, {}).equals(msg.__deepcopy__({}), timestamp_delta=0.0)
+
+
+def test_a_shared_frame_reaches_every_receiver_as_the_one_message_a_copy_would_equal() -> None:
+    with virtual_buses(unique_virtual_channel("shared"), 3) as (tx, a, b):
+        tx.send(to_message((0x21, b"\x01\x02\x03"), 2.0, FrameMessage))
+        copies = [a.recv(0.0), b.recv(0.0)]
+        sent = to_message((0x21, b"\x01\x02\x03"), 2.0, SharedFrameMessage)
+        tx.send(sent)
+        shared = [a.recv(0.0), b.recv(0.0)]
+    assert copies[0] is not copies[1]
+    assert shared[0] is sent and shared[1] is sent  # no copy made
+    for copy_, one in zip(copies, shared, strict=True):
+        assert copy_ is not None and one is not None
+        assert one.equals(copy_, timestamp_delta=0.0)  # what each receiver reads is the same
+        assert type(one) is SharedFrameMessage
 
 
 @pytest.mark.parametrize("fid", [0x123, 0x18FF_0001 | EXTENDED_FLAG])

@@ -132,21 +132,41 @@ class FrameMessage(can.Message):
         return m
 
 
+class SharedFrameMessage(FrameMessage):
+    """A frame the lockstep sends: one message object for every bus that receives it.
+
+    python-can's virtual bus deep-copies a message for each other bus on the channel, so that
+    a sender may change or reuse its message after ``send``. The lockstep does neither: it
+    builds a message per frame, and its readers take the identifier and a ``bytes`` copy of
+    the payload and change nothing, so the copy can be the message itself (the generic
+    ``copy.deepcopy`` around even ``FrameMessage``'s cheap copy costs a third of a frame's trip
+    through the bus). What the virtual bus sets on its copy, it sets on this one: the same
+    values for every receiver (the sender's timestamp, preserved; the channel; ``is_rx``).
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, object] | None) -> SharedFrameMessage:
+        return self
+
+
 def frame_id_of(msg: can.Message) -> int:
     """The ``arbitration_id`` a node receives: ``EXTENDED_FLAG`` marks an extended identifier."""
     fid: int = msg.arbitration_id
     return fid | EXTENDED_FLAG if msg.is_extended_id else fid
 
 
-def to_message(frame: Frame, timestamp: float) -> can.Message:
+def to_message(
+    frame: Frame, timestamp: float, kind: type[FrameMessage] = FrameMessage
+) -> can.Message:
     """A python-can message for a frame (classic CAN; extended when ``EXTENDED_FLAG`` is set).
 
     What ``can.Message(arbitration_id=..., data=..., is_extended_id=..., timestamp=...)``
     makes, with the attributes set directly (see ``FrameMessage``): it is built for every
-    frame sent.
+    frame sent. ``kind``: ``SharedFrameMessage`` for the lockstep's sends.
     """
     fid, data = frame
-    m: FrameMessage = _new(FrameMessage)
+    m: FrameMessage = _new(kind)
     m.timestamp = timestamp
     if fid >= EXTENDED_FLAG:
         m.arbitration_id = fid & ~EXTENDED_FLAG
@@ -284,7 +304,12 @@ class Lockstep:
     def _sender(self, index: int) -> Callable[[list[Frame]], None]:
         """The function that puts a node group's frames on its bus, counting them for the
         other buses of the channel."""
-        send = self.buses[index].send
+        bus = self.buses[index]
+        send = bus.send
+        # One message for every receiver where the virtual bus would only copy it with the
+        # sender's own fields (see SharedFrameMessage).
+        shared = isinstance(bus, VirtualBus) and bus.preserve_timestamps
+        kind = SharedFrameMessage if shared else FrameMessage
         others = [i for i in range(len(self.buses)) if i != index]
         pending = self._pending
         timestamp = self.timestamp
@@ -296,7 +321,7 @@ class Lockstep:
             for frame in frames:
                 if note is not None:
                     note(frame[0])
-                msg = to_message(frame, ts)
+                msg = to_message(frame, ts, kind)
                 send(msg)
                 if monitor is not None:
                     monitor(msg)
