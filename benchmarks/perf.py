@@ -34,7 +34,7 @@ from drive.runtime.bus import (
     unique_virtual_channel,
 )
 from drive.runtime.realtime import realtime_process
-from drive.runtime.runner import bus_reader, run_realtime, to_message
+from drive.runtime.runner import SharedFrameMessage, bus_reader, run_realtime, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.bus_run import StackNodes, make_nodes, run_lockstep
 from sim_backend.closed_loop import run_in_process
@@ -97,8 +97,8 @@ def plant_step_us(repeats: int = 7, periods: int = 20_000) -> float:
 
 def bus_frame_us(receivers: int = 1, repeats: int = 7) -> float:
     """One frame through python-can's virtual bus as the lockstep moves it: the message built
-    (``to_message``), ``VirtualBus.send`` (a deep copy and a queue put per receiver), and every
-    receiver's read (``bus_reader``), us.
+    (``to_message``, a ``SharedFrameMessage``), ``VirtualBus.send`` (its deep copy, the message
+    itself, and a queue put per receiver), and every receiver's read (``bus_reader``), us.
 
     This is python-can's share of a frame and our least wrapping of it: the part of a lockstep
     period no node code can save. The embedded stack has two buses on the channel (the ECU's,
@@ -112,7 +112,7 @@ def bus_frame_us(receivers: int = 1, repeats: int = 7) -> float:
     try:
 
         def one() -> None:
-            send(to_message(frame, 0.0))
+            send(to_message(frame, 0.0, SharedFrameMessage))
             for read in reads:
                 read(1)
 
