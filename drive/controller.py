@@ -386,7 +386,7 @@ class DriveController:
 
         current = self.current
         cur = current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref)
-        cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, obs_state, w_e_f = cur
+        cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur
         u_dc = self.u_dc
         u_max = u_dc * INV_SQRT3
         u_max2 = u_max * u_max
@@ -431,14 +431,7 @@ class DriveController:
             if u_alpha * u_alpha + u_beta * u_beta > INSIDE_HEXAGON * u_max2:
                 u_alpha, u_beta = hexagon_limit(u_alpha, u_beta, u_dc)
         # The motor sees the limited voltage (the compensation only cancels the dead time).
-        # CurrentController.update and the observer's commit inline: the same stores, two
-        # calls fewer per period.
-        current.u_d_prev = u_d
-        current.u_q_prev = u_q
-        obs = current.observer
-        if obs is not None and obs_state is not None:
-            obs.state = obs_state
-            obs.w_e_filtered = w_e_f
+        current.update(cur, u_d, u_q)
 
         # tuple.__new__ skips NamedTuple's Python-level __new__; the order is ControlOutput's.
         return _new_tuple(
