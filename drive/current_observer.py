@@ -111,17 +111,12 @@ class CurrentDisturbanceObserver:
         u_d, u_q : float
             Voltage applied over [t_k, t_(k+1)) (the previous period's limited command), V.
         """
-        # The state unpacked once, ts * w_e computed once, bandwidth inline, ObserverState via
-        # tuple.__new__: the same operations with fewer calls and lookups (10 kHz).
+        # The state unpacked once, ts * w_e computed once, ObserverState via tuple.__new__:
+        # the same operations with fewer lookups (10 kHz).
         z1_d0, z1_q0, z2_d0, z2_q0, _ = self.state
         w_e_f0 = self.w_e_filtered
         w_e_f = w_e_f0 + self._alpha * (w_e - w_e_f0)
-        w_c0 = self._w_c0_fixed
-        if w_c0 is None:
-            w = abs(w_e_f) * self._adaptive_k
-            lo = self._w_c0_min
-            hi = self._w_c0_max
-            w_c0 = lo if w < lo else hi if w > hi else w
+        w_c0 = self.bandwidth(w_e_f)
         ts = self.T_s
         a = self._a
         b = self._b

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import math
 
+from drive.transforms import wrap_angle
 from drive.tuning import SpeedEstimatorTuning
 
-PI = math.pi
 TWO_PI = 2.0 * math.pi
 
 
@@ -48,8 +48,7 @@ class SpeedEstimator:
         """Take the angle measured at t_k (rad) and return the speed estimate (rad/s)."""
         theta_hat = self.theta_hat
         w_m = self.w_m
-        # wrap_angle inline (the same operations; the call costs more than its arithmetic).
-        err = (theta_m - theta_hat + PI) % TWO_PI - PI
+        err = wrap_angle(theta_m - theta_hat)
         # Forward Euler of the continuous loop: a double pole at 1 - w_b T_s.
         self.theta_hat = (theta_hat + self.T_s * w_m + self._k1_ts * err) % TWO_PI
         w_m += self._k2_ts * err
