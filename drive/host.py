@@ -89,7 +89,7 @@ from can_protocol.codec import Rejection
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
 from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
-from drive.params import RPM_PER_RAD_S, rpm_to_rad_s
+from drive.params import rpm_to_rad_s
 from drive.supervisor import (
     Command,
     FaultPolicy,
@@ -310,13 +310,11 @@ class HostNode:
         # The frames of every period, bound once: Feedback in, VoltageCommand and telemetry out
         # from their values (no message built only to be taken apart).
         self._feedback_id = frame_id(LAYOUT_OF[Feedback].message_type, node)
-        self._T_s = self.config.T_s
         self._decimation = self.config.telemetry_decimation
         self._voltage_sent = self._sent_recently[
             frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
         ]
         self._send_voltage = self.tx.sender(VoltageCommand)
-        self._heartbeat_every = self.sup.config.heartbeat_periods
         self._send_speed = self.tx.sender(TelemetrySpeed)
         self._send_current = self.tx.sender(TelemetryCurrent)
         self._send_voltages = self.tx.sender(TelemetryVoltage)
@@ -352,10 +350,7 @@ class HostNode:
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Take one received frame; return the frames to send."""
         sup = self.sup
-        # sup.seen(now), inline: every frame.
-        if sup.t0 is None:
-            sup.t0 = now
-        sup.frame_at = now
+        sup.seen(now)
         self.report.received += 1
         if arbitration_id == self._feedback_id:
             fields = self.rx.unpack(arbitration_id, data)
@@ -632,14 +627,13 @@ class HostNode:
         if running and sup.ecu_state is not _ENABLED:
             running = False
         if running:
-            t = (sup.k - self._k0) * self._T_s  # self.t, inline: every period
+            t = self.t
             if t >= self.duration_s:
                 sup.state = HostState.STOPPING
                 running = False
                 out.extend(sup.request_next())
         if running:
-            # rpm_to_rad_s, inline: every period.
-            ctrl = self.controller.step(meas, self.speed_ref_rpm(t) / RPM_PER_RAD_S)
+            ctrl = self.controller.step(meas, rpm_to_rad_s(self.speed_ref_rpm(t)))
             report.running_periods += 1
             frame = self._send_voltage(counter, ctrl.u_alpha, ctrl.u_beta)
         else:
@@ -657,8 +651,7 @@ class HostNode:
                 out += self._telemetry(ctrl)
         else:
             out += sup.walk()
-        if not sup.k % self._heartbeat_every:  # sup.heartbeat()'s test, without the call
-            out += sup.heartbeat()
+        out += sup.heartbeat()
         return out
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:

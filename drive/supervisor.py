@@ -381,12 +381,11 @@ class Supervisor:
         cfg = self.config
         feedback = self._feedback_heard
         last = self.feedback_at if feedback else self.frame_at
+        what = "Feedback" if feedback else "frame from the ECU"
         if last is None:
             if now - self.t0 > cfg.connect_timeout_s:
-                what = "Feedback" if feedback else "frame from the ECU"
                 return f"no {what} within {cfg.connect_timeout_s:g} s"
         elif now - last > self._silence_timeout_s:
-            what = "Feedback" if feedback else "frame from the ECU"
             return f"no {what} for {1e3 * (now - last):.0f} ms"
         periods = self._status_timeout_periods
         if periods is None:

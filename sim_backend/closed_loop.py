@@ -133,7 +133,7 @@ def run_in_process(
             ctrl.reset(meas)
             first = False
         true_rpm.append(state.w_m * RPM_PER_RAD_S)
-        out = ctrl_step(meas, speed_ref(t) / RPM_PER_RAD_S)  # rpm_to_rad_s inline
+        out = ctrl_step(meas, rpm_to_rad_s(speed_ref(t)))
         load = tau_load(t)
         record(t, out, load)
         u_now = (out.u_alpha, out.u_beta)

@@ -80,7 +80,7 @@ class DynoNode:
         if self._k0 < 0:
             self._k0 = self._k
         torque = self.tau_load((self._k - self._k0) * self.T_s)
-        return [] if torque == self._last else self._command(torque)  # the call only on a change
+        return self._command(torque)
 
     def tick(self, now: float) -> list[Frame]:
         """Nothing happens on time alone."""

@@ -268,9 +268,6 @@ _HOST_COMMANDS = (Control, VoltageCommand, HostHeartbeat)
 """What one host, and only one, sends to this node."""
 _ACCEPTED = (*_HOST_COMMANDS, LoadCommand)
 _ZERO = (0.0, 0.0)
-_ENABLED = State.OPERATION_ENABLED
-"""Read with every period, bound once: on Python 3.11 an Enum member read through its class
-goes through a descriptor, ten times a global's cost."""
 
 
 class EcuNode:
@@ -529,8 +526,7 @@ class EcuNode:
         list of (int, bytes)
             A ``Status`` if the frame changed the state or the fault, else nothing.
         """
-        if not self._started:
-            self._require_started()
+        self._require_started()
         rx = self._rx
         rejections = rx.rejections
         decoded: Decoded | None = None
@@ -586,8 +582,7 @@ class EcuNode:
             For every period advanced, its ``Feedback`` and, when due or changed, a ``Status``;
             empty if no period was due.
         """
-        if not self._started:
-            self._require_started()
+        self._require_started()
         out: list[Frame] = []
         if self._lockstep:
             self._tick_lockstep(now, out)
@@ -669,8 +664,7 @@ class EcuNode:
         bench = self.bench
         cfg = self.config
         T_s = cfg.T_s
-        # cia402.power_stage_on, inline here and below: every period.
-        if self._state is _ENABLED:
+        if cia402.power_stage_on(self._state):
             self._last_u_applied = bench.step(self._u_apply, self._tau_load, T_s)
         else:
             bench.step_open(self._tau_load, T_s, cfg.hold_speed_while_disabled)
@@ -679,13 +673,13 @@ class EcuNode:
         self._answer = None
         # A transient state has had its period with the power stage off: move on, before any
         # fault found below (which must get its own period of reaction).
-        auto = cia402.AUTOMATIC.get(self._state)
+        auto = cia402.automatic_transition(self._state)
         if auto is not None:
             self._state = auto
         if answer is not None:
             self._u_apply = answer
             self._consecutive_missed = 0
-        elif self._state is _ENABLED:
+        elif cia402.power_stage_on(self._state):
             # Fallback: the last valid voltage held in the rotor frame, i.e. turned by the
             # angle the encoder saw the rotor move over the last period. Held in the stationary
             # frame it would slip against the rotor by w_e T_s a period, and a burst of misses
@@ -704,8 +698,8 @@ class EcuNode:
             if self.secoc is not None:
                 self._send_sync(out)
             self._send_status(out)
-        elif self._sent_status != (self._state, self._fault):
-            self._send_status(out)
+        else:
+            self._status_if_changed(out)
         if self._k % self._diagnostics_every == 0:
             out.append(self._tx.encode(self.diagnostics()))
         if self._k % self._announce_every == 0:
