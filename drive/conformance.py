@@ -706,6 +706,9 @@ class ConformanceNode:
     def _heartbeat_watchdog(self, T_s: float) -> Script:
         ident = self.latest.get("Identity")
         timeout = ident.heartbeat_timeout if isinstance(ident, Identity) else 0.05
+        # Supervised only once a host has taken the drive out of SWITCH_ON_DISABLED: there a
+        # silent host has left, which is no fault (docs/protocol.md).
+        yield from self._goto(State.READY_TO_SWITCH_ON)
         mark = len(self.status_log)
         self._heartbeat = False
         last = self._beat_at if self._beat_at is not None else self._now

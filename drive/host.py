@@ -245,7 +245,8 @@ class HostReport:
     refusal: Refusal | None = None
     """What ``refused`` is about, or None."""
     warnings: list[str] = field(default_factory=list)
-    """Where the host's configuration will run into the ECU's announced limits."""
+    """Where the host's configuration will run into the ECU's announced limits, and a fault
+    found latched before the start and reset (not this run's fault)."""
     first_feedback_at: float | None = None
     """When the first Feedback came, s of the runner's clock (``now``)."""
     identity_at: float | None = None
@@ -451,7 +452,7 @@ class HostNode:
         if self.sup.may_start or identity is None or limits is None or encoder is None:
             return
         why = self.check_identity(identity, encoder)
-        self.report.warnings = self.check_limits(limits)
+        self.report.warnings.extend(self.check_limits(limits))
         self.report.identity_at = now
         if why is None:
             self.sup.may_start = True
@@ -583,7 +584,8 @@ class HostNode:
         return sup.restart_walk()
 
     def _reset_latched(self, fault: Fault) -> None:
-        self.report.faults.append(f"{fault.name} (latched before start, reset)")
+        # Not this run's fault: a warning. Latched again, it is reported as the run's own.
+        self.report.warnings.append(f"{fault.name} was latched before the start; reset")
 
     def _command(self, message: Command) -> list[Frame]:
         """A command to the ECU, authenticated with a key (once its freshness is synced)."""

@@ -18,11 +18,15 @@ Lockstep (``EcuConfig.lockstep``)
     that is what paces a lockstep run). Frames handed in before the tick act from the period
     the tick steps. If no answer arrives for ``lockstep_timeout_s`` of wall clock (``now``),
     the ECU advances anyway: with the power stage on that is a missed deadline and ``WATCHDOG``;
-    with it off it is just one open-terminal period, so that a host that (re)starts late still
-    receives a fresh ``Feedback`` to answer. A scheduler that knows the answer cannot come any
-    more (the lockstep scheduler, when a whole round moved no frame: the command was lost)
-    calls ``deadline``: the period boundary has passed without an answer, and the ECU applies
-    its real-time fallback at once, deterministically, instead of waiting for the timeout.
+    with it off it is just one open-terminal period, so that a host whose answer was lost
+    receives a fresh ``Feedback`` to answer. Without a host (none has answered since the start,
+    or the last one left, see below) ECU time stands still: the timeout repeats the latest
+    ``Feedback`` unchanged, so that a host joins at the same period whenever it starts, and a
+    run across processes is as reproducible as one in process. A scheduler that knows the
+    answer cannot come any more (the lockstep scheduler, when a whole round moved no frame: the
+    command was lost) calls ``deadline``: the period boundary has passed without an answer, and
+    the ECU applies its real-time fallback at once, deterministically, instead of waiting for
+    the timeout.
 Real-time
     Period boundaries are ``now_0 + k T_s`` from ``start(now_0)``; ``tick(now)`` processes
     every boundary at or before ``now``. At boundary t_(k+1) the voltage for
@@ -55,7 +59,8 @@ Checked on every sample (every state): ``OVERCURRENT`` (any of the three sampled
 currents beyond ``i_max``), ``OVERSPEED`` (speed from the encoder's count difference over one
 period), ``ENCODER`` (a count jump beyond what ``overspeed_rpm`` with margin allows),
 ``OVERVOLTAGE``/``UNDERVOLTAGE`` (the measured DC link, see ``set_u_dc``), ``HOST_HEARTBEAT_LOST``
-(``HostHeartbeat`` silent for ``heartbeat_timeout_s`` of ECU time, once one has been seen);
+(``HostHeartbeat`` silent for ``heartbeat_timeout_s`` of ECU time, once one has been seen, while
+the drive is in a state a host's requests put it in, ``HOST_ENGAGED``);
 and, as they happen, ``WATCHDOG``, ``E2E`` (``max_consecutive_e2e_errors`` rejected frames
 in a row, counting only frames addressed to this node: other devices' frames, extended ones
 included, are foreign and never count) and ``SECOND_MASTER``: a second sender of this node's
@@ -74,6 +79,12 @@ than this ECU's configuration (authenticated without a key here, or not with one
 configuration: never acted on, and named in ``mixed_configuration``.
 A fault switches the power stage off at once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the
 next period) and latches until ``FAULT_RESET``; a fault while one is latched keeps the first.
+
+A host leaves by switching the power stage off (``SWITCH_ON_DISABLED``) and falling silent: its
+heartbeat's silence outside ``HOST_ENGAGED`` (in lockstep also a lockstep timeout there) is no
+fault. The ECU forgets that host (``_host_left``): its receiver's alive counters, so that the
+next host's first frames synchronise them, and its heartbeat, so that the next host's first one
+is a host appearing.
 """
 
 from __future__ import annotations
@@ -264,6 +275,17 @@ class EcuConfig:
         return math.ceil(self.encoder_jump_margin * self.overspeed_counts(counts_per_rev)) + 1
 
 
+HOST_ENGAGED = frozenset(
+    {
+        State.READY_TO_SWITCH_ON,
+        State.SWITCHED_ON,
+        State.OPERATION_ENABLED,
+        State.QUICK_STOP_ACTIVE,
+    }
+)
+"""The states a host's requests take the drive into out of ``SWITCH_ON_DISABLED``: a host must be
+there (``HOST_HEARTBEAT_LOST``). In the others a silent host has left."""
+
 _HOST_COMMANDS = (Control, VoltageCommand, HostHeartbeat)
 """What one host, and only one, sends to this node."""
 _ACCEPTED = (*_HOST_COMMANDS, LoadCommand)
@@ -348,6 +370,8 @@ class EcuNode:
         self._ignored_requests = 0
         self._e2e_streak = 0
         self._heartbeat_k: int | None = None
+        self._host_present = False  # lockstep: a host has answered since the start (or it left)
+        self._last_feedback: Frame | None = None  # what a lockstep ECU without a host repeats
         self._last_status_k = 0
         self._sent_status: tuple[State, Fault] | None = None
 
@@ -634,9 +658,17 @@ class EcuNode:
         if answer is None:
             if now - self._fb_sent_at < self.config.lockstep_timeout_s:
                 return
+            if not self._host_present:
+                # No host: time stands still until one answers, whenever it starts.
+                assert self._last_feedback is not None
+                out.append(self._last_feedback)
+                self._fb_sent_at = now
+                return
             if self.power_stage_on:
                 self._missed += 1
                 self._trip(Fault.WATCHDOG)
+            elif self._state not in HOST_ENGAGED:
+                self._host_left()
         self._advance(answer, out)
         self._fb_sent_at = now
 
@@ -692,7 +724,10 @@ class EcuNode:
                 self._trip(Fault.WATCHDOG)
         hb = self._heartbeat_k
         if hb is not None and self._k - hb > self._heartbeat_periods:
-            self._trip(Fault.HOST_HEARTBEAT_LOST)
+            if self._state in HOST_ENGAGED:
+                self._trip(Fault.HOST_HEARTBEAT_LOST)
+            else:
+                self._host_left()
         self._sample_and_send(out)
         if self._k - self._last_status_k >= self._status_every:
             if self.secoc is not None:
@@ -728,7 +763,8 @@ class EcuNode:
             else:
                 self._counts_moved = signed
         self._prev_count = count
-        out.append(self._send_feedback(i_a, i_b, count))
+        frame = self._last_feedback = self._send_feedback(i_a, i_b, count)
+        out.append(frame)
 
     # -- frames ---------------------------------------------------------------------------
 
@@ -750,7 +786,18 @@ class EcuNode:
             return self._status_if_changed()
         self._answer = (u_alpha, u_beta)
         self._answer_counter = counter
+        self._host_present = True
         return []
+
+    def _host_left(self) -> None:
+        """The host has left (silent with nothing engaged): forget it, so that the next host's
+        first frames synchronise the alive counters and its first heartbeat announces us."""
+        self._heartbeat_k = None
+        self._host_present = False
+        self._rx.reset()
+        for fid in self._host_frames:
+            self._host_frames[fid] = b""
+        self._answer_counter = -1
 
     def _authentic(self, fid: int, data: bytes) -> bool:
         """SecOC before E2E's counter: whether a command with a correct CRC may go on to the

@@ -253,9 +253,26 @@ def test_lockstep_wall_clock_timeout_is_a_watchdog_fault() -> None:
 def test_lockstep_timeout_with_power_stage_off_just_advances() -> None:
     ecu, host = started()
     assert ecu.config.lockstep_timeout_s == LOCKSTEP_TIMEOUT_S == 0.1
+    send(ecu, host, host.control(Request.SHUTDOWN))  # a host there, with the drive engaged
+    period(ecu, host)
     assert ecu.tick(0.09) == []
     host.take(ecu.tick(0.1))
-    assert ecu.k == 1 and ecu.fault is Fault.NONE and ecu.missed_deadlines == 0
+    assert ecu.k == 2 and ecu.fault is Fault.NONE and ecu.missed_deadlines == 0
+
+
+def test_lockstep_without_a_host_repeats_its_feedback_and_time_stands_still() -> None:
+    """Finding (issue 24, item 8): a host started after `drive sim --lockstep` joined at
+    whichever Feedback the timeouts had reached by then, so that every run was another."""
+    ecu, host = started()
+    first = host.feedback[-1]
+    for n in range(1, 4):
+        repeated = ecu.tick(0.1 * n)
+        assert ecu.k == 0 and len(repeated) == 1
+        assert decode(*repeated[0]) == first  # Feedback 0 again, byte for byte
+    # A host answers it: from then on a timeout advances (its answer may have been lost).
+    period(ecu, host, now=0.35)
+    host.take(ecu.tick(0.45))
+    assert ecu.k == 2
 
 
 def realtime_enabled(max_missed_deadlines: int = 20) -> tuple[EcuNode, Host]:
@@ -340,6 +357,7 @@ def test_realtime_without_power_stage_counts_nothing() -> None:
 def test_heartbeat_lost() -> None:
     ecu, host = started()
     run(ecu, host, 200)  # no heartbeat seen yet: no supervision
+    send(ecu, host, host.control(Request.SHUTDOWN))  # supervised once the host engages it
     for _ in range(10):
         send(ecu, host, host.heartbeat())
         run(ecu, host, 100)  # 100 Hz
@@ -350,6 +368,47 @@ def test_heartbeat_lost() -> None:
     run(ecu, host, 1)
     assert ecu.k - last == 501 and ecu.fault is Fault.HOST_HEARTBEAT_LOST
     assert host.status[-1].fault is Fault.HOST_HEARTBEAT_LOST
+
+
+def test_a_host_that_disables_and_falls_silent_leaves_the_ecu_ready_for_the_next() -> None:
+    """Finding (issue 24, item 2): a second `drive run` found HOST_HEARTBEAT_LOST latched by the
+    first run's clean exit, and in lockstep its first answer rejected on the alive counter."""
+    ecu, host = started()
+    enable_lockstep(ecu, host)
+    for _ in range(7):  # the first host's counters run on
+        send(ecu, host, host.heartbeat())
+        run(ecu, host, 10)
+    send(ecu, host, host.control(Request.DISABLE_VOLTAGE))
+    assert ecu.state is State.SWITCH_ON_DISABLED
+    run(ecu, host, 600)  # silent for longer than the heartbeat timeout: it has left
+    assert ecu.fault is Fault.NONE and host.status[-1].fault is Fault.NONE
+    # The next host begins its counters anew: its first frames are accepted, and its first
+    # heartbeat is a host appearing (the ECU announces itself at once).
+    rejected = dict(ecu.rejected)
+    second = Host()
+    second.feedback = host.feedback
+    info = len(second.info)
+    send(ecu, second, second.heartbeat())
+    assert [type(m) for m in second.info[info:]] == [Identity, Limits, Encoder]
+    send(ecu, second, second.control(Request.SHUTDOWN))
+    assert ecu.state is State.READY_TO_SWITCH_ON and ecu.rejected == rejected
+
+
+def test_a_lockstep_host_that_left_is_forgotten_at_the_first_timeout() -> None:
+    ecu, host = started()
+    enable_lockstep(ecu, host)
+    send(ecu, host, host.control(Request.DISABLE_VOLTAGE))
+    period(ecu, host, now=1.0)
+    k = ecu.k
+    host.take(ecu.tick(1.1))  # the host has gone: one idle period, then time stands still
+    assert ecu.k == k + 1 and ecu.fault is Fault.NONE
+    host.take(ecu.tick(1.2))
+    assert ecu.k == k + 1
+    second = Host()
+    second.feedback = host.feedback
+    rejected = dict(ecu.rejected)
+    period(ecu, second, now=1.25)  # its first answer (alive counter 0) is accepted
+    assert ecu.k == k + 2 and ecu.rejected == rejected
 
 
 def reset_and_reenable(ecu: EcuNode, host: Host) -> None:

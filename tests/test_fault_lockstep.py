@@ -198,16 +198,8 @@ def test_encoder_glitch_trips_encoder_and_is_reported_in_drive_run() -> None:
     [
         ("load_step", {"i_max": 4.0}, ["OVERCURRENT"]),
         ("speed_step", {"overspeed_rpm": 350.0}, ["OVERSPEED"]),
-        (
-            "load_step",
-            {"u_dc_max": 500.0},
-            ["OVERVOLTAGE (latched before start, reset)", "OVERVOLTAGE"],
-        ),
-        (
-            "load_step",
-            {"u_dc_min": 600.0},
-            ["UNDERVOLTAGE (latched before start, reset)", "UNDERVOLTAGE"],
-        ),
+        ("load_step", {"u_dc_max": 500.0}, ["OVERVOLTAGE"]),
+        ("load_step", {"u_dc_min": 600.0}, ["UNDERVOLTAGE"]),
     ],
 )
 def test_limits_trip_their_faults_and_the_host_reports_them(
@@ -220,6 +212,13 @@ def test_limits_trip_their_faults_and_the_host_reports_them(
     assert res.ecu_state == "FAULT"
     assert res.host.faults == faults
     assert res.ecu_fault == faults[-1]
+    # The reset before the start is a warning: it was not this run's fault, its return is.
+    reset = [w for w in res.host.warnings if "latched before the start" in w]
+    assert reset == (
+        [f"{faults[0]} was latched before the start; reset"]
+        if config.keys() & {"u_dc_max", "u_dc_min"}
+        else []
+    )
 
 
 def test_drive_run_json_reports_injected_and_rejected_per_kind_and_reason() -> None:
