@@ -78,7 +78,7 @@ from drive.inputs import Range
 from drive.motor_file import MotorFile
 from drive.profile import Profile
 from drive.runtime.app import OnBus, build_host, run_drive
-from drive.runtime.bus import BUS_ERRORS, BusOpenError, unique_virtual_channel
+from drive.runtime.bus import BUS_ERRORS, BusOpenError, resolve_config, unique_virtual_channel
 from drive.trace import SIGNALS, Trace
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bus_run import (
@@ -240,11 +240,32 @@ def write_trace_csv(trace: Trace, path: Path) -> None:
     atomic_write_text(path, f.getvalue())
 
 
-def refusal_line(report: HostReport, drive: str) -> str:
+def refusal_line(report: HostReport, drive: str, bus: OnBus | None) -> str:
     """The host's refusal to enable ``drive`` in one line, naming ``--key`` first when a mixed
-    SecOC configuration is the cause."""
+    SecOC configuration is the cause; when no ECU answered, the bus it listened on and what to
+    check."""
+    if report.refusal is Refusal.NO_ECU:
+        return (
+            f"no ECU answered on {bus_name(bus)} ({report.refused}): is `drive sim` or the board"
+            " running, on the same interface, channel, port and bitrate, with that node id?"
+        )
     line = f"refused to enable {drive}: {report.refused}"
     return f"--key: {line}" if report.refusal is Refusal.KEY else line
+
+
+def bus_name(bus: OnBus | None) -> str:
+    """The bus as a user named it (python-can's configuration filling in the rest): interface,
+    channel, and the port and bitrate when set."""
+    if bus is None:
+        return "the embedded virtual bus"
+    options = (bus.interface, bus.channel, bus.bitrate, bus.fd or None, bus.data_bitrate)
+    cfg = resolve_config(*options, **bus.options)  # resolved once already: it opened
+    name = f"{cfg.get('interface')} channel {cfg.get('channel')}"
+    if "port" in bus.options:
+        name += f" port {bus.options['port']}"
+    if cfg.get("bitrate"):
+        name += f" at {cfg['bitrate']} bit/s"
+    return name
 
 
 def outcome(report: HostReport, metrics: dict[str, Any]) -> str:
@@ -386,7 +407,7 @@ def run(
     for warning in ran.report.warnings:
         stderr.print(f"warning: {warning}")
     if ran.report.refused is not None:  # nothing was energised: bad input, one line
-        fail(refusal_line(ran.report, "the drive"))
+        fail(refusal_line(ran.report, "the drive", plan.bus))
     metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
     ended = outcome(ran.report, metrics)
     if out_dir is not None:
@@ -893,7 +914,7 @@ def axis_entry(
     for warning in report.warnings:
         stderr.print(f"warning: node {node}: {warning}")
     if report.refused is not None:
-        fail(refusal_line(report, f"the drive of node {node}"))
+        fail(refusal_line(report, f"the drive of node {node}", plan.bus))
     metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
     ended = outcome(report, metrics)
     if ended == "completed" and stopped_by is not None:

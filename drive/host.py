@@ -220,6 +220,9 @@ class Refusal(Enum):
     this host's, or did not announce them."""
     KEY = "key"
     """A mixed SecOC configuration: one end has a key, the other none."""
+    NO_ECU = "no_ecu"
+    """No ECU answered: no Feedback of this node came within ``connect_timeout_s`` (nothing
+    on the bus, or not on this bus, channel, bitrate or node id)."""
 
 
 class CommandRefused(ValueError):
@@ -544,6 +547,14 @@ class HostNode:
         return []
 
     def _peer_lost(self, why: str) -> list[Frame]:
+        if self.sup.feedback_at is None:
+            # Never heard: no ECU to lose, nothing requested or energised (the walk waits for
+            # the identity, which comes after the first Feedback).
+            return self._refuse(
+                f"no Feedback from node {self.config.node_id} within"
+                f" {self.config.connect_timeout_s:g} s",
+                Refusal.NO_ECU,
+            )
         self._lost = why
         self.report.faults.append(Fault.FEEDBACK_LOST.name)
         self.report.host_fault = f"{Fault.FEEDBACK_LOST.name}: {why}"

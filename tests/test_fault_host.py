@@ -30,7 +30,7 @@ from can_protocol import (
 )
 from cli.main import app
 from drive.controller import DriveController, Measurement
-from drive.host import HostConfig, HostNode
+from drive.host import HostConfig, HostNode, Refusal
 from drive.params import TABLE_1, EncoderParams, InverterParams
 from drive.presets import PRESETS
 from drive.runtime.runner import CAN_ERR_BUSOFF, frame_id_of
@@ -129,11 +129,14 @@ def test_host_reports_feedback_lost_when_status_stops_while_feedback_flows() -> 
 
 
 def test_host_gives_up_waiting_for_a_first_feedback_after_the_connect_timeout() -> None:
+    """Finding (issue 24, item 6): an empty bus was a drive fault, `FEEDBACK_LOST: no Feedback
+    within 5 s`; no ECU answered, so nothing could start (nothing was sent or energised)."""
     host, _ = host_and_ecu(connect_timeout_s=0.5)
     host.tick(0.0)
     assert host.tick(0.49) == [] and not host.done
-    assert len(host.tick(0.51)) == 1 and host.done
-    assert host.report.host_fault == "FEEDBACK_LOST: no Feedback within 0.5 s"
+    assert host.tick(0.51) == [] and host.done
+    assert host.report.refusal is Refusal.NO_ECU and host.report.faults == []
+    assert host.report.refused == "no Feedback from node 1 within 0.5 s"
 
 
 def test_an_interrupt_while_a_latched_fault_awaits_its_reset_ends_the_stop_at_once() -> None:

@@ -80,7 +80,7 @@ def requests(frames: list[tuple[int, bytes]]) -> list[str]:
 
 
 def test_the_ecu_announces_itself_at_start_for_a_new_host_and_every_second() -> None:
-    e = ecu(T_s=1e-3)
+    e = ecu(T_s=1e-3, lockstep=False)
     names = [type(d.message).__name__ for d in map(lambda f: decode(*f), e.start(0.0))]
     assert names == ["Feedback", "Status", "Identity", "Limits", "Encoder"]
     ident, limits, enc = e.identity()
@@ -89,7 +89,7 @@ def test_the_ecu_announces_itself_at_start_for_a_new_host_and_every_second() -> 
     kinds: dict[str, list[int]] = {}
     beat = encode(HostHeartbeat(HostState.STARTING), 0)
     for k in range(1, 2001):
-        frames = e.tick(float(k))  # lockstep, no answers: each tick times out and advances
+        frames = e.tick(k * 1e-3)  # real time, no host: one period a tick
         if k == 1500:
             frames += e.on_frame(*beat, 0.0)  # the first HostHeartbeat: announced at once
         for f in frames:

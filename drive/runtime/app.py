@@ -292,9 +292,12 @@ def _serve_bus(
             # The host takes the lowest core, an ECU simulated on this machine the highest.
             with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
                 say(f"real time: {', '.join(applied.values())}")
+                # The devices first: a bench dynamometer's LoadCommand reaches the ECU before
+                # the host's answer to the same Feedback, on which a lockstep ECU steps, so
+                # that it acts over that very step (docs/protocol.md, Lockstep).
                 run_realtime(
                     bus,
-                    [*hosts, *devices],
+                    [*devices, *hosts],
                     REALTIME_TICK_S,
                     supervisor.poll,
                     first_frames=[f for d in devices for f in d.start()],
