@@ -42,6 +42,7 @@ from can_protocol import (
     Transmitter,
     VoltageCommand,
     decode,
+    encode,
     frame_id,
 )
 from can_protocol.cia402 import AUTOMATIC, TRANSITIONS
@@ -181,12 +182,15 @@ class ConformanceNode:
         self.rejected: dict[str, int] = {r.value: 0 for r in Rejection}
         self.latest: dict[str, object] = {}
         self.status_log: list[tuple[float, int, State, Fault, int]] = []
+        # The ECU's period of each Status, from the Feedback alive counters (modulo 16).
+        self._status_periods: list[tuple[int, State, Fault]] = []
         self.feedbacks = 0
+        self._period = 0
         self.max_count = 0
         self._fb_counter: int | None = None
         self._answering = True
         self._skip = 0
-        self._late_once = False
+        self._once: str | None = None  # one answer sent another way (``_answer``)
         self._heartbeat = True
         self._next_beat: float | None = None
         self._beat_at: float | None = None
@@ -194,6 +198,8 @@ class ConformanceNode:
         self._first_beat: float | None = None
         self._announced_at: float | None = None
         self._sent_bad_crc = 0  # bad-CRC frames of the E2E check, for the Diagnostics check
+        self._late_sent = 1  # deliberately late answers, for the Diagnostics check
+        self._rejected_counter = 0  # repeated VoltageCommand counters, for the same
         self._script: Script = self._run()
         self._wait: _Wait | None = None
         self._wait_until = 0.0
@@ -241,6 +247,8 @@ class ConformanceNode:
         self.latest[name] = msg
         if isinstance(msg, Feedback):
             self.feedbacks += 1
+            if self._fb_counter is not None:
+                self._period += (counter - self._fb_counter) % 16
             self.max_count = max(self.max_count, msg.encoder_count)
             self._fb_counter = counter
             self._answer(counter)
@@ -248,6 +256,7 @@ class ConformanceNode:
             self.status_log.append(
                 (now, self.feedbacks, msg.state, msg.fault, msg.missed_deadlines)
             )
+            self._status_periods.append((self._period, msg.state, msg.fault))
         elif (
             isinstance(msg, (Identity, Limits, Encoder))
             and self._announced_at is None
@@ -256,15 +265,30 @@ class ConformanceNode:
             self._announced_at = now
 
     def _answer(self, counter: int) -> None:
+        """Answer ``Feedback`` k (alive counter ``counter``) with 0 V; ``_once`` sends this one
+        answer another way: ``late`` (first an answer to k - 1), ``stale`` (first a second answer
+        to k - 1 and one to k + 1 mod 16, 15 periods old), ``duplicate`` (the answer twice, byte
+        for byte), ``same_counter`` (then a frame with its alive counter and other content),
+        ``double`` (two answers to k with consecutive alive counters)."""
         if not self._answering:
             return
         if self._skip:
             self._skip -= 1
             return
-        if self._late_once:
-            self._late_once = False
+        once, self._once = self._once, None
+        if once in ("late", "stale"):
             self._send(VoltageCommand((counter - 1) % 16, 0.0, 0.0))  # answers the one before
+        if once == "stale":
+            self._send(VoltageCommand((counter + 1) % 16, 0.0, 0.0))
         self._send(VoltageCommand(counter, 0.0, 0.0))
+        answer = self._out[-1]
+        if once == "duplicate":
+            self._out.append(answer)
+        elif once == "same_counter":
+            other = VoltageCommand((counter - 1) % 16, 0.0, 0.0)
+            self._out.append(encode(other, answer[1][1] & 0x0F, self.node))
+        elif once == "double":
+            self._send(VoltageCommand(counter, 0.0, 0.0))
 
     @property
     def state(self) -> State | None:
@@ -288,11 +312,21 @@ class ConformanceNode:
         out, self._out = self._out, []
         return out
 
-    def _control_frame(self, request: int, counter: int) -> Frame:
-        fid = self._control_id
-        body = bytearray(LAYOUT_OF[Control].dlc)  # SecOC's fields 0: unauthenticated
-        body[1] = counter & 0x0F
+    def _control_frame(
+        self,
+        request: int,
+        counter: int,
+        fid: int | None = None,
+        tail: bytes = b"",
+        authenticated: bool = False,
+    ) -> Frame:
+        """A ``Control`` frame with a correct CRC for ``fid`` (this node's by default): bytes
+        3..7 (SecOC's, 0 when it is off) from ``tail``, byte 1 bit 4 ``authenticated``."""
+        fid = self._control_id if fid is None else fid
+        body = bytearray(LAYOUT_OF[Control].dlc)
+        body[1] = (counter & 0x0F) | (0x10 if authenticated else 0)
         body[2] = request
+        body[3 : 3 + len(tail)] = tail
         body[0] = e2e_crc(fid, body)
         return fid, bytes(body)
 
@@ -408,6 +442,7 @@ class ConformanceNode:
         sent = yield from self._receiver_rules()
         yield from self._state_walk()
         yield from self._deadlines(T_s)
+        yield from self._second_master(T_s)
         yield from self._command_watchdog(T_s)
         yield from self._heartbeat_watchdog(T_s)
         yield from self._e2e_fault()
@@ -493,7 +528,7 @@ class ConformanceNode:
 
     def _receiver_rules(self) -> Generator[_Wait, bool, dict[str, int]]:
         """Bad frames in SWITCH_ON_DISABLED (power stage off): none may be acted on."""
-        sent = {"crc": 0, "length": 0, "unknown_id": 0, "counter": 0, "value": 0}
+        sent = {"crc": 0, "length": 0, "unknown_id": 0, "counter": 0, "value": 0, "auth": 0}
         shutdown = int(Request.SHUTDOWN)
         fid = self._control_id
 
@@ -522,6 +557,21 @@ class ConformanceNode:
         yield from stimulus("unknown_id", (unknown, bytes(8)), "unknown_id", "rejected")
         bad_value = self._control_frame(0xEE, self._next_ctl())
         yield from stimulus("bad_value", bad_value, "value", "rejected (no such request)")
+        node_zero = self._control_frame(
+            shutdown, self._next_ctl(), fid=LAYOUT_OF[Control].message_type << 4  # node 0
+        )
+        yield from stimulus("node_zero", node_zero, "unknown_id", "ignored (node 0: foreign)")
+        status = self.latest.get("Status")
+        if isinstance(status, Status) and not status.authentication:
+            signed = self._control_frame(
+                shutdown, self._next_ctl(), tail=bytes(range(1, 6)), authenticated=True
+            )
+            yield from stimulus(
+                "authenticated_without_key",
+                signed,
+                "auth",
+                "rejected (auth: this ECU has no key), the counter check unmoved",
+            )
         # Counters: one accepted frame, a repeat of its counter, then a jump beyond max_delta.
         ok = yield from self._request(Request.SHUTDOWN, State.READY_TO_SWITCH_ON)
         c = self._ctl_last if self._ctl_last is not None else 0
@@ -558,7 +608,36 @@ class ConformanceNode:
                 "the frame after a jump is accepted (counter compared with the rejected one)",
             )
             yield from self._goto(State.SWITCH_ON_DISABLED)
+        # Out of its value table and repeating the last accepted counter: the first failing
+        # rule (the value table) names the rejection.
+        last = self._ctl_last if self._ctl_last is not None else 0
+        yield from stimulus(
+            "value_before_counter",
+            self._control_frame(0xEE, last),
+            "value",
+            "rejected, counted as value (the value table is checked before the counter)",
+        )
+        yield from self._reserved_bytes()
         return sent
+
+    def _reserved_bytes(self) -> Script:
+        """Without SecOC, bytes 3..7 of ``Control`` are reserved: ignored on reception."""
+        mark = len(self.status_log)
+        last, c = self._ctl_last, self._next_ctl()
+        self._out.append(self._control_frame(int(Request.SHUTDOWN), c, tail=b"\x5a" * 5))
+        self._ctl_last = c
+        ok = yield _Wait(
+            lambda: State.READY_TO_SWITCH_ON in self._states_since(mark), self.config.settle_s
+        )
+        if not ok:
+            self._ctl_last = last  # not taken: the ECU still expects c
+        self._check(
+            "rx.reserved_bytes",
+            ok,
+            "acted on" if ok else "not acted on",
+            "acted on (bytes 3..7 nonzero without SecOC are reserved, ignored on reception)",
+        )
+        yield from self._goto(State.SWITCH_ON_DISABLED)
 
     def _unknown_id(self) -> int:
         used = {layout.message_type for layout in LAYOUTS.values()}
@@ -634,8 +713,8 @@ class ConformanceNode:
         )
         before = self._missed_now()
         self._skip = 1
-        self._late_once = True
-        yield _Wait(lambda: not self._late_once, 0.05)
+        self._once = "late"
+        yield _Wait(lambda: self._once is None, 0.05)
         yield self._settle(2 * T_s)
         yield from self._next_status()
         missed = self._missed_now() - before
@@ -646,6 +725,63 @@ class ConformanceNode:
             "+1 (the boundary the late answer missed); the late answer itself counts in"
             " Diagnostics.late_commands",
         )
+        yield from self._stale_answers(T_s)
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+
+    def _stale_answers(self, T_s: float) -> Script:
+        """A second answer to the previous ``Feedback`` and one 15 periods old (modulo 16),
+        each before the answer to the latest: both late, neither a second master."""
+        yield from self._next_status()
+        before, mark = self._missed_now(), len(self.status_log)
+        self._once = "stale"
+        yield _Wait(lambda: self._once is None, 0.05)
+        yield self._settle(2 * T_s)
+        yield from self._next_status()
+        missed = self._missed_now() - before
+        faults = [f.name for _, _, _, f, _ in self.status_log[mark:] if f is not Fault.NONE]
+        self._check(
+            "timing.stale_answers",
+            missed == 0 and not faults,
+            f"+{missed} missed deadlines, faults {faults or 'none'}",
+            "+0, no fault: an answer naming another Feedback than the latest (modulo 16) is"
+            " late, also after an answer to it in time; the answer to the latest is applied",
+        )
+        self._late_sent += 2
+
+    def _second_master(self, T_s: float) -> Script:
+        """Power stage on: a byte-identical repeat of the answer is a duplicate (no fault); a
+        frame with its alive counter and other content, and a second answer to the same
+        ``Feedback`` with another alive counter, are a second master's."""
+        for once, name, fault in (
+            ("duplicate", "second_master.duplicate", False),
+            ("same_counter", "second_master.repeated_counter", True),
+            ("double", "second_master.second_answer", True),
+        ):
+            if not (yield from self._enable()):
+                self._check(name, False, "could not enable", "-")
+                return
+            mark = len(self.status_log)
+            self._once = once
+            yield _Wait(lambda: self._once is None, 0.05)
+
+            def tripped(mark: int = mark) -> bool:
+                return any(f is Fault.SECOND_MASTER for _, _, _, f, _ in self.status_log[mark:])
+
+            ok = yield _Wait(tripped, self.config.settle_s)
+            self._rejected_counter += once != "double"
+            self._check(
+                name,
+                ok == fault,
+                "SECOND_MASTER" if ok else "no fault",
+                ("SECOND_MASTER" if fault else "no fault")
+                + {
+                    "duplicate": " (a repeat of the whole frame, byte for byte)",
+                    "same_counter": " (the last accepted alive counter, another byte)",
+                    "double": " (two answers to one Feedback, alive counters c and c + 1)",
+                }[once],
+            )
+            if ok:
+                yield from self._fault_reaction(mark, name)
         yield from self._goto(State.SWITCH_ON_DISABLED)
 
     def _command_watchdog(self, T_s: float) -> Script:
@@ -770,9 +906,9 @@ class ConformanceNode:
             "rejected_crc": sent["crc"] + self._sent_bad_crc,
             "rejected_length": sent["length"],
             "foreign": sent["unknown_id"],
-            "rejected_counter": sent["counter"],
+            "rejected_counter": sent["counter"] + self._rejected_counter,
             "rejected_value": sent["value"],
-            "late_commands": 1,
+            "late_commands": self._late_sent,
             "lost_frames": 0,
         }
         got = {}
@@ -828,6 +964,30 @@ class ConformanceNode:
                 f"longest gap {1e3 * gap:.1f} ms",
                 f"<= {CYCLE_TOLERANCE:g} x {1e3 * cycle:g} ms (GenMsgCycleTime)",
             )
+        self._status_phase()
+
+    def _status_phase(self) -> None:
+        """A cyclic ``Status`` (one that repeats the state and fault of the one before) comes
+        exactly one cycle of periods after the previous ``Status`` of either kind; a multiple of
+        it if ``Status`` frames were lost on the way."""
+        ident = self.latest.get("Identity")
+        if not isinstance(ident, Identity) or ident.T_s <= 0:
+            return
+        cycle = max(1, round((LAYOUTS["Status"].cycle_time_s or 0.0) / ident.T_s))
+        gaps = [
+            b - a
+            for (a, *was), (b, *now) in itertools.pairwise(self._status_periods)
+            if was == now
+        ]
+        wrong = sorted({g for g in gaps if g <= 0 or g % cycle})
+        self._check(
+            "timing.status_phase",
+            bool(gaps) and not wrong,
+            f"{len(gaps)} cyclic Status, gaps off the cycle: {wrong[:5]} periods"
+            if wrong
+            else f"{len(gaps)} cyclic Status, each {cycle} periods after the Status before",
+            f"{cycle} periods after the previous Status, cyclic or on event",
+        )
 
     def stop_frames(self) -> list[Frame]:
         """A ``DISABLE_VOLTAGE`` to send when the test is interrupted, and the script ended."""

@@ -39,7 +39,7 @@ def test_the_simulated_ecu_passes_every_check_and_the_verdicts_repeat() -> None:
     assert {"frames.crc", "frames.counter", "e2e.fault", "rx.counted"} <= set(names)
     by_name = {r.name: r for r in conf.results}
     assert by_name["watchdog.command"].measured == "WATCHDOG after 20 unanswered periods"
-    assert by_name["rx.counted"].measured.startswith("crc +20, length +1, foreign +2")
+    assert by_name["rx.counted"].measured.startswith("crc +20, length +1, foreign +3, counter +4")
     assert [r.to_dict() for r in judge().results] == [r.to_dict() for r in conf.results]
 
 
