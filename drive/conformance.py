@@ -558,7 +558,9 @@ class ConformanceNode:
         bad_value = self._control_frame(0xEE, self._next_ctl())
         yield from stimulus("bad_value", bad_value, "value", "rejected (no such request)")
         node_zero = self._control_frame(
-            shutdown, self._next_ctl(), fid=LAYOUT_OF[Control].message_type << 4  # node 0
+            shutdown,
+            self._next_ctl(),
+            fid=LAYOUT_OF[Control].message_type << 4,  # node 0
         )
         yield from stimulus("node_zero", node_zero, "unknown_id", "ignored (node 0: foreign)")
         status = self.latest.get("Status")
@@ -611,11 +613,22 @@ class ConformanceNode:
         # Out of its value table and repeating the last accepted counter: the first failing
         # rule (the value table) names the rejection.
         last = self._ctl_last if self._ctl_last is not None else 0
-        yield from stimulus(
-            "value_before_counter",
-            self._control_frame(0xEE, last),
-            "value",
-            "rejected, counted as value (the value table is checked before the counter)",
+        before = yield from self._fresh_diagnostics(wait_s=0.25)
+        states = yield from self._unchanged_after([self._control_frame(0xEE, last)])
+        sent["value"] += 1
+        after = yield from self._fresh_diagnostics(wait_s=0.25)
+        if before is None or after is None:
+            counted = "no Diagnostics frame"
+        else:
+            counted = (
+                f"value +{(after.rejected_value - before.rejected_value) % 16},"
+                f" counter +{(after.rejected_counter - before.rejected_counter) % 256}"
+            )
+        self._check(
+            "rx.value_before_counter",
+            State.READY_TO_SWITCH_ON not in states and counted == "value +1, counter +0",
+            counted,
+            "value +1, counter +0, not acted on (the first failing rule names the rejection)",
         )
         yield from self._reserved_bytes()
         return sent
@@ -975,9 +988,7 @@ class ConformanceNode:
             return
         cycle = max(1, round((LAYOUTS["Status"].cycle_time_s or 0.0) / ident.T_s))
         gaps = [
-            b - a
-            for (a, *was), (b, *now) in itertools.pairwise(self._status_periods)
-            if was == now
+            b - a for (a, *was), (b, *now) in itertools.pairwise(self._status_periods) if was == now
         ]
         wrong = sorted({g for g in gaps if g <= 0 or g % cycle})
         self._check(

@@ -11,9 +11,20 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from can_protocol import LAYOUT_OF, Control, Encoder, Feedback, Identity, decode, encode
-from can_protocol.dbc import EXTENDED_FLAG
-from can_protocol.e2e import e2e_crc
+from can_protocol import (
+    LAYOUT_OF,
+    Control,
+    Encoder,
+    Fault,
+    Feedback,
+    HostHeartbeat,
+    Identity,
+    Request,
+    decode,
+    encode,
+)
+from can_protocol.dbc import EXTENDED_FLAG, NODE_MASK
+from can_protocol.e2e import E2EStatus, e2e_crc
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode, Frame
 
@@ -73,14 +84,152 @@ class _Renumber:
         return fid, bytes(body)
 
 
+_REQUESTS = frozenset(int(r) for r in Request)
+_CONTROL = LAYOUT_OF[Control].message_type
+_AUTHENTICATED = frozenset((_CONTROL, LAYOUT_OF[HostHeartbeat].message_type))
+
+
+def _good_crc(frame: Frame) -> bool:
+    fid, data = frame
+    return len(data) == 8 and e2e_crc(fid, data) == data[0]
+
+
+def _recrc(fid: int, body: bytearray) -> Frame:
+    body[0] = e2e_crc(fid, body)
+    return fid, bytes(body)
+
+
+def _strict_reserved(frame: Frame) -> Frame:
+    """Bytes 3..7 of Control and HostHeartbeat without SecOC taken as an error: a frame with
+    them nonzero is dropped (its CRC spoilt, so the receiver rejects it)."""
+    fid, data = frame
+    if (
+        fid >> 4 not in _AUTHENTICATED
+        or not _good_crc(frame)
+        or data[1] & 0x10
+        or not any(data[3:])
+    ):
+        return frame
+    return fid, bytes([data[0] ^ 0xFF]) + data[1:]
+
+
+def _ignores_authenticated(frame: Frame) -> Frame:
+    """A keyless ECU that acts on an authenticated command: the flag and SecOC's bytes
+    dropped, as if it were an unauthenticated one."""
+    fid, data = frame
+    if fid >> 4 not in _AUTHENTICATED or not _good_crc(frame) or not data[1] & 0x10:
+        return frame
+    body = bytearray(data[:3]) + bytearray(5)
+    body[1] &= 0x0F
+    return _recrc(fid, body)
+
+
+class _CounterFirst:
+    """The alive counter checked before the value table: a Control out of its table that
+    repeats the last one passed on reaches the ECU as a repeat (counted ``counter``)."""
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+
+    def __call__(self, frame: Frame) -> Frame:
+        fid, data = frame
+        if fid >> 4 != _CONTROL or not _good_crc(frame):
+            return frame
+        counter = data[1] & 0x0F
+        if data[2] in _REQUESTS:
+            self.last = counter
+            return frame
+        if counter != self.last:
+            return frame
+        body = bytearray(data)
+        body[2] = int(Request.SHUTDOWN)
+        return _recrc(fid, body)
+
+
+class _NodeZeroBroadcast(EcuNode):
+    """Takes node 0 for a broadcast to every node."""
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        if (
+            arbitration_id >> 11 == 0
+            and arbitration_id & NODE_MASK == 0
+            and _good_crc((arbitration_id, data))
+        ):
+            arbitration_id |= self.config.node_id
+            return super().on_frame(*_recrc(arbitration_id, bytearray(data)), now)
+        return super().on_frame(arbitration_id, data, now)
+
+
+class _NoSecondMaster(EcuNode):
+    """Never trips SECOND_MASTER."""
+
+    def _trip(self, fault: Fault) -> None:
+        if fault is not Fault.SECOND_MASTER:
+            super()._trip(fault)
+
+
+class _DuplicateIsSecondMaster(EcuNode):
+    """Takes a bus's duplicate (the whole frame repeated) for a second master too."""
+
+    def _check_second_master(self, fid: int, data: bytes, status: E2EStatus) -> None:
+        if status is E2EStatus.REPEATED and self.power_stage_on:
+            self._trip(Fault.SECOND_MASTER)
+            return
+        super()._check_second_master(fid, data, status)
+
+
+class _AnswersRemembered(EcuNode):
+    """A second answer to a Feedback is a second master whenever it comes, also after the
+    period of that Feedback is over (no time condition)."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self._answered: dict[int, int] = {}
+
+    def _on_voltage(
+        self, feedback_counter: int, u_alpha: float, u_beta: float, counter: int, now: float
+    ) -> list[Frame]:
+        recent = {self.k % 16, (self.k - 1) % 16}
+        self._answered = {fc: c for fc, c in self._answered.items() if fc in recent}
+        if self._answered.setdefault(feedback_counter, counter) != counter:
+            self._trip(Fault.SECOND_MASTER)
+            return self._status_if_changed()
+        return super()._on_voltage(feedback_counter, u_alpha, u_beta, counter, now)
+
+
+class _NotModulo16(EcuNode):
+    """ "Older than the latest" compared without the modulo: an answer naming Feedback
+    k + 1 mod 16 (15 periods old) passes for the answer to k."""
+
+    def _on_voltage(
+        self, feedback_counter: int, u_alpha: float, u_beta: float, counter: int, now: float
+    ) -> list[Frame]:
+        if feedback_counter == (self.k + 1) % 16:
+            feedback_counter = self.k % 16
+        return super()._on_voltage(feedback_counter, u_alpha, u_beta, counter, now)
+
+
+class _FixedStatusPhase(EcuNode):
+    """The cyclic Status at periods k that are multiples of the cycle, whatever went out on
+    event in between (the cycle does not restart)."""
+
+    def _send_status(self, out: list[Frame]) -> None:
+        last = self._last_status_k
+        super()._send_status(out)
+        if self.k % self._status_every:
+            self._last_status_k = last
+
+
 @dataclass(frozen=True)
 class Defect:
-    """A defect: the configuration it needs, the rewrites, and the check that catches it."""
+    """A defect: the configuration it needs, the rewrites, the ECU's behaviour, and the check
+    that catches it."""
 
     caught_by: str
     config: dict[str, object]
     tx: Callable[[], _Rewrite] = lambda: _same
     rx: Callable[[], _Rewrite] = lambda: _same
+    ecu: type[EcuNode] = EcuNode
 
 
 DEFECTS: dict[str, Defect] = {
@@ -106,6 +255,19 @@ DEFECTS: dict[str, Defect] = {
             lambda m: replace(m, counts_per_rev=m.counts_per_rev // 4),  # type: ignore[attr-defined, type-var]
         ),
     ),
+    "acts_on_node_zero": Defect("rx.node_zero", {}, ecu=_NodeZeroBroadcast),
+    "acts_on_authenticated_without_key": Defect(
+        "rx.authenticated_without_key", {}, rx=lambda: _ignores_authenticated
+    ),
+    "counter_before_value": Defect("rx.value_before_counter", {}, rx=_CounterFirst),
+    "rejects_reserved_bytes": Defect("rx.reserved_bytes", {}, rx=lambda: _strict_reserved),
+    "no_second_master": Defect("second_master.second_answer", {}, ecu=_NoSecondMaster),
+    "duplicate_is_second_master": Defect(
+        "second_master.duplicate", {}, ecu=_DuplicateIsSecondMaster
+    ),
+    "second_answer_any_time": Defect("timing.stale_answers", {}, ecu=_AnswersRemembered),
+    "feedback_counter_not_modulo_16": Defect("timing.stale_answers", {}, ecu=_NotModulo16),
+    "status_cycle_fixed_phase": Defect("timing.status_phase", {}, ecu=_FixedStatusPhase),
 }
 """Every defect by name, with the conformance check that must catch it."""
 
@@ -141,4 +303,4 @@ class DefectiveEcu:
 def defective_ecu(name: str, bench: MotorBench, config: EcuConfig) -> DefectiveEcu:
     """The ECU with defect ``name`` (a key of ``DEFECTS``)."""
     defect = DEFECTS[name]
-    return DefectiveEcu(EcuNode(bench, replace(config, **defect.config)), defect)  # type: ignore[arg-type]
+    return DefectiveEcu(defect.ecu(bench, replace(config, **defect.config)), defect)  # type: ignore[arg-type]

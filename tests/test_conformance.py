@@ -106,4 +106,4 @@ def test_cli_on_a_bus_runs_the_same_checks_in_real_time(monkeypatch: pytest.Monk
     for name in ("identity.protocol_version", "rx.bad_crc", "rx.extended_id"):
         assert verdict[name], name
     (bus,) = buses
-    assert bus._is_shutdown and bus.ecu.foreign["extended_id"] + bus.ecu.foreign["unknown_id"] == 2
+    assert bus._is_shutdown and bus.ecu.foreign["extended_id"] + bus.ecu.foreign["unknown_id"] == 3
