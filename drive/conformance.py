@@ -743,8 +743,8 @@ class ConformanceNode:
 
     def _stale_answers(self, T_s: float) -> Script:
         """A second answer to the previous ``Feedback`` and one 15 periods old (modulo 16),
-        each before the answer to the latest: both late, neither a second master."""
-        yield from self._next_status()
+        each before the answer to the latest: both late, neither a second master (the count of
+        missed deadlines is fresh: the check before ended on a Status)."""
         before, mark = self._missed_now(), len(self.status_log)
         self._once = "stale"
         yield _Wait(lambda: self._once is None, 0.05)
