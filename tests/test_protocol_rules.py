@@ -46,6 +46,7 @@ def test_scheduler_deadlines_count_towards_the_watchdog_a_lockstep_timeout_trips
 def test_heartbeat_timeout_and_a_host_appearing_run_on_ecu_time_not_the_wall_clock() -> None:
     ecu, host = started()
     periods = round(ecu.config.heartbeat_timeout_s / ecu.config.T_s)
+    send(ecu, host, host.control(Request.SHUTDOWN))  # a host there, with the drive engaged
     send(ecu, host, host.heartbeat())
     for i in range(periods):
         period(ecu, host, now=10.0 * i)  # hours of wall clock, `periods` of ECU time
