@@ -42,11 +42,15 @@ Announcements
 ``Identity``, ``Limits`` and ``Encoder`` (``identity()``: protocol version, period, watchdog
 bounds and the limits of this configuration) go out together at start, in answer to a
 ``HostHeartbeat`` that follows none or a gap beyond the heartbeat timeout (a host appears),
-and every 1 s of ECU time; ``Diagnostics`` (``diagnostics()``: the receiver's counters modulo
-256) every 100 ms. The cycles are the DBC's ``GenMsgCycleTime``, counted in whole periods.
+and every 1 s of ECU time, k = 0 included; ``Diagnostics`` (``diagnostics()``: the receiver's
+counters modulo 256) every 100 ms from k = 100 ms / T_s on. The cycles are the DBC's
+``GenMsgCycleTime``, counted in whole periods; the cyclic ``Status`` goes out a cycle after the
+last ``Status`` of either kind (one sent on a change restarts the cycle).
 
-A command answering an older ``Feedback`` than the latest, or arriving after its deadline in
-real time, is late: counted in ``late_commands``, never applied. Missed deadlines are counted
+A command whose ``feedback_counter`` is not the latest ``Feedback``'s counter (k mod 16: the
+comparison is modulo 16, so an answer 16 n periods old passes for the latest, which no host
+may send), or arriving after its deadline in real time, is late: counted in
+``late_commands``, never applied. Missed deadlines are counted
 only while the power stage is on (with it off nothing is applied, so nothing is missed).
 
 Faults
@@ -706,6 +710,9 @@ class EcuNode:
             self._announce(out)
 
     def _sample_and_send(self, out: list[Frame]) -> None:
+        # The faults of one sample in the protocol's priority (docs/protocol.md, Supervision):
+        # OVERCURRENT, OVER/UNDERVOLTAGE, ENCODER, OVERSPEED, after the WATCHDOG and
+        # HOST_HEARTBEAT_LOST of the period (``_advance``); ``_trip`` latches the first.
         i_a, i_b, count = self.bench.sample()
         cfg = self.config
         i_max = cfg.i_max
