@@ -73,9 +73,10 @@ SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` ar
 if their MAC verifies with a fresh freshness value; every other one (replayed, reordered,
 forged, or not authenticated at all) is rejected and counted (``auth``). ``Status`` says
 ``authentication`` = 1, and ``FreshnessSync`` frames go out at start (one per authenticated
-message) and with every cyclic ``Status`` (one, in turn). A host whose commands say otherwise
-than this ECU's configuration (authenticated without a key here, or not with one) is a mixed
-configuration: never acted on, and named in ``mixed_configuration``.
+message) and with every cyclic ``Status`` (one, in turn). A host whose commands are not
+authenticated while this ECU has a key is a mixed configuration: never acted on, and named in
+``mixed_configuration``. Without a key, a command that says it is authenticated is rejected
+and counted (``auth``), and the ECU goes on: any node can send one frame.
 A fault switches the power stage off at once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the
 next period) and latches until ``FAULT_RESET``; a fault while one is latched keeps the first.
 """
@@ -766,11 +767,8 @@ class EcuNode:
             return True
         flagged = is_authenticated(data)
         if self.secoc is None:
-            if flagged and self._mixed is None:
-                self._mixed = (
-                    "mixed configuration: the host authenticates its commands (SecOC) but this"
-                    " ECU has no key"
-                )
+            # Without a key its MAC cannot be checked: rejected (``auth``), and no reason to
+            # stop, since any node on the bus can send such a frame (docs/protocol.md).
             return not flagged
         if not flagged:
             if self._mixed is None:

@@ -4,11 +4,17 @@ ECU frame by frame."""
 
 from __future__ import annotations
 
+import subprocess
+
+import can
+
 from can_protocol import (
+    LAYOUT_OF,
     Control,
     Diagnostics,
     Encoder,
     Fault,
+    Feedback,
     HostHeartbeat,
     HostState,
     Identity,
@@ -16,6 +22,7 @@ from can_protocol import (
     Request,
     State,
     Transmitter,
+    frame_id,
 )
 from can_protocol.e2e import e2e_crc
 from can_protocol.secoc import SecOC
@@ -23,6 +30,7 @@ from drive.params import TABLE_1
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 from tests.test_ecu import enable_lockstep, period, run, send, started
+from tests.udp import DRIVE, private_udp, requires_msgpack, udp_bus_args
 
 KEY = bytes(range(16))
 
@@ -136,3 +144,52 @@ def test_reserved_bytes_of_a_heartbeat_without_secoc_are_ignored() -> None:
     send(ecu, host, (fid, bytes(body)))  # accepted: the first heartbeat, the ECU announces
     assert sum(ecu.rejected.values()) == 0
     assert [type(m) for m in host.info[-3:]] == [Identity, Limits, Encoder]
+
+
+@requires_msgpack
+def test_a_keyless_sim_goes_on_after_an_authenticated_command_from_another_process() -> None:
+    """Finding (`drive conformance`'s `rx.authenticated_without_key` over udp_multicast): one
+    authenticated `Control` from any node stopped a `drive sim` without a key ("mixed
+    configuration"), and every check after it failed. It is an `auth` rejection; the ECU goes
+    on, and the next host runs."""
+    group, port, env = private_udp()
+    bus_args = udp_bus_args(group, port)
+    sim = subprocess.Popen(
+        [*DRIVE, "sim", *bus_args, "--duration", "60", "--lockstep-timeout", "1.0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        text=True,
+    )
+    try:
+        with can.Bus(interface="udp_multicast", channel=group, port=port) as bus:
+            feedback = frame_id(LAYOUT_OF[Feedback].message_type, 1)
+            msg = bus.recv(30.0)
+            while msg is not None and msg.arbitration_id != feedback:
+                msg = bus.recv(30.0)
+            assert msg is not None, "drive sim sent no Feedback within 30 s"
+            fid, data = Transmitter(1).encode(Control(Request.SHUTDOWN))
+            signed = SecOC(KEY).protect(fid, data)
+            bus.send(can.Message(arbitration_id=fid, data=signed, is_extended_id=False))
+        host = subprocess.run(
+            [
+                *DRIVE,
+                "run",
+                *bus_args,
+                "--peer-timeout",
+                "1.0",
+                "--speed",
+                "100",
+                "--duration",
+                "0.1",
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=120,
+        )
+    finally:
+        sim.terminate()
+        _, sim_err = sim.communicate(timeout=20)
+    assert "mixed configuration" not in sim_err, sim_err
+    assert host.returncode == 0, host.stderr

@@ -195,11 +195,14 @@ def test_mixed_configurations_are_named_at_both_ends() -> None:
         ecu.mixed_configuration is not None
         and "this ECU has a SecOC key" in ecu.mixed_configuration
     )
-    # Host with a key, ECU without: the same, the other way round.
+    # Host with a key, ECU without: rejected as `auth` and not acted on, but the ECU goes on
+    # (any node can send one such frame) and the next plain command is taken.
     ecu, _ = started_ecu(None)
     ecu.on_frame(*frames(1, SecOC(KEY), Control(Request.SHUTDOWN))[0], 0.0)
-    assert ecu.state is State.SWITCH_ON_DISABLED
-    assert ecu.mixed_configuration is not None and "has no key" in ecu.mixed_configuration
+    assert ecu.state is State.SWITCH_ON_DISABLED and ecu.rejected["auth"] == 1
+    assert ecu.mixed_configuration is None
+    ecu.on_frame(*Transmitter(1).encode(Control(Request.SHUTDOWN)), 0.0)
+    assert ecu.state is State.READY_TO_SWITCH_ON
     # The host sees it in Status.authentication, before it sends any command.
     for host_key, ecu_key in ((KEY, None), (None, KEY)):
         host = new_host()
