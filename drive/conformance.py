@@ -23,7 +23,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Generator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 from can_protocol import (
     LAYOUT_OF,
@@ -49,6 +49,7 @@ from can_protocol.cia402 import AUTOMATIC, TRANSITIONS
 from can_protocol.codec import LAYOUTS
 from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.e2e import e2e_crc
+from can_protocol.monitor import DiagnosticsTally
 from can_protocol.values import Fault, HostState, Request, State
 from drive.cia402 import next_request_towards
 
@@ -181,6 +182,8 @@ class ConformanceNode:
         self.streams: dict[str, _Stream] = {c.__name__: _Stream() for c in ECU_MESSAGES}
         self.rejected: dict[str, int] = {r.value: 0 for r in Rejection}
         self.latest: dict[str, object] = {}
+        # The ECU's counts summed frame to frame: exact across the counters' wrap at 256 (16).
+        self._diagnostics = DiagnosticsTally()
         self.status_log: list[tuple[float, int, State, Fault, int]] = []
         # The ECU's period of each Status, from the Feedback alive counters (modulo 16).
         self._status_periods: list[tuple[int, State, Fault]] = []
@@ -252,6 +255,8 @@ class ConformanceNode:
             self.max_count = max(self.max_count, msg.encoder_count)
             self._fb_counter = counter
             self._answer(counter)
+        elif isinstance(msg, Diagnostics):
+            self._diagnostics.feed(asdict(msg))
         elif isinstance(msg, Status):
             self.status_log.append(
                 (now, self.feedbacks, msg.state, msg.fault, msg.missed_deadlines)
@@ -519,12 +524,12 @@ class ConformanceNode:
             f" {1e3 * lo:g}..{1e3 * hi:g} ms",
         )
 
-    def _fresh_diagnostics(self, wait_s: float) -> Generator[_Wait, bool, Diagnostics | None]:
-        """The next Diagnostics frame, if one comes within ``wait_s``, else None."""
+    def _fresh_diagnostics(self, wait_s: float) -> Generator[_Wait, bool, dict[str, int] | None]:
+        """The ECU's counts (``Diagnostics`` summed since the first one heard) at the next
+        Diagnostics frame, if one comes within ``wait_s``, else None."""
         n = self.streams["Diagnostics"].frames
         yield _Wait(lambda: self.streams["Diagnostics"].frames > n, wait_s)
-        d = self.latest.get("Diagnostics")
-        return d if isinstance(d, Diagnostics) and self.streams["Diagnostics"].frames > n else None
+        return dict(self._diagnostics.counts) if self.streams["Diagnostics"].frames > n else None
 
     def _receiver_rules(self) -> Generator[_Wait, bool, dict[str, int]]:
         """Bad frames in SWITCH_ON_DISABLED (power stage off): none may be acted on."""
@@ -621,8 +626,8 @@ class ConformanceNode:
             counted = "no Diagnostics frame"
         else:
             counted = (
-                f"value +{(after.rejected_value - before.rejected_value) % 16},"
-                f" counter +{(after.rejected_counter - before.rejected_counter) % 256}"
+                f"value +{after['rejected_value'] - before['rejected_value']},"
+                f" counter +{after['rejected_counter'] - before['rejected_counter']}"
             )
         self._check(
             "rx.value_before_counter",
@@ -908,7 +913,7 @@ class ConformanceNode:
             yield from self._fault_reaction(mark, "e2e")
 
     def _counted(
-        self, before: Diagnostics | None, after: Diagnostics | None, sent: dict[str, int]
+        self, before: dict[str, int] | None, after: dict[str, int] | None, sent: dict[str, int]
     ) -> None:
         if before is None or after is None:
             self._check(
@@ -924,10 +929,7 @@ class ConformanceNode:
             "late_commands": self._late_sent,
             "lost_frames": 0,
         }
-        got = {}
-        for name in want:
-            modulus = 16 if name == "rejected_value" else 256
-            got[name] = (getattr(after, name) - getattr(before, name)) % modulus
+        got = {name: after[name] - before[name] for name in want}
         # In real time a host's answers can also be late by themselves: at least the one.
         wrong = [
             f"{k} +{got[k]} (sent {want[k]})"
