@@ -46,11 +46,15 @@ Announcements
 ``Identity``, ``Limits`` and ``Encoder`` (``identity()``: protocol version, period, watchdog
 bounds and the limits of this configuration) go out together at start, in answer to a
 ``HostHeartbeat`` that follows none or a gap beyond the heartbeat timeout (a host appears),
-and every 1 s of ECU time; ``Diagnostics`` (``diagnostics()``: the receiver's counters modulo
-256) every 100 ms. The cycles are the DBC's ``GenMsgCycleTime``, counted in whole periods.
+and every 1 s of ECU time, k = 0 included; ``Diagnostics`` (``diagnostics()``: the receiver's
+counters modulo 256) every 100 ms from k = 100 ms / T_s on. The cycles are the DBC's
+``GenMsgCycleTime``, counted in whole periods; the cyclic ``Status`` goes out a cycle after the
+last ``Status`` of either kind (one sent on a change restarts the cycle).
 
-A command answering an older ``Feedback`` than the latest, or arriving after its deadline in
-real time, is late: counted in ``late_commands``, never applied. Missed deadlines are counted
+A command whose ``feedback_counter`` is not the latest ``Feedback``'s counter (k mod 16: the
+comparison is modulo 16, so an answer 16 n periods old passes for the latest, which no host
+may send), or arriving after its deadline in real time, is late: counted in
+``late_commands``, never applied. Missed deadlines are counted
 only while the power stage is on (with it off nothing is applied, so nothing is missed).
 
 Faults
@@ -74,9 +78,10 @@ SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` ar
 if their MAC verifies with a fresh freshness value; every other one (replayed, reordered,
 forged, or not authenticated at all) is rejected and counted (``auth``). ``Status`` says
 ``authentication`` = 1, and ``FreshnessSync`` frames go out at start (one per authenticated
-message) and with every cyclic ``Status`` (one, in turn). A host whose commands say otherwise
-than this ECU's configuration (authenticated without a key here, or not with one) is a mixed
-configuration: never acted on, and named in ``mixed_configuration``.
+message) and with every cyclic ``Status`` (one, in turn). A host whose commands are not
+authenticated while this ECU has a key is a mixed configuration: never acted on, and named in
+``mixed_configuration``. Without a key, a command that says it is authenticated is rejected
+and counted (``auth``), and the ECU goes on: any node can send one frame.
 A fault switches the power stage off at once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the
 next period) and latches until ``FAULT_RESET``; a fault while one is latched keeps the first.
 
@@ -741,6 +746,9 @@ class EcuNode:
             self._announce(out)
 
     def _sample_and_send(self, out: list[Frame]) -> None:
+        # The faults of one sample in the protocol's priority (docs/protocol.md, Supervision):
+        # OVERCURRENT, OVER/UNDERVOLTAGE, ENCODER, OVERSPEED, after the WATCHDOG and
+        # HOST_HEARTBEAT_LOST of the period (``_advance``); ``_trip`` latches the first.
         i_a, i_b, count = self.bench.sample()
         cfg = self.config
         i_max = cfg.i_max
@@ -806,11 +814,8 @@ class EcuNode:
             return True
         flagged = is_authenticated(data)
         if self.secoc is None:
-            if flagged and self._mixed is None:
-                self._mixed = (
-                    "mixed configuration: the host authenticates its commands (SecOC) but this"
-                    " ECU has no key"
-                )
+            # Without a key its MAC cannot be checked: rejected (``auth``), and no reason to
+            # stop, since any node on the bus can send such a frame (docs/protocol.md).
             return not flagged
         if not flagged:
             if self._mixed is None:

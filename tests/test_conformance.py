@@ -39,7 +39,7 @@ def test_the_simulated_ecu_passes_every_check_and_the_verdicts_repeat() -> None:
     assert {"frames.crc", "frames.counter", "e2e.fault", "rx.counted"} <= set(names)
     by_name = {r.name: r for r in conf.results}
     assert by_name["watchdog.command"].measured == "WATCHDOG after 20 unanswered periods"
-    assert by_name["rx.counted"].measured.startswith("crc +20, length +1, foreign +2")
+    assert by_name["rx.counted"].measured.startswith("crc +20, length +1, foreign +3, counter +4")
     assert [r.to_dict() for r in judge().results] == [r.to_dict() for r in conf.results]
 
 
@@ -106,4 +106,4 @@ def test_cli_on_a_bus_runs_the_same_checks_in_real_time(monkeypatch: pytest.Monk
     for name in ("identity.protocol_version", "rx.bad_crc", "rx.extended_id"):
         assert verdict[name], name
     (bus,) = buses
-    assert bus._is_shutdown and bus.ecu.foreign["extended_id"] + bus.ecu.foreign["unknown_id"] == 2
+    assert bus._is_shutdown and bus.ecu.foreign["extended_id"] + bus.ecu.foreign["unknown_id"] == 3
