@@ -223,3 +223,78 @@ def test_rejects_a_non_positive_period() -> None:
         plant.step((0.0, 0.0), 0.0, 0.0)
     with pytest.raises(ValueError, match="substeps"):
         PmsmPlant(TABLE_1, substeps=0)
+
+
+SERVO_R = 0.42  # examples/motors/servo_48v_7pp.toml with another L (and J)
+
+
+def _servo(L: float, J: float = 3.5e-5) -> MotorParams:
+    return MotorParams(R=SERVO_R, L_d=L, L_q=L, psi_f=0.0095, p=7, J=J, B=1.5e-5)
+
+
+def _compare_over_periods(
+    m: MotorParams, y0: list[float], u_ab: tuple[float, float], t_s: float, periods: int
+) -> tuple[float, float, float]:
+    """Worst current and speed error of the plant against solve_ivp, and the peak current."""
+    plant = PmsmPlant(m, PlantState(*y0))
+    y = np.array(y0)
+    rhs = reference_rhs(m, u_ab, 0.0)
+    worst_i = worst_w = peak = 0.0
+    for _ in range(periods):
+        plant.step(u_ab, 0.0, t_s)
+        sol = solve_ivp(rhs, (0.0, t_s), y, method="DOP853", rtol=1e-12, atol=1e-13)
+        assert sol.success
+        y = sol.y[:, -1]
+        s = plant.state
+        assert math.isfinite(s.i_alpha) and math.isfinite(s.w_m)
+        worst_i = max(worst_i, math.hypot(s.i_alpha - y[0], s.i_beta - y[1]))
+        worst_w = max(worst_w, abs(s.w_m - y[2]))
+        peak = max(peak, math.hypot(y[0], y[1]))
+    return worst_i, worst_w, peak
+
+
+@pytest.mark.parametrize("rate", [300.0, 1000.0, 10000.0])
+@pytest.mark.parametrize("tau_over_t", [0.2, 1.0, 5.0, 50.0])
+@pytest.mark.parametrize("w_e_t", [0.0, 0.3, 1.0])
+@pytest.mark.parametrize("periods", [1, 30])
+def test_linear_dq_dynamics_are_exact_at_any_rate(
+    rate: float, tau_over_t: float, w_e_t: float, periods: int
+) -> None:
+    # A rotor too heavy to change speed: eq. 1 alone, linear, which the closed form solves
+    # exactly whatever L/R (0.2 to 50 periods) and w_e T_s (up to 1 rad).
+    t_s = 1.0 / rate
+    m = _servo(SERVO_R * tau_over_t * t_s, J=1e9)
+    w_m = w_e_t / (m.p * t_s)
+    worst_i, worst_w, peak = _compare_over_periods(
+        m, [1.0, -0.5, w_m, 0.3], (2.0, -1.0), t_s, periods
+    )
+    assert worst_i < 1e-9 * max(peak, 1.0)
+    assert worst_w < 1e-9
+
+
+@pytest.mark.parametrize("rate", [300.0, 1000.0, 10000.0])
+@pytest.mark.parametrize("tau_over_t", [0.2, 1.0, 50.0])
+@pytest.mark.parametrize("w_e_t", [0.1, 1.0])
+def test_servo_with_its_own_inertia_matches_solve_ivp_at_any_rate(
+    rate: float, tau_over_t: float, w_e_t: float
+) -> None:
+    # The low-inertia servo shorted (0 V) while spinning: the back-EMF brakes the rotor within
+    # a period at 300 Hz, so the speed is far from constant over one step. 20 periods, never
+    # resynchronised; the errors achieved are up to 1.2e-3 of the peak current.
+    t_s = 1.0 / rate
+    m = _servo(SERVO_R * tau_over_t * t_s)
+    w_m = w_e_t / (m.p * t_s)
+    worst_i, worst_w, peak = _compare_over_periods(m, [0.0, 0.0, w_m, 0.3], (0.0, 0.0), t_s, 20)
+    assert worst_i < 3e-3 * peak
+    assert worst_w < 3e-3 * w_m
+
+
+def test_shorted_servo_at_300_hz_does_not_overcurrent() -> None:
+    # Issue's case: L/R a fifth of the 300 Hz period, 300 r/min, enabled at 0 V. The old step
+    # gave 49 A then thousands; the exact solution peaks at 1.6 A and decays.
+    t_s = 1.0 / 300.0
+    m = _servo(SERVO_R * 0.2 * t_s)
+    w_m = 300.0 / 60.0 * 2.0 * math.pi
+    worst_i, _, peak = _compare_over_periods(m, [0.0, 0.0, w_m, 0.0], (0.0, 0.0), t_s, 10)
+    assert peak < 2.0
+    assert worst_i < 1e-2 * peak
