@@ -20,6 +20,10 @@ AVERAGE_S = 1e-3
 """Averaging window of the speed for band checks, s."""
 MIN_HOLD_S = 0.02
 """A speed counts as settled only if it then stays in the band this long before the window ends."""
+STABILITY_WINDOWS = 8
+"""Successive parts of a steady window whose error envelopes judge stability (docs/control.md)."""
+DECAY = 0.5
+"""An envelope that ends below this fraction of its largest earlier part is decaying."""
 
 
 def smoothed_speed(trace: Trace) -> np.ndarray:
@@ -127,15 +131,30 @@ def load_step(
     }
 
 
+def sustained(envelope: list[float], floor: float) -> bool:
+    """Whether an error envelope, part by part, ends above ``floor`` without decaying.
+
+    Sustained or growing: the last two parts are above ``floor`` and the last is above
+    ``DECAY`` times the largest earlier part. A disturbance followed by a recovery (a load step
+    the host was not told about) decays, or is over within a part; a limit cycle or a
+    divergence is neither.
+    """
+    last = envelope[-1]
+    return min(envelope[-2:]) > floor and len(envelope) > 1 and last > DECAY * max(envelope[:-1])
+
+
 def steady_ripple(trace: Trace, t_from: float, ref_rpm: float) -> dict[str, float | bool]:
     """Current ripple and stability in steady state (Fig. 7).
 
     Returns iq_pp_a (peak-to-peak i_q), iq_rms_ripple_a (rms of i_q about its mean), iq_mean_a,
     id_pp_a, iq_track_rms_a (rms of i_q(k) - i_q_ref(k-2): the current loop's own error, apart
     from the speed loop's noise in its reference; the deadbeat target is two periods ahead),
-    speed_pp_rpm, speed_error_rpm (mean speed minus reference) and stable: finite,
-    the mean speed within the band of the reference, and the ripple not growing (the rms of the
-    window's second half at most 1.5 times the first half's plus 50 mA).
+    speed_pp_rpm, speed_error_rpm (mean speed minus reference) and stable. Stable means
+    finite, and neither error envelope ``sustained`` over the window's ``STABILITY_WINDOWS``
+    parts: the rms of the 1 ms mean speed minus the reference, above ``BAND_RPM`` (a limit
+    cycle, a divergence, a speed the saturated loop cannot hold), nor the period-to-period
+    chatter of i_q (``hf_rms``), above 1.5 times its first part's plus 50 mA (a current loop
+    going unstable).
     """
     m = trace.t >= t_from
     if int(m.sum()) < 3:
@@ -150,11 +169,7 @@ def steady_ripple(trace: Trace, t_from: float, ref_rpm: float) -> dict[str, floa
     i_d = trace["i_d"][m]
     w = trace["speed_rpm"][m]
     finite = bool(np.all(np.isfinite(i_q)) and np.all(np.isfinite(w)))
-    half = len(i_q) // 2
-    rms1 = float(np.std(i_q[:half])) if half else 0.0
-    rms2 = float(np.std(i_q[half:])) if half else 0.0
     err = float(np.mean(w) - ref_rpm) if finite else math.nan
-    stable = finite and abs(err) < BAND_RPM and rms2 <= 1.5 * rms1 + 0.05
     return {
         "iq_pp_a": float(np.ptp(i_q)),
         "iq_rms_ripple_a": float(np.std(i_q)),
@@ -163,5 +178,16 @@ def steady_ripple(trace: Trace, t_from: float, ref_rpm: float) -> dict[str, floa
         "iq_track_rms_a": float(np.sqrt(np.mean(track**2))),
         "speed_pp_rpm": float(np.ptp(w)),
         "speed_error_rpm": err,
-        "stable": stable,
+        "stable": finite and _holds(trace, m, i_q, ref_rpm),
     }
+
+
+def _holds(trace: Trace, m: np.ndarray, i_q: np.ndarray, ref_rpm: float) -> bool:
+    # Part by part over the window: the speed error's rms and the current's chatter.
+    dt = float(trace.t[1] - trace.t[0])
+    n = min(STABILITY_WINDOWS, len(i_q) // 3)
+    e_w = smoothed_speed(trace)[m] - ref_rpm
+    speed_env = [float(np.sqrt(np.mean(x**2))) for x in np.array_split(e_w, n)]
+    chatter = [hf_rms(x, dt) for x in np.array_split(i_q, n)]
+    chatter = [0.0 if math.isnan(c) else c for c in chatter]
+    return not (sustained(speed_env, BAND_RPM) or sustained(chatter, 1.5 * chatter[0] + 0.05))

@@ -12,8 +12,8 @@ Every point first has to be ``completed``: the run lasted its whole duration wit
 from either node, and the host's speed and currents stayed finite. Then, by scenario kind:
 
 ripple
-    the scenario's own ``stable`` (``sim_backend.metrics.steady_ripple``): the mean speed within
-    +-2 r/min of the reference and the i_q ripple not growing over the window. A bounded limit
+    the scenario's own ``stable`` (``sim_backend.metrics.steady_ripple``): neither the speed
+    error (against +-2 r/min) nor the i_q chatter sustained to the window's end. A bounded limit
     cycle (voltage saturation caps an oscillating current loop) passes this test: read the
     ``iq_pp_a`` map beside the stability map.
 speed_step, load_step

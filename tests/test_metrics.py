@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -106,3 +107,29 @@ def test_hf_rms_removes_the_course_and_keeps_the_chatter() -> None:
     # An alternating +-1: 11 centred samples hold six of the opposite sign, so the mean is
     # -(-1)^k / 11 and the residual (-1)^k (1 + 1/11).
     assert metrics.hf_rms(ramp + (-1.0) ** k, 1e-4) == pytest.approx(12.0 / 11.0, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("error_rpm", "stable"),
+    [
+        # A dip the host was not told about, recovered: decays.
+        (lambda t: -300.0 * np.exp(-(t - 0.15) / 0.005) * (t >= 0.15), True),
+        # The same dip again late in the window, recovering in its last eighth.
+        (lambda t: -300.0 * np.exp(-(t - 0.26) / 0.003) * (t >= 0.26), True),
+        # A limit cycle of 5 r/min amplitude, sustained.
+        (lambda t: 5.0 * np.sin(2 * np.pi * 40.0 * t), False),
+        # A limit cycle below the band: the loop holds the speed.
+        (lambda t: 1.0 * np.sin(2 * np.pi * 40.0 * t), True),
+        # A growing oscillation, and a divergence.
+        (lambda t: 0.5 * np.exp(t / 0.05) * np.sin(2 * np.pi * 40.0 * t), False),
+        (lambda t: -2e4 * (t - 0.1) ** 2, False),
+    ],
+    ids=["dip", "late_dip", "limit_cycle", "small_cycle", "growing", "diverging"],
+)
+def test_stability_is_judged_by_the_speed_error_envelope(
+    error_rpm: Callable[[np.ndarray], np.ndarray], stable: bool
+) -> None:
+    t = np.arange(0, 0.3, T_S)
+    speed = 1000.0 + error_rpm(t)
+    m = metrics.steady_ripple(trace_of(t, i_q=np.full_like(t, 5.0), speed_rpm=speed), 0.1, 1000.0)
+    assert m["stable"] is stable
