@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, overload
 
 import can
 import typer
@@ -76,12 +76,16 @@ def bus_kwargs_or_fail(items: list[str] | None) -> dict[str, Any]:
 
 
 SpinUs = Annotated[
-    float,
+    float | None,
     typer.Option(
         "--spin-us",
         help="Real time: poll the bus without blocking for N us before each tick and each"
         " frame due (the host: before each Feedback; the ECU: before each period and after"
-        " each Feedback, for its answer). 0 blocks; a larger N costs CPU and saves wake-ups.",
+        " each Feedback, for its answer). 0 blocks; a larger N costs CPU and saves wake-ups."
+        " Default for `drive run` and `drive sim --realtime`: 3 times this machine's wake-up"
+        " lateness, measured at start (at most the period for the host, half of it for the"
+        " ECU); 0 for `drive dashboard`.",
+        show_default=False,
     ),
 ]
 
@@ -93,8 +97,15 @@ BITRATE = Range(1000, 10_000_000, "bit/s", integer=True)
 """``-b`` and ``--data-bitrate``: what CAN and CAN FD controllers run at."""
 
 
-def spin_s_or_fail(spin_us: float) -> float:
-    """The busy-wait tail in seconds, refused if negative, not finite or beyond a second."""
+@overload
+def spin_s_or_fail(spin_us: float) -> float: ...
+@overload
+def spin_s_or_fail(spin_us: None) -> None: ...
+def spin_s_or_fail(spin_us: float | None) -> float | None:
+    """The busy-wait tail in seconds, refused if negative, not finite or beyond a second; None
+    (the default: measured at start, ``drive.runtime.realtime.default_spin_s``) stays None."""
+    if spin_us is None:
+        return None
     if not spin_us >= 0:
         fail(f"--spin-us must be >= 0, got {spin_us:g}")
     return in_range_or_fail("--spin-us", spin_us, SPIN_US) * 1e-6

@@ -102,7 +102,7 @@ def dashboard(
     spin_us: SpinUs = 0.0,
 ) -> None:
     """Serve a live dashboard of the drive on 127.0.0.1 (the URL is printed on stdout)."""
-    spin_s = spin_s_or_fail(spin_us)
+    spin_s = spin_s_or_fail(0.0 if spin_us is None else spin_us)  # it serves a page too: 0
     controller_from_option(controller)
     mf = motor_from_option(motor)
     T_s = sample_period(rate)

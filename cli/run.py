@@ -328,7 +328,7 @@ def run(
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
     bus_kwargs: BusKwargs = None,
-    spin_us: SpinUs = 0.0,
+    spin_us: SpinUs = None,
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
     i_max: IMaxOpt = None,
@@ -466,7 +466,7 @@ def plan_run(
     background: float | None,
     key_file: Path | None,
     bus: tuple[str | None, str | None, int | None, bool, int | None, list[str] | None],
-    spin_us: float,
+    spin_us: float | None,
     tune: tuple[Path | None, list[str] | None, float | None],
     dyno: bool,
     quiet: bool,
@@ -681,6 +681,7 @@ def run_summary(
         },
         "injected": injected,
         "missed_deadlines": missed,
+        "late_commands": report.late_commands,
         "coasted_periods": report.coasted_periods,
         "metrics": metrics,
     }
@@ -702,6 +703,8 @@ def report_run(summary: dict[str, Any], json_out: bool, T_s: float) -> None:
     if summary["injected"]:
         injected = ", ".join(f"{kind} {n}" for kind, n in summary["injected"].items())
         typer.echo(f"{'injected':>20}: {injected}")
+    typer.echo(f"{'missed_deadlines':>20}: {summary['missed_deadlines']}")
+    typer.echo(f"{'late_commands':>20}: {summary['late_commands']}")
     typer.echo(f"{'outcome':>20}: {summary['outcome']}")
     for axis in summary.get("axes", []):
         stopped = f", stopped by node {axis['stopped_by']}" if axis["stopped_by"] else ""

@@ -66,7 +66,7 @@ from cli.run import (
 )
 from drive.inputs import Range
 from drive.params import rpm_to_rad_s
-from drive.runtime.realtime import realtime_process
+from drive.runtime.realtime import ECU_SPIN_SHARE, realtime_process, spin_for
 from drive.runtime.runner import Node, Segment, run_realtime, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, InjectedEcu
@@ -178,7 +178,7 @@ def sim(
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
     bus_kwargs: BusKwargs = None,
-    spin_us: SpinUs = 0.0,
+    spin_us: SpinUs = None,
 ) -> None:
     """Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration)."""
     spin_s = spin_s_or_fail(spin_us)
@@ -225,6 +225,11 @@ def sim(
     stopped = False
     try:
         with sigterm_as_interrupt(), realtime_process(fifo_priority=None if lockstep else 10):
+            if lockstep:  # no deadline to meet: it waits for each answer (0 unless given)
+                spin_s = spin_s or 0.0
+            else:
+                spin_s, how = spin_for(spin_s, T_s, ECU_SPIN_SHARE)
+                stderr.print(f"real time: spin {spin_s * 1e6:.0f} us ({how})")
             t_0 = time.monotonic()
             try:
                 run_realtime(

@@ -58,13 +58,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from enum import Enum
 
 from can_protocol import (
     LAYOUT_OF,
     PROTOCOL_VERSION,
     Control,
+    Diagnostics,
     Encoder,
     Feedback,
     Frame,
@@ -86,6 +87,7 @@ from can_protocol import (
 )
 from can_protocol.cia402 import apply_request
 from can_protocol.codec import Rejection
+from can_protocol.monitor import DiagnosticsTally
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
 from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
@@ -237,6 +239,8 @@ class HostReport:
     feedback_periods: int = 0
     running_periods: int = 0
     missed_deadlines: int = 0
+    late_commands: int = 0
+    """Commands the ECU counted late while this host ran (its ``Diagnostics``, 10 Hz)."""
     coasted_periods: int = 0
     host_fault: str | None = None
     refused: str | None = None
@@ -286,8 +290,10 @@ class HostNode:
         self.duration_s = duration_s
         self.tx = Transmitter(self.config.node_id)
         self.rx = Receiver(
-            self.config.node_id, accept=(Feedback, Status, Identity, Limits, Encoder, FreshnessSync)
+            self.config.node_id,
+            accept=(Feedback, Status, Identity, Limits, Encoder, FreshnessSync, Diagnostics),
         )
+        self._diagnostics = DiagnosticsTally()
         self._identity: Identity | None = None
         self._limits: Limits | None = None
         self._encoder: Encoder | None = None
@@ -378,6 +384,10 @@ class HostNode:
             return []
         if isinstance(msg, (Identity, Limits, Encoder)):
             self._on_announced(msg, now)
+            return []
+        if isinstance(msg, Diagnostics):
+            self._diagnostics.feed(asdict(msg))
+            self.report.late_commands = self._diagnostics.counts["late_commands"]
             return []
         assert isinstance(msg, Status)
         if bool(msg.authentication) != (self.secoc is not None):

@@ -40,7 +40,7 @@ from drive.runtime.bus import (
     unique_virtual_channel,
     virtual_buses,
 )
-from drive.runtime.realtime import realtime_process
+from drive.runtime.realtime import HOST_SPIN_SHARE, realtime_process, spin_for
 from drive.runtime.runner import (
     Lockstep,
     Node,
@@ -133,7 +133,8 @@ class Embedded:
 class OnBus:
     """A bus to open (python-can's options; ``options``: further keyword arguments of
     ``can.Bus``), served in real time; ``spin_s``: the busy-wait window before each tick and
-    each Feedback due, s (``run_realtime``)."""
+    each Feedback due, s (``run_realtime``), or None for one measured at start
+    (``default_spin_s``)."""
 
     interface: str | None = None
     channel: str | None = None
@@ -141,7 +142,7 @@ class OnBus:
     fd: bool = False
     data_bitrate: int | None = None
     options: dict[str, Any] = field(default_factory=dict)
-    spin_s: float = 0.0
+    spin_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -291,7 +292,8 @@ def _serve_bus(
         try:
             # The host takes the lowest core, an ECU simulated on this machine the highest.
             with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
-                say(f"real time: {', '.join(applied.values())}")
+                spin_s, how = spin_for(where.spin_s, hosts[0].config.T_s, HOST_SPIN_SHARE)
+                say(f"real time: {', '.join(applied.values())}, spin {spin_s * 1e6:.0f} us ({how})")
                 run_realtime(
                     bus,
                     [*hosts, *devices],
@@ -299,8 +301,8 @@ def _serve_bus(
                     supervisor.poll,
                     first_frames=[f for d in devices for f in d.start()],
                     monitor=monitor,
-                    spin_s=where.spin_s,
-                    rx_period_s=hosts[0].config.T_s if where.spin_s else None,
+                    spin_s=spin_s,
+                    rx_period_s=hosts[0].config.T_s if spin_s else None,
                 )
         except BUS_ERRORS:
             # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches

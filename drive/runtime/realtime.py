@@ -7,12 +7,17 @@
   Where it is refused, the loop runs under SCHED_OTHER and says so.
 
 Used by the runners of ``drive run`` on a bus, ``drive sim --realtime`` and ``drive bench loop``.
+
+The busy-wait window of those runners (``--spin-us``) defaults to one measured at start
+(``wakeup_lateness_s``, ``default_spin_s``): how late a blocked wait on this machine wakes up,
+now, under its present load.
 """
 
 from __future__ import annotations
 
 import gc
 import os
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 
@@ -70,3 +75,56 @@ def realtime_process(
         if old_affinity is not None:
             with suppress(OSError):
                 os.sched_setaffinity(0, old_affinity)
+
+
+SPIN_MARGIN = 3.0
+"""The default spin is this many times the measured wake-up lateness (its 90th percentile)."""
+SPIN_MIN_S = 50e-6
+"""The default spin is never below this, s: the lateness of a quiet bare-metal machine."""
+CALIBRATION_WAITS = 40
+"""Blocked waits of ``CALIBRATION_SLEEP_S`` timed by ``wakeup_lateness_s`` (about 10-20 ms)."""
+CALIBRATION_SLEEP_S = 200e-6
+
+
+def wakeup_lateness_s(
+    waits: int = CALIBRATION_WAITS, sleep_s: float = CALIBRATION_SLEEP_S
+) -> float:
+    """How late a blocked wait wakes up on this machine now: the 90th percentile, s.
+
+    A runner that waits on the bus with a timeout sleeps on the same kernel timer; in a
+    virtual machine whose idle vCPU halts it wakes up 50-300 us late, on bare metal tens.
+    """
+    late = []
+    for _ in range(waits):
+        t0 = time.perf_counter()
+        time.sleep(sleep_s)
+        late.append(time.perf_counter() - t0 - sleep_s)
+    late.sort()
+    return max(0.0, late[int(0.9 * (len(late) - 1))])
+
+
+def default_spin_s(period_s: float, lateness_s: float, share: float) -> float:
+    """The busy-wait window for a loop of period ``period_s`` on a machine this late.
+
+    ``SPIN_MARGIN`` times the lateness, at least ``SPIN_MIN_S``, at most ``share`` of the
+    period: ``HOST_SPIN_SHARE`` for a host, which may poll all the time (it then answers a
+    Feedback as soon as the kernel has it), ``ECU_SPIN_SHARE`` for an ECU, which polls in
+    windows and so leaves its core half free (two loops polling all the time on a two-core
+    virtual machine get it stopped by its hypervisor).
+    """
+    return min(share * period_s, max(SPIN_MIN_S, SPIN_MARGIN * lateness_s))
+
+
+HOST_SPIN_SHARE = 1.0
+"""A host's default spin may be its whole period (``default_spin_s``)."""
+ECU_SPIN_SHARE = 0.5
+"""An ECU's default spin is at most half its period (``default_spin_s``)."""
+
+
+def spin_for(given_s: float | None, period_s: float, share: float) -> tuple[float, str]:
+    """The spin to run with, and how it was chosen: ``given_s`` (``--spin-us``) as it is, or
+    None measured now (``wakeup_lateness_s``, ``default_spin_s``)."""
+    if given_s is not None:
+        return given_s, "--spin-us"
+    late = wakeup_lateness_s()
+    return default_spin_s(period_s, late, share), f"auto: wake-up lateness p90 {late * 1e6:.0f} us"
