@@ -17,17 +17,20 @@ import typer
 
 from cli.busopts import (
     Bitrate,
+    BusKwargs,
     Channel,
     DataBitrate,
     Fd,
     Interface,
     bus_given,
+    bus_kwargs_or_fail,
     check_budget_or_fail,
     open_bus_or_fail,
 )
 from cli.common import JsonOut, SeedOpt, fail, motor_from_option, print_json, sample_period, stderr
 from cli.run import BUS_ERRORS, bus_error_line, sigterm_as_interrupt
 from drive.conformance import ConformanceConfig, ConformanceNode
+from drive.runtime.bus import Dropped
 from drive.runtime.realtime import realtime_process
 from drive.runtime.runner import run_realtime, to_message
 from sim_backend.bench import MotorBench
@@ -36,10 +39,10 @@ from sim_backend.defects import DEFECTS
 from sim_backend.ecu import EcuConfig
 
 
-def _on_bus(conf: ConformanceNode, bus: can.BusABC) -> None:
+def _on_bus(conf: ConformanceNode, bus: can.BusABC, dropped: Dropped) -> None:
     try:
         with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
-            run_realtime(bus, [conf], 1e-3, lambda: conf.done, rx_timestamps=True)
+            run_realtime(bus, [conf], 1e-3, lambda: conf.done, rx_timestamps=True, dropped=dropped)
     except KeyboardInterrupt:
         stderr.print("interrupted: switching the power stage off")
         for frame in conf.stop_frames():
@@ -70,6 +73,7 @@ def conformance(
     bitrate: Bitrate = None,
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
+    bus_kwargs: BusKwargs = None,
 ) -> None:
     """Test an ECU against docs/protocol.md; exit 0 only when every check passes.
 
@@ -81,23 +85,29 @@ def conformance(
     T_s = sample_period(rate) if rate is not None else None
     mf = motor_from_option(motor)
     remote = bus_given(interface, channel)
+    dropped = Dropped()
     if defect is not None and defect not in DEFECTS:
         fail(f"unknown defect {defect!r}; choose from {', '.join(DEFECTS)}")
     if defect is not None and remote:
         fail("--defect builds the embedded simulated ECU; it cannot act on a bus")
+    options = bus_kwargs_or_fail(bus_kwargs)
+    if options and not remote:
+        fail("--bus-kwargs are options of a bus: give it with -i/-c")
     if remote:
-        check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate or 1e3, 0.0)
+        check_budget_or_fail(
+            interface, channel, bitrate, fd, data_bitrate, rate or 1e3, 0.0, options
+        )
         cfg = ConformanceConfig(
             node_id=node,
             T_s=T_s,
             counts_per_rev=mf.encoder.counts_per_rev if motor is not None else None,
         )
         conf = ConformanceNode(cfg)
-        bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+        bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
         where = "the bus (real time)"
         try:
             with sigterm_as_interrupt():
-                _on_bus(conf, bus)
+                _on_bus(conf, bus, dropped)
         except KeyboardInterrupt:
             fail("interrupted; DISABLE_VOLTAGE sent")
         except BUS_ERRORS as exc:
@@ -122,6 +132,7 @@ def conformance(
                 "passed": conf.passed,
                 "counts": {"passed": len(conf.results) - len(failed), "failed": len(failed)},
                 "checks": [r.to_dict() for r in conf.results],
+                "dropped": dropped.to_dict(),
             }
         )
     else:
@@ -130,5 +141,10 @@ def conformance(
             verdict = "PASS" if r.passed else "FAIL"
             typer.echo(f"{verdict} {r.name}: {r.measured} (expected {r.expected})")
         typer.echo(f"{len(conf.results) - len(failed)} passed, {len(failed)} failed")
+        if dropped.unreadable or dropped.error_frames:
+            typer.echo(
+                f"dropped from the bus: {dropped.unreadable} unreadable frames,"
+                f" {dropped.error_frames} error frames"
+            )
     if not conf.passed:
         raise typer.Exit(code=3)

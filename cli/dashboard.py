@@ -140,12 +140,16 @@ def dashboard(
         bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
         if listen_only:
             loop = ListenOnly(bus, ring)
-            source = Source(ring, "listen-only", None, keepalive, node, info=info)
+            source = Source(
+                ring, "listen-only", None, keepalive, node, info=info, dropped=loop.dropped
+            )
         else:
             hc = host_config(node, T_s, telemetry_decimation, peer_timeout)
             host = host_for(mf, controller, T_s, hc)
             loop = BusDrive(bus, host, ring, keepalive, speed_limit, controller, spin_s)
-            source = Source(ring, "bus", loop.node, keepalive, node, info=info)
+            source = Source(
+                ring, "bus", loop.node, keepalive, node, info=info, dropped=loop.dropped
+            )
     stop = threading.Event()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     if remote:  # the embedded drive has no deadline on the wall clock: the OS balances it

@@ -61,7 +61,7 @@ from cli.common import (
     print_json,
     stderr,
 )
-from drive.runtime.bus import BusOpenError, open_bus, resolve_config
+from drive.runtime.bus import BusOpenError, Dropped, open_bus, receive, resolve_config
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 """Socket receive buffer asked for (the kernel caps it at net.core.rmem_max)."""
@@ -88,6 +88,9 @@ class CaptureResult:
         Frames received from the bus (error frames included).
     error_frames : int
         CAN error frames (logged raw, not decoded).
+    unreadable : int
+        Frames the interface could not unpack (``drive.runtime.bus.receive``): dropped,
+        neither logged nor decoded.
     interrupted : bool
         Stopped by Ctrl-C / SIGTERM rather than by the duration.
     """
@@ -95,6 +98,7 @@ class CaptureResult:
     duration_s: float
     frames: int
     error_frames: int
+    unreadable: int
     interrupted: bool
 
 
@@ -168,15 +172,14 @@ def capture(
     deadline = None if duration is None else start + duration
     next_refresh = start + REFRESH_S
     frames = 0
-    errors = 0
+    dropped = Dropped()
 
     def handle(msg: can.Message) -> None:
-        nonlocal frames, errors
+        nonlocal frames
         frames += 1
         if raw is not None:
             raw(msg)
         if msg.is_error_frame:
-            errors += 1
             return
         result = monitor.feed(msg.timestamp, msg.arbitration_id, msg.data, msg.is_extended_id)
         if on_record is not None and type(result) is Record:
@@ -194,20 +197,23 @@ def capture(
             on_refresh(now - start)
             next_refresh = now + REFRESH_S
         wait = POLL_S if deadline is None else max(0.0, min(POLL_S, deadline - now))
-        msg = bus.recv(timeout=wait)
+        msg = receive(bus, wait, dropped, error_frames=True)
         if msg is not None:
             handle(msg)
     # Whatever the bus already holds was received before the stop: keep it.
     drain_end = clock() + DRAIN_LIMIT_S
     while clock() < drain_end:
-        msg = bus.recv(timeout=0.0)
+        unreadable = dropped.unreadable
+        msg = receive(bus, 0.0, dropped, error_frames=True)
         if msg is None:
-            break
+            if dropped.unreadable == unreadable:
+                break
+            continue  # a frame was dropped: the bus may hold more
         handle(msg)
     end = clock()
     if on_refresh is not None:
         on_refresh(end - start)
-    return CaptureResult(end - start, frames, errors, interrupted)
+    return CaptureResult(end - start, frames, dropped.error_frames, dropped.unreadable, interrupted)
 
 
 class RowFile:
@@ -420,7 +426,8 @@ def _print_summary(summary: MonitorSummary, result: CaptureResult) -> None:
     typer.echo(
         f"{result.frames} frames in {result.duration_s:.2f} s: {summary.accepted} decoded,"
         f" {sum(summary.rejected.values())} rejected, {summary.ignored} filtered out,"
-        f" {sum(summary.foreign.values())} foreign, {result.error_frames} error frames"
+        f" {sum(summary.foreign.values())} foreign, {result.error_frames} error frames,"
+        f" {result.unreadable} unreadable"
     )
     for name, m in summary.messages.items():
         if not (m.frames or any(m.rejected.values())):
@@ -627,7 +634,7 @@ def _report_dump(
             "bus": title,
             "duration_s": result.duration_s,
             "interrupted": result.interrupted,
-            "error_frames": result.error_frames,
+            "dropped": {"unreadable": result.unreadable, "error_frames": result.error_frames},
             **summary.to_dict(),
             "csv": str(out_path) if out_path is not None else None,
             "log": str(log_path) if log_path is not None else None,

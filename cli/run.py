@@ -78,7 +78,7 @@ from drive.inputs import Range
 from drive.motor_file import MotorFile
 from drive.profile import Profile
 from drive.runtime.app import OnBus, build_host, run_drive
-from drive.runtime.bus import BUS_ERRORS, BusOpenError, unique_virtual_channel
+from drive.runtime.bus import BUS_ERRORS, BusOpenError, Dropped, unique_virtual_channel
 from drive.trace import SIGNALS, Trace
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bus_run import (
@@ -635,12 +635,13 @@ def _run_on_bus(plan: RunPlan, stack: RemoteStack, log: can.Listener | None) -> 
     assert plan.bus is not None
     host = stack.host
     devices = [[] if stack.dyno is None else [stack.dyno]]
-    run_drive([host], plan.bus, devices=devices, log=log, say=stderr.print)
-    return _host_run(host)
+    ran = run_drive([host], plan.bus, devices=devices, log=log, say=stderr.print)
+    return _host_run(host, ran.dropped)
 
 
-def _host_run(host: HostNode) -> OneRun:
-    """What a host on a bus saw of its axis (no ECU of ours to ask)."""
+def _host_run(host: HostNode, dropped: Dropped) -> OneRun:
+    """What a host on a bus saw of its axis (no ECU of ours to ask), and what the bus's reader
+    dropped."""
     assert host.recorder is not None
     return OneRun(
         host.report,
@@ -649,7 +650,7 @@ def _host_run(host: HostNode) -> OneRun:
         host.rx.foreign,
         host.report.missed_deadlines,
         {},
-        {},
+        {"dropped": dropped.to_dict()},
     )
 
 
@@ -857,7 +858,7 @@ def execute_axes(
                     log=listener,
                     say=stderr.print,
                 )
-                return [_host_run(h) for h in hosts], ran.supervisor
+                return [_host_run(h, ran.dropped) for h in hosts], ran.supervisor
         except KeyboardInterrupt:
             said = [
                 f"{h.config.node_id}: {h.ecu_state.name if h.ecu_state is not None else 'nothing'}"

@@ -66,6 +66,7 @@ from cli.run import (
 )
 from drive.inputs import Range
 from drive.params import rpm_to_rad_s
+from drive.runtime.bus import Dropped
 from drive.runtime.realtime import realtime_process
 from drive.runtime.runner import Node, Segment, run_realtime, to_message
 from sim_backend.bench import MotorBench
@@ -223,6 +224,7 @@ def sim(
     t_end = None if duration is None else time.monotonic() + duration
     error = None
     stopped = False
+    dropped = Dropped()
     try:
         with sigterm_as_interrupt(), realtime_process(fifo_priority=None if lockstep else 10):
             t_0 = time.monotonic()
@@ -241,6 +243,7 @@ def sim(
                     spin_s=spin_s,
                     await_s=spin_s,
                     rx_timestamps=not lockstep,
+                    dropped=dropped,
                 )
             finally:
                 # Every way out (the end, Ctrl-C, SIGTERM, a failing bus): the power stages
@@ -255,7 +258,7 @@ def sim(
     finally:
         with suppress(*BUS_ERRORS):  # a failed bus may fail to close as well
             bus.shutdown()
-    report_sim(axes, stopped, others.sent if others is not None else 0, json_out)
+    report_sim(axes, stopped, others.sent if others is not None else 0, dropped, json_out)
     if error is not None:
         fail(error)
     for a in axes:
@@ -344,16 +347,19 @@ def axis_summary(axis: SimAxis, stopped: bool) -> dict[str, Any]:
     return entry
 
 
-def report_sim(axes: list[SimAxis], stopped: bool, background_frames: int, json_out: bool) -> None:
+def report_sim(
+    axes: list[SimAxis], stopped: bool, background_frames: int, dropped: Dropped, json_out: bool
+) -> None:
     """The summary: one ECU's, or with several the worst's (a faulted one, else the first)
-    with its ``node``, and ``axes``, one entry per ECU."""
+    with its ``node``, and ``axes``, one entry per ECU; the frames the bus's reader dropped."""
     entries = [axis_summary(a, stopped) for a in axes]
+    bus = {"background_frames": background_frames, "dropped": dropped.to_dict()}
     if len(axes) == 1:
-        summary = {**entries[0], "background_frames": background_frames}
+        summary = {**entries[0], **bus}
     else:
         entries = [{"node": a.ecu.config.node_id, **e} for a, e in zip(axes, entries, strict=True)]
         worst = next((e for e in entries if e["fault"] != "NONE"), entries[0])
-        summary = {**worst, "background_frames": background_frames, "axes": entries}
+        summary = {**worst, **bus, "axes": entries}
     if json_out:
         print_json(summary)
     else:

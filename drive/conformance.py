@@ -516,7 +516,8 @@ class ConformanceNode:
         yield from stimulus(
             "bad_crc", (fid, bytes([good[1][0] ^ 0x5A]) + good[1][1:]), "crc", "rejected"
         )
-        yield from stimulus("wrong_dlc", (fid, good[1] + b"\x00"), "length", "rejected")
+        # A DLC a classic bus carries (7), other than the table's 8.
+        yield from stimulus("wrong_dlc", (fid, good[1][:-1]), "length", "rejected")
         yield from stimulus("extended_id", (fid | EXTENDED_FLAG, good[1]), "unknown_id", "ignored")
         unknown = self._unknown_id()
         yield from stimulus("unknown_id", (unknown, bytes(8)), "unknown_id", "rejected")

@@ -33,7 +33,8 @@ from drive.controller import DriveController, Measurement
 from drive.host import HostConfig, HostNode
 from drive.params import TABLE_1, EncoderParams, InverterParams
 from drive.presets import PRESETS
-from drive.runtime.runner import CAN_ERR_BUSOFF, frame_id_of
+from drive.runtime.bus import CAN_ERR_BUSOFF
+from drive.runtime.runner import frame_id_of
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 from tests.udp import private_udp, requires_msgpack, udp_bus_args
@@ -178,6 +179,12 @@ class FlakyBus(can.BusABC):
             raise can.CanOperationError("Failed to transmit: No buffer space available [Errno 105]")
         self.queue.extend(self.ecu.on_frame(frame_id_of(msg), bytes(msg.data), 0.0))
         self.queue.extend(self.ecu.tick(0.0))
+
+    @property
+    def state(self) -> can.BusState:
+        """Bus-off is this bus's own state: its controller's (not an error frame's)."""
+        failed = self.fail == "busoff" and self.sent > self.after
+        return can.BusState.ERROR if failed else can.BusState.ACTIVE
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self.polls += 1

@@ -34,7 +34,7 @@ from drive.motor_file import MotorFile
 from drive.params import rad_s_to_rpm
 from drive.presets import PRESETS
 from drive.profile import Profile
-from drive.runtime.bus import open_virtual_buses, unique_virtual_channel
+from drive.runtime.bus import Dropped, open_virtual_buses, receive, unique_virtual_channel
 from drive.runtime.runner import Frame, FrameMessage, Lockstep, run_realtime
 from sim_backend.bus_run import make_nodes
 from sim_backend.closed_loop import BenchConfig
@@ -547,6 +547,7 @@ class BusDrive:
         self.ring = ring
         self.spin_s = spin_s
         self.error: BaseException | None = None
+        self.dropped = Dropped()
 
     def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
         """Serve until ``stop`` is set, then DISABLE_VOLTAGE and wait up to 0.5 s for it."""
@@ -577,6 +578,7 @@ class BusDrive:
                 monitor=monitor,
                 spin_s=self.spin_s,
                 rx_period_s=host.config.T_s if self.spin_s else None,
+                dropped=self.dropped,
             )
             host.request_disable()
             deadline = clock() + 0.5
@@ -587,6 +589,7 @@ class BusDrive:
                 lambda: host.done or clock() > deadline,
                 clock=clock,
                 monitor=monitor,
+                dropped=self.dropped,
             )
         except BaseException as exc:
             self.error = exc
@@ -627,13 +630,14 @@ class ListenOnly:
         self.bus = bus
         self.ring = ring
         self.error: BaseException | None = None
+        self.dropped = Dropped()
 
     def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
         """Receive until ``stop`` is set."""
         try:
             while not stop.is_set():
-                msg = self.bus.recv(timeout=0.05)
-                if msg is not None and not msg.is_error_frame:
+                msg = receive(self.bus, 0.05, self.dropped)
+                if msg is not None:
                     self.ring.push(clock(), msg.arbitration_id, bytes(msg.data))
         except BaseException as exc:
             self.error = exc

@@ -43,6 +43,7 @@ from cli.web.live import (
     parse_command,
 )
 from drive.presets import PRESETS
+from drive.runtime.bus import Dropped
 
 FRAME_PERIOD_S = 0.04
 """One message to the pages every 40 ms: 25 updates a second."""
@@ -80,6 +81,8 @@ class Source:
         The axis shown.
     info : dict
         Shown on the page as is (rate, motor, bus).
+    dropped : Dropped
+        The frames the loop's reader dropped (on a bus: ``drive.runtime.bus.receive``).
     """
 
     ring: FrameRing
@@ -89,6 +92,7 @@ class Source:
     node_id: int = 1
     true_speed: Any = None
     info: dict[str, Any] = field(default_factory=dict)
+    dropped: Dropped = field(default_factory=Dropped)
 
 
 class Streamer:
@@ -174,6 +178,7 @@ class Streamer:
                 "missed_deadlines": st.get("missed_deadlines"),
                 "rates_hz": {m: round(r, 1) for m, r in self.rates.items()},
                 "ring_dropped": src.ring.dropped,
+                "dropped": src.dropped.to_dict(),
             },
         }
         if src.node is not None:

@@ -35,6 +35,7 @@ from drive.host import HostConfig, HostNode
 from drive.params import EncoderParams, InverterParams, MotorParams
 from drive.runtime.bus import (
     BUS_ERRORS,
+    Dropped,
     open_bus,
     resolve_config,
     unique_virtual_channel,
@@ -146,12 +147,14 @@ class OnBus:
 
 @dataclass(frozen=True)
 class DriveRun:
-    """What ``run_drive`` leaves: the supervisor of the axes (which policy stopped which), and
-    in lockstep the frames the scheduler moved and the deadlines it declared (0 on a bus)."""
+    """What ``run_drive`` leaves: the supervisor of the axes (which policy stopped which), in
+    lockstep the frames the scheduler moved and the deadlines it declared (0 on a bus), and
+    the frames read off the bus and dropped (``receive``)."""
 
     supervisor: AxesSupervisor
     bus_frames: int = 0
     deadlines: int = 0
+    dropped: Dropped = field(default_factory=Dropped)
 
 
 def _ignore(line: str) -> None:
@@ -198,14 +201,15 @@ def run_drive(
     supervisor = AxesSupervisor(hosts, on_fault)
     monitor = log.on_message_received if log is not None else None
     if isinstance(where, OnBus):
-        _serve_bus(supervisor, [d for axis in per_axis for d in axis], where, monitor, say)
-        return DriveRun(supervisor)
+        dropped = Dropped()
+        _serve_bus(supervisor, [d for axis in per_axis for d in axis], where, monitor, say, dropped)
+        return DriveRun(supervisor, dropped=dropped)
     if len(where.ecus) != len(hosts) or len(where.clocks) != len(hosts):
         raise ValueError(
             f"{len(where.ecus)} ECUs and {len(where.clocks)} clocks for {len(hosts)} hosts"
         )
     sched = _lockstep(supervisor, per_axis, where, monitor)
-    return DriveRun(supervisor, sched.sent, sched.deadlines)
+    return DriveRun(supervisor, sched.sent, sched.deadlines, sched.dropped)
 
 
 def _lockstep(
@@ -279,9 +283,10 @@ def _serve_bus(
     where: OnBus,
     monitor: Callable[[can.Message], None] | None,
     say: Callable[[str], None],
+    dropped: Dropped,
 ) -> None:
     """The hosts (and ``devices``) on the bus of ``where`` in real time until every axis is
-    done; the bus shut down after."""
+    done, the frames dropped counted in ``dropped``; the bus shut down after."""
     hosts = supervisor.hosts
     options = (where.interface, where.channel, where.bitrate, where.fd or None, where.data_bitrate)
     bus = open_bus(*options, **where.options)
@@ -301,6 +306,7 @@ def _serve_bus(
                     monitor=monitor,
                     spin_s=where.spin_s,
                     rx_period_s=hosts[0].config.T_s if where.spin_s else None,
+                    dropped=dropped,
                 )
         except BUS_ERRORS:
             # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches
@@ -321,6 +327,7 @@ def _serve_bus(
                 STOP_GRACE_S,
                 REALTIME_TICK_S,
                 monitor,
+                dropped,
             )
             raise
     finally:

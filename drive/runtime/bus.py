@@ -18,6 +18,7 @@ import itertools
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -39,6 +40,92 @@ VCAN_SETUP = "modprobe vcan; ip link add dev {channel} type vcan; ip link set up
 BUS_ERRORS = (can.CanError, OSError)
 """What a failing bus raises: python-can's errors (bus-off, a send that fails) and the OS's
 (the interface went away)."""
+
+
+CAN_ERR_BUSOFF = 0x40
+"""Error-class bit of a SocketCAN error frame's identifier: the controller went bus-off."""
+
+UNREADABLE = "could not unpack received message"
+"""How python-can's udp_multicast says that a datagram is not a CAN frame it can build (a
+classic frame with 9 data bytes, a DLC beyond 8, bytes that are not its msgpack layout): the
+datagram is consumed, the bus is fine."""
+
+
+class BusOff(can.CanOperationError):
+    """This bus's own CAN controller is bus-off."""
+
+
+@dataclass
+class Dropped:
+    """Frames a reader took off the bus and dropped, as a CAN controller drops a frame it
+    cannot receive: no node ever sees them (``receive``).
+
+    Attributes
+    ----------
+    unreadable : int
+        Frames the interface could not make a CAN frame of (udp_multicast: a datagram python-can
+        cannot unpack, such as a classic frame with 9 data bytes).
+    error_frames : int
+        Error frames received. On udp_multicast and the virtual bus they are frames another
+        process sent, which say nothing about this bus.
+    """
+
+    unreadable: int = 0
+    error_frames: int = 0
+
+    def to_dict(self) -> dict[str, int]:
+        """JSON-ready counts (the ``dropped`` key of docs/json.md)."""
+        return {"unreadable": self.unreadable, "error_frames": self.error_frames}
+
+
+def _reports_own_controller(bus: can.BusABC) -> bool:
+    """Whether an error frame on this bus is the kernel's report about this bus's controller:
+    on SocketCAN the driver makes them (on the wire an error frame carries no identifier, so
+    none comes from another node); on udp_multicast or the virtual bus anyone may send one."""
+    return type(bus).__name__ == "SocketcanBus"
+
+
+def receive(
+    bus: can.BusABC, timeout: float, dropped: Dropped, *, error_frames: bool = False
+) -> can.Message | None:
+    """The next frame of ``bus`` within ``timeout`` seconds, what every reader of the drive
+    reads with: a frame the interface cannot unpack and an error frame are counted in
+    ``dropped`` and read past, as a CAN controller drops them.
+
+    Only this bus's own state ends the reading: ``BusOff`` when its controller reports
+    bus-off (``bus.state`` is ``BusState.ERROR``, or on SocketCAN an error frame with
+    ``CAN_ERR_BUSOFF``, which the kernel makes for this controller), and whatever else the
+    interface raises (the socket failed, the interface went away).
+
+    Parameters
+    ----------
+    error_frames : bool
+        Return error frames too (counted all the same), and never raise ``BusOff``: a logger
+        of raw frames records them, its own controller's bus-off included, and goes on.
+
+    Returns
+    -------
+    can.Message or None
+        A frame; None if none came in time, or the one that came was dropped (the caller
+        reads again: its own loop decides how long to wait).
+    """
+    try:
+        msg = bus.recv(timeout)
+    except can.CanOperationError as err:
+        if not str(err).startswith(UNREADABLE):
+            raise
+        dropped.unreadable += 1
+        return None
+    if msg is None or not msg.is_error_frame:
+        return msg
+    dropped.error_frames += 1
+    if error_frames:
+        return msg
+    if bus.state is can.BusState.ERROR or (
+        msg.arbitration_id & CAN_ERR_BUSOFF and _reports_own_controller(bus)
+    ):
+        raise BusOff("the CAN controller reported bus-off")
+    return None
 
 
 class BusOpenError(RuntimeError):

@@ -32,6 +32,7 @@ from can.interfaces.virtual import VirtualBus
 
 from can_protocol.codec import Frame
 from can_protocol.dbc import EXTENDED_FLAG
+from drive.runtime.bus import Dropped, receive
 
 
 class Node(Protocol):
@@ -186,7 +187,9 @@ def to_message(
     return m
 
 
-def bus_reader(bus: can.BusABC) -> Callable[[int], list[can.Message]]:
+def bus_reader(
+    bus: can.BusABC, dropped: Dropped | None = None
+) -> Callable[[int], list[can.Message]]:
     """The read of ``bus`` in the lockstep: up to ``n`` frames, fewer if fewer are queued.
 
     A virtual bus without filters and with an unbounded queue (python-can's default) is
@@ -194,7 +197,7 @@ def bus_reader(bus: can.BusABC) -> Callable[[int], list[can.Message]]:
     hold of the queue's lock: ``recv`` adds a clock read, a filter test and a log call per
     frame, ``queue.Queue.get`` its lock, condition and clock read per frame (a third of a
     frame's trip in the lockstep). Frames come in the queue's order either way. Any other bus
-    is read frame by frame through ``recv``.
+    is read frame by frame through ``receive``, which counts what it drops in ``dropped``.
     """
     if isinstance(bus, VirtualBus) and bus.filters is None and not bus.queue.maxsize:
         check_if_open = bus._check_if_open
@@ -213,26 +216,18 @@ def bus_reader(bus: can.BusABC) -> Callable[[int], list[can.Message]]:
             return msgs
 
         return take
-    recv = bus.recv
+    counts = Dropped() if dropped is None else dropped
 
     def read(n: int) -> list[can.Message]:
         msgs: list[can.Message] = []
         while len(msgs) < n:
-            msg = recv(0.0)
+            msg = receive(bus, 0.0, counts)
             if msg is None:  # nothing more is queued (someone else may have read it)
                 break
             msgs.append(msg)
         return msgs
 
     return read
-
-
-CAN_ERR_BUSOFF = 0x40
-"""Error-class bit of a SocketCAN error frame's identifier: the controller went bus-off."""
-
-
-class BusOff(can.CanOperationError):
-    """The CAN controller reported bus-off (an error frame with ``CAN_ERR_BUSOFF``)."""
 
 
 class LockstepStalled(RuntimeError):
@@ -289,6 +284,7 @@ class Lockstep:
     axis_of: Callable[[int], int | None] | None = None
     sent: int = field(default=0, init=False)
     deadlines: int = field(default=0, init=False)
+    dropped: Dropped = field(default_factory=Dropped, init=False)
     # Frames each bus holds unread, by position in ``buses``: counting them spares the empty
     # polls (a timed-out queue read costs as much as a frame).
     _pending: list[int] = field(default_factory=list, init=False, repr=False)
@@ -369,7 +365,7 @@ class Lockstep:
         for i, (send, group) in enumerate(groups):
             on_frames = tuple(node.on_frame for node in group)
             ticks = tuple(node.tick for node in group)
-            served.append((i, bus_reader(self.buses[i]), send, on_frames, ticks))
+            served.append((i, bus_reader(self.buses[i], self.dropped), send, on_frames, ticks))
             if self.pacer is not None and self.pacer in group:
                 pacer = (self.pacer.deadline, send)
         axes = [(p.deadline, self._sender_of(p, groups)) for p in self.pacers]
@@ -467,6 +463,7 @@ def run_realtime(
     rx_period_s: float | None = None,
     rx_timestamps: bool = False,
     start: float | None = None,
+    dropped: Dropped | None = None,
 ) -> None:
     """Serve nodes on one bus against the wall clock until ``stop()``.
 
@@ -475,8 +472,9 @@ def run_realtime(
     each; after 100 the schedule skips ahead by whole periods, keeping its phase). Nodes
     sharing the bus do not hear each other's frames, as on a real bus where a controller does
     not receive its own.
-    Error frames are not handed to the nodes; one reporting bus-off raises ``BusOff``.
-    python-can errors propagate to the caller, which decides how to stop.
+    Frames are read with ``receive``: one the interface cannot unpack and an error frame are
+    counted in ``dropped`` and never handed to the nodes; only this bus's own bus-off
+    (``BusOff``) and python-can's errors propagate, to the caller, which decides how to stop.
 
     Parameters
     ----------
@@ -505,6 +503,8 @@ def run_realtime(
         frames in the kernel, on the ``time.time`` clock; it is mapped onto ``clock``), not the
         moment the loop woke up to read it: an ECU then judges a command by when it arrived,
         as a CAN controller's timestamp would, not by when its process was scheduled.
+    dropped : Dropped or None
+        Where the frames read and dropped are counted (a new count, unseen, if None).
 
     Polling only in these windows keeps a SCHED_FIFO loop under the kernel's real-time
     throttling (``sched_rt_runtime_us``, 95 % by default), which stops a loop that never
@@ -515,6 +515,7 @@ def run_realtime(
         start = now
     poll_until = now
     epoch_offset = time.time() - now
+    counts = Dropped() if dropped is None else dropped
 
     def send(frames: list[Frame], now: float) -> None:
         nonlocal poll_until
@@ -533,12 +534,8 @@ def run_realtime(
     while not stop():
         now = clock()
         wait = 0.0 if now < poll_until else min(next_tick, next_rx) - now - spin_s
-        msg = bus.recv(timeout=wait if wait > 0.0 else 0.0)
+        msg = receive(bus, wait if wait > 0.0 else 0.0, counts)
         now = clock()
-        if msg is not None and msg.is_error_frame:
-            if msg.arbitration_id & CAN_ERR_BUSOFF:
-                raise BusOff("the CAN controller reported bus-off")
-            msg = None
         if msg is not None:
             if rx_period_s is not None:
                 next_rx = now + rx_period_s
@@ -569,6 +566,7 @@ def wind_down_realtime(
     grace_s: float,
     tick_period_s: float = 1e-3,
     monitor: Callable[[can.Message], None] | None = None,
+    dropped: Dropped | None = None,
 ) -> bool:
     """``run_realtime`` until ``done()`` (a node walking its peer to a safe state after an
     interrupt or an error), for at most ``grace_s`` of wall clock, so that the way out never
@@ -586,6 +584,7 @@ def wind_down_realtime(
         tick_period_s,
         lambda: done() or time.monotonic() > deadline,
         monitor=monitor,
+        dropped=dropped,
     )
     return done()
 
