@@ -152,14 +152,6 @@ class MessageStats:
     rejected: dict[str, int] = field(default_factory=_zero_rejections)
     latest: dict[str, SignalValue] = field(default_factory=dict)
 
-    @property
-    def rate_hz(self) -> float:
-        """Mean rate of the accepted frames over their time span, Hz (0 before two frames)."""
-        if self.frames < 2 or self.first_timestamp is None or self.last_timestamp is None:
-            return 0.0
-        span = self.last_timestamp - self.first_timestamp
-        return (self.frames - 1) / span if span > 0 else 0.0
-
 
 @dataclass(frozen=True, slots=True)
 class MessageSummary:
@@ -170,7 +162,9 @@ class MessageSummary:
     frames : int
         Accepted frames.
     rate_hz : float
-        Sum over nodes of the mean rates, Hz.
+        Accepted frames per second of the capture, every node together, Hz: over one span
+        for every message (the first to the last frame fed, of any kind), so that the rates
+        of one capture compare; 0 before a span.
     gaps, lost : int
         Counter gaps and frames known lost.
     rejected : dict of str to int
@@ -482,6 +476,8 @@ class BusMonitor:
     def summary(self) -> MonitorSummary:
         """The totals so far, per message over every node, in DBC order."""
         messages: dict[str, MessageSummary] = {}
+        first, last = self.first_timestamp, self.last_timestamp
+        span = last - first if first is not None and last is not None else 0.0
         for name in MESSAGE_NAMES:
             per_node = [s for (m, _), s in self.stats.items() if m == name]
             if not per_node and name not in self.messages:
@@ -490,9 +486,10 @@ class BusMonitor:
             for s in per_node:
                 for k, v in s.rejected.items():
                     rejected[k] += v
+            frames = sum(s.frames for s in per_node)
             messages[name] = MessageSummary(
-                frames=sum(s.frames for s in per_node),
-                rate_hz=sum(s.rate_hz for s in per_node),
+                frames=frames,
+                rate_hz=frames / span if span > 0 else 0.0,
                 gaps=sum(s.gaps for s in per_node),
                 lost=sum(s.lost for s in per_node),
                 rejected=rejected,

@@ -61,6 +61,7 @@ from cli.common import (
     print_json,
     stderr,
 )
+from cli.runview import FramesLog
 from drive.runtime.bus import BusOpenError, Dropped, open_bus, receive, resolve_config
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
@@ -452,6 +453,7 @@ def _record(
     bus: can.BusABC,
     monitor: BusMonitor,
     title: str,
+    channel: str,
     rows: RowFile | None,
     log_path: Path | None,
     duration: float | None,
@@ -474,7 +476,9 @@ def _record(
 
             if log_path is not None:
                 tmp_log = stack.enter_context(atomic_path(log_path, keep_on_error=True))
-                logger = can.Logger(str(tmp_log))
+                # Every frame named with the bus's real channel (python-can's .log writer
+                # says vcan0 for a frame without one, as udp_multicast's are), all received.
+                logger = FramesLog(can.Logger(str(tmp_log)), channel, ())
                 stack.callback(logger.stop)
                 raw = logger.on_message_received
         except ValueError as exc:
@@ -570,7 +574,9 @@ def dump(
     title = f"{config['interface']} {config.get('channel')}"
     rows = RowFile(out_path, CsvLayout(monitor.messages)) if out_path is not None else None
     try:
-        result = _record(bus, monitor, title, rows, log_path, duration, live=not no_live)
+        result = _record(
+            bus, monitor, title, str(config.get("channel")), rows, log_path, duration, not no_live
+        )
     except OSError as exc:  # the disk is full, the file-size limit is reached
         where = out_path if rows is not None and rows.failed else log_path
         kept = f"; {rows.written} rows kept in {out_path}" if rows is not None else ""

@@ -6,7 +6,18 @@ import random
 
 import pytest
 
-from can_protocol import Diagnostics, Fault, Receiver, Rejection, State, Status, e2e, encode
+from can_protocol import (
+    Diagnostics,
+    Fault,
+    Receiver,
+    Rejection,
+    State,
+    Status,
+    Transmitter,
+    VoltageCommand,
+    e2e,
+    encode,
+)
 from can_protocol.monitor import (
     FIXED_COLUMNS,
     MESSAGE_NAMES,
@@ -68,7 +79,18 @@ def test_counter_wraps_without_gap() -> None:
         assert isinstance(mon.feed(1e-4 * k, *feedback(k % 16)), Record)
     s = mon.stats[("Feedback", 1)]
     assert (s.frames, s.gaps, s.lost) == (40, 0, 0)
-    assert s.rate_hz == pytest.approx(1e4)
+
+
+def test_rates_of_one_capture_are_over_one_span() -> None:
+    """A message sent for half the capture shows half its rate, beside one sent throughout."""
+    mon = BusMonitor()
+    for k in range(1000):
+        mon.feed(1e-3 * k, *feedback(k % 16))
+    tx = Transmitter(node=1)
+    for k in range(500, 1000):
+        mon.feed(1e-3 * k + 5e-4, *tx.encode(VoltageCommand(k % 16, 0.0, 0.0)))
+    rates = {k: m.rate_hz for k, m in mon.summary().messages.items()}
+    assert rates["VoltageCommand"] == pytest.approx(rates["Feedback"] / 2)
 
 
 def test_counters_are_kept_per_node() -> None:
@@ -218,7 +240,8 @@ def test_summary_keys() -> None:
     assert d["frames_per_message"] == {"Feedback": 3, "Status": 0}
     assert d["counter_gaps"] == {"gaps": 1, "lost": 1}
     assert list(d["messages"]) == ["Feedback"]
-    assert d["messages"]["Feedback"]["rate_hz"] == pytest.approx(2 / 0.3)
+    # Over the capture's span (0 to 0.5 s, the unknown frame's included), not Feedback's own.
+    assert d["messages"]["Feedback"]["rate_hz"] == pytest.approx(3 / 0.5)
     assert d["unknown_ids"] == {"0x7F1": 1}
     assert (d["first_timestamp"], d["last_timestamp"]) == (0.0, 0.5)
 

@@ -68,13 +68,13 @@ def wait_line(stream: object, expected: str, timeout: float = 20.0) -> str:
 
 
 def run_dump_against_sender(
-    tmp_path: Path, n: int, dump_args: list[str], interrupt: bool
+    tmp_path: Path, n: int, dump_args: list[str], interrupt: bool, log_name: str = "dump.blf"
 ) -> tuple[dict[str, Any], list[dict[str, str]], Path]:
     # A port of its own too: Linux hands a socket bound to a port the datagrams of every group
     # joined on that port, so other runs on the machine would otherwise be heard.
     group, port, env = private_udp()
     env["COLUMNS"] = "200"
-    out, log = tmp_path / "dump.csv", tmp_path / "dump.blf"
+    out, log = tmp_path / "dump.csv", tmp_path / log_name
     args = [*DRIVE, "dump", *udp_bus_args(group, port), "--json"]
     args += ["--out", str(out), "--log", str(log), *dump_args]
     dump = subprocess.Popen(
@@ -133,6 +133,16 @@ def test_dump_of_a_whole_run_has_every_feedback_period(tmp_path: Path) -> None:
     assert summary["interrupted"] is False
     with can.LogReader(str(log)) as reader:
         assert sum(1 for _ in reader) == n + n // 100
+
+
+def test_a_log_names_the_channel_it_was_captured_on(tmp_path: Path) -> None:
+    """Not python-can's default ``vcan0``: udp_multicast's frames carry no channel."""
+    n = 200
+    summary, _, log = run_dump_against_sender(tmp_path, n, ["--duration", "2"], False, "dump.log")
+    with can.LogReader(str(log)) as reader:
+        channels = Counter(m.channel for m in reader)
+    group = summary["bus"].removeprefix("udp_multicast ")
+    assert group.startswith("ff11::") and channels == {group: n + n // 100}
 
 
 def test_ctrl_c_stops_with_complete_files(tmp_path: Path) -> None:
