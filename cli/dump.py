@@ -61,7 +61,8 @@ from cli.common import (
     print_json,
     stderr,
 )
-from drive.runtime.bus import BusOpenError, open_bus, resolve_config
+from cli.runview import FramesLog
+from drive.runtime.bus import BusOpenError, Dropped, open_bus, receive, resolve_config
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 """Socket receive buffer asked for (the kernel caps it at net.core.rmem_max)."""
@@ -88,6 +89,9 @@ class CaptureResult:
         Frames received from the bus (error frames included).
     error_frames : int
         CAN error frames (logged raw, not decoded).
+    unreadable : int
+        Frames the interface could not unpack (``drive.runtime.bus.receive``): dropped,
+        neither logged nor decoded.
     interrupted : bool
         Stopped by Ctrl-C / SIGTERM rather than by the duration.
     """
@@ -95,6 +99,7 @@ class CaptureResult:
     duration_s: float
     frames: int
     error_frames: int
+    unreadable: int
     interrupted: bool
 
 
@@ -168,15 +173,14 @@ def capture(
     deadline = None if duration is None else start + duration
     next_refresh = start + REFRESH_S
     frames = 0
-    errors = 0
+    dropped = Dropped()
 
     def handle(msg: can.Message) -> None:
-        nonlocal frames, errors
+        nonlocal frames
         frames += 1
         if raw is not None:
             raw(msg)
         if msg.is_error_frame:
-            errors += 1
             return
         result = monitor.feed(msg.timestamp, msg.arbitration_id, msg.data, msg.is_extended_id)
         if on_record is not None and type(result) is Record:
@@ -194,20 +198,23 @@ def capture(
             on_refresh(now - start)
             next_refresh = now + REFRESH_S
         wait = POLL_S if deadline is None else max(0.0, min(POLL_S, deadline - now))
-        msg = bus.recv(timeout=wait)
+        msg = receive(bus, wait, dropped, error_frames=True)
         if msg is not None:
             handle(msg)
     # Whatever the bus already holds was received before the stop: keep it.
     drain_end = clock() + DRAIN_LIMIT_S
     while clock() < drain_end:
-        msg = bus.recv(timeout=0.0)
+        unreadable = dropped.unreadable
+        msg = receive(bus, 0.0, dropped, error_frames=True)
         if msg is None:
-            break
+            if dropped.unreadable == unreadable:
+                break
+            continue  # a frame was dropped: the bus may hold more
         handle(msg)
     end = clock()
     if on_refresh is not None:
         on_refresh(end - start)
-    return CaptureResult(end - start, frames, errors, interrupted)
+    return CaptureResult(end - start, frames, dropped.error_frames, dropped.unreadable, interrupted)
 
 
 class RowFile:
@@ -420,7 +427,8 @@ def _print_summary(summary: MonitorSummary, result: CaptureResult) -> None:
     typer.echo(
         f"{result.frames} frames in {result.duration_s:.2f} s: {summary.accepted} decoded,"
         f" {sum(summary.rejected.values())} rejected, {summary.ignored} filtered out,"
-        f" {sum(summary.foreign.values())} foreign, {result.error_frames} error frames"
+        f" {sum(summary.foreign.values())} foreign, {result.error_frames} error frames,"
+        f" {result.unreadable} unreadable"
     )
     for name, m in summary.messages.items():
         if not (m.frames or any(m.rejected.values())):
@@ -445,6 +453,7 @@ def _record(
     bus: can.BusABC,
     monitor: BusMonitor,
     title: str,
+    channel: str,
     rows: RowFile | None,
     log_path: Path | None,
     duration: float | None,
@@ -467,7 +476,9 @@ def _record(
 
             if log_path is not None:
                 tmp_log = stack.enter_context(atomic_path(log_path, keep_on_error=True))
-                logger = can.Logger(str(tmp_log))
+                # Every frame named with the bus's real channel (python-can's .log writer
+                # says vcan0 for a frame without one, as udp_multicast's are), all received.
+                logger = FramesLog(can.Logger(str(tmp_log)), channel, ())
                 stack.callback(logger.stop)
                 raw = logger.on_message_received
         except ValueError as exc:
@@ -563,7 +574,9 @@ def dump(
     title = f"{config['interface']} {config.get('channel')}"
     rows = RowFile(out_path, CsvLayout(monitor.messages)) if out_path is not None else None
     try:
-        result = _record(bus, monitor, title, rows, log_path, duration, live=not no_live)
+        result = _record(
+            bus, monitor, title, str(config.get("channel")), rows, log_path, duration, not no_live
+        )
     except OSError as exc:  # the disk is full, the file-size limit is reached
         where = out_path if rows is not None and rows.failed else log_path
         kept = f"; {rows.written} rows kept in {out_path}" if rows is not None else ""
@@ -627,7 +640,7 @@ def _report_dump(
             "bus": title,
             "duration_s": result.duration_s,
             "interrupted": result.interrupted,
-            "error_frames": result.error_frames,
+            "dropped": {"unreadable": result.unreadable, "error_frames": result.error_frames},
             **summary.to_dict(),
             "csv": str(out_path) if out_path is not None else None,
             "log": str(log_path) if log_path is not None else None,
