@@ -83,7 +83,22 @@ def load_command(name: str) -> Any:
     command = get_command(obj)
     command.name = name
     _plain_metavars(command)
+    _literal_brackets(command)
     return command
+
+
+def _literal_brackets(command: Any) -> None:
+    """Help shown as written: rich would read ``[axes]`` or ``[tuning]`` in a help text as
+    markup and drop it, so every square bracket of a help text is escaped for rich."""
+    from rich.markup import escape
+
+    command.help = escape(command.help) if command.help else command.help
+    command.epilog = escape(command.epilog) if command.epilog else command.epilog
+    for param in command.params:
+        if getattr(param, "help", None):
+            param.help = escape(param.help)
+    for sub in getattr(command, "commands", {}).values():
+        _literal_brackets(sub)
 
 
 def _plain_metavars(command: Any) -> None:

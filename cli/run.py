@@ -302,7 +302,8 @@ def run(
     out: Annotated[
         str | None,
         typer.Option(
-            "--out", help="Write raw frames, host trace, telemetry CSV and a plot to DIR."
+            "--out",
+            help="Write DIR/frames.log (raw frames), DIR/trace.csv (host trace) and DIR/run.png.",
         ),
     ] = None,
     json_out: JsonOut = False,

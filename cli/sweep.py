@@ -343,7 +343,8 @@ def sweep(
     controller: Annotated[
         list[str] | None,
         typer.Option(
-            "--controller", help="baseline, improved, improved_paper or both (repeatable)."
+            "--controller",
+            help="baseline, improved, baseline_paper, improved_paper or both (repeatable).",
         ),
     ] = None,
     duration: Annotated[

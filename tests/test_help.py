@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import inspect
 import json
+import re
 import subprocess
 import sys
+from collections.abc import Iterator
 from importlib import metadata
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -77,3 +81,57 @@ def test_help_shows_what_to_type_flags_bare_and_repeatable_options_per_value() -
         assert "Usage:" in out, args
         assert "<bool>" not in out and "<list[" not in out, (args, out)
     assert "<str>..." in runner.invoke(app, ["bench", "control", "-h"], terminal_width=100).output
+
+
+def _help_texts(command: Any, path: tuple[str, ...]) -> Iterator[tuple[tuple[str, ...], str]]:
+    for text in (command.help, command.epilog, *(getattr(p, "help", None) for p in command.params)):
+        if text:
+            yield path, text
+    for name, sub in getattr(command, "commands", {}).items():
+        yield from _help_texts(sub, (*path, name))
+
+
+_BRACKETED = re.compile(r"\[[^\[\]\s\\]+\]")
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_every_bracketed_word_of_a_help_text_is_shown(name: str) -> None:
+    """``[axes]``, ``[tuning]``: rich would read them as markup and drop them."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    wanted: dict[tuple[str, ...], set[str]] = {}
+    for path, text in _help_texts(load_command(name), (name,)):
+        # The source's words: a backslash rich needs before a bracket is not part of them.
+        wanted.setdefault(path, set()).update(_BRACKETED.findall(text.replace("\\[", "[")))
+    for path, words in wanted.items():
+        out = CliRunner().invoke(app, [*path, "--help"], terminal_width=200).output
+        assert "Usage:" in out, path
+        for word in words:
+            assert word in out, (path, word)
+
+
+def _option_help(command: str, option: str) -> str:
+    return next(p.help for p in load_command(command).params if option in p.opts)
+
+
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_controller_help_names_every_preset(command: str) -> None:
+    from drive.presets import PRESETS
+
+    shown = _option_help(command, "--controller")
+    assert [name for name in PRESETS if name not in shown] == []
+
+
+def test_run_out_help_names_the_files_a_run_writes(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    res = CliRunner().invoke(
+        app, ["run", "--speed", "100", "--duration", "0.01", "--out", str(tmp_path)]
+    )
+    assert res.exit_code == 0, res.output
+    written = sorted(p.name for p in tmp_path.iterdir())
+    assert written and [n for n in written if n not in _option_help("run", "--out")] == []
