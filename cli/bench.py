@@ -17,6 +17,7 @@ from cli.common import (
     fail,
     in_range_or_fail,
     motor_from_option,
+    motor_name,
     out_dir_or_fail,
     print_json,
     progress_bar,
@@ -25,7 +26,7 @@ from cli.common import (
     stderr,
     table_cell,
 )
-from cli.plots import plot_matrix, plot_paper_figures
+from cli.plots import Setting, plot_matrix, plot_paper_figures
 from drive.controller import ControllerConfig
 from drive.inputs import Range
 from drive.params import MotorParams
@@ -110,7 +111,9 @@ def control(
             progress=advance,
         )
     if plot is not None:
-        for path in plot_paper_figures(result.traces, plot):
+        where = "in process (no bus)" if in_process else "embedded virtual bus (lockstep)"
+        setting = Setting(motor_name(motor), bench.inverter.u_dc, rate, where)
+        for path in plot_paper_figures(result.traces, plot, result.metrics, scenarios, setting):
             stderr.print(f"wrote {path}")
     if json_out:
         print_json(

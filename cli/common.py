@@ -307,6 +307,11 @@ def motor_from_option(path: Path | None) -> MotorFile:
         fail(str(exc))
 
 
+def motor_name(path: Path | None) -> str:
+    """The motor as a figure's title names it: its file's name, or Table 1's."""
+    return "Table 1 motor" if path is None else f"motor {path.name}"
+
+
 def bench_motor_from_option(path: Path | None) -> MotorFile:
     """As ``motor_from_option``, but Table 1 runs on the simulated control bench's inverter,
     with its 1.5 us of dead time (``drive.params.T_DEAD_DEFAULT``), which the controller

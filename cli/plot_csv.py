@@ -16,11 +16,14 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from cli.common import NodeFilterOpt, fail, nodes_or_fail, path_option, stderr
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
 """What ``drive plot --out`` writes (matplotlib's Agg backend, by the suffix)."""
@@ -56,6 +59,7 @@ PANELS: tuple[Panel, ...] = (
 
 LABELS: dict[str, str] = {
     "speed_rpm": "speed (measured)",
+    "true_speed_rpm": "speed (true, plant)",
     "speed_ref_rpm": "speed reference",
     "torque_load": "load torque (dynamometer)",
     "tau_load_hat": "load torque (observer estimate)",
@@ -223,16 +227,25 @@ def plot_series(
 def plot_axes(
     axes_series: Axes, title: str, path: Path, panels: list[Panel] | None = None
 ) -> list[Panel]:
-    """Draw the panels (by default every panel with data on some axis) into an image, one
-    column per node, each titled with its node when the file names nodes; return them.
+    """Draw the panels of ``axes_figure`` into an image; return them."""
+    from cli.plots import save_figure
+
+    fig, panels = axes_figure(axes_series, title, panels)
+    save_figure(fig, path)
+    return panels
+
+
+def axes_figure(
+    axes_series: Axes, title: str, panels: list[Panel] | None = None
+) -> tuple[Figure, list[Panel]]:
+    """The figure of the panels (by default every panel with data on some axis), one column
+    per node, each titled with its node when the file names nodes; and the panels.
 
     References are dashed and drawn under the measured traces; each axis is labelled with
     its quantity and unit; one time axis for every column, spanning the samples drawn; the
     columns of a row share their value axis, so that axes compare at a glance.
     """
     import matplotlib.pyplot as plt
-
-    from cli.plots import save_figure
 
     if panels is None:
         panels = [p for p in PANELS if any(s in a for a in axes_series.values() for s in p.signals)]
@@ -256,8 +269,7 @@ def plot_axes(
             grid[-1, column].set_xlim(t_lo, t_hi)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    save_figure(fig, path)
-    return panels
+    return fig, panels
 
 
 def _draw_column(

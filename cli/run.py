@@ -58,6 +58,7 @@ from cli.common import (
     host_config,
     in_range_or_fail,
     interrupted,
+    motor_name,
     out_dir_or_fail,
     path_option,
     periods_or_fail,
@@ -69,13 +70,14 @@ from cli.common import (
     tuned_controller_or_fail,
     write_failed,
 )
-from cli.plots import plot_run
+from cli.plots import Setting, plot_run
 from cli.runview import FramesLog, watched
 from drive.axes import AxesSupervisor, OnFault, faulted
-from drive.controller import ControllerConfig
+from drive.controller import ControllerConfig, Scheme
 from drive.host import HostConfig, HostNode, HostReport, Refusal
 from drive.inputs import Range
 from drive.motor_file import MotorFile
+from drive.params import RPM_PER_RAD_S
 from drive.profile import Profile
 from drive.runtime.app import OnBus, build_host, run_drive
 from drive.runtime.bus import BUS_ERRORS, BusOpenError, unique_virtual_channel
@@ -390,7 +392,7 @@ def run(
     metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
     ended = outcome(ran.report, metrics)
     if out_dir is not None:
-        write_outputs(out_dir, ran.trace, f"{plan.sc.name} / {controller}")
+        write_outputs(out_dir, ran.trace, f"{plan.sc.name} / {controller}", plan)
     summary = {
         **run_summary(
             controller,
@@ -446,6 +448,25 @@ class RunPlan:
     channel: str
     """The bus's channel, as the frames log names it (embedded: the virtual bus's)."""
     quiet: bool
+    motor_name: str = "Table 1 motor"
+    """The motor as the figures name it (``motor_name``)."""
+
+    def setting(self) -> Setting:
+        """What the run's figure says about it: motor, rate and bus."""
+        if self.bus is None:
+            where = "embedded virtual bus (lockstep)"
+        else:
+            where = f"{self.bus.interface or 'python-can default'} {self.channel} (real time)"
+        u_dc = self.mf.inverter.u_dc
+        return Setting(self.motor_name, u_dc, 1.0 / self.hc.T_s, where)
+
+    def load_estimate(self, trace: Trace) -> Any:
+        """The host's load torque estimate over the run, N m, as TelemetryObserver carries it
+        (from the ESO's f_hat); None for the PI, which has none."""
+        if self.cfg.scheme is not Scheme.IMPROVED:
+            return None
+        w_m = trace["speed_rpm"] / RPM_PER_RAD_S
+        return self.mf.motor.load_torque(trace["f_hat"], w_m)
 
 
 def plan_run(
@@ -540,6 +561,7 @@ def plan_run(
         seed,
         channel_name,
         quiet,
+        motor_name(motor),
     )
 
 
@@ -734,16 +756,19 @@ def frames_log(
         write_failed(path, exc)
 
 
-def write_outputs(out_dir: Path, trace: Trace, title: str, with_log: bool = True) -> None:
-    """``trace.csv`` and ``run.png`` into ``out_dir``, each atomically, or exit 2 (``with_log``:
-    the frames log is there too, says the message)."""
+def write_outputs(
+    out_dir: Path, trace: Trace, title: str, plan: RunPlan, with_log: bool = True
+) -> None:
+    """``trace.csv`` and ``run.png`` (titled with ``plan.setting``, the load torque with the
+    host's estimate) into ``out_dir``, each atomically, or exit 2 (``with_log``: the frames
+    log is there too, says the message)."""
     path = out_dir / "trace.csv"
     try:
         write_trace_csv(trace, path)
         if len(trace) > 2:
             path = out_dir / "run.png"
             with atomic_path(path) as tmp:
-                plot_run(trace, title, tmp)
+                plot_run(trace, title, tmp, plan.setting(), plan.load_estimate(trace))
     except OSError as exc:
         write_failed(path, exc)
     log = f"{FRAMES_LOG}, " if with_log else ""
@@ -807,7 +832,15 @@ def plan_axis(
     load_source_or_fail(sc, plan.bus is not None, dyno, f"node {axis.node}: ")
     hc = replace(plan.hc, node_id=axis.node)
     return replace(
-        plan, controller=axis.controller, sc=sc, mf=mf, cfg=cfg, spec=spec, hc=hc, seed=axis.seed
+        plan,
+        controller=axis.controller,
+        sc=sc,
+        mf=mf,
+        cfg=cfg,
+        spec=spec,
+        hc=hc,
+        seed=axis.seed,
+        motor_name=motor_name(axis.motor),
     )
 
 
@@ -904,7 +937,7 @@ def axis_entry(
         except OSError as exc:
             write_failed(out_dir / f"node{node}", exc)
         title = f"node {node}: {plan.sc.name} / {plan.controller}"
-        write_outputs(out_dir / f"node{node}", ran.trace, title, with_log=False)
+        write_outputs(out_dir / f"node{node}", ran.trace, title, plan, with_log=False)
     injected = ran.injected if plan.spec.active else {}
     counts = (ran.rejected, ran.foreign)
     return {

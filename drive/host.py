@@ -656,8 +656,8 @@ class HostNode:
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:
         m = self.controller.motor
-        # The ESO's f = -(tau_load + B w) / J (eq. 4) gives a load estimate; the PI has none.
-        tau_hat = -m.J * c.f_hat - m.B * rpm_to_rad_s(c.speed_rpm) if self._is_improved else 0.0
+        # The ESO's f gives a load estimate (eq. 4); the PI has none.
+        tau_hat = m.load_torque(c.f_hat, rpm_to_rad_s(c.speed_rpm)) if self._is_improved else 0.0
         self.report.sent += 4
         return [
             self._send_speed(c.speed_rpm, c.speed_ref_rpm, c.f_hat),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 """r/min per rad/s: multiply a mechanical speed in rad/s by this to get r/min."""
@@ -73,6 +74,19 @@ class MotorParams:
     def b0(self) -> float:
         """Speed-loop input gain k_t / J, (rad/s^2)/A (eq. 4)."""
         return self.k_t / self.J
+
+    def load_torque(self, f: Any, w_m: Any) -> Any:
+        """The load torque that a speed-loop disturbance implies, N m: the ESO's
+        f = -(tau_load + B w_m) / J (eq. 4) solved for tau_load.
+
+        Parameters
+        ----------
+        f : float or numpy.ndarray
+            Speed-loop disturbance (the ESO's f_hat), rad/s^2.
+        w_m : float or numpy.ndarray
+            Mechanical speed, rad/s.
+        """
+        return -self.J * f - self.B * w_m
 
     def scaled(
         self,

@@ -28,7 +28,8 @@ class Trace:
     t : numpy.ndarray
         Sampling instants t_k, s.
     tau_load : numpy.ndarray
-        Load torque commanded to the dynamometer, N m (NaN where unknown).
+        Load torque on the shaft, N m: the dynamometer's, as the scenario commands it or as
+        the simulated plant felt it (NaN where unknown, e.g. a run on a real bench).
     signals : dict of str to numpy.ndarray
         One column per name of ``SIGNALS``: speed_rpm, speed_ref_rpm, i_d, i_q, i_q_ref, u_d,
         u_q, g_d_hat, g_q_hat, w_c0, f_hat.

@@ -174,7 +174,10 @@ def _result(nodes: StackNodes, run: DriveRun) -> BusRunResult:
     trace = host.recorder.build()
     if isinstance(ecu.bench, ProbedBench) and host.started_period >= 0:
         k = host.started_period + np.rint(trace.t / host.config.T_s).astype(int)
-        trace = replace(trace, true_speed_rpm=ecu.bench.true_speed_rpm(k))
+        # The load the plant felt: the host's trace does not know it (NaN).
+        trace = replace(
+            trace, true_speed_rpm=ecu.bench.true_speed_rpm(k), tau_load=ecu.bench.true_load(k)
+        )
     return BusRunResult(
         trace=trace,
         host=host.report,

@@ -62,12 +62,14 @@ class ProbedBench(MotorBench):
     """A bench that remembers the true shaft speed at every sample, for metrics.
 
     ``true_w_m[k]`` is the plant's speed (rad/s) when the bench was sampled at period k, as
-    the ECU samples it for Feedback k.
+    the ECU samples it for Feedback k; ``true_tau_load[k]`` the load torque (N m) the plant
+    felt over period k, whatever brought it there (a scenario's profile, a LoadCommand).
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.true_w_m: dict[int, float] = {}
+        self.true_tau_load: dict[int, float] = {}
 
     def sample(self) -> Sample:
         """As ``MotorBench.sample``, recording the true speed of this instant."""
@@ -80,6 +82,23 @@ class ProbedBench(MotorBench):
         """The recorded true speed at sample periods ``k``, r/min (NaN where not sampled)."""
         w = self.true_w_m
         return np.array([w.get(int(i), math.nan) * RPM_PER_RAD_S for i in k])
+
+    def step(
+        self, u_ab_cmd: tuple[float, float], tau_load: float, T_s: float
+    ) -> tuple[float, float]:
+        """As ``MotorBench.step``, recording the load torque of this period."""
+        self.true_tau_load[self._k] = tau_load
+        return MotorBench.step(self, u_ab_cmd, tau_load, T_s)
+
+    def step_open(self, tau_load: float, T_s: float, hold_speed: bool) -> None:
+        """As ``MotorBench.step_open``, recording the load torque of this period."""
+        self.true_tau_load[self._k] = tau_load
+        MotorBench.step_open(self, tau_load, T_s, hold_speed)
+
+    def true_load(self, k: np.ndarray) -> np.ndarray:
+        """The load torque the plant felt over periods ``k``, N m (NaN where not stepped)."""
+        tau = self.true_tau_load
+        return np.array([tau.get(int(i), math.nan) for i in k])
 
 
 def make_bench(scenario: Scenario, motor: MotorParams, bench: BenchConfig) -> ProbedBench:
