@@ -778,14 +778,20 @@ class ConformanceNode:
             if not (yield from self._enable()):
                 self._check(name, False, "could not enable", "-")
                 return
-            mark = len(self.status_log)
-            self._once = once
-            yield _Wait(lambda: self._once is None, 0.05)
+            # Two answers to one Feedback are a second master's only in time: a real-time host
+            # that missed the boundary meanwhile tries again (up to three times).
+            for _ in range(3 if once == "double" else 1):
+                before, mark = self._missed_now(), len(self.status_log)
+                self._once = once
+                yield _Wait(lambda: self._once is None, 0.05)
 
-            def tripped(mark: int = mark) -> bool:
-                return any(f is Fault.SECOND_MASTER for _, _, _, f, _ in self.status_log[mark:])
+                def tripped(mark: int = mark) -> bool:
+                    log = self.status_log[mark:]
+                    return any(f is Fault.SECOND_MASTER for _, _, _, f, _ in log)
 
-            ok = yield _Wait(tripped, self.config.settle_s)
+                ok = yield _Wait(tripped, self.config.settle_s)
+                if ok or self._missed_now() == before:
+                    break
             self._rejected_counter += once != "double"
             self._check(
                 name,
