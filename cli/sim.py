@@ -140,14 +140,19 @@ def sim(
     ] = None,
     initial_speed: Annotated[
         float,
-        typer.Option("--initial-speed", help="Speed the dynamometer holds until enabled, r/min."),
+        typer.Option(
+            "--initial-speed",
+            help="Speed the dynamometer holds until the power stage is first enabled, r/min"
+            " (then it lets go: the rotor coasts while the power stage is off).",
+        ),
     ] = 0.0,
     free_shaft: Annotated[
         bool,
         typer.Option(
             "--free-shaft",
             help="No dynamometer: with the power stage off the rotor coasts under its own"
-            " friction instead of being held at its speed (drive commission's coast-down).",
+            " friction from the start, instead of being held at --initial-speed until the"
+            " power stage is first enabled.",
         ),
     ] = False,
     node: SimNodeOpt = None,
@@ -211,6 +216,7 @@ def sim(
         "lockstep": lockstep,
         "lockstep_timeout_s": lockstep_timeout,
         "hold_speed_while_disabled": not free_shaft,
+        "hold_until_enabled": True,
     }
     axes = [sim_axis(s, initial_speed, key, timing) for s in specs]
     board = Board([a.timed for a in axes])

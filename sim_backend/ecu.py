@@ -181,6 +181,10 @@ class EcuConfig:
     hold_speed_while_disabled : bool
         With the power stage off the dynamometer holds the present speed (the angle advances
         at it) instead of applying the load torque.
+    hold_until_enabled : bool
+        With ``hold_speed_while_disabled``: the dynamometer lets go once the power stage is
+        first switched on (it held the speed a flying start begins at); from then on the rotor
+        coasts while the power stage is off (a commissioning coast-down slows down).
     """
 
     node_id: int = 1
@@ -199,6 +203,7 @@ class EcuConfig:
     encoder_max_jump: int | None = None
     encoder_jump_margin: float = 2.0
     hold_speed_while_disabled: bool = False
+    hold_until_enabled: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 15):
@@ -356,6 +361,7 @@ class EcuNode:
         self._k = 0
         self._u_dc = bench.inverter.params.u_dc
         self._tau_load = 0.0
+        self._hold_speed = config.hold_speed_while_disabled  # the dynamometer holds the shaft
         # Voltage in force over [t_k, t_(k+1)) and the answer to Feedback k received so far.
         self._u_apply: tuple[float, float] = _ZERO
         self._answer: tuple[float, float] | None = None
@@ -699,7 +705,7 @@ class EcuNode:
         if cia402.power_stage_on(self._state):
             self._last_u_applied = bench.step(self._u_apply, self._tau_load, T_s)
         else:
-            bench.step_open(self._tau_load, T_s, cfg.hold_speed_while_disabled)
+            bench.step_open(self._tau_load, T_s, self._hold_speed)
             self._last_u_applied = None
         self._k += 1
         self._answer = None
@@ -852,6 +858,8 @@ class EcuNode:
             self._fault = Fault.NONE
         if self.power_stage_on and not was_on:
             self._consecutive_missed = 0
+            if self.config.hold_until_enabled:
+                self._hold_speed = False
         elif was_on and not self.power_stage_on:
             self._u_apply = _ZERO
 

@@ -54,11 +54,10 @@ def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, 
     save_motor_file(true_file, TRUE)
     group, port, env = private_udp()
     bus = udp_bus_args(group, port)
-    # A free shaft: the coast-down runs with the power stage off.
-    sim_opts = [
-        *("--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--rate", str(RATE_HZ)),
-        "--free-shaft",
-    ]
+    # `drive sim` as a user starts it, in lockstep and without --free-shaft. Finding (issue 24,
+    # item 3): its dynamometer held the shaft whenever the power stage was off, and the
+    # coast-down stopped with "the rotor does not slow down"; it lets go at the first enable.
+    sim_opts = ["--lockstep", "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--rate", str(RATE_HZ)]
     sim = subprocess.Popen(
         [*DRIVE, "sim", *bus, "--motor", str(true_file), "--duration", "120", "--json", *sim_opts],
         cwd=ROOT,

@@ -452,6 +452,22 @@ def test_overspeed(speed_rpm: float, fault: Fault) -> None:
     assert (bench.k, bench.t) == (ecu.k, pytest.approx(ecu.t))
 
 
+def test_the_dynamometer_holds_the_speed_until_the_first_enable_then_lets_go() -> None:
+    """Finding (issue 24, item 3): `drive sim` held the shaft whenever the power stage was off,
+    so `drive commission`'s coast-down found a rotor that did not slow down."""
+    w_m = rpm_to_rad_s(300.0)
+    bench = MotorBench(TABLE_1, state=PlantState(w_m=w_m))
+    config = EcuConfig(hold_speed_while_disabled=True, hold_until_enabled=True)
+    ecu, host = started(config, bench)
+    run(ecu, host, 20)
+    assert bench.plant.state.w_m == w_m  # held while the host starts: a flying start
+    enable_lockstep(ecu, host)
+    send(ecu, host, host.control(Request.DISABLE_VOLTAGE))
+    w_off = bench.plant.state.w_m
+    run(ecu, host, 200)
+    assert 0.0 < bench.plant.state.w_m < w_off  # it coasts under its friction
+
+
 @pytest.mark.parametrize(
     ("u_dc", "fault"),
     [(350.0, Fault.UNDERVOLTAGE), (720.0, Fault.OVERVOLTAGE), (650.0, Fault.NONE)],
