@@ -6,14 +6,10 @@ With ``--bus-kwargs port=N`` each run has a port of its own; one of the two also
 background traffic from `drive sim --background`, which must change nothing either.
 
 Across processes a lockstep run is as deterministic as in one: the frames go in the order
-they were sent, and the ECU advances only on the host's answer. What the wall clock can still
-decide is the period in which the host joins. ``drive sim`` sends ``Feedback`` 0 when it
-starts; a host that is not listening yet misses it and answers the ``Feedback`` of the first
-lockstep timeout (an idle period, the rotor turning at ``--initial-speed`` and the sensor noise
-drawn) or of a later one, depending on how long each process took to start. Each period of
-delay is another run (measured with seed 0: dip 31.01 r/min joining at ``Feedback`` 0, 29.52 at
-1, 28.75 at 2). Here the host is on the bus before the ECU starts, so both runs join at
-``Feedback`` 0, and with the same seed they must be the same run exactly.
+they were sent, and the ECU advances only on the host's answer; without a host it repeats
+``Feedback`` 0 (its time standing still) until one answers, so the host joins at ``Feedback`` 0
+whenever it starts (``tests/test_lifecycle_process.py`` starts it late). Here the host is on
+the bus before the ECU starts, and with the same seed both runs must be the same run exactly.
 
 Why 1 % and not more: a udp_multicast socket holds 256 datagrams here (Linux's default
 receive buffer). While a process is descheduled the background piles up in its peer's buffer
