@@ -13,13 +13,26 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from tests.udp import DRIVE, ROOT, private_udp, requires_msgpack, udp_bus_args, wait_for
+import can
 
-pytestmark = requires_msgpack
+from can_protocol import Frame
+from drive.host import HostConfig
+from drive.params import TABLE_1, EncoderParams, InverterParams
+from drive.presets import PRESETS
+from drive.runtime.app import OnBus, build_host, run_drive
+from drive.runtime.bus import unique_virtual_channel
+from drive.runtime.runner import run_realtime
+from sim_backend.bench import MotorBench
+from sim_backend.dyno import DynoNode
+from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.scenarios import PAPER_SCENARIOS
+from tests.udp import DRIVE, ROOT, private_udp, requires_msgpack, udp_bus_args, wait_for
 
 
 def drive_run(bus: list[str], env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
@@ -68,6 +81,7 @@ def hosts_one_after_the_other(sim_args: list[str], run_args: list[str]) -> tuple
     return [json.loads(r.stdout) for r in runs], [r.returncode for r in runs], code, ecu
 
 
+@requires_msgpack
 def test_a_second_lockstep_host_finds_the_ecu_ready_after_a_clean_exit() -> None:
     """The ECU waits 2 s for an answer, the host 1 s for a Feedback: a first answer rejected
     on its alive counter made the second host give up before the ECU moved on."""
@@ -83,6 +97,7 @@ def test_a_second_lockstep_host_finds_the_ecu_ready_after_a_clean_exit() -> None
     assert ecu["fault"] == "NONE" and ecu["final_state"] == "SWITCH_ON_DISABLED"
 
 
+@requires_msgpack
 def test_a_host_leaving_a_realtime_ecu_cleanly_latches_nothing() -> None:
     """Real time at 1 kHz: a loaded machine may still end a run in WATCHDOG (late answers,
     another matter), and a fault of a run is latched; what a clean exit left was
@@ -99,6 +114,7 @@ def test_a_host_leaving_a_realtime_ecu_cleanly_latches_nothing() -> None:
         assert summaries[1]["warnings"] == []
 
 
+@requires_msgpack
 def test_drive_run_on_a_bus_with_nothing_on_it_says_no_ecu_answered() -> None:
     group, port, env = private_udp()
     res = drive_run(udp_bus_args(group, port), env, "--speed", "100", "--duration", "0.1")
@@ -112,6 +128,7 @@ def test_drive_run_on_a_bus_with_nothing_on_it_says_no_ecu_answered() -> None:
     assert "FEEDBACK_LOST" not in res.stderr + res.stdout
 
 
+@requires_msgpack
 def test_lockstep_across_processes_repeats_to_the_bit_with_the_dynamometer(
     tmp_path: Path,
 ) -> None:
@@ -143,3 +160,63 @@ def test_lockstep_across_processes_repeats_to_the_bit_with_the_dynamometer(
     for other_metrics, other_trace in others:
         assert other_metrics == metrics  # the dip and every other metric, to the last bit
         assert other_trace == trace
+
+
+class StepsRecorded:
+    """A lockstep ECU on a bus that notes the load torque of every step it takes."""
+
+    def __init__(self, ecu: EcuNode) -> None:
+        self.ecu = ecu
+        self.tau_of_step: dict[int, float] = {}  # k: the torque over [t_k, t_(k+1))
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        return self.ecu.on_frame(arbitration_id, data, now)
+
+    def tick(self, now: float) -> list[Frame]:
+        k, tau = self.ecu.k, self.ecu.tau_load
+        out = self.ecu.tick(now)
+        if self.ecu.k > k:
+            self.tau_of_step[k] = tau
+        return out
+
+
+def test_a_load_command_acts_over_the_step_of_the_feedback_it_was_computed_on() -> None:
+    """The rule of docs/protocol.md (Lockstep): `drive run --dyno` sends the LoadCommand before
+    the host's answer to the same Feedback, so a lockstep ECU on a bus steps with it over
+    [t_k, t_(k+1)), as in one process. Finding (issue 24, item 8): it went out after the
+    answer, on which the ECU had already stepped, and acted one period later."""
+    sc = replace(PAPER_SCENARIOS["load_step"], duration=0.15)
+    T_s = 1e-4
+    channel = unique_virtual_channel("load-order")
+    ecu = StepsRecorded(EcuNode(MotorBench(TABLE_1), EcuConfig(lockstep_timeout_s=1.0)))
+    bus = can.Bus(interface="virtual", channel=channel)
+    stop = threading.Event()
+    sim = threading.Thread(
+        target=run_realtime,
+        args=(bus, [ecu], 1e-2, stop.is_set),
+        kwargs={"first_frames": ecu.ecu.start(0.0), "tick_after_frame": True},
+        daemon=True,
+    )
+    host = build_host(
+        TABLE_1,
+        EncoderParams(),
+        InverterParams(),
+        PRESETS["improved"],
+        T_s,
+        sc.speed_ref_rpm.value,
+        sc.duration,
+        HostConfig(T_s=T_s, feedback_timeout_s=5.0),
+    )
+    dyno = DynoNode(sc.tau_load.value, T_s)
+    sim.start()
+    try:
+        run_drive([host], OnBus("virtual", channel), devices=[[dyno]])
+    finally:
+        stop.set()
+        sim.join(10)
+        bus.shutdown()
+    assert host.report.faults == [] and host.started_period >= 0
+    on = next(n for n in range(10**5) if sc.tau_load.value(n * T_s) != sc.tau_load.value(0.0))
+    # The host joined at Feedback 0 (repeated until answered): its periods are the ECU's.
+    k_on = host.started_period + on  # the Feedback on which the dynamometer computed it
+    assert ecu.tau_of_step[k_on] == sc.tau_load.value(on * T_s) != ecu.tau_of_step[k_on - 1]
