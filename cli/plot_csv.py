@@ -5,7 +5,9 @@ The file is one of: the CSV of ``drive dump --out`` or ``drive decode`` (``times
 ``trace.csv`` of ``drive run --out`` (``t``, then one column per signal, every row full), or a
 python-can log (``.log``, ``.asc``, ``.blf``, ...: decoded through the DBC as ``drive decode``
 does). Every panel with a signal in the file is drawn (``--signal`` chooses), references dashed
-under the measured trace; time runs from the first row and the axis spans the data drawn.
+under the measured trace; time runs from the first row and the axis spans the data drawn. A
+file of frames (a dump CSV, a log) is drawn on the ECU's own time where it holds each node's
+``Feedback`` and ``Identity`` (``EcuClock``), else on the reception timestamps.
 A file of several axes (nodes) gets one column of panels per node (``--node`` chooses), on
 one time axis.
 """
@@ -27,6 +29,9 @@ IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
 
 TIME_COLUMNS = ("timestamp", "t")
 """The time column of a dump CSV and of a run's trace, s."""
+
+_CLOCK_COLUMNS = ("message", "counter", "T_s")
+"""The cells of a dump CSV that ``EcuClock`` reads."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,13 +94,95 @@ Axes = dict[int | None, dict[str, Series]]
 """Per node (None: a file without a node column, a run's trace), the samples per signal."""
 
 
+class EcuClock:
+    """The ECU's own time of the frames of a capture, from what the protocol gives.
+
+    An ECU sends one ``Feedback`` per control period, in every state, with a 4-bit alive
+    counter, and announces its period ``T_s`` in ``Identity`` (every second). A ``Feedback``'s
+    ECU time is ``T_s`` times the periods since the node's first ``Feedback`` in the file,
+    counted from the steps of its counter modulo 16 (lost frames count as the periods they
+    were; a loss of 16 or more in a row is short by 16 periods each, which no receiver can
+    tell either); every other frame of the node belongs to the period of the latest
+    ``Feedback`` before it (the command answering it, the telemetry of that period). The
+    origin of each node is when its first ``Feedback`` was received, from the file's first
+    row, so that the axes of several nodes start together.
+
+    This is the time of the drive: in lockstep the ECU advances only with the host's answers,
+    so the reception timestamps of a lockstep capture run slower (a 0.2 s load step received
+    over 0.73 s), and in real time it is free of the reception jitter.
+
+    ``frame`` is fed every row in file order, ``note`` every sample taken from it; ``retime``
+    then puts the samples on the ECU's time.
+    """
+
+    def __init__(self) -> None:
+        self._counter: dict[int, int] = {}  # per node, the last Feedback's alive counter
+        self._period: dict[int, int] = {}  # per node, periods since its first Feedback
+        self._origin: dict[int, float] = {}  # per node, its first Feedback's row time, s
+        self._T_s: dict[int, float] = {}
+        self._samples: dict[tuple[int, str], list[int | None]] = {}
+        self.frames = False
+
+    def frame(self, node: int, message: str, counter: str, T_s: str, t: float) -> None:
+        """One row: its node, message, alive counter and ``T_s`` cells (text, empty when
+        absent), and its time from the file's first row, s."""
+        self.frames = True
+        if message == "Feedback" and counter:
+            c = int(counter)
+            last = self._counter.get(node)
+            if last is None:
+                self._period[node] = 0
+                self._origin[node] = t
+            else:
+                self._period[node] += (c - last) % 16
+            self._counter[node] = c
+        elif message == "Identity" and T_s:
+            self._T_s[node] = float(T_s)
+
+    def note(self, node: int, name: str) -> None:
+        """A sample of ``name`` taken from the row just fed."""
+        self._samples.setdefault((node, name), []).append(self._period.get(node))
+
+    def missing(self, nodes: list[int | None]) -> str | None:
+        """Why the samples of ``nodes`` cannot be put on the ECU's time, or None if they can."""
+        for node in nodes:
+            if node is None:
+                return "no node column"
+            if node not in self._origin:
+                return f"no Feedback of node {node} in the file"
+            if node not in self._T_s:
+                return f"no Identity of node {node} (its T_s) in the file"
+        return None
+
+    def retime(self, axes: Axes) -> Axes:
+        """The samples on the ECU's time (``missing`` must be None); a sample before its
+        node's first ``Feedback`` has none and is left out."""
+        out: Axes = {}
+        for node, series in axes.items():
+            assert node is not None
+            origin, T_s = self._origin[node], self._T_s[node]
+            for name, s in series.items():
+                kept = [
+                    (origin + k * T_s, v)
+                    for k, v in zip(self._samples[(node, name)], s.values, strict=True)
+                    if k is not None
+                ]
+                if kept:
+                    out.setdefault(node, {})[name] = Series(
+                        [t for t, _ in kept], [v for _, v in kept]
+                    )
+        return out
+
+
 def _add(axes: Axes, node: int | None, name: str, t: float, value: float) -> None:
     s = axes.setdefault(node, {}).setdefault(name, Series([], []))
     s.t.append(t)
     s.values.append(value)
 
 
-def read_dump_csv(path: Path, wanted: set[str], nodes: list[int] | None = None) -> Axes:
+def read_dump_csv(
+    path: Path, wanted: set[str], nodes: list[int] | None = None, clock: EcuClock | None = None
+) -> Axes:
     """The samples of the wanted signals present in a dump CSV or a run's trace, per node.
 
     Parameters
@@ -106,6 +193,8 @@ def read_dump_csv(path: Path, wanted: set[str], nodes: list[int] | None = None) 
         Signal names to read; absent columns are skipped.
     nodes : list of int, optional
         Only the rows of these nodes (axes of a shared bus); all rows by default.
+    clock : EcuClock, optional
+        Fed every row of a file of frames (a dump), to put the samples on the ECU's time.
 
     Returns
     -------
@@ -131,6 +220,11 @@ def read_dump_csv(path: Path, wanted: set[str], nodes: list[int] | None = None) 
             t_col = header.index(time_column)
             node_col = header.index("node") if "node" in header else None
             columns = [(i, name) for i, name in enumerate(header) if name in wanted]
+            frames = node_col is not None and "message" in header
+            if clock is not None and frames:
+                cells = [header.index(c) if c in header else None for c in _CLOCK_COLUMNS]
+            else:
+                clock = None
             axes: Axes = {}
             t0: float | None = None
             for line, row in enumerate(reader, start=2):
@@ -143,10 +237,19 @@ def read_dump_csv(path: Path, wanted: set[str], nodes: list[int] | None = None) 
                     node = None if node_col is None else int(row[node_col])
                     if nodes is not None and node is not None and node not in nodes:
                         continue
+                    if clock is not None:
+                        assert node is not None
+                        message, counter, T_s = (
+                            "" if c is None or c >= len(row) else row[c] for c in cells
+                        )
+                        clock.frame(node, message, counter, T_s, t - t0)
                     for i, name in columns:
                         cell = row[i] if i < len(row) else ""
                         if cell:
                             _add(axes, node, name, t - t0, float(cell))
+                            if clock is not None:
+                                assert node is not None
+                                clock.note(node, name)
                 except (ValueError, IndexError) as exc:
                     raise DumpFileError(f"{path}:{line}: not a number ({exc})") from None
     except OSError as exc:
@@ -158,9 +261,11 @@ def read_dump_csv(path: Path, wanted: set[str], nodes: list[int] | None = None) 
     return axes
 
 
-def read_log_series(path: Path, wanted: set[str], nodes: list[int] | None = None) -> Axes:
+def read_log_series(
+    path: Path, wanted: set[str], nodes: list[int] | None = None, clock: EcuClock | None = None
+) -> Axes:
     """The samples of the wanted signals in a python-can log, decoded through the DBC, per
-    node (as ``read_dump_csv``).
+    node (as ``read_dump_csv``, ``clock`` fed every frame decoded).
 
     Raises
     ------
@@ -175,19 +280,32 @@ def read_log_series(path: Path, wanted: set[str], nodes: list[int] | None = None
         for record in read_log(path, monitor_or_fail(None, nodes)):
             if t0 is None:
                 t0 = record.timestamp
+            if clock is not None:
+                T_s = record.values.get("T_s")
+                clock.frame(
+                    record.node,
+                    record.message,
+                    str(record.counter) if record.counter >= 0 else "",
+                    "" if T_s is None else str(T_s),
+                    record.timestamp - t0,
+                )
             for name, value in record.values.items():
                 if name in wanted and isinstance(value, int | float):
                     _add(axes, record.node, name, record.timestamp - t0, float(value))
+                    if clock is not None:
+                        clock.note(record.node, name)
     except LogFileError as exc:
         raise DumpFileError(str(exc)) from None
     return axes
 
 
-def read_series(path: Path, wanted: set[str], nodes: list[int] | None = None) -> Axes:
+def read_series(
+    path: Path, wanted: set[str], nodes: list[int] | None = None, clock: EcuClock | None = None
+) -> Axes:
     """A CSV (dump or trace) by its suffix ``.csv``; any other file as a python-can log."""
     if path.suffix.lower() == ".csv":
-        return read_dump_csv(path, wanted, nodes)
-    return read_log_series(path, wanted, nodes)
+        return read_dump_csv(path, wanted, nodes, clock)
+    return read_log_series(path, wanted, nodes, clock)
 
 
 def crop(series: dict[str, Series], t_from: float, t_to: float) -> dict[str, Series]:
@@ -221,7 +339,11 @@ def plot_series(
 
 
 def plot_axes(
-    axes_series: Axes, title: str, path: Path, panels: list[Panel] | None = None
+    axes_series: Axes,
+    title: str,
+    path: Path,
+    panels: list[Panel] | None = None,
+    time_label: str = "time (s)",
 ) -> list[Panel]:
     """Draw the panels (by default every panel with data on some axis) into an image, one
     column per node, each titled with its node when the file names nodes; return them.
@@ -251,7 +373,7 @@ def plot_axes(
     t_hi = max(s.t[-1] for s in every)
     for column, node in enumerate(nodes):
         _draw_column(grid[:, column], panels, axes_series[node], node)
-        grid[-1, column].set_xlabel("time (s)", fontsize=9)
+        grid[-1, column].set_xlabel(time_label, fontsize=9)
         if t_hi > t_lo:
             grid[-1, column].set_xlim(t_lo, t_hi)
     fig.suptitle(title, fontsize=11)
@@ -310,10 +432,10 @@ def plot(
         typer.Option("--signal", "-s", help="Plot only this signal (repeatable; default: all)."),
     ] = None,
     t_from: Annotated[
-        float | None, typer.Option("--from", help="Start of the time window, s from the first row.")
+        float | None, typer.Option("--from", help="Start of the time window, s on the time axis.")
     ] = None,
     t_to: Annotated[
-        float | None, typer.Option("--to", help="End of the time window, s from the first row.")
+        float | None, typer.Option("--to", help="End of the time window, s on the time axis.")
     ] = None,
     node: NodeFilterOpt = None,
 ) -> None:
@@ -336,8 +458,9 @@ def plot(
         fail(f"cannot write {target}: directory {target.parent} does not exist")
     known = {name for p in PANELS for name in p.signals}
     wanted = set(signal) if signal else known
+    clock = EcuClock()
     try:
-        axes = read_series(file, wanted, nodes)
+        axes = read_series(file, wanted, nodes, clock)
     except DumpFileError as exc:
         fail(str(exc))
     if nodes is not None and None in axes:
@@ -357,12 +480,21 @@ def plot(
     )
     if bad:
         fail(f"{file}: non-finite values in {', '.join(bad)}")
+    time_label = "time (s)"
+    if clock.frames:  # frames, not a run's trace (whose t is the run's own time already)
+        why = clock.missing(list(axes))
+        if why is None:
+            axes = clock.retime(axes)
+            time_label = "ECU time (s)"
+            stderr.print("time: the ECU's (Feedback periods x T_s of Identity)")
+        else:
+            stderr.print(f"time: as received ({why})", highlight=False, soft_wrap=True)
     axes = {n: c for n, a in axes.items() if (c := crop(a, lo, hi))}
     if not axes:
         fail(f"{file}: no sample between {lo:g} s and {hi:g} s")
     panels = panels_of(tuple(dict.fromkeys(signal))) if signal else None
     try:
-        plot_axes(axes, file.name, target, panels)
+        plot_axes(axes, file.name, target, panels, time_label)
     except OSError as exc:
         fail(f"cannot write {target}: {exc.strerror or exc}")
     stderr.print(f"wrote {target}", highlight=False, soft_wrap=True)

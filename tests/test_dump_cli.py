@@ -18,6 +18,8 @@ from can_protocol import (
     Diagnostics,
     Fault,
     Feedback,
+    Identity,
+    LoadCommand,
     State,
     Status,
     TelemetryCurrent,
@@ -30,7 +32,7 @@ from can_protocol import (
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
 from cli.dump import LiveView, capture, ecu_counts_line
 from cli.main import app
-from cli.plot_csv import PANELS, plot_dump, read_dump_csv
+from cli.plot_csv import PANELS, EcuClock, plot_dump, read_dump_csv
 from drive.runtime.bus import open_bus, unique_virtual_channel
 
 runner = CliRunner()
@@ -257,3 +259,38 @@ def test_the_live_table_fits_80_columns_with_every_value_and_its_unit() -> None:
     joined = "".join(text.split())  # a folded value is whole once the wrapping is undone
     for shown in ("speed_rpm=300.0r/min", "speed_ref_rpm=310.0r/min", "f_hat=-99.0rad/s²"):
         assert shown in joined
+
+
+def test_plot_of_a_lockstep_capture_runs_on_the_ecus_time(tmp_path: Path) -> None:
+    """A lockstep ECU received 3.65 times slower than its own time (the issue's 0.73 s for
+    a 0.2 s load step), with a Feedback lost: the step is drawn 0.2 s wide, on ECU time."""
+    T_s, stretch = 5e-4, 3.65
+    t = Transmitter(node=1)
+    mon, layout = BusMonitor(), CsvLayout()
+    path = tmp_path / "lockstep.csv"
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(layout.columns)
+        for k in range(2000):
+            ts = 1000.0 + stretch * T_s * k
+            frames = [t.encode(Feedback(0.0, 0.0, k))]
+            if k == 5:
+                frames.append(t.encode(Identity(2, 20, T_s, 0.05)))
+            if k in (600, 1000):  # the step: on at period 600, off 400 periods (0.2 s) later
+                frames.append(t.encode(LoadCommand(5.0 if k == 600 else 0.0)))
+            if k == 800:
+                continue  # a Feedback lost: its period still counts
+            for fid, data in frames:
+                rec = mon.feed(ts, fid, data)
+                assert isinstance(rec, Record)
+                w.writerow(layout.cells(rec))
+    clock = EcuClock()
+    received = read_dump_csv(path, {"torque_load"}, clock=clock)[1]["torque_load"]
+    assert received.t[1] - received.t[0] == pytest.approx(stretch * 0.2)
+    assert clock.missing([1]) is None
+    ecu = clock.retime({1: {"torque_load": received}})[1]["torque_load"]
+    assert ecu.values == [5.0, 0.0]
+    assert ecu.t[1] - ecu.t[0] == pytest.approx(0.2)
+    result = runner.invoke(app, ["plot", str(path), "-o", str(tmp_path / "p.png")])
+    assert result.exit_code == 0, result.output
+    assert "time: the ECU's" in result.stderr
