@@ -261,3 +261,16 @@ def test_an_error_frame_is_counted_and_read_past_and_only_the_own_bus_off_stops(
         receive(ErrorFrames(can.BusState.ERROR), 0.0, dropped)
     logged = receive(ErrorFrames(can.BusState.ERROR), 0.0, dropped, error_frames=True)
     assert logged is not None and logged.is_error_frame  # a logger records it and goes on
+
+
+def test_a_node_does_not_count_its_own_frames_echoed_by_udp_multicast_as_foreign() -> None:
+    """udp_multicast hands every sender its own frames back; a CAN controller does not receive
+    its own. Before, the ECU counted each of its own Feedback (one a period) as not_addressed;
+    now its not_addressed are the host's telemetry frames only (docs/json.md)."""
+    run = ["run", *RATE, "--speed", "300", "--duration", "1", "--peer-timeout", "1.0", "--json"]
+    host, sim, _ = run_with_intruder(run, lambda group, port: lambda: None)
+    assert host.returncode == 0, host.stderr
+    report = json_of(host.stdout)
+    assert report["dropped"]["own_echo"] > 0 and sim["dropped"]["own_echo"] > 0
+    assert sim["foreign"]["not_addressed"] < sim["periods"]
+    assert report["frames"]["foreign"]["not_addressed"] < report["periods"]

@@ -35,7 +35,7 @@ from drive.params import rad_s_to_rpm
 from drive.presets import PRESETS
 from drive.profile import Profile
 from drive.runtime.bus import Dropped, open_virtual_buses, receive, unique_virtual_channel
-from drive.runtime.runner import Frame, FrameMessage, Lockstep, run_realtime
+from drive.runtime.runner import Frame, Lockstep, run_realtime
 from sim_backend.bus_run import make_nodes
 from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
@@ -552,20 +552,12 @@ class BusDrive:
     def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
         """Serve until ``stop`` is set, then DISABLE_VOLTAGE and wait up to 0.5 s for it."""
         ring = self.ring
-        sent: deque[tuple[int, bytes]] = deque(maxlen=64)
 
         def monitor(msg: can.Message) -> None:
             # One clock for both directions: the loop's (a received frame's own timestamp is
-            # on the kernel's epoch clock, a sent one on the loop's). Some interfaces
-            # (udp_multicast) hand a bus's own frames back to it: such an echo of a frame
-            # just sent is not a second frame on the bus.
-            key = (msg.arbitration_id, bytes(msg.data))
-            if isinstance(msg, FrameMessage):
-                sent.append(key)
-            elif key in sent:
-                sent.remove(key)
-                return
-            ring.push(clock(), *key)
+            # on the kernel's epoch clock, a sent one on the loop's). A bus's echo of our own
+            # frames never gets here: the runner reads past it (drive.runtime.bus.receive).
+            ring.push(clock(), msg.arbitration_id, bytes(msg.data))
 
         host = self.host
         try:

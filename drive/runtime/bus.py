@@ -16,6 +16,7 @@ from __future__ import annotations
 import ipaddress
 import itertools
 import os
+from collections import Counter, deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -68,14 +69,72 @@ class Dropped:
     error_frames : int
         Error frames received. On udp_multicast and the virtual bus they are frames another
         process sent, which say nothing about this bus.
+    own_echo : int
+        This process's own frames, handed back by a bus that echoes them (udp_multicast
+        loops every datagram back to its sender): a CAN controller does not receive its own.
     """
 
     unreadable: int = 0
     error_frames: int = 0
+    own_echo: int = 0
 
     def to_dict(self) -> dict[str, int]:
         """JSON-ready counts (the ``dropped`` key of docs/json.md)."""
-        return {"unreadable": self.unreadable, "error_frames": self.error_frames}
+        return {
+            "unreadable": self.unreadable,
+            "error_frames": self.error_frames,
+            "own_echo": self.own_echo,
+        }
+
+
+ECHO_DEPTH = 1024
+"""Frames remembered as sent, for ``Echoes``: more than a loaded process sends before it reads
+its echoes back."""
+
+
+class Echoes:
+    """What this process sent on a bus that hands a sender its own frames back, to tell them
+    from other nodes' (``receive``).
+
+    udp_multicast loops each datagram back to every socket of the group, its sender's
+    included, in the order sent. A received frame equal to the oldest one sent and not yet
+    seen back is its echo; one equal to a later one means the echoes before it were lost
+    (a full socket buffer) and are forgotten. Another node's frame identical to one of ours
+    cannot be told apart on such a bus (nor do they disagree).
+    """
+
+    def __init__(self) -> None:
+        self._sent: deque[tuple[int, bool, bytes]] = deque()
+        self._pending: Counter[tuple[int, bool, bytes]] = Counter()
+
+    @staticmethod
+    def for_bus(bus: can.BusABC) -> Echoes | None:
+        """An ``Echoes`` for a bus that echoes (udp_multicast), None for any other."""
+        return Echoes() if type(bus).__name__ == "UdpMulticastBus" else None
+
+    def sent(self, msg: can.Message) -> None:
+        """A frame this process put on the bus."""
+        key = (msg.arbitration_id, msg.is_extended_id, bytes(msg.data))
+        self._sent.append(key)
+        self._pending[key] += 1
+        if len(self._sent) > ECHO_DEPTH:
+            self._forget(self._sent.popleft())
+
+    def _forget(self, key: tuple[int, bool, bytes]) -> None:
+        self._pending[key] -= 1
+        if not self._pending[key]:
+            del self._pending[key]
+
+    def is_echo(self, msg: can.Message) -> bool:
+        """Whether a received frame is the echo of one sent (then no longer remembered)."""
+        key = (msg.arbitration_id, msg.is_extended_id, bytes(msg.data))
+        if key not in self._pending:
+            return False
+        while True:
+            oldest = self._sent.popleft()
+            self._forget(oldest)
+            if oldest == key:
+                return True
 
 
 def _reports_own_controller(bus: can.BusABC) -> bool:
@@ -86,7 +145,12 @@ def _reports_own_controller(bus: can.BusABC) -> bool:
 
 
 def receive(
-    bus: can.BusABC, timeout: float, dropped: Dropped, *, error_frames: bool = False
+    bus: can.BusABC,
+    timeout: float,
+    dropped: Dropped,
+    *,
+    error_frames: bool = False,
+    echoes: Echoes | None = None,
 ) -> can.Message | None:
     """The next frame of ``bus`` within ``timeout`` seconds, what every reader of the drive
     reads with: a frame the interface cannot unpack and an error frame are counted in
@@ -102,6 +166,9 @@ def receive(
     error_frames : bool
         Return error frames too (counted all the same), and never raise ``BusOff``: a logger
         of raw frames records them, its own controller's bus-off included, and goes on.
+    echoes : Echoes or None
+        What the caller sent on a bus that echoes: its own frames coming back are counted
+        (``own_echo``) and read past.
 
     Returns
     -------
@@ -116,7 +183,12 @@ def receive(
             raise
         dropped.unreadable += 1
         return None
-    if msg is None or not msg.is_error_frame:
+    if msg is None:
+        return None
+    if not msg.is_error_frame:
+        if echoes is not None and echoes.is_echo(msg):
+            dropped.own_echo += 1
+            return None
         return msg
     dropped.error_frames += 1
     if error_frames:

@@ -32,7 +32,7 @@ from can.interfaces.virtual import VirtualBus
 
 from can_protocol.codec import Frame
 from can_protocol.dbc import EXTENDED_FLAG
-from drive.runtime.bus import Dropped, receive
+from drive.runtime.bus import Dropped, Echoes, receive
 
 
 class Node(Protocol):
@@ -472,8 +472,9 @@ def run_realtime(
     each; after 100 the schedule skips ahead by whole periods, keeping its phase). Nodes
     sharing the bus do not hear each other's frames, as on a real bus where a controller does
     not receive its own.
-    Frames are read with ``receive``: one the interface cannot unpack and an error frame are
-    counted in ``dropped`` and never handed to the nodes; only this bus's own bus-off
+    Frames are read with ``receive``: one the interface cannot unpack, an error frame, and on
+    a bus that echoes (udp_multicast) this loop's own frames coming back are counted in
+    ``dropped`` and never handed to the nodes; only this bus's own bus-off
     (``BusOff``) and python-can's errors propagate, to the caller, which decides how to stop.
 
     Parameters
@@ -516,12 +517,15 @@ def run_realtime(
     poll_until = now
     epoch_offset = time.time() - now
     counts = Dropped() if dropped is None else dropped
+    echoes = Echoes.for_bus(bus)
 
     def send(frames: list[Frame], now: float) -> None:
         nonlocal poll_until
         for frame in frames:
             msg = to_message(frame, now)
             bus.send(msg)
+            if echoes is not None:
+                echoes.sent(msg)
             if monitor is not None:
                 monitor(msg)
         if frames and await_s:
@@ -534,7 +538,7 @@ def run_realtime(
     while not stop():
         now = clock()
         wait = 0.0 if now < poll_until else min(next_tick, next_rx) - now - spin_s
-        msg = receive(bus, wait if wait > 0.0 else 0.0, counts)
+        msg = receive(bus, wait if wait > 0.0 else 0.0, counts, echoes=echoes)
         now = clock()
         if msg is not None:
             if rx_period_s is not None:
