@@ -271,6 +271,6 @@ def test_a_node_does_not_count_its_own_frames_echoed_by_udp_multicast_as_foreign
     host, sim, _ = run_with_intruder(run, lambda group, port: lambda: None)
     assert host.returncode == 0, host.stderr
     report = json_of(host.stdout)
-    assert report["dropped"]["own_echo"] > 0 and sim["dropped"]["own_echo"] > 0
     assert sim["foreign"]["not_addressed"] < sim["periods"]
     assert report["frames"]["foreign"]["not_addressed"] < report["periods"]
+    assert report["dropped"]["own_echo"] > 0 and sim["dropped"]["own_echo"] > 0
