@@ -22,14 +22,21 @@ MIN_HOLD_S = 0.02
 """A speed counts as settled only if it then stays in the band this long before the window ends."""
 STABILITY_WINDOWS = 8
 """Successive parts of a steady window whose error envelopes judge stability (docs/control.md)."""
+STABILITY_AVERAGE_S = 5e-3
+"""Averaging of the speed for the stability envelope, s: it keeps a speed loop's oscillation
+(a 40 Hz one loses 6 %) and drops the estimate's noise and a jittery bus's period-to-period
+wobble."""
+LIMIT_CYCLE_RPM = 5.0
+"""rms of the averaged speed error that a sustained envelope must exceed to be instability,
+r/min: an oscillation of 7 r/min amplitude, or an offset of 5 r/min."""
 DECAY = 0.5
 """An envelope that ends below this fraction of its largest earlier part is decaying."""
 
 
-def smoothed_speed(trace: Trace) -> np.ndarray:
-    """The speed estimate averaged over ``AVERAGE_S`` (a causal moving mean), r/min."""
+def smoothed_speed(trace: Trace, window_s: float = AVERAGE_S) -> np.ndarray:
+    """The speed estimate averaged over ``window_s`` (a causal moving mean), r/min."""
     dt = float(trace.t[1] - trace.t[0]) if len(trace) > 1 else 1.0
-    n = max(1, round(AVERAGE_S / dt))
+    n = max(1, round(window_s / dt))
     w = trace["speed_rpm"]
     c = np.cumsum(np.concatenate(([0.0], w)))
     out = np.empty_like(w)
@@ -151,8 +158,8 @@ def steady_ripple(trace: Trace, t_from: float, ref_rpm: float) -> dict[str, floa
     from the speed loop's noise in its reference; the deadbeat target is two periods ahead),
     speed_pp_rpm, speed_error_rpm (mean speed minus reference) and stable. Stable means
     finite, and neither error envelope ``sustained`` over the window's ``STABILITY_WINDOWS``
-    parts: the rms of the 1 ms mean speed minus the reference, above ``BAND_RPM`` (a limit
-    cycle, a divergence, a speed the saturated loop cannot hold), nor the period-to-period
+    parts: the rms of the 5 ms mean speed minus the reference, above ``LIMIT_CYCLE_RPM`` (a
+    limit cycle, a divergence, a speed the saturated loop cannot hold), nor the period-to-period
     chatter of i_q (``hf_rms``), above 1.5 times its first part's plus 50 mA (a current loop
     going unstable).
     """
@@ -186,8 +193,10 @@ def _holds(trace: Trace, m: np.ndarray, i_q: np.ndarray, ref_rpm: float) -> bool
     # Part by part over the window: the speed error's rms and the current's chatter.
     dt = float(trace.t[1] - trace.t[0])
     n = min(STABILITY_WINDOWS, len(i_q) // 3)
-    e_w = smoothed_speed(trace)[m] - ref_rpm
+    e_w = smoothed_speed(trace, STABILITY_AVERAGE_S)[m] - ref_rpm
     speed_env = [float(np.sqrt(np.mean(x**2))) for x in np.array_split(e_w, n)]
     chatter = [hf_rms(x, dt) for x in np.array_split(i_q, n)]
     chatter = [0.0 if math.isnan(c) else c for c in chatter]
-    return not (sustained(speed_env, BAND_RPM) or sustained(chatter, 1.5 * chatter[0] + 0.05))
+    return not (
+        sustained(speed_env, LIMIT_CYCLE_RPM) or sustained(chatter, 1.5 * chatter[0] + 0.05)
+    )

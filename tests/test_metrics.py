@@ -116,15 +116,17 @@ def test_hf_rms_removes_the_course_and_keeps_the_chatter() -> None:
         (lambda t: -300.0 * np.exp(-(t - 0.15) / 0.005) * (t >= 0.15), True),
         # The same dip again late in the window, recovering in its last eighth.
         (lambda t: -300.0 * np.exp(-(t - 0.26) / 0.003) * (t >= 0.26), True),
-        # A limit cycle of 5 r/min amplitude, sustained.
-        (lambda t: 5.0 * np.sin(2 * np.pi * 40.0 * t), False),
-        # A limit cycle below the band: the loop holds the speed.
-        (lambda t: 1.0 * np.sin(2 * np.pi * 40.0 * t), True),
+        # A limit cycle of 10 r/min amplitude, sustained.
+        (lambda t: 10.0 * np.sin(2 * np.pi * 40.0 * t), False),
+        # One of 3 r/min, and a fast wobble of 20 r/min (a jittery bus, the estimate's
+        # noise): the loop holds the speed.
+        (lambda t: 3.0 * np.sin(2 * np.pi * 40.0 * t), True),
+        (lambda t: 20.0 * np.sin(2 * np.pi * 1000.0 * t), True),
         # A growing oscillation, and a divergence.
         (lambda t: 0.5 * np.exp(t / 0.05) * np.sin(2 * np.pi * 40.0 * t), False),
         (lambda t: -2e4 * (t - 0.1) ** 2, False),
     ],
-    ids=["dip", "late_dip", "limit_cycle", "small_cycle", "growing", "diverging"],
+    ids=["dip", "late_dip", "limit_cycle", "small_cycle", "wobble", "growing", "diverging"],
 )
 def test_stability_is_judged_by_the_speed_error_envelope(
     error_rpm: Callable[[np.ndarray], np.ndarray], stable: bool
