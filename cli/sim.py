@@ -228,7 +228,8 @@ def sim(
             if lockstep:  # no deadline to meet: it waits for each answer (0 unless given)
                 spin_s = spin_s or 0.0
             else:
-                spin_s, how = spin_for(spin_s, T_s, ECU_SPIN_SHARE)
+                in_process = isinstance(bus, can.interfaces.virtual.VirtualBus)
+                spin_s, how = spin_for(spin_s, T_s, ECU_SPIN_SHARE, in_process=in_process)
                 stderr.print(f"real time: spin {spin_s * 1e6:.0f} us ({how})")
             t_0 = time.monotonic()
             try:

@@ -292,7 +292,12 @@ def _serve_bus(
         try:
             # The host takes the lowest core, an ECU simulated on this machine the highest.
             with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
-                spin_s, how = spin_for(where.spin_s, hosts[0].config.T_s, HOST_SPIN_SHARE)
+                spin_s, how = spin_for(
+                    where.spin_s,
+                    hosts[0].config.T_s,
+                    HOST_SPIN_SHARE,
+                    in_process=isinstance(bus, can.interfaces.virtual.VirtualBus),
+                )
                 say(f"real time: {', '.join(applied.values())}, spin {spin_s * 1e6:.0f} us ({how})")
                 run_realtime(
                     bus,

@@ -121,10 +121,15 @@ ECU_SPIN_SHARE = 0.5
 """An ECU's default spin is at most half its period (``default_spin_s``)."""
 
 
-def spin_for(given_s: float | None, period_s: float, share: float) -> tuple[float, str]:
+def spin_for(
+    given_s: float | None, period_s: float, share: float, *, in_process: bool = False
+) -> tuple[float, str]:
     """The spin to run with, and how it was chosen: ``given_s`` (``--spin-us``) as it is, or
-    None measured now (``wakeup_lateness_s``, ``default_spin_s``)."""
+    None measured now (``wakeup_lateness_s``, ``default_spin_s``); 0 on a bus whose peers run
+    in this process (python-can's ``virtual``), from which polling would take the GIL."""
     if given_s is not None:
         return given_s, "--spin-us"
+    if in_process:
+        return 0.0, "auto: the virtual bus's peers run in this process"
     late = wakeup_lateness_s()
     return default_spin_s(period_s, late, share), f"auto: wake-up lateness p90 {late * 1e6:.0f} us"
