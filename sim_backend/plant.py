@@ -62,7 +62,7 @@ def _wrap_2pi(x: float) -> float:
 # Largest R T / L, electromechanical w_n T (substeps_for) and electrical rotation w_e T, rad,
 # that one closed-form step takes.
 MAX_DECAY = 0.5
-MAX_COUPLING = 0.25
+MAX_COUPLING = 0.3
 MAX_ROTATION = 0.5
 
 

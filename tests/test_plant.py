@@ -280,7 +280,7 @@ def test_servo_with_its_own_inertia_matches_solve_ivp_at_any_rate(
 ) -> None:
     # The low-inertia servo shorted (0 V) while spinning: the back-EMF brakes the rotor within
     # a period at 300 Hz, so the speed is far from constant over one step. 20 periods, never
-    # resynchronised; the errors achieved are up to 1.2e-3 of the peak current.
+    # resynchronised; the errors achieved are up to 1.6e-3 of the peak current.
     t_s = 1.0 / rate
     m = _servo(SERVO_R * tau_over_t * t_s)
     w_m = w_e_t / (m.p * t_s)
