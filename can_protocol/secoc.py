@@ -31,9 +31,7 @@ The cipher is the ``cryptography`` package's; nothing here implements AES or CMA
 from __future__ import annotations
 
 import hmac
-import os
 import stat
-from pathlib import Path
 
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
@@ -60,23 +58,19 @@ class KeyFileError(ValueError):
     """A key file that cannot be used; ``str(error)`` is one line naming the file."""
 
 
-def load_key(path: Path) -> bytes:
-    """Read a 128-bit key: 32 hexadecimal digits on one line (``#`` comments allowed).
+def parse_key(text: str, mode: int, source: str) -> bytes:
+    """A 128-bit key from a key file's ``text`` and ``mode`` (``st_mode``): 32 hexadecimal
+    digits on one line (``#`` comments allowed), in a file only its owner may read or write.
 
     Raises
     ------
     KeyFileError
-        The file is missing, readable or writable by group or others, or holds no valid key.
+        The file is readable or writable by group or others, or holds no valid key.
     """
-    try:
-        mode = os.stat(path).st_mode
-        text = Path(path).read_text(encoding="ascii")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise KeyFileError(f"key file {path}: {exc}") from exc
     if mode & (stat.S_IRWXG | stat.S_IRWXO):
         raise KeyFileError(
-            f"key file {path} is accessible by group or others (mode {stat.S_IMODE(mode):04o});"
-            f" chmod 600 {path}"
+            f"key file {source} is accessible by group or others (mode {stat.S_IMODE(mode):04o});"
+            f" chmod 600 {source}"
         )
     lines = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
     lines = [ln for ln in lines if ln]
@@ -85,7 +79,7 @@ def load_key(path: Path) -> bytes:
     except ValueError:
         key = b""
     if len(key) != KEY_BYTES:
-        raise KeyFileError(f"key file {path}: expected one line of 32 hexadecimal digits")
+        raise KeyFileError(f"key file {source}: expected one line of 32 hexadecimal digits")
     return key
 
 

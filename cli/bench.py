@@ -13,6 +13,7 @@ from cli.common import (
     MAX_RUN_PERIODS,
     SEED,
     JsonOut,
+    check_output_file,
     controller_from_option,
     fail,
     in_range_or_fail,
@@ -84,6 +85,7 @@ def control(
     ] = None,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
+    out_dir_or_fail("--plot", plot)  # before the runs: a bad DIR is found in a second
     if matrix:
         run_matrix_command(matrix_motor, controller, json_out, plot)
         return
@@ -91,7 +93,6 @@ def control(
     scenarios = {sc.name: sc for sc in map(scenario_or_fail, scenario or PAPER_SCENARIOS)}
     controllers = {c: controller_from_option(c) for c in controller or PRESETS}
     in_range_or_fail("--seed", seed, SEED)
-    out_dir_or_fail("--plot", plot)
     mf = motor_from_option(motor)
     bench = BenchConfig(T_s=sample_period(rate), encoder=mf.encoder, seed=seed)
     total = len(scenarios) * len(controllers)
@@ -147,6 +148,8 @@ def run_matrix_command(
         fail(f"no motor files in {EXAMPLE_MOTORS}; give --matrix-motor FILE")
     for path in paths:
         motor_from_option(path)  # one line and exit 2 for a bad file, before anything runs
+    if plot is not None:
+        check_output_file(plot / "matrix.png", "--plot")
     controllers = {c: controller_from_option(c) for c in controller or PRESETS}
     total = len(paths) * len(RATES_HZ) * len(controllers)
     with progress_bar() as progress:

@@ -9,9 +9,9 @@ import can
 import typer
 
 from can_protocol.budget import BusBudgetError, BusTraffic, check_bus_budget
-from can_protocol.secoc import KeyFileError, load_key
+from can_protocol.secoc import KeyFileError
 from cli.common import fail, in_range_or_fail, stderr
-from drive.inputs import Range
+from drive.inputs import Range, load_key
 from drive.runtime.bus import BusOpenError, open_bus, resolve_config
 
 Interface = Annotated[

@@ -33,11 +33,13 @@ from cli.busopts import (
     open_bus_or_fail,
 )
 from cli.common import (
+    SEED,
     JsonOut,
     SeedOpt,
     atomic_write_text,
     check_output_file,
     fail,
+    in_range_or_fail,
     interrupted,
     motor_from_option,
     print_json,
@@ -53,7 +55,7 @@ from drive.commission import (
     CommissionNode,
     CommissionResult,
 )
-from drive.motor_file import format_motor_file
+from drive.motor_file import MotorFile, format_motor_file
 from drive.rules import TuningError, check_rate
 from drive.runtime.runner import run_realtime, to_message, wind_down_realtime
 from sim_backend.commission_run import commission_simulated
@@ -104,9 +106,8 @@ def _send_now(bus: can.BusABC, frames: list[tuple[int, bytes]]) -> None:
 
 
 def _run_embedded(
-    node: CommissionNode, sim_motor: Path | None, seed: int, done: Callable[[], bool]
+    node: CommissionNode, mf: MotorFile, seed: int, done: Callable[[], bool]
 ) -> None:
-    mf = motor_from_option(sim_motor)
     commission_simulated(
         node, mf, theta_m0=0.0, seed=seed, done=done, stop_grace_s=EMBEDDED_STOP_GRACE_S
     )
@@ -210,10 +211,14 @@ def commission(
         ]
     except ValueError as exc:
         fail(str(exc))
+    in_range_or_fail("--seed", seed, SEED)
     remote = bus_given(interface, channel)
     options = bus_kwargs_or_fail(bus_kwargs)
+    if options and not remote:
+        fail("--bus-kwargs are options of a bus (-i/-c); the embedded ECU has none to take them")
     if remote and sim_motor is not None:
         fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
+    sim_mf = motor_from_option(sim_motor)  # a bad file: one line before anything starts
     outs = [out] if len(nodes) == 1 else node_files(out, nodes)
     for path in outs:
         check_output_file(path)
@@ -233,7 +238,7 @@ def commission(
                 path,
                 remote,
                 (interface, channel, bitrate, fd, data_bitrate, options),
-                sim_motor,
+                sim_mf,
                 seed,
                 rate,
                 json_out,
@@ -258,7 +263,7 @@ def _commission_one(
     out: Path,
     remote: bool,
     bus_args: tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]],
-    sim_motor: Path | None,
+    sim_mf: MotorFile,
     seed: int,
     rate: float,
     json_out: bool,
@@ -292,7 +297,7 @@ def _commission_one(
                 finally:
                     bus.shutdown()
             else:
-                _run_embedded(node, sim_motor, seed, progress)
+                _run_embedded(node, sim_mf, seed, progress)
             progress()
     except KeyboardInterrupt:
         state = node.ecu_state.name if node.ecu_state is not None else "unknown"

@@ -23,7 +23,7 @@ from cli import exitcodes
 from drive.controller import ControllerConfig, resolve
 from drive.host import HostConfig
 from drive.inputs import InputFileError, Range
-from drive.motor_file import MotorFile, MotorFileError, load_motor_file
+from drive.motor_file import LIMITS_RANGES, MotorFile, MotorFileError, load_motor_file
 from drive.params import T_DEAD_DEFAULT, EncoderParams, InverterParams, MotorParams
 from drive.presets import PRESETS, preset
 from drive.rules import TuningError
@@ -255,10 +255,16 @@ def atomic_path(path: Path, keep_on_error: bool = False) -> Iterator[Path]:
     reader never sees a half-written ``path``: it sees the old file or the whole new one. If
     the block raises, the temporary file is removed and ``path`` is left as it was; with
     ``keep_on_error`` (a stream whose writer the block closes on every way out, such as the
-    frames of an interrupted run) it replaces ``path`` all the same.
+    frames of an interrupted run) it replaces ``path`` all the same. Only a regular file is
+    replaced: a device node, a pipe or a socket at ``path`` (``/dev/null``) is refused before
+    the block runs, as renaming over it would put a regular file in its place.
     """
     if not path.name or path.is_dir():  # '.', '..', '/', or a directory: nowhere to rename to
         raise IsADirectoryError(errno.EISDIR, "Is a directory", str(path))
+    if path.exists() and not path.is_file():
+        raise FileExistsError(
+            errno.EEXIST, "not a regular file (a device, pipe or socket); not replaced", str(path)
+        )
     tmp = path.with_name(f".tmp-{secrets.token_hex(4)}-{path.name}")
     try:
         yield tmp
@@ -367,14 +373,18 @@ def tuned_controller_or_fail(
     """The preset ``name`` with the bandwidth overrides, checked for the motor and the rate.
 
     ``--i-max``, or else the motor file's ``[limits] i_max``, becomes the current-vector
-    limit. Everything is
-    checked here, before a bus is opened: a rate that does not resolve the motor or a
+    limit; ``--i-max`` lies within the range of that key and not above the file's value.
+    Everything is checked here, before a bus is opened: a rate that does not resolve the motor or a
     bandwidth the rate does not support is one line and exit 2.
     """
     cfg = controller_from_option(name)
     if i_max is not None:
-        if not (math.isfinite(i_max) and i_max > 0):
-            fail(f"--i-max must be a positive number of amperes, got {i_max}")
+        in_range_or_fail("--i-max", i_max, LIMITS_RANGES["i_max"])
+        if mf.limits is not None and i_max > mf.limits.i_max:
+            fail(
+                f"--i-max {i_max:g} A exceeds the motor file's [limits] i_max"
+                f" ({mf.limits.i_max:g} A): --i-max may lower the motor's rating, not raise it"
+            )
         cfg = replace(cfg, limits=CurrentLimits(i_q_max=i_max))
     elif mf.limits is not None:
         cfg = replace(cfg, limits=CurrentLimits(i_q_max=mf.limits.i_max))
@@ -408,6 +418,8 @@ def check_output_file(path: Path, option: str = "--out") -> None:
     """Refuse, before anything starts, an output file that cannot be written (exit 2)."""
     if path.is_dir():
         fail(f"{option}: {path} is a directory")
+    if path.exists() and not path.is_file():
+        fail(f"{option}: {path} is not a regular file (a device, pipe or socket)")
     parent = path.parent
     if not parent.is_dir():
         fail(f"{option}: directory {parent} does not exist")

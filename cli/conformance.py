@@ -1,14 +1,18 @@
 """`drive conformance`: test an ECU on a bus (or the embedded simulated one) against the protocol.
 
 One line per check, PASS or FAIL with what was measured; ``--json`` prints one report object.
-Exit code 0 when every check passed, 3 when one failed, 2 for bad input. Without bus options
-the embedded simulated ECU is tested, in lockstep on a virtual bus (``--defect NAME`` builds it
-with one of the deliberate defects of ``sim_backend.defects``, to see a check catch it).
+Exit code 0 when every check passed, 3 when one failed, 2 for bad input, 130 on Ctrl-C. Without
+bus options the embedded simulated ECU is tested, in lockstep on a virtual bus (``--defect
+NAME`` builds it with one of the deliberate defects of ``sim_backend.defects``, to see a check
+catch it).
 """
 
 from __future__ import annotations
 
 import os
+import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -25,7 +29,16 @@ from cli.busopts import (
     check_budget_or_fail,
     open_bus_or_fail,
 )
-from cli.common import JsonOut, SeedOpt, fail, motor_from_option, print_json, sample_period, stderr
+from cli.common import (
+    JsonOut,
+    SeedOpt,
+    fail,
+    interrupted,
+    motor_from_option,
+    print_json,
+    sample_period,
+    stderr,
+)
 from cli.run import BUS_ERRORS, bus_error_line, sigterm_as_interrupt
 from drive.conformance import ConformanceConfig, ConformanceNode
 from drive.runtime.realtime import realtime_process
@@ -34,6 +47,17 @@ from sim_backend.bench import MotorBench
 from sim_backend.conformance_run import run_conformance
 from sim_backend.defects import DEFECTS
 from sim_backend.ecu import EcuConfig
+
+
+@contextmanager
+def ctrl_c_raises() -> Iterator[None]:
+    """Ctrl-C raises ``KeyboardInterrupt`` in the block even when the process was started with
+    SIGINT ignored (a shell's background job is): the test stops, exit 130, not 0."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _on_bus(conf: ConformanceNode, bus: can.BusABC) -> None:
@@ -96,10 +120,11 @@ def conformance(
         bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
         where = "the bus (real time)"
         try:
-            with sigterm_as_interrupt():
+            with ctrl_c_raises(), sigterm_as_interrupt():
+                stderr.print(f"testing node {node} on {where}; Ctrl-C stops")
                 _on_bus(conf, bus)
         except KeyboardInterrupt:
-            fail("interrupted; DISABLE_VOLTAGE sent")
+            interrupted("DISABLE_VOLTAGE sent")
         except BUS_ERRORS as exc:
             fail(bus_error_line(exc))
         finally:
@@ -112,7 +137,12 @@ def conformance(
         )
         cfg = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=mf.encoder.counts_per_rev)
         where = "embedded simulated ECU (lockstep)" + (f", defect {defect}" if defect else "")
-        conf = run_conformance(bench, ecu_config, cfg, defect=defect)
+        try:
+            with ctrl_c_raises(), sigterm_as_interrupt():
+                stderr.print(f"testing node {node} on {where}; Ctrl-C stops")
+                conf = run_conformance(bench, ecu_config, cfg, defect=defect)
+        except KeyboardInterrupt:
+            interrupted("the simulated ECU stopped, no verdict")
     failed = [r for r in conf.results if not r.passed]
     if json_out:
         print_json(

@@ -32,12 +32,14 @@ from cli.busopts import (
     spin_s_or_fail,
 )
 from cli.common import (
+    WALL_DURATION,
     NodeOpt,
     PeerTimeoutOpt,
     SeedOpt,
     controller_from_option,
     fail,
     host_config,
+    in_range_or_fail,
     motor_from_option,
     sample_period,
     stderr,
@@ -112,8 +114,8 @@ def dashboard(
         fail(f"--node must lie in 1..15, got {node}")
     if telemetry_decimation < 1:
         fail(f"--telemetry-decimation must be >= 1, got {telemetry_decimation}")
-    if duration is not None and not duration > 0:
-        fail(f"--duration must be positive, got {duration}")
+    if duration is not None:
+        in_range_or_fail("--duration", duration, WALL_DURATION)
     if not peer_timeout > 0:
         fail(f"--peer-timeout must be positive, got {peer_timeout}")
     if speed_limit is None:

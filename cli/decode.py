@@ -16,6 +16,7 @@ from typing import Annotated, Any
 
 import can
 import typer
+from can.io.blf import BLFParseError
 
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
 from cli.common import (
@@ -34,7 +35,7 @@ class LogFileError(ValueError):
     """The file is not a python-can log this machine can read; ``str`` is one line."""
 
 
-_CORRUPT = (ValueError, EOFError, IndexError, KeyError, TypeError, struct.error)
+_CORRUPT = (ValueError, EOFError, IndexError, KeyError, TypeError, struct.error, BLFParseError)
 """What python-can's readers raise on a file that is not what its suffix says."""
 
 
@@ -70,6 +71,20 @@ def read_log(path: Path, monitor: BusMonitor) -> Iterator[Record]:
         raise LogFileError(f"{path}: not a readable log ({' '.join(str(exc).split())})") from None
 
 
+def _why_nothing(monitor: BusMonitor) -> str:
+    """Why a log gave no row: no frame read at all, or what became of the frames read."""
+    summary = monitor.summary()
+    if summary.received == 0:
+        return "no CAN frame in it (empty, truncated, or not a log of its suffix's format)"
+    parts = {
+        "rejected by the checks": sum(summary.rejected.values()),
+        "from other devices": sum(summary.foreign.values()),
+        "left out by --message/--node": summary.ignored,
+    }
+    said = ", ".join(f"{n} {what}" for what, n in parts.items() if n)
+    return f"{summary.received} frames read: {said}"
+
+
 def monitor_or_fail(message: list[str] | None, nodes: list[int] | None) -> BusMonitor:
     """The decoder of ``--message`` and ``--node`` (repeatable), or one line and exit 2."""
     try:
@@ -95,6 +110,8 @@ def decode(
     """
     from cli.dump import RowFile
 
+    if log.is_dir():  # '' too, which typer makes '.'
+        fail(f"{log}: a directory, not a log file")
     target = path_option("--out", out) or log.with_suffix(".csv")
     if target.suffix.lower() != ".csv":
         fail(f"--out {target}: drive decode writes CSV; give a .csv file")
@@ -108,6 +125,8 @@ def decode(
         decoded = [layout.cells(record) for record in read_log(log, monitor)]
     except LogFileError as exc:
         fail(str(exc))
+    if not decoded:
+        fail(f"{log}: nothing decoded, {_why_nothing(monitor)}; no CSV written")
     rows = RowFile(target, layout)
     try:
         with rows:

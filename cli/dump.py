@@ -595,6 +595,8 @@ def _plan_dump(
         fail(f"--out {out_path}: drive dump writes CSV; give a .csv file")
     if log_path is not None:
         log_format_or_fail(log_path)
+    if out_path is not None and log_path is not None and out_path.resolve() == log_path.resolve():
+        fail(f"--out and --log are one file ({out_path}): give each its own")
     try:
         monitor = BusMonitor(messages=message or None, node=nodes)
     except ValueError as exc:

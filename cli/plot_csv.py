@@ -325,6 +325,8 @@ def plot(
     for name, value in (("--from", t_from), ("--to", t_to)):
         if value is not None and not math.isfinite(value):
             fail(f"{name} must be a finite number of seconds, got {value}")
+        if value is not None and value < 0:
+            fail(f"{name} is seconds from the first row, not negative: got {value}")
     lo = 0.0 if t_from is None else t_from
     hi = math.inf if t_to is None else t_to
     if hi <= lo:

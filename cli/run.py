@@ -493,6 +493,8 @@ def plan_run(
     if remote and background is not None:
         fail("--background simulates the embedded ECU's bus; on a bus, give it to `drive sim`")
     options = bus_kwargs_or_fail(bus_kwargs)
+    if options and not remote:
+        fail("--bus-kwargs are options of a bus (-i/-c); the embedded ECU has none to take them")
     key = key_or_fail(key_file)
     axes = axes_or_fail(
         axis,

@@ -33,6 +33,7 @@ from cli.common import (
     JsonOut,
     atomic_path,
     atomic_write_text,
+    check_output_file,
     fail,
     in_range_or_fail,
     motor_from_option,
@@ -469,6 +470,7 @@ def _plan(
     out_dir_or_fail("--plot", plot)
     if out is not None:
         out_dir_or_fail("--out", out.parent)
+        check_output_file(out)
     if not local:
         try:
             require_dask()

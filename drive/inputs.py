@@ -1,20 +1,30 @@
 """Input files read and checked in one place: UTF-8 TOML, known keys, numbers within ranges.
 
-Every input file of the program (motor files, scenario files) is TOML in UTF-8. What can be
-wrong with one (it cannot be read, it is a directory, it is binary or UTF-16, it is not TOML, a
-key is unknown or missing, a value is not a finite number or lies outside its stated range) is
-raised as an ``InputFileError`` whose message is one line naming the file, the table and the
-key; the command line turns it into exit code 2 before anything is opened or energised.
+Every input file of the program (motor, scenario, axes and tuning files, key files) is read
+here, at most ``MAX_INPUT_BYTES`` of it; the TOML ones are UTF-8. What can be wrong with one (it
+cannot be read, it is a directory or a device, it is larger than any input file, it is binary or
+UTF-16, it is not TOML or nested too deeply, a key is unknown or missing, a value is not a
+finite number or lies outside its stated range) is raised as an ``InputFileError`` whose
+message is one line naming the file, the table and the key; the command line turns it into exit
+code 2 before anything is opened or energised.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import stat
 import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from can_protocol.secoc import KeyFileError, parse_key
+
+
+MAX_INPUT_BYTES = 1 << 20
+"""The most that is read of an input file (1 MiB: the largest shipped is a few kB)."""
 
 
 class InputFileError(ValueError):
@@ -31,33 +41,82 @@ def parse_toml(text: str, source: str) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"{source}: not valid TOML ({_oneline(exc)})") from None
+    except RecursionError:
+        raise InputFileError(f"{source}: not valid TOML (nested too deeply)") from None
 
 
-def read_toml(path: Path) -> dict[str, Any]:
-    """Read a UTF-8 TOML file (a UTF-8 byte-order mark is allowed).
+def read_bytes(path: Path) -> bytes:
+    """The bytes of a regular file of at most ``MAX_INPUT_BYTES``.
 
     Raises
     ------
     InputFileError
-        One line: a directory, an unreadable file, binary or non-UTF-8 text, bad TOML.
+        One line: unreadable, a directory, a device or pipe (``/dev/zero``), or too large.
     """
-    if path.is_dir():
-        raise InputFileError(f"{path}: is a directory, not a TOML file")
     try:
-        raw = path.read_bytes()
+        with path.open("rb") as f:
+            mode = os.fstat(f.fileno()).st_mode
+            if stat.S_ISDIR(mode):
+                raise InputFileError(f"{path}: is a directory, not a file")
+            if not stat.S_ISREG(mode):
+                raise InputFileError(f"{path}: not a regular file (a device or a pipe)")
+            raw = f.read(MAX_INPUT_BYTES + 1)
+    except IsADirectoryError:
+        raise InputFileError(f"{path}: is a directory, not a file") from None
     except OSError as exc:
         raise InputFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(raw) > MAX_INPUT_BYTES:
+        raise InputFileError(f"{path}: larger than {MAX_INPUT_BYTES >> 20} MiB, not an input file")
+    return raw
+
+
+def read_text(path: Path) -> str:
+    """The UTF-8 text of a file (see ``read_bytes``; a UTF-8 byte-order mark is allowed).
+
+    Raises
+    ------
+    InputFileError
+        One line: what ``read_bytes`` refuses, binary or non-UTF-8 text.
+    """
+    raw = read_bytes(path)
     if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
         raise InputFileError(f"{path}: UTF-16 text; save the file as UTF-8")
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise InputFileError(
-            f"{path}: not UTF-8 text (byte {exc.start}); a TOML file must be UTF-8"
+            f"{path}: not UTF-8 text (byte {exc.start}); an input file must be UTF-8"
         ) from None
     if "\x00" in text:
-        raise InputFileError(f"{path}: a binary file (NUL bytes), not TOML")
-    return parse_toml(text, str(path))
+        raise InputFileError(f"{path}: a binary file (NUL bytes), not text")
+    return text
+
+
+def load_key(path: Path) -> bytes:
+    """The 128-bit key of a key file (``can_protocol.secoc.parse_key``).
+
+    Raises
+    ------
+    KeyFileError
+        One line: what ``read_text`` refuses, a file others may read, no valid key.
+    """
+    try:
+        text = read_text(path)
+        mode = path.stat().st_mode
+    except (InputFileError, OSError) as exc:
+        raise KeyFileError(f"key file {exc}") from None
+    return parse_key(text, mode, str(path))
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Read a UTF-8 TOML file (see ``read_text``).
+
+    Raises
+    ------
+    InputFileError
+        One line: what ``read_text`` refuses, bad TOML.
+    """
+    return parse_toml(read_text(path), str(path))
 
 
 def check_keys(table: Mapping[str, Any], where: str, allowed: Iterable[str]) -> None:

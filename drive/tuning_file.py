@@ -18,11 +18,11 @@ whose message is one line naming it; whether a value suits the control rate is c
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
+from drive.inputs import InputFileError, parse_toml, read_text
 from drive.tuning import Bandwidths
 
 KEYS = tuple(f.name for f in fields(Bandwidths))
@@ -52,9 +52,9 @@ def parse_tuning(text: str, source: str = "tuning file") -> Bandwidths:
         One line naming the source and the key.
     """
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise TuningFileError(f"{source}: {exc}") from exc
+        data = parse_toml(text, source)
+    except InputFileError as exc:
+        raise TuningFileError(str(exc)) from None
     table = data.get("tuning")
     if not isinstance(table, dict):
         raise TuningFileError(f"{source}: no [tuning] table")
@@ -64,9 +64,9 @@ def parse_tuning(text: str, source: str = "tuning file") -> Bandwidths:
 def load_tuning(path: Path) -> Bandwidths:
     """The ``[tuning]`` table of a file (see ``parse_tuning``)."""
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise TuningFileError(f"tuning file {path}: {exc.strerror or exc}") from exc
+        text = read_text(path)
+    except InputFileError as exc:
+        raise TuningFileError(f"tuning file {exc}") from None
     return parse_tuning(text, f"tuning file {path}")
 
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -12,6 +14,8 @@ from typer.testing import CliRunner, Result
 
 from cli.main import app
 from drive.runtime.bus import unique_virtual_channel
+
+ROOT = Path(__file__).resolve().parent.parent
 
 GOOD = """[motor]
 R = 2.857
@@ -296,3 +300,90 @@ def test_library_errors_name_no_command_line_option() -> None:
         with pytest.raises(ValueError) as info:
             call()
         assert "--" not in str(info.value), str(info.value)
+
+
+def _bad_files(where: Path) -> dict[str, str]:
+    """Inputs no command can use, by the name the table below gives them."""
+    files = {
+        "deep": "a = " + "[" * 5000 + "]" * 5000 + "\n",  # RecursionError in tomllib
+        "utf16": "[tuning]\nspeed = 200\n".encode("utf-16"),
+        "binary": bytes(range(128, 256)) * 4,
+        "blf": bytes(200),  # no BLF header
+        "empty_log": b"",
+        "garbage_log": b"this is not a candump line\n" * 3,
+        "foreign_log": b"(0.0) vcan0 123#00\n(0.1) vcan0 7FF#0011\n",
+        "trace_csv": b"t,speed_rpm\n0,1\n1,2\n",
+    }
+    out = {}
+    for name, content in files.items():
+        path = where / (name.replace("_", ".") if "_" in name else f"{name}.toml")
+        path.write_bytes(content.encode() if isinstance(content, str) else content)
+        out[name] = str(path)
+    out["blf"] = str(Path(out["blf"]).rename(where / "bad.blf"))
+    fifo = where / "fifo"
+    os.mkfifo(fifo)
+    out["fifo"] = str(fifo)
+    (where / "dir.csv").mkdir()
+    out["dir_csv"] = str(where / "dir.csv")
+    out["same_csv"] = str(where / "same.csv")
+    return out
+
+
+UDP = ["-i", "udp_multicast", "-c", "ff11::7079:dead:beef"]
+
+BAD_INPUT_TABLE: list[tuple[list[str], str]] = [
+    # input files: one reader, with a cap (drive/inputs.py)
+    (["run", "--scenario", "{deep}"], "nested too deeply"),
+    (["run", "--motor", "{deep}"], "nested too deeply"),
+    (["commission", "--sim-motor", "{deep}"], "nested too deeply"),
+    (["bench", "control", "--motor", "{deep}"], "nested too deeply"),
+    (["run", "--motor", "/dev/zero"], "not a regular file"),
+    (["run", "--key", "/dev/urandom", "--speed", "10"], "not a regular file"),
+    (["commission", "--expect-motor", "/dev/zero"], "not a regular file"),
+    (["run", "--tuning", "{utf16}"], "UTF-16"),
+    (["run", "--tuning", "{binary}"], "not UTF-8"),
+    (["run", "--tuning", "{deep}"], "nested too deeply"),
+    # logs
+    (["decode", "{blf}"], "not a readable log"),
+    (["plot", "{blf}"], "not a readable log"),
+    (["decode", ""], "a directory, not a log file"),
+    (["decode", "{empty_log}"], "nothing decoded, no CAN frame in it"),
+    (["decode", "{garbage_log}"], "not a readable log"),
+    (["decode", "{foreign_log}"], "nothing decoded, 2 frames read: 2 from other devices"),
+    # outputs: refused before anything runs, never replacing what is not a regular file
+    (["dbc", "--out", "{fifo}"], "not a regular file"),
+    (["commission", "--out", "{fifo}"], "not a regular file"),
+    (["sweep", "-s", "load_step", "-p", "L=0.5:1:2", "--out", "{dir_csv}"], "is a directory"),
+    (["bench", "control", "--matrix", "--plot", "{trace_csv}"], "not a directory"),
+    (["dump", "--out", "{same_csv}", "--log", "{same_csv}", "--duration", "1"], "one file"),
+    # options
+    (["dashboard", "--duration", "inf"], "--duration: not finite"),
+    (["run", "--i-max", "1e9"], "--i-max: must lie in 0.001..10000 A"),
+    (["run", "--motor", "examples/motors/servo_48v_7pp.toml", "--i-max", "100"], "[limits]"),
+    (["commission", "--seed", "-1"], "--seed: must be non-negative"),
+    (["plot", "{trace_csv}", "--from", "-1"], "--from is seconds from the first row"),
+    (["run", "--bus-kwargs", "port=1", "--speed", "10"], "the embedded ECU has none"),
+    (["run", *UDP, "--bus-kwargs", "bogus=1"], "takes no option 'bogus'"),
+    (["run", *UDP, "--bus-kwargs", "max_buffer=abc"], "takes no option 'max_buffer'"),
+    (["run", *UDP, "--bus-kwargs", "receive_own_messages=maybe"], "expected bool"),
+    (["run", *UDP, "--bus-kwargs", "hop_limit=999"], "must lie in 0..255"),
+    (["sim", *UDP, "--bus-kwargs", "bogus=1", "--duration", "1"], "takes no option 'bogus'"),
+]
+"""Inputs each command once took to an internal error or accepted: one line, exit 2."""
+
+
+@pytest.mark.parametrize(
+    ("args", "words"), BAD_INPUT_TABLE, ids=[" ".join(a) for a, _ in BAD_INPUT_TABLE]
+)
+def test_bad_input_is_one_line_and_exit_2(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, args: list[str], words: str
+) -> None:
+    monkeypatch.chdir(ROOT)
+    files = _bad_files(tmp_path)
+    res = CliRunner().invoke(app, [a.format(**files) if a else a for a in args])
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
+    refused(res, words)
+    if "{fifo}" in args:
+        assert stat.S_ISFIFO(os.stat(files["fifo"]).st_mode)  # still the pipe, not replaced
+    if "{same_csv}" in args:
+        assert not Path(files["same_csv"]).exists()

@@ -92,3 +92,28 @@ def test_help_lists_the_exit_codes() -> None:
         text = " ".join(res.stdout.split())
         assert "Exit codes: 0 completed with no fault; 2 bad input or cannot start" in text
         assert "130 interrupted" in text
+
+
+def test_ctrl_c_stops_conformance_with_exit_130_when_started_with_sigint_ignored() -> None:
+    """A shell starts a background job with SIGINT ignored, and Python keeps it so: conformance
+    (on a bus where no ECU answers, which it waits for) must still stop on Ctrl-C, exit 130."""
+    from tests.udp import DRIVE, private_udp, wait_for
+
+    group, _, env = private_udp()
+    proc = subprocess.Popen(
+        [*DRIVE, "conformance", "-i", "udp_multicast", "-c", group],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    assert proc.stderr is not None
+    try:
+        wait_for(proc.stderr, "Ctrl-C stops", timeout=60)
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read().decode()
+        assert proc.wait(timeout=60) == 130
+    finally:
+        proc.kill()
+        proc.wait()
+    assert rest.strip().splitlines()[-1].startswith("interrupted:"), rest

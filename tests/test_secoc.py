@@ -32,11 +32,11 @@ from can_protocol.secoc import (
     KeyFileError,
     SecOC,
     cmac,
-    load_key,
     reconstruct,
 )
 from cli.main import app
 from drive.host import Refusal
+from drive.inputs import load_key
 from drive.params import TABLE_1
 from drive.presets import PRESETS
 from sim_backend.bench import MotorBench

@@ -167,7 +167,8 @@ def test_tuning_file_and_options() -> None:
     [
         (["--bandwidth", "current=50000"], "exceeds what a 10000 Hz rate supports"),
         (["--bandwidth", "foo=3"], "unknown bandwidth"),
-        (["--i-max", "-3"], "--i-max must be a positive"),
+        (["--i-max", "-3"], "--i-max: must be positive"),
+        (["--i-max", "1e9"], "--i-max: must lie in 0.001..10000 A"),
         (["--controller", "improved_paper", "--bandwidth", "eso=300"], "rule-based presets"),
         (
             ["--motor", str(MOTORS[-1]), "--rate", "1000"],

@@ -13,9 +13,13 @@ group (``ff11::/16`` scope: never leaves the host). IPv4 groups are refused. pyt
 
 from __future__ import annotations
 
+import importlib
+import inspect
 import ipaddress
 import itertools
 import os
+import types
+import typing
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -148,6 +152,7 @@ def resolve_config(
         raise BusOpenError(
             f"cannot open CAN bus: bad python-can configuration: {err}", interface, channel
         ) from err
+    _check_kwargs(str(config["interface"]), kwargs)
     if config["interface"] == DEFAULT_INTERFACE and config.get("channel") is None:
         config["channel"] = DEFAULT_VIRTUAL_CHANNEL
     if config["interface"] == "udp_multicast":
@@ -155,6 +160,82 @@ def resolve_config(
             config["channel"] = UDP_MULTICAST_GROUP
         _check_ipv6_group(str(config["channel"]))
     return config
+
+
+STRICT_INTERFACES = ("virtual", "udp_multicast", "socketcan")
+"""Interfaces whose bus takes no keyword beyond its signature's: any other name is refused
+(other backends, e.g. pcan's ``f_clock``, read documented options from ``**kwargs``)."""
+
+KWARG_RANGES: dict[str, dict[str, tuple[int, int]]] = {
+    "udp_multicast": {"port": (1, 65535), "hop_limit": (0, 255)},
+}
+"""Keyword values a bus would fail on only once half open (an IPv6 hop limit above 255)."""
+
+_NOT_KWARGS = ("self", "channel", "args", "kwargs")
+
+
+def _check_kwargs(interface: str, kwargs: dict[str, Any]) -> None:
+    """Refuse an extra keyword (``--bus-kwargs``) the interface's bus does not take, or whose
+    value is not of the type its signature states (``receive_own_messages=maybe``)."""
+    if not kwargs or interface not in can.interfaces.BACKENDS:
+        return
+    module, name = can.interfaces.BACKENDS[interface]
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except ImportError:
+        return  # opening the bus says what is missing
+    params = {
+        p.name: p
+        for f in (cls.__init__, can.BusABC.__init__)
+        for p in inspect.signature(f, eval_str=True).parameters.values()
+        if p.name not in _NOT_KWARGS
+    }
+    for key, value in kwargs.items():
+        if key not in params:
+            if interface in STRICT_INTERFACES:
+                raise BusOpenError(
+                    f"cannot open CAN bus: interface={interface!r} takes no option {key!r}"
+                    f" (it takes: {', '.join(params)})",
+                    interface,
+                    None,
+                )
+            continue
+        kinds = _value_types(params[key].annotation)
+        if kinds and not isinstance(value, kinds) or isinstance(value, bool) and bool not in kinds:
+            wanted = " or ".join(k.__name__ for k in kinds)
+            raise BusOpenError(
+                f"cannot open CAN bus: interface={interface!r} option {key}={value!r}:"
+                f" expected {wanted}",
+                interface,
+                None,
+            )
+        lo, hi = KWARG_RANGES.get(interface, {}).get(key, (value, value))
+        if not lo <= value <= hi:
+            raise BusOpenError(
+                f"cannot open CAN bus: interface={interface!r} option {key}={value!r}:"
+                f" must lie in {lo}..{hi}",
+                interface,
+                None,
+            )
+
+
+def _value_types(annotation: Any) -> tuple[type, ...]:
+    """The plain types (bool, int, float, str) an annotation allows; () when it says nothing
+    this check can use (a sequence, a class of the backend's)."""
+    members = (
+        typing.get_args(annotation)
+        if typing.get_origin(annotation)
+        in (
+            typing.Union,
+            types.UnionType,
+        )
+        else (annotation,)
+    )
+    plain = (bool, int, float, str)
+    if not all(m in plain or m is type(None) for m in members):
+        return ()
+    kinds = tuple(m for m in members if m in plain)
+    return (*kinds, int) if float in kinds and int not in kinds else kinds
 
 
 def _check_ipv6_group(channel: str) -> None:
