@@ -105,9 +105,7 @@ def _send_now(bus: can.BusABC, frames: list[tuple[int, bytes]]) -> None:
         bus.send(to_message(frame, 0.0))
 
 
-def _run_embedded(
-    node: CommissionNode, mf: MotorFile, seed: int, done: Callable[[], bool]
-) -> None:
+def _run_embedded(node: CommissionNode, mf: MotorFile, seed: int, done: Callable[[], bool]) -> None:
     commission_simulated(
         node, mf, theta_m0=0.0, seed=seed, done=done, stop_grace_s=EMBEDDED_STOP_GRACE_S
     )

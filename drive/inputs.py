@@ -22,7 +22,6 @@ from typing import Any
 
 from can_protocol.secoc import KeyFileError, parse_key
 
-
 MAX_INPUT_BYTES = 1 << 20
 """The most that is read of an input file (1 MiB: the largest shipped is a few kB)."""
 

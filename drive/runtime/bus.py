@@ -201,7 +201,8 @@ def _check_kwargs(interface: str, kwargs: dict[str, Any]) -> None:
                 )
             continue
         kinds = _value_types(params[key].annotation)
-        if kinds and not isinstance(value, kinds) or isinstance(value, bool) and bool not in kinds:
+        wrong_bool = isinstance(value, bool) and bool not in kinds  # True is an int too
+        if kinds and (not isinstance(value, kinds) or wrong_bool):
             wanted = " or ".join(k.__name__ for k in kinds)
             raise BusOpenError(
                 f"cannot open CAN bus: interface={interface!r} option {key}={value!r}:"
