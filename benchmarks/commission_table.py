@@ -8,7 +8,7 @@ commission`` over udp_multicast (a private interface-local IPv6 group and port),
 Prints Markdown tables (errors in %, offset error in rad, the true extremes against the
 limits, wall time) and, with --json, one object per cell.
 
-    .venv/bin/python benchmarks/commission_table.py --process  # the README's tables
+    .venv/bin/python benchmarks/commission_table.py --process  # the tables of docs/running.md
     .venv/bin/python benchmarks/commission_table.py --rates 2000 --motors servo_48v_7pp
 """
 

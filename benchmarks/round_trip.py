@@ -4,7 +4,7 @@ the file found and with the true one, on the same plant (``tests/test_commission
 wiring and tolerances). Prints a Markdown table: each metric with the true file / the file
 found, and whether the round trip's check passes.
 
-    .venv/bin/python benchmarks/round_trip.py  # the README's table
+    .venv/bin/python benchmarks/round_trip.py  # the table of docs/running.md
     .venv/bin/python benchmarks/round_trip.py --cases outrunner_2kHz_0.3us
 """
 

@@ -24,6 +24,8 @@ REPO_PATH = re.compile(
     rf"(?<![\w/.-])((?:{'|'.join(TOP)})/[\w/.-]*\w\.(?:py|md|toml|dbc|png|csv))\b"
 )
 MD_LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
+DIRECTORY = re.compile(r"`((?:[\w.-]+/)+)`")
+"""A directory a document names in backticks, as `cli/web/static/`."""
 
 
 def _missing() -> list[str]:
@@ -37,6 +39,9 @@ def _missing() -> list[str]:
             if not (ROOT / path).exists() and "*" not in path:
                 out.append(f"{rel}: {path}")
         if rel.endswith(".md"):
+            for directory in DIRECTORY.findall(text):
+                if not (ROOT / directory).is_dir():
+                    out.append(f"{rel}: directory {directory}")
             for link in MD_LINK.findall(text):
                 if "://" in link:
                     continue
@@ -53,3 +58,4 @@ def test_the_check_finds_a_missing_file(tmp_path: Path) -> None:
     assert MD_NAME.findall("see the-missing-page.md, section 2") == ["the-missing-page.md"]
     assert REPO_PATH.findall("run benchmarks/plant_step.py first") == ["benchmarks/plant_step.py"]
     assert MD_LINK.findall("[x](docs/nowhere.md#top)") == ["docs/nowhere.md"]
+    assert DIRECTORY.findall("the files are in `dashboard/static/`") == ["dashboard/static/"]

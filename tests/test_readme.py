@@ -1,9 +1,11 @@
-"""Every ``drive`` line of the README's command blocks runs as written (on the embedded simulated
-ECU), with the exit code and the error line the README shows; the ones that need a real
-interface, a second process or minutes are listed, with why, in ``SKIPPED``."""
+"""Every ``drive`` line of the command blocks of the README and of the pages that hold its depth
+(``PAGES``) runs as written (on the embedded simulated ECU), with the exit code and the error
+line the page shows; the ones that need a real interface, a second process or minutes are
+listed, with why, in ``SKIPPED``. The README's speed-step figures are the true speed's."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
@@ -14,7 +16,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-README = (ROOT / "README.md").read_text(encoding="utf-8")
+PAGES = ("README.md", "docs/running.md", "docs/axes.md")
+"""The pages whose commands are run, in order: a later line may read an earlier's output."""
 
 SKIPPED: dict[str, str] = {
     "drive run -i socketcan -c can0 --rate 2000 --speed 100": "needs a 10 kHz board on can0",
@@ -29,18 +32,22 @@ SKIPPED: dict[str, str] = {
     ),
     "drive plot telemetry.csv": "plots the CSV of the dump above",
     "drive dashboard": "serves until Ctrl-C (tests/test_dashboard.py runs it with --duration)",
+    "drive run --axes examples/axes/rig.toml -i socketcan -c can0 -b 1000000 --rate 1000 --json": (
+        "needs can0"
+    ),
 }
 """README command -> why it is not run here."""
 
 
 def readme_commands() -> list[tuple[str, int, str | None]]:
-    """(command, exit code, error line) of every ``drive`` line of the README's ``` blocks.
+    """(command, exit code, error line) of every ``drive`` line of the ``` blocks of ``PAGES``.
 
     A line shown as ``$ drive ...`` followed by ``error: ...`` must exit 2 with that line last
     on stderr; any other must exit 0. ``.venv/bin/`` prefixes, ``&`` and comments are dropped.
     """
     found = []
-    for block in re.findall(r"^```[^\n]*\n(.*?)^```", README, re.S | re.M):
+    text = "\n".join((ROOT / page).read_text(encoding="utf-8") for page in PAGES)
+    for block in re.findall(r"^```[^\n]*\n(.*?)^```", text, re.S | re.M):
         lines = block.splitlines()
         for i, line in enumerate(lines):
             command = line.split(" #")[0].strip().removeprefix("$ ").removesuffix("&").strip()
@@ -63,8 +70,8 @@ def test_the_skip_list_names_readme_commands_only() -> None:
 
 @pytest.fixture(scope="module")
 def cwd(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One directory for the whole README, in order (a later line may read an earlier's
-    output), with the repository's examples where the README finds them."""
+    """One directory for every page, in order (a later line may read an earlier's output), with
+    the repository's examples where the pages find them."""
     where = tmp_path_factory.mktemp("readme")
     (where / "examples").symlink_to(ROOT / "examples")
     return where
@@ -92,3 +99,37 @@ def test_readme_command_runs_as_written(
     assert "Traceback" not in res.stderr
     if error is not None:
         assert res.stderr.splitlines()[-1] == error
+
+
+def _row(page: str, metric: str) -> list[float]:
+    """The four presets' figures of a metric row of the speed-step table of ``page``."""
+    text = (ROOT / page).read_text(encoding="utf-8")
+    line = next(ln for ln in text.splitlines() if f"| {metric} |" in ln)
+    return [float(cell) for cell in line.strip("|").split("|")[2:]]
+
+
+def test_the_speed_step_overshoot_quoted_is_the_true_speeds() -> None:
+    """The README and docs/measurements.md quote the plant's speed, not the host's estimate."""
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "bench",
+            "control",
+            "--scenario",
+            "speed_step",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    measured = json.loads(res.stdout)["scenarios"]["speed_step"]
+    presets = ["baseline", "improved", "baseline_paper", "improved_paper"]
+    true = [round(measured[c]["overshoot_true_rpm"], 2) for c in presets]
+    host = [round(measured[c]["overshoot_rpm"], 2) for c in presets]
+    assert _row("README.md", "overshoot, true speed (r/min)") == true
+    assert _row("docs/measurements.md", "overshoot, true speed (r/min)") == true
+    assert _row("docs/measurements.md", "overshoot, host estimate (r/min)") == host
