@@ -308,10 +308,13 @@ def _commission_one(
     if node.error is not None or result is None:
         fail(f"commissioning stopped: {node.error}; the power stage is off")
     comment = (
-        f"written by drive commission\npole pairs seen by the encoder: {result.p_measured:.3f}"
+        f"written by drive commission\npole pairs seen by the encoder: {result.p_measured:.3f}\n"
+        f"[limits]: what commissioning was limited to ({max_current:g} A, {max_speed:g} r/min),"
+        " not the motor's ratings: raise them to the datasheet's"
     )
+    text = format_motor_file(result.motor_file(limits), comment, dead_time_known=False)
     try:
-        atomic_write_text(out, format_motor_file(result.motor_file(), comment))
+        atomic_write_text(out, text)
     except OSError as exc:
         fail(f"--out: cannot write {out} ({exc.strerror or exc}); the power stage is off")
     elapsed = time.monotonic() - started

@@ -176,10 +176,18 @@ def _offset(value: float) -> str:
     return repr(round(value, OFFSET_DECIMALS) + 0.0)
 
 
-def format_motor_file(mf: MotorFile, comment: str = "") -> str:
+DEAD_TIME_UNKNOWN = (
+    "# t_dead: not measured (the inverter's dead time, s, from its datasheet; none is assumed"
+    " without it)\n"
+)
+"""What a motor file says in place of ``t_dead`` when the writer does not know it."""
+
+
+def format_motor_file(mf: MotorFile, comment: str = "", dead_time_known: bool = True) -> str:
     """The TOML text of a motor file, each parameter rounded to ``SIGNIFICANT_DIGITS`` and the
     encoder offset to ``OFFSET_DECIMALS`` decimals (what a reader reads, not 4.44e-16 rad or
-    349.99999999999994); formatting what ``parse_motor_file`` reads back gives the same text."""
+    349.99999999999994); formatting what ``parse_motor_file`` reads back gives the same text.
+    Without ``dead_time_known`` the file has no ``t_dead``, and a comment that says so."""
     m, e = mf.motor, mf.encoder
     head = "".join(f"# {line}\n" for line in comment.splitlines())
     if _rounded(m.L_d) == _rounded(m.L_q):  # equal as written, so one L (round trip stable)
@@ -199,7 +207,11 @@ def format_motor_file(mf: MotorFile, comment: str = "") -> str:
         f"offset = {_offset(e.offset)}     # rad, electrical angle of the encoder's zero\n"
         f"[inverter]\n"
         f"u_dc = {_rounded(mf.inverter.u_dc)}     # V, nominal DC link\n"
-        f"t_dead = {_rounded(mf.inverter.t_dead)}   # s, dead time\n"
+        + (
+            f"t_dead = {_rounded(mf.inverter.t_dead)}   # s, dead time\n"
+            if dead_time_known
+            else DEAD_TIME_UNKNOWN
+        )
         + (
             ""
             if mf.limits is None

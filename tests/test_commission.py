@@ -34,7 +34,14 @@ from drive.commission.fit import line_fit, mechanical_fit, oscillation_fit, step
 from drive.controller import DriveController
 from drive.host import HostConfig, HostNode
 from drive.motor_file import MotorFile, format_motor_file, load_motor_file, save_motor_file
-from drive.params import TABLE_1, EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
+from drive.params import (
+    TABLE_1,
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+    RatedLimits,
+    rad_s_to_rpm,
+)
 from drive.presets import PRESETS
 from drive.runtime.bus import unique_virtual_channel
 from drive.runtime.runner import Lockstep
@@ -231,6 +238,19 @@ def test_wrong_pole_pairs_stop_with_the_power_stage_off() -> None:
     assert run.node.error is not None
     assert "pole pairs, not 3" in run.node.error
     assert "4.00" in run.node.error
+    assert "the pole pairs given are likely wrong (the encoder fits 4)" in run.node.error
+    assert_power_off(run)
+
+
+def test_wrong_counts_per_turn_name_the_count_that_fits() -> None:
+    """7 pole pairs and an encoder of 16384 counts given as 8192: 3.5 pole pairs seen, so the
+    counts are what is wrong, and 16384 is what fits."""
+    true = example("servo_48v_7pp", 0.3, 16384)
+    given = CommissionConfig(pole_pairs=7, counts_per_rev=8192, limits=CommissionLimits())
+    run = commission(true, node=CommissionNode(given))
+    assert run.node.error is not None
+    assert "3.50 pole pairs, not 7" in run.node.error
+    assert "counts per turn given (8192) are likely wrong: 16384 counts a turn" in run.node.error
     assert_power_off(run)
 
 
@@ -499,6 +519,12 @@ def test_cli_embedded_writes_the_motor_file_and_the_json(tmp_path: Path) -> None
     assert summary["seen"]["i_max_a"] <= summary["limits"]["i_max_a"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["found.toml", "true.toml"]
     assert found.inverter.u_dc == pytest.approx(540.0, abs=0.1)  # the DC link from Status
+    # What commissioning was limited to, and no dead time it never measured.
+    assert found.limits == RatedLimits(i_max=3.0, speed_max_rpm=CommissionLimits().speed_max_rpm)
+    text = out.read_text()
+    assert "t_dead =" not in text and "t_dead: not measured" in text
+    refused = CliRunner().invoke(app, ["run", "--motor", str(out), "--i-max", "20"])
+    assert refused.exit_code == 2 and "[limits] i_max (3 A)" in refused.output
 
 
 def test_cli_out_is_checked_before_anything_is_energised(tmp_path: Path) -> None:

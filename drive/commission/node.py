@@ -42,7 +42,7 @@ from can_protocol import (
     VoltageCommand,
 )
 from can_protocol.values import Fault, HostState, Request, State
-from drive.commission.config import CommissionConfig
+from drive.commission.config import CommissionConfig, CommissionLimits
 from drive.commission.steps import (
     CommissionError,
     Findings,
@@ -52,7 +52,13 @@ from drive.commission.steps import (
     default_plan,
 )
 from drive.motor_file import MotorFile
-from drive.params import EncoderParams, InverterParams, MotorParams, rad_s_to_rpm
+from drive.params import (
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+    RatedLimits,
+    rad_s_to_rpm,
+)
 from drive.speed_estimator import SpeedEstimator
 from drive.supervisor import (
     Command,
@@ -132,9 +138,11 @@ class CommissionResult:
     u_dc: float = 0.0
     notes: Mapping[str, float] = field(default_factory=dict)
 
-    def motor_file(self) -> MotorFile:
-        """The motor file of docs/design.md for these values (the DC link as the ECU reported it;
-        no dead time and no ratings: commissioning does not measure them)."""
+    def motor_file(self, limits: CommissionLimits | None = None) -> MotorFile:
+        """The motor file of docs/design.md for these values (the DC link as the ECU reported
+        it; no dead time: commissioning does not measure it). ``limits``, the ones
+        commissioning ran under, become the file's ``[limits]``: a run with the file stays
+        within what was tried, until the motor's ratings replace them."""
         return MotorFile(
             MotorParams(
                 R=self.R,
@@ -147,6 +155,7 @@ class CommissionResult:
             ),
             EncoderParams(counts_per_rev=self.counts_per_rev, offset=self.encoder_offset),
             InverterParams(u_dc=self.u_dc) if self.u_dc > 0 else InverterParams(),
+            None if limits is None else RatedLimits(limits.i_max, limits.speed_max_rpm),
         )
 
     def as_dict(self) -> dict[str, float]:

@@ -510,6 +510,24 @@ def _cycloid(s: float) -> tuple[float, float]:
     return s - math.sin(TWO_PI * s) / TWO_PI, 1.0 - math.cos(TWO_PI * s)
 
 
+def _likely_wrong(p: int, counts_per_rev: int, p_measured: float, counts_per_elec: float) -> str:
+    """Which given value the rotation check contradicts, and the value that would fit: the
+    encoder's counts per turn that make ``p`` pole pairs (snapped to a power of two within 2 %,
+    as encoders are built), and first, when the encoder sees a whole number of pole pairs,
+    that number."""
+    fit = p * counts_per_elec
+    power = 2 ** round(math.log2(fit))
+    counts = power if abs(power - fit) <= 0.02 * fit else round(fit)
+    encoder = f"{counts} counts a turn would make it {p} pole pairs"
+    whole = round(p_measured)
+    if whole >= 1 and abs(p_measured - whole) <= 0.05:
+        return (
+            f"the pole pairs given are likely wrong (the encoder fits {whole}), or the"
+            f" encoder's counts per turn given ({counts_per_rev}): {encoder}"
+        )
+    return f"the encoder's counts per turn given ({counts_per_rev}) are likely wrong: {encoder}"
+
+
 class RotateStep(Step):
     """Turns the current vector slowly through a few electrical turns and aligns again.
 
@@ -590,7 +608,8 @@ class RotateStep(Step):
         if abs(p_measured - p) > 0.2:
             raise CommissionError(
                 f"{self.title}: the encoder says {p_measured:.2f} pole pairs, not {p}"
-                f" ({abs(moved):.0f} counts for {elec_turns:g} electrical turns)"
+                f" ({abs(moved):.0f} counts for {elec_turns:g} electrical turns); "
+                + _likely_wrong(p, self.cfg.counts_per_rev, p_measured, abs(moved) / elec_turns)
             )
         f.offsets.append(_offset_at(f, self.g1, self.settle.mean))
         spread = abs(wrap_angle(f.offsets[-1] - f.offsets[0]))
