@@ -26,6 +26,7 @@ from can_protocol.values import HostState, Request, State
 from cli.web.live import (
     Command,
     CommandRefused,
+    EmbeddedDrive,
     FrameRing,
     KeepAlive,
     SupervisedHost,
@@ -426,3 +427,59 @@ def test_bus_host_and_listen_only_on_a_bus() -> None:
     src = Source(listen_ring, "listen-only", None, KeepAlive())
     answer = Dashboard(src).submit({"cmd": "enable", "id": 3})
     assert answer is not None and not answer["ok"] and "listen-only" in answer["message"]
+
+
+def test_answers_are_kept_for_a_page_that_connects_later(stack: Stack) -> None:
+    src = Source(FrameRing(), "simulated", stack.node, stack.keepalive)
+    app = Dashboard(src)
+    refused = app.submit({"cmd": "speed", "value": "fast", "id": 7})
+    assert refused is not None and not refused["ok"]
+    stack.node.submit(Command("speed", 250.0, 8))
+    stack.run_for(4 * T_S)
+    sent = app._answers()  # what the stream sends the pages open now
+    assert [a["id"] for a in sent] == [8]
+    # A page that (re)loads gets them all in its hello, oldest first.
+    assert [(a["id"], a["ok"]) for a in app.hello()["answers"]] == [(7, False), (8, True)]
+    # The speed box of that page shows the reference in force.
+    assert app.streamer.status()["host"]["speed_ref_rpm"] == 250.0
+
+
+def test_hello_gives_each_signal_its_dbc_unit() -> None:
+    units = Dashboard(Source(FrameRing(), "listen-only", None, KeepAlive())).hello()["units"]
+    assert units["Status.u_dc"] == "V"
+    assert units["Feedback.i_a"] == units["Feedback.i_b"] == "A"
+    assert units["Feedback.encoder_count"] == ""  # counts: a plot of its own on the page
+    assert units["TelemetrySpeed.f_hat"] != units["TelemetryObserver.tau_load_hat"] == "N m"
+
+
+def test_embedded_drive_gives_up_time_beyond_its_lag_bound() -> None:
+    """A machine that stalls the loop: the drive catches up at most MAX_LAG_S, gives the
+    rest up (slipped), and says how fast it really ran (speed)."""
+    import threading
+
+    wall = [0.0]
+
+    def clock() -> float:
+        wall[0] += 0.003  # one reading a 2 ms slice: the machine runs the drive at 2/3
+        return wall[0]
+
+    ring = FrameRing()
+    drive = EmbeddedDrive(MF, "improved", 1.0 / 2000.0, 0, ring, KeepAlive(), 1000.0)
+    stop = threading.Event()
+    slices = [0]
+    original = drive._sample
+
+    def sample() -> None:
+        original()
+        slices[0] += 1
+        if slices[0] == 3000:
+            stop.set()
+        elif slices[0] == 1000:
+            wall[0] += 5.0  # a stall of 5 s
+
+    drive._sample = sample  # type: ignore[method-assign]
+    drive.run(stop, clock=clock)
+    stats = drive.node.stats.to_dict()
+    assert stats["lag_p99_ms"] <= 1e3 * (EmbeddedDrive.MAX_LAG_S + 0.003)
+    assert stats["slipped_s"] >= 5.0
+    assert stats["speed"] == pytest.approx(2 / 3, rel=0.02)

@@ -197,6 +197,11 @@ class LoopStats:
         Recent lags of simulated time behind the wall clock (embedded drive), s.
     late_slices : int
         Slices whose end was more than ``LATE_S`` behind the wall clock.
+    speed : float or None
+        Simulated seconds per wall-clock second over the last ``SPEED_WINDOW_S`` (embedded
+        drive): 1 is real time, less says the machine cannot simulate the drive in real time.
+    slipped_s : float
+        Simulated time given up instead of caught up (lags beyond ``MAX_LAG_S``), s.
     commands, refused : int
         Commands applied and refused.
     keepalive_stops : int
@@ -206,6 +211,8 @@ class LoopStats:
     lag_s: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
     late_slices: int = 0
     slices: int = 0
+    speed: float | None = None
+    slipped_s: float = 0.0
     commands: int = 0
     refused: int = 0
     keepalive_stops: int = 0
@@ -223,6 +230,8 @@ class LoopStats:
             "lag_p50_ms": pct(0.5),
             "lag_p99_ms": pct(0.99),
             "lag_max_ms": pct(1.0),
+            "speed": self.speed,
+            "slipped_s": self.slipped_s,
             "commands": self.commands,
             "refused": self.refused,
             "keepalive_stops": self.keepalive_stops,
@@ -403,7 +412,10 @@ class EmbeddedDrive:
     has caught up with the wall clock, then the thread sleeps until the next slice. The run
     is the same as ``drive run``'s (deterministic frames, the ECU never misses a deadline),
     only held back to real time; a slice that ends behind the wall clock by more than
-    ``LATE_S`` counts as late.
+    ``LATE_S`` counts as late. A machine too busy to simulate the drive in real time makes
+    it fall behind: up to ``MAX_LAG_S`` it catches up (runs as fast as it can), beyond that
+    it gives the time up (``LoopStats.slipped_s``) rather than race through seconds of the
+    drive in a burst; ``LoopStats.speed`` says how fast it really runs.
 
     Parameters
     ----------
@@ -430,6 +442,8 @@ class EmbeddedDrive:
     """
 
     LATE_S = 0.02
+    MAX_LAG_S = 0.1
+    SPEED_WINDOW_S = 1.0
 
     def __init__(
         self,
@@ -482,6 +496,7 @@ class EmbeddedDrive:
             sched.start([ecu.start(0.0), self.dyno.start()])
             t_0 = clock()
             target = 0.0
+            mark = (t_0, ecu.t)  # the start of the window that measures the speed
 
             def caught_up() -> bool:
                 return ecu.t >= target
@@ -490,14 +505,19 @@ class EmbeddedDrive:
                 target += self.slice_s
                 sched.run(caught_up)
                 self._sample()
-                lag = clock() - t_0 - ecu.t
+                now = clock()
+                lag = now - t_0 - ecu.t
                 stats.slices += 1
                 stats.lag_s.append(max(0.0, lag))
+                if now - mark[0] >= self.SPEED_WINDOW_S:
+                    stats.speed = (ecu.t - mark[1]) / (now - mark[0])
+                    mark = (now, ecu.t)
                 if lag > self.LATE_S:
                     stats.late_slices += 1
-                    if lag > 1.0:  # far behind (the machine stalled): do not race to catch up
+                    if lag > self.MAX_LAG_S:  # too far behind: give the time up, no burst
                         t_0 += lag
                         target = ecu.t
+                        stats.slipped_s += lag
                 elif lag < 0.0:
                     time.sleep(-lag)
             self.host.request_disable()

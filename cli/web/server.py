@@ -22,6 +22,7 @@ import json
 import secrets
 import threading
 import time
+from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -30,6 +31,7 @@ from typing import Any
 
 from aiohttp import WSMsgType, web
 
+from can_protocol.codec import DATABASE
 from can_protocol.monitor import MESSAGE_NAMES, BusMonitor, Record, signal_names
 from can_protocol.values import Fault, HostState, State
 from cli.web.live import (
@@ -60,6 +62,17 @@ SIGNALS: dict[str, list[str]] = {
     m: [s for s in signal_names(m) if s != "crc"] for m in MESSAGE_NAMES
 }
 """Every DBC signal the page can plot (the E2E CRC is noise), by message."""
+
+UNITS: dict[str, str] = {
+    f"{m}.{sig.name}": sig.unit or ""
+    for m in MESSAGE_NAMES
+    for sig in DATABASE.get_message_by_name(m).signals
+}
+"""The DBC's unit of every signal (``Message.signal``), empty where it has none (counts, enums):
+the page plots signals of one unit on one axis."""
+
+HISTORY = 50
+"""Answers kept for a page that connects later or reloads."""
 
 
 @dataclass
@@ -210,6 +223,8 @@ class Dashboard:
         self.token = token or secrets.token_urlsafe(24)
         self.streamer = Streamer(source)
         self.pages: set[web.WebSocketResponse] = set()
+        self.history: deque[dict[str, Any]] = deque(maxlen=HISTORY)
+        """The latest answers, oldest first: a page shows them again after a reload."""
         self.port = 0
         self.app = web.Application(middlewares=[self._guard])
         self.app.add_routes(
@@ -285,6 +300,8 @@ class Dashboard:
             "keepalive_period_s": KEEPALIVE_PERIOD_S,
             "keepalive_timeout_s": KEEPALIVE_TIMEOUT_S,
             "info": src.info,
+            "units": UNITS,
+            "answers": list(self.history),
         }
 
     async def _ws(self, request: web.Request) -> web.StreamResponse:
@@ -314,14 +331,19 @@ class Dashboard:
         """Queue a command for the loop; an immediate answer if it is refused already."""
         node = self.source.node
         ident = obj.get("id", 0) if isinstance(obj, dict) else 0
+        name = str(obj.get("cmd")) if isinstance(obj, dict) else "?"
         if node is None:
-            return _answer(ident, str(obj.get("cmd")), False, "listen-only: no command is sent")
+            return self._keep(_answer(ident, name, False, "listen-only: no command is sent"))
         try:
             command: Command = parse_command(obj)
         except CommandRefused as exc:
-            return _answer(ident, str(obj.get("cmd")), False, str(exc))
+            return self._keep(_answer(ident, name, False, str(exc)))
         node.submit(command)
         return None
+
+    def _keep(self, answer: dict[str, Any]) -> dict[str, Any]:
+        self.history.append(answer)
+        return answer
 
     async def _state(self, request: web.Request) -> web.StreamResponse:
         return web.json_response(self.streamer.status())
@@ -367,7 +389,7 @@ class Dashboard:
         out = []
         while node is not None and node.answers:
             a = node.answers.popleft()
-            out.append(_answer(a.ident, a.name, a.ok, a.message))
+            out.append(self._keep(_answer(a.ident, a.name, a.ok, a.message)))
         return out
 
     async def start(self, port: int = 0) -> str:

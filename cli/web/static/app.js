@@ -15,8 +15,13 @@ let dirty = true;
 let ws = null;
 let nextId = 1;
 let hello = null;
-const custom = [];
-let kpShown = false;
+const custom = [];          // keys of the DBC signals added, in order
+let units = {};             // "Message.signal" -> the DBC's unit ("" for none)
+const scales = new Map();   // canvas id -> value axis {lo, hi, manual, smallSince}
+
+const TICKS_Y = 5;          // about this many value ticks
+const SHRINK_FILL = 0.3;    // the axis shrinks when the data fill less than this of it ...
+const SHRINK_AFTER_MS = 3000; // ... for this long (hysteresis: no jumps with every frame)
 
 function store(key, points) {
   let s = series.get(key);
@@ -29,6 +34,56 @@ function store(key, points) {
   // Drop what no window shows any more, in blocks (cheaper than one shift per sample).
   const keepFrom = tLatest - MAX_WINDOW_S;
   if (s.t.length > 4096 && s.t[2048] < keepFrom) { s.t.splice(0, 2048); s.v.splice(0, 2048); }
+}
+
+// A number as a person reads it: integers whole, others to 4 significant digits, no
+// trailing zeros (66.66666666666666 -> 66.67, 17670.5 -> 17670, 0.00500 -> 0.005).
+function fmt(v, digits = 4) {
+  if (v == null) return "-";
+  if (typeof v !== "number") return String(v);
+  if (!isFinite(v) || Number.isInteger(v)) return String(v);
+  return String(Number(v.toPrecision(digits)));
+}
+
+// Ticks at 1, 2 or 5 times a power of ten, at most about maxTicks of them within [lo, hi]:
+// {step, ticks, labels}, every label with the step's decimals and no more.
+function niceTicks(lo, hi, maxTicks) {
+  if (!(isFinite(lo) && isFinite(hi)) || !(hi > lo)) return {step: NaN, ticks: [], labels: []};
+  const raw = (hi - lo) / Math.max(1, maxTicks);
+  const mag = Math.pow(10, Math.floor(Math.log10(raw)));
+  const step = [1, 2, 5, 10].map((m) => m * mag).find((v) => v >= raw * (1 - 1e-9));
+  const decimals = Math.max(0, -Math.floor(Math.log10(step) + 1e-9));
+  const ticks = [], labels = [];
+  for (let k = Math.ceil(lo / step - 1e-9); k * step <= hi + step * 1e-9; k++) {
+    const v = Number((k * step).toFixed(decimals));
+    ticks.push(v);
+    labels.push((v === 0 ? 0 : v).toFixed(decimals));  // never "-0"
+  }
+  return {step, ticks, labels};
+}
+
+// The value axis of one plot for the data's [lo, hi] at nowMs: grows at once when a trace
+// leaves it, shrinks only after the traces have filled less than SHRINK_FILL of it for
+// SHRINK_AFTER_MS, ends on ticks (1-2-5), and stays as the user zoomed it (manual).
+function nextScale(sc, lo, hi, nowMs) {
+  if (sc.manual || !(isFinite(lo) && isFinite(hi))) return sc;
+  if (hi - lo < 1e-9 * Math.max(1, Math.abs(lo))) {  // a constant: a span around it
+    const d = Math.abs(lo) > 1e-6 ? 0.05 * Math.abs(lo) : 1;
+    lo -= d; hi += d;
+  }
+  const has = sc.hi > sc.lo;
+  if (has && lo >= sc.lo && hi <= sc.hi) {
+    if ((hi - lo) >= SHRINK_FILL * (sc.hi - sc.lo)) return {...sc, smallSince: null};
+    if (sc.smallSince == null) return {...sc, smallSince: nowMs};
+    if (nowMs - sc.smallSince < SHRINK_AFTER_MS) return sc;
+  }
+  const margin = 0.1 * (hi - lo);
+  // The margin does not cross zero: a rate or a count that is never negative starts at 0.
+  const a = lo >= 0 ? Math.max(0, lo - margin) : lo - margin;
+  const b = hi <= 0 ? Math.min(0, hi + margin) : hi + margin;
+  const {step} = niceTicks(a, b, TICKS_Y);
+  return {lo: Math.floor(a / step + 1e-9) * step, hi: Math.ceil(b / step - 1e-9) * step,
+          manual: false, smallSince: null};
 }
 
 function setBadge(id, text, kind) {
@@ -55,16 +110,25 @@ function onData(msg) {
   setBadge("host-state", host ? host.host_state : msg.heartbeat_state,
            (host ? host.host_state : msg.heartbeat_state) === "RUNNING" ? "ok" : "off");
   busTable(msg);
-  if (host && !kpShown) {  // the inputs start from what is in force
-    if (host.speed_kp != null) document.getElementById("in-kp").value = host.speed_kp;
-    if (host.preset) document.getElementById("in-preset").value = host.preset;
-    kpShown = true;
+  if (host) {  // the inputs show what is in force in the drive
+    showDrive("in-speed", host.speed_ref_rpm);
+    showDrive("in-load", host.tau_load);
+    showDrive("in-kp", host.speed_kp);
+    showDrive("in-preset", host.preset || null);
   }
   document.getElementById("updates").textContent = String(updates);
   document.getElementById("t-latest").textContent = tLatest.toFixed(3);
   const sp = series.get("TelemetrySpeed.speed_rpm");
   if (sp && sp.v.length) document.getElementById("speed-value").textContent = sp.v[sp.v.length - 1].toFixed(1);
   dirty = true;
+}
+
+// An input shows the drive's value whenever that changes (not while the user types in it).
+function showDrive(id, value) {
+  const el = document.getElementById(id);
+  if (value == null || document.activeElement === el) return;
+  const shown = typeof value === "number" ? fmt(value) : String(value);
+  if (el.dataset.drive !== shown) { el.value = shown; el.dataset.drive = shown; }
 }
 
 function busTable(msg) {
@@ -80,22 +144,51 @@ function busTable(msg) {
   if (msg.host) {
     const l = msg.host.loop || {};
     rows.push(["controller", msg.host.preset], ["speed kp (1/s)", msg.host.speed_kp],
-              ["speed setpoint (r/min)", msg.host.speed_ref_rpm], ["load (N m)", msg.host.tau_load],
-              ["loop lag p99 (ms)", l.lag_p99_ms == null ? null : l.lag_p99_ms.toFixed(2)],
-              ["late slices", l.late_slices], ["keep-alive stops", l.keepalive_stops],
-              ["host fault", msg.host.host_fault]);
+              ["speed setpoint (r/min)", msg.host.speed_ref_rpm], ["load (N m)", msg.host.tau_load]);
+    if (l.speed != null) {  // the simulated drive paced to the wall clock
+      rows.push(["sim speed (x real time)", l.speed.toFixed(2)],
+                ["behind, p99 (ms)", l.lag_p99_ms == null ? null : l.lag_p99_ms.toFixed(0)],
+                ["slipped (s)", l.slipped_s.toFixed(1)]);
+    }
+    rows.push(["keep-alive stops", l.keepalive_stops], ["host fault", msg.host.host_fault]);
   }
   const table = document.getElementById("bus-table");
   table.replaceChildren(...rows.map(([k, v]) => {
     const tr = document.createElement("tr");
     const a = document.createElement("td"); a.textContent = k;
-    const c = document.createElement("td"); c.className = "num"; c.textContent = v == null ? "-" : String(v);
+    const c = document.createElement("td"); c.className = "num"; c.textContent = fmt(v);
     tr.append(a, c); return tr;
   }));
 }
 
+// The legend above a plot, in HTML: never over a trace, wrapped, never cut off.
+function legend(canvas, lines, values, zoomed) {
+  let div = canvas.previousElementSibling;
+  if (!div || !div.classList.contains("legend")) {
+    div = document.createElement("div"); div.className = "legend";
+    canvas.before(div);
+  }
+  const sig = lines.map((l) => l.label).join("\n");
+  if (div.dataset.sig !== sig) {
+    div.replaceChildren(...lines.map((line) => {
+      const item = document.createElement("span");
+      const sw = document.createElement("span"); sw.className = "swatch"; sw.style.background = line.color;
+      const val = document.createElement("span"); val.className = "value";
+      item.append(sw, line.label + " ", val);
+      return item;
+    }));
+    const z = document.createElement("span"); z.className = "zoomed"; div.append(z);
+    div.dataset.sig = sig;
+  }
+  lines.forEach((_, n) => { div.children[n].lastChild.textContent = values[n]; });
+  div.lastChild.textContent = zoomed ? "zoomed: double-click for automatic" : "";
+}
+
 function draw(canvasId, lines) {
   const canvas = document.getElementById(canvasId);
+  if (!canvas) return;
+  if (!canvas.dataset.wired) wireZoom(canvas);
+  lines = lines.map((line, n) => ({...line, color: line.color || COLORS[n % COLORS.length]}));
   const dpr = window.devicePixelRatio || 1;
   const w = canvas.clientWidth, h = canvas.clientHeight;
   if (canvas.width !== Math.round(w * dpr)) { canvas.width = Math.round(w * dpr); canvas.height = Math.round(h * dpr); }
@@ -106,7 +199,7 @@ function draw(canvasId, lines) {
   let lo = Infinity, hi = -Infinity;
   const visible = lines.map((line) => {
     const s = series.get(line.key);
-    if (!s) return null;
+    if (!s || !s.t.length) return null;
     let i = s.t.length - 1;
     while (i > 0 && s.t[i] > t1) i--;
     let j = i;
@@ -114,41 +207,64 @@ function draw(canvasId, lines) {
     for (let k = j; k <= i; k++) { const v = s.v[k]; if (v < lo) lo = v; if (v > hi) hi = v; }
     return {s, j, i};
   });
-  if (!isFinite(lo)) { lo = -1; hi = 1; }
-  if (hi - lo < 1e-9) { lo -= 1; hi += 1; }
-  const pad = 0.08 * (hi - lo); lo -= pad; hi += pad;
-  const L = 56, R = 8, T = 6, B = 18;
+  let sc = scales.get(canvasId) || {lo: NaN, hi: NaN, manual: false, smallSince: null};
+  if (!paused) sc = nextScale(sc, lo, hi, performance.now());
+  if (!(sc.hi > sc.lo)) sc = {...sc, lo: -1, hi: 1};
+  scales.set(canvasId, sc);
+  const yt = niceTicks(sc.lo, sc.hi, TICKS_Y);
+  g.font = "11px sans-serif";
+  const L = 8 + Math.max(24, ...yt.labels.map((s) => g.measureText(s).width)), R = 8, T = 6, B = 18;
   const x = (t) => L + (t - t0) / windowS * (w - L - R);
-  const y = (v) => T + (hi - v) / (hi - lo) * (h - T - B);
-  g.strokeStyle = "#e3e5e8"; g.fillStyle = "#667"; g.font = "11px sans-serif"; g.lineWidth = 1;
-  for (let k = 0; k <= 4; k++) {
-    const v = lo + (hi - lo) * k / 4, yy = y(v);
+  const y = (v) => T + (sc.hi - v) / (sc.hi - sc.lo) * (h - T - B);
+  g.strokeStyle = "#e3e5e8"; g.fillStyle = "#667"; g.lineWidth = 1;
+  g.textAlign = "right";
+  yt.ticks.forEach((v, k) => {
+    const yy = Math.round(y(v)) + 0.5;
     g.beginPath(); g.moveTo(L, yy); g.lineTo(w - R, yy); g.stroke();
-    g.fillText(v.toPrecision(4), 2, yy + 4);
-  }
-  for (let k = 0; k <= 5; k++) {
-    const t = t0 + windowS * k / 5, xx = x(t);
+    g.fillText(yt.labels[k], L - 4, Math.min(h - B, Math.max(T + 8, yy + 4)));
+  });
+  const xt = niceTicks(t0, t1, Math.max(2, Math.floor((w - L - R) / 90)));
+  xt.ticks.forEach((t, k) => {
+    const xx = Math.round(x(t)) + 0.5, tw = g.measureText(xt.labels[k]).width;
     g.beginPath(); g.moveTo(xx, T); g.lineTo(xx, h - B); g.stroke();
-    g.fillText(t.toFixed(2), xx - 14, h - 4);
-  }
-  let lx = L + 6;
+    g.textAlign = "left";  // within the canvas at either end: never clipped
+    g.fillText(xt.labels[k], Math.min(w - tw - 1, Math.max(0, xx - tw / 2)), h - 4);
+  });
+  g.save();
+  g.beginPath(); g.rect(L, T, w - L - R, h - T - B); g.clip();  // a zoomed trace stays inside
   lines.forEach((line, n) => {
     const vis = visible[n];
-    const color = line.color || COLORS[n % COLORS.length];
-    g.strokeStyle = color; g.lineWidth = 1.4;
-    if (vis) {
-      g.beginPath();
-      for (let k = vis.j; k <= vis.i; k++) {
-        const xx = x(vis.s.t[k]), yy = y(vis.s.v[k]);
-        if (k === vis.j) g.moveTo(xx, yy); else g.lineTo(xx, yy);
-      }
-      g.stroke();
+    if (!vis) return;
+    g.strokeStyle = line.color; g.lineWidth = 1.4;
+    g.beginPath();
+    for (let k = vis.j; k <= vis.i; k++) {
+      const xx = x(vis.s.t[k]), yy = y(vis.s.v[k]);
+      if (k === vis.j) g.moveTo(xx, yy); else g.lineTo(xx, yy);
     }
-    g.fillStyle = color;
-    const last = vis && vis.s.v.length ? " " + vis.s.v[vis.i].toPrecision(4) : "";
-    const text = line.label + last;
-    g.fillText(text, lx, T + 12);
-    lx += g.measureText(text).width + 14;
+    g.stroke();
+  });
+  g.restore();
+  legend(canvas, lines, visible.map((vis) => (vis ? fmt(vis.s.v[vis.i]) : "-")), sc.manual);
+  canvas.dataset.yticks = yt.labels.join(" ");  // what the axes read, for tests and scripts
+  canvas.dataset.xticks = xt.labels.join(" ");
+}
+
+// Mouse wheel: zoom the value axis about the pointer; double-click: automatic again.
+function wireZoom(canvas) {
+  canvas.dataset.wired = "1";
+  canvas.addEventListener("wheel", (e) => {
+    const sc = scales.get(canvas.id);
+    if (!sc) return;
+    e.preventDefault();
+    const r = canvas.getBoundingClientRect();
+    const frac = Math.min(1, Math.max(0, (e.clientY - r.top - 6) / (r.height - 24)));
+    const at = sc.hi - frac * (sc.hi - sc.lo), f = e.deltaY > 0 ? 1.25 : 0.8;
+    scales.set(canvas.id, {lo: at - (at - sc.lo) * f, hi: at + (sc.hi - at) * f, manual: true, smallSince: null});
+    dirty = true;
+  }, {passive: false});
+  canvas.addEventListener("dblclick", () => {
+    scales.set(canvas.id, {lo: NaN, hi: NaN, manual: false, smallSince: null});
+    dirty = true;
   });
 }
 
@@ -174,12 +290,38 @@ function render() {
     draw("plot-voltage", [{key: "TelemetryVoltage.u_d", label: "u_d"}, {key: "TelemetryVoltage.u_q", label: "u_q"}]);
     draw("plot-g", [{key: "TelemetryObserver.g_d_hat", label: "g_d_hat"}, {key: "TelemetryObserver.g_q_hat", label: "g_q_hat"}]);
     draw("plot-wc0", [{key: "TelemetryVoltage.w_c0", label: "w_c0"}]);
-    draw("plot-fhat", [{key: "TelemetrySpeed.f_hat", label: "f_hat"}, {key: "TelemetryObserver.tau_load_hat", label: "tau_load_hat (N m)"}]);
+    draw("plot-fhat", [{key: "TelemetrySpeed.f_hat", label: "f_hat"}]);
+    const load = [{key: "TelemetryObserver.tau_load_hat", label: "estimate (tau_load_hat)"}];
+    if (hello && hello.simulated) load.push({key: "Plant.tau_load", label: "applied (dynamometer)"});
+    draw("plot-load", load);
     draw("plot-rates", ["Feedback", "VoltageCommand", "Status", "TelemetrySpeed", "HostHeartbeat", "Control"]
       .map((m) => ({key: "rate." + m, label: m})));
-    draw("plot-custom", custom.map((key) => ({key, label: key})));
+    for (const [id, keys] of customGroups()) draw(id, keys.map((key) => ({key, label: key})));
   }
   requestAnimationFrame(render);
+}
+
+// The added signals, one plot per unit (a signal without a unit gets one of its own).
+function customGroups() {
+  const groups = new Map();
+  for (const key of custom) {
+    const unit = units[key] || "";
+    const id = "plot-custom-" + (unit ? "unit-" + unit : "key-" + key).replace(/[^A-Za-z0-9_-]/g, "_");
+    if (!groups.has(id)) groups.set(id, {unit, keys: []});
+    groups.get(id).keys.push(key);
+  }
+  const box = document.getElementById("custom-plots");
+  for (const fig of [...box.children]) if (!groups.has(fig.dataset.id)) fig.remove();
+  for (const [id, {unit, keys}] of groups) {
+    if (!box.querySelector(`[data-id="${id}"]`)) {
+      const fig = document.createElement("figure"); fig.dataset.id = id;
+      const cap = document.createElement("figcaption");
+      cap.textContent = unit ? `(${unit})` : keys[0] + " (no unit)";
+      const canvas = document.createElement("canvas"); canvas.id = id;
+      fig.append(cap, canvas); box.append(fig);
+    }
+  }
+  return [...groups].map(([id, {keys}]) => [id, keys]);
 }
 
 function answer(msg) {
@@ -188,7 +330,7 @@ function answer(msg) {
   if (!msg.ok) li.className = "refused";
   const ol = document.getElementById("answers");
   ol.prepend(li);
-  while (ol.children.length > 20) ol.lastChild.remove();
+  while (ol.children.length > 50) ol.lastChild.remove();
 }
 
 function send(cmd, value) {
@@ -198,7 +340,10 @@ function send(cmd, value) {
 
 function onHello(msg) {
   hello = msg;
-  kpShown = false;
+  units = msg.units || {};
+  document.getElementById("answers").replaceChildren();
+  for (const a of msg.answers || []) answer(a);  // the log survives a reload: the server's
+  for (const el of document.querySelectorAll("input, select")) delete el.dataset.drive;
   setBadge("mode", msg.mode, msg.mode === "listen-only" ? "warn" : "ok");
   document.getElementById("info").textContent = Object.entries(msg.info).map(([k, v]) => k + " " + v).join(" · ");
   document.getElementById("controls").classList.toggle("hidden", !msg.controls);
