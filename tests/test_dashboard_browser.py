@@ -172,7 +172,6 @@ def test_page_plots_live_data_and_its_buttons_reach_the_bus(browser: WebDriver) 
         wait(browser, lambda: value(browser, "in-speed") == "300", "setpoint after the reload")
         wait(browser, lambda: value(browser, "in-load") == "2.5", "load after the reload")
 
-
         press(browser, "btn-enable")
         wait(browser, lambda: text(browser, "ecu-state") == "OPERATION_ENABLED", "enabled again")
         # Losing the page with the drive enabled: the keep-alives stop, the loop quick-stops.
