@@ -51,7 +51,13 @@ function niceTicks(lo, hi, maxTicks) {
   if (!(isFinite(lo) && isFinite(hi)) || !(hi > lo)) return {step: NaN, ticks: [], labels: []};
   const raw = (hi - lo) / Math.max(1, maxTicks);
   const mag = Math.pow(10, Math.floor(Math.log10(raw)));
-  const step = [1, 2, 5, 10].map((m) => m * mag).find((v) => v >= raw * (1 - 1e-9));
+  let step = [1, 2, 5, 10].map((m) => m * mag).find((v) => v >= raw * (1 - 1e-9));
+  // At least two ticks: the next smaller step (5 -> 2 -> 1 -> 0.5) where one would be alone.
+  const count = (st) => Math.floor(hi / st + 1e-9) - Math.ceil(lo / st - 1e-9) + 1;
+  while (count(step) < 2) {
+    const m = Math.round(step / Math.pow(10, Math.floor(Math.log10(step) + 1e-9)));
+    step *= m === 5 ? 0.4 : 0.5;
+  }
   const decimals = Math.max(0, -Math.floor(Math.log10(step) + 1e-9));
   const ticks = [], labels = [];
   for (let k = Math.ceil(lo / step - 1e-9); k * step <= hi + step * 1e-9; k++) {
@@ -59,7 +65,7 @@ function niceTicks(lo, hi, maxTicks) {
     ticks.push(v);
     labels.push((v === 0 ? 0 : v).toFixed(decimals));  // never "-0"
   }
-  return {step, ticks, labels};
+  return {step: Number(step.toPrecision(12)), ticks, labels};
 }
 
 // The value axis of one plot for the data's [lo, hi] at nowMs: grows at once when a trace
