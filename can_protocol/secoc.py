@@ -159,19 +159,27 @@ class SecOC:
     def verify(self, data_id: int, payload: bytes | bytearray) -> bool:
         """Accept a received frame (CRC already checked) if its MAC verifies with a FV above
         the last accepted one; then that FV is the last accepted. Never raises."""
-        if len(payload) != 8 or not payload[1] & AUTHENTICATED_FLAG:
+        fv = self.fresh_fv(data_id, payload, self.accepted.get(data_id, 0))
+        if fv is None:
             return False
-        last = self.accepted.get(data_id, 0)
+        self.accepted[data_id] = fv
+        return True
+
+    def fresh_fv(self, data_id: int, payload: bytes | bytearray, last: int) -> int | None:
+        """The FV above ``last`` with which a frame's MAC verifies (``VERIFY_ATTEMPTS`` blocks
+        tried), or None: what a receiver whose last accepted FV is ``last`` would accept.
+        Nothing is stored; never raises."""
+        if len(payload) != 8 or not payload[1] & AUTHENTICATED_FLAG:
+            return None
         candidate = reconstruct(last, payload[3])
         received = bytes(payload[4:8])
         for _ in range(VERIFY_ATTEMPTS):
             if candidate > FV_MAX:
-                return False
+                return None
             if hmac.compare_digest(self.mac(data_id, payload, candidate), received):
-                self.accepted[data_id] = candidate
-                return True
+                return candidate
             candidate += _BLOCK
-        return False
+        return None
 
     def sync(self, data_id: int, fv: int) -> None:
         """The receiver reported ``fv`` as its last accepted: send above it from now on."""

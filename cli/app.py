@@ -17,6 +17,7 @@ import typer
 from typer.core import TyperGroup
 from typer.main import get_command
 
+from cli import interrupts
 from cli.exitcodes import EPILOG
 
 COMMANDS: dict[str, tuple[str, str, str]] = {
@@ -135,6 +136,17 @@ class LazyGroup(TyperGroup):
         if self._listing:
             return _Summary(name=cmd_name, help=COMMANDS[cmd_name][2])
         return load_command(cmd_name)
+
+    def invoke(self, ctx: Any) -> Any:
+        """Run the command: signals raise from here on (``cli.interrupts``), and one that no
+        command handled reaches the console script, not typer (which would exit silently)."""
+        try:
+            interrupts.command_starts()
+            return super().invoke(ctx)
+        except KeyboardInterrupt as exc:
+            if interrupts.installed():
+                raise interrupts.Interrupted() from exc
+            raise
 
     def get_help_option(self, ctx: Any) -> Any:
         option = super().get_help_option(ctx)

@@ -1,8 +1,10 @@
 """The console script ``drive`` (``cli.main:main``).
 
 This module imports only the standard library at the top: the application's imports (numpy,
-scipy, matplotlib, python-can: seconds on a loaded machine) run inside ``main``, where a Ctrl-C
-among them is an interruption like any other (exit 130, one line), not a traceback.
+scipy, matplotlib, python-can: seconds on a loaded machine) run inside ``main``, whose first act
+is to take SIGINT and SIGTERM (``cli.interrupts``), so that a Ctrl-C at any moment is an
+interruption like any other (the power stage off if it was on, exit 130, one line), not a
+traceback or a broken import.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from cli import exitcodes
+from cli import exitcodes, interrupts
 
 
 def _line(message: str) -> None:
@@ -20,11 +22,16 @@ def _line(message: str) -> None:
 def main() -> None:
     """Run ``drive``; every way out is one line on stderr at most and an exit code of
     ``cli.exitcodes``."""
+    interrupts.install()
     try:
         code = _main()
-    except KeyboardInterrupt:
+        if interrupts.pending():  # held while the command line was parsed (``--help``)
+            raise KeyboardInterrupt
+    except (KeyboardInterrupt, interrupts.Interrupted):
+        interrupts.ignore()
         _line("interrupted")
         code = exitcodes.INTERRUPTED
+    interrupts.ignore()
     sys.exit(code)
 
 
@@ -48,6 +55,8 @@ def _main() -> int:
         return exitcodes.BAD_INPUT
     except BrokenPipeError:  # `drive dbc | head`: the reader has gone, nothing to say
         return exitcodes.OK
+    except interrupts.Interrupted:
+        raise
     except Exception as exc:
         detail = " ".join(str(exc).split()) or "no detail"
         _line(f"internal error ({type(exc).__name__}: {detail}); please report it")

@@ -231,10 +231,7 @@ def sim(
                     bus,
                     [served],
                     LOCKSTEP_TIMEOUT_S / 10 if lockstep else T_s,
-                    lambda: (
-                        any(a.ecu.mixed_configuration is not None for a in axes)
-                        or (t_end is not None and time.monotonic() >= t_end)
-                    ),
+                    lambda: t_end is not None and time.monotonic() >= t_end,
                     first_frames=[f for a in axes for f in a.timed.start(t_0)],
                     start=t_0,
                     tick_after_frame=lockstep,
@@ -258,9 +255,6 @@ def sim(
     report_sim(axes, stopped, others.sent if others is not None else 0, json_out)
     if error is not None:
         fail(error)
-    for a in axes:
-        if a.ecu.mixed_configuration is not None:
-            fail(f"--key: {a.ecu.mixed_configuration}")
     if stopped:
         raise typer.Exit(exitcodes.INTERRUPTED)
     if any(a.ecu.fault.name != "NONE" for a in axes):

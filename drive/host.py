@@ -25,8 +25,9 @@ What it does, in order:
    ``HostHeartbeat`` every ``heartbeat_period_s``;
 5. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
 
-A fault reported by the ECU while running stops the run (the ECU has already switched its
-power stage off); the host records it and walks the ECU back to SWITCH_ON_DISABLED.
+A fault reported by the ECU while running stops the run; the host records it and, whoever
+sent that Status, commands the power stage off (``FAULT_STOP_FRAMES`` DISABLE_VOLTAGE requests)
+before it is done.
 
 One master: the host is the only sender of its node's ``VoltageCommand``, ``Control`` and
 ``HostHeartbeat``. Hearing one of them (with a correct CRC) that it did not send itself (a bus
@@ -109,6 +110,23 @@ _ENABLED = State.OPERATION_ENABLED
 
 _MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
 """What only this host sends to its node."""
+
+FAULT_STOP_FRAMES = 3
+"""DISABLE_VOLTAGE requests a host sends when a Status tells it of a fault after the drive was
+switched on: the first at once, one with each of the next Feedback frames. A real fault has
+switched the power stage off already (the requests change nothing in FAULT); a Status that
+lied (another node's, or a corrupted one that passed the CRC) would otherwise leave the drive
+energised with nobody commanding it until the ECU's watchdog."""
+
+SECOND_MASTER_FV_MARGIN = 256
+"""With a key, a command of this node heard on the bus and not sent by this host is a second
+master only if its MAC verifies with a FV above this host's last sent one less this margin (its
+frames the ECU may not have accepted yet); any other one is an ``auth`` rejection, which the ECU
+rejects as well."""
+
+_FAULTED = (State.FAULT, State.FAULT_REACTION_ACTIVE)
+_SWITCHED_OFF = (State.NOT_READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED, *_FAULTED)
+"""Where a drive stands with nothing switched on by this host."""
 
 _ECHO_DEPTH = 256
 """Frames of each command remembered as sent. A bus that echoes (udp_multicast) queues the echo
@@ -293,6 +311,10 @@ class HostNode:
         self._encoder: Encoder | None = None
         self.secoc = secoc
         self._synced: set[int] = set()  # authenticated messages whose FreshnessSync came
+        self._authenticated = frozenset(
+            frame_id(LAYOUT_OF[c].message_type, self.config.node_id)
+            for c in (Control, HostHeartbeat)
+        )
         self.recorder = TraceRecorder() if record else None
         self.report = HostReport()
         self.sup = Supervisor(self.config.supervisor(), self._command, self._reset_latched)
@@ -301,6 +323,7 @@ class HostNode:
         self._started = False
         self._is_improved = controller.config.scheme is Scheme.IMPROVED
         self._lost: str | None = None
+        self._off_left = 0  # DISABLE_VOLTAGE requests still to send after a fault Status
         node = self.config.node_id
         # What this host sent of each command, to tell a bus's echo from a second master.
         self._sent_recently: dict[int, _RecentFrames] = {
@@ -338,7 +361,9 @@ class HostNode:
     @property
     def done(self) -> bool:
         """The run is over and the ECU's power stage is off, or the ECU fell silent."""
-        return self._lost is not None or self.report.refused is not None or self.sup.stopped
+        if self._lost is not None or self.report.refused is not None:
+            return True
+        return self.sup.stopped and not self._off_left
 
     @property
     def t(self) -> float:
@@ -518,8 +543,20 @@ class HostNode:
         decoded = decode(fid, data)
         if isinstance(decoded, Rejection):
             return []  # noise, which no receiver acts on
+        if self.secoc is not None and fid in self._authenticated and not self._could_act(fid, data):
+            # With a key the ECU acts only on what verifies: this frame commands nothing.
+            self.rx.reject(Rejection.AUTH)
+            return []
         name = type(decoded.message).__name__
         return self._second_master(f"another node sends this node's {name} (ID 0x{fid:03X})")
+
+    def _could_act(self, fid: int, data: bytes) -> bool:
+        """Whether the ECU could accept this frame of one of the host's authenticated commands,
+        which the host did not send: its MAC verifies with a FV the ECU may not have seen yet
+        (above the host's own, less what may still be in flight)."""
+        assert self.secoc is not None
+        last = max(0, self.secoc.sent.get(fid, 0) - SECOND_MASTER_FV_MARGIN)
+        return self.secoc.fresh_fv(fid, data, last) is not None
 
     def _second_master(self, why: str) -> list[Frame]:
         """Stop the drive as for a fault: someone else commands it too."""
@@ -570,17 +607,26 @@ class HostNode:
         self.controller.set_u_dc(msg.u_dc)
         if seen.new_fault is not None and (self._started or sup.reset_sent):
             self.report.faults.append(seen.new_fault.name)
-        if state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and sup.state is HostState.RUNNING:
+        if state in _FAULTED and sup.state is HostState.RUNNING:
             sup.state = HostState.FAULT
         if not seen.changed:
             return []  # a periodic Status: a request in flight is resent on its own timer
+        if state in _FAULTED and seen.previous not in (None, *_SWITCHED_OFF):
+            self._off_left = FAULT_STOP_FRAMES
         if seen.unexplained:
             assert seen.previous is not None
             return self._second_master(
                 f"Status went from {seen.previous.name} to {state.name} without a request of"
                 " this host"
             )
-        return sup.restart_walk()
+        return [*self._fault_stop(), *sup.restart_walk()]
+
+    def _fault_stop(self) -> list[Frame]:
+        """One of the DISABLE_VOLTAGE requests due after a fault Status (``FAULT_STOP_FRAMES``)."""
+        if not self._off_left:
+            return []
+        self._off_left -= 1
+        return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
     def _reset_latched(self, fault: Fault) -> None:
         self.report.faults.append(f"{fault.name} (latched before start, reset)")
@@ -651,6 +697,8 @@ class HostNode:
                 out += self._telemetry(ctrl)
         else:
             out += sup.walk()
+        if self._off_left:
+            out += self._fault_stop()
         out += sup.heartbeat()
         return out
 

@@ -69,9 +69,11 @@ SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` ar
 if their MAC verifies with a fresh freshness value; every other one (replayed, reordered,
 forged, or not authenticated at all) is rejected and counted (``auth``). ``Status`` says
 ``authentication`` = 1, and ``FreshnessSync`` frames go out at start (one per authenticated
-message) and with every cyclic ``Status`` (one, in turn). A host whose commands say otherwise
-than this ECU's configuration (authenticated without a key here, or not with one) is a mixed
-configuration: never acted on, and named in ``mixed_configuration``.
+message) and with every cyclic ``Status`` (one, in turn). A command that says otherwise than
+this ECU's configuration (authenticated without a key here, or not with one) is rejected and
+counted as ``auth`` too, and the ECU goes on: any node can send such a frame, so one of them
+says nothing about the host (a host of the other configuration refuses by itself, on
+``Status.authentication``).
 A fault switches the power stage off at once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the
 next period) and latches until ``FAULT_RESET``; a fault while one is latched keeps the first.
 """
@@ -294,7 +296,6 @@ class EcuNode:
         self.bench = bench
         self.config = config
         self.secoc = secoc
-        self._mixed: str | None = None
         cpr = bench.encoder.params.counts_per_rev
         self._cpr = cpr
         self._half_cpr = cpr // 2
@@ -432,12 +433,6 @@ class EcuNode:
             lost_frames=self._rx.lost & 0xFF,
             late_commands=self._late & 0xFF,
         )
-
-    @property
-    def mixed_configuration(self) -> str | None:
-        """One line when the host's commands and this ECU disagree on authentication (always
-        about the key: a front end names its key option before it)."""
-        return self._mixed
 
     @property
     def foreign(self) -> dict[str, int]:
@@ -759,20 +754,8 @@ class EcuNode:
             return True
         flagged = is_authenticated(data)
         if self.secoc is None:
-            if flagged and self._mixed is None:
-                self._mixed = (
-                    "mixed configuration: the host authenticates its commands (SecOC) but this"
-                    " ECU has no key"
-                )
             return not flagged
-        if not flagged:
-            if self._mixed is None:
-                self._mixed = (
-                    "mixed configuration: this ECU has a SecOC key but the host's commands are"
-                    " not authenticated"
-                )
-            return False
-        return self.secoc.verify(fid, data)
+        return flagged and self.secoc.verify(fid, data)
 
     def _check_second_master(self, fid: int, data: bytes, status: E2EStatus) -> None:
         """A host command with a correct CRC was rejected on its alive counter: was it sent

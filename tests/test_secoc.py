@@ -186,20 +186,16 @@ def test_ecu_with_a_key_advertises_it_and_syncs_freshness() -> None:
     assert not any(isinstance(m, FreshnessSync) for m in decoded)
 
 
-def test_mixed_configurations_are_named_at_both_ends() -> None:
-    # Host without a key, ECU with one: the ECU refuses the plain command and names it.
+def test_mixed_configurations_are_refused_by_the_host_and_counted_by_the_ecu() -> None:
+    # Host without a key, ECU with one: the ECU rejects the plain command as `auth`, and goes on
+    # (any node can send one: it says nothing about the host).
     ecu, _ = started_ecu(SecOC(KEY))
     ecu.on_frame(*Transmitter(1).encode(Control(Request.SHUTDOWN)), 0.0)
     assert ecu.state is State.SWITCH_ON_DISABLED and ecu.rejected["auth"] == 1
-    assert (
-        ecu.mixed_configuration is not None
-        and "this ECU has a SecOC key" in ecu.mixed_configuration
-    )
     # Host with a key, ECU without: the same, the other way round.
     ecu, _ = started_ecu(None)
     ecu.on_frame(*frames(1, SecOC(KEY), Control(Request.SHUTDOWN))[0], 0.0)
-    assert ecu.state is State.SWITCH_ON_DISABLED
-    assert ecu.mixed_configuration is not None and "has no key" in ecu.mixed_configuration
+    assert ecu.state is State.SWITCH_ON_DISABLED and ecu.rejected["auth"] == 1
     # The host sees it in Status.authentication, before it sends any command.
     for host_key, ecu_key in ((KEY, None), (None, KEY)):
         host = new_host()
