@@ -40,6 +40,7 @@ from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -167,7 +168,7 @@ def stress(
     return outcomes, time.monotonic() - t0
 
 
-def summary(outcomes: list[Outcome], window_s: float, wall_s: float) -> dict[str, object]:
+def summary(outcomes: list[Outcome], window_s: float, wall_s: float) -> dict[str, Any]:
     """Counts by class, and a few samples of every class but ``interrupted``."""
     counts = Counter(o.kind for o in outcomes)
     samples: dict[str, list[str]] = {}
@@ -197,7 +198,7 @@ def main() -> None:
     if shutil.which("drive") is None and not Path(sys.executable).with_name("drive").exists():
         print("note: no `drive` console script; running python -m cli.main", file=sys.stderr)
     targets = ["embedded", "udp"] if args.target == "both" else [args.target]
-    results = {}
+    results: dict[str, dict[str, Any]] = {}
     for target in targets:
         outcomes, wall = stress(target, args.tries, args.window, args.jobs, args.seed)
         results[target] = summary(outcomes, args.window, wall)
@@ -205,14 +206,13 @@ def main() -> None:
         print(json.dumps(results, indent=2))
         return
     for target, res in results.items():
-        print(
-            f"{target}: {res['tries']} tries in {res['wall_s']} s, SIGINT within {res['window_s']} s"
-        )
-        for kind, n in res["counts"].items():  # type: ignore[attr-defined]
+        tries, wall, window = res["tries"], res["wall_s"], res["window_s"]
+        print(f"{target}: {tries} tries in {wall} s, SIGINT within {window} s")
+        for kind, n in res["counts"].items():
             print(f"  {kind:>12}: {n}")
-        for line, n in res["interrupted_lines"].items():  # type: ignore[attr-defined]
+        for line, n in res["interrupted_lines"].items():
             print(f"  {n:>5} x {line}")
-        for kind, shown in res["samples"].items():  # type: ignore[attr-defined]
+        for kind, shown in res["samples"].items():
             for s in shown:
                 print(f"  {kind}: {s}")
 
