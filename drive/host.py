@@ -38,10 +38,14 @@ fault (DISABLE_VOLTAGE until SWITCH_ON_DISABLED).
 
 SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` go out
 authenticated, each only once the ECU's ``FreshnessSync`` for it has been heard (the freshness
-then continues above the ECU's). A ``Status`` whose ``authentication`` disagrees with the host's
+then continues above the ECU's; a sync above what this host has sent since is another node's,
+an ``auth`` rejection). A first ``Status`` whose ``authentication`` disagrees with the host's
 (a key here and none on the ECU, or the reverse) is a mixed configuration: the host sends
 nothing more and records one line in ``HostReport.refused`` (``HostReport.refusal`` is
-``Refusal.KEY``: a front end names its key option).
+``Refusal.KEY``: a front end names its key option); a later one that disagrees with the first
+is another node's (``auth``, ignored). ``Status`` carries no MAC (its 8 bytes are full): the
+host's answer to any Status is bounded to the safe side (a fault: the power stage off), and
+with a key only this host's commands make the ECU act.
 
 Robustness (``docs/faults.md``):
 
@@ -311,6 +315,8 @@ class HostNode:
         self._encoder: Encoder | None = None
         self.secoc = secoc
         self._synced: set[int] = set()  # authenticated messages whose FreshnessSync came
+        self._protected: set[int] = set()  # authenticated messages this host has sent
+        self._ecu_authentication: int | None = None  # Status.authentication, from the first
         self._authenticated = frozenset(
             frame_id(LAYOUT_OF[c].message_type, self.config.node_id)
             for c in (Control, HostHeartbeat)
@@ -397,14 +403,18 @@ class HostNode:
         msg = decoded.message
         if isinstance(msg, FreshnessSync):
             if self.secoc is not None:
-                fid = frame_id(msg.data_type, self.config.node_id)
-                self.secoc.sync(fid, msg.freshness_value)
-                self._synced.add(fid)
+                self._on_sync(msg)
             return []
         if isinstance(msg, (Identity, Limits, Encoder)):
             self._on_announced(msg, now)
             return []
         assert isinstance(msg, Status)
+        if self._ecu_authentication is None:
+            self._ecu_authentication = msg.authentication
+        elif msg.authentication != self._ecu_authentication:
+            # An ECU does not change its configuration while it runs: another node's Status.
+            self.rx.reject(Rejection.AUTH)
+            return []
         if bool(msg.authentication) != (self.secoc is not None):
             return self._refuse(
                 "mixed configuration: this host has a SecOC key but the ECU does not"
@@ -415,6 +425,25 @@ class HostNode:
                 Refusal.KEY,
             )
         return self._on_status(msg)
+
+    def _on_sync(self, msg: FreshnessSync) -> None:
+        """The ECU's last accepted FV of one authenticated message: send above it from now on.
+
+        Once this host has sent that message, the ECU can only have accepted a FV this host
+        sent (it accepts only what verifies with the key): a sync above this host's own last
+        FV is another node's, which would otherwise push the freshness out of the ECU's window
+        and lock this host out. It is counted as ``auth`` and ignored.
+        """
+        assert self.secoc is not None
+        fid = frame_id(msg.data_type, self.config.node_id)
+        if fid not in self._authenticated:
+            self.rx.reject(Rejection.AUTH)
+            return
+        if fid in self._protected and msg.freshness_value > self.secoc.sent.get(fid, 0):
+            self.rx.reject(Rejection.AUTH)
+            return
+        self.secoc.sync(fid, msg.freshness_value)
+        self._synced.add(fid)
 
     def check_identity(self, identity: Identity, encoder: Encoder) -> str | None:
         """Why this host must not enable the ECU that announced these frames, or None.
@@ -646,6 +675,7 @@ class HostNode:
         frame = self.tx.encode(message)
         if secoc is not None:
             frame = (frame[0], secoc.protect(*frame))
+            self._protected.add(frame[0])
         sent = self._sent_recently.get(frame[0])
         if sent is not None:
             sent.add(frame[1])

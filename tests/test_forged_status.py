@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import subprocess
 import threading
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -30,9 +31,10 @@ CONTROL_ID = 0x031
 FORGED = Status(State.FAULT, Fault.OVERCURRENT, 48.0, 0)
 
 
-def forged_status(genuine: bytes) -> Frame:
-    """A ``Status(FAULT, OVERCURRENT)`` that follows the genuine one: its next alive counter."""
-    return encode(FORGED, (genuine[1] & 0x0F) + 1, 1)
+def forged_status(last: dict[int, bytes]) -> Frame:
+    """A ``Status(FAULT, OVERCURRENT)`` that follows the ECU's last one (``last``: the last
+    payload of each identifier heard): its next alive counter."""
+    return encode(FORGED, (last[STATUS_ID][1] & 0x0F) + 1, 1)
 
 
 def is_disable_voltage(fid: int, data: bytes) -> bool:
@@ -46,17 +48,21 @@ def is_disable_voltage(fid: int, data: bytes) -> bool:
 
 
 class Forger:
-    """Another node on the bus: one forged Status once the drive has run for ``after_s``."""
+    """Another node on the bus: one forged frame, ``make(the last payload of each identifier
+    heard)`` (by default a fault Status), once the drive has run for ``after_s``."""
 
-    def __init__(self, after_s: float) -> None:
+    def __init__(
+        self, after_s: float, make: Callable[[dict[int, bytes]], Frame] = forged_status
+    ) -> None:
         self.after_s = after_s
-        self.last: bytes | None = None
+        self.make = make
+        self.last: dict[int, bytes] = {}
         self.enabled_at: float | None = None
         self.sent: Frame | None = None
 
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
-        if arbitration_id == STATUS_ID and data != (self.sent or (0, b""))[1]:
-            self.last = data
+        self.last[arbitration_id] = data
+        if arbitration_id == STATUS_ID:
             d = decode(arbitration_id, data)
             enabled = isinstance(d, Decoded) and d.message.state is State.OPERATION_ENABLED
             if enabled and self.enabled_at is None:
@@ -64,11 +70,11 @@ class Forger:
         return []
 
     def tick(self, now: float) -> list[Frame]:
-        if self.sent or self.enabled_at is None or self.last is None:
+        if self.sent or self.enabled_at is None:
             return []
         if now - self.enabled_at < self.after_s:
             return []
-        self.sent = forged_status(self.last)
+        self.sent = self.make(self.last)
         return [self.sent]
 
 
@@ -114,18 +120,20 @@ def test_a_forged_fault_status_across_processes_is_answered_by_disable_voltage(
 
     def forge() -> None:
         enabled = 0
+        last: dict[int, bytes] = {}
         while not stop.is_set():
             msg = tap.recv(timeout=0.05)
             if msg is None:
                 continue
             frames.append((msg.arbitration_id, bytes(msg.data)))
+            last[msg.arbitration_id] = bytes(msg.data)
             if msg.arbitration_id != STATUS_ID or forged:
                 continue
             d = decode(msg.arbitration_id, bytes(msg.data))
             if isinstance(d, Decoded) and d.message.state is State.OPERATION_ENABLED:
                 enabled += 1
                 if enabled == 3:  # a few cyclic Status into the run
-                    forged.append(forged_status(bytes(msg.data)))
+                    forged.append(forged_status(last))
                     tap.send(
                         can.Message(
                             arbitration_id=STATUS_ID, data=forged[0][1], is_extended_id=False
