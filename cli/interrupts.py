@@ -33,13 +33,13 @@ def install() -> None:
     """SIGINT and SIGTERM (and SIGALRM, the look again) to the handler, whatever they were."""
     for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
         signal.signal(signum, _handle)
-    _installed.append(True)
+    _installed[:] = [True]
 
 
 def command_starts() -> None:
     """The command line is parsed and a command about to run: from here on a signal raises
     (outside imports); one held until now raises at once."""
-    _started.append(True)
+    _started[:] = [True]
     if _held:
         _held.clear()
         raise KeyboardInterrupt
