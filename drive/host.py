@@ -25,8 +25,9 @@ What it does, in order:
    ``HostHeartbeat`` every ``heartbeat_period_s``;
 5. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
 
-A fault reported by the ECU while running stops the run (the ECU has already switched its
-power stage off); the host records it and walks the ECU back to SWITCH_ON_DISABLED.
+A fault reported by the ECU while running stops the run; the host records it and, whoever
+sent that Status, commands the power stage off (``FAULT_STOP_FRAMES`` DISABLE_VOLTAGE requests)
+before it is done.
 
 One master: the host is the only sender of its node's ``VoltageCommand``, ``Control`` and
 ``HostHeartbeat``. Hearing one of them (with a correct CRC) that it did not send itself (a bus
@@ -37,10 +38,14 @@ fault (DISABLE_VOLTAGE until SWITCH_ON_DISABLED).
 
 SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` go out
 authenticated, each only once the ECU's ``FreshnessSync`` for it has been heard (the freshness
-then continues above the ECU's). A ``Status`` whose ``authentication`` disagrees with the host's
+then continues above the ECU's; a sync above what this host has sent since is another node's,
+an ``auth`` rejection). A first ``Status`` whose ``authentication`` disagrees with the host's
 (a key here and none on the ECU, or the reverse) is a mixed configuration: the host sends
 nothing more and records one line in ``HostReport.refused`` (``HostReport.refusal`` is
-``Refusal.KEY``: a front end names its key option).
+``Refusal.KEY``: a front end names its key option); a later one that disagrees with the first
+is another node's (``auth``, ignored). ``Status`` carries no MAC (its 8 bytes are full): the
+host's answer to any Status is bounded to the safe side (a fault: the power stage off), and
+with a key only this host's commands make the ECU act.
 
 Robustness (``docs/faults.md``):
 
@@ -111,6 +116,23 @@ _ENABLED = State.OPERATION_ENABLED
 
 _MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
 """What only this host sends to its node."""
+
+FAULT_STOP_FRAMES = 3
+"""DISABLE_VOLTAGE requests a host sends when a Status tells it of a fault after the drive was
+switched on: the first at once, one with each of the next Feedback frames. A real fault has
+switched the power stage off already (the requests change nothing in FAULT); a Status that
+lied (another node's, or a corrupted one that passed the CRC) would otherwise leave the drive
+energised with nobody commanding it until the ECU's watchdog."""
+
+SECOND_MASTER_FV_MARGIN = 256
+"""With a key, a command of this node heard on the bus and not sent by this host is a second
+master only if its MAC verifies with a FV above this host's last sent one less this margin (its
+frames the ECU may not have accepted yet); any other one is an ``auth`` rejection, which the ECU
+rejects as well."""
+
+_FAULTED = (State.FAULT, State.FAULT_REACTION_ACTIVE)
+_SWITCHED_OFF = (State.NOT_READY_TO_SWITCH_ON, State.SWITCH_ON_DISABLED, *_FAULTED)
+"""Where a drive stands with nothing switched on by this host."""
 
 _ECHO_DEPTH = 256
 """Frames of each command remembered as sent. A bus that echoes (udp_multicast) queues the echo
@@ -303,6 +325,12 @@ class HostNode:
         self._encoder: Encoder | None = None
         self.secoc = secoc
         self._synced: set[int] = set()  # authenticated messages whose FreshnessSync came
+        self._protected: set[int] = set()  # authenticated messages this host has sent
+        self._ecu_authentication: int | None = None  # Status.authentication, from the first
+        self._authenticated = frozenset(
+            frame_id(LAYOUT_OF[c].message_type, self.config.node_id)
+            for c in (Control, HostHeartbeat)
+        )
         self.recorder = TraceRecorder() if record else None
         self.report = HostReport()
         self.sup = Supervisor(self.config.supervisor(), self._command, self._reset_latched)
@@ -311,6 +339,7 @@ class HostNode:
         self._started = False
         self._is_improved = controller.config.scheme is Scheme.IMPROVED
         self._lost: str | None = None
+        self._off_left = 0  # DISABLE_VOLTAGE requests still to send after a fault Status
         node = self.config.node_id
         # What this host sent of each command, to tell a bus's echo from a second master.
         self._sent_recently: dict[int, _RecentFrames] = {
@@ -348,7 +377,9 @@ class HostNode:
     @property
     def done(self) -> bool:
         """The run is over and the ECU's power stage is off, or the ECU fell silent."""
-        return self._lost is not None or self.report.refused is not None or self.sup.stopped
+        if self._lost is not None or self.report.refused is not None:
+            return True
+        return self.sup.stopped and not self._off_left
 
     @property
     def t(self) -> float:
@@ -382,9 +413,7 @@ class HostNode:
         msg = decoded.message
         if isinstance(msg, FreshnessSync):
             if self.secoc is not None:
-                fid = frame_id(msg.data_type, self.config.node_id)
-                self.secoc.sync(fid, msg.freshness_value)
-                self._synced.add(fid)
+                self._on_sync(msg)
             return []
         if isinstance(msg, (Identity, Limits, Encoder)):
             self._on_announced(msg, now)
@@ -394,6 +423,12 @@ class HostNode:
             self.report.late_commands = self._diagnostics.counts["late_commands"]
             return []
         assert isinstance(msg, Status)
+        if self._ecu_authentication is None:
+            self._ecu_authentication = msg.authentication
+        elif msg.authentication != self._ecu_authentication:
+            # An ECU does not change its configuration while it runs: another node's Status.
+            self.rx.reject(Rejection.AUTH)
+            return []
         if bool(msg.authentication) != (self.secoc is not None):
             return self._refuse(
                 "mixed configuration: this host has a SecOC key but the ECU does not"
@@ -404,6 +439,25 @@ class HostNode:
                 Refusal.KEY,
             )
         return self._on_status(msg)
+
+    def _on_sync(self, msg: FreshnessSync) -> None:
+        """The ECU's last accepted FV of one authenticated message: send above it from now on.
+
+        Once this host has sent that message, the ECU can only have accepted a FV this host
+        sent (it accepts only what verifies with the key): a sync above this host's own last
+        FV is another node's, which would otherwise push the freshness out of the ECU's window
+        and lock this host out. It is counted as ``auth`` and ignored.
+        """
+        assert self.secoc is not None
+        fid = frame_id(msg.data_type, self.config.node_id)
+        if fid not in self._authenticated:
+            self.rx.reject(Rejection.AUTH)
+            return
+        if fid in self._protected and msg.freshness_value > self.secoc.sent.get(fid, 0):
+            self.rx.reject(Rejection.AUTH)
+            return
+        self.secoc.sync(fid, msg.freshness_value)
+        self._synced.add(fid)
 
     def check_identity(self, identity: Identity, encoder: Encoder) -> str | None:
         """Why this host must not enable the ECU that announced these frames, or None.
@@ -532,8 +586,20 @@ class HostNode:
         decoded = decode(fid, data)
         if isinstance(decoded, Rejection):
             return []  # noise, which no receiver acts on
+        if self.secoc is not None and fid in self._authenticated and not self._could_act(fid, data):
+            # With a key the ECU acts only on what verifies: this frame commands nothing.
+            self.rx.reject(Rejection.AUTH)
+            return []
         name = type(decoded.message).__name__
         return self._second_master(f"another node sends this node's {name} (ID 0x{fid:03X})")
+
+    def _could_act(self, fid: int, data: bytes) -> bool:
+        """Whether the ECU could accept this frame of one of the host's authenticated commands,
+        which the host did not send: its MAC verifies with a FV the ECU may not have seen yet
+        (above the host's own, less what may still be in flight)."""
+        assert self.secoc is not None
+        last = max(0, self.secoc.sent.get(fid, 0) - SECOND_MASTER_FV_MARGIN)
+        return self.secoc.fresh_fv(fid, data, last) is not None
 
     def _second_master(self, why: str) -> list[Frame]:
         """Stop the drive as for a fault: someone else commands it too."""
@@ -592,17 +658,26 @@ class HostNode:
         self.controller.set_u_dc(msg.u_dc)
         if seen.new_fault is not None and (self._started or sup.reset_sent):
             self.report.faults.append(seen.new_fault.name)
-        if state in (State.FAULT, State.FAULT_REACTION_ACTIVE) and sup.state is HostState.RUNNING:
+        if state in _FAULTED and sup.state is HostState.RUNNING:
             sup.state = HostState.FAULT
         if not seen.changed:
             return []  # a periodic Status: a request in flight is resent on its own timer
+        if state in _FAULTED and seen.previous not in (None, *_SWITCHED_OFF):
+            self._off_left = FAULT_STOP_FRAMES
         if seen.unexplained:
             assert seen.previous is not None
             return self._second_master(
                 f"Status went from {seen.previous.name} to {state.name} without a request of"
                 " this host"
             )
-        return sup.restart_walk()
+        return [*self._fault_stop(), *sup.restart_walk()]
+
+    def _fault_stop(self) -> list[Frame]:
+        """One of the DISABLE_VOLTAGE requests due after a fault Status (``FAULT_STOP_FRAMES``)."""
+        if not self._off_left:
+            return []
+        self._off_left -= 1
+        return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
     def _reset_latched(self, fault: Fault) -> None:
         # Not this run's fault: a warning. Latched again, it is reported as the run's own.
@@ -623,6 +698,7 @@ class HostNode:
         frame = self.tx.encode(message)
         if secoc is not None:
             frame = (frame[0], secoc.protect(*frame))
+            self._protected.add(frame[0])
         sent = self._sent_recently.get(frame[0])
         if sent is not None:
             sent.add(frame[1])
@@ -674,6 +750,8 @@ class HostNode:
                 out += self._telemetry(ctrl)
         else:
             out += sup.walk()
+        if self._off_left:
+            out += self._fault_stop()
         out += sup.heartbeat()
         return out
 
