@@ -352,13 +352,16 @@ def plot_axes(
     """Draw the panels of ``axes_figure`` into an image; return them."""
     from cli.plots import save_figure
 
-    fig, panels = axes_figure(axes_series, title, panels)
+    fig, panels = axes_figure(axes_series, title, panels, time_label)
     save_figure(fig, path)
     return panels
 
 
 def axes_figure(
-    axes_series: Axes, title: str, panels: list[Panel] | None = None
+    axes_series: Axes,
+    title: str,
+    panels: list[Panel] | None = None,
+    time_label: str = "time (s)",
 ) -> tuple[Figure, list[Panel]]:
     """The figure of the panels (by default every panel with data on some axis), one column
     per node, each titled with its node when the file names nodes; and the panels.
