@@ -310,7 +310,7 @@ def _bad_files(where: Path) -> dict[str, str]:
         "binary": bytes(range(128, 256)) * 4,
         "blf": bytes(200),  # no BLF header
         "empty_log": b"",
-        "garbage_log": b"this is not a candump line\n" * 3,
+        "garbage_asc": b"this is not a log\n" * 3,
         "foreign_log": b"(0.0) vcan0 123#00\n(0.1) vcan0 7FF#0011\n",
         "trace_csv": b"t,speed_rpm\n0,1\n1,2\n",
     }
@@ -348,7 +348,7 @@ BAD_INPUT_TABLE: list[tuple[list[str], str]] = [
     (["plot", "{blf}"], "not a readable log"),
     (["decode", ""], "a directory, not a log file"),
     (["decode", "{empty_log}"], "nothing decoded, no CAN frame in it"),
-    (["decode", "{garbage_log}"], "not a readable log"),
+    (["decode", "{garbage_asc}"], "nothing decoded, no CAN frame in it"),
     (["decode", "{foreign_log}"], "nothing decoded, 2 frames read: 2 from other devices"),
     # outputs: refused before anything runs, never replacing what is not a regular file
     (["dbc", "--out", "{fifo}"], "not a regular file"),
