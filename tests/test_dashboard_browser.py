@@ -112,6 +112,7 @@ def test_page_plots_live_data_and_its_buttons_reach_the_bus(browser: WebDriver) 
         press(browser, "btn-speed")
         wait(browser, lambda: "beyond the limit" in text(browser, "answers"), "refusal shown")
         assert _speed_ref(run) == 300.0
+        wait(browser, lambda: value(browser, "in-speed") == "300", "the box back at the reference")
 
         # Ticks at round values (1-2-5 steps), on every plot; one unit per plot.
         wait(browser, lambda: len(_ticks(browser, "plot-speed", "y")) >= 2, "speed axis drawn")

@@ -330,7 +330,12 @@ function customGroups() {
   return [...groups].map(([id, {keys}]) => [id, keys]);
 }
 
+const BOXES = {speed: "in-speed", load: "in-load", speed_kp: "in-kp", preset: "in-preset"};
+
 function answer(msg) {
+  // Applied or refused, the box shows the drive's value again with the next data.
+  const box = BOXES[msg.cmd] && document.getElementById(BOXES[msg.cmd]);
+  if (box) delete box.dataset.drive;
   const li = document.createElement("li");
   li.textContent = (msg.ok ? "ok " : "refused ") + msg.cmd + ": " + msg.message;
   if (!msg.ok) li.className = "refused";
