@@ -135,7 +135,7 @@ def control(
         for key in next(iter(by_ctrl.values())):
             table.add_row(key, *(table_cell(by_ctrl[c][key]) for c in by_ctrl))
         typer.echo("")
-        Console().print(table)
+        Console(emoji=False).print(table)
 
 
 EXAMPLE_MOTORS = Path(__file__).resolve().parents[1] / "examples" / "motors"
@@ -194,7 +194,7 @@ def run_matrix_command(
             table_cell(c.iq_hf_rms_a),
             c.refused or " ".join(c.faults),
         )
-    Console().print(table)
+    Console(emoji=False).print(table)
 
 
 @app.command("loop")
@@ -287,7 +287,7 @@ def loop(
     table.add_column("value", justify="right")
     for key, value in _flat(out):
         table.add_row(key, table_cell(value))
-    Console().print(table)
+    Console(emoji=False).print(table)
 
 
 def _flat(obj: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:

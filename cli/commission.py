@@ -321,7 +321,7 @@ def _commission_one(
     stderr.print(f"wrote {out} ({elapsed:.1f} s)")
     st = node.stats
     if not json_out:
-        Console().print(_report(result))
+        Console(emoji=False).print(_report(result))
     return {
         **result.as_dict(),
         "motor_file": str(out),

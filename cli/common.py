@@ -72,7 +72,7 @@ def host_config(
     )
 
 
-stderr = Console(stderr=True)
+stderr = Console(stderr=True, emoji=False)  # a channel such as ff11::7079:ab:1 stays itself
 """Progress and logs: never on stdout, which carries results."""
 
 

@@ -544,7 +544,7 @@ def _print_report(
     """The sweep as a terminal table, one line per preset, and the time it took."""
     sc, grid = sw.scenario, sw.grid
     wall_s, run_s = times
-    console = Console()
+    console = Console(emoji=False)
     cols = [k for k in HEADLINE[sc.kind] if k in METRIC_KEYS[sc.kind]]
     table = Table(title=f"{sc.name}: {sc.description}")
     for n in grid.names:

@@ -135,3 +135,13 @@ def test_run_out_help_names_the_files_a_run_writes(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     written = sorted(p.name for p in tmp_path.iterdir())
     assert written and [n for n in written if n not in _option_help("run", "--out")] == []
+
+
+def test_a_channel_name_is_printed_as_written_not_as_an_emoji() -> None:
+    # rich turns ``:ab:`` into an emoji by default: an IPv6 group such as ff11::7079:ab:1
+    # became "ff11::7079🆎1" on the `bus:` line
+    from cli.common import stderr
+
+    with stderr.capture() as captured:
+        stderr.print("bus: udp_multicast ff11::7079:ab:1")
+    assert "ff11::7079:ab:1" in captured.get()
