@@ -7,6 +7,7 @@ streams) and few examples: each valid draw is a real (short) run.
 
 from __future__ import annotations
 
+import signal
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -17,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+from cli import interrupts
 from cli.main import main
 from drive.runtime.bus import unique_virtual_channel
 
@@ -53,6 +55,10 @@ def invoke(args: list[str]) -> Outcome:
     """``drive ARGS`` as the console script runs it, in this process."""
     saved = sys.argv
     code: int | str | None = None
+    # ``main`` takes the signals for the rest of its process (and ignores them as it exits);
+    # this process goes on to other tests, which need Ctrl-C as it was
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM)}
+    flags = [list(f) for f in (interrupts._installed, interrupts._started, interrupts._held)]
     with CliRunner().isolation() as streams:
         sys.argv = ["drive", *args]
         try:
@@ -61,6 +67,12 @@ def invoke(args: list[str]) -> Outcome:
             code = exc.code
         finally:
             sys.argv = saved
+            for signum, handler in handlers.items():
+                signal.signal(signum, handler)
+            for flag, value in zip(
+                (interrupts._installed, interrupts._started, interrupts._held), flags, strict=True
+            ):
+                flag[:] = value
             sys.stdout.flush()
             sys.stderr.flush()
         out, err = streams[0].getvalue().decode(), streams[1].getvalue().decode()
