@@ -24,7 +24,7 @@ from drive.params import TABLE_1
 from drive.presets import PRESETS
 from sim_backend.bus_run import run_lockstep
 from sim_backend.scenarios import PAPER_SCENARIOS
-from tests.udp import DRIVE, private_udp, requires_msgpack, udp_bus_args
+from tests.udp import DRIVE, drive_run, private_udp, requires_msgpack, udp_bus_args
 
 STATUS_ID = 0x041
 CONTROL_ID = 0x031
@@ -143,23 +143,8 @@ def test_a_forged_fault_status_across_processes_is_answered_by_disable_voltage(
     watcher = threading.Thread(target=forge, daemon=True)
     watcher.start()
     try:
-        host = subprocess.run(
-            [
-                *DRIVE,
-                "run",
-                *bus_args,
-                "--peer-timeout",
-                "1.0",
-                "--speed",
-                "100",
-                "--duration",
-                "1",
-                "--json",
-            ],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=120,
+        host = drive_run(
+            bus_args, env, "--peer-timeout", "1.0", "--speed", "100", "--duration", "1", "--json"
         )
     finally:
         stop.set()

@@ -32,18 +32,15 @@ from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.scenarios import PAPER_SCENARIOS
-from tests.udp import DRIVE, ROOT, private_udp, requires_msgpack, udp_bus_args, wait_for
-
-
-def drive_run(bus: list[str], env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [*DRIVE, "run", *bus, *args],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=ROOT,
-        timeout=120,
-    )
+from tests.udp import (
+    DRIVE,
+    ROOT,
+    drive_run,
+    private_udp,
+    requires_msgpack,
+    udp_bus_args,
+    wait_for,
+)
 
 
 def start_sim(bus: list[str], env: dict[str, str], *args: str) -> subprocess.Popen[str]:

@@ -30,7 +30,7 @@ from drive.params import TABLE_1
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 from tests.test_ecu import enable_lockstep, period, run, send, started
-from tests.udp import DRIVE, private_udp, requires_msgpack, udp_bus_args
+from tests.udp import DRIVE, drive_run, private_udp, requires_msgpack, udp_bus_args
 
 KEY = bytes(range(16))
 
@@ -171,22 +171,8 @@ def test_a_keyless_sim_goes_on_after_an_authenticated_command_from_another_proce
             fid, data = Transmitter(1).encode(Control(Request.SHUTDOWN))
             signed = SecOC(KEY).protect(fid, data)
             bus.send(can.Message(arbitration_id=fid, data=signed, is_extended_id=False))
-        host = subprocess.run(
-            [
-                *DRIVE,
-                "run",
-                *bus_args,
-                "--peer-timeout",
-                "1.0",
-                "--speed",
-                "100",
-                "--duration",
-                "0.1",
-            ],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=120,
+        host = drive_run(
+            bus_args, env, "--peer-timeout", "1.0", "--speed", "100", "--duration", "0.1"
         )
     finally:
         sim.terminate()

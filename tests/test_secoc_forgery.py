@@ -28,7 +28,7 @@ from drive.presets import PRESETS
 from sim_backend.bus_run import run_lockstep
 from sim_backend.scenarios import PAPER_SCENARIOS
 from tests.test_forged_status import Forger, forged_status
-from tests.udp import DRIVE, private_udp, requires_msgpack, udp_bus_args
+from tests.udp import DRIVE, drive_run, private_udp, requires_msgpack, udp_bus_args
 
 KEY = bytes(range(16))
 STATUS_ID = 0x041
@@ -84,24 +84,17 @@ def run_with_a_forger(
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
     try:
-        host = subprocess.run(
-            [
-                *DRIVE,
-                "run",
-                *bus_args,
-                *key,
-                "--peer-timeout",
-                "1.0",
-                "--speed",
-                "100",
-                "--duration",
-                "1",
-                "--json",
-            ],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=120,
+        host = drive_run(
+            bus_args,
+            env,
+            *key,
+            "--peer-timeout",
+            "1.0",
+            "--speed",
+            "100",
+            "--duration",
+            "1",
+            "--json",
         )
         running = sim.poll() is None
     finally:

@@ -66,17 +66,24 @@ def run_against_sim(
         text=True,
     )
     try:
-        host = subprocess.run(
-            [*DRIVE, "run", *bus, "--peer-timeout", "1.0", *run_args],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=60,
-        )
+        host = drive_run(bus, env, "--peer-timeout", "1.0", *run_args)
     finally:
         sim.terminate()
         sim_out, sim_err = sim.communicate(timeout=20)
     return host, sim_out, sim_err
+
+
+def drive_run(bus: list[str], env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
+    """``drive run`` on ``bus`` (``udp_bus_args``) with ``args``, in a process of its own, to
+    its end: the finished process, its output as text."""
+    return subprocess.run(
+        [*DRIVE, "run", *bus, *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=120,
+    )
 
 
 def wait_for(stream: IO[bytes] | IO[str], expected: str, timeout: float) -> None:
