@@ -68,7 +68,6 @@ def _on_bus(conf: ConformanceNode, bus: can.BusABC, dropped: Dropped) -> None:
         with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
             run_realtime(bus, [conf], 1e-3, lambda: conf.done, rx_timestamps=True, dropped=dropped)
     except KeyboardInterrupt:
-        stderr.print("interrupted: switching the power stage off")
         for frame in conf.stop_frames():
             bus.send(to_message(frame, 0.0))
         raise

@@ -166,9 +166,11 @@ def test_conformance_runs_every_check_against_drive_sim_in_another_process() -> 
     report = json_of(conf.stdout)
     checks = {c["name"]: c["passed"] for c in report["checks"]}
     assert report["counts"]["passed"] + report["counts"]["failed"] == len(checks)
-    # The receiver rules' stimuli (rx.counted waits for a Diagnostics frame, which a lockstep
-    # ECU sends every 100 ms of its own time, not of the wall clock's).
-    rx = {n: ok for n, ok in checks.items() if n.startswith("rx.") and n != "rx.counted"}
+    # The receiver rules' stimuli (rx.counted and rx.value_before_counter read Diagnostics
+    # frames around theirs, which a lockstep ECU sends every 100 ms of its own time, not of the
+    # wall clock's).
+    on_diagnostics = ("rx.counted", "rx.value_before_counter")
+    rx = {n: ok for n, ok in checks.items() if n.startswith("rx.") and n not in on_diagnostics}
     assert rx["rx.wrong_dlc"] and all(rx.values()), rx
     assert report["dropped"]["unreadable"] > 0
     assert sim["dropped"]["unreadable"] > 0

@@ -19,7 +19,9 @@ import pytest
 
 from tests.udp import DRIVE, ROOT, private_udp, requires_msgpack, udp_bus_args
 
-RUN = [*DRIVE, "run", "--speed", "300", "--duration", "1", "--quiet"]
+RUN = [*DRIVE, "run", "--speed", "300", "--duration", "60", "--quiet"]
+"""A run far longer than the delays: the signal always lands before its end, however fast the
+machine (a 1 s run ended before the later delays on a quiet one)."""
 
 TAKEN_WITHIN_S = 3.0
 """How long a child may take to reach the entry point; after that the signal goes anyway."""
@@ -55,16 +57,22 @@ def interrupted_after(command: list[str], delay_s: float, env: dict[str, str]) -
     return proc.returncode, err
 
 
+def says_once(err: str) -> bool:
+    """Whether stderr ends with the one line of the interruption, the only one that says it
+    (what came before it is the run's own start: the bus, the real-time set-up, a progress
+    line of the way out)."""
+    lines = err.strip().splitlines()
+    said = [line for line in lines if line.startswith("interrupted")]
+    return len(said) == 1 and lines[-1] == said[0] and "Traceback" not in err
+
+
 def check_every_try(command: list[str], delays: list[float], env: dict[str, str]) -> None:
     with ThreadPoolExecutor(2) as pool:
         ends = list(pool.map(lambda d: (d, *interrupted_after(command, d, env)), delays))
     wrong = [
         f"{d:.2f} s: exit {code}: {err.strip()[-300:]!r}"
         for d, code, err in ends
-        if code != 130
-        or len(err.strip().splitlines()) > 2
-        or not err.strip()
-        or not err.strip().splitlines()[-1].startswith("interrupted")
+        if code != 130 or not says_once(err)
     ]
     assert not wrong, "\n".join(wrong)
 

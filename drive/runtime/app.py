@@ -328,7 +328,7 @@ def _serve_bus(
                     break
             raise
         except KeyboardInterrupt:
-            say("interrupted: switching the power stage off")
+            say(f"stopping: DISABLE_VOLTAGE until the ECU reports it ({STOP_GRACE_S:g} s at most)")
             supervisor.abort()
             wind_down_realtime(
                 bus,
