@@ -378,7 +378,8 @@ def tuned_controller_or_fail(
     """The preset ``name`` with the bandwidth overrides, checked for the motor and the rate.
 
     ``--i-max``, or else the motor file's ``[limits] i_max``, becomes the current-vector
-    limit; ``--i-max`` lies within the range of that key and not above the file's value.
+    limit; ``--i-max`` lies within the range of that key and not above the file's value (or,
+    without ``[limits]``, the preset's).
     Everything is checked here, before a bus is opened: a rate that does not resolve the motor or a
     bandwidth the rate does not support is one line and exit 2.
     """
@@ -389,6 +390,12 @@ def tuned_controller_or_fail(
             fail(
                 f"--i-max {i_max:g} A exceeds the motor file's [limits] i_max"
                 f" ({mf.limits.i_max:g} A): --i-max may lower the motor's rating, not raise it"
+            )
+        if mf.limits is None and i_max > cfg.limits.i_q_max:
+            fail(
+                f"--i-max {i_max:g} A exceeds the {cfg.limits.i_q_max:g} A of a motor without"
+                " [limits]: --i-max may lower the limit, not raise it (give the motor file a"
+                " [limits] i_max)"
             )
         cfg = replace(cfg, limits=CurrentLimits(i_q_max=i_max))
     elif mf.limits is not None:

@@ -320,6 +320,7 @@ class HostNode:
             accept=(Feedback, Status, Identity, Limits, Encoder, FreshnessSync, Diagnostics),
         )
         self._diagnostics = DiagnosticsTally()
+        self._missed_before: int | None = None  # the ECU's count at this host's first Status
         self._identity: Identity | None = None
         self._limits: Limits | None = None
         self._encoder: Encoder | None = None
@@ -654,7 +655,10 @@ class HostNode:
         state = State(msg.state)
         seen = sup.on_status(state, Fault(msg.fault))
         self.report.final_state = state
-        self.report.missed_deadlines = msg.missed_deadlines
+        # Status counts from the ECU's start: this run's are those since its first Status
+        if self._missed_before is None:
+            self._missed_before = msg.missed_deadlines
+        self.report.missed_deadlines = msg.missed_deadlines - self._missed_before
         self.controller.set_u_dc(msg.u_dc)
         if seen.new_fault is not None and (self._started or sup.reset_sent):
             self.report.faults.append(seen.new_fault.name)

@@ -53,7 +53,9 @@ def read_bytes(path: Path) -> bytes:
         One line: unreadable, a directory, a device or pipe (``/dev/zero``), or too large.
     """
     try:
-        with path.open("rb") as f:
+        # O_NONBLOCK: opening a FIFO for reading waits for a writer, forever if none comes;
+        # without blocking it opens at once, and fstat then refuses it (no effect on a file)
+        with os.fdopen(os.open(path, os.O_RDONLY | os.O_NONBLOCK), "rb") as f:
             mode = os.fstat(f.fileno()).st_mode
             if stat.S_ISDIR(mode):
                 raise InputFileError(f"{path}: is a directory, not a file")

@@ -340,6 +340,8 @@ BAD_INPUT_TABLE: list[tuple[list[str], str]] = [
     (["run", "--motor", "/dev/zero"], "not a regular file"),
     (["run", "--key", "/dev/urandom", "--speed", "10"], "not a regular file"),
     (["commission", "--expect-motor", "/dev/zero"], "not a regular file"),
+    (["run", "--motor", "{fifo}"], "not a regular file"),  # opening it waited for a writer
+    (["run", "--tuning", "{fifo}"], "not a regular file"),
     (["run", "--tuning", "{utf16}"], "UTF-16"),
     (["run", "--tuning", "{binary}"], "not UTF-8"),
     (["run", "--tuning", "{deep}"], "nested too deeply"),
@@ -360,6 +362,7 @@ BAD_INPUT_TABLE: list[tuple[list[str], str]] = [
     (["dashboard", "--duration", "inf"], "--duration: not finite"),
     (["run", "--i-max", "1e9"], "--i-max: must lie in 0.001..10000 A"),
     (["run", "--motor", "examples/motors/servo_48v_7pp.toml", "--i-max", "100"], "[limits]"),
+    (["run", "--i-max", "30"], "not raise it"),  # Table 1 without a file: 20 A
     (["commission", "--seed", "-1"], "--seed: must be non-negative"),
     (["plot", "{trace_csv}", "--from", "-1"], "--from is seconds from the first row"),
     (["run", "--bus-kwargs", "port=1", "--speed", "10"], "the embedded ECU has none"),

@@ -140,6 +140,17 @@ def test_host_gives_up_waiting_for_a_first_feedback_after_the_connect_timeout() 
     assert host.report.refused == "no Feedback from node 1 within 0.5 s"
 
 
+def test_missed_deadlines_are_this_runs_not_the_ecus_since_its_start() -> None:
+    """Status counts missed deadlines from the ECU's start: a second host on the same ECU
+    reported the first one's too (1550, then 3186, the ECU's total)."""
+    host, _ = host_and_ecu()
+    ecu = Transmitter()
+    host.on_frame(*ecu.encode(Feedback(0.0, 0.0, 0)), 0.0)
+    for k, missed in enumerate((1550, 1550, 1553)):
+        host.on_frame(*ecu.encode(Status(State.SWITCH_ON_DISABLED, Fault.NONE, 540.0, missed)), k)
+    assert host.report.missed_deadlines == 3
+
+
 def test_an_interrupt_while_a_latched_fault_awaits_its_reset_ends_the_stop_at_once() -> None:
     """Ctrl-C before the ECU's identity is in (so its latched fault is not reset yet): the
     drive in FAULT has its power stage off and ignores DISABLE_VOLTAGE, so the stop is over;
