@@ -139,9 +139,11 @@ def _series(trace: Trace, name: str) -> Any:
     return trace.tau_load if name == "tau_load" else trace[name]
 
 
-def _draw(ax: Any, t: Any, values: Any, name: str, k: int, note: str = "") -> None:
-    """One signal: a reference dashed and grey under the measured traces (``note`` after a
-    reference's label)."""
+def _draw(
+    ax: Any, t: Any, values: Any, name: str, k: int, note: str = "", over: bool = False
+) -> None:
+    """One signal: a reference dashed and grey under the measured traces, or ``over`` them (a
+    mean through noise, hidden under it otherwise); ``note`` after a reference's label."""
     from cli.plot_csv import LABELS, is_reference
 
     reference = is_reference(name)
@@ -151,7 +153,7 @@ def _draw(ax: Any, t: Any, values: Any, name: str, k: int, note: str = "") -> No
         color="0.35" if reference else f"C{k}",
         ls="--" if reference else "-",
         lw=1.2 if reference else 0.9,
-        zorder=1 if reference else 2,
+        zorder=(3 if over else 1) if reference else 2,
         label=LABELS.get(name, name) + (note if reference else ""),
     )
 
@@ -212,7 +214,7 @@ def comparison_figure(
                 values = _series(tr, s)[m]
                 if spec.ripple and is_reference(s):
                     values = np.full_like(values, float(np.mean(values)))
-                _draw(ax, tr.t[m], values, s, k, " (mean)" if spec.ripple else "")
+                _draw(ax, tr.t[m], values, s, k, " (mean)" if spec.ripple else "", spec.ripple)
             if col == 0:
                 ax.set_ylabel(AXES.get(signals[0], signals[0]), fontsize=9)
             ax.set_xlim(float(tr.t[m][0]), float(tr.t[m][-1]))

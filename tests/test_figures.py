@@ -151,6 +151,11 @@ def test_fig7_has_the_reference_line_and_the_ripple(
     texts = _texts(fig)
     for ax, (name, mt) in zip(fig.axes, metrics.items(), strict=True):
         ref = _lines(ax)["i_q reference (mean)"]
+        # drawn over the noisy i_q, which hid it in 7 of 8 panels
+        drawn = {line.get_label(): line.get_zorder() for line in ax.get_lines()}
+        assert drawn["i_q reference (mean)"] > max(
+            z for k, z in drawn.items() if "reference" not in k
+        )
         m = traces[name].t >= FIGURES["inductance_2x"].t_from
         assert np.allclose(ref, np.mean(traces[name]["i_q_ref"][m]))
         rms = 1e3 * float(mt["iq_rms_ripple_a"])
