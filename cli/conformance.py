@@ -41,8 +41,9 @@ from cli.common import (
     sample_period,
     stderr,
 )
-from cli.run import BUS_ERRORS, bus_error_line, sigterm_as_interrupt
+from cli.run import BUS_ERRORS, bus_error_line, no_ecu_line, sigterm_as_interrupt
 from drive.conformance import ConformanceConfig, ConformanceNode
+from drive.runtime.app import OnBus
 from drive.runtime.bus import Dropped
 from drive.runtime.realtime import realtime_process
 from drive.runtime.runner import run_realtime, to_message
@@ -138,6 +139,10 @@ def conformance(
             fail(bus_error_line(exc))
         finally:
             bus.shutdown()
+        if conf.feedbacks == 0 and conf.state is None:
+            on = OnBus(interface, channel, bitrate, fd, data_bitrate, options)
+            timeout = conf.config.connect_timeout_s
+            fail(no_ecu_line(on, f"no Feedback or Status of node {node} within {timeout:g} s"))
     else:
         T_s = T_s or 1e-4
         bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)

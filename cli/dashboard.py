@@ -21,12 +21,14 @@ import typer
 
 from cli.busopts import (
     Bitrate,
+    BusKwargs,
     Channel,
     DataBitrate,
     Fd,
     Interface,
     SpinUs,
     bus_given,
+    bus_kwargs_or_fail,
     check_budget_or_fail,
     open_bus_or_fail,
     spin_s_or_fail,
@@ -101,6 +103,7 @@ def dashboard(
     bitrate: Bitrate = None,
     fd: Fd = False,
     data_bitrate: DataBitrate = None,
+    bus_kwargs: BusKwargs = None,
     spin_us: SpinUs = 0.0,
 ) -> None:
     """Serve a live dashboard of the drive on 127.0.0.1 (the URL is printed on stdout)."""
@@ -123,6 +126,9 @@ def dashboard(
     if not (math.isfinite(speed_limit) and speed_limit > 0):
         fail(f"--speed-limit must be positive, got {speed_limit}")
     remote = bus_given(interface, channel)
+    options = bus_kwargs_or_fail(bus_kwargs)
+    if options and not remote:
+        fail("--bus-kwargs are options of a bus: give it with -i/-c")
     if listen_only and not remote:
         fail("--listen-only listens to a bus: give it with -i/-c")
     ring = FrameRing()
@@ -138,8 +144,8 @@ def dashboard(
         bus = None
     else:
         fps = 4.0 * rate / telemetry_decimation
-        check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, fps)
-        bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate)
+        check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, fps, options)
+        bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
         if listen_only:
             loop = ListenOnly(bus, ring)
             source = Source(

@@ -253,12 +253,18 @@ def refusal_line(report: HostReport, drive: str, bus: OnBus | None) -> str:
     SecOC configuration is the cause; when no ECU answered, the bus it listened on and what to
     check."""
     if report.refusal is Refusal.NO_ECU:
-        return (
-            f"no ECU answered on {bus_name(bus)} ({report.refused}): is `drive sim` or the board"
-            " running, on the same interface, channel, port and bitrate, with that node id?"
-        )
+        return no_ecu_line(bus, str(report.refused))
     line = f"refused to enable {drive}: {report.refused}"
     return f"--key: {line}" if report.refusal is Refusal.KEY else line
+
+
+def no_ecu_line(bus: OnBus | None, detail: str) -> str:
+    """Nothing answered on ``bus``: the bus listened on, ``detail`` (what did not come), and
+    what to check, in one line."""
+    return (
+        f"no ECU answered on {bus_name(bus)} ({detail}): is `drive sim` or the board running,"
+        " on the same interface, channel, port and bitrate, with that node id?"
+    )
 
 
 def bus_name(bus: OnBus | None) -> str:

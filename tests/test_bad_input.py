@@ -360,6 +360,7 @@ BAD_INPUT_TABLE: list[tuple[list[str], str]] = [
     (["dump", "--out", "{same_csv}", "--log", "{same_csv}", "--duration", "1"], "one file"),
     # options
     (["dashboard", "--duration", "inf"], "--duration: not finite"),
+    (["dashboard", "--bus-kwargs", "port=5", "--duration", "1"], "options of a bus"),
     (["run", "--i-max", "1e9"], "--i-max: must lie in 0.001..10000 A"),
     (["run", "--motor", "examples/motors/servo_48v_7pp.toml", "--i-max", "100"], "[limits]"),
     (["run", "--i-max", "30"], "not raise it"),  # Table 1 without a file: 20 A

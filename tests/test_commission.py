@@ -20,7 +20,7 @@ import can
 import pytest
 from typer.testing import CliRunner
 
-from can_protocol import Fault, HostState, State
+from can_protocol import PROTOCOL_VERSION, Fault, HostState, Identity, State, Transmitter
 from cli.main import app
 from drive.commission import (
     CommissionConfig,
@@ -260,6 +260,22 @@ def test_a_turning_rotor_is_refused_before_the_power_stage_goes_on() -> None:
     assert "rotor turns" in run.node.error
     assert run.node.stats.enabled_periods == 0
     assert_power_off(run)
+
+
+@pytest.mark.parametrize("ecu_rate", [1000.0, 10_000.0])
+def test_an_ecu_at_another_rate_fails_the_run_before_the_power_stage_is_on(
+    ecu_rate: float,
+) -> None:
+    """Against a 1 kHz ECU a 10 kHz commissioning ended in HOST_HEARTBEAT_LOST (its
+    heartbeats counted in the wrong periods), with the ECU's rate nowhere in the message."""
+    node = CommissionNode(CommissionConfig(T_s=1e-4))
+    ecu = Transmitter(1)
+    node.on_frame(*ecu.encode(Identity(PROTOCOL_VERSION, 20, 1.0 / ecu_rate, 0.05)), 0.0)
+    if ecu_rate == 10_000.0:
+        assert node.error is None and node.state is HostState.HANDSHAKE
+    else:
+        assert node.error is not None and node.state is HostState.FAULT
+        assert "the ECU runs at 1000 Hz, this commissioning at 10000 Hz" in node.error
 
 
 def test_abort_switches_the_power_stage_off() -> None:

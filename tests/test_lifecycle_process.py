@@ -126,6 +126,26 @@ def test_drive_run_on_a_bus_with_nothing_on_it_says_no_ecu_answered() -> None:
 
 
 @requires_msgpack
+def test_conformance_on_a_bus_with_nothing_on_it_says_no_ecu_answered() -> None:
+    """Not a verdict of 2 passed, 4 failed (exit 3) on checks that had nothing to check."""
+    group, port, env = private_udp()
+    res = subprocess.run(
+        [*DRIVE, "conformance", *udp_bus_args(group, port)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert res.returncode == 2, res.stderr
+    errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith(
+        f"error: no ECU answered on udp_multicast channel {group} port {port} (no Feedback or"
+        " Status of node 1 within 2 s)"
+    ), res.stderr
+    assert "passed" not in res.stdout
+
+
+@requires_msgpack
 def test_lockstep_across_processes_repeats_to_the_bit_with_the_dynamometer(
     tmp_path: Path,
 ) -> None:

@@ -35,6 +35,7 @@ from types import MappingProxyType
 from can_protocol import (
     Feedback,
     Frame,
+    Identity,
     Message,
     Receiver,
     Status,
@@ -220,7 +221,7 @@ class CommissionNode:
         self.config = config
         self.plan = list(plan if plan is not None else default_plan())
         self.tx = Transmitter(config.node_id)
-        self.rx = Receiver(config.node_id, accept=(Feedback, Status))
+        self.rx = Receiver(config.node_id, accept=(Feedback, Status, Identity))
         self.findings = Findings(config)
         self.result: CommissionResult | None = None
         self.error: str | None = None
@@ -302,8 +303,22 @@ class CommissionNode:
         if isinstance(msg, Feedback):
             lost = self.sup.on_feedback(decoded.counter, self.rx.last, now)
             return self._on_feedback(msg, decoded.counter, lost)
+        if isinstance(msg, Identity):
+            self._check_period(msg)
+            return []
         assert isinstance(msg, Status)
         return self._on_status(msg)
+
+    def _check_period(self, identity: Identity) -> None:
+        """Every step is timed in periods of ``T_s``: an ECU at another rate fails the run
+        before the power stage is on (it reported HOST_HEARTBEAT_LOST instead: the heartbeats
+        were counted in the wrong periods)."""
+        T_s = self.config.T_s
+        if identity.T_s > 0 and abs(identity.T_s - T_s) > 1e-6:  # the frame's 1 us
+            self._fail(
+                f"control period: the ECU runs at {1.0 / identity.T_s:.0f} Hz, this"
+                f" commissioning at {1.0 / T_s:.0f} Hz: commission at the ECU's rate"
+            )
 
     def tick(self, now: float) -> list[Frame]:
         """Time passes: a silent ECU for ``feedback_timeout_s`` ends the run as an error."""
