@@ -47,7 +47,7 @@ from cli.common import (
     sample_period,
     stderr,
 )
-from cli.run import sigterm_as_interrupt
+from cli.run import no_ecu_line, sigterm_as_interrupt
 from drive.commission import (
     METHODS,
     CommissionConfig,
@@ -57,6 +57,7 @@ from drive.commission import (
 )
 from drive.motor_file import MotorFile, format_motor_file
 from drive.rules import TuningError, check_rate
+from drive.runtime.app import OnBus
 from drive.runtime.runner import run_realtime, to_message, wind_down_realtime
 from sim_backend.commission_run import commission_simulated
 
@@ -305,6 +306,9 @@ def _commission_one(
         node.abort(f"CAN error: {exc}")
         fail(f"CAN bus failed ({type(exc).__name__}: {exc}); the ECU's watchdog stops it")
     result = node.result
+    if remote and node.received == 0:
+        on = OnBus(interface, channel, bitrate, fd, data_bitrate, options)
+        fail(no_ecu_line(on, str(node.error)))
     if node.error is not None or result is None:
         fail(f"commissioning stopped: {node.error}; the power stage is off")
     comment = (

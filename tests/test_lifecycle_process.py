@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import pytest
 
 from can_protocol import Frame
 from drive.host import HostConfig
@@ -126,23 +127,34 @@ def test_drive_run_on_a_bus_with_nothing_on_it_says_no_ecu_answered() -> None:
 
 
 @requires_msgpack
-def test_conformance_on_a_bus_with_nothing_on_it_says_no_ecu_answered() -> None:
-    """Not a verdict of 2 passed, 4 failed (exit 3) on checks that had nothing to check."""
+@pytest.mark.parametrize(
+    ("command", "detail"),
+    [
+        # it was a verdict of 2 passed, 4 failed (exit 3) on checks that had nothing to check
+        (["conformance"], "no Feedback or Status of node 1 within 2 s"),
+        # it was "no frame from the ECU within 3 s", naming no bus
+        (["commission", "--out", "motor.toml"], "no frame from the ECU within 3 s"),
+    ],
+)
+def test_a_command_on_a_bus_with_nothing_on_it_says_no_ecu_answered(
+    command: list[str], detail: str, tmp_path: Path
+) -> None:
     group, port, env = private_udp()
     res = subprocess.run(
-        [*DRIVE, "conformance", *udp_bus_args(group, port)],
+        [*DRIVE, *command, *udp_bus_args(group, port)],
         capture_output=True,
         text=True,
         env=env,
+        cwd=tmp_path,
         timeout=120,
     )
     assert res.returncode == 2, res.stderr
     errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and errors[0].startswith(
-        f"error: no ECU answered on udp_multicast channel {group} port {port} (no Feedback or"
-        " Status of node 1 within 2 s)"
+        f"error: no ECU answered on udp_multicast channel {group} port {port} ({detail})"
     ), res.stderr
     assert "passed" not in res.stdout
+    assert not (tmp_path / "motor.toml").exists()
 
 
 @requires_msgpack
