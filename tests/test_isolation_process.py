@@ -114,7 +114,10 @@ def test_two_runs_on_one_group_with_their_own_ports_never_hear_each_other() -> N
     assert busy_ecu["background_frames"] > 100
     foreign = busy["frames"]["foreign"]
     heard = foreign["extended_id"] + foreign["unknown_id"]
-    assert heard > 100
+    # The host heard the background while it ran (79 frames a second of the wall clock: about
+    # 100 in a run of 1.3 s, fewer on a faster machine, so no fixed count), and none of it is
+    # taken for a frame of its own.
+    assert 0 < heard <= busy_ecu["background_frames"]
     # The background changes nothing: the same run, from the same period on (the ECU's count
     # of periods), with the same frames sent by the host. (Not the same frames received: one
     # that no decision depends on, the host's own echo say, can still be dropped at a full
