@@ -66,8 +66,10 @@ def says_once(err: str) -> bool:
     return len(said) == 1 and lines[-1] == said[0] and "Traceback" not in err
 
 
-def check_every_try(command: list[str], delays: list[float], env: dict[str, str]) -> None:
-    with ThreadPoolExecutor(2) as pool:
+def check_every_try(
+    command: list[str], delays: list[float], env: dict[str, str], at_once: int = 2
+) -> None:
+    with ThreadPoolExecutor(at_once) as pool:
         ends = list(pool.map(lambda d: (d, *interrupted_after(command, d, env)), delays))
     wrong = [
         f"{d:.2f} s: exit {code}: {err.strip()[-300:]!r}"
@@ -97,7 +99,8 @@ def test_ctrl_c_during_the_start_up_of_a_run_on_a_bus_always_exits_130_in_one_li
         env=env,
     )
     try:
-        check_every_try([*RUN, *bus, "--peer-timeout", "1.0"], spread(12, 3.5), env)
+        # One at a time: two hosts of one node on the bus at once are a second master (exit 3)
+        check_every_try([*RUN, *bus, "--peer-timeout", "1.0"], spread(12, 3.5), env, at_once=1)
     finally:
         sim.terminate()
         sim.wait(30)
