@@ -10,9 +10,6 @@ catch it).
 from __future__ import annotations
 
 import os
-import signal
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -51,17 +48,6 @@ from sim_backend.bench import MotorBench
 from sim_backend.conformance_run import run_conformance
 from sim_backend.defects import DEFECTS
 from sim_backend.ecu import EcuConfig
-
-
-@contextmanager
-def ctrl_c_raises() -> Iterator[None]:
-    """Ctrl-C raises ``KeyboardInterrupt`` in the block even when the process was started with
-    SIGINT ignored (a shell's background job is): the test stops, exit 130, not 0."""
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def _on_bus(conf: ConformanceNode, bus: can.BusABC, dropped: Dropped) -> None:
@@ -130,7 +116,7 @@ def conformance(
         bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
         where = "the bus (real time)"
         try:
-            with ctrl_c_raises(), sigterm_as_interrupt():
+            with sigterm_as_interrupt():
                 stderr.print(f"testing node {node} on {where}; Ctrl-C stops")
                 _on_bus(conf, bus, dropped)
         except KeyboardInterrupt:
@@ -152,7 +138,7 @@ def conformance(
         cfg = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=mf.encoder.counts_per_rev)
         where = "embedded simulated ECU (lockstep)" + (f", defect {defect}" if defect else "")
         try:
-            with ctrl_c_raises(), sigterm_as_interrupt():
+            with sigterm_as_interrupt():
                 stderr.print(f"testing node {node} on {where}; Ctrl-C stops")
                 conf = run_conformance(bench, ecu_config, cfg, defect=defect)
         except KeyboardInterrupt:
