@@ -29,9 +29,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from drive.commission import CommissionConfig, CommissionLimits, CommissionNode  # noqa: E402
-from drive.motor_file import MotorFile, load_motor_file, save_motor_file  # noqa: E402
-from drive.params import EncoderParams, InverterParams, rad_s_to_rpm  # noqa: E402
-from sim_backend.commission_run import commission_simulated  # noqa: E402
+from drive.control import EncoderParams, InverterParams, rad_s_to_rpm  # noqa: E402
+from drive.files import MotorFile, load_motor_file, save_motor_file  # noqa: E402
+from sim_backend.experiments import commission_simulated  # noqa: E402
 from tests.udp import private_udp, udp_bus_args, wait_for  # noqa: E402
 
 MOTORS = ROOT / "examples" / "motors"

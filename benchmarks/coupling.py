@@ -1,10 +1,10 @@
 """The coupling rule measured: the matrix cell of one motor over the control rate, rule off.
 
 For each rate the damping ratio the rule-based current loop gives the motor's
-electromechanical mode (``drive.rules.coupling_damping``) and, with the coupling rule switched
-off (every other rule kept), the matrix cell of each rule-based preset over the bus in lockstep
-(``sim_backend.matrix.run_cell``: stable, speed error, load dip and recovery of the true
-shaft speed). The rule refuses the rates whose damping is below ``COUPLING_DAMPING``.
+electromechanical mode (``drive.control.rules.coupling_damping``) and, with the coupling rule
+switched off (every other rule kept), the matrix cell of each rule-based preset over the bus in
+lockstep (``sim_backend.experiments.matrix.run_cell``: stable, speed error, load dip and recovery
+of the true shaft speed). The rule refuses the rates whose damping is below ``COUPLING_DAMPING``.
 
     .venv/bin/python benchmarks/coupling.py                 # the 24 V outrunner, markdown
     .venv/bin/python benchmarks/coupling.py --motor examples/motors/servo_48v_7pp.toml --json
@@ -19,10 +19,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drive import rules
-from drive.motor_file import load_motor_file
-from drive.presets import PRESETS
-from sim_backend.matrix import Cell, run_cell
+from drive.control import PRESETS, rules
+from drive.files import load_motor_file
+from sim_backend.experiments import Cell, run_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RATES_HZ = (2000.0, 3000.0, 4000.0, 5000.0, 6000.0, 7000.0, 8000.0, 10_000.0)

@@ -34,10 +34,10 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.perf import measuring_ecu, percentile  # noqa: E402
 from drive.runtime.bus import open_bus  # noqa: E402
 from drive.runtime.realtime import realtime_process  # noqa: E402
 from drive.runtime.runner import run_realtime  # noqa: E402
+from sim_backend.experiments.perf import measuring_ecu, percentile  # noqa: E402
 from sim_backend.timing import TimedEcu  # noqa: E402
 
 CHROMIUM_FLAGS = (

@@ -25,14 +25,17 @@ from scipy.optimize import brentq
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drive.controller import DriveController
-from drive.params import InverterParams, MotorParams, RatedLimits, rad_s_to_rpm
-from drive.presets import PRESETS
-from drive.profile import Profile
-from sim_backend.bus_run import run_lockstep
-from sim_backend.closed_loop import BenchConfig, run_in_process
+from drive.control import (
+    PRESETS,
+    DriveController,
+    InverterParams,
+    MotorParams,
+    RatedLimits,
+    rad_s_to_rpm,
+)
+from drive.files import Profile
 from sim_backend.ecu import EcuConfig
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, run_in_process, run_lockstep
 
 MOTOR = MotorParams()
 

@@ -35,12 +35,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from drive.control import PRESETS, TABLE_1  # noqa: E402
 from drive.host import HostConfig  # noqa: E402
-from drive.params import TABLE_1  # noqa: E402
-from drive.presets import PRESETS  # noqa: E402
-from sim_backend.bus_run import make_nodes, run_axes, run_nodes  # noqa: E402
-from sim_backend.closed_loop import BenchConfig  # noqa: E402
-from sim_backend.scenarios import PAPER_SCENARIOS  # noqa: E402
+from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, make_nodes, run_axes, run_nodes  # noqa: E402
 
 T_S = 1e-4
 

@@ -3,9 +3,9 @@
 In-process closed loop (no bus), Table 1's motor at 10 kHz, no load, 12-bit ADC noise seed 0:
 for each speed the run settles 0.05 s and then reports over 0.1 s the peak-to-peak i_q_ref (what
 the speed loop gives the current loop), the high-frequency rms of u_q and i_q (the signal minus
-its centred 1 ms moving mean, ``sim_backend.metrics.hf_rms``) and the mean speed error (true shaft).
-The speeds include those where the encoder advances a whole number of counts per period (the
-quantisation error is then constant and does not average out).
+its centred 1 ms moving mean, ``sim_backend.experiments.metrics.hf_rms``) and the mean speed error
+(true shaft). The speeds include those where the encoder advances a whole number of counts per
+period (the quantisation error is then constant and does not average out).
 
     .venv/bin/python benchmarks/noise_sweep.py                 # markdown table
     .venv/bin/python benchmarks/noise_sweep.py --json
@@ -23,12 +23,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drive.params import EncoderParams, MotorParams
-from drive.presets import PRESETS
-from drive.profile import Profile
-from sim_backend.closed_loop import BenchConfig, run_in_process
-from sim_backend.metrics import hf_rms
-from sim_backend.scenarios import PAPER_SCENARIOS
+from drive.control import PRESETS, EncoderParams, MotorParams
+from drive.files import Profile
+from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, hf_rms, run_in_process
 
 T_S = 1e-4
 SPEEDS_RPM = (50.0, 150.0, 300.0, 600.0, 1000.0, 2000.0, 3000.0)

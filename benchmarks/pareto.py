@@ -30,15 +30,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drive import rules
-from drive.params import EncoderParams, MotorParams
-from drive.presets import PRESETS
-from drive.profile import Profile
-from drive.rules import TuningError
-from drive.tuning import Bandwidths
-from sim_backend.closed_loop import BenchConfig, run_in_process
-from sim_backend.metrics import hf_rms
-from sim_backend.scenarios import PAPER_SCENARIOS
+from drive.control import PRESETS, Bandwidths, EncoderParams, MotorParams, TuningError, rules
+from drive.files import Profile
+from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, hf_rms, run_in_process
 
 MOTOR = MotorParams()
 BENCH = BenchConfig()

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from drive.commission import CommissionLimits  # noqa: E402
-from drive.motor_file import MotorFile, load_motor_file  # noqa: E402
+from drive.files import MotorFile, load_motor_file  # noqa: E402
 from tests.test_commission import (  # noqa: E402
     CELLS,
     EXAMPLES,

@@ -28,10 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from can_protocol import Control, Request, Transmitter
 from can_protocol.budget import BusTraffic, bus_load_percent
 from can_protocol.secoc import SecOC
-from drive.params import TABLE_1
-from drive.presets import PRESETS
-from sim_backend.bus_run import run_lockstep
-from sim_backend.scenarios import PAPER_SCENARIOS
+from drive.control import PRESETS, TABLE_1
+from sim_backend.experiments import PAPER_SCENARIOS, run_lockstep
 
 KEY = bytes(range(16))
 

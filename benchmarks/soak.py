@@ -26,10 +26,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drive.controller import DriveController
+from drive.control import PRESETS, DriveController, InverterParams, MotorParams
 from drive.host import HostConfig, HostNode
-from drive.params import InverterParams, MotorParams
-from drive.presets import PRESETS
 from drive.runtime.bus import open_virtual_buses, unique_virtual_channel
 from drive.runtime.runner import Lockstep
 from sim_backend.bench import MotorBench

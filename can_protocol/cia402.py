@@ -2,7 +2,7 @@
 
 The ECU keeps its state and asks this module what a request, a fault or the passing of a period
 does to it; a host derives from the same table which request to send next to walk the
-handshake (``drive.cia402``). Both sides therefore agree on the machine by construction.
+handshake (``drive.host.cia402``). Both sides therefore agree on the machine by construction.
 
 Decisions where CiA 402 leaves a choice (documented in ``docs/protocol.md``):
 

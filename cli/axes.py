@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from cli.common import NODE, SEED, fail
-from drive.inputs import InputFileError, check_keys, read_toml, table
-from sim_backend.scenarios import SPEED_RPM
+from drive.files import InputFileError, check_keys, read_toml, table
+from sim_backend.experiments import SPEED_RPM
 
 AXIS_KEYS = ("motor", "controller", "scenario", "speed_rpm", "seed", "inject")
 """What an ``[axes.N]`` table may say."""

@@ -28,16 +28,21 @@ from cli.common import (
     table_cell,
 )
 from cli.plots import Setting, plot_matrix, plot_paper_figures
-from drive.controller import ControllerConfig
-from drive.inputs import Range
-from drive.params import MotorParams
-from drive.presets import PRESETS
-from drive.trace import Trace
-from sim_backend.bus_run import run_lockstep
-from sim_backend.closed_loop import BenchConfig, run_in_process
-from sim_backend.experiments import motor_json, run_experiments
-from sim_backend.matrix import RATES_HZ, Cell, run_matrix
-from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
+from drive.control import PRESETS, ControllerConfig, MotorParams
+from drive.files import Range
+from drive.host import Trace
+from sim_backend.experiments import (
+    PAPER_SCENARIOS,
+    RATES_HZ,
+    BenchConfig,
+    Cell,
+    Scenario,
+    motor_json,
+    run_experiments,
+    run_in_process,
+    run_lockstep,
+    run_matrix,
+)
 
 app = typer.Typer(help="Benchmarks: the paper's experiments and the stack's speed.")
 
@@ -145,7 +150,7 @@ EXAMPLE_MOTORS = Path(__file__).resolve().parents[1] / "examples" / "motors"
 def run_matrix_command(
     motors: list[Path] | None, controller: list[str] | None, json_out: bool, plot: Path | None
 ) -> None:
-    """``drive bench control --matrix``: see ``sim_backend.matrix``."""
+    """``drive bench control --matrix``: see ``sim_backend.experiments.matrix``."""
     paths = motors or sorted(EXAMPLE_MOTORS.glob("*.toml"))
     if not paths:
         fail(f"no motor files in {EXAMPLE_MOTORS}; give --matrix-motor FILE")
@@ -216,13 +221,7 @@ def loop(
     ] = False,
 ) -> None:
     """Throughput and timing of the stack: lockstep, per-part costs, real-time latency."""
-    try:
-        from benchmarks import perf
-    except ModuleNotFoundError as exc:
-        if exc.name != "benchmarks":
-            raise
-        # An installation made before pmsm-drive shipped its benchmarks package.
-        fail("drive bench loop needs the benchmarks package of pmsm-drive: reinstall it")
+    from sim_backend.experiments import perf
 
     if repeats < 1 or periods < 100 or not lockstep_s > 0:
         fail("--repeats must be >= 1, --periods >= 100 and --lockstep-s > 0")

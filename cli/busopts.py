@@ -11,7 +11,7 @@ import typer
 from can_protocol.budget import BusBudgetError, BusTraffic, check_bus_budget
 from can_protocol.secoc import KeyFileError
 from cli.common import fail, in_range_or_fail, stderr
-from drive.inputs import Range, load_key
+from drive.files import Range, load_key
 from drive.runtime.bus import BusOpenError, open_bus, resolve_config
 
 Interface = Annotated[

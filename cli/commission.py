@@ -55,11 +55,11 @@ from drive.commission import (
     CommissionNode,
     CommissionResult,
 )
-from drive.motor_file import MotorFile, format_motor_file
-from drive.rules import TuningError, check_rate
+from drive.control import TuningError, check_rate
+from drive.files import MotorFile, format_motor_file
 from drive.runtime.app import OnBus
 from drive.runtime.runner import run_realtime, to_message, wind_down_realtime
-from sim_backend.commission_run import commission_simulated
+from sim_backend.experiments import commission_simulated
 
 STOP_GRACE_S = 0.5
 EMBEDDED_STOP_GRACE_S = 3.0

@@ -20,16 +20,31 @@ from rich.markup import escape
 from rich.progress import Progress, ProgressColumn
 
 from cli import exitcodes
-from drive.controller import ControllerConfig, resolve
+from drive.control import (
+    PRESETS,
+    T_DEAD_DEFAULT,
+    ControllerConfig,
+    CurrentLimits,
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+    TuningError,
+    preset,
+    resolve,
+)
+from drive.files import (
+    LIMITS_RANGES,
+    InputFileError,
+    MotorFile,
+    MotorFileError,
+    Range,
+    TuningFileError,
+    load_motor_file,
+    load_tuning,
+    with_overrides,
+)
 from drive.host import HostConfig
-from drive.inputs import InputFileError, Range
-from drive.motor_file import LIMITS_RANGES, MotorFile, MotorFileError, load_motor_file
-from drive.params import T_DEAD_DEFAULT, EncoderParams, InverterParams, MotorParams
-from drive.presets import PRESETS, preset
-from drive.rules import TuningError
-from drive.tuning import CurrentLimits
-from drive.tuning_file import TuningFileError, load_tuning, with_overrides
-from sim_backend.scenarios import Scenario, find_scenario
+from sim_backend.experiments import Scenario, find_scenario
 
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 """The ``--json`` flag of every command that reports: one object on stdout, logs on stderr."""
@@ -320,7 +335,7 @@ def motor_name(path: Path | None) -> str:
 
 def bench_motor_from_option(path: Path | None) -> MotorFile:
     """As ``motor_from_option``, but Table 1 runs on the simulated control bench's inverter,
-    with its 1.5 us of dead time (``drive.params.T_DEAD_DEFAULT``), which the controller
+    with its 1.5 us of dead time (``drive.control.params.T_DEAD_DEFAULT``), which the controller
     compensates."""
     if path is None:
         return MotorFile(MotorParams(), EncoderParams(), InverterParams(t_dead=T_DEAD_DEFAULT))

@@ -45,9 +45,9 @@ from drive.runtime.bus import Dropped
 from drive.runtime.realtime import realtime_process
 from drive.runtime.runner import run_realtime, to_message
 from sim_backend.bench import MotorBench
-from sim_backend.conformance_run import run_conformance
 from sim_backend.defects import DEFECTS
 from sim_backend.ecu import EcuConfig
+from sim_backend.experiments import run_conformance
 
 
 def _on_bus(conf: ConformanceNode, bus: can.BusABC, dropped: Dropped) -> None:

@@ -16,9 +16,8 @@ from matplotlib.artist import Artist
 from matplotlib.figure import Figure
 
 from cli.common import atomic_path
-from drive.trace import Trace
-from sim_backend.matrix import Cell
-from sim_backend.scenarios import Scenario
+from drive.host import Trace
+from sim_backend.experiments import Cell, Scenario
 
 if TYPE_CHECKING:
     from cli.plot_csv import Panel

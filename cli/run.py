@@ -72,13 +72,19 @@ from cli.common import (
 )
 from cli.plots import Setting, plot_run
 from cli.runview import FramesLog, watched
-from drive.axes import AxesSupervisor, OnFault, faulted
-from drive.controller import ControllerConfig, Scheme
-from drive.host import HostConfig, HostNode, HostReport, Refusal
-from drive.inputs import Range
-from drive.motor_file import MotorFile
-from drive.params import RPM_PER_RAD_S
-from drive.profile import Profile
+from drive.control import RPM_PER_RAD_S, ControllerConfig, Scheme
+from drive.files import MotorFile, Profile, Range
+from drive.host import (
+    SIGNALS,
+    AxesSupervisor,
+    HostConfig,
+    HostNode,
+    HostReport,
+    OnFault,
+    Refusal,
+    Trace,
+    faulted,
+)
 from drive.runtime.app import OnBus, build_host, run_drive
 from drive.runtime.bus import (
     BUS_ERRORS,
@@ -87,19 +93,20 @@ from drive.runtime.bus import (
     resolve_config,
     unique_virtual_channel,
 )
-from drive.trace import SIGNALS, Trace
 from sim_backend.background import BackgroundConfig, BackgroundNode
-from sim_backend.bus_run import (
+from sim_backend.dyno import DynoNode
+from sim_backend.experiments import (
+    SPEED_RPM,
+    BenchConfig,
     BusRunResult,
+    MetricKind,
+    Scenario,
     StackNodes,
     make_nodes,
     run_axes,
     run_nodes,
 )
-from sim_backend.closed_loop import BenchConfig
-from sim_backend.dyno import DynoNode
 from sim_backend.inject import InjectionSpec, parse_injection
-from sim_backend.scenarios import SPEED_RPM, MetricKind, Scenario
 
 FRAMES_LOG = "frames.log"
 """Raw frames of a run (candump -L format; any python-can log format converts from it)."""

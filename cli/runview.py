@@ -20,8 +20,8 @@ from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
 from can_protocol.dbc import NODE_BITS, load_database
 from cli.common import progress_bar, stderr
+from drive.control import rad_s_to_rpm
 from drive.host import HostNode
-from drive.params import rad_s_to_rpm
 
 OWN_SENDERS = ("Host", "Bench")
 """DBC senders of the frames a `drive run` process transmits: the host, and the bench's

@@ -64,14 +64,14 @@ from cli.run import (
     injection_from_option,
     sigterm_as_interrupt,
 )
-from drive.inputs import Range
-from drive.params import rpm_to_rad_s
+from drive.control import rpm_to_rad_s
+from drive.files import Range
 from drive.runtime.bus import Dropped
 from drive.runtime.realtime import ECU_SPIN_SHARE, realtime_process, spin_for
 from drive.runtime.runner import Node, Segment, run_realtime, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, InjectedEcu
-from sim_backend.scenarios import SPEED_RPM
+from sim_backend.experiments import SPEED_RPM
 from sim_backend.timing import Histogram, TimedEcu
 
 LOCKSTEP_TIMEOUT = Range(0.0, 60.0, "s", open_lo=True)

@@ -1,9 +1,9 @@
 """`drive sweep`: robustness maps, a scenario over a grid of plant/model parameter ratios.
 
-Each grid point is a full run through the whole stack (``sim_backend.sweep``); the points run on
-Dask: a local cluster of worker processes by default, an existing cluster with ``--scheduler``,
-or serially in this process with ``--local``. The results do not depend on which: every point
-has its own seed and virtual bus, and the table is kept in grid order.
+Each grid point is a full run through the whole stack (``sim_backend.experiments.sweep``); the
+points run on Dask: a local cluster of worker processes by default, an existing cluster with
+``--scheduler``, or serially in this process with ``--local``. The results do not depend on which:
+every point has its own seed and virtual bus, and the table is kept in grid order.
 """
 
 from __future__ import annotations
@@ -47,26 +47,23 @@ from cli.common import (
     table_cell,
 )
 from cli.plots import save_figure
-from drive.inputs import Range
-from drive.motor_file import MotorFile
-from drive.presets import preset
-from sim_backend.closed_loop import BenchConfig
-from sim_backend.experiments import motor_json
-from sim_backend.scenarios import (
-    DURATION,
-    MetricKind,
-)
-from sim_backend.sweep import (
+from drive.control import preset
+from drive.files import MotorFile, Range
+from sim_backend.experiments import (
     DASK_MISSING,
+    DURATION,
     METRIC_KEYS,
     RATIO_NAMES,
+    BenchConfig,
     DaskMissingError,
     Grid,
     GridError,
+    MetricKind,
     PointResult,
     Sweep,
     dask_client,
     default_workers,
+    motor_json,
     require_dask,
     resolve_scenario,
     run_on_client,

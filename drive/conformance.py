@@ -51,7 +51,7 @@ from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.e2e import e2e_crc
 from can_protocol.monitor import DiagnosticsTally
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import next_request_towards
+from drive.host import next_request_towards
 
 ECU_MESSAGES = (Feedback, Status, Identity, Limits, Encoder, Diagnostics)
 """What an ECU sends."""

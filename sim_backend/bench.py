@@ -10,8 +10,7 @@ from __future__ import annotations
 import random
 from typing import NamedTuple
 
-from drive.params import EncoderParams, InverterParams, MotorParams
-from drive.transforms import HALF_SQRT3
+from drive.control import HALF_SQRT3, EncoderParams, InverterParams, MotorParams
 from sim_backend.inverter import Inverter
 from sim_backend.plant import PlantState, PmsmPlant
 from sim_backend.sensors import CurrentSensor, CurrentSensorParams, Encoder

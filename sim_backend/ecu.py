@@ -127,8 +127,7 @@ from can_protocol import (
 )
 from can_protocol.e2e import E2EResult, E2EStatus
 from can_protocol.secoc import SecOC, is_authenticated
-from drive.params import InverterParams, RatedLimits, rpm_to_rad_s
-from drive.transforms import inverse_park
+from drive.control import InverterParams, RatedLimits, inverse_park, rpm_to_rad_s
 from sim_backend.bench import MotorBench
 from sim_backend.inject import DelayLine, InjectionSpec, Injector, add_counts
 

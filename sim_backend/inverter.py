@@ -8,8 +8,13 @@ from __future__ import annotations
 
 import math
 
-from drive.params import InverterParams, MotorParams
-from drive.transforms import dead_time_error, hexagon_limit, inverse_clarke
+from drive.control import (
+    InverterParams,
+    MotorParams,
+    dead_time_error,
+    hexagon_limit,
+    inverse_clarke,
+)
 
 
 class Inverter:

@@ -1,8 +1,8 @@
 """The simulated PMSM: electrical (eq. 1) and mechanical (eq. 2) dynamics, one period at a time.
 
-The plant holds the motor's *true* parameters (``drive.params.MotorParams``); controllers hold
-their own estimates. Its state lives in the stationary frame (``i_alpha``, ``i_beta``) because that
-is what stays continuous when a parameter profile swaps the motor mid-run (``set_motor``) and
+The plant holds the motor's *true* parameters (``drive.control.params.MotorParams``); controllers
+hold their own estimates. Its state lives in the stationary frame (``i_alpha``, ``i_beta``) because
+that is what stays continuous when a parameter profile swaps the motor mid-run (``set_motor``) and
 because the inverter holds an alpha-beta voltage constant over a period.
 
 Integration
@@ -44,8 +44,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drive.params import MotorParams
-from drive.transforms import inverse_park, park
+from drive.control import MotorParams, inverse_park, park
 
 cos = math.cos
 sin = math.sin

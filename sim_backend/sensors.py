@@ -11,7 +11,7 @@ import random
 from dataclasses import dataclass
 from math import cos, floor, log, sin, sqrt
 
-from drive.params import EncoderParams
+from drive.control import EncoderParams
 
 TWO_PI = 2.0 * math.pi
 

@@ -12,8 +12,8 @@ import can
 from can_protocol import Control, LoadCommand, Message, TelemetrySpeed, decode
 from cli.web.live import EmbeddedDrive, FrameRing, KeepAlive
 from cli.web.server import Dashboard, ServerThread, Source
-from drive.motor_file import MotorFile
-from drive.params import EncoderParams, MotorParams
+from drive.control import EncoderParams, MotorParams
+from drive.files import MotorFile
 from drive.runtime.bus import unique_virtual_channel
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ast
 import itertools
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -67,28 +68,6 @@ def module_file(name: str) -> Path | None:
     return None
 
 
-def benchmark_modules_of(path: Path) -> set[Path]:
-    """The files of benchmarks/ that a module imports (``from benchmarks import perf`` too)."""
-    tree = ast.parse(path.read_text(), filename=str(path))
-    names: set[str] = {n for n in imports_of(path) if top(n) == "benchmarks"}
-    for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.module and top(node.module) == "benchmarks":
-            names.update(f"{node.module}.{alias.name}" for alias in node.names)
-    return {f for f in map(module_file, names) if f is not None}
-
-
-def bench_harness() -> set[Path]:
-    """The modules of benchmarks/ that cli imports, and the ones they import in turn."""
-    seen: set[Path] = set()
-    todo = [f for path in modules("cli") for f in benchmark_modules_of(path)]
-    while todo:
-        f = todo.pop()
-        if f not in seen:
-            seen.add(f)
-            todo += benchmark_modules_of(f)
-    return seen
-
-
 def modules(package: str) -> list[Path]:
     return sorted((ROOT / package).rglob("*.py"))
 
@@ -115,14 +94,86 @@ def test_dependency_direction(package: str, forbidden: set[str]) -> None:
     assert not offenders, offenders
 
 
-def test_what_drive_bench_calls_reaches_back_into_cli_neither_by_import_nor_process() -> None:
-    harness = bench_harness()
-    assert ROOT / "benchmarks" / "perf.py" in harness
+def test_the_installed_packages_leave_benchmarks_out() -> None:
+    """``benchmarks/`` keeps scripts only: what ``drive bench`` runs is library code."""
     offenders = [
         f"{path.relative_to(ROOT)} imports {name}"
-        for path in sorted(harness)
+        for package in ("drive", "can_protocol", "sim_backend", "cli")
+        for path in modules(package)
         for name in imports_of(path)
-        if top(name) == "cli"
+        if top(name) == "benchmarks"
+    ]
+    assert not offenders, offenders
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    included = pyproject["tool"]["setuptools"]["packages"]["find"]["include"]
+    assert not [p for p in included if p.startswith("benchmarks")], included
+
+
+# drive's floors, bottom up: a subpackage imports its own modules and the floors below it.
+DRIVE_FLOORS = {
+    "drive.control": set(),
+    "drive.files": {"drive.control"},
+    "drive.host": {"drive.control", "drive.files"},
+    "drive.commission": {"drive.control", "drive.files", "drive.host"},
+    "drive.conformance": {"drive.control", "drive.files", "drive.host"},
+    "drive.runtime": {"drive.control", "drive.files", "drive.host"},
+}
+
+
+def subpackage(name: str) -> str | None:
+    """The drive subpackage (``drive.control``, ...) a module name is in, or None."""
+    parts = name.split(".")
+    if len(parts) < 2 or parts[0] != "drive":
+        return None
+    return ".".join(parts[:2])
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def test_drive_has_floors_and_nothing_outside_them() -> None:
+    loose = [p.name for p in (ROOT / "drive").glob("*.py") if p.name != "__init__.py"]
+    assert loose == ["conformance.py"], loose
+    offenders = []
+    for path in modules("drive"):
+        own = subpackage(module_name(path))
+        if own is None:
+            continue
+        for name in imports_of(path):
+            other = subpackage(name)
+            if other is not None and other != own and other not in DRIVE_FLOORS[own]:
+                offenders.append(f"{path.relative_to(ROOT)} imports {name}")
+    assert not offenders, offenders
+
+
+FACES = ("drive.control", "drive.files", "drive.host", "sim_backend.experiments")
+
+
+def test_callers_import_a_subpackage_from_its_face() -> None:
+    """Outside a subpackage, its modules are reached through its ``__all__`` (tests excepted:
+    they test the modules). ``perf`` and ``echo`` are run and imported as modules."""
+    offenders = []
+    for package in ("drive", "sim_backend", "cli", "benchmarks"):
+        for path in modules(package):
+            own = module_name(path)
+            for name in imports_of(path):
+                face = next((f for f in FACES if name.startswith(f + ".")), None)
+                if face is None or own.startswith(face + ".") or own == face:
+                    continue
+                if name not in {"sim_backend.experiments.perf", "sim_backend.experiments.echo"}:
+                    offenders.append(f"{path.relative_to(ROOT)} imports {name}")
+    assert not offenders, offenders
+
+
+def test_the_simulated_devices_stand_below_the_harnesses() -> None:
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in (ROOT / "sim_backend").glob("*.py")
+        for name in imports_of(path)
+        if name.startswith("sim_backend.experiments")
     ]
     assert not offenders, offenders
 
@@ -162,10 +213,15 @@ def test_the_protocol_package_is_pure() -> None:
     assert not offenders, offenders
 
 
+# The loop benchmark measures time and starts processes: the one place of sim_backend that may.
+MEASURING = {ROOT / "sim_backend" / "experiments" / m for m in ("perf.py", "echo.py")}
+
+
 def test_the_simulator_schedules_nothing_itself() -> None:
     offenders = [
         f"{path.relative_to(ROOT)} imports {name}"
         for path in modules("sim_backend")
+        if path not in MEASURING
         for name in imports_of(path)
         if top(name) in SCHEDULING
     ]
@@ -216,10 +272,15 @@ def test_the_checker_sees_imports(tmp_path: Path) -> None:
     probe.write_text(
         "import can\nfrom sim_backend.plant import PmsmPlant\nfrom . import x\n"
         "subprocess.run([sys.executable, '-m', 'cli.main', 'run'])\n"
-        "argv = (sys.executable, '-m', 'benchmarks.echo')\n"
+        "argv = (sys.executable, '-m', 'sim_backend.experiments.echo')\n"
         "typer.Option('--message', '-m', help='x')\n"
     )
-    assert imports_of(probe) == {"can", "sim_backend.plant", "cli.main", "benchmarks.echo"}
+    assert imports_of(probe) == {
+        "can",
+        "sim_backend.plant",
+        "cli.main",
+        "sim_backend.experiments.echo",
+    }
 
 
 def test_the_checker_sees_buses_opened(tmp_path: Path) -> None:

@@ -17,15 +17,20 @@ from can_protocol.budget import BusTraffic, bus_load_percent
 from can_protocol.dbc import NODE_MASK
 from cli import exitcodes
 from cli.main import app
-from drive.axes import OnFault
-from drive.host import HostConfig
-from drive.motor_file import load_motor_file
-from drive.params import MotorParams
-from drive.presets import PRESETS
-from sim_backend.bus_run import BusRunResult, StackNodes, make_nodes, run_axes, run_nodes
-from sim_backend.closed_loop import BenchConfig
+from drive.control import PRESETS, MotorParams
+from drive.files import load_motor_file
+from drive.host import HostConfig, OnFault
+from sim_backend.experiments import (
+    PAPER_SCENARIOS,
+    BenchConfig,
+    BusRunResult,
+    Scenario,
+    StackNodes,
+    make_nodes,
+    run_axes,
+    run_nodes,
+)
 from sim_backend.inject import NO_INJECTION, InjectionSpec, parse_injection
-from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
 
 MOTOR = MotorParams()
 T_S = 1e-4

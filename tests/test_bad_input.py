@@ -272,12 +272,10 @@ def test_the_command_line_names_the_option_in_front_of_the_librarys_error(
 
 
 def test_library_errors_name_no_command_line_option() -> None:
-    from drive.presets import preset
-    from drive.tuning import Bandwidths
-    from drive.tuning_file import with_overrides
+    from drive.control import Bandwidths, preset
+    from drive.files import with_overrides
+    from sim_backend.experiments import Grid, Sweep, find_scenario, resolve_scenario
     from sim_backend.inject import parse_injection
-    from sim_backend.scenarios import find_scenario
-    from sim_backend.sweep import Grid, Sweep, resolve_scenario
 
     grid = Grid.parse(["L=1"])
     calls = [
@@ -332,7 +330,7 @@ def _bad_files(where: Path) -> dict[str, str]:
 UDP = ["-i", "udp_multicast", "-c", "ff11::7079:dead:beef"]
 
 BAD_INPUT_TABLE: list[tuple[list[str], str]] = [
-    # input files: one reader, with a cap (drive/inputs.py)
+    # input files: one reader, with a cap (drive/files/inputs.py)
     (["run", "--scenario", "{deep}"], "nested too deeply"),
     (["run", "--motor", "{deep}"], "nested too deeply"),
     (["commission", "--sim-motor", "{deep}"], "nested too deeply"),

@@ -6,7 +6,8 @@ import json
 
 from typer.testing import CliRunner
 
-from benchmarks.perf import (
+from cli.main import app
+from sim_backend.experiments.perf import (
     LockstepFigures,
     PartCosts,
     breakdown,
@@ -14,7 +15,6 @@ from benchmarks.perf import (
     ceiling_periods_per_s,
     histogram,
 )
-from cli.main import app
 
 
 def test_bench_loop_json_keys() -> None:

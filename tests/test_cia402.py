@@ -7,7 +7,7 @@ import itertools
 import pytest
 
 from can_protocol import Request, State, cia402
-from drive.cia402 import PendingRequest, next_request_towards
+from drive.host import PendingRequest, next_request_towards
 
 S = State
 R = Request

@@ -7,14 +7,23 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from drive.controller import ControllerConfig, Scheme, rate_limited
-from drive.params import EncoderParams, MotorParams
-from drive.presets import PRESETS
-from drive.profile import Profile
-from drive.tuning import DelayMode
-from sim_backend.closed_loop import BenchConfig, run_in_process
-from sim_backend.metrics import hf_rms
-from sim_backend.scenarios import PAPER_SCENARIOS, PlantRatios
+from drive.control import (
+    PRESETS,
+    ControllerConfig,
+    DelayMode,
+    EncoderParams,
+    MotorParams,
+    Scheme,
+    rate_limited,
+)
+from drive.files import Profile
+from sim_backend.experiments import (
+    PAPER_SCENARIOS,
+    BenchConfig,
+    PlantRatios,
+    hf_rms,
+    run_in_process,
+)
 
 MOTOR = MotorParams()
 BENCH = BenchConfig()

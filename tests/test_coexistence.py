@@ -22,15 +22,13 @@ from can_protocol import (
 )
 from cli.busopts import bus_kwargs_or_fail
 from cli.main import app
-from drive.params import TABLE_1
-from drive.presets import PRESETS
+from drive.control import PRESETS, TABLE_1
 from drive.runtime.bus import unique_virtual_channel
 from drive.runtime.runner import Segment, run_realtime
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bench import MotorBench
-from sim_backend.bus_run import run_lockstep
 from sim_backend.ecu import EcuConfig, EcuNode
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.experiments import PAPER_SCENARIOS, run_lockstep
 
 LOAD_STEP = PAPER_SCENARIOS["load_step"]
 SHORT = replace(LOAD_STEP, duration=0.25)

@@ -31,27 +31,32 @@ from drive.commission import (
     Step,
 )
 from drive.commission.fit import line_fit, mechanical_fit, oscillation_fit, step_time_constant
-from drive.controller import DriveController
-from drive.host import HostConfig, HostNode
-from drive.motor_file import MotorFile, format_motor_file, load_motor_file, save_motor_file
-from drive.params import (
+from drive.control import (
+    PRESETS,
     TABLE_1,
+    DriveController,
     EncoderParams,
     InverterParams,
     MotorParams,
     RatedLimits,
     rad_s_to_rpm,
 )
-from drive.presets import PRESETS
+from drive.files import MotorFile, format_motor_file, load_motor_file, save_motor_file
+from drive.host import HostConfig, HostNode
 from drive.runtime.bus import unique_virtual_channel
 from drive.runtime.runner import Lockstep
-from sim_backend.closed_loop import BenchConfig, make_bench
-from sim_backend.commission_run import TruthRecorder, commission_simulated
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode
-from sim_backend.matrix import matrix_scenario
-from sim_backend.metrics import BAND_RPM
-from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
+from sim_backend.experiments import (
+    BAND_RPM,
+    PAPER_SCENARIOS,
+    BenchConfig,
+    Scenario,
+    TruthRecorder,
+    commission_simulated,
+    make_bench,
+    matrix_scenario,
+)
 
 TARGETS = {"R": 0.02, "L": 0.03, "psi_f": 0.02, "J": 0.05, "B": 0.25}
 """Largest relative error of each parameter (the issue's targets)."""
@@ -636,7 +641,8 @@ def run_scenario(sc: Scenario, model: MotorFile, true: MotorFile) -> dict[str, A
     """A paper scenario with the controller built from ``model`` on a plant that is ``true``.
 
     ``drive run``'s embedded ECU simulates the motor file it is given, so it cannot show a
-    model error; this is the same wiring (``sim_backend.bus_run``) with plant and model apart.
+    model error; this is the same wiring (``sim_backend.experiments.bus_run``) with plant and model
+    apart.
     """
     T_s = 1e-4
     bench = BenchConfig(T_s=T_s, inverter=true.inverter, encoder=true.encoder)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from drive.motor_file import load_motor_file, save_motor_file
+from drive.files import load_motor_file, save_motor_file
 from tests.test_commission import (
     OFFSET_TOL,
     TARGETS,

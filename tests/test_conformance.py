@@ -10,11 +10,11 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from drive.conformance import ConformanceConfig, ConformanceNode
-from drive.params import TABLE_1
+from drive.control import TABLE_1
 from sim_backend.bench import MotorBench
-from sim_backend.conformance_run import run_conformance
 from sim_backend.defects import DEFECTS
 from sim_backend.ecu import EcuConfig
+from sim_backend.experiments import run_conformance
 from tests.test_fault_host import FlakyBus
 
 T_S = 5e-4  # 2 kHz: the same checks in a fifth of the periods

@@ -14,10 +14,15 @@ import math
 import numpy as np
 import pytest
 
-from drive.current_control import DeadbeatCurrentController
-from drive.current_observer import CurrentDisturbanceObserver, ObserverState
-from drive.params import MotorParams
-from drive.tuning import BandwidthMode, CurrentObserverTuning, DelayMode
+from drive.control import (
+    BandwidthMode,
+    CurrentDisturbanceObserver,
+    CurrentObserverTuning,
+    DeadbeatCurrentController,
+    DelayMode,
+    MotorParams,
+    ObserverState,
+)
 
 T_S = 1e-4
 # R near zero makes the loop exactly the textbook one; the real R is checked separately.

@@ -36,15 +36,12 @@ from cli.web.live import (
     peak_torque,
 )
 from cli.web.server import Dashboard, ServerThread, Source, Streamer
-from drive.controller import Scheme
+from drive.control import PRESETS, EncoderParams, MotorParams, Scheme
+from drive.files import MotorFile
 from drive.host import HostConfig
-from drive.motor_file import MotorFile
-from drive.params import EncoderParams, MotorParams
-from drive.presets import PRESETS
 from drive.runtime.bus import unique_virtual_channel
 from drive.runtime.runner import Lockstep
-from sim_backend.bus_run import make_nodes
-from sim_backend.closed_loop import BenchConfig
+from sim_backend.experiments import BenchConfig, make_nodes
 
 T_S = 5e-4  # 2 kHz, the dashboard's default: short runs
 MF = MotorFile(MotorParams(), EncoderParams())

@@ -29,7 +29,7 @@ from can_protocol import (
     encode,
 )
 from can_protocol.codec import Decoded
-from drive.params import TABLE_1, EncoderParams, rpm_to_rad_s
+from drive.control import TABLE_1, EncoderParams, rpm_to_rad_s
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, Frame
 from sim_backend.plant import PlantState

@@ -9,10 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from can_protocol import LAYOUTS, Fault, Request, State
-from drive.controller import DriveController
+from drive.control import PRESETS, TABLE_1, DriveController, EncoderParams, InverterParams
 from drive.host import HostNode
-from drive.params import TABLE_1, EncoderParams, InverterParams
-from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu

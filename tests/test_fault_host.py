@@ -29,10 +29,15 @@ from can_protocol import (
     decode,
 )
 from cli.main import app
-from drive.controller import DriveController, Measurement
+from drive.control import (
+    PRESETS,
+    TABLE_1,
+    DriveController,
+    EncoderParams,
+    InverterParams,
+    Measurement,
+)
 from drive.host import HostConfig, HostNode, Refusal
-from drive.params import TABLE_1, EncoderParams, InverterParams
-from drive.presets import PRESETS
 from drive.runtime.bus import CAN_ERR_BUSOFF
 from drive.runtime.runner import frame_id_of
 from sim_backend.bench import MotorBench

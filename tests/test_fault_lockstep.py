@@ -12,13 +12,17 @@ from typer.testing import CliRunner
 from can_protocol import Control, Frame, HostState, Request, decode
 from can_protocol.codec import Rejection
 from cli.main import app
-from drive.controller import DriveController
-from drive.params import MotorParams
-from drive.presets import PRESETS
-from sim_backend.bus_run import BusRunResult, StackNodes, make_nodes, run_lockstep, run_nodes
+from drive.control import PRESETS, DriveController, MotorParams
 from sim_backend.ecu import EcuConfig
+from sim_backend.experiments import (
+    PAPER_SCENARIOS,
+    BusRunResult,
+    StackNodes,
+    make_nodes,
+    run_lockstep,
+    run_nodes,
+)
 from sim_backend.inject import InjectionSpec
-from sim_backend.scenarios import PAPER_SCENARIOS
 
 MOTOR = MotorParams()
 LOAD_STEP = PAPER_SCENARIOS["load_step"]

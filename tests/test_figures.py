@@ -17,14 +17,16 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from cli.plots import FIGURES, Setting, comparison_figure, plot_paper_figures, run_figure
-from drive.controller import ControllerConfig
-from drive.params import RPM_PER_RAD_S, MotorParams
-from drive.presets import PRESETS
-from drive.trace import Trace
-from sim_backend.bus_run import run_lockstep
-from sim_backend.closed_loop import BenchConfig
-from sim_backend.experiments import ExperimentResult, run_experiments
-from sim_backend.scenarios import PAPER_SCENARIOS, Scenario
+from drive.control import PRESETS, RPM_PER_RAD_S, ControllerConfig, MotorParams
+from drive.host import Trace
+from sim_backend.experiments import (
+    PAPER_SCENARIOS,
+    BenchConfig,
+    ExperimentResult,
+    Scenario,
+    run_experiments,
+    run_lockstep,
+)
 
 SETTING = Setting("Table 1 motor", 540.0, 10_000.0, "embedded virtual bus (lockstep)")
 

@@ -19,11 +19,9 @@ import can
 
 from can_protocol import Control, Decoded, Frame, State, Status, decode, encode
 from can_protocol.values import Fault, Request
+from drive.control import PRESETS, TABLE_1
 from drive.host import FAULT_STOP_FRAMES
-from drive.params import TABLE_1
-from drive.presets import PRESETS
-from sim_backend.bus_run import run_lockstep
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.experiments import PAPER_SCENARIOS, run_lockstep
 from tests.udp import DRIVE, drive_run, private_udp, requires_msgpack, udp_bus_args
 
 STATUS_ID = 0x041

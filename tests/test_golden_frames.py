@@ -17,16 +17,19 @@ import can
 import pytest
 
 from drive.commission import CommissionConfig, CommissionNode
+from drive.control import PRESETS, MotorParams
+from drive.files import load_motor_file
 from drive.host import HostConfig
-from drive.motor_file import load_motor_file
-from drive.params import MotorParams
-from drive.presets import PRESETS
 from sim_backend.background import BackgroundConfig, BackgroundNode
-from sim_backend.bus_run import make_nodes, run_axes, run_lockstep
-from sim_backend.closed_loop import BenchConfig
-from sim_backend.commission_run import commission_simulated
+from sim_backend.experiments import (
+    PAPER_SCENARIOS,
+    BenchConfig,
+    commission_simulated,
+    make_nodes,
+    run_axes,
+    run_lockstep,
+)
 from sim_backend.inject import parse_injection
-from sim_backend.scenarios import PAPER_SCENARIOS
 from tests.test_commission import EXAMPLES
 
 MOTOR = MotorParams()

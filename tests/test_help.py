@@ -118,7 +118,7 @@ def _option_help(command: str, option: str) -> str:
 
 @pytest.mark.parametrize("command", ["run", "sweep"])
 def test_controller_help_names_every_preset(command: str) -> None:
-    from drive.presets import PRESETS
+    from drive.control import PRESETS
 
     shown = _option_help(command, "--controller")
     assert [name for name in PRESETS if name not in shown] == []

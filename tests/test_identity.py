@@ -21,10 +21,15 @@ from can_protocol import (
     encode,
 )
 from cli.main import app
-from drive.controller import DriveController
+from drive.control import (
+    PRESETS,
+    TABLE_1,
+    DriveController,
+    EncoderParams,
+    InverterParams,
+    RatedLimits,
+)
 from drive.host import HostConfig, HostNode, Refusal
-from drive.params import TABLE_1, EncoderParams, InverterParams, RatedLimits
-from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 from tests.test_fault_host import FlakyBus

@@ -23,16 +23,15 @@ import can
 import pytest
 
 from can_protocol import Frame
+from drive.control import PRESETS, TABLE_1, EncoderParams, InverterParams
 from drive.host import HostConfig
-from drive.params import TABLE_1, EncoderParams, InverterParams
-from drive.presets import PRESETS
 from drive.runtime.app import OnBus, build_host, run_drive
 from drive.runtime.bus import unique_virtual_channel
 from drive.runtime.runner import run_realtime
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.experiments import PAPER_SCENARIOS
 from tests.udp import (
     DRIVE,
     ROOT,

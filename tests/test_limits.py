@@ -10,13 +10,17 @@ import numpy as np
 import pytest
 
 from benchmarks.drive_limits import base_speed_rpm
-from drive.controller import DriveController, Measurement
-from drive.params import EncoderParams, InverterParams, MotorParams
-from drive.presets import PRESETS
-from drive.profile import Profile
-from drive.tuning import CurrentLimits
-from sim_backend.closed_loop import BenchConfig, run_in_process
-from sim_backend.scenarios import PAPER_SCENARIOS
+from drive.control import (
+    PRESETS,
+    CurrentLimits,
+    DriveController,
+    EncoderParams,
+    InverterParams,
+    Measurement,
+    MotorParams,
+)
+from drive.files import Profile
+from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, run_in_process
 
 MOTOR = MotorParams()
 RULE_BASED = ["baseline", "improved"]

@@ -8,8 +8,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from drive.trace import SIGNALS, Trace
-from sim_backend import metrics
+from drive.host import SIGNALS, Trace
+from sim_backend.experiments import metrics
 
 T_S = 1e-4
 

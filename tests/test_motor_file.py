@@ -9,7 +9,8 @@ import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from drive.motor_file import (
+from drive.control import EncoderParams, InverterParams, MotorParams, RatedLimits
+from drive.files import (
     MOTOR_RANGES,
     MotorFile,
     MotorFileError,
@@ -17,7 +18,6 @@ from drive.motor_file import (
     load_motor_file,
     parse_motor_file,
 )
-from drive.params import EncoderParams, InverterParams, MotorParams, RatedLimits
 from sim_backend.ecu import EcuConfig
 
 GOOD = """[motor]

@@ -20,14 +20,11 @@ from can_protocol import (
     VoltageCommand,
     frame_id,
 )
-from drive.controller import DriveController
+from drive.control import PRESETS, TABLE_1, DriveController, EncoderParams, InverterParams
 from drive.host import HostConfig, HostNode
-from drive.params import TABLE_1, EncoderParams, InverterParams
-from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
-from sim_backend.bus_run import run_lockstep
 from sim_backend.ecu import EcuConfig, EcuNode
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.experiments import PAPER_SCENARIOS, run_lockstep
 
 SHORT = replace(PAPER_SCENARIOS["load_step"], duration=0.25)
 CONTROL_ID = frame_id(LAYOUT_OF[Control].message_type, 1)

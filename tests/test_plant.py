@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from drive.params import TABLE_1, MotorParams
-from drive.transforms import hexagon_limit, inverse_park, park
+from drive.control import TABLE_1, MotorParams, hexagon_limit, inverse_park, park
 from sim_backend.plant import PlantState, PmsmPlant
 
 T_S = 1e-4

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drive.params import InverterParams, MotorParams
+from drive.control import InverterParams, MotorParams
 from sim_backend.bench import MotorBench
 from sim_backend.inverter import Inverter
 from sim_backend.plant import PmsmPlant

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drive.profile import Profile
+from drive.files import Profile
 
 
 def test_constant() -> None:

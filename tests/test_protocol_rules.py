@@ -26,7 +26,7 @@ from can_protocol import (
 )
 from can_protocol.e2e import e2e_crc
 from can_protocol.secoc import SecOC
-from drive.params import TABLE_1
+from drive.control import TABLE_1
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 from tests.test_ecu import enable_lockstep, period, run, send, started

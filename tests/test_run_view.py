@@ -16,12 +16,9 @@ from typer.testing import CliRunner
 from cli.common import reading
 from cli.main import app
 from cli.runview import RunProgress, progress_wanted
+from drive.control import PRESETS, MotorParams
 from drive.host import HostConfig
-from drive.params import MotorParams
-from drive.presets import PRESETS
-from sim_backend.bus_run import make_nodes, run_nodes
-from sim_backend.closed_loop import BenchConfig
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, make_nodes, run_nodes
 from tests.test_bad_input import channel, nothing_sent, refused
 
 __all__ = ["channel"]  # the fixture, used by name

@@ -8,11 +8,8 @@ from dataclasses import replace
 import can
 import pytest
 
-from benchmarks.echo import PING_ID, PONG_ID, EchoNode
-from benchmarks.perf import PingNode, shuttle
 from can_protocol import EXTENDED_FLAG
-from drive.params import TABLE_1
-from drive.presets import PRESETS
+from drive.control import PRESETS, TABLE_1
 from drive.runtime.bus import unique_virtual_channel, virtual_buses
 from drive.runtime.runner import (
     Frame,
@@ -22,8 +19,9 @@ from drive.runtime.runner import (
     run_realtime,
     to_message,
 )
-from sim_backend.bus_run import make_nodes, run_lockstep
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.experiments import PAPER_SCENARIOS, make_nodes, run_lockstep
+from sim_backend.experiments.echo import PING_ID, PONG_ID, EchoNode
+from sim_backend.experiments.perf import PingNode, shuttle
 
 # -- FrameMessage ----------------------------------------------------------------------------
 

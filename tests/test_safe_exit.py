@@ -17,10 +17,8 @@ from typer.testing import CliRunner
 
 from can_protocol import Decoded, State, Status, decode
 from cli.main import app
-from drive.controller import DriveController
+from drive.control import PRESETS, TABLE_1, DriveController, EncoderParams, InverterParams
 from drive.host import HostConfig, HostNode
-from drive.params import TABLE_1, EncoderParams, InverterParams
-from drive.presets import PRESETS
 from drive.runtime.bus import unique_virtual_channel
 from drive.runtime.runner import run_realtime
 from sim_backend.bench import MotorBench

@@ -35,14 +35,12 @@ from can_protocol.secoc import (
     reconstruct,
 )
 from cli.main import app
+from drive.control import PRESETS, TABLE_1
+from drive.files import load_key
 from drive.host import Refusal
-from drive.inputs import load_key
-from drive.params import TABLE_1
-from drive.presets import PRESETS
 from sim_backend.bench import MotorBench
-from sim_backend.bus_run import run_lockstep
 from sim_backend.ecu import EcuConfig, EcuNode
-from sim_backend.scenarios import PAPER_SCENARIOS
+from sim_backend.experiments import PAPER_SCENARIOS, run_lockstep
 from tests.test_one_master import Replayer, new_host
 from tests.udp import requires_msgpack, run_against_sim
 

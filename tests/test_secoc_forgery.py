@@ -23,10 +23,8 @@ import pytest
 
 from can_protocol import Control, Decoded, Frame, FreshnessSync, State, decode, encode
 from can_protocol.values import Request
-from drive.params import TABLE_1
-from drive.presets import PRESETS
-from sim_backend.bus_run import run_lockstep
-from sim_backend.scenarios import PAPER_SCENARIOS
+from drive.control import PRESETS, TABLE_1
+from sim_backend.experiments import PAPER_SCENARIOS, run_lockstep
 from tests.test_forged_status import Forger, forged_status
 from tests.udp import DRIVE, drive_run, private_udp, requires_msgpack, udp_bus_args
 

@@ -10,8 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drive.params import TABLE_1, EncoderParams, InverterParams
-from drive.transforms import clarke, wrap_angle
+from drive.control import TABLE_1, EncoderParams, InverterParams, clarke, wrap_angle
 from sim_backend.bench import MotorBench, Sample
 from sim_backend.plant import PlantState
 from sim_backend.sensors import CurrentSensor, CurrentSensorParams, Encoder

@@ -7,7 +7,7 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from benchmarks.perf import percentile
+from sim_backend.experiments.perf import percentile
 from sim_backend.timing import Histogram
 
 

@@ -10,20 +10,19 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from drive.params import MotorParams, rpm_to_rad_s
-from drive.speed_control import (
+from drive.control import (
     AdrcSpeedController,
-    PiSpeedController,
-    SpeedCommand,
-    continuous_observer,
-)
-from drive.speed_estimator import SpeedEstimator
-from drive.tuning import (
     AdrcSpeedTuning,
     CurrentLimits,
+    MotorParams,
+    PiSpeedController,
     PiSpeedTuning,
+    SpeedCommand,
+    SpeedEstimator,
     SpeedEstimatorTuning,
     SpeedObserverKind,
+    continuous_observer,
+    rpm_to_rad_s,
 )
 
 T_S = 1e-4

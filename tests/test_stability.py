@@ -9,12 +9,9 @@ import numpy as np
 import pytest
 
 from cli.common import tuned_controller_or_fail
-from drive.motor_file import load_motor_file
-from drive.profile import Profile
-from sim_backend.bus_run import make_nodes, run_nodes
-from sim_backend.closed_loop import BenchConfig
+from drive.files import Profile, load_motor_file
 from sim_backend.dyno import DynoNode
-from sim_backend.scenarios import MetricKind, Scenario
+from sim_backend.experiments import BenchConfig, MetricKind, Scenario, make_nodes, run_nodes
 from tests.udp import ROOT
 
 SERVO = load_motor_file(ROOT / "examples" / "motors" / "servo_48v_7pp.toml")

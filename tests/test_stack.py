@@ -13,11 +13,8 @@ from typer.testing import CliRunner
 
 from can_protocol import Receiver
 from cli.main import app
-from drive.params import MotorParams
-from drive.presets import PRESETS
-from sim_backend.bus_run import run_lockstep
-from sim_backend.closed_loop import BenchConfig, run_in_process
-from sim_backend.scenarios import PAPER_SCENARIOS
+from drive.control import PRESETS, MotorParams
+from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, run_in_process, run_lockstep
 from sim_backend.sensors import CurrentSensorParams
 from tests.udp import requires_msgpack, run_against_sim
 

@@ -23,14 +23,7 @@ from can_protocol import (
 from can_protocol.cia402 import apply_request, automatic_transition
 from can_protocol.codec import Rejection
 from can_protocol.values import Fault, HostState, Request, State
-from drive.supervisor import (
-    Command,
-    FaultPolicy,
-    Heard,
-    LossCount,
-    Supervisor,
-    SupervisorConfig,
-)
+from drive.host import Command, FaultPolicy, Heard, LossCount, Supervisor, SupervisorConfig
 
 S, R = State, Request
 NAME = operator.attrgetter("name")

@@ -17,12 +17,13 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from sim_backend.scenarios import PAPER_SCENARIOS, MetricKind
-from sim_backend.sweep import (
+from sim_backend.experiments import (
     DASK_MISSING,
     METRIC_KEYS,
+    PAPER_SCENARIOS,
     Grid,
     GridError,
+    MetricKind,
     Sweep,
     parse_axis,
     resolve_scenario,

@@ -10,16 +10,22 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from drive.controller import resolve
-from drive.current_control import DeadbeatCurrentController
-from drive.motor_file import load_motor_file
-from drive.params import RPM_PER_RAD_S, EncoderParams, MotorParams
-from drive.presets import PRESETS
-from drive.rules import TuningError, min_rate_hz
-from drive.speed_control import AdrcSpeedController, PiSpeedController
-from drive.tuning import Bandwidths, DelayMode
-from drive.tuning_file import TuningFileError, parse_tuning, with_overrides
-from sim_backend.matrix import run_cell
+from drive.control import (
+    PRESETS,
+    RPM_PER_RAD_S,
+    AdrcSpeedController,
+    Bandwidths,
+    DeadbeatCurrentController,
+    DelayMode,
+    EncoderParams,
+    MotorParams,
+    PiSpeedController,
+    TuningError,
+    min_rate_hz,
+    resolve,
+)
+from drive.files import TuningFileError, load_motor_file, parse_tuning, with_overrides
+from sim_backend.experiments import run_cell
 
 T_S = 1e-4
 EXAMPLES = Path(__file__).parent.parent / "examples" / "motors"

@@ -28,19 +28,14 @@ from typing import Any
 
 import can
 
-from drive.controller import DriveController
+from drive.control import PRESETS, DriveController, rad_s_to_rpm
+from drive.files import MotorFile, Profile
 from drive.host import CommandRefused, HostConfig, HostNode
-from drive.motor_file import MotorFile
-from drive.params import rad_s_to_rpm
-from drive.presets import PRESETS
-from drive.profile import Profile
 from drive.runtime.bus import Dropped, open_virtual_buses, receive, unique_virtual_channel
 from drive.runtime.runner import Frame, Lockstep, run_realtime
-from sim_backend.bus_run import make_nodes
-from sim_backend.closed_loop import BenchConfig
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuNode
-from sim_backend.scenarios import DURATION, MetricKind, Scenario
+from sim_backend.experiments import DURATION, BenchConfig, MetricKind, Scenario, make_nodes
 
 KEEPALIVE_TIMEOUT_S = 1.0
 """No keep-alive from any page for this long while the drive is enabled: QUICK_STOP."""

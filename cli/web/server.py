@@ -44,7 +44,7 @@ from cli.web.live import (
     SupervisedHost,
     parse_command,
 )
-from drive.presets import PRESETS
+from drive.control import PRESETS
 from drive.runtime.bus import Dropped
 
 FRAME_PERIOD_S = 0.04

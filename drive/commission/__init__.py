@@ -34,7 +34,7 @@ Every current loop is designed in discrete time for the sampling period and the 
 computation delay (``loops.CurrentLoop``: real closed-loop poles, no overshoot), so the steps
 run at the 1-4 kHz a classic CAN bus carries as well as at 10 kHz.
 
-``CommissionNode`` is the sans-I/O node (``on_frame``/``tick``, like ``drive.host.HostNode``);
+``CommissionNode`` is the sans-I/O node (``on_frame``/``tick``, like ``drive.host.node.HostNode``);
 ``drive.runtime.runner`` moves its frames. Limits (``CommissionLimits``) are never exceeded:
 every command is clipped to the voltage limit (and to the DC link of ``Status``), references
 stay at 80 % of the current limit and at half the speed limit, and a measurement beyond a limit

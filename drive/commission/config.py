@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from drive.motor_file import ENCODER_RANGES
-from drive.params import rpm_to_rad_s
+from drive.control import rpm_to_rad_s
+from drive.files import ENCODER_RANGES
 
 
 def _positive(obj: object, *names: str) -> None:

@@ -1,4 +1,4 @@
-"""The commissioning host node: a sans-I/O protocol endpoint like ``drive.host.HostNode``.
+"""The commissioning host node: a sans-I/O protocol endpoint like ``drive.host.node.HostNode``.
 
 Frames in, frames out; no bus, no clock, no thread. It
 
@@ -19,7 +19,7 @@ Any error (a step's, a limit, an ECU fault, silence for ``feedback_timeout_s`` o
 handed in) and ``abort`` (Ctrl-C) take the same way out: the power stage goes off first.
 
 The walk, the resend, the heartbeat and the silence check are the host's
-(``drive.supervisor.Supervisor``); where commissioning's rules differ (any frame shows the ECU
+(``drive.host.supervisor.Supervisor``); where commissioning's rules differ (any frame shows the ECU
 alive, lost Feedback as the E2E check counts it, FAULT_RESET as long as the start lasts) its
 ``SupervisorConfig`` says so.
 """
@@ -52,25 +52,19 @@ from drive.commission.steps import (
     StepFactory,
     default_plan,
 )
-from drive.motor_file import MotorFile
-from drive.params import (
+from drive.control import (
+    SQRT3,
     EncoderParams,
     InverterParams,
     MotorParams,
     RatedLimits,
+    SpeedEstimator,
+    SpeedEstimatorTuning,
+    clarke,
     rad_s_to_rpm,
 )
-from drive.speed_estimator import SpeedEstimator
-from drive.supervisor import (
-    Command,
-    FaultPolicy,
-    Heard,
-    LossCount,
-    Supervisor,
-    SupervisorConfig,
-)
-from drive.transforms import SQRT3, clarke
-from drive.tuning import SpeedEstimatorTuning
+from drive.files import MotorFile
+from drive.host import Command, FaultPolicy, Heard, LossCount, Supervisor, SupervisorConfig
 
 METHODS: Mapping[str, str] = MappingProxyType(
     {

@@ -32,8 +32,7 @@ from drive.commission.fit import (
     step_time_constant,
 )
 from drive.commission.loops import CurrentLoop, SpeedLoop, advance
-from drive.params import rad_s_to_rpm, rpm_to_rad_s
-from drive.transforms import inverse_park, park, wrap_angle
+from drive.control import inverse_park, park, rad_s_to_rpm, rpm_to_rad_s, wrap_angle
 
 TWO_PI = 2.0 * math.pi
 

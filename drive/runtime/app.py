@@ -29,10 +29,14 @@ import can
 
 from can_protocol import LAYOUT_OF, Frame, frame_id
 from can_protocol.secoc import SecOC
-from drive.axes import AxesSupervisor, OnFault
-from drive.controller import ControllerConfig, DriveController
-from drive.host import HostConfig, HostNode
-from drive.params import EncoderParams, InverterParams, MotorParams
+from drive.control import (
+    ControllerConfig,
+    DriveController,
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+)
+from drive.host import AxesSupervisor, HostConfig, HostNode, OnFault
 from drive.runtime.bus import (
     BUS_ERRORS,
     Dropped,

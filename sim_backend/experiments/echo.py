@@ -3,9 +3,10 @@
 ``drive bench loop`` measures the real-time round trip of the whole stack (Feedback to the
 VoltageCommand that answers it). Its floor is what the same runner, python-can and the kernel
 cost with no control law, no codec and no plant in between: this node in one process, a pinger
-(``benchmarks.perf.PingNode``) in the other, the same ``run_realtime`` loop on both sides.
+(``sim_backend.experiments.perf.PingNode``) in the other, the same ``run_realtime`` loop on both
+sides.
 
-Run as ``python -m benchmarks.echo GROUP DURATION_S SPIN_US`` (``udp_multicast``).
+Run as ``python -m sim_backend.experiments.echo GROUP DURATION_S SPIN_US`` (``udp_multicast``).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Named controller configurations, as ``drive run --controller NAME`` spells them.
 
-``baseline`` and ``improved`` are rule-based: ``drive.rules`` computes every gain from the motor
-file, the encoder and the control rate when the controller is built (docs/tuning.md), so they
+``baseline`` and ``improved`` are rule-based: ``drive.control.rules`` computes every gain from the
+motor file, the encoder and the control rate when the controller is built (docs/tuning.md), so they
 hold on any motor the rules accept. ``baseline_paper`` and ``improved_paper`` are the paper's
 printed gains (section 6), meant for Table 1's motor at 10 kHz: deadbeat current loops, the PI's
 kp = 0.14 A per r/min, ki = 6.4, ADRC kp = w0 = 300.
@@ -9,8 +9,8 @@ kp = 0.14 A per r/min, ki = 6.4, ADRC kp = w0 = 300.
 
 from __future__ import annotations
 
-from drive.controller import ControllerConfig, Scheme
-from drive.tuning import Bandwidths
+from drive.control.controller import ControllerConfig, Scheme
+from drive.control.tuning import Bandwidths
 
 PRESETS: dict[str, ControllerConfig] = {
     "baseline": ControllerConfig(scheme=Scheme.BASELINE, rule=Bandwidths()),

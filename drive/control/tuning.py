@@ -237,7 +237,7 @@ class SpeedEstimatorTuning:
 class Bandwidths:
     """The bandwidths the tuning rules start from, rad/s; None lets the rule choose.
 
-    ``drive.rules`` turns them into every gain of a scheme (docs/tuning.md). A value given
+    ``drive.control.rules`` turns them into every gain of a scheme (docs/tuning.md). A value given
     here overrides its rule and is checked against what the control rate supports.
 
     Parameters

@@ -2,7 +2,8 @@
 
 Every figure is a median of several runs (the machines are shared and noisy); each run is the
 mean over many calls. Nothing here asserts a speed: tests never time anything. The processes
-this harness starts run library code (``host_process``, ``benchmarks.echo``), never the CLI.
+this harness starts run library code (``host_process``, ``sim_backend.experiments.echo``), never
+the CLI.
 """
 
 from __future__ import annotations
@@ -19,14 +20,20 @@ import timeit
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from benchmarks.echo import PING_ID, PONG_ID
 from can_protocol import Feedback, decode, encode
 from can_protocol.budget import BusTraffic, max_control_rate_hz
-from drive.controller import DriveController, Measurement
+from drive.control import (
+    PRESETS,
+    T_DEAD_DEFAULT,
+    TABLE_1,
+    DriveController,
+    EncoderParams,
+    InverterParams,
+    Measurement,
+    rpm_to_rad_s,
+)
+from drive.files import Profile
 from drive.host import HostConfig, HostNode
-from drive.params import T_DEAD_DEFAULT, TABLE_1, EncoderParams, InverterParams, rpm_to_rad_s
-from drive.presets import PRESETS
-from drive.profile import Profile
 from drive.runtime.bus import (
     UDP_MULTICAST_GROUP,
     open_bus,
@@ -36,11 +43,12 @@ from drive.runtime.bus import (
 from drive.runtime.realtime import realtime_process
 from drive.runtime.runner import SharedFrameMessage, bus_reader, run_realtime, to_message
 from sim_backend.bench import MotorBench
-from sim_backend.bus_run import StackNodes, make_nodes, run_lockstep
-from sim_backend.closed_loop import run_in_process
 from sim_backend.ecu import EcuConfig, EcuNode
+from sim_backend.experiments.bus_run import StackNodes, make_nodes, run_lockstep
+from sim_backend.experiments.closed_loop import run_in_process
+from sim_backend.experiments.echo import PING_ID, PONG_ID
+from sim_backend.experiments.scenarios import PAPER_SCENARIOS
 from sim_backend.plant import PlantState
-from sim_backend.scenarios import PAPER_SCENARIOS
 from sim_backend.timing import TimedEcu
 
 T_S = 1e-4
@@ -398,7 +406,8 @@ class TransportFigures:
 
 
 class PingNode:
-    """Sends a ping every tick, ``limit`` in all, and times their echoes (``benchmarks.echo``).
+    """Sends a ping every tick, ``limit`` in all, and times their echoes
+    (``sim_backend.experiments.echo``).
 
     Parameters
     ----------
@@ -466,7 +475,7 @@ def transport(
         [
             sys.executable,
             "-m",
-            "benchmarks.echo",
+            "sim_backend.experiments.echo",
             group,
             f"{duration + 3.0:g}",
             f"{host_spin_us:g}",

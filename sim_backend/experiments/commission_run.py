@@ -16,8 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from drive.commission import CommissionNode
-from drive.motor_file import MotorFile
-from drive.params import InverterParams
+from drive.control import InverterParams
+from drive.files import MotorFile
 from drive.runtime.bus import unique_virtual_channel, virtual_buses
 from drive.runtime.runner import (
     Frame,

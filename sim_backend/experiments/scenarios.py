@@ -14,11 +14,10 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from drive.inputs import InputFileError, Range, check_keys, read_toml
-from drive.params import MotorParams
-from drive.profile import Profile
-from drive.trace import Trace
-from sim_backend import metrics
+from drive.control import MotorParams
+from drive.files import InputFileError, Profile, Range, check_keys, read_toml
+from drive.host import Trace
+from sim_backend.experiments import metrics
 
 
 class MetricKind(StrEnum):

@@ -16,8 +16,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import expm
 
-from drive.params import RPM_PER_RAD_S, MotorParams
-from drive.tuning import AdrcSpeedTuning, CurrentLimits, PiSpeedTuning, SpeedObserverKind
+from drive.control.params import RPM_PER_RAD_S, MotorParams
+from drive.control.tuning import AdrcSpeedTuning, CurrentLimits, PiSpeedTuning, SpeedObserverKind
 
 _new_tuple = tuple.__new__
 

@@ -21,18 +21,15 @@ import can
 import numpy as np
 
 from can_protocol.secoc import SecOC
-from drive.axes import AxesSupervisor, OnFault
-from drive.controller import ControllerConfig
-from drive.host import HostConfig, HostNode, HostReport
-from drive.params import MotorParams
+from drive.control import ControllerConfig, MotorParams
+from drive.host import AxesSupervisor, HostConfig, HostNode, HostReport, OnFault, Trace
 from drive.runtime.app import DriveRun, Embedded, build_host, run_drive
 from drive.runtime.runner import Node
-from drive.trace import Trace
-from sim_backend.closed_loop import BenchConfig, ProbedBench, make_bench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
+from sim_backend.experiments.closed_loop import BenchConfig, ProbedBench, make_bench
+from sim_backend.experiments.scenarios import Scenario
 from sim_backend.inject import NO_INJECTION, InjectionSpec, empty_counts
-from sim_backend.scenarios import Scenario
 
 
 @dataclass(frozen=True)

@@ -13,9 +13,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from drive.current_observer import CurrentDisturbanceObserver, ObserverState
-from drive.params import MotorParams
-from drive.tuning import DelayMode
+from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.control.params import MotorParams
+from drive.control.tuning import DelayMode
 
 _new_tuple = tuple.__new__
 

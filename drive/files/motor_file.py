@@ -31,7 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from drive.inputs import (
+from drive.control import EncoderParams, InverterParams, MotorParams, RatedLimits
+from drive.files.inputs import (
     InputFileError,
     Range,
     check_keys,
@@ -41,7 +42,6 @@ from drive.inputs import (
     read_toml,
     table,
 )
-from drive.params import EncoderParams, InverterParams, MotorParams, RatedLimits
 
 
 class MotorFileError(InputFileError):

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from drive.trace import Trace
+from drive.host import Trace
 
 BAND_RPM = 2.0
 """Settling band of docs/design.md, r/min."""

@@ -5,11 +5,10 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from drive.controller import ControllerConfig
-from drive.params import MotorParams
-from drive.trace import Trace
-from sim_backend.closed_loop import BenchConfig, run_in_process
-from sim_backend.scenarios import Scenario
+from drive.control import ControllerConfig, MotorParams
+from drive.host import Trace
+from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
+from sim_backend.experiments.scenarios import Scenario
 
 Runner = Callable[[Scenario, ControllerConfig, MotorParams, BenchConfig], Trace]
 """Runs one scenario and returns the host's trace (in process, or over a bus)."""

@@ -3,7 +3,7 @@
 Frames in, frames out; no bus, no clock, no thread. A runner (real-time, on any python-can bus)
 or the lockstep scheduler feeds it every frame it receives and calls ``tick`` for time.
 The CiA 402 walk, the resend of requests, the heartbeat, the count of lost Feedback and the
-silence check are ``drive.supervisor.Supervisor``'s, shared with commissioning; the host adds
+silence check are ``drive.host.supervisor.Supervisor``'s, shared with commissioning; the host adds
 the control loop, the identity check, SecOC and the one-master rule.
 
 What it does, in order:
@@ -95,9 +95,15 @@ from can_protocol.codec import Rejection
 from can_protocol.monitor import DiagnosticsTally
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
-from drive.controller import ControllerConfig, ControlOutput, DriveController, Measurement, Scheme
-from drive.params import rpm_to_rad_s
-from drive.supervisor import (
+from drive.control import (
+    ControllerConfig,
+    ControlOutput,
+    DriveController,
+    Measurement,
+    Scheme,
+    rpm_to_rad_s,
+)
+from drive.host.supervisor import (
     Command,
     FaultPolicy,
     Heard,
@@ -105,7 +111,7 @@ from drive.supervisor import (
     Supervisor,
     SupervisorConfig,
 )
-from drive.trace import TraceRecorder
+from drive.host.trace import TraceRecorder
 
 _new_tuple = tuple.__new__
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import math
 
-from drive.transforms import wrap_angle
-from drive.tuning import SpeedEstimatorTuning
+from drive.control.transforms import wrap_angle
+from drive.control.tuning import SpeedEstimatorTuning
 
 TWO_PI = 2.0 * math.pi
 

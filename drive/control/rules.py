@@ -37,8 +37,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drive.params import RPM_PER_RAD_S, EncoderParams, MotorParams
-from drive.tuning import (
+from drive.control.params import RPM_PER_RAD_S, EncoderParams, MotorParams
+from drive.control.tuning import (
     AdrcSpeedTuning,
     Bandwidths,
     CurrentLoopTuning,

@@ -14,18 +14,20 @@ from typing import Any
 
 import numpy as np
 
-from drive.controller import ControllerConfig, DriveController, Measurement
-from drive.params import (
+from drive.control import (
     RPM_PER_RAD_S,
     T_DEAD_DEFAULT,
+    ControllerConfig,
+    DriveController,
     EncoderParams,
     InverterParams,
+    Measurement,
     MotorParams,
     rpm_to_rad_s,
 )
-from drive.trace import Trace, TraceRecorder
+from drive.host import Trace, TraceRecorder
 from sim_backend.bench import MotorBench, Sample
-from sim_backend.scenarios import Scenario
+from sim_backend.experiments.scenarios import Scenario
 from sim_backend.sensors import CurrentSensorParams
 
 _new_tuple = tuple.__new__

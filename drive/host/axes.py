@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from enum import StrEnum
 
 from can_protocol.values import HostState, State
-from drive.host import HostNode, HostReport
+from drive.host.node import HostNode, HostReport
 
 
 class OnFault(StrEnum):

@@ -11,7 +11,7 @@ from operator import itemgetter
 
 import numpy as np
 
-from drive.controller import ControlOutput
+from drive.control import ControlOutput
 
 SIGNALS: tuple[str, ...] = tuple(
     name for name in ControlOutput._fields if name not in ("u_alpha", "u_beta", "theta_e")

@@ -28,17 +28,20 @@ from typing import Any
 
 import numpy as np
 
-from drive.controller import ControllerConfig, resolve
-from drive.motor_file import MotorFile, load_motor_file
-from drive.params import RatedLimits, rpm_to_rad_s
-from drive.profile import Profile
-from drive.rules import TuningError
-from drive.tuning import CurrentLimits
-from sim_backend.bus_run import run_lockstep
-from sim_backend.closed_loop import BenchConfig
+from drive.control import (
+    ControllerConfig,
+    CurrentLimits,
+    RatedLimits,
+    TuningError,
+    resolve,
+    rpm_to_rad_s,
+)
+from drive.files import MotorFile, Profile, load_motor_file
 from sim_backend.ecu import EcuConfig
-from sim_backend.metrics import hf_rms
-from sim_backend.scenarios import MetricKind, Scenario
+from sim_backend.experiments.bus_run import run_lockstep
+from sim_backend.experiments.closed_loop import BenchConfig
+from sim_backend.experiments.metrics import hf_rms
+from sim_backend.experiments.scenarios import MetricKind, Scenario
 
 RATES_HZ = (10_000.0, 4000.0, 2000.0, 1000.0)
 """The control rates of the matrix: the paper's, CAN FD's and classic CAN's."""

@@ -12,9 +12,9 @@ Every point first has to be ``completed``: the run lasted its whole duration wit
 from either node, and the host's speed and currents stayed finite. Then, by scenario kind:
 
 ripple
-    the scenario's own ``stable`` (``sim_backend.metrics.steady_ripple``): neither the speed
-    error (against +-2 r/min) nor the i_q chatter sustained to the window's end. A bounded limit
-    cycle (voltage saturation caps an oscillating current loop) passes this test: read the
+    the scenario's own ``stable`` (``sim_backend.experiments.metrics.steady_ripple``): neither the
+    speed error (against +-2 r/min) nor the i_q chatter sustained to the window's end. A bounded
+    limit cycle (voltage saturation caps an oscillating current loop) passes this test: read the
     ``iq_pp_a`` map beside the stability map.
 speed_step, load_step
     the speed came back and stayed: the 1 ms average of the speed estimate lies within +-2 r/min
@@ -41,13 +41,12 @@ from typing import Any
 
 import numpy as np
 
-from drive.params import MotorParams
-from drive.presets import PRESETS, preset
-from drive.trace import Trace
-from sim_backend.bus_run import BusRunResult, run_lockstep
-from sim_backend.closed_loop import BenchConfig
-from sim_backend.metrics import BAND_RPM, MIN_HOLD_S, smoothed_speed
-from sim_backend.scenarios import (
+from drive.control import PRESETS, MotorParams, preset
+from drive.host import Trace
+from sim_backend.experiments.bus_run import BusRunResult, run_lockstep
+from sim_backend.experiments.closed_loop import BenchConfig
+from sim_backend.experiments.metrics import BAND_RPM, MIN_HOLD_S, smoothed_speed
+from sim_backend.experiments.scenarios import (
     RATIO,
     TRUE_SPEED_KEYS,
     MetricKind,
@@ -72,7 +71,7 @@ DASK_MISSING = "drive sweep needs Dask: pip install '.[cluster]'"
 _HOST_METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
     # What Scenario.evaluate returns per kind; a point that did not complete reports the same
     # keys as NaN, so every row of a sweep's table has the same columns. A test keeps this in
-    # step with sim_backend.metrics.
+    # step with sim_backend.experiments.metrics.
     MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s", "rise_s"),
     MetricKind.LOAD_STEP: ("dip_rpm", "rise_rpm", "recovery_s", "id_pp_a"),
     MetricKind.RIPPLE: (
@@ -225,7 +224,7 @@ class PointTask:
     params : dict of str to float
         The swept ratios of this point.
     controller : str
-        A preset name of ``drive.presets.PRESETS``.
+        A preset name of ``drive.control.presets.PRESETS``.
     seed : int
         Sensor-noise seed.
     motor : MotorParams

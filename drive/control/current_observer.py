@@ -24,8 +24,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from drive.params import MotorParams
-from drive.tuning import BandwidthMode, CurrentObserverTuning
+from drive.control.params import MotorParams
+from drive.control.tuning import BandwidthMode, CurrentObserverTuning
 
 _new_tuple = tuple.__new__
 

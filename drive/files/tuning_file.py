@@ -12,7 +12,7 @@
 
 A key that is unknown, not a number, or not positive is refused with a ``TuningFileError``
 whose message is one line naming it; whether a value suits the control rate is checked by
-``drive.rules.design`` when the controller is built.
+``drive.control.rules.design`` when the controller is built.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
-from drive.inputs import InputFileError, parse_toml, read_text
-from drive.tuning import Bandwidths
+from drive.control import Bandwidths
+from drive.files.inputs import InputFileError, parse_toml, read_text
 
 KEYS = tuple(f.name for f in fields(Bandwidths))
 """The bandwidths a tuning file or option may set."""

@@ -19,14 +19,14 @@ from enum import StrEnum
 from math import cos, hypot, sin, sqrt
 from typing import NamedTuple
 
-from drive.current_control import DeadbeatCurrentController
-from drive.current_observer import CurrentDisturbanceObserver
-from drive.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
-from drive.rules import check_paper_motor, check_rate, design
-from drive.speed_control import AdrcSpeedController, PiSpeedController
-from drive.speed_estimator import SpeedEstimator
-from drive.transforms import INV_SQRT3, clarke, dead_time_error, hexagon_limit, park
-from drive.tuning import (
+from drive.control.current_control import DeadbeatCurrentController
+from drive.control.current_observer import CurrentDisturbanceObserver
+from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
+from drive.control.rules import check_paper_motor, check_rate, design
+from drive.control.speed_control import AdrcSpeedController, PiSpeedController
+from drive.control.speed_estimator import SpeedEstimator
+from drive.control.transforms import INV_SQRT3, clarke, dead_time_error, hexagon_limit, park
+from drive.control.tuning import (
     AdrcSpeedTuning,
     Bandwidths,
     CurrentLimits,
@@ -59,8 +59,8 @@ class ControllerConfig:
     delay_mode : DelayMode
         Computation-delay handling of the deadbeat law; the improved scheme needs ``TWO_STEP``.
     rule : Bandwidths or None
-        If given, the gains below are not used as they stand: ``drive.rules.design`` computes
-        them from the motor, the encoder and the control rate when the controller is built,
+        If given, the gains below are not used as they stand: ``drive.control.rules.design``
+        computes them from the motor, the encoder and the control rate when the controller is built,
         starting from these bandwidths (None in a field: the rule's). None keeps the gains as
         written (the paper's presets), capped to the rate by ``rate_limited``.
     """
@@ -193,12 +193,12 @@ def resolve(
 ) -> ControllerConfig:
     """The configuration with every gain fixed for a motor and a rate.
 
-    A rule-based configuration (``rule`` set) gets its gains from ``drive.rules.design``; one
-    with written gains is capped to the rate (``rate_limited``).
+    A rule-based configuration (``rule`` set) gets its gains from ``drive.control.rules.design``;
+    one with written gains is capped to the rate (``rate_limited``).
 
     Raises
     ------
-    drive.rules.TuningError
+    drive.control.rules.TuningError
         The rate does not resolve the motor, or a bandwidth exceeds what the rate supports.
     """
     check_rate(motor, T_s)

@@ -6,7 +6,7 @@ what the host knows of the drive (state and fault from ``Status``, the ECU's per
 
 - walks the drive towards a target state, OPERATION_ENABLED to start and SWITCH_ON_DISABLED to
   stop, one ``Control`` request at a time (the first step of a shortest path,
-  ``drive.cia402.next_request_towards``), and sends a request again when ``Status`` does not
+  ``drive.host.cia402.next_request_towards``), and sends a request again when ``Status`` does not
   show it within ``resend_periods``;
 - waits ``pre_roll_periods`` of encoder tracking in SWITCHED_ON before ENABLE_OPERATION;
 - clears a fault latched before the start with one FAULT_RESET; what it does when the fault
@@ -36,7 +36,7 @@ from typing import NamedTuple
 from can_protocol import Control, E2EResult, Frame, HostHeartbeat, Rejection
 from can_protocol.cia402 import apply_request, automatic_transition
 from can_protocol.values import Fault, HostState, Request, State
-from drive.cia402 import PendingRequest, next_request_towards
+from drive.host.cia402 import PendingRequest, next_request_towards
 
 _THROUGH = (HostState.STOPPED, HostState.FAULT)
 _POWER_OFF = (State.SWITCH_ON_DISABLED, State.FAULT, None)

@@ -1,0 +1,107 @@
+"""The control law: parameters, transforms, tuning and its rules, the current and speed
+controllers with their observers, the speed estimator, and the presets that name them.
+"""
+
+from drive.control.controller import (
+    ControllerConfig,
+    ControlOutput,
+    DriveController,
+    Measurement,
+    Scheme,
+    rate_limited,
+    resolve,
+)
+from drive.control.current_control import DeadbeatCurrentController
+from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.control.params import (
+    RPM_PER_RAD_S,
+    T_DEAD_DEFAULT,
+    TABLE_1,
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+    RatedLimits,
+    rad_s_to_rpm,
+    rpm_to_rad_s,
+)
+from drive.control.presets import PRESETS, preset
+from drive.control.rules import TuningError, check_rate, min_rate_hz
+from drive.control.speed_control import (
+    AdrcSpeedController,
+    PiSpeedController,
+    SpeedCommand,
+    continuous_observer,
+)
+from drive.control.speed_estimator import SpeedEstimator
+from drive.control.transforms import (
+    HALF_SQRT3,
+    SQRT3,
+    clarke,
+    dead_time_error,
+    hexagon_limit,
+    inverse_clarke,
+    inverse_park,
+    park,
+    wrap_angle,
+)
+from drive.control.tuning import (
+    AdrcSpeedTuning,
+    BandwidthMode,
+    Bandwidths,
+    CurrentLimits,
+    CurrentObserverTuning,
+    DelayMode,
+    PiSpeedTuning,
+    SpeedEstimatorTuning,
+    SpeedObserverKind,
+)
+
+__all__ = [
+    "HALF_SQRT3",
+    "PRESETS",
+    "RPM_PER_RAD_S",
+    "SQRT3",
+    "TABLE_1",
+    "T_DEAD_DEFAULT",
+    "AdrcSpeedController",
+    "AdrcSpeedTuning",
+    "BandwidthMode",
+    "Bandwidths",
+    "ControlOutput",
+    "ControllerConfig",
+    "CurrentDisturbanceObserver",
+    "CurrentLimits",
+    "CurrentObserverTuning",
+    "DeadbeatCurrentController",
+    "DelayMode",
+    "DriveController",
+    "EncoderParams",
+    "InverterParams",
+    "Measurement",
+    "MotorParams",
+    "ObserverState",
+    "PiSpeedController",
+    "PiSpeedTuning",
+    "RatedLimits",
+    "Scheme",
+    "SpeedCommand",
+    "SpeedEstimator",
+    "SpeedEstimatorTuning",
+    "SpeedObserverKind",
+    "TuningError",
+    "check_rate",
+    "clarke",
+    "continuous_observer",
+    "dead_time_error",
+    "hexagon_limit",
+    "inverse_clarke",
+    "inverse_park",
+    "min_rate_hz",
+    "park",
+    "preset",
+    "rad_s_to_rpm",
+    "rate_limited",
+    "resolve",
+    "rpm_to_rad_s",
+    "wrap_angle",
+]

@@ -1,0 +1,46 @@
+"""The host side of a drive: the host node on the bus, its supervisor and CiA 402 handshake,
+several axes under one supervisor, and the trace a run records.
+"""
+
+from drive.host.axes import AxesSupervisor, OnFault, faulted
+from drive.host.cia402 import PendingRequest, next_request_towards
+from drive.host.node import (
+    FAULT_STOP_FRAMES,
+    CommandRefused,
+    HostConfig,
+    HostNode,
+    HostReport,
+    Refusal,
+)
+from drive.host.supervisor import (
+    Command,
+    FaultPolicy,
+    Heard,
+    LossCount,
+    Supervisor,
+    SupervisorConfig,
+)
+from drive.host.trace import SIGNALS, Trace, TraceRecorder
+
+__all__ = [
+    "FAULT_STOP_FRAMES",
+    "SIGNALS",
+    "AxesSupervisor",
+    "Command",
+    "CommandRefused",
+    "FaultPolicy",
+    "Heard",
+    "HostConfig",
+    "HostNode",
+    "HostReport",
+    "LossCount",
+    "OnFault",
+    "PendingRequest",
+    "Refusal",
+    "Supervisor",
+    "SupervisorConfig",
+    "Trace",
+    "TraceRecorder",
+    "faulted",
+    "next_request_towards",
+]
