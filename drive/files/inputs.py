@@ -1,12 +1,9 @@
 """Input files read and checked in one place: UTF-8 TOML, known keys, numbers within ranges.
 
 Every input file of the program (motor, scenario, axes and tuning files, key files) is read
-here, at most ``MAX_INPUT_BYTES`` of it; the TOML ones are UTF-8. What can be wrong with one (it
-cannot be read, it is a directory or a device, it is larger than any input file, it is binary or
-UTF-16, it is not TOML or nested too deeply, a key is unknown or missing, a value is not a
-finite number or lies outside its stated range) is raised as an ``InputFileError`` whose
-message is one line naming the file, the table and the key; the command line turns it into exit
-code 2 before anything is opened or energised.
+here, at most ``MAX_INPUT_BYTES`` of it. What can be wrong with one (docs/inputs.md) is raised
+as an ``InputFileError`` whose message is one line naming the file, the table and the key; the
+command line turns it into exit code 2 before anything is opened or energised.
 """
 
 from __future__ import annotations

@@ -1,28 +1,9 @@
-"""The motor file of docs/design.md (TOML): read, checked, and written.
+"""The motor file (TOML): read, checked, and written.
 
-::
-
-    [motor]          # SI units
-    R = 2.857        # ohm
-    L = 8.5e-3       # H (or L_d and L_q)
-    psi_f = 0.175    # Wb
-    pole_pairs = 4
-    J = 0.003        # kg m^2
-    B = 0.008        # N m s
-    [encoder]
-    counts_per_rev = 16384
-    offset = 0.0     # rad, electrical angle of the encoder's zero
-    [inverter]       # optional: the drive the motor is run from
-    u_dc = 540.0     # V, nominal DC link (the measured one comes from Status)
-    t_dead = 0.0     # s, dead time of the power stage
-    [limits]         # optional: the motor's ratings
-    i_max = 20.0     # A, peak phase current (the current-vector limit)
-    speed_max_rpm = 3000.0
-
-Every key is checked against the range below (``MOTOR_RANGES`` and friends; docs/inputs.md
-gives the same table, "Motor files"); a key that is missing, unknown, not a finite number or
-out of its range is refused with a ``MotorFileError`` whose message is one line naming the
-file, the table and the key; the CLI turns it into exit code 2.
+Its format, key by key with units, ranges and defaults, is in docs/inputs.md ("Motor files");
+the ranges are ``MOTOR_RANGES``, ``ENCODER_RANGES``, ``INVERTER_RANGES`` and ``LIMITS_RANGES``.
+A key that is missing, unknown, not a finite number or out of its range is a
+``MotorFileError``: one line naming the file, the table and the key.
 """
 
 from __future__ import annotations

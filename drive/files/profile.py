@@ -1,19 +1,9 @@
 """Piecewise functions of time made of steps and linear ramps: references, loads, parameters.
 
-A ``Profile`` is a list of knots ``(t_i, v_i)`` joined by straight lines. Two knots at the same
-instant make a step there (the later one holds from that instant on: right-continuous). Before
-the first knot the profile holds its first value, after the last knot its last value. ``value``
-is a bisection over precomputed breakpoints, cheap enough for a call every period.
-
-Plain data (``Profile.from_data``, e.g. from a TOML scenario file) takes one of three forms:
-
-- a number: a constant, ``300.0``;
-- a table of points: ``{"points": [[t, v], ...], "ramp": false}`` holds each value from its
-  instant on (steps); with ``"ramp": true`` the points are joined by straight lines (a repeated
-  instant is then a step);
-- a list of segments: ``[{"t": 0.0, "value": 200.0}, {"t": 0.5, "value": 400.0, "ramp": 0.1}]``:
-  each entry changes the value at ``t`` (s), as a step, or, with ``ramp`` (s), linearly over that
-  duration. The first entry sets the initial value and cannot ramp.
+A ``Profile`` is a list of knots ``(t_i, v_i)`` joined by straight lines; two knots at the same
+instant make a step there (right-continuous), and the first and last values hold before and
+after. ``Profile.from_data`` reads the three forms of a scenario file's profiles
+(docs/inputs.md, "Scenario files"); ``value`` is a bisection, cheap enough for every period.
 """
 
 from __future__ import annotations

@@ -1,17 +1,8 @@
 """Bandwidth overrides for the rule-based presets: a ``[tuning]`` TOML table and NAME=VALUE pairs.
 
-::
-
-    [tuning]                  # rad/s; any subset, the rules choose the rest (docs/tuning.md)
-    current = 3000.0          # current loop alpha_c
-    current_observer = 1200.0 # floor of the current observer's adaptive bandwidth
-    speed = 200.0             # speed loop alpha_s
-    eso = 1000.0              # speed ESO w0
-    estimator = 2000.0        # encoder speed estimator w_b
-    reference_filter = 2000.0 # low-pass on i_q_ref
-
-A key that is unknown, not a number, or not positive is refused with a ``TuningFileError``
-whose message is one line naming it; whether a value suits the control rate is checked by
+The keys (``KEYS``) and the file's format are in docs/tuning.md ("Overriding a bandwidth"). A key
+that is unknown, not a number, or not positive is a ``TuningFileError`` whose message is one
+line naming it; whether a value suits the control rate is checked by
 ``drive.control.rules.design`` when the controller is built.
 """
 
