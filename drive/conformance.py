@@ -1,21 +1,11 @@
 """Conformance test of an ECU against docs/protocol.md: a host node that judges what it hears.
 
-``ConformanceNode`` is a sans-I/O node like ``HostNode`` (``on_frame``, ``tick``, ``done``):
-a runner puts it on a bus with the ECU under test, in lockstep against the simulated ECU or in
-real time against a board. It plays a host that follows a script (``_script``): it listens,
-checks the ECU's identity and limits, sends deliberately bad frames, walks the state machine,
-stops answering to trip the watchdogs, and compares what the ECU did and counted with what
-the protocol requires. Every check ends as one ``CheckResult`` with the number measured.
-
-Safe on a real drive by construction: every ``VoltageCommand`` it sends is 0 V, the power
-stage is on only for a few periods at a time (``ConformanceConfig.enable_s``), and the faults
-it provokes (``WATCHDOG``, ``HOST_HEARTBEAT_LOST``, ``E2E``) switch the power stage off.
-Rotor at rest, please: 0 V on a spinning PMSM is a short circuit of its back-EMF.
-
-Time is the runner's clock (``now``); a lockstep runner hands the ECU's own time, which makes
-the verdicts deterministic. Frames are decoded with the codec's CRC and length checks only:
-the node keeps its own account of alive counters, so that it keeps working (and judging)
-when an ECU's counters are wrong.
+``ConformanceNode`` is a sans-I/O node like ``HostNode`` (``on_frame``, ``tick``, ``done``): it
+plays a host that follows a script (``_script``), sends deliberately bad frames, stops answering
+to trip the watchdogs, and ends every check as one ``CheckResult`` with the number measured. Its
+phases, its checks and why it is safe on a real drive (rotor at rest) are docs/protocol.md's
+("Conformance test"). It keeps its own alive counters, so it goes on judging an ECU whose
+counters are wrong; on the ECU's own time in lockstep its verdicts are deterministic.
 """
 
 from __future__ import annotations

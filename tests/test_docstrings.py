@@ -64,7 +64,9 @@ def formats_written_out(keys: set[str]) -> list[str]:
     for path in module_paths():
         doc = ast.get_docstring(ast.parse(path.read_text()))
         texts[path.relative_to(ROOT).as_posix()] = doc or ""
-    return sorted(rel for rel, text in texts.items() if len(keys_written_out(text, keys)) * 2 > len(keys))
+    return sorted(
+        rel for rel, text in texts.items() if len(keys_written_out(text, keys)) * 2 > len(keys)
+    )
 
 
 def test_the_motor_file_format_is_written_once_in_inputs_md() -> None:

@@ -1,27 +1,11 @@
 """The commissioning host node: a sans-I/O protocol endpoint like ``drive.host.node.HostNode``.
 
-Frames in, frames out; no bus, no clock, no thread. It
-
-1. answers every ``Feedback`` with a ``VoltageCommand`` (zeros while the power stage is off:
-   in lockstep the ECU advances only on an answer) and sends a ``HostHeartbeat`` every
-   ``heartbeat_period_s`` of ECU time, counted in Feedback periods;
-2. checks that the rotor is at rest, then walks the CiA 402 states to OPERATION_ENABLED with
-   ``Control`` requests, resending a request that does not show up in ``Status`` and clearing
-   a fault latched from before with FAULT_RESET;
-3. runs the identification steps of ``drive.commission.steps`` one after the other, clipping
-   every command to the voltage limit and stopping on any current or speed beyond the limits;
-   a step that opens the bridge (the coast-down) gets DISABLE_OPERATION and then
-   ENABLE_OPERATION sent for it, and SWITCHED_ON in between is no error;
-4. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED,
-   or FAULT: a fault on the way out fails the run and is left latched.
-
-Any error (a step's, a limit, an ECU fault, silence for ``feedback_timeout_s`` of the ``now``
-handed in) and ``abort`` (Ctrl-C) take the same way out: the power stage goes off first.
-
-The walk, the resend, the heartbeat and the silence check are the host's
-(``drive.host.supervisor.Supervisor``); where commissioning's rules differ (any frame shows the ECU
-alive, lost Feedback as the E2E check counts it, FAULT_RESET as long as the start lasts) its
-``SupervisorConfig`` says so.
+Frames in, frames out; no bus, no clock, no thread. It answers every ``Feedback``, walks the
+drive to OPERATION_ENABLED with the host's ``Supervisor`` (commissioning's ``SupervisorConfig``:
+docs/design.md, "One supervisor"), runs the steps of ``drive.commission.steps`` one after the
+other within the limits, and stops in order (DISABLE_VOLTAGE until SWITCH_ON_DISABLED). Any
+error, a limit, an ECU fault, silence or ``abort`` (Ctrl-C) takes the same way out: the power
+stage off first.
 """
 
 from __future__ import annotations

@@ -1,15 +1,10 @@
 """The identification steps: small objects that say, period by period, what voltage to command.
 
-Each step gets the samples of one period (``PeriodInput``) and returns the alpha-beta voltage
-to apply over the period after next (the one-period computation delay of docs/design.md: the
-voltage returned for the samples of t_k acts over [t_(k+1), t_(k+2))). When it has seen enough
-it sets ``done`` and writes what it estimated into the shared ``Findings``; later steps are
-built from those findings (a step is constructed only when its turn comes), so each is tuned
-from the estimates found before it.
-
-Everything here is deterministic from the inputs: no clock, no randomness, no I/O. Only what
-the host sees is used: the currents and encoder counts of ``Feedback``, the voltage commanded,
-the DC link of ``Status`` (through ``u_lim``) and the pole pairs the user states.
+Each step gets the samples of one period (``PeriodInput``) and returns the alpha-beta voltage to
+apply over the period after next (the one-period computation delay). When it has seen enough it
+sets ``done`` and writes its estimates into the shared ``Findings``; a step is built only when
+its turn comes, from the findings before it. Deterministic: no clock, no randomness, no I/O;
+only what the host sees is used.
 """
 
 from __future__ import annotations

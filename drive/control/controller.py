@@ -1,14 +1,9 @@
 """The host's per-period control: encoder and currents in, the next period's voltage out.
 
-One object composes the speed estimator, the speed controller, the current controller and the
-modulation limit for either scheme of the paper:
-
-- baseline: PI speed loop + deadbeat MPCC (eq. 3, with the chosen delay handling);
-- improved: simplified linear ADRC with the dual ESO (eqs. 5-8) + deadbeat MPCC compensated by
-  the adaptive-bandwidth current disturbance observer (eqs. 18-31, corrected).
-
-The object is a sans-I/O core: ``step`` takes the samples of t_k and returns the alpha-beta
-voltage to apply over [t_(k+1), t_(k+2)); the host node and the in-process simulation call it.
+One sans-I/O object composes the speed estimator, the speed controller, the current controller
+and the modulation limit for either scheme of the paper (baseline: PI + deadbeat MPCC; improved:
+ADRC with the dual ESO + deadbeat MPCC with the current disturbance observer; docs/control.md).
+``step`` takes the samples of t_k and returns the alpha-beta voltage for [t_(k+1), t_(k+2)).
 """
 
 from __future__ import annotations

@@ -1,22 +1,9 @@
 """The current disturbance observer of section 5 (eqs. 19-31), as corrected in docs/control.md.
 
-Per axis, in discrete time (eq. 31 with its corrections):
-
-    e_1      = z_1(k) - i(k)
-    z_1(k+1) = (1 - R T_s / L) z_1(k) + T_s / L u(k) + T_s c(k) + T_s z_2(k) - beta_1 T_s e_1
-    z_2(k+1) = z_2(k) - w_c0^2 T_s e_1
-
-with beta_1 = 2 w_c0 - R / L (eq. 23: beta_1 - A = 2 w_c0; eqs. 30-31 drop the -R/L), and the
-cross-coupling c = w_e i_q on d, c = -w_e i_d - w_e psi_f / L on q (eq. 19; eq. 31 is the d axis,
-the q axis is written here). Forward Euler then places the error dynamics' poles at a double
-pole 1 - w_c0 T_s: deadbeat-like and well damped for w_c0 T_s up to about 0.3.
-
-u(k) is the voltage *really* applied over [t_k, t_(k+1)) after the inverter's limit: the
-observer must see what the motor saw, or a saturated transient is mistaken for a disturbance.
-
-The adaptive bandwidth (eq. 29 corrected for units: w_c0 = w_e sqrt(psi_f / (L e_max))) is
-driven by a low-pass-filtered w_e and clipped to [w_c0_min, w_c0_max], since at standstill the
-law gives 0 and beta_1 turns negative.
+Per axis, in discrete time, fed the voltage really applied after the inverter's limit, with the
+adaptive bandwidth w_c0 = w_e sqrt(psi_f / (L e_max)) on a low-pass-filtered w_e, clipped to
+[w_c0_min, w_c0_max]. The equations, and what they correct, are in docs/control.md
+("The current disturbance observer").
 """
 
 from __future__ import annotations

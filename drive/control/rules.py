@@ -1,35 +1,9 @@
 """Tuning rules: every gain of both schemes from the motor, the encoder and the control rate.
 
-Each loop is parametrised by one bandwidth, in the manner of motulator (Aalto Electric Drives)
-and Harnefors' bandwidth design: the gains follow from the bandwidth and the model, and the
-bandwidths follow from one another, fastest inside, each a fixed ratio below what contains it.
-The equations and the reasons for every ratio are in docs/tuning.md; the names of the
-constants below are the rules' names there.
-
-Rules, with T_s the sampling period, q = 2 pi / counts the encoder's angle step:
-
-- resolve: T_s <= L / (2 R) (the discrete model's pole 1 - R T_s / L stays >= 0.5);
-- coupling: the current loop, seen by the motor as a resistance of R_v = g / b (V/A, below),
-  damps the electromechanical mode of L, J and the back-EMF: zeta = R_v / (2 sqrt(k_t k_e L / J))
-  >= 0.3, k_e = p psi_f (a light rotor on a stiff magnet needs a fast current loop);
-- current: alpha_c = 0.3 / T_s (two-step error pole exp(-alpha_c T_s) = 0.74), at most
-  1 / T_s;
-- current observer: w_c0 in [0.12 / T_s, 0.25 / T_s] (the adaptive law's floor and ceiling);
-- estimator ceiling: w_b q <= 0.77 rad/s (one count of angle error moves the estimate by
-  7.4 r/min), w_b <= 0.5 / T_s;
-- noise budget: the proportional gain's response to one count of angle error through the
-  estimator stays below a current budget, 2 alpha_s J / k_t * w_b q <= 0.05 i_max, i.e.
-  alpha_s w_b <= N; alpha_s and w_b share it;
-- speed: alpha_s = min(alpha_c / 9, w_b_max / 6, the largest alpha_s with
-  alpha_s min(w_b_max, 9 alpha_s) <= N);
-- estimator: w_b = min(w_b_max, max(N / alpha_s, 9 alpha_s)): what the budget leaves, never
-  below 9 alpha_s (a high-resolution encoder buys speed-loop bandwidth, not estimator
-  bandwidth the loop does not need);
-- PI: double closed-loop pole at -alpha_s, k_p = 2 alpha_s J / k_t, k_i = alpha_s^2 J / k_t,
-  and the reference through k_r = alpha_s J / k_t (2DOF: a first-order step response);
-- ADRC: kp = alpha_s (the closed-loop pole of eq. 8), w0 = 5 kp, at most 0.75 w_b;
-- reference filter: w_f = 2 max(w0, kp), a first-order low-pass on i_q_ref;
-- field weakening: a voltage-feedback loop on i_d of bandwidth alpha_c / 15.
+Each loop is parametrised by one bandwidth (motulator's and Harnefors' bandwidth design), the
+gains follow from the bandwidth and the model, and the bandwidths from one another, fastest
+inside. The rules, their equations and the reason for every ratio are in docs/tuning.md
+("The rules"); the names of the constants below are the rules' names there.
 """
 
 from __future__ import annotations

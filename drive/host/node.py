@@ -1,62 +1,11 @@
 """The host node: the supervisor and the control loop as a sans-I/O protocol endpoint.
 
-Frames in, frames out; no bus, no clock, no thread. A runner (real-time, on any python-can bus)
-or the lockstep scheduler feeds it every frame it receives and calls ``tick`` for time.
-The CiA 402 walk, the resend of requests, the heartbeat, the count of lost Feedback and the
-silence check are ``drive.host.supervisor.Supervisor``'s, shared with commissioning; the host adds
-the control loop, the identity check, SecOC and the one-master rule.
-
-What it does, in order:
-
-1. answers every ``Feedback`` with a ``VoltageCommand`` (zero while not running: the ECU
-   ignores the voltage while its power stage is off, and in lockstep it advances only on an
-   answer), and tracks the encoder angle from the first Feedback on;
-2. checks the ECU's ``Identity``, ``Limits`` and ``Encoder`` frames against its own
-   configuration and refuses, with a named reason, to enable a drive whose protocol version,
-   control period or encoder resolution differ (``check_identity``, ``HostReport.refused``);
-   limits its configuration will run into are warnings (``check_limits``);
-3. once it has seen the ECU's ``Status`` and accepted its identity, walks the CiA 402 states
-   to OPERATION_ENABLED with ``Control`` requests, resending a request that does not show up
-   in Status, clearing a fault latched from before it started with one FAULT_RESET, and
-   asking for ENABLE_OPERATION only after ``pre_roll_s`` of angle tracking, so the speed
-   estimate has converged (flying start);
-4. runs the control law for ``duration_s`` of ECU time from the first Feedback after
-   OPERATION_ENABLED (scenario time t = 0), sends decimated ``Telemetry*`` frames and a
-   ``HostHeartbeat`` every ``heartbeat_period_s``;
-5. stops in order: DISABLE_VOLTAGE and zero voltage until the ECU reports SWITCH_ON_DISABLED.
-
-A fault reported by the ECU while running stops the run; the host records it and, whoever
-sent that Status, commands the power stage off (``FAULT_STOP_FRAMES`` DISABLE_VOLTAGE requests)
-before it is done.
-
-One master: the host is the only sender of its node's ``VoltageCommand``, ``Control`` and
-``HostHeartbeat``. Hearing one of them (with a correct CRC) that it did not send itself (a bus
-that echoes the sender's frames, as udp_multicast does, hands back only what it sent), or a
-``Status`` whose state moves where none of its requests leads (not a fault, not a transition the
-drive takes by itself), is ``SECOND_MASTER``: recorded, and the host stops the drive as for a
-fault (DISABLE_VOLTAGE until SWITCH_ON_DISABLED).
-
-SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` go out
-authenticated, each only once the ECU's ``FreshnessSync`` for it has been heard (the freshness
-then continues above the ECU's; a sync above what this host has sent since is another node's,
-an ``auth`` rejection). A first ``Status`` whose ``authentication`` disagrees with the host's
-(a key here and none on the ECU, or the reverse) is a mixed configuration: the host sends
-nothing more and records one line in ``HostReport.refused`` (``HostReport.refusal`` is
-``Refusal.KEY``: a front end names its key option); a later one that disagrees with the first
-is another node's (``auth``, ignored). ``Status`` carries no MAC (its 8 bytes are full): the
-host's answer to any Status is bounded to the safe side (a fault: the power stage off), and
-with a key only this host's commands make the ECU act.
-
-Robustness (``docs/faults.md``):
-
-- a Feedback that never arrived (a gap in its alive counter, which the host follows itself,
-  so a gap that the E2E check rejected one frame over is still counted right) is coasted
-  over: ``DriveController.coast`` advances the loops with what the ECU applied (its
-  fallback held the last voltage), then the Feedback at hand is handled normally;
-- ``tick(now)`` supervises the peer: no accepted Feedback for ``feedback_timeout_s`` of
-  ``now``, or no Status for ``status_timeout_s`` of ECU time while Feedback flows (or none at
-  all within ``connect_timeout_s``), is ``FEEDBACK_LOST``: recorded in the report, a
-  DISABLE_VOLTAGE is sent (the ECU may still hear), and the host is done.
+Frames in, frames out; no bus, no clock, no thread: a runner feeds it every frame received and
+calls ``tick`` for time. The CiA 402 walk, the resend, the heartbeat, the count of lost Feedback
+and the silence check are ``drive.host.supervisor.Supervisor``'s; the host adds the control
+loop, the identity check, SecOC, the one-master rule and the coasting over a lost Feedback.
+What it sends and when is docs/protocol.md's ("Start-up", "The host's walk", "Supervision",
+SecOC); its faults and refusals are in docs/faults.md.
 """
 
 from __future__ import annotations

@@ -1,28 +1,11 @@
 """The supervisor of one axis: the host's side of the CiA 402 handshake, sans-I/O.
 
-``HostNode`` (the control run) and ``CommissionNode`` (commissioning) each hold one. It keeps
-what the host knows of the drive (state and fault from ``Status``, the ECU's period from
-``Feedback``) and decides what the host asks for next:
-
-- walks the drive towards a target state, OPERATION_ENABLED to start and SWITCH_ON_DISABLED to
-  stop, one ``Control`` request at a time (the first step of a shortest path,
-  ``drive.host.cia402.next_request_towards``), and sends a request again when ``Status`` does not
-  show it within ``resend_periods``;
-- waits ``pre_roll_periods`` of encoder tracking in SWITCHED_ON before ENABLE_OPERATION;
-- clears a fault latched before the start with one FAULT_RESET; what it does when the fault
-  latches again is the ``FaultPolicy``; a fault latched later (while running or stopping) it
-  leaves latched for the operator;
-- sends a ``HostHeartbeat`` every ``heartbeat_periods``;
-- counts the ECU's periods from Feedback, lost ones included (``LossCount``);
-- finds a silent ECU (``silence``), by the rule of ``Heard``.
-
-Time is counted in Feedback periods, which keeps lockstep runs deterministic; only silence is
-judged on the runner's clock ``now``. The supervisor and its node share the node's phase
-``state`` (a ``HostState``): the supervisor moves it on a fault that latches again or while
-stopping (FAULT) and at the end of a stop (STOPPED), the node for its own reasons (RUNNING once
-enabled, STOPPING at the end of its work, FAULT on an error of its own). Frames go out through
-the node's ``send``, which may hold a command back (SecOC, before the ECU's freshness is heard);
-a request counts as in flight only once a frame went out, so it stays due until then.
+``HostNode`` and ``CommissionNode`` each hold one: it walks the drive towards a target state
+one ``Control`` request at a time (resending one that ``Status`` does not show), clears a fault
+latched before the start (``FaultPolicy``), sends the ``HostHeartbeat``, counts the ECU's
+periods (``LossCount``) and finds a silent ECU (``Heard``). Time is counted in Feedback
+periods; only silence is judged on the runner's clock ``now``. Where the two nodes differ, and
+why, is docs/design.md ("One supervisor").
 """
 
 from __future__ import annotations

@@ -1,14 +1,9 @@
 """Opening a python-can bus, in one place, with errors a user can act on.
 
-Options are python-can's own (``interface``, ``channel``, ``bitrate``, ``fd``,
-``data_bitrate``); whatever is not given comes from python-can's configuration (the ``CAN_*``
-environment variables and ``~/.canrc`` / ``~/.can`` / ``/etc/can.conf``, via
-``can.util.load_config``). With nothing configured anywhere the bus is ``virtual``: an
-in-process bus that needs no hardware.
-
-Two processes on one machine without SocketCAN use ``udp_multicast`` on an interface-local IPv6
-group (``ff11::/16`` scope: never leaves the host). IPv4 groups are refused. python-can needs
-``msgpack`` for this interface (its ``multicast`` extra).
+Options are python-can's own (``interface``, ``channel``, ``bitrate``, ``fd``, ``data_bitrate``);
+what is not given comes from python-can's configuration (``can.util.load_config``), and with
+nothing configured the bus is ``virtual``. Two processes without SocketCAN use ``udp_multicast``
+on an interface-local IPv6 group; docs/running.md ("Using a real board") has the details.
 """
 
 from __future__ import annotations

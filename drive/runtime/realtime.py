@@ -1,16 +1,9 @@
 """What a real-time Python loop on Linux should have, applied where the machine allows it.
 
-- CPU affinity: one core, so the loop never migrates and keeps its caches warm;
-- the garbage collector frozen and disabled for the run: a full collection costs milliseconds,
-  many periods at 2-10 kHz; the loops allocate little, and the collector runs again after;
-- SCHED_FIFO, where permitted (root or CAP_SYS_NICE): the loop preempts ordinary processes.
-  Where it is refused, the loop runs under SCHED_OTHER and says so.
-
-Used by the runners of ``drive run`` on a bus, ``drive sim --realtime`` and ``drive bench loop``.
-
-The busy-wait window of those runners (``--spin-us``) defaults to one measured at start
-(``wakeup_lateness_s``, ``default_spin_s``): how late a blocked wait on this machine wakes up,
-now, under its present load.
+One core (CPU affinity), the garbage collector frozen and disabled for the run, SCHED_FIFO where
+permitted (else SCHED_OTHER, said so), and the busy-wait window ``--spin-us`` measured at start
+(``wakeup_lateness_s``, ``default_spin_s``); docs/design.md ("Timing contract") says why. Used by
+``drive run`` on a bus, ``drive sim --realtime`` and ``drive bench loop``.
 """
 
 from __future__ import annotations

@@ -1,19 +1,9 @@
 """Thin runners: move frames between python-can buses and sans-I/O nodes.
 
-A node is any object with ``on_frame(arbitration_id, data, now) -> frames`` and
-``tick(now) -> frames`` (frames are ``(arbitration_id, data)`` pairs). The host, the simulated
-ECU and the dynamometer are such nodes; nothing in them knows about buses, threads or clocks.
-These runners are the only code that does.
-
-- ``Lockstep``: one thread shuttles frames between several nodes, each on its own python-can
-  bus on one shared channel (a virtual bus in-process). Every node sees every other node's
-  frames in the order they were sent, and nothing depends on the wall clock but the watchdogs,
-  so two runs put exactly the same frames on the bus. A round that moves no frame at all is
-  quiescence: every node waits for a frame that will not come (it was lost). The scheduler
-  then calls ``deadline(now)`` of the pacing node (the ECU): the period's deadline has passed,
-  deterministically, without waiting for any wall-clock timeout.
-- ``run_realtime``: nodes on one bus against the wall clock: frames as they arrive, ``tick``
-  every ``tick_period_s``.
+A node has ``on_frame(arbitration_id, data, now) -> frames`` and ``tick(now) -> frames``.
+``Lockstep``: one thread, every node on its own bus of one shared channel, bit-exact repeatable;
+a round that moves no frame calls the pacing node's ``deadline(now)`` (docs/faults.md, "Time
+in lockstep"). ``run_realtime``: nodes on one bus against the wall clock.
 """
 
 from __future__ import annotations
