@@ -1,28 +1,9 @@
 """Bus load of a drive configuration, and the highest control rate that fits.
 
-Frame lengths (11-bit identifiers, 3-bit interframe space included, worst-case stuffing):
-
-Classic CAN, n data bytes
-    SOF 1, ID 11, RTR 1, IDE 1, r0 1, DLC 4, data 8n, CRC 15, CRC delimiter 1, ACK 1,
-    ACK delimiter 1, EOF 7, IFS 3: ``47 + 8n`` bits. Stuffing applies from SOF to the end of
-    the CRC (``34 + 8n`` bits) and adds at most ``floor((34 + 8n - 1) / 4)`` bits: 111 and
-    135 bits for n = 8.
-Classic CAN, extended (29-bit) identifier
-    SRR 1, IDE 1 and 18 more identifier bits: ``67 + 8n`` bits, of which ``54 + 8n`` are
-    stuffed (at most ``floor((54 + 8n - 1) / 4)`` stuff bits): 131 and 160 bits for n = 8.
-CAN FD, n data bytes (n <= 16: CRC-17; else CRC-21)
-    Arbitration phase, at the nominal bitrate: SOF 1, ID 11, RRS 1, IDE 1, FDF 1, res 1,
-    BRS 1 (17 bits) and, after the data phase, CRC delimiter 1, ACK 1, ACK delimiter 1, EOF 7,
-    IFS 3 (13 bits). Data phase, at the data bitrate: ESI 1, DLC 4, data 8n, stuff count 4,
-    CRC 17 or 21, and the fixed stuff bits of the CRC field (one before the stuff count and one
-    after every 4 bits: 6 with CRC-17, 7 with CRC-21). Dynamic stuffing covers SOF to the end
-    of the data field (``22 + 8n`` bits, at most ``floor((22 + 8n - 1) / 4)`` stuff bits); the
-    4 that can fall in the 17 arbitration bits are counted at the nominal rate, the rest at the
-    data rate. BRS and the CRC delimiter, where the rate switches, are counted at the nominal
-    (slower) rate: an upper bound.
-
-At 1 Mbit/s classic CAN, one Feedback and one VoltageCommand per period (2 x 135 bits) fit
-3.70 kHz at 100 % load; CAN FD at 1/5 Mbit/s (2 x (34 + 113/5) bit-times of 1 us) 8.83 kHz.
+Frame lengths are worst-case (11- or 29-bit identifiers, stuffing and the 3-bit interframe
+space included; CAN FD's two rates counted as an upper bound); the formulas and the resulting
+table are in docs/protocol.md ("Bus budget"). One Feedback and one VoltageCommand per period at
+1 Mbit/s classic CAN (2 x 135 bits) fit 3.70 kHz at 100 % load.
 """
 
 from __future__ import annotations

@@ -1,21 +1,10 @@
 """The CiA 402 power drive system state machine, as a table: pure functions, no state of its own.
 
 The ECU keeps its state and asks this module what a request, a fault or the passing of a period
-does to it; a host derives from the same table which request to send next to walk the
-handshake (``drive.host.cia402``). Both sides therefore agree on the machine by construction.
-
-Decisions where CiA 402 leaves a choice (documented in ``docs/protocol.md``):
-
-- The ECU has no speed loop, so a quick stop cannot ramp the motor down: ``QUICK_STOP`` in
-  ``OPERATION_ENABLED`` inhibits the pulses at once (``QUICK_STOP_ACTIVE`` has the power stage
-  off) and the state moves on to ``SWITCH_ON_DISABLED`` at the next period, automatically.
-- ``ENABLE_OPERATION`` from ``QUICK_STOP_ACTIVE`` (transition 16, optional in 402) is *not*
-  supported: the state lasts one period, and re-enabling the pulses straight after a host asked
-  to stop would defeat the stop. The host walks the handshake again from ``SWITCH_ON_DISABLED``.
-- ``DISABLE_OPERATION`` (402's "disable operation" command) and ``SWITCH_ON`` both take
-  ``OPERATION_ENABLED`` to ``SWITCHED_ON``, as the 402 control word does.
-- A request that is not in the table for the present state is refused (``apply_request``
-  returns None); the ECU ignores it and counts it. Requests are never queued.
+does to it; a host derives from the same table which request to send next
+(``drive.host.cia402``), so both sides agree on the machine by construction. The table, and the
+choices where CiA 402 leaves one (a quick stop without a ramp, no re-enable from
+QUICK_STOP_ACTIVE, a refused request never queued), are in docs/protocol.md ("State machine").
 """
 
 from __future__ import annotations

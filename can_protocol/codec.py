@@ -1,27 +1,10 @@
 """The hot-path codec: messages to frames and back, with E2E, precompiled from the DBC.
 
-At import the DBC is read with cantools and, for every message, small specialised functions
-are generated (Python source, compiled once): one ``struct`` call, a CRC of one table term per
-field (``e2e.crc_terms``) and the scaling constants of the DBC inlined. That is several times
-faster than a generic interpreter of the signal list, which matters at two frames per 100 us
-period. Besides messages in and out (``encode``, ``decode``), a node's frames of every period
-can go out from their field values (``Transmitter.sender``) and come in as field values
-(``Receiver.unpack``), without a message built only to be taken apart. Nothing in the
-layout is copied by hand: positions, widths, signedness, scale, offset and ranges all come from
-the DBC, and the tests prove the result byte-identical to cantools on random messages.
-``generated_source(name)`` shows the code of one message.
-
-Encoding saturates: a physical value outside the signal's range (the DBC's ``[min|max]``,
-intersected with what the raw field can hold) is sent as the range's end, so a controller that
-asks for 700 V gets the largest representable voltage, not a wrapped negative one. Floats are
-rounded to the nearest step as cantools does (Python's ``round``: ties to even). NaN cannot be
-saturated and raises ValueError: a NaN command is a bug upstream, not something to put on a bus.
-
-Decoding never raises: any arbitration ID and any payload give either a ``Decoded`` or a
-``Rejection``.
-
-Supported layouts (checked at import): little-endian signals that are either byte-aligned and
-8, 16 or 32 bits wide, or unsigned and contained in one byte.
+At import, small functions specialised for every message are generated from the DBC (read with
+cantools) and compiled once; ``generated_source(name)`` shows one. Besides ``encode`` and
+``decode``, a node's per-period frames go out from field values (``Transmitter.sender``) and
+come in as field values (``Receiver.unpack``). Encoding saturates, a NaN raises ``ValueError``,
+decoding never raises; how and why is in docs/design.md ("Protocol contract").
 """
 
 from __future__ import annotations

@@ -1,37 +1,10 @@
 """End-to-end protection in the manner of AUTOSAR E2E: a CRC-8 and a 4-bit alive counter.
 
-Frame layout shared by every protected message (``drive.dbc``):
-
-- byte 0: CRC-8, AUTOSAR ``CRC8H2F`` (polynomial 0x2F, initial value 0xFF, final XOR 0xFF,
-  not reflected), computed over the 16-bit data ID, low byte first, then high byte, followed by
-  payload bytes 1 .. DLC-1;
-- byte 1, bits 0..3: the alive counter, +1 per frame sent, wrapping 15 -> 0.
-
-The data ID of a frame is its own 11-bit arbitration ID, so the CRC also binds the payload to
-the message type and the node: a frame sent with a wrong node id or type fails its CRC.
-
-Why 0x2F and not SAE J1850's 0x1D: at the 64-bit codeword of an 8-byte frame, 0x2F still has
-Hamming distance 4 (every 1-, 2- and 3-bit error is detected); 0x1D has Hamming distance 3
-there and misses some 3-bit errors. Tests check both claims exhaustively.
-
-Receiver rules (``CounterCheck``): the first frame after start (or after ``reset``) is accepted
-and synchronises the checker (``INITIAL``). After that, with ``delta = (counter - last) mod 16``:
-
-====================  =================  ========  ===========================================
-delta                 status             accepted  checker
-====================  =================  ========  ===========================================
-1                     ``OK``             yes       follows
-2 .. max_delta        ``OK_SOME_LOST``   yes       follows; ``delta - 1`` frames counted lost
-0                     ``REPEATED``       no        unchanged
-> max_delta           ``WRONG_SEQUENCE`` no        resynchronises to this counter
-====================  =================  ========  ===========================================
-
-``max_delta`` is a per-message attribute of the DBC (``E2EMaxDeltaCounter``): 2 for the cyclic
-frames, which tolerates one isolated lost frame (the next frame of a cyclic message carries a
-complete fresh sample, so rejecting it would only turn one loss into two), and 1 for the event
-frame ``Control``, where a gap means that a command was lost and the sequence must not be acted
-on. A delta above 7 could not be told apart from an old frame with a 4-bit counter, so
-``max_delta`` is limited to 1..7.
+Byte 0 is the CRC8H2F over the data ID (the frame's own 11-bit identifier) and payload bytes
+1 .. DLC-1; byte 1, bits 0..3, the alive counter. ``CounterCheck`` applies the receiver's
+counter rule with the DBC's per-message ``max_delta`` (``E2EMaxDeltaCounter``, 1..7). The
+layout, the rules, the choice of 0x2F and worked examples are in docs/protocol.md
+("E2E protection").
 """
 
 from __future__ import annotations

@@ -1,24 +1,10 @@
 """A sans-I/O bus monitor: decodes every frame with the DBC and keeps the bus's statistics.
 
-``BusMonitor`` is fed ``(timestamp, arbitration_id, data)`` and returns, for each frame, a
-``Record`` (accepted: the decoded signals), a ``Rejection`` (why it was refused) or None (a
-known message that the filters leave out). It applies exactly the rules of ``codec.Receiver``
-(same decoder, same per-(message, node) alive-counter check with the DBC's max_delta), so a
-frame the monitor rejects is one the drive would refuse to act on; unlike ``Receiver`` it also
-keeps, per message and node, the frame count, the time span (hence the mean rate), the counter
-gaps and the latest value of every signal. There is no bus, thread or clock in here: the
-timestamps are the frames' own. ``drive dump`` is the thin runner that feeds it from a bus.
-
-Counter gaps: a frame whose alive counter advanced by 2..max_delta is accepted and the gap is
-counted (``delta - 1`` frames lost); a jump beyond max_delta is a gap too, and the frame is
-rejected (reason ``counter``) as the protocol requires, with ``delta - 1`` (modulo 16: a lower
-bound) frames counted lost. A repeated counter is a duplicate: rejected, not a gap.
-
-``CsvLayout`` turns records into CSV cells: ``timestamp``, ``message``, ``node``, then the union
-of the signal names of the selected messages in DBC order (E2E ``crc`` and ``counter``
-included); a message leaves the cells of signals it does not carry empty. Enumerated signals
-are written by name (``OPERATION_ENABLED``), scaled signals with the decimals of their DBC
-resolution, so that the text is the exact physical value.
+``BusMonitor`` is fed ``(timestamp, arbitration_id, data)`` and returns a ``Record`` (decoded),
+a ``Rejection`` or None (filtered out), by exactly the rules of ``codec.Receiver``; it also
+keeps, per message and node, the frame count, the time span, the counter gaps and the latest
+value of every signal. ``CsvLayout`` turns records into CSV cells. No bus, thread or clock:
+``drive dump`` is the runner around it (its CSV and its counting: docs/running.md).
 """
 
 from __future__ import annotations

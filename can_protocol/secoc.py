@@ -1,31 +1,11 @@
 """Authenticated commands in the manner of AUTOSAR SecOC: a truncated AES-CMAC and freshness.
 
-``Control`` and ``HostHeartbeat`` carry, when the host and the ECU share a 128-bit key
-(``drive.dbc``, ``docs/protocol.md``):
-
-- byte 1, bit 4: ``authenticated`` = 1;
-- byte 3: ``freshness``, the low 8 bits of the message's 32-bit freshness value (FV);
-- bytes 4..7: ``mac``, the first 4 bytes (32 bits, SecOC's truncation keeps the leading bits) of
-  AES-128-CMAC (RFC 4493) over the *data to authenticator*: the data ID (the frame's 11-bit
-  identifier) as 2 bytes big-endian, payload bytes 1..2 (alive counter and flag, the request or
-  state), then the complete FV as 4 bytes big-endian;
-- byte 0: the E2E CRC, computed last, over bytes 1..7 (MAC included).
-
-Freshness: each end holds, per (message, node), a 32-bit counter. The sender increments it for
-every frame. The receiver keeps the last FV it accepted, ``last``, and reconstructs the FV of a
-frame from the 8 bits sent as SecOC does: ``last``'s upper 24 bits with the received low byte if
-that byte is above ``last``'s low byte, else the next 256-block; it accepts the frame only if
-the MAC verifies with that FV (``VERIFY_ATTEMPTS`` blocks are tried, so that up to 1023 frames
-lost in a row are bridged), and then stores it. Every candidate is above ``last``, so a replayed,
-reordered or forged frame never verifies: it is rejected, counted (``auth``), never acted on.
-
-Synchronisation: the ECU sends ``FreshnessSync`` (its ``last`` of each authenticated message)
-at start and with its cyclic Status; a host sends a message only once it has its sync, and
-continues above it (``sync``), never below what it has sent itself. A FreshnessSync is not
-authenticated: a forged one can only make the host's frames be rejected (denial of service,
-which any node on a CAN bus can cause), never make the ECU accept an old frame.
-
-The cipher is the ``cryptography`` package's; nothing here implements AES or CMAC.
+``Control`` and ``HostHeartbeat`` carry, when the host and the ECU share a 128-bit key, a
+flag, the low byte of a 32-bit freshness value and the first 4 bytes of AES-128-CMAC; the
+receiver reconstructs the freshness (``VERIFY_ATTEMPTS`` blocks) and accepts only a frame whose
+MAC verifies above the last one accepted. The layout, the freshness rules, ``FreshnessSync`` and
+a worked example are in docs/protocol.md ("Authenticated commands (SecOC)"). The cipher is the
+``cryptography`` package's.
 """
 
 from __future__ import annotations

@@ -1,27 +1,10 @@
 """Other devices on the drive's bus: a background-traffic node, sans-I/O like the others.
 
-A real CAN bus carries more than one drive's frames: a vehicle's J1939 devices (extended,
-29-bit identifiers), other equipment on standard identifiers, at tens of percent of the bus.
-``BackgroundNode`` puts such traffic on the bus at a chosen load, so that the stack is tested
-as it will run: every one of these frames must be foreign to the host and the ECU (counted,
-never acted on, never an error).
-
-What it sends, from one seeded generator (the same seed gives the same frames at the same
-times):
-
-- half the frames on standard identifiers outside the protocol (a message type the DBC does
-  not define, or node id 0), among them identifiers whose low four bits equal the drive's node
-  id; 0..8 random data bytes;
-- half J1939-style extended frames: priority 3 or 6, a PGN of the usual engine and vehicle
-  broadcasts (EEC1, EEC2, CCVS, ET1, LFE), a random source address, 8 random data bytes; one in
-  two of them has its low 11 bits replaced by one of the drive's own identifiers (Control,
-  VoltageCommand, HostHeartbeat of its node), the aliasing a receiver that drops the
-  ``is_extended_id`` flag would fall for.
-
-Load: each frame occupies its worst-case length (stuffing included, ``can_protocol.budget``)
-at ``bitrate``; frames are spaced so that these lengths add up to ``load_percent`` of the bus
-time, exactly the load the bus budget counts for it (``BusTraffic.other_load_percent``). Time is
-the ``now`` of ``tick``: the ECU's time in a lockstep run, the wall clock in real time.
+``BackgroundNode`` puts other devices' traffic on the bus at a chosen load (standard frames
+outside the protocol and J1939-style extended ones, some aliasing the drive's identifiers), from
+one seeded generator, so that the stack is tested as it will run: every one of these frames must
+be foreign to the host and the ECU. What it sends is in docs/running.md (``--background``); time
+is the ``now`` of ``tick``.
 """
 
 from __future__ import annotations

@@ -1,96 +1,11 @@
 """The simulated ECU node: the inverter/encoder board's firmware, as a sans-I/O object.
 
-``EcuNode`` implements, on a ``MotorBench``, what ``docs/protocol.md`` asks of the real board:
-the CiA 402 state machine (``cia402``), the timing contract, the watchdogs, the limits and
-the fault reactions, every frame through the codec's ``Transmitter`` and ``Receiver``. It also
-plays the bench's dynamometer (``LoadCommand``). It holds no bus, reads no clock and starts no
-thread: a runner hands it frames and the time, and puts the frames it returns on a bus.
-
-Timing (docs/design.md)
-------------------
-At t_k the ECU samples and sends ``Feedback`` k. The ``VoltageCommand`` answering it (its
-``feedback_counter`` equals ``Feedback`` k's alive counter, which is k mod 16: the ECU sends
-exactly one ``Feedback`` per period from counter 0) is applied over [t_(k+1), t_(k+2)).
-
-Lockstep (``EcuConfig.lockstep``)
-    ``tick`` advances one period, and only once the answer to ``Feedback`` k has arrived, in
-    every state (the host answers every ``Feedback``, with zeros while the power stage is off:
-    that is what paces a lockstep run). Frames handed in before the tick act from the period
-    the tick steps. If no answer arrives for ``lockstep_timeout_s`` of wall clock (``now``),
-    the ECU advances anyway: with the power stage on that is a missed deadline and ``WATCHDOG``;
-    with it off it is just one open-terminal period, so that a host whose answer was lost
-    receives a fresh ``Feedback`` to answer. Without a host (none has answered since the start,
-    or the last one left, see below) ECU time stands still: the timeout repeats the latest
-    ``Feedback`` unchanged, so that a host joins at the same period whenever it starts, and a
-    run across processes is as reproducible as one in process. A scheduler that knows the
-    answer cannot come any more (the lockstep scheduler, when a whole round moved no frame: the
-    command was lost) calls ``deadline``: the period boundary has passed without an answer, and
-    the ECU applies its real-time fallback at once, deterministically, instead of waiting for
-    the timeout.
-Real-time
-    Period boundaries are ``now_0 + k T_s`` from ``start(now_0)``; ``tick(now)`` processes
-    every boundary at or before ``now``. At boundary t_(k+1) the voltage for
-    [t_(k+1), t_(k+2)) is the answer to ``Feedback`` k if it arrived (``on_frame``'s ``now``)
-    before the boundary; otherwise, while the power stage is on, the boundary is a missed
-    deadline: counted, the last valid voltage is held for the period in the rotor frame
-    (fallback: turned by the angle the encoder saw over the last period), and
-    ``watchdog_periods`` consecutive misses (``max_missed_deadlines``, capped to
-    ``watchdog_max_s`` of periods) trip ``WATCHDOG``. A tick that finds several
-    boundaries passed catches up, each one a miss, simulating at most
-    ``max_missed_deadlines + 1`` periods (enough to trip the watchdog) and sending their
-    ``Feedback`` frames; older boundaries are dropped and the schedule is re-anchored to the
-    wall clock, so the work per tick is bounded.
-
-Announcements
--------------
-``Identity``, ``Limits`` and ``Encoder`` (``identity()``: protocol version, period, watchdog
-bounds and the limits of this configuration) go out together at start, in answer to a
-``HostHeartbeat`` that follows none or a gap beyond the heartbeat timeout (a host appears),
-and every 1 s of ECU time, k = 0 included; ``Diagnostics`` (``diagnostics()``: the receiver's
-counters modulo 256) every 100 ms from k = 100 ms / T_s on. The cycles are the DBC's
-``GenMsgCycleTime``, counted in whole periods; the cyclic ``Status`` goes out a cycle after the
-last ``Status`` of either kind (one sent on a change restarts the cycle).
-
-A command whose ``feedback_counter`` is not the latest ``Feedback``'s counter (k mod 16: the
-comparison is modulo 16, so an answer 16 n periods old passes for the latest, which no host
-may send), or arriving after its deadline in real time, is late: counted in
-``late_commands``, never applied. Missed deadlines are counted
-only while the power stage is on (with it off nothing is applied, so nothing is missed).
-
-Faults
-------
-Checked on every sample (every state): ``OVERCURRENT`` (any of the three sampled phase
-currents beyond ``i_max``), ``OVERSPEED`` (speed from the encoder's count difference over one
-period), ``ENCODER`` (a count jump beyond what ``overspeed_rpm`` with margin allows),
-``OVERVOLTAGE``/``UNDERVOLTAGE`` (the measured DC link, see ``set_u_dc``), ``HOST_HEARTBEAT_LOST``
-(``HostHeartbeat`` silent for ``heartbeat_timeout_s`` of ECU time, once one has been seen, while
-the drive is in a state a host's requests put it in, ``HOST_ENGAGED``);
-and, as they happen, ``WATCHDOG``, ``E2E`` (``max_consecutive_e2e_errors`` rejected frames
-in a row, counting only frames addressed to this node: other devices' frames, extended ones
-included, are foreign and never count) and ``SECOND_MASTER``: a second sender of this node's
-host commands, recognised by a frame (with a correct CRC) that one host never sends: a second
-``VoltageCommand`` answering the same ``Feedback`` with another alive counter, or a
-``VoltageCommand``, ``Control`` or ``HostHeartbeat`` that repeats the last accepted one's
-alive counter with other content while the power stage is on (a bus's duplicate of a frame
-repeats its content too; a host restarted with the power stage off begins its counters anew).
-
-SecOC (``can_protocol.secoc``), with a key: ``Control`` and ``HostHeartbeat`` are acted on only
-if their MAC verifies with a fresh freshness value; every other one (replayed, reordered,
-forged, or not authenticated at all) is rejected and counted (``auth``). ``Status`` says
-``authentication`` = 1, and ``FreshnessSync`` frames go out at start (one per authenticated
-message) and with every cyclic ``Status`` (one, in turn). A command that says otherwise than
-this ECU's configuration (authenticated without a key here, or not with one) is rejected and
-counted as ``auth`` too, and the ECU goes on: any node can send such a frame, so one of them
-says nothing about the host (a host of the other configuration refuses by itself, on
-``Status.authentication``).
-A fault switches the power stage off at once (``FAULT_REACTION_ACTIVE``, then ``FAULT`` at the
-next period) and latches until ``FAULT_RESET``; a fault while one is latched keeps the first.
-
-A host leaves by switching the power stage off (``SWITCH_ON_DISABLED``) and falling silent: its
-heartbeat's silence outside ``HOST_ENGAGED`` (in lockstep also a lockstep timeout there) is no
-fault. The ECU forgets that host (``_host_left``): its receiver's alive counters, so that the
-next host's first frames synchronise them, and its heartbeat, so that the next host's first one
-is a host appearing.
+``EcuNode`` implements, on a ``MotorBench``, what docs/protocol.md asks of the real board: the
+CiA 402 state machine, the timing contract in lockstep (``EcuConfig.lockstep``, ``deadline``) and
+in real time, the announcements, the watchdogs, the limits and the fault reactions, SecOC, a
+host leaving, every frame through the codec's ``Transmitter`` and ``Receiver``. It also plays
+the bench's dynamometer (``LoadCommand``). It holds no bus, reads no clock and starts no thread:
+a runner hands it frames and the time, and puts the frames it returns on a bus.
 """
 
 from __future__ import annotations

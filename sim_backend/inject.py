@@ -1,28 +1,11 @@
 """Fault injection on the frames crossing one point of a bus: sans-I/O and seeded.
 
-An ``Injector`` sits where frames cross between a node and the bus (the simulated ECU's
-transmit side, or its receive side) and turns each frame into what really arrives:
-nothing (``loss``, or ``stall_after_s`` once the node has fallen silent), the frame with 1 to
-3 flipped payload bits (``corrupt``), a random payload of the same length (``garble``), two
-transmissions of it (``duplicate``), each copy delivered ``delay_us`` plus a uniform
-``[0, jitter_us)`` later. It holds no clock and no queue: ``process(frame, now)`` returns
-``(deliver_at, frame)`` pairs and the caller delivers them when due (``DelayLine`` helps).
-
-Every random choice comes from one ``random.Random`` per injector, seeded from ``seed`` and a
-stream number, so the same frames in the same order meet the same faults: a lockstep run is
-reproducible from the seed, byte for byte.
-
-Order per frame: stall, then duplicate (a transmitter re-sends the identical frame when it
-misses the acknowledgement), then for each transmitted copy independently loss, garble or
-corrupt (garble wins when both are drawn), delay and jitter. Faults on the wire hit each
-transmission on its own, which is why a duplicate's copies are judged one by one: a corrupt
-copy is always one CRC rejection (``injected["corrupt"]`` equals the receivers' CRC
-rejections exactly, the CRC8H2F having Hamming distance 4 at 64 bits), and an intact second
-copy is one counter rejection (``REPEATED``).
-
-``parse_injection`` reads ``KIND=VALUE`` texts (``drive run --inject``) and refuses a bad one
-with a ``ValueError`` whose message is one line that starts with the text; the command line
-puts its option's name in front.
+An ``Injector`` sits where frames cross between a node and the bus and turns each frame into
+what really arrives (lost, corrupted, garbled, duplicated, delayed, or nothing once stalled):
+``process(frame, now)`` returns ``(deliver_at, frame)`` pairs and the caller delivers them when
+due (``DelayLine``). One seeded ``random.Random`` per injector; the kinds, their order per frame
+and what each costs the receivers are in docs/faults.md ("Fault injection"). ``parse_injection``
+reads ``KIND=VALUE`` texts and refuses a bad one with a one-line ``ValueError``.
 """
 
 from __future__ import annotations

@@ -1,42 +1,10 @@
 """The simulated PMSM: electrical (eq. 1) and mechanical (eq. 2) dynamics, one period at a time.
 
-The plant holds the motor's *true* parameters (``drive.control.params.MotorParams``); controllers
-hold their own estimates. Its state lives in the stationary frame (``i_alpha``, ``i_beta``) because
-that is what stays continuous when a parameter profile swaps the motor mid-run (``set_motor``) and
-because the inverter holds an alpha-beta voltage constant over a period.
-
-Integration
------------
-Surface motor (``L_d == L_q``), the paper's case. Over one period the electrical speed is taken
-constant at its period mean ``w_e = p (theta_m(T) - theta_m(0)) / T``, so that the linear angle
-``theta_e0 + w_e t`` is right at both ends of the period. Eq. 1 is then linear with a rotating
-forcing and has a closed form in complex dq notation (``x = x_d + j x_q`` in that frame):
-
-    di/dt = -(R/L + j w_e) i + (u0 e^{-j w_e t} - j w_e psi_f) / L,
-
-    i(t) = e^{-s t} i0 + (u0/R) (e^{-j w_e t} - e^{-s t}) + c (1 - e^{-s t}),
-    s = R/L + j w_e,  c = -j w_e psi_f / (L s),
-
-and its period mean gives the mean torque (eq. 2) for the mechanics, which are solved exactly for
-a constant torque. The mean speed needs the torque and the torque needs the speed: a cheap
-predictor (Taylor series of i_q) gives the mean speed, the closed form is the corrector. Two
-first-order corrections keep the error near 1e-7 of rated current per period even at rated
-acceleration: the true angle lags the linear one by ``0.5 acc_e t (T - t)`` within the period
-(i_q is 20 A/rad sensitive to the frame angle), and the rotor angle depends on the torque's shape
-within the period, not only on its mean. The cost is about a fifth of the interior motor's RK4
-below (6.6 against 33 us per step on a shared development machine; ``plant_step_us`` of ``drive
-bench loop`` measures it with the sensors and the inverter).
-
-Long periods: the closed form is exact for the currents at any period; the predictor and the
-two corrections are not, once the period is long against ``L/R``, against the electromechanical
-mode (a light rotor braked by its back-EMF within the period) or against the rotation
-``w_e T``. ``substeps_for`` and ``MAX_ROTATION`` then split the period into equal substeps at
-the same held voltage (a 300 Hz ECU with ``L/R = T/5`` gave 49 A, then thousands, in one
-step). Table 1's motor at 10 kHz and 1 kHz up to 1190 r/min takes one.
-
-Interior motor (``L_d != L_q``): classic RK4 on the four states in the rotor frame with
-``substeps`` steps per period (default 4): about 1e-9 of rated current per period at the highest
-speed a 540 V DC link allows.
+The plant holds the motor's *true* parameters (``drive.control.MotorParams``); controllers hold
+their own estimates. Its state lives in the stationary frame. A surface motor is integrated in
+closed form over the period (with substeps, ``substeps_for``, where the period is long), an
+interior one by RK4; the method, its error and its cost are in docs/control.md
+("The simulated plant").
 """
 
 from __future__ import annotations

@@ -1,15 +1,9 @@
 """The whole stack in one process: host, simulated ECU and dynamometer on a python-can bus.
 
-The embedded default of ``drive run`` and the path of ``drive bench control``: the same
-HostNode that drives a real board talks, through the codec, E2E and a python-can virtual bus,
-to an EcuNode around the MotorBench, in lockstep. Every frame can be logged in any python-can
-log format.
-
-Time in the run is the ECU's: the nodes get ``t_k`` as ``now``, and a round of the scheduler
-that moves no frame (a frame was lost, or the ECU fell silent) is the ECU's deadline
-(``EcuNode.deadline``), so that a lossy run is as deterministic as a clean one and never
-waits for a wall-clock timeout. Fault injection (``inject``) wraps the ECU in
-``InjectedEcu``: both directions of its traffic, and its encoder.
+The embedded default of ``drive run`` and the path of ``drive bench control``: the same HostNode
+that drives a real board talks, through the codec, E2E and a virtual bus, to an EcuNode around
+the MotorBench, in lockstep on the ECU's time (docs/faults.md, "Time in lockstep"). Every frame
+can be logged in any python-can format; ``inject`` wraps the ECU in ``InjectedEcu``.
 """
 
 from __future__ import annotations

@@ -1,21 +1,9 @@
 """The matrix benchmark: every motor file x every control rate x every preset, over the bus.
 
-One cell is a load step scaled to the motor, run through the whole stack in lockstep (host and
-simulated ECU on a virtual bus, the ECU's supervision sized for the motor file's drive):
-
-- the speed is a tenth of the motor's top speed (300 r/min for Table 1's 3000), reached by a
-  0.1 s ramp from standstill (a flying start into a spinning low-inductance motor is its own
-  problem: the ECU applies zero volts in the first period, and the back-EMF drives 10 A into
-  the 24 V outrunner at 2 kHz before the first command arrives);
-- a load of a quarter of the peak torque k_t i_max (5.25 N m for Table 1), or, if smaller, the
-  torque that would stop the rotor from that speed in 1/60 s, is applied at 0.3 s and removed
-  at 0.8 s.
-
-Reported per cell: whether the rules accept the rate (a refused cell carries the one-line
-reason, as ``drive run`` would print it, and runs nothing), the faults, stable, the steady speed
-error before loading, the load dip and recovery of the true shaft speed, and the
-high-frequency rms of u_q and i_q (the signal minus its centred 1 ms mean) in the unloaded
-steady state.
+One cell is a load step scaled to the motor, run through the whole stack in lockstep with the
+ECU's supervision sized for the motor file; a rate the rules refuse is a cell with the one-line
+reason. The cell's design and what is reported are in docs/measurements.md ("Any motor, any
+rate: the matrix").
 """
 
 from __future__ import annotations

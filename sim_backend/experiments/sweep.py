@@ -1,32 +1,10 @@
 """Robustness maps: a scenario run over a grid of plant/model parameter ratios.
 
-Every grid point is one full scenario run through the whole stack (host, simulated ECU and
-dynamometer in lockstep on a fresh python-can virtual bus, as ``drive bench control`` runs it),
-with the true plant's parameters set to the point's ratios of the controller's model. A point is
-a pure function of its inputs (``run_point``): the same task gives the same metrics bit for bit,
-whether it runs here, in a worker process of a local Dask cluster or on a remote one.
-
-Stability of a point (the ``stable`` metric)
---------------------------------------------
-Every point first has to be ``completed``: the run lasted its whole duration without a fault
-from either node, and the host's speed and currents stayed finite. Then, by scenario kind:
-
-ripple
-    the scenario's own ``stable`` (``sim_backend.experiments.metrics.steady_ripple``): neither the
-    speed error (against +-2 r/min) nor the i_q chatter sustained to the window's end. A bounded
-    limit cycle (voltage saturation caps an oscillating current loop) passes this test: read the
-    ``iq_pp_a`` map beside the stability map.
-speed_step, load_step
-    the speed came back and stayed: the 1 ms average of the speed estimate lies within +-2 r/min
-    of the reference over the last ``MIN_HOLD_S`` (20 ms) of the run. A loop that oscillates,
-    drifts or is still recovering at the end is not stable; so that "still recovering" means
-    slow and not merely "cut short", a run must last ``STEP_TAIL_S`` (0.1 s) past the last event.
-
-A point that did not complete has NaN for every figure of merit and ``stable`` false.
-
-Dask is optional (``pip install '.[cluster]'``): this module imports it only inside the
-functions that need it, so that the serial path and the worker-side ``run_task`` work without
-touching it at import time.
+Every grid point is one full scenario run through the whole stack in lockstep, with the true
+plant's parameters set to the point's ratios of the controller's model; a point is a pure
+function of its inputs (``run_point``), here or on a Dask worker. What ``stable`` means for each
+scenario kind (``MIN_HOLD_S``, ``STEP_TAIL_S``) is in docs/sweep.md. Dask is optional: imported
+only inside the functions that need it.
 """
 
 from __future__ import annotations
