@@ -1,12 +1,9 @@
 """Commissioning accuracy over motors x rates, in lockstep against the simulated ECU.
 
-Each example motor (examples/motors/) is commissioned with its parameters moved off the file's
-(so that identification is not the file read back) and an encoder offset of its own, at each
-control rate. Then a few motors again with other encoders (counts per turn and offset), and,
-with --process, across processes: ``drive sim`` with the true motor file and ``drive
-commission`` over udp_multicast (a private interface-local IPv6 group and port), in lockstep.
-Prints Markdown tables (errors in %, offset error in rad, the true extremes against the
-limits, wall time) and, with --json, one object per cell.
+Each example motor, its parameters moved off the file's and with an encoder offset of its own,
+at each rate; then other encoders, and with --process across processes (``drive sim`` and
+``drive commission`` over udp_multicast). Markdown tables, or --json; the method and the
+tables are in docs/running.md.
 
     .venv/bin/python benchmarks/commission_table.py --process  # the tables of docs/running.md
     .venv/bin/python benchmarks/commission_table.py --rates 2000 --motors servo_48v_7pp

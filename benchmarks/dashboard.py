@@ -1,17 +1,9 @@
 """What a page costs the control loop: `drive dashboard` with and without a page attached.
 
-Real time on a bus: the simulated ECU runs here on the wall clock (SCHED_FIFO where allowed)
-and times every round trip, from sending Feedback k to receiving the VoltageCommand that
-answers it; ``drive dashboard -i udp_multicast`` is the host in another process, enabled
-through its HTTP API; a third process either only sends the keep-alives (no page) or opens
-the page in headless Chromium (a page: 25 updates a second, nine plots drawn). Reported: the
-ECU's missed deadlines and late commands, the latency's median, 99th percentile and maximum.
-The same measurement with ``drive run`` as the host (no dashboard) runs first, so that the
-three are taken one after the other under the same load of the machine.
-
-Embedded: ``drive dashboard`` with its simulated drive, with and without a page; reported:
-how far the paced lockstep falls behind the wall clock (``/api/state``: lag percentiles over
-its slices, slices more than 20 ms late).
+Real time on a bus (the ECU here times every round trip; ``drive run``, then the dashboard
+without and with a headless Chromium page, as the host in another process) and embedded (the
+paced lockstep's lag behind the wall clock). The method and the figures: docs/dashboard.md
+("Measured").
 
     .venv/bin/python benchmarks/dashboard.py --json
     .venv/bin/python benchmarks/dashboard.py --periods 4000 --seconds 5 --no-baseline

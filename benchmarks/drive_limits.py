@@ -1,14 +1,8 @@
 """Field weakening and dead-time compensation, measured (a benchmark, not a test).
 
-Table 1's motor at 10 kHz, seed 0:
-
-- field weakening over the whole stack (lockstep, virtual bus): a ramp from 3000 r/min to 1.3x
-  the base speed at 540 V and 5 N m, every preset; the ECU is sized for a 5000 r/min motor (its
-  default overspeed trip is 4000 r/min). Reported: faults, mean true speed and i_d over the
-  last 0.15 s, the largest |i_dq|;
-- dead time, in process: the largest i_d peak-to-peak of the load change at 200 r/min and of
-  1000 r/min at 5 N m, without dead time, with 1.5 us and 2 us compensated, and 2 us without
-  compensation.
+Table 1's motor at 10 kHz, seed 0: a ramp to 1.3x the base speed over the whole stack with
+every preset, and the i_d peak-to-peak with and without dead time and its compensation, in
+process. The setting and the figures: docs/measurements.md ("Drive limits").
 
     .venv/bin/python benchmarks/drive_limits.py
 """

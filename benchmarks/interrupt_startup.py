@@ -1,25 +1,9 @@
 """Ctrl-C during the start-up of `drive run`, many times (a benchmark, not a test).
 
-Each try starts ``drive run`` in a process of its own and sends it SIGINT after a random delay
-in the first ``--window`` seconds: among the imports (numpy, scipy, python-can's C parts), the
-thread and bus start-up, or the first periods of the run. The outcome of each try is classified:
-
-- ``interrupted``: exit 130 and one line on stderr that starts with ``interrupted``;
-- ``lost``: the run went on to its end (exit 0 or 3), the interrupt lost;
-- ``python_startup``: the interpreter's own start-up was interrupted, before any of the
-  program ran ("Fatal Python error: init_import_site", exit 1; nothing was imported, opened or
-  energised);
-- ``fatal``: the interpreter died (``Fatal Python error``, or killed by a signal other than
-  SIGINT);
-- ``internal``: exit 1, "internal error ... please report it";
-- ``traceback``: a Python traceback on stderr, or killed by SIGINT (Python's way out of an
-  uncaught ``KeyboardInterrupt``), whatever the exit;
-- ``other``: anything else, exit 130 without the line among them (the last line of stderr is
-  kept as a sample).
-
-``--target embedded`` runs the embedded lockstep default; ``--target udp`` runs against one
-``drive sim --lockstep`` in another process over udp_multicast (an interface-local group and a
-private port), started once for all tries.
+Each try sends SIGINT to a fresh ``drive run`` at a random moment of its first ``--window``
+seconds, ``--target embedded`` or against one ``drive sim --lockstep`` over udp_multicast
+(``udp``), and classifies how it ended (``classify``). The classes and the figures are in
+docs/inputs.md ("Exit codes").
 
     .venv/bin/python benchmarks/interrupt_startup.py --tries 200 --target both
     .venv/bin/python benchmarks/interrupt_startup.py --tries 40 --window 3 --json

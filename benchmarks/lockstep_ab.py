@@ -1,15 +1,9 @@
 """The lockstep's time per period, this checkout against an earlier commit, in one run.
 
-On a shared machine the same measurement moves by tens of percent from one minute to the next,
-so a before/after comparison is only fair when both are measured together: this script
-extracts ``--base`` (a git revision) into a temporary directory and runs both trees in
-alternation, each run in a fresh process. Each run measures, one after the other, the layers of
-``drive bench loop``'s in-situ breakdown on the paper's load step: the controller and the plant
-alone (the in-process loop), the nodes with frames handed from node to node (codec, E2E,
-supervision, ECU, dynamometer; no bus), and the whole stack on python-can's virtual bus.
-Medians over ``--repeats`` runs, in CPU time of the measuring thread (``time.thread_time``:
-less disturbed by other processes than the wall clock, which is reported too; not the
-process's, which counts numpy's helper threads as well).
+On a shared machine a before/after comparison is fair only when both are measured together:
+``--base`` (a git revision) is extracted to a temporary directory and both trees run in
+alternation, each in a fresh process, through the layers of ``drive bench loop``'s breakdown.
+Medians in CPU time of the measuring thread; docs/performance.md has the method and results.
 
     .venv/bin/python benchmarks/lockstep_ab.py --base d7c8356 --repeats 9 --duration 0.5
 """

@@ -1,17 +1,9 @@
 """Several axes from one host on one bus: what an axis costs (a benchmark, not a test).
 
-Lockstep: 1, 2, 4 and 8 axes (nodes 1..N, seeds 0..N-1, Table 1's motor, the improved
-controller holding 1500 r/min at 10 kHz) on the embedded virtual bus, one process; the median
-of ``--repeat`` runs of ``--duration`` s of ECU time each. A bus period serves every axis once,
-so periods/s falls as axes are added; the cost per axis-period is what should stay flat.
-
-Real time (``--realtime``): one ``drive sim --node 1 ... --node N`` process simulating every
-ECU (``--sim-per-axis``: one process per axis) and one ``drive run --axis 1 ... --axis N`` host,
-over udp_multicast on a private port and an interface-local ff11:: group, at ``--rate`` Hz:
-each ECU's missed deadlines, late commands (answers that arrived after their period boundary)
-and round-trip latency (Feedback sent to its VoltageCommand received, timed by the ECU), the
-host's view, and the 1-minute load average before and after; ``--rt-repeat`` runs each, and
-the median over runs of each run's worst axis.
+Lockstep: 1, 2, 4 and 8 axes on the embedded virtual bus, the cost per axis-period. Real time
+(``--realtime``): ``drive sim`` for every ECU (or one per axis, ``--sim-per-axis``) and one
+``drive run --axis ...`` host over udp_multicast: each ECU's misses, late commands and round
+trips. The setting and the figures: docs/running.md ("Several axes").
 
     .venv/bin/python benchmarks/multi_axis.py --json
     .venv/bin/python benchmarks/multi_axis.py --realtime 2 4 --json

@@ -1,11 +1,8 @@
 """Encoder-quantisation noise of every preset over speed (a benchmark, not a test).
 
-In-process closed loop (no bus), Table 1's motor at 10 kHz, no load, 12-bit ADC noise seed 0:
-for each speed the run settles 0.05 s and then reports over 0.1 s the peak-to-peak i_q_ref (what
-the speed loop gives the current loop), the high-frequency rms of u_q and i_q (the signal minus
-its centred 1 ms moving mean, ``sim_backend.experiments.metrics.hf_rms``) and the mean speed error
-(true shaft). The speeds include those where the encoder advances a whole number of counts per
-period (the quantisation error is then constant and does not average out).
+In-process closed loop, Table 1's motor at 10 kHz, no load: per speed, the peak-to-peak i_q_ref,
+the high-frequency rms of u_q and i_q and the mean speed error. The setting and the table:
+docs/measurements.md ("Encoder noise").
 
     .venv/bin/python benchmarks/noise_sweep.py                 # markdown table
     .venv/bin/python benchmarks/noise_sweep.py --json

@@ -1,17 +1,9 @@
 """Load rejection against noise: each scheme over its bandwidths (a benchmark, not a test).
 
-The paper's claim under test is that ADRC + disturbance observer rejects a load better than
-PI + deadbeat. A faster loop always rejects a load better and always passes more encoder noise,
-so one operating point of each proves nothing: this sweeps each scheme's bandwidths through the
-rules of docs/tuning.md (``--bandwidth`` overrides) and plots, per tuning, the load dip of the
-true shaft speed (5 N m at 300 r/min) against the steady torque-current noise the speed loop
-makes of the encoder's quantisation (rms of i_q_ref about its mean at 300 r/min, no load; the
-measured i_q adds the ADC's own noise, about 25 mA rms, whatever the tuning).
-Points on the lower left dominate. In process, Table 1's motor, 10 kHz,
-16384 counts, 1.5 us of compensated dead time, seed 0.
-
-- PI + deadbeat: the speed bandwidth alpha_s (the PI's double pole);
-- ADRC + observer: alpha_s (ADRC's kp) and the ESO bandwidth w0 as a multiple of it.
+Sweeps each scheme's bandwidths through the rules (the PI's alpha_s; ADRC's alpha_s and w0 as a
+multiple of it) and plots, per tuning, the load dip of the true shaft speed against the i_q_ref
+noise the encoder's quantisation makes. Why, the setting and the figure: docs/measurements.md
+("A fair comparison").
 
     .venv/bin/python benchmarks/pareto.py --plot docs/img/pareto.png [--json]
 """

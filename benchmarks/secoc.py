@@ -1,13 +1,8 @@
 """What SecOC costs: per authenticated frame on each end, and per run (a benchmark, not a test).
 
-Per frame (median of ``--repeat`` batches of ``--frames`` frames each): encoding a ``Control``
-with E2E alone; SecOC's ``protect`` on top (freshness, AES-128-CMAC, flag, CRC again); the
-receiver's ``verify`` of a genuine frame (one CMAC) and of a replayed one (``VERIFY_ATTEMPTS``
-CMACs, the worst case). Per run: the embedded lockstep load step with and without a key, in
-periods per second (authenticated frames are only Control and HostHeartbeat, about 100 a
-second of ECU time, so the run barely changes). And the bus: bits per second that SecOC adds at
-the default rates (HostHeartbeat 3 -> 8 bytes happened with protocol version 2 whatever the
-key; FreshnessSync is only sent with one).
+Per frame: E2E alone, SecOC's ``protect``, ``verify`` of a genuine and of a replayed frame. Per
+run: the embedded load step with and without a key. On the bus: the bits per second SecOC adds.
+The figures: docs/protocol.md ("Authenticated commands (SecOC)").
 
     .venv/bin/python benchmarks/secoc.py --json
 """

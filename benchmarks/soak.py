@@ -1,12 +1,8 @@
 """Soak: 10^6 lockstep periods with every injection kind on at low rates (a benchmark, not a test).
 
-Host, injected ECU and dynamometer on a virtual bus, as ``drive run`` embeds them, holding
-300 r/min with a 2 N m load. A fault (an encoder glitch trips ``ENCODER``) ends a host's run;
-a fresh host then resets the latched fault (FAULT_RESET) and runs again, on the same ECU and
-bus, so the soak also exercises recovery. Near the end the ECU stalls (falls silent): the ECU
-trips ``WATCHDOG`` and the host reports ``FEEDBACK_LOST``. Reported: frames seen, rejected by
-reason (host and ECU), injected by kind, faults, and memory (tracemalloc and RSS) at start and
-end, to show that nothing grows.
+Host, injected ECU and dynamometer on a virtual bus, faults and recoveries included, then a
+stall; frames, rejections, injections, faults and memory at start and end, to show that nothing
+grows. The setting and the figures: docs/faults.md ("Soak").
 
     .venv/bin/python benchmarks/soak.py               # 10^6 periods, a few minutes
     .venv/bin/python benchmarks/soak.py --periods 50000 --json

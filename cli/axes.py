@@ -1,17 +1,8 @@
 """The axes of `drive run`: ``--axis NODE[:MOTOR.toml]`` (repeatable) or ``--axes FILE``.
 
-An axes file is TOML with one table per node id::
-
-    [axes.1]
-    motor = "joint1.toml"        # relative to the axes file
-    controller = "improved"
-    scenario = "load_step"       # or speed_rpm = 1500
-    seed = 4
-    inject = ["loss=0.01"]       # the embedded ECU of this axis only
-
-Every key is optional: what an axis does not say comes from the command line (``--motor``,
-``--controller``, ``--scenario``/``--speed``, ``--inject``); the seed defaults to ``--seed``
-plus the axis's position, so that the axes' sensor noise is independent.
+An axes file is TOML with one ``[axes.NODE]`` table per node id; every key is optional, and what
+an axis does not say comes from the command line (the seed: ``--seed`` plus the axis's
+position). The keys and an example are in docs/axes.md ("Choosing the axes").
 """
 
 from __future__ import annotations

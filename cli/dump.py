@@ -1,16 +1,9 @@
 """`drive dump`: an extra listener on a live bus that decodes every frame with the DBC.
 
-The decoding and the accounting are ``can_protocol.monitor.BusMonitor`` (sans-I/O); this
-module is the thin runner around it: one bus, one receive loop that drains the bus
-continuously (python-can's virtual bus queues frames in memory, udp_multicast and SocketCAN in
-the kernel's socket buffer, which is enlarged here so that a slow terminal refresh cannot
-overflow it), a CSV writer for the decoded signals, a python-can writer for the raw frames,
-and a live table on stderr refreshed from the loop itself (no extra thread).
-
-Filters (``--message``, ``--node``) choose what is decoded, shown and written to the CSV; the
-raw log (``--log``) holds every frame received, rejected and filtered ones included.
-Ctrl-C (or SIGTERM) stops the loop between two frames; the frames already received are drained
-and every file is flushed and closed, so a dump stopped by hand is complete.
+The decoding and the accounting are ``can_protocol.monitor.BusMonitor`` (sans-I/O); this module
+is the thin runner around it: one bus drained continuously, a CSV writer for the decoded
+signals, a python-can writer for the raw frames, and a live table on stderr refreshed from the
+loop itself (no extra thread). Filters, files and the way out: docs/running.md.
 """
 
 from __future__ import annotations

@@ -1,15 +1,10 @@
 """`drive plot FILE`: the signals of a dump CSV, a run's trace or a python-can log over time.
 
-The file is one of: the CSV of ``drive dump --out`` or ``drive decode`` (``timestamp``,
-``message``, ``node``, then one column per signal; a row fills only its message's signals), the
-``trace.csv`` of ``drive run --out`` (``t``, then one column per signal, every row full), or a
-python-can log (``.log``, ``.asc``, ``.blf``, ...: decoded through the DBC as ``drive decode``
-does). Every panel with a signal in the file is drawn (``--signal`` chooses), references dashed
-under the measured trace; time runs from the first row and the axis spans the data drawn. A
-file of frames (a dump CSV, a log) is drawn on the ECU's own time where it holds each node's
-``Feedback`` and ``Identity`` (``EcuClock``), else on the reception timestamps.
-A file of several axes (nodes) gets one column of panels per node (``--node`` chooses), on
-one time axis.
+The file is the CSV of ``drive dump --out`` or ``drive decode``, a run's ``trace.csv``, or a
+python-can log decoded through the DBC. Every panel with a signal in the file is drawn
+(``--signal`` chooses), references dashed under the measured trace, one column of panels per
+node; a file of frames is drawn on the ECU's own time (``EcuClock``) where it can be. The
+formats and the time axis are in docs/inputs.md ("Output files").
 """
 
 from __future__ import annotations

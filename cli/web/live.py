@@ -1,16 +1,10 @@
 """The loop side of the dashboard: the drive in its own thread, commands in, frames out.
 
-- ``FrameRing``: every frame of the bus, appended by the loop, drained by the server. Bounded:
-  a server that falls behind loses the oldest frames (counted), never slows the loop.
-- ``Command``: what the page asks for, queued by the server (``SupervisedHost.submit``, a
-  ``queue.SimpleQueue``) and applied by the loop between two frames, through ``HostNode``'s
-  command API (the same supervisor, limits and CiA 402 requests as ``drive run``).
-- ``KeepAlive``: the page's heartbeat. While the drive is enabled, ``timeout_s`` (1 s) without
-  one makes the loop request QUICK_STOP (docs/dashboard.md).
-- ``SupervisedHost``: the host node as the runners see it, with the command queue and the
-  keep-alive checked on every ``tick``.
-- ``EmbeddedDrive``, ``BusDrive``, ``ListenOnly``: the three loops (``run(stop)``), each meant
-  for a thread of its own.
+``FrameRing`` (every frame of the bus, bounded: a slow server loses the oldest, counted),
+``Command`` (queued by the server, applied by the loop between two frames through ``HostNode``'s
+command API), ``KeepAlive`` (the page's heartbeat: without one for ``timeout_s`` while enabled,
+QUICK_STOP), ``SupervisedHost`` (the host node with both checked on every ``tick``), and the
+three loops ``EmbeddedDrive``, ``BusDrive``, ``ListenOnly``. docs/dashboard.md has the design.
 """
 
 from __future__ import annotations

@@ -1,17 +1,10 @@
 """The server side of the dashboard: the page, its assets and a WebSocket, on 127.0.0.1.
 
-aiohttp serves everything from one event loop in the server thread: ``/`` (the page),
-``/static/`` (its script and style, package data), ``/ws`` (samples and answers out, commands
-and keep-alives in), ``/api/state`` and ``/api/command`` (the same, for scripts). Every
-request needs the token: ``?token=`` in the URL (then kept in a same-site, HTTP-only cookie),
-the cookie, or an ``X-Dashboard-Token`` header; without it the answer is 401. A request whose
-``Host`` or ``Origin`` is not this server's loopback address is refused with 403 (another
-site's page in the same browser cannot reach the drive by DNS rebinding).
-
-Every ``FRAME_PERIOD_S`` the streamer drains the ``FrameRing``, decodes every frame with
-``BusMonitor`` (frame rates, rejections, counter gaps, exactly as the drive's receivers judge
-them), keeps at most ``MAX_RATE_HZ`` samples per second of each signal and sends one JSON
-message to every page.
+aiohttp serves ``/``, ``/static/``, ``/ws`` and ``/api/*`` from one event loop in the server
+thread, each behind the token and refused for a foreign ``Host`` or ``Origin`` (docs/dashboard.md,
+"Access"). Every ``FRAME_PERIOD_S`` the streamer drains the ``FrameRing``, decodes it with
+``BusMonitor``, keeps at most ``MAX_RATE_HZ`` samples per second of each signal and sends one
+JSON message to every page.
 """
 
 from __future__ import annotations
