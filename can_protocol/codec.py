@@ -215,6 +215,7 @@ class MessageLayout:
 
 _STRUCT_CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h"}
 _STRUCT_CODES.update({(32, False): "I", (32, True): "i"})
+_SIZES = {"B": 1, "b": 1, "x": 1, "H": 2, "h": 2, "I": 4, "i": 4}
 
 
 def _raw_range(length: int, signed: bool) -> tuple[int, int]:
@@ -263,8 +264,12 @@ def _signal_layout(sig: Any, kind: str) -> SignalLayout:
     )
 
 
-def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
-    kinds = _field_kinds(cls)
+def _protection(msg: DbcMessage, field_names: set[str]) -> tuple[bool, bool]:
+    """Whether a message has E2E and SecOC, checked against its dataclass's fields.
+
+    The DBC must hold the fields and exactly the protection signals: both E2E signals or
+    none, all SecOC signals or none, and SecOC only with E2E.
+    """
     names = {s.name for s in msg.signals}
     e2e_protected = CRC_SIGNAL in names
     if e2e_protected != (COUNTER_SIGNAL in names):
@@ -275,8 +280,17 @@ def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
     if secoc and not e2e_protected:
         raise ValueError(f"{msg.name}: SecOC needs E2E protection")
     expected = names - {CRC_SIGNAL, COUNTER_SIGNAL} - (set(SECOC_SIGNALS) if secoc else set())
-    if expected != set(kinds):
-        raise ValueError(f"{msg.name}: DBC signals {sorted(expected)} != fields {sorted(kinds)}")
+    if expected != field_names:
+        raise ValueError(
+            f"{msg.name}: DBC signals {sorted(expected)} != fields {sorted(field_names)}"
+        )
+    return e2e_protected, secoc
+
+
+def _signal_layouts(
+    msg: DbcMessage, kinds: Mapping[str, tuple[str, type[IntEnum] | None]], secoc: bool
+) -> tuple[SignalLayout, ...]:
+    """A message's signals by start bit, each with its kind (E2E signals are ``"int"``)."""
     signals = []
     for sig in sorted(msg.signals, key=lambda s: s.start):
         if secoc and sig.name in SECOC_LAYOUT:
@@ -286,28 +300,39 @@ def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
         else:
             kind = kinds[sig.name][0] if sig.name in kinds else "int"
         signals.append(_signal_layout(sig, kind))
+    return tuple(signals)
+
+
+def _e2e_max_delta(msg: DbcMessage, signals: tuple[SignalLayout, ...]) -> int:
+    """The largest counter step of an E2E-protected message, its E2E layout checked."""
+    by_name = {s.name: s for s in signals}
+    crc, ctr = by_name[CRC_SIGNAL], by_name[COUNTER_SIGNAL]
+    if (crc.start, crc.length, ctr.start, ctr.length) != (0, 8, 8, 4):
+        raise ValueError(f"{msg.name}: E2E needs crc at bits 0..7 and counter at bits 8..11")
     attributes = msg.dbc.attributes if msg.dbc is not None else {}
+    data_id = attributes[DATA_ID_ATTRIBUTE].value if DATA_ID_ATTRIBUTE in attributes else -1
+    if data_id != msg.frame_id:
+        raise ValueError(f"{msg.name}: {DATA_ID_ATTRIBUTE} must equal the frame ID")
     max_delta = 0
-    if e2e_protected:
-        by_name = {s.name: s for s in signals}
-        crc, ctr = by_name[CRC_SIGNAL], by_name[COUNTER_SIGNAL]
-        if (crc.start, crc.length, ctr.start, ctr.length) != (0, 8, 8, 4):
-            raise ValueError(f"{msg.name}: E2E needs crc at bits 0..7 and counter at bits 8..11")
-        data_id = attributes[DATA_ID_ATTRIBUTE].value if DATA_ID_ATTRIBUTE in attributes else -1
-        if data_id != msg.frame_id:
-            raise ValueError(f"{msg.name}: {DATA_ID_ATTRIBUTE} must equal the frame ID")
-        if MAX_DELTA_ATTRIBUTE in attributes:
-            max_delta = int(attributes[MAX_DELTA_ATTRIBUTE].value)
-        e2e.CounterCheck(max_delta)  # validates the range at import
+    if MAX_DELTA_ATTRIBUTE in attributes:
+        max_delta = int(attributes[MAX_DELTA_ATTRIBUTE].value)
+    e2e.CounterCheck(max_delta)  # validates the range at import
+    return max_delta
+
+
+def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
+    kinds = _field_kinds(cls)
+    e2e_protected, secoc = _protection(msg, set(kinds))
+    signals = _signal_layouts(msg, kinds, secoc)
     return MessageLayout(
         name=msg.name,
         cls=cls,
         message_type=msg.frame_id >> NODE_BITS,
         dlc=msg.length,
         e2e=e2e_protected,
-        max_delta=max_delta,
+        max_delta=_e2e_max_delta(msg, signals) if e2e_protected else 0,
         secoc=secoc,
-        signals=tuple(signals),
+        signals=signals,
         cycle_time_s=msg.cycle_time / 1000.0 if msg.cycle_time else None,
     )
 
@@ -345,30 +370,34 @@ def _slots(layout: MessageLayout) -> list[_Slot]:
             signals.pop(0)
             byte += first.length // 8
             continue
-        inside: list[_Piece] = []
-        rest: _Slot | None = None
-        while signals and signals[0].start // 8 == byte:
-            s = signals.pop(0)
-            shift = s.start % 8
-            if (s.start + s.length - 1) // 8 == byte and not s.signed:
-                inside.append(_Piece(s, shift, 0, s.length))
-                continue
-            # An unsigned signal from inside this byte up to the end of 1, 2 or 4 more bytes
-            # (e.g. a 20-bit count after a 4-bit counter): its head here, its rest aligned.
-            head = 8 - shift
-            if s.signed or shift == 0 or (s.length - head) not in (8, 16, 32):
-                raise ValueError(f"{layout.name}.{s.name}: unsupported (unaligned) layout")
-            inside.append(_Piece(s, shift, 0, head))
-            tail = s.length - head
-            rest = _Slot(_STRUCT_CODES[(tail, False)], (_Piece(s, 0, head, tail),))
-        slots.append(_Slot("B" if inside else "x", tuple(inside)))
-        byte += 1
-        if rest is not None:
-            slots.append(rest)
-            byte += rest.pieces[0].bits // 8
+        for slot in _byte_slots(layout.name, signals, byte):
+            slots.append(slot)
+            byte += _SIZES[slot.code]
     if signals:
         raise ValueError(f"{layout.name}: signals beyond the DLC: {[s.name for s in signals]}")
     return slots
+
+
+def _byte_slots(name: str, signals: list[SignalLayout], byte: int) -> list[_Slot]:
+    """The slot of a byte that no aligned signal starts at, taking its signals off ``signals``,
+    followed by the aligned rest of a signal that runs on, if one does."""
+    inside: list[_Piece] = []
+    rest: list[_Slot] = []
+    while signals and signals[0].start // 8 == byte:
+        s = signals.pop(0)
+        shift = s.start % 8
+        if (s.start + s.length - 1) // 8 == byte and not s.signed:
+            inside.append(_Piece(s, shift, 0, s.length))
+            continue
+        # An unsigned signal from inside this byte up to the end of 1, 2 or 4 more bytes
+        # (e.g. a 20-bit count after a 4-bit counter): its head here, its rest aligned.
+        head = 8 - shift
+        if s.signed or shift == 0 or (s.length - head) not in (8, 16, 32):
+            raise ValueError(f"{name}.{s.name}: unsupported (unaligned) layout")
+        inside.append(_Piece(s, shift, 0, head))
+        tail = s.length - head
+        rest = [_Slot(_STRUCT_CODES[(tail, False)], (_Piece(s, 0, head, tail),))]
+    return [_Slot("B" if inside else "x", tuple(inside)), *rest]
 
 
 def _clamp_lines(var: str, lo: object, hi: object) -> list[str]:
@@ -390,9 +419,6 @@ def _phys_expr(s: SignalLayout, raw: str) -> str:
     if s.offset == 0:
         return f"{raw} * {float(s.scale)!r}"
     return f"{raw} * {float(s.scale)!r} + {float(s.offset)!r}"
-
-
-_SIZES = {"B": 1, "b": 1, "x": 1, "H": 2, "h": 2, "I": 4, "i": 4}
 
 
 def _crc_expr(layout: MessageLayout, slots: list[_Slot], values: list[str | None]) -> str:
@@ -430,6 +456,30 @@ def _crc_table(name: str) -> tuple[int, ...]:
     return e2e.crc_terms(number, 2 if kind == "W" else 1)
 
 
+def _raw_lines(s: SignalLayout, value_of: str) -> list[str]:
+    """An encoder's lines that set a signal's raw value ``r_<start>``: clamped and scaled."""
+    var = f"r_{s.start}"
+    if s.name == COUNTER_SIGNAL:
+        return [f"    {var} = counter & 15"]
+    if s.kind == "secoc":
+        return [f"    {var} = 0"]
+    lo, hi = (s.minimum, s.maximum) if s.kind == "float" else _int_range(s)
+    lines = [f"    {var} = {value_of.format(s.name)}", *_clamp_lines(var, lo, hi)]
+    if s.kind == "float":
+        lines.append(f"    {var} = {_raw_expr(s, var)}")
+    return lines
+
+
+def _piece_expr(p: _Piece) -> str:
+    """A piece's bits of its signal's raw value, moved to their place in the slot."""
+    part = f"r_{p.signal.start}"
+    if p.at_signal:
+        part = f"({part} >> {p.at_signal})"
+    elif p.bits < p.signal.length:
+        part = f"({part} & {(1 << p.bits) - 1})"
+    return f"({part} << {p.at_slot})" if p.at_slot else part
+
+
 def _encoder_lines(layout: MessageLayout, slots: list[_Slot], value_of: str) -> list[str]:
     """The body of an encoder: clamp, scale and pack the fields, then the CRC.
 
@@ -445,28 +495,10 @@ def _encoder_lines(layout: MessageLayout, slots: list[_Slot], value_of: str) -> 
         if slot.code == "x":
             crc_values.append(None)
             continue
-        parts = []
         for p in slot.pieces:
-            s = p.signal
-            var = f"r_{s.start}"
-            if p.at_signal == 0:
-                if s.name == COUNTER_SIGNAL:
-                    lines.append(f"    {var} = counter & 15")
-                elif s.kind == "secoc":
-                    lines.append(f"    {var} = 0")
-                else:
-                    lo, hi = (s.minimum, s.maximum) if s.kind == "float" else _int_range(s)
-                    lines.append(f"    {var} = {value_of.format(s.name)}")
-                    lines += _clamp_lines(var, lo, hi)
-                    if s.kind == "float":
-                        lines.append(f"    {var} = {_raw_expr(s, var)}")
-            part = var
-            if p.at_signal:
-                part = f"({part} >> {p.at_signal})"
-            elif p.bits < s.length:
-                part = f"({part} & {(1 << p.bits) - 1})"
-            parts.append(f"({part} << {p.at_slot})" if p.at_slot else part)
-        arg = " | ".join(parts)
+            if p.at_signal == 0:  # a signal's first piece: its raw value, once
+                lines += _raw_lines(p.signal, value_of)
+        arg = " | ".join(_piece_expr(p) for p in slot.pieces)
         if layout.e2e and not arg.isidentifier():  # read twice: by the CRC and by pack
             lines.append(f"    a_{len(crc_values)} = {arg}")
             arg = f"a_{len(crc_values)}"
@@ -482,6 +514,94 @@ def _encoder_lines(layout: MessageLayout, slots: list[_Slot], value_of: str) -> 
     return lines
 
 
+class _Decoding(NamedTuple):
+    """The body of a decoder, in the parts that its variants (decode, fields, check) share.
+
+    Attributes
+    ----------
+    length : list of str
+        The length test.
+    unpack : list of str
+        One struct call for every field (the CRC and, with E2E, padding included, which the
+        CRC covers), then the CRC test.
+    enums : list of str
+        The enumerations' lookups, each returning the ``Rejection`` of a value not in the table.
+    values : dict of str to str
+        The expression of each field's value, by field name.
+    counter : str
+        The expression of the alive counter.
+    """
+
+    length: list[str]
+    unpack: list[str]
+    enums: list[str]
+    values: dict[str, str]
+    counter: str
+
+
+def _grouped(expr: str) -> str:
+    return f"({expr})" if " " in expr else expr
+
+
+def _piece_raw(i: int, slot: _Slot, p: _Piece) -> str:
+    """A piece's bits as unpacked into ``v<i>``, taken out of a byte that holds several."""
+    raw = f"v{i}"
+    if slot.code == "B" and p.bits < 8:
+        shifted = f"(v{i} >> {p.at_slot})" if p.at_slot else raw
+        raw = f"{shifted} & {(1 << p.bits) - 1}"
+    return raw
+
+
+def _field_values(
+    layout: MessageLayout, slots: list[_Slot]
+) -> tuple[list[str], dict[str, str], str]:
+    """The enumeration lookups, each field's value and the alive counter of a decoder."""
+    lines = []
+    values: dict[str, str] = {}
+    counter_expr = str(NO_COUNTER)
+    split: dict[str, str] = {}
+    for i, slot in enumerate(slots):
+        if slot.code == "x" or (layout.e2e and i == 0):
+            continue
+        for p in slot.pieces:
+            s = p.signal
+            raw = _piece_raw(i, slot, p)
+            if p.bits < s.length:
+                # A signal in two slots: its head (this byte), then its rest (the next slot).
+                if p.at_signal == 0:
+                    split[s.name] = raw
+                    continue
+                raw = f"({split.pop(s.name)}) | (v{i} << {p.at_signal})"
+            if s.name == COUNTER_SIGNAL:
+                counter_expr = _grouped(raw)
+            elif s.kind == "secoc":
+                continue
+            elif s.kind == "enum":
+                lines += [
+                    f"    e_{s.name} = _ENUM_{layout.name}_{s.name}.get({raw})",
+                    f"    if e_{s.name} is None:",
+                    "        return _VALUE",
+                ]
+                values[s.name] = f"e_{s.name}"
+            else:
+                values[s.name] = _phys_expr(s, _grouped(raw))
+    return lines, values, counter_expr
+
+
+def _decoding(layout: MessageLayout, slots: list[_Slot]) -> _Decoding:
+    length = [f"    if len(data) != {layout.dlc}:", "        return _LENGTH"]
+    if layout.e2e:
+        unpack_vars = ["crc", *(f"v{i}" for i in range(1, len(slots)))]
+    else:
+        unpack_vars = [f"v{i}" for i, slot in enumerate(slots) if slot.code != "x"]
+    target = ", ".join(unpack_vars) + ("," if len(unpack_vars) == 1 else "")
+    unpack = [f"    {target} = _UNPACK_{layout.name}(data)"]
+    if layout.e2e:
+        crc = _crc_expr(layout, slots, list(unpack_vars))
+        unpack += [f"    if {crc} ^ 255 != crc:", "        return _CRC"]
+    return _Decoding(length, unpack, *_field_values(layout, slots))
+
+
 def _generate(layout: MessageLayout) -> str:
     """Python source of one message's generated functions.
 
@@ -495,6 +615,15 @@ def _generate(layout: MessageLayout) -> str:
     name = layout.name
     field_names = [f.name for f in fields(layout.cls)]
     params = ", ".join(f"f_{f}" for f in field_names)
+    body = _decoding(layout, slots)
+    decode = [*body.length, *body.unpack, *body.enums]
+    # Checking: the same tests (length, CRC, enumerations), without building the message
+    # (without enumerations, checking ends with the CRC; without E2E, it unpacks nothing).
+    if any(s.kind == "enum" for s in layout.signals):
+        check = decode
+    else:
+        check = [*body.length, *body.unpack] if layout.e2e else body.length
+    node_counter = f"fid & {NODE_MASK}, {body.counter}"
     lines = [
         f"def _encode_{name}(m, counter, node):",
         "    if not 0 < node < 16:",
@@ -508,80 +637,29 @@ def _generate(layout: MessageLayout) -> str:
         "    counter = alive.value",
         "    alive.value = (counter + 1) & 15",
         *_encoder_lines(layout, slots, "f_{}"),
-    ]
-
-    # Decoding: length, then one struct call for every field (the CRC and, with E2E, padding
-    # included, which the CRC covers), then the CRC.
-    lines += ["", ""]
-    decode_at = len(lines)
-    lines += [
+        "",
+        "",
+        # The instance is built as pickle does, through object.__new__ and the slot
+        # descriptors: a frozen dataclass's __init__ goes through object.__setattr__ per field
+        # and costs twice as much. The message classes have no __post_init__, so the result is
+        # the same object. The NamedTuples are built by tuple.__new__, without their
+        # Python-level __new__.
         f"def _decode_{name}(fid, data):",
-        f"    if len(data) != {layout.dlc}:",
-        "        return _LENGTH",
+        *decode,
+        f"    o = _new(_CLS_{name})",
+        *(f"    _SET_{name}_{f}(o, {body.values[f]})" for f in field_names),
+        f"    return _tuple_new(_Decoded, (o, {node_counter}))",
+        "",
+        "",
+        f"def _fields_{name}(fid, data):",
+        *decode,
+        f"    return {', '.join(body.values[f] for f in field_names)}, {body.counter}",
+        "",
+        "",
+        f"def _check_{name}(fid, data):",
+        *check,
+        f"    return _tuple_new(_Checked, ({node_counter}))",
     ]
-    if layout.e2e:
-        unpack_vars = ["crc", *(f"v{i}" for i in range(1, len(slots)))]
-    else:
-        unpack_vars = [f"v{i}" for i, slot in enumerate(slots) if slot.code != "x"]
-    target = ", ".join(unpack_vars) + ("," if len(unpack_vars) == 1 else "")
-    unpack_at = len(lines)
-    lines.append(f"    {target} = _UNPACK_{name}(data)")
-    if layout.e2e:
-        crc = _crc_expr(layout, slots, list(unpack_vars))
-        lines += [f"    if {crc} ^ 255 != crc:", "        return _CRC"]
-    checked_at = len(lines)
-    values: dict[str, str] = {}
-    counter_expr = str(NO_COUNTER)
-    split: dict[str, str] = {}
-    for i, slot in enumerate(slots):
-        if slot.code == "x" or (layout.e2e and i == 0):
-            continue
-        for p in slot.pieces:
-            s = p.signal
-            raw = f"v{i}"
-            if slot.code == "B" and p.bits < 8:
-                shifted = f"(v{i} >> {p.at_slot})" if p.at_slot else raw
-                raw = f"{shifted} & {(1 << p.bits) - 1}"
-            if p.bits < s.length:
-                # A signal in two slots: its head (this byte), then its rest (the next slot).
-                if p.at_signal == 0:
-                    split[s.name] = raw
-                    continue
-                raw = f"({split.pop(s.name)}) | (v{i} << {p.at_signal})"
-            if s.name == COUNTER_SIGNAL:
-                counter_expr = f"({raw})" if " " in raw else raw
-            elif s.kind == "secoc":
-                continue
-            elif s.kind == "enum":
-                lines += [
-                    f"    e_{s.name} = _ENUM_{name}_{s.name}.get({raw})",
-                    f"    if e_{s.name} is None:",
-                    "        return _VALUE",
-                ]
-                values[s.name] = f"e_{s.name}"
-            else:
-                values[s.name] = _phys_expr(s, f"({raw})" if " " in raw else raw)
-    # The instance is built as pickle does, through object.__new__ and the slot descriptors:
-    # a frozen dataclass's __init__ goes through object.__setattr__ per field and costs twice
-    # as much. The message classes have no __post_init__, so the result is the same object.
-    # Unpacking and checking: the same tests (length, CRC, enumerations), without building
-    # the message (without enumerations, checking ends with the CRC; without E2E, it unpacks
-    # nothing). The NamedTuples are built by tuple.__new__, without their Python-level
-    # __new__.
-    if any(s.kind == "enum" for s in layout.signals):
-        checks = lines[decode_at:]
-    else:
-        checks = lines[decode_at : checked_at if layout.e2e else unpack_at]
-    checks[0] = f"def _check_{name}(fid, data):"
-    checks.append(f"    return _tuple_new(_Checked, (fid & {NODE_MASK}, {counter_expr}))")
-    unpacks = lines[decode_at:]
-    unpacks[0] = f"def _fields_{name}(fid, data):"
-    unpacks.append(f"    return {', '.join(values[f] for f in field_names)}, {counter_expr}")
-    lines.append(f"    o = _new(_CLS_{name})")
-    for f in field_names:
-        lines.append(f"    _SET_{name}_{f}(o, {values[f]})")
-    lines.append(f"    return _tuple_new(_Decoded, (o, fid & {NODE_MASK}, {counter_expr}))")
-    lines += ["", "", *unpacks, "", "", *checks]
     return "\n".join(lines) + "\n"
 
 
@@ -613,6 +691,45 @@ class _Compiled(NamedTuple):
     sources: dict[str, str]
 
 
+def _enum_tables(msg: DbcMessage, cls: type) -> dict[str, dict[int, IntEnum]]:
+    """Raw value -> member of each enumerated field, by field name, checked against the DBC."""
+    tables = {}
+    for f_name, (kind, enum_cls) in _field_kinds(cls).items():
+        if kind == "enum" and enum_cls is not None:
+            dbc_choices: Mapping[int, object] = msg.get_signal_by_name(f_name).choices or {}
+            table = {int(v): enum_cls(int(v)) for v in dbc_choices}
+            wanted = {int(e): e.name for e in enum_cls}
+            if {k: str(v) for k, v in dbc_choices.items()} != wanted:
+                raise ValueError(f"{msg.name}.{f_name}: DBC VAL_ table != {enum_cls.__name__}")
+            tables[f_name] = table
+    return tables
+
+
+def _namespace(layout: MessageLayout, slots: list[_Slot], msg: DbcMessage) -> dict[str, Any]:
+    """The globals of a message's generated functions, but for the CRC tables."""
+    name, cls = layout.name, layout.cls
+    codes = "".join(s.code for s in slots)
+    namespace: dict[str, Any] = {
+        "_LENGTH": Rejection.LENGTH,
+        "_CRC": Rejection.CRC,
+        "_VALUE": Rejection.VALUE,
+        "_Decoded": Decoded,
+        "_Checked": Checked,
+        f"_CLS_{name}": cls,
+        "_new": object.__new__,
+        "_tuple_new": tuple.__new__,
+        f"_PACK_{name}": struct.Struct("<" + codes).pack,
+        f"_UNPACK_{name}": struct.Struct(
+            "<" + (codes.replace("x", "B") if layout.e2e else codes)
+        ).unpack,
+    }
+    for f_name in _field_kinds(cls):
+        namespace[f"_SET_{name}_{f_name}"] = getattr(cls, f_name).__set__
+    for f_name, table in _enum_tables(msg, cls).items():
+        namespace[f"_ENUM_{name}_{f_name}"] = table
+    return namespace
+
+
 def _compile(db: Database) -> _Compiled:
     classes = {cls.__name__: cls for cls in MESSAGE_CLASSES}
     if {m.name for m in db.messages} != set(classes):
@@ -625,32 +742,7 @@ def _compile(db: Database) -> _Compiled:
         layout = _message_layout(msg, cls)
         if out.decoders[layout.message_type] is not None:
             raise ValueError(f"{msg.name}: message type {layout.message_type} used twice")
-        slots = _slots(layout)
-        codes = "".join(s.code for s in slots)
-        namespace: dict[str, Any] = {
-            "_LENGTH": Rejection.LENGTH,
-            "_CRC": Rejection.CRC,
-            "_VALUE": Rejection.VALUE,
-            "_Decoded": Decoded,
-            "_Checked": Checked,
-            f"_CLS_{msg.name}": cls,
-            "_new": object.__new__,
-            "_tuple_new": tuple.__new__,
-            f"_PACK_{msg.name}": struct.Struct("<" + codes).pack,
-            f"_UNPACK_{msg.name}": struct.Struct(
-                "<" + (codes.replace("x", "B") if layout.e2e else codes)
-            ).unpack,
-        }
-        for f_name in _field_kinds(cls):
-            namespace[f"_SET_{msg.name}_{f_name}"] = getattr(cls, f_name).__set__
-        for f_name, (kind, enum_cls) in _field_kinds(cls).items():
-            if kind == "enum" and enum_cls is not None:
-                dbc_choices: Mapping[int, object] = msg.get_signal_by_name(f_name).choices or {}
-                table = {int(v): enum_cls(int(v)) for v in dbc_choices}
-                wanted = {int(e): e.name for e in enum_cls}
-                if {k: str(v) for k, v in dbc_choices.items()} != wanted:
-                    raise ValueError(f"{msg.name}.{f_name}: DBC VAL_ table != {enum_cls.__name__}")
-                namespace[f"_ENUM_{msg.name}_{f_name}"] = table
+        namespace = _namespace(layout, _slots(layout), msg)
         source = _generate(layout)
         for table in set(re.findall(r"\b_[PWS]\d+\b", source)):
             if table not in crc_tables:
