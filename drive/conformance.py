@@ -456,8 +456,24 @@ class ConformanceNode:
         yield from self._goto(State.SWITCH_ON_DISABLED)
 
     def _identity_checks(self, announced: bool) -> Generator[_Wait, bool, None]:
-        cfg = self.config
+        """What the ECU announces (Identity, Limits, Encoder), against what it does."""
+        self._announced_check(announced)
         ident, limits, enc = (self.latest.get(n) for n in ("Identity", "Limits", "Encoder"))
+        if not (
+            isinstance(ident, Identity) and isinstance(limits, Limits) and isinstance(enc, Encoder)
+        ):
+            return
+        self._check(
+            "identity.protocol_version",
+            ident.protocol_version == PROTOCOL_VERSION,
+            str(ident.protocol_version),
+            str(PROTOCOL_VERSION),
+        )
+        yield from self._control_period_check(ident)
+        self._counts_per_rev_check(enc)
+        self._limits_checks(ident, limits, enc)
+
+    def _announced_check(self, announced: bool) -> None:
         since = self._first_beat if self._first_beat is not None else (self._t0 or 0.0)
         self._check(
             "identity.announced",
@@ -469,17 +485,11 @@ class ConformanceNode:
             + ", ".join(n for n in ("Identity", "Limits", "Encoder") if n not in self.latest),
             "Identity, Limits and Encoder within 1.5 s of a host's first HostHeartbeat",
         )
-        if not (
-            isinstance(ident, Identity) and isinstance(limits, Limits) and isinstance(enc, Encoder)
-        ):
-            return
-        self._check(
-            "identity.protocol_version",
-            ident.protocol_version == PROTOCOL_VERSION,
-            str(ident.protocol_version),
-            str(PROTOCOL_VERSION),
-        )
-        # The Feedback period as the runner's clock sees it, over the frames so far.
+
+    def _control_period_check(self, ident: Identity) -> Generator[_Wait, bool, None]:
+        """The announced period against the configured one and the Feedback period as the
+        runner's clock sees it, over the frames so far."""
+        cfg = self.config
         yield self._settle(cfg.observe_s)
         times = self.streams["Feedback"].times
         measured = (times[-1] - times[0]) / (len(times) - 1) if len(times) > 1 else math.nan
@@ -493,6 +503,9 @@ class ConformanceNode:
             + ("" if cfg.T_s is not None else " (as announced)")
             + ", Feedback within 1 % of it",
         )
+
+    def _counts_per_rev_check(self, enc: Encoder) -> None:
+        cfg = self.config
         want_cpr = cfg.counts_per_rev if cfg.counts_per_rev is not None else enc.counts_per_rev
         self._check(
             "identity.counts_per_rev",
@@ -502,6 +515,9 @@ class ConformanceNode:
             + ("" if cfg.counts_per_rev is not None else " (as announced)")
             + ", every encoder_count below it",
         )
+
+    def _limits_checks(self, ident: Identity, limits: Limits, enc: Encoder) -> None:
+        """The announced limits: plausible against the measured DC link, watchdogs in bounds."""
         status = self.latest.get("Status")
         u_dc = status.u_dc if isinstance(status, Status) else math.nan
         self._check(

@@ -306,22 +306,30 @@ class Supervisor:
         if state is None or (self.state is HostState.HANDSHAKE and not self.may_start):
             return []
         if state is State.FAULT:
-            if self.state is HostState.HANDSHAKE and not self.reset_sent:
-                self.reset_sent = True
-                self._on_reset(self.ecu_fault)
-                return self.send_request(Request.FAULT_RESET)
-            # A fault latched while stopping ends the stop: the power stage is off, and the
-            # fault stays latched for the operator to see and reset (``queue(FAULT_RESET)``).
-            if self.state is HostState.STOPPING or (
-                self.state is HostState.HANDSHAKE
-                and self.config.fault_policy is FaultPolicy.RESET_ONCE
-            ):
-                self.state = HostState.FAULT
-            if self.state is not HostState.HANDSHAKE:
-                return []  # latched: a person decides to reset, not the host
+            return self._on_fault()
         if self.state is HostState.STOPPING and state is State.SWITCH_ON_DISABLED:
             self.state = HostState.STOPPED
             return []
+        return self._step_from(state)
+
+    def _on_fault(self) -> list[Frame]:
+        """The ECU is in FAULT: reset it once while starting, else latch the fault."""
+        if self.state is HostState.HANDSHAKE and not self.reset_sent:
+            self.reset_sent = True
+            self._on_reset(self.ecu_fault)
+            return self.send_request(Request.FAULT_RESET)
+        # A fault latched while stopping ends the stop: the power stage is off, and the
+        # fault stays latched for the operator to see and reset (``queue(FAULT_RESET)``).
+        if self.state is HostState.STOPPING or (
+            self.state is HostState.HANDSHAKE and self.config.fault_policy is FaultPolicy.RESET_ONCE
+        ):
+            self.state = HostState.FAULT
+        if self.state is not HostState.HANDSHAKE:
+            return []  # latched: a person decides to reset, not the host
+        return self._step_from(State.FAULT)
+
+    def _step_from(self, state: State) -> list[Frame]:
+        """The request that leads from the ECU's ``state`` towards the target, if one does."""
         target = self._target()
         if target is None or state is target:
             return []
