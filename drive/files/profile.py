@@ -22,7 +22,7 @@ import math
 from bisect import bisect_right
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeGuard
 
 
 def _number(x: object, what: str) -> float:
@@ -30,6 +30,23 @@ def _number(x: object, what: str) -> float:
     if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
         raise ValueError(f"{what} must be a finite number, got {x!r}")
     return float(x)
+
+
+def _is_list(x: object) -> TypeGuard[Sequence[Any]]:
+    """A list of plain data: a sequence, but not a string (which is a sequence of str too)."""
+    return isinstance(x, Sequence) and not isinstance(x, (str, bytes))
+
+
+def _point_pairs(raw: object) -> list[tuple[float, float]]:
+    """The ``[t, value]`` pairs of a table's ``points``, as numbers."""
+    if not _is_list(raw) or not raw:
+        raise ValueError("profile: 'points' must be a non-empty list of [t, value] pairs")
+    pts: list[tuple[float, float]] = []
+    for i, p in enumerate(raw):
+        if not _is_list(p) or len(p) != 2:
+            raise ValueError(f"profile point {i}: expected [t, value], got {p!r}")
+        pts.append((_number(p[0], f"profile point {i}: t"), _number(p[1], f"point {i}: value")))
+    return pts
 
 
 @dataclass(frozen=True)
@@ -136,7 +153,7 @@ class Profile:
             return cls.constant(_number(data, "profile constant"))
         if isinstance(data, Mapping):
             return cls._from_points_table(data)
-        if isinstance(data, Sequence) and not isinstance(data, (str, bytes)):
+        if _is_list(data):
             return cls._from_segments(data)
         raise ValueError(
             "a profile must be a number, a table with 'points' or a list of segments, got "
@@ -153,14 +170,7 @@ class Profile:
         ramp = data.get("ramp", False)
         if not isinstance(ramp, bool):
             raise ValueError(f"profile: 'ramp' must be true or false, got {ramp!r}")
-        raw = data["points"]
-        if not isinstance(raw, Sequence) or isinstance(raw, (str, bytes)) or not raw:
-            raise ValueError("profile: 'points' must be a non-empty list of [t, value] pairs")
-        pts: list[tuple[float, float]] = []
-        for i, p in enumerate(raw):
-            if not isinstance(p, Sequence) or isinstance(p, (str, bytes)) or len(p) != 2:
-                raise ValueError(f"profile point {i}: expected [t, value], got {p!r}")
-            pts.append((_number(p[0], f"profile point {i}: t"), _number(p[1], f"point {i}: value")))
+        pts = _point_pairs(data["points"])
         for i in range(1, len(pts)):
             if pts[i][0] < pts[i - 1][0] or (not ramp and pts[i][0] == pts[i - 1][0]):
                 raise ValueError(
