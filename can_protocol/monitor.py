@@ -180,6 +180,23 @@ class MessageSummary:
     rejected: dict[str, int]
     nodes: tuple[int, ...]
 
+    @classmethod
+    def over(cls, per_node: Sequence[MessageStats], span_s: float) -> MessageSummary:
+        """One message's counts of each node summed; its rate over ``span_s``, s."""
+        rejected = _zero_rejections()
+        for s in per_node:
+            for k, v in s.rejected.items():
+                rejected[k] += v
+        frames = sum(s.frames for s in per_node)
+        return cls(
+            frames=frames,
+            rate_hz=frames / span_s if span_s > 0 else 0.0,
+            gaps=sum(s.gaps for s in per_node),
+            lost=sum(s.lost for s in per_node),
+            rejected=rejected,
+            nodes=tuple(sorted(s.node for s in per_node)),
+        )
+
 
 @dataclass(frozen=True, slots=True)
 class MonitorSummary:
@@ -480,21 +497,8 @@ class BusMonitor:
         span = last - first if first is not None and last is not None else 0.0
         for name in MESSAGE_NAMES:
             per_node = [s for (m, _), s in self.stats.items() if m == name]
-            if not per_node and name not in self.messages:
-                continue
-            rejected = _zero_rejections()
-            for s in per_node:
-                for k, v in s.rejected.items():
-                    rejected[k] += v
-            frames = sum(s.frames for s in per_node)
-            messages[name] = MessageSummary(
-                frames=frames,
-                rate_hz=frames / span if span > 0 else 0.0,
-                gaps=sum(s.gaps for s in per_node),
-                lost=sum(s.lost for s in per_node),
-                rejected=rejected,
-                nodes=tuple(sorted(s.node for s in per_node)),
-            )
+            if per_node or name in self.messages:
+                messages[name] = MessageSummary.over(per_node, span)
         return MonitorSummary(
             received=self.received,
             accepted=self.accepted,
