@@ -571,15 +571,7 @@ class EcuNode:
         else:
             decoded = rx.receive(arbitration_id, data)
         if decoded is None:
-            if rx.rejections == rejections:
-                return []  # other devices' traffic, never acted on: nothing changed
-            last = rx.last
-            if isinstance(last, E2EResult) and arbitration_id in self._host_frames:
-                self._check_second_master(arbitration_id, data, last.status)
-            self._e2e_streak += 1
-            if self._e2e_streak >= self.config.max_consecutive_e2e_errors:
-                self._trip(Fault.E2E)
-            return self._status_if_changed()
+            return self._on_undecoded(arbitration_id, data, rejections)
         self._e2e_streak = 0
         msg = decoded.message
         if arbitration_id in self._host_frames:
@@ -594,6 +586,21 @@ class EcuNode:
                 return self._announce(self._status_if_changed())
         elif isinstance(msg, LoadCommand):
             self._tau_load = msg.torque_load
+        return self._status_if_changed()
+
+    def _on_undecoded(self, arbitration_id: int, data: bytes, rejections: int) -> list[Frame]:
+        """A frame that did not decode: nothing if it was other devices' traffic (the
+        receiver's ``rejections`` still at their count before it), else one more rejection in a
+        row towards ``Fault.E2E``."""
+        rx = self._rx
+        if rx.rejections == rejections:
+            return []  # other devices' traffic, never acted on: nothing changed
+        last = rx.last
+        if isinstance(last, E2EResult) and arbitration_id in self._host_frames:
+            self._check_second_master(arbitration_id, data, last.status)
+        self._e2e_streak += 1
+        if self._e2e_streak >= self.config.max_consecutive_e2e_errors:
+            self._trip(Fault.E2E)
         return self._status_if_changed()
 
     def tick(self, now: float) -> list[Frame]:
