@@ -540,6 +540,7 @@ class _Decoding(NamedTuple):
 
 
 def _grouped(expr: str) -> str:
+    """An expression in parentheses unless it is one name or number."""
     return f"({expr})" if " " in expr else expr
 
 
@@ -589,6 +590,7 @@ def _field_values(
 
 
 def _decoding(layout: MessageLayout, slots: list[_Slot]) -> _Decoding:
+    """The parts of a message's decoders (see ``_Decoding``)."""
     length = [f"    if len(data) != {layout.dlc}:", "        return _LENGTH"]
     if layout.e2e:
         unpack_vars = ["crc", *(f"v{i}" for i in range(1, len(slots)))]
