@@ -134,6 +134,11 @@ def realtime(
         for sim in sims:
             sim.terminate()
             outs.append(sim.communicate(timeout=30)[0])
+    summary = json.loads(host.stdout) if host.stdout.strip().startswith("{") else {}
+    ecus = []
+    for out in outs:
+        sim_summary = json.loads(out) if out.strip().startswith("{") else {}
+        ecus += sim_summary.get("axes", [sim_summary])
     return {
         "axes": n_axes,
         "sim_processes": len(sims),
@@ -142,35 +147,12 @@ def realtime(
         "ecu_spin_us": ecu_spin_us,
         "load_average_1min": [round(load_before, 2), round(load_after, 2)],
         "host_exit": host.returncode,
-        **_host_figures(host.stdout),
-        **_ecu_figures(outs),
+        "host_outcomes": [a["outcome"] for a in summary.get("axes", [])],
+        "host_periods": [a["periods"] for a in summary.get("axes", [])],
+        "host_coasted": [a["coasted_periods"] for a in summary.get("axes", [])],
+        "host_missed_deadlines": [a["missed_deadlines"] for a in summary.get("axes", [])],
+        **{f"ecu_{key}": [e.get(key) for e in ecus] for key in ECU_KEYS},
     }
-
-
-def _json_or_empty(out: str) -> dict[str, Any]:
-    """A process's ``--json`` summary; empty if it printed none (it failed before the end)."""
-    return json.loads(out) if out.strip().startswith("{") else {}
-
-
-def _host_figures(out: str) -> dict[str, list[Any]]:
-    """The host's per-axis figures from its ``drive run --json`` output, as ``host_`` lists."""
-    axes = _json_or_empty(out).get("axes", [])
-    return {
-        "host_outcomes": [a["outcome"] for a in axes],
-        "host_periods": [a["periods"] for a in axes],
-        "host_coasted": [a["coasted_periods"] for a in axes],
-        "host_missed_deadlines": [a["missed_deadlines"] for a in axes],
-    }
-
-
-def _ecu_figures(outs: list[str]) -> dict[str, list[Any]]:
-    """Every simulated ECU's ``ECU_KEYS`` from the ``drive sim --json`` outputs (one axis, or
-    several in ``axes``), as ``ecu_<key>`` lists."""
-    ecus = []
-    for out in outs:
-        summary = _json_or_empty(out)
-        ecus += summary.get("axes", [summary])
-    return {f"ecu_{key}": [e.get(key) for e in ecus] for key in ECU_KEYS}
 
 
 ECU_KEYS = (

@@ -90,11 +90,6 @@ def matrix_scenario(mf: MotorFile) -> Scenario:
     )
 
 
-def _mean_error(speed: np.ndarray, window: np.ndarray, ref: float) -> float:
-    """The mean of ``speed`` over the samples of ``window`` less ``ref``; NaN for no sample."""
-    return float(np.mean(speed[window]) - ref) if window.any() else math.nan
-
-
 def run_cell(name: str, mf: MotorFile, rate_hz: float, preset: str, cfg: ControllerConfig) -> Cell:
     """One cell: refused by the rules, or run over the bus and judged."""
     T_s = 1.0 / rate_hz
@@ -116,8 +111,8 @@ def run_cell(name: str, mf: MotorFile, rate_hz: float, preset: str, cfg: Control
     loaded = (tr.t >= T_OFF - 0.05) & (tr.t < T_OFF)
     true = tr.true_speed_rpm if tr.true_speed_rpm is not None else tr["speed_rpm"]
     ok = len(tr) > 0 and bool(np.all(np.isfinite(true)))
-    err = _mean_error(true, quiet, ref) if ok else math.nan
-    err_loaded = _mean_error(true, loaded, ref) if ok else math.nan
+    err = float(np.mean(true[quiet]) - ref) if ok and quiet.any() else math.nan
+    err_loaded = float(np.mean(true[loaded]) - ref) if ok and loaded.any() else math.nan
     band = max(2.0, 0.01 * ref)
     stable = (
         not faults
