@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 from .codec import LAYOUTS
+from .errors import InvalidInput
 
 DEFAULT_LOAD_LIMIT_PERCENT = 80.0
 """Highest bus load a configuration may plan for: headroom for retransmissions and events."""
@@ -169,11 +170,11 @@ class BusTraffic:
         for name in (*names, "other_load_percent"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+                raise InvalidInput(f"{name} must be a finite number >= 0, got {value!r}")
         if self.bitrate <= 0 or (self.data_bitrate is not None and self.data_bitrate <= 0):
-            raise ValueError("bitrates must be positive")
+            raise InvalidInput("bitrates must be positive")
         if self.nodes < 1:
-            raise ValueError(f"nodes must be >= 1, got {self.nodes}")
+            raise InvalidInput(f"nodes must be >= 1, got {self.nodes}")
 
     def frame_time_s(self, message_name: str) -> float:
         """Worst-case time on the bus of one frame of a DBC message, s."""
@@ -219,7 +220,7 @@ def max_control_rate_hz(
     return max(0.0, headroom / traffic.period_time_s())
 
 
-class BusBudgetError(ValueError):
+class BusBudgetError(InvalidInput):
     """A configuration does not fit the bus. The message gives the numbers.
 
     Attributes

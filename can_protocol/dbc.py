@@ -12,6 +12,8 @@ from importlib import resources
 import cantools
 from cantools.database import Database
 
+from .errors import InvalidInput
+
 NODE_BITS = 4
 NODE_MASK = (1 << NODE_BITS) - 1
 DEFAULT_NODE = 1
@@ -49,7 +51,7 @@ def load_database() -> Database:
 def check_node(node_id: int) -> int:
     """Return ``node_id`` if it is a valid node id (1..15), else raise ValueError."""
     if not isinstance(node_id, int) or not MIN_NODE <= node_id <= MAX_NODE:
-        raise ValueError(f"node id must be an integer in {MIN_NODE}..{MAX_NODE}, got {node_id!r}")
+        raise InvalidInput(f"node id must be an integer in {MIN_NODE}..{MAX_NODE}, got {node_id!r}")
     return node_id
 
 

@@ -42,6 +42,7 @@ from .codec import (
 )
 from .dbc import MAX_STANDARD_ID, NODE_BITS, NODE_MASK, check_node
 from .e2e import COUNTER_MODULO, CounterCheck, E2EStatus
+from .errors import InvalidInput
 
 SignalValue = float | int | IntEnum
 """A decoded signal: float (scaled), int (raw integer) or an enumeration member."""
@@ -77,7 +78,7 @@ def check_message_names(names: Iterable[str]) -> tuple[str, ...]:
     wanted = list(names)
     for name in wanted:
         if name not in LAYOUTS:
-            raise ValueError(f"unknown message {name!r}; the DBC has {', '.join(MESSAGE_NAMES)}")
+            raise InvalidInput(f"unknown message {name!r}; the DBC has {', '.join(MESSAGE_NAMES)}")
     return tuple(n for n in MESSAGE_NAMES if n in wanted)
 
 

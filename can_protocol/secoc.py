@@ -37,6 +37,7 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
 from .e2e import e2e_crc
+from .errors import InvalidInput
 
 KEY_BYTES = 16
 """AES-128: a 128-bit key per node."""
@@ -54,7 +55,7 @@ _BLOCK = 1 << FRESHNESS_TX_BITS
 _LOW = _BLOCK - 1
 
 
-class KeyFileError(ValueError):
+class KeyFileError(InvalidInput):
     """A key file that cannot be used; ``str(error)`` is one line naming the file."""
 
 
@@ -122,7 +123,7 @@ class SecOC:
 
     def __init__(self, key: bytes) -> None:
         if len(key) != KEY_BYTES:
-            raise ValueError(f"a SecOC key has {KEY_BYTES} bytes, got {len(key)}")
+            raise InvalidInput(f"a SecOC key has {KEY_BYTES} bytes, got {len(key)}")
         self._key = bytes(key)
         self.sent: dict[int, int] = {}
         self.accepted: dict[int, int] = {}

@@ -19,6 +19,7 @@ from typer.main import get_command
 
 from cli import interrupts
 from cli.exitcodes import EPILOG
+from cli.main import exit_code_of
 
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "run": ("cli.run", "run", "Run the control loop for a scenario and report its metrics."),
@@ -154,7 +155,9 @@ class LazyGroup(TyperGroup):
 
     def invoke(self, ctx: Any) -> Any:
         """Run the command: signals raise from here on (``cli.interrupts``), and one that no
-        command handled reaches the console script, not typer (which would exit silently)."""
+        command handled reaches the console script, not typer (which would exit silently). An
+        error of the tree is one line on stderr and its exit code (``cli.main.exit_code_of``):
+        here, so that typer's test runner, which calls the application, sees it as well."""
         try:
             interrupts.command_starts()
             return super().invoke(ctx)
@@ -162,6 +165,14 @@ class LazyGroup(TyperGroup):
             if interrupts.installed():
                 raise interrupts.Interrupted() from exc
             raise
+        except Exception as exc:
+            code = exit_code_of(exc)
+            if code is None:
+                raise
+            from cli.common import error_line
+
+            error_line(str(exc))
+            raise typer.Exit(code) from exc
 
     def get_help_option(self, ctx: Any) -> Any:
         option = super().get_help_option(ctx)

@@ -57,10 +57,7 @@ def axes_or_fail(
     if axis and axes_file is not None:
         fail("give either --axis or --axes, not both")
     if axes_file is not None:
-        try:
-            specs = _from_file(axes_file, motor, controller, scenario, speed_rpm, seed, inject)
-        except InputFileError as exc:
-            fail(str(exc))
+        specs = _from_file(axes_file, motor, controller, scenario, speed_rpm, seed, inject)
     else:
         specs = [
             _from_option(text, i, motor, controller, scenario, speed_rpm, seed, inject)

@@ -8,11 +8,10 @@ from typing import Annotated, Any, overload
 import can
 import typer
 
-from can_protocol.budget import BusBudgetError, BusTraffic, check_bus_budget
-from can_protocol.secoc import KeyFileError
+from can_protocol.budget import BusTraffic, check_bus_budget
 from cli.common import fail, in_range_or_fail, stderr
 from drive.files import Range, load_key
-from drive.runtime.bus import BusOpenError, open_bus, resolve_config
+from drive.runtime.bus import open_bus, resolve_config
 
 Interface = Annotated[
     str | None,
@@ -53,10 +52,7 @@ def key_or_fail(path: Path | None) -> bytes | None:
     """The ``--key`` file's key, or exit 2 with one line (unreadable, shared, malformed)."""
     if path is None:
         return None
-    try:
-        return load_key(path)
-    except KeyFileError as exc:
-        fail(str(exc))
+    return load_key(path)
 
 
 _OWN_OPTIONS = ("interface", "channel", "bitrate", "fd", "data_bitrate")
@@ -141,10 +137,7 @@ def open_bus_or_fail(
     """Open the bus (``options``: the ``--bus-kwargs``), or exit 2 with one line naming
     interface and channel."""
     options = options or {}
-    try:
-        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
-    except BusOpenError as exc:
-        fail(str(exc))
+    bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
     cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
     stderr.print(f"bus: {cfg.get('interface')} {cfg.get('channel')}")
     return bus
@@ -160,12 +153,7 @@ def channel_or_fail(
 ) -> str:
     """The channel the bus will be opened on, given or from python-can's configuration (a
     frames log names it), or exit 2 with one line."""
-    try:
-        cfg = resolve_config(
-            interface, channel, bitrate, fd or None, data_bitrate, **(options or {})
-        )
-    except BusOpenError as exc:
-        fail(str(exc))
+    cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **(options or {}))
     return str(cfg.get("channel"))
 
 
@@ -188,12 +176,8 @@ def check_budget_or_fail(
     Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
     """
     bitrates_or_fail(bitrate, data_bitrate)
-    try:
-        cfg = resolve_config(
-            interface, channel, bitrate, fd or None, data_bitrate, **(options or {})
-        )
-    except BusOpenError as exc:  # an unknown interface, an IPv4 group: one line, exit 2
-        fail(str(exc))
+    # An unknown interface, an IPv4 group: BusOpenError, one line, exit 2.
+    cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **(options or {}))
     if cfg.get("interface") in ("virtual", "udp_multicast"):
         return None
     traffic = BusTraffic(
@@ -208,7 +192,4 @@ def check_budget_or_fail(
         authenticated=authenticated,
         nodes=nodes,
     )
-    try:
-        return check_bus_budget(traffic)
-    except BusBudgetError as exc:
-        fail(str(exc))
+    return check_bus_budget(traffic)

@@ -28,15 +28,12 @@ from drive.control import (
     EncoderParams,
     InverterParams,
     MotorParams,
-    TuningError,
     preset,
     resolve,
 )
 from drive.files import (
     LIMITS_RANGES,
-    InputFileError,
     MotorFile,
-    MotorFileError,
     Range,
     TuningFileError,
     load_motor_file,
@@ -91,11 +88,16 @@ stderr = Console(stderr=True, emoji=False)  # a channel such as ff11::7079:ab:1 
 """Progress and logs: never on stdout, which carries results."""
 
 
-def fail(message: str) -> NoReturn:
-    """Print one line to stderr and exit with code 2."""
+def error_line(message: str) -> None:
+    """Print ``error: message`` as one line to stderr."""
     # Escaped: a message naming "[motor]" must not be read as rich markup and vanish.
     stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code=2)
+
+
+def fail(message: str) -> NoReturn:
+    """Print one line to stderr and exit with code 2."""
+    error_line(message)
+    raise typer.Exit(code=exitcodes.BAD_INPUT)
 
 
 def interrupted(message: str) -> NoReturn:
@@ -130,11 +132,9 @@ def periods_or_fail(duration: float, T_s: float) -> None:
 
 
 def in_range_or_fail(option: str, value: float, rng: Range) -> float:
-    """``value`` of ``option`` if it is finite and within ``rng``, else exit 2 naming both."""
-    try:
-        return rng.check(value, option)
-    except InputFileError as exc:
-        fail(str(exc))
+    """``value`` of ``option`` if it is finite and within ``rng``, else ``InputFileError``
+    naming both (exit 2)."""
+    return rng.check(value, option)
 
 
 def nodes_or_fail(nodes: list[int] | None) -> list[int] | None:
@@ -322,10 +322,7 @@ def motor_from_option(path: Path | None) -> MotorFile:
     """The motor file given by --motor, or Table 1 with the default encoder."""
     if path is None:
         return MotorFile(MotorParams(), EncoderParams())
-    try:
-        return load_motor_file(path)
-    except MotorFileError as exc:
-        fail(str(exc))
+    return load_motor_file(path)
 
 
 def motor_name(path: Path | None) -> str:
@@ -427,10 +424,7 @@ def tuned_controller_or_fail(
             cfg = replace(cfg, rule=with_overrides(bw, bandwidth or []))
         except TuningFileError as exc:
             fail(f"--bandwidth {exc}")
-    try:
-        resolve(cfg, mf.motor, mf.encoder, T_s)
-    except TuningError as exc:
-        fail(str(exc))
+    resolve(cfg, mf.motor, mf.encoder, T_s)
     return cfg
 
 

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from can_protocol.dbc import dbc_text_for_node
-from cli.common import atomic_write_text, fail, stderr, write_failed
+from cli.common import atomic_write_text, stderr, write_failed
 
 
 def dbc(
@@ -17,10 +17,7 @@ def dbc(
     node: Annotated[int, typer.Option("--node", help="Node id (1..15) of the IDs.")] = 1,
 ) -> None:
     """Print the DBC describing every frame on the bus, or write it with --out."""
-    try:
-        text = dbc_text_for_node(node)
-    except ValueError as exc:
-        fail(str(exc))
+    text = dbc_text_for_node(node)
     if out is None:
         sys.stdout.write(text)
         return

@@ -18,6 +18,7 @@ import can
 import typer
 from can.io.blf import BLFParseError
 
+from can_protocol.errors import InvalidInput
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
 from cli.common import (
     JsonOut,
@@ -31,7 +32,7 @@ from cli.common import (
 )
 
 
-class LogFileError(ValueError):
+class LogFileError(InvalidInput):
     """The file is not a python-can log this machine can read; ``str`` is one line."""
 
 
@@ -87,10 +88,7 @@ def _why_nothing(monitor: BusMonitor) -> str:
 
 def monitor_or_fail(message: list[str] | None, nodes: list[int] | None) -> BusMonitor:
     """The decoder of ``--message`` and ``--node`` (repeatable), or one line and exit 2."""
-    try:
-        return BusMonitor(messages=message or None, node=nodes_or_fail(nodes))
-    except ValueError as exc:
-        fail(str(exc))
+    return BusMonitor(messages=message or None, node=nodes_or_fail(nodes))
 
 
 def decode(
@@ -121,10 +119,8 @@ def decode(
         fail(f"cannot write {target}: directory {target.parent} does not exist")
     monitor = monitor_or_fail(message, node)
     layout = CsvLayout(monitor.messages)
-    try:  # the whole log first: a corrupt one leaves no CSV behind
-        decoded = [layout.cells(record) for record in read_log(log, monitor)]
-    except LogFileError as exc:
-        fail(str(exc))
+    # The whole log first: a corrupt one (LogFileError) leaves no CSV behind.
+    decoded = [layout.cells(record) for record in read_log(log, monitor)]
     if not decoded:
         fail(f"{log}: nothing decoded, {_why_nothing(monitor)}; no CSV written")
     rows = RowFile(target, layout)

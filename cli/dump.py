@@ -62,7 +62,7 @@ from cli.common import (
     stderr,
 )
 from cli.runview import FramesLog
-from drive.runtime.bus import BusOpenError, Dropped, open_bus, receive, resolve_config
+from drive.runtime.bus import Dropped, open_bus, receive, resolve_config
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 """Socket receive buffer asked for (the kernel caps it at net.core.rmem_max)."""
@@ -566,11 +566,8 @@ def dump(
     out_path, log_path, monitor, options = _plan_dump(
         out, log, duration, message, node, bitrate, data_bitrate, bus_kwargs
     )
-    try:
-        config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
-        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
-    except BusOpenError as exc:
-        fail(str(exc))
+    config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
+    bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
     title = f"{config['interface']} {config.get('channel')}"
     rows = RowFile(out_path, CsvLayout(monitor.messages)) if out_path is not None else None
     try:
@@ -610,10 +607,7 @@ def _plan_dump(
         log_format_or_fail(log_path)
     if out_path is not None and log_path is not None and out_path.resolve() == log_path.resolve():
         fail(f"--out and --log are one file ({out_path}): give each its own")
-    try:
-        monitor = BusMonitor(messages=message or None, node=nodes)
-    except ValueError as exc:
-        fail(str(exc))
+    monitor = BusMonitor(messages=message or None, node=nodes)
     options = bus_kwargs_or_fail(bus_kwargs)
     if out_path is not None and not out_path.parent.is_dir():
         fail(f"cannot write {out_path}: directory {out_path.parent} does not exist")

@@ -10,6 +10,7 @@ traceback or a broken import.
 from __future__ import annotations
 
 import sys
+from functools import cache
 from typing import Any
 
 from cli import exitcodes, interrupts
@@ -17,6 +18,27 @@ from cli import exitcodes, interrupts
 
 def _line(message: str) -> None:
     print(message, file=sys.stderr)
+
+
+@cache
+def _exit_codes() -> dict[type[BaseException], int]:
+    # Imported when an error is mapped: can_protocol is not light, and the map is only needed
+    # once a command has run (and imported it).
+    from can_protocol.errors import CannotRun, DriveFault, InvalidInput
+
+    return {
+        InvalidInput: exitcodes.BAD_INPUT,
+        CannotRun: exitcodes.BAD_INPUT,
+        DriveFault: exitcodes.FAULT,
+    }
+
+
+def exit_code_of(exc: BaseException) -> int | None:
+    """The exit code of an error of the tree (``can_protocol.errors``): that of its nearest
+    class in the map, walking its method resolution order; None for any other exception, and
+    for a ``DriveError`` outside the branches (a bug, reported as one)."""
+    codes = _exit_codes()
+    return next((codes[cls] for cls in type(exc).__mro__ if cls in codes), None)
 
 
 def main() -> None:

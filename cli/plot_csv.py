@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from can_protocol.errors import InvalidInput
 from cli.common import NodeFilterOpt, fail, nodes_or_fail, path_option, stderr
 
 if TYPE_CHECKING:
@@ -82,7 +83,7 @@ def is_reference(name: str) -> bool:
     return name.endswith("_ref") or "_ref_" in name
 
 
-class DumpFileError(ValueError):
+class DumpFileError(InvalidInput):
     """The file is not a readable dump CSV, trace or log; ``str`` is one line."""
 
 
@@ -476,10 +477,7 @@ def plot(
     known = {name for p in PANELS for name in p.signals}
     wanted = set(signal) if signal else known
     clock = EcuClock()
-    try:
-        axes = read_series(file, wanted, nodes, clock)
-    except DumpFileError as exc:
-        fail(str(exc))
+    axes = read_series(file, wanted, nodes, clock)
     if nodes is not None and None in axes:
         fail(f"{file}: a run's trace is one axis (no node column); --node does not apply")
     absent = [str(n) for n in nodes or [] if n not in axes]

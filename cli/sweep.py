@@ -50,12 +50,10 @@ from cli.plots import save_figure
 from drive.control import preset
 from drive.files import MotorFile, Range
 from sim_backend.experiments import (
-    DASK_MISSING,
     DURATION,
     METRIC_KEYS,
     RATIO_NAMES,
     BenchConfig,
-    DaskMissingError,
     Grid,
     GridError,
     MetricKind,
@@ -459,20 +457,14 @@ def _plan(
     except GridError as exc:
         fail(f"--param: {exc}")
     ctrls = _controllers(controller or ["both"])
-    try:
-        sc = resolve_scenario(scenario_or_fail(scenario), duration)
-    except ValueError as exc:
-        fail(str(exc))
+    sc = resolve_scenario(scenario_or_fail(scenario), duration)
     fmt = _table_format(out) if out is not None else None
     out_dir_or_fail("--plot", plot)
     if out is not None:
         out_dir_or_fail("--out", out.parent)
         check_output_file(out)
     if not local:
-        try:
-            require_dask()
-        except DaskMissingError:
-            fail(DASK_MISSING)
+        require_dask()
     mf = motor_from_option(motor)
     T_s = sample_period(rate)
     periods_or_fail(sc.duration, T_s)

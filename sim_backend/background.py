@@ -42,6 +42,7 @@ from can_protocol import (
     frame_id,
 )
 from can_protocol.budget import classic_frame_bits
+from can_protocol.errors import InvalidInput
 
 MAX_LOAD_PERCENT = 30.0
 """Highest background load offered: what a busy shared bus carries besides a drive."""
@@ -78,11 +79,11 @@ class BackgroundConfig:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.load_percent) and 0 < self.load_percent <= MAX_LOAD_PERCENT):
-            raise ValueError(
+            raise InvalidInput(
                 f"background load must lie in (0, {MAX_LOAD_PERCENT:g}] %, got {self.load_percent}"
             )
         if self.bitrate <= 0:
-            raise ValueError(f"bitrate must be positive, got {self.bitrate}")
+            raise InvalidInput(f"bitrate must be positive, got {self.bitrate}")
 
 
 class BackgroundNode:

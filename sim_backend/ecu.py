@@ -126,6 +126,7 @@ from can_protocol import (
     frame_id,
 )
 from can_protocol.e2e import E2EResult, E2EStatus
+from can_protocol.errors import InvalidInput
 from can_protocol.secoc import SecOC, is_authenticated
 from drive.control import InverterParams, RatedLimits, inverse_park, rpm_to_rad_s
 from sim_backend.bench import MotorBench
@@ -212,7 +213,7 @@ class EcuConfig:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 15):
-            raise ValueError(f"node_id must be in 1..15, got {self.node_id!r}")
+            raise InvalidInput(f"node_id must be in 1..15, got {self.node_id!r}")
         positive = (
             "T_s",
             "status_period_s",
@@ -226,16 +227,18 @@ class EcuConfig:
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+                raise InvalidInput(f"{name} must be a positive finite number, got {value!r}")
         for name in ("max_missed_deadlines", "max_consecutive_e2e_errors"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
+                raise InvalidInput(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
         if not (math.isfinite(self.u_dc_max) and self.u_dc_max > self.u_dc_min):
-            raise ValueError(f"u_dc_max must exceed u_dc_min, got {self.u_dc_max!r}")
+            raise InvalidInput(f"u_dc_max must exceed u_dc_min, got {self.u_dc_max!r}")
         if not (math.isfinite(self.encoder_jump_margin) and self.encoder_jump_margin >= 1.0):
-            raise ValueError(f"encoder_jump_margin must be >= 1, got {self.encoder_jump_margin!r}")
+            raise InvalidInput(
+                f"encoder_jump_margin must be >= 1, got {self.encoder_jump_margin!r}"
+            )
         if self.encoder_max_jump is not None and self.encoder_max_jump < 1:
-            raise ValueError(f"encoder_max_jump must be >= 1, got {self.encoder_max_jump!r}")
+            raise InvalidInput(f"encoder_max_jump must be >= 1, got {self.encoder_max_jump!r}")
 
     @classmethod
     def sized_for(
@@ -332,7 +335,7 @@ class EcuNode:
         self._rad_e_per_count = 2.0 * math.pi * bench.motor.p / cpr
         self._max_jump = config.max_encoder_jump(cpr)
         if self._max_jump >= self._half_cpr:
-            raise ValueError(
+            raise InvalidInput(
                 f"encoder jump threshold {self._max_jump} must be below half a turn ({cpr // 2})"
             )
         self._overspeed_counts = config.overspeed_counts(cpr)

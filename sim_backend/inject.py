@@ -34,6 +34,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, fields
 
 from can_protocol.codec import Frame
+from can_protocol.errors import InvalidInput
 
 PROBABILITY_KINDS = ("loss", "corrupt", "garble", "duplicate", "encoder_glitch")
 """Kinds whose value is a probability in [0, 1] (per frame; per period for encoder_glitch)."""
@@ -89,14 +90,14 @@ class InjectionSpec:
         for name in PROBABILITY_KINDS:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-                raise ValueError(f"{name}={v!r}: a probability must lie in [0, 1]")
+                raise InvalidInput(f"{name}={v!r}: a probability must lie in [0, 1]")
         for name in ("delay_us", "jitter_us"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"{name}={v!r}: must be a non-negative number of us")
+                raise InvalidInput(f"{name}={v!r}: must be a non-negative number of us")
         s = self.stall_after_s
         if s is not None and not (math.isfinite(s) and s >= 0.0):
-            raise ValueError(f"stall_after_s={s!r}: must be a non-negative number of s")
+            raise InvalidInput(f"stall_after_s={s!r}: must be a non-negative number of s")
 
     @property
     def on_frames(self) -> bool:
@@ -133,9 +134,9 @@ def parse_injection(specs: Iterable[str]) -> InjectionSpec:
         kind, sep, text = spec.partition("=")
         kind = kind.strip()
         if not sep:
-            raise ValueError(f"{spec!r}: expected KIND=VALUE, KIND one of {_kinds()}")
+            raise InvalidInput(f"{spec!r}: expected KIND=VALUE, KIND one of {_kinds()}")
         if kind not in KINDS:
-            raise ValueError(f"{spec!r}: unknown kind {kind!r}; choose from {_kinds()}")
+            raise InvalidInput(f"{spec!r}: unknown kind {kind!r}; choose from {_kinds()}")
         text = text.strip()
         try:
             if kind == "seed":
@@ -144,9 +145,9 @@ def parse_injection(specs: Iterable[str]) -> InjectionSpec:
                 values[kind] = float(text)
         except ValueError:
             what = "an integer" if kind == "seed" else "a number"
-            raise ValueError(f"{spec!r}: {text!r} is not {what}") from None
+            raise InvalidInput(f"{spec!r}: {text!r} is not {what}") from None
         if kind != "seed" and not math.isfinite(values[kind]):
-            raise ValueError(f"{spec!r}: {text!r} is not finite")
+            raise InvalidInput(f"{spec!r}: {text!r} is not finite")
     return InjectionSpec(**values)  # type: ignore[arg-type]
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from can_protocol.errors import InvalidInput
 from drive.control import rpm_to_rad_s
 from drive.files import ENCODER_RANGES
 
@@ -15,7 +16,7 @@ def _positive(obj: object, *names: str) -> None:
         if isinstance(value, bool) or not (
             isinstance(value, (int, float)) and math.isfinite(value) and value > 0
         ):
-            raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+            raise InvalidInput(f"{name} must be a positive finite number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -101,19 +102,19 @@ class CommissionConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.pole_pairs, bool) or int(self.pole_pairs) != self.pole_pairs:
-            raise ValueError(f"pole_pairs must be a whole number, got {self.pole_pairs!r}")
+            raise InvalidInput(f"pole_pairs must be a whole number, got {self.pole_pairs!r}")
         if not 1 <= self.pole_pairs <= 64:
-            raise ValueError(f"pole_pairs must lie in 1..64, got {self.pole_pairs!r}")
+            raise InvalidInput(f"pole_pairs must lie in 1..64, got {self.pole_pairs!r}")
         # Up to what a motor file and Feedback's 20-bit encoder_count carry.
         most = int(ENCODER_RANGES["counts_per_rev"].hi)
         if int(self.counts_per_rev) != self.counts_per_rev or not (
             64 <= self.counts_per_rev <= most
         ):
-            raise ValueError(
+            raise InvalidInput(
                 f"counts_per_rev must be a whole number in 64..{most}, got {self.counts_per_rev!r}"
             )
         if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 15):
-            raise ValueError(f"node_id must lie in 1..15, got {self.node_id!r}")
+            raise InvalidInput(f"node_id must lie in 1..15, got {self.node_id!r}")
         _positive(
             self,
             "T_s",

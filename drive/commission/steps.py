@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from can_protocol import LAYOUTS
+from can_protocol.errors import CannotRun
 from drive.commission.config import CommissionConfig
 from drive.commission.fit import (
     circular_mean,
@@ -73,7 +74,7 @@ def _quantised(u: float) -> float:
     return round(u / VOLTAGE_LSB) * VOLTAGE_LSB
 
 
-class CommissionError(RuntimeError):
+class CommissionError(CannotRun):
     """Commissioning cannot go on; the message is one line for the user."""
 
 

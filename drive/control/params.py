@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
+from can_protocol.errors import InvalidInput
+
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 """r/min per rad/s: multiply a mechanical speed in rad/s by this to get r/min."""
 
@@ -56,9 +58,9 @@ class MotorParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{f.name} must be a positive finite number, got {value!r}")
+                raise InvalidInput(f"{f.name} must be a positive finite number, got {value!r}")
         if int(self.p) != self.p:
-            raise ValueError(f"p must be an integer number of pole pairs, got {self.p!r}")
+            raise InvalidInput(f"p must be an integer number of pole pairs, got {self.p!r}")
 
     @property
     def L(self) -> float:
@@ -127,9 +129,11 @@ class EncoderParams:
 
     def __post_init__(self) -> None:
         if int(self.counts_per_rev) != self.counts_per_rev or self.counts_per_rev < 4:
-            raise ValueError(f"counts_per_rev must be an integer >= 4, got {self.counts_per_rev!r}")
+            raise InvalidInput(
+                f"counts_per_rev must be an integer >= 4, got {self.counts_per_rev!r}"
+            )
         if not math.isfinite(self.offset):
-            raise ValueError(f"offset must be a finite number, got {self.offset!r}")
+            raise InvalidInput(f"offset must be a finite number, got {self.offset!r}")
 
     def theta_e(self, count: int, p: int) -> float:
         """Electrical angle in [0, 2 pi) of an encoder count, rad."""
@@ -155,9 +159,9 @@ class InverterParams:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.u_dc) and self.u_dc > 0):
-            raise ValueError(f"u_dc must be a positive finite number, got {self.u_dc!r}")
+            raise InvalidInput(f"u_dc must be a positive finite number, got {self.u_dc!r}")
         if not (math.isfinite(self.t_dead) and self.t_dead >= 0):
-            raise ValueError(f"t_dead must be a non-negative finite number, got {self.t_dead!r}")
+            raise InvalidInput(f"t_dead must be a non-negative finite number, got {self.t_dead!r}")
 
 
 @dataclass(frozen=True)
@@ -180,7 +184,7 @@ class RatedLimits:
         for name in ("i_max", "speed_max_rpm"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+                raise InvalidInput(f"{name} must be a positive finite number, got {value!r}")
 
 
 T_DEAD_DEFAULT = 1.5e-6

@@ -9,6 +9,7 @@ kp = 0.14 A per r/min, ki = 6.4, ADRC kp = w0 = 300.
 
 from __future__ import annotations
 
+from can_protocol.errors import InvalidInput
 from drive.control.controller import ControllerConfig, Scheme
 from drive.control.tuning import Bandwidths
 
@@ -32,4 +33,6 @@ def preset(name: str) -> ControllerConfig:
     try:
         return PRESETS[name]
     except KeyError:
-        raise ValueError(f"unknown controller {name!r}; choose from {', '.join(PRESETS)}") from None
+        raise InvalidInput(
+            f"unknown controller {name!r}; choose from {', '.join(PRESETS)}"
+        ) from None

@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from can_protocol.errors import InvalidInput
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, MotorParams
 from drive.control.tuning import (
     AdrcSpeedTuning,
@@ -86,7 +87,7 @@ FILTER_PER_SPEED_LOOP = 2.0
 """Reference filter w_f over the fastest pole the speed loop places (w0, or 2 alpha_s for PI)."""
 
 
-class TuningError(ValueError):
+class TuningError(InvalidInput):
     """A bandwidth or a motor the rules cannot accept; the message is one line."""
 
 

@@ -13,12 +13,14 @@ import math
 from dataclasses import dataclass, fields
 from enum import Enum, StrEnum
 
+from can_protocol.errors import InvalidInput
+
 
 def _check_positive(obj: object, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
         if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+            raise InvalidInput(f"{name} must be a positive finite number, got {value!r}")
 
 
 class DelayMode(StrEnum):
@@ -137,7 +139,7 @@ class AdrcSpeedTuning:
     def __post_init__(self) -> None:
         _check_positive(self, "kp", "w0")
         if not 0.0 <= self.weight <= 1.0:
-            raise ValueError(f"weight must lie in [0, 1], got {self.weight!r}")
+            raise InvalidInput(f"weight must lie in [0, 1], got {self.weight!r}")
 
 
 @dataclass(frozen=True)
@@ -173,7 +175,7 @@ class CurrentObserverTuning:
     def __post_init__(self) -> None:
         _check_positive(self, "w_c0_fixed", "e_max", "w_c0_min", "w_c0_max", "tau_w_e")
         if self.w_c0_min > self.w_c0_max:
-            raise ValueError("w_c0_min must not exceed w_c0_max")
+            raise InvalidInput("w_c0_min must not exceed w_c0_max")
 
 
 @dataclass(frozen=True)

@@ -20,13 +20,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from can_protocol.errors import InvalidInput
 from can_protocol.secoc import KeyFileError, parse_key
 
 MAX_INPUT_BYTES = 1 << 20
 """The most that is read of an input file (1 MiB: the largest shipped is a few kB)."""
 
 
-class InputFileError(ValueError):
+class InputFileError(InvalidInput):
     """An input file that cannot be used; ``str`` is one line naming the file and the key."""
 
 

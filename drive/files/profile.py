@@ -24,11 +24,13 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from can_protocol.errors import InvalidInput
+
 
 def _number(x: object, what: str) -> float:
     # bool is an int in Python; in a scenario file it is surely a mistake for a number.
     if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-        raise ValueError(f"{what} must be a finite number, got {x!r}")
+        raise InvalidInput(f"{what} must be a finite number, got {x!r}")
     return float(x)
 
 
@@ -60,17 +62,17 @@ class Profile:
         times = tuple(_number(t, f"profile time {i}") for i, t in enumerate(self.times))
         values = tuple(_number(v, f"profile value {i}") for i, v in enumerate(self.values))
         if not times:
-            raise ValueError("a profile needs at least one point")
+            raise InvalidInput("a profile needs at least one point")
         if len(times) != len(values):
-            raise ValueError(f"profile has {len(times)} times but {len(values)} values")
+            raise InvalidInput(f"profile has {len(times)} times but {len(values)} values")
         for i in range(1, len(times)):
             if times[i] < times[i - 1]:
-                raise ValueError(
+                raise InvalidInput(
                     f"profile times must not decrease: t[{i}] = {times[i]} < t[{i - 1}] = "
                     f"{times[i - 1]}"
                 )
             if i >= 2 and times[i] == times[i - 2]:
-                raise ValueError(f"profile time {times[i]} appears more than twice")
+                raise InvalidInput(f"profile time {times[i]} appears more than twice")
         slopes = tuple(
             (values[i + 1] - values[i]) / (times[i + 1] - times[i])
             if times[i + 1] > times[i]
@@ -98,12 +100,12 @@ class Profile:
         """
         pts = [(_number(t, "step time"), _number(v, "step value")) for t, v in points]
         if not pts:
-            raise ValueError("a step profile needs at least one (t, value) pair")
+            raise InvalidInput("a step profile needs at least one (t, value) pair")
         times: list[float] = [pts[0][0]]
         values: list[float] = [pts[0][1]]
         for t, v in pts[1:]:
             if t <= times[-1]:
-                raise ValueError(f"step times must increase strictly: {t} after {times[-1]}")
+                raise InvalidInput(f"step times must increase strictly: {t} after {times[-1]}")
             times += [t, t]
             values += [values[-1], v]
         return cls(tuple(times), tuple(values))
@@ -118,7 +120,7 @@ class Profile:
     def ramp(cls, t0: float, t1: float, v0: float, v1: float) -> Profile:
         """``v0`` until ``t0``, linear to ``v1`` at ``t1`` (s, t1 > t0), then ``v1``."""
         if not t1 > t0:
-            raise ValueError(f"a ramp must end after it starts: t0 = {t0}, t1 = {t1}")
+            raise InvalidInput(f"a ramp must end after it starts: t0 = {t0}, t1 = {t1}")
         return cls((t0, t1), (v0, v1))
 
     @classmethod
@@ -138,7 +140,7 @@ class Profile:
             return cls._from_points_table(data)
         if isinstance(data, Sequence) and not isinstance(data, (str, bytes)):
             return cls._from_segments(data)
-        raise ValueError(
+        raise InvalidInput(
             "a profile must be a number, a table with 'points' or a list of segments, got "
             f"{type(data).__name__}"
         )
@@ -147,23 +149,23 @@ class Profile:
     def _from_points_table(cls, data: Mapping[str, Any]) -> Profile:
         unknown = sorted(set(data) - {"points", "ramp"})
         if unknown:
-            raise ValueError(f"profile: unknown key {unknown[0]!r} (allowed: points, ramp)")
+            raise InvalidInput(f"profile: unknown key {unknown[0]!r} (allowed: points, ramp)")
         if "points" not in data:
-            raise ValueError("profile: missing key 'points'")
+            raise InvalidInput("profile: missing key 'points'")
         ramp = data.get("ramp", False)
         if not isinstance(ramp, bool):
-            raise ValueError(f"profile: 'ramp' must be true or false, got {ramp!r}")
+            raise InvalidInput(f"profile: 'ramp' must be true or false, got {ramp!r}")
         raw = data["points"]
         if not isinstance(raw, Sequence) or isinstance(raw, (str, bytes)) or not raw:
-            raise ValueError("profile: 'points' must be a non-empty list of [t, value] pairs")
+            raise InvalidInput("profile: 'points' must be a non-empty list of [t, value] pairs")
         pts: list[tuple[float, float]] = []
         for i, p in enumerate(raw):
             if not isinstance(p, Sequence) or isinstance(p, (str, bytes)) or len(p) != 2:
-                raise ValueError(f"profile point {i}: expected [t, value], got {p!r}")
+                raise InvalidInput(f"profile point {i}: expected [t, value], got {p!r}")
             pts.append((_number(p[0], f"profile point {i}: t"), _number(p[1], f"point {i}: value")))
         for i in range(1, len(pts)):
             if pts[i][0] < pts[i - 1][0] or (not ramp and pts[i][0] == pts[i - 1][0]):
-                raise ValueError(
+                raise InvalidInput(
                     f"profile point {i}: t = {pts[i][0]} must come after {pts[i - 1][0]}"
                 )
         return cls.points(pts) if ramp else cls.steps(pts)
@@ -171,29 +173,29 @@ class Profile:
     @classmethod
     def _from_segments(cls, data: Sequence[Any]) -> Profile:
         if not data:
-            raise ValueError("profile: an empty list of segments")
+            raise InvalidInput("profile: an empty list of segments")
         times: list[float] = []
         values: list[float] = []
         prev_t = 0.0
         for i, entry in enumerate(data):
             if not isinstance(entry, Mapping):
-                raise ValueError(f"profile entry {i}: expected a table, got {entry!r}")
+                raise InvalidInput(f"profile entry {i}: expected a table, got {entry!r}")
             unknown = sorted(set(entry) - {"t", "value", "ramp"})
             if unknown:
-                raise ValueError(
+                raise InvalidInput(
                     f"profile entry {i}: unknown key {unknown[0]!r} (allowed: t, value, ramp)"
                 )
             for key in ("t", "value"):
                 if key not in entry:
-                    raise ValueError(f"profile entry {i}: missing key {key!r}")
+                    raise InvalidInput(f"profile entry {i}: missing key {key!r}")
             t = _number(entry["t"], f"profile entry {i}: 't'")
             v = _number(entry["value"], f"profile entry {i}: 'value'")
             ramp = _number(entry.get("ramp", 0.0), f"profile entry {i}: 'ramp'")
             if ramp < 0:
-                raise ValueError(f"profile entry {i}: 'ramp' must be >= 0 s, got {ramp}")
+                raise InvalidInput(f"profile entry {i}: 'ramp' must be >= 0 s, got {ramp}")
             if i == 0:
                 if ramp:
-                    raise ValueError("profile entry 0 sets the initial value and cannot ramp")
+                    raise InvalidInput("profile entry 0 sets the initial value and cannot ramp")
                 times.append(t)
                 values.append(v)
                 prev_t = t
@@ -203,7 +205,7 @@ class Profile:
                 # entry starts must not be refused for a rounding error.
                 times[-1] = t
             if t <= prev_t or t < times[-1]:
-                raise ValueError(
+                raise InvalidInput(
                     f"profile entry {i}: t = {t} s must come after the previous entry "
                     f"(t = {prev_t} s) and its ramp (ends at {times[-1]} s)"
                 )

@@ -22,6 +22,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
+from can_protocol.errors import InvalidInput
 from drive.control import Bandwidths
 from drive.files.inputs import InputFileError, parse_toml, read_text
 
@@ -29,7 +30,7 @@ KEYS = tuple(f.name for f in fields(Bandwidths))
 """The bandwidths a tuning file or option may set."""
 
 
-class TuningFileError(ValueError):
+class TuningFileError(InvalidInput):
     """Tuning input that cannot be used; the message is one line."""
 
 

@@ -92,6 +92,7 @@ from can_protocol import (
 )
 from can_protocol.cia402 import apply_request
 from can_protocol.codec import Rejection
+from can_protocol.errors import InvalidInput
 from can_protocol.monitor import DiagnosticsTally
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
@@ -218,9 +219,9 @@ class HostConfig:
         for name in ("T_s", "feedback_timeout_s", "status_timeout_s", "connect_timeout_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value!r}")
+                raise InvalidInput(f"{name} must be positive, got {value!r}")
         if self.telemetry_decimation < 0:
-            raise ValueError("telemetry_decimation must be >= 0")
+            raise InvalidInput("telemetry_decimation must be >= 0")
 
     def supervisor(self) -> SupervisorConfig:
         """The supervisor's settings: periods of ``T_s`` as the host has always rounded them;
@@ -255,7 +256,7 @@ class Refusal(Enum):
     on the bus, or not on this bus, channel, bitrate or node id)."""
 
 
-class CommandRefused(ValueError):
+class CommandRefused(InvalidInput):
     """A command of ``HostNode``'s command API that the supervisor refuses; one line why."""
 
 

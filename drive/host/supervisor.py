@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 from can_protocol import Control, E2EResult, Frame, HostHeartbeat, Rejection
 from can_protocol.cia402 import apply_request, automatic_transition
+from can_protocol.errors import InvalidInput
 from can_protocol.values import Fault, HostState, Request, State
 from drive.host.cia402 import PendingRequest, next_request_towards
 
@@ -134,13 +135,13 @@ class SupervisorConfig:
         for name in ("T_s", "silence_timeout_s", "connect_timeout_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value!r}")
+                raise InvalidInput(f"{name} must be positive, got {value!r}")
         least = {"resend_periods": 1, "heartbeat_periods": 1, "pre_roll_periods": 0}
         if self.status_timeout_periods is not None:
             least["status_timeout_periods"] = 1
         for name, lo in least.items():
             if getattr(self, name) < lo:
-                raise ValueError(f"{name} must be >= {lo}, got {getattr(self, name)!r}")
+                raise InvalidInput(f"{name} must be >= {lo}, got {getattr(self, name)!r}")
 
 
 class StatusSeen(NamedTuple):

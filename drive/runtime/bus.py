@@ -28,6 +28,8 @@ from typing import Any
 
 import can
 
+from can_protocol.errors import BusError
+
 DEFAULT_INTERFACE = "virtual"
 """The interface used when neither the caller nor python-can's configuration names one."""
 
@@ -56,7 +58,7 @@ classic frame with 9 data bytes, a DLC beyond 8, bytes that are not its msgpack 
 datagram is consumed, the bus is fine."""
 
 
-class BusOff(can.CanOperationError):
+class BusOff(can.CanOperationError, BusError):
     """This bus's own CAN controller is bus-off."""
 
 
@@ -204,7 +206,7 @@ def receive(
     return None
 
 
-class BusOpenError(RuntimeError):
+class BusOpenError(BusError):
     """A bus could not be opened. ``str(error)`` is one line naming interface and channel."""
 
     def __init__(self, message: str, interface: str | None, channel: object) -> None:

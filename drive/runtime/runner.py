@@ -32,6 +32,7 @@ from can.interfaces.virtual import VirtualBus
 
 from can_protocol.codec import Frame
 from can_protocol.dbc import EXTENDED_FLAG
+from can_protocol.errors import DriveError
 from drive.runtime.bus import Dropped, Echoes, receive
 
 
@@ -230,7 +231,7 @@ def bus_reader(
     return read
 
 
-class LockstepStalled(RuntimeError):
+class LockstepStalled(DriveError, RuntimeError):
     """No node had anything to do for the wall-clock timeout."""
 
 

@@ -14,6 +14,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+from can_protocol.errors import InvalidInput
 from drive.control import MotorParams
 from drive.files import InputFileError, Profile, Range, check_keys, read_toml
 from drive.host import Trace
@@ -286,7 +287,7 @@ def find_scenario(name: str) -> Scenario:
         return PAPER_SCENARIOS[name]
     if Path(name).suffix == ".toml":
         return load_scenario_file(Path(name))
-    raise ValueError(
+    raise InvalidInput(
         f"unknown scenario {name!r}; choose from {', '.join(PAPER_SCENARIOS)} or a .toml file"
     )
 

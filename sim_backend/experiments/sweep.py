@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from can_protocol.errors import CannotRun, InvalidInput
 from drive.control import PRESETS, MotorParams, preset
 from drive.host import Trace
 from sim_backend.experiments.bus_run import BusRunResult, run_lockstep
@@ -93,11 +94,11 @@ METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
 Metrics = dict[str, float | bool]
 
 
-class GridError(ValueError):
+class GridError(InvalidInput):
     """A grid specification that cannot be used; the message is one line."""
 
 
-class DaskMissingError(RuntimeError):
+class DaskMissingError(CannotRun):
     """Dask (``distributed``) is not installed; the message says how to get it."""
 
 
@@ -301,7 +302,7 @@ def resolve_scenario(scenario: str | Scenario, duration: float | None = None) ->
     need = last + min_tail_s(scenario.kind)
     # A little slack: 0.1 + 0.02 is 0.12000000000000001 in binary.
     if not (math.isfinite(scenario.duration) and scenario.duration >= need - 1e-9):
-        raise ValueError(
+        raise InvalidInput(
             f"duration {scenario.duration:g} s is too short for {scenario.name}: its last event "
             f"is at {last:g} s, so give at least {need:g} s"
         )
@@ -391,7 +392,9 @@ def run_point(
     """
     unknown = [n for n in params if n not in RATIO_NAMES]
     if unknown:
-        raise ValueError(f"unknown parameter {unknown[0]!r}; choose from {', '.join(RATIO_NAMES)}")
+        raise InvalidInput(
+            f"unknown parameter {unknown[0]!r}; choose from {', '.join(RATIO_NAMES)}"
+        )
     PlantRatios(**params)  # refuses a ratio that is not a positive number
     sc = resolve_scenario(scenario, duration)
     return run_task(
@@ -418,7 +421,7 @@ class Sweep:
 
     def __post_init__(self) -> None:
         if not self.controllers:
-            raise ValueError(f"no controller; choose from {', '.join(PRESETS)}")
+            raise InvalidInput(f"no controller; choose from {', '.join(PRESETS)}")
         for name in self.controllers:
             preset(name)
 
