@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-import typer
 
 from can_protocol import budget
 from can_protocol.budget import BusBudgetError, BusTraffic
@@ -106,6 +105,7 @@ def test_the_suggested_rate_is_independent_of_the_rate_asked_and_fits(decimation
     frames per second follow the rate) is one rate whatever the rate asked, the load there is
     the limit, and it is accepted while one hertz more is refused."""
     from cli.busopts import check_budget_or_fail
+    from cli.main import exit_code_of
 
     per_period = 4.0 / decimation if decimation else 0.0
     # By hand: 80 % less the fixed-rate frames (Status, HostHeartbeat at 100 Hz, 13 frames/s of
@@ -131,6 +131,6 @@ def test_the_suggested_rate_is_independent_of_the_rate_asked_and_fits(decimation
     args = ("socketcan", "can0", 1_000_000, False, None)
     load = check_budget_or_fail(*args, float(int(best)), fps(int(best)))
     assert load is not None and load <= 80.0
-    with pytest.raises(typer.Exit) as refused:
+    with pytest.raises(BusBudgetError) as refused:
         check_budget_or_fail(*args, float(int(best) + 1), fps(int(best) + 1))
-    assert refused.value.exit_code == 2
+    assert exit_code_of(refused.value) == 2
