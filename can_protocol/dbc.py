@@ -49,7 +49,7 @@ def load_database() -> Database:
 
 
 def check_node(node_id: int) -> int:
-    """Return ``node_id`` if it is a valid node id (1..15), else raise ValueError."""
+    """Return ``node_id`` if it is a valid node id (1..15), else raise ``InvalidInput``."""
     if not isinstance(node_id, int) or not MIN_NODE <= node_id <= MAX_NODE:
         raise InvalidInput(f"node id must be an integer in {MIN_NODE}..{MAX_NODE}, got {node_id!r}")
     return node_id

@@ -72,7 +72,7 @@ def check_message_names(names: Iterable[str]) -> tuple[str, ...]:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         One line naming the unknown message and listing the known ones.
     """
     wanted = list(names)
@@ -327,7 +327,7 @@ class BusMonitor:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         Unknown message name or invalid node id.
     """
 

@@ -319,7 +319,7 @@ class EcuNode:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         If the implausible-jump threshold is not below half a turn (a jump is then ambiguous).
     """
 

@@ -21,7 +21,7 @@ rejections exactly, the CRC8H2F having Hamming distance 4 at 64 bits), and an in
 copy is one counter rejection (``REPEATED``).
 
 ``parse_injection`` reads ``KIND=VALUE`` texts (``drive run --inject``) and refuses a bad one
-with a ``ValueError`` whose message is one line that starts with the text; the command line
+with an ``InvalidInput`` whose message is one line that starts with the text; the command line
 puts its option's name in front.
 """
 
@@ -126,7 +126,7 @@ def parse_injection(specs: Iterable[str]) -> InjectionSpec:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         One line naming the option: unknown kind, missing ``=``, not a number, out of range.
     """
     values: dict[str, float | int] = {}

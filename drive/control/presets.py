@@ -27,7 +27,7 @@ def preset(name: str) -> ControllerConfig:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         One line: the unknown name and the names there are.
     """
     try:

@@ -47,7 +47,7 @@ class Profile:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         If the knots are empty, of different lengths, not finite, decreasing or repeated more
         than twice.
     """
@@ -129,7 +129,7 @@ class Profile:
 
         Raises
         ------
-        ValueError
+        InvalidInput
             With a message naming the entry and the key at fault.
         """
         if isinstance(data, Profile):

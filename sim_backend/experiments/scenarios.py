@@ -109,7 +109,7 @@ class Scenario:
 
         Raises
         ------
-        ValueError
+        InvalidInput
             One line naming the scenario and the field.
         """
         where = f"scenario {self.name}"
@@ -263,7 +263,7 @@ def load_scenario_file(path: Path) -> Scenario:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         With one line naming the file and the problem.
     """
     try:
@@ -279,7 +279,7 @@ def find_scenario(name: str) -> Scenario:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         One line: an unknown name and the names there are, or what is wrong with the file
         (``InputFileError``).
     """

@@ -290,7 +290,7 @@ def resolve_scenario(scenario: str | Scenario, duration: float | None = None) ->
 
     Raises
     ------
-    ValueError
+    InvalidInput
         Unknown name, or a duration that ends less than ``min_tail_s`` after the scenario's
         last event.
     """
