@@ -5,7 +5,7 @@ what really arrives (lost, corrupted, garbled, duplicated, delayed, or nothing o
 ``process(frame, now)`` returns ``(deliver_at, frame)`` pairs and the caller delivers them when
 due (``DelayLine``). One seeded ``random.Random`` per injector; the kinds, their order per frame
 and what each costs the receivers are in docs/faults.md ("Fault injection"). ``parse_injection``
-reads ``KIND=VALUE`` texts and refuses a bad one with a one-line ``ValueError``.
+reads ``KIND=VALUE`` texts and refuses a bad one with a one-line ``InvalidInput``.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, fields
 
 from can_protocol.codec import Frame
+from can_protocol.errors import InvalidInput
 
 PROBABILITY_KINDS = ("loss", "corrupt", "garble", "duplicate", "encoder_glitch")
 """Kinds whose value is a probability in [0, 1] (per frame; per period for encoder_glitch)."""
@@ -72,14 +73,14 @@ class InjectionSpec:
         for name in PROBABILITY_KINDS:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-                raise ValueError(f"{name}={v!r}: a probability must lie in [0, 1]")
+                raise InvalidInput(f"{name}={v!r}: a probability must lie in [0, 1]")
         for name in ("delay_us", "jitter_us"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"{name}={v!r}: must be a non-negative number of us")
+                raise InvalidInput(f"{name}={v!r}: must be a non-negative number of us")
         s = self.stall_after_s
         if s is not None and not (math.isfinite(s) and s >= 0.0):
-            raise ValueError(f"stall_after_s={s!r}: must be a non-negative number of s")
+            raise InvalidInput(f"stall_after_s={s!r}: must be a non-negative number of s")
 
     @property
     def on_frames(self) -> bool:
@@ -108,7 +109,7 @@ def parse_injection(specs: Iterable[str]) -> InjectionSpec:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         One line naming the option: unknown kind, missing ``=``, not a number, out of range.
     """
     values: dict[str, float | int] = {}
@@ -116,9 +117,9 @@ def parse_injection(specs: Iterable[str]) -> InjectionSpec:
         kind, sep, text = spec.partition("=")
         kind = kind.strip()
         if not sep:
-            raise ValueError(f"{spec!r}: expected KIND=VALUE, KIND one of {_kinds()}")
+            raise InvalidInput(f"{spec!r}: expected KIND=VALUE, KIND one of {_kinds()}")
         if kind not in KINDS:
-            raise ValueError(f"{spec!r}: unknown kind {kind!r}; choose from {_kinds()}")
+            raise InvalidInput(f"{spec!r}: unknown kind {kind!r}; choose from {_kinds()}")
         text = text.strip()
         try:
             if kind == "seed":
@@ -127,9 +128,9 @@ def parse_injection(specs: Iterable[str]) -> InjectionSpec:
                 values[kind] = float(text)
         except ValueError:
             what = "an integer" if kind == "seed" else "a number"
-            raise ValueError(f"{spec!r}: {text!r} is not {what}") from None
+            raise InvalidInput(f"{spec!r}: {text!r} is not {what}") from None
         if kind != "seed" and not math.isfinite(values[kind]):
-            raise ValueError(f"{spec!r}: {text!r} is not finite")
+            raise InvalidInput(f"{spec!r}: {text!r} is not finite")
     return InjectionSpec(**values)  # type: ignore[arg-type]
 
 

@@ -13,6 +13,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
+from can_protocol.errors import InvalidInput
 from drive.control import Bandwidths
 from drive.files.inputs import InputFileError, parse_toml, read_text
 
@@ -20,7 +21,7 @@ KEYS = tuple(f.name for f in fields(Bandwidths))
 """The bandwidths a tuning file or option may set."""
 
 
-class TuningFileError(ValueError):
+class TuningFileError(InvalidInput):
     """Tuning input that cannot be used; the message is one line."""
 
 

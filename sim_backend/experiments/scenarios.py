@@ -14,6 +14,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+from can_protocol.errors import InvalidInput
 from drive.control import MotorParams
 from drive.files import InputFileError, Profile, Range, check_keys, read_toml
 from drive.host import Trace
@@ -108,7 +109,7 @@ class Scenario:
 
         Raises
         ------
-        ValueError
+        InvalidInput
             One line naming the scenario and the field.
         """
         where = f"scenario {self.name}"
@@ -262,7 +263,7 @@ def load_scenario_file(path: Path) -> Scenario:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         With one line naming the file and the problem.
     """
     try:
@@ -278,7 +279,7 @@ def find_scenario(name: str) -> Scenario:
 
     Raises
     ------
-    ValueError
+    InvalidInput
         One line: an unknown name and the names there are, or what is wrong with the file
         (``InputFileError``).
     """
@@ -286,7 +287,7 @@ def find_scenario(name: str) -> Scenario:
         return PAPER_SCENARIOS[name]
     if Path(name).suffix == ".toml":
         return load_scenario_file(Path(name))
-    raise ValueError(
+    raise InvalidInput(
         f"unknown scenario {name!r}; choose from {', '.join(PAPER_SCENARIOS)} or a .toml file"
     )
 
