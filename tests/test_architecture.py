@@ -291,3 +291,51 @@ def test_the_checker_sees_buses_opened(tmp_path: Path) -> None:
         "d = can.Message()\ne = other.Bus()\n"
     )
     assert buses_opened_by(probe) == [3, 4, 5]
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Every module of the project and the project's modules it imports, at any level of the
+    file (an import inside a function included); a package is its ``__init__``."""
+    graph: dict[str, set[str]] = {}
+    for package in (*LIBRARY, "tests"):
+        for path in modules(package):
+            graph[module_name(path)] = {
+                name for name in imports_of(path) if module_file(name) is not None
+            }
+    return graph
+
+
+def a_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import circle of ``graph`` (its first module repeated at the end), or None."""
+    done: set[str] = set()
+    path: list[str] = []
+    on_path: set[str] = set()
+
+    def visit(module: str) -> list[str] | None:
+        path.append(module)
+        on_path.add(module)
+        for name in sorted(graph.get(module, ())):
+            if name in on_path:
+                return [*path[path.index(name) :], name]
+            if name not in done and (found := visit(name)) is not None:
+                return found
+        path.pop()
+        on_path.discard(module)
+        done.add(module)
+        return None
+
+    for module in sorted(graph):
+        if module not in done and (found := visit(module)) is not None:
+            return found
+    return None
+
+
+def test_no_import_circle() -> None:
+    cycle = a_cycle(import_graph())
+    assert cycle is None, " -> ".join(cycle or [])
+
+
+def test_the_circle_finder_finds_one() -> None:
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"b", "d"}, "d": set()}
+    assert a_cycle(graph) == ["b", "c", "b"]
+    assert a_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None

@@ -17,7 +17,7 @@ from typing import Any
 from drive.control import MotorParams
 from drive.files import InputFileError, Profile, Range, check_keys, read_toml
 from drive.host import Trace
-from sim_backend.experiments import metrics
+from sim_backend.experiments.metrics import load_step, speed_step, steady_ripple
 
 
 class MetricKind(StrEnum):
@@ -157,12 +157,12 @@ class Scenario:
     def _evaluate(self, trace: Trace) -> dict[str, float | bool]:
         if self.kind is MetricKind.SPEED_STEP:
             (t_step,) = self.events
-            return dict(metrics.speed_step(trace, t_step, self.speed_ref_rpm.value(t_step)))
+            return dict(speed_step(trace, t_step, self.speed_ref_rpm.value(t_step)))
         if self.kind is MetricKind.LOAD_STEP:
             t_on, t_off = self.events
-            return dict(metrics.load_step(trace, t_on, t_off, self.speed_ref_rpm.value(t_on)))
+            return dict(load_step(trace, t_on, t_off, self.speed_ref_rpm.value(t_on)))
         (t_from,) = self.events
-        return metrics.steady_ripple(trace, t_from, self.speed_ref_rpm.value(t_from))
+        return steady_ripple(trace, t_from, self.speed_ref_rpm.value(t_from))
 
 
 TRUE_SPEED_KEYS: dict[MetricKind, tuple[str, ...]] = {
