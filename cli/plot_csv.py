@@ -16,16 +16,15 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated
 
 import typer
 
 from cli.common import NodeFilterOpt, fail, nodes_or_fail, path_option, stderr
-
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
+from cli.plots import PANELS, Axes, Series, panels_of, plot_axes
 
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
 """What ``drive plot --out`` writes (matplotlib's Agg backend, by the suffix)."""
@@ -37,65 +36,8 @@ _CLOCK_COLUMNS = ("message", "counter", "T_s")
 """The cells of a dump CSV that ``EcuClock`` reads."""
 
 
-@dataclass(frozen=True, slots=True)
-class Panel:
-    """One axes of the figure: a title, a unit, the signals drawn on it and the quantity
-    its axis is labelled with."""
-
-    title: str
-    unit: str
-    signals: tuple[str, ...]
-    quantity: str = ""
-
-
-PANELS: tuple[Panel, ...] = (
-    Panel("speed", "r/min", ("speed_rpm", "speed_ref_rpm"), "speed"),
-    Panel("load torque", "N m", ("torque_load", "tau_load_hat"), "torque"),
-    Panel("rotor-frame currents", "A", ("i_d", "i_q", "i_q_ref"), "current"),
-    Panel("phase currents", "A", ("i_a", "i_b"), "current"),
-    Panel("rotor-frame voltages", "V", ("u_d", "u_q"), "voltage"),
-    Panel("stationary-frame voltages", "V", ("u_alpha", "u_beta"), "voltage"),
-    Panel("DC link", "V", ("u_dc",), "voltage"),
-    Panel("current disturbance observer", "A/s", ("g_d_hat", "g_q_hat"), "disturbance"),
-    Panel("ADRC total disturbance", "rad/s²", ("f_hat",), "disturbance"),
-    Panel("ADRC observer bandwidth", "rad/s", ("w_c0",), "bandwidth"),
-)
-"""Everything ``drive plot`` knows how to draw, top to bottom."""
-
-LABELS: dict[str, str] = {
-    "speed_rpm": "speed (measured)",
-    "true_speed_rpm": "speed (true, plant)",
-    "speed_ref_rpm": "speed reference",
-    "torque_load": "load torque (dynamometer)",
-    "tau_load_hat": "load torque (observer estimate)",
-    "i_q_ref": "i_q reference",
-    "g_d_hat": "d-axis estimate",
-    "g_q_hat": "q-axis estimate",
-    "f_hat": "f estimate",
-    "w_c0": "observer bandwidth",
-}
-"""Legend labels where the signal's name is not one already."""
-
-
-def is_reference(name: str) -> bool:
-    """A reference is drawn dashed, under what follows it."""
-    return name.endswith("_ref") or "_ref_" in name
-
-
 class DumpFileError(ValueError):
     """The file is not a readable dump CSV, trace or log; ``str`` is one line."""
-
-
-@dataclass(frozen=True, slots=True)
-class Series:
-    """One signal's samples: time from the first row of the file, s, and values."""
-
-    t: list[float]
-    values: list[float]
-
-
-Axes = dict[int | None, dict[str, Series]]
-"""Per node (None: a file without a node column, a run's trace), the samples per signal."""
 
 
 class EcuClock:
@@ -178,10 +120,46 @@ class EcuClock:
         return out
 
 
-def _add(axes: Axes, node: int | None, name: str, t: float, value: float) -> None:
+def _add(
+    axes: Axes, node: int | None, name: str, t: float, value: float, clock: EcuClock | None
+) -> None:
+    """A sample of ``name`` at ``t``, s, noted by ``clock`` (a file of frames) if given."""
     s = axes.setdefault(node, {}).setdefault(name, Series([], []))
     s.t.append(t)
     s.values.append(value)
+    if clock is not None:
+        assert node is not None
+        clock.note(node, name)
+
+
+@dataclass(frozen=True, slots=True)
+class _Columns:
+    """Where a CSV keeps what is read: the time, the node (None: a run's trace), the wanted
+    signals (index, name) and the cells ``EcuClock`` reads (None: not a file of frames)."""
+
+    time: int
+    node: int | None
+    signals: list[tuple[int, str]]
+    clock: list[int | None] | None
+
+    @classmethod
+    def of(cls, path: Path, header: list[str] | None, wanted: set[str]) -> _Columns:
+        """The columns of ``header``; DumpFileError without a time column."""
+        time_column = next((c for c in TIME_COLUMNS if header and c in header), None)
+        if header is None or time_column is None:
+            raise DumpFileError(
+                f"{path}: not a drive dump CSV or run trace (no timestamp or t column)"
+            )
+        node = header.index("node") if "node" in header else None
+        frames = node is not None and "message" in header
+        return cls(
+            time=header.index(time_column),
+            node=node,
+            signals=[(i, name) for i, name in enumerate(header) if name in wanted],
+            clock=[header.index(c) if c in header else None for c in _CLOCK_COLUMNS]
+            if frames
+            else None,
+        )
 
 
 def read_dump_csv(
@@ -215,54 +193,64 @@ def read_dump_csv(
     try:
         with path.open(newline="", encoding="utf-8") as f:
             reader = csv.reader(f)
-            header = next(reader, None)
-            time_column = next((c for c in TIME_COLUMNS if header and c in header), None)
-            if header is None or time_column is None:
-                raise DumpFileError(
-                    f"{path}: not a drive dump CSV or run trace (no timestamp or t column)"
-                )
-            t_col = header.index(time_column)
-            node_col = header.index("node") if "node" in header else None
-            columns = [(i, name) for i, name in enumerate(header) if name in wanted]
-            frames = node_col is not None and "message" in header
-            if clock is not None and frames:
-                cells = [header.index(c) if c in header else None for c in _CLOCK_COLUMNS]
-            else:
-                clock = None
-            axes: Axes = {}
-            t0: float | None = None
-            for line, row in enumerate(reader, start=2):
-                if not row:
-                    continue
-                try:
-                    t = float(row[t_col])
-                    if t0 is None:
-                        t0 = t
-                    node = None if node_col is None else int(row[node_col])
-                    if nodes is not None and node is not None and node not in nodes:
-                        continue
-                    if clock is not None:
-                        assert node is not None
-                        message, counter, T_s = (
-                            "" if c is None or c >= len(row) else row[c] for c in cells
-                        )
-                        clock.frame(node, message, counter, T_s, t - t0)
-                    for i, name in columns:
-                        cell = row[i] if i < len(row) else ""
-                        if cell:
-                            _add(axes, node, name, t - t0, float(cell))
-                            if clock is not None:
-                                assert node is not None
-                                clock.note(node, name)
-                except (ValueError, IndexError) as exc:
-                    raise DumpFileError(f"{path}:{line}: not a number ({exc})") from None
+            columns = _Columns.of(path, next(reader, None), wanted)
+            return _read_rows(
+                path, reader, columns, nodes, None if columns.clock is None else clock
+            )
     except OSError as exc:
         raise DumpFileError(f"cannot read {path}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise DumpFileError(f"{path}: not a text CSV file") from None
     except csv.Error as exc:
         raise DumpFileError(f"{path}: bad CSV ({exc})") from None
+
+
+def _read_rows(
+    path: Path,
+    reader: Iterator[list[str]],
+    columns: _Columns,
+    nodes: list[int] | None,
+    clock: EcuClock | None,
+) -> Axes:
+    """The rows after the header, of ``nodes`` (all by default); DumpFileError at the first
+    cell that is not a number."""
+    axes: Axes = {}
+    t0: float | None = None
+    for line, row in enumerate(reader, start=2):
+        if not row:
+            continue
+        try:
+            t = float(row[columns.time])
+            if t0 is None:
+                t0 = t
+            node = None if columns.node is None else int(row[columns.node])
+            if nodes is not None and node is not None and node not in nodes:
+                continue
+            _read_row(row, t - t0, node, columns, axes, clock)
+        except (ValueError, IndexError) as exc:
+            raise DumpFileError(f"{path}:{line}: not a number ({exc})") from None
     return axes
+
+
+def _read_row(
+    row: list[str],
+    t: float,
+    node: int | None,
+    columns: _Columns,
+    axes: Axes,
+    clock: EcuClock | None,
+) -> None:
+    """One row at ``t``, s: fed to ``clock`` (a file of frames), its wanted cells kept."""
+    if clock is not None:
+        assert node is not None and columns.clock is not None
+        message, counter, T_s = (
+            "" if c is None or c >= len(row) else row[c] for c in columns.clock
+        )
+        clock.frame(node, message, counter, T_s, t)
+    for i, name in columns.signals:
+        cell = row[i] if i < len(row) else ""
+        if cell:
+            _add(axes, node, name, t, float(cell), clock)
 
 
 def read_log_series(
@@ -295,9 +283,7 @@ def read_log_series(
                 )
             for name, value in record.values.items():
                 if name in wanted and isinstance(value, int | float):
-                    _add(axes, record.node, name, record.timestamp - t0, float(value))
-                    if clock is not None:
-                        clock.note(record.node, name)
+                    _add(axes, record.node, name, record.timestamp - t0, float(value), clock)
     except LogFileError as exc:
         raise DumpFileError(str(exc)) from None
     return axes
@@ -320,115 +306,6 @@ def crop(series: dict[str, Series], t_from: float, t_to: float) -> dict[str, Ser
         if kept:
             out[name] = Series([t for t, _ in kept], [v for _, v in kept])
     return out
-
-
-def panels_of(signals: tuple[str, ...]) -> list[Panel]:
-    """The panels that show ``signals``, in ``PANELS`` order; a signal of no panel gets one
-    of its own, below (unit unknown)."""
-    known = {name for p in PANELS for name in p.signals}
-    panels = [
-        Panel(p.title, p.unit, tuple(n for n in p.signals if n in signals), p.quantity)
-        for p in PANELS
-        if any(n in signals for n in p.signals)
-    ]
-    return panels + [Panel(name, "", (name,)) for name in signals if name not in known]
-
-
-def plot_series(
-    series: dict[str, Series], title: str, path: Path, panels: list[Panel] | None = None
-) -> list[Panel]:
-    """Draw the panels of one axis (by default every panel with data) into an image; return
-    them (see ``plot_axes``)."""
-    return plot_axes({None: series}, title, path, panels)
-
-
-def plot_axes(
-    axes_series: Axes,
-    title: str,
-    path: Path,
-    panels: list[Panel] | None = None,
-    time_label: str = "time (s)",
-) -> list[Panel]:
-    """Draw the panels of ``axes_figure`` into an image; return them."""
-    from cli.plots import save_figure
-
-    fig, panels = axes_figure(axes_series, title, panels, time_label)
-    save_figure(fig, path)
-    return panels
-
-
-def axes_figure(
-    axes_series: Axes,
-    title: str,
-    panels: list[Panel] | None = None,
-    time_label: str = "time (s)",
-) -> tuple[Figure, list[Panel]]:
-    """The figure of the panels (by default every panel with data on some axis), one column
-    per node, each titled with its node when the file names nodes; and the panels.
-
-    References are dashed and drawn under the measured traces; each axis is labelled with
-    its quantity and unit; one time axis for every column, spanning the samples drawn; the
-    columns of a row share their value axis, so that axes compare at a glance.
-    """
-    import matplotlib.pyplot as plt
-
-    if panels is None:
-        panels = [p for p in PANELS if any(s in a for a in axes_series.values() for s in p.signals)]
-    nodes = sorted(axes_series, key=lambda n: -1 if n is None else n)
-    width = 10.0 if len(nodes) == 1 else 6.0 * len(nodes)
-    fig, grid = plt.subplots(
-        len(panels),
-        len(nodes),
-        figsize=(width, 2.4 * len(panels) + 0.8),
-        sharex=True,
-        sharey="row",
-        squeeze=False,
-    )
-    every = [s for a in axes_series.values() for s in a.values()]
-    t_lo = min(s.t[0] for s in every)
-    t_hi = max(s.t[-1] for s in every)
-    for column, node in enumerate(nodes):
-        _draw_column(grid[:, column], panels, axes_series[node], node)
-        grid[-1, column].set_xlabel(time_label, fontsize=9)
-        if t_hi > t_lo:
-            grid[-1, column].set_xlim(t_lo, t_hi)
-    fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    return fig, panels
-
-
-def _draw_column(
-    column: Any, panels: list[Panel], series: dict[str, Series], node: int | None
-) -> None:
-    """One node's panels, top to bottom."""
-    for ax, panel in zip(column, panels, strict=True):
-        for k, name in enumerate(panel.signals):
-            if name in series:
-                s = series[name]
-                reference = is_reference(name)
-                ax.plot(
-                    s.t,
-                    s.values,
-                    color="0.35" if reference else f"C{k}",
-                    ls="--" if reference else "-",
-                    lw=1.2 if reference else 0.9,
-                    zorder=1 if reference else 2,
-                    drawstyle="steps-post",  # a sample holds until the next (sparse frames)
-                    label=LABELS.get(name, name),
-                )
-        quantity = panel.quantity or panel.title
-        ax.set_ylabel(f"{quantity} ({panel.unit})" if panel.unit else quantity, fontsize=9)
-        where = "" if node is None else f"node {node}: "
-        ax.set_title(where + panel.title, fontsize=10, loc="left")
-        ax.grid(True, alpha=0.3)
-        ax.tick_params(labelsize=9)
-        if ax.lines:
-            ax.legend(loc="upper right", fontsize=8)
-
-
-def plot_dump(series: dict[str, Series], title: str, path: Path) -> list[Panel]:
-    """Draw every panel that has data; return the panels drawn."""
-    return plot_series(series, title, path)
 
 
 def plot(
@@ -459,6 +336,30 @@ def plot(
     Several axes (nodes) in the file: one column of panels per node; --node chooses.
     """
     nodes = nodes_or_fail(node)
+    lo, hi = _window_or_fail(t_from, t_to)
+    target = _image_or_fail(path_option("--out", out) or file.with_suffix(".png"))
+    wanted = set(signal) if signal else {name for p in PANELS for name in p.signals}
+    clock = EcuClock()
+    try:
+        axes = read_series(file, wanted, nodes, clock)
+    except DumpFileError as exc:
+        fail(str(exc))
+    _check_nodes(file, axes, nodes)
+    _check_values(file, axes, signal, wanted)
+    axes, time_label = _on_ecu_time(axes, clock)
+    axes = {n: c for n, a in axes.items() if (c := crop(a, lo, hi))}
+    if not axes:
+        fail(f"{file}: no sample between {lo:g} s and {hi:g} s")
+    panels = panels_of(tuple(dict.fromkeys(signal))) if signal else None
+    try:
+        plot_axes(axes, file.name, target, panels, time_label)
+    except OSError as exc:
+        fail(f"cannot write {target}: {exc.strerror or exc}")
+    stderr.print(f"wrote {target}", highlight=False, soft_wrap=True)
+
+
+def _window_or_fail(t_from: float | None, t_to: float | None) -> tuple[float, float]:
+    """The time window of ``--from`` and ``--to``, s (the whole file by default)."""
     for name, value in (("--from", t_from), ("--to", t_to)):
         if value is not None and not math.isfinite(value):
             fail(f"{name} must be a finite number of seconds, got {value}")
@@ -468,23 +369,29 @@ def plot(
     hi = math.inf if t_to is None else t_to
     if hi <= lo:
         fail(f"--to {t_to} must be after --from {lo:g}")
-    target = path_option("--out", out) or file.with_suffix(".png")
+    return lo, hi
+
+
+def _image_or_fail(target: Path) -> Path:
+    """``target``, an image in a directory that exists."""
     if target.suffix.lower() not in IMAGE_SUFFIXES:
         fail(f"--out {target}: give one of {', '.join(IMAGE_SUFFIXES)}")
     if not target.parent.is_dir():
         fail(f"cannot write {target}: directory {target.parent} does not exist")
-    known = {name for p in PANELS for name in p.signals}
-    wanted = set(signal) if signal else known
-    clock = EcuClock()
-    try:
-        axes = read_series(file, wanted, nodes, clock)
-    except DumpFileError as exc:
-        fail(str(exc))
+    return target
+
+
+def _check_nodes(file: Path, axes: Axes, nodes: list[int] | None) -> None:
+    """Every node of ``--node`` has a value in the file (a run's trace has no nodes)."""
     if nodes is not None and None in axes:
         fail(f"{file}: a run's trace is one axis (no node column); --node does not apply")
     absent = [str(n) for n in nodes or [] if n not in axes]
     if absent:
         fail(f"{file}: no value of node {', '.join(absent)} in the file")
+
+
+def _check_values(file: Path, axes: Axes, signal: list[str] | None, wanted: set[str]) -> None:
+    """Every signal of ``--signal`` (by default: some signal) has values, all finite."""
     found = {name for series in axes.values() for name in series}
     if signal:
         missing = [name for name in signal if name not in found]
@@ -497,21 +404,16 @@ def plot(
     )
     if bad:
         fail(f"{file}: non-finite values in {', '.join(bad)}")
-    time_label = "time (s)"
-    if clock.frames:  # frames, not a run's trace (whose t is the run's own time already)
-        why = clock.missing(list(axes))
-        if why is None:
-            axes = clock.retime(axes)
-            time_label = "ECU time (s)"
-            stderr.print("time: the ECU's (Feedback periods x T_s of Identity)")
-        else:
-            stderr.print(f"time: as received ({why})", highlight=False, soft_wrap=True)
-    axes = {n: c for n, a in axes.items() if (c := crop(a, lo, hi))}
-    if not axes:
-        fail(f"{file}: no sample between {lo:g} s and {hi:g} s")
-    panels = panels_of(tuple(dict.fromkeys(signal))) if signal else None
-    try:
-        plot_axes(axes, file.name, target, panels, time_label)
-    except OSError as exc:
-        fail(f"cannot write {target}: {exc.strerror or exc}")
-    stderr.print(f"wrote {target}", highlight=False, soft_wrap=True)
+
+
+def _on_ecu_time(axes: Axes, clock: EcuClock) -> tuple[Axes, str]:
+    """The samples on the ECU's time where the file of frames tells it (said on stderr
+    either way), and the time axis's label."""
+    if not clock.frames:  # a run's trace, whose t is the run's own time already
+        return axes, "time (s)"
+    why = clock.missing(list(axes))
+    if why is not None:
+        stderr.print(f"time: as received ({why})", highlight=False, soft_wrap=True)
+        return axes, "time (s)"
+    stderr.print("time: the ECU's (Feedback periods x T_s of Identity)")
+    return clock.retime(axes), "ECU time (s)"

@@ -1,11 +1,17 @@
-"""Figures in the manner of the paper's: baseline and improved side by side, same axes."""
+"""Every figure of the CLI (matplotlib's Agg backend), written atomically by ``save_figure``.
+
+Signals over time (``drive plot``, a run's ``run.png``), the paper's comparisons of controllers
+side by side on the same axes (``drive bench control --plot``), the matrix and the latency
+histogram of ``drive bench``, and the heat maps of ``drive sweep --plot``.
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib
 import numpy as np
@@ -13,14 +19,13 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.artist import Artist
+from matplotlib.colors import BoundaryNorm, Colormap, ListedColormap, LogNorm, Normalize
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 
 from cli.common import atomic_path
 from drive.host import Trace
-from sim_backend.experiments import Cell, Scenario
-
-if TYPE_CHECKING:
-    from cli.plot_csv import Panel
+from sim_backend.experiments import Cell, Grid, MetricKind, PointResult, Scenario, Sweep
 
 
 def save_figure(fig: Any, path: Path, dpi: int = 110) -> None:
@@ -30,6 +35,163 @@ def save_figure(fig: Any, path: Path, dpi: int = 110) -> None:
             fig.savefig(tmp, dpi=dpi)
     finally:
         plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# Signals over time
+
+
+@dataclass(frozen=True, slots=True)
+class Panel:
+    """One axes of the figure: a title, a unit, the signals drawn on it and the quantity
+    its axis is labelled with."""
+
+    title: str
+    unit: str
+    signals: tuple[str, ...]
+    quantity: str = ""
+
+
+PANELS: tuple[Panel, ...] = (
+    Panel("speed", "r/min", ("speed_rpm", "speed_ref_rpm"), "speed"),
+    Panel("load torque", "N m", ("torque_load", "tau_load_hat"), "torque"),
+    Panel("rotor-frame currents", "A", ("i_d", "i_q", "i_q_ref"), "current"),
+    Panel("phase currents", "A", ("i_a", "i_b"), "current"),
+    Panel("rotor-frame voltages", "V", ("u_d", "u_q"), "voltage"),
+    Panel("stationary-frame voltages", "V", ("u_alpha", "u_beta"), "voltage"),
+    Panel("DC link", "V", ("u_dc",), "voltage"),
+    Panel("current disturbance observer", "A/s", ("g_d_hat", "g_q_hat"), "disturbance"),
+    Panel("ADRC total disturbance", "rad/s²", ("f_hat",), "disturbance"),
+    Panel("ADRC observer bandwidth", "rad/s", ("w_c0",), "bandwidth"),
+)
+"""Everything ``drive plot`` knows how to draw, top to bottom."""
+
+LABELS: dict[str, str] = {
+    "speed_rpm": "speed (measured)",
+    "true_speed_rpm": "speed (true, plant)",
+    "speed_ref_rpm": "speed reference",
+    "torque_load": "load torque (dynamometer)",
+    "tau_load_hat": "load torque (observer estimate)",
+    "i_q_ref": "i_q reference",
+    "g_d_hat": "d-axis estimate",
+    "g_q_hat": "q-axis estimate",
+    "f_hat": "f estimate",
+    "w_c0": "observer bandwidth",
+}
+"""Legend labels where the signal's name is not one already."""
+
+
+def is_reference(name: str) -> bool:
+    """A reference is drawn dashed, under what follows it."""
+    return name.endswith("_ref") or "_ref_" in name
+
+
+@dataclass(frozen=True, slots=True)
+class Series:
+    """One signal's samples: time from the first row of the file, s, and values."""
+
+    t: list[float]
+    values: list[float]
+
+
+Axes = dict[int | None, dict[str, Series]]
+"""Per node (None: a file without a node column, a run's trace), the samples per signal."""
+
+
+def panels_of(signals: tuple[str, ...]) -> list[Panel]:
+    """The panels that show ``signals``, in ``PANELS`` order; a signal of no panel gets one
+    of its own, below (unit unknown)."""
+    known = {name for p in PANELS for name in p.signals}
+    panels = [
+        Panel(p.title, p.unit, tuple(n for n in p.signals if n in signals), p.quantity)
+        for p in PANELS
+        if any(n in signals for n in p.signals)
+    ]
+    return panels + [Panel(name, "", (name,)) for name in signals if name not in known]
+
+
+def plot_axes(
+    axes_series: Axes,
+    title: str,
+    path: Path,
+    panels: list[Panel] | None = None,
+    time_label: str = "time (s)",
+) -> list[Panel]:
+    """Draw the panels of ``axes_figure`` into an image; return them."""
+    fig, panels = axes_figure(axes_series, title, panels, time_label)
+    save_figure(fig, path)
+    return panels
+
+
+def axes_figure(
+    axes_series: Axes,
+    title: str,
+    panels: list[Panel] | None = None,
+    time_label: str = "time (s)",
+) -> tuple[Figure, list[Panel]]:
+    """The figure of the panels (by default every panel with data on some axis), one column
+    per node, each titled with its node when the file names nodes; and the panels.
+
+    References are dashed and drawn under the measured traces; each axis is labelled with
+    its quantity and unit; one time axis for every column, spanning the samples drawn; the
+    columns of a row share their value axis, so that axes compare at a glance.
+    """
+    if panels is None:
+        panels = [p for p in PANELS if any(s in a for a in axes_series.values() for s in p.signals)]
+    nodes = sorted(axes_series, key=lambda n: -1 if n is None else n)
+    width = 10.0 if len(nodes) == 1 else 6.0 * len(nodes)
+    fig, grid = plt.subplots(
+        len(panels),
+        len(nodes),
+        figsize=(width, 2.4 * len(panels) + 0.8),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+    )
+    every = [s for a in axes_series.values() for s in a.values()]
+    t_lo = min(s.t[0] for s in every)
+    t_hi = max(s.t[-1] for s in every)
+    for column, node in enumerate(nodes):
+        _draw_column(grid[:, column], panels, axes_series[node], node)
+        grid[-1, column].set_xlabel(time_label, fontsize=9)
+        if t_hi > t_lo:
+            grid[-1, column].set_xlim(t_lo, t_hi)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    return fig, panels
+
+
+def _draw_column(
+    column: Any, panels: list[Panel], series: dict[str, Series], node: int | None
+) -> None:
+    """One node's panels, top to bottom."""
+    for ax, panel in zip(column, panels, strict=True):
+        for k, name in enumerate(panel.signals):
+            if name in series:
+                s = series[name]
+                reference = is_reference(name)
+                ax.plot(
+                    s.t,
+                    s.values,
+                    color="0.35" if reference else f"C{k}",
+                    ls="--" if reference else "-",
+                    lw=1.2 if reference else 0.9,
+                    zorder=1 if reference else 2,
+                    drawstyle="steps-post",  # a sample holds until the next (sparse frames)
+                    label=LABELS.get(name, name),
+                )
+        quantity = panel.quantity or panel.title
+        ax.set_ylabel(f"{quantity} ({panel.unit})" if panel.unit else quantity, fontsize=9)
+        where = "" if node is None else f"node {node}: "
+        ax.set_title(where + panel.title, fontsize=10, loc="left")
+        ax.grid(True, alpha=0.3)
+        ax.tick_params(labelsize=9)
+        if ax.lines:
+            ax.legend(loc="upper right", fontsize=8)
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper's figures
 
 
 @dataclass(frozen=True)
@@ -143,8 +305,6 @@ def _draw(
 ) -> None:
     """One signal: a reference dashed and grey under the measured traces, or ``over`` them (a
     mean through noise, hidden under it otherwise); ``note`` after a reference's label."""
-    from cli.plot_csv import LABELS, is_reference
-
     reference = is_reference(name)
     ax.plot(
         t,
@@ -187,14 +347,9 @@ def comparison_figure(
     last row zoomed around the new reference, the ``scenario``'s step; the true shaft speed
     drawn there too when the trace has it).
     """
-    from cli.plot_csv import is_reference
-
     names = list(traces)
     metrics = metrics or {}
-    # The load torque is known only where it was recorded (a simulated plant).
-    rows = tuple(
-        r for r in spec.rows if any(np.isfinite(_series(tr, r[0])).any() for tr in traces.values())
-    )
+    rows = _recorded(traces, spec.rows)
     zoom = spec.zoom_step and scenario is not None
     n_rows = len(rows) + zoom
     fig, axes = plt.subplots(
@@ -209,11 +364,7 @@ def comparison_figure(
         m = tr.t >= spec.t_from
         for row, signals in enumerate(rows):
             ax = axes[row][col]
-            for k, s in enumerate(signals):
-                values = _series(tr, s)[m]
-                if spec.ripple and is_reference(s):
-                    values = np.full_like(values, float(np.mean(values)))
-                _draw(ax, tr.t[m], values, s, k, " (mean)" if spec.ripple else "", spec.ripple)
+            _signals(ax, tr, m, signals, spec)
             if col == 0:
                 ax.set_ylabel(AXES.get(signals[0], signals[0]), fontsize=9)
             ax.set_xlim(float(tr.t[m][0]), float(tr.t[m][-1]))
@@ -229,20 +380,44 @@ def comparison_figure(
         if zoom:
             assert scenario is not None
             _zoom_step(axes[-1][col], tr, scenario, metrics.get(name, {}), col == 0)
+    _finish(fig, axes, spec.title if setting is None else f"{spec.title}\n{setting.caption()}")
+    return fig
+
+
+def _recorded(
+    traces: dict[str, Trace], rows: tuple[tuple[str, ...], ...]
+) -> tuple[tuple[str, ...], ...]:
+    """The rows whose first signal some trace has: the load torque is known only where it
+    was recorded (a simulated plant)."""
+    return tuple(
+        r for r in rows if any(np.isfinite(_series(tr, r[0])).any() for tr in traces.values())
+    )
+
+
+def _signals(
+    ax: Any, tr: Trace, m: np.ndarray, signals: tuple[str, ...], spec: PaperFigure
+) -> None:
+    """One row's signals of one controller, over the samples ``m``."""
+    for k, s in enumerate(signals):
+        values = _series(tr, s)[m]
+        if spec.ripple and is_reference(s):
+            values = np.full_like(values, float(np.mean(values)))
+        _draw(ax, tr.t[m], values, s, k, " (mean)" if spec.ripple else "", spec.ripple)
+
+
+def _finish(fig: Figure, axes: np.ndarray, title: str) -> None:
+    """Grid, ticks and time label on every panel, the legends, the title."""
     for ax in axes.flat:
         ax.grid(True, alpha=0.3)
         ax.tick_params(labelsize=9)
         ax.set_xlabel("time (s)", fontsize=9)
     # Legends in the first column only, in its lower right corner: below a settled trace,
     # clear of the figures of merit in the upper left.
-    for row in range(n_rows):
-        ax = axes[row][0]
+    for ax in axes[:, 0]:
         if len(ax.lines) > 1:
             ax.legend(loc="lower right", fontsize=8)
-    title = spec.title if setting is None else f"{spec.title}\n{setting.caption()}"
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    return fig
 
 
 def _zoom_step(ax: Any, tr: Trace, sc: Scenario, mt: dict[str, float | bool], first: bool) -> None:
@@ -307,8 +482,6 @@ def run_figure(
     The load torque panel shows the load on the shaft where the trace has it (a simulated
     plant) and ``load_estimate``, the host's (``MotorParams.load_torque`` of its f_hat).
     """
-    from cli.plot_csv import Series, axes_figure
-
     t = trace.t.tolist()
     series = {name: Series(t, column.tolist()) for name, column in trace.signals.items()}
     if np.isfinite(trace.tau_load).any():
@@ -329,6 +502,10 @@ def plot_run(
     """``run_figure`` into an image."""
     fig, _ = run_figure(trace, title, setting, load_estimate)
     save_figure(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# The benchmarks
 
 
 def plot_latency_histogram(
@@ -371,38 +548,9 @@ def plot_matrix(cells: list[Cell], path: Path) -> None:
     presets = list(dict.fromkeys(c.preset for c in cells))
     rates = list(dict.fromkeys(c.rate_hz for c in cells))
     fig, axes = plt.subplots(1, len(motors), figsize=(4.2 * len(motors), 3.6), squeeze=False)
-    width = 0.8 / len(presets)
     for ax, motor in zip(axes[0], motors, strict=True):
         by = {(c.rate_hz, c.preset): c for c in cells if c.motor == motor}
-        for j, preset in enumerate(presets):
-            for i, rate in enumerate(rates):
-                c = by.get((rate, preset))
-                x = i + (j - (len(presets) - 1) / 2) * width
-                if c is None or c.refused is not None:
-                    # At the foot of the axes: a log scale has no 0 to put it at.
-                    ax.text(
-                        x,
-                        0.02,
-                        "r",
-                        ha="center",
-                        va="bottom",
-                        fontsize=7,
-                        color="0.4",
-                        transform=ax.get_xaxis_transform(),
-                    )
-                    continue
-                ax.bar(x, c.dip_true_rpm, width, color=f"C{j}", label=preset if i == 0 else None)
-                if not c.stable:
-                    ax.plot(x, c.dip_true_rpm, "kx", markersize=8)
-        ax.set_xticks(range(len(rates)), [f"{r / 1000:g} kHz" for r in rates])
-        ax.set_title(motor, fontsize=9)
-        ax.set_ylabel("load dip, true speed (r/min)")
-        ax.set_yscale("log")
-        dips = [c.dip_true_rpm for c in by.values() if c.refused is None and c.dip_true_rpm > 0]
-        if dips:
-            # Bars start at 0, which a log scale cannot show: start the axis below the least.
-            ax.set_ylim(bottom=0.5 * min(dips))
-        ax.grid(True, axis="y", alpha=0.3)
+        _matrix_panel(ax, motor, by, presets, rates)
     handles: dict[str, Artist] = {}
     for ax in axes[0]:
         for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
@@ -411,3 +559,218 @@ def plot_matrix(cells: list[Cell], path: Path) -> None:
     fig.suptitle("matrix: r = refused by the rules, x = not stable or faulted", fontsize=9)
     fig.tight_layout()
     save_figure(fig, path, dpi=100)
+
+
+def _matrix_panel(
+    ax: Any,
+    motor: str,
+    by: dict[tuple[float, str], Cell],
+    presets: list[str],
+    rates: list[float],
+) -> None:
+    """One motor's cells (``by`` rate and preset): a group of bars per rate, on a log axis."""
+    width = 0.8 / len(presets)
+    for j, preset in enumerate(presets):
+        for i, rate in enumerate(rates):
+            x = i + (j - (len(presets) - 1) / 2) * width
+            _matrix_bar(ax, x, width, by.get((rate, preset)), j, preset if i == 0 else None)
+    ax.set_xticks(range(len(rates)), [f"{r / 1000:g} kHz" for r in rates])
+    ax.set_title(motor, fontsize=9)
+    ax.set_ylabel("load dip, true speed (r/min)")
+    ax.set_yscale("log")
+    dips = [c.dip_true_rpm for c in by.values() if c.refused is None and c.dip_true_rpm > 0]
+    if dips:
+        # Bars start at 0, which a log scale cannot show: start the axis below the least.
+        ax.set_ylim(bottom=0.5 * min(dips))
+    ax.grid(True, axis="y", alpha=0.3)
+
+
+def _matrix_bar(ax: Any, x: float, width: float, c: Cell | None, j: int, label: str | None) -> None:
+    """One cell at ``x``: its dip in the ``j``-th preset's colour, crossed if it was not
+    stable; an r at the foot if it was refused (or not run)."""
+    if c is None or c.refused is not None:
+        # At the foot of the axes: a log scale has no 0 to put it at.
+        ax.text(
+            x,
+            0.02,
+            "r",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+            color="0.4",
+            transform=ax.get_xaxis_transform(),
+        )
+        return
+    ax.bar(x, c.dip_true_rpm, width, color=f"C{j}", label=label)
+    if not c.stable:
+        ax.plot(x, c.dip_true_rpm, "kx", markersize=8)
+
+
+# ---------------------------------------------------------------------------------------------
+# The sweep's heat maps
+
+
+MAP_METRICS: dict[MetricKind, tuple[str, ...]] = {
+    MetricKind.RIPPLE: ("iq_pp_a", "iq_rms_ripple_a"),
+    MetricKind.LOAD_STEP: ("dip_rpm",),
+    MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s"),
+}
+"""The heat maps drawn per scenario kind, besides the stability map."""
+
+MAP_LABELS = {
+    "iq_pp_a": "peak-to-peak i_q (A)",
+    "iq_rms_ripple_a": "rms i_q ripple (A)",
+    "dip_rpm": "speed dip under load (r/min)",
+    "overshoot_rpm": "overshoot (r/min)",
+    "settling_s": "settling time (s)",
+}
+
+
+def _axis_label(name: str) -> str:
+    return f"{name} ratio (plant / model)"
+
+
+def _slices(grid: Grid) -> list[dict[str, float]]:
+    # The first two parameters are the map's axes; any further ones make one figure per value.
+    rest = grid.axes[2:]
+    if not rest:
+        return [{}]
+    return Grid(rest).points()
+
+
+def _cells(
+    results: Sequence[PointResult],
+    grid: Grid,
+    controller: str,
+    metric: str,
+    fixed: dict[str, float],
+) -> np.ndarray:
+    x = grid.axes[0]
+    y = grid.axes[1] if len(grid.axes) > 1 else None
+    z = np.full((len(y.values) if y else 1, len(x.values)), np.nan)
+    for r in results:
+        if r.controller != controller or any(r.params[k] != v for k, v in fixed.items()):
+            continue
+        i = y.values.index(r.params[y.name]) if y else 0
+        j = x.values.index(r.params[x.name])
+        value = r.metrics[metric]
+        if metric == "stable":
+            # 0: did not complete (a fault), 1: unstable, 2: stable.
+            value = 0.0 if not r.metrics["completed"] else (2.0 if value else 1.0)
+        z[i, j] = float(value)
+    return z
+
+
+def _decorate(ax: Any, grid: Grid) -> None:
+    x = grid.axes[0]
+    ax.set_xticks(range(len(x.values)), [f"{v:g}" for v in x.values])
+    ax.set_xlabel(_axis_label(x.name))
+    ny = 1
+    if len(grid.axes) > 1:
+        y = grid.axes[1]
+        ny = len(y.values)
+        ax.set_yticks(range(ny), [f"{v:g}" for v in y.values])
+        ax.set_ylabel(_axis_label(y.name))
+    else:
+        ax.set_yticks([])
+    # thin white lines between cells, so that a map of one colour still shows its grid
+    ax.set_xticks(np.arange(len(x.values) + 1) - 0.5, minor=True)
+    ax.set_yticks(np.arange(ny + 1) - 0.5, minor=True)
+    ax.grid(which="minor", color="white", linewidth=0.6)
+    ax.tick_params(which="minor", length=0)
+    if len(x.values) > 10:
+        ax.tick_params(axis="x", labelrotation=90)
+
+
+def _annotate(ax: Any, z: np.ndarray, norm: Normalize) -> None:
+    if z.size > 300:
+        return
+    size = 7 if z.shape[1] <= 8 else 5
+    for (i, j), v in np.ndenumerate(z):
+        if not math.isfinite(v):
+            ax.text(j, i, "fault", ha="center", va="center", fontsize=size, color="black")
+            continue
+        # light text on the dark end of viridis, dark text on the light end
+        color = "white" if float(norm(v)) < 0.55 else "black"
+        ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=size, color=color)
+
+
+def plot_sweep(results: Sequence[PointResult], sweep: Sweep, out_dir: Path) -> list[Path]:
+    """Heat maps of the sweep, one panel per controller side by side with one colour scale.
+
+    Returns the files written: per slice of any third parameter, one map per metric of the
+    scenario's kind (``MAP_METRICS``) and one stability map.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sc, grid = sweep.scenario, sweep.grid
+    written = []
+    for fixed in _slices(grid):
+        suffix = "".join(f"_{k}{v:g}" for k, v in fixed.items())
+        where = ", ".join(f"{k} = {v:g}" for k, v in fixed.items())
+        for metric in (*MAP_METRICS[sc.kind], "stable"):
+            zs = [_cells(results, grid, c, metric, fixed) for c in sweep.controllers]
+            fig = _map_figure(zs, sweep, metric, where)
+            path = out_dir / f"sweep_{sc.name}_{metric}{suffix}.png"
+            save_figure(fig, path)
+            written.append(path)
+    return written
+
+
+def _map_figure(zs: list[np.ndarray], sweep: Sweep, metric: str, where: str) -> Figure:
+    """The map of one metric (``zs``, per controller) over a slice of the grid (``where``
+    names it; empty for a grid of two parameters or fewer)."""
+    grid, ctrls = sweep.grid, sweep.controllers
+    nx = len(grid.axes[0].values)
+    ny = len(grid.axes[1].values) if len(grid.axes) > 1 else 1
+    fig, axes = plt.subplots(
+        1,
+        len(ctrls),
+        figsize=(1.2 + max(4.4, 0.42 * nx + 1.2) * len(ctrls), max(3.8, 0.3 * ny + 2.2)),
+        squeeze=False,
+        sharey=True,
+        layout="constrained",
+    )
+    cmap, norm, title = _map_scale(metric, zs)
+    image = None
+    for ax, c, z in zip(axes[0], ctrls, zs, strict=True):
+        image = ax.imshow(
+            np.ma.masked_invalid(z), origin="lower", aspect="auto", cmap=cmap, norm=norm
+        )
+        _decorate(ax, grid)
+        ax.set_title(c)
+        if metric != "stable":
+            _annotate(ax, z, norm)
+    if metric == "stable":
+        fig.legend(
+            handles=[
+                Patch(color="#2ca02c", label="stable"),
+                Patch(color="#d62728", label="unstable"),
+                Patch(color="#555555", label="fault"),
+            ],
+            loc="outside lower center",
+            ncol=3,
+            fontsize=8,
+        )
+    elif image is not None:
+        fig.colorbar(image, ax=axes[0].tolist(), shrink=0.9, label=title)
+    fig.suptitle(f"{sweep.scenario.name}: {title}" + (f" ({where})" if where else ""))
+    return fig
+
+
+def _map_scale(metric: str, zs: list[np.ndarray]) -> tuple[Colormap, Normalize, str]:
+    """The colours of a map, their scale over the values of every panel, and its label."""
+    if metric == "stable":
+        cmap: Colormap = ListedColormap(["#555555", "#d62728", "#2ca02c"])
+        return cmap, BoundaryNorm([-0.5, 0.5, 1.5, 2.5], cmap.N), "stability"
+    finite = np.concatenate([z[np.isfinite(z)] for z in zs])
+    lo = float(finite.min()) if finite.size else 0.0
+    hi = float(finite.max()) if finite.size else 1.0
+    # Ripple spans decades across a map (a limit cycle against a clean loop):
+    # a log scale keeps both ends readable.
+    log = lo > 0 and hi / lo >= 10
+    norm = LogNorm(lo, hi) if log else Normalize(lo, hi if hi > lo else lo + 1)
+    return (
+        plt.get_cmap("viridis").with_extremes(bad="#bbbbbb"),
+        norm,
+        MAP_LABELS.get(metric, metric),
+    )

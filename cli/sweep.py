@@ -10,20 +10,12 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-import numpy as np
 import typer
-from matplotlib.colors import BoundaryNorm, Colormap, ListedColormap, LogNorm, Normalize
-from matplotlib.patches import Patch
 from rich.console import Console
 from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
@@ -46,7 +38,7 @@ from cli.common import (
     stderr,
     table_cell,
 )
-from cli.plots import save_figure
+from cli.plots import plot_sweep
 from drive.control import preset
 from drive.files import MotorFile, Range
 from sim_backend.experiments import (
@@ -75,21 +67,6 @@ WORKERS = Range(1, 256, integer=True)
 
 BOTH = ("baseline", "improved")
 """What ``--controller both`` stands for."""
-
-MAP_METRICS: dict[MetricKind, tuple[str, ...]] = {
-    MetricKind.RIPPLE: ("iq_pp_a", "iq_rms_ripple_a"),
-    MetricKind.LOAD_STEP: ("dip_rpm",),
-    MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s"),
-}
-"""The heat maps drawn per scenario kind, besides the stability map."""
-
-LABELS = {
-    "iq_pp_a": "peak-to-peak i_q (A)",
-    "iq_rms_ripple_a": "rms i_q ripple (A)",
-    "dip_rpm": "speed dip under load (r/min)",
-    "overshoot_rpm": "overshoot (r/min)",
-    "settling_s": "settling time (s)",
-}
 
 HEADLINE: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.RIPPLE: ("iq_pp_a", "iq_rms_ripple_a", "speed_error_rpm"),
@@ -162,146 +139,6 @@ def write_table(results: Sequence[PointResult], path: Path, fmt: str) -> None:
     # repr of a float round-trips exactly; the table is the sweep's record, not a summary.
     w.writerows({k: repr(v) if isinstance(v, float) else v for k, v in row.items()} for row in rows)
     atomic_write_text(path, f.getvalue())
-
-
-# ---------------------------------------------------------------------------------------------
-# Heat maps
-
-
-def _axis_label(name: str) -> str:
-    return f"{name} ratio (plant / model)"
-
-
-def _slices(grid: Grid) -> list[dict[str, float]]:
-    # The first two parameters are the map's axes; any further ones make one figure per value.
-    rest = grid.axes[2:]
-    if not rest:
-        return [{}]
-    return Grid(rest).points()
-
-
-def _cells(
-    results: Sequence[PointResult],
-    grid: Grid,
-    controller: str,
-    metric: str,
-    fixed: dict[str, float],
-) -> np.ndarray:
-    x = grid.axes[0]
-    y = grid.axes[1] if len(grid.axes) > 1 else None
-    z = np.full((len(y.values) if y else 1, len(x.values)), np.nan)
-    for r in results:
-        if r.controller != controller or any(r.params[k] != v for k, v in fixed.items()):
-            continue
-        i = y.values.index(r.params[y.name]) if y else 0
-        j = x.values.index(r.params[x.name])
-        value = r.metrics[metric]
-        if metric == "stable":
-            # 0: did not complete (a fault), 1: unstable, 2: stable.
-            value = 0.0 if not r.metrics["completed"] else (2.0 if value else 1.0)
-        z[i, j] = float(value)
-    return z
-
-
-def _decorate(ax: Any, grid: Grid) -> None:
-    x = grid.axes[0]
-    ax.set_xticks(range(len(x.values)), [f"{v:g}" for v in x.values])
-    ax.set_xlabel(_axis_label(x.name))
-    ny = 1
-    if len(grid.axes) > 1:
-        y = grid.axes[1]
-        ny = len(y.values)
-        ax.set_yticks(range(ny), [f"{v:g}" for v in y.values])
-        ax.set_ylabel(_axis_label(y.name))
-    else:
-        ax.set_yticks([])
-    # thin white lines between cells, so that a map of one colour still shows its grid
-    ax.set_xticks(np.arange(len(x.values) + 1) - 0.5, minor=True)
-    ax.set_yticks(np.arange(ny + 1) - 0.5, minor=True)
-    ax.grid(which="minor", color="white", linewidth=0.6)
-    ax.tick_params(which="minor", length=0)
-    if len(x.values) > 10:
-        ax.tick_params(axis="x", labelrotation=90)
-
-
-def _annotate(ax: Any, z: np.ndarray, norm: Normalize) -> None:
-    if z.size > 300:
-        return
-    size = 7 if z.shape[1] <= 8 else 5
-    for (i, j), v in np.ndenumerate(z):
-        if not math.isfinite(v):
-            ax.text(j, i, "fault", ha="center", va="center", fontsize=size, color="black")
-            continue
-        # light text on the dark end of viridis, dark text on the light end
-        color = "white" if float(norm(v)) < 0.55 else "black"
-        ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=size, color=color)
-
-
-def plot_sweep(results: Sequence[PointResult], sweep: Sweep, out_dir: Path) -> list[Path]:
-    """Heat maps of the sweep, one panel per controller side by side with one colour scale.
-
-    Returns the files written: per slice of any third parameter, one map per metric of the
-    scenario's kind (``MAP_METRICS``) and one stability map.
-    """
-    out_dir.mkdir(parents=True, exist_ok=True)
-    sc, grid, ctrls = sweep.scenario, sweep.grid, sweep.controllers
-    written = []
-    for fixed in _slices(grid):
-        suffix = "".join(f"_{k}{v:g}" for k, v in fixed.items())
-        where = ", ".join(f"{k} = {v:g}" for k, v in fixed.items())
-        for metric in (*MAP_METRICS[sc.kind], "stable"):
-            zs = [_cells(results, grid, c, metric, fixed) for c in ctrls]
-            nx = len(grid.axes[0].values)
-            ny = len(grid.axes[1].values) if len(grid.axes) > 1 else 1
-            fig, axes = plt.subplots(
-                1,
-                len(ctrls),
-                figsize=(1.2 + max(4.4, 0.42 * nx + 1.2) * len(ctrls), max(3.8, 0.3 * ny + 2.2)),
-                squeeze=False,
-                sharey=True,
-                layout="constrained",
-            )
-            if metric == "stable":
-                cmap: Colormap = ListedColormap(["#555555", "#d62728", "#2ca02c"])
-                norm: Normalize = BoundaryNorm([-0.5, 0.5, 1.5, 2.5], cmap.N)
-                title = "stability"
-            else:
-                finite = np.concatenate([z[np.isfinite(z)] for z in zs])
-                lo = float(finite.min()) if finite.size else 0.0
-                hi = float(finite.max()) if finite.size else 1.0
-                # Ripple spans decades across a map (a limit cycle against a clean loop):
-                # a log scale keeps both ends readable.
-                log = lo > 0 and hi / lo >= 10
-                norm = LogNorm(lo, hi) if log else Normalize(lo, hi if hi > lo else lo + 1)
-                cmap = plt.get_cmap("viridis").with_extremes(bad="#bbbbbb")
-                title = LABELS.get(metric, metric)
-            image = None
-            for ax, c, z in zip(axes[0], ctrls, zs, strict=True):
-                image = ax.imshow(
-                    np.ma.masked_invalid(z), origin="lower", aspect="auto", cmap=cmap, norm=norm
-                )
-                _decorate(ax, grid)
-                ax.set_title(c)
-                if metric != "stable":
-                    _annotate(ax, z, norm)
-            if metric == "stable":
-                fig.legend(
-                    handles=[
-                        Patch(color="#2ca02c", label="stable"),
-                        Patch(color="#d62728", label="unstable"),
-                        Patch(color="#555555", label="fault"),
-                    ],
-                    loc="outside lower center",
-                    ncol=3,
-                    fontsize=8,
-                )
-            elif image is not None:
-                fig.colorbar(image, ax=axes[0].tolist(), shrink=0.9, label=title)
-            fig.suptitle(f"{sc.name}: {title}" + (f" ({where})" if where else ""))
-            path = out_dir / f"sweep_{sc.name}_{metric}{suffix}.png"
-            save_figure(fig, path)
-            written.append(path)
-    return written
 
 
 # ---------------------------------------------------------------------------------------------

@@ -339,3 +339,16 @@ def test_the_circle_finder_finds_one() -> None:
     graph = {"a": {"b"}, "b": {"c"}, "c": {"b", "d"}, "d": set()}
     assert a_cycle(graph) == ["b", "c", "b"]
     assert a_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
+
+
+def test_plotting_is_one_module() -> None:
+    """Every figure is drawn in ``cli.plots``; the commands give it data."""
+    offenders = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for package in ("drive", "can_protocol", "sim_backend", "cli")
+        for path in modules(package)
+        if path != ROOT / "cli" / "plots.py"
+        for name in imports_of(path)
+        if top(name) == "matplotlib"
+    ]
+    assert not offenders, offenders

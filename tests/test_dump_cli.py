@@ -32,7 +32,8 @@ from can_protocol import (
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
 from cli.dump import LiveView, capture, ecu_counts_line
 from cli.main import app
-from cli.plot_csv import PANELS, EcuClock, plot_dump, read_dump_csv
+from cli.plot_csv import EcuClock, read_dump_csv
+from cli.plots import PANELS, plot_axes
 from drive.runtime.bus import open_bus, unique_virtual_channel
 
 runner = CliRunner()
@@ -189,7 +190,7 @@ def test_plot_reads_the_dump_format(tmp_path: Path) -> None:
     assert "tau_load_hat" not in series  # not asked for
     assert read_dump_csv(path, wanted, nodes=[2]) == {}
     assert len(read_dump_csv(path, wanted, nodes=[1])[1]["i_a"].values) == 200
-    drawn = plot_dump({"i_a": series["i_a"]}, "t", tmp_path / "fb.png")
+    drawn = plot_axes({None: {"i_a": series["i_a"]}}, "t", tmp_path / "fb.png")
     assert [p.title for p in drawn] == ["phase currents"]
 
 
