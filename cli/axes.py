@@ -41,6 +41,18 @@ class AxisSpec:
     inject: list[str] | None
 
 
+@dataclass(frozen=True)
+class _CommandLine:
+    """What the options give an axis that does not say it itself."""
+
+    motor: Path | None
+    controller: str
+    scenario: str | None
+    speed_rpm: float | None
+    seed: int
+    inject: list[str] | None
+
+
 def axes_or_fail(
     axis: list[str] | None,
     axes_file: Path | None,
@@ -56,16 +68,14 @@ def axes_or_fail(
     line: a bad node id, a node given twice, a bad axes file."""
     if axis and axes_file is not None:
         fail("give either --axis or --axes, not both")
+    given = _CommandLine(motor, controller, scenario, speed_rpm, seed, inject)
     if axes_file is not None:
         try:
-            specs = _from_file(axes_file, motor, controller, scenario, speed_rpm, seed, inject)
+            specs = _from_file(axes_file, given)
         except InputFileError as exc:
             fail(str(exc))
     else:
-        specs = [
-            _from_option(text, i, motor, controller, scenario, speed_rpm, seed, inject)
-            for i, text in enumerate(axis or [])
-        ]
+        specs = [_from_option(text, i, given) for i, text in enumerate(axis or [])]
     nodes = [s.node for s in specs]
     for n in nodes:
         if nodes.count(n) > 1:
@@ -73,16 +83,7 @@ def axes_or_fail(
     return specs
 
 
-def _from_option(
-    text: str,
-    position: int,
-    motor: Path | None,
-    controller: str,
-    scenario: str | None,
-    speed_rpm: float | None,
-    seed: int,
-    inject: list[str] | None,
-) -> AxisSpec:
+def _from_option(text: str, position: int, given: _CommandLine) -> AxisSpec:
     node_text, sep, motor_text = text.partition(":")
     try:
         node = int(NODE.check(int(node_text), f"--axis {text}: node id"))
@@ -92,19 +93,19 @@ def _from_option(
         fail(f"--axis {text!r}: expected NODE[:MOTOR.toml], NODE a node id in {NODE}")
     if sep and not motor_text:
         fail(f"--axis {text!r}: no motor file after ':'")
-    path = Path(motor_text) if motor_text else motor
-    return AxisSpec(node, path, controller, scenario, speed_rpm, seed + position, inject)
+    path = Path(motor_text) if motor_text else given.motor
+    return AxisSpec(
+        node,
+        path,
+        given.controller,
+        given.scenario,
+        given.speed_rpm,
+        given.seed + position,
+        given.inject,
+    )
 
 
-def _from_file(
-    path: Path,
-    motor: Path | None,
-    controller: str,
-    scenario: str | None,
-    speed_rpm: float | None,
-    seed: int,
-    inject: list[str] | None,
-) -> list[AxisSpec]:
+def _from_file(path: Path, given: _CommandLine) -> list[AxisSpec]:
     data = read_toml(path)
     check_keys(data, "", ("axes",))
     axes = table(data, "axes", required=True)
@@ -114,38 +115,46 @@ def _from_file(
     specs = []
     for position, (key, value) in enumerate(axes.items()):
         where = f"{path}: [axes.{key}]"
-        try:
-            node = int(NODE.check(int(key), f"{where} node id"))
-        except ValueError as exc:
-            if isinstance(exc, InputFileError):
-                raise
-            raise InputFileError(f"{where}: a node id in {NODE}, got {key!r}") from None
+        node = _node(key, where)
         if not isinstance(value, dict):
             raise InputFileError(f"{where}: not a table")
         check_keys(value, where, AXIS_KEYS)
-        if "scenario" in value and "speed_rpm" in value:
-            raise InputFileError(f"{where}: give either scenario or speed_rpm, not both")
-        own = "scenario" in value or "speed_rpm" in value
-        specs.append(
-            AxisSpec(
-                node=node,
-                motor=path.parent / _text(value, where, "motor") if "motor" in value else motor,
-                controller=_text(value, where, "controller")
-                if "controller" in value
-                else controller,
-                scenario=_text(value, where, "scenario")
-                if "scenario" in value
-                else (None if own else scenario),
-                speed_rpm=SPEED_RPM.check(value["speed_rpm"], f"{where} speed_rpm")
-                if "speed_rpm" in value
-                else (None if own else speed_rpm),
-                seed=int(SEED.check(value["seed"], f"{where} seed"))
-                if "seed" in value
-                else seed + position,
-                inject=_texts(value, where, "inject") if "inject" in value else inject,
-            )
-        )
+        specs.append(_from_table(value, where, node, path.parent, given, position))
     return specs
+
+
+def _node(key: str, where: str) -> int:
+    """The node id of an ``[axes.N]`` table."""
+    try:
+        return int(NODE.check(int(key), f"{where} node id"))
+    except ValueError as exc:
+        if isinstance(exc, InputFileError):
+            raise
+        raise InputFileError(f"{where}: a node id in {NODE}, got {key!r}") from None
+
+
+def _from_table(
+    t: dict[str, Any], where: str, node: int, folder: Path, given: _CommandLine, position: int
+) -> AxisSpec:
+    """The axis of an ``[axes.N]`` table: its keys, else the options (``folder`` is the axes
+    file's, which a motor file is relative to)."""
+    if "scenario" in t and "speed_rpm" in t:
+        raise InputFileError(f"{where}: give either scenario or speed_rpm, not both")
+    # An axis's own scenario or speed stands for what it runs: the options' other one goes.
+    own = "scenario" in t or "speed_rpm" in t
+    return AxisSpec(
+        node=node,
+        motor=folder / _text(t, where, "motor") if "motor" in t else given.motor,
+        controller=_text(t, where, "controller") if "controller" in t else given.controller,
+        scenario=_text(t, where, "scenario")
+        if "scenario" in t
+        else (None if own else given.scenario),
+        speed_rpm=SPEED_RPM.check(t["speed_rpm"], f"{where} speed_rpm")
+        if "speed_rpm" in t
+        else (None if own else given.speed_rpm),
+        seed=int(SEED.check(t["seed"], f"{where} seed")) if "seed" in t else given.seed + position,
+        inject=_texts(t, where, "inject") if "inject" in t else given.inject,
+    )
 
 
 def _text(t: dict[str, Any], where: str, key: str) -> str:

@@ -13,6 +13,8 @@ from cli.common import (
     MAX_RUN_PERIODS,
     SEED,
     JsonOut,
+    MotorOpt,
+    RateOpt,
     check_output_file,
     controller_from_option,
     fail,
@@ -36,6 +38,7 @@ from sim_backend.experiments import (
     RATES_HZ,
     BenchConfig,
     Cell,
+    ExperimentResult,
     Scenario,
     motor_json,
     run_experiments,
@@ -68,8 +71,8 @@ def control(
         list[str] | None,
         typer.Option("--controller", help="Controllers to compare (default: all presets)."),
     ] = None,
-    motor: Annotated[Path | None, typer.Option("--motor", help="Motor file (TOML).")] = None,
-    rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 10_000.0,
+    motor: MotorOpt = None,
+    rate: RateOpt = 10_000.0,
     seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed.")] = 0,
     in_process: Annotated[
         bool,
@@ -101,21 +104,7 @@ def control(
     in_range_or_fail("--seed", seed, SEED)
     mf = motor_from_option(motor)
     bench = BenchConfig(T_s=sample_period(rate), encoder=mf.encoder, seed=seed)
-    total = len(scenarios) * len(controllers)
-    with progress_bar() as progress:
-        task = progress.add_task("bench control", total=total)
-
-        def advance(sc: str, c: str) -> None:
-            progress.update(task, advance=1, description=f"{sc} / {c}", refresh=True)
-
-        result = run_experiments(
-            scenarios.values(),
-            controllers,
-            mf.motor,
-            bench,
-            runner=run_in_process if in_process else bus_runner,
-            progress=advance,
-        )
+    result = _run_paper(scenarios, controllers, mf.motor, bench, in_process)
     if plot is not None:
         where = "in process (no bus)" if in_process else "embedded virtual bus (lockstep)"
         setting = Setting(motor_name(motor), bench.inverter.u_dc, rate, where)
@@ -133,14 +122,43 @@ def control(
         )
         return
     for sc_name, by_ctrl in result.metrics.items():
-        table = Table(title=f"{sc_name}: {scenarios[sc_name].description}")
-        table.add_column("metric")
-        for c in by_ctrl:
-            table.add_column(c, justify="right")
-        for key in next(iter(by_ctrl.values())):
-            table.add_row(key, *(table_cell(by_ctrl[c][key]) for c in by_ctrl))
         typer.echo("")
-        Console(emoji=False).print(table)
+        Console(emoji=False).print(_metrics_table(scenarios[sc_name], by_ctrl))
+
+
+def _run_paper(
+    scenarios: dict[str, Scenario],
+    controllers: dict[str, ControllerConfig],
+    motor: MotorParams,
+    bench: BenchConfig,
+    in_process: bool,
+) -> ExperimentResult:
+    """Every scenario with every controller, in process or over the bus, with a progress bar."""
+    with progress_bar() as progress:
+        task = progress.add_task("bench control", total=len(scenarios) * len(controllers))
+
+        def advance(sc: str, c: str) -> None:
+            progress.update(task, advance=1, description=f"{sc} / {c}", refresh=True)
+
+        return run_experiments(
+            scenarios.values(),
+            controllers,
+            motor,
+            bench,
+            runner=run_in_process if in_process else bus_runner,
+            progress=advance,
+        )
+
+
+def _metrics_table(sc: Scenario, by_ctrl: dict[str, dict[str, float | bool]]) -> Table:
+    """A scenario's metrics (rows) by controller (columns)."""
+    table = Table(title=f"{sc.name}: {sc.description}")
+    table.add_column("metric")
+    for c in by_ctrl:
+        table.add_column(c, justify="right")
+    for key in next(iter(by_ctrl.values())):
+        table.add_row(key, *(table_cell(by_ctrl[c][key]) for c in by_ctrl))
+    return table
 
 
 EXAMPLE_MOTORS = Path(__file__).resolve().parents[1] / "examples" / "motors"
@@ -183,6 +201,11 @@ def run_matrix_command(
             }
         )
         return
+    Console(emoji=False).print(_matrix_table(cells))
+
+
+def _matrix_table(cells: list[Cell]) -> Table:
+    """One row per cell of the matrix."""
     table = Table(title="matrix: load step at 0.1 top speed, true shaft speed")
     for col in ("motor", "rate Hz", "preset", "stable", "error r/min", "dip r/min"):
         table.add_column(col)
@@ -199,7 +222,7 @@ def run_matrix_command(
             table_cell(c.iq_hf_rms_a),
             c.refused or " ".join(c.faults),
         )
-    Console(emoji=False).print(table)
+    return table
 
 
 @app.command("loop")

@@ -380,6 +380,10 @@ IMaxOpt = Annotated[
     typer.Option("--i-max", help="Current-vector limit, A peak (default: the motor file's)."),
 ]
 """``--i-max A``: the radius of the current-vector limit."""
+RateOpt = Annotated[float, typer.Option("--rate", help="Control rate, Hz.")]
+"""``--rate HZ``: the control rate (the command gives the default)."""
+MotorOpt = Annotated[Path | None, typer.Option("--motor", help="Motor file (TOML).")]
+"""``--motor FILE``: the motor file (default: Table 1's motor)."""
 
 
 def tuned_controller_or_fail(
@@ -398,40 +402,50 @@ def tuned_controller_or_fail(
     Everything is checked here, before a bus is opened: a rate that does not resolve the motor or a
     bandwidth the rate does not support is one line and exit 2.
     """
-    cfg = controller_from_option(name)
-    if i_max is not None:
-        in_range_or_fail("--i-max", i_max, LIMITS_RANGES["i_max"])
-        if mf.limits is not None and i_max > mf.limits.i_max:
-            fail(
-                f"--i-max {i_max:g} A exceeds the motor file's [limits] i_max"
-                f" ({mf.limits.i_max:g} A): --i-max may lower the motor's rating, not raise it"
-            )
-        if mf.limits is None and i_max > cfg.limits.i_q_max:
-            fail(
-                f"--i-max {i_max:g} A exceeds the {cfg.limits.i_q_max:g} A of a motor without"
-                " [limits]: --i-max may lower the limit, not raise it (give the motor file a"
-                " [limits] i_max)"
-            )
-        cfg = replace(cfg, limits=CurrentLimits(i_q_max=i_max))
-    elif mf.limits is not None:
-        cfg = replace(cfg, limits=CurrentLimits(i_q_max=mf.limits.i_max))
+    cfg = _limited(controller_from_option(name), mf, i_max)
     if tuning is not None or bandwidth:
-        if cfg.rule is None:
-            rule_based = ", ".join(k for k, v in PRESETS.items() if v.rule is not None)
-            fail(f"--tuning and --bandwidth apply to the rule-based presets ({rule_based})")
-        try:
-            bw = load_tuning(tuning) if tuning is not None else cfg.rule
-        except TuningFileError as exc:
-            fail(f"--tuning: {exc}")
-        try:
-            cfg = replace(cfg, rule=with_overrides(bw, bandwidth or []))
-        except TuningFileError as exc:
-            fail(f"--bandwidth {exc}")
+        cfg = _retuned(cfg, tuning, bandwidth or [])
     try:
         resolve(cfg, mf.motor, mf.encoder, T_s)
     except TuningError as exc:
         fail(str(exc))
     return cfg
+
+
+def _limited(cfg: ControllerConfig, mf: MotorFile, i_max: float | None) -> ControllerConfig:
+    """``cfg`` with the current-vector limit of ``--i-max`` or else of the motor file."""
+    if i_max is None:
+        if mf.limits is None:
+            return cfg
+        return replace(cfg, limits=CurrentLimits(i_q_max=mf.limits.i_max))
+    in_range_or_fail("--i-max", i_max, LIMITS_RANGES["i_max"])
+    if mf.limits is not None and i_max > mf.limits.i_max:
+        fail(
+            f"--i-max {i_max:g} A exceeds the motor file's [limits] i_max"
+            f" ({mf.limits.i_max:g} A): --i-max may lower the motor's rating, not raise it"
+        )
+    if mf.limits is None and i_max > cfg.limits.i_q_max:
+        fail(
+            f"--i-max {i_max:g} A exceeds the {cfg.limits.i_q_max:g} A of a motor without"
+            " [limits]: --i-max may lower the limit, not raise it (give the motor file a"
+            " [limits] i_max)"
+        )
+    return replace(cfg, limits=CurrentLimits(i_q_max=i_max))
+
+
+def _retuned(cfg: ControllerConfig, tuning: Path | None, bandwidth: list[str]) -> ControllerConfig:
+    """``cfg`` with the bandwidths of ``--tuning`` and the overrides of ``--bandwidth``."""
+    if cfg.rule is None:
+        rule_based = ", ".join(k for k, v in PRESETS.items() if v.rule is not None)
+        fail(f"--tuning and --bandwidth apply to the rule-based presets ({rule_based})")
+    try:
+        bw = load_tuning(tuning) if tuning is not None else cfg.rule
+    except TuningFileError as exc:
+        fail(f"--tuning: {exc}")
+    try:
+        return replace(cfg, rule=with_overrides(bw, bandwidth))
+    except TuningFileError as exc:
+        fail(f"--bandwidth {exc}")
 
 
 def sample_period(rate_hz: float) -> float:

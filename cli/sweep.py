@@ -23,6 +23,7 @@ from rich.table import Table
 from cli.common import (
     SEED,
     JsonOut,
+    RateOpt,
     atomic_path,
     atomic_write_text,
     check_output_file,
@@ -206,7 +207,7 @@ def sweep(
     motor: Annotated[
         Path | None, typer.Option("--motor", help="The controller's motor model (TOML).")
     ] = None,
-    rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 10_000.0,
+    rate: RateOpt = 10_000.0,
     seed: Annotated[int, typer.Option("--seed", help="Sensor-noise seed of every point.")] = 0,
 ) -> None:
     """Run a scenario over a grid of plant/model parameter ratios and map the results."""

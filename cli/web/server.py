@@ -127,8 +127,18 @@ class Streamer:
 
     def collect(self) -> dict[str, Any]:
         """Drain the ring and build one message for the pages."""
-        frames = self.source.ring.drain()
         series: dict[str, list[list[float]]] = {}
+        t_last = self._decode(self.source.ring.drain(), series)
+        self._plant(series)
+        if t_last is not None:
+            self._rates(t_last)
+        return {"type": "data", "series": series, **self.status()}
+
+    def _decode(
+        self, frames: list[tuple[float, int, bytes]], series: dict[str, list[list[float]]]
+    ) -> float | None:
+        """Feed ``frames`` to the monitor, their decimated samples into ``series``; the last
+        frame's timestamp (None without any)."""
         feed = self.monitor.feed
         min_dt = 1.0 / MAX_RATE_HZ
         t_last = None
@@ -148,17 +158,20 @@ class Streamer:
                 series.setdefault(f"{rec.message}.{name}", []).append([t, _number(value)])
             if rec.counter >= 0:
                 series.setdefault(f"{rec.message}.counter", []).append([t, rec.counter])
+        return t_last
+
+    def _plant(self, series: dict[str, list[list[float]]]) -> None:
+        """The simulated plant's true speed and load since the last message, into ``series``
+        (once a frame has set the time origin)."""
         true_speed = self.source.true_speed
-        if true_speed is not None:
-            pts = []
-            while true_speed:
-                pts.append(true_speed.popleft())
-            if pts and self._origin is not None:
-                series["Plant.speed_rpm"] = [[self._t(t), v] for t, v, _ in pts]
-                series["Plant.tau_load"] = [[self._t(t), tau] for t, _, tau in pts]
-        if t_last is not None:
-            self._rates(t_last)
-        return {"type": "data", "series": series, **self.status()}
+        if true_speed is None:
+            return
+        pts = []
+        while true_speed:
+            pts.append(true_speed.popleft())
+        if pts and self._origin is not None:
+            series["Plant.speed_rpm"] = [[self._t(t), v] for t, v, _ in pts]
+            series["Plant.tau_load"] = [[self._t(t), tau] for t, _, tau in pts]
 
     def _rates(self, t_last: float) -> None:
         frames: dict[str, int] = {}
