@@ -252,6 +252,12 @@ class PaperFigure:
     ripple: bool = False
 
 
+def _ripple_figure(stem: str, title: str) -> PaperFigure:
+    """A figure of Fig. 7's kind: i_q in the steady state (the window the ripple metrics
+    use), its ripple printed."""
+    return PaperFigure(stem, (("i_q", "i_q_ref"),), title, t_from=0.1, ripple=True)
+
+
 FIGURES: dict[str, PaperFigure] = {
     "speed_step": PaperFigure(
         "fig9_speed_step", (("speed_rpm", "speed_ref_rpm"),), "Fig. 9: speed step", zoom_step=True
@@ -265,21 +271,8 @@ FIGURES: dict[str, PaperFigure] = {
     "load_step_200": PaperFigure(
         "fig11_load_step_200", (("i_q", "i_q_ref"), ("i_d",)), "Fig. 11: load at 200 r/min"
     ),
-    # Fig. 7 shows the steady state: the window the ripple metrics use.
-    "inductance_2x": PaperFigure(
-        "fig7_inductance_2x",
-        (("i_q", "i_q_ref"),),
-        "Fig. 7: plant L = 2x model",
-        t_from=0.1,
-        ripple=True,
-    ),
-    "inductance_0p5x": PaperFigure(
-        "fig7b_inductance_0p5x",
-        (("i_q", "i_q_ref"),),
-        "Fig. 7b: plant L = 0.5x model",
-        t_from=0.1,
-        ripple=True,
-    ),
+    "inductance_2x": _ripple_figure("fig7_inductance_2x", "Fig. 7: plant L = 2x model"),
+    "inductance_0p5x": _ripple_figure("fig7b_inductance_0p5x", "Fig. 7b: plant L = 0.5x model"),
 }
 AXES: dict[str, str] = {
     "speed_rpm": "speed (r/min)",
