@@ -24,7 +24,7 @@ from typing import Annotated
 import typer
 
 from cli.common import NodeFilterOpt, fail, nodes_or_fail, path_option, stderr
-from cli.plots import PANELS, Axes, Series, panels_of, plot_axes
+from cli.panels import PANELS, Axes, Series, panels_of
 
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
 """What ``drive plot --out`` writes (matplotlib's Agg backend, by the suffix)."""
@@ -351,6 +351,10 @@ def plot(
     if not axes:
         fail(f"{file}: no sample between {lo:g} s and {hi:g} s")
     panels = panels_of(tuple(dict.fromkeys(signal))) if signal else None
+    # matplotlib only once the file is read and checked: a bad file fails in a fraction of
+    # the time.
+    from cli.plots import plot_axes
+
     try:
         plot_axes(axes, file.name, target, panels, time_label)
     except OSError as exc:

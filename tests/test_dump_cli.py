@@ -32,8 +32,9 @@ from can_protocol import (
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
 from cli.dump import LiveView, capture, ecu_counts_line
 from cli.main import app
+from cli.panels import PANELS
 from cli.plot_csv import EcuClock, read_dump_csv
-from cli.plots import PANELS, plot_axes
+from cli.plots import plot_axes
 from drive.runtime.bus import open_bus, unique_virtual_channel
 
 runner = CliRunner()

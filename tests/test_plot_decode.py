@@ -11,8 +11,8 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
+from cli.panels import Series
 from cli.plot_csv import crop, read_series
-from cli.plots import Series
 
 runner = CliRunner()
 PNG = b"\x89PNG\r\n\x1a\n"
