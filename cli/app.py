@@ -18,8 +18,7 @@ from typer.core import TyperGroup
 from typer.main import get_command
 
 from cli import interrupts
-from cli.exitcodes import EPILOG
-from cli.main import exit_code_of
+from cli.exitcodes import EPILOG, exit_code_of
 
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "run": ("cli.run", "run", "Run the control loop for a scenario and report its metrics."),
@@ -156,7 +155,7 @@ class LazyGroup(TyperGroup):
     def invoke(self, ctx: Any) -> Any:
         """Run the command: signals raise from here on (``cli.interrupts``), and one that no
         command handled reaches the console script, not typer (which would exit silently). An
-        error of the tree is one line on stderr and its exit code (``cli.main.exit_code_of``):
+        error of the tree is one line on stderr and its exit code (``cli.exitcodes.exit_code_of``):
         here, so that typer's test runner, which calls the application, sees it as well."""
         try:
             interrupts.command_starts()

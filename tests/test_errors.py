@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 import cli.app
 from can_protocol.errors import BusError, CannotRun, DriveError, DriveFault, InvalidInput
 from cli import exitcodes
-from cli.main import exit_code_of
+from cli.exitcodes import exit_code_of
 from drive.commission.steps import CommissionError
 from drive.files import MotorFileError
 from drive.runtime.bus import BusOff, BusOpenError

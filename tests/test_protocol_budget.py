@@ -105,7 +105,7 @@ def test_the_suggested_rate_is_independent_of_the_rate_asked_and_fits(decimation
     frames per second follow the rate) is one rate whatever the rate asked, the load there is
     the limit, and it is accepted while one hertz more is refused."""
     from cli.busopts import check_budget_or_fail
-    from cli.main import exit_code_of
+    from cli.exitcodes import exit_code_of
 
     per_period = 4.0 / decimation if decimation else 0.0
     # By hand: 80 % less the fixed-rate frames (Status, HostHeartbeat at 100 Hz, 13 frames/s of
