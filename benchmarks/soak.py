@@ -26,7 +26,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drive.control import PRESETS, DriveController, InverterParams, MotorParams
+from drive.control import (
+    PRESETS,
+    DriveController,
+    InverterParams,
+    MotorParams,
+    speed_setpoints,
+)
 from drive.host import HostConfig, HostNode
 from drive.runtime.bus import open_virtual_buses, unique_virtual_channel
 from drive.runtime.runner import Lockstep
@@ -95,7 +101,8 @@ def soak(periods: int, seed: int) -> dict[str, object]:
                 motor, bench.encoder.params, InverterParams(), PRESETS["improved"], T_S
             )
             remaining = (periods - ecu.k) * T_S
-            host = HostNode(ctrl, lambda t: 300.0, remaining, HostConfig(T_s=T_S), record=False)
+            setpoint = speed_setpoints(lambda t: 300.0)
+            host = HostNode(ctrl, setpoint, remaining, HostConfig(T_s=T_S), record=False)
             hosts += 1
             sched = Lockstep(
                 buses,

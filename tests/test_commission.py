@@ -40,6 +40,7 @@ from drive.control import (
     MotorParams,
     RatedLimits,
     rad_s_to_rpm,
+    speed_setpoints,
 )
 from drive.files import MotorFile, format_motor_file, load_motor_file, save_motor_file
 from drive.host import HostConfig, HostNode
@@ -654,7 +655,7 @@ def run_scenario(sc: Scenario, model: MotorFile, true: MotorFile) -> dict[str, A
     # The drive's data that commissioning does not measure (dead time, ratings) are the user's.
     inverter = replace(model.inverter, t_dead=true.inverter.t_dead)
     ctrl = DriveController(model.motor, model.encoder, inverter, PRESETS["improved"], T_s)
-    host = HostNode(ctrl, sc.speed_ref_rpm.value, sc.duration, HostConfig(T_s=T_s))
+    host = HostNode(ctrl, speed_setpoints(sc.speed_ref_rpm.value), sc.duration, HostConfig(T_s=T_s))
     dyno = DynoNode(sc.tau_load.value, T_s, 1)
     channel = unique_virtual_channel("roundtrip")
     buses = [

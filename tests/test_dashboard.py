@@ -173,7 +173,7 @@ def test_refusals_change_nothing(stack: Stack) -> None:
     assert stack.host.controller.config.scheme is Scheme.IMPROVED
     stack.command("speed_kp", 100.0)  # live: ADRC's kp only scales the error
     assert stack.node.answers[-1].ok
-    assert stack.host.controller.speed.tuning.kp == 100.0
+    assert stack.host.controller.outer_loop.tuning.kp == 100.0
 
 
 def test_preset_switch_while_disabled(stack: Stack) -> None:

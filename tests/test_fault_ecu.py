@@ -9,7 +9,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from can_protocol import LAYOUTS, Fault, Request, State
-from drive.control import PRESETS, TABLE_1, DriveController, EncoderParams, InverterParams
+from drive.control import (
+    PRESETS,
+    TABLE_1,
+    DriveController,
+    EncoderParams,
+    InverterParams,
+    speed_setpoints,
+)
 from drive.host import HostNode
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
@@ -123,7 +130,12 @@ def nodes() -> list[object]:
     )
     ecu_a.start(0.0)
     ecu_b.start(0.0)
-    return [ecu_a, ecu_b, HostNode(ctrl, lambda t: 300.0, 1.0), DynoNode(lambda t: 1.0, 1e-4)]
+    return [
+        ecu_a,
+        ecu_b,
+        HostNode(ctrl, speed_setpoints(lambda t: 300.0), 1.0),
+        DynoNode(lambda t: 1.0, 1e-4),
+    ]
 
 
 @settings(max_examples=150, deadline=None)

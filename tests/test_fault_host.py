@@ -36,6 +36,8 @@ from drive.control import (
     EncoderParams,
     InverterParams,
     Measurement,
+    Setpoint,
+    speed_setpoints,
 )
 from drive.host import HostConfig, HostNode, Refusal
 from drive.runtime.bus import CAN_ERR_BUSOFF
@@ -61,7 +63,7 @@ def test_coast_predicts_the_estimator_and_observer_and_keeps_the_rotor_frame_vol
         ctrl.track(meas)
     ctrl.estimator.reset(0.3, 100.0)  # a known speed: w_e = 400 rad/s
     ctrl.reset(meas)
-    ctrl.step(meas, 100.0)
+    ctrl.step(meas, Setpoint.speed(100.0))
     cur, est, obs = ctrl.current, ctrl.estimator, ctrl.current.observer
     assert obs is not None
     u_before = (cur.u_d_prev, cur.u_q_prev)
@@ -79,7 +81,9 @@ def test_coast_predicts_the_estimator_and_observer_and_keeps_the_rotor_frame_vol
 
 
 def host_and_ecu(**config: Any) -> tuple[HostNode, EcuNode]:
-    host = HostNode(controller(), lambda t: 0.0, 10.0, HostConfig(T_s=T_S, **config))
+    host = HostNode(
+        controller(), speed_setpoints(lambda t: 0.0), 10.0, HostConfig(T_s=T_S, **config)
+    )
     ecu = EcuNode(MotorBench(TABLE_1), EcuConfig())
     return host, ecu
 

@@ -28,6 +28,7 @@ from drive.control import (
     EncoderParams,
     InverterParams,
     RatedLimits,
+    speed_setpoints,
 )
 from drive.host import HostConfig, HostNode, Refusal
 from sim_backend.bench import MotorBench
@@ -45,7 +46,10 @@ def host(
 ) -> HostNode:
     ctrl = DriveController(TABLE_1, encoder, inverter, PRESETS["improved"], T_s)
     return HostNode(
-        ctrl, lambda t: 0.0, 1.0, HostConfig(T_s=T_s, connect_timeout_s=connect_timeout_s)
+        ctrl,
+        speed_setpoints(lambda t: 0.0),
+        1.0,
+        HostConfig(T_s=T_s, connect_timeout_s=connect_timeout_s),
     )
 
 

@@ -18,6 +18,7 @@ from drive.control import (
     InverterParams,
     Measurement,
     MotorParams,
+    Setpoint,
 )
 from drive.files import Profile
 from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, run_in_process
@@ -79,7 +80,7 @@ def test_the_measured_dc_link_bounds_every_voltage() -> None:
     ctrl.set_u_dc(0.0)  # an implausible reading is ignored
     assert ctrl.u_dc == 48.0
     for k in range(50):
-        out = ctrl.step(Measurement(0.0, 0.0, 10 * k), 300.0)
+        out = ctrl.step(Measurement(0.0, 0.0, 10 * k), Setpoint.speed(300.0))
         assert math.hypot(out.u_d, out.u_q) <= 48.0 / math.sqrt(3) + 1e-9
         assert math.hypot(out.u_alpha, out.u_beta) <= 2.0 / 3.0 * 48.0 + 1e-9
     assert ctrl.saturated

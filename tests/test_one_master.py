@@ -20,7 +20,14 @@ from can_protocol import (
     VoltageCommand,
     frame_id,
 )
-from drive.control import PRESETS, TABLE_1, DriveController, EncoderParams, InverterParams
+from drive.control import (
+    PRESETS,
+    TABLE_1,
+    DriveController,
+    EncoderParams,
+    InverterParams,
+    speed_setpoints,
+)
 from drive.host import HostConfig, HostNode
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
@@ -32,7 +39,7 @@ CONTROL_ID = frame_id(LAYOUT_OF[Control].message_type, 1)
 
 def new_host(duration: float = 0.25) -> HostNode:
     ctrl = DriveController(TABLE_1, EncoderParams(), InverterParams(), PRESETS["improved"], 1e-4)
-    return HostNode(ctrl, lambda t: 300.0, duration, HostConfig())
+    return HostNode(ctrl, speed_setpoints(lambda t: 300.0), duration, HostConfig())
 
 
 class Replayer:

@@ -17,7 +17,14 @@ from typer.testing import CliRunner
 
 from can_protocol import Decoded, State, Status, decode
 from cli.main import app
-from drive.control import PRESETS, TABLE_1, DriveController, EncoderParams, InverterParams
+from drive.control import (
+    PRESETS,
+    TABLE_1,
+    DriveController,
+    EncoderParams,
+    InverterParams,
+    speed_setpoints,
+)
 from drive.host import HostConfig, HostNode
 from drive.runtime.bus import unique_virtual_channel
 from drive.runtime.runner import run_realtime
@@ -84,7 +91,7 @@ def host_thread(channel: str) -> Iterator[HostNode]:
     ctrl = DriveController(TABLE_1, EncoderParams(), InverterParams(), PRESETS["improved"], T_S)
     host = HostNode(
         ctrl,
-        lambda t: 100.0,
+        speed_setpoints(lambda t: 100.0),
         60.0,
         HostConfig(T_s=T_S, feedback_timeout_s=5.0, status_timeout_s=5.0),
     )

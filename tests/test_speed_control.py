@@ -17,6 +17,7 @@ from drive.control import (
     MotorParams,
     PiSpeedController,
     PiSpeedTuning,
+    Setpoint,
     SpeedCommand,
     SpeedEstimator,
     SpeedEstimatorTuning,
@@ -61,7 +62,7 @@ def measured_response(tuning: AdrcSpeedTuning, w: float) -> complex:
     cmd = SpeedCommand(0.0, 0.0, 0.0)
     for j in range(n):
         h[j] = ctrl.h(wm[j])
-        ctrl.update(0.0, wm[j], cmd, 0.0, 0.0)
+        ctrl.update(Setpoint.speed(0.0), 0.0, wm[j], cmd, 0.0, 0.0)
     tail = k >= n // 2
     return complex(2.0 * np.mean(h[tail] * np.exp(-1j * w * k[tail] * T_S)))
 
@@ -119,8 +120,8 @@ def _mechanical_loop(ctrl, w_ref: float, tau_load: float, n: int) -> tuple[float
     ctrl.reset(w)
     cmd = None
     for _ in range(n):
-        cmd = ctrl.compute(w_ref, w)
-        ctrl.update(w_ref, w, cmd, cmd.i_q_ref, cmd.i_q_ref)
+        cmd = ctrl.compute(Setpoint.speed(w_ref), 0.0, w)
+        ctrl.update(Setpoint.speed(w_ref), 0.0, w, cmd, cmd.i_q_ref, cmd.i_q_ref)
         w += T_S * (MOTOR.k_t * cmd.i_q_ref - tau_load - MOTOR.B * w) / MOTOR.J
     assert cmd is not None
     return w, cmd.f_hat
@@ -138,18 +139,18 @@ def test_adrc_rejects_a_constant_load_without_steady_error(kind: SpeedObserverKi
 
 def test_pi_rejects_a_constant_load_and_does_not_wind_up() -> None:
     limits = CurrentLimits(i_q_max=10.0)
-    pi = PiSpeedController(PiSpeedTuning(), limits, T_S)
+    pi = PiSpeedController(MOTOR, PiSpeedTuning(), limits, T_S)
     w_ref = rpm_to_rad_s(300.0)
     w, _ = _mechanical_loop(pi, w_ref, 5.0, 20000)
     assert w == pytest.approx(w_ref, abs=1e-3)
     # 0.5 s pinned at the limit by an impossible reference...
     pi.reset(0.0)
     for _ in range(5000):
-        cmd = pi.compute(1000.0, 0.0)
-        pi.update(1000.0, 0.0, cmd, cmd.i_q_ref, 0.0)
+        cmd = pi.compute(Setpoint.speed(1000.0), 0.0, 0.0)
+        pi.update(Setpoint.speed(1000.0), 0.0, 0.0, cmd, cmd.i_q_ref, 0.0)
     assert cmd.i_q_ref == limits.i_q_max
     # ...and the output leaves the limit the moment the error changes sign.
-    cmd = pi.compute(0.0, 1.0)
+    cmd = pi.compute(Setpoint.speed(0.0), 0.0, 1.0)
     assert cmd.i_q_ref < 0.0
 
 
@@ -208,7 +209,8 @@ def eso_response_to_a_current_loop(
     cmd = SpeedCommand(0.0, 0.0, 0.0)
     for j in range(n):
         h[j] = ctrl.h(speed[j])
-        ctrl.update(0.0, speed[j], cmd, i_ref[j], i_q[j] if fed_measured else i_ref[j])
+        i_q_fed = i_q[j] if fed_measured else i_ref[j]
+        ctrl.update(Setpoint.speed(0.0), 0.0, speed[j], cmd, i_ref[j], i_q_fed)
     tail = k >= n // 2
     return complex(2.0 * np.mean(h[tail] * np.conj(rot[tail]))), g
 

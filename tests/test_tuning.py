@@ -20,6 +20,7 @@ from drive.control import (
     EncoderParams,
     MotorParams,
     PiSpeedController,
+    Setpoint,
     TuningError,
     min_rate_hz,
     resolve,
@@ -217,7 +218,7 @@ def speed_step(
     cfg = resolve(PRESETS[cfg_name], motor, encoder, T_S)
     ctrl: PiSpeedController | AdrcSpeedController
     if cfg_name == "baseline":
-        ctrl = PiSpeedController(cfg.pi, cfg.limits, T_S)
+        ctrl = PiSpeedController(motor, cfg.pi, cfg.limits, T_S)
     else:
         ctrl = AdrcSpeedController(motor, cfg.adrc, cfg.limits, T_S)
     ctrl.reset(0.0)
@@ -225,8 +226,8 @@ def speed_step(
     out = np.empty(n)
     for k in range(n):
         out[k] = w
-        cmd = ctrl.compute(w_ref, w)
-        ctrl.update(w_ref, w, cmd, cmd.i_q_ref, cmd.i_q_ref)
+        cmd = ctrl.compute(Setpoint.speed(w_ref), 0.0, w)
+        ctrl.update(Setpoint.speed(w_ref), 0.0, w, cmd, cmd.i_q_ref, cmd.i_q_ref)
         w += T_S * (motor.k_t * cmd.i_q_ref - tau) / motor.J
     return out
 

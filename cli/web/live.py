@@ -28,7 +28,14 @@ from typing import Any
 
 import can
 
-from drive.control import PRESETS, DriveController, rad_s_to_rpm
+from drive.control import (
+    PRESETS,
+    DriveController,
+    Setpoint,
+    rad_s_to_rpm,
+    rpm_to_rad_s,
+    speed_setpoints,
+)
 from drive.files import MotorFile, Profile
 from drive.host import CommandRefused, HostConfig, HostNode
 from drive.runtime.bus import Dropped, open_virtual_buses, receive, unique_virtual_channel
@@ -324,7 +331,7 @@ class SupervisedHost:
             return "FAULT_RESET"
         if name == "speed":
             assert isinstance(value, float)
-            host.set_speed_ref_rpm(value)
+            host.set_setpoint(Setpoint.speed(rpm_to_rad_s(value)))
             return f"speed setpoint {value:g} r/min"
         if name == "speed_kp":
             assert isinstance(value, float)
@@ -354,13 +361,14 @@ class SupervisedHost:
     def snapshot(self) -> dict[str, Any]:
         """What the page shows besides the frames (read from the server thread)."""
         host = self.host
-        speed = host.controller.speed
+        # The scheme's speed loops have a tuning with a kp; other outer loops may have none.
+        tuning = getattr(host.controller.outer_loop, "tuning", None)
         return {
             "host_state": host.state.name,
             "enabled": host.enabled,
             "preset": self.preset,
-            "speed_kp": getattr(speed.tuning, "kp", None),
-            "speed_ref_rpm": host.speed_ref_rpm(0.0),
+            "speed_kp": getattr(tuning, "kp", None),
+            "speed_ref_rpm": rad_s_to_rpm(host.setpoint(0.0).w_m),
             "tau_load": self.tau_load if self.dyno is not None else None,
             "host_fault": host.report.host_fault,
             "faults": list(host.report.faults[-8:]),
@@ -654,4 +662,5 @@ class ListenOnly:
 def host_for(mf: MotorFile, preset: str, T_s: float, hc: HostConfig) -> HostNode:
     """A host on a bus for the motor file and preset (no scenario: setpoints from the page)."""
     ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, PRESETS[preset], T_s)
-    return HostNode(ctrl, Profile.constant(0.0).value, math.inf, replace(hc, T_s=T_s))
+    setpoint = speed_setpoints(Profile.constant(0.0).value)
+    return HostNode(ctrl, setpoint, math.inf, replace(hc, T_s=T_s))

@@ -1,5 +1,6 @@
-"""The control law: parameters, transforms, tuning and its rules, the current and speed
-controllers with their observers, the speed estimator, and the presets that name them.
+"""The control law: parameters, transforms, tuning and its rules, setpoints and the outer-loop
+protocol, the current and speed controllers with their observers, the speed estimator, and the
+presets that name them.
 """
 
 from drive.control.controller import (
@@ -10,9 +11,11 @@ from drive.control.controller import (
     Scheme,
     rate_limited,
     resolve,
+    scheme_speed_loop,
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.control.outer_loop import OuterLoop, SpeedCommand, TorqueFeedthrough
 from drive.control.params import (
     RPM_PER_RAD_S,
     T_DEAD_DEFAULT,
@@ -26,10 +29,10 @@ from drive.control.params import (
 )
 from drive.control.presets import PRESETS, preset
 from drive.control.rules import TuningError, check_rate, min_rate_hz
+from drive.control.setpoint import Setpoint, SetpointKind, speed_setpoints
 from drive.control.speed_control import (
     AdrcSpeedController,
     PiSpeedController,
-    SpeedCommand,
     continuous_observer,
 )
 from drive.control.speed_estimator import SpeedEstimator
@@ -80,14 +83,18 @@ __all__ = [
     "Measurement",
     "MotorParams",
     "ObserverState",
+    "OuterLoop",
     "PiSpeedController",
     "PiSpeedTuning",
     "RatedLimits",
     "Scheme",
+    "Setpoint",
+    "SetpointKind",
     "SpeedCommand",
     "SpeedEstimator",
     "SpeedEstimatorTuning",
     "SpeedObserverKind",
+    "TorqueFeedthrough",
     "TuningError",
     "check_rate",
     "clarke",
@@ -103,5 +110,7 @@ __all__ = [
     "rate_limited",
     "resolve",
     "rpm_to_rad_s",
+    "scheme_speed_loop",
+    "speed_setpoints",
     "wrap_angle",
 ]

@@ -1,7 +1,7 @@
-"""The host's per-period control: encoder and currents in, the next period's voltage out.
+"""The host's per-period control: samples and a setpoint in, the next period's voltage out.
 
-One object composes the speed estimator, the speed controller, the current controller and the
-modulation limit for either scheme of the paper:
+One object composes the speed estimator, an outer loop (the speed controller, or none: torque
+mode), the current controller and the modulation limit for either scheme of the paper:
 
 - baseline: PI speed loop + deadbeat MPCC (eq. 3, with the chosen delay handling);
 - improved: simplified linear ADRC with the dual ESO (eqs. 5-8) + deadbeat MPCC compensated by
@@ -17,12 +17,14 @@ import math
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from math import cos, hypot, sin, sqrt
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver
+from drive.control.outer_loop import OuterLoop, TorqueFeedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import check_paper_motor, check_rate, design
+from drive.control.setpoint import Setpoint
 from drive.control.speed_control import AdrcSpeedController, PiSpeedController
 from drive.control.speed_estimator import SpeedEstimator
 from drive.control.transforms import INV_SQRT3, clarke, dead_time_error, hexagon_limit, park
@@ -103,7 +105,7 @@ class ControlOutput(NamedTuple):
     u_alpha, u_beta : float
         Voltage to apply over [t_(k+1), t_(k+2)), limited to the SVM hexagon, V.
     speed_rpm, speed_ref_rpm : float
-        Estimated and reference mechanical speed, r/min.
+        Estimated mechanical speed and the setpoint's speed (``Setpoint.w_m``), r/min.
     i_d, i_q : float
         Measured dq currents, A.
     i_q_ref : float
@@ -226,8 +228,15 @@ def resolve(
     )
 
 
+def scheme_speed_loop(motor: MotorParams, config: ControllerConfig, T_s: float) -> OuterLoop:
+    """The speed controller of a resolved configuration's scheme: ADRC (improved) or PI."""
+    if config.scheme is Scheme.IMPROVED:
+        return AdrcSpeedController(motor, config.adrc, config.limits, T_s)
+    return PiSpeedController(motor, config.pi, config.limits, T_s)
+
+
 class DriveController:
-    """Speed and current control of one axis for one scheme.
+    """Outer-loop and current control of one axis for one scheme.
 
     Parameters
     ----------
@@ -241,6 +250,10 @@ class DriveController:
         Scheme and tuning.
     T_s : float
         Sampling period, s.
+    outer_loop : OuterLoop, None or "scheme"
+        The loop ahead of the current loop: ``"scheme"`` the scheme's speed controller (PI or
+        ADRC, tuned by ``config``); None torque mode (``TorqueFeedthrough``); or any object of
+        the ``OuterLoop`` protocol. ``step``'s setpoints must be of its ``kind``.
     """
 
     def __init__(
@@ -250,6 +263,7 @@ class DriveController:
         inverter: InverterParams,
         config: ControllerConfig,
         T_s: float,
+        outer_loop: OuterLoop | Literal["scheme"] | None = "scheme",
     ) -> None:
         self.motor = motor
         self.encoder = encoder
@@ -258,13 +272,15 @@ class DriveController:
         config = self.config = resolve(config, motor, encoder, T_s)
         self.T_s = T_s
         self.estimator = SpeedEstimator(config.estimator, T_s)
-        self.speed: PiSpeedController | AdrcSpeedController
+        self._outer_loop_arg = outer_loop
         observer = None
         if config.scheme is Scheme.IMPROVED:
-            self.speed = AdrcSpeedController(motor, config.adrc, config.limits, T_s)
             observer = CurrentDisturbanceObserver(motor, config.current_observer, T_s)
-        else:
-            self.speed = PiSpeedController(config.pi, config.limits, T_s)
+        if outer_loop == "scheme":
+            outer_loop = scheme_speed_loop(motor, config, T_s)
+        elif outer_loop is None:
+            outer_loop = TorqueFeedthrough(motor.k_t, config.limits.i_q_max)
+        self.outer_loop: OuterLoop = outer_loop
         self.current = DeadbeatCurrentController(
             motor, config.delay_mode, T_s, observer, config.current.bandwidth
         )
@@ -291,6 +307,13 @@ class DriveController:
         self._p = motor.p
         self._R = motor.R
         self._L_d = motor.L_d
+
+    def with_config(self, config: ControllerConfig) -> DriveController:
+        """A new controller for the same axis and outer loop (as given) with another
+        configuration."""
+        return DriveController(
+            self.motor, self.encoder, self.inverter, config, self.T_s, self._outer_loop_arg
+        )
 
     def set_u_dc(self, u_dc: float) -> None:
         """Take the DC-link voltage the ECU measured (``Status.u_dc``), V.
@@ -320,7 +343,7 @@ class DriveController:
         if w_m is not None:
             self.estimator.reset(self.theta_m(meas.encoder_count), w_m)
         w_m = self.estimator.w_m
-        self.speed.reset(w_m, i_q)
+        self.outer_loop.reset(w_m, i_q)
         self.i_q_ref_filtered = i_q
         self.i_d_ref = 0.0
         self.saturated = False
@@ -351,8 +374,8 @@ class DriveController:
             state, w_e_f = obs.step(s.z1_d, s.z1_q, w_e, cur.u_d_prev, cur.u_q_prev)
             obs.commit(state, w_e_f)
 
-    def step(self, meas: Measurement, w_m_ref: float) -> ControlOutput:
-        """One control period: the samples of t_k and the speed reference (rad/s) in."""
+    def step(self, meas: Measurement, setpoint: Setpoint) -> ControlOutput:
+        """One control period: the samples of t_k and the setpoint (the outer loop's kind) in."""
         # Attributes read once into locals and EncoderParams.theta_e, theta_m, clarke, park
         # and inverse_park inline: the same operations, without the calls and lookups (10 kHz).
         i_alpha, i_b, count = meas
@@ -362,12 +385,13 @@ class DriveController:
         s = sin(theta_e)
         i_d = c * i_alpha + s * i_beta
         i_q = -s * i_alpha + c * i_beta
-        w_m = self.estimator.update(count * self._count_to_rad)
+        theta_m = count * self._count_to_rad
+        w_m = self.estimator.update(theta_m)
         w_e = self._p * w_m
 
-        speed = self.speed
+        outer = self.outer_loop
         i_d_ref = self.i_d_ref
-        speed_cmd = speed.compute(w_m_ref, w_m)
+        speed_cmd = outer.compute(setpoint, theta_m, w_m)
         # The current-vector limit: the d axis first, i_q within the rest of the circle.
         # The clamps below are max(lo, min(hi, x)) written out: the same choice (builtin min
         # keeps its first argument unless the second is smaller), without two calls each.
@@ -376,9 +400,9 @@ class DriveController:
         i_q_ref = speed_cmd[0]
         i_q_ref = i_q_ref if i_q_ref < i_q_room else i_q_room
         i_q_ref = i_q_ref if i_q_ref > -i_q_room else -i_q_room
-        # Under voltage saturation the current does not follow its reference: the speed loop
+        # Under voltage saturation the current does not follow its reference: the outer loop
         # is told what flows instead (the PI's tracking anti-windup; the ESO takes i_q always).
-        speed.update(w_m_ref, w_m, speed_cmd, i_q if self.saturated else i_q_ref, i_q)
+        outer.update(setpoint, theta_m, w_m, speed_cmd, i_q if self.saturated else i_q_ref, i_q)
         i_q_ref_filtered = self.i_q_ref_filtered
         i_q_ref = self.i_q_ref_filtered = i_q_ref_filtered + self._ref_alpha * (
             i_q_ref - i_q_ref_filtered
@@ -440,7 +464,7 @@ class DriveController:
                 u_alpha,
                 u_beta,
                 w_m * RPM_PER_RAD_S,
-                w_m_ref * RPM_PER_RAD_S,
+                setpoint.w_m * RPM_PER_RAD_S,
                 i_d,
                 i_q,
                 i_q_ref,

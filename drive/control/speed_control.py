@@ -1,43 +1,26 @@
 """Speed controllers: the baseline PI and the simplified linear ADRC with its dual ESO.
 
-Both follow the compute/update split: ``compute`` returns the i_q reference (limited) and
-changes nothing; ``update`` moves the state with what really happened: the PI's integrator
-tracks the limited reference (no windup at the current limit), and the ADRC observers take the
-current that flows, measured, not the reference. A current loop is never ideal (a plant whose L
-is 2.5-4x the model's lags its reference by several periods); an ESO fed the reference takes
-that lag for a disturbance and, at a high w0, goes unstable. Fed the flowing current it
-estimates only what really acts on the shaft.
+Both are outer loops (``drive.control.outer_loop.OuterLoop``) on speed setpoints, the
+setpoint's torque a feedforward. ``compute`` returns the i_q reference (limited) and changes
+nothing; ``update`` moves the state with what really happened: the PI's integrator tracks the
+limited reference (no windup at the current limit), and the ADRC observers take the current
+that flows, measured, not the reference. A current loop is never ideal (a plant whose L is
+2.5-4x the model's lags its reference by several periods); an ESO fed the reference takes that
+lag for a disturbance and, at a high w0, goes unstable. Fed the flowing current it estimates
+only what really acts on the shaft.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 from scipy.linalg import expm
 
+from drive.control.outer_loop import SpeedCommand
 from drive.control.params import RPM_PER_RAD_S, MotorParams
+from drive.control.setpoint import Setpoint, SetpointKind
 from drive.control.tuning import AdrcSpeedTuning, CurrentLimits, PiSpeedTuning, SpeedObserverKind
 
 _new_tuple = tuple.__new__
-
-
-class SpeedCommand(NamedTuple):
-    """Output of a speed controller for one period (a NamedTuple: built every period).
-
-    Attributes
-    ----------
-    i_q_ref : float
-        Limited q-axis current reference, A.
-    i_q_unlimited : float
-        The reference before the limit, A.
-    f_hat : float
-        Estimated total disturbance of eq. 4 acting on the speed, rad/s^2 (0 for the PI).
-    """
-
-    i_q_ref: float
-    i_q_unlimited: float
-    f_hat: float
 
 
 class PiSpeedController:
@@ -47,6 +30,8 @@ class PiSpeedController:
 
     Parameters
     ----------
+    motor : MotorParams
+        The controller's estimate of the motor (k_t of the torque feedforward).
     tuning : PiSpeedTuning
         kp (A per r/min) and ki (A per r/min s).
     limits : CurrentLimits
@@ -55,21 +40,31 @@ class PiSpeedController:
         Sampling period, s.
     """
 
-    def __init__(self, tuning: PiSpeedTuning, limits: CurrentLimits, T_s: float) -> None:
+    kind = SetpointKind.SPEED
+
+    def __init__(
+        self, motor: MotorParams, tuning: PiSpeedTuning, limits: CurrentLimits, T_s: float
+    ) -> None:
         self.tuning = tuning
         self.limits = limits
         self.T_s = T_s
         self._kr = tuning.kp if tuning.kr is None else tuning.kr
         self._i_q_max = limits.i_q_max
+        self._inv_k_t = 1.0 / motor.k_t
         self.integral = 0.0
 
     def reset(self, w_m: float, i_q: float = 0.0) -> None:
         """Start bumplessly from the present current (A) at the present speed (rad/s)."""
         self.integral = i_q - (self._kr - self.tuning.kp) * w_m * RPM_PER_RAD_S
 
-    def compute(self, w_m_ref: float, w_m: float) -> SpeedCommand:
-        """The i_q reference for a speed reference and a measured speed, both rad/s."""
-        i_q = (self._kr * w_m_ref - self.tuning.kp * w_m) * RPM_PER_RAD_S + self.integral
+    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> SpeedCommand:
+        """The i_q reference for a speed setpoint and a measured speed, rad/s."""
+        del theta_m
+        i_q = (
+            (self._kr * setpoint.w_m - self.tuning.kp * w_m) * RPM_PER_RAD_S
+            + self.integral
+            + setpoint.tau * self._inv_k_t
+        )
         # The limit as a conditional expression, and tuple.__new__ instead of NamedTuple's
         # __new__: no calls (built every period).
         lim = self._i_q_max
@@ -77,14 +72,20 @@ class PiSpeedController:
         return _new_tuple(SpeedCommand, (i_q_ref, i_q, 0.0))
 
     def update(
-        self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float, i_q: float
+        self,
+        setpoint: Setpoint,
+        theta_m: float,
+        w_m: float,
+        cmd: SpeedCommand,
+        i_q_applied: float,
+        i_q: float,
     ) -> None:
         """Integrate, and track the applied reference (A) when the output was limited.
 
         ``i_q``, the measured current, is not used: the PI has no model of the current loop.
         """
-        del i_q
-        e_rpm = (w_m_ref - w_m) * RPM_PER_RAD_S
+        del theta_m, i_q
+        e_rpm = (setpoint.w_m - w_m) * RPM_PER_RAD_S
         # Tracking with full gain: at the limit the integrator holds exactly what keeps the output
         # at the limit, so it resumes without windup when the error changes sign.
         self.integral += self.tuning.ki * self.T_s * e_rpm + (i_q_applied - cmd.i_q_unlimited)
@@ -118,6 +119,8 @@ class AdrcSpeedController:
         Sampling period, s.
     """
 
+    kind = SetpointKind.SPEED
+
     def __init__(
         self, motor: MotorParams, tuning: AdrcSpeedTuning, limits: CurrentLimits, T_s: float
     ) -> None:
@@ -125,6 +128,7 @@ class AdrcSpeedController:
         self.limits = limits
         self.T_s = T_s
         self.b0 = motor.b0
+        self._inv_k_t = 1.0 / motor.k_t
         a_c, b_c, c_h, d_h = continuous_observer(self.b0, tuning)
         ad, gamma1, gamma2 = discretise_foh(a_c, b_c, T_s)
         # Causal form of the triangle hold on w (input 0): xi = x - Gamma2_w w.
@@ -152,20 +156,29 @@ class AdrcSpeedController:
         x = self.x
         return c[0] * x[0] + c[1] * x[1] + c[2] * x[2] + c[3] * x[3] + self._d_h * w_m
 
-    def compute(self, w_m_ref: float, w_m: float) -> SpeedCommand:
-        """The i_q reference of eq. 8 for a speed reference and a measured speed, rad/s."""
+    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> SpeedCommand:
+        """The i_q reference of eq. 8 for a speed setpoint and a measured speed, rad/s."""
+        del theta_m
         # h inline (the same sum), the limit as a conditional expression, and tuple.__new__
         # instead of NamedTuple's __new__.
         c = self._c_h
         x0, x1, x2, x3 = self.x
         f_hat = c[0] * x0 + c[1] * x1 + c[2] * x2 + c[3] * x3 + self._d_h * w_m
-        i_q = (self.tuning.kp * (w_m_ref - w_m) - f_hat) / self.b0
+        i_q = (self.tuning.kp * (setpoint.w_m - w_m) - f_hat) / self.b0 + (
+            setpoint.tau * self._inv_k_t
+        )
         lim = self._i_q_max
         i_q_ref = lim if i_q > lim else -lim if i_q < -lim else i_q
         return _new_tuple(SpeedCommand, (i_q_ref, i_q, f_hat))
 
     def update(
-        self, w_m_ref: float, w_m: float, cmd: SpeedCommand, i_q_applied: float, i_q: float
+        self,
+        setpoint: Setpoint,
+        theta_m: float,
+        w_m: float,
+        cmd: SpeedCommand,
+        i_q_applied: float,
+        i_q: float,
     ) -> None:
         """Advance the observers one period with the measured speed and current (A).
 
@@ -173,7 +186,7 @@ class AdrcSpeedController:
         that flows, ``i_q``, so that a slow or saturated current loop is not mistaken for a
         load, and the reference's limit needs no anti-windup of its own.
         """
-        del w_m_ref, cmd, i_q_applied
+        del setpoint, theta_m, cmd, i_q_applied
         x0, x1, x2, x3 = self.x
         # Unrolled: a loop over rows costs twice as much in CPython.
         a0, a1, a2, a3 = self._ad

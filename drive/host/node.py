@@ -96,11 +96,14 @@ from can_protocol.monitor import DiagnosticsTally
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
 from drive.control import (
+    RPM_PER_RAD_S,
+    AdrcSpeedController,
     ControllerConfig,
     ControlOutput,
     DriveController,
     Measurement,
     Scheme,
+    Setpoint,
     rpm_to_rad_s,
 )
 from drive.host.supervisor import (
@@ -295,8 +298,9 @@ class HostNode:
     ----------
     controller : DriveController
         The control law (baseline or improved) with the controller's motor model.
-    speed_ref_rpm : callable
-        Mechanical speed reference over scenario time, r/min.
+    setpoint : callable
+        The setpoint over scenario time (s), of the controller's outer-loop kind
+        (``drive.control.speed_setpoints`` makes speed setpoints of a profile in r/min).
     duration_s : float
         How long to run once enabled, s.
     config : HostConfig
@@ -310,7 +314,7 @@ class HostNode:
     def __init__(
         self,
         controller: DriveController,
-        speed_ref_rpm: Callable[[float], float],
+        setpoint: Callable[[float], Setpoint],
         duration_s: float,
         config: HostConfig | None = None,
         record: bool = True,
@@ -318,7 +322,7 @@ class HostNode:
     ) -> None:
         self.config = config or HostConfig(T_s=controller.T_s)
         self.controller = controller
-        self.speed_ref_rpm = speed_ref_rpm
+        self.setpoint = setpoint
         self.duration_s = duration_s
         self.tx = Transmitter(self.config.node_id)
         self.rx = Receiver(
@@ -417,7 +421,10 @@ class HostNode:
         decoded = self.rx.receive(arbitration_id, data)
         if decoded is None or self._lost is not None:
             return []
-        msg = decoded.message
+        return self._on_message(decoded.message, now)
+
+    def _on_message(self, msg: Message, now: float) -> list[Frame]:
+        """An accepted frame other than Feedback (the Receiver's ``accept``)."""
         if isinstance(msg, FreshnessSync):
             if self.secoc is not None:
                 self._on_sync(msg)
@@ -430,6 +437,10 @@ class HostNode:
             self.report.late_commands = self._diagnostics.counts["late_commands"]
             return []
         assert isinstance(msg, Status)
+        return self._on_status_frame(msg)
+
+    def _on_status_frame(self, msg: Status) -> list[Frame]:
+        """A Status: first the SecOC configuration it announces, then the supervision."""
         if self._ecu_authentication is None:
             self._ecu_authentication = msg.authentication
         elif msg.authentication != self._ecu_authentication:
@@ -742,7 +753,7 @@ class HostNode:
                 running = False
                 out.extend(sup.request_next())
         if running:
-            ctrl = self.controller.step(meas, rpm_to_rad_s(self.speed_ref_rpm(t)))
+            ctrl = self.controller.step(meas, self.setpoint(t))
             report.running_periods += 1
             frame = self._send_voltage(counter, ctrl.u_alpha, ctrl.u_beta)
         else:
@@ -785,7 +796,7 @@ class HostNode:
     # nothing.
 
     speed_limit_rpm: float = math.inf
-    """Largest speed setpoint ``set_speed_ref_rpm`` accepts, r/min (both directions)."""
+    """Largest speed ``set_setpoint`` accepts, r/min (both directions)."""
 
     @property
     def enabled(self) -> bool:
@@ -857,23 +868,27 @@ class HostNode:
     def _ecu_state_name(self) -> str:
         return "no state yet" if self.ecu_state is None else self.ecu_state.name
 
-    def set_speed_ref_rpm(self, speed_rpm: float) -> None:
-        """Hold a new mechanical speed reference from now on, r/min.
+    def set_setpoint(self, setpoint: Setpoint) -> None:
+        """Hold a new setpoint from now on.
 
         Raises
         ------
         CommandRefused
-            Not a finite number, or beyond ``speed_limit_rpm``.
+            Not of the controller's outer-loop kind, not finite numbers, or a speed beyond
+            ``speed_limit_rpm``.
         """
-        if not math.isfinite(speed_rpm):
-            raise CommandRefused(f"speed setpoint must be a finite number, got {speed_rpm!r}")
+        kind = self.controller.outer_loop.kind
+        if setpoint.kind is not kind:
+            raise CommandRefused(f"a {setpoint.kind} setpoint, but the controller takes {kind}")
+        if not all(math.isfinite(x) for x in setpoint[1:]):
+            raise CommandRefused(f"setpoint must hold finite numbers, got {setpoint!r}")
+        speed_rpm = setpoint.w_m * RPM_PER_RAD_S
         if abs(speed_rpm) > self.speed_limit_rpm:
             raise CommandRefused(
                 f"speed setpoint {speed_rpm:g} r/min beyond the limit of "
                 f"+-{self.speed_limit_rpm:g} r/min"
             )
-        value = float(speed_rpm)
-        self.speed_ref_rpm = lambda t: value
+        self.setpoint = lambda t: setpoint
 
     def set_controller(self, config: ControllerConfig) -> None:
         """Replace the control law (another preset or tuning); only with the drive stopped.
@@ -886,8 +901,7 @@ class HostNode:
             State.QUICK_STOP_ACTIVE,
         ):
             raise CommandRefused("the controller can be changed only with the drive disabled")
-        c = self.controller
-        self.controller = DriveController(c.motor, c.encoder, c.inverter, config, c.T_s)
+        self.controller = self.controller.with_config(config)
         self._is_improved = config.scheme is Scheme.IMPROVED
         self.sup.tracked = 0  # the new speed estimator converges before the next enable
 
@@ -909,8 +923,8 @@ class HostNode:
             The baseline PI is running (its gains are changed with the drive stopped, through
             ``set_controller``), or kp is not a positive number within the cap.
         """
-        speed = self.controller.speed
-        if not self._is_improved:
+        speed = self.controller.outer_loop
+        if not isinstance(speed, AdrcSpeedController):
             raise CommandRefused("the speed bandwidth is ADRC's kp; the baseline has none")
         cap = 0.15 * self.controller.config.estimator.bandwidth
         if not (math.isfinite(kp) and 0.0 < kp <= cap):

@@ -35,6 +35,7 @@ from drive.control import (
     EncoderParams,
     InverterParams,
     MotorParams,
+    speed_setpoints,
 )
 from drive.host import AxesSupervisor, HostConfig, HostNode, OnFault
 from drive.runtime.bus import (
@@ -86,7 +87,7 @@ def build_host(
     """
     ctrl = DriveController(motor, encoder, inverter, config, T_s)
     secoc = None if key is None else SecOC(key)
-    return HostNode(ctrl, speed_ref_rpm, duration_s, host_config, secoc=secoc)
+    return HostNode(ctrl, speed_setpoints(speed_ref_rpm), duration_s, host_config, secoc=secoc)
 
 
 class Device(Node, Protocol):

@@ -24,6 +24,7 @@ from drive.control import (
     Measurement,
     MotorParams,
     rpm_to_rad_s,
+    speed_setpoints,
 )
 from drive.host import Trace, TraceRecorder
 from sim_backend.bench import MotorBench, Sample
@@ -134,7 +135,7 @@ def run_in_process(
     true_rpm: list[float] = []
     ts = bench.T_s
     delay = config.delay_mode.delay_periods
-    speed_ref = scenario.speed_ref_rpm.value
+    setpoint = speed_setpoints(scenario.speed_ref_rpm.value)
     tau_load = scenario.tau_load.value
     for _ in range(round(bench.pre_roll_s / ts)):
         s = mb.sample()
@@ -154,7 +155,7 @@ def run_in_process(
             ctrl.reset(meas)
             first = False
         true_rpm.append(state.w_m * RPM_PER_RAD_S)
-        out = ctrl_step(meas, rpm_to_rad_s(speed_ref(t)))
+        out = ctrl_step(meas, setpoint(t))
         load = tau_load(t)
         record(t, out, load)
         u_now = (out.u_alpha, out.u_beta)

@@ -30,7 +30,9 @@ from drive.control import (
     EncoderParams,
     InverterParams,
     Measurement,
+    Setpoint,
     rpm_to_rad_s,
+    speed_setpoints,
 )
 from drive.files import Profile
 from drive.host import HostConfig, HostNode
@@ -66,7 +68,8 @@ def control_step_us(controller: str = "improved", repeats: int = 7) -> float:
     ctrl = DriveController(TABLE_1, EncoderParams(), InverterParams(), PRESETS[controller], T_S)
     meas = Measurement(3.1, -1.2, 4321)
     ctrl.reset(meas, 30.0)
-    return median_us(lambda: ctrl.step(meas, 31.4), 20_000, repeats)
+    setpoint = Setpoint.speed(31.4)
+    return median_us(lambda: ctrl.step(meas, setpoint), 20_000, repeats)
 
 
 def codec_roundtrip_us(repeats: int = 7) -> float:
@@ -374,7 +377,9 @@ def host_process(
     config = HostConfig(
         T_s=T_s, telemetry_decimation=0, feedback_timeout_s=10.0, status_timeout_s=10.0
     )
-    host = HostNode(controller, Profile.constant(speed_rpm).value, duration_s, config)
+    host = HostNode(
+        controller, speed_setpoints(Profile.constant(speed_rpm).value), duration_s, config
+    )
     bus = open_bus("udp_multicast", group)
     try:
         # The lowest core, as ``drive run`` takes it (the ECU here takes the highest).

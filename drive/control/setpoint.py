@@ -1,0 +1,67 @@
+"""What the drive is told to follow: a torque, a speed or a position, with feedforward terms.
+
+The kind names the loop that closes on the setpoint (docs/control.md, "Outer loop"); the other
+fields are that loop's feedforward.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from enum import StrEnum
+from typing import NamedTuple
+
+from drive.control.params import rpm_to_rad_s
+
+_new_tuple = tuple.__new__
+
+
+class SetpointKind(StrEnum):
+    """Which quantity a setpoint commands, and so which outer loop closes on it."""
+
+    TORQUE = "torque"
+    """No outer loop: the torque goes to the current reference through k_t."""
+    SPEED = "speed"
+    """A speed loop: ``w_m`` is the reference, ``tau`` its torque feedforward."""
+
+
+class Setpoint(NamedTuple):
+    """One period's setpoint (a NamedTuple, as every per-period record: a profile yields one
+    every period).
+
+    Attributes
+    ----------
+    kind : SetpointKind
+        What is commanded.
+    w_m : float
+        Mechanical speed, rad/s: the reference of ``SPEED``, a feedforward of a position.
+    tau : float
+        Torque, N m: the reference of ``TORQUE``, a feedforward of the loops above it.
+    theta_m : float
+        Mechanical angle, rad: the reference of a position.
+    """
+
+    kind: SetpointKind
+    w_m: float = 0.0
+    tau: float = 0.0
+    theta_m: float = 0.0
+
+    @classmethod
+    def torque(cls, tau: float) -> Setpoint:
+        """A torque setpoint, N m."""
+        return cls(SetpointKind.TORQUE, tau=tau)
+
+    @classmethod
+    def speed(cls, w_m: float, tau_ff: float = 0.0) -> Setpoint:
+        """A speed setpoint, rad/s, with a torque feedforward, N m."""
+        return cls(SetpointKind.SPEED, w_m=w_m, tau=tau_ff)
+
+
+def speed_setpoints(speed_rpm: Callable[[float], float]) -> Callable[[float], Setpoint]:
+    """Speed setpoints over time from a speed reference in r/min (a profile's ``value``)."""
+    speed = SetpointKind.SPEED
+
+    def at(t: float) -> Setpoint:
+        # tuple.__new__ skips NamedTuple's Python-level __new__; the order is Setpoint's.
+        return _new_tuple(Setpoint, (speed, rpm_to_rad_s(speed_rpm(t)), 0.0, 0.0))
+
+    return at
