@@ -102,7 +102,6 @@ from drive.control import (
     ControlOutput,
     DriveController,
     Measurement,
-    Scheme,
     Setpoint,
     rpm_to_rad_s,
 )
@@ -348,7 +347,7 @@ class HostNode:
         self.sup.may_start = False  # until the ECU's identity is in and matches
         self._k0 = -1  # period of scenario time zero
         self._started = False
-        self._is_improved = controller.config.scheme is Scheme.IMPROVED
+        self._has_eso = isinstance(controller.outer_loop, AdrcSpeedController)
         self._lost: str | None = None
         self._off_left = 0  # DISABLE_VOLTAGE requests still to send after a fault Status
         node = self.config.node_id
@@ -778,8 +777,8 @@ class HostNode:
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:
         m = self.controller.motor
-        # The ESO's f gives a load estimate (eq. 4); the PI has none.
-        tau_hat = m.load_torque(c.f_hat, rpm_to_rad_s(c.speed_rpm)) if self._is_improved else 0.0
+        # The ESO's f gives a load estimate (eq. 4); the PI and torque mode have none.
+        tau_hat = m.load_torque(c.f_hat, rpm_to_rad_s(c.speed_rpm)) if self._has_eso else 0.0
         self.report.sent += 4
         return [
             self._send_speed(c.speed_rpm, c.speed_ref_rpm, c.f_hat),
@@ -880,8 +879,13 @@ class HostNode:
         kind = self.controller.outer_loop.kind
         if setpoint.kind is not kind:
             raise CommandRefused(f"a {setpoint.kind} setpoint, but the controller takes {kind}")
-        if not all(math.isfinite(x) for x in setpoint[1:]):
-            raise CommandRefused(f"setpoint must hold finite numbers, got {setpoint!r}")
+        bad = [
+            f"{n}={x!r}"
+            for n, x in setpoint._asdict().items()
+            if n != "kind" and not math.isfinite(x)
+        ]
+        if bad:
+            raise CommandRefused(f"{kind} setpoint must be finite numbers, got {', '.join(bad)}")
         speed_rpm = setpoint.w_m * RPM_PER_RAD_S
         if abs(speed_rpm) > self.speed_limit_rpm:
             raise CommandRefused(
@@ -902,7 +906,7 @@ class HostNode:
         ):
             raise CommandRefused("the controller can be changed only with the drive disabled")
         self.controller = self.controller.with_config(config)
-        self._is_improved = config.scheme is Scheme.IMPROVED
+        self._has_eso = isinstance(self.controller.outer_loop, AdrcSpeedController)
         self.sup.tracked = 0  # the new speed estimator converges before the next enable
 
     def set_speed_kp(self, kp: float) -> float:
