@@ -1,7 +1,7 @@
-"""The host's per-period control: samples and a setpoint in, the next period's voltage out.
+"""The host's per-period control: encoder and currents in, the next period's voltage out.
 
-One object composes the speed estimator, an outer loop (the speed controller, or none: torque
-mode), the current controller and the modulation limit for either scheme of the paper:
+One object composes the speed estimator, the speed controller, the current controller and the
+modulation limit for either scheme of the paper:
 
 - baseline: PI speed loop + deadbeat MPCC (eq. 3, with the chosen delay handling);
 - improved: simplified linear ADRC with the dual ESO (eqs. 5-8) + deadbeat MPCC compensated by
