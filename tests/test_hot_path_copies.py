@@ -27,6 +27,8 @@ from drive.control import (
     inverse_clarke,
     inverse_park,
     park,
+    rpm_to_rad_s,
+    speed_setpoints,
 )
 from drive.control.transforms import INV_SQRT3, TWO_THIRDS
 
@@ -108,3 +110,8 @@ def test_adrc_compute_uses_h(x: list[float], w_m: float, w_ref: float, kind) -> 
     adrc = AdrcSpeedController(MotorParams(), AdrcSpeedTuning(observer=kind), CurrentLimits(), T_S)
     adrc.x = x
     assert adrc.compute(Setpoint.speed(w_ref), 0.0, w_m).f_hat == adrc.h(w_m)
+
+
+@given(st.floats(-1e5, 1e5), st.floats(0.0, 10.0))
+def test_speed_setpoints_convert_as_rpm_to_rad_s(speed_rpm: float, t: float) -> None:
+    assert speed_setpoints(lambda _: speed_rpm)(t) == Setpoint.speed(rpm_to_rad_s(speed_rpm))

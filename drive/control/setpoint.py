@@ -10,7 +10,7 @@ from collections.abc import Callable
 from enum import StrEnum
 from typing import NamedTuple
 
-from drive.control.params import rpm_to_rad_s
+from drive.control.params import RPM_PER_RAD_S
 
 _new_tuple = tuple.__new__
 
@@ -61,7 +61,8 @@ def speed_setpoints(speed_rpm: Callable[[float], float]) -> Callable[[float], Se
     speed = SetpointKind.SPEED
 
     def at(t: float) -> Setpoint:
-        # tuple.__new__ skips NamedTuple's Python-level __new__; the order is Setpoint's.
-        return _new_tuple(Setpoint, (speed, rpm_to_rad_s(speed_rpm(t)), 0.0, 0.0))
+        # rpm_to_rad_s inline and tuple.__new__ in place of NamedTuple's Python-level __new__
+        # (the order is Setpoint's): called every period.
+        return _new_tuple(Setpoint, (speed, speed_rpm(t) / RPM_PER_RAD_S, 0.0, 0.0))
 
     return at
