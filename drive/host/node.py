@@ -46,11 +46,13 @@ from can_protocol.monitor import DiagnosticsTally
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
 from drive.control import (
+    RPM_PER_RAD_S,
+    AdrcSpeedController,
     ControllerConfig,
     ControlOutput,
     DriveController,
     Measurement,
-    Scheme,
+    Setpoint,
     rpm_to_rad_s,
 )
 from drive.host.supervisor import (
@@ -245,8 +247,9 @@ class HostNode:
     ----------
     controller : DriveController
         The control law (baseline or improved) with the controller's motor model.
-    speed_ref_rpm : callable
-        Mechanical speed reference over scenario time, r/min.
+    setpoint : callable
+        The setpoint over scenario time (s), of the controller's outer-loop kind
+        (``drive.control.speed_setpoints`` makes speed setpoints of a profile in r/min).
     duration_s : float
         How long to run once enabled, s.
     config : HostConfig
@@ -260,7 +263,7 @@ class HostNode:
     def __init__(
         self,
         controller: DriveController,
-        speed_ref_rpm: Callable[[float], float],
+        setpoint: Callable[[float], Setpoint],
         duration_s: float,
         config: HostConfig | None = None,
         record: bool = True,
@@ -268,7 +271,7 @@ class HostNode:
     ) -> None:
         self.config = config or HostConfig(T_s=controller.T_s)
         self.controller = controller
-        self.speed_ref_rpm = speed_ref_rpm
+        self.setpoint = setpoint
         self.duration_s = duration_s
         self.tx = Transmitter(self.config.node_id)
         self.rx = Receiver(
@@ -294,7 +297,7 @@ class HostNode:
         self.sup.may_start = False  # until the ECU's identity is in and matches
         self._k0 = -1  # period of scenario time zero
         self._started = False
-        self._is_improved = controller.config.scheme is Scheme.IMPROVED
+        self._has_eso = isinstance(controller.outer_loop, AdrcSpeedController)
         self._lost: str | None = None
         self._off_left = 0  # DISABLE_VOLTAGE requests still to send after a fault Status
         node = self.config.node_id
@@ -367,7 +370,10 @@ class HostNode:
         decoded = self.rx.receive(arbitration_id, data)
         if decoded is None or self._lost is not None:
             return []
-        msg = decoded.message
+        return self._on_message(decoded.message, now)
+
+    def _on_message(self, msg: Message, now: float) -> list[Frame]:
+        """An accepted frame other than Feedback (the Receiver's ``accept``)."""
         if isinstance(msg, FreshnessSync):
             if self.secoc is not None:
                 self._on_sync(msg)
@@ -380,6 +386,10 @@ class HostNode:
             self.report.late_commands = self._diagnostics.counts["late_commands"]
             return []
         assert isinstance(msg, Status)
+        return self._on_status_frame(msg)
+
+    def _on_status_frame(self, msg: Status) -> list[Frame]:
+        """A Status: first the SecOC configuration it announces, then the supervision."""
         if self._ecu_authentication is None:
             self._ecu_authentication = msg.authentication
         elif msg.authentication != self._ecu_authentication:
@@ -692,7 +702,7 @@ class HostNode:
                 running = False
                 out.extend(sup.request_next())
         if running:
-            ctrl = self.controller.step(meas, rpm_to_rad_s(self.speed_ref_rpm(t)))
+            ctrl = self.controller.step(meas, self.setpoint(t))
             report.running_periods += 1
             frame = self._send_voltage(counter, ctrl.u_alpha, ctrl.u_beta)
         else:
@@ -717,8 +727,8 @@ class HostNode:
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:
         m = self.controller.motor
-        # The ESO's f gives a load estimate (eq. 4); the PI has none.
-        tau_hat = m.load_torque(c.f_hat, rpm_to_rad_s(c.speed_rpm)) if self._is_improved else 0.0
+        # The ESO's f gives a load estimate (eq. 4); the PI and torque mode have none.
+        tau_hat = m.load_torque(c.f_hat, rpm_to_rad_s(c.speed_rpm)) if self._has_eso else 0.0
         self.report.sent += 4
         return [
             self._send_speed(c.speed_rpm, c.speed_ref_rpm, c.f_hat),
@@ -735,7 +745,7 @@ class HostNode:
     # nothing.
 
     speed_limit_rpm: float = math.inf
-    """Largest speed setpoint ``set_speed_ref_rpm`` accepts, r/min (both directions)."""
+    """Largest speed ``set_setpoint`` accepts, r/min (both directions)."""
 
     @property
     def enabled(self) -> bool:
@@ -807,23 +817,32 @@ class HostNode:
     def _ecu_state_name(self) -> str:
         return "no state yet" if self.ecu_state is None else self.ecu_state.name
 
-    def set_speed_ref_rpm(self, speed_rpm: float) -> None:
-        """Hold a new mechanical speed reference from now on, r/min.
+    def set_setpoint(self, setpoint: Setpoint) -> None:
+        """Hold a new setpoint from now on.
 
         Raises
         ------
         CommandRefused
-            Not a finite number, or beyond ``speed_limit_rpm``.
+            Not of the controller's outer-loop kind, not finite numbers, or a speed beyond
+            ``speed_limit_rpm``.
         """
-        if not math.isfinite(speed_rpm):
-            raise CommandRefused(f"speed setpoint must be a finite number, got {speed_rpm!r}")
+        kind = self.controller.outer_loop.kind
+        if setpoint.kind is not kind:
+            raise CommandRefused(f"a {setpoint.kind} setpoint, but the controller takes {kind}")
+        bad = [
+            f"{n}={x!r}"
+            for n, x in setpoint._asdict().items()
+            if n != "kind" and not math.isfinite(x)
+        ]
+        if bad:
+            raise CommandRefused(f"{kind} setpoint must be finite numbers, got {', '.join(bad)}")
+        speed_rpm = setpoint.w_m * RPM_PER_RAD_S
         if abs(speed_rpm) > self.speed_limit_rpm:
             raise CommandRefused(
                 f"speed setpoint {speed_rpm:g} r/min beyond the limit of "
                 f"+-{self.speed_limit_rpm:g} r/min"
             )
-        value = float(speed_rpm)
-        self.speed_ref_rpm = lambda t: value
+        self.setpoint = lambda t: setpoint
 
     def set_controller(self, config: ControllerConfig) -> None:
         """Replace the control law (another preset or tuning); only with the drive stopped.
@@ -836,9 +855,8 @@ class HostNode:
             State.QUICK_STOP_ACTIVE,
         ):
             raise CommandRefused("the controller can be changed only with the drive disabled")
-        c = self.controller
-        self.controller = DriveController(c.motor, c.encoder, c.inverter, config, c.T_s)
-        self._is_improved = config.scheme is Scheme.IMPROVED
+        self.controller = self.controller.with_config(config)
+        self._has_eso = isinstance(self.controller.outer_loop, AdrcSpeedController)
         self.sup.tracked = 0  # the new speed estimator converges before the next enable
 
     def set_speed_kp(self, kp: float) -> float:
@@ -859,8 +877,8 @@ class HostNode:
             The baseline PI is running (its gains are changed with the drive stopped, through
             ``set_controller``), or kp is not a positive number within the cap.
         """
-        speed = self.controller.speed
-        if not self._is_improved:
+        speed = self.controller.outer_loop
+        if not isinstance(speed, AdrcSpeedController):
             raise CommandRefused("the speed bandwidth is ADRC's kp; the baseline has none")
         cap = 0.15 * self.controller.config.estimator.bandwidth
         if not (math.isfinite(kp) and 0.0 < kp <= cap):
