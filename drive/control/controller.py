@@ -1,9 +1,10 @@
 """The host's per-period control: encoder and currents in, the next period's voltage out.
 
-One sans-I/O object composes the speed estimator, the speed controller, the current controller
-and the modulation limit for either scheme of the paper (baseline: PI + deadbeat MPCC; improved:
-ADRC with the dual ESO + deadbeat MPCC with the current disturbance observer; docs/control.md).
-``step`` takes the samples of t_k and returns the alpha-beta voltage for [t_(k+1), t_(k+2)).
+One sans-I/O object composes the speed estimator, an outer loop (the scheme's speed controller,
+another ``OuterLoop``, or none: torque mode), the current controller and the modulation limit
+for either scheme of the paper (baseline: PI + deadbeat MPCC; improved: ADRC with the dual ESO
++ deadbeat MPCC with the current disturbance observer; docs/control.md). ``step`` takes the
+samples of t_k and a ``Setpoint`` and returns the alpha-beta voltage for [t_(k+1), t_(k+2)).
 """
 
 from __future__ import annotations
