@@ -230,6 +230,10 @@ def bus_reader(
     return read
 
 
+_Group = tuple[Callable[[list[Frame]], None], tuple[Node, ...]]
+"""A node group of ``Lockstep``: the sender of its bus, and its nodes."""
+
+
 class LockstepStalled(RuntimeError):
     """No node had anything to do for the wall-clock timeout."""
 
@@ -328,7 +332,7 @@ class Lockstep:
 
         return sender
 
-    def _groups(self) -> list[tuple[Callable[[list[Frame]], None], tuple[Node, ...]]]:
+    def _groups(self) -> list[_Group]:
         if len(self.nodes) != len(self.buses):
             raise ValueError(f"{len(self.buses)} buses for {len(self.nodes)} node groups")
         if len(self._pending) != len(self.buses):
@@ -356,51 +360,84 @@ class Lockstep:
         LockstepStalled
             If no frame moved for ``stall_timeout_s`` of wall clock.
         """
-        rounds = 0
-        last_progress = self.clock()
-        pending = self._pending
-        served = []
-        pacer = None  # the pacer's deadline, and the sender of its bus
         groups = self._groups()
-        for i, (send, group) in enumerate(groups):
-            on_frames = tuple(node.on_frame for node in group)
-            ticks = tuple(node.tick for node in group)
-            served.append((i, bus_reader(self.buses[i], self.dropped), send, on_frames, ticks))
-            if self.pacer is not None and self.pacer in group:
-                pacer = (self.pacer.deadline, send)
-        axes = [(p.deadline, self._sender_of(p, groups)) for p in self.pacers]
-        axis_moved = self._moved
-        note = self._note if axes else None
+        serve_round = self._round(groups)
+        after_round = self._deadlines(groups)
         # Poll every bus until empty in the first round: a run interrupted between a send and
         # its count (Ctrl-C lands anywhere) must not leave a frame unread in the next run.
-        pending[:] = [1 << 30] * len(pending)
-        node_clock = self.node_clock or self.clock
+        self._pending[:] = [1 << 30] * len(self._pending)
+        clock = self.clock
+        rounds = 0
+        last_progress = clock()
         while not done():
+            moved = after_round(serve_round())
+            rounds += 1
+            if moved:
+                last_progress = clock()
+            elif clock() - last_progress > stall_timeout_s:
+                raise LockstepStalled(f"no frame moved for {stall_timeout_s:g} s")
+        return rounds
+
+    def _round(self, groups: list[_Group]) -> Callable[[], bool]:
+        """The function that serves one round: each group in turn hands its nodes the frames
+        its bus holds, then ticks them; it returns whether a frame moved."""
+        served = [
+            (
+                i,
+                bus_reader(self.buses[i], self.dropped),
+                send,
+                tuple(node.on_frame for node in group),
+                tuple(node.tick for node in group),
+            )
+            for i, (send, group) in enumerate(groups)
+        ]
+        pending = self._pending
+        node_clock = self.node_clock or self.clock
+        note = self._note if self.pacers else None
+
+        def serve_round() -> bool:
             moved = False
             for i, recv, send, on_frames, ticks in served:
                 now = node_clock()
                 # Frames are only queued here by the other groups' sends, so reading this
                 # group's count at once hands them out in the same order as one by one.
                 n = pending[i]
-                pending[i] = 0
-                for msg in recv(n) if n else ():
-                    moved = True
-                    fid = msg.arbitration_id
-                    if msg.is_extended_id:
-                        fid |= EXTENDED_FLAG
-                    if note is not None:
-                        note(fid)
-                    data = bytes(msg.data)
-                    for on_frame in on_frames:
-                        out = on_frame(fid, data, now)
-                        if out:
-                            send(out)
+                if n:
+                    pending[i] = 0
+                    for msg in recv(n):
+                        moved = True
+                        fid = msg.arbitration_id
+                        if msg.is_extended_id:
+                            fid |= EXTENDED_FLAG
+                        if note is not None:
+                            note(fid)
+                        data = bytes(msg.data)
+                        for on_frame in on_frames:
+                            out = on_frame(fid, data, now)
+                            if out:
+                                send(out)
                 for tick in ticks:
                     out = tick(now)
                     if out:
                         moved = True
                         send(out)
-            rounds += 1
+            return moved
+
+        return serve_round
+
+    def _deadlines(self, groups: list[_Group]) -> Callable[[bool], bool]:
+        """The function called after each round with whether it moved a frame: it tells the
+        pacers whose deadline passed (see ``pacer``, ``pacers``) and returns whether a frame
+        moved, theirs included."""
+        node_clock = self.node_clock or self.clock
+        axes = [(p.deadline, self._sender_of(p, groups)) for p in self.pacers]
+        axis_moved = self._moved
+        pacer = self.pacer
+        paced = None  # the pacer's deadline, and the sender of its bus
+        if pacer is not None and any(pacer in group for _, group in groups):
+            paced = (pacer.deadline, self._sender_of(pacer, groups))
+
+        def after_round(moved: bool) -> bool:
             for a, (deadline, send) in enumerate(axes):
                 if not axis_moved[a]:
                     self.deadlines += 1
@@ -409,22 +446,18 @@ class Lockstep:
                         moved = True
                         send(out)
                 axis_moved[a] = False
-            if not moved and pacer is not None:
+            if not moved and paced is not None:
                 self.deadlines += 1
-                out = pacer[0](node_clock())
+                out = paced[0](node_clock())
                 if out:
                     moved = True
-                    pacer[1](out)
-            if moved:
-                last_progress = self.clock()
-            elif self.clock() - last_progress > stall_timeout_s:
-                raise LockstepStalled(f"no frame moved for {stall_timeout_s:g} s")
-        return rounds
+                    paced[1](out)
+            return moved
+
+        return after_round
 
     @staticmethod
-    def _sender_of(
-        node: Node, groups: list[tuple[Callable[[list[Frame]], None], tuple[Node, ...]]]
-    ) -> Callable[[list[Frame]], None]:
+    def _sender_of(node: Node, groups: list[_Group]) -> Callable[[list[Frame]], None]:
         """The sender of the bus that ``node`` is on."""
         for send, group in groups:
             if node in group:
@@ -531,6 +564,21 @@ def run_realtime(
         if frames and await_s:
             poll_until = max(poll_until, now + await_s)
 
+    def hand_out(msg: can.Message, now: float) -> None:
+        """A received frame to every node (and their ticks, ``tick_after_frame``)."""
+        if monitor is not None:
+            monitor(msg)
+        data = bytes(msg.data)
+        at = now
+        if rx_timestamps and msg.timestamp:
+            at = min(now, msg.timestamp - epoch_offset)
+        fid = frame_id_of(msg)
+        for node in nodes:
+            send(node.on_frame(fid, data, at), now)
+        if tick_after_frame:
+            for node in nodes:
+                send(node.tick(now), now)
+
     if first_frames:
         send(first_frames, now)
     next_tick = start + tick_period_s
@@ -543,24 +591,20 @@ def run_realtime(
         if msg is not None:
             if rx_period_s is not None:
                 next_rx = now + rx_period_s
-            if monitor is not None:
-                monitor(msg)
-            data = bytes(msg.data)
-            at = now
-            if rx_timestamps and msg.timestamp:
-                at = min(now, msg.timestamp - epoch_offset)
-            fid = frame_id_of(msg)
-            for node in nodes:
-                send(node.on_frame(fid, data, at), now)
-            if tick_after_frame:
-                for node in nodes:
-                    send(node.tick(now), now)
+            hand_out(msg, now)
         if now >= next_tick:
             for node in nodes:
                 send(node.tick(now), now)
-            next_tick += tick_period_s
-            if now - next_tick > 100 * tick_period_s:
-                next_tick += math.ceil((now - next_tick) / tick_period_s) * tick_period_s
+            next_tick = _next_tick(next_tick, now, tick_period_s)
+
+
+def _next_tick(tick: float, now: float, period: float) -> float:
+    """The tick boundary after ``tick``, at ``now``: the next one, or, more than 100 periods
+    behind, the first after ``now`` on the same phase."""
+    tick += period
+    if now - tick > 100 * period:
+        tick += math.ceil((now - tick) / period) * period
+    return tick
 
 
 def wind_down_realtime(
