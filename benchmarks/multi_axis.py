@@ -103,16 +103,13 @@ def realtime(
     bus = ["-i", "udp_multicast", "-c", group, "--bus-kwargs", f"port={rnd.randint(40000, 59999)}"]
     env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
     env.update({"PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)})
-    drive = [sys.executable, "-m", "cli.main"]
-    nodes = [[str(n)] for n in range(1, n_axes + 1)]
-    boards = nodes if sim_per_axis else [[n for b in nodes for n in b]]
+    nodes = [str(n) for n in range(1, n_axes + 1)]
+    boards = [[n] for n in nodes] if sim_per_axis else [nodes]
+    sim = [*DRIVE, "sim", *bus, "--realtime", "--rate", f"{rate_hz:g}"]
+    sim_tail = ["--duration", f"{duration + 30:g}", "--spin-us", f"{ecu_spin_us:g}", "--json"]
     sims = [
         subprocess.Popen(
-            [
-                *(*drive, "sim", *bus, "--realtime", "--rate", f"{rate_hz:g}"),
-                *(a for n in board for a in ("--node", n)),
-                *("--duration", f"{duration + 30:g}", "--spin-us", f"{ecu_spin_us:g}", "--json"),
-            ],
+            [*sim, *_repeated("--node", board), *sim_tail],
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
             env=env,
@@ -123,13 +120,12 @@ def realtime(
     try:
         time.sleep(2.0)  # the simulators' imports
         load_before = os.getloadavg()[0]
-        axes = [a for n in range(1, n_axes + 1) for a in ("--axis", str(n))]
         host = subprocess.run(
             [
-                *(*drive, "run", *bus, *axes, "--speed", "300", "--rate", f"{rate_hz:g}"),
-                *("--duration", f"{duration:g}", "--telemetry-decimation", "0"),
-                *("--peer-timeout", "10", "--on-fault", "stop-axis", "--json"),
-                *("--spin-us", f"{host_spin_us:g}"),
+                *(*DRIVE, "run", *bus, *_repeated("--axis", nodes)),
+                *("--speed", "300", "--rate", f"{rate_hz:g}", "--duration", f"{duration:g}"),
+                *("--telemetry-decimation", "0", "--peer-timeout", "10"),
+                *("--on-fault", "stop-axis", "--json", "--spin-us", f"{host_spin_us:g}"),
             ],
             capture_output=True,
             text=True,
@@ -139,14 +135,11 @@ def realtime(
         load_after = os.getloadavg()[0]
     finally:
         outs = []
-        for sim in sims:
-            sim.terminate()
-            outs.append(sim.communicate(timeout=30)[0])
-    summary = json.loads(host.stdout) if host.stdout.strip().startswith("{") else {}
-    ecus = []
-    for out in outs:
-        sim_summary = json.loads(out) if out.strip().startswith("{") else {}
-        ecus += sim_summary.get("axes", [sim_summary])
+        for p in sims:
+            p.terminate()
+            outs.append(p.communicate(timeout=30)[0])
+    ecus = [e for out in outs for e in _axes_of(_json_of(out))]
+    host_axes = _json_of(host.stdout).get("axes", [])
     return {
         "axes": n_axes,
         "sim_processes": len(sims),
@@ -155,12 +148,39 @@ def realtime(
         "ecu_spin_us": ecu_spin_us,
         "load_average_1min": [round(load_before, 2), round(load_after, 2)],
         "host_exit": host.returncode,
-        "host_outcomes": [a["outcome"] for a in summary.get("axes", [])],
-        "host_periods": [a["periods"] for a in summary.get("axes", [])],
-        "host_coasted": [a["coasted_periods"] for a in summary.get("axes", [])],
-        "host_missed_deadlines": [a["missed_deadlines"] for a in summary.get("axes", [])],
+        **{f"host_{name}": [a[key] for a in host_axes] for name, key in HOST_KEYS.items()},
         **{f"ecu_{key}": [e.get(key) for e in ecus] for key in ECU_KEYS},
     }
+
+
+DRIVE = (sys.executable, "-m", "cli.main")
+"""The CLI, run from this checkout."""
+
+
+def _json_of(stdout: str) -> dict[str, Any]:
+    """What a ``--json`` process printed, or nothing if it printed no object."""
+    out: dict[str, Any] = json.loads(stdout) if stdout.strip().startswith("{") else {}
+    return out
+
+
+def _axes_of(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """The ECUs of a ``drive sim --json`` summary: its axes, or the one it describes."""
+    axes: list[dict[str, Any]] = summary.get("axes", [summary])
+    return axes
+
+
+def _repeated(option: str, values: list[str]) -> list[str]:
+    """``option`` before each of ``values``."""
+    return [a for v in values for a in (option, v)]
+
+
+HOST_KEYS = {
+    "outcomes": "outcome",
+    "periods": "periods",
+    "coasted": "coasted_periods",
+    "missed_deadlines": "missed_deadlines",
+}
+"""What the host reports per axis (``drive run --json``), as ``host_<name>`` lists."""
 
 
 ECU_KEYS = (

@@ -123,8 +123,8 @@ def run_cell(name: str, mf: MotorFile, rate_hz: float, preset: str, cfg: Control
     loaded = (tr.t >= T_OFF - 0.05) & (tr.t < T_OFF)
     true = tr.true_speed_rpm if tr.true_speed_rpm is not None else tr["speed_rpm"]
     ok = len(tr) > 0 and bool(np.all(np.isfinite(true)))
-    err = float(np.mean(true[quiet]) - ref) if ok and quiet.any() else math.nan
-    err_loaded = float(np.mean(true[loaded]) - ref) if ok and loaded.any() else math.nan
+    err = _mean_error(true, quiet, ref) if ok else math.nan
+    err_loaded = _mean_error(true, loaded, ref) if ok else math.nan
     band = max(2.0, 0.01 * ref)
     stable = (
         not faults
@@ -143,9 +143,20 @@ def run_cell(name: str, mf: MotorFile, rate_hz: float, preset: str, cfg: Control
         speed_error_rpm=err,
         dip_true_rpm=float(m.get("dip_true_rpm", math.nan)),
         recovery_true_s=float(m.get("recovery_true_s", math.nan)),
-        uq_hf_rms_v=hf_rms(tr["u_q"][quiet], T_s) if quiet.any() else math.nan,
-        iq_hf_rms_a=hf_rms(tr["i_q"][quiet], T_s) if quiet.any() else math.nan,
+        uq_hf_rms_v=_hf_rms_over(tr["u_q"], quiet, T_s),
+        iq_hf_rms_a=_hf_rms_over(tr["i_q"], quiet, T_s),
     )
+
+
+def _mean_error(speed_rpm: np.ndarray, window: np.ndarray, ref_rpm: float) -> float:
+    """Mean speed over a window (a mask of the trace) less the reference, r/min; NaN for an
+    empty window."""
+    return float(np.mean(speed_rpm[window]) - ref_rpm) if window.any() else math.nan
+
+
+def _hf_rms_over(x: np.ndarray, window: np.ndarray, T_s: float) -> float:
+    """``hf_rms`` of a signal over a window (a mask of the trace); NaN for an empty window."""
+    return hf_rms(x[window], T_s) if window.any() else math.nan
 
 
 def run_matrix(
