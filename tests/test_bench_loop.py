@@ -13,7 +13,9 @@ from sim_backend.experiments.perf import (
     breakdown,
     breakdown_in_situ,
     ceiling_periods_per_s,
+    extra_frames,
     histogram,
+    report,
 )
 
 
@@ -35,6 +37,7 @@ def test_bench_loop_json_keys() -> None:
         "bus_and_scheduler_us",
     }
     assert out["nodes_without_bus_periods_per_s"] > 0
+    assert out["parts_together_periods_per_s"] > 0
     assert out["ceiling_periods_per_s"] > out["lockstep_periods_per_s"]
     limits = out["bus_limit_hz_at_100_percent"]
     assert 3500 < limits["classic_1mbit"] < 3750
@@ -51,6 +54,7 @@ def test_breakdowns_split_the_period_into_the_parts_measured() -> None:
         period_us=80.0,
         nodes_us=45.0,
         maths_us=15.0,
+        parts_us=30.0,
     )
     parts = PartCosts(control_us=6.0, codec_us=2.0, plant_us=4.0, bus_us=3.0)
     assert breakdown(parts, ls) == {
@@ -69,6 +73,24 @@ def test_breakdowns_split_the_period_into_the_parts_measured() -> None:
     }
     # The parts alone: 6 + 4 + 5 + 7.5 = 22.5 us, so at most 1e6 / 22.5 periods/s.
     assert ceiling_periods_per_s(parts, ls.frames_per_period) == 1e6 / 22.5
+
+
+def test_the_parts_loop_carries_the_lockstep_frames_per_period() -> None:
+    # 2.415 frames a period: 2 in each, and 415 more in 1000 periods, never two in one.
+    extra = extra_frames(1000, 2.415)
+    assert len(extra) == 1000
+    assert sum(extra) == 415
+    assert set(extra) == {0, 1}
+    assert extra_frames(10, 2.0) == [0] * 10
+    assert sum(extra_frames(7, 3.5)) == 10  # 1.5 more a period: 1 or 2 in each
+
+
+def test_the_report_gives_the_rate_of_the_parts_in_one_loop() -> None:
+    ls = LockstepFigures(12_500.0, 2.5, [12_500.0], 80.0, 45.0, 15.0, parts_us=40.0)
+    parts = PartCosts(control_us=6.0, codec_us=2.0, plant_us=4.0, bus_us=3.0)
+    out = report(parts, ls)
+    assert out["parts_together_periods_per_s"] == 1e6 / 40.0
+    assert out["ceiling_periods_per_s"] == 1e6 / 22.5
 
 
 def test_histogram_bins() -> None:

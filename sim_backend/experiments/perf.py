@@ -19,9 +19,13 @@ import time
 import timeit
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
-from can_protocol import Feedback, decode, encode
+import can
+
+from can_protocol import Feedback, VoltageCommand, decode, encode
 from can_protocol.budget import BusTraffic, max_control_rate_hz
+from can_protocol.codec import Frame, Receiver, Transmitter
 from drive.control import (
     PRESETS,
     T_DEAD_DEFAULT,
@@ -52,6 +56,11 @@ from sim_backend.plant import PlantState
 from sim_backend.timing import TimedEcu
 
 T_S = 1e-4
+
+Reader = Callable[[int], list[can.Message]]
+"""A ``bus_reader``."""
+
+_new_tuple = tuple.__new__
 
 
 def median_us(fn: Callable[[], object], calls: int, repeats: int) -> float:
@@ -131,6 +140,61 @@ def bus_frame_us(receivers: int = 1, repeats: int = 7) -> float:
             rx.shutdown()
 
 
+def extra_frames(periods: int, frames_per_period: float) -> list[int]:
+    """The frames each of ``periods`` periods carries beyond two, spread evenly, so that the
+    periods carry ``frames_per_period`` frames on average (to one frame in all): the running
+    total of ``frames_per_period - 2``, rounded down, per period."""
+    x = max(0.0, frames_per_period - 2.0)
+    return [math.floor((k + 1) * x) - math.floor(k * x) for k in range(periods)]
+
+
+def parts_together_us(periods: int, frames_per_period: float) -> float:
+    """The parts of ``ceiling_periods_per_s`` in one loop with nothing else, us per period.
+
+    Each period samples the plant, sends its Feedback (``Transmitter.sender``) through
+    python-can's virtual bus as the lockstep moves a frame (``bus_frame_us``), unpacks it
+    (``Receiver.unpack``: CRC and alive counter), runs the control step, sends and unpacks its
+    VoltageCommand the same way and steps the plant; Feedback frames are added so that the
+    periods carry ``frames_per_period`` frames on average. No node, supervision or scheduler:
+    what the parts cost when they share the caches, as in the stack, and not each alone.
+    """
+    w_m = rpm_to_rad_s(1000.0)
+    bench = MotorBench(
+        TABLE_1, inverter=InverterParams(t_dead=2e-6), state=PlantState(0.0, 5.0, w_m, 0.0)
+    )
+    ctrl = DriveController(TABLE_1, EncoderParams(), InverterParams(), PRESETS["improved"], T_S)
+    ctrl.reset(_new_tuple(Measurement, bench.sample()), w_m)
+    tau = TABLE_1.k_t * 5.0 - TABLE_1.B * w_m
+    feedback, voltage = Transmitter().sender(Feedback), Transmitter().sender(VoltageCommand)
+    host_rx, ecu_rx = Receiver(accept=(Feedback,)), Receiver(accept=(VoltageCommand,))
+    ecu_bus, host_bus = open_virtual_buses(unique_virtual_channel("perf"), 2)
+    to_host, to_ecu = bus_reader(host_bus), bus_reader(ecu_bus)
+    extra = extra_frames(periods, frames_per_period)
+
+    def trip(bus: can.BusABC, read: Reader, frame: Frame, rx: Receiver) -> tuple[Any, ...]:
+        bus.send(to_message(frame, 0.0, SharedFrameMessage))
+        msg = read(1)[0]
+        fields = rx.unpack(msg.arbitration_id, bytes(msg.data))
+        assert fields is not None
+        return fields
+
+    def run() -> None:
+        sample, step, control = bench.sample, bench.step, ctrl.step
+        for more in extra:
+            i_a, i_b, count, counter = trip(ecu_bus, to_host, feedback(*sample()), host_rx)
+            out = control(_new_tuple(Measurement, (i_a, i_b, count)), w_m)
+            u = trip(host_bus, to_ecu, voltage(counter, out.u_alpha, out.u_beta), ecu_rx)
+            for _ in range(more):
+                trip(ecu_bus, to_host, feedback(i_a, i_b, count), host_rx)
+            step(u[1:3], tau, T_S)
+
+    try:
+        return timeit.timeit(run, number=1) / periods * 1e6
+    finally:
+        ecu_bus.shutdown()
+        host_bus.shutdown()
+
+
 @dataclass(frozen=True)
 class LockstepFigures:
     """Throughput of the whole stack in lockstep, and of the same run with layers taken out.
@@ -140,6 +204,8 @@ class LockstepFigures:
     in-process loop), ``nodes_us`` adds the codec, E2E, the host's supervision, the ECU and
     the dynamometer (frames handed from node to node, no bus), ``period_us`` adds the
     python-can virtual bus and the scheduler. Medians over the repeats, us per period.
+    ``parts_us`` follows them: the parts alone in one loop, at the run's frames per period
+    (``parts_together_us``).
     """
 
     periods_per_s: float
@@ -148,6 +214,7 @@ class LockstepFigures:
     period_us: float
     nodes_us: float
     maths_us: float
+    parts_us: float
 
 
 def shuttle(nodes: StackNodes) -> int:
@@ -182,11 +249,12 @@ def shuttle(nodes: StackNodes) -> int:
 
 def lockstep(duration_s: float = 1.0, repeats: int = 5) -> LockstepFigures:
     """The whole stack in one process: E2E, supervisor, improved controller with both
-    observers, telemetry every 10 periods, plant with sensors, python-can virtual bus; and the
-    same scenario without the bus and without the nodes (see ``LockstepFigures``)."""
+    observers, telemetry every 10 periods, plant with sensors, python-can virtual bus; the
+    same scenario without the bus and without the nodes; and its parts alone in one loop (see
+    ``LockstepFigures``)."""
     sc = replace(PAPER_SCENARIOS["load_step"], duration=duration_s)
     config = PRESETS["improved"]
-    rates, maths, nodes = [], [], []
+    rates, maths, nodes, together = [], [], [], []
     frames = 0.0
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -201,6 +269,7 @@ def lockstep(duration_s: float = 1.0, repeats: int = 5) -> LockstepFigures:
         nodes.append((t2 - t1) / periods * 1e6)
         rates.append(res.periods / (t3 - t2))
         frames = res.bus_frames / res.periods
+        together.append(parts_together_us(res.periods, frames))
     rate = statistics.median(rates)
     return LockstepFigures(
         periods_per_s=rate,
@@ -209,6 +278,7 @@ def lockstep(duration_s: float = 1.0, repeats: int = 5) -> LockstepFigures:
         period_us=1e6 / rate,
         nodes_us=statistics.median(nodes),
         maths_us=statistics.median(maths),
+        parts_us=statistics.median(together),
     )
 
 
@@ -611,7 +681,11 @@ def parts_us(parts: PartCosts, frames_per_period: float) -> dict[str, float]:
 
 def ceiling_periods_per_s(parts: PartCosts, frames_per_period: float) -> float:
     """The lockstep's rate if nothing but its parts cost time (no supervision, no scheduler,
-    no cache misses), periods/s: a bound on this machine that no work on the rest can pass."""
+    no cache misses), periods/s: a bound on this machine that no work on the rest can pass.
+
+    Each part is timed alone, in a loop of its own where its code and data stay in the caches:
+    the parts in one loop (``parts_together_us``) already cost more than this sum.
+    """
     return 1e6 / sum(parts_us(parts, frames_per_period).values())
 
 
@@ -656,6 +730,7 @@ def report(
         "breakdown_us_per_period": breakdown(parts, ls),
         "breakdown_in_situ_us_per_period": breakdown_in_situ(ls),
         "ceiling_periods_per_s": ceiling_periods_per_s(parts, ls.frames_per_period),
+        "parts_together_periods_per_s": 1e6 / ls.parts_us,
         "nodes_without_bus_periods_per_s": 1e6 / ls.nodes_us,
         "bus_limit_hz_at_100_percent": bus_limits_hz(),
     }
