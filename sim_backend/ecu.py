@@ -114,6 +114,7 @@ from can_protocol import (
     Identity,
     Limits,
     LoadCommand,
+    Message,
     Receiver,
     Rejection,
     Request,
@@ -573,17 +574,26 @@ class EcuNode:
         if decoded is None:
             if rx.rejections == rejections:
                 return []  # other devices' traffic, never acted on: nothing changed
-            last = rx.last
-            if isinstance(last, E2EResult) and arbitration_id in self._host_frames:
-                self._check_second_master(arbitration_id, data, last.status)
-            self._e2e_streak += 1
-            if self._e2e_streak >= self.config.max_consecutive_e2e_errors:
-                self._trip(Fault.E2E)
-            return self._status_if_changed()
+            return self._on_rejected(arbitration_id, data)
         self._e2e_streak = 0
-        msg = decoded.message
         if arbitration_id in self._host_frames:
             self._host_frames[arbitration_id] = data
+        return self._on_message(decoded.message)
+
+    def _on_rejected(self, arbitration_id: int, data: bytes) -> list[Frame]:
+        """A frame addressed to this ECU that its receiver rejected; returns the Status to
+        send if the state changed (``E2E`` after too many in a row)."""
+        last = self._rx.last
+        if isinstance(last, E2EResult) and arbitration_id in self._host_frames:
+            self._check_second_master(arbitration_id, data, last.status)
+        self._e2e_streak += 1
+        if self._e2e_streak >= self.config.max_consecutive_e2e_errors:
+            self._trip(Fault.E2E)
+        return self._status_if_changed()
+
+    def _on_message(self, msg: Message) -> list[Frame]:
+        """An accepted command other than VoltageCommand; returns the Status to send if it
+        changed the state, and the announcement when a host (re)appears."""
         if isinstance(msg, Control):
             self._on_request(msg.request)
         elif isinstance(msg, HostHeartbeat):
