@@ -10,6 +10,7 @@ import functools
 import json
 import sys
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 from radon.complexity import cc_visit
@@ -23,31 +24,34 @@ def module_name(path: Path) -> str:
     return ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
 
 
+def _from_names(
+    node: ast.ImportFrom, package: list[str], known: set[str], faces: dict[str, dict[str, str]]
+) -> list[str]:
+    """The modules one ``from X import a, b`` depends on."""
+    base = ".".join(package[: len(package) - node.level + 1]) if node.level else ""
+    module = ".".join(p for p in (base, node.module or "") if p)
+    subs = [f"{module}.{a.name}" for a in node.names]
+    face = faces.get(module, {})
+    if all(s in known for s in subs):  # ``from pkg import mod``: the module, not the face
+        return subs
+    if face and all(a.name in face for a in node.names):
+        return [face[a.name] for a in node.names]
+    return [module, *subs]
+
+
 def imported(path: Path, known: set[str], faces: dict[str, dict[str, str]]) -> set[str]:
     """The project's modules a file imports (function-level and relative imports too); a name
     taken from a package's face counts as an import of the module that defines it."""
-    found: set[str] = set()
     package = module_name(path).split(".")
     if path.name != "__init__.py":
         package = package[:-1]
+    found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text())):
-        names: list[str] = []
         if isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
+            found.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
-            base = ".".join(package[: len(package) - node.level + 1]) if node.level else ""
-            module = ".".join(p for p in (base, node.module or "") if p)
-            # ``from pkg import mod`` depends on the module, not on the package's face.
-            subs = [f"{module}.{a.name}" for a in node.names]
-            face = faces.get(module, {})
-            if all(s in known for s in subs):
-                names = subs
-            elif face and all(a.name in face for a in node.names):
-                names = [face[a.name] for a in node.names]
-            else:
-                names = [module, *subs]
-        found.update(n for n in names if n in known)
-    return found
+            found.update(_from_names(node, package, known, faces))
+    return found & known
 
 
 def face_of(path: Path, known: set[str]) -> dict[str, str]:
@@ -109,31 +113,36 @@ def figures() -> dict[str, dict[str, object]]:
         below = {member[d] for m in group for d in graph[m] if d.split(".")[0] == package}
         return 1 + max((floor(g, package) for g in below - {group}), default=0)
 
-    out: dict[str, dict[str, object]] = {}
-    for pkg in PACKAGES:
-        mods = [m for m in files if m.split(".")[0] == pkg]
-        worst = max(
-            (
-                (b.complexity, f"{files[m].relative_to(ROOT)}:{b.fullname}")
-                for m in mods
-                for b in cc_visit(files[m].read_text())
-            ),
-            default=(0, ""),
-        )
-        out[pkg] = {
-            "modules": len(mods),
-            "modules_per_folder": dict(
-                sorted(Counter(str(files[m].parent.relative_to(ROOT)) for m in mods).items())
-            ),
-            "import_floors": max(floor(member[m], pkg) for m in mods),
-            "largest_cc": worst[0],
-            "largest_cc_at": worst[1],
-            "import_cycles": [sorted(c) for c in cycles if next(iter(c)).split(".")[0] == pkg],
-            "functions_over_15": sum(
-                b.complexity > 15 for m in mods for b in cc_visit(files[m].read_text())
-            ),
-        }
-    return out
+    def floor_of(pkg: str, m: str) -> int:
+        return floor(member[m], pkg)
+
+    return {
+        pkg: _package_figures(pkg, files, cycles, functools.partial(floor_of, pkg))
+        for pkg in PACKAGES
+    }
+
+
+def _package_figures(
+    pkg: str, files: dict[str, Path], cycles: list[set[str]], floor: Callable[[str], int]
+) -> dict[str, object]:
+    mods = [m for m in files if m.split(".")[0] == pkg]
+    blocks = [
+        (b.complexity, f"{files[m].relative_to(ROOT)}:{b.fullname}")
+        for m in mods
+        for b in cc_visit(files[m].read_text())
+    ]
+    worst = max(blocks, default=(0, ""))
+    return {
+        "modules": len(mods),
+        "modules_per_folder": dict(
+            sorted(Counter(str(files[m].parent.relative_to(ROOT)) for m in mods).items())
+        ),
+        "import_floors": max(floor(m) for m in mods),
+        "largest_cc": worst[0],
+        "largest_cc_at": worst[1],
+        "import_cycles": [sorted(c) for c in cycles if next(iter(c)).split(".")[0] == pkg],
+        "functions_over_15": sum(c > 15 for c, _ in blocks),
+    }
 
 
 if __name__ == "__main__":
