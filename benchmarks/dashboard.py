@@ -34,7 +34,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from drive.runtime.bus import open_bus  # noqa: E402
+from drive.runtime.bus import BusConfig, open_bus  # noqa: E402
 from drive.runtime.realtime import realtime_process  # noqa: E402
 from drive.runtime.runner import run_realtime  # noqa: E402
 from sim_backend.experiments.perf import measuring_ecu, percentile  # noqa: E402
@@ -135,7 +135,7 @@ def realtime_with_host(
     T_s = 1.0 / rate_hz
     ecu = measuring_ecu(T_s, speed_rpm, ride_through_limits=True)
     timed = TimedEcu(ecu)
-    bus = open_bus("udp_multicast", group)
+    bus = open_bus(BusConfig("udp_multicast", group))
     seconds = periods * T_s + 10.0
     common = ["-i", "udp_multicast", "-c", group, "--rate", f"{rate_hz:g}", "--spin-us", "1000"]
     # Ride through stalls, as the ECU here does: the benchmark measures the loop.

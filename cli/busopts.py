@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
+import signal
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, overload
+from typing import Annotated, Any, ParamSpec, TypeVar, overload
 
 import can
 import typer
 
 from can_protocol.budget import BusBudgetError, BusTraffic, check_bus_budget
 from can_protocol.secoc import KeyFileError
-from cli.common import fail, in_range_or_fail, stderr
+from cli.common import fail, in_range_or_fail, interrupted, stderr
 from drive.files import Range, load_key
-from drive.runtime.bus import BusOpenError, open_bus, resolve_config
+from drive.runtime.bus import BUS_ERRORS, BusConfig, BusOpenError, open_bus, resolve_config
 
 Interface = Annotated[
     str | None,
@@ -36,6 +42,78 @@ BusKwargs = Annotated[
         " converted, as python-can's own tools do.",
     ),
 ]
+
+_BUS_PARAMETERS = (
+    inspect.Parameter(
+        "interface", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Interface
+    ),
+    inspect.Parameter("channel", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Channel),
+    inspect.Parameter("bitrate", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Bitrate),
+    inspect.Parameter("fd", inspect.Parameter.KEYWORD_ONLY, default=False, annotation=Fd),
+    inspect.Parameter(
+        "data_bitrate", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=DataBitrate
+    ),
+    inspect.Parameter(
+        "bus_kwargs", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=BusKwargs
+    ),
+)
+
+
+@dataclass(frozen=True)
+class BusOptions:
+    """The bus options of a command line as given (``-i``, ``-c``, ``-b``, ``--fd``,
+    ``--data-bitrate``, ``--bus-kwargs``), checked only when the command asks
+    (``config_or_fail``), so that its other options are checked in their own order."""
+
+    interface: str | None = None
+    channel: str | None = None
+    bitrate: int | None = None
+    fd: bool = False
+    data_bitrate: int | None = None
+    bus_kwargs: list[str] | None = None
+
+    def given(self) -> bool:
+        """Whether the user named a bus (on the command line or in python-can's
+        configuration): ``bus_given``."""
+        return bus_given(self.interface, self.channel)
+
+    def config_or_fail(self) -> BusConfig:
+        """The bus to open, ``--bus-kwargs`` parsed, or exit 2 with one line."""
+        return BusConfig(
+            self.interface,
+            self.channel,
+            self.bitrate,
+            self.fd,
+            self.data_bitrate,
+            bus_kwargs_or_fail(self.bus_kwargs),
+        )
+
+
+NO_BUS = BusOptions()
+"""No bus option given: a command's default for its ``bus`` parameter."""
+
+P = ParamSpec("P")
+R = TypeVar("R")
+
+
+def with_bus_options(command: Callable[P, R]) -> Callable[..., R]:
+    """The command with the six bus options in place of its parameter ``bus`` (a
+    ``BusOptions``): one list of them, the same help and order in every command."""
+    signature = inspect.signature(command, eval_str=True)
+    params = list(signature.parameters.values())
+    at = [p.name for p in params].index("bus")
+    names = [p.name for p in _BUS_PARAMETERS]
+    params[at : at + 1] = [p.replace(kind=params[at].kind) for p in _BUS_PARAMETERS]
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> R:
+        bus = BusOptions(**{n: kwargs.pop(n) for n in names if n in kwargs})
+        return command(*args, bus=bus, **kwargs)  # type: ignore[arg-type]
+
+    wrapper.__signature__ = signature.replace(parameters=params)  # type: ignore[attr-defined]
+    wrapper.__annotations__ = {p.name: p.annotation for p in params}
+    return wrapper
+
 
 KeyFile = Annotated[
     Path | None,
@@ -130,54 +208,31 @@ def bus_given(interface: str | None, channel: str | None) -> bool:
     return "interface" in cfg
 
 
-def open_bus_or_fail(
-    interface: str | None,
-    channel: str | None,
-    bitrate: int | None,
-    fd: bool,
-    data_bitrate: int | None,
-    options: dict[str, Any] | None = None,
-) -> can.BusABC:
-    """Open the bus (``options``: the ``--bus-kwargs``), or exit 2 with one line naming
-    interface and channel."""
-    options = options or {}
+def open_bus_or_fail(bus: BusConfig) -> can.BusABC:
+    """Open the bus, or exit 2 with one line naming interface and channel."""
     try:
-        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
+        opened = open_bus(bus)
     except BusOpenError as exc:
         fail(str(exc))
-    cfg = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
+    cfg = resolve_config(bus)
     stderr.print(f"bus: {cfg.get('interface')} {cfg.get('channel')}")
-    return bus
+    return opened
 
 
-def channel_or_fail(
-    interface: str | None,
-    channel: str | None,
-    bitrate: int | None,
-    fd: bool,
-    data_bitrate: int | None,
-    options: dict[str, Any] | None = None,
-) -> str:
+def channel_or_fail(bus: BusConfig) -> str:
     """The channel the bus will be opened on, given or from python-can's configuration (a
     frames log names it), or exit 2 with one line."""
     try:
-        cfg = resolve_config(
-            interface, channel, bitrate, fd or None, data_bitrate, **(options or {})
-        )
+        cfg = resolve_config(bus)
     except BusOpenError as exc:
         fail(str(exc))
     return str(cfg.get("channel"))
 
 
 def check_budget_or_fail(
-    interface: str | None,
-    channel: str | None,
-    bitrate: int | None,
-    fd: bool,
-    data_bitrate: int | None,
+    bus: BusConfig,
     rate_hz: float,
     telemetry_frames_per_s: float,
-    options: dict[str, Any] | None = None,
     other_load_percent: float = 0.0,
     authenticated: bool = False,
     nodes: int = 1,
@@ -187,11 +242,9 @@ def check_budget_or_fail(
 
     Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
     """
-    bitrates_or_fail(bitrate, data_bitrate)
+    bitrates_or_fail(bus.bitrate, bus.data_bitrate)
     try:
-        cfg = resolve_config(
-            interface, channel, bitrate, fd or None, data_bitrate, **(options or {})
-        )
+        cfg = resolve_config(bus)
     except BusOpenError as exc:  # an unknown interface, an IPv4 group: one line, exit 2
         fail(str(exc))
     if cfg.get("interface") in ("virtual", "udp_multicast"):
@@ -212,3 +265,43 @@ def check_budget_or_fail(
         return check_bus_budget(traffic)
     except BusBudgetError as exc:
         fail(str(exc))
+
+
+def bus_error_line(exc: BaseException) -> str:
+    """One line for a bus failure: its type and its message, whitespace folded."""
+    detail = " ".join(str(exc).split()) or "no detail"
+    return f"CAN bus failed ({type(exc).__name__}: {detail})"
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Treat SIGTERM like Ctrl-C, so that both stop the drive in order."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextmanager
+def exits_safely(
+    interrupted_line: Callable[[], str],
+    failed_line: Callable[[BaseException], str] = bus_error_line,
+) -> Iterator[None]:
+    """The block (a run whose nodes stop safely, ``drive.runtime.app.serve``) with SIGTERM
+    taken as Ctrl-C; the way out in one line: Ctrl-C, exit 130 with ``interrupted_line()``
+    (the power stage is off by then); a bus that cannot be opened, exit 2 with its line; one
+    that fails, exit 2 with ``failed_line(error)``."""
+    try:
+        with sigterm_as_interrupt():
+            yield
+    except KeyboardInterrupt:
+        interrupted(interrupted_line())
+    except BusOpenError as exc:
+        fail(str(exc))
+    except BUS_ERRORS as exc:
+        fail(failed_line(exc))

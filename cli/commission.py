@@ -14,23 +14,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
-import can
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
 from cli.busopts import (
-    Bitrate,
-    BusKwargs,
-    Channel,
-    DataBitrate,
-    Fd,
-    Interface,
-    bus_given,
-    bus_kwargs_or_fail,
+    NO_BUS,
+    BusOptions,
     check_budget_or_fail,
+    exits_safely,
     open_bus_or_fail,
+    with_bus_options,
 )
 from cli.common import (
     SEED,
@@ -40,14 +35,13 @@ from cli.common import (
     check_output_file,
     fail,
     in_range_or_fail,
-    interrupted,
     motor_from_option,
     print_json,
     progress_bar,
     sample_period,
     stderr,
 )
-from cli.run import no_ecu_line, sigterm_as_interrupt
+from cli.run import no_ecu_line
 from drive.commission import (
     METHODS,
     CommissionConfig,
@@ -57,8 +51,8 @@ from drive.commission import (
 )
 from drive.control import TuningError, check_rate
 from drive.files import MotorFile, format_motor_file
-from drive.runtime.app import OnBus
-from drive.runtime.runner import run_realtime, to_message, wind_down_realtime
+from drive.runtime.app import OnBus, SafeStop, serve
+from drive.runtime.bus import BusConfig
 from sim_backend.experiments import commission_simulated
 
 STOP_GRACE_S = 0.5
@@ -101,24 +95,24 @@ class _Progress:
         return node.done
 
 
-def _send_now(bus: can.BusABC, frames: list[tuple[int, bytes]]) -> None:
-    for frame in frames:
-        bus.send(to_message(frame, 0.0))
-
-
 def _run_embedded(node: CommissionNode, mf: MotorFile, seed: int, done: Callable[[], bool]) -> None:
     commission_simulated(
         node, mf, theta_m0=0.0, seed=seed, done=done, stop_grace_s=EMBEDDED_STOP_GRACE_S
     )
 
 
-def _run_remote(node: CommissionNode, bus: can.BusABC, done: Callable[[], bool]) -> None:
+def _run_remote(
+    node: CommissionNode, config: BusConfig, rate: float, done: Callable[[], bool]
+) -> None:
+    check_budget_or_fail(config, rate, 0.0)
+    bus = open_bus_or_fail(config)
+    # Ctrl-C: DISABLE_VOLTAGE at once (an interrupt may have swallowed the answer the ECU
+    # waits for), then until Status shows the power stage off.
+    stop = SafeStop(request=node.abort, off=lambda: node.done, grace_s=STOP_GRACE_S)
     try:
-        run_realtime(bus, [node], 1e-3, done)
-    except KeyboardInterrupt:
-        _send_now(bus, node.abort())
-        wind_down_realtime(bus, [node], lambda: node.done, STOP_GRACE_S)
-        raise
+        serve(bus, [node], 1e-3, done, stop)
+    finally:
+        bus.shutdown()
 
 
 def _report(result: CommissionResult) -> Table:
@@ -134,6 +128,7 @@ def _report(result: CommissionResult) -> Table:
     return table
 
 
+@with_bus_options
 def commission(
     pole_pairs: Annotated[
         int, typer.Option("--pole-pairs", help="Pole pairs of the motor (checked by the encoder).")
@@ -180,12 +175,7 @@ def commission(
         ),
     ] = None,
     json_out: JsonOut = False,
-    interface: Interface = None,
-    channel: Channel = None,
-    bitrate: Bitrate = None,
-    fd: Fd = False,
-    data_bitrate: DataBitrate = None,
-    bus_kwargs: BusKwargs = None,
+    bus: BusOptions = NO_BUS,
 ) -> None:
     """Identify R, L, psi_f, J, B and the encoder offset over the bus; write the motor file.
 
@@ -193,12 +183,46 @@ def commission(
     """
     T_s = sample_period(rate)
     nodes = node_ids or [1]
+    limits = CommissionLimits(i_max=max_current, speed_max_rpm=max_speed, u_max=max_voltage)
+    configs = configs_or_fail(nodes, pole_pairs, counts_per_rev, limits, T_s)
+    in_range_or_fail("--seed", seed, SEED)
+    remote = bus.given()
+    config = bus.config_or_fail()
+    if config.options and not remote:
+        fail("--bus-kwargs are options of a bus (-i/-c); the embedded ECU has none to take them")
+    if remote and sim_motor is not None:
+        fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
+    sim_mf = motor_from_option(sim_motor)  # a bad file: one line before anything starts
+    outs = [out] if len(nodes) == 1 else node_files(out, nodes)
+    for path in outs:
+        check_output_file(path)
+    if expect_motor is not None:
+        expected_rate_or_fail(expect_motor, T_s)
+    reports = []
+    for node_config, path in zip(configs, outs, strict=True):
+        if len(nodes) > 1:
+            stderr.print(f"node {node_config.node_id}:")
+        on = config if remote else None
+        reports.append(_commission_one(node_config, path, on, sim_mf, seed, rate, json_out))
+    if json_out:
+        several = [{"node": n, **r} for n, r in zip(nodes, reports, strict=True)]
+        print_json(reports[0] if len(nodes) == 1 else {"nodes": several})
+
+
+def configs_or_fail(
+    nodes: list[int],
+    pole_pairs: int,
+    counts_per_rev: int,
+    limits: CommissionLimits,
+    T_s: float,
+) -> list[CommissionConfig]:
+    """One commissioning configuration per node, or exit 2 with one line (a node given
+    twice, a limit or an encoder out of range)."""
     for n in nodes:
         if nodes.count(n) > 1:
             fail(f"--node {n} is given twice")
     try:
-        limits = CommissionLimits(i_max=max_current, speed_max_rpm=max_speed, u_max=max_voltage)
-        configs = [
+        return [
             CommissionConfig(
                 pole_pairs=pole_pairs,
                 counts_per_rev=counts_per_rev,
@@ -210,42 +234,15 @@ def commission(
         ]
     except ValueError as exc:
         fail(str(exc))
-    in_range_or_fail("--seed", seed, SEED)
-    remote = bus_given(interface, channel)
-    options = bus_kwargs_or_fail(bus_kwargs)
-    if options and not remote:
-        fail("--bus-kwargs are options of a bus (-i/-c); the embedded ECU has none to take them")
-    if remote and sim_motor is not None:
-        fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
-    sim_mf = motor_from_option(sim_motor)  # a bad file: one line before anything starts
-    outs = [out] if len(nodes) == 1 else node_files(out, nodes)
-    for path in outs:
-        check_output_file(path)
-    if expect_motor is not None:
-        # drive run's resolve rule, so that the motor file found can be run at this rate.
-        try:
-            check_rate(motor_from_option(expect_motor).motor, T_s)
-        except TuningError as exc:
-            fail(f"--expect-motor {expect_motor}: {exc}; nothing was energised")
-    reports = []
-    for config, path in zip(configs, outs, strict=True):
-        if len(nodes) > 1:
-            stderr.print(f"node {config.node_id}:")
-        reports.append(
-            _commission_one(
-                config,
-                path,
-                remote,
-                (interface, channel, bitrate, fd, data_bitrate, options),
-                sim_mf,
-                seed,
-                rate,
-                json_out,
-            )
-        )
-    if json_out:
-        several = [{"node": n, **r} for n, r in zip(nodes, reports, strict=True)]
-        print_json(reports[0] if len(nodes) == 1 else {"nodes": several})
+
+
+def expected_rate_or_fail(expect_motor: Path, T_s: float) -> None:
+    """Refuse a rate drive run would refuse for the expected motor's L/R (drive run's resolve
+    rule, so that the motor file found can be run at this rate)."""
+    try:
+        check_rate(motor_from_option(expect_motor).motor, T_s)
+    except TuningError as exc:
+        fail(f"--expect-motor {expect_motor}: {exc}; nothing was energised")
 
 
 def node_files(out: Path, nodes: list[int]) -> list[Path]:
@@ -260,19 +257,18 @@ def node_files(out: Path, nodes: list[int]) -> list[Path]:
 def _commission_one(
     config: CommissionConfig,
     out: Path,
-    remote: bool,
-    bus_args: tuple[str | None, str | None, int | None, bool, int | None, dict[str, Any]],
+    bus: BusConfig | None,
     sim_mf: MotorFile,
     seed: int,
     rate: float,
     json_out: bool,
 ) -> dict[str, Any]:
-    """Commission one node and write its motor file; the JSON summary of it."""
-    interface, channel, bitrate, fd, data_bitrate, options = bus_args
+    """Commission one node (on ``bus``, or None for the embedded simulated ECU) and write its
+    motor file; the JSON summary of it."""
     limits = config.limits
     max_current, max_speed, max_voltage = limits.i_max, limits.speed_max_rpm, limits.u_max
     node = CommissionNode(config)
-    where = "the bus (real time)" if remote else "embedded simulated ECU (lockstep)"
+    where = "the bus (real time)" if bus is not None else "embedded simulated ECU (lockstep)"
     stderr.print(
         f"commissioning on {where}: limits {max_current:g} A, {max_speed:g} r/min,"
         f" {max_voltage:g} V"
@@ -283,32 +279,26 @@ def _commission_one(
         BarColumn(),
         TextColumn("{task.completed}/{task.total} steps"),
     )
-    try:
-        with sigterm_as_interrupt(), bar:
-            progress = _Progress(node, bar)
-            if remote:
-                check_budget_or_fail(
-                    interface, channel, bitrate, fd, data_bitrate, rate, 0.0, options
-                )
-                bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
-                try:
-                    _run_remote(node, bus, progress)
-                finally:
-                    bus.shutdown()
-            else:
-                _run_embedded(node, sim_mf, seed, progress)
-            progress()
-    except KeyboardInterrupt:
+
+    def interrupted_line() -> str:
         state = node.ecu_state.name if node.ecu_state is not None else "unknown"
-        interrupted(f"DISABLE_VOLTAGE sent; the ECU reports {state}")
-    except (can.CanError, OSError) as exc:
+        return f"DISABLE_VOLTAGE sent; the ECU reports {state}"
+
+    def failed_line(exc: BaseException) -> str:
         # The bus itself failed: nothing more can be sent; the ECU's watchdog switches off.
         node.abort(f"CAN error: {exc}")
-        fail(f"CAN bus failed ({type(exc).__name__}: {exc}); the ECU's watchdog stops it")
+        return f"CAN bus failed ({type(exc).__name__}: {exc}); the ECU's watchdog stops it"
+
+    with exits_safely(interrupted_line, failed_line), bar:
+        progress = _Progress(node, bar)
+        if bus is not None:
+            _run_remote(node, bus, rate, progress)
+        else:
+            _run_embedded(node, sim_mf, seed, progress)
+        progress()
     result = node.result
-    if remote and node.received == 0:
-        on = OnBus(interface, channel, bitrate, fd, data_bitrate, options)
-        fail(no_ecu_line(on, str(node.error)))
+    if bus is not None and node.received == 0:
+        fail(no_ecu_line(OnBus(bus), str(node.error)))
     if node.error is not None or result is None:
         fail(f"commissioning stopped: {node.error}; the power stage is off")
     comment = (

@@ -13,53 +13,38 @@ import os
 from pathlib import Path
 from typing import Annotated
 
-import can
 import typer
 
 from cli.busopts import (
-    Bitrate,
-    BusKwargs,
-    Channel,
-    DataBitrate,
-    Fd,
-    Interface,
-    bus_given,
-    bus_kwargs_or_fail,
+    NO_BUS,
+    BusOptions,
     check_budget_or_fail,
+    exits_safely,
     open_bus_or_fail,
+    with_bus_options,
 )
 from cli.common import (
     JsonOut,
     SeedOpt,
     fail,
-    interrupted,
     motor_from_option,
     print_json,
     sample_period,
     stderr,
 )
-from cli.run import BUS_ERRORS, bus_error_line, no_ecu_line, sigterm_as_interrupt
+from cli.run import no_ecu_line
 from drive.conformance import ConformanceConfig, ConformanceNode
-from drive.runtime.app import OnBus
-from drive.runtime.bus import Dropped
+from drive.files import MotorFile
+from drive.runtime.app import OnBus, SafeStop, serve
+from drive.runtime.bus import BusConfig, Dropped
 from drive.runtime.realtime import realtime_process
-from drive.runtime.runner import run_realtime, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.defects import DEFECTS
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import run_conformance
 
 
-def _on_bus(conf: ConformanceNode, bus: can.BusABC, dropped: Dropped) -> None:
-    try:
-        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
-            run_realtime(bus, [conf], 1e-3, lambda: conf.done, rx_timestamps=True, dropped=dropped)
-    except KeyboardInterrupt:
-        for frame in conf.stop_frames():
-            bus.send(to_message(frame, 0.0))
-        raise
-
-
+@with_bus_options
 def conformance(
     node: Annotated[int, typer.Option("--node", help="Node id of the ECU (1..15).")] = 1,
     rate: Annotated[
@@ -78,12 +63,7 @@ def conformance(
     ] = None,
     seed: SeedOpt = 0,
     json_out: JsonOut = False,
-    interface: Interface = None,
-    channel: Channel = None,
-    bitrate: Bitrate = None,
-    fd: Fd = False,
-    data_bitrate: DataBitrate = None,
-    bus_kwargs: BusKwargs = None,
+    bus: BusOptions = NO_BUS,
 ) -> None:
     """Test an ECU against docs/protocol.md; exit 0 only when every check passes.
 
@@ -94,55 +74,72 @@ def conformance(
         fail(f"--node must lie in 1..15, got {node}")
     T_s = sample_period(rate) if rate is not None else None
     mf = motor_from_option(motor)
-    remote = bus_given(interface, channel)
-    dropped = Dropped()
+    remote = bus.given()
     if defect is not None and defect not in DEFECTS:
         fail(f"unknown defect {defect!r}; choose from {', '.join(DEFECTS)}")
     if defect is not None and remote:
         fail("--defect builds the embedded simulated ECU; it cannot act on a bus")
-    options = bus_kwargs_or_fail(bus_kwargs)
-    if options and not remote:
+    config = bus.config_or_fail()
+    if config.options and not remote:
         fail("--bus-kwargs are options of a bus: give it with -i/-c")
+    dropped = Dropped()
     if remote:
-        check_budget_or_fail(
-            interface, channel, bitrate, fd, data_bitrate, rate or 1e3, 0.0, options
-        )
-        cfg = ConformanceConfig(
-            node_id=node,
-            T_s=T_s,
-            counts_per_rev=mf.encoder.counts_per_rev if motor is not None else None,
-        )
-        conf = ConformanceNode(cfg)
-        bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
+        counts = mf.encoder.counts_per_rev if motor is not None else None
+        expected = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=counts)
+        conf = conformance_on_bus(config, expected, rate or 1e3, dropped)
         where = "the bus (real time)"
-        try:
-            with sigterm_as_interrupt():
-                stderr.print(f"testing node {node} on {where}; Ctrl-C stops")
-                _on_bus(conf, bus, dropped)
-        except KeyboardInterrupt:
-            interrupted("DISABLE_VOLTAGE sent")
-        except BUS_ERRORS as exc:
-            fail(bus_error_line(exc))
-        finally:
-            bus.shutdown()
-        if conf.feedbacks == 0 and conf.state is None:
-            on = OnBus(interface, channel, bitrate, fd, data_bitrate, options)
-            timeout = conf.config.connect_timeout_s
-            fail(no_ecu_line(on, f"no Feedback or Status of node {node} within {timeout:g} s"))
     else:
-        T_s = T_s or 1e-4
-        bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
-        ecu_config = EcuConfig.sized_for(
-            mf.inverter, mf.limits, node_id=node, T_s=T_s, hold_speed_while_disabled=True
-        )
-        cfg = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=mf.encoder.counts_per_rev)
-        where = "embedded simulated ECU (lockstep)" + (f", defect {defect}" if defect else "")
-        try:
-            with sigterm_as_interrupt():
-                stderr.print(f"testing node {node} on {where}; Ctrl-C stops")
-                conf = run_conformance(bench, ecu_config, cfg, defect=defect)
-        except KeyboardInterrupt:
-            interrupted("the simulated ECU stopped, no verdict")
+        conf, where = conformance_embedded(mf, node, T_s or 1e-4, seed, defect)
+    report_conformance(conf, where, node, dropped, json_out)
+    if not conf.passed:
+        raise typer.Exit(code=3)
+
+
+def conformance_on_bus(
+    bus: BusConfig, expected: ConformanceConfig, rate: float, dropped: Dropped
+) -> ConformanceNode:
+    """The conformance test of the ECU on ``bus`` in real time (the frames dropped counted in
+    ``dropped``); Ctrl-C: DISABLE_VOLTAGE, exit 130; nothing answering: exit 2."""
+    check_budget_or_fail(bus, rate, 0.0)
+    conf = ConformanceNode(expected)
+    opened = open_bus_or_fail(bus)
+    node = expected.node_id
+    try:
+        with exits_safely(lambda: "DISABLE_VOLTAGE sent"):
+            stderr.print(f"testing node {node} on the bus (real time); Ctrl-C stops")
+            with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
+                stop = SafeStop(request=conf.stop_frames)
+                done = lambda: conf.done  # noqa: E731
+                serve(opened, [conf], 1e-3, done, stop, rx_timestamps=True, dropped=dropped)
+    finally:
+        opened.shutdown()
+    if conf.feedbacks == 0 and conf.state is None:
+        timeout = conf.config.connect_timeout_s
+        detail = f"no Feedback or Status of node {node} within {timeout:g} s"
+        fail(no_ecu_line(OnBus(bus), detail))
+    return conf
+
+
+def conformance_embedded(
+    mf: MotorFile, node: int, T_s: float, seed: int, defect: str | None
+) -> tuple[ConformanceNode, str]:
+    """The conformance test of the embedded simulated ECU (with ``defect``), in lockstep, and
+    what was tested; Ctrl-C: exit 130."""
+    bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
+    ecu_config = EcuConfig.sized_for(
+        mf.inverter, mf.limits, node_id=node, T_s=T_s, hold_speed_while_disabled=True
+    )
+    cfg = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=mf.encoder.counts_per_rev)
+    where = "embedded simulated ECU (lockstep)" + (f", defect {defect}" if defect else "")
+    with exits_safely(lambda: "the simulated ECU stopped, no verdict"):
+        stderr.print(f"testing node {node} on {where}; Ctrl-C stops")
+        return run_conformance(bench, ecu_config, cfg, defect=defect), where
+
+
+def report_conformance(
+    conf: ConformanceNode, where: str, node: int, dropped: Dropped, json_out: bool
+) -> None:
+    """One line per check (or ``--json``'s object) and the counts."""
     failed = [r for r in conf.results if not r.passed]
     if json_out:
         print_json(
@@ -155,16 +152,14 @@ def conformance(
                 "dropped": dropped.to_dict(),
             }
         )
-    else:
-        stderr.print(f"conformance of node {node} on {where}")
-        for r in conf.results:
-            verdict = "PASS" if r.passed else "FAIL"
-            typer.echo(f"{verdict} {r.name}: {r.measured} (expected {r.expected})")
-        typer.echo(f"{len(conf.results) - len(failed)} passed, {len(failed)} failed")
-        if dropped.unreadable or dropped.error_frames:
-            typer.echo(
-                f"dropped from the bus: {dropped.unreadable} unreadable frames,"
-                f" {dropped.error_frames} error frames"
-            )
-    if not conf.passed:
-        raise typer.Exit(code=3)
+        return
+    stderr.print(f"conformance of node {node} on {where}")
+    for r in conf.results:
+        verdict = "PASS" if r.passed else "FAIL"
+        typer.echo(f"{verdict} {r.name}: {r.measured} (expected {r.expected})")
+    typer.echo(f"{len(conf.results) - len(failed)} passed, {len(failed)} failed")
+    if dropped.unreadable or dropped.error_frames:
+        typer.echo(
+            f"dropped from the bus: {dropped.unreadable} unreadable frames,"
+            f" {dropped.error_frames} error frames"
+        )

@@ -17,21 +17,18 @@ from contextlib import suppress
 from pathlib import Path
 from typing import Annotated, Any
 
+import can
 import typer
 
 from cli.busopts import (
-    Bitrate,
-    BusKwargs,
-    Channel,
-    DataBitrate,
-    Fd,
-    Interface,
+    NO_BUS,
+    BusOptions,
     SpinUs,
-    bus_given,
-    bus_kwargs_or_fail,
+    bus_error_line,
     check_budget_or_fail,
     open_bus_or_fail,
     spin_s_or_fail,
+    with_bus_options,
 )
 from cli.common import (
     WALL_DURATION,
@@ -46,7 +43,6 @@ from cli.common import (
     sample_period,
     stderr,
 )
-from cli.run import BUS_ERRORS, bus_error_line
 from cli.web.live import (
     BusDrive,
     EmbeddedDrive,
@@ -57,6 +53,7 @@ from cli.web.live import (
     pin_process,
 )
 from cli.web.server import Dashboard, Source
+from drive.runtime.bus import BUS_ERRORS
 
 SWITCH_INTERVAL_S = 1e-4
 """The interpreter's thread switch interval in ``drive dashboard``: a thread waiting for the GIL
@@ -69,6 +66,7 @@ DEFAULT_RATE_HZ = 2000.0
 the rest to the page's server (at 10 kHz it needs about all of one, docs/dashboard.md)."""
 
 
+@with_bus_options
 def dashboard(
     port: Annotated[int, typer.Option("--port", help="TCP port on 127.0.0.1 (0: a free one).")] = 0,
     listen_only: Annotated[
@@ -98,12 +96,7 @@ def dashboard(
     duration: Annotated[
         float | None, typer.Option("--duration", help="Stop after S seconds (default: Ctrl-C).")
     ] = None,
-    interface: Interface = None,
-    channel: Channel = None,
-    bitrate: Bitrate = None,
-    fd: Fd = False,
-    data_bitrate: DataBitrate = None,
-    bus_kwargs: BusKwargs = None,
+    bus: BusOptions = NO_BUS,
     spin_us: SpinUs = 0.0,
 ) -> None:
     """Serve a live dashboard of the drive on 127.0.0.1 (the URL is printed on stdout)."""
@@ -111,6 +104,46 @@ def dashboard(
     controller_from_option(controller)
     mf = motor_from_option(motor)
     T_s = sample_period(rate)
+    check_ranges_or_fail(port, node, telemetry_decimation, duration, peer_timeout)
+    if speed_limit is None:
+        speed_limit = mf.limits.speed_max_rpm if mf.limits is not None else 3000.0
+    if not (math.isfinite(speed_limit) and speed_limit > 0):
+        fail(f"--speed-limit must be positive, got {speed_limit}")
+    remote = bus.given()
+    config = bus.config_or_fail()
+    if config.options and not remote:
+        fail("--bus-kwargs are options of a bus: give it with -i/-c")
+    if listen_only and not remote:
+        fail("--listen-only listens to a bus: give it with -i/-c")
+    ring = FrameRing()
+    keepalive = KeepAlive()
+    info: dict[str, Any] = {"rate": f"{rate:g} Hz", "node": node, "controller": controller}
+    if not remote:
+        drive = EmbeddedDrive(
+            mf, controller, T_s, seed, ring, keepalive, speed_limit,
+            telemetry_decimation=telemetry_decimation,
+        )  # fmt: skip
+        source = Source(ring, "simulated", drive.node, keepalive, node, drive.true_speed, info)
+        serve_page(Dashboard(source), drive, port, duration, None)
+        return
+    check_budget_or_fail(config, rate, 4.0 * rate / telemetry_decimation)
+    opened = open_bus_or_fail(config)
+    loop: BusDrive | ListenOnly
+    if listen_only:
+        loop = ListenOnly(opened, ring)
+        source = Source(ring, "listen-only", None, keepalive, node, info=info, dropped=loop.dropped)
+    else:
+        hc = host_config(node, T_s, telemetry_decimation, peer_timeout)
+        host = host_for(mf, controller, T_s, hc)
+        loop = BusDrive(opened, host, ring, keepalive, speed_limit, controller, spin_s)
+        source = Source(ring, "bus", loop.node, keepalive, node, info=info, dropped=loop.dropped)
+    serve_page(Dashboard(source), loop, port, duration, opened)
+
+
+def check_ranges_or_fail(
+    port: int, node: int, telemetry_decimation: int, duration: float | None, peer_timeout: float
+) -> None:
+    """Exit 2 with one line for the first option out of its range."""
     if not 0 <= port <= 65535:
         fail(f"--port must lie in 0..65535, got {port}")
     if not 1 <= node <= 15:
@@ -121,49 +154,23 @@ def dashboard(
         in_range_or_fail("--duration", duration, WALL_DURATION)
     if not peer_timeout > 0:
         fail(f"--peer-timeout must be positive, got {peer_timeout}")
-    if speed_limit is None:
-        speed_limit = mf.limits.speed_max_rpm if mf.limits is not None else 3000.0
-    if not (math.isfinite(speed_limit) and speed_limit > 0):
-        fail(f"--speed-limit must be positive, got {speed_limit}")
-    remote = bus_given(interface, channel)
-    options = bus_kwargs_or_fail(bus_kwargs)
-    if options and not remote:
-        fail("--bus-kwargs are options of a bus: give it with -i/-c")
-    if listen_only and not remote:
-        fail("--listen-only listens to a bus: give it with -i/-c")
-    ring = FrameRing()
-    keepalive = KeepAlive()
-    info: dict[str, Any] = {"rate": f"{rate:g} Hz", "node": node, "controller": controller}
-    loop: EmbeddedDrive | BusDrive | ListenOnly
-    if not remote:
-        loop = EmbeddedDrive(
-            mf, controller, T_s, seed, ring, keepalive, speed_limit,
-            telemetry_decimation=telemetry_decimation,
-        )  # fmt: skip
-        source = Source(ring, "simulated", loop.node, keepalive, node, loop.true_speed, info)
-        bus = None
-    else:
-        fps = 4.0 * rate / telemetry_decimation
-        check_budget_or_fail(interface, channel, bitrate, fd, data_bitrate, rate, fps, options)
-        bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
-        if listen_only:
-            loop = ListenOnly(bus, ring)
-            source = Source(
-                ring, "listen-only", None, keepalive, node, info=info, dropped=loop.dropped
-            )
-        else:
-            hc = host_config(node, T_s, telemetry_decimation, peer_timeout)
-            host = host_for(mf, controller, T_s, hc)
-            loop = BusDrive(bus, host, ring, keepalive, speed_limit, controller, spin_s)
-            source = Source(
-                ring, "bus", loop.node, keepalive, node, info=info, dropped=loop.dropped
-            )
+
+
+def serve_page(
+    app: Dashboard,
+    loop: EmbeddedDrive | BusDrive | ListenOnly,
+    port: int,
+    duration: float | None,
+    bus: can.BusABC | None,
+) -> None:
+    """Serve the page while ``loop`` runs in its own thread, until Ctrl-C, SIGTERM (exit 130)
+    or ``duration``; then stop the loop (which stops the drive) and shut ``bus`` (None: the
+    embedded drive's own); exit 2 if the loop failed."""
     stop = threading.Event()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
-    if remote:  # the embedded drive has no deadline on the wall clock: the OS balances it
+    if bus is not None:  # the embedded drive has no deadline on the wall clock: the OS balances it
         stderr.print(f"threads of this process: {pin_process()}")
     thread = threading.Thread(target=loop.run, args=(stop,), name="drive-loop", daemon=True)
-    app = Dashboard(source)
     interrupted = False
     try:
         interrupted = asyncio.run(_serve(app, port, thread, duration))

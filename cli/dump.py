@@ -62,7 +62,14 @@ from cli.common import (
     stderr,
 )
 from cli.runview import FramesLog
-from drive.runtime.bus import BusOpenError, Dropped, open_bus, receive, resolve_config
+from drive.runtime.bus import (
+    BusConfig,
+    BusOpenError,
+    Dropped,
+    open_bus,
+    receive,
+    resolve_config,
+)
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 """Socket receive buffer asked for (the kernel caps it at net.core.rmem_max)."""
@@ -567,8 +574,9 @@ def dump(
         out, log, duration, message, node, bitrate, data_bitrate, bus_kwargs
     )
     try:
-        config = resolve_config(interface, channel, bitrate, fd or None, data_bitrate, **options)
-        bus = open_bus(interface, channel, bitrate, fd or None, data_bitrate, **options)
+        given = BusConfig(interface, channel, bitrate, fd, data_bitrate, options)
+        config = resolve_config(given)
+        bus = open_bus(given)
     except BusOpenError as exc:
         fail(str(exc))
     title = f"{config['interface']} {config.get('channel')}"

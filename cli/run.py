@@ -11,7 +11,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import signal
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -25,21 +24,18 @@ import typer
 from cli import exitcodes
 from cli.axes import AxisSpec, axes_or_fail
 from cli.busopts import (
-    Bitrate,
-    BusKwargs,
-    Channel,
-    DataBitrate,
-    Fd,
-    Interface,
+    NO_BUS,
+    BusOptions,
     KeyFile,
     SpinUs,
     bitrates_or_fail,
-    bus_given,
-    bus_kwargs_or_fail,
+    bus_error_line,
     channel_or_fail,
     check_budget_or_fail,
+    exits_safely,
     key_or_fail,
     spin_s_or_fail,
+    with_bus_options,
 )
 from cli.common import (
     NODE,
@@ -57,7 +53,6 @@ from cli.common import (
     fail,
     host_config,
     in_range_or_fail,
-    interrupted,
     motor_name,
     out_dir_or_fail,
     path_option,
@@ -87,8 +82,6 @@ from drive.host import (
 )
 from drive.runtime.app import OnBus, build_host, run_drive
 from drive.runtime.bus import (
-    BUS_ERRORS,
-    BusOpenError,
     Dropped,
     resolve_config,
     unique_virtual_channel,
@@ -187,12 +180,6 @@ def background_from_option(
     return BackgroundNode(config)
 
 
-def bus_error_line(exc: BaseException) -> str:
-    """One line for a bus failure: its type and its message, whitespace folded."""
-    detail = " ".join(str(exc).split()) or "no detail"
-    return f"CAN bus failed ({type(exc).__name__}: {detail})"
-
-
 def resolve_scenario(
     name: str | None, speed_rpm: float | None, duration: float | None, T_s: float
 ) -> Scenario:
@@ -279,11 +266,10 @@ def bus_name(bus: OnBus | None) -> str:
     channel, and the port and bitrate when set."""
     if bus is None:
         return "the embedded virtual bus"
-    options = (bus.interface, bus.channel, bus.bitrate, bus.fd or None, bus.data_bitrate)
-    cfg = resolve_config(*options, **bus.options)  # resolved once already: it opened
+    cfg = resolve_config(bus.config)  # resolved once already: it opened
     name = f"{cfg.get('interface')} channel {cfg.get('channel')}"
-    if "port" in bus.options:
-        name += f" port {bus.options['port']}"
+    if "port" in bus.config.options:
+        name += f" port {bus.config.options['port']}"
     if cfg.get("bitrate"):
         name += f" at {cfg['bitrate']} bit/s"
     return name
@@ -299,20 +285,6 @@ def outcome(report: HostReport, metrics: dict[str, Any]) -> str:
     return "completed"
 
 
-@contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """Treat SIGTERM like Ctrl-C, so that both stop the drive in order."""
-
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
 def startup_times(report: HostReport, origin: float) -> dict[str, float | None]:
     """When the first Feedback came and the ECU's identity was checked, s after ``origin``
     (the command's start on a bus, after Python's imports; ECU time 0 in lockstep)."""
@@ -324,6 +296,7 @@ def startup_times(report: HostReport, origin: float) -> dict[str, float | None]:
     }
 
 
+@with_bus_options
 def run(
     controller: Annotated[
         str,
@@ -365,12 +338,7 @@ def run(
     inject: Inject = None,
     background: Background = None,
     key_file: KeyFile = None,
-    interface: Interface = None,
-    channel: Channel = None,
-    bitrate: Bitrate = None,
-    fd: Fd = False,
-    data_bitrate: DataBitrate = None,
-    bus_kwargs: BusKwargs = None,
+    bus: BusOptions = NO_BUS,
     spin_us: SpinUs = None,
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
@@ -403,7 +371,7 @@ def run(
         inject=inject,
         background=background,
         key_file=key_file,
-        bus=(interface, channel, bitrate, fd, data_bitrate, bus_kwargs),
+        bus=bus,
         spin_us=spin_us,
         tune=(tuning, bandwidth, i_max),
         dyno=dyno,
@@ -424,20 +392,22 @@ def run(
     stack = build_one(plan, dyno)
     out_dir = out_dir_or_fail("--out", path_option("--out", out))
     where = "embedded simulated ECU (lockstep)" if plan.bus is None else "the bus (real time)"
-    stderr.print(f"running {plan.sc.name} ({plan.sc.description}) with {controller} on {where}")
+    stderr.print(
+        f"running {plan.scenario.name} ({plan.scenario.description}) with {controller} on {where}"
+    )
     ran = execute_one(plan, stack, out_dir)
     for warning in ran.report.warnings:
         stderr.print(f"warning: {warning}")
     if ran.report.refused is not None:  # nothing was energised: bad input, one line
         fail(refusal_line(ran.report, "the drive", plan.bus))
-    metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
+    metrics = plan.scenario.evaluate(ran.trace) if len(ran.trace) > 2 else {}
     ended = outcome(ran.report, metrics)
     if out_dir is not None:
-        write_outputs(out_dir, ran.trace, f"{plan.sc.name} / {controller}", plan)
+        write_outputs(out_dir, ran.trace, f"{plan.scenario.name} / {controller}", plan)
     summary = {
         **run_summary(
             controller,
-            plan.sc,
+            plan.scenario,
             ran.report,
             ended,
             (ran.rejected, ran.foreign),
@@ -445,18 +415,15 @@ def run(
             ran.missed,
             metrics,
         ),
-        "bus_load_percent": plan.load,
+        "bus_load_percent": plan.bus_load_percent,
         "warnings": ran.report.warnings,
         "startup": startup_times(ran.report, t_command if plan.bus is not None else 0.0),
         "out_dir": str(out_dir) if out_dir is not None else None,
         **ran.extra,
     }
-    report_run(summary, json_out, plan.hc.T_s)
+    report_run(summary, json_out, plan.host_config.T_s)
     if ended != "completed":
         raise typer.Exit(exitcodes.FAULT)
-
-
-"""A bus to open: interface, channel, bitrate, FD, data bitrate, ``--bus-kwargs``."""
 
 
 @dataclass(frozen=True)
@@ -465,49 +432,74 @@ class RunPlan:
 
     Attributes
     ----------
+    controller : str
+        The controller's name (``--controller``).
+    scenario : Scenario
+        What to run (``--scenario`` or ``--speed``, with ``--duration``).
+    motor_file : MotorFile
+        The motor, encoder and inverter (``--motor``).
+    controller_config : ControllerConfig
+        The controller, tuned (``--tuning``, ``--bandwidth``, ``--i-max``).
+    injection : InjectionSpec
+        The embedded ECU's fault injection (``--inject``).
+    host_config : HostConfig
+        The host's node id, period, telemetry and timeouts.
     axes : list of AxisSpec
         The axes of ``--axis``/``--axes``; empty for one axis (the other fields).
+    background_node : BackgroundNode or None
+        The embedded bus's other devices (``--background``).
+    background_percent : float or None
+        Their load, percent.
+    key : bytes or None
+        The SecOC key (``--key``).
     bus : OnBus or None
         The bus to run on in real time, or None for the embedded simulated ECU.
-    load : float or None
+    bus_load_percent : float or None
         The planned bus load of a bitrate-limited bus, percent.
+    seed : int
+        The embedded bench's seed.
+    channel : str
+        The bus's channel, as the frames log names it (embedded: the virtual bus's).
+    quiet : bool
+        No progress display.
+    motor_name : str
+        The motor as the figures name it (``motor_name``).
     """
 
     controller: str
-    sc: Scenario
-    mf: MotorFile
-    cfg: ControllerConfig
-    spec: InjectionSpec
-    hc: HostConfig
+    scenario: Scenario
+    motor_file: MotorFile
+    controller_config: ControllerConfig
+    injection: InjectionSpec
+    host_config: HostConfig
     axes: list[AxisSpec]
-    others: BackgroundNode | None
-    background: float | None
+    background_node: BackgroundNode | None
+    background_percent: float | None
     key: bytes | None
     bus: OnBus | None
-    load: float | None
+    bus_load_percent: float | None
     seed: int
     channel: str
-    """The bus's channel, as the frames log names it (embedded: the virtual bus's)."""
     quiet: bool
     motor_name: str = "Table 1 motor"
-    """The motor as the figures name it (``motor_name``)."""
 
     def setting(self) -> Setting:
         """What the run's figure says about it: motor, rate and bus."""
         if self.bus is None:
             where = "embedded virtual bus (lockstep)"
         else:
-            where = f"{self.bus.interface or 'python-can default'} {self.channel} (real time)"
-        u_dc = self.mf.inverter.u_dc
-        return Setting(self.motor_name, u_dc, 1.0 / self.hc.T_s, where)
+            interface = self.bus.config.interface
+            where = f"{interface or 'python-can default'} {self.channel} (real time)"
+        u_dc = self.motor_file.inverter.u_dc
+        return Setting(self.motor_name, u_dc, 1.0 / self.host_config.T_s, where)
 
     def load_estimate(self, trace: Trace) -> Any:
         """The host's load torque estimate over the run, N m, as TelemetryObserver carries it
         (from the ESO's f_hat); None for the PI, which has none."""
-        if self.cfg.scheme is not Scheme.IMPROVED:
+        if self.controller_config.scheme is not Scheme.IMPROVED:
             return None
         w_m = trace["speed_rpm"] / RPM_PER_RAD_S
-        return self.mf.motor.load_torque(trace["f_hat"], w_m)
+        return self.motor_file.motor.load_torque(trace["f_hat"], w_m)
 
 
 def plan_run(
@@ -527,7 +519,7 @@ def plan_run(
     inject: list[str] | None,
     background: float | None,
     key_file: Path | None,
-    bus: tuple[str | None, str | None, int | None, bool, int | None, list[str] | None],
+    bus: BusOptions,
     spin_us: float | None,
     tune: tuple[Path | None, list[str] | None, float | None],
     dyno: bool,
@@ -535,7 +527,6 @@ def plan_run(
 ) -> RunPlan:
     """Check every option and file of `drive run`, before anything is opened or energised;
     exit 2 with one line for the first bad one."""
-    interface, channel, bitrate, fd, data_bitrate, bus_kwargs = bus
     spec = injection_from_option(inject)
     spin_s = spin_s_or_fail(spin_us)
     mf = bench_motor_from_option(motor)
@@ -546,15 +537,15 @@ def plan_run(
     in_range_or_fail("--node", node, NODE)
     in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
     in_range_or_fail("--seed", seed, SEED)
-    bitrates_or_fail(bitrate, data_bitrate)
+    bitrates_or_fail(bus.bitrate, bus.data_bitrate)
     telemetry_fps = 4.0 * rate / telemetry_decimation if telemetry_decimation else 0.0
-    remote = bus_given(interface, channel)
+    remote = bus.given()
     if remote and spec.active:
         fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
     if remote and background is not None:
         fail("--background simulates the embedded ECU's bus; on a bus, give it to `drive sim`")
-    options = bus_kwargs_or_fail(bus_kwargs)
-    if options and not remote:
+    config = bus.config_or_fail()
+    if config.options and not remote:
         fail("--bus-kwargs are options of a bus (-i/-c); the embedded ECU has none to take them")
     key = key_or_fail(key_file)
     axes = axes_or_fail(
@@ -573,38 +564,32 @@ def plan_run(
     load = None
     channel_name = unique_virtual_channel("run")
     if remote:
-        channel_name = channel_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
+        channel_name = channel_or_fail(config)
         load = check_budget_or_fail(
-            interface,
-            channel,
-            bitrate,
-            fd,
-            data_bitrate,
+            config,
             rate,
             telemetry_fps,
-            options,
             authenticated=key is not None,
             nodes=max(1, len(axes)),
         )
     load_source_or_fail(sc, remote, dyno)
-    hc = host_config(node, T_s, telemetry_decimation, peer_timeout)
     return RunPlan(
-        controller,
-        sc,
-        mf,
-        cfg,
-        spec,
-        hc,
-        axes,
-        others,
-        background,
-        key,
-        OnBus(interface, channel, bitrate, fd, data_bitrate, options, spin_s) if remote else None,
-        load,
-        seed,
-        channel_name,
-        quiet,
-        motor_name(motor),
+        controller=controller,
+        scenario=sc,
+        motor_file=mf,
+        controller_config=cfg,
+        injection=spec,
+        host_config=host_config(node, T_s, telemetry_decimation, peer_timeout),
+        axes=axes,
+        background_node=others,
+        background_percent=background,
+        key=key,
+        bus=OnBus(config, spin_s) if remote else None,
+        bus_load_percent=load,
+        seed=seed,
+        channel=channel_name,
+        quiet=quiet,
+        motor_name=motor_name(motor),
     )
 
 
@@ -619,20 +604,28 @@ class RemoteStack:
 def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
     """The nodes of a one-axis run: the whole embedded stack, or the host (and the
     dynamometer) for a bus; exit 2 with one line for a drive that cannot be built."""
-    T_s, mf, hc = plan.hc.T_s, plan.mf, plan.hc
+    T_s, mf, hc = plan.host_config.T_s, plan.motor_file, plan.host_config
     try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
         if plan.bus is None:
             bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=plan.seed)
-            return make_nodes(plan.sc, plan.cfg, mf.motor, bench, hc, plan.spec, key=plan.key)
-        dn = DynoNode(plan.sc.tau_load.value, T_s, hc.node_id) if dyno else None
+            return make_nodes(
+                plan.scenario,
+                plan.controller_config,
+                mf.motor,
+                bench,
+                hc,
+                plan.injection,
+                key=plan.key,
+            )
+        dn = DynoNode(plan.scenario.tau_load.value, T_s, hc.node_id) if dyno else None
         host = build_host(
             mf.motor,
             mf.encoder,
             mf.inverter,
-            plan.cfg,
+            plan.controller_config,
             T_s,
-            plan.sc.speed_ref_rpm.value,
-            plan.sc.duration,
+            plan.scenario.speed_ref_rpm.value,
+            plan.scenario.duration,
             hc,
             plan.key,
         )
@@ -659,26 +652,31 @@ def execute_one(plan: RunPlan, stack: StackNodes | RemoteStack, out_dir: Path | 
     """Run one axis to its end, the frames logged into ``out_dir``; Ctrl-C or SIGTERM: the
     power stage off, then exit 130; a failing bus: exit 2."""
     host = stack.host
-    periods = round(plan.sc.duration / plan.hc.T_s)
-    with frames_log(out_dir, plan.channel, [plan.hc.node_id]) as log:
-        try:
-            with sigterm_as_interrupt(), watched(log, [host], periods, plan.quiet) as listener:
-                if isinstance(stack, StackNodes):
-                    return _run_embedded(plan, stack, listener)
-                return _run_on_bus(plan, stack, listener)
-        except KeyboardInterrupt:
-            ecu_state = stack.ecu.state if isinstance(stack, StackNodes) else stack.host.ecu_state
-            said = ecu_state.name if ecu_state is not None else "nothing"
-            interrupted(f"DISABLE_VOLTAGE sent; the ECU reports {said}")
-        except BusOpenError as exc:
-            fail(str(exc))
-        except BUS_ERRORS as exc:
-            fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
+    periods = round(plan.scenario.duration / plan.host_config.T_s)
+
+    def interrupted_line() -> str:
+        ecu_state = stack.ecu.state if isinstance(stack, StackNodes) else stack.host.ecu_state
+        said = ecu_state.name if ecu_state is not None else "nothing"
+        return f"DISABLE_VOLTAGE sent; the ECU reports {said}"
+
+    with (
+        frames_log(out_dir, plan.channel, [plan.host_config.node_id]) as log,
+        exits_safely(interrupted_line, stopped_line),
+        watched(log, [host], periods, plan.quiet) as listener,
+    ):
+        if isinstance(stack, StackNodes):
+            return _run_embedded(plan, stack, listener)
+        return _run_on_bus(plan, stack, listener)
+
+
+def stopped_line(exc: BaseException) -> str:
+    """A bus failure in one line, the power stage off by then."""
+    return f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested"
 
 
 def _run_embedded(plan: RunPlan, nodes: StackNodes, log: can.Listener | None) -> OneRun:
     """One axis against the embedded simulated ECU, in lockstep."""
-    others = plan.others
+    others = plan.background_node
     res = run_nodes(nodes, log=log, channel=plan.channel, others=[] if others is None else [others])
     extra: dict[str, Any] = {
         "ecu": {
@@ -691,8 +689,8 @@ def _run_embedded(plan: RunPlan, nodes: StackNodes, log: can.Listener | None) ->
         "injected_by_direction": res.injected_by_direction,
     }
     if others is not None:
-        extra["background"] = {"load_percent": plan.background, "frames": others.sent}
-    return _axis_run(res, res.injected if plan.spec.active else {}, extra)
+        extra["background"] = {"load_percent": plan.background_percent, "frames": others.sent}
+    return _axis_run(res, res.injected if plan.injection.active else {}, extra)
 
 
 def _run_on_bus(plan: RunPlan, stack: RemoteStack, log: can.Listener | None) -> OneRun:
@@ -840,7 +838,7 @@ def run_several(
     stacks = [build_one(p, dyno) for p in plans]
     out_dir = out_dir_or_fail("--out", path_option("--out", out))
     where = "embedded simulated ECUs (lockstep)" if plan.bus is None else "the bus (real time)"
-    nodes = ", ".join(str(p.hc.node_id) for p in plans)
+    nodes = ", ".join(str(p.host_config.node_id) for p in plans)
     stderr.print(f"running {len(plans)} axes (nodes {nodes}) on {where}")
     runs, supervisor = execute_axes(plan, stacks, on_fault, out_dir)
     entries = [
@@ -850,12 +848,12 @@ def run_several(
     worst = max(entries, key=lambda e: OUTCOME_RANK.index(e["outcome"]))
     summary = {
         **{k: v for k, v in worst.items() if k not in ("stopped_by",)},
-        "bus_load_percent": plan.load,
+        "bus_load_percent": plan.bus_load_percent,
         "on_fault": on_fault.value,
         "out_dir": str(out_dir) if out_dir is not None else None,
         "axes": entries,
     }
-    report_run(summary, json_out, plan.hc.T_s)
+    report_run(summary, json_out, plan.host_config.T_s)
     if worst["outcome"] != "completed":
         raise typer.Exit(exitcodes.FAULT)
 
@@ -869,7 +867,7 @@ def plan_axis(
 ) -> RunPlan:
     """One axis of a several-axes run, its own inputs checked: the run's plan with the
     axis's node, motor, scenario, controller, seed and injection."""
-    T_s = plan.hc.T_s
+    T_s = plan.host_config.T_s
     mf = bench_motor_from_option(axis.motor)
     sc = resolve_scenario(axis.scenario, axis.speed_rpm, duration, T_s)
     cfg = tuned_controller_or_fail(axis.controller, mf, T_s, *tune)
@@ -877,15 +875,15 @@ def plan_axis(
     if plan.bus is not None and spec.active:
         fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
     load_source_or_fail(sc, plan.bus is not None, dyno, f"node {axis.node}: ")
-    hc = replace(plan.hc, node_id=axis.node)
+    hc = replace(plan.host_config, node_id=axis.node)
     return replace(
         plan,
         controller=axis.controller,
-        sc=sc,
-        mf=mf,
-        cfg=cfg,
-        spec=spec,
-        hc=hc,
+        scenario=sc,
+        motor_file=mf,
+        controller_config=cfg,
+        injection=spec,
+        host_config=hc,
         seed=axis.seed,
         motor_name=motor_name(axis.motor),
     )
@@ -902,52 +900,49 @@ def execute_axes(
     exit 2."""
     hosts = [s.host for s in stacks]
     periods = max(round(h.duration_s / h.config.T_s) for h in hosts)
-    with frames_log(out_dir, plan.channel, [h.config.node_id for h in hosts]) as log:
-        try:
-            with sigterm_as_interrupt(), watched(log, hosts, periods, plan.quiet) as listener:
-                embedded = [s for s in stacks if isinstance(s, StackNodes)]
-                if plan.bus is None:
-                    others = plan.others
-                    results, supervisor = run_axes(
-                        embedded,
-                        on_fault=on_fault,
-                        log=listener,
-                        channel=plan.channel,
-                        others=[] if others is None else [others],
-                    )
-                    # axis_entry drops the injected faults when none were asked for.
-                    runs = [
-                        _axis_run(
-                            r,
-                            r.injected,
-                            {"ecu": {"final_state": r.ecu_state, "fault": r.ecu_fault}},
-                        )
-                        for r in results
-                    ]
-                    return runs, supervisor
-                dynos = [
-                    [s.dyno] if isinstance(s, RemoteStack) and s.dyno is not None else []
-                    for s in stacks
-                ]
-                ran = run_drive(
-                    hosts,
-                    plan.bus,
-                    devices=dynos,
-                    on_fault=on_fault,
-                    log=listener,
-                    say=stderr.print,
-                )
-                return [_host_run(h, ran.dropped) for h in hosts], ran.supervisor
-        except KeyboardInterrupt:
-            said = [
-                f"{h.config.node_id}: {h.ecu_state.name if h.ecu_state is not None else 'nothing'}"
-                for h in hosts
-            ]
-            interrupted(f"DISABLE_VOLTAGE sent; the ECUs report {', '.join(said)}")
-        except BusOpenError as exc:
-            fail(str(exc))
-        except BUS_ERRORS as exc:
-            fail(f"{bus_error_line(exc)}; stopped, DISABLE_VOLTAGE requested")
+
+    def interrupted_line() -> str:
+        said = [
+            f"{h.config.node_id}: {h.ecu_state.name if h.ecu_state is not None else 'nothing'}"
+            for h in hosts
+        ]
+        return f"DISABLE_VOLTAGE sent; the ECUs report {', '.join(said)}"
+
+    with (
+        frames_log(out_dir, plan.channel, [h.config.node_id for h in hosts]) as log,
+        exits_safely(interrupted_line, stopped_line),
+        watched(log, hosts, periods, plan.quiet) as listener,
+    ):
+        if plan.bus is None:
+            return _run_axes_embedded(plan, stacks, on_fault, listener)
+        dynos = [[s.dyno] if isinstance(s, RemoteStack) and s.dyno else [] for s in stacks]
+        ran = run_drive(
+            hosts, plan.bus, devices=dynos, on_fault=on_fault, log=listener, say=stderr.print
+        )
+        return [_host_run(h, ran.dropped) for h in hosts], ran.supervisor
+
+
+def _run_axes_embedded(
+    plan: RunPlan,
+    stacks: Sequence[StackNodes | RemoteStack],
+    on_fault: OnFault,
+    log: can.Listener | None,
+) -> tuple[list[OneRun], AxesSupervisor]:
+    """Every axis against its embedded simulated ECU, in lockstep on one bus."""
+    others = plan.background_node
+    results, supervisor = run_axes(
+        [s for s in stacks if isinstance(s, StackNodes)],
+        on_fault=on_fault,
+        log=log,
+        channel=plan.channel,
+        others=[] if others is None else [others],
+    )
+    # axis_entry drops the injected faults when none were asked for.
+    runs = [
+        _axis_run(r, r.injected, {"ecu": {"final_state": r.ecu_state, "fault": r.ecu_fault}})
+        for r in results
+    ]
+    return runs, supervisor
 
 
 def _axis_run(res: BusRunResult, injected: dict[str, int], extra: dict[str, Any]) -> OneRun:
@@ -969,12 +964,12 @@ def axis_entry(
 ) -> dict[str, Any]:
     """One axis's entry of ``"axes"`` (its trace and plot written into ``out_dir/nodeN``);
     exit 2 if its ECU was refused."""
-    node, report = plan.hc.node_id, ran.report
+    node, report = plan.host_config.node_id, ran.report
     for warning in report.warnings:
         stderr.print(f"warning: node {node}: {warning}")
     if report.refused is not None:
         fail(refusal_line(report, f"the drive of node {node}", plan.bus))
-    metrics = plan.sc.evaluate(ran.trace) if len(ran.trace) > 2 else {}
+    metrics = plan.scenario.evaluate(ran.trace) if len(ran.trace) > 2 else {}
     ended = outcome(report, metrics)
     if ended == "completed" and stopped_by is not None:
         ended = "stopped"
@@ -983,14 +978,14 @@ def axis_entry(
             (out_dir / f"node{node}").mkdir(exist_ok=True)
         except OSError as exc:
             write_failed(out_dir / f"node{node}", exc)
-        title = f"node {node}: {plan.sc.name} / {plan.controller}"
+        title = f"node {node}: {plan.scenario.name} / {plan.controller}"
         write_outputs(out_dir / f"node{node}", ran.trace, title, plan, with_log=False)
-    injected = ran.injected if plan.spec.active else {}
+    injected = ran.injected if plan.injection.active else {}
     counts = (ran.rejected, ran.foreign)
     return {
         "node": node,
         **run_summary(
-            plan.controller, plan.sc, report, ended, counts, injected, ran.missed, metrics
+            plan.controller, plan.scenario, report, ended, counts, injected, ran.missed, metrics
         ),
         "warnings": report.warnings,
         "stopped_by": stopped_by,

@@ -28,19 +28,17 @@ from can_protocol.secoc import SecOC
 from cli import exitcodes
 from cli.axes import AxisSpec, axes_or_fail
 from cli.busopts import (
-    Bitrate,
-    BusKwargs,
-    Channel,
-    DataBitrate,
-    Fd,
-    Interface,
+    NO_BUS,
+    BusOptions,
     KeyFile,
     SpinUs,
-    bus_kwargs_or_fail,
+    bus_error_line,
     check_budget_or_fail,
     key_or_fail,
     open_bus_or_fail,
+    sigterm_as_interrupt,
     spin_s_or_fail,
+    with_bus_options,
 )
 from cli.common import (
     NODE,
@@ -56,19 +54,17 @@ from cli.common import (
     summary_lines,
 )
 from cli.run import (
-    BUS_ERRORS,
     Background,
     Inject,
     background_from_option,
-    bus_error_line,
     injection_from_option,
-    sigterm_as_interrupt,
 )
 from drive.control import rpm_to_rad_s
 from drive.files import Range
-from drive.runtime.bus import Dropped
+from drive.runtime.app import SafeStop, serve
+from drive.runtime.bus import BUS_ERRORS, Dropped
 from drive.runtime.realtime import ECU_SPIN_SHARE, realtime_process, spin_for
-from drive.runtime.runner import Node, Segment, run_realtime, to_message
+from drive.runtime.runner import Node, Segment
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, InjectedEcu
 from sim_backend.experiments import SPEED_RPM
@@ -127,6 +123,7 @@ class Board:
         return [f for n in self.nodes for f in n.tick(now)]
 
 
+@with_bus_options
 def sim(
     lockstep: Annotated[
         bool,
@@ -178,12 +175,7 @@ def sim(
     inject: Inject = None,
     background: Background = None,
     key_file: KeyFile = None,
-    interface: Interface = None,
-    channel: Channel = None,
-    bitrate: Bitrate = None,
-    fd: Fd = False,
-    data_bitrate: DataBitrate = None,
-    bus_kwargs: BusKwargs = None,
+    bus: BusOptions = NO_BUS,
     spin_us: SpinUs = None,
 ) -> None:
     """Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration)."""
@@ -194,23 +186,13 @@ def sim(
     if duration is not None:
         in_range_or_fail("--duration", duration, WALL_DURATION)
     in_range_or_fail("--lockstep-timeout", lockstep_timeout, LOCKSTEP_TIMEOUT)
-    options = bus_kwargs_or_fail(bus_kwargs)
+    config = bus.config_or_fail()
     key = key_or_fail(key_file)
-    others = background_from_option(background, seed, specs[0].node, bitrate)
+    others = background_from_option(background, seed, specs[0].node, bus.bitrate)
     # The per-period frames of every axis (and the background) must fit whatever the host
     # adds; refused before the bus opens.
     check_budget_or_fail(
-        interface,
-        channel,
-        bitrate,
-        fd,
-        data_bitrate,
-        rate,
-        0.0,
-        options,
-        background or 0.0,
-        authenticated=key is not None,
-        nodes=len(specs),
+        config, rate, 0.0, background or 0.0, authenticated=key is not None, nodes=len(specs)
     )
     timing = {  # every ECU's; its motor file sizes its limits
         "T_s": T_s,
@@ -220,45 +202,20 @@ def sim(
         "hold_until_enabled": True,
     }
     axes = [sim_axis(s, initial_speed, key, timing) for s in specs]
+    mode = "lockstep" if lockstep else f"real time at {rate:g} Hz"
+    names = ", ".join(str(s.node) for s in specs)
     board = Board([a.timed for a in axes])
     # The ECUs hear the other devices they share the bus with, as on a real bus.
     served: Node = board if others is None else Segment([board, others])
-    bus = open_bus_or_fail(interface, channel, bitrate, fd, data_bitrate, options)
-    mode = "lockstep" if lockstep else f"real time at {rate:g} Hz"
-    names = ", ".join(str(s.node) for s in specs)
+    opened = open_bus_or_fail(config)
     stderr.print(f"simulated ECU node {names} running ({mode}); Ctrl-C stops it")
     t_end = None if duration is None else time.monotonic() + duration
     error = None
     stopped = False
     dropped = Dropped()
     try:
-        with sigterm_as_interrupt(), realtime_process(fifo_priority=None if lockstep else 10):
-            if lockstep:  # no deadline to meet: it waits for each answer (0 unless given)
-                spin_s = spin_s or 0.0
-            else:
-                in_process = isinstance(bus, can.interfaces.virtual.VirtualBus)
-                spin_s, how = spin_for(spin_s, T_s, ECU_SPIN_SHARE, in_process=in_process)
-                stderr.print(f"real time: spin {spin_s * 1e6:.0f} us ({how})")
-            t_0 = time.monotonic()
-            try:
-                run_realtime(
-                    bus,
-                    [served],
-                    LOCKSTEP_TIMEOUT_S / 10 if lockstep else T_s,
-                    lambda: t_end is not None and time.monotonic() >= t_end,
-                    first_frames=[f for a in axes for f in a.timed.start(t_0)],
-                    start=t_0,
-                    tick_after_frame=lockstep,
-                    spin_s=spin_s,
-                    await_s=spin_s,
-                    rx_timestamps=not lockstep,
-                    dropped=dropped,
-                )
-            finally:
-                # Every way out (the end, Ctrl-C, SIGTERM, a failing bus): the power stages
-                # off, and the last Status of each on the bus says so (past any injection).
-                for a in axes:
-                    power_off(bus, a.ecu)
+        with sigterm_as_interrupt():
+            serve_ecus(opened, served, axes, (T_s, lockstep, spin_s), t_end, dropped)
     except KeyboardInterrupt:
         stderr.print("stopped")
         stopped = True
@@ -266,14 +223,60 @@ def sim(
         error = bus_error_line(exc)
     finally:
         with suppress(*BUS_ERRORS):  # a failed bus may fail to close as well
-            bus.shutdown()
+            opened.shutdown()
     report_sim(axes, stopped, others.sent if others is not None else 0, dropped, json_out)
+    exit_sim(axes, stopped, error)
+
+
+def exit_sim(axes: list[SimAxis], stopped: bool, error: str | None) -> None:
+    """Exit 2 with ``error`` (the bus failed), 130 when stopped, 3 when an ECU faulted."""
     if error is not None:
         fail(error)
     if stopped:
         raise typer.Exit(exitcodes.INTERRUPTED)
     if any(a.ecu.fault.name != "NONE" for a in axes):
         raise typer.Exit(exitcodes.FAULT)
+
+
+def serve_ecus(
+    bus: can.BusABC,
+    served: Node,
+    axes: list[SimAxis],
+    timing: tuple[float, bool, float | None],
+    t_end: float | None,
+    dropped: Dropped,
+) -> None:
+    """The ECUs (``served``) on ``bus`` until ``t_end`` on the monotonic clock (None: until
+    stopped); ``timing``: the period ``T_s`` in s, lockstep, the busy-wait window in s (None:
+    measured). Every way out (the end, Ctrl-C, SIGTERM, a failing bus) switches the power
+    stages off, and the last Status of each on the bus says so (past any injection)."""
+    T_s, lockstep, spin_s = timing
+    with realtime_process(fifo_priority=None if lockstep else 10):
+        if lockstep:  # no deadline to meet: it waits for each answer (0 unless given)
+            spin_s = spin_s or 0.0
+        else:
+            in_process = isinstance(bus, can.interfaces.virtual.VirtualBus)
+            spin_s, how = spin_for(spin_s, T_s, ECU_SPIN_SHARE, in_process=in_process)
+            stderr.print(f"real time: spin {spin_s * 1e6:.0f} us ({how})")
+
+        def power_off() -> list[Frame]:
+            return [f for a in axes for f in a.ecu.power_off()]
+
+        t_0 = time.monotonic()
+        serve(
+            bus,
+            [served],
+            LOCKSTEP_TIMEOUT_S / 10 if lockstep else T_s,
+            lambda: t_end is not None and time.monotonic() >= t_end,
+            SafeStop(request=power_off, last_words=power_off, at_end=True),
+            dropped=dropped,
+            first_frames=[f for a in axes for f in a.timed.start(t_0)],
+            start=t_0,
+            tick_after_frame=lockstep,
+            spin_s=spin_s,
+            await_s=spin_s,
+            rx_timestamps=not lockstep,
+        )
 
 
 def sim_axes_or_fail(
@@ -375,11 +378,3 @@ def report_sim(
             stderr.print(f"node {e['node']}:", highlight=False)
             for line in summary_lines({k: v for k, v in e.items() if k != "node"}):
                 stderr.print(f"  {line}", highlight=False, soft_wrap=True)
-
-
-def power_off(bus: can.BusABC, ecu: EcuNode) -> None:
-    """Switch the simulated power stage off and put its Status on the bus (best effort: a bus
-    that has failed cannot carry it, and the host's own timeouts take over)."""
-    for frame in ecu.power_off():
-        with suppress(*BUS_ERRORS):
-            bus.send(to_message(frame, time.monotonic()))

@@ -24,7 +24,7 @@ import msgpack
 import pytest
 
 from cli.web.live import FrameRing, ListenOnly
-from drive.runtime.bus import CAN_ERR_BUSOFF, BusOff, Dropped, open_bus, receive
+from drive.runtime.bus import CAN_ERR_BUSOFF, BusConfig, BusOff, Dropped, open_bus, receive
 from tests.udp import DRIVE, private_udp, requires_msgpack, udp_bus_args, wait_for
 
 pytestmark = requires_msgpack
@@ -71,7 +71,7 @@ def error_frame_sender(group: str, port: int) -> Callable[[], None]:
     """A function that puts one bus-off error frame on the group's port through python-can."""
 
     def send() -> None:
-        bus = open_bus("udp_multicast", group, port=port)
+        bus = open_bus(BusConfig("udp_multicast", group, options={"port": port}))
         try:
             bus.send(can.Message(is_error_frame=True, arbitration_id=CAN_ERR_BUSOFF, data=bytes(8)))
         finally:
@@ -188,7 +188,7 @@ def test_dump_counts_an_unreadable_datagram_and_decodes_on() -> None:
     assert dump.stderr is not None
     wait_for(dump.stderr, "listening", 30.0)
     raw_sender(group, port, [nine_bytes()])()
-    bus = open_bus("udp_multicast", group, port=port)
+    bus = open_bus(BusConfig("udp_multicast", group, options={"port": port}))
     try:
         bus.send(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False))
     finally:
@@ -202,7 +202,7 @@ def test_dump_counts_an_unreadable_datagram_and_decodes_on() -> None:
 
 def test_the_dashboards_listener_counts_an_unreadable_datagram_and_listens_on() -> None:
     group, port, _ = private_udp()
-    bus = open_bus("udp_multicast", group, port=port)
+    bus = open_bus(BusConfig("udp_multicast", group, options={"port": port}))
     ring = FrameRing()
     listener = ListenOnly(bus, ring)
     stop = threading.Event()
@@ -210,7 +210,7 @@ def test_the_dashboards_listener_counts_an_unreadable_datagram_and_listens_on() 
     thread.start()
     try:
         raw_sender(group, port, [nine_bytes()])()
-        other = open_bus("udp_multicast", group, port=port)
+        other = open_bus(BusConfig("udp_multicast", group, options={"port": port}))
         try:
             other.send(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False))
         finally:

@@ -33,7 +33,7 @@ from can_protocol.monitor import BusMonitor, CsvLayout, Record
 from cli.dump import LiveView, capture, ecu_counts_line
 from cli.main import app
 from cli.plot_csv import PANELS, EcuClock, plot_dump, read_dump_csv
-from drive.runtime.bus import open_bus, unique_virtual_channel
+from drive.runtime.bus import BusConfig, open_bus, unique_virtual_channel
 
 runner = CliRunner()
 
@@ -42,8 +42,8 @@ runner = CliRunner()
 def bus_pair() -> Iterator[tuple[can.BusABC, can.BusABC]]:
     """A sender and a listener on a virtual channel of their own."""
     channel = unique_virtual_channel("dump")
-    tx = open_bus("virtual", channel)
-    rx = open_bus("virtual", channel)
+    tx = open_bus(BusConfig("virtual", channel))
+    rx = open_bus(BusConfig("virtual", channel))
     try:
         yield tx, rx
     finally:

@@ -30,11 +30,11 @@ RATE_HZ = 10_000.0
 SENDER = """
 import sys, time
 from can_protocol import Fault, Feedback, State, Status, Transmitter
-from drive.runtime.bus import open_bus
+from drive.runtime.bus import BusConfig, open_bus
 from drive.runtime.runner import to_message
 
 group, port, n, rate = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
-bus = open_bus("udp_multicast", group, port=port)
+bus = open_bus(BusConfig("udp_multicast", group, options={"port": port}))
 try:
     tx = Transmitter(node=1)
     print("ready", flush=True)

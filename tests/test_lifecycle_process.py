@@ -26,7 +26,7 @@ from can_protocol import Frame
 from drive.control import PRESETS, TABLE_1, EncoderParams, InverterParams
 from drive.host import HostConfig
 from drive.runtime.app import OnBus, build_host, run_drive
-from drive.runtime.bus import unique_virtual_channel
+from drive.runtime.bus import BusConfig, unique_virtual_channel
 from drive.runtime.runner import run_realtime
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
@@ -238,7 +238,7 @@ def test_a_load_command_acts_over_the_step_of_the_feedback_it_was_computed_on() 
     dyno = DynoNode(sc.tau_load.value, T_s)
     sim.start()
     try:
-        run_drive([host], OnBus("virtual", channel), devices=[[dyno]])
+        run_drive([host], OnBus(BusConfig("virtual", channel)), devices=[[dyno]])
     finally:
         stop.set()
         sim.join(10)

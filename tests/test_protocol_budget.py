@@ -106,6 +106,7 @@ def test_the_suggested_rate_is_independent_of_the_rate_asked_and_fits(decimation
     frames per second follow the rate) is one rate whatever the rate asked, the load there is
     the limit, and it is accepted while one hertz more is refused."""
     from cli.busopts import check_budget_or_fail
+    from drive.runtime.bus import BusConfig
 
     per_period = 4.0 / decimation if decimation else 0.0
     # By hand: 80 % less the fixed-rate frames (Status, HostHeartbeat at 100 Hz, 13 frames/s of
@@ -128,9 +129,9 @@ def test_the_suggested_rate_is_independent_of_the_rate_asked_and_fits(decimation
     def fps(rate_hz: float) -> float:  # telemetry frames per second as drive run gives them
         return 4.0 * rate_hz / decimation if decimation else 0.0
 
-    args = ("socketcan", "can0", 1_000_000, False, None)
-    load = check_budget_or_fail(*args, float(int(best)), fps(int(best)))
+    on = BusConfig("socketcan", "can0", 1_000_000)
+    load = check_budget_or_fail(on, float(int(best)), fps(int(best)))
     assert load is not None and load <= 80.0
     with pytest.raises(typer.Exit) as refused:
-        check_budget_or_fail(*args, float(int(best) + 1), fps(int(best) + 1))
+        check_budget_or_fail(on, float(int(best) + 1), fps(int(best) + 1))
     assert refused.value.exit_code == 2

@@ -35,8 +35,8 @@ def _socketcan_usable() -> bool:
 
 def test_virtual_bus_round_trip() -> None:
     channel = bus.unique_virtual_channel()
-    a = bus.open_bus("virtual", channel)
-    b = bus.open_bus("virtual", channel)
+    a = bus.open_bus(bus.BusConfig("virtual", channel))
+    b = bus.open_bus(bus.BusConfig("virtual", channel))
     try:
         a.send(can.Message(arbitration_id=0x011, data=b"\x01\x02", is_extended_id=False))
         received = b.recv(1.0)
@@ -67,13 +67,13 @@ def test_config_file_fills_missing_options(no_can_config: None, tmp_path: Path) 
         "from-file",
         500000,
     )
-    config = bus.resolve_config(channel="given", config_file=str(path))
+    config = bus.resolve_config(bus.BusConfig(channel="given"), config_file=str(path))
     assert config["channel"] == "given"
 
 
 def test_unknown_interface_is_one_clear_line() -> None:
     with pytest.raises(bus.BusOpenError) as info:
-        bus.open_bus("no_such_interface", "chan7")
+        bus.open_bus(bus.BusConfig("no_such_interface", "chan7"))
     message = str(info.value)
     assert "no_such_interface" in message and "chan7" in message
     assert "\n" not in message
@@ -82,7 +82,7 @@ def test_unknown_interface_is_one_clear_line() -> None:
 def test_socketcan_failure_tells_how_to_bring_it_up() -> None:
     # Fails everywhere: without AF_CAN, or for want of the interface.
     with pytest.raises(bus.BusOpenError) as info:
-        bus.open_bus("socketcan", "pmsmnone0", bitrate=1_000_000)
+        bus.open_bus(bus.BusConfig("socketcan", "pmsmnone0", bitrate=1_000_000))
     message = str(info.value)
     assert "interface='socketcan'" in message and "pmsmnone0" in message
     assert "ip link set pmsmnone0 up type can bitrate 1000000 restart-ms 100" in message
@@ -94,8 +94,8 @@ def test_socketcan_failure_tells_how_to_bring_it_up() -> None:
 def test_socketcan_vcan_round_trip() -> None:
     if not Path("/sys/class/net/vcan0").exists():
         pytest.skip("vcan0 is not set up")
-    a = bus.open_bus("socketcan", "vcan0", receive_own_messages=False)
-    b = bus.open_bus("socketcan", "vcan0")
+    a = bus.open_bus(bus.BusConfig("socketcan", "vcan0", options={"receive_own_messages": False}))
+    b = bus.open_bus(bus.BusConfig("socketcan", "vcan0"))
     try:
         a.send(can.Message(arbitration_id=0x021, data=bytes(8), is_extended_id=False))
         received = b.recv(1.0)
@@ -109,13 +109,13 @@ def test_udp_multicast_refuses_ipv4() -> None:
     # Any IPv4 address takes the same refusal as an IPv4 group; a documentation address
     # (RFC 5737) keeps IPv4 multicast groups out of the tree altogether.
     with pytest.raises(bus.BusOpenError, match="IPv4"):
-        bus.open_bus("udp_multicast", "192.0.2.1")
+        bus.open_bus(bus.BusConfig("udp_multicast", "192.0.2.1"))
     with pytest.raises(bus.BusOpenError, match="not an IP"):
-        bus.open_bus("udp_multicast", "can0")
+        bus.open_bus(bus.BusConfig("udp_multicast", "can0"))
 
 
 def test_udp_multicast_defaults_to_interface_local_group() -> None:
-    config = bus.resolve_config("udp_multicast")
+    config = bus.resolve_config(bus.BusConfig("udp_multicast"))
     assert config["channel"] == bus.UDP_MULTICAST_GROUP
     assert bus.UDP_MULTICAST_GROUP.startswith("ff11:")
 
@@ -124,8 +124,8 @@ def test_udp_multicast_defaults_to_interface_local_group() -> None:
     importlib.util.find_spec("msgpack") is None, reason="python-can's multicast extra missing"
 )
 def test_udp_multicast_round_trip() -> None:
-    a = bus.open_bus("udp_multicast")
-    b = bus.open_bus("udp_multicast")
+    a = bus.open_bus(bus.BusConfig("udp_multicast"))
+    b = bus.open_bus(bus.BusConfig("udp_multicast"))
     try:
         a.send(can.Message(arbitration_id=0x041, data=b"\x07" * 8, is_extended_id=False))
         received = b.recv(2.0)

@@ -28,11 +28,12 @@ from typing import Any
 
 import can
 
-from drive.control import PRESETS, DriveController, rad_s_to_rpm
+from drive.control import PRESETS, rad_s_to_rpm
 from drive.files import MotorFile, Profile
 from drive.host import CommandRefused, HostConfig, HostNode
+from drive.runtime.app import SafeStop, build_host, serve
 from drive.runtime.bus import Dropped, open_virtual_buses, receive, unique_virtual_channel
-from drive.runtime.runner import Frame, Lockstep, run_realtime
+from drive.runtime.runner import Frame, Lockstep
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuNode
 from sim_backend.experiments import DURATION, BenchConfig, MetricKind, Scenario, make_nodes
@@ -575,38 +576,35 @@ class BusDrive:
             ring.push(clock(), msg.arbitration_id, bytes(msg.data))
 
         host = self.host
+
+        def disable() -> list[Frame]:
+            host.request_disable()  # DISABLE_VOLTAGE goes out with the next Feedback
+            return []
+
+        # The end of the dashboard stops the drive too; a failure sends one best-effort
+        # DISABLE_VOLTAGE.
+        stop_safely = SafeStop(
+            request=disable,
+            off=lambda: host.done,
+            grace_s=0.5,
+            last_words=host.stop_request,
+            at_end=True,
+        )
         try:
-            run_realtime(
+            serve(
                 self.bus,
                 [self.node],
                 1e-3,
                 stop.is_set,
-                clock=clock,
+                stop_safely,
                 monitor=monitor,
+                dropped=self.dropped,
+                clock=clock,
                 spin_s=self.spin_s,
                 rx_period_s=host.config.T_s if self.spin_s else None,
-                dropped=self.dropped,
-            )
-            host.request_disable()
-            deadline = clock() + 0.5
-            run_realtime(
-                self.bus,
-                [self.node],
-                1e-3,
-                lambda: host.done or clock() > deadline,
-                clock=clock,
-                monitor=monitor,
-                dropped=self.dropped,
             )
         except BaseException as exc:
             self.error = exc
-            for frame in host.stop_request():  # one best-effort DISABLE_VOLTAGE
-                try:
-                    self.bus.send(
-                        can.Message(arbitration_id=frame[0], data=frame[1], is_extended_id=False)
-                    )
-                except (can.CanError, OSError):
-                    break
             raise
 
 
@@ -652,6 +650,10 @@ class ListenOnly:
 
 
 def host_for(mf: MotorFile, preset: str, T_s: float, hc: HostConfig) -> HostNode:
-    """A host on a bus for the motor file and preset (no scenario: setpoints from the page)."""
-    ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, PRESETS[preset], T_s)
-    return HostNode(ctrl, Profile.constant(0.0).value, math.inf, replace(hc, T_s=T_s))
+    """A host on a bus for the motor file and preset (no scenario: setpoints from the page),
+    built as `drive run` builds its own (``build_host``)."""
+    zero = Profile.constant(0.0).value
+    config = replace(hc, T_s=T_s)
+    return build_host(
+        mf.motor, mf.encoder, mf.inverter, PRESETS[preset], T_s, zero, math.inf, config
+    )

@@ -39,6 +39,7 @@ from drive.control import (
 from drive.host import AxesSupervisor, HostConfig, HostNode, OnFault
 from drive.runtime.bus import (
     BUS_ERRORS,
+    BusConfig,
     Dropped,
     open_bus,
     resolve_config,
@@ -136,17 +137,11 @@ class Embedded:
 
 @dataclass(frozen=True)
 class OnBus:
-    """A bus to open (python-can's options; ``options``: further keyword arguments of
-    ``can.Bus``), served in real time; ``spin_s``: the busy-wait window before each tick and
-    each Feedback due, s (``run_realtime``), or None for one measured at start
+    """A bus to open, served in real time; ``spin_s``: the busy-wait window before each tick
+    and each Feedback due, s (``run_realtime``), or None for one measured at start
     (``default_spin_s``)."""
 
-    interface: str | None = None
-    channel: str | None = None
-    bitrate: int | None = None
-    fd: bool = False
-    data_bitrate: int | None = None
-    options: dict[str, Any] = field(default_factory=dict)
+    config: BusConfig = field(default_factory=BusConfig)
     spin_s: float | None = None
 
 
@@ -234,41 +229,7 @@ def _lockstep(
     # the hosts share with their dynamometers, which need only the ECUs' frames (python-can's
     # virtual bus copies every frame once per other bus).
     with virtual_buses(channel, 2 + len(where.others)) as buses:
-        if len(hosts) == 1:
-            clock = where.clocks[0]
-            done: Callable[[], bool] = lambda: hosts[0].done  # noqa: E731
-            sched = Lockstep(
-                buses,
-                [where.ecus[0], (hosts[0], *devices[0]), *where.others],
-                timestamp=clock,
-                monitor=monitor,
-                node_clock=clock,
-                pacer=where.ecus[0],
-            )
-        else:
-            # Each axis is paced by its own ECU and sees its own ECU's time, so that, with the
-            # same seeds, an axis puts the same frames on the bus as it would alone.
-            pacers = [OnAxisClock(e, c) for e, c in zip(where.ecus, where.clocks, strict=True)]
-            served = [
-                OnAxisClock(n, c)
-                for host, axis, c in zip(hosts, devices, where.clocks, strict=True)
-                for n in (host, *axis)
-            ]
-            clocks = where.clocks
-
-            def latest() -> float:
-                return max(c() for c in clocks)
-
-            done = supervisor.poll
-            sched = Lockstep(
-                buses,
-                [pacers, served, *where.others],
-                timestamp=latest,
-                monitor=monitor,
-                node_clock=latest,
-                pacers=pacers,
-                axis_of=axis_index([h.config.node_id for h in hosts]),
-            )
+        sched, done = _scheduler(buses, supervisor, devices, where, monitor)
         sched.start([*starts, *([] for _ in where.others)])
         try:
             with interrupts_between_rounds() as interrupted:
@@ -282,6 +243,147 @@ def _lockstep(
     return sched
 
 
+def _scheduler(
+    buses: list[can.BusABC],
+    supervisor: AxesSupervisor,
+    devices: list[Sequence[Device]],
+    where: Embedded,
+    monitor: Callable[[can.Message], None] | None,
+) -> tuple[Lockstep, Callable[[], bool]]:
+    """The lockstep scheduler of the axes on ``buses``, and when the run is over."""
+    hosts = supervisor.hosts
+    if len(hosts) == 1:
+        clock = where.clocks[0]
+        one = Lockstep(
+            buses,
+            [where.ecus[0], (hosts[0], *devices[0]), *where.others],
+            timestamp=clock,
+            monitor=monitor,
+            node_clock=clock,
+            pacer=where.ecus[0],
+        )
+        return one, lambda: hosts[0].done
+    # Each axis is paced by its own ECU and sees its own ECU's time, so that, with the same
+    # seeds, an axis puts the same frames on the bus as it would alone.
+    pacers = [OnAxisClock(e, c) for e, c in zip(where.ecus, where.clocks, strict=True)]
+    served = [
+        OnAxisClock(n, c)
+        for host, axis, c in zip(hosts, devices, where.clocks, strict=True)
+        for n in (host, *axis)
+    ]
+    clocks = where.clocks
+
+    def latest() -> float:
+        return max(c() for c in clocks)
+
+    several = Lockstep(
+        buses,
+        [pacers, served, *where.others],
+        timestamp=latest,
+        monitor=monitor,
+        node_clock=latest,
+        pacers=pacers,
+        axis_of=axis_index([h.config.node_id for h in hosts]),
+    )
+    return several, supervisor.poll
+
+
+def _nothing() -> list[Frame]:
+    """No frame to send."""
+    return []
+
+
+def _at_once() -> bool:
+    """Stopped already."""
+    return True
+
+
+@dataclass(frozen=True)
+class SafeStop:
+    """How nodes on a bus stop safely (``serve``): the power stage off first, then the bus.
+
+    Attributes
+    ----------
+    request : callable
+        Ask for the power stage off (Ctrl-C, SIGTERM; with ``at_end`` the run's end too); the
+        frames to send at once, the rest going out as the nodes answer.
+    off : callable
+        Whether the power stage is reported off: the run goes on until then, for at most
+        ``grace_s`` of wall clock (0: not at all).
+    grace_s : float
+        s.
+    last_words : callable
+        The bus or a node failed: the frames to send once, best effort, before giving up.
+    at_end : bool
+        Stop so at the run's end too, not only on an interrupt.
+    """
+
+    request: Callable[[], list[Frame]] = _nothing
+    off: Callable[[], bool] = _at_once
+    grace_s: float = 0.0
+    last_words: Callable[[], list[Frame]] = _nothing
+    at_end: bool = False
+
+
+def send_best_effort(bus: can.BusABC, frames: list[Frame]) -> None:
+    """Put ``frames`` on ``bus``, giving up at the first that fails (a failing bus)."""
+    for frame in frames:
+        try:
+            bus.send(to_message(frame, time.time()))
+        except BUS_ERRORS:
+            break
+
+
+def serve(
+    bus: can.BusABC,
+    nodes: Sequence[Node],
+    tick_period_s: float,
+    done: Callable[[], bool],
+    stop: SafeStop,
+    *,
+    say: Callable[[str], None] = _ignore,
+    monitor: Callable[[can.Message], None] | None = None,
+    dropped: Dropped | None = None,
+    **realtime: Any,
+) -> None:
+    """The nodes on ``bus`` in real time until ``done()`` (``run_realtime``, its further
+    options in ``realtime``), stopped as ``stop`` says on Ctrl-C, SIGTERM (raised as
+    ``KeyboardInterrupt``) and a failure, which then propagate; the caller shuts the bus.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        After the power stage was reported off, or ``stop.grace_s`` passed.
+    can.CanError, OSError
+        The bus failed (``stop.last_words`` were sent, best effort).
+    """
+    try:
+        run_realtime(bus, nodes, tick_period_s, done, monitor=monitor, dropped=dropped, **realtime)
+        if stop.at_end:
+            _stop(bus, nodes, tick_period_s, stop, monitor, dropped)
+    except KeyboardInterrupt:
+        say(f"stopping: DISABLE_VOLTAGE until the ECU reports it ({stop.grace_s:g} s at most)")
+        _stop(bus, nodes, tick_period_s, stop, monitor, dropped)
+        raise
+    except Exception:
+        send_best_effort(bus, stop.last_words())
+        raise
+
+
+def _stop(
+    bus: can.BusABC,
+    nodes: Sequence[Node],
+    tick_period_s: float,
+    stop: SafeStop,
+    monitor: Callable[[can.Message], None] | None,
+    dropped: Dropped | None,
+) -> None:
+    """``stop.request`` sent, then the nodes served until the power stage is off."""
+    send_best_effort(bus, stop.request())
+    if stop.grace_s > 0.0:
+        wind_down_realtime(bus, nodes, stop.off, stop.grace_s, tick_period_s, monitor, dropped)
+
+
 def _serve_bus(
     supervisor: AxesSupervisor,
     devices: list[Device],
@@ -293,57 +395,48 @@ def _serve_bus(
     """The hosts (and ``devices``) on the bus of ``where`` in real time until every axis is
     done, the frames dropped counted in ``dropped``; the bus shut down after."""
     hosts = supervisor.hosts
-    options = (where.interface, where.channel, where.bitrate, where.fd or None, where.data_bitrate)
-    bus = open_bus(*options, **where.options)
-    config = resolve_config(*options, **where.options)
+    bus = open_bus(where.config)
+    config = resolve_config(where.config)
     say(f"bus: {config.get('interface')} {config.get('channel')}")
+
+    def abort() -> list[Frame]:
+        supervisor.abort()  # DISABLE_VOLTAGE goes out with each ECU's next Feedback
+        return []
+
+    # The bus failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches the power
+    # stage off anyway when the commands stop), then the caller reports.
+    stop = SafeStop(
+        request=abort,
+        off=lambda: all(h.done for h in hosts),
+        grace_s=STOP_GRACE_S,
+        last_words=lambda: [f for host in hosts for f in host.stop_request()],
+    )
     try:
-        try:
-            # The host takes the lowest core, an ECU simulated on this machine the highest.
-            with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
-                spin_s, how = spin_for(
-                    where.spin_s,
-                    hosts[0].config.T_s,
-                    HOST_SPIN_SHARE,
-                    in_process=isinstance(bus, can.interfaces.virtual.VirtualBus),
-                )
-                say(f"real time: {', '.join(applied.values())}, spin {spin_s * 1e6:.0f} us ({how})")
-                # The devices first: a bench dynamometer's LoadCommand reaches the ECU before
-                # the host's answer to the same Feedback, on which a lockstep ECU steps, so
-                # that it acts over that very step (docs/protocol.md, Lockstep).
-                run_realtime(
-                    bus,
-                    [*devices, *hosts],
-                    REALTIME_TICK_S,
-                    supervisor.poll,
-                    first_frames=[f for d in devices for f in d.start()],
-                    monitor=monitor,
-                    spin_s=spin_s,
-                    rx_period_s=hosts[0].config.T_s if spin_s else None,
-                    dropped=dropped,
-                )
-        except BUS_ERRORS:
-            # The bus is failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches
-            # the power stage off anyway when the commands stop), then let the caller report.
-            for frame in (f for host in hosts for f in host.stop_request()):
-                try:
-                    bus.send(to_message(frame, time.time()))
-                except BUS_ERRORS:
-                    break
-            raise
-        except KeyboardInterrupt:
-            say(f"stopping: DISABLE_VOLTAGE until the ECU reports it ({STOP_GRACE_S:g} s at most)")
-            supervisor.abort()
-            wind_down_realtime(
-                bus,
-                hosts,
-                lambda: all(h.done for h in hosts),
-                STOP_GRACE_S,
-                REALTIME_TICK_S,
-                monitor,
-                dropped,
+        # The host takes the lowest core, an ECU simulated on this machine the highest.
+        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
+            spin_s, how = spin_for(
+                where.spin_s,
+                hosts[0].config.T_s,
+                HOST_SPIN_SHARE,
+                in_process=isinstance(bus, can.interfaces.virtual.VirtualBus),
             )
-            raise
+            say(f"real time: {', '.join(applied.values())}, spin {spin_s * 1e6:.0f} us ({how})")
+            # The devices first: a bench dynamometer's LoadCommand reaches the ECU before
+            # the host's answer to the same Feedback, on which a lockstep ECU steps, so
+            # that it acts over that very step (docs/protocol.md, Lockstep).
+            serve(
+                bus,
+                [*devices, *hosts],
+                REALTIME_TICK_S,
+                supervisor.poll,
+                stop,
+                say=say,
+                monitor=monitor,
+                dropped=dropped,
+                first_frames=[f for d in devices for f in d.start()],
+                spin_s=spin_s,
+                rx_period_s=hosts[0].config.T_s if spin_s else None,
+            )
     finally:
         # A bus that already failed may fail to close too: the caller reports the first error.
         with suppress(*BUS_ERRORS):

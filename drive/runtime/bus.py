@@ -21,9 +21,9 @@ import os
 import types
 import typing
 from collections import Counter, deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import can
@@ -54,6 +54,43 @@ UNREADABLE = "could not unpack received message"
 """How python-can's udp_multicast says that a datagram is not a CAN frame it can build (a
 classic frame with 9 data bytes, a DLC beyond 8, bytes that are not its msgpack layout): the
 datagram is consumed, the bus is fine."""
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """A python-can bus as its user gives it; what is left None (``fd``: False) comes from
+    python-can's configuration (``resolve_config``).
+
+    Attributes
+    ----------
+    interface, channel : str or None
+        python-can's interface and channel.
+    bitrate, data_bitrate : int or None
+        Nominal and CAN FD data-phase bitrates, bit/s.
+    fd : bool
+        CAN FD frames.
+    options : mapping
+        Further keyword arguments of ``can.Bus`` (``--bus-kwargs``, e.g. udp_multicast's
+        ``port``).
+    """
+
+    interface: str | None = None
+    channel: str | int | None = None
+    bitrate: int | None = None
+    fd: bool = False
+    data_bitrate: int | None = None
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def given(self) -> dict[str, Any]:
+        """The keyword arguments of ``can.Bus`` the user gave, the rest left out."""
+        named = {
+            "interface": self.interface,
+            "channel": self.channel,
+            "bitrate": self.bitrate,
+            "fd": self.fd or None,
+            "data_bitrate": self.data_bitrate,
+        }
+        return {**{k: v for k, v in named.items() if v is not None}, **self.options}
 
 
 class BusOff(can.CanOperationError):
@@ -249,15 +286,10 @@ def virtual_buses(channel: str, count: int) -> Iterator[list[can.BusABC]]:
 
 
 def resolve_config(
-    interface: str | None = None,
-    channel: str | int | None = None,
-    bitrate: int | None = None,
-    fd: bool | None = None,
-    data_bitrate: int | None = None,
+    bus: BusConfig = BusConfig(),
     *,
     config_file: str | None = None,
     context: str | None = None,
-    **kwargs: Any,
 ) -> dict[str, Any]:
     """The bus configuration that ``open_bus`` would use, without opening anything.
 
@@ -270,18 +302,8 @@ def resolve_config(
     BusOpenError
         Unknown interface, an IPv4 group for ``udp_multicast``, or an unreadable configuration.
     """
-    given: dict[str, Any] = {
-        k: v
-        for k, v in {
-            "interface": interface,
-            "channel": channel,
-            "bitrate": bitrate,
-            "fd": fd,
-            "data_bitrate": data_bitrate,
-        }.items()
-        if v is not None
-    }
-    given.update(kwargs)
+    interface, channel = bus.interface, bus.channel
+    given = bus.given()
     # As in python-can's own tools, the configuration fills in only what the caller left open.
     try:
         try:
@@ -311,7 +333,7 @@ def resolve_config(
         raise BusOpenError(
             f"cannot open CAN bus: bad python-can configuration: {err}", interface, channel
         ) from err
-    _check_kwargs(str(config["interface"]), kwargs)
+    _check_kwargs(str(config["interface"]), dict(bus.options))
     if config["interface"] == DEFAULT_INTERFACE and config.get("channel") is None:
         config["channel"] = DEFAULT_VIRTUAL_CHANNEL
     if config["interface"] == "udp_multicast":
@@ -350,33 +372,38 @@ def _check_kwargs(interface: str, kwargs: dict[str, Any]) -> None:
         if p.name not in _NOT_KWARGS
     }
     for key, value in kwargs.items():
-        if key not in params:
-            if interface in STRICT_INTERFACES:
-                raise BusOpenError(
-                    f"cannot open CAN bus: interface={interface!r} takes no option {key!r}"
-                    f" (it takes: {', '.join(params)})",
-                    interface,
-                    None,
-                )
-            continue
-        kinds = _value_types(params[key].annotation)
-        wrong_bool = isinstance(value, bool) and bool not in kinds  # True is an int too
-        if kinds and (not isinstance(value, kinds) or wrong_bool):
-            wanted = " or ".join(k.__name__ for k in kinds)
+        if key in params:
+            _check_kwarg(interface, key, value, params[key].annotation)
+        elif interface in STRICT_INTERFACES:
             raise BusOpenError(
-                f"cannot open CAN bus: interface={interface!r} option {key}={value!r}:"
-                f" expected {wanted}",
+                f"cannot open CAN bus: interface={interface!r} takes no option {key!r}"
+                f" (it takes: {', '.join(params)})",
                 interface,
                 None,
             )
-        lo, hi = KWARG_RANGES.get(interface, {}).get(key, (value, value))
-        if not lo <= value <= hi:
-            raise BusOpenError(
-                f"cannot open CAN bus: interface={interface!r} option {key}={value!r}:"
-                f" must lie in {lo}..{hi}",
-                interface,
-                None,
-            )
+
+
+def _check_kwarg(interface: str, key: str, value: Any, annotation: Any) -> None:
+    """Refuse a value of ``key`` that is not of the type ``annotation`` states, or out of
+    ``KWARG_RANGES``."""
+    kinds = _value_types(annotation)
+    wrong_bool = isinstance(value, bool) and bool not in kinds  # True is an int too
+    if kinds and (not isinstance(value, kinds) or wrong_bool):
+        wanted = " or ".join(k.__name__ for k in kinds)
+        raise BusOpenError(
+            f"cannot open CAN bus: interface={interface!r} option {key}={value!r}:"
+            f" expected {wanted}",
+            interface,
+            None,
+        )
+    lo, hi = KWARG_RANGES.get(interface, {}).get(key, (value, value))
+    if not lo <= value <= hi:
+        raise BusOpenError(
+            f"cannot open CAN bus: interface={interface!r} option {key}={value!r}:"
+            f" must lie in {lo}..{hi}",
+            interface,
+            None,
+        )
 
 
 def _value_types(annotation: Any) -> tuple[type, ...]:
@@ -433,29 +460,23 @@ def _hint(interface: str, channel: object, bitrate: object) -> str:
 
 
 def open_bus(
-    interface: str | None = None,
-    channel: str | int | None = None,
-    bitrate: int | None = None,
-    fd: bool | None = None,
-    data_bitrate: int | None = None,
+    bus: BusConfig = BusConfig(),
     *,
     config_file: str | None = None,
     context: str | None = None,
-    **kwargs: Any,
 ) -> can.BusABC:
     """Open a python-can bus.
 
     Parameters
     ----------
-    interface, channel, bitrate, fd, data_bitrate
-        python-can's options (bit/s for the rates); None means "from python-can's
-        configuration", and failing that the in-process ``virtual`` bus.
+    bus : BusConfig
+        python-can's options (bit/s for the rates) and further keyword arguments of
+        ``can.Bus`` (e.g. ``receive_own_messages``, ``can_filters``); what is not given comes
+        from python-can's configuration, and failing that the in-process ``virtual`` bus.
     config_file : str, optional
         A python-can configuration file to read instead of the default locations.
     context : str, optional
         Section of the configuration file (python-can's ``context``).
-    **kwargs
-        Passed to ``can.Bus`` (e.g. ``receive_own_messages``, ``can_filters``).
 
     Returns
     -------
@@ -468,16 +489,7 @@ def open_bus(
         With one line naming interface and channel, and for SocketCAN how to bring the
         interface up.
     """
-    config = resolve_config(
-        interface,
-        channel,
-        bitrate,
-        fd,
-        data_bitrate,
-        config_file=config_file,
-        context=context,
-        **kwargs,
-    )
+    config = resolve_config(bus, config_file=config_file, context=context)
     name = str(config["interface"])
     ch = config.get("channel")
     try:

@@ -15,7 +15,7 @@ import os
 import sys
 import time
 
-from drive.runtime.bus import open_bus
+from drive.runtime.bus import BusConfig, open_bus
 from drive.runtime.realtime import realtime_process
 from drive.runtime.runner import Frame, run_realtime
 
@@ -42,7 +42,7 @@ class EchoNode:
 def main(argv: list[str]) -> int:
     """Echo on a udp_multicast group for a while (see the module docstring)."""
     group, duration_s, spin_us = argv[0], float(argv[1]), float(argv[2])
-    bus = open_bus("udp_multicast", group)
+    bus = open_bus(BusConfig("udp_multicast", group))
     end = time.monotonic() + duration_s
     try:
         # The host's core, as ``drive run`` takes it; SCHED_OTHER like the host.

@@ -36,6 +36,7 @@ from drive.files import Profile
 from drive.host import HostConfig, HostNode
 from drive.runtime.bus import (
     UDP_MULTICAST_GROUP,
+    BusConfig,
     open_bus,
     open_virtual_buses,
     unique_virtual_channel,
@@ -310,7 +311,7 @@ def realtime(
         target=host_process, args=(group, rate_hz, duration, speed_rpm, host_spin_us)
     )
     host.start()
-    bus = open_bus("udp_multicast", group)
+    bus = open_bus(BusConfig("udp_multicast", group))
     clock = time.monotonic
     try:
         with realtime_process(cpu=ecu_cpu, fifo_priority=10 if ecu_fifo else None) as setup:
@@ -375,7 +376,7 @@ def host_process(
         T_s=T_s, telemetry_decimation=0, feedback_timeout_s=10.0, status_timeout_s=10.0
     )
     host = HostNode(controller, Profile.constant(speed_rpm).value, duration_s, config)
-    bus = open_bus("udp_multicast", group)
+    bus = open_bus(BusConfig("udp_multicast", group))
     try:
         # The lowest core, as ``drive run`` takes it (the ECU here takes the highest).
         with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
@@ -481,7 +482,7 @@ def transport(
             f"{host_spin_us:g}",
         ]
     )
-    bus = open_bus("udp_multicast", group)
+    bus = open_bus(BusConfig("udp_multicast", group))
     node = PingNode(pings)
     try:
         time.sleep(1.0)  # the echo's bus is open
