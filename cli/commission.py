@@ -183,7 +183,7 @@ def commission(
     """
     T_s = sample_period(rate)
     nodes = node_ids or [1]
-    limits = CommissionLimits(i_max=max_current, speed_max_rpm=max_speed, u_max=max_voltage)
+    limits = (max_current, max_speed, max_voltage)
     configs = configs_or_fail(nodes, pole_pairs, counts_per_rev, limits, T_s)
     in_range_or_fail("--seed", seed, SEED)
     remote = bus.given()
@@ -213,20 +213,23 @@ def configs_or_fail(
     nodes: list[int],
     pole_pairs: int,
     counts_per_rev: int,
-    limits: CommissionLimits,
+    limits: tuple[float, float, float],
     T_s: float,
 ) -> list[CommissionConfig]:
-    """One commissioning configuration per node, or exit 2 with one line (a node given
-    twice, a limit or an encoder out of range)."""
+    """One commissioning configuration per node, within ``limits`` (current A, speed r/min,
+    voltage V), or exit 2 with one line (a node given twice, a limit or an encoder out of
+    range)."""
     for n in nodes:
         if nodes.count(n) > 1:
             fail(f"--node {n} is given twice")
     try:
+        i_max, speed_max_rpm, u_max = limits
+        within = CommissionLimits(i_max=i_max, speed_max_rpm=speed_max_rpm, u_max=u_max)
         return [
             CommissionConfig(
                 pole_pairs=pole_pairs,
                 counts_per_rev=counts_per_rev,
-                limits=limits,
+                limits=within,
                 node_id=n,
                 T_s=T_s,
             )
