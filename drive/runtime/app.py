@@ -231,16 +231,37 @@ def _lockstep(
     with virtual_buses(channel, 2 + len(where.others)) as buses:
         sched, done = _scheduler(buses, supervisor, devices, where, monitor)
         sched.start([*starts, *([] for _ in where.others)])
-        try:
-            with interrupts_between_rounds() as interrupted:
-                sched.run(lambda: interrupted() or done())
-            if interrupted():
-                raise KeyboardInterrupt
-        except KeyboardInterrupt:
-            supervisor.abort()
-            sched.wind_down(lambda: all(h.done for h in hosts), STOP_GRACE_S)
-            raise
+        serve_in_lockstep(sched, done, _hosts_stop(supervisor))
     return sched
+
+
+def serve_in_lockstep(
+    sched: Lockstep,
+    done: Callable[[], bool],
+    stop: SafeStop,
+    send: Callable[[list[Frame]], None] | None = None,
+) -> None:
+    """``serve`` in lockstep: the scheduler's rounds until ``done()``, Ctrl-C and SIGTERM
+    taken between two rounds (``interrupts_between_rounds``) and answered as ``stop`` says,
+    its request's frames put on the bus at once by ``send``; then the interrupt propagates.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        After the power stage was reported off, or ``stop.grace_s`` of wall clock passed.
+    """
+    try:
+        with interrupts_between_rounds() as interrupted:
+            sched.run(lambda: interrupted() or done())
+        if interrupted():
+            raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        frames = stop.request()
+        if send is not None:
+            send(frames)
+        if stop.grace_s > 0.0:
+            sched.wind_down(stop.off, stop.grace_s)
+        raise
 
 
 def _scheduler(
@@ -384,6 +405,24 @@ def _stop(
         wind_down_realtime(bus, nodes, stop.off, stop.grace_s, tick_period_s, monitor, dropped)
 
 
+def _hosts_stop(supervisor: AxesSupervisor) -> SafeStop:
+    """How the hosts stop: DISABLE_VOLTAGE with each ECU's next Feedback, until every ECU
+    reports its power stage off; the bus failing, one best-effort DISABLE_VOLTAGE each (the
+    ECU's watchdog switches the power stage off anyway when the commands stop)."""
+    hosts = supervisor.hosts
+
+    def abort() -> list[Frame]:
+        supervisor.abort()
+        return []
+
+    return SafeStop(
+        request=abort,
+        off=lambda: all(h.done for h in hosts),
+        grace_s=STOP_GRACE_S,
+        last_words=lambda: [f for host in hosts for f in host.stop_request()],
+    )
+
+
 def _serve_bus(
     supervisor: AxesSupervisor,
     devices: list[Device],
@@ -399,18 +438,7 @@ def _serve_bus(
     config = resolve_config(where.config)
     say(f"bus: {config.get('interface')} {config.get('channel')}")
 
-    def abort() -> list[Frame]:
-        supervisor.abort()  # DISABLE_VOLTAGE goes out with each ECU's next Feedback
-        return []
-
-    # The bus failing: one best-effort DISABLE_VOLTAGE (the ECU's watchdog switches the power
-    # stage off anyway when the commands stop), then the caller reports.
-    stop = SafeStop(
-        request=abort,
-        off=lambda: all(h.done for h in hosts),
-        grace_s=STOP_GRACE_S,
-        last_words=lambda: [f for host in hosts for f in host.stop_request()],
-    )
+    stop = _hosts_stop(supervisor)
     try:
         # The host takes the lowest core, an ECU simulated on this machine the highest.
         with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:

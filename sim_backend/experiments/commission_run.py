@@ -18,13 +18,9 @@ from dataclasses import dataclass
 from drive.commission import CommissionNode
 from drive.control import InverterParams
 from drive.files import MotorFile
+from drive.runtime.app import SafeStop, serve_in_lockstep
 from drive.runtime.bus import unique_virtual_channel, virtual_buses
-from drive.runtime.runner import (
-    Frame,
-    Lockstep,
-    interrupts_between_rounds,
-    to_message,
-)
+from drive.runtime.runner import Frame, Lockstep, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 
@@ -134,13 +130,6 @@ def commission_simulated(
 
         sched = Lockstep(buses, [truth, node], timestamp=lambda: ecu.t)
         sched.start([ecu.start(sched.clock()), []])
-        try:
-            with interrupts_between_rounds() as interrupted:
-                sched.run(lambda: interrupted() or finished())
-            if interrupted():
-                raise KeyboardInterrupt
-        except KeyboardInterrupt:
-            send(node.abort())
-            sched.wind_down(lambda: node.done, stop_grace_s)
-            raise
+        stop = SafeStop(request=node.abort, off=lambda: node.done, grace_s=stop_grace_s)
+        serve_in_lockstep(sched, finished, stop, send)
     return SimCommission(node, ecu, truth)

@@ -10,8 +10,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 from drive.conformance import ConformanceConfig, ConformanceNode
+from drive.runtime.app import SafeStop, serve_in_lockstep
 from drive.runtime.bus import unique_virtual_channel, virtual_buses
-from drive.runtime.runner import Lockstep
+from drive.runtime.runner import Frame, Lockstep, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.defects import DefectiveEcu, defective_ecu
 from sim_backend.ecu import EcuConfig, EcuNode
@@ -60,5 +61,10 @@ def run_conformance(
             pacer=node,
         )
         sched.start([node.start(0.0), []])
-        sched.run(lambda: conf.done)
+
+        def send(frames: list[Frame]) -> None:
+            for frame in frames:
+                buses[1].send(to_message(frame, ecu.t))
+
+        serve_in_lockstep(sched, lambda: conf.done, SafeStop(request=conf.stop_frames), send)
     return conf
