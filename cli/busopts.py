@@ -43,27 +43,23 @@ BusKwargs = Annotated[
     ),
 ]
 
+_KEYWORD = inspect.Parameter.KEYWORD_ONLY
 _BUS_PARAMETERS = (
-    inspect.Parameter(
-        "interface", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Interface
-    ),
-    inspect.Parameter("channel", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Channel),
-    inspect.Parameter("bitrate", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=Bitrate),
-    inspect.Parameter("fd", inspect.Parameter.KEYWORD_ONLY, default=False, annotation=Fd),
-    inspect.Parameter(
-        "data_bitrate", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=DataBitrate
-    ),
-    inspect.Parameter(
-        "bus_kwargs", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=BusKwargs
-    ),
+    inspect.Parameter("interface", _KEYWORD, default=None, annotation=Interface),
+    inspect.Parameter("channel", _KEYWORD, default=None, annotation=Channel),
+    inspect.Parameter("bitrate", _KEYWORD, default=None, annotation=Bitrate),
+    inspect.Parameter("fd", _KEYWORD, default=False, annotation=Fd),
+    inspect.Parameter("data_bitrate", _KEYWORD, default=None, annotation=DataBitrate),
+    inspect.Parameter("bus_kwargs", _KEYWORD, default=None, annotation=BusKwargs),
 )
 
 
 @dataclass(frozen=True)
 class BusOptions:
     """The bus options of a command line as given (``-i``, ``-c``, ``-b``, ``--fd``,
-    ``--data-bitrate``, ``--bus-kwargs``), checked only when the command asks
-    (``config_or_fail``), so that its other options are checked in their own order."""
+    ``--data-bitrate``, ``--bus-kwargs``; ``--spin-us`` for a command in real time),
+    checked only when the command asks (``config_or_fail``, ``spin_s_or_fail``), so that
+    its other options are checked in their own order."""
 
     interface: str | None = None
     channel: str | None = None
@@ -71,6 +67,7 @@ class BusOptions:
     fd: bool = False
     data_bitrate: int | None = None
     bus_kwargs: list[str] | None = None
+    spin_us: float | None = None
 
     def given(self) -> bool:
         """Whether the user named a bus (on the command line or in python-can's
@@ -96,23 +93,32 @@ P = ParamSpec("P")
 R = TypeVar("R")
 
 
-def with_bus_options(command: Callable[P, R]) -> Callable[..., R]:
+def with_bus_options(
+    *, realtime: bool = False, spin_us: float | None = None
+) -> Callable[[Callable[P, R]], Callable[..., R]]:
     """The command with the six bus options in place of its parameter ``bus`` (a
-    ``BusOptions``): one list of them, the same help and order in every command."""
-    signature = inspect.signature(command, eval_str=True)
-    params = list(signature.parameters.values())
-    at = [p.name for p in params].index("bus")
-    names = [p.name for p in _BUS_PARAMETERS]
-    params[at : at + 1] = [p.replace(kind=params[at].kind) for p in _BUS_PARAMETERS]
+    ``BusOptions``): one list of them, the same help and order in every command; with
+    ``realtime``, ``--spin-us`` after them (default ``spin_us``)."""
+    extra = [inspect.Parameter("spin_us", _KEYWORD, default=spin_us, annotation=SpinUs)]
+    added = [*_BUS_PARAMETERS, *(extra if realtime else [])]
+    names = [p.name for p in added]
 
-    @functools.wraps(command)
-    def wrapper(*args: Any, **kwargs: Any) -> R:
-        bus = BusOptions(**{n: kwargs.pop(n) for n in names if n in kwargs})
-        return command(*args, bus=bus, **kwargs)  # type: ignore[arg-type]
+    def decorate(command: Callable[P, R]) -> Callable[..., R]:
+        signature = inspect.signature(command, eval_str=True)
+        params = list(signature.parameters.values())
+        at = [p.name for p in params].index("bus")
+        params[at : at + 1] = [p.replace(kind=params[at].kind) for p in added]
 
-    wrapper.__signature__ = signature.replace(parameters=params)  # type: ignore[attr-defined]
-    wrapper.__annotations__ = {p.name: p.annotation for p in params}
-    return wrapper
+        @functools.wraps(command)
+        def wrapper(*args: Any, **kwargs: Any) -> R:
+            bus = BusOptions(**{n: kwargs.pop(n) for n in names if n in kwargs})
+            return command(*args, bus=bus, **kwargs)  # type: ignore[arg-type]
+
+        wrapper.__signature__ = signature.replace(parameters=params)  # type: ignore[attr-defined]
+        wrapper.__annotations__ = {p.name: p.annotation for p in params}
+        return wrapper
+
+    return decorate
 
 
 KeyFile = Annotated[

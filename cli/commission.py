@@ -128,7 +128,7 @@ def _report(result: CommissionResult) -> Table:
     return table
 
 
-@with_bus_options
+@with_bus_options()
 def commission(
     pole_pairs: Annotated[
         int, typer.Option("--pole-pairs", help="Pole pairs of the motor (checked by the encoder).")

@@ -23,7 +23,6 @@ import typer
 from cli.busopts import (
     NO_BUS,
     BusOptions,
-    SpinUs,
     bus_error_line,
     check_budget_or_fail,
     open_bus_or_fail,
@@ -66,7 +65,7 @@ DEFAULT_RATE_HZ = 2000.0
 the rest to the page's server (at 10 kHz it needs about all of one, docs/dashboard.md)."""
 
 
-@with_bus_options
+@with_bus_options(realtime=True, spin_us=0.0)
 def dashboard(
     port: Annotated[int, typer.Option("--port", help="TCP port on 127.0.0.1 (0: a free one).")] = 0,
     listen_only: Annotated[
@@ -97,10 +96,9 @@ def dashboard(
         float | None, typer.Option("--duration", help="Stop after S seconds (default: Ctrl-C).")
     ] = None,
     bus: BusOptions = NO_BUS,
-    spin_us: SpinUs = 0.0,
 ) -> None:
     """Serve a live dashboard of the drive on 127.0.0.1 (the URL is printed on stdout)."""
-    spin_s = spin_s_or_fail(0.0 if spin_us is None else spin_us)  # it serves a page too: 0
+    spin_s = spin_s_or_fail(0.0 if bus.spin_us is None else bus.spin_us)  # it serves a page too: 0
     controller_from_option(controller)
     mf = motor_from_option(motor)
     T_s = sample_period(rate)

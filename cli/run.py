@@ -27,7 +27,6 @@ from cli.busopts import (
     NO_BUS,
     BusOptions,
     KeyFile,
-    SpinUs,
     bitrates_or_fail,
     bus_error_line,
     channel_or_fail,
@@ -296,7 +295,7 @@ def startup_times(report: HostReport, origin: float) -> dict[str, float | None]:
     }
 
 
-@with_bus_options
+@with_bus_options(realtime=True)
 def run(
     controller: Annotated[
         str,
@@ -339,7 +338,6 @@ def run(
     background: Background = None,
     key_file: KeyFile = None,
     bus: BusOptions = NO_BUS,
-    spin_us: SpinUs = None,
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
     i_max: IMaxOpt = None,
@@ -372,7 +370,6 @@ def run(
         background=background,
         key_file=key_file,
         bus=bus,
-        spin_us=spin_us,
         tune=(tuning, bandwidth, i_max),
         dyno=dyno,
         quiet=quiet,
@@ -520,7 +517,6 @@ def plan_run(
     background: float | None,
     key_file: Path | None,
     bus: BusOptions,
-    spin_us: float | None,
     tune: tuple[Path | None, list[str] | None, float | None],
     dyno: bool,
     quiet: bool,
@@ -528,7 +524,7 @@ def plan_run(
     """Check every option and file of `drive run`, before anything is opened or energised;
     exit 2 with one line for the first bad one."""
     spec = injection_from_option(inject)
-    spin_s = spin_s_or_fail(spin_us)
+    spin_s = spin_s_or_fail(bus.spin_us)
     mf = bench_motor_from_option(motor)
     T_s = sample_period(rate)
     sc = resolve_scenario(scenario, speed, duration, T_s)

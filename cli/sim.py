@@ -31,7 +31,6 @@ from cli.busopts import (
     NO_BUS,
     BusOptions,
     KeyFile,
-    SpinUs,
     bus_error_line,
     check_budget_or_fail,
     key_or_fail,
@@ -123,7 +122,7 @@ class Board:
         return [f for n in self.nodes for f in n.tick(now)]
 
 
-@with_bus_options
+@with_bus_options(realtime=True)
 def sim(
     lockstep: Annotated[
         bool,
@@ -176,10 +175,9 @@ def sim(
     background: Background = None,
     key_file: KeyFile = None,
     bus: BusOptions = NO_BUS,
-    spin_us: SpinUs = None,
 ) -> None:
     """Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration)."""
-    spin_s = spin_s_or_fail(spin_us)
+    spin_s = spin_s_or_fail(bus.spin_us)
     T_s = sample_period(rate)
     specs = sim_axes_or_fail(node, axes_file, motor, seed, inject)
     in_range_or_fail("--initial-speed", initial_speed, SPEED_RPM)

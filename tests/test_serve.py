@@ -142,3 +142,21 @@ def test_every_command_takes_the_bus_options_as_one(name: str) -> None:
     for option in ("interface", "channel", "bitrate", "fd", "data_bitrate", "bus_kwargs"):
         assert options[option].opts == reference[option].opts
         assert options[option].help == reference[option].help
+
+
+@pytest.mark.parametrize(("name", "spin_us"), [("run", None), ("sim", None), ("dashboard", 0.0)])
+def test_a_command_in_real_time_takes_spin_us_after_the_bus_options(
+    name: str, spin_us: float | None
+) -> None:
+    names = [p.name for p in load_command(name).params]
+    at = names.index("bus_kwargs")
+    assert names[at - 5 : at + 2] == [
+        "interface",
+        "channel",
+        "bitrate",
+        "fd",
+        "data_bitrate",
+        "bus_kwargs",
+        "spin_us",
+    ]
+    assert load_command(name).params[at + 1].default == spin_us
