@@ -47,7 +47,7 @@ from can_protocol.monitor import (
     format_value,
 )
 from cli import exitcodes
-from cli.busopts import BusKwargs, bitrates_or_fail, bus_kwargs_or_fail
+from cli.busopts import BusKwargs, BusOptions, bitrates_or_fail
 from cli.common import (
     WALL_DURATION,
     JsonOut,
@@ -570,11 +570,9 @@ def dump(
     (Ctrl-C, SIGTERM, --duration, an error): a reader never sees half a file, and the CSV
     holds whole rows only, also when the disk fills up or the file-size limit is reached.
     """
-    out_path, log_path, monitor, options = _plan_dump(
-        out, log, duration, message, node, bitrate, data_bitrate, bus_kwargs
-    )
+    bus_options = BusOptions(interface, channel, bitrate, fd, data_bitrate, bus_kwargs)
+    out_path, log_path, monitor, given = _plan_dump(out, log, duration, message, node, bus_options)
     try:
-        given = BusConfig(interface, channel, bitrate, fd, data_bitrate, options)
         config = resolve_config(given)
         bus = open_bus(given)
     except BusOpenError as exc:
@@ -600,16 +598,15 @@ def _plan_dump(
     duration: float | None,
     message: list[str] | None,
     node: list[int] | None,
-    bitrate: int | None,
-    data_bitrate: int | None,
-    bus_kwargs: list[str] | None,
-) -> tuple[Path | None, Path | None, BusMonitor, dict[str, Any]]:
+    bus: BusOptions,
+) -> tuple[Path | None, Path | None, BusMonitor, BusConfig]:
     """Check every option before the bus is opened: the CSV and log paths (the log's
-    directory created), the monitor of the filters and the ``--bus-kwargs``; or exit 2."""
+    directory created), the monitor of the filters and the bus (its ``--bus-kwargs``); or
+    exit 2."""
     if duration is not None:
         in_range_or_fail("--duration", duration, WALL_DURATION)
     nodes = nodes_or_fail(node)
-    bitrates_or_fail(bitrate, data_bitrate)
+    bitrates_or_fail(bus.bitrate, bus.data_bitrate)
     out_path = path_option("--out", out)
     log_path = path_option("--log", log)
     if out_path is not None and out_path.suffix.lower() != ".csv":
@@ -622,7 +619,7 @@ def _plan_dump(
         monitor = BusMonitor(messages=message or None, node=nodes)
     except ValueError as exc:
         fail(str(exc))
-    options = bus_kwargs_or_fail(bus_kwargs)
+    config = bus.config_or_fail()
     if out_path is not None and not out_path.parent.is_dir():
         fail(f"cannot write {out_path}: directory {out_path.parent} does not exist")
     if log_path is not None:
@@ -630,7 +627,7 @@ def _plan_dump(
             log_path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             fail(f"cannot write {log_path}: {exc.strerror or exc}")
-    return out_path, log_path, monitor, options
+    return out_path, log_path, monitor, config
 
 
 def _report_dump(

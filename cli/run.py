@@ -423,7 +423,7 @@ def run(
         raise typer.Exit(exitcodes.FAULT)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class RunPlan:
     """Every input of a `drive run`, checked: nothing is opened or energised yet.
 
