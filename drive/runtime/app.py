@@ -1,19 +1,11 @@
 """A drive run: the host stack and a bus, against simulated devices or a real board.
 
-``drive run`` (one axis or several), the experiments and the benchmarks all go through
-``build_host`` (the controller inside the supervising host node) and ``run_drive`` (a bus and
-a scheduler around the hosts):
-
-- ``Embedded``: devices simulated in this process (the ECU, anything else on its bus), handed
-  in as nodes, on a python-can virtual bus in lockstep. Time is each ECU's ``t_k``, and a
-  round of the scheduler that moves no frame of an axis is that ECU's deadline, so that a run
-  is repeatable to the bit;
-- ``OnBus``: a python-can bus to open; the hosts serve it against the wall clock, in a process
-  set up for real time.
-
-Ctrl-C (or SIGTERM) in either: every host asks its ECU for DISABLE_VOLTAGE and the run goes on,
-for at most ``STOP_GRACE_S`` of wall clock, until the ECUs report their power stage off; then
-the ``KeyboardInterrupt`` propagates.
+``build_host`` builds the host of an axis (`drive run`, the dashboard, the experiments);
+``run_drive`` runs hosts ``Embedded`` (simulated devices in lockstep on a virtual bus, time the
+ECUs' ``t_k``) or ``OnBus`` (in real time). Every command's nodes run and stop through
+``serve`` (real time) or ``serve_in_lockstep``: on Ctrl-C or SIGTERM, as its ``SafeStop`` says,
+the power stage off first (for at most ``grace_s``), then the bus; then the interrupt
+propagates.
 """
 
 from __future__ import annotations
