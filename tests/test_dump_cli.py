@@ -35,7 +35,7 @@ from cli.main import app
 from cli.panels import PANELS
 from cli.plot_csv import EcuClock, read_dump_csv
 from cli.plots import plot_axes
-from drive.runtime.bus import open_bus, unique_virtual_channel
+from drive.runtime.bus import BusConfig, open_bus, unique_virtual_channel
 
 runner = CliRunner()
 
@@ -44,8 +44,8 @@ runner = CliRunner()
 def bus_pair() -> Iterator[tuple[can.BusABC, can.BusABC]]:
     """A sender and a listener on a virtual channel of their own."""
     channel = unique_virtual_channel("dump")
-    tx = open_bus("virtual", channel)
-    rx = open_bus("virtual", channel)
+    tx = open_bus(BusConfig("virtual", channel))
+    rx = open_bus(BusConfig("virtual", channel))
     try:
         yield tx, rx
     finally:
