@@ -21,7 +21,7 @@ from typing import Annotated, Any
 import can
 import typer
 
-from cli import exitcodes
+from can_protocol.errors import DriveFault
 from cli.axes import AxisSpec, axes_or_fail
 from cli.busopts import (
     NO_BUS,
@@ -284,6 +284,14 @@ def outcome(report: HostReport, metrics: dict[str, Any]) -> str:
     return "completed"
 
 
+def ended_badly(summary: dict[str, Any]) -> DriveFault:
+    """The error a run that did not complete ends with (exit 3): how it ended, and the
+    faults of its report, in one line."""
+    faults = ", ".join(summary.get("faults") or [])
+    detail = summary.get("host_fault") or faults
+    return DriveFault(f"the run ended {summary['outcome']}" + (f": {detail}" if detail else ""))
+
+
 def startup_times(report: HostReport, origin: float) -> dict[str, float | None]:
     """When the first Feedback came and the ECU's identity was checked, s after ``origin``
     (the command's start on a bus, after Python's imports; ECU time 0 in lockstep)."""
@@ -420,7 +428,7 @@ def run(
     }
     report_run(summary, json_out, plan.host_config.T_s)
     if ended != "completed":
-        raise typer.Exit(exitcodes.FAULT)
+        raise ended_badly(summary)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -851,7 +859,7 @@ def run_several(
     }
     report_run(summary, json_out, plan.host_config.T_s)
     if worst["outcome"] != "completed":
-        raise typer.Exit(exitcodes.FAULT)
+        raise ended_badly(summary)
 
 
 def plan_axis(

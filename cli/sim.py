@@ -24,6 +24,7 @@ import can
 import typer
 
 from can_protocol import Frame
+from can_protocol.errors import DriveFault
 from can_protocol.secoc import SecOC
 from cli import exitcodes
 from cli.axes import AxisSpec, axes_or_fail
@@ -232,8 +233,13 @@ def exit_sim(axes: list[SimAxis], stopped: bool, error: str | None) -> None:
         fail(error)
     if stopped:
         raise typer.Exit(exitcodes.INTERRUPTED)
-    if any(a.ecu.fault.name != "NONE" for a in axes):
-        raise typer.Exit(exitcodes.FAULT)
+    faulted = [
+        f"node {a.ecu.config.node_id}: {a.ecu.fault.name}"
+        for a in axes
+        if a.ecu.fault.name != "NONE"
+    ]
+    if faulted:
+        raise DriveFault(f"the simulated ECU faulted ({', '.join(faulted)})")
 
 
 def serve_ecus(

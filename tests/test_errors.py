@@ -1,5 +1,5 @@
 """One error tree (``can_protocol.errors``): every exception class of the project derives from
-its base, and ``cli.main`` maps its branches to exit codes in one place."""
+its base, and ``cli.exitcodes`` maps its branches to exit codes in one place."""
 
 from __future__ import annotations
 
@@ -120,3 +120,17 @@ def test_an_unknown_exception_is_not_swallowed(
     res = CliRunner().invoke(cli.app.app, ["boom"])
     assert res.exception is exc  # on to the console script, which reports a bug (exit 1)
     assert res.stderr == ""
+
+
+def test_a_run_that_faults_ends_with_a_drive_fault() -> None:
+    """The report first (stdout), then the one line of the ``DriveFault`` (exit 3): the feedback
+    stalls 50 ms into the run, the host latches FEEDBACK_LOST."""
+    res = CliRunner().invoke(
+        cli.app.app,
+        ["run", "--scenario", "load_step", "--duration", "0.2", "--inject", "stall_after_s=0.05"],
+    )
+    assert res.exit_code == exitcodes.FAULT, res.output
+    assert "outcome: fault" in res.stdout
+    assert res.stderr.splitlines()[-1] == (
+        "error: the run ended fault: FEEDBACK_LOST: no Feedback for 50 ms"
+    )
