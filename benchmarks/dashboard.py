@@ -26,9 +26,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from drive.runtime.bus import BusConfig, open_bus  # noqa: E402
-from drive.runtime.realtime import realtime_process  # noqa: E402
-from drive.runtime.runner import run_realtime  # noqa: E402
+from drive.runtime import BusConfig, open_bus, realtime_process, run_realtime  # noqa: E402
 from sim_backend.experiments.perf import measuring_ecu, percentile  # noqa: E402
 from sim_backend.timing import TimedEcu  # noqa: E402
 

@@ -30,8 +30,7 @@ from drive.control import (
     speed_setpoints,
 )
 from drive.host import HostConfig, HostNode
-from drive.runtime.bus import open_virtual_buses, unique_virtual_channel
-from drive.runtime.runner import Lockstep
+from drive.runtime import Lockstep, open_virtual_buses, unique_virtual_channel
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu

@@ -1,5 +1,5 @@
-"""The project's one error tree, as python-can's ``can/exceptions.py``; ``cli.main`` maps each
-branch to an exit code (``cli.exitcodes``; docs/design.md, Exit codes). It lives here, in the bottom package,
+"""The project's one error tree, as python-can's ``can/exceptions.py``; ``cli.exitcodes`` maps
+each branch to an exit code (docs/design.md, Exit codes). It lives here, in the bottom package,
 because can_protocol raises from it and imports neither drive nor sim_backend::
 
     DriveError                  an error of this project; outside a branch, a bug (exit 1)

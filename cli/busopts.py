@@ -17,7 +17,7 @@ import typer
 from can_protocol.budget import BusTraffic, check_bus_budget
 from cli.common import fail, in_range_or_fail, interrupted, stderr
 from drive.files import Range, load_key
-from drive.runtime.bus import BUS_ERRORS, BusConfig, BusOpenError, open_bus, resolve_config
+from drive.runtime import BUS_ERRORS, BusConfig, BusOpenError, open_bus, resolve_config
 
 Interface = Annotated[
     str | None,

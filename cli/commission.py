@@ -51,8 +51,7 @@ from drive.commission import (
 )
 from drive.control import TuningError, check_rate
 from drive.files import MotorFile, format_motor_file
-from drive.runtime.app import OnBus, SafeStop, serve
-from drive.runtime.bus import BusConfig
+from drive.runtime import BusConfig, OnBus, SafeStop, serve
 from sim_backend.experiments import commission_simulated
 
 STOP_GRACE_S = 0.5

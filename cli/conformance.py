@@ -35,9 +35,7 @@ from cli.common import (
 from cli.run import no_ecu_line
 from drive.conformance import ConformanceConfig, ConformanceNode
 from drive.files import MotorFile
-from drive.runtime.app import OnBus, SafeStop, serve
-from drive.runtime.bus import BusConfig, Dropped
-from drive.runtime.realtime import realtime_process
+from drive.runtime import BusConfig, Dropped, OnBus, SafeStop, realtime_process, serve
 from sim_backend.bench import MotorBench
 from sim_backend.defects import DEFECTS
 from sim_backend.ecu import EcuConfig

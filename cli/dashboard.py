@@ -52,7 +52,7 @@ from cli.web.live import (
     pin_process,
 )
 from cli.web.server import Dashboard, Source
-from drive.runtime.bus import BUS_ERRORS
+from drive.runtime import BUS_ERRORS
 
 SWITCH_INTERVAL_S = 1e-4
 """The interpreter's thread switch interval in ``drive dashboard``: a thread waiting for the GIL

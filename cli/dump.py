@@ -55,7 +55,7 @@ from cli.common import (
     stderr,
 )
 from cli.runview import FramesLog
-from drive.runtime.bus import BusConfig, Dropped, open_bus, receive, resolve_config
+from drive.runtime import BusConfig, Dropped, open_bus, receive, resolve_config
 
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 """Socket receive buffer asked for (the kernel caps it at net.core.rmem_max)."""

@@ -79,10 +79,12 @@ from drive.host import (
     Trace,
     faulted,
 )
-from drive.runtime.app import OnBus, build_host, run_drive
-from drive.runtime.bus import (
+from drive.runtime import (
     Dropped,
+    OnBus,
+    build_host,
     resolve_config,
+    run_drive,
     unique_virtual_channel,
 )
 from sim_backend.background import BackgroundConfig, BackgroundNode

@@ -61,10 +61,17 @@ from cli.run import (
 )
 from drive.control import rpm_to_rad_s
 from drive.files import Range
-from drive.runtime.app import SafeStop, serve
-from drive.runtime.bus import BUS_ERRORS, Dropped
-from drive.runtime.realtime import ECU_SPIN_SHARE, realtime_process, spin_for
-from drive.runtime.runner import Node, Segment
+from drive.runtime import (
+    BUS_ERRORS,
+    ECU_SPIN_SHARE,
+    Dropped,
+    Node,
+    SafeStop,
+    Segment,
+    realtime_process,
+    serve,
+    spin_for,
+)
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, InjectedEcu
 from sim_backend.experiments import SPEED_RPM

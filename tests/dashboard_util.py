@@ -14,7 +14,7 @@ from cli.web.live import EmbeddedDrive, FrameRing, KeepAlive
 from cli.web.server import Dashboard, ServerThread, Source
 from drive.control import EncoderParams, MotorParams
 from drive.files import MotorFile
-from drive.runtime.bus import unique_virtual_channel
+from drive.runtime import unique_virtual_channel
 
 
 @dataclass

@@ -149,7 +149,14 @@ def test_drive_has_floors_and_nothing_outside_them() -> None:
     assert not offenders, offenders
 
 
-FACES = ("drive.control", "drive.files", "drive.host", "sim_backend.experiments")
+FACES = (
+    "drive.control",
+    "drive.files",
+    "drive.host",
+    "drive.commission",
+    "drive.runtime",
+    "sim_backend.experiments",
+)
 
 
 def test_callers_import_a_subpackage_from_its_face() -> None:

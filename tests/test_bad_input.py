@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner, Result
 
 from cli.main import app
-from drive.runtime.bus import unique_virtual_channel
+from drive.runtime import unique_virtual_channel
 
 ROOT = Path(__file__).resolve().parent.parent
 

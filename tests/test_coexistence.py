@@ -23,8 +23,7 @@ from can_protocol import (
 from cli.busopts import bus_kwargs_or_fail
 from cli.main import app
 from drive.control import PRESETS, TABLE_1
-from drive.runtime.bus import unique_virtual_channel
-from drive.runtime.runner import Segment, run_realtime
+from drive.runtime import Segment, run_realtime, unique_virtual_channel
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode

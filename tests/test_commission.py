@@ -44,8 +44,7 @@ from drive.control import (
 )
 from drive.files import MotorFile, format_motor_file, load_motor_file, save_motor_file
 from drive.host import HostConfig, HostNode
-from drive.runtime.bus import unique_virtual_channel
-from drive.runtime.runner import Lockstep
+from drive.runtime import Lockstep, unique_virtual_channel
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.experiments import (

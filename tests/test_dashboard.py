@@ -39,8 +39,7 @@ from cli.web.server import Dashboard, ServerThread, Source, Streamer
 from drive.control import PRESETS, EncoderParams, MotorParams, Scheme
 from drive.files import MotorFile
 from drive.host import HostConfig
-from drive.runtime.bus import unique_virtual_channel
-from drive.runtime.runner import Lockstep
+from drive.runtime import Lockstep, unique_virtual_channel
 from sim_backend.experiments import BenchConfig, make_nodes
 
 T_S = 5e-4  # 2 kHz, the dashboard's default: short runs
@@ -351,7 +350,7 @@ def test_bus_host_and_listen_only_on_a_bus() -> None:
     import threading
 
     from cli.web.live import BusDrive, ListenOnly, host_for
-    from drive.runtime.runner import run_realtime
+    from drive.runtime import run_realtime
     from sim_backend.bench import MotorBench
     from sim_backend.ecu import EcuConfig, EcuNode
 

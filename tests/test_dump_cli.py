@@ -35,7 +35,7 @@ from cli.main import app
 from cli.panels import PANELS
 from cli.plot_csv import EcuClock, read_dump_csv
 from cli.plots import plot_axes
-from drive.runtime.bus import BusConfig, open_bus, unique_virtual_channel
+from drive.runtime import BusConfig, open_bus, unique_virtual_channel
 
 runner = CliRunner()
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from cli.main import app
-from drive.runtime.bus import unique_virtual_channel
+from drive.runtime import unique_virtual_channel
 
 LIMIT = 64 * 1024
 """File-size limit of the dump process, bytes."""

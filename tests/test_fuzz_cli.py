@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 
 from cli import interrupts
 from cli.main import main
-from drive.runtime.bus import unique_virtual_channel
+from drive.runtime import unique_virtual_channel
 
 FUZZ = settings(
     max_examples=25,

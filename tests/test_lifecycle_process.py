@@ -25,9 +25,14 @@ import pytest
 from can_protocol import Frame
 from drive.control import PRESETS, TABLE_1, EncoderParams, InverterParams
 from drive.host import HostConfig
-from drive.runtime.app import OnBus, build_host, run_drive
-from drive.runtime.bus import BusConfig, unique_virtual_channel
-from drive.runtime.runner import run_realtime
+from drive.runtime import (
+    BusConfig,
+    OnBus,
+    build_host,
+    run_drive,
+    run_realtime,
+    unique_virtual_channel,
+)
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode

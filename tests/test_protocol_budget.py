@@ -106,7 +106,7 @@ def test_the_suggested_rate_is_independent_of_the_rate_asked_and_fits(decimation
     the limit, and it is accepted while one hertz more is refused."""
     from cli.busopts import check_budget_or_fail
     from cli.exitcodes import exit_code_of
-    from drive.runtime.bus import BusConfig
+    from drive.runtime import BusConfig
 
     per_period = 4.0 / decimation if decimation else 0.0
     # By hand: 80 % less the fixed-rate frames (Status, HostHeartbeat at 100 Hz, 13 frames/s of

@@ -10,7 +10,7 @@ import pytest
 
 from can_protocol import EXTENDED_FLAG
 from drive.control import PRESETS, TABLE_1
-from drive.runtime.bus import unique_virtual_channel, virtual_buses
+from drive.runtime import unique_virtual_channel, virtual_buses
 from drive.runtime.runner import (
     Frame,
     FrameMessage,

@@ -26,8 +26,7 @@ from drive.control import (
     speed_setpoints,
 )
 from drive.host import HostConfig, HostNode
-from drive.runtime.bus import unique_virtual_channel
-from drive.runtime.runner import run_realtime
+from drive.runtime import run_realtime, unique_virtual_channel
 from sim_backend.bench import MotorBench
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode

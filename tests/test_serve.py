@@ -10,9 +10,16 @@ import pytest
 
 from can_protocol import Frame
 from cli.app import load_command
-from drive.runtime.app import SafeStop, serve, serve_in_lockstep
-from drive.runtime.bus import BusConfig, resolve_config, unique_virtual_channel, virtual_buses
-from drive.runtime.runner import Lockstep
+from drive.runtime import (
+    BusConfig,
+    Lockstep,
+    SafeStop,
+    resolve_config,
+    serve,
+    serve_in_lockstep,
+    unique_virtual_channel,
+    virtual_buses,
+)
 
 STOP = (0x7F0, b"\x00")
 """The frame a node's stop request sends (any frame the test can tell apart)."""

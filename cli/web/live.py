@@ -25,9 +25,17 @@ import can
 from drive.control import PRESETS, Setpoint, rad_s_to_rpm, rpm_to_rad_s
 from drive.files import MotorFile, Profile
 from drive.host import CommandRefused, HostConfig, HostNode
-from drive.runtime.app import SafeStop, build_host, serve
-from drive.runtime.bus import Dropped, open_virtual_buses, receive, unique_virtual_channel
-from drive.runtime.runner import Frame, Lockstep
+from drive.runtime import (
+    Dropped,
+    Frame,
+    Lockstep,
+    SafeStop,
+    build_host,
+    open_virtual_buses,
+    receive,
+    serve,
+    unique_virtual_channel,
+)
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuNode
 from sim_backend.experiments import DURATION, BenchConfig, MetricKind, Scenario, make_nodes

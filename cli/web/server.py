@@ -38,7 +38,7 @@ from cli.web.live import (
     parse_command,
 )
 from drive.control import PRESETS
-from drive.runtime.bus import Dropped
+from drive.runtime import Dropped
 
 FRAME_PERIOD_S = 0.04
 """One message to the pages every 40 ms: 25 updates a second."""

@@ -5,3 +5,71 @@ Everything else is sans-I/O: nodes take ``on_frame(arbitration_id, data, now)`` 
 ``run_realtime``, ``Segment``), ``realtime`` sets a process up for a real-time loop, ``app`` is a
 drive run. It never imports ``sim_backend``: the simulator hands its devices in as nodes.
 """
+
+from drive.runtime.app import (
+    DriveRun,
+    Embedded,
+    OnBus,
+    SafeStop,
+    build_host,
+    run_drive,
+    serve,
+    serve_in_lockstep,
+)
+from drive.runtime.bus import (
+    BUS_ERRORS,
+    UDP_MULTICAST_GROUP,
+    BusConfig,
+    BusOpenError,
+    Dropped,
+    open_bus,
+    open_virtual_buses,
+    receive,
+    resolve_config,
+    unique_virtual_channel,
+    virtual_buses,
+)
+from drive.runtime.realtime import ECU_SPIN_SHARE, realtime_process, spin_for
+from drive.runtime.runner import (
+    Frame,
+    Lockstep,
+    Node,
+    Segment,
+    SharedFrameMessage,
+    bus_reader,
+    run_realtime,
+    to_message,
+)
+
+__all__ = [
+    "BUS_ERRORS",
+    "ECU_SPIN_SHARE",
+    "UDP_MULTICAST_GROUP",
+    "BusConfig",
+    "BusOpenError",
+    "DriveRun",
+    "Dropped",
+    "Embedded",
+    "Frame",
+    "Lockstep",
+    "Node",
+    "OnBus",
+    "SafeStop",
+    "Segment",
+    "SharedFrameMessage",
+    "build_host",
+    "bus_reader",
+    "open_bus",
+    "open_virtual_buses",
+    "realtime_process",
+    "receive",
+    "resolve_config",
+    "run_drive",
+    "run_realtime",
+    "serve",
+    "serve_in_lockstep",
+    "spin_for",
+    "to_message",
+    "unique_virtual_channel",
+    "virtual_buses",
+]

@@ -18,9 +18,15 @@ from dataclasses import dataclass
 from drive.commission import CommissionNode
 from drive.control import InverterParams
 from drive.files import MotorFile
-from drive.runtime.app import SafeStop, serve_in_lockstep
-from drive.runtime.bus import unique_virtual_channel, virtual_buses
-from drive.runtime.runner import Frame, Lockstep, to_message
+from drive.runtime import (
+    Frame,
+    Lockstep,
+    SafeStop,
+    serve_in_lockstep,
+    to_message,
+    unique_virtual_channel,
+    virtual_buses,
+)
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 

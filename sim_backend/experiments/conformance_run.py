@@ -10,9 +10,15 @@ from __future__ import annotations
 from dataclasses import replace
 
 from drive.conformance import ConformanceConfig, ConformanceNode
-from drive.runtime.app import SafeStop, serve_in_lockstep
-from drive.runtime.bus import unique_virtual_channel, virtual_buses
-from drive.runtime.runner import Frame, Lockstep, to_message
+from drive.runtime import (
+    Frame,
+    Lockstep,
+    SafeStop,
+    serve_in_lockstep,
+    to_message,
+    unique_virtual_channel,
+    virtual_buses,
+)
 from sim_backend.bench import MotorBench
 from sim_backend.defects import DefectiveEcu, defective_ecu
 from sim_backend.ecu import EcuConfig, EcuNode

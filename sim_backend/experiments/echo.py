@@ -15,9 +15,7 @@ import os
 import sys
 import time
 
-from drive.runtime.bus import BusConfig, open_bus
-from drive.runtime.realtime import realtime_process
-from drive.runtime.runner import Frame, run_realtime
+from drive.runtime import BusConfig, Frame, open_bus, realtime_process, run_realtime
 
 PING_ID = 0x7E0
 """Identifier of a ping: outside the drive's identifiers, so no drive node acts on it."""

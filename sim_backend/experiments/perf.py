@@ -40,15 +40,18 @@ from drive.control import (
 )
 from drive.files import Profile
 from drive.host import HostConfig, HostNode
-from drive.runtime.bus import (
+from drive.runtime import (
     UDP_MULTICAST_GROUP,
     BusConfig,
+    SharedFrameMessage,
+    bus_reader,
     open_bus,
     open_virtual_buses,
+    realtime_process,
+    run_realtime,
+    to_message,
     unique_virtual_channel,
 )
-from drive.runtime.realtime import realtime_process
-from drive.runtime.runner import SharedFrameMessage, bus_reader, run_realtime, to_message
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.experiments.bus_run import StackNodes, make_nodes, run_lockstep
