@@ -27,8 +27,18 @@ from drive.control.params import (
     rad_s_to_rpm,
     rpm_to_rad_s,
 )
+from drive.control.position_control import (
+    FOLLOWING_ERROR,
+    FOLLOWING_ERROR_DEFAULT,
+    PositionLoop,
+    PositionMove,
+    PositionTuning,
+    position_controller,
+    position_setpoints,
+    speed_bandwidth,
+)
 from drive.control.presets import PRESETS, preset
-from drive.control.rules import TuningError, check_rate, min_rate_hz
+from drive.control.rules import TuningError, check_rate, min_rate_hz, position_gain
 from drive.control.setpoint import Setpoint, SetpointKind, speed_setpoints
 from drive.control.speed_control import (
     AdrcSpeedController,
@@ -36,6 +46,13 @@ from drive.control.speed_control import (
     continuous_observer,
 )
 from drive.control.speed_estimator import SpeedEstimator
+from drive.control.trajectory import (
+    MotionLimits,
+    MotionState,
+    Trajectory,
+    plan_move,
+    plan_speed_change,
+)
 from drive.control.transforms import (
     HALF_SQRT3,
     SQRT3,
@@ -60,6 +77,8 @@ from drive.control.tuning import (
 )
 
 __all__ = [
+    "FOLLOWING_ERROR",
+    "FOLLOWING_ERROR_DEFAULT",
     "HALF_SQRT3",
     "PRESETS",
     "RPM_PER_RAD_S",
@@ -81,11 +100,16 @@ __all__ = [
     "EncoderParams",
     "InverterParams",
     "Measurement",
+    "MotionLimits",
+    "MotionState",
     "MotorParams",
     "ObserverState",
     "OuterLoop",
     "PiSpeedController",
     "PiSpeedTuning",
+    "PositionLoop",
+    "PositionMove",
+    "PositionTuning",
     "RatedLimits",
     "Scheme",
     "Setpoint",
@@ -95,6 +119,7 @@ __all__ = [
     "SpeedEstimatorTuning",
     "SpeedObserverKind",
     "TorqueFeedthrough",
+    "Trajectory",
     "TuningError",
     "check_rate",
     "clarke",
@@ -105,12 +130,18 @@ __all__ = [
     "inverse_park",
     "min_rate_hz",
     "park",
+    "plan_move",
+    "plan_speed_change",
+    "position_controller",
+    "position_gain",
+    "position_setpoints",
     "preset",
     "rad_s_to_rpm",
     "rate_limited",
     "resolve",
     "rpm_to_rad_s",
     "scheme_speed_loop",
+    "speed_bandwidth",
     "speed_setpoints",
     "wrap_angle",
 ]

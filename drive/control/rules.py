@@ -59,6 +59,9 @@ FIELD_WEAKENING_PER_CURRENT = 1.0 / 15.0
 """Field-weakening loop bandwidth / alpha_c (200 rad/s at 10 kHz)."""
 FILTER_PER_SPEED_LOOP = 2.0
 """Reference filter w_f over the fastest pole the speed loop places (w0, or 2 alpha_s for PI)."""
+POSITION_PER_SPEED = 0.25
+"""alpha_p / alpha_s of the position rule: the P position loop sees the speed loop as a gain of
+one (its lag, 1 / alpha_s, a quarter of the position loop's time constant)."""
 
 
 class TuningError(InvalidInput):
@@ -185,6 +188,12 @@ def check_paper_motor(motor: MotorParams) -> None:
             f"{ratio:.3g}x off (at most {PAPER_MOTOR_TOLERANCE:g}x): use baseline or improved, "
             "whose gains follow the motor"
         )
+
+
+def position_gain(alpha_s: float) -> float:
+    """k_p of the position rule, 1/s: the speed reference per rad of position error, from the
+    speed loop's bandwidth alpha_s (rad/s)."""
+    return POSITION_PER_SPEED * alpha_s
 
 
 def _pick(name: str, given: float | None, rule: float, ceiling: float, what: str) -> float:

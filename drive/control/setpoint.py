@@ -22,6 +22,9 @@ class SetpointKind(StrEnum):
     """No outer loop: the torque goes to the current reference through k_t."""
     SPEED = "speed"
     """A speed loop: ``w_m`` is the reference, ``tau`` its torque feedforward."""
+    POSITION = "position"
+    """A position loop over the speed loop: ``theta_m`` is the reference (multi-turn, from
+    where the loop started), ``w_m`` and ``tau`` its feedforward."""
 
 
 class Setpoint(NamedTuple):
@@ -49,6 +52,11 @@ class Setpoint(NamedTuple):
     def torque(cls, tau: float) -> Setpoint:
         """A torque setpoint, N m."""
         return cls(SetpointKind.TORQUE, tau=tau)
+
+    @classmethod
+    def position(cls, theta_m: float, w_ff: float = 0.0, tau_ff: float = 0.0) -> Setpoint:
+        """A position setpoint, rad, with speed (rad/s) and torque (N m) feedforward."""
+        return cls(SetpointKind.POSITION, w_m=w_ff, tau=tau_ff, theta_m=theta_m)
 
     @classmethod
     def speed(cls, w_m: float, tau_ff: float = 0.0) -> Setpoint:

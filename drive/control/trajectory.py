@@ -93,8 +93,9 @@ class Trajectory:
             end = self.end
             # A speed held after a speed change moves the position on.
             return MotionState(end.p + end.v * (t - self.duration), end.v, 0.0)
-        if t <= 0.0:
-            return self.states[0]
+        if t < 0.0:  # at rest in acceleration before the start (a trapezoid steps at 0)
+            s = self.states[0]
+            return MotionState(s.p + s.v * t, s.v, 0.0)
         i = bisect_right(self.times, t) - 1
         return _advance(self.states[i], self.jerks[i], t - self.times[i])
 

@@ -46,12 +46,14 @@ from can_protocol.monitor import DiagnosticsTally
 from can_protocol.secoc import SecOC
 from can_protocol.values import Fault, HostState, Request, State
 from drive.control import (
+    FOLLOWING_ERROR,
     RPM_PER_RAD_S,
     AdrcSpeedController,
     ControllerConfig,
     ControlOutput,
     DriveController,
     Measurement,
+    PositionLoop,
     Setpoint,
     rpm_to_rad_s,
 )
@@ -298,6 +300,7 @@ class HostNode:
         self._k0 = -1  # period of scenario time zero
         self._started = False
         self._has_eso = isinstance(controller.outer_loop, AdrcSpeedController)
+        self._position = _position_loop(controller)
         self._lost: str | None = None
         self._off_left = 0  # DISABLE_VOLTAGE requests still to send after a fault Status
         node = self.config.node_id
@@ -605,6 +608,13 @@ class HostNode:
         # The ECU may still hear us (only its transmit path may be gone): ask it to stop.
         return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
+    def _following_error(self, why: str) -> list[Frame]:
+        """The position loop latched: the host's fault, and the power stage off."""
+        self.report.faults.append(FOLLOWING_ERROR)
+        self.report.host_fault = why
+        self.sup.state = HostState.FAULT
+        return self.sup.send_once(Request.DISABLE_VOLTAGE)
+
     def _coast(self, gap: int) -> None:
         if self.state is HostState.RUNNING:
             for _ in range(gap):
@@ -713,6 +723,8 @@ class HostNode:
         self._voltage_sent.add(frame[1])
         out.append(frame)
         if running:
+            if self._position is not None and self._position.fault is not None:
+                out += self._following_error(self._position.fault)
             if self.recorder is not None:
                 self.recorder.append(t, ctrl)
             dec = self._decimation
@@ -857,6 +869,7 @@ class HostNode:
             raise CommandRefused("the controller can be changed only with the drive disabled")
         self.controller = self.controller.with_config(config)
         self._has_eso = isinstance(self.controller.outer_loop, AdrcSpeedController)
+        self._position = _position_loop(self.controller)
         self.sup.tracked = 0  # the new speed estimator converges before the next enable
 
     def set_speed_kp(self, kp: float) -> float:
@@ -885,3 +898,9 @@ class HostNode:
             raise CommandRefused(f"speed kp must lie in (0, {cap:g}] 1/s, got {kp!r}")
         speed.tuning = replace(speed.tuning, kp=float(kp))
         return float(kp)
+
+
+def _position_loop(controller: DriveController) -> PositionLoop | None:
+    """The controller's position loop, whose following-error fault the host watches."""
+    outer = controller.outer_loop
+    return outer if isinstance(outer, PositionLoop) else None

@@ -36,12 +36,16 @@ class Trace:
     true_speed_rpm : numpy.ndarray or None
         The plant's true shaft speed at each t_k, r/min, where the run had a simulated plant
         to read it from (in process, lockstep); None on a real bench.
+    true_theta_m : numpy.ndarray or None
+        The plant's true shaft angle at each t_k, unwrapped and from its value at the first
+        t_k, rad; where ``true_speed_rpm`` is, else None.
     """
 
     t: np.ndarray
     tau_load: np.ndarray
     signals: dict[str, np.ndarray]
     true_speed_rpm: np.ndarray | None = None
+    true_theta_m: np.ndarray | None = None
 
     def with_true_speed(self) -> Trace:
         """The same trace with the true shaft speed in place of the host's estimate.

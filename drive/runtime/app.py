@@ -27,6 +27,7 @@ from drive.control import (
     EncoderParams,
     InverterParams,
     MotorParams,
+    PositionMove,
     speed_setpoints,
 )
 from drive.host import AxesSupervisor, HostConfig, HostNode, OnFault
@@ -68,18 +69,23 @@ def build_host(
     duration_s: float,
     host_config: HostConfig,
     key: bytes | None = None,
+    move: PositionMove | None = None,
 ) -> HostNode:
     """The host stack of one axis: the controller (the host's estimates of motor, encoder and
     inverter, period ``T_s`` in s) in the node that supervises the ECU; ``key``: the axis's
-    128-bit SecOC key, or None.
+    128-bit SecOC key, or None; ``move``: position mode, that move's setpoints in place of
+    ``speed_ref_rpm``.
 
     Raises
     ------
     ValueError
         A motor and rate the controller cannot serve.
     """
-    ctrl = DriveController(motor, encoder, inverter, config, T_s)
     secoc = None if key is None else SecOC(key)
+    if move is not None:
+        ctrl = move.controller(motor, encoder, inverter, config, T_s)
+        return HostNode(ctrl, move.setpoints(ctrl), duration_s, host_config, secoc=secoc)
+    ctrl = DriveController(motor, encoder, inverter, config, T_s)
     return HostNode(ctrl, speed_setpoints(speed_ref_rpm), duration_s, host_config, secoc=secoc)
 
 

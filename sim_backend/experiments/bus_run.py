@@ -97,6 +97,7 @@ def make_nodes(
         scenario.duration,
         hc,
         key,
+        scenario.move,
     )
     dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
     return StackNodes(ecu, node, host, dyno)
@@ -167,7 +168,10 @@ def _result(nodes: StackNodes, run: DriveRun) -> BusRunResult:
         k = host.started_period + np.rint(trace.t / host.config.T_s).astype(int)
         # The load the plant felt: the host's trace does not know it (NaN).
         trace = replace(
-            trace, true_speed_rpm=ecu.bench.true_speed_rpm(k), tau_load=ecu.bench.true_load(k)
+            trace,
+            true_speed_rpm=ecu.bench.true_speed_rpm(k),
+            tau_load=ecu.bench.true_load(k),
+            true_theta_m=ecu.bench.true_angle(k),
         )
     return BusRunResult(
         trace=trace,

@@ -62,29 +62,41 @@ class BenchConfig:
 
 
 class ProbedBench(MotorBench):
-    """A bench that remembers the true shaft speed at every sample, for metrics.
+    """A bench that remembers the true shaft speed and angle at every sample, for metrics.
 
-    ``true_w_m[k]`` is the plant's speed (rad/s) when the bench was sampled at period k, as
-    the ECU samples it for Feedback k; ``true_tau_load[k]`` the load torque (N m) the plant
-    felt over period k, whatever brought it there (a scenario's profile, a LoadCommand).
+    ``true_w_m[k]`` and ``true_theta_m[k]`` are the plant's speed (rad/s) and angle (rad) when
+    the bench was sampled at period k, as the ECU samples it for Feedback k;
+    ``true_tau_load[k]`` the load torque (N m) the plant felt over period k, whatever brought
+    it there (a scenario's profile, a LoadCommand).
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.true_w_m: dict[int, float] = {}
+        self.true_theta_m: dict[int, float] = {}
         self.true_tau_load: dict[int, float] = {}
 
     def sample(self) -> Sample:
         """As ``MotorBench.sample``, recording the true speed of this instant."""
         # The fields behind ``k`` and ``plant.state``, and the base method by name: no
         # property or super() calls, once per period.
-        self.true_w_m[self._k] = self._state.w_m
+        st = self._state
+        self.true_w_m[self._k] = st.w_m
+        self.true_theta_m[self._k] = st.theta_m
         return MotorBench.sample(self)
 
     def true_speed_rpm(self, k: np.ndarray) -> np.ndarray:
         """The recorded true speed at sample periods ``k``, r/min (NaN where not sampled)."""
         w = self.true_w_m
         return np.array([w.get(int(i), math.nan) * RPM_PER_RAD_S for i in k])
+
+    def true_angle(self, k: np.ndarray) -> np.ndarray:
+        """The true shaft angle at sample periods ``k``, unwrapped across turns and from its
+        value at ``k[0]``, rad (the plant's own angle wraps at 2 pi; it moves less than half a
+        turn a period)."""
+        th = self.true_theta_m
+        theta = np.unwrap(np.array([th.get(int(i), math.nan) for i in k]))
+        return theta - theta[0] if theta.size else theta
 
     def step(
         self, u_ab_cmd: tuple[float, float], tau_load: float, T_s: float

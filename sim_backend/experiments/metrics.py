@@ -31,6 +31,16 @@ LIMIT_CYCLE_RPM = 5.0
 r/min: an oscillation of 7 r/min amplitude, or an offset of 5 r/min."""
 DECAY = 0.5
 """An envelope that ends below this fraction of its largest earlier part is decaying."""
+POSITION_BAND_TURN = 0.001
+"""Settling band of a position move, turn."""
+POSITION_KEYS = (
+    "following_error_max_turn",
+    "following_error_rms_turn",
+    "settling_s",
+    "overshoot_turn",
+    "final_error_turn",
+)
+"""The figures of a position move (``position_move``)."""
 
 
 def smoothed_speed(trace: Trace, window_s: float = AVERAGE_S) -> np.ndarray:
@@ -200,3 +210,40 @@ def _holds(trace: Trace, m: np.ndarray, i_q: np.ndarray, ref_rpm: float) -> bool
     return not (
         sustained(speed_env, LIMIT_CYCLE_RPM) or sustained(chatter, 1.5 * chatter[0] + 0.05)
     )
+
+
+def position_move(
+    t: np.ndarray, theta: np.ndarray, theta_ref: np.ndarray, t_start: float, t_end: float
+) -> dict[str, float]:
+    """Following error, settling, overshoot and final error of a move (turn, s).
+
+    ``theta`` is the shaft's angle and ``theta_ref`` the move's reference at ``t``, rad, the
+    reference arriving at rest at ``t_end`` on its last value, the target. The following error
+    (reference - angle) is judged over [t_start, t_end]: its largest magnitude and its rms;
+    settling_s is the time from t_end until the angle stays within ``POSITION_BAND_TURN`` of
+    the target (NaN if it is still outside at the end of the record); overshoot_turn the
+    largest excursion past the target in the move's direction; final_error_turn the target
+    minus the last angle. All NaN when the record ends before t_end.
+    """
+    if len(t) < 2 or t[-1] < t_end:
+        return dict.fromkeys(POSITION_KEYS, math.nan)
+    turn = 2.0 * math.pi
+    err = (theta_ref - theta) / turn
+    during = (t >= t_start) & (t <= t_end)
+    target = float(theta_ref[-1])
+    direction = 1.0 if target >= float(theta_ref[0]) else -1.0
+    after = t >= t_end
+    off = np.abs(target - theta[after]) / turn > POSITION_BAND_TURN
+    if not off.any():
+        settling = 0.0
+    elif off[-1]:
+        settling = math.nan
+    else:
+        settling = float(t[after][int(np.nonzero(off)[0][-1]) + 1] - t_end)
+    return {
+        "following_error_max_turn": float(np.max(np.abs(err[during]))),
+        "following_error_rms_turn": float(np.sqrt(np.mean(err[during] ** 2))),
+        "settling_s": settling,
+        "overshoot_turn": max(0.0, float(np.max(direction * (theta - target))) / turn),
+        "final_error_turn": float(target - theta[-1]) / turn,
+    }

@@ -14,11 +14,13 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from can_protocol.errors import InvalidInput
-from drive.control import MotorParams
+from drive.control import FOLLOWING_ERROR_DEFAULT, MotionLimits, MotorParams, PositionMove
 from drive.files import InputFileError, Profile, Range, check_keys, read_toml
 from drive.host import Trace
-from sim_backend.experiments.metrics import load_step, speed_step, steady_ripple
+from sim_backend.experiments.metrics import load_step, position_move, speed_step, steady_ripple
 
 
 class MetricKind(StrEnum):
@@ -27,12 +29,14 @@ class MetricKind(StrEnum):
     SPEED_STEP = "speed_step"
     LOAD_STEP = "load_step"
     RIPPLE = "ripple"
+    POSITION_MOVE = "position_move"
 
 
 EVENTS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.SPEED_STEP: ("the speed step",),
     MetricKind.LOAD_STEP: ("load on", "load off"),
     MetricKind.RIPPLE: ("the start of the ripple window",),
+    MetricKind.POSITION_MOVE: ("the start of the move",),
 }
 """What each event of a scenario kind is, in order: their number is the kind's."""
 
@@ -89,8 +93,11 @@ class Scenario:
     plant : PlantRatios
         True motor relative to the model.
     events : tuple of float
-        Times the metrics refer to: the speed step; load on and off; the ripple window's start.
-        A run may end before them (a short test run): their figures are then unknown.
+        Times the metrics refer to: the speed step; load on and off; the ripple window's start;
+        the move's start. A run may end before them (a short test run): their figures are then
+        unknown.
+    move : PositionMove or None
+        The move of a position_move scenario (position mode), None for the others.
     """
 
     name: str
@@ -101,6 +108,7 @@ class Scenario:
     kind: MetricKind
     plant: PlantRatios = field(default_factory=PlantRatios)
     events: tuple[float, ...] = ()
+    move: PositionMove | None = None
 
     def __post_init__(self) -> None:
         """Refuse a scenario that cannot run to its figures: a duration that is not finite,
@@ -128,6 +136,10 @@ class Scenario:
             if t <= previous:
                 raise InputFileError(f"{where}: event {name} at {t:g} s must follow the previous")
             previous = t
+        if (self.move is not None) != (self.kind is MetricKind.POSITION_MOVE):
+            raise InputFileError(f"{where}: a move is what a position_move scenario has alone")
+        if self.move is not None and self.move.start_s != self.events[0]:
+            raise InputFileError(f"{where}: the move must start at the event, {self.events[0]:g} s")
         for label, profile, rng in (
             ("speed_ref_rpm", self.speed_ref_rpm, SPEED_RPM),
             ("tau_load", self.tau_load, TORQUE),
@@ -162,14 +174,27 @@ class Scenario:
         if self.kind is MetricKind.LOAD_STEP:
             t_on, t_off = self.events
             return dict(load_step(trace, t_on, t_off, self.speed_ref_rpm.value(t_on)))
+        if self.move is not None:
+            return dict(self._position_move(trace, self.move))
         (t_from,) = self.events
         return steady_ripple(trace, t_from, self.speed_ref_rpm.value(t_from))
+
+    @staticmethod
+    def _position_move(trace: Trace, move: PositionMove) -> dict[str, float]:
+        """The move's figures from the plant's true shaft angle (NaN without one)."""
+        theta = trace.true_theta_m
+        if theta is None:
+            theta = np.full(len(trace), math.nan)
+        tr = move.trajectory()
+        ref = np.array([tr.at(float(t) - move.start_s).p for t in trace.t])
+        return position_move(trace.t, theta, ref, move.start_s, move.start_s + tr.duration)
 
 
 TRUE_SPEED_KEYS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s", "rise_s"),
     MetricKind.LOAD_STEP: ("dip_rpm", "rise_rpm", "recovery_s"),
     MetricKind.RIPPLE: ("speed_pp_rpm", "speed_error_rpm"),
+    MetricKind.POSITION_MOVE: (),
 }
 """The metrics that depend on the speed, reported again from the true shaft speed."""
 
@@ -249,8 +274,71 @@ SCENARIO_KEYS = (
     "speed_ref_rpm",
     "tau_load",
     "plant",
+    "move",
 )
 """The keys of a scenario file."""
+
+MOVE_KEYS = ("turns", "v_max_rpm", "a_max_rpm_s", "j_max_rpm_s2", "following_error_max_turns")
+"""The keys of a scenario file's ``[move]`` (position_move; the last two optional)."""
+
+MOVE_SETTLE_S = 0.1
+"""How long a position_move scenario of the command line runs after its reference arrives, s."""
+
+MOVE_START_S = 0.02
+"""When the move of a position_move scenario of the command line starts, s: the position is
+held at 0 until then."""
+
+
+def position_move_of(
+    turns: float,
+    v_max_rpm: float,
+    a_max_rpm_s: float,
+    j_max_rpm_s2: float | None = None,
+    following_error_max_turns: float | None = None,
+    start_s: float = MOVE_START_S,
+) -> PositionMove:
+    """A move in the command line's units: turns, r/min, r/min/s, r/min/s^2 (None: a
+    trapezoid), turns; planned once here so that a bad one is refused before anything runs.
+
+    Raises
+    ------
+    InvalidInput
+        One line: a value that is not a finite number, a limit that is not positive.
+    """
+    rpm = math.pi / 30.0
+    fe = (
+        FOLLOWING_ERROR_DEFAULT
+        if following_error_max_turns is None
+        else (2.0 * math.pi * following_error_max_turns)
+    )
+    if not (math.isfinite(fe) and fe > 0.0):
+        raise InvalidInput(
+            f"the following-error limit must be a positive number of turns, got "
+            f"{following_error_max_turns!r}"
+        )
+    j = math.inf if j_max_rpm_s2 is None else j_max_rpm_s2 * rpm
+    move = PositionMove(
+        2.0 * math.pi * turns, MotionLimits(v_max_rpm * rpm, a_max_rpm_s * rpm, j), start_s, fe
+    )
+    move.trajectory()
+    return move
+
+
+def position_move_scenario(move: PositionMove, duration: float | None = None) -> Scenario:
+    """The scenario of one move: the shaft at rest, the move, ``MOVE_SETTLE_S`` to settle
+    (or ``duration`` in all, s)."""
+    turns = move.distance / (2.0 * math.pi)
+    v_rpm = move.limits.v_max * 30.0 / math.pi
+    return Scenario(
+        name="position_move",
+        description=f"move {turns:g} turn at up to {v_rpm:g} r/min",
+        duration=move.end_s + MOVE_SETTLE_S if duration is None else duration,
+        speed_ref_rpm=Profile.constant(0.0),
+        tau_load=Profile.constant(0.0),
+        kind=MetricKind.POSITION_MOVE,
+        events=(move.start_s,),
+        move=move,
+    )
 
 
 def load_scenario_file(path: Path) -> Scenario:
@@ -301,10 +389,10 @@ def _text(data: dict[str, Any], key: str, default: str) -> str:
 
 def _scenario(data: dict[str, Any], path: Path) -> Scenario:
     check_keys(data, "", SCENARIO_KEYS)
-    for key in ("duration", "speed_ref_rpm"):
+    kind = data.get("kind", "ripple")
+    for key in ("duration", "move" if kind == "position_move" else "speed_ref_rpm"):
         if key not in data:
             raise InputFileError(f"missing key {key!r}")
-    kind = data.get("kind", "ripple")
     choices = ", ".join(k.value for k in MetricKind)
     if kind not in {k.value for k in MetricKind}:
         raise InputFileError(f"kind: must be one of {choices}, got {kind!r}")
@@ -316,10 +404,11 @@ def _scenario(data: dict[str, Any], path: Path) -> Scenario:
     if not isinstance(events, list):
         raise InputFileError(f"events: must be a list of times in s, got {events!r}")
     sc = Scenario(
+        move=_move(data.get("move"), events[0]) if kind == "position_move" else None,
         name=_text(data, "name", path.stem),
         description=_text(data, "description", f"from {path.name}"),
         duration=DURATION.check(data["duration"], "duration"),
-        speed_ref_rpm=Profile.from_data(data["speed_ref_rpm"]),
+        speed_ref_rpm=Profile.from_data(data.get("speed_ref_rpm", {"points": [[0.0, 0.0]]})),
         tau_load=Profile.from_data(data.get("tau_load", {"points": [[0.0, 0.0]]})),
         kind=MetricKind(kind),
         plant=PlantRatios(**{k: RATIO.check(v, f"[plant] {k}") for k, v in plant.items()}),
@@ -331,3 +420,21 @@ def _scenario(data: dict[str, Any], path: Path) -> Scenario:
             f" (duration {sc.duration:g} s)"
         )
     return sc
+
+
+def _move(data: Any, start_s: float) -> PositionMove:
+    """A scenario file's ``[move]``."""
+    if not isinstance(data, dict):
+        raise InputFileError("[move]: not a table")
+    check_keys(data, "[move]", MOVE_KEYS)
+    for key in MOVE_KEYS[:3]:
+        if key not in data:
+            raise InputFileError(f"[move]: missing key {key!r}")
+    values = {k: _number(data[k], f"[move] {k}") for k in MOVE_KEYS if k in data}
+    return position_move_of(**values, start_s=Range(0.0, math.inf, "s").check(start_s, "events"))
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputFileError(f"{where}: must be a number, got {value!r}")
+    return float(value)

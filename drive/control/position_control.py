@@ -1,0 +1,320 @@
+"""The position loop: a P loop on the multi-turn shaft angle over the scheme's speed loop.
+
+An ``OuterLoop`` on position setpoints that composes either speed loop (PI or ADRC): the
+speed reference is the setpoint's speed feedforward plus k_p times the position error, the
+setpoint's torque (J a + B w of a trajectory) goes on as the speed loop's feedforward. The
+angle is an unwrapped integer count, and a following error beyond the limit latches.
+docs/control.md, "Position loop".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+from can_protocol.errors import InvalidInput
+from drive.control.controller import (
+    ControllerConfig,
+    DriveController,
+    Scheme,
+    resolve,
+    scheme_speed_loop,
+)
+from drive.control.outer_loop import OuterLoop, SpeedCommand
+from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
+from drive.control.rules import position_gain
+from drive.control.setpoint import Setpoint, SetpointKind
+from drive.control.trajectory import MotionLimits, Trajectory, plan_move
+
+TWO_PI = 2.0 * math.pi
+_new_tuple = tuple.__new__
+
+FOLLOWING_ERROR = "FOLLOWING_ERROR"
+"""The name of the host-side fault a following error beyond the limit latches
+(docs/faults.md)."""
+
+FOLLOWING_ERROR_DEFAULT = 0.25 * TWO_PI
+"""The following-error limit of a move unless told otherwise, rad (a quarter turn)."""
+
+SPEED_HEADROOM = 1.25
+"""The position loop's speed reference limit over the move's v_max: room for the correction
+on top of the feedforward, never far beyond what the move was checked for."""
+
+
+@dataclass(frozen=True)
+class PositionTuning:
+    """The position loop's gain and limits.
+
+    Parameters
+    ----------
+    k_p : float
+        Speed reference per rad of position error, 1/s (``rules.position_gain``).
+    following_error_max : float
+        Largest |reference - position| before the loop latches ``FOLLOWING_ERROR``, rad.
+    speed_max : float
+        Limit of the speed reference the loop gives its speed loop, rad/s.
+    """
+
+    k_p: float
+    following_error_max: float
+    speed_max: float
+
+    def __post_init__(self) -> None:
+        for name in ("k_p", "following_error_max", "speed_max"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InvalidInput(
+                    f"position tuning {name} must be a positive number, got {value!r}"
+                )
+
+
+def speed_bandwidth(config: ControllerConfig, motor: MotorParams) -> float:
+    """The speed loop's bandwidth alpha_s of a resolved configuration, rad/s: the rules'
+    (rule-based), ADRC's kp, or the PI's double pole kp k_t / (2 J) (kp in A per r/min)."""
+    if config.rule is not None and config.rule.speed is not None:
+        return config.rule.speed
+    if config.scheme is Scheme.IMPROVED:
+        return config.adrc.kp
+    return config.pi.kp * RPM_PER_RAD_S * motor.k_t / (2.0 * motor.J)
+
+
+class PositionLoop:
+    """P position loop with speed and torque feedforward over a speed loop.
+
+    The position is counted from the encoder count of the first period after ``reset``
+    (position 0 there), unwrapped across turns as an integer: its resolution is one count at
+    any number of turns.
+
+    Parameters
+    ----------
+    speed_loop : OuterLoop
+        The speed loop it commands (speed setpoints).
+    counts_per_rev : int
+        Encoder counts of a mechanical turn.
+    tuning : PositionTuning
+        Gain and limits.
+
+    Attributes
+    ----------
+    count : int
+        The unwrapped count since the start, counts.
+    error : float
+        The last period's following error, reference - position, rad.
+    fault : str or None
+        Why the loop latched ``FOLLOWING_ERROR``; None while it has not.
+    """
+
+    kind = SetpointKind.POSITION
+
+    def __init__(self, speed_loop: OuterLoop, counts_per_rev: int, tuning: PositionTuning) -> None:
+        self.speed_loop = speed_loop
+        self.tuning = tuning
+        self._n = counts_per_rev
+        self._half = counts_per_rev // 2
+        self._q = TWO_PI / counts_per_rev
+        self._inv_q = counts_per_rev / TWO_PI
+        self._raw: int | None = None
+        self.count = 0
+        self.error = 0.0
+        self.fault: str | None = None
+
+    @property
+    def theta_m(self) -> float:
+        """The multi-turn shaft angle from the start, rad."""
+        return self.count * self._q
+
+    def reset(self, w_m: float, i_q: float = 0.0) -> None:
+        """Start the speed loop bumplessly; the position counts from the next period's count."""
+        self.speed_loop.reset(w_m, i_q)
+        self._raw = None
+        self.count = 0
+        self.error = 0.0
+        self.fault = None
+
+    def _count(self, theta_m: float) -> tuple[int, int]:
+        """The raw count of the encoder's angle within a turn and the unwrapped count."""
+        raw = round(theta_m * self._inv_q)  # theta_m is count * 2 pi / N: exact back
+        if self._raw is None:
+            return raw, 0
+        # The shortest way from the last count: less than half a turn a period.
+        step = (raw - self._raw + self._half) % self._n - self._half
+        return raw, self.count + step
+
+    def _speed_setpoint(self, setpoint: Setpoint, count: int) -> Setpoint:
+        w = setpoint.w_m + self.tuning.k_p * (setpoint.theta_m - count * self._q)
+        lim = self.tuning.speed_max
+        w = lim if w > lim else -lim if w < -lim else w
+        return _new_tuple(Setpoint, (SetpointKind.SPEED, w, setpoint.tau, 0.0))
+
+    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> SpeedCommand:
+        """The speed loop's i_q reference for the speed this position error asks for."""
+        _, count = self._count(theta_m)
+        return self.speed_loop.compute(self._speed_setpoint(setpoint, count), theta_m, w_m)
+
+    def update(
+        self,
+        setpoint: Setpoint,
+        theta_m: float,
+        w_m: float,
+        cmd: SpeedCommand,
+        i_q_applied: float,
+        i_q: float,
+    ) -> None:
+        """Advance the speed loop and the count; latch a following error beyond the limit."""
+        raw, count = self._count(theta_m)
+        self.speed_loop.update(
+            self._speed_setpoint(setpoint, count), theta_m, w_m, cmd, i_q_applied, i_q
+        )
+        self._raw = raw
+        self.count = count
+        e = self.error = setpoint.theta_m - count * self._q
+        lim = self.tuning.following_error_max
+        if self.fault is None and abs(e) > lim:
+            self.fault = (
+                f"{FOLLOWING_ERROR}: following error {e / TWO_PI:.4g} turn beyond the limit "
+                f"of {lim / TWO_PI:.4g} turn"
+            )
+
+
+def position_controller(
+    motor: MotorParams,
+    encoder: EncoderParams,
+    inverter: InverterParams,
+    config: ControllerConfig,
+    T_s: float,
+    following_error_max: float,
+    speed_max: float,
+) -> DriveController:
+    """A controller in position mode: the position loop, its gain from the position rule over
+    the scheme's speed loop (as ``config`` tunes it for the motor and the rate).
+
+    Raises
+    ------
+    drive.control.rules.TuningError
+        The rate does not resolve the motor, or a bandwidth exceeds what it supports.
+    """
+    resolved = resolve(config, motor, encoder, T_s)
+    # The PI's reference weighting (kr < kp) softens a speed step; under a position loop it
+    # only lags the correction the loop asks for: full weight.
+    resolved = replace(resolved, pi=replace(resolved.pi, kr=None))
+    tuning = PositionTuning(
+        k_p=position_gain(speed_bandwidth(resolved, motor)),
+        following_error_max=following_error_max,
+        speed_max=speed_max,
+    )
+    loop = PositionLoop(scheme_speed_loop(motor, resolved, T_s), encoder.counts_per_rev, tuning)
+    return DriveController(motor, encoder, inverter, config, T_s, outer_loop=loop)
+
+
+def torque_lag_s(controller: DriveController) -> float:
+    """How long the torque lags its reference, s: the period before the voltage is applied,
+    one of its application, the current loop's and the reference filter's time constants."""
+    cfg = controller.config
+    lag = (cfg.delay_mode.delay_periods + 1) * controller.T_s
+    if cfg.current.bandwidth is not None:
+        lag += 1.0 / cfg.current.bandwidth
+    if cfg.current.reference_filter is not None:
+        lag += 1.0 / cfg.current.reference_filter
+    return lag
+
+
+def position_setpoints(
+    trajectory: Trajectory,
+    motor: MotorParams,
+    start_s: float = 0.0,
+    lead_s: float = 0.0,
+    estimate_lag_s: float = 0.0,
+    friction: bool = True,
+) -> Callable[[float], Setpoint]:
+    """Position setpoints over time from a trajectory that starts at ``start_s`` (s).
+
+    The reference angle; as speed feedforward, the speed the loop's estimate reads when the
+    shaft follows the trajectory (the speed v less ``estimate_lag_s`` times the acceleration:
+    the type-2 estimator's lag, 2 / w_b, under a ramp); as torque, J a + B v of the
+    controller's motor model ``lead_s`` (s) ahead, so that it arrives when the trajectory
+    needs it (``torque_lag_s``); without ``friction``, J a alone (a speed loop whose
+    disturbance observer takes B w for its own: ADRC's ESO).
+    """
+    at = trajectory.at
+    J, B = motor.J, motor.B if friction else 0.0
+    position = SetpointKind.POSITION
+
+    def setpoint(t: float) -> Setpoint:
+        p, v, a = at(t - start_s)
+        _, v_ahead, a_ahead = at(t - start_s + lead_s)
+        return _new_tuple(
+            Setpoint, (position, v - estimate_lag_s * a, J * a_ahead + B * v_ahead, p)
+        )
+
+    return setpoint
+
+
+@dataclass(frozen=True)
+class PositionMove:
+    """A rest-to-rest move of the shaft, planned from its limits.
+
+    Parameters
+    ----------
+    distance : float
+        How far the shaft turns from where the loop starts, rad (signed, multi-turn).
+    limits : MotionLimits
+        The trajectory's speed, acceleration and jerk limits.
+    start_s : float
+        When the move begins after the loop starts, s (the shaft held at 0 until then).
+    following_error_max : float
+        The following-error limit, rad.
+    """
+
+    distance: float
+    limits: MotionLimits
+    start_s: float = 0.0
+    following_error_max: float = FOLLOWING_ERROR_DEFAULT
+
+    def trajectory(self) -> Trajectory:
+        """The planned reference, from 0 to ``distance``.
+
+        Raises
+        ------
+        InvalidInput
+            A distance that is not finite, or a limit that is not a positive number.
+        """
+        return plan_move(0.0, self.distance, self.limits)
+
+    @property
+    def end_s(self) -> float:
+        """When the reference arrives, s after the loop starts."""
+        return self.start_s + self.trajectory().duration
+
+    def controller(
+        self,
+        motor: MotorParams,
+        encoder: EncoderParams,
+        inverter: InverterParams,
+        config: ControllerConfig,
+        T_s: float,
+    ) -> DriveController:
+        """The controller that makes the move (``position_controller``)."""
+        return position_controller(
+            motor,
+            encoder,
+            inverter,
+            config,
+            T_s,
+            self.following_error_max,
+            SPEED_HEADROOM * self.limits.v_max,
+        )
+
+    def setpoints(self, controller: DriveController) -> Callable[[float], Setpoint]:
+        """The move's setpoints over the loop's time for a controller of ``controller``
+        (``position_setpoints``, its torque ``torque_lag_s`` ahead)."""
+        return position_setpoints(
+            self.trajectory(),
+            controller.motor,
+            self.start_s,
+            torque_lag_s(controller),
+            2.0 / controller.config.estimator.bandwidth,
+            # ADRC's ESO estimates the friction with the load (eq. 4): fed forward as well,
+            # it would be counted twice, a steady speed error of B w / (J kp).
+            friction=controller.config.scheme is not Scheme.IMPROVED,
+        )
