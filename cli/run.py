@@ -64,6 +64,18 @@ from cli.common import (
     tuned_controller_or_fail,
     write_failed,
 )
+from cli.moves import (
+    AMaxOpt,
+    FollowingErrorOpt,
+    JMaxOpt,
+    Mode,
+    ModeOpt,
+    MoveOptions,
+    MoveTurnsOpt,
+    VMaxOpt,
+    move_scenario_or_fail,
+    move_summary,
+)
 from cli.plots import Setting, plot_run
 from cli.runview import FramesLog, watched
 from drive.control import RPM_PER_RAD_S, ControllerConfig, Scheme
@@ -341,6 +353,12 @@ def run(
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
     i_max: IMaxOpt = None,
+    mode: ModeOpt = Mode.VELOCITY,
+    move_turns: MoveTurnsOpt = None,
+    v_max_rpm: VMaxOpt = None,
+    a_max_rpm_s: AMaxOpt = None,
+    j_max_rpm_s2: JMaxOpt = None,
+    following_error_max_turns: FollowingErrorOpt = None,
     quiet: Annotated[
         bool,
         typer.Option(
@@ -373,6 +391,9 @@ def run(
         tune=(tuning, bandwidth, i_max),
         dyno=dyno,
         quiet=quiet,
+        move=MoveOptions(
+            mode, move_turns, v_max_rpm, a_max_rpm_s, j_max_rpm_s2, following_error_max_turns
+        ),
     )
     if plan.axes:
         run_several(
@@ -418,6 +439,8 @@ def run(
         "out_dir": str(out_dir) if out_dir is not None else None,
         **ran.extra,
     }
+    if plan.scenario.move is not None:
+        summary["move"] = move_summary(plan.scenario)
     report_run(summary, json_out, plan.host_config.T_s)
     if ended != "completed":
         raise typer.Exit(exitcodes.FAULT)
@@ -520,6 +543,7 @@ def plan_run(
     tune: tuple[Path | None, list[str] | None, float | None],
     dyno: bool,
     quiet: bool,
+    move: MoveOptions = MoveOptions(),  # noqa: B008 - frozen, shared safely
 ) -> RunPlan:
     """Check every option and file of `drive run`, before anything is opened or energised;
     exit 2 with one line for the first bad one."""
@@ -527,8 +551,15 @@ def plan_run(
     spin_s = spin_s_or_fail(bus.spin_us)
     mf = bench_motor_from_option(motor)
     T_s = sample_period(rate)
-    sc = resolve_scenario(scenario, speed, duration, T_s)
     cfg = tuned_controller_or_fail(controller, mf, T_s, *tune)
+    if move.mode is Mode.POSITION and speed is not None:
+        fail("--mode position runs a move, not --speed")
+    named = None
+    if move.mode is Mode.VELOCITY or scenario is not None:
+        named = resolve_scenario(scenario, speed, duration, T_s)
+    sc = move_scenario_or_fail(move, named, mf, cfg, duration) or named
+    assert sc is not None  # position mode's scenario, or the one named
+    periods_or_fail(sc.duration, T_s)
     in_range_or_fail("--telemetry-decimation", telemetry_decimation, DECIMATION)
     in_range_or_fail("--node", node, NODE)
     in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
@@ -556,6 +587,8 @@ def plan_run(
     )
     if axes and node != 1:
         fail("give --node for one axis, or --axis/--axes for several, not both")
+    if axes and sc.move is not None:
+        fail("position mode runs one axis: give --node, not --axis/--axes")
     others = background_from_option(background, seed, axes[0].node if axes else node)
     load = None
     channel_name = unique_virtual_channel("run")
@@ -624,6 +657,7 @@ def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
             plan.scenario.duration,
             hc,
             plan.key,
+            plan.scenario.move,
         )
         return RemoteStack(host, dn)
     except ValueError as exc:

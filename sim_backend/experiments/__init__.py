@@ -25,6 +25,8 @@ from sim_backend.experiments.scenarios import (
     PlantRatios,
     Scenario,
     find_scenario,
+    position_move_of,
+    position_move_scenario,
 )
 from sim_backend.experiments.sweep import (
     DASK_MISSING,
@@ -78,6 +80,8 @@ __all__ = [
     "matrix_scenario",
     "motor_json",
     "parse_axis",
+    "position_move_of",
+    "position_move_scenario",
     "require_dask",
     "resolve_scenario",
     "run_axes",
