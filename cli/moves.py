@@ -114,33 +114,7 @@ def move_scenario_or_fail(
         fail(f"--mode position runs a move: scenario {scenario.name} has none")
     if file_move and given:
         fail(f"{given[0]}: the scenario file gives the move")
-    if scenario is not None:
-        sc = scenario
-    else:
-        missing = [
-            flag
-            for flag, value in (
-                ("--move-turns", opts.turns),
-                ("--v-max-rpm", opts.v_max_rpm),
-                ("--a-max-rpm-s", opts.a_max_rpm_s),
-            )
-            if value is None
-        ]
-        if missing:
-            fail(f"--mode position needs {', '.join(missing)}")
-        assert opts.turns is not None and opts.v_max_rpm is not None
-        assert opts.a_max_rpm_s is not None
-        try:
-            move = position_move_of(
-                opts.turns,
-                opts.v_max_rpm,
-                opts.a_max_rpm_s,
-                opts.j_max_rpm_s2,
-                opts.following_error_max_turns,
-            )
-            sc = position_move_scenario(move, duration)
-        except InvalidInput as exc:
-            fail(str(exc))
+    sc = scenario if scenario is not None else _options_move(opts, duration)
     assert sc.move is not None
     try:
         check_move(
@@ -153,6 +127,34 @@ def move_scenario_or_fail(
     except InvalidInput as exc:
         fail(str(exc))
     return sc
+
+
+def _options_move(opts: MoveOptions, duration: float | None) -> Scenario:
+    """The move of the command line's options (``--move-turns`` and the limits)."""
+    missing = [
+        flag
+        for flag, value in (
+            ("--move-turns", opts.turns),
+            ("--v-max-rpm", opts.v_max_rpm),
+            ("--a-max-rpm-s", opts.a_max_rpm_s),
+        )
+        if value is None
+    ]
+    if missing:
+        fail(f"--mode position needs {', '.join(missing)}")
+    assert opts.turns is not None and opts.v_max_rpm is not None
+    assert opts.a_max_rpm_s is not None
+    try:
+        move = position_move_of(
+            opts.turns,
+            opts.v_max_rpm,
+            opts.a_max_rpm_s,
+            opts.j_max_rpm_s2,
+            opts.following_error_max_turns,
+        )
+        return position_move_scenario(move, duration)
+    except InvalidInput as exc:
+        fail(str(exc))
 
 
 def move_summary(sc: Scenario) -> dict[str, Any]:

@@ -229,6 +229,33 @@ def _scenario(name: str | None, speed_rpm: float | None, duration: float | None)
         fail(f"--duration {duration:g}: {exc}")
 
 
+def run_scenario(
+    move: MoveOptions,
+    scenario: str | None,
+    speed_rpm: float | None,
+    duration: float | None,
+    T_s: float,
+    mf: MotorFile,
+    cfg: ControllerConfig,
+    *,
+    several: bool,
+) -> Scenario:
+    """The scenario of a run's options: a velocity mode's (``resolve_scenario``), or a position
+    mode's move, checked against the motor (``move_scenario_or_fail``); ``several``: the run
+    has several axes, which position mode refuses."""
+    if move.mode is Mode.POSITION and speed_rpm is not None:
+        fail("--mode position runs a move, not --speed")
+    named = None
+    if move.mode is Mode.VELOCITY or scenario is not None:
+        named = resolve_scenario(scenario, speed_rpm, duration, T_s)
+    sc = move_scenario_or_fail(move, named, mf, cfg, duration) or named
+    assert sc is not None  # position mode's scenario, or the one named
+    if sc.move is not None and several:
+        fail("position mode runs one axis: give --node, not --axis/--axes")
+    periods_or_fail(sc.duration, T_s)
+    return sc
+
+
 def load_source_or_fail(sc: Scenario, remote: bool, dyno: bool, where: str = "") -> None:
     """Refuse a scenario that loads the shaft on a bus where nothing would apply the load:
     its metrics (a dip, a recovery) would describe a load that never came. The embedded
@@ -552,14 +579,9 @@ def plan_run(
     mf = bench_motor_from_option(motor)
     T_s = sample_period(rate)
     cfg = tuned_controller_or_fail(controller, mf, T_s, *tune)
-    if move.mode is Mode.POSITION and speed is not None:
-        fail("--mode position runs a move, not --speed")
-    named = None
-    if move.mode is Mode.VELOCITY or scenario is not None:
-        named = resolve_scenario(scenario, speed, duration, T_s)
-    sc = move_scenario_or_fail(move, named, mf, cfg, duration) or named
-    assert sc is not None  # position mode's scenario, or the one named
-    periods_or_fail(sc.duration, T_s)
+    sc = run_scenario(
+        move, scenario, speed, duration, T_s, mf, cfg, several=bool(axis or axes_file)
+    )
     in_range_or_fail("--telemetry-decimation", telemetry_decimation, DECIMATION)
     in_range_or_fail("--node", node, NODE)
     in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
@@ -587,8 +609,6 @@ def plan_run(
     )
     if axes and node != 1:
         fail("give --node for one axis, or --axis/--axes for several, not both")
-    if axes and sc.move is not None:
-        fail("position mode runs one axis: give --node, not --axis/--axes")
     others = background_from_option(background, seed, axes[0].node if axes else node)
     load = None
     channel_name = unique_virtual_channel("run")
