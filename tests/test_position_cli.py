@@ -14,6 +14,7 @@ from typer.testing import CliRunner, Result
 from cli.main import app
 from drive.runtime.bus import unique_virtual_channel
 from sim_backend.experiments.metrics import POSITION_KEYS
+from tests.test_json_schema import covered, documented, paths
 
 MOVE = ["--mode", "position", "--move-turns", "2", "--v-max-rpm", "1000", "--a-max-rpm-s"]
 
@@ -48,6 +49,8 @@ def test_a_move_reports_its_figures_from_the_true_shaft() -> None:
     assert out["move"]["j_max_rpm_s2"] == 4e5
     for key in ("controller", "frames", "faults", "host_fault", "startup"):
         assert key in out  # every key of a velocity run is still there
+    keys, _ = documented("run")
+    assert {p for p in paths(out) if not any(covered(p, k) for k in keys)} == set()
 
 
 BAD = [
