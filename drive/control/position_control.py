@@ -219,6 +219,17 @@ def torque_lag_s(controller: DriveController) -> float:
     return lag
 
 
+def estimate_lag_s(controller: DriveController) -> float:
+    """How far the speed estimate lags a speed ramp, s: 2 / w_b - 1.5 T_s.
+
+    The estimator's steady ramp error: its angle error settles at e = a / w_b^2 (the speed
+    state then rises a T_s a period) and its angle steps T_s (w_hat + 2 w_b e) to the true
+    one's T_s w + a T_s^2 / 2, so w_hat lags w by a (2 / w_b - T_s / 2) before the update and
+    a (2 / w_b - 1.5 T_s) after it, as ``step`` returns it (``SpeedEstimator``, forward Euler).
+    """
+    return 2.0 / controller.config.estimator.bandwidth - 1.5 * controller.T_s
+
+
 def position_setpoints(
     trajectory: Trajectory,
     motor: MotorParams,
@@ -231,7 +242,7 @@ def position_setpoints(
 
     The reference angle; as speed feedforward, the speed the loop's estimate reads when the
     shaft follows the trajectory (the speed v less ``estimate_lag_s`` times the acceleration:
-    the type-2 estimator's lag, 2 / w_b, under a ramp); as torque, J a + B v of the
+    the type-2 estimator's lag under a ramp, ``estimate_lag_s``); as torque, J a + B v of the
     controller's motor model ``lead_s`` (s) ahead, so that it arrives when the trajectory
     needs it (``torque_lag_s``); without ``friction``, J a alone (a speed loop whose
     disturbance observer takes B w for its own: ADRC's ESO).
@@ -313,7 +324,7 @@ class PositionMove:
             controller.motor,
             self.start_s,
             torque_lag_s(controller),
-            2.0 / controller.config.estimator.bandwidth,
+            estimate_lag_s(controller),
             # ADRC's ESO estimates the friction with the load (eq. 4): fed forward as well,
             # it would be counted twice, a steady speed error of B w / (J kp).
             friction=controller.config.scheme is not Scheme.IMPROVED,
