@@ -539,6 +539,7 @@ MAP_METRICS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.RIPPLE: ("iq_pp_a", "iq_rms_ripple_a"),
     MetricKind.LOAD_STEP: ("dip_rpm",),
     MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s"),
+    MetricKind.POSITION_MOVE: ("following_error_max_turn", "settling_s"),
 }
 """The heat maps drawn per scenario kind, besides the stability map."""
 
@@ -548,6 +549,7 @@ MAP_LABELS = {
     "dip_rpm": "speed dip under load (r/min)",
     "overshoot_rpm": "overshoot (r/min)",
     "settling_s": "settling time (s)",
+    "following_error_max_turn": "largest following error (turn)",
 }
 
 

@@ -71,6 +71,7 @@ HEADLINE: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.RIPPLE: ("iq_pp_a", "iq_rms_ripple_a", "speed_error_rpm"),
     MetricKind.LOAD_STEP: ("dip_rpm", "recovery_s", "rise_rpm"),
     MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s"),
+    MetricKind.POSITION_MOVE: ("following_error_max_turn", "settling_s", "final_error_turn"),
 }
 """Columns of the terminal table (the JSON and --out have every metric)."""
 

@@ -137,3 +137,19 @@ def test_move_scenario_refuses_bad_moves() -> None:
     move = position_move_of(1.0, 1000.0, 10_000.0)
     with pytest.raises(InvalidInput, match="start at the event"):
         replace(position_move_scenario(move), events=(0.5,))
+
+
+def test_a_move_runs_in_process_and_in_a_sweep_point() -> None:
+    """The in-process reference and a sweep's point run the move in position mode too (not
+    the scenario's speed reference of 0): the shaft arrives, and a sweep calls it stable."""
+    from sim_backend.experiments.closed_loop import run_in_process
+    from sim_backend.experiments.metrics import POSITION_KEYS
+    from sim_backend.experiments.sweep import run_point
+
+    sc = position_move_scenario(position_move_of(2.0, 1000.0, 20_000.0))
+    m = sc.evaluate(run_in_process(sc, preset("baseline"), MOTOR))
+    assert abs(m["final_error_turn"]) < 0.005
+    point = run_point(sc, {"L": 1.5}, "baseline")
+    assert set(POSITION_KEYS) <= set(point.metrics)
+    assert point.metrics["stable"] is True
+    assert abs(point.metrics["final_error_turn"]) < 0.005

@@ -138,16 +138,22 @@ def run_in_process(
 ) -> Trace:
     """Run a scenario with the controller's model ``motor`` and return the host's trace.
 
-    The plant's true motor is ``scenario.plant`` applied to ``motor``.
+    The plant's true motor is ``scenario.plant`` applied to ``motor``; a scenario with a move
+    runs in position mode.
     """
     bench = bench or BenchConfig()
     mb = make_bench(scenario, motor, bench)
-    ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
+    move = scenario.move
+    if move is None:
+        ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
+        setpoint = speed_setpoints(scenario.speed_ref_rpm.value)
+    else:
+        ctrl = move.controller(motor, bench.encoder, bench.inverter, config, bench.T_s)
+        setpoint = move.setpoints(ctrl)
     rec = TraceRecorder()
     true_rpm: list[float] = []
     ts = bench.T_s
     delay = config.delay_mode.delay_periods
-    setpoint = speed_setpoints(scenario.speed_ref_rpm.value)
     tau_load = scenario.tau_load.value
     for _ in range(round(bench.pre_roll_s / ts)):
         s = mb.sample()
@@ -159,7 +165,9 @@ def run_in_process(
     state = mb.plant.state
     first = True
     u_pending = (0.0, 0.0)
-    for k in range(round(scenario.duration / ts)):
+    k_first = mb.k
+    periods = round(scenario.duration / ts)
+    for k in range(periods):
         t = k * ts
         # A Sample has Measurement's fields in Measurement's order.
         meas = _new_tuple(Measurement, sample())
@@ -174,4 +182,8 @@ def run_in_process(
         if delay:
             u_now, u_pending = u_pending, u_now
         bench_step(u_now, load, ts)
-    return replace(rec.build(), true_speed_rpm=np.asarray(true_rpm))
+    return replace(
+        rec.build(),
+        true_speed_rpm=np.asarray(true_rpm),
+        true_theta_m=mb.true_angle(np.arange(k_first, k_first + periods)),
+    )

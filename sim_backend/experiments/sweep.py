@@ -24,7 +24,7 @@ from drive.control import PRESETS, MotorParams, preset
 from drive.host import Trace
 from sim_backend.experiments.bus_run import BusRunResult, run_lockstep
 from sim_backend.experiments.closed_loop import BenchConfig
-from sim_backend.experiments.metrics import BAND_RPM, MIN_HOLD_S, smoothed_speed
+from sim_backend.experiments.metrics import BAND_RPM, MIN_HOLD_S, POSITION_KEYS, smoothed_speed
 from sim_backend.experiments.scenarios import (
     RATIO,
     TRUE_SPEED_KEYS,
@@ -62,6 +62,7 @@ _HOST_METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
         "speed_pp_rpm",
         "speed_error_rpm",
     ),
+    MetricKind.POSITION_MOVE: POSITION_KEYS,
 }
 METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
     kind: (*keys, *(true_key(k) for k in TRUE_SPEED_KEYS[kind]))
@@ -312,6 +313,8 @@ def assess(scenario: Scenario, run: BusRunResult, T_s: float) -> Metrics:
     out = scenario.evaluate(run.trace)
     if scenario.kind is MetricKind.RIPPLE:
         stable = bool(out.pop("stable"))
+    elif scenario.kind is MetricKind.POSITION_MOVE:  # the true angle back on the target
+        stable = math.isfinite(out["settling_s"])
     else:
         stable = settled_at_end(run.trace)
     out["completed"] = True
