@@ -105,3 +105,14 @@ def test_a_scenario_file_with_a_move(tmp_path: Path) -> None:
         path.read_text(encoding="utf-8").replace("turns = -1.5", "turns = 1.5\nfoo = 1")
     )
     _refused(CliRunner().invoke(app, ["run", "--scenario", str(path)]), "foo")
+
+
+def test_a_following_error_beyond_the_limit_is_a_fault_exit_3() -> None:
+    args = [*MOVE, "20000", "--following-error-max-turns", "1e-5", "--json", "-q"]
+    res = CliRunner().invoke(app, ["run", *args])
+    assert res.exit_code == 3, res.output
+    out = json.loads(res.stdout)
+    assert out["outcome"] == "fault"
+    assert out["faults"] == ["FOLLOWING_ERROR"]
+    assert out["host_fault"].startswith("FOLLOWING_ERROR: following error")
+    assert out["ecu"]["fault"] == "NONE"  # the host's fault: the ECU was only switched off
