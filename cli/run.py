@@ -64,6 +64,18 @@ from cli.common import (
     tuned_controller_or_fail,
     write_failed,
 )
+from cli.moves import (
+    AMaxOpt,
+    FollowingErrorOpt,
+    JMaxOpt,
+    Mode,
+    ModeOpt,
+    MoveOptions,
+    MoveTurnsOpt,
+    VMaxOpt,
+    move_scenario_or_fail,
+    move_summary,
+)
 from cli.plots import Setting, plot_run
 from cli.runview import FramesLog, watched
 from drive.control import RPM_PER_RAD_S, ControllerConfig, Scheme
@@ -219,6 +231,33 @@ def _scenario(name: str | None, speed_rpm: float | None, duration: float | None)
         fail(f"--duration {duration:g}: {exc}")
 
 
+def run_scenario(
+    move: MoveOptions,
+    scenario: str | None,
+    speed_rpm: float | None,
+    duration: float | None,
+    T_s: float,
+    mf: MotorFile,
+    cfg: ControllerConfig,
+    *,
+    several: bool,
+) -> Scenario:
+    """The scenario of a run's options: a velocity mode's (``resolve_scenario``), or a position
+    mode's move, checked against the motor (``move_scenario_or_fail``); ``several``: the run
+    has several axes, which position mode refuses."""
+    if move.mode is Mode.POSITION and speed_rpm is not None:
+        fail("--mode position runs a move, not --speed")
+    named = None
+    if move.mode is Mode.VELOCITY or scenario is not None:
+        named = resolve_scenario(scenario, speed_rpm, duration, T_s)
+    sc = move_scenario_or_fail(move, named, mf, cfg, duration) or named
+    assert sc is not None  # position mode's scenario, or the one named
+    if sc.move is not None and several:
+        fail("position mode runs one axis: give --node, not --axis/--axes")
+    periods_or_fail(sc.duration, T_s)
+    return sc
+
+
 def load_source_or_fail(sc: Scenario, remote: bool, dyno: bool, where: str = "") -> None:
     """Refuse a scenario that loads the shaft on a bus where nothing would apply the load:
     its metrics (a dip, a recovery) would describe a load that never came. The embedded
@@ -351,6 +390,12 @@ def run(
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
     i_max: IMaxOpt = None,
+    mode: ModeOpt = Mode.VELOCITY,
+    move_turns: MoveTurnsOpt = None,
+    v_max_rpm: VMaxOpt = None,
+    a_max_rpm_s: AMaxOpt = None,
+    j_max_rpm_s2: JMaxOpt = None,
+    following_error_max_turns: FollowingErrorOpt = None,
     quiet: Annotated[
         bool,
         typer.Option(
@@ -383,6 +428,9 @@ def run(
         tune=(tuning, bandwidth, i_max),
         dyno=dyno,
         quiet=quiet,
+        move=MoveOptions(
+            mode, move_turns, v_max_rpm, a_max_rpm_s, j_max_rpm_s2, following_error_max_turns
+        ),
     )
     if plan.axes:
         run_several(
@@ -428,6 +476,8 @@ def run(
         "out_dir": str(out_dir) if out_dir is not None else None,
         **ran.extra,
     }
+    if plan.scenario.move is not None:
+        summary["move"] = move_summary(plan.scenario)
     report_run(summary, json_out, plan.host_config.T_s)
     if ended != "completed":
         raise ended_badly(summary)
@@ -530,6 +580,7 @@ def plan_run(
     tune: tuple[Path | None, list[str] | None, float | None],
     dyno: bool,
     quiet: bool,
+    move: MoveOptions = MoveOptions(),  # noqa: B008 - frozen, shared safely
 ) -> RunPlan:
     """Check every option and file of `drive run`, before anything is opened or energised;
     exit 2 with one line for the first bad one."""
@@ -537,8 +588,10 @@ def plan_run(
     spin_s = spin_s_or_fail(bus.spin_us)
     mf = bench_motor_from_option(motor)
     T_s = sample_period(rate)
-    sc = resolve_scenario(scenario, speed, duration, T_s)
     cfg = tuned_controller_or_fail(controller, mf, T_s, *tune)
+    sc = run_scenario(
+        move, scenario, speed, duration, T_s, mf, cfg, several=bool(axis or axes_file)
+    )
     in_range_or_fail("--telemetry-decimation", telemetry_decimation, DECIMATION)
     in_range_or_fail("--node", node, NODE)
     in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
@@ -634,6 +687,7 @@ def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
             plan.scenario.duration,
             hc,
             plan.key,
+            plan.scenario.move,
         )
         return RemoteStack(host, dn)
     except ValueError as exc:

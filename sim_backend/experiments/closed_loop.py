@@ -62,29 +62,41 @@ class BenchConfig:
 
 
 class ProbedBench(MotorBench):
-    """A bench that remembers the true shaft speed at every sample, for metrics.
+    """A bench that remembers the true shaft speed and angle at every sample, for metrics.
 
-    ``true_w_m[k]`` is the plant's speed (rad/s) when the bench was sampled at period k, as
-    the ECU samples it for Feedback k; ``true_tau_load[k]`` the load torque (N m) the plant
-    felt over period k, whatever brought it there (a scenario's profile, a LoadCommand).
+    ``true_w_m[k]`` and ``true_theta_m[k]`` are the plant's speed (rad/s) and angle (rad) when
+    the bench was sampled at period k, as the ECU samples it for Feedback k;
+    ``true_tau_load[k]`` the load torque (N m) the plant felt over period k, whatever brought
+    it there (a scenario's profile, a LoadCommand).
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.true_w_m: dict[int, float] = {}
+        self.true_theta_m: dict[int, float] = {}
         self.true_tau_load: dict[int, float] = {}
 
     def sample(self) -> Sample:
         """As ``MotorBench.sample``, recording the true speed of this instant."""
         # The fields behind ``k`` and ``plant.state``, and the base method by name: no
         # property or super() calls, once per period.
-        self.true_w_m[self._k] = self._state.w_m
+        st = self._state
+        self.true_w_m[self._k] = st.w_m
+        self.true_theta_m[self._k] = st.theta_m
         return MotorBench.sample(self)
 
     def true_speed_rpm(self, k: np.ndarray) -> np.ndarray:
         """The recorded true speed at sample periods ``k``, r/min (NaN where not sampled)."""
         w = self.true_w_m
         return np.array([w.get(int(i), math.nan) * RPM_PER_RAD_S for i in k])
+
+    def true_angle(self, k: np.ndarray) -> np.ndarray:
+        """The true shaft angle at sample periods ``k``, unwrapped across turns and from its
+        value at ``k[0]``, rad (the plant's own angle wraps at 2 pi; it moves less than half a
+        turn a period)."""
+        th = self.true_theta_m
+        theta = np.unwrap(np.array([th.get(int(i), math.nan) for i in k]))
+        return theta - theta[0] if theta.size else theta
 
     def step(
         self, u_ab_cmd: tuple[float, float], tau_load: float, T_s: float
@@ -126,16 +138,22 @@ def run_in_process(
 ) -> Trace:
     """Run a scenario with the controller's model ``motor`` and return the host's trace.
 
-    The plant's true motor is ``scenario.plant`` applied to ``motor``.
+    The plant's true motor is ``scenario.plant`` applied to ``motor``; a scenario with a move
+    runs in position mode.
     """
     bench = bench or BenchConfig()
     mb = make_bench(scenario, motor, bench)
-    ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
+    move = scenario.move
+    if move is None:
+        ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
+        setpoint = speed_setpoints(scenario.speed_ref_rpm.value)
+    else:
+        ctrl = move.controller(motor, bench.encoder, bench.inverter, config, bench.T_s)
+        setpoint = move.setpoints(ctrl)
     rec = TraceRecorder()
     true_rpm: list[float] = []
     ts = bench.T_s
     delay = config.delay_mode.delay_periods
-    setpoint = speed_setpoints(scenario.speed_ref_rpm.value)
     tau_load = scenario.tau_load.value
     for _ in range(round(bench.pre_roll_s / ts)):
         s = mb.sample()
@@ -147,7 +165,9 @@ def run_in_process(
     state = mb.plant.state
     first = True
     u_pending = (0.0, 0.0)
-    for k in range(round(scenario.duration / ts)):
+    k_first = mb.k
+    periods = round(scenario.duration / ts)
+    for k in range(periods):
         t = k * ts
         # A Sample has Measurement's fields in Measurement's order.
         meas = _new_tuple(Measurement, sample())
@@ -162,4 +182,8 @@ def run_in_process(
         if delay:
             u_now, u_pending = u_pending, u_now
         bench_step(u_now, load, ts)
-    return replace(rec.build(), true_speed_rpm=np.asarray(true_rpm))
+    return replace(
+        rec.build(),
+        true_speed_rpm=np.asarray(true_rpm),
+        true_theta_m=mb.true_angle(np.arange(k_first, k_first + periods)),
+    )
