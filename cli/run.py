@@ -683,11 +683,10 @@ def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
             mf.inverter,
             plan.controller_config,
             T_s,
-            plan.scenario.speed_ref_rpm.value,
+            plan.scenario.setpoint_source(),
             plan.scenario.duration,
             hc,
             plan.key,
-            plan.scenario.move,
         )
         return RemoteStack(host, dn)
     except ValueError as exc:

@@ -236,7 +236,7 @@ def test_a_load_command_acts_over_the_step_of_the_feedback_it_was_computed_on() 
         InverterParams(),
         PRESETS["improved"],
         T_s,
-        sc.speed_ref_rpm.value,
+        sc.setpoint_source(),
         sc.duration,
         HostConfig(T_s=T_s, feedback_timeout_s=5.0),
     )

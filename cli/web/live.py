@@ -22,7 +22,7 @@ from typing import Any
 
 import can
 
-from drive.control import PRESETS, Setpoint, rad_s_to_rpm, rpm_to_rad_s
+from drive.control import PRESETS, Setpoint, SpeedProfile, rad_s_to_rpm, rpm_to_rad_s
 from drive.files import MotorFile, Profile
 from drive.host import CommandRefused, HostConfig, HostNode
 from drive.runtime import (
@@ -655,7 +655,7 @@ class ListenOnly:
 def host_for(mf: MotorFile, preset: str, T_s: float, hc: HostConfig) -> HostNode:
     """A host on a bus for the motor file and preset (no scenario: setpoints from the page),
     built as `drive run` builds its own (``build_host``)."""
-    zero = Profile.constant(0.0).value
+    zero = SpeedProfile(Profile.constant(0.0).value)
     config = replace(hc, T_s=T_s)
     return build_host(
         mf.motor, mf.encoder, mf.inverter, PRESETS[preset], T_s, zero, math.inf, config

@@ -15,6 +15,7 @@ from drive.control.controller import (
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.control.modes import SetpointSource, SpeedProfile
 from drive.control.outer_loop import OuterLoop, SpeedCommand, TorqueFeedthrough
 from drive.control.params import (
     RPM_PER_RAD_S,
@@ -115,10 +116,12 @@ __all__ = [
     "Scheme",
     "Setpoint",
     "SetpointKind",
+    "SetpointSource",
     "SpeedCommand",
     "SpeedEstimator",
     "SpeedEstimatorTuning",
     "SpeedObserverKind",
+    "SpeedProfile",
     "TorqueFeedthrough",
     "Trajectory",
     "TuningError",

@@ -23,12 +23,10 @@ from can_protocol import LAYOUT_OF, Frame, frame_id
 from can_protocol.secoc import SecOC
 from drive.control import (
     ControllerConfig,
-    DriveController,
     EncoderParams,
     InverterParams,
     MotorParams,
-    PositionMove,
-    speed_setpoints,
+    SetpointSource,
 )
 from drive.host import AxesSupervisor, HostConfig, HostNode, OnFault
 from drive.runtime.bus import (
@@ -65,16 +63,14 @@ def build_host(
     inverter: InverterParams,
     config: ControllerConfig,
     T_s: float,
-    speed_ref_rpm: Callable[[float], float],
+    source: SetpointSource,
     duration_s: float,
     host_config: HostConfig,
     key: bytes | None = None,
-    move: PositionMove | None = None,
 ) -> HostNode:
-    """The host stack of one axis: the controller (the host's estimates of motor, encoder and
-    inverter, period ``T_s`` in s) in the node that supervises the ECU; ``key``: the axis's
-    128-bit SecOC key, or None; ``move``: position mode, that move's setpoints in place of
-    ``speed_ref_rpm``.
+    """The host stack of one axis: the controller of ``source``'s mode (the host's estimates of
+    motor, encoder and inverter, period ``T_s`` in s) in the node that supervises the ECU,
+    its setpoints from ``source``; ``key``: the axis's 128-bit SecOC key, or None.
 
     Raises
     ------
@@ -82,11 +78,8 @@ def build_host(
         A motor and rate the controller cannot serve.
     """
     secoc = None if key is None else SecOC(key)
-    if move is not None:
-        ctrl = move.controller(motor, encoder, inverter, config, T_s)
-        return HostNode(ctrl, move.setpoints(ctrl), duration_s, host_config, secoc=secoc)
-    ctrl = DriveController(motor, encoder, inverter, config, T_s)
-    return HostNode(ctrl, speed_setpoints(speed_ref_rpm), duration_s, host_config, secoc=secoc)
+    ctrl = source.controller(motor, encoder, inverter, config, T_s)
+    return HostNode(ctrl, source.setpoints(ctrl), duration_s, host_config, secoc=secoc)
 
 
 class Device(Node, Protocol):

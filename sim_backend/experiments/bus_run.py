@@ -92,11 +92,10 @@ def make_nodes(
         bench.inverter,
         config,
         bench.T_s,
-        scenario.speed_ref_rpm.value,
+        scenario.setpoint_source(),
         scenario.duration,
         hc,
         key,
-        scenario.move,
     )
     dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
     return StackNodes(ecu, node, host, dyno)

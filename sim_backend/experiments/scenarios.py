@@ -17,7 +17,14 @@ from typing import Any
 import numpy as np
 
 from can_protocol.errors import InvalidInput
-from drive.control import FOLLOWING_ERROR_DEFAULT, MotionLimits, MotorParams, PositionMove
+from drive.control import (
+    FOLLOWING_ERROR_DEFAULT,
+    MotionLimits,
+    MotorParams,
+    PositionMove,
+    SetpointSource,
+    SpeedProfile,
+)
 from drive.files import InputFileError, Profile, Range, check_keys, read_toml
 from drive.host import Trace
 from sim_backend.experiments.metrics import load_step, position_move, speed_step, steady_ripple
@@ -151,6 +158,10 @@ class Scenario:
     def initial_speed_rpm(self) -> float:
         """Speed at which the run starts in steady state, r/min."""
         return self.speed_ref_rpm.value(0.0)
+
+    def setpoint_source(self) -> SetpointSource:
+        """The axis's mode: the move of a position_move scenario, else its speed profile."""
+        return self.move if self.move is not None else SpeedProfile(self.speed_ref_rpm.value)
 
     def evaluate(self, trace: Trace) -> dict[str, float | bool]:
         """The scenario's figures of merit for a run's trace.
