@@ -15,6 +15,7 @@ from typing import Annotated
 
 import typer
 
+from cli import exitcodes
 from cli.busopts import (
     NO_BUS,
     BusOptions,
@@ -90,7 +91,7 @@ def conformance(
         conf, where = conformance_embedded(mf, node, T_s or 1e-4, seed, defect)
     report_conformance(conf, where, node, dropped, json_out)
     if not conf.passed:
-        raise typer.Exit(code=3)
+        raise typer.Exit(exitcodes.FAULT)  # the ECU failed a check: its report says which
 
 
 def conformance_on_bus(

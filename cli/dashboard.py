@@ -20,6 +20,7 @@ from typing import Annotated, Any
 import can
 import typer
 
+from cli import exitcodes
 from cli.busopts import (
     NO_BUS,
     BusOptions,
@@ -190,7 +191,7 @@ def serve_page(
             fail(f"{bus_error_line(loop.error)}; stopped, DISABLE_VOLTAGE requested")
         fail(f"the drive's loop failed ({type(loop.error).__name__}: {loop.error})")
     if interrupted:
-        raise typer.Exit(130)
+        raise typer.Exit(exitcodes.INTERRUPTED)
 
 
 async def _serve(

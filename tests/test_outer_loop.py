@@ -14,11 +14,11 @@ from drive.control import (
     InverterParams,
     Measurement,
     MotorParams,
+    OuterCommand,
     OuterLoop,
     PiSpeedController,
     Setpoint,
     SetpointKind,
-    SpeedCommand,
     park,
 )
 from drive.host import CommandRefused, HostNode
@@ -93,18 +93,18 @@ class ProportionalSpeed:
     def reset(self, w_m: float, i_q: float = 0.0) -> None:
         del w_m, i_q
 
-    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> SpeedCommand:
+    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> OuterCommand:
         del theta_m
         self.computed += 1
         i_q = self.gain * (setpoint.w_m - w_m)
-        return SpeedCommand(max(-self.i_q_max, min(self.i_q_max, i_q)), i_q, 0.0)
+        return OuterCommand(max(-self.i_q_max, min(self.i_q_max, i_q)), i_q, 0.0)
 
     def update(
         self,
         setpoint: Setpoint,
         theta_m: float,
         w_m: float,
-        cmd: SpeedCommand,
+        cmd: OuterCommand,
         i_q_applied: float,
         i_q: float,
     ) -> None:

@@ -15,10 +15,10 @@ from drive.control import (
     AdrcSpeedTuning,
     CurrentLimits,
     MotorParams,
+    OuterCommand,
     PiSpeedController,
     PiSpeedTuning,
     Setpoint,
-    SpeedCommand,
     SpeedEstimator,
     SpeedEstimatorTuning,
     SpeedObserverKind,
@@ -59,7 +59,7 @@ def measured_response(tuning: AdrcSpeedTuning, w: float) -> complex:
     k = np.arange(n)
     h = np.empty(n)
     wm = np.cos(w * k * T_S)
-    cmd = SpeedCommand(0.0, 0.0, 0.0)
+    cmd = OuterCommand(0.0, 0.0, 0.0)
     for j in range(n):
         h[j] = ctrl.h(wm[j])
         ctrl.update(Setpoint.speed(0.0), 0.0, wm[j], cmd, 0.0, 0.0)
@@ -206,7 +206,7 @@ def eso_response_to_a_current_loop(
     i_q = (g * rot).real
     speed = (MOTOR.b0 * g / (1j * w) * rot).real
     h = np.empty(n)
-    cmd = SpeedCommand(0.0, 0.0, 0.0)
+    cmd = OuterCommand(0.0, 0.0, 0.0)
     for j in range(n):
         h[j] = ctrl.h(speed[j])
         i_q_fed = i_q[j] if fed_measured else i_ref[j]

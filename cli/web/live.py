@@ -26,6 +26,7 @@ from drive.control import PRESETS, Setpoint, SpeedProfile, rad_s_to_rpm, rpm_to_
 from drive.files import MotorFile, Profile
 from drive.host import CommandRefused, HostConfig, HostNode
 from drive.runtime import (
+    STOP_GRACE_S,
     Dropped,
     Frame,
     Lockstep,
@@ -519,8 +520,10 @@ class EmbeddedDrive:
                         stats.slipped_s += lag
                 elif lag < 0.0:
                     time.sleep(-lag)
+            # The stop of every lockstep run (``serve_in_lockstep``): the power stage off
+            # first, for at most STOP_GRACE_S, then the bus.
             self.host.request_disable()
-            sched.run(lambda: self.host.done, stall_timeout_s=1.0)
+            sched.wind_down(lambda: self.host.done, STOP_GRACE_S)
             self._sample()
         except BaseException as exc:  # reported by the server, which then exits
             self.error = exc

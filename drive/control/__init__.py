@@ -16,7 +16,7 @@ from drive.control.controller import (
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
 from drive.control.modes import SetpointSource, SpeedProfile
-from drive.control.outer_loop import OuterLoop, SpeedCommand, TorqueFeedthrough
+from drive.control.outer_loop import OuterCommand, OuterLoop, TorqueFeedthrough
 from drive.control.params import (
     RPM_PER_RAD_S,
     T_DEAD_DEFAULT,
@@ -106,6 +106,7 @@ __all__ = [
     "MotionState",
     "MotorParams",
     "ObserverState",
+    "OuterCommand",
     "OuterLoop",
     "PiSpeedController",
     "PiSpeedTuning",
@@ -117,7 +118,6 @@ __all__ = [
     "Setpoint",
     "SetpointKind",
     "SetpointSource",
-    "SpeedCommand",
     "SpeedEstimator",
     "SpeedEstimatorTuning",
     "SpeedObserverKind",

@@ -13,7 +13,7 @@ from drive.control.setpoint import Setpoint, SetpointKind
 _new_tuple = tuple.__new__
 
 
-class SpeedCommand(NamedTuple):
+class OuterCommand(NamedTuple):
     """Output of an outer loop for one period (a NamedTuple: built every period).
 
     Attributes
@@ -49,7 +49,7 @@ class OuterLoop(Protocol):
         """Start bumplessly at the present speed (rad/s) and current (A)."""
         ...
 
-    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> SpeedCommand:
+    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> OuterCommand:
         """The i_q reference for this period."""
         ...
 
@@ -58,7 +58,7 @@ class OuterLoop(Protocol):
         setpoint: Setpoint,
         theta_m: float,
         w_m: float,
-        cmd: SpeedCommand,
+        cmd: OuterCommand,
         i_q_applied: float,
         i_q: float,
     ) -> None:
@@ -87,20 +87,20 @@ class TorqueFeedthrough:
         """No state."""
         del w_m, i_q
 
-    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> SpeedCommand:
+    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> OuterCommand:
         """tau / k_t, limited to +-i_q_max."""
         del theta_m, w_m
         i_q = setpoint.tau * self._inv_k_t
         lim = self._i_q_max
         i_q_ref = lim if i_q > lim else -lim if i_q < -lim else i_q
-        return _new_tuple(SpeedCommand, (i_q_ref, i_q, 0.0))
+        return _new_tuple(OuterCommand, (i_q_ref, i_q, 0.0))
 
     def update(
         self,
         setpoint: Setpoint,
         theta_m: float,
         w_m: float,
-        cmd: SpeedCommand,
+        cmd: OuterCommand,
         i_q_applied: float,
         i_q: float,
     ) -> None:

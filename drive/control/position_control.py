@@ -21,7 +21,7 @@ from drive.control.controller import (
     resolve,
     scheme_speed_loop,
 )
-from drive.control.outer_loop import OuterLoop, SpeedCommand
+from drive.control.outer_loop import OuterCommand, OuterLoop
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import position_gain
 from drive.control.setpoint import Setpoint, SetpointKind
@@ -147,7 +147,7 @@ class PositionLoop:
         w = lim if w > lim else -lim if w < -lim else w
         return _new_tuple(Setpoint, (SetpointKind.SPEED, w, setpoint.tau, 0.0))
 
-    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> SpeedCommand:
+    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> OuterCommand:
         """The speed loop's i_q reference for the speed this position error asks for."""
         _, count = self._count(theta_m)
         return self.speed_loop.compute(self._speed_setpoint(setpoint, count), theta_m, w_m)
@@ -157,7 +157,7 @@ class PositionLoop:
         setpoint: Setpoint,
         theta_m: float,
         w_m: float,
-        cmd: SpeedCommand,
+        cmd: OuterCommand,
         i_q_applied: float,
         i_q: float,
     ) -> None:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from drive.control.outer_loop import SpeedCommand
+from drive.control.outer_loop import OuterCommand
 from drive.control.params import RPM_PER_RAD_S, MotorParams
 from drive.control.setpoint import Setpoint, SetpointKind
 from drive.control.tuning import AdrcSpeedTuning, CurrentLimits, PiSpeedTuning, SpeedObserverKind
@@ -57,7 +57,7 @@ class PiSpeedController:
         """Start bumplessly from the present current (A) at the present speed (rad/s)."""
         self.integral = i_q - (self._kr - self.tuning.kp) * w_m * RPM_PER_RAD_S
 
-    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> SpeedCommand:
+    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> OuterCommand:
         """The i_q reference for a speed setpoint and a measured speed, rad/s."""
         del theta_m
         i_q = (
@@ -69,14 +69,14 @@ class PiSpeedController:
         # __new__: no calls (built every period).
         lim = self._i_q_max
         i_q_ref = lim if i_q > lim else -lim if i_q < -lim else i_q
-        return _new_tuple(SpeedCommand, (i_q_ref, i_q, 0.0))
+        return _new_tuple(OuterCommand, (i_q_ref, i_q, 0.0))
 
     def update(
         self,
         setpoint: Setpoint,
         theta_m: float,
         w_m: float,
-        cmd: SpeedCommand,
+        cmd: OuterCommand,
         i_q_applied: float,
         i_q: float,
     ) -> None:
@@ -156,7 +156,7 @@ class AdrcSpeedController:
         x = self.x
         return c[0] * x[0] + c[1] * x[1] + c[2] * x[2] + c[3] * x[3] + self._d_h * w_m
 
-    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> SpeedCommand:
+    def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> OuterCommand:
         """The i_q reference of eq. 8 for a speed setpoint and a measured speed, rad/s."""
         del theta_m
         # h inline (the same sum), the limit as a conditional expression, and tuple.__new__
@@ -169,14 +169,14 @@ class AdrcSpeedController:
         )
         lim = self._i_q_max
         i_q_ref = lim if i_q > lim else -lim if i_q < -lim else i_q
-        return _new_tuple(SpeedCommand, (i_q_ref, i_q, f_hat))
+        return _new_tuple(OuterCommand, (i_q_ref, i_q, f_hat))
 
     def update(
         self,
         setpoint: Setpoint,
         theta_m: float,
         w_m: float,
-        cmd: SpeedCommand,
+        cmd: OuterCommand,
         i_q_applied: float,
         i_q: float,
     ) -> None:

@@ -7,6 +7,7 @@ drive run. It never imports ``sim_backend``: the simulator hands its devices in 
 """
 
 from drive.runtime.app import (
+    STOP_GRACE_S,
     DriveRun,
     Embedded,
     OnBus,
@@ -44,6 +45,7 @@ from drive.runtime.runner import (
 __all__ = [
     "BUS_ERRORS",
     "ECU_SPIN_SHARE",
+    "STOP_GRACE_S",
     "UDP_MULTICAST_GROUP",
     "BusConfig",
     "BusOpenError",
