@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
+from operator import attrgetter
 
 import can
 import numpy as np
@@ -151,8 +153,7 @@ def run_nodes(
     the lockstep goes on, for at most ``STOP_GRACE_S`` of wall clock, until the ECU reports its
     power stage off; then the interrupt propagates. The log's last Status says so.
     """
-    ecu = nodes.ecu
-    where = Embedded([nodes.ecu_node], [lambda: ecu.t], others, channel)
+    where = Embedded([nodes.ecu_node], [_clock_of(nodes.ecu)], others, channel)
     run = run_drive([nodes.host], where, devices=[[nodes.dyno]], log=log)
     return _result(nodes, run)
 
@@ -223,5 +224,9 @@ def run_axes(
 
 
 def _clock_of(ecu: EcuNode) -> Callable[[], float]:
-    """The ECU's time, t_k, s."""
-    return lambda: ecu.t
+    """The ECU's time, t_k, s: ``ecu.t`` read through C callables, with no Python frame of
+    its own as a lambda would have (the lockstep reads it four times a period)."""
+    return partial(_TIME_OF, ecu)
+
+
+_TIME_OF = attrgetter("t")

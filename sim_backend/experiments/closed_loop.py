@@ -84,7 +84,8 @@ class ProbedBench(MotorBench):
     def true_speed_rpm(self, k: np.ndarray) -> np.ndarray:
         """The recorded true speed at sample periods ``k``, r/min (NaN where not sampled)."""
         w = self.true_w_m
-        return np.array([w.get(int(i), math.nan) * RPM_PER_RAD_S for i in k])
+        # tolist: Python ints at once, not a NumPy scalar converted per element.
+        return np.array([w.get(i, math.nan) * RPM_PER_RAD_S for i in k.tolist()])
 
     def step(
         self, u_ab_cmd: tuple[float, float], tau_load: float, T_s: float
@@ -101,7 +102,7 @@ class ProbedBench(MotorBench):
     def true_load(self, k: np.ndarray) -> np.ndarray:
         """The load torque the plant felt over periods ``k``, N m (NaN where not stepped)."""
         tau = self.true_tau_load
-        return np.array([tau.get(int(i), math.nan) for i in k])
+        return np.array([tau.get(i, math.nan) for i in k.tolist()])
 
 
 def make_bench(scenario: Scenario, motor: MotorParams, bench: BenchConfig) -> ProbedBench:
