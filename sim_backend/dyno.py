@@ -80,6 +80,8 @@ class DynoNode:
         if self._k0 < 0:
             self._k0 = self._k
         torque = self.tau_load((self._k - self._k0) * self.T_s)
+        if torque == self._last:
+            return []  # the load holds: most periods, spared a call
         return self._command(torque)
 
     def tick(self, now: float) -> list[Frame]:

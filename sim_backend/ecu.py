@@ -628,7 +628,8 @@ class EcuNode:
         bench = self.bench
         cfg = self.config
         T_s = cfg.T_s
-        if cia402.power_stage_on(self._state):
+        on = cia402.power_stage_on(self._state)
+        if on:
             self._last_u_applied = bench.step(self._u_apply, self._tau_load, T_s)
         else:
             bench.step_open(self._tau_load, T_s, self._hold_speed)
@@ -643,7 +644,7 @@ class EcuNode:
         if answer is not None:
             self._u_apply = answer
             self._consecutive_missed = 0
-        elif cia402.power_stage_on(self._state):
+        elif on:  # OPERATION_ENABLED has no automatic transition: the state is the same
             # Fallback: the last valid voltage held in the rotor frame, i.e. turned by the
             # angle the encoder saw the rotor move over the last period. Held in the stationary
             # frame it would slip against the rotor by w_e T_s a period, and a burst of misses

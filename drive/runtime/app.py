@@ -15,6 +15,8 @@ import time
 from collections.abc import Callable, Sequence
 from contextlib import suppress
 from dataclasses import dataclass, field
+from functools import partial
+from operator import attrgetter
 from typing import Any, Protocol
 
 import can
@@ -276,7 +278,8 @@ def _scheduler(
             node_clock=clock,
             pacer=where.ecus[0],
         )
-        return one, lambda: hosts[0].done
+        # The host's property read through C callables: no Python frame of its own per round.
+        return one, partial(_DONE, hosts[0])
     # Each axis is paced by its own ECU and sees its own ECU's time, so that, with the same
     # seeds, an axis puts the same frames on the bus as it would alone.
     pacers = [OnAxisClock(e, c) for e, c in zip(where.ecus, where.clocks, strict=True)]
@@ -300,6 +303,10 @@ def _scheduler(
         axis_of=axis_index([h.config.node_id for h in hosts]),
     )
     return several, supervisor.poll
+
+
+_DONE = attrgetter("done")
+"""A node's ``done``."""
 
 
 def _nothing() -> list[Frame]:

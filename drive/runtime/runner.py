@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Protocol
 
 import can
@@ -650,7 +651,7 @@ def interrupts_between_rounds() -> Iterator[Callable[[], bool]]:
 
     previous = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield lambda: hit[0]
+        yield partial(hit.__getitem__, 0)  # no Python frame: the scheduler reads it every round
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
