@@ -282,6 +282,9 @@ class EcuNode:
         self._fault = Fault.NONE
         self._started = False
         self._k = 0
+        # A field, not a property: the lockstep reads it four times a period as its clock.
+        self.t = 0.0
+        """ECU time ``k * T_s``, s (set with ``k``)."""
         self._u_dc = bench.inverter.params.u_dc
         self._tau_load = 0.0
         self._hold_speed = config.hold_speed_while_disabled  # the dynamometer holds the shaft
@@ -326,11 +329,6 @@ class EcuNode:
     def k(self) -> int:
         """Index of the last sampling instant (the last ``Feedback`` sent)."""
         return self._k
-
-    @property
-    def t(self) -> float:
-        """ECU time ``k * T_s``, s."""
-        return self._k * self.config.T_s
 
     @property
     def sampled_at(self) -> float:
@@ -635,6 +633,7 @@ class EcuNode:
             bench.step_open(self._tau_load, T_s, self._hold_speed)
             self._last_u_applied = None
         self._k += 1
+        self.t = self._k * T_s
         self._answer = None
         # A transient state has had its period with the power stage off: move on, before any
         # fault found below (which must get its own period of reaction).

@@ -224,8 +224,8 @@ def run_axes(
 
 
 def _clock_of(ecu: EcuNode) -> Callable[[], float]:
-    """The ECU's time, t_k, s: ``ecu.t`` read through C callables, with no Python frame of
-    its own as a lambda would have (the lockstep reads it four times a period)."""
+    """The ECU's time, t_k, s: its field ``t`` read by C callables, with no Python frame as a
+    lambda would have (the lockstep reads it four times a period)."""
     return partial(_TIME_OF, ecu)
 
 

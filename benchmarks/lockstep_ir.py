@@ -1,0 +1,105 @@
+"""The lockstep's machine instructions per period, this checkout against an earlier commit.
+
+On a shared 2-core machine CPU time moves by x1.5 from run to run, more than a change to the
+glue saves. Valgrind's callgrind counts the instructions instead: the same run gives the same
+count to about 1 %. Only ``run_lockstep`` is counted (instrumentation is switched on after
+the imports and a warm-up run), nodes built and result taken included, as ``drive bench
+loop`` times it. Needs ``valgrind`` (about 40 s a run of 0.3 s).
+
+    .venv/bin/python benchmarks/lockstep_ir.py --base 111b8f5 --repeats 3 --duration 0.3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r"""
+import os, subprocess, sys
+sys.path.insert(0, sys.argv[1])
+from dataclasses import replace
+from drive.control.params import TABLE_1
+from drive.control.presets import PRESETS
+from sim_backend.experiments.bus_run import run_lockstep
+from sim_backend.experiments.scenarios import PAPER_SCENARIOS
+sc = replace(PAPER_SCENARIOS["load_step"], duration=float(sys.argv[2]))
+run_lockstep(replace(sc, duration=0.02), PRESETS["improved"], TABLE_1)
+toggle = ["callgrind_control", "-i"]
+subprocess.run([*toggle, "on", str(os.getpid())], capture_output=True, check=True)
+res = run_lockstep(sc, PRESETS["improved"], TABLE_1)
+subprocess.run([*toggle, "off", str(os.getpid())], capture_output=True, check=True)
+print("periods", res.periods)
+"""
+
+
+def instructions_per_period(tree: Path, duration: float) -> float:
+    """One run of ``tree`` under callgrind: instructions counted over the periods run."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = subprocess.run(
+            [
+                "valgrind",
+                "--tool=callgrind",
+                "--instr-atstart=no",
+                f"--callgrind-out-file={tmp}/callgrind.out",
+                sys.executable,
+                "-c",
+                CHILD,
+                str(tree),
+                str(duration),
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=tmp,  # not the checkout: its modules must come from ``tree``
+            env={**os.environ, "PYTHONHASHSEED": "0"},
+        )
+    periods = int(re.search(r"^periods (\d+)", out.stdout, re.M).group(1))  # type: ignore[union-attr]
+    collected = int(re.search(r"Collected : (\d+)", out.stderr).group(1))  # type: ignore[union-attr]
+    return collected / periods
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--base", required=True, help="git revision to compare against")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--duration", type=float, default=0.3, help="simulated s per run")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = Path(tmp) / "base.tar"
+        subprocess.run(
+            ["git", "-C", str(ROOT), "archive", "-o", str(archive), args.base], check=True
+        )
+        base = Path(tmp) / "base"
+        with tarfile.open(archive) as tar:
+            tar.extractall(base, filter="data")
+        trees = {"base": base, "this": ROOT}
+        runs: dict[str, list[float]] = {name: [] for name in trees}
+        for i in range(args.repeats):
+            for name in trees if i % 2 == 0 else reversed(list(trees)):
+                runs[name].append(instructions_per_period(trees[name], args.duration))
+    median = {name: statistics.median(r) for name, r in runs.items()}
+    print(
+        json.dumps(
+            {
+                "base_revision": args.base,
+                "instructions_per_period": {n: [round(x) for x in r] for n, r in runs.items()},
+                "median": {n: round(m) for n, m in median.items()},
+                "this_over_base": round(median["this"] / median["base"], 4),
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
