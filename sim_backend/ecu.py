@@ -471,7 +471,8 @@ class EcuNode:
         list of (int, bytes)
             A ``Status`` if the frame changed the state or the fault, else nothing.
         """
-        self._require_started()
+        if not self._started:  # tested here: a call spared on every frame
+            self._require_started()
         rx = self._rx
         rejections = rx.rejections
         decoded: Decoded | None = None
@@ -536,7 +537,8 @@ class EcuNode:
             For every period advanced, its ``Feedback`` and, when due or changed, a ``Status``;
             empty if no period was due.
         """
-        self._require_started()
+        if not self._started:  # tested here: a call spared on every tick
+            self._require_started()
         out: list[Frame] = []
         if self._lockstep:
             self._tick_lockstep(now, out)

@@ -120,11 +120,24 @@ def run(
 # -- state machine over the wire ------------------------------------------------------------
 
 
+def test_time_is_k_periods_not_a_running_sum() -> None:
+    ecu = EcuNode(MotorBench(TABLE_1), EcuConfig(T_s=1e-4, lockstep=True))
+    ecu.start(0.0)
+    seen = []
+    for now in range(10):
+        ecu.deadline(float(now))
+        seen.append((ecu.k, ecu.t))
+    # k * T_s exactly, as the frames are stamped (a running sum drifts from it).
+    assert seen == [(k, k * 1e-4) for k in range(1, 11)]
+
+
 def test_start_sends_feedback_0_and_status() -> None:
     ecu = EcuNode(MotorBench(TABLE_1), EcuConfig())
     assert ecu.state is State.NOT_READY_TO_SWITCH_ON
     with pytest.raises(RuntimeError):
         ecu.tick(0.0)
+    with pytest.raises(RuntimeError):
+        ecu.on_frame(0x11, bytes(8), 0.0)
     host = Host()
     host.take(ecu.start(0.0))
     assert [d.counter for d in host.feedback] == [0]
