@@ -1,10 +1,11 @@
 """The lockstep's machine instructions per period, this checkout against an earlier commit.
 
 On a shared 2-core machine CPU time moves by x1.5 from run to run, more than a change to the
-glue saves. Valgrind's callgrind counts the instructions instead: the same run gives the same
-count to about 1 %. Only ``run_lockstep`` is counted (instrumentation is switched on after
-the imports and a warm-up run), nodes built and result taken included, as ``drive bench
-loop`` times it. Needs ``valgrind`` (about 40 s a run of 0.3 s).
+glue saves. Valgrind's callgrind counts the instructions instead: the ratio of two commits
+repeats to 0.2 %. Only ``run_lockstep`` is counted, nodes built and result taken included,
+as ``drive bench loop`` times it: it runs inside ``functools.reduce``, the C function
+callgrind collects in (``--toggle-collect``; the interpreter's symbols are needed). Needs
+``valgrind`` (about 70 s a run of 0.3 s).
 
     .venv/bin/python benchmarks/lockstep_ir.py --base 111b8f5 --repeats 3 --duration 0.3
 """
@@ -25,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
-import os, subprocess, sys
+import functools, sys
 sys.path.insert(0, sys.argv[1])
 from dataclasses import replace
 from drive.control.params import TABLE_1
@@ -33,11 +34,10 @@ from drive.control.presets import PRESETS
 from sim_backend.experiments.bus_run import run_lockstep
 from sim_backend.experiments.scenarios import PAPER_SCENARIOS
 sc = replace(PAPER_SCENARIOS["load_step"], duration=float(sys.argv[2]))
-run_lockstep(replace(sc, duration=0.02), PRESETS["improved"], TABLE_1)
-toggle = ["callgrind_control", "-i"]
-subprocess.run([*toggle, "on", str(os.getpid())], capture_output=True, check=True)
-res = run_lockstep(sc, PRESETS["improved"], TABLE_1)
-subprocess.run([*toggle, "off", str(os.getpid())], capture_output=True, check=True)
+cfg = PRESETS["improved"]
+run_lockstep(replace(sc, duration=0.02), cfg, TABLE_1)  # caches warm
+# Counted: what runs inside functools.reduce (the lockstep uses no reduce of its own).
+res = functools.reduce(lambda _, s: run_lockstep(s, cfg, TABLE_1), [sc], None)
 print("periods", res.periods)
 """
 
@@ -49,7 +49,8 @@ def instructions_per_period(tree: Path, duration: float) -> float:
             [
                 "valgrind",
                 "--tool=callgrind",
-                "--instr-atstart=no",
+                "--collect-atstart=no",
+                "--toggle-collect=functools_reduce",
                 f"--callgrind-out-file={tmp}/callgrind.out",
                 sys.executable,
                 "-c",
