@@ -282,6 +282,9 @@ class EcuNode:
         self._fault = Fault.NONE
         self._started = False
         self._k = 0
+        # A field, not a property: the lockstep reads it four times a period as its clock.
+        self.t = 0.0
+        """ECU time ``k * T_s``, s (set with ``k``)."""
         self._u_dc = bench.inverter.params.u_dc
         self._tau_load = 0.0
         self._hold_speed = config.hold_speed_while_disabled  # the dynamometer holds the shaft
@@ -326,11 +329,6 @@ class EcuNode:
     def k(self) -> int:
         """Index of the last sampling instant (the last ``Feedback`` sent)."""
         return self._k
-
-    @property
-    def t(self) -> float:
-        """ECU time ``k * T_s``, s."""
-        return self._k * self.config.T_s
 
     @property
     def sampled_at(self) -> float:
@@ -473,7 +471,8 @@ class EcuNode:
         list of (int, bytes)
             A ``Status`` if the frame changed the state or the fault, else nothing.
         """
-        self._require_started()
+        if not self._started:  # tested here: a call spared on every frame
+            self._require_started()
         rx = self._rx
         rejections = rx.rejections
         decoded: Decoded | None = None
@@ -538,7 +537,8 @@ class EcuNode:
             For every period advanced, its ``Feedback`` and, when due or changed, a ``Status``;
             empty if no period was due.
         """
-        self._require_started()
+        if not self._started:  # tested here: a call spared on every tick
+            self._require_started()
         out: list[Frame] = []
         if self._lockstep:
             self._tick_lockstep(now, out)
@@ -628,12 +628,14 @@ class EcuNode:
         bench = self.bench
         cfg = self.config
         T_s = cfg.T_s
-        if cia402.power_stage_on(self._state):
+        on = cia402.power_stage_on(self._state)
+        if on:
             self._last_u_applied = bench.step(self._u_apply, self._tau_load, T_s)
         else:
             bench.step_open(self._tau_load, T_s, self._hold_speed)
             self._last_u_applied = None
         self._k += 1
+        self.t = self._k * T_s
         self._answer = None
         # A transient state has had its period with the power stage off: move on, before any
         # fault found below (which must get its own period of reaction).
@@ -643,7 +645,7 @@ class EcuNode:
         if answer is not None:
             self._u_apply = answer
             self._consecutive_missed = 0
-        elif cia402.power_stage_on(self._state):
+        elif on:  # OPERATION_ENABLED has no automatic transition: the state is the same
             # Fallback: the last valid voltage held in the rotor frame, i.e. turned by the
             # angle the encoder saw the rotor move over the last period. Held in the stationary
             # frame it would slip against the rotor by w_e T_s a period, and a burst of misses
