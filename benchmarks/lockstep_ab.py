@@ -25,15 +25,20 @@ CHILD = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
 from dataclasses import replace
-from drive.control.params import TABLE_1
-from drive.control.presets import PRESETS
-from sim_backend.experiments.bus_run import make_nodes, run_lockstep
-from sim_backend.experiments.closed_loop import run_in_process
-try:  # the harness moved from sim_backend/ to benchmarks/ after d7c8356
+try:  # the layered layout (drive/control, sim_backend/experiments)
+    from drive.control import PRESETS, TABLE_1
+    from sim_backend.experiments import PAPER_SCENARIOS, make_nodes, run_in_process, run_lockstep
     from sim_backend.experiments.perf import shuttle
-except ImportError:
-    from sim_backend.perf import shuttle
-from sim_backend.experiments.scenarios import PAPER_SCENARIOS
+except ImportError:  # the flat one before it, the harness in benchmarks/ (or sim_backend/)
+    from drive.params import TABLE_1
+    from drive.presets import PRESETS
+    from sim_backend.bus_run import make_nodes, run_lockstep
+    from sim_backend.closed_loop import run_in_process
+    from sim_backend.scenarios import PAPER_SCENARIOS
+    try:
+        from benchmarks.perf import shuttle
+    except ImportError:
+        from sim_backend.perf import shuttle
 
 duration = float(sys.argv[2])
 sc = replace(PAPER_SCENARIOS["load_step"], duration=duration)
