@@ -1,8 +1,10 @@
-"""`drive run --mode position`: the move's options, planned and checked against the motor.
+"""`drive run --mode position|torque`: a move's options, planned and checked against the motor;
+a torque step's, checked against the current limit.
 
-Nothing is opened or energised before ``move_scenario_or_fail`` has accepted the move: a
-move beyond the motor's speed, current or voltage is refused with one line (exit 2).
-docs/running.md, "Position mode".
+Nothing is opened or energised before ``move_scenario_or_fail`` (``torque_scenario_or_fail``)
+has accepted the move (the torque): a move beyond the motor's speed, current or voltage, a
+torque beyond k_t i_max, is refused with one line (exit 2). docs/running.md, "Position mode",
+"Torque mode".
 """
 
 from __future__ import annotations
@@ -19,7 +21,13 @@ from cli.common import fail
 from drive.control import ControllerConfig, check_move
 from drive.files import MotorFile
 from sim_backend.ecu import EcuConfig
-from sim_backend.experiments import Scenario, position_move_of, position_move_scenario
+from sim_backend.experiments import (
+    Scenario,
+    TorqueStep,
+    position_move_of,
+    position_move_scenario,
+    torque_step_scenario,
+)
 
 
 class Mode(StrEnum):
@@ -29,11 +37,22 @@ class Mode(StrEnum):
     """A speed reference (a scenario's or ``--speed``): today's mode."""
     POSITION = "position"
     """A position move over the speed loop (``--move-turns`` and the limits)."""
+    TORQUE = "torque"
+    """A torque step, no outer loop (``--torque-nm``)."""
 
 
 ModeOpt = Annotated[
     Mode,
-    typer.Option("--mode", help="velocity (a speed reference) or position (a move)."),
+    typer.Option(
+        "--mode", help="velocity (a speed reference), position (a move) or torque (a step)."
+    ),
+]
+TorqueOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--torque-nm",
+        help="Torque mode: step the torque to this, N m (signed, within k_t i_max; unloaded).",
+    ),
 ]
 MoveTurnsOpt = Annotated[
     float | None,
@@ -64,7 +83,7 @@ FollowingErrorOpt = Annotated[
 
 @dataclass(frozen=True)
 class MoveOptions:
-    """The position-mode options of `drive run`, as given (None: not given)."""
+    """The position- and torque-mode options of `drive run`, as given (None: not given)."""
 
     mode: Mode = Mode.VELOCITY
     turns: float | None = None
@@ -72,9 +91,10 @@ class MoveOptions:
     a_max_rpm_s: float | None = None
     j_max_rpm_s2: float | None = None
     following_error_max_turns: float | None = None
+    torque_nm: float | None = None
 
     def given(self) -> list[str]:
-        """The move options given, by their flags."""
+        """The move options given (not ``--torque-nm``), by their flags."""
         flags = {
             "--move-turns": self.turns,
             "--v-max-rpm": self.v_max_rpm,
@@ -127,6 +147,52 @@ def move_scenario_or_fail(
     except InvalidInput as exc:
         fail(str(exc))
     return sc
+
+
+def torque_scenario_or_fail(
+    opts: MoveOptions,
+    scenario: str | None,
+    speed_rpm: float | None,
+    mf: MotorFile,
+    cfg: ControllerConfig,
+    duration: float | None,
+) -> Scenario | None:
+    """The torque_step scenario of ``--mode torque --torque-nm``; None in the other modes.
+    Exit 2 with one line for ``--torque-nm`` in another mode, a scenario, a speed or a move
+    option in torque mode, no ``--torque-nm``, a torque that is not finite or beyond what the
+    current limit gives (k_t i_max), or a run that ends before the step."""
+    if opts.mode is not Mode.TORQUE:
+        if opts.torque_nm is not None:
+            fail("--torque-nm is an option of --mode torque")
+        return None
+    given = opts.given()
+    if given:
+        fail(f"{given[0]} is an option of --mode position")
+    if scenario is not None or speed_rpm is not None:
+        fail("--mode torque runs a torque step (--torque-nm), not --scenario or --speed")
+    tau = opts.torque_nm
+    if tau is None:
+        fail("--mode torque needs --torque-nm")
+    k_t, i_max = mf.motor.k_t, cfg.limits.i_q_max
+    rated = k_t * i_max
+    if not math.isfinite(tau):
+        fail(f"--torque-nm must be a finite number of N m, got {tau!r}")
+    if abs(tau) > rated:
+        fail(
+            f"--torque-nm {tau:g} N m is beyond what the current limit gives, k_t i_max = "
+            f"{k_t:.4g} N m/A x {i_max:g} A = {rated:.4g} N m"
+        )
+    step = TorqueStep(tau, rated)
+    if duration is not None and duration <= step.start_s:
+        fail(f"--duration {duration:g} s ends before the torque steps at {step.start_s:g} s")
+    return torque_step_scenario(step, duration)
+
+
+def torque_summary(sc: Scenario) -> dict[str, float]:
+    """The torque step of a torque-mode run as the JSON reports it (``torque``)."""
+    assert sc.torque is not None
+    step = sc.torque
+    return {"torque_nm": step.tau_nm, "rated_nm": step.rated_nm, "start_s": step.start_s}
 
 
 def _options_move(opts: MoveOptions, duration: float | None) -> Scenario:

@@ -72,9 +72,12 @@ from cli.moves import (
     ModeOpt,
     MoveOptions,
     MoveTurnsOpt,
+    TorqueOpt,
     VMaxOpt,
     move_scenario_or_fail,
     move_summary,
+    torque_scenario_or_fail,
+    torque_summary,
 )
 from cli.plots import Setting, plot_run
 from cli.runview import FramesLog, watched
@@ -242,9 +245,16 @@ def run_scenario(
     *,
     several: bool,
 ) -> Scenario:
-    """The scenario of a run's options: a velocity mode's (``resolve_scenario``), or a position
-    mode's move, checked against the motor (``move_scenario_or_fail``); ``several``: the run
-    has several axes, which position mode refuses."""
+    """The scenario of a run's options: a velocity mode's (``resolve_scenario``), a position
+    mode's move, checked against the motor (``move_scenario_or_fail``), or a torque mode's
+    step (``torque_scenario_or_fail``); ``several``: the run has several axes, which position
+    and torque mode refuse."""
+    step = torque_scenario_or_fail(move, scenario, speed_rpm, mf, cfg, duration)
+    if step is not None:
+        if several:
+            fail("torque mode runs one axis: give --node, not --axis/--axes")
+        periods_or_fail(step.duration, T_s)
+        return step
     if move.mode is Mode.POSITION and speed_rpm is not None:
         fail("--mode position runs a move, not --speed")
     named = None
@@ -396,6 +406,7 @@ def run(
     a_max_rpm_s: AMaxOpt = None,
     j_max_rpm_s2: JMaxOpt = None,
     following_error_max_turns: FollowingErrorOpt = None,
+    torque_nm: TorqueOpt = None,
     quiet: Annotated[
         bool,
         typer.Option(
@@ -429,7 +440,13 @@ def run(
         dyno=dyno,
         quiet=quiet,
         move=MoveOptions(
-            mode, move_turns, v_max_rpm, a_max_rpm_s, j_max_rpm_s2, following_error_max_turns
+            mode,
+            move_turns,
+            v_max_rpm,
+            a_max_rpm_s,
+            j_max_rpm_s2,
+            following_error_max_turns,
+            torque_nm,
         ),
     )
     if plan.axes:
@@ -478,6 +495,8 @@ def run(
     }
     if plan.scenario.move is not None:
         summary["move"] = move_summary(plan.scenario)
+    if plan.scenario.torque is not None:
+        summary["torque"] = torque_summary(plan.scenario)
     report_run(summary, json_out, plan.host_config.T_s)
     if ended != "completed":
         raise ended_badly(summary)

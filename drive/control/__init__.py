@@ -15,7 +15,7 @@ from drive.control.controller import (
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
-from drive.control.modes import SetpointSource, SpeedProfile
+from drive.control.modes import SetpointSource, SpeedProfile, TorqueProfile
 from drive.control.outer_loop import OuterCommand, OuterLoop, TorqueFeedthrough
 from drive.control.params import (
     RPM_PER_RAD_S,
@@ -123,6 +123,7 @@ __all__ = [
     "SpeedObserverKind",
     "SpeedProfile",
     "TorqueFeedthrough",
+    "TorqueProfile",
     "Trajectory",
     "TuningError",
     "check_move",

@@ -14,8 +14,9 @@ from drive.control.setpoint import Setpoint, speed_setpoints
 class SetpointSource(Protocol):
     """A mode of an axis: what ``drive.runtime.build_host`` builds a host from.
 
-    ``SpeedProfile`` (velocity mode) and ``PositionMove`` (position mode) are the two today; a
-    new mode is a class with these two methods, its outer loop and its setpoint kind.
+    ``TorqueProfile`` (torque mode), ``SpeedProfile`` (velocity mode) and ``PositionMove``
+    (position mode) are the three today; a new mode is a class with these two methods, its
+    outer loop and its setpoint kind.
     """
 
     def controller(
@@ -61,3 +62,34 @@ class SpeedProfile:
         """The profile as speed setpoints (``speed_setpoints``)."""
         del controller
         return speed_setpoints(self.speed_rpm)
+
+
+@dataclass(frozen=True)
+class TorqueProfile:
+    """Torque mode: a torque profile, N m over the loop's time, s; no outer loop (the torque
+    over k_t is the i_q reference, within the current limit: ``TorqueFeedthrough``).
+
+    Parameters
+    ----------
+    torque_nm : callable
+        The torque reference at time t, N m.
+    """
+
+    torque_nm: Callable[[float], float]
+
+    def controller(
+        self,
+        motor: MotorParams,
+        encoder: EncoderParams,
+        inverter: InverterParams,
+        config: ControllerConfig,
+        T_s: float,
+    ) -> DriveController:
+        """The scheme's current loop alone (``DriveController(..., outer_loop=None)``)."""
+        return DriveController(motor, encoder, inverter, config, T_s, outer_loop=None)
+
+    def setpoints(self, controller: DriveController) -> Callable[[float], Setpoint]:
+        """The profile as torque setpoints (``Setpoint.torque``)."""
+        del controller
+        torque_nm = self.torque_nm
+        return lambda t: Setpoint.torque(torque_nm(t))

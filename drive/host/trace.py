@@ -39,6 +39,9 @@ class Trace:
     true_theta_m : numpy.ndarray or None
         The plant's true shaft angle at each t_k, unwrapped and from its value at the first
         t_k, rad; where ``true_speed_rpm`` is, else None.
+    true_torque_nm : numpy.ndarray or None
+        The plant's true electromagnetic torque at each t_k, from its true current, N m;
+        where ``true_speed_rpm`` is, else None.
     """
 
     t: np.ndarray
@@ -46,6 +49,7 @@ class Trace:
     signals: dict[str, np.ndarray]
     true_speed_rpm: np.ndarray | None = None
     true_theta_m: np.ndarray | None = None
+    true_torque_nm: np.ndarray | None = None
 
     def with_true_speed(self) -> Trace:
         """The same trace with the true shaft speed in place of the host's estimate.

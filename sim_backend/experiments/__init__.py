@@ -24,9 +24,11 @@ from sim_backend.experiments.scenarios import (
     MetricKind,
     PlantRatios,
     Scenario,
+    TorqueStep,
     find_scenario,
     position_move_of,
     position_move_scenario,
+    torque_step_scenario,
 )
 from sim_backend.experiments.sweep import (
     DASK_MISSING,
@@ -69,6 +71,7 @@ __all__ = [
     "Scenario",
     "StackNodes",
     "Sweep",
+    "TorqueStep",
     "TruthRecorder",
     "commission_simulated",
     "dask_client",
@@ -95,4 +98,5 @@ __all__ = [
     "run_on_client",
     "run_point",
     "run_serial",
+    "torque_step_scenario",
 ]

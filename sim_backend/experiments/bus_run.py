@@ -171,6 +171,7 @@ def _result(nodes: StackNodes, run: DriveRun) -> BusRunResult:
             true_speed_rpm=ecu.bench.true_speed_rpm(k),
             tau_load=ecu.bench.true_load(k),
             true_theta_m=ecu.bench.true_angle(k),
+            true_torque_nm=ecu.bench.true_torque(k),
         )
     return BusRunResult(
         trace=trace,

@@ -18,13 +18,11 @@ from drive.control import (
     RPM_PER_RAD_S,
     T_DEAD_DEFAULT,
     ControllerConfig,
-    DriveController,
     EncoderParams,
     InverterParams,
     Measurement,
     MotorParams,
     rpm_to_rad_s,
-    speed_setpoints,
 )
 from drive.host import Trace, TraceRecorder
 from sim_backend.bench import MotorBench, Sample
@@ -62,10 +60,12 @@ class BenchConfig:
 
 
 class ProbedBench(MotorBench):
-    """A bench that remembers the true shaft speed and angle at every sample, for metrics.
+    """A bench that remembers the true shaft speed, angle and current at every sample, for
+    metrics.
 
-    ``true_w_m[k]`` and ``true_theta_m[k]`` are the plant's speed (rad/s) and angle (rad) when
-    the bench was sampled at period k, as the ECU samples it for Feedback k;
+    ``true_w_m[k]``, ``true_theta_m[k]`` and ``true_i_ab[k]`` are the plant's speed (rad/s),
+    angle (rad) and stator current (alpha, beta; A) when the bench was sampled at period k, as
+    the ECU samples it for Feedback k;
     ``true_tau_load[k]`` the load torque (N m) the plant felt over period k, whatever brought
     it there (a scenario's profile, a LoadCommand).
     """
@@ -74,6 +74,7 @@ class ProbedBench(MotorBench):
         super().__init__(*args, **kwargs)
         self.true_w_m: dict[int, float] = {}
         self.true_theta_m: dict[int, float] = {}
+        self.true_i_ab: dict[int, tuple[float, float]] = {}
         self.true_tau_load: dict[int, float] = {}
 
     def sample(self) -> Sample:
@@ -83,6 +84,7 @@ class ProbedBench(MotorBench):
         st = self._state
         self.true_w_m[self._k] = st.w_m
         self.true_theta_m[self._k] = st.theta_m
+        self.true_i_ab[self._k] = (st.i_alpha, st.i_beta)
         return MotorBench.sample(self)
 
     def true_speed_rpm(self, k: np.ndarray) -> np.ndarray:
@@ -98,6 +100,18 @@ class ProbedBench(MotorBench):
         th = self.true_theta_m
         theta = np.unwrap(np.array([th.get(int(i), math.nan) for i in k]))
         return theta - theta[0] if theta.size else theta
+
+    def true_torque(self, k: np.ndarray) -> np.ndarray:
+        """The plant's true electromagnetic torque at sample periods ``k``, N m (eq. 2 with
+        the true motor's psi_f, L_d, L_q, from the true current; NaN where not sampled)."""
+        m = self.plant.motor
+        nan = (math.nan, math.nan)
+        i_ab = np.array([self.true_i_ab.get(i, nan) for i in k.tolist()]).reshape(-1, 2)
+        th = np.array([self.true_theta_m.get(i, math.nan) for i in k.tolist()]) * m.p
+        c, s = np.cos(th), np.sin(th)
+        i_d = c * i_ab[:, 0] + s * i_ab[:, 1]
+        i_q = -s * i_ab[:, 0] + c * i_ab[:, 1]
+        return 1.5 * m.p * (m.psi_f + (m.L_d - m.L_q) * i_d) * i_q
 
     def step(
         self, u_ab_cmd: tuple[float, float], tau_load: float, T_s: float
@@ -144,13 +158,9 @@ def run_in_process(
     """
     bench = bench or BenchConfig()
     mb = make_bench(scenario, motor, bench)
-    move = scenario.move
-    if move is None:
-        ctrl = DriveController(motor, bench.encoder, bench.inverter, config, bench.T_s)
-        setpoint = speed_setpoints(scenario.speed_ref_rpm.value)
-    else:
-        ctrl = move.controller(motor, bench.encoder, bench.inverter, config, bench.T_s)
-        setpoint = move.setpoints(ctrl)
+    source = scenario.setpoint_source()
+    ctrl = source.controller(motor, bench.encoder, bench.inverter, config, bench.T_s)
+    setpoint = source.setpoints(ctrl)
     rec = TraceRecorder()
     true_rpm: list[float] = []
     ts = bench.T_s
@@ -187,4 +197,5 @@ def run_in_process(
         rec.build(),
         true_speed_rpm=np.asarray(true_rpm),
         true_theta_m=mb.true_angle(np.arange(k_first, k_first + periods)),
+        true_torque_nm=mb.true_torque(np.arange(k_first, k_first + periods)),
     )

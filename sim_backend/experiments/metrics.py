@@ -41,6 +41,11 @@ POSITION_KEYS = (
     "final_error_turn",
 )
 """The figures of a position move (``position_move``)."""
+TORQUE_STEADY_AFTER_S = 0.02
+"""When a torque step's steady window opens after the step, s: the current loop has risen
+(Table 1's motor: 2 ms at 10 kHz, up to 17 ms at 2 kHz)."""
+TORQUE_KEYS = ("torque_error_percent_rated", "torque_rise_s")
+"""The figures of a torque step (``torque_step``)."""
 
 
 def smoothed_speed(trace: Trace, window_s: float = AVERAGE_S) -> np.ndarray:
@@ -246,4 +251,27 @@ def position_move(
         "settling_s": settling,
         "overshoot_turn": max(0.0, float(np.max(direction * (theta - target))) / turn),
         "final_error_turn": float(target - theta[-1]) / turn,
+    }
+
+
+def torque_step(
+    t: np.ndarray, tau: np.ndarray, tau_ref: float, t_step: float, rated_nm: float
+) -> dict[str, float]:
+    """Steady error and rise of a torque step from 0 to ``tau_ref`` at ``t_step`` (N m, s).
+
+    ``tau`` is the shaft's torque at ``t``, N m. torque_error_percent_rated is the largest
+    |tau_ref - tau| from ``TORQUE_STEADY_AFTER_S`` after the step to the end of the record, in
+    % of ``rated_nm``; torque_rise_s the time from the step until tau first reaches 90 % of
+    tau_ref (NaN if it never does). Both NaN when the record ends before the window opens.
+    """
+    steady = t >= t_step + TORQUE_STEADY_AFTER_S
+    if int(steady.sum()) < 2 or tau_ref == 0.0:
+        return dict.fromkeys(TORQUE_KEYS, math.nan)
+    after = t >= t_step
+    reached = np.nonzero(tau[after] / tau_ref >= 0.9)[0]
+    return {
+        "torque_error_percent_rated": float(
+            100.0 * np.max(np.abs(tau_ref - tau[steady])) / rated_nm
+        ),
+        "torque_rise_s": float(t[after][reached[0]] - t_step) if reached.size else math.nan,
     }

@@ -24,10 +24,17 @@ from drive.control import (
     PositionMove,
     SetpointSource,
     SpeedProfile,
+    TorqueProfile,
 )
 from drive.files import InputFileError, Profile, Range, check_keys, read_toml
 from drive.host import Trace
-from sim_backend.experiments.metrics import load_step, position_move, speed_step, steady_ripple
+from sim_backend.experiments.metrics import (
+    load_step,
+    position_move,
+    speed_step,
+    steady_ripple,
+    torque_step,
+)
 
 
 class MetricKind(StrEnum):
@@ -37,6 +44,7 @@ class MetricKind(StrEnum):
     LOAD_STEP = "load_step"
     RIPPLE = "ripple"
     POSITION_MOVE = "position_move"
+    TORQUE_STEP = "torque_step"
 
 
 EVENTS: dict[MetricKind, tuple[str, ...]] = {
@@ -44,6 +52,7 @@ EVENTS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.LOAD_STEP: ("load on", "load off"),
     MetricKind.RIPPLE: ("the start of the ripple window",),
     MetricKind.POSITION_MOVE: ("the start of the move",),
+    MetricKind.TORQUE_STEP: ("the torque step",),
 }
 """What each event of a scenario kind is, in order: their number is the kind's."""
 
@@ -79,6 +88,33 @@ class PlantRatios:
         return motor.scaled(R=self.R, L=self.L, psi_f=self.psi_f, J=self.J, B=self.B)
 
 
+TORQUE_START_S = 0.02
+"""When the torque of a torque_step scenario steps unless told otherwise, s."""
+
+
+@dataclass(frozen=True)
+class TorqueStep:
+    """The torque of a torque_step scenario (torque mode): 0 until ``start_s``, then ``tau_nm``.
+
+    Parameters
+    ----------
+    tau_nm : float
+        The torque reference after the step, N m.
+    rated_nm : float
+        The motor's rated torque, k_t i_max, N m: what the error is a percentage of.
+    start_s : float
+        When it steps, s after the loop starts.
+    """
+
+    tau_nm: float
+    rated_nm: float
+    start_s: float = TORQUE_START_S
+
+    def source(self) -> TorqueProfile:
+        """The step as a torque mode's setpoint source."""
+        return TorqueProfile(Profile.steps([(0.0, 0.0), (self.start_s, self.tau_nm)]).value)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One experiment.
@@ -105,6 +141,8 @@ class Scenario:
         unknown.
     move : PositionMove or None
         The move of a position_move scenario (position mode), None for the others.
+    torque : TorqueStep or None
+        The torque of a torque_step scenario (torque mode), None for the others.
     """
 
     name: str
@@ -116,6 +154,7 @@ class Scenario:
     plant: PlantRatios = field(default_factory=PlantRatios)
     events: tuple[float, ...] = ()
     move: PositionMove | None = None
+    torque: TorqueStep | None = None
 
     def __post_init__(self) -> None:
         """Refuse a scenario that cannot run to its figures: a duration that is not finite,
@@ -145,6 +184,12 @@ class Scenario:
             previous = t
         if (self.move is not None) != (self.kind is MetricKind.POSITION_MOVE):
             raise InputFileError(f"{where}: a move is what a position_move scenario has alone")
+        if (self.torque is not None) != (self.kind is MetricKind.TORQUE_STEP):
+            raise InputFileError(f"{where}: a torque is what a torque_step scenario has alone")
+        if self.torque is not None and self.torque.start_s != self.events[0]:
+            raise InputFileError(
+                f"{where}: the torque must step at the event, {self.events[0]:g} s"
+            )
         if self.move is not None and self.move.start_s != self.events[0]:
             raise InputFileError(f"{where}: the move must start at the event, {self.events[0]:g} s")
         for label, profile, rng in (
@@ -160,8 +205,13 @@ class Scenario:
         return self.speed_ref_rpm.value(0.0)
 
     def setpoint_source(self) -> SetpointSource:
-        """The axis's mode: the move of a position_move scenario, else its speed profile."""
-        return self.move if self.move is not None else SpeedProfile(self.speed_ref_rpm.value)
+        """The axis's mode: the move of a position_move scenario, the torque of a torque_step
+        one, else its speed profile."""
+        if self.move is not None:
+            return self.move
+        if self.torque is not None:
+            return self.torque.source()
+        return SpeedProfile(self.speed_ref_rpm.value)
 
     def evaluate(self, trace: Trace) -> dict[str, float | bool]:
         """The scenario's figures of merit for a run's trace.
@@ -187,6 +237,8 @@ class Scenario:
             return dict(load_step(trace, t_on, t_off, self.speed_ref_rpm.value(t_on)))
         if self.move is not None:
             return dict(self._position_move(trace, self.move))
+        if self.torque is not None:
+            return dict(self._torque_step(trace, self.torque))
         (t_from,) = self.events
         return steady_ripple(trace, t_from, self.speed_ref_rpm.value(t_from))
 
@@ -200,12 +252,21 @@ class Scenario:
         ref = np.array([tr.at(float(t) - move.start_s).p for t in trace.t])
         return position_move(trace.t, theta, ref, move.start_s, move.start_s + tr.duration)
 
+    @staticmethod
+    def _torque_step(trace: Trace, step: TorqueStep) -> dict[str, float]:
+        """The step's figures from the plant's true torque (NaN without one)."""
+        tau = trace.true_torque_nm
+        if tau is None:
+            tau = np.full(len(trace), math.nan)
+        return torque_step(trace.t, tau, step.tau_nm, step.start_s, step.rated_nm)
+
 
 TRUE_SPEED_KEYS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s", "rise_s"),
     MetricKind.LOAD_STEP: ("dip_rpm", "rise_rpm", "recovery_s"),
     MetricKind.RIPPLE: ("speed_pp_rpm", "speed_error_rpm"),
     MetricKind.POSITION_MOVE: (),
+    MetricKind.TORQUE_STEP: (),
 }
 """The metrics that depend on the speed, reported again from the true shaft speed."""
 
@@ -349,6 +410,27 @@ def position_move_scenario(move: PositionMove, duration: float | None = None) ->
         kind=MetricKind.POSITION_MOVE,
         events=(move.start_s,),
         move=move,
+    )
+
+
+TORQUE_RUN_S = 0.03
+"""How long a torque_step scenario of the command line runs after the step, s: the steady
+window (``metrics.TORQUE_STEADY_AFTER_S``) and 10 ms more; short, as an unloaded shaft
+accelerates all the while (Table 1's motor at its rated torque reaches 1900 r/min)."""
+
+
+def torque_step_scenario(step: TorqueStep, duration: float | None = None) -> Scenario:
+    """The scenario of one torque step: the shaft at rest and unloaded, the step,
+    ``TORQUE_RUN_S`` after it (or ``duration`` in all, s)."""
+    return Scenario(
+        name="torque_step",
+        description=f"torque step 0 -> {step.tau_nm:g} N m, no load",
+        duration=step.start_s + TORQUE_RUN_S if duration is None else duration,
+        speed_ref_rpm=Profile.constant(0.0),
+        tau_load=Profile.constant(0.0),
+        kind=MetricKind.TORQUE_STEP,
+        events=(step.start_s,),
+        torque=step,
     )
 
 
