@@ -486,9 +486,10 @@ def _scenario(data: dict[str, Any], path: Path) -> Scenario:
     for key in ("duration", "move" if kind == "position_move" else "speed_ref_rpm"):
         if key not in data:
             raise InputFileError(f"missing key {key!r}")
-    choices = ", ".join(k.value for k in MetricKind)
-    if kind not in {k.value for k in MetricKind}:
-        raise InputFileError(f"kind: must be one of {choices}, got {kind!r}")
+    # A torque step's rated torque is the motor's: `drive run --mode torque` makes it.
+    kinds = [k.value for k in MetricKind if k is not MetricKind.TORQUE_STEP]
+    if kind not in kinds:
+        raise InputFileError(f"kind: must be one of {', '.join(kinds)}, got {kind!r}")
     plant = data.get("plant", {})
     if not isinstance(plant, dict):
         raise InputFileError("[plant]: not a table")
