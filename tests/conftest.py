@@ -11,6 +11,8 @@ from collections.abc import Iterator
 import can
 import pytest
 
+from drive.runtime import unique_virtual_channel
+
 _OPENED: weakref.WeakSet[can.BusABC] = weakref.WeakSet()
 """Every python-can bus constructed in this process (a registry, not a heap scan: every
 interface's constructor runs ``BusABC.__init__``)."""
@@ -55,3 +57,14 @@ def no_leaked_bus_or_thread() -> Iterator[None]:
         time.sleep(0.01)
     assert not leaked, f"test left {len(leaked)} bus(es) open: {leaked}"
     assert not extra, f"test left threads running: {[t.name for t in extra]}"
+
+
+@pytest.fixture
+def channel() -> Iterator[tuple[str, can.BusABC]]:
+    """A virtual channel with a listener: whatever a command sends there is seen."""
+    name = unique_virtual_channel("cli")
+    bus = can.Bus(interface="virtual", channel=name)
+    try:
+        yield name, bus
+    finally:
+        bus.shutdown()

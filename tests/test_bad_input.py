@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import stat
-from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -13,7 +12,6 @@ import pytest
 from typer.testing import CliRunner, Result
 
 from cli.main import app
-from drive.runtime import unique_virtual_channel
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -28,17 +26,6 @@ B = 0.008
 counts_per_rev = 16384
 offset = 0.0
 """
-
-
-@pytest.fixture
-def channel() -> Iterator[tuple[str, can.BusABC]]:
-    """A virtual channel with a listener: whatever a command sends there is seen."""
-    name = unique_virtual_channel("bad")
-    bus = can.Bus(interface="virtual", channel=name)
-    try:
-        yield name, bus
-    finally:
-        bus.shutdown()
 
 
 def refused(res: Result, *names: str) -> None:

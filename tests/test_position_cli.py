@@ -4,38 +4,18 @@ line, nothing on the bus), a scenario file's [move]."""
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import can
 import pytest
-from typer.testing import CliRunner, Result
+from typer.testing import CliRunner
 
 from cli.main import app
-from drive.runtime.bus import unique_virtual_channel
 from sim_backend.experiments.metrics import POSITION_KEYS
+from tests.test_bad_input import nothing_sent, refused
 from tests.test_json_schema import covered, documented, paths
 
 MOVE = ["--mode", "position", "--move-turns", "2", "--v-max-rpm", "1000", "--a-max-rpm-s"]
-
-
-def _refused(res: Result, *words: str) -> None:
-    assert res.exit_code == 2, res.output
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
-    assert res.stdout == ""
-    for word in words:
-        assert word in lines[0]
-
-
-@pytest.fixture
-def channel() -> Iterator[tuple[str, can.BusABC]]:
-    name = unique_virtual_channel("move")
-    bus = can.Bus(interface="virtual", channel=name)
-    try:
-        yield name, bus
-    finally:
-        bus.shutdown()
 
 
 def test_a_move_reports_its_figures_from_the_true_shaft() -> None:
@@ -72,20 +52,18 @@ def test_bad_moves_are_refused_before_anything_runs(
     channel: tuple[str, can.BusABC], args: list[str], words: list[str]
 ) -> None:
     name, bus = channel
-    _refused(CliRunner().invoke(app, ["run", *args, "-i", "virtual", "-c", name]), *words)
-    assert bus.recv(timeout=0.05) is None
+    refused(CliRunner().invoke(app, ["run", *args, "-i", "virtual", "-c", name]), *words)
+    nothing_sent(bus)
 
 
-def test_a_voltage_the_link_cannot_give_is_refused(tmp_path: Path) -> None:
+def test_a_voltage_the_link_cannot_give_isrefused(tmp_path: Path) -> None:
     motor = tmp_path / "motor.toml"
     motor.write_text(
         "[motor]\nR = 2.857\nL = 8.5e-3\npsi_f = 0.175\npole_pairs = 4\nJ = 0.003\nB = 0.008\n"
         "[inverter]\nu_dc = 60.0\n",
         encoding="utf-8",
     )
-    _refused(
-        CliRunner().invoke(app, ["run", *MOVE, "20000", "--motor", str(motor)]), "V", "DC link"
-    )
+    refused(CliRunner().invoke(app, ["run", *MOVE, "20000", "--motor", str(motor)]), "V", "DC link")
 
 
 def test_a_scenario_file_with_a_move(tmp_path: Path) -> None:
@@ -104,7 +82,7 @@ def test_a_scenario_file_with_a_move(tmp_path: Path) -> None:
     path.write_text(
         path.read_text(encoding="utf-8").replace("turns = -1.5", "turns = 1.5\nfoo = 1")
     )
-    _refused(CliRunner().invoke(app, ["run", "--scenario", str(path)]), "foo")
+    refused(CliRunner().invoke(app, ["run", "--scenario", str(path)]), "foo")
 
 
 def test_a_following_error_beyond_the_limit_is_a_fault_exit_3() -> None:

@@ -6,21 +6,20 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
-from typer.testing import CliRunner, Result
+from typer.testing import CliRunner
 
 from cli.main import app
 from drive.control import MotorParams, Setpoint, SetpointKind, TorqueProfile, preset
-from drive.runtime.bus import unique_virtual_channel
 from sim_backend.experiments.bus_run import run_lockstep
 from sim_backend.experiments.closed_loop import BenchConfig
 from sim_backend.experiments.metrics import TORQUE_KEYS
 from sim_backend.experiments.scenarios import TorqueStep, torque_step_scenario
+from tests.test_bad_input import nothing_sent, refused
 from tests.test_json_schema import covered, documented, paths
 
 MOTOR = MotorParams()
@@ -84,25 +83,6 @@ def test_an_unloaded_shaft_that_runs_away_stops_on_overspeed() -> None:
     assert out["faults"] == ["OVERSPEED"]
 
 
-def _refused(res: Result, *words: str) -> None:
-    assert res.exit_code == 2, res.output
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
-    assert res.stdout == ""
-    for word in words:
-        assert word in lines[0]
-
-
-@pytest.fixture
-def channel() -> Iterator[tuple[str, can.BusABC]]:
-    name = unique_virtual_channel("torque")
-    bus = can.Bus(interface="virtual", channel=name)
-    try:
-        yield name, bus
-    finally:
-        bus.shutdown()
-
-
 TORQUE = ["--mode", "torque", "--torque-nm"]
 BAD = [
     ([*TORQUE, "21.5"], ["k_t i_max", "21 N m"]),
@@ -125,8 +105,8 @@ def test_bad_torques_are_refused_before_anything_runs(
     channel: tuple[str, can.BusABC], args: list[str], words: list[str]
 ) -> None:
     name, bus = channel
-    _refused(CliRunner().invoke(app, ["run", *args, "-i", "virtual", "-c", name]), *words)
-    assert bus.recv(timeout=0.05) is None
+    refused(CliRunner().invoke(app, ["run", *args, "-i", "virtual", "-c", name]), *words)
+    nothing_sent(bus)
 
 
 def test_a_scenario_file_cannot_be_a_torque_step(tmp_path: Path) -> None:
@@ -136,4 +116,4 @@ def test_a_scenario_file_cannot_be_a_torque_step(tmp_path: Path) -> None:
         "[speed_ref_rpm]\npoints = [[0.0, 0.0]]\n",
         encoding="utf-8",
     )
-    _refused(CliRunner().invoke(app, ["run", "--scenario", str(path)]), "kind", "torque_step")
+    refused(CliRunner().invoke(app, ["run", "--scenario", str(path)]), "kind", "torque_step")
