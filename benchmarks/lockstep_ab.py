@@ -10,16 +10,17 @@ Medians in CPU time of the measuring thread; docs/performance.md has the method 
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import subprocess
 import sys
-import tarfile
 import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.ab import alternate, parser  # noqa: E402
 
 CHILD = r"""
 import json, sys, time
@@ -94,25 +95,8 @@ def summary(runs: list[dict[str, list[float]]], clock: int) -> dict[str, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--base", required=True, help="git revision to compare against")
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--duration", type=float, default=0.5, help="simulated s per run")
-    args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        archive = Path(tmp) / "base.tar"
-        subprocess.run(
-            ["git", "-C", str(ROOT), "archive", "-o", str(archive), args.base], check=True
-        )
-        base = Path(tmp) / "base"
-        with tarfile.open(archive) as tar:
-            tar.extractall(base, filter="data")
-        trees = {"base": base, "this": ROOT}
-        runs: dict[str, list[dict[str, list[float]]]] = {name: [] for name in trees}
-        for i in range(args.repeats):
-            # Alternate the order, so that neither tree always runs first.
-            for name in trees if i % 2 == 0 else reversed(list(trees)):
-                runs[name].append(run_once(trees[name], args.duration))
+    args = parser(__doc__, repeats=5, duration=0.5).parse_args()
+    runs = alternate(args.base, args.repeats, lambda tree: run_once(tree, args.duration))
     report = {name: {"cpu": summary(r, 1), "wall": summary(r, 0)} for name, r in runs.items()}
     speed_up = {
         clock: round(

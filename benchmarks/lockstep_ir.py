@@ -12,18 +12,19 @@ callgrind collects in (``--toggle-collect``; the interpreter's symbols are neede
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import re
 import statistics
 import subprocess
 import sys
-import tarfile
 import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.ab import alternate, parser  # noqa: E402
 
 CHILD = r"""
 import functools, sys
@@ -70,24 +71,10 @@ def instructions_per_period(tree: Path, duration: float) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--base", required=True, help="git revision to compare against")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--duration", type=float, default=0.3, help="simulated s per run")
-    args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        archive = Path(tmp) / "base.tar"
-        subprocess.run(
-            ["git", "-C", str(ROOT), "archive", "-o", str(archive), args.base], check=True
-        )
-        base = Path(tmp) / "base"
-        with tarfile.open(archive) as tar:
-            tar.extractall(base, filter="data")
-        trees = {"base": base, "this": ROOT}
-        runs: dict[str, list[float]] = {name: [] for name in trees}
-        for i in range(args.repeats):
-            for name in trees if i % 2 == 0 else reversed(list(trees)):
-                runs[name].append(instructions_per_period(trees[name], args.duration))
+    args = parser(__doc__, repeats=3, duration=0.3).parse_args()
+    runs = alternate(
+        args.base, args.repeats, lambda tree: instructions_per_period(tree, args.duration)
+    )
     median = {name: statistics.median(r) for name, r in runs.items()}
     print(
         json.dumps(
