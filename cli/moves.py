@@ -16,9 +16,8 @@ from typing import Annotated, Any
 
 import typer
 
-from can_protocol.errors import InvalidInput
 from cli.common import fail
-from drive.control import ControllerConfig, check_move
+from drive.control import ControllerConfig, check_move, rad_s_to_rpm, rpm_to_rad_s
 from drive.files import MotorFile
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import (
@@ -136,16 +135,10 @@ def move_scenario_or_fail(
         fail(f"{given[0]}: the scenario file gives the move")
     sc = scenario if scenario is not None else _options_move(opts, duration)
     assert sc.move is not None
-    try:
-        check_move(
-            sc.move,
-            mf.motor,
-            cfg.limits.i_q_max,
-            mf.inverter.u_dc,
-            top_speed_rpm(mf) * math.pi / 30.0,
-        )
-    except InvalidInput as exc:
-        fail(str(exc))
+    # A move the motor cannot make is an InvalidInput: one line, exit 2 (cli.exitcodes).
+    check_move(
+        sc.move, mf.motor, cfg.limits.i_q_max, mf.inverter.u_dc, rpm_to_rad_s(top_speed_rpm(mf))
+    )
     return sc
 
 
@@ -210,30 +203,26 @@ def _options_move(opts: MoveOptions, duration: float | None) -> Scenario:
         fail(f"--mode position needs {', '.join(missing)}")
     assert opts.turns is not None and opts.v_max_rpm is not None
     assert opts.a_max_rpm_s is not None
-    try:
-        move = position_move_of(
-            opts.turns,
-            opts.v_max_rpm,
-            opts.a_max_rpm_s,
-            opts.j_max_rpm_s2,
-            opts.following_error_max_turns,
-        )
-        return position_move_scenario(move, duration)
-    except InvalidInput as exc:
-        fail(str(exc))
+    move = position_move_of(
+        opts.turns,
+        opts.v_max_rpm,
+        opts.a_max_rpm_s,
+        opts.j_max_rpm_s2,
+        opts.following_error_max_turns,
+    )
+    return position_move_scenario(move, duration)
 
 
 def move_summary(sc: Scenario) -> dict[str, Any]:
     """The move of a position-mode run as the JSON reports it (``move``)."""
     assert sc.move is not None
     move = sc.move
-    rpm = 30.0 / math.pi
     lim = move.limits
     return {
         "turns": move.distance / (2.0 * math.pi),
-        "v_max_rpm": lim.v_max * rpm,
-        "a_max_rpm_s": lim.a_max * rpm,
-        "j_max_rpm_s2": lim.j_max * rpm if math.isfinite(lim.j_max) else None,
+        "v_max_rpm": rad_s_to_rpm(lim.v_max),
+        "a_max_rpm_s": rad_s_to_rpm(lim.a_max),
+        "j_max_rpm_s2": rad_s_to_rpm(lim.j_max) if math.isfinite(lim.j_max) else None,
         "start_s": move.start_s,
         "end_s": move.end_s,
         "following_error_max_turns": move.following_error_max / (2.0 * math.pi),

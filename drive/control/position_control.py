@@ -345,7 +345,7 @@ def check_move(
         One line naming the limit and both numbers.
     """
     lim = move.limits
-    rpm = 30.0 / math.pi
+    rpm = RPM_PER_RAD_S
     if lim.v_max > speed_max:
         raise InvalidInput(
             f"the move's v_max {lim.v_max * rpm:g} r/min is beyond the motor's "

@@ -25,6 +25,8 @@ from drive.control import (
     SetpointSource,
     SpeedProfile,
     TorqueProfile,
+    rad_s_to_rpm,
+    rpm_to_rad_s,
 )
 from drive.files import InputFileError, Profile, Range, check_keys, read_toml
 from drive.host import Trace
@@ -377,7 +379,6 @@ def position_move_of(
     InvalidInput
         One line: a value that is not a finite number, a limit that is not positive.
     """
-    rpm = math.pi / 30.0
     fe = (
         FOLLOWING_ERROR_DEFAULT
         if following_error_max_turns is None
@@ -388,10 +389,9 @@ def position_move_of(
             f"the following-error limit must be a positive number of turns, got "
             f"{following_error_max_turns!r}"
         )
-    j = math.inf if j_max_rpm_s2 is None else j_max_rpm_s2 * rpm
-    move = PositionMove(
-        2.0 * math.pi * turns, MotionLimits(v_max_rpm * rpm, a_max_rpm_s * rpm, j), start_s, fe
-    )
+    j = math.inf if j_max_rpm_s2 is None else rpm_to_rad_s(j_max_rpm_s2)
+    limits = MotionLimits(rpm_to_rad_s(v_max_rpm), rpm_to_rad_s(a_max_rpm_s), j)
+    move = PositionMove(2.0 * math.pi * turns, limits, start_s, fe)
     move.trajectory()
     return move
 
@@ -400,7 +400,7 @@ def position_move_scenario(move: PositionMove, duration: float | None = None) ->
     """The scenario of one move: the shaft at rest, the move, ``MOVE_SETTLE_S`` to settle
     (or ``duration`` in all, s)."""
     turns = move.distance / (2.0 * math.pi)
-    v_rpm = move.limits.v_max * 30.0 / math.pi
+    v_rpm = rad_s_to_rpm(move.limits.v_max)
     return Scenario(
         name="position_move",
         description=f"move {turns:g} turn at up to {v_rpm:g} r/min",
