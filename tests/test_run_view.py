@@ -19,9 +19,7 @@ from cli.runview import RunProgress, progress_wanted
 from drive.control import PRESETS, MotorParams
 from drive.host import HostConfig
 from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, make_nodes, run_nodes
-from tests.test_bad_input import channel, nothing_sent, refused
-
-__all__ = ["channel"]  # the fixture, used by name
+from tests.test_bad_input import nothing_sent, refused
 
 runner = CliRunner()
 
