@@ -20,7 +20,7 @@ import typer
 
 from can_protocol.errors import InvalidInput
 from cli.common import NodeFilterOpt, fail, nodes_or_fail, path_option, stderr
-from cli.panels import PANELS, Axes, Series, panels_of
+from cli.panels import COLUMNS, Axes, Series, panels_for, panels_of
 
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
 """What ``drive plot --out`` writes (matplotlib's Agg backend, by the suffix)."""
@@ -334,7 +334,8 @@ def plot(
     nodes = nodes_or_fail(node)
     lo, hi = _window_or_fail(t_from, t_to)
     target = _image_or_fail(path_option("--out", out) or file.with_suffix(".png"))
-    wanted = set(signal) if signal else {name for p in PANELS for name in p.signals}
+    chosen = panels_of(tuple(dict.fromkeys(signal))) if signal else None
+    wanted = {name for p in chosen for name in p.columns} if chosen else set(COLUMNS)
     clock = EcuClock()
     axes = read_series(file, wanted, nodes, clock)
     _check_nodes(file, axes, nodes)
@@ -343,7 +344,7 @@ def plot(
     axes = {n: c for n, a in axes.items() if (c := crop(a, lo, hi))}
     if not axes:
         fail(f"{file}: no sample between {lo:g} s and {hi:g} s")
-    panels = panels_of(tuple(dict.fromkeys(signal))) if signal else None
+    panels = chosen or panels_for({name for series in axes.values() for name in series})
     # matplotlib only once the file is read and checked: a bad file fails in a fraction of
     # the time.
     from cli.plots import plot_axes

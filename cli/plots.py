@@ -24,7 +24,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from cli.common import atomic_path
-from cli.panels import LABELS, PANELS, Axes, Panel, Series, is_reference
+from cli.panels import LABELS, PANELS, Axes, Panel, Series, is_reference, panels_for
 from drive.host import Trace
 from sim_backend.experiments import Cell, Grid, MetricKind, PointResult, Scenario, Sweep
 
@@ -61,15 +61,17 @@ def axes_figure(
     panels: list[Panel] | None = None,
     time_label: str = "time (s)",
 ) -> tuple[Figure, list[Panel]]:
-    """The figure of the panels (by default every panel with data on some axis), one column
-    per node, each titled with its node when the file names nodes; and the panels.
+    """The figure of the panels (by default those of the file's mode, ``panels_for``, with
+    data on some axis), one column per node, each titled with its node when the file names
+    nodes; and the panels.
 
-    References are dashed and drawn under the measured traces; each axis is labelled with
-    its quantity and unit; one time axis for every column, spanning the samples drawn; the
-    columns of a row share their value axis, so that axes compare at a glance.
+    References are dashed and drawn under the measured traces, a panel's limit as a red band
+    of +- its value; each axis is labelled with its quantity and unit; one time axis for
+    every column, spanning the samples drawn; the columns of a row share their value axis, so
+    that axes compare at a glance.
     """
     if panels is None:
-        panels = [p for p in PANELS if any(s in a for a in axes_series.values() for s in p.signals)]
+        panels = panels_for({name for a in axes_series.values() for name in a})
     nodes = sorted(axes_series, key=lambda n: -1 if n is None else n)
     width = 10.0 if len(nodes) == 1 else 6.0 * len(nodes)
     fig, grid = plt.subplots(
@@ -112,6 +114,8 @@ def _draw_column(
                     drawstyle="steps-post",  # a sample holds until the next (sparse frames)
                     label=LABELS.get(name, name),
                 )
+        if panel.limit in series:
+            _draw_limit(ax, series[panel.limit], panel.unit)
         quantity = panel.quantity or panel.title
         ax.set_ylabel(f"{quantity} ({panel.unit})" if panel.unit else quantity, fontsize=9)
         where = "" if node is None else f"node {node}: "
@@ -119,7 +123,29 @@ def _draw_column(
         ax.grid(True, alpha=0.3)
         ax.tick_params(labelsize=9)
         if ax.lines:
-            ax.legend(loc="upper right", fontsize=8)
+            # A mode's panels: a trace that ends in the upper right corner (a move up).
+            ax.legend(loc="upper right" if panel in PANELS else "best", fontsize=8)
+
+
+LIMIT_ZOOM = 5.0
+"""A limit further out than this many times the largest value drawn is not put on the axis
+(the trace would be a flat line at its foot): its legend entry gives it."""
+
+
+def _draw_limit(ax: Any, limit: Series, unit: str) -> None:
+    """A limit drawn at +- its values over time, on the axis where it is near enough to the
+    traces drawn (``LIMIT_ZOOM``), else only named in the legend."""
+    drawn = [np.abs(np.asarray(ln.get_ydata(), dtype=float)) for ln in ax.lines]
+    peak = max((float(np.nanmax(y)) for y in drawn if np.isfinite(y).any()), default=0.0)
+    reach = float(np.nanmax(np.abs(limit.values)))
+    off = peak > 0.0 and reach > LIMIT_ZOOM * peak
+    label = f"limit ±{reach:.4g} {unit}" + (" (off the axis)" if off else "")
+    style = {"color": "C3", "ls": ":", "lw": 1.2, "drawstyle": "steps-post"}
+    if off:
+        ax.plot([], [], label=label, **style)
+        return
+    ax.plot(limit.t, limit.values, label=label, **style)
+    ax.plot(limit.t, [-v for v in limit.values], **style)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -401,14 +427,18 @@ def run_figure(
     setting: Setting | None = None,
     load_estimate: np.ndarray | None = None,
 ) -> tuple[Figure, list[Panel]]:
-    """Speed, load torque, currents, voltages and observer outputs of one run over time (the
-    panels of ``drive plot``), and the panels drawn.
+    """The panels of ``drive plot`` of the run's ``trace.csv`` (its mode's), and the panels
+    drawn: speed, load torque, currents, voltages and observer outputs of a velocity run;
+    position, following error, speed and currents of a position run; torque and currents of
+    a torque run.
 
     The load torque panel shows the load on the shaft where the trace has it (a simulated
     plant) and ``load_estimate``, the host's (``MotorParams.load_torque`` of its f_hat).
     """
     t = trace.t.tolist()
-    series = {name: Series(t, column.tolist()) for name, column in trace.signals.items()}
+    series = {
+        name: Series(t, column.tolist()) for name, column in trace.columns().items() if name != "t"
+    }
     if np.isfinite(trace.tau_load).any():
         series["torque_load"] = Series(t, trace.tau_load.tolist())
     if load_estimate is not None:

@@ -84,7 +84,6 @@ from cli.runview import FramesLog, watched
 from drive.control import RPM_PER_RAD_S, ControllerConfig, Scheme
 from drive.files import MotorFile, Profile, Range
 from drive.host import (
-    SIGNALS,
     AxesSupervisor,
     HostConfig,
     HostNode,
@@ -282,13 +281,14 @@ def load_source_or_fail(sc: Scenario, remote: bool, dyno: bool, where: str = "")
 
 
 def write_trace_csv(trace: Trace, path: Path) -> None:
-    """The host's signals per period: t, then the telemetry signals (written atomically)."""
+    """The host's signals per period, ``Trace.columns`` (written atomically); an empty cell
+    where a period has no value (a column of another mode)."""
     f = io.StringIO(newline="")
     w = csv.writer(f)
-    w.writerow(["t", *SIGNALS])
-    cols = [trace.t, *(trace[s] for s in SIGNALS)]
-    for row in zip(*cols, strict=True):
-        w.writerow([f"{v:.6g}" for v in row])
+    cols = trace.columns()
+    w.writerow(cols)
+    for row in zip(*cols.values(), strict=True):
+        w.writerow(["" if math.isnan(v) else f"{v:.6g}" for v in row])
     atomic_write_text(path, f.getvalue())
 
 

@@ -712,7 +712,8 @@ class HostNode:
                 running = False
                 out.extend(sup.request_next())
         if running:
-            ctrl = self.controller.step(meas, self.setpoint(t))
+            setpoint = self.setpoint(t)
+            ctrl = self.controller.step(meas, setpoint)
             report.running_periods += 1
             frame = self._send_voltage(counter, ctrl.u_alpha, ctrl.u_beta)
         else:
@@ -726,7 +727,7 @@ class HostNode:
             if self._position is not None and self._position.fault is not None:
                 out += self._following_error(self._position.fault)
             if self.recorder is not None:
-                self.recorder.append(t, ctrl)
+                self.recorder.append(t, ctrl, setpoint=setpoint, position=self._position)
             dec = self._decimation
             if dec and (sup.k - self._k0) % dec == 0:
                 out += self._telemetry(ctrl)

@@ -1,22 +1,39 @@
 """A run's per-period record of the host's signals, as columns.
 
 Appending plain floats to lists is the cheapest thing a 10 kHz loop can do; the columns become
-NumPy arrays once, when the run is over.
+NumPy arrays once, when the run is over. ``Trace.columns`` are the columns of ``trace.csv``
+(docs/inputs.md, "Trace columns").
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from operator import itemgetter
 
 import numpy as np
 
-from drive.control import ControlOutput
+from drive.control import ControlOutput, PositionLoop, Setpoint, SetpointKind
 
 SIGNALS: tuple[str, ...] = tuple(
     name for name in ControlOutput._fields if name not in ("u_alpha", "u_beta", "theta_e")
 )
 """The ControlOutput fields kept in a trace (the telemetry signal names of docs/design.md)."""
+
+_TURN = 2.0 * math.pi  # rad
+
+POSITION_COLUMNS: tuple[str, ...] = (
+    "position_ref_turn",
+    "position_turn",
+    "true_position_turn",
+    "following_error_turn",
+    "following_error_max_turn",
+    "true_speed_rpm",
+)
+"""The columns a trace has after ``SIGNALS`` when some period was in position mode."""
+
+TORQUE_COLUMNS: tuple[str, ...] = ("torque_ref_nm", "true_torque_nm")
+"""The columns a trace has after those when some period was in torque mode."""
 
 
 @dataclass(frozen=True)
@@ -42,6 +59,13 @@ class Trace:
     true_torque_nm : numpy.ndarray or None
         The plant's true electromagnetic torque at each t_k, from its true current, N m;
         where ``true_speed_rpm`` is, else None.
+    theta_m_ref, theta_m_hat, following_error_max : numpy.ndarray or None
+        The position reference, the host's multi-turn position (the position loop's count,
+        from where the loop started, as ``true_theta_m``) and the following-error limit, rad,
+        in the periods of position mode (NaN in the others); None if no period was.
+    tau_ref : numpy.ndarray or None
+        The torque reference, N m, in the periods of torque mode (NaN in the others); None if
+        no period was.
     """
 
     t: np.ndarray
@@ -50,6 +74,10 @@ class Trace:
     true_speed_rpm: np.ndarray | None = None
     true_theta_m: np.ndarray | None = None
     true_torque_nm: np.ndarray | None = None
+    theta_m_ref: np.ndarray | None = None
+    theta_m_hat: np.ndarray | None = None
+    following_error_max: np.ndarray | None = None
+    tau_ref: np.ndarray | None = None
 
     def with_true_speed(self) -> Trace:
         """The same trace with the true shaft speed in place of the host's estimate.
@@ -63,11 +91,48 @@ class Trace:
             raise ValueError("this trace has no true shaft speed")
         return Trace(self.t, self.tau_load, {**self.signals, "speed_rpm": self.true_speed_rpm})
 
+    def following_error(self) -> np.ndarray | None:
+        """Reference - position, rad: of the plant's true angle where the trace has it, else
+        of the host's count; None without a period in position mode."""
+        if self.theta_m_ref is None:
+            return None
+        theta = self.true_theta_m if self.true_theta_m is not None else self.theta_m_hat
+        assert theta is not None
+        return self.theta_m_ref - theta
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The columns of ``trace.csv``, by name (its unit last): ``t``, ``SIGNALS``, then
+        ``POSITION_COLUMNS`` with a period in position mode and ``TORQUE_COLUMNS`` with one in
+        torque mode, each where the trace has it (the true ones: a simulated plant)."""
+        cols = {"t": self.t, **{name: self.signals[name] for name in SIGNALS}}
+        error = self.following_error()
+        if error is not None:
+            assert self.theta_m_hat is not None and self.following_error_max is not None
+            position = {
+                "position_ref_turn": self.theta_m_ref,
+                "position_turn": self.theta_m_hat,
+                "true_position_turn": self.true_theta_m,
+                "following_error_turn": error,
+                "following_error_max_turn": self.following_error_max,
+            }
+            cols |= {n: c / _TURN for n, c in position.items() if c is not None}
+            if self.true_speed_rpm is not None:
+                cols["true_speed_rpm"] = self.true_speed_rpm
+        if self.tau_ref is not None:
+            cols["torque_ref_nm"] = self.tau_ref
+            if self.true_torque_nm is not None:
+                cols["true_torque_nm"] = self.true_torque_nm
+        return cols
+
     def __getitem__(self, name: str) -> np.ndarray:
         return self.signals[name]
 
     def __len__(self) -> int:
         return len(self.t)
+
+
+_POSITION = SetpointKind.POSITION
+_TORQUE = SetpointKind.TORQUE
 
 
 class TraceRecorder:
@@ -82,18 +147,60 @@ class TraceRecorder:
         # visits).
         self._flat: list[float] = []
         self._pick = itemgetter(*(ControlOutput._fields.index(name) for name in SIGNALS))
+        # Only the periods of position and torque mode, flat as ``_flat``, each after its row:
+        # a velocity run pays one comparison a period.
+        self._position: list[float] = []  # row, reference, count, limit
+        self._torque: list[float] = []  # row, reference
 
-    def append(self, t: float, out: ControlOutput, tau_load: float = float("nan")) -> None:
-        """Record one period."""
+    def append(
+        self,
+        t: float,
+        out: ControlOutput,
+        tau_load: float = float("nan"),
+        setpoint: Setpoint | None = None,
+        position: PositionLoop | None = None,
+    ) -> None:
+        """Record one period: with its ``setpoint``, a position or torque reference, and in
+        position mode the ``position`` loop's count (after this period's update) and
+        limit."""
+        if setpoint is not None and setpoint.kind is not SetpointKind.SPEED:
+            row = len(self._t)
+            if setpoint.kind is _POSITION and position is not None:
+                limit = position.tuning.following_error_max
+                self._position.extend((row, setpoint.theta_m, position.theta_m, limit))
+            elif setpoint.kind is _TORQUE:
+                self._torque.extend((row, setpoint.tau))
         self._t.append(t)
         self._tau.append(tau_load)
         self._flat.extend(self._pick(out))
 
     def build(self) -> Trace:
         """The columns as arrays."""
+        n = len(self._t)
         rows = np.asarray(self._flat, dtype=float).reshape(-1, len(SIGNALS))
+        position = _sparse(self._position, n, 3)
+        (tau_ref,) = _sparse(self._torque, n, 1)
         return Trace(
             t=np.asarray(self._t),
             tau_load=np.asarray(self._tau),
             signals={name: rows[:, j].copy() for j, name in enumerate(SIGNALS)},
+            theta_m_ref=position[0],
+            theta_m_hat=position[1],
+            following_error_max=position[2],
+            tau_ref=tau_ref,
         )
+
+
+def _sparse(flat: list[float], n: int, width: int) -> list[np.ndarray | None]:
+    """``width`` columns of ``n`` rows from records of a row and ``width`` values one after
+    the other in ``flat``, NaN in the rows without one; ``width`` Nones without a record."""
+    if not flat:
+        return [None] * width
+    table = np.asarray(flat, dtype=float).reshape(-1, width + 1)
+    rows = table[:, 0].astype(int)
+    cols: list[np.ndarray | None] = []
+    for j in range(1, width + 1):
+        col = np.full(n, math.nan)
+        col[rows] = table[:, j]
+        cols.append(col)
+    return cols
