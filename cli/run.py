@@ -84,6 +84,8 @@ from cli.runview import FramesLog, watched
 from drive.control import RPM_PER_RAD_S, ControllerConfig, Scheme
 from drive.files import MotorFile, Profile, Range
 from drive.host import (
+    DIGITS,
+    POSITION_DIGITS,
     AxesSupervisor,
     HostConfig,
     HostNode,
@@ -287,8 +289,9 @@ def write_trace_csv(trace: Trace, path: Path) -> None:
     w = csv.writer(f)
     cols = trace.columns()
     w.writerow(cols)
+    formats = [f"{{:.{POSITION_DIGITS.get(name, DIGITS)}g}}".format for name in cols]
     for row in zip(*cols.values(), strict=True):
-        w.writerow(["" if math.isnan(v) else f"{v:.6g}" for v in row])
+        w.writerow(["" if math.isnan(v) else f(v) for f, v in zip(formats, row, strict=True)])
     atomic_write_text(path, f.getvalue())
 
 

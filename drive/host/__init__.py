@@ -20,11 +20,23 @@ from drive.host.supervisor import (
     Supervisor,
     SupervisorConfig,
 )
-from drive.host.trace import SIGNALS, Trace, TraceRecorder
+from drive.host.trace import (
+    DIGITS,
+    POSITION_COLUMNS,
+    POSITION_DIGITS,
+    SIGNALS,
+    TORQUE_COLUMNS,
+    Trace,
+    TraceRecorder,
+)
 
 __all__ = [
+    "DIGITS",
     "FAULT_STOP_FRAMES",
+    "POSITION_COLUMNS",
+    "POSITION_DIGITS",
     "SIGNALS",
+    "TORQUE_COLUMNS",
     "AxesSupervisor",
     "Command",
     "CommandRefused",

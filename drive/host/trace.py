@@ -35,6 +35,14 @@ POSITION_COLUMNS: tuple[str, ...] = (
 TORQUE_COLUMNS: tuple[str, ...] = ("torque_ref_nm", "true_torque_nm")
 """The columns a trace has after those when some period was in torque mode."""
 
+DIGITS = 6
+"""Significant digits of a column in ``trace.csv``, but for ``POSITION_DIGITS``'s."""
+
+POSITION_DIGITS: dict[str, int] = {
+    name: 12 for name in ("position_ref_turn", "position_turn", "true_position_turn")
+}
+"""The positions keep a count of a 2^20-count encoder over 10,000 turns (1e10 counts)."""
+
 
 @dataclass(frozen=True)
 class Trace:
@@ -107,7 +115,6 @@ class Trace:
         cols = {"t": self.t, **{name: self.signals[name] for name in SIGNALS}}
         error = self.following_error()
         if error is not None:
-            assert self.theta_m_hat is not None and self.following_error_max is not None
             position = {
                 "position_ref_turn": self.theta_m_ref,
                 "position_turn": self.theta_m_hat,
