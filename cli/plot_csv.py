@@ -1,10 +1,11 @@
 """`drive plot FILE`: the signals of a dump CSV, a run's trace or a python-can log over time.
 
 The file is the CSV of ``drive dump --out`` or ``drive decode``, a run's ``trace.csv``, or a
-python-can log decoded through the DBC. Every panel with a signal in the file is drawn
-(``--signal`` chooses), references dashed under the measured trace, one column of panels per
-node; a file of frames is drawn on the ECU's own time (``EcuClock``) where it can be. The
-formats and the time axis are in docs/inputs.md ("Output files").
+python-can log decoded through the DBC. The panels of the file's mode with a signal in it are
+drawn (``cli.panels.panels_for``; ``--signal`` chooses), references dashed under the measured
+trace, one column of panels per node; a file of frames is drawn on the ECU's own time
+(``EcuClock``) where it can be. The formats, the trace's columns and the panels are in
+docs/inputs.md ("Output files").
 """
 
 from __future__ import annotations
