@@ -727,7 +727,7 @@ class HostNode:
             if self._position is not None and self._position.fault is not None:
                 out += self._following_error(self._position.fault)
             if self.recorder is not None:
-                self.recorder.append(t, ctrl, setpoint=setpoint, position=self._position)
+                self.recorder.append(t, ctrl, math.nan, setpoint, self._position)
             dec = self._decimation
             if dec and (sup.k - self._k0) % dec == 0:
                 out += self._telemetry(ctrl)

@@ -138,6 +138,7 @@ class Trace:
         return len(self.t)
 
 
+_SPEED = SetpointKind.SPEED
 _POSITION = SetpointKind.POSITION
 _TORQUE = SetpointKind.TORQUE
 
@@ -170,7 +171,7 @@ class TraceRecorder:
         """Record one period: with its ``setpoint``, a position or torque reference, and in
         position mode the ``position`` loop's count (after this period's update) and
         limit."""
-        if setpoint is not None and setpoint.kind is not SetpointKind.SPEED:
+        if setpoint is not None and setpoint.kind is not _SPEED:
             row = len(self._t)
             if setpoint.kind is _POSITION and position is not None:
                 limit = position.tuning.following_error_max
