@@ -21,7 +21,7 @@ import typer
 
 from can_protocol.errors import InvalidInput
 from cli.common import NodeFilterOpt, fail, nodes_or_fail, path_option, stderr
-from cli.panels import COLUMNS, Axes, Series, panels_for, panels_of
+from cli.panels import COLUMNS, Axes, Panel, Series, panels_for, panels_of
 
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
 """What ``drive plot --out`` writes (matplotlib's Agg backend, by the suffix)."""
@@ -335,8 +335,7 @@ def plot(
     nodes = nodes_or_fail(node)
     lo, hi = _window_or_fail(t_from, t_to)
     target = _image_or_fail(path_option("--out", out) or file.with_suffix(".png"))
-    chosen = panels_of(tuple(dict.fromkeys(signal))) if signal else None
-    wanted = {name for p in chosen for name in p.columns} if chosen else set(COLUMNS)
+    chosen, wanted = _chosen(signal)
     clock = EcuClock()
     axes = read_series(file, wanted, nodes, clock)
     _check_nodes(file, axes, nodes)
@@ -355,6 +354,14 @@ def plot(
     except OSError as exc:
         fail(f"cannot write {target}: {exc.strerror or exc}")
     stderr.print(f"wrote {target}", highlight=False, soft_wrap=True)
+
+
+def _chosen(signal: list[str] | None) -> tuple[list[Panel] | None, set[str]]:
+    """The panels of ``--signal`` (None: the file's mode chooses) and the columns to read."""
+    if not signal:
+        return None, set(COLUMNS)
+    chosen = panels_of(tuple(dict.fromkeys(signal)))
+    return chosen, {name for p in chosen for name in p.columns}
 
 
 def _window_or_fail(t_from: float | None, t_to: float | None) -> tuple[float, float]:

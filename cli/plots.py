@@ -102,29 +102,38 @@ def _draw_column(
     for ax, panel in zip(column, panels, strict=True):
         for k, name in enumerate(panel.signals):
             if name in series:
-                s = series[name]
-                reference = is_reference(name)
-                ax.plot(
-                    s.t,
-                    s.values,
-                    color="0.35" if reference else f"C{k}",
-                    ls="--" if reference else "-",
-                    lw=1.2 if reference else 0.9,
-                    zorder=1 if reference else 2,
-                    drawstyle="steps-post",  # a sample holds until the next (sparse frames)
-                    label=LABELS.get(name, name),
-                )
+                _draw_signal(ax, series[name], name, k)
         if panel.limit in series:
             _draw_limit(ax, series[panel.limit], panel.unit)
-        quantity = panel.quantity or panel.title
-        ax.set_ylabel(f"{quantity} ({panel.unit})" if panel.unit else quantity, fontsize=9)
-        where = "" if node is None else f"node {node}: "
-        ax.set_title(where + panel.title, fontsize=10, loc="left")
-        ax.grid(True, alpha=0.3)
-        ax.tick_params(labelsize=9)
-        if ax.lines:
-            # A mode's panels: a trace that ends in the upper right corner (a move up).
-            ax.legend(loc="upper right" if panel in PANELS else "best", fontsize=8)
+        _label_panel(ax, panel, node)
+
+
+def _draw_signal(ax: Any, s: Series, name: str, k: int) -> None:
+    """The ``k``-th signal of a panel; a reference dashed and grey, under the others."""
+    reference = is_reference(name)
+    ax.plot(
+        s.t,
+        s.values,
+        color="0.35" if reference else f"C{k}",
+        ls="--" if reference else "-",
+        lw=1.2 if reference else 0.9,
+        zorder=1 if reference else 2,
+        drawstyle="steps-post",  # a sample holds until the next (sparse frames)
+        label=LABELS.get(name, name),
+    )
+
+
+def _label_panel(ax: Any, panel: Panel, node: int | None) -> None:
+    """A panel's axis label, title (with its node, if any), grid and legend."""
+    quantity = panel.quantity or panel.title
+    ax.set_ylabel(f"{quantity} ({panel.unit})" if panel.unit else quantity, fontsize=9)
+    where = "" if node is None else f"node {node}: "
+    ax.set_title(where + panel.title, fontsize=10, loc="left")
+    ax.grid(True, alpha=0.3)
+    ax.tick_params(labelsize=9)
+    if ax.lines:
+        # A mode's panels: a trace that ends in the upper right corner (a move up).
+        ax.legend(loc="upper right" if panel in PANELS else "best", fontsize=8)
 
 
 LIMIT_ZOOM = 5.0
