@@ -25,6 +25,7 @@ from cli.panels import (
 )
 from cli.plot_csv import read_series
 from cli.plots import LIMIT_ZOOM, axes_figure
+from cli.run import write_trace_csv
 from drive.control import (
     ControlOutput,
     PositionLoop,
@@ -124,7 +125,7 @@ def test_signal_choice_puts_each_signal_on_one_panel() -> None:
 # The trace's columns
 
 
-def test_the_recorder_keeps_each_mode_in_its_periods_only() -> None:
+def test_the_recorder_keeps_each_mode_in_its_periods_only(tmp_path: Path) -> None:
     rec = TraceRecorder()
     loop = PositionLoop(TorqueFeedthrough(1.0, 10.0), 1 << 12, PositionTuning(50.0, 0.5, 100.0))
     out = ControlOutput(*[0.0] * len(ControlOutput._fields))
@@ -141,6 +142,15 @@ def test_the_recorder_keeps_each_mode_in_its_periods_only() -> None:
     plain = TraceRecorder()
     plain.append(0.0, out)
     assert list(plain.build().columns()) == ["t", *SIGNALS]
+    # In trace.csv, a period of another mode is an empty cell, which drive plot skips.
+    path = tmp_path / "trace.csv"
+    write_trace_csv(tr, path)
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["position_ref_turn"] for r in rows] == ["", f"{3.0 / TURN:.12g}", ""]
+    assert [r["torque_ref_nm"] for r in rows] == ["", "", "2.5"]
+    series = read_series(path, {"position_ref_turn", "torque_ref_nm"})[None]
+    assert series["position_ref_turn"].t == [1.0] and series["torque_ref_nm"].t == [2.0]
 
 
 def test_the_following_error_is_of_the_true_angle_where_known() -> None:
@@ -167,9 +177,17 @@ def test_the_following_error_is_of_the_true_angle_where_known() -> None:
     ]
 
 
-def test_velocity_trace_columns_are_todays(tmp_path: Path) -> None:
+def test_a_velocity_trace_has_and_plots_todays_columns(tmp_path: Path) -> None:
     out = _run(tmp_path / "run", "--speed", "300", "--duration", "0.02")
     assert _header(out / "trace.csv") == ["t", *SIGNALS]
+    assert list(_axes(_figure(out / "trace.csv"))) == [
+        "speed",
+        "rotor-frame currents",
+        "rotor-frame voltages",
+        "current disturbance observer",
+        "ADRC total disturbance",
+        "ADRC observer bandwidth",
+    ]
 
 
 def test_position_trace_has_the_position_columns_after_todays(position_run: Path) -> None:
