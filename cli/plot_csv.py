@@ -330,8 +330,10 @@ def plot(
 ) -> None:
     """Plot a dump CSV, a run's trace.csv or a python-can log over time.
 
-    A trace of a position run: reference against true position, following error and its
-    limit, speed, currents; of a torque run: reference against true torque, currents.
+    A position run's trace: reference vs true position, following error, speed, currents.
+
+    A torque run's trace: reference vs true torque, currents.
+
     Several axes (nodes) in the file: one column of panels per node; --node chooses.
     """
     nodes = nodes_or_fail(node)
