@@ -1,10 +1,11 @@
 """`drive plot FILE`: the signals of a dump CSV, a run's trace or a python-can log over time.
 
 The file is the CSV of ``drive dump --out`` or ``drive decode``, a run's ``trace.csv``, or a
-python-can log decoded through the DBC. Every panel with a signal in the file is drawn
-(``--signal`` chooses), references dashed under the measured trace, one column of panels per
-node; a file of frames is drawn on the ECU's own time (``EcuClock``) where it can be. The
-formats and the time axis are in docs/inputs.md ("Output files").
+python-can log decoded through the DBC. The panels of the file's mode with a signal in it are
+drawn (``cli.panels.panels_for``; ``--signal`` chooses), references dashed under the measured
+trace, one column of panels per node; a file of frames is drawn on the ECU's own time
+(``EcuClock``) where it can be. The formats, the trace's columns and the panels are in
+docs/inputs.md ("Output files").
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import typer
 
 from can_protocol.errors import InvalidInput
 from cli.common import NodeFilterOpt, fail, nodes_or_fail, path_option, stderr
-from cli.panels import PANELS, Axes, Series, panels_of
+from cli.panels import COLUMNS, Axes, Panel, Series, panels_for, panels_of
 
 IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
 """What ``drive plot --out`` writes (matplotlib's Agg backend, by the suffix)."""
@@ -329,12 +330,16 @@ def plot(
 ) -> None:
     """Plot a dump CSV, a run's trace.csv or a python-can log over time.
 
+    A position run's trace: reference vs true position, following error, speed, currents.
+
+    A torque run's trace: reference vs true torque, currents.
+
     Several axes (nodes) in the file: one column of panels per node; --node chooses.
     """
     nodes = nodes_or_fail(node)
     lo, hi = _window_or_fail(t_from, t_to)
     target = _image_or_fail(path_option("--out", out) or file.with_suffix(".png"))
-    wanted = set(signal) if signal else {name for p in PANELS for name in p.signals}
+    chosen, wanted = _chosen(signal)
     clock = EcuClock()
     axes = read_series(file, wanted, nodes, clock)
     _check_nodes(file, axes, nodes)
@@ -343,7 +348,7 @@ def plot(
     axes = {n: c for n, a in axes.items() if (c := crop(a, lo, hi))}
     if not axes:
         fail(f"{file}: no sample between {lo:g} s and {hi:g} s")
-    panels = panels_of(tuple(dict.fromkeys(signal))) if signal else None
+    panels = chosen or panels_for({name for series in axes.values() for name in series})
     # matplotlib only once the file is read and checked: a bad file fails in a fraction of
     # the time.
     from cli.plots import plot_axes
@@ -353,6 +358,14 @@ def plot(
     except OSError as exc:
         fail(f"cannot write {target}: {exc.strerror or exc}")
     stderr.print(f"wrote {target}", highlight=False, soft_wrap=True)
+
+
+def _chosen(signal: list[str] | None) -> tuple[list[Panel] | None, set[str]]:
+    """The panels of ``--signal`` (None: the file's mode chooses) and the columns to read."""
+    if not signal:
+        return None, set(COLUMNS)
+    chosen = panels_of(tuple(dict.fromkeys(signal)))
+    return chosen, {name for p in chosen for name in p.columns}
 
 
 def _window_or_fail(t_from: float | None, t_to: float | None) -> tuple[float, float]:
