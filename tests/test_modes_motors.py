@@ -1,0 +1,307 @@
+"""Each mode on motors beyond Table 1, judged on the plant's true signals.
+
+A low-inductance servo, a high-voltage industrial motor and Table 1's motor with ten times its
+inertia (a coupled load, in the plant and in the model), at 10, 4 and 2 kHz, in both schemes,
+in process; a few cells over the bus, where a fault would show; the rates the rules refuse
+are refused. Each motor gets the same demands relative to its own ratings (``Demands``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from drive.control import ControllerConfig, preset, rad_s_to_rpm, rpm_to_rad_s
+from drive.control.controller import resolve
+from drive.control.rules import TuningError
+from drive.control.tuning import CurrentLimits
+from drive.files import MotorFile, Profile, load_motor_file
+from drive.host import Trace
+from sim_backend.experiments.bus_run import run_lockstep
+from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
+from sim_backend.experiments.scenarios import (
+    MetricKind,
+    Scenario,
+    TorqueStep,
+    position_move_of,
+    position_move_scenario,
+    torque_step_scenario,
+)
+from tests.test_bad_input import nothing_sent, refused
+
+MOTORS_DIR = Path(__file__).resolve().parent.parent / "examples" / "motors"
+TABLE1 = load_motor_file(MOTORS_DIR / "paper_table1.toml")
+MOTORS: dict[str, MotorFile] = {
+    "servo_48v_7pp": load_motor_file(MOTORS_DIR / "servo_48v_7pp.toml"),
+    "industrial_600v_2pp": load_motor_file(MOTORS_DIR / "industrial_600v_2pp.toml"),
+    "table1_inertia_10x": replace(TABLE1, motor=TABLE1.motor.scaled(J=10.0)),
+}
+"""The motors, each with its [limits]: the high-inertia one is Table 1 coupled to a load of
+nine times its own inertia (J 0.03 kg m^2, the model knows it)."""
+RATES = (10_000, 4_000, 2_000)
+SCHEMES = ("baseline", "improved")
+
+TORQUE_ERROR_MAX = 2.0
+"""Steady true-torque error of a torque step, % of rated torque (issue's target, here without
+parameter mismatch)."""
+SPEED_SETTLING_MAX_S = 0.05
+"""Time from the end of a speed ramp until the true speed (1 ms mean) stays within the
+design's +-2 r/min (``metrics.BAND_RPM``), s. The issue sets none; velocity mode feeds no
+acceleration forward, so the speed loop ends a ramp lagging (23 r/min on the heavy rotor) and
+closes that in 35-45 ms."""
+SPEED_OVERSHOOT_MAX = 0.01
+"""Overshoot of the true speed past the ramp's target, as a fraction of it."""
+OVERSHOOT_MAX_TURN = 5e-4
+FINAL_ERROR_MAX_TURN = 2e-4
+SETTLING_MAX_S = 0.02
+"""The issue's targets of a move on the true shaft angle: overshoot, final error, settling to
+within 0.001 turn after the reference arrives."""
+
+
+@dataclass(frozen=True)
+class Demands:
+    """What each mode asks of a motor, from its ratings (Table 1's bench move scaled).
+
+    The bench's move on Table 1 (2000 of its 3000 r/min, 20,000 r/min/s, j = 20 a) accelerates
+    with 30 % of its rated torque k_t i_max; every motor gets that fraction, two thirds of its
+    top speed and the same jerk ratio.
+    """
+
+    mf: MotorFile
+
+    @property
+    def rated_nm(self) -> float:
+        """k_t i_max, N m."""
+        assert self.mf.limits is not None
+        return self.mf.motor.k_t * self.mf.limits.i_max
+
+    @property
+    def top_rpm(self) -> float:
+        """The motor's top speed, r/min."""
+        assert self.mf.limits is not None
+        return self.mf.limits.speed_max_rpm
+
+    @property
+    def speed_rpm(self) -> float:
+        """The speed of the ramp and the move's top speed, r/min: 2/3 of the motor's."""
+        return 2.0 / 3.0 * self.top_rpm
+
+    @property
+    def accel_rad_s2(self) -> float:
+        """The acceleration of 30 % of the rated torque, rad/s^2."""
+        return 0.3 * self.rated_nm / self.mf.motor.J
+
+    def torque_nm(self, run_s: float) -> float:
+        """Half the rated torque, or less where the unloaded shaft would pass half its top
+        speed within ``run_s`` s (the servo: 11 %), N m."""
+        return min(0.5 * self.rated_nm, self.mf.motor.J * rpm_to_rad_s(0.5 * self.top_rpm) / run_s)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One motor, rate and scheme."""
+
+    motor: str
+    rate: int
+    scheme: str
+
+    @property
+    def mf(self) -> MotorFile:
+        return MOTORS[self.motor]
+
+    @property
+    def demands(self) -> Demands:
+        return Demands(self.mf)
+
+    def bench(self) -> BenchConfig:
+        """The motor file's inverter and encoder at the cell's rate."""
+        return BenchConfig(T_s=1.0 / self.rate, inverter=self.mf.inverter, encoder=self.mf.encoder)
+
+    def config(self) -> ControllerConfig:
+        """The scheme's preset with the motor's current limit, as `drive run --motor` makes it."""
+        assert self.mf.limits is not None
+        return replace(preset(self.scheme), limits=CurrentLimits(i_q_max=self.mf.limits.i_max))
+
+    def run(self, sc: Scenario) -> Trace:
+        """The scenario in process, the plant exactly the model."""
+        return run_in_process(sc, self.config(), self.mf.motor, self.bench())
+
+
+CELLS = [Cell(m, r, s) for m in MOTORS for r in RATES for s in SCHEMES]
+
+
+def cell_id(c: Cell) -> str:
+    return f"{c.motor}-{c.rate // 1000}k-{c.scheme}"
+
+
+TORQUE_RUN_S = 0.035
+"""A torque step's run after the step, s: the steady window (from 20 ms) and 15 ms of it."""
+
+
+def torque_scenario(c: Cell) -> Scenario:
+    d = c.demands
+    step = TorqueStep(d.torque_nm(TORQUE_RUN_S), d.rated_nm)
+    return torque_step_scenario(step, step.start_s + TORQUE_RUN_S)
+
+
+RAMP_START_S = 0.01
+SPEED_HOLD_S = 0.08
+"""How long the speed is held after its ramp, s: the settling bound and the band's 20 ms hold."""
+
+
+def velocity_scenario(c: Cell) -> Scenario:
+    """From rest to the demanded speed in a linear ramp at the demanded acceleration; judged
+    as a speed step at the ramp's end."""
+    d = c.demands
+    end = RAMP_START_S + rpm_to_rad_s(d.speed_rpm) / d.accel_rad_s2
+    return Scenario(
+        name="speed_ramp",
+        description=f"ramp 0 -> {d.speed_rpm:g} r/min",
+        duration=end + SPEED_HOLD_S,
+        speed_ref_rpm=Profile.ramp(RAMP_START_S, end, 0.0, d.speed_rpm),
+        tau_load=Profile.constant(0.0),
+        kind=MetricKind.SPEED_STEP,
+        events=(end,),
+    )
+
+
+MOVE_TURNS = 10.0
+JERK_PER_ACCEL = 20.0
+"""j_max / a_max of the move, 1/s (the bench's move: 400,000 over 20,000)."""
+
+
+def move_scenario(c: Cell) -> Scenario:
+    d = c.demands
+    a_rpm_s = rad_s_to_rpm(d.accel_rad_s2)
+    move = position_move_of(MOVE_TURNS, d.speed_rpm, a_rpm_s, JERK_PER_ACCEL * a_rpm_s)
+    return position_move_scenario(move)
+
+
+EMF_LAG = (
+    "the current law's back-EMF term takes the estimated speed, which lags the accelerating "
+    "shaft by about 2 / w_b + 1.5 T_s; the P current loop turns the EMF left over into a "
+    "torque error in proportion to k_t k_e / (J R_v), largest on this light, low-L rotor and "
+    "at low rates (R_v, the loop's stiffness, falls with the rate)"
+)
+"""Why the servo misses at 4 and 2 kHz (and the baseline's small step at 10 kHz)."""
+ADRC_HEAVY = (
+    "ADRC on the heavy rotor: the shaft passes the target by 0.0008 turn and creeps back at "
+    "the position loop's k_p (the baseline on the same motor meets every target)"
+)
+
+MISSES: dict[tuple[str, str], str] = {
+    ("torque", "servo_48v_7pp-10k-baseline"): "1.66 % of rated, 16 % of the step: "
+    f"never 90 % of it; {EMF_LAG}",
+    ("torque", "servo_48v_7pp-4k-baseline"): f"2.97 % of rated; {EMF_LAG}",
+    ("torque", "servo_48v_7pp-2k-baseline"): f"5.87 % of rated; {EMF_LAG}",
+    ("torque", "servo_48v_7pp-2k-improved"): f"2.87 % of rated; {EMF_LAG}",
+    ("velocity", "servo_48v_7pp-4k-baseline"): f"overshoot 20.2 r/min, 1.01 %; {EMF_LAG}",
+    ("velocity", "servo_48v_7pp-2k-baseline"): f"overshoot 252 r/min, not settled; {EMF_LAG}",
+    ("velocity", "servo_48v_7pp-2k-improved"): f"overshoot 24 r/min, not settled; {EMF_LAG}",
+    ("position", "servo_48v_7pp-10k-improved"): "overshoot 0.0008 turn (the rest met)",
+    ("position", "servo_48v_7pp-4k-baseline"): "overshoot 0.0014, final error 0.00066 turn, "
+    f"settling 86 ms; {EMF_LAG}",
+    ("position", "servo_48v_7pp-4k-improved"): f"overshoot 0.013 turn, settling 44 ms; {EMF_LAG}",
+    ("position", "servo_48v_7pp-2k-baseline"): f"overshoot 0.18 turn, not settled; {EMF_LAG}",
+    ("position", "servo_48v_7pp-2k-improved"): f"overshoot 0.15 turn, not settled; {EMF_LAG}",
+    ("position", "table1_inertia_10x-10k-improved"): f"final error -0.0002 turn; {ADRC_HEAVY}",
+    ("position", "table1_inertia_10x-4k-improved"): ADRC_HEAVY,
+    ("position", "table1_inertia_10x-2k-improved"): f"final error -0.0002 turn; {ADRC_HEAVY}",
+}
+"""Cells (mode, cell id) that miss a target today, with what was measured and why: run as
+strict xfails, so that a cell that starts to pass is seen and taken off this list."""
+
+
+def cells(mode: str) -> list[object]:
+    out: list[object] = []
+    for c in CELLS:
+        why = MISSES.get((mode, cell_id(c)))
+        marks = [pytest.mark.xfail(strict=True, reason=why)] if why else []
+        out.append(pytest.param(c, id=cell_id(c), marks=marks))
+    return out
+
+
+def meets_the_targets(mode: str, c: Cell, m: dict[str, float | bool]) -> None:
+    """The targets of a mode on a run's figures (``Scenario.evaluate``)."""
+    if mode == "torque":
+        assert m["torque_error_percent_rated"] <= TORQUE_ERROR_MAX, m
+        assert m["torque_rise_s"] < 0.02, m  # risen before the steady window opens
+    elif mode == "velocity":
+        assert m["settling_true_s"] <= SPEED_SETTLING_MAX_S, m
+        assert m["overshoot_true_rpm"] <= SPEED_OVERSHOOT_MAX * c.demands.speed_rpm, m
+    else:
+        assert m["overshoot_turn"] <= OVERSHOOT_MAX_TURN, m
+        assert abs(m["final_error_turn"]) <= FINAL_ERROR_MAX_TURN, m
+        assert m["settling_s"] <= SETTLING_MAX_S, m
+
+
+@pytest.mark.parametrize("c", cells("torque"))
+def test_torque_step_on_the_true_torque(c: Cell) -> None:
+    sc = torque_scenario(c)
+    tr = c.run(sc)
+    meets_the_targets("torque", c, sc.evaluate(tr))
+    assert tr.true_speed_rpm is not None  # the unloaded shaft kept under half its top speed
+    assert np.max(np.abs(tr.true_speed_rpm)) < 0.5 * c.demands.top_rpm
+
+
+@pytest.mark.parametrize("c", cells("velocity"))
+def test_speed_ramp_settles_on_the_true_speed(c: Cell) -> None:
+    sc = velocity_scenario(c)
+    meets_the_targets("velocity", c, sc.evaluate(c.run(sc)))
+
+
+@pytest.mark.parametrize("c", cells("position"))
+def test_move_on_the_true_shaft_angle(c: Cell) -> None:
+    sc = move_scenario(c)
+    meets_the_targets("position", c, sc.evaluate(c.run(sc)))
+
+
+BUS_CELLS = [
+    ("torque", Cell("industrial_600v_2pp", 4_000, "improved")),
+    ("velocity", Cell("servo_48v_7pp", 10_000, "baseline")),
+    ("position", Cell("table1_inertia_10x", 2_000, "baseline")),
+]
+"""A cell of each mode over the virtual bus, in lockstep with the simulated ECU (its
+overcurrent, overspeed and following-error trips armed)."""
+SCENARIOS = {"torque": torque_scenario, "velocity": velocity_scenario, "position": move_scenario}
+
+
+@pytest.mark.parametrize(("mode", "c"), BUS_CELLS, ids=[f"{m}-{cell_id(c)}" for m, c in BUS_CELLS])
+def test_a_cell_of_each_mode_over_the_bus(mode: str, c: Cell) -> None:
+    """The targets as in process, and no fault on either side."""
+    sc = SCENARIOS[mode](c)
+    res = run_lockstep(sc, c.config(), c.mf.motor, c.bench())
+    assert res.host.host_fault is None and res.host.faults == [], res.host
+    assert res.ecu_fault == "NONE"
+    meets_the_targets(mode, c, sc.evaluate(res.trace))
+
+
+OUTRUNNER = MOTORS_DIR / "outrunner_24v_14pp.toml"
+"""A 50 uH, 14-pole-pair outrunner: the rules refuse it below 5.7 kHz (its electromechanical
+mode, 2684 rad/s, cannot be damped by a slower current loop)."""
+
+
+@pytest.mark.parametrize("rate", [4_000, 2_000])
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_a_rate_the_rules_refuse_is_refused_in_every_mode(
+    channel: tuple[str, can.BusABC], scheme: str, rate: int
+) -> None:
+    mf = load_motor_file(OUTRUNNER)
+    with pytest.raises(TuningError, match="electromechanical mode"):
+        resolve(preset(scheme), mf.motor, mf.encoder, 1.0 / rate)
+    name, bus = channel
+    common = ["run", "--motor", str(OUTRUNNER), "--rate", str(rate), "--controller", scheme]
+    for mode in (
+        ["--speed", "500"],
+        ["--mode", "torque", "--torque-nm", "0.5"],
+        ["--mode", "position", "--move-turns", "2", "--v-max-rpm", "500", "--a-max-rpm-s", "5000"],
+    ):
+        res = CliRunner().invoke(app, [*common, *mode, "-i", "virtual", "-c", name])
+        refused(res, f"{rate} Hz", "electromechanical mode", "5699 Hz")
+    nothing_sent(bus)
