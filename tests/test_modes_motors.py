@@ -99,7 +99,7 @@ class Demands:
 
     def torque_nm(self, run_s: float) -> float:
         """Half the rated torque, or less where the unloaded shaft would pass half its top
-        speed within ``run_s`` s (the servo: 11 %), N m."""
+        speed within ``run_s`` s (the servo: 10.5 %), N m."""
         return min(0.5 * self.rated_nm, self.mf.motor.J * rpm_to_rad_s(0.5 * self.top_rpm) / run_s)
 
 
@@ -191,8 +191,9 @@ EMF_LAG = (
 )
 """Why the servo misses at 4 and 2 kHz (and the baseline's small step at 10 kHz)."""
 ADRC_HEAVY = (
-    "ADRC on the heavy rotor: the shaft passes the target by 0.0008 turn and creeps back at "
-    "the position loop's k_p (the baseline on the same motor meets every target)"
+    "ADRC on the heavy rotor: the shaft passes the target by 0.0008 turn and creeps back over "
+    "some 100 ms (0.0002 turn left 0.1 s after the reference arrives, 0.00004 at 0.2 s); the "
+    "baseline on the same motor meets every target"
 )
 
 MISSES: dict[tuple[str, str], str] = {

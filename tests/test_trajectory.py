@@ -117,6 +117,35 @@ def test_speed_change_keeps_limits_and_holds_the_target_speed(
     assert tr.at(tr.duration + 5.0).a == 0.0
 
 
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), limits)
+def test_identical_inputs_give_identical_speed_changes(
+    w0: float, w1: float, lim: MotionLimits
+) -> None:
+    a = plan_speed_change(w0 * lim.v_max, w1 * lim.v_max, lim)
+    b = plan_speed_change(w0 * lim.v_max, w1 * lim.v_max, lim)
+    assert a == b
+    t = np.linspace(0.0, 1.1 * a.duration, 101)
+    assert [a.at(float(x)) for x in t] == [b.at(float(x)) for x in t]
+
+
+@settings(max_examples=200, deadline=None)
+@given(positions, st.floats(1e-9, 1e-2), st.sampled_from([1.0, -1.0]), limits)
+def test_a_move_of_less_than_a_count_keeps_limits_and_ends_on_target(
+    start: float, distance: float, sign: float, lim: MotionLimits
+) -> None:
+    """Down to a nanoradian (a 2^20-count encoder's count is 6e-6 rad), from anywhere within
+    the range: the planner's closed forms stay within the limits and end on the target."""
+    target = start + sign * distance
+    tr = plan_move(start, target, lim)
+    _keeps_limits(tr, lim)
+    assert tr.at(tr.duration) == MotionState(target, 0.0, 0.0)
+    _, s = _samples(tr)
+    lo, hi = sorted((start, target))
+    span = max(1.0, abs(start), abs(target))
+    assert np.all((s[:, 0] >= lo - 1e-9 * span) & (s[:, 0] <= hi + 1e-9 * span))
+
+
 def test_s_curve_move_of_ten_turns_at_2000_rpm() -> None:
     """The bench's move: the jerk-limited profile is longer than the trapezoid by a / j and
     reaches 2000 r/min (the distance is long enough)."""
