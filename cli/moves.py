@@ -139,7 +139,24 @@ def move_scenario_or_fail(
     check_move(
         sc.move, mf.motor, cfg.limits.i_q_max, mf.inverter.u_dc, rpm_to_rad_s(top_speed_rpm(mf))
     )
+    if not mf.counts_given:
+        fail(
+            "--mode position counts the shaft in encoder counts: the motor file's [encoder] "
+            "must give counts_per_rev (16384 is only assumed)"
+        )
     return sc
+
+
+def speed_within_motor_or_fail(sc: Scenario, mf: MotorFile) -> None:
+    """Exit 2 with one line for a speed reference beyond the motor's top speed
+    (``top_speed_rpm``): the drive would trip OVERSPEED, or run the motor past its rating."""
+    peak = max(abs(v) for v in sc.speed_ref_rpm.values)
+    top = top_speed_rpm(mf)
+    if peak > top:
+        fail(
+            f"scenario {sc.name}'s speed reference reaches {peak:g} r/min, beyond the motor's "
+            f"top speed of {top:g} r/min"
+        )
 
 
 def torque_scenario_or_fail(
@@ -210,6 +227,8 @@ def _options_move(opts: MoveOptions, duration: float | None) -> Scenario:
         opts.j_max_rpm_s2,
         opts.following_error_max_turns,
     )
+    if duration is not None and duration < move.end_s:
+        fail(f"--duration {duration:g} s ends before the move arrives at {move.end_s:g} s")
     return position_move_scenario(move, duration)
 
 

@@ -76,6 +76,7 @@ from cli.moves import (
     VMaxOpt,
     move_scenario_or_fail,
     move_summary,
+    speed_within_motor_or_fail,
     torque_scenario_or_fail,
     torque_summary,
 )
@@ -262,6 +263,8 @@ def run_scenario(
         named = resolve_scenario(scenario, speed_rpm, duration, T_s)
     sc = move_scenario_or_fail(move, named, mf, cfg, duration) or named
     assert sc is not None  # position mode's scenario, or the one named
+    if sc.move is None:
+        speed_within_motor_or_fail(sc, mf)
     if sc.move is not None and several:
         fail("position mode runs one axis: give --node, not --axis/--axes")
     periods_or_fail(sc.duration, T_s)

@@ -376,3 +376,105 @@ def test_bad_input_is_one_line_and_exit_2(
         assert stat.S_ISFIFO(os.stat(files["fifo"]).st_mode)  # still the pipe, not replaced
     if "{same_csv}" in args:
         assert not Path(files["same_csv"]).exists()
+
+
+SERVO = "examples/motors/servo_48v_7pp.toml"  # 3000 r/min, 15 A, k_t 0.1 N m/A
+INDUSTRIAL = "examples/motors/industrial_600v_2pp.toml"  # 12 A, J 0.05 kg m^2
+MOVE = ["--mode", "position", "--move-turns", "2", "--v-max-rpm", "1000", "--a-max-rpm-s"]
+
+MODE_INPUTS: list[tuple[list[str], list[str]]] = [
+    # targets no run reaches
+    (
+        [
+            "--mode",
+            "position",
+            "--move-turns",
+            "1e9",
+            "--v-max-rpm",
+            "1000",
+            "--a-max-rpm-s",
+            "2e4",
+        ],
+        ["duration", "3600 s"],
+    ),
+    ([*MOVE, "2e4", "--v-max-rpm", "1e-9"], ["duration", "3600 s"]),
+    (
+        [
+            "--mode",
+            "position",
+            "--move-turns",
+            "inf",
+            "--v-max-rpm",
+            "1000",
+            "--a-max-rpm-s",
+            "2e4",
+        ],
+        ["target", "finite"],
+    ),
+    ([*MOVE, "2e4", "--duration", "0.05"], ["--duration 0.05 s", "before the move arrives"]),
+    (["--motor", SERVO, "--speed", "5000"], ["5000 r/min", "top speed of 3000 r/min"]),
+    (["--motor", SERVO, "--speed", "-3500"], ["3500 r/min", "top speed"]),
+    # NaN
+    (
+        [
+            "--mode",
+            "position",
+            "--move-turns",
+            "nan",
+            "--v-max-rpm",
+            "1000",
+            "--a-max-rpm-s",
+            "2e4",
+        ],
+        ["target", "nan"],
+    ),
+    ([*MOVE, "2e4", "--v-max-rpm", "nan"], ["v_max", "nan"]),
+    ([*MOVE, "2e4", "--j-max-rpm-s2", "nan"], ["j_max", "nan"]),
+    ([*MOVE, "2e4", "--following-error-max-turns", "nan"], ["following-error", "nan"]),
+    (["--motor", "{nan_J}", "--speed", "100"], ["J", "not finite"]),
+    # limits beyond the motor's own
+    (["--motor", SERVO, *MOVE, "2e4", "--v-max-rpm", "4000"], ["4000 r/min", "3000 r/min"]),
+    (["--motor", INDUSTRIAL, *MOVE, "5e4"], ["current limit of 12 A"]),
+    (["--motor", SERVO, "--mode", "torque", "--torque-nm", "1.6"], ["k_t i_max", "1.496 N m"]),
+    (["--motor", SERVO, "--mode", "torque", "--torque-nm", "1", "--i-max", "5"], ["0.4987 N m"]),
+    # a position without the encoder's count
+    (["--motor", "{no_counts}", *MOVE, "2e4"], ["counts_per_rev", "[encoder]"]),
+    (["--motor", "{no_encoder}", *MOVE, "2e4"], ["counts_per_rev", "[encoder]"]),
+]
+"""Bad targets and limits of the modes: one line, exit 2, nothing on the bus."""
+
+
+@pytest.mark.parametrize(("args", "words"), MODE_INPUTS, ids=[" ".join(a) for a, _ in MODE_INPUTS])
+def test_bad_targets_and_limits_of_a_mode_energise_nothing(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    channel: tuple[str, can.BusABC],
+    args: list[str],
+    words: list[str],
+) -> None:
+    monkeypatch.chdir(ROOT)
+    files = {
+        "nan_J": GOOD.replace("J = 0.003", "J = nan"),
+        "no_counts": GOOD.replace("counts_per_rev = 16384\n", ""),
+        "no_encoder": GOOD.replace("[encoder]\ncounts_per_rev = 16384\noffset = 0.0\n", ""),
+    }
+    paths = {}
+    for key, text in files.items():
+        assert text != GOOD
+        paths[key] = tmp_path / f"{key}.toml"
+        paths[key].write_text(text, encoding="utf-8")
+    name, bus = channel
+    argv = ["run", *(a.format(**paths) for a in args), "-i", "virtual", "-c", name]
+    refused(CliRunner().invoke(app, argv), *words)
+    nothing_sent(bus)
+
+
+def test_a_file_without_the_encoders_count_still_runs_a_speed(tmp_path: Path) -> None:
+    """Velocity mode keeps the documented default of 16384 counts; position mode alone
+    refuses to count turns in an assumed number of counts."""
+    path = tmp_path / "motor.toml"
+    path.write_text(GOOD.replace("counts_per_rev = 16384\n", ""), encoding="utf-8")
+    res = CliRunner().invoke(
+        app, ["run", "--motor", str(path), "--speed", "100", "--duration", "0.03"]
+    )
+    assert res.exit_code == 0, res.output

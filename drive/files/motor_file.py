@@ -71,6 +71,9 @@ class MotorFile:
     inverter: InverterParams = InverterParams()  # noqa: RUF009 - frozen, shared safely
     limits: RatedLimits | None = None
     """The motor's ratings, when the file gives them."""
+    counts_given: bool = True
+    """Whether the encoder's counts_per_rev is known (a file without it gets 16384): position
+    mode counts the shaft in them and refuses an assumed number."""
 
 
 def parse_motor_file(text: str, source: str = "motor file") -> MotorFile:
@@ -125,7 +128,7 @@ def _motor_file(data: dict[str, Any]) -> MotorFile:
     if lim is not None:
         check_keys(lim, "[limits]", LIMITS_RANGES)
         limits = RatedLimits(**{k: number(lim, "[limits]", k, r) for k, r in LIMITS_RANGES.items()})
-    return MotorFile(motor, encoder, inverter, limits)
+    return MotorFile(motor, encoder, inverter, limits, "counts_per_rev" in e)
 
 
 def load_motor_file(path: Path) -> MotorFile:
