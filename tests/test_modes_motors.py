@@ -8,6 +8,7 @@ are refused. Each motor gets the same demands relative to its own ratings (``Dem
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -306,3 +307,20 @@ def test_a_rate_the_rules_refuse_is_refused_in_every_mode(
         res = CliRunner().invoke(app, [*common, *mode, "-i", "virtual", "-c", name])
         refused(res, f"{rate} Hz", "electromechanical mode", "5699 Hz")
     nothing_sent(bus)
+
+
+def test_a_move_of_the_command_line_on_a_motor_file() -> None:
+    """`drive run --motor`: the file's limits reach the controller as ``Cell.config`` assumes;
+    a move backwards, its figures from the true shaft within the issue's targets."""
+    c = Cell("industrial_600v_2pp", 2_000, "baseline")
+    d = c.demands
+    a_rpm_s = rad_s_to_rpm(d.accel_rad_s2)
+    args = ["run", "--motor", str(MOTORS_DIR / "industrial_600v_2pp.toml"), "--rate", "2000"]
+    args += ["--controller", "baseline", "--mode", "position", "--move-turns", "-3"]
+    args += ["--v-max-rpm", f"{d.speed_rpm:.6g}", "--a-max-rpm-s", f"{a_rpm_s:.6g}"]
+    args += ["--j-max-rpm-s2", f"{JERK_PER_ACCEL * a_rpm_s:.6g}", "--json", "-q"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["outcome"] == "completed" and out["faults"] == []
+    meets_the_targets("position", c, out["metrics"])
