@@ -121,8 +121,8 @@ def move_scenario_or_fail(
 ) -> Scenario | None:
     """The position_move scenario of the options or of the scenario file given (whose kind
     sets the mode), checked against the motor; None in velocity mode. Exit 2 with one line
-    for the first bad option, a move given in velocity mode, or a move the motor cannot
-    make."""
+    for the first bad option, a move given in velocity mode, a run that ends before the move
+    arrives, a move the motor cannot make, or a motor file without the encoder's count."""
     given = opts.given()
     file_move = scenario is not None and scenario.move is not None
     if opts.mode is Mode.VELOCITY and not file_move:
@@ -135,6 +135,13 @@ def move_scenario_or_fail(
         fail(f"{given[0]}: the scenario file gives the move")
     sc = scenario if scenario is not None else _options_move(opts, duration)
     assert sc.move is not None
+    if sc.duration < sc.move.end_s:  # a run that cannot reach the target: no figures
+        length = (
+            f"--duration {duration:g} s"
+            if duration is not None
+            else f"scenario {sc.name}'s duration of {sc.duration:g} s"
+        )
+        fail(f"{length} ends before the move arrives at {sc.move.end_s:g} s")
     # A move the motor cannot make is an InvalidInput: one line, exit 2 (cli.exitcodes).
     check_move(
         sc.move, mf.motor, cfg.limits.i_q_max, mf.inverter.u_dc, rpm_to_rad_s(top_speed_rpm(mf))
@@ -227,8 +234,6 @@ def _options_move(opts: MoveOptions, duration: float | None) -> Scenario:
         opts.j_max_rpm_s2,
         opts.following_error_max_turns,
     )
-    if duration is not None and duration < move.end_s:
-        fail(f"--duration {duration:g} s ends before the move arrives at {move.end_s:g} s")
     return position_move_scenario(move, duration)
 
 

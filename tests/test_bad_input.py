@@ -380,54 +380,33 @@ def test_bad_input_is_one_line_and_exit_2(
 
 SERVO = "examples/motors/servo_48v_7pp.toml"  # 3000 r/min, 15 A, k_t 0.1 N m/A
 INDUSTRIAL = "examples/motors/industrial_600v_2pp.toml"  # 12 A, J 0.05 kg m^2
-MOVE = ["--mode", "position", "--move-turns", "2", "--v-max-rpm", "1000", "--a-max-rpm-s"]
+TURNS = ["--mode", "position", "--move-turns"]
+LIMITS = ["--v-max-rpm", "1000", "--a-max-rpm-s", "2e4"]
+MOVE = [*TURNS, "2", "--v-max-rpm", "1000", "--a-max-rpm-s"]
+
+MOVE_FILE = """name = "short_move"
+kind = "position_move"
+duration = 0.1
+events = [0.01]
+[move]
+turns = -1.5
+v_max_rpm = 1000
+a_max_rpm_s = 20000
+"""
+"""A move that arrives at 0.15 s, in a run of 0.1 s."""
 
 MODE_INPUTS: list[tuple[list[str], list[str]]] = [
     # targets no run reaches
-    (
-        [
-            "--mode",
-            "position",
-            "--move-turns",
-            "1e9",
-            "--v-max-rpm",
-            "1000",
-            "--a-max-rpm-s",
-            "2e4",
-        ],
-        ["duration", "3600 s"],
-    ),
+    ([*TURNS, "1e9", *LIMITS], ["duration", "3600 s"]),
     ([*MOVE, "2e4", "--v-max-rpm", "1e-9"], ["duration", "3600 s"]),
-    (
-        [
-            "--mode",
-            "position",
-            "--move-turns",
-            "inf",
-            "--v-max-rpm",
-            "1000",
-            "--a-max-rpm-s",
-            "2e4",
-        ],
-        ["target", "finite"],
-    ),
+    ([*TURNS, "inf", *LIMITS], ["target", "finite"]),
     ([*MOVE, "2e4", "--duration", "0.05"], ["--duration 0.05 s", "before the move arrives"]),
+    (["--scenario", "{short_move}"], ["short_move's duration of 0.1 s", "arrives at 0.15 s"]),
+    (["--scenario", "{long_move}", "--duration", "0.1"], ["--duration 0.1 s", "arrives"]),
     (["--motor", SERVO, "--speed", "5000"], ["5000 r/min", "top speed of 3000 r/min"]),
     (["--motor", SERVO, "--speed", "-3500"], ["3500 r/min", "top speed"]),
     # NaN
-    (
-        [
-            "--mode",
-            "position",
-            "--move-turns",
-            "nan",
-            "--v-max-rpm",
-            "1000",
-            "--a-max-rpm-s",
-            "2e4",
-        ],
-        ["target", "nan"],
-    ),
+    ([*TURNS, "nan", *LIMITS], ["target", "nan"]),
     ([*MOVE, "2e4", "--v-max-rpm", "nan"], ["v_max", "nan"]),
     ([*MOVE, "2e4", "--j-max-rpm-s2", "nan"], ["j_max", "nan"]),
     ([*MOVE, "2e4", "--following-error-max-turns", "nan"], ["following-error", "nan"]),
@@ -457,10 +436,11 @@ def test_bad_targets_and_limits_of_a_mode_energise_nothing(
         "nan_J": GOOD.replace("J = 0.003", "J = nan"),
         "no_counts": GOOD.replace("counts_per_rev = 16384\n", ""),
         "no_encoder": GOOD.replace("[encoder]\ncounts_per_rev = 16384\noffset = 0.0\n", ""),
+        "short_move": MOVE_FILE,
+        "long_move": MOVE_FILE.replace("duration = 0.1", "duration = 0.3"),
     }
     paths = {}
-    for key, text in files.items():
-        assert text != GOOD
+    for key, text in files.items():  # an edit that missed would not be refused
         paths[key] = tmp_path / f"{key}.toml"
         paths[key].write_text(text, encoding="utf-8")
     name, bus = channel
