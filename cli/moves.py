@@ -121,8 +121,8 @@ def move_scenario_or_fail(
 ) -> Scenario | None:
     """The position_move scenario of the options or of the scenario file given (whose kind
     sets the mode), checked against the motor; None in velocity mode. Exit 2 with one line
-    for the first bad option, a move given in velocity mode, or a move the motor cannot
-    make."""
+    for the first bad option, a move given in velocity mode, a run that ends before the move
+    arrives, a move the motor cannot make, or a motor file without the encoder's count."""
     given = opts.given()
     file_move = scenario is not None and scenario.move is not None
     if opts.mode is Mode.VELOCITY and not file_move:
@@ -135,11 +135,35 @@ def move_scenario_or_fail(
         fail(f"{given[0]}: the scenario file gives the move")
     sc = scenario if scenario is not None else _options_move(opts, duration)
     assert sc.move is not None
+    if sc.duration < sc.move.end_s:  # a run that cannot reach the target: no figures
+        length = (
+            f"--duration {duration:g} s"
+            if duration is not None
+            else f"scenario {sc.name}'s duration of {sc.duration:g} s"
+        )
+        fail(f"{length} ends before the move arrives at {sc.move.end_s:g} s")
     # A move the motor cannot make is an InvalidInput: one line, exit 2 (cli.exitcodes).
     check_move(
         sc.move, mf.motor, cfg.limits.i_q_max, mf.inverter.u_dc, rpm_to_rad_s(top_speed_rpm(mf))
     )
+    if not mf.counts_given:
+        fail(
+            "--mode position counts the shaft in encoder counts: the motor file's [encoder] "
+            "must give counts_per_rev (16384 is only assumed)"
+        )
     return sc
+
+
+def speed_within_motor_or_fail(sc: Scenario, mf: MotorFile) -> None:
+    """Exit 2 with one line for a speed reference beyond the motor's top speed
+    (``top_speed_rpm``): the drive would trip OVERSPEED, or run the motor past its rating."""
+    peak = max(abs(v) for v in sc.speed_ref_rpm.values)
+    top = top_speed_rpm(mf)
+    if peak > top:
+        fail(
+            f"scenario {sc.name}'s speed reference reaches {peak:g} r/min, beyond the motor's "
+            f"top speed of {top:g} r/min"
+        )
 
 
 def torque_scenario_or_fail(
