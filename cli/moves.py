@@ -25,6 +25,7 @@ from sim_backend.experiments import (
     TorqueStep,
     position_move_of,
     position_move_scenario,
+    position_hold_scenario,
     torque_step_scenario,
 )
 
@@ -79,6 +80,15 @@ FollowingErrorOpt = Annotated[
     ),
 ]
 
+LoadStepOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--load-step-nm",
+        help="Position mode: after the move, hold its target against a load step of this, "
+        "N m (signed; reports deviation_peak_mrad and recovery_s).",
+    ),
+]
+
 
 @dataclass(frozen=True)
 class MoveOptions:
@@ -91,6 +101,7 @@ class MoveOptions:
     j_max_rpm_s2: float | None = None
     following_error_max_turns: float | None = None
     torque_nm: float | None = None
+    load_step_nm: float | None = None
 
     def given(self) -> list[str]:
         """The move options given (not ``--torque-nm``), by their flags."""
@@ -100,6 +111,7 @@ class MoveOptions:
             "--a-max-rpm-s": self.a_max_rpm_s,
             "--j-max-rpm-s2": self.j_max_rpm_s2,
             "--following-error-max-turns": self.following_error_max_turns,
+            "--load-step-nm": self.load_step_nm,
         }
         return [flag for flag, value in flags.items() if value is not None]
 
@@ -210,6 +222,8 @@ def _options_move(opts: MoveOptions, duration: float | None) -> Scenario:
         opts.j_max_rpm_s2,
         opts.following_error_max_turns,
     )
+    if opts.load_step_nm is not None:
+        return position_hold_scenario(move, opts.load_step_nm, duration)
     return position_move_scenario(move, duration)
 
 

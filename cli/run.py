@@ -68,6 +68,7 @@ from cli.moves import (
     AMaxOpt,
     FollowingErrorOpt,
     JMaxOpt,
+    LoadStepOpt,
     Mode,
     ModeOpt,
     MoveOptions,
@@ -407,6 +408,7 @@ def run(
     j_max_rpm_s2: JMaxOpt = None,
     following_error_max_turns: FollowingErrorOpt = None,
     torque_nm: TorqueOpt = None,
+    load_step_nm: LoadStepOpt = None,
     quiet: Annotated[
         bool,
         typer.Option(
@@ -447,6 +449,7 @@ def run(
             j_max_rpm_s2,
             following_error_max_turns,
             torque_nm,
+            load_step_nm,
         ),
     )
     if plan.axes:

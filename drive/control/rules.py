@@ -59,7 +59,7 @@ FIELD_WEAKENING_PER_CURRENT = 1.0 / 15.0
 """Field-weakening loop bandwidth / alpha_c (200 rad/s at 10 kHz)."""
 FILTER_PER_SPEED_LOOP = 2.0
 """Reference filter w_f over the fastest pole the speed loop places (w0, or 2 alpha_s for PI)."""
-POSITION_PER_SPEED = 0.25
+POSITION_PER_SPEED = 0.5
 """alpha_p / alpha_s of the position rule: the P position loop sees the speed loop as a gain of
 one (its lag, 1 / alpha_s, a quarter of the position loop's time constant)."""
 

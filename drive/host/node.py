@@ -299,7 +299,7 @@ class HostNode:
         self.sup.may_start = False  # until the ECU's identity is in and matches
         self._k0 = -1  # period of scenario time zero
         self._started = False
-        self._has_eso = isinstance(controller.outer_loop, AdrcSpeedController)
+        self._has_eso = _has_eso(controller)
         self._position = _position_loop(controller)
         self._lost: str | None = None
         self._off_left = 0  # DISABLE_VOLTAGE requests still to send after a fault Status
@@ -868,7 +868,7 @@ class HostNode:
         ):
             raise CommandRefused("the controller can be changed only with the drive disabled")
         self.controller = self.controller.with_config(config)
-        self._has_eso = isinstance(self.controller.outer_loop, AdrcSpeedController)
+        self._has_eso = _has_eso(self.controller)
         self._position = _position_loop(self.controller)
         self.sup.tracked = 0  # the new speed estimator converges before the next enable
 
@@ -898,6 +898,14 @@ class HostNode:
             raise CommandRefused(f"speed kp must lie in (0, {cap:g}] 1/s, got {kp!r}")
         speed.tuning = replace(speed.tuning, kp=float(kp))
         return float(kp)
+
+
+def _has_eso(controller: DriveController) -> bool:
+    """Whether the speed loop (alone, or under the position loop) is ADRC's, whose ESO's
+    f_hat gives the load estimate."""
+    outer = controller.outer_loop
+    speed = outer.speed_loop if isinstance(outer, PositionLoop) else outer
+    return isinstance(speed, AdrcSpeedController)
 
 
 def _position_loop(controller: DriveController) -> PositionLoop | None:

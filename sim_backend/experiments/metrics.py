@@ -41,6 +41,8 @@ POSITION_KEYS = (
     "final_error_turn",
 )
 """The figures of a position move (``position_move``)."""
+HOLD_KEYS = ("deviation_peak_mrad", "recovery_s")
+"""The figures of a position held against a load step (``position_hold``)."""
 TORQUE_STEADY_AFTER_S = 0.02
 """When a torque step's steady window opens after the step, s: the current loop has risen
 (Table 1's motor: 2 ms at 10 kHz, up to 17 ms at 2 kHz)."""
@@ -238,13 +240,9 @@ def position_move(
     target = float(theta_ref[-1])
     direction = 1.0 if target >= float(theta_ref[0]) else -1.0
     after = t >= t_end
-    off = np.abs(target - theta[after]) / turn > POSITION_BAND_TURN
-    if not off.any():
-        settling = 0.0
-    elif off[-1]:
-        settling = math.nan
-    else:
-        settling = float(t[after][int(np.nonzero(off)[0][-1]) + 1] - t_end)
+    settling = _time_to_stay_within(
+        t[after], np.abs(target - theta[after]), turn * POSITION_BAND_TURN, t_end
+    )
     return {
         "following_error_max_turn": float(np.max(np.abs(err[during]))),
         "following_error_rms_turn": float(np.sqrt(np.mean(err[during] ** 2))),
@@ -252,6 +250,38 @@ def position_move(
         "overshoot_turn": max(0.0, float(np.max(direction * (theta - target))) / turn),
         "final_error_turn": float(target - theta[-1]) / turn,
     }
+
+
+def position_hold(
+    t: np.ndarray, theta: np.ndarray, target: float, t_on: float
+) -> dict[str, float]:
+    """Peak deviation and recovery of a position held against a load applied at ``t_on``.
+
+    ``theta`` is the shaft's angle at ``t`` and ``target`` the held position, rad.
+    deviation_peak_mrad is the largest |target - theta| from ``t_on`` on, mrad; recovery_s the
+    time from ``t_on`` until the angle stays within ``POSITION_BAND_TURN`` of the target (0 if
+    it never leaves, NaN if it is still outside at the end of the record). Both NaN when the
+    record ends before ``t_on``.
+    """
+    on = t >= t_on
+    if int(on.sum()) < 2:
+        return dict.fromkeys(HOLD_KEYS, math.nan)
+    dev = np.abs(target - theta[on])
+    return {
+        "deviation_peak_mrad": 1e3 * float(np.max(dev)),
+        "recovery_s": _time_to_stay_within(t[on], dev, 2.0 * math.pi * POSITION_BAND_TURN, t_on),
+    }
+
+
+def _time_to_stay_within(t: np.ndarray, dev: np.ndarray, band: float, t0: float) -> float:
+    """Time from ``t0`` until ``dev`` (>= 0, at ``t``) stays within ``band``: 0 if it never
+    leaves it, NaN if it is outside at the last sample."""
+    off = dev > band
+    if not off.any():
+        return 0.0
+    if off[-1]:
+        return math.nan
+    return float(t[int(np.nonzero(off)[0][-1]) + 1] - t0)
 
 
 def torque_step(

@@ -32,6 +32,7 @@ from drive.files import InputFileError, Profile, Range, check_keys, read_toml
 from drive.host import Trace
 from sim_backend.experiments.metrics import (
     load_step,
+    position_hold,
     position_move,
     speed_step,
     steady_ripple,
@@ -47,6 +48,7 @@ class MetricKind(StrEnum):
     RIPPLE = "ripple"
     POSITION_MOVE = "position_move"
     TORQUE_STEP = "torque_step"
+    POSITION_HOLD = "position_hold"
 
 
 EVENTS: dict[MetricKind, tuple[str, ...]] = {
@@ -55,8 +57,15 @@ EVENTS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.RIPPLE: ("the start of the ripple window",),
     MetricKind.POSITION_MOVE: ("the start of the move",),
     MetricKind.TORQUE_STEP: ("the torque step",),
+    MetricKind.POSITION_HOLD: ("the start of the move", "load on"),
 }
 """What each event of a scenario kind is, in order: their number is the kind's."""
+
+POSITION_KINDS = (MetricKind.POSITION_MOVE, MetricKind.POSITION_HOLD)
+"""The kinds that run in position mode (a move)."""
+
+FILE_LESS_KINDS = (MetricKind.TORQUE_STEP, MetricKind.POSITION_HOLD)
+"""The kinds the command line makes and a scenario file cannot be."""
 
 DURATION = Range(0.0, 3600.0, "s", open_lo=True)
 """A scenario's length (the command line bounds a run further by its number of periods)."""
@@ -142,7 +151,8 @@ class Scenario:
         the move's start. A run may end before them (a short test run): their figures are then
         unknown.
     move : PositionMove or None
-        The move of a position_move scenario (position mode), None for the others.
+        The move of a position_move or position_hold scenario (position mode; a hold's may
+        be of 0 turns), None for the others.
     torque : TorqueStep or None
         The torque of a torque_step scenario (torque mode), None for the others.
     """
@@ -184,8 +194,10 @@ class Scenario:
             if t <= previous:
                 raise InputFileError(f"{where}: event {name} at {t:g} s must follow the previous")
             previous = t
-        if (self.move is not None) != (self.kind is MetricKind.POSITION_MOVE):
-            raise InputFileError(f"{where}: a move is what a position_move scenario has alone")
+        if (self.move is not None) != (self.kind in POSITION_KINDS):
+            raise InputFileError(
+                f"{where}: a move is what a position_move or position_hold scenario has alone"
+            )
         if (self.torque is not None) != (self.kind is MetricKind.TORQUE_STEP):
             raise InputFileError(f"{where}: a torque is what a torque_step scenario has alone")
         if self.torque is not None and self.torque.start_s != self.events[0]:
@@ -238,21 +250,41 @@ class Scenario:
             t_on, t_off = self.events
             return dict(load_step(trace, t_on, t_off, self.speed_ref_rpm.value(t_on)))
         if self.move is not None:
-            return dict(self._position_move(trace, self.move))
+            if self.kind is MetricKind.POSITION_MOVE:
+                return dict(self._position_move(trace, self.move))
+            # The move judged up to the load step (its final error: at load on), the hold after.
+            t_on = self.events[1]
+            out = dict(self._position_move(trace, self.move, t_on))
+            out.update(self._position_hold(trace, self.move, t_on))
+            return out
         if self.torque is not None:
             return dict(self._torque_step(trace, self.torque))
         (t_from,) = self.events
         return steady_ripple(trace, t_from, self.speed_ref_rpm.value(t_from))
 
     @staticmethod
-    def _position_move(trace: Trace, move: PositionMove) -> dict[str, float]:
-        """The move's figures from the plant's true shaft angle (NaN without one)."""
+    def _position_move(
+        trace: Trace, move: PositionMove, until_s: float = math.inf
+    ) -> dict[str, float]:
+        """The move's figures from the plant's true shaft angle (NaN without one), from the
+        record before ``until_s`` (s)."""
         theta = trace.true_theta_m
         if theta is None:
             theta = np.full(len(trace), math.nan)
+        before = trace.t < until_s
+        t = trace.t[before]
         tr = move.trajectory()
-        ref = np.array([tr.at(float(t) - move.start_s).p for t in trace.t])
-        return position_move(trace.t, theta, ref, move.start_s, move.start_s + tr.duration)
+        ref = np.array([tr.at(float(tk) - move.start_s).p for tk in t])
+        return position_move(t, theta[before], ref, move.start_s, move.start_s + tr.duration)
+
+    @staticmethod
+    def _position_hold(trace: Trace, move: PositionMove, t_on: float) -> dict[str, float]:
+        """The hold's figures from the plant's true shaft angle (NaN without one): the
+        move's target held against the load from ``t_on``."""
+        theta = trace.true_theta_m
+        if theta is None:
+            theta = np.full(len(trace), math.nan)
+        return position_hold(trace.t, theta, move.trajectory().end.p, t_on)
 
     @staticmethod
     def _torque_step(trace: Trace, step: TorqueStep) -> dict[str, float]:
@@ -269,6 +301,7 @@ TRUE_SPEED_KEYS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.RIPPLE: ("speed_pp_rpm", "speed_error_rpm"),
     MetricKind.POSITION_MOVE: (),
     MetricKind.TORQUE_STEP: (),
+    MetricKind.POSITION_HOLD: (),
 }
 """The metrics that depend on the speed, reported again from the true shaft speed."""
 
@@ -413,6 +446,49 @@ def position_move_scenario(move: PositionMove, duration: float | None = None) ->
     )
 
 
+HOLD_LOAD_AFTER_S = 0.05
+"""When the load of a position_hold scenario steps on after its move's reference arrives, s:
+the move settled (within 20 ms) and a margin."""
+
+HOLD_RUN_S = 0.2
+"""How long a position_hold scenario runs after its load steps on, s: the recovery of the
+slowest loop (2 kHz) and the record that shows it stays."""
+
+
+def position_hold_scenario(
+    move: PositionMove, load_nm: float, duration: float | None = None
+) -> Scenario:
+    """The scenario of a move, then its target held against a load step of ``load_nm`` (N m)
+    ``HOLD_LOAD_AFTER_S`` after the reference arrives, ``HOLD_RUN_S`` after it (or
+    ``duration`` in all, s).
+
+    Raises
+    ------
+    InvalidInput
+        One line: a load that is not a finite number of N m, 0, or beyond the physical range,
+        or a duration that ends before the load steps on.
+    """
+    TORQUE.check(load_nm, "the load step, N m")
+    if load_nm == 0.0:
+        raise InvalidInput("the load step must not be 0 N m")
+    t_on = move.end_s + HOLD_LOAD_AFTER_S
+    if duration is not None and duration <= t_on:
+        raise InvalidInput(
+            f"a duration of {duration:g} s ends before the load steps on at {t_on:g} s"
+        )
+    turns = move.distance / (2.0 * math.pi)
+    return Scenario(
+        name="position_hold",
+        description=f"move {turns:g} turn, then hold against a {load_nm:g} N m load step",
+        duration=t_on + HOLD_RUN_S if duration is None else duration,
+        speed_ref_rpm=Profile.constant(0.0),
+        tau_load=Profile.steps([(0.0, 0.0), (t_on, load_nm)]),
+        kind=MetricKind.POSITION_HOLD,
+        events=(move.start_s, t_on),
+        move=move,
+    )
+
+
 TORQUE_RUN_S = 0.03
 """How long a torque_step scenario of the command line runs after the step, s: the steady
 window (``metrics.TORQUE_STEADY_AFTER_S``) and 10 ms more; short, as an unloaded shaft
@@ -486,8 +562,9 @@ def _scenario(data: dict[str, Any], path: Path) -> Scenario:
     for key in ("duration", "move" if kind == "position_move" else "speed_ref_rpm"):
         if key not in data:
             raise InputFileError(f"missing key {key!r}")
-    # A torque step's rated torque is the motor's: `drive run --mode torque` makes it.
-    kinds = [k.value for k in MetricKind if k is not MetricKind.TORQUE_STEP]
+    # A torque step's rated torque is the motor's: `drive run --mode torque` makes it; a
+    # position hold's load follows its move: `drive run --mode position --load-step-nm`.
+    kinds = [k.value for k in MetricKind if k not in FILE_LESS_KINDS]
     if kind not in kinds:
         raise InputFileError(f"kind: must be one of {', '.join(kinds)}, got {kind!r}")
     plant = data.get("plant", {})
