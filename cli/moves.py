@@ -23,9 +23,9 @@ from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import (
     Scenario,
     TorqueStep,
+    position_hold_scenario,
     position_move_of,
     position_move_scenario,
-    position_hold_scenario,
     torque_step_scenario,
 )
 

@@ -252,9 +252,7 @@ def position_move(
     }
 
 
-def position_hold(
-    t: np.ndarray, theta: np.ndarray, target: float, t_on: float
-) -> dict[str, float]:
+def position_hold(t: np.ndarray, theta: np.ndarray, target: float, t_on: float) -> dict[str, float]:
     """Peak deviation and recovery of a position held against a load applied at ``t_on``.
 
     ``theta`` is the shaft's angle at ``t`` and ``target`` the held position, rad.
