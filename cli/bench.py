@@ -30,7 +30,7 @@ from cli.common import (
     table_cell,
 )
 from cli.plots import Setting, plot_matrix, plot_paper_figures
-from drive.control import PRESETS, ControllerConfig, MotorParams
+from drive.control import PRESETS, ControllerConfig, EncoderParams, MotorParams
 from drive.files import Range
 from drive.host import Trace
 from sim_backend.experiments import (
@@ -39,12 +39,14 @@ from sim_backend.experiments import (
     BenchConfig,
     Cell,
     ExperimentResult,
+    ModeBench,
     Scenario,
     motor_json,
     run_experiments,
     run_in_process,
     run_lockstep,
     run_matrix,
+    run_modes,
 )
 
 app = typer.Typer(help="Benchmarks: the paper's experiments and the stack's speed.")
@@ -92,6 +94,14 @@ def control(
         list[Path] | None,
         typer.Option("--matrix-motor", help="A motor file of the matrix (repeatable)."),
     ] = None,
+    no_modes: Annotated[
+        bool,
+        typer.Option(
+            "--no-modes",
+            help="With --json, leave out the modes key (position move and hold, torque steps "
+            "of baseline and improved at 10 and 2 kHz, in process: about 1 s of CPU).",
+        ),
+    ] = False,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
     out_dir_or_fail("--plot", plot)  # before the runs: a bad DIR is found in a second
@@ -111,19 +121,39 @@ def control(
         for path in plot_paper_figures(result.traces, plot, result.metrics, scenarios, setting):
             stderr.print(f"wrote {path}")
     if json_out:
-        print_json(
-            {
-                "scenarios": result.metrics,
-                "motor": motor_json(mf.motor),
-                "sample_rate_hz": rate,
-                "controllers": list(controllers),
-                "path": "in_process" if in_process else "lockstep_virtual_bus",
-            }
-        )
+        out: dict[str, Any] = {
+            "scenarios": result.metrics,
+            "motor": motor_json(mf.motor),
+            "sample_rate_hz": rate,
+            "controllers": list(controllers),
+            "path": "in_process" if in_process else "lockstep_virtual_bus",
+        }
+        if not no_modes:
+            out["modes"] = modes_json(mf.motor, mf.encoder)
+        print_json(out)
         return
     for sc_name, by_ctrl in result.metrics.items():
         typer.echo("")
         Console(emoji=False).print(_metrics_table(scenarios[sc_name], by_ctrl))
+
+
+MODE_SCHEMES = ("baseline", "improved")
+"""The presets the modes key compares."""
+
+
+def modes_json(
+    motor: MotorParams, encoder: EncoderParams, setup: ModeBench | None = None
+) -> dict[str, Any]:
+    """The ``modes`` key: ``run_modes`` of both schemes, the rated torque k_t i_max of the
+    presets' current limit (docs/benchmarks.md, "Modes")."""
+    setup = setup or ModeBench()
+    controllers = {c: controller_from_option(c) for c in MODE_SCHEMES}
+    rated = motor.k_t * controllers["baseline"].limits.i_q_max
+    figures = run_modes(controllers, motor, encoder, rated, setup)
+    return {
+        "setup": {**setup.json(), "rated_torque_nm": rated, "path": "in_process"},
+        **{c: {rate: f.json() for rate, f in by_rate.items()} for c, by_rate in figures.items()},
+    }
 
 
 def _run_paper(

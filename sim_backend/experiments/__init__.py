@@ -16,6 +16,7 @@ from sim_backend.experiments.commission_run import TruthRecorder, commission_sim
 from sim_backend.experiments.conformance_run import run_conformance
 from sim_backend.experiments.matrix import RATES_HZ, Cell, matrix_scenario, run_cell, run_matrix
 from sim_backend.experiments.metrics import BAND_RPM, hf_rms
+from sim_backend.experiments.mode_bench import ModeBench, ModeFigures, run_modes
 from sim_backend.experiments.paper import ExperimentResult, motor_json, run_experiments
 from sim_backend.experiments.scenarios import (
     DURATION,
@@ -67,6 +68,8 @@ __all__ = [
     "Grid",
     "GridError",
     "MetricKind",
+    "ModeBench",
+    "ModeFigures",
     "PlantRatios",
     "PointResult",
     "Scenario",
@@ -96,6 +99,7 @@ __all__ = [
     "run_in_process",
     "run_lockstep",
     "run_matrix",
+    "run_modes",
     "run_nodes",
     "run_on_client",
     "run_point",
