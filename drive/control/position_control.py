@@ -230,13 +230,20 @@ def estimate_lag_s(controller: DriveController) -> float:
     return 2.0 / controller.config.estimator.bandwidth - 1.5 * controller.T_s
 
 
+def eso_lag_s(controller: DriveController) -> float | None:
+    """How far ADRC's ESO lags a disturbance ramp, s: 2 / w0 (its f_hat(s) / f(s) is
+    1 - 2 s / w0 + ...); None for a speed loop without one (the PI)."""
+    cfg = controller.config
+    return 2.0 / cfg.adrc.w0 if cfg.scheme is Scheme.IMPROVED else None
+
+
 def position_setpoints(
     trajectory: Trajectory,
     motor: MotorParams,
     start_s: float = 0.0,
     lead_s: float = 0.0,
     estimate_lag_s: float = 0.0,
-    friction: bool = True,
+    observer_lag_s: float | None = None,
 ) -> Callable[[float], Setpoint]:
     """Position setpoints over time from a trajectory that starts at ``start_s`` (s).
 
@@ -244,19 +251,29 @@ def position_setpoints(
     shaft follows the trajectory (the speed v less ``estimate_lag_s`` times the acceleration:
     the type-2 estimator's lag under a ramp, ``estimate_lag_s``); as torque, J a + B v of the
     controller's motor model ``lead_s`` (s) ahead, so that it arrives when the trajectory
-    needs it (``torque_lag_s``); without ``friction``, J a alone (a speed loop whose
-    disturbance observer takes B w for its own: ADRC's ESO).
+    needs it (``torque_lag_s``).
+
+    With ``observer_lag_s`` (s), a speed loop whose disturbance observer (ADRC's ESO) lags
+    by that much (``eso_lag_s``): the observer takes B w for its own, so only its change over
+    the lag goes forward, B a observer_lag_s; and it reads the lagging speed estimate against
+    the current that flows, so that it takes the acceleration's change over
+    ``estimate_lag_s`` for a disturbance, -(a(t) - a(t - estimate_lag_s)) seen
+    ``observer_lag_s`` late, which the torque takes back (docs/control.md, "Position loop").
     """
     at = trajectory.at
-    J, B = motor.J, motor.B if friction else 0.0
+    J, B = motor.J, motor.B
     position = SetpointKind.POSITION
 
     def setpoint(t: float) -> Setpoint:
         p, v, a = at(t - start_s)
         _, v_ahead, a_ahead = at(t - start_s + lead_s)
-        return _new_tuple(
-            Setpoint, (position, v - estimate_lag_s * a, J * a_ahead + B * v_ahead, p)
-        )
+        if observer_lag_s is None:
+            tau = J * a_ahead + B * v_ahead
+        else:
+            a_seen = at(t - start_s - observer_lag_s).a
+            a_late = at(t - start_s - observer_lag_s - estimate_lag_s).a
+            tau = J * (a_ahead - a_seen + a_late) + B * observer_lag_s * a_ahead
+        return _new_tuple(Setpoint, (position, v - estimate_lag_s * a, tau, p))
 
     return setpoint
 
@@ -326,8 +343,9 @@ class PositionMove:
             torque_lag_s(controller),
             estimate_lag_s(controller),
             # ADRC's ESO estimates the friction with the load (eq. 4): fed forward as well,
-            # it would be counted twice, a steady speed error of B w / (J kp).
-            friction=controller.config.scheme is not Scheme.IMPROVED,
+            # it would be counted twice, a steady speed error of B w / (J kp); only its
+            # change over the ESO's lag is not in f_hat yet.
+            eso_lag_s(controller),
         )
 
 

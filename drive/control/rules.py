@@ -60,8 +60,9 @@ FIELD_WEAKENING_PER_CURRENT = 1.0 / 15.0
 FILTER_PER_SPEED_LOOP = 2.0
 """Reference filter w_f over the fastest pole the speed loop places (w0, or 2 alpha_s for PI)."""
 POSITION_PER_SPEED = 0.5
-"""alpha_p / alpha_s of the position rule: the P position loop sees the speed loop as a gain of
-one (its lag, 1 / alpha_s, a quarter of the position loop's time constant)."""
+"""k_p / alpha_s of the position rule: over a speed loop seen as a lag 1 / alpha_s, the P loop's
+error poles s^2 + alpha_s s + alpha_s k_p = 0 at a damping ratio of 1 / sqrt 2 (0.25 would be
+critical damping, twice as slow to take back what the feedforward leaves)."""
 
 
 class TuningError(InvalidInput):

@@ -179,4 +179,3 @@ def run_modes(
         }
         for name, cfg in controllers.items()
     }
-
