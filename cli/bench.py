@@ -145,7 +145,7 @@ def modes_json(
     motor: MotorParams, encoder: EncoderParams, setup: ModeBench | None = None
 ) -> dict[str, Any]:
     """The ``modes`` key: ``run_modes`` of both schemes, the rated torque k_t i_max of the
-    presets' current limit (docs/benchmarks.md, "Modes")."""
+    presets' current limit (docs/json.md)."""
     setup = setup or ModeBench()
     controllers = {c: controller_from_option(c) for c in MODE_SCHEMES}
     rated = motor.k_t * controllers["baseline"].limits.i_q_max

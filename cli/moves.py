@@ -21,6 +21,7 @@ from drive.control import ControllerConfig, check_move, rad_s_to_rpm, rpm_to_rad
 from drive.files import MotorFile
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import (
+    MetricKind,
     Scenario,
     TorqueStep,
     position_hold_scenario,
@@ -240,4 +241,9 @@ def move_summary(sc: Scenario) -> dict[str, Any]:
         "start_s": move.start_s,
         "end_s": move.end_s,
         "following_error_max_turns": move.following_error_max / (2.0 * math.pi),
+        **(
+            {"load_step_nm": sc.tau_load.value(sc.events[1]), "load_on_s": sc.events[1]}
+            if sc.kind is MetricKind.POSITION_HOLD
+            else {}
+        ),
     }

@@ -1,7 +1,8 @@
 """The bench's modes: a position move, a position hold and torque steps, per scheme and rate.
 
-``drive bench control --json``'s ``modes`` key (docs/benchmarks.md, "Modes"): each scheme at
-each rate, in process (the reference path), judged on the plant's true angle and torque.
+``drive bench control --json``'s ``modes`` key (docs/json.md; docs/control.md, "Position
+loop"): each scheme at each rate, in process (the reference path), judged on the plant's true
+angle and torque.
 """
 
 from __future__ import annotations
