@@ -28,6 +28,7 @@ from drive.control.params import (
     rad_s_to_rpm,
     rpm_to_rad_s,
 )
+from drive.control.pd_position import PdPositionMove, ProportionalSpeedLoop
 from drive.control.position_control import (
     FOLLOWING_ERROR,
     FOLLOWING_ERROR_DEFAULT,
@@ -108,11 +109,13 @@ __all__ = [
     "ObserverState",
     "OuterCommand",
     "OuterLoop",
+    "PdPositionMove",
     "PiSpeedController",
     "PiSpeedTuning",
     "PositionLoop",
     "PositionMove",
     "PositionTuning",
+    "ProportionalSpeedLoop",
     "RatedLimits",
     "Scheme",
     "Setpoint",

@@ -25,6 +25,7 @@ from drive.control.outer_loop import OuterCommand, OuterLoop
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import position_gain
 from drive.control.setpoint import Setpoint, SetpointKind
+from drive.control.speed_control import AdrcSpeedController
 from drive.control.trajectory import MotionLimits, Trajectory, plan_move
 
 TWO_PI = 2.0 * math.pi
@@ -185,9 +186,11 @@ def position_controller(
     T_s: float,
     following_error_max: float,
     speed_max: float,
+    speed_loop: Callable[[MotorParams, ControllerConfig, float], OuterLoop] = scheme_speed_loop,
 ) -> DriveController:
     """A controller in position mode: the position loop, its gain from the position rule over
-    the scheme's speed loop (as ``config`` tunes it for the motor and the rate).
+    the scheme's speed loop (as ``config`` tunes it for the motor and the rate), or over
+    another ``speed_loop`` built from the motor, the resolved configuration and T_s.
 
     Raises
     ------
@@ -203,7 +206,7 @@ def position_controller(
         following_error_max=following_error_max,
         speed_max=speed_max,
     )
-    loop = PositionLoop(scheme_speed_loop(motor, resolved, T_s), encoder.counts_per_rev, tuning)
+    loop = PositionLoop(speed_loop(motor, resolved, T_s), encoder.counts_per_rev, tuning)
     return DriveController(motor, encoder, inverter, config, T_s, outer_loop=loop)
 
 
@@ -231,10 +234,11 @@ def estimate_lag_s(controller: DriveController) -> float:
 
 
 def eso_lag_s(controller: DriveController) -> float | None:
-    """How far ADRC's ESO lags a disturbance ramp, s: 2 / w0 (its f_hat(s) / f(s) is
-    1 - 2 s / w0 + ...); None for a speed loop without one (the PI)."""
-    cfg = controller.config
-    return 2.0 / cfg.adrc.w0 if cfg.scheme is Scheme.IMPROVED else None
+    """How far the position loop's ADRC ESO lags a disturbance ramp, s: 2 / w0 (its
+    f_hat(s) / f(s) is 1 - 2 s / w0 + ...); None for a speed loop without one."""
+    loop = controller.outer_loop
+    speed = loop.speed_loop if isinstance(loop, PositionLoop) else loop
+    return 2.0 / speed.tuning.w0 if isinstance(speed, AdrcSpeedController) else None
 
 
 def position_setpoints(

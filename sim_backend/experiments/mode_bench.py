@@ -12,7 +12,14 @@ from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from typing import Any
 
-from drive.control import ControllerConfig, EncoderParams, InverterParams, MotorParams
+from drive.control import (
+    ControllerConfig,
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+    PdPositionMove,
+    PositionMove,
+)
 from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
 from sim_backend.experiments.metrics import HOLD_KEYS, POSITION_KEYS
 from sim_backend.experiments.scenarios import (
@@ -50,6 +57,9 @@ class ModeBench:
         The torque steps as fractions of the rated torque.
     rates_hz : tuple of float
         The control rates, Hz.
+    pd : bool
+        The moves made by the plain PD loop (``PdPositionMove``) in place of the position
+        loop over the scheme's speed loop: the comparison of docs/control.md.
     """
 
     turns: float = 10.0
@@ -59,17 +69,21 @@ class ModeBench:
     load_nm: float = 5.0
     torque_fractions: tuple[float, ...] = (0.25, 0.5, 1.0)
     rates_hz: tuple[float, ...] = MODE_RATES_HZ
+    pd: bool = False
+
+    def _move(self, turns: float) -> PositionMove:
+        move = position_move_of(turns, self.v_max_rpm, self.a_max_rpm_s, self.j_max_rpm_s2)
+        if not self.pd:
+            return move
+        return PdPositionMove(move.distance, move.limits, move.start_s, move.following_error_max)
 
     def move(self) -> Scenario:
         """The position_move scenario."""
-        return position_move_scenario(
-            position_move_of(self.turns, self.v_max_rpm, self.a_max_rpm_s, self.j_max_rpm_s2)
-        )
+        return position_move_scenario(self._move(self.turns))
 
     def hold(self) -> Scenario:
         """The position_hold scenario: the shaft held at rest, the load stepped on."""
-        still = position_move_of(0.0, self.v_max_rpm, self.a_max_rpm_s, self.j_max_rpm_s2)
-        return position_hold_scenario(still, self.load_nm)
+        return position_hold_scenario(self._move(0.0), self.load_nm)
 
     def torque_steps(self, rated_nm: float) -> list[Scenario]:
         """The torque_step scenarios under ``TORQUE_PLANT``, of a rated torque in N m."""
