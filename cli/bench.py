@@ -31,7 +31,7 @@ from cli.common import (
 )
 from cli.plots import Setting, plot_matrix, plot_paper_figures
 from drive.control import PRESETS, ControllerConfig, EncoderParams, MotorParams
-from drive.files import Range
+from drive.files import MotorFile, Range
 from drive.host import Trace
 from sim_backend.experiments import (
     PAPER_SCENARIOS,
@@ -121,20 +121,32 @@ def control(
         for path in plot_paper_figures(result.traces, plot, result.metrics, scenarios, setting):
             stderr.print(f"wrote {path}")
     if json_out:
-        out: dict[str, Any] = {
-            "scenarios": result.metrics,
-            "motor": motor_json(mf.motor),
-            "sample_rate_hz": rate,
-            "controllers": list(controllers),
-            "path": "in_process" if in_process else "lockstep_virtual_bus",
-        }
-        if not no_modes:
-            out["modes"] = modes_json(mf.motor, mf.encoder)
-        print_json(out)
+        print_json(_paper_json(result, mf, rate, list(controllers), in_process, not no_modes))
         return
     for sc_name, by_ctrl in result.metrics.items():
         typer.echo("")
         Console(emoji=False).print(_metrics_table(scenarios[sc_name], by_ctrl))
+
+
+def _paper_json(
+    result: ExperimentResult,
+    mf: MotorFile,
+    rate: float,
+    controllers: list[str],
+    in_process: bool,
+    modes: bool,
+) -> dict[str, Any]:
+    """``drive bench control --json``'s object (docs/json.md), with ``modes`` if asked."""
+    out: dict[str, Any] = {
+        "scenarios": result.metrics,
+        "motor": motor_json(mf.motor),
+        "sample_rate_hz": rate,
+        "controllers": controllers,
+        "path": "in_process" if in_process else "lockstep_virtual_bus",
+    }
+    if modes:
+        out["modes"] = modes_json(mf.motor, mf.encoder)
+    return out
 
 
 MODE_SCHEMES = ("baseline", "improved")
