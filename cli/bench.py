@@ -145,7 +145,7 @@ def _paper_json(
         "path": "in_process" if in_process else "lockstep_virtual_bus",
     }
     if modes:
-        out["modes"] = modes_json(mf.motor, mf.encoder)
+        out["modes"] = modes_json()
     return out
 
 
@@ -153,15 +153,15 @@ MODE_SCHEMES = ("baseline", "improved")
 """The presets the modes key compares."""
 
 
-def modes_json(
-    motor: MotorParams, encoder: EncoderParams, setup: ModeBench | None = None
-) -> dict[str, Any]:
-    """The ``modes`` key: ``run_modes`` of both schemes, the rated torque k_t i_max of the
-    presets' current limit (docs/json.md)."""
+def modes_json(setup: ModeBench | None = None) -> dict[str, Any]:
+    """The ``modes`` key: ``run_modes`` of both schemes on Table 1's motor and encoder (what
+    the issue's targets are for, whatever ``--motor`` the scenarios ran), the rated torque
+    k_t i_max of the presets' current limit (docs/json.md)."""
     setup = setup or ModeBench()
+    motor = MotorParams()
     controllers = {c: controller_from_option(c) for c in MODE_SCHEMES}
     rated = motor.k_t * controllers["baseline"].limits.i_q_max
-    figures = run_modes(controllers, motor, encoder, rated, setup)
+    figures = run_modes(controllers, motor, EncoderParams(), rated, setup)
     return {
         "setup": {**setup.json(), "rated_torque_nm": rated, "path": "in_process"},
         **{c: {rate: f.json() for rate, f in by_rate.items()} for c, by_rate in figures.items()},

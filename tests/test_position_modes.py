@@ -16,6 +16,7 @@ from cli.main import app
 from drive.control import MotorParams, preset
 from drive.control.pd_position import ProportionalSpeedLoop
 from drive.control.position_control import PositionLoop
+from drive.control.rules import POSITION_PER_SPEED
 from drive.host.node import _has_eso
 from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
 from sim_backend.experiments.metrics import HOLD_KEYS, POSITION_KEYS, position_hold
@@ -109,7 +110,7 @@ def test_the_plain_pd_does_not_recover_from_a_load() -> None:
     loop = ctrl.outer_loop
     assert isinstance(loop, PositionLoop) and isinstance(loop.speed_loop, ProportionalSpeedLoop)
     m = sc.evaluate(run_in_process(sc, preset("baseline"), MOTOR, BenchConfig()))
-    alpha_s = ctrl.config.rule.speed  # type: ignore[union-attr]
+    alpha_s = loop.tuning.k_p / POSITION_PER_SPEED
     steady = 5.0 / (MOTOR.J * alpha_s * loop.tuning.k_p)
     assert math.isnan(m["recovery_s"])
     assert m["deviation_peak_mrad"] > 1e3 * steady
@@ -156,7 +157,7 @@ def test_drive_run_reports_the_hold() -> None:
 
 def test_the_bench_modes_key() -> None:
     fast = ModeBench(turns=1.0, torque_fractions=(0.5,), rates_hz=(10_000.0, 2_000.0))
-    out = modes_json(MOTOR, BenchConfig().encoder, fast)
+    out = modes_json(fast)
     assert set(out) == {"setup", "baseline", "improved"}
     assert out["setup"]["move"]["turns"] == 1.0
     assert out["setup"]["rated_torque_nm"] == pytest.approx(MOTOR.k_t * 20.0)
