@@ -153,3 +153,27 @@ def test_a_move_runs_in_process_and_in_a_sweep_point() -> None:
     assert set(POSITION_KEYS) <= set(point.metrics)
     assert point.metrics["stable"] is True
     assert abs(point.metrics["final_error_turn"]) < 0.005
+
+
+def test_under_adrc_the_torque_feedforward_takes_back_what_the_eso_sees() -> None:
+    """With an observer lag the friction goes forward as its change over the lag, B a lag,
+    and the torque less the acceleration's change over the estimator's lag, seen that late;
+    without one (the PI) J a + B v."""
+    from drive.control.position_control import position_setpoints
+    from drive.control.trajectory import MotionLimits, plan_move
+
+    traj = plan_move(0.0, 20.0, MotionLimits(100.0, 1000.0, 2e5))
+    lead, tau_w, lag = 1e-3, 1.2e-3, 6e-3
+    pi = position_setpoints(traj, MOTOR, 0.0, lead, tau_w)
+    adrc = position_setpoints(traj, MOTOR, 0.0, lead, tau_w, lag)
+    J, B = MOTOR.J, MOTOR.B
+    for t in (0.002, 0.004, 0.05, traj.duration - 0.003):
+        s = traj.at(t + lead)
+        assert pi(t).tau == pytest.approx(J * s.a + B * s.v)
+        jerk_seen = traj.at(t - lag).a - traj.at(t - lag - tau_w).a
+        assert adrc(t).tau == pytest.approx(J * (s.a - jerk_seen) + B * lag * s.a)
+        assert pi(t).w_m == adrc(t).w_m == pytest.approx(traj.at(t).v - tau_w * traj.at(t).a)
+    # At constant acceleration, long after the jerk: J a + B a lag alone.
+    t_flat = 0.03
+    assert traj.at(t_flat - lag - tau_w).a == traj.at(t_flat + lead).a
+    assert adrc(t_flat).tau == pytest.approx((J + B * lag) * traj.at(t_flat).a)
