@@ -21,8 +21,10 @@ from drive.control import ControllerConfig, check_move, rad_s_to_rpm, rpm_to_rad
 from drive.files import MotorFile
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import (
+    MetricKind,
     Scenario,
     TorqueStep,
+    position_hold_scenario,
     position_move_of,
     position_move_scenario,
     torque_step_scenario,
@@ -79,6 +81,15 @@ FollowingErrorOpt = Annotated[
     ),
 ]
 
+LoadStepOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--load-step-nm",
+        help="Position mode: after the move, hold its target against a load step of this, "
+        "N m (signed; reports deviation_peak_mrad and recovery_s).",
+    ),
+]
+
 
 @dataclass(frozen=True)
 class MoveOptions:
@@ -91,6 +102,7 @@ class MoveOptions:
     j_max_rpm_s2: float | None = None
     following_error_max_turns: float | None = None
     torque_nm: float | None = None
+    load_step_nm: float | None = None
 
     def given(self) -> list[str]:
         """The move options given (not ``--torque-nm``), by their flags."""
@@ -100,6 +112,7 @@ class MoveOptions:
             "--a-max-rpm-s": self.a_max_rpm_s,
             "--j-max-rpm-s2": self.j_max_rpm_s2,
             "--following-error-max-turns": self.following_error_max_turns,
+            "--load-step-nm": self.load_step_nm,
         }
         return [flag for flag, value in flags.items() if value is not None]
 
@@ -234,6 +247,8 @@ def _options_move(opts: MoveOptions, duration: float | None) -> Scenario:
         opts.j_max_rpm_s2,
         opts.following_error_max_turns,
     )
+    if opts.load_step_nm is not None:
+        return position_hold_scenario(move, opts.load_step_nm, duration)
     return position_move_scenario(move, duration)
 
 
@@ -250,4 +265,9 @@ def move_summary(sc: Scenario) -> dict[str, Any]:
         "start_s": move.start_s,
         "end_s": move.end_s,
         "following_error_max_turns": move.following_error_max / (2.0 * math.pi),
+        **(
+            {"load_step_nm": sc.tau_load.value(sc.events[1]), "load_on_s": sc.events[1]}
+            if sc.kind is MetricKind.POSITION_HOLD
+            else {}
+        ),
     }

@@ -25,6 +25,7 @@ from drive.control.outer_loop import OuterCommand, OuterLoop
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import position_gain
 from drive.control.setpoint import Setpoint, SetpointKind
+from drive.control.speed_control import AdrcSpeedController
 from drive.control.trajectory import MotionLimits, Trajectory, plan_move
 
 TWO_PI = 2.0 * math.pi
@@ -185,9 +186,11 @@ def position_controller(
     T_s: float,
     following_error_max: float,
     speed_max: float,
+    speed_loop: Callable[[MotorParams, ControllerConfig, float], OuterLoop] = scheme_speed_loop,
 ) -> DriveController:
     """A controller in position mode: the position loop, its gain from the position rule over
-    the scheme's speed loop (as ``config`` tunes it for the motor and the rate).
+    the scheme's speed loop (as ``config`` tunes it for the motor and the rate), or over
+    another ``speed_loop`` built from the motor, the resolved configuration and T_s.
 
     Raises
     ------
@@ -203,7 +206,7 @@ def position_controller(
         following_error_max=following_error_max,
         speed_max=speed_max,
     )
-    loop = PositionLoop(scheme_speed_loop(motor, resolved, T_s), encoder.counts_per_rev, tuning)
+    loop = PositionLoop(speed_loop(motor, resolved, T_s), encoder.counts_per_rev, tuning)
     return DriveController(motor, encoder, inverter, config, T_s, outer_loop=loop)
 
 
@@ -230,13 +233,21 @@ def estimate_lag_s(controller: DriveController) -> float:
     return 2.0 / controller.config.estimator.bandwidth - 1.5 * controller.T_s
 
 
+def eso_lag_s(controller: DriveController) -> float | None:
+    """How far the position loop's ADRC ESO lags a disturbance ramp, s: 2 / w0 (its
+    f_hat(s) / f(s) is 1 - 2 s / w0 + ...); None for a speed loop without one."""
+    loop = controller.outer_loop
+    speed = loop.speed_loop if isinstance(loop, PositionLoop) else loop
+    return 2.0 / speed.tuning.w0 if isinstance(speed, AdrcSpeedController) else None
+
+
 def position_setpoints(
     trajectory: Trajectory,
     motor: MotorParams,
     start_s: float = 0.0,
     lead_s: float = 0.0,
     estimate_lag_s: float = 0.0,
-    friction: bool = True,
+    observer_lag_s: float | None = None,
 ) -> Callable[[float], Setpoint]:
     """Position setpoints over time from a trajectory that starts at ``start_s`` (s).
 
@@ -244,19 +255,29 @@ def position_setpoints(
     shaft follows the trajectory (the speed v less ``estimate_lag_s`` times the acceleration:
     the type-2 estimator's lag under a ramp, ``estimate_lag_s``); as torque, J a + B v of the
     controller's motor model ``lead_s`` (s) ahead, so that it arrives when the trajectory
-    needs it (``torque_lag_s``); without ``friction``, J a alone (a speed loop whose
-    disturbance observer takes B w for its own: ADRC's ESO).
+    needs it (``torque_lag_s``).
+
+    With ``observer_lag_s`` (s), a speed loop whose disturbance observer (ADRC's ESO) lags
+    by that much (``eso_lag_s``): the observer takes B w for its own, so only its change over
+    the lag goes forward, B a observer_lag_s; and it reads the lagging speed estimate against
+    the current that flows, so that it takes the acceleration's change over
+    ``estimate_lag_s`` for a disturbance, -(a(t) - a(t - estimate_lag_s)) seen
+    ``observer_lag_s`` late, which the torque takes back (docs/control.md, "Position loop").
     """
     at = trajectory.at
-    J, B = motor.J, motor.B if friction else 0.0
+    J, B = motor.J, motor.B
     position = SetpointKind.POSITION
 
     def setpoint(t: float) -> Setpoint:
         p, v, a = at(t - start_s)
         _, v_ahead, a_ahead = at(t - start_s + lead_s)
-        return _new_tuple(
-            Setpoint, (position, v - estimate_lag_s * a, J * a_ahead + B * v_ahead, p)
-        )
+        if observer_lag_s is None:
+            tau = J * a_ahead + B * v_ahead
+        else:
+            a_seen = at(t - start_s - observer_lag_s).a
+            a_late = at(t - start_s - observer_lag_s - estimate_lag_s).a
+            tau = J * (a_ahead - a_seen + a_late) + B * observer_lag_s * a_ahead
+        return _new_tuple(Setpoint, (position, v - estimate_lag_s * a, tau, p))
 
     return setpoint
 
@@ -326,8 +347,9 @@ class PositionMove:
             torque_lag_s(controller),
             estimate_lag_s(controller),
             # ADRC's ESO estimates the friction with the load (eq. 4): fed forward as well,
-            # it would be counted twice, a steady speed error of B w / (J kp).
-            friction=controller.config.scheme is not Scheme.IMPROVED,
+            # it would be counted twice, a steady speed error of B w / (J kp); only its
+            # change over the ESO's lag is not in f_hat yet.
+            eso_lag_s(controller),
         )
 
 

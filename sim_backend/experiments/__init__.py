@@ -16,6 +16,7 @@ from sim_backend.experiments.commission_run import TruthRecorder, commission_sim
 from sim_backend.experiments.conformance_run import run_conformance
 from sim_backend.experiments.matrix import RATES_HZ, Cell, matrix_scenario, run_cell, run_matrix
 from sim_backend.experiments.metrics import BAND_RPM, hf_rms
+from sim_backend.experiments.mode_bench import ModeBench, ModeFigures, run_modes
 from sim_backend.experiments.paper import ExperimentResult, motor_json, run_experiments
 from sim_backend.experiments.scenarios import (
     DURATION,
@@ -26,6 +27,7 @@ from sim_backend.experiments.scenarios import (
     Scenario,
     TorqueStep,
     find_scenario,
+    position_hold_scenario,
     position_move_of,
     position_move_scenario,
     torque_step_scenario,
@@ -66,6 +68,8 @@ __all__ = [
     "Grid",
     "GridError",
     "MetricKind",
+    "ModeBench",
+    "ModeFigures",
     "PlantRatios",
     "PointResult",
     "Scenario",
@@ -83,6 +87,7 @@ __all__ = [
     "matrix_scenario",
     "motor_json",
     "parse_axis",
+    "position_hold_scenario",
     "position_move_of",
     "position_move_scenario",
     "require_dask",
@@ -94,6 +99,7 @@ __all__ = [
     "run_in_process",
     "run_lockstep",
     "run_matrix",
+    "run_modes",
     "run_nodes",
     "run_on_client",
     "run_point",
