@@ -1,16 +1,16 @@
-"""`drive run --mode position|torque`: a move's options, planned and checked against the motor;
-a torque step's, checked against the current limit.
+"""`drive run --mode velocity|position|torque`: a speed ramp's or a move's options, planned and
+checked against the motor; a torque step's, checked against the current limit.
 
-Nothing is opened or energised before ``move_scenario_or_fail`` (``torque_scenario_or_fail``)
-has accepted the move (the torque): a move beyond the motor's speed, current or voltage, a
-torque beyond k_t i_max, is refused with one line (exit 2). docs/running.md, "Position mode",
-"Torque mode".
+Nothing is opened or energised before ``velocity_scenario_or_fail``, ``move_scenario_or_fail``
+or ``torque_scenario_or_fail`` has accepted the ramp, the move or the torque: one beyond the
+motor's speed, current or voltage, a torque beyond k_t i_max, is refused with one line (exit
+2). docs/running.md, "Velocity mode", "Position mode", "Torque mode".
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from typing import Annotated, Any
 
@@ -18,13 +18,17 @@ import typer
 
 from cli.common import fail
 from drive.control import ControllerConfig, check_move, rad_s_to_rpm, rpm_to_rad_s
-from drive.files import MotorFile
+from drive.files import MotorFile, Profile
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import (
+    MOVE_START_S,
     Scenario,
     TorqueStep,
     position_move_of,
     position_move_scenario,
+    speed_following_error_of,
+    speed_ramp_scenario,
+    speed_ramps_of,
     torque_step_scenario,
 )
 
@@ -33,7 +37,7 @@ class Mode(StrEnum):
     """What a run commands."""
 
     VELOCITY = "velocity"
-    """A speed reference (a scenario's or ``--speed``): today's mode."""
+    """A speed reference (a scenario's or ``--speed``), ramped with ``--a-max-rpm-s``."""
     POSITION = "position"
     """A position move over the speed loop (``--move-turns`` and the limits)."""
     TORQUE = "torque"
@@ -62,13 +66,23 @@ VMaxOpt = Annotated[
 ]
 AMaxOpt = Annotated[
     float | None,
-    typer.Option("--a-max-rpm-s", help="Position mode: the move's acceleration, r/min/s."),
+    typer.Option(
+        "--a-max-rpm-s",
+        help="The move's acceleration, or velocity mode's: ramp from rest to --speed, r/min/s.",
+    ),
 ]
 JMaxOpt = Annotated[
     float | None,
     typer.Option(
         "--j-max-rpm-s2",
-        help="Position mode: the move's jerk, r/min/s^2 (an S-curve; none: a trapezoid).",
+        help="The move's or the ramp's jerk, r/min/s^2 (an S-curve; none: a trapezoid).",
+    ),
+]
+FollowingErrorRpmOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--following-error-max-rpm",
+        help="Velocity mode: latch FOLLOWING_ERROR beyond this speed error, r/min (none).",
     ),
 ]
 FollowingErrorOpt = Annotated[
@@ -91,17 +105,33 @@ class MoveOptions:
     j_max_rpm_s2: float | None = None
     following_error_max_turns: float | None = None
     torque_nm: float | None = None
+    following_error_max_rpm: float | None = None
 
-    def given(self) -> list[str]:
-        """The move options given (not ``--torque-nm``), by their flags."""
-        flags = {
+    def given(self, flags: tuple[str, ...] | None = None) -> list[str]:
+        """The move and ramp options given (not ``--torque-nm``), by their flags; only those
+        of ``flags`` if given."""
+        values = {
             "--move-turns": self.turns,
             "--v-max-rpm": self.v_max_rpm,
             "--a-max-rpm-s": self.a_max_rpm_s,
             "--j-max-rpm-s2": self.j_max_rpm_s2,
             "--following-error-max-turns": self.following_error_max_turns,
+            "--following-error-max-rpm": self.following_error_max_rpm,
         }
-        return [flag for flag, value in flags.items() if value is not None]
+        return [
+            flag
+            for flag, value in values.items()
+            if value is not None and (flags is None or flag in flags)
+        ]
+
+
+POSITION_ONLY = ("--move-turns", "--v-max-rpm", "--following-error-max-turns")
+"""The options of position mode alone (its --a-max-rpm-s and --j-max-rpm-s2 ramp a speed in
+velocity mode)."""
+RAMP = ("--a-max-rpm-s", "--j-max-rpm-s2")
+"""The options of a velocity-mode ramp."""
+VELOCITY_ONLY = ("--following-error-max-rpm",)
+"""The options of velocity mode alone."""
 
 
 def top_speed_rpm(mf: MotorFile) -> float:
@@ -123,12 +153,12 @@ def move_scenario_or_fail(
     sets the mode), checked against the motor; None in velocity mode. Exit 2 with one line
     for the first bad option, a move given in velocity mode, or a move the motor cannot
     make."""
-    given = opts.given()
     file_move = scenario is not None and scenario.move is not None
     if opts.mode is Mode.VELOCITY and not file_move:
-        if given:
-            fail(f"{given[0]} is an option of --mode position")
         return None
+    if opts.given(VELOCITY_ONLY):
+        fail(f"{opts.given(VELOCITY_ONLY)[0]} is an option of --mode velocity")
+    given = opts.given()
     if scenario is not None and not file_move:
         fail(f"--mode position runs a move: scenario {scenario.name} has none")
     if file_move and given:
@@ -140,6 +170,60 @@ def move_scenario_or_fail(
         sc.move, mf.motor, cfg.limits.i_q_max, mf.inverter.u_dc, rpm_to_rad_s(top_speed_rpm(mf))
     )
     return sc
+
+
+def velocity_scenario_or_fail(
+    opts: MoveOptions,
+    scenario: Scenario,
+    speed_rpm: float | None,
+    mf: MotorFile,
+    cfg: ControllerConfig,
+    duration: float | None,
+) -> Scenario:
+    """Velocity mode's scenario: the one named (``--scenario`` or ``--speed``) as it stands,
+    or, with ``--a-max-rpm-s``, a ramp from rest to ``--speed``; with
+    ``--following-error-max-rpm`` its limit. A speed_ramp scenario (the file's or the ramp's)
+    is checked against the motor. Exit 2 with one line for a position-mode option, a ramp
+    without ``--speed`` or beside a file's, a limit that is not a positive number, or a ramp
+    the motor cannot make."""
+    if opts.given(POSITION_ONLY):
+        fail(f"{opts.given(POSITION_ONLY)[0]} is an option of --mode position")
+    ramp = opts.given(RAMP)
+    sc = scenario
+    if ramp:
+        if speed_rpm is None:
+            fail(f"{ramp[0]} in velocity mode ramps from rest to --speed: give --speed")
+        if opts.a_max_rpm_s is None:
+            fail("--j-max-rpm-s2 in velocity mode needs --a-max-rpm-s")
+        steps = Profile.steps([(0.0, 0.0), (MOVE_START_S, speed_rpm)])
+        ramps = speed_ramps_of(steps, opts.a_max_rpm_s, opts.j_max_rpm_s2)
+        if duration is not None and duration <= ramps.ends_s()[-1]:
+            fail(
+                f"--duration {duration:g} s ends before the ramp arrives at "
+                f"{ramps.ends_s()[-1]:g} s"
+            )
+        sc = speed_ramp_scenario(ramps, steps, duration=duration)
+    if opts.following_error_max_rpm is not None:
+        fe = speed_following_error_of(opts.following_error_max_rpm)
+        sc = replace(sc, speed_following_error_max=fe)
+    if sc.ramp is not None:
+        # A ramp the motor cannot make is an InvalidInput: one line, exit 2 (cli.exitcodes).
+        sc.ramp.check(
+            mf.motor, cfg.limits.i_q_max, mf.inverter.u_dc, rpm_to_rad_s(top_speed_rpm(mf))
+        )
+    return sc
+
+
+def ramp_summary(sc: Scenario) -> dict[str, Any]:
+    """The planned speed changes of a velocity-mode ramp as the JSON reports them (``ramp``)."""
+    assert sc.ramp is not None
+    lim = sc.ramp.limits
+    fe = sc.speed_following_error_max
+    return {
+        "a_max_rpm_s": rad_s_to_rpm(lim.a_max),
+        "j_max_rpm_s2": rad_s_to_rpm(lim.j_max) if math.isfinite(lim.j_max) else None,
+        "following_error_max_rpm": rad_s_to_rpm(fe) if fe is not None else None,
+    }
 
 
 def torque_scenario_or_fail(
@@ -160,7 +244,7 @@ def torque_scenario_or_fail(
         return None
     given = opts.given()
     if given:
-        fail(f"{given[0]} is an option of --mode position")
+        fail(f"{given[0]} is not an option of --mode torque")
     if scenario is not None or speed_rpm is not None:
         fail("--mode torque runs a torque step (--torque-nm), not --scenario or --speed")
     tau = opts.torque_nm

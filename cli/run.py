@@ -67,6 +67,7 @@ from cli.common import (
 from cli.moves import (
     AMaxOpt,
     FollowingErrorOpt,
+    FollowingErrorRpmOpt,
     JMaxOpt,
     Mode,
     ModeOpt,
@@ -76,8 +77,10 @@ from cli.moves import (
     VMaxOpt,
     move_scenario_or_fail,
     move_summary,
+    ramp_summary,
     torque_scenario_or_fail,
     torque_summary,
+    velocity_scenario_or_fail,
 )
 from cli.plots import Setting, plot_run
 from cli.runview import FramesLog, watched
@@ -260,8 +263,10 @@ def run_scenario(
     named = None
     if move.mode is Mode.VELOCITY or scenario is not None:
         named = resolve_scenario(scenario, speed_rpm, duration, T_s)
-    sc = move_scenario_or_fail(move, named, mf, cfg, duration) or named
-    assert sc is not None  # position mode's scenario, or the one named
+    sc = move_scenario_or_fail(move, named, mf, cfg, duration)
+    if sc is None:  # velocity mode: the one named, or its ramp
+        assert named is not None
+        sc = velocity_scenario_or_fail(move, named, speed_rpm, mf, cfg, duration)
     if sc.move is not None and several:
         fail("position mode runs one axis: give --node, not --axis/--axes")
     periods_or_fail(sc.duration, T_s)
@@ -407,6 +412,7 @@ def run(
     j_max_rpm_s2: JMaxOpt = None,
     following_error_max_turns: FollowingErrorOpt = None,
     torque_nm: TorqueOpt = None,
+    following_error_max_rpm: FollowingErrorRpmOpt = None,
     quiet: Annotated[
         bool,
         typer.Option(
@@ -447,6 +453,7 @@ def run(
             j_max_rpm_s2,
             following_error_max_turns,
             torque_nm,
+            following_error_max_rpm,
         ),
     )
     if plan.axes:
@@ -497,6 +504,9 @@ def run(
         summary["move"] = move_summary(plan.scenario)
     if plan.scenario.torque is not None:
         summary["torque"] = torque_summary(plan.scenario)
+    if plan.scenario.ramp is not None:
+        summary["ramp"] = ramp_summary(plan.scenario)
+        summary["speed_changes"] = plan.scenario.speed_changes(ran.trace)
     report_run(summary, json_out, plan.host_config.T_s)
     if ended != "completed":
         raise ended_badly(summary)

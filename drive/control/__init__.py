@@ -15,7 +15,16 @@ from drive.control.controller import (
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
-from drive.control.modes import SetpointSource, SpeedProfile, TorqueProfile
+from drive.control.modes import (
+    LatchingLoop,
+    SetpointSource,
+    SpeedChange,
+    SpeedGuard,
+    SpeedProfile,
+    SpeedRamps,
+    TorqueProfile,
+    velocity_controller,
+)
 from drive.control.outer_loop import OuterCommand, OuterLoop, TorqueFeedthrough
 from drive.control.params import (
     RPM_PER_RAD_S,
@@ -34,6 +43,7 @@ from drive.control.position_control import (
     PositionLoop,
     PositionMove,
     PositionTuning,
+    check_limits,
     check_move,
     position_controller,
     position_setpoints,
@@ -101,6 +111,7 @@ __all__ = [
     "DriveController",
     "EncoderParams",
     "InverterParams",
+    "LatchingLoop",
     "Measurement",
     "MotionLimits",
     "MotionState",
@@ -118,14 +129,18 @@ __all__ = [
     "Setpoint",
     "SetpointKind",
     "SetpointSource",
+    "SpeedChange",
     "SpeedEstimator",
     "SpeedEstimatorTuning",
+    "SpeedGuard",
     "SpeedObserverKind",
     "SpeedProfile",
+    "SpeedRamps",
     "TorqueFeedthrough",
     "TorqueProfile",
     "Trajectory",
     "TuningError",
+    "check_limits",
     "check_move",
     "check_rate",
     "clarke",
@@ -149,5 +164,6 @@ __all__ = [
     "scheme_speed_loop",
     "speed_bandwidth",
     "speed_setpoints",
+    "velocity_controller",
     "wrap_angle",
 ]

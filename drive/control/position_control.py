@@ -334,27 +334,45 @@ class PositionMove:
 def check_move(
     move: PositionMove, motor: MotorParams, i_max: float, u_dc: float, speed_max: float
 ) -> None:
-    """Refuse a move the motor cannot make: its v_max beyond ``speed_max`` (rad/s), the
-    current of its feedforward at a_max and v_max, (J a + B v) / k_t, beyond ``i_max`` (A),
-    or the voltage at v_max with that current, |(-w_e L_q i, R i + w_e psi_f)|, beyond what
-    ``u_dc`` (V) gives (u_dc / sqrt 3).
+    """Refuse a move the motor cannot make (``check_limits`` of its limits).
 
     Raises
     ------
     InvalidInput
         One line naming the limit and both numbers.
     """
-    lim = move.limits
+    check_limits(move.limits, motor, i_max, u_dc, speed_max, "the move")
+
+
+def check_limits(
+    lim: MotionLimits,
+    motor: MotorParams,
+    i_max: float,
+    u_dc: float,
+    speed_max: float,
+    what: str,
+) -> None:
+    """Refuse limits the motor cannot keep to: v_max beyond ``speed_max`` (rad/s), the
+    current of the feedforward at a_max and v_max, (J a + B v) / k_t, beyond ``i_max`` (A),
+    or the voltage at v_max with that current, |(-w_e L_q i, R i + w_e psi_f)|, beyond what
+    ``u_dc`` (V) gives (u_dc / sqrt 3); ``what`` names them in the message (a move, a speed
+    change).
+
+    Raises
+    ------
+    InvalidInput
+        One line naming the limit and both numbers.
+    """
     rpm = RPM_PER_RAD_S
     if lim.v_max > speed_max:
         raise InvalidInput(
-            f"the move's v_max {lim.v_max * rpm:g} r/min is beyond the motor's "
+            f"{what}'s v_max {lim.v_max * rpm:g} r/min is beyond the motor's "
             f"{speed_max * rpm:g} r/min"
         )
     i = (motor.J * lim.a_max + motor.B * lim.v_max) / motor.k_t
     if i > i_max:
         raise InvalidInput(
-            f"the move needs {i:.4g} A at a_max {lim.a_max * rpm:g} r/min/s (J a + B v over "
+            f"{what} needs {i:.4g} A at a_max {lim.a_max * rpm:g} r/min/s (J a + B v over "
             f"k_t), beyond the current limit of {i_max:g} A"
         )
     w_e = motor.p * lim.v_max
@@ -362,6 +380,6 @@ def check_move(
     u_max = u_dc / math.sqrt(3.0)
     if u > u_max:
         raise InvalidInput(
-            f"the move needs {u:.4g} V at v_max {lim.v_max * rpm:g} r/min, beyond the "
+            f"{what} needs {u:.4g} V at v_max {lim.v_max * rpm:g} r/min, beyond the "
             f"{u_max:.4g} V the {u_dc:g} V DC link gives"
         )

@@ -52,8 +52,8 @@ from drive.control import (
     ControllerConfig,
     ControlOutput,
     DriveController,
+    LatchingLoop,
     Measurement,
-    PositionLoop,
     Setpoint,
     rpm_to_rad_s,
 )
@@ -609,7 +609,7 @@ class HostNode:
         return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
     def _following_error(self, why: str) -> list[Frame]:
-        """The position loop latched: the host's fault, and the power stage off."""
+        """The outer loop latched a following error: the host's fault, and the power stage off."""
         self.report.faults.append(FOLLOWING_ERROR)
         self.report.host_fault = why
         self.sup.state = HostState.FAULT
@@ -900,7 +900,8 @@ class HostNode:
         return float(kp)
 
 
-def _position_loop(controller: DriveController) -> PositionLoop | None:
-    """The controller's position loop, whose following-error fault the host watches."""
+def _position_loop(controller: DriveController) -> LatchingLoop | None:
+    """The controller's outer loop if it latches a fault the host watches (a position loop's
+    or velocity mode's following error)."""
     outer = controller.outer_loop
-    return outer if isinstance(outer, PositionLoop) else None
+    return outer if isinstance(outer, LatchingLoop) else None

@@ -19,6 +19,7 @@ from sim_backend.experiments.metrics import BAND_RPM, hf_rms
 from sim_backend.experiments.paper import ExperimentResult, motor_json, run_experiments
 from sim_backend.experiments.scenarios import (
     DURATION,
+    MOVE_START_S,
     PAPER_SCENARIOS,
     SPEED_RPM,
     MetricKind,
@@ -28,6 +29,9 @@ from sim_backend.experiments.scenarios import (
     find_scenario,
     position_move_of,
     position_move_scenario,
+    speed_following_error_of,
+    speed_ramp_scenario,
+    speed_ramps_of,
     torque_step_scenario,
 )
 from sim_backend.experiments.sweep import (
@@ -54,6 +58,7 @@ __all__ = [
     "DASK_MISSING",
     "DURATION",
     "METRIC_KEYS",
+    "MOVE_START_S",
     "PAPER_SCENARIOS",
     "RATES_HZ",
     "RATIO_NAMES",
@@ -98,5 +103,8 @@ __all__ = [
     "run_on_client",
     "run_point",
     "run_serial",
+    "speed_following_error_of",
+    "speed_ramp_scenario",
+    "speed_ramps_of",
     "torque_step_scenario",
 ]

@@ -41,6 +41,13 @@ POSITION_KEYS = (
     "final_error_turn",
 )
 """The figures of a position move (``position_move``)."""
+SPEED_CHANGE_KEYS = (
+    "following_error_max_true_rpm",
+    "following_error_rms_true_rpm",
+    "overshoot_true_rpm",
+    "settling_true_s",
+)
+"""The figures of a planned speed change (``speed_change``), from the true shaft speed."""
 TORQUE_STEADY_AFTER_S = 0.02
 """When a torque step's steady window opens after the step, s: the current loop has risen
 (Table 1's motor: 2 ms at 10 kHz, up to 17 ms at 2 kHz)."""
@@ -120,6 +127,39 @@ def speed_step(trace: Trace, t_step: float, target_rpm: float) -> dict[str, floa
         "overshoot_rpm": overshoot,
         "settling_s": settling,
         "rise_s": float(ta[i90] - ta[i10]),
+    }
+
+
+def speed_change(
+    t: np.ndarray,
+    w_rpm: np.ndarray,
+    ref_rpm: np.ndarray,
+    window: tuple[float, float, float],
+    target_rpm: float,
+) -> dict[str, float]:
+    """Following error, overshoot and settling of a planned speed change (r/min, s).
+
+    ``w_rpm`` is the shaft's speed and ``ref_rpm`` the planned reference at ``t``; ``window``
+    is (start, end, next): the change ramps over [start, end] to ``target_rpm`` and holds
+    until ``next`` (the next change, or the end of the record). The following error
+    (reference - speed) is judged over [start, end]: its largest magnitude and its rms;
+    overshoot_true_rpm is the largest excursion beyond the target in the change's direction
+    over [start, next); settling_true_s the time from ``end`` until the speed stays within
+    ``BAND_RPM`` of the target up to ``next`` (``time_back_in_band``). All NaN when the
+    record ends before ``end``.
+    """
+    start, end, nxt = window
+    if len(t) < 2 or t[-1] < end:
+        return dict.fromkeys(SPEED_CHANGE_KEYS, math.nan)
+    during = (t >= start) & (t <= end)
+    err = ref_rpm[during] - w_rpm[during]
+    held = (t >= start) & (t < nxt)
+    direction = 1.0 if target_rpm >= float(ref_rpm[during][0]) else -1.0
+    return {
+        "following_error_max_true_rpm": float(np.max(np.abs(err))),
+        "following_error_rms_true_rpm": float(np.sqrt(np.mean(err**2))),
+        "overshoot_true_rpm": max(0.0, float(np.max(direction * (w_rpm[held] - target_rpm)))),
+        "settling_true_s": time_back_in_band(t, w_rpm - target_rpm, end, nxt),
     }
 
 

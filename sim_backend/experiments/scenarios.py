@@ -9,7 +9,7 @@ anything happens.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
@@ -23,7 +23,9 @@ from drive.control import (
     MotorParams,
     PositionMove,
     SetpointSource,
+    SpeedChange,
     SpeedProfile,
+    SpeedRamps,
     TorqueProfile,
     rad_s_to_rpm,
     rpm_to_rad_s,
@@ -31,8 +33,10 @@ from drive.control import (
 from drive.files import InputFileError, Profile, Range, check_keys, read_toml
 from drive.host import Trace
 from sim_backend.experiments.metrics import (
+    SPEED_CHANGE_KEYS,
     load_step,
     position_move,
+    speed_change,
     speed_step,
     steady_ripple,
     torque_step,
@@ -47,6 +51,7 @@ class MetricKind(StrEnum):
     RIPPLE = "ripple"
     POSITION_MOVE = "position_move"
     TORQUE_STEP = "torque_step"
+    SPEED_RAMP = "speed_ramp"
 
 
 EVENTS: dict[MetricKind, tuple[str, ...]] = {
@@ -55,6 +60,7 @@ EVENTS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.RIPPLE: ("the start of the ripple window",),
     MetricKind.POSITION_MOVE: ("the start of the move",),
     MetricKind.TORQUE_STEP: ("the torque step",),
+    MetricKind.SPEED_RAMP: ("the first speed change",),
 }
 """What each event of a scenario kind is, in order: their number is the kind's."""
 
@@ -145,6 +151,11 @@ class Scenario:
         The move of a position_move scenario (position mode), None for the others.
     torque : TorqueStep or None
         The torque of a torque_step scenario (torque mode), None for the others.
+    ramp : SpeedRamps or None
+        The planned speed changes of a speed_ramp scenario (velocity mode), None for the
+        others; ``speed_ref_rpm`` holds their target speeds as steps.
+    speed_following_error_max : float or None
+        Velocity mode's following-error limit, rad/s (FOLLOWING_ERROR beyond it); None: none.
     """
 
     name: str
@@ -157,6 +168,8 @@ class Scenario:
     events: tuple[float, ...] = ()
     move: PositionMove | None = None
     torque: TorqueStep | None = None
+    ramp: SpeedRamps | None = None
+    speed_following_error_max: float | None = None
 
     def __post_init__(self) -> None:
         """Refuse a scenario that cannot run to its figures: a duration that is not finite,
@@ -192,6 +205,16 @@ class Scenario:
             raise InputFileError(
                 f"{where}: the torque must step at the event, {self.events[0]:g} s"
             )
+        if (self.ramp is not None) != (self.kind is MetricKind.SPEED_RAMP):
+            raise InputFileError(f"{where}: speed changes are what a speed_ramp scenario has alone")
+        if self.ramp is not None and self.ramp.changes[0].start_s != self.events[0]:
+            raise InputFileError(
+                f"{where}: the first speed change must start at the event, {self.events[0]:g} s"
+            )
+        if self.speed_following_error_max is not None and (
+            self.move is not None or self.torque is not None
+        ):
+            raise InputFileError(f"{where}: a speed following-error limit is velocity mode's")
         if self.move is not None and self.move.start_s != self.events[0]:
             raise InputFileError(f"{where}: the move must start at the event, {self.events[0]:g} s")
         for label, profile, rng in (
@@ -208,12 +231,16 @@ class Scenario:
 
     def setpoint_source(self) -> SetpointSource:
         """The axis's mode: the move of a position_move scenario, the torque of a torque_step
-        one, else its speed profile."""
+        one, the planned speed changes of a speed_ramp one, else its speed profile (both with
+        the speed following-error limit)."""
         if self.move is not None:
             return self.move
         if self.torque is not None:
             return self.torque.source()
-        return SpeedProfile(self.speed_ref_rpm.value)
+        fe = self.speed_following_error_max
+        if self.ramp is not None:
+            return replace(self.ramp, following_error_max=fe)
+        return SpeedProfile(self.speed_ref_rpm.value, fe)
 
     def evaluate(self, trace: Trace) -> dict[str, float | bool]:
         """The scenario's figures of merit for a run's trace.
@@ -241,6 +268,8 @@ class Scenario:
             return dict(self._position_move(trace, self.move))
         if self.torque is not None:
             return dict(self._torque_step(trace, self.torque))
+        if self.ramp is not None:
+            return _worst(self.speed_changes(trace))
         (t_from,) = self.events
         return steady_ripple(trace, t_from, self.speed_ref_rpm.value(t_from))
 
@@ -253,6 +282,30 @@ class Scenario:
         tr = move.trajectory()
         ref = np.array([tr.at(float(t) - move.start_s).p for t in trace.t])
         return position_move(trace.t, theta, ref, move.start_s, move.start_s + tr.duration)
+
+    def speed_changes(self, trace: Trace) -> list[dict[str, float]]:
+        """Per planned speed change of a speed_ramp scenario: its start, end, from and to
+        speeds (r/min) and its figures (``metrics.speed_change``) from the plant's true shaft
+        speed (NaN without one); empty for the other kinds."""
+        if self.ramp is None:
+            return []
+        w = trace.true_speed_rpm
+        if w is None:
+            w = np.full(len(trace), math.nan)
+        ramps = self.ramp
+        ref = np.array([rad_s_to_rpm(ramps.reference(float(t)).v) for t in trace.t])
+        ends = ramps.ends_s()
+        last = float(trace.t[-1]) + 1.0 if len(trace) else math.inf
+        nexts = (*(c.start_s for c in ramps.changes[1:]), last)
+        before = self.speed_ref_rpm.value(0.0)  # the profile's r/min, not a round trip
+        out = []
+        for c, end, nxt in zip(ramps.changes, ends, nexts, strict=True):
+            to = self.speed_ref_rpm.value(c.start_s)
+            figures = speed_change(trace.t, w, ref, (c.start_s, end, nxt), to)
+            out.append({"start_s": c.start_s, "end_s": end, "from_rpm": before, "to_rpm": to})
+            out[-1].update(figures)
+            before = to
+        return out
 
     @staticmethod
     def _torque_step(trace: Trace, step: TorqueStep) -> dict[str, float]:
@@ -269,8 +322,17 @@ TRUE_SPEED_KEYS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.RIPPLE: ("speed_pp_rpm", "speed_error_rpm"),
     MetricKind.POSITION_MOVE: (),
     MetricKind.TORQUE_STEP: (),
+    MetricKind.SPEED_RAMP: (),  # judged on the true speed already
 }
 """The metrics that depend on the speed, reported again from the true shaft speed."""
+
+
+def _worst(changes: list[dict[str, float]]) -> dict[str, float | bool]:
+    """The worst of each figure over the speed changes (NaN if any is)."""
+    return {
+        k: max((c[k] for c in changes), key=lambda x: math.inf if math.isnan(x) else x)
+        for k in SPEED_CHANGE_KEYS
+    }
 
 
 def true_key(key: str) -> str:
@@ -349,8 +411,15 @@ SCENARIO_KEYS = (
     "tau_load",
     "plant",
     "move",
+    "ramp",
 )
 """The keys of a scenario file."""
+
+RAMP_KEYS = ("a_max_rpm_s", "j_max_rpm_s2", "following_error_max_rpm")
+"""The keys of a scenario file's ``[ramp]`` (speed_ramp; the last two optional)."""
+
+KIND_TABLES = {"move": "position_move", "ramp": "speed_ramp"}
+"""The tables only one kind of scenario file has."""
 
 MOVE_KEYS = ("turns", "v_max_rpm", "a_max_rpm_s", "j_max_rpm_s2", "following_error_max_turns")
 """The keys of a scenario file's ``[move]`` (position_move; the last two optional)."""
@@ -417,6 +486,84 @@ TORQUE_RUN_S = 0.03
 """How long a torque_step scenario of the command line runs after the step, s: the steady
 window (``metrics.TORQUE_STEADY_AFTER_S``) and 10 ms more; short, as an unloaded shaft
 accelerates all the while (Table 1's motor at its rated torque reaches 1900 r/min)."""
+
+
+RAMP_SETTLE_S = 0.1
+"""How long a speed_ramp scenario of the command line runs after its speed arrives, s."""
+
+
+def speed_following_error_of(limit_rpm: float | None) -> float | None:
+    """Velocity mode's following-error limit in rad/s from r/min (None: none).
+
+    Raises
+    ------
+    InvalidInput
+        One line: a limit that is not a positive number.
+    """
+    if limit_rpm is None:
+        return None
+    if not (math.isfinite(limit_rpm) and limit_rpm > 0.0):
+        raise InvalidInput(
+            f"the speed following-error limit must be a positive number of r/min, got {limit_rpm!r}"
+        )
+    return rpm_to_rad_s(limit_rpm)
+
+
+def speed_ramps_of(
+    speed_ref_rpm: Profile, a_max_rpm_s: float, j_max_rpm_s2: float | None = None
+) -> SpeedRamps:
+    """The planned speed changes of a step profile (r/min): one ramp to each step's speed at
+    its time, within a_max (r/min/s) and j_max (r/min/s^2; None: a trapezoid); v_max is the
+    largest speed (the motor's top speed is checked apart, ``SpeedRamps.check``).
+
+    Raises
+    ------
+    InvalidInput
+        One line: a profile that is not steps, no change, a limit that is not a positive
+        number, a change that begins before the one before it has ended.
+    """
+    times, values = speed_ref_rpm.times, speed_ref_rpm.values
+    changes = []
+    for i in range(1, len(times)):
+        if times[i] > times[i - 1] and values[i] != values[i - 1]:
+            raise InvalidInput(
+                "speed_ref_rpm of a speed_ramp scenario must be steps (its ramps are planned "
+                f"from a_max), got a slope from {times[i - 1]:g} s to {times[i]:g} s"
+            )
+        if times[i] == times[i - 1] and values[i] != values[i - 1]:
+            changes.append(SpeedChange(times[i], rpm_to_rad_s(values[i])))
+    j = math.inf if j_max_rpm_s2 is None else rpm_to_rad_s(j_max_rpm_s2)
+    v_max = rpm_to_rad_s(max(abs(v) for v in values))
+    return SpeedRamps(
+        rpm_to_rad_s(values[0]),
+        tuple(changes),
+        MotionLimits(v_max, rpm_to_rad_s(a_max_rpm_s), j),
+    )
+
+
+def speed_ramp_scenario(
+    ramps: SpeedRamps,
+    speed_ref_rpm: Profile,
+    speed_following_error_max: float | None = None,
+    duration: float | None = None,
+) -> Scenario:
+    """The scenario of planned speed changes (``speed_ref_rpm``: their steps, r/min), no load:
+    ``RAMP_SETTLE_S`` after the last speed arrives (or ``duration`` in all, s)."""
+    last = ramps.changes[-1]
+    return Scenario(
+        name="speed_ramp",
+        description=(
+            f"ramp {rad_s_to_rpm(ramps.initial):g} -> {rad_s_to_rpm(last.speed):g} r/min at "
+            f"{rad_s_to_rpm(ramps.limits.a_max):g} r/min/s"
+        ),
+        duration=ramps.ends_s()[-1] + RAMP_SETTLE_S if duration is None else duration,
+        speed_ref_rpm=speed_ref_rpm,
+        tau_load=Profile.constant(0.0),
+        kind=MetricKind.SPEED_RAMP,
+        events=(ramps.changes[0].start_s,),
+        ramp=ramps,
+        speed_following_error_max=speed_following_error_max,
+    )
 
 
 def torque_step_scenario(step: TorqueStep, duration: float | None = None) -> Scenario:
@@ -486,14 +633,16 @@ def _scenario(data: dict[str, Any], path: Path) -> Scenario:
     for key in ("duration", "move" if kind == "position_move" else "speed_ref_rpm"):
         if key not in data:
             raise InputFileError(f"missing key {key!r}")
+    for key, owner in KIND_TABLES.items():
+        if key in data and kind != owner:
+            raise InputFileError(f"[{key}]: only a {owner} scenario has one, not a {kind!r}")
+    if kind == "speed_ramp":
+        return _speed_ramp(data, path)
     # A torque step's rated torque is the motor's: `drive run --mode torque` makes it.
     kinds = [k.value for k in MetricKind if k is not MetricKind.TORQUE_STEP]
     if kind not in kinds:
         raise InputFileError(f"kind: must be one of {', '.join(kinds)}, got {kind!r}")
-    plant = data.get("plant", {})
-    if not isinstance(plant, dict):
-        raise InputFileError("[plant]: not a table")
-    check_keys(plant, "[plant]", ("R", "L", "psi_f", "J", "B"))
+    plant = _plant(data)
     events = data.get("events", [0.0])
     if not isinstance(events, list):
         raise InputFileError(f"events: must be a list of times in s, got {events!r}")
@@ -505,7 +654,7 @@ def _scenario(data: dict[str, Any], path: Path) -> Scenario:
         speed_ref_rpm=Profile.from_data(data.get("speed_ref_rpm", {"points": [[0.0, 0.0]]})),
         tau_load=Profile.from_data(data.get("tau_load", {"points": [[0.0, 0.0]]})),
         kind=MetricKind(kind),
-        plant=PlantRatios(**{k: RATIO.check(v, f"[plant] {k}") for k, v in plant.items()}),
+        plant=plant,
         events=tuple(Range(0.0, math.inf, "s").check(t, "events") for t in events),
     )
     if sc.events[-1] >= sc.duration:
@@ -514,6 +663,48 @@ def _scenario(data: dict[str, Any], path: Path) -> Scenario:
             f" (duration {sc.duration:g} s)"
         )
     return sc
+
+
+def _speed_ramp(data: dict[str, Any], path: Path) -> Scenario:
+    """A speed_ramp scenario file: the steps of ``[speed_ref_rpm]`` planned within ``[ramp]``;
+    its event is the first change (no ``events`` key)."""
+    if "events" in data:
+        raise InputFileError("events: a speed_ramp scenario's event is its first speed change")
+    ramp = data.get("ramp")
+    if not isinstance(ramp, dict):
+        raise InputFileError("[ramp]: missing, or not a table")
+    check_keys(ramp, "[ramp]", RAMP_KEYS)
+    if "a_max_rpm_s" not in ramp:
+        raise InputFileError("[ramp]: missing key 'a_max_rpm_s'")
+    values = {k: _number(ramp[k], f"[ramp] {k}") for k in RAMP_KEYS if k in ramp}
+    fe = speed_following_error_of(values.pop("following_error_max_rpm", None))
+    profile = Profile.from_data(data["speed_ref_rpm"])
+    sc = speed_ramp_scenario(
+        speed_ramps_of(profile, **values), profile, fe, DURATION.check(data["duration"], "duration")
+    )
+    plant = _plant(data)
+    assert sc.ramp is not None
+    if sc.ramp.ends_s()[-1] >= sc.duration:
+        raise InputFileError(
+            f"duration: {sc.duration:g} s ends before the last speed change arrives at "
+            f"{sc.ramp.ends_s()[-1]:g} s"
+        )
+    return replace(
+        sc,
+        name=_text(data, "name", path.stem),
+        description=_text(data, "description", f"from {path.name}"),
+        tau_load=Profile.from_data(data.get("tau_load", {"points": [[0.0, 0.0]]})),
+        plant=plant,
+    )
+
+
+def _plant(data: dict[str, Any]) -> PlantRatios:
+    """A scenario file's ``[plant]`` ratios."""
+    plant = data.get("plant", {})
+    if not isinstance(plant, dict):
+        raise InputFileError("[plant]: not a table")
+    check_keys(plant, "[plant]", ("R", "L", "psi_f", "J", "B"))
+    return PlantRatios(**{k: RATIO.check(v, f"[plant] {k}") for k, v in plant.items()})
 
 
 def _move(data: Any, start_s: float) -> PositionMove:
