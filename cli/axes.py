@@ -2,7 +2,8 @@
 
 An axes file is TOML with one ``[axes.NODE]`` table per node id; every key is optional, and what
 an axis does not say comes from the command line (the seed: ``--seed`` plus the axis's
-position). The keys and an example are in docs/axes.md ("Choosing the axes").
+position). An axis's mode is its own too (``mode`` and the mode's options, named as the flags
+of `drive run`). The keys and an example are in docs/axes.md ("Choosing the axes").
 """
 
 from __future__ import annotations
@@ -12,10 +13,23 @@ from pathlib import Path
 from typing import Any
 
 from cli.common import NODE, SEED, fail
+from cli.moves import Mode, MoveOptions
 from drive.files import InputFileError, check_keys, read_toml, table
 from sim_backend.experiments import SPEED_RPM
 
-AXIS_KEYS = ("motor", "controller", "scenario", "speed_rpm", "seed", "inject")
+MODE_KEYS = (
+    "mode",
+    "move_turns",
+    "v_max_rpm",
+    "a_max_rpm_s",
+    "j_max_rpm_s2",
+    "following_error_max_turns",
+    "following_error_max_rpm",
+    "torque_nm",
+)
+"""An axis's mode and its options, named as `drive run`'s flags (``--move-turns``: move_turns)."""
+
+AXIS_KEYS = ("motor", "controller", "scenario", "speed_rpm", "seed", "inject", *MODE_KEYS)
 """What an ``[axes.N]`` table may say."""
 
 
@@ -30,6 +44,7 @@ class AxisSpec:
     speed_rpm: float | None
     seed: int
     inject: list[str] | None
+    move: MoveOptions = MoveOptions()  # noqa: RUF009 - frozen, shared safely
 
 
 @dataclass(frozen=True)
@@ -42,6 +57,7 @@ class _CommandLine:
     speed_rpm: float | None
     seed: int
     inject: list[str] | None
+    move: MoveOptions
 
 
 def axes_or_fail(
@@ -54,12 +70,13 @@ def axes_or_fail(
     speed_rpm: float | None,
     seed: int,
     inject: list[str] | None,
+    move: MoveOptions = MoveOptions(),  # noqa: B008 - frozen, shared safely
 ) -> list[AxisSpec]:
     """The axes of ``--axis``/``--axes`` (empty when neither is given), or exit 2 with one
     line: a bad node id, a node given twice, a bad axes file."""
     if axis and axes_file is not None:
         fail("give either --axis or --axes, not both")
-    given = _CommandLine(motor, controller, scenario, speed_rpm, seed, inject)
+    given = _CommandLine(motor, controller, scenario, speed_rpm, seed, inject, move)
     if axes_file is not None:
         specs = _from_file(axes_file, given)
     else:
@@ -90,6 +107,7 @@ def _from_option(text: str, position: int, given: _CommandLine) -> AxisSpec:
         given.speed_rpm,
         given.seed + position,
         given.inject,
+        given.move,
     )
 
 
@@ -128,8 +146,8 @@ def _from_table(
     file's, which a motor file is relative to)."""
     if "scenario" in t and "speed_rpm" in t:
         raise InputFileError(f"{where}: give either scenario or speed_rpm, not both")
-    # An axis's own scenario or speed stands for what it runs: the options' other one goes.
-    own = "scenario" in t or "speed_rpm" in t
+    # An axis's own scenario, speed or mode stands for what it runs: the options' go.
+    own = any(k in t for k in ("scenario", "speed_rpm", *MODE_KEYS))
     return AxisSpec(
         node=node,
         motor=folder / _text(t, where, "motor") if "motor" in t else given.motor,
@@ -142,6 +160,32 @@ def _from_table(
         else (None if own else given.speed_rpm),
         seed=int(SEED.check(t["seed"], f"{where} seed")) if "seed" in t else given.seed + position,
         inject=_texts(t, where, "inject") if "inject" in t else given.inject,
+        move=_mode(t, where) if any(k in t for k in MODE_KEYS) else given.move,
+    )
+
+
+def _mode(t: dict[str, Any], where: str) -> MoveOptions:
+    """The mode of an ``[axes.N]`` table and its options (velocity unless it says)."""
+    mode = t.get("mode", Mode.VELOCITY.value)
+    if mode not in [m.value for m in Mode]:
+        raise InputFileError(
+            f"{where} mode: one of {', '.join(m.value for m in Mode)}, got {mode!r}"
+        )
+    numbers = {}
+    for key in MODE_KEYS[1:]:
+        value = t.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+            raise InputFileError(f"{where} {key}: expected a number, got {value!r}")
+        numbers[key] = None if value is None else float(value)
+    return MoveOptions(
+        Mode(mode),
+        numbers["move_turns"],
+        numbers["v_max_rpm"],
+        numbers["a_max_rpm_s"],
+        numbers["j_max_rpm_s2"],
+        numbers["following_error_max_turns"],
+        numbers["torque_nm"],
+        numbers["following_error_max_rpm"],
     )
 
 

@@ -19,6 +19,7 @@ import typer
 from cli.common import fail
 from drive.control import ControllerConfig, check_move, rad_s_to_rpm, rpm_to_rad_s
 from drive.files import MotorFile, Profile
+from drive.host import Trace
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import (
     MOVE_START_S,
@@ -263,6 +264,21 @@ def torque_scenario_or_fail(
     if duration is not None and duration <= step.start_s:
         fail(f"--duration {duration:g} s ends before the torque steps at {step.start_s:g} s")
     return torque_step_scenario(step, duration)
+
+
+def mode_summary(sc: Scenario, trace: Trace) -> dict[str, Any]:
+    """What the JSON reports of a run's mode beside its metrics: a position move's ``move``, a
+    torque step's ``torque``, a ramp's ``ramp`` and ``speed_changes`` (from ``trace``'s true
+    speed); nothing for a speed profile."""
+    out: dict[str, Any] = {}
+    if sc.move is not None:
+        out["move"] = move_summary(sc)
+    if sc.torque is not None:
+        out["torque"] = torque_summary(sc)
+    if sc.ramp is not None:
+        out["ramp"] = ramp_summary(sc)
+        out["speed_changes"] = sc.speed_changes(trace)
+    return out
 
 
 def torque_summary(sc: Scenario) -> dict[str, float]:

@@ -75,11 +75,9 @@ from cli.moves import (
     MoveTurnsOpt,
     TorqueOpt,
     VMaxOpt,
+    mode_summary,
     move_scenario_or_fail,
-    move_summary,
-    ramp_summary,
     torque_scenario_or_fail,
-    torque_summary,
     velocity_scenario_or_fail,
 )
 from cli.plots import Setting, plot_run
@@ -245,17 +243,13 @@ def run_scenario(
     T_s: float,
     mf: MotorFile,
     cfg: ControllerConfig,
-    *,
-    several: bool,
 ) -> Scenario:
-    """The scenario of a run's options: a velocity mode's (``resolve_scenario``), a position
-    mode's move, checked against the motor (``move_scenario_or_fail``), or a torque mode's
-    step (``torque_scenario_or_fail``); ``several``: the run has several axes, which position
-    and torque mode refuse."""
+    """The scenario of a run's (or an axis's) options: a velocity mode's
+    (``resolve_scenario``, ramped by ``velocity_scenario_or_fail``), a position mode's move,
+    checked against the motor (``move_scenario_or_fail``), or a torque mode's step
+    (``torque_scenario_or_fail``)."""
     step = torque_scenario_or_fail(move, scenario, speed_rpm, mf, cfg, duration)
     if step is not None:
-        if several:
-            fail("torque mode runs one axis: give --node, not --axis/--axes")
         periods_or_fail(step.duration, T_s)
         return step
     if move.mode is Mode.POSITION and speed_rpm is not None:
@@ -267,8 +261,6 @@ def run_scenario(
     if sc is None:  # velocity mode: the one named, or its ramp
         assert named is not None
         sc = velocity_scenario_or_fail(move, named, speed_rpm, mf, cfg, duration)
-    if sc.move is not None and several:
-        fail("position mode runs one axis: give --node, not --axis/--axes")
     periods_or_fail(sc.duration, T_s)
     return sc
 
@@ -500,13 +492,7 @@ def run(
         "out_dir": str(out_dir) if out_dir is not None else None,
         **ran.extra,
     }
-    if plan.scenario.move is not None:
-        summary["move"] = move_summary(plan.scenario)
-    if plan.scenario.torque is not None:
-        summary["torque"] = torque_summary(plan.scenario)
-    if plan.scenario.ramp is not None:
-        summary["ramp"] = ramp_summary(plan.scenario)
-        summary["speed_changes"] = plan.scenario.speed_changes(ran.trace)
+    summary.update(mode_summary(plan.scenario, ran.trace))
     report_run(summary, json_out, plan.host_config.T_s)
     if ended != "completed":
         raise ended_badly(summary)
@@ -618,9 +604,7 @@ def plan_run(
     mf = bench_motor_from_option(motor)
     T_s = sample_period(rate)
     cfg = tuned_controller_or_fail(controller, mf, T_s, *tune)
-    sc = run_scenario(
-        move, scenario, speed, duration, T_s, mf, cfg, several=bool(axis or axes_file)
-    )
+    sc = run_scenario(move, scenario, speed, duration, T_s, mf, cfg)
     in_range_or_fail("--telemetry-decimation", telemetry_decimation, DECIMATION)
     in_range_or_fail("--node", node, NODE)
     in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
@@ -645,6 +629,7 @@ def plan_run(
         speed_rpm=speed,
         seed=seed,
         inject=inject,
+        move=move,
     )
     if axes and node != 1:
         fail("give --node for one axis, or --axis/--axes for several, not both")
@@ -957,8 +942,8 @@ def plan_axis(
     axis's node, motor, scenario, controller, seed and injection."""
     T_s = plan.host_config.T_s
     mf = bench_motor_from_option(axis.motor)
-    sc = resolve_scenario(axis.scenario, axis.speed_rpm, duration, T_s)
     cfg = tuned_controller_or_fail(axis.controller, mf, T_s, *tune)
+    sc = run_scenario(axis.move, axis.scenario, axis.speed_rpm, duration, T_s, mf, cfg)
     spec = injection_from_option(axis.inject)
     if plan.bus is not None and spec.active:
         fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
@@ -1078,5 +1063,6 @@ def axis_entry(
         "warnings": report.warnings,
         "stopped_by": stopped_by,
         "startup": startup_times(report, origin),
+        **mode_summary(plan.scenario, ran.trace),
         **ran.extra,
     }

@@ -43,7 +43,6 @@ BAD = [
     (["--move-turns", "3"], ["--move-turns", "--mode position"]),
     ([*MOVE, "20000", "--speed", "100"], ["--speed"]),
     ([*MOVE, "20000", "--scenario", "speed_step"], ["speed_step"]),
-    ([*MOVE, "20000", "--axis", "1"], ["one axis"]),
 ]
 
 

@@ -96,7 +96,6 @@ BAD = [
     ([*TORQUE, "3", "--scenario", "speed_step"], ["--scenario"]),
     ([*TORQUE, "3", "--move-turns", "1"], ["--move-turns"]),
     ([*TORQUE, "3", "--duration", "0.01"], ["before the torque steps"]),
-    ([*TORQUE, "3", "--axis", "1"], ["one axis"]),
 ]
 
 
