@@ -205,6 +205,19 @@ class Scenario:
             raise InputFileError(
                 f"{where}: the torque must step at the event, {self.events[0]:g} s"
             )
+        self._check_velocity(where)
+        if self.move is not None and self.move.start_s != self.events[0]:
+            raise InputFileError(f"{where}: the move must start at the event, {self.events[0]:g} s")
+        for label, profile, rng in (
+            ("speed_ref_rpm", self.speed_ref_rpm, SPEED_RPM),
+            ("tau_load", self.tau_load, TORQUE),
+        ):
+            for v in profile.values:
+                rng.check(v, f"{where}: {label} value")
+
+    def _check_velocity(self, where: str) -> None:
+        """Refuse speed changes outside a speed_ramp scenario, or not from its event, and a
+        speed following-error limit outside velocity mode."""
         if (self.ramp is not None) != (self.kind is MetricKind.SPEED_RAMP):
             raise InputFileError(f"{where}: speed changes are what a speed_ramp scenario has alone")
         if self.ramp is not None and self.ramp.changes[0].start_s != self.events[0]:
@@ -215,14 +228,6 @@ class Scenario:
             self.move is not None or self.torque is not None
         ):
             raise InputFileError(f"{where}: a speed following-error limit is velocity mode's")
-        if self.move is not None and self.move.start_s != self.events[0]:
-            raise InputFileError(f"{where}: the move must start at the event, {self.events[0]:g} s")
-        for label, profile, rng in (
-            ("speed_ref_rpm", self.speed_ref_rpm, SPEED_RPM),
-            ("tau_load", self.tau_load, TORQUE),
-        ):
-            for v in profile.values:
-                rng.check(v, f"{where}: {label} value")
 
     @property
     def initial_speed_rpm(self) -> float:
