@@ -540,6 +540,7 @@ MAP_METRICS: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.LOAD_STEP: ("dip_rpm",),
     MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s"),
     MetricKind.POSITION_MOVE: ("following_error_max_turn", "settling_s"),
+    MetricKind.SPEED_RAMP: ("following_error_max_true_rpm", "settling_true_s"),
 }
 """The heat maps drawn per scenario kind, besides the stability map."""
 
@@ -550,6 +551,8 @@ MAP_LABELS = {
     "overshoot_rpm": "overshoot (r/min)",
     "settling_s": "settling time (s)",
     "following_error_max_turn": "largest following error (turn)",
+    "following_error_max_true_rpm": "largest speed following error, true speed (r/min)",
+    "settling_true_s": "settling time, true speed (s)",
 }
 
 

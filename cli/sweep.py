@@ -72,6 +72,7 @@ HEADLINE: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.LOAD_STEP: ("dip_rpm", "recovery_s", "rise_rpm"),
     MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s"),
     MetricKind.POSITION_MOVE: ("following_error_max_turn", "settling_s", "final_error_turn"),
+    MetricKind.SPEED_RAMP: ("following_error_max_true_rpm", "settling_true_s"),
 }
 """Columns of the terminal table (the JSON and --out have every metric)."""
 

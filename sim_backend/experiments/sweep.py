@@ -24,7 +24,13 @@ from drive.control import PRESETS, MotorParams, preset
 from drive.host import Trace
 from sim_backend.experiments.bus_run import BusRunResult, run_lockstep
 from sim_backend.experiments.closed_loop import BenchConfig
-from sim_backend.experiments.metrics import BAND_RPM, MIN_HOLD_S, POSITION_KEYS, smoothed_speed
+from sim_backend.experiments.metrics import (
+    BAND_RPM,
+    MIN_HOLD_S,
+    POSITION_KEYS,
+    SPEED_CHANGE_KEYS,
+    smoothed_speed,
+)
 from sim_backend.experiments.scenarios import (
     RATIO,
     TRUE_SPEED_KEYS,
@@ -63,6 +69,7 @@ _HOST_METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
         "speed_error_rpm",
     ),
     MetricKind.POSITION_MOVE: POSITION_KEYS,
+    MetricKind.SPEED_RAMP: SPEED_CHANGE_KEYS,
 }
 METRIC_KEYS: dict[MetricKind, tuple[str, ...]] = {
     kind: (*keys, *(true_key(k) for k in TRUE_SPEED_KEYS[kind]))
