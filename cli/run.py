@@ -364,7 +364,10 @@ def run(
     ] = None,
     speed: Annotated[
         float | None,
-        typer.Option("--speed", help="Hold this speed, r/min (instead of a scenario)."),
+        typer.Option(
+            "--speed",
+            help="Hold this speed, r/min (instead of a scenario); --a-max-rpm-s: ramp to it.",
+        ),
     ] = None,
     duration: Annotated[float | None, typer.Option("--duration", help="Run time, s.")] = None,
     rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 10_000.0,

@@ -335,3 +335,14 @@ def test_bad_axis_modes_are_refused(
     args = ["run", "--axes", str(path), "--speed", "100", "-i", "virtual", "-c", name]
     refused(CliRunner().invoke(app, args), *words)
     nothing_sent(bus)
+
+
+def test_a_sweep_runs_a_speed_ramp_file() -> None:
+    path = "examples/scenarios/speed_ramp.toml"
+    args = ["sweep", "--scenario", path, "-p", "J=1.2", "--controller", "improved", "--local"]
+    res = CliRunner().invoke(app, [*args, "--json"])
+    assert res.exit_code == 0, res.output
+    (point,) = json.loads(res.stdout)["points"]
+    assert point["metrics"]["completed"] and point["metrics"]["stable"]
+    assert set(SPEED_CHANGE_KEYS) <= set(point["metrics"])
+    assert point["metrics"]["following_error_max_true_rpm"] < 30.0
