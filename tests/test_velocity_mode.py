@@ -346,3 +346,15 @@ def test_a_sweep_runs_a_speed_ramp_file() -> None:
     assert point["metrics"]["completed"] and point["metrics"]["stable"]
     assert set(SPEED_CHANGE_KEYS) <= set(point["metrics"])
     assert point["metrics"]["following_error_max_true_rpm"] < 30.0
+
+
+def test_the_limit_holds_on_a_speed_profile_too() -> None:
+    """Without a ramp: the load step's dip (about 35 r/min on the true speed) trips a 5 r/min
+    limit and stays within a 60 r/min one."""
+    args = ["run", "--scenario", "load_step", "--json", "-q", "--following-error-max-rpm"]
+    tripped = CliRunner().invoke(app, [*args, "5"])
+    assert tripped.exit_code == 3, tripped.output
+    assert json.loads(tripped.stdout)["host_fault"].startswith(FOLLOWING_ERROR)
+    held = CliRunner().invoke(app, [*args, "60"])
+    assert held.exit_code == 0, held.output
+    assert json.loads(held.stdout)["faults"] == []
