@@ -251,15 +251,7 @@ def torque_scenario_or_fail(
     tau = opts.torque_nm
     if tau is None:
         fail("--mode torque needs --torque-nm")
-    k_t, i_max = mf.motor.k_t, cfg.limits.i_q_max
-    rated = k_t * i_max
-    if not math.isfinite(tau):
-        fail(f"--torque-nm must be a finite number of N m, got {tau!r}")
-    if abs(tau) > rated:
-        fail(
-            f"--torque-nm {tau:g} N m is beyond what the current limit gives, k_t i_max = "
-            f"{k_t:.4g} N m/A x {i_max:g} A = {rated:.4g} N m"
-        )
+    rated = _rated_or_fail(tau, "--torque-nm", mf, cfg)
     step = TorqueStep(tau, rated)
     if duration is not None and duration <= step.start_s:
         fail(f"--duration {duration:g} s ends before the torque steps at {step.start_s:g} s")
@@ -279,6 +271,36 @@ def mode_summary(sc: Scenario, trace: Trace) -> dict[str, Any]:
         out["ramp"] = ramp_summary(sc)
         out["speed_changes"] = sc.speed_changes(trace)
     return out
+
+
+def file_torque_or_fail(
+    opts: MoveOptions, scenario: Scenario, mf: MotorFile, cfg: ControllerConfig
+) -> Scenario:
+    """A torque_step scenario file bound to the motor: its rated torque k_t i_max. Exit 2 with
+    one line for a mode option beside it (the file gives the torque) or a torque beyond the
+    rated one."""
+    assert scenario.torque is not None
+    given = [*opts.given(), *(["--torque-nm"] if opts.torque_nm is not None else [])]
+    if given:
+        fail(f"{given[0]}: the scenario file gives the torque")
+    step = scenario.torque
+    rated = _rated_or_fail(step.tau_nm, "[torque] torque_nm", mf, cfg)
+    return replace(scenario, torque=replace(step, rated_nm=rated))
+
+
+def _rated_or_fail(tau: float, what: str, mf: MotorFile, cfg: ControllerConfig) -> float:
+    """The rated torque k_t i_max, N m; exit 2 with one line if ``tau`` (N m) is not finite
+    or beyond it."""
+    k_t, i_max = mf.motor.k_t, cfg.limits.i_q_max
+    rated = k_t * i_max
+    if not math.isfinite(tau):
+        fail(f"{what} must be a finite number of N m, got {tau!r}")
+    if abs(tau) > rated:
+        fail(
+            f"{what} {tau:g} N m is beyond what the current limit gives, k_t i_max = "
+            f"{k_t:.4g} N m/A x {i_max:g} A = {rated:.4g} N m"
+        )
+    return rated
 
 
 def torque_summary(sc: Scenario) -> dict[str, float]:

@@ -75,6 +75,7 @@ from cli.moves import (
     MoveTurnsOpt,
     TorqueOpt,
     VMaxOpt,
+    file_torque_or_fail,
     mode_summary,
     move_scenario_or_fail,
     torque_scenario_or_fail,
@@ -258,9 +259,12 @@ def run_scenario(
     if move.mode is Mode.VELOCITY or scenario is not None:
         named = resolve_scenario(scenario, speed_rpm, duration, T_s)
     sc = move_scenario_or_fail(move, named, mf, cfg, duration)
-    if sc is None:  # velocity mode: the one named, or its ramp
+    if sc is None:  # velocity mode: the one named (a torque file's kind sets it), or its ramp
         assert named is not None
-        sc = velocity_scenario_or_fail(move, named, speed_rpm, mf, cfg, duration)
+        if named.torque is not None:
+            sc = file_torque_or_fail(move, named, mf, cfg)
+        else:
+            sc = velocity_scenario_or_fail(move, named, speed_rpm, mf, cfg, duration)
     periods_or_fail(sc.duration, T_s)
     return sc
 

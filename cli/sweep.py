@@ -297,7 +297,10 @@ def _plan(
     except GridError as exc:
         fail(f"--param: {exc}")
     ctrls = _controllers(controller or ["both"])
-    sc = resolve_scenario(scenario_or_fail(scenario), duration)
+    named = scenario_or_fail(scenario)
+    if named.torque is not None:
+        fail(f"scenario {named.name} is a torque step: `drive run --scenario` runs it, not a sweep")
+    sc = resolve_scenario(named, duration)
     fmt = _table_format(out) if out is not None else None
     out_dir_or_fail("--plot", plot)
     if out is not None:

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import can
 import numpy as np
@@ -106,13 +105,3 @@ def test_bad_torques_are_refused_before_anything_runs(
     name, bus = channel
     refused(CliRunner().invoke(app, ["run", *args, "-i", "virtual", "-c", name]), *words)
     nothing_sent(bus)
-
-
-def test_a_scenario_file_cannot_be_a_torque_step(tmp_path: Path) -> None:
-    path = tmp_path / "torque.toml"
-    path.write_text(
-        'kind = "torque_step"\nduration = 0.1\nevents = [0.01]\n'
-        "[speed_ref_rpm]\npoints = [[0.0, 0.0]]\n",
-        encoding="utf-8",
-    )
-    refused(CliRunner().invoke(app, ["run", "--scenario", str(path)]), "kind", "torque_step")

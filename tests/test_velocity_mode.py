@@ -358,3 +358,60 @@ def test_the_limit_holds_on_a_speed_profile_too() -> None:
     held = CliRunner().invoke(app, [*args, "60"])
     assert held.exit_code == 0, held.output
     assert json.loads(held.stdout)["faults"] == []
+
+
+TORQUE_FILE = """name = "step10"
+kind = "torque_step"
+duration = 0.06
+events = [0.02]
+[torque]
+torque_nm = 10.0
+"""
+
+
+def test_a_scenario_file_gives_a_torque_step(tmp_path: Path) -> None:
+    """The file's step runs as `--mode torque --torque-nm` does, bound to the motor's rated
+    torque: the same figures from the plant's true torque."""
+    path = tmp_path / "torque.toml"
+    path.write_text(TORQUE_FILE, encoding="utf-8")
+    res = CliRunner().invoke(app, ["run", "--scenario", str(path), "--json", "-q"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    args = ["run", "--mode", "torque", "--torque-nm", "10", "--duration", "0.06", "--json", "-q"]
+    flags = json.loads(CliRunner().invoke(app, args).stdout)
+    assert out["scenario"] == "step10"
+    assert out["torque"] == flags["torque"]
+    assert out["metrics"] == flags["metrics"]
+    assert out["metrics"]["torque_error_percent_rated"] < 2.0
+
+
+BAD_TORQUE_FILES = [
+    (TORQUE_FILE.replace("[torque]\ntorque_nm = 10.0\n", ""), ["torque"]),
+    (TORQUE_FILE.replace("torque_nm = 10.0", "torque_nm = 50.0"), ["torque_nm", "k_t i_max"]),
+    (TORQUE_FILE.replace("torque_nm = 10.0", "tau = 1.0"), ["[torque]", "tau"]),
+    (TORQUE_FILE.replace("torque_nm = 10.0", 'torque_nm = "ten"'), ["torque_nm", "number"]),
+    (TORQUE_FILE.replace('"torque_step"', '"ripple"'), ["[torque]", "torque_step"]),
+]
+
+
+@pytest.mark.parametrize(("text", "words"), BAD_TORQUE_FILES)
+def test_bad_torque_files_are_refused(
+    tmp_path: Path, channel: tuple[str, can.BusABC], text: str, words: list[str]
+) -> None:
+    name, bus = channel
+    path = tmp_path / "bad.toml"
+    path.write_text(text, encoding="utf-8")
+    args = ["run", "--scenario", str(path), "-i", "virtual", "-c", name]
+    refused(CliRunner().invoke(app, args), *words)
+    nothing_sent(bus)
+
+
+def test_a_torque_file_takes_no_mode_option_and_no_sweep(tmp_path: Path) -> None:
+    path = tmp_path / "torque.toml"
+    path.write_text(TORQUE_FILE, encoding="utf-8")
+    runner = CliRunner()
+    for extra in (["--a-max-rpm-s", "2e4"], ["--following-error-max-rpm", "5"]):
+        res = runner.invoke(app, ["run", "--scenario", str(path), *extra])
+        refused(res, extra[0], "the scenario file gives the torque")
+    sweep = ["sweep", "--scenario", str(path), "-p", "J=1.0", "--local"]
+    refused(runner.invoke(app, sweep), "torque step")

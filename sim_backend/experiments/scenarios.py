@@ -417,13 +417,14 @@ SCENARIO_KEYS = (
     "plant",
     "move",
     "ramp",
+    "torque",
 )
 """The keys of a scenario file."""
 
 RAMP_KEYS = ("a_max_rpm_s", "j_max_rpm_s2", "following_error_max_rpm")
 """The keys of a scenario file's ``[ramp]`` (speed_ramp; the last two optional)."""
 
-KIND_TABLES = {"move": "position_move", "ramp": "speed_ramp"}
+KIND_TABLES = {"move": "position_move", "ramp": "speed_ramp", "torque": "torque_step"}
 """The tables only one kind of scenario file has."""
 
 MOVE_KEYS = ("turns", "v_max_rpm", "a_max_rpm_s", "j_max_rpm_s2", "following_error_max_turns")
@@ -592,7 +593,9 @@ def load_scenario_file(path: Path) -> Scenario:
     The file holds ``name``, ``duration`` (s), ``kind`` (speed_step, load_step or ripple),
     ``events`` (s: one for speed_step and ripple, two for load_step), ``[speed_ref_rpm]`` and
     ``[tau_load]`` profiles (``points = [[t, v], ...]``, optionally ``ramp = true``) and an
-    optional ``[plant]`` table of ratios. Every key is checked; unknown ones are refused.
+    optional ``[plant]`` table of ratios; a position_move has ``[move]``, a torque_step
+    ``[torque]`` (in place of the speed profile), a speed_ramp ``[ramp]`` (docs/inputs.md).
+    Every key is checked; unknown ones are refused.
 
     Raises
     ------
@@ -632,27 +635,35 @@ def _text(data: dict[str, Any], key: str, default: str) -> str:
     return value
 
 
-def _scenario(data: dict[str, Any], path: Path) -> Scenario:
+def _kind(data: dict[str, Any]) -> str:
+    """A scenario file's kind, its keys checked: every key known, a kind's own table in no
+    other kind, ``duration`` and what the kind runs (its table, else ``[speed_ref_rpm]``)."""
     check_keys(data, "", SCENARIO_KEYS)
     kind = data.get("kind", "ripple")
-    for key in ("duration", "move" if kind == "position_move" else "speed_ref_rpm"):
-        if key not in data:
-            raise InputFileError(f"missing key {key!r}")
     for key, owner in KIND_TABLES.items():
         if key in data and kind != owner:
             raise InputFileError(f"[{key}]: only a {owner} scenario has one, not a {kind!r}")
-    if kind == "speed_ramp":
-        return _speed_ramp(data, path)
-    # A torque step's rated torque is the motor's: `drive run --mode torque` makes it.
-    kinds = [k.value for k in MetricKind if k is not MetricKind.TORQUE_STEP]
+    owned = {v: k for k, v in KIND_TABLES.items() if k != "ramp"}  # in place of a speed
+    for key in ("duration", owned.get(kind, "speed_ref_rpm")):
+        if key not in data:
+            raise InputFileError(f"missing key {key!r}")
+    kinds = [k.value for k in MetricKind]
     if kind not in kinds:
         raise InputFileError(f"kind: must be one of {', '.join(kinds)}, got {kind!r}")
+    return str(kind)
+
+
+def _scenario(data: dict[str, Any], path: Path) -> Scenario:
+    kind = _kind(data)
+    if kind == "speed_ramp":
+        return _speed_ramp(data, path)
     plant = _plant(data)
     events = data.get("events", [0.0])
     if not isinstance(events, list):
         raise InputFileError(f"events: must be a list of times in s, got {events!r}")
     sc = Scenario(
         move=_move(data.get("move"), events[0]) if kind == "position_move" else None,
+        torque=_torque(data.get("torque"), events[0]) if kind == "torque_step" else None,
         name=_text(data, "name", path.stem),
         description=_text(data, "description", f"from {path.name}"),
         duration=DURATION.check(data["duration"], "duration"),
@@ -710,6 +721,18 @@ def _plant(data: dict[str, Any]) -> PlantRatios:
         raise InputFileError("[plant]: not a table")
     check_keys(plant, "[plant]", ("R", "L", "psi_f", "J", "B"))
     return PlantRatios(**{k: RATIO.check(v, f"[plant] {k}") for k, v in plant.items()})
+
+
+def _torque(data: Any, start_s: Any) -> TorqueStep:
+    """A scenario file's ``[torque]``; its rated torque is the motor's, NaN until `drive run`
+    binds the file to one (``cli.moves.file_torque_or_fail``)."""
+    if not isinstance(data, dict):
+        raise InputFileError("[torque]: not a table")
+    check_keys(data, "[torque]", ("torque_nm",))
+    if "torque_nm" not in data:
+        raise InputFileError("[torque]: missing key 'torque_nm'")
+    tau = TORQUE.check(_number(data["torque_nm"], "[torque] torque_nm"), "[torque] torque_nm")
+    return TorqueStep(tau, math.nan, Range(0.0, math.inf, "s").check(start_s, "events"))
 
 
 def _move(data: Any, start_s: float) -> PositionMove:
