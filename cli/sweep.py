@@ -72,6 +72,7 @@ HEADLINE: dict[MetricKind, tuple[str, ...]] = {
     MetricKind.LOAD_STEP: ("dip_rpm", "recovery_s", "rise_rpm"),
     MetricKind.SPEED_STEP: ("overshoot_rpm", "settling_s"),
     MetricKind.POSITION_MOVE: ("following_error_max_turn", "settling_s", "final_error_turn"),
+    MetricKind.SPEED_RAMP: ("following_error_max_true_rpm", "settling_true_s"),
 }
 """Columns of the terminal table (the JSON and --out have every metric)."""
 
@@ -296,7 +297,10 @@ def _plan(
     except GridError as exc:
         fail(f"--param: {exc}")
     ctrls = _controllers(controller or ["both"])
-    sc = resolve_scenario(scenario_or_fail(scenario), duration)
+    named = scenario_or_fail(scenario)
+    if named.torque is not None:
+        fail(f"scenario {named.name} is a torque step: `drive run --scenario` runs it, not a sweep")
+    sc = resolve_scenario(named, duration)
     fmt = _table_format(out) if out is not None else None
     out_dir_or_fail("--plot", plot)
     if out is not None:

@@ -15,7 +15,16 @@ from drive.control.controller import (
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
-from drive.control.modes import SetpointSource, SpeedProfile, TorqueProfile
+from drive.control.modes import (
+    LatchingLoop,
+    SetpointSource,
+    SpeedChange,
+    SpeedGuard,
+    SpeedProfile,
+    SpeedRamps,
+    TorqueProfile,
+    velocity_controller,
+)
 from drive.control.outer_loop import OuterCommand, OuterLoop, TorqueFeedthrough
 from drive.control.params import (
     RPM_PER_RAD_S,
@@ -35,6 +44,7 @@ from drive.control.position_control import (
     PositionLoop,
     PositionMove,
     PositionTuning,
+    check_limits,
     check_move,
     position_controller,
     position_setpoints,
@@ -102,6 +112,7 @@ __all__ = [
     "DriveController",
     "EncoderParams",
     "InverterParams",
+    "LatchingLoop",
     "Measurement",
     "MotionLimits",
     "MotionState",
@@ -121,14 +132,18 @@ __all__ = [
     "Setpoint",
     "SetpointKind",
     "SetpointSource",
+    "SpeedChange",
     "SpeedEstimator",
     "SpeedEstimatorTuning",
+    "SpeedGuard",
     "SpeedObserverKind",
     "SpeedProfile",
+    "SpeedRamps",
     "TorqueFeedthrough",
     "TorqueProfile",
     "Trajectory",
     "TuningError",
+    "check_limits",
     "check_move",
     "check_rate",
     "clarke",
@@ -152,5 +167,6 @@ __all__ = [
     "scheme_speed_loop",
     "speed_bandwidth",
     "speed_setpoints",
+    "velocity_controller",
     "wrap_angle",
 ]

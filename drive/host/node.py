@@ -52,6 +52,7 @@ from drive.control import (
     ControllerConfig,
     ControlOutput,
     DriveController,
+    LatchingLoop,
     Measurement,
     PositionLoop,
     Setpoint,
@@ -300,6 +301,7 @@ class HostNode:
         self._k0 = -1  # period of scenario time zero
         self._started = False
         self._has_eso = _has_eso(controller)
+        self._latching = _latching_loop(controller)
         self._position = _position_loop(controller)
         self._lost: str | None = None
         self._off_left = 0  # DISABLE_VOLTAGE requests still to send after a fault Status
@@ -609,7 +611,7 @@ class HostNode:
         return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
     def _following_error(self, why: str) -> list[Frame]:
-        """The position loop latched: the host's fault, and the power stage off."""
+        """The outer loop latched a following error: the host's fault, and the power stage off."""
         self.report.faults.append(FOLLOWING_ERROR)
         self.report.host_fault = why
         self.sup.state = HostState.FAULT
@@ -724,8 +726,8 @@ class HostNode:
         self._voltage_sent.add(frame[1])
         out.append(frame)
         if running:
-            if self._position is not None and self._position.fault is not None:
-                out += self._following_error(self._position.fault)
+            if self._latching is not None and self._latching.fault is not None:
+                out += self._following_error(self._latching.fault)
             if self.recorder is not None:
                 self.recorder.append(t, ctrl, math.nan, setpoint, self._position)
             dec = self._decimation
@@ -870,6 +872,7 @@ class HostNode:
             raise CommandRefused("the controller can be changed only with the drive disabled")
         self.controller = self.controller.with_config(config)
         self._has_eso = _has_eso(self.controller)
+        self._latching = _latching_loop(self.controller)
         self._position = _position_loop(self.controller)
         self.sup.tracked = 0  # the new speed estimator converges before the next enable
 
@@ -902,14 +905,23 @@ class HostNode:
 
 
 def _has_eso(controller: DriveController) -> bool:
-    """Whether the speed loop (alone, or under the position loop) is ADRC's, whose ESO's
+    """Whether the speed loop (alone, or under a loop that wraps it) is ADRC's, whose ESO's
     f_hat gives the load estimate."""
+    loop = controller.outer_loop
+    # A position loop, or velocity mode's following-error guard, wraps the speed loop.
+    while hasattr(loop, "speed_loop"):
+        loop = loop.speed_loop
+    return isinstance(loop, AdrcSpeedController)
+
+
+def _latching_loop(controller: DriveController) -> LatchingLoop | None:
+    """The controller's outer loop if it latches a fault the host watches (a position loop's
+    or velocity mode's following error)."""
     outer = controller.outer_loop
-    speed = outer.speed_loop if isinstance(outer, PositionLoop) else outer
-    return isinstance(speed, AdrcSpeedController)
+    return outer if isinstance(outer, LatchingLoop) else None
 
 
 def _position_loop(controller: DriveController) -> PositionLoop | None:
-    """The controller's position loop, whose following-error fault the host watches."""
+    """The controller's position loop, whose count and limit the trace records."""
     outer = controller.outer_loop
     return outer if isinstance(outer, PositionLoop) else None

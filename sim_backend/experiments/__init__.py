@@ -20,6 +20,7 @@ from sim_backend.experiments.mode_bench import ModeBench, ModeFigures, run_modes
 from sim_backend.experiments.paper import ExperimentResult, motor_json, run_experiments
 from sim_backend.experiments.scenarios import (
     DURATION,
+    MOVE_START_S,
     PAPER_SCENARIOS,
     SPEED_RPM,
     MetricKind,
@@ -30,6 +31,9 @@ from sim_backend.experiments.scenarios import (
     position_hold_scenario,
     position_move_of,
     position_move_scenario,
+    speed_following_error_of,
+    speed_ramp_scenario,
+    speed_ramps_of,
     torque_step_scenario,
 )
 from sim_backend.experiments.sweep import (
@@ -56,6 +60,7 @@ __all__ = [
     "DASK_MISSING",
     "DURATION",
     "METRIC_KEYS",
+    "MOVE_START_S",
     "PAPER_SCENARIOS",
     "RATES_HZ",
     "RATIO_NAMES",
@@ -104,5 +109,8 @@ __all__ = [
     "run_on_client",
     "run_point",
     "run_serial",
+    "speed_following_error_of",
+    "speed_ramp_scenario",
+    "speed_ramps_of",
     "torque_step_scenario",
 ]
