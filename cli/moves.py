@@ -139,7 +139,12 @@ class MoveOptions:
         ]
 
 
-POSITION_ONLY = ("--move-turns", "--v-max-rpm", "--following-error-max-turns")
+POSITION_ONLY = (
+    "--move-turns",
+    "--v-max-rpm",
+    "--following-error-max-turns",
+    "--load-step-nm",
+)
 """The options of position mode alone (its --a-max-rpm-s and --j-max-rpm-s2 ramp a speed in
 velocity mode)."""
 RAMP = ("--a-max-rpm-s", "--j-max-rpm-s2")
