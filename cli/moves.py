@@ -17,7 +17,14 @@ from typing import Annotated, Any
 import typer
 
 from cli.common import fail
-from drive.control import ControllerConfig, check_move, rad_s_to_rpm, rpm_to_rad_s
+from drive.control import (
+    TABLE_1,
+    TABLE_1_LIMITS,
+    ControllerConfig,
+    check_move,
+    rad_s_to_rpm,
+    rpm_to_rad_s,
+)
 from drive.files import MotorFile
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import (
@@ -167,18 +174,27 @@ def torque_scenario_or_fail(
     if tau is None:
         fail("--mode torque needs --torque-nm")
     k_t, i_max = mf.motor.k_t, cfg.limits.i_q_max
-    rated = k_t * i_max
+    peak = k_t * i_max
     if not math.isfinite(tau):
         fail(f"--torque-nm must be a finite number of N m, got {tau!r}")
-    if abs(tau) > rated:
+    if abs(tau) > peak:
         fail(
             f"--torque-nm {tau:g} N m is beyond what the current limit gives, k_t i_max = "
-            f"{k_t:.4g} N m/A x {i_max:g} A = {rated:.4g} N m"
+            f"{k_t:.4g} N m/A x {i_max:g} A = {peak:.4g} N m"
         )
-    step = TorqueStep(tau, rated)
+    step = TorqueStep(tau, k_t * rated_current(mf, i_max))
     if duration is not None and duration <= step.start_s:
         fail(f"--duration {duration:g} s ends before the torque steps at {step.start_s:g} s")
     return torque_step_scenario(step, duration)
+
+
+def rated_current(mf: MotorFile, i_max: float) -> float:
+    """The motor's rated current, A: its file's ``[limits] i_rated`` (or, without one, its
+    ``i_max``); Table 1's 14.3 A without a file; else the current limit ``i_max`` (A)."""
+    limits = mf.limits
+    if limits is None and mf.motor == TABLE_1:
+        limits = TABLE_1_LIMITS
+    return i_max if limits is None else limits.rated_current
 
 
 def torque_summary(sc: Scenario) -> dict[str, float]:

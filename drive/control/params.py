@@ -175,16 +175,31 @@ class RatedLimits:
         current-vector limit.
     speed_max_rpm : float
         Highest mechanical speed, r/min.
+    i_rated : float or None
+        Rated (continuous) phase current, A, at most ``i_max``: the rated torque is k_t times
+        it. None: not stated (``rated_current`` is then ``i_max``).
     """
 
     i_max: float
     speed_max_rpm: float
+    i_rated: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("i_max", "speed_max_rpm"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InvalidInput(f"{name} must be a positive finite number, got {value!r}")
+        i_rated = self.i_rated
+        if i_rated is not None and not (math.isfinite(i_rated) and 0 < i_rated <= self.i_max):
+            raise InvalidInput(
+                f"i_rated must be a positive finite number of A at most i_max = {self.i_max:g} A,"
+                f" got {i_rated!r}"
+            )
+
+    @property
+    def rated_current(self) -> float:
+        """The rated phase current, A: ``i_rated``, or ``i_max`` where the motor states none."""
+        return self.i_max if self.i_rated is None else self.i_rated
 
 
 T_DEAD_DEFAULT = 1.5e-6
@@ -193,3 +208,6 @@ an IGBT stage on a 400-600 V link."""
 
 TABLE_1 = MotorParams()
 """The paper's motor (Table 1)."""
+
+TABLE_1_LIMITS = RatedLimits(i_max=20.0, speed_max_rpm=3000.0, i_rated=14.3)
+"""Table 1's ratings: 15 N m at 14.3 A rated (k_t = 1.05 N m/A), 20 A peak (1.4x), 3000 r/min."""

@@ -56,8 +56,10 @@ INVERTER_RANGES: dict[str, Range] = {
 LIMITS_RANGES: dict[str, Range] = {
     "i_max": Range(1e-3, 1e4, "A"),
     "speed_max_rpm": Range(1.0, 2e5, "r/min"),
+    "i_rated": Range(1e-3, 1e4, "A"),
 }
-"""``[limits]`` (optional; both keys together)."""
+"""``[limits]`` (optional; ``i_max`` and ``speed_max_rpm`` together, ``i_rated`` optional
+within them, at most ``i_max``)."""
 
 TABLES = ("motor", "encoder", "inverter", "limits")
 
@@ -124,7 +126,17 @@ def _motor_file(data: dict[str, Any]) -> MotorFile:
     limits = None
     if lim is not None:
         check_keys(lim, "[limits]", LIMITS_RANGES)
-        limits = RatedLimits(**{k: number(lim, "[limits]", k, r) for k, r in LIMITS_RANGES.items()})
+        i_max = number(lim, "[limits]", "i_max", LIMITS_RANGES["i_max"])
+        speed = number(lim, "[limits]", "speed_max_rpm", LIMITS_RANGES["speed_max_rpm"])
+        i_rated = None
+        if "i_rated" in lim:
+            i_rated = number(lim, "[limits]", "i_rated", LIMITS_RANGES["i_rated"])
+            if i_rated > i_max:
+                raise InputFileError(
+                    f"[limits] i_rated: {i_rated:g} A exceeds i_max = {i_max:g} A"
+                    " (the rated current is at most the peak)"
+                )
+        limits = RatedLimits(i_max, speed, i_rated)
     return MotorFile(motor, encoder, inverter, limits)
 
 
@@ -199,6 +211,11 @@ def format_motor_file(mf: MotorFile, comment: str = "", dead_time_known: bool = 
             else f"[limits]\n"
             f"i_max = {_rounded(mf.limits.i_max)}     # A, peak phase current\n"
             f"speed_max_rpm = {_rounded(mf.limits.speed_max_rpm)}\n"
+            + (
+                ""
+                if mf.limits.i_rated is None
+                else f"i_rated = {_rounded(mf.limits.i_rated)}   # A, rated phase current\n"
+            )
         )
     )
 

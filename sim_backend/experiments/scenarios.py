@@ -103,7 +103,7 @@ class TorqueStep:
     tau_nm : float
         The torque reference after the step, N m.
     rated_nm : float
-        The motor's rated torque, k_t i_max, N m: what the error is a percentage of.
+        The motor's rated torque, k_t i_rated, N m: what the error is a percentage of.
     start_s : float
         When it steps, s after the loop starts.
     """
