@@ -17,7 +17,8 @@ from typing import Literal, NamedTuple
 
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver
-from drive.control.outer_loop import OuterLoop, TorqueFeedthrough
+from drive.control.flux_estimator import FluxEstimator
+from drive.control.outer_loop import OuterLoop, torque_feedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import check_paper_motor, check_rate, design
 from drive.control.setpoint import Setpoint
@@ -270,12 +271,26 @@ class DriveController:
         self.estimator = SpeedEstimator(config.estimator, T_s)
         self._outer_loop_arg = outer_loop
         observer = None
-        if config.scheme is Scheme.IMPROVED:
+        # Torque mode gives either scheme the observer: without a speed loop's integrator, it
+        # is what holds i_q against the model's errors (docs/control.md, "Torque mode accuracy").
+        torque_mode = outer_loop is None and config.delay_mode is DelayMode.TWO_STEP
+        if config.scheme is Scheme.IMPROVED or torque_mode:
             observer = CurrentDisturbanceObserver(motor, config.current_observer, T_s)
+        self.flux: FluxEstimator | None = None
+        """Torque mode's flux estimate (None in the other modes)."""
         if outer_loop == "scheme":
             outer_loop = scheme_speed_loop(motor, config, T_s)
         elif outer_loop is None:
-            outer_loop = TorqueFeedthrough(motor.k_t, config.limits.i_q_max)
+            self.flux = FluxEstimator(
+                motor,
+                T_s,
+                inverter.u_dc,
+                config.delay_mode.delay_periods,
+                config.limits.i_q_max,
+            )
+            outer_loop = torque_feedthrough(
+                motor, config.current, config.limits.i_q_max, T_s, self.flux
+            )
         self.outer_loop: OuterLoop = outer_loop
         self.current = DeadbeatCurrentController(
             motor, config.delay_mode, T_s, observer, config.current.bandwidth
@@ -363,6 +378,8 @@ class DriveController:
         """
         w_e = self.motor.p * self.estimator.w_m
         self.estimator.predict()
+        if self.flux is not None:
+            self.flux.reset()  # no sample: the flux estimate pairs consecutive ones
         cur = self.current
         obs = cur.observer
         if obs is not None:
@@ -452,6 +469,10 @@ class DriveController:
                 u_alpha, u_beta = hexagon_limit(u_alpha, u_beta, u_dc)
         # The motor sees the limited voltage (the compensation only cancels the dead time).
         current.update(cur, u_d, u_q)
+        flux = self.flux
+        if flux is not None:
+            flux.update(i_d, i_q, theta_e, u_d, u_q)
+            current.set_flux(flux.psi_f)
 
         # tuple.__new__ skips NamedTuple's Python-level __new__; the order is ControlOutput's.
         return _new_tuple(

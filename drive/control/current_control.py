@@ -105,6 +105,12 @@ class DeadbeatCurrentController:
         self.u_d_prev = 0.0
         self.u_q_prev = 0.0
 
+    def set_flux(self, psi_f: float) -> None:
+        """Take an estimate of psi_f (Wb) for the back-EMF of the law and of its observer."""
+        self._psi_f = psi_f
+        if self.observer is not None:
+            self.observer.set_flux(psi_f)
+
     def reset(self, i_d: float, i_q: float, w_e: float = 0.0) -> None:
         """Start from rest: no voltage in flight, the observer on the measured currents."""
         self.u_d_prev = 0.0

@@ -67,6 +67,10 @@ class CurrentDisturbanceObserver:
         self.w_e_filtered = 0.0
         self.state = ObserverState(0.0, 0.0, 0.0, 0.0, self.bandwidth(0.0))
 
+    def set_flux(self, psi_f: float) -> None:
+        """Take an estimate of psi_f (Wb) for the back-EMF of the model (not the bandwidth)."""
+        self._psi_over_l = psi_f / self.motor.L
+
     def reset(self, i_d: float, i_q: float, w_e: float = 0.0) -> None:
         """Start with the estimate on the measured currents (A) and no disturbance."""
         self.w_e_filtered = w_e

@@ -6,9 +6,13 @@ with none it is in torque mode (``TorqueFeedthrough``). docs/control.md, "Outer 
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple, Protocol
 
+from drive.control.flux_estimator import FluxEstimator
+from drive.control.params import MotorParams
 from drive.control.setpoint import Setpoint, SetpointKind
+from drive.control.tuning import CurrentLoopTuning
 
 _new_tuple = tuple.__new__
 
@@ -69,28 +73,69 @@ class OuterLoop(Protocol):
 class TorqueFeedthrough:
     """Torque mode: the setpoint's torque over k_t is the i_q reference, within the limit.
 
+    With a flux estimate, k_t is 1.5 p times the estimated psi_f, not the model's. With a trim,
+    an integrator adds to the reference what the current loop misses of it: the measured i_q
+    against the torque's current passed through the current loop's expected response (a first
+    order lag), so that a step does not wind it up. docs/control.md, "Torque mode accuracy".
+
     Parameters
     ----------
     k_t : float
         The controller's torque constant, N m/A.
     i_q_max : float
         The i_q limit, A.
+    flux : FluxEstimator or None
+        The flux estimate k_t follows (None: ``k_t`` as given).
+    trim : float
+        Bandwidth of the integral trim, rad/s (0: none).
+    lag : float
+        Time constant of the current loop's expected response, s (with a trim).
+    T_s : float
+        Sampling period, s (with a trim).
     """
 
     kind = SetpointKind.TORQUE
 
-    def __init__(self, k_t: float, i_q_max: float) -> None:
+    def __init__(
+        self,
+        k_t: float,
+        i_q_max: float,
+        flux: FluxEstimator | None = None,
+        trim: float = 0.0,
+        lag: float = 0.0,
+        T_s: float = 0.0,
+    ) -> None:
         self._inv_k_t = 1.0 / k_t
+        self._flux = flux
+        self._k_per_psi = k_t / flux.psi_f if flux is not None else 0.0
         self._i_q_max = i_q_max
+        self._trim_k = trim * T_s
+        self._lag_alpha = -math.expm1(-T_s / lag) if lag > 0.0 else 1.0
+        self.i_q_trim = 0.0
+        """The integral trim, A."""
+        self.i_q_expected = 0.0
+        """What the current loop is expected to deliver of the torque's current, A."""
 
     def reset(self, w_m: float, i_q: float = 0.0) -> None:
-        """No state."""
-        del w_m, i_q
+        """Start without a trim, the current expected where it is; the flux estimate forgets
+        the samples in flight."""
+        del w_m
+        self.i_q_trim = 0.0
+        self.i_q_expected = i_q
+        if self._flux is not None:
+            self._flux.reset()
+
+    def target(self, tau: float) -> float:
+        """The current of a torque, A: tau over the (estimated) torque constant."""
+        flux = self._flux
+        if flux is None:
+            return tau * self._inv_k_t
+        return tau / (self._k_per_psi * flux.psi_f)
 
     def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> OuterCommand:
-        """tau / k_t, limited to +-i_q_max."""
+        """tau / k_t plus the trim, limited to +-i_q_max."""
         del theta_m, w_m
-        i_q = setpoint.tau * self._inv_k_t
+        i_q = self.target(setpoint.tau) + self.i_q_trim
         lim = self._i_q_max
         i_q_ref = lim if i_q > lim else -lim if i_q < -lim else i_q
         return _new_tuple(OuterCommand, (i_q_ref, i_q, 0.0))
@@ -104,5 +149,35 @@ class TorqueFeedthrough:
         i_q_applied: float,
         i_q: float,
     ) -> None:
-        """No state."""
-        del setpoint, theta_m, w_m, cmd, i_q_applied, i_q
+        """Integrate the current's shortfall into the trim, unless the reference is limited."""
+        del theta_m, w_m
+        k = self._trim_k
+        if k:
+            expected = self.i_q_expected
+            expected += self._lag_alpha * (self.target(setpoint.tau) - expected)
+            self.i_q_expected = expected
+            if i_q_applied == cmd.i_q_unlimited:
+                self.i_q_trim += k * (expected - i_q)
+
+
+TRIM_PER_CURRENT = 0.5
+"""Integral trim bandwidth times the current loop's expected lag: the trim sees the current
+loop as a gain of one."""
+
+
+def torque_feedthrough(
+    motor: MotorParams,
+    cur: CurrentLoopTuning,
+    i_q_max: float,
+    T_s: float,
+    flux: FluxEstimator | None,
+) -> TorqueFeedthrough:
+    """Torque mode's loop for a resolved current loop ``cur``: k_t from ``flux``, the integral
+    trim at ``TRIM_PER_CURRENT`` of the current loop's bandwidth, i_q within ``i_q_max`` (A)."""
+    # The loop's expected response: its error pole, the reference filter, the two periods
+    # before the voltage acts.
+    alpha_c = cur.bandwidth if cur.bandwidth is not None else 1.0 / T_s
+    lag = 1.0 / alpha_c + 2.0 * T_s
+    if cur.reference_filter is not None:
+        lag += 1.0 / cur.reference_filter
+    return TorqueFeedthrough(motor.k_t, i_q_max, flux, TRIM_PER_CURRENT / lag, lag, T_s)

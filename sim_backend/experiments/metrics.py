@@ -41,9 +41,10 @@ POSITION_KEYS = (
     "final_error_turn",
 )
 """The figures of a position move (``position_move``)."""
-TORQUE_STEADY_AFTER_S = 0.02
+TORQUE_STEADY_AFTER_S = 0.04
 """When a torque step's steady window opens after the step, s: the current loop has risen
-(Table 1's motor: 2 ms at 10 kHz, up to 17 ms at 2 kHz)."""
+(Table 1's motor: 3 ms at 10 kHz, up to 17 ms at 2 kHz) and the flux estimate has had the
+speed's rise to converge on (docs/control.md, "Torque mode accuracy")."""
 TORQUE_KEYS = ("torque_error_percent_rated", "torque_rise_s")
 """The figures of a torque step (``torque_step``)."""
 
