@@ -15,8 +15,15 @@ from drive.control.controller import (
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.control.flux_estimator import FluxEstimator, FluxTuning
 from drive.control.modes import SetpointSource, SpeedProfile, TorqueProfile
-from drive.control.outer_loop import OuterCommand, OuterLoop, TorqueFeedthrough
+from drive.control.outer_loop import (
+    TRIM_PER_CURRENT,
+    OuterCommand,
+    OuterLoop,
+    TorqueFeedthrough,
+    torque_feedthrough,
+)
 from drive.control.params import (
     RPM_PER_RAD_S,
     T_DEAD_DEFAULT,
@@ -88,6 +95,7 @@ __all__ = [
     "SQRT3",
     "TABLE_1",
     "TABLE_1_LIMITS",
+    "TRIM_PER_CURRENT",
     "T_DEAD_DEFAULT",
     "AdrcSpeedController",
     "AdrcSpeedTuning",
@@ -102,6 +110,8 @@ __all__ = [
     "DelayMode",
     "DriveController",
     "EncoderParams",
+    "FluxEstimator",
+    "FluxTuning",
     "InverterParams",
     "Measurement",
     "MotionLimits",
@@ -151,5 +161,6 @@ __all__ = [
     "scheme_speed_loop",
     "speed_bandwidth",
     "speed_setpoints",
+    "torque_feedthrough",
     "wrap_angle",
 ]

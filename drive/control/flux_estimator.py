@@ -1,10 +1,11 @@
 """The flux linkage psi_f from the back-EMF: what torque mode turns a torque into a current by.
 
-A Kalman filter on the q-axis voltage equation, u_q - R i_q - L_q di_q/dt - w_e L_d i_d =
-w_e psi_f + c: psi_f constant, c (the resistance error times i_q, the dead-time voltage, the
-speed estimate's lag) a random walk, so that psi_f comes from how the voltage changes with the
-speed, not from its level; psi_f frozen below ``FluxTuning.emf_share`` of the phase voltage,
-where it is unobservable. docs/control.md, "Torque mode accuracy".
+A Kalman filter on the q-axis voltage equation over 1 ms blocks, u_q - R i_q - L_q di_q/dt -
+w_e L_d i_d = w_e psi_f + c: psi_f nearly constant, c (the resistance error times i_q, the
+dead-time voltage, the speed estimate's lag) a random walk, so that psi_f comes from how the
+voltage changes with the speed, not from its level. The d-axis equation gives the voltage's
+angle error in the rotor frame. psi_f is frozen where it is unobservable (``FluxTuning``).
+docs/control.md, "Torque mode accuracy".
 """
 
 from __future__ import annotations
@@ -26,14 +27,17 @@ class FluxTuning:
     Parameters
     ----------
     emf_share : float
-        psi_f is frozen while the model's back-EMF |w_e| psi_f is below this share of the
-        phase voltage u_dc / sqrt 3: there the voltage the flux adds is lost in the dead-time
-        voltage and the resistance error.
+        psi_f is frozen (value and variance stand; c alone follows) while the model's back-EMF
+        |w_e| psi_f is below this share of the phase voltage u_dc / sqrt 3 (there the voltage
+        the flux adds is lost in the dead-time voltage and the resistance error), and while the
+        speed has not changed by as much within c's memory ``intercept_tau`` (at a constant
+        speed w_e psi_f and c are one constant).
     block : float
         Length of the blocks the voltage equation is averaged over, s (at least one period).
     steady_share : float
-        ... and while the current changes by more than this share of the current limit over a
-        block: the loops are settling, and the voltage they take is no steady state.
+        psi_f is frozen too while the current changes by more than this share of the current
+        limit over a block: the loops are settling, and the voltage they take is no steady
+        state.
     prior : float
         Standard deviation of psi_f before any measurement, times the model's psi_f.
     flux_tau : float

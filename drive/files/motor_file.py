@@ -123,21 +123,23 @@ def _motor_file(data: dict[str, Any]) -> MotorFile:
         ),
     )
     lim = table(data, "limits")
-    limits = None
-    if lim is not None:
-        check_keys(lim, "[limits]", LIMITS_RANGES)
-        i_max = number(lim, "[limits]", "i_max", LIMITS_RANGES["i_max"])
-        speed = number(lim, "[limits]", "speed_max_rpm", LIMITS_RANGES["speed_max_rpm"])
-        i_rated = None
-        if "i_rated" in lim:
-            i_rated = number(lim, "[limits]", "i_rated", LIMITS_RANGES["i_rated"])
-            if i_rated > i_max:
-                raise InputFileError(
-                    f"[limits] i_rated: {i_rated:g} A exceeds i_max = {i_max:g} A"
-                    " (the rated current is at most the peak)"
-                )
-        limits = RatedLimits(i_max, speed, i_rated)
-    return MotorFile(motor, encoder, inverter, limits)
+    return MotorFile(motor, encoder, inverter, None if lim is None else _limits(lim))
+
+
+def _limits(lim: dict[str, Any]) -> RatedLimits:
+    """``[limits]``: i_max and speed_max_rpm, and i_rated within i_max if given."""
+    check_keys(lim, "[limits]", LIMITS_RANGES)
+    i_max = number(lim, "[limits]", "i_max", LIMITS_RANGES["i_max"])
+    speed = number(lim, "[limits]", "speed_max_rpm", LIMITS_RANGES["speed_max_rpm"])
+    i_rated = None
+    if "i_rated" in lim:
+        i_rated = number(lim, "[limits]", "i_rated", LIMITS_RANGES["i_rated"])
+        if i_rated > i_max:
+            raise InputFileError(
+                f"[limits] i_rated: {i_rated:g} A exceeds i_max = {i_max:g} A"
+                " (the rated current is at most the peak)"
+            )
+    return RatedLimits(i_max, speed, i_rated)
 
 
 def load_motor_file(path: Path) -> MotorFile:
