@@ -45,7 +45,7 @@ MOTOR = MotorParams()
 RATED = MOTOR.k_t * TABLE_1_LIMITS.rated_current  # Table 1: 1.05 N m/A x 14.3 A = 15 N m
 ERROR_MAX = 2.0
 """% of rated torque, steady (issue 26, point 4)."""
-RISE_MAX = {10_000: 4e-3, 2_000: 0.02}  # s; measured 2.8-3.3 ms and 15.5-16 ms
+RISE_MAX = {10_000: 4e-3, 2_000: 0.02}  # s; measured 1.5-3.5 ms and 7.5-17.5 ms
 MISMATCH = PlantRatios(R=1.4, psi_f=0.9)
 PLANT_T_DEAD = 2e-6
 """The bench inverter's dead time, s, which the controller is not told of."""
@@ -86,9 +86,12 @@ def test_a_torque_step_on_the_true_shaft(controller: str, rate: int) -> None:
 def test_the_true_torque_holds_under_the_mismatch(controller: str, rate: int, share: float) -> None:
     """Within 2 % of rated torque with R 1.4x, psi_f 0.9x and 2 us of dead time the controller
     does not compensate (before: 8 to 33 %), the free shaft below its 3000 r/min."""
-    step = TorqueStep(share * RATED, RATED, controller_t_dead=0.0)
-    sc = torque_step_scenario(step, plant=MISMATCH)
-    bench = BenchConfig(T_s=1.0 / rate, inverter=InverterParams(t_dead=PLANT_T_DEAD))
+    sc = replace(torque_step_scenario(TorqueStep(share * RATED, RATED)), plant=MISMATCH)
+    bench = BenchConfig(
+        T_s=1.0 / rate,
+        inverter=InverterParams(t_dead=PLANT_T_DEAD),
+        controller_inverter=InverterParams(t_dead=0.0),
+    )
     res = run_lockstep(sc, preset(controller), MOTOR, bench)
     m = sc.evaluate(res.trace)
     print(controller, rate, share, m)
@@ -106,8 +109,8 @@ def torque_run(
     bench's inverter and none in the controller's; returns the controller and the bench at the
     end."""
     T_s = 1.0 / rate
-    ctrl = TorqueProfile(lambda t: tau, t_dead=0.0).controller(
-        MOTOR, EncoderParams(), InverterParams(), preset("improved"), T_s
+    ctrl = TorqueProfile(lambda t: tau).controller(
+        MOTOR, EncoderParams(), InverterParams(t_dead=0.0), preset("improved"), T_s
     )
     mb = MotorBench(plant, inverter=InverterParams(t_dead=PLANT_T_DEAD))
     u_pending = (0.0, 0.0)
@@ -126,7 +129,7 @@ def test_the_flux_estimate_converges_on_the_plants(rate: int) -> None:
     plant = MISMATCH.apply(MOTOR)
     ctrl, _ = torque_run(0.5 * RATED, plant, rate, 0.07)
     assert ctrl.flux is not None
-    # From the model's, 11 % above, to within 2 % (measured 1.2 % at 10 kHz, 0.4 % at 2 kHz).
+    # From the model's, 11 % above, to within 2 % (measured 1.3 % at 10 kHz, 0.7 % at 2 kHz).
     assert ctrl.flux.psi_f == pytest.approx(plant.psi_f, rel=0.02)
 
 

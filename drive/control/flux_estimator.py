@@ -209,15 +209,16 @@ class FluxEstimator:
         history = self._w_history
         excited = bool(history) and abs(w - history[0]) >= self.w_e_min
         history.append(w)
-        if excited and abs(w) >= self.w_e_min and abs(di_q) <= self._di_steady:
-            # c moves with the current: by the model's R times its change, at most.
-            q = di_q * self._R
-            self._correct(w, y, self._q_c + q * q)
-        else:
+        if not (excited and abs(w) >= self.w_e_min):
             self._freeze(w, y)
+            return
+        # c moves with the current: by the model's R times its change, at most.
+        q = di_q * self._R
+        self._correct(w, y, self._q_c + q * q, abs(di_q) <= self._di_steady)
 
-    def _correct(self, w: float, y: float, q_c: float) -> None:
-        """One Kalman step on y = w psi_f + c, c's variance grown by ``q_c`` (V^2) first."""
+    def _correct(self, w: float, y: float, q_c: float, flux: bool) -> None:
+        """One Kalman step on y = w psi_f + c, c's variance grown by ``q_c`` (V^2) first;
+        without ``flux`` psi_f is a consider parameter (its value and variance stand)."""
         p_pp = self._p_pp + self._q_psi
         p_pc = self._p_pc
         p_cc = self._p_cc + q_c
@@ -225,11 +226,17 @@ class FluxEstimator:
         g_c = p_pc * w + p_cc
         s = w * g_p + g_c + self._r
         e = y - w * self.psi_f - self.c
-        self.psi_f += g_p / s * e
-        self.c += g_c / s * e
-        self._p_pp = p_pp - g_p * g_p / s
-        self._p_pc = p_pc - g_p * g_c / s
-        self._p_cc = p_cc - g_c * g_c / s
+        k_c = g_c / s
+        self.c += k_c * e
+        self._p_cc = p_cc - k_c * g_c
+        if flux:
+            k_p = g_p / s
+            self.psi_f += k_p * e
+            self._p_pp = p_pp - k_p * g_p
+            self._p_pc = p_pc - k_p * g_c
+        else:
+            self._p_pp = p_pp
+            self._p_pc = p_pc - k_c * g_p
 
     def _freeze(self, w: float, y: float) -> None:
         """Follow c alone, psi_f held; c is unknown again once psi_f is observable (a current

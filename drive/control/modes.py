@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Protocol
 
 from drive.control.controller import ControllerConfig, DriveController
@@ -74,14 +74,9 @@ class TorqueProfile:
     ----------
     torque_nm : callable
         The torque reference at time t, N m.
-    t_dead : float or None
-        The dead time the controller compensates, s; None: the inverter's (as the motor file
-        gives it). 0 leaves the inverter's dead time to the loops (docs/control.md, "Torque
-        mode accuracy").
     """
 
     torque_nm: Callable[[float], float]
-    t_dead: float | None = None
 
     def controller(
         self,
@@ -92,8 +87,6 @@ class TorqueProfile:
         T_s: float,
     ) -> DriveController:
         """The scheme's current loop alone (``DriveController(..., outer_loop=None)``)."""
-        if self.t_dead is not None:
-            inverter = replace(inverter, t_dead=self.t_dead)
         return DriveController(motor, encoder, inverter, config, T_s, outer_loop=None)
 
     def setpoints(self, controller: DriveController) -> Callable[[float], Setpoint]:

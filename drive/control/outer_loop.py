@@ -160,7 +160,7 @@ class TorqueFeedthrough:
                 self.i_q_trim += k * (expected - i_q)
 
 
-TRIM_PER_CURRENT = 0.5
+TRIM_PER_CURRENT = 0.4
 """Integral trim bandwidth times the current loop's expected lag: the trim sees the current
 loop as a gain of one."""
 

@@ -91,7 +91,7 @@ def make_nodes(
     host = build_host(
         motor,
         bench.encoder,
-        bench.inverter,
+        bench.model_inverter,
         config,
         bench.T_s,
         scenario.setpoint_source(),

@@ -49,6 +49,9 @@ class BenchConfig:
         and the current sensors.
     seed : int
         Seed of the sensor noise.
+    controller_inverter : InverterParams or None
+        The inverter the controller believes in (its dead-time compensation), when it is not
+        the bench's (None: the bench's).
     """
 
     T_s: float = 1e-4
@@ -57,6 +60,12 @@ class BenchConfig:
     encoder: EncoderParams = field(default_factory=EncoderParams)
     sensors: CurrentSensorParams = field(default_factory=CurrentSensorParams)
     seed: int = 0
+    controller_inverter: InverterParams | None = None
+
+    @property
+    def model_inverter(self) -> InverterParams:
+        """The inverter of the controller's model."""
+        return self.inverter if self.controller_inverter is None else self.controller_inverter
 
 
 class ProbedBench(MotorBench):
@@ -159,7 +168,7 @@ def run_in_process(
     bench = bench or BenchConfig()
     mb = make_bench(scenario, motor, bench)
     source = scenario.setpoint_source()
-    ctrl = source.controller(motor, bench.encoder, bench.inverter, config, bench.T_s)
+    ctrl = source.controller(motor, bench.encoder, bench.model_inverter, config, bench.T_s)
     setpoint = source.setpoints(ctrl)
     rec = TraceRecorder()
     true_rpm: list[float] = []

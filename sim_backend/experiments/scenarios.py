@@ -106,20 +106,15 @@ class TorqueStep:
         The motor's rated torque, k_t i_rated, N m: what the error is a percentage of.
     start_s : float
         When it steps, s after the loop starts.
-    controller_t_dead : float or None
-        The dead time the controller compensates, s; None: the bench inverter's. 0 leaves the
-        bench's dead time uncompensated (``TorqueProfile.t_dead``).
     """
 
     tau_nm: float
     rated_nm: float
     start_s: float = TORQUE_START_S
-    controller_t_dead: float | None = None
 
     def source(self) -> TorqueProfile:
         """The step as a torque mode's setpoint source."""
-        steps = Profile.steps([(0.0, 0.0), (self.start_s, self.tau_nm)])
-        return TorqueProfile(steps.value, self.controller_t_dead)
+        return TorqueProfile(Profile.steps([(0.0, 0.0), (self.start_s, self.tau_nm)]).value)
 
 
 @dataclass(frozen=True)
@@ -421,16 +416,13 @@ def position_move_scenario(move: PositionMove, duration: float | None = None) ->
 TORQUE_RUN_S = 0.05
 """How long a torque_step scenario of the command line runs after the step, s: the steady
 window (``metrics.TORQUE_STEADY_AFTER_S``) and 10 ms more; short, as an unloaded shaft
-accelerates all the while (Table 1's motor at its rated torque reaches 2400 r/min of its
+accelerates all the while (Table 1's motor at its rated torque reaches 2150 r/min of its
 3000)."""
 
 
-def torque_step_scenario(
-    step: TorqueStep, duration: float | None = None, plant: PlantRatios | None = None
-) -> Scenario:
+def torque_step_scenario(step: TorqueStep, duration: float | None = None) -> Scenario:
     """The scenario of one torque step: the shaft at rest and unloaded, the step,
-    ``TORQUE_RUN_S`` after it (or ``duration`` in all, s), on the plant ``plant`` (None: the
-    model's)."""
+    ``TORQUE_RUN_S`` after it (or ``duration`` in all, s)."""
     return Scenario(
         name="torque_step",
         description=f"torque step 0 -> {step.tau_nm:g} N m, no load",
@@ -438,7 +430,6 @@ def torque_step_scenario(
         speed_ref_rpm=Profile.constant(0.0),
         tau_load=Profile.constant(0.0),
         kind=MetricKind.TORQUE_STEP,
-        plant=plant or PlantRatios(),
         events=(step.start_s,),
         torque=step,
     )
