@@ -17,7 +17,7 @@ from typing import Literal, NamedTuple
 
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver
-from drive.control.flux_estimator import FluxEstimator
+from drive.control.flux_estimator import FluxEstimator, flux_observer
 from drive.control.outer_loop import OuterLoop, torque_feedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import check_paper_motor, check_rate, design
@@ -295,6 +295,7 @@ class DriveController:
         self.current = DeadbeatCurrentController(
             motor, config.delay_mode, T_s, observer, config.current.bandwidth
         )
+        self._observe_flux = flux_observer(self.flux, self.current)
         self.u_dc = inverter.u_dc
         self._i_max2 = config.limits.i_q_max**2
         self._i_d_min = -FW_I_D_FRACTION * config.limits.i_q_max
@@ -469,10 +470,8 @@ class DriveController:
                 u_alpha, u_beta = hexagon_limit(u_alpha, u_beta, u_dc)
         # The motor sees the limited voltage (the compensation only cancels the dead time).
         current.update(cur, u_d, u_q)
-        flux = self.flux
-        if flux is not None:
-            flux.update(i_d, i_q, theta_e, u_d, u_q)
-            current.set_flux(flux.psi_f)
+        # Torque mode's flux estimate takes the period (a no-op in the other modes).
+        self._observe_flux(i_d, i_q, theta_e, u_d, u_q)
 
         # tuple.__new__ skips NamedTuple's Python-level __new__; the order is ControlOutput's.
         return _new_tuple(

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 from can_protocol.errors import InvalidInput
+from drive.control.current_control import DeadbeatCurrentController
 from drive.control.params import MotorParams
 
 TWO_PI = 2.0 * math.pi
@@ -244,3 +246,24 @@ class FluxEstimator:
         self.c += self._k_frozen * (y - w * self.psi_f - self.c)
         self._p_pc = 0.0
         self._p_cc = self._p_c0
+
+
+FluxObserver = Callable[[float, float, float, float, float], None]
+"""What the controller calls each period: i_d, i_q (A), theta_e (rad), u_d, u_q (V)."""
+
+
+def _ignore(i_d: float, i_q: float, theta_e: float, u_d: float, u_q: float) -> None:
+    """No flux estimate (speed and position modes)."""
+
+
+def flux_observer(flux: FluxEstimator | None, current: DeadbeatCurrentController) -> FluxObserver:
+    """The period's call of a controller: ``flux`` takes the samples and the voltage, and the
+    current law (and its observer) the new psi_f; without ``flux``, nothing."""
+    if flux is None:
+        return _ignore
+
+    def observe(i_d: float, i_q: float, theta_e: float, u_d: float, u_q: float) -> None:
+        flux.update(i_d, i_q, theta_e, u_d, u_q)
+        current.set_flux(flux.psi_f)
+
+    return observe
