@@ -30,7 +30,7 @@ from cli.common import (
     table_cell,
 )
 from cli.plots import Setting, plot_matrix, plot_paper_figures
-from drive.control import PRESETS, ControllerConfig, EncoderParams, MotorParams
+from drive.control import PRESETS, TABLE_1_LIMITS, ControllerConfig, EncoderParams, MotorParams
 from drive.files import MotorFile, Range
 from drive.host import Trace
 from sim_backend.experiments import (
@@ -155,12 +155,12 @@ MODE_SCHEMES = ("baseline", "improved")
 
 def modes_json(setup: ModeBench | None = None) -> dict[str, Any]:
     """The ``modes`` key: ``run_modes`` of both schemes on Table 1's motor and encoder (what
-    the issue's targets are for, whatever ``--motor`` the scenarios ran), the rated torque
-    k_t i_max of the presets' current limit (docs/json.md)."""
+    the issue's targets are for, whatever ``--motor`` the scenarios ran), its rated torque
+    k_t i_rated (15 N m; docs/json.md)."""
     setup = setup or ModeBench()
     motor = MotorParams()
     controllers = {c: controller_from_option(c) for c in MODE_SCHEMES}
-    rated = motor.k_t * controllers["baseline"].limits.i_q_max
+    rated = motor.k_t * TABLE_1_LIMITS.rated_current
     figures = run_modes(controllers, motor, EncoderParams(), rated, setup)
     return {
         "setup": {**setup.json(), "rated_torque_nm": rated, "path": "in_process"},

@@ -17,7 +17,14 @@ from typing import Annotated, Any
 import typer
 
 from cli.common import fail
-from drive.control import ControllerConfig, check_move, rad_s_to_rpm, rpm_to_rad_s
+from drive.control import (
+    TABLE_1,
+    TABLE_1_LIMITS,
+    ControllerConfig,
+    check_move,
+    rad_s_to_rpm,
+    rpm_to_rad_s,
+)
 from drive.files import MotorFile, Profile
 from drive.host import Trace
 from sim_backend.ecu import EcuConfig
@@ -318,7 +325,7 @@ def mode_summary(sc: Scenario, trace: Trace) -> dict[str, Any]:
 def file_torque_or_fail(
     opts: MoveOptions, scenario: Scenario, mf: MotorFile, cfg: ControllerConfig
 ) -> Scenario:
-    """A torque_step scenario file bound to the motor: its rated torque k_t i_max. Exit 2 with
+    """A torque_step scenario file bound to the motor: its rated torque k_t i_rated. Exit 2 with
     one line for a mode option beside it (the file gives the torque) or a torque beyond the
     rated one."""
     assert scenario.torque is not None
@@ -331,18 +338,27 @@ def file_torque_or_fail(
 
 
 def _rated_or_fail(tau: float, what: str, mf: MotorFile, cfg: ControllerConfig) -> float:
-    """The rated torque k_t i_max, N m; exit 2 with one line if ``tau`` (N m) is not finite
-    or beyond it."""
+    """The motor's rated torque k_t i_rated (``rated_current``), N m; exit 2 with one line if
+    ``tau`` (N m) is not finite or beyond what the current limit gives, k_t i_max."""
     k_t, i_max = mf.motor.k_t, cfg.limits.i_q_max
-    rated = k_t * i_max
+    peak = k_t * i_max
     if not math.isfinite(tau):
         fail(f"{what} must be a finite number of N m, got {tau!r}")
-    if abs(tau) > rated:
+    if abs(tau) > peak:
         fail(
             f"{what} {tau:g} N m is beyond what the current limit gives, k_t i_max = "
-            f"{k_t:.4g} N m/A x {i_max:g} A = {rated:.4g} N m"
+            f"{k_t:.4g} N m/A x {i_max:g} A = {peak:.4g} N m"
         )
-    return rated
+    return k_t * rated_current(mf, i_max)
+
+
+def rated_current(mf: MotorFile, i_max: float) -> float:
+    """The motor's rated current, A: its file's ``[limits] i_rated`` (or, without one, its
+    ``i_max``); Table 1's 14.3 A without a file; else the current limit ``i_max`` (A)."""
+    limits = mf.limits
+    if limits is None and mf.motor == TABLE_1:
+        limits = TABLE_1_LIMITS
+    return i_max if limits is None else limits.rated_current
 
 
 def torque_summary(sc: Scenario) -> dict[str, float]:

@@ -15,6 +15,7 @@ from drive.control.controller import (
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.control.flux_estimator import FluxEstimator, FluxTuning
 from drive.control.modes import (
     LatchingLoop,
     SetpointSource,
@@ -25,11 +26,18 @@ from drive.control.modes import (
     TorqueProfile,
     velocity_controller,
 )
-from drive.control.outer_loop import OuterCommand, OuterLoop, TorqueFeedthrough
+from drive.control.outer_loop import (
+    TRIM_PER_CURRENT,
+    OuterCommand,
+    OuterLoop,
+    TorqueFeedthrough,
+    torque_feedthrough,
+)
 from drive.control.params import (
     RPM_PER_RAD_S,
     T_DEAD_DEFAULT,
     TABLE_1,
+    TABLE_1_LIMITS,
     EncoderParams,
     InverterParams,
     MotorParams,
@@ -97,6 +105,8 @@ __all__ = [
     "RPM_PER_RAD_S",
     "SQRT3",
     "TABLE_1",
+    "TABLE_1_LIMITS",
+    "TRIM_PER_CURRENT",
     "T_DEAD_DEFAULT",
     "AdrcSpeedController",
     "AdrcSpeedTuning",
@@ -111,6 +121,8 @@ __all__ = [
     "DelayMode",
     "DriveController",
     "EncoderParams",
+    "FluxEstimator",
+    "FluxTuning",
     "InverterParams",
     "LatchingLoop",
     "Measurement",
@@ -167,6 +179,7 @@ __all__ = [
     "scheme_speed_loop",
     "speed_bandwidth",
     "speed_setpoints",
+    "torque_feedthrough",
     "velocity_controller",
     "wrap_angle",
 ]

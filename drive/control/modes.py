@@ -197,7 +197,8 @@ class SpeedProfile:
 @dataclass(frozen=True)
 class TorqueProfile:
     """Torque mode: a torque profile, N m over the loop's time, s; no outer loop (the torque
-    over k_t is the i_q reference, within the current limit: ``TorqueFeedthrough``).
+    over the estimated k_t is the i_q reference, within the current limit, with an integral
+    trim: ``TorqueFeedthrough``).
 
     Parameters
     ----------

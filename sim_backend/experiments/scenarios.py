@@ -118,7 +118,7 @@ class TorqueStep:
     tau_nm : float
         The torque reference after the step, N m.
     rated_nm : float
-        The motor's rated torque, k_t i_max, N m: what the error is a percentage of.
+        The motor's rated torque, k_t i_rated, N m: what the error is a percentage of.
     start_s : float
         When it steps, s after the loop starts.
     """
@@ -564,10 +564,11 @@ def position_hold_scenario(
     )
 
 
-TORQUE_RUN_S = 0.03
+TORQUE_RUN_S = 0.05
 """How long a torque_step scenario of the command line runs after the step, s: the steady
 window (``metrics.TORQUE_STEADY_AFTER_S``) and 10 ms more; short, as an unloaded shaft
-accelerates all the while (Table 1's motor at its rated torque reaches 1900 r/min)."""
+accelerates all the while (Table 1's motor at its rated torque reaches 2150 r/min of its
+3000)."""
 
 
 RAMP_SETTLE_S = 0.1
