@@ -345,6 +345,19 @@ class DriveController:
         self.saturated = False
         self.current.reset(i_d, i_q, self.motor.p * w_m)
 
+    def switch_outer_loop(self, loop: OuterLoop, running: bool) -> None:
+        """Put ``loop`` ahead of the current loop in place of the present one (a mode switch).
+
+        Running, the new loop starts from the running state, ``reset`` with the estimated
+        speed and the q-axis reference the current loop follows now: a speed loop's
+        integrator (or ESO's disturbance) takes that current, a position loop counts from
+        the present angle. The estimator, the current loop and its observer run on
+        untouched, so the current does not step. Stopped, ``reset`` comes with the enable.
+        """
+        if running:
+            loop.reset(self.estimator.w_m, self.i_q_ref_filtered)
+        self.outer_loop = loop
+
     def track(self, meas: Measurement) -> float:
         """Follow the encoder while the power stage is off; returns the speed, rad/s."""
         return self.estimator.update(self.theta_m(meas.encoder_count))

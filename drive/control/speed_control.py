@@ -145,10 +145,13 @@ class AdrcSpeedController:
         self.x = [0.0] * 4
 
     def reset(self, w_m: float, i_q: float = 0.0) -> None:
-        """Start with the observers at rest on the measured speed (rad/s)."""
-        del i_q
+        """Start with the observers at rest on the measured speed (rad/s), their disturbance
+        the one the present current (A) balances, -b0 i_q: at zero speed error eq. 8 then
+        gives i_q again (a bumpless switch from another mode)."""
         g = self._g2w
-        self.x = [w_m - g[0] * w_m, -g[1] * w_m, w_m - g[2] * w_m, -g[3] * w_m]
+        f = -self.b0 * i_q
+        # zeta and z_2 are the two observers' disturbance states; h weighs them to one sum.
+        self.x = [w_m - g[0] * w_m, f - g[1] * w_m, w_m - g[2] * w_m, f - g[3] * w_m]
 
     def h(self, w_m: float) -> float:
         """The disturbance estimate h(t) used by the control law, rad/s^2."""

@@ -55,6 +55,7 @@ from drive.control import (
     Measurement,
     PositionLoop,
     Setpoint,
+    SetpointSource,
     rpm_to_rad_s,
 )
 from drive.host.supervisor import (
@@ -294,6 +295,8 @@ class HostNode:
             for c in (Control, HostHeartbeat)
         )
         self.recorder = TraceRecorder() if record else None
+        self.output: ControlOutput | None = None
+        """The last period's control output while running (currents, references)."""
         self.report = HostReport()
         self.sup = Supervisor(self.config.supervisor(), self._command, self._reset_latched)
         self.sup.may_start = False  # until the ECU's identity is in and matches
@@ -301,6 +304,8 @@ class HostNode:
         self._started = False
         self._has_eso = isinstance(controller.outer_loop, AdrcSpeedController)
         self._position = _position_loop(controller)
+        self._mode: SetpointSource | None = None  # the mode switch_mode put in, if any
+        self._mode_setpoint: Callable[[float], Setpoint] | None = None
         self._lost: str | None = None
         self._off_left = 0  # DISABLE_VOLTAGE requests still to send after a fault Status
         node = self.config.node_id
@@ -712,7 +717,7 @@ class HostNode:
                 running = False
                 out.extend(sup.request_next())
         if running:
-            ctrl = self.controller.step(meas, self.setpoint(t))
+            ctrl = self.output = self.controller.step(meas, self.setpoint(t))
             report.running_periods += 1
             frame = self._send_voltage(counter, ctrl.u_alpha, ctrl.u_beta)
         else:
@@ -781,6 +786,8 @@ class HostNode:
         self.sup.state = HostState.HANDSHAKE
         self._k0 = -1
         self.sup.pending.clear()
+        if self._mode_setpoint is not None:  # a switched mode's time starts with the enable
+            self.setpoint = self._mode_setpoint
 
     def request_disable(self) -> None:
         """Switch the power stage off with DISABLE_VOLTAGE and stay stopped."""
@@ -856,6 +863,27 @@ class HostNode:
             )
         self.setpoint = lambda t: setpoint
 
+    def switch_mode(self, source: SetpointSource) -> None:
+        """Run ``source``'s mode from now on (torque, velocity, position), also while enabled.
+
+        The mode's outer loop replaces the controller's own (``switch_outer_loop``): enabled,
+        it starts from the running state (a speed loop from the present current, a position
+        loop counting from the present angle), so the current does not step; the estimator
+        and the current loop run on. The mode's setpoints count their time from the switch
+        (from the enable when stopped). docs/api.md, "Switching modes".
+        """
+        c = self.controller
+        mode = source.controller(c.motor, c.encoder, c.inverter, c.requested, c.T_s)
+        setpoint = source.setpoints(mode)
+        running = self.state is HostState.RUNNING
+        c.switch_outer_loop(mode.outer_loop, running)
+        self._mode = source
+        self._mode_setpoint = setpoint
+        t_switch = self.t
+        self.setpoint = (lambda t: setpoint(t - t_switch)) if running else setpoint
+        self._has_eso = isinstance(c.outer_loop, AdrcSpeedController)
+        self._position = _position_loop(c)
+
     def set_controller(self, config: ControllerConfig) -> None:
         """Replace the control law (another preset or tuning); only with the drive stopped.
 
@@ -868,6 +896,8 @@ class HostNode:
         ):
             raise CommandRefused("the controller can be changed only with the drive disabled")
         self.controller = self.controller.with_config(config)
+        if self._mode is not None:  # a switched mode keeps its outer loop with the new tuning
+            self.switch_mode(self._mode)
         self._has_eso = isinstance(self.controller.outer_loop, AdrcSpeedController)
         self._position = _position_loop(self.controller)
         self.sup.tracked = 0  # the new speed estimator converges before the next enable

@@ -1,0 +1,43 @@
+"""The Python face of a drive, for scripts and notebooks (docs/api.md).
+
+``Drive`` drives one axis synchronously from any thread, its host's loop in a thread of its
+own; ``Drive.on_bus`` opens a bus ECU, ``sim_backend.embedded.embedded_drive`` a simulated one.
+``make_torque``, ``make_velocity`` and ``make_move`` build the mode commands, pure.
+"""
+
+from drive.api.commands import (
+    MOVE_FROM_REST_RPM,
+    ModeCommand,
+    MoveCommand,
+    TorqueCommand,
+    VelocityCommand,
+    make_move,
+    make_torque,
+    make_velocity,
+    mode_source,
+)
+from drive.api.drive import Drive, DriveState, bus_host, read_state, switch
+from drive.api.loops import BusLoop, CommandedHost, DriveLoop, PacedLockstep, PaceStats, idle_host
+
+__all__ = [
+    "MOVE_FROM_REST_RPM",
+    "BusLoop",
+    "CommandedHost",
+    "Drive",
+    "DriveLoop",
+    "DriveState",
+    "ModeCommand",
+    "MoveCommand",
+    "PaceStats",
+    "PacedLockstep",
+    "TorqueCommand",
+    "VelocityCommand",
+    "bus_host",
+    "idle_host",
+    "make_move",
+    "make_torque",
+    "make_velocity",
+    "mode_source",
+    "read_state",
+    "switch",
+]
