@@ -6,9 +6,9 @@ own; ``Drive.on_bus`` opens a bus ECU, ``sim_backend.embedded.embedded_drive`` a
 """
 
 from drive.api.commands import (
-    MOVE_FROM_REST_RPM,
     ModeCommand,
     MoveCommand,
+    MoveFromMotion,
     TorqueCommand,
     VelocityCommand,
     make_move,
@@ -20,7 +20,6 @@ from drive.api.drive import Drive, DriveState, bus_host, read_state, switch
 from drive.api.loops import BusLoop, CommandedHost, DriveLoop, PacedLockstep, PaceStats, idle_host
 
 __all__ = [
-    "MOVE_FROM_REST_RPM",
     "BusLoop",
     "CommandedHost",
     "Drive",
@@ -28,6 +27,7 @@ __all__ = [
     "DriveState",
     "ModeCommand",
     "MoveCommand",
+    "MoveFromMotion",
     "PaceStats",
     "PacedLockstep",
     "TorqueCommand",

@@ -15,6 +15,8 @@ from drive.control import (
     FOLLOWING_ERROR_DEFAULT,
     MotionLimits,
     PositionMove,
+    Trajectory,
+    plan_move,
     SetpointSource,
     SpeedProfile,
     TorqueProfile,
@@ -24,11 +26,6 @@ from drive.control import (
 )
 
 TWO_PI = 2.0 * math.pi
-
-MOVE_FROM_REST_RPM = 10.0
-"""Fastest the shaft may turn when a position move begins, r/min: a move is planned from rest
-(its reference starts at the present angle with no speed), so a faster shaft would see its
-speed reference step to zero. Ramp the speed down in velocity mode first."""
 
 DEFAULT_ACCEL_RPM_S = 1000.0
 """A velocity command's ramp unless told otherwise, r/min/s."""
@@ -155,13 +152,43 @@ def make_move(
     )
 
 
+@dataclass(frozen=True)
+class MoveFromMotion(PositionMove):
+    """A position move entered while the shaft turns at ``w_0`` (rad/s): the reference starts
+    at the present angle and speed, brakes to rest within the move's limits, then makes the
+    move from where it stopped; from rest, the move alone."""
+
+    w_0: float = 0.0
+
+    def trajectory(self) -> Trajectory:
+        """Braking from ``w_0`` to rest, then the move.
+
+        Raises
+        ------
+        InvalidInput
+            ``w_0`` beyond the move's v_max (as ``plan_speed_change`` refuses it).
+        """
+        brake = plan_speed_change(self.w_0, 0.0, self.limits)
+        move = plan_move(brake.end.p, brake.end.p + self.distance, self.limits)
+        if brake.duration == 0.0:
+            return move
+        return Trajectory(
+            brake.times + tuple(brake.duration + t for t in move.times),
+            brake.states + move.states,
+            brake.jerks + move.jerks,
+            move.end,
+            brake.duration + move.duration,
+        )
+
+
 def mode_source(command: ModeCommand, w_m: float) -> SetpointSource:
-    """The mode a host switches to for ``command``, the shaft turning at ``w_m`` (rad/s).
+    """The mode a host switches to for ``command``, the shaft turning at ``w_m`` (rad/s): a
+    velocity ramp and a move's reference start at that speed.
 
     Raises
     ------
     InvalidInput
-        A move while the shaft turns faster than ``MOVE_FROM_REST_RPM``.
+        A move while the shaft turns faster than its v_max.
     """
     if isinstance(command, TorqueCommand):
         tau = command.tau
@@ -170,9 +197,6 @@ def mode_source(command: ModeCommand, w_m: float) -> SetpointSource:
         v_max = max(abs(w_m), abs(command.w_m))
         ramp = plan_speed_change(w_m, command.w_m, MotionLimits(v_max, command.a_max, command.j_max))
         return SpeedProfile(lambda t: rad_s_to_rpm(ramp.at(t).v))
-    if abs(rad_s_to_rpm(w_m)) > MOVE_FROM_REST_RPM:
-        raise InvalidInput(
-            f"a move starts from rest: the shaft turns at {rad_s_to_rpm(w_m):.4g} r/min, beyond "
-            f"{MOVE_FROM_REST_RPM:g} r/min (ramp the speed to 0 first)"
-        )
-    return PositionMove(command.distance, command.limits, 0.0, command.following_error_max)
+    source = MoveFromMotion(command.distance, command.limits, 0.0, command.following_error_max, w_m)
+    source.trajectory()  # refused now if it cannot be planned
+    return source

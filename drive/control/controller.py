@@ -355,7 +355,14 @@ class DriveController:
         untouched, so the current does not step. Stopped, ``reset`` comes with the enable.
         """
         if running:
-            loop.reset(self.estimator.w_m, self.i_q_ref_filtered)
+            i_q = self.i_q_ref_filtered
+            loop.reset(self.estimator.w_m, i_q)
+            # ADRC's observers start at rest on no disturbance (right at a start from the
+            # power stage off); here they take the present current's, alone or under a
+            # position loop (its ``speed_loop``).
+            speed = getattr(loop, "speed_loop", loop)
+            if isinstance(speed, AdrcSpeedController):
+                speed.balance(i_q)
         self.outer_loop = loop
 
     def track(self, meas: Measurement) -> float:

@@ -145,13 +145,21 @@ class AdrcSpeedController:
         self.x = [0.0] * 4
 
     def reset(self, w_m: float, i_q: float = 0.0) -> None:
-        """Start with the observers at rest on the measured speed (rad/s), their disturbance
-        the one the present current (A) balances, -b0 i_q: at zero speed error eq. 8 then
-        gives i_q again (a bumpless switch from another mode)."""
+        """Start with the observers at rest on the measured speed (rad/s)."""
+        del i_q
         g = self._g2w
+        self.x = [w_m - g[0] * w_m, -g[1] * w_m, w_m - g[2] * w_m, -g[3] * w_m]
+
+    def balance(self, i_q: float) -> None:
+        """Take for the disturbance the one the present current (A) balances, -b0 i_q, in
+        both observers: at zero speed error eq. 8 then gives i_q again. A switch from another
+        mode does it after ``reset`` (``DriveController.switch_outer_loop``); a start from
+        the power stage off does not (no current flows)."""
+        x = self.x
         f = -self.b0 * i_q
-        # zeta and z_2 are the two observers' disturbance states; h weighs them to one sum.
-        self.x = [w_m - g[0] * w_m, f - g[1] * w_m, w_m - g[2] * w_m, f - g[3] * w_m]
+        # zeta and z_2 are the observers' disturbance states (h weighs them to one sum).
+        x[1] += f
+        x[3] += f
 
     def h(self, w_m: float) -> float:
         """The disturbance estimate h(t) used by the control law, rad/s^2."""
