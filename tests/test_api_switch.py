@@ -20,13 +20,12 @@ from drive.control import PRESETS, MotorParams
 from drive.files import Profile
 from drive.host import HostConfig, HostNode
 from drive.runtime import Lockstep, open_virtual_buses, unique_virtual_channel
-from sim_backend.embedded import idle_scenario
-from sim_backend.experiments import BenchConfig, make_nodes
+from sim_backend.experiments import BenchConfig, idle_scenario, make_nodes
 
 SWITCH_BOUND_A = 0.5
 """Largest deviation of the true i_q after a switch, A (observed at most 0.37 A, 10 kHz ADRC)."""
 SPEED_BOUND_RPM = 3.0
-"""Largest deviation of the true speed over 5 ms after a switch, r/min (observed 2.2, 10 kHz baseline)."""
+"""Largest deviation of the true speed over 5 ms after a switch, r/min (observed 2.2)."""
 LOAD_NM = 1.0
 MOTOR = MotorParams()
 

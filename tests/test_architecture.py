@@ -5,10 +5,11 @@ cli.web (the live view's server and loop threads) imports no other part of cli;
 can_protocol imports neither drive nor sim_backend, and is pure: no python-can, no thread, no
 clock. I/O has one place, ``drive.runtime``: it alone constructs python-can buses, and drive's
 other modules (the cores) import neither python-can, nor threads, nor the clock, nor the
-runtime. The simulator's devices and harnesses (sim_backend) do no scheduling of their own:
-no clock, no thread, no signal. The library (drive, can_protocol, sim_backend) imports nothing
-of benchmarks/, and what ``drive bench`` calls there reaches back into cli neither by import
-nor by a process it starts.
+runtime; ``drive.api``, the Python face, stands above the runtime (a loop thread of its own)
+and nothing in drive imports it. The simulator's devices and harnesses (sim_backend) do no
+scheduling of their own: no clock, no thread, no signal. The library (drive, can_protocol,
+sim_backend) imports nothing of benchmarks/, and what ``drive bench`` calls there reaches back
+into cli neither by import nor by a process it starts.
 
 A module that a process is started with (``[sys.executable, "-m", "cli.main", ...]``) counts
 as imported: the dependency is the same, and an import test that missed it would let the
@@ -26,6 +27,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNTIME = ROOT / "drive" / "runtime"
+API = ROOT / "drive" / "api"
 CORE_FORBIDDEN = {"can", "threading", "time", "asyncio", "multiprocessing", "socket"}
 SCHEDULING = {"threading", "time", "asyncio", "multiprocessing", "socket", "signal"}
 LIBRARY = ("drive", "can_protocol", "sim_backend", "cli", "benchmarks")
@@ -117,6 +119,7 @@ DRIVE_FLOORS = {
     "drive.commission": {"drive.control", "drive.files", "drive.host"},
     "drive.conformance": {"drive.control", "drive.files", "drive.host"},
     "drive.runtime": {"drive.control", "drive.files", "drive.host"},
+    "drive.api": {"drive.control", "drive.files", "drive.host", "drive.runtime"},
 }
 
 
@@ -155,6 +158,7 @@ FACES = (
     "drive.host",
     "drive.commission",
     "drive.runtime",
+    "drive.api",
     "sim_backend.experiments",
 )
 
@@ -199,13 +203,18 @@ def in_runtime(path: Path) -> bool:
     return path.is_relative_to(RUNTIME)
 
 
+def does_io(path: Path) -> bool:
+    """The runtime, and the Python face above it (its loop thread and the clock of its waits)."""
+    return in_runtime(path) or path.is_relative_to(API)
+
+
 def test_drive_cores_do_no_io() -> None:
     offenders = [
         f"{path.relative_to(ROOT)} imports {name}"
         for path in modules("drive")
-        if not in_runtime(path)
+        if not does_io(path)
         for name in imports_of(path)
-        if top(name) in CORE_FORBIDDEN or name.startswith("drive.runtime")
+        if top(name) in CORE_FORBIDDEN or name.startswith(("drive.runtime", "drive.api"))
     ]
     assert not offenders, offenders
 

@@ -15,11 +15,11 @@ from drive.control import (
     FOLLOWING_ERROR_DEFAULT,
     MotionLimits,
     PositionMove,
-    Trajectory,
-    plan_move,
     SetpointSource,
     SpeedProfile,
     TorqueProfile,
+    Trajectory,
+    plan_move,
     plan_speed_change,
     rad_s_to_rpm,
     rpm_to_rad_s,
@@ -195,8 +195,11 @@ def mode_source(command: ModeCommand, w_m: float) -> SetpointSource:
         return TorqueProfile(lambda t: tau)
     if isinstance(command, VelocityCommand):
         v_max = max(abs(w_m), abs(command.w_m))
-        ramp = plan_speed_change(w_m, command.w_m, MotionLimits(v_max, command.a_max, command.j_max))
+        ramp = plan_speed_change(
+            w_m, command.w_m, MotionLimits(v_max, command.a_max, command.j_max)
+        )
         return SpeedProfile(lambda t: rad_s_to_rpm(ramp.at(t).v))
-    source = MoveFromMotion(command.distance, command.limits, 0.0, command.following_error_max, w_m)
+    fe_max = command.following_error_max
+    source = MoveFromMotion(command.distance, command.limits, 0.0, fe_max, w_m)
     source.trajectory()  # refused now if it cannot be planned
     return source

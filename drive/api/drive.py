@@ -11,6 +11,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from contextlib import suppress
 from dataclasses import dataclass, replace
 from types import TracebackType
 from typing import TypeVar
@@ -28,10 +29,10 @@ from drive.api.commands import (
 )
 from drive.api.loops import BusLoop, CommandedHost, DriveLoop, idle_host
 from drive.control import (
+    FOLLOWING_ERROR_DEFAULT,
     PRESETS,
     EncoderParams,
     MotorParams,
-    FOLLOWING_ERROR_DEFAULT,
     PositionLoop,
     PositionMove,
     SpeedProfile,
@@ -244,10 +245,9 @@ class Drive:
         node = CommandedHost(idle_host(host, speed_limit_rpm))
 
         def shut() -> None:
-            try:
+            # A bus that failed may fail to close too: the loop reports the first error.
+            with suppress(*BUS_ERRORS):
                 opened.shutdown()
-            except BUS_ERRORS:
-                pass  # a bus that failed may fail to close too: the loop reports the first
 
         return cls(node, BusLoop(opened, node, spin_s), shut)
 
@@ -260,10 +260,9 @@ class Drive:
         return self
 
     def _run(self) -> None:
-        try:
+        # Kept in loop.error, raised by close in the caller's thread.
+        with suppress(BaseException):
             self.loop.run(self._stop)
-        except BaseException:  # kept in loop.error, raised by close in the caller's thread
-            pass
 
     def close(self) -> None:
         """Stop safely: the power stage off first (DISABLE_VOLTAGE until reported), then the

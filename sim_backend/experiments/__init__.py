@@ -14,6 +14,7 @@ from sim_backend.experiments.bus_run import (
 from sim_backend.experiments.closed_loop import BenchConfig, make_bench, run_in_process
 from sim_backend.experiments.commission_run import TruthRecorder, commission_simulated
 from sim_backend.experiments.conformance_run import run_conformance
+from sim_backend.experiments.embedded import EmbeddedDrive, embedded_drive, idle_scenario
 from sim_backend.experiments.matrix import RATES_HZ, Cell, matrix_scenario, run_cell, run_matrix
 from sim_backend.experiments.metrics import BAND_RPM, hf_rms
 from sim_backend.experiments.paper import ExperimentResult, motor_json, run_experiments
@@ -62,6 +63,7 @@ __all__ = [
     "BusRunResult",
     "Cell",
     "DaskMissingError",
+    "EmbeddedDrive",
     "ExperimentResult",
     "Grid",
     "GridError",
@@ -76,8 +78,10 @@ __all__ = [
     "commission_simulated",
     "dask_client",
     "default_workers",
+    "embedded_drive",
     "find_scenario",
     "hf_rms",
+    "idle_scenario",
     "make_bench",
     "make_nodes",
     "matrix_scenario",

@@ -15,9 +15,11 @@ from drive.api import CommandedHost, Drive, PacedLockstep, PaceStats, idle_host
 from drive.control import PRESETS, EncoderParams, MotorParams
 from drive.files import MotorFile, Profile
 from drive.host import HostConfig
+from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuNode
-from sim_backend.experiments import DURATION, BenchConfig, MetricKind, Scenario, make_nodes
-from sim_backend.experiments.closed_loop import ProbedBench
+from sim_backend.experiments.bus_run import make_nodes
+from sim_backend.experiments.closed_loop import BenchConfig, ProbedBench
+from sim_backend.experiments.scenarios import DURATION, MetricKind, Scenario
 
 
 def idle_scenario(duration: float = DURATION.hi) -> Scenario:
@@ -47,6 +49,7 @@ class EmbeddedDrive(Drive):
 
     ecu: EcuNode
     bench: ProbedBench
+    dyno: DynoNode
 
     def set_load(self, tau_load: float) -> None:
         """The dynamometer's load torque from now on, N m."""

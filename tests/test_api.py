@@ -1,0 +1,100 @@
+"""drive.api: the example runs; the face drives `drive sim` in another process over
+udp_multicast (twice against the same sim: nothing is left latched) and the embedded drive;
+bad commands are refused with one line and change nothing."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import pytest
+
+from can_protocol.errors import CannotRun, InvalidInput
+from drive.api import Drive, make_move, make_velocity
+from drive.runtime import BusConfig
+from sim_backend.experiments import embedded_drive
+from tests.test_lifecycle_process import start_sim
+from tests.udp import ROOT, private_udp, requires_msgpack, udp_bus_args
+
+
+def exercise(drive: Drive) -> None:
+    """Enable, each mode with a switch while enabled, read the state, stop."""
+    state = drive.enable()
+    assert state.cia402_state == "OPERATION_ENABLED" and state.mode == "speed"
+    drive.velocity(300.0, accel_rpm_s=6000.0)
+    state = drive.wait(0.3)
+    assert state.speed_rpm == pytest.approx(300.0, abs=15.0)
+    drive.torque(0.0)
+    assert drive.wait(0.05).mode == "torque"
+    drive.velocity(0.0, accel_rpm_s=6000.0)
+    state = drive.wait(0.3)
+    assert abs(state.speed_rpm) < 15.0
+    start = state.position_turn
+    duration = drive.move(0.5, v_max_rpm=300.0, a_max_rpm_s=6000.0)
+    state = drive.wait(duration + 0.3)
+    assert state.mode == "position"
+    assert state.position_turn - start == pytest.approx(0.5, abs=0.01)
+    assert state.faults == () and state.host_fault is None
+    drive.disable()
+
+
+def test_the_example_runs() -> None:
+    out = subprocess.run(
+        [sys.executable, "examples/api_move.py"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT)},
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    moved = re.search(r"moved (\S+) turn", out.stdout)
+    assert moved is not None, out.stdout
+    assert float(moved.group(1)) == pytest.approx(2.0, abs=1e-3)  # paced to the wall clock
+
+
+def test_the_embedded_drive_through_the_face() -> None:
+    with embedded_drive(rate_hz=2000.0) as drive:
+        exercise(drive)
+        assert not drive.ecu.power_stage_on or drive.state().cia402_state != "OPERATION_ENABLED"
+    assert not drive.ecu.power_stage_on  # closed: the power stage off before the bus
+
+
+def test_bad_commands_are_refused_with_one_line() -> None:
+    for bad in (
+        lambda: make_velocity(float("nan")),
+        lambda: make_velocity(100.0, rad_s=1.0),
+        lambda: make_move(1.0, v_max_rpm=-1.0, a_max_rpm_s=100.0),
+        lambda: make_move(None, v_max_rpm=1.0, a_max_rpm_s=100.0),
+    ):
+        with pytest.raises(InvalidInput) as info:
+            bad()
+        assert "\n" not in str(info.value)
+    with embedded_drive(rate_hz=2000.0, speed_limit_rpm=1000.0) as drive:
+        drive.enable()
+        with pytest.raises(InvalidInput, match="beyond the limit"):
+            drive.velocity(5000.0)
+        with pytest.raises(InvalidInput, match="beyond the motor"):
+            drive.move(1.0, v_max_rpm=90_000.0, a_max_rpm_s=1000.0)
+        assert drive.state().mode == "speed"  # nothing changed
+
+
+def test_a_closed_drive_refuses_calls() -> None:
+    drive = embedded_drive(rate_hz=2000.0)
+    with pytest.raises(CannotRun, match="not running"):
+        drive.state()
+
+
+@requires_msgpack
+def test_the_face_drives_a_sim_in_another_process_twice() -> None:
+    group, port, env = private_udp()
+    sim = start_sim(udp_bus_args(group, port), env, "--rate", "2000", "--lockstep-timeout", "1.0")
+    try:
+        for _ in range(2):
+            config = BusConfig("udp_multicast", group, options={"port": port})
+            with Drive.on_bus(config, rate_hz=2000.0, peer_timeout_s=1.0) as drive:
+                exercise(drive)
+    finally:
+        sim.terminate()
+        sim.communicate(timeout=30)
