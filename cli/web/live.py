@@ -2,9 +2,10 @@
 
 ``FrameRing`` (every frame of the bus, bounded: a slow server loses the oldest, counted),
 ``Command`` (queued by the server, applied by the loop between two frames through ``HostNode``'s
-command API), ``KeepAlive`` (the page's heartbeat: without one for ``timeout_s`` while enabled,
-QUICK_STOP), ``SupervisedHost`` (the host node with both checked on every ``tick``), and the
-three loops ``EmbeddedDrive``, ``BusDrive``, ``ListenOnly``. docs/dashboard.md has the design.
+command API and ``drive.api``'s mode switch), ``KeepAlive`` (the page's heartbeat: without one
+for ``timeout_s`` while enabled, QUICK_STOP), ``SupervisedHost`` (both checked on every tick),
+and the three loops: ``EmbeddedDrive`` and ``BusDrive`` are ``drive.api``'s drives and loops,
+``ListenOnly``. docs/dashboard.md has the design.
 """
 
 from __future__ import annotations
@@ -17,29 +18,33 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import can
 
-from drive.control import PRESETS, Setpoint, SpeedProfile, rad_s_to_rpm, rpm_to_rad_s
+from can_protocol.errors import InvalidInput
+from drive.api import (
+    BusLoop,
+    CommandedHost,
+    ModeCommand,
+    PacedLockstep,
+    PaceStats,
+    bus_host,
+    idle_host,
+    make_move,
+    make_torque,
+    make_velocity,
+    switch,
+)
+from drive.control import PRESETS, Setpoint, rad_s_to_rpm, rpm_to_rad_s
 from drive.files import MotorFile, Profile
 from drive.host import CommandRefused, HostConfig, HostNode
-from drive.runtime import (
-    STOP_GRACE_S,
-    Dropped,
-    Frame,
-    Lockstep,
-    SafeStop,
-    build_host,
-    open_virtual_buses,
-    receive,
-    serve,
-    unique_virtual_channel,
-)
+from drive.runtime import Dropped, Frame, receive
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuNode
-from sim_backend.experiments import DURATION, BenchConfig, MetricKind, Scenario, make_nodes
+from sim_backend.experiments import embedded_drive
+from sim_backend.experiments import idle_scenario as idle_scenario  # the dashboard's, re-exported
 
 KEEPALIVE_TIMEOUT_S = 1.0
 """No keep-alive from any page for this long while the drive is enabled: QUICK_STOP."""
@@ -56,9 +61,12 @@ COMMANDS = (
     "load",
     "preset",
     "speed_kp",
+    "mode",
 )
 """What the page can ask for; ``speed``, ``load``, ``speed_kp`` take a number, ``preset`` a
-preset's name."""
+preset's name, ``mode`` an object: ``{"mode": "torque", "torque_nm": ...}``, ``{"mode":
+"velocity", "speed_rpm": ..., "accel_rpm_s": ...}`` or ``{"mode": "position", "turns": ...,
+"v_max_rpm": ..., "a_max_rpm_s": ..., "j_max_rpm_s2": ...}`` (a missing jerk: a trapezoid)."""
 
 
 class FrameRing:
@@ -117,7 +125,7 @@ class Command:
     """
 
     name: str
-    value: float | str | None = None
+    value: float | str | ModeCommand | None = None
     ident: int = 0
 
 
@@ -146,11 +154,55 @@ def parse_command(obj: Any) -> Command:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise CommandRefused(f"{name}: not a number ({value!r})")
         return Command(name, float(value), ident)
+    if name == "mode":
+        return Command(name, parse_mode(value), ident)
     if name == "preset":
         if not isinstance(value, str):
             raise CommandRefused(f"preset: a name, one of {', '.join(PRESETS)}")
         return Command(name, value, ident)
     return Command(name, None, ident)
+
+
+def _number(obj: dict[str, Any], key: str, default: float | None = None) -> float:
+    value = obj.get(key, default)
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            raise CommandRefused(f"mode: {key} is not a number ({value!r})") from None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CommandRefused(f"mode: {key} must be a number, got {value!r}")
+    return float(value)
+
+
+def parse_mode(value: Any) -> ModeCommand:
+    """The ``drive.api`` command of a ``mode`` command's object (``COMMANDS``).
+
+    Raises
+    ------
+    CommandRefused
+        Not an object, an unknown mode, a number missing or out of its range.
+    """
+    if not isinstance(value, dict):
+        raise CommandRefused("mode: an object with a mode, torque, velocity or position")
+    mode = value.get("mode")
+    try:
+        if mode == "torque":
+            return make_torque(_number(value, "torque_nm"))
+        if mode == "velocity":
+            return make_velocity(
+                _number(value, "speed_rpm"), accel_rpm_s=_number(value, "accel_rpm_s")
+            )
+        if mode == "position":
+            return make_move(
+                _number(value, "turns"),
+                v_max_rpm=_number(value, "v_max_rpm"),
+                a_max_rpm_s=_number(value, "a_max_rpm_s"),
+                j_max_rpm_s2=_number(value, "j_max_rpm_s2", math.inf),
+            )
+    except InvalidInput as exc:
+        raise CommandRefused(f"mode: {exc}") from None
+    raise CommandRefused(f"mode: {mode!r} is none of torque, velocity, position")
 
 
 @dataclass(frozen=True)
@@ -187,31 +239,18 @@ class KeepAlive:
 
 
 @dataclass
-class LoopStats:
-    """What the loop measures of itself, for the page and the benchmark.
+class LoopStats(PaceStats):
+    """What the loop measures of itself, for the page and the benchmark: how a paced loop
+    keeps up (``PaceStats``), and the page's commands.
 
     Attributes
     ----------
-    lag_s : deque of float
-        Recent lags of simulated time behind the wall clock (embedded drive), s.
-    late_slices : int
-        Slices whose end was more than ``LATE_S`` behind the wall clock.
-    speed : float or None
-        Simulated seconds per wall-clock second over the last ``SPEED_WINDOW_S`` (embedded
-        drive): 1 is real time, less says the machine cannot simulate the drive in real time.
-    slipped_s : float
-        Simulated time given up instead of caught up (lags beyond ``MAX_LAG_S``), s.
     commands, refused : int
         Commands applied and refused.
     keepalive_stops : int
         QUICK_STOPs requested because the page went silent.
     """
 
-    lag_s: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
-    late_slices: int = 0
-    slices: int = 0
-    speed: float | None = None
-    slipped_s: float = 0.0
     commands: int = 0
     refused: int = 0
     keepalive_stops: int = 0
@@ -241,7 +280,8 @@ class SupervisedHost:
     """The host node with the page's commands and keep-alive, as a runner's node.
 
     ``on_frame`` is the host's own (no extra call per frame); ``tick`` first applies the
-    queued commands, then checks the keep-alive, then lets the host supervise the ECU.
+    queued commands, then checks the keep-alive (``supervise``), then lets the host supervise
+    the ECU. Under a ``drive.api`` loop, ``supervise`` is a hook of its ``CommandedHost``.
 
     Parameters
     ----------
@@ -279,6 +319,11 @@ class SupervisedHost:
 
     def tick(self, now: float) -> list[Frame]:
         """Apply the queued commands, watch the keep-alive, supervise the ECU."""
+        self.supervise()
+        return self.host.tick(now)
+
+    def supervise(self) -> None:
+        """Apply the queued commands, watch the keep-alive (loop thread)."""
         host = self.host
         if not self.commands.empty():
             self._drain()
@@ -286,7 +331,6 @@ class SupervisedHost:
             host.request_quick_stop()
             self.stats.keepalive_stops += 1
             self.answers.append(Answer(0, "quick_stop", True, "page silent: QUICK_STOP"))
-        return host.tick(now)
 
     def _drain(self) -> None:
         while True:
@@ -342,6 +386,12 @@ class SupervisedHost:
         if name == "load":
             assert isinstance(value, float)
             return self._set_load(value)
+        if name == "mode":
+            assert value is not None and not isinstance(value, (float, str))
+            try:
+                return switch(host, value)
+            except InvalidInput as exc:
+                raise CommandRefused(str(exc)) from None
         raise CommandRefused(f"unknown command {name!r}")
 
     def _set_load(self, tau: float) -> str:
@@ -365,7 +415,8 @@ class SupervisedHost:
             "enabled": host.enabled,
             "preset": self.preset,
             "speed_kp": getattr(tuning, "kp", None),
-            "speed_ref_rpm": rad_s_to_rpm(host.setpoint(0.0).w_m),
+            "speed_ref_rpm": rad_s_to_rpm(host.setpoint(max(0.0, host.t)).w_m),
+            "mode": str(host.controller.outer_loop.kind),
             "tau_load": self.tau_load if self.dyno is not None else None,
             "host_fault": host.report.host_fault,
             "faults": list(host.report.faults[-8:]),
@@ -380,42 +431,18 @@ def peak_torque(mf: MotorFile, config_i_q_max: float) -> float:
     return 1.5 * mf.motor.p * mf.motor.psi_f * i_max
 
 
-def idle_scenario(duration: float = DURATION.hi) -> Scenario:
-    """The dashboard's scenario: speed 0 and no load until the page says otherwise (the
-    longest a scenario may last; the dashboard's host runs on until stopped, see
-    ``new_host``)."""
-    return Scenario(
-        name="dashboard",
-        description="setpoints from the page",
-        duration=duration,
-        speed_ref_rpm=Profile.constant(0.0),
-        tau_load=Profile.constant(0.0),
-        kind=MetricKind.RIPPLE,
-        events=(duration / 2,),  # a ripple window's start; the dashboard reports no metrics
-    )
-
-
-def new_host(host: HostNode, speed_limit_rpm: float) -> HostNode:
-    """Make a fresh host the dashboard's: no trace (it runs for hours), the speed limit, and
-    stopped until the page enables it."""
-    host.recorder = None
-    host.duration_s = math.inf  # until Ctrl-C, SIGTERM, --duration or a fault
-    host.speed_limit_rpm = speed_limit_rpm
-    host.request_disable()
-    return host
+new_host = idle_host
+"""Make a fresh host the dashboard's (``drive.api.idle_host``): no trace, the speed limit,
+stopped until the page enables it."""
 
 
 class EmbeddedDrive:
-    """Host, simulated ECU and dynamometer on a virtual bus, paced to the wall clock.
+    """The embedded simulated drive of ``drive.api`` (``embedded_drive``: host, simulated ECU
+    and dynamometer on a virtual bus, paced to the wall clock), with the page's supervision.
 
-    The lockstep scheduler runs in slices: each slice serves the nodes until the ECU's time
-    has caught up with the wall clock, then the thread sleeps until the next slice. The run
-    is the same as ``drive run``'s (deterministic frames, the ECU never misses a deadline),
-    only held back to real time; a slice that ends behind the wall clock by more than
-    ``LATE_S`` counts as late. A machine too busy to simulate the drive in real time makes
-    it fall behind: up to ``MAX_LAG_S`` it catches up (runs as fast as it can), beyond that
-    it gives the time up (``LoopStats.slipped_s``) rather than race through seconds of the
-    drive in a burst; ``LoopStats.speed`` says how fast it really runs.
+    The run is the same as ``drive run``'s (deterministic frames, the ECU never misses a
+    deadline), only held back to real time (``drive.api.PacedLockstep``); ``LoopStats`` says
+    how it keeps up.
 
     Parameters
     ----------
@@ -441,9 +468,8 @@ class EmbeddedDrive:
         Telemetry every N periods.
     """
 
-    LATE_S = 0.02
-    MAX_LAG_S = 0.1
-    SPEED_WINDOW_S = 1.0
+    LATE_S = PacedLockstep.LATE_S
+    MAX_LAG_S = PacedLockstep.MAX_LAG_S
 
     def __init__(
         self,
@@ -458,79 +484,46 @@ class EmbeddedDrive:
         slice_s: float = 0.002,
         telemetry_decimation: int = 10,
     ) -> None:
-        bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
-        hc = HostConfig(
-            T_s=T_s, pre_roll_s=bench.pre_roll_s, telemetry_decimation=telemetry_decimation
-        )
-        nodes = make_nodes(idle_scenario(), PRESETS[preset], mf.motor, bench, host_config=hc)
-        self.ecu: EcuNode = nodes.ecu
-        self.host = new_host(nodes.host, speed_limit_rpm)
-        self.dyno = nodes.dyno
-        limits = PRESETS[preset].limits
-        self.node = SupervisedHost(self.host, keepalive, self.dyno, peak_torque(mf, limits.i_q_max))
-        self.node.preset = preset
-        self.ring = ring
-        self.channel = channel or unique_virtual_channel("dashboard")
-        self.slice_s = slice_s
-        self.true_speed: deque[tuple[float, float, float]] = deque(maxlen=1 << 14)
-        """(ECU time s, the plant's true speed r/min, the load torque N m), once a slice."""
-        self.error: BaseException | None = None
-
-    def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
-        """Serve until ``stop`` is set, then stop the drive in order."""
-        buses = open_virtual_buses(self.channel, 2)
-        ecu, ring, stats = self.ecu, self.ring, self.node.stats
-
         def monitor(msg: can.Message) -> None:
             ring.push(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
-        try:
-            sched = Lockstep(
-                buses,
-                [ecu, (self.node, self.dyno)],
-                timestamp=lambda: ecu.t,
-                monitor=monitor,
-                node_clock=lambda: ecu.t,
-                pacer=ecu,
-            )
-            sched.start([ecu.start(0.0), self.dyno.start()])
-            t_0 = clock()
-            target = 0.0
-            mark = (t_0, ecu.t)  # the start of the window that measures the speed
+        stats = LoopStats()
+        self.drive = embedded_drive(
+            mf,
+            preset=preset,
+            rate_hz=1.0 / T_s,
+            seed=seed,
+            speed_limit_rpm=speed_limit_rpm,
+            telemetry_decimation=telemetry_decimation,
+            channel=channel,
+            monitor=monitor,
+            on_slice=self._sample,
+            stats=stats,
+            slice_s=slice_s,
+        )
+        self.ecu: EcuNode = self.drive.ecu
+        self.host = self.drive.node.host
+        self.dyno = self.drive.dyno
+        limits = PRESETS[preset].limits
+        self.node = SupervisedHost(self.host, keepalive, self.dyno, peak_torque(mf, limits.i_q_max))
+        self.node.stats = stats
+        self.node.preset = preset
+        self.drive.node.hooks.append(self.node.supervise)
+        self.ring = ring
+        self.true_speed: deque[tuple[float, float, float]] = deque(maxlen=1 << 14)
+        """(ECU time s, the plant's true speed r/min, the load torque N m), once a slice."""
 
-            def caught_up() -> bool:
-                return ecu.t >= target
+    @property
+    def error(self) -> BaseException | None:
+        """What stopped the loop, or None."""
+        return self.drive.loop.error
 
-            while not stop.is_set():
-                target += self.slice_s
-                sched.run(caught_up)
-                self._sample()
-                now = clock()
-                lag = now - t_0 - ecu.t
-                stats.slices += 1
-                stats.lag_s.append(max(0.0, lag))
-                if now - mark[0] >= self.SPEED_WINDOW_S:
-                    stats.speed = (ecu.t - mark[1]) / (now - mark[0])
-                    mark = (now, ecu.t)
-                if lag > self.LATE_S:
-                    stats.late_slices += 1
-                    if lag > self.MAX_LAG_S:  # too far behind: give the time up, no burst
-                        t_0 += lag
-                        target = ecu.t
-                        stats.slipped_s += lag
-                elif lag < 0.0:
-                    time.sleep(-lag)
-            # The stop of every lockstep run (``serve_in_lockstep``): the power stage off
-            # first, for at most STOP_GRACE_S, then the bus.
-            self.host.request_disable()
-            sched.wind_down(lambda: self.host.done, STOP_GRACE_S)
-            self._sample()
-        except BaseException as exc:  # reported by the server, which then exits
-            self.error = exc
-            raise
-        finally:
-            for b in buses:
-                b.shutdown()
+    def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
+        """Serve until ``stop`` is set, then stop the drive in order (power stage off, then
+        the bus)."""
+        loop = self.drive.loop
+        assert isinstance(loop, PacedLockstep)
+        loop.run(stop, clock)
 
     def _sample(self) -> None:
         state = self.ecu.bench.plant.state
@@ -538,7 +531,8 @@ class EmbeddedDrive:
 
 
 class BusDrive:
-    """The host of a drive on a real bus (or ``drive sim`` in another process), in real time.
+    """The host of a drive on a real bus (or ``drive sim`` in another process), in real time:
+    ``drive.api``'s ``BusLoop`` with the page's supervision.
 
     Parameters
     ----------
@@ -563,55 +557,29 @@ class BusDrive:
         spin_s: float = 0.0,
     ) -> None:
         self.bus = bus
-        self.host = new_host(host, speed_limit_rpm)
+        self.host = idle_host(host, speed_limit_rpm)
+        commanded = CommandedHost(self.host)
         self.node = SupervisedHost(self.host, keepalive)
         self.node.preset = preset
+        commanded.hooks.append(self.node.supervise)
         self.ring = ring
-        self.spin_s = spin_s
-        self.error: BaseException | None = None
-        self.dropped = Dropped()
+
+        def monitor(now: float, msg: can.Message) -> None:
+            # A bus's echo of our own frames never gets here: the runner reads past it
+            # (drive.runtime.bus.receive).
+            ring.push(now, msg.arbitration_id, bytes(msg.data))
+
+        self.loop = BusLoop(bus, commanded, spin_s, monitor)
+        self.dropped = self.loop.dropped
+
+    @property
+    def error(self) -> BaseException | None:
+        """What stopped the loop, or None."""
+        return self.loop.error
 
     def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
         """Serve until ``stop`` is set, then DISABLE_VOLTAGE and wait up to 0.5 s for it."""
-        ring = self.ring
-
-        def monitor(msg: can.Message) -> None:
-            # One clock for both directions: the loop's (a received frame's own timestamp is
-            # on the kernel's epoch clock, a sent one on the loop's). A bus's echo of our own
-            # frames never gets here: the runner reads past it (drive.runtime.bus.receive).
-            ring.push(clock(), msg.arbitration_id, bytes(msg.data))
-
-        host = self.host
-
-        def disable() -> list[Frame]:
-            host.request_disable()  # DISABLE_VOLTAGE goes out with the next Feedback
-            return []
-
-        # The end of the dashboard stops the drive too; a failure sends one best-effort
-        # DISABLE_VOLTAGE.
-        stop_safely = SafeStop(
-            request=disable,
-            off=lambda: host.done,
-            grace_s=0.5,
-            last_words=host.stop_request,
-            at_end=True,
-        )
-        try:
-            serve(
-                self.bus,
-                [self.node],
-                1e-3,
-                stop.is_set,
-                stop_safely,
-                monitor=monitor,
-                dropped=self.dropped,
-                clock=clock,
-                spin_s=self.spin_s,
-                rx_period_s=host.config.T_s if self.spin_s else None,
-            )
-        except BaseException as exc:
-            self.error = exc
-            raise
+        self.loop.run(stop, clock)
 
 
 def pin_process() -> str:
@@ -657,9 +625,5 @@ class ListenOnly:
 
 def host_for(mf: MotorFile, preset: str, T_s: float, hc: HostConfig) -> HostNode:
     """A host on a bus for the motor file and preset (no scenario: setpoints from the page),
-    built as `drive run` builds its own (``build_host``)."""
-    zero = SpeedProfile(Profile.constant(0.0).value)
-    config = replace(hc, T_s=T_s)
-    return build_host(
-        mf.motor, mf.encoder, mf.inverter, PRESETS[preset], T_s, zero, math.inf, config
-    )
+    as ``drive.api`` builds its own (``bus_host``)."""
+    return bus_host(mf, preset, replace(hc, T_s=T_s))

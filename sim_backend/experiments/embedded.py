@@ -71,12 +71,13 @@ def embedded_drive(
     monitor: Callable[[can.Message], None] | None = None,
     on_slice: Callable[[], None] = lambda: None,
     stats: PaceStats | None = None,
+    slice_s: float = 0.002,
 ) -> EmbeddedDrive:
     """A drive simulated in this process: the motor file's motor (Table 1's by default) as
     the plant and the controller's model, a controller preset, at ``rate_hz`` (Hz).
 
     ``monitor`` receives every frame, ``on_slice`` runs after each paced slice, ``stats``
-    is filled with how the loop keeps up (``PaceStats``).
+    is filled with how the loop keeps up (``PaceStats``); ``slice_s``: the pacing's slice, s.
     """
     mf = motor_file or MotorFile(MotorParams(), EncoderParams())
     T_s = 1.0 / rate_hz
@@ -84,7 +85,7 @@ def embedded_drive(
     hc = HostConfig(T_s=T_s, pre_roll_s=bench.pre_roll_s, telemetry_decimation=telemetry_decimation)
     nodes = make_nodes(idle_scenario(), PRESETS[preset], mf.motor, bench, host_config=hc)
     node = CommandedHost(idle_host(nodes.host, speed_limit_rpm))
-    loop = PacedLockstep(nodes.ecu, node, (nodes.dyno,), stats, on_slice, channel, monitor)
+    loop = PacedLockstep(nodes.ecu, node, (nodes.dyno,), stats, on_slice, channel, monitor, slice_s)
     drive = EmbeddedDrive(node, loop)
     drive.ecu = nodes.ecu
     drive.bench = nodes.ecu.bench  # type: ignore[assignment]

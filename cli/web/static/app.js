@@ -121,6 +121,7 @@ function onData(msg) {
     showDrive("in-load", host.tau_load);
     showDrive("in-kp", host.speed_kp);
     showDrive("in-preset", host.preset || null);
+    document.getElementById("mode-active").textContent = host.mode;
   }
   document.getElementById("updates").textContent = String(updates);
   document.getElementById("t-latest").textContent = tLatest.toFixed(3);
@@ -344,6 +345,22 @@ function answer(msg) {
   while (ol.children.length > 50) ol.lastChild.remove();
 }
 
+function showModeFields() {
+  const mode = document.getElementById("in-mode").value;
+  for (const el of document.querySelectorAll(".mode-fields")) el.classList.toggle("hidden", el.dataset.mode !== mode);
+}
+
+function modeCommand() {
+  // The selected mode's setpoints, as the server's "mode" command takes them (cli/web/live.py).
+  const mode = document.getElementById("in-mode").value;
+  const v = (id) => document.getElementById(id).value;
+  if (mode === "torque") return {mode, torque_nm: v("in-torque")};
+  if (mode === "velocity") return {mode, speed_rpm: v("in-vel-speed"), accel_rpm_s: v("in-vel-ramp")};
+  const move = {mode, turns: v("in-pos-turns"), v_max_rpm: v("in-pos-v"), a_max_rpm_s: v("in-pos-a")};
+  if (v("in-pos-j") !== "") move.j_max_rpm_s2 = v("in-pos-j");  // empty: a trapezoid
+  return move;
+}
+
 function send(cmd, value) {
   if (!ws || ws.readyState !== WebSocket.OPEN) return;
   ws.send(JSON.stringify({type: "command", cmd, value, id: nextId++}));
@@ -388,6 +405,9 @@ function wire() {
   document.getElementById("btn-load").onclick = () => send("load", num("in-load"));
   document.getElementById("btn-kp").onclick = () => send("speed_kp", num("in-kp"));
   document.getElementById("btn-preset").onclick = () => send("preset", num("in-preset"));
+  document.getElementById("in-mode").onchange = showModeFields;
+  showModeFields();
+  document.getElementById("btn-mode").onclick = () => send("mode", modeCommand());
   document.getElementById("in-window").onchange = (e) => { windowS = Number(e.target.value); dirty = true; };
   document.getElementById("btn-pause").onclick = (e) => {
     paused = !paused; frozenT = tLatest; e.target.textContent = paused ? "Resume" : "Pause"; dirty = true;
