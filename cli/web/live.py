@@ -387,12 +387,16 @@ class SupervisedHost:
             assert isinstance(value, float)
             return self._set_load(value)
         if name == "mode":
-            assert value is not None and not isinstance(value, (float, str))
-            try:
-                return switch(host, value)
-            except InvalidInput as exc:
-                raise CommandRefused(str(exc)) from None
+            return self._set_mode(value)
         raise CommandRefused(f"unknown command {name!r}")
+
+    def _set_mode(self, command: float | str | ModeCommand | None) -> str:
+        """Switch to a mode (``drive.api.switch``: bumpless while enabled)."""
+        assert command is not None and not isinstance(command, (float, str))
+        try:
+            return switch(self.host, command)
+        except InvalidInput as exc:
+            raise CommandRefused(str(exc)) from None
 
     def _set_load(self, tau: float) -> str:
         if self.dyno is None:
