@@ -862,6 +862,7 @@ class HostNode:
                 f"+-{self.speed_limit_rpm:g} r/min"
             )
         self.setpoint = lambda t: setpoint
+        self._mode_setpoint = None  # held from now on, across an enable too
 
     def switch_mode(self, source: SetpointSource) -> None:
         """Run ``source``'s mode from now on (torque, velocity, position), also while enabled.
