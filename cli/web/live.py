@@ -501,7 +501,7 @@ class EmbeddedDrive:
             telemetry_decimation=telemetry_decimation,
             channel=channel,
             monitor=monitor,
-            on_slice=self._sample,
+            on_slice=lambda: self._sample(),  # looked up at each call: a test replaces it
             stats=stats,
             slice_s=slice_s,
         )
