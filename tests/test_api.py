@@ -7,15 +7,29 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 
 import pytest
 
 from can_protocol.errors import CannotRun, InvalidInput
-from drive.api import Drive, make_move, make_velocity
+from drive.api import Drive, DriveState, make_move, make_velocity
 from drive.runtime import BusConfig
 from sim_backend.experiments import embedded_drive
 from tests.test_lifecycle_process import start_sim
 from tests.udp import ROOT, private_udp, requires_msgpack, udp_bus_args
+
+WAIT_S = 30.0
+"""Bound of every wait for the drive (a loaded machine runs a lockstep sim slower than real
+time; nothing here measures speed)."""
+
+
+def until(drive: Drive, cond: Callable[[DriveState], bool], what: str) -> DriveState:
+    """Let the drive run until ``cond`` holds of its state (raising on any fault)."""
+    end = time.monotonic() + WAIT_S
+    while not cond(state := drive.wait(0.01)):
+        assert time.monotonic() < end, f"{what}: not within {WAIT_S:g} s: {state}"
+    return state
 
 
 def exercise(drive: Drive) -> None:
@@ -23,20 +37,23 @@ def exercise(drive: Drive) -> None:
     state = drive.enable()
     assert state.cia402_state == "OPERATION_ENABLED" and state.mode == "speed"
     drive.velocity(300.0, accel_rpm_s=6000.0)
-    state = drive.wait(0.3)
-    assert state.speed_rpm == pytest.approx(300.0, abs=15.0)
+    until(drive, lambda s: abs(s.speed_rpm - 300.0) < 15.0 and s.t_s > 0.2, "300 r/min")
     drive.torque(0.0)
-    assert drive.wait(0.05).mode == "torque"
+    assert drive.state().mode == "torque"
     drive.velocity(0.0, accel_rpm_s=6000.0)
-    state = drive.wait(0.3)
-    assert abs(state.speed_rpm) < 15.0
+    state = until(drive, lambda s: abs(s.speed_rpm) < 5.0, "at rest")
+    assert state.mode == "speed"
     start = state.position_turn
-    duration = drive.move(0.5, v_max_rpm=300.0, a_max_rpm_s=6000.0)
-    state = drive.wait(duration + 0.3)
+    drive.move(0.5, v_max_rpm=300.0, a_max_rpm_s=6000.0)
+    state = until(
+        drive,
+        lambda s: abs(s.position_turn - start - 0.5) < 0.01 and abs(s.speed_rpm) < 5.0,
+        "moved half a turn",
+    )
     assert state.mode == "position"
-    assert state.position_turn - start == pytest.approx(0.5, abs=0.01)
     assert state.faults == () and state.host_fault is None
     drive.disable()
+    until(drive, lambda s: s.cia402_state == "SWITCH_ON_DISABLED", "disabled")
 
 
 def test_the_example_runs() -> None:
@@ -57,7 +74,7 @@ def test_the_example_runs() -> None:
 def test_the_embedded_drive_through_the_face() -> None:
     with embedded_drive(rate_hz=2000.0) as drive:
         exercise(drive)
-        assert not drive.ecu.power_stage_on or drive.state().cia402_state != "OPERATION_ENABLED"
+        assert not drive.ecu.power_stage_on
     assert not drive.ecu.power_stage_on  # closed: the power stage off before the bus
 
 
