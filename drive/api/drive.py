@@ -11,6 +11,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import TimeoutError as FutureTimeout
 from contextlib import suppress
 from dataclasses import dataclass, replace
 from types import TracebackType
@@ -303,11 +304,20 @@ class Drive:
 
     def call(self, fn: Callable[[HostNode], T], timeout_s: float = CALL_TIMEOUT_S) -> T:
         """Run ``fn(host)`` in the loop thread between two frames and return its result (its
-        exception raised here)."""
+        exception raised here).
+
+        Raises
+        ------
+        CannotRun
+            The loop is not running, or did not answer within ``timeout_s`` (s).
+        """
         if not self._thread.is_alive():
             self._raise_loop_error()
             raise CannotRun("the drive is not running: start it (or use it in a with block)")
-        return self.node.submit(fn).result(timeout_s)
+        try:
+            return self.node.submit(fn).result(timeout_s)
+        except FutureTimeout:
+            raise CannotRun(f"the drive's loop did not answer within {timeout_s:g} s") from None
 
     # -- commands --------------------------------------------------------------------------
 
