@@ -361,6 +361,30 @@ class DriveController:
         self.saturated = False
         self.current.reset(i_d, i_q, self.motor.p * w_m)
 
+    def switch_outer_loop(self, loop: OuterLoop, running: bool) -> None:
+        """Put ``loop`` ahead of the current loop in place of the present one (a mode switch).
+
+        Running, the new loop starts from the running state, ``reset`` with the estimated
+        speed and the q-axis reference the current loop follows now: a speed loop's
+        integrator (or ESO's disturbance) takes that current, a position loop counts from
+        the present angle. The estimator, the current loop and its observer run on
+        untouched, so the current does not step. Stopped, ``reset`` comes with the enable.
+        """
+        if running:
+            i_q = self.i_q_ref_filtered
+            loop.reset(self.estimator.w_m, i_q)
+            # ADRC's observers start at rest on no disturbance (right at a start from the
+            # power stage off); here they take the present current's, alone or under a
+            # position loop (its ``speed_loop``).
+            speed = getattr(loop, "speed_loop", loop)
+            if isinstance(speed, AdrcSpeedController):
+                speed.balance(i_q)
+        self.outer_loop = loop
+        # Torque mode's loop brings its flux estimate, which the current law follows from now
+        # on (the other modes' loops none: the law keeps the psi_f it has).
+        self.flux = getattr(loop, "flux", None)
+        self._observe_flux = flux_observer(self.flux, self.current)
+
     def track(self, meas: Measurement) -> float:
         """Follow the encoder while the power stage is off; returns the speed, rad/s."""
         return self.estimator.update(self.theta_m(meas.encoder_count))

@@ -106,7 +106,8 @@ class TorqueFeedthrough:
         T_s: float = 0.0,
     ) -> None:
         self._inv_k_t = 1.0 / k_t
-        self._flux = flux
+        self.flux = flux
+        """The flux estimate k_t follows (None: the model's); the controller feeds it."""
         self._k_per_psi = k_t / flux.psi_f if flux is not None else 0.0
         self._i_q_max = i_q_max
         self._trim_k = trim * T_s
@@ -122,12 +123,12 @@ class TorqueFeedthrough:
         del w_m
         self.i_q_trim = 0.0
         self.i_q_expected = i_q
-        if self._flux is not None:
-            self._flux.reset()
+        if self.flux is not None:
+            self.flux.reset()
 
     def target(self, tau: float) -> float:
         """The current of a torque, A: tau over the (estimated) torque constant."""
-        flux = self._flux
+        flux = self.flux
         if flux is None:
             return tau * self._inv_k_t
         return tau / (self._k_per_psi * flux.psi_f)
