@@ -179,13 +179,13 @@ def _mode(t: dict[str, Any], where: str) -> MoveOptions:
         numbers[key] = None if value is None else float(value)
     return MoveOptions(
         Mode(mode),
-        numbers["move_turns"],
-        numbers["v_max_rpm"],
-        numbers["a_max_rpm_s"],
-        numbers["j_max_rpm_s2"],
-        numbers["following_error_max_turns"],
-        numbers["torque_nm"],
-        numbers["following_error_max_rpm"],
+        turns=numbers["move_turns"],
+        v_max_rpm=numbers["v_max_rpm"],
+        a_max_rpm_s=numbers["a_max_rpm_s"],
+        j_max_rpm_s2=numbers["j_max_rpm_s2"],
+        following_error_max_turns=numbers["following_error_max_turns"],
+        torque_nm=numbers["torque_nm"],
+        following_error_max_rpm=numbers["following_error_max_rpm"],
     )
 
 

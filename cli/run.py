@@ -453,14 +453,14 @@ def run(
         quiet=quiet,
         move=MoveOptions(
             mode,
-            move_turns,
-            v_max_rpm,
-            a_max_rpm_s,
-            j_max_rpm_s2,
-            following_error_max_turns,
-            torque_nm,
-            load_step_nm,
-            following_error_max_rpm,
+            turns=move_turns,
+            v_max_rpm=v_max_rpm,
+            a_max_rpm_s=a_max_rpm_s,
+            j_max_rpm_s2=j_max_rpm_s2,
+            following_error_max_turns=following_error_max_turns,
+            torque_nm=torque_nm,
+            load_step_nm=load_step_nm,
+            following_error_max_rpm=following_error_max_rpm,
         ),
     )
     if plan.axes:

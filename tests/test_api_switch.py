@@ -31,9 +31,10 @@ MOTOR = MotorParams()
 
 
 def hold_torque(host: HostNode) -> ModeCommand:
-    """Torque mode at the torque the drive gives now."""
-    assert host.output is not None
-    return make_torque(MOTOR.k_t * host.output.i_q_ref)
+    """Torque mode at the torque that holds the shaft as it turns now: the load and the
+    friction (what the speed or position loop gave through its integrator; torque mode
+    delivers the torque it is given, whatever the current loop's own error)."""
+    return make_torque(LOAD_NM + MOTOR.B * host.controller.estimator.w_m)
 
 
 def hold_speed(host: HostNode) -> ModeCommand:

@@ -160,7 +160,7 @@ def test_the_bench_modes_key() -> None:
     out = modes_json(fast)
     assert set(out) == {"setup", "baseline", "improved"}
     assert out["setup"]["move"]["turns"] == 1.0
-    assert out["setup"]["rated_torque_nm"] == pytest.approx(MOTOR.k_t * 20.0)
+    assert out["setup"]["rated_torque_nm"] == pytest.approx(MOTOR.k_t * 14.3)  # 15 N m
     for scheme in ("baseline", "improved"):
         assert set(out[scheme]) == {"10000", "2000"}
         for figures in out[scheme].values():

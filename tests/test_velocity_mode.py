@@ -362,7 +362,7 @@ def test_the_limit_holds_on_a_speed_profile_too() -> None:
 
 TORQUE_FILE = """name = "step10"
 kind = "torque_step"
-duration = 0.06
+duration = 0.07
 events = [0.02]
 [torque]
 torque_nm = 10.0
@@ -377,7 +377,7 @@ def test_a_scenario_file_gives_a_torque_step(tmp_path: Path) -> None:
     res = CliRunner().invoke(app, ["run", "--scenario", str(path), "--json", "-q"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
-    args = ["run", "--mode", "torque", "--torque-nm", "10", "--duration", "0.06", "--json", "-q"]
+    args = ["run", "--mode", "torque", "--torque-nm", "10", "--duration", "0.07", "--json", "-q"]
     flags = json.loads(CliRunner().invoke(app, args).stdout)
     assert out["scenario"] == "step10"
     assert out["torque"] == flags["torque"]
