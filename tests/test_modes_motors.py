@@ -26,6 +26,7 @@ from drive.files import MotorFile, Profile, load_motor_file
 from drive.host import Trace
 from sim_backend.experiments.bus_run import run_lockstep
 from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
+from sim_backend.experiments.metrics import TORQUE_STEADY_AFTER_S
 from sim_backend.experiments.scenarios import (
     MetricKind,
     Scenario,
@@ -141,8 +142,8 @@ def cell_id(c: Cell) -> str:
     return f"{c.motor}-{c.rate // 1000}k-{c.scheme}"
 
 
-TORQUE_RUN_S = 0.035
-"""A torque step's run after the step, s: the steady window (from 20 ms) and 15 ms of it."""
+TORQUE_RUN_S = TORQUE_STEADY_AFTER_S + 0.015
+"""A torque step's run after the step, s: the steady window and 15 ms of it."""
 
 
 def torque_scenario(c: Cell) -> Scenario:
@@ -184,37 +185,22 @@ def move_scenario(c: Cell) -> Scenario:
     return position_move_scenario(move)
 
 
-EMF_LAG = (
-    "the current law's back-EMF term takes the estimated speed, which lags the accelerating "
-    "shaft by about 2 / w_b + 1.5 T_s; the P current loop turns the EMF left over into a "
-    "torque error in proportion to k_t k_e / (J R_v), largest on this light, low-L rotor and "
-    "at low rates (R_v, the loop's stiffness, falls with the rate)"
+LOW_RATE = (
+    "the light 7-pole-pair rotor at a low rate, not diagnosed further: at the move's 2000 "
+    "r/min f_s / f_e is 8.6 at 2 kHz and 17 at 4 kHz, where the current law's continuous dq "
+    "model with an angle advance is short of an exact discretisation, and the speed loop's "
+    "bandwidth is capped by the rate (the lag of the back-EMF under acceleration, once the "
+    "cause at 10 kHz too, is made up since: docs/control.md)"
 )
-"""Why the servo misses at 4 and 2 kHz (and the baseline's small step at 10 kHz)."""
-ADRC_HEAVY = (
-    "ADRC on the heavy rotor: the shaft passes the target by 0.0008 turn and creeps back over "
-    "some 100 ms (0.0002 turn left 0.1 s after the reference arrives, 0.00004 at 0.2 s); the "
-    "baseline on the same motor meets every target"
-)
+"""Why the servo misses at 4 and 2 kHz."""
 
 MISSES: dict[tuple[str, str], str] = {
-    ("torque", "servo_48v_7pp-10k-baseline"): "1.66 % of rated, 16 % of the step: "
-    f"never 90 % of it; {EMF_LAG}",
-    ("torque", "servo_48v_7pp-4k-baseline"): f"2.97 % of rated; {EMF_LAG}",
-    ("torque", "servo_48v_7pp-2k-baseline"): f"5.87 % of rated; {EMF_LAG}",
-    ("torque", "servo_48v_7pp-2k-improved"): f"2.87 % of rated; {EMF_LAG}",
-    ("velocity", "servo_48v_7pp-4k-baseline"): f"overshoot 20.2 r/min, 1.01 %; {EMF_LAG}",
-    ("velocity", "servo_48v_7pp-2k-baseline"): f"overshoot 252 r/min, not settled; {EMF_LAG}",
-    ("velocity", "servo_48v_7pp-2k-improved"): f"overshoot 24 r/min, not settled; {EMF_LAG}",
-    ("position", "servo_48v_7pp-10k-improved"): "overshoot 0.0008 turn (the rest met)",
-    ("position", "servo_48v_7pp-4k-baseline"): "overshoot 0.0014, final error 0.00066 turn, "
-    f"settling 86 ms; {EMF_LAG}",
-    ("position", "servo_48v_7pp-4k-improved"): f"overshoot 0.013 turn, settling 44 ms; {EMF_LAG}",
-    ("position", "servo_48v_7pp-2k-baseline"): f"overshoot 0.18 turn, not settled; {EMF_LAG}",
-    ("position", "servo_48v_7pp-2k-improved"): f"overshoot 0.15 turn, not settled; {EMF_LAG}",
-    ("position", "table1_inertia_10x-10k-improved"): f"final error -0.0002 turn; {ADRC_HEAVY}",
-    ("position", "table1_inertia_10x-4k-improved"): ADRC_HEAVY,
-    ("position", "table1_inertia_10x-2k-improved"): f"final error -0.0002 turn; {ADRC_HEAVY}",
+    ("velocity", "servo_48v_7pp-4k-baseline"): f"settling 59 ms; {LOW_RATE}",
+    ("velocity", "servo_48v_7pp-2k-baseline"): f"overshoot 50 r/min, not settled; {LOW_RATE}",
+    ("velocity", "servo_48v_7pp-2k-improved"): f"not settled within the record; {LOW_RATE}",
+    ("position", "servo_48v_7pp-4k-improved"): f"overshoot 0.0084 turn, settling 22 ms; {LOW_RATE}",
+    ("position", "servo_48v_7pp-2k-baseline"): f"overshoot 0.0091 turn, not settled; {LOW_RATE}",
+    ("position", "servo_48v_7pp-2k-improved"): f"overshoot 0.10 turn, not settled; {LOW_RATE}",
 }
 """Cells (mode, cell id) that miss a target today, with what was measured and why: run as
 strict xfails, so that a cell that starts to pass is seen and taken off this list."""
@@ -233,7 +219,7 @@ def meets_the_targets(mode: str, c: Cell, m: dict[str, float | bool]) -> None:
     """The targets of a mode on a run's figures (``Scenario.evaluate``)."""
     if mode == "torque":
         assert m["torque_error_percent_rated"] <= TORQUE_ERROR_MAX, m
-        assert m["torque_rise_s"] < 0.02, m  # risen before the steady window opens
+        assert m["torque_rise_s"] < TORQUE_STEADY_AFTER_S, m  # risen before the window opens
     elif mode == "velocity":
         assert m["settling_true_s"] <= SPEED_SETTLING_MAX_S, m
         assert m["overshoot_true_rpm"] <= SPEED_OVERSHOOT_MAX * c.demands.speed_rpm, m

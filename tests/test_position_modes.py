@@ -43,13 +43,22 @@ def test_the_move_meets_the_targets_at_10_khz_with_margin(scheme: str) -> None:
     assert m["following_error_max_turn"] < 0.0002  # before: 0.000502 (improved)
 
 
-# At 2 kHz the torque chain does not deliver the move's torque closely enough: the baseline's
-# current loop 9 % short of its reference, the improved's 1 % (a torque ramp on the exact
-# plant), and a 1 % torque error over the move is an overshoot of about 0.001 turn at the
-# rules' k_p of 33 1/s (docs/control.md, "Position loop"). Strict: met, they fail, to be made
-# plain asserts.
-@pytest.mark.xfail(strict=True, reason="out of reach at 2 kHz with today's torque chain")
-@pytest.mark.parametrize("scheme", ["baseline", "improved"])
+# At 2 kHz the baseline meets the targets since the current law takes the back-EMF of the
+# accelerating shaft (docs/control.md, "Back-EMF of an accelerating shaft"). The improved
+# scheme does not: its ESO reads the lagging speed estimate against the current that flows, and
+# what the torque feedforward leaves of that takes the rules' k_p of 0.5 alpha_s some 36 ms to
+# correct (a k_p of 2 alpha_s meets the targets, at a damping of 0.35: not adopted; "Position
+# loop"). Strict: met, it fails, to be made a plain assert.
+@pytest.mark.parametrize(
+    "scheme",
+    [
+        "baseline",
+        pytest.param(
+            "improved",
+            marks=pytest.mark.xfail(strict=True, reason="the ESO's lag at the rules' k_p"),
+        ),
+    ],
+)
 def test_the_move_meets_the_targets_at_2_khz(scheme: str) -> None:
     m = _move(scheme, 2_000.0)
     assert m["settling_s"] <= 0.02
@@ -57,11 +66,10 @@ def test_the_move_meets_the_targets_at_2_khz(scheme: str) -> None:
     assert abs(m["final_error_turn"]) <= 0.0002
 
 
-def test_at_2_khz_the_move_settles_within_the_record() -> None:
-    """What the design reaches at 2 kHz: before, neither scheme settled within 0.1 s."""
-    base, imp = _move("baseline", 2_000.0), _move("improved", 2_000.0)
-    assert base["settling_s"] < 0.08 and abs(base["final_error_turn"]) < 0.0006
-    assert imp["settling_s"] <= 0.02 and abs(imp["final_error_turn"]) < 0.0003
+def test_at_2_khz_the_improved_move_settles_within_the_record() -> None:
+    """What the improved scheme reaches at 2 kHz: before, it did not settle within 0.1 s."""
+    imp = _move("improved", 2_000.0)
+    assert imp["settling_s"] <= 0.05 and abs(imp["final_error_turn"]) < 0.0003
 
 
 def test_hold_metrics_from_an_angle() -> None:
