@@ -64,10 +64,8 @@ def test_step_computes_what_the_transforms_compute(case, w_ref: float) -> None:
     theta_e = ctrl.encoder.theta_e(meas.encoder_count, ctrl.motor.p)
     assert out.theta_e == theta_e
     assert (out.i_d, out.i_q) == park(*clarke(meas.i_a, meas.i_b), theta_e)
-    # The voltage is turned to the middle of its application period (``step``'s theta_u), at
-    # the speed the current law takes (the estimate led along its acceleration).
-    est = ctrl.estimator
-    w_e = ctrl.motor.p * (est.w_m + ctrl.emf_lead_s * est.a_m)
+    # The voltage is turned to the middle of its application period (``step``'s theta_u).
+    w_e = ctrl.motor.p * ctrl.estimator.w_m
     theta_u = theta_e + ctrl.config.delay_mode.angle_advance * ctrl.T_s * w_e
     u = inverse_park(out.u_d, out.u_q, theta_u)
     if ctrl.inverter.t_dead:

@@ -190,11 +190,21 @@ LOW_RATE = (
     "r/min f_s / f_e is 8.6 at 2 kHz and 17 at 4 kHz, where the current law's continuous dq "
     "model with an angle advance is short of an exact discretisation, and the speed loop's "
     "bandwidth is capped by the rate (the lag of the back-EMF under acceleration, once the "
-    "cause at 10 kHz too, is made up since: docs/control.md)"
+    "cause at 10 kHz too, is made up along the planned acceleration since: docs/control.md)"
 )
 """Why the servo misses at 4 and 2 kHz."""
+FREE_SHAFT = (
+    "torque mode plans no acceleration, so the current law's back-EMF is the lagging speed "
+    "estimate's while the free shaft accelerates (its flux estimate, observer and trim take "
+    "back all but this); leading the EMF along the estimator's own acceleration met it, but "
+    "raised the voltage noise 3-14x and made the outrunner unstable under load: not adopted "
+    '(docs/control.md, "Back-EMF of an accelerating shaft")'
+)
+"""Why the industrial motor's torque step misses by a hair at 4 kHz."""
 
 MISSES: dict[tuple[str, str], str] = {
+    ("torque", "industrial_600v_2pp-4k-baseline"): f"2.02 % of rated; {FREE_SHAFT}",
+    ("torque", "industrial_600v_2pp-4k-improved"): f"2.02 % of rated; {FREE_SHAFT}",
     ("velocity", "servo_48v_7pp-4k-baseline"): f"settling 59 ms; {LOW_RATE}",
     ("velocity", "servo_48v_7pp-2k-baseline"): f"overshoot 50 r/min, not settled; {LOW_RATE}",
     ("velocity", "servo_48v_7pp-2k-improved"): f"not settled within the record; {LOW_RATE}",

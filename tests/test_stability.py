@@ -27,20 +27,16 @@ HOLD = Scenario(
 )
 
 
-def hold_with_hidden_load(
-    steps: list[tuple[float, float]], runaway: bool = False
-) -> tuple[dict, np.ndarray]:
+def hold_with_hidden_load(steps: list[tuple[float, float]]) -> tuple[dict, np.ndarray]:
     """``drive run --speed 300`` of the servo while the dynamometer follows ``steps``, which the
-    host's scenario does not announce: the metrics and the plant's true speed in the window. A
-    ``runaway`` may end in the ECU's OVERSPEED (the shaft driven past the motor's top speed)."""
+    host's scenario does not announce: the metrics and the plant's true speed in the window."""
     T_s = 1.0 / RATE
     cfg = tuned_controller_or_fail("improved", SERVO, T_s)
     bench = BenchConfig(T_s=T_s, inverter=SERVO.inverter, encoder=SERVO.encoder, seed=1)
     nodes = make_nodes(HOLD, cfg, SERVO.motor, bench)
     nodes = replace(nodes, dyno=DynoNode(Profile.steps(steps).value, T_s, 1))
     result = run_nodes(nodes)
-    allowed = ["OVERSPEED"] if runaway else []
-    assert result.host.faults in ([], allowed) and result.ecu_fault in ("NONE", *allowed)
+    assert not result.host.faults and result.ecu_fault == "NONE"
     trace = result.trace
     assert trace.true_speed_rpm is not None
     return HOLD.evaluate(trace), trace.true_speed_rpm[trace.t >= HOLD.events[0]]
@@ -72,6 +68,6 @@ def test_a_constant_load_run_is_stable() -> None:
 
 def test_a_load_beyond_the_current_limit_is_unstable() -> None:
     # 1.8 N m against k_t i_max = 1.5 N m: the current saturates and the speed runs away.
-    m, true_rpm = hold_with_hidden_load([(0.0, 0.0), (0.15, 1.8)], runaway=True)
+    m, true_rpm = hold_with_hidden_load([(0.0, 0.0), (0.15, 1.8)])
     assert true_rpm[-1] < 0.0
     assert m["stable"] is False

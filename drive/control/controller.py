@@ -256,7 +256,8 @@ class DriveController:
     ----------
     emf_lead_s : float
         How far ahead of the speed estimate the current law takes its speed, along the
-        estimator's acceleration, s (docs/control.md, "Back-EMF of an accelerating shaft").
+        setpoint's planned acceleration, s (docs/control.md, "Back-EMF of an accelerating
+        shaft").
     """
 
     def __init__(
@@ -325,8 +326,8 @@ class DriveController:
         self._p = motor.p
         # The back-EMF of the current law is that of the period the prediction spans and the
         # next, centred a period after the sample; the estimate lags a ramp by
-        # a (2 / w_b - 1.5 T_s) (``position_control.estimate_lag_s``): both made up from the
-        # estimator's acceleration, so an accelerating shaft gets its own EMF.
+        # a (2 / w_b - 1.5 T_s) (``position_control.estimate_lag_s``): both made up along the
+        # planned acceleration, so a shaft that follows a trajectory gets its own EMF.
         self.emf_lead_s = 2.0 / self.estimator.tuning.bandwidth - 0.5 * T_s
         self._R = motor.R
         self._L_d = motor.L_d
@@ -435,9 +436,8 @@ class DriveController:
         i_d = c * i_alpha + s * i_beta
         i_q = -s * i_alpha + c * i_beta
         theta_m = count * self._count_to_rad
-        est = self.estimator
-        w_m = est.update(theta_m)
-        w_e = self._p * (w_m + self.emf_lead_s * est.a_m)
+        w_m = self.estimator.update(theta_m)
+        w_e = self._p * (w_m + self.emf_lead_s * setpoint.a_m)
 
         outer = self.outer_loop
         i_d_ref = self.i_d_ref

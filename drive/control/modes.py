@@ -343,6 +343,6 @@ class SpeedRamps:
         def at(t: float) -> Setpoint:
             _, v, a = ref(t)
             _, v_ahead, a_ahead = ref(t + lead)
-            return _new_tuple(Setpoint, (speed, v - lag * a, J * a_ahead + B * v_ahead, 0.0))
+            return _new_tuple(Setpoint, (speed, v - lag * a, J * a_ahead + B * v_ahead, 0.0, a))
 
         return at

@@ -146,7 +146,7 @@ class PositionLoop:
         w = setpoint.w_m + self.tuning.k_p * (setpoint.theta_m - count * self._q)
         lim = self.tuning.speed_max
         w = lim if w > lim else -lim if w < -lim else w
-        return _new_tuple(Setpoint, (SetpointKind.SPEED, w, setpoint.tau, 0.0))
+        return _new_tuple(Setpoint, (SetpointKind.SPEED, w, setpoint.tau, 0.0, setpoint.a_m))
 
     def compute(self, setpoint: Setpoint, theta_m: float, w_m: float) -> OuterCommand:
         """The speed loop's i_q reference for the speed this position error asks for."""
@@ -277,7 +277,7 @@ def position_setpoints(
             a_seen = at(t - start_s - observer_lag_s).a
             a_late = at(t - start_s - observer_lag_s - estimate_lag_s).a
             tau = J * (a_ahead - a_seen + a_late) + B * observer_lag_s * a_ahead
-        return _new_tuple(Setpoint, (position, v - estimate_lag_s * a, tau, p))
+        return _new_tuple(Setpoint, (position, v - estimate_lag_s * a, tau, p, a))
 
     return setpoint
 

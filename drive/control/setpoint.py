@@ -41,12 +41,16 @@ class Setpoint(NamedTuple):
         Torque, N m: the reference of ``TORQUE``, a feedforward of the loops above it.
     theta_m : float
         Mechanical angle, rad: the reference of a position.
+    a_m : float
+        The planned mechanical acceleration, rad/s^2: what the current law's back-EMF leads the
+        speed estimate by (a trajectory's; 0 where nothing is planned).
     """
 
     kind: SetpointKind
     w_m: float = 0.0
     tau: float = 0.0
     theta_m: float = 0.0
+    a_m: float = 0.0
 
     @classmethod
     def torque(cls, tau: float) -> Setpoint:
@@ -71,6 +75,6 @@ def speed_setpoints(speed_rpm: Callable[[float], float]) -> Callable[[float], Se
     def at(t: float) -> Setpoint:
         # rpm_to_rad_s inline and tuple.__new__ in place of NamedTuple's Python-level __new__
         # (the order is Setpoint's): called every period.
-        return _new_tuple(Setpoint, (speed, speed_rpm(t) / RPM_PER_RAD_S, 0.0, 0.0))
+        return _new_tuple(Setpoint, (speed, speed_rpm(t) / RPM_PER_RAD_S, 0.0, 0.0, 0.0))
 
     return at

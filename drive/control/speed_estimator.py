@@ -21,8 +21,7 @@ class SpeedEstimator:
 
     theta_hat(k+1) = theta_hat(k) + T_s (w_hat(k) + k1 e(k)), w_hat(k+1) = w_hat(k) + T_s k2 e(k),
     with e the wrapped angle error, k1 = 2 w_b and k2 = w_b^2 (characteristic polynomial
-    (s + w_b)^2 in continuous time). ``a_m`` = k2 e is the acceleration the speed state follows:
-    under a steady ramp it is the ramp's, exactly.
+    (s + w_b)^2 in continuous time).
 
     Parameters
     ----------
@@ -37,16 +36,13 @@ class SpeedEstimator:
         self.T_s = T_s
         self._k1_ts = 2.0 * tuning.bandwidth * T_s
         self._k2_ts = tuning.bandwidth**2 * T_s
-        self._k2 = tuning.bandwidth**2
         self.theta_hat = 0.0
         self.w_m = 0.0
-        self.a_m = 0.0
 
     def reset(self, theta_m: float, w_m: float = 0.0) -> None:
         """Start tracking from a known angle (rad) and speed (rad/s)."""
         self.theta_hat = theta_m % TWO_PI
         self.w_m = w_m
-        self.a_m = 0.0
 
     def update(self, theta_m: float) -> float:
         """Take the angle measured at t_k (rad) and return the speed estimate (rad/s)."""
@@ -57,8 +53,6 @@ class SpeedEstimator:
         self.theta_hat = (theta_hat + self.T_s * w_m + self._k1_ts * err) % TWO_PI
         w_m += self._k2_ts * err
         self.w_m = w_m
-        # What the speed state rose by, per second: under a steady ramp e = a / w_b^2 exactly.
-        self.a_m = self._k2 * err
         return w_m
 
     def predict(self) -> None:
