@@ -16,12 +16,12 @@ from drive.control import (
     MotionLimits,
     PositionMove,
     SetpointSource,
-    SpeedProfile,
+    SpeedChange,
+    SpeedRamps,
     TorqueProfile,
     Trajectory,
     plan_move,
     plan_speed_change,
-    rad_s_to_rpm,
     rpm_to_rad_s,
 )
 
@@ -194,11 +194,10 @@ def mode_source(command: ModeCommand, w_m: float) -> SetpointSource:
         tau = command.tau
         return TorqueProfile(lambda t: tau)
     if isinstance(command, VelocityCommand):
+        # Velocity mode's own ramp: J a + B w and the planned acceleration fed forward.
         v_max = max(abs(w_m), abs(command.w_m))
-        ramp = plan_speed_change(
-            w_m, command.w_m, MotionLimits(v_max, command.a_max, command.j_max)
-        )
-        return SpeedProfile(lambda t: rad_s_to_rpm(ramp.at(t).v))
+        limits = MotionLimits(v_max, command.a_max, command.j_max)
+        return SpeedRamps(w_m, (SpeedChange(0.0, command.w_m),), limits)
     fe_max = command.following_error_max
     source = MoveFromMotion(command.distance, command.limits, 0.0, fe_max, w_m)
     source.trajectory()  # refused now if it cannot be planned

@@ -37,6 +37,7 @@ from drive.control import (
     PositionLoop,
     PositionMove,
     SpeedProfile,
+    SpeedRamps,
     check_move,
     plan_move,
     rad_s_to_rpm,
@@ -134,8 +135,8 @@ def read_state(node: CommandedHost) -> DriveState:
 def switch(host: HostNode, command: ModeCommand) -> str:
     """Switch ``host`` to ``command``'s mode now (in the loop thread); what was done, one line.
 
-    A move is checked against the motor first (``check_move``: speed, current, voltage), a
-    speed against ``host.speed_limit_rpm``.
+    A move or a speed ramp is checked first: a speed against ``host.speed_limit_rpm``, then
+    against the motor (``check_move``, ``SpeedRamps.check``: speed, current, voltage).
 
     Raises
     ------
@@ -146,12 +147,13 @@ def switch(host: HostNode, command: ModeCommand) -> str:
     source = mode_source(command, c.estimator.w_m)
     if isinstance(source, PositionMove):
         check_move(source, c.motor, c.config.limits.i_q_max, c.u_dc, _speed_max(host))
-    if isinstance(source, SpeedProfile):
-        target = source.speed_rpm(math.inf)
+    if isinstance(source, SpeedRamps):
+        target = rad_s_to_rpm(source.changes[-1].speed)
         if abs(target) > host.speed_limit_rpm:
             raise InvalidInput(
                 f"speed {target:g} r/min beyond the limit of +-{host.speed_limit_rpm:g} r/min"
             )
+        source.check(c.motor, c.config.limits.i_q_max, c.u_dc, _speed_max(host))
     host.switch_mode(source)
     return _said(command)
 

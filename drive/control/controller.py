@@ -373,17 +373,18 @@ class DriveController:
         self.saturated = False
         self.current.reset(i_d, i_q, self.motor.p * w_m)
 
-    def switch_outer_loop(self, loop: OuterLoop, running: bool) -> None:
+    def switch_outer_loop(self, loop: OuterLoop, running: bool, tau_ff: float = 0.0) -> None:
         """Put ``loop`` ahead of the current loop in place of the present one (a mode switch).
 
         Running, the new loop starts from the running state, ``reset`` with the estimated
-        speed and the q-axis reference the current loop follows now: a speed loop's
-        integrator (or ESO's disturbance) takes that current, a position loop counts from
-        the present angle. The estimator, the current loop and its observer run on
-        untouched, so the current does not step. Stopped, ``reset`` comes with the enable.
+        speed and the q-axis reference the current loop follows now less what the new
+        setpoint's torque feedforward ``tau_ff`` (N m) gives: a speed loop's integrator (or
+        ESO's disturbance) takes the rest, a position loop counts from the present angle. The
+        estimator, the current loop and its observer run on untouched, so the current does
+        not step. Stopped, ``reset`` comes with the enable.
         """
         if running:
-            i_q = self.i_q_ref_filtered
+            i_q = self.i_q_ref_filtered - tau_ff / self.motor.k_t
             loop.reset(self.estimator.w_m, i_q)
             # ADRC's observers start at rest on no disturbance (right at a start from the
             # power stage off); here they take the present current's, alone or under a

@@ -56,6 +56,7 @@ from drive.control import (
     Measurement,
     PositionLoop,
     Setpoint,
+    SetpointKind,
     SetpointSource,
     rpm_to_rad_s,
 )
@@ -880,7 +881,10 @@ class HostNode:
         mode = source.controller(c.motor, c.encoder, c.inverter, c.requested, c.T_s)
         setpoint = source.setpoints(mode)
         running = self.state is HostState.RUNNING
-        c.switch_outer_loop(mode.outer_loop, running)
+        first = setpoint(0.0)
+        # A torque setpoint's tau is its reference; the other kinds' a feedforward.
+        tau_ff = 0.0 if first.kind is SetpointKind.TORQUE else first.tau
+        c.switch_outer_loop(mode.outer_loop, running, tau_ff)
         self._mode = source
         self._mode_setpoint = setpoint
         t_switch = self.t
