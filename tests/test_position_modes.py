@@ -45,17 +45,15 @@ def test_the_move_meets_the_targets_at_10_khz_with_margin(scheme: str) -> None:
 
 # At 2 kHz the baseline meets the targets since the current law takes the back-EMF of the
 # accelerating shaft (docs/control.md, "Back-EMF of an accelerating shaft"). The improved
-# scheme does not: its ESO reads the lagging speed estimate against the current that flows, and
-# what the torque feedforward leaves of that takes the rules' k_p of 0.5 alpha_s some 36 ms to
-# correct (a k_p of 2 alpha_s meets the targets, at a damping of 0.35: not adopted; "Position
-# loop"). Strict: met, it fails, to be made a plain assert.
+# scheme does not, for a reason not found yet ("Position loop"; a k_p of 2 alpha_s meets the
+# targets, at a damping of 0.35: not adopted). Strict: met, it fails, to be made a plain assert.
 @pytest.mark.parametrize(
     "scheme",
     [
         "baseline",
         pytest.param(
             "improved",
-            marks=pytest.mark.xfail(strict=True, reason="the ESO's lag at the rules' k_p"),
+            marks=pytest.mark.xfail(strict=True, reason="not met at the rules' k_p"),
         ),
     ],
 )
