@@ -191,3 +191,13 @@ def test_bad_targets_are_refused() -> None:
         plan_move(math.inf, 0.0, lim)
     with pytest.raises(InvalidInput, match="beyond v_max"):
         plan_speed_change(0.0, 2.0, lim)
+
+
+@pytest.mark.parametrize("distance", [5e-324, -5e-324])
+def test_a_distance_below_float_resolution_steps_to_the_target(distance: float) -> None:
+    """A subnormal distance gives a peak speed of 0 (its square root underflows): no division
+    by it (once a ZeroDivisionError), the start at 0, the target after the shortest time."""
+    tr = plan_move(0.0, distance, MotionLimits(1.0, 0.5))
+    assert tr.at(0.0) == MotionState(0.0, 0.0, 0.0)
+    assert tr.at(tr.duration) == MotionState(distance, 0.0, 0.0)
+    assert 0.0 < tr.duration < 1e-300

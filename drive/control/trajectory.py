@@ -194,6 +194,10 @@ def plan_move(start: float, target: float, limits: MotionLimits) -> Trajectory:
         return _build(end, [], 1.0, end)
     d = abs(distance)
     v = _peak_speed(d, lim)
+    if v == 0.0:
+        # A distance whose peak speed underflows (subnormal): the reference steps to the
+        # target after the shortest time a float holds, never a division by that speed.
+        return _build(MotionState(start, 0.0, 0.0), [(math.ulp(0.0), 0.0, 0.0)], 1.0, end)
     up = _ramp(v, lim)
     cruise = (d - v * _ramp_time(v, lim)) / v
     down = [(dt, -a0, -j) for dt, a0, j in up]
