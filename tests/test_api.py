@@ -14,8 +14,10 @@ import pytest
 
 from can_protocol.errors import CannotRun, InvalidInput
 from drive.api import Drive, DriveState, make_move, make_velocity
+from drive.control import PRESETS, MotorParams
 from drive.runtime import BusConfig
-from sim_backend.experiments import embedded_drive
+from sim_backend.experiments import BenchConfig, embedded_drive, make_nodes, run_nodes
+from sim_backend.experiments.embedded import RECORD_S, idle_scenario
 from tests.test_lifecycle_process import start_sim
 from tests.udp import ROOT, private_udp, requires_msgpack, udp_bus_args
 
@@ -115,3 +117,16 @@ def test_the_face_drives_a_sim_in_another_process_twice() -> None:
     finally:
         sim.terminate()
         sim.communicate(timeout=30)
+
+
+def test_an_embedded_drive_keeps_a_bounded_record_of_the_plant() -> None:
+    """A drive may run for hours: its bench keeps the true signals of the last second only
+    (before, four entries a period without end)."""
+    with embedded_drive(rate_hz=2000.0) as drive:
+        assert drive.bench.keep == round(RECORD_S * 2000.0)
+    nodes = make_nodes(idle_scenario(0.05), PRESETS["improved"], MotorParams(), BenchConfig())
+    bench = nodes.ecu.bench
+    bench.keep = 100
+    run_nodes(nodes)
+    assert 0 < len(bench.true_w_m) <= 100 and len(bench.true_tau_load) <= 100
+    assert max(bench.true_w_m) - min(bench.true_w_m) == 99  # the last 100 periods

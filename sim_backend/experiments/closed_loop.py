@@ -81,6 +81,8 @@ class ProbedBench(MotorBench):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self.keep: int | None = None
+        """How many recent periods the records keep (None: all of the run's)."""
         self.true_w_m: dict[int, float] = {}
         self.true_theta_m: dict[int, float] = {}
         self.true_i_ab: dict[int, tuple[float, float]] = {}
@@ -91,9 +93,14 @@ class ProbedBench(MotorBench):
         # The fields behind ``k`` and ``plant.state``, and the base method by name: no
         # property or super() calls, once per period.
         st = self._state
-        self.true_w_m[self._k] = st.w_m
-        self.true_theta_m[self._k] = st.theta_m
-        self.true_i_ab[self._k] = (st.i_alpha, st.i_beta)
+        k = self._k
+        self.true_w_m[k] = st.w_m
+        self.true_theta_m[k] = st.theta_m
+        self.true_i_ab[k] = (st.i_alpha, st.i_beta)
+        if self.keep is not None:  # a drive that runs for hours: the records stay bounded
+            old = k - self.keep
+            for record in (self.true_w_m, self.true_theta_m, self.true_i_ab, self.true_tau_load):
+                record.pop(old, None)
         return MotorBench.sample(self)
 
     def true_speed_rpm(self, k: np.ndarray) -> np.ndarray:

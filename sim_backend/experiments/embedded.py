@@ -36,6 +36,10 @@ def idle_scenario(duration: float = DURATION.hi) -> Scenario:
     )
 
 
+RECORD_S = 1.0
+"""How far back an embedded drive's bench keeps the plant's true signals, s."""
+
+
 class EmbeddedDrive(Drive):
     """A ``Drive`` whose ECU is simulated in this process (``embedded_drive``).
 
@@ -44,7 +48,8 @@ class EmbeddedDrive(Drive):
     ecu : EcuNode
         The simulated ECU (``ecu.bench.plant.state``: the plant's true state).
     bench : ProbedBench
-        The bench behind it, which records the true speed, angle and current each period.
+        The bench behind it, which records the true speed, angle and current of the last
+        ``RECORD_S`` (the drive may run for hours).
     """
 
     ecu: EcuNode
@@ -89,5 +94,6 @@ def embedded_drive(
     drive = EmbeddedDrive(node, loop)
     drive.ecu = nodes.ecu
     drive.bench = nodes.ecu.bench  # type: ignore[assignment]
+    drive.bench.keep = round(RECORD_S / T_s)
     drive.dyno = nodes.dyno
     return drive
