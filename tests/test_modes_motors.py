@@ -71,17 +71,24 @@ class Demands:
     """What each mode asks of a motor, from its ratings (Table 1's bench move scaled).
 
     The bench's move on Table 1 (2000 of its 3000 r/min, 20,000 r/min/s, j = 20 a) accelerates
-    with 30 % of its rated torque k_t i_max; every motor gets that fraction, two thirds of its
+    with 30 % of k_t i_max, its peak torque; every motor gets that fraction, two thirds of its
     top speed and the same jerk ratio.
     """
 
     mf: MotorFile
 
     @property
-    def rated_nm(self) -> float:
-        """k_t i_max, N m."""
+    def peak_nm(self) -> float:
+        """k_t i_max, N m: what the demands scale from."""
         assert self.mf.limits is not None
         return self.mf.motor.k_t * self.mf.limits.i_max
+
+    @property
+    def rated_nm(self) -> float:
+        """k_t i_rated (i_max where the file states no rating), N m: what a torque error is
+        a percentage of, as `drive run` reports it."""
+        assert self.mf.limits is not None
+        return self.mf.motor.k_t * self.mf.limits.rated_current
 
     @property
     def top_rpm(self) -> float:
@@ -96,13 +103,13 @@ class Demands:
 
     @property
     def accel_rad_s2(self) -> float:
-        """The acceleration of 30 % of the rated torque, rad/s^2."""
-        return 0.3 * self.rated_nm / self.mf.motor.J
+        """The acceleration of 30 % of the peak torque, rad/s^2."""
+        return 0.3 * self.peak_nm / self.mf.motor.J
 
     def torque_nm(self, run_s: float) -> float:
-        """Half the rated torque, or less where the unloaded shaft would pass half its top
+        """Half the peak torque, or less where the unloaded shaft would pass half its top
         speed within ``run_s`` s (the servo: 10.5 %), N m."""
-        return min(0.5 * self.rated_nm, self.mf.motor.J * rpm_to_rad_s(0.5 * self.top_rpm) / run_s)
+        return min(0.5 * self.peak_nm, self.mf.motor.J * rpm_to_rad_s(0.5 * self.top_rpm) / run_s)
 
 
 @dataclass(frozen=True)
