@@ -130,3 +130,11 @@ def test_an_embedded_drive_keeps_a_bounded_record_of_the_plant() -> None:
     run_nodes(nodes)
     assert 0 < len(bench.true_w_m) <= 100 and len(bench.true_tau_load) <= 100
     assert max(bench.true_w_m) - min(bench.true_w_m) == 99  # the last 100 periods
+
+
+def test_an_unknown_preset_is_refused_with_one_line() -> None:
+    """Embedded or on a bus, the one preset lookup (before: a KeyError from embedded_drive)."""
+    with pytest.raises(InvalidInput, match="unknown controller 'nope'; choose from"):
+        embedded_drive(preset="nope")
+    with pytest.raises(InvalidInput, match="unknown controller 'nope'"):
+        Drive.on_bus(BusConfig("virtual", "api-preset"), preset="nope")

@@ -630,4 +630,4 @@ class ListenOnly:
 def host_for(mf: MotorFile, preset: str, T_s: float, hc: HostConfig) -> HostNode:
     """A host on a bus for the motor file and preset (no scenario: setpoints from the page),
     as ``drive.api`` builds its own (``bus_host``)."""
-    return bus_host(mf, preset, replace(hc, T_s=T_s))
+    return bus_host(mf, PRESETS[preset], replace(hc, T_s=T_s))

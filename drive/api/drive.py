@@ -31,7 +31,7 @@ from drive.api.commands import (
 from drive.api.loops import BusLoop, CommandedHost, DriveLoop, idle_host
 from drive.control import (
     FOLLOWING_ERROR_DEFAULT,
-    PRESETS,
+    ControllerConfig,
     EncoderParams,
     MotorParams,
     PositionLoop,
@@ -43,6 +43,7 @@ from drive.control import (
     rad_s_to_rpm,
     rpm_to_rad_s,
 )
+from drive.control import preset as named_preset
 from drive.files import MotorFile
 from drive.host import HostConfig, HostNode
 from drive.runtime import BUS_ERRORS, BusConfig, BusOpenError, build_host, open_bus
@@ -226,8 +227,7 @@ class Drive:
             The bus cannot be opened.
         """
         mf = motor_file or MotorFile(MotorParams(), EncoderParams())
-        if preset not in PRESETS:
-            raise InvalidInput(f"unknown preset {preset!r}; one of {', '.join(PRESETS)}")
+        config = named_preset(preset)
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise InvalidInput(f"rate_hz must be positive, got {rate_hz!r}")
         T_s = 1.0 / rate_hz
@@ -238,7 +238,7 @@ class Drive:
             feedback_timeout_s=peer_timeout_s,
             status_timeout_s=peer_timeout_s,
         )
-        host = bus_host(mf, preset, hc)
+        host = bus_host(mf, config, hc)
         if speed_limit_rpm is None:
             speed_limit_rpm = mf.limits.speed_max_rpm if mf.limits is not None else math.inf
         try:
@@ -414,9 +414,8 @@ class Drive:
 
     def set_preset(self, preset: str) -> None:
         """Another controller preset (only with the drive disabled)."""
-        if preset not in PRESETS:
-            raise InvalidInput(f"unknown preset {preset!r}; one of {', '.join(PRESETS)}")
-        self.call(lambda h: h.set_controller(PRESETS[preset]))
+        config = named_preset(preset)
+        self.call(lambda h: h.set_controller(config))
 
     # -- reading ---------------------------------------------------------------------------
 
@@ -451,10 +450,11 @@ class Drive:
             raise DriveFault(f"the drive faulted: {state.ecu_fault}")
 
 
-def bus_host(mf: MotorFile, preset: str, hc: HostConfig) -> HostNode:
-    """A host on a bus for the motor file and preset, setpoints from commands (speed 0 until
-    one comes), built as ``drive run`` builds its own (``build_host``)."""
+def bus_host(mf: MotorFile, config: ControllerConfig, hc: HostConfig) -> HostNode:
+    """A host on a bus for the motor file and controller configuration, setpoints from
+    commands (speed 0 until one comes), built as ``drive run`` builds its own
+    (``build_host``)."""
     zero = SpeedProfile(lambda t: 0.0)
     return build_host(
-        mf.motor, mf.encoder, mf.inverter, PRESETS[preset], hc.T_s, zero, math.inf, replace(hc)
+        mf.motor, mf.encoder, mf.inverter, config, hc.T_s, zero, math.inf, replace(hc)
     )

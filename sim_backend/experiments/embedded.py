@@ -12,7 +12,8 @@ from collections.abc import Callable
 import can
 
 from drive.api import CommandedHost, Drive, PacedLockstep, PaceStats, idle_host
-from drive.control import PRESETS, EncoderParams, MotorParams
+from drive.control import EncoderParams, MotorParams
+from drive.control import preset as named_preset
 from drive.files import MotorFile, Profile
 from drive.host import HostConfig
 from sim_backend.dyno import DynoNode
@@ -88,7 +89,8 @@ def embedded_drive(
     T_s = 1.0 / rate_hz
     bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
     hc = HostConfig(T_s=T_s, pre_roll_s=bench.pre_roll_s, telemetry_decimation=telemetry_decimation)
-    nodes = make_nodes(idle_scenario(), PRESETS[preset], mf.motor, bench, host_config=hc)
+    config = named_preset(preset)  # an unknown name: one line, not a KeyError
+    nodes = make_nodes(idle_scenario(), config, mf.motor, bench, host_config=hc)
     node = CommandedHost(idle_host(nodes.host, speed_limit_rpm))
     loop = PacedLockstep(nodes.ecu, node, (nodes.dyno,), stats, on_slice, channel, monitor, slice_s)
     drive = EmbeddedDrive(node, loop)
