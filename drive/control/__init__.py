@@ -31,6 +31,7 @@ from drive.control.outer_loop import (
     OuterCommand,
     OuterLoop,
     TorqueFeedthrough,
+    speed_loop_of,
     torque_feedthrough,
 )
 from drive.control.params import (
@@ -178,6 +179,7 @@ __all__ = [
     "rpm_to_rad_s",
     "scheme_speed_loop",
     "speed_bandwidth",
+    "speed_loop_of",
     "speed_setpoints",
     "torque_feedthrough",
     "velocity_controller",

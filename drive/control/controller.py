@@ -18,7 +18,7 @@ from typing import Literal, NamedTuple
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver
 from drive.control.flux_estimator import FluxEstimator, flux_observer
-from drive.control.outer_loop import OuterLoop, torque_feedthrough
+from drive.control.outer_loop import OuterLoop, speed_loop_of, torque_feedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import check_paper_motor, check_rate, design
 from drive.control.setpoint import Setpoint
@@ -387,9 +387,8 @@ class DriveController:
             i_q = self.i_q_ref_filtered - tau_ff / self.motor.k_t
             loop.reset(self.estimator.w_m, i_q)
             # ADRC's observers start at rest on no disturbance (right at a start from the
-            # power stage off); here they take the present current's, alone or under a
-            # position loop (its ``speed_loop``).
-            speed = getattr(loop, "speed_loop", loop)
+            # power stage off); here they take the present current's, alone or wrapped.
+            speed = speed_loop_of(loop)
             if isinstance(speed, AdrcSpeedController):
                 speed.balance(i_q)
         self.outer_loop = loop

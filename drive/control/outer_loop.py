@@ -70,6 +70,14 @@ class OuterLoop(Protocol):
         ...
 
 
+def speed_loop_of(loop: OuterLoop) -> OuterLoop:
+    """The loop under the loops that wrap one (a position loop, velocity mode's following-error
+    guard: their ``speed_loop``), or ``loop`` itself."""
+    while hasattr(loop, "speed_loop"):
+        loop = loop.speed_loop
+    return loop
+
+
 class TorqueFeedthrough:
     """Torque mode: the setpoint's torque over k_t is the i_q reference, within the limit.
 

@@ -21,7 +21,7 @@ from drive.control.controller import (
     resolve,
     scheme_speed_loop,
 )
-from drive.control.outer_loop import OuterCommand, OuterLoop
+from drive.control.outer_loop import OuterCommand, OuterLoop, speed_loop_of
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import position_gain
 from drive.control.setpoint import Setpoint, SetpointKind
@@ -236,8 +236,7 @@ def estimate_lag_s(controller: DriveController) -> float:
 def eso_lag_s(controller: DriveController) -> float | None:
     """How far the position loop's ADRC ESO lags a disturbance ramp, s: 2 / w0 (its
     f_hat(s) / f(s) is 1 - 2 s / w0 + ...); None for a speed loop without one."""
-    loop = controller.outer_loop
-    speed = loop.speed_loop if isinstance(loop, PositionLoop) else loop
+    speed = speed_loop_of(controller.outer_loop)
     return 2.0 / speed.tuning.w0 if isinstance(speed, AdrcSpeedController) else None
 
 

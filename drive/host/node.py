@@ -59,6 +59,7 @@ from drive.control import (
     SetpointKind,
     SetpointSource,
     rpm_to_rad_s,
+    speed_loop_of,
 )
 from drive.host.supervisor import (
     Command,
@@ -943,11 +944,7 @@ class HostNode:
 def _has_eso(controller: DriveController) -> bool:
     """Whether the speed loop (alone, or under a loop that wraps it) is ADRC's, whose ESO's
     f_hat gives the load estimate."""
-    loop = controller.outer_loop
-    # A position loop, or velocity mode's following-error guard, wraps the speed loop.
-    while hasattr(loop, "speed_loop"):
-        loop = loop.speed_loop
-    return isinstance(loop, AdrcSpeedController)
+    return isinstance(speed_loop_of(controller.outer_loop), AdrcSpeedController)
 
 
 def _latching_loop(controller: DriveController) -> LatchingLoop | None:
