@@ -266,18 +266,6 @@ BAD_FILES = [
 ]
 
 
-@pytest.mark.parametrize(("text", "words"), BAD_FILES)
-def test_bad_speed_ramp_files_are_refused_naming_the_key(
-    tmp_path: Path, channel: tuple[str, can.BusABC], text: str, words: list[str]
-) -> None:
-    name, bus = channel
-    path = tmp_path / "bad.toml"
-    path.write_text(text, encoding="utf-8")
-    args = ["run", "--scenario", str(path), "-i", "virtual", "-c", name]
-    refused(CliRunner().invoke(app, args), *words)
-    nothing_sent(bus)
-
-
 def test_two_axes_in_different_modes_on_their_true_signals() -> None:
     """examples/axes/modes.toml: node 1 a 5-turn move (position), node 2 a ramp to 900 r/min
     (velocity), on one bus; each judged on its plant's true angle or speed."""
@@ -394,8 +382,8 @@ BAD_TORQUE_FILES = [
 ]
 
 
-@pytest.mark.parametrize(("text", "words"), BAD_TORQUE_FILES)
-def test_bad_torque_files_are_refused(
+@pytest.mark.parametrize(("text", "words"), BAD_FILES + BAD_TORQUE_FILES)
+def test_bad_ramp_and_torque_files_are_refused_naming_the_key(
     tmp_path: Path, channel: tuple[str, can.BusABC], text: str, words: list[str]
 ) -> None:
     name, bus = channel
