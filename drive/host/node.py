@@ -305,9 +305,7 @@ class HostNode:
         self.sup.may_start = False  # until the ECU's identity is in and matches
         self._k0 = -1  # period of scenario time zero
         self._started = False
-        self._has_eso = _has_eso(controller)
-        self._latching = _latching_loop(controller)
-        self._position = _position_loop(controller)
+        self._watch_outer_loop()
         self._mode: SetpointSource | None = None  # the mode switch_mode put in, if any
         self._mode_setpoint: Callable[[float], Setpoint] | None = None
         self._lost: str | None = None
@@ -890,6 +888,12 @@ class HostNode:
         self._mode_setpoint = setpoint
         t_switch = self.t
         self.setpoint = (lambda t: setpoint(t - t_switch)) if running else setpoint
+        self._watch_outer_loop()
+
+    def _watch_outer_loop(self) -> None:
+        """What the periods read of the controller's outer loop, bound once per loop: whether
+        an ESO gives the load estimate, the loop whose fault latches, the position loop."""
+        c = self.controller
         self._has_eso = _has_eso(c)
         self._latching = _latching_loop(c)
         self._position = _position_loop(c)
@@ -908,9 +912,7 @@ class HostNode:
         self.controller = self.controller.with_config(config)
         if self._mode is not None:  # a switched mode keeps its outer loop with the new tuning
             self.switch_mode(self._mode)
-        self._has_eso = _has_eso(self.controller)
-        self._latching = _latching_loop(self.controller)
-        self._position = _position_loop(self.controller)
+        self._watch_outer_loop()
         self.sup.tracked = 0  # the new speed estimator converges before the next enable
 
     def set_speed_kp(self, kp: float) -> float:
