@@ -85,6 +85,7 @@ from cli.moves import (
 )
 from cli.plots import Setting, plot_run
 from cli.runview import FramesLog, watched
+from drive.api import bus_host, run_drive
 from drive.control import RPM_PER_RAD_S, ControllerConfig, Scheme
 from drive.files import MotorFile, Profile, Range
 from drive.host import (
@@ -99,14 +100,7 @@ from drive.host import (
     Trace,
     faulted,
 )
-from drive.runtime import (
-    Dropped,
-    OnBus,
-    build_host,
-    resolve_config,
-    run_drive,
-    unique_virtual_channel,
-)
+from drive.runtime import Dropped, OnBus, resolve_config, unique_virtual_channel
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.dyno import DynoNode
 from sim_backend.experiments import (
@@ -706,15 +700,12 @@ def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
                 key=plan.key,
             )
         dn = DynoNode(plan.scenario.tau_load.value, T_s, hc.node_id) if dyno else None
-        host = build_host(
-            mf.motor,
-            mf.encoder,
-            mf.inverter,
+        host = bus_host(
+            mf,
             plan.controller_config,
-            T_s,
+            hc,
             plan.scenario.setpoint_source(),
             plan.scenario.duration,
-            hc,
             plan.key,
         )
         return RemoteStack(host, dn)

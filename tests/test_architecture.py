@@ -368,3 +368,20 @@ def test_plotting_is_one_module() -> None:
         if top(name) == "matplotlib"
     ]
     assert not offenders, offenders
+
+
+# What builds and runs a host, below the face: `drive run` and the dashboard reach it through
+# drive.api (bus_host, run_drive, the Drive's loops), as scripts do.
+HOST_MACHINERY = {"build_host", "run_drive", "serve", "serve_in_lockstep", "run_realtime"}
+
+
+def test_drive_run_and_the_dashboard_drive_their_hosts_through_the_face() -> None:
+    offenders = [
+        f"{path.relative_to(ROOT)} takes {alias.name} from {node.module}"
+        for path in (ROOT / "cli" / "run.py", *modules("cli/web"))
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("drive.runtime")
+        for alias in node.names
+        if alias.name in HOST_MACHINERY
+    ]
+    assert not offenders, offenders

@@ -23,13 +23,13 @@ import can
 import pytest
 
 from can_protocol import Frame
+from drive.api import run_drive
 from drive.control import PRESETS, TABLE_1, EncoderParams, InverterParams
 from drive.host import HostConfig
 from drive.runtime import (
     BusConfig,
     OnBus,
     build_host,
-    run_drive,
     run_realtime,
     unique_virtual_channel,
 )

@@ -3,8 +3,14 @@
 ``Drive`` drives one axis synchronously from any thread, its host's loop in a thread of its
 own; ``Drive.on_bus`` opens a bus ECU, ``sim_backend.embedded.embedded_drive`` a simulated one.
 ``make_torque``, ``make_velocity`` and ``make_move`` build the mode commands, pure.
+``run_drive`` runs hosts of a scenario to its end in the caller's thread (`drive run`).
 """
 
+from drive.api.batch import (
+    DriveRun,
+    Embedded,
+    run_drive,
+)
 from drive.api.commands import (
     ModeCommand,
     MoveCommand,
@@ -24,7 +30,9 @@ __all__ = [
     "CommandedHost",
     "Drive",
     "DriveLoop",
+    "DriveRun",
     "DriveState",
+    "Embedded",
     "ModeCommand",
     "MoveCommand",
     "MoveFromMotion",
@@ -39,5 +47,6 @@ __all__ = [
     "make_velocity",
     "mode_source",
     "read_state",
+    "run_drive",
     "switch",
 ]

@@ -36,6 +36,7 @@ from drive.control import (
     MotorParams,
     PositionLoop,
     PositionMove,
+    SetpointSource,
     SpeedProfile,
     SpeedRamps,
     check_move,
@@ -450,11 +451,32 @@ class Drive:
             raise DriveFault(f"the drive faulted: {state.ecu_fault}")
 
 
-def bus_host(mf: MotorFile, config: ControllerConfig, hc: HostConfig) -> HostNode:
-    """A host on a bus for the motor file and controller configuration, setpoints from
-    commands (speed 0 until one comes), built as ``drive run`` builds its own
-    (``build_host``)."""
+def bus_host(
+    mf: MotorFile,
+    config: ControllerConfig,
+    hc: HostConfig,
+    source: SetpointSource | None = None,
+    duration_s: float = math.inf,
+    key: bytes | None = None,
+) -> HostNode:
+    """The host of an ECU on a bus (``build_host``) for the motor file's model and the
+    controller configuration: its setpoints from ``source`` for ``duration_s`` (s), or from
+    commands (speed 0 until one comes) for as long as it runs; ``key``: the 128-bit SecOC key.
+
+    Raises
+    ------
+    ValueError
+        A motor and rate the controller cannot serve.
+    """
     zero = SpeedProfile(lambda t: 0.0)
     return build_host(
-        mf.motor, mf.encoder, mf.inverter, config, hc.T_s, zero, math.inf, replace(hc)
+        mf.motor,
+        mf.encoder,
+        mf.inverter,
+        config,
+        hc.T_s,
+        zero if source is None else source,
+        duration_s,
+        replace(hc),
+        key,
     )

@@ -20,13 +20,12 @@ from typing import Any, Protocol, TypeVar
 
 import can
 
+from drive.api.batch import Device, SimulatedEcu, axis_lockstep
 from drive.host import HostNode
 from drive.runtime import (
     STOP_GRACE_S,
     Dropped,
     Frame,
-    Lockstep,
-    Node,
     SafeStop,
     open_virtual_buses,
     serve,
@@ -119,34 +118,10 @@ class DriveLoop(Protocol):
         ...
 
 
-class Paced(Protocol):
+class Paced(SimulatedEcu, Protocol):
     """A simulated ECU that paces a lockstep run and tells its time."""
 
     t: float
-
-    def start(self, now: float) -> list[Frame]:
-        """Its first frames at ``now``, s."""
-        ...
-
-    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
-        """One frame."""
-        ...
-
-    def tick(self, now: float) -> list[Frame]:
-        """Time passes."""
-        ...
-
-    def deadline(self, now: float) -> list[Frame]:
-        """The period's deadline passed."""
-        ...
-
-
-class Device(Node, Protocol):
-    """A device beside the host (a simulated dynamometer) with first frames of its own."""
-
-    def start(self) -> list[Frame]:
-        """Its first frames."""
-        ...
 
 
 @dataclass
@@ -235,13 +210,8 @@ class PacedLockstep:
         buses = open_virtual_buses(self.channel, 2)
         ecu, stats, host = self.ecu, self.stats, self.node.host
         try:
-            sched = Lockstep(
-                buses,
-                [ecu, (self.node, *self.devices)],
-                timestamp=lambda: ecu.t,
-                monitor=self.monitor,
-                node_clock=lambda: ecu.t,
-                pacer=ecu,
+            sched = axis_lockstep(
+                buses, ecu, lambda: ecu.t, (self.node, *self.devices), monitor=self.monitor
             )
             sched.start([ecu.start(0.0), [f for d in self.devices for f in d.start()]])
             t_0 = clock()

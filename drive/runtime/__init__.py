@@ -2,18 +2,16 @@
 
 Everything else is sans-I/O: nodes take ``on_frame(arbitration_id, data, now)`` and
 ``tick(now)`` and return frames. ``bus`` opens buses, ``runner`` moves frames (``Lockstep``,
-``run_realtime``, ``Segment``), ``realtime`` sets a process up for a real-time loop, ``app`` is a
-drive run. It never imports ``sim_backend``: the simulator hands its devices in as nodes.
+``run_realtime``, ``Segment``), ``realtime`` sets a process up for a real-time loop, ``app``
+builds a host and serves nodes, stopping them safely; ``drive.api`` runs hosts on them. It never
+imports ``sim_backend``: the simulator hands its devices in as nodes.
 """
 
 from drive.runtime.app import (
     STOP_GRACE_S,
-    DriveRun,
-    Embedded,
     OnBus,
     SafeStop,
     build_host,
-    run_drive,
     serve,
     serve_in_lockstep,
 )
@@ -30,7 +28,7 @@ from drive.runtime.bus import (
     unique_virtual_channel,
     virtual_buses,
 )
-from drive.runtime.realtime import ECU_SPIN_SHARE, realtime_process, spin_for
+from drive.runtime.realtime import ECU_SPIN_SHARE, HOST_SPIN_SHARE, realtime_process, spin_for
 from drive.runtime.runner import (
     Frame,
     Lockstep,
@@ -45,13 +43,12 @@ from drive.runtime.runner import (
 __all__ = [
     "BUS_ERRORS",
     "ECU_SPIN_SHARE",
+    "HOST_SPIN_SHARE",
     "STOP_GRACE_S",
     "UDP_MULTICAST_GROUP",
     "BusConfig",
     "BusOpenError",
-    "DriveRun",
     "Dropped",
-    "Embedded",
     "Frame",
     "Lockstep",
     "Node",
@@ -66,7 +63,6 @@ __all__ = [
     "realtime_process",
     "receive",
     "resolve_config",
-    "run_drive",
     "run_realtime",
     "serve",
     "serve_in_lockstep",

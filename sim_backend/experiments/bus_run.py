@@ -17,9 +17,10 @@ import can
 import numpy as np
 
 from can_protocol.secoc import SecOC
+from drive.api import DriveRun, Embedded, run_drive
 from drive.control import ControllerConfig, MotorParams
 from drive.host import AxesSupervisor, HostConfig, HostNode, HostReport, OnFault, Trace
-from drive.runtime import DriveRun, Embedded, Node, build_host, run_drive
+from drive.runtime import Node, build_host
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuConfig, EcuNode, InjectedEcu
 from sim_backend.experiments.closed_loop import BenchConfig, ProbedBench, make_bench
