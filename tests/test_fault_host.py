@@ -240,7 +240,7 @@ def test_a_failing_bus_stops_the_host_in_order_with_one_line(
         buses.append(bus)
         return bus
 
-    monkeypatch.setattr("drive.runtime.app.open_bus", open_flaky)
+    monkeypatch.setattr("drive.api.batch.open_bus", open_flaky)
     t0 = time.monotonic()
     res = CliRunner().invoke(
         app, ["run", "-i", "virtual", "-c", "flaky", "--speed", "300", "--duration", "5"]

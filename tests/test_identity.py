@@ -200,7 +200,7 @@ def test_drive_run_refuses_a_mismatched_board_with_exit_2_and_one_line(
         buses.append(bus)
         return bus
 
-    monkeypatch.setattr("drive.runtime.app.open_bus", open_board)
+    monkeypatch.setattr("drive.api.batch.open_bus", open_board)
     res = CliRunner().invoke(app, ["run", "-i", "virtual", "-c", "board", "--speed", "100", *args])
     assert res.exit_code == 2, res.output
     lines = res.stderr.strip().splitlines()
