@@ -12,7 +12,7 @@ import csv
 import io
 import math
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -728,24 +728,37 @@ class OneRun:
 
 
 def execute_one(plan: RunPlan, stack: StackNodes | RemoteStack, out_dir: Path | None) -> OneRun:
-    """Run one axis to its end, the frames logged into ``out_dir``; Ctrl-C or SIGTERM: the
-    power stage off, then exit 130; a failing bus: exit 2."""
-    host = stack.host
-    periods = round(plan.scenario.duration / plan.host_config.T_s)
+    """Run one axis to its end (``serving``)."""
 
     def interrupted_line() -> str:
         ecu_state = stack.ecu.state if isinstance(stack, StackNodes) else stack.host.ecu_state
         said = ecu_state.name if ecu_state is not None else "nothing"
         return f"DISABLE_VOLTAGE sent; the ECU reports {said}"
 
-    with (
-        frames_log(out_dir, plan.channel, [plan.host_config.node_id]) as log,
-        exits_safely(interrupted_line, stopped_line),
-        watched(log, [host], periods, plan.quiet) as listener,
-    ):
+    with serving(plan, [stack.host], out_dir, interrupted_line) as log:
         if isinstance(stack, StackNodes):
-            return _run_embedded(plan, stack, listener)
-        return _run_on_bus(plan, stack, listener)
+            return _run_embedded(plan, stack, log)
+        runs, _ = _run_on_bus(plan, [stack], OnFault.STOP_ALL, log)
+        return runs[0]
+
+
+@contextmanager
+def serving(
+    plan: RunPlan,
+    hosts: Sequence[HostNode],
+    out_dir: Path | None,
+    interrupted_line: Callable[[], str],
+) -> Iterator[can.Listener | None]:
+    """The block that runs ``hosts`` to their end, given the listener of every frame: the
+    frames logged into ``out_dir``, the progress shown; Ctrl-C or SIGTERM: every power stage
+    off, then exit 130 with ``interrupted_line()``; a failing bus: exit 2."""
+    periods = max(round(h.duration_s / h.config.T_s) for h in hosts)
+    with (
+        frames_log(out_dir, plan.channel, [h.config.node_id for h in hosts]) as log,
+        exits_safely(interrupted_line, stopped_line),
+        watched(log, hosts, periods, plan.quiet) as listener,
+    ):
+        yield listener
 
 
 def stopped_line(exc: BaseException) -> str:
@@ -772,13 +785,18 @@ def _run_embedded(plan: RunPlan, nodes: StackNodes, log: can.Listener | None) ->
     return _axis_run(res, res.injected if plan.injection.active else {}, extra)
 
 
-def _run_on_bus(plan: RunPlan, stack: RemoteStack, log: can.Listener | None) -> OneRun:
-    """One axis against whatever is on the bus, in real time."""
+def _run_on_bus(
+    plan: RunPlan,
+    stacks: Sequence[StackNodes | RemoteStack],
+    on_fault: OnFault,
+    log: can.Listener | None,
+) -> tuple[list[OneRun], AxesSupervisor]:
+    """The axes against whatever is on the bus, in real time, with their dynamometers."""
     assert plan.bus is not None
-    host = stack.host
-    devices = [[] if stack.dyno is None else [stack.dyno]]
-    ran = run_drive([host], plan.bus, devices=devices, log=log, say=stderr.print)
-    return _host_run(host, ran.dropped)
+    hosts = [s.host for s in stacks]
+    dynos = [[s.dyno] if isinstance(s, RemoteStack) and s.dyno else [] for s in stacks]
+    ran = run_drive(hosts, plan.bus, devices=dynos, on_fault=on_fault, log=log, say=stderr.print)
+    return [_host_run(h, ran.dropped) for h in hosts], ran.supervisor
 
 
 def _host_run(host: HostNode, dropped: Dropped) -> OneRun:
@@ -974,11 +992,8 @@ def execute_axes(
     on_fault: OnFault,
     out_dir: Path | None,
 ) -> tuple[list[OneRun], AxesSupervisor]:
-    """Run every axis in one loop to its end, the frames logged into ``out_dir``, the fault
-    policy applied; Ctrl-C or SIGTERM: every power stage off, then exit 130; a failing bus:
-    exit 2."""
+    """Run every axis in one loop to its end (``serving``), the fault policy applied."""
     hosts = [s.host for s in stacks]
-    periods = max(round(h.duration_s / h.config.T_s) for h in hosts)
 
     def interrupted_line() -> str:
         said = [
@@ -987,18 +1002,10 @@ def execute_axes(
         ]
         return f"DISABLE_VOLTAGE sent; the ECUs report {', '.join(said)}"
 
-    with (
-        frames_log(out_dir, plan.channel, [h.config.node_id for h in hosts]) as log,
-        exits_safely(interrupted_line, stopped_line),
-        watched(log, hosts, periods, plan.quiet) as listener,
-    ):
+    with serving(plan, hosts, out_dir, interrupted_line) as log:
         if plan.bus is None:
-            return _run_axes_embedded(plan, stacks, on_fault, listener)
-        dynos = [[s.dyno] if isinstance(s, RemoteStack) and s.dyno else [] for s in stacks]
-        ran = run_drive(
-            hosts, plan.bus, devices=dynos, on_fault=on_fault, log=listener, say=stderr.print
-        )
-        return [_host_run(h, ran.dropped) for h in hosts], ran.supervisor
+            return _run_axes_embedded(plan, stacks, on_fault, log)
+        return _run_on_bus(plan, stacks, on_fault, log)
 
 
 def _run_axes_embedded(

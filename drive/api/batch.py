@@ -1,8 +1,8 @@
 """A run to its end: hosts whose setpoints come from a scenario, served until every axis is done.
 
 ``run_drive`` serves them ``Embedded`` (simulated devices in lockstep on a virtual bus, time the
-ECUs' ``t_k``, as fast as the machine goes) or ``OnBus`` (in real time), in the caller's thread,
-which takes Ctrl-C and SIGTERM: every power stage off first, then the bus
+ECUs' ``t_k``, as fast as the machine goes) or ``OnBus`` (in real time), in the caller's thread;
+interrupted (Ctrl-C; SIGTERM too in lockstep): every power stage off first, then the bus
 (``drive.runtime.serve``, ``serve_in_lockstep``). `drive run` and the experiments run so; a
 ``Drive``'s loops (``drive.api.loops``) serve one commanded host until closed.
 """
