@@ -256,8 +256,8 @@ class DriveController:
     ----------
     emf_lead_s : float
         How far ahead of the speed estimate the current law takes its speed, along the
-        setpoint's planned acceleration, s (docs/control.md, "Back-EMF of an accelerating
-        shaft").
+        setpoint's planned acceleration, s; its prediction of the period in flight takes it
+        a period less (docs/control.md, "Back-EMF of an accelerating shaft").
     """
 
     def __init__(
@@ -324,11 +324,13 @@ class DriveController:
         self._offset = encoder.offset
         self._dead_time_band = config.current.dead_time_band
         self._p = motor.p
-        # The back-EMF of the current law is that of the period the prediction spans and the
-        # next, centred a period after the sample; the estimate lags a ramp by
-        # a (2 / w_b - 1.5 T_s) (``position_control.estimate_lag_s``): both made up along the
-        # planned acceleration, so a shaft that follows a trajectory gets its own EMF.
-        self.emf_lead_s = 2.0 / self.estimator.tuning.bandwidth - 0.5 * T_s
+        # The back-EMF of the current law is that of the period its voltage is applied over,
+        # centred 1.5 T_s after the sample, and its prediction's that of the period in flight,
+        # centred 0.5 T_s after it; the estimate lags a ramp by a (2 / w_b - 1.5 T_s)
+        # (``position_control.estimate_lag_s``): all made up along the planned acceleration,
+        # so a shaft that follows a trajectory gets its own EMF in both.
+        self.emf_lead_s = 2.0 / self.estimator.tuning.bandwidth
+        self._emf_period = self._p * T_s
         self._R = motor.R
         self._L_d = motor.L_d
 
@@ -437,7 +439,8 @@ class DriveController:
         i_q = -s * i_alpha + c * i_beta
         theta_m = count * self._count_to_rad
         w_m = self.estimator.update(theta_m)
-        w_e = self._p * (w_m + self.emf_lead_s * setpoint.a_m)
+        a_m = setpoint.a_m
+        w_e = self._p * (w_m + self.emf_lead_s * a_m)
 
         outer = self.outer_loop
         i_d_ref = self.i_d_ref
@@ -459,7 +462,7 @@ class DriveController:
         )
 
         current = self.current
-        cur = current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref)
+        cur = current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref, w_e - self._emf_period * a_m)
         cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur
         u_dc = self.u_dc
         u_max = u_dc * INV_SQRT3

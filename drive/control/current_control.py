@@ -119,19 +119,28 @@ class DeadbeatCurrentController:
             self.observer.reset(i_d, i_q, w_e)
 
     def compute(
-        self, i_d: float, i_q: float, w_e: float, i_d_ref: float, i_q_ref: float
+        self,
+        i_d: float,
+        i_q: float,
+        w_e: float,
+        i_d_ref: float,
+        i_q_ref: float,
+        w_e_now: float | None = None,
     ) -> CurrentCommand:
         """The dq voltage for the currents measured at t_k and the reference, V.
 
+        ``w_e`` is the electrical speed (rad/s) of the period the voltage is applied over,
+        ``w_e_now`` that of the period in flight, which the prediction spans (None: ``w_e``).
         Changes nothing; call ``update`` with the voltage really applied.
         """
+        w_p = w_e if w_e_now is None else w_e_now
         R = self._R
         L_d = self._L_d
         L_q = self._L_q
         psi_f = self._psi_f
         observer = self.observer
         if observer is not None:
-            obs_state, w_e_f = observer.step(i_d, i_q, w_e, self.u_d_prev, self.u_q_prev)
+            obs_state, w_e_f = observer.step(i_d, i_q, w_p, self.u_d_prev, self.u_q_prev)
             i_d0, i_q0, g_d, g_q, w_c0 = obs_state
         else:
             g_d = g_q = w_c0 = w_e_f = 0.0
@@ -139,8 +148,8 @@ class DeadbeatCurrentController:
             if self._two_step:
                 # Eq. 12 with the model's parameters: where the voltage in flight takes the
                 # current.
-                i_d0 = self._a_d * i_d + self._b_d * (self.u_d_prev + w_e * L_q * i_q)
-                i_q0 = self._a_q * i_q + self._b_q * (self.u_q_prev - w_e * (L_d * i_d + psi_f))
+                i_d0 = self._a_d * i_d + self._b_d * (self.u_d_prev + w_p * L_q * i_q)
+                i_q0 = self._a_q * i_q + self._b_q * (self.u_q_prev - w_p * (L_d * i_d + psi_f))
             else:
                 i_d0, i_q0 = i_d, i_q
         # Eq. 3 (eq. 18 with the observer's g): u = L/T_s i* + (R - L/T_s) i0 + coupling - L g,

@@ -257,8 +257,10 @@ def position_setpoints(
     needs it (``torque_lag_s``).
 
     With ``observer_lag_s`` (s), a speed loop whose disturbance observer (ADRC's ESO) lags
-    by that much (``eso_lag_s``): the observer takes B w for its own, so only its change over
-    the lag goes forward, B a observer_lag_s; and it reads the lagging speed estimate against
+    by that much (``eso_lag_s``): the observer takes B w for its own, so only what it has not
+    yet reached the current with goes forward, its change over the lag and over the torque's
+    lead (the estimate goes through the same current loop), B a (observer_lag_s + lead_s);
+    and it reads the lagging speed estimate against
     the current that flows, so that it takes the acceleration's change over
     ``estimate_lag_s`` for a disturbance, -(a(t) - a(t - estimate_lag_s)) seen
     ``observer_lag_s`` late, which the torque takes back (docs/control.md, "Position loop").
@@ -275,7 +277,7 @@ def position_setpoints(
         else:
             a_seen = at(t - start_s - observer_lag_s).a
             a_late = at(t - start_s - observer_lag_s - estimate_lag_s).a
-            tau = J * (a_ahead - a_seen + a_late) + B * observer_lag_s * a_ahead
+            tau = J * (a_ahead - a_seen + a_late) + B * (observer_lag_s + lead_s) * a_ahead
         return _new_tuple(Setpoint, (position, v - estimate_lag_s * a, tau, p, a))
 
     return setpoint
