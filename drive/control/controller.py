@@ -258,6 +258,9 @@ class DriveController:
         How far ahead of the speed estimate the current law takes its speed, along the
         setpoint's planned acceleration, s; its prediction of the period in flight takes it
         a period less (docs/control.md, "Back-EMF of an accelerating shaft").
+    ref_alpha : float
+        The share of the step to its input the i_q reference filter takes a period (1: no
+        filter).
     """
 
     def __init__(
@@ -313,7 +316,7 @@ class DriveController:
         self.saturated = False
         w_f = config.current.reference_filter
         # Exact discretisation of the first-order reference filter (1: no filter).
-        self._ref_alpha = 1.0 if w_f is None else 1.0 - math.exp(-w_f * T_s)
+        self.ref_alpha = 1.0 if w_f is None else 1.0 - math.exp(-w_f * T_s)
         self.i_q_ref_filtered = 0.0
         self._advance = config.delay_mode.angle_advance * T_s
         self._count_to_rad = TWO_PI / encoder.counts_per_rev
@@ -457,7 +460,7 @@ class DriveController:
         # is told what flows instead (the PI's tracking anti-windup; the ESO takes i_q always).
         outer.update(setpoint, theta_m, w_m, speed_cmd, i_q if self.saturated else i_q_ref, i_q)
         i_q_ref_filtered = self.i_q_ref_filtered
-        i_q_ref = self.i_q_ref_filtered = i_q_ref_filtered + self._ref_alpha * (
+        i_q_ref = self.i_q_ref_filtered = i_q_ref_filtered + self.ref_alpha * (
             i_q_ref - i_q_ref_filtered
         )
 

@@ -211,15 +211,19 @@ def position_controller(
 
 
 def torque_lag_s(controller: DriveController) -> float:
-    """How long the torque lags its reference, s: the period before the voltage is applied,
-    one of its application, the current loop's and the reference filter's time constants."""
-    cfg = controller.config
-    lag = (cfg.delay_mode.delay_periods + 1) * controller.T_s
-    if cfg.current.bandwidth is not None:
-        lag += 1.0 / cfg.current.bandwidth
-    if cfg.current.reference_filter is not None:
-        lag += 1.0 / cfg.current.reference_filter
-    return lag
+    """How long the torque lags a ramp of its reference, s: d + 1 / g periods of the current
+    loop and (1 - alpha) / alpha of the reference filter.
+
+    The loop corrects the share g (``DeadbeatCurrentController.gain``, 1 deadbeat) of the
+    predicted error a period, d periods after the sample (i(k+1+d) = (1 - g) i(k+d) +
+    g i*(k)), and the filter moves the share alpha (``DriveController.ref_alpha``) to its new
+    input; the ramp lags of these discrete systems are half a period each shorter than their
+    continuous time constants (d + 1 + 1 / (alpha_c T_s) and 1 / (w_f T_s) periods) say: a
+    period in all, 0.5 ms at 2 kHz.
+    """
+    d = controller.config.delay_mode.delay_periods
+    alpha = controller.ref_alpha
+    return (d + 1.0 / controller.current.gain + (1.0 - alpha) / alpha) * controller.T_s
 
 
 def estimate_lag_s(controller: DriveController) -> float:
