@@ -215,9 +215,8 @@ MISSES: dict[tuple[str, str], str] = {
     ("velocity", "servo_48v_7pp-4k-baseline"): f"settling 59 ms; {LOW_RATE}",
     ("velocity", "servo_48v_7pp-2k-baseline"): f"overshoot 50 r/min, not settled; {LOW_RATE}",
     ("velocity", "servo_48v_7pp-2k-improved"): f"not settled within the record; {LOW_RATE}",
-    ("position", "servo_48v_7pp-4k-improved"): f"overshoot 0.0084 turn, settling 22 ms; {LOW_RATE}",
-    ("position", "servo_48v_7pp-2k-baseline"): f"overshoot 0.0091 turn, not settled; {LOW_RATE}",
-    ("position", "servo_48v_7pp-2k-improved"): f"overshoot 0.10 turn, not settled; {LOW_RATE}",
+    ("position", "servo_48v_7pp-2k-baseline"): f"overshoot 0.0015 turn, settling 39 ms; {LOW_RATE}",
+    ("position", "servo_48v_7pp-2k-improved"): f"overshoot 0.0070 turn, settling 39 ms; {LOW_RATE}",
 }
 """Cells (mode, cell id) that miss a target today, with what was measured and why: run as
 strict xfails, so that a cell that starts to pass is seen and taken off this list."""

@@ -156,8 +156,9 @@ def test_a_move_runs_in_process_and_in_a_sweep_point() -> None:
 
 
 def test_under_adrc_the_torque_feedforward_takes_back_what_the_eso_sees() -> None:
-    """With an observer lag the friction goes forward as its change over the lag, B a lag,
-    and the torque less the acceleration's change over the estimator's lag, seen that late;
+    """With an observer lag the friction goes forward as its change over the lag and the
+    torque's lead (the estimate goes through the current loop too), B a (lag + lead), and
+    the torque less the acceleration's change over the estimator's lag, seen that late;
     without one (the PI) J a + B v."""
     from drive.control.position_control import position_setpoints
     from drive.control.trajectory import MotionLimits, plan_move
@@ -171,9 +172,9 @@ def test_under_adrc_the_torque_feedforward_takes_back_what_the_eso_sees() -> Non
         s = traj.at(t + lead)
         assert pi(t).tau == pytest.approx(J * s.a + B * s.v)
         jerk_seen = traj.at(t - lag).a - traj.at(t - lag - tau_w).a
-        assert adrc(t).tau == pytest.approx(J * (s.a - jerk_seen) + B * lag * s.a)
+        assert adrc(t).tau == pytest.approx(J * (s.a - jerk_seen) + B * (lag + lead) * s.a)
         assert pi(t).w_m == adrc(t).w_m == pytest.approx(traj.at(t).v - tau_w * traj.at(t).a)
-    # At constant acceleration, long after the jerk: J a + B a lag alone.
+    # At constant acceleration, long after the jerk: J a + B a (lag + lead) alone.
     t_flat = 0.03
     assert traj.at(t_flat - lag - tau_w).a == traj.at(t_flat + lead).a
-    assert adrc(t_flat).tau == pytest.approx((J + B * lag) * traj.at(t_flat).a)
+    assert adrc(t_flat).tau == pytest.approx((J + B * (lag + lead)) * traj.at(t_flat).a)

@@ -43,31 +43,40 @@ def test_the_move_meets_the_targets_at_10_khz_with_margin(scheme: str) -> None:
     assert m["following_error_max_turn"] < 0.0002  # before: 0.000502 (improved)
 
 
-# At 2 kHz the baseline meets the targets since the current law takes the back-EMF of the
-# accelerating shaft (docs/control.md, "Back-EMF of an accelerating shaft"). The improved
-# scheme does not, for a reason not found yet ("Position loop"; a k_p of 2 alpha_s meets the
-# targets, at a damping of 0.35: not adopted). Strict: met, it fails, to be made a plain assert.
-@pytest.mark.parametrize(
-    "scheme",
-    [
-        "baseline",
-        pytest.param(
-            "improved",
-            marks=pytest.mark.xfail(strict=True, reason="not met at the rules' k_p"),
-        ),
-    ],
-)
+# At 2 kHz both schemes meet the targets since the current law takes the back-EMF of the
+# accelerating shaft, its prediction that of its own period, and the torque is led by the
+# discrete loops' lag (docs/control.md, "Back-EMF of an accelerating shaft", "Position loop").
+@pytest.mark.parametrize("scheme", ["baseline", "improved"])
 def test_the_move_meets_the_targets_at_2_khz(scheme: str) -> None:
     m = _move(scheme, 2_000.0)
     assert m["settling_s"] <= 0.02
-    assert m["overshoot_turn"] <= 0.0005
+    assert m["overshoot_turn"] <= 0.0005  # before: 0.0050 turn (improved)
     assert abs(m["final_error_turn"]) <= 0.0002
+    assert m["following_error_max_turn"] < 0.0015  # before: 0.0061 (improved), 0.0015 (baseline)
 
 
-def test_at_2_khz_the_improved_move_settles_within_the_record() -> None:
-    """What the improved scheme reaches at 2 kHz: before, it did not settle within 0.1 s."""
-    imp = _move("improved", 2_000.0)
-    assert imp["settling_s"] <= 0.05 and abs(imp["final_error_turn"]) < 0.0003
+def test_at_2_khz_the_current_follows_its_reference_under_the_planned_acceleration() -> None:
+    """The improved scheme's true current against its reference, lagged by the current loop's
+    d + 1 / g periods, at the move's full acceleration (5 ms after its corners): the current
+    law's prediction takes the EMF of its own period. Before, the observer took the half
+    period of EMF the shared speed left over for a disturbance, and the current fell 0.14 A
+    short (of 7 A) accelerating and overshot 0.15 A braking, where ADRC's ESO, fed the
+    measured current, could not see it."""
+    sc, T_s = BENCH.move(), 1.0 / 2_000.0
+    bench = BenchConfig(T_s=T_s)
+    source = sc.setpoint_source()
+    ctrl = source.controller(MOTOR, bench.encoder, bench.inverter, preset("improved"), T_s)
+    lag = (ctrl.config.delay_mode.delay_periods + 1.0 / ctrl.current.gain) * T_s
+    run = run_in_process(sc, preset("improved"), MOTOR, bench)
+    assert run.true_torque_nm is not None
+    error = run.true_torque_nm / MOTOR.k_t - np.interp(run.t - lag, run.t, run.signals["i_q_ref"])
+    traj, a_max = source.trajectory(), source.limits.a_max
+    a = np.array([traj.at(t - source.start_s).a for t in run.t])
+    a_before = np.array([traj.at(t - source.start_s - 0.005).a for t in run.t])
+    for sign in (1.0, -1.0):
+        phase = (sign * a == a_max) & (sign * a_before == a_max)
+        assert phase.sum() > 50
+        assert abs(np.mean(error[phase])) < 0.05
 
 
 def test_hold_metrics_from_an_angle() -> None:
