@@ -211,15 +211,19 @@ def position_controller(
 
 
 def torque_lag_s(controller: DriveController) -> float:
-    """How long the torque lags its reference, s: the period before the voltage is applied,
-    one of its application, the current loop's and the reference filter's time constants."""
-    cfg = controller.config
-    lag = (cfg.delay_mode.delay_periods + 1) * controller.T_s
-    if cfg.current.bandwidth is not None:
-        lag += 1.0 / cfg.current.bandwidth
-    if cfg.current.reference_filter is not None:
-        lag += 1.0 / cfg.current.reference_filter
-    return lag
+    """How long the torque lags a ramp of its reference, s: d + 1 / g periods of the current
+    loop and (1 - alpha) / alpha of the reference filter.
+
+    The loop corrects the share g (``DeadbeatCurrentController.gain``, 1 deadbeat) of the
+    predicted error a period, d periods after the sample (i(k+1+d) = (1 - g) i(k+d) +
+    g i*(k)), and the filter moves the share alpha (``DriveController.ref_alpha``) to its new
+    input; the ramp lags of these discrete systems are half a period each shorter than their
+    continuous time constants (d + 1 + 1 / (alpha_c T_s) and 1 / (w_f T_s) periods) say: a
+    period in all, 0.5 ms at 2 kHz.
+    """
+    d = controller.config.delay_mode.delay_periods
+    alpha = controller.ref_alpha
+    return (d + 1.0 / controller.current.gain + (1.0 - alpha) / alpha) * controller.T_s
 
 
 def estimate_lag_s(controller: DriveController) -> float:
@@ -257,8 +261,10 @@ def position_setpoints(
     needs it (``torque_lag_s``).
 
     With ``observer_lag_s`` (s), a speed loop whose disturbance observer (ADRC's ESO) lags
-    by that much (``eso_lag_s``): the observer takes B w for its own, so only its change over
-    the lag goes forward, B a observer_lag_s; and it reads the lagging speed estimate against
+    by that much (``eso_lag_s``): the observer takes B w for its own, so only what it has not
+    yet reached the current with goes forward, its change over the lag and over the torque's
+    lead (the estimate goes through the same current loop), B a (observer_lag_s + lead_s);
+    and it reads the lagging speed estimate against
     the current that flows, so that it takes the acceleration's change over
     ``estimate_lag_s`` for a disturbance, -(a(t) - a(t - estimate_lag_s)) seen
     ``observer_lag_s`` late, which the torque takes back (docs/control.md, "Position loop").
@@ -275,7 +281,7 @@ def position_setpoints(
         else:
             a_seen = at(t - start_s - observer_lag_s).a
             a_late = at(t - start_s - observer_lag_s - estimate_lag_s).a
-            tau = J * (a_ahead - a_seen + a_late) + B * observer_lag_s * a_ahead
+            tau = J * (a_ahead - a_seen + a_late) + B * (observer_lag_s + lead_s) * a_ahead
         return _new_tuple(Setpoint, (position, v - estimate_lag_s * a, tau, p, a))
 
     return setpoint
