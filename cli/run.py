@@ -101,6 +101,7 @@ from drive.host import (
 )
 from drive.runtime import (
     Dropped,
+    LoopTiming,
     OnBus,
     build_host,
     resolve_config,
@@ -787,12 +788,12 @@ def _run_on_bus(plan: RunPlan, stack: RemoteStack, log: can.Listener | None) -> 
     host = stack.host
     devices = [[] if stack.dyno is None else [stack.dyno]]
     ran = run_drive([host], plan.bus, devices=devices, log=log, say=stderr.print)
-    return _host_run(host, ran.dropped)
+    return _host_run(host, ran.dropped, ran.loop_timing)
 
 
-def _host_run(host: HostNode, dropped: Dropped) -> OneRun:
-    """What a host on a bus saw of its axis (no ECU of ours to ask), and what the bus's reader
-    dropped."""
+def _host_run(host: HostNode, dropped: Dropped, timing: LoopTiming | None) -> OneRun:
+    """What a host on a bus saw of its axis (no ECU of ours to ask), what the bus's reader
+    dropped, and the loop's timing."""
     assert host.recorder is not None
     return OneRun(
         host.report,
@@ -801,7 +802,8 @@ def _host_run(host: HostNode, dropped: Dropped) -> OneRun:
         host.rx.foreign,
         host.report.missed_deadlines,
         {},
-        {"dropped": dropped.to_dict()},
+        {"dropped": dropped.to_dict()}
+        | ({} if timing is None else {"loop_timing": timing.report().to_dict()}),
     )
 
 
@@ -1007,7 +1009,7 @@ def execute_axes(
         ran = run_drive(
             hosts, plan.bus, devices=dynos, on_fault=on_fault, log=listener, say=stderr.print
         )
-        return [_host_run(h, ran.dropped) for h in hosts], ran.supervisor
+        return [_host_run(h, ran.dropped, ran.loop_timing) for h in hosts], ran.supervisor
 
 
 def _run_axes_embedded(

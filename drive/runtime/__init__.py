@@ -30,6 +30,7 @@ from drive.runtime.bus import (
     unique_virtual_channel,
     virtual_buses,
 )
+from drive.runtime.latency import LoopTiming, LoopTimingReport
 from drive.runtime.realtime import ECU_SPIN_SHARE, realtime_process, spin_for
 from drive.runtime.runner import (
     Frame,
@@ -54,6 +55,8 @@ __all__ = [
     "Embedded",
     "Frame",
     "Lockstep",
+    "LoopTiming",
+    "LoopTimingReport",
     "Node",
     "OnBus",
     "SafeStop",

@@ -40,6 +40,7 @@ from drive.runtime.bus import (
     unique_virtual_channel,
     virtual_buses,
 )
+from drive.runtime.latency import LoopTiming
 from drive.runtime.realtime import HOST_SPIN_SHARE, realtime_process, spin_for
 from drive.runtime.runner import (
     Lockstep,
@@ -142,13 +143,14 @@ class OnBus:
 @dataclass(frozen=True)
 class DriveRun:
     """What ``run_drive`` leaves: the supervisor of the axes (which policy stopped which), in
-    lockstep the frames the scheduler moved and the deadlines it declared (0 on a bus), and
-    the frames read off the bus and dropped (``receive``)."""
+    lockstep the frames the scheduler moved and the deadlines it declared (0 on a bus), the
+    frames read off the bus and dropped (``receive``), and on a bus the loop's own timing."""
 
     supervisor: AxesSupervisor
     bus_frames: int = 0
     deadlines: int = 0
     dropped: Dropped = field(default_factory=Dropped)
+    loop_timing: LoopTiming | None = None
 
 
 def _ignore(line: str) -> None:
@@ -196,8 +198,10 @@ def run_drive(
     monitor = log.on_message_received if log is not None else None
     if isinstance(where, OnBus):
         dropped = Dropped()
-        _serve_bus(supervisor, [d for axis in per_axis for d in axis], where, monitor, say, dropped)
-        return DriveRun(supervisor, dropped=dropped)
+        timing = LoopTiming.for_hosts(hosts[0].config.T_s, [h.config.node_id for h in hosts])
+        devices_ = [d for axis in per_axis for d in axis]
+        _serve_bus(supervisor, devices_, where, monitor, say, dropped, timing)
+        return DriveRun(supervisor, dropped=dropped, loop_timing=timing)
     if len(where.ecus) != len(hosts) or len(where.clocks) != len(hosts):
         raise ValueError(
             f"{len(where.ecus)} ECUs and {len(where.clocks)} clocks for {len(hosts)} hosts"
@@ -429,9 +433,11 @@ def _serve_bus(
     monitor: Callable[[can.Message], None] | None,
     say: Callable[[str], None],
     dropped: Dropped,
+    timing: LoopTiming,
 ) -> None:
     """The hosts (and ``devices``) on the bus of ``where`` in real time until every axis is
-    done, the frames dropped counted in ``dropped``; the bus shut down after."""
+    done, the frames dropped counted in ``dropped``, the loop timed in ``timing`` (from a
+    fresh bus: what it held at the loop's start is read past); the bus shut down after."""
     hosts = supervisor.hosts
     bus = open_bus(where.config)
     config = resolve_config(where.config)
@@ -463,6 +469,8 @@ def _serve_bus(
                 first_frames=[f for d in devices for f in d.start()],
                 spin_s=spin_s,
                 rx_period_s=hosts[0].config.T_s if spin_s else None,
+                timing=timing,
+                discard_backlog=True,
             )
     finally:
         # A bus that already failed may fail to close too: the caller reports the first error.

@@ -25,6 +25,7 @@ from can_protocol.codec import Frame
 from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.errors import DriveError
 from drive.runtime.bus import Dropped, Echoes, receive
+from drive.runtime.latency import LoopTiming
 
 
 class Node(Protocol):
@@ -474,6 +475,11 @@ class Lockstep:
         return done()
 
 
+BACKLOG_MAX_S = 0.1
+"""Longest a real-time loop reads past its backlog at start (``discard_backlog``), s: a bus
+that fills faster than the loop reads does not hold it back for longer."""
+
+
 def run_realtime(
     bus: can.BusABC,
     nodes: Sequence[Node],
@@ -489,6 +495,8 @@ def run_realtime(
     rx_timestamps: bool = False,
     start: float | None = None,
     dropped: Dropped | None = None,
+    timing: LoopTiming | None = None,
+    discard_backlog: bool = False,
 ) -> None:
     """Serve nodes on one bus against the wall clock until ``stop()``.
 
@@ -531,17 +539,32 @@ def run_realtime(
         as a CAN controller's timestamp would, not by when its process was scheduled.
     dropped : Dropped or None
         Where the frames read and dropped are counted (a new count, unseen, if None).
+    timing : LoopTiming or None
+        Where the loop times its answers: for each frame of ``timing.timed_ids`` that a node
+        answered, its reception (the bus's timestamp mapped onto ``clock``; the moment it was
+        read on a bus that stamps none) and the moment the last answer was sent.
+    discard_backlog : bool
+        Read past, unseen, what the bus holds when the loop starts (counted in
+        ``timing.backlog``), for ``BACKLOG_MAX_S`` at most: frames queued while the caller
+        set up (60-160 ms of Feedback for `drive run`, measured) would each be answered a
+        period late or more, and keep the loop behind into the first enabled periods. The
+        loop answers only what comes after; the frames that matter come again (the ECU
+        announces itself periodically, docs/protocol.md).
 
     Polling only in these windows keeps a SCHED_FIFO loop under the kernel's real-time
     throttling (``sched_rt_runtime_us``, 95 % by default), which stops a loop that never
     sleeps for 50 ms of every second.
     """
+    counts = Dropped() if dropped is None else dropped
+    if discard_backlog:
+        backlog = _discard_backlog(bus, counts, clock, clock() + BACKLOG_MAX_S)
+        if timing is not None:
+            timing.backlog += backlog
     now = clock()
     if start is None:
         start = now
     poll_until = now
     epoch_offset = time.time() - now
-    counts = Dropped() if dropped is None else dropped
     echoes = Echoes.for_bus(bus)
 
     def send(frames: list[Frame], now: float) -> None:
@@ -556,17 +579,25 @@ def run_realtime(
         if frames and await_s:
             poll_until = max(poll_until, now + await_s)
 
+    timed = frozenset() if timing is None else timing.timed_ids
+
     def hand_out(msg: can.Message, now: float) -> None:
         """A received frame to every node (and their ticks, ``tick_after_frame``)."""
         if monitor is not None:
             monitor(msg)
         data = bytes(msg.data)
-        at = now
-        if rx_timestamps and msg.timestamp:
-            at = min(now, msg.timestamp - epoch_offset)
+        received = min(now, msg.timestamp - epoch_offset) if msg.timestamp else now
+        at = received if rx_timestamps else now
         fid = frame_id_of(msg)
+        answered = False
         for node in nodes:
-            send(node.on_frame(fid, data, at), now)
+            out = node.on_frame(fid, data, at)
+            if out:
+                send(out, now)
+                answered = True
+        if answered and fid in timed:
+            assert timing is not None
+            timing.answered(fid, received, clock())
         if tick_after_frame:
             for node in nodes:
                 send(node.tick(now), now)
@@ -588,6 +619,21 @@ def run_realtime(
             for node in nodes:
                 send(node.tick(now), now)
             next_tick = _next_tick(next_tick, now, tick_period_s)
+
+
+def _discard_backlog(
+    bus: can.BusABC, dropped: Dropped, clock: Callable[[], float], until: float
+) -> int:
+    """Read what ``bus`` holds now until it holds nothing, or the clock passes ``until`` (a
+    flood ends it too): the frames read (what ``receive`` drops is counted in ``dropped``)."""
+    n = 0
+    while clock() < until:
+        before = dropped.to_dict()
+        if receive(bus, 0.0, dropped) is not None:
+            n += 1
+        elif dropped.to_dict() == before:
+            break  # nothing more was queued
+    return n
 
 
 def _next_tick(tick: float, now: float, period: float) -> float:

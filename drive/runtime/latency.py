@@ -1,0 +1,206 @@
+"""The host's own loop timing: latency (a Feedback's reception to the answer sent) and jitter
+(how far the interval between two answers strays from the period), as percentiles and a
+histogram in memory of a fixed size.
+
+Sans-I/O: ``LoopTiming.answered`` takes the instants, s, on one clock; the real-time runner
+(``run_realtime``) reads the clock and feeds them. docs/performance.md says what the figures
+mean.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field
+from itertools import pairwise
+
+import numpy as np
+
+from can_protocol import LAYOUT_OF, Feedback, frame_id
+
+BIN_US = 1.0
+"""Width of the fine bins the percentiles are read from, us: their resolution."""
+TOP_US = 50_000.0
+"""Top of the fine bins, us; a larger value counts in the last bin (the maximum is exact)."""
+HISTOGRAM_EDGES_US = (25.0, 50.0, 100.0, 200.0, 300.0, 500.0, 1000.0, 2000.0, 5000.0, 10_000.0)
+"""Edges of the reported histogram's bins, us: [0, 25), [25, 50), ..., [10000, inf)."""
+FIRST_ANSWERS = 100
+"""How many of a loop's first answers ``LoopTiming`` keeps apart: its warm-up."""
+
+
+@dataclass(frozen=True)
+class Figures:
+    """A distribution of durations, us: its count, percentiles (nearest rank below, to
+    ``BIN_US`` above), maximum and mean (exact); NaN without a value."""
+
+    count: int
+    p50_us: float
+    p90_us: float
+    p99_us: float
+    p99_9_us: float
+    max_us: float
+    mean_us: float
+
+
+class Durations:
+    """Counts of durations in fine bins of ``BIN_US`` from 0, the largest and the sum exact:
+    percentiles of a run of any length. A value below 0 counts in the first bin, one at or
+    above ``TOP_US`` in the last."""
+
+    def __init__(self) -> None:
+        self._counts = np.zeros(math.ceil(TOP_US / BIN_US) + 1, dtype=np.int64)
+        self._last = len(self._counts) - 1
+        self.count = 0
+        self.max_us = -math.inf
+        self.total_us = 0.0
+
+    def add(self, value_us: float) -> None:
+        """Count one duration, us."""
+        self._counts[min(max(int(value_us / BIN_US), 0), self._last)] += 1
+        self.count += 1
+        self.total_us += value_us
+        if value_us > self.max_us:
+            self.max_us = value_us
+
+    def _quantiles(self, cumulative: np.ndarray, qs: list[float]) -> list[float]:
+        """The upper edge of the bin holding each q-quantile, at most the largest value, us."""
+        if not self.count:
+            return [math.nan] * len(qs)
+        out = []
+        for q in qs:
+            rank = min(self.count - 1, int(q * self.count))
+            i = int(np.searchsorted(cumulative, rank, side="right"))
+            # The last bin has no upper edge: beyond the top, the largest value.
+            out.append(self.max_us if i == self._last else min((i + 1) * BIN_US, self.max_us))
+        return out
+
+    def histogram(self, edges_us: Iterable[float] = HISTOGRAM_EDGES_US) -> list[int]:
+        """Counts in [0, e_0), [e_0, e_1), ..., [e_last, inf) (edges multiples of ``BIN_US``);
+        they add up to ``count``."""
+        cuts = [0, *(min(round(e / BIN_US), self._last) for e in edges_us), self._last + 1]
+        return [int(self._counts[a:b].sum()) for a, b in pairwise(cuts)]
+
+    def figures(self) -> Figures:
+        """The percentiles, maximum and mean."""
+        p50, p90, p99, p99_9 = self._quantiles(np.cumsum(self._counts), [0.5, 0.9, 0.99, 0.999])
+        return Figures(
+            count=self.count,
+            p50_us=p50,
+            p90_us=p90,
+            p99_us=p99,
+            p99_9_us=p99_9,
+            max_us=self.max_us if self.count else math.nan,
+            mean_us=self.total_us / self.count if self.count else math.nan,
+        )
+
+
+@dataclass(frozen=True)
+class Histogram:
+    """Counts of latency and jitter in the bins [0, e_0), ..., [e_last, inf) of ``edges_us``."""
+
+    edges_us: list[float]
+    latency: list[int]
+    jitter: list[int]
+
+
+@dataclass(frozen=True)
+class FirstAnswers:
+    """The loop's first answers (up to ``FIRST_ANSWERS``): how many, how many left more than a
+    period after their frame, and the latest, us."""
+
+    answers: int
+    over_period: int
+    max_us: float
+
+
+@dataclass(frozen=True)
+class LoopTimingReport:
+    """What ``LoopTiming`` measured (the ``loop_timing`` key of docs/json.md)."""
+
+    period_us: float
+    answers: int
+    over_period: int
+    latency: Figures
+    jitter: Figures
+    histogram: Histogram
+    first: FirstAnswers
+    backlog_frames: int
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready, nested as the fields are."""
+        return asdict(self)
+
+
+@dataclass
+class LoopTiming:
+    """A real-time loop's own latency and jitter.
+
+    Parameters
+    ----------
+    period_s : float
+        The period of the timed frames (the ECU's), s.
+    timed_ids : frozenset of int
+        Identifiers of the frames whose answers are timed (``for_hosts``: each host's
+        Feedback).
+
+    Attributes
+    ----------
+    latency : Durations
+        A timed frame's reception to its answer sent, us.
+    jitter : Durations
+        Per identifier, |the interval from the answer before - the period|, us.
+    over_period : int
+        Answers that left more than a period after their frame came.
+    first_us : list of float
+        The latencies of the loop's first ``FIRST_ANSWERS`` answers, us, in order.
+    backlog : int
+        Frames the loop found queued at its start and read past (``run_realtime``'s
+        ``discard_backlog``).
+    """
+
+    period_s: float
+    timed_ids: frozenset[int]
+    latency: Durations = field(default_factory=Durations)
+    jitter: Durations = field(default_factory=Durations)
+    over_period: int = 0
+    first_us: list[float] = field(default_factory=list)
+    backlog: int = 0
+    _last_answer: dict[int, float] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def for_hosts(cls, period_s: float, node_ids: Iterable[int]) -> LoopTiming:
+        """The timing of the hosts of ``node_ids``: their ECUs' Feedback is timed."""
+        fb = LAYOUT_OF[Feedback].message_type
+        return cls(period_s, frozenset(frame_id(fb, n) for n in node_ids))
+
+    def answered(self, arbitration_id: int, received_at: float, sent_at: float) -> None:
+        """A timed frame that came at ``received_at`` was answered at ``sent_at``, s."""
+        late_us = (sent_at - received_at) * 1e6
+        self.latency.add(late_us)
+        over = late_us > self.period_s * 1e6
+        self.over_period += over
+        if len(self.first_us) < FIRST_ANSWERS:
+            self.first_us.append(late_us)
+        last = self._last_answer.get(arbitration_id)
+        if last is not None:
+            self.jitter.add(abs(sent_at - last - self.period_s) * 1e6)
+        self._last_answer[arbitration_id] = sent_at
+
+    def report(self) -> LoopTimingReport:
+        """What the loop measured so far."""
+        period_us = self.period_s * 1e6
+        first = self.first_us
+        return LoopTimingReport(
+            period_us=period_us,
+            answers=self.latency.count,
+            over_period=self.over_period,
+            latency=self.latency.figures(),
+            jitter=self.jitter.figures(),
+            histogram=Histogram(
+                list(HISTOGRAM_EDGES_US), self.latency.histogram(), self.jitter.histogram()
+            ),
+            first=FirstAnswers(
+                len(first), sum(1 for x in first if x > period_us), max(first, default=math.nan)
+            ),
+            backlog_frames=self.backlog,
+        )
