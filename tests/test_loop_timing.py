@@ -206,3 +206,21 @@ def test_drive_run_on_a_bus_reports_its_loop_timing_consistently() -> None:
     assert lt["first"]["answers"] == FIRST_ANSWERS
     assert lt["first"]["over_period"] <= lt["over_period"] <= lt["answers"]
     assert lt["backlog_frames"] >= 0
+
+
+def test_the_dashboard_shows_a_bus_drives_loop_timing_and_none_in_lockstep() -> None:
+    from cli.web.live import BusDrive, FrameRing, KeepAlive, SupervisedHost, host_for
+    from drive.control import EncoderParams, MotorParams
+    from drive.files import MotorFile
+    from drive.host import HostConfig
+    from drive.runtime import unique_virtual_channel
+
+    mf = MotorFile(MotorParams(), EncoderParams())
+    host = host_for(mf, "improved", 1e-3, HostConfig(T_s=1e-3))
+    with can.Bus(interface="virtual", channel=unique_virtual_channel("timing")) as bus:
+        drive = BusDrive(bus, host, FrameRing(), KeepAlive(), 1000.0, "improved")
+        drive.loop.timing.answered(FEEDBACK_1, 0.0, 2e-4)
+        shown = drive.node.snapshot()["loop_timing"]
+    assert shown["answers"] == 1 and shown["latency"]["max_us"] == pytest.approx(200.0)
+    assert shown["period_us"] == pytest.approx(1000.0)
+    assert SupervisedHost(host, KeepAlive()).snapshot()["loop_timing"] is None

@@ -40,7 +40,7 @@ from drive.api import (
 from drive.control import PRESETS, Setpoint, rad_s_to_rpm, rpm_to_rad_s
 from drive.files import MotorFile, Profile
 from drive.host import CommandRefused, HostConfig, HostNode
-from drive.runtime import Dropped, Frame, receive
+from drive.runtime import Dropped, Frame, LoopTiming, receive
 from sim_backend.dyno import DynoNode
 from sim_backend.ecu import EcuNode
 from sim_backend.experiments import embedded_drive
@@ -312,6 +312,8 @@ class SupervisedHost:
         self.preset = ""
         self.tau_load = 0.0
         self.on_frame = host.on_frame
+        self.timing: LoopTiming | None = None
+        """The real-time loop's own timing (a drive on a bus), None in lockstep."""
 
     def submit(self, command: Command) -> None:
         """Queue a command (server thread)."""
@@ -425,6 +427,7 @@ class SupervisedHost:
             "host_fault": host.report.host_fault,
             "faults": list(host.report.faults[-8:]),
             "loop": self.stats.to_dict(),
+            "loop_timing": None if self.timing is None else self.timing.report().to_dict(),
         }
 
 
@@ -575,6 +578,7 @@ class BusDrive:
 
         self.loop = BusLoop(bus, commanded, spin_s, monitor)
         self.dropped = self.loop.dropped
+        self.node.timing = self.loop.timing
 
     @property
     def error(self) -> BaseException | None:

@@ -26,6 +26,7 @@ from drive.runtime import (
     Dropped,
     Frame,
     Lockstep,
+    LoopTiming,
     Node,
     SafeStop,
     open_virtual_buses,
@@ -312,6 +313,9 @@ class BusLoop:
         self.monitor = monitor
         self.error: BaseException | None = None
         self.dropped = Dropped()
+        config = node.host.config
+        self.timing = LoopTiming.for_hosts(config.T_s, [config.node_id])
+        """The loop's own latency and jitter (``drive.runtime.LoopTiming``)."""
 
     def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
         """Serve until ``stop`` is set, then stop the drive safely."""
@@ -347,6 +351,8 @@ class BusLoop:
                 clock=clock,
                 spin_s=self.spin_s,
                 rx_period_s=host.config.T_s if self.spin_s else None,
+                timing=self.timing,
+                discard_backlog=True,
             )
         except BaseException as exc:
             self.error = exc

@@ -20,7 +20,7 @@ from can_protocol import LAYOUT_OF, Feedback, frame_id
 
 BIN_US = 1.0
 """Width of the fine bins the percentiles are read from, us: their resolution."""
-TOP_US = 50_000.0
+TOP_US = 20_000.0
 """Top of the fine bins, us; a larger value counts in the last bin (the maximum is exact)."""
 HISTOGRAM_EDGES_US = (25.0, 50.0, 100.0, 200.0, 300.0, 500.0, 1000.0, 2000.0, 5000.0, 10_000.0)
 """Edges of the reported histogram's bins, us: [0, 25), [25, 50), ..., [10000, inf)."""

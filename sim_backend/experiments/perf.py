@@ -19,6 +19,7 @@ import time
 import timeit
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from multiprocessing.connection import Connection
 from typing import Any
 
 import can
@@ -43,6 +44,8 @@ from drive.host import HostConfig, HostNode
 from drive.runtime import (
     UDP_MULTICAST_GROUP,
     BusConfig,
+    LoopTiming,
+    LoopTimingReport,
     SharedFrameMessage,
     bus_reader,
     open_bus,
@@ -313,6 +316,8 @@ class RealtimeFigures:
     on, each with a latency)."""
     ecu_fault: str
     """The fault that ended the run early, or NONE."""
+    host_loop: LoopTimingReport | None = None
+    """The host's own loop timing (``LoopTiming``), None if its process sent none back."""
 
 
 def measuring_ecu(T_s: float, speed_rpm: float, ride_through_limits: bool = False) -> EcuNode:
@@ -385,10 +390,13 @@ def realtime(
     duration = periods * T_s
     ecu = measuring_ecu(T_s, speed_rpm)
     timed = TimedEcu(ecu)
-    host = multiprocessing.get_context("spawn").Process(
-        target=host_process, args=(group, rate_hz, duration, speed_rpm, host_spin_us)
+    ctx = multiprocessing.get_context("spawn")
+    host_loop, host_end = ctx.Pipe(duplex=False)
+    host = ctx.Process(
+        target=host_process, args=(group, rate_hz, duration, speed_rpm, host_spin_us, host_end)
     )
     host.start()
+    host_end.close()
     bus = open_bus(BusConfig("udp_multicast", group))
     clock = time.monotonic
     try:
@@ -417,6 +425,8 @@ def realtime(
         if host.is_alive():
             host.kill()
         host.join()
+    loop = host_loop.recv() if host_loop.poll() else None
+    host_loop.close()
     lat = sorted(timed.latencies_us)
     lag = sorted(timed.feedback_lag_us)
     return RealtimeFigures(
@@ -433,15 +443,22 @@ def realtime(
         feedback_lag_p99_us=percentile(lag, 0.99),
         ecu_periods=ecu.k,
         ecu_fault=ecu.fault.name,
+        host_loop=loop,
     )
 
 
 def host_process(
-    group: str, rate_hz: float, duration_s: float, speed_rpm: float, spin_us: float
+    group: str,
+    rate_hz: float,
+    duration_s: float,
+    speed_rpm: float,
+    spin_us: float,
+    report: Connection | None = None,
 ) -> None:
     """The host of ``realtime``, in a process of its own: what ``drive run -i udp_multicast
     --speed RPM --telemetry-decimation 0 --peer-timeout 10 --spin-us N`` runs, built here from
-    the library (Table 1 on the control bench's inverter, the improved preset).
+    the library (Table 1 on the control bench's inverter, the improved preset); its loop's
+    timing (``LoopTimingReport``) goes back through ``report`` at the end.
 
     Its peer timeouts are 10 s, so it counts every stall and rides through it, as the ECU of
     ``realtime`` does: the benchmark measures the loop, the supervision is tested.
@@ -457,6 +474,7 @@ def host_process(
         controller, speed_setpoints(Profile.constant(speed_rpm).value), duration_s, config
     )
     bus = open_bus(BusConfig("udp_multicast", group))
+    timing = LoopTiming.for_hosts(T_s, [config.node_id])
     try:
         # The lowest core, as ``drive run`` takes it (the ECU here takes the highest).
         with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
@@ -467,9 +485,14 @@ def host_process(
                 lambda: host.done,
                 spin_s=spin_us * 1e-6,
                 rx_period_s=T_s if spin_us else None,
+                timing=timing,
+                discard_backlog=True,
             )
     finally:
         bus.shutdown()
+        if report is not None:
+            report.send(timing.report())
+            report.close()
 
 
 @dataclass(frozen=True)
@@ -761,6 +784,8 @@ def report(
             "ecu_fault": rt.ecu_fault,
             "histogram_us": histogram(rt.latency_us),
         }
+        if rt.host_loop is not None:
+            out["loop_timing"] = rt.host_loop.to_dict()
     if floor is not None:
         out["transport"] = {
             "rate_hz": floor.rate_hz,

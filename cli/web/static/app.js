@@ -157,6 +157,14 @@ function busTable(msg) {
                 ["behind, p99 (ms)", l.lag_p99_ms == null ? null : l.lag_p99_ms.toFixed(0)],
                 ["slipped (s)", l.slipped_s.toFixed(1)]);
     }
+    const t = msg.host.loop_timing;
+    if (t) {  // a drive on a bus: the loop's own latency (Feedback in to answer out) and jitter
+      const us = (x) => (x == null ? "-" : x.toFixed(0));
+      rows.push(["loop latency p50 / p99 / max (us)",
+                 `${us(t.latency.p50_us)} / ${us(t.latency.p99_us)} / ${us(t.latency.max_us)}`],
+                ["loop jitter p99 (us)", us(t.jitter.p99_us)],
+                ["answers over a period", `${t.over_period} of ${t.answers}`]);
+    }
     rows.push(["keep-alive stops", l.keepalive_stops], ["host fault", msg.host.host_fault]);
   }
   const table = document.getElementById("bus-table");
