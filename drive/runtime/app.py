@@ -41,7 +41,12 @@ from drive.runtime.bus import (
     virtual_buses,
 )
 from drive.runtime.latency import LoopTiming
-from drive.runtime.realtime import HOST_SPIN_SHARE, realtime_process, spin_for
+from drive.runtime.realtime import (
+    HOST_FIFO_PRIORITY,
+    HOST_SPIN_SHARE,
+    realtime_process,
+    spin_for,
+)
 from drive.runtime.runner import (
     Lockstep,
     Node,
@@ -446,7 +451,9 @@ def _serve_bus(
     stop = _hosts_stop(supervisor)
     try:
         # The host takes the lowest core, an ECU simulated on this machine the highest.
-        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
+        with realtime_process(
+            cpu=min(os.sched_getaffinity(0)), fifo_priority=HOST_FIFO_PRIORITY
+        ) as applied:
             spin_s, how = spin_for(
                 where.spin_s,
                 hosts[0].config.T_s,

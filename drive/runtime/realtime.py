@@ -2,8 +2,9 @@
 
 One core (CPU affinity), the garbage collector frozen and disabled for the run, SCHED_FIFO where
 permitted (else SCHED_OTHER, said so), and the busy-wait window ``--spin-us`` measured at start
-(``wakeup_lateness_s``, ``default_spin_s``); docs/design.md ("Timing contract") says why. Used by
-``drive run`` on a bus, ``drive sim --realtime`` and ``drive bench loop``.
+(``wakeup_lateness_s``, ``default_spin_s``; under SCHED_FIFO at most ``FIFO_SPIN_SHARE`` of the
+period); docs/design.md ("Timing contract") says why. Used by ``drive run`` on a bus (the host at
+``HOST_FIFO_PRIORITY``), ``drive sim --realtime`` and ``drive bench loop``.
 """
 
 from __future__ import annotations
@@ -109,20 +110,39 @@ def default_spin_s(period_s: float, lateness_s: float, share: float) -> float:
 
 
 HOST_SPIN_SHARE = 1.0
-"""A host's default spin may be its whole period (``default_spin_s``)."""
+"""A host's default spin may be its whole period (``default_spin_s``) under SCHED_OTHER."""
 ECU_SPIN_SHARE = 0.5
 """An ECU's default spin is at most half its period (``default_spin_s``)."""
+FIFO_SPIN_SHARE = 0.5
+"""Under SCHED_FIFO a default spin is at most this share of the period: a SCHED_FIFO loop that
+never sleeps is stopped by the kernel's real-time throttling (``sched_rt_runtime_us``: 50 ms of
+every second; a host polling all the time so ended in WATCHDOG)."""
+HOST_FIFO_PRIORITY = 5
+"""The SCHED_FIFO priority `drive run` asks for on a bus: below `drive sim`'s ECU (10), which
+must win a core they share. Under SCHED_OTHER the host lost its core to other work on a loaded
+machine for 3-5 ms at a time (four missed deadlines in a row; docs/performance.md)."""
 
 
 def spin_for(
     given_s: float | None, period_s: float, share: float, *, in_process: bool = False
 ) -> tuple[float, str]:
     """The spin to run with, and how it was chosen: ``given_s`` (``--spin-us``) as it is, or
-    None measured now (``wakeup_lateness_s``, ``default_spin_s``); 0 on a bus whose peers run
-    in this process (python-can's ``virtual``), from which polling would take the GIL."""
+    None measured now (``wakeup_lateness_s``, ``default_spin_s``; under SCHED_FIFO ``share``
+    at most ``FIFO_SPIN_SHARE``); 0 on a bus whose peers run in this process (python-can's
+    ``virtual``), from which polling would take the GIL."""
     if given_s is not None:
         return given_s, "--spin-us"
     if in_process:
         return 0.0, "auto: the virtual bus's peers run in this process"
+    if _under_fifo():
+        share = min(share, FIFO_SPIN_SHARE)
     late = wakeup_lateness_s()
     return default_spin_s(period_s, late, share), f"auto: wake-up lateness p90 {late * 1e6:.0f} us"
+
+
+def _under_fifo() -> bool:
+    """Whether this process runs under SCHED_FIFO."""
+    try:
+        return os.sched_getscheduler(0) == os.SCHED_FIFO
+    except (AttributeError, OSError):
+        return False

@@ -528,7 +528,8 @@ def run_realtime(
         waiting for the command that answers its Feedback).
     rx_period_s : float or None
         Frames are expected every ``rx_period_s`` (a host receiving Feedback): poll from
-        ``spin_s`` before the next one is due until a frame comes.
+        ``spin_s`` before the next one is due until a frame comes, or ``spin_s`` after it was
+        due (then wait blocked: a silent peer does not keep the loop polling).
     start : float or None
         Origin of the tick schedule on ``clock`` (default: now). An ECU started at ``t_0``
         passes ``t_0``, so that the ticks fall on its period boundaries, not beside them.
@@ -608,6 +609,8 @@ def run_realtime(
     next_rx = math.inf
     while not stop():
         now = clock()
+        if now > next_rx + spin_s:  # the frame due is late: wait for it blocked, not polling
+            next_rx = math.inf
         wait = 0.0 if now < poll_until else min(next_tick, next_rx) - now - spin_s
         msg = receive(bus, wait if wait > 0.0 else 0.0, counts, echoes=echoes)
         now = clock()
