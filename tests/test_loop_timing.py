@@ -224,3 +224,35 @@ def test_the_dashboard_shows_a_bus_drives_loop_timing_and_none_in_lockstep() -> 
     assert shown["answers"] == 1 and shown["latency"]["max_us"] == pytest.approx(200.0)
     assert shown["period_us"] == pytest.approx(1000.0)
     assert SupervisedHost(host, KeepAlive()).snapshot()["loop_timing"] is None
+
+
+def test_under_sched_fifo_the_default_spin_leaves_the_period_half_free(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from drive.runtime import realtime
+
+    monkeypatch.setattr(realtime, "wakeup_lateness_s", lambda: 400e-6)  # a late machine
+    monkeypatch.setattr(realtime, "_under_fifo", lambda: False)
+    assert realtime.spin_for(None, 1e-3, realtime.HOST_SPIN_SHARE)[0] == pytest.approx(1e-3)
+    monkeypatch.setattr(realtime, "_under_fifo", lambda: True)
+    spin, _ = realtime.spin_for(None, 1e-3, realtime.HOST_SPIN_SHARE)
+    assert spin == pytest.approx(realtime.FIFO_SPIN_SHARE * 1e-3)
+    assert realtime.spin_for(2e-4, 1e-3, realtime.HOST_SPIN_SHARE)[0] == 2e-4  # as given
+
+
+def test_a_frame_late_by_more_than_the_spin_is_waited_for_blocked() -> None:
+    """A silent peer does not keep the loop polling: after the frame at 100 us the next is
+    due at 600 us; the loop polls from 500 us to 700 us, then blocks until the tick's tail."""
+    bus = ScriptedBus([0.0], [(1e-4, (FEEDBACK_1, bytes(8)))])
+    clock = bus.clock
+    with bus:
+        run_realtime(
+            bus, [Answerer(clock, 0.0)], 1e-3, lambda: clock[0] >= 0.0019,
+            clock=lambda: clock[0], spin_s=1e-4, rx_period_s=5e-4,
+        )  # fmt: skip
+    polls = [now for now, t in bus.timeouts if t == 0.0 and now < 9e-4 - 1e-9]
+    assert polls and min(polls) >= 5e-4 - 1e-9 and max(polls) <= 7e-4 + 1e-9
+    # Then one wait blocked from 700 us to the tick's tail at 900 us.
+    assert any(
+        abs(now - 7e-4) < 2e-6 and t == pytest.approx(2e-4, abs=2e-6) for now, t in bus.timeouts
+    )

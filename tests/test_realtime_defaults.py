@@ -9,6 +9,7 @@ import pytest
 
 from drive.runtime.realtime import (
     ECU_SPIN_SHARE,
+    FIFO_SPIN_SHARE,
     HOST_SPIN_SHARE,
     SPIN_MARGIN,
     SPIN_MIN_S,
@@ -44,7 +45,9 @@ def test_realtime_at_2_khz_with_default_options_chooses_the_spin_and_reports_dea
     # Completed or not is the machine's load (the misses are counted, not asserted); the run
     # itself went through and said what it chose and what it missed.
     assert host.returncode in (0, 3), host.stderr
-    for text, share in ((host.stderr, HOST_SPIN_SHARE), (sim_err, ECU_SPIN_SHARE)):
+    # Under SCHED_FIFO (granted here as root) the host's spin leaves half the period free.
+    host_share = FIFO_SPIN_SHARE if "SCHED_FIFO" in host.stderr else HOST_SPIN_SHARE
+    for text, share in ((host.stderr, host_share), (sim_err, ECU_SPIN_SHARE)):
         spin, late = _chosen(text)
         assert spin == pytest.approx(default_spin_s(PERIOD_S, late, share), abs=2.5e-6)
     lines = host.stdout.splitlines()
