@@ -5,7 +5,6 @@ the instants are made up, or only counted and ordered)."""
 from __future__ import annotations
 
 import json
-import math
 
 import can
 import pytest
@@ -49,8 +48,12 @@ def test_beyond_the_top_the_largest_value_is_exact_and_negative_ones_count_first
 def test_an_empty_distribution_has_no_figures() -> None:
     f = Durations().figures()
     assert f.count == 0
-    assert all(math.isnan(x) for x in (f.p50_us, f.p99_9_us, f.max_us, f.mean_us))
+    assert (f.p50_us, f.p90_us, f.p99_us, f.p99_9_us, f.max_us, f.mean_us) == (None,) * 6
     assert sum(Durations().histogram()) == 0
+    # A loop that answered nothing yet reports valid JSON (the dashboard's allows no NaN).
+    report = LoopTiming(1e-3, frozenset({FEEDBACK_1})).report()
+    assert report.first.max_us is None
+    json.dumps(report.to_dict(), allow_nan=False)
 
 
 def test_the_histogram_bins_are_half_open_and_add_up() -> None:

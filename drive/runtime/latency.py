@@ -31,15 +31,15 @@ FIRST_ANSWERS = 100
 @dataclass(frozen=True)
 class Figures:
     """A distribution of durations, us: its count, percentiles (nearest rank below, to
-    ``BIN_US`` above), maximum and mean (exact); NaN without a value."""
+    ``BIN_US`` above), maximum and mean (exact); None without a value (JSON's null)."""
 
     count: int
-    p50_us: float
-    p90_us: float
-    p99_us: float
-    p99_9_us: float
-    max_us: float
-    mean_us: float
+    p50_us: float | None
+    p90_us: float | None
+    p99_us: float | None
+    p99_9_us: float | None
+    max_us: float | None
+    mean_us: float | None
 
 
 class Durations:
@@ -63,9 +63,8 @@ class Durations:
             self.max_us = value_us
 
     def _quantiles(self, cumulative: np.ndarray, qs: list[float]) -> list[float]:
-        """The upper edge of the bin holding each q-quantile, at most the largest value, us."""
-        if not self.count:
-            return [math.nan] * len(qs)
+        """The upper edge of the bin holding each q-quantile, at most the largest value, us
+        (``count`` > 0)."""
         out = []
         for q in qs:
             rank = min(self.count - 1, int(q * self.count))
@@ -82,6 +81,8 @@ class Durations:
 
     def figures(self) -> Figures:
         """The percentiles, maximum and mean."""
+        if not self.count:
+            return Figures(0, None, None, None, None, None, None)
         p50, p90, p99, p99_9 = self._quantiles(np.cumsum(self._counts), [0.5, 0.9, 0.99, 0.999])
         return Figures(
             count=self.count,
@@ -89,8 +90,8 @@ class Durations:
             p90_us=p90,
             p99_us=p99,
             p99_9_us=p99_9,
-            max_us=self.max_us if self.count else math.nan,
-            mean_us=self.total_us / self.count if self.count else math.nan,
+            max_us=self.max_us,
+            mean_us=self.total_us / self.count,
         )
 
 
@@ -106,11 +107,11 @@ class Histogram:
 @dataclass(frozen=True)
 class FirstAnswers:
     """The loop's first answers (up to ``FIRST_ANSWERS``): how many, how many left more than a
-    period after their frame, and the latest, us."""
+    period after their frame, and the latest, us (None without an answer)."""
 
     answers: int
     over_period: int
-    max_us: float
+    max_us: float | None
 
 
 @dataclass(frozen=True)
@@ -127,7 +128,7 @@ class LoopTimingReport:
     backlog_frames: int
 
     def to_dict(self) -> dict[str, object]:
-        """JSON-ready, nested as the fields are."""
+        """JSON-ready (no NaN: a figure without a value is None), nested as the fields are."""
         return asdict(self)
 
 
@@ -200,7 +201,7 @@ class LoopTiming:
                 list(HISTOGRAM_EDGES_US), self.latency.histogram(), self.jitter.histogram()
             ),
             first=FirstAnswers(
-                len(first), sum(1 for x in first if x > period_us), max(first, default=math.nan)
+                len(first), sum(1 for x in first if x > period_us), max(first, default=None)
             ),
             backlog_frames=self.backlog,
         )
