@@ -457,8 +457,9 @@ def host_process(
 ) -> None:
     """The host of ``realtime``, in a process of its own: what ``drive run -i udp_multicast
     --speed RPM --telemetry-decimation 0 --peer-timeout 10 --spin-us N`` runs, built here from
-    the library (Table 1 on the control bench's inverter, the improved preset); its loop's
-    timing (``LoopTimingReport``) goes back through ``report`` at the end.
+    the library (Table 1 on the control bench's inverter, the improved preset), but under
+    SCHED_OTHER (its default spin polls all the time, which SCHED_FIFO's throttling would
+    stop); its loop's timing (``LoopTimingReport``) goes back through ``report`` at the end.
 
     Its peer timeouts are 10 s, so it counts every stall and rides through it, as the ECU of
     ``realtime`` does: the benchmark measures the loop, the supervision is tested.
