@@ -89,6 +89,8 @@ def test_latency_jitter_and_first_answers_from_synthetic_instants() -> None:
     assert r.jitter.p50_us == pytest.approx(BIN_US)  # the first bin's edge: most are 0
     assert r.jitter.mean_us == pytest.approx((1100.0 + 950.0 + 150.0) / 9)
     assert sum(r.histogram.latency) == r.answers and sum(r.histogram.jitter) == r.jitter.count
+    timing.answered(0x41, 0.0, 0.5)  # a frame of no timed id (a Status): not timed
+    assert timing.report().answers == 10
     # A second node's answers have their own intervals: its first brings no jitter.
     timing.answered(frame_id(LAYOUT_OF[Feedback].message_type, 2), 0.0105, 0.0106)
     assert timing.report().jitter.count == 9

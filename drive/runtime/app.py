@@ -203,9 +203,9 @@ def run_drive(
     monitor = log.on_message_received if log is not None else None
     if isinstance(where, OnBus):
         dropped = Dropped()
-        timing = LoopTiming.for_hosts(hosts[0].config.T_s, [h.config.node_id for h in hosts])
-        devices_ = [d for axis in per_axis for d in axis]
-        _serve_bus(supervisor, devices_, where, monitor, say, dropped, timing)
+        timing = _serve_bus(
+            supervisor, [d for axis in per_axis for d in axis], where, monitor, say, dropped
+        )
         return DriveRun(supervisor, dropped=dropped, loop_timing=timing)
     if len(where.ecus) != len(hosts) or len(where.clocks) != len(hosts):
         raise ValueError(
@@ -438,12 +438,12 @@ def _serve_bus(
     monitor: Callable[[can.Message], None] | None,
     say: Callable[[str], None],
     dropped: Dropped,
-    timing: LoopTiming,
-) -> None:
+) -> LoopTiming:
     """The hosts (and ``devices``) on the bus of ``where`` in real time until every axis is
-    done, the frames dropped counted in ``dropped``, the loop timed in ``timing`` (from a
-    fresh bus: what it held at the loop's start is read past); the bus shut down after."""
+    done, the frames dropped counted in ``dropped``, from a fresh bus (what it held at the
+    loop's start is read past); the bus shut down after. Returns the loop's timing."""
     hosts = supervisor.hosts
+    timing = LoopTiming.for_hosts(hosts[0].config.T_s, [h.config.node_id for h in hosts])
     bus = open_bus(where.config)
     config = resolve_config(where.config)
     say(f"bus: {config.get('interface')} {config.get('channel')}")
@@ -483,6 +483,7 @@ def _serve_bus(
         # A bus that already failed may fail to close too: the caller reports the first error.
         with suppress(*BUS_ERRORS):
             bus.shutdown()
+    return timing
 
 
 class OnAxisClock:

@@ -175,7 +175,10 @@ class LoopTiming:
         return cls(period_s, frozenset(frame_id(fb, n) for n in node_ids))
 
     def answered(self, arbitration_id: int, received_at: float, sent_at: float) -> None:
-        """A timed frame that came at ``received_at`` was answered at ``sent_at``, s."""
+        """A frame that came at ``received_at`` was answered at ``sent_at``, s: timed if it is
+        one of ``timed_ids``."""
+        if arbitration_id not in self.timed_ids:
+            return
         late_us = (sent_at - received_at) * 1e6
         self.latency.add(late_us)
         over = late_us > self.period_s * 1e6

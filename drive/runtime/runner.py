@@ -557,10 +557,10 @@ def run_realtime(
     sleeps for 50 ms of every second.
     """
     counts = Dropped() if dropped is None else dropped
+    # Untimed: a timing of no frame, which the loop feeds as it would any.
+    timing = timing or LoopTiming(tick_period_s, frozenset())
     if discard_backlog:
-        backlog = _discard_backlog(bus, counts, clock, clock() + BACKLOG_MAX_S)
-        if timing is not None:
-            timing.backlog += backlog
+        timing.backlog += _discard_backlog(bus, counts, clock, clock() + BACKLOG_MAX_S)
     now = clock()
     if start is None:
         start = now
@@ -568,7 +568,8 @@ def run_realtime(
     epoch_offset = time.time() - now
     echoes = Echoes.for_bus(bus)
 
-    def send(frames: list[Frame], now: float) -> None:
+    def send(frames: list[Frame], now: float) -> bool:
+        """Put ``frames`` on the bus; whether there were any."""
         nonlocal poll_until
         for frame in frames:
             msg = to_message(frame, now)
@@ -579,8 +580,7 @@ def run_realtime(
                 monitor(msg)
         if frames and await_s:
             poll_until = max(poll_until, now + await_s)
-
-    timed = frozenset() if timing is None else timing.timed_ids
+        return bool(frames)
 
     def hand_out(msg: can.Message, now: float) -> None:
         """A received frame to every node (and their ticks, ``tick_after_frame``)."""
@@ -592,12 +592,8 @@ def run_realtime(
         fid = frame_id_of(msg)
         answered = False
         for node in nodes:
-            out = node.on_frame(fid, data, at)
-            if out:
-                send(out, now)
-                answered = True
-        if answered and fid in timed:
-            assert timing is not None
+            answered |= send(node.on_frame(fid, data, at), now)
+        if answered:
             timing.answered(fid, received, clock())
         if tick_after_frame:
             for node in nodes:
