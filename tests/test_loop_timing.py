@@ -11,7 +11,15 @@ import pytest
 
 from can_protocol import LAYOUT_OF, Feedback, frame_id
 from drive.runtime import LoopTiming, run_realtime
-from drive.runtime.latency import BIN_US, FIRST_ANSWERS, HISTOGRAM_EDGES_US, TOP_US, Durations
+from drive.runtime.latency import (
+    BIN_US,
+    COARSE_US,
+    FINE_TOP_US,
+    FIRST_ANSWERS,
+    HISTOGRAM_EDGES_US,
+    TOP_US,
+    Durations,
+)
 from drive.runtime.runner import Frame
 from tests.test_runner import ScriptedBus
 from tests.udp import requires_msgpack, run_against_sim
@@ -43,6 +51,17 @@ def test_beyond_the_top_the_largest_value_is_exact_and_negative_ones_count_first
     assert f.p99_9_us == f.max_us == TOP_US * 3
     hist = d.histogram()
     assert hist[0] == 2 and hist[-1] == 1 and sum(hist) == 3
+
+
+def test_above_the_fine_bins_the_percentiles_are_to_a_coarse_bin() -> None:
+    """A loop held up by 150 ms: its median is read to a millisecond, not as the maximum."""
+    d = Durations()
+    for v in (150_250.0, 150_250.0, 300_000.0):
+        d.add(v)
+    f = d.figures()
+    assert f.p50_us == pytest.approx(151_000.0)  # the coarse bin [150, 151) ms
+    assert FINE_TOP_US + COARSE_US <= f.p50_us < f.max_us == 300_000.0
+    assert d.histogram()[-1] == 3
 
 
 def test_an_empty_distribution_has_no_figures() -> None:

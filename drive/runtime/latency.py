@@ -19,9 +19,13 @@ import numpy as np
 from can_protocol import LAYOUT_OF, Feedback, frame_id
 
 BIN_US = 1.0
-"""Width of the fine bins the percentiles are read from, us: their resolution."""
-TOP_US = 20_000.0
-"""Top of the fine bins, us; a larger value counts in the last bin (the maximum is exact)."""
+"""Width of the fine bins the percentiles are read from below ``FINE_TOP_US``, us."""
+FINE_TOP_US = 20_000.0
+"""Top of the fine bins, us: above it, bins of ``COARSE_US``."""
+COARSE_US = 1_000.0
+"""Width of the bins above ``FINE_TOP_US``, us (a loop held up by seconds)."""
+TOP_US = 10_000_000.0
+"""Top of the coarse bins, us; a larger value counts in the last bin (the maximum is exact)."""
 HISTOGRAM_EDGES_US = (25.0, 50.0, 100.0, 200.0, 300.0, 500.0, 1000.0, 2000.0, 5000.0, 10_000.0)
 """Edges of the reported histogram's bins, us: [0, 25), [25, 50), ..., [10000, inf)."""
 FIRST_ANSWERS = 100
@@ -30,8 +34,9 @@ FIRST_ANSWERS = 100
 
 @dataclass(frozen=True)
 class Figures:
-    """A distribution of durations, us: its count, percentiles (nearest rank below, to
-    ``BIN_US`` above), maximum and mean (exact); None without a value (JSON's null)."""
+    """A distribution of durations, us: its count, percentiles (nearest rank below, to a bin
+    above: ``BIN_US``, ``COARSE_US`` above ``FINE_TOP_US``), maximum and mean (exact); None
+    without a value (JSON's null)."""
 
     count: int
     p50_us: float | None
@@ -43,20 +48,30 @@ class Figures:
 
 
 class Durations:
-    """Counts of durations in fine bins of ``BIN_US`` from 0, the largest and the sum exact:
-    percentiles of a run of any length. A value below 0 counts in the first bin, one at or
-    above ``TOP_US`` in the last."""
+    """Counts of durations in bins of ``BIN_US`` from 0 to ``FINE_TOP_US``, of ``COARSE_US``
+    from there to ``TOP_US``, and one beyond; the largest and the sum exact: percentiles of a
+    run of any length. A value below 0 counts in the first bin."""
 
     def __init__(self) -> None:
-        self._counts = np.zeros(math.ceil(TOP_US / BIN_US) + 1, dtype=np.int64)
-        self._last = len(self._counts) - 1
+        fine = np.arange(1, round(FINE_TOP_US / BIN_US) + 1) * BIN_US
+        coarse = FINE_TOP_US + np.arange(1, round((TOP_US - FINE_TOP_US) / COARSE_US) + 1) * (
+            COARSE_US
+        )
+        self._upper = np.concatenate([fine, coarse, [math.inf]])  # each bin's upper edge
+        self._fine = len(fine)
+        self._last = len(self._upper) - 1
+        self._counts = np.zeros(len(self._upper), dtype=np.int64)
         self.count = 0
         self.max_us = -math.inf
         self.total_us = 0.0
 
     def add(self, value_us: float) -> None:
         """Count one duration, us."""
-        self._counts[min(max(int(value_us / BIN_US), 0), self._last)] += 1
+        if value_us < FINE_TOP_US:
+            i = max(int(value_us / BIN_US), 0)
+        else:
+            i = min(self._fine + int((value_us - FINE_TOP_US) / COARSE_US), self._last)
+        self._counts[i] += 1
         self.count += 1
         self.total_us += value_us
         if value_us > self.max_us:
@@ -64,19 +79,19 @@ class Durations:
 
     def _quantiles(self, cumulative: np.ndarray, qs: list[float]) -> list[float]:
         """The upper edge of the bin holding each q-quantile, at most the largest value, us
-        (``count`` > 0)."""
+        (``count`` > 0; the last bin has no upper edge: there, the largest value)."""
         out = []
         for q in qs:
             rank = min(self.count - 1, int(q * self.count))
             i = int(np.searchsorted(cumulative, rank, side="right"))
-            # The last bin has no upper edge: beyond the top, the largest value.
-            out.append(self.max_us if i == self._last else min((i + 1) * BIN_US, self.max_us))
+            out.append(min(float(self._upper[i]), self.max_us))
         return out
 
     def histogram(self, edges_us: Iterable[float] = HISTOGRAM_EDGES_US) -> list[int]:
-        """Counts in [0, e_0), [e_0, e_1), ..., [e_last, inf) (edges multiples of ``BIN_US``);
-        they add up to ``count``."""
-        cuts = [0, *(min(round(e / BIN_US), self._last) for e in edges_us), self._last + 1]
+        """Counts in [0, e_0), [e_0, e_1), ..., [e_last, inf) (edges on bin edges); they add
+        up to ``count``."""
+        upper = self._upper
+        cuts = [0, *(int(np.searchsorted(upper, e, side="right")) for e in edges_us), len(upper)]
         return [int(self._counts[a:b].sum()) for a, b in pairwise(cuts)]
 
     def figures(self) -> Figures:
