@@ -547,7 +547,7 @@ def run_realtime(
     discard_backlog : bool
         Read past, unseen, what the bus holds when the loop starts (counted in
         ``timing.backlog``), for ``BACKLOG_MAX_S`` at most: frames queued while the caller
-        set up (60-160 ms of Feedback for `drive run`, measured) would each be answered a
+        set up (60-260 ms of Feedback for `drive run`, measured) would each be answered a
         period late or more, and keep the loop behind into the first enabled periods. The
         loop answers only what comes after; the frames that matter come again (the ECU
         announces itself periodically, docs/protocol.md).
