@@ -261,7 +261,10 @@ def test_under_sched_fifo_the_default_spin_leaves_the_period_half_free(
     monkeypatch.setattr(realtime, "_under_fifo", lambda: True)
     spin, _ = realtime.spin_for(None, 1e-3, realtime.HOST_SPIN_SHARE)
     assert spin == pytest.approx(realtime.FIFO_SPIN_SHARE * 1e-3)
-    assert realtime.spin_for(2e-4, 1e-3, realtime.HOST_SPIN_SHARE)[0] == 2e-4  # as given
+    assert realtime.spin_for(2e-4, 1e-3, realtime.HOST_SPIN_SHARE) == (2e-4, "--spin-us")
+    # Given, it is kept, but a spin that leaves the loop too little sleep is said to be risky.
+    spin, how = realtime.spin_for(1e-3, 1e-3, realtime.HOST_SPIN_SHARE)
+    assert spin == 1e-3 and "throttled" in how
 
 
 def test_a_frame_late_by_more_than_the_spin_is_waited_for_blocked() -> None:

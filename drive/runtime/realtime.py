@@ -131,6 +131,8 @@ def spin_for(
     at most ``FIFO_SPIN_SHARE``); 0 on a bus whose peers run in this process (python-can's
     ``virtual``), from which polling would take the GIL."""
     if given_s is not None:
+        if given_s > FIFO_SPIN_SHARE * period_s and _under_fifo():
+            return given_s, "--spin-us; over half the period under SCHED_FIFO: may be throttled"
         return given_s, "--spin-us"
     if in_process:
         return 0.0, "auto: the virtual bus's peers run in this process"
