@@ -100,7 +100,7 @@ from drive.host import (
     Trace,
     faulted,
 )
-from drive.runtime import Dropped, OnBus, resolve_config, unique_virtual_channel
+from drive.runtime import Dropped, LoopTiming, OnBus, resolve_config, unique_virtual_channel
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.dyno import DynoNode
 from sim_backend.experiments import (
@@ -796,12 +796,12 @@ def _run_on_bus(
     hosts = [s.host for s in stacks]
     dynos = [[s.dyno] if isinstance(s, RemoteStack) and s.dyno else [] for s in stacks]
     ran = run_drive(hosts, plan.bus, devices=dynos, on_fault=on_fault, log=log, say=stderr.print)
-    return [_host_run(h, ran.dropped) for h in hosts], ran.supervisor
+    return [_host_run(h, ran.dropped, ran.loop_timing) for h in hosts], ran.supervisor
 
 
-def _host_run(host: HostNode, dropped: Dropped) -> OneRun:
-    """What a host on a bus saw of its axis (no ECU of ours to ask), and what the bus's reader
-    dropped."""
+def _host_run(host: HostNode, dropped: Dropped, timing: LoopTiming | None) -> OneRun:
+    """What a host on a bus saw of its axis (no ECU of ours to ask), what the bus's reader
+    dropped, and the loop's timing."""
     assert host.recorder is not None
     return OneRun(
         host.report,
@@ -810,7 +810,8 @@ def _host_run(host: HostNode, dropped: Dropped) -> OneRun:
         host.rx.foreign,
         host.report.missed_deadlines,
         {},
-        {"dropped": dropped.to_dict()},
+        {"dropped": dropped.to_dict()}
+        | ({} if timing is None else {"loop_timing": timing.report().to_dict()}),
     )
 
 

@@ -24,11 +24,13 @@ from can_protocol import LAYOUT_OF, frame_id
 from drive.host import AxesSupervisor, HostNode, OnFault
 from drive.runtime import (
     BUS_ERRORS,
+    HOST_FIFO_PRIORITY,
     HOST_SPIN_SHARE,
     STOP_GRACE_S,
     Dropped,
     Frame,
     Lockstep,
+    LoopTiming,
     Node,
     OnBus,
     SafeStop,
@@ -98,12 +100,13 @@ class Embedded:
 class DriveRun:
     """What ``run_drive`` leaves: the supervisor of the axes (which policy stopped which), in
     lockstep the frames the scheduler moved and the deadlines it declared (0 on a bus), and
-    the frames read off the bus and dropped (``receive``)."""
+    the frames read off the bus and dropped (``receive``), and on a bus the loop's own timing."""
 
     supervisor: AxesSupervisor
     bus_frames: int = 0
     deadlines: int = 0
     dropped: Dropped = field(default_factory=Dropped)
+    loop_timing: LoopTiming | None = None
 
 
 def run_drive(
@@ -147,8 +150,10 @@ def run_drive(
     monitor = log.on_message_received if log is not None else None
     if isinstance(where, OnBus):
         dropped = Dropped()
-        _serve_bus(supervisor, [d for axis in per_axis for d in axis], where, monitor, say, dropped)
-        return DriveRun(supervisor, dropped=dropped)
+        timing = _serve_bus(
+            supervisor, [d for axis in per_axis for d in axis], where, monitor, say, dropped
+        )
+        return DriveRun(supervisor, dropped=dropped, loop_timing=timing)
     if len(where.ecus) != len(hosts) or len(where.clocks) != len(hosts):
         raise ValueError(
             f"{len(where.ecus)} ECUs and {len(where.clocks)} clocks for {len(hosts)} hosts"
@@ -270,10 +275,12 @@ def _serve_bus(
     monitor: Callable[[can.Message], None] | None,
     say: Callable[[str], None],
     dropped: Dropped,
-) -> None:
+) -> LoopTiming:
     """The hosts (and ``devices``) on the bus of ``where`` in real time until every axis is
-    done, the frames dropped counted in ``dropped``; the bus shut down after."""
+    done, the frames dropped counted in ``dropped``, from a fresh bus (what it held at the
+    loop's start is read past); the bus shut down after. Returns the loop's timing."""
     hosts = supervisor.hosts
+    timing = LoopTiming.for_hosts(hosts[0].config.T_s, [h.config.node_id for h in hosts])
     bus = open_bus(where.config)
     config = resolve_config(where.config)
     say(f"bus: {config.get('interface')} {config.get('channel')}")
@@ -281,7 +288,9 @@ def _serve_bus(
     stop = _hosts_stop(supervisor)
     try:
         # The host takes the lowest core, an ECU simulated on this machine the highest.
-        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None) as applied:
+        with realtime_process(
+            cpu=min(os.sched_getaffinity(0)), fifo_priority=HOST_FIFO_PRIORITY
+        ) as applied:
             spin_s, how = spin_for(
                 where.spin_s,
                 hosts[0].config.T_s,
@@ -304,11 +313,14 @@ def _serve_bus(
                 first_frames=[f for d in devices for f in d.start()],
                 spin_s=spin_s,
                 rx_period_s=hosts[0].config.T_s if spin_s else None,
+                timing=timing,
+                discard_backlog=True,
             )
     finally:
         # A bus that already failed may fail to close too: the caller reports the first error.
         with suppress(*BUS_ERRORS):
             bus.shutdown()
+    return timing
 
 
 class OnAxisClock:

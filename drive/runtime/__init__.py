@@ -28,7 +28,14 @@ from drive.runtime.bus import (
     unique_virtual_channel,
     virtual_buses,
 )
-from drive.runtime.realtime import ECU_SPIN_SHARE, HOST_SPIN_SHARE, realtime_process, spin_for
+from drive.runtime.latency import LoopTiming, LoopTimingReport
+from drive.runtime.realtime import (
+    ECU_SPIN_SHARE,
+    HOST_FIFO_PRIORITY,
+    HOST_SPIN_SHARE,
+    realtime_process,
+    spin_for,
+)
 from drive.runtime.runner import (
     Frame,
     Lockstep,
@@ -43,6 +50,7 @@ from drive.runtime.runner import (
 __all__ = [
     "BUS_ERRORS",
     "ECU_SPIN_SHARE",
+    "HOST_FIFO_PRIORITY",
     "HOST_SPIN_SHARE",
     "STOP_GRACE_S",
     "UDP_MULTICAST_GROUP",
@@ -51,6 +59,8 @@ __all__ = [
     "Dropped",
     "Frame",
     "Lockstep",
+    "LoopTiming",
+    "LoopTimingReport",
     "Node",
     "OnBus",
     "SafeStop",

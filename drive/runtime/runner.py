@@ -25,6 +25,7 @@ from can_protocol.codec import Frame
 from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.errors import DriveError
 from drive.runtime.bus import Dropped, Echoes, receive
+from drive.runtime.latency import LoopTiming
 
 
 class Node(Protocol):
@@ -474,6 +475,11 @@ class Lockstep:
         return done()
 
 
+BACKLOG_MAX_S = 0.1
+"""Longest a real-time loop reads past its backlog at start (``discard_backlog``), s: a bus
+that fills faster than the loop reads does not hold it back for longer."""
+
+
 def run_realtime(
     bus: can.BusABC,
     nodes: Sequence[Node],
@@ -489,6 +495,8 @@ def run_realtime(
     rx_timestamps: bool = False,
     start: float | None = None,
     dropped: Dropped | None = None,
+    timing: LoopTiming | None = None,
+    discard_backlog: bool = False,
 ) -> None:
     """Serve nodes on one bus against the wall clock until ``stop()``.
 
@@ -520,7 +528,8 @@ def run_realtime(
         waiting for the command that answers its Feedback).
     rx_period_s : float or None
         Frames are expected every ``rx_period_s`` (a host receiving Feedback): poll from
-        ``spin_s`` before the next one is due until a frame comes.
+        ``spin_s`` before the next one is due until a frame comes, or ``spin_s`` after it was
+        due (then wait blocked: a silent peer does not keep the loop polling).
     start : float or None
         Origin of the tick schedule on ``clock`` (default: now). An ECU started at ``t_0``
         passes ``t_0``, so that the ticks fall on its period boundaries, not beside them.
@@ -531,20 +540,39 @@ def run_realtime(
         as a CAN controller's timestamp would, not by when its process was scheduled.
     dropped : Dropped or None
         Where the frames read and dropped are counted (a new count, unseen, if None).
+    timing : LoopTiming or None
+        Where the loop times its answers: for each frame of ``timing.timed_ids`` that a node
+        answered, its reception (the bus's timestamp mapped onto ``clock``; the moment it was
+        read on a bus that stamps none) and the moment the last answer was sent.
+    discard_backlog : bool
+        Read what the bus holds when the loop starts, for ``BACKLOG_MAX_S`` at most, and hand
+        the nodes only the newest frame of each identifier (the others counted in
+        ``timing.backlog``): frames queued while the caller set up (60-260 ms of Feedback for
+        `drive run`, measured) would each be answered a period late or more, and keep the
+        loop behind into the first enabled periods. What is said once (an ECU's Identity at
+        its start, a lockstep ECU's last Feedback, which it waits on) still arrives.
 
     Polling only in these windows keeps a SCHED_FIFO loop under the kernel's real-time
     throttling (``sched_rt_runtime_us``, 95 % by default), which stops a loop that never
     sleeps for 50 ms of every second.
     """
+    counts = Dropped() if dropped is None else dropped
+    # Untimed: a timing of no frame, which the loop feeds as it would any.
+    timing = timing or LoopTiming(tick_period_s, frozenset())
+    newest: list[can.Message] = []
+    if discard_backlog:
+        read = _read_backlog(bus, counts, clock, clock() + BACKLOG_MAX_S)
+        newest = [m for m in read if m is not None]
+        timing.backlog += len(read) - len(newest)
     now = clock()
     if start is None:
         start = now
     poll_until = now
     epoch_offset = time.time() - now
-    counts = Dropped() if dropped is None else dropped
     echoes = Echoes.for_bus(bus)
 
-    def send(frames: list[Frame], now: float) -> None:
+    def send(frames: list[Frame], now: float) -> bool:
+        """Put ``frames`` on the bus; whether there were any."""
         nonlocal poll_until
         for frame in frames:
             msg = to_message(frame, now)
@@ -555,28 +583,35 @@ def run_realtime(
                 monitor(msg)
         if frames and await_s:
             poll_until = max(poll_until, now + await_s)
+        return bool(frames)
 
     def hand_out(msg: can.Message, now: float) -> None:
         """A received frame to every node (and their ticks, ``tick_after_frame``)."""
         if monitor is not None:
             monitor(msg)
         data = bytes(msg.data)
-        at = now
-        if rx_timestamps and msg.timestamp:
-            at = min(now, msg.timestamp - epoch_offset)
+        received = min(now, msg.timestamp - epoch_offset) if msg.timestamp else now
+        at = received if rx_timestamps else now
         fid = frame_id_of(msg)
+        answered = False
         for node in nodes:
-            send(node.on_frame(fid, data, at), now)
+            answered |= send(node.on_frame(fid, data, at), now)
+        if answered:
+            timing.answered(fid, received, clock())
         if tick_after_frame:
             for node in nodes:
                 send(node.tick(now), now)
 
     if first_frames:
         send(first_frames, now)
+    for queued in newest:
+        hand_out(queued, clock())
     next_tick = start + tick_period_s
     next_rx = math.inf
     while not stop():
         now = clock()
+        if now > next_rx + spin_s:  # the frame due is late: wait for it blocked, not polling
+            next_rx = math.inf
         wait = 0.0 if now < poll_until else min(next_tick, next_rx) - now - spin_s
         msg = receive(bus, wait if wait > 0.0 else 0.0, counts, echoes=echoes)
         now = clock()
@@ -588,6 +623,28 @@ def run_realtime(
             for node in nodes:
                 send(node.tick(now), now)
             next_tick = _next_tick(next_tick, now, tick_period_s)
+
+
+def _read_backlog(
+    bus: can.BusABC, dropped: Dropped, clock: Callable[[], float], until: float
+) -> list[can.Message | None]:
+    """Read what ``bus`` holds now until it holds nothing, or the clock passes ``until`` (a
+    flood ends it too): one entry per frame read, the newest of each identifier kept in the
+    order they came, every older one None (what ``receive`` drops is counted in ``dropped``)."""
+    read: list[can.Message | None] = []
+    last: dict[int, int] = {}
+    while clock() < until:
+        before = dropped.to_dict()
+        msg = receive(bus, 0.0, dropped)
+        if msg is not None:
+            fid = frame_id_of(msg)
+            if fid in last:
+                read[last[fid]] = None
+            last[fid] = len(read)
+            read.append(msg)
+        elif dropped.to_dict() == before:
+            break  # nothing more was queued
+    return read
 
 
 def _next_tick(tick: float, now: float, period: float) -> float:
