@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 import inspect
 import signal
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +41,15 @@ BusKwargs = Annotated[
         " converted, as python-can's own tools do.",
     ),
 ]
+NoFilters = Annotated[
+    bool,
+    typer.Option(
+        "--no-filters",
+        help="Open the bus without acceptance filters: every frame on it reaches the nodes,"
+        " which then count all foreign traffic (by default a node's bus passes only the"
+        " identifiers it receives; docs/running.md).",
+    ),
+]
 
 _KEYWORD = inspect.Parameter.KEYWORD_ONLY
 _BUS_PARAMETERS = (
@@ -50,13 +59,15 @@ _BUS_PARAMETERS = (
     inspect.Parameter("fd", _KEYWORD, default=False, annotation=Fd),
     inspect.Parameter("data_bitrate", _KEYWORD, default=None, annotation=DataBitrate),
     inspect.Parameter("bus_kwargs", _KEYWORD, default=None, annotation=BusKwargs),
+    inspect.Parameter("no_filters", _KEYWORD, default=False, annotation=NoFilters),
 )
 
 
 @dataclass(frozen=True)
 class BusOptions:
     """The bus options of a command line as given (``-i``, ``-c``, ``-b``, ``--fd``,
-    ``--data-bitrate``, ``--bus-kwargs``; ``--spin-us`` for a command in real time),
+    ``--data-bitrate``, ``--bus-kwargs``, ``--no-filters``; ``--spin-us`` for a command in
+    real time),
     checked only when the command asks (``config_or_fail``, ``spin_s_or_fail``), so that
     its other options are checked in their own order."""
 
@@ -67,6 +78,7 @@ class BusOptions:
     data_bitrate: int | None = None
     bus_kwargs: list[str] | None = None
     spin_us: float | None = None
+    no_filters: bool = False
 
     def given(self) -> bool:
         """Whether the user named a bus (on the command line or in python-can's
@@ -82,6 +94,7 @@ class BusOptions:
             self.fd,
             self.data_bitrate,
             bus_kwargs_or_fail(self.bus_kwargs),
+            filtered=not self.no_filters,
         )
 
 
@@ -95,7 +108,7 @@ R = TypeVar("R")
 def with_bus_options(
     *, realtime: bool = False, spin_us: float | None = None
 ) -> Callable[[Callable[P, R]], Callable[..., R]]:
-    """The command with the six bus options in place of its parameter ``bus`` (a
+    """The command with the seven bus options in place of its parameter ``bus`` (a
     ``BusOptions``): one list of them, the same help and order in every command; with
     ``realtime``, ``--spin-us`` after them (default ``spin_us``)."""
     extra = [inspect.Parameter("spin_us", _KEYWORD, default=spin_us, annotation=SpinUs)]
@@ -210,9 +223,10 @@ def bus_given(interface: str | None, channel: str | None) -> bool:
     return "interface" in cfg
 
 
-def open_bus_or_fail(bus: BusConfig) -> can.BusABC:
-    """Open the bus, or exit 2 with one line naming interface and channel."""
-    opened = open_bus(bus)
+def open_bus_or_fail(bus: BusConfig, accept: Collection[int] | None = None) -> can.BusABC:
+    """Open the bus, or exit 2 with one line naming interface and channel; ``accept``: the
+    identifiers its nodes receive (acceptance filters, ``open_bus``), None for a monitor."""
+    opened = open_bus(bus, accept=accept)
     cfg = resolve_config(bus)
     stderr.print(f"bus: {cfg.get('interface')} {cfg.get('channel')}")
     return opened

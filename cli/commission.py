@@ -19,6 +19,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
+from can_protocol.filters import host_ids
 from cli.busopts import (
     NO_BUS,
     BusOptions,
@@ -104,7 +105,7 @@ def _run_remote(
     node: CommissionNode, config: BusConfig, rate: float, done: Callable[[], bool]
 ) -> None:
     check_budget_or_fail(config, rate, 0.0)
-    bus = open_bus_or_fail(config)
+    bus = open_bus_or_fail(config, host_ids([node.config.node_id]))
     # Ctrl-C: DISABLE_VOLTAGE at once (an interrupt may have swallowed the answer the ECU
     # waits for), then until Status shows the power stage off.
     stop = SafeStop(request=node.abort, off=lambda: node.done, grace_s=STOP_GRACE_S)

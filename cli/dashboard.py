@@ -20,6 +20,7 @@ from typing import Annotated, Any
 import can
 import typer
 
+from can_protocol.filters import host_ids
 from cli import exitcodes
 from cli.busopts import (
     NO_BUS,
@@ -126,7 +127,8 @@ def dashboard(
         serve_page(Dashboard(source), drive, port, duration, None)
         return
     check_budget_or_fail(config, rate, 4.0 * rate / telemetry_decimation)
-    opened = open_bus_or_fail(config)
+    # Listening only, it reads the host's telemetry too: no filters.
+    opened = open_bus_or_fail(config, None if listen_only else host_ids([node]))
     loop: BusDrive | ListenOnly
     if listen_only:
         loop = ListenOnly(opened, ring)

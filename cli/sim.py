@@ -25,6 +25,7 @@ import typer
 
 from can_protocol import Frame
 from can_protocol.errors import DriveFault
+from can_protocol.filters import ecu_ids
 from can_protocol.secoc import SecOC
 from cli import exitcodes
 from cli.axes import AxisSpec, axes_or_fail
@@ -213,7 +214,7 @@ def sim(
     board = Board([a.timed for a in axes])
     # The ECUs hear the other devices they share the bus with, as on a real bus.
     served: Node = board if others is None else Segment([board, others])
-    opened = open_bus_or_fail(config)
+    opened = open_bus_or_fail(config, ecu_ids(s.node for s in specs))
     stderr.print(f"simulated ECU node {names} running ({mode}); Ctrl-C stops it")
     t_end = None if duration is None else time.monotonic() + duration
     error = None

@@ -144,18 +144,21 @@ def test_budget_counts_the_background_load() -> None:
     assert budget.classic_frame_bits(8, worst_case_stuffing=False, extended=True) == 131
 
 
-def test_load_step_with_30pct_background_traffic_equals_the_clean_run() -> None:
+@pytest.mark.parametrize("filtered", [False, True])
+def test_load_step_with_30pct_background_traffic_equals_the_clean_run(filtered: bool) -> None:
     cfg = PRESETS["improved"]
     clean = run_lockstep(SHORT, cfg, TABLE_1)
     background = BackgroundNode(BackgroundConfig(30.0, seed=2))
-    busy = run_lockstep(SHORT, cfg, TABLE_1, others=[background])
+    busy = run_lockstep(SHORT, cfg, TABLE_1, others=[background], filtered=filtered)
     assert busy.host.faults == [] and busy.ecu_fault == "NONE"
     assert busy.ecu_state == "SWITCH_ON_DISABLED"
     assert background.sent > 500
-    # Nothing of it is an error, and both ends counted all of it as foreign.
+    # Nothing of it is an error; without filters both ends counted all of it as foreign,
+    # with them none of it reached either (docs/protocol.md, "Bus and identifiers").
     assert sum(busy.frames.rejected.values()) == 0 and sum(busy.ecu_rejected.values()) == 0
     for counts in (busy.frames.foreign, busy.ecu_foreign):
-        assert counts["extended_id"] + counts["unknown_id"] == background.sent
+        heard = counts["extended_id"] + counts["unknown_id"]
+        assert heard == (0 if filtered else background.sent)
     # Not merely within the codec's quantisation: the very same periods.
     assert np.array_equal(busy.trace.t, clean.trace.t)
     for name in ("speed_rpm", "i_d", "i_q", "u_d", "u_q"):

@@ -22,6 +22,7 @@ from typing import Any, Protocol
 import can
 
 from can_protocol import LAYOUT_OF, Frame, frame_id
+from can_protocol.filters import ecu_ids, host_ids
 from can_protocol.secoc import SecOC
 from drive.control import (
     ControllerConfig,
@@ -121,12 +122,16 @@ class Embedded:
         hosts and the ECUs hear them; they get the latest axis's time.
     channel : str or None
         Virtual channel; a unique one by default, so that runs never hear each other.
+    filtered : bool
+        The ECUs' bus and the hosts' open with the acceptance filters of their nodes
+        (``can_protocol.filters``, the union over the axes); False: every frame reaches them.
     """
 
     ecus: Sequence[SimulatedEcu]
     clocks: Sequence[Callable[[], float]]
     others: Sequence[Node] = ()
     channel: str | None = None
+    filtered: bool = True
 
 
 @dataclass(frozen=True)
@@ -222,7 +227,9 @@ def _lockstep(
     # Two buses whatever the number of axes, and one per other device: the ECUs' and one that
     # the hosts share with their dynamometers, which need only the ECUs' frames (python-can's
     # virtual bus copies every frame once per other bus).
-    with virtual_buses(channel, 2 + len(where.others)) as buses:
+    nodes = [h.config.node_id for h in hosts]
+    accept = [ecu_ids(nodes), host_ids(nodes)] if where.filtered else []
+    with virtual_buses(channel, 2 + len(where.others), accept) as buses:
         sched, done = _scheduler(buses, supervisor, devices, where, monitor)
         sched.start([*starts, *([] for _ in where.others)])
         serve_in_lockstep(sched, done, _hosts_stop(supervisor))
@@ -433,7 +440,8 @@ def _serve_bus(
     """The hosts (and ``devices``) on the bus of ``where`` in real time until every axis is
     done, the frames dropped counted in ``dropped``; the bus shut down after."""
     hosts = supervisor.hosts
-    bus = open_bus(where.config)
+    # The devices beside the hosts (a dynamometer) take the ECUs' frames, a subset of these.
+    bus = open_bus(where.config, accept=host_ids(h.config.node_id for h in hosts))
     config = resolve_config(where.config)
     say(f"bus: {config.get('interface')} {config.get('channel')}")
 

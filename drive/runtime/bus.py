@@ -16,14 +16,16 @@ import os
 import types
 import typing
 from collections import Counter, deque
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
 
+from can_protocol.dbc import MAX_STANDARD_ID
 from can_protocol.errors import BusError
+from can_protocol.filters import can_filters
 
 DEFAULT_INTERFACE = "virtual"
 """The interface used when neither the caller nor python-can's configuration names one."""
@@ -69,6 +71,9 @@ class BusConfig:
     options : mapping
         Further keyword arguments of ``can.Bus`` (``--bus-kwargs``, e.g. udp_multicast's
         ``port``).
+    filtered : bool
+        Open it with the acceptance filters of the nodes on it (``open_bus``'s ``accept``);
+        False: every frame reaches them (``--no-filters``).
     """
 
     interface: str | None = None
@@ -77,6 +82,7 @@ class BusConfig:
     fd: bool = False
     data_bitrate: int | None = None
     options: Mapping[str, Any] = field(default_factory=dict)
+    filtered: bool = True
 
     def given(self) -> dict[str, Any]:
         """The keyword arguments of ``can.Bus`` the user gave, the rest left out."""
@@ -175,6 +181,20 @@ class Echoes:
                 return True
 
 
+def acceptance(bus: can.BusABC) -> Callable[[can.Message], bool] | None:
+    """Whether a frame passes ``bus``'s acceptance filters, as ``recv`` tests it; None for a
+    bus without filters. Exact standard-identifier filters (``can_filters``) are tested as
+    one set lookup instead of python-can's loop over them."""
+    filters = bus.filters
+    if not filters:
+        return None
+    exact = all(f.get("extended") is False and f["can_mask"] == MAX_STANDARD_ID for f in filters)
+    if not exact:
+        return bus._matches_filters
+    ids = frozenset(f["can_id"] for f in filters)
+    return lambda msg: not msg.is_extended_id and msg.arbitration_id in ids
+
+
 def _reports_own_controller(bus: can.BusABC) -> bool:
     """Whether an error frame on this bus is the kernel's report about this bus's controller:
     on SocketCAN the driver makes them (on the wire an error frame carries no identifier, so
@@ -258,23 +278,35 @@ def unique_virtual_channel(prefix: str = "test") -> str:
     return f"{prefix}-{os.getpid()}-{next(_channel_numbers)}"
 
 
-def open_virtual_buses(channel: str, count: int) -> list[can.BusABC]:
+def open_virtual_buses(
+    channel: str, count: int, accept: Sequence[Collection[int] | None] = ()
+) -> list[can.BusABC]:
     """``count`` connections to one in-process virtual channel, for a lockstep run.
 
     Each connection hears the others' frames (python-can's virtual bus copies every frame for
     every other connection), and a frame keeps the timestamp it was sent with: the simulation
-    time a lockstep run stamps, so that its logs are the same from run to run.
+    time a lockstep run stamps, so that its logs are the same from run to run. ``accept``: per
+    connection, the standard identifiers its nodes receive (acceptance filters,
+    ``can_protocol.filters``), or None for every frame; all of them by default.
     """
+    ids = [*accept, *[None] * (count - len(accept))]
     return [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        for _ in range(count)
+        can.Bus(
+            interface="virtual",
+            channel=channel,
+            preserve_timestamps=True,
+            can_filters=None if own is None else can_filters(own),
+        )
+        for own in ids[:count]
     ]
 
 
 @contextmanager
-def virtual_buses(channel: str, count: int) -> Iterator[list[can.BusABC]]:
+def virtual_buses(
+    channel: str, count: int, accept: Sequence[Collection[int] | None] = ()
+) -> Iterator[list[can.BusABC]]:
     """``open_virtual_buses`` for the duration of the block; every bus shut down after."""
-    buses = open_virtual_buses(channel, count)
+    buses = open_virtual_buses(channel, count, accept)
     try:
         yield buses
     finally:
@@ -459,6 +491,7 @@ def _hint(interface: str, channel: object, bitrate: object) -> str:
 def open_bus(
     bus: BusConfig = BusConfig(),
     *,
+    accept: Collection[int] | None = None,
     config_file: str | None = None,
     context: str | None = None,
 ) -> can.BusABC:
@@ -470,6 +503,11 @@ def open_bus(
         python-can's options (bit/s for the rates) and further keyword arguments of
         ``can.Bus`` (e.g. ``receive_own_messages``, ``can_filters``); what is not given comes
         from python-can's configuration, and failing that the in-process ``virtual`` bus.
+    accept : collection of int, optional
+        The standard identifiers the nodes on the bus receive (``can_protocol.filters``):
+        with ``bus.filtered`` and no ``can_filters`` of the user's, the bus passes exactly
+        these (SocketCAN in the kernel, other interfaces in python-can's ``recv``). None: a
+        monitor, which hears every frame.
     config_file : str, optional
         A python-can configuration file to read instead of the default locations.
     context : str, optional
@@ -487,6 +525,8 @@ def open_bus(
         interface up.
     """
     config = resolve_config(bus, config_file=config_file, context=context)
+    if accept is not None and bus.filtered and not config.get("can_filters"):
+        config["can_filters"] = can_filters(accept)
     name = str(config["interface"])
     ch = config.get("channel")
     try:

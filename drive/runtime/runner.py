@@ -24,7 +24,7 @@ from can.interfaces.virtual import VirtualBus
 from can_protocol.codec import Frame
 from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.errors import DriveError
-from drive.runtime.bus import Dropped, Echoes, receive
+from drive.runtime.bus import Dropped, Echoes, acceptance, receive
 
 
 class Node(Protocol):
@@ -184,18 +184,21 @@ def bus_reader(
 ) -> Callable[[int], list[can.Message]]:
     """The read of ``bus`` in the lockstep: up to ``n`` frames, fewer if fewer are queued.
 
-    A virtual bus without filters and with an unbounded queue (python-can's default) is
-    read as ``BusABC.recv`` would, through ``_recv_internal``'s queue, but all of it under one
-    hold of the queue's lock: ``recv`` adds a clock read, a filter test and a log call per
-    frame, ``queue.Queue.get`` its lock, condition and clock read per frame (a third of a
-    frame's trip in the lockstep). Frames come in the queue's order either way. Any other bus
+    A virtual bus with an unbounded queue (python-can's default) is read as ``BusABC.recv``
+    would, through ``_recv_internal``'s queue and the bus's acceptance filters
+    (``acceptance``), but all of it under one hold of the queue's lock: ``recv`` adds a clock
+    read and a log call per frame, ``queue.Queue.get`` its lock, condition and clock read per
+    frame (a third of a frame's trip in the lockstep); and ``recv(0)`` returns None at the
+    first frame its filters drop, leaving those behind it queued. ``n`` counts the frames
+    queued, filtered or not. Frames come in the queue's order either way. Any other bus
     is read frame by frame through ``receive``, which counts what it drops in ``dropped``.
     """
-    if isinstance(bus, VirtualBus) and bus.filters is None and not bus.queue.maxsize:
+    if isinstance(bus, VirtualBus) and not bus.queue.maxsize:
         check_if_open = bus._check_if_open
         mutex = bus.queue.mutex
         held = bus.queue.queue  # the deque behind Queue.get; unbounded: no put waits on it
         popleft = held.popleft
+        passes = acceptance(bus)
 
         def take(n: int) -> list[can.Message]:
             check_if_open()
@@ -205,7 +208,7 @@ def bus_reader(
                     held.clear()
                 else:
                     msgs = [popleft() for _ in range(n)]
-            return msgs
+            return msgs if passes is None else list(filter(passes, msgs))
 
         return take
     counts = Dropped() if dropped is None else dropped

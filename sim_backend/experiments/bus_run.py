@@ -116,6 +116,7 @@ def run_lockstep(
     ecu_config: EcuConfig | None = None,
     others: Sequence[Node] = (),
     key: bytes | None = None,
+    filtered: bool = True,
 ) -> BusRunResult:
     """Run a scenario over a virtual bus, host and ECU in lockstep.
 
@@ -126,6 +127,9 @@ def run_lockstep(
         them): a ``BackgroundNode``, say. They get the ECU's time, as every node does.
     key : bytes or None
         A 128-bit SecOC key shared by the host and the ECU: authenticated commands.
+    filtered : bool
+        The host's and the ECU's buses pass only the frames they receive (acceptance filters):
+        the others' frames never reach them, nor their foreign counts.
     inject : InjectionSpec
         Faults to inject on the ECU's frames (both directions) and encoder.
     ecu_config : EcuConfig or None
@@ -136,7 +140,7 @@ def run_lockstep(
         Virtual channel; a fresh unique one by default, so runs never hear each other.
     """
     nodes = make_nodes(scenario, config, motor, bench, host_config, inject, ecu_config, key)
-    return run_nodes(nodes, log=log, channel=channel, others=others)
+    return run_nodes(nodes, log=log, channel=channel, others=others, filtered=filtered)
 
 
 def run_nodes(
@@ -145,6 +149,7 @@ def run_nodes(
     log: can.Listener | None = None,
     channel: str | None = None,
     others: Sequence[Node] = (),
+    filtered: bool = True,
 ) -> BusRunResult:
     """Run the nodes of ``make_nodes`` over a virtual bus in lockstep (see ``run_lockstep``).
 
@@ -152,7 +157,7 @@ def run_nodes(
     the lockstep goes on, for at most ``STOP_GRACE_S`` of wall clock, until the ECU reports its
     power stage off; then the interrupt propagates. The log's last Status says so.
     """
-    where = Embedded([nodes.ecu_node], [_clock_of(nodes.ecu)], others, channel)
+    where = Embedded([nodes.ecu_node], [_clock_of(nodes.ecu)], others, channel, filtered)
     run = run_drive([nodes.host], where, devices=[[nodes.dyno]], log=log)
     return _result(nodes, run)
 
@@ -200,6 +205,7 @@ def run_axes(
     log: can.Listener | None = None,
     channel: str | None = None,
     others: Sequence[Node] = (),
+    filtered: bool = True,
 ) -> tuple[list[BusRunResult], AxesSupervisor]:
     """Run several axes (each from ``make_nodes``, distinct node ids) on one virtual bus in
     lockstep, one host process serving every axis.
@@ -210,6 +216,7 @@ def run_axes(
     own ECU's time, so that, with the same seeds, an axis puts the same frames on the bus as
     it would alone (``run_nodes``). ``on_fault`` decides whether a fault on one axis stops the
     others (``AxesSupervisor``). Ctrl-C stops every axis as ``run_nodes`` stops one.
+    ``filtered``: both buses pass only what their nodes receive (the union over the axes).
 
     Returns
     -------
@@ -219,7 +226,7 @@ def run_axes(
         Which axes the policy stopped (``stopped_by``).
     """
     clocks = [_clock_of(a.ecu) for a in axes]
-    where = Embedded([a.ecu_node for a in axes], clocks, others, channel)
+    where = Embedded([a.ecu_node for a in axes], clocks, others, channel, filtered)
     run = run_drive(
         [a.host for a in axes], where, devices=[[a.dyno] for a in axes], on_fault=on_fault, log=log
     )
