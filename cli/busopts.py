@@ -59,8 +59,8 @@ _BUS_PARAMETERS = (
     inspect.Parameter("fd", _KEYWORD, default=False, annotation=Fd),
     inspect.Parameter("data_bitrate", _KEYWORD, default=None, annotation=DataBitrate),
     inspect.Parameter("bus_kwargs", _KEYWORD, default=None, annotation=BusKwargs),
-    inspect.Parameter("no_filters", _KEYWORD, default=False, annotation=NoFilters),
 )
+_NO_FILTERS = inspect.Parameter("no_filters", _KEYWORD, default=False, annotation=NoFilters)
 
 
 @dataclass(frozen=True)
@@ -108,11 +108,11 @@ R = TypeVar("R")
 def with_bus_options(
     *, realtime: bool = False, spin_us: float | None = None
 ) -> Callable[[Callable[P, R]], Callable[..., R]]:
-    """The command with the seven bus options in place of its parameter ``bus`` (a
+    """The command with the six bus options in place of its parameter ``bus`` (a
     ``BusOptions``): one list of them, the same help and order in every command; with
-    ``realtime``, ``--spin-us`` after them (default ``spin_us``)."""
+    ``realtime``, ``--spin-us`` after them (default ``spin_us``); then ``--no-filters``."""
     extra = [inspect.Parameter("spin_us", _KEYWORD, default=spin_us, annotation=SpinUs)]
-    added = [*_BUS_PARAMETERS, *(extra if realtime else [])]
+    added = [*_BUS_PARAMETERS, *(extra if realtime else []), _NO_FILTERS]
     names = [p.name for p in added]
 
     def decorate(command: Callable[P, R]) -> Callable[..., R]:
