@@ -286,7 +286,7 @@ def loop(
     ] = False,
 ) -> None:
     """Throughput and timing of the stack: lockstep, per-part costs, real-time latency."""
-    from sim_backend.experiments import perf
+    from sim_backend.experiments import axes_cpu, perf
 
     if repeats < 1 or periods < 100 or not lockstep_s > 0:
         fail("--repeats must be >= 1, --periods >= 100 and --lockstep-s > 0")
@@ -302,6 +302,7 @@ def loop(
             f"transport alone at {rate:g} Hz",
             "scheduling gaps (one, then two busy cores)",
         ]
+    steps.append("host CPU of 1, 2 and 4 axes, filtered and not")
     with progress_bar() as progress:
         task = progress.add_task("bench loop", total=len(steps))
 
@@ -334,8 +335,11 @@ def loop(
                 "two_busy_cpus": perf.scheduling_gaps(busy_cpus=2),
             }
             done(7)
+        axes = axes_cpu.measure(lockstep_s, repeats)
+        done(len(steps) - 1)
     parts = perf.PartCosts(control_us=control, codec_us=codec_us, plant_us=plant, bus_us=bus_us)
     out = perf.report(parts, ls, rt, floor, gaps)
+    out["axes_cpu"] = axes.to_dict()
     if rt is not None and plot is not None:
         from cli.plots import plot_latency_histogram
 

@@ -6,7 +6,10 @@ import json
 
 from typer.testing import CliRunner
 
+from can_protocol import EXTENDED_FLAG, Rejection, decode
+from can_protocol.filters import host_ids
 from cli.main import app
+from sim_backend.experiments import axes_cpu
 from sim_backend.experiments.perf import (
     LockstepFigures,
     PartCosts,
@@ -42,6 +45,29 @@ def test_bench_loop_json_keys() -> None:
     limits = out["bus_limit_hz_at_100_percent"]
     assert 3500 < limits["classic_1mbit"] < 3750
     assert 8500 < limits["fd_1_5mbit"] < 8900
+    axes = out["axes_cpu"]["axes"]
+    assert set(axes) == {"1", "2", "4"}
+    for n, figures in axes.items():
+        assert figures["filtered_us"] > 0 and figures["unfiltered_us"] > 0
+        assert figures["filtered_us_per_axis"] == figures["filtered_us"] / int(n)
+        # The background is heard unfiltered and never passes; each axis adds its own frames.
+        assert 0 < figures["frames_passed_per_period"] < figures["frames_heard_per_period"]
+    assert axes["1"]["frames_passed_per_period"] < axes["4"]["frames_passed_per_period"]
+
+
+def test_axes_cpu_replays_what_one_host_process_hears_of_a_run() -> None:
+    """Every frame of the recorded run but the host process's own (its hosts' commands and
+    telemetry, its dynamometers' load): a controller does not receive its own frames."""
+    heard = axes_cpu.record(2, 0.05)
+    frames = [fid for _, batch in heard.periods for fid, _ in batch]
+    ecu = {fid for fid in frames if fid in host_ids([1, 2])}
+    assert {fid & 0xF for fid in ecu} == {1, 2}
+    assert {fid >> 4 for fid in ecu} >= {0x01, 0x04, 0x60}  # Feedback, Status, Identity
+    assert not {fid >> 4 for fid in ecu} & {0x02, 0x03, 0x05}  # none of the hosts' commands
+    standard = {fid for fid in frames if fid < EXTENDED_FLAG}
+    assert all(decode(fid, b"") is Rejection.UNKNOWN_ID for fid in standard - ecu)
+    assert len(standard) < len(set(frames))  # the background's extended frames too
+    assert axes_cpu.host_us_per_period(heard, 0.05, filtered=True) > 0
 
 
 def test_breakdowns_split_the_period_into_the_parts_measured() -> None:

@@ -90,14 +90,14 @@ Intruder = Callable[[str, int], Callable[[], None]]
 
 
 def run_with_intruder(
-    command: list[str], intruder: Intruder
+    command: list[str], intruder: Intruder, unfiltered: bool = False
 ) -> tuple[subprocess.CompletedProcess[str], dict[str, Any], str]:
     """`drive sim` in one process and ``command`` (a `drive` subcommand printing JSON) in
     another on a private group, the ``intruder``'s frames sent every 50 ms from this process
     while the command runs; the command's finished process, the sim's JSON summary and its
-    stderr."""
+    stderr. ``unfiltered``: both open the bus with ``--no-filters``."""
     group, port, env = private_udp()
-    bus = udp_bus_args(group, port)
+    bus = [*udp_bus_args(group, port), *(["--no-filters"] if unfiltered else [])]
     intrude = intruder(group, port)
     sim = subprocess.Popen(
         [*DRIVE, "sim", *bus, *RATE, "--duration", "60", "--lockstep-timeout", "1.0", "--json"],
@@ -147,7 +147,9 @@ def test_a_bad_frame_from_another_process_is_counted_by_host_and_ecu_and_both_go
     kind: str,
 ) -> None:
     run = ["run", *RATE, "--speed", "300", "--duration", "1", "--peer-timeout", "1.0", "--json"]
-    host, sim, sim_err = run_with_intruder(run, INTRUDERS[kind])
+    # python-can's filters in software (udp_multicast) drop error frames, which SocketCAN
+    # delivers past its filters: unfiltered nodes receive them to count them.
+    host, sim, sim_err = run_with_intruder(run, INTRUDERS[kind], unfiltered=kind == "error_frames")
     assert host.returncode == 0, host.stderr
     assert "CAN bus failed" not in host.stderr + sim_err
     report = json_of(host.stdout)
@@ -268,9 +270,10 @@ def test_an_error_frame_is_counted_and_read_past_and_only_the_own_bus_off_stops(
 def test_a_node_does_not_count_its_own_frames_echoed_by_udp_multicast_as_foreign() -> None:
     """udp_multicast hands every sender its own frames back; a CAN controller does not receive
     its own. Before, the ECU counted each of its own Feedback (one a period) as not_addressed;
-    now its not_addressed are the host's telemetry frames only (docs/json.md)."""
+    now its not_addressed are the host's telemetry frames only (docs/json.md). Unfiltered: an
+    ECU's filters pass none of its own frames."""
     run = ["run", *RATE, "--speed", "300", "--duration", "1", "--peer-timeout", "1.0", "--json"]
-    host, sim, _ = run_with_intruder(run, lambda group, port: lambda: None)
+    host, sim, _ = run_with_intruder(run, lambda group, port: lambda: None, unfiltered=True)
     assert host.returncode == 0, host.stderr
     report = json_of(host.stdout)
     assert sim["foreign"]["not_addressed"] < sim["periods"]

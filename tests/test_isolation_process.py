@@ -50,7 +50,9 @@ STALL_S = "10"
 for a second, which is not under test; a lost frame still ends the run with a fault."""
 
 
-def start_pair(group: str, port: int, env: dict[str, str], sim_extra: list[str]) -> tuple:
+def start_pair(
+    group: str, port: int, env: dict[str, str], sim_extra: list[str], host_extra: list[str]
+) -> tuple:
     """A host, then a simulated ECU that starts once the host listens, on ``port``."""
     bus = udp_bus_args(group, port)
     sim_args = ["--initial-speed", "300", "--seed", "3", "--lockstep-timeout", STALL_S]
@@ -66,7 +68,7 @@ def start_pair(group: str, port: int, env: dict[str, str], sim_extra: list[str])
     wait_for(sim.stderr, "imported", 60.0)
     host_args = ["--scenario", "load_step", "--duration", "0.3", "--dyno"]
     host = subprocess.Popen(
-        [*DRIVE, "run", *bus, *host_args, "--peer-timeout", STALL_S, "--json"],
+        [*DRIVE, "run", *bus, *host_args, "--peer-timeout", STALL_S, "--json", *host_extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         env=env,
@@ -94,9 +96,10 @@ def finish(sim: subprocess.Popen, host: subprocess.Popen) -> tuple[dict[str, Any
 def test_two_runs_on_one_group_with_their_own_ports_never_hear_each_other() -> None:
     group, port_a, env = private_udp()
     port_b = port_a + 1 if port_a < 59999 else port_a - 1
+    # The busy pair's host unfiltered, to hear the background; the clean one's filtered.
     pairs = [
-        start_pair(group, port_a, env, ["--background", "1"]),
-        start_pair(group, port_b, env, []),
+        start_pair(group, port_a, env, ["--background", "1"], ["--no-filters"]),
+        start_pair(group, port_b, env, [], []),
     ]
     (busy, busy_ecu), (clean, clean_ecu) = (finish(*pair) for pair in pairs)
     for summary, ecu in ((busy, busy_ecu), (clean, clean_ecu)):
