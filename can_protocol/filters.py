@@ -61,12 +61,43 @@ def ecu_ids(nodes: Iterable[int]) -> frozenset[int]:
     return _ids(ECU_TYPES, nodes)
 
 
+def _cubes(ids: frozenset[int]) -> set[tuple[int, int]]:
+    """The prime implicants of ``ids`` (Quine-McCluskey): the largest (value, mask) pairs
+    whose every match is one of ``ids``; a mask's 0 bits are free."""
+    cubes = {(i, MAX_STANDARD_ID) for i in ids}
+    primes: set[tuple[int, int]] = set()
+    while cubes:
+        merged, used = set(), set()
+        for a in cubes:
+            for b in cubes:
+                bit = a[0] ^ b[0]
+                if a[1] == b[1] and a[0] < b[0] and bit & (bit - 1) == 0:
+                    merged.add((a[0], a[1] & ~bit))
+                    used |= {a, b}
+        primes |= cubes - used
+        cubes = merged
+    return primes
+
+
+def _matches(cube: tuple[int, int], fid: int) -> bool:
+    return (fid ^ cube[0]) & cube[1] == 0
+
+
 def can_filters(ids: Iterable[int]) -> list[CanFilter]:
     """python-can acceptance filters that pass exactly the standard frames of ``ids``.
 
-    ``extended: False`` on each: an extended frame whose low 11 bits equal one of ``ids``
-    never passes (SocketCAN sets ``CAN_EFF_FLAG`` in the kernel filter's mask for it).
+    Identifiers that differ in a few bits share one filter with those bits free in its mask
+    (the host of one node: 10 identifiers, 5 filters), so that a board's filter banks, the
+    kernel and python-can's test in software have fewer to go through; no filter passes an
+    identifier outside ``ids``. ``extended: False`` on each: an extended frame whose low 11
+    bits equal one of ``ids`` never passes (SocketCAN sets ``CAN_EFF_FLAG`` in the kernel
+    filter's mask for it).
     """
-    return [
-        {"can_id": fid, "can_mask": MAX_STANDARD_ID, "extended": False} for fid in sorted(set(ids))
-    ]
+    left = frozenset(ids)
+    primes = _cubes(left)
+    chosen = []
+    while left:  # greedy cover: the cube that takes the most identifiers still left
+        best = max(sorted(primes), key=lambda c: sum(_matches(c, i) for i in left))
+        chosen.append(best)
+        left = frozenset(i for i in left if not _matches(best, i))
+    return [{"can_id": v, "can_mask": m, "extended": False} for v, m in sorted(chosen)]

@@ -84,11 +84,22 @@ def test_socketcan_gets_the_ide_bit_in_every_filters_mask() -> None:
     utils = pytest.importorskip("can.interfaces.socketcan.utils")
     from can.interfaces.socketcan.constants import CAN_EFF_FLAG
 
-    ids = sorted(host_ids([3]))
-    packed = utils.pack_filters(can_filters(ids))
+    filters = can_filters(host_ids([3]))
+    packed = utils.pack_filters(filters)
     words = [int.from_bytes(packed[i : i + 4], "little") for i in range(0, len(packed), 4)]
-    assert words[0::2] == ids
-    assert all(mask == 0x7FF | CAN_EFF_FLAG for mask in words[1::2])
+    assert words[0::2] == [f["can_id"] for f in filters]
+    assert all(
+        mask == f["can_mask"] | CAN_EFF_FLAG for mask, f in zip(words[1::2], filters, strict=True)
+    )
+
+
+@pytest.mark.parametrize(("ids", "most"), [(host_ids([1]), 5), (host_ids(range(1, 5)), 15)])
+def test_neighbouring_ids_share_a_filter(ids: frozenset[int], most: int) -> None:
+    """Fewer filters than identifiers (a board has a few filter banks), none passing more."""
+    filters = can_filters(ids)
+    assert len(filters) <= most
+    passing = {i for i in range(0x800) for f in filters if (i ^ f["can_id"]) & f["can_mask"] == 0}
+    assert passing == ids
 
 
 def test_open_bus_filters_what_its_nodes_receive_unless_told_otherwise() -> None:

@@ -183,16 +183,26 @@ class Echoes:
 
 def acceptance(bus: can.BusABC) -> Callable[[can.Message], bool] | None:
     """Whether a frame passes ``bus``'s acceptance filters, as ``recv`` tests it; None for a
-    bus without filters. Exact standard-identifier filters (``can_filters``) are tested as
-    one set lookup instead of python-can's loop over them."""
+    bus without filters. Filters of standard frames only (``extended: False``, as
+    ``can_protocol.filters`` makes them) are tested as one set lookup of the identifiers they
+    pass, instead of python-can's loop over them."""
     filters = bus.filters
     if not filters:
         return None
-    exact = all(f.get("extended") is False and f["can_mask"] == MAX_STANDARD_ID for f in filters)
-    if not exact:
+    if any(f.get("extended") is not False for f in filters):
         return bus._matches_filters
-    ids = frozenset(f["can_id"] for f in filters)
-    return lambda msg: not msg.is_extended_id and msg.arbitration_id in ids
+    ids: set[int] = set()
+    for f in filters:
+        mask = f["can_mask"] & MAX_STANDARD_ID
+        free = MAX_STANDARD_ID & ~mask
+        sub = free
+        while True:  # every setting of the mask's free bits
+            ids.add((f["can_id"] & mask) | sub)
+            if not sub:
+                break
+            sub = (sub - 1) & free
+    passing = frozenset(ids)
+    return lambda msg: not msg.is_extended_id and msg.arbitration_id in passing
 
 
 def _reports_own_controller(bus: can.BusABC) -> bool:
