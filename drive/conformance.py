@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import operator
 from collections.abc import Callable, Generator
 from dataclasses import asdict, dataclass, field
 
@@ -946,11 +947,13 @@ class ConformanceNode:
             "lost_frames": 0,
         }
         got = {name: after[name] - before[name] for name in want}
-        # In real time a host's answers can also be late by themselves: at least the one.
+        # In real time a host's answers can also be late by themselves: at least the one. A
+        # board's acceptance filters may keep the foreign stimuli from its receiver: at most.
+        agrees = {"late_commands": operator.ge, "foreign": operator.le}
         wrong = [
             f"{k} +{got[k]} (sent {want[k]})"
             for k in want
-            if (got[k] < want[k] if k == "late_commands" else got[k] != want[k])
+            if not agrees.get(k, operator.eq)(got[k], want[k])
         ]
         self._check(
             "rx.counted",
@@ -959,7 +962,8 @@ class ConformanceNode:
             if not wrong
             else "; ".join(wrong),
             "Diagnostics counts every stimulus once, by kind (late_commands: at least the"
-            " deliberate one; in real time an answer can be late by itself)",
+            " deliberate one; in real time an answer can be late by itself; foreign: at most"
+            " the foreign ones, which acceptance filters may drop)",
         )
 
     def _frame_checks(self) -> None:
