@@ -230,7 +230,9 @@ def test_the_protocol_package_is_pure() -> None:
 
 
 # The loop benchmark measures time and starts processes: the one place of sim_backend that may.
-MEASURING = {ROOT / "sim_backend" / "experiments" / m for m in ("perf.py", "echo.py")}
+MEASURING = {
+    ROOT / "sim_backend" / "experiments" / m for m in ("perf.py", "echo.py", "axes_cpu.py")
+}
 
 
 def test_the_simulator_schedules_nothing_itself() -> None:

@@ -48,8 +48,9 @@ def test_bench_loop_json_keys() -> None:
     axes = out["axes_cpu"]["axes"]
     assert set(axes) == {"1", "2", "4"}
     for n, figures in axes.items():
-        assert figures["filtered_us"] > 0 and figures["unfiltered_us"] > 0
-        assert figures["filtered_us_per_axis"] == figures["filtered_us"] / int(n)
+        for how in ("unfiltered", "filtered", "kernel_filtered"):
+            assert figures[f"{how}_us"] > 0
+            assert figures[f"{how}_us_per_axis"] == figures[f"{how}_us"] / int(n)
         # The background is heard unfiltered and never passes; each axis adds its own frames.
         assert 0 < figures["frames_passed_per_period"] < figures["frames_heard_per_period"]
     assert axes["1"]["frames_passed_per_period"] < axes["4"]["frames_passed_per_period"]
@@ -67,7 +68,7 @@ def test_axes_cpu_replays_what_one_host_process_hears_of_a_run() -> None:
     standard = {fid for fid in frames if fid < EXTENDED_FLAG}
     assert all(decode(fid, b"") is Rejection.UNKNOWN_ID for fid in standard - ecu)
     assert len(standard) < len(set(frames))  # the background's extended frames too
-    assert axes_cpu.host_us_per_period(heard, 0.05, filtered=True) > 0
+    assert axes_cpu.host_us_per_period(heard, 0.05, axes_cpu.Filtering.PYTHON_CAN) > 0
 
 
 def test_breakdowns_split_the_period_into_the_parts_measured() -> None:

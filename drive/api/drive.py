@@ -18,6 +18,7 @@ from types import TracebackType
 from typing import TypeVar
 
 from can_protocol.errors import BusError, CannotRun, DriveFault, InvalidInput
+from can_protocol.filters import host_ids
 from can_protocol.values import HostState
 from drive.api.commands import (
     ModeCommand,
@@ -242,7 +243,7 @@ class Drive:
         if speed_limit_rpm is None:
             speed_limit_rpm = mf.limits.speed_max_rpm if mf.limits is not None else math.inf
         try:
-            opened = open_bus(bus)
+            opened = open_bus(bus, accept=host_ids([node_id]))
         except BusOpenError as exc:
             raise BusError(str(exc)) from exc
         node = CommandedHost(idle_host(host, speed_limit_rpm))

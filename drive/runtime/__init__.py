@@ -38,6 +38,7 @@ from drive.runtime.runner import (
     Segment,
     SharedFrameMessage,
     bus_reader,
+    frame_id_of,
     run_realtime,
     to_message,
 )
@@ -61,6 +62,7 @@ __all__ = [
     "SharedFrameMessage",
     "build_host",
     "bus_reader",
+    "frame_id_of",
     "open_bus",
     "open_virtual_buses",
     "realtime_process",

@@ -3,9 +3,10 @@ loop``'s ``axes_cpu``; docs/performance.md).
 
 The bus traffic of each axis count is recorded once from a seeded lockstep run with background
 traffic; each repeat then replays what one host process hears of it (every frame but the
-hosts' and the dynamometers' own) to fresh hosts through a python-can virtual bus, with and
-without acceptance filters, timing only the host's side: the bus read, every host's
-``on_frame`` and ``tick``. Nothing here asserts a speed.
+hosts' and the dynamometers' own) to fresh hosts through a python-can virtual bus, without
+acceptance filters, with them in python-can and with them in the kernel (``Filtering``),
+timing only the host's side in CPU time: the bus read, every host's ``on_frame`` and ``tick``.
+Nothing here asserts a speed.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import statistics
 import time
 from dataclasses import dataclass, replace
+from enum import Enum
 
 import can
 
@@ -21,8 +23,14 @@ from can_protocol.dbc import NODE_BITS
 from can_protocol.filters import HOST, host_ids
 from drive.control import PRESETS, TABLE_1
 from drive.host import HostConfig, HostNode
-from drive.runtime import Dropped, open_virtual_buses, receive, to_message, unique_virtual_channel
-from drive.runtime.runner import frame_id_of
+from drive.runtime import (
+    Dropped,
+    frame_id_of,
+    open_virtual_buses,
+    receive,
+    to_message,
+    unique_virtual_channel,
+)
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.experiments.bus_run import StackNodes, make_nodes, run_axes
 from sim_backend.experiments.closed_loop import BenchConfig
@@ -94,17 +102,31 @@ def record(axes: int, duration_s: float, seed: int = 0) -> Heard:
     return Heard(nodes, periods)
 
 
-def host_us_per_period(heard: Heard, duration_s: float, filtered: bool) -> float:
-    """One replay: the host process's time per period, us (perf_counter over its read of the
-    bus and its hosts' work; the replay's own sends not counted)."""
+class Filtering(Enum):
+    """Where the frames no host of the process receives are dropped."""
+
+    NONE = "unfiltered"
+    """Nowhere: every frame read and handed to every host (``--no-filters``)."""
+    PYTHON_CAN = "filtered"
+    """In python-can's ``recv`` (``virtual``, ``udp_multicast``): each still read."""
+    KERNEL = "kernel_filtered"
+    """Before the process (SocketCAN's filters in the kernel): never read."""
+
+
+def host_us_per_period(heard: Heard, duration_s: float, filtering: Filtering) -> float:
+    """One replay: the host process's CPU time per period, us (``time.process_time`` over its
+    read of the bus and its hosts' work; the replay's own sends not counted)."""
     hosts = _hosts(heard.nodes, duration_s)
-    accept = [None, host_ids(heard.nodes) if filtered else None]
+    own = host_ids(heard.nodes)
+    accept = [None, own if filtering is Filtering.PYTHON_CAN else None]
     feeder, bus = open_virtual_buses(unique_virtual_channel("axes-cpu"), 2, accept)
+    kernel = filtering is Filtering.KERNEL
     dropped = Dropped()
     spent = 0.0
-    clock = time.perf_counter
+    clock = time.process_time
     try:
-        for now, frames in heard.periods:
+        for now, heard_now in heard.periods:
+            frames = [f for f in heard_now if f[0] in own] if kernel else heard_now
             for frame in frames:
                 feeder.send(to_message(frame, now))
             t0 = clock()
@@ -127,46 +149,39 @@ def host_us_per_period(heard: Heard, duration_s: float, filtered: bool) -> float
 
 @dataclass(frozen=True)
 class AxesCpu:
-    """The host's CPU per period by axis count, us, medians over the repeats."""
+    """The host's CPU per period, us, medians over the repeats, by filtering and axis count;
+    the frames per period it hears unfiltered and that its filters pass, by axis count."""
 
-    filtered_us: dict[int, float]
-    unfiltered_us: dict[int, float]
-    frames_per_period: dict[int, float]
+    cpu_us: dict[Filtering, dict[int, float]]
+    heard_per_period: dict[int, float]
     passed_per_period: dict[int, float]
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready (``axes_cpu`` of docs/json.md)."""
-        return {
-            "rate_hz": 1.0 / T_S,
-            "background_percent": BACKGROUND_PERCENT,
-            "axes": {
-                str(n): {
-                    "filtered_us": self.filtered_us[n],
-                    "unfiltered_us": self.unfiltered_us[n],
-                    "filtered_us_per_axis": self.filtered_us[n] / n,
-                    "unfiltered_us_per_axis": self.unfiltered_us[n] / n,
-                    "frames_heard_per_period": self.frames_per_period[n],
-                    "frames_passed_per_period": self.passed_per_period[n],
-                }
-                for n in self.filtered_us
-            },
-        }
+        axes: dict[str, dict[str, float]] = {}
+        for n in self.heard_per_period:
+            figures = axes[str(n)] = {}
+            for how, by_axes in self.cpu_us.items():
+                figures[f"{how.value}_us"] = by_axes[n]
+                figures[f"{how.value}_us_per_axis"] = by_axes[n] / n
+            figures["frames_heard_per_period"] = self.heard_per_period[n]
+            figures["frames_passed_per_period"] = self.passed_per_period[n]
+        return {"rate_hz": 1.0 / T_S, "background_percent": BACKGROUND_PERCENT, "axes": axes}
 
 
 def measure(duration_s: float = 1.0, repeats: int = 5, axes: tuple[int, ...] = AXES) -> AxesCpu:
-    """Record each axis count's traffic, then in every repeat replay all of them, filtered and
-    not, one after the other (the same machine state for each): the medians."""
+    """Record each axis count's traffic, then in every repeat replay all of them, each way of
+    filtering one after the other (the same machine state for each): the medians."""
     heard = {n: record(n, duration_s) for n in axes}
-    times: dict[tuple[int, bool], list[float]] = {(n, f): [] for n in axes for f in (True, False)}
+    times: dict[tuple[Filtering, int], list[float]] = {(f, n): [] for f in Filtering for n in axes}
     for _ in range(repeats):
         for n in axes:
-            for filtered in (True, False):
-                times[n, filtered].append(host_us_per_period(heard[n], duration_s, filtered))
+            for how in Filtering:
+                times[how, n].append(host_us_per_period(heard[n], duration_s, how))
     own = {n: host_ids(heard[n].nodes) for n in axes}
     return AxesCpu(
-        filtered_us={n: statistics.median(times[n, True]) for n in axes},
-        unfiltered_us={n: statistics.median(times[n, False]) for n in axes},
-        frames_per_period={n: heard[n].frames / len(heard[n].periods) for n in axes},
+        cpu_us={how: {n: statistics.median(times[how, n]) for n in axes} for how in Filtering},
+        heard_per_period={n: heard[n].frames / len(heard[n].periods) for n in axes},
         passed_per_period={
             n: sum(1 for _, fs in heard[n].periods for f, _ in fs if f in own[n])
             / len(heard[n].periods)
