@@ -15,9 +15,18 @@ from can_protocol.filters import can_filters, ecu_ids, host_ids
 from cli.busopts import BusOptions
 from drive.control import PRESETS, MotorParams
 from drive.host import HostConfig
-from drive.runtime import BusConfig, bus_reader, open_bus, to_message, unique_virtual_channel
+from drive.runtime import (
+    BusConfig,
+    bus_reader,
+    frame_id_of,
+    open_bus,
+    to_message,
+    unique_virtual_channel,
+)
 from drive.runtime.bus import acceptance
 from sim_backend.background import BackgroundConfig, BackgroundNode
+from sim_backend.bench import MotorBench
+from sim_backend.ecu import EcuConfig, EcuNode
 from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, make_nodes, run_axes
 from sim_backend.inject import parse_injection
 
@@ -191,3 +200,43 @@ def test_four_axes_with_filters_run_as_they_do_without() -> None:
         assert b.frames.foreign["not_addressed"] == a.frames.foreign["not_addressed"] > 0
         assert 0 < b.ecu_foreign["not_addressed"] < a.ecu_foreign["not_addressed"]
     assert own[2].injected["loss"] > 0
+
+
+@pytest.mark.parametrize(
+    ("filters", "hears_extended", "hears_standard"),
+    [
+        (None, True, True),  # --no-filters: the whole bus
+        ("own", False, False),  # exact: nothing foreign reaches it
+        # A wider filter (a board's few banks: every standard frame) leaks the standard ones.
+        ([{"can_id": 0, "can_mask": 0, "extended": False}], False, True),
+    ],
+)
+def test_an_ecu_counts_as_foreign_what_its_filters_let_through_that_is_not_its_own(
+    filters: object, hears_extended: bool, hears_standard: bool
+) -> None:
+    ecu = EcuNode(MotorBench(MotorParams(), seed=1), EcuConfig())
+    ecu.start(0.0)
+    background = BackgroundNode(BackgroundConfig(30.0, seed=4))
+    frames = [f for k in range(2000) for f in background.tick(k * 1e-4)]
+    extended = sum(1 for fid, _ in frames if fid & EXTENDED_FLAG)
+    standard = len(frames) - extended
+    assert extended > 100 and standard > 100
+    options = {} if filters in (None, "own") else {"can_filters": filters}
+    channel = unique_virtual_channel("leak")
+    config = BusConfig("virtual", channel, options=options, filtered=filters is not None)
+    tx, rx = can.Bus(interface="virtual", channel=channel), open_bus(config, accept=ecu_ids([1]))
+    try:
+        for frame in frames:
+            tx.send(to_message(frame, 0.0))
+        for msg in bus_reader(rx)(len(frames)):
+            ecu.on_frame(frame_id_of(msg), bytes(msg.data), 0.0)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    counted = {
+        "extended_id": extended if hears_extended else 0,
+        "unknown_id": standard if hears_standard else 0,
+    }
+    assert {k: ecu.foreign[k] for k in counted} == counted
+    assert sum(ecu.rejected.values()) == 0
+    assert ecu.diagnostics().foreign == sum(counted.values()) & 0xFF
