@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from can_protocol import Decoded, Diagnostics, decode
 from can_protocol.dbc import EXTENDED_FLAG, MAX_NODE, MIN_NODE
 from can_protocol.filters import can_filters, ecu_ids, host_ids
 from cli.busopts import BusOptions
@@ -147,15 +148,27 @@ def test_the_lockstep_reads_the_frames_behind_one_its_filters_drop() -> None:
     assert [(m.arbitration_id, m.is_extended_id) for m in got] == [(0x021, False)]
 
 
-SHORT = replace(PAPER_SCENARIOS["load_step"], duration=0.05)
+SHORT = replace(PAPER_SCENARIOS["load_step"], duration=0.12)
+"""Long enough for the ECUs' first Diagnostics (at 100 ms)."""
 
 
 class Frames(can.Listener):
+    """Every frame sent, in order: (identifier, extended, payload, time); a Diagnostics frame
+    with its message decoded instead of its payload, ``foreign`` apart."""
+
     def __init__(self) -> None:
-        self.sent: list[tuple[int, bool, bytes, float]] = []
+        self.sent: list[tuple[int, bool, object, float]] = []
+        self.foreign: list[int] = []
 
     def on_message_received(self, msg: can.Message) -> None:
-        self.sent.append((msg.arbitration_id, msg.is_extended_id, bytes(msg.data), msg.timestamp))
+        payload: object = bytes(msg.data)
+        decoded = decode(msg.arbitration_id, bytes(msg.data))
+        if isinstance(decoded, Decoded) and not msg.is_extended_id:
+            message = decoded.message
+            if isinstance(message, Diagnostics):
+                self.foreign.append(message.foreign)
+                payload = (replace(message, foreign=0), decoded.counter)
+        self.sent.append((msg.arbitration_id, msg.is_extended_id, payload, msg.timestamp))
 
 
 def four_axes(filtered: bool) -> tuple[Frames, list, BackgroundNode]:
@@ -178,9 +191,12 @@ def four_axes(filtered: bool) -> tuple[Frames, list, BackgroundNode]:
 
 def test_four_axes_with_filters_run_as_they_do_without() -> None:
     """Seeded: the same frames on the bus, in the same order and at the same times, and the
-    same traces; only what reached the nodes' receivers differs: the foreign counts."""
+    same traces; only what reached the nodes' receivers differs: the foreign counts, and so
+    the ECUs' Diagnostics.foreign."""
     (log_all, every, bg_all), (log_own, own, bg_own) = four_axes(False), four_axes(True)
     assert log_own.sent == log_all.sent
+    assert len(log_all.foreign) == 4 and all(n > 0 for n in log_all.foreign)
+    assert log_own.foreign == [0, 0, 0, 0]
     assert bg_own.sent == bg_all.sent > 100
     for a, b in zip(every, own, strict=True):
         assert a.host.faults == b.host.faults == []

@@ -73,7 +73,12 @@ RUNS = {
         "improved", inject=parse_injection(["loss=0.02", "corrupt=0.01", "seed=7"])
     ),
     "secoc": lambda: _single("baseline", key=KEY),
+    # Unfiltered, as pinned before acceptance filters; filtered, the ECU's Diagnostics count
+    # none of the background as foreign (tests/test_filters.py: the only difference).
     "background": lambda: _single(
+        "improved", others=[BackgroundNode(BackgroundConfig(20.0, seed=3))], filtered=False
+    ),
+    "background_filtered": lambda: _single(
         "improved", others=[BackgroundNode(BackgroundConfig(20.0, seed=3))]
     ),
 }
@@ -133,6 +138,7 @@ GOLDEN = {
     "lossy_corrupt": ("a0f1d099ca3af624", 3246),
     "secoc": ("7582697d63cd38a6", 3344),
     "background": ("90faa28b85e238d8", 3558),
+    "background_filtered": ("c41de9153b49d5ff", 3558),
     "two_axes": ("384cbe0a73a064bb", 6659),
     "commission_servo_4khz": ("b6c81c9dfaebe2e8", 47034),
 }

@@ -157,7 +157,7 @@ def run_nodes(
     the lockstep goes on, for at most ``STOP_GRACE_S`` of wall clock, until the ECU reports its
     power stage off; then the interrupt propagates. The log's last Status says so.
     """
-    where = Embedded([nodes.ecu_node], [_clock_of(nodes.ecu)], others, channel, filtered)
+    where = Embedded([nodes.ecu_node], [_clock_of(nodes.ecu)], others, channel, filtered=filtered)
     run = run_drive([nodes.host], where, devices=[[nodes.dyno]], log=log)
     return _result(nodes, run)
 
@@ -226,7 +226,7 @@ def run_axes(
         Which axes the policy stopped (``stopped_by``).
     """
     clocks = [_clock_of(a.ecu) for a in axes]
-    where = Embedded([a.ecu_node for a in axes], clocks, others, channel, filtered)
+    where = Embedded([a.ecu_node for a in axes], clocks, others, channel, filtered=filtered)
     run = run_drive(
         [a.host for a in axes], where, devices=[[a.dyno] for a in axes], on_fault=on_fault, log=log
     )
