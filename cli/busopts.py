@@ -87,6 +87,8 @@ class BusOptions:
 
     def config_or_fail(self) -> BusConfig:
         """The bus to open, ``--bus-kwargs`` parsed, or exit 2 with one line."""
+        if self.no_filters and not self.given():
+            fail("--no-filters opens a bus without acceptance filters: give the bus with -i/-c")
         return BusConfig(
             self.interface,
             self.channel,
@@ -106,13 +108,14 @@ R = TypeVar("R")
 
 
 def with_bus_options(
-    *, realtime: bool = False, spin_us: float | None = None
+    *, realtime: bool = False, spin_us: float | None = None, filtered: bool = True
 ) -> Callable[[Callable[P, R]], Callable[..., R]]:
     """The command with the six bus options in place of its parameter ``bus`` (a
     ``BusOptions``): one list of them, the same help and order in every command; with
-    ``realtime``, ``--spin-us`` after them (default ``spin_us``); then ``--no-filters``."""
+    ``realtime``, ``--spin-us`` after them (default ``spin_us``); then, for a command whose
+    nodes open their bus with acceptance filters (``filtered``), ``--no-filters``."""
     extra = [inspect.Parameter("spin_us", _KEYWORD, default=spin_us, annotation=SpinUs)]
-    added = [*_BUS_PARAMETERS, *(extra if realtime else []), _NO_FILTERS]
+    added = [*_BUS_PARAMETERS, *(extra if realtime else []), *([_NO_FILTERS] if filtered else [])]
     names = [p.name for p in added]
 
     def decorate(command: Callable[P, R]) -> Callable[..., R]:

@@ -43,7 +43,7 @@ from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import run_conformance
 
 
-@with_bus_options()
+@with_bus_options(filtered=False)  # its bus is unfiltered: it watches the ECU's answers
 def conformance(
     node: Annotated[int, typer.Option("--node", help="Node id of the ECU (1..15).")] = 1,
     rate: Annotated[

@@ -9,11 +9,13 @@ import can
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from typer.testing import CliRunner
 
 from can_protocol import Decoded, Diagnostics, decode
 from can_protocol.dbc import EXTENDED_FLAG, MAX_NODE, MIN_NODE
 from can_protocol.filters import can_filters, ecu_ids, host_ids
 from cli.busopts import BusOptions
+from cli.main import app
 from drive.control import PRESETS, MotorParams
 from drive.host import HostConfig
 from drive.runtime import (
@@ -128,8 +130,23 @@ def test_open_bus_filters_what_its_nodes_receive_unless_told_otherwise() -> None
     finally:
         for b in buses:
             b.shutdown()
-    assert not BusOptions(no_filters=True).config_or_fail().filtered
+    assert not BusOptions("virtual", no_filters=True).config_or_fail().filtered
     assert BusOptions().config_or_fail().filtered
+
+
+@pytest.mark.parametrize("command", [["run", "--speed", "300"], ["sim"], ["commission"]])
+def test_no_filters_without_a_bus_is_refused_with_one_line(command: list[str]) -> None:
+    result = CliRunner().invoke(app, [*command, "--no-filters"])
+    assert result.exit_code == 2
+    assert result.stderr.strip() == (
+        "error: --no-filters opens a bus without acceptance filters: give the bus with -i/-c"
+    )
+
+
+def test_conformance_has_no_filters_to_leave_off() -> None:
+    """It opens its bus unfiltered whatever: it watches the ECU's answers."""
+    result = CliRunner().invoke(app, ["conformance", "-i", "virtual", "--no-filters"])
+    assert result.exit_code == 2 and "No such option" in result.stderr
 
 
 def test_the_lockstep_reads_the_frames_behind_one_its_filters_drop() -> None:
