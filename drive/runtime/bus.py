@@ -189,11 +189,11 @@ def acceptance(bus: can.BusABC) -> Callable[[can.Message], bool] | None:
     filters = bus.filters
     if not filters:
         return None
-    if any(f.get("extended") is not False for f in filters):
+    if any(f.get("extended") is not False or f["can_mask"] > MAX_STANDARD_ID for f in filters):
         return bus._matches_filters
     ids: set[int] = set()
     for f in filters:
-        mask = f["can_mask"] & MAX_STANDARD_ID
+        mask = f["can_mask"]
         free = MAX_STANDARD_ID & ~mask
         sub = free
         while True:  # every setting of the mask's free bits
@@ -202,7 +202,8 @@ def acceptance(bus: can.BusABC) -> Callable[[can.Message], bool] | None:
                 break
             sub = (sub - 1) & free
     passing = frozenset(ids)
-    return lambda msg: not msg.is_extended_id and msg.arbitration_id in passing
+    # The masks test the low 11 bits only, as python-can does.
+    return lambda msg: not msg.is_extended_id and (msg.arbitration_id & MAX_STANDARD_ID) in passing
 
 
 def _reports_own_controller(bus: can.BusABC) -> bool:
@@ -299,7 +300,8 @@ def open_virtual_buses(
     connection, the standard identifiers its nodes receive (acceptance filters,
     ``can_protocol.filters``), or None for every frame; all of them by default.
     """
-    ids = [*accept, *[None] * (count - len(accept))]
+    if len(accept) > count:
+        raise ValueError(f"filters for {len(accept)} of {count} connections")
     return [
         can.Bus(
             interface="virtual",
@@ -307,7 +309,7 @@ def open_virtual_buses(
             preserve_timestamps=True,
             can_filters=None if own is None else can_filters(own),
         )
-        for own in ids[:count]
+        for own in [*accept, *[None] * (count - len(accept))]
     ]
 
 
