@@ -30,7 +30,7 @@ from drive.runtime.bus import acceptance
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode
-from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, make_nodes, run_axes
+from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, make_nodes, run_axes, run_lockstep
 from sim_backend.inject import parse_injection
 
 # docs/protocol.md, "Bus and identifiers": the message types each end receives.
@@ -273,3 +273,28 @@ def test_an_ecu_counts_as_foreign_what_its_filters_let_through_that_is_not_its_o
     assert {k: ecu.foreign[k] for k in counted} == counted
     assert sum(ecu.rejected.values()) == 0
     assert ecu.diagnostics().foreign == sum(counted.values()) & 0xFF
+
+
+def test_one_lossy_axis_with_filters_runs_as_it_does_without() -> None:
+    """One axis is paced by the rounds that move a frame: a round whose only frames the
+    filters drop moves none, and the lost frames' deadlines must still fall where they did."""
+
+    def run(filtered: bool) -> tuple[Frames, object]:
+        log = Frames()
+        res = run_lockstep(
+            SHORT,
+            PRESETS["improved"],
+            MotorParams(),
+            BenchConfig(seed=3),
+            inject=parse_injection(["loss=0.03", "seed=5"]),
+            others=[BackgroundNode(BackgroundConfig(30.0, seed=6))],
+            log=log,
+            filtered=filtered,
+        )
+        return log, res
+
+    (log_all, every), (log_own, own) = run(False), run(True)
+    assert log_own.sent == log_all.sent
+    assert log_all.foreign[0] > 0 and log_own.foreign == [0]
+    assert own.injected["loss"] > 0 and own.deadlines == every.deadlines > 0
+    assert own.trace["i_q"].tolist() == every.trace["i_q"].tolist()
