@@ -43,6 +43,7 @@ from drive.runtime.runner import (
     Segment,
     SharedFrameMessage,
     bus_reader,
+    frame_id_of,
     run_realtime,
     to_message,
 )
@@ -68,6 +69,7 @@ __all__ = [
     "SharedFrameMessage",
     "build_host",
     "bus_reader",
+    "frame_id_of",
     "open_bus",
     "open_virtual_buses",
     "realtime_process",
