@@ -9,6 +9,7 @@ are refused. Each motor gets the same demands relative to its own ratings (``Dem
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -18,9 +19,19 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from drive.control import ControllerConfig, preset, rad_s_to_rpm, rpm_to_rad_s
+from drive.control import (
+    ControllerConfig,
+    EstimateLag,
+    MotionLimits,
+    SpeedEstimator,
+    SpeedEstimatorTuning,
+    preset,
+    rad_s_to_rpm,
+    rpm_to_rad_s,
+)
 from drive.control.controller import resolve
 from drive.control.rules import TuningError
+from drive.control.trajectory import plan_move
 from drive.control.tuning import CurrentLimits
 from drive.files import MotorFile, Profile, load_motor_file
 from drive.host import Trace
@@ -192,14 +203,30 @@ def move_scenario(c: Cell) -> Scenario:
     return position_move_scenario(move)
 
 
-LOW_RATE = (
-    "the light 7-pole-pair rotor at a low rate, not diagnosed further: at the move's 2000 "
-    "r/min f_s / f_e is 8.6 at 2 kHz and 17 at 4 kHz, where the current law's continuous dq "
-    "model with an angle advance is short of an exact discretisation, and the speed loop's "
-    "bandwidth is capped by the rate (the lag of the back-EMF under acceleration, once the "
-    "cause at 10 kHz too, is made up along the planned acceleration since: docs/control.md)"
+SPEED_BANDWIDTH = (
+    "out of reach at the rules' speed bandwidth: a speed profile plans no acceleration, so the "
+    "loop ends the 16 ms ramp (12,825 rad/s^2) lagging by a / alpha_s (1 - exp(-alpha_s t_ramp)) "
+    "and closes that as exp(-alpha_s t): within 2 r/min by 50 ms needs alpha_s >= 122 rad/s, the "
+    "rules give alpha_c / 9 = 67 rad/s at 2 kHz (96 ms); with the plant's true speed substituted "
+    "in the current law, overshoot 19 (baseline) / 0 r/min (improved), neither settled in the "
+    '80 ms record (docs/control.md, "The motors beyond Table 1")'
 )
-"""Why the servo misses at 4 and 2 kHz."""
+"""Why the servo's speed ramp misses at 2 kHz."""
+LAGGING_EMF = (
+    "a speed profile plans no acceleration, so the current law's back-EMF is the estimate's, "
+    "2 a / w_b behind the shaft, on a current loop of 0.52 V/A at 4 kHz (0.29 at 2 kHz): the "
+    "shaft weighs 1.4 times its inertia (2.3 at 2 kHz) to the PI tuned for one "
+    '(docs/control.md, "The motors beyond Table 1")'
+)
+"""What adds the baseline's overshoot on the servo's speed ramp."""
+SLOW_P_LOOP = (
+    "the P loop (k_p = alpha_s / 2 = 33 1/s over alpha_s = 67 rad/s at 2 kHz: error poles at "
+    "47 rad/s, damping 0.71) takes an error back with a time constant of 30 ms, longer than "
+    "the 20 ms settling: the move must arrive within 0.001 turn and 3 r/min (0.15 % of its "
+    "speed) by its feedforward alone, on a current law whose dq model is first order in "
+    'w_e T_s (0.73 rad a period at 2000 r/min; docs/control.md, "The motors beyond Table 1")'
+)
+"""Why the servo's move misses at 2 kHz."""
 FREE_SHAFT = (
     "torque mode plans no acceleration, so the current law's back-EMF is the lagging speed "
     "estimate's while the free shaft accelerates (its flux estimate, observer and trim take "
@@ -212,11 +239,20 @@ FREE_SHAFT = (
 MISSES: dict[tuple[str, str], str] = {
     ("torque", "industrial_600v_2pp-4k-baseline"): f"2.02 % of rated; {FREE_SHAFT}",
     ("torque", "industrial_600v_2pp-4k-improved"): f"2.02 % of rated; {FREE_SHAFT}",
-    ("velocity", "servo_48v_7pp-4k-baseline"): f"settling 59 ms; {LOW_RATE}",
-    ("velocity", "servo_48v_7pp-2k-baseline"): f"overshoot 50 r/min, not settled; {LOW_RATE}",
-    ("velocity", "servo_48v_7pp-2k-improved"): f"not settled within the record; {LOW_RATE}",
-    ("position", "servo_48v_7pp-2k-baseline"): f"overshoot 0.0015 turn, settling 39 ms; {LOW_RATE}",
-    ("position", "servo_48v_7pp-2k-improved"): f"overshoot 0.0070 turn, settling 39 ms; {LOW_RATE}",
+    ("velocity", "servo_48v_7pp-4k-baseline"): f"overshoot 20.2 r/min (1.01 %); {LAGGING_EMF}",
+    ("velocity", "servo_48v_7pp-2k-baseline"): (
+        f"overshoot 252 r/min, not settled; {SPEED_BANDWIDTH}; {LAGGING_EMF}"
+    ),
+    (
+        "velocity",
+        "servo_48v_7pp-2k-improved",
+    ): f"overshoot 24 r/min, not settled; {SPEED_BANDWIDTH}",
+    ("position", "servo_48v_7pp-2k-baseline"): (
+        f"final error 0.00032 turn, settling 29 ms; {SLOW_P_LOOP}"
+    ),
+    ("position", "servo_48v_7pp-2k-improved"): (
+        f"overshoot 0.0058 turn, settling 40 ms; {SLOW_P_LOOP}"
+    ),
 }
 """Cells (mode, cell id) that miss a target today, with what was measured and why: run as
 strict xfails, so that a cell that starts to pass is seen and taken off this list."""
@@ -326,3 +362,25 @@ def test_a_move_of_the_command_line_on_a_motor_file() -> None:
     out = json.loads(res.stdout)
     assert out["outcome"] == "completed" and out["faults"] == []
     meets_the_targets("position", c, out["metrics"])
+
+
+def test_the_estimate_lag_of_a_planned_move_is_the_estimators() -> None:
+    """``EstimateLag`` driven by a move's acceleration is what the estimator fed the move's
+    angle lags by, every period, through the jerk phases where the steady figure
+    a (2 / w_b - 1.5 T_s) is off by up to 0.42 rad/s (3.9 r/min) here."""
+    T_s = 1.0 / 2000
+    tuning = SpeedEstimatorTuning(bandwidth=1000.0)
+    est, lag = SpeedEstimator(tuning, T_s), EstimateLag(tuning, T_s)
+    move = plan_move(0.0, 2.0 * math.pi * 10, MotionLimits(209.0, 12825.0, 256500.0))
+    theta = w = 0.0
+    worst_steady = worst = 0.0
+    for k in range(round(move.duration / T_s)):
+        a = move.at(k * T_s).a
+        w_hat = est.update(theta % (2.0 * math.pi))
+        lagged = lag.step(a)
+        worst = max(worst, abs(w - w_hat - lagged))
+        worst_steady = max(worst_steady, abs(w - w_hat - a * (2.0 / 1000.0 - 1.5 * T_s)))
+        theta += T_s * w + 0.5 * T_s * T_s * a
+        w += T_s * a
+    assert worst < 1e-6
+    assert worst_steady > 0.4  # rad/s: 0.42 at the changes of jerk

@@ -67,7 +67,7 @@ from drive.control.speed_control import (
     PiSpeedController,
     continuous_observer,
 )
-from drive.control.speed_estimator import SpeedEstimator
+from drive.control.speed_estimator import EstimateLag, SpeedEstimator
 from drive.control.trajectory import (
     MotionLimits,
     MotionState,
@@ -122,6 +122,7 @@ __all__ = [
     "DelayMode",
     "DriveController",
     "EncoderParams",
+    "EstimateLag",
     "FluxEstimator",
     "FluxTuning",
     "InverterParams",

@@ -23,7 +23,7 @@ from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, M
 from drive.control.rules import check_paper_motor, check_rate, design
 from drive.control.setpoint import Setpoint
 from drive.control.speed_control import AdrcSpeedController, PiSpeedController
-from drive.control.speed_estimator import SpeedEstimator
+from drive.control.speed_estimator import EstimateLag, SpeedEstimator
 from drive.control.transforms import INV_SQRT3, clarke, dead_time_error, hexagon_limit, park
 from drive.control.tuning import (
     AdrcSpeedTuning,
@@ -254,10 +254,10 @@ class DriveController:
 
     Attributes
     ----------
-    emf_lead_s : float
-        How far ahead of the speed estimate the current law takes its speed, along the
-        setpoint's planned acceleration, s; its prediction of the period in flight takes it
-        a period less (docs/control.md, "Back-EMF of an accelerating shaft").
+    plan_lag : EstimateLag
+        The speed estimate's lag behind a shaft that follows the setpoints' planned
+        acceleration, which the current law's speed makes up (docs/control.md, "Back-EMF of
+        an accelerating shaft").
     ref_alpha : float
         The share of the step to its input the i_q reference filter takes a period (1: no
         filter).
@@ -329,11 +329,12 @@ class DriveController:
         self._p = motor.p
         # The back-EMF of the current law is that of the period its voltage is applied over,
         # centred 1.5 T_s after the sample, and its prediction's that of the period in flight,
-        # centred 0.5 T_s after it; the estimate lags a ramp by a (2 / w_b - 1.5 T_s)
-        # (``position_control.estimate_lag_s``): all made up along the planned acceleration,
-        # so a shaft that follows a trajectory gets its own EMF in both.
-        self.emf_lead_s = 2.0 / self.estimator.tuning.bandwidth
-        self._emf_period = self._p * T_s
+        # centred 0.5 T_s after it; the estimate lags the shaft by ``plan_lag``: all made up
+        # along the planned acceleration, so a shaft that follows a trajectory gets its own
+        # EMF in both.
+        self.plan_lag = EstimateLag(config.estimator, T_s)
+        self._advance_now = 0.5 * T_s
+        self._advance_applied = 1.5 * T_s
         self._R = motor.R
         self._L_d = motor.L_d
 
@@ -376,6 +377,7 @@ class DriveController:
         self.i_q_ref_filtered = i_q
         self.i_d_ref = 0.0
         self.saturated = False
+        self.plan_lag.reset()
         self.current.reset(i_d, i_q, self.motor.p * w_m)
 
     def switch_outer_loop(self, loop: OuterLoop, running: bool, tau_ff: float = 0.0) -> None:
@@ -443,7 +445,8 @@ class DriveController:
         theta_m = count * self._count_to_rad
         w_m = self.estimator.update(theta_m)
         a_m = setpoint.a_m
-        w_e = self._p * (w_m + self.emf_lead_s * a_m)
+        w_plan = w_m + self.plan_lag.step(a_m)
+        w_e = self._p * (w_plan + self._advance_applied * a_m)
 
         outer = self.outer_loop
         i_d_ref = self.i_d_ref
@@ -465,7 +468,8 @@ class DriveController:
         )
 
         current = self.current
-        cur = current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref, w_e - self._emf_period * a_m)
+        w_e_now = self._p * (w_plan + self._advance_now * a_m)
+        cur = current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref, w_e_now)
         cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur
         u_dc = self.u_dc
         u_max = u_dc * INV_SQRT3

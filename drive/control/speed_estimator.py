@@ -58,3 +58,45 @@ class SpeedEstimator:
     def predict(self) -> None:
         """Advance one period without a measurement (a lost Feedback frame)."""
         self.theta_hat = (self.theta_hat + self.T_s * self.w_m) % TWO_PI
+
+
+class EstimateLag:
+    """How far the estimate lags a shaft that follows a planned acceleration, rad/s.
+
+    ``SpeedEstimator``'s error equations (angle error e = theta - theta_hat, speed error
+    w - w_hat before the update) driven by the planned acceleration alone: linear, so the lag
+    is the plan's at any speed. Under a steady ramp it settles at a (2 / w_b - 1.5 T_s) after
+    the update (``position_control.estimate_lag_s``); through a jerk phase it is 3 j / w_b^2
+    less, and it takes about 2 / w_b to build after each change of jerk, which the steady
+    figure misses.
+
+    Parameters
+    ----------
+    tuning : SpeedEstimatorTuning
+        The estimator's bandwidth.
+    T_s : float
+        Sampling period, s.
+    """
+
+    def __init__(self, tuning: SpeedEstimatorTuning, T_s: float) -> None:
+        self.T_s = T_s
+        self._k1 = 1.0 - 2.0 * tuning.bandwidth * T_s
+        self._k2_ts = tuning.bandwidth**2 * T_s
+        self.e_theta = 0.0
+        self.e_w = 0.0
+
+    def reset(self) -> None:
+        """No lag: the shaft and the estimate start together."""
+        self.e_theta = 0.0
+        self.e_w = 0.0
+
+    def step(self, a_m: float) -> float:
+        """The lag of this period's estimate (after ``SpeedEstimator.update``) behind the
+        shaft at the sample, rad/s; then the period's planned acceleration ``a_m`` (rad/s^2,
+        held until the next sample) moves the errors on."""
+        e_theta = self.e_theta
+        lag = self.e_w - self._k2_ts * e_theta
+        T_s = self.T_s
+        self.e_theta = self._k1 * e_theta + T_s * self.e_w + 0.5 * T_s * T_s * a_m
+        self.e_w = lag + T_s * a_m
+        return lag
