@@ -215,7 +215,10 @@ SPEED_BANDWIDTH = (
 LAGGING_EMF = (
     "a speed profile plans no acceleration, so the current law's back-EMF is the estimate's, "
     "2 a / w_b behind the shaft, on a current loop of 0.52 V/A at 4 kHz (0.29 at 2 kHz): the "
-    "shaft weighs 1.4 times its inertia (2.3 at 2 kHz) to the PI tuned for one "
+    "shaft weighs 1.4 times its inertia (2.3 at 2 kHz) to the PI tuned for one; and eq. 12's dq "
+    "model is first order in w_e T_s (0.37 rad a period at 4 kHz): an exact discretisation, "
+    "tried, met the 4 kHz cell (44 ms, 15.5 r/min) but moves the baseline's voltage at every "
+    "rate, the paper's figures and the pinned frames with it: not adopted "
     '(docs/control.md, "The motors beyond Table 1")'
 )
 """What adds the baseline's overshoot on the servo's speed ramp."""
@@ -224,29 +227,30 @@ SLOW_P_LOOP = (
     "47 rad/s, damping 0.71) takes an error back with a time constant of 30 ms, longer than "
     "the 20 ms settling: the move must arrive within 0.001 turn and 3 r/min (0.15 % of its "
     "speed) by its feedforward alone, on a current law whose dq model is first order in "
-    'w_e T_s (0.73 rad a period at 2000 r/min; docs/control.md, "The motors beyond Table 1")'
+    "w_e T_s (0.73 rad a period at 2000 r/min; the exact model, tried on the baseline: following "
+    "error 0.0187 -> 0.0038 turn, yet overshoot 0.0029, settling 68 ms; "
+    'docs/control.md, "The motors beyond Table 1")'
 )
 """Why the servo's move misses at 2 kHz."""
-FREE_SHAFT = (
-    "torque mode plans no acceleration, so the current law's back-EMF is the lagging speed "
-    "estimate's while the free shaft accelerates (its flux estimate, observer and trim take "
-    "back all but this); leading the EMF along the estimator's own acceleration met it, but "
-    "raised the voltage noise 3-14x and made the outrunner unstable under load: not adopted "
-    '(docs/control.md, "Back-EMF of an accelerating shaft")'
+FLUX_ESTIMATE = (
+    "the flux estimate's first excursions once it unfreezes at 60 r/min (w_e psi_f over 2 % of "
+    "u_dc / sqrt 3): over the window it swings from 0.526 to 0.577 Wb against the true 0.55 at "
+    "2, 4 and 10 kHz alike, widest upwards at 4 kHz (+4.9 %), and the current follows k_t's "
+    "estimate; with the plant's true speed substituted in the current law 2.15 %, so not the "
+    'free shaft\'s lagging back-EMF (docs/control.md, "The motors beyond Table 1")'
 )
 """Why the industrial motor's torque step misses by a hair at 4 kHz."""
 
 MISSES: dict[tuple[str, str], str] = {
-    ("torque", "industrial_600v_2pp-4k-baseline"): f"2.02 % of rated; {FREE_SHAFT}",
-    ("torque", "industrial_600v_2pp-4k-improved"): f"2.02 % of rated; {FREE_SHAFT}",
+    ("torque", "industrial_600v_2pp-4k-baseline"): f"2.02 % of rated; {FLUX_ESTIMATE}",
+    ("torque", "industrial_600v_2pp-4k-improved"): f"2.02 % of rated; {FLUX_ESTIMATE}",
     ("velocity", "servo_48v_7pp-4k-baseline"): f"overshoot 20.2 r/min (1.01 %); {LAGGING_EMF}",
     ("velocity", "servo_48v_7pp-2k-baseline"): (
         f"overshoot 252 r/min, not settled; {SPEED_BANDWIDTH}; {LAGGING_EMF}"
     ),
-    (
-        "velocity",
-        "servo_48v_7pp-2k-improved",
-    ): f"overshoot 24 r/min, not settled; {SPEED_BANDWIDTH}",
+    ("velocity", "servo_48v_7pp-2k-improved"): (
+        f"overshoot 24 r/min, not settled; {SPEED_BANDWIDTH}"
+    ),
     ("position", "servo_48v_7pp-2k-baseline"): (
         f"final error 0.00032 turn, settling 29 ms; {SLOW_P_LOOP}"
     ),
