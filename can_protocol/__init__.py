@@ -19,6 +19,7 @@ from .budget import (
     max_control_rate_hz,
 )
 from .codec import (
+    COMPATIBLE_VERSIONS,
     DATABASE,
     FOREIGN_KEYS,
     LAYOUT_OF,
@@ -36,6 +37,16 @@ from .codec import (
     decode,
     encode,
 )
+from .config import (
+    CONFIG_TABLE,
+    PLACEMENT_BITS,
+    SCHEME_BITS,
+    ConfigEntry,
+    ConfigIndex,
+    CurrentScheme,
+    Placement,
+    table_crc,
+)
 from .dbc import (
     DEFAULT_NODE,
     EXTENDED_FLAG,
@@ -50,7 +61,10 @@ from .dbc import (
 from .e2e import AliveCounter, CounterCheck, E2EChecker, E2EResult, E2EStatus, crc8, e2e_crc
 from .messages import (
     MESSAGE_CLASSES,
+    ConfigRequest,
+    ConfigValue,
     Control,
+    CurrentSetpoint,
     Diagnostics,
     Encoder,
     Feedback,
@@ -67,9 +81,11 @@ from .messages import (
     TelemetryVoltage,
     VoltageCommand,
 )
-from .values import Fault, HostState, Request, State
+from .values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
 
 __all__ = [
+    "COMPATIBLE_VERSIONS",
+    "CONFIG_TABLE",
     "DATABASE",
     "DEFAULT_NODE",
     "EXTENDED_FLAG",
@@ -78,13 +94,23 @@ __all__ = [
     "LAYOUT_OF",
     "MESSAGE_CLASSES",
     "NO_COUNTER",
+    "PLACEMENT_BITS",
     "PROTOCOL_VERSION",
     "REJECTION_KEYS",
+    "SCHEME_BITS",
     "AliveCounter",
     "BusBudgetError",
     "BusTraffic",
+    "ConfigEntry",
+    "ConfigIndex",
+    "ConfigOp",
+    "ConfigRequest",
+    "ConfigStatus",
+    "ConfigValue",
     "Control",
     "CounterCheck",
+    "CurrentScheme",
+    "CurrentSetpoint",
     "Decoded",
     "Diagnostics",
     "E2EChecker",
@@ -103,6 +129,7 @@ __all__ = [
     "LoadCommand",
     "Message",
     "MessageLayout",
+    "Placement",
     "Receiver",
     "Rejection",
     "Request",
@@ -130,4 +157,5 @@ __all__ = [
     "max_control_rate_hz",
     "message_type_of",
     "node_of",
+    "table_crc",
 ]

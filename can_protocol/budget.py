@@ -3,7 +3,9 @@
 Frame lengths are worst-case (11- or 29-bit identifiers, stuffing and the 3-bit interframe
 space included; CAN FD's two rates counted as an upper bound); the formulas and the resulting
 table are in docs/protocol.md ("Bus budget"). One Feedback and one VoltageCommand per period at
-1 Mbit/s classic CAN (2 x 135 bits) fit 3.70 kHz at 100 % load.
+1 Mbit/s classic CAN (2 x 135 bits) fit 3.70 kHz at 100 % load. In the drive placement
+(``BusTraffic.placement``) the per-period pair is a decimated Feedback and a CurrentSetpoint
+at the host's setpoint rate.
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ def _cycle_s(name: str) -> float:
         raise ValueError(f"{name} has no GenMsgCycleTime in the DBC")
     return cycle
 
+
+COMMAND_OF_PLACEMENT = {"host": "VoltageCommand", "drive": "CurrentSetpoint"}
+"""The host's per-period answer to a Feedback, by placement."""
 
 FD_DATA_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
@@ -101,7 +106,8 @@ class BusTraffic:
     Parameters
     ----------
     rate_hz : float
-        Control rate: Feedback and VoltageCommand frames per second, per node.
+        Control rate: Feedback and VoltageCommand frames per second, per node; in the drive
+        placement the host's setpoint rate (Feedback and CurrentSetpoint).
     bitrate : int
         Nominal bitrate, bit/s.
     fd : bool
@@ -125,6 +131,9 @@ class BusTraffic:
         a simulated background node, ``drive sim --background``).
     authenticated : bool
         SecOC on: the ECU adds one ``FreshnessSync`` per cyclic ``Status``.
+    placement : str
+        ``"host"`` (the host answers every Feedback with a VoltageCommand) or ``"drive"`` (a
+        CurrentSetpoint answers every decimated Feedback).
     """
 
     rate_hz: float
@@ -139,6 +148,7 @@ class BusTraffic:
     ecu_info: bool = True
     other_load_percent: float = 0.0
     authenticated: bool = False
+    placement: str = "host"
 
     def __post_init__(self) -> None:
         names = (
@@ -156,6 +166,8 @@ class BusTraffic:
             raise InvalidInput("bitrates must be positive")
         if self.nodes < 1:
             raise InvalidInput(f"nodes must be >= 1, got {self.nodes}")
+        if self.placement not in COMMAND_OF_PLACEMENT:
+            raise InvalidInput(f"placement must be host or drive, got {self.placement!r}")
 
     def frame_time_s(self, message_name: str) -> float:
         """Worst-case time on the bus of one frame of a DBC message, s."""
@@ -166,7 +178,7 @@ class BusTraffic:
         """Bus time of the per-period frames of all nodes for one period, s."""
         return self.nodes * (
             self.frame_time_s("Feedback")
-            + self.frame_time_s("VoltageCommand")
+            + self.frame_time_s(COMMAND_OF_PLACEMENT[self.placement])
             + self.telemetry_frames_per_period * self.frame_time_s("TelemetrySpeed")
         )
 

@@ -779,6 +779,10 @@ PROTOCOL_VERSION: int = _protocol_version(DATABASE)
 """The protocol version of the shipped DBC (network attribute ``ProtocolVersion``), which an
 ECU announces in ``Identity.protocol_version``."""
 
+COMPATIBLE_VERSIONS: tuple[int, ...] = (2, PROTOCOL_VERSION)
+"""The versions a host takes: version 3 only added frames and bits a version-2 board leaves
+at 0, and a version-2 board works in the host placement (docs/protocol.md, Changelog)."""
+
 
 def generated_source(name: str) -> str:
     """The generated encode/decode source of a message, for reading and debugging."""

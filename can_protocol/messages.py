@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import MISSING, dataclass, fields
 from typing import Any, TypeAlias
 
-from .values import Fault, HostState, Request, State
+from .values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +80,8 @@ class Status:
         saturating at 65535 (a late answer itself counts in ``Diagnostics.late_commands``).
     authentication : int
         1 when the ECU has a key and acts only on authenticated commands (SecOC), else 0.
+    configured : int
+        1 when a committed configuration table matches the host's (version 3), else 0.
     """
 
     state: State
@@ -87,6 +89,7 @@ class Status:
     u_dc: float
     missed_deadlines: int
     authentication: int = 0
+    configured: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,6 +119,28 @@ class FreshnessSync:
 
     data_type: int
     freshness_value: int
+
+
+@dataclass(frozen=True, slots=True)
+class CurrentSetpoint:
+    """Host -> ECU, drive placement, every setpoint period: the current loop's reference.
+
+    The ECU's q reference is ``i_q_ref + tau_ff / k_t`` of its configured model; its d
+    reference is its own (0, less its field weakening).
+
+    Parameters
+    ----------
+    a_ff : float
+        Planned mechanical acceleration, rad/s^2 (1 rad/s^2 resolution, +-32768 rad/s^2).
+    i_q_ref : float
+        q-axis current reference, A (0.005 A resolution, +-163.84 A).
+    tau_ff : float
+        Torque feedforward, N m (0.01 N m resolution, +-327.68 N m).
+    """
+
+    a_ff: float
+    i_q_ref: float
+    tau_ff: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -199,12 +224,19 @@ class Identity:
         Control (sampling) period, s (1 us resolution, up to 65.535 ms).
     heartbeat_timeout : float
         Longest ``HostHeartbeat`` gap before ``HOST_HEARTBEAT_LOST``, s (0.1 ms resolution).
+    placements : int
+        Capability bits (version 3): bit 0 host placement, bit 1 drive placement.
+    schemes : int
+        Capability bits of the drive placement's current loop (version 3): bit 0 baseline
+        deadbeat, bit 1 deadbeat with the adaptive disturbance observer.
     """
 
     protocol_version: int
     watchdog_periods: int
     T_s: float
     heartbeat_timeout: float
+    placements: int = 0
+    schemes: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -270,6 +302,49 @@ class Diagnostics:
 
 
 @dataclass(frozen=True, slots=True)
+class ConfigRequest:
+    """Host -> ECU, on event before enable: read, write or commit the configuration table.
+
+    Parameters
+    ----------
+    op : ConfigOp
+        ``READ``, ``WRITE`` or ``COMMIT``.
+    index : int
+        Table index (``can_protocol.config.ConfigIndex``); ignored by ``COMMIT``.
+    value : int
+        The value in the index's table unit (``WRITE``), the table's CRC-32 as a
+        two's-complement int32 (``COMMIT``), 0 (``READ``).
+    """
+
+    op: ConfigOp
+    index: int
+    value: int
+
+
+@dataclass(frozen=True, slots=True)
+class ConfigValue:
+    """ECU -> host, the answer to each ``ConfigRequest``.
+
+    Parameters
+    ----------
+    op : ConfigOp
+        The request's op.
+    index : int
+        The request's index.
+    status : ConfigStatus
+        ``OK`` or why the request was refused.
+    value : int
+        The index's value as held (``READ``, ``WRITE``); the ECU's CRC-32 of its table
+        (``COMMIT``).
+    """
+
+    op: ConfigOp
+    index: int
+    status: ConfigStatus
+    value: int
+
+
+@dataclass(frozen=True, slots=True)
 class LoadCommand:
     """Bench -> simulated ECU, on event: dynamometer load torque. No E2E protection.
 
@@ -289,6 +364,7 @@ Message: TypeAlias = (
     | Status
     | HostHeartbeat
     | FreshnessSync
+    | CurrentSetpoint
     | TelemetrySpeed
     | TelemetryCurrent
     | TelemetryVoltage
@@ -297,6 +373,8 @@ Message: TypeAlias = (
     | Limits
     | Encoder
     | Diagnostics
+    | ConfigRequest
+    | ConfigValue
     | LoadCommand
 )
 """Any message of the protocol."""
@@ -308,6 +386,7 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     Status,
     HostHeartbeat,
     FreshnessSync,
+    CurrentSetpoint,
     TelemetrySpeed,
     TelemetryCurrent,
     TelemetryVoltage,
@@ -316,6 +395,8 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     Limits,
     Encoder,
     Diagnostics,
+    ConfigRequest,
+    ConfigValue,
     LoadCommand,
 )
 """Every message class; each class name is its DBC message name."""

@@ -1,14 +1,20 @@
 """The parts of ``docs/protocol.md`` that are generated from the DBC (and tested to match).
 
 ``frame_table_markdown(name)`` is a message's signal table; ``cycle_table_markdown()`` the
-cycle times of the DBC's ``GenMsgCycleTime``; ``PROTOCOL_VERSION_LINE`` the sentence that
-states the protocol version. ``tests/test_protocol_spec.py`` checks that the page holds each
-of them verbatim, so the page cannot drift from the file firmware is built from.
+cycle times of the DBC's ``GenMsgCycleTime``; ``config_table_markdown()`` the drive placement's
+configuration table; ``placement_budget_markdown()`` its bus budget by axis count;
+``PROTOCOL_VERSION_LINE`` the sentence that states the protocol version.
+``tests/test_protocol_spec.py`` checks that the page holds each of them verbatim, so the page
+cannot drift from the file firmware is built from.
 """
 
 from __future__ import annotations
 
+import math
+
+from .budget import BusTraffic, bus_load_percent, max_control_rate_hz
 from .codec import LAYOUTS, PROTOCOL_VERSION
+from .config import CONFIG_TABLE
 
 PROTOCOL_VERSION_LINE = f"This page describes **protocol version {PROTOCOL_VERSION}**."
 """The sentence of docs/protocol.md that names the protocol version."""
@@ -51,4 +57,36 @@ def cycle_table_markdown() -> str:
         cycle = layout.cycle_time_s
         text = f"{1e3 * cycle:g} ms" if cycle is not None else "- (per period or on event)"
         lines.append(f"| `{name}` | {text} |")
+    return "\n".join(lines) + "\n"
+
+
+def config_table_markdown() -> str:
+    """The configuration table (``can_protocol.config.CONFIG_TABLE``), as docs/protocol.md
+    shows it."""
+    lines = ["| index | name | unit | one count | range | 0 means |", "|---|---|---|---|---|---|"]
+    for index, e in CONFIG_TABLE.items():
+        none = "none (off)" if e.zero_means_none else "-"
+        lines.append(
+            f"| {int(index)} | `{index.name}` | {e.unit} | {e.scale:g} |"
+            f" {e.minimum:.10g} .. {e.maximum:.10g} | {none} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+PLACEMENT_BUDGET_AXES = (1, 2, 4)
+PLACEMENT_BUDGET_RATES_HZ = (1000.0, 250.0)
+
+
+def placement_budget_markdown() -> str:
+    """The drive placement's bus load on classic CAN 1 Mbit/s by axes and setpoint rate, and
+    the highest setpoint rate at 80 % (``can_protocol.budget``, worst-case stuffing)."""
+    rates = " | ".join(f"load at {r:g} Hz" for r in PLACEMENT_BUDGET_RATES_HZ)
+    lines = [f"| axes | {rates} | max setpoint rate at 80 % |", "|---|---|---|---|"]
+    for n in PLACEMENT_BUDGET_AXES:
+        loads = " | ".join(
+            f"{bus_load_percent(BusTraffic(r, nodes=n, placement='drive')):.1f} %"
+            for r in PLACEMENT_BUDGET_RATES_HZ
+        )
+        top = max_control_rate_hz(BusTraffic(0.0, nodes=n, placement="drive"))
+        lines.append(f"| {n} | {loads} | {math.floor(top)} Hz |")
     return "\n".join(lines) + "\n"

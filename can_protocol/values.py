@@ -49,6 +49,8 @@ class Fault(IntEnum):
     INTERNAL = 10
     SECOND_MASTER = 11
     """Another node sends this node's host commands (VoltageCommand, Control, HostHeartbeat)."""
+    SETPOINT_TIMEOUT = 12
+    """Drive placement: no valid ``CurrentSetpoint`` for the configured timeout while enabled."""
 
 
 class HostState(IntEnum):
@@ -60,3 +62,27 @@ class HostState(IntEnum):
     STOPPING = 3
     STOPPED = 4
     FAULT = 5
+
+
+class ConfigOp(IntEnum):
+    """What a ``ConfigRequest`` asks of the ECU's configuration table."""
+
+    READ = 0
+    WRITE = 1
+    COMMIT = 2
+
+
+class ConfigStatus(IntEnum):
+    """The ECU's answer to a ``ConfigRequest``, as sent in ``ConfigValue.status``."""
+
+    OK = 0
+    UNKNOWN_INDEX = 1
+    OUT_OF_RANGE = 2
+    LOCKED = 3
+    """A write or commit while the power stage is on."""
+    MISMATCH = 4
+    """A commit whose CRC-32 differs from the ECU's over its table."""
+    INCOMPLETE = 5
+    """A commit with indexes not written since the last commit."""
+    UNSUPPORTED = 6
+    """A placement or scheme outside the board's capability bits."""

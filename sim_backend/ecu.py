@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 
 from can_protocol import (
     LAYOUT_OF,
+    PLACEMENT_BITS,
     PROTOCOL_VERSION,
     Control,
     Decoded,
@@ -30,6 +31,7 @@ from can_protocol import (
     Limits,
     LoadCommand,
     Message,
+    Placement,
     Receiver,
     Rejection,
     Request,
@@ -107,6 +109,9 @@ class EcuConfig:
         With ``hold_speed_while_disabled``: the dynamometer lets go once the power stage is
         first switched on (it held the speed a flying start begins at); from then on the rotor
         coasts while the power stage is off (a commissioning coast-down slows down).
+    placements, schemes : int
+        The capability bits ``Identity`` announces (``can_protocol.PLACEMENT_BITS``,
+        ``SCHEME_BITS``).
     """
 
     node_id: int = 1
@@ -126,6 +131,8 @@ class EcuConfig:
     encoder_jump_margin: float = 2.0
     hold_speed_while_disabled: bool = False
     hold_until_enabled: bool = False
+    placements: int = PLACEMENT_BITS[Placement.HOST]
+    schemes: int = 0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 15):
@@ -366,7 +373,14 @@ class EcuNode:
         """What the ECU announces of itself: protocol, timing, watchdog bounds and limits."""
         cfg = self.config
         return (
-            Identity(PROTOCOL_VERSION, self._watchdog_periods, cfg.T_s, cfg.heartbeat_timeout_s),
+            Identity(
+                PROTOCOL_VERSION,
+                self._watchdog_periods,
+                cfg.T_s,
+                cfg.heartbeat_timeout_s,
+                cfg.placements,
+                cfg.schemes,
+            ),
             Limits(cfg.i_max, cfg.u_dc_min, cfg.u_dc_max),
             Encoder(self._cpr, cfg.overspeed_rpm),
         )

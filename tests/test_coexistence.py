@@ -154,8 +154,10 @@ def test_load_step_with_30pct_background_traffic_equals_the_clean_run() -> None:
     assert background.sent > 500
     # Nothing of it is an error, and both ends counted all of it as foreign.
     assert sum(busy.frames.rejected.values()) == 0 and sum(busy.ecu_rejected.values()) == 0
-    for counts in (busy.frames.foreign, busy.ecu_foreign):
-        assert counts["extended_id"] + counts["unknown_id"] == background.sent
+    # Both ends heard the same foreign frames: all the background sent but a frame of the last
+    # round, still on the bus when the run stopped (at 30 % of 1 Mbit/s, 0.2 frames a round).
+    heard = [c["extended_id"] + c["unknown_id"] for c in (busy.frames.foreign, busy.ecu_foreign)]
+    assert heard[0] == heard[1] and background.sent - heard[0] in (0, 1)
     # Not merely within the codec's quantisation: the very same periods.
     assert np.array_equal(busy.trace.t, clean.trace.t)
     for name in ("speed_rpm", "i_d", "i_q", "u_d", "u_q"):

@@ -126,15 +126,19 @@ def _commission() -> Digest:
 RUNS["two_axes"] = _two_axes
 RUNS["commission_servo_4khz"] = _commission
 
+# Protocol version 3 changed every digest through Identity alone (version 3 and the host
+# placement's capability bit): with the Identity frames left out, each run but "background" has
+# the digest of version 2. The background node's standard identifiers are those outside the DBC,
+# three fewer with CurrentSetpoint, ConfigRequest and ConfigValue, so it draws other frames.
 GOLDEN = {
-    "improved_load_step": ("a414e037cb88131d", 3330),
-    "baseline_speed_step": ("c4ea2749913f1806", 3329),
-    "improved_paper_1khz": ("0c43f71c9f13c616", 378),
-    "lossy_corrupt": ("a0f1d099ca3af624", 3246),
-    "secoc": ("7582697d63cd38a6", 3344),
-    "background": ("90faa28b85e238d8", 3558),
-    "two_axes": ("384cbe0a73a064bb", 6659),
-    "commission_servo_4khz": ("b6c81c9dfaebe2e8", 47034),
+    "improved_load_step": ("49111cbeb1daffa0", 3330),
+    "baseline_speed_step": ("c4e01930107849df", 3329),
+    "improved_paper_1khz": ("79b9dfb1eaddb723", 378),
+    "lossy_corrupt": ("206850d6d794a341", 3246),
+    "secoc": ("7efdce1c3d0ba2cc", 3344),
+    "background": ("845847b375150927", 3561),
+    "two_axes": ("428fbf958dc2cb35", 6659),
+    "commission_servo_4khz": ("0748b76d37506502", 47034),
 }
 
 

@@ -93,7 +93,9 @@ def test_the_ecu_announces_itself_at_start_for_a_new_host_and_every_second() -> 
     names = [type(d.message).__name__ for d in map(lambda f: decode(*f), e.start(0.0))]
     assert names == ["Feedback", "Status", "Identity", "Limits", "Encoder"]
     ident, limits, enc = e.identity()
-    assert ident == Identity(PROTOCOL_VERSION, 20, 1e-3, 0.05)
+    assert ident == Identity(
+        PROTOCOL_VERSION, 20, 1e-3, 0.05, e.config.placements, e.config.schemes
+    )
     assert limits == Limits(35.0, 400.0, 700.0) and enc == Encoder(16384, 4000.0)
     kinds: dict[str, list[int]] = {}
     beat = encode(HostHeartbeat(HostState.STARTING), 0)
@@ -158,11 +160,11 @@ def test_a_protocol_version_mismatch_is_refused() -> None:
     h = host()
     e = ecu()
     frames = e.start(0.0)
-    old = encode(Identity(PROTOCOL_VERSION - 1, 20, 1e-4, 0.05), 0)
+    old = encode(Identity(PROTOCOL_VERSION - 2, 20, 1e-4, 0.05), 0)
     for f in frames:
         h.on_frame(*(old if f[0] == old[0] else f), 0.0)
     assert h.report.refused == (
-        f"protocol version: the ECU speaks {PROTOCOL_VERSION - 1}, this host {PROTOCOL_VERSION}"
+        f"protocol version: the ECU speaks {PROTOCOL_VERSION - 2}, this host {PROTOCOL_VERSION}"
     )
 
 

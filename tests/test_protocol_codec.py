@@ -14,7 +14,10 @@ from hypothesis import strategies as st
 from can_protocol import EXTENDED_FLAG, codec, dbc, e2e
 from can_protocol.messages import (
     MESSAGE_CLASSES,
+    ConfigRequest,
+    ConfigValue,
     Control,
+    CurrentSetpoint,
     Diagnostics,
     Encoder,
     Feedback,
@@ -31,7 +34,7 @@ from can_protocol.messages import (
     TelemetryVoltage,
     VoltageCommand,
 )
-from can_protocol.values import Fault, HostState, Request, State
+from can_protocol.values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
 
 # Encoded with counter 5 on node 1. Checked by hand for the scaled fields, e.g. Feedback:
 # byte 1 = counter 5 | the encoder's low nibble (16383 = 0x3fff: f) << 4 = f5, bytes 2-3 the
@@ -57,18 +60,40 @@ GOLDEN: list[tuple[Message, int, str]] = [
     ),
     (HostHeartbeat(HostState.RUNNING), 0x051, "b2 05 02 00 00 00 00 00"),
     (FreshnessSync(3, 0x01020304), 0x061, "d1 05 03 00 04 03 02 01"),
+    # Version 3. CurrentSetpoint: a_ff -100 rad/s^2 = 9c ff, i_q_ref 12.5 A / 0.005 = 2500 =
+    # c4 09, tau_ff -2.5 N m / 0.01 = -250 = 06 ff.
+    (CurrentSetpoint(-100.0, 12.5, -2.5), 0x071, "9b 05 9c ff c4 09 06 ff"),
+    # Status.configured in byte 1 bit 5 (0x25 = configured 1, counter 5), fault 12.
+    (
+        Status(State.OPERATION_ENABLED, Fault.SETPOINT_TIMEOUT, 540.0, 3, configured=1),
+        0x041,
+        "ae 25 04 0c 18 15 03 00",
+    ),
     (TelemetrySpeed(300.0, -200.5, 1234.5), 0x081, "9f 05 b8 0b 2b f8 a5 09"),
     (TelemetryCurrent(0.5, -10.0, 12.345), 0x091, "da 05 64 00 30 f8 a5 09"),
     (TelemetryVoltage(24.0, -48.5, 300.0), 0x0A1, "ef 05 b0 04 87 f6 2c 01"),
     (TelemetryObserver(1000.0, -2000.0, 5.25), 0x0B1, "6c 05 f4 01 18 fc 0d 02"),
     # Identity: version 2, 20 periods, T_s 100 us = 100 = 64 00, heartbeat 0.05 s / 1e-4 = 500.
+    # A version-2 board's Identity decodes as before, its capability bits 0.
     (Identity(2, 20, 1e-4, 0.05), 0x601, "e6 05 02 14 64 00 f4 01"),
+    # Version 3: placements 3 in byte 1 bits 4..5, schemes 3 in bits 6..7 (0xf5 with counter 5).
+    (Identity(3, 20, 1e-4, 0.05, 3, 3), 0x601, "d8 f5 03 14 64 00 f4 01"),
     # Limits: 35 A / 0.01 = 3500 = ac 0d, 400 V / 0.1 = 4000 = a0 0f, 700 V = 7000 = 58 1b.
     (Limits(35.0, 400.0, 700.0), 0x611, "21 05 ac 0d a0 0f 58 1b"),
     # Encoder: 65536 counts (a 16-bit encoder) = 00 00 01 00, 4000 r/min = a0 0f.
     (Encoder(65536, 4000.0), 0x621, "3b 05 00 00 01 00 a0 0f"),
     # Diagnostics: rejected_value 3 in the high nibble of byte 1 beside counter 5.
     (Diagnostics(3, 1, 2, 3, 4, 5, 6), 0x631, "e1 35 01 02 03 04 05 06"),
+    # ConfigRequest WRITE (op 1 in byte 1 bits 4..7) of index 2 (R) = 1.25 Ohm in uOhm:
+    # 1250000 = d0 12 13 00.
+    (ConfigRequest(ConfigOp.WRITE, 2, 1_250_000), 0x641, "5c 15 02 00 d0 12 13 00"),
+    # ConfigValue COMMIT answered MISMATCH (4) with the ECU's CRC-32 as int32: -123456789 =
+    # 0xf8a432eb.
+    (
+        ConfigValue(ConfigOp.COMMIT, 0, ConfigStatus.MISMATCH, -123456789),
+        0x651,
+        "09 25 00 04 eb 32 a4 f8",
+    ),
     (LoadCommand(-5.0), 0x701, "0c fe"),
 ]
 
@@ -116,9 +141,8 @@ def _field_strategy(cls: type, name: str) -> st.SearchStrategy[Any]:
     sig = next(s for s in layout.signals if s.name == name)
     if sig.kind == "enum":
         hints = {f.name: f.type for f in dataclasses.fields(cls)}
-        enum_cls = {"State": State, "Fault": Fault, "Request": Request, "HostState": HostState}[
-            str(hints[name])
-        ]
+        enums = (State, Fault, Request, HostState, ConfigOp, ConfigStatus)
+        enum_cls = {e.__name__: e for e in enums}[str(hints[name])]
         return st.sampled_from(list(enum_cls))
     if sig.kind == "int":
         return st.integers(int(sig.minimum), int(sig.maximum))

@@ -20,6 +20,7 @@ EXPECTED_TYPES = {
     "Status": 4,
     "HostHeartbeat": 5,
     "FreshnessSync": 6,
+    "CurrentSetpoint": 7,
     "TelemetrySpeed": 8,
     "TelemetryCurrent": 9,
     "TelemetryVoltage": 10,
@@ -28,6 +29,8 @@ EXPECTED_TYPES = {
     "Limits": 0x61,
     "Encoder": 0x62,
     "Diagnostics": 0x63,
+    "ConfigRequest": 0x64,
+    "ConfigValue": 0x65,
     "LoadCommand": 0x70,
 }
 
@@ -126,7 +129,7 @@ def test_protocol_doc_budget_table_is_current() -> None:
 def test_dbc_and_protocol_doc_carry_the_same_protocol_version() -> None:
     db = dbc.load_database()
     version = db.dbc.attributes["ProtocolVersion"].value if db.dbc is not None else None
-    assert version == 2 and db.version == f"pmsm-drive {version}"
+    assert version == 3 and db.version == f"pmsm-drive {version}"
     doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text("utf-8")
     assert f"**Protocol version {version}**" in doc
     assert re.search(rf"^### {version}$", doc, re.M)

@@ -15,10 +15,10 @@ from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig
 DOC = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text(encoding="utf-8")
 
 
-def test_the_protocol_version_is_2_in_the_dbc_and_on_the_page() -> None:
+def test_the_protocol_version_is_3_in_the_dbc_and_on_the_page() -> None:
     db = dbc.load_database()
     assert db.dbc is not None
-    assert db.dbc.attributes["ProtocolVersion"].value == PROTOCOL_VERSION == 2
+    assert db.dbc.attributes["ProtocolVersion"].value == PROTOCOL_VERSION == 3
     assert db.version == f"pmsm-drive {PROTOCOL_VERSION}"
     assert spec.PROTOCOL_VERSION_LINE in DOC
     # The changelog's newest entry is this version.
@@ -43,10 +43,13 @@ def test_cycle_times_on_the_page_in_the_dbc_and_in_the_nodes_agree() -> None:
         "Feedback",
         "VoltageCommand",
         "Control",
+        "CurrentSetpoint",
         "TelemetrySpeed",
         "TelemetryCurrent",
         "TelemetryVoltage",
         "TelemetryObserver",
+        "ConfigRequest",
+        "ConfigValue",
         "LoadCommand",
     }
     for text in ("| `Status` | 10 ms |", "| `Identity` | 1000 ms |", "| `Diagnostics` | 100 ms |"):
@@ -57,3 +60,10 @@ def test_the_page_states_the_lockstep_timeout_the_simulator_uses() -> None:
     assert EcuConfig().lockstep_timeout_s == LOCKSTEP_TIMEOUT_S
     assert f"**{LOCKSTEP_TIMEOUT_S:g} s of wall clock**" in DOC
     assert "2 s of wall clock" not in DOC
+
+
+def test_the_configuration_table_and_the_drive_placement_budget_on_the_page_are_the_code_s() -> (
+    None
+):
+    assert spec.config_table_markdown() in DOC
+    assert spec.placement_budget_markdown() in DOC

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass, field, replace
 from enum import Enum
 
 from can_protocol import (
+    COMPATIBLE_VERSIONS,
     LAYOUT_OF,
     PROTOCOL_VERSION,
     Control,
@@ -439,12 +440,12 @@ class HostNode:
     def check_identity(self, identity: Identity, encoder: Encoder) -> str | None:
         """Why this host must not enable the ECU that announced these frames, or None.
 
-        The protocol version, the control period (to the frame's 1 us) and the encoder's
-        counts per turn must equal the host's: with any of them wrong the control law computes
-        with wrong numbers.
+        The protocol version must be one the host takes (``COMPATIBLE_VERSIONS``), the control
+        period (to the frame's 1 us) and the encoder's counts per turn must equal the host's:
+        with any of them wrong the control law computes with wrong numbers.
         """
         T_s = self.config.T_s
-        if identity.protocol_version != PROTOCOL_VERSION:
+        if identity.protocol_version not in COMPATIBLE_VERSIONS:
             return (
                 f"protocol version: the ECU speaks {identity.protocol_version},"
                 f" this host {PROTOCOL_VERSION}"
