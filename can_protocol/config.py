@@ -139,6 +139,10 @@ CONFIG_TABLE: Mapping[ConfigIndex, ConfigEntry] = {
 }
 """Every index's unit, scale and range (docs/protocol.md, "Configuration table")."""
 
+SETPOINT_RAMP_S = 0.01
+"""``SETPOINT_TIMEOUT``'s reaction: the q reference ramps linearly to 0 over this time, s, before
+the power stage goes off."""
+
 SETPOINT_RATE_MIN_HZ = 100.0
 SETPOINT_RATE_MAX_HZ = 2000.0
 """The host's setpoint rate `drive run --placement drive` takes, Hz (the protocol takes any

@@ -15,10 +15,17 @@ import random
 from dataclasses import dataclass, replace
 
 from can_protocol import (
+    CONFIG_TABLE,
     LAYOUT_OF,
     PLACEMENT_BITS,
     PROTOCOL_VERSION,
+    SCHEME_BITS,
+    ConfigIndex,
+    ConfigRequest,
+    ConfigValue,
     Control,
+    CurrentScheme,
+    CurrentSetpoint,
     Decoded,
     Diagnostics,
     Encoder,
@@ -42,11 +49,26 @@ from can_protocol import (
     cia402,
     decode,
     frame_id,
+    table_crc,
 )
+from can_protocol.config import SETPOINT_RAMP_S
 from can_protocol.e2e import E2EResult, E2EStatus
 from can_protocol.errors import InvalidInput
 from can_protocol.secoc import SecOC, is_authenticated
-from drive.control import InverterParams, RatedLimits, inverse_park, rpm_to_rad_s
+from can_protocol.values import ConfigOp, ConfigStatus
+from drive.control import (
+    DriveController,
+    InverterParams,
+    Measurement,
+    RatedLimits,
+    Setpoint,
+    SetpointKind,
+    current_loop,
+    feedback_every,
+    inverse_park,
+    rpm_to_rad_s,
+    setup_from_table,
+)
 from sim_backend.bench import MotorBench
 from sim_backend.inject import DelayLine, InjectionSpec, Injector, add_counts
 
@@ -131,8 +153,8 @@ class EcuConfig:
     encoder_jump_margin: float = 2.0
     hold_speed_while_disabled: bool = False
     hold_until_enabled: bool = False
-    placements: int = PLACEMENT_BITS[Placement.HOST]
-    schemes: int = 0
+    placements: int = PLACEMENT_BITS[Placement.HOST] | PLACEMENT_BITS[Placement.DRIVE]
+    schemes: int = SCHEME_BITS[CurrentScheme.BASELINE] | SCHEME_BITS[CurrentScheme.OBSERVER]
 
     def __post_init__(self) -> None:
         if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 15):
@@ -224,8 +246,33 @@ there (``HOST_HEARTBEAT_LOST``). In the others a silent host has left."""
 
 _HOST_COMMANDS = (Control, VoltageCommand, HostHeartbeat)
 """What one host, and only one, sends to this node."""
-_ACCEPTED = (*_HOST_COMMANDS, LoadCommand)
+_ACCEPTED = (*_HOST_COMMANDS, CurrentSetpoint, ConfigRequest, LoadCommand)
 _ZERO = (0.0, 0.0)
+_TORQUE = SetpointKind.TORQUE
+_new_tuple = tuple.__new__
+
+
+class _DriveLoop:
+    """The drive placement's state: the board's current loop, the latest setpoint, the
+    timeout and its ramp (docs/protocol.md, "Drive placement")."""
+
+    def __init__(self, controller: DriveController, every: int, timeout_periods: int) -> None:
+        self.controller = controller
+        self.every = every
+        """Periods between two ``Feedback`` frames."""
+        self.timeout_periods = timeout_periods
+        self.k_t = controller.motor.k_t
+        self.tau = 0.0
+        """The latest setpoint's torque, k_t i_q_ref + tau_ff, N m."""
+        self.a_ff = 0.0
+        self.setpoint_k = 0
+        """The period of the latest accepted setpoint (or of the enable)."""
+        self.ramp_periods = max(1, round(SETPOINT_RAMP_S / controller.T_s))
+        self.ramp_left = 0
+        self.ramp_from = 0.0
+        self.u_next: tuple[float, float] = _ZERO
+        """The voltage computed at this sample, applied from the next boundary."""
+        self.meas: Measurement | None = None
 
 
 class EcuNode:
@@ -313,6 +360,11 @@ class EcuNode:
         self._last_feedback: Frame | None = None  # what a lockstep ECU without a host repeats
         self._last_status_k = 0
         self._sent_status: tuple[State, Fault] | None = None
+        # Drive placement (protocol version 3): the configuration table as written since the
+        # start, whether its last commit matched, and the current loop it configured.
+        self._table: dict[ConfigIndex, int] = {}
+        self._configured = False
+        self._drive: _DriveLoop | None = None
 
     def _periods_of(self, message: type) -> int:
         """A cyclic frame's DBC cycle time in whole periods (at least 1)."""
@@ -535,6 +587,10 @@ class EcuNode:
                 return self._announce(self._status_if_changed())
         elif isinstance(msg, LoadCommand):
             self._tau_load = msg.torque_load
+        elif isinstance(msg, CurrentSetpoint):
+            self._on_setpoint(msg)
+        elif isinstance(msg, ConfigRequest):
+            return [self._tx.encode(self._on_config(msg)), *self._status_if_changed()]
         return self._status_if_changed()
 
     def tick(self, now: float) -> list[Frame]:
@@ -601,6 +657,12 @@ class EcuNode:
 
     def _tick_lockstep(self, now: float, out: list[Frame]) -> None:
         answer = self._answer
+        drive = self._drive
+        if drive is not None and self._k % drive.every:
+            # Drive placement between two Feedback frames: nothing to wait for.
+            self._advance_to_feedback(drive, out)
+            self._fb_sent_at = now
+            return
         if answer is None:
             if now - self._fb_sent_at < self.config.lockstep_timeout_s:
                 return
@@ -610,13 +672,24 @@ class EcuNode:
                 out.append(self._last_feedback)
                 self._fb_sent_at = now
                 return
-            if self.power_stage_on:
+            if drive is not None:
+                pass  # a late setpoint is SETPOINT_TIMEOUT's, counted in ECU time
+            elif self.power_stage_on:
                 self._missed += 1
                 self._trip(Fault.WATCHDOG)
             elif self._state not in HOST_ENGAGED:
                 self._host_left()
-        self._advance(answer, out)
+        if drive is not None:
+            self._advance_to_feedback(drive, out)
+        else:
+            self._advance(answer, out)
         self._fb_sent_at = now
+
+    def _advance_to_feedback(self, drive: _DriveLoop, out: list[Frame]) -> None:
+        """Drive placement, lockstep: advance up to the next period that sends Feedback."""
+        self._advance_drive(drive, out)
+        while self._k % drive.every and self._drive is drive:
+            self._advance_drive(drive, out)
 
     def _tick_realtime(self, now: float, out: list[Frame]) -> None:
         T_s = self.config.T_s
@@ -639,6 +712,10 @@ class EcuNode:
     def _advance(self, answer: tuple[float, float] | None, out: list[Frame]) -> None:
         """Step the bench over [t_k, t_(k+1)), take ``answer`` (to Feedback k) for the next
         period, sample at t_(k+1) and send Feedback k+1 (and Status when due or changed)."""
+        drive = self._drive
+        if drive is not None:
+            self._advance_drive(drive, out)
+            return
         bench = self.bench
         cfg = self.config
         T_s = cfg.T_s
@@ -670,13 +747,76 @@ class EcuNode:
             self._consecutive_missed += 1
             if self._consecutive_missed >= self._watchdog_periods:
                 self._trip(Fault.WATCHDOG)
+        self._check_heartbeat()
+        self._sample_and_send(out)
+        self._send_cyclic(out)
+
+    def _advance_drive(self, drive: _DriveLoop, out: list[Frame]) -> None:
+        """Drive placement: step the bench over [t_k, t_(k+1)) with the voltage the board
+        computed at t_k, sample at t_(k+1), compute the next voltage from the latest setpoint,
+        and send Feedback every ``drive.every`` periods (and Status when due or changed)."""
+        bench = self.bench
+        T_s = self.config.T_s
+        on = self._state is State.OPERATION_ENABLED or drive.ramp_left > 0
+        if on:
+            self._last_u_applied = bench.step(self._u_apply, self._tau_load, T_s)
+        else:
+            bench.step_open(self._tau_load, T_s, self._hold_speed)
+            self._last_u_applied = None
+        self._k += 1
+        self.t = self._k * T_s
+        self._answer = None
+        if not drive.ramp_left:  # FAULT_REACTION_ACTIVE lasts as long as its ramp
+            auto = cia402.automatic_transition(self._state)
+            if auto is not None:
+                self._state = auto
+        self._u_apply = drive.u_next if on else _ZERO
+        self._check_heartbeat()
+        if (
+            self._state is State.OPERATION_ENABLED
+            and self._k - drive.setpoint_k > drive.timeout_periods
+        ):
+            self._setpoint_timeout(drive)
+        meas = _new_tuple(Measurement, self._sample())
+        drive.meas = meas
+        ctrl = drive.controller
+        if self._state is State.OPERATION_ENABLED or drive.ramp_left:
+            tau = drive.tau
+            if drive.ramp_left:
+                drive.ramp_left -= 1
+                tau = drive.ramp_from * drive.ramp_left / drive.ramp_periods
+            u = ctrl.step(meas, _new_tuple(Setpoint, (_TORQUE, 0.0, tau, 0.0, drive.a_ff)))
+            drive.u_next = (u.u_alpha, u.u_beta)
+            if not drive.ramp_left and self._state is not State.OPERATION_ENABLED:
+                drive.u_next = _ZERO  # the ramp is over: the power stage goes off
+        else:
+            ctrl.track(meas)
+            drive.u_next = _ZERO
+        if self._k % drive.every == 0:
+            frame = self._last_feedback = self._send_feedback(*meas)
+            out.append(frame)
+        self._send_cyclic(out)
+
+    def _setpoint_timeout(self, drive: _DriveLoop) -> None:
+        """No setpoint in time: latch ``SETPOINT_TIMEOUT`` and ramp the current down, the
+        power stage on, before it goes off (docs/protocol.md, "Setpoints and their timeout")."""
+        u = self._u_apply
+        self._trip(Fault.SETPOINT_TIMEOUT)
+        if self._fault is Fault.SETPOINT_TIMEOUT:
+            self._u_apply = u
+            drive.ramp_left = drive.ramp_periods
+            drive.ramp_from = drive.tau
+
+    def _check_heartbeat(self) -> None:
         hb = self._heartbeat_k
         if hb is not None and self._k - hb > self._heartbeat_periods:
             if self._state in HOST_ENGAGED:
                 self._trip(Fault.HOST_HEARTBEAT_LOST)
             else:
                 self._host_left()
-        self._sample_and_send(out)
+
+    def _send_cyclic(self, out: list[Frame]) -> None:
+        """Status when due or changed, Diagnostics and the announcement when due."""
         if self._k - self._last_status_k >= self._status_every:
             if self.secoc is not None:
                 self._send_sync(out)
@@ -689,10 +829,16 @@ class EcuNode:
             self._announce(out)
 
     def _sample_and_send(self, out: list[Frame]) -> None:
+        frame = self._last_feedback = self._send_feedback(*self._sample())
+        out.append(frame)
+
+    def _sample(self) -> tuple[float, float, int]:
+        """Sample at t_k and check the limits: the phase currents and the encoder count."""
         # The faults of one sample in the protocol's priority (docs/protocol.md, Supervision):
         # OVERCURRENT, OVER/UNDERVOLTAGE, ENCODER, OVERSPEED, after the WATCHDOG and
         # HOST_HEARTBEAT_LOST of the period (``_advance``); ``_trip`` latches the first.
-        i_a, i_b, count = self.bench.sample()
+        sample = self.bench.sample()
+        i_a, i_b, count = sample
         cfg = self.config
         i_max = cfg.i_max
         if abs(i_a) > i_max or abs(i_b) > i_max or abs(i_a + i_b) > i_max:
@@ -714,8 +860,7 @@ class EcuNode:
             else:
                 self._counts_moved = signed
         self._prev_count = count
-        frame = self._last_feedback = self._send_feedback(i_a, i_b, count)
-        out.append(frame)
+        return sample
 
     # -- frames ---------------------------------------------------------------------------
 
@@ -784,21 +929,117 @@ class EcuNode:
 
     def _on_request(self, request: Request) -> None:
         nxt = cia402.apply_request(self._state, request)
-        if nxt is None:
+        if nxt is None or (nxt is State.OPERATION_ENABLED and not self._may_enable()):
             self._ignored_requests += 1
             return
         was_on = self.power_stage_on
         self._state = nxt
         if request is Request.FAULT_RESET:
             self._fault = Fault.NONE
+        drive = self._drive
         if self.power_stage_on and not was_on:
             self._consecutive_missed = 0
             if self.config.hold_until_enabled:
                 self._hold_speed = False
+            if drive is not None:
+                self._enable_drive(drive)
         elif was_on and not self.power_stage_on:
             self._u_apply = _ZERO
+            if drive is not None:
+                drive.u_next = _ZERO
+
+    def _may_enable(self) -> bool:
+        """Drive placement written: only once a matching commit configured it."""
+        return self._configured or self._table.get(ConfigIndex.PLACEMENT) != Placement.DRIVE
+
+    def _enable_drive(self, drive: _DriveLoop) -> None:
+        """The power stage goes on in the drive placement: the current loop starts on the
+        present sample at the present speed estimate, from no torque, the timeout from now."""
+        if drive.meas is not None:
+            drive.controller.reset(drive.meas)
+        drive.tau = 0.0
+        drive.a_ff = 0.0
+        drive.setpoint_k = self._k
+        drive.u_next = _ZERO
+
+    def _on_setpoint(self, msg: CurrentSetpoint) -> None:
+        """A ``CurrentSetpoint``: the latest, for the next sample on (drive placement only)."""
+        drive = self._drive
+        if drive is None:
+            return  # host placement: not acted on
+        drive.tau = drive.k_t * msg.i_q_ref + msg.tau_ff
+        drive.a_ff = msg.a_ff
+        drive.setpoint_k = self._k
+        self._answer = _ZERO  # lockstep: the answer to the latest Feedback
+        self._host_present = True
+
+    def _on_config(self, msg: ConfigRequest) -> ConfigValue:
+        """One request of the configuration exchange and its answer."""
+        op = msg.op
+        if op is ConfigOp.COMMIT:
+            return self._commit(msg.value)
+        try:
+            index = ConfigIndex(msg.index)
+        except ValueError:
+            return ConfigValue(op, msg.index, ConfigStatus.UNKNOWN_INDEX, 0)
+        if op is ConfigOp.READ:
+            return ConfigValue(op, index, ConfigStatus.OK, self._table.get(index, 0))
+        status = self._check_write(index, msg.value)
+        if status is ConfigStatus.OK:
+            self._table[index] = msg.value
+            self._configured = False
+            self._drive = None
+        return ConfigValue(op, index, status, self._table.get(index, 0))
+
+    def _check_write(self, index: ConfigIndex, raw: int) -> ConfigStatus:
+        if self.power_stage_on or (self._drive is not None and self._drive.ramp_left):
+            return ConfigStatus.LOCKED
+        if not CONFIG_TABLE[index].accepts(raw):
+            return ConfigStatus.OUT_OF_RANGE
+        cfg = self.config
+        if index is ConfigIndex.PLACEMENT and not cfg.placements & PLACEMENT_BITS[Placement(raw)]:
+            return ConfigStatus.UNSUPPORTED
+        if index is ConfigIndex.SCHEME and not cfg.schemes & SCHEME_BITS[CurrentScheme(raw)]:
+            return ConfigStatus.UNSUPPORTED
+        if index is ConfigIndex.SETPOINT_PERIOD:
+            period = CONFIG_TABLE[index].value(raw)
+            if period is None or feedback_every(period, cfg.T_s) is None:
+                return ConfigStatus.OUT_OF_RANGE
+        return ConfigStatus.OK
+
+    def _commit(self, crc: int) -> ConfigValue:
+        """``COMMIT``: configure the board if the host's CRC-32 matches its table's."""
+        commit = ConfigOp.COMMIT
+        if self.power_stage_on or (self._drive is not None and self._drive.ramp_left):
+            return ConfigValue(commit, 0, ConfigStatus.LOCKED, 0)
+        if len(self._table) < len(ConfigIndex):
+            return ConfigValue(commit, 0, ConfigStatus.INCOMPLETE, 0)
+        own = table_crc(self._table)
+        if own != crc:
+            self._configured = False
+            self._drive = None
+            return ConfigValue(commit, 0, ConfigStatus.MISMATCH, own)
+        setup = setup_from_table(self._table)
+        self._configured = True
+        self._drive = None
+        if setup.placement is Placement.DRIVE:
+            T_s = self.config.T_s
+            # The board's own gate driver: its firmware knows the dead time it sets.
+            inverter = InverterParams(self._u_dc, self.bench.inverter.params.t_dead)
+            ctrl = current_loop(setup, self._cpr, inverter, T_s)
+            every = feedback_every(setup.setpoint_period_s, T_s)
+            assert every is not None  # checked on WRITE
+            timeout = max(1, round(setup.setpoint_timeout_s / T_s))
+            self._drive = _DriveLoop(ctrl, every, timeout)
+        return ConfigValue(commit, 0, ConfigStatus.OK, own)
 
     def _trip(self, fault: Fault) -> None:
+        drive = self._drive
+        if drive is not None and drive.ramp_left:
+            # Another fault during SETPOINT_TIMEOUT's ramp: the power stage goes off at once.
+            drive.ramp_left = 0
+            drive.u_next = _ZERO
+            self._u_apply = _ZERO
         if self._fault is not Fault.NONE:
             return  # the first fault stays latched
         self._fault = fault
@@ -818,7 +1059,10 @@ class EcuNode:
     def _send_status(self, out: list[Frame]) -> None:
         st = (self._state, self._fault)
         auth = 0 if self.secoc is None else 1
-        out.append(self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed, auth)))
+        configured = 1 if self._configured else 0
+        out.append(
+            self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed, auth, configured))
+        )
         self._sent_status = st
         self._last_status_k = self._k
 

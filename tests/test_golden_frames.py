@@ -126,19 +126,19 @@ def _commission() -> Digest:
 RUNS["two_axes"] = _two_axes
 RUNS["commission_servo_4khz"] = _commission
 
-# Protocol version 3 changed every digest through Identity alone (version 3 and the host
-# placement's capability bit): with the Identity frames left out, each run but "background" has
-# the digest of version 2. The background node's standard identifiers are those outside the DBC,
-# three fewer with CurrentSetpoint, ConfigRequest and ConfigValue, so it draws other frames.
+# Protocol version 3 changed every digest through Identity alone (version 3, capability bits
+# for both placements and both schemes): with the Identity frames left out, each run but
+# "background" has the digest of version 2. The background node's standard identifiers are
+# those outside the DBC, three fewer with CurrentSetpoint, ConfigRequest and ConfigValue.
 GOLDEN = {
-    "improved_load_step": ("49111cbeb1daffa0", 3330),
-    "baseline_speed_step": ("c4e01930107849df", 3329),
-    "improved_paper_1khz": ("79b9dfb1eaddb723", 378),
-    "lossy_corrupt": ("206850d6d794a341", 3246),
-    "secoc": ("7efdce1c3d0ba2cc", 3344),
-    "background": ("845847b375150927", 3561),
-    "two_axes": ("428fbf958dc2cb35", 6659),
-    "commission_servo_4khz": ("0748b76d37506502", 47034),
+    "improved_load_step": ("d4fadfc534669710", 3330),
+    "baseline_speed_step": ("17d6ede8cf70fe15", 3329),
+    "improved_paper_1khz": ("3c93e7ed4f00274d", 378),
+    "lossy_corrupt": ("0bc3c8aabf5da64b", 3246),
+    "secoc": ("8987abd8846540db", 3344),
+    "background": ("00d286f599c24700", 3561),
+    "two_axes": ("cb567214b59a6358", 6659),
+    "commission_servo_4khz": ("170878bf4dc7d167", 47034),
 }
 
 

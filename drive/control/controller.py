@@ -251,6 +251,9 @@ class DriveController:
         The loop ahead of the current loop: ``"scheme"`` the scheme's speed controller (PI or
         ADRC, tuned by ``config``); None torque mode (``TorqueFeedthrough``); or any object of
         the ``OuterLoop`` protocol. ``step``'s setpoints must be of its ``kind``.
+    resolved : bool
+        ``config`` holds every gain for this motor and rate already (a drive-placement board's,
+        from the host's table): used as given, not resolved again.
 
     Attributes
     ----------
@@ -268,12 +271,13 @@ class DriveController:
         config: ControllerConfig,
         T_s: float,
         outer_loop: OuterLoop | Literal["scheme"] | None = "scheme",
+        resolved: bool = False,
     ) -> None:
         self.motor = motor
         self.encoder = encoder
         self.inverter = inverter
         self.requested = config
-        config = self.config = resolve(config, motor, encoder, T_s)
+        config = self.config = config if resolved else resolve(config, motor, encoder, T_s)
         self.T_s = T_s
         self.estimator = SpeedEstimator(config.estimator, T_s)
         self._outer_loop_arg = outer_loop
