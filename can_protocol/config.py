@@ -101,7 +101,9 @@ class ConfigEntry:
         """The SI value of a raw int32 (None: 0 where that means none)."""
         if raw == 0 and self.zero_means_none:
             return None
-        return raw * self.scale
+        # Divided by the counts per unit, not times the scale: 2857000 / 1e6 is 2.857, the
+        # value that was written, where 2857000 * 1e-6 is not.
+        return raw / round(1.0 / self.scale) if self.scale < 1 else raw * self.scale
 
     def accepts(self, raw: int) -> bool:
         """Whether the ECU takes this raw value (range and int32)."""
@@ -109,8 +111,8 @@ class ConfigEntry:
             return False
         if raw == 0 and self.zero_means_none:
             return True
-        v = raw * self.scale
-        return math.isfinite(v) and self.minimum <= v <= self.maximum
+        v = self.value(raw)
+        return v is not None and math.isfinite(v) and self.minimum <= v <= self.maximum
 
 
 _RAD_S = ConfigEntry(1e-3, 1.0, 1e6, "rad/s", zero_means_none=True)
@@ -140,8 +142,10 @@ CONFIG_TABLE: Mapping[ConfigIndex, ConfigEntry] = {
 """Every index's unit, scale and range (docs/protocol.md, "Configuration table")."""
 
 SETPOINT_RAMP_S = 0.01
-"""``SETPOINT_TIMEOUT``'s reaction: the q reference ramps linearly to 0 over this time, s, before
-the power stage goes off."""
+"""``SETPOINT_TIMEOUT``'s reaction: the q reference ramps linearly to 0 over this time, s ..."""
+SETPOINT_HOLD_S = 0.002
+"""... then holds 0 for this time, s (the current follows its reference with a lag), before the
+power stage goes off."""
 
 SETPOINT_RATE_MIN_HZ = 100.0
 SETPOINT_RATE_MAX_HZ = 2000.0

@@ -51,7 +51,7 @@ from can_protocol import (
     frame_id,
     table_crc,
 )
-from can_protocol.config import SETPOINT_RAMP_S
+from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S
 from can_protocol.e2e import E2EResult, E2EStatus
 from can_protocol.errors import InvalidInput
 from can_protocol.secoc import SecOC, is_authenticated
@@ -268,7 +268,9 @@ class _DriveLoop:
         self.setpoint_k = 0
         """The period of the latest accepted setpoint (or of the enable)."""
         self.ramp_periods = max(1, round(SETPOINT_RAMP_S / controller.T_s))
+        self.hold_periods = round(SETPOINT_HOLD_S / controller.T_s)
         self.ramp_left = 0
+        """Periods of the ramp and the hold after it still to run."""
         self.ramp_from = 0.0
         self.u_next: tuple[float, float] = _ZERO
         """The voltage computed at this sample, applied from the next boundary."""
@@ -784,7 +786,8 @@ class EcuNode:
             tau = drive.tau
             if drive.ramp_left:
                 drive.ramp_left -= 1
-                tau = drive.ramp_from * drive.ramp_left / drive.ramp_periods
+                ramp_left = drive.ramp_left - drive.hold_periods
+                tau = drive.ramp_from * ramp_left / drive.ramp_periods if ramp_left > 0 else 0.0
             u = ctrl.step(meas, _new_tuple(Setpoint, (_TORQUE, 0.0, tau, 0.0, drive.a_ff)))
             drive.u_next = (u.u_alpha, u.u_beta)
             if not drive.ramp_left and self._state is not State.OPERATION_ENABLED:
@@ -804,7 +807,7 @@ class EcuNode:
         self._trip(Fault.SETPOINT_TIMEOUT)
         if self._fault is Fault.SETPOINT_TIMEOUT:
             self._u_apply = u
-            drive.ramp_left = drive.ramp_periods
+            drive.ramp_left = drive.ramp_periods + drive.hold_periods
             drive.ramp_from = drive.tau
 
     def _check_heartbeat(self) -> None:

@@ -1,0 +1,291 @@
+"""The simulated ECU in the drive placement, driven by a scripted host: the configuration
+exchange, the refused enable, the current loop on the board, the setpoint timeout's reaction.
+
+Every result is read off the plant's true state (``bench.plant.state``), never the frames.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from can_protocol import (
+    ConfigIndex,
+    ConfigRequest,
+    ConfigValue,
+    Control,
+    CurrentScheme,
+    CurrentSetpoint,
+    Fault,
+    Feedback,
+    HostHeartbeat,
+    HostState,
+    Identity,
+    Placement,
+    Receiver,
+    Request,
+    State,
+    Status,
+    Transmitter,
+    table_crc,
+)
+from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S, as_int32
+from can_protocol.values import ConfigOp, ConfigStatus
+from drive.control import (
+    PRESETS,
+    TABLE_1,
+    DriveController,
+    EncoderParams,
+    InverterParams,
+    park,
+    setup_from_table,
+    setup_of,
+    table_of,
+)
+from sim_backend.bench import MotorBench
+from sim_backend.ecu import EcuConfig, EcuNode, Frame
+
+T_S = 1e-4
+HOST_PERIOD_S = 1e-3
+TIMEOUT_S = 0.01
+
+
+def table(
+    placement: Placement = Placement.DRIVE, period_s: float = HOST_PERIOD_S
+) -> dict[ConfigIndex, int]:
+    ctrl = DriveController(TABLE_1, EncoderParams(), InverterParams(), PRESETS["improved"], T_S)
+    return table_of(setup_of(ctrl, placement, period_s, TIMEOUT_S))
+
+
+class Host:
+    """A scripted host of the drive placement: its own Transmitter, every frame decoded."""
+
+    def __init__(self, ecu: EcuNode) -> None:
+        self.ecu = ecu
+        self.tx = Transmitter(1)
+        self.rx = Receiver(1, accept=[Feedback, Status, ConfigValue, Identity])
+        self.answers: list[ConfigValue] = []
+        self.feedback = 0
+        self.status: list[Status] = []
+        self.identity: list[Identity] = []
+        self.now = 0.0
+        self.beat_k = 0
+        self.take(ecu.start(0.0))
+
+    def take(self, frames: list[Frame]) -> None:
+        for fid, data in frames:
+            d = self.rx.receive(fid, data)
+            if d is None:
+                continue
+            m = d.message
+            if isinstance(m, ConfigValue):
+                self.answers.append(m)
+            elif isinstance(m, Feedback):
+                self.feedback += 1
+            elif isinstance(m, Status):
+                self.status.append(m)
+            elif isinstance(m, Identity):
+                self.identity.append(m)
+
+    def send(self, message: object) -> None:
+        self.take(self.ecu.on_frame(*self.tx.encode(message), self.now))  # type: ignore[arg-type]
+
+    def config(self, op: ConfigOp, index: int = 0, value: int = 0) -> ConfigValue:
+        self.send(ConfigRequest(op, index, value))
+        return self.answers[-1]
+
+    def write_all(self, raw: dict[ConfigIndex, int]) -> None:
+        for index, value in raw.items():
+            assert self.config(ConfigOp.WRITE, index, value).status is ConfigStatus.OK
+
+    def walk(self) -> None:
+        self.send(HostHeartbeat(HostState.RUNNING))
+        for request in (Request.SHUTDOWN, Request.SWITCH_ON, Request.ENABLE_OPERATION):
+            self.send(Control(request))
+
+    def answer(self, setpoint: CurrentSetpoint) -> None:
+        """Answer the latest Feedback; the lockstep ECU runs on to its next one."""
+        self.send(setpoint)
+        self.beat()
+        self.now += T_S
+        self.take(self.ecu.tick(self.now))
+
+    def silent(self) -> None:
+        """One ECU period without a setpoint (the host alive, its heartbeat on time)."""
+        self.beat()
+        self.now += T_S
+        self.take(self.ecu.deadline(self.now))
+
+    def beat(self) -> None:
+        if self.ecu.k - self.beat_k >= 100:
+            self.send(HostHeartbeat(HostState.RUNNING))
+            self.beat_k = self.ecu.k
+
+
+def ecu(**kw: object) -> EcuNode:
+    return EcuNode(MotorBench(TABLE_1, seed=0), EcuConfig(T_s=T_S, **kw))  # type: ignore[arg-type]
+
+
+def true_i_dq(e: EcuNode) -> tuple[float, float]:
+    s = e.bench.plant.state
+    return park(s.i_alpha, s.i_beta, TABLE_1.p * s.theta_m)
+
+
+def test_the_table_goes_to_the_board_and_back_unchanged() -> None:
+    raw = table()
+    setup = setup_from_table(raw)
+    assert table_of(setup) == raw
+    assert setup.placement is Placement.DRIVE and setup.scheme is CurrentScheme.OBSERVER
+    assert setup.motor.R == TABLE_1.R and setup.motor.psi_f == TABLE_1.psi_f
+
+
+def test_a_committed_table_configures_the_board_and_an_enable_runs_its_current_loop() -> None:
+    e = ecu()
+    h = Host(e)
+    assert h.identity[-1].placements == 3 and h.identity[-1].schemes == 3
+    raw = table()
+    h.write_all(raw)
+    for index, value in raw.items():
+        assert h.config(ConfigOp.READ, index).value == value
+    answer = h.config(ConfigOp.COMMIT, value=table_crc(raw))
+    assert answer.status is ConfigStatus.OK and answer.value == table_crc(raw)
+    h.walk()
+    assert e.state is State.OPERATION_ENABLED
+    # 2 A of q current, asked at the host's 1 kHz; Feedback every 10th period only.
+    for _ in range(30):
+        h.answer(CurrentSetpoint(0.0, 2.0, 0.0))
+    i_d, i_q = true_i_dq(e)
+    assert abs(i_q - 2.0) < 0.1 and abs(i_d) < 0.1
+    assert e.k == 300 and h.feedback == 1 + 30
+    assert h.status[-1].configured == 1 and e.fault is Fault.NONE
+
+
+@pytest.mark.parametrize(
+    ("write", "status"),
+    [
+        ((200, 0), ConfigStatus.UNKNOWN_INDEX),
+        ((ConfigIndex.R, -5), ConfigStatus.OUT_OF_RANGE),
+        ((ConfigIndex.POLE_PAIRS, 0), ConfigStatus.OUT_OF_RANGE),
+        # 1.05 ms is not a whole number of 100 us periods.
+        ((ConfigIndex.SETPOINT_PERIOD, 1050), ConfigStatus.OUT_OF_RANGE),
+    ],
+)
+def test_a_bad_write_is_refused_and_changes_nothing(
+    write: tuple[int, int], status: ConfigStatus
+) -> None:
+    h = Host(ecu())
+    answer = h.config(ConfigOp.WRITE, *write)
+    assert answer.status is status
+    assert h.ecu._table == {}
+
+
+def test_a_board_without_the_drive_placement_refuses_it() -> None:
+    h = Host(ecu(placements=1, schemes=0))
+    assert h.identity[-1].placements == 1
+    w = h.config(ConfigOp.WRITE, ConfigIndex.PLACEMENT, int(Placement.DRIVE))
+    assert w.status is ConfigStatus.UNSUPPORTED
+    w = h.config(ConfigOp.WRITE, ConfigIndex.SCHEME, int(CurrentScheme.OBSERVER))
+    assert w.status is ConfigStatus.UNSUPPORTED
+
+
+@pytest.mark.parametrize("case", ["uncommitted", "mismatch", "incomplete", "written_after"])
+def test_enable_is_refused_until_a_matching_commit(case: str) -> None:
+    e = ecu()
+    h = Host(e)
+    raw = table()
+    if case == "incomplete":
+        del raw[ConfigIndex.SETPOINT_TIMEOUT]
+    h.write_all(raw)
+    if case == "mismatch":
+        wrong = as_int32(table_crc(raw) + 1)
+        assert h.config(ConfigOp.COMMIT, value=wrong).status is ConfigStatus.MISMATCH
+    elif case == "incomplete":
+        assert h.config(ConfigOp.COMMIT).status is ConfigStatus.INCOMPLETE
+    elif case == "written_after":
+        assert h.config(ConfigOp.COMMIT, value=table_crc(raw)).status is ConfigStatus.OK
+        h.config(ConfigOp.WRITE, ConfigIndex.R, raw[ConfigIndex.R])
+    h.walk()
+    assert e.state is State.SWITCHED_ON and e.ignored_requests == 1
+    assert not e.power_stage_on
+    h.silent()
+    assert h.status[-1].configured == 0
+
+
+def test_a_write_while_enabled_is_locked() -> None:
+    e = ecu()
+    h = Host(e)
+    raw = table()
+    h.write_all(raw)
+    h.config(ConfigOp.COMMIT, value=table_crc(raw))
+    h.walk()
+    assert e.power_stage_on
+    assert h.config(ConfigOp.WRITE, ConfigIndex.R, 1).status is ConfigStatus.LOCKED
+    assert h.config(ConfigOp.COMMIT, value=table_crc(raw)).status is ConfigStatus.LOCKED
+
+
+def test_a_host_placement_commit_leaves_the_board_as_it_was() -> None:
+    e = ecu()
+    h = Host(e)
+    raw = table(Placement.HOST)
+    h.write_all(raw)
+    assert h.config(ConfigOp.COMMIT, value=table_crc(raw)).status is ConfigStatus.OK
+    assert e._drive is None
+    h.walk()
+    assert e.state is State.OPERATION_ENABLED
+
+
+def test_a_silent_host_gets_the_timeout_the_ramp_and_the_power_stage_off_in_time() -> None:
+    e = ecu()
+    h = Host(e)
+    raw = table()
+    h.write_all(raw)
+    h.config(ConfigOp.COMMIT, value=table_crc(raw))
+    h.walk()
+    for _ in range(20):
+        h.answer(CurrentSetpoint(0.0, 5.0, 0.0))
+    last = e.k - 10  # the period of the last setpoint
+    assert abs(true_i_dq(e)[1] - 5.0) < 0.2
+    i_q: list[float] = []
+    tripped_at = off_at = None
+    while off_at is None and e.k < last + 1000:
+        h.silent()
+        if tripped_at is None and e.fault is Fault.SETPOINT_TIMEOUT:
+            tripped_at = e.k
+            assert e.state is State.FAULT_REACTION_ACTIVE
+        if tripped_at is not None:
+            i_q.append(true_i_dq(e)[1])
+            if e.u_ab_applied is None:
+                off_at = e.k
+    timeout = round(TIMEOUT_S / T_S)
+    ramp = round(SETPOINT_RAMP_S / T_S)
+    hold = round(SETPOINT_HOLD_S / T_S)
+    assert tripped_at == last + timeout + 1
+    assert off_at is not None and off_at - tripped_at == ramp + hold
+    # The current follows the ramp down, never above where it was, halfway down at half the
+    # ramp, and has reached 0 when the power stage goes off.
+    assert max(i_q) < 5.05
+    assert i_q[ramp // 2] == pytest.approx(2.5, abs=0.5)
+    assert abs(i_q[-2]) < 0.05
+    h.silent()
+    assert e.state is State.FAULT and h.status[-1].fault is Fault.SETPOINT_TIMEOUT
+    assert math.hypot(*true_i_dq(e)) < 0.3
+
+
+def test_another_fault_during_the_ramp_switches_the_power_stage_off_at_once() -> None:
+    e = ecu()
+    h = Host(e)
+    raw = table()
+    h.write_all(raw)
+    h.config(ConfigOp.COMMIT, value=table_crc(raw))
+    h.walk()
+    for _ in range(5):
+        h.answer(CurrentSetpoint(0.0, 5.0, 0.0))
+    while e.fault is not Fault.SETPOINT_TIMEOUT:
+        h.silent()
+    h.silent()
+    assert e.u_ab_applied is not None  # ramping
+    e.set_u_dc(800.0)  # OVERVOLTAGE at the next sample
+    h.silent()
+    h.silent()
+    assert e.u_ab_applied is None and e.fault is Fault.SETPOINT_TIMEOUT
