@@ -21,6 +21,8 @@ from typing import Annotated, Any
 import can
 import typer
 
+from can_protocol import Placement
+from can_protocol.config import SETPOINT_RATE_MAX_HZ, SETPOINT_RATE_MIN_HZ
 from can_protocol.errors import DriveFault
 from cli.axes import AxisSpec, axes_or_fail
 from cli.busopts import (
@@ -425,6 +427,21 @@ def run(
             "--quiet", "-q", help="No progress display (off anyway when stderr is no terminal)."
         ),
     ] = False,
+    placement: Annotated[
+        Placement,
+        typer.Option(
+            "--placement",
+            help="host: the host closes the current loop; drive: the ECU does (protocol 3).",
+            parser=lambda s: placement_or_fail(s),
+            metavar="host|drive",
+        ),
+    ] = Placement.HOST,
+    host_rate: Annotated[
+        float | None,
+        typer.Option(
+            "--host-rate", help="--placement drive: the host's setpoint rate, Hz (default 1000)."
+        ),
+    ] = None,
 ) -> None:
     """Run the control loop for a scenario and report its metrics.
 
@@ -451,6 +468,7 @@ def run(
         tune=(tuning, bandwidth, i_max),
         dyno=dyno,
         quiet=quiet,
+        placement=(placement, host_rate),
         move=MoveOptions(
             mode,
             turns=move_turns,
@@ -610,6 +628,7 @@ def plan_run(
     tune: tuple[Path | None, list[str] | None, float | None],
     dyno: bool,
     quiet: bool,
+    placement: tuple[Placement, float | None] = (Placement.HOST, None),
     move: MoveOptions = MoveOptions(),  # noqa: B008 - frozen, shared safely
 ) -> RunPlan:
     """Check every option and file of `drive run`, before anything is opened or energised;
@@ -661,13 +680,17 @@ def plan_run(
             nodes=max(1, len(axes)),
         )
     load_source_or_fail(sc, remote, dyno)
+    hc = host_config(node, T_s, telemetry_decimation, peer_timeout)
+    period = setpoint_period_or_fail(*placement, rate, move.mode, bool(axes))
+    if period is not None:
+        hc = replace(hc, placement=Placement.DRIVE, setpoint_period_s=period)
     return RunPlan(
         controller=controller,
         scenario=sc,
         motor_file=mf,
         controller_config=cfg,
         injection=spec,
-        host_config=host_config(node, T_s, telemetry_decimation, peer_timeout),
+        host_config=hc,
         axes=axes,
         background_node=others,
         background_percent=background,
@@ -679,6 +702,41 @@ def plan_run(
         quiet=quiet,
         motor_name=motor_name(motor),
     )
+
+
+def placement_or_fail(text: str | Placement) -> Placement:
+    """``--placement``: host or drive."""
+    if isinstance(text, Placement):
+        return text  # the default
+    try:
+        return Placement[text.upper()]
+    except KeyError:
+        fail(f"--placement must be host or drive, got {text!r}")
+
+
+def setpoint_period_or_fail(
+    placement: Placement, host_rate: float | None, rate: float, mode: Mode, axes: bool
+) -> float | None:
+    """The drive placement's setpoint period, s (None: the host placement). ``--host-rate``
+    must lie in 100..2000 Hz, at most ``--rate``, and divide it: the ECU sends Feedback every
+    ``rate / host_rate`` periods, a whole number (not rounded: the rate asked is the rate run).
+    """
+    if placement is Placement.HOST:
+        if host_rate is not None:
+            fail("--host-rate is the drive placement's; give --placement drive too")
+        return None
+    if mode is not Mode.VELOCITY or axes:
+        fail("--placement drive runs one axis in velocity mode in this version")
+    hz = 1000.0 if host_rate is None else host_rate
+    if not (math.isfinite(hz) and SETPOINT_RATE_MIN_HZ <= hz <= min(SETPOINT_RATE_MAX_HZ, rate)):
+        fail(
+            f"--host-rate must lie between {SETPOINT_RATE_MIN_HZ:g} and"
+            f" {min(SETPOINT_RATE_MAX_HZ, rate):g} Hz, got {hz:g}"
+        )
+    n = rate / hz
+    if abs(n - round(n)) > 1e-9:
+        fail(f"--host-rate must divide --rate {rate:g} Hz (a whole number of periods), got {hz:g}")
+    return round(n) / rate
 
 
 @dataclass(frozen=True)

@@ -49,8 +49,8 @@ from drive.control.params import (
 from drive.control.pd_position import PdPositionMove, ProportionalSpeedLoop
 from drive.control.placement import (
     CurrentLoopSetup,
-    CurrentSetpointValues,
     RateOuterLoop,
+    RateOutput,
     current_loop,
     feedback_every,
     setup_from_table,
@@ -129,7 +129,6 @@ __all__ = [
     "CurrentLimits",
     "CurrentLoopSetup",
     "CurrentObserverTuning",
-    "CurrentSetpointValues",
     "DeadbeatCurrentController",
     "DelayMode",
     "DriveController",
@@ -153,6 +152,7 @@ __all__ = [
     "PositionTuning",
     "ProportionalSpeedLoop",
     "RateOuterLoop",
+    "RateOutput",
     "RatedLimits",
     "Scheme",
     "Setpoint",

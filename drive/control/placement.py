@@ -220,12 +220,32 @@ def feedback_every(setpoint_period_s: float, T_s: float) -> int | None:
     return n
 
 
-class CurrentSetpointValues(NamedTuple):
-    """What one ``CurrentSetpoint`` carries (SI units)."""
+class RateOutput(NamedTuple):
+    """One setpoint period of ``RateOuterLoop``: the ``CurrentSetpoint`` it sends and what the
+    host saw (SI units).
+
+    Attributes
+    ----------
+    a_ff, i_q_ref, tau_ff : float
+        The ``CurrentSetpoint``'s fields.
+    w_m : float
+        Estimated mechanical speed, rad/s.
+    i_d, i_q : float
+        Measured rotor-frame currents, A.
+    f_hat : float
+        The outer loop's disturbance estimate, rad/s^2 (0 without an observer).
+    theta_e : float
+        Measured electrical angle, rad.
+    """
 
     a_ff: float
     i_q_ref: float
     tau_ff: float
+    w_m: float
+    i_d: float
+    i_q: float
+    f_hat: float
+    theta_e: float
 
 
 class RateOuterLoop:
@@ -266,10 +286,11 @@ class RateOuterLoop:
         self.estimator = SpeedEstimator(estimator, T_o)
         self._count_to_rad = TWO_PI / encoder.counts_per_rev
 
-    def _i_q(self, meas: Measurement) -> float:
+    def _i_dq(self, meas: Measurement) -> tuple[float, float, float]:
         theta_e = self.encoder.theta_e(meas.encoder_count, self.motor.p)
         i_beta = (meas.i_a + 2.0 * meas.i_b) * INV_SQRT3
-        return -math.sin(theta_e) * meas.i_a + math.cos(theta_e) * i_beta
+        c, s = math.cos(theta_e), math.sin(theta_e)
+        return c * meas.i_a + s * i_beta, -s * meas.i_a + c * i_beta, theta_e
 
     def track(self, meas: Measurement) -> float:
         """Follow the encoder while the power stage is off; returns the speed, rad/s."""
@@ -277,12 +298,13 @@ class RateOuterLoop:
 
     def reset(self, meas: Measurement) -> None:
         """Start the loop bumplessly on the present speed estimate and current."""
-        self.loop.reset(self.estimator.w_m, self._i_q(meas))
+        self.loop.reset(self.estimator.w_m, self._i_dq(meas)[1])
 
-    def step(self, meas: Measurement, setpoint: Setpoint) -> CurrentSetpointValues:
+    def step(self, meas: Measurement, setpoint: Setpoint) -> RateOutput:
         """One setpoint period: the decimated ``Feedback``'s samples and the setpoint in."""
         theta_m = meas.encoder_count * self._count_to_rad
         w_m = self.estimator.update(theta_m)
+        i_d, i_q, theta_e = self._i_dq(meas)
         cmd = self.loop.compute(setpoint, theta_m, w_m)
-        self.loop.update(setpoint, theta_m, w_m, cmd, cmd.i_q_ref, self._i_q(meas))
-        return CurrentSetpointValues(setpoint.a_m, cmd.i_q_ref, 0.0)
+        self.loop.update(setpoint, theta_m, w_m, cmd, cmd.i_q_ref, i_q)
+        return RateOutput(setpoint.a_m, cmd.i_q_ref, 0.0, w_m, i_d, i_q, cmd.f_hat, theta_e)

@@ -18,8 +18,14 @@ from enum import Enum
 from can_protocol import (
     COMPATIBLE_VERSIONS,
     LAYOUT_OF,
+    PLACEMENT_BITS,
     PROTOCOL_VERSION,
+    SCHEME_BITS,
+    ConfigIndex,
+    ConfigRequest,
+    ConfigValue,
     Control,
+    CurrentSetpoint,
     Diagnostics,
     Encoder,
     Feedback,
@@ -29,6 +35,7 @@ from can_protocol import (
     Identity,
     Limits,
     Message,
+    Placement,
     Receiver,
     Status,
     TelemetryCurrent,
@@ -39,28 +46,32 @@ from can_protocol import (
     VoltageCommand,
     decode,
     frame_id,
+    table_crc,
 )
 from can_protocol.cia402 import apply_request
 from can_protocol.codec import Rejection
 from can_protocol.errors import InvalidInput
 from can_protocol.monitor import DiagnosticsTally
 from can_protocol.secoc import SecOC
-from can_protocol.values import Fault, HostState, Request, State
+from can_protocol.values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
 from drive.control import (
     FOLLOWING_ERROR,
     RPM_PER_RAD_S,
     AdrcSpeedController,
     ControllerConfig,
     ControlOutput,
+    CurrentLoopSetup,
     DriveController,
     LatchingLoop,
     Measurement,
     PositionLoop,
+    RateOuterLoop,
     Setpoint,
     SetpointKind,
     SetpointSource,
     rpm_to_rad_s,
     speed_loop_of,
+    table_of,
 )
 from drive.host.supervisor import (
     Command,
@@ -161,6 +172,14 @@ class HostConfig:
     connect_timeout_s : float
         Time from the first ``tick`` or frame within which the first Feedback and Status must
         come, s.
+    placement : Placement
+        Where the current loop runs: ``HOST`` (a VoltageCommand every ECU period) or ``DRIVE``
+        (the board's, from a CurrentSetpoint every ``setpoint_period_s``; docs/protocol.md,
+        "Drive placement").
+    setpoint_period_s : float or None
+        The drive placement's setpoint period, a whole number of ``T_s``; None: ``T_s``.
+    setpoint_timeout_s : float
+        The drive placement's setpoint timeout the board is configured with, s.
     """
 
     node_id: int = 1
@@ -172,6 +191,16 @@ class HostConfig:
     feedback_timeout_s: float = 0.05
     status_timeout_s: float = 0.05
     connect_timeout_s: float = 5.0
+    placement: Placement = Placement.HOST
+    setpoint_period_s: float | None = None
+    setpoint_timeout_s: float = 0.05
+
+    @property
+    def period_s(self) -> float:
+        """The host's period, s: ``T_s``, or the drive placement's setpoint period."""
+        if self.placement is Placement.HOST or self.setpoint_period_s is None:
+            return self.T_s
+        return self.setpoint_period_s
 
     def __post_init__(self) -> None:
         for name in ("T_s", "feedback_timeout_s", "status_timeout_s", "connect_timeout_s"):
@@ -185,8 +214,9 @@ class HostConfig:
         """The supervisor's settings: periods of ``T_s`` as the host has always rounded them;
         lost Feedback counted from its alive counter (the coasting needs every period); an
         accepted Feedback and a periodic Status show the ECU alive; a fault latched again after
-        the one reset before the start stops the run (``FaultPolicy.RESET_ONCE``)."""
-        T_s = self.T_s
+        the one reset before the start stops the run (``FaultPolicy.RESET_ONCE``). In the drive
+        placement the periods are setpoint periods."""
+        T_s = self.period_s
         return SupervisorConfig(
             T_s=T_s,
             resend_periods=max(1, round(self.resend_after_s / T_s)),
@@ -199,6 +229,10 @@ class HostConfig:
             loss_count=LossCount.ALIVE_COUNTER,
             fault_policy=FaultPolicy.RESET_ONCE,
         )
+
+
+_IDLE = ControlOutput(*(0.0,) * len(ControlOutput._fields))
+"""The record of a drive-placement period with the outer loop idle (never recorded)."""
 
 
 class Refusal(Enum):
@@ -265,6 +299,15 @@ class HostNode:
         Keep a per-period trace of the controller's signals.
     secoc : SecOC or None
         The node's key and freshness state: authenticate Control and HostHeartbeat.
+    current_loop : CurrentLoopSetup or None
+        The drive placement (``config.placement``): the board's current loop to configure;
+        ``controller`` then runs at the setpoint period, its outer loop on every decimated
+        Feedback (``RateOuterLoop``).
+
+    Raises
+    ------
+    InvalidInput
+        A drive placement without its current loop, or a controller not at its period.
     """
 
     def __init__(
@@ -275,15 +318,45 @@ class HostNode:
         config: HostConfig | None = None,
         record: bool = True,
         secoc: SecOC | None = None,
+        current_loop: CurrentLoopSetup | None = None,
     ) -> None:
         self.config = config or HostConfig(T_s=controller.T_s)
         self.controller = controller
+        self._period = self.config.period_s
+        self._outer: RateOuterLoop | None = None
+        """The drive placement's outer loop (None: the host placement)."""
+        self._table: dict[ConfigIndex, int] = {}
+        self._writes: list[ConfigIndex] = []  # indexes still to write, in order
+        self._configured = False
+        if self.config.placement is Placement.DRIVE:
+            if current_loop is None or abs(controller.T_s - self._period) > 1e-9:
+                raise InvalidInput(
+                    "the drive placement needs the board's current loop and a controller at"
+                    " the setpoint period"
+                )
+            self._table = table_of(current_loop)
+            self._outer = RateOuterLoop(
+                controller.outer_loop,
+                controller.motor,
+                controller.encoder,
+                controller.config.estimator,
+                self._period,
+            )
         self.setpoint = setpoint
         self.duration_s = duration_s
         self.tx = Transmitter(self.config.node_id)
         self.rx = Receiver(
             self.config.node_id,
-            accept=(Feedback, Status, Identity, Limits, Encoder, FreshnessSync, Diagnostics),
+            accept=(
+                Feedback,
+                Status,
+                Identity,
+                Limits,
+                Encoder,
+                FreshnessSync,
+                Diagnostics,
+                ConfigValue,
+            ),
         )
         self._diagnostics = DiagnosticsTally()
         self._missed_before: int | None = None  # the ECU's count at this host's first Status
@@ -325,6 +398,7 @@ class HostNode:
             frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
         ]
         self._send_voltage = self.tx.sender(VoltageCommand)
+        self._send_setpoint = self.tx.sender(CurrentSetpoint)
         self._send_speed = self.tx.sender(TelemetrySpeed)
         self._send_current = self.tx.sender(TelemetryCurrent)
         self._send_voltages = self.tx.sender(TelemetryVoltage)
@@ -357,7 +431,7 @@ class HostNode:
         """Scenario time of the last Feedback, s (negative before the start)."""
         if self._k0 < 0:
             return -1.0
-        return (self.sup.k - self._k0) * self.config.T_s
+        return (self.sup.k - self._k0) * self._period
 
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Take one received frame; return the frames to send."""
@@ -390,8 +464,9 @@ class HostNode:
                 self._on_sync(msg)
             return []
         if isinstance(msg, (Identity, Limits, Encoder)):
-            self._on_announced(msg, now)
-            return []
+            return self._on_announced(msg, now)
+        if isinstance(msg, ConfigValue):
+            return self._on_config_value(msg)
         if isinstance(msg, Diagnostics):
             self._diagnostics.feed(asdict(msg))
             self.report.late_commands = self._diagnostics.counts["late_commands"]
@@ -450,6 +525,10 @@ class HostNode:
                 f"protocol version: the ECU speaks {identity.protocol_version},"
                 f" this host {PROTOCOL_VERSION}"
             )
+        if self._outer is not None:
+            why = self._drive_capability(identity)
+            if why is not None:
+                return why
         if abs(identity.T_s - T_s) > 1e-6:
             return (
                 f"control period: the ECU runs at {1.0 / identity.T_s:.0f} Hz"
@@ -462,6 +541,54 @@ class HostNode:
                 f"encoder: the ECU counts {encoder.counts_per_rev} per turn, the motor file {cpr}"
             )
         return None
+
+    def _drive_capability(self, identity: Identity) -> str | None:
+        """Why the board cannot take the drive placement with this host's scheme, or None."""
+        if identity.protocol_version < PROTOCOL_VERSION:
+            return (
+                f"drive placement: the ECU speaks protocol version {identity.protocol_version},"
+                f" which has no drive placement (version {PROTOCOL_VERSION} has)"
+            )
+        if not identity.placements & PLACEMENT_BITS[Placement.DRIVE]:
+            return "drive placement: the ECU does not offer it (Identity.placements bit 1 is 0)"
+        scheme = self._table[ConfigIndex.SCHEME]
+        if not identity.schemes & SCHEME_BITS[scheme]:  # type: ignore[index]
+            return f"drive placement: the ECU has no {self.controller.config.scheme} current loop"
+        return None
+
+    def _on_config_value(self, msg: ConfigValue) -> list[Frame]:
+        """The board's answer in the configuration exchange: the next write, the commit, or
+        the start once the commit matched; a refusal on any other answer."""
+        if self._outer is None or self._configured:
+            return []
+        if msg.op is ConfigOp.COMMIT:
+            crc = table_crc(self._table)
+            if msg.status is not ConfigStatus.OK or msg.value != crc:
+                return self._refuse(
+                    f"configuration: the ECU answered the commit {msg.status.name} (its CRC-32"
+                    f" 0x{msg.value & 0xFFFFFFFF:08X}, this host's 0x{crc & 0xFFFFFFFF:08X})"
+                )
+            self._configured = True
+            self.sup.may_start = True
+            return []
+        index = ConfigIndex(msg.index) if msg.index in ConfigIndex._value2member_map_ else None
+        if not self._writes or index is not self._writes[0]:
+            return []  # not the answer awaited (another host's, or a repeat)
+        wrote = self._table[index]
+        if msg.status is not ConfigStatus.OK or msg.value != wrote:
+            return self._refuse(
+                f"configuration: the ECU answered {index.name} = {msg.value}"
+                f" ({msg.status.name}), this host wrote {wrote}"
+            )
+        self._writes.pop(0)
+        return [self._next_config()]
+
+    def _next_config(self) -> Frame:
+        """The exchange's next request: a write, then the commit."""
+        if self._writes:
+            index = self._writes[0]
+            return self._send(ConfigRequest(ConfigOp.WRITE, index, self._table[index]))
+        return self._send(ConfigRequest(ConfigOp.COMMIT, 0, table_crc(self._table)))
 
     def check_limits(self, limits: Limits) -> list[str]:
         """Where the host's configuration will run into the ECU's trips (warnings, not refusals:
@@ -486,7 +613,7 @@ class HostNode:
             )
         return warnings
 
-    def _on_announced(self, msg: Identity | Limits | Encoder, now: float) -> None:
+    def _on_announced(self, msg: Identity | Limits | Encoder, now: float) -> list[Frame]:
         if isinstance(msg, Identity):
             self._identity = msg
         elif isinstance(msg, Limits):
@@ -495,14 +622,22 @@ class HostNode:
             self._encoder = msg
         identity, limits, encoder = self._identity, self._limits, self._encoder
         if self.sup.may_start or identity is None or limits is None or encoder is None:
-            return
+            return []
+        if self.report.identity_at is not None and self._outer is not None:
+            return []  # checked; the configuration exchange is under way
         why = self.check_identity(identity, encoder)
         self.report.warnings.extend(self.check_limits(limits))
         self.report.identity_at = now
-        if why is None:
+        if why is not None:
+            if self.state is HostState.HANDSHAKE:
+                self._refuse(why)
+            return []
+        if self._outer is None:
             self.sup.may_start = True
-        elif self.state is HostState.HANDSHAKE:
-            self._refuse(why)
+            return []
+        # Drive placement: configure the board before any request (docs/protocol.md).
+        self._writes = list(self._table)
+        return [self._next_config()]
 
     def abort(self) -> None:
         """Stop now (Ctrl-C, an error): DISABLE_VOLTAGE goes out with the next Feedback.
@@ -624,6 +759,11 @@ class HostNode:
         return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
     def _coast(self, gap: int) -> None:
+        if self._outer is not None:
+            for _ in range(gap):
+                self._outer.estimator.predict()
+            self.report.coasted_periods += gap
+            return
         if self.state is HostState.RUNNING:
             for _ in range(gap):
                 self.controller.coast()
@@ -706,31 +846,32 @@ class HostNode:
         sup = self.sup
         running = sup.state is _RUNNING
         if sup.state is _HANDSHAKE and sup.ecu_state is _ENABLED:
-            self.controller.reset(meas)
-            self._k0 = sup.k
-            self._started = True
-            sup.state = _RUNNING
+            self._start_loop(meas)
             running = True
-        if running and sup.ecu_state is not _ENABLED:
-            running = False
+        running = running and sup.ecu_state is _ENABLED
+        t = 0.0
         if running:
             t = self.t
             if t >= self.duration_s:
                 sup.state = HostState.STOPPING
                 running = False
                 out.extend(sup.request_next())
-        if running:
-            setpoint = self.setpoint(t)
-            ctrl = self.output = self.controller.step(meas, setpoint)
-            report.running_periods += 1
-            frame = self._send_voltage(counter, ctrl.u_alpha, ctrl.u_beta)
+        outer = self._outer
+        if outer is not None:
+            ctrl, setpoint = self._drive_period(outer, meas, counter, running, t, out)
         else:
-            self.controller.track(meas)
-            sup.tracked += 1
-            frame = self._send_voltage(counter, 0.0, 0.0)
-        report.sent += 1
-        self._voltage_sent.add(frame[1])
-        out.append(frame)
+            if running:
+                setpoint = self.setpoint(t)
+                ctrl = self.output = self.controller.step(meas, setpoint)
+                report.running_periods += 1
+                frame = self._send_voltage(counter, ctrl.u_alpha, ctrl.u_beta)
+            else:
+                self.controller.track(meas)
+                sup.tracked += 1
+                frame = self._send_voltage(counter, 0.0, 0.0)
+            report.sent += 1
+            self._voltage_sent.add(frame[1])
+            out.append(frame)
         if running:
             if self._latching is not None and self._latching.fault is not None:
                 out += self._following_error(self._latching.fault)
@@ -745,6 +886,64 @@ class HostNode:
             out += self._fault_stop()
         out += sup.heartbeat()
         return out
+
+    def _start_loop(self, meas: Measurement) -> None:
+        """The ECU is enabled: the loops start on this Feedback, scenario time from now."""
+        if self._outer is None:
+            self.controller.reset(meas)
+        else:
+            self._outer.reset(meas)
+        self._k0 = self.sup.k
+        self._started = True
+        self.sup.state = _RUNNING
+
+    def _drive_period(
+        self,
+        outer: RateOuterLoop,
+        meas: Measurement,
+        counter: int,
+        running: bool,
+        t: float,
+        out: list[Frame],
+    ) -> tuple[ControlOutput, Setpoint]:
+        """The drive placement's answer to a Feedback: a CurrentSetpoint from the outer loop
+        (running), or none of torque (else; before the board is configured, a zero
+        VoltageCommand, as a host-placement ECU expects), and the period's record."""
+        self.report.sent += 1
+        setpoint = self.setpoint(t if running else 0.0)
+        if not running:
+            outer.track(meas)
+            self.sup.tracked += 1
+            if self._configured:
+                out.append(self._send_setpoint(0.0, 0.0, 0.0))
+            else:
+                frame = self._send_voltage(counter, 0.0, 0.0)
+                self._voltage_sent.add(frame[1])
+                out.append(frame)
+            return _IDLE, setpoint
+        r = outer.step(meas, setpoint)
+        self.report.running_periods += 1
+        out.append(self._send_setpoint(r.a_ff, r.i_q_ref, r.tau_ff))
+        ctrl = self.output = _new_tuple(
+            ControlOutput,
+            (
+                0.0,
+                0.0,
+                r.w_m * RPM_PER_RAD_S,
+                setpoint.w_m * RPM_PER_RAD_S,
+                r.i_d,
+                r.i_q,
+                r.i_q_ref,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                r.f_hat,
+                r.theta_e,
+            ),
+        )
+        return ctrl, setpoint
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:
         m = self.controller.motor

@@ -21,7 +21,7 @@ from typing import Any, Protocol
 
 import can
 
-from can_protocol import LAYOUT_OF, Frame, frame_id
+from can_protocol import LAYOUT_OF, Frame, Placement, frame_id
 from can_protocol.secoc import SecOC
 from drive.control import (
     ControllerConfig,
@@ -29,6 +29,7 @@ from drive.control import (
     InverterParams,
     MotorParams,
     SetpointSource,
+    setup_of,
 )
 from drive.host import AxesSupervisor, HostConfig, HostNode, OnFault
 from drive.runtime.bus import (
@@ -72,7 +73,9 @@ def build_host(
 ) -> HostNode:
     """The host stack of one axis: the controller of ``source``'s mode (the host's estimates of
     motor, encoder and inverter, period ``T_s`` in s) in the node that supervises the ECU,
-    its setpoints from ``source``; ``key``: the axis's 128-bit SecOC key, or None.
+    its setpoints from ``source``; ``key``: the axis's 128-bit SecOC key, or None. In the drive
+    placement (``host_config.placement``) the controller at ``T_s`` gives the board's current
+    loop, the mode's controller at the setpoint period its outer loop.
 
     Raises
     ------
@@ -81,7 +84,14 @@ def build_host(
     """
     secoc = None if key is None else SecOC(key)
     ctrl = source.controller(motor, encoder, inverter, config, T_s)
-    return HostNode(ctrl, source.setpoints(ctrl), duration_s, host_config, secoc=secoc)
+    if host_config.placement is Placement.HOST:
+        return HostNode(ctrl, source.setpoints(ctrl), duration_s, host_config, secoc=secoc)
+    T_o = host_config.period_s
+    setup = setup_of(ctrl, Placement.DRIVE, T_o, host_config.setpoint_timeout_s)
+    outer = source.controller(motor, encoder, inverter, config, T_o)
+    return HostNode(
+        outer, source.setpoints(outer), duration_s, host_config, secoc=secoc, current_loop=setup
+    )
 
 
 class Device(Node, Protocol):
