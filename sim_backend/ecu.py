@@ -244,9 +244,9 @@ HOST_ENGAGED = frozenset(
 """The states a host's requests take the drive into out of ``SWITCH_ON_DISABLED``: a host must be
 there (``HOST_HEARTBEAT_LOST``). In the others a silent host has left."""
 
-_HOST_COMMANDS = (Control, VoltageCommand, HostHeartbeat)
+_HOST_COMMANDS = (Control, VoltageCommand, HostHeartbeat, CurrentSetpoint, ConfigRequest)
 """What one host, and only one, sends to this node."""
-_ACCEPTED = (*_HOST_COMMANDS, CurrentSetpoint, ConfigRequest, LoadCommand)
+_ACCEPTED = (*_HOST_COMMANDS, LoadCommand)
 _ZERO = (0.0, 0.0)
 _TORQUE = SetpointKind.TORQUE
 _new_tuple = tuple.__new__
@@ -1085,7 +1085,7 @@ class EcuNode:
             raise RuntimeError("EcuNode.start must be called first")
 
 
-_INJECTED_RX = (Control, VoltageCommand, HostHeartbeat)
+_INJECTED_RX = (Control, VoltageCommand, HostHeartbeat, CurrentSetpoint, ConfigRequest)
 """Frames the injector's receive side acts on: what the ECU consumes from its host. The
 bench's ``LoadCommand`` is test equipment, not the device under test, and passes untouched;
 other traffic (telemetry, other nodes) is ignored by the ECU whatever happens to it."""

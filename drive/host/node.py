@@ -90,7 +90,7 @@ _new_tuple = tuple.__new__
 _RUNNING, _HANDSHAKE = HostState.RUNNING, HostState.HANDSHAKE
 _ENABLED = State.OPERATION_ENABLED
 
-_MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat)
+_MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat, CurrentSetpoint, ConfigRequest)
 """What only this host sends to its node."""
 
 FAULT_STOP_FRAMES = 3
@@ -399,6 +399,9 @@ class HostNode:
         ]
         self._send_voltage = self.tx.sender(VoltageCommand)
         self._send_setpoint = self.tx.sender(CurrentSetpoint)
+        self._setpoint_sent = self._sent_recently[
+            frame_id(LAYOUT_OF[CurrentSetpoint].message_type, node)
+        ]
         self._send_speed = self.tx.sender(TelemetrySpeed)
         self._send_current = self.tx.sender(TelemetryCurrent)
         self._send_voltages = self.tx.sender(TelemetryVoltage)
@@ -915,7 +918,9 @@ class HostNode:
             outer.track(meas)
             self.sup.tracked += 1
             if self._configured:
-                out.append(self._send_setpoint(0.0, 0.0, 0.0))
+                frame = self._send_setpoint(0.0, 0.0, 0.0)
+                self._setpoint_sent.add(frame[1])
+                out.append(frame)
             else:
                 frame = self._send_voltage(counter, 0.0, 0.0)
                 self._voltage_sent.add(frame[1])
@@ -923,7 +928,9 @@ class HostNode:
             return _IDLE, setpoint
         r = outer.step(meas, setpoint)
         self.report.running_periods += 1
-        out.append(self._send_setpoint(r.a_ff, r.i_q_ref, r.tau_ff))
+        frame = self._send_setpoint(r.a_ff, r.i_q_ref, r.tau_ff)
+        self._setpoint_sent.add(frame[1])
+        out.append(frame)
         ctrl = self.output = _new_tuple(
             ControlOutput,
             (
