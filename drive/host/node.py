@@ -378,6 +378,7 @@ class HostNode:
         self.sup = Supervisor(self.config.supervisor(), self._command, self._reset_latched)
         self.sup.may_start = False  # until the ECU's identity is in and matches
         self._k0 = -1  # period of scenario time zero
+        self._k0_ecu = -1  # its ECU period (the drive placement's, ``started_period``)
         self._started = False
         self._watch_outer_loop()
         self._mode: SetpointSource | None = None  # the mode switch_mode put in, if any
@@ -839,8 +840,13 @@ class HostNode:
 
     @property
     def started_period(self) -> int:
-        """ECU period of scenario time zero (the first controlled Feedback), -1 before it."""
-        return self._k0
+        """ECU period of scenario time zero (the first controlled Feedback), -1 before it.
+
+        In the drive placement, whose Feedback frames are not one per ECU period, it is the
+        runner's clock at that Feedback over ``T_s``: the ECU's period in lockstep, whose
+        clock is the ECU's time.
+        """
+        return self._k0 if self._outer is None or self._k0 < 0 else self._k0_ecu
 
     def _on_feedback(self, meas: Measurement, counter: int) -> list[Frame]:
         report = self.report
@@ -897,6 +903,7 @@ class HostNode:
         else:
             self._outer.reset(meas)
         self._k0 = self.sup.k
+        self._k0_ecu = round((self.sup.feedback_at or 0.0) / self.config.T_s)
         self._started = True
         self.sup.state = _RUNNING
 
