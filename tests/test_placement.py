@@ -7,18 +7,21 @@ Judged on the plant's true signals (``ProbedBench``), never on the host's estima
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from can_protocol import Placement
+from can_protocol import LAYOUT_OF, CurrentSetpoint, Encoder, Identity, Placement, frame_id
+from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S
 from can_protocol.errors import InvalidInput
 from drive.control import PRESETS, MotorParams, park
 from drive.host import HostConfig
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, make_nodes
 from sim_backend.experiments.bus_run import BusRunResult, run_nodes
+from sim_backend.experiments.closed_loop import ProbedBench
 
 MOTOR = MotorParams()
 RPM = 60.0 / (2.0 * math.pi)
@@ -37,9 +40,10 @@ def run(
     nodes = make_nodes(sc, PRESETS["improved"], MOTOR, BenchConfig(seed=1), host, **kw)  # type: ignore[arg-type]
     result = run_nodes(nodes)
     b = nodes.ecu.bench
+    assert isinstance(b, ProbedBench)
     k0 = nodes.host.started_period
     ks = [k for k in sorted(b.true_w_m) if k >= k0] if k0 >= 0 else []
-    i_q = [park(*b.true_i_ab[k], MOTOR.p * b.true_theta_m[k])[1] for k in ks]
+    i_q = [park(b.true_i_ab[k][0], b.true_i_ab[k][1], MOTOR.p * b.true_theta_m[k])[1] for k in ks]
     return result, np.array(i_q), np.array([b.true_w_m[k] * RPM for k in ks])
 
 
@@ -95,3 +99,64 @@ def test_a_configuration_the_board_refuses_is_refused_and_nothing_is_enabled() -
 def test_a_configuration_outside_the_table_is_refused_before_any_frame() -> None:
     with pytest.raises(InvalidInput, match=r"^configuration SETPOINT_TIMEOUT = 2.0 s is outside"):
         run("speed_step", 0.05, drive(1e-3, setpoint_timeout_s=2.0))
+
+
+def test_a_host_that_stops_sending_setpoints_gets_the_reaction_in_the_documented_time() -> None:
+    # The host runs on (heartbeat, Control) but its CurrentSetpoint frames stop at 0.1 s.
+    sc = replace(PAPER_SCENARIOS["load_step"], duration=0.4)
+    nodes = make_nodes(sc, PRESETS["improved"], MOTOR, BenchConfig(seed=1), drive(1e-3))
+    host, ecu = nodes.host, nodes.ecu
+    setpoint_id = frame_id(LAYOUT_OF[CurrentSetpoint].message_type, 1)
+    last_setpoint_k: list[int] = []
+    host_on_frame = host.on_frame
+
+    def silent_after(fid: int, data: bytes, now: float) -> list[tuple[int, bytes]]:
+        out = host_on_frame(fid, data, now)
+        if host.t < 0.1:
+            if any(f == setpoint_id for f, _ in out):
+                last_setpoint_k.append(ecu.k)
+            return out
+        return [(f, d) for f, d in out if f != setpoint_id]
+
+    host.on_frame = silent_after  # type: ignore[method-assign, assignment]
+    seen: list[tuple[int, str, bool]] = []
+    ecu_tick, ecu_deadline = nodes.ecu_node.tick, nodes.ecu_node.deadline
+
+    Step = Callable[[float], list[tuple[int, bytes]]]
+
+    def watch(step: Step) -> Step:
+        def stepped(now: float) -> list[tuple[int, bytes]]:
+            out = step(now)
+            seen.append((ecu.k, ecu.fault.name, ecu.u_ab_applied is not None))
+            return out
+
+        return stepped
+
+    nodes.ecu_node.tick = watch(ecu_tick)  # type: ignore[method-assign, assignment]
+    nodes.ecu_node.deadline = watch(ecu_deadline)  # type: ignore[method-assign, assignment]
+    r = run_nodes(nodes)
+    assert r.ecu_fault == "SETPOINT_TIMEOUT" and r.ecu_state == "FAULT"
+    assert "SETPOINT_TIMEOUT" in r.host.faults
+    tripped = min(k for k, fault, _ in seen if fault == "SETPOINT_TIMEOUT")
+    off = min(k for k, fault, on in seen if fault == "SETPOINT_TIMEOUT" and not on)
+    timeout = round(HostConfig().setpoint_timeout_s / 1e-4)
+    # The last setpoint took effect at the ECU period it arrived in; the trip comes
+    # timeout + 1 periods later, the power stage off 12 ms (120 periods) after the trip.
+    assert tripped == last_setpoint_k[-1] + timeout + 1
+    assert off - tripped == round((SETPOINT_RAMP_S + SETPOINT_HOLD_S) / 1e-4)
+
+
+@pytest.mark.parametrize("placement", ["host", "drive"])
+def test_a_version_2_board_works_in_the_host_placement_only(placement: str) -> None:
+    sc = replace(PAPER_SCENARIOS["speed_step"], duration=0.05)
+    hc = HostConfig() if placement == "host" else drive(1e-3)
+    host = make_nodes(sc, PRESETS["improved"], MOTOR, BenchConfig(seed=1), hc).host
+    # What a version-2 board announces: its capability bits are reserved, 0.
+    why = host.check_identity(Identity(2, 20, 1e-4, 0.05), Encoder(16384, 4000.0))
+    if placement == "host":
+        assert why is None
+    else:
+        assert why == (
+            "drive placement: the ECU speaks protocol version 2, which has no drive placement"
+            " (version 3 has)"
+        )
