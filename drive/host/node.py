@@ -210,13 +210,13 @@ class HostConfig:
         if self.telemetry_decimation < 0:
             raise InvalidInput("telemetry_decimation must be >= 0")
 
-    def supervisor(self) -> SupervisorConfig:
-        """The supervisor's settings: periods of ``T_s`` as the host has always rounded them;
+    def supervisor(self, period_s: float | None = None) -> SupervisorConfig:
+        """The supervisor's settings: periods of ``T_s`` (or ``period_s``, the drive placement's
+        setpoint period once the board is configured) as the host has always rounded them;
         lost Feedback counted from its alive counter (the coasting needs every period); an
         accepted Feedback and a periodic Status show the ECU alive; a fault latched again after
-        the one reset before the start stops the run (``FaultPolicy.RESET_ONCE``). In the drive
-        placement the periods are setpoint periods."""
-        T_s = self.period_s
+        the one reset before the start stops the run (``FaultPolicy.RESET_ONCE``)."""
+        T_s = self.T_s if period_s is None else period_s
         return SupervisorConfig(
             T_s=T_s,
             resend_periods=max(1, round(self.resend_after_s / T_s)),
@@ -573,6 +573,8 @@ class HostNode:
                     f" 0x{msg.value & 0xFFFFFFFF:08X}, this host's 0x{crc & 0xFFFFFFFF:08X})"
                 )
             self._configured = True
+            # From here on the board sends Feedback every setpoint period.
+            self.sup.retime(self.config.supervisor(self._period))
             self.sup.may_start = True
             return []
         index = ConfigIndex(msg.index) if msg.index in ConfigIndex._value2member_map_ else None

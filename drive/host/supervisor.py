@@ -205,6 +205,14 @@ class Supervisor:
         self._status_timeout_periods = config.status_timeout_periods
         self._requested: set[Request] = set()  # requests sent since the drive's last change
 
+    def retime(self, config: SupervisorConfig) -> None:
+        """Count in other periods from now on (a drive placement's Feedback comes every setpoint
+        period once the board is configured, every ECU period before)."""
+        self.config = config
+        self.pending.resend_every = max(1, config.resend_periods)
+        self._heartbeat_every = config.heartbeat_periods
+        self._status_timeout_periods = config.status_timeout_periods
+
     @property
     def stopped(self) -> bool:
         """The node is through (STOPPED or FAULT) and the drive's power stage is off."""
