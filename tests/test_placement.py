@@ -13,7 +13,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from can_protocol import LAYOUT_OF, CurrentSetpoint, Encoder, Identity, Placement, frame_id
+from can_protocol import (
+    LAYOUT_OF,
+    ConfigValue,
+    CurrentSetpoint,
+    Encoder,
+    Identity,
+    Placement,
+    frame_id,
+)
 from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S
 from can_protocol.errors import InvalidInput
 from drive.control import PRESETS, MotorParams, park
@@ -160,3 +168,22 @@ def test_a_version_2_board_works_in_the_host_placement_only(placement: str) -> N
             "drive placement: the ECU speaks protocol version 2, which has no drive placement"
             " (version 3 has)"
         )
+
+
+def test_a_board_that_never_answers_the_configuration_is_refused_after_the_connect_timeout() -> (
+    None
+):
+    sc = replace(PAPER_SCENARIOS["speed_step"], duration=0.05)
+    nodes = make_nodes(
+        sc, PRESETS["improved"], MOTOR, BenchConfig(seed=1), drive(1e-3, connect_timeout_s=0.2)
+    )
+    answer_id = frame_id(LAYOUT_OF[ConfigValue].message_type, 1)
+    ecu_on_frame = nodes.ecu_node.on_frame
+
+    def mute(fid: int, data: bytes, now: float) -> list[tuple[int, bytes]]:
+        return [(f, d) for f, d in ecu_on_frame(fid, data, now) if f != answer_id]
+
+    nodes.ecu_node.on_frame = mute  # type: ignore[method-assign, assignment]
+    r = run_nodes(nodes)
+    assert r.host.refused == "configuration: no answer from the ECU within 0.2 s (at PLACEMENT)"
+    assert r.ecu_state == "SWITCH_ON_DISABLED" and r.host.running_periods == 0

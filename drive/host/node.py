@@ -25,6 +25,7 @@ from can_protocol import (
     ConfigRequest,
     ConfigValue,
     Control,
+    CurrentScheme,
     CurrentSetpoint,
     Diagnostics,
     Encoder,
@@ -555,8 +556,8 @@ class HostNode:
             )
         if not identity.placements & PLACEMENT_BITS[Placement.DRIVE]:
             return "drive placement: the ECU does not offer it (Identity.placements bit 1 is 0)"
-        scheme = self._table[ConfigIndex.SCHEME]
-        if not identity.schemes & SCHEME_BITS[scheme]:  # type: ignore[index]
+        scheme = CurrentScheme(self._table[ConfigIndex.SCHEME])
+        if not identity.schemes & SCHEME_BITS[scheme]:
             return f"drive placement: the ECU has no {self.controller.config.scheme} current loop"
         return None
 
@@ -577,9 +578,9 @@ class HostNode:
             self.sup.retime(self.config.supervisor(self._period))
             self.sup.may_start = True
             return []
-        index = ConfigIndex(msg.index) if msg.index in ConfigIndex._value2member_map_ else None
-        if not self._writes or index is not self._writes[0]:
+        if not self._writes or msg.index != self._writes[0]:
             return []  # not the answer awaited (another host's, or a repeat)
+        index = self._writes[0]
         wrote = self._table[index]
         if msg.status is not ConfigStatus.OK or msg.value != wrote:
             return self._refuse(
@@ -685,7 +686,13 @@ class HostNode:
         cfg = self.config
         t0 = sup.t0
         assert t0 is not None  # set by silence()
-        if now - t0 > cfg.connect_timeout_s:
+        if now - t0 > cfg.connect_timeout_s and self.report.identity_at is not None:
+            # The drive placement's configuration exchange did not end.
+            self._refuse(
+                f"configuration: no answer from the ECU within {cfg.connect_timeout_s:g} s"
+                f" (at {self._writes[0].name if self._writes else 'the commit'})"
+            )
+        elif now - t0 > cfg.connect_timeout_s:
             announced = (
                 (Identity, self._identity),
                 (Limits, self._limits),
