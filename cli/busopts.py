@@ -232,9 +232,11 @@ def check_budget_or_fail(
     other_load_percent: float = 0.0,
     authenticated: bool = False,
     nodes: int = 1,
+    placement: str = "host",
 ) -> float | None:
     """Refuse, before the bus is opened, a configuration the bus cannot carry (other devices'
-    traffic, ``other_load_percent``, included; ``nodes`` axes, each with this traffic).
+    traffic, ``other_load_percent``, included; ``nodes`` axes, each with this traffic; in the
+    drive ``placement``, ``rate_hz`` is the host's setpoint rate).
 
     Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
     """
@@ -254,6 +256,7 @@ def check_budget_or_fail(
         other_load_percent=other_load_percent,
         authenticated=authenticated,
         nodes=nodes,
+        placement=placement,
     )
     return check_bus_budget(traffic)
 

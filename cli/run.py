@@ -644,7 +644,6 @@ def plan_run(
     in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
     in_range_or_fail("--seed", seed, SEED)
     bitrates_or_fail(bus.bitrate, bus.data_bitrate)
-    telemetry_fps = 4.0 * rate / telemetry_decimation if telemetry_decimation else 0.0
     remote = bus.given()
     if remote and spec.active:
         fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
@@ -670,18 +669,21 @@ def plan_run(
     others = background_from_option(background, seed, axes[0].node if axes else node)
     load = None
     channel_name = unique_virtual_channel("run")
+    period = setpoint_period_or_fail(*placement, rate, move.mode, bool(axes))
+    bus_rate = rate if period is None else 1.0 / period  # Feedback frames per second
+    telemetry_fps = 4.0 * bus_rate / telemetry_decimation if telemetry_decimation else 0.0
     if remote:
         channel_name = channel_or_fail(config)
         load = check_budget_or_fail(
             config,
-            rate,
+            bus_rate,
             telemetry_fps,
             authenticated=key is not None,
             nodes=max(1, len(axes)),
+            placement="host" if period is None else "drive",
         )
     load_source_or_fail(sc, remote, dyno)
     hc = host_config(node, T_s, telemetry_decimation, peer_timeout)
-    period = setpoint_period_or_fail(*placement, rate, move.mode, bool(axes))
     if period is not None:
         hc = replace(hc, placement=Placement.DRIVE, setpoint_period_s=period)
     return RunPlan(
