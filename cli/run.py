@@ -669,8 +669,14 @@ def plan_run(
     others = background_from_option(background, seed, axes[0].node if axes else node)
     load = None
     channel_name = unique_virtual_channel("run")
-    period = setpoint_period_or_fail(*placement, rate, move.mode, bool(axes))
-    bus_rate = rate if period is None else 1.0 / period  # Feedback frames per second
+    hc = placed_or_fail(
+        host_config(node, T_s, telemetry_decimation, peer_timeout),
+        *placement,
+        rate,
+        move.mode,
+        bool(axes),
+    )
+    bus_rate = 1.0 / hc.period_s  # Feedback frames per second
     telemetry_fps = 4.0 * bus_rate / telemetry_decimation if telemetry_decimation else 0.0
     if remote:
         channel_name = channel_or_fail(config)
@@ -680,12 +686,9 @@ def plan_run(
             telemetry_fps,
             authenticated=key is not None,
             nodes=max(1, len(axes)),
-            placement="host" if period is None else "drive",
+            placement=hc.placement.name.lower(),
         )
     load_source_or_fail(sc, remote, dyno)
-    hc = host_config(node, T_s, telemetry_decimation, peer_timeout)
-    if period is not None:
-        hc = replace(hc, placement=Placement.DRIVE, setpoint_period_s=period)
     return RunPlan(
         controller=controller,
         scenario=sc,
@@ -716,17 +719,22 @@ def placement_or_fail(text: str | Placement) -> Placement:
         fail(f"--placement must be host or drive, got {text!r}")
 
 
-def setpoint_period_or_fail(
-    placement: Placement, host_rate: float | None, rate: float, mode: Mode, axes: bool
-) -> float | None:
-    """The drive placement's setpoint period, s (None: the host placement). ``--host-rate``
-    must lie in 100..2000 Hz, at most ``--rate``, and divide it: the ECU sends Feedback every
-    ``rate / host_rate`` periods, a whole number (not rounded: the rate asked is the rate run).
+def placed_or_fail(
+    hc: HostConfig,
+    placement: Placement,
+    host_rate: float | None,
+    rate: float,
+    mode: Mode,
+    axes: bool,
+) -> HostConfig:
+    """The host's configuration in its placement. ``--host-rate`` must lie in 100..2000 Hz, at
+    most ``--rate``, and divide it: the ECU sends Feedback every ``rate / host_rate`` periods, a
+    whole number (not rounded: the rate asked is the rate run).
     """
     if placement is Placement.HOST:
         if host_rate is not None:
             fail("--host-rate is the drive placement's; give --placement drive too")
-        return None
+        return hc
     if mode is not Mode.VELOCITY or axes:
         fail("--placement drive runs one axis in velocity mode in this version")
     hz = 1000.0 if host_rate is None else host_rate
@@ -738,7 +746,7 @@ def setpoint_period_or_fail(
     n = rate / hz
     if abs(n - round(n)) > 1e-9:
         fail(f"--host-rate must divide --rate {rate:g} Hz (a whole number of periods), got {hz:g}")
-    return round(n) / rate
+    return replace(hc, placement=Placement.DRIVE, setpoint_period_s=round(n) / rate)
 
 
 @dataclass(frozen=True)
