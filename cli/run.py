@@ -21,6 +21,8 @@ from typing import Annotated, Any
 import can
 import typer
 
+from can_protocol import Placement
+from can_protocol.config import SETPOINT_RATE_MAX_HZ, SETPOINT_RATE_MIN_HZ
 from can_protocol.errors import DriveFault
 from cli.axes import AxisSpec, axes_or_fail
 from cli.busopts import (
@@ -419,6 +421,21 @@ def run(
             "--quiet", "-q", help="No progress display (off anyway when stderr is no terminal)."
         ),
     ] = False,
+    placement: Annotated[
+        Placement,
+        typer.Option(
+            "--placement",
+            help="host: the host closes the current loop; drive: the ECU does (protocol 3).",
+            parser=lambda s: placement_or_fail(s),
+            metavar="host|drive",
+        ),
+    ] = Placement.HOST,
+    host_rate: Annotated[
+        float | None,
+        typer.Option(
+            "--host-rate", help="--placement drive: the host's setpoint rate, Hz (default 1000)."
+        ),
+    ] = None,
 ) -> None:
     """Run the control loop for a scenario and report its metrics.
 
@@ -445,6 +462,7 @@ def run(
         tune=(tuning, bandwidth, i_max),
         dyno=dyno,
         quiet=quiet,
+        placement=(placement, host_rate),
         move=MoveOptions(
             mode,
             turns=move_turns,
@@ -604,6 +622,7 @@ def plan_run(
     tune: tuple[Path | None, list[str] | None, float | None],
     dyno: bool,
     quiet: bool,
+    placement: tuple[Placement, float | None] = (Placement.HOST, None),
     move: MoveOptions = MoveOptions(),  # noqa: B008 - frozen, shared safely
 ) -> RunPlan:
     """Check every option and file of `drive run`, before anything is opened or energised;
@@ -619,7 +638,6 @@ def plan_run(
     in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
     in_range_or_fail("--seed", seed, SEED)
     bitrates_or_fail(bus.bitrate, bus.data_bitrate)
-    telemetry_fps = 4.0 * rate / telemetry_decimation if telemetry_decimation else 0.0
     remote = bus.given()
     if remote and spec.active:
         fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
@@ -645,14 +663,24 @@ def plan_run(
     others = background_from_option(background, seed, axes[0].node if axes else node)
     load = None
     channel_name = unique_virtual_channel("run")
+    hc = placed_or_fail(
+        host_config(node, T_s, telemetry_decimation, peer_timeout),
+        *placement,
+        rate,
+        move.mode,
+        bool(axes),
+    )
+    bus_rate = 1.0 / hc.period_s  # Feedback frames per second
+    telemetry_fps = 4.0 * bus_rate / telemetry_decimation if telemetry_decimation else 0.0
     if remote:
         channel_name = channel_or_fail(config)
         load = check_budget_or_fail(
             config,
-            rate,
+            bus_rate,
             telemetry_fps,
             authenticated=key is not None,
             nodes=max(1, len(axes)),
+            placement=hc.placement.name.lower(),
         )
     load_source_or_fail(sc, remote, dyno)
     return RunPlan(
@@ -661,7 +689,7 @@ def plan_run(
         motor_file=mf,
         controller_config=cfg,
         injection=spec,
-        host_config=host_config(node, T_s, telemetry_decimation, peer_timeout),
+        host_config=hc,
         axes=axes,
         background_node=others,
         background_percent=background,
@@ -673,6 +701,46 @@ def plan_run(
         quiet=quiet,
         motor_name=motor_name(motor),
     )
+
+
+def placement_or_fail(text: str | Placement) -> Placement:
+    """``--placement``: host or drive."""
+    if isinstance(text, Placement):
+        return text  # the default
+    try:
+        return Placement[text.upper()]
+    except KeyError:
+        fail(f"--placement must be host or drive, got {text!r}")
+
+
+def placed_or_fail(
+    hc: HostConfig,
+    placement: Placement,
+    host_rate: float | None,
+    rate: float,
+    mode: Mode,
+    axes: bool,
+) -> HostConfig:
+    """The host's configuration in its placement. ``--host-rate`` must lie in 100..2000 Hz, at
+    most ``--rate``, and divide it: the ECU sends Feedback every ``rate / host_rate`` periods, a
+    whole number (not rounded: the rate asked is the rate run).
+    """
+    if placement is Placement.HOST:
+        if host_rate is not None:
+            fail("--host-rate is the drive placement's; give --placement drive too")
+        return hc
+    if mode is not Mode.VELOCITY or axes:
+        fail("--placement drive runs one axis in velocity mode in this version")
+    hz = 1000.0 if host_rate is None else host_rate
+    if not (math.isfinite(hz) and SETPOINT_RATE_MIN_HZ <= hz <= min(SETPOINT_RATE_MAX_HZ, rate)):
+        fail(
+            f"--host-rate must lie between {SETPOINT_RATE_MIN_HZ:g} and"
+            f" {min(SETPOINT_RATE_MAX_HZ, rate):g} Hz, got {hz:g}"
+        )
+    n = rate / hz
+    if abs(n - round(n)) > 1e-9:
+        fail(f"--host-rate must divide --rate {rate:g} Hz (a whole number of periods), got {hz:g}")
+    return replace(hc, placement=Placement.DRIVE, setpoint_period_s=round(n) / rate)
 
 
 @dataclass(frozen=True)

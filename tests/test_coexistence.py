@@ -156,9 +156,12 @@ def test_load_step_with_30pct_background_traffic_equals_the_clean_run(filtered: 
     # Nothing of it is an error; without filters both ends counted all of it as foreign,
     # with them none of it reached either (docs/protocol.md, "Bus and identifiers").
     assert sum(busy.frames.rejected.values()) == 0 and sum(busy.ecu_rejected.values()) == 0
-    for counts in (busy.frames.foreign, busy.ecu_foreign):
-        heard = counts["extended_id"] + counts["unknown_id"]
-        assert heard == (0 if filtered else background.sent)
+    # Both ends heard the same foreign frames: without filters all the background sent but a
+    # frame of the last round, still on the bus when the run stopped (at 30 % of 1 Mbit/s, 0.2
+    # frames a round); with them none.
+    heard = [c["extended_id"] + c["unknown_id"] for c in (busy.frames.foreign, busy.ecu_foreign)]
+    assert heard[0] == heard[1]
+    assert heard[0] == 0 if filtered else background.sent - heard[0] in (0, 1)
     # Not merely within the codec's quantisation: the very same periods.
     assert np.array_equal(busy.trace.t, clean.trace.t)
     for name in ("speed_rpm", "i_d", "i_q", "u_d", "u_q"):

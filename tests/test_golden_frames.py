@@ -131,16 +131,20 @@ def _commission() -> Digest:
 RUNS["two_axes"] = _two_axes
 RUNS["commission_servo_4khz"] = _commission
 
+# Protocol version 3 changed every digest through Identity alone (version 3, capability bits
+# for both placements and both schemes): with the Identity frames left out, each run but
+# "background" has the digest of version 2. The background node's standard identifiers are
+# those outside the DBC, three fewer with CurrentSetpoint, ConfigRequest and ConfigValue.
 GOLDEN = {
-    "improved_load_step": ("a414e037cb88131d", 3330),
-    "baseline_speed_step": ("c4ea2749913f1806", 3329),
-    "improved_paper_1khz": ("0c43f71c9f13c616", 378),
-    "lossy_corrupt": ("a0f1d099ca3af624", 3246),
-    "secoc": ("7582697d63cd38a6", 3344),
-    "background": ("90faa28b85e238d8", 3558),
-    "background_filtered": ("c41de9153b49d5ff", 3558),
-    "two_axes": ("384cbe0a73a064bb", 6659),
-    "commission_servo_4khz": ("b6c81c9dfaebe2e8", 47034),
+    "improved_load_step": ("d4fadfc534669710", 3330),
+    "baseline_speed_step": ("17d6ede8cf70fe15", 3329),
+    "improved_paper_1khz": ("3c93e7ed4f00274d", 378),
+    "lossy_corrupt": ("0bc3c8aabf5da64b", 3246),
+    "secoc": ("8987abd8846540db", 3344),
+    "background": ("00d286f599c24700", 3561),
+    "background_filtered": ("f982e55f6d7332f2", 3561),
+    "two_axes": ("cb567214b59a6358", 6659),
+    "commission_servo_4khz": ("170878bf4dc7d167", 47034),
 }
 
 
