@@ -18,8 +18,15 @@ from dataclasses import asdict, dataclass, field
 
 from can_protocol import (
     LAYOUT_OF,
+    PLACEMENT_BITS,
     PROTOCOL_VERSION,
+    SCHEME_BITS,
+    ConfigIndex,
+    ConfigRequest,
+    ConfigValue,
     Control,
+    CurrentScheme,
+    CurrentSetpoint,
     Diagnostics,
     Encoder,
     Feedback,
@@ -28,6 +35,7 @@ from can_protocol import (
     Identity,
     Limits,
     Message,
+    Placement,
     Rejection,
     Status,
     Transmitter,
@@ -35,16 +43,28 @@ from can_protocol import (
     decode,
     encode,
     frame_id,
+    table_crc,
 )
 from can_protocol.cia402 import AUTOMATIC, TRANSITIONS
 from can_protocol.codec import LAYOUTS
+from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S, as_int32
 from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.e2e import e2e_crc
+from can_protocol.errors import InvalidInput
 from can_protocol.monitor import DiagnosticsTally
-from can_protocol.values import Fault, HostState, Request, State
+from can_protocol.values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
+from drive.control import (
+    PRESETS,
+    DriveController,
+    EncoderParams,
+    MotorParams,
+    setup_of,
+    table_of,
+)
+from drive.files import MotorFile
 from drive.host import next_request_towards
 
-ECU_MESSAGES = (Feedback, Status, Identity, Limits, Encoder, Diagnostics)
+ECU_MESSAGES = (Feedback, Status, Identity, Limits, Encoder, Diagnostics, ConfigValue)
 """What an ECU sends."""
 
 MAX_WATCHDOG_S = 0.05
@@ -56,6 +76,31 @@ E2E_FAULT_AFTER = 10
 HEARTBEAT_PERIOD_S = 0.01
 CYCLE_TOLERANCE = 1.5
 """A cyclic frame's longest gap may be this many times its DBC cycle time."""
+SETPOINT_STIMULI = 4
+"""Bad ``CurrentSetpoint`` frames sent per setpoint timeout: fewer than ``E2E_FAULT_AFTER``
+in a row, so that a conforming ECU trips ``SETPOINT_TIMEOUT``, not ``E2E``."""
+UNKNOWN_CONFIG_INDEX = 200
+BAD_CONFIG_OP = 9
+"""A ``ConfigRequest.op`` outside its value table."""
+VERSION_3_CHECKS = (
+    "config.write_readback",
+    "config.out_of_range",
+    "config.unknown_index",
+    "config.bad_op",
+    "config.commit_mismatch",
+    "config.enable_unconfigured",
+    "config.commit",
+    "config.locked",
+    "setpoint.timeout",
+    "setpoint.reaction",
+    "setpoint.rx.bad_crc",
+    "setpoint.rx.wrong_dlc",
+    "setpoint.rx.repeated_counter",
+    "setpoint.rx.skipped_counter",
+    "setpoint.rx.reserved_bit",
+    "setpoint.rx.counted",
+)
+"""The checks of the drive placement, run on a board of version 3 with its capability bit."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +123,10 @@ class ConformanceConfig:
         Listening time before the first stimulus, s (cycle times and counters).
     enable_s : float
         Time in ``OPERATION_ENABLED`` at each visit of the state walk, s.
+    motor_file : MotorFile or None
+        The model the drive placement's configuration table carries (None: Table 1's).
+    setpoint_timeout_s : float
+        ``SETPOINT_TIMEOUT`` written to the board, s.
     """
 
     node_id: int = 1
@@ -87,6 +136,8 @@ class ConformanceConfig:
     settle_s: float = 0.02
     observe_s: float = 0.05
     enable_s: float = 0.002
+    motor_file: MotorFile | None = None
+    setpoint_timeout_s: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -118,6 +169,26 @@ class CheckResult:
             "measured": self.measured,
             "expected": self.expected,
         }
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """A check not run, and why.
+
+    Attributes
+    ----------
+    name : str
+        Dotted name of the check.
+    reason : str
+        Why it does not apply to this board.
+    """
+
+    name: str
+    reason: str
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready form."""
+        return {"name": self.name, "reason": self.reason}
 
 
 @dataclass(frozen=True)
@@ -163,6 +234,8 @@ class ConformanceNode:
         self.config = cfg = config or ConformanceConfig()
         self.node = cfg.node_id
         self.results: list[CheckResult] = []
+        self.skipped: list[Skipped] = []
+        self.config_answers: list[ConfigValue] = []
         self._tx = Transmitter(cfg.node_id)
         self._ids = {
             frame_id(LAYOUT_OF[c].message_type, cfg.node_id): c.__name__ for c in ECU_MESSAGES
@@ -194,6 +267,18 @@ class ConformanceNode:
         self._sent_bad_crc = 0  # bad-CRC frames of the E2E check, for the Diagnostics check
         self._late_sent = 1  # deliberately late answers, for the Diagnostics check
         self._rejected_counter = 0  # repeated VoltageCommand counters, for the same
+        # Drive placement: the Feedback answered with CurrentSetpoint frames (counter of the last
+        # one the ECU took or resynchronised to, the bytes and the period of the last valid one),
+        # or with a stimulus every ``_sp_every`` Feedback; ConfigRequest's own counter.
+        self._setpoints = False
+        self._sp_last: int | None = None
+        self._sp_frame: Frame | None = None
+        self._sp_period = 0
+        self._sp_stimulus: Callable[[], list[Frame]] | None = None
+        self._sp_every = 1
+        self._sp_wait = 0
+        self._cfg_last: int | None = None
+        self._v3_sent = {"crc": 0, "length": 0, "counter": 0, "value": 0}
         self._script: Script = self._run()
         self._wait: _Wait | None = None
         self._wait_until = 0.0
@@ -248,6 +333,8 @@ class ConformanceNode:
             self._answer(counter)
         elif isinstance(msg, Diagnostics):
             self._diagnostics.feed(asdict(msg))
+        elif isinstance(msg, ConfigValue):
+            self.config_answers.append(msg)
         elif isinstance(msg, Status):
             self.status_log.append(
                 (now, self.feedbacks, msg.state, msg.fault, msg.missed_deadlines)
@@ -270,6 +357,9 @@ class ConformanceNode:
             return
         if self._skip:
             self._skip -= 1
+            return
+        if self._setpoints:
+            self._answer_setpoint()
             return
         once, self._once = self._once, None
         if once in ("late", "stale"):
@@ -444,6 +534,7 @@ class ConformanceNode:
         yield from self._e2e_fault()
         diag1 = yield from self._fresh_diagnostics(wait_s=0.25)
         self._counted(diag0, diag1, sent)
+        yield from self._version_3(T_s)
         yield from self._goto(State.SWITCH_ON_DISABLED)
 
     def _identity_checks(self, announced: bool) -> Generator[_Wait, bool, None]:
@@ -1022,6 +1113,421 @@ class ConformanceNode:
             f"{cycle} periods after the previous Status, cyclic or on event",
         )
 
+    # -- protocol version 3: the drive placement ------------------------------------------
+
+    def _version_3(self, T_s: float) -> Script:
+        """The capability bits; on a board of version 3 with the drive placement, the
+        configuration exchange, the setpoint timeout and the receiver rules on
+        ``CurrentSetpoint`` (docs/protocol.md, "Drive placement"), then the board left in the
+        host placement."""
+        ident = self.latest.get("Identity")
+        if not isinstance(ident, Identity):
+            return
+        drive = bool(ident.placements & PLACEMENT_BITS[Placement.DRIVE])
+        if ident.protocol_version < 3 or not drive:
+            self._capabilities_check(ident, [])
+            reason = (
+                f"protocol version {ident.protocol_version}: no drive placement"
+                if ident.protocol_version < 3
+                else "Identity announces no drive placement (placements bit 1)"
+            )
+            self.skipped.extend(Skipped(n, reason) for n in VERSION_3_CHECKS)
+            return
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+        wrong = yield from self._capability_probes(ident)
+        self._capabilities_check(ident, wrong)
+        try:
+            table = self._table(ident, T_s)
+        except (InvalidInput, ValueError) as e:
+            for name in VERSION_3_CHECKS:
+                self._check(name, False, f"no configuration table: {e}", "-")
+            return
+        before = yield from self._fresh_diagnostics(wait_s=0.25)
+        configured = yield from self._config_checks(table, T_s)
+        if configured:
+            yield from self._setpoint_checks(T_s)
+        else:
+            for name in VERSION_3_CHECKS[VERSION_3_CHECKS.index("config.locked") :]:
+                self._check(name, False, "not configured", "an OK commit before")
+            return
+        after = yield from self._fresh_diagnostics(wait_s=0.25)
+        self._v3_counted(before, after)
+        yield from self._leave_drive_placement(table)
+
+    def _capabilities_check(self, ident: Identity, wrong: list[str]) -> None:
+        drive = bool(ident.placements & PLACEMENT_BITS[Placement.DRIVE])
+        if ident.protocol_version < 3:
+            bits_ok = ident.placements == 0 and ident.schemes == 0
+            expected = "placements 0, schemes 0 (version 2: host placement only)"
+        else:
+            bits_ok = ident.placements != 0 and (ident.schemes != 0) == drive
+            expected = (
+                "placements not 0, schemes not 0 exactly with the drive placement; each"
+                " PLACEMENT and SCHEME written answered OK if announced, else UNSUPPORTED"
+            )
+        self._check(
+            "identity.capabilities",
+            bits_ok and not wrong,
+            f"placements {ident.placements}, schemes {ident.schemes}"
+            + (f"; {'; '.join(wrong)}" if wrong else ""),
+            expected,
+        )
+
+    def _capability_probes(self, ident: Identity) -> Generator[_Wait, bool, list[str]]:
+        """Every placement and scheme written: OK where announced, UNSUPPORTED elsewhere."""
+        wrong = []
+        probes = (
+            (ConfigIndex.PLACEMENT, ident.placements, PLACEMENT_BITS),
+            (ConfigIndex.SCHEME, ident.schemes, SCHEME_BITS),
+        )
+        for index, bits, members in probes:
+            for member, bit in members.items():
+                want = ConfigStatus.OK if bits & bit else ConfigStatus.UNSUPPORTED
+                ans = yield from self._config(ConfigOp.WRITE, index, int(member))
+                if ans is None or ans.status is not want:
+                    wrong.append(f"{index.name} {member.name}: {_said(ans)}")
+        return wrong
+
+    def _table(self, ident: Identity, T_s: float) -> dict[ConfigIndex, int]:
+        """The table written: the motor file's model, the best scheme announced, setpoints
+        every ECU period (Feedback every period, as in the host placement)."""
+        mf = self.config.motor_file or MotorFile(MotorParams(), EncoderParams())
+        observer = ident.schemes & SCHEME_BITS[CurrentScheme.OBSERVER]
+        preset = PRESETS["improved" if observer else "baseline"]
+        ctrl = DriveController(mf.motor, mf.encoder, mf.inverter, preset, T_s)
+        setup = setup_of(ctrl, Placement.DRIVE, T_s, self.config.setpoint_timeout_s)
+        return table_of(setup)
+
+    def _config_frame(self, op: int, index: int, value: int) -> Frame:
+        """A ``ConfigRequest`` with the next counter (``op`` may lie outside its table)."""
+        c = 0 if self._cfg_last is None else (self._cfg_last + 1) % 16
+        fid, data = encode(ConfigRequest(ConfigOp.READ, index, value), c, self.node)
+        body = bytearray(data)
+        body[1] = (body[1] & 0x0F) | (op << 4)
+        body[0] = e2e_crc(fid, body)
+        return fid, bytes(body)
+
+    def _config(
+        self, op: int, index: int = 0, value: int = 0
+    ) -> Generator[_Wait, bool, ConfigValue | None]:
+        """One ``ConfigRequest``; its answer, if one comes within ``settle_s``."""
+        n = len(self.config_answers)
+        frame = self._config_frame(op, index, value)
+        self._out.append(frame)
+        if op in _CONFIG_OPS:  # a value rejection leaves the counter check where it was
+            self._cfg_last = frame[1][1] & 0x0F
+        ok = yield _Wait(lambda: len(self.config_answers) > n, self.config.settle_s)
+        return self.config_answers[n] if ok else None
+
+    def _configured_now(self) -> Generator[_Wait, bool, int]:
+        """``Status.configured`` of the next Status."""
+        yield from self._next_status()
+        status = self.latest.get("Status")
+        return status.configured if isinstance(status, Status) else -1
+
+    def _config_checks(
+        self, table: dict[ConfigIndex, int], T_s: float
+    ) -> Generator[_Wait, bool, bool]:
+        """Power stage off: write and read back the table, bad writes, a wrong commit, the
+        enable refused, the commit; whether the board is configured at the end."""
+        yield from self._write_readback(table)
+        yield from self._bad_writes(table, T_s)
+        crc = table_crc(table)
+        ans = yield from self._config(ConfigOp.COMMIT, value=as_int32(crc + 1))
+        configured = yield from self._configured_now()
+        self._check(
+            "config.commit_mismatch",
+            ans is not None
+            and ans.status is ConfigStatus.MISMATCH
+            and ans.value == crc
+            and configured == 0,
+            f"{_said(ans)}, Status.configured {configured}",
+            f"MISMATCH with the ECU's CRC-32 {crc}, Status.configured 0",
+        )
+        ok = yield from self._goto(State.SWITCHED_ON)
+        mark = len(self.status_log)
+        self._control(Request.ENABLE_OPERATION)
+        yield self._settle()
+        states = self._states_since(mark)
+        self._check(
+            "config.enable_unconfigured",
+            ok and State.OPERATION_ENABLED not in states,
+            "acted on" if State.OPERATION_ENABLED in states else "not acted on",
+            "ENABLE_OPERATION ignored while the drive placement is written, not committed",
+        )
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+        ans = yield from self._config(ConfigOp.COMMIT, value=crc)
+        configured = yield from self._configured_now()
+        done = ans is not None and ans.status is ConfigStatus.OK and ans.value == crc
+        self._check(
+            "config.commit",
+            done and configured == 1,
+            f"{_said(ans)}, Status.configured {configured}",
+            f"OK with the CRC-32 {crc}, Status.configured 1",
+        )
+        return done and configured == 1
+
+    def _write_readback(self, table: dict[ConfigIndex, int]) -> Script:
+        bad = []
+        for op in (ConfigOp.WRITE, ConfigOp.READ):
+            for index, raw in table.items():
+                ans = yield from self._config(op, index, raw if op is ConfigOp.WRITE else 0)
+                if not (
+                    ans is not None
+                    and ans.status is ConfigStatus.OK
+                    and ans.index == index
+                    and ans.value == raw
+                ):
+                    bad.append(f"{op.name} {index.name} {raw}: {_said(ans)}")
+        n = 2 * len(table)
+        self._check(
+            "config.write_readback",
+            not bad,
+            f"{n - len(bad)} of {n} answered OK with the value written"
+            + (f"; {bad[0]}" if bad else ""),
+            f"every index ({len(table)}), WRITE and READ: OK, the value written",
+        )
+
+    def _bad_writes(self, table: dict[ConfigIndex, int], T_s: float) -> Script:
+        """Out-of-range writes (the value held unchanged), an unknown index, an op outside
+        its value table (rejected: no answer)."""
+        wrong = []
+        cases = (
+            (ConfigIndex.R, -5),
+            (ConfigIndex.POLE_PAIRS, 0),
+            (ConfigIndex.SETPOINT_PERIOD, round(1.5 * T_s * 1e6)),  # not whole periods
+        )
+        for index, raw in cases:
+            ans = yield from self._config(ConfigOp.WRITE, index, raw)
+            back = yield from self._config(ConfigOp.READ, index)
+            if ans is None or ans.status is not ConfigStatus.OUT_OF_RANGE:
+                wrong.append(f"{index.name} {raw}: {_said(ans)}")
+            if back is None or back.value != table[index]:
+                wrong.append(f"{index.name} read back: {_said(back)}")
+        self._check(
+            "config.out_of_range",
+            not wrong,
+            "; ".join(wrong) or "OUT_OF_RANGE each, the value held unchanged",
+            "OUT_OF_RANGE (R -5 uOhm, POLE_PAIRS 0, SETPOINT_PERIOD 1.5 periods), the value"
+            " held unchanged",
+        )
+        w = yield from self._config(ConfigOp.WRITE, UNKNOWN_CONFIG_INDEX, 1)
+        r = yield from self._config(ConfigOp.READ, UNKNOWN_CONFIG_INDEX)
+        self._check(
+            "config.unknown_index",
+            all(a is not None and a.status is ConfigStatus.UNKNOWN_INDEX for a in (w, r)),
+            f"WRITE {_said(w)}, READ {_said(r)}",
+            f"UNKNOWN_INDEX for index {UNKNOWN_CONFIG_INDEX}, WRITE and READ",
+        )
+        ans = yield from self._config(BAD_CONFIG_OP, ConfigIndex.R)
+        self._v3_sent["value"] += 1
+        self._check(
+            "config.bad_op",
+            ans is None,
+            _said(ans),
+            f"no answer (op {BAD_CONFIG_OP} is outside its value table: rejected, value)",
+        )
+
+    def _setpoint_checks(self, T_s: float) -> Script:
+        """Power stage on, 0 A: a write and a commit locked; the setpoint timeout and its
+        reaction; bad ``CurrentSetpoint`` frames, each in place of the valid ones, which must
+        not keep the drive from its timeout (or, for a reserved bit, must)."""
+        self._setpoints = True
+        yield from self._locked()
+        timeout = max(1, round(self.config.setpoint_timeout_s / T_s))
+        n, mark = yield from self._stimulate(self._sp_silence, T_s)
+        at = _first_fault(self._status_periods[mark:])
+        state = None if at is None else self._status_periods[mark + at][1]
+        self._check(
+            "setpoint.timeout",
+            n is not None and abs(n - timeout - 1) <= 1 and state is State.FAULT_REACTION_ACTIVE,
+            f"SETPOINT_TIMEOUT {n} periods after the last setpoint, in {state.name}"
+            if n is not None and state is not None
+            else "no SETPOINT_TIMEOUT",
+            f"SETPOINT_TIMEOUT in FAULT_REACTION_ACTIVE {timeout + 1} periods after the last"
+            f" setpoint ({1e3 * self.config.setpoint_timeout_s:g} ms written) +-1",
+        )
+        yield from self._reaction(mark, n, T_s)
+        stimuli = (
+            ("bad_crc", self._sp_bad_crc, "crc"),
+            ("wrong_dlc", self._sp_wrong_dlc, "length"),
+            ("repeated_counter", self._sp_repeat, "counter (a byte-identical repeat)"),
+            ("skipped_counter", self._sp_skip, "counter (jumps of 3, max_delta 2)"),
+        )
+        for name, stimulus, kind in stimuli:
+            n, _ = yield from self._stimulate(stimulus, T_s)
+            self._check(
+                f"setpoint.rx.{name}",
+                n is not None and abs(n - timeout - 1) <= 1,
+                f"SETPOINT_TIMEOUT {n} periods after the last valid setpoint"
+                if n is not None
+                else "acted on: no SETPOINT_TIMEOUT",
+                f"rejected ({kind}): SETPOINT_TIMEOUT {timeout + 1} periods after the last"
+                " valid setpoint +-1, as without it",
+            )
+            yield from self._recover(T_s)
+        n, _ = yield from self._stimulate(self._sp_reserved, T_s, accepted=True)
+        self._check(
+            "setpoint.rx.reserved_bit",
+            n is None,
+            "acted on" if n is None else f"rejected: SETPOINT_TIMEOUT after {n} periods",
+            "acted on: byte 1 bit 4 (Control's authenticated) is reserved in CurrentSetpoint,"
+            " which has no SecOC; no SETPOINT_TIMEOUT over 3 timeouts",
+        )
+        yield from self._recover(T_s)
+
+    def _locked(self) -> Script:
+        """A write and a commit with the power stage on: both LOCKED (the board configured
+        again if one was taken)."""
+        if not (yield from self._enable()):
+            self._check("config.locked", False, "could not enable", "-")
+            return
+        index = ConfigIndex.R
+        held = yield from self._config(ConfigOp.READ, index)
+        w = yield from self._config(ConfigOp.WRITE, index, held.value if held else 0)
+        c = yield from self._config(ConfigOp.COMMIT)
+        self._check(
+            "config.locked",
+            all(a is not None and a.status is ConfigStatus.LOCKED for a in (w, c)),
+            f"WRITE {_said(w)}, COMMIT {_said(c)}",
+            "LOCKED, both (power stage on)",
+        )
+        yield from self._recover(0.05)
+
+    def _stimulate(
+        self, stimulus: Callable[[], list[Frame]], T_s: float, accepted: bool = False
+    ) -> Generator[_Wait, bool, tuple[int | None, int]]:
+        """Enabled, 0 A setpoints, then ``stimulus`` every quarter of the timeout in place of
+        them: the periods from the last valid setpoint to ``SETPOINT_TIMEOUT`` (None: none
+        within two timeouts, three if ``accepted``) and the Status mark it started at."""
+        mark = len(self.status_log)
+        if not (yield from self._enable()):
+            return None, mark
+        yield self._settle(5 * T_s)
+        timeout = max(1, round(self.config.setpoint_timeout_s / T_s))
+        mark = len(self.status_log)
+        self._sp_every = max(1, timeout // SETPOINT_STIMULI)
+        self._sp_wait = 1
+        self._sp_stimulus = stimulus
+        p0 = self._sp_period
+
+        def tripped() -> bool:
+            return _first_fault(self._status_periods[mark:]) is not None
+
+        window = (3 if accepted else 2) * self.config.setpoint_timeout_s + self.config.settle_s
+        yield _Wait(tripped, window)
+        self._sp_stimulus = None
+        at = _first_fault(self._status_periods[mark:])
+        return (None if at is None else self._status_periods[mark + at][0] - p0), mark
+
+    def _reaction(self, mark: int, n: int | None, T_s: float) -> Script:
+        """``SETPOINT_TIMEOUT``'s reaction: ``FAULT`` (power stage off) after the ramp and
+        the hold; reset."""
+        reaction = round((SETPOINT_RAMP_S + SETPOINT_HOLD_S) / T_s)
+        yield _Wait(lambda: self.state is State.FAULT, (reaction + 10) * T_s + self.config.settle_s)
+        log = self._status_periods[mark:]
+        at = _first_fault(log)
+        off = next((p for p, s, _ in log if s is State.FAULT), None)
+        m = None if at is None or off is None else off - log[at][0]
+        self._check(
+            "setpoint.reaction",
+            m is not None and abs(m - reaction) <= 1,
+            f"FAULT {m} periods ({1e3 * m * T_s:.1f} ms) after SETPOINT_TIMEOUT, power stage"
+            f" off {(n or 0) + m} periods ({1e3 * ((n or 0) + m) * T_s:.1f} ms) after the last"
+            " setpoint"
+            if m is not None
+            else "no SETPOINT_TIMEOUT"
+            if at is None
+            else "no FAULT",
+            f"FAULT {reaction} periods +-1 after it ({1e3 * SETPOINT_RAMP_S:g} ms ramp to 0 A,"
+            f" {1e3 * SETPOINT_HOLD_S:g} ms hold, power stage on throughout)",
+        )
+        yield from self._recover(T_s)
+
+    def _recover(self, T_s: float) -> Script:
+        """Back to ``SWITCH_ON_DISABLED``: a fault reaction waited out, a fault reset."""
+        reaction = (SETPOINT_RAMP_S + SETPOINT_HOLD_S) + 10 * T_s + self.config.settle_s
+        if self.state is State.FAULT_REACTION_ACTIVE:
+            yield _Wait(lambda: self.state is not State.FAULT_REACTION_ACTIVE, reaction)
+        if self.state is State.FAULT:
+            yield from self._request(Request.FAULT_RESET, State.SWITCH_ON_DISABLED)
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+
+    def _v3_counted(self, before: dict[str, int] | None, after: dict[str, int] | None) -> None:
+        if before is None or after is None:
+            self._check(
+                "setpoint.rx.counted", False, "no Diagnostics frame", "Diagnostics every 100 ms"
+            )
+            return
+        got = {k: after[f"rejected_{k}"] - before[f"rejected_{k}"] for k in self._v3_sent}
+        self._check(
+            "setpoint.rx.counted",
+            got == self._v3_sent,
+            ", ".join(f"{k} +{v}" for k, v in got.items()),
+            ", ".join(f"{k} +{v}" for k, v in self._v3_sent.items())
+            + " (each bad CurrentSetpoint and ConfigRequest counted once, by kind)",
+        )
+
+    def _leave_drive_placement(self, table: dict[ConfigIndex, int]) -> Script:
+        """The board left as found: the host placement committed."""
+        self._setpoints = False
+        host = {**table, ConfigIndex.PLACEMENT: int(Placement.HOST)}
+        yield from self._config(ConfigOp.WRITE, ConfigIndex.PLACEMENT, int(Placement.HOST))
+        yield from self._config(ConfigOp.COMMIT, value=table_crc(host))
+
+    # -- CurrentSetpoint frames and stimuli -------------------------------------------------
+
+    def _setpoint_frame(self, counter: int) -> Frame:
+        return encode(CurrentSetpoint(0.0, 0.0, 0.0), counter, self.node)
+
+    def _sp_next(self) -> int:
+        return 0 if self._sp_last is None else (self._sp_last + 1) % 16
+
+    def _answer_setpoint(self) -> None:
+        """A 0 A setpoint answers the Feedback; a stimulus every ``_sp_every`` in its place."""
+        stimulus = self._sp_stimulus
+        if stimulus is None:
+            self._sp_last = self._sp_next()
+            self._sp_frame = self._setpoint_frame(self._sp_last)
+            self._out.append(self._sp_frame)
+            self._sp_period = self._period
+            return
+        self._sp_wait -= 1
+        if self._sp_wait <= 0:
+            self._sp_wait = self._sp_every
+            self._out.extend(stimulus())
+
+    def _sp_silence(self) -> list[Frame]:
+        return []
+
+    def _sp_bad_crc(self) -> list[Frame]:
+        fid, data = self._setpoint_frame(self._sp_next())
+        self._v3_sent["crc"] += 1
+        return [(fid, bytes([data[0] ^ 0x5A]) + data[1:])]
+
+    def _sp_wrong_dlc(self) -> list[Frame]:
+        fid, data = self._setpoint_frame(self._sp_next())
+        self._v3_sent["length"] += 1
+        return [(fid, data[:-1])]
+
+    def _sp_repeat(self) -> list[Frame]:
+        assert self._sp_frame is not None  # a valid setpoint went before
+        self._v3_sent["counter"] += 1
+        return [self._sp_frame]
+
+    def _sp_skip(self) -> list[Frame]:
+        self._sp_last = (self._sp_next() + 2) % 16  # a conforming ECU resynchronises to it
+        self._v3_sent["counter"] += 1
+        return [self._setpoint_frame(self._sp_last)]
+
+    def _sp_reserved(self) -> list[Frame]:
+        self._sp_last = self._sp_next()
+        fid, data = self._setpoint_frame(self._sp_last)
+        body = bytearray(data)
+        body[1] |= 0x10
+        body[0] = e2e_crc(fid, body)
+        return [(fid, bytes(body))]
+
     def stop_frames(self) -> list[Frame]:
         """A ``DISABLE_VOLTAGE`` to send when the test is interrupted, and the script ended."""
         self.done = True
@@ -1032,3 +1538,15 @@ class ConformanceNode:
     def passed(self) -> bool:
         """Whether every check passed (and there was at least one)."""
         return bool(self.results) and all(r.passed for r in self.results)
+
+
+_CONFIG_OPS = frozenset(int(o) for o in ConfigOp)
+
+
+def _said(answer: ConfigValue | None) -> str:
+    return "no answer" if answer is None else f"{answer.status.name} {answer.value}"
+
+
+def _first_fault(log: list[tuple[int, State, Fault]]) -> int | None:
+    """Index of the first ``SETPOINT_TIMEOUT`` in a log of (period, state, fault)."""
+    return next((i for i, (_, _, f) in enumerate(log) if f is Fault.SETPOINT_TIMEOUT), None)
