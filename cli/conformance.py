@@ -66,7 +66,8 @@ def conformance(
 ) -> None:
     """Test an ECU against docs/protocol.md; exit 0 only when every check passes.
 
-    On a real drive: rotor at rest; every command is 0 V and the power stage is on for a few
+    On a real drive: rotor at rest; every command is 0 V (0 A in the drive placement, whose
+    configuration carries the --motor file's model) and the power stage is on for a few
     periods at a time.
     """
     if not 1 <= node <= 15:
@@ -84,7 +85,7 @@ def conformance(
     dropped = Dropped()
     if remote:
         counts = mf.encoder.counts_per_rev if motor is not None else None
-        expected = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=counts)
+        expected = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=counts, motor_file=mf)
         conf = conformance_on_bus(config, expected, rate or 1e3, dropped)
         where = "the bus (real time)"
     else:
@@ -128,7 +129,9 @@ def conformance_embedded(
     ecu_config = EcuConfig.sized_for(
         mf.inverter, mf.limits, node_id=node, T_s=T_s, hold_speed_while_disabled=True
     )
-    cfg = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=mf.encoder.counts_per_rev)
+    cfg = ConformanceConfig(
+        node_id=node, T_s=T_s, counts_per_rev=mf.encoder.counts_per_rev, motor_file=mf
+    )
     where = "embedded simulated ECU (lockstep)" + (f", defect {defect}" if defect else "")
     with exits_safely(lambda: "the simulated ECU stopped, no verdict"):
         stderr.print(f"testing node {node} on {where}; Ctrl-C stops")
@@ -146,8 +149,13 @@ def report_conformance(
                 "target": where,
                 "node": node,
                 "passed": conf.passed,
-                "counts": {"passed": len(conf.results) - len(failed), "failed": len(failed)},
+                "counts": {
+                    "passed": len(conf.results) - len(failed),
+                    "failed": len(failed),
+                    "skipped": len(conf.skipped),
+                },
                 "checks": [r.to_dict() for r in conf.results],
+                "skipped": [s.to_dict() for s in conf.skipped],
                 "dropped": dropped.to_dict(),
             }
         )
@@ -156,7 +164,12 @@ def report_conformance(
     for r in conf.results:
         verdict = "PASS" if r.passed else "FAIL"
         typer.echo(f"{verdict} {r.name}: {r.measured} (expected {r.expected})")
-    typer.echo(f"{len(conf.results) - len(failed)} passed, {len(failed)} failed")
+    for s in conf.skipped:
+        typer.echo(f"SKIP {s.name}: {s.reason}")
+    typer.echo(
+        f"{len(conf.results) - len(failed)} passed, {len(failed)} failed"
+        + (f", {len(conf.skipped)} skipped" if conf.skipped else "")
+    )
     if dropped.unreadable or dropped.error_frames:
         typer.echo(
             f"dropped from the bus: {dropped.unreadable} unreadable frames,"

@@ -17,6 +17,7 @@ from collections.abc import Callable, Generator
 from dataclasses import asdict, dataclass, field
 
 from can_protocol import (
+    COMPATIBLE_VERSIONS,
     LAYOUT_OF,
     PLACEMENT_BITS,
     PROTOCOL_VERSION,
@@ -547,9 +548,10 @@ class ConformanceNode:
             return
         self._check(
             "identity.protocol_version",
-            ident.protocol_version == PROTOCOL_VERSION,
+            ident.protocol_version in COMPATIBLE_VERSIONS,
             str(ident.protocol_version),
-            str(PROTOCOL_VERSION),
+            f"{PROTOCOL_VERSION}, or {' or '.join(str(v) for v in COMPATIBLE_VERSIONS[:-1])}"
+            " (host placement only: the checks of the drive placement skipped)",
         )
         yield from self._control_period_check(ident)
         self._counts_per_rev_check(enc)

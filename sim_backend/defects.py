@@ -12,8 +12,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from can_protocol import (
+    CONFIG_TABLE,
     LAYOUT_OF,
+    ConfigIndex,
+    ConfigValue,
     Control,
+    CurrentSetpoint,
     Encoder,
     Fault,
     Feedback,
@@ -22,11 +26,13 @@ from can_protocol import (
     Request,
     decode,
     encode,
+    table_crc,
 )
 from can_protocol.dbc import EXTENDED_FLAG, NODE_MASK
 from can_protocol.e2e import E2EStatus, e2e_crc
+from can_protocol.values import ConfigStatus
 from sim_backend.bench import MotorBench
-from sim_backend.ecu import EcuConfig, EcuNode, Frame
+from sim_backend.ecu import EcuConfig, EcuNode, Frame, _DriveLoop
 
 _Rewrite = Callable[[Frame], Frame]
 
@@ -66,14 +72,16 @@ def _strip_extended(frame: Frame) -> Frame:
 
 
 class _Renumber:
-    """Every Control frame with a good CRC gets a fresh counter: repeats and jumps pass."""
+    """Every frame of ``message`` with a good CRC gets a fresh counter: repeats and jumps
+    pass."""
 
-    def __init__(self) -> None:
+    def __init__(self, message: type = Control) -> None:
+        self.message_type = LAYOUT_OF[message].message_type
         self.counter = 0
 
     def __call__(self, frame: Frame) -> Frame:
         fid, data = frame
-        if fid >> 4 != LAYOUT_OF[Control].message_type or len(data) < 2:
+        if fid >> 4 != self.message_type or len(data) < 2:
             return frame
         if e2e_crc(fid, data) != data[0]:
             return frame
@@ -220,6 +228,58 @@ class _FixedStatusPhase(EcuNode):
             self._last_status_k = last
 
 
+_SETPOINT = LAYOUT_OF[CurrentSetpoint].message_type
+
+
+def _setpoint_bit_4_is_auth(frame: Frame) -> Frame:
+    """Byte 1 bit 4 of ``CurrentSetpoint`` taken for ``authenticated``, as in ``Control``: a
+    keyless ECU drops such a frame (its CRC spoilt, so the receiver rejects it)."""
+    fid, data = frame
+    if fid >> 4 != _SETPOINT or not _good_crc(frame) or not data[1] & 0x10:
+        return frame
+    return fid, bytes([data[0] ^ 0xFF]) + data[1:]
+
+
+class _NoSetpointTimeout(EcuNode):
+    """Never trips ``SETPOINT_TIMEOUT``: a silent host leaves the current loop running."""
+
+    def _setpoint_timeout(self, drive: _DriveLoop) -> None:
+        drive.setpoint_k = self._k
+
+
+class _SetpointTimeoutNoRamp(EcuNode):
+    """``SETPOINT_TIMEOUT`` switches the power stage off at once, without the ramp to 0 A."""
+
+    def _setpoint_timeout(self, drive: _DriveLoop) -> None:
+        self._trip(Fault.SETPOINT_TIMEOUT)
+
+
+class _EnablesUnconfigured(EcuNode):
+    """Enables in the drive placement without an OK commit."""
+
+    def _may_enable(self) -> bool:
+        return True
+
+
+class _IgnoresCommitCrc(EcuNode):
+    """``COMMIT`` configures the board whatever CRC-32 the host sent."""
+
+    def _commit(self, crc: int) -> ConfigValue:
+        if len(self._table) == len(ConfigIndex):
+            crc = table_crc(self._table)
+        return super()._commit(crc)
+
+
+class _WritesWhileEnabled(EcuNode):
+    """Takes a configuration write with the power stage on (not ``LOCKED``)."""
+
+    def _check_write(self, index: ConfigIndex, raw: int) -> ConfigStatus:
+        status = super()._check_write(index, raw)
+        if status is ConfigStatus.LOCKED and CONFIG_TABLE[index].accepts(raw):
+            return ConfigStatus.OK
+        return status
+
+
 @dataclass(frozen=True)
 class Defect:
     """A defect: the configuration it needs, the rewrites, the ECU's behaviour, and the check
@@ -236,6 +296,9 @@ DEFECTS: dict[str, Defect] = {
     "crc_data_id": Defect("frames.crc", {}, tx=lambda: _crc_over_type),
     "counter_stuck": Defect("frames.counter", {}, tx=lambda: _stuck_counter),
     "accepts_repeated_counter": Defect("rx.repeated_counter", {}, rx=_Renumber),
+    "accepts_stale_setpoint": Defect(
+        "setpoint.rx.repeated_counter", {}, rx=lambda: _Renumber(CurrentSetpoint)
+    ),
     "acts_on_extended_id": Defect("rx.extended_id", {}, rx=lambda: _strip_extended),
     "no_watchdog": Defect(
         "watchdog.command", {"max_missed_deadlines": 10**6, "watchdog_max_s": 1e3}
@@ -268,6 +331,19 @@ DEFECTS: dict[str, Defect] = {
     "second_answer_any_time": Defect("timing.stale_answers", {}, ecu=_AnswersRemembered),
     "feedback_counter_not_modulo_16": Defect("timing.stale_answers", {}, ecu=_NotModulo16),
     "status_cycle_fixed_phase": Defect("timing.status_phase", {}, ecu=_FixedStatusPhase),
+    "capabilities_lie": Defect(
+        "identity.capabilities",
+        {"schemes": 1},  # baseline only, announced with the observer
+        tx=lambda: _reencode(Identity, lambda m: replace(m, schemes=3)),  # type: ignore[type-var]
+    ),
+    "enables_unconfigured": Defect("config.enable_unconfigured", {}, ecu=_EnablesUnconfigured),
+    "ignores_commit_crc": Defect("config.commit_mismatch", {}, ecu=_IgnoresCommitCrc),
+    "writes_while_enabled": Defect("config.locked", {}, ecu=_WritesWhileEnabled),
+    "no_setpoint_timeout": Defect("setpoint.timeout", {}, ecu=_NoSetpointTimeout),
+    "setpoint_timeout_no_ramp": Defect("setpoint.reaction", {}, ecu=_SetpointTimeoutNoRamp),
+    "setpoint_reserved_bit_is_auth": Defect(
+        "setpoint.rx.reserved_bit", {}, rx=lambda: _setpoint_bit_4_is_auth
+    ),
 }
 """Every defect by name, with the conformance check that must catch it."""
 

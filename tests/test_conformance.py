@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from drive.conformance import ConformanceConfig, ConformanceNode
+from drive.conformance import VERSION_3_CHECKS, ConformanceConfig, ConformanceNode
 from drive.control import TABLE_1
 from sim_backend.bench import MotorBench
 from sim_backend.defects import DEFECTS
@@ -20,9 +20,11 @@ from tests.test_fault_host import FlakyBus
 T_S = 5e-4  # 2 kHz: the same checks in a fifth of the periods
 
 
-def judge(defect: str | None = None) -> ConformanceNode:
+def judge(defect: str | None = None, **ecu_fields: object) -> ConformanceNode:
     bench = MotorBench(TABLE_1, seed=0)
-    ecu = EcuConfig.sized_for(bench.inverter.params, T_s=T_S, hold_speed_while_disabled=True)
+    ecu = EcuConfig.sized_for(
+        bench.inverter.params, T_s=T_S, hold_speed_while_disabled=True, **ecu_fields
+    )
     return run_conformance(
         bench, ecu, ConformanceConfig(T_s=T_S, counts_per_rev=16384), defect=defect
     )
@@ -40,6 +42,13 @@ def test_the_simulated_ecu_passes_every_check_and_the_verdicts_repeat() -> None:
     by_name = {r.name: r for r in conf.results}
     assert by_name["watchdog.command"].measured == "WATCHDOG after 20 unanswered periods"
     assert by_name["rx.counted"].measured.startswith("crc +20, length +1, foreign +3, counter +4")
+    # Version 3: every check of the drive placement run, none skipped; 20 ms of setpoint
+    # timeout are 40 periods at 2 kHz, the ramp and hold 12 ms.
+    assert set(VERSION_3_CHECKS) | {"identity.capabilities"} <= set(names)
+    assert not conf.skipped
+    assert by_name["setpoint.timeout"].measured.startswith("SETPOINT_TIMEOUT 41 periods")
+    assert by_name["setpoint.reaction"].measured.startswith("FAULT 24 periods (12.0 ms)")
+    assert by_name["setpoint.rx.counted"].measured == "crc +5, length +5, counter +10, value +1"
     assert [r.to_dict() for r in judge().results] == [r.to_dict() for r in conf.results]
 
 
@@ -53,12 +62,33 @@ def test_each_defect_is_caught_by_its_check(defect: str) -> None:
     assert not conf.passed
 
 
+@pytest.mark.parametrize(
+    ("version", "placements", "schemes", "reason"),
+    [
+        (2, 0, 0, "protocol version 2: no drive placement"),
+        (3, 1, 0, "Identity announces no drive placement (placements bit 1)"),
+    ],
+)
+def test_the_drive_placement_checks_are_skipped_with_a_reason_where_they_do_not_apply(
+    monkeypatch: pytest.MonkeyPatch, version: int, placements: int, schemes: int, reason: str
+) -> None:
+    monkeypatch.setattr("sim_backend.ecu.PROTOCOL_VERSION", version)
+    conf = judge(placements=placements, schemes=schemes)
+    assert conf.passed, [r for r in conf.results if not r.passed]
+    assert [s.name for s in conf.skipped] == list(VERSION_3_CHECKS)
+    assert {s.reason for s in conf.skipped} == {reason}
+    names = {r.name for r in conf.results}
+    assert "identity.capabilities" in names and not names & set(VERSION_3_CHECKS)
+
+
 def test_cli_json_report_and_exit_codes() -> None:
     runner = CliRunner()
     ok = runner.invoke(app, ["conformance", "--rate", "2000", "--json"])
     assert ok.exit_code == 0, ok.output
     report = json.loads(ok.stdout)
     assert report["passed"] is True and report["counts"]["failed"] == 0
+    assert report["counts"]["skipped"] == 0 and report["skipped"] == []
+    assert report["counts"]["passed"] == len(report["checks"]) >= 65
     assert {"name", "passed", "measured", "expected"} == set(report["checks"][0])
     bad = runner.invoke(app, ["conformance", "--rate", "2000", "--defect", "no_e2e_fault"])
     assert bad.exit_code == 3
