@@ -1342,12 +1342,13 @@ class ConformanceNode:
         state = None if at is None else self._status_periods[mark + at][1]
         self._check(
             "setpoint.timeout",
-            n is not None and abs(n - timeout - 1) <= 1 and state is State.FAULT_REACTION_ACTIVE,
+            self._in_time(n, timeout, T_s) and state is State.FAULT_REACTION_ACTIVE,
             f"SETPOINT_TIMEOUT {n} periods after the last setpoint, in {state.name}"
             if n is not None and state is not None
             else "no SETPOINT_TIMEOUT",
             f"SETPOINT_TIMEOUT in FAULT_REACTION_ACTIVE {timeout + 1} periods after the last"
-            f" setpoint ({1e3 * self.config.setpoint_timeout_s:g} ms written) +-1",
+            f" setpoint ({1e3 * self.config.setpoint_timeout_s:g} ms written)"
+            + self._in_time_range(T_s),
         )
         yield from self._reaction(mark, n, T_s)
         stimuli = (
@@ -1360,12 +1361,12 @@ class ConformanceNode:
             n, _ = yield from self._stimulate(stimulus, T_s)
             self._check(
                 f"setpoint.rx.{name}",
-                n is not None and abs(n - timeout - 1) <= 1,
+                self._in_time(n, timeout, T_s),
                 f"SETPOINT_TIMEOUT {n} periods after the last valid setpoint"
                 if n is not None
                 else "acted on: no SETPOINT_TIMEOUT",
                 f"rejected ({kind}): SETPOINT_TIMEOUT {timeout + 1} periods after the last"
-                " valid setpoint +-1, as without it",
+                f" valid setpoint{self._in_time_range(T_s)}, as without it",
             )
             yield from self._recover(T_s)
         n, _ = yield from self._stimulate(self._sp_reserved, T_s, accepted=True)
@@ -1377,6 +1378,18 @@ class ConformanceNode:
             " which has no SecOC; no SETPOINT_TIMEOUT over 3 timeouts",
         )
         yield from self._recover(T_s)
+
+    @staticmethod
+    def _late_periods(T_s: float) -> int:
+        """How many periods after the Feedback it answers a setpoint may land (real time: the
+        host's latency, as the heartbeat check allows it)."""
+        return max(1, round(max(2 * T_s, 0.005) / T_s))
+
+    def _in_time(self, n: int | None, timeout: int, T_s: float) -> bool:
+        return n is not None and timeout <= n <= timeout + 1 + self._late_periods(T_s)
+
+    def _in_time_range(self, T_s: float) -> str:
+        return f" -1 .. +{self._late_periods(T_s)} (the setpoint's latency)"
 
     def _locked(self) -> Script:
         """A write and a commit with the power stage on: both LOCKED (the board configured
