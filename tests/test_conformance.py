@@ -4,6 +4,7 @@ of ``sim_backend.defects`` is caught by its own check."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -79,6 +80,15 @@ def test_the_drive_placement_checks_are_skipped_with_a_reason_where_they_do_not_
     assert {s.reason for s in conf.skipped} == {reason}
     names = {r.name for r in conf.results}
     assert "identity.capabilities" in names and not names & set(VERSION_3_CHECKS)
+
+
+def test_the_protocol_page_lists_every_defect_with_its_check() -> None:
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text("utf-8")
+    section = doc.split("\n## Conformance test\n", 1)[1].split("\n## ", 1)[0]
+    rows = {line.split("|")[1].strip(" `"): line for line in section.splitlines() if "| `" in line}
+    for name, defect in DEFECTS.items():
+        assert name in rows, name
+        assert f"`{defect.caught_by}`" in rows[name].split("|")[3], name
 
 
 def test_cli_json_report_and_exit_codes() -> None:
