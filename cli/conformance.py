@@ -142,18 +142,15 @@ def report_conformance(
     conf: ConformanceNode, where: str, node: int, dropped: Dropped, json_out: bool
 ) -> None:
     """One line per check (or ``--json``'s object) and the counts."""
-    failed = [r for r in conf.results if not r.passed]
+    failed = sum(not r.passed for r in conf.results)
+    counts = {"passed": len(conf.results) - failed, "failed": failed, "skipped": len(conf.skipped)}
     if json_out:
         print_json(
             {
                 "target": where,
                 "node": node,
                 "passed": conf.passed,
-                "counts": {
-                    "passed": len(conf.results) - len(failed),
-                    "failed": len(failed),
-                    "skipped": len(conf.skipped),
-                },
+                "counts": counts,
                 "checks": [r.to_dict() for r in conf.results],
                 "skipped": [s.to_dict() for s in conf.skipped],
                 "dropped": dropped.to_dict(),
@@ -161,17 +158,19 @@ def report_conformance(
         )
         return
     stderr.print(f"conformance of node {node} on {where}")
-    for r in conf.results:
-        verdict = "PASS" if r.passed else "FAIL"
-        typer.echo(f"{verdict} {r.name}: {r.measured} (expected {r.expected})")
-    for s in conf.skipped:
-        typer.echo(f"SKIP {s.name}: {s.reason}")
-    typer.echo(
-        f"{len(conf.results) - len(failed)} passed, {len(failed)} failed"
-        + (f", {len(conf.skipped)} skipped" if conf.skipped else "")
-    )
+    _print_verdicts(conf, counts)
     if dropped.unreadable or dropped.error_frames:
         typer.echo(
             f"dropped from the bus: {dropped.unreadable} unreadable frames,"
             f" {dropped.error_frames} error frames"
         )
+
+
+def _print_verdicts(conf: ConformanceNode, counts: dict[str, int]) -> None:
+    """PASS or FAIL for each check run, SKIP for each other, and the counts (skipped if any)."""
+    for r in conf.results:
+        verdict = "PASS" if r.passed else "FAIL"
+        typer.echo(f"{verdict} {r.name}: {r.measured} (expected {r.expected})")
+    for s in conf.skipped:
+        typer.echo(f"SKIP {s.name}: {s.reason}")
+    typer.echo(", ".join(f"{n} {kind}" for kind, n in counts.items() if n or kind != "skipped"))
