@@ -1148,12 +1148,11 @@ class ConformanceNode:
         configured = yield from self._config_checks(table, T_s)
         if configured:
             yield from self._setpoint_checks(T_s)
+            after = yield from self._fresh_diagnostics(wait_s=0.25)
+            self._v3_counted(before, after)
         else:
             for name in VERSION_3_CHECKS[VERSION_3_CHECKS.index("config.locked") :]:
                 self._check(name, False, "not configured", "an OK commit before")
-            return
-        after = yield from self._fresh_diagnostics(wait_s=0.25)
-        self._v3_counted(before, after)
         yield from self._leave_drive_placement(table)
 
     def _capabilities_check(self, ident: Identity, wrong: list[str]) -> None:
