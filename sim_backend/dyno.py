@@ -33,7 +33,8 @@ class DynoNode:
     tau_load : callable
         Load torque over scenario time, N m.
     T_s : float
-        Sampling period of the ECU, s.
+        Period of the ECU's Feedback while enabled, s (the host's setpoint period in the drive
+        placement).
     node_id : int
         Node id of the axis it loads.
     """

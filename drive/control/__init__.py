@@ -70,7 +70,14 @@ from drive.control.position_control import (
     speed_bandwidth,
 )
 from drive.control.presets import PRESETS, preset
-from drive.control.rules import TuningError, check_rate, min_rate_hz, position_gain
+from drive.control.rules import (
+    BoardLoop,
+    TuningError,
+    check_rate,
+    min_rate_hz,
+    outer_delay,
+    position_gain,
+)
 from drive.control.setpoint import Setpoint, SetpointKind, speed_setpoints
 from drive.control.speed_control import (
     AdrcSpeedController,
@@ -123,6 +130,7 @@ __all__ = [
     "AdrcSpeedTuning",
     "BandwidthMode",
     "Bandwidths",
+    "BoardLoop",
     "ControlOutput",
     "ControllerConfig",
     "CurrentDisturbanceObserver",
@@ -182,6 +190,7 @@ __all__ = [
     "inverse_clarke",
     "inverse_park",
     "min_rate_hz",
+    "outer_delay",
     "park",
     "plan_move",
     "plan_speed_change",

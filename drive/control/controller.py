@@ -20,7 +20,7 @@ from drive.control.current_observer import CurrentDisturbanceObserver
 from drive.control.flux_estimator import FluxEstimator, flux_observer
 from drive.control.outer_loop import OuterLoop, speed_loop_of, torque_feedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
-from drive.control.rules import check_paper_motor, check_rate, design
+from drive.control.rules import BoardLoop, check_paper_motor, check_rate, design
 from drive.control.setpoint import Setpoint
 from drive.control.speed_control import AdrcSpeedController, PiSpeedController
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
@@ -62,6 +62,9 @@ class ControllerConfig:
         computes them from the motor, the encoder and the control rate when the controller is built,
         starting from these bandwidths (None in a field: the rule's). None keeps the gains as
         written (the paper's presets), capped to the rate by ``rate_limited``.
+    board : BoardLoop or None
+        The drive placement's outer loop: the board's current loop it runs over (the rules'
+        ``board``); None: the host's own current loop at ``T_s``.
     """
 
     scheme: Scheme = Scheme.IMPROVED
@@ -73,6 +76,7 @@ class ControllerConfig:
     current_observer: CurrentObserverTuning = field(default_factory=CurrentObserverTuning)
     estimator: SpeedEstimatorTuning = field(default_factory=SpeedEstimatorTuning)
     limits: CurrentLimits = field(default_factory=CurrentLimits)
+    board: BoardLoop | None = None
 
 
 class Measurement(NamedTuple):
@@ -200,7 +204,8 @@ def resolve(
     drive.control.rules.TuningError
         The rate does not resolve the motor, or a bandwidth exceeds what the rate supports.
     """
-    check_rate(motor, T_s)
+    if config.board is None:
+        check_rate(motor, T_s)
     if config.rule is None:
         check_paper_motor(motor)
         return rate_limited(config, T_s)
@@ -213,6 +218,7 @@ def resolve(
         config.adrc,
         config.current_observer,
         config.current,
+        config.board,
     )
     return replace(
         config,

@@ -59,10 +59,50 @@ FIELD_WEAKENING_PER_CURRENT = 1.0 / 15.0
 """Field-weakening loop bandwidth / alpha_c (200 rad/s at 10 kHz)."""
 FILTER_PER_SPEED_LOOP = 2.0
 """Reference filter w_f over the fastest pole the speed loop places (w0, or 2 alpha_s for PI)."""
+SPEED_PER_DELAY = 1.0 / 6.0
+"""alpha_s T_d of the outer-loop rule: the speed loop's bandwidth times the delay it sees. The
+host placement's rules give 0.16 at 10 kHz (alpha_c / 9 over a deadbeat loop's 1 / alpha_c +
+1.5 T_s); a PI's crossover near 2 alpha_s then keeps a phase margin of 57 degrees."""
+SPEED_MAX_PER_DELAY = 0.4
+"""Largest alpha_s T_d accepted (a PI's phase margin 30 degrees)."""
+ESO_PER_DELAY = 0.8
+"""Largest w0 T_d of the outer-loop rule: the ESO's bandwidth times the delay it sees (the
+host placement's rules give 0.72-0.8 at 10 kHz)."""
+BOARD_DELAY_PERIODS = 1.5
+"""The board's computation delay, in its periods T_s: a sample's voltage is applied over the
+next period but one, centred 1.5 T_s after it."""
+SETPOINT_DELAY_PERIODS = 1.5
+"""The setpoint's delay, in host periods T_o: the Feedback is sampled, the host computes and
+the board applies the setpoint at its next period (up to T_o on a real bus), and holds it for
+T_o (half of it on average)."""
 POSITION_PER_SPEED = 0.5
 """k_p / alpha_s of the position rule: over a speed loop seen as a lag 1 / alpha_s, the P loop's
 error poles s^2 + alpha_s s + alpha_s k_p = 0 at a damping ratio of 1 / sqrt 2 (0.25 would be
 critical damping, twice as slow to take back what the feedforward leaves)."""
+
+
+@dataclass(frozen=True)
+class BoardLoop:
+    """The board's current loop an outer loop runs over in the drive placement.
+
+    Attributes
+    ----------
+    bandwidth : float
+        Its closed-loop bandwidth alpha_c, rad/s (a first-order lag).
+    T_s : float
+        Its period, s.
+    """
+
+    bandwidth: float
+    T_s: float
+
+
+def outer_delay(board: BoardLoop, T_o: float) -> float:
+    """T_d, s: the delay a drive placement's outer loop at period ``T_o`` sees, from its
+    setpoint to the current: the board's current loop as a lag of its bandwidth, the board's
+    computation delay and the setpoint's transport and hold (docs/control.md, "The outer loop
+    at its own rate")."""
+    return 1.0 / board.bandwidth + BOARD_DELAY_PERIODS * board.T_s + SETPOINT_DELAY_PERIODS * T_o
 
 
 class TuningError(InvalidInput):
@@ -216,6 +256,7 @@ def design(
     base: AdrcSpeedTuning,
     observer_base: CurrentObserverTuning,
     base_current: CurrentLoopTuning,
+    board: BoardLoop | None = None,
 ) -> Design:
     """Apply the rules; the ``base`` tunings give the fields no rule sets.
 
@@ -229,6 +270,12 @@ def design(
         Sampling period, s.
     i_max : float
         Current limit, A (sets the noise budget).
+    board : BoardLoop or None
+        The drive placement: the loops at ``T_s`` are the host's outer loops over this
+        current loop; the rate is not checked against the motor's electrical time constant
+        (the board's loop is, at its own rate) and the speed loop's bandwidth is bounded by
+        the delay it sees (``outer_delay``). The current tunings returned are then for ``T_s``
+        and not used.
 
     Raises
     ------
@@ -236,10 +283,19 @@ def design(
         The rate does not resolve the motor or cannot damp its electromechanical mode, or a
         bandwidth exceeds what the rate supports.
     """
-    check_rate(motor, T_s)
     rate = f"a {1.0 / T_s:.0f} Hz rate"
+    if board is None:
+        check_rate(motor, T_s)
     alpha_c = _pick("current", bw.current, CURRENT_PER_RATE / T_s, CURRENT_MAX_PER_RATE / T_s, rate)
-    check_coupling(motor, T_s, alpha_c)
+    if board is None:
+        check_coupling(motor, T_s, alpha_c)
+        alpha_o, delay_rule, delay_max, eso_max, what = alpha_c, math.inf, math.inf, math.inf, ""
+    else:
+        T_d = outer_delay(board, T_s)
+        alpha_o = board.bandwidth
+        delay_rule, delay_max = SPEED_PER_DELAY / T_d, SPEED_MAX_PER_DELAY / T_d
+        eso_max = ESO_PER_DELAY / T_d
+        what = f" and a {1.0 / T_s:.0f} Hz outer loop's delay of {1e3 * T_d:.3g} ms"
     q = 2.0 * math.pi / encoder.counts_per_rev
     w_b_max = _pick(
         "estimator", bw.estimator, ESTIMATOR_COUNT_BUDGET / q, ESTIMATOR_MAX_PER_RATE / T_s, rate
@@ -257,9 +313,9 @@ def design(
     alpha_s = _pick(
         "speed",
         bw.speed,
-        min(SPEED_PER_CURRENT * alpha_c, SPEED_PER_ESTIMATOR * w_b_max, noise_bound),
-        SPEED_MAX_PER_CURRENT * alpha_c,
-        f"a current loop of {alpha_c:.4g} rad/s",
+        min(SPEED_PER_CURRENT * alpha_o, SPEED_PER_ESTIMATOR * w_b_max, noise_bound, delay_rule),
+        min(SPEED_MAX_PER_CURRENT * alpha_o, delay_max),
+        f"a current loop of {alpha_o:.4g} rad/s{what}",
     )
     if bw.estimator is None:
         w_b = min(w_b_max, max(budget / alpha_s, ESTIMATOR_PER_SPEED * alpha_s))
@@ -270,8 +326,8 @@ def design(
         "eso",
         bw.eso,
         ESO_PER_KP * kp,
-        ESO_MAX_PER_ESTIMATOR * w_b,
-        f"a speed estimator of {w_b:.4g} rad/s",
+        min(ESO_MAX_PER_ESTIMATOR * w_b, eso_max),
+        f"a speed estimator of {w_b:.4g} rad/s{what}",
     )
     w_f = bw.reference_filter or FILTER_PER_SPEED_LOOP * max(w0, kp)
     # The PI's gains act on r/min (the paper's units): A per (rad/s) divided by RPM_PER_RAD_S.

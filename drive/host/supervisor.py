@@ -207,7 +207,11 @@ class Supervisor:
 
     def retime(self, config: SupervisorConfig) -> None:
         """Count in other periods from now on (a drive placement's Feedback comes every setpoint
-        period once the board is configured, every ECU period before)."""
+        period once the board is configured, every ECU period before); the periods since the
+        last Status are counted again in the new ones."""
+        if self._status_k is not None:
+            since = (self.k - self._status_k) * self.config.T_s / config.T_s
+            self._status_k = self.k - math.floor(since)
         self.config = config
         self.pending.resend_every = max(1, config.resend_periods)
         self._heartbeat_every = config.heartbeat_periods

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import can
@@ -19,6 +19,7 @@ import can
 from can_protocol import Frame, Placement
 from can_protocol.secoc import SecOC
 from drive.control import (
+    BoardLoop,
     ControllerConfig,
     EncoderParams,
     InverterParams,
@@ -70,7 +71,8 @@ def build_host(
         return HostNode(ctrl, source.setpoints(ctrl), duration_s, host_config, secoc=secoc)
     T_o = host_config.period_s
     setup = setup_of(ctrl, Placement.DRIVE, T_o, host_config.setpoint_timeout_s)
-    outer = source.controller(motor, encoder, inverter, config, T_o)
+    board = BoardLoop(ctrl.config.current.bandwidth, T_s)
+    outer = source.controller(motor, encoder, inverter, replace(config, board=board), T_o)
     return HostNode(
         outer, source.setpoints(outer), duration_s, host_config, secoc=secoc, current_loop=setup
     )

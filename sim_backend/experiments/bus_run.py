@@ -100,7 +100,7 @@ def make_nodes(
         hc,
         key,
     )
-    dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
+    dyno = DynoNode(scenario.tau_load.value, hc.period_s, hc.node_id)
     return StackNodes(ecu, node, host, dyno)
 
 
