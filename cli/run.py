@@ -88,7 +88,7 @@ from cli.moves import (
 from cli.plots import Setting, plot_run
 from cli.runview import FramesLog, watched
 from drive.api import bus_host, run_drive
-from drive.control import RPM_PER_RAD_S, ControllerConfig, Scheme
+from drive.control import RPM_PER_RAD_S, ControllerConfig, Scheme, over_board, resolve
 from drive.files import MotorFile, Profile, Range
 from drive.host import (
     DIGITS,
@@ -664,12 +664,9 @@ def plan_run(
     load = None
     channel_name = unique_virtual_channel("run")
     hc = placed_or_fail(
-        host_config(node, T_s, telemetry_decimation, peer_timeout),
-        *placement,
-        rate,
-        move.mode,
-        bool(axes),
+        host_config(node, T_s, telemetry_decimation, peer_timeout), *placement, rate, bool(axes)
     )
+    outer_or_fail(hc, cfg, mf)
     bus_rate = 1.0 / hc.period_s  # Feedback frames per second
     telemetry_fps = 4.0 * bus_rate / telemetry_decimation if telemetry_decimation else 0.0
     if remote:
@@ -718,7 +715,6 @@ def placed_or_fail(
     placement: Placement,
     host_rate: float | None,
     rate: float,
-    mode: Mode,
     axes: bool,
 ) -> HostConfig:
     """The host's configuration in its placement. ``--host-rate`` must lie in 100..2000 Hz, at
@@ -729,8 +725,8 @@ def placed_or_fail(
         if host_rate is not None:
             fail("--host-rate is the drive placement's; give --placement drive too")
         return hc
-    if mode is not Mode.VELOCITY or axes:
-        fail("--placement drive runs one axis in velocity mode in this version")
+    if axes:
+        fail("--placement drive runs one axis in this version")
     hz = 1000.0 if host_rate is None else host_rate
     if not (math.isfinite(hz) and SETPOINT_RATE_MIN_HZ <= hz <= min(SETPOINT_RATE_MAX_HZ, rate)):
         fail(
@@ -741,6 +737,13 @@ def placed_or_fail(
     if abs(n - round(n)) > 1e-9:
         fail(f"--host-rate must divide --rate {rate:g} Hz (a whole number of periods), got {hz:g}")
     return replace(hc, placement=Placement.DRIVE, setpoint_period_s=round(n) / rate)
+
+
+def outer_or_fail(hc: HostConfig, cfg: ControllerConfig, mf: MotorFile) -> None:
+    """In the drive placement, the outer loop the rules design for the host's rate over the
+    board's current loop (``over_board``); a bandwidth it cannot have is one line, exit 2."""
+    if hc.placement is Placement.DRIVE:
+        resolve(over_board(cfg, mf.motor, mf.encoder, hc.T_s), mf.motor, mf.encoder, hc.period_s)
 
 
 @dataclass(frozen=True)

@@ -42,8 +42,13 @@ SPEED = ["--speed", "100", "--duration", "0.1"]
             "--host-rate must divide --rate 10000 Hz (a whole number of periods), got 300",
         ),
         (
-            ["--placement", "drive", "--mode", "torque", "--torque-nm", "1", "--duration", "0.1"],
-            "--placement drive runs one axis in velocity mode in this version",
+            [*SPEED, "--placement", "drive", "--axis", "1", "--axis", "2"],
+            "--placement drive runs one axis in this version",
+        ),
+        (
+            [*SPEED, "--placement", "drive", "--host-rate", "100", "--bandwidth", "speed=100"],
+            "tuning speed = 100 rad/s exceeds what a current loop of 3000 rad/s and a 100 Hz"
+            " outer loop's delay of 15.5 ms supports: at most 25.83",
         ),
     ],
 )
@@ -51,6 +56,62 @@ def test_bad_placement_options_give_one_line_and_exit_2(args: list[str], line: s
     r = drive_run(*args)
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().splitlines()[-1] == f"error: {line}"
+
+
+def test_rates_below_the_motor_s_electrical_rate_are_accepted_in_the_drive_placement() -> None:
+    # Table 1's motor needs 673 Hz for its current loop: the board's, at 10 kHz here; the
+    # host's outer loop is designed for its own 250 Hz (drive.control.rules.outer_delay).
+    r = drive_run(
+        "--placement",
+        "drive",
+        "--host-rate",
+        "250",
+        "--speed",
+        "100",
+        "--duration",
+        "0.3",
+        "--json",
+    )
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["outcome"] == "completed" and summary["faults"] == []
+    assert summary["periods"] == 75
+
+
+@pytest.mark.parametrize(
+    ("mode", "metric", "limit"),
+    [
+        (
+            ["--mode", "torque", "--torque-nm", "3", "--duration", "0.3"],
+            "torque_error_percent_rated",
+            2.0,
+        ),
+        (
+            [
+                "--mode",
+                "position",
+                "--move-turns",
+                "1",
+                "--v-max-rpm",
+                "600",
+                "--a-max-rpm-s",
+                "6000",
+            ],
+            "final_error_turn",
+            0.001,
+        ),
+    ],
+)
+def test_torque_and_position_modes_run_in_the_drive_placement(
+    mode: list[str], metric: str, limit: float
+) -> None:
+    # Measured at 1 kHz over a 10 kHz board: torque 0.24 % of rated; the move's final error
+    # 1.4e-5 turn (following error at most 0.0078 turn).
+    r = drive_run("--placement", "drive", *mode, "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["outcome"] == "completed" and summary["faults"] == []
+    assert abs(summary["metrics"][metric]) < limit
 
 
 def test_a_drive_placement_run_completes_at_1khz_over_a_10khz_board() -> None:

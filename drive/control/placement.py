@@ -17,10 +17,17 @@ from typing import NamedTuple
 
 from can_protocol.config import CONFIG_TABLE, ConfigIndex, CurrentScheme, Placement
 from can_protocol.errors import InvalidInput
-from drive.control.controller import ControllerConfig, DriveController, Measurement, Scheme
+from drive.control.controller import (
+    ControllerConfig,
+    DriveController,
+    Measurement,
+    Scheme,
+    resolve,
+)
 from drive.control.outer_loop import OuterLoop, TorqueFeedthrough
 from drive.control.params import EncoderParams, InverterParams, MotorParams
-from drive.control.setpoint import Setpoint
+from drive.control.rules import BoardLoop
+from drive.control.setpoint import Setpoint, SetpointKind
 from drive.control.speed_estimator import SpeedEstimator
 from drive.control.transforms import INV_SQRT3
 from drive.control.tuning import (
@@ -95,6 +102,22 @@ def setup_of(
         setpoint_period_s=setpoint_period_s,
         setpoint_timeout_s=setpoint_timeout_s,
     )
+
+
+def over_board(
+    config: ControllerConfig, motor: MotorParams, encoder: EncoderParams, T_s: float
+) -> ControllerConfig:
+    """``config`` for the host's outer loop over the board's current loop that ``config``
+    gives at ``T_s`` (its ``board``: the rules design the outer loop for that loop and the
+    setpoint period, docs/control.md, "The outer loop at its own rate").
+
+    Raises
+    ------
+    drive.control.rules.TuningError
+        The board's rate does not resolve the motor, or a bandwidth exceeds what it supports.
+    """
+    alpha_c = resolve(config, motor, encoder, T_s).current.bandwidth
+    return replace(config, board=BoardLoop(alpha_c, T_s))
 
 
 def _si(setup: CurrentLoopSetup) -> dict[ConfigIndex, float | None]:
@@ -255,7 +278,9 @@ class RateOuterLoop:
     estimator, tuned for ``T_o``), runs the ``OuterLoop`` and returns the board's setpoint:
     the loop's current (its torque feedforward included) in ``i_q_ref``, nothing in
     ``tau_ff``, the plan's acceleration in ``a_ff``. The loop's anti-windup is told the
-    reference it gave: the board's voltage saturation is not seen from here.
+    reference it gave: the board's voltage saturation is not seen from here. Torque mode
+    (a loop of ``TORQUE`` setpoints) sends the setpoint's torque as ``tau_ff`` and no current:
+    the board's k_t makes it a current.
 
     Parameters
     ----------
@@ -285,6 +310,7 @@ class RateOuterLoop:
         self.T_o = T_o
         self.estimator = SpeedEstimator(estimator, T_o)
         self._count_to_rad = TWO_PI / encoder.counts_per_rev
+        self._torque = loop.kind is SetpointKind.TORQUE
 
     def _i_dq(self, meas: Measurement) -> tuple[float, float, float]:
         theta_e = self.encoder.theta_e(meas.encoder_count, self.motor.p)
@@ -305,6 +331,8 @@ class RateOuterLoop:
         theta_m = meas.encoder_count * self._count_to_rad
         w_m = self.estimator.update(theta_m)
         i_d, i_q, theta_e = self._i_dq(meas)
+        if self._torque:
+            return RateOutput(0.0, 0.0, setpoint.tau, w_m, i_d, i_q, 0.0, theta_e)
         cmd = self.loop.compute(setpoint, theta_m, w_m)
         self.loop.update(setpoint, theta_m, w_m, cmd, cmd.i_q_ref, i_q)
         return RateOutput(setpoint.a_m, cmd.i_q_ref, 0.0, w_m, i_d, i_q, cmd.f_hat, theta_e)

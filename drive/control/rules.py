@@ -87,14 +87,20 @@ class BoardLoop:
 
     Attributes
     ----------
-    bandwidth : float
-        Its closed-loop bandwidth alpha_c, rad/s (a first-order lag).
+    bandwidth : float or None
+        Its closed-loop bandwidth alpha_c, rad/s (a first-order lag); None: deadbeat, a
+        period's delay (alpha_c = 1 / T_s).
     T_s : float
         Its period, s.
     """
 
-    bandwidth: float
+    bandwidth: float | None
     T_s: float
+
+    @property
+    def alpha_c(self) -> float:
+        """The bandwidth, rad/s (1 / T_s for a deadbeat loop)."""
+        return 1.0 / self.T_s if self.bandwidth is None else self.bandwidth
 
 
 def outer_delay(board: BoardLoop, T_o: float) -> float:
@@ -102,7 +108,7 @@ def outer_delay(board: BoardLoop, T_o: float) -> float:
     setpoint to the current: the board's current loop as a lag of its bandwidth, the board's
     computation delay and the setpoint's transport and hold (docs/control.md, "The outer loop
     at its own rate")."""
-    return 1.0 / board.bandwidth + BOARD_DELAY_PERIODS * board.T_s + SETPOINT_DELAY_PERIODS * T_o
+    return 1.0 / board.alpha_c + BOARD_DELAY_PERIODS * board.T_s + SETPOINT_DELAY_PERIODS * T_o
 
 
 class TuningError(InvalidInput):
@@ -292,7 +298,7 @@ def design(
         alpha_o, delay_rule, delay_max, eso_max, what = alpha_c, math.inf, math.inf, math.inf, ""
     else:
         T_d = outer_delay(board, T_s)
-        alpha_o = board.bandwidth
+        alpha_o = board.alpha_c
         delay_rule, delay_max = SPEED_PER_DELAY / T_d, SPEED_MAX_PER_DELAY / T_d
         eso_max = ESO_PER_DELAY / T_d
         what = f" and a {1.0 / T_s:.0f} Hz outer loop's delay of {1e3 * T_d:.3g} ms"

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import can
@@ -19,12 +19,12 @@ import can
 from can_protocol import Frame, Placement
 from can_protocol.secoc import SecOC
 from drive.control import (
-    BoardLoop,
     ControllerConfig,
     EncoderParams,
     InverterParams,
     MotorParams,
     SetpointSource,
+    over_board,
     setup_of,
 )
 from drive.host import HostConfig, HostNode
@@ -71,8 +71,8 @@ def build_host(
         return HostNode(ctrl, source.setpoints(ctrl), duration_s, host_config, secoc=secoc)
     T_o = host_config.period_s
     setup = setup_of(ctrl, Placement.DRIVE, T_o, host_config.setpoint_timeout_s)
-    board = BoardLoop(ctrl.config.current.bandwidth, T_s)
-    outer = source.controller(motor, encoder, inverter, replace(config, board=board), T_o)
+    outer_config = over_board(config, motor, encoder, T_s)
+    outer = source.controller(motor, encoder, inverter, outer_config, T_o)
     return HostNode(
         outer, source.setpoints(outer), duration_s, host_config, secoc=secoc, current_loop=setup
     )
