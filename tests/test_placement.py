@@ -24,12 +24,20 @@ from can_protocol import (
 )
 from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S
 from can_protocol.errors import InvalidInput
-from drive.control import PRESETS, MotorParams, park
+from drive.control import PRESETS, TABLE_1_LIMITS, MotorParams, park
 from drive.host import HostConfig
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, make_nodes
-from sim_backend.experiments.bus_run import BusRunResult, run_nodes
+from sim_backend.experiments.bus_run import BusRunResult, run_lockstep, run_nodes
 from sim_backend.experiments.closed_loop import ProbedBench
+from sim_backend.experiments.scenarios import (
+    Profile,
+    Scenario,
+    TorqueStep,
+    position_move_of,
+    position_move_scenario,
+    torque_step_scenario,
+)
 
 MOTOR = MotorParams()
 RPM = 60.0 / (2.0 * math.pi)
@@ -187,3 +195,59 @@ def test_a_board_that_never_answers_the_configuration_is_refused_after_the_conne
     r = run_nodes(nodes)
     assert r.host.refused == "configuration: no answer from the ECU within 0.2 s (at PLACEMENT)"
     assert r.ecu_state == "SWITCH_ON_DISABLED" and r.host.running_periods == 0
+
+
+def held_load_step(duration: float) -> Scenario:
+    """The paper's load step (5 N m at 300 r/min) held to 0.2 s before the end: a slow host
+    rate's loop needs longer than the paper's 0.2 s to take the load back."""
+    return replace(
+        PAPER_SCENARIOS["load_step"],
+        duration=duration,
+        tau_load=Profile.steps([(0.0, 0.0), (0.1, 5.0), (duration - 0.2, 0.0)]),
+        events=(0.1, duration - 0.2),
+    )
+
+
+@pytest.mark.parametrize(
+    ("controller", "rate_hz"), [("improved", 250), ("baseline", 250), ("improved", 100)]
+)
+def test_host_rates_below_the_motor_s_electrical_rate_hold_the_load_step(
+    controller: str, rate_hz: int
+) -> None:
+    # Table 1's motor needs 673 Hz for a current loop; the board's runs at 10 kHz and the
+    # host's outer loop is designed for its own rate and delay (rules.outer_delay), where it
+    # was refused before. Measured over the last 50 ms before the load comes off (true speed):
+    # improved 250 Hz 0.26 %, baseline 250 Hz 0.02 %, improved 100 Hz 0.52 %.
+    sc = held_load_step(1.2)
+    nodes = make_nodes(sc, PRESETS[controller], MOTOR, BenchConfig(seed=1), drive(1.0 / rate_hz))
+    r = run_nodes(nodes)
+    assert r.host.faults == [] and r.ecu_fault == "NONE"
+    b = nodes.ecu.bench
+    assert isinstance(b, ProbedBench)
+    k0 = nodes.host.started_period
+    off = k0 + round(sc.events[1] / 1e-4)
+    w = np.array([b.true_w_m[k] * RPM for k in range(off - 500, off)])
+    assert [b.true_tau_load[k] for k in (off - 500, off - 1)] == [5.0, 5.0]
+    assert abs(w.mean() - 300.0) < 3.0
+
+
+@pytest.mark.parametrize("controller", ["baseline", "improved"])
+def test_torque_mode_in_the_drive_placement_holds_the_true_torque(controller: str) -> None:
+    # The host sends the torque as the setpoint's tau_ff, the board's k_t makes it a current.
+    # Measured at 1 kHz, exact model: 0.13-1.25 % of rated (baseline at rated the most).
+    rated = MOTOR.k_t * TABLE_1_LIMITS.rated_current
+    for share in (0.25, 1.0):
+        sc = torque_step_scenario(TorqueStep(share * rated, rated))
+        res = run_lockstep(sc, PRESETS[controller], MOTOR, BenchConfig(), host_config=drive(1e-3))
+        assert res.ecu_fault == "NONE" and res.host.faults == []
+        assert sc.evaluate(res.trace)["torque_error_percent_rated"] < 2.0
+
+
+def test_a_position_move_in_the_drive_placement_ends_on_its_target() -> None:
+    # PositionLoop over the speed loop at 1 kHz; judged on the plant's true angle. Measured:
+    # final 1.4e-5 turn, following error at most 0.0078 turn (host placement 0.0003).
+    sc = position_move_scenario(position_move_of(1.0, 600.0, 6000.0))
+    res = run_lockstep(sc, PRESETS["improved"], MOTOR, BenchConfig(), host_config=drive(1e-3))
+    assert res.ecu_fault == "NONE" and res.host.faults == []
+    m = sc.evaluate(res.trace)
+    assert abs(m["final_error_turn"]) < 0.001
