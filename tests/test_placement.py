@@ -82,13 +82,14 @@ def test_drive_placement_at_the_ecu_rate_gives_the_host_placement_s_currents() -
 
 
 def test_drive_placement_at_1khz_holds_a_speed_step_on_table_1_s_motor() -> None:
-    # The host's loops designed for 1 ms (rate-limited ADRC), the board's at 10 kHz.
+    # The host's loops designed for 1 ms and the delay they see (rules.outer_delay), the
+    # board's at 10 kHz.
     host, _, _ = run("speed_step", 0.4, HostConfig())
     board, _, w = run("speed_step", 0.4, drive(1e-3))
     assert board.host.faults == [] and board.ecu_fault == "NONE"
     assert board.host.running_periods == 400
-    # Measured: 399.4 r/min over the last 50 ms of the 400 r/min step (0.15 %), never above
-    # 400.2 r/min; the host placement 400.0.
+    # Measured: 400.06 r/min over the last 50 ms of the 400 r/min step, never above 400.4
+    # r/min (before the outer-loop rule: 399.4 and 400.2); the host placement 400.0.
     assert abs(w[-500:].mean() - 400.0) < 4.0
     assert w.max() < 404.0
     # A tenth of the frames: Feedback and CurrentSetpoint at 1 kHz (measured 1161 in 10108).
