@@ -246,9 +246,11 @@ def test_torque_mode_in_the_drive_placement_holds_the_true_torque(controller: st
 
 def test_a_position_move_in_the_drive_placement_ends_on_its_target() -> None:
     # PositionLoop over the speed loop at 1 kHz; judged on the plant's true angle. Measured:
-    # final 1.4e-5 turn, following error at most 0.0078 turn (host placement 0.0003).
+    # final 3.6e-5 turn, following error at most 0.00094 turn (host placement 0.00032; 0.0078
+    # with the torque feedforward's lead of a current loop at 1 ms).
     sc = position_move_scenario(position_move_of(1.0, 600.0, 6000.0))
     res = run_lockstep(sc, PRESETS["improved"], MOTOR, BenchConfig(), host_config=drive(1e-3))
     assert res.ecu_fault == "NONE" and res.host.faults == []
     m = sc.evaluate(res.trace)
     assert abs(m["final_error_turn"]) < 0.001
+    assert m["following_error_max_turn"] < 0.002

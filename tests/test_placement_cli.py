@@ -106,7 +106,7 @@ def test_torque_and_position_modes_run_in_the_drive_placement(
     mode: list[str], metric: str, limit: float
 ) -> None:
     # Measured at 1 kHz over a 10 kHz board: torque 0.24 % of rated; the move's final error
-    # 1.4e-5 turn (following error at most 0.0078 turn).
+    # 3.6e-5 turn (following error at most 0.00094 turn).
     r = drive_run("--placement", "drive", *mode, "--json")
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)

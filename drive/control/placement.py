@@ -22,10 +22,10 @@ from drive.control.controller import (
     DriveController,
     Measurement,
     Scheme,
-    resolve,
 )
 from drive.control.outer_loop import OuterLoop, TorqueFeedthrough
 from drive.control.params import EncoderParams, InverterParams, MotorParams
+from drive.control.position_control import torque_lag_s
 from drive.control.rules import BoardLoop
 from drive.control.setpoint import Setpoint, SetpointKind
 from drive.control.speed_estimator import SpeedEstimator
@@ -116,8 +116,9 @@ def over_board(
     drive.control.rules.TuningError
         The board's rate does not resolve the motor, or a bandwidth exceeds what it supports.
     """
-    alpha_c = resolve(config, motor, encoder, T_s).current.bandwidth
-    return replace(config, board=BoardLoop(alpha_c, T_s))
+    board = DriveController(motor, encoder, InverterParams(), config, T_s)
+    lag = torque_lag_s(board)
+    return replace(config, board=BoardLoop(board.config.current.bandwidth, T_s, lag))
 
 
 def _si(setup: CurrentLoopSetup) -> dict[ConfigIndex, float | None]:

@@ -220,7 +220,13 @@ def torque_lag_s(controller: DriveController) -> float:
     input; the ramp lags of these discrete systems are half a period each shorter than their
     continuous time constants (d + 1 + 1 / (alpha_c T_s) and 1 / (w_f T_s) periods) say: a
     period in all, 0.5 ms at 2 kHz.
+
+    A drive placement's outer loop (``config.board``): the board's lag, its next period (the
+    setpoint applied there) and half the setpoint period (the setpoint held over it).
     """
+    board = controller.config.board
+    if board is not None:
+        return board.torque_lag_s + board.T_s + 0.5 * controller.T_s
     d = controller.config.delay_mode.delay_periods
     alpha = controller.ref_alpha
     return (d + 1.0 / controller.current.gain + (1.0 - alpha) / alpha) * controller.T_s

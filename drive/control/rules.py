@@ -92,10 +92,14 @@ class BoardLoop:
         period's delay (alpha_c = 1 / T_s).
     T_s : float
         Its period, s.
+    torque_lag_s : float
+        How long its torque lags a ramp of its reference, s (``torque_lag_s`` of the board's
+        controller), for the outer loop's torque feedforward.
     """
 
     bandwidth: float | None
     T_s: float
+    torque_lag_s: float = 0.0
 
     @property
     def alpha_c(self) -> float:
