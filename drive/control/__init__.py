@@ -53,6 +53,7 @@ from drive.control.placement import (
     RateOutput,
     current_loop,
     feedback_every,
+    over_board,
     setup_from_table,
     setup_of,
     table_of,
@@ -70,7 +71,14 @@ from drive.control.position_control import (
     speed_bandwidth,
 )
 from drive.control.presets import PRESETS, preset
-from drive.control.rules import TuningError, check_rate, min_rate_hz, position_gain
+from drive.control.rules import (
+    BoardLoop,
+    TuningError,
+    check_rate,
+    min_rate_hz,
+    outer_delay,
+    position_gain,
+)
 from drive.control.setpoint import Setpoint, SetpointKind, speed_setpoints
 from drive.control.speed_control import (
     AdrcSpeedController,
@@ -123,6 +131,7 @@ __all__ = [
     "AdrcSpeedTuning",
     "BandwidthMode",
     "Bandwidths",
+    "BoardLoop",
     "ControlOutput",
     "ControllerConfig",
     "CurrentDisturbanceObserver",
@@ -182,6 +191,8 @@ __all__ = [
     "inverse_clarke",
     "inverse_park",
     "min_rate_hz",
+    "outer_delay",
+    "over_board",
     "park",
     "plan_move",
     "plan_speed_change",

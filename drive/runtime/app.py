@@ -24,6 +24,7 @@ from drive.control import (
     InverterParams,
     MotorParams,
     SetpointSource,
+    over_board,
     setup_of,
 )
 from drive.host import HostConfig, HostNode
@@ -70,7 +71,8 @@ def build_host(
         return HostNode(ctrl, source.setpoints(ctrl), duration_s, host_config, secoc=secoc)
     T_o = host_config.period_s
     setup = setup_of(ctrl, Placement.DRIVE, T_o, host_config.setpoint_timeout_s)
-    outer = source.controller(motor, encoder, inverter, config, T_o)
+    outer_config = over_board(config, motor, encoder, T_s)
+    outer = source.controller(motor, encoder, inverter, outer_config, T_o)
     return HostNode(
         outer, source.setpoints(outer), duration_s, host_config, secoc=secoc, current_loop=setup
     )
