@@ -5,7 +5,8 @@ space included; CAN FD's two rates counted as an upper bound); the formulas and 
 table are in docs/protocol.md ("Bus budget"). One Feedback and one VoltageCommand per period at
 1 Mbit/s classic CAN (2 x 135 bits) fit 3.70 kHz at 100 % load. In the drive placement
 (``BusTraffic.placement``) the per-period pair is a decimated Feedback and a CurrentSetpoint
-at the host's setpoint rate.
+at the host's setpoint rate. Axes of different placements or rates on one bus: ``SharedBus``,
+one ``BusTraffic`` per axis, summed.
 """
 
 from __future__ import annotations
@@ -230,23 +231,28 @@ class BusBudgetError(InvalidInput):
         telemetry_fps = (
             traffic.telemetry_frames_per_s + traffic.telemetry_frames_per_period * traffic.rate_hz
         )
-        kind = (
-            f"CAN FD {traffic.bitrate / 1e6:g}/{(traffic.data_bitrate or traffic.bitrate) / 1e6:g}"
-            " Mbit/s"
-            if traffic.fd
-            else f"classic CAN {traffic.bitrate / 1e3:g} kbit/s"
-        )
         super().__init__(
             f"bus load {load_percent:.1f} % exceeds the {limit_percent:g} % limit at"
-            f" {traffic.rate_hz:g} Hz on {kind} ({traffic.nodes} node(s),"
+            f" {traffic.rate_hz:g} Hz on {_bus_kind(traffic)} ({traffic.nodes} node(s),"
             f" {telemetry_fps:g} telemetry frames/s"
-            + (
-                f", {traffic.other_load_percent:g} % other traffic"
-                if traffic.other_load_percent
-                else ""
-            )
+            + _other_traffic(traffic)
             + f"); the highest control rate that fits is {math.floor(self.max_rate_hz):d} Hz"
         )
+
+
+def _bus_kind(traffic: BusTraffic) -> str:
+    """The bus of ``traffic`` as a refusal names it."""
+    if traffic.fd:
+        data = (traffic.data_bitrate or traffic.bitrate) / 1e6
+        return f"CAN FD {traffic.bitrate / 1e6:g}/{data:g} Mbit/s"
+    return f"classic CAN {traffic.bitrate / 1e3:g} kbit/s"
+
+
+def _other_traffic(traffic: BusTraffic) -> str:
+    """Other devices' share of the bus, as a refusal names it ("" for none)."""
+    if not traffic.other_load_percent:
+        return ""
+    return f", {traffic.other_load_percent:g} % other traffic"
 
 
 def check_bus_budget(
@@ -267,6 +273,109 @@ def check_bus_budget(
     load = bus_load_percent(traffic)
     if load > limit_percent:
         raise BusBudgetError(traffic, load, limit_percent)
+    return load
+
+
+_BUS_FIELDS = ("bitrate", "fd", "data_bitrate", "other_load_percent")
+"""What the axes of one ``SharedBus`` share: the bus, and the other devices on it."""
+
+
+@dataclass(frozen=True, slots=True)
+class SharedBus:
+    """Axes of different placements or rates on one bus, each with its own traffic.
+
+    Parameters
+    ----------
+    axes : tuple of BusTraffic
+        One per axis (its ``nodes`` counts axes alike), all with the same bitrates, frames and
+        other devices' traffic, which is counted once.
+    """
+
+    axes: tuple[BusTraffic, ...]
+
+    def __post_init__(self) -> None:
+        if not self.axes:
+            raise InvalidInput("a shared bus needs at least one axis")
+        first = self.axes[0]
+        for name in _BUS_FIELDS:
+            if any(getattr(a, name) != getattr(first, name) for a in self.axes):
+                raise InvalidInput(f"the axes of one bus differ in {name}")
+
+    def rated_load(self) -> float:
+        """Bus load (fraction) of every axis's per-period frames at its own rate."""
+        return sum(a.rate_hz * a.period_time_s() for a in self.axes)
+
+    def background_load(self) -> float:
+        """Bus load (fraction) of everything else, other devices' traffic counted once."""
+        other = self.axes[0].other_load_percent / 100.0
+        return other + sum(a.background_load() - other for a in self.axes)
+
+    def load_percent(self) -> float:
+        """Bus load with worst-case stuffing, percent."""
+        return 100.0 * (self.rated_load() + self.background_load())
+
+    def scale_that_fits(self, limit_percent: float = DEFAULT_LOAD_LIMIT_PERCENT) -> float:
+        """The factor by which every axis's rate may be multiplied, alike, for the load to
+        stay within ``limit_percent``: 0 when the rest alone exceeds it (for axes alike,
+        ``max_control_rate_hz`` over their rate)."""
+        headroom = limit_percent / 100.0 - self.background_load()
+        return max(0.0, headroom / self.rated_load())
+
+    def describe(self) -> str:
+        """The axes by placement and rate, as a refusal names them ("2 in the host placement at
+        10000 Hz, 1 in the drive placement at 1000 Hz")."""
+        groups: dict[tuple[str, float], int] = {}
+        for a in self.axes:
+            groups[a.placement, a.rate_hz] = groups.get((a.placement, a.rate_hz), 0) + a.nodes
+        return ", ".join(
+            f"{n} in the {placement} placement at {rate:g} Hz"
+            for (placement, rate), n in groups.items()
+        )
+
+
+class SharedBusBudgetError(InvalidInput):
+    """Axes of different placements or rates that do not fit their bus together.
+
+    Attributes
+    ----------
+    load_percent, limit_percent, scale : float
+        The planned load, the limit, and the factor by which every axis's rate may be
+        multiplied to fit (``SharedBus.scale_that_fits``).
+    """
+
+    def __init__(self, bus: SharedBus, load_percent: float, limit_percent: float) -> None:
+        self.bus = bus
+        self.load_percent = load_percent
+        self.limit_percent = limit_percent
+        self.scale = bus.scale_that_fits(limit_percent)
+        first = bus.axes[0]
+        axes = sum(a.nodes for a in bus.axes)
+        fitting = {(a.placement, math.floor(a.rate_hz * self.scale)) for a in bus.axes}
+        rates = ", ".join(f"{placement} {hz:d} Hz" for placement, hz in sorted(fitting))
+        super().__init__(
+            f"bus load {load_percent:.1f} % exceeds the {limit_percent:g} % limit on"
+            f" {_bus_kind(first)} ({axes} axes: {bus.describe()}{_other_traffic(first)});"
+            f" every rate scaled alike, the highest that fit are {rates}"
+        )
+
+
+def check_shared_budget(bus: SharedBus, limit_percent: float = DEFAULT_LOAD_LIMIT_PERCENT) -> float:
+    """Refuse axes that do not fit their bus together (``check_bus_budget`` for a
+    ``SharedBus``).
+
+    Returns
+    -------
+    float
+        The bus load, percent, when it is within ``limit_percent``.
+
+    Raises
+    ------
+    SharedBusBudgetError
+        When it is not; the message gives the load, the limit and the rates that fit.
+    """
+    load = bus.load_percent()
+    if load > limit_percent:
+        raise SharedBusBudgetError(bus, load, limit_percent)
     return load
 
 

@@ -3,7 +3,8 @@
 An axes file is TOML with one ``[axes.NODE]`` table per node id; every key is optional, and what
 an axis does not say comes from the command line (the seed: ``--seed`` plus the axis's
 position). An axis's mode is its own too (``mode`` and the mode's options, named as the flags
-of `drive run`). The keys and an example are in docs/axes.md ("Choosing the axes").
+of `drive run`), and so is its placement (``placement``, ``host_rate_hz``). The keys and an
+example are in docs/axes.md ("Choosing the axes").
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from can_protocol import Placement
 from cli.common import NODE, SEED, fail
 from cli.moves import Mode, MoveOptions
 from drive.files import InputFileError, check_keys, read_toml, table
@@ -29,8 +31,32 @@ MODE_KEYS = (
 )
 """An axis's mode and its options, named as `drive run`'s flags (``--move-turns``: move_turns)."""
 
-AXIS_KEYS = ("motor", "controller", "scenario", "speed_rpm", "seed", "inject", *MODE_KEYS)
+PLACEMENT_KEYS = ("placement", "host_rate_hz")
+"""An axis's placement and, in the drive placement, its host's setpoint rate (``--placement``,
+``--host-rate``)."""
+
+AXIS_KEYS = (
+    "motor",
+    "controller",
+    "scenario",
+    "speed_rpm",
+    "seed",
+    "inject",
+    *MODE_KEYS,
+    *PLACEMENT_KEYS,
+)
 """What an ``[axes.N]`` table may say."""
+
+
+@dataclass(frozen=True)
+class AxisPlacement:
+    """Where an axis's current loop runs, and the host's setpoint rate in the drive placement
+    (None: the default); checked against the run's rate by `drive run` (``placed_or_fail``).
+    ``given``: how a refusal names the rate (the option, or the axes file's key)."""
+
+    placement: Placement = Placement.HOST
+    host_rate_hz: float | None = None
+    given: str = "--host-rate"
 
 
 @dataclass(frozen=True)
@@ -45,6 +71,7 @@ class AxisSpec:
     seed: int
     inject: list[str] | None
     move: MoveOptions = MoveOptions()  # noqa: RUF009 - frozen, shared safely
+    placed: AxisPlacement = AxisPlacement()
 
 
 @dataclass(frozen=True)
@@ -58,6 +85,7 @@ class _CommandLine:
     seed: int
     inject: list[str] | None
     move: MoveOptions
+    placed: AxisPlacement
 
 
 def axes_or_fail(
@@ -71,12 +99,13 @@ def axes_or_fail(
     seed: int,
     inject: list[str] | None,
     move: MoveOptions = MoveOptions(),  # noqa: B008 - frozen, shared safely
+    placed: AxisPlacement = AxisPlacement(),
 ) -> list[AxisSpec]:
     """The axes of ``--axis``/``--axes`` (empty when neither is given), or exit 2 with one
     line: a bad node id, a node given twice, a bad axes file."""
     if axis and axes_file is not None:
         fail("give either --axis or --axes, not both")
-    given = _CommandLine(motor, controller, scenario, speed_rpm, seed, inject, move)
+    given = _CommandLine(motor, controller, scenario, speed_rpm, seed, inject, move, placed)
     if axes_file is not None:
         specs = _from_file(axes_file, given)
     else:
@@ -108,6 +137,7 @@ def _from_option(text: str, position: int, given: _CommandLine) -> AxisSpec:
         given.seed + position,
         given.inject,
         given.move,
+        given.placed,
     )
 
 
@@ -161,7 +191,28 @@ def _from_table(
         seed=int(SEED.check(t["seed"], f"{where} seed")) if "seed" in t else given.seed + position,
         inject=_texts(t, where, "inject") if "inject" in t else given.inject,
         move=_mode(t, where) if any(k in t for k in MODE_KEYS) else given.move,
+        placed=_placement(t, where) if any(k in t for k in PLACEMENT_KEYS) else given.placed,
     )
+
+
+def _placement(t: dict[str, Any], where: str) -> AxisPlacement:
+    """The placement of an ``[axes.N]`` table (the host's unless it says) and its host rate,
+    which only the drive placement takes."""
+    names = [p.name.lower() for p in Placement]
+    name = t.get("placement", Placement.HOST.name.lower())
+    if name not in names:
+        raise InputFileError(f"{where} placement: one of {', '.join(names)}, got {name!r}")
+    placement = Placement[name.upper()]
+    rate = t.get("host_rate_hz")
+    if rate is not None:
+        if placement is Placement.HOST:
+            raise InputFileError(
+                f'{where} host_rate_hz is the drive placement\'s; add placement = "drive"'
+            )
+        if isinstance(rate, bool) or not isinstance(rate, int | float):
+            raise InputFileError(f"{where} host_rate_hz: expected a number, got {rate!r}")
+        rate = float(rate)
+    return AxisPlacement(placement, rate, f"{where} host_rate_hz")
 
 
 def _mode(t: dict[str, Any], where: str) -> MoveOptions:

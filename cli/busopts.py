@@ -5,16 +5,16 @@ from __future__ import annotations
 import functools
 import inspect
 import signal
-from collections.abc import Callable, Collection, Iterator
+from collections.abc import Callable, Collection, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated, Any, ParamSpec, TypeVar, overload
 
 import can
 import typer
 
-from can_protocol.budget import BusTraffic, check_bus_budget
+from can_protocol.budget import BusTraffic, SharedBus, check_bus_budget, check_shared_budget
 from cli.common import fail, in_range_or_fail, interrupted, stderr
 from drive.files import Range, load_key
 from drive.runtime import BUS_ERRORS, BusConfig, BusOpenError, open_bus, resolve_config
@@ -257,25 +257,72 @@ def check_budget_or_fail(
 
     Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
     """
+    traffic = _traffic_or_none(
+        bus, AxisRate(placement, rate_hz, telemetry_frames_per_s), other_load_percent, authenticated
+    )
+    return None if traffic is None else check_bus_budget(replace(traffic, nodes=nodes))
+
+
+@dataclass(frozen=True)
+class AxisRate:
+    """One axis's share of the bus: its placement (``"host"``, ``"drive"``), its Feedback
+    frames per second (in the drive placement the host's setpoint rate), its telemetry."""
+
+    placement: str
+    rate_hz: float
+    telemetry_frames_per_s: float
+
+
+def check_axes_budget_or_fail(
+    bus: BusConfig,
+    axes: Sequence[AxisRate],
+    other_load_percent: float = 0.0,
+    authenticated: bool = False,
+) -> float | None:
+    """``check_budget_or_fail`` for axes each with its own placement and rate, summed over
+    them (``SharedBus``); axes all alike are refused as ``nodes`` of one traffic.
+
+    Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
+    """
+    if len(set(axes)) == 1:
+        one = axes[0]
+        return check_budget_or_fail(
+            bus,
+            one.rate_hz,
+            one.telemetry_frames_per_s,
+            other_load_percent,
+            authenticated,
+            nodes=len(axes),
+            placement=one.placement,
+        )
+    each = [_traffic_or_none(bus, a, other_load_percent, authenticated) for a in axes]
+    if each[0] is None:
+        return None
+    return check_shared_budget(SharedBus(tuple(t for t in each if t is not None)))
+
+
+def _traffic_or_none(
+    bus: BusConfig, axis: AxisRate, other_load_percent: float, authenticated: bool
+) -> BusTraffic | None:
+    """One axis's traffic on ``bus``, or None for buses without a bitrate (virtual, UDP)."""
     bitrates_or_fail(bus.bitrate, bus.data_bitrate)
     # An unknown interface, an IPv4 group: BusOpenError, one line, exit 2.
     cfg = resolve_config(bus)
     if cfg.get("interface") in ("virtual", "udp_multicast"):
         return None
-    traffic = BusTraffic(
+    rate_hz = axis.rate_hz
+    return BusTraffic(
         rate_hz=rate_hz,
         bitrate=int(cfg.get("bitrate") or 1_000_000),
         fd=bool(cfg.get("fd")),
         data_bitrate=cfg.get("data_bitrate"),
         # The host's telemetry goes every N periods: per period, so that the highest rate that
         # fits is that of the telemetry the rate asked would bring.
-        telemetry_frames_per_period=telemetry_frames_per_s / rate_hz if rate_hz else 0.0,
+        telemetry_frames_per_period=axis.telemetry_frames_per_s / rate_hz if rate_hz else 0.0,
         other_load_percent=other_load_percent,
         authenticated=authenticated,
-        nodes=nodes,
-        placement=placement,
+        placement=axis.placement,
     )
-    return check_bus_budget(traffic)
 
 
 def bus_error_line(exc: BaseException) -> str:

@@ -24,15 +24,16 @@ import typer
 from can_protocol import Placement
 from can_protocol.config import SETPOINT_RATE_MAX_HZ, SETPOINT_RATE_MIN_HZ
 from can_protocol.errors import DriveFault
-from cli.axes import AxisSpec, axes_or_fail
+from cli.axes import AxisPlacement, AxisSpec, axes_or_fail
 from cli.busopts import (
     NO_BUS,
+    AxisRate,
     BusOptions,
     KeyFile,
     bitrates_or_fail,
     bus_error_line,
     channel_or_fail,
-    check_budget_or_fail,
+    check_axes_budget_or_fail,
     exits_safely,
     key_or_fail,
     spin_s_or_fail,
@@ -657,30 +658,30 @@ def plan_run(
         seed=seed,
         inject=inject,
         move=move,
+        placed=AxisPlacement(*placement),
     )
     if axes and node != 1:
         fail("give --node for one axis, or --axis/--axes for several, not both")
     others = background_from_option(background, seed, axes[0].node if axes else node)
     load = None
     channel_name = unique_virtual_channel("run")
-    hc = placed_or_fail(
-        host_config(node, T_s, telemetry_decimation, peer_timeout),
-        *placement,
-        rate,
-        move.mode,
-        bool(axes),
-    )
-    bus_rate = 1.0 / hc.period_s  # Feedback frames per second
-    telemetry_fps = 4.0 * bus_rate / telemetry_decimation if telemetry_decimation else 0.0
+    plain = host_config(node, T_s, telemetry_decimation, peer_timeout)
+    # Several axes: each in its own placement (``plan_axis``), the options' the default.
+    hc = plain if axes else placed_or_fail(plain, *placement, "--host-rate", rate, move.mode)
+    placed = [placed_or_fail(plain, *_placed(a), rate, a.move.mode) for a in axes] or [hc]
     if remote:
         channel_name = channel_or_fail(config)
-        load = check_budget_or_fail(
+        load = check_axes_budget_or_fail(
             config,
-            bus_rate,
-            telemetry_fps,
+            [
+                AxisRate(
+                    c.placement.name.lower(),
+                    1.0 / c.period_s,  # Feedback frames per second
+                    4.0 / c.period_s / telemetry_decimation if telemetry_decimation else 0.0,
+                )
+                for c in placed
+            ],
             authenticated=key is not None,
-            nodes=max(1, len(axes)),
-            placement=hc.placement.name.lower(),
         )
     load_source_or_fail(sc, remote, dyno)
     return RunPlan(
@@ -713,33 +714,38 @@ def placement_or_fail(text: str | Placement) -> Placement:
         fail(f"--placement must be host or drive, got {text!r}")
 
 
+def _placed(axis: AxisSpec) -> tuple[Placement, float | None, str]:
+    """An axis's placement, host rate and the name a refusal gives the rate."""
+    return axis.placed.placement, axis.placed.host_rate_hz, axis.placed.given
+
+
 def placed_or_fail(
     hc: HostConfig,
     placement: Placement,
     host_rate: float | None,
+    given: str,
     rate: float,
     mode: Mode,
-    axes: bool,
 ) -> HostConfig:
-    """The host's configuration in its placement. ``--host-rate`` must lie in 100..2000 Hz, at
-    most ``--rate``, and divide it: the ECU sends Feedback every ``rate / host_rate`` periods, a
-    whole number (not rounded: the rate asked is the rate run).
+    """The host's configuration in its placement. ``--host-rate`` (an axis's ``given``) must
+    lie in 100..2000 Hz, at most ``--rate``, and divide it: the ECU sends Feedback every
+    ``rate / host_rate`` periods, a whole number (not rounded: the rate asked is the rate run).
     """
     if placement is Placement.HOST:
         if host_rate is not None:
             fail("--host-rate is the drive placement's; give --placement drive too")
         return hc
-    if mode is not Mode.VELOCITY or axes:
-        fail("--placement drive runs one axis in velocity mode in this version")
+    if mode is not Mode.VELOCITY:
+        fail("--placement drive runs velocity mode in this version")
     hz = 1000.0 if host_rate is None else host_rate
     if not (math.isfinite(hz) and SETPOINT_RATE_MIN_HZ <= hz <= min(SETPOINT_RATE_MAX_HZ, rate)):
         fail(
-            f"--host-rate must lie between {SETPOINT_RATE_MIN_HZ:g} and"
+            f"{given} must lie between {SETPOINT_RATE_MIN_HZ:g} and"
             f" {min(SETPOINT_RATE_MAX_HZ, rate):g} Hz, got {hz:g}"
         )
     n = rate / hz
     if abs(n - round(n)) > 1e-9:
-        fail(f"--host-rate must divide --rate {rate:g} Hz (a whole number of periods), got {hz:g}")
+        fail(f"{given} must divide --rate {rate:g} Hz (a whole number of periods), got {hz:g}")
     return replace(hc, placement=Placement.DRIVE, setpoint_period_s=round(n) / rate)
 
 
@@ -1041,7 +1047,8 @@ def plan_axis(
     if plan.bus is not None and spec.active:
         fail("--inject acts on the embedded simulated ECU; on a bus, give it to `drive sim`")
     load_source_or_fail(sc, plan.bus is not None, dyno, f"node {axis.node}: ")
-    hc = replace(plan.host_config, node_id=axis.node)
+    placed = placed_or_fail(plan.host_config, *_placed(axis), 1.0 / T_s, axis.move.mode)
+    hc = replace(placed, node_id=axis.node)
     return replace(
         plan,
         controller=axis.controller,

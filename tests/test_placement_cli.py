@@ -43,7 +43,7 @@ SPEED = ["--speed", "100", "--duration", "0.1"]
         ),
         (
             ["--placement", "drive", "--mode", "torque", "--torque-nm", "1", "--duration", "0.1"],
-            "--placement drive runs one axis in velocity mode in this version",
+            "--placement drive runs velocity mode in this version",
         ),
     ],
 )
