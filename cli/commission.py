@@ -4,13 +4,17 @@ Without a bus it commissions the embedded simulated ECU (in this process, on a p
 virtual bus, in lockstep), whose motor is ``--sim-motor`` (Table 1 by default). With
 ``-i``/``-c`` (or python-can's configuration) it runs against whatever is on that bus: ``drive
 sim`` in another process, or a real board. Either way the power stage is switched off
-(DISABLE_VOLTAGE) before the command exits, on success, on an error and on Ctrl-C.
+(DISABLE_VOLTAGE) before the command exits, on success, on an error and on Ctrl-C. With
+``--placement drive`` the board's drive placement is then configured from the model found and
+checked with a speed hold (``drive_placement_check``; docs/running.md).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -19,6 +23,8 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
+from can_protocol import Placement
+from can_protocol.errors import DriveFault
 from can_protocol.filters import host_ids
 from cli.busopts import (
     NO_BUS,
@@ -35,14 +41,17 @@ from cli.common import (
     atomic_write_text,
     check_output_file,
     fail,
+    host_config,
     in_range_or_fail,
     motor_from_option,
     print_json,
     progress_bar,
     sample_period,
     stderr,
+    tuned_controller_or_fail,
 )
-from cli.run import no_ecu_line
+from cli.moves import Mode
+from cli.run import no_ecu_line, placed_or_fail, placement_or_fail
 from drive.commission import (
     METHODS,
     CommissionConfig,
@@ -51,9 +60,18 @@ from drive.commission import (
     CommissionResult,
 )
 from drive.control import TuningError, check_rate
-from drive.files import MotorFile, format_motor_file
+from drive.files import MotorFile, Profile, format_motor_file
+from drive.host import HostConfig
 from drive.runtime import BusConfig, OnBus, SafeStop, serve
-from sim_backend.experiments import commission_simulated
+from sim_backend.experiments import (
+    BenchConfig,
+    MetricKind,
+    PlantRatios,
+    Scenario,
+    commission_simulated,
+    make_nodes,
+    run_nodes,
+)
 
 STOP_GRACE_S = 0.5
 EMBEDDED_STOP_GRACE_S = 3.0
@@ -176,6 +194,22 @@ def commission(
     ] = None,
     json_out: JsonOut = False,
     bus: BusOptions = NO_BUS,
+    placement: Annotated[
+        Placement,
+        typer.Option(
+            "--placement",
+            help="drive: after identifying (host placement), configure the board's drive"
+            " placement from the model found and check it with a speed hold (embedded ECU).",
+            parser=lambda s: placement_or_fail(s),
+            metavar="host|drive",
+        ),
+    ] = Placement.HOST,
+    host_rate: Annotated[
+        float | None,
+        typer.Option(
+            "--host-rate", help="--placement drive: the check's setpoint rate, Hz (default 1000)."
+        ),
+    ] = None,
 ) -> None:
     """Identify R, L, psi_f, J, B and the encoder offset over the bus; write the motor file.
 
@@ -183,6 +217,7 @@ def commission(
     """
     T_s = sample_period(rate)
     nodes = node_ids or [1]
+    check = check_plan_or_fail(placement, host_rate, rate, bus.given(), len(nodes))
     limits = (max_current, max_speed, max_voltage)
     configs = configs_or_fail(nodes, pole_pairs, counts_per_rev, limits, T_s)
     in_range_or_fail("--seed", seed, SEED)
@@ -204,9 +239,156 @@ def commission(
             stderr.print(f"node {node_config.node_id}:")
         on = config if remote else None
         reports.append(_commission_one(node_config, path, on, sim_mf, seed, rate, json_out))
+    checked = None
+    if check is not None:
+        checked = drive_placement_check(check, motor_from_option(outs[0]), sim_mf, seed)
+        reports[0]["drive_placement"] = checked.to_dict()
+        report_check(checked, json_out)
     if json_out:
         several = [{"node": n, **r} for n, r in zip(nodes, reports, strict=True)]
         print_json(reports[0] if len(nodes) == 1 else {"nodes": several})
+    if checked is not None and not checked.passed:
+        raise DriveFault(f"drive placement check: {checked.verdict}")
+
+
+CHECK_SPEED_RPM = 300.0
+"""The drive placement check's held speed, r/min."""
+
+CHECK_S = 0.3
+"""How long the check holds it, s of simulated time."""
+
+CHECK_ERROR_PERCENT = 1.0
+"""The check passes with a true-speed error within this share of the held speed."""
+
+
+@dataclass(frozen=True)
+class CheckPlan:
+    """The drive placement check, its inputs checked: the host in the drive placement (its
+    setpoint period ``--host-rate``'s) and the speed it holds, r/min."""
+
+    host: HostConfig
+    speed_rpm: float
+
+
+def check_plan_or_fail(
+    placement: Placement, host_rate: float | None, rate: float, remote: bool, nodes: int
+) -> CheckPlan | None:
+    """The check ``--placement drive`` asks for (None for the host placement), or exit 2 with
+    one line: a bad ``--host-rate``, a bus, several nodes."""
+    plain = host_config(1, 1.0 / rate, 0, 0.05)
+    hc = placed_or_fail(plain, placement, host_rate, "--host-rate", rate, Mode.VELOCITY)
+    if placement is Placement.HOST:
+        return None
+    if remote:
+        fail("--placement drive: the check runs against the embedded simulated ECU in this version")
+    if nodes > 1:
+        fail("--placement drive commissions one node in this version")
+    return CheckPlan(hc, CHECK_SPEED_RPM)
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """What the drive placement check saw, from the plant's true speed."""
+
+    host_rate_hz: float
+    speed_rpm: float
+    periods: int
+    refused: str | None
+    faults: list[str]
+    speed_error_true_rpm: float
+    speed_pp_true_rpm: float
+
+    @property
+    def speed_error_true_percent(self) -> float:
+        """The true-speed error, percent of the held speed."""
+        return 100.0 * self.speed_error_true_rpm / self.speed_rpm
+
+    @property
+    def passed(self) -> bool:
+        """Configured, run with no fault, the true speed within ``CHECK_ERROR_PERCENT``."""
+        error = abs(self.speed_error_true_percent)
+        return self.refused is None and not self.faults and error <= CHECK_ERROR_PERCENT
+
+    @property
+    def verdict(self) -> str:
+        """What it saw, in one line."""
+        if self.refused is not None:
+            return f"refused: {self.refused}"
+        if self.faults:
+            return f"faulted: {', '.join(self.faults)}"
+        return (
+            f"held {self.speed_rpm:g} r/min with a true-speed error of"
+            f" {self.speed_error_true_percent:+.2f} % (at most {CHECK_ERROR_PERCENT:g} %)"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``drive_placement`` object of ``drive commission --json``."""
+        return {
+            "host_rate_hz": self.host_rate_hz,
+            "speed_rpm": self.speed_rpm,
+            "periods": self.periods,
+            "refused": self.refused,
+            "faults": self.faults,
+            "speed_error_true_rpm": self.speed_error_true_rpm,
+            "speed_error_true_percent": self.speed_error_true_percent,
+            "speed_pp_true_rpm": self.speed_pp_true_rpm,
+            "passed": self.passed,
+        }
+
+
+def drive_placement_check(
+    plan: CheckPlan, found: MotorFile, true: MotorFile, seed: int
+) -> CheckResult:
+    """The board's drive placement configured from the model ``found`` (the configuration
+    exchange before enable), then a speed hold at the host's rate against a simulated ECU of
+    the motor ``true`` (its parameters as ratios of the model), judged on its true speed."""
+    hc = plan.host
+    model, plant = found.motor, true.motor
+    ratios = PlantRatios(
+        R=plant.R / model.R,
+        L=plant.L_q / model.L_q,
+        psi_f=plant.psi_f / model.psi_f,
+        J=plant.J / model.J,
+        B=plant.B / model.B,
+    )
+    hold = Scenario(
+        name="hold",
+        description=f"hold {plan.speed_rpm:g} r/min",
+        duration=CHECK_S,
+        speed_ref_rpm=Profile.constant(plan.speed_rpm),
+        tau_load=Profile.constant(0.0),
+        kind=MetricKind.RIPPLE,
+        events=(0.1,),
+        plant=ratios,
+    )
+    cfg = tuned_controller_or_fail("improved", found, hc.T_s)
+    bench = BenchConfig(
+        T_s=hc.T_s,
+        inverter=true.inverter,
+        encoder=true.encoder,
+        seed=seed,
+        controller_inverter=found.inverter,
+    )
+    res = run_nodes(make_nodes(hold, cfg, model, bench, hc))
+    metrics = hold.evaluate(res.trace) if len(res.trace) > 2 else {}
+    return CheckResult(
+        host_rate_hz=1.0 / hc.period_s,
+        speed_rpm=plan.speed_rpm,
+        periods=res.host.running_periods,
+        refused=res.host.refused,
+        faults=list(res.host.faults),
+        speed_error_true_rpm=float(metrics.get("speed_error_true_rpm", math.nan)),
+        speed_pp_true_rpm=float(metrics.get("speed_pp_true_rpm", math.nan)),
+    )
+
+
+def report_check(checked: CheckResult, json_out: bool) -> None:
+    """The check in one line: on stderr with ``--json``, else on stdout after the table."""
+    line = f"drive placement at {checked.host_rate_hz:g} Hz: {checked.verdict}"
+    if json_out:
+        stderr.print(line)
+    else:
+        typer.echo(line)
 
 
 def configs_or_fail(
