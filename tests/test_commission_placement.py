@@ -1,0 +1,69 @@
+"""`drive commission --placement drive`: identified as in the host placement, then the board's
+drive placement configured from the model found and checked with a speed hold, judged on the
+simulated plant's true speed; its options refused before anything is energised."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli import exitcodes
+from cli.main import app
+from drive.files import load_motor_file, save_motor_file
+from tests.test_commission import FAR_DOWN
+
+
+def test_commission_in_the_drive_placement_configures_the_board_and_holds_the_true_speed(
+    tmp_path: Path,
+) -> None:
+    true = tmp_path / "true.toml"
+    save_motor_file(true, FAR_DOWN)  # R, L, psi_f, J, B off Table 1 by 25-60 %
+    out = tmp_path / "found.toml"
+    args = ["commission", "--sim-motor", str(true), "--out", str(out), "--json"]
+    res = CliRunner().invoke(
+        app, [*args, "--rate", "2000", "--max-current", "3", "--placement", "drive"]
+    )
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert load_motor_file(out).motor.p == 4  # the motor file is written as without the check
+    check = summary["drive_placement"]
+    # The host's outer loop at 1 kHz over the 2 kHz board for 0.3 s: 300 setpoint periods,
+    # after the configuration exchange (a refused one would be named in "refused").
+    assert (check["host_rate_hz"], check["periods"]) == (1000.0, 300)
+    assert check["refused"] is None and check["faults"] == [] and check["passed"] is True
+    # Measured: -0.23 % of 300 r/min (-0.70 r/min), 5.4 r/min peak to peak, true speed.
+    assert abs(check["speed_error_true_percent"]) < 1.0
+    assert abs(check["speed_error_true_rpm"]) == pytest.approx(
+        3.0 * abs(check["speed_error_true_percent"])
+    )
+    assert "drive placement at 1000 Hz: held 300 r/min" in res.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--host-rate", "1000"], "--host-rate is the drive placement's; give --placement drive"),
+        (["--placement", "drive", "--host-rate", "300"], "--host-rate must divide --rate 10000 Hz"),
+        (["--placement", "drive", "--host-rate", "4000"], "--host-rate must lie between 100 and"),
+        (["--placement", "sideways"], "--placement must be host or drive, got 'sideways'"),
+        (
+            ["--placement", "drive", "-i", "virtual", "-c", "x"],
+            "the check runs against the embedded simulated ECU in this version",
+        ),
+        (
+            ["--placement", "drive", "--node", "1", "--node", "2"],
+            "--placement drive commissions one node in this version",
+        ),
+    ],
+)
+def test_the_drive_placement_s_options_are_refused_before_anything_is_energised(
+    tmp_path: Path, args: list[str], says: str
+) -> None:
+    out = tmp_path / "found.toml"
+    res = CliRunner().invoke(app, ["commission", "--out", str(out), *args])
+    assert res.exit_code == exitcodes.BAD_INPUT
+    assert says in res.output.replace("\n", " ") and len(res.output.strip().splitlines()) == 1
+    assert not out.exists()
