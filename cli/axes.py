@@ -191,13 +191,15 @@ def _from_table(
         seed=int(SEED.check(t["seed"], f"{where} seed")) if "seed" in t else given.seed + position,
         inject=_texts(t, where, "inject") if "inject" in t else given.inject,
         move=_mode(t, where) if any(k in t for k in MODE_KEYS) else given.move,
-        placed=_placement(t, where) if any(k in t for k in PLACEMENT_KEYS) else given.placed,
+        placed=_placement(t, where, given.placed),
     )
 
 
-def _placement(t: dict[str, Any], where: str) -> AxisPlacement:
+def _placement(t: dict[str, Any], where: str, given: AxisPlacement) -> AxisPlacement:
     """The placement of an ``[axes.N]`` table (the host's unless it says) and its host rate,
-    which only the drive placement takes."""
+    which only the drive placement takes; ``given``, the options', when it says neither."""
+    if not any(k in t for k in PLACEMENT_KEYS):
+        return given
     names = [p.name.lower() for p in Placement]
     name = t.get("placement", Placement.HOST.name.lower())
     if name not in names:

@@ -239,16 +239,36 @@ def commission(
             stderr.print(f"node {node_config.node_id}:")
         on = config if remote else None
         reports.append(_commission_one(node_config, path, on, sim_mf, seed, rate, json_out))
-    checked = None
-    if check is not None:
-        checked = drive_placement_check(check, motor_from_option(outs[0]), sim_mf, seed)
+    checked = run_check(check, outs[0], sim_mf, seed, json_out)
+    if checked is not None:
         reports[0]["drive_placement"] = checked.to_dict()
-        report_check(checked, json_out)
     if json_out:
-        several = [{"node": n, **r} for n, r in zip(nodes, reports, strict=True)]
-        print_json(reports[0] if len(nodes) == 1 else {"nodes": several})
+        print_reports(nodes, reports)
+    passed_or_raise(checked)
+
+
+def passed_or_raise(checked: CheckResult | None) -> None:
+    """A drive placement check that failed ends the command with its line (exit 3)."""
     if checked is not None and not checked.passed:
         raise DriveFault(f"drive placement check: {checked.verdict}")
+
+
+def print_reports(nodes: list[int], reports: list[dict[str, Any]]) -> None:
+    """``--json``: one node's report, or ``{"nodes": [...]}``, each with its ``node``."""
+    several = [{"node": n, **r} for n, r in zip(nodes, reports, strict=True)]
+    print_json(reports[0] if len(nodes) == 1 else {"nodes": several})
+
+
+def run_check(
+    plan: CheckPlan | None, found: Path, true: MotorFile, seed: int, json_out: bool
+) -> CheckResult | None:
+    """The drive placement check of the motor file ``found``, reported in one line (None
+    without one)."""
+    if plan is None:
+        return None
+    checked = drive_placement_check(plan, motor_from_option(found), true, seed)
+    report_check(checked, json_out)
+    return checked
 
 
 CHECK_SPEED_RPM = 300.0

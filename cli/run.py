@@ -666,22 +666,11 @@ def plan_run(
     load = None
     channel_name = unique_virtual_channel("run")
     plain = host_config(node, T_s, telemetry_decimation, peer_timeout)
-    # Several axes: each in its own placement (``plan_axis``), the options' the default.
-    hc = plain if axes else placed_or_fail(plain, *placement, "--host-rate", rate, move.mode)
-    placed = [placed_or_fail(plain, *_placed(a), rate, a.move.mode) for a in axes] or [hc]
+    hc, placed = placed_axes_or_fail(plain, placement, rate, move.mode, axes)
     if remote:
         channel_name = channel_or_fail(config)
         load = check_axes_budget_or_fail(
-            config,
-            [
-                AxisRate(
-                    c.placement.name.lower(),
-                    1.0 / c.period_s,  # Feedback frames per second
-                    4.0 / c.period_s / telemetry_decimation if telemetry_decimation else 0.0,
-                )
-                for c in placed
-            ],
-            authenticated=key is not None,
+            config, [axis_rate(c) for c in placed], authenticated=key is not None
         )
     load_source_or_fail(sc, remote, dyno)
     return RunPlan(
@@ -712,6 +701,31 @@ def placement_or_fail(text: str | Placement) -> Placement:
         return Placement[text.upper()]
     except KeyError:
         fail(f"--placement must be host or drive, got {text!r}")
+
+
+def placed_axes_or_fail(
+    plain: HostConfig,
+    placement: tuple[Placement, float | None],
+    rate: float,
+    mode: Mode,
+    axes: list[AxisSpec],
+) -> tuple[HostConfig, list[HostConfig]]:
+    """The run's host configuration and each axis's in its placement (``placed_or_fail``).
+    One axis: the options' placement. Several: each axis's own (``plan_axis``), the options'
+    the default, and the run's configuration ``plain``."""
+    if not axes:
+        hc = placed_or_fail(plain, *placement, "--host-rate", rate, mode)
+        return hc, [hc]
+    return plain, [placed_or_fail(plain, *_placed(a), rate, a.move.mode) for a in axes]
+
+
+def axis_rate(hc: HostConfig) -> AxisRate:
+    """An axis's share of the bus (``check_axes_budget_or_fail``): Feedback frames per second
+    (in the drive placement at the setpoint rate), telemetry every N of its periods."""
+    n = hc.telemetry_decimation
+    return AxisRate(
+        hc.placement.name.lower(), 1.0 / hc.period_s, 4.0 / hc.period_s / n if n else 0.0
+    )
 
 
 def _placed(axis: AxisSpec) -> tuple[Placement, float | None, str]:
