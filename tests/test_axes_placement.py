@@ -16,7 +16,8 @@ import pytest
 from typer.testing import CliRunner
 
 from can_protocol import Placement
-from can_protocol.budget import BusTraffic, SharedBus, bus_load_percent
+from can_protocol.budget import BusTraffic, SharedBus, bus_load_percent, max_control_rate_hz
+from can_protocol.errors import InvalidInput
 from cli import exitcodes
 from cli.busopts import AxisRate, check_axes_budget_or_fail
 from cli.main import app
@@ -183,3 +184,18 @@ def test_a_bad_placement_of_an_axis_is_one_line_and_exit_2(
     code, _, output = drive_run("--axes", str(path), "--speed", "100", "--duration", "0.1")
     assert code == exitcodes.BAD_INPUT
     assert says in output.replace("\n", " ") and len(output.strip().splitlines()) == 1
+
+
+def test_a_shared_bus_of_axes_alike_is_their_nodes_and_refuses_different_buses() -> None:
+    one = BusTraffic(
+        1000.0, telemetry_frames_per_period=0.4, placement="drive", other_load_percent=5
+    )
+    four = replace(one, nodes=4)
+    shared = SharedBus((one,) * 4)
+    # The other devices' 5 % counted once, as nodes of one traffic count it.
+    assert shared.load_percent() == pytest.approx(bus_load_percent(four))
+    assert 1000.0 * shared.scale_that_fits() == pytest.approx(max_control_rate_hz(four))
+    with pytest.raises(InvalidInput, match="differ in bitrate"):
+        SharedBus((one, replace(one, bitrate=500_000)))
+    with pytest.raises(InvalidInput, match="at least one axis"):
+        SharedBus(())
