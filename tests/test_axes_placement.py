@@ -52,6 +52,7 @@ def placed(
 def held_true_rpm(res: BusRunResult) -> float:
     """The true speed over the last 20 ms of the run, r/min."""
     t, w = res.trace.t, res.trace.true_speed_rpm
+    assert w is not None  # a ProbedBench's run
     return float(np.mean(w[t >= t[-1] - 0.02]))
 
 
@@ -77,6 +78,7 @@ def test_four_axes_of_mixed_placements_each_run_as_alone_and_hold_their_true_spe
         # Seeded: the same frames as the axis alone (a prefix: after its host is done an
         # axis's ECU goes on, power stage off, until every axis is done), the same true speeds.
         assert log.frames[node][: len(frames)] == frames
+        assert res.trace.true_speed_rpm is not None and single.trace.true_speed_rpm is not None
         assert np.array_equal(res.trace.true_speed_rpm, single.trace.true_speed_rpm)
 
 
