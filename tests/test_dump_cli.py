@@ -122,7 +122,7 @@ def test_dump_empty_bus_json_and_files(tmp_path: Path) -> None:
     assert (summary["csv"], summary["log"]) == (str(out), str(log))
     header = out.read_text().splitlines()
     assert header == [
-        "timestamp,message,node,crc,counter,authentication,state,fault,u_dc,missed_deadlines"
+        "timestamp,message,node,crc,counter,authentication,configured,state,fault,u_dc,missed_deadlines"
     ]
     assert log.exists()
     assert "listening on virtual" in result.stderr

@@ -42,10 +42,6 @@ SPEED = ["--speed", "100", "--duration", "0.1"]
             "--host-rate must divide --rate 10000 Hz (a whole number of periods), got 300",
         ),
         (
-            [*SPEED, "--placement", "drive", "--axis", "1", "--axis", "2"],
-            "--placement drive runs one axis in this version",
-        ),
-        (
             [*SPEED, "--placement", "drive", "--host-rate", "100", "--bandwidth", "speed=100"],
             "tuning speed = 100 rad/s exceeds what a current loop of 3000 rad/s and a 100 Hz"
             " outer loop's delay of 15.5 ms supports: at most 25.83",

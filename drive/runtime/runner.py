@@ -562,11 +562,7 @@ def run_realtime(
     counts = Dropped() if dropped is None else dropped
     # Untimed: a timing of no frame, which the loop feeds as it would any.
     timing = timing or LoopTiming(tick_period_s, frozenset())
-    newest: list[can.Message] = []
-    if discard_backlog:
-        read = _read_backlog(bus, counts, clock, clock() + BACKLOG_MAX_S)
-        newest = [m for m in read if m is not None]
-        timing.backlog += len(read) - len(newest)
+    newest = _read_backlog(bus, counts, clock, timing) if discard_backlog else []
     now = clock()
     if start is None:
         start = now
@@ -629,11 +625,12 @@ def run_realtime(
 
 
 def _read_backlog(
-    bus: can.BusABC, dropped: Dropped, clock: Callable[[], float], until: float
-) -> list[can.Message | None]:
-    """Read what ``bus`` holds now until it holds nothing, or the clock passes ``until`` (a
-    flood ends it too): one entry per frame read, the newest of each identifier kept in the
-    order they came, every older one None (what ``receive`` drops is counted in ``dropped``)."""
+    bus: can.BusABC, dropped: Dropped, clock: Callable[[], float], timing: LoopTiming
+) -> list[can.Message]:
+    """Read what ``bus`` holds now until it holds nothing, or ``BACKLOG_MAX_S`` passes (a
+    flood ends it too): the newest frame of each identifier, in the order they came, the older
+    ones counted in ``timing.backlog`` (what ``receive`` drops is counted in ``dropped``)."""
+    until = clock() + BACKLOG_MAX_S
     read: list[can.Message | None] = []
     last: dict[int, int] = {}
     while clock() < until:
@@ -647,7 +644,9 @@ def _read_backlog(
             read.append(msg)
         elif dropped.to_dict() == before:
             break  # nothing more was queued
-    return read
+    newest = [m for m in read if m is not None]
+    timing.backlog += len(read) - len(newest)
+    return newest
 
 
 def _next_tick(tick: float, now: float, period: float) -> float:
