@@ -767,7 +767,8 @@ def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
                 plan.injection,
                 key=plan.key,
             )
-        dn = DynoNode(plan.scenario.tau_load.value, T_s, hc.node_id) if dyno else None
+        # The dynamometer counts Feedback frames: one each host period once enabled.
+        dn = DynoNode(plan.scenario.tau_load.value, hc.period_s, hc.node_id) if dyno else None
         host = bus_host(
             mf,
             plan.controller_config,

@@ -45,6 +45,7 @@ from cli.common import (
     NODE,
     SEED,
     WALL_DURATION,
+    check_output_file,
     fail,
     in_range_or_fail,
     motor_from_option,
@@ -75,7 +76,7 @@ from drive.runtime import (
 )
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig, EcuNode, InjectedEcu
-from sim_backend.experiments import SPEED_RPM
+from sim_backend.experiments import SPEED_RPM, TrueSpeedLog
 from sim_backend.timing import Histogram, TimedEcu
 
 LOCKSTEP_TIMEOUT = Range(0.0, 60.0, "s", open_lo=True)
@@ -113,6 +114,24 @@ class SimAxis:
         """The ECU's fault injection, if it has one."""
         node = self.timed.node
         return node if isinstance(node, InjectedEcu) else None
+
+
+class TrueSpeedNode:
+    """An axis served as itself, its plant's true speed noted after every tick (``log``)."""
+
+    def __init__(self, axis: SimAxis, log: TrueSpeedLog) -> None:
+        self.node, self.ecu, self.log = axis.timed, axis.ecu, log
+        self.state = axis.ecu.bench.plant.state
+
+    def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
+        """A frame, to the axis."""
+        return self.node.on_frame(arbitration_id, data, now)
+
+    def tick(self, now: float) -> list[Frame]:
+        """Time passes for the axis; its speed noted when a sample is due."""
+        out = self.node.tick(now)
+        self.log.sample(self.ecu, self.state.w_m)
+        return out
 
 
 class Board:
@@ -183,6 +202,14 @@ def sim(
     inject: Inject = None,
     background: Background = None,
     key_file: KeyFile = None,
+    true_speed: Annotated[
+        Path | None,
+        typer.Option(
+            "--true-speed",
+            help="Write the plant's true shaft speed, the load and the power stage's state to"
+            " this CSV when stopped, about every millisecond (one ECU only).",
+        ),
+    ] = None,
     bus: BusOptions = NO_BUS,
 ) -> None:
     """Run the simulated ECU and dynamometer on a bus until stopped (Ctrl-C or --duration)."""
@@ -208,10 +235,18 @@ def sim(
         "hold_speed_while_disabled": not free_shaft,
         "hold_until_enabled": True,
     }
+    if true_speed is not None:
+        if len(specs) > 1:
+            fail("--true-speed records one ECU: give one node")
+        check_output_file(true_speed, "--true-speed")
     axes = [sim_axis(s, initial_speed, key, timing) for s in specs]
     mode = "lockstep" if lockstep else f"real time at {rate:g} Hz"
     names = ", ".join(str(s.node) for s in specs)
-    board = Board([a.timed for a in axes])
+    log = TrueSpeedLog(every=max(1, round(1e-3 / T_s)))
+    nodes: list[Node] = [a.timed for a in axes]
+    if true_speed is not None:
+        nodes = [TrueSpeedNode(axes[0], log)]
+    board = Board(nodes)
     # The ECUs hear the other devices they share the bus with, as on a real bus.
     served: Node = board if others is None else Segment([board, others])
     opened = open_bus_or_fail(config, ecu_ids(s.node for s in specs))
@@ -231,6 +266,8 @@ def sim(
     finally:
         with suppress(*BUS_ERRORS):  # a failed bus may fail to close as well
             opened.shutdown()
+        if true_speed is not None:
+            log.write_csv(true_speed)
     report_sim(axes, stopped, others.sent if others is not None else 0, dropped, json_out)
     exit_sim(axes, stopped, error)
 

@@ -19,6 +19,7 @@ from sim_backend.experiments.matrix import RATES_HZ, Cell, matrix_scenario, run_
 from sim_backend.experiments.metrics import BAND_RPM, hf_rms
 from sim_backend.experiments.mode_bench import ModeBench, ModeFigures, run_modes
 from sim_backend.experiments.paper import ExperimentResult, motor_json, run_experiments
+from sim_backend.experiments.placement_bench import TrueSpeedLog
 from sim_backend.experiments.scenarios import (
     DURATION,
     MOVE_START_S,
@@ -83,6 +84,7 @@ __all__ = [
     "StackNodes",
     "Sweep",
     "TorqueStep",
+    "TrueSpeedLog",
     "TruthRecorder",
     "commission_simulated",
     "dask_client",

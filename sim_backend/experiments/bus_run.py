@@ -100,7 +100,9 @@ def make_nodes(
         hc,
         key,
     )
-    dyno = DynoNode(scenario.tau_load.value, bench.T_s, hc.node_id)
+    # The dynamometer counts Feedback frames: one each host period once enabled.
+    every = round(hc.period_s / hc.T_s)
+    dyno = DynoNode(scenario.tau_load.value, bench.T_s * every, hc.node_id)
     return StackNodes(ecu, node, host, dyno)
 
 
