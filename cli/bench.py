@@ -267,6 +267,10 @@ def _matrix_table(cells: list[Cell]) -> Table:
     return table
 
 
+PLACEMENT_S = Range(1.0, 600.0, "s")
+"""``drive bench loop --placement-s``."""
+
+
 @app.command("loop")
 def loop(
     json_out: JsonOut = False,
@@ -282,17 +286,41 @@ def loop(
     ] = 1.0,
     repeats: Annotated[int, typer.Option("--repeats", help="Runs per figure (median).")] = 5,
     no_realtime: Annotated[
-        bool, typer.Option("--no-realtime", help="Skip the two-process real-time test.")
+        bool,
+        typer.Option(
+            "--no-realtime", help="Skip the two-process real-time tests (the placement's too)."
+        ),
+    ] = False,
+    placement_s: Annotated[
+        float,
+        typer.Option(
+            "--placement-s",
+            help="Seconds of each placement case (host_1000, drive_1000, drive_250: drive sim"
+            " --realtime and drive run in two processes, a 5 N m load step at 300 r/min).",
+        ),
+    ] = 60.0,
+    placement_load: Annotated[
+        int,
+        typer.Option(
+            "--placement-load",
+            help="Busy processes (nice 19) behind the placement cases; they start once the"
+            " 1-minute load average reaches this many (or after 2 min). 0: none.",
+        ),
+    ] = 4,
+    no_placement: Annotated[
+        bool, typer.Option("--no-placement", help="Skip the placement cases (the key placement).")
     ] = False,
 ) -> None:
     """Throughput and timing of the stack: lockstep, per-part costs, real-time latency."""
-    from sim_backend.experiments import axes_cpu, perf
+    from sim_backend.experiments import axes_cpu, perf, placement_bench
 
     if repeats < 1 or periods < 100 or not lockstep_s > 0:
         fail("--repeats must be >= 1, --periods >= 100 and --lockstep-s > 0")
     in_range_or_fail("--repeats", repeats, Range(1, 100, integer=True))
     in_range_or_fail("--periods", periods, Range(100, MAX_RUN_PERIODS, integer=True))
     in_range_or_fail("--lockstep-s", lockstep_s, Range(0.0, 600.0, "s", open_lo=True))
+    in_range_or_fail("--placement-s", placement_s, PLACEMENT_S)
+    in_range_or_fail("--placement-load", placement_load, Range(0, 16, integer=True))
     sample_period(rate)
     out_dir_or_fail("--plot", plot)
     steps = ["control step", "codec", "plant", "bus frame", "lockstep"]
@@ -303,6 +331,9 @@ def loop(
             "scheduling gaps (one, then two busy cores)",
         ]
     steps.append("host CPU of 1, 2 and 4 axes, filtered and not")
+    placement = not (no_realtime or no_placement)
+    if placement:
+        steps.append(f"placements under load ({len(placement_bench.CASES)} x {placement_s:g} s)")
     with progress_bar() as progress:
         task = progress.add_task("bench loop", total=len(steps))
 
@@ -336,10 +367,17 @@ def loop(
             }
             done(7)
         axes = axes_cpu.measure(lockstep_s, repeats)
-        done(len(steps) - 1)
+        done(len(steps) - 2 if placement else len(steps) - 1)
+        placed = None
+        if placement:
+            bench = placement_bench.PlacementBench(placement_s, placement_load, placement_load)
+            placed = bench.run()
+            done(len(steps) - 1)
     parts = perf.PartCosts(control_us=control, codec_us=codec_us, plant_us=plant, bus_us=bus_us)
     out = perf.report(parts, ls, rt, floor, gaps)
     out["axes_cpu"] = axes.to_dict()
+    if placed is not None:
+        out["placement"] = placed
     if rt is not None and plot is not None:
         from cli.plots import plot_latency_histogram
 

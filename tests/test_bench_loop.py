@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from can_protocol import EXTENDED_FLAG, Rejection, decode
@@ -20,6 +21,18 @@ from sim_backend.experiments.perf import (
     histogram,
     report,
 )
+from tests.udp import requires_msgpack
+
+PLACEMENT_KEYS = (
+    "rate_hz",
+    "periods",
+    "missed_deadlines",
+    "faults",
+    "speed_error_true_percent",
+    "dip_true_rpm",
+    "load_average",
+)
+"""The keys of each placement case that the issue asks for."""
 
 
 def test_bench_loop_json_keys() -> None:
@@ -54,6 +67,38 @@ def test_bench_loop_json_keys() -> None:
         # The background is heard unfiltered and never passes; each axis adds its own frames.
         assert 0 < figures["frames_passed_per_period"] < figures["frames_heard_per_period"]
     assert axes["1"]["frames_passed_per_period"] < axes["4"]["frames_passed_per_period"]
+
+
+@requires_msgpack
+def test_bench_loop_placement_keys_agree_with_a_short_run() -> None:
+    """Each case two processes over udp_multicast for 2 s, no background load: the keys of
+    docs/json.md, the host's rate, the load step seen in the simulator's true speed."""
+    res = CliRunner().invoke(
+        app,
+        [
+            "bench", "loop", "--json", "--repeats", "1", "--lockstep-s", "0.05",
+            "--periods", "100", "--placement-s", "2", "--placement-load", "0",
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    placement = json.loads(res.stdout)["placement"]
+    assert set(placement) == {"host_1000", "drive_1000", "drive_250", "setup"}
+    assert placement["setup"]["duration_s"] == 2.0
+    for name, rate in (("host_1000", 1000.0), ("drive_1000", 1000.0), ("drive_250", 250.0)):
+        case = placement[name]
+        assert set(case) >= set(PLACEMENT_KEYS), name
+        assert case["rate_hz"] == rate
+        assert case["load_average"] > 0.0
+        if case["refused"] is not None:  # drive_250 where the rules refuse 250 Hz
+            assert (case["outcome"], case["periods"], case["faults"]) == ("refused", 0, [])
+            continue
+        assert case["placement"] == name.split("_")[0]
+        if case["outcome"] == "completed":
+            assert case["periods"] == 2 * rate
+            # The load came on at a third of the run and off at two thirds, in the sim's time.
+            assert case["load_off_s"] - case["load_on_s"] == pytest.approx(2.0 / 3.0, abs=0.1)
+            assert case["dip_true_rpm"] > 0.0
+            assert case["speed_error_true_percent"] >= 0.0
 
 
 def test_axes_cpu_replays_what_one_host_process_hears_of_a_run() -> None:
