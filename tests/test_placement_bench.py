@@ -26,7 +26,7 @@ def log_of(rows: list[tuple[float, float, float, bool]]) -> TrueSpeedLog:
 
 def test_true_figures_judge_the_powered_hold_and_the_loaded_part() -> None:
     # Unpowered samples (the dynamometer holding the shaft) are left out: 1000 r/min there
-    # would be a 233 % error. Powered: |0| + |-2| + |-30| + |+4| = 36 over 4: 12 r/min, 4 %;
+    # would be a 233 % error. Powered: |0| + |-2| + |-30| + |+4| = 36 over 4: 9 r/min, 3 %;
     # the load is on from 2.0 s (half of 5 N m or more) to 3.0 s, the dip 300 - 270.
     log = log_of(
         [
@@ -38,7 +38,7 @@ def test_true_figures_judge_the_powered_hold_and_the_loaded_part() -> None:
         ]
     )
     figures = true_figures(log, 300.0, 5.0)
-    assert figures.speed_error_true_percent == pytest.approx(4.0)
+    assert figures.speed_error_true_percent == pytest.approx(3.0)
     assert figures.dip_true_rpm == pytest.approx(30.0)
     assert (figures.load_on_s, figures.load_off_s) == (2.0, 3.0)
     unloaded = true_figures(log_of([(1.0, 303.0, 0.0, True)]), 300.0, 5.0)
