@@ -312,6 +312,7 @@ def loop(
     ] = False,
 ) -> None:
     """Throughput and timing of the stack: lockstep, per-part costs, real-time latency."""
+    from cli.placements import run_placements
     from sim_backend.experiments import axes_cpu, perf, placement_bench
 
     if repeats < 1 or periods < 100 or not lockstep_s > 0:
@@ -370,8 +371,7 @@ def loop(
         done(len(steps) - 2 if placement else len(steps) - 1)
         placed = None
         if placement:
-            bench = placement_bench.PlacementBench(placement_s, placement_load, placement_load)
-            placed = bench.run()
+            placed = run_placements(placement_s, placement_load)
             done(len(steps) - 1)
     parts = perf.PartCosts(control_us=control, codec_us=codec_us, plant_us=plant, bus_us=bus_us)
     out = perf.report(parts, ls, rt, floor, gaps)

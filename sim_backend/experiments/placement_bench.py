@@ -1,33 +1,19 @@
-"""The placements side by side: ``drive sim --realtime`` and ``drive run`` in two processes.
+"""The placements side by side: the cases, the simulator's true-speed log and their figures.
 
 Each case holds a speed against a load step from the dynamometer, the host in the ``host`` or
-the ``drive`` placement at its rate, over ``udp_multicast`` on a group and port of its own,
-with a background load this harness starts; the speed is judged on the simulated plant's true
-shaft speed (``drive sim --true-speed``). See docs/performance.md for what was measured.
+the ``drive`` placement at its rate; the speed is judged on the simulated plant's true shaft
+speed (``drive sim --true-speed``). ``cli.placements`` runs the cases in two processes;
+docs/performance.md has what was measured.
 """
 
 from __future__ import annotations
 
 import csv
-import json
 import math
-import os
-import random
-import signal
 import statistics
-import subprocess
-import sys
-import tempfile
-import threading
-import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
-
-ROOT = Path(__file__).resolve().parents[2]
-"""The repository, whose ``cli.main`` the processes run."""
 
 SPEED_RPM = 300.0
 """The speed held (the paper's load step, Fig. 10)."""
@@ -36,8 +22,6 @@ LOAD_NM = 5.0
 BOARD_RATE_HZ = 4000.0
 """The simulated board's rate in the ``drive`` placement. At 10 kHz the simulated ECU does not
 keep real time in Python on a loaded 2-core machine (docs/performance.md)."""
-SIM_READY_S = 60.0
-"""How long a simulator may take to start (a loaded machine takes seconds to import)."""
 
 
 @dataclass(frozen=True)
@@ -146,6 +130,18 @@ def true_figures(log: TrueSpeedLog, ref_rpm: float, load_nm: float) -> TrueFigur
     return TrueFigures(error, dip, on_s, off_s)
 
 
+def scenario_toml(duration_s: float, ref_rpm: float, load_nm: float) -> str:
+    """The hold: ``ref_rpm`` throughout, ``load_nm`` on at a third of the run, off at two."""
+    on, off = duration_s / 3.0, 2.0 * duration_s / 3.0
+    return (
+        'name = "placement_hold"\n'
+        f'description = "hold {ref_rpm:g} r/min, {load_nm:g} N m on and off"\n'
+        f'duration = {duration_s!r}\nkind = "load_step"\nevents = [{on!r}, {off!r}]\n'
+        f"[speed_ref_rpm]\npoints = [[0.0, {ref_rpm!r}]]\n"
+        f"[tau_load]\npoints = [[0.0, 0.0], [{on!r}, {load_nm!r}], [{off!r}, 0.0]]\n"
+    )
+
+
 @dataclass(frozen=True)
 class CaseResult:
     """One case of ``placement`` (docs/json.md)."""
@@ -171,163 +167,16 @@ class CaseResult:
         return asdict(self)
 
 
-def busy_loop() -> None:
-    """One process of the background load: a core's worth of work at the lowest priority."""
-    os.nice(19)
-    while True:
-        pass
-
-
-@contextmanager
-def background_load(processes: int, target: float, wait_s: float = 120.0) -> Iterator[None]:
-    """``processes`` busy loops (``busy_loop``, nice 19) for the block, which starts once the
-    1-minute load average reaches ``target`` or after ``wait_s``; the loops are killed after."""
-    started = [
-        subprocess.Popen(
-            [
-                sys.executable,
-                "-c",
-                "from sim_backend.experiments.placement_bench import busy_loop; busy_loop()",
-            ],
-            env=child_env(),
-            cwd=ROOT,
-        )
-        for _ in range(processes)
-    ]
-    try:
-        end = time.monotonic() + wait_s
-        while processes and os.getloadavg()[0] < target and time.monotonic() < end:
-            time.sleep(1.0)
-        yield
-    finally:
-        for p in started:
-            p.kill()
-            p.wait()
-
-
-class LoadSampler:
-    """The 1-minute load average, sampled every second while running (``mean``)."""
-
-    def __init__(self) -> None:
-        self.samples: list[float] = [os.getloadavg()[0]]
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        while not self._stop.wait(1.0):
-            self.samples.append(os.getloadavg()[0])
-
-    def __enter__(self) -> LoadSampler:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
-        self.samples.append(os.getloadavg()[0])
-
-    @property
-    def mean(self) -> float:
-        """The mean of the samples."""
-        return statistics.fmean(self.samples)
-
-
-def child_env() -> dict[str, str]:
-    """The environment of a child process: this repository on the path, python-can's own
-    configuration cleared (nothing else chooses the bus)."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
-    env.update({"PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)})
-    return env
-
-
-def private_bus() -> list[str]:
-    """The bus options of one run: an interface-local group and a UDP port of its own (Linux
-    hands a socket bound to a port the datagrams of every group joined on it)."""
-    rnd = random.Random()
-    group = f"ff11::7079:{os.getpid() & 0xFFFF:x}:{rnd.getrandbits(16):x}"
-    port = rnd.randint(40000, 59999)
-    return ["-i", "udp_multicast", "-c", group, "--bus-kwargs", f"port={port}"]
-
-
-def scenario_toml(duration_s: float, ref_rpm: float, load_nm: float) -> str:
-    """The hold: ``ref_rpm`` throughout, ``load_nm`` on at a third of the run, off at two."""
-    on, off = duration_s / 3.0, 2.0 * duration_s / 3.0
-    return (
-        'name = "placement_hold"\n'
-        f'description = "hold {ref_rpm:g} r/min, {load_nm:g} N m on and off"\n'
-        f'duration = {duration_s!r}\nkind = "load_step"\nevents = [{on!r}, {off!r}]\n'
-        f"[speed_ref_rpm]\npoints = [[0.0, {ref_rpm!r}]]\n"
-        f"[tau_load]\npoints = [[0.0, 0.0], [{on!r}, {load_nm!r}], [{off!r}, 0.0]]\n"
-    )
-
-
-DRIVE = [sys.executable, "-m", "cli.main"]
-"""The ``drive`` command in a process of its own."""
-
-
-def run_case(case: PlacementCase, duration_s: float, work: Path) -> CaseResult:
-    """One case in ``work`` (a directory of its own): the simulator started and waited for,
-    the host run to its end, the simulator stopped (SIGINT) and both summaries read."""
-    bus = private_bus()
-    scenario = work / "scenario.toml"
-    scenario.write_text(scenario_toml(duration_s, SPEED_RPM, LOAD_NM))
-    true_csv, sim_out, sim_err = work / "true.csv", work / "sim.json", work / "sim.err"
-    env = child_env()
-    with LoadSampler() as load, sim_out.open("w") as out, sim_err.open("w") as err:
-        sim = subprocess.Popen(
-            [*DRIVE, "sim", *bus, "--realtime", "--rate", f"{case.board_rate_hz:g}",
-             "--initial-speed", f"{SPEED_RPM:g}", "--duration", f"{duration_s + 120.0:g}",
-             "--json", "--true-speed", str(true_csv)],
-            stdout=out, stderr=err, env=env, cwd=ROOT,
-        )  # fmt: skip
-        try:
-            wait_ready(sim, sim_err)
-            host = subprocess.run(
-                [*DRIVE, "run", *bus, "--rate", f"{case.board_rate_hz:g}", "--scenario",
-                 str(scenario), "--dyno", "--json", "--quiet", *placement_args(case)],
-                capture_output=True, text=True, env=env, cwd=ROOT, timeout=duration_s + 120.0,
-            )  # fmt: skip
-        finally:
-            sim.send_signal(signal.SIGINT)
-            try:
-                sim.wait(timeout=30.0)
-            except subprocess.TimeoutExpired:
-                sim.kill()
-                sim.wait()
-    return case_result(case, host, json.loads(sim_out.read_text() or "{}"), true_csv, load.mean)
-
-
-def placement_args(case: PlacementCase) -> list[str]:
-    """``drive run``'s placement options for ``case``."""
-    if case.placement == "host":
-        return []
-    return ["--placement", case.placement, "--host-rate", f"{case.host_rate_hz:g}"]
-
-
-def wait_ready(sim: subprocess.Popen[bytes], err: Path) -> None:
-    """Wait until the simulator says it runs; RuntimeError if it ends or takes too long."""
-    end = time.monotonic() + SIM_READY_S
-    while "running" not in err.read_text():
-        if sim.poll() is not None or time.monotonic() > end:
-            raise RuntimeError(f"drive sim did not start: {err.read_text().strip()}")
-        time.sleep(0.1)
-
-
 def case_result(
     case: PlacementCase,
-    host: subprocess.CompletedProcess[str],
+    summary: dict[str, Any],
+    refused: str | None,
     sim: dict[str, Any],
-    true_csv: Path,
+    log: TrueSpeedLog,
     load_average: float,
 ) -> CaseResult:
-    """A case's figures from both summaries and the simulator's true-speed log; a host that
-    refused to start (exit 2) gives its one line as ``refused``."""
-    summary: dict[str, Any] = json.loads(host.stdout) if host.stdout.strip() else {}
-    refused = None
-    if host.returncode == 2:
-        lines = host.stderr.strip().splitlines()
-        refused = lines[-1].removeprefix("error: ") if lines else "exit 2"
-    log = TrueSpeedLog.read_csv(true_csv) if true_csv.exists() else TrueSpeedLog()
+    """A case's figures from ``drive run``'s summary (``refused``: its one line if it would
+    not start), ``drive sim``'s and the simulator's true-speed log."""
     figures = true_figures(log, SPEED_RPM, LOAD_NM)
     faults = list(summary.get("faults", []))
     ecu_fault = sim.get("fault", "NONE")
@@ -351,32 +200,3 @@ def case_result(
         load_average=load_average,
         refused=refused,
     )
-
-
-@dataclass(frozen=True)
-class PlacementBench:
-    """``drive bench loop``'s ``placement`` key: every case of ``cases`` for ``duration_s``
-    under ``load_processes`` busy loops, started once the load average reaches
-    ``load_target`` (or after two minutes)."""
-
-    duration_s: float = 60.0
-    load_processes: int = 4
-    load_target: float = 4.0
-    cases: Sequence[PlacementCase] = CASES
-
-    def run(self) -> dict[str, Any]:
-        """Every case, one after the other under the same load: their JSON objects, and the
-        setup."""
-        out: dict[str, Any] = {}
-        with background_load(self.load_processes, self.load_target):
-            for case in self.cases:
-                with tempfile.TemporaryDirectory(prefix=f"placement-{case.name}-") as work:
-                    out[case.name] = run_case(case, self.duration_s, Path(work)).to_dict()
-        out["setup"] = {
-            "duration_s": self.duration_s,
-            "speed_rpm": SPEED_RPM,
-            "load_step_nm": LOAD_NM,
-            "background_processes": self.load_processes,
-            "bus": "udp_multicast",
-        }
-        return out
