@@ -331,6 +331,7 @@ def loop(
             f"transport alone at {rate:g} Hz",
             "scheduling gaps (one, then two busy cores)",
         ]
+    cpu_step = len(steps)
     steps.append("host CPU of 1, 2 and 4 axes, filtered and not")
     placement = not (no_realtime or no_placement)
     if placement:
@@ -368,16 +369,13 @@ def loop(
             }
             done(7)
         axes = axes_cpu.measure(lockstep_s, repeats)
-        done(len(steps) - 2 if placement else len(steps) - 1)
-        placed = None
-        if placement:
-            placed = run_placements(placement_s, placement_load)
-            done(len(steps) - 1)
+        done(cpu_step)
+        placed = {"placement": run_placements(placement_s, placement_load)} if placement else {}
+        done(len(steps) - 1)
     parts = perf.PartCosts(control_us=control, codec_us=codec_us, plant_us=plant, bus_us=bus_us)
     out = perf.report(parts, ls, rt, floor, gaps)
     out["axes_cpu"] = axes.to_dict()
-    if placed is not None:
-        out["placement"] = placed
+    out.update(placed)
     if rt is not None and plot is not None:
         from cli.plots import plot_latency_histogram
 

@@ -134,6 +134,28 @@ class TrueSpeedNode:
         return out
 
 
+def true_speed_or_fail(path: Path | None, specs: list[AxisSpec]) -> None:
+    """``--true-speed``: one ECU and a file that can be written, or exit 2 with one line."""
+    if path is None:
+        return
+    if len(specs) > 1:
+        fail("--true-speed records one ECU: give one node")
+    check_output_file(path, "--true-speed")
+
+
+def served_axes(axes: list[SimAxis], log: TrueSpeedLog, path: Path | None) -> list[Node]:
+    """The axes as the board serves them: the one axis recorded in ``log`` with a path."""
+    if path is None:
+        return [a.timed for a in axes]
+    return [TrueSpeedNode(axes[0], log)]
+
+
+def write_true_speed(log: TrueSpeedLog, path: Path | None) -> None:
+    """``--true-speed``: the log as CSV (docs/json.md), if asked for."""
+    if path is not None:
+        log.write_csv(path)
+
+
 class Board:
     """Several axes behind one CAN controller, as on a dual-axis board: each axis gets every
     frame from the bus and none hears the others' (a controller does not receive its own)."""
@@ -235,18 +257,12 @@ def sim(
         "hold_speed_while_disabled": not free_shaft,
         "hold_until_enabled": True,
     }
-    if true_speed is not None:
-        if len(specs) > 1:
-            fail("--true-speed records one ECU: give one node")
-        check_output_file(true_speed, "--true-speed")
+    true_speed_or_fail(true_speed, specs)
     axes = [sim_axis(s, initial_speed, key, timing) for s in specs]
     mode = "lockstep" if lockstep else f"real time at {rate:g} Hz"
     names = ", ".join(str(s.node) for s in specs)
     log = TrueSpeedLog(every=max(1, round(1e-3 / T_s)))
-    nodes: list[Node] = [a.timed for a in axes]
-    if true_speed is not None:
-        nodes = [TrueSpeedNode(axes[0], log)]
-    board = Board(nodes)
+    board = Board(served_axes(axes, log, true_speed))
     # The ECUs hear the other devices they share the bus with, as on a real bus.
     served: Node = board if others is None else Segment([board, others])
     opened = open_bus_or_fail(config, ecu_ids(s.node for s in specs))
@@ -266,8 +282,7 @@ def sim(
     finally:
         with suppress(*BUS_ERRORS):  # a failed bus may fail to close as well
             opened.shutdown()
-        if true_speed is not None:
-            log.write_csv(true_speed)
+        write_true_speed(log, true_speed)
     report_sim(axes, stopped, others.sent if others is not None else 0, dropped, json_out)
     exit_sim(axes, stopped, error)
 
