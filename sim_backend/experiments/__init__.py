@@ -1,6 +1,7 @@
 """Harnesses that run the simulated devices against the host: closed-loop and bus runs, the
 paper's scenarios and their metrics, sweeps, the rate matrix, commissioning and conformance
-against the simulator, and the loop benchmark (``perf``, ``echo``, ``axes_cpu``).
+against the simulator, and the loop benchmark (``perf``, ``echo``, ``axes_cpu``,
+``placement_bench``).
 """
 
 from sim_backend.experiments.bus_run import (
