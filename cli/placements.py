@@ -21,6 +21,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from can_protocol.errors import CannotRun
 from sim_backend.experiments import placement_bench as pb
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,11 +102,12 @@ def placement_args(case: pb.PlacementCase) -> list[str]:
 
 
 def wait_ready(sim: subprocess.Popen[bytes], err: Path) -> None:
-    """Wait until the simulator says it runs; RuntimeError if it ends or takes too long."""
+    """Wait until the simulator says it runs; CannotRun (exit 2) if it ends or takes too long."""
     end = time.monotonic() + SIM_READY_S
     while "running" not in err.read_text():
         if sim.poll() is not None or time.monotonic() > end:
-            raise RuntimeError(f"drive sim did not start: {err.read_text().strip()}")
+            last = (err.read_text().strip().splitlines() or ["no output"])[-1]
+            raise CannotRun(f"the placement benchmark's drive sim did not start: {last}")
         time.sleep(0.1)
 
 

@@ -5,12 +5,16 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
+from can_protocol.errors import CannotRun
 from cli.main import app
+from cli.placements import wait_ready
 from sim_backend.experiments.placement_bench import TrueSpeedLog, scenario_toml, true_figures
 
 
@@ -97,3 +101,15 @@ def test_bad_placement_options_give_one_line_and_exit_2(args: list[str], line: s
     assert res.exit_code == 2
     assert line in res.output
     assert len(res.output.strip().splitlines()) == 1
+
+
+def test_a_simulator_that_ends_before_it_runs_is_one_line(tmp_path: Path) -> None:
+    err = tmp_path / "sim.err"
+    with err.open("w") as f:
+        sim = subprocess.Popen(
+            [sys.executable, "-c", "import sys; sys.stderr.write('bus: x\\nerror: no bus\\n')"],
+            stderr=f,
+        )
+    sim.wait()
+    with pytest.raises(CannotRun, match=r"did not start: error: no bus$"):
+        wait_ready(sim, err)
