@@ -100,6 +100,7 @@ def make_nodes(
         hc,
         key,
     )
+    # The dynamometer counts Feedback frames: one each host period once enabled.
     dyno = DynoNode(scenario.tau_load.value, hc.period_s, hc.node_id)
     return StackNodes(ecu, node, host, dyno)
 
