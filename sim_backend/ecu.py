@@ -695,19 +695,25 @@ class EcuNode:
 
     def _tick_realtime(self, now: float, out: list[Frame]) -> None:
         T_s = self.config.T_s
+        drive = self._drive
+        # In the drive placement no period waits on the host: behind its clock, the simulation
+        # catches up as far as the setpoint timeout, the one deadline there is.
+        limit = self._catch_up if drive is None else max(self._catch_up, drive.timeout_periods)
         n = 0
-        while now >= self._anchor + (self._k + 1) * T_s and n < self._catch_up:
+        while now >= self._anchor + (self._k + 1) * T_s and n < limit:
             # on_frame kept only an answer that arrived before this boundary.
             self._advance(self._answer, out)
             n += 1
         behind = now - (self._anchor + (self._k + 1) * T_s)
         if behind >= 0.0:
             # Too far behind to simulate every period: drop the rest and re-anchor. With the
-            # power stage on the catch-up above has already tripped the watchdog.
+            # power stage on the catch-up above has already tripped the watchdog in the host
+            # placement; in the drive placement the board lost its own real time.
             dropped = math.floor(behind / T_s) + 1
             if self.power_stage_on:
-                self._missed += dropped
-                self._trip(Fault.WATCHDOG)
+                if drive is None:
+                    self._missed += dropped
+                self._trip(Fault.WATCHDOG if drive is None else Fault.INTERNAL)
                 self._status_if_changed(out)
             self._anchor += dropped * T_s
 

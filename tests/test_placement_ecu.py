@@ -289,3 +289,32 @@ def test_another_fault_during_the_ramp_switches_the_power_stage_off_at_once() ->
     h.silent()
     h.silent()
     assert e.u_ab_applied is None and e.fault is Fault.SETPOINT_TIMEOUT
+
+
+@pytest.mark.parametrize(("late_periods", "fault"), [(60, Fault.NONE), (130, Fault.INTERNAL)])
+def test_a_real_time_board_behind_its_clock_catches_up_to_the_setpoint_timeout(
+    late_periods: int, fault: Fault
+) -> None:
+    """In the drive placement no period waits on the host: a simulated board held up for 60
+    periods (more than the watchdog's 21, less than the 100 of the 10 ms setpoint timeout)
+    simulates them all, no miss, no fault; held up past the timeout, it lost its own real
+    time (INTERNAL), which is no WATCHDOG of the host's."""
+    e = ecu(lockstep=False)
+    h = Host(e)
+    raw = table()
+    h.write_all(raw)
+    assert h.config(ConfigOp.COMMIT, value=table_crc(raw)).status is ConfigStatus.OK
+    h.walk()
+    assert e.state is State.OPERATION_ENABLED
+    for _ in range(5):  # on time: one setpoint each host period
+        h.send(CurrentSetpoint(0.0, 1.0, 0.0))
+        for _ in range(10):
+            h.now += T_S
+            h.take(e.tick(h.now + 1e-9))
+    k = e.k
+    h.send(CurrentSetpoint(0.0, 1.0, 0.0))
+    h.now += late_periods * T_S
+    h.take(e.tick(h.now + 1e-9))
+    assert e.fault is fault and e.missed_deadlines == 0
+    if fault is Fault.NONE:
+        assert e.k == k + late_periods
