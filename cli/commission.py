@@ -6,7 +6,8 @@ virtual bus, in lockstep), whose motor is ``--sim-motor`` (Table 1 by default). 
 sim`` in another process, or a real board. Either way the power stage is switched off
 (DISABLE_VOLTAGE) before the command exits, on success, on an error and on Ctrl-C. With
 ``--placement drive`` the board's drive placement is then configured from the model found and
-checked with a speed hold (``drive_placement_check``; docs/running.md).
+checked with a speed hold (``drive_placement_check``; docs/running.md): judged on the plant's
+true speed against the embedded ECU, on the host's encoder estimate on a bus.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from rich.progress import BarColumn, Progress, TextColumn
 from rich.table import Table
 
 from can_protocol import Placement
-from can_protocol.errors import DriveFault
+from can_protocol.errors import CannotRun, DriveFault
 from can_protocol.filters import host_ids
 from cli.busopts import (
     NO_BUS,
@@ -51,16 +52,18 @@ from cli.common import (
     tuned_controller_or_fail,
 )
 from cli.run import no_ecu_line, placed_or_fail, placement_or_fail
+from drive.api import bus_host, run_drive
 from drive.commission import (
     METHODS,
     CommissionConfig,
     CommissionLimits,
     CommissionNode,
     CommissionResult,
+    HostPlacementCommit,
 )
-from drive.control import TuningError, check_rate
+from drive.control import ControllerConfig, TuningError, check_rate
 from drive.files import MotorFile, Profile, format_motor_file
-from drive.host import HostConfig
+from drive.host import HostConfig, HostReport, Trace
 from drive.runtime import BusConfig, OnBus, SafeStop, serve
 from sim_backend.experiments import (
     BenchConfig,
@@ -216,7 +219,7 @@ def commission(
     """
     T_s = sample_period(rate)
     nodes = node_ids or [1]
-    check = check_plan_or_fail(placement, host_rate, rate, bus.given(), len(nodes))
+    check = check_plan_or_fail(placement, host_rate, rate, len(nodes))
     limits = (max_current, max_speed, max_voltage)
     configs = configs_or_fail(nodes, pole_pairs, counts_per_rev, limits, T_s)
     in_range_or_fail("--seed", seed, SEED)
@@ -238,7 +241,7 @@ def commission(
             stderr.print(f"node {node_config.node_id}:")
         on = config if remote else None
         reports.append(_commission_one(node_config, path, on, sim_mf, seed, rate, json_out))
-    checked = run_check(check, outs[0], sim_mf, seed, json_out)
+    checked = run_check(check, outs[0], OnBus(config) if remote else sim_mf, seed, json_out)
     if checked is not None:
         reports[0]["drive_placement"] = checked.to_dict()
     if json_out:
@@ -247,9 +250,13 @@ def commission(
 
 
 def passed_or_raise(checked: CheckResult | None) -> None:
-    """A drive placement check that failed ends the command with its line (exit 3)."""
-    if checked is not None and not checked.passed:
-        raise DriveFault(f"drive placement check: {checked.verdict}")
+    """A drive placement check that failed ends the command with its line: refused before
+    anything was energised (a board without the drive placement, a rate it refuses), exit 2;
+    run and failed, exit 3."""
+    if checked is None or checked.passed:
+        return
+    line = f"drive placement check: {checked.verdict}"
+    raise CannotRun(line) if checked.refused is not None else DriveFault(line)
 
 
 def print_reports(nodes: list[int], reports: list[dict[str, Any]]) -> None:
@@ -259,13 +266,14 @@ def print_reports(nodes: list[int], reports: list[dict[str, Any]]) -> None:
 
 
 def run_check(
-    plan: CheckPlan | None, found: Path, true: MotorFile, seed: int, json_out: bool
+    plan: CheckPlan | None, found: Path, where: MotorFile | OnBus, seed: int, json_out: bool
 ) -> CheckResult | None:
-    """The drive placement check of the motor file ``found``, reported in one line (None
-    without one)."""
+    """The drive placement check of the motor file ``found`` against the embedded ECU of the
+    true motor or on the bus (``where``), reported in one line (None without one)."""
     if plan is None:
         return None
-    checked = drive_placement_check(plan, motor_from_option(found), true, seed)
+    with exits_safely(lambda: "drive placement check interrupted; DISABLE_VOLTAGE sent"):
+        checked = drive_placement_check(plan, motor_from_option(found), where, seed)
     report_check(checked, json_out)
     return checked
 
@@ -277,7 +285,8 @@ CHECK_S = 0.3
 """How long the check holds it, s of simulated time."""
 
 CHECK_ERROR_PERCENT = 1.0
-"""The check passes with a true-speed error within this share of the held speed."""
+"""The check passes with a speed error within this share of the held speed (the true speed's
+against the embedded ECU, the host's estimate's on a bus)."""
 
 
 @dataclass(frozen=True)
@@ -290,16 +299,14 @@ class CheckPlan:
 
 
 def check_plan_or_fail(
-    placement: Placement, host_rate: float | None, rate: float, remote: bool, nodes: int
+    placement: Placement, host_rate: float | None, rate: float, nodes: int
 ) -> CheckPlan | None:
     """The check ``--placement drive`` asks for (None for the host placement), or exit 2 with
-    one line: a bad ``--host-rate``, a bus, several nodes."""
+    one line: a bad ``--host-rate``, several nodes."""
     plain = host_config(1, 1.0 / rate, 0, 0.05)
     hc = placed_or_fail(plain, placement, host_rate, "--host-rate", rate)
     if placement is Placement.HOST:
         return None
-    if remote:
-        fail("--placement drive: the check runs against the embedded simulated ECU in this version")
     if nodes > 1:
         fail("--placement drive commissions one node in this version")
     return CheckPlan(hc, CHECK_SPEED_RPM)
@@ -307,25 +314,36 @@ def check_plan_or_fail(
 
 @dataclass(frozen=True)
 class CheckResult:
-    """What the drive placement check saw, from the plant's true speed."""
+    """What the drive placement check saw: the host's report, its speed estimate from the
+    encoder, and against the embedded ECU the plant's true speed (None on a bus), r/min."""
 
     host_rate_hz: float
     speed_rpm: float
     periods: int
     refused: str | None
     faults: list[str]
-    speed_error_true_rpm: float
-    speed_pp_true_rpm: float
+    final_state: str | None
+    speed_error_rpm: float
+    speed_pp_rpm: float
+    speed_error_true_rpm: float | None = None
+    speed_pp_true_rpm: float | None = None
 
     @property
-    def speed_error_true_percent(self) -> float:
-        """The true-speed error, percent of the held speed."""
-        return 100.0 * self.speed_error_true_rpm / self.speed_rpm
+    def judged_on(self) -> str:
+        """``true_speed``: the plant's (embedded ECU); ``encoder``: the host's estimate (a bus,
+        where the host sees no more)."""
+        return "encoder" if self.speed_error_true_rpm is None else "true_speed"
+
+    @property
+    def speed_error_percent(self) -> float:
+        """The error judged (``judged_on``), percent of the held speed."""
+        true = self.speed_error_true_rpm
+        return 100.0 * (self.speed_error_rpm if true is None else true) / self.speed_rpm
 
     @property
     def passed(self) -> bool:
-        """Configured, run with no fault, the true speed within ``CHECK_ERROR_PERCENT``."""
-        error = abs(self.speed_error_true_percent)
+        """Configured, run with no fault, the speed judged within ``CHECK_ERROR_PERCENT``."""
+        error = abs(self.speed_error_percent)
         return self.refused is None and not self.faults and error <= CHECK_ERROR_PERCENT
 
     @property
@@ -335,13 +353,16 @@ class CheckResult:
             return f"refused: {self.refused}"
         if self.faults:
             return f"faulted: {', '.join(self.faults)}"
+        error = "a true-speed" if self.judged_on == "true_speed" else "an encoder-speed"
         return (
-            f"held {self.speed_rpm:g} r/min with a true-speed error of"
-            f" {self.speed_error_true_percent:+.2f} % (at most {CHECK_ERROR_PERCENT:g} %)"
+            f"held {self.speed_rpm:g} r/min with {error} error of"
+            f" {self.speed_error_percent:+.2f} % (at most {CHECK_ERROR_PERCENT:g} %)"
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """The ``drive_placement`` object of ``drive commission --json``."""
+        """The ``drive_placement`` object of ``drive commission --json``: the true-speed keys
+        null on a bus."""
+        true = self.judged_on == "true_speed"
         return {
             "host_rate_hz": self.host_rate_hz,
             "speed_rpm": self.speed_rpm,
@@ -349,27 +370,27 @@ class CheckResult:
             "refused": self.refused,
             "faults": self.faults,
             "speed_error_true_rpm": self.speed_error_true_rpm,
-            "speed_error_true_percent": self.speed_error_true_percent,
+            "speed_error_true_percent": self.speed_error_percent if true else None,
             "speed_pp_true_rpm": self.speed_pp_true_rpm,
             "passed": self.passed,
+            "judged_on": self.judged_on,
+            "speed_error_rpm": self.speed_error_rpm,
+            "speed_pp_rpm": self.speed_pp_rpm,
+            "final_state": self.final_state,
         }
 
 
 def drive_placement_check(
-    plan: CheckPlan, found: MotorFile, true: MotorFile, seed: int
+    plan: CheckPlan, found: MotorFile, where: MotorFile | OnBus, seed: int
 ) -> CheckResult:
     """The board's drive placement configured from the model ``found`` (the configuration
-    exchange before enable), then a speed hold at the host's rate against a simulated ECU of
-    the motor ``true`` (its parameters as ratios of the model), judged on its true speed."""
+    exchange before enable), then a speed hold at the host's rate: against a simulated ECU of
+    the true motor ``where`` (its parameters as ratios of the model), judged on its true speed,
+    or against the ECU on the bus ``where``, judged on the host's encoder estimate; the power
+    stage switched off after."""
     hc = plan.host
-    model, plant = found.motor, true.motor
-    ratios = PlantRatios(
-        R=plant.R / model.R,
-        L=plant.L_q / model.L_q,
-        psi_f=plant.psi_f / model.psi_f,
-        J=plant.J / model.J,
-        B=plant.B / model.B,
-    )
+    model = found.motor
+    plant = model if isinstance(where, OnBus) else where.motor
     hold = Scenario(
         name="hold",
         description=f"hold {plan.speed_rpm:g} r/min",
@@ -378,27 +399,74 @@ def drive_placement_check(
         tau_load=Profile.constant(0.0),
         kind=MetricKind.RIPPLE,
         events=(0.1,),
-        plant=ratios,
+        plant=PlantRatios(
+            R=plant.R / model.R,
+            L=plant.L_q / model.L_q,
+            psi_f=plant.psi_f / model.psi_f,
+            J=plant.J / model.J,
+            B=plant.B / model.B,
+        ),
     )
     cfg = tuned_controller_or_fail("improved", found, hc.T_s)
-    bench = BenchConfig(
-        T_s=hc.T_s,
-        inverter=true.inverter,
-        encoder=true.encoder,
-        seed=seed,
-        controller_inverter=found.inverter,
-    )
-    res = run_nodes(make_nodes(hold, cfg, model, bench, hc))
-    metrics = hold.evaluate(res.trace) if len(res.trace) > 2 else {}
+    report, trace = _held(hold, found, cfg, hc, where, seed)
+    metrics = hold.evaluate(trace) if len(trace) > 2 else {}
+
+    def metric(key: str) -> float:
+        return float(metrics.get(key, math.nan))
+
+    true = not isinstance(where, OnBus)
     return CheckResult(
         host_rate_hz=1.0 / hc.period_s,
         speed_rpm=plan.speed_rpm,
-        periods=res.host.running_periods,
-        refused=res.host.refused,
-        faults=list(res.host.faults),
-        speed_error_true_rpm=float(metrics.get("speed_error_true_rpm", math.nan)),
-        speed_pp_true_rpm=float(metrics.get("speed_pp_true_rpm", math.nan)),
+        periods=report.running_periods,
+        refused=report.refused,
+        faults=list(report.faults),
+        final_state=report.final_state.name if report.final_state is not None else None,
+        speed_error_rpm=metric("speed_error_rpm"),
+        speed_pp_rpm=metric("speed_pp_rpm"),
+        speed_error_true_rpm=metric("speed_error_true_rpm") if true else None,
+        speed_pp_true_rpm=metric("speed_pp_true_rpm") if true else None,
     )
+
+
+def _held(
+    hold: Scenario,
+    found: MotorFile,
+    cfg: ControllerConfig,
+    hc: HostConfig,
+    where: MotorFile | OnBus,
+    seed: int,
+) -> tuple[HostReport, Trace]:
+    """The hold run, embedded in lockstep or on the bus in real time: the host's report and
+    trace (with the plant's true signals embedded)."""
+    if isinstance(where, OnBus):
+        host = bus_host(found, cfg, hc, hold.setpoint_source(), hold.duration)
+        run_drive([host], where, say=stderr.print)
+        leave_host_placement(where.config, hc.node_id)
+        assert host.recorder is not None
+        return host.report, host.recorder.build()
+    bench = BenchConfig(
+        T_s=hc.T_s,
+        inverter=where.inverter,
+        encoder=where.encoder,
+        seed=seed,
+        controller_inverter=found.inverter,
+    )
+    res = run_nodes(make_nodes(hold, cfg, found.motor, bench, hc))
+    return res.host, res.trace
+
+
+def leave_host_placement(config: BusConfig, node_id: int) -> None:
+    """The board on the bus left in the host placement (``HostPlacementCommit``), as the
+    next host expects it; a board that does not take it is one line on stderr."""
+    node = HostPlacementCommit(node_id)
+    bus = open_bus_or_fail(config, host_ids([node_id]))
+    try:
+        serve(bus, [node], 1e-3, lambda: node.done, SafeStop())
+    finally:
+        bus.shutdown()
+    if node.error is not None:
+        stderr.print(f"warning: the board may be left in the drive placement: {node.error}")
 
 
 def report_check(checked: CheckResult, json_out: bool) -> None:

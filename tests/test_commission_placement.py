@@ -5,12 +5,16 @@ simulated plant's true speed; its options refused before anything is energised."
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
+from can_protocol.errors import CannotRun, DriveFault
 from cli import exitcodes
+from cli.commission import CheckResult, passed_or_raise
 from cli.main import app
 from drive.files import load_motor_file, save_motor_file
 from tests.test_commission import FAR_DOWN
@@ -34,6 +38,10 @@ def test_commission_in_the_drive_placement_configures_the_board_and_holds_the_tr
     # after the configuration exchange (a refused one would be named in "refused").
     assert (check["host_rate_hz"], check["periods"]) == (1000.0, 300)
     assert check["refused"] is None and check["faults"] == [] and check["passed"] is True
+    # Judged on the plant's true speed; the host's encoder estimate given beside it; the
+    # board's power stage off after.
+    assert check["judged_on"] == "true_speed" and check["final_state"] == "SWITCH_ON_DISABLED"
+    assert abs(check["speed_error_rpm"]) < 3.0
     # Measured: -0.23 % of 300 r/min (-0.70 r/min), 5.4 r/min peak to peak, true speed.
     assert abs(check["speed_error_true_percent"]) < 1.0
     assert abs(check["speed_error_true_rpm"]) == pytest.approx(
@@ -49,9 +57,9 @@ def test_commission_in_the_drive_placement_configures_the_board_and_holds_the_tr
         (["--placement", "drive", "--host-rate", "300"], "--host-rate must divide --rate 10000 Hz"),
         (["--placement", "drive", "--host-rate", "4000"], "--host-rate must lie between 100 and"),
         (["--placement", "sideways"], "--placement must be host or drive, got 'sideways'"),
-        (
-            ["--placement", "drive", "-i", "virtual", "-c", "x"],
-            "the check runs against the embedded simulated ECU in this version",
+        (  # on a bus too, before the bus is opened
+            ["--placement", "drive", "--host-rate", "300", "-i", "virtual", "-c", "x"],
+            "--host-rate must divide --rate 10000 Hz",
         ),
         (
             ["--placement", "drive", "--node", "1", "--node", "2"],
@@ -67,3 +75,30 @@ def test_the_drive_placement_s_options_are_refused_before_anything_is_energised(
     assert res.exit_code == exitcodes.BAD_INPUT
     assert says in res.output.replace("\n", " ") and len(res.output.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_a_check_the_board_refused_is_exit_2_one_that_failed_exit_3() -> None:
+    # On a bus, a version-2 board (or one without the drive placement's bit) refuses before
+    # anything is energised: nothing was run, so exit 2 as for every refusal of the drive
+    # placement; a check that ran and faulted or missed the speed is exit 3.
+    refused = CheckResult(
+        host_rate_hz=500.0,
+        speed_rpm=300.0,
+        periods=0,
+        refused="drive placement: the ECU speaks protocol version 2, which has no drive"
+        " placement (version 3 has)",
+        faults=[],
+        final_state="SWITCH_ON_DISABLED",
+        speed_error_rpm=math.nan,
+        speed_pp_rpm=math.nan,
+    )
+    with pytest.raises(CannotRun, match="refused: drive placement: the ECU speaks protocol"):
+        passed_or_raise(refused)
+    assert refused.to_dict()["judged_on"] == "encoder"
+    assert refused.to_dict()["speed_error_true_percent"] is None
+    # 4 r/min of 300 on the encoder: 1.33 %, beyond the 1 %.
+    missed = replace(refused, refused=None, periods=150, speed_error_rpm=4.0, speed_pp_rpm=9.0)
+    assert missed.speed_error_percent == pytest.approx(4.0 / 3.0)
+    with pytest.raises(DriveFault, match=r"an encoder-speed error of \+1\.33 %"):
+        passed_or_raise(missed)
+    passed_or_raise(replace(missed, speed_error_rpm=-2.4))  # -0.8 %: passes

@@ -4,12 +4,14 @@ From what the host always sees (``Feedback``'s currents and counts, ``Status``'s
 voltage it commands) the steps find the encoder offset, R, L, psi_f, J and B, each planned from
 what was found before it; the methods, the limits and the accuracy measured are in
 docs/running.md ("Running, commissioning, dumping"). ``CommissionNode`` is the sans-I/O node
-(``on_frame``/``tick``); ``drive.runtime`` moves its frames.
+(``on_frame``/``tick``); ``drive.runtime`` moves its frames. ``HostPlacementCommit`` leaves a
+board in the host placement after ``drive commission --placement drive``'s check on a bus.
 """
 
 from __future__ import annotations
 
 from drive.commission.config import CommissionConfig, CommissionLimits
+from drive.commission.leave import HostPlacementCommit
 from drive.commission.node import (
     METHODS,
     CommissionNode,
@@ -27,6 +29,7 @@ __all__ = [
     "CommissionResult",
     "CommissionStats",
     "Findings",
+    "HostPlacementCommit",
     "PeriodInput",
     "Step",
     "default_plan",
