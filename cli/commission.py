@@ -336,14 +336,25 @@ class CheckResult:
 
     @property
     def speed_error_percent(self) -> float:
-        """The error judged (``judged_on``), percent of the held speed."""
+        """The host's speed estimate's error, percent of the held speed."""
+        return 100.0 * self.speed_error_rpm / self.speed_rpm
+
+    @property
+    def speed_error_true_percent(self) -> float | None:
+        """The true speed's error, percent of the held speed (None on a bus)."""
         true = self.speed_error_true_rpm
-        return 100.0 * (self.speed_error_rpm if true is None else true) / self.speed_rpm
+        return None if true is None else 100.0 * true / self.speed_rpm
+
+    @property
+    def judged_percent(self) -> float:
+        """The error judged (``judged_on``), percent of the held speed."""
+        true = self.speed_error_true_percent
+        return self.speed_error_percent if true is None else true
 
     @property
     def passed(self) -> bool:
         """Configured, run with no fault, the speed judged within ``CHECK_ERROR_PERCENT``."""
-        error = abs(self.speed_error_percent)
+        error = abs(self.judged_percent)
         return self.refused is None and not self.faults and error <= CHECK_ERROR_PERCENT
 
     @property
@@ -356,13 +367,12 @@ class CheckResult:
         error = "a true-speed" if self.judged_on == "true_speed" else "an encoder-speed"
         return (
             f"held {self.speed_rpm:g} r/min with {error} error of"
-            f" {self.speed_error_percent:+.2f} % (at most {CHECK_ERROR_PERCENT:g} %)"
+            f" {self.judged_percent:+.2f} % (at most {CHECK_ERROR_PERCENT:g} %)"
         )
 
     def to_dict(self) -> dict[str, Any]:
         """The ``drive_placement`` object of ``drive commission --json``: the true-speed keys
         null on a bus."""
-        true = self.judged_on == "true_speed"
         return {
             "host_rate_hz": self.host_rate_hz,
             "speed_rpm": self.speed_rpm,
@@ -370,11 +380,12 @@ class CheckResult:
             "refused": self.refused,
             "faults": self.faults,
             "speed_error_true_rpm": self.speed_error_true_rpm,
-            "speed_error_true_percent": self.speed_error_percent if true else None,
+            "speed_error_true_percent": self.speed_error_true_percent,
             "speed_pp_true_rpm": self.speed_pp_true_rpm,
             "passed": self.passed,
             "judged_on": self.judged_on,
             "speed_error_rpm": self.speed_error_rpm,
+            "speed_error_percent": self.speed_error_percent,
             "speed_pp_rpm": self.speed_pp_rpm,
             "final_state": self.final_state,
         }

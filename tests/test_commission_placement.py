@@ -98,7 +98,7 @@ def test_a_check_the_board_refused_is_exit_2_one_that_failed_exit_3() -> None:
     assert refused.to_dict()["speed_error_true_percent"] is None
     # 4 r/min of 300 on the encoder: 1.33 %, beyond the 1 %.
     missed = replace(refused, refused=None, periods=150, speed_error_rpm=4.0, speed_pp_rpm=9.0)
-    assert missed.speed_error_percent == pytest.approx(4.0 / 3.0)
+    assert missed.judged_percent == pytest.approx(4.0 / 3.0)
     with pytest.raises(DriveFault, match=r"an encoder-speed error of \+1\.33 %"):
         passed_or_raise(missed)
     passed_or_raise(replace(missed, speed_error_rpm=-2.4))  # -0.8 %: passes

@@ -149,3 +149,57 @@ def test_round_trip_with_the_file_found_over_the_bus(
 ) -> None:
     _, _, found_file = over_the_bus
     assert_round_trip(load_motor_file(found_file), TRUE, motor_scenarios(TRUE))
+
+
+CHECK_ARGS = ["--rate", "2000", "--max-current", "3", "--placement", "drive", "--host-rate", "500"]
+"""The Table 1 motor at 2 kHz, then the drive placement's check with the host at 500 Hz."""
+
+
+def test_commission_in_the_drive_placement_over_udp_multicast(tmp_path: Path) -> None:
+    # The Table 1 motor in `drive sim` (lockstep at 2 kHz), identified over the bus, then the
+    # board's drive placement configured from the model found and held at 300 r/min with the
+    # host at 500 Hz: on a bus the check sees what a host sees, the encoder's speed.
+    group, port, env = private_udp()
+    bus = udp_bus_args(group, port)
+    sim_opts = ["--lockstep", "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--rate", "2000"]
+    sim = subprocess.Popen(
+        [*DRIVE, "sim", *bus, "--duration", "120", "--json", *sim_opts],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        bufsize=0,
+    )
+    out = tmp_path / "found.toml"
+    try:
+        assert sim.stderr is not None
+        wait_for(sim.stderr, "running", 30.0)
+        host = subprocess.run(
+            [*DRIVE, "commission", *bus, *CHECK_ARGS, "--out", str(out), "--json"],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGINT)
+        try:
+            sim_out, _ = sim.communicate(timeout=20)
+        finally:
+            if sim.poll() is None:
+                sim.kill()
+                sim.communicate()
+    assert host.returncode == 0, host.stderr
+    check = json.loads(host.stdout)["drive_placement"]
+    assert check["judged_on"] == "encoder" and check["speed_error_true_rpm"] is None
+    # 0.3 s at 500 Hz: 150 setpoint periods, configured, no fault, within 1 % on the encoder
+    # (measured -0.81 %, 13.7 r/min peak to peak), the power stage off after.
+    assert (check["host_rate_hz"], check["periods"]) == (500.0, 150)
+    assert check["refused"] is None and check["faults"] == [] and check["passed"] is True
+    assert abs(check["speed_error_percent"]) <= 1.0
+    assert check["final_state"] == "SWITCH_ON_DISABLED"
+    assert "drive placement at 500 Hz: held 300 r/min with an encoder-speed error" in host.stderr
+    ecu = json.loads(sim_out)
+    assert ecu["fault"] == "NONE" and ecu["power_stage_on"] is False
