@@ -236,12 +236,12 @@ def commission(
     if expect_motor is not None:
         expected_rate_or_fail(expect_motor, T_s)
     reports = []
+    on = config if remote else None
     for node_config, path in zip(configs, outs, strict=True):
         if len(nodes) > 1:
             stderr.print(f"node {node_config.node_id}:")
-        on = config if remote else None
         reports.append(_commission_one(node_config, path, on, sim_mf, seed, rate, json_out))
-    checked = run_check(check, outs[0], OnBus(config) if remote else sim_mf, seed, json_out)
+    checked = run_check(check, outs[0], (on, sim_mf), seed, json_out)
     if checked is not None:
         reports[0]["drive_placement"] = checked.to_dict()
     if json_out:
@@ -266,14 +266,21 @@ def print_reports(nodes: list[int], reports: list[dict[str, Any]]) -> None:
 
 
 def run_check(
-    plan: CheckPlan | None, found: Path, where: MotorFile | OnBus, seed: int, json_out: bool
+    plan: CheckPlan | None,
+    found: Path,
+    where: tuple[BusConfig | None, MotorFile],
+    seed: int,
+    json_out: bool,
 ) -> CheckResult | None:
-    """The drive placement check of the motor file ``found`` against the embedded ECU of the
-    true motor or on the bus (``where``), reported in one line (None without one)."""
+    """The drive placement check of the motor file ``found`` on the bus, or without one
+    (None) against the embedded ECU of the true motor (``where``), reported in one line (None
+    without a check)."""
     if plan is None:
         return None
+    bus, true = where
     with exits_safely(lambda: "drive placement check interrupted; DISABLE_VOLTAGE sent"):
-        checked = drive_placement_check(plan, motor_from_option(found), where, seed)
+        on = true if bus is None else OnBus(bus)
+        checked = drive_placement_check(plan, motor_from_option(found), on, seed)
     report_check(checked, json_out)
     return checked
 
