@@ -12,10 +12,21 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from can_protocol import (
+    ConfigOp,
+    ConfigRequest,
+    ConfigStatus,
+    ConfigValue,
+    Decoded,
+    Transmitter,
+    decode,
+)
+from can_protocol.config import ConfigIndex, Placement, table_crc
 from can_protocol.errors import CannotRun, DriveFault
 from cli import exitcodes
 from cli.commission import CheckResult, passed_or_raise
 from cli.main import app
+from drive.commission import HostPlacementCommit
 from drive.files import load_motor_file, save_motor_file
 from tests.test_commission import FAR_DOWN
 
@@ -102,3 +113,43 @@ def test_a_check_the_board_refused_is_exit_2_one_that_failed_exit_3() -> None:
     with pytest.raises(DriveFault, match=r"an encoder-speed error of \+1\.33 %"):
         passed_or_raise(missed)
     passed_or_raise(replace(missed, speed_error_rpm=-2.4))  # -0.8 %: passes
+
+
+def _request(frames: list[tuple[int, bytes]]) -> ConfigRequest:
+    (frame,) = frames
+    got = decode(*frame)
+    assert isinstance(got, Decoded) and isinstance(got.message, ConfigRequest)
+    return got.message
+
+
+def test_the_board_is_committed_back_to_the_host_placement_from_its_table_read_back() -> None:
+    node, board = HostPlacementCommit(3), Transmitter(3)
+    held = {i: 7 for i in ConfigIndex} | {ConfigIndex.PLACEMENT: int(Placement.DRIVE)}
+    req = _request(node.tick(0.0))
+    for i in ConfigIndex:  # every index read, in order
+        assert (req.op, req.index) == (ConfigOp.READ, i)
+        answer = ConfigValue(ConfigOp.READ, i, ConfigStatus.OK, held[i])
+        out = node.on_frame(*board.encode(answer), 0.001)
+        req = _request(out)
+    assert (req.op, req.index, req.value) == (ConfigOp.WRITE, ConfigIndex.PLACEMENT, 0)
+    assert node.tick(0.01) == []  # answered within RESEND_S: nothing sent again
+    assert _request(node.tick(0.06)) == req  # not answered: sent again
+    answer = ConfigValue(ConfigOp.WRITE, ConfigIndex.PLACEMENT, ConfigStatus.OK, 0)
+    req = _request(node.on_frame(*board.encode(answer), 0.07))
+    host = held | {ConfigIndex.PLACEMENT: int(Placement.HOST)}
+    assert (req.op, req.value) == (ConfigOp.COMMIT, table_crc(host))
+    assert not node.done
+    node.on_frame(*board.encode(ConfigValue(ConfigOp.COMMIT, 0, ConfigStatus.OK, req.value)), 0.1)
+    assert node.committed and node.done and node.error is None
+
+
+def test_a_board_that_does_not_take_the_host_placement_is_said_so() -> None:
+    node, board = HostPlacementCommit(1, timeout_s=1.0), Transmitter(1)
+    node.tick(0.0)
+    refused = ConfigValue(ConfigOp.READ, ConfigIndex.PLACEMENT, ConfigStatus.UNKNOWN_INDEX, 0)
+    assert node.on_frame(*board.encode(refused), 0.01) == []
+    assert node.done and not node.committed
+    assert node.error == "READ 0: the ECU answered UNKNOWN_INDEX"
+    silent = HostPlacementCommit(1, timeout_s=1.0)
+    silent.tick(0.0)
+    assert silent.tick(1.5) == [] and silent.error == "no answer from the ECU within 1 s"
