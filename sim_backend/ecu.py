@@ -674,11 +674,10 @@ class EcuNode:
                 out.append(self._last_feedback)
                 self._fb_sent_at = now
                 return
-            if drive is not None:
-                pass  # a late setpoint is SETPOINT_TIMEOUT's, counted in ECU time
-            elif self.power_stage_on:
-                self._missed += 1
-                self._trip(Fault.WATCHDOG)
+            if self.power_stage_on:
+                if drive is None:  # in the drive placement a late setpoint is SETPOINT_TIMEOUT's
+                    self._missed += 1
+                    self._trip(Fault.WATCHDOG)
             elif self._state not in HOST_ENGAGED:
                 self._host_left()
         if drive is not None:
@@ -879,7 +878,7 @@ class EcuNode:
         """A ``VoltageCommand`` (its fields and alive counter) received at ``now``; returns the
         Status to send (only the trip below changes the state)."""
         k = self._k
-        if feedback_counter != k % 16:
+        if feedback_counter != self._feedback_counter():
             self._late += 1  # answers an older Feedback
             return []
         if not self._lockstep and now >= self._anchor + (k + 1) * self.config.T_s:
@@ -894,11 +893,23 @@ class EcuNode:
         self._host_present = True
         return []
 
+    def _feedback_counter(self) -> int:
+        """The alive counter of the latest Feedback sent, which an answer names: k mod 16 while
+        one goes out every period (from 0), not once a drive placement sent every Nth only."""
+        latest = self._last_feedback
+        return self._k % 16 if latest is None else latest[1][1] & 0x0F
+
     def _host_left(self) -> None:
         """The host has left (silent with nothing engaged): forget it, so that the next host's
         first frames synchronise the alive counters and its first heartbeat announces us."""
         self._heartbeat_k = None
         self._host_present = False
+        # Its configuration left with it: the next host finds the host placement, which a
+        # version-2 host knows alone, and configures the drive placement again if it wants it.
+        self._configured = False
+        self._drive = None
+        if ConfigIndex.PLACEMENT in self._table:
+            self._table[ConfigIndex.PLACEMENT] = int(Placement.HOST)
         self._rx.reset()
         for fid in self._host_frames:
             self._host_frames[fid] = b""
@@ -932,7 +943,7 @@ class EcuNode:
         if (
             isinstance(decoded, Decoded)
             and isinstance(decoded.message, VoltageCommand)
-            and decoded.message.feedback_counter == self._k % 16
+            and decoded.message.feedback_counter == self._feedback_counter()
         ):
             self._trip(Fault.SECOND_MASTER)
 

@@ -28,6 +28,7 @@ from can_protocol import (
     State,
     Status,
     Transmitter,
+    VoltageCommand,
     table_crc,
 )
 from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S, as_int32
@@ -318,3 +319,31 @@ def test_a_real_time_board_behind_its_clock_catches_up_to_the_setpoint_timeout(
     assert e.fault is fault and e.missed_deadlines == 0
     if fault is Fault.NONE:
         assert e.k == k + late_periods
+
+
+def test_a_host_that_left_takes_the_drive_placement_with_it() -> None:
+    """The next host finds the host placement: its VoltageCommand answers the latest Feedback
+    (named by that frame's alive counter, no longer k mod 16 after every Nth was sent) and the
+    board steps on it; left configured, a lockstep board waited on setpoints no host sent."""
+    e = ecu()
+    h = Host(e)
+    raw = table()
+    h.write_all(raw)
+    assert h.config(ConfigOp.COMMIT, value=table_crc(raw)).status is ConfigStatus.OK
+    h.walk()
+    for _ in range(7):
+        h.answer(CurrentSetpoint(0.0, 1.0, 0.0))
+    h.send(Control(Request.DISABLE_VOLTAGE))
+    h.answer(CurrentSetpoint(0.0, 0.0, 0.0))
+    assert e.state is State.SWITCH_ON_DISABLED and e.k % 16 != h.feedback % 16
+    # The host is gone: a lockstep timeout of silence with nothing engaged.
+    h.now += 2 * e.config.lockstep_timeout_s
+    h.take(e.tick(h.now))
+    assert h.config(ConfigOp.READ, ConfigIndex.PLACEMENT).value == Placement.HOST
+    # A host of the host placement, its own alive counters: it answers the latest Feedback.
+    k, late = e.k, e.late_commands
+    h.tx = Transmitter(1)
+    h.send(HostHeartbeat(HostState.RUNNING))
+    h.send(VoltageCommand((h.feedback - 1) % 16, 0.0, 0.0))
+    h.take(e.tick(h.now))
+    assert e.late_commands == late and e.k == k + 1
