@@ -716,6 +716,19 @@ class EcuNode:
                 self._status_if_changed(out)
             self._anchor += dropped * T_s
 
+    def _step_bench(self, on: bool) -> None:
+        """Step the bench over [t_k, t_(k+1)): with the voltage in force (``on``, the power
+        stage on) or with open terminals; then at t_(k+1), with no answer yet."""
+        T_s = self.config.T_s
+        if on:
+            self._last_u_applied = self.bench.step(self._u_apply, self._tau_load, T_s)
+        else:
+            self.bench.step_open(self._tau_load, T_s, self._hold_speed)
+            self._last_u_applied = None
+        self._k += 1
+        self.t = self._k * T_s
+        self._answer = None
+
     def _advance(self, answer: tuple[float, float] | None, out: list[Frame]) -> None:
         """Step the bench over [t_k, t_(k+1)), take ``answer`` (to Feedback k) for the next
         period, sample at t_(k+1) and send Feedback k+1 (and Status when due or changed)."""
@@ -723,18 +736,8 @@ class EcuNode:
         if drive is not None:
             self._advance_drive(drive, out)
             return
-        bench = self.bench
-        cfg = self.config
-        T_s = cfg.T_s
         on = cia402.power_stage_on(self._state)
-        if on:
-            self._last_u_applied = bench.step(self._u_apply, self._tau_load, T_s)
-        else:
-            bench.step_open(self._tau_load, T_s, self._hold_speed)
-            self._last_u_applied = None
-        self._k += 1
-        self.t = self._k * T_s
-        self._answer = None
+        self._step_bench(on)
         # A transient state has had its period with the power stage off: move on, before any
         # fault found below (which must get its own period of reaction).
         auto = cia402.automatic_transition(self._state)
@@ -762,17 +765,8 @@ class EcuNode:
         """Drive placement: step the bench over [t_k, t_(k+1)) with the voltage the board
         computed at t_k, sample at t_(k+1), compute the next voltage from the latest setpoint,
         and send Feedback every ``drive.every`` periods (and Status when due or changed)."""
-        bench = self.bench
-        T_s = self.config.T_s
         on = self._state is State.OPERATION_ENABLED or drive.ramp_left > 0
-        if on:
-            self._last_u_applied = bench.step(self._u_apply, self._tau_load, T_s)
-        else:
-            bench.step_open(self._tau_load, T_s, self._hold_speed)
-            self._last_u_applied = None
-        self._k += 1
-        self.t = self._k * T_s
-        self._answer = None
+        self._step_bench(on)
         if not drive.ramp_left:  # FAULT_REACTION_ACTIVE lasts as long as its ramp
             auto = cia402.automatic_transition(self._state)
             if auto is not None:
