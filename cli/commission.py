@@ -37,7 +37,9 @@ from cli.busopts import (
 )
 from cli.common import (
     SEED,
+    HostRateOpt,
     JsonOut,
+    PlacementOpt,
     SeedOpt,
     atomic_write_text,
     check_output_file,
@@ -51,7 +53,7 @@ from cli.common import (
     stderr,
     tuned_controller_or_fail,
 )
-from cli.run import no_ecu_line, placed_or_fail, placement_or_fail
+from cli.run import no_ecu_line, placed_or_fail
 from drive.api import bus_host, run_drive
 from drive.commission import (
     METHODS,
@@ -196,26 +198,14 @@ def commission(
     ] = None,
     json_out: JsonOut = False,
     bus: BusOptions = NO_BUS,
-    placement: Annotated[
-        Placement,
-        typer.Option(
-            "--placement",
-            help="drive: after identifying (host placement), configure the board's drive"
-            " placement from the model found and check it with a speed hold (embedded ECU).",
-            parser=lambda s: placement_or_fail(s),
-            metavar="host|drive",
-        ),
-    ] = Placement.HOST,
-    host_rate: Annotated[
-        float | None,
-        typer.Option(
-            "--host-rate", help="--placement drive: the check's setpoint rate, Hz (default 1000)."
-        ),
-    ] = None,
+    placement: PlacementOpt = Placement.HOST,
+    host_rate: HostRateOpt = None,
 ) -> None:
     """Identify R, L, psi_f, J, B and the encoder offset over the bus; write the motor file.
 
-    With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep.
+    With no bus given, against the embedded simulated ECU on a virtual bus, in lockstep. With
+    ``--placement drive``, the board's drive placement is then configured from the model found
+    and checked with a speed hold at ``--host-rate``.
     """
     T_s = sample_period(rate)
     nodes = node_ids or [1]

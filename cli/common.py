@@ -19,6 +19,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import Progress, ProgressColumn
 
+from can_protocol import Placement
 from cli import exitcodes
 from drive.control import (
     PRESETS,
@@ -381,6 +382,35 @@ RateOpt = Annotated[float, typer.Option("--rate", help="Control rate, Hz.")]
 """``--rate HZ``: the control rate (the command gives the default)."""
 MotorOpt = Annotated[Path | None, typer.Option("--motor", help="Motor file (TOML).")]
 """``--motor FILE``: the motor file (default: Table 1's motor)."""
+
+
+def placement_or_fail(text: str | Placement) -> Placement:
+    """``--placement``: host or drive."""
+    if isinstance(text, Placement):
+        return text  # the default
+    try:
+        return Placement[text.upper()]
+    except KeyError:
+        fail(f"--placement must be host or drive, got {text!r}")
+
+
+PlacementOpt = Annotated[
+    Placement,
+    typer.Option(
+        "--placement",
+        help="host: the host closes the current loop; drive: the ECU does (protocol 3).",
+        parser=lambda s: placement_or_fail(s),
+        metavar="host|drive",
+    ),
+]
+"""``--placement host|drive``: where the current loop is closed (docs/running.md)."""
+HostRateOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--host-rate", help="--placement drive: the host's setpoint rate, Hz (default 1000)."
+    ),
+]
+"""``--host-rate HZ``: the drive placement's setpoint rate."""
 
 
 def tuned_controller_or_fail(

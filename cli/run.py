@@ -43,10 +43,12 @@ from cli.common import (
     NODE,
     SEED,
     BandwidthOpt,
+    HostRateOpt,
     IMaxOpt,
     JsonOut,
     NodeOpt,
     PeerTimeoutOpt,
+    PlacementOpt,
     SeedOpt,
     TuningOpt,
     atomic_path,
@@ -422,21 +424,8 @@ def run(
             "--quiet", "-q", help="No progress display (off anyway when stderr is no terminal)."
         ),
     ] = False,
-    placement: Annotated[
-        Placement,
-        typer.Option(
-            "--placement",
-            help="host: the host closes the current loop; drive: the ECU does (protocol 3).",
-            parser=lambda s: placement_or_fail(s),
-            metavar="host|drive",
-        ),
-    ] = Placement.HOST,
-    host_rate: Annotated[
-        float | None,
-        typer.Option(
-            "--host-rate", help="--placement drive: the host's setpoint rate, Hz (default 1000)."
-        ),
-    ] = None,
+    placement: PlacementOpt = Placement.HOST,
+    host_rate: HostRateOpt = None,
 ) -> None:
     """Run the control loop for a scenario and report its metrics.
 
@@ -693,16 +682,6 @@ def plan_run(
         quiet=quiet,
         motor_name=motor_name(motor),
     )
-
-
-def placement_or_fail(text: str | Placement) -> Placement:
-    """``--placement``: host or drive."""
-    if isinstance(text, Placement):
-        return text  # the default
-    try:
-        return Placement[text.upper()]
-    except KeyError:
-        fail(f"--placement must be host or drive, got {text!r}")
 
 
 def placed_axes_or_fail(

@@ -100,6 +100,16 @@ class Host:
         for index, value in raw.items():
             assert self.config(ConfigOp.WRITE, index, value).status is ConfigStatus.OK
 
+    def commit(self, raw: dict[ConfigIndex, int]) -> ConfigValue:
+        """Write every index of ``raw``, then commit it with its CRC-32: the answer."""
+        self.write_all(raw)
+        return self.config(ConfigOp.COMMIT, value=table_crc(raw))
+
+    def configured_and_enabled(self, raw: dict[ConfigIndex, int]) -> None:
+        """A committed ``raw``, then the walk to OPERATION_ENABLED."""
+        assert self.commit(raw).status is ConfigStatus.OK
+        self.walk()
+
     def walk(self) -> None:
         self.send(HostHeartbeat(HostState.RUNNING))
         for request in (Request.SHUTDOWN, Request.SWITCH_ON, Request.ENABLE_OPERATION):
@@ -217,9 +227,7 @@ def test_a_write_while_enabled_is_locked() -> None:
     e = ecu()
     h = Host(e)
     raw = table()
-    h.write_all(raw)
-    h.config(ConfigOp.COMMIT, value=table_crc(raw))
-    h.walk()
+    h.configured_and_enabled(raw)
     assert e.power_stage_on
     assert h.config(ConfigOp.WRITE, ConfigIndex.R, 1).status is ConfigStatus.LOCKED
     assert h.config(ConfigOp.COMMIT, value=table_crc(raw)).status is ConfigStatus.LOCKED
@@ -229,8 +237,7 @@ def test_a_host_placement_commit_leaves_the_board_as_it_was() -> None:
     e = ecu()
     h = Host(e)
     raw = table(Placement.HOST)
-    h.write_all(raw)
-    assert h.config(ConfigOp.COMMIT, value=table_crc(raw)).status is ConfigStatus.OK
+    assert h.commit(raw).status is ConfigStatus.OK
     assert e._drive is None
     h.walk()
     assert e.state is State.OPERATION_ENABLED
@@ -239,10 +246,7 @@ def test_a_host_placement_commit_leaves_the_board_as_it_was() -> None:
 def test_a_silent_host_gets_the_timeout_the_ramp_and_the_power_stage_off_in_time() -> None:
     e = ecu()
     h = Host(e)
-    raw = table()
-    h.write_all(raw)
-    h.config(ConfigOp.COMMIT, value=table_crc(raw))
-    h.walk()
+    h.configured_and_enabled(table())
     for _ in range(20):
         h.answer(CurrentSetpoint(0.0, 5.0, 0.0))
     last = e.k - 10  # the period of the last setpoint
@@ -276,10 +280,7 @@ def test_a_silent_host_gets_the_timeout_the_ramp_and_the_power_stage_off_in_time
 def test_another_fault_during_the_ramp_switches_the_power_stage_off_at_once() -> None:
     e = ecu()
     h = Host(e)
-    raw = table()
-    h.write_all(raw)
-    h.config(ConfigOp.COMMIT, value=table_crc(raw))
-    h.walk()
+    h.configured_and_enabled(table())
     for _ in range(5):
         h.answer(CurrentSetpoint(0.0, 5.0, 0.0))
     while e.fault is not Fault.SETPOINT_TIMEOUT:
@@ -302,10 +303,7 @@ def test_a_real_time_board_behind_its_clock_catches_up_to_the_setpoint_timeout(
     time (INTERNAL), which is no WATCHDOG of the host's."""
     e = ecu(lockstep=False)
     h = Host(e)
-    raw = table()
-    h.write_all(raw)
-    assert h.config(ConfigOp.COMMIT, value=table_crc(raw)).status is ConfigStatus.OK
-    h.walk()
+    h.configured_and_enabled(table())
     assert e.state is State.OPERATION_ENABLED
     for _ in range(5):  # on time: one setpoint each host period
         h.send(CurrentSetpoint(0.0, 1.0, 0.0))
@@ -327,10 +325,7 @@ def test_a_host_that_left_takes_the_drive_placement_with_it() -> None:
     board steps on it; left configured, a lockstep board waited on setpoints no host sent."""
     e = ecu()
     h = Host(e)
-    raw = table()
-    h.write_all(raw)
-    assert h.config(ConfigOp.COMMIT, value=table_crc(raw)).status is ConfigStatus.OK
-    h.walk()
+    h.configured_and_enabled(table())
     for _ in range(7):
         h.answer(CurrentSetpoint(0.0, 1.0, 0.0))
     h.send(Control(Request.DISABLE_VOLTAGE))
