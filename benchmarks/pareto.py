@@ -1,9 +1,9 @@
 """Load rejection against noise: each scheme over its bandwidths (a benchmark, not a test).
 
 Sweeps each scheme's bandwidths through the rules (the PI's alpha_s; ADRC's alpha_s and w0 as a
-multiple of it) and plots, per tuning, the load dip of the true shaft speed against the i_q_ref
-noise the encoder's quantisation makes. Why, the setting and the figure: docs/measurements.md
-("A fair comparison").
+multiple of it; both with every estimator bandwidth ADRC's ESOs need) and plots, per tuning,
+the load dip of the true shaft speed against the i_q_ref noise the encoder's quantisation makes.
+Why, the setting and the figure: docs/measurements.md ("A fair comparison").
 
     .venv/bin/python benchmarks/pareto.py --plot docs/img/pareto.png [--json]
 """
@@ -62,26 +62,45 @@ def est(w0: float) -> float | None:
     return None if need <= rule else min(need, rules.ESTIMATOR_MAX_PER_RATE / BENCH.T_s)
 
 
+def estimators(alpha_s: float) -> list[float | None]:
+    """The estimator bandwidths of a speed bandwidth's sweep, rad/s (None: the rule's): those
+    ADRC's ESOs need at ``ESO_RATIOS``, offered to both schemes alike."""
+    return list(dict.fromkeys(est(r * alpha_s) for r in ESO_RATIOS))
+
+
+def tunings(alpha_s: float) -> list[tuple[str, Bandwidths, float | None]]:
+    """(preset, bandwidths, w0 / kp; None for the PI, which has no ESO) at one speed bandwidth:
+    every estimator option for both schemes, ADRC's ESO at every ratio the estimator carries
+    (an ESO above 0.75 of the estimator's bandwidth is refused by the rules and skipped)."""
+    out: list[tuple[str, Bandwidths, float | None]] = []
+    for w_b in estimators(alpha_s):
+        out.append(("baseline", Bandwidths(speed=alpha_s, estimator=w_b), None))
+        out += [
+            ("improved", Bandwidths(speed=alpha_s, eso=r * alpha_s, estimator=w_b), r)
+            for r in ESO_RATIOS
+        ]
+    return out
+
+
 def sweep() -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for alpha_s in SPEEDS:
-        # (preset, bandwidths, ESO bandwidth per kp; None for the PI, which has no ESO)
-        tunings: list[tuple[str, Bandwidths, float | None]] = [
-            ("baseline", Bandwidths(speed=alpha_s), None)
-        ]
-        # An ESO above 0.75 of the estimator's bandwidth needs a faster estimator (more noise).
-        tunings += [
-            ("improved", Bandwidths(speed=alpha_s, eso=r * alpha_s, estimator=est(r * alpha_s)), r)
-            for r in ESO_RATIOS
-        ]
-        for preset, bw, ratio in tunings:
+        for preset, bw, ratio in tunings(alpha_s):
             try:
                 got = point(preset, bw)
             except TuningError as exc:
                 print(f"skip {preset} {bw}: {exc}", file=sys.stderr)
                 continue
-            rows.append({"preset": preset, "speed": alpha_s, "eso_per_kp": ratio, **got})
-            print(f"{preset} alpha_s={alpha_s} w0/kp={ratio}: {got}", file=sys.stderr)
+            rows.append(
+                {
+                    "preset": preset,
+                    "speed": alpha_s,
+                    "eso_per_kp": ratio,
+                    "estimator": bw.estimator,
+                    **got,
+                }
+            )
+            print(f"{preset} {bw}: {got}", file=sys.stderr)
     return rows
 
 
@@ -156,13 +175,15 @@ def main() -> None:
     if args.json:
         print(json.dumps({"rows": rows}, indent=1))
         return
-    cols = ["scheme", "alpha_s (rad/s)", "w0 / kp", "dip, true (r/min)", "dip, host (r/min)"]
+    cols = ["scheme", "alpha_s (rad/s)", "w0 / kp", "w_b (rad/s)", "dip, true (r/min)"]
+    cols += ["dip, host (r/min)"]
     cols += ["i_q_ref rms (mA)", "i_q rms (mA)", "i_q_ref pp (A)", "front"]
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     fronts = {id(r) for p in ("baseline", "improved") for r in front(rows, p)}
     for r in rows:
         cells = [r["preset"], f"{r['speed']:g}", f"{r['eso_per_kp'] or ''}"]
+        cells.append("rule" if r["estimator"] is None else f"{r['estimator']:.0f}")
         cells += [f"{r['dip_true_rpm']:.1f}", f"{r['dip_rpm']:.1f}"]
         cells += [f"{1e3 * r[NOISE]:.1f}", f"{1e3 * r['iq_rms_a']:.1f}", f"{r['iq_ref_pp_a']:.2f}"]
         cells.append("yes" if id(r) in fronts else "")

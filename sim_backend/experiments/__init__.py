@@ -17,9 +17,15 @@ from sim_backend.experiments.commission_run import TruthRecorder, commission_sim
 from sim_backend.experiments.conformance_run import run_conformance
 from sim_backend.experiments.embedded import EmbeddedDrive, embedded_drive, idle_scenario
 from sim_backend.experiments.matrix import RATES_HZ, Cell, matrix_scenario, run_cell, run_matrix
-from sim_backend.experiments.metrics import BAND_RPM, hf_rms
+from sim_backend.experiments.metrics import BAND_RPM, hf_rms, iq_ref_rms
 from sim_backend.experiments.mode_bench import ModeBench, ModeFigures, run_modes
-from sim_backend.experiments.paper import ExperimentResult, motor_json, run_experiments
+from sim_backend.experiments.paper import (
+    ExperimentResult,
+    motor_json,
+    run_experiments,
+    steady_noise,
+    steady_window,
+)
 from sim_backend.experiments.placement_bench import TrueSpeedLog
 from sim_backend.experiments.scenarios import (
     DURATION,
@@ -94,6 +100,7 @@ __all__ = [
     "find_scenario",
     "hf_rms",
     "idle_scenario",
+    "iq_ref_rms",
     "make_bench",
     "make_nodes",
     "matrix_scenario",
@@ -119,5 +126,7 @@ __all__ = [
     "speed_following_error_of",
     "speed_ramp_scenario",
     "speed_ramps_of",
+    "steady_noise",
+    "steady_window",
     "torque_step_scenario",
 ]

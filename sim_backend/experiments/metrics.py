@@ -56,6 +56,11 @@ TORQUE_STEADY_AFTER_S = 0.04
 speed's rise to converge on (docs/control.md, "Torque mode accuracy")."""
 TORQUE_KEYS = ("torque_error_percent_rated", "torque_rise_s")
 """The figures of a torque step (``torque_step``)."""
+STEADY_S = 0.05
+"""Length of the steady window the i_q reference's noise is measured over, s."""
+START_S = 0.01
+"""How long after a run's start the steady window may open, s: the loops start on the
+initial state, the estimator's transient is over by then."""
 
 
 def smoothed_speed(trace: Trace, window_s: float = AVERAGE_S) -> np.ndarray:
@@ -86,6 +91,15 @@ def hf_rms(x: np.ndarray, dt: float, window_s: float = AVERAGE_S) -> float:
     c = np.cumsum(np.concatenate(([0.0], x)))
     mean = (c[k:] - c[:-k]) / k
     return float(np.sqrt(np.mean((x[half : len(x) - half] - mean) ** 2)))
+
+
+def iq_ref_rms(trace: Trace, t0: float, t1: float) -> float:
+    """rms of the i_q reference about its mean over [t0, t1), A: the torque-current noise the
+    speed estimate's quantisation makes in steady state (NaN for an empty window)."""
+    m = (trace.t >= t0) & (trace.t < t1)
+    if not m.any():
+        return math.nan
+    return float(np.std(trace["i_q_ref"][m]))
 
 
 def time_back_in_band(t: np.ndarray, err: np.ndarray, t0: float, t1: float) -> float:

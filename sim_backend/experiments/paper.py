@@ -8,7 +8,8 @@ from dataclasses import dataclass
 from drive.control import ControllerConfig, MotorParams
 from drive.host import Trace
 from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
-from sim_backend.experiments.scenarios import Scenario
+from sim_backend.experiments.metrics import START_S, STEADY_S, iq_ref_rms
+from sim_backend.experiments.scenarios import MetricKind, Scenario
 
 Runner = Callable[[Scenario, ControllerConfig, MotorParams, BenchConfig], Trace]
 """Runs one scenario and returns the host's trace (in process, or over a bus)."""
@@ -45,10 +46,25 @@ def run_experiments(
         for name, cfg in controllers.items():
             trace = runner(sc, cfg, motor, bench)
             traces[sc.name][name] = trace
-            metrics[sc.name][name] = sc.evaluate(trace)
+            metrics[sc.name][name] = {**sc.evaluate(trace), **steady_noise(sc, trace)}
             if progress is not None:
                 progress(sc.name, name)
     return ExperimentResult(metrics, traces)
+
+
+def steady_window(sc: Scenario) -> tuple[float, float]:
+    """The scenario's steady window, s: a ripple's window, else the last ``STEADY_S`` before
+    the first event (the steady state the run starts in), not before ``START_S``."""
+    t0 = sc.events[0]
+    if sc.kind is MetricKind.RIPPLE:
+        return t0, sc.duration
+    return max(START_S, t0 - STEADY_S), t0
+
+
+def steady_noise(sc: Scenario, trace: Trace) -> dict[str, float]:
+    """``iq_ref_rms_a``: the rms of the i_q reference about its mean over the scenario's
+    steady window (``steady_window``), A; NaN where the window is empty."""
+    return {"iq_ref_rms_a": iq_ref_rms(trace, *steady_window(sc))}
 
 
 def motor_json(motor: MotorParams) -> dict[str, float | int]:
