@@ -109,7 +109,9 @@ def _row(page: str, metric: str) -> list[float]:
 
 
 def test_the_speed_step_overshoot_quoted_is_the_true_speeds() -> None:
-    """The README and docs/measurements.md quote the plant's speed, not the host's estimate."""
+    """The README and docs/measurements.md quote the plant's speed, not the host's estimate:
+    the speed step's overshoot, the load step's dip and recovery, with the load step's
+    i_q_ref noise beside them."""
     res = subprocess.run(
         [
             sys.executable,
@@ -119,17 +121,34 @@ def test_the_speed_step_overshoot_quoted_is_the_true_speeds() -> None:
             "control",
             "--scenario",
             "speed_step",
+            "--scenario",
+            "load_step",
             "--json",
+            "--no-modes",
         ],
         capture_output=True,
         text=True,
         timeout=600,
     )
     assert res.returncode == 0, res.stderr[-2000:]
-    measured = json.loads(res.stdout)["scenarios"]["speed_step"]
+    scenarios = json.loads(res.stdout)["scenarios"]
+    measured = scenarios["speed_step"]
     presets = ["baseline", "improved", "baseline_paper", "improved_paper"]
     true = [round(measured[c]["overshoot_true_rpm"], 2) for c in presets]
     host = [round(measured[c]["overshoot_rpm"], 2) for c in presets]
     assert _row("README.md", "overshoot, true speed (r/min)") == true
     assert _row("docs/measurements.md", "overshoot, true speed (r/min)") == true
     assert _row("docs/measurements.md", "overshoot, host estimate (r/min)") == host
+    load = scenarios["load_step"]
+    rows = {
+        "dip, true speed (r/min)": [round(load[c]["dip_true_rpm"], 1) for c in presets],
+        "recovery to +-2 r/min, true speed (ms)": [
+            round(1e3 * load[c]["recovery_true_s"], 1) for c in presets
+        ],
+        "i_q_ref noise, steady at 300 r/min (mA rms)": [
+            round(1e3 * load[c]["iq_ref_rms_a"], 1) for c in presets
+        ],
+    }
+    for metric, figures in rows.items():
+        assert _row("README.md", metric) == figures, metric
+        assert _row("docs/measurements.md", metric) == figures, metric
