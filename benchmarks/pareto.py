@@ -5,7 +5,7 @@ multiple of it; both with every estimator bandwidth ADRC's ESOs need) and plots,
 the load dip of the true shaft speed against the i_q_ref noise the encoder's quantisation makes.
 Why, the setting and the figure: docs/measurements.md ("A fair comparison").
 
-    .venv/bin/python benchmarks/pareto.py --plot docs/img/pareto.png [--json]
+    .venv/bin/python benchmarks/pareto.py --plot docs/img/pareto.png [--json] [--rate HZ]
 """
 
 from __future__ import annotations
@@ -32,17 +32,17 @@ SPEEDS = (60.0, 100.0, 150.0, 227.0, 300.0, 400.0, 500.0, 650.0)
 ESO_RATIOS = (2.0, 3.0, 5.0, 8.0)
 
 
-def point(preset: str, bw: Bandwidths) -> dict[str, float]:
+def point(preset: str, bw: Bandwidths, bench: BenchConfig = BENCH) -> dict[str, float]:
     cfg = replace(PRESETS[preset], rule=bw)
     load = replace(PAPER_SCENARIOS["load_step"], duration=0.3)
-    m = load.evaluate(run_in_process(load, cfg, MOTOR, BENCH))
+    m = load.evaluate(run_in_process(load, cfg, MOTOR, bench))
     quiet = replace(
         PAPER_SCENARIOS["nominal_1000"],
         speed_ref_rpm=Profile.constant(300.0),
         tau_load=Profile.constant(0.0),
         duration=0.15,
     )
-    tr = run_in_process(quiet, cfg, MOTOR, BENCH)
+    tr = run_in_process(quiet, cfg, MOTOR, bench)
     steady = tr.t >= 0.05
     return {
         "dip_true_rpm": float(m["dip_true_rpm"]),
@@ -50,30 +50,32 @@ def point(preset: str, bw: Bandwidths) -> dict[str, float]:
         "recovery_true_s": float(m["recovery_true_s"]),
         "iq_ref_rms_a": float(np.std(tr["i_q_ref"][steady])),
         "iq_rms_a": float(np.std(tr["i_q"][steady])),
-        "iq_hf_rms_a": hf_rms(tr["i_q"][steady], BENCH.T_s),
+        "iq_hf_rms_a": hf_rms(tr["i_q"][steady], bench.T_s),
         "iq_ref_pp_a": float(np.ptp(tr["i_q_ref"][steady])),
     }
 
 
-def est(w0: float) -> float | None:
+def est(w0: float, bench: BenchConfig = BENCH) -> float | None:
     """The estimator bandwidth an ESO of w0 needs (None: the rule's suffices), rad/s."""
     rule = rules.ESTIMATOR_COUNT_BUDGET * EncoderParams().counts_per_rev / (2.0 * math.pi)
     need = w0 / rules.ESO_MAX_PER_ESTIMATOR
-    return None if need <= rule else min(need, rules.ESTIMATOR_MAX_PER_RATE / BENCH.T_s)
+    return None if need <= rule else min(need, rules.ESTIMATOR_MAX_PER_RATE / bench.T_s)
 
 
-def estimators(alpha_s: float) -> list[float | None]:
+def estimators(alpha_s: float, bench: BenchConfig = BENCH) -> list[float | None]:
     """The estimator bandwidths of a speed bandwidth's sweep, rad/s (None: the rule's): those
     ADRC's ESOs need at ``ESO_RATIOS``, offered to both schemes alike."""
-    return list(dict.fromkeys(est(r * alpha_s) for r in ESO_RATIOS))
+    return list(dict.fromkeys(est(r * alpha_s, bench) for r in ESO_RATIOS))
 
 
-def tunings(alpha_s: float) -> list[tuple[str, Bandwidths, float | None]]:
+def tunings(
+    alpha_s: float, bench: BenchConfig = BENCH
+) -> list[tuple[str, Bandwidths, float | None]]:
     """(preset, bandwidths, w0 / kp; None for the PI, which has no ESO) at one speed bandwidth:
     every estimator option for both schemes, ADRC's ESO at every ratio the estimator carries
     (an ESO above 0.75 of the estimator's bandwidth is refused by the rules and skipped)."""
     out: list[tuple[str, Bandwidths, float | None]] = []
-    for w_b in estimators(alpha_s):
+    for w_b in estimators(alpha_s, bench):
         out.append(("baseline", Bandwidths(speed=alpha_s, estimator=w_b), None))
         out += [
             ("improved", Bandwidths(speed=alpha_s, eso=r * alpha_s, estimator=w_b), r)
@@ -82,12 +84,12 @@ def tunings(alpha_s: float) -> list[tuple[str, Bandwidths, float | None]]:
     return out
 
 
-def sweep() -> list[dict[str, Any]]:
+def sweep(bench: BenchConfig = BENCH) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for alpha_s in SPEEDS:
-        for preset, bw, ratio in tunings(alpha_s):
+        for preset, bw, ratio in tunings(alpha_s, bench):
             try:
-                got = point(preset, bw)
+                got = point(preset, bw, bench)
             except TuningError as exc:
                 print(f"skip {preset} {bw}: {exc}", file=sys.stderr)
                 continue
@@ -123,7 +125,7 @@ def front(rows: list[dict[str, Any]], preset: str) -> list[dict[str, Any]]:
     return sorted((r for r in mine if not beaten(r)), key=lambda r: r[NOISE])
 
 
-def plot(rows: list[dict[str, Any]], path: Path) -> None:
+def plot(rows: list[dict[str, Any]], path: Path, rate_hz: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -154,7 +156,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     ax.set_xlabel("torque-current noise at 300 r/min: rms of i_q_ref about its mean (mA)")
     ax.set_xscale("log")
     ax.set_ylabel("dip of the true speed, 5 N m at 300 r/min (r/min)")
-    ax.set_title("Load rejection against noise, Table 1, 10 kHz, 16384 counts")
+    ax.set_title(f"Load rejection against noise, Table 1, {rate_hz / 1e3:g} kHz, 16384 counts")
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -167,10 +169,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plot", type=Path, help="write the figure to this PNG")
     ap.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    ap.add_argument("--rate", type=float, default=1.0 / BENCH.T_s, help="control rate, Hz")
     args = ap.parse_args()
-    rows = sweep()
+    rows = sweep(BenchConfig(T_s=1.0 / args.rate))
     if args.plot:
-        plot(rows, args.plot)
+        plot(rows, args.plot, args.rate)
         print(f"wrote {args.plot}", file=sys.stderr)
     if args.json:
         print(json.dumps({"rows": rows}, indent=1))
