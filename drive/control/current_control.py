@@ -5,7 +5,9 @@ its reference in one period. A digital drive applies that voltage one period lat
 timing contract), which eq. 3 ignores; ``DelayMode`` selects how this is handled
 (docs/control.md, "Computation delay"). With the observer (eq. 18) the predicted current and the
 disturbance come from the observer's one-step-ahead estimate z_1(k+1), z_2(k+1), which is at the
-same time the delay compensation.
+same time the delay compensation. Where the rotor turns far in a period (f_s / f_e below
+``EXACT_RATE_RATIO``) the law solves the exact model of the period instead of eq. 12
+(``drive.control.discretisation``).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import math
 from typing import NamedTuple
 
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.control.discretisation import EXACT_ROTATION, exact_period
 from drive.control.params import MotorParams
 from drive.control.tuning import DelayMode
 
@@ -101,6 +104,7 @@ class DeadbeatCurrentController:
         self._L_q = motor.L_q
         self._psi_f = motor.psi_f
         self._two_step = delay_mode is DelayMode.TWO_STEP
+        self._exact_w = EXACT_ROTATION / T_s
         # The voltage being applied now, over [t_k, t_(k+1)): last period's limited command.
         self.u_d_prev = 0.0
         self.u_q_prev = 0.0
@@ -134,6 +138,8 @@ class DeadbeatCurrentController:
         Changes nothing; call ``update`` with the voltage really applied.
         """
         w_p = w_e if w_e_now is None else w_e_now
+        if abs(w_e) > self._exact_w:
+            return self._compute_exact(i_d, i_q, w_e, w_p, i_d_ref, i_q_ref)
         R = self._R
         L_d = self._L_d
         L_q = self._L_q
@@ -157,6 +163,34 @@ class DeadbeatCurrentController:
         u_d = self._k_d * (i_d_ref - i_d0) + R * i_d0 - w_e * L_q * i_q0 - L_d * g_d
         u_q = self._k_q * (i_q_ref - i_q0) + R * i_q0 + w_e * (L_d * i_d0 + psi_f) - L_q * g_q
         # tuple.__new__ skips NamedTuple's Python-level __new__ (built every period).
+        return _new_tuple(CurrentCommand, (u_d, u_q, g_d, g_q, w_c0, obs_state, w_e_f))
+
+    def _compute_exact(
+        self, i_d: float, i_q: float, w_e: float, w_p: float, i_d_ref: float, i_q_ref: float
+    ) -> CurrentCommand:
+        """``compute`` on the exact model of each period: the one in flight (``w_p``) for the
+        prediction, the next (``w_e``) solved for the voltage that takes the currents a share
+        ``gain`` of the way to the reference, less what the observer's disturbance adds."""
+        R, L_d, L_q, psi_f, T_s = self._R, self._L_d, self._L_q, self._psi_f, self.T_s
+        observer = self.observer
+        if observer is not None:
+            obs_state, w_e_f = observer.step(i_d, i_q, w_p, self.u_d_prev, self.u_q_prev)
+            i_d0, i_q0, g_d, g_q, w_c0 = obs_state
+        else:
+            g_d = g_q = w_c0 = w_e_f = 0.0
+            obs_state = None
+            if self._two_step:
+                flight = exact_period(R, L_d, L_q, psi_f, w_p, T_s)
+                i_d0, i_q0 = flight.predict(i_d, i_q, self.u_d_prev, self.u_q_prev)
+            else:
+                i_d0, i_q0 = i_d, i_q
+        gain = self.gain
+        u_d, u_q = exact_period(R, L_d, L_q, psi_f, w_e, T_s).solve(
+            i_d0 + gain * (i_d_ref - i_d0) - T_s * g_d,
+            i_q0 + gain * (i_q_ref - i_q0) - T_s * g_q,
+            i_d0,
+            i_q0,
+        )
         return _new_tuple(CurrentCommand, (u_d, u_q, g_d, g_q, w_c0, obs_state, w_e_f))
 
     def update(self, cmd: CurrentCommand, u_d_applied: float, u_q_applied: float) -> None:

@@ -3,7 +3,8 @@
 Per axis, in discrete time, fed the voltage really applied after the inverter's limit, with the
 adaptive bandwidth w_c0 = w_e sqrt(psi_f / (L e_max)) on a low-pass-filtered w_e, clipped to
 [w_c0_min, w_c0_max]. The equations, and what they correct, are in docs/control.md
-("The current disturbance observer").
+("The current disturbance observer"). Where the rotor turns far in a period, the observer's
+one-step model is the exact one of ``drive.control.discretisation``.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from drive.control.discretisation import EXACT_ROTATION, exact_period
 from drive.control.params import MotorParams
 from drive.control.tuning import BandwidthMode, CurrentObserverTuning
 
@@ -57,6 +59,8 @@ class CurrentDisturbanceObserver:
         self._a = 1.0 - motor.R * T_s / motor.L
         self._b = T_s / motor.L
         self._psi_over_l = motor.psi_f / motor.L
+        self._psi_f = motor.psi_f
+        self._exact_w = EXACT_ROTATION / T_s
         self._r_over_l = motor.R / motor.L
         self._adaptive_k = math.sqrt(motor.psi_f / (motor.L * tuning.e_max))
         # Exact discretisation of the first-order w_e filter.
@@ -70,6 +74,7 @@ class CurrentDisturbanceObserver:
     def set_flux(self, psi_f: float) -> None:
         """Take an estimate of psi_f (Wb) for the back-EMF of the model (not the bandwidth)."""
         self._psi_over_l = psi_f / self.motor.L
+        self._psi_f = psi_f
 
     def reset(self, i_d: float, i_q: float, w_e: float = 0.0) -> None:
         """Start with the estimate on the measured currents (A) and no disturbance."""
@@ -115,9 +120,25 @@ class CurrentDisturbanceObserver:
         beta2_ts = w_c0 * w_c0 * ts
         e_d = z1_d0 - i_d
         e_q = z1_q0 - i_q
-        ts_w_e = ts * w_e
-        z1_d = a * z1_d0 + b * u_d + ts_w_e * i_q + ts * z2_d0 - beta1_ts * e_d
-        z1_q = a * z1_q0 + b * u_q - ts_w_e * (i_d + self._psi_over_l) + ts * z2_q0 - beta1_ts * e_q
+        if abs(w_e) > self._exact_w:
+            # Eq. 19's step written as the model's from the sample plus (a - beta1 T_s) e (the
+            # error's own dynamics unchanged), with the exact model of the period for eq. 12's.
+            m = self.motor
+            p_d, p_q = exact_period(m.R, m.L_d, m.L_q, self._psi_f, w_e, ts).predict(
+                i_d, i_q, u_d, u_q
+            )
+            z1_d = p_d + ts * z2_d0 + (a - beta1_ts) * e_d
+            z1_q = p_q + ts * z2_q0 + (a - beta1_ts) * e_q
+        else:
+            ts_w_e = ts * w_e
+            z1_d = a * z1_d0 + b * u_d + ts_w_e * i_q + ts * z2_d0 - beta1_ts * e_d
+            z1_q = (
+                a * z1_q0
+                + b * u_q
+                - ts_w_e * (i_d + self._psi_over_l)
+                + ts * z2_q0
+                - beta1_ts * e_q
+            )
         state = _new_tuple(
             ObserverState, (z1_d, z1_q, z2_d0 - beta2_ts * e_d, z2_q0 - beta2_ts * e_q, w_c0)
         )
