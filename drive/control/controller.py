@@ -143,7 +143,8 @@ FW_VOLTAGE_MARGIN = 0.95
 """Field weakening starts where the commanded voltage exceeds this share of u_dc / sqrt 3:
 the rest is the current loop's headroom."""
 FW_I_D_FRACTION = 0.9
-"""Deepest field-weakening current, times the current limit (i_q keeps the rest)."""
+"""Deepest field-weakening current, times the current limit (i_q keeps the rest), unless the
+motor's characteristic current psi_f / L_d (MTPV) is less."""
 
 INSIDE_HEXAGON = 1.0 - 1e-6
 """A voltage whose squared magnitude is below this share of (u_dc / sqrt 3)^2 lies inside the
@@ -318,7 +319,14 @@ class DriveController:
         self._observe_flux = flux_observer(self.flux, self.current)
         self.u_dc = inverter.u_dc
         self._i_max2 = config.limits.i_q_max**2
-        self._i_d_min = -FW_I_D_FRACTION * config.limits.i_q_max
+        # MTPV: past the characteristic current -psi_f / L_d the d axis's flux L_d i_d + psi_f
+        # changes sign and grows again, the voltage with it: field weakening stops there, and
+        # the voltage, not the circle, bounds i_q (docs/control.md, "Field weakening and MTPV").
+        i_char = motor.psi_f / motor.L_d
+        i_d_deepest = FW_I_D_FRACTION * config.limits.i_q_max
+        self._mtpv = i_char < i_d_deepest
+        self._i_d_min = -min(i_d_deepest, i_char)
+        self._L_q = motor.L_q
         fw = config.current.field_weakening
         self._fw_k = 0.0 if fw is None else fw * T_s
         self._dead_time = inverter.t_dead / T_s
@@ -466,6 +474,13 @@ class DriveController:
         # keeps its first argument unless the second is smaller), without two calls each.
         room2 = self._i_max2 - i_d_ref * i_d_ref
         i_q_room = sqrt(0.0 if room2 < 0.0 else room2)
+        if self._mtpv and i_d_ref <= self._i_d_min and w_e:
+            # On the MTPV line L_d i_d + psi_f = 0: |u| = R |i_d| + |w_e| L_q |i_q| (to R i_q)
+            # within the field-weakening margin.
+            u_fw = FW_VOLTAGE_MARGIN * self.u_dc * INV_SQRT3 + self._R * i_d_ref
+            i_q_v = u_fw / (abs(w_e) * self._L_q)
+            i_q_v = i_q_v if i_q_v > 0.0 else 0.0
+            i_q_room = i_q_room if i_q_room < i_q_v else i_q_v
         i_q_ref = speed_cmd[0]
         i_q_ref = i_q_ref if i_q_ref < i_q_room else i_q_room
         i_q_ref = i_q_ref if i_q_ref > -i_q_room else -i_q_room
