@@ -214,21 +214,18 @@ SPEED_BANDWIDTH = (
 """Why the servo's speed ramp misses at 2 kHz."""
 LAGGING_EMF = (
     "a speed profile plans no acceleration, so the current law's back-EMF is the estimate's, "
-    "2 a / w_b behind the shaft, on a current loop of 0.52 V/A at 4 kHz (0.29 at 2 kHz): the "
-    "shaft weighs 1.4 times its inertia (2.3 at 2 kHz) to the PI tuned for one; and eq. 12's dq "
-    "model is first order in w_e T_s (0.37 rad a period at 4 kHz): an exact discretisation, "
-    "tried, met the 4 kHz cell (44 ms, 15.5 r/min) but moves the baseline's voltage at every "
-    "rate, the paper's figures and the pinned frames with it: not adopted "
-    '(docs/control.md, "The motors beyond Table 1")'
+    "2 a / w_b behind the shaft, on a current loop of 0.29 V/A at 2 kHz: the shaft weighs 2.3 "
+    "times its inertia to the PI tuned for one (at 4 kHz, 0.52 V/A and 1.4 times, the cell "
+    "passes since the current law solves the exact model of a period there: 43 ms, 12.9 r/min; "
+    'docs/control.md, "The motors beyond Table 1")'
 )
 """What adds the baseline's overshoot on the servo's speed ramp."""
 SLOW_P_LOOP = (
     "the P loop (k_p = alpha_s / 2 = 33 1/s over alpha_s = 67 rad/s at 2 kHz: error poles at "
     "47 rad/s, damping 0.71) takes an error back with a time constant of 30 ms, longer than "
     "the 20 ms settling: the move must arrive within 0.001 turn and 3 r/min (0.15 % of its "
-    "speed) by its feedforward alone, on a current law whose dq model is first order in "
-    "w_e T_s (0.73 rad a period at 2000 r/min; the exact model, tried on the baseline: following "
-    "error 0.0187 -> 0.0038 turn, yet overshoot 0.0029, settling 68 ms; "
+    "speed) by its feedforward alone (with the exact model of a period at 0.73 rad a period "
+    "the baseline's following error is 0.0038 turn, 0.0187 with eq. 12's; "
     'docs/control.md, "The motors beyond Table 1")'
 )
 """Why the servo's move misses at 2 kHz."""
@@ -244,18 +241,17 @@ FLUX_ESTIMATE = (
 MISSES: dict[tuple[str, str], str] = {
     ("torque", "industrial_600v_2pp-4k-baseline"): f"2.02 % of rated; {FLUX_ESTIMATE}",
     ("torque", "industrial_600v_2pp-4k-improved"): f"2.02 % of rated; {FLUX_ESTIMATE}",
-    ("velocity", "servo_48v_7pp-4k-baseline"): f"overshoot 20.2 r/min (1.01 %); {LAGGING_EMF}",
     ("velocity", "servo_48v_7pp-2k-baseline"): (
-        f"overshoot 252 r/min, not settled; {SPEED_BANDWIDTH}; {LAGGING_EMF}"
+        f"overshoot 212 r/min, not settled; {SPEED_BANDWIDTH}; {LAGGING_EMF}"
     ),
     ("velocity", "servo_48v_7pp-2k-improved"): (
-        f"overshoot 24 r/min, not settled; {SPEED_BANDWIDTH}"
+        f"overshoot 14 r/min, not settled; {SPEED_BANDWIDTH}"
     ),
     ("position", "servo_48v_7pp-2k-baseline"): (
-        f"final error 0.00032 turn, settling 29 ms; {SLOW_P_LOOP}"
+        f"overshoot 0.0029 turn, final error 0.00040 turn, settling 68 ms; {SLOW_P_LOOP}"
     ),
     ("position", "servo_48v_7pp-2k-improved"): (
-        f"overshoot 0.0058 turn, settling 40 ms; {SLOW_P_LOOP}"
+        f"overshoot 0.0040 turn, settling 19 ms; {SLOW_P_LOOP}"
     ),
 }
 """Cells (mode, cell id) that miss a target today, with what was measured and why: run as

@@ -43,41 +43,48 @@ most 2.6 A there)."""
 
 @dataclass(frozen=True)
 class TrueRun:
-    """The plant's truth at every sample."""
+    """The plant's truth at every sample, and the current loop's references there, A."""
 
     t: np.ndarray
     speed_rpm: np.ndarray
     i_d: np.ndarray
     i_q: np.ndarray
+    i_d_ref: np.ndarray
+    i_q_ref: np.ndarray
 
 
-def _run(config: ControllerConfig, motor: MotorParams, sc: Scenario) -> TrueRun:
+def true_run(
+    config: ControllerConfig, motor: MotorParams, sc: Scenario, bench: BenchConfig
+) -> TrueRun:
     """The scenario in process (the voltage applied a period after its sample), recording the
-    plant's speed and rotor-frame currents."""
-    bench = BenchConfig(T_s=T_S, inverter=INVERTER, encoder=EncoderParams())
+    plant's speed and rotor-frame currents (its true motor is ``sc.plant`` on ``motor``)."""
+    T_s = bench.T_s
     mb = make_bench(sc, motor, bench)
-    ctrl = sc.setpoint_source().controller(motor, bench.encoder, INVERTER, config, T_S)
+    ctrl = sc.setpoint_source().controller(motor, bench.encoder, bench.model_inverter, config, T_s)
     setpoint = sc.setpoint_source().setpoints(ctrl)
-    for _ in range(round(bench.pre_roll_s / T_S)):
+    for _ in range(round(bench.pre_roll_s / T_s)):
         s = mb.sample()
         ctrl.track(Measurement(s.i_a, s.i_b, s.encoder_count))
-        mb.step_open(0.0, T_S, hold_speed=True)
+        mb.step_open(0.0, T_s, hold_speed=True)
     rows = []
     u_pending = (0.0, 0.0)
     st = mb.plant.state
-    for k in range(round(sc.duration / T_S)):
-        t = k * T_S
+    p = mb.plant.motor.p
+    for k in range(round(sc.duration / T_s)):
+        t = k * T_s
         meas = Measurement(*mb.sample())
         if k == 0:
             ctrl.reset(meas)
-        th = motor.p * st.theta_m
+        th = p * st.theta_m
         c, s = math.cos(th), math.sin(th)
-        rows.append((t, st.w_m, c * st.i_alpha + s * st.i_beta, -s * st.i_alpha + c * st.i_beta))
+        i_d, i_q = c * st.i_alpha + s * st.i_beta, -s * st.i_alpha + c * st.i_beta
+        i_d_ref = ctrl.i_d_ref
         out = ctrl.step(meas, setpoint(t))
+        rows.append((t, st.w_m, i_d, i_q, i_d_ref, out.i_q_ref))
         u_now, u_pending = u_pending, (out.u_alpha, out.u_beta)
-        mb.step(u_now, sc.tau_load.value(t), T_S)
-    t, w, i_d, i_q = np.array(rows).T
-    return TrueRun(t, w * 30.0 / math.pi, i_d, i_q)
+        mb.step(u_now, sc.tau_load.value(t), T_s)
+    t, w, i_d, i_q, i_d_ref, i_q_ref = np.array(rows).T
+    return TrueRun(t, w * 30.0 / math.pi, i_d, i_q, i_d_ref, i_q_ref)
 
 
 def _scenario() -> Scenario:
@@ -100,7 +107,8 @@ def test_field_weakening_along_mtpv_holds_a_load_step_at_12000_rpm(scheme: str) 
     speed stays within 1 % of 12,000 r/min. Without MTPV (floor -0.9 i_max) the voltage-saturated
     current loop loses i_q: the shaft ran on to 15,000 r/min."""
     config = replace(PRESETS[scheme], limits=CurrentLimits(i_q_max=I_MAX))
-    run = _run(config, LOW_FLUX, _scenario())
+    bench = BenchConfig(T_s=T_S, inverter=INVERTER, encoder=EncoderParams())
+    run = true_run(config, LOW_FLUX, _scenario(), bench)
     i_char = LOW_FLUX.psi_f / LOW_FLUX.L_d
     assert -i_char - 0.5 < np.min(run.i_d) < -0.9 * i_char
     assert np.max(np.hypot(run.i_d, run.i_q)) < I_MAX

@@ -313,8 +313,9 @@ class DriveController:
                 motor, config.current, config.limits.i_q_max, T_s, self.flux
             )
         self.outer_loop: OuterLoop = outer_loop
+        integral = config.current.integral and observer is None
         self.current = DeadbeatCurrentController(
-            motor, config.delay_mode, T_s, observer, config.current.bandwidth
+            motor, config.delay_mode, T_s, observer, config.current.bandwidth, integral
         )
         self._observe_flux = flux_observer(self.flux, self.current)
         self.u_dc = inverter.u_dc
@@ -443,6 +444,7 @@ class DriveController:
         if self.flux is not None:
             self.flux.reset()  # no sample: the flux estimate pairs consecutive ones
         cur = self.current
+        cur.coast()
         obs = cur.observer
         if obs is not None:
             s = obs.state

@@ -5,7 +5,9 @@ its reference in one period. A digital drive applies that voltage one period lat
 timing contract), which eq. 3 ignores; ``DelayMode`` selects how this is handled
 (docs/control.md, "Computation delay"). With the observer (eq. 18) the predicted current and the
 disturbance come from the observer's one-step-ahead estimate z_1(k+1), z_2(k+1), which is at the
-same time the delay compensation. Where the rotor turns far in a period (f_s / f_e below
+same time the delay compensation. Without the observer, ``integral`` gives the law integral
+action: a disturbance estimate from the one-period prediction error (docs/control.md, "Integral
+action of the baseline's current loop"). Where the rotor turns far in a period (f_s / f_e below
 ``EXACT_RATE_RATIO``) the law solves the exact model of the period instead of eq. 12
 (``drive.control.discretisation``).
 """
@@ -31,11 +33,13 @@ class CurrentCommand(NamedTuple):
     u_d, u_q : float
         Commanded dq voltage, V (before the inverter limit).
     g_d_hat, g_q_hat : float
-        Disturbance estimates of eq. 17 used in eq. 18, A/s (0 without the observer).
+        Disturbance estimates of eq. 17 used in eq. 18, A/s: the observer's, or the integral
+        action's (0 with neither).
     w_c0 : float
         Current-observer bandwidth, rad/s (0 without the observer).
     observer : ObserverState | None
-        The observer's new estimate, stored by ``update``.
+        The observer's new estimate, or the integral action's (its prediction of the next
+        sample and its disturbance), stored by ``update``.
     w_e_filtered : float
         The observer's new filtered electrical speed, rad/s.
     """
@@ -64,6 +68,10 @@ class DeadbeatCurrentController:
         The disturbance observer of section 5, or None for the baseline.
     bandwidth : float or None
         Closed-loop bandwidth alpha_c, rad/s (``CurrentLoopTuning``); None is deadbeat.
+    integral : bool
+        Integral action without the observer (``CurrentLoopTuning.integral``): the disturbance
+        g of eq. 17 estimated from the one-period prediction error at the loop's bandwidth;
+        needs ``TWO_STEP`` and no observer.
     """
 
     def __init__(
@@ -73,9 +81,12 @@ class DeadbeatCurrentController:
         T_s: float,
         observer: CurrentDisturbanceObserver | None = None,
         bandwidth: float | None = None,
+        integral: bool = False,
     ) -> None:
         if observer is not None and delay_mode is not DelayMode.TWO_STEP:
             raise ValueError("the disturbance observer needs the two-step delay compensation")
+        if integral and (observer is not None or delay_mode is not DelayMode.TWO_STEP):
+            raise ValueError("integral action needs the two-step law and no observer")
         self.motor = motor
         self.delay_mode = delay_mode
         self.T_s = T_s
@@ -104,6 +115,11 @@ class DeadbeatCurrentController:
         self._L_q = motor.L_q
         self._psi_f = motor.psi_f
         self._two_step = delay_mode is DelayMode.TWO_STEP
+        self.integral = integral
+        # The integral action's state: its prediction of this sample (None: none to compare
+        # with, after a start or a lost period) and its disturbance estimate, A/s.
+        self._integral: ObserverState | None = None
+        self._integral_gain = self.gain / T_s
         self._exact_w = EXACT_ROTATION / T_s
         # The voltage being applied now, over [t_k, t_(k+1)): last period's limited command.
         self.u_d_prev = 0.0
@@ -119,8 +135,15 @@ class DeadbeatCurrentController:
         """Start from rest: no voltage in flight, the observer on the measured currents."""
         self.u_d_prev = 0.0
         self.u_q_prev = 0.0
+        self._integral = None
         if self.observer is not None:
             self.observer.reset(i_d, i_q, w_e)
+
+    def coast(self) -> None:
+        """A period without a sample: the integral action has no prediction to compare the
+        next sample with (its disturbance estimate stands)."""
+        if self._integral is not None:
+            self._integral = self._integral._replace(z1_d=math.nan)
 
     def compute(
         self,
@@ -144,20 +167,7 @@ class DeadbeatCurrentController:
         L_d = self._L_d
         L_q = self._L_q
         psi_f = self._psi_f
-        observer = self.observer
-        if observer is not None:
-            obs_state, w_e_f = observer.step(i_d, i_q, w_p, self.u_d_prev, self.u_q_prev)
-            i_d0, i_q0, g_d, g_q, w_c0 = obs_state
-        else:
-            g_d = g_q = w_c0 = w_e_f = 0.0
-            obs_state = None
-            if self._two_step:
-                # Eq. 12 with the model's parameters: where the voltage in flight takes the
-                # current.
-                i_d0 = self._a_d * i_d + self._b_d * (self.u_d_prev + w_p * L_q * i_q)
-                i_q0 = self._a_q * i_q + self._b_q * (self.u_q_prev - w_p * (L_d * i_d + psi_f))
-            else:
-                i_d0, i_q0 = i_d, i_q
+        i_d0, i_q0, g_d, g_q, w_c0, obs_state, w_e_f = self._start(i_d, i_q, w_p, False)
         # Eq. 3 (eq. 18 with the observer's g): u = L/T_s i* + (R - L/T_s) i0 + coupling - L g,
         # with the error term scaled by the loop's gain fraction (1: deadbeat) and L/T_s = 1/b.
         u_d = self._k_d * (i_d_ref - i_d0) + R * i_d0 - w_e * L_q * i_q0 - L_d * g_d
@@ -172,18 +182,7 @@ class DeadbeatCurrentController:
         prediction, the next (``w_e``) solved for the voltage that takes the currents a share
         ``gain`` of the way to the reference, less what the observer's disturbance adds."""
         R, L_d, L_q, psi_f, T_s = self._R, self._L_d, self._L_q, self._psi_f, self.T_s
-        observer = self.observer
-        if observer is not None:
-            obs_state, w_e_f = observer.step(i_d, i_q, w_p, self.u_d_prev, self.u_q_prev)
-            i_d0, i_q0, g_d, g_q, w_c0 = obs_state
-        else:
-            g_d = g_q = w_c0 = w_e_f = 0.0
-            obs_state = None
-            if self._two_step:
-                flight = exact_period(R, L_d, L_q, psi_f, w_p, T_s)
-                i_d0, i_q0 = flight.predict(i_d, i_q, self.u_d_prev, self.u_q_prev)
-            else:
-                i_d0, i_q0 = i_d, i_q
+        i_d0, i_q0, g_d, g_q, w_c0, obs_state, w_e_f = self._start(i_d, i_q, w_p, True)
         gain = self.gain
         u_d, u_q = exact_period(R, L_d, L_q, psi_f, w_e, T_s).solve(
             i_d0 + gain * (i_d_ref - i_d0) - T_s * g_d,
@@ -193,9 +192,68 @@ class DeadbeatCurrentController:
         )
         return _new_tuple(CurrentCommand, (u_d, u_q, g_d, g_q, w_c0, obs_state, w_e_f))
 
+    def _start(
+        self, i_d: float, i_q: float, w_p: float, exact: bool
+    ) -> tuple[float, float, float, float, float, ObserverState | None, float]:
+        """What the law starts from: the currents the voltage in flight leads to and the
+        disturbance (the observer's, the integral action's or none), with the bandwidth, the
+        state to store and the observer's filtered w_e (``CurrentCommand``'s fields)."""
+        observer = self.observer
+        if observer is not None:
+            obs_state, w_e_f = observer.step(i_d, i_q, w_p, self.u_d_prev, self.u_q_prev)
+            return (*obs_state, obs_state, w_e_f)
+        if self.integral:
+            state = self._integral_step(i_d, i_q, w_p, exact)
+            return (*state, state, 0.0)
+        i_d0, i_q0 = self._prediction(i_d, i_q, w_p, exact)
+        return i_d0, i_q0, 0.0, 0.0, 0.0, None, 0.0
+
+    def _prediction(self, i_d: float, i_q: float, w_p: float, exact: bool) -> tuple[float, float]:
+        """Where the voltage in flight takes the currents (the sample's without the two-step
+        law): eq. 12 with the model's parameters, or the exact model of the period."""
+        if not self._two_step:
+            return i_d, i_q
+        if exact:
+            flight = exact_period(self._R, self._L_d, self._L_q, self._psi_f, w_p, self.T_s)
+            return flight.predict(i_d, i_q, self.u_d_prev, self.u_q_prev)
+        L_d, L_q = self._L_d, self._L_q
+        return (
+            self._a_d * i_d + self._b_d * (self.u_d_prev + w_p * L_q * i_q),
+            self._a_q * i_q + self._b_q * (self.u_q_prev - w_p * (L_d * i_d + self._psi_f)),
+        )
+
+    def _integral_step(self, i_d: float, i_q: float, w_p: float, exact: bool) -> ObserverState:
+        """The integral action's step: the disturbance g (A/s) moved by the share ``gain`` of
+        what its prediction of this sample missed, (i - i_predicted) / T_s (held after a
+        period without one), and the prediction of the next sample with g's share: T_s g on
+        the exact model, b L g on eq. 12's, whose law cancels g with the voltage L g through
+        the gain b (with the exact zero-order hold b, 8 % below T_s / L at R T_s / L = 0.17:
+        T_s g there left that share of the disturbance to the proportional gain, 0.23 A on
+        Table 1's motor under R 2x at 2 kHz)."""
+        state = self._integral
+        if state is None:
+            g_d = g_q = 0.0
+        elif math.isnan(state.z1_d):
+            g_d, g_q = state.z2_d, state.z2_q
+        else:
+            k = self._integral_gain
+            g_d = state.z2_d + k * (i_d - state.z1_d)
+            g_q = state.z2_q + k * (i_q - state.z1_q)
+        i_d0, i_q0 = self._prediction(i_d, i_q, w_p, exact)
+        if exact:
+            s_d = s_q = self.T_s
+        else:
+            s_d, s_q = self._b_d * self._L_d, self._b_q * self._L_q
+        return _new_tuple(ObserverState, (i_d0 + s_d * g_d, i_q0 + s_q * g_q, g_d, g_q, 0.0))
+
     def update(self, cmd: CurrentCommand, u_d_applied: float, u_q_applied: float) -> None:
-        """Store the voltage really applied (after the inverter limit) and the observer's step."""
+        """Store the voltage really applied (after the inverter limit) and the step of the
+        observer or of the integral action."""
         self.u_d_prev = u_d_applied
         self.u_q_prev = u_q_applied
-        if self.observer is not None and cmd.observer is not None:
+        if cmd.observer is None:
+            return
+        if self.observer is not None:
             self.observer.commit(cmd.observer, cmd.w_e_filtered)
+        else:
+            self._integral = cmd.observer

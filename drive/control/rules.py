@@ -368,5 +368,6 @@ def design(
             reference_filter=w_f,
             field_weakening=FIELD_WEAKENING_PER_CURRENT * alpha_c,
             dead_time_band=base_current.dead_time_band,
+            integral=base_current.integral,
         ),
     )

@@ -204,12 +204,20 @@ class CurrentLoopTuning:
     dead_time_band : float
         Phase current below which the dead-time compensation fades out linearly, A (the
         simulated inverter's own error fades out below 0.1 A).
+    integral : bool
+        Integral action in the baseline's current loop (the improved scheme's observer is its
+        own): the disturbance of eq. 17 estimated from what the two-step prediction missed, at
+        the loop's bandwidth, so a model error (plant R 2x) leaves no steady current error.
+        Off by default: the paper's baseline, PI + deadbeat, has none (docs/control.md,
+        "Integral action of the baseline's current loop"). A drive placement's board runs
+        without it (the configuration table has no index for it).
     """
 
     bandwidth: float | None = None
     reference_filter: float | None = None
     field_weakening: float | None = 200.0
     dead_time_band: float = 0.1
+    integral: bool = False
 
     def __post_init__(self) -> None:
         for name in ("bandwidth", "reference_filter", "field_weakening"):
