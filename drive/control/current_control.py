@@ -5,11 +5,8 @@ its reference in one period. A digital drive applies that voltage one period lat
 timing contract), which eq. 3 ignores; ``DelayMode`` selects how this is handled
 (docs/control.md, "Computation delay"). With the observer (eq. 18) the predicted current and the
 disturbance come from the observer's one-step-ahead estimate z_1(k+1), z_2(k+1), which is at the
-same time the delay compensation. Without the observer, ``integral`` gives the law integral
-action: a disturbance estimate from the one-period prediction error (docs/control.md, "Integral
-action of the baseline's current loop"). Where the rotor turns far in a period (f_s / f_e below
-``EXACT_RATE_RATIO``) the law solves the exact model of the period instead of eq. 12
-(``drive.control.discretisation``).
+same time the delay compensation. Without it, ``integral`` adds integral action; where the rotor
+turns far in a period the law solves the exact model of it (``drive.control.discretisation``).
 """
 
 from __future__ import annotations
