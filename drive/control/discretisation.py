@@ -14,9 +14,6 @@ import cmath
 import math
 from typing import NamedTuple
 
-import numpy as np
-from scipy.linalg import expm
-
 from drive.control.params import MotorParams
 
 EXACT_RATE_RATIO = 20.0
@@ -77,8 +74,8 @@ def exact_period(
 
     Surface motor, in complex form (x = x_d + j x_q), a = exp(-R T_s / L), b = (1 - a) / R,
     r = exp(-j w_e T_s / 2): P = r^2 a, Q = r b, s = j w_e psi_f (1 - r^2 a) / (R + j w_e L).
-    Interior motor (L_d != L_q): the same from the exponential of the currents' model with the
-    held voltage's rotation as two more states.
+    Interior motor (L_d != L_q): exp(M T_s) of the currents' model in closed form, the held
+    voltage's share from a Sylvester equation, the EMF's from M^-1 (exp(M T_s) - I).
     """
     if L_d == L_q:
         a = math.exp(-R * T_s / L_d)
@@ -86,18 +83,38 @@ def exact_period(
         p = r * r * a
         b = -math.expm1(-R * T_s / L_d) / R
         return _of_complex(p, r * b, 1j * w_e * psi_f * (1.0 - p) / complex(R, w_e * L_d))
-    # States i_d, i_q, v_d, v_q, 1: L di/dt = u - R i - w J L i - j w psi_f, v turns by -w_e.
-    x = np.zeros((5, 5))
-    x[0, 0], x[0, 1], x[0, 2] = -R / L_d, w_e * L_q / L_d, 1.0 / L_d
-    x[1, 0], x[1, 1], x[1, 3], x[1, 4] = -w_e * L_d / L_q, -R / L_q, 1.0 / L_q, -w_e * psi_f / L_q
-    x[2, 3], x[3, 2] = w_e, -w_e
-    phi = expm(x * T_s)
+    # L di/dt = u - R i - w_e J L i - j w_e psi_f in real form: di/dt = M i + N v - c, with
+    # the held voltage v(t) = Rot(-w_e t) v(0) in the rotor frame, v(0) = Rot(w_e T_s / 2) u.
+    m11, m12, m21, m22 = -R / L_d, w_e * L_q / L_d, -w_e * L_d / L_q, -R / L_q
+    # exp(M T) by Cayley-Hamilton: exp(sig T) (cosh(d T) I + sinh(d T) / d (M - sig I)).
+    sig = 0.5 * (m11 + m22)
+    d = cmath.sqrt((0.5 * (m11 - m22)) ** 2 + m12 * m21)
+    ch = cmath.cosh(d * T_s).real
+    sh = T_s if d == 0 else (cmath.sinh(d * T_s) / d).real
+    e = math.exp(sig * T_s)
+    p11, p12 = e * (ch + sh * (m11 - sig)), e * sh * m12
+    p21, p22 = e * sh * m21, e * (ch + sh * (m22 - sig))
+    # The voltage's share X = int_0^T exp(M (T - t)) N Rot(-w_e t) dt solves the Sylvester
+    # equation M X - X K = exp(M T) N - N Rot(-w_e T), K = -w_e J; with z = x_0 + j x_1 (its
+    # columns) that is (M - j w_e) z = c_0 + j c_1.
+    n1, n2 = 1.0 / L_d, 1.0 / L_q
+    c, s = math.cos(w_e * T_s), math.sin(w_e * T_s)
+    r1 = complex(n1 * (p11 - c), p12 * n2 - n1 * s)
+    r2 = complex(p21 * n1 + n2 * s, n2 * (p22 - c))
+    a11, a22 = complex(m11, -w_e), complex(m22, -w_e)
+    det = a11 * a22 - m12 * m21
+    z1 = (a22 * r1 - m12 * r2) / det
+    z2 = (a11 * r2 - m21 * r1) / det
     c, s = math.cos(0.5 * w_e * T_s), math.sin(0.5 * w_e * T_s)
-    q = phi[0:2, 2:4] @ np.array([[c, -s], [s, c]])
+    # The EMF's share int_0^T exp(M t) dt (0, w_e psi_f / L_q) = M^-1 (exp(M T) - I) (...).
+    g = w_e * psi_f / L_q
+    det_m = m11 * m22 - m12 * m21
+    e1, e2 = p12 * g, (p22 - 1.0) * g
     return PeriodModel(
-        phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1],
-        q[0, 0], q[0, 1], q[1, 0], q[1, 1],
-        -phi[0, 4], -phi[1, 4],
+        p11, p12, p21, p22,
+        z1.real * c + z1.imag * s, z1.imag * c - z1.real * s,
+        z2.real * c + z2.imag * s, z2.imag * c - z2.real * s,
+        (m22 * e1 - m12 * e2) / det_m, (m11 * e2 - m21 * e1) / det_m,
     )  # fmt: skip
 
 
