@@ -15,6 +15,7 @@ from drive.control.controller import (
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.control.discretisation import EXACT_RATE_RATIO, PeriodModel, exact_period
 from drive.control.flux_estimator import FluxEstimator, FluxTuning
 from drive.control.modes import (
     LatchingLoop,
@@ -117,6 +118,7 @@ from drive.control.tuning import (
 )
 
 __all__ = [
+    "EXACT_RATE_RATIO",
     "FOLLOWING_ERROR",
     "FOLLOWING_ERROR_DEFAULT",
     "HALF_SQRT3",
@@ -155,6 +157,7 @@ __all__ = [
     "OuterCommand",
     "OuterLoop",
     "PdPositionMove",
+    "PeriodModel",
     "PiSpeedController",
     "PiSpeedTuning",
     "PositionLoop",
@@ -186,6 +189,7 @@ __all__ = [
     "continuous_observer",
     "current_loop",
     "dead_time_error",
+    "exact_period",
     "feedback_every",
     "hexagon_limit",
     "inverse_clarke",
