@@ -63,8 +63,8 @@ def true_run(
     ctrl = sc.setpoint_source().controller(motor, bench.encoder, bench.model_inverter, config, T_s)
     setpoint = sc.setpoint_source().setpoints(ctrl)
     for _ in range(round(bench.pre_roll_s / T_s)):
-        s = mb.sample()
-        ctrl.track(Measurement(s.i_a, s.i_b, s.encoder_count))
+        sample = mb.sample()
+        ctrl.track(Measurement(sample.i_a, sample.i_b, sample.encoder_count))
         mb.step_open(0.0, T_s, hold_speed=True)
     rows = []
     u_pending = (0.0, 0.0)

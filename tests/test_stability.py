@@ -27,16 +27,20 @@ HOLD = Scenario(
 )
 
 
-def hold_with_hidden_load(steps: list[tuple[float, float]]) -> tuple[dict, np.ndarray]:
+def hold_with_hidden_load(
+    steps: list[tuple[float, float]], fault: str = "NONE"
+) -> tuple[dict, np.ndarray]:
     """``drive run --speed 300`` of the servo while the dynamometer follows ``steps``, which the
-    host's scenario does not announce: the metrics and the plant's true speed in the window."""
+    host's scenario does not announce: the metrics and the plant's true speed in the window.
+    The run ends in ``fault`` on both sides (NONE: none)."""
     T_s = 1.0 / RATE
     cfg = tuned_controller_or_fail("improved", SERVO, T_s)
     bench = BenchConfig(T_s=T_s, inverter=SERVO.inverter, encoder=SERVO.encoder, seed=1)
     nodes = make_nodes(HOLD, cfg, SERVO.motor, bench)
     nodes = replace(nodes, dyno=DynoNode(Profile.steps(steps).value, T_s, 1))
     result = run_nodes(nodes)
-    assert not result.host.faults and result.ecu_fault == "NONE"
+    assert result.host.faults == ([] if fault == "NONE" else [fault])
+    assert result.ecu_fault == fault
     trace = result.trace
     assert trace.true_speed_rpm is not None
     return HOLD.evaluate(trace), trace.true_speed_rpm[trace.t >= HOLD.events[0]]
@@ -67,7 +71,10 @@ def test_a_constant_load_run_is_stable() -> None:
 
 
 def test_a_load_beyond_the_current_limit_is_unstable() -> None:
-    # 1.8 N m against k_t i_max = 1.5 N m: the current saturates and the speed runs away.
-    m, true_rpm = hold_with_hidden_load([(0.0, 0.0), (0.15, 1.8)])
+    # 1.8 N m against k_t i_max = 1.5 N m: the current saturates and the speed runs away,
+    # backwards past the ECU's overspeed trip (0.04 s after the step; with eq. 12's model at
+    # f_s / f_e below 20 the current loop had let i_q reach 33 A, twice the limit, whose torque
+    # held the runaway near -3000 r/min).
+    m, true_rpm = hold_with_hidden_load([(0.0, 0.0), (0.15, 1.8)], "OVERSPEED")
     assert true_rpm[-1] < 0.0
     assert m["stable"] is False
