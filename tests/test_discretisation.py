@@ -15,7 +15,7 @@ from drive.control import (
     DelayMode,
     MotorParams,
 )
-from drive.control.discretisation import EXACT_ROTATION, exact_period, motor_period
+from drive.control.discretisation import EXACT_ROTATION, exact_period
 from drive.files import load_motor_file
 from sim_backend.plant import PlantState, PmsmPlant
 from tests.test_modes_motors import MOTORS_DIR
@@ -47,7 +47,7 @@ def test_a_period_is_the_plants(salient: bool, rate: int) -> None:
     theta_e = motor.p * theta_m
     plant.reset(PlantState(*_rotate(*i0, theta_e), W_M, theta_m))
     plant.step(_rotate(*u, theta_e + 0.5 * w_e * T_s), 0.0, T_s)
-    model = motor_period(motor, motor.psi_f, w_e, T_s)
+    model = exact_period(motor.R, motor.L_d, motor.L_q, motor.psi_f, w_e, T_s)
     i1 = model.predict(*i0, *u)
     assert plant.i_dq == pytest.approx(i1, abs=1e-6)
     # And solved back for the voltage.

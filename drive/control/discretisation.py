@@ -14,8 +14,6 @@ import cmath
 import math
 from typing import NamedTuple
 
-from drive.control.params import MotorParams
-
 EXACT_RATE_RATIO = 20.0
 """f_s / f_e below which the exact model replaces eq. 12: there the rotor turns more than
 2 pi / 20 = 0.31 rad a period, and eq. 12's cross-coupling is (w_e T_s)^2 / 2 = 5 % off."""
@@ -116,9 +114,3 @@ def exact_period(
         z2.real * c + z2.imag * s, z2.imag * c - z2.real * s,
         (m22 * e1 - m12 * e2) / det_m, (m11 * e2 - m21 * e1) / det_m,
     )  # fmt: skip
-
-
-def motor_period(motor: MotorParams, psi_f: float, w_e: float, T_s: float) -> PeriodModel:
-    """``exact_period`` for a motor model with the flux linkage ``psi_f`` (Wb) taken for its
-    own (an estimate)."""
-    return exact_period(motor.R, motor.L_d, motor.L_q, psi_f, w_e, T_s)
