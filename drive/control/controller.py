@@ -451,6 +451,18 @@ class DriveController:
             state, w_e_f = obs.step(s.z1_d, s.z1_q, w_e, cur.u_d_prev, cur.u_q_prev)
             obs.commit(state, w_e_f)
 
+    def _i_q_room(self, i_d_ref: float, w_e: float) -> float:
+        """The largest |i_q| reference beside ``i_d_ref`` (A) at ``w_e`` (rad/s): the current
+        circle's rest, and on the MTPV line, where L_d i_d + psi_f = 0 and |u| = R |i_d| +
+        |w_e| L_q |i_q| (to R i_q), what the field-weakening margin of the voltage leaves."""
+        room2 = self._i_max2 - i_d_ref * i_d_ref
+        i_q_room = sqrt(0.0 if room2 < 0.0 else room2)
+        if self._mtpv and i_d_ref <= self._i_d_min and w_e:
+            u_fw = FW_VOLTAGE_MARGIN * self.u_dc * INV_SQRT3 + self._R * i_d_ref
+            i_q_v = max(0.0, u_fw / (abs(w_e) * self._L_q))
+            i_q_room = min(i_q_room, i_q_v)
+        return i_q_room
+
     def step(self, meas: Measurement, setpoint: Setpoint) -> ControlOutput:
         """One control period: the samples of t_k and the setpoint (the outer loop's kind) in."""
         # Attributes read once into locals and EncoderParams.theta_e, theta_m, clarke, park
@@ -471,18 +483,11 @@ class DriveController:
         outer = self.outer_loop
         i_d_ref = self.i_d_ref
         speed_cmd = outer.compute(setpoint, theta_m, w_m)
-        # The current-vector limit: the d axis first, i_q within the rest of the circle.
-        # The clamps below are max(lo, min(hi, x)) written out: the same choice (builtin min
-        # keeps its first argument unless the second is smaller), without two calls each.
-        room2 = self._i_max2 - i_d_ref * i_d_ref
-        i_q_room = sqrt(0.0 if room2 < 0.0 else room2)
-        if self._mtpv and i_d_ref <= self._i_d_min and w_e:
-            # On the MTPV line L_d i_d + psi_f = 0: |u| = R |i_d| + |w_e| L_q |i_q| (to R i_q)
-            # within the field-weakening margin.
-            u_fw = FW_VOLTAGE_MARGIN * self.u_dc * INV_SQRT3 + self._R * i_d_ref
-            i_q_v = u_fw / (abs(w_e) * self._L_q)
-            i_q_v = i_q_v if i_q_v > 0.0 else 0.0
-            i_q_room = i_q_room if i_q_room < i_q_v else i_q_v
+        # The current-vector limit: the d axis first, i_q within the rest of the circle (and,
+        # on the MTPV line, of the voltage). The clamps below are max(lo, min(hi, x)) written
+        # out: the same choice (builtin min keeps its first argument unless the second is
+        # smaller), without two calls each.
+        i_q_room = self._i_q_room(i_d_ref, w_e)
         i_q_ref = speed_cmd[0]
         i_q_ref = i_q_ref if i_q_ref < i_q_room else i_q_room
         i_q_ref = i_q_ref if i_q_ref > -i_q_room else -i_q_room
