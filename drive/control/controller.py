@@ -143,7 +143,8 @@ FW_VOLTAGE_MARGIN = 0.95
 """Field weakening starts where the commanded voltage exceeds this share of u_dc / sqrt 3:
 the rest is the current loop's headroom."""
 FW_I_D_FRACTION = 0.9
-"""Deepest field-weakening current, times the current limit (i_q keeps the rest)."""
+"""Deepest field-weakening current, times the current limit (i_q keeps the rest), unless the
+motor's characteristic current psi_f / L_d (MTPV) is less."""
 
 INSIDE_HEXAGON = 1.0 - 1e-6
 """A voltage whose squared magnitude is below this share of (u_dc / sqrt 3)^2 lies inside the
@@ -312,13 +313,21 @@ class DriveController:
                 motor, config.current, config.limits.i_q_max, T_s, self.flux
             )
         self.outer_loop: OuterLoop = outer_loop
+        integral = config.current.integral and observer is None
         self.current = DeadbeatCurrentController(
-            motor, config.delay_mode, T_s, observer, config.current.bandwidth
+            motor, config.delay_mode, T_s, observer, config.current.bandwidth, integral
         )
         self._observe_flux = flux_observer(self.flux, self.current)
         self.u_dc = inverter.u_dc
         self._i_max2 = config.limits.i_q_max**2
-        self._i_d_min = -FW_I_D_FRACTION * config.limits.i_q_max
+        # MTPV: past the characteristic current -psi_f / L_d the d axis's flux L_d i_d + psi_f
+        # changes sign and grows again, the voltage with it: field weakening stops there, and
+        # the voltage, not the circle, bounds i_q (docs/control.md, "Field weakening and MTPV").
+        i_char = motor.psi_f / motor.L_d
+        i_d_deepest = FW_I_D_FRACTION * config.limits.i_q_max
+        self._mtpv = i_char < i_d_deepest
+        self._i_d_min = -min(i_d_deepest, i_char)
+        self._L_q = motor.L_q
         fw = config.current.field_weakening
         self._fw_k = 0.0 if fw is None else fw * T_s
         self._dead_time = inverter.t_dead / T_s
@@ -435,11 +444,24 @@ class DriveController:
         if self.flux is not None:
             self.flux.reset()  # no sample: the flux estimate pairs consecutive ones
         cur = self.current
+        cur.coast()
         obs = cur.observer
         if obs is not None:
             s = obs.state
             state, w_e_f = obs.step(s.z1_d, s.z1_q, w_e, cur.u_d_prev, cur.u_q_prev)
             obs.commit(state, w_e_f)
+
+    def _i_q_room(self, i_d_ref: float, w_e: float) -> float:
+        """The largest |i_q| reference beside ``i_d_ref`` (A) at ``w_e`` (rad/s): the current
+        circle's rest, and on the MTPV line, where L_d i_d + psi_f = 0 and |u| = R |i_d| +
+        |w_e| L_q |i_q| (to R i_q), what the field-weakening margin of the voltage leaves."""
+        room2 = self._i_max2 - i_d_ref * i_d_ref
+        i_q_room = sqrt(0.0 if room2 < 0.0 else room2)
+        if self._mtpv and i_d_ref <= self._i_d_min and w_e:
+            u_fw = FW_VOLTAGE_MARGIN * self.u_dc * INV_SQRT3 + self._R * i_d_ref
+            i_q_v = max(0.0, u_fw / (abs(w_e) * self._L_q))
+            i_q_room = min(i_q_room, i_q_v)
+        return i_q_room
 
     def step(self, meas: Measurement, setpoint: Setpoint) -> ControlOutput:
         """One control period: the samples of t_k and the setpoint (the outer loop's kind) in."""
@@ -461,11 +483,11 @@ class DriveController:
         outer = self.outer_loop
         i_d_ref = self.i_d_ref
         speed_cmd = outer.compute(setpoint, theta_m, w_m)
-        # The current-vector limit: the d axis first, i_q within the rest of the circle.
-        # The clamps below are max(lo, min(hi, x)) written out: the same choice (builtin min
-        # keeps its first argument unless the second is smaller), without two calls each.
-        room2 = self._i_max2 - i_d_ref * i_d_ref
-        i_q_room = sqrt(0.0 if room2 < 0.0 else room2)
+        # The current-vector limit: the d axis first, i_q within the rest of the circle (and,
+        # on the MTPV line, of the voltage). The clamps below are max(lo, min(hi, x)) written
+        # out: the same choice (builtin min keeps its first argument unless the second is
+        # smaller), without two calls each.
+        i_q_room = self._i_q_room(i_d_ref, w_e)
         i_q_ref = speed_cmd[0]
         i_q_ref = i_q_ref if i_q_ref < i_q_room else i_q_room
         i_q_ref = i_q_ref if i_q_ref > -i_q_room else -i_q_room
