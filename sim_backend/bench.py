@@ -11,7 +11,7 @@ import random
 from typing import NamedTuple
 
 from drive.control import HALF_SQRT3, EncoderParams, InverterParams, MotorParams
-from sim_backend.inverter import Inverter
+from sim_backend.inverter import Inverter, PwmInverter
 from sim_backend.plant import PlantState, PmsmPlant
 from sim_backend.sensors import CurrentSensor, CurrentSensorParams, Encoder
 
@@ -53,6 +53,9 @@ class MotorBench:
         numbers.
     state : PlantState, optional
         Initial plant state (rest at angle zero by default).
+    pwm : bool
+        Switch within the period (``PwmInverter``: center-aligned PWM, the dead time at each
+        edge) instead of the period-averaged ``Inverter``; about 50x slower.
     """
 
     def __init__(
@@ -63,9 +66,11 @@ class MotorBench:
         sensors: CurrentSensorParams = CurrentSensorParams(),  # noqa: B008
         seed: int = 0,
         state: PlantState | None = None,
+        pwm: bool = False,
     ) -> None:
         self.plant = PmsmPlant(motor, state)
         self.inverter = Inverter(inverter, motor=motor)
+        self.pwm = PwmInverter(inverter) if pwm else None
         self.rng = random.Random(seed)
         self.current_sensor = CurrentSensor(sensors, self.rng)
         self.encoder = Encoder(encoder, motor.p)
@@ -140,9 +145,12 @@ class MotorBench:
             The voltage really applied (after the hexagon limit and the dead-time error), V:
             what a controller's ``update`` should be told.
         """
-        st = self._state
-        u = self._apply(u_ab_cmd, (st.i_alpha, st.i_beta), T_s)
-        self._plant_step(u, tau_load, T_s)
+        if self.pwm is None:
+            st = self._state
+            u = self._apply(u_ab_cmd, (st.i_alpha, st.i_beta), T_s)
+            self._plant_step(u, tau_load, T_s)
+        else:
+            u = self.pwm.step(self.plant, u_ab_cmd, tau_load, T_s)
         self._t += T_s
         self._k += 1
         return u

@@ -9,12 +9,14 @@ from __future__ import annotations
 import math
 
 from drive.control import (
+    SQRT3,
     InverterParams,
     MotorParams,
     dead_time_error,
     hexagon_limit,
     inverse_clarke,
 )
+from sim_backend.plant import PmsmPlant
 
 
 class Inverter:
@@ -153,3 +155,148 @@ class Inverter:
             -du * max(-1.0, min(1.0, i_b * k)),
             -du * max(-1.0, min(1.0, i_c * k)),
         )
+
+
+TWO_THIRDS = 2.0 / 3.0
+INV_SQRT3 = 1.0 / SQRT3
+HIGH, LOW, DEAD = 0, 1, 2
+"""A leg's state over a stretch of the period: upper switch on, lower switch on, both off."""
+
+
+def _pole_voltages(
+    states: list[int],
+    clamped: list[bool],
+    i_abc: tuple[float, ...],
+    e_abc: tuple[float, ...],
+    u_dc: float,
+) -> list[float]:
+    """Each leg's pole voltage above the negative rail, V, over a stretch in which no gate moves.
+
+    A dead leg's diode follows its current (lower for i > 0, upper for i < 0); a dead leg whose
+    current has reached zero floats at the voltage that keeps it there, ``1.5 e_x + (v_y + v_z)
+    / 2`` (the phase voltage equal to its back-EMF), within the rails.
+    """
+    v = [0.0, 0.0, 0.0]
+    for x in range(3):
+        if states[x] == HIGH:
+            v[x] = u_dc
+        elif states[x] == DEAD and not clamped[x]:
+            v[x] = 0.0 if i_abc[x] > 0.0 else u_dc
+    for x in range(3):
+        if states[x] == DEAD and clamped[x]:
+            y, z = (x + 1) % 3, (x + 2) % 3
+            v[x] = min(u_dc, max(0.0, 1.5 * e_abc[x] + 0.5 * (v[y] + v[z])))
+    return v
+
+
+class PwmInverter:
+    """Center-aligned PWM switched within the period, with the dead time at every edge.
+
+    An inverter model independent of the dead-time compensation's (``Inverter``): it steps the
+    plant through the period from edge to edge, and the voltage during each blanking interval
+    follows the phase current's actual trajectory (a current that reaches zero there stays
+    clamped at zero). See docs/control.md, "The switched inverter".
+
+    Parameters
+    ----------
+    params : InverterParams
+        DC link ``u_dc`` (V) and dead time ``t_dead`` (s).
+
+    Notes
+    -----
+    Duties from the min-max zero sequence (space-vector modulation) of the command limited to
+    the hexagon; phase x is high over ``[T_s (1 - d_x) / 2, T_s (1 + d_x) / 2]`` of a carrier
+    whose trough is the sampling instant, and each edge turns the incoming switch on ``t_dead``
+    after the outgoing one turns off (a pulse shorter than ``t_dead`` never turns on; a leg at
+    duty 0 or 1 does not switch). The floating leg's voltage is that of a surface motor (its
+    back-EMF only; an interior motor's saliency is ignored there).
+    """
+
+    def __init__(self, params: InverterParams) -> None:
+        self.params = params
+        self._r2 = params.u_dc * params.u_dc / 3.0
+
+    def set_motor(self, motor: MotorParams) -> None:
+        """Nothing to do: the plant stepped through the period is the motor (same interface
+        as ``Inverter``)."""
+
+    def step(
+        self, plant: PmsmPlant, u_ab_cmd: tuple[float, float], tau_load: float, T_s: float
+    ) -> tuple[float, float]:
+        """Switch over one period, stepping ``plant`` edge to edge.
+
+        Returns
+        -------
+        tuple of float
+            The period's mean applied (u_alpha, u_beta), V.
+        """
+        if not T_s > 0.0:
+            raise ValueError(f"T_s must be positive, got {T_s!r}")
+        u_dc = self.params.u_dc
+        t_d = self.params.t_dead
+        u_alpha, u_beta = u_ab_cmd
+        if u_alpha * u_alpha + u_beta * u_beta > self._r2:
+            u_alpha, u_beta = hexagon_limit(u_alpha, u_beta, u_dc)
+        u_abc = inverse_clarke(u_alpha, u_beta)
+        shift = 0.5 * u_dc - 0.5 * (max(u_abc) + min(u_abc))
+        # Per leg: the times its gates change, and its state after each.
+        edges: list[tuple[float, int, int]] = []
+        start = [LOW, LOW, LOW]
+        for x in range(3):
+            d = min(1.0, max(0.0, (u_abc[x] + shift) / u_dc))
+            if d >= 1.0 - 1e-12:
+                start[x] = HIGH
+                continue
+            if d <= 1e-12:
+                continue
+            rise, fall = 0.5 * T_s * (1.0 - d), 0.5 * T_s * (1.0 + d)
+            if t_d > 0.0:  # each edge opens a blanking interval of t_d
+                edges.append((rise, x, DEAD))
+                edges.append((fall, x, DEAD))
+            if fall > rise + t_d:
+                edges.append((rise + t_d, x, HIGH))
+            if fall + t_d < T_s:
+                edges.append((fall + t_d, x, LOW))
+        edges.sort()
+        states = start
+        clamped = [False, False, False]
+        t = 0.0
+        sum_a = sum_b = 0.0
+        for t_next, x, new in [*edges, (T_s, -1, LOW)]:
+            while t_next - t > 1e-15:
+                v, dt, crossed = self._stretch(plant, states, clamped, t_next - t)
+                # Clarke of the pole voltages: the zero sequence does not reach the motor.
+                ua = TWO_THIRDS * (v[0] - 0.5 * (v[1] + v[2]))
+                ub = INV_SQRT3 * (v[1] - v[2])
+                plant.step((ua, ub), tau_load, dt)
+                sum_a += ua * dt
+                sum_b += ub * dt
+                t += dt
+                if crossed >= 0:
+                    clamped[crossed] = True
+            if x >= 0:
+                states[x] = new
+                clamped[x] = False
+        return sum_a / T_s, sum_b / T_s
+
+    def _stretch(
+        self, plant: PmsmPlant, states: list[int], clamped: list[bool], span: float
+    ) -> tuple[list[float], float, int]:
+        """The pole voltages from now on (V), how long they hold (s: up to ``span``, or until a
+        dead leg's current reaches zero) and that leg (-1: none)."""
+        st = plant.state
+        m = plant.motor
+        i_abc = inverse_clarke(st.i_alpha, st.i_beta)
+        th = m.p * st.theta_m
+        w_e = m.p * st.w_m
+        e_abc = inverse_clarke(-w_e * m.psi_f * math.sin(th), w_e * m.psi_f * math.cos(th))
+        v = _pole_voltages(states, clamped, i_abc, e_abc, self.params.u_dc)
+        v_n = (v[0] + v[1] + v[2]) / 3.0
+        dt, leg = span, -1
+        for x in range(3):
+            if states[x] != DEAD or clamped[x]:
+                continue
+            di = (v[x] - v_n - m.R * i_abc[x] - e_abc[x]) / m.L_d
+            if di * i_abc[x] < 0.0 and -i_abc[x] / di < dt:
+                dt, leg = -i_abc[x] / di, x
+        return v, dt, leg

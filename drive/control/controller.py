@@ -20,7 +20,13 @@ from drive.control.current_observer import CurrentDisturbanceObserver
 from drive.control.flux_estimator import FluxEstimator, flux_observer
 from drive.control.outer_loop import OuterLoop, speed_loop_of, torque_feedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
-from drive.control.rules import BoardLoop, check_paper_motor, check_rate, design
+from drive.control.rules import (
+    BoardLoop,
+    check_paper_motor,
+    check_rate,
+    dead_time_band,
+    design,
+)
 from drive.control.setpoint import Setpoint
 from drive.control.speed_control import AdrcSpeedController, PiSpeedController
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
@@ -287,6 +293,12 @@ class DriveController:
         self.inverter = inverter
         self.requested = config
         config = self.config = config if resolved else resolve(config, motor, encoder, T_s)
+        band = config.current.dead_time_band
+        if band is None:  # the dead-time rule's, for this motor, inverter and rate
+            band = dead_time_band(motor, inverter, T_s)
+            config = self.config = replace(
+                config, current=replace(config.current, dead_time_band=band)
+            )
         self.T_s = T_s
         self.estimator = SpeedEstimator(config.estimator, T_s)
         self._outer_loop_arg = outer_loop
@@ -335,7 +347,7 @@ class DriveController:
         self._p_2pi = motor.p * 2.0 * math.pi
         self._counts_per_rev = encoder.counts_per_rev
         self._offset = encoder.offset
-        self._dead_time_band = config.current.dead_time_band
+        self._dead_time_band = band
         self._p = motor.p
         # The back-EMF of the current law is that of the period its voltage is applied over,
         # centred 1.5 T_s after the sample, and its prediction's that of the period in flight,

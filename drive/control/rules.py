@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 
 from can_protocol.errors import InvalidInput
-from drive.control.params import RPM_PER_RAD_S, EncoderParams, MotorParams
+from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.tuning import (
     AdrcSpeedTuning,
     Bandwidths,
@@ -79,6 +79,29 @@ POSITION_PER_SPEED = 0.5
 """k_p / alpha_s of the position rule: over a speed loop seen as a lag 1 / alpha_s, the P loop's
 error poles s^2 + alpha_s s + alpha_s k_p = 0 at a damping ratio of 1 / sqrt 2 (0.25 would be
 critical damping, twice as slow to take back what the feedforward leaves)."""
+
+
+DEAD_TIME_BAND_MIN = 0.1
+"""Narrowest dead-time band of the dead-time rule, A: the simulated inverter's own fade near zero
+current (snubber and device capacitances), where the rule's band is narrower (Table 1's motor)."""
+DEAD_TIME_BAND_PER_STEP = 1.0
+"""Dead-time band over the current one period of the whole dead-time error moves (dead-time
+rule): where the error's sign is uncertain and where its compensation's gain stays at most the
+deadbeat loop's L / T_s."""
+
+
+def dead_time_band(motor: MotorParams, inverter: InverterParams, T_s: float) -> float:
+    """The dead-time rule: the phase current below which the compensation fades out, A.
+
+    ``max(DEAD_TIME_BAND_MIN, DEAD_TIME_BAND_PER_STEP du b)`` with du = u_dc t_dead / T_s the
+    error's mean voltage and b = (1 - exp(-R T_s / L)) / R the zero-order-hold gain of the
+    winding: du b, about u_dc t_dead / L, is the current one dead interval per period moves
+    (docs/control.md, "Dead-time compensation"). 0.1 A without dead time.
+    """
+    lmin = min(motor.L_d, motor.L_q)
+    b = -math.expm1(-motor.R * T_s / lmin) / motor.R
+    du = inverter.u_dc * inverter.t_dead / T_s
+    return max(DEAD_TIME_BAND_MIN, DEAD_TIME_BAND_PER_STEP * du * b)
 
 
 @dataclass(frozen=True)

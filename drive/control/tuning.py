@@ -201,21 +201,21 @@ class CurrentLoopTuning:
         an integrator drives i_d negative, with its gain scheduled by the plant's
         d|u|/d(i_d) = sqrt(R^2 + (w_e L)^2) so that the loop's bandwidth is this value at any
         speed.
-    dead_time_band : float
-        Phase current below which the dead-time compensation fades out linearly, A (the
-        simulated inverter's own error fades out below 0.1 A).
+    dead_time_band : float or None
+        Phase current below which the dead-time compensation fades out linearly, A. None is
+        the dead-time rule's (``drive.control.rules.dead_time_band``: about u_dc t_dead / L,
+        at least 0.1 A), which the controller fills in for its motor, inverter and rate.
     """
 
     bandwidth: float | None = None
     reference_filter: float | None = None
     field_weakening: float | None = 200.0
-    dead_time_band: float = 0.1
+    dead_time_band: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("bandwidth", "reference_filter", "field_weakening"):
+        for name in ("bandwidth", "reference_filter", "field_weakening", "dead_time_band"):
             if getattr(self, name) is not None:
                 _check_positive(self, name)
-        _check_positive(self, "dead_time_band")
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,8 @@ class BenchConfig:
     controller_inverter : InverterParams or None
         The inverter the controller believes in (its dead-time compensation), when it is not
         the bench's (None: the bench's).
+    pwm : bool
+        The bench's inverter switches within the period (``MotorBench``'s ``pwm``).
     """
 
     T_s: float = 1e-4
@@ -61,6 +63,7 @@ class BenchConfig:
     sensors: CurrentSensorParams = field(default_factory=CurrentSensorParams)
     seed: int = 0
     controller_inverter: InverterParams | None = None
+    pwm: bool = False
 
     @property
     def model_inverter(self) -> InverterParams:
@@ -156,6 +159,7 @@ def make_bench(scenario: Scenario, motor: MotorParams, bench: BenchConfig) -> Pr
         encoder=bench.encoder,
         sensors=bench.sensors,
         seed=bench.seed,
+        pwm=bench.pwm,
     )
     mb.plant.state.w_m = rpm_to_rad_s(scenario.initial_speed_rpm)
     return mb
@@ -166,14 +170,16 @@ def run_in_process(
     config: ControllerConfig,
     motor: MotorParams,
     bench: BenchConfig | None = None,
+    probed: ProbedBench | None = None,
 ) -> Trace:
     """Run a scenario with the controller's model ``motor`` and return the host's trace.
 
     The plant's true motor is ``scenario.plant`` applied to ``motor``; a scenario with a move
-    runs in position mode.
+    runs in position mode. ``probed``: the bench to run on (``make_bench``'s, for its records;
+    None: a new one).
     """
     bench = bench or BenchConfig()
-    mb = make_bench(scenario, motor, bench)
+    mb = probed or make_bench(scenario, motor, bench)
     source = scenario.setpoint_source()
     ctrl = source.controller(motor, bench.encoder, bench.model_inverter, config, bench.T_s)
     setpoint = source.setpoints(ctrl)
