@@ -14,6 +14,7 @@ from drive.files import (
     MOTOR_RANGES,
     MotorFile,
     MotorFileError,
+    default_dead_time,
     format_motor_file,
     load_motor_file,
     parse_motor_file,
@@ -183,7 +184,8 @@ def test_shipped_example_motors_load_and_round_trip(path: Path) -> None:
 def test_inverter_and_limits_tables_are_optional_and_checked() -> None:
     base = "[motor]\nR = 1\nL = 1e-3\npsi_f = 0.1\npole_pairs = 4\nJ = 1e-3\nB = 1e-3\n"
     mf = parse_motor_file(base)
-    assert mf.inverter == InverterParams() and mf.limits is None
+    # No t_dead: the default of the voltage class (540 V: an IGBT stage, 1.5 us).
+    assert mf.inverter == InverterParams(t_dead=1.5e-6) and mf.limits is None
     mf = parse_motor_file(
         base + "[inverter]\nu_dc = 48\n[limits]\ni_max = 5\nspeed_max_rpm = 3e3\n"
     )
@@ -199,3 +201,20 @@ def test_the_simulated_ecu_supervises_the_drive_it_simulates() -> None:
     assert (cfg.u_dc_min, cfg.u_dc_max) == pytest.approx((35.52, 62.4))
     assert cfg.i_max == pytest.approx(26.25) and cfg.overspeed_rpm == pytest.approx(4000.0)
     assert EcuConfig.sized_for(InverterParams(), node_id=3).i_max == EcuConfig().i_max
+
+
+@pytest.mark.parametrize(("u_dc", "t_dead"), [(24.0, 0.5e-6), (100.0, 0.5e-6), (540.0, 1.5e-6)])
+def test_a_file_without_t_dead_gets_the_default_of_its_voltage_class(
+    u_dc: float, t_dead: float
+) -> None:
+    base = "[motor]\nR = 0.1\nL = 1e-4\npsi_f = 0.01\npole_pairs = 7\nJ = 1e-4\nB = 1e-5\n"
+    mf = parse_motor_file(base + f"[inverter]\nu_dc = {u_dc}\n")
+    assert mf.inverter.t_dead == t_dead == default_dead_time(u_dc)
+    assert not mf.t_dead_given
+    given = parse_motor_file(base + f"[inverter]\nu_dc = {u_dc}\nt_dead = 0.0\n")
+    assert given.inverter.t_dead == 0.0 and given.t_dead_given
+    assert parse_motor_file(base).inverter.t_dead == 1.5e-6  # 540 V without [inverter]
+    # A file written without t_dead says what is assumed, and reads back the same.
+    text = format_motor_file(mf, dead_time_known=False)
+    assert f"{t_dead:g} s is assumed" in text
+    assert parse_motor_file(text).inverter == mf.inverter

@@ -51,7 +51,22 @@ INVERTER_RANGES: dict[str, Range] = {
     "u_dc": Range(1.0, 2000.0, "V"),
     "t_dead": Range(0.0, 1e-5, "s"),
 }
-"""``[inverter]`` (optional; 540 V and no dead time by default)."""
+"""``[inverter]`` (optional; 540 V by default, and the dead time ``default_dead_time``)."""
+
+MOSFET_U_DC_MAX = 100.0
+"""Largest DC link, V, taken for a MOSFET stage when a file gives no ``t_dead``."""
+T_DEAD_MOSFET = 0.5e-6
+"""Dead time assumed for a MOSFET stage, s (low-voltage gate drivers: 0.2-1 us)."""
+T_DEAD_IGBT = 1.5e-6
+"""Dead time assumed above ``MOSFET_U_DC_MAX``, s (IGBT stages: 1-3 us; the simulated bench's)."""
+
+
+def default_dead_time(u_dc: float) -> float:
+    """The dead time (s) a motor file without ``t_dead`` gets for a DC link ``u_dc`` (V): a
+    typical one for the voltage class, since compensating a typical dead time leaves only the
+    difference to the true one uncompensated, and none all of it (docs/inputs.md)."""
+    return T_DEAD_MOSFET if u_dc <= MOSFET_U_DC_MAX else T_DEAD_IGBT
+
 
 LIMITS_RANGES: dict[str, Range] = {
     "i_max": Range(1e-3, 1e4, "A"),
@@ -76,6 +91,8 @@ class MotorFile:
     counts_given: bool = True
     """Whether the encoder's counts_per_rev is known (a file without it gets 16384): position
     mode counts the shaft in them and refuses an assumed number."""
+    t_dead_given: bool = True
+    """Whether the file gives the inverter's ``t_dead`` (without it: ``default_dead_time``)."""
 
 
 def parse_motor_file(text: str, source: str = "motor file") -> MotorFile:
@@ -118,16 +135,17 @@ def _motor_file(data: dict[str, Any]) -> MotorFile:
     )
     inv = table(data, "inverter") or {}
     check_keys(inv, "[inverter]", INVERTER_RANGES)
-    default = InverterParams()
-    inverter = InverterParams(
-        u_dc=optional_number(inv, "[inverter]", "u_dc", INVERTER_RANGES["u_dc"], default.u_dc),
-        t_dead=optional_number(
-            inv, "[inverter]", "t_dead", INVERTER_RANGES["t_dead"], default.t_dead
-        ),
+    u_dc = optional_number(
+        inv, "[inverter]", "u_dc", INVERTER_RANGES["u_dc"], InverterParams().u_dc
+    )
+    t_dead = optional_number(
+        inv, "[inverter]", "t_dead", INVERTER_RANGES["t_dead"], default_dead_time(u_dc)
     )
     lim = table(data, "limits")
     limits = None if lim is None else _limits(lim)
-    return MotorFile(motor, encoder, inverter, limits, "counts_per_rev" in e)
+    return MotorFile(
+        motor, encoder, InverterParams(u_dc, t_dead), limits, "counts_per_rev" in e, "t_dead" in inv
+    )
 
 
 def _limits(lim: dict[str, Any]) -> RatedLimits:
@@ -175,11 +193,12 @@ def _offset(value: float) -> str:
     return repr(round(value, OFFSET_DECIMALS) + 0.0)
 
 
-DEAD_TIME_UNKNOWN = (
-    "# t_dead: not measured (the inverter's dead time, s, from its datasheet; none is assumed"
-    " without it)\n"
-)
-"""What a motor file says in place of ``t_dead`` when the writer does not know it."""
+def dead_time_unknown(u_dc: float) -> str:
+    """What a motor file says in place of ``t_dead`` when the writer does not know it."""
+    return (
+        "# t_dead: not measured (the inverter's dead time, s, from its datasheet; without it"
+        f" {default_dead_time(u_dc):g} s is assumed for this u_dc)\n"
+    )
 
 
 def format_motor_file(mf: MotorFile, comment: str = "", dead_time_known: bool = True) -> str:
@@ -209,7 +228,7 @@ def format_motor_file(mf: MotorFile, comment: str = "", dead_time_known: bool = 
         + (
             f"t_dead = {_rounded(mf.inverter.t_dead)}   # s, dead time\n"
             if dead_time_known
-            else DEAD_TIME_UNKNOWN
+            else dead_time_unknown(mf.inverter.u_dc)
         )
         + (
             ""
