@@ -34,6 +34,8 @@ from drive.control import PRESETS, TABLE_1_LIMITS, ControllerConfig, EncoderPara
 from drive.files import MotorFile, Range
 from drive.host import Trace
 from sim_backend.experiments import (
+    LOWL_INVERTER,
+    LOWL_MOTOR,
     PAPER_SCENARIOS,
     RATES_HZ,
     BenchConfig,
@@ -41,6 +43,7 @@ from sim_backend.experiments import (
     ExperimentResult,
     ModeBench,
     Scenario,
+    limit_cycle_cells,
     motor_json,
     run_experiments,
     run_in_process,
@@ -102,6 +105,15 @@ def control(
             "of baseline and improved at 10 and 2 kHz, in process: about 1 s of CPU).",
         ),
     ] = False,
+    no_limit_cycle_lowl: Annotated[
+        bool,
+        typer.Option(
+            "--no-limit-cycle-lowl",
+            help="With --json, leave out the limit_cycle_lowl key (no-load holds at 0 and "
+            "200 r/min of both schemes on a 24 V, 45 uH outrunner with 2 us of dead time on "
+            "the switched inverter: about 3 s of CPU).",
+        ),
+    ] = False,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
     out_dir_or_fail("--plot", plot)  # before the runs: a bad DIR is found in a second
@@ -121,7 +133,10 @@ def control(
         for path in plot_paper_figures(result.traces, plot, result.metrics, scenarios, setting):
             stderr.print(f"wrote {path}")
     if json_out:
-        print_json(_paper_json(result, mf, rate, list(controllers), in_process, not no_modes))
+        out = _paper_json(result, mf, rate, list(controllers), in_process, not no_modes)
+        if not no_limit_cycle_lowl:
+            out["limit_cycle_lowl"] = limit_cycle_json()
+        print_json(out)
         return
     for sc_name, by_ctrl in result.metrics.items():
         typer.echo("")
@@ -165,6 +180,30 @@ def modes_json(setup: ModeBench | None = None) -> dict[str, Any]:
     return {
         "setup": {**setup.json(), "rated_torque_nm": rated, "path": "in_process"},
         **{c: {rate: f.json() for rate, f in by_rate.items()} for c, by_rate in figures.items()},
+    }
+
+
+def limit_cycle_json() -> dict[str, Any]:
+    """The ``limit_cycle_lowl`` key: ``limit_cycle_cells`` of both schemes on the low-inductance
+    outrunner at 10 kHz, the worst cell's figures first (docs/json.md)."""
+    cells = limit_cycle_cells({c: controller_from_option(c) for c in MODE_SCHEMES})
+    return {
+        "motor": motor_json(LOWL_MOTOR),
+        "inverter": {"u_dc_v": LOWL_INVERTER.u_dc, "t_dead_s": LOWL_INVERTER.t_dead},
+        "inverter_model": "pwm",
+        "sample_rate_hz": 1e4,
+        "speed_pp_true_rpm": max(c.result.speed_pp_true_rpm for c in cells),
+        "current_line_max_a": max(c.result.current_line_max_a for c in cells),
+        "cells": [
+            {
+                "controller": c.scheme,
+                "speed_rpm": c.speed_rpm,
+                "speed_pp_true_rpm": c.result.speed_pp_true_rpm,
+                "current_line_max_a": c.result.current_line_max_a,
+                "current_line_hz": c.result.line_hz,
+            }
+            for c in cells
+        ],
     }
 
 

@@ -322,16 +322,7 @@ def motor_from_option(path: Path | None) -> MotorFile:
     """The motor file given by --motor, or Table 1 with the default encoder."""
     if path is None:
         return MotorFile(MotorParams(), EncoderParams())
-    mf = load_motor_file(path)
-    if not mf.t_dead_given:  # the run says which dead time it compensates
-        stderr.print(
-            f"{path}: no [inverter] t_dead, assuming {mf.inverter.t_dead * 1e6:g} us "
-            f"(the default for u_dc = {mf.inverter.u_dc:g} V, docs/inputs.md)",
-            highlight=False,
-            soft_wrap=True,
-            markup=False,
-        )
-    return mf
+    return load_motor_file(path)
 
 
 def motor_name(path: Path | None) -> str:

@@ -494,6 +494,11 @@ def run(
     stderr.print(
         f"running {plan.scenario.name} ({plan.scenario.description}) with {controller} on {where}"
     )
+    inverter = plan.motor_file.inverter
+    if not plan.motor_file.t_dead_given:  # say which dead time the drive compensates
+        stderr.print(
+            f"dead time {inverter.t_dead * 1e6:g} us assumed for u_dc = {inverter.u_dc:g} V"
+        )
     ran = execute_one(plan, stack, out_dir)
     for warning in ran.report.warnings:
         stderr.print(f"warning: {warning}")
@@ -516,6 +521,7 @@ def run(
         ),
         "bus_load_percent": plan.bus_load_percent,
         "warnings": ran.report.warnings,
+        "dead_time": {"t_dead_s": inverter.t_dead, "assumed": not plan.motor_file.t_dead_given},
         "startup": startup_times(ran.report, t_command if plan.bus is not None else 0.0),
         "out_dir": str(out_dir) if out_dir is not None else None,
         **ran.extra,

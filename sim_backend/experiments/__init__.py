@@ -16,6 +16,14 @@ from sim_backend.experiments.closed_loop import BenchConfig, make_bench, run_in_
 from sim_backend.experiments.commission_run import TruthRecorder, commission_simulated
 from sim_backend.experiments.conformance_run import run_conformance
 from sim_backend.experiments.embedded import EmbeddedDrive, embedded_drive, idle_scenario
+from sim_backend.experiments.limit_cycles import (
+    LOWL_INVERTER,
+    LOWL_MOTOR,
+    LimitCycle,
+    LimitCycleCell,
+    limit_cycle,
+    limit_cycle_cells,
+)
 from sim_backend.experiments.matrix import RATES_HZ, Cell, matrix_scenario, run_cell, run_matrix
 from sim_backend.experiments.metrics import BAND_RPM, hf_rms
 from sim_backend.experiments.mode_bench import ModeBench, ModeFigures, run_modes
@@ -62,6 +70,8 @@ __all__ = [
     "BAND_RPM",
     "DASK_MISSING",
     "DURATION",
+    "LOWL_INVERTER",
+    "LOWL_MOTOR",
     "METRIC_KEYS",
     "MOVE_START_S",
     "PAPER_SCENARIOS",
@@ -76,6 +86,8 @@ __all__ = [
     "ExperimentResult",
     "Grid",
     "GridError",
+    "LimitCycle",
+    "LimitCycleCell",
     "MetricKind",
     "ModeBench",
     "ModeFigures",
@@ -94,6 +106,8 @@ __all__ = [
     "find_scenario",
     "hf_rms",
     "idle_scenario",
+    "limit_cycle",
+    "limit_cycle_cells",
     "make_bench",
     "make_nodes",
     "matrix_scenario",

@@ -94,3 +94,30 @@ def limit_cycle(
     i_dq = np.vstack((c * i_ab[0] + s * i_ab[1], c * i_ab[1] - s * i_ab[0]))
     line, hz = current_line_max(i_dq, T_s)
     return LimitCycle(float(np.ptp(w)) * 30.0 / math.pi, line, hz)
+
+
+LOWL_SPEEDS_RPM = (0.0, 200.0)
+"""The no-load speeds the low-inductance check holds."""
+
+
+@dataclass(frozen=True)
+class LimitCycleCell:
+    """One scheme at one speed of a limit-cycle check, with what it showed."""
+
+    scheme: str
+    speed_rpm: float
+    result: LimitCycle
+
+
+def limit_cycle_cells(
+    configs: dict[str, ControllerConfig],
+    motor: MotorParams = LOWL_MOTOR,
+    inverter: InverterParams = LOWL_INVERTER,
+    T_s: float = 1e-4,
+) -> list[LimitCycleCell]:
+    """``limit_cycle`` of every scheme at every speed of ``LOWL_SPEEDS_RPM``."""
+    return [
+        LimitCycleCell(name, speed, limit_cycle(config, speed, motor, inverter, T_s=T_s))
+        for name, config in configs.items()
+        for speed in LOWL_SPEEDS_RPM
+    ]
