@@ -365,7 +365,8 @@ def run(
     controller: Annotated[
         str,
         typer.Option(
-            "--controller", help="baseline, improved (rule-based), baseline_paper, improved_paper."
+            "--controller",
+            help="baseline, improved, baseline_2dof (rule-based), baseline_paper, improved_paper.",
         ),
     ] = "improved",
     scenario: Annotated[

@@ -8,7 +8,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from cli.main import app
 from drive.control import (
     PRESETS,
     DeadbeatCurrentController,
@@ -98,3 +100,20 @@ def test_the_improved_scheme_keeps_its_observer_for_integral_action() -> None:
     config = replace(base, current=CurrentLoopTuning(integral=True))
     ctrl = DriveController(MOTOR, EncoderParams(), InverterParams(), config, 1e-4)
     assert ctrl.current.observer is not None and not ctrl.current.integral
+
+
+def test_the_2dof_preset_is_the_baseline_with_integral_action() -> None:
+    two, base = PRESETS["baseline_2dof"], PRESETS["baseline"]
+    assert two.current.integral and not base.current.integral
+    assert replace(two, current=base.current) == base
+
+
+def test_the_drive_placement_refuses_integral_action_in_one_line() -> None:
+    """The configuration table has no index for it: the board would run without it."""
+    args = ["run", "--controller", "baseline_2dof", "--placement", "drive", "--speed", "300"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    assert result.stderr.strip().splitlines() == [
+        "error: the drive placement's board has no integral action in its current loop: choose"
+        " baseline or improved, or the host placement"
+    ]

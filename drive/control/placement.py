@@ -26,7 +26,7 @@ from drive.control.controller import (
 from drive.control.outer_loop import OuterLoop, TorqueFeedthrough
 from drive.control.params import EncoderParams, InverterParams, MotorParams
 from drive.control.position_control import torque_lag_s
-from drive.control.rules import BoardLoop
+from drive.control.rules import BoardLoop, TuningError
 from drive.control.setpoint import Setpoint, SetpointKind
 from drive.control.speed_estimator import SpeedEstimator
 from drive.control.transforms import INV_SQRT3
@@ -114,8 +114,14 @@ def over_board(
     Raises
     ------
     drive.control.rules.TuningError
-        The board's rate does not resolve the motor, or a bandwidth exceeds what it supports.
+        The board's rate does not resolve the motor, a bandwidth exceeds what it supports, or
+        the current loop has integral action, which the configuration table cannot send.
     """
+    if config.current.integral:
+        raise TuningError(
+            "the drive placement's board has no integral action in its current loop: choose"
+            " baseline or improved, or the host placement"
+        )
     board = DriveController(motor, encoder, InverterParams(), config, T_s)
     lag = torque_lag_s(board)
     return replace(config, board=BoardLoop(board.config.current.bandwidth, T_s, lag))
