@@ -34,17 +34,20 @@ from drive.control import PRESETS, TABLE_1_LIMITS, ControllerConfig, EncoderPara
 from drive.files import MotorFile, Range
 from drive.host import Trace
 from sim_backend.experiments import (
+    COARSE_GRID,
     PAPER_SCENARIOS,
     RATES_HZ,
     BenchConfig,
     Cell,
     ExperimentResult,
+    MarginGrid,
     ModeBench,
     Scenario,
     motor_json,
     run_experiments,
     run_in_process,
     run_lockstep,
+    run_margins,
     run_matrix,
     run_modes,
 )
@@ -102,6 +105,14 @@ def control(
             "of baseline and improved at 10 and 2 kHz, in process: about 1 s of CPU).",
         ),
     ] = False,
+    no_margins: Annotated[
+        bool,
+        typer.Option(
+            "--no-margins",
+            help="With --json, leave out the margins key (the speed loop's phase and gain "
+            "margins by injection over the coarse grid, in process: about 20 s of CPU).",
+        ),
+    ] = False,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
     out_dir_or_fail("--plot", plot)  # before the runs: a bad DIR is found in a second
@@ -121,7 +132,10 @@ def control(
         for path in plot_paper_figures(result.traces, plot, result.metrics, scenarios, setting):
             stderr.print(f"wrote {path}")
     if json_out:
-        print_json(_paper_json(result, mf, rate, list(controllers), in_process, not no_modes))
+        out = _paper_json(result, mf, rate, list(controllers), in_process, not no_modes)
+        if not no_margins:
+            out["margins"] = margins_json()
+        print_json(out)
         return
     for sc_name, by_ctrl in result.metrics.items():
         typer.echo("")
@@ -166,6 +180,14 @@ def modes_json(setup: ModeBench | None = None) -> dict[str, Any]:
         "setup": {**setup.json(), "rated_torque_nm": rated, "path": "in_process"},
         **{c: {rate: f.json() for rate, f in by_rate.items()} for c, by_rate in figures.items()},
     }
+
+
+def margins_json(grid: MarginGrid = COARSE_GRID) -> dict[str, Any]:
+    """The ``margins`` key: the speed loop's margins by injection over ``grid`` (by default
+    the coarse one; ``benchmarks/margins.py`` runs the full grid), both schemes' presets on
+    Table 1's motor and encoder (docs/json.md)."""
+    presets = {c: controller_from_option(c) for c in grid.schemes}
+    return run_margins(grid, presets, MotorParams()).json()
 
 
 def _run_paper(

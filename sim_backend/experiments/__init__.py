@@ -1,7 +1,7 @@
 """Harnesses that run the simulated devices against the host: closed-loop and bus runs, the
-paper's scenarios and their metrics, sweeps, the rate matrix, commissioning and conformance
-against the simulator, and the loop benchmark (``perf``, ``echo``, ``axes_cpu``,
-``placement_bench``).
+paper's scenarios and their metrics, sweeps, the rate matrix, the speed loop's margins,
+commissioning and conformance against the simulator, and the loop benchmark (``perf``,
+``echo``, ``axes_cpu``, ``placement_bench``).
 """
 
 from sim_backend.experiments.bus_run import (
@@ -16,6 +16,14 @@ from sim_backend.experiments.closed_loop import BenchConfig, make_bench, run_in_
 from sim_backend.experiments.commission_run import TruthRecorder, commission_simulated
 from sim_backend.experiments.conformance_run import run_conformance
 from sim_backend.experiments.embedded import EmbeddedDrive, embedded_drive, idle_scenario
+from sim_backend.experiments.margins import (
+    COARSE_GRID,
+    MarginCell,
+    MarginGrid,
+    MarginSetup,
+    MarginsResult,
+    run_margins,
+)
 from sim_backend.experiments.matrix import RATES_HZ, Cell, matrix_scenario, run_cell, run_matrix
 from sim_backend.experiments.metrics import BAND_RPM, hf_rms
 from sim_backend.experiments.mode_bench import ModeBench, ModeFigures, run_modes
@@ -60,6 +68,7 @@ from sim_backend.experiments.sweep import (
 
 __all__ = [
     "BAND_RPM",
+    "COARSE_GRID",
     "DASK_MISSING",
     "DURATION",
     "METRIC_KEYS",
@@ -76,6 +85,10 @@ __all__ = [
     "ExperimentResult",
     "Grid",
     "GridError",
+    "MarginCell",
+    "MarginGrid",
+    "MarginSetup",
+    "MarginsResult",
     "MetricKind",
     "ModeBench",
     "ModeFigures",
@@ -110,6 +123,7 @@ __all__ = [
     "run_experiments",
     "run_in_process",
     "run_lockstep",
+    "run_margins",
     "run_matrix",
     "run_modes",
     "run_nodes",
