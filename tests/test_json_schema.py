@@ -59,7 +59,7 @@ COMMANDS: dict[str, list[str]] = {
     "sim": ["sim", "--duration", "0.1"],
     "commission": ["commission", "--pole-pairs", "4"],
     "dump": ["dump", "-i", "virtual", "-c", "test-json-schema-dump", "--duration", "0.05"],
-    "bench control": ["bench", "control", "--scenario", "speed_step"],
+    "bench control": ["bench", "control", "--scenario", "speed_step", "--no-margins"],
     "bench loop": ["bench", "loop", "--no-realtime", "--repeats", "1", "--lockstep-s", "0.05"],
     "sweep": ["sweep", "--scenario", "inductance_2x", *SWEEP],
     "conformance": ["conformance"],

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from cli.bench import margins_json
 from drive.control import (
     PRESETS,
     Bandwidths,
@@ -25,11 +26,13 @@ from sim_backend.experiments.margins import (
     PHASE_MIN_DEG,
     InjectedLoop,
     MarginCell,
+    MarginGrid,
     MarginSetup,
     margin_cell,
     margins_of,
 )
 from sim_backend.experiments.scenarios import PlantRatios
+from tests.test_json_schema import covered, documented, paths
 
 PHASE_TOL_DEG = 2.0
 """How far the injection's phase margin may be from the model's at 10 kHz, degrees."""
@@ -105,3 +108,17 @@ def test_injection_off_is_the_speed_loop() -> None:
         ]
         outputs.append(run)
     assert outputs[0] == outputs[1]
+
+
+def test_the_margins_key_has_the_documented_keys() -> None:
+    """``drive bench control --json``'s ``margins`` over a one-cell grid: every key it has is
+    documented in docs/json.md, and every documented one but the benchmark's cells is there
+    (the command's own schema test runs with ``--no-margins``, for its CPU)."""
+    grid = MarginGrid(("baseline",), (10_000.0,), (1.0,), (1.0,), (1.0,), (None,))
+    found = paths({"margins": margins_json(grid)})
+    keys = {k for k in documented("bench control")[0] if k.startswith("margins.")}
+    assert {p for p in found if not any(covered(p, k) for k in keys)} == set()
+    assert {k for k in keys if not any(covered(p, k) for p in found)} == {
+        "margins.cells[].*",
+        "margins.not_linear_at[].*",
+    }

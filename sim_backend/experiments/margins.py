@@ -92,7 +92,8 @@ def margins_of(w: np.ndarray, loop: np.ndarray) -> Margins:
     model).
     """
     log_w = np.log(w)
-    mag = np.log(np.abs(loop))
+    with np.errstate(divide="ignore", invalid="ignore"):  # a run that blew up: no crossover
+        mag = np.log(np.abs(loop))
     phase = np.degrees(np.unwrap(np.angle(loop)))
     pm, w_c = math.inf, math.nan
     for i in np.flatnonzero(np.sign(mag[:-1]) != np.sign(mag[1:])):
@@ -146,7 +147,7 @@ def _speed_controller(loop: OuterLoop, z: np.ndarray, T_s: float) -> tuple[np.nd
     probe.x = [0.0] * n
     d = probe.h(1.0)
     c_arr = np.array(c)
-    resolvent = np.array([np.linalg.inv(zk * np.eye(n) - a) for zk in z])
+    resolvent = np.linalg.inv(z[:, None, None] * np.eye(n) - a)
     c_w = (loop.tuning.kp + d + np.einsum("j,kjl,l->k", c_arr, resolvent, b_w)) / loop.b0
     c_i = np.einsum("j,kjl,l->k", c_arr, resolvent, b_u) / loop.b0
     return c_w, c_i
@@ -182,7 +183,8 @@ def model_loop(ctrl: DriveController, plant: MotorParams, w: np.ndarray) -> np.n
     a_c = np.array([[-plant.B / plant.J, 0.0], [1.0, 0.0]])
     b_c = np.array([[plant.k_t / plant.J], [0.0]])
     a_d, b_d, c_d, d_d, _ = cont2discrete((a_c, b_c, np.eye(2), np.zeros((2, 1))), T_s, "foh")
-    mech = np.array([(c_d @ np.linalg.solve(zk * np.eye(2) - a_d, b_d) + d_d)[:, 0] for zk in z])
+    shift = z[:, None, None] * np.eye(2) - a_d
+    mech = (c_d @ np.linalg.solve(shift, np.broadcast_to(b_d, (len(z), 2, 1))) + d_d)[:, :, 0]
     theta = mech[:, 1]
     w_b = ctrl.estimator.tuning.bandwidth
     zm1 = z - 1.0
