@@ -110,7 +110,7 @@ def control(
         typer.Option(
             "--no-margins",
             help="With --json, leave out the margins key (the speed loop's phase and gain "
-            "margins by injection over the coarse grid, in process: about 20 s of CPU).",
+            "margins by injection over the coarse grid, in process: about 25 s of CPU).",
         ),
     ] = False,
 ) -> None:

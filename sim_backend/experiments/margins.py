@@ -9,6 +9,7 @@ runs the plant's L, R, J ratios and f_s / f_e (docs/control.md, "Stability margi
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, replace
@@ -118,15 +119,14 @@ def _speed_controller(loop: OuterLoop, z: np.ndarray, T_s: float) -> tuple[np.nd
     """(C_w, C_i): the speed controller's output is -(C_w w_hat + C_i i_q) at each z.
 
     The PI from its gains; the ADRC's observers as the linear system they are, read through
-    their state (``x``), ``h`` and ``update`` on a fresh copy.
+    their state (``x``), ``h`` and ``update`` on a copy.
     """
     if isinstance(loop, PiSpeedController):
         c_w = RPM_PER_RAD_S * (loop.tuning.kp + loop.tuning.ki * T_s / (z - 1.0))
         return c_w, np.zeros_like(z)
     if not isinstance(loop, AdrcSpeedController):
         raise TypeError(f"no model of the speed loop {type(loop).__name__}")
-    probe = AdrcSpeedController.__new__(AdrcSpeedController)
-    probe.__dict__.update(loop.__dict__)
+    probe = copy.copy(loop)
     zero = Setpoint.speed(0.0)
     cmd = _new_tuple(OuterCommand, (0.0, 0.0, 0.0))
 
@@ -271,8 +271,9 @@ class MarginCell:
         The true motor against the model (L, R, J).
     fs_over_fe : float or None
         f_s / f_e: the motor's pole pairs raised (R, L and psi_f scaled down with them, so
-        k_t, L / R and the voltages at a mechanical speed stay Table 1's) and the speed set so
-        that the electrical frequency is f_s / this; None: Table 1's motor at ``speed_rpm``.
+        k_t, L / R and the voltages at a mechanical speed stay the motor's) and the speed set
+        so that the electrical frequency is f_s / this; None: the motor as it is, at
+        ``MarginSetup.speed_rpm``.
     """
 
     scheme: str
@@ -299,7 +300,7 @@ class MarginSetup:
     Parameters
     ----------
     speed_rpm : float
-        The operating speed of a cell at Table 1's pole count, r/min.
+        The operating speed of a cell at the motor's own pole count, r/min.
     high_fe_speed_rpm : float
         The operating speed of a cell with ``fs_over_fe`` set, r/min.
     load_nm : float
@@ -571,7 +572,7 @@ class MarginGrid:
 
 
 COARSE_GRID = MarginGrid(R=(1.0,))
-"""The bench's grid by default: the full grid's but R exact (72 cells, about 40 s of CPU; R
+"""The bench's grid by default: the full grid's but R exact (72 cells, about 25 s of CPU; R
 moves the margins least)."""
 
 
