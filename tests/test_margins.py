@@ -35,9 +35,9 @@ from sim_backend.experiments.scenarios import PlantRatios
 from tests.test_json_schema import covered, documented, paths
 
 PHASE_TOL_DEG = 2.0
-"""How far the injection's phase margin may be from the model's at 10 kHz, degrees."""
+"""How far the injection's phase margin may be from the model's, degrees."""
 GAIN_TOL_DB = 0.5
-"""How far its gain margin may be, dB."""
+"""How far its gain margin may be, dB (twice that where the margin is above 20 dB)."""
 
 
 def test_margins_of_an_integrator_with_a_delay() -> None:
@@ -52,22 +52,27 @@ def test_margins_of_an_integrator_with_a_delay() -> None:
 
 
 @pytest.mark.parametrize(
-    ("scheme", "plant"),
+    ("scheme", "rate_hz", "plant", "gain_tol_db"),
     [
-        ("baseline", PlantRatios()),
-        ("improved", PlantRatios()),
-        ("baseline", PlantRatios(J=10.0)),
+        ("baseline", 10_000.0, PlantRatios(), GAIN_TOL_DB),
+        ("improved", 10_000.0, PlantRatios(), GAIN_TOL_DB),
+        # GM 28 dB: |L| is 0.04 at the phase crossover, the response there small.
+        ("baseline", 10_000.0, PlantRatios(J=10.0), 2.0 * GAIN_TOL_DB),
+        ("baseline", 2_000.0, PlantRatios(), GAIN_TOL_DB),
     ],
 )
-def test_injection_agrees_with_the_model(scheme: str, plant: PlantRatios) -> None:
-    """Table 1's motor at 10 kHz: the margins by loop-breaking injection on the simulated
-    bench are the discrete model's within the stated tolerance, and the run stayed linear."""
+def test_injection_agrees_with_the_model(
+    scheme: str, rate_hz: float, plant: PlantRatios, gain_tol_db: float
+) -> None:
+    """Table 1's motor: the margins by loop-breaking injection on the simulated bench are the
+    discrete model's within the stated tolerance, and the run stayed linear (at 2 kHz the
+    baseline's back-EMF error through its current loop counts: 3.6 degrees without it)."""
     r = margin_cell(
-        MarginCell(scheme, 10_000.0, plant, None), PRESETS[scheme], MotorParams(), MarginSetup()
+        MarginCell(scheme, rate_hz, plant, None), PRESETS[scheme], MotorParams(), MarginSetup()
     )
     assert r.linear
     assert r.measured.phase_deg == pytest.approx(r.model.phase_deg, abs=PHASE_TOL_DEG)
-    assert r.measured.gain_db == pytest.approx(r.model.gain_db, abs=GAIN_TOL_DB)
+    assert r.measured.gain_db == pytest.approx(r.model.gain_db, abs=gain_tol_db)
     assert r.measured.w_c == pytest.approx(r.model.w_c, rel=0.05)
 
 

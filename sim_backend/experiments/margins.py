@@ -179,20 +179,29 @@ def model_loop(ctrl: DriveController, plant: MotorParams, w: np.ndarray) -> np.n
     z = np.exp(1j * w * T_s)
     alpha = ctrl.ref_alpha
     g = ctrl.current.gain
-    current = alpha * z / (z - 1.0 + alpha) * g / (z * (z - 1.0 + g))
     a_c = np.array([[-plant.B / plant.J, 0.0], [1.0, 0.0]])
     b_c = np.array([[plant.k_t / plant.J], [0.0]])
     a_d, b_d, c_d, d_d, _ = cont2discrete((a_c, b_c, np.eye(2), np.zeros((2, 1))), T_s, "foh")
     shift = z[:, None, None] * np.eye(2) - a_d
     mech = (c_d @ np.linalg.solve(shift, np.broadcast_to(b_d, (len(z), 2, 1))) + d_d)[:, :, 0]
-    theta = mech[:, 1]
     w_b = ctrl.estimator.tuning.bandwidth
     zm1 = z - 1.0
     estimator = w_b**2 * T_s * z * zm1 / (zm1**2 + 2.0 * w_b * T_s * zm1 + (w_b * T_s) ** 2)
+    w_hat = estimator * mech[:, 1]
+    emf: np.ndarray | float = 0.0
+    if ctrl.current.observer is None:
+        # The law's back-EMF is the estimate's, the plant's that of the true speed over the
+        # period: the difference, a voltage d, leaves the current
+        # -b ((z + a - 1 + g) d) / (z (z - 1 + g)) (the observer's scheme rejects it).
+        a = math.exp(-plant.R * T_s / plant.L_q)
+        b = (1.0 - a) / plant.R
+        w_mean = 0.5 * (1.0 + z) * mech[:, 0]
+        emf = b * plant.p * plant.psi_f * ((z + a - 1.0 + g) * w_mean - (a + g) * w_hat)
+    current = alpha * z / (z - 1.0 + alpha) * g / (z * (z - 1.0 + g) + emf)
     inner = ctrl.outer_loop
     loop = inner.inner if isinstance(inner, InjectedLoop) else inner
     c_w, c_i = _speed_controller(loop, z, T_s)
-    return current * (c_w * estimator * theta + c_i)
+    return current * (c_w * w_hat + c_i)
 
 
 def model_margins(ctrl: DriveController, plant: MotorParams, points: int = 4000) -> Margins:
