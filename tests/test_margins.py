@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from cli.bench import margins_json
+from cli.main import app
 from drive.control import (
     PRESETS,
     Bandwidths,
@@ -127,3 +130,16 @@ def test_the_margins_key_has_the_documented_keys() -> None:
         "margins.cells[].*",
         "margins.not_linear_at[].*",
     }
+
+
+def test_no_margins_leaves_the_key_out() -> None:
+    """``drive bench control --json --no-margins`` has no ``margins`` key."""
+    res = CliRunner().invoke(
+        app,
+        [
+            *("bench", "control", "--json", "-s", "speed_step", "--controller", "baseline"),
+            *("--in-process", "--no-modes", "--no-margins"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert "margins" not in json.loads(res.stdout)

@@ -187,7 +187,17 @@ def test_the_bench_modes_key() -> None:
             assert figures["position_hold"]["deviation_peak_mrad"] > 1.0
             assert math.isfinite(figures["torque"]["error_percent_rated"])
     res = CliRunner().invoke(
-        app, ["bench", "control", "--json", "-s", "speed_step", "--controller", "baseline"]
+        app,
+        [
+            "bench",
+            "control",
+            "--json",
+            "-s",
+            "speed_step",
+            "--controller",
+            "baseline",
+            "--no-margins",
+        ],
     )
     assert res.exit_code == 0, res.output
     bench = json.loads(res.stdout)
@@ -204,6 +214,7 @@ def test_the_bench_modes_key() -> None:
             "--controller",
             "baseline",
             "--no-modes",
+            "--no-margins",
         ],
     )
     assert "modes" not in json.loads(res.stdout)
