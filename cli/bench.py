@@ -34,6 +34,7 @@ from drive.control import PRESETS, TABLE_1_LIMITS, ControllerConfig, EncoderPara
 from drive.files import MotorFile, Range
 from drive.host import Trace
 from sim_backend.experiments import (
+    COARSE_GRID,
     LOWL_INVERTER,
     LOWL_MOTOR,
     PAPER_SCENARIOS,
@@ -41,6 +42,7 @@ from sim_backend.experiments import (
     BenchConfig,
     Cell,
     ExperimentResult,
+    MarginGrid,
     ModeBench,
     Scenario,
     limit_cycle_cells,
@@ -48,6 +50,7 @@ from sim_backend.experiments import (
     run_experiments,
     run_in_process,
     run_lockstep,
+    run_margins,
     run_matrix,
     run_modes,
 )
@@ -114,6 +117,14 @@ def control(
             "the switched inverter: about 3 s of CPU).",
         ),
     ] = False,
+    no_margins: Annotated[
+        bool,
+        typer.Option(
+            "--no-margins",
+            help="With --json, leave out the margins key (the speed loop's phase and gain "
+            "margins by injection over the coarse grid, in process: about 25 s of CPU).",
+        ),
+    ] = False,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
     out_dir_or_fail("--plot", plot)  # before the runs: a bad DIR is found in a second
@@ -136,6 +147,8 @@ def control(
         out = _paper_json(result, mf, rate, list(controllers), in_process, not no_modes)
         if not no_limit_cycle_lowl:
             out["limit_cycle_lowl"] = limit_cycle_json()
+        if not no_margins:
+            out["margins"] = margins_json()
         print_json(out)
         return
     for sc_name, by_ctrl in result.metrics.items():
@@ -205,6 +218,14 @@ def limit_cycle_json() -> dict[str, Any]:
             for c in cells
         ],
     }
+
+
+def margins_json(grid: MarginGrid = COARSE_GRID) -> dict[str, Any]:
+    """The ``margins`` key: the speed loop's margins by injection over ``grid`` (by default
+    the coarse one; ``benchmarks/margins.py`` runs the full grid), both schemes' presets on
+    Table 1's motor and encoder (docs/json.md)."""
+    presets = {c: controller_from_option(c) for c in grid.schemes}
+    return run_margins(grid, presets, MotorParams()).json()
 
 
 def _run_paper(

@@ -1,7 +1,7 @@
 """Harnesses that run the simulated devices against the host: closed-loop and bus runs, the
-paper's scenarios and their metrics, sweeps, the rate matrix, commissioning and conformance
-against the simulator, and the loop benchmark (``perf``, ``echo``, ``axes_cpu``,
-``placement_bench``).
+paper's scenarios and their metrics, sweeps, the rate matrix, the speed loop's margins,
+commissioning and conformance against the simulator, and the loop benchmark (``perf``,
+``echo``, ``axes_cpu``, ``placement_bench``).
 """
 
 from sim_backend.experiments.bus_run import (
@@ -23,6 +23,14 @@ from sim_backend.experiments.limit_cycles import (
     LimitCycleCell,
     limit_cycle,
     limit_cycle_cells,
+)
+from sim_backend.experiments.margins import (
+    COARSE_GRID,
+    MarginCell,
+    MarginGrid,
+    MarginSetup,
+    MarginsResult,
+    run_margins,
 )
 from sim_backend.experiments.matrix import RATES_HZ, Cell, matrix_scenario, run_cell, run_matrix
 from sim_backend.experiments.metrics import BAND_RPM, hf_rms, iq_ref_rms
@@ -74,6 +82,7 @@ from sim_backend.experiments.sweep import (
 
 __all__ = [
     "BAND_RPM",
+    "COARSE_GRID",
     "DASK_MISSING",
     "DURATION",
     "LOWL_INVERTER",
@@ -94,6 +103,10 @@ __all__ = [
     "GridError",
     "LimitCycle",
     "LimitCycleCell",
+    "MarginCell",
+    "MarginGrid",
+    "MarginSetup",
+    "MarginsResult",
     "MetricKind",
     "ModeBench",
     "ModeFigures",
@@ -131,6 +144,7 @@ __all__ = [
     "run_experiments",
     "run_in_process",
     "run_lockstep",
+    "run_margins",
     "run_matrix",
     "run_modes",
     "run_nodes",
