@@ -43,6 +43,7 @@ from drive.control.params import (
     InverterParams,
     MotorParams,
     RatedLimits,
+    ThermalParams,
     rad_s_to_rpm,
     rpm_to_rad_s,
 )
@@ -175,6 +176,7 @@ __all__ = [
     "SpeedObserverKind",
     "SpeedProfile",
     "SpeedRamps",
+    "ThermalParams",
     "TorqueFeedthrough",
     "TorqueProfile",
     "Trajectory",

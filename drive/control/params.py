@@ -202,6 +202,90 @@ class RatedLimits:
         return self.i_max if self.i_rated is None else self.i_rated
 
 
+@dataclass(frozen=True)
+class ThermalParams:
+    """The motor's thermal network and temperature coefficients (docs/thermal.md).
+
+    Two nodes above ambient: the winding, losing heat to ambient (through the housing) and to
+    the rotor (across the air gap), and the rotor (magnets), losing heat to ambient (through
+    the shaft and bearings). The defaults suit Table 1's motor: at its rated 14.3 A the winding
+    settles 94 K above a 25 C ambient (119 C, just below derating's 120 C; the copper loss grows
+    from 876 W at 25 C with the resistance) and the rotor 47 K. Another motor states its own.
+
+    Parameters
+    ----------
+    r_th_winding : float
+        Winding to ambient, K/W.
+    c_th_winding : float
+        Heat capacity of the winding node (copper and the stator teeth next to it), J/K.
+    r_th_coupling : float
+        Winding to rotor, K/W.
+    r_th_rotor : float
+        Rotor to ambient, K/W.
+    c_th_rotor : float
+        Heat capacity of the rotor node (magnets and rotor iron), J/K.
+    t_ambient_c : float
+        Ambient temperature, deg C; the motor starts at it.
+    t_ref_c : float
+        Temperature at which the motor file's R and psi_f hold (commissioning's ambient), deg C.
+    alpha_cu : float
+        Temperature coefficient of the winding's resistance, 1/K (copper: 0.00393).
+    alpha_psi : float
+        Temperature coefficient of the magnets' flux linkage, 1/K (NdFeB: about -0.001).
+    t_warning_c, t_max_c : float
+        Winding temperature at which derating starts and beyond which the drive faults, deg C
+        (120 and 155: insulation class F).
+    """
+
+    r_th_winding: float = 0.085
+    c_th_winding: float = 3000.0
+    r_th_coupling: float = 0.5
+    r_th_rotor: float = 0.5
+    c_th_rotor: float = 2000.0
+    t_ambient_c: float = 25.0
+    t_ref_c: float = 25.0
+    alpha_cu: float = 0.00393
+    alpha_psi: float = -0.001
+    t_warning_c: float = 120.0
+    t_max_c: float = 155.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise InvalidInput(f"{f.name} must be a finite number, got {value!r}")
+        for name in ("r_th_winding", "c_th_winding", "r_th_coupling", "r_th_rotor", "c_th_rotor"):
+            if not getattr(self, name) > 0:
+                raise InvalidInput(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not self.alpha_cu > 0:
+            raise InvalidInput(f"alpha_cu must be positive, got {self.alpha_cu!r}")
+        if not self.alpha_psi < 0:
+            raise InvalidInput(f"alpha_psi must be negative, got {self.alpha_psi!r}")
+        if not self.t_warning_c < self.t_max_c:
+            raise InvalidInput(
+                f"t_warning_c ({self.t_warning_c:g} C) must lie below t_max_c ({self.t_max_c:g} C)"
+            )
+
+    def resistance(self, R_ref: float, t_winding_c: float) -> float:
+        """Phase resistance at a winding temperature, ohm: ``R_ref (1 + alpha_cu (T - T_ref))``."""
+        return R_ref * (1.0 + self.alpha_cu * (t_winding_c - self.t_ref_c))
+
+    def flux_linkage(self, psi_f_ref: float, t_rotor_c: float) -> float:
+        """Magnet flux linkage at a rotor temperature, Wb:
+        ``psi_f_ref (1 + alpha_psi (T - T_ref))``."""
+        return psi_f_ref * (1.0 + self.alpha_psi * (t_rotor_c - self.t_ref_c))
+
+    def winding_temperature_c(self, R: float, R_ref: float) -> float:
+        """The winding temperature at which the resistance is ``R``, deg C (inverse of
+        ``resistance``)."""
+        return self.t_ref_c + (R / R_ref - 1.0) / self.alpha_cu
+
+    def magnet_temperature_c(self, psi_f: float, psi_f_ref: float) -> float:
+        """The rotor temperature at which the flux linkage is ``psi_f``, deg C (inverse of
+        ``flux_linkage``)."""
+        return self.t_ref_c + (psi_f / psi_f_ref - 1.0) / self.alpha_psi
+
+
 T_DEAD_DEFAULT = 1.5e-6
 """Dead time of the simulated control bench unless told otherwise, s: a typical blanking time of
 an IGBT stage on a 400-600 V link."""

@@ -1,7 +1,8 @@
 """The motor file (TOML): read, checked, and written.
 
 Its format, key by key with units, ranges and defaults, is in docs/inputs.md ("Motor files");
-the ranges are ``MOTOR_RANGES``, ``ENCODER_RANGES``, ``INVERTER_RANGES`` and ``LIMITS_RANGES``.
+the ranges are ``MOTOR_RANGES``, ``ENCODER_RANGES``, ``INVERTER_RANGES``, ``LIMITS_RANGES`` and
+``THERMAL_RANGES``.
 A key that is missing, unknown, not a finite number or out of its range is a
 ``MotorFileError``: one line naming the file, the table and the key.
 """
@@ -12,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from drive.control import EncoderParams, InverterParams, MotorParams, RatedLimits
+from drive.control import EncoderParams, InverterParams, MotorParams, RatedLimits, ThermalParams
 from drive.files.inputs import (
     InputFileError,
     Range,
@@ -61,7 +62,23 @@ LIMITS_RANGES: dict[str, Range] = {
 """``[limits]`` (optional; ``i_max`` and ``speed_max_rpm`` together, ``i_rated`` optional
 within them, at most ``i_max``)."""
 
-TABLES = ("motor", "encoder", "inverter", "limits")
+THERMAL_RANGES: dict[str, Range] = {
+    "r_th_winding": Range(1e-4, 1e3, "K/W"),
+    "c_th_winding": Range(1e-3, 1e8, "J/K"),
+    "r_th_coupling": Range(1e-4, 1e3, "K/W"),
+    "r_th_rotor": Range(1e-4, 1e3, "K/W"),
+    "c_th_rotor": Range(1e-3, 1e8, "J/K"),
+    "t_ambient_c": Range(-60.0, 100.0, "C"),
+    "t_ref_c": Range(-60.0, 100.0, "C"),
+    "alpha_cu": Range(1e-4, 0.01, "1/K"),
+    "alpha_psi": Range(-0.01, -1e-5, "1/K"),
+    "t_warning_c": Range(-60.0, 400.0, "C"),
+    "t_max_c": Range(-60.0, 400.0, "C"),
+}
+"""``[thermal]`` (optional; every key defaults to ``ThermalParams``'s, t_warning_c below
+t_max_c). Without the table the simulated plant does not heat."""
+
+TABLES = ("motor", "encoder", "inverter", "limits", "thermal")
 
 
 @dataclass(frozen=True)
@@ -76,6 +93,8 @@ class MotorFile:
     counts_given: bool = True
     """Whether the encoder's counts_per_rev is known (a file without it gets 16384): position
     mode counts the shaft in them and refuses an assumed number."""
+    thermal: ThermalParams | None = None
+    """The motor's thermal network and coefficients, when the file has ``[thermal]``."""
 
 
 def parse_motor_file(text: str, source: str = "motor file") -> MotorFile:
@@ -127,7 +146,26 @@ def _motor_file(data: dict[str, Any]) -> MotorFile:
     )
     lim = table(data, "limits")
     limits = None if lim is None else _limits(lim)
-    return MotorFile(motor, encoder, inverter, limits, "counts_per_rev" in e)
+    th = table(data, "thermal")
+    thermal = None if th is None else _thermal(th)
+    return MotorFile(motor, encoder, inverter, limits, "counts_per_rev" in e, thermal)
+
+
+def _thermal(th: dict[str, Any]) -> ThermalParams:
+    """``[thermal]``: each key within its range or ``ThermalParams``'s default, and the
+    warning below the maximum."""
+    check_keys(th, "[thermal]", THERMAL_RANGES)
+    default = ThermalParams()
+    v = {
+        k: optional_number(th, "[thermal]", k, rng, getattr(default, k))
+        for k, rng in THERMAL_RANGES.items()
+    }
+    if not v["t_warning_c"] < v["t_max_c"]:
+        raise InputFileError(
+            f"[thermal] t_warning_c: {v['t_warning_c']:g} C is not below t_max_c ="
+            f" {v['t_max_c']:g} C (derating starts before the fault)"
+        )
+    return ThermalParams(**v)
 
 
 def _limits(lim: dict[str, Any]) -> RatedLimits:
@@ -223,7 +261,19 @@ def format_motor_file(mf: MotorFile, comment: str = "", dead_time_known: bool = 
                 else f"i_rated = {_rounded(mf.limits.i_rated)}   # A, rated phase current\n"
             )
         )
+        + _thermal_text(mf.thermal)
     )
+
+
+def _thermal_text(thermal: ThermalParams | None) -> str:
+    """The ``[thermal]`` table of a motor file, every key with its unit ("" without one)."""
+    if thermal is None:
+        return ""
+    rows = (
+        f"{key} = {_rounded(getattr(thermal, key))}   # {rng.unit}\n"
+        for key, rng in THERMAL_RANGES.items()
+    )
+    return "[thermal]\n" + "".join(rows)
 
 
 def save_motor_file(path: Path, mf: MotorFile, comment: str = "") -> None:
