@@ -782,7 +782,13 @@ def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
     T_s, mf, hc = plan.host_config.T_s, plan.motor_file, plan.host_config
     try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
         if plan.bus is None:
-            bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=plan.seed)
+            bench = BenchConfig(
+                T_s=T_s,
+                inverter=mf.inverter,
+                encoder=mf.encoder,
+                seed=plan.seed,
+                thermal=mf.thermal,
+            )
             return make_nodes(
                 plan.scenario,
                 plan.controller_config,

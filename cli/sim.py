@@ -379,7 +379,9 @@ def sim_axis(
     """One axis's ECU on its own motor bench and seed, behind its fault injection, timed."""
     injection = injection_from_option(spec.inject)
     mf = motor_from_option(spec.motor)
-    bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=spec.seed)
+    bench = MotorBench(
+        mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=spec.seed, thermal=mf.thermal
+    )
     bench.plant.state.w_m = rpm_to_rad_s(initial_speed)
     try:
         config = EcuConfig.sized_for(mf.inverter, mf.limits, node_id=spec.node, **timing)

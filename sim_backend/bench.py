@@ -10,10 +10,11 @@ from __future__ import annotations
 import random
 from typing import NamedTuple
 
-from drive.control import HALF_SQRT3, EncoderParams, InverterParams, MotorParams
+from drive.control import HALF_SQRT3, EncoderParams, InverterParams, MotorParams, ThermalParams
 from sim_backend.inverter import Inverter
 from sim_backend.plant import PlantState, PmsmPlant
 from sim_backend.sensors import CurrentSensor, CurrentSensorParams, Encoder
+from sim_backend.thermal import HeatedPlant
 
 _new_tuple = tuple.__new__
 
@@ -53,6 +54,9 @@ class MotorBench:
         numbers.
     state : PlantState, optional
         Initial plant state (rest at angle zero by default).
+    thermal : ThermalParams, optional
+        The motor heats (``sim_backend.thermal.HeatedPlant``; ``motor`` holds at
+        ``thermal.t_ref_c``). None: an isothermal plant.
     """
 
     def __init__(
@@ -63,8 +67,11 @@ class MotorBench:
         sensors: CurrentSensorParams = CurrentSensorParams(),  # noqa: B008
         seed: int = 0,
         state: PlantState | None = None,
+        thermal: ThermalParams | None = None,
     ) -> None:
-        self.plant = PmsmPlant(motor, state)
+        self.plant = (
+            PmsmPlant(motor, state) if thermal is None else HeatedPlant(motor, thermal, state)
+        )
         self.inverter = Inverter(inverter, motor=motor)
         self.rng = random.Random(seed)
         self.current_sensor = CurrentSensor(sensors, self.rng)

@@ -22,12 +22,14 @@ from drive.control import (
     InverterParams,
     Measurement,
     MotorParams,
+    ThermalParams,
     rpm_to_rad_s,
 )
 from drive.host import Trace, TraceRecorder
 from sim_backend.bench import MotorBench, Sample
 from sim_backend.experiments.scenarios import Scenario
 from sim_backend.sensors import CurrentSensorParams
+from sim_backend.thermal import HeatedPlant
 
 _new_tuple = tuple.__new__
 
@@ -52,6 +54,9 @@ class BenchConfig:
     controller_inverter : InverterParams or None
         The inverter the controller believes in (its dead-time compensation), when it is not
         the bench's (None: the bench's).
+    thermal : ThermalParams or None
+        The plant heats with this network (``sim_backend.thermal.HeatedPlant``), its R and
+        psi_f holding at ``t_ref_c``; None: an isothermal plant.
     """
 
     T_s: float = 1e-4
@@ -61,11 +66,27 @@ class BenchConfig:
     sensors: CurrentSensorParams = field(default_factory=CurrentSensorParams)
     seed: int = 0
     controller_inverter: InverterParams | None = None
+    thermal: ThermalParams | None = None
 
     @property
     def model_inverter(self) -> InverterParams:
         """The inverter of the controller's model."""
         return self.inverter if self.controller_inverter is None else self.controller_inverter
+
+
+@dataclass(frozen=True)
+class TrueThermal:
+    """A heated plant's true temperatures and parameters at sample periods (NaN where not
+    sampled): what a test judges the host's estimates on."""
+
+    t_winding_c: np.ndarray
+    """Winding temperature, deg C."""
+    t_rotor_c: np.ndarray
+    """Rotor (magnet) temperature, deg C."""
+    R: np.ndarray
+    """Phase resistance in force, ohm."""
+    psi_f: np.ndarray
+    """Flux linkage in force, Wb."""
 
 
 class ProbedBench(MotorBench):
@@ -76,7 +97,8 @@ class ProbedBench(MotorBench):
     angle (rad) and stator current (alpha, beta; A) when the bench was sampled at period k, as
     the ECU samples it for Feedback k;
     ``true_tau_load[k]`` the load torque (N m) the plant felt over period k, whatever brought
-    it there (a scenario's profile, a LoadCommand).
+    it there (a scenario's profile, a LoadCommand). A plant that heats also leaves its
+    temperatures (deg C), R (ohm) and psi_f (Wb) at the sample in ``true_thermal_at[k]``.
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -87,6 +109,9 @@ class ProbedBench(MotorBench):
         self.true_theta_m: dict[int, float] = {}
         self.true_i_ab: dict[int, tuple[float, float]] = {}
         self.true_tau_load: dict[int, float] = {}
+        self.true_thermal_at: dict[int, tuple[float, float, float, float]] = {}
+        plant = self.plant
+        self._heated = plant if isinstance(plant, HeatedPlant) else None
 
     def sample(self) -> Sample:
         """As ``MotorBench.sample``, recording the true speed of this instant."""
@@ -97,9 +122,20 @@ class ProbedBench(MotorBench):
         self.true_w_m[k] = st.w_m
         self.true_theta_m[k] = st.theta_m
         self.true_i_ab[k] = (st.i_alpha, st.i_beta)
+        heated = self._heated
+        if heated is not None:
+            th = heated.network.state
+            m = heated.motor
+            self.true_thermal_at[k] = (th.t_winding_c, th.t_rotor_c, m.R, m.psi_f)
         if self.keep is not None:  # a drive that runs for hours: the records stay bounded
             old = k - self.keep
-            for record in (self.true_w_m, self.true_theta_m, self.true_i_ab, self.true_tau_load):
+            for record in (
+                self.true_w_m,
+                self.true_theta_m,
+                self.true_i_ab,
+                self.true_tau_load,
+                self.true_thermal_at,
+            ):
                 record.pop(old, None)
         return MotorBench.sample(self)
 
@@ -117,17 +153,26 @@ class ProbedBench(MotorBench):
         theta = np.unwrap(np.array([th.get(int(i), math.nan) for i in k]))
         return theta - theta[0] if theta.size else theta
 
+    def true_thermal(self, k: np.ndarray) -> TrueThermal:
+        """The recorded temperatures, R and psi_f at sample periods ``k`` (all NaN for an
+        isothermal plant)."""
+        nan = (math.nan,) * 4
+        rows = np.array([self.true_thermal_at.get(i, nan) for i in k.tolist()]).reshape(-1, 4)
+        return TrueThermal(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3])
+
     def true_torque(self, k: np.ndarray) -> np.ndarray:
         """The plant's true electromagnetic torque at sample periods ``k``, N m (eq. 2 with
-        the true motor's psi_f, L_d, L_q, from the true current; NaN where not sampled)."""
+        the true motor's psi_f, L_d, L_q, from the true current; NaN where not sampled; a
+        heated plant's psi_f of each sample)."""
         m = self.plant.motor
+        psi_f = m.psi_f if self._heated is None else self.true_thermal(k).psi_f
         nan = (math.nan, math.nan)
         i_ab = np.array([self.true_i_ab.get(i, nan) for i in k.tolist()]).reshape(-1, 2)
         th = np.array([self.true_theta_m.get(i, math.nan) for i in k.tolist()]) * m.p
         c, s = np.cos(th), np.sin(th)
         i_d = c * i_ab[:, 0] + s * i_ab[:, 1]
         i_q = -s * i_ab[:, 0] + c * i_ab[:, 1]
-        return 1.5 * m.p * (m.psi_f + (m.L_d - m.L_q) * i_d) * i_q
+        return 1.5 * m.p * (psi_f + (m.L_d - m.L_q) * i_d) * i_q
 
     def step(
         self, u_ab_cmd: tuple[float, float], tau_load: float, T_s: float
@@ -156,6 +201,7 @@ def make_bench(scenario: Scenario, motor: MotorParams, bench: BenchConfig) -> Pr
         encoder=bench.encoder,
         sensors=bench.sensors,
         seed=bench.seed,
+        thermal=bench.thermal,
     )
     mb.plant.state.w_m = rpm_to_rad_s(scenario.initial_speed_rpm)
     return mb

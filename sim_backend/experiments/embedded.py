@@ -87,7 +87,9 @@ def embedded_drive(
     """
     mf = motor_file or MotorFile(MotorParams(), EncoderParams())
     T_s = 1.0 / rate_hz
-    bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
+    bench = BenchConfig(
+        T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=seed, thermal=mf.thermal
+    )
     hc = HostConfig(T_s=T_s, pre_roll_s=bench.pre_roll_s, telemetry_decimation=telemetry_decimation)
     config = named_preset(preset)  # an unknown name: one line, not a KeyError
     nodes = make_nodes(idle_scenario(), config, mf.motor, bench, host_config=hc)
