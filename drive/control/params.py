@@ -275,16 +275,6 @@ class ThermalParams:
         ``psi_f_ref (1 + alpha_psi (T - T_ref))``."""
         return psi_f_ref * (1.0 + self.alpha_psi * (t_rotor_c - self.t_ref_c))
 
-    def winding_temperature_c(self, R: float, R_ref: float) -> float:
-        """The winding temperature at which the resistance is ``R``, deg C (inverse of
-        ``resistance``)."""
-        return self.t_ref_c + (R / R_ref - 1.0) / self.alpha_cu
-
-    def magnet_temperature_c(self, psi_f: float, psi_f_ref: float) -> float:
-        """The rotor temperature at which the flux linkage is ``psi_f``, deg C (inverse of
-        ``flux_linkage``)."""
-        return self.t_ref_c + (psi_f / psi_f_ref - 1.0) / self.alpha_psi
-
 
 T_DEAD_DEFAULT = 1.5e-6
 """Dead time of the simulated control bench unless told otherwise, s: a typical blanking time of
