@@ -15,7 +15,8 @@ from drive.control.controller import (
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
-from drive.control.flux_estimator import FluxEstimator, FluxTuning
+from drive.control.derating import OVERTEMPERATURE, ThermalLimits
+from drive.control.flux_estimator import FluxEstimator, FluxTuning, VoltageBlocks
 from drive.control.modes import (
     LatchingLoop,
     SetpointSource,
@@ -86,6 +87,7 @@ from drive.control.speed_control import (
     continuous_observer,
 )
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
+from drive.control.thermal_estimator import ThermalTracker, ThermalTracking, TrackerTuning
 from drive.control.trajectory import (
     MotionLimits,
     MotionState,
@@ -120,6 +122,7 @@ __all__ = [
     "FOLLOWING_ERROR",
     "FOLLOWING_ERROR_DEFAULT",
     "HALF_SQRT3",
+    "OVERTEMPERATURE",
     "PRESETS",
     "RPM_PER_RAD_S",
     "SQRT3",
@@ -175,10 +178,15 @@ __all__ = [
     "SpeedObserverKind",
     "SpeedProfile",
     "SpeedRamps",
+    "ThermalLimits",
+    "ThermalTracker",
+    "ThermalTracking",
     "TorqueFeedthrough",
     "TorqueProfile",
+    "TrackerTuning",
     "Trajectory",
     "TuningError",
+    "VoltageBlocks",
     "check_limits",
     "check_move",
     "check_rate",

@@ -24,6 +24,7 @@ from drive.control.rules import BoardLoop, check_paper_motor, check_rate, design
 from drive.control.setpoint import Setpoint
 from drive.control.speed_control import AdrcSpeedController, PiSpeedController
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
+from drive.control.thermal_estimator import ThermalTracker, ThermalTracking
 from drive.control.transforms import INV_SQRT3, clarke, dead_time_error, hexagon_limit, park
 from drive.control.tuning import (
     AdrcSpeedTuning,
@@ -65,6 +66,9 @@ class ControllerConfig:
     board : BoardLoop or None
         The drive placement's outer loop: the board's current loop it runs over (the rules'
         ``board``); None: the host's own current loop at ``T_s``.
+    thermal : ThermalTracking or None
+        The host's sensorless temperature (R and psi_f tracked, the current limit derated;
+        docs/thermal.md); None: off.
     """
 
     scheme: Scheme = Scheme.IMPROVED
@@ -77,6 +81,7 @@ class ControllerConfig:
     estimator: SpeedEstimatorTuning = field(default_factory=SpeedEstimatorTuning)
     limits: CurrentLimits = field(default_factory=CurrentLimits)
     board: BoardLoop | None = None
+    thermal: ThermalTracking | None = None
 
 
 class Measurement(NamedTuple):
@@ -317,7 +322,21 @@ class DriveController:
         )
         self._observe_flux = flux_observer(self.flux, self.current)
         self.u_dc = inverter.u_dc
+        self._i_max = config.limits.i_q_max
         self._i_max2 = config.limits.i_q_max**2
+        self.thermal: ThermalTracker | None = None
+        """The sensorless temperature (``config.thermal``; None: off)."""
+        if config.thermal is not None:
+            self.thermal = ThermalTracker(
+                motor,
+                config.thermal,
+                T_s,
+                inverter.u_dc,
+                config.delay_mode.delay_periods,
+                config.limits.i_q_max,
+            )
+            if config.thermal.follow:
+                self.thermal.follow(self.current.set_model)
         self._i_d_min = -FW_I_D_FRACTION * config.limits.i_q_max
         fw = config.current.field_weakening
         self._fw_k = 0.0 if fw is None else fw * T_s
@@ -479,7 +498,13 @@ class DriveController:
 
         current = self.current
         w_e_now = self._p * (w_plan + self._advance_now * a_m)
-        cur = current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref, w_e_now)
+        thermal = self.thermal
+        if thermal is not None:
+            # The tracker's square wave, on the reference the current law follows.
+            i_d_cmd = i_d_ref + thermal.injection(i_d_ref, i_q_ref)
+        else:
+            i_d_cmd = i_d_ref
+        cur = current.compute(i_d, i_q, w_e, i_d_cmd, i_q_ref, w_e_now)
         cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur
         u_dc = self.u_dc
         u_max = u_dc * INV_SQRT3
@@ -513,8 +538,8 @@ class DriveController:
             # Dead-time compensation: add the inverter's expected error back, with the sign of
             # the current expected over the application period (the reference's).
             e_alpha, e_beta = dead_time_error(
-                c * i_d_ref - s * i_q_ref,
-                s * i_d_ref + c * i_q_ref,
+                c * i_d_cmd - s * i_q_ref,
+                s * i_d_cmd + c * i_q_ref,
                 u_dc * self._dead_time,
                 self._dead_time_band,
             )
@@ -528,6 +553,10 @@ class DriveController:
         current.update(cur, u_d, u_q)
         # Torque mode's flux estimate takes the period (a no-op in the other modes).
         self._observe_flux(i_d, i_q, theta_e, u_d, u_q)
+        if thermal is not None:
+            thermal.update(i_d, i_q, theta_e, u_d, u_q)
+            i_max = thermal.share * self._i_max
+            self._i_max2 = i_max * i_max
 
         # tuple.__new__ skips NamedTuple's Python-level __new__; the order is ControlOutput's.
         return _new_tuple(

@@ -11,6 +11,7 @@ same time the delay compensation.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import NamedTuple
 
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
@@ -77,6 +78,7 @@ class DeadbeatCurrentController:
         self.delay_mode = delay_mode
         self.T_s = T_s
         self.observer = observer
+        self.bandwidth = bandwidth
         # The fraction of the predicted error corrected per period: 1 is deadbeat.
         self.gain = 1.0 if bandwidth is None else 1.0 - math.exp(-bandwidth * T_s)
         if bandwidth is None:
@@ -110,6 +112,20 @@ class DeadbeatCurrentController:
         self._psi_f = psi_f
         if self.observer is not None:
             self.observer.set_flux(psi_f)
+
+    def set_model(self, R: float, psi_f: float) -> None:
+        """Take estimates of R (ohm) and psi_f (Wb) for the law's model and its observer's
+        (the sensorless temperature's tracking): the discretisation as a law built on them."""
+        law = DeadbeatCurrentController(
+            replace(self.motor, R=R, psi_f=psi_f), self.delay_mode, self.T_s, None, self.bandwidth
+        )
+        self._a_d, self._a_q = law._a_d, law._a_q
+        self._b_d, self._b_q = law._b_d, law._b_q
+        self._k_d, self._k_q = law._k_d, law._k_q
+        self._R = R
+        self._psi_f = psi_f
+        if self.observer is not None:
+            self.observer.set_model(R, psi_f)
 
     def reset(self, i_d: float, i_q: float, w_e: float = 0.0) -> None:
         """Start from rest: no voltage in flight, the observer on the measured currents."""

@@ -71,6 +71,12 @@ class CurrentDisturbanceObserver:
         """Take an estimate of psi_f (Wb) for the back-EMF of the model (not the bandwidth)."""
         self._psi_over_l = psi_f / self.motor.L
 
+    def set_model(self, R: float, psi_f: float) -> None:
+        """Take estimates of R (ohm) and psi_f (Wb) for the model (not the bandwidth)."""
+        self._a = 1.0 - R * self.T_s / self.motor.L
+        self._r_over_l = R / self.motor.L
+        self.set_flux(psi_f)
+
     def reset(self, i_d: float, i_q: float, w_e: float = 0.0) -> None:
         """Start with the estimate on the measured currents (A) and no disturbance."""
         self.w_e_filtered = w_e

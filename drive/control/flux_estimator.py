@@ -11,6 +11,7 @@ docs/control.md, "Torque mode accuracy".
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields
@@ -73,74 +74,29 @@ class FluxTuning:
                 raise InvalidInput(f"{name} must be a positive finite number, got {value!r}")
 
 
-class FluxEstimator:
-    """Estimate of the permanent-magnet flux linkage from the applied voltage and the currents.
+class VoltageBlocks(ABC):
+    """The voltage equations' terms averaged over blocks of periods: what an estimator of
+    the motor's parameters from the applied voltage and the currents regresses on.
 
-    The voltage equation is taken over blocks of ``FluxTuning.block`` s: over a block the
-    inductive term is L_q (i_q(end) - i_q(start)) / block, which sheds the current sensors'
-    noise that the period's own difference would multiply by L_q / T_s.
+    Over a block of ``n`` periods the inductive term is L (i(end) - i(start)) / (n T_s),
+    which sheds the current sensors' noise that the period's own difference would multiply
+    by L / T_s. A subclass's ``_block`` takes each block's sums (``_sums``, ``_start``).
 
     Parameters
     ----------
-    motor : MotorParams
-        The controller's model: R, L_d, L_q and the psi_f the estimate starts from.
     T_s : float
         Sampling period, s.
-    u_dc : float
-        DC link, V (the freezing threshold).
+    block : float
+        Length of a block, s (at least one period).
     delay_periods : int
         Periods between a command and the start of its application (``DelayMode``).
-    i_max : float
-        The current limit, A (the steadiness threshold).
-    tuning : FluxTuning or None
-        Noise model and freezing threshold (None: the defaults).
     """
 
-    def __init__(
-        self,
-        motor: MotorParams,
-        T_s: float,
-        u_dc: float,
-        delay_periods: int,
-        i_max: float,
-        tuning: FluxTuning | None = None,
-    ) -> None:
-        tuning = tuning or FluxTuning()
-        self.tuning = tuning
-        self._R = motor.R
-        self._L_d = motor.L_d
-        n = self._n = max(1, round(tuning.block / T_s))
-        self._L_q = motor.L_q
-        self._L_q_over_block = motor.L_q / (n * T_s)
-        self._L_d_over_block = motor.L_d / (n * T_s)
-        self._di_steady = tuning.steady_share * i_max
+    def __init__(self, T_s: float, block: float, delay_periods: int) -> None:
+        self._n = max(1, round(block / T_s))
         self._inv_ts = 1.0 / T_s
-        u_max = u_dc / math.sqrt(3.0)
-        self.w_e_min = tuning.emf_share * u_max / motor.psi_f
-        """Electrical speed below which psi_f is frozen, rad/s."""
-        self._u_min = tuning.emf_share * u_max
-        self._k_delta = min(1.0, n * T_s / tuning.angle_tau)
-        self.delta = 0.0
-        """The applied voltage's angle error in the rotor frame, rad."""
-        r = self._r = tuning.noise**2
-        # A random walk whose scalar filter settles with the gain K = block / tau: q = r K^2.
-        self._q_c = r * (n * T_s / tuning.intercept_tau) ** 2
-        self._q_psi = (tuning.prior * motor.psi_f * n * T_s / tuning.flux_tau) ** 2
-        self._k_frozen = min(1.0, n * T_s / tuning.frozen_tau)
-        self.psi_f = motor.psi_f
-        """The estimate, Wb."""
-        self.c = 0.0
-        """The voltage neither the model nor the flux explains, V."""
-        self._p_pp = (tuning.prior * motor.psi_f) ** 2
-        self._p_pc = 0.0
-        self._p_c0 = self._p_cc = u_max * u_max
         self._delay = delay_periods
         self._u: list[tuple[float, float]] = []
-        # The block speeds over the intercept's memory: psi_f is separable from c only where
-        # the speed changed by w_e_min within it.
-        self._w_history: deque[float] = deque(
-            maxlen=max(1, round(tuning.intercept_tau / (n * T_s)))
-        )
         self._last: tuple[float, float, float] | None = None
         self._start = (0.0, 0.0)
         # Over the block: u_d, u_q, 2 i_d, 2 i_q, w_e, 2 w_e i_d, 2 w_e i_q (period means).
@@ -188,6 +144,76 @@ class FluxEstimator:
         u_hist.insert(0, (u_d, u_q))
         del u_hist[self._delay + 1 :]
         self._last = (i_d, i_q, theta_e)
+
+    @abstractmethod
+    def _block(self, i_d_end: float, i_q_end: float) -> None:
+        """The block that ends with the currents ``i_d_end``, ``i_q_end`` (A)."""
+
+
+class FluxEstimator(VoltageBlocks):
+    """Estimate of the permanent-magnet flux linkage from the applied voltage and the currents.
+
+    The voltage equation is taken over blocks of ``FluxTuning.block`` s (``VoltageBlocks``).
+
+    Parameters
+    ----------
+    motor : MotorParams
+        The controller's model: R, L_d, L_q and the psi_f the estimate starts from.
+    T_s : float
+        Sampling period, s.
+    u_dc : float
+        DC link, V (the freezing threshold).
+    delay_periods : int
+        Periods between a command and the start of its application (``DelayMode``).
+    i_max : float
+        The current limit, A (the steadiness threshold).
+    tuning : FluxTuning or None
+        Noise model and freezing threshold (None: the defaults).
+    """
+
+    def __init__(
+        self,
+        motor: MotorParams,
+        T_s: float,
+        u_dc: float,
+        delay_periods: int,
+        i_max: float,
+        tuning: FluxTuning | None = None,
+    ) -> None:
+        tuning = tuning or FluxTuning()
+        super().__init__(T_s, tuning.block, delay_periods)
+        self.tuning = tuning
+        self._R = motor.R
+        self._L_d = motor.L_d
+        n = self._n
+        self._L_q = motor.L_q
+        self._L_q_over_block = motor.L_q / (n * T_s)
+        self._L_d_over_block = motor.L_d / (n * T_s)
+        self._di_steady = tuning.steady_share * i_max
+        u_max = u_dc / math.sqrt(3.0)
+        self.w_e_min = tuning.emf_share * u_max / motor.psi_f
+        """Electrical speed below which psi_f is frozen, rad/s."""
+        self._u_min = tuning.emf_share * u_max
+        self._k_delta = min(1.0, n * T_s / tuning.angle_tau)
+        self.delta = 0.0
+        """The applied voltage's angle error in the rotor frame, rad."""
+        r = self._r = tuning.noise**2
+        # A random walk whose scalar filter settles with the gain K = block / tau: q = r K^2.
+        self._q_c = r * (n * T_s / tuning.intercept_tau) ** 2
+        self._q_psi = (tuning.prior * motor.psi_f * n * T_s / tuning.flux_tau) ** 2
+        self._k_frozen = min(1.0, n * T_s / tuning.frozen_tau)
+        self.psi_f = motor.psi_f
+        """The estimate, Wb."""
+        self.c = 0.0
+        """The voltage neither the model nor the flux explains, V."""
+        self._p_pp = (tuning.prior * motor.psi_f) ** 2
+        self._p_pc = 0.0
+        self._p_c0 = self._p_cc = u_max * u_max
+        # The block speeds over the intercept's memory: psi_f is separable from c only where
+        # the speed changed by w_e_min within it.
+        self._w_history: deque[float] = deque(
+            maxlen=max(1, round(tuning.intercept_tau / (n * T_s)))
+        )
 
     def _block(self, i_d_end: float, i_q_end: float) -> None:
         """The voltage equations over the block that ends with the currents ``i_d_end``,

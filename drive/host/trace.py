@@ -13,7 +13,7 @@ from operator import itemgetter
 
 import numpy as np
 
-from drive.control import ControlOutput, PositionLoop, Setpoint, SetpointKind
+from drive.control import ControlOutput, PositionLoop, Setpoint, SetpointKind, ThermalTracker
 
 SIGNALS: tuple[str, ...] = tuple(
     name for name in ControlOutput._fields if name not in ("u_alpha", "u_beta", "theta_e")
@@ -35,6 +35,16 @@ POSITION_COLUMNS: tuple[str, ...] = (
 TORQUE_COLUMNS: tuple[str, ...] = ("torque_ref_nm", "true_torque_nm")
 """The columns a trace has after those when some period was in torque mode."""
 
+THERMAL_COLUMNS: tuple[str, ...] = (
+    "r_hat_ohm",
+    "psi_f_hat_wb",
+    "t_winding_hat_c",
+    "t_magnet_hat_c",
+    "current_limit_share",
+)
+"""The columns a trace has last when the host tracked R and psi_f (``ControllerConfig.thermal``):
+the estimates, the temperatures of them and the derated share of the current limit."""
+
 DIGITS = 6
 """Significant digits of a column in ``trace.csv``, but for ``POSITION_DIGITS``'s."""
 
@@ -42,6 +52,32 @@ POSITION_DIGITS: dict[str, int] = {
     name: 12 for name in ("position_ref_turn", "position_turn", "true_position_turn")
 }
 """The positions keep a count of a 2^20-count encoder over 10,000 turns (1e10 counts)."""
+
+
+@dataclass(frozen=True)
+class ThermalTrace:
+    """The sensorless temperature's columns, one row per period (``THERMAL_COLUMNS``).
+
+    Attributes
+    ----------
+    R, psi_f : numpy.ndarray
+        The host's estimates, ohm and Wb.
+    t_winding_c, t_magnet_c : numpy.ndarray
+        The temperatures of them, deg C.
+    share : numpy.ndarray
+        The derated share of the current limit.
+    """
+
+    R: np.ndarray
+    psi_f: np.ndarray
+    t_winding_c: np.ndarray
+    t_magnet_c: np.ndarray
+    share: np.ndarray
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The columns by their names in ``THERMAL_COLUMNS``."""
+        values = (self.R, self.psi_f, self.t_winding_c, self.t_magnet_c, self.share)
+        return dict(zip(THERMAL_COLUMNS, values, strict=True))
 
 
 @dataclass(frozen=True)
@@ -74,6 +110,8 @@ class Trace:
     tau_ref : numpy.ndarray or None
         The torque reference, N m, in the periods of torque mode (NaN in the others); None if
         no period was.
+    thermal : ThermalTrace or None
+        The host's tracked R, psi_f and temperatures, where it tracked them; else None.
     """
 
     t: np.ndarray
@@ -86,6 +124,7 @@ class Trace:
     theta_m_hat: np.ndarray | None = None
     following_error_max: np.ndarray | None = None
     tau_ref: np.ndarray | None = None
+    thermal: ThermalTrace | None = None
 
     def with_true_speed(self) -> Trace:
         """The same trace with the true shaft speed in place of the host's estimate.
@@ -111,7 +150,8 @@ class Trace:
     def columns(self) -> dict[str, np.ndarray]:
         """The columns of ``trace.csv``, by name (its unit last): ``t``, ``SIGNALS``, then
         ``POSITION_COLUMNS`` with a period in position mode and ``TORQUE_COLUMNS`` with one in
-        torque mode, each where the trace has it (the true ones: a simulated plant)."""
+        torque mode, each where the trace has it (the true ones: a simulated plant), and
+        ``THERMAL_COLUMNS`` where the host tracked R and psi_f."""
         cols = {"t": self.t, **{name: self.signals[name] for name in SIGNALS}}
         error = self.following_error()
         if error is not None:
@@ -129,6 +169,8 @@ class Trace:
             cols["torque_ref_nm"] = self.tau_ref
             if self.true_torque_nm is not None:
                 cols["true_torque_nm"] = self.true_torque_nm
+        if self.thermal is not None:
+            cols |= self.thermal.columns()
         return cols
 
     def __getitem__(self, name: str) -> np.ndarray:
@@ -159,6 +201,7 @@ class TraceRecorder:
         # a velocity run pays one comparison a period.
         self._position: list[float] = []  # row, reference, count, limit
         self._torque: list[float] = []  # row, reference
+        self._thermal: list[float] = []  # R, psi_f, temperatures, share: every period or none
 
     def append(
         self,
@@ -167,10 +210,15 @@ class TraceRecorder:
         tau_load: float = float("nan"),
         setpoint: Setpoint | None = None,
         position: PositionLoop | None = None,
+        thermal: ThermalTracker | None = None,
     ) -> None:
         """Record one period: with its ``setpoint``, a position or torque reference, and in
         position mode the ``position`` loop's count (after this period's update) and
-        limit."""
+        limit; with ``thermal``, its estimates after this period."""
+        if thermal is not None:
+            self._thermal.extend(
+                (thermal.R, thermal.psi_f, thermal.t_winding_c, thermal.t_magnet_c, thermal.share)
+            )
         if setpoint is not None and setpoint.kind is not _SPEED:
             row = len(self._t)
             if setpoint.kind is _POSITION and position is not None:
@@ -188,6 +236,10 @@ class TraceRecorder:
         rows = np.asarray(self._flat, dtype=float).reshape(-1, len(SIGNALS))
         position = _sparse(self._position, n, 3)
         (tau_ref,) = _sparse(self._torque, n, 1)
+        thermal = None
+        if self._thermal:
+            table = np.asarray(self._thermal, dtype=float).reshape(n, len(THERMAL_COLUMNS))
+            thermal = ThermalTrace(*(table[:, j].copy() for j in range(len(THERMAL_COLUMNS))))
         return Trace(
             t=np.asarray(self._t),
             tau_load=np.asarray(self._tau),
@@ -196,6 +248,7 @@ class TraceRecorder:
             theta_m_hat=position[1],
             following_error_max=position[2],
             tau_ref=tau_ref,
+            thermal=thermal,
         )
 
 

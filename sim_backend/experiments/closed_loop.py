@@ -190,6 +190,7 @@ def run_in_process(
     # the in-process reference's whole per-period cost.
     sample, bench_step, ctrl_step, record = mb.sample, mb.step, ctrl.step, rec.append
     state = mb.plant.state
+    thermal = ctrl.thermal
     first = True
     u_pending = (0.0, 0.0)
     k_first = mb.k
@@ -204,7 +205,7 @@ def run_in_process(
         true_rpm.append(state.w_m * RPM_PER_RAD_S)
         out = ctrl_step(meas, setpoint(t))
         load = tau_load(t)
-        record(t, out, load)
+        record(t, out, load, thermal=thermal)
         u_now = (out.u_alpha, out.u_beta)
         if delay:
             u_now, u_pending = u_pending, u_now
