@@ -153,6 +153,7 @@ BAD_THERMAL = [
     ("c_th_winding = nan", ["[thermal] c_th_winding", "not finite"]),
     ("t_warning_c = 160", ["[thermal] t_warning_c", "not below t_max_c = 155 C"]),
     ("t_warning_c = 130\nt_max_c = 130", ["t_warning_c", "not below t_max_c = 130 C"]),
+    ("t_ref_c = 40\nt_warning_c = 30", ["t_warning_c", "not above t_ref_c = 40 C"]),
     ("alpha_psi = 0.001", ["[thermal] alpha_psi", "must lie in"]),
     ("alpha_cu = -0.004", ["[thermal] alpha_cu", "must be positive"]),
     ("t_ambient_c = inf", ["[thermal] t_ambient_c", "not finite"]),

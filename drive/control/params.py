@@ -11,6 +11,7 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from can_protocol.errors import InvalidInput
+from drive.control.derating import ThermalLimits
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 """r/min per rad/s: multiply a mechanical speed in rad/s by this to get r/min."""
@@ -269,6 +270,13 @@ class ThermalParams:
     def resistance(self, R_ref: float, t_winding_c: float) -> float:
         """Phase resistance at a winding temperature, ohm: ``R_ref (1 + alpha_cu (T - T_ref))``."""
         return R_ref * (1.0 + self.alpha_cu * (t_winding_c - self.t_ref_c))
+
+    def limits(self, floor: float = 0.0) -> ThermalLimits:
+        """The coefficients and limits the host's tracker and derating take, with ``floor``
+        the share of the current limit left at ``t_max_c``."""
+        return ThermalLimits(
+            self.t_ref_c, self.alpha_cu, self.alpha_psi, self.t_warning_c, self.t_max_c, floor
+        )
 
     def flux_linkage(self, psi_f_ref: float, t_rotor_c: float) -> float:
         """Magnet flux linkage at a rotor temperature, Wb:

@@ -75,8 +75,8 @@ THERMAL_RANGES: dict[str, Range] = {
     "t_warning_c": Range(-60.0, 400.0, "C"),
     "t_max_c": Range(-60.0, 400.0, "C"),
 }
-"""``[thermal]`` (optional; every key defaults to ``ThermalParams``'s, t_warning_c below
-t_max_c). Without the table the simulated plant does not heat."""
+"""``[thermal]`` (optional; every key defaults to ``ThermalParams``'s, t_warning_c above
+t_ref_c and below t_max_c). Without the table the simulated plant does not heat."""
 
 TABLES = ("motor", "encoder", "inverter", "limits", "thermal")
 
@@ -153,7 +153,7 @@ def _motor_file(data: dict[str, Any]) -> MotorFile:
 
 def _thermal(th: dict[str, Any]) -> ThermalParams:
     """``[thermal]``: each key within its range or ``ThermalParams``'s default, and the
-    warning below the maximum."""
+    warning between the reference temperature and the maximum."""
     check_keys(th, "[thermal]", THERMAL_RANGES)
     default = ThermalParams()
     v = {
@@ -164,6 +164,11 @@ def _thermal(th: dict[str, Any]) -> ThermalParams:
         raise InputFileError(
             f"[thermal] t_warning_c: {v['t_warning_c']:g} C is not below t_max_c ="
             f" {v['t_max_c']:g} C (derating starts before the fault)"
+        )
+    if not v["t_ref_c"] < v["t_warning_c"]:
+        raise InputFileError(
+            f"[thermal] t_warning_c: {v['t_warning_c']:g} C is not above t_ref_c ="
+            f" {v['t_ref_c']:g} C (derating starts above the reference temperature)"
         )
     return ThermalParams(**v)
 

@@ -18,6 +18,7 @@ from drive.control import (
     RPM_PER_RAD_S,
     T_DEAD_DEFAULT,
     ControllerConfig,
+    DriveController,
     EncoderParams,
     InverterParams,
     Measurement,
@@ -207,6 +208,16 @@ def make_bench(scenario: Scenario, motor: MotorParams, bench: BenchConfig) -> Pr
     return mb
 
 
+@dataclass(frozen=True)
+class ProbedRun:
+    """A run in process: the host's trace, the bench with its true signals, the controller
+    as the run left it."""
+
+    trace: Trace
+    bench: ProbedBench
+    controller: DriveController
+
+
 def run_in_process(
     scenario: Scenario,
     config: ControllerConfig,
@@ -218,6 +229,16 @@ def run_in_process(
     The plant's true motor is ``scenario.plant`` applied to ``motor``; a scenario with a move
     runs in position mode.
     """
+    return run_probed(scenario, config, motor, bench).trace
+
+
+def run_probed(
+    scenario: Scenario,
+    config: ControllerConfig,
+    motor: MotorParams,
+    bench: BenchConfig | None = None,
+) -> ProbedRun:
+    """As ``run_in_process``, with the bench and the controller of the run."""
     bench = bench or BenchConfig()
     mb = make_bench(scenario, motor, bench)
     source = scenario.setpoint_source()
@@ -256,9 +277,10 @@ def run_in_process(
         if delay:
             u_now, u_pending = u_pending, u_now
         bench_step(u_now, load, ts)
-    return replace(
+    trace = replace(
         rec.build(),
         true_speed_rpm=np.asarray(true_rpm),
         true_theta_m=mb.true_angle(np.arange(k_first, k_first + periods)),
         true_torque_nm=mb.true_torque(np.arange(k_first, k_first + periods)),
     )
+    return ProbedRun(trace, mb, ctrl)
