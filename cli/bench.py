@@ -30,7 +30,15 @@ from cli.common import (
     table_cell,
 )
 from cli.plots import Setting, plot_matrix, plot_paper_figures
-from drive.control import PRESETS, TABLE_1_LIMITS, ControllerConfig, EncoderParams, MotorParams
+from drive.control import (
+    PRESETS,
+    T_DEAD_DEFAULT,
+    TABLE_1_LIMITS,
+    ControllerConfig,
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+)
 from drive.files import MotorFile, Range
 from drive.host import Trace
 from sim_backend.experiments import (
@@ -40,13 +48,16 @@ from sim_backend.experiments import (
     Cell,
     ExperimentResult,
     ModeBench,
+    Rig,
     Scenario,
+    ThermalBench,
     motor_json,
     run_experiments,
     run_in_process,
     run_lockstep,
     run_matrix,
     run_modes,
+    run_thermal,
 )
 
 app = typer.Typer(help="Benchmarks: the paper's experiments and the stack's speed.")
@@ -102,6 +113,15 @@ def control(
             "of baseline and improved at 10 and 2 kHz, in process: about 1 s of CPU).",
         ),
     ] = False,
+    no_thermal: Annotated[
+        bool,
+        typer.Option(
+            "--no-thermal",
+            help="With --json, leave out the thermal key (the host's sensorless temperature "
+            "against a plant that heats: 40 s of simulated time at 10 kHz in process, about a "
+            "minute of CPU).",
+        ),
+    ] = False,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
     out_dir_or_fail("--plot", plot)  # before the runs: a bad DIR is found in a second
@@ -121,7 +141,10 @@ def control(
         for path in plot_paper_figures(result.traces, plot, result.metrics, scenarios, setting):
             stderr.print(f"wrote {path}")
     if json_out:
-        print_json(_paper_json(result, mf, rate, list(controllers), in_process, not no_modes))
+        out = _paper_json(result, mf, rate, list(controllers), in_process, not no_modes)
+        if not no_thermal:
+            out["thermal"] = thermal_json()
+        print_json(out)
         return
     for sc_name, by_ctrl in result.metrics.items():
         typer.echo("")
@@ -166,6 +189,25 @@ def modes_json(setup: ModeBench | None = None) -> dict[str, Any]:
         "setup": {**setup.json(), "rated_torque_nm": rated, "path": "in_process"},
         **{c: {rate: f.json() for rate, f in by_rate.items()} for c, by_rate in figures.items()},
     }
+
+
+THERMAL_SCHEME = "improved"
+"""The preset the thermal key runs."""
+
+
+def thermal_json(setup: ThermalBench | None = None) -> dict[str, Any]:
+    """The ``thermal`` key: ``run_thermal`` of the improved scheme on Table 1's motor, its
+    ratings and the bench's inverter (whatever ``--motor`` the scenarios ran; docs/json.md)."""
+    setup = setup or ThermalBench()
+    rig = Rig(
+        MotorParams(),
+        TABLE_1_LIMITS,
+        InverterParams(t_dead=T_DEAD_DEFAULT),
+        EncoderParams(),
+        controller_from_option(THERMAL_SCHEME),
+    )
+    setting = {"controller": THERMAL_SCHEME, "motor": motor_json(rig.motor)}
+    return {"setup": {**setup.json(), **setting}, **run_thermal(rig, setup).json()}
 
 
 def _run_paper(

@@ -12,7 +12,14 @@ from sim_backend.experiments.bus_run import (
     run_lockstep,
     run_nodes,
 )
-from sim_backend.experiments.closed_loop import BenchConfig, make_bench, run_in_process
+from sim_backend.experiments.closed_loop import (
+    BenchConfig,
+    ProbedRun,
+    TrueThermal,
+    make_bench,
+    run_in_process,
+    run_probed,
+)
 from sim_backend.experiments.commission_run import TruthRecorder, commission_simulated
 from sim_backend.experiments.conformance_run import run_conformance
 from sim_backend.experiments.embedded import EmbeddedDrive, embedded_drive, idle_scenario
@@ -57,6 +64,14 @@ from sim_backend.experiments.sweep import (
     run_point,
     run_serial,
 )
+from sim_backend.experiments.thermal_bench import (
+    HeatingFigures,
+    OverloadFigures,
+    Rig,
+    ThermalBench,
+    ThermalFigures,
+    run_thermal,
+)
 
 __all__ = [
     "BAND_RPM",
@@ -76,16 +91,23 @@ __all__ = [
     "ExperimentResult",
     "Grid",
     "GridError",
+    "HeatingFigures",
     "MetricKind",
     "ModeBench",
     "ModeFigures",
+    "OverloadFigures",
     "PlantRatios",
     "PointResult",
+    "ProbedRun",
+    "Rig",
     "Scenario",
     "StackNodes",
     "Sweep",
+    "ThermalBench",
+    "ThermalFigures",
     "TorqueStep",
     "TrueSpeedLog",
+    "TrueThermal",
     "TruthRecorder",
     "commission_simulated",
     "dask_client",
@@ -115,7 +137,9 @@ __all__ = [
     "run_nodes",
     "run_on_client",
     "run_point",
+    "run_probed",
     "run_serial",
+    "run_thermal",
     "speed_following_error_of",
     "speed_ramp_scenario",
     "speed_ramps_of",
