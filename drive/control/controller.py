@@ -499,11 +499,8 @@ class DriveController:
         current = self.current
         w_e_now = self._p * (w_plan + self._advance_now * a_m)
         thermal = self.thermal
-        if thermal is not None:
-            # The tracker's square wave, on the reference the current law follows.
-            i_d_cmd = i_d_ref + thermal.injection(i_d_ref, i_q_ref)
-        else:
-            i_d_cmd = i_d_ref
+        # The tracker's square wave, on the reference the current law follows.
+        i_d_cmd = i_d_ref if thermal is None else i_d_ref + thermal.injection(i_d_ref, i_q_ref)
         cur = current.compute(i_d, i_q, w_e, i_d_cmd, i_q_ref, w_e_now)
         cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur
         u_dc = self.u_dc

@@ -57,6 +57,7 @@ from can_protocol.secoc import SecOC
 from can_protocol.values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
 from drive.control import (
     FOLLOWING_ERROR,
+    OVERTEMPERATURE,
     RPM_PER_RAD_S,
     AdrcSpeedController,
     ControllerConfig,
@@ -764,9 +765,10 @@ class HostNode:
         # The ECU may still hear us (only its transmit path may be gone): ask it to stop.
         return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
-    def _following_error(self, why: str) -> list[Frame]:
-        """The outer loop latched a following error: the host's fault, and the power stage off."""
-        self.report.faults.append(FOLLOWING_ERROR)
+    def _host_fault(self, name: str, why: str) -> list[Frame]:
+        """The control latched a fault of the host (the outer loop's following error, the
+        winding's overtemperature): the host's fault, and the power stage off."""
+        self.report.faults.append(name)
         self.report.host_fault = why
         self.sup.state = HostState.FAULT
         return self.sup.send_once(Request.DISABLE_VOLTAGE)
@@ -892,9 +894,12 @@ class HostNode:
             out.append(frame)
         if running:
             if self._latching is not None and self._latching.fault is not None:
-                out += self._following_error(self._latching.fault)
+                out += self._host_fault(FOLLOWING_ERROR, self._latching.fault)
+            thermal = self._thermal
+            if thermal is not None and thermal.fault is not None:
+                out += self._host_fault(OVERTEMPERATURE, thermal.fault)
             if self.recorder is not None:
-                self.recorder.append(t, ctrl, math.nan, setpoint, self._position)
+                self.recorder.append(t, ctrl, math.nan, setpoint, self._position, thermal)
             dec = self._decimation
             if dec and (sup.k - self._k0) % dec == 0:
                 out += self._telemetry(ctrl)
@@ -1120,6 +1125,7 @@ class HostNode:
         self._has_eso = _has_eso(c)
         self._latching = _latching_loop(c)
         self._position = _position_loop(c)
+        self._thermal = c.thermal
 
     def set_controller(self, config: ControllerConfig) -> None:
         """Replace the control law (another preset or tuning); only with the drive stopped.
