@@ -44,6 +44,7 @@ from drive.control.params import (
     InverterParams,
     MotorParams,
     RatedLimits,
+    ThermalParams,
     rad_s_to_rpm,
     rpm_to_rad_s,
 )
@@ -179,6 +180,7 @@ __all__ = [
     "SpeedProfile",
     "SpeedRamps",
     "ThermalLimits",
+    "ThermalParams",
     "ThermalTracker",
     "ThermalTracking",
     "TorqueFeedthrough",
