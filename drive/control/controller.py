@@ -552,8 +552,10 @@ class DriveController:
         self._observe_flux(i_d, i_q, theta_e, u_d, u_q)
         if thermal is not None:
             thermal.update(i_d, i_q, theta_e, u_d, u_q)
+            # The derated limit, field weakening's depth within it.
             i_max = thermal.share * self._i_max
             self._i_max2 = i_max * i_max
+            self._i_d_min = -FW_I_D_FRACTION * i_max
 
         # tuple.__new__ skips NamedTuple's Python-level __new__; the order is ControlOutput's.
         return _new_tuple(

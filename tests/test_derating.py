@@ -1,0 +1,112 @@
+"""Derating from the estimated winding temperature, and OVERTEMPERATURE latched on the host."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from can_protocol.errors import InvalidInput
+from can_protocol.values import State
+from drive.control import (
+    OVERTEMPERATURE,
+    TABLE_1,
+    ThermalLimits,
+    ThermalTracking,
+    preset,
+)
+from drive.files import Profile
+from sim_backend.experiments.bus_run import run_lockstep
+from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
+from sim_backend.experiments.scenarios import MetricKind, PlantRatios, Scenario
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("t_ref_c", math.nan),
+        ("alpha_cu", -0.00393),
+        ("alpha_cu", 0.0),
+        ("alpha_psi", 0.001),
+        ("t_warning_c", 160.0),
+        ("t_max_c", math.inf),
+        ("floor", 1.0),
+        ("floor", -0.1),
+    ],
+)
+def test_bad_thermal_limits_are_refused_in_one_line(field: str, value: float) -> None:
+    with pytest.raises(InvalidInput) as err:
+        ThermalLimits(**{field: value})
+    assert "\n" not in str(err.value)
+    assert "thermal" in str(err.value)
+
+
+def test_the_limit_derates_linearly_from_the_warning_to_the_maximum() -> None:
+    limits = ThermalLimits(t_warning_c=120.0, t_max_c=160.0, floor=0.2)
+    assert limits.share(25.0) == 1.0
+    assert limits.share(120.0) == 1.0
+    assert limits.share(140.0) == pytest.approx(0.6)
+    assert limits.share(160.0) == pytest.approx(0.2)
+    assert limits.share(200.0) == pytest.approx(0.2)
+    assert limits.fault(160.0) is None
+    fault = limits.fault(160.5)
+    assert fault is not None and fault.startswith(OVERTEMPERATURE)
+
+
+def test_temperatures_of_r_and_psi_f_at_the_reference() -> None:
+    limits = ThermalLimits()
+    assert limits.winding_c(TABLE_1.R, TABLE_1.R) == 25.0
+    assert limits.winding_c(1.5 * TABLE_1.R, TABLE_1.R) == pytest.approx(25.0 + 0.5 / 0.00393)
+    assert limits.magnet_c(0.9 * TABLE_1.psi_f, TABLE_1.psi_f) == pytest.approx(125.0)
+
+
+def hot_scenario(duration: float, ratios: PlantRatios) -> Scenario:
+    """1000 r/min under 3 N m (about 2.9 A) on a winding hotter than the model's, and a step
+    to 2000 r/min at 1 s."""
+    return Scenario(
+        name="hot",
+        description="a hot winding under load",
+        duration=duration,
+        speed_ref_rpm=Profile.steps([(0.0, 0.0), (0.05, 1000.0), (1.0, 2000.0)]),
+        tau_load=Profile.ramp(0.05, 0.1, 0.0, 3.0),
+        kind=MetricKind.SPEED_STEP,
+        plant=ratios,
+        events=(0.05,),
+    )
+
+
+def test_the_derated_limit_caps_the_current_reference() -> None:
+    # R 1.4x reads about 127 C: 80 % of the way from 60 to 140 C, a limit of about 20 %
+    # (4 A), which the speed step would pass.
+    tracking = ThermalTracking(limits=ThermalLimits(t_warning_c=60.0, t_max_c=140.0))
+    cfg = replace(preset("improved"), thermal=tracking)
+    trace = run_in_process(hot_scenario(1.2, PlantRatios(R=1.4)), cfg, TABLE_1, BenchConfig())
+    th = trace.thermal
+    assert th is not None
+    late = trace.t > 0.9
+    share = th.share[late]
+    assert np.all(share < 0.5) and np.all(share > 0.0)
+    limit = share * cfg.limits.i_q_max
+    i_q_ref = trace["i_q_ref"][late]
+    # A period's reference is clamped to the share after the period before (the trace's is
+    # after its own block), and the reference filter follows a falling limit down: it never
+    # rises above the limit.
+    assert np.all(np.abs(i_q_ref[1:]) <= np.maximum(limit[:-1], np.abs(i_q_ref[:-1])) + 1e-9)
+    assert np.max(i_q_ref / limit) > 0.99  # the step asks more: the limit holds it
+
+
+def test_beyond_the_maximum_the_host_latches_overtemperature() -> None:
+    # R 1.6x reads 178 C, beyond the 155 C maximum, once R is tracked: the host stops.
+    cfg = replace(preset("improved"), thermal=ThermalTracking())
+    res = run_lockstep(hot_scenario(0.8, PlantRatios(R=1.6)), cfg, TABLE_1, BenchConfig())
+    host = res.host
+    assert host.faults == [OVERTEMPERATURE]
+    assert host.host_fault is not None and host.host_fault.startswith(OVERTEMPERATURE)
+    assert host.final_state in (State.SWITCH_ON_DISABLED, State.READY_TO_SWITCH_ON)
+    assert res.ecu_fault == "NONE"
+    th = res.trace.thermal
+    assert th is not None
+    assert th.t_winding_c[-1] > 155.0
+    assert res.trace.t[-1] < 0.7
