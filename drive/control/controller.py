@@ -17,7 +17,7 @@ from typing import Literal, NamedTuple
 
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver
-from drive.control.flux_estimator import FluxEstimator, flux_observer
+from drive.control.flux_estimator import FluxEstimator, FluxObserver, flux_observer
 from drive.control.outer_loop import OuterLoop, speed_loop_of, torque_feedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import BoardLoop, check_paper_motor, check_rate, design
@@ -320,7 +320,6 @@ class DriveController:
         self.current = DeadbeatCurrentController(
             motor, config.delay_mode, T_s, observer, config.current.bandwidth
         )
-        self._observe_flux = flux_observer(self.flux, self.current)
         self.u_dc = inverter.u_dc
         self._i_max = config.limits.i_q_max
         self._i_max2 = config.limits.i_q_max**2
@@ -337,6 +336,9 @@ class DriveController:
             )
             if config.thermal.follow:
                 self.thermal.follow(self.current.set_model)
+        # The tracker's square wave, added to the i_d reference the current law follows.
+        self._i_d_injection = 0.0
+        self._observe = self._observer()
         self._i_d_min = -FW_I_D_FRACTION * config.limits.i_q_max
         fw = config.current.field_weakening
         self._fw_k = 0.0 if fw is None else fw * T_s
@@ -431,7 +433,26 @@ class DriveController:
         # Torque mode's loop brings its flux estimate, which the current law follows from now
         # on (the other modes' loops none: the law keeps the psi_f it has).
         self.flux = getattr(loop, "flux", None)
-        self._observe_flux = flux_observer(self.flux, self.current)
+        self._observe = self._observer()
+
+    def _observer(self) -> FluxObserver:
+        """The period's call after its voltage: torque mode's flux estimate, then the tracker
+        (the next period's injection, the derated limit and field weakening's depth in it)."""
+        observe_flux = flux_observer(self.flux, self.current)
+        thermal = self.thermal
+        if thermal is None:
+            return observe_flux
+        i_max = self._i_max
+
+        def observe(i_d: float, i_q: float, theta_e: float, u_d: float, u_q: float) -> None:
+            observe_flux(i_d, i_q, theta_e, u_d, u_q)
+            thermal.update(i_d, i_q, theta_e, u_d, u_q)
+            self._i_d_injection = thermal.injection(self.i_d_ref, self.i_q_ref_filtered)
+            limit = thermal.share * i_max
+            self._i_max2 = limit * limit
+            self._i_d_min = -FW_I_D_FRACTION * limit
+
+        return observe
 
     def track(self, meas: Measurement) -> float:
         """Follow the encoder while the power stage is off; returns the speed, rad/s."""
@@ -498,9 +519,8 @@ class DriveController:
 
         current = self.current
         w_e_now = self._p * (w_plan + self._advance_now * a_m)
-        thermal = self.thermal
-        # The tracker's square wave, on the reference the current law follows.
-        i_d_cmd = i_d_ref if thermal is None else i_d_ref + thermal.injection(i_d_ref, i_q_ref)
+        # The tracker's square wave (0 without it), on the reference the current law follows.
+        i_d_cmd = i_d_ref + self._i_d_injection
         cur = current.compute(i_d, i_q, w_e, i_d_cmd, i_q_ref, w_e_now)
         cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur
         u_dc = self.u_dc
@@ -548,14 +568,8 @@ class DriveController:
                 u_alpha, u_beta = hexagon_limit(u_alpha, u_beta, u_dc)
         # The motor sees the limited voltage (the compensation only cancels the dead time).
         current.update(cur, u_d, u_q)
-        # Torque mode's flux estimate takes the period (a no-op in the other modes).
-        self._observe_flux(i_d, i_q, theta_e, u_d, u_q)
-        if thermal is not None:
-            thermal.update(i_d, i_q, theta_e, u_d, u_q)
-            # The derated limit, field weakening's depth within it.
-            i_max = thermal.share * self._i_max
-            self._i_max2 = i_max * i_max
-            self._i_d_min = -FW_I_D_FRACTION * i_max
+        # Torque mode's flux estimate and the tracker take the period (a no-op without them).
+        self._observe(i_d, i_q, theta_e, u_d, u_q)
 
         # tuple.__new__ skips NamedTuple's Python-level __new__; the order is ControlOutput's.
         return _new_tuple(

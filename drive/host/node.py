@@ -773,6 +773,17 @@ class HostNode:
         self.sup.state = HostState.FAULT
         return self.sup.send_once(Request.DISABLE_VOLTAGE)
 
+    def _latched(self) -> list[Frame]:
+        """A fault the control latched this period (the outer loop's following error, the
+        tracker's overtemperature): the host's fault."""
+        latching = self._latching
+        if latching is not None and latching.fault is not None:
+            return self._host_fault(FOLLOWING_ERROR, latching.fault)
+        thermal = self._thermal
+        if thermal is not None and thermal.fault is not None:
+            return self._host_fault(OVERTEMPERATURE, thermal.fault)
+        return []
+
     def _coast(self, gap: int) -> None:
         if self._outer is not None:
             for _ in range(gap):
@@ -893,13 +904,9 @@ class HostNode:
             self._voltage_sent.add(frame[1])
             out.append(frame)
         if running:
-            if self._latching is not None and self._latching.fault is not None:
-                out += self._host_fault(FOLLOWING_ERROR, self._latching.fault)
-            thermal = self._thermal
-            if thermal is not None and thermal.fault is not None:
-                out += self._host_fault(OVERTEMPERATURE, thermal.fault)
+            out += self._latched()
             if self.recorder is not None:
-                self.recorder.append(t, ctrl, math.nan, setpoint, self._position, thermal)
+                self.recorder.append(t, ctrl, math.nan, setpoint, self._position, self._thermal)
             dec = self._decimation
             if dec and (sup.k - self._k0) % dec == 0:
                 out += self._telemetry(ctrl)
