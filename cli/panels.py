@@ -1,7 +1,8 @@
 """What ``drive plot`` and a run's figure draw, apart from the drawing: the samples of each
 signal per node (``Series``, ``Axes``) and the panels they go on, per mode of the run
-(``panels_for``: ``PANELS``, ``POSITION_PANELS``, ``TORQUE_PANELS``), with no plotting library
-to import, so that the files are read and checked before matplotlib loads."""
+(``panels_for``: ``PANELS``, ``POSITION_PANELS``, ``TORQUE_PANELS``; ``THERMAL_PANELS`` under
+any), with no plotting library to import, so that the files are read and checked before
+matplotlib loads."""
 
 from __future__ import annotations
 
@@ -67,6 +68,17 @@ TORQUE_PANELS: tuple[Panel, ...] = (
 )
 """The panels of a torque run (a trace with ``torque_ref_nm``)."""
 
+THERMAL_PANELS: tuple[Panel, ...] = (
+    Panel(
+        "winding and magnet, estimated (deg C)",
+        "deg C",
+        ("t_winding_hat_c", "t_magnet_hat_c"),
+        "temperature",
+    ),
+    Panel("current limit, derated (share)", "1", ("current_limit_share",), "share"),
+)
+"""The panels under a mode's of a trace whose host tracked R and psi_f (``t_winding_hat_c``)."""
+
 MODE_PANELS: dict[str, tuple[Panel, ...]] = {
     "position_ref_turn": POSITION_PANELS,
     "torque_ref_nm": TORQUE_PANELS,
@@ -74,7 +86,9 @@ MODE_PANELS: dict[str, tuple[Panel, ...]] = {
 """A trace's mode by the reference column it has (docs/inputs.md, "Trace columns"), and
 that mode's panels; a file with neither is drawn with ``PANELS``."""
 
-ALL_PANELS: tuple[Panel, ...] = tuple(dict.fromkeys((*PANELS, *POSITION_PANELS, *TORQUE_PANELS)))
+ALL_PANELS: tuple[Panel, ...] = tuple(
+    dict.fromkeys((*PANELS, *POSITION_PANELS, *TORQUE_PANELS, *THERMAL_PANELS))
+)
 """Every panel ``drive plot`` knows, top to bottom."""
 
 COLUMNS: frozenset[str] = frozenset(name for p in ALL_PANELS for name in p.columns)
@@ -98,6 +112,9 @@ LABELS: dict[str, str] = {
     "g_q_hat": "q-axis estimate",
     "f_hat": "f estimate",
     "w_c0": "observer bandwidth",
+    "t_winding_hat_c": "winding (from R)",
+    "t_magnet_hat_c": "magnet (from psi_f)",
+    "current_limit_share": "share of i_max",
 }
 """Legend labels where the signal's name is not one already."""
 
@@ -121,10 +138,10 @@ Axes = dict[int | None, dict[str, Series]]
 
 def panels_for(found: set[str]) -> list[Panel]:
     """The panels of the modes whose reference column is in ``found`` (the signals a file
-    has values of; in ``MODE_PANELS`` order, each panel once), else of ``PANELS``; a panel
-    without a signal in ``found`` is left out."""
+    has values of; in ``MODE_PANELS`` order, each panel once), else of ``PANELS``, and
+    ``THERMAL_PANELS`` under them; a panel without a signal in ``found`` is left out."""
     modes = [panels for column, panels in MODE_PANELS.items() if column in found]
-    chosen = dict.fromkeys(p for panels in modes or [PANELS] for p in panels)
+    chosen = dict.fromkeys(p for panels in [*(modes or [PANELS]), THERMAL_PANELS] for p in panels)
     return [p for p in chosen if any(name in found for name in p.signals)]
 
 

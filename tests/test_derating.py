@@ -10,6 +10,7 @@ import pytest
 
 from can_protocol.errors import InvalidInput
 from can_protocol.values import State
+from cli.panels import PANELS, THERMAL_PANELS, TORQUE_PANELS, panels_for
 from drive.control import (
     OVERTEMPERATURE,
     TABLE_1,
@@ -18,6 +19,7 @@ from drive.control import (
     preset,
 )
 from drive.files import Profile
+from drive.host.trace import SIGNALS, THERMAL_COLUMNS, TORQUE_COLUMNS
 from sim_backend.experiments.bus_run import run_lockstep
 from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
 from sim_backend.experiments.scenarios import MetricKind, PlantRatios, Scenario
@@ -110,3 +112,11 @@ def test_beyond_the_maximum_the_host_latches_overtemperature() -> None:
     assert th is not None
     assert th.t_winding_c[-1] > 155.0
     assert res.trace.t[-1] < 0.7
+
+
+def test_a_trace_with_the_thermal_columns_gets_their_panels_under_its_modes() -> None:
+    velocity = {"t", *SIGNALS}
+    assert panels_for({*velocity, *THERMAL_COLUMNS})[-2:] == list(THERMAL_PANELS)
+    assert panels_for(velocity) == [p for p in PANELS if set(p.signals) & velocity]
+    torque = panels_for({*velocity, *TORQUE_COLUMNS, *THERMAL_COLUMNS})
+    assert torque == [*TORQUE_PANELS, *THERMAL_PANELS]
