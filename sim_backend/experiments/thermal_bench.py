@@ -18,6 +18,7 @@ import numpy as np
 from drive.control import (
     RPM_PER_RAD_S,
     ControllerConfig,
+    CurrentLimits,
     EncoderParams,
     InverterParams,
     MotorParams,
@@ -26,7 +27,6 @@ from drive.control import (
     ThermalTracking,
     TrackerTuning,
 )
-from drive.control.tuning import CurrentLimits
 from drive.files import Profile
 from sim_backend.experiments.closed_loop import BenchConfig, ProbedRun, TrueThermal, run_probed
 from sim_backend.experiments.scenarios import MetricKind, PlantRatios, Scenario
