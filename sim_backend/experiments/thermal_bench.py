@@ -260,13 +260,15 @@ class Rig:
         th = self.thermal
         target = th.t_max_c + OVERLOAD_BEYOND_K - th.t_ambient_c
         net = _network(th, self.motor.R, self.current(load), target, d)
+        taus = ThermalNetwork(net).time_constants()
         # The brake: the plant's viscous friction carries the load at the runs' speed.
         w_m = self.speed_rpm / RPM_PER_RAD_S
         ratio = (load + self.motor.B * w_m) / w_m / self.motor.B
         sc = self.scenario(
             "thermal_overload",
             f"{self.speed_rpm:g} r/min against a brake of {load:.3g} N m there, beyond what the"
-            f" winding may carry for {d:g} s (time constants shortened for the test)",
+            f" winding may carry for {d:g} s, its thermal time constants shortened for the"
+            f" test to {taus[0]:.3g} and {taus[1]:.3g} s",
             d,
             0.0,
             PlantRatios(B=ratio),
