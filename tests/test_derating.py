@@ -11,14 +11,18 @@ import pytest
 from can_protocol.errors import InvalidInput
 from can_protocol.values import State
 from cli.panels import PANELS, THERMAL_PANELS, TORQUE_PANELS, panels_for
+from cli.web.live import KeepAlive, SupervisedHost, host_for
+from drive.api import bus_host
 from drive.control import (
     OVERTEMPERATURE,
     TABLE_1,
+    EncoderParams,
     ThermalLimits,
     ThermalTracking,
     preset,
 )
-from drive.files import Profile
+from drive.files import MotorFile, Profile
+from drive.host import HostConfig
 from drive.host.trace import SIGNALS, THERMAL_COLUMNS, TORQUE_COLUMNS
 from sim_backend.experiments.bus_run import run_lockstep
 from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
@@ -120,3 +124,18 @@ def test_a_trace_with_the_thermal_columns_gets_their_panels_under_its_modes() ->
     assert panels_for(velocity) == [p for p in PANELS if set(p.signals) & velocity]
     torque = panels_for({*velocity, *TORQUE_COLUMNS, *THERMAL_COLUMNS})
     assert torque == [*TORQUE_PANELS, *THERMAL_PANELS]
+
+
+def test_the_dashboard_reads_the_tracked_temperatures_where_the_host_tracks_them() -> None:
+    mf = MotorFile(TABLE_1, EncoderParams())
+    host = host_for(mf, "improved", 1e-4, HostConfig())
+    assert SupervisedHost(host, KeepAlive()).snapshot()["thermal"] is None
+    tracked = bus_host(mf, replace(preset("improved"), thermal=ThermalTracking()), HostConfig())
+    shown = SupervisedHost(tracked, KeepAlive()).snapshot()["thermal"]
+    assert shown == {
+        "r_hat_ohm": TABLE_1.R,
+        "psi_f_hat_wb": TABLE_1.psi_f,
+        "t_winding_hat_c": 25.0,
+        "t_magnet_hat_c": 25.0,
+        "current_limit_share": 1.0,
+    }

@@ -37,7 +37,7 @@ from drive.api import (
     make_velocity,
     switch,
 )
-from drive.control import PRESETS, Setpoint, rad_s_to_rpm, rpm_to_rad_s
+from drive.control import PRESETS, Setpoint, ThermalTracker, rad_s_to_rpm, rpm_to_rad_s
 from drive.files import MotorFile, Profile
 from drive.host import CommandRefused, HostConfig, HostNode
 from drive.runtime import Dropped, Frame, LoopTiming, receive
@@ -428,7 +428,21 @@ class SupervisedHost:
             "faults": list(host.report.faults[-8:]),
             "loop": self.stats.to_dict(),
             "loop_timing": None if self.timing is None else self.timing.report().to_dict(),
+            "thermal": thermal_reading(host.controller.thermal),
         }
+
+
+def thermal_reading(tracker: ThermalTracker | None) -> dict[str, float] | None:
+    """The host's sensorless temperature as the page shows it (None: not tracked)."""
+    if tracker is None:
+        return None
+    return {
+        "r_hat_ohm": tracker.R,
+        "psi_f_hat_wb": tracker.psi_f,
+        "t_winding_hat_c": tracker.t_winding_c,
+        "t_magnet_hat_c": tracker.t_magnet_c,
+        "current_limit_share": tracker.share,
+    }
 
 
 def peak_torque(mf: MotorFile, config_i_q_max: float) -> float:

@@ -165,6 +165,12 @@ function busTable(msg) {
                 ["loop jitter p99 (us)", us(t.jitter.p99_us)],
                 ["answers over a period", `${t.over_period} of ${t.answers}`]);
     }
+    const th = msg.host.thermal;
+    if (th) {  // the host's sensorless temperature (docs/thermal.md)
+      rows.push(["winding / magnet, estimated (C)",
+                 `${th.t_winding_hat_c.toFixed(1)} / ${th.t_magnet_hat_c.toFixed(1)}`],
+                ["current limit, derated (%)", (100 * th.current_limit_share).toFixed(0)]);
+    }
     rows.push(["keep-alive stops", l.keepalive_stops], ["host fault", msg.host.host_fault]);
   }
   const table = document.getElementById("bus-table");
