@@ -84,16 +84,16 @@ def hot_scenario(duration: float, ratios: PlantRatios) -> Scenario:
 
 
 def test_the_derated_limit_caps_the_current_reference() -> None:
-    # R 1.4x reads about 127 C: 80 % of the way from 60 to 140 C, a limit of about 20 %
-    # (4 A), which the speed step would pass.
-    tracking = ThermalTracking(limits=ThermalLimits(t_warning_c=60.0, t_max_c=140.0))
+    # R 1.4x reads about 127 C: half of the way from 60 to 200 C, a limit of about half
+    # (10 A), which the speed step would pass.
+    tracking = ThermalTracking(limits=ThermalLimits(t_warning_c=60.0, t_max_c=200.0))
     cfg = replace(preset("improved"), thermal=tracking)
     trace = run_in_process(hot_scenario(1.2, PlantRatios(R=1.4)), cfg, TABLE_1, BenchConfig())
     th = trace.thermal
     assert th is not None
     late = trace.t > 0.9
     share = th.share[late]
-    assert np.all(share < 0.5) and np.all(share > 0.0)
+    assert np.all(share < 0.7) and np.all(share > 0.3)
     limit = share * cfg.limits.i_q_max
     i_q_ref = trace["i_q_ref"][late]
     # A period's reference is clamped to the share after the period before (the trace's is

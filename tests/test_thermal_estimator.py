@@ -171,14 +171,22 @@ def test_each_estimate_freezes_without_its_excitation() -> None:
     assert tracker.psi_f == pytest.approx(0.95 * TABLE_1.psi_f, rel=2e-3)
 
 
-def test_the_injection_is_a_square_wave_above_the_current_threshold() -> None:
+def test_the_injection_is_a_binary_sequence_above_the_current_threshold() -> None:
     tracking = ThermalTracking()
     tracker = ThermalTracker(TABLE_1, tracking, T_S, 540.0, 0, 20.0)
     amplitude = tracking.tuning.injection_share * 20.0
     assert tracker.injection(0.0, 1.0) == 0.0
-    seen = []
-    for _ in range(100):
-        seen.append(tracker.injection(0.0, 10.0))
-        tracker.update(0.0, 10.0, 0.0, 0.0, 0.0)
-    half = round(0.5 * tracking.tuning.injection_period / T_S)
-    assert seen == [amplitude] * half + [-amplitude] * half
+    chip = round(tracking.tuning.injection_chip / T_S)
+    chips = []
+    for _ in range(400):
+        values = set()
+        for _ in range(chip):
+            values.add(tracker.injection(0.0, 10.0))
+            tracker.update(0.0, 10.0, 0.0, 0.0, 0.0)
+        assert len(values) == 1  # held over a chip
+        chips.append(values.pop())
+    assert set(chips) == {amplitude, -amplitude}
+    # Balanced, and no period of up to 40 chips (a square wave's would be 2).
+    assert abs(np.mean(chips)) < 0.1 * amplitude
+    x = np.array(chips[:360])
+    assert all(not np.array_equal(x[: 360 - p], x[p:]) for p in range(1, 41))

@@ -1,10 +1,10 @@
 """Online R and psi_f from the voltage equations, and the winding and magnet temperatures.
 
-R comes from the d axis with a small square wave of i_d injected (recursive least squares with
-forgetting on u_d + w_e L_q i_q - L_d di_d/dt = R i_d + c, c an offset); psi_f from the q
-axis with that R (u_q - w_e L_d i_d - L_q di_q/dt - R i_q = w_e psi_f), each frozen where it is
-unobservable. The temperatures and the derated current limit follow (``ThermalLimits``).
-docs/thermal.md, "Sensorless temperature".
+R comes from the d axis with a small pseudo-random binary sequence of i_d injected (recursive
+least squares with forgetting on u_d + w_e L_q i_q - L_d di_d/dt = R i_d + c, c an offset);
+psi_f from the q axis with that R (u_q - w_e L_d i_d - L_q di_q/dt - R i_q = w_e psi_f), each
+frozen where it is unobservable. The temperatures and the derated current limit follow
+(``ThermalLimits``). docs/thermal.md, "Sensorless temperature".
 """
 
 from __future__ import annotations
@@ -18,6 +18,9 @@ from drive.control.derating import ThermalLimits
 from drive.control.flux_estimator import VoltageBlocks
 from drive.control.params import MotorParams
 
+PRBS_SEED = 0x5A5A
+"""The injected sequence's first state (any but 0)."""
+
 
 @dataclass(frozen=True)
 class TrackerTuning:
@@ -26,9 +29,15 @@ class TrackerTuning:
     Parameters
     ----------
     injection_share : float
-        Amplitude of the injected i_d square wave, times the current limit.
-    injection_period : float
-        Period of the square wave, s.
+        Amplitude of the injected i_d sequence, times the current limit.
+    injection_chip : float
+        How long the sequence holds each of its +- values, s. A pseudo-random binary
+        sequence, not a square wave: a periodic injection correlates with a current ripple at
+        its frequency (a sensor offset's, at the electrical frequency) whenever the speed
+        brings one there.
+    settle : float
+        A block that begins within this time of an edge of the sequence is left out, s: the
+        current is settling.
     block : float
         Length of the blocks the voltage equations are averaged over, s.
     r_tau, psi_tau : float
@@ -42,11 +51,12 @@ class TrackerTuning:
         this share of the phase voltage u_dc / sqrt 3.
     steady_share : float
         A block over which i_d or i_q changes by more than this share of the current limit
-        (an edge of the square wave, a step) is left out: no steady state.
+        (a step) is left out: no steady state.
     """
 
     injection_share: float = 0.05
-    injection_period: float = 0.01
+    injection_chip: float = 0.005
+    settle: float = 1e-3
     block: float = 1e-3
     r_tau: float = 0.5
     psi_tau: float = 0.5
@@ -155,8 +165,12 @@ class ThermalTracker(VoltageBlocks):
         self._lambda_psi = math.exp(-t_block / tuning.psi_tau)
         self._amplitude = tuning.injection_share * i_max
         self._sign = 1.0
-        self._half = max(1, round(0.5 * tuning.injection_period / T_s))
+        self._chip = max(1, round(tuning.injection_chip / T_s))
         self._k = 0
+        self._lfsr = PRBS_SEED
+        # Periods since the sign last changed: a block is used once the current has settled.
+        self._since_edge = 0
+        self._settle = self._n + max(1, round(tuning.settle / T_s))
         self.R = motor.R
         self.c = 0.0
         # The R, c covariance: the prior as wide as R itself and the phase voltage.
@@ -178,13 +192,21 @@ class ThermalTracker(VoltageBlocks):
     def update(self, i_d: float, i_q: float, theta_e: float, u_d: float, u_q: float) -> None:
         """Take one period (``VoltageBlocks.update``) and step the injected square wave."""
         super().update(i_d, i_q, theta_e, u_d, u_q)
+        self._since_edge += 1
         self._k += 1
-        if self._k == self._half:
+        if self._k == self._chip:
             self._k = 0
-            self._sign = -self._sign
+            # The next bit of a 15-bit maximum-length sequence (x^15 + x^14 + 1).
+            lfsr = self._lfsr
+            bit = ((lfsr >> 14) ^ (lfsr >> 13)) & 1
+            self._lfsr = ((lfsr << 1) | bit) & 0x7FFF
+            sign = 1.0 if bit else -1.0
+            if sign != self._sign:
+                self._sign = sign
+                self._since_edge = 0
 
     def injection(self, i_d_ref: float, i_q_ref: float) -> float:
-        """The square wave's offset to the i_d reference, A; none below the R threshold
+        """The binary sequence's offset to the i_d reference, A; none below the R threshold
         (``TrackerTuning.current_share``) of the reference's amplitude."""
         if i_d_ref * i_d_ref + i_q_ref * i_q_ref < self._i_min2:
             return 0.0
@@ -197,8 +219,12 @@ class ThermalTracker(VoltageBlocks):
         i_q = 0.5 * i_q2
         di_d = i_d_end - self._start[0]
         di_q = i_q_end - self._start[1]
-        if abs(di_d) > self._di_steady or abs(di_q) > self._di_steady:
-            return  # no steady state: the square wave's edge, a step
+        if (
+            self._since_edge < self._settle
+            or abs(di_d) > self._di_steady
+            or abs(di_q) > self._di_steady
+        ):
+            return  # no steady state: the sequence's edge and the current's settling, a step
         if i_d * i_d + i_q * i_q >= self._i_min2:
             # The d axis has no flux: what the model leaves of its voltage is R i_d and an
             # offset (the dead-time residual, the voltage's angle error times u_q).
