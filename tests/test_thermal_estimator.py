@@ -14,8 +14,12 @@ import numpy as np
 import pytest
 
 from drive.control import (
+    T_DEAD_DEFAULT,
     TABLE_1,
+    TABLE_1_LIMITS,
     ControllerConfig,
+    EncoderParams,
+    InverterParams,
     ThermalLimits,
     ThermalTracker,
     ThermalTracking,
@@ -27,12 +31,21 @@ from drive.host import Trace
 from drive.host.trace import THERMAL_COLUMNS
 from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
 from sim_backend.experiments.scenarios import MetricKind, PlantRatios, Scenario
+from sim_backend.experiments.thermal_bench import HEAT_LOAD_SHARE, HEAT_RISE_K, Rig, _network
 
 MOTORS_DIR = Path(__file__).resolve().parent.parent / "examples" / "motors"
 MISMATCH = PlantRatios(R=1.5, psi_f=0.9)
 """The plant's R 1.5 times the model's (a winding about 127 K above the reference), its psi_f
 0.9 times (a magnet about 100 K above it)."""
 RUN_S = 1.5
+RIG = Rig(
+    TABLE_1,
+    TABLE_1_LIMITS,
+    InverterParams(t_dead=T_DEAD_DEFAULT),
+    EncoderParams(),
+    preset("improved"),
+)
+"""Table 1's motor and ratings, the bench's inverter, the improved scheme (the bench's rig)."""
 JUDGED_AFTER_S = 1.0
 """The estimates are judged over the last 0.5 s: twice their memory after the load is on."""
 
@@ -53,14 +66,14 @@ class Cell:
 
 
 CELLS = [
-    Cell("paper_table1", 10_000, 0.5, 3.5, 1.5),
-    Cell("paper_table1", 2_000, 0.5, 3.5, 1.5),
-    Cell("servo_48v_7pp", 10_000, 0.5, 3.5, 1.5),
+    Cell("paper_table1", 10_000, 0.5, 3.0, 1.5),
+    Cell("paper_table1", 2_000, 0.5, 3.0, 1.5),
+    Cell("servo_48v_7pp", 10_000, 0.5, 3.0, 1.5),
     # At 2 kHz the servo turns 0.22 rad electrical a period at a fifth of its top speed, and
-    # its back-EMF there is 4 V: the period-mean model of the voltage misses 0.3 V of it.
-    Cell("servo_48v_7pp", 2_000, 0.2, 3.5, 8.0),
-    Cell("industrial_600v_2pp", 10_000, 0.5, 3.5, 1.5),
-    Cell("industrial_600v_2pp", 2_000, 0.5, 4.0, 1.5),
+    # its back-EMF there is 4 V: the period-mean model of the voltage misses 0.15 V of it.
+    Cell("servo_48v_7pp", 2_000, 0.2, 3.0, 5.0),
+    Cell("industrial_600v_2pp", 10_000, 0.5, 3.0, 1.5),
+    Cell("industrial_600v_2pp", 2_000, 0.5, 3.0, 1.5),
 ]
 
 
@@ -190,3 +203,28 @@ def test_the_injection_is_a_binary_sequence_above_the_current_threshold() -> Non
     assert abs(np.mean(chips)) < 0.1 * amplitude
     x = np.array(chips[:360])
     assert all(not np.array_equal(x[: 360 - p], x[p:]) for p in range(1, 41))
+
+
+HEATING_S = 5.0
+"""The heated run: the winding heats by 80 K in 5 s (time constants shortened for the test),
+16 K/s, which the estimates' 0.5 s memory lags by about 8 K."""
+
+
+@pytest.mark.parametrize(
+    ("rate", "r_max_percent", "t_max_k"), [(10_000, 4.5, 12.0), (2_000, 8.0, 25.0)]
+)
+def test_against_a_heating_plant_the_estimates_follow_its_true_temperature(
+    rate: int, r_max_percent: float, t_max_k: float
+) -> None:
+    load = HEAT_LOAD_SHARE * RIG.rated_nm
+    net = _network(RIG.thermal, RIG.motor.R, RIG.current(load), HEAT_RISE_K, HEATING_S)
+    sc = RIG.scenario("heating", "the winding heats by 80 K", HEATING_S, load, PlantRatios())
+    run = RIG.run(sc, net, rate, derate=False)
+    n = len(run.trace.t)
+    true = run.bench.true_thermal(np.arange(run.bench.k - n, run.bench.k))
+    est = run.trace.thermal
+    assert est is not None
+    late = run.trace.t >= 2.0
+    assert true.t_winding_c[-1] - true.t_winding_c[0] > 70.0  # it did heat
+    assert np.max(np.abs(est.R[late] / true.R[late] - 1.0)) < r_max_percent / 100.0
+    assert np.max(np.abs(est.t_winding_c[late] - true.t_winding_c[late])) < t_max_k

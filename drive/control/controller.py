@@ -336,7 +336,7 @@ class DriveController:
             )
             if config.thermal.follow:
                 self.thermal.follow(self.current.set_model)
-        # The tracker's square wave, added to the i_d reference the current law follows.
+        # The tracker's binary sequence, added to the i_d reference the current law follows.
         self._i_d_injection = 0.0
         self._observe = self._observer()
         self._i_d_min = -FW_I_D_FRACTION * config.limits.i_q_max
@@ -519,7 +519,7 @@ class DriveController:
 
         current = self.current
         w_e_now = self._p * (w_plan + self._advance_now * a_m)
-        # The tracker's square wave (0 without it), on the reference the current law follows.
+        # The tracker's binary sequence (0 without it), on the reference the current law follows.
         i_d_cmd = i_d_ref + self._i_d_injection
         cur = current.compute(i_d, i_q, w_e, i_d_cmd, i_q_ref, w_e_now)
         cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur

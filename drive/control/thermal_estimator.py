@@ -190,7 +190,7 @@ class ThermalTracker(VoltageBlocks):
         self._sink = sink
 
     def update(self, i_d: float, i_q: float, theta_e: float, u_d: float, u_q: float) -> None:
-        """Take one period (``VoltageBlocks.update``) and step the injected square wave."""
+        """Take one period (``VoltageBlocks.update``) and step the injected sequence."""
         super().update(i_d, i_q, theta_e, u_d, u_q)
         self._since_edge += 1
         self._k += 1
