@@ -11,6 +11,7 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import replace
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -28,6 +29,8 @@ from drive.control import (
     EncoderParams,
     InverterParams,
     MotorParams,
+    ThermalLimits,
+    ThermalTracking,
     preset,
     resolve,
 )
@@ -383,6 +386,39 @@ MotorOpt = Annotated[Path | None, typer.Option("--motor", help="Motor file (TOML
 """``--motor FILE``: the motor file (default: Table 1's motor)."""
 
 
+class ThermalMode(StrEnum):
+    """``--thermal``: what the host's sensorless temperature does (docs/thermal.md)."""
+
+    OFF = "off"
+    ESTIMATE = "estimate"
+    DERATE = "derate"
+    FOLLOW = "follow"
+
+    def tracking(self, mf: MotorFile) -> ThermalTracking | None:
+        """The tracking of this mode, with the motor file's ``[thermal]`` coefficients and
+        limits (the defaults without one); None: off."""
+        if self is ThermalMode.OFF:
+            return None
+        limits = ThermalLimits() if mf.thermal is None else mf.thermal.limits()
+        return ThermalTracking(
+            limits=limits,
+            derate=self is not ThermalMode.ESTIMATE,
+            follow=self is ThermalMode.FOLLOW,
+        )
+
+
+ThermalOpt = Annotated[
+    ThermalMode,
+    typer.Option(
+        "--thermal",
+        help="The host's sensorless temperature: off; estimate (R, psi_f and the temperatures"
+        " in the trace); derate (and the current limit derated, OVERTEMPERATURE beyond"
+        " t_max_c); follow (and the current law's model follows R and psi_f).",
+    ),
+]
+"""``--thermal MODE``: the host tracks R and psi_f (host placement)."""
+
+
 def tuned_controller_or_fail(
     name: str,
     mf: MotorFile,
@@ -390,6 +426,7 @@ def tuned_controller_or_fail(
     tuning: Path | None = None,
     bandwidth: list[str] | None = None,
     i_max: float | None = None,
+    thermal: ThermalMode = ThermalMode.OFF,
 ) -> ControllerConfig:
     """The preset ``name`` with the bandwidth overrides, checked for the motor and the rate.
 
@@ -402,6 +439,7 @@ def tuned_controller_or_fail(
     cfg = _limited(controller_from_option(name), mf, i_max)
     if tuning is not None or bandwidth:
         cfg = _retuned(cfg, tuning, bandwidth or [])
+    cfg = replace(cfg, thermal=thermal.tracking(mf))
     resolve(cfg, mf.motor, mf.encoder, T_s)
     return cfg
 

@@ -48,6 +48,8 @@ from cli.common import (
     NodeOpt,
     PeerTimeoutOpt,
     SeedOpt,
+    ThermalMode,
+    ThermalOpt,
     TuningOpt,
     atomic_path,
     atomic_write_text,
@@ -407,6 +409,7 @@ def run(
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
     i_max: IMaxOpt = None,
+    thermal: ThermalOpt = ThermalMode.OFF,
     mode: ModeOpt = Mode.VELOCITY,
     move_turns: MoveTurnsOpt = None,
     v_max_rpm: VMaxOpt = None,
@@ -460,7 +463,7 @@ def run(
         background=background,
         key_file=key_file,
         bus=bus,
-        tune=(tuning, bandwidth, i_max),
+        tune=(tuning, bandwidth, i_max, thermal),
         dyno=dyno,
         quiet=quiet,
         placement=(placement, host_rate),
@@ -480,7 +483,7 @@ def run(
         run_several(
             plan,
             duration,
-            (tuning, bandwidth, i_max),
+            (tuning, bandwidth, i_max, thermal),
             on_fault=on_fault,
             dyno=dyno,
             out=out,
@@ -620,7 +623,7 @@ def plan_run(
     background: float | None,
     key_file: Path | None,
     bus: BusOptions,
-    tune: tuple[Path | None, list[str] | None, float | None],
+    tune: tuple[Path | None, list[str] | None, float | None, ThermalMode],
     dyno: bool,
     quiet: bool,
     placement: tuple[Placement, float | None] = (Placement.HOST, None),
@@ -765,6 +768,8 @@ def outer_or_fail(hc: HostConfig, cfg: ControllerConfig, mf: MotorFile) -> None:
     """In the drive placement, the outer loop the rules design for the host's rate over the
     board's current loop (``over_board``); a bandwidth it cannot have is one line, exit 2."""
     if hc.placement is Placement.DRIVE:
+        if cfg.thermal is not None:
+            fail("--thermal tracks R and psi_f in the host's current loop: give --placement host")
         resolve(over_board(cfg, mf.motor, mf.encoder, hc.T_s), mf.motor, mf.encoder, hc.period_s)
 
 
@@ -1021,7 +1026,7 @@ def write_outputs(
 def run_several(
     plan: RunPlan,
     duration: float | None,
-    tune: tuple[Path | None, list[str] | None, float | None],
+    tune: tuple[Path | None, list[str] | None, float | None, ThermalMode],
     *,
     on_fault: OnFault,
     dyno: bool,
@@ -1060,7 +1065,7 @@ def plan_axis(
     plan: RunPlan,
     axis: AxisSpec,
     duration: float | None,
-    tune: tuple[Path | None, list[str] | None, float | None],
+    tune: tuple[Path | None, list[str] | None, float | None, ThermalMode],
     dyno: bool,
 ) -> RunPlan:
     """One axis of a several-axes run, its own inputs checked: the run's plan with the

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from can_protocol.errors import InvalidInput
 from can_protocol.values import State
+from cli.main import app
 from cli.panels import PANELS, THERMAL_PANELS, TORQUE_PANELS, panels_for
 from cli.web.live import KeepAlive, SupervisedHost, host_for
 from drive.api import bus_host
@@ -27,6 +30,7 @@ from drive.host.trace import SIGNALS, THERMAL_COLUMNS, TORQUE_COLUMNS
 from sim_backend.experiments.bus_run import run_lockstep
 from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
 from sim_backend.experiments.scenarios import MetricKind, PlantRatios, Scenario
+from tests.test_bad_input import refused
 
 
 @pytest.mark.parametrize(
@@ -139,3 +143,17 @@ def test_the_dashboard_reads_the_tracked_temperatures_where_the_host_tracks_them
         "t_magnet_hat_c": 25.0,
         "current_limit_share": 1.0,
     }
+
+
+def test_drive_run_thermal_writes_the_columns_and_the_drive_placement_refuses_it(
+    tmp_path: Path,
+) -> None:
+    runner = CliRunner()
+    args = ["run", "--speed", "1000", "--duration", "0.1", "-q"]
+    res = runner.invoke(app, [*args, "--thermal", "derate", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    header = (tmp_path / "trace.csv").read_text(encoding="utf-8").splitlines()[0].split(",")
+    names = [h.split(" ")[0].split("[")[0] for h in header]
+    assert names[-len(THERMAL_COLUMNS) :] == list(THERMAL_COLUMNS), header
+    res = runner.invoke(app, [*args, "--thermal", "estimate", "--placement", "drive"])
+    refused(res, "--thermal", "--placement host")
