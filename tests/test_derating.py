@@ -4,25 +4,33 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from can_protocol.errors import InvalidInput
 from can_protocol.values import State
+from cli.main import app
 from cli.panels import PANELS, THERMAL_PANELS, TORQUE_PANELS, panels_for
+from cli.web.live import KeepAlive, SupervisedHost, host_for
+from drive.api import bus_host
 from drive.control import (
     OVERTEMPERATURE,
     TABLE_1,
+    EncoderParams,
     ThermalLimits,
     ThermalTracking,
     preset,
 )
-from drive.files import Profile
+from drive.files import MotorFile, Profile
+from drive.host import HostConfig
 from drive.host.trace import SIGNALS, THERMAL_COLUMNS, TORQUE_COLUMNS
 from sim_backend.experiments.bus_run import run_lockstep
 from sim_backend.experiments.closed_loop import BenchConfig, run_in_process
 from sim_backend.experiments.scenarios import MetricKind, PlantRatios, Scenario
+from tests.test_bad_input import refused
 
 
 @pytest.mark.parametrize(
@@ -80,16 +88,16 @@ def hot_scenario(duration: float, ratios: PlantRatios) -> Scenario:
 
 
 def test_the_derated_limit_caps_the_current_reference() -> None:
-    # R 1.4x reads about 127 C: 80 % of the way from 60 to 140 C, a limit of about 20 %
-    # (4 A), which the speed step would pass.
-    tracking = ThermalTracking(limits=ThermalLimits(t_warning_c=60.0, t_max_c=140.0))
+    # R 1.4x reads about 127 C: half of the way from 60 to 200 C, a limit of about half
+    # (10 A), which the speed step would pass.
+    tracking = ThermalTracking(limits=ThermalLimits(t_warning_c=60.0, t_max_c=200.0))
     cfg = replace(preset("improved"), thermal=tracking)
     trace = run_in_process(hot_scenario(1.2, PlantRatios(R=1.4)), cfg, TABLE_1, BenchConfig())
     th = trace.thermal
     assert th is not None
     late = trace.t > 0.9
     share = th.share[late]
-    assert np.all(share < 0.5) and np.all(share > 0.0)
+    assert np.all(share < 0.7) and np.all(share > 0.3)
     limit = share * cfg.limits.i_q_max
     i_q_ref = trace["i_q_ref"][late]
     # A period's reference is clamped to the share after the period before (the trace's is
@@ -120,3 +128,32 @@ def test_a_trace_with_the_thermal_columns_gets_their_panels_under_its_modes() ->
     assert panels_for(velocity) == [p for p in PANELS if set(p.signals) & velocity]
     torque = panels_for({*velocity, *TORQUE_COLUMNS, *THERMAL_COLUMNS})
     assert torque == [*TORQUE_PANELS, *THERMAL_PANELS]
+
+
+def test_the_dashboard_reads_the_tracked_temperatures_where_the_host_tracks_them() -> None:
+    mf = MotorFile(TABLE_1, EncoderParams())
+    host = host_for(mf, "improved", 1e-4, HostConfig())
+    assert SupervisedHost(host, KeepAlive()).snapshot()["thermal"] is None
+    tracked = bus_host(mf, replace(preset("improved"), thermal=ThermalTracking()), HostConfig())
+    shown = SupervisedHost(tracked, KeepAlive()).snapshot()["thermal"]
+    assert shown == {
+        "r_hat_ohm": TABLE_1.R,
+        "psi_f_hat_wb": TABLE_1.psi_f,
+        "t_winding_hat_c": 25.0,
+        "t_magnet_hat_c": 25.0,
+        "current_limit_share": 1.0,
+    }
+
+
+def test_drive_run_thermal_writes_the_columns_and_the_drive_placement_refuses_it(
+    tmp_path: Path,
+) -> None:
+    runner = CliRunner()
+    args = ["run", "--speed", "1000", "--duration", "0.1", "-q"]
+    res = runner.invoke(app, [*args, "--thermal", "derate", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    header = (tmp_path / "trace.csv").read_text(encoding="utf-8").splitlines()[0].split(",")
+    names = [h.split(" ")[0].split("[")[0] for h in header]
+    assert names[-len(THERMAL_COLUMNS) :] == list(THERMAL_COLUMNS), header
+    res = runner.invoke(app, [*args, "--thermal", "estimate", "--placement", "drive"])
+    refused(res, "--thermal", "--placement host")
