@@ -19,7 +19,7 @@ from sim_backend.thermal import ThermalNetwork
 SHORT = ThermalBench(rate_hz=10_000.0, heating_s=3.0)
 """A heating run of seconds (its network is sized to the run's length); the overload's 10 s,
 as the key's: in 4 s the winding heats at 40 K/s, and a derating behind an estimate of 0.5 s
-memory lets it pass the maximum (159.8 C)."""
+memory lets it pass the maximum (160.2 C)."""
 
 
 def test_the_network_is_sized_to_heat_the_winding_by_the_rise_in_the_run() -> None:
