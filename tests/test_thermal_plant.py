@@ -16,7 +16,7 @@ from cli.main import app
 from drive.control import TABLE_1, ThermalParams, inverse_park
 from drive.files import load_motor_file, parse_motor_file
 from sim_backend.bench import MotorBench
-from sim_backend.experiments import BenchConfig, idle_scenario, make_bench
+from sim_backend.experiments import BenchConfig, embedded_drive, idle_scenario, make_bench
 from sim_backend.plant import PlantState, PmsmPlant
 from sim_backend.thermal import HeatedPlant, ThermalNetwork, ThermalState
 from tests.test_bad_input import GOOD, nothing_sent, refused
@@ -172,3 +172,11 @@ def test_bad_thermal_parameters_are_refused_with_one_line_exit_2(
         args = [command, "--motor", str(path), "-i", "virtual", "-c", name, "--duration", "1"]
         refused(CliRunner().invoke(app, args), str(path), *names)
     nothing_sent(bus)
+
+
+def test_a_motor_file_with_thermal_heats_the_embedded_drive() -> None:
+    heated = embedded_drive(parse_motor_file(GOOD + THERMAL), rate_hz=2000.0)
+    assert isinstance(heated.bench.plant, HeatedPlant)
+    assert heated.bench.plant.network.params.r_th_winding == 0.2
+    plain = embedded_drive(parse_motor_file(GOOD), rate_hz=2000.0)
+    assert type(plain.bench.plant) is PmsmPlant
