@@ -350,8 +350,8 @@ def run_thermal(rig: Rig, setup: ThermalBench | None = None) -> ThermalFigures:
 
 def _sized(base: ThermalParams, r_eq: float, duration: float) -> ThermalParams:
     """``base`` with two equal paths from the winding, to ambient and through the rotor,
-    each of ``2 r_eq`` (K/W), and capacities that make the time constants 2 and 0.6 times
-    ``duration`` (s)."""
+    each of ``2 r_eq`` (K/W), and both capacities ``duration / r_eq`` (J/K): time constants of
+    0.36 and 1.39 times ``duration`` (s)."""
     c = duration / r_eq
     return replace(
         base,
