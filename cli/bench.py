@@ -30,7 +30,15 @@ from cli.common import (
     table_cell,
 )
 from cli.plots import Setting, plot_matrix, plot_paper_figures
-from drive.control import PRESETS, TABLE_1_LIMITS, ControllerConfig, EncoderParams, MotorParams
+from drive.control import (
+    PRESETS,
+    T_DEAD_DEFAULT,
+    TABLE_1_LIMITS,
+    ControllerConfig,
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+)
 from drive.files import MotorFile, Range
 from drive.host import Trace
 from sim_backend.experiments import (
@@ -44,7 +52,9 @@ from sim_backend.experiments import (
     ExperimentResult,
     MarginGrid,
     ModeBench,
+    Rig,
     Scenario,
+    ThermalBench,
     limit_cycle_cells,
     motor_json,
     run_experiments,
@@ -53,6 +63,7 @@ from sim_backend.experiments import (
     run_margins,
     run_matrix,
     run_modes,
+    run_thermal,
 )
 
 app = typer.Typer(help="Benchmarks: the paper's experiments and the stack's speed.")
@@ -125,6 +136,15 @@ def control(
             "margins by injection over the coarse grid, in process: about 25 s of CPU).",
         ),
     ] = False,
+    no_thermal: Annotated[
+        bool,
+        typer.Option(
+            "--no-thermal",
+            help="With --json, leave out the thermal key (the host's sensorless temperature "
+            "against a plant that heats: 40 s of simulated time at 10 kHz in process, about a "
+            "minute of CPU).",
+        ),
+    ] = False,
 ) -> None:
     """Run the paper's scenarios for the baseline and the improved scheme and compare them."""
     out_dir_or_fail("--plot", plot)  # before the runs: a bad DIR is found in a second
@@ -149,6 +169,8 @@ def control(
             out["limit_cycle_lowl"] = limit_cycle_json()
         if not no_margins:
             out["margins"] = margins_json()
+        if not no_thermal:
+            out["thermal"] = thermal_json()
         print_json(out)
         return
     for sc_name, by_ctrl in result.metrics.items():
@@ -226,6 +248,25 @@ def margins_json(grid: MarginGrid = COARSE_GRID) -> dict[str, Any]:
     Table 1's motor and encoder (docs/json.md)."""
     presets = {c: controller_from_option(c) for c in grid.schemes}
     return run_margins(grid, presets, MotorParams()).json()
+
+
+THERMAL_SCHEME = "improved"
+"""The preset the thermal key runs."""
+
+
+def thermal_json(setup: ThermalBench | None = None) -> dict[str, Any]:
+    """The ``thermal`` key: ``run_thermal`` of the improved scheme on Table 1's motor, its
+    ratings and the bench's inverter (whatever ``--motor`` the scenarios ran; docs/json.md)."""
+    setup = setup or ThermalBench()
+    rig = Rig(
+        MotorParams(),
+        TABLE_1_LIMITS,
+        InverterParams(t_dead=T_DEAD_DEFAULT),
+        EncoderParams(),
+        controller_from_option(THERMAL_SCHEME),
+    )
+    setting = {"controller": THERMAL_SCHEME, "motor": motor_json(rig.motor)}
+    return {"setup": {**setup.json(), **setting}, **run_thermal(rig, setup).json()}
 
 
 def _run_paper(

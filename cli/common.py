@@ -11,6 +11,7 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import replace
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -29,6 +30,8 @@ from drive.control import (
     EncoderParams,
     InverterParams,
     MotorParams,
+    ThermalLimits,
+    ThermalTracking,
     preset,
     resolve,
 )
@@ -413,6 +416,39 @@ HostRateOpt = Annotated[
 """``--host-rate HZ``: the drive placement's setpoint rate."""
 
 
+class ThermalMode(StrEnum):
+    """``--thermal``: what the host's sensorless temperature does (docs/thermal.md)."""
+
+    OFF = "off"
+    ESTIMATE = "estimate"
+    DERATE = "derate"
+    FOLLOW = "follow"
+
+    def tracking(self, mf: MotorFile) -> ThermalTracking | None:
+        """The tracking of this mode, with the motor file's ``[thermal]`` coefficients and
+        limits (the defaults without one); None: off."""
+        if self is ThermalMode.OFF:
+            return None
+        limits = ThermalLimits() if mf.thermal is None else mf.thermal.limits()
+        return ThermalTracking(
+            limits=limits,
+            derate=self is not ThermalMode.ESTIMATE,
+            follow=self is ThermalMode.FOLLOW,
+        )
+
+
+ThermalOpt = Annotated[
+    ThermalMode,
+    typer.Option(
+        "--thermal",
+        help="The host's sensorless temperature: off; estimate (R, psi_f and the temperatures"
+        " in the trace); derate (and the current limit derated, OVERTEMPERATURE beyond"
+        " t_max_c); follow (and the current law's model follows R and psi_f).",
+    ),
+]
+"""``--thermal MODE``: the host tracks R and psi_f (host placement)."""
+
+
 def tuned_controller_or_fail(
     name: str,
     mf: MotorFile,
@@ -420,6 +456,7 @@ def tuned_controller_or_fail(
     tuning: Path | None = None,
     bandwidth: list[str] | None = None,
     i_max: float | None = None,
+    thermal: ThermalMode = ThermalMode.OFF,
 ) -> ControllerConfig:
     """The preset ``name`` with the bandwidth overrides, checked for the motor and the rate.
 
@@ -432,6 +469,7 @@ def tuned_controller_or_fail(
     cfg = _limited(controller_from_option(name), mf, i_max)
     if tuning is not None or bandwidth:
         cfg = _retuned(cfg, tuning, bandwidth or [])
+    cfg = replace(cfg, thermal=thermal.tracking(mf))
     resolve(cfg, mf.motor, mf.encoder, T_s)
     return cfg
 

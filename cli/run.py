@@ -50,6 +50,8 @@ from cli.common import (
     PeerTimeoutOpt,
     PlacementOpt,
     SeedOpt,
+    ThermalMode,
+    ThermalOpt,
     TuningOpt,
     atomic_path,
     atomic_write_text,
@@ -410,6 +412,7 @@ def run(
     tuning: TuningOpt = None,
     bandwidth: BandwidthOpt = None,
     i_max: IMaxOpt = None,
+    thermal: ThermalOpt = ThermalMode.OFF,
     mode: ModeOpt = Mode.VELOCITY,
     move_turns: MoveTurnsOpt = None,
     v_max_rpm: VMaxOpt = None,
@@ -450,7 +453,7 @@ def run(
         background=background,
         key_file=key_file,
         bus=bus,
-        tune=(tuning, bandwidth, i_max),
+        tune=(tuning, bandwidth, i_max, thermal),
         dyno=dyno,
         quiet=quiet,
         placement=(placement, host_rate),
@@ -470,7 +473,7 @@ def run(
         run_several(
             plan,
             duration,
-            (tuning, bandwidth, i_max),
+            (tuning, bandwidth, i_max, thermal),
             on_fault=on_fault,
             dyno=dyno,
             out=out,
@@ -616,7 +619,7 @@ def plan_run(
     background: float | None,
     key_file: Path | None,
     bus: BusOptions,
-    tune: tuple[Path | None, list[str] | None, float | None],
+    tune: tuple[Path | None, list[str] | None, float | None, ThermalMode],
     dyno: bool,
     quiet: bool,
     placement: tuple[Placement, float | None] = (Placement.HOST, None),
@@ -751,6 +754,8 @@ def outer_or_fail(hc: HostConfig, cfg: ControllerConfig, mf: MotorFile) -> None:
     """In the drive placement, the outer loop the rules design for the host's rate over the
     board's current loop (``over_board``); a bandwidth it cannot have is one line, exit 2."""
     if hc.placement is Placement.DRIVE:
+        if cfg.thermal is not None:
+            fail("--thermal tracks R and psi_f in the host's current loop: give --placement host")
         resolve(over_board(cfg, mf.motor, mf.encoder, hc.T_s), mf.motor, mf.encoder, hc.period_s)
 
 
@@ -768,7 +773,13 @@ def build_one(plan: RunPlan, dyno: bool) -> StackNodes | RemoteStack:
     T_s, mf, hc = plan.host_config.T_s, plan.motor_file, plan.host_config
     try:  # e.g. a motor and a rate for which the ECU's encoder check is ambiguous
         if plan.bus is None:
-            bench = BenchConfig(T_s=T_s, inverter=mf.inverter, encoder=mf.encoder, seed=plan.seed)
+            bench = BenchConfig(
+                T_s=T_s,
+                inverter=mf.inverter,
+                encoder=mf.encoder,
+                seed=plan.seed,
+                thermal=mf.thermal,
+            )
             return make_nodes(
                 plan.scenario,
                 plan.controller_config,
@@ -1001,7 +1012,7 @@ def write_outputs(
 def run_several(
     plan: RunPlan,
     duration: float | None,
-    tune: tuple[Path | None, list[str] | None, float | None],
+    tune: tuple[Path | None, list[str] | None, float | None, ThermalMode],
     *,
     on_fault: OnFault,
     dyno: bool,
@@ -1040,7 +1051,7 @@ def plan_axis(
     plan: RunPlan,
     axis: AxisSpec,
     duration: float | None,
-    tune: tuple[Path | None, list[str] | None, float | None],
+    tune: tuple[Path | None, list[str] | None, float | None, ThermalMode],
     dyno: bool,
 ) -> RunPlan:
     """One axis of a several-axes run, its own inputs checked: the run's plan with the

@@ -10,10 +10,11 @@ from __future__ import annotations
 import random
 from typing import NamedTuple
 
-from drive.control import HALF_SQRT3, EncoderParams, InverterParams, MotorParams
+from drive.control import HALF_SQRT3, EncoderParams, InverterParams, MotorParams, ThermalParams
 from sim_backend.inverter import Inverter, PwmInverter
 from sim_backend.plant import PlantState, PmsmPlant
 from sim_backend.sensors import CurrentSensor, CurrentSensorParams, Encoder
+from sim_backend.thermal import HeatedPlant
 
 _new_tuple = tuple.__new__
 
@@ -56,6 +57,9 @@ class MotorBench:
     pwm : bool
         Switch within the period (``PwmInverter``: center-aligned PWM, the dead time at each
         edge) instead of the period-averaged ``Inverter``; about 50x slower.
+    thermal : ThermalParams, optional
+        The motor heats (``sim_backend.thermal.HeatedPlant``; ``motor`` holds at
+        ``thermal.t_ref_c``). None: an isothermal plant.
     """
 
     def __init__(
@@ -67,8 +71,11 @@ class MotorBench:
         seed: int = 0,
         state: PlantState | None = None,
         pwm: bool = False,
+        thermal: ThermalParams | None = None,
     ) -> None:
-        self.plant = PmsmPlant(motor, state)
+        self.plant = (
+            PmsmPlant(motor, state) if thermal is None else HeatedPlant(motor, thermal, state)
+        )
         self.inverter = Inverter(inverter, motor=motor)
         self.pwm = PwmInverter(inverter) if pwm else None
         self.rng = random.Random(seed)

@@ -66,6 +66,7 @@ COMMANDS: dict[str, list[str]] = {
         "speed_step",
         "--no-margins",
         "--no-limit-cycle-lowl",
+        "--no-thermal",
     ],
     "bench loop": ["bench", "loop", "--no-realtime", "--repeats", "1", "--lockstep-s", "0.05"],
     "sweep": ["sweep", "--scenario", "inductance_2x", *SWEEP],

@@ -138,7 +138,13 @@ def test_no_margins_leaves_the_key_out() -> None:
         app,
         [
             *("bench", "control", "--json", "-s", "speed_step", "--controller", "baseline"),
-            *("--in-process", "--no-modes", "--no-margins", "--no-limit-cycle-lowl"),
+            *(
+                "--in-process",
+                "--no-modes",
+                "--no-margins",
+                "--no-limit-cycle-lowl",
+                "--no-thermal",
+            ),
         ],
     )
     assert res.exit_code == 0, res.output

@@ -198,6 +198,7 @@ def test_the_bench_modes_key() -> None:
             "baseline",
             "--no-margins",
             "--no-limit-cycle-lowl",
+            "--no-thermal",
         ],
     )
     assert res.exit_code == 0, res.output
@@ -217,6 +218,7 @@ def test_the_bench_modes_key() -> None:
             "--no-modes",
             "--no-margins",
             "--no-limit-cycle-lowl",
+            "--no-thermal",
         ],
     )
     assert "modes" not in json.loads(res.stdout)

@@ -15,8 +15,9 @@ from drive.control.controller import (
 )
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver, ObserverState
+from drive.control.derating import OVERTEMPERATURE, ThermalLimits
 from drive.control.discretisation import EXACT_RATE_RATIO, PeriodModel, exact_period
-from drive.control.flux_estimator import FluxEstimator, FluxTuning
+from drive.control.flux_estimator import FluxEstimator, FluxTuning, VoltageBlocks
 from drive.control.modes import (
     LatchingLoop,
     SetpointSource,
@@ -44,6 +45,7 @@ from drive.control.params import (
     InverterParams,
     MotorParams,
     RatedLimits,
+    ThermalParams,
     rad_s_to_rpm,
     rpm_to_rad_s,
 )
@@ -88,6 +90,7 @@ from drive.control.speed_control import (
     continuous_observer,
 )
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
+from drive.control.thermal_estimator import ThermalTracker, ThermalTracking, TrackerTuning
 from drive.control.trajectory import (
     MotionLimits,
     MotionState,
@@ -123,6 +126,7 @@ __all__ = [
     "FOLLOWING_ERROR",
     "FOLLOWING_ERROR_DEFAULT",
     "HALF_SQRT3",
+    "OVERTEMPERATURE",
     "PRESETS",
     "RPM_PER_RAD_S",
     "SQRT3",
@@ -179,10 +183,16 @@ __all__ = [
     "SpeedObserverKind",
     "SpeedProfile",
     "SpeedRamps",
+    "ThermalLimits",
+    "ThermalParams",
+    "ThermalTracker",
+    "ThermalTracking",
     "TorqueFeedthrough",
     "TorqueProfile",
+    "TrackerTuning",
     "Trajectory",
     "TuningError",
+    "VoltageBlocks",
     "check_limits",
     "check_move",
     "check_rate",

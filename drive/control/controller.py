@@ -17,7 +17,7 @@ from typing import Literal, NamedTuple
 
 from drive.control.current_control import DeadbeatCurrentController
 from drive.control.current_observer import CurrentDisturbanceObserver
-from drive.control.flux_estimator import FluxEstimator, flux_observer
+from drive.control.flux_estimator import FluxEstimator, FluxObserver, flux_observer
 from drive.control.outer_loop import OuterLoop, speed_loop_of, torque_feedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import (
@@ -30,6 +30,7 @@ from drive.control.rules import (
 from drive.control.setpoint import Setpoint
 from drive.control.speed_control import AdrcSpeedController, PiSpeedController
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
+from drive.control.thermal_estimator import ThermalTracker, ThermalTracking
 from drive.control.transforms import INV_SQRT3, clarke, dead_time_error, hexagon_limit, park
 from drive.control.tuning import (
     AdrcSpeedTuning,
@@ -71,6 +72,9 @@ class ControllerConfig:
     board : BoardLoop or None
         The drive placement's outer loop: the board's current loop it runs over (the rules'
         ``board``); None: the host's own current loop at ``T_s``.
+    thermal : ThermalTracking or None
+        The host's sensorless temperature (R and psi_f tracked, the current limit derated;
+        docs/thermal.md); None: off.
     """
 
     scheme: Scheme = Scheme.IMPROVED
@@ -83,6 +87,7 @@ class ControllerConfig:
     estimator: SpeedEstimatorTuning = field(default_factory=SpeedEstimatorTuning)
     limits: CurrentLimits = field(default_factory=CurrentLimits)
     board: BoardLoop | None = None
+    thermal: ThermalTracking | None = None
 
 
 class Measurement(NamedTuple):
@@ -329,17 +334,31 @@ class DriveController:
         self.current = DeadbeatCurrentController(
             motor, config.delay_mode, T_s, observer, config.current.bandwidth, integral
         )
-        self._observe_flux = flux_observer(self.flux, self.current)
         self.u_dc = inverter.u_dc
+        self._i_max = config.limits.i_q_max
         self._i_max2 = config.limits.i_q_max**2
         # MTPV: past the characteristic current -psi_f / L_d the d axis's flux L_d i_d + psi_f
         # changes sign and grows again, the voltage with it: field weakening stops there, and
         # the voltage, not the circle, bounds i_q (docs/control.md, "Field weakening and MTPV").
-        i_char = motor.psi_f / motor.L_d
-        i_d_deepest = FW_I_D_FRACTION * config.limits.i_q_max
-        self._mtpv = i_char < i_d_deepest
-        self._i_d_min = -min(i_d_deepest, i_char)
+        self._i_char = motor.psi_f / motor.L_d
+        self._field_weakening_depth(config.limits.i_q_max)
         self._L_q = motor.L_q
+        self.thermal: ThermalTracker | None = None
+        """The sensorless temperature (``config.thermal``; None: off)."""
+        if config.thermal is not None:
+            self.thermal = ThermalTracker(
+                motor,
+                config.thermal,
+                T_s,
+                inverter.u_dc,
+                config.delay_mode.delay_periods,
+                config.limits.i_q_max,
+            )
+            if config.thermal.follow:
+                self.thermal.follow(self.current.set_model)
+        # The tracker's binary sequence, added to the i_d reference the current law follows.
+        self._i_d_injection = 0.0
+        self._observe = self._observer()
         fw = config.current.field_weakening
         self._fw_k = 0.0 if fw is None else fw * T_s
         self._dead_time = inverter.t_dead / T_s
@@ -433,7 +452,33 @@ class DriveController:
         # Torque mode's loop brings its flux estimate, which the current law follows from now
         # on (the other modes' loops none: the law keeps the psi_f it has).
         self.flux = getattr(loop, "flux", None)
-        self._observe_flux = flux_observer(self.flux, self.current)
+        self._observe = self._observer()
+
+    def _field_weakening_depth(self, i_max: float) -> None:
+        """The deepest i_d under the current limit ``i_max``, A: the limit's share, or the
+        characteristic current where that is shallower (then MTPV)."""
+        i_d_deepest = FW_I_D_FRACTION * i_max
+        self._mtpv = self._i_char < i_d_deepest
+        self._i_d_min = -min(i_d_deepest, self._i_char)
+
+    def _observer(self) -> FluxObserver:
+        """The period's call after its voltage: torque mode's flux estimate, then the tracker
+        (the next period's injection, the derated limit and field weakening's depth in it)."""
+        observe_flux = flux_observer(self.flux, self.current)
+        thermal = self.thermal
+        if thermal is None:
+            return observe_flux
+        i_max = self._i_max
+
+        def observe(i_d: float, i_q: float, theta_e: float, u_d: float, u_q: float) -> None:
+            observe_flux(i_d, i_q, theta_e, u_d, u_q)
+            thermal.update(i_d, i_q, theta_e, u_d, u_q)
+            self._i_d_injection = thermal.injection(self.i_d_ref, self.i_q_ref_filtered)
+            limit = thermal.share * i_max
+            self._i_max2 = limit * limit
+            self._field_weakening_depth(limit)
+
+        return observe
 
     def track(self, meas: Measurement) -> float:
         """Follow the encoder while the power stage is off; returns the speed, rad/s."""
@@ -513,7 +558,9 @@ class DriveController:
 
         current = self.current
         w_e_now = self._p * (w_plan + self._advance_now * a_m)
-        cur = current.compute(i_d, i_q, w_e, i_d_ref, i_q_ref, w_e_now)
+        # The tracker's binary sequence (0 without it), on the reference the current law follows.
+        i_d_cmd = i_d_ref + self._i_d_injection
+        cur = current.compute(i_d, i_q, w_e, i_d_cmd, i_q_ref, w_e_now)
         cur_u_d, cur_u_q, g_d_hat, g_q_hat, w_c0, _, _ = cur
         u_dc = self.u_dc
         u_max = u_dc * INV_SQRT3
@@ -547,8 +594,8 @@ class DriveController:
             # Dead-time compensation: add the inverter's expected error back, with the sign of
             # the current expected over the application period (the reference's).
             e_alpha, e_beta = dead_time_error(
-                c * i_d_ref - s * i_q_ref,
-                s * i_d_ref + c * i_q_ref,
+                c * i_d_cmd - s * i_q_ref,
+                s * i_d_cmd + c * i_q_ref,
                 u_dc * self._dead_time,
                 self._dead_time_band,
             )
@@ -560,8 +607,8 @@ class DriveController:
                 u_alpha, u_beta = hexagon_limit(u_alpha, u_beta, u_dc)
         # The motor sees the limited voltage (the compensation only cancels the dead time).
         current.update(cur, u_d, u_q)
-        # Torque mode's flux estimate takes the period (a no-op in the other modes).
-        self._observe_flux(i_d, i_q, theta_e, u_d, u_q)
+        # Torque mode's flux estimate and the tracker take the period (a no-op without them).
+        self._observe(i_d, i_q, theta_e, u_d, u_q)
 
         # tuple.__new__ skips NamedTuple's Python-level __new__; the order is ControlOutput's.
         return _new_tuple(
