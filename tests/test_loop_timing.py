@@ -9,7 +9,8 @@ import json
 import can
 import pytest
 
-from can_protocol import LAYOUT_OF, Feedback, Identity, frame_id
+from can_protocol import LAYOUT_OF, Feedback, Identity, Placement, frame_id
+from drive.host import HostConfig
 from drive.runtime import LoopTiming, run_realtime
 from drive.runtime.latency import (
     BIN_US,
@@ -90,7 +91,7 @@ def test_the_histogram_bins_are_half_open_and_add_up() -> None:
 
 
 def test_latency_jitter_and_first_answers_from_synthetic_instants() -> None:
-    timing = LoopTiming.for_hosts(1e-3, [1, 2])
+    timing = LoopTiming.for_hosts([HostConfig(1, 1e-3), HostConfig(2, 1e-3)])
     assert timing.timed_ids == {FEEDBACK_1, frame_id(LAYOUT_OF[Feedback].message_type, 2)}
     # Feedback of node 1 every 1 ms, answered 100 us after it came, but the one of 4 ms at
     # 5.2 ms (1.2 ms late) and so the one of 5 ms at 5.25 ms.
@@ -286,3 +287,19 @@ def test_a_frame_late_by_more_than_the_spin_is_waited_for_blocked() -> None:
     assert any(
         abs(now - 7e-4) < 2e-6 and t == pytest.approx(2e-4, abs=2e-6) for now, t in bus.timeouts
     )
+
+
+def test_each_host_is_timed_against_its_own_period() -> None:
+    # Node 1 in the drive placement answers every 1 ms over a 4 kHz board; node 2 in the host
+    # placement every 0.25 ms. 0.5 ms after its Feedback is in time for the first only, and
+    # node 1's intervals of 1 ms are no jitter.
+    fb2 = frame_id(LAYOUT_OF[Feedback].message_type, 2)
+    drive = HostConfig(1, 2.5e-4, placement=Placement.DRIVE, setpoint_period_s=1e-3)
+    timing = LoopTiming.for_hosts([drive, HostConfig(2, 2.5e-4)])
+    assert timing.period_s == 2.5e-4
+    for k in range(4):
+        timing.answered(FEEDBACK_1, k * 1e-3, k * 1e-3 + 5e-4)
+        timing.answered(fb2, k * 2.5e-4, k * 2.5e-4 + 5e-4)
+    r = timing.report()
+    assert r.over_period == 4 and r.first.over_period == 4
+    assert r.jitter.count == 6 and r.jitter.max_us == pytest.approx(0.0, abs=1e-6)

@@ -287,7 +287,7 @@ def _serve_bus(
     done, the frames dropped counted in ``dropped``, from a fresh bus (what it held at the
     loop's start is read past); the bus shut down after. Returns the loop's timing."""
     hosts = supervisor.hosts
-    timing = LoopTiming.for_hosts(hosts[0].config.T_s, [h.config.node_id for h in hosts])
+    timing = LoopTiming.for_hosts(h.config for h in hosts)
     # The devices beside the hosts (a dynamometer) take the ECUs' frames, a subset of these.
     bus = open_bus(where.config, accept=host_ids(h.config.node_id for h in hosts))
     config = resolve_config(where.config)

@@ -284,7 +284,7 @@ class BusLoop:
         self.error: BaseException | None = None
         self.dropped = Dropped()
         config = node.host.config
-        self.timing = LoopTiming.for_hosts(config.T_s, [config.node_id])
+        self.timing = LoopTiming.for_hosts([config])
         """The loop's own latency and jitter (``drive.runtime.LoopTiming``)."""
 
     def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:

@@ -17,6 +17,7 @@ from itertools import pairwise
 import numpy as np
 
 from can_protocol import LAYOUT_OF, Feedback, frame_id
+from drive.host import HostConfig
 
 BIN_US = 1.0
 """Width of the fine bins the percentiles are read from below ``FINE_TOP_US``, us."""
@@ -154,10 +155,13 @@ class LoopTiming:
     Parameters
     ----------
     period_s : float
-        The period of the timed frames (the ECU's), s.
+        The period of the timed frames, s: the shortest of ``periods`` where it has any.
     timed_ids : frozenset of int
         Identifiers of the frames whose answers are timed (``for_hosts``: each host's
         Feedback).
+    periods : dict of int to float
+        A timed identifier's own period where it is not ``period_s``, s (``for_hosts``: the
+        host's, which in the drive placement is its setpoint period, not the board's).
 
     Attributes
     ----------
@@ -176,33 +180,41 @@ class LoopTiming:
 
     period_s: float
     timed_ids: frozenset[int]
+    periods: dict[int, float] = field(default_factory=dict)
     latency: Durations = field(default_factory=Durations)
     jitter: Durations = field(default_factory=Durations)
     over_period: int = 0
     first_us: list[float] = field(default_factory=list)
     backlog: int = 0
     _last_answer: dict[int, float] = field(default_factory=dict, repr=False)
+    _first_over: int = field(default=0, repr=False)
 
     @classmethod
-    def for_hosts(cls, period_s: float, node_ids: Iterable[int]) -> LoopTiming:
-        """The timing of the hosts of ``node_ids``: their ECUs' Feedback is timed."""
+    def for_hosts(cls, hosts: Iterable[HostConfig]) -> LoopTiming:
+        """The timing of these hosts: their ECUs' Feedback is timed, each against its host's
+        period (``HostConfig.period_s``: in the drive placement the setpoint period)."""
         fb = LAYOUT_OF[Feedback].message_type
-        return cls(period_s, frozenset(frame_id(fb, n) for n in node_ids))
+        periods = {frame_id(fb, h.node_id): h.period_s for h in hosts}
+        if not periods:
+            raise ValueError("LoopTiming.for_hosts needs at least one host")
+        return cls(min(periods.values()), frozenset(periods), periods)
 
     def answered(self, arbitration_id: int, received_at: float, sent_at: float) -> None:
         """A frame that came at ``received_at`` was answered at ``sent_at``, s: timed if it is
         one of ``timed_ids``."""
         if arbitration_id not in self.timed_ids:
             return
+        period_s = self.periods.get(arbitration_id, self.period_s)
         late_us = (sent_at - received_at) * 1e6
         self.latency.add(late_us)
-        over = late_us > self.period_s * 1e6
+        over = late_us > period_s * 1e6
         self.over_period += over
         if len(self.first_us) < FIRST_ANSWERS:
             self.first_us.append(late_us)
+            self._first_over += over
         last = self._last_answer.get(arbitration_id)
         if last is not None:
-            self.jitter.add(abs(sent_at - last - self.period_s) * 1e6)
+            self.jitter.add(abs(sent_at - last - period_s) * 1e6)
         self._last_answer[arbitration_id] = sent_at
 
     def report(self) -> LoopTimingReport:
@@ -218,8 +230,6 @@ class LoopTiming:
             histogram=Histogram(
                 list(HISTOGRAM_EDGES_US), self.latency.histogram(), self.jitter.histogram()
             ),
-            first=FirstAnswers(
-                len(first), sum(1 for x in first if x > period_us), max(first, default=None)
-            ),
+            first=FirstAnswers(len(first), self._first_over, max(first, default=None)),
             backlog_frames=self.backlog,
         )

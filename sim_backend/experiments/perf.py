@@ -475,7 +475,7 @@ def host_process(
         controller, speed_setpoints(Profile.constant(speed_rpm).value), duration_s, config
     )
     bus = open_bus(BusConfig("udp_multicast", group))
-    timing = LoopTiming.for_hosts(T_s, [config.node_id])
+    timing = LoopTiming.for_hosts([config])
     try:
         # The lowest core, as ``drive run`` takes it (the ECU here takes the highest).
         with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=None):
