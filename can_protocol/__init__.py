@@ -70,6 +70,8 @@ from .messages import (
     Feedback,
     FreshnessSync,
     HostHeartbeat,
+    IdentifyRequest,
+    IdentifyValue,
     Identity,
     Limits,
     LoadCommand,
@@ -81,7 +83,16 @@ from .messages import (
     TelemetryVoltage,
     VoltageCommand,
 )
-from .values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
+from .values import (
+    ConfigOp,
+    ConfigStatus,
+    Fault,
+    HostState,
+    IdentifyOp,
+    IdentifyStatus,
+    Request,
+    State,
+)
 
 __all__ = [
     "COMPATIBLE_VERSIONS",
@@ -124,6 +135,10 @@ __all__ = [
     "FreshnessSync",
     "HostHeartbeat",
     "HostState",
+    "IdentifyOp",
+    "IdentifyRequest",
+    "IdentifyStatus",
+    "IdentifyValue",
     "Identity",
     "Limits",
     "LoadCommand",

@@ -13,7 +13,16 @@ from __future__ import annotations
 from dataclasses import MISSING, dataclass, fields
 from typing import Any, TypeAlias
 
-from .values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
+from .values import (
+    ConfigOp,
+    ConfigStatus,
+    Fault,
+    HostState,
+    IdentifyOp,
+    IdentifyStatus,
+    Request,
+    State,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,13 +228,14 @@ class Identity:
     protocol_version : int
         Protocol version the ECU implements (``PROTOCOL_VERSION``), 0..255.
     watchdog_periods : int
-        Consecutive missed deadlines, power stage on, that trip ``WATCHDOG`` (0..255).
+        Consecutive missed deadlines, power stage on, that trip ``WATCHDOG`` (0..63).
     T_s : float
         Control (sampling) period, s (1 us resolution, up to 65.535 ms).
     heartbeat_timeout : float
         Longest ``HostHeartbeat`` gap before ``HOST_HEARTBEAT_LOST``, s (0.1 ms resolution).
     placements : int
-        Capability bits (version 3): bit 0 host placement, bit 1 drive placement.
+        Capability bits (version 3): bit 0 host placement, bit 1 drive placement, bit 3 the
+        board identifies the motor on its own clock (``IdentifyRequest``).
     schemes : int
         Capability bits of the drive placement's current loop (version 3): bit 0 baseline
         deadbeat, bit 1 deadbeat with the adaptive disturbance observer.
@@ -345,6 +355,49 @@ class ConfigValue:
 
 
 @dataclass(frozen=True, slots=True)
+class IdentifyRequest:
+    """Host -> ECU, on event: the board's own identification (docs/protocol.md, "Board
+    identification"): read or write one index, or start.
+
+    Parameters
+    ----------
+    op : IdentifyOp
+        ``READ``, ``WRITE`` or ``START``.
+    index : int
+        Index (``can_protocol.identify.IdentifyIndex``); ignored by ``START``.
+    value : int
+        ``WRITE``: the value's IEEE 754 binary32 bits as a two's-complement int32; else 0.
+    """
+
+    op: IdentifyOp
+    index: int
+    value: int
+
+
+@dataclass(frozen=True, slots=True)
+class IdentifyValue:
+    """ECU -> host, the answer to each ``IdentifyRequest``, and (``op`` ``REPORT``) the board's
+    progress on each change and with every ``Status``.
+
+    Parameters
+    ----------
+    op : IdentifyOp
+        The request's op, or ``REPORT``.
+    index : int
+        The request's index; ``REPORT``: the step running (from 0), the plan's length once done.
+    status : IdentifyStatus
+        The outcome; ``REPORT``: ``OK``, or why the identification stopped.
+    value : int
+        The index's value as held (binary32 bits); ``REPORT``: the steps in the plan.
+    """
+
+    op: IdentifyOp
+    index: int
+    status: IdentifyStatus
+    value: int
+
+
+@dataclass(frozen=True, slots=True)
 class LoadCommand:
     """Bench -> simulated ECU, on event: dynamometer load torque. No E2E protection.
 
@@ -375,6 +428,8 @@ Message: TypeAlias = (
     | Diagnostics
     | ConfigRequest
     | ConfigValue
+    | IdentifyRequest
+    | IdentifyValue
     | LoadCommand
 )
 """Any message of the protocol."""
@@ -397,6 +452,8 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     Diagnostics,
     ConfigRequest,
     ConfigValue,
+    IdentifyRequest,
+    IdentifyValue,
     LoadCommand,
 )
 """Every message class; each class name is its DBC message name."""

@@ -72,6 +72,36 @@ class ConfigOp(IntEnum):
     COMMIT = 2
 
 
+class IdentifyOp(IntEnum):
+    """What an ``IdentifyRequest`` asks of a board that identifies the motor on its own clock;
+    ``REPORT`` is the board's own ``IdentifyValue`` (docs/protocol.md, "Board identification")."""
+
+    READ = 0
+    WRITE = 1
+    START = 2
+    REPORT = 3
+
+
+class IdentifyStatus(IntEnum):
+    """The board's answer in ``IdentifyValue.status``: a request's outcome, or (``REPORT``)
+    how the identification stands."""
+
+    OK = 0
+    UNKNOWN_INDEX = 1
+    OUT_OF_RANGE = 2
+    LOCKED = 3
+    """A write or start with the power stage on, or while an identification runs."""
+    NOT_READY = 4
+    """A result read before the identification has finished."""
+    STEP_FAILED = 5
+    """The running step's own check failed."""
+    CURRENT_LIMIT = 6
+    SPEED_LIMIT = 7
+    STEP_TIMEOUT = 8
+    STOPPED = 9
+    """The power stage went off (a request, a fault) before the last step finished."""
+
+
 class ConfigStatus(IntEnum):
     """The ECU's answer to a ``ConfigRequest``, as sent in ``ConfigValue.status``."""
 

@@ -34,6 +34,7 @@ from can_protocol import (
     Frame,
     FreshnessSync,
     HostHeartbeat,
+    IdentifyRequest,
     Identity,
     Limits,
     LoadCommand,
@@ -54,6 +55,7 @@ from can_protocol import (
 from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S
 from can_protocol.e2e import E2EResult, E2EStatus
 from can_protocol.errors import InvalidInput
+from can_protocol.identify import IDENTIFY_BIT
 from can_protocol.secoc import SecOC, is_authenticated
 from can_protocol.values import ConfigOp, ConfigStatus
 from drive.control import (
@@ -70,6 +72,7 @@ from drive.control import (
     setup_from_table,
 )
 from sim_backend.bench import MotorBench
+from sim_backend.identify import BoardIdentification
 from sim_backend.inject import DelayLine, InjectionSpec, Injector, add_counts
 
 TWO_PI = 2.0 * math.pi
@@ -153,7 +156,9 @@ class EcuConfig:
     encoder_jump_margin: float = 2.0
     hold_speed_while_disabled: bool = False
     hold_until_enabled: bool = False
-    placements: int = PLACEMENT_BITS[Placement.HOST] | PLACEMENT_BITS[Placement.DRIVE]
+    placements: int = (
+        PLACEMENT_BITS[Placement.HOST] | PLACEMENT_BITS[Placement.DRIVE] | IDENTIFY_BIT
+    )
     schemes: int = SCHEME_BITS[CurrentScheme.BASELINE] | SCHEME_BITS[CurrentScheme.OBSERVER]
 
     def __post_init__(self) -> None:
@@ -244,7 +249,14 @@ HOST_ENGAGED = frozenset(
 """The states a host's requests take the drive into out of ``SWITCH_ON_DISABLED``: a host must be
 there (``HOST_HEARTBEAT_LOST``). In the others a silent host has left."""
 
-_HOST_COMMANDS = (Control, VoltageCommand, HostHeartbeat, CurrentSetpoint, ConfigRequest)
+_HOST_COMMANDS = (
+    Control,
+    VoltageCommand,
+    HostHeartbeat,
+    CurrentSetpoint,
+    ConfigRequest,
+    IdentifyRequest,
+)
 """What one host, and only one, sends to this node."""
 _ACCEPTED = (*_HOST_COMMANDS, LoadCommand)
 _ZERO = (0.0, 0.0)
@@ -367,6 +379,8 @@ class EcuNode:
         self._table: dict[ConfigIndex, int] = {}
         self._configured = False
         self._drive: _DriveLoop | None = None
+        # The board's own identification (Identity.placements bit 3), from the first request.
+        self._identify: BoardIdentification | None = None
 
     def _periods_of(self, message: type) -> int:
         """A cyclic frame's DBC cycle time in whole periods (at least 1)."""
@@ -593,6 +607,12 @@ class EcuNode:
             self._on_setpoint(msg)
         elif isinstance(msg, ConfigRequest):
             return [self._tx.encode(self._on_config(msg)), *self._status_if_changed()]
+        elif isinstance(msg, IdentifyRequest) and self.config.placements & IDENTIFY_BIT:
+            if self._identify is None:
+                self._identify = BoardIdentification(
+                    self.config.node_id, self._cpr, self.config.T_s
+                )
+            return [self._tx.encode(self._identify.on_request(msg, self.power_stage_on))]
         return self._status_if_changed()
 
     def tick(self, now: float) -> list[Frame]:
@@ -660,6 +680,10 @@ class EcuNode:
     def _tick_lockstep(self, now: float, out: list[Frame]) -> None:
         answer = self._answer
         drive = self._drive
+        if self._identifying:
+            self._advance(None, out)  # the board's own periods: nothing to wait for
+            self._fb_sent_at = now
+            return
         if drive is not None and self._k % drive.every:
             # Drive placement between two Feedback frames: nothing to wait for.
             self._advance_to_feedback(drive, out)
@@ -697,7 +721,9 @@ class EcuNode:
         drive = self._drive
         # In the drive placement no period waits on the host: behind its clock, the simulation
         # catches up as far as the setpoint timeout, the one deadline there is.
-        limit = self._catch_up if drive is None else max(self._catch_up, drive.timeout_periods)
+        own = drive is not None or self._identifying  # no period waits on the host
+        deadline = drive.timeout_periods if drive is not None else self._heartbeat_periods
+        limit = max(self._catch_up, deadline) if own else self._catch_up
         n = 0
         while now >= self._anchor + (self._k + 1) * T_s and n < limit:
             # on_frame kept only an answer that arrived before this boundary.
@@ -710,9 +736,9 @@ class EcuNode:
             # placement; in the drive placement the board lost its own real time.
             dropped = math.floor(behind / T_s) + 1
             if self.power_stage_on:
-                if drive is None:
+                if not own:
                     self._missed += dropped
-                self._trip(Fault.WATCHDOG if drive is None else Fault.INTERNAL)
+                self._trip(Fault.INTERNAL if own else Fault.WATCHDOG)
                 self._status_if_changed(out)
             self._anchor += dropped * T_s
 
@@ -735,6 +761,9 @@ class EcuNode:
         drive = self._drive
         if drive is not None:
             self._advance_drive(drive, out)
+            return
+        if self._identifying:
+            self._advance_identify(out)
             return
         on = cia402.power_stage_on(self._state)
         self._step_bench(on)
@@ -799,6 +828,28 @@ class EcuNode:
             out.append(frame)
         self._send_cyclic(out)
 
+    @property
+    def _identifying(self) -> bool:
+        ident = self._identify
+        return ident is not None and ident.running
+
+    def _advance_identify(self, out: list[Frame]) -> None:
+        """The board's own identification: step the bench over [t_k, t_(k+1)) with the voltage
+        it computed at t_k (or the bridge open), sample at t_(k+1), compute the next."""
+        ident = self._identify
+        assert ident is not None
+        on = ident.bridge_on
+        self._step_bench(on)
+        self._u_apply = ident.u_next if on else _ZERO
+        self._check_heartbeat()
+        sample = self._sample()
+        if ident.running:  # a fault or a lost host ends it (``_trip``)
+            ident.period(self._k, sample, self._u_dc)
+            out.extend(ident.report(self._tx.encode, changed_only=True))
+        self._last_feedback = self._send_feedback(*sample)
+        out.append(self._last_feedback)
+        self._send_cyclic(out)
+
     def _setpoint_timeout(self, drive: _DriveLoop) -> None:
         """No setpoint in time: latch ``SETPOINT_TIMEOUT`` and ramp the current down, the
         power stage on, before it goes off (docs/protocol.md, "Setpoints and their timeout")."""
@@ -823,6 +874,8 @@ class EcuNode:
             if self.secoc is not None:
                 self._send_sync(out)
             self._send_status(out)
+            if self._identify is not None:
+                out.extend(self._identify.report(self._tx.encode, changed_only=False))
         else:
             self._status_if_changed(out)
         if self._k % self._diagnostics_every == 0:
@@ -902,6 +955,7 @@ class EcuNode:
         # version-2 host knows alone, and configures the drive placement again if it wants it.
         self._configured = False
         self._drive = None
+        self._identify = None
         if ConfigIndex.PLACEMENT in self._table:
             self._table[ConfigIndex.PLACEMENT] = int(Placement.HOST)
         self._rx.reset()
@@ -957,10 +1011,14 @@ class EcuNode:
                 self._hold_speed = False
             if drive is not None:
                 self._enable_drive(drive)
+            elif self._identify is not None:
+                self._identify.enabled()
         elif was_on and not self.power_stage_on:
             self._u_apply = _ZERO
             if drive is not None:
                 drive.u_next = _ZERO
+            if self._identify is not None:
+                self._identify.disabled()
 
     def _may_enable(self) -> bool:
         """Drive placement written: only once a matching commit configured it."""
@@ -1060,6 +1118,8 @@ class EcuNode:
         self._state = cia402.on_fault(self._state)
         # Never resume with a voltage from before the fault.
         self._u_apply = _ZERO
+        if self._identify is not None:
+            self._identify.disabled()
 
     def _send_sync(self, out: list[Frame]) -> None:
         """One FreshnessSync: the authenticated messages in turn."""

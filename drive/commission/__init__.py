@@ -6,19 +6,25 @@ what was found before it; the methods, the limits and the accuracy measured are 
 docs/running.md ("Running, commissioning, dumping"). ``CommissionNode`` is the sans-I/O node
 (``on_frame``/``tick``); ``drive.runtime`` moves its frames. ``HostPlacementCommit`` leaves a
 board in the host placement after ``drive commission --placement drive``'s check on a bus.
+``StepRunner`` runs the steps within the limits: the host's node on ``Feedback``, a board that
+identifies on its own clock on its samples (docs/protocol.md, "Board identification").
 """
 
 from __future__ import annotations
 
 from drive.commission.config import CommissionConfig, CommissionLimits
 from drive.commission.leave import HostPlacementCommit
-from drive.commission.node import (
-    METHODS,
-    CommissionNode,
-    CommissionResult,
-    CommissionStats,
+from drive.commission.node import METHODS, CommissionNode
+from drive.commission.result import CommissionResult, CommissionStats
+from drive.commission.runner import StepRunner, Stopping
+from drive.commission.steps import (
+    CommissionError,
+    Findings,
+    PeriodInput,
+    Reason,
+    Step,
+    default_plan,
 )
-from drive.commission.steps import CommissionError, Findings, PeriodInput, Step, default_plan
 
 __all__ = [
     "METHODS",
@@ -31,6 +37,9 @@ __all__ = [
     "Findings",
     "HostPlacementCommit",
     "PeriodInput",
+    "Reason",
     "Step",
+    "StepRunner",
+    "Stopping",
     "default_plan",
 ]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import Enum
 
 from can_protocol.errors import InvalidInput
 from drive.control import rpm_to_rad_s
@@ -53,6 +54,17 @@ class CommissionLimits:
         return rpm_to_rad_s(self.speed_max_rpm)
 
 
+class IdentifyAt(Enum):
+    """Who runs the identification's steps (docs/protocol.md, "Board identification")."""
+
+    HOST = "host"
+    """The host, a ``VoltageCommand`` every period: the board's watchdog needs every one."""
+    BOARD = "board"
+    """The board on its own clock (``IdentifyRequest``); refused by a board without it."""
+    AUTO = "auto"
+    """The board where its ``Identity`` announces it (``placements`` bit 3), else the host."""
+
+
 @dataclass(frozen=True)
 class CommissionConfig:
     """Everything a commissioning run needs besides the frames.
@@ -86,6 +98,9 @@ class CommissionConfig:
     standstill_rpm : float
         Largest speed accepted before the power stage is switched on, r/min: every method
         assumes a rotor at rest at the start.
+    identify : IdentifyAt
+        Who runs the steps: the host (the default: a lockstep run's results stay bit for bit
+        the same), the board, or the board where it can.
     """
 
     pole_pairs: int = 4
@@ -99,6 +114,7 @@ class CommissionConfig:
     current_bandwidth: float = 2000.0
     speed_bandwidth: float = 30.0
     standstill_rpm: float = 5.0
+    identify: IdentifyAt = IdentifyAt.HOST
 
     def __post_init__(self) -> None:
         if isinstance(self.pole_pairs, bool) or int(self.pole_pairs) != self.pole_pairs:

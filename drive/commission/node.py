@@ -10,15 +10,15 @@ stage off first.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import replace
 from types import MappingProxyType
 
 from can_protocol import (
     Feedback,
     Frame,
+    IdentifyValue,
     Identity,
     Message,
     Receiver,
@@ -26,28 +26,14 @@ from can_protocol import (
     Transmitter,
     VoltageCommand,
 )
+from can_protocol.identify import IDENTIFY_BIT, IdentifyIndex
 from can_protocol.values import Fault, HostState, Request, State
-from drive.commission.config import CommissionConfig, CommissionLimits
-from drive.commission.steps import (
-    CommissionError,
-    Findings,
-    PeriodInput,
-    Step,
-    StepFactory,
-    default_plan,
-)
-from drive.control import (
-    SQRT3,
-    EncoderParams,
-    InverterParams,
-    MotorParams,
-    RatedLimits,
-    SpeedEstimator,
-    SpeedEstimatorTuning,
-    clarke,
-    rad_s_to_rpm,
-)
-from drive.files import MotorFile
+from drive.commission.board import BoardRun
+from drive.commission.config import CommissionConfig, IdentifyAt
+from drive.commission.result import CommissionResult
+from drive.commission.runner import StepRunner, Stopping
+from drive.commission.steps import CommissionError, StepFactory
+from drive.control import rad_s_to_rpm
 from drive.host import Command, FaultPolicy, Heard, LossCount, Supervisor, SupervisorConfig
 
 METHODS: Mapping[str, str] = MappingProxyType(
@@ -66,109 +52,6 @@ METHODS: Mapping[str, str] = MappingProxyType(
 PRE_ROLL_S = 0.02
 """Encoder tracking before ENABLE_OPERATION, s: the count change over it is the standstill
 check (a count span does not depend on where the rotor rests between two counts)."""
-
-SPEED_WINDOW_S = 0.01
-"""Longest window of the count-difference speed, s: the speed reported and checked against the
-limit besides the tracking estimate (which lags an acceleration by 2 a / w_b)."""
-
-SPEED_WINDOW_COUNTS = 100
-"""The window is the time for this many counts at the speed limit (at least two periods, at
-most ``SPEED_WINDOW_S``): 1 % resolution near the limit, and short enough to follow the
-inertia step's oscillation (the peak of a 10 ms mean of a 50 Hz swing is 36 % short)."""
-
-
-class _Stopping(Exception):
-    """Internal: leave the feedback path and stop (the reason is already recorded)."""
-
-
-@dataclass(frozen=True)
-class CommissionResult:
-    """What commissioning found (SI units).
-
-    Attributes
-    ----------
-    R, L, psi_f, J, B : float
-        Phase resistance (ohm), inductance (H), flux linkage (Wb), inertia (kg m^2), viscous
-        friction (N m s).
-    encoder_offset : float
-        Electrical angle of the encoder's zero, rad, in [-pi, pi).
-    pole_pairs : int
-        The pole pairs given (and confirmed).
-    p_measured : float
-        Pole pairs seen by the encoder during the rotation check.
-    counts_per_rev : int
-        Encoder counts of a mechanical turn.
-    u_dc : float
-        DC link reported in ``Status`` while commissioning, V (0 if never reported).
-    notes : mapping of str to float
-        Side results: first R, inverter drop, spread of the L steps and of the offsets, test
-        speed, steady-state friction.
-    """
-
-    R: float
-    L: float
-    psi_f: float
-    J: float
-    B: float
-    encoder_offset: float
-    pole_pairs: int
-    p_measured: float
-    counts_per_rev: int
-    u_dc: float = 0.0
-    notes: Mapping[str, float] = field(default_factory=dict)
-
-    def motor_file(self, limits: CommissionLimits | None = None) -> MotorFile:
-        """The motor file of docs/design.md for these values (the DC link as the ECU reported
-        it; no dead time: commissioning does not measure it). ``limits``, the ones
-        commissioning ran under, become the file's ``[limits]``: a run with the file stays
-        within what was tried, until the motor's ratings replace them."""
-        return MotorFile(
-            MotorParams(
-                R=self.R,
-                L_d=self.L,
-                L_q=self.L,
-                psi_f=self.psi_f,
-                p=self.pole_pairs,
-                J=self.J,
-                B=self.B,
-            ),
-            EncoderParams(counts_per_rev=self.counts_per_rev, offset=self.encoder_offset),
-            InverterParams(u_dc=self.u_dc) if self.u_dc > 0 else InverterParams(),
-            None if limits is None else RatedLimits(limits.i_max, limits.speed_max_rpm),
-        )
-
-    def as_dict(self) -> dict[str, float]:
-        """The values under the keys of docs/design.md's ``drive commission --json``."""
-        return {
-            "R_ohm": self.R,
-            "L_h": self.L,
-            "psi_f_wb": self.psi_f,
-            "J_kgm2": self.J,
-            "B_nms": self.B,
-            "encoder_offset_rad": self.encoder_offset,
-        }
-
-
-@dataclass
-class CommissionStats:
-    """Extremes the host saw while the power stage was on (for the limit checks).
-
-    Attributes
-    ----------
-    u_max : float
-        Largest voltage vector magnitude commanded, V.
-    i_max : float
-        Largest measured current vector magnitude, A.
-    speed_max_rpm : float
-        Largest |speed| estimated, r/min.
-    enabled_periods : int
-        Periods served with the power stage on.
-    """
-
-    u_max: float = 0.0
-    i_max: float = 0.0
-    speed_max_rpm: float = 0.0
-    enabled_periods: int = 0
 
 
 class CommissionNode:
@@ -197,32 +80,24 @@ class CommissionNode:
         self, config: CommissionConfig, plan: Sequence[tuple[str, StepFactory]] | None = None
     ) -> None:
         self.config = config
-        self.plan = list(plan if plan is not None else default_plan())
+        self.runner = StepRunner(config, plan)
+        self.plan = self.runner.plan
+        self.findings = self.runner.findings
+        self.stats = self.runner.stats
+        self.log = self.runner.log
         self.tx = Transmitter(config.node_id)
-        self.rx = Receiver(config.node_id, accept=(Feedback, Status, Identity))
-        self.findings = Findings(config)
+        self.rx = Receiver(config.node_id, accept=(Feedback, Status, Identity, IdentifyValue))
         self.result: CommissionResult | None = None
         self.error: str | None = None
-        self.stats = CommissionStats()
-        self.log: list[str] = []
         self.sup = Supervisor(self._supervisor_config(), self._command, self._reset_latched)
         self.u_dc: float | None = None
         self.sent = 0
         self.received = 0
-        self._step: Step | None = None
-        self._step_index = -1
         self._gave_up = False
-        self._count: int | None = None
-        self._raw_count = 0
-        self._half = config.counts_per_rev // 2
-        self._estimator = SpeedEstimator(
-            SpeedEstimatorTuning(bandwidth=config.speed_estimate_bandwidth), config.T_s
-        )
-        counts_per_s = config.limits.speed_max / (2.0 * math.pi) * config.counts_per_rev
-        window_s = min(SPEED_WINDOW_S, max(2 * config.T_s, SPEED_WINDOW_COUNTS / counts_per_s))
-        self._window: deque[tuple[int, int]] = deque(maxlen=config.periods(window_s) + 1)
         self._pre: deque[tuple[int, int]] = deque(maxlen=config.periods(PRE_ROLL_S) + 1)
-        self._limits = config.limits
+        # The board's own identification (``IdentifyAt``): decided on its Identity.
+        self.board: BoardRun | None = None
+        self._decided = config.identify is IdentifyAt.HOST
 
     def _supervisor_config(self) -> SupervisorConfig:
         """The supervisor's settings: any frame shows the ECU alive, within the one long
@@ -264,11 +139,17 @@ class CommissionNode:
     def progress(self) -> tuple[int, int, str]:
         """(steps finished, steps in all, what runs now)."""
         total = len(self.plan)
-        if self._step is not None:
-            return self._step_index, total, self._step.title
+        board = self.board
+        if board is not None and self.state is HostState.RUNNING:
+            names = [name for name, _ in self.plan] if board.steps == total else []
+            at = min(board.step, total)
+            return at, total, names[at] + " (board)" if at < len(names) else "the board's results"
+        step = self.runner.step
+        if step is not None:
+            return self.runner.step_index, total, step.title
         if self.state is HostState.HANDSHAKE:
             return 0, total, "switching the power stage on"
-        return min(max(self._step_index, 0), total), total, "switching the power stage off"
+        return min(max(self.runner.step_index, 0), total), total, "switching the power stage off"
 
     def on_frame(self, arbitration_id: int, data: bytes, now: float) -> list[Frame]:
         """Take one received frame; return the frames to send."""
@@ -283,7 +164,9 @@ class CommissionNode:
             return self._on_feedback(msg, decoded.counter, lost)
         if isinstance(msg, Identity):
             self._check_period(msg)
-            return []
+            return self._choose(msg, now)
+        if isinstance(msg, IdentifyValue):
+            return self._on_board_value(msg, now)
         assert isinstance(msg, Status)
         return self._on_status(msg)
 
@@ -298,9 +181,62 @@ class CommissionNode:
                 f" commissioning at {1.0 / T_s:.0f} Hz: commission at the ECU's rate"
             )
 
+    def _choose(self, identity: Identity, now: float) -> list[Frame]:
+        """Who identifies, on the board's first Identity (``config.identify``); the board's
+        first request if it does."""
+        if self._decided or self.error is not None:
+            return []
+        self._decided = True
+        if not identity.placements & IDENTIFY_BIT:
+            if self.config.identify is IdentifyAt.BOARD:
+                self._fail(
+                    "the board does not identify the motor on its own clock (Identity"
+                    " placements bit 3): commission with --identify host"
+                )
+            return []
+        self.board = BoardRun(self.config)
+        return [self._send(m) for m in self.board.tick(now)]
+
+    def _on_board_value(self, msg: IdentifyValue, now: float) -> list[Frame]:
+        """The board's answer or REPORT: the next request, a failure, or the result."""
+        board = self.board
+        if board is None or self.done:
+            return []
+        done_before = min(board.step, len(self.plan))
+        out = [self._send(m) for m in board.on_value(msg, now)]
+        for name, _ in self.plan[done_before : min(board.step, len(self.plan))]:
+            self.log.append(f"{name}: done on the board")
+        if board.error is not None:
+            at = f" in step {board.step}" if self.state is HostState.RUNNING else ""
+            self._fail(f"the board's identification stopped{at}: {board.error}")
+        elif board.finished and self.state is HostState.RUNNING and self.result is None:
+            self.result = self._board_result(board)
+            self.sup.state = HostState.STOPPING
+            self.sup.queue(Request.DISABLE_VOLTAGE)
+        return out
+
+    def _board_result(self, board: BoardRun) -> CommissionResult:
+        v = board.values
+        cfg = self.config
+        return CommissionResult(
+            R=v[IdentifyIndex.R],
+            L=v[IdentifyIndex.L],
+            psi_f=v[IdentifyIndex.PSI_F],
+            J=v[IdentifyIndex.J],
+            B=v[IdentifyIndex.B],
+            encoder_offset=v[IdentifyIndex.ENCODER_OFFSET],
+            pole_pairs=cfg.pole_pairs,
+            p_measured=v[IdentifyIndex.P_MEASURED],
+            counts_per_rev=cfg.counts_per_rev,
+            u_dc=self.u_dc or 0.0,
+        )
+
     def tick(self, now: float) -> list[Frame]:
-        """Time passes: a silent ECU for ``feedback_timeout_s`` ends the run as an error."""
+        """Time passes: a silent ECU for ``feedback_timeout_s`` ends the run as an error; the
+        board's request unanswered is sent again."""
         silent = self.sup.silence(now)
+        if self.board is not None and silent is None and not self.done:
+            return [self._send(m) for m in self.board.tick(now)]
         if self.done or silent is None:
             return []
         self._fail(silent)
@@ -329,7 +265,7 @@ class CommissionNode:
             self.log.append(f"stopped: {message}")
         if self.state in (HostState.HANDSHAKE, HostState.RUNNING):
             self.sup.state = HostState.FAULT
-            self._step = None
+            self.runner.stop()
             self.sup.queue(Request.DISABLE_VOLTAGE)
 
     def _on_status(self, msg: Status) -> list[Frame]:
@@ -345,7 +281,8 @@ class CommissionNode:
             self.state is HostState.RUNNING or self.sup.reset_sent
         ):
             self._fail(f"the ECU reports {seen.new_fault.name}")
-        opened = state is State.SWITCHED_ON and self._step is not None and self._step.OPENS_BRIDGE
+        step = self.runner.step
+        opened = state is State.SWITCHED_ON and step is not None and step.OPENS_BRIDGE
         if self.state is HostState.RUNNING and state is not State.OPERATION_ENABLED and not opened:
             self._fail(f"the ECU left OPERATION_ENABLED ({state.name})")
         if not seen.changed:
@@ -365,38 +302,17 @@ class CommissionNode:
     # -- the period -------------------------------------------------------------------------
 
     def _track(self, raw: int, lost: int) -> None:
-        cpr = self.config.counts_per_rev
-        if self._count is None:
-            self._count = raw
-            theta = 2.0 * math.pi * raw / cpr
-            self._estimator.reset(theta)
-        else:
-            # Shortest way round: the count moves far less than half a turn per period.
-            self._count += (raw - self._raw_count + self._half) % cpr - self._half
-            for _ in range(lost):
-                self._estimator.predict()
-            self._estimator.update(2.0 * math.pi * raw / cpr)
-        self._raw_count = raw
+        count = self.runner.track(raw, lost, self.sup.k)
         self.sup.tracked += 1
-        self._window.append((self.sup.k, self._count))
         if self.state is HostState.HANDSHAKE:
-            self._pre.append((self.sup.k, self._count))
-
-    def _count_speed(self, record: deque[tuple[int, int]]) -> float:
-        """Mean speed over a record of (period, count), rad/s (0 before two entries)."""
-        (k0, c0), (k1, c1) = record[0], record[-1]
-        if k1 == k0:
-            return 0.0
-        return (
-            2.0 * math.pi * (c1 - c0) / self.config.counts_per_rev / ((k1 - k0) * self.config.T_s)
-        )
+            self._pre.append((self.sup.k, count))
 
     def _on_feedback(self, fb: Feedback, counter: int, lost: int) -> list[Frame]:
         self._track(fb.encoder_count, lost)
         out: list[Frame] = []
         u = (0.0, 0.0)
         if self.state is HostState.HANDSHAKE:
-            w = self._count_speed(self._pre)
+            w = self.runner.count_speed(self._pre)
             if (
                 self.sup.tracked >= self.sup.config.pre_roll_periods
                 and abs(rad_s_to_rpm(w)) > self.config.standstill_rpm
@@ -406,25 +322,46 @@ class CommissionNode:
                 )
             elif self.ecu_state is State.OPERATION_ENABLED:
                 self.sup.state = HostState.RUNNING
-                self._next_step()
-        if self.state is HostState.RUNNING:
+                if self.board is None:
+                    self.runner.begin()
+        on_board = self.board is not None and self.state is HostState.RUNNING
+        if on_board:
+            self._watch_board(fb)
+        elif self.state is HostState.RUNNING:
             try:
                 u = self._run_step(fb)
-            except (CommissionError, _Stopping) as exc:
+            except (CommissionError, Stopping) as exc:
                 if isinstance(exc, CommissionError):
                     self._fail(str(exc))
                 u = (0.0, 0.0)
-        out.append(self._send(VoltageCommand(counter, u[0], u[1])))
+        if not on_board:
+            # While the board identifies no period waits on an answer; before, one paces a
+            # lockstep board.
+            out.append(self._send(VoltageCommand(counter, u[0], u[1])))
         out.extend(self._power_request())
-        if self.state is not HostState.RUNNING:
+        if self.state is not HostState.RUNNING and self._may_walk:
             out.extend(self.sup.walk())
         out.extend(self.sup.heartbeat())
         return out
 
+    @property
+    def _may_walk(self) -> bool:
+        """The power stage may go on: who identifies is decided, and a board that does has
+        accepted START."""
+        return self._decided and (self.board is None or self.board.started)
+
+    def _watch_board(self, fb: Feedback) -> None:
+        """While the board identifies: its currents and speed against the limits all the same
+        (the host's own check; a breach switches the power stage off)."""
+        try:
+            self.runner.check(fb.i_a, fb.i_b, self.ecu_state is State.OPERATION_ENABLED)
+        except CommissionError as exc:
+            self._fail(str(exc))
+
     def _power_request(self) -> list[Frame]:
         """The request that takes the power stage where the running step wants it (the
         coast-down opens the bridge and closes it again), resent like the walk's."""
-        step = self._step
+        step = self.runner.step
         if step is None or self.state is not HostState.RUNNING:
             return []
         if step.power_on is (self.ecu_state is State.OPERATION_ENABLED):
@@ -435,75 +372,12 @@ class CommissionNode:
             return []
         return self.sup.send_request(request)
 
-    def _u_lim(self) -> float:
-        u_dc = self.u_dc or 0.0
-        # The inscribed circle of the hexagon: every direction realisable, so the voltage
-        # commanded is the voltage applied, which the identification relies on.
-        return min(self._limits.u_max, 0.95 * u_dc / SQRT3)
-
     def _run_step(self, fb: Feedback) -> tuple[float, float]:
-        lim = self._limits
-        i_alpha, i_beta = clarke(fb.i_a, fb.i_b)
-        i_mag = math.hypot(i_alpha, i_beta)
-        w_m = self._estimator.w_m
-        w_seen = max(abs(w_m), abs(self._count_speed(self._window)))
-        st = self.stats
         powered = self.ecu_state is State.OPERATION_ENABLED
-        st.enabled_periods += powered
-        st.i_max = max(st.i_max, i_mag)
-        st.speed_max_rpm = max(st.speed_max_rpm, abs(rad_s_to_rpm(self._count_speed(self._window))))
-        if i_mag > lim.i_max:
-            raise CommissionError(f"current {i_mag:.2f} A beyond the limit of {lim.i_max:g} A")
-        if w_seen > lim.speed_max:
-            raise CommissionError(
-                f"speed {rad_s_to_rpm(w_seen):.0f} r/min beyond the limit of {lim.speed_max_rpm:g}"
-            )
-        step = self._step
-        if step is None:
-            raise _Stopping
-        u_lim = self._u_lim()
-        assert self._count is not None
-        u_a, u_b = step.update(PeriodInput(i_alpha, i_beta, self._count, w_m, u_lim, powered))
-        if step.n > self.config.periods(step.max_s):
-            raise CommissionError(f"{step.title}: not finished within {step.max_s:g} s")
-        mag = math.hypot(u_a, u_b)
-        if not math.isfinite(mag):
-            raise CommissionError(f"{step.title}: a command that is not a number")
-        if mag > u_lim:
-            # Every command is clipped here whatever the step asked: the limit is the node's.
-            k = u_lim / mag
-            u_a, u_b, mag = u_a * k, u_b * k, u_lim
-        st.u_max = max(st.u_max, mag)
-        if step.done:
-            summary = step.summary()
-            self.log.append(f"{step.title}: {summary or 'done'}")
-            self._next_step()
-        return u_a, u_b
-
-    def _next_step(self) -> None:
-        self._step_index += 1
-        if self._step_index < len(self.plan):
-            _, factory = self.plan[self._step_index]
-            self._step = factory(self.findings)
-            return
-        self._step = None
-        self.result = self._build_result()
-        self.sup.state = HostState.STOPPING
-        self.sup.queue(Request.DISABLE_VOLTAGE)
-
-    def _build_result(self) -> CommissionResult:
-        f = self.findings
-        cfg = self.config
-        return CommissionResult(
-            R=f.need("R", f.R),
-            L=f.need("L", f.L),
-            psi_f=f.need("psi_f", f.psi_f),
-            J=f.need("J", f.J),
-            B=f.need("B", f.B),
-            encoder_offset=f.need("offset", f.offset),
-            pole_pairs=cfg.pole_pairs,
-            p_measured=f.need("p_measured", f.p_measured),
-            counts_per_rev=cfg.counts_per_rev,
-            u_dc=self.u_dc or 0.0,
-            notes=dict(f.notes),
-        )
+        runner = self.runner
+        u = runner.period(fb.i_a, fb.i_b, self.u_dc or 0.0, powered)
+        if runner.result is not None and runner.step is None:
+            self.result = replace(runner.result, u_dc=self.u_dc or 0.0)
+            self.sup.state = HostState.STOPPING
+            self.sup.queue(Request.DISABLE_VOLTAGE)
+        return u

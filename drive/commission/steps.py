@@ -13,6 +13,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import IntEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -69,8 +70,26 @@ def _quantised(u: float) -> float:
     return round(u / VOLTAGE_LSB) * VOLTAGE_LSB
 
 
+class Reason(IntEnum):
+    """Why a step stopped the run (``CommissionError.reason``; a board that identifies on its
+    own sends it as ``IdentifyValue.status``: docs/protocol.md, "Board identification")."""
+
+    STEP = 1
+    """The step's own check failed (its message says which)."""
+    CURRENT = 2
+    """A current beyond the current limit."""
+    SPEED = 3
+    """A speed beyond the speed limit."""
+    TIMEOUT = 4
+    """The step did not finish within its time."""
+
+
 class CommissionError(CannotRun):
-    """Commissioning cannot go on; the message is one line for the user."""
+    """Commissioning cannot go on; the message is one line for the user, ``reason`` its kind."""
+
+    def __init__(self, message: str, reason: Reason = Reason.STEP) -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 class PeriodInput(NamedTuple):
