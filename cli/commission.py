@@ -13,6 +13,7 @@ true speed against the embedded ECU, on the host's encoder estimate on a bus.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -60,11 +61,19 @@ from drive.commission import (
     CommissionNode,
     CommissionResult,
     HostPlacementCommit,
+    IdentifyAt,
 )
 from drive.control import ControllerConfig, TuningError, check_rate
 from drive.files import MotorFile, Profile, format_motor_file
 from drive.host import HostConfig, HostReport, Trace
-from drive.runtime import BusConfig, OnBus, SafeStop, serve
+from drive.runtime import (
+    HOST_FIFO_PRIORITY,
+    BusConfig,
+    OnBus,
+    SafeStop,
+    realtime_process,
+    serve,
+)
 from sim_backend.experiments import (
     BenchConfig,
     MetricKind,
@@ -130,7 +139,10 @@ def _run_remote(
     # waits for), then until Status shows the power stage off.
     stop = SafeStop(request=node.abort, off=lambda: node.done, grace_s=STOP_GRACE_S)
     try:
-        serve(bus, [node], 1e-3, done, stop)
+        # As drive run's host: the lowest core under SCHED_FIFO, the frames queued while it
+        # set up read past (a backlog of Feedback kept every answer late, and the heartbeat).
+        with realtime_process(cpu=min(os.sched_getaffinity(0)), fifo_priority=HOST_FIFO_PRIORITY):
+            serve(bus, [node], 1e-3, done, stop, discard_backlog=True)
     finally:
         bus.shutdown()
 
@@ -212,6 +224,15 @@ def commission(
             "--host-rate", help="--placement drive: the check's setpoint rate, Hz (default 1000)."
         ),
     ] = None,
+    identify: Annotated[
+        IdentifyAt | None,
+        typer.Option(
+            "--identify",
+            help="Who runs the identification: host (a voltage every period), board (on its"
+            " own clock, Identity bit 3), auto (the board where it can). Default: auto on a"
+            " bus, host for the embedded ECU (its results reproducible bit for bit).",
+        ),
+    ] = None,
 ) -> None:
     """Identify R, L, psi_f, J, B and the encoder offset over the bus; write the motor file.
 
@@ -221,9 +242,10 @@ def commission(
     nodes = node_ids or [1]
     check = check_plan_or_fail(placement, host_rate, rate, len(nodes))
     limits = (max_current, max_speed, max_voltage)
-    configs = configs_or_fail(nodes, pole_pairs, counts_per_rev, limits, T_s)
     in_range_or_fail("--seed", seed, SEED)
     remote = bus.given()
+    at = identify or (IdentifyAt.AUTO if remote else IdentifyAt.HOST)
+    configs = configs_or_fail(nodes, pole_pairs, counts_per_rev, limits, (T_s, at))
     config = bus.config_or_fail()
     if config.options and not remote:
         fail("--bus-kwargs are options of a bus (-i/-c); the embedded ECU has none to take them")
@@ -501,15 +523,16 @@ def configs_or_fail(
     pole_pairs: int,
     counts_per_rev: int,
     limits: tuple[float, float, float],
-    T_s: float,
+    timing: tuple[float, IdentifyAt],
 ) -> list[CommissionConfig]:
     """One commissioning configuration per node, within ``limits`` (current A, speed r/min,
-    voltage V), or exit 2 with one line (a node given twice, a limit or an encoder out of
-    range)."""
+    voltage V), at ``timing`` (the period, s, and who identifies), or exit 2 with one line (a
+    node given twice, a limit or an encoder out of range)."""
     for n in nodes:
         if nodes.count(n) > 1:
             fail(f"--node {n} is given twice")
     i_max, speed_max_rpm, u_max = limits
+    T_s, at = timing
     within = CommissionLimits(i_max=i_max, speed_max_rpm=speed_max_rpm, u_max=u_max)
     return [
         CommissionConfig(
@@ -518,6 +541,7 @@ def configs_or_fail(
             limits=within,
             node_id=n,
             T_s=T_s,
+            identify=at,
         )
         for n in nodes
     ]
@@ -622,5 +646,6 @@ def _commission_one(
             "enabled_periods": st.enabled_periods,
         },
         "final_state": node.ecu_state.name if node.ecu_state is not None else None,
+        "identified_on": "host" if node.board is None else "board",
         "wall_s": elapsed,
     }

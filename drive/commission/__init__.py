@@ -12,7 +12,7 @@ identifies on its own clock on its samples (docs/protocol.md, "Board identificat
 
 from __future__ import annotations
 
-from drive.commission.config import CommissionConfig, CommissionLimits
+from drive.commission.config import CommissionConfig, CommissionLimits, IdentifyAt
 from drive.commission.leave import HostPlacementCommit
 from drive.commission.node import METHODS, CommissionNode
 from drive.commission.result import CommissionResult, CommissionStats
@@ -36,6 +36,7 @@ __all__ = [
     "CommissionStats",
     "Findings",
     "HostPlacementCommit",
+    "IdentifyAt",
     "PeriodInput",
     "Reason",
     "Step",

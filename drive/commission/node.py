@@ -98,6 +98,9 @@ class CommissionNode:
         # The board's own identification (``IdentifyAt``): decided on its Identity.
         self.board: BoardRun | None = None
         self._decided = config.identify is IdentifyAt.HOST
+        # The walk out of HANDSHAKE waits until who identifies is decided, and a board that
+        # does has accepted START.
+        self.sup.may_start = self._decided
 
     def _supervisor_config(self) -> SupervisorConfig:
         """The supervisor's settings: any frame shows the ECU alive, within the one long
@@ -188,6 +191,7 @@ class CommissionNode:
             return []
         self._decided = True
         if not identity.placements & IDENTIFY_BIT:
+            self.sup.may_start = True
             if self.config.identify is IdentifyAt.BOARD:
                 self._fail(
                     "the board does not identify the motor on its own clock (Identity"
@@ -204,6 +208,7 @@ class CommissionNode:
             return []
         done_before = min(board.step, len(self.plan))
         out = [self._send(m) for m in board.on_value(msg, now)]
+        self.sup.may_start = board.started
         for name, _ in self.plan[done_before : min(board.step, len(self.plan))]:
             self.log.append(f"{name}: done on the board")
         if board.error is not None:
@@ -339,16 +344,10 @@ class CommissionNode:
             # lockstep board.
             out.append(self._send(VoltageCommand(counter, u[0], u[1])))
         out.extend(self._power_request())
-        if self.state is not HostState.RUNNING and self._may_walk:
+        if self.state is not HostState.RUNNING:
             out.extend(self.sup.walk())
         out.extend(self.sup.heartbeat())
         return out
-
-    @property
-    def _may_walk(self) -> bool:
-        """The power stage may go on: who identifies is decided, and a board that does has
-        accepted START."""
-        return self._decided and (self.board is None or self.board.started)
 
     def _watch_board(self, fb: Feedback) -> None:
         """While the board identifies: its currents and speed against the limits all the same
