@@ -135,16 +135,19 @@ RUNS["commission_servo_4khz"] = _commission
 # for both placements and both schemes): with the Identity frames left out, each run but
 # "background" has the digest of version 2. The background node's standard identifiers are
 # those outside the DBC, three fewer with CurrentSetpoint, ConfigRequest and ConfigValue.
+# Board identification changed them again the same way: Identity's placements bit 3 (and the
+# layout that makes room for it), two fewer background identifiers (IdentifyRequest and
+# IdentifyValue); with the Identity frames left out the other runs' digests are unchanged.
 GOLDEN = {
-    "improved_load_step": ("d4fadfc534669710", 3330),
-    "baseline_speed_step": ("17d6ede8cf70fe15", 3329),
-    "improved_paper_1khz": ("3c93e7ed4f00274d", 378),
-    "lossy_corrupt": ("0bc3c8aabf5da64b", 3246),
-    "secoc": ("8987abd8846540db", 3344),
-    "background": ("00d286f599c24700", 3561),
-    "background_filtered": ("f982e55f6d7332f2", 3561),
-    "two_axes": ("cb567214b59a6358", 6659),
-    "commission_servo_4khz": ("170878bf4dc7d167", 47034),
+    "improved_load_step": ("b8ce062ef40a8816", 3330),
+    "baseline_speed_step": ("fdeef346496ea5ca", 3329),
+    "improved_paper_1khz": ("994694311149a3fe", 378),
+    "lossy_corrupt": ("98d680432aa4d6d5", 3246),
+    "secoc": ("fe1379974862779f", 3344),
+    "background": ("0aa782650c24f8fd", 3560),
+    "background_filtered": ("e702ded04341f9c3", 3560),
+    "two_axes": ("8011dbf70623ca18", 6659),
+    "commission_servo_4khz": ("88cd69aee3114d2e", 47034),
 }
 
 

@@ -23,6 +23,8 @@ from can_protocol.messages import (
     Feedback,
     FreshnessSync,
     HostHeartbeat,
+    IdentifyRequest,
+    IdentifyValue,
     Identity,
     Limits,
     LoadCommand,
@@ -34,7 +36,16 @@ from can_protocol.messages import (
     TelemetryVoltage,
     VoltageCommand,
 )
-from can_protocol.values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
+from can_protocol.values import (
+    ConfigOp,
+    ConfigStatus,
+    Fault,
+    HostState,
+    IdentifyOp,
+    IdentifyStatus,
+    Request,
+    State,
+)
 
 # Encoded with counter 5 on node 1. Checked by hand for the scaled fields, e.g. Feedback:
 # byte 1 = counter 5 | the encoder's low nibble (16383 = 0x3fff: f) << 4 = f5, bytes 2-3 the
@@ -76,8 +87,11 @@ GOLDEN: list[tuple[Message, int, str]] = [
     # Identity: version 2, 20 periods, T_s 100 us = 100 = 64 00, heartbeat 0.05 s / 1e-4 = 500.
     # A version-2 board's Identity decodes as before, its capability bits 0.
     (Identity(2, 20, 1e-4, 0.05), 0x601, "e6 05 02 14 64 00 f4 01"),
-    # Version 3: placements 3 in byte 1 bits 4..5, schemes 3 in bits 6..7 (0xf5 with counter 5).
-    (Identity(3, 20, 1e-4, 0.05, 3, 3), 0x601, "d8 f5 03 14 64 00 f4 01"),
+    # Version 3: placements 3 in byte 1 bits 4..7 (0x35 with counter 5), schemes 3 in bits
+    # 6..7 of byte 3 beside watchdog_periods 20 (0xd4).
+    (Identity(3, 20, 1e-4, 0.05, 3, 3), 0x601, "cc 35 03 d4 64 00 f4 01"),
+    # Board identification: placements bit 3 (11 = 0xb).
+    (Identity(3, 20, 1e-4, 0.05, 11, 3), 0x601, "fe b5 03 d4 64 00 f4 01"),
     # Limits: 35 A / 0.01 = 3500 = ac 0d, 400 V / 0.1 = 4000 = a0 0f, 700 V = 7000 = 58 1b.
     (Limits(35.0, 400.0, 700.0), 0x611, "21 05 ac 0d a0 0f 58 1b"),
     # Encoder: 65536 counts (a 16-bit encoder) = 00 00 01 00, 4000 r/min = a0 0f.
@@ -94,6 +108,10 @@ GOLDEN: list[tuple[Message, int, str]] = [
         0x651,
         "09 25 00 04 eb 32 a4 f8",
     ),
+    # IdentifyRequest WRITE (op 1) of index 0 (I_MAX) = 5.0 A as binary32 0x40a00000.
+    (IdentifyRequest(IdentifyOp.WRITE, 0, 0x40A00000), 0x661, "61 15 00 00 00 00 a0 40"),
+    # IdentifyValue REPORT (op 3) of a finished plan: step 9 of 9, OK.
+    (IdentifyValue(IdentifyOp.REPORT, 9, IdentifyStatus.OK, 9), 0x671, "bb 35 09 00 09 00 00 00"),
     (LoadCommand(-5.0), 0x701, "0c fe"),
 ]
 
@@ -141,7 +159,16 @@ def _field_strategy(cls: type, name: str) -> st.SearchStrategy[Any]:
     sig = next(s for s in layout.signals if s.name == name)
     if sig.kind == "enum":
         hints = {f.name: f.type for f in dataclasses.fields(cls)}
-        enums = (State, Fault, Request, HostState, ConfigOp, ConfigStatus)
+        enums = (
+            State,
+            Fault,
+            Request,
+            HostState,
+            ConfigOp,
+            ConfigStatus,
+            IdentifyOp,
+            IdentifyStatus,
+        )
         enum_cls = {e.__name__: e for e in enums}[str(hints[name])]
         return st.sampled_from(list(enum_cls))
     if sig.kind == "int":

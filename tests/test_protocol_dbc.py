@@ -31,6 +31,8 @@ EXPECTED_TYPES = {
     "Diagnostics": 0x63,
     "ConfigRequest": 0x64,
     "ConfigValue": 0x65,
+    "IdentifyRequest": 0x66,
+    "IdentifyValue": 0x67,
     "LoadCommand": 0x70,
 }
 
