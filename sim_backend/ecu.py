@@ -681,8 +681,7 @@ class EcuNode:
         answer = self._answer
         drive = self._drive
         if self._identifying:
-            self._advance(None, out)  # the board's own periods: nothing to wait for
-            self._fb_sent_at = now
+            self._advance_identifying(now, out)
             return
         if drive is not None and self._k % drive.every:
             # Drive placement between two Feedback frames: nothing to wait for.
@@ -709,6 +708,20 @@ class EcuNode:
         else:
             self._advance(answer, out)
         self._fb_sent_at = now
+
+    def _advance_identifying(self, now: float, out: list[Frame]) -> None:
+        """Board identification, lockstep: no period waits on an answer, but the board runs at
+        most half the heartbeat timeout ahead of the host's last heartbeat, so that its time
+        goes at the host's pace (a silent host: one period per lockstep timeout, until
+        HOST_HEARTBEAT_LOST)."""
+        ahead = self._heartbeat_periods // 2
+        hb = self._heartbeat_k
+        while self._identifying and hb is not None and self._k - hb < ahead:
+            self._advance(None, out)
+            self._fb_sent_at = now
+        if self._identifying and now - self._fb_sent_at >= self.config.lockstep_timeout_s:
+            self._advance(None, out)
+            self._fb_sent_at = now
 
     def _advance_to_feedback(self, drive: _DriveLoop, out: list[Frame]) -> None:
         """Drive placement, lockstep: advance up to the next period that sends Feedback."""
