@@ -23,12 +23,12 @@ class IdentifyIndex(IntEnum):
     SPEED_MAX = 1
     U_MAX = 2
     POLE_PAIRS = 3
-    R = 16
-    L = 17
-    PSI_F = 18
-    J = 19
-    B = 20
-    ENCODER_OFFSET = 21
+    R_OHM = 16
+    L_H = 17
+    PSI_F_WB = 18
+    J_KGM2 = 19
+    B_NMS = 20
+    ENCODER_OFFSET_RAD = 21
     P_MEASURED = 22
 
 
@@ -42,12 +42,12 @@ PARAMETERS: Mapping[IdentifyIndex, tuple[float, float]] = {
 number of pole pairs), ends included."""
 
 RESULTS: tuple[IdentifyIndex, ...] = (
-    IdentifyIndex.R,
-    IdentifyIndex.L,
-    IdentifyIndex.PSI_F,
-    IdentifyIndex.J,
-    IdentifyIndex.B,
-    IdentifyIndex.ENCODER_OFFSET,
+    IdentifyIndex.R_OHM,
+    IdentifyIndex.L_H,
+    IdentifyIndex.PSI_F_WB,
+    IdentifyIndex.J_KGM2,
+    IdentifyIndex.B_NMS,
+    IdentifyIndex.ENCODER_OFFSET_RAD,
     IdentifyIndex.P_MEASURED,
 )
 """What the host reads once the board reports done: ohm, H, Wb, kg m^2, N m s, rad, and the

@@ -244,8 +244,9 @@ def commission(
     limits = (max_current, max_speed, max_voltage)
     in_range_or_fail("--seed", seed, SEED)
     remote = bus.given()
-    at = identify or (IdentifyAt.AUTO if remote else IdentifyAt.HOST)
-    configs = configs_or_fail(nodes, pole_pairs, counts_per_rev, limits, (T_s, at))
+    configs = configs_or_fail(
+        nodes, pole_pairs, counts_per_rev, limits, (T_s, identify_at(identify, remote))
+    )
     config = bus.config_or_fail()
     if config.options and not remote:
         fail("--bus-kwargs are options of a bus (-i/-c); the embedded ECU has none to take them")
@@ -516,6 +517,14 @@ def report_check(checked: CheckResult, json_out: bool) -> None:
         stderr.print(line)
     else:
         typer.echo(line)
+
+
+def identify_at(given: IdentifyAt | None, remote: bool) -> IdentifyAt:
+    """``--identify``, by default the board where it can on a bus, the host embedded (a
+    lockstep run's results reproducible bit for bit)."""
+    if given is not None:
+        return given
+    return IdentifyAt.AUTO if remote else IdentifyAt.HOST
 
 
 def configs_or_fail(

@@ -111,12 +111,12 @@ class BoardIdentification:
             return IdentifyValue(read, index, IdentifyStatus.NOT_READY, 0)
         r = runner.result
         values = {
-            IdentifyIndex.R: r.R,
-            IdentifyIndex.L: r.L,
-            IdentifyIndex.PSI_F: r.psi_f,
-            IdentifyIndex.J: r.J,
-            IdentifyIndex.B: r.B,
-            IdentifyIndex.ENCODER_OFFSET: r.encoder_offset,
+            IdentifyIndex.R_OHM: r.R,
+            IdentifyIndex.L_H: r.L,
+            IdentifyIndex.PSI_F_WB: r.psi_f,
+            IdentifyIndex.J_KGM2: r.J,
+            IdentifyIndex.B_NMS: r.B,
+            IdentifyIndex.ENCODER_OFFSET_RAD: r.encoder_offset,
             IdentifyIndex.P_MEASURED: r.p_measured,
         }
         assert set(values) == set(RESULTS)

@@ -146,7 +146,7 @@ def test_the_boards_requests_are_checked_before_anything_is_energised() -> None:
     assert ask(write, IdentifyIndex.I_MAX, -1.0) is IdentifyStatus.OUT_OF_RANGE
     assert ask(write, IdentifyIndex.I_MAX, math.nan) is IdentifyStatus.OUT_OF_RANGE
     assert ask(write, IdentifyIndex.POLE_PAIRS, 4.5) is IdentifyStatus.OUT_OF_RANGE
-    assert ask(write, IdentifyIndex.R, 1.0) is IdentifyStatus.UNKNOWN_INDEX  # a result
+    assert ask(write, IdentifyIndex.R_OHM, 1.0) is IdentifyStatus.UNKNOWN_INDEX  # a result
     assert ask(write, 99, 1.0) is IdentifyStatus.UNKNOWN_INDEX
     assert ask(IdentifyOp.REPORT, IdentifyIndex.I_MAX) is IdentifyStatus.UNKNOWN_INDEX
     for index, value in (
@@ -156,7 +156,7 @@ def test_the_boards_requests_are_checked_before_anything_is_energised() -> None:
         (IdentifyIndex.POLE_PAIRS, 4.0),
     ):
         assert ask(write, index, value) is IdentifyStatus.OK
-    assert ask(IdentifyOp.READ, IdentifyIndex.R) is IdentifyStatus.NOT_READY
+    assert ask(IdentifyOp.READ, IdentifyIndex.R_OHM) is IdentifyStatus.NOT_READY
     assert ask(IdentifyOp.START, 0, on=True) is IdentifyStatus.LOCKED
     assert ask(IdentifyOp.START, 0) is IdentifyStatus.OK
     assert IDENTIFY_BIT == 8  # Identity.placements bit 3

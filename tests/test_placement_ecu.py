@@ -32,6 +32,7 @@ from can_protocol import (
     table_crc,
 )
 from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S, as_int32
+from can_protocol.identify import IDENTIFY_BIT
 from can_protocol.values import ConfigOp, ConfigStatus
 from drive.control import (
     PRESETS,
@@ -144,7 +145,7 @@ def test_the_table_goes_to_the_board_and_back_unchanged() -> None:
 def test_a_committed_table_configures_the_board_and_an_enable_runs_its_current_loop() -> None:
     e = ecu()
     h = Host(e)
-    assert h.identity[-1].placements == 3 and h.identity[-1].schemes == 3
+    assert h.identity[-1].placements == 3 | IDENTIFY_BIT and h.identity[-1].schemes == 3
     raw = table()
     h.write_all(raw)
     for index, value in raw.items():

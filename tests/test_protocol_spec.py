@@ -50,6 +50,8 @@ def test_cycle_times_on_the_page_in_the_dbc_and_in_the_nodes_agree() -> None:
         "TelemetryObserver",
         "ConfigRequest",
         "ConfigValue",
+        "IdentifyRequest",
+        "IdentifyValue",
         "LoadCommand",
     }
     for text in ("| `Status` | 10 ms |", "| `Identity` | 1000 ms |", "| `Diagnostics` | 100 ms |"):

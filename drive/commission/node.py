@@ -224,12 +224,12 @@ class CommissionNode:
         v = board.values
         cfg = self.config
         return CommissionResult(
-            R=v[IdentifyIndex.R],
-            L=v[IdentifyIndex.L],
-            psi_f=v[IdentifyIndex.PSI_F],
-            J=v[IdentifyIndex.J],
-            B=v[IdentifyIndex.B],
-            encoder_offset=v[IdentifyIndex.ENCODER_OFFSET],
+            R=v[IdentifyIndex.R_OHM],
+            L=v[IdentifyIndex.L_H],
+            psi_f=v[IdentifyIndex.PSI_F_WB],
+            J=v[IdentifyIndex.J_KGM2],
+            B=v[IdentifyIndex.B_NMS],
+            encoder_offset=v[IdentifyIndex.ENCODER_OFFSET_RAD],
             pole_pairs=cfg.pole_pairs,
             p_measured=v[IdentifyIndex.P_MEASURED],
             counts_per_rev=cfg.counts_per_rev,
