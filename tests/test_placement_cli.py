@@ -4,18 +4,17 @@ line, exit 2), and a drive-placement run in lockstep that reports as every run d
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
+from typer.testing import CliRunner, Result
 
-DRIVE = [sys.executable, "-c", "from cli.main import main; main()"]
+from cli.main import app
 
 
-def drive_run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [*DRIVE, "run", *args], capture_output=True, text=True, timeout=300, check=False
-    )
+def drive_run(*args: str) -> Result:
+    """``drive run`` in this process: the checks and the runs are the command's own, without
+    a Python start-up and the imports per case (4-5 s each on a loaded machine)."""
+    return CliRunner().invoke(app, ["run", *args])
 
 
 SPEED = ["--speed", "100", "--duration", "0.1"]
@@ -50,7 +49,7 @@ SPEED = ["--speed", "100", "--duration", "0.1"]
 )
 def test_bad_placement_options_give_one_line_and_exit_2(args: list[str], line: str) -> None:
     r = drive_run(*args)
-    assert r.returncode == 2, r.stderr
+    assert r.exit_code == 2, r.output
     assert r.stderr.strip().splitlines()[-1] == f"error: {line}"
 
 
@@ -68,7 +67,7 @@ def test_rates_below_the_motor_s_electrical_rate_are_accepted_in_the_drive_place
         "0.3",
         "--json",
     )
-    assert r.returncode == 0, r.stderr
+    assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["outcome"] == "completed" and summary["faults"] == []
     assert summary["periods"] == 75
@@ -104,7 +103,7 @@ def test_torque_and_position_modes_run_in_the_drive_placement(
     # Measured at 1 kHz over a 10 kHz board: torque 0.24 % of rated; the move's final error
     # 3.6e-5 turn (following error at most 0.00094 turn).
     r = drive_run("--placement", "drive", *mode, "--json")
-    assert r.returncode == 0, r.stderr
+    assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["outcome"] == "completed" and summary["faults"] == []
     assert abs(summary["metrics"][metric]) < limit
@@ -112,7 +111,7 @@ def test_torque_and_position_modes_run_in_the_drive_placement(
 
 def test_a_drive_placement_run_completes_at_1khz_over_a_10khz_board() -> None:
     r = drive_run("--placement", "drive", "--speed", "300", "--duration", "0.3", "--json")
-    assert r.returncode == 0, r.stderr
+    assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["outcome"] == "completed" and summary["faults"] == []
     # Scenario periods are the host's: 1 ms each.
