@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+from typing import Any
 
 import pytest
 from typer.testing import CliRunner
@@ -35,12 +37,25 @@ PLACEMENT_KEYS = (
 """The keys of each placement case that the issue asks for."""
 
 
-def test_bench_loop_json_keys() -> None:
-    res = CliRunner().invoke(
-        app, ["bench", "loop", "--json", "--no-realtime", "--repeats", "1", "--lockstep-s", "0.05"]
-    )
+UDP = importlib.util.find_spec("msgpack") is not None
+"""The two-process parts run over udp_multicast (``tests.udp.requires_msgpack``)."""
+
+
+@pytest.fixture(scope="module")
+def loop_json() -> dict[str, Any]:
+    """One `drive bench loop --json` for every key test: with its two-process parts where
+    udp_multicast runs (the placement cases at their shortest, 1 s each, without a background
+    load), else without them. One run, not one per test: each costs a minute."""
+    args = ["bench", "loop", "--json", "--repeats", "1", "--lockstep-s", "0.05"]
+    args += ["--periods", "100", "--placement-s", "1", "--placement-load", "0"]
+    res = CliRunner().invoke(app, args if UDP else [*args, "--no-realtime"])
     assert res.exit_code == 0, res.output
-    out = json.loads(res.stdout)
+    out: dict[str, Any] = json.loads(res.stdout)
+    return out
+
+
+def test_bench_loop_json_keys(loop_json: dict[str, Any]) -> None:
+    out = loop_json
     for key in ("lockstep_periods_per_s", "control_step_us", "codec_roundtrip_us", "plant_step_us"):
         assert out[key] > 0
     parts = out["breakdown_us_per_period"]
@@ -70,20 +85,12 @@ def test_bench_loop_json_keys() -> None:
 
 
 @requires_msgpack
-def test_bench_loop_placement_keys_agree_with_a_short_run() -> None:
-    """Each case two processes over udp_multicast for 2 s, no background load: the keys of
+def test_bench_loop_placement_keys_agree_with_a_short_run(loop_json: dict[str, Any]) -> None:
+    """Each case two processes over udp_multicast for 1 s, no background load: the keys of
     docs/json.md, the host's rate, the load step seen in the simulator's true speed."""
-    res = CliRunner().invoke(
-        app,
-        [
-            "bench", "loop", "--json", "--repeats", "1", "--lockstep-s", "0.05",
-            "--periods", "100", "--placement-s", "2", "--placement-load", "0",
-        ],
-    )  # fmt: skip
-    assert res.exit_code == 0, res.output
-    placement = json.loads(res.stdout)["placement"]
+    placement = loop_json["placement"]
     assert set(placement) == {"host_1000", "drive_1000", "drive_250", "setup"}
-    assert placement["setup"]["duration_s"] == 2.0
+    assert placement["setup"]["duration_s"] == 1.0
     for name, rate in (("host_1000", 1000.0), ("drive_1000", 1000.0), ("drive_250", 250.0)):
         case = placement[name]
         assert set(case) >= set(PLACEMENT_KEYS), name
@@ -94,9 +101,9 @@ def test_bench_loop_placement_keys_agree_with_a_short_run() -> None:
             continue
         assert case["placement"] == name.split("_")[0]
         if case["outcome"] == "completed":
-            assert case["periods"] == 2 * rate
+            assert case["periods"] == rate
             # The load came on at a third of the run and off at two thirds, in the sim's time.
-            assert case["load_off_s"] - case["load_on_s"] == pytest.approx(2.0 / 3.0, abs=0.1)
+            assert case["load_off_s"] - case["load_on_s"] == pytest.approx(1.0 / 3.0, abs=0.1)
             assert case["dip_true_rpm"] > 0.0
             assert case["speed_error_true_percent"] >= 0.0
 
