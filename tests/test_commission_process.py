@@ -20,7 +20,9 @@ import math
 import signal
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -46,20 +48,26 @@ LOCKSTEP_TIMEOUT_S = 0.5
 """drive sim's lockstep timeout: a machine under load can stall a process for 0.1 s."""
 
 
-@pytest.fixture(scope="module")
-def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
-    """Commission TRUE over udp_multicast: (commission JSON, sim JSON, found file)."""
-    tmp = tmp_path_factory.mktemp("commission")
-    true_file, found_file = tmp / "TRUE.toml", tmp / "FOUND.toml"
-    save_motor_file(true_file, TRUE)
+@dataclass(frozen=True)
+class AgainstSim:
+    """A ``drive commission --json`` run against ``drive sim --lockstep --json`` in another
+    process: the commission's exit code, stdout and stderr, and the simulator's summary."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+    sim: dict[str, Any]
+
+
+def commission_against_sim(sim_args: list[str], commission_args: list[str]) -> AgainstSim:
+    """``drive sim`` (lockstep at ``RATE_HZ``, with ``sim_args``) started on a private
+    udp_multicast group and waited for, ``drive commission`` (``commission_args``) run to its
+    end against it, the simulator stopped (SIGINT) and its summary read."""
     group, port, env = private_udp()
     bus = udp_bus_args(group, port)
-    # `drive sim` as a user starts it, in lockstep and without --free-shaft. Finding (issue 24,
-    # item 3): its dynamometer held the shaft whenever the power stage was off, and the
-    # coast-down stopped with "the rotor does not slow down"; it lets go at the first enable.
     sim_opts = ["--lockstep", "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--rate", str(RATE_HZ)]
     sim = subprocess.Popen(
-        [*DRIVE, "sim", *bus, "--motor", str(true_file), "--duration", "120", "--json", *sim_opts],
+        [*DRIVE, "sim", *bus, *sim_args, "--duration", "120", "--json", *sim_opts],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,
@@ -70,21 +78,7 @@ def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, 
         assert sim.stderr is not None
         wait_for(sim.stderr, "running", 30.0)
         host = subprocess.run(
-            [
-                *DRIVE,
-                "commission",
-                *bus,
-                "--pole-pairs",
-                "7",
-                "--counts-per-rev",
-                "8192",
-                *LIMITS,
-                "--rate",
-                str(RATE_HZ),
-                "--out",
-                str(found_file),
-                "--json",
-            ],
+            [*DRIVE, "commission", *bus, "--rate", str(RATE_HZ), *commission_args, "--json"],
             cwd=ROOT,
             env=env,
             capture_output=True,
@@ -100,10 +94,31 @@ def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, 
             if sim.poll() is None:
                 sim.kill()
                 sim.communicate()
-    assert host.returncode == 0, host.stderr
     assert "Traceback" not in host.stderr
     assert "Traceback" not in sim_err.decode(), sim_err
-    return json.loads(host.stdout), json.loads(sim_out), found_file
+    return AgainstSim(host.returncode, host.stdout, host.stderr, json.loads(sim_out))
+
+
+@pytest.fixture(scope="module")
+def over_the_bus(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
+    """Commission TRUE over udp_multicast, the host driving every period (``--identify
+    host``; the board's own identification is the drive placement test's): (commission JSON,
+    sim JSON, found file)."""
+    tmp = tmp_path_factory.mktemp("commission")
+    true_file, found_file = tmp / "TRUE.toml", tmp / "FOUND.toml"
+    save_motor_file(true_file, TRUE)
+    # `drive sim` as a user starts it, in lockstep and without --free-shaft. Finding (issue 24,
+    # item 3): its dynamometer held the shaft whenever the power stage was off, and the
+    # coast-down stopped with "the rotor does not slow down"; it lets go at the first enable.
+    run = commission_against_sim(
+        ["--motor", str(true_file)],
+        ["--pole-pairs", "7", "--counts-per-rev", "8192", *LIMITS, "--identify", "host",
+         "--out", str(found_file)],
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout)
+    assert summary["identified_on"] == "host"
+    return summary, run.sim, found_file
 
 
 def test_commission_over_udp_multicast_meets_the_targets(
@@ -151,48 +166,20 @@ def test_round_trip_with_the_file_found_over_the_bus(
     assert_round_trip(load_motor_file(found_file), TRUE, motor_scenarios(TRUE))
 
 
-CHECK_ARGS = ["--rate", "2000", "--max-current", "3", "--placement", "drive", "--host-rate", "500"]
+CHECK_ARGS = ["--max-current", "3", "--placement", "drive", "--host-rate", "500"]
 """The Table 1 motor at 2 kHz, then the drive placement's check with the host at 500 Hz."""
 
 
 def test_commission_in_the_drive_placement_over_udp_multicast(tmp_path: Path) -> None:
-    # The Table 1 motor in `drive sim` (lockstep at 2 kHz), identified over the bus, then the
-    # board's drive placement configured from the model found and held at 300 r/min with the
-    # host at 500 Hz: on a bus the check sees what a host sees, the encoder's speed.
-    group, port, env = private_udp()
-    bus = udp_bus_args(group, port)
-    sim_opts = ["--lockstep", "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--rate", "2000"]
-    sim = subprocess.Popen(
-        [*DRIVE, "sim", *bus, "--duration", "120", "--json", *sim_opts],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        bufsize=0,
-    )
-    out = tmp_path / "found.toml"
-    try:
-        assert sim.stderr is not None
-        wait_for(sim.stderr, "running", 30.0)
-        host = subprocess.run(
-            [*DRIVE, "commission", *bus, *CHECK_ARGS, "--out", str(out), "--json"],
-            cwd=ROOT,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-    finally:
-        if sim.poll() is None:
-            sim.send_signal(signal.SIGINT)
-        try:
-            sim_out, _ = sim.communicate(timeout=20)
-        finally:
-            if sim.poll() is None:
-                sim.kill()
-                sim.communicate()
-    assert host.returncode == 0, host.stderr
-    check = json.loads(host.stdout)["drive_placement"]
+    # The Table 1 motor in `drive sim` (lockstep at 2 kHz), identified over the bus by the
+    # board itself (Identity bit 3, the default on a bus), then the board's drive placement
+    # configured from the model found and held at 300 r/min with the host at 500 Hz: on a bus
+    # the check sees what a host sees, the encoder's speed.
+    run = commission_against_sim([], [*CHECK_ARGS, "--out", str(tmp_path / "found.toml")])
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout)
+    assert summary["identified_on"] == "board"
+    check = summary["drive_placement"]
     assert check["judged_on"] == "encoder" and check["speed_error_true_rpm"] is None
     # 0.3 s at 500 Hz: 150 setpoint periods, configured, no fault, within 1 % on the encoder
     # (measured -0.81 %, 13.7 r/min peak to peak), the power stage off after.
@@ -200,6 +187,5 @@ def test_commission_in_the_drive_placement_over_udp_multicast(tmp_path: Path) ->
     assert check["refused"] is None and check["faults"] == [] and check["passed"] is True
     assert abs(check["speed_error_percent"]) <= 1.0
     assert check["final_state"] == "SWITCH_ON_DISABLED"
-    assert "drive placement at 500 Hz: held 300 r/min with an encoder-speed error" in host.stderr
-    ecu = json.loads(sim_out)
-    assert ecu["fault"] == "NONE" and ecu["power_stage_on"] is False
+    assert "drive placement at 500 Hz: held 300 r/min with an encoder-speed error" in run.stderr
+    assert run.sim["fault"] == "NONE" and run.sim["power_stage_on"] is False
