@@ -2,7 +2,8 @@
 
 ``frame_table_markdown(name)`` is a message's signal table; ``cycle_table_markdown()`` the
 cycle times of the DBC's ``GenMsgCycleTime``; ``config_table_markdown()`` the drive placement's
-configuration table; ``placement_budget_markdown()`` its bus budget by axis count;
+configuration table; ``identify_table_markdown()`` the board identification's table;
+``placement_budget_markdown()`` the drive placement's bus budget by axis count;
 ``PROTOCOL_VERSION_LINE`` the sentence that states the protocol version.
 ``tests/test_protocol_spec.py`` checks that the page holds each of them verbatim, so the page
 cannot drift from the file firmware is built from.
@@ -15,6 +16,7 @@ import math
 from .budget import BusTraffic, bus_load_percent, max_control_rate_hz
 from .codec import LAYOUTS, PROTOCOL_VERSION
 from .config import CONFIG_TABLE
+from .identify import PARAMETERS, RESULTS, IdentifyIndex
 
 PROTOCOL_VERSION_LINE = f"This page describes **protocol version {PROTOCOL_VERSION}**."
 """The sentence of docs/protocol.md that names the protocol version."""
@@ -70,6 +72,37 @@ def config_table_markdown() -> str:
             f"| {int(index)} | `{index.name}` | {e.unit} | {e.scale:g} |"
             f" {e.minimum:.10g} .. {e.maximum:.10g} | {none} |"
         )
+    return "\n".join(lines) + "\n"
+
+
+IDENTIFY_UNITS = {
+    IdentifyIndex.I_MAX: "A",
+    IdentifyIndex.SPEED_MAX: "rad/s",
+    IdentifyIndex.U_MAX: "V",
+    IdentifyIndex.POLE_PAIRS: "-",
+    IdentifyIndex.R_OHM: "Ohm",
+    IdentifyIndex.L_H: "H",
+    IdentifyIndex.PSI_F_WB: "Wb",
+    IdentifyIndex.J_KGM2: "kg m^2",
+    IdentifyIndex.B_NMS: "N m s",
+    IdentifyIndex.ENCODER_OFFSET_RAD: "rad",
+    IdentifyIndex.P_MEASURED: "-",
+}
+"""The SI unit of each identification index."""
+
+
+def identify_table_markdown() -> str:
+    """The board identification's table (``can_protocol.identify``), as docs/protocol.md
+    shows it."""
+    lines = ["| index | name | unit | written / read | range |", "|---|---|---|---|---|"]
+    for index, (low, high) in PARAMETERS.items():
+        whole = ", whole" if index is IdentifyIndex.POLE_PAIRS else ""
+        lines.append(
+            f"| {int(index)} | `{index.name}` | {IDENTIFY_UNITS[index]} | written |"
+            f" {low:.10g} .. {high:.10g}{whole} |"
+        )
+    for index in RESULTS:
+        lines.append(f"| {int(index)} | `{index.name}` | {IDENTIFY_UNITS[index]} | read | - |")
     return "\n".join(lines) + "\n"
 
 

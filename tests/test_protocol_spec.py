@@ -9,6 +9,7 @@ import pytest
 
 from can_protocol import PROTOCOL_VERSION, dbc, spec
 from can_protocol.codec import LAYOUTS
+from can_protocol.identify import IdentifyIndex
 from drive.host import HostConfig
 from sim_backend.ecu import LOCKSTEP_TIMEOUT_S, EcuConfig
 
@@ -69,3 +70,9 @@ def test_the_configuration_table_and_the_drive_placement_budget_on_the_page_are_
 ):
     assert spec.config_table_markdown() in DOC
     assert spec.placement_budget_markdown() in DOC
+
+
+def test_the_board_identification_table_on_the_page_is_the_code_s() -> None:
+    assert spec.identify_table_markdown() in DOC
+    # Every index has its unit.
+    assert set(spec.IDENTIFY_UNITS) == set(IdentifyIndex)
