@@ -25,7 +25,8 @@ PACKAGES = ("can_protocol", "drive", "sim_backend", "cli")
 OUTSIDE_THE_TREE = {
     "cli.interrupts.Interrupted": "a signal, not an error: the console script takes it before"
     " it imports the application, can_protocol included",
-    "drive.commission.node._Stopping": "a way out of the feedback path that never leaves it",
+    "drive.commission.runner.Stopping": "a way out of the step runner that never leaves its"
+    " callers (the host's node, the board's identification)",
 }
 
 
