@@ -60,6 +60,7 @@ from .dbc import (
 )
 from .e2e import AliveCounter, CounterCheck, E2EChecker, E2EResult, E2EStatus, crc8, e2e_crc
 from .messages import (
+    GROUP_SLOTS,
     MESSAGE_CLASSES,
     ConfigRequest,
     ConfigValue,
@@ -69,6 +70,7 @@ from .messages import (
     Encoder,
     Feedback,
     FreshnessSync,
+    GroupSetpoint,
     HostHeartbeat,
     Identity,
     Limits,
@@ -80,6 +82,7 @@ from .messages import (
     TelemetrySpeed,
     TelemetryVoltage,
     VoltageCommand,
+    group_slot,
 )
 from .values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
 
@@ -90,6 +93,7 @@ __all__ = [
     "DEFAULT_NODE",
     "EXTENDED_FLAG",
     "FOREIGN_KEYS",
+    "GROUP_SLOTS",
     "LAYOUTS",
     "LAYOUT_OF",
     "MESSAGE_CLASSES",
@@ -122,6 +126,7 @@ __all__ = [
     "Frame",
     "FrameBits",
     "FreshnessSync",
+    "GroupSetpoint",
     "HostHeartbeat",
     "HostState",
     "Identity",
@@ -153,6 +158,7 @@ __all__ = [
     "encode",
     "frame_bits",
     "frame_id",
+    "group_slot",
     "load_database",
     "max_control_rate_hz",
     "message_type_of",

@@ -5,8 +5,8 @@ space included; CAN FD's two rates counted as an upper bound); the formulas and 
 table are in docs/protocol.md ("Bus budget"). One Feedback and one VoltageCommand per period at
 1 Mbit/s classic CAN (2 x 135 bits) fit 3.70 kHz at 100 % load. In the drive placement
 (``BusTraffic.placement``) the per-period pair is a decimated Feedback and a CurrentSetpoint
-at the host's setpoint rate. Axes of different placements or rates on one bus: ``SharedBus``,
-one ``BusTraffic`` per axis, summed.
+at the host's setpoint rate, or a share of one GroupSetpoint (``BusTraffic.grouped``). Axes of
+different placements or rates on one bus: ``SharedBus``, one ``BusTraffic`` per axis, summed.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from .codec import LAYOUTS
 from .errors import InvalidInput
+from .messages import GROUP_SLOTS
 
 DEFAULT_LOAD_LIMIT_PERCENT = 80.0
 """Highest bus load a configuration may plan for: headroom for retransmissions and events."""
@@ -135,6 +136,9 @@ class BusTraffic:
     placement : str
         ``"host"`` (the host answers every Feedback with a VoltageCommand) or ``"drive"`` (a
         CurrentSetpoint answers every decimated Feedback).
+    grouped : int
+        Drive placement: the axes (1..4) whose setpoints share one ``GroupSetpoint`` with
+        this one, each paying its share of the frame; 1: a CurrentSetpoint of its own.
     """
 
     rate_hz: float
@@ -150,6 +154,7 @@ class BusTraffic:
     other_load_percent: float = 0.0
     authenticated: bool = False
     placement: str = "host"
+    grouped: int = 1
 
     def __post_init__(self) -> None:
         names = (
@@ -169,6 +174,10 @@ class BusTraffic:
             raise InvalidInput(f"nodes must be >= 1, got {self.nodes}")
         if self.placement not in COMMAND_OF_PLACEMENT:
             raise InvalidInput(f"placement must be host or drive, got {self.placement!r}")
+        if not 1 <= self.grouped <= GROUP_SLOTS or (self.grouped > 1 and self.placement != "drive"):
+            raise InvalidInput(
+                f"grouped must be 1..{GROUP_SLOTS} axes of the drive placement, got {self.grouped}"
+            )
 
     def frame_time_s(self, message_name: str) -> float:
         """Worst-case time on the bus of one frame of a DBC message, s."""
@@ -177,9 +186,13 @@ class BusTraffic:
 
     def period_time_s(self) -> float:
         """Bus time of the per-period frames of all nodes for one period, s."""
+        if self.grouped > 1:
+            command = self.frame_time_s("GroupSetpoint") / self.grouped
+        else:
+            command = self.frame_time_s(COMMAND_OF_PLACEMENT[self.placement])
         return self.nodes * (
             self.frame_time_s("Feedback")
-            + self.frame_time_s(COMMAND_OF_PLACEMENT[self.placement])
+            + command
             + self.telemetry_frames_per_period * self.frame_time_s("TelemetrySpeed")
         )
 

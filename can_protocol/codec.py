@@ -345,30 +345,48 @@ def _slots(layout: MessageLayout) -> list[_Slot]:
     slots: list[_Slot] = []
     byte = 0
     signals = list(layout.signals)
+    carry: list[_Piece] = []  # the last bits of a signal begun in the byte before
     while byte < layout.dlc:
         first = signals[0] if signals else None
-        if first is not None and first.start == 8 * byte and first.length in (8, 16, 32):
+        if (
+            not carry
+            and first is not None
+            and first.start == 8 * byte
+            and first.length in (8, 16, 32)
+        ):
             piece = _Piece(first, 0, 0, first.length)
             slots.append(_Slot(_STRUCT_CODES[(first.length, first.signed)], (piece,)))
             signals.pop(0)
             byte += first.length // 8
             continue
-        for slot in _byte_slots(layout.name, signals, byte):
+        for slot in _byte_slots(layout.name, signals, byte, carry):
             slots.append(slot)
             byte += _SIZES[slot.code]
-    if signals:
+    if signals or carry:
         raise ValueError(f"{layout.name}: signals beyond the DLC: {[s.name for s in signals]}")
     return slots
 
 
-def _byte_slots(name: str, signals: list[SignalLayout], byte: int) -> list[_Slot]:
+def _byte_slots(
+    name: str, signals: list[SignalLayout], byte: int, carry: list[_Piece]
+) -> list[_Slot]:
     """The slot of a byte that no aligned signal starts at, taking its signals off ``signals``,
-    followed by the aligned rest of a signal that runs on, if one does."""
-    inside: list[_Piece] = []
+    followed by the aligned rest of a signal that runs on, if one does.
+
+    ``carry`` holds the low bits of this byte that an unsigned signal aligned on the byte
+    before runs into (a 12-bit field: byte, then a nibble); it is emptied here and refilled
+    with such a signal's rest for the next byte."""
+    inside: list[_Piece] = list(carry)
+    carry.clear()
     rest: list[_Slot] = []
     while signals and signals[0].start // 8 == byte:
         s = signals.pop(0)
         shift = s.start % 8
+        if shift == 0 and 8 < s.length < 16 and not s.signed and not inside:
+            # An unsigned signal from this byte into the low bits of the next one.
+            inside.append(_Piece(s, 0, 0, 8))
+            carry.append(_Piece(s, 0, 8, s.length - 8))
+            break
         if (s.start + s.length - 1) // 8 == byte and not s.signed:
             inside.append(_Piece(s, shift, 0, s.length))
             continue
@@ -555,7 +573,7 @@ def _field_values(
                 if p.at_signal == 0:
                     split[s.name] = raw
                     continue
-                raw = f"({split.pop(s.name)}) | (v{i} << {p.at_signal})"
+                raw = f"({split.pop(s.name)}) | ({_grouped(raw)} << {p.at_signal})"
             if s.name == COUNTER_SIGNAL:
                 counter_expr = _grouped(raw)
             elif s.kind == "secoc":

@@ -11,8 +11,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import TypedDict
 
-from .codec import DATABASE
+from .codec import DATABASE, LAYOUT_OF
 from .dbc import MAX_STANDARD_ID, NODE_BITS, check_node
+from .messages import GroupSetpoint, group_slot
 
 HOST = "Host"
 ECU = "Ecu"
@@ -46,8 +47,18 @@ ECU_TYPES = _types(ECU)
 """What the ECU of a node receives: the host's commands, and the bench's ``LoadCommand``."""
 
 
+_GROUP_TYPE = LAYOUT_OF[GroupSetpoint].message_type
+
+
+def _addressed(message_type: int, node: int) -> int:
+    """The node field of a node's frame of ``message_type``: its group's for ``GroupSetpoint``
+    (``group_slot``), else its own."""
+    check_node(node)
+    return group_slot(node)[0] if message_type == _GROUP_TYPE else node
+
+
 def _ids(types: frozenset[int], nodes: Iterable[int]) -> frozenset[int]:
-    return frozenset((t << NODE_BITS) | check_node(n) for n in nodes for t in types)
+    return frozenset((t << NODE_BITS) | _addressed(t, n) for n in nodes for t in types)
 
 
 def host_ids(nodes: Iterable[int]) -> frozenset[int]:

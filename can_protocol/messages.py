@@ -144,6 +144,39 @@ class CurrentSetpoint:
 
 
 @dataclass(frozen=True, slots=True)
+class GroupSetpoint:
+    """Host -> ECUs, drive placement, every setpoint period: the q references of up to four
+    axes in one frame (docs/protocol.md, "Group setpoint").
+
+    Group g (the frame's node field) holds nodes 4g-3..4g, slot s node 4g-4+s
+    (``group_slot``). Each reference already holds its torque feedforward (``i_q_ref +
+    tau_ff / k_t``); no acceleration feedforward is carried.
+
+    Parameters
+    ----------
+    slots : int
+        Bit s-1 set: slot s carries a setpoint (0..15).
+    i_q_ref_1, i_q_ref_2, i_q_ref_3, i_q_ref_4 : float
+        q-axis current references of slots 1..4, A (1/32 A resolution, -64 .. 63.97 A).
+    """
+
+    slots: int
+    i_q_ref_1: float
+    i_q_ref_2: float
+    i_q_ref_3: float
+    i_q_ref_4: float
+
+
+GROUP_SLOTS = 4
+"""Axes one ``GroupSetpoint`` carries."""
+
+
+def group_slot(node_id: int) -> tuple[int, int]:
+    """The group (the frame's node field, 1..4) and the slot (1..4) of a node id."""
+    return (node_id - 1) // GROUP_SLOTS + 1, (node_id - 1) % GROUP_SLOTS + 1
+
+
+@dataclass(frozen=True, slots=True)
 class TelemetrySpeed:
     """Host telemetry, decimated: speed loop.
 
@@ -266,10 +299,14 @@ class Encoder:
         Encoder counts of one mechanical turn (``Feedback.encoder_count`` < this).
     speed_max_rpm : float
         Overspeed trip, r/min mechanical (1 r/min resolution).
+    group_setpoint : int
+        1 when the ECU also takes its drive-placement setpoint from ``GroupSetpoint``
+        (version 3), else 0.
     """
 
     counts_per_rev: int
     speed_max_rpm: float
+    group_setpoint: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -365,6 +402,7 @@ Message: TypeAlias = (
     | HostHeartbeat
     | FreshnessSync
     | CurrentSetpoint
+    | GroupSetpoint
     | TelemetrySpeed
     | TelemetryCurrent
     | TelemetryVoltage
@@ -387,6 +425,7 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     HostHeartbeat,
     FreshnessSync,
     CurrentSetpoint,
+    GroupSetpoint,
     TelemetrySpeed,
     TelemetryCurrent,
     TelemetryVoltage,

@@ -271,6 +271,8 @@ class AxisRate:
     placement: str
     rate_hz: float
     telemetry_frames_per_s: float
+    grouped: int = 1
+    """Axes sharing its ``GroupSetpoint`` (``drive.host.group_sizes``), 1: none."""
 
 
 def check_axes_budget_or_fail(
@@ -285,16 +287,8 @@ def check_axes_budget_or_fail(
     Returns the load in percent, or None for buses without a bitrate (virtual, UDP).
     """
     if len(set(axes)) == 1:
-        one = axes[0]
-        return check_budget_or_fail(
-            bus,
-            one.rate_hz,
-            one.telemetry_frames_per_s,
-            other_load_percent,
-            authenticated,
-            nodes=len(axes),
-            placement=one.placement,
-        )
+        alike = _traffic_or_none(bus, axes[0], other_load_percent, authenticated)
+        return None if alike is None else check_bus_budget(replace(alike, nodes=len(axes)))
     each = [_traffic_or_none(bus, a, other_load_percent, authenticated) for a in axes]
     if each[0] is None:
         return None
@@ -322,6 +316,7 @@ def _traffic_or_none(
         other_load_percent=other_load_percent,
         authenticated=authenticated,
         placement=axis.placement,
+        grouped=axis.grouped,
     )
 
 

@@ -102,6 +102,7 @@ from drive.host import (
     Refusal,
     Trace,
     faulted,
+    group_sizes,
 )
 from drive.runtime import Dropped, LoopTiming, OnBus, resolve_config, unique_virtual_channel
 from sim_backend.background import BackgroundConfig, BackgroundNode
@@ -671,8 +672,12 @@ def plan_run(
         outer_or_fail(hc, cfg, mf)
     if remote:
         channel_name = channel_or_fail(config)
+        nodes = [replace(c, node_id=a.node) for c, a in zip(placed, axes, strict=True)]
+        grouped = group_sizes(nodes or placed, authenticated=key is not None)
         load = check_axes_budget_or_fail(
-            config, [axis_rate(c) for c in placed], authenticated=key is not None
+            config,
+            [axis_rate(c, g) for c, g in zip(placed, grouped, strict=True)],
+            authenticated=key is not None,
         )
     load_source_or_fail(sc, remote, dyno)
     return RunPlan(
@@ -720,12 +725,13 @@ def placed_axes_or_fail(
     return plain, [placed_or_fail(plain, *_placed(a), rate) for a in axes]
 
 
-def axis_rate(hc: HostConfig) -> AxisRate:
+def axis_rate(hc: HostConfig, grouped: int = 1) -> AxisRate:
     """An axis's share of the bus (``check_axes_budget_or_fail``): Feedback frames per second
-    (in the drive placement at the setpoint rate), telemetry every N of its periods."""
+    (in the drive placement at the setpoint rate), telemetry every N of its periods, the axes
+    sharing its GroupSetpoint."""
     n = hc.telemetry_decimation
     return AxisRate(
-        hc.placement.name.lower(), 1.0 / hc.period_s, 4.0 / hc.period_s / n if n else 0.0
+        hc.placement.name.lower(), 1.0 / hc.period_s, 4.0 / hc.period_s / n if n else 0.0, grouped
     )
 
 

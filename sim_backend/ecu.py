@@ -33,6 +33,7 @@ from can_protocol import (
     Feedback,
     Frame,
     FreshnessSync,
+    GroupSetpoint,
     HostHeartbeat,
     Identity,
     Limits,
@@ -49,6 +50,7 @@ from can_protocol import (
     cia402,
     decode,
     frame_id,
+    group_slot,
     table_crc,
 )
 from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S
@@ -134,6 +136,9 @@ class EcuConfig:
     placements, schemes : int
         The capability bits ``Identity`` announces (``can_protocol.PLACEMENT_BITS``,
         ``SCHEME_BITS``).
+    group_setpoint : bool
+        The drive placement also takes its setpoint from its slot of ``GroupSetpoint``
+        (announced in ``Encoder.group_setpoint``).
     """
 
     node_id: int = 1
@@ -155,6 +160,7 @@ class EcuConfig:
     hold_until_enabled: bool = False
     placements: int = PLACEMENT_BITS[Placement.HOST] | PLACEMENT_BITS[Placement.DRIVE]
     schemes: int = SCHEME_BITS[CurrentScheme.BASELINE] | SCHEME_BITS[CurrentScheme.OBSERVER]
+    group_setpoint: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 15):
@@ -322,6 +328,13 @@ class EcuNode:
         self._rx = Receiver(config.node_id, accept=_ACCEPTED)
         node = config.node_id
         self._voltage_id = frame_id(LAYOUT_OF[VoltageCommand].message_type, node)
+        # GroupSetpoint: its group's frame (another node field than ours), our slot of it.
+        group, self._slot = group_slot(node)
+        self._slot_bit = 1 << (self._slot - 1)
+        self._group_rx = Receiver(group, accept=(GroupSetpoint,))
+        self._group_id = (
+            frame_id(LAYOUT_OF[GroupSetpoint].message_type, group) if config.group_setpoint else -1
+        )
         # Feedback goes out from its values every period: no message built to be taken apart.
         self._send_feedback = self._tx.sender(Feedback)
         self._lockstep = config.lockstep
@@ -421,7 +434,7 @@ class EcuNode:
     @property
     def lost_frames(self) -> int:
         """Frames known lost from the gaps of accepted alive counters."""
-        return self._rx.lost
+        return self._rx.lost + self._group_rx.lost
 
     def identity(self) -> tuple[Identity, Limits, Encoder]:
         """What the ECU announces of itself: protocol, timing, watchdog bounds and limits."""
@@ -436,7 +449,7 @@ class EcuNode:
                 cfg.schemes,
             ),
             Limits(cfg.i_max, cfg.u_dc_min, cfg.u_dc_max),
-            Encoder(self._cpr, cfg.overspeed_rpm),
+            Encoder(self._cpr, cfg.overspeed_rpm, 1 if cfg.group_setpoint else 0),
         )
 
     def diagnostics(self) -> Diagnostics:
@@ -448,7 +461,7 @@ class EcuNode:
             rejected_counter=r["counter"] & 0xFF,
             rejected_length=r["length"] & 0xFF,
             foreign=(self._rx.foreign["extended_id"] + self._rx.foreign["unknown_id"]) & 0xFF,
-            lost_frames=self._rx.lost & 0xFF,
+            lost_frames=self.lost_frames & 0xFF,
             late_commands=self._late & 0xFF,
         )
 
@@ -552,6 +565,8 @@ class EcuNode:
                 self._host_frames[arbitration_id] = data
                 feedback_counter, u_alpha, u_beta, counter = fields
                 return self._on_voltage(feedback_counter, u_alpha, u_beta, counter, now)
+        elif arbitration_id == self._group_id:
+            return self._on_group(arbitration_id, data)
         elif arbitration_id in self._auth_ids and not self._authentic(arbitration_id, data):
             rx.reject(Rejection.AUTH)
         else:
@@ -905,6 +920,7 @@ class EcuNode:
         if ConfigIndex.PLACEMENT in self._table:
             self._table[ConfigIndex.PLACEMENT] = int(Placement.HOST)
         self._rx.reset()
+        self._group_rx.reset()
         for fid in self._host_frames:
             self._host_frames[fid] = b""
         self._answer_counter = -1
@@ -976,13 +992,39 @@ class EcuNode:
         drive.setpoint_k = self._k
         drive.u_next = _ZERO
 
+    def _on_group(self, fid: int, data: bytes) -> list[Frame]:
+        """A ``GroupSetpoint``: this node's slot, if the frame carries one, as a
+        ``CurrentSetpoint`` of no feedforward (docs/protocol.md, "Group setpoint"). Its
+        rejections count with the other frames'; a slot beyond the overcurrent trip, and
+        any slot while SecOC is on (the frame carries no MAC), are not acted on."""
+        fields = self._group_rx.unpack(fid, data)
+        rx = self._rx
+        if fields is None:
+            last = self._group_rx.last
+            rx.reject(last if isinstance(last, Rejection) else Rejection.COUNTER)
+            return self._on_rejected(fid, data)
+        self._e2e_streak = 0
+        if self.secoc is not None:
+            rx.reject(Rejection.AUTH)
+        elif fields[0] & self._slot_bit:
+            i_q_ref = fields[self._slot]
+            if abs(i_q_ref) > self.config.i_max:
+                rx.reject(Rejection.VALUE)
+            else:
+                self._take_setpoint(i_q_ref, 0.0, 0.0)
+        return self._status_if_changed()
+
     def _on_setpoint(self, msg: CurrentSetpoint) -> None:
         """A ``CurrentSetpoint``: the latest, for the next sample on (drive placement only)."""
+        self._take_setpoint(msg.i_q_ref, msg.tau_ff, msg.a_ff)
+
+    def _take_setpoint(self, i_q_ref: float, tau_ff: float, a_ff: float) -> None:
+        """The latest setpoint, for the next sample on (drive placement only)."""
         drive = self._drive
         if drive is None:
             return  # host placement: not acted on
-        drive.tau = drive.k_t * msg.i_q_ref + msg.tau_ff
-        drive.a_ff = msg.a_ff
+        drive.tau = drive.k_t * i_q_ref + tau_ff
+        drive.a_ff = a_ff
         drive.setpoint_k = self._k
         self._answer = _ZERO  # lockstep: the answer to the latest Feedback
         self._host_present = True

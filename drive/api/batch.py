@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections import defaultdict
 from collections.abc import Callable, Sequence
 from contextlib import suppress
 from dataclasses import dataclass, field
@@ -20,9 +21,9 @@ from typing import Protocol
 
 import can
 
-from can_protocol import LAYOUT_OF, frame_id
+from can_protocol import LAYOUT_OF, GroupSetpoint, frame_id, group_slot
 from can_protocol.filters import ecu_ids, host_ids
-from drive.host import AxesSupervisor, HostNode, OnFault
+from drive.host import AxesSupervisor, HostNode, OnFault, group_hosts
 from drive.runtime import (
     BUS_ERRORS,
     HOST_FIFO_PRIORITY,
@@ -125,6 +126,9 @@ def run_drive(
 ) -> DriveRun:
     """Run the hosts until every axis is done, with the fault policy ``on_fault`` across them.
 
+    Drive-placement axes of one group at one setpoint rate send their setpoints in one
+    ``GroupSetpoint`` (``drive.host.group_hosts``; docs/protocol.md, "Group setpoint").
+
     Parameters
     ----------
     hosts : sequence of HostNode
@@ -151,6 +155,8 @@ def run_drive(
     per_axis = list(devices) or [[] for _ in hosts]
     if len(per_axis) != len(hosts):
         raise ValueError(f"{len(per_axis)} device lists for {len(hosts)} hosts")
+    # Drive-placement axes of one group at one setpoint rate share a GroupSetpoint.
+    group_hosts(hosts)
     supervisor = AxesSupervisor(hosts, on_fault)
     monitor = log.on_message_received if log is not None else None
     if isinstance(where, OnBus):
@@ -358,12 +364,19 @@ class OnAxisClock:
         return self._deadline(self.clock())
 
 
-def axis_index(node_ids: Sequence[int]) -> Callable[[int], int | None]:
-    """The position in ``node_ids`` of the axis a frame identifier belongs to (any message of
-    the protocol for that node), or None for another device's frame."""
-    index = {
-        frame_id(layout.message_type, node): i
+def axis_index(node_ids: Sequence[int]) -> Callable[[int], tuple[int, ...]]:
+    """The positions in ``node_ids`` of the axes a frame identifier belongs to: the one of its
+    node (any message of the protocol), every axis of its group (``GroupSetpoint``), none for
+    another device's frame."""
+    group_type = LAYOUT_OF[GroupSetpoint].message_type
+    index: dict[int, tuple[int, ...]] = {
+        frame_id(layout.message_type, node): (i,)
         for i, node in enumerate(node_ids)
         for layout in LAYOUT_OF.values()
+        if layout.message_type != group_type
     }
-    return index.get
+    for i, node in enumerate(node_ids):
+        fid = frame_id(group_type, group_slot(node)[0])
+        index[fid] = (*index.get(fid, ()), i)
+    # A C call per frame, no Python frame: another device's identifier is kept, with no axis.
+    return defaultdict(tuple, index).__getitem__

@@ -4,6 +4,7 @@ several axes under one supervisor, and the trace a run records.
 
 from drive.host.axes import AxesSupervisor, OnFault, faulted
 from drive.host.cia402 import PendingRequest, next_request_towards
+from drive.host.group import SetpointGroup, group_hosts, group_sizes
 from drive.host.node import (
     FAULT_STOP_FRAMES,
     CommandRefused,
@@ -49,10 +50,13 @@ __all__ = [
     "OnFault",
     "PendingRequest",
     "Refusal",
+    "SetpointGroup",
     "Supervisor",
     "SupervisorConfig",
     "Trace",
     "TraceRecorder",
     "faulted",
+    "group_hosts",
+    "group_sizes",
     "next_request_towards",
 ]

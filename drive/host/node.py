@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from enum import Enum
+from typing import TYPE_CHECKING
 
 from can_protocol import (
     COMPATIBLE_VERSIONS,
@@ -83,6 +84,9 @@ from drive.host.supervisor import (
     SupervisorConfig,
 )
 from drive.host.trace import TraceRecorder
+
+if TYPE_CHECKING:
+    from drive.host.group import SetpointGroup
 
 _new_tuple = tuple.__new__
 
@@ -401,6 +405,11 @@ class HostNode:
         ]
         self._send_voltage = self.tx.sender(VoltageCommand)
         self._send_setpoint = self.tx.sender(CurrentSetpoint)
+        self.group: SetpointGroup | None = None
+        """The drive placement's shared ``GroupSetpoint`` (``drive.host.group_hosts``), or
+        None: its setpoints go out in its slot (the torque feedforward folded into the q
+        reference, no acceleration feedforward), and a board that does not take it is
+        refused."""
         self._setpoint_sent = self._sent_recently[
             frame_id(LAYOUT_OF[CurrentSetpoint].message_type, node)
         ]
@@ -534,6 +543,13 @@ class HostNode:
             why = self._drive_capability(identity)
             if why is not None:
                 return why
+            if self.group is not None and not encoder.group_setpoint:
+                return (
+                    "group setpoint: the ECU takes no GroupSetpoint (Encoder.group_setpoint is"
+                    " 0), which every axis of a group sharing a setpoint rate needs; without it"
+                    " each axis sends its own CurrentSetpoint, see the bus budget"
+                    ' (docs/protocol.md, "Group setpoint")'
+                )
         if abs(identity.T_s - T_s) > 1e-6:
             return (
                 f"control period: the ECU runs at {1.0 / identity.T_s:.0f} Hz"
@@ -934,9 +950,7 @@ class HostNode:
             outer.track(meas)
             self.sup.tracked += 1
             if self._configured:
-                frame = self._send_setpoint(0.0, 0.0, 0.0)
-                self._setpoint_sent.add(frame[1])
-                out.append(frame)
+                out += self._setpoint(0.0, 0.0, 0.0)
             else:
                 frame = self._send_voltage(counter, 0.0, 0.0)
                 self._voltage_sent.add(frame[1])
@@ -944,9 +958,7 @@ class HostNode:
             return _IDLE, setpoint
         r = outer.step(meas, setpoint)
         self.report.running_periods += 1
-        frame = self._send_setpoint(r.a_ff, r.i_q_ref, r.tau_ff)
-        self._setpoint_sent.add(frame[1])
-        out.append(frame)
+        out += self._setpoint(r.a_ff, r.i_q_ref, r.tau_ff)
         ctrl = self.output = _new_tuple(
             ControlOutput,
             (
@@ -967,6 +979,16 @@ class HostNode:
             ),
         )
         return ctrl, setpoint
+
+    def _setpoint(self, a_ff: float, i_q_ref: float, tau_ff: float) -> list[Frame]:
+        """The drive placement's setpoint: a CurrentSetpoint, or this axis's slot of its
+        group's frame (sent once the group is complete)."""
+        group = self.group
+        if group is not None:
+            return group.put(self.config.node_id, i_q_ref + tau_ff / self.controller.motor.k_t)
+        frame = self._send_setpoint(a_ff, i_q_ref, tau_ff)
+        self._setpoint_sent.add(frame[1])
+        return [frame]
 
     def _telemetry(self, c: ControlOutput) -> list[Frame]:
         m = self.controller.motor

@@ -269,8 +269,8 @@ class Lockstep:
         called with ``deadline``, whatever the other axes did, so that each axis runs as it
         would alone on the bus.
     axis_of : callable or None
-        With ``pacers``: the index in ``pacers`` of the axis a frame identifier belongs to, or
-        None for a frame of no axis (another device's).
+        With ``pacers``: the indexes in ``pacers`` of the axes a frame identifier belongs to
+        (one, several for a frame to a group of axes, none for another device's).
     """
 
     buses: Sequence[can.BusABC]
@@ -281,7 +281,7 @@ class Lockstep:
     node_clock: Callable[[], float] | None = None
     pacer: PacedNode | None = None
     pacers: Sequence[PacedNode] = ()
-    axis_of: Callable[[int], int | None] | None = None
+    axis_of: Callable[[int], tuple[int, ...]] | None = None
     sent: int = field(default=0, init=False)
     deadlines: int = field(default=0, init=False)
     dropped: Dropped = field(default_factory=Dropped, init=False)
@@ -293,8 +293,7 @@ class Lockstep:
 
     def _note(self, fid: int) -> None:
         assert self.axis_of is not None
-        axis = self.axis_of(fid)
-        if axis is not None:
+        for axis in self.axis_of(fid):
             self._moved[axis] = True
 
     def _sender(self, index: int) -> Callable[[list[Frame]], None]:
