@@ -39,9 +39,10 @@ def _types(received_by: str, sent_by: str | None = None) -> frozenset[int]:
     )
 
 
-HOST_TYPES = _types(HOST) | _types(ECU, sent_by=HOST)
+HOST_TYPES = _types(HOST) | _types(ECU, sent_by=HOST) - {LAYOUT_OF[GroupSetpoint].message_type}
 """What the host of a node receives: every frame addressed to the host, and its own commands
-to the ECU, which it must hear to find a second master (docs/protocol.md, "One master")."""
+to the ECU, which it must hear to find a second master (docs/protocol.md, "One master"), but
+``GroupSetpoint``, which no host watches (one host sends it for several nodes)."""
 
 ECU_TYPES = _types(ECU)
 """What the ECU of a node receives: the host's commands, and the bench's ``LoadCommand``."""

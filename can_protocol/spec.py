@@ -2,7 +2,8 @@
 
 ``frame_table_markdown(name)`` is a message's signal table; ``cycle_table_markdown()`` the
 cycle times of the DBC's ``GenMsgCycleTime``; ``config_table_markdown()`` the drive placement's
-configuration table; ``placement_budget_markdown()`` its bus budget by axis count;
+configuration table; ``placement_budget_markdown()`` its bus budget by axis count,
+``group_budget_markdown()`` with one ``GroupSetpoint`` per group;
 ``PROTOCOL_VERSION_LINE`` the sentence that states the protocol version.
 ``tests/test_protocol_spec.py`` checks that the page holds each of them verbatim, so the page
 cannot drift from the file firmware is built from.
@@ -89,4 +90,28 @@ def placement_budget_markdown() -> str:
         )
         top = max_control_rate_hz(BusTraffic(0.0, nodes=n, placement="drive"))
         lines.append(f"| {n} | {loads} | {math.floor(top)} Hz |")
+    return "\n".join(lines) + "\n"
+
+
+def group_budget_markdown() -> str:
+    """The drive placement's bus load on classic CAN 1 Mbit/s with the axes' setpoints in one
+    ``GroupSetpoint``, by axes and telemetry, and the highest setpoint rate at 80 %."""
+    lines = [
+        "| axes in one GroupSetpoint | telemetry frames per period and axis | load at 1000 Hz"
+        " | max setpoint rate at 80 % |",
+        "|---|---|---|---|",
+    ]
+    for n in (2, 3, 4):
+        for telemetry in (0.0, 0.04, 0.4):
+            traffic = BusTraffic(
+                1000.0,
+                nodes=n,
+                placement="drive",
+                grouped=n,
+                telemetry_frames_per_period=telemetry,
+            )
+            lines.append(
+                f"| {n} | {telemetry:g} | {bus_load_percent(traffic):.1f} %"
+                f" | {math.floor(max_control_rate_hz(traffic))} Hz |"
+            )
     return "\n".join(lines) + "\n"

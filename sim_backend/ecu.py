@@ -995,8 +995,9 @@ class EcuNode:
     def _on_group(self, fid: int, data: bytes) -> list[Frame]:
         """A ``GroupSetpoint``: this node's slot, if the frame carries one, as a
         ``CurrentSetpoint`` of no feedforward (docs/protocol.md, "Group setpoint"). Its
-        rejections count with the other frames'; a slot beyond the overcurrent trip, and
-        any slot while SecOC is on (the frame carries no MAC), are not acted on."""
+        rejections count with the other frames'; a slot beyond the overcurrent trip (not
+        counted: the frame is valid) and any slot while SecOC is on (``auth``: the frame
+        carries no MAC) are not acted on."""
         fields = self._group_rx.unpack(fid, data)
         rx = self._rx
         if fields is None:
@@ -1006,12 +1007,8 @@ class EcuNode:
         self._e2e_streak = 0
         if self.secoc is not None:
             rx.reject(Rejection.AUTH)
-        elif fields[0] & self._slot_bit:
-            i_q_ref = fields[self._slot]
-            if abs(i_q_ref) > self.config.i_max:
-                rx.reject(Rejection.VALUE)
-            else:
-                self._take_setpoint(i_q_ref, 0.0, 0.0)
+        elif fields[0] & self._slot_bit and abs(fields[self._slot]) <= self.config.i_max:
+            self._take_setpoint(fields[self._slot], 0.0, 0.0)
         return self._status_if_changed()
 
     def _on_setpoint(self, msg: CurrentSetpoint) -> None:

@@ -7,10 +7,12 @@ the same axis run alone: with the same seeds it puts the same frames on the bus.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -22,7 +24,7 @@ from cli import exitcodes
 from cli.busopts import AxisRate, check_axes_budget_or_fail
 from cli.main import app
 from drive.control import PRESETS, MotorParams
-from drive.host import HostConfig
+from drive.host import HostConfig, group_hosts
 from drive.runtime import BusConfig
 from sim_backend.experiments import (
     PAPER_SCENARIOS,
@@ -111,17 +113,79 @@ def test_four_axes_in_the_drive_placement_at_1khz_are_refused_and_at_500hz_accep
     bus = ["-i", "socketcan", "-c", "can0", "-b", "1000000", "--speed", "300"]
     code, _, output = drive_run(*bus, "--axes", str(axes_file(tmp_path, 1000)))
     assert code == exitcodes.BAD_INPUT and len(output.strip().splitlines()) == 1
-    # Measured: 141.1 % (Feedback, CurrentSetpoint and the telemetry of every 10th period:
-    # 0.4 frames a period, per axis); the highest rate that fits four axes with it, 528 Hz.
-    assert "bus load 141.1 % exceeds the 80 % limit at 1000 Hz" in output
-    assert "4 node(s)" in output and "fits is 528 Hz" in output
-    # 500 Hz divides the board's 10 kHz and fits: 76.3 %.
+    # Measured: 100.6 % (Feedback, a quarter of the GroupSetpoint and the telemetry of every
+    # 10th period: 0.4 frames a period, per axis); the highest rate that fits with it, 768 Hz
+    # (141.1 % and 528 Hz with a CurrentSetpoint each).
+    assert "bus load 100.6 % exceeds the 80 % limit at 1000 Hz" in output
+    assert "4 node(s)" in output and "fits is 768 Hz" in output
+    # 500 Hz divides the board's 10 kHz and fits: 76.3 % with a CurrentSetpoint each.
     telemetry = 4.0 * 500 / 10
     load = check_axes_budget_or_fail(ON_CAN0, [AxisRate("drive", 500.0, telemetry)] * 4)
     assert load == pytest.approx(76.3, abs=0.05)
-    # Without telemetry four axes fit up to 634 Hz, never 1 kHz (119.5 %).
+    # Without telemetry, a CurrentSetpoint each fits up to 634 Hz, never 1 kHz (119.5 %).
     bare = BusTraffic(1000.0, nodes=4, placement="drive")
     assert bus_load_percent(bare) == pytest.approx(119.5, abs=0.05)
+
+
+def test_four_axes_at_1khz_fit_the_bus_with_one_group_setpoint(tmp_path: Path) -> None:
+    # The budget check agrees: 79.0 % with no telemetry, the plan accepted (it fails at once on
+    # the absent can0, after the check: exit 2 on the bus, not on the budget).
+    grouped = BusTraffic(1000.0, nodes=4, placement="drive", grouped=4)
+    assert bus_load_percent(grouped) == pytest.approx(79.0, abs=0.05)
+    assert check_axes_budget_or_fail(ON_CAN0, [AxisRate("drive", 1000.0, 0.0, 4)] * 4) == (
+        pytest.approx(79.0, abs=0.05)
+    )
+    # Four one-axis traffics each paying a quarter: the same sum.
+    assert SharedBus((replace(grouped, nodes=1),) * 4).load_percent() == pytest.approx(
+        bus_load_percent(grouped)
+    )
+    bus = ["-i", "socketcan", "-c", "can0", "-b", "1000000", "--speed", "300"]
+    _, _, output = drive_run(
+        *bus, "--axes", str(axes_file(tmp_path, 1000)), "--telemetry-decimation", "0"
+    )
+    assert "bus load" not in output
+    with pytest.raises(InvalidInput, match=r"grouped must be 1\.\.4 axes of the drive placement"):
+        BusTraffic(1000.0, grouped=4)
+
+
+class Ids(can.Listener):
+    """How many frames of each identifier went over the bus."""
+
+    def __init__(self) -> None:
+        self.count: Counter[int] = Counter()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.count[msg.arbitration_id] += 1
+
+
+def test_four_axes_at_1khz_in_lockstep_share_one_group_setpoint_and_hold_their_true_speed() -> None:
+    ids = Ids()
+    results, _ = run_axes([placed(n, n, 1000.0) for n in (1, 2, 3, 4)], log=ids)
+    for res in results:
+        assert res.host.faults == [] and res.ecu_fault == "NONE"
+        assert res.host.running_periods == 200  # 0.2 s at 1 kHz
+        # Measured: 300.10, 300.00, 299.97, 299.63 r/min with the 5 N m load on.
+        assert abs(held_true_rpm(res) - 300.0) < 3.0
+    # No CurrentSetpoint (type 7); one GroupSetpoint (0x0C1) a period, each complete: 205 for
+    # 227 Feedback frames of each axis (the ones before the commit answered by VoltageCommand).
+    assert not any(fid >> 4 == 7 for fid in ids.count)
+    feedback = [ids.count[0x010 | n] for n in (1, 2, 3, 4)]
+    assert len(set(feedback)) == 1
+    assert 200 <= ids.count[0x0C1] <= feedback[0]
+
+
+def test_a_board_without_the_group_setpoint_is_refused_in_one_line() -> None:
+    axes = [placed(n, n, 1000.0) for n in (1, 2, 5)]
+    groups = group_hosts([a.host for a in axes])
+    # Nodes 1 and 2 share group 1; node 5 is alone in group 2 and sends CurrentSetpoint.
+    assert [g.group for g in groups] == [1] and axes[2].host.group is None
+    host = axes[1].host
+    identity, _, encoder = axes[1].ecu.identity()
+    assert encoder.group_setpoint == 1 and host.check_identity(identity, encoder) is None
+    refused = host.check_identity(identity, replace(encoder, group_setpoint=0))
+    assert refused is not None and "Encoder.group_setpoint is 0" in refused
+    assert "\n" not in refused and "bus budget" in refused
+    assert axes[2].host.check_identity(identity, replace(encoder, group_setpoint=0)) is None
 
 
 def test_four_axes_in_the_drive_placement_at_500hz_complete_in_lockstep(tmp_path: Path) -> None:

@@ -45,7 +45,7 @@ def test_unknown_ids_with_this_nodes_low_nibble_never_trip_e2e() -> None:
     ecu = EcuNode(MotorBench(TABLE_1, seed=1), EcuConfig())
     ecu.start(0.0)
     for i in range(20):
-        ecu.on_frame(0x0C1 + 0x10 * (i % 3), bytes(8), 0.0)  # types 12..14: not in the DBC
+        ecu.on_frame(0x0D1 + 0x10 * (i % 3), bytes(8), 0.0)  # types 13..15: not in the DBC
     assert ecu.fault is Fault.NONE and ecu.state is State.SWITCH_ON_DISABLED
     assert sum(ecu.rejected.values()) == 0
     assert ecu.foreign["unknown_id"] == 20

@@ -35,7 +35,7 @@ from sim_backend.inject import parse_injection
 
 # docs/protocol.md, "Bus and identifiers": the message types each end receives.
 HOST_TYPES = {0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x60, 0x61, 0x62, 0x63, 0x64, 0x65}
-ECU_TYPES = {0x02, 0x03, 0x05, 0x07, 0x64, 0x70}
+ECU_TYPES = {0x02, 0x03, 0x05, 0x07, 0x0C, 0x64, 0x70}
 
 nodes = st.sets(st.integers(MIN_NODE, MAX_NODE), min_size=1, max_size=4)
 standard = st.integers(0, 0x7FF)
@@ -43,7 +43,9 @@ extended = st.integers(0, 0x1FFFFFFF)
 
 
 def expected(types: set[int], of: set[int]) -> set[int]:
-    return {(t << 4) | n for t in types for n in of}
+    """The identifiers of ``types`` for the nodes ``of``: GroupSetpoint's (type 12) for their
+    groups, (n - 1) // 4 + 1."""
+    return {(t << 4) | (((n - 1) // 4 + 1) if t == 0x0C else n) for t in types for n in of}
 
 
 def passes_on_a_bus(ids: frozenset[int], fid: int, is_extended: bool) -> tuple[bool, bool]:

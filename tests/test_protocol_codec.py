@@ -22,6 +22,7 @@ from can_protocol.messages import (
     Encoder,
     Feedback,
     FreshnessSync,
+    GroupSetpoint,
     HostHeartbeat,
     Identity,
     Limits,
@@ -69,6 +70,11 @@ GOLDEN: list[tuple[Message, int, str]] = [
         0x041,
         "ae 25 04 0c 18 15 03 00",
     ),
+    # GroupSetpoint (type 12, group 1): slots 1, 2 and 4 (0xb in byte 1 bits 4..7), 12-bit
+    # offset binary at 1/32 A, raw 2048 = 0 A: 1 A = 2080 = 0x820, -2.5 A = 1968 = 0x7b0,
+    # 63.97 A = 0xfff, -64 A = 0x000; slot 1 in byte 2 and byte 3's low nibble, slot 2 in
+    # byte 3's high nibble and byte 4, and so on.
+    (GroupSetpoint(0b1011, 1.0, -2.5, 63.96875, -64.0), 0x0C1, "cc b5 20 08 7b ff 0f 00"),
     (TelemetrySpeed(300.0, -200.5, 1234.5), 0x081, "9f 05 b8 0b 2b f8 a5 09"),
     (TelemetryCurrent(0.5, -10.0, 12.345), 0x091, "da 05 64 00 30 f8 a5 09"),
     (TelemetryVoltage(24.0, -48.5, 300.0), 0x0A1, "ef 05 b0 04 87 f6 2c 01"),
@@ -82,6 +88,8 @@ GOLDEN: list[tuple[Message, int, str]] = [
     (Limits(35.0, 400.0, 700.0), 0x611, "21 05 ac 0d a0 0f 58 1b"),
     # Encoder: 65536 counts (a 16-bit encoder) = 00 00 01 00, 4000 r/min = a0 0f.
     (Encoder(65536, 4000.0), 0x621, "3b 05 00 00 01 00 a0 0f"),
+    # Version 3: group_setpoint 1 in byte 1 bit 4.
+    (Encoder(65536, 4000.0, 1), 0x621, "e1 15 00 00 01 00 a0 0f"),
     # Diagnostics: rejected_value 3 in the high nibble of byte 1 beside counter 5.
     (Diagnostics(3, 1, 2, 3, 4, 5, 6), 0x631, "e1 35 01 02 03 04 05 06"),
     # ConfigRequest WRITE (op 1 in byte 1 bits 4..7) of index 2 (R) = 1.25 Ohm in uOhm:
@@ -363,7 +371,7 @@ def test_receiver_counts_rejections_by_reason() -> None:
     # Other devices' frames, other nodes' frames and message types not accepted are foreign:
     # counted, never rejected, never decoded.
     assert rx.receive(0x7F1, data) is None  # an id outside the DBC
-    assert rx.receive(0x0C1, data) is None  # undefined type, node nibble 1
+    assert rx.receive(0x0D1, data) is None  # undefined type, node nibble 1
     assert rx.receive(fid, data, is_extended_id=True) is None  # extended, low bits = ours
     assert rx.receive(fid | EXTENDED_FLAG, data) is None  # the same, flagged as runners do
     assert rx.receive(*codec.Transmitter(node=2).encode(Feedback(0.0, 0.0, 0))) is None

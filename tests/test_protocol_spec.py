@@ -44,6 +44,7 @@ def test_cycle_times_on_the_page_in_the_dbc_and_in_the_nodes_agree() -> None:
         "VoltageCommand",
         "Control",
         "CurrentSetpoint",
+        "GroupSetpoint",
         "TelemetrySpeed",
         "TelemetryCurrent",
         "TelemetryVoltage",
@@ -67,3 +68,4 @@ def test_the_configuration_table_and_the_drive_placement_budget_on_the_page_are_
 ):
     assert spec.config_table_markdown() in DOC
     assert spec.placement_budget_markdown() in DOC
+    assert spec.group_budget_markdown() in DOC
