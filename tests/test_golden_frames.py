@@ -135,16 +135,18 @@ RUNS["commission_servo_4khz"] = _commission
 # for both placements and both schemes): with the Identity frames left out, each run but
 # "background" has the digest of version 2. The background node's standard identifiers are
 # those outside the DBC, three fewer with CurrentSetpoint, ConfigRequest and ConfigValue.
+# GroupSetpoint changed them again through Encoder alone (byte 1 bit 4, group_setpoint): with
+# it cleared each run has the digest before; the background one fewer identifier (type 12).
 GOLDEN = {
-    "improved_load_step": ("d4fadfc534669710", 3330),
-    "baseline_speed_step": ("17d6ede8cf70fe15", 3329),
-    "improved_paper_1khz": ("3c93e7ed4f00274d", 378),
-    "lossy_corrupt": ("0bc3c8aabf5da64b", 3246),
-    "secoc": ("8987abd8846540db", 3344),
-    "background": ("00d286f599c24700", 3561),
-    "background_filtered": ("f982e55f6d7332f2", 3561),
-    "two_axes": ("cb567214b59a6358", 6659),
-    "commission_servo_4khz": ("170878bf4dc7d167", 47034),
+    "improved_load_step": ("9054da8730c1eadb", 3330),
+    "baseline_speed_step": ("c0957585f0bb752b", 3329),
+    "improved_paper_1khz": ("48ff837d1ef611c1", 378),
+    "lossy_corrupt": ("05ad16433ffdcf6b", 3246),
+    "secoc": ("9f8b860b32a6b81b", 3344),
+    "background": ("9ede9bbd22c3d197", 3560),
+    "background_filtered": ("b8e0a9308c1e4a0e", 3560),
+    "two_axes": ("80cce0c0f3314ec7", 6659),
+    "commission_servo_4khz": ("ea01d0e6bd6add05", 47034),
 }
 
 
