@@ -672,8 +672,12 @@ def plan_run(
         outer_or_fail(hc, cfg, mf)
     if remote:
         channel_name = channel_or_fail(config)
-        nodes = [replace(c, node_id=a.node) for c, a in zip(placed, axes, strict=True)]
-        grouped = group_sizes(nodes or placed, authenticated=key is not None)
+        nodes = (
+            [replace(c, node_id=a.node) for c, a in zip(placed, axes, strict=False)]
+            if axes
+            else placed
+        )
+        grouped = group_sizes(nodes, authenticated=key is not None)
         load = check_axes_budget_or_fail(
             config,
             [axis_rate(c, g) for c, g in zip(placed, grouped, strict=True)],

@@ -96,7 +96,7 @@ def test_the_ecu_announces_itself_at_start_for_a_new_host_and_every_second() -> 
     assert ident == Identity(
         PROTOCOL_VERSION, 20, 1e-3, 0.05, e.config.placements, e.config.schemes
     )
-    assert limits == Limits(35.0, 400.0, 700.0) and enc == Encoder(16384, 4000.0)
+    assert limits == Limits(35.0, 400.0, 700.0) and enc == Encoder(16384, 4000.0, 1)
     kinds: dict[str, list[int]] = {}
     beat = encode(HostHeartbeat(HostState.STARTING), 0)
     for k in range(1, 2001):

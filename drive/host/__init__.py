@@ -2,9 +2,9 @@
 several axes under one supervisor, and the trace a run records.
 """
 
-from drive.host.axes import AxesSupervisor, OnFault, faulted
+from drive.host.axes import AxesSupervisor, OnFault, faulted, group_hosts, group_sizes
 from drive.host.cia402 import PendingRequest, next_request_towards
-from drive.host.group import SetpointGroup, group_hosts, group_sizes
+from drive.host.group import SetpointGroup
 from drive.host.node import (
     FAULT_STOP_FRAMES,
     CommandRefused,

@@ -11,8 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from can_protocol import Frame, GroupSetpoint, Placement, Transmitter, group_slot
-from drive.host.node import HostConfig, HostNode
+from can_protocol import Frame, GroupSetpoint, Transmitter, group_slot
 
 
 class SetpointGroup:
@@ -64,39 +63,3 @@ class SetpointGroup:
         self._filled = 0
         self.sent += 1
         return frame
-
-
-def _group_key(cfg: HostConfig) -> tuple[int, float, float] | None:
-    """What the axes of one ``GroupSetpoint`` share: the group, the setpoint period and the
-    board's period; None for an axis in the host placement."""
-    if cfg.placement is not Placement.DRIVE:
-        return None
-    return group_slot(cfg.node_id)[0], round(cfg.period_s, 9), round(cfg.T_s, 9)
-
-
-def group_sizes(configs: Sequence[HostConfig], authenticated: bool = False) -> list[int]:
-    """Per axis, how many axes share its ``GroupSetpoint`` (``group_hosts``), 1 for one that
-    sends its own setpoints: the bus budget's ``BusTraffic.grouped``. With SecOC on
-    (``authenticated``) no axis is grouped: the frame carries no MAC."""
-    keys = [None if authenticated else _group_key(c) for c in configs]
-    return [1 if k is None else keys.count(k) for k in keys]
-
-
-def group_hosts(hosts: Sequence[HostNode]) -> list[SetpointGroup]:
-    """Join the drive-placement hosts that share a group and a setpoint period into one
-    ``SetpointGroup`` each (two axes at least; none with SecOC on, see ``group_sizes``);
-    returns the groups formed."""
-    authenticated = any(h.secoc is not None for h in hosts)
-    by_key: dict[tuple[int, float, float], list[HostNode]] = {}
-    for h in hosts:
-        key = None if authenticated else _group_key(h.config)
-        if key is not None:
-            by_key.setdefault(key, []).append(h)
-    groups = []
-    for members in by_key.values():
-        if len(members) > 1:
-            group = SetpointGroup([m.config.node_id for m in members])
-            for m in members:
-                m.group = group
-            groups.append(group)
-    return groups
