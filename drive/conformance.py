@@ -32,6 +32,7 @@ from can_protocol import (
     Encoder,
     Feedback,
     Frame,
+    GroupSetpoint,
     HostHeartbeat,
     Identity,
     Limits,
@@ -44,6 +45,7 @@ from can_protocol import (
     decode,
     encode,
     frame_id,
+    group_slot,
     table_crc,
 )
 from can_protocol.cia402 import AUTOMATIC, TRANSITIONS
@@ -99,9 +101,16 @@ VERSION_3_CHECKS = (
     "setpoint.rx.repeated_counter",
     "setpoint.rx.skipped_counter",
     "setpoint.rx.reserved_bit",
+    "group.accepted",
+    "group.stale",
+    "group.other_slot",
+    "group.bad_crc",
+    "group.out_of_range",
     "setpoint.rx.counted",
 )
-"""The checks of the drive placement, run on a board of version 3 with its capability bit."""
+"""The checks of the drive placement, run on a board of version 3 with its capability bit
+(the ``group.*`` ones only on a board that announces ``Encoder.group_setpoint``)."""
+GROUP_CHECKS = tuple(n for n in VERSION_3_CHECKS if n.startswith("group."))
 
 
 @dataclass(frozen=True)
@@ -278,6 +287,10 @@ class ConformanceNode:
         self._sp_stimulus: Callable[[], list[Frame]] | None = None
         self._sp_every = 1
         self._sp_wait = 0
+        self._group, self._slot = group_slot(self.node)
+        self._gp_last: int | None = None  # GroupSetpoint's alive counter, and its last frame
+        self._gp_frame: Frame | None = None
+        self._gp_beyond_a = 0.0  # group.out_of_range's reference, A
         self._cfg_last: int | None = None
         self._v3_sent = {"crc": 0, "length": 0, "counter": 0, "value": 0}
         self._script: Script = self._run()
@@ -1357,26 +1370,76 @@ class ConformanceNode:
             ("skipped_counter", self._sp_skip, "counter (jumps of 3, max_delta 2)"),
         )
         for name, stimulus, kind in stimuli:
-            n, _ = yield from self._stimulate(stimulus, T_s)
-            self._check(
-                f"setpoint.rx.{name}",
-                self._in_time(n, timeout, T_s),
-                f"SETPOINT_TIMEOUT {n} periods after the last valid setpoint"
-                if n is not None
-                else "acted on: no SETPOINT_TIMEOUT",
-                f"rejected ({kind}): SETPOINT_TIMEOUT {timeout + 1} periods after the last"
-                f" valid setpoint{self._in_time_range(T_s)}, as without it",
-            )
-            yield from self._recover(T_s)
-        n, _ = yield from self._stimulate(self._sp_reserved, T_s, accepted=True)
-        self._check(
+            yield from self._refused(f"setpoint.rx.{name}", stimulus, kind, T_s)
+        yield from self._acted_on(
             "setpoint.rx.reserved_bit",
-            n is None,
-            "acted on" if n is None else f"rejected: SETPOINT_TIMEOUT after {n} periods",
-            "acted on: byte 1 bit 4 (Control's authenticated) is reserved in CurrentSetpoint,"
-            " which has no SecOC; no SETPOINT_TIMEOUT over 3 timeouts",
+            self._sp_reserved,
+            "byte 1 bit 4 (Control's authenticated) is reserved in CurrentSetpoint, which has"
+            " no SecOC",
+            T_s,
+        )
+        yield from self._group_checks(T_s)
+
+    def _refused(
+        self, name: str, stimulus: Callable[[], list[Frame]], kind: str, T_s: float
+    ) -> Script:
+        """``stimulus`` in place of the valid setpoints must not hold off the timeout."""
+        timeout = max(1, round(self.config.setpoint_timeout_s / T_s))
+        n, _ = yield from self._stimulate(stimulus, T_s)
+        self._check(
+            name,
+            self._in_time(n, timeout, T_s),
+            f"SETPOINT_TIMEOUT {n} periods after the last valid setpoint"
+            if n is not None
+            else "acted on: no SETPOINT_TIMEOUT",
+            f"rejected ({kind}): SETPOINT_TIMEOUT {timeout + 1} periods after the last"
+            f" valid setpoint{self._in_time_range(T_s)}, as without it",
         )
         yield from self._recover(T_s)
+
+    def _acted_on(
+        self, name: str, stimulus: Callable[[], list[Frame]], why: str, T_s: float
+    ) -> Script:
+        """``stimulus`` in place of the valid setpoints must hold off the timeout."""
+        n, _ = yield from self._stimulate(stimulus, T_s, accepted=True)
+        self._check(
+            name,
+            n is None,
+            "acted on" if n is None else f"rejected: SETPOINT_TIMEOUT after {n} periods",
+            f"acted on: {why}; no SETPOINT_TIMEOUT over 3 timeouts",
+        )
+        yield from self._recover(T_s)
+
+    def _group_checks(self, T_s: float) -> Script:
+        """``GroupSetpoint`` in place of ``CurrentSetpoint`` (docs/protocol.md, "Group
+        setpoint"): this node's slot acted on; another slot's, a repeat, a bad CRC and a
+        reference beyond ``Limits.i_max`` not."""
+        enc, limits = self.latest.get("Encoder"), self.latest.get("Limits")
+        if not isinstance(enc, Encoder) or not enc.group_setpoint:
+            reason = "Encoder announces no GroupSetpoint (group_setpoint 0)"
+            self.skipped.extend(Skipped(n, reason) for n in GROUP_CHECKS)
+            return
+        g, s = self._group, self._slot
+        yield from self._acted_on(
+            "group.accepted", self._gp_valid, f"slot {s} of group {g}, 0 A, bit {s - 1} set", T_s
+        )
+        other = s % 4 + 1
+        # The repeat first: of the frame group.accepted ended on.
+        stimuli = [
+            ("group.stale", self._gp_repeat, "counter (a byte-identical repeat)"),
+            ("group.other_slot", self._gp_other, f"slot {other} only, 0 A in slot {s}"),
+            ("group.bad_crc", self._gp_bad_crc, "crc"),
+        ]
+        for name, stimulus, kind in stimuli:
+            yield from self._refused(name, stimulus, kind, T_s)
+        beyond = min(limits.i_max + 1.0, 63.96875) if isinstance(limits, Limits) else 0.0
+        if not isinstance(limits, Limits) or beyond <= limits.i_max:
+            self.skipped.append(Skipped("group.out_of_range", "Limits.i_max at the frame's range"))
+            return
+        self._gp_beyond_a = beyond
+        yield from self._refused(
+            "group.out_of_range", self._gp_beyond, f"{beyond:g} A beyond Limits.i_max", T_s
+        )
 
     @staticmethod
     def _late_periods(T_s: float) -> int:
@@ -1541,6 +1604,36 @@ class ConformanceNode:
         body[1] |= 0x10
         body[0] = e2e_crc(fid, body)
         return [(fid, bytes(body))]
+
+    # -- GroupSetpoint stimuli --------------------------------------------------------------
+
+    def _group_frame(self, slots: int, i_q_ref: float = 0.0) -> Frame:
+        """The next ``GroupSetpoint`` of this node's group, ``i_q_ref`` in its slot."""
+        self._gp_last = 0 if self._gp_last is None else (self._gp_last + 1) % 16
+        refs = [0.0] * 4
+        refs[self._slot - 1] = i_q_ref
+        return encode(GroupSetpoint(slots, *refs), self._gp_last, self._group)
+
+    def _gp_valid(self) -> list[Frame]:
+        self._gp_frame = self._group_frame(1 << (self._slot - 1))
+        return [self._gp_frame]
+
+    def _gp_other(self) -> list[Frame]:
+        return [self._group_frame(1 << (self._slot % 4))]
+
+    def _gp_repeat(self) -> list[Frame]:
+        assert self._gp_frame is not None  # group.accepted went before
+        self._v3_sent["counter"] += 1
+        return [self._gp_frame]
+
+    def _gp_bad_crc(self) -> list[Frame]:
+        fid, data = self._group_frame(1 << (self._slot - 1))
+        self._gp_last = None if self._gp_last is None else (self._gp_last - 1) % 16
+        self._v3_sent["crc"] += 1
+        return [(fid, bytes([data[0] ^ 0x5A]) + data[1:])]
+
+    def _gp_beyond(self) -> list[Frame]:
+        return [self._group_frame(1 << (self._slot - 1), self._gp_beyond_a)]
 
     def stop_frames(self) -> list[Frame]:
         """A ``DISABLE_VOLTAGE`` to send when the test is interrupted, and the script ended."""

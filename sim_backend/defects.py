@@ -21,6 +21,7 @@ from can_protocol import (
     Encoder,
     Fault,
     Feedback,
+    GroupSetpoint,
     HostHeartbeat,
     Identity,
     Request,
@@ -240,6 +241,25 @@ def _setpoint_bit_4_is_auth(frame: Frame) -> Frame:
     return fid, bytes([data[0] ^ 0xFF]) + data[1:]
 
 
+class _AnySlot(EcuNode):
+    """Takes a ``GroupSetpoint`` that carries any slot for one of its own."""
+
+    def __init__(self, bench: MotorBench, config: EcuConfig) -> None:
+        super().__init__(bench, config)
+        self._slot_bit = 0b1111
+
+
+def _clamps_group_slots(frame: Frame) -> Frame:
+    """A ``GroupSetpoint`` slot beyond the board's limit saturated to 1 A, and acted on,
+    where it must be refused."""
+    d = decode(*frame)
+    if not isinstance(d, tuple) or not isinstance(d.message, GroupSetpoint):
+        return frame
+    m = d.message
+    refs = [max(-1.0, min(1.0, r)) for r in (m.i_q_ref_1, m.i_q_ref_2, m.i_q_ref_3, m.i_q_ref_4)]
+    return encode(GroupSetpoint(m.slots, *refs), d.counter, d.node)
+
+
 class _NoSetpointTimeout(EcuNode):
     """Never trips ``SETPOINT_TIMEOUT``: a silent host leaves the current loop running."""
 
@@ -341,6 +361,9 @@ DEFECTS: dict[str, Defect] = {
     "writes_while_enabled": Defect("config.locked", {}, ecu=_WritesWhileEnabled),
     "no_setpoint_timeout": Defect("setpoint.timeout", {}, ecu=_NoSetpointTimeout),
     "setpoint_timeout_no_ramp": Defect("setpoint.reaction", {}, ecu=_SetpointTimeoutNoRamp),
+    "group_any_slot": Defect("group.other_slot", {}, ecu=_AnySlot),
+    "group_accepts_stale": Defect("group.stale", {}, rx=lambda: _Renumber(GroupSetpoint)),
+    "group_clamps_out_of_range": Defect("group.out_of_range", {}, rx=lambda: _clamps_group_slots),
     "setpoint_reserved_bit_is_auth": Defect(
         "setpoint.rx.reserved_bit", {}, rx=lambda: _setpoint_bit_4_is_auth
     ),

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from drive.conformance import VERSION_3_CHECKS, ConformanceConfig, ConformanceNode
+from drive.conformance import GROUP_CHECKS, VERSION_3_CHECKS, ConformanceConfig, ConformanceNode
 from drive.control import TABLE_1
 from sim_backend.bench import MotorBench
 from sim_backend.defects import DEFECTS
@@ -49,7 +49,10 @@ def test_the_simulated_ecu_passes_every_check_and_the_verdicts_repeat() -> None:
     assert not conf.skipped
     assert by_name["setpoint.timeout"].measured.startswith("SETPOINT_TIMEOUT 41 periods")
     assert by_name["setpoint.reaction"].measured.startswith("FAULT 24 periods (12.0 ms)")
-    assert by_name["setpoint.rx.counted"].measured == "crc +5, length +5, counter +10, value +1"
+    # With the GroupSetpoint checks' bad CRCs and repeats: crc +10 and counter +15.
+    assert by_name["setpoint.rx.counted"].measured == "crc +10, length +5, counter +15, value +1"
+    assert by_name["group.accepted"].measured == "acted on"
+    assert by_name["group.other_slot"].measured.startswith("SETPOINT_TIMEOUT 41 periods")
     assert [r.to_dict() for r in judge().results] == [r.to_dict() for r in conf.results]
 
 
@@ -80,6 +83,15 @@ def test_the_drive_placement_checks_are_skipped_with_a_reason_where_they_do_not_
     assert {s.reason for s in conf.skipped} == {reason}
     names = {r.name for r in conf.results}
     assert "identity.capabilities" in names and not names & set(VERSION_3_CHECKS)
+
+
+def test_the_group_setpoint_checks_are_skipped_on_a_board_without_it() -> None:
+    conf = judge(group_setpoint=False)
+    assert conf.passed, [r for r in conf.results if not r.passed]
+    assert [s.name for s in conf.skipped] == list(GROUP_CHECKS)
+    assert {s.reason for s in conf.skipped} == {
+        "Encoder announces no GroupSetpoint (group_setpoint 0)"
+    }
 
 
 def test_the_protocol_page_lists_every_defect_with_its_check() -> None:
