@@ -261,6 +261,7 @@ class ConformanceNode:
         self.status_log: list[tuple[float, int, State, Fault, int]] = []
         # The ECU's period of each Status, from the Feedback alive counters (modulo 16).
         self._status_periods: list[tuple[int, State, Fault]] = []
+        self._status_configured: list[int] = []  # Status.configured of each, in order
         self.feedbacks = 0
         self._period = 0
         self.max_count = 0
@@ -354,6 +355,7 @@ class ConformanceNode:
                 (now, self.feedbacks, msg.state, msg.fault, msg.missed_deadlines)
             )
             self._status_periods.append((self._period, msg.state, msg.fault))
+            self._status_configured.append(msg.configured)
         elif (
             isinstance(msg, (Identity, Limits, Encoder))
             and self._announced_at is None
@@ -1108,16 +1110,15 @@ class ConformanceNode:
         self._status_phase()
 
     def _status_phase(self) -> None:
-        """A cyclic ``Status`` (one that repeats the state and fault of the one before) comes
-        exactly one cycle of periods after the previous ``Status`` of either kind; a multiple of
-        it if ``Status`` frames were lost on the way."""
+        """A cyclic ``Status`` (one that repeats the state, the fault and ``configured`` of the
+        one before) comes exactly one cycle of periods after the previous ``Status`` of either
+        kind; a multiple of it if ``Status`` frames were lost on the way."""
         ident = self.latest.get("Identity")
         if not isinstance(ident, Identity) or ident.T_s <= 0:
             return
         cycle = max(1, round((LAYOUTS["Status"].cycle_time_s or 0.0) / ident.T_s))
-        gaps = [
-            b - a for (a, *was), (b, *now) in itertools.pairwise(self._status_periods) if was == now
-        ]
+        log = [(*p, c) for p, c in zip(self._status_periods, self._status_configured, strict=True)]
+        gaps = [b - a for (a, *was), (b, *now) in itertools.pairwise(log) if was == now]
         wrong = sorted({g for g in gaps if g <= 0 or g % cycle})
         self._check(
             "timing.status_phase",

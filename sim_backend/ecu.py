@@ -374,7 +374,7 @@ class EcuNode:
         self._host_present = False  # lockstep: a host has answered since the start (or it left)
         self._last_feedback: Frame | None = None  # what a lockstep ECU without a host repeats
         self._last_status_k = 0
-        self._sent_status: tuple[State, Fault] | None = None
+        self._sent_status: tuple[State, Fault, bool] | None = None
         # Drive placement (protocol version 3): the configuration table as written since the
         # start, whether its last commit matched, and the current loop it configured.
         self._table: dict[ConfigIndex, int] = {}
@@ -1110,11 +1110,10 @@ class EcuNode:
         out.append(self._tx.encode(FreshnessSync(message_type, fv)))
 
     def _send_status(self, out: list[Frame]) -> None:
-        st = (self._state, self._fault)
+        st = (self._state, self._fault, self._configured)
         auth = 0 if self.secoc is None else 1
-        configured = 1 if self._configured else 0
         out.append(
-            self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed, auth, configured))
+            self._tx.encode(Status(st[0], st[1], self._u_dc, self._missed, auth, int(st[2])))
         )
         self._sent_status = st
         self._last_status_k = self._k
@@ -1126,7 +1125,8 @@ class EcuNode:
     def _status_if_changed(self, out: list[Frame] | None = None) -> list[Frame]:
         if out is None:
             out = []
-        if self._sent_status != (self._state, self._fault):
+        # ``configured`` too: a host waits on it before it enables (docs/protocol.md).
+        if self._sent_status != (self._state, self._fault, self._configured):
             self._send_status(out)
         return out
 

@@ -19,6 +19,7 @@ from can_protocol import (
     CurrentSetpoint,
     Fault,
     Feedback,
+    GroupSetpoint,
     HostHeartbeat,
     HostState,
     Identity,
@@ -29,9 +30,11 @@ from can_protocol import (
     Status,
     Transmitter,
     VoltageCommand,
+    group_slot,
     table_crc,
 )
 from can_protocol.config import SETPOINT_HOLD_S, SETPOINT_RAMP_S, as_int32
+from can_protocol.secoc import SecOC
 from can_protocol.values import ConfigOp, ConfigStatus
 from drive.control import (
     PRESETS,
@@ -50,6 +53,7 @@ from sim_backend.ecu import EcuConfig, EcuNode, Frame
 T_S = 1e-4
 HOST_PERIOD_S = 1e-3
 TIMEOUT_S = 0.01
+TIMEOUT_PERIODS = round(TIMEOUT_S / T_S)
 
 
 def table(
@@ -347,3 +351,88 @@ def test_a_host_that_left_takes_the_drive_placement_with_it() -> None:
     h.send(VoltageCommand((h.feedback - 1) % 16, 0.0, 0.0))
     h.take(e.tick(h.now))
     assert e.late_commands == late and e.k == k + 1
+
+
+def test_a_change_of_configured_sends_a_status_at_once() -> None:
+    e = ecu()
+    h = Host(e)
+    raw = table()
+    h.write_all(raw)
+    before = len(h.status)
+    h.config(ConfigOp.COMMIT, value=table_crc(raw))
+    # In answer to the commit, not with the next cyclic Status (up to 10 ms later).
+    assert [s.configured for s in h.status[before:]] == [1]
+    before = len(h.status)
+    h.config(ConfigOp.WRITE, ConfigIndex.R, raw[ConfigIndex.R])
+    assert [s.configured for s in h.status[before:]] == [0]
+
+
+def enabled_in_group(node: int, **kw: object) -> tuple[Host, Transmitter]:
+    """A drive-placement board of ``node``, enabled, 0 A, and a sender of its group's frame."""
+    e = ecu(node_id=node, **kw)
+    h = Host(e)
+    h.tx = Transmitter(node)
+    h.rx = Receiver(node, accept=[Feedback, Status, ConfigValue, Identity])
+    raw = table()
+    h.write_all(raw)
+    h.config(ConfigOp.COMMIT, value=table_crc(raw))
+    h.walk()
+    assert e.state is State.OPERATION_ENABLED
+    return h, Transmitter(group_slot(node)[0])
+
+
+def test_a_board_takes_its_own_slot_of_the_group_setpoint_and_no_other() -> None:
+    # Node 6: group 2, slot 2 (bit 1).
+    h, group = enabled_in_group(6)
+    assert group_slot(6) == (2, 2)
+    for _ in range(30):  # 2 A in slot 2, -3 A in slot 1: the board takes 2 A
+        h.take(h.ecu.on_frame(*group.encode(GroupSetpoint(0b0011, -3.0, 2.0, 0.0, 0.0)), h.now))
+        h.beat()
+        h.now += T_S
+        h.take(h.ecu.tick(h.now))
+    i_d, i_q = true_i_dq(h.ecu)
+    assert abs(i_q - 2.0) < 0.1 and abs(i_d) < 0.1
+    # Slot 1 only: not a setpoint of its own; nor group 1's frame: SETPOINT_TIMEOUT in time.
+    other = Transmitter(1)
+    periods = 0
+    while h.ecu.fault is Fault.NONE and periods <= TIMEOUT_PERIODS + 1:
+        h.take(h.ecu.on_frame(*group.encode(GroupSetpoint(0b0001, 2.0, 2.0, 2.0, 2.0)), h.now))
+        h.take(h.ecu.on_frame(*other.encode(GroupSetpoint(0b1111, 2.0, 2.0, 2.0, 2.0)), h.now))
+        h.silent()
+        periods += 1
+    assert h.ecu.fault is Fault.SETPOINT_TIMEOUT and periods <= TIMEOUT_PERIODS + 1
+
+
+@pytest.mark.parametrize("case", ["bad_crc", "repeat", "beyond_i_max"])
+def test_a_bad_group_setpoint_does_not_hold_off_the_timeout(case: str) -> None:
+    h, group = enabled_in_group(1)
+    frame = group.encode(GroupSetpoint(0b0001, 0.0, 0.0, 0.0, 0.0))
+    h.take(h.ecu.on_frame(*frame, h.now))
+    rejected = dict(h.ecu.rejected)
+    for k in range(TIMEOUT_PERIODS + 2):
+        if k % 30 == 0:  # fewer than 10 bad frames in a row: no E2E fault
+            if case == "bad_crc":
+                fid, data = group.encode(GroupSetpoint(0b0001, 0.0, 0.0, 0.0, 0.0))
+                bad = (fid, bytes([data[0] ^ 0x5A]) + data[1:])
+            elif case == "repeat":
+                bad = frame
+            else:  # EcuConfig's i_max is 35 A
+                bad = group.encode(GroupSetpoint(0b0001, 40.0, 0.0, 0.0, 0.0))
+            h.take(h.ecu.on_frame(*bad, h.now))
+        h.silent()
+        if h.ecu.fault is not Fault.NONE:
+            break
+    assert h.ecu.fault is Fault.SETPOINT_TIMEOUT and k <= TIMEOUT_PERIODS + 1
+    kind = {"bad_crc": "crc", "repeat": "counter", "beyond_i_max": None}[case]
+    if kind is not None:  # counted as any frame of its own
+        assert h.ecu.rejected[kind] > rejected[kind]
+    else:  # a valid frame: not counted
+        assert h.ecu.rejected == rejected
+
+
+def test_a_board_with_a_key_does_not_act_on_the_group_setpoint() -> None:
+    e = EcuNode(MotorBench(TABLE_1, seed=0), EcuConfig(T_s=T_S), SecOC(bytes(range(16))))
+    e.start(0.0)
+    auth = e.rejected["auth"]
+    e.on_frame(*Transmitter(1).encode(GroupSetpoint(0b0001, 1.0, 0.0, 0.0, 0.0)), 0.0)
+    assert e.rejected["auth"] == auth + 1
