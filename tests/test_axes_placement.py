@@ -197,8 +197,8 @@ def test_four_axes_in_the_drive_placement_at_500hz_complete_in_lockstep(tmp_path
     for entry in summary["axes"]:
         assert entry["outcome"] == "completed" and entry["faults"] == []
         assert entry["periods"] == 250  # 0.5 s at 500 Hz
-        # Measured: -4.04 to -4.10 r/min of true speed error (1.4 %), 27.3-27.5 r/min peak to
-        # peak: the outer loop at 500 Hz (at 1 kHz one axis: -0.14 and 4.4 r/min).
+        # Measured, in one GroupSetpoint: -0.06 to -0.09 r/min of true speed error, 1.8-1.9
+        # r/min peak to peak (a CurrentSetpoint each, nodes 1 and 5: -0.07 and -0.09 r/min).
         assert abs(entry["metrics"]["speed_error_true_rpm"]) < 6.0
 
 
