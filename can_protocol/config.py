@@ -35,6 +35,16 @@ class CurrentScheme(IntEnum):
     """Deadbeat with the adaptive current disturbance observer."""
 
 
+class CurrentMode(IntEnum):
+    """What the board's current loop makes of a setpoint's torque (``ConfigIndex.CURRENT_MODE``)."""
+
+    CURRENT = 0
+    """A current, through the configured model's k_t: a speed or position loop closes on it."""
+    TORQUE = 1
+    """Torque mode: the host's torque-mode loop, whose flux estimate corrects k_t and whose
+    disturbance observer holds i_q against the model's errors, for torque with no outer loop."""
+
+
 PLACEMENT_BITS = {Placement.HOST: 1, Placement.DRIVE: 2}
 """``Identity.placements``: the bit of each placement a board supports."""
 SCHEME_BITS = {CurrentScheme.BASELINE: 1, CurrentScheme.OBSERVER: 2}
@@ -65,6 +75,7 @@ class ConfigIndex(IntEnum):
     OBSERVER_TAU_W_E = 18
     SETPOINT_PERIOD = 19
     SETPOINT_TIMEOUT = 20
+    CURRENT_MODE = 21
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,6 +149,7 @@ CONFIG_TABLE: Mapping[ConfigIndex, ConfigEntry] = {
     ConfigIndex.OBSERVER_TAU_W_E: ConfigEntry(1e-6, 1e-5, 10.0, "s"),
     ConfigIndex.SETPOINT_PERIOD: ConfigEntry(1e-6, 1e-5, 1e-2, "s"),
     ConfigIndex.SETPOINT_TIMEOUT: ConfigEntry(1e-6, 1e-3, 1.0, "s"),
+    ConfigIndex.CURRENT_MODE: ConfigEntry(1, 0, 1, "-"),
 }
 """Every index's unit, scale and range (docs/protocol.md, "Configuration table")."""
 

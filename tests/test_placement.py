@@ -31,6 +31,7 @@ from sim_backend.experiments import PAPER_SCENARIOS, BenchConfig, make_nodes
 from sim_backend.experiments.bus_run import BusRunResult, run_lockstep, run_nodes
 from sim_backend.experiments.closed_loop import ProbedBench
 from sim_backend.experiments.scenarios import (
+    PlantRatios,
     Profile,
     Scenario,
     TorqueStep,
@@ -234,11 +235,29 @@ def test_host_rates_below_the_motor_s_electrical_rate_hold_the_load_step(
 
 @pytest.mark.parametrize("controller", ["baseline", "improved"])
 def test_torque_mode_in_the_drive_placement_holds_the_true_torque(controller: str) -> None:
-    # The host sends the torque as the setpoint's tau_ff, the board's k_t makes it a current.
-    # Measured at 1 kHz, exact model: 0.13-1.25 % of rated (baseline at rated the most).
+    # The host sends the torque as the setpoint's tau_ff, the board's torque-mode loop
+    # (CURRENT_MODE torque) makes it a current. Measured at 1 kHz, exact model: 0.13-0.38 % of
+    # rated (0.13-1.25 % with the model's k_t alone).
     rated = MOTOR.k_t * TABLE_1_LIMITS.rated_current
     for share in (0.25, 1.0):
         sc = torque_step_scenario(TorqueStep(share * rated, rated))
+        res = run_lockstep(sc, PRESETS[controller], MOTOR, BenchConfig(), host_config=drive(1e-3))
+        assert res.ecu_fault == "NONE" and res.host.faults == []
+        assert sc.evaluate(res.trace)["torque_error_percent_rated"] < 2.0
+
+
+@pytest.mark.parametrize("controller", ["baseline", "improved"])
+def test_the_boards_torque_mode_holds_the_true_torque_under_a_mismatched_plant(
+    controller: str,
+) -> None:
+    # Plant R 1.4x, psi_f 0.9x. The table's CURRENT_MODE torque builds the board's loop as the
+    # host's torque-mode controller (its flux estimate corrects k_t). Measured at 1 kHz:
+    # 0.69 and 1.21 % of rated at 25 % and 100 %; with the model's k_t (CURRENT_MODE current)
+    # 2.54-3.16 % and 10.14-12.59 %.
+    rated = MOTOR.k_t * TABLE_1_LIMITS.rated_current
+    for share in (0.25, 1.0):
+        step = torque_step_scenario(TorqueStep(share * rated, rated))
+        sc = replace(step, plant=PlantRatios(R=1.4, psi_f=0.9))
         res = run_lockstep(sc, PRESETS[controller], MOTOR, BenchConfig(), host_config=drive(1e-3))
         assert res.ecu_fault == "NONE" and res.host.faults == []
         assert sc.evaluate(res.trace)["torque_error_percent_rated"] < 2.0

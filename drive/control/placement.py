@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
-from can_protocol.config import CONFIG_TABLE, ConfigIndex, CurrentScheme, Placement
+from can_protocol.config import CONFIG_TABLE, ConfigIndex, CurrentMode, CurrentScheme, Placement
 from can_protocol.errors import InvalidInput
 from drive.control.controller import (
     ControllerConfig,
@@ -68,6 +68,8 @@ class CurrentLoopSetup:
         The board's speed estimator (its back-EMF), rad/s.
     setpoint_period_s, setpoint_timeout_s : float
         The host's setpoint period and the board's setpoint timeout, s.
+    mode : CurrentMode
+        A current loop for an outer loop, or torque mode's (``current_loop``).
     """
 
     placement: Placement
@@ -80,6 +82,7 @@ class CurrentLoopSetup:
     estimator_bandwidth: float
     setpoint_period_s: float
     setpoint_timeout_s: float
+    mode: CurrentMode = CurrentMode.CURRENT
 
 
 def setup_of(
@@ -101,6 +104,8 @@ def setup_of(
         estimator_bandwidth=cfg.estimator.bandwidth,
         setpoint_period_s=setpoint_period_s,
         setpoint_timeout_s=setpoint_timeout_s,
+        # Torque mode is the controller with a flux estimate (no outer loop of its own).
+        mode=CurrentMode.TORQUE if controller.flux is not None else CurrentMode.CURRENT,
     )
 
 
@@ -145,6 +150,7 @@ def _si(setup: CurrentLoopSetup) -> dict[ConfigIndex, float | None]:
         ConfigIndex.OBSERVER_TAU_W_E: obs.tau_w_e,
         ConfigIndex.SETPOINT_PERIOD: setup.setpoint_period_s,
         ConfigIndex.SETPOINT_TIMEOUT: setup.setpoint_timeout_s,
+        ConfigIndex.CURRENT_MODE: int(setup.mode),
     }
 
 
@@ -209,6 +215,7 @@ def setup_from_table(raw: Mapping[ConfigIndex, int]) -> CurrentLoopSetup:
         estimator_bandwidth=num(ConfigIndex.ESTIMATOR_BANDWIDTH),
         setpoint_period_s=num(ConfigIndex.SETPOINT_PERIOD),
         setpoint_timeout_s=num(ConfigIndex.SETPOINT_TIMEOUT),
+        mode=CurrentMode(int(num(ConfigIndex.CURRENT_MODE))),
     )
 
 
@@ -217,7 +224,9 @@ def current_loop(
 ) -> DriveController:
     """The board's current loop: the host's ``DriveController`` on the table's model and
     tuning, as given (not designed again), two-step delay, with a torque feedthrough of the
-    model's k_t (no flux estimate, no trim: the host's outer loop closes on the result).
+    model's k_t (no flux estimate, no trim: the host's outer loop closes on the result); in
+    ``CurrentMode.TORQUE`` the host's torque-mode controller itself (its flux estimate and
+    observer hold the torque, with no outer loop to close on it).
 
     ``step``'s setpoint is ``Setpoint.torque(k_t i_q_ref + tau_ff)`` with ``a_m = a_ff``.
     """
@@ -231,7 +240,8 @@ def current_loop(
         limits=CurrentLimits(setup.i_q_max),
     )
     encoder = EncoderParams(counts_per_rev, setup.encoder_offset)
-    loop = TorqueFeedthrough(setup.motor.k_t, setup.i_q_max)
+    torque_mode = setup.mode is CurrentMode.TORQUE
+    loop = None if torque_mode else TorqueFeedthrough(setup.motor.k_t, setup.i_q_max)
     return DriveController(setup.motor, encoder, inverter, config, T_s, loop, resolved=True)
 
 
