@@ -49,3 +49,34 @@ def test_sim_nodes_and_axes_file_are_refused_together_and_twice(tmp_path: Path) 
     assert (twice.exit_code, "node 3 is given twice" in twice.output) == (2, True)
     bad = runner.invoke(app, ["sim", "--node", "1", "--node", "16"])
     assert bad.exit_code == 2 and "--node" in bad.output
+
+
+NO_TELEMETRY = ("--telemetry-decimation", "0")
+
+
+@requires_msgpack
+def test_four_axes_at_1khz_on_one_group_setpoint_across_processes(tmp_path: Path) -> None:
+    # The four ECUs of one drive sim take their slots of one GroupSetpoint (through their
+    # acceptance filters, which pass their group's identifier): were it dropped, each would end
+    # in SETPOINT_TIMEOUT. Measured: 200 periods each, no fault, encoder speed within 0.011 r/min.
+    motor = ROOT / "examples" / "axes" / "joint2.toml"
+    rig = tmp_path / "rig.toml"
+    rig.write_text(
+        "".join(
+            f'[axes.{n}]\nmotor = "{motor}"\nplacement = "drive"\nhost_rate_hz = 1000\n'
+            for n in (1, 2, 3, 4)
+        )
+    )
+    host, sim_out, sim_err = run_against_sim(
+        ["--axes", str(rig), "--initial-speed", "300", "--json"],
+        [*("--axes", str(rig), "--speed", "300", "--duration", "0.2"), *NO_TELEMETRY, "--json"],
+    )
+    assert host.returncode == 0, host.stderr
+    axes = json.loads(host.stdout)["axes"]
+    assert [(a["node"], a["outcome"], a["faults"], a["periods"]) for a in axes] == [
+        (n, "completed", [], 200) for n in (1, 2, 3, 4)
+    ]
+    for a in axes:
+        assert abs(a["metrics"]["speed_error_rpm"]) < 3.0
+    ecus = json.loads(sim_out)["axes"]
+    assert [(e["node"], e["fault"]) for e in ecus] == [(n, "NONE") for n in (1, 2, 3, 4)], sim_err
