@@ -57,6 +57,14 @@ class SetpointGroup:
             out.append(self._flush())
         return out
 
+    def leave(self, node_id: int) -> list[Frame]:
+        """An axis that sends no more (its host refused its board): the frame no longer
+        waits for its slot; returns it if the others' are all in."""
+        self._members &= ~self._bit(node_id)
+        if self._filled and self._filled == self._members:
+            return [self._flush()]
+        return []
+
     def _flush(self) -> Frame:
         r = self._refs
         frame = self._send(self._filled, r[0], r[1], r[2], r[3])

@@ -762,7 +762,8 @@ class HostNode:
         self.report.host_fault = f"REFUSED: {why}"
         self._lost = why
         self.sup.state = HostState.FAULT
-        return []
+        # Nothing more of its own; its group's frame, if it waited only for this axis.
+        return [] if self.group is None else self.group.leave(self.config.node_id)
 
     def _peer_lost(self, why: str) -> list[Frame]:
         if self.sup.feedback_at is None:
