@@ -104,7 +104,14 @@ from drive.host import (
     faulted,
     group_sizes,
 )
-from drive.runtime import Dropped, LoopTiming, OnBus, resolve_config, unique_virtual_channel
+from drive.runtime import (
+    BusConfig,
+    Dropped,
+    LoopTiming,
+    OnBus,
+    resolve_config,
+    unique_virtual_channel,
+)
 from sim_backend.background import BackgroundConfig, BackgroundNode
 from sim_backend.dyno import DynoNode
 from sim_backend.experiments import (
@@ -672,17 +679,7 @@ def plan_run(
         outer_or_fail(hc, cfg, mf)
     if remote:
         channel_name = channel_or_fail(config)
-        nodes = (
-            [replace(c, node_id=a.node) for c, a in zip(placed, axes, strict=False)]
-            if axes
-            else placed
-        )
-        grouped = group_sizes(nodes, authenticated=key is not None)
-        load = check_axes_budget_or_fail(
-            config,
-            [axis_rate(c, g) for c, g in zip(placed, grouped, strict=True)],
-            authenticated=key is not None,
-        )
+        load = axes_budget_or_fail(config, placed, axes, authenticated=key is not None)
     load_source_or_fail(sc, remote, dyno)
     return RunPlan(
         controller=controller,
@@ -727,6 +724,23 @@ def placed_axes_or_fail(
         hc = placed_or_fail(plain, *placement, "--host-rate", rate)
         return hc, [hc]
     return plain, [placed_or_fail(plain, *_placed(a), rate) for a in axes]
+
+
+def axes_budget_or_fail(
+    config: BusConfig, placed: list[HostConfig], axes: list[AxisSpec], authenticated: bool
+) -> float | None:
+    """The bus load of the axes (``check_axes_budget_or_fail``), the drive-placement axes of
+    one group at one rate sharing a GroupSetpoint (``group_sizes``), or exit 2 with one line."""
+    # One axis without --axes: the run's configuration, its node id in it.
+    nodes = (
+        [replace(c, node_id=a.node) for c, a in zip(placed, axes, strict=True)] if axes else placed
+    )
+    grouped = group_sizes(nodes, authenticated=authenticated)
+    return check_axes_budget_or_fail(
+        config,
+        [axis_rate(c, g) for c, g in zip(placed, grouped, strict=True)],
+        authenticated=authenticated,
+    )
 
 
 def axis_rate(hc: HostConfig, grouped: int = 1) -> AxisRate:
