@@ -43,6 +43,7 @@ from .config import (
     SCHEME_BITS,
     ConfigEntry,
     ConfigIndex,
+    CurrentMode,
     CurrentScheme,
     Placement,
     table_crc,
@@ -60,6 +61,7 @@ from .dbc import (
 )
 from .e2e import AliveCounter, CounterCheck, E2EChecker, E2EResult, E2EStatus, crc8, e2e_crc
 from .messages import (
+    GROUP_SLOTS,
     MESSAGE_CLASSES,
     ConfigRequest,
     ConfigValue,
@@ -69,6 +71,7 @@ from .messages import (
     Encoder,
     Feedback,
     FreshnessSync,
+    GroupSetpoint,
     HostHeartbeat,
     IdentifyRequest,
     IdentifyValue,
@@ -82,6 +85,7 @@ from .messages import (
     TelemetrySpeed,
     TelemetryVoltage,
     VoltageCommand,
+    group_slot,
 )
 from .values import (
     ConfigOp,
@@ -101,6 +105,7 @@ __all__ = [
     "DEFAULT_NODE",
     "EXTENDED_FLAG",
     "FOREIGN_KEYS",
+    "GROUP_SLOTS",
     "LAYOUTS",
     "LAYOUT_OF",
     "MESSAGE_CLASSES",
@@ -120,6 +125,7 @@ __all__ = [
     "ConfigValue",
     "Control",
     "CounterCheck",
+    "CurrentMode",
     "CurrentScheme",
     "CurrentSetpoint",
     "Decoded",
@@ -133,6 +139,7 @@ __all__ = [
     "Frame",
     "FrameBits",
     "FreshnessSync",
+    "GroupSetpoint",
     "HostHeartbeat",
     "HostState",
     "IdentifyOp",
@@ -168,6 +175,7 @@ __all__ = [
     "encode",
     "frame_bits",
     "frame_id",
+    "group_slot",
     "load_database",
     "max_control_rate_hz",
     "message_type_of",

@@ -138,16 +138,20 @@ RUNS["commission_servo_4khz"] = _commission
 # Board identification changed them again the same way: Identity's placements bit 3 (and the
 # layout that makes room for it), two fewer background identifiers (IdentifyRequest and
 # IdentifyValue); with the Identity frames left out the other runs' digests are unchanged.
+# GroupSetpoint changed them again through Encoder alone (byte 1 bit 4, group_setpoint): with
+# it cleared each run has the digest before; the background one fewer identifier (type 12).
+# With the Identity and Encoder frames left out, every run but the background ones has the
+# digest it had before board identification and GroupSetpoint both.
 GOLDEN = {
-    "improved_load_step": ("b8ce062ef40a8816", 3330),
-    "baseline_speed_step": ("fdeef346496ea5ca", 3329),
-    "improved_paper_1khz": ("994694311149a3fe", 378),
-    "lossy_corrupt": ("98d680432aa4d6d5", 3246),
-    "secoc": ("fe1379974862779f", 3344),
-    "background": ("0aa782650c24f8fd", 3560),
-    "background_filtered": ("e702ded04341f9c3", 3560),
-    "two_axes": ("8011dbf70623ca18", 6659),
-    "commission_servo_4khz": ("88cd69aee3114d2e", 47034),
+    "improved_load_step": ("6366660acffcbc6d", 3330),
+    "baseline_speed_step": ("a3da52a6c56f9f28", 3329),
+    "improved_paper_1khz": ("1b540af96220863e", 378),
+    "lossy_corrupt": ("7cc23bb94d266a77", 3246),
+    "secoc": ("471a50190eda6073", 3344),
+    "background": ("b0bc0a9eda2fe893", 3560),
+    "background_filtered": ("a0e812610708d3b6", 3560),
+    "two_axes": ("2826e11181c334e7", 6659),
+    "commission_servo_4khz": ("e5268ae4dd33e10f", 47034),
 }
 
 
