@@ -21,6 +21,7 @@ from drive.control.flux_estimator import FluxEstimator, flux_observer
 from drive.control.outer_loop import OuterLoop, speed_loop_of, torque_feedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import (
+    DEAD_TIME_BAND_MIN,
     BoardLoop,
     check_paper_motor,
     check_rate,
@@ -30,7 +31,15 @@ from drive.control.rules import (
 from drive.control.setpoint import Setpoint
 from drive.control.speed_control import AdrcSpeedController, PiSpeedController
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
-from drive.control.transforms import INV_SQRT3, clarke, dead_time_error, hexagon_limit, park
+from drive.control.transforms import (
+    INV_SQRT3,
+    TWO_THIRDS,
+    clarke,
+    dead_time_error,
+    hexagon_limit,
+    inverse_clarke,
+    park,
+)
 from drive.control.tuning import (
     AdrcSpeedTuning,
     Bandwidths,
@@ -155,6 +164,53 @@ motor's characteristic current psi_f / L_d (MTPV) is less."""
 INSIDE_HEXAGON = 1.0 - 1e-6
 """A voltage whose squared magnitude is below this share of (u_dc / sqrt 3)^2 lies inside the
 SVM hexagon whatever the rounding: ``step`` skips the hexagon test for it."""
+
+
+@dataclass(frozen=True)
+class EdgeRipple:
+    """The dead-time error from the phase currents at each leg's edges, PWM ripple included.
+
+    Center-aligned PWM sampled at the carrier's trough: over a period the ripple of phase x is
+    antisymmetric about the centre, ``+a_x`` at its rising edge and ``-a_x`` at its falling one,
+    with ``a_x = -(u_x t_x + u_dc / 3 sum_y max(0, t_x - t_y)) / L``, t_x = T_s (1 - d_x) / 2
+    its rising time (min-max duties of the command), the back-EMF taken as the mean command.
+    Each edge's blanking interval errs by half the error of the current's sign there, fading
+    linearly within ``band`` (the dead interval's zero-current clamp): per phase
+    ``(sgn(i_x + a_x) + sgn(i_x - a_x)) / 2``, the reference's sign where the ripple is small.
+
+    Parameters
+    ----------
+    u_dc : float
+        DC link, V.
+    T_s : float
+        PWM period, s.
+    L : float
+        Phase inductance, H.
+    """
+
+    u_dc: float
+    T_s: float
+    L: float
+
+    def __call__(
+        self, u_alpha: float, u_beta: float, i_alpha: float, i_beta: float, du: float, band: float
+    ) -> tuple[float, float]:
+        """Mean voltage error, alpha-beta (V), of the command ``u_alpha, u_beta`` (V) with the
+        current ``i_alpha, i_beta`` (A) over the period, ``du`` = u_dc t_dead / T_s (V)."""
+        u_dc = self.u_dc
+        u_abc = inverse_clarke(u_alpha, u_beta)
+        mid = 0.5 * (max(u_abc) + min(u_abc))
+        rise = [0.5 * self.T_s * (1.0 - min(1.0, max(0.0, 0.5 + (u - mid) / u_dc))) for u in u_abc]
+        k = 1.0 / band
+        sgn = []
+        for u, t, i in zip(u_abc, rise, inverse_clarke(i_alpha, i_beta), strict=True):
+            a = -(u * t + u_dc / 3.0 * sum(max(0.0, t - t_y) for t_y in rise)) / self.L
+            lo = min(1.0, max(-1.0, (i - a) * k))
+            hi = min(1.0, max(-1.0, (i + a) * k))
+            sgn.append(0.5 * (lo + hi))
+        s_a, s_b, s_c = sgn
+        return -du * TWO_THIRDS * (s_a - 0.5 * (s_b + s_c)), -du * INV_SQRT3 * (s_b - s_c)
+
 
 RATE_REFERENCE_HZ = 10_000.0
 """The rate the paper's gains are for; below it the bandwidths are capped (``rate_limited``)."""
@@ -357,6 +413,13 @@ class DriveController:
         self._counts_per_rev = encoder.counts_per_rev
         self._offset = encoder.offset
         self._dead_time_band = band
+        # Where the rule's band is above its floor (a low-inductance winding), the PWM ripple
+        # decides the current's sign at each edge (docs/control.md, "Dead-time compensation").
+        self._edge_ripple = (
+            EdgeRipple(u_dc=inverter.u_dc, T_s=T_s, L=min(motor.L_d, motor.L_q))
+            if band > DEAD_TIME_BAND_MIN
+            else None
+        )
         self._p = motor.p
         # The back-EMF of the current law is that of the period its voltage is applied over,
         # centred 1.5 T_s after the sample, and its prediction's that of the period in flight,
@@ -546,12 +609,15 @@ class DriveController:
         if self._dead_time:
             # Dead-time compensation: add the inverter's expected error back, with the sign of
             # the current expected over the application period (the reference's).
-            e_alpha, e_beta = dead_time_error(
-                c * i_d_ref - s * i_q_ref,
-                s * i_d_ref + c * i_q_ref,
-                u_dc * self._dead_time,
-                self._dead_time_band,
-            )
+            i_alpha_ref = c * i_d_ref - s * i_q_ref
+            i_beta_ref = s * i_d_ref + c * i_q_ref
+            du = u_dc * self._dead_time
+            if self._edge_ripple:
+                e_alpha, e_beta = self._edge_ripple(
+                    u_alpha, u_beta, i_alpha_ref, i_beta_ref, du, self._dead_time_band
+                )
+            else:
+                e_alpha, e_beta = dead_time_error(i_alpha_ref, i_beta_ref, du, self._dead_time_band)
             u_alpha -= e_alpha
             u_beta -= e_beta
             # Well inside the circle the hexagon is drawn around, hexagon_limit returns the
