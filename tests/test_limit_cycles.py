@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from drive.control import PRESETS, InverterParams, MotorParams, dead_time_band
+from drive.control.controller import EdgeRipple
+from drive.control.transforms import dead_time_error
 from sim_backend.experiments.limit_cycles import (
     LOWL_INVERTER,
     LOWL_MOTOR,
@@ -46,6 +48,29 @@ def test_no_limit_cycle_at_standstill_on_20_uh(scheme: str) -> None:
     lc = limit_cycle(PRESETS[scheme], 0.0, motor, InverterParams(u_dc=48.0, t_dead=2e-6))
     assert lc.speed_pp_true_rpm < SPEED_PP_MAX_RPM, lc
     assert lc.current_line_max_a < LINE_MAX_A, lc
+
+
+@pytest.mark.parametrize("scheme", ["improved", "baseline"])
+def test_no_limit_cycle_where_the_ripple_is_wider_than_the_band(scheme: str) -> None:
+    # 24 V with 1 us on 45 uH: a 0.53 A band inside an ampere of PWM ripple at 200 r/min.
+    # Measured: 0.53 r/min p-p, 0.006 A (improved), 0.46, 0.009 (baseline); with the
+    # reference's sign alone 24.9 r/min, 0.43 A at 176 Hz and 12.4, 0.20 A.
+    lc = limit_cycle(PRESETS[scheme], 200.0, inverter=InverterParams(u_dc=24.0, t_dead=1e-6))
+    assert lc.speed_pp_true_rpm < SPEED_PP_MAX_RPM, lc
+    assert lc.current_line_max_a < LINE_MAX_A, lc
+
+
+def test_the_edge_currents_take_the_ripple() -> None:
+    ripple = EdgeRipple(u_dc=24.0, T_s=1e-4, L=45e-6)
+    # No command, no ripple: the reference's sign, as the plain compensation.
+    assert ripple(0.0, 0.0, 0.3, -0.2, 0.48, 0.53) == pytest.approx(
+        dead_time_error(0.3, -0.2, 0.48, 0.53), abs=1e-12
+    )
+    # 1.15 V at no load: 0.37-0.51 A of ripple at the edges, so a 0.2 A current has one sign
+    # at its rising edge and the other at its falling one and the two errors cancel.
+    e_alpha, e_beta = ripple(0.0, 1.15, 0.2, 0.0, 0.48, 0.1)
+    assert abs(e_alpha) < 1e-9 and abs(e_beta) < 1e-9
+    assert abs(dead_time_error(0.2, 0.0, 0.48, 0.1)[0]) > 0.3
 
 
 def test_the_fixed_band_limit_cycles_on_the_switched_inverter() -> None:
