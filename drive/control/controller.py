@@ -166,6 +166,16 @@ INSIDE_HEXAGON = 1.0 - 1e-6
 SVM hexagon whatever the rounding: ``step`` skips the hexagon test for it."""
 
 
+def _edge_sign(i: float, a: float, k: float) -> float:
+    """The mean of a phase's sign at its two edges, ``i + a`` and ``i - a`` (A), each fading
+    linearly within 1 / ``k`` amperes."""
+    lo = (i - a) * k
+    hi = (i + a) * k
+    lo = 1.0 if lo > 1.0 else (-1.0 if lo < -1.0 else lo)
+    hi = 1.0 if hi > 1.0 else (-1.0 if hi < -1.0 else hi)
+    return 0.5 * (lo + hi)
+
+
 @dataclass(frozen=True)
 class EdgeRipple:
     """The dead-time error from the phase currents at each leg's edges, PWM ripple included.
@@ -198,17 +208,23 @@ class EdgeRipple:
         """Mean voltage error, alpha-beta (V), of the command ``u_alpha, u_beta`` (V) with the
         current ``i_alpha, i_beta`` (A) over the period, ``du`` = u_dc t_dead / T_s (V)."""
         u_dc = self.u_dc
-        u_abc = inverse_clarke(u_alpha, u_beta)
-        mid = 0.5 * (max(u_abc) + min(u_abc))
-        rise = [0.5 * self.T_s * (1.0 - min(1.0, max(0.0, 0.5 + (u - mid) / u_dc))) for u in u_abc]
+        u_a, u_b, u_c = inverse_clarke(u_alpha, u_beta)
+        i_a, i_b, i_c = inverse_clarke(i_alpha, i_beta)
+        # Rising times T_s (1 - d_x) / 2 of the min-max duties d_x = 1/2 + (u_x - mid) / u_dc.
+        mid = 0.5 * (max(u_a, u_b, u_c) + min(u_a, u_b, u_c))
+        half = 0.5 * self.T_s
+        t_a = half * (1.0 - min(1.0, max(0.0, 0.5 + (u_a - mid) / u_dc)))
+        t_b = half * (1.0 - min(1.0, max(0.0, 0.5 + (u_b - mid) / u_dc)))
+        t_c = half * (1.0 - min(1.0, max(0.0, 0.5 + (u_c - mid) / u_dc)))
+        third = u_dc / 3.0
+        inv_L = 1.0 / self.L
+        a_a = -(u_a * t_a + third * (max(0.0, t_a - t_b) + max(0.0, t_a - t_c))) * inv_L
+        a_b = -(u_b * t_b + third * (max(0.0, t_b - t_a) + max(0.0, t_b - t_c))) * inv_L
+        a_c = -(u_c * t_c + third * (max(0.0, t_c - t_a) + max(0.0, t_c - t_b))) * inv_L
         k = 1.0 / band
-        sgn = []
-        for u, t, i in zip(u_abc, rise, inverse_clarke(i_alpha, i_beta), strict=True):
-            a = -(u * t + u_dc / 3.0 * sum(max(0.0, t - t_y) for t_y in rise)) / self.L
-            lo = min(1.0, max(-1.0, (i - a) * k))
-            hi = min(1.0, max(-1.0, (i + a) * k))
-            sgn.append(0.5 * (lo + hi))
-        s_a, s_b, s_c = sgn
+        s_a = _edge_sign(i_a, a_a, k)
+        s_b = _edge_sign(i_b, a_b, k)
+        s_c = _edge_sign(i_c, a_c, k)
         return -du * TWO_THIRDS * (s_a - 0.5 * (s_b + s_c)), -du * INV_SQRT3 * (s_b - s_c)
 
 
