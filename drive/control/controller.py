@@ -429,7 +429,7 @@ class DriveController:
         self._counts_per_rev = encoder.counts_per_rev
         self._offset = encoder.offset
         self._dead_time_band = band
-        # Where the rule's band is above its floor (a low-inductance winding), the PWM ripple
+        # Where the band is above the rule's floor (a low-inductance winding), the PWM ripple
         # decides the current's sign at each edge (docs/control.md, "Dead-time compensation").
         self._edge_ripple = (
             EdgeRipple(u_dc=inverter.u_dc, T_s=T_s, L=min(motor.L_d, motor.L_q))
