@@ -21,6 +21,7 @@ from drive.control.flux_estimator import FluxEstimator, FluxObserver, flux_obser
 from drive.control.outer_loop import OuterLoop, speed_loop_of, torque_feedthrough
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
 from drive.control.rules import (
+    DEAD_TIME_BAND_MIN,
     BoardLoop,
     check_paper_motor,
     check_rate,
@@ -31,7 +32,15 @@ from drive.control.setpoint import Setpoint
 from drive.control.speed_control import AdrcSpeedController, PiSpeedController
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
 from drive.control.thermal_estimator import ThermalTracker, ThermalTracking
-from drive.control.transforms import INV_SQRT3, clarke, dead_time_error, hexagon_limit, park
+from drive.control.transforms import (
+    INV_SQRT3,
+    TWO_THIRDS,
+    clarke,
+    dead_time_error,
+    hexagon_limit,
+    inverse_clarke,
+    park,
+)
 from drive.control.tuning import (
     AdrcSpeedTuning,
     Bandwidths,
@@ -160,6 +169,69 @@ motor's characteristic current psi_f / L_d (MTPV) is less."""
 INSIDE_HEXAGON = 1.0 - 1e-6
 """A voltage whose squared magnitude is below this share of (u_dc / sqrt 3)^2 lies inside the
 SVM hexagon whatever the rounding: ``step`` skips the hexagon test for it."""
+
+
+def _edge_sign(i: float, a: float, k: float) -> float:
+    """The mean of a phase's sign at its two edges, ``i + a`` and ``i - a`` (A), each fading
+    linearly within 1 / ``k`` amperes."""
+    lo = (i - a) * k
+    hi = (i + a) * k
+    lo = 1.0 if lo > 1.0 else (-1.0 if lo < -1.0 else lo)
+    hi = 1.0 if hi > 1.0 else (-1.0 if hi < -1.0 else hi)
+    return 0.5 * (lo + hi)
+
+
+@dataclass(frozen=True)
+class EdgeRipple:
+    """The dead-time error from the phase currents at each leg's edges, PWM ripple included.
+
+    Center-aligned PWM sampled at the carrier's trough: over a period the ripple of phase x is
+    antisymmetric about the centre, ``+a_x`` at its rising edge and ``-a_x`` at its falling one,
+    with ``a_x = -(u_x t_x + u_dc / 3 sum_y max(0, t_x - t_y)) / L``, t_x = T_s (1 - d_x) / 2
+    its rising time (min-max duties of the command), the back-EMF taken as the mean command.
+    Each edge's blanking interval errs by half the error of the current's sign there, fading
+    linearly within ``band`` (the dead interval's zero-current clamp): per phase
+    ``(sgn(i_x + a_x) + sgn(i_x - a_x)) / 2``, the reference's sign where the ripple is small.
+
+    Parameters
+    ----------
+    u_dc : float
+        DC link, V.
+    T_s : float
+        PWM period, s.
+    L : float
+        Phase inductance, H.
+    """
+
+    u_dc: float
+    T_s: float
+    L: float
+
+    def __call__(
+        self, u_alpha: float, u_beta: float, i_alpha: float, i_beta: float, du: float, band: float
+    ) -> tuple[float, float]:
+        """Mean voltage error, alpha-beta (V), of the command ``u_alpha, u_beta`` (V) with the
+        current ``i_alpha, i_beta`` (A) over the period, ``du`` = u_dc t_dead / T_s (V)."""
+        u_dc = self.u_dc
+        u_a, u_b, u_c = inverse_clarke(u_alpha, u_beta)
+        i_a, i_b, i_c = inverse_clarke(i_alpha, i_beta)
+        # Rising times T_s (1 - d_x) / 2 of the min-max duties d_x = 1/2 + (u_x - mid) / u_dc.
+        mid = 0.5 * (max(u_a, u_b, u_c) + min(u_a, u_b, u_c))
+        half = 0.5 * self.T_s
+        t_a = half * (1.0 - min(1.0, max(0.0, 0.5 + (u_a - mid) / u_dc)))
+        t_b = half * (1.0 - min(1.0, max(0.0, 0.5 + (u_b - mid) / u_dc)))
+        t_c = half * (1.0 - min(1.0, max(0.0, 0.5 + (u_c - mid) / u_dc)))
+        third = u_dc / 3.0
+        inv_L = 1.0 / self.L
+        a_a = -(u_a * t_a + third * (max(0.0, t_a - t_b) + max(0.0, t_a - t_c))) * inv_L
+        a_b = -(u_b * t_b + third * (max(0.0, t_b - t_a) + max(0.0, t_b - t_c))) * inv_L
+        a_c = -(u_c * t_c + third * (max(0.0, t_c - t_a) + max(0.0, t_c - t_b))) * inv_L
+        k = 1.0 / band
+        s_a = _edge_sign(i_a, a_a, k)
+        s_b = _edge_sign(i_b, a_b, k)
+        s_c = _edge_sign(i_c, a_c, k)
+        return -du * TWO_THIRDS * (s_a - 0.5 * (s_b + s_c)), -du * INV_SQRT3 * (s_b - s_c)
+
 
 RATE_REFERENCE_HZ = 10_000.0
 """The rate the paper's gains are for; below it the bandwidths are capped (``rate_limited``)."""
@@ -376,6 +448,13 @@ class DriveController:
         self._counts_per_rev = encoder.counts_per_rev
         self._offset = encoder.offset
         self._dead_time_band = band
+        # Where the band is above the rule's floor (a low-inductance winding), the PWM ripple
+        # decides the current's sign at each edge (docs/control.md, "Dead-time compensation").
+        self._edge_ripple = (
+            EdgeRipple(u_dc=inverter.u_dc, T_s=T_s, L=min(motor.L_d, motor.L_q))
+            if band > DEAD_TIME_BAND_MIN
+            else None
+        )
         self._p = motor.p
         # The back-EMF of the current law is that of the period its voltage is applied over,
         # centred 1.5 T_s after the sample, and its prediction's that of the period in flight,
@@ -593,12 +672,15 @@ class DriveController:
         if self._dead_time:
             # Dead-time compensation: add the inverter's expected error back, with the sign of
             # the current expected over the application period (the reference's).
-            e_alpha, e_beta = dead_time_error(
-                c * i_d_cmd - s * i_q_ref,
-                s * i_d_cmd + c * i_q_ref,
-                u_dc * self._dead_time,
-                self._dead_time_band,
-            )
+            i_alpha_ref = c * i_d_cmd - s * i_q_ref
+            i_beta_ref = s * i_d_cmd + c * i_q_ref
+            du = u_dc * self._dead_time
+            if self._edge_ripple:
+                e_alpha, e_beta = self._edge_ripple(
+                    u_alpha, u_beta, i_alpha_ref, i_beta_ref, du, self._dead_time_band
+                )
+            else:
+                e_alpha, e_beta = dead_time_error(i_alpha_ref, i_beta_ref, du, self._dead_time_band)
             u_alpha -= e_alpha
             u_beta -= e_beta
             # Well inside the circle the hexagon is drawn around, hexagon_limit returns the
