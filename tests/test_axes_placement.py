@@ -7,6 +7,7 @@ the same axis run alone: with the same seeds it puts the same frames on the bus.
 from __future__ import annotations
 
 import json
+import signal
 from collections import Counter
 from dataclasses import replace
 from pathlib import Path
@@ -265,3 +266,25 @@ def test_a_shared_bus_of_axes_alike_is_their_nodes_and_refuses_different_buses()
         SharedBus((one, replace(one, bitrate=500_000)))
     with pytest.raises(InvalidInput, match="at least one axis"):
         SharedBus(())
+
+
+def test_a_refused_axis_beside_one_in_its_configuration_exchange_ends_the_run() -> None:
+    """A board without the drive placement is refused while the other axis configures: the
+    other host, aborted in its handshake, finds its drive already switched off and stops
+    (its DISABLE_VOLTAGE, which changed no state, was resent for ever: the run hung)."""
+    ok, refused = placed(1, 1, 1000.0), placed(5, 5, 1000.0)
+    refused.ecu.config = replace(refused.ecu.config, placements=1, schemes=0)
+
+    def hung(signum: int, frame: object) -> None:
+        raise TimeoutError("the run did not end")
+
+    before = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(60)
+    try:
+        results, _ = run_axes([ok, refused])
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, before)
+    assert results[1].host.refused is not None and "placements bit 1" in results[1].host.refused
+    assert results[0].host.refused is None and results[0].host.faults == []
+    assert results[0].host.running_periods == 0 and results[0].ecu_fault == "NONE"

@@ -340,6 +340,11 @@ class Supervisor:
     def walk(self) -> list[Frame]:
         """With a Feedback while the node is not running: the request that is overdue, or the
         next one when none is in flight."""
+        if self.state is HostState.STOPPING and self.ecu_state is State.SWITCH_ON_DISABLED:
+            # Stopped, whatever is in flight: a DISABLE_VOLTAGE the drive was already past (a
+            # host aborted in its handshake) changes no state, and resent would never end.
+            self.pending.clear()
+            return self.request_next()
         again = self.pending.due(self.k)
         if again is not None:
             return self.send_request(again)
