@@ -180,7 +180,7 @@ def sweep(
         list[str] | None,
         typer.Option(
             "--controller",
-            help="baseline, improved, baseline_2dof, baseline_paper, improved_paper or both"
+            help="baseline, improved, baseline_2dof, baseline_robust, baseline_paper, improved_paper or both"
             " (repeatable).",
         ),
     ] = None,

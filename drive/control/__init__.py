@@ -89,6 +89,15 @@ from drive.control.speed_control import (
     PiSpeedController,
     continuous_observer,
 )
+from drive.control.speed_design import (
+    J_RATIO_MIN,
+    Chain,
+    Margins,
+    chain_response,
+    margins_of,
+    pi_response,
+    robust_pi,
+)
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
 from drive.control.thermal_estimator import ThermalTracker, ThermalTracking, TrackerTuning
 from drive.control.trajectory import (
@@ -126,6 +135,7 @@ __all__ = [
     "FOLLOWING_ERROR",
     "FOLLOWING_ERROR_DEFAULT",
     "HALF_SQRT3",
+    "J_RATIO_MIN",
     "OVERTEMPERATURE",
     "PRESETS",
     "RPM_PER_RAD_S",
@@ -139,6 +149,7 @@ __all__ = [
     "BandwidthMode",
     "Bandwidths",
     "BoardLoop",
+    "Chain",
     "ControlOutput",
     "ControllerConfig",
     "CurrentDisturbanceObserver",
@@ -154,6 +165,7 @@ __all__ = [
     "FluxTuning",
     "InverterParams",
     "LatchingLoop",
+    "Margins",
     "Measurement",
     "MotionLimits",
     "MotionState",
@@ -193,6 +205,7 @@ __all__ = [
     "Trajectory",
     "TuningError",
     "VoltageBlocks",
+    "chain_response",
     "check_limits",
     "check_move",
     "check_rate",
@@ -206,10 +219,12 @@ __all__ = [
     "hexagon_limit",
     "inverse_clarke",
     "inverse_park",
+    "margins_of",
     "min_rate_hz",
     "outer_delay",
     "over_board",
     "park",
+    "pi_response",
     "plan_move",
     "plan_speed_change",
     "position_controller",
@@ -219,6 +234,7 @@ __all__ = [
     "rad_s_to_rpm",
     "rate_limited",
     "resolve",
+    "robust_pi",
     "rpm_to_rad_s",
     "scheme_speed_loop",
     "setup_from_table",

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from can_protocol.errors import InvalidInput
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
+from drive.control.speed_design import Chain, robust_pi
 from drive.control.tuning import (
     AdrcSpeedTuning,
     Bandwidths,
@@ -280,6 +281,40 @@ def _pick(name: str, given: float | None, rule: float, ceiling: float, what: str
     return given
 
 
+def _j_band_pi(
+    bw: Bandwidths,
+    motor: MotorParams,
+    T_s: float,
+    alpha_c: float,
+    w_b: float,
+    w_f: float,
+    board: BoardLoop | None,
+) -> tuple[float, float, float]:
+    """(kp, ki, alpha_s) of the PI by the J-band rule (``robust_pi``) over the chain the other
+    rules built: the reference filter w_f, the current loop alpha_c, the estimator w_b. alpha_s
+    is half the crossover, the PI's alpha_s by the bandwidth rule at the same crossover.
+
+    Raises
+    ------
+    TuningError
+        A bandwidth given for the speed loop, the drive placement, or no PI holds the margins.
+    """
+    if bw.speed is not None or board is not None:
+        raise TuningError(
+            "j_ratio_max designs the speed loop on the host's chain: give no speed bandwidth "
+            "with it, and use it in the host placement"
+        )
+    j_max = bw.j_ratio_max or 1.0
+    chain = Chain(T_s, -math.expm1(-w_f * T_s), -math.expm1(-alpha_c * T_s), w_b, emf_path=True)
+    k_p, k_i, w_x = robust_pi(chain, motor, j_max, 2.0 * SPEED_MAX_PER_CURRENT * alpha_c)
+    if w_x == 0.0:
+        raise TuningError(
+            f"no PI speed loop keeps its margins for J up to {j_max:g} times the model's at "
+            f"a {1.0 / T_s:.0f} Hz rate: a narrower j_ratio_max"
+        )
+    return k_p, k_i, 0.5 * w_x
+
+
 def design(
     bw: Bandwidths,
     motor: MotorParams,
@@ -366,14 +401,18 @@ def design(
     # The PI's gains act on r/min (the paper's units): A per (rad/s) divided by RPM_PER_RAD_S.
     k_p = 2.0 * alpha_s * motor.J / motor.k_t / RPM_PER_RAD_S
     k_i = alpha_s**2 * motor.J / motor.k_t / RPM_PER_RAD_S
+    pi_speed = alpha_s
+    if bw.j_ratio_max is not None:
+        k_p, k_i, pi_speed = _j_band_pi(bw, motor, T_s, alpha_c, w_b, w_f, board)
     return Design(
         bandwidths=Bandwidths(
             current=alpha_c,
             current_observer=w_c0_min,
-            speed=alpha_s,
+            speed=pi_speed,
             eso=w0,
             estimator=w_b,
             reference_filter=w_f,
+            j_ratio_max=bw.j_ratio_max,
         ),
         pi=PiSpeedTuning(kp=k_p, ki=k_i, kr=0.5 * k_p),
         adrc=AdrcSpeedTuning(kp=kp, w0=w0, weight=base.weight, observer=base.observer),

@@ -264,6 +264,11 @@ class Bandwidths:
         Encoder speed estimator bandwidth w_b.
     reference_filter : float or None
         Bandwidth of the low-pass on the i_q reference.
+    j_ratio_max : float or None
+        Not a bandwidth: the J band, the largest plant J over the model's the PI speed loop is
+        designed for (from 0.5), by the J-band rule on the chain's model
+        (``drive.control.speed_design.robust_pi``); None: the bandwidth rule, which treats the
+        chain's lags as small.
     """
 
     current: float | None = None
@@ -272,11 +277,14 @@ class Bandwidths:
     eso: float | None = None
     estimator: float | None = None
     reference_filter: float | None = None
+    j_ratio_max: float | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
             if getattr(self, f.name) is not None:
                 _check_positive(self, f.name)
+        if self.j_ratio_max is not None and self.j_ratio_max < 1.0:
+            raise InvalidInput(f"j_ratio_max must be at least 1, got {self.j_ratio_max!r}")
 
 
 def describe(obj: object) -> dict[str, object]:

@@ -17,14 +17,14 @@ from itertools import product
 from typing import Any
 
 import numpy as np
-from scipy.signal import cont2discrete
 
 from drive.control import (
-    RPM_PER_RAD_S,
     AdrcSpeedController,
+    Chain,
     ControllerConfig,
     DriveController,
     EncoderParams,
+    Margins,
     Measurement,
     MotorParams,
     OuterCommand,
@@ -32,6 +32,9 @@ from drive.control import (
     PiSpeedController,
     Setpoint,
     SetpointKind,
+    chain_response,
+    margins_of,
+    pi_response,
     resolve,
     rpm_to_rad_s,
     scheme_speed_loop,
@@ -49,83 +52,18 @@ MIN_SNR = 10.0
 _new_tuple = tuple.__new__
 
 
-@dataclass(frozen=True)
-class Margins:
-    """Phase and gain margins of a loop gain, each the smallest over its crossovers.
-
-    Attributes
-    ----------
-    phase_deg : float
-        180 degrees plus the phase of L where |L| = 1, degrees (inf: no gain crossover).
-    gain_db : float
-        |20 log10 |L|| where the phase of L is -180 degrees (mod 360), dB (inf: none): the gain
-        change, up or down, that brings the loop to instability.
-    w_c : float
-        The gain crossover of ``phase_deg``, rad/s (nan: none).
-    w_180 : float
-        The phase crossover of ``gain_db``, rad/s (nan: none).
-    """
-
-    phase_deg: float
-    gain_db: float
-    w_c: float
-    w_180: float
-
-    def json(self) -> dict[str, float | None]:
-        """The margins as JSON values (null where there is no crossover)."""
-
-        def num(v: float) -> float | None:
-            return None if not math.isfinite(v) else round(v, 3)
-
-        return {
-            "phase_deg": num(self.phase_deg),
-            "gain_db": num(self.gain_db),
-            "w_c_rad_s": num(self.w_c),
-            "w_180_rad_s": num(self.w_180),
-        }
-
-
-def margins_of(w: np.ndarray, loop: np.ndarray) -> Margins:
-    """The margins of a loop gain ``loop`` sampled at increasing frequencies ``w`` (rad/s).
-
-    Between samples log |L| and the unwrapped phase are interpolated linearly in log w, so a
-    few lines that bracket the crossovers suffice (a measurement), as does a dense grid (the
-    model).
-    """
-    log_w = np.log(w)
-    with np.errstate(divide="ignore", invalid="ignore"):  # a run that blew up: no crossover
-        mag = np.log(np.abs(loop))
-    phase = np.degrees(np.unwrap(np.angle(loop)))
-    pm, w_c = math.inf, math.nan
-    for i in np.flatnonzero(np.sign(mag[:-1]) != np.sign(mag[1:])):
-        t = mag[i] / (mag[i] - mag[i + 1])
-        p = (180.0 + phase[i] + t * (phase[i + 1] - phase[i]) + 180.0) % 360.0 - 180.0
-        if p < pm:
-            pm, w_c = p, float(math.exp(log_w[i] + t * (log_w[i + 1] - log_w[i])))
-    gm, w_180 = math.inf, math.nan
-    # The phase relative to the nearest -180 + 360 n below it: a crossing is a step of it
-    # through 0 between neighbours, not a jump from 360 back to 0.
-    rel = (phase + 180.0) % 360.0
-    rel = np.where(rel > 180.0, rel - 360.0, rel)
-    for i in np.flatnonzero((np.sign(rel[:-1]) != np.sign(rel[1:])) & (np.abs(np.diff(rel)) < 180)):
-        t = rel[i] / (rel[i] - rel[i + 1])
-        g = abs(20.0 / math.log(10.0) * (mag[i] + t * (mag[i + 1] - mag[i])))
-        if g < gm:
-            gm, w_180 = g, float(math.exp(log_w[i] + t * (log_w[i + 1] - log_w[i])))
-    return Margins(float(pm), float(gm), w_c, w_180)
-
-
-def _speed_controller(loop: OuterLoop, z: np.ndarray, T_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(C_w, C_i): the speed controller's output is -(C_w w_hat + C_i i_q) at each z.
+def _speed_controller(loop: OuterLoop, w: np.ndarray, T_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(C_w, C_i): the speed controller's output is -(C_w w_hat + C_i i_q) at each w, rad/s.
 
     The PI from its gains; the ADRC's observers as the linear system they are, read through
     their state (``x``), ``h`` and ``update`` on a copy.
     """
     if isinstance(loop, PiSpeedController):
-        c_w = RPM_PER_RAD_S * (loop.tuning.kp + loop.tuning.ki * T_s / (z - 1.0))
-        return c_w, np.zeros_like(z)
+        c_w = pi_response(loop.tuning.kp, loop.tuning.ki, T_s, w)
+        return c_w, np.zeros_like(c_w)
     if not isinstance(loop, AdrcSpeedController):
         raise TypeError(f"no model of the speed loop {type(loop).__name__}")
+    z = np.exp(1j * w * T_s)
     probe = copy.copy(loop)
     zero = Setpoint.speed(0.0)
     cmd = _new_tuple(OuterCommand, (0.0, 0.0, 0.0))
@@ -156,14 +94,9 @@ def _speed_controller(loop: OuterLoop, z: np.ndarray, T_s: float) -> tuple[np.nd
 def model_loop(ctrl: DriveController, plant: MotorParams, w: np.ndarray) -> np.ndarray:
     """The loop gain of the discrete model of the chain at frequencies ``w`` (rad/s).
 
-    x (the i_q reference sent) -> the reference filter alpha z / (z - 1 + alpha) -> the
-    current loop as the two-step law gives it with an exact model, a period's delay and a
-    first order, g / (z (z - 1 + g)) -> the true current between samples, linear from one
-    to the next (first-order hold) -> the true mechanics k_t / (J s + B) and the angle ->
-    the encoder's tracking observer (its speed after the update) -> the speed controller,
-    which also takes the measured current (ADRC). The voltage computed at t_k applied over
-    [t_(k+1), t_(k+2)) is the current loop's z^-1; the hold of the current the half period
-    after it.
+    x (the i_q reference sent) -> the chain to the true current and the speed estimate
+    (``drive.control.chain_response``: reference filter, current loop, mechanics, encoder
+    observer) -> the speed controller, which also takes the measured current (ADRC).
 
     Parameters
     ----------
@@ -175,33 +108,18 @@ def model_loop(ctrl: DriveController, plant: MotorParams, w: np.ndarray) -> np.n
     w : numpy.ndarray
         Frequencies, rad/s, below pi / T_s.
     """
-    T_s = ctrl.T_s
-    z = np.exp(1j * w * T_s)
-    alpha = ctrl.ref_alpha
-    g = ctrl.current.gain
-    a_c = np.array([[-plant.B / plant.J, 0.0], [1.0, 0.0]])
-    b_c = np.array([[plant.k_t / plant.J], [0.0]])
-    a_d, b_d, c_d, d_d, _ = cont2discrete((a_c, b_c, np.eye(2), np.zeros((2, 1))), T_s, "foh")
-    shift = z[:, None, None] * np.eye(2) - a_d
-    mech = (c_d @ np.linalg.solve(shift, np.broadcast_to(b_d, (len(z), 2, 1))) + d_d)[:, :, 0]
-    w_b = ctrl.estimator.tuning.bandwidth
-    zm1 = z - 1.0
-    estimator = w_b**2 * T_s * z * zm1 / (zm1**2 + 2.0 * w_b * T_s * zm1 + (w_b * T_s) ** 2)
-    w_hat = estimator * mech[:, 1]
-    emf: np.ndarray | float = 0.0
-    if ctrl.current.observer is None:
-        # The law's back-EMF is the estimate's, the plant's that of the true speed over the
-        # period: the difference, a voltage d, leaves the current
-        # -b ((z + a - 1 + g) d) / (z (z - 1 + g)) (the observer's scheme rejects it).
-        a = math.exp(-plant.R * T_s / plant.L_q)
-        b = (1.0 - a) / plant.R
-        w_mean = 0.5 * (1.0 + z) * mech[:, 0]
-        emf = b * plant.p * plant.psi_f * ((z + a - 1.0 + g) * w_mean - (a + g) * w_hat)
-    current = alpha * z / (z - 1.0 + alpha) * g / (z * (z - 1.0 + g) + emf)
+    chain = Chain(
+        ctrl.T_s,
+        ctrl.ref_alpha,
+        ctrl.current.gain,
+        ctrl.estimator.tuning.bandwidth,
+        emf_path=ctrl.current.observer is None,
+    )
+    current, w_hat = chain_response(chain, plant, w)
     inner = ctrl.outer_loop
     loop = inner.inner if isinstance(inner, InjectedLoop) else inner
-    c_w, c_i = _speed_controller(loop, z, T_s)
-    return current * (c_w * w_hat + c_i)
+    c_w, c_i = _speed_controller(loop, w, ctrl.T_s)
+    return c_w * w_hat + c_i * current
 
 
 def model_margins(ctrl: DriveController, plant: MotorParams, points: int = 4000) -> Margins:
