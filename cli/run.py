@@ -368,7 +368,8 @@ def run(
         str,
         typer.Option(
             "--controller",
-            help="baseline, improved, baseline_2dof, baseline_robust (rule-based), baseline_paper, improved_paper.",
+            help="baseline, improved, baseline_2dof, baseline_robust (rule-based), baseline_paper,"
+            " improved_paper.",
         ),
     ] = "improved",
     scenario: Annotated[

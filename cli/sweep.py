@@ -180,8 +180,8 @@ def sweep(
         list[str] | None,
         typer.Option(
             "--controller",
-            help="baseline, improved, baseline_2dof, baseline_robust, baseline_paper, improved_paper or both"
-            " (repeatable).",
+            help="baseline, improved, baseline_2dof, baseline_robust, baseline_paper,"
+            " improved_paper or both (repeatable).",
         ),
     ] = None,
     duration: Annotated[

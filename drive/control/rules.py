@@ -82,6 +82,13 @@ error poles s^2 + alpha_s s + alpha_s k_p = 0 at a damping ratio of 1 / sqrt 2 (
 critical damping, twice as slow to take back what the feedforward leaves)."""
 
 
+J_BAND_REFERENCE_PER_KP = 0.9
+"""kr / kp of the J-band rule's PI. Its integral is slow (its zero far below the crossover), so
+the share of a step the reference's proportional path leaves to it is small: 0.5 (the bandwidth
+rule's) settles a 200 r/min step in 0.19 s at 10 kHz, 0.9 in 0.066 s, 1.0 overshoots 12 r/min
+(the zero)."""
+
+
 DEAD_TIME_BAND_MIN = 0.1
 """Narrowest dead-time band of the dead-time rule, A: the simulated inverter's own fade near zero
 current (snubber and device capacitances), where the rule's band is narrower (Table 1's motor)."""
@@ -401,9 +408,10 @@ def design(
     # The PI's gains act on r/min (the paper's units): A per (rad/s) divided by RPM_PER_RAD_S.
     k_p = 2.0 * alpha_s * motor.J / motor.k_t / RPM_PER_RAD_S
     k_i = alpha_s**2 * motor.J / motor.k_t / RPM_PER_RAD_S
-    pi_speed = alpha_s
+    pi_speed, k_r = alpha_s, 0.5 * k_p
     if bw.j_ratio_max is not None:
         k_p, k_i, pi_speed = _j_band_pi(bw, motor, T_s, alpha_c, w_b, w_f, board)
+        k_r = J_BAND_REFERENCE_PER_KP * k_p
     return Design(
         bandwidths=Bandwidths(
             current=alpha_c,
@@ -414,7 +422,7 @@ def design(
             reference_filter=w_f,
             j_ratio_max=bw.j_ratio_max,
         ),
-        pi=PiSpeedTuning(kp=k_p, ki=k_i, kr=0.5 * k_p),
+        pi=PiSpeedTuning(kp=k_p, ki=k_i, kr=k_r),
         adrc=AdrcSpeedTuning(kp=kp, w0=w0, weight=base.weight, observer=base.observer),
         current_observer=CurrentObserverTuning(
             mode=observer_base.mode,
