@@ -7,6 +7,7 @@ and where they were found, and a markdown table of every cell.
 
     .venv/bin/python benchmarks/margins.py            # markdown
     .venv/bin/python benchmarks/margins.py --json     # every cell
+    .venv/bin/python benchmarks/margins.py --scheme baseline_robust   # other presets
 """
 
 from __future__ import annotations
@@ -25,8 +26,10 @@ from sim_backend.experiments import MarginGrid, run_margins
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--scheme", action="append", choices=list(PRESETS), help="(repeatable)")
     args = ap.parse_args()
-    result = run_margins(MarginGrid(), PRESETS, MotorParams())
+    grid = MarginGrid(schemes=tuple(args.scheme)) if args.scheme else MarginGrid()
+    result = run_margins(grid, PRESETS, MotorParams())
     out = result.json(with_cells=True)
     if args.json:
         print(json.dumps(out, indent=1))

@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import pytest
 
+from benchmarks import pareto
 from can_protocol.errors import InvalidInput
 from drive.control import (
     PRESETS,
@@ -102,3 +103,11 @@ def test_the_j_band_with_a_speed_bandwidth_or_on_a_board_is_refused(
 ) -> None:
     with pytest.raises(TuningError, match="j_ratio_max designs the speed loop"):
         resolve(config, MOTOR, ENCODER, 1e-4)
+
+
+def test_what_the_band_costs_in_stiffness_and_gives_in_noise() -> None:
+    # 5 N m at 300 r/min, true speed (docs/control.md: 40.8 -> 69.5 r/min, 22.8 -> 10.1 mA).
+    rule = pareto.point("baseline", Bandwidths())
+    band = pareto.point("baseline", Bandwidths(j_ratio_max=10.0))
+    assert band["dip_true_rpm"] > 1.5 * rule["dip_true_rpm"]
+    assert band["iq_ref_rms_a"] < 0.5 * rule["iq_ref_rms_a"]
