@@ -63,7 +63,10 @@ FILTER_PER_SPEED_LOOP = 2.0
 SPEED_PER_DELAY = 1.0 / 6.0
 """alpha_s T_d of the outer-loop rule: the speed loop's bandwidth times the delay it sees. The
 host placement's rules give 0.16 at 10 kHz (alpha_c / 9 over a deadbeat loop's 1 / alpha_c +
-1.5 T_s); a PI's crossover near 2 alpha_s then keeps a phase margin of 57 degrees."""
+1.5 T_s); a PI's crossover near 2 alpha_s then keeps a phase margin of 57 degrees against the
+delay alone. The estimator and the reference filter lag on top of it (in the host placement at
+10 kHz 21 and 10 degrees at the 430 rad/s crossover: 33 degrees measured, docs/control.md
+"Stability margins")."""
 SPEED_MAX_PER_DELAY = 0.4
 """Largest alpha_s T_d accepted (a PI's phase margin 30 degrees)."""
 ESO_PER_DELAY = 0.8
