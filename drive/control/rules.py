@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from can_protocol.errors import InvalidInput
 from drive.control.params import RPM_PER_RAD_S, EncoderParams, InverterParams, MotorParams
+from drive.control.speed_design import Chain, robust_pi
 from drive.control.tuning import (
     AdrcSpeedTuning,
     Bandwidths,
@@ -62,7 +63,10 @@ FILTER_PER_SPEED_LOOP = 2.0
 SPEED_PER_DELAY = 1.0 / 6.0
 """alpha_s T_d of the outer-loop rule: the speed loop's bandwidth times the delay it sees. The
 host placement's rules give 0.16 at 10 kHz (alpha_c / 9 over a deadbeat loop's 1 / alpha_c +
-1.5 T_s); a PI's crossover near 2 alpha_s then keeps a phase margin of 57 degrees."""
+1.5 T_s); a PI's crossover near 2 alpha_s then keeps a phase margin of 57 degrees against the
+delay alone. The estimator and the reference filter lag on top of it (in the host placement at
+10 kHz 21 and 10 degrees at the 430 rad/s crossover: 33 degrees measured, docs/control.md
+"Stability margins")."""
 SPEED_MAX_PER_DELAY = 0.4
 """Largest alpha_s T_d accepted (a PI's phase margin 30 degrees)."""
 ESO_PER_DELAY = 0.8
@@ -79,6 +83,13 @@ POSITION_PER_SPEED = 0.5
 """k_p / alpha_s of the position rule: over a speed loop seen as a lag 1 / alpha_s, the P loop's
 error poles s^2 + alpha_s s + alpha_s k_p = 0 at a damping ratio of 1 / sqrt 2 (0.25 would be
 critical damping, twice as slow to take back what the feedforward leaves)."""
+
+
+J_BAND_REFERENCE_PER_KP = 0.9
+"""kr / kp of the J-band rule's PI. Its integral is slow (its zero far below the crossover), so
+the share of a step the reference's proportional path leaves to it is small: 0.5 (the bandwidth
+rule's) settles a 200 r/min step in 0.19 s at 10 kHz, 0.9 in 0.066 s, 1.0 overshoots 12 r/min
+(the zero)."""
 
 
 DEAD_TIME_BAND_MIN = 0.1
@@ -280,6 +291,40 @@ def _pick(name: str, given: float | None, rule: float, ceiling: float, what: str
     return given
 
 
+def _j_band_pi(
+    bw: Bandwidths,
+    motor: MotorParams,
+    T_s: float,
+    alpha_c: float,
+    w_b: float,
+    w_f: float,
+    board: BoardLoop | None,
+) -> tuple[float, float, float]:
+    """(kp, ki, alpha_s) of the PI by the J-band rule (``robust_pi``) over the chain the other
+    rules built: the reference filter w_f, the current loop alpha_c, the estimator w_b. alpha_s
+    is half the crossover, the PI's alpha_s by the bandwidth rule at the same crossover.
+
+    Raises
+    ------
+    TuningError
+        A bandwidth given for the speed loop, the drive placement, or no PI holds the margins.
+    """
+    if bw.speed is not None or board is not None:
+        raise TuningError(
+            "j_ratio_max designs the speed loop on the host's chain: give no speed bandwidth "
+            "with it, and use it in the host placement"
+        )
+    j_max = bw.j_ratio_max or 1.0
+    chain = Chain(T_s, -math.expm1(-w_f * T_s), -math.expm1(-alpha_c * T_s), w_b, emf_path=True)
+    k_p, k_i, w_x = robust_pi(chain, motor, j_max, 2.0 * SPEED_MAX_PER_CURRENT * alpha_c)
+    if w_x == 0.0:
+        raise TuningError(
+            f"no PI speed loop keeps its margins for J up to {j_max:g} times the model's at "
+            f"a {1.0 / T_s:.0f} Hz rate: a narrower j_ratio_max"
+        )
+    return k_p, k_i, 0.5 * w_x
+
+
 def design(
     bw: Bandwidths,
     motor: MotorParams,
@@ -366,16 +411,21 @@ def design(
     # The PI's gains act on r/min (the paper's units): A per (rad/s) divided by RPM_PER_RAD_S.
     k_p = 2.0 * alpha_s * motor.J / motor.k_t / RPM_PER_RAD_S
     k_i = alpha_s**2 * motor.J / motor.k_t / RPM_PER_RAD_S
+    pi_speed, k_r = alpha_s, 0.5 * k_p
+    if bw.j_ratio_max is not None:
+        k_p, k_i, pi_speed = _j_band_pi(bw, motor, T_s, alpha_c, w_b, w_f, board)
+        k_r = J_BAND_REFERENCE_PER_KP * k_p
     return Design(
         bandwidths=Bandwidths(
             current=alpha_c,
             current_observer=w_c0_min,
-            speed=alpha_s,
+            speed=pi_speed,
             eso=w0,
             estimator=w_b,
             reference_filter=w_f,
+            j_ratio_max=bw.j_ratio_max,
         ),
-        pi=PiSpeedTuning(kp=k_p, ki=k_i, kr=0.5 * k_p),
+        pi=PiSpeedTuning(kp=k_p, ki=k_i, kr=k_r),
         adrc=AdrcSpeedTuning(kp=kp, w0=w0, weight=base.weight, observer=base.observer),
         current_observer=CurrentObserverTuning(
             mode=observer_base.mode,
