@@ -13,9 +13,8 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.linalg import expm
 
-from drive.control import MotorParams, ThermalParams
+from drive.control import MotorParams, ThermalParams, network_matrices, zero_order_hold
 from sim_backend.plant import PlantState, PmsmPlant
 
 
@@ -51,14 +50,8 @@ class ThermalNetwork:
         self.params = params
         t0 = params.t_ambient_c
         self.state = ThermalState(t0, t0) if state is None else replace(state)
-        g_w = 1.0 / params.r_th_winding
-        g_c = 1.0 / params.r_th_coupling
-        g_r = 1.0 / params.r_th_rotor
-        c_w, c_r = params.c_th_winding, params.c_th_rotor
-        self.a_matrix = np.array([[-(g_w + g_c) / c_w, g_c / c_w], [g_c / c_r, -(g_r + g_c) / c_r]])
-        """``dx/dt = A x + B (P_w, P_r)``, 1/s."""
-        self.b_matrix = np.diag([1.0 / c_w, 1.0 / c_r])
-        """The losses' input matrix, K/J."""
+        self.a_matrix, self.b_matrix = network_matrices(params)
+        """``dx/dt = A x + B (P_w, P_r)``: A in 1/s, B (the losses' input matrix) in K/J."""
         self._T_s = math.nan
         self._phi: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._gamma: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
@@ -74,15 +67,7 @@ class ThermalNetwork:
         return float(1.0 / rates[0]), float(1.0 / rates[1])
 
     def _period(self, T_s: float) -> None:
-        # Zero-order hold of the losses: expm([[A, B], [0, 0]] T) = [[Phi, Gamma], [0, I]].
-        if not T_s > 0.0:
-            raise ValueError(f"T_s must be positive, got {T_s!r}")
-        m = np.zeros((4, 4))
-        m[:2, :2] = self.a_matrix
-        m[:2, 2:] = self.b_matrix
-        e = expm(m * T_s)
-        self._phi = (float(e[0, 0]), float(e[0, 1]), float(e[1, 0]), float(e[1, 1]))
-        self._gamma = (float(e[0, 2]), float(e[0, 3]), float(e[1, 2]), float(e[1, 3]))
+        self._phi, self._gamma = zero_order_hold(self.a_matrix, self.b_matrix, T_s)
         self._T_s = T_s
 
     def step(self, p_winding: float, p_rotor: float, T_s: float) -> None:

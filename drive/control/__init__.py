@@ -91,6 +91,7 @@ from drive.control.speed_control import (
 )
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
 from drive.control.thermal_estimator import ThermalTracker, ThermalTracking, TrackerTuning
+from drive.control.thermal_observer import ThermalObserver, network_matrices, zero_order_hold
 from drive.control.trajectory import (
     MotionLimits,
     MotionState,
@@ -184,6 +185,7 @@ __all__ = [
     "SpeedProfile",
     "SpeedRamps",
     "ThermalLimits",
+    "ThermalObserver",
     "ThermalParams",
     "ThermalTracker",
     "ThermalTracking",
@@ -207,6 +209,7 @@ __all__ = [
     "inverse_clarke",
     "inverse_park",
     "min_rate_hz",
+    "network_matrices",
     "outer_delay",
     "over_board",
     "park",
@@ -230,4 +233,5 @@ __all__ = [
     "torque_feedthrough",
     "velocity_controller",
     "wrap_angle",
+    "zero_order_hold",
 ]

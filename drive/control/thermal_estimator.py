@@ -16,7 +16,8 @@ from dataclasses import dataclass, field, fields
 from can_protocol.errors import InvalidInput
 from drive.control.derating import ThermalLimits
 from drive.control.flux_estimator import VoltageBlocks
-from drive.control.params import MotorParams
+from drive.control.params import MotorParams, ThermalParams
+from drive.control.thermal_observer import ThermalObserver
 
 PRBS_SEED = 0x5A5A
 """The injected sequence's first state (any but 0)."""
@@ -52,6 +53,10 @@ class TrackerTuning:
     steady_share : float
         A block over which i_d or i_q changes by more than this share of the current limit
         (a step) is left out: no steady state.
+    winding_tau, magnet_tau : float
+        With a thermal network (``ThermalTracking.network``): time constant of the observer's
+        correction toward the winding temperature of R and the magnet temperature of psi_f,
+        s (``ThermalObserver``).
     """
 
     injection_share: float = 0.05
@@ -63,6 +68,8 @@ class TrackerTuning:
     current_share: float = 0.1
     emf_share: float = 0.1
     steady_share: float = 0.02
+    winding_tau: float = 2.0
+    magnet_tau: float = 5.0
 
     def __post_init__(self) -> None:
         for name in (f.name for f in fields(self)):
@@ -88,12 +95,17 @@ class ThermalTracking:
     derate : bool
         The current limit derates with the winding temperature, and OVERTEMPERATURE latches
         beyond the maximum (False: the estimates only).
+    network : ThermalParams or None
+        The motor's thermal network (the motor file's ``[thermal]``): the temperatures come
+        from a ``ThermalObserver`` of it, which the tracked R and psi_f correct; None: from
+        the tracked R and psi_f alone. Its coefficients and reference should be ``limits``'.
     """
 
     limits: ThermalLimits = field(default_factory=ThermalLimits)
     tuning: TrackerTuning = field(default_factory=TrackerTuning)
     follow: bool = False
     derate: bool = True
+    network: ThermalParams | None = None
 
 
 ModelSink = Callable[[float, float], None]
@@ -124,7 +136,7 @@ class ThermalTracker(VoltageBlocks):
     Attributes
     ----------
     R, psi_f : float
-        The estimates, ohm and Wb.
+        The estimates, ohm and Wb (with a network, those of the observer's temperatures).
     c : float
         The d-axis voltage the model does not explain, V (the dead-time residual, the
         voltage's angle error times u_q).
@@ -171,12 +183,12 @@ class ThermalTracker(VoltageBlocks):
         # Periods since the sign last changed: a block is used once the current has settled.
         self._since_edge = 0
         self._settle = self._n + max(1, round(tuning.settle / T_s))
-        self.R = motor.R
+        self.R = self._r_ls = motor.R
         self.c = 0.0
         # The R, c covariance: the prior as wide as R itself and the phase voltage.
         u_max = u_dc / math.sqrt(3.0)
         self._p = [motor.R * motor.R, 0.0, u_max * u_max]
-        self.psi_f = motor.psi_f
+        self.psi_f = self._psi_ls = motor.psi_f
         # The flux's weighted sums: the prior weighs as one block at the threshold speed.
         self._s_ww = self.w_e_min * self.w_e_min
         self._s_wy = self._s_ww * motor.psi_f
@@ -184,6 +196,18 @@ class ThermalTracker(VoltageBlocks):
         self.share = 1.0
         self.fault: str | None = None
         self._sink: ModelSink | None = None
+        self.observer: ThermalObserver | None = None
+        """The thermal-model observer (``tracking.network``; None: without)."""
+        if tracking.network is not None:
+            self.observer = ThermalObserver(
+                tracking.network,
+                motor.R,
+                t_block,
+                tuning.r_tau,
+                tuning.psi_tau,
+                tuning.winding_tau,
+                tuning.magnet_tau,
+            )
 
     def follow(self, sink: ModelSink) -> None:
         """Give every block's R and psi_f to ``sink`` (the current law's model)."""
@@ -217,6 +241,10 @@ class ThermalTracker(VoltageBlocks):
         u_d, u_q, i_d2, i_q2, w, w_i_d2, w_i_q2 = (x * inv_n for x in self._sums)
         i_d = 0.5 * i_d2
         i_q = 0.5 * i_q2
+        observer = self.observer
+        if observer is not None:
+            observer.predict(i_d * i_d + i_q * i_q)
+            self._observed()
         di_d = i_d_end - self._start[0]
         di_q = i_q_end - self._start[1]
         if (
@@ -235,8 +263,13 @@ class ThermalTracker(VoltageBlocks):
             lam = self._lambda_psi
             self._s_ww = lam * self._s_ww + w * w
             self._s_wy = lam * self._s_wy + w * (y_q - self.R * i_q)
-            self.psi_f = self._s_wy / self._s_ww
-            self.t_magnet_c = self.limits.magnet_c(self.psi_f, self._psi_ref)
+            psi_f = self._psi_ls = self._s_wy / self._s_ww
+            t = self.limits.magnet_c(psi_f, self._psi_ref)
+            if observer is None:
+                self.psi_f, self.t_magnet_c = psi_f, t
+            else:
+                observer.correct_magnet(t)
+                self._observed()
         if self._sink is not None:
             self._sink(self.R, self.psi_f)
 
@@ -248,8 +281,8 @@ class ThermalTracker(VoltageBlocks):
         g_r = p_rr * i + p_rc  # P phi, phi = [i, 1]
         g_c = p_rc * i + p_cc
         s = lam + i * g_r + g_c
-        e = y - self.R * i - self.c
-        self.R += g_r / s * e
+        e = y - self._r_ls * i - self.c
+        self._r_ls += g_r / s * e
         self.c += g_c / s * e
         inv_lam = 1.0 / lam
         self._p = [
@@ -257,9 +290,28 @@ class ThermalTracker(VoltageBlocks):
             (p_rc - g_r * g_c / s) * inv_lam,
             (p_cc - g_c * g_c / s) * inv_lam,
         ]
-        limits = self.limits
-        t = self.t_winding_c = limits.winding_c(self.R, self._R_ref)
+        t = self.limits.winding_c(self._r_ls, self._R_ref)
+        if self.observer is None:
+            self.R, self.t_winding_c = self._r_ls, t
+            self._derate()
+        else:
+            self.observer.correct_winding(t)
+            self._observed()
+
+    def _observed(self) -> None:
+        """The estimates of the observer's temperatures, then the derating."""
+        observer = self.observer
+        assert observer is not None
+        self.t_winding_c = observer.t_winding_c
+        self.t_magnet_c = observer.t_magnet_c
+        self.R = observer.R
+        self.psi_f = observer.network.flux_linkage(self._psi_ref, observer.t_magnet_c)
+        self._derate()
+
+    def _derate(self) -> None:
+        """The derated share and the fault of the winding temperature (with ``derate``)."""
         if self.tracking.derate:
-            self.share = limits.share(t)
+            t = self.t_winding_c
+            self.share = self.limits.share(t)
             if self.fault is None:
-                self.fault = limits.fault(t)
+                self.fault = self.limits.fault(t)

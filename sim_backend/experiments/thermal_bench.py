@@ -183,6 +183,9 @@ class Rig:
     config: ControllerConfig
     thermal: ThermalParams = ThermalParams()  # noqa: RUF009 - frozen, shared safely
     tuning: TrackerTuning = TrackerTuning()  # noqa: RUF009
+    observe: bool = True
+    """The host's temperatures from its thermal-model observer of the run's network (False:
+    from the tracked R and psi_f alone)."""
 
     @property
     def speed_rpm(self) -> float:
@@ -226,7 +229,12 @@ class Rig:
     ) -> ProbedRun:
         """``scenario`` with the host tracking R and psi_f (and derating with ``derate``) and
         the plant heating with ``network``."""
-        tracking = ThermalTracking(limits=network.limits(), tuning=self.tuning, derate=derate)
+        tracking = ThermalTracking(
+            limits=network.limits(),
+            tuning=self.tuning,
+            derate=derate,
+            network=network if self.observe else None,
+        )
         config = replace(
             self.config, limits=CurrentLimits(i_q_max=self.limits.i_max), thermal=tracking
         )
