@@ -66,7 +66,7 @@ from drive.commission import (
     IdentifyAt,
 )
 from drive.control import ControllerConfig, TuningError, check_rate
-from drive.files import MotorFile, Profile, format_motor_file
+from drive.files import THERMAL_RANGES, MotorFile, Profile, format_motor_file
 from drive.host import HostConfig, HostReport, Trace
 from drive.runtime import (
     HOST_FIFO_PRIORITY,
@@ -199,6 +199,15 @@ def commission(
         Path | None,
         typer.Option("--sim-motor", help="Embedded ECU only: the simulated motor (TOML)."),
     ] = None,
+    ambient_c: Annotated[
+        float | None,
+        typer.Option(
+            "--ambient-c",
+            help="The ambient the motor is commissioned at, deg C: written as [thermal]"
+            " t_ref_c, the reference of R and psi_f (docs/thermal.md). Default: the simulated"
+            " motor's ambient when it has [thermal], else no [thermal] is written.",
+        ),
+    ] = None,
     seed: SeedOpt = 0,
     expect_motor: Annotated[
         Path | None,
@@ -243,6 +252,7 @@ def commission(
     if remote and sim_motor is not None:
         fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
     sim_mf = motor_from_option(sim_motor)  # a bad file: one line before anything starts
+    t_ref_c = reference_or_fail(ambient_c, None if remote else sim_mf)
     outs = [out] if len(nodes) == 1 else node_files(out, nodes)
     for path in outs:
         check_output_file(path)
@@ -253,13 +263,25 @@ def commission(
     for node_config, path in zip(configs, outs, strict=True):
         if len(nodes) > 1:
             stderr.print(f"node {node_config.node_id}:")
-        reports.append(_commission_one(node_config, path, on, sim_mf, seed, rate, json_out))
+        reports.append(
+            _commission_one(node_config, path, on, sim_mf, (seed, rate, t_ref_c), json_out)
+        )
     checked = run_check(check, outs[0], (on, sim_mf), seed, json_out)
     if checked is not None:
         reports[0]["drive_placement"] = checked.to_dict()
     if json_out:
         print_reports(nodes, reports)
     passed_or_raise(checked)
+
+
+def reference_or_fail(ambient_c: float | None, sim_mf: MotorFile | None) -> float | None:
+    """The ``[thermal]`` t_ref_c to write: ``--ambient-c`` checked (exit 2), else the embedded
+    simulated motor's ambient when it heats, else None (no ``[thermal]``)."""
+    if ambient_c is not None:
+        return in_range_or_fail("--ambient-c", ambient_c, THERMAL_RANGES["t_ref_c"])
+    if sim_mf is not None and sim_mf.thermal is not None:
+        return sim_mf.thermal.t_ambient_c
+    return None
 
 
 def passed_or_raise(checked: CheckResult | None) -> None:
@@ -569,12 +591,13 @@ def _commission_one(
     out: Path,
     bus: BusConfig | None,
     sim_mf: MotorFile,
-    seed: int,
-    rate: float,
+    run: tuple[int, float, float | None],
     json_out: bool,
 ) -> dict[str, Any]:
     """Commission one node (on ``bus``, or None for the embedded simulated ECU) and write its
-    motor file; the JSON summary of it."""
+    motor file; the JSON summary of it. ``run``: the seed, the rate (Hz) and the ambient to
+    write as ``[thermal]`` t_ref_c (deg C; None: no ``[thermal]``)."""
+    seed, rate, t_ref_c = run
     limits = config.limits
     max_current, max_speed, max_voltage = limits.i_max, limits.speed_max_rpm, limits.u_max
     node = CommissionNode(config)
@@ -616,7 +639,13 @@ def _commission_one(
         f"[limits]: what commissioning was limited to ({max_current:g} A, {max_speed:g} r/min),"
         " not the motor's ratings: raise them to the datasheet's"
     )
-    text = format_motor_file(result.motor_file(limits), comment, dead_time_known=False)
+    if t_ref_c is not None:
+        comment += (
+            f"\n[thermal]: R and psi_f measured at an ambient of {t_ref_c:g} C (t_ref_c); the"
+            " network's keys are the defaults (Table 1's motor): replace them from the datasheet"
+        )
+    found = result.motor_file(limits, t_ref_c)
+    text = format_motor_file(found, comment, dead_time_known=False)
     try:
         atomic_write_text(out, text)
     except OSError as exc:

@@ -6,7 +6,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from drive.commission.config import CommissionLimits
-from drive.control import EncoderParams, InverterParams, MotorParams, RatedLimits
+from drive.control import (
+    EncoderParams,
+    InverterParams,
+    MotorParams,
+    RatedLimits,
+    ThermalParams,
+)
 from drive.files import MotorFile
 
 
@@ -46,11 +52,16 @@ class CommissionResult:
     u_dc: float = 0.0
     notes: Mapping[str, float] = field(default_factory=dict)
 
-    def motor_file(self, limits: CommissionLimits | None = None) -> MotorFile:
+    def motor_file(
+        self, limits: CommissionLimits | None = None, t_ref_c: float | None = None
+    ) -> MotorFile:
         """The motor file of docs/design.md for these values (the DC link as the ECU reported
         it; no dead time: commissioning does not measure it). ``limits``, the ones
         commissioning ran under, become the file's ``[limits]``: a run with the file stays
-        within what was tried, until the motor's ratings replace them."""
+        within what was tried, until the motor's ratings replace them. ``t_ref_c``, the
+        ambient (deg C) the motor was commissioned at, becomes ``[thermal]``'s reference (and
+        ambient) of R and psi_f, its other keys ``ThermalParams``' defaults; None: no
+        ``[thermal]``."""
         return MotorFile(
             MotorParams(
                 R=self.R,
@@ -64,6 +75,9 @@ class CommissionResult:
             EncoderParams(counts_per_rev=self.counts_per_rev, offset=self.encoder_offset),
             InverterParams(u_dc=self.u_dc) if self.u_dc > 0 else InverterParams(),
             None if limits is None else RatedLimits(limits.i_max, limits.speed_max_rpm),
+            thermal=None
+            if t_ref_c is None
+            else ThermalParams(t_ambient_c=t_ref_c, t_ref_c=t_ref_c),
         )
 
     def as_dict(self) -> dict[str, float]:

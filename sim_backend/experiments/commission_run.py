@@ -89,7 +89,8 @@ def commission_simulated(
         The host (its config's ``T_s`` is also the ECU's).
     true : MotorFile
         The simulated motor, its encoder, inverter and ratings (the ECU's supervision is sized
-        for them, as in ``drive commission``'s embedded simulator).
+        for them, as in ``drive commission``'s embedded simulator); with ``[thermal]`` it
+        heats, starting at its ambient.
     inverter : InverterParams, optional
         Overrides the motor file's inverter (e.g. a dead time).
     theta_m0, w_m0 : float
@@ -109,7 +110,9 @@ def commission_simulated(
         then raised again.
     """
     inv = inverter if inverter is not None else true.inverter
-    bench = MotorBench(true.motor, inverter=inv, encoder=true.encoder, seed=seed)
+    bench = MotorBench(
+        true.motor, inverter=inv, encoder=true.encoder, seed=seed, thermal=true.thermal
+    )
     bench.plant.state.theta_m = theta_m0
     bench.plant.state.w_m = w_m0
     ecu = EcuNode(
