@@ -80,6 +80,7 @@ from .messages import (
     TelemetryCurrent,
     TelemetryObserver,
     TelemetrySpeed,
+    TelemetryThermal,
     TelemetryVoltage,
     VoltageCommand,
 )
@@ -154,6 +155,7 @@ __all__ = [
     "TelemetryCurrent",
     "TelemetryObserver",
     "TelemetrySpeed",
+    "TelemetryThermal",
     "TelemetryVoltage",
     "Transmitter",
     "VoltageCommand",

@@ -220,6 +220,32 @@ class TelemetryObserver:
 
 
 @dataclass(frozen=True, slots=True)
+class TelemetryThermal:
+    """Host telemetry, decimated, only while the host tracks temperature: the sensorless
+    temperature (docs/thermal.md).
+
+    Parameters
+    ----------
+    r_hat_ratio : float
+        Tracked R over the motor file's (its value at ``t_ref_c``) (0.0005 resolution, 0.13 K
+        of copper; 0..2.0475).
+    psi_f_hat_ratio : float
+        Tracked psi_f over the motor file's (0.0001 resolution, 0..6.5535).
+    t_winding_hat, t_magnet_hat : float
+        Estimated winding and magnet temperatures, deg C (1 C resolution, -40..215 C; the
+        ratios carry the finer figure).
+    current_share : float
+        Derated share of the current limit, 1 when not derated (0.005 resolution, 0..1.275).
+    """
+
+    r_hat_ratio: float
+    psi_f_hat_ratio: float
+    t_winding_hat: float
+    t_magnet_hat: float
+    current_share: float
+
+
+@dataclass(frozen=True, slots=True)
 class Identity:
     """ECU -> host, at start, on a host's first ``HostHeartbeat`` and every 1 s: who it is.
 
@@ -422,6 +448,7 @@ Message: TypeAlias = (
     | TelemetryCurrent
     | TelemetryVoltage
     | TelemetryObserver
+    | TelemetryThermal
     | Identity
     | Limits
     | Encoder
@@ -446,6 +473,7 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     TelemetryCurrent,
     TelemetryVoltage,
     TelemetryObserver,
+    TelemetryThermal,
     Identity,
     Limits,
     Encoder,

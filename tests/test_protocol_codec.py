@@ -33,6 +33,7 @@ from can_protocol.messages import (
     TelemetryCurrent,
     TelemetryObserver,
     TelemetrySpeed,
+    TelemetryThermal,
     TelemetryVoltage,
     VoltageCommand,
 )
@@ -84,6 +85,9 @@ GOLDEN: list[tuple[Message, int, str]] = [
     (TelemetryCurrent(0.5, -10.0, 12.345), 0x091, "da 05 64 00 30 f8 a5 09"),
     (TelemetryVoltage(24.0, -48.5, 300.0), 0x0A1, "ef 05 b0 04 87 f6 2c 01"),
     (TelemetryObserver(1000.0, -2000.0, 5.25), 0x0B1, "6c 05 f4 01 18 fc 0d 02"),
+    # R 1.25 / 0.0005 = 2500 = 0x9C4: its low nibble 4 above the counter's 5 (0x45), then 9c;
+    # psi_f 0.95 / 1e-4 = 9500 = 1c 25; 123 C + 40 = a3, 67 C + 40 = 6b; share 0.8 / 0.005 = a0.
+    (TelemetryThermal(1.25, 0.95, 123.0, 67.0, 0.8), 0x0D1, "4d 45 9c 1c 25 a3 6b a0"),
     # Identity: version 2, 20 periods, T_s 100 us = 100 = 64 00, heartbeat 0.05 s / 1e-4 = 500.
     # A version-2 board's Identity decodes as before, its capability bits 0.
     (Identity(2, 20, 1e-4, 0.05), 0x601, "e6 05 02 14 64 00 f4 01"),

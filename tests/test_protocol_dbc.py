@@ -25,6 +25,7 @@ EXPECTED_TYPES = {
     "TelemetryCurrent": 9,
     "TelemetryVoltage": 10,
     "TelemetryObserver": 11,
+    "TelemetryThermal": 13,
     "Identity": 0x60,
     "Limits": 0x61,
     "Encoder": 0x62,

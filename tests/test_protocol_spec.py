@@ -49,6 +49,7 @@ def test_cycle_times_on_the_page_in_the_dbc_and_in_the_nodes_agree() -> None:
         "TelemetryCurrent",
         "TelemetryVoltage",
         "TelemetryObserver",
+        "TelemetryThermal",
         "ConfigRequest",
         "ConfigValue",
         "IdentifyRequest",

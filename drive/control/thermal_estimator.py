@@ -209,6 +209,11 @@ class ThermalTracker(VoltageBlocks):
                 tuning.magnet_tau,
             )
 
+    @property
+    def ratios(self) -> tuple[float, float]:
+        """R and psi_f over their values at ``t_ref_c`` (the model's)."""
+        return self.R / self._R_ref, self.psi_f / self._psi_ref
+
     def follow(self, sink: ModelSink) -> None:
         """Give every block's R and psi_f to ``sink`` (the current law's model)."""
         self._sink = sink

@@ -42,6 +42,7 @@ from can_protocol import (
     TelemetryCurrent,
     TelemetryObserver,
     TelemetrySpeed,
+    TelemetryThermal,
     TelemetryVoltage,
     Transmitter,
     VoltageCommand,
@@ -158,7 +159,8 @@ class HostConfig:
     T_s : float
         Sampling period of the ECU, s.
     telemetry_decimation : int
-        One set of the four Telemetry frames every this many periods (0 disables telemetry).
+        One set of the four Telemetry frames (five with ``TelemetryThermal`` while the
+        controller tracks temperature) every this many periods (0 disables telemetry).
     heartbeat_period_s : float
         HostHeartbeat period, s of ECU time.
     pre_roll_s : float
@@ -409,6 +411,7 @@ class HostNode:
         self._send_current = self.tx.sender(TelemetryCurrent)
         self._send_voltages = self.tx.sender(TelemetryVoltage)
         self._send_observer = self.tx.sender(TelemetryObserver)
+        self._send_thermal = self.tx.sender(TelemetryThermal)
 
     @property
     def state(self) -> HostState:
@@ -984,13 +987,22 @@ class HostNode:
         m = self.controller.motor
         # The ESO's f gives a load estimate (eq. 4); the PI and torque mode have none.
         tau_hat = m.load_torque(c.f_hat, rpm_to_rad_s(c.speed_rpm)) if self._has_eso else 0.0
-        self.report.sent += 4
-        return [
+        frames = [
             self._send_speed(c.speed_rpm, c.speed_ref_rpm, c.f_hat),
             self._send_current(c.i_d, c.i_q, c.i_q_ref),
             self._send_voltages(c.u_d, c.u_q, c.w_c0),
             self._send_observer(c.g_d_hat, c.g_q_hat, tau_hat),
         ]
+        thermal = self.controller.thermal
+        if thermal is not None:  # only while tracking: other runs' frames stay as they were
+            r_ratio, psi_ratio = thermal.ratios
+            frames.append(
+                self._send_thermal(
+                    r_ratio, psi_ratio, thermal.t_winding_c, thermal.t_magnet_c, thermal.share
+                )
+            )
+        self.report.sent += len(frames)
+        return frames
 
     # -- command API (an operator at a console or a dashboard) ------------------------------
     #
