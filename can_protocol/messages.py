@@ -231,18 +231,18 @@ class TelemetryThermal:
         of copper; 0..2.0475).
     psi_f_hat_ratio : float
         Tracked psi_f over the motor file's (0.0001 resolution, 0..6.5535).
-    t_winding_hat, t_magnet_hat : float
+    t_winding_hat, t_magnet_hat_c : float
         Estimated winding and magnet temperatures, deg C (1 C resolution, -40..215 C; the
         ratios carry the finer figure).
-    current_share : float
+    current_limit_share : float
         Derated share of the current limit, 1 when not derated (0.005 resolution, 0..1.275).
     """
 
     r_hat_ratio: float
     psi_f_hat_ratio: float
-    t_winding_hat: float
-    t_magnet_hat: float
-    current_share: float
+    t_winding_hat_c: float
+    t_magnet_hat_c: float
+    current_limit_share: float
 
 
 @dataclass(frozen=True, slots=True)
