@@ -426,7 +426,8 @@ class ThermalMode(StrEnum):
 
     def tracking(self, mf: MotorFile) -> ThermalTracking | None:
         """The tracking of this mode, with the motor file's ``[thermal]`` coefficients and
-        limits (the defaults without one); None: off."""
+        limits (the defaults without one) and its network's observer (none without one); None:
+        off."""
         if self is ThermalMode.OFF:
             return None
         limits = ThermalLimits() if mf.thermal is None else mf.thermal.limits()
@@ -434,6 +435,7 @@ class ThermalMode(StrEnum):
             limits=limits,
             derate=self is not ThermalMode.ESTIMATE,
             follow=self is ThermalMode.FOLLOW,
+            network=mf.thermal,
         )
 
 

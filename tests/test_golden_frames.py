@@ -138,14 +138,16 @@ RUNS["commission_servo_4khz"] = _commission
 # Board identification changed them again the same way: Identity's placements bit 3 (and the
 # layout that makes room for it), two fewer background identifiers (IdentifyRequest and
 # IdentifyValue); with the Identity frames left out the other runs' digests are unchanged.
+# TelemetryThermal (type 13) took one more background identifier: the two background runs'
+# digests moved, every other run's frames are the same (it is sent only while tracking).
 GOLDEN = {
     "improved_load_step": ("b8ce062ef40a8816", 3330),
     "baseline_speed_step": ("fdeef346496ea5ca", 3329),
     "improved_paper_1khz": ("994694311149a3fe", 378),
     "lossy_corrupt": ("98d680432aa4d6d5", 3246),
     "secoc": ("fe1379974862779f", 3344),
-    "background": ("0aa782650c24f8fd", 3560),
-    "background_filtered": ("e702ded04341f9c3", 3560),
+    "background": ("37e5c09d0bbbddd2", 3560),
+    "background_filtered": ("4bdc3e2299c2c933", 3560),
     "two_axes": ("8011dbf70623ca18", 6659),
     "commission_servo_4khz": ("88cd69aee3114d2e", 47034),
 }

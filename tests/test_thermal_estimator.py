@@ -44,8 +44,11 @@ RIG = Rig(
     InverterParams(t_dead=T_DEAD_DEFAULT),
     EncoderParams(),
     preset("improved"),
+    observe=False,
 )
-"""Table 1's motor and ratings, the bench's inverter, the improved scheme (the bench's rig)."""
+"""Table 1's motor and ratings, the bench's inverter, the improved scheme (the bench's rig),
+the temperatures from the tracked R and psi_f alone (tests/test_thermal_motors.py has the
+thermal-model observer's)."""
 JUDGED_AFTER_S = 1.0
 """The estimates are judged over the last 0.5 s: twice their memory after the load is on."""
 

@@ -68,8 +68,8 @@ class TrackerTuning:
     current_share: float = 0.1
     emf_share: float = 0.1
     steady_share: float = 0.02
-    winding_tau: float = 2.0
-    magnet_tau: float = 5.0
+    winding_tau: float = 10.0
+    magnet_tau: float = 10.0
 
     def __post_init__(self) -> None:
         for name in (f.name for f in fields(self)):
