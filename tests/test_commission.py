@@ -951,7 +951,8 @@ def test_round_trip_of_the_outrunner_found_at_2_khz_runs_at_10_khz_like_its_true
 def test_cli_writes_the_ambient_it_measured_at_as_the_thermal_reference(tmp_path: Path) -> None:
     # The simulated motor sits at 45 C, 20 K above its file's reference: its R reads 7.9 % high,
     # and the file written refers R and psi_f to 45 C.
-    heated = replace(FAR_DOWN, thermal=ThermalParams(t_ambient_c=45.0, t_ref_c=25.0))
+    network = ThermalParams(t_ambient_c=45.0, t_ref_c=25.0)
+    heated = replace(FAR_DOWN, thermal=network)
     true = tmp_path / "true.toml"
     save_motor_file(true, heated)
     out = tmp_path / "found.toml"
@@ -961,7 +962,7 @@ def test_cli_writes_the_ambient_it_measured_at_as_the_thermal_reference(tmp_path
     found = load_motor_file(out)
     assert found.thermal is not None
     assert (found.thermal.t_ref_c, found.thermal.t_ambient_c) == (45.0, 45.0)
-    hot_R = heated.thermal.resistance(FAR_DOWN.motor.R, 45.0)
+    hot_R = network.resistance(FAR_DOWN.motor.R, 45.0)
     assert abs(found.motor.R / hot_R - 1.0) < TARGETS["R"]
     assert "measured at an ambient of 45 C" in out.read_text()
     refused = CliRunner().invoke(app, [*args, "--ambient-c", "150"])
