@@ -252,7 +252,7 @@ def commission(
     if remote and sim_motor is not None:
         fail("--sim-motor chooses the embedded ECU's motor; it cannot be used with a bus")
     sim_mf = motor_from_option(sim_motor)  # a bad file: one line before anything starts
-    t_ref_c = reference_or_fail(ambient_c, None if remote else sim_mf)
+    t_ref_c = reference_or_fail(ambient_c, sim_mf, remote)
     outs = [out] if len(nodes) == 1 else node_files(out, nodes)
     for path in outs:
         check_output_file(path)
@@ -274,12 +274,23 @@ def commission(
     passed_or_raise(checked)
 
 
-def reference_or_fail(ambient_c: float | None, sim_mf: MotorFile | None) -> float | None:
-    """The ``[thermal]`` t_ref_c to write: ``--ambient-c`` checked (exit 2), else the embedded
-    simulated motor's ambient when it heats, else None (no ``[thermal]``)."""
+def _thermal_comment(t_ref_c: float | None) -> str:
+    """The motor file's comment line on its ``[thermal]`` ("" without one)."""
+    if t_ref_c is None:
+        return ""
+    return (
+        f"\n[thermal]: R and psi_f measured at an ambient of {t_ref_c:g} C (t_ref_c); the"
+        " network's keys are the defaults (Table 1's motor): replace them from the datasheet"
+    )
+
+
+def reference_or_fail(ambient_c: float | None, sim_mf: MotorFile, remote: bool) -> float | None:
+    """The ``[thermal]`` t_ref_c to write: ``--ambient-c`` checked (exit 2), else, against the
+    embedded ECU (not ``remote``), its simulated motor's ambient when it heats, else None (no
+    ``[thermal]``)."""
     if ambient_c is not None:
         return in_range_or_fail("--ambient-c", ambient_c, THERMAL_RANGES["t_ref_c"])
-    if sim_mf is not None and sim_mf.thermal is not None:
+    if not remote and sim_mf.thermal is not None:
         return sim_mf.thermal.t_ambient_c
     return None
 
@@ -637,13 +648,8 @@ def _commission_one(
     comment = (
         f"written by drive commission\npole pairs seen by the encoder: {result.p_measured:.3f}\n"
         f"[limits]: what commissioning was limited to ({max_current:g} A, {max_speed:g} r/min),"
-        " not the motor's ratings: raise them to the datasheet's"
+        " not the motor's ratings: raise them to the datasheet's" + _thermal_comment(t_ref_c)
     )
-    if t_ref_c is not None:
-        comment += (
-            f"\n[thermal]: R and psi_f measured at an ambient of {t_ref_c:g} C (t_ref_c); the"
-            " network's keys are the defaults (Table 1's motor): replace them from the datasheet"
-        )
     found = result.motor_file(limits, t_ref_c)
     text = format_motor_file(found, comment, dead_time_known=False)
     try:
