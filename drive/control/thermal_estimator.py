@@ -188,7 +188,7 @@ class ThermalTracker(VoltageBlocks):
         # The R, c covariance: the prior as wide as R itself and the phase voltage.
         u_max = u_dc / math.sqrt(3.0)
         self._p = [motor.R * motor.R, 0.0, u_max * u_max]
-        self.psi_f = self._psi_ls = motor.psi_f
+        self.psi_f = motor.psi_f
         # The flux's weighted sums: the prior weighs as one block at the threshold speed.
         self._s_ww = self.w_e_min * self.w_e_min
         self._s_wy = self._s_ww * motor.psi_f
@@ -268,7 +268,7 @@ class ThermalTracker(VoltageBlocks):
             lam = self._lambda_psi
             self._s_ww = lam * self._s_ww + w * w
             self._s_wy = lam * self._s_wy + w * (y_q - self.R * i_q)
-            psi_f = self._psi_ls = self._s_wy / self._s_ww
+            psi_f = self._s_wy / self._s_ww
             t = self.limits.magnet_c(psi_f, self._psi_ref)
             if observer is None:
                 self.psi_f, self.t_magnet_c = psi_f, t
