@@ -671,7 +671,9 @@ def plan_run(
     if remote:
         channel_name = channel_or_fail(config)
         load = check_axes_budget_or_fail(
-            config, [axis_rate(c) for c in placed], authenticated=key is not None
+            config,
+            [axis_rate(c, cfg.thermal is not None) for c in placed],
+            authenticated=key is not None,
         )
     load_source_or_fail(sc, remote, dyno)
     return RunPlan(
@@ -709,12 +711,14 @@ def placed_axes_or_fail(
     return plain, [placed_or_fail(plain, *_placed(a), rate) for a in axes]
 
 
-def axis_rate(hc: HostConfig) -> AxisRate:
+def axis_rate(hc: HostConfig, thermal: bool = False) -> AxisRate:
     """An axis's share of the bus (``check_axes_budget_or_fail``): Feedback frames per second
-    (in the drive placement at the setpoint rate), telemetry every N of its periods."""
+    (in the drive placement at the setpoint rate), telemetry every N of its periods (four
+    frames, five with ``thermal``: ``TelemetryThermal``)."""
     n = hc.telemetry_decimation
+    frames = 5.0 if thermal else 4.0
     return AxisRate(
-        hc.placement.name.lower(), 1.0 / hc.period_s, 4.0 / hc.period_s / n if n else 0.0
+        hc.placement.name.lower(), 1.0 / hc.period_s, frames / hc.period_s / n if n else 0.0
     )
 
 

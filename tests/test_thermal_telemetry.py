@@ -9,9 +9,11 @@ from pathlib import Path
 
 import can
 import pytest
+from typer.testing import CliRunner
 
 from can_protocol import TelemetryObserver, TelemetryThermal, codec
 from can_protocol.monitor import BusMonitor, CsvLayout, Record
+from cli.main import app
 from cli.plot_csv import read_dump_csv
 from drive.control import TABLE_1, ThermalTracking, preset
 from sim_backend.experiments.bus_run import BusRunResult, run_lockstep
@@ -72,3 +74,12 @@ def test_the_host_sends_its_tracked_temperatures_only_while_it_tracks_them(
     series = read_dump_csv(path, {"t_winding_hat_c", "t_magnet_hat_c", "current_limit_share"})
     winding = series[1]["t_winding_hat_c"].values
     assert len(winding) == len(thermal) and winding[-1] == last.t_winding_hat_c
+
+
+def test_the_bus_budget_counts_the_fifth_telemetry_frame_while_tracking() -> None:
+    args = ["run", "-i", "socketcan", "-c", "can0", "-b", "1000000", "--rate", "10000"]
+    plain = CliRunner().invoke(app, args)
+    tracked = CliRunner().invoke(app, [*args, "--thermal", "derate"])
+    assert plain.exit_code == tracked.exit_code == 2
+    assert "4000 telemetry frames/s" in plain.output
+    assert "5000 telemetry frames/s" in tracked.output
