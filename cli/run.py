@@ -679,7 +679,9 @@ def plan_run(
         outer_or_fail(hc, cfg, mf)
     if remote:
         channel_name = channel_or_fail(config)
-        load = axes_budget_or_fail(config, placed, axes, authenticated=key is not None)
+        load = axes_budget_or_fail(
+            config, placed, axes, authenticated=key is not None, thermal=cfg.thermal is not None
+        )
     load_source_or_fail(sc, remote, dyno)
     return RunPlan(
         controller=controller,
@@ -717,7 +719,11 @@ def placed_axes_or_fail(
 
 
 def axes_budget_or_fail(
-    config: BusConfig, placed: list[HostConfig], axes: list[AxisSpec], authenticated: bool
+    config: BusConfig,
+    placed: list[HostConfig],
+    axes: list[AxisSpec],
+    authenticated: bool,
+    thermal: bool = False,
 ) -> float | None:
     """The bus load of the axes (``check_axes_budget_or_fail``), the drive-placement axes of
     one group at one rate sharing a GroupSetpoint (``group_sizes``), or exit 2 with one line."""
@@ -728,19 +734,18 @@ def axes_budget_or_fail(
     grouped = group_sizes(nodes, authenticated=authenticated)
     return check_axes_budget_or_fail(
         config,
-        [axis_rate(c, g) for c, g in zip(placed, grouped, strict=True)],
+        [axis_rate(c, g, thermal) for c, g in zip(placed, grouped, strict=True)],
         authenticated=authenticated,
     )
 
 
-def axis_rate(hc: HostConfig, grouped: int = 1) -> AxisRate:
+def axis_rate(hc: HostConfig, grouped: int = 1, thermal: bool = False) -> AxisRate:
     """An axis's share of the bus (``check_axes_budget_or_fail``): Feedback frames per second
-    (in the drive placement at the setpoint rate), telemetry every N of its periods, the axes
-    sharing its GroupSetpoint."""
+    (in the drive placement at the setpoint rate), telemetry every N of its periods (four
+    frames, five with ``thermal``: ``TelemetryThermal``), the axes sharing its GroupSetpoint."""
     n = hc.telemetry_decimation
-    return AxisRate(
-        hc.placement.name.lower(), 1.0 / hc.period_s, 4.0 / hc.period_s / n if n else 0.0, grouped
-    )
+    telemetry_hz = (5.0 if thermal else 4.0) / hc.period_s / n if n else 0.0
+    return AxisRate(hc.placement.name.lower(), 1.0 / hc.period_s, telemetry_hz, grouped)
 
 
 def _placed(axis: AxisSpec) -> tuple[Placement, float | None, str]:

@@ -100,6 +100,7 @@ from drive.control.speed_design import (
 )
 from drive.control.speed_estimator import EstimateLag, SpeedEstimator
 from drive.control.thermal_estimator import ThermalTracker, ThermalTracking, TrackerTuning
+from drive.control.thermal_observer import ThermalObserver, network_matrices, zero_order_hold
 from drive.control.trajectory import (
     MotionLimits,
     MotionState,
@@ -196,6 +197,7 @@ __all__ = [
     "SpeedProfile",
     "SpeedRamps",
     "ThermalLimits",
+    "ThermalObserver",
     "ThermalParams",
     "ThermalTracker",
     "ThermalTracking",
@@ -221,6 +223,7 @@ __all__ = [
     "inverse_park",
     "margins_of",
     "min_rate_hz",
+    "network_matrices",
     "outer_delay",
     "over_board",
     "park",
@@ -246,4 +249,5 @@ __all__ = [
     "torque_feedthrough",
     "velocity_controller",
     "wrap_angle",
+    "zero_order_hold",
 ]
