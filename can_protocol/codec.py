@@ -45,6 +45,9 @@ COUNTER_SIGNAL = "counter"
 SECOC_SIGNALS = ("authenticated", "freshness", "mac")
 """Signals of an authenticated message that ``secoc`` writes: the codec sends them as 0."""
 SECOC_LAYOUT = {"authenticated": (12, 1), "freshness": (24, 8), "mac": (32, 32)}
+"""Start bit and width of the SecOC signals with a 32-bit MAC (``Control``, ``HostHeartbeat``)."""
+SECOC_LAYOUT_24 = {"authenticated": (12, 1), "freshness": (32, 8), "mac": (40, 24)}
+"""The same with a 24-bit MAC (``SecuredSetpoint``): the freshness byte moves up one."""
 
 NO_COUNTER = -1
 """``Decoded.counter`` of a message without E2E protection (``LoadCommand``)."""
@@ -177,6 +180,8 @@ class MessageLayout:
         Carries SecOC's ``authenticated`` flag, ``freshness`` and ``mac`` (``secoc.py``).
     signals : tuple of SignalLayout
         The message's signals, E2E signals included, by start bit.
+    mac_bytes : int
+        SecOC's truncated MAC length, bytes (4, or 3 for ``SecuredSetpoint``); 0 without.
     cycle_time_s : float or None
         The DBC's ``GenMsgCycleTime``, s; None for frames sent every period or on event.
     """
@@ -189,6 +194,7 @@ class MessageLayout:
     max_delta: int
     secoc: bool
     signals: tuple[SignalLayout, ...]
+    mac_bytes: int = 0
     cycle_time_s: float | None = None
 
     def frame_id(self, node_id: int = DEFAULT_NODE) -> int:
@@ -275,10 +281,13 @@ def _signal_layouts(
 ) -> tuple[SignalLayout, ...]:
     """A message's signals by start bit, each with its kind (E2E signals are ``"int"``)."""
     signals = []
+    placed = {s.name: (s.start, s.length) for s in msg.signals if s.name in SECOC_LAYOUT}
+    if secoc and placed not in (SECOC_LAYOUT, SECOC_LAYOUT_24):
+        raise ValueError(
+            f"{msg.name}: SecOC signals are {SECOC_LAYOUT} or {SECOC_LAYOUT_24}, got {placed}"
+        )
     for sig in sorted(msg.signals, key=lambda s: s.start):
         if secoc and sig.name in SECOC_LAYOUT:
-            if (sig.start, sig.length) != SECOC_LAYOUT[sig.name]:
-                raise ValueError(f"{msg.name}.{sig.name}: SecOC signals are {SECOC_LAYOUT}")
             kind = "secoc"
         else:
             kind = kinds[sig.name][0] if sig.name in kinds else "int"
@@ -316,6 +325,7 @@ def _message_layout(msg: DbcMessage, cls: type) -> MessageLayout:
         max_delta=_e2e_max_delta(msg, signals) if e2e_protected else 0,
         secoc=secoc,
         signals=signals,
+        mac_bytes=next((s.length // 8 for s in signals if s.name == "mac"), 0),
         cycle_time_s=msg.cycle_time / 1000.0 if msg.cycle_time else None,
     )
 
@@ -391,9 +401,10 @@ def _byte_slots(
             inside.append(_Piece(s, shift, 0, s.length))
             continue
         # An unsigned signal from inside this byte up to the end of 1, 2 or 4 more bytes
-        # (e.g. a 20-bit count after a 4-bit counter): its head here, its rest aligned.
+        # (e.g. a 20-bit count after a 4-bit counter, or a 24-bit MAC from a byte's start):
+        # its head here, its rest aligned.
         head = 8 - shift
-        if s.signed or shift == 0 or (s.length - head) not in (8, 16, 32):
+        if s.signed or (shift == 0 and inside) or (s.length - head) not in (8, 16, 32):
             raise ValueError(f"{name}.{s.name}: unsupported (unaligned) layout")
         inside.append(_Piece(s, shift, 0, head))
         tail = s.length - head

@@ -2,10 +2,10 @@
 
 The E2E signals (``crc``, ``counter``) are not fields: the codec writes them on encode and
 returns the counter beside the message on decode (``codec.Decoded``). Nor are the SecOC
-signals of ``Control`` and ``HostHeartbeat`` (``authenticated``, ``freshness``, ``mac``): the
-codec sends them as 0 and ``can_protocol.secoc`` writes and checks them. Field names equal the DBC
-signal names; the codec checks that at import. Ranges and resolutions are the DBC's; out-of-range
-values saturate on encode (``codec.encode``).
+signals of ``Control``, ``HostHeartbeat`` and ``SecuredSetpoint`` (``authenticated``,
+``freshness``, ``mac``): the codec sends them as 0 and ``can_protocol.secoc`` writes and
+checks them. Field names equal the DBC signal names; the codec checks that at import. Ranges
+and resolutions are the DBC's; out-of-range values saturate on encode (``codec.encode``).
 """
 
 from __future__ import annotations
@@ -174,6 +174,22 @@ class GroupSetpoint:
     i_q_ref_2: float
     i_q_ref_3: float
     i_q_ref_4: float
+
+
+@dataclass(frozen=True, slots=True)
+class SecuredSetpoint:
+    """Host -> ECU, drive placement with SecOC on, every setpoint period: the authenticated
+    current-loop reference, in place of ``CurrentSetpoint`` (docs/protocol.md,
+    "Authenticated setpoint").
+
+    Parameters
+    ----------
+    i_q_ref : float
+        q-axis current reference with the torque feedforward folded in (``i_q_ref + tau_ff /
+        k_t`` of the configured model), A (0.005 A resolution, +-163.84 A).
+    """
+
+    i_q_ref: float
 
 
 GROUP_SLOTS = 4
@@ -456,6 +472,7 @@ Message: TypeAlias = (
     | FreshnessSync
     | CurrentSetpoint
     | GroupSetpoint
+    | SecuredSetpoint
     | TelemetrySpeed
     | TelemetryCurrent
     | TelemetryVoltage
@@ -481,6 +498,7 @@ MESSAGE_CLASSES: tuple[type[Message], ...] = (
     FreshnessSync,
     CurrentSetpoint,
     GroupSetpoint,
+    SecuredSetpoint,
     TelemetrySpeed,
     TelemetryCurrent,
     TelemetryVoltage,

@@ -1,11 +1,12 @@
 """Authenticated commands in the manner of AUTOSAR SecOC: a truncated AES-CMAC and freshness.
 
 ``Control`` and ``HostHeartbeat`` carry, when the host and the ECU share a 128-bit key, a
-flag, the low byte of a 32-bit freshness value and the first 4 bytes of AES-128-CMAC; the
-receiver reconstructs the freshness (``VERIFY_ATTEMPTS`` blocks) and accepts only a frame whose
-MAC verifies above the last one accepted. The layout, the freshness rules, ``FreshnessSync`` and
-a worked example are in docs/protocol.md ("Authenticated commands (SecOC)"). The cipher is the
-``cryptography`` package's.
+flag, the low byte of a 32-bit freshness value and the first 4 bytes of AES-128-CMAC
+(``SecuredSetpoint`` the first 3); the receiver reconstructs the freshness
+(``VERIFY_ATTEMPTS`` blocks) and accepts only a frame whose MAC verifies above the last one
+accepted. The layout, the freshness rules, ``FreshnessSync`` and a worked example are in
+docs/protocol.md ("Authenticated commands (SecOC)"). The cipher is the ``cryptography``
+package's.
 """
 
 from __future__ import annotations
@@ -22,7 +23,10 @@ from .errors import InvalidInput
 KEY_BYTES = 16
 """AES-128: a 128-bit key per node."""
 MAC_BYTES = 4
-"""Truncated MAC length: 32 bits, the least SecOC profiles send."""
+"""Truncated MAC length of ``Control`` and ``HostHeartbeat``: 32 bits."""
+SETPOINT_MAC_BYTES = 3
+"""Truncated MAC length of ``SecuredSetpoint``: 24 bits (SecOC profile 1's), which leaves
+room for a 16-bit current reference."""
 FRESHNESS_TX_BITS = 8
 """Low bits of the freshness value sent in each frame."""
 VERIFY_ATTEMPTS = 4
@@ -71,9 +75,19 @@ def cmac(key: bytes, message: bytes) -> bytes:
     return c.finalize()
 
 
-def data_to_authenticator(data_id: int, payload: bytes | bytearray, fv: int) -> bytes:
-    """What the MAC covers: data ID (2 bytes), payload bytes 1..2, the full FV (4 bytes)."""
-    return data_id.to_bytes(2, "big") + bytes(payload[1:3]) + fv.to_bytes(4, "big")
+def freshness_byte(mac_bytes: int = MAC_BYTES) -> int:
+    """The payload byte of the freshness value's low byte: the one before the MAC, which ends
+    the 8-byte frame."""
+    return 7 - mac_bytes
+
+
+def data_to_authenticator(
+    data_id: int, payload: bytes | bytearray, fv: int, mac_bytes: int = MAC_BYTES
+) -> bytes:
+    """What the MAC covers: data ID (2 bytes), the payload bytes from 1 up to the freshness
+    byte (1..2 with a 4-byte MAC, 1..3 with 3), the full FV (4 bytes)."""
+    covered = bytes(payload[1 : freshness_byte(mac_bytes)])
+    return data_id.to_bytes(2, "big") + covered + fv.to_bytes(4, "big")
 
 
 def reconstruct(last: int, low: int) -> int:
@@ -108,12 +122,16 @@ class SecOC:
         self.sent: dict[int, int] = {}
         self.accepted: dict[int, int] = {}
 
-    def mac(self, data_id: int, payload: bytes | bytearray, fv: int) -> bytes:
-        """The truncated MAC of a frame with freshness ``fv``."""
-        return cmac(self._key, data_to_authenticator(data_id, payload, fv))[:MAC_BYTES]
+    def mac(
+        self, data_id: int, payload: bytes | bytearray, fv: int, mac_bytes: int = MAC_BYTES
+    ) -> bytes:
+        """The truncated MAC (``mac_bytes`` long) of a frame with freshness ``fv``."""
+        message = data_to_authenticator(data_id, payload, fv, mac_bytes)
+        return cmac(self._key, message)[:mac_bytes]
 
-    def protect(self, data_id: int, payload: bytes) -> bytes:
-        """Authenticate an encoded frame (8 bytes, SecOC signals 0) with the next FV.
+    def protect(self, data_id: int, payload: bytes, mac_bytes: int = MAC_BYTES) -> bytes:
+        """Authenticate an encoded frame (8 bytes, SecOC signals 0) with the next FV; its MAC
+        is ``mac_bytes`` long.
 
         Raises
         ------
@@ -126,32 +144,36 @@ class SecOC:
         self.sent[data_id] = fv
         frame = bytearray(payload)
         frame[1] |= AUTHENTICATED_FLAG
-        frame[3] = fv & _LOW
-        frame[4:8] = self.mac(data_id, frame, fv)
+        at = freshness_byte(mac_bytes)
+        frame[at] = fv & _LOW
+        frame[at + 1 : 8] = self.mac(data_id, frame, fv, mac_bytes)
         frame[0] = e2e_crc(data_id, frame)
         return bytes(frame)
 
-    def verify(self, data_id: int, payload: bytes | bytearray) -> bool:
+    def verify(self, data_id: int, payload: bytes | bytearray, mac_bytes: int = MAC_BYTES) -> bool:
         """Accept a received frame (CRC already checked) if its MAC verifies with a FV above
         the last accepted one; then that FV is the last accepted. Never raises."""
-        fv = self.fresh_fv(data_id, payload, self.accepted.get(data_id, 0))
+        fv = self.fresh_fv(data_id, payload, self.accepted.get(data_id, 0), mac_bytes)
         if fv is None:
             return False
         self.accepted[data_id] = fv
         return True
 
-    def fresh_fv(self, data_id: int, payload: bytes | bytearray, last: int) -> int | None:
+    def fresh_fv(
+        self, data_id: int, payload: bytes | bytearray, last: int, mac_bytes: int = MAC_BYTES
+    ) -> int | None:
         """The FV above ``last`` with which a frame's MAC verifies (``VERIFY_ATTEMPTS`` blocks
         tried), or None: what a receiver whose last accepted FV is ``last`` would accept.
         Nothing is stored; never raises."""
         if len(payload) != 8 or not payload[1] & AUTHENTICATED_FLAG:
             return None
-        candidate = reconstruct(last, payload[3])
-        received = bytes(payload[4:8])
+        at = freshness_byte(mac_bytes)
+        candidate = reconstruct(last, payload[at])
+        received = bytes(payload[at + 1 : 8])
         for _ in range(VERIFY_ATTEMPTS):
             if candidate > FV_MAX:
                 return None
-            if hmac.compare_digest(self.mac(data_id, payload, candidate), received):
+            if hmac.compare_digest(self.mac(data_id, payload, candidate, mac_bytes), received):
                 return candidate
             candidate += _BLOCK
         return None

@@ -44,6 +44,7 @@ from can_protocol import (
     Receiver,
     Rejection,
     Request,
+    SecuredSetpoint,
     State,
     Status,
     Transmitter,
@@ -260,6 +261,7 @@ _HOST_COMMANDS = (
     VoltageCommand,
     HostHeartbeat,
     CurrentSetpoint,
+    SecuredSetpoint,
     ConfigRequest,
     IdentifyRequest,
 )
@@ -356,7 +358,17 @@ class EcuNode:
         }
         self._answer_counter = -1  # alive counter of the accepted answer to Feedback k
         self._auth_types = tuple(LAYOUT_OF[c].message_type for c in (Control, HostHeartbeat))
-        self._auth_ids = frozenset(frame_id(t, node) for t in self._auth_types)
+        self._setpoint_type = LAYOUT_OF[SecuredSetpoint].message_type
+        self._secured_id = frame_id(self._setpoint_type, node)
+        # Per authenticated frame id, its MAC length; with a key, CurrentSetpoint's is 0: never
+        # acted on (SecuredSetpoint takes its place).
+        self._auth_mac = {
+            frame_id(LAYOUT_OF[c].message_type, node): LAYOUT_OF[c].mac_bytes
+            for c in (Control, HostHeartbeat, SecuredSetpoint)
+        }
+        if secoc is not None:
+            self._auth_mac[frame_id(LAYOUT_OF[CurrentSetpoint].message_type, node)] = 0
+        self._auth_ids = frozenset(self._auth_mac)
         self._syncs_sent = 0
 
         self._state = cia402.INITIAL_STATE
@@ -620,8 +632,14 @@ class EcuNode:
             self._tau_load = msg.torque_load
         elif isinstance(msg, CurrentSetpoint):
             self._on_setpoint(msg)
+        elif isinstance(msg, SecuredSetpoint):
+            self._take_setpoint(msg.i_q_ref, 0.0, 0.0)
         elif isinstance(msg, ConfigRequest):
-            return [self._tx.encode(self._on_config(msg)), *self._status_if_changed()]
+            out = [self._tx.encode(self._on_config(msg))]
+            if msg.op is ConfigOp.COMMIT and self.secoc is not None and self._drive is not None:
+                # The host's first SecuredSetpoint must be above what this board accepted.
+                self._send_sync(out, self._setpoint_type)
+            return [*out, *self._status_if_changed()]
         elif isinstance(msg, IdentifyRequest) and self.config.placements & IDENTIFY_BIT:
             if self._identify is None:
                 self._identify = BoardIdentification(
@@ -1000,9 +1018,11 @@ class EcuNode:
         flagged = is_authenticated(data)
         if self.secoc is None:
             # Without a key its MAC cannot be checked: rejected (``auth``), and no reason to
-            # stop, since any node on the bus can send such a frame (docs/protocol.md).
-            return not flagged
-        return flagged and self.secoc.verify(fid, data)
+            # stop, since any node on the bus can send such a frame (docs/protocol.md). A
+            # SecuredSetpoint is sent only with a key: never acted on without one.
+            return not flagged and fid != self._secured_id
+        mac_bytes = self._auth_mac[fid]
+        return flagged and mac_bytes > 0 and self.secoc.verify(fid, data, mac_bytes)
 
     def _check_second_master(self, fid: int, data: bytes, status: E2EStatus) -> None:
         """A host command with a correct CRC was rejected on its alive counter: was it sent
@@ -1173,11 +1193,16 @@ class EcuNode:
         if self._identify is not None:
             self._identify.disabled()
 
-    def _send_sync(self, out: list[Frame]) -> None:
-        """One FreshnessSync: the authenticated messages in turn."""
+    def _send_sync(self, out: list[Frame], message_type: int | None = None) -> None:
+        """One FreshnessSync: of ``message_type``, else the authenticated messages in turn
+        (``SecuredSetpoint`` among them in the drive placement)."""
         assert self.secoc is not None
-        message_type = self._auth_types[self._syncs_sent % len(self._auth_types)]
-        self._syncs_sent += 1
+        if message_type is None:
+            types = self._auth_types
+            if self._drive is not None:
+                types = (*types, self._setpoint_type)
+            message_type = types[self._syncs_sent % len(types)]
+            self._syncs_sent += 1
         fid = frame_id(message_type, self.config.node_id)
         fv = self.secoc.accepted.get(fid, 0)
         out.append(self._tx.encode(FreshnessSync(message_type, fv)))

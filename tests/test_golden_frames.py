@@ -141,15 +141,17 @@ RUNS["commission_servo_4khz"] = _commission
 # GroupSetpoint changed them again through Encoder alone (byte 1 bit 4, group_setpoint): with
 # it cleared each run has the digest before; the background one fewer identifier (type 12).
 # With the Identity and Encoder frames left out, every run but the background ones has the
-# digest it had before board identification and GroupSetpoint both.
+# digest it had before board identification and GroupSetpoint both. SecuredSetpoint (type 13)
+# changed the background ones alone: one fewer background identifier; every other run, "secoc"
+# included, is unchanged (a host-placement run sends no setpoint).
 GOLDEN = {
     "improved_load_step": ("6366660acffcbc6d", 3330),
     "baseline_speed_step": ("a3da52a6c56f9f28", 3329),
     "improved_paper_1khz": ("1b540af96220863e", 378),
     "lossy_corrupt": ("7cc23bb94d266a77", 3246),
     "secoc": ("471a50190eda6073", 3344),
-    "background": ("b0bc0a9eda2fe893", 3560),
-    "background_filtered": ("a0e812610708d3b6", 3560),
+    "background": ("d5d0432ed6d7129e", 3559),
+    "background_filtered": ("0b0665623e190c00", 3559),
     "two_axes": ("2826e11181c334e7", 6659),
     "commission_servo_4khz": ("e5268ae4dd33e10f", 47034),
 }

@@ -30,6 +30,7 @@ from can_protocol.messages import (
     Limits,
     LoadCommand,
     Message,
+    SecuredSetpoint,
     Status,
     TelemetryCurrent,
     TelemetryObserver,
@@ -86,6 +87,9 @@ GOLDEN: list[tuple[Message, int, str]] = [
     # 63.97 A = 0xfff, -64 A = 0x000; slot 1 in byte 2 and byte 3's low nibble, slot 2 in
     # byte 3's high nibble and byte 4, and so on.
     (GroupSetpoint(0b1011, 1.0, -2.5, 63.96875, -64.0), 0x0C1, "cc b5 20 08 7b ff 0f 00"),
+    # SecuredSetpoint (type 13) as the codec sends it, SecOC signals 0 (secoc.protect writes
+    # them): -2.5 A = raw -500 = 0xfe0c at 0.005 A in bytes 2..3.
+    (SecuredSetpoint(-2.5), 0x0D1, "16 05 0c fe 00 00 00 00"),
     (TelemetrySpeed(300.0, -200.5, 1234.5), 0x081, "9f 05 b8 0b 2b f8 a5 09"),
     (TelemetryCurrent(0.5, -10.0, 12.345), 0x091, "da 05 64 00 30 f8 a5 09"),
     (TelemetryVoltage(24.0, -48.5, 300.0), 0x0A1, "ef 05 b0 04 87 f6 2c 01"),
@@ -398,7 +402,7 @@ def test_receiver_counts_rejections_by_reason() -> None:
     # Other devices' frames, other nodes' frames and message types not accepted are foreign:
     # counted, never rejected, never decoded.
     assert rx.receive(0x7F1, data) is None  # an id outside the DBC
-    assert rx.receive(0x0D1, data) is None  # undefined type, node nibble 1
+    assert rx.receive(0x0E1, data) is None  # undefined type, node nibble 1
     assert rx.receive(fid, data, is_extended_id=True) is None  # extended, low bits = ours
     assert rx.receive(fid | EXTENDED_FLAG, data) is None  # the same, flagged as runners do
     assert rx.receive(*codec.Transmitter(node=2).encode(Feedback(0.0, 0.0, 0))) is None

@@ -26,6 +26,7 @@ EXPECTED_TYPES = {
     "TelemetryVoltage": 10,
     "TelemetryObserver": 11,
     "GroupSetpoint": 12,
+    "SecuredSetpoint": 13,
     "Identity": 0x60,
     "Limits": 0x61,
     "Encoder": 0x62,

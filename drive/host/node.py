@@ -39,6 +39,7 @@ from can_protocol import (
     Message,
     Placement,
     Receiver,
+    SecuredSetpoint,
     Status,
     TelemetryCurrent,
     TelemetryObserver,
@@ -96,7 +97,14 @@ _new_tuple = tuple.__new__
 _RUNNING, _HANDSHAKE = HostState.RUNNING, HostState.HANDSHAKE
 _ENABLED = State.OPERATION_ENABLED
 
-_MASTER_COMMANDS = (VoltageCommand, Control, HostHeartbeat, CurrentSetpoint, ConfigRequest)
+_MASTER_COMMANDS = (
+    VoltageCommand,
+    Control,
+    HostHeartbeat,
+    CurrentSetpoint,
+    SecuredSetpoint,
+    ConfigRequest,
+)
 """What only this host sends to its node."""
 
 FAULT_STOP_FRAMES = 3
@@ -373,10 +381,11 @@ class HostNode:
         self._synced: set[int] = set()  # authenticated messages whose FreshnessSync came
         self._protected: set[int] = set()  # authenticated messages this host has sent
         self._ecu_authentication: int | None = None  # Status.authentication, from the first
-        self._authenticated = frozenset(
-            frame_id(LAYOUT_OF[c].message_type, self.config.node_id)
-            for c in (Control, HostHeartbeat)
-        )
+        # Per authenticated frame id of this node, its MAC length.
+        self._authenticated = {
+            frame_id(LAYOUT_OF[c].message_type, self.config.node_id): LAYOUT_OF[c].mac_bytes
+            for c in (Control, HostHeartbeat, SecuredSetpoint)
+        }
         self.recorder = TraceRecorder() if record else None
         self.output: ControlOutput | None = None
         """The last period's control output while running (currents, references)."""
@@ -406,6 +415,7 @@ class HostNode:
         ]
         self._send_voltage = self.tx.sender(VoltageCommand)
         self._send_setpoint = self.tx.sender(CurrentSetpoint)
+        self._secured_id = frame_id(LAYOUT_OF[SecuredSetpoint].message_type, node)
         self.group: SetpointGroup | None = None
         """The drive placement's shared ``GroupSetpoint`` (``drive.host.group_hosts``), or
         None: its setpoints go out in its slot (the torque feedforward folded into the q
@@ -742,7 +752,7 @@ class HostNode:
         (above the host's own, less what may still be in flight)."""
         assert self.secoc is not None
         last = max(0, self.secoc.sent.get(fid, 0) - SECOND_MASTER_FV_MARGIN)
-        return self.secoc.fresh_fv(fid, data, last) is not None
+        return self.secoc.fresh_fv(fid, data, last, self._authenticated[fid]) is not None
 
     def _second_master(self, why: str) -> list[Frame]:
         """Stop the drive as for a fault: someone else commands it too."""
@@ -866,9 +876,13 @@ class HostNode:
 
     def _send(self, message: Message, secoc: SecOC | None = None) -> Frame:
         self.report.sent += 1
+        return self._frame(message, secoc)
+
+    def _frame(self, message: Message, secoc: SecOC | None) -> Frame:
+        """A message's frame, authenticated with ``secoc``, remembered as this host's own."""
         frame = self.tx.encode(message)
         if secoc is not None:
-            frame = (frame[0], secoc.protect(*frame))
+            frame = (frame[0], secoc.protect(*frame, self._authenticated[frame[0]]))
             self._protected.add(frame[0])
         sent = self._sent_recently.get(frame[0])
         if sent is not None:
@@ -999,6 +1013,13 @@ class HostNode:
         group = self.group
         if group is not None:
             return group.put(self.config.node_id, i_q_ref + tau_ff / self.controller.motor.k_t)
+        if self.secoc is not None:
+            # The board acts on an authenticated setpoint alone, once its freshness is synced
+            # (its FreshnessSync comes with the commit's answer).
+            if self._secured_id not in self._synced:
+                return []
+            secured = SecuredSetpoint(i_q_ref + tau_ff / self.controller.motor.k_t)
+            return [self._frame(secured, self.secoc)]
         frame = self._send_setpoint(a_ff, i_q_ref, tau_ff)
         self._setpoint_sent.add(frame[1])
         return [frame]
