@@ -386,6 +386,11 @@ class HostNode:
             frame_id(LAYOUT_OF[c].message_type, self.config.node_id): LAYOUT_OF[c].mac_bytes
             for c in (Control, HostHeartbeat, SecuredSetpoint)
         }
+        if secoc is not None:
+            # With a key the ECU never acts on a CurrentSetpoint: another's commands nothing.
+            self._authenticated[
+                frame_id(LAYOUT_OF[CurrentSetpoint].message_type, self.config.node_id)
+            ] = 0
         self.recorder = TraceRecorder() if record else None
         self.output: ControlOutput | None = None
         """The last period's control output while running (currents, references)."""
@@ -528,7 +533,7 @@ class HostNode:
         """
         assert self.secoc is not None
         fid = frame_id(msg.data_type, self.config.node_id)
-        if fid not in self._authenticated:
+        if not self._authenticated.get(fid, 0):
             self.rx.reject(Rejection.AUTH)
             return
         if fid in self._protected and msg.freshness_value > self.secoc.sent.get(fid, 0):
@@ -751,8 +756,9 @@ class HostNode:
         which the host did not send: its MAC verifies with a FV the ECU may not have seen yet
         (above the host's own, less what may still be in flight)."""
         assert self.secoc is not None
+        mac_bytes = self._authenticated[fid]
         last = max(0, self.secoc.sent.get(fid, 0) - SECOND_MASTER_FV_MARGIN)
-        return self.secoc.fresh_fv(fid, data, last, self._authenticated[fid]) is not None
+        return mac_bytes > 0 and self.secoc.fresh_fv(fid, data, last, mac_bytes) is not None
 
     def _second_master(self, why: str) -> list[Frame]:
         """Stop the drive as for a fault: someone else commands it too."""
