@@ -121,7 +121,8 @@ class FreshnessSync:
     Parameters
     ----------
     data_type : int
-        Message type of the authenticated message (3 ``Control``, 5 ``HostHeartbeat``).
+        Message type of the authenticated message (3 ``Control``, 5 ``HostHeartbeat``, 13
+        ``SecuredSetpoint``).
     freshness_value : int
         The last freshness value the ECU accepted for it, from this node (0: none yet).
     """

@@ -46,6 +46,7 @@ def test_cycle_times_on_the_page_in_the_dbc_and_in_the_nodes_agree() -> None:
         "Control",
         "CurrentSetpoint",
         "GroupSetpoint",
+        "SecuredSetpoint",
         "TelemetrySpeed",
         "TelemetryCurrent",
         "TelemetryVoltage",

@@ -204,7 +204,9 @@ def test_drive_run_with_a_key_against_drive_sim_with_it_across_processes(tmp_pat
     host, _, _ = run_against_sim(["--key", key], [*RUN, "--key", key, "--json"])
     assert host.returncode == 0, host.stderr
     summary = json.loads(host.stdout)
-    assert summary["faults"] == [] and summary["ecu"]["rejected"]["auth"] == 0
+    assert summary["faults"] == [] and summary["outcome"] == "completed"
+    assert summary["periods"] == 300  # every setpoint period of 0.3 s at 1 kHz
+    assert summary["frames"]["rejected"]["auth"] == 0
 
 
 @requires_msgpack
