@@ -141,18 +141,18 @@ RUNS["commission_servo_4khz"] = _commission
 # GroupSetpoint changed them again through Encoder alone (byte 1 bit 4, group_setpoint): with
 # it cleared each run has the digest before; the background one fewer identifier (type 12).
 # With the Identity and Encoder frames left out, every run but the background ones has the
-# digest it had before board identification and GroupSetpoint both.
-# TelemetryThermal (type 13) took one more background identifier: the two background runs'
-# digests moved (with GroupSetpoint's type 12, 3559 frames), every other run's frames are
-# the same (it is sent only while tracking).
+# digest it had before board identification and GroupSetpoint both. SecuredSetpoint (type 13)
+# and TelemetryThermal (type 14) took two more background identifiers: the two background
+# runs' digests moved, every other run's frames are the same ("secoc" included: a
+# host-placement run sends no setpoint; TelemetryThermal goes out only while tracking).
 GOLDEN = {
     "improved_load_step": ("6366660acffcbc6d", 3330),
     "baseline_speed_step": ("a3da52a6c56f9f28", 3329),
     "improved_paper_1khz": ("1b540af96220863e", 378),
     "lossy_corrupt": ("7cc23bb94d266a77", 3246),
     "secoc": ("471a50190eda6073", 3344),
-    "background": ("d5d0432ed6d7129e", 3559),
-    "background_filtered": ("0b0665623e190c00", 3559),
+    "background": ("c38655c6d88a2755", 3559),
+    "background_filtered": ("8ea2a07036a59b57", 3559),
     "two_axes": ("2826e11181c334e7", 6659),
     "commission_servo_4khz": ("e5268ae4dd33e10f", 47034),
 }

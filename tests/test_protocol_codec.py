@@ -30,6 +30,7 @@ from can_protocol.messages import (
     Limits,
     LoadCommand,
     Message,
+    SecuredSetpoint,
     Status,
     TelemetryCurrent,
     TelemetryObserver,
@@ -87,13 +88,16 @@ GOLDEN: list[tuple[Message, int, str]] = [
     # 63.97 A = 0xfff, -64 A = 0x000; slot 1 in byte 2 and byte 3's low nibble, slot 2 in
     # byte 3's high nibble and byte 4, and so on.
     (GroupSetpoint(0b1011, 1.0, -2.5, 63.96875, -64.0), 0x0C1, "cc b5 20 08 7b ff 0f 00"),
+    # SecuredSetpoint (type 13) as the codec sends it, SecOC signals 0 (secoc.protect writes
+    # them): -2.5 A = raw -500 = 0xfe0c at 0.005 A in bytes 2..3.
+    (SecuredSetpoint(-2.5), 0x0D1, "16 05 0c fe 00 00 00 00"),
     (TelemetrySpeed(300.0, -200.5, 1234.5), 0x081, "9f 05 b8 0b 2b f8 a5 09"),
     (TelemetryCurrent(0.5, -10.0, 12.345), 0x091, "da 05 64 00 30 f8 a5 09"),
     (TelemetryVoltage(24.0, -48.5, 300.0), 0x0A1, "ef 05 b0 04 87 f6 2c 01"),
     (TelemetryObserver(1000.0, -2000.0, 5.25), 0x0B1, "6c 05 f4 01 18 fc 0d 02"),
     # R 1.25 / 0.0005 = 2500 = 0x9C4: its low nibble 4 above the counter's 5 (0x45), then 9c;
     # psi_f 0.95 / 1e-4 = 9500 = 1c 25; 123 C + 40 = a3, 67 C + 40 = 6b; share 0.8 / 0.005 = a0.
-    (TelemetryThermal(1.25, 0.95, 123.0, 67.0, 0.8), 0x0D1, "4d 45 9c 1c 25 a3 6b a0"),
+    (TelemetryThermal(1.25, 0.95, 123.0, 67.0, 0.8), 0x0E1, "30 45 9c 1c 25 a3 6b a0"),
     # Identity: version 2, 20 periods, T_s 100 us = 100 = 64 00, heartbeat 0.05 s / 1e-4 = 500.
     # A version-2 board's Identity decodes as before, its capability bits 0.
     (Identity(2, 20, 1e-4, 0.05), 0x601, "e6 05 02 14 64 00 f4 01"),
@@ -402,7 +406,7 @@ def test_receiver_counts_rejections_by_reason() -> None:
     # Other devices' frames, other nodes' frames and message types not accepted are foreign:
     # counted, never rejected, never decoded.
     assert rx.receive(0x7F1, data) is None  # an id outside the DBC
-    assert rx.receive(0x0E1, data) is None  # undefined type, node nibble 1
+    assert rx.receive(0x0F1, data) is None  # undefined type, node nibble 1
     assert rx.receive(fid, data, is_extended_id=True) is None  # extended, low bits = ours
     assert rx.receive(fid | EXTENDED_FLAG, data) is None  # the same, flagged as runners do
     assert rx.receive(*codec.Transmitter(node=2).encode(Feedback(0.0, 0.0, 0))) is None
