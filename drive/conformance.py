@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 import math
 import operator
+from collections import deque
 from collections.abc import Callable, Generator
 from dataclasses import asdict, dataclass, field
 
@@ -32,6 +33,7 @@ from can_protocol import (
     Encoder,
     Feedback,
     Frame,
+    FreshnessSync,
     GroupSetpoint,
     HostHeartbeat,
     Identity,
@@ -39,6 +41,7 @@ from can_protocol import (
     Message,
     Placement,
     Rejection,
+    SecuredSetpoint,
     Status,
     Transmitter,
     VoltageCommand,
@@ -55,6 +58,7 @@ from can_protocol.dbc import EXTENDED_FLAG
 from can_protocol.e2e import e2e_crc
 from can_protocol.errors import InvalidInput
 from can_protocol.monitor import DiagnosticsTally
+from can_protocol.secoc import SETPOINT_MAC_BYTES, SecOC
 from can_protocol.values import ConfigOp, ConfigStatus, Fault, HostState, Request, State
 from drive.control import (
     PRESETS,
@@ -111,6 +115,70 @@ VERSION_3_CHECKS = (
 """The checks of the drive placement, run on a board of version 3 with its capability bit
 (the ``group.*`` ones only on a board that announces ``Encoder.group_setpoint``)."""
 GROUP_CHECKS = tuple(n for n in VERSION_3_CHECKS if n.startswith("group."))
+AUTH_STIMULI = ("unauthenticated", "bad_mac", "replayed", "plain")
+"""The bad setpoints of the keyed session, each in place of the valid ``SecuredSetpoint``."""
+KEYED_CHECKS = (
+    "secoc.handshake",
+    "setpoint.auth.accepted",
+    *(f"setpoint.auth.{n}" for n in AUTH_STIMULI),
+    "setpoint.auth.counted",
+)
+"""The checks of the keyed session (``ConformanceConfig.key``): a board with the same key."""
+UNKEYED_CHECKS = (
+    "start.feedback_and_status",
+    "identity.announced",
+    "identity.protocol_version",
+    "identity.control_period",
+    "identity.counts_per_rev",
+    "limits.plausible",
+    "limits.watchdog_bounds",
+    "state.initial",
+    "rx.bad_crc",
+    "rx.wrong_dlc",
+    "rx.extended_id",
+    "rx.unknown_id",
+    "rx.bad_value",
+    "rx.node_zero",
+    "rx.authenticated_without_key",
+    "rx.repeated_counter",
+    "rx.skipped_counter",
+    "rx.counter_resync",
+    "rx.value_before_counter",
+    "rx.reserved_bytes",
+    "state.transitions",
+    "state.refused_request",
+    "timing.missed_deadlines",
+    "timing.late_command_boundary",
+    "timing.stale_answers",
+    "second_master.duplicate",
+    "second_master.repeated_counter",
+    "fault.reaction.second_master.repeated_counter",
+    "fault.reset.second_master.repeated_counter",
+    "second_master.second_answer",
+    "fault.reaction.second_master.second_answer",
+    "fault.reset.second_master.second_answer",
+    "watchdog.command",
+    "fault.reaction.watchdog",
+    "fault.reset.watchdog",
+    "watchdog.heartbeat",
+    "fault.reaction.heartbeat",
+    "fault.reset.heartbeat",
+    "e2e.fault",
+    "fault.reaction.e2e",
+    "fault.reset.e2e",
+    "rx.counted",
+    "identity.capabilities",
+    *VERSION_3_CHECKS,
+    "frames.crc",
+    "frames.length",
+    "frames.counter",
+    "timing.status_cycle",
+    "timing.diagnostics_cycle",
+    "timing.status_phase",
+)
+"""Every check of the session without a key, in the order a board of version 3 runs them."""
+NEEDS_KEY = "needs --key"
+KEYED_SESSION = "keyed session: run drive conformance without --key for it"
 
 
 @dataclass(frozen=True)
@@ -137,6 +205,9 @@ class ConformanceConfig:
         The model the drive placement's configuration table carries (None: Table 1's).
     setpoint_timeout_s : float
         ``SETPOINT_TIMEOUT`` written to the board, s.
+    key : bytes or None
+        The board's SecOC key: the keyed session (``KEYED_CHECKS`` only) instead of the
+        checks of a board without one.
     """
 
     node_id: int = 1
@@ -148,6 +219,7 @@ class ConformanceConfig:
     enable_s: float = 0.002
     motor_file: MotorFile | None = None
     setpoint_timeout_s: float = 0.02
+    key: bytes | None = None
 
 
 @dataclass(frozen=True)
@@ -294,6 +366,16 @@ class ConformanceNode:
         self._gp_beyond_a = 0.0  # group.out_of_range's reference, A
         self._cfg_last: int | None = None
         self._v3_sent = {"crc": 0, "length": 0, "counter": 0, "value": 0}
+        # Keyed session: the kit's SecOC state (synced by the ECU's FreshnessSync), the last 16
+        # valid SecuredSetpoint frames (the oldest carries the alive counter the ECU expects
+        # next, the one after it the next: replays that only the freshness refuses),
+        # CurrentSetpoint's own counter.
+        self._secoc = None if cfg.key is None else SecOC(cfg.key)
+        self._sync_id = frame_id(LAYOUT_OF[FreshnessSync].message_type, cfg.node_id)
+        self._synced: set[int] = set()
+        self._sp_recorded: deque[Frame] = deque(maxlen=16)
+        self._plain_counter = 0
+        self._sa_sent = 0  # bad setpoints sent in the current stimulation (``_sa_due``)
         self._script: Script = self._run()
         self._wait: _Wait | None = None
         self._wait_until = 0.0
@@ -307,7 +389,9 @@ class ConformanceNode:
         self._now = now
         self._start(now)
         name = self._ids.get(arbitration_id)
-        if name is not None:
+        if arbitration_id == self._sync_id and self._secoc is not None:
+            self._on_sync(decode(arbitration_id, data))
+        elif name is not None:
             result = decode(arbitration_id, data)
             if isinstance(result, Rejection):
                 self.rejected[result.value] += 1
@@ -320,7 +404,12 @@ class ConformanceNode:
         """Time passes: heartbeats and timeouts."""
         self._now = now
         self._start(now)
-        if self._heartbeat and self._next_beat is not None and now >= self._next_beat:
+        if (
+            self._heartbeat
+            and self._next_beat is not None
+            and now >= self._next_beat
+            and self._may_send(HostHeartbeat)
+        ):
             self._send(HostHeartbeat(HostState.HANDSHAKE))
             self._beat_at = now
             if self._first_beat is None:
@@ -408,7 +497,29 @@ class ConformanceNode:
     # -- sending -------------------------------------------------------------------------
 
     def _send(self, message: Message) -> None:
-        self._out.append(self._tx.encode(message))
+        self._out.append(self._protected(self._tx.encode(message)))
+
+    def _protected(self, frame: Frame) -> Frame:
+        """A ``Control`` or ``HostHeartbeat`` frame authenticated in the keyed session."""
+        fid, data = frame
+        if self._secoc is None or fid >> 4 not in _SECURED_COMMANDS:
+            return frame
+        return fid, self._secoc.protect(fid, data)
+
+    def _may_send(self, message: type[Message]) -> bool:
+        """Without a key always; with one once the ECU's ``FreshnessSync`` for it came."""
+        fid = frame_id(LAYOUT_OF[message].message_type, self.node)
+        return self._secoc is None or fid in self._synced
+
+    def _on_sync(self, decoded: object) -> None:
+        if isinstance(decoded, Rejection):
+            self.rejected[decoded.value] += 1
+            return
+        msg = decoded.message  # type: ignore[attr-defined]
+        if isinstance(msg, FreshnessSync) and self._secoc is not None:
+            fid = frame_id(msg.data_type, self.node)
+            self._secoc.sync(fid, msg.freshness_value)
+            self._synced.add(fid)
 
     def _flush(self) -> list[Frame]:
         out, self._out = self._out, []
@@ -438,7 +549,7 @@ class ConformanceNode:
     def _control(self, request: Request) -> None:
         """A valid Control frame with the counter a conforming ECU expects next."""
         c = self._next_ctl()
-        self._out.append(self._control_frame(request, c))
+        self._out.append(self._protected(self._control_frame(request, c)))
         self._ctl_last = c
 
     # -- waiting -------------------------------------------------------------------------
@@ -511,8 +622,13 @@ class ConformanceNode:
     # -- the script ----------------------------------------------------------------------
 
     def _run(self) -> Script:
+        if self._secoc is not None:
+            yield from self._keyed_session()
+            self.skipped.extend(Skipped(n, KEYED_SESSION) for n in UNKEYED_CHECKS)
+            return
         yield from self._tests()
         self._frame_checks()  # also when the tests stopped early: they may tell why
+        self.skipped.extend(Skipped(n, NEEDS_KEY) for n in KEYED_CHECKS)
 
     def _tests(self) -> Script:
         cfg = self.config
@@ -1566,7 +1682,7 @@ class ConformanceNode:
         stimulus = self._sp_stimulus
         if stimulus is None:
             self._sp_last = self._sp_next()
-            self._sp_frame = self._setpoint_frame(self._sp_last)
+            self._sp_frame = self._valid_setpoint(self._sp_last)
             self._out.append(self._sp_frame)
             self._sp_period = self._period
             return
@@ -1605,6 +1721,149 @@ class ConformanceNode:
         body[1] |= 0x10
         body[0] = e2e_crc(fid, body)
         return [(fid, bytes(body))]
+
+    def _valid_setpoint(self, counter: int) -> Frame:
+        """The 0 A setpoint: ``SecuredSetpoint`` authenticated (and recorded) in the keyed
+        session, else ``CurrentSetpoint``."""
+        if self._secoc is None:
+            return self._setpoint_frame(counter)
+        frame = self._secured(counter)
+        self._sp_recorded.append(frame)
+        return frame
+
+    def _secured(self, counter: int) -> Frame:
+        fid, data = encode(SecuredSetpoint(0.0), counter, self.node)
+        assert self._secoc is not None  # the keyed session's
+        return fid, self._secoc.protect(fid, data, SETPOINT_MAC_BYTES)
+
+    # -- the keyed session ---------------------------------------------------------------
+
+    def _keyed_session(self) -> Script:
+        """A board with the kit's key: the authenticated walk to ``OPERATION_ENABLED`` in the
+        drive placement, valid ``SecuredSetpoint`` frames held, then each bad kind in their
+        place (docs/protocol.md, "Conformance test", the keyed session)."""
+        cfg = self.config
+        ids = {frame_id(LAYOUT_OF[c].message_type, self.node) for c in (Control, HostHeartbeat)}
+        ok = yield _Wait(
+            lambda: self.feedbacks > 0 and self.state is not None and ids <= self._synced,
+            cfg.connect_timeout_s,
+        )
+        announced = ok and (yield _Wait(lambda: self._announced_at is not None, 1.5))
+        ident, status = self.latest.get("Identity"), self.latest.get("Status")
+        why = (
+            "no Feedback, Status and FreshnessSync of Control and HostHeartbeat"
+            f" within {cfg.connect_timeout_s:g} s"
+            if not ok
+            else "no Identity, Limits and Encoder"
+            if not announced or not isinstance(ident, Identity)
+            else "Status.authentication 0: the board has no key"
+            if not isinstance(status, Status) or not status.authentication
+            else "Identity announces no drive placement"
+            if ident.protocol_version < 3 or not ident.placements & PLACEMENT_BITS[Placement.DRIVE]
+            else None
+        )
+        if why is not None or not isinstance(ident, Identity):
+            for name in KEYED_CHECKS:
+                self._check(name, False, str(why), "a board of version 3 with the kit's key")
+            return
+        T_s = ident.T_s
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+        table = self._table(ident, T_s)
+        for index, raw in table.items():
+            yield from self._config(ConfigOp.WRITE, index, raw)
+        ans = yield from self._config(ConfigOp.COMMIT, value=table_crc(table))
+        secured = frame_id(LAYOUT_OF[SecuredSetpoint].message_type, self.node)
+        synced = yield _Wait(lambda: secured in self._synced, cfg.settle_s)
+        if ans is None or ans.status is not ConfigStatus.OK or not synced:
+            for name in KEYED_CHECKS:
+                self._check(
+                    name, False, f"COMMIT {_said(ans)}, SecuredSetpoint synced {synced}", "OK"
+                )
+            return
+        self._setpoints = True
+        before = yield from self._fresh_diagnostics(wait_s=0.25)
+        yield from self._keyed_accepted(T_s)
+        stimuli = (
+            ("unauthenticated", self._sa_unauthenticated, "auth: authenticated = 0, no MAC"),
+            ("bad_mac", self._sa_bad_mac, "auth: a MAC bit changed, the CRC right"),
+            ("replayed", self._sa_replayed, "auth: a valid frame sent again, its counter due"),
+            ("plain", self._sa_plain, "auth: CurrentSetpoint to a board with a key"),
+        )
+        for name, stimulus, kind in stimuli:
+            self._sa_sent = 0
+            yield from self._refused(f"setpoint.auth.{name}", stimulus, kind, T_s)
+        after = yield from self._fresh_diagnostics(wait_s=0.25)
+        self._auth_counted(before, after)
+        yield from self._leave_drive_placement(table)
+
+    def _keyed_accepted(self, T_s: float) -> Script:
+        """The authenticated walk to ``OPERATION_ENABLED``, then three setpoint timeouts of
+        valid ``SecuredSetpoint`` frames, one a period: no fault."""
+        enabled = yield from self._enable()
+        self._check(
+            "secoc.handshake",
+            enabled,
+            f"{self.state.name if self.state else None} reached"
+            if enabled
+            else f"stopped in {self.state.name if self.state else None}",
+            "OPERATION_ENABLED by authenticated Control and HostHeartbeat (drive placement)",
+        )
+        mark = len(self.status_log)
+        yield self._settle(3 * self.config.setpoint_timeout_s)
+        faults = {f.name for _, _, _, f, _ in self.status_log[mark:] if f is not Fault.NONE}
+        held = enabled and not faults and self.state is State.OPERATION_ENABLED
+        self._check(
+            "setpoint.auth.accepted",
+            held,
+            f"{self.state.name if self.state else None}, faults {sorted(faults) or 'none'}",
+            "acted on: OPERATION_ENABLED, no fault over 3 setpoint timeouts",
+        )
+        yield from self._recover(T_s)
+
+    def _auth_counted(self, before: dict[str, int] | None, after: dict[str, int] | None) -> None:
+        """The bad setpoints are ``auth`` rejections, which ``Diagnostics`` does not carry: none
+        counted under another kind."""
+        kinds = ("crc", "length", "counter", "value")
+        got = (
+            None
+            if before is None or after is None
+            else {k: after[f"rejected_{k}"] - before[f"rejected_{k}"] for k in kinds}
+        )
+        self._check(
+            "setpoint.auth.counted",
+            got is not None and not any(got.values()),
+            "no Diagnostics frame"
+            if got is None
+            else ", ".join(f"{k} +{v}" for k, v in got.items()),
+            ", ".join(f"{k} +0" for k in kinds)
+            + " (each bad setpoint an auth rejection, which Diagnostics does not count)",
+        )
+
+    def _sa_due(self) -> int:
+        """How many bad setpoints went before this one in place of the valid ones: each
+        carries the alive counter after the one before, so a board that takes them takes
+        every one (a conforming board checks the MAC first, and never moves its counter)."""
+        i, self._sa_sent = self._sa_sent, self._sa_sent + 1
+        return i
+
+    def _sa_unauthenticated(self) -> list[Frame]:
+        counter = (self._sp_next() + self._sa_due()) % 16
+        return [encode(SecuredSetpoint(0.0), counter, self.node)]
+
+    def _sa_bad_mac(self) -> list[Frame]:
+        fid, data = self._secured((self._sp_next() + self._sa_due()) % 16)
+        body = bytearray(data)
+        body[7] ^= 0x01
+        body[0] = e2e_crc(fid, body)
+        return [(fid, bytes(body))]
+
+    def _sa_replayed(self) -> list[Frame]:
+        return [self._sp_recorded[self._sa_due()]]
+
+    def _sa_plain(self) -> list[Frame]:
+        frame = encode(CurrentSetpoint(0.0, 0.0, 0.0), self._plain_counter, self.node)
+        self._plain_counter = (self._plain_counter + 1) % 16
+        return [frame]
 
     # -- GroupSetpoint stimuli --------------------------------------------------------------
 
@@ -1649,6 +1908,7 @@ class ConformanceNode:
 
 
 _CONFIG_OPS = frozenset(int(o) for o in ConfigOp)
+_SECURED_COMMANDS = frozenset(LAYOUT_OF[c].message_type for c in (Control, HostHeartbeat))
 
 
 def _said(answer: ConfigValue | None) -> str:

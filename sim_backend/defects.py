@@ -25,12 +25,14 @@ from can_protocol import (
     HostHeartbeat,
     Identity,
     Request,
+    SecuredSetpoint,
     decode,
     encode,
     table_crc,
 )
 from can_protocol.dbc import EXTENDED_FLAG, NODE_MASK
 from can_protocol.e2e import E2EStatus, e2e_crc
+from can_protocol.secoc import SecOC, is_authenticated
 from can_protocol.values import ConfigStatus
 from sim_backend.bench import MotorBench
 from sim_backend.ecu import EcuConfig, EcuNode, Frame, _DriveLoop
@@ -300,16 +302,60 @@ class _WritesWhileEnabled(EcuNode):
         return status
 
 
+_SECURED = LAYOUT_OF[SecuredSetpoint].message_type
+
+
+class _ActsOnUnauthenticated(EcuNode):
+    """With a key, takes a ``SecuredSetpoint`` with ``authenticated`` = 0 as if it verified."""
+
+    def _authentic(self, fid: int, data: bytes) -> bool:
+        return (fid >> 4 == _SECURED and not is_authenticated(data)) or super()._authentic(
+            fid, data
+        )
+
+
+class _MacUnchecked(EcuNode):
+    """With a key, takes any ``SecuredSetpoint`` with ``authenticated`` = 1: the MAC not
+    verified."""
+
+    def _authentic(self, fid: int, data: bytes) -> bool:
+        return (fid >> 4 == _SECURED and is_authenticated(data)) or super()._authentic(fid, data)
+
+
+class _AcceptsReplayed(EcuNode):
+    """With a key, takes again a ``SecuredSetpoint`` it once verified: no freshness."""
+
+    def __init__(self, bench: MotorBench, config: EcuConfig, secoc: SecOC | None = None) -> None:
+        super().__init__(bench, config, secoc)
+        self._verified: set[bytes] = set()
+
+    def _authentic(self, fid: int, data: bytes) -> bool:
+        if fid >> 4 != _SECURED:
+            return super()._authentic(fid, data)
+        if super()._authentic(fid, data):
+            self._verified.add(bytes(data))
+            return True
+        return bytes(data) in self._verified
+
+
+class _ActsOnPlain(EcuNode):
+    """With a key, still takes ``CurrentSetpoint``."""
+
+    def _authentic(self, fid: int, data: bytes) -> bool:
+        return fid >> 4 == _SETPOINT or super()._authentic(fid, data)
+
+
 @dataclass(frozen=True)
 class Defect:
     """A defect: the configuration it needs, the rewrites, the ECU's behaviour, and the check
-    that catches it."""
+    that catches it; ``keyed``: a board with a SecOC key, judged by the keyed session."""
 
     caught_by: str
     config: dict[str, object]
     tx: Callable[[], _Rewrite] = lambda: _same
     rx: Callable[[], _Rewrite] = lambda: _same
     ecu: type[EcuNode] = EcuNode
+    keyed: bool = False
 
 
 DEFECTS: dict[str, Defect] = {
@@ -367,6 +413,14 @@ DEFECTS: dict[str, Defect] = {
     "setpoint_reserved_bit_is_auth": Defect(
         "setpoint.rx.reserved_bit", {}, rx=lambda: _setpoint_bit_4_is_auth
     ),
+    "acts_on_unauthenticated_setpoint": Defect(
+        "setpoint.auth.unauthenticated", {}, ecu=_ActsOnUnauthenticated, keyed=True
+    ),
+    "setpoint_mac_unchecked": Defect("setpoint.auth.bad_mac", {}, ecu=_MacUnchecked, keyed=True),
+    "acts_on_replayed_setpoint": Defect(
+        "setpoint.auth.replayed", {}, ecu=_AcceptsReplayed, keyed=True
+    ),
+    "keyed_acts_on_plain_setpoint": Defect("setpoint.auth.plain", {}, ecu=_ActsOnPlain, keyed=True),
 }
 """Every defect by name, with the conformance check that must catch it."""
 
@@ -399,7 +453,11 @@ class DefectiveEcu:
         return self._out(self.ecu.deadline(now))
 
 
-def defective_ecu(name: str, bench: MotorBench, config: EcuConfig) -> DefectiveEcu:
-    """The ECU with defect ``name`` (a key of ``DEFECTS``)."""
+def defective_ecu(
+    name: str, bench: MotorBench, config: EcuConfig, secoc: SecOC | None = None
+) -> DefectiveEcu:
+    """The ECU with defect ``name`` (a key of ``DEFECTS``), with ``secoc``'s key if given."""
     defect = DEFECTS[name]
-    return DefectiveEcu(defect.ecu(bench, replace(config, **defect.config)), defect)  # type: ignore[arg-type]
+    cfg = replace(config, **defect.config)  # type: ignore[arg-type]
+    ecu = defect.ecu(bench, cfg) if secoc is None else defect.ecu(bench, cfg, secoc)
+    return DefectiveEcu(ecu, defect)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from can_protocol.secoc import SecOC
 from drive.conformance import ConformanceConfig, ConformanceNode
 from drive.runtime import (
     Frame,
@@ -43,6 +44,7 @@ def run_conformance(
         Expectations; by default the node id of ``ecu_config`` and nothing else.
     defect : str or None
         Build the ECU with this defect.
+        (The ECU holds ``config.key`` if given: the keyed session.)
     channel : str or None
         Virtual channel; a unique one by default.
 
@@ -53,8 +55,10 @@ def run_conformance(
     """
     conf = ConformanceNode(config or ConformanceConfig(node_id=ecu_config.node_id))
     ec = replace(ecu_config, node_id=conf.node, lockstep=True)
+    key = conf.config.key
+    secoc = None if key is None else SecOC(key)
     node: EcuNode | DefectiveEcu = (
-        EcuNode(bench, ec) if defect is None else defective_ecu(defect, bench, ec)
+        EcuNode(bench, ec, secoc) if defect is None else defective_ecu(defect, bench, ec, secoc)
     )
     ecu = node if isinstance(node, EcuNode) else node.ecu
     channel = channel or unique_virtual_channel("conformance")
