@@ -4,7 +4,7 @@ One line per check, PASS or FAIL with what was measured; ``--json`` prints one r
 Exit code 0 when every check passed, 3 when one failed, 2 for bad input, 130 on Ctrl-C. Without
 bus options the embedded simulated ECU is tested, in lockstep on a virtual bus (``--defect
 NAME`` builds it with one of the deliberate defects of ``sim_backend.defects``, to see a check
-catch it).
+catch it). ``--key FILE``: the keyed session, against a board with the same key.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from cli.busopts import (
     BusOptions,
     check_budget_or_fail,
     exits_safely,
+    key_or_fail,
     open_bus_or_fail,
     with_bus_options,
 )
@@ -42,6 +43,16 @@ from sim_backend.defects import DEFECTS
 from sim_backend.ecu import EcuConfig
 from sim_backend.experiments import run_conformance
 
+ConformanceKey = Annotated[
+    Path | None,
+    typer.Option(
+        "--key",
+        metavar="FILE",
+        help="The board's SecOC key (one line of 32 hex digits, in a file only its owner may"
+        " read): run the keyed session's checks (authenticated setpoints) and only those.",
+    ),
+]
+
 
 @with_bus_options(filtered=False)  # its bus is unfiltered: it watches the ECU's answers
 def conformance(
@@ -60,6 +71,7 @@ def conformance(
             "--defect", help=f"Embedded ECU only: build it with a defect ({', '.join(DEFECTS)})."
         ),
     ] = None,
+    key_file: ConformanceKey = None,
     seed: SeedOpt = 0,
     json_out: JsonOut = False,
     bus: BusOptions = NO_BUS,
@@ -79,17 +91,23 @@ def conformance(
         fail(f"unknown defect {defect!r}; choose from {', '.join(DEFECTS)}")
     if defect is not None and remote:
         fail("--defect builds the embedded simulated ECU; it cannot act on a bus")
+    key = key_or_fail(key_file)
+    if defect is not None and DEFECTS[defect].keyed != (key is not None):
+        needs = "a keyed board's: give --key" if key is None else "a board's without a key"
+        fail(f"--defect {defect} is {needs} (its check is {DEFECTS[defect].caught_by})")
     config = bus.config_or_fail()
     if config.options and not remote:
         fail("--bus-kwargs are options of a bus: give it with -i/-c")
     dropped = Dropped()
     if remote:
         counts = mf.encoder.counts_per_rev if motor is not None else None
-        expected = ConformanceConfig(node_id=node, T_s=T_s, counts_per_rev=counts, motor_file=mf)
+        expected = ConformanceConfig(
+            node_id=node, T_s=T_s, counts_per_rev=counts, motor_file=mf, key=key
+        )
         conf = conformance_on_bus(config, expected, rate or 1e3, dropped)
         where = "the bus (real time)"
     else:
-        conf, where = conformance_embedded(mf, node, T_s or 1e-4, seed, defect)
+        conf, where = conformance_embedded(mf, node, T_s or 1e-4, seed, defect, key)
     report_conformance(conf, where, node, dropped, json_out)
     if not conf.passed:
         raise typer.Exit(exitcodes.FAULT)  # the ECU failed a check: its report says which
@@ -121,18 +139,23 @@ def conformance_on_bus(
 
 
 def conformance_embedded(
-    mf: MotorFile, node: int, T_s: float, seed: int, defect: str | None
+    mf: MotorFile, node: int, T_s: float, seed: int, defect: str | None, key: bytes | None
 ) -> tuple[ConformanceNode, str]:
-    """The conformance test of the embedded simulated ECU (with ``defect``), in lockstep, and
-    what was tested; Ctrl-C: exit 130."""
+    """The conformance test of the embedded simulated ECU (with ``defect``; with ``key``,
+    the keyed session, the ECU given the key), in lockstep, and what was tested; Ctrl-C:
+    exit 130."""
     bench = MotorBench(mf.motor, inverter=mf.inverter, encoder=mf.encoder, seed=seed)
     ecu_config = EcuConfig.sized_for(
         mf.inverter, mf.limits, node_id=node, T_s=T_s, hold_speed_while_disabled=True
     )
     cfg = ConformanceConfig(
-        node_id=node, T_s=T_s, counts_per_rev=mf.encoder.counts_per_rev, motor_file=mf
+        node_id=node, T_s=T_s, counts_per_rev=mf.encoder.counts_per_rev, motor_file=mf, key=key
     )
-    where = "embedded simulated ECU (lockstep)" + (f", defect {defect}" if defect else "")
+    where = (
+        "embedded simulated ECU (lockstep)"
+        + (", keyed session" if key is not None else "")
+        + (f", defect {defect}" if defect else "")
+    )
     with exits_safely(lambda: "the simulated ECU stopped, no verdict"):
         stderr.print(f"testing node {node} on {where}; Ctrl-C stops")
         return run_conformance(bench, ecu_config, cfg, defect=defect), where

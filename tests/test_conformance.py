@@ -10,7 +10,16 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from drive.conformance import GROUP_CHECKS, VERSION_3_CHECKS, ConformanceConfig, ConformanceNode
+from drive.conformance import (
+    GROUP_CHECKS,
+    KEYED_CHECKS,
+    KEYED_SESSION,
+    NEEDS_KEY,
+    UNKEYED_CHECKS,
+    VERSION_3_CHECKS,
+    ConformanceConfig,
+    ConformanceNode,
+)
 from drive.control import TABLE_1
 from sim_backend.bench import MotorBench
 from sim_backend.defects import DEFECTS
@@ -19,16 +28,25 @@ from sim_backend.experiments import run_conformance
 from tests.test_fault_host import FlakyBus
 
 T_S = 5e-4  # 2 kHz: the same checks in a fifth of the periods
+KEY = bytes(range(16))
 
 
-def judge(defect: str | None = None, **ecu_fields: object) -> ConformanceNode:
+def judge(
+    defect: str | None = None, key: bytes | None = None, **ecu_fields: object
+) -> ConformanceNode:
+    """The simulated ECU judged; with ``key`` (a keyed defect's by default), both hold it."""
+    if key is None and defect is not None and DEFECTS[defect].keyed:
+        key = KEY
     bench = MotorBench(TABLE_1, seed=0)
     ecu = EcuConfig.sized_for(
         bench.inverter.params, T_s=T_S, hold_speed_while_disabled=True, **ecu_fields
     )
-    return run_conformance(
-        bench, ecu, ConformanceConfig(T_s=T_S, counts_per_rev=16384), defect=defect
-    )
+    expected = ConformanceConfig(T_s=T_S, counts_per_rev=16384, key=key)
+    return run_conformance(bench, ecu, expected, defect=defect)
+
+
+def skipped(conf: ConformanceNode) -> tuple[list[str], set[str]]:
+    return [s.name for s in conf.skipped], {s.reason for s in conf.skipped}
 
 
 def test_the_simulated_ecu_passes_every_check_and_the_verdicts_repeat() -> None:
@@ -46,7 +64,8 @@ def test_the_simulated_ecu_passes_every_check_and_the_verdicts_repeat() -> None:
     # Version 3: every check of the drive placement run, none skipped; 20 ms of setpoint
     # timeout are 40 periods at 2 kHz, the ramp and hold 12 ms.
     assert set(VERSION_3_CHECKS) | {"identity.capabilities"} <= set(names)
-    assert not conf.skipped
+    assert tuple(names) == UNKEYED_CHECKS  # every check of a board without a key, in order
+    assert skipped(conf) == (list(KEYED_CHECKS), {NEEDS_KEY})  # only the keyed session's
     assert by_name["setpoint.timeout"].measured.startswith("SETPOINT_TIMEOUT 41 periods")
     assert by_name["setpoint.reaction"].measured.startswith("FAULT 24 periods (12.0 ms)")
     # With the GroupSetpoint checks' bad CRCs and repeats: crc +10 and counter +15.
@@ -79,8 +98,9 @@ def test_the_drive_placement_checks_are_skipped_with_a_reason_where_they_do_not_
     monkeypatch.setattr("sim_backend.ecu.PROTOCOL_VERSION", version)
     conf = judge(placements=placements, schemes=schemes)
     assert conf.passed, [r for r in conf.results if not r.passed]
-    assert [s.name for s in conf.skipped] == list(VERSION_3_CHECKS)
-    assert {s.reason for s in conf.skipped} == {reason}
+    assert [s.name for s in conf.skipped] == [*VERSION_3_CHECKS, *KEYED_CHECKS]
+    assert {s.reason for s in conf.skipped[: len(VERSION_3_CHECKS)]} == {reason}
+    assert {s.reason for s in conf.skipped[len(VERSION_3_CHECKS) :]} == {NEEDS_KEY}
     names = {r.name for r in conf.results}
     assert "identity.capabilities" in names and not names & set(VERSION_3_CHECKS)
 
@@ -88,10 +108,22 @@ def test_the_drive_placement_checks_are_skipped_with_a_reason_where_they_do_not_
 def test_the_group_setpoint_checks_are_skipped_on_a_board_without_it() -> None:
     conf = judge(group_setpoint=False)
     assert conf.passed, [r for r in conf.results if not r.passed]
-    assert [s.name for s in conf.skipped] == list(GROUP_CHECKS)
-    assert {s.reason for s in conf.skipped} == {
+    assert [s.name for s in conf.skipped] == [*GROUP_CHECKS, *KEYED_CHECKS]
+    assert {s.reason for s in conf.skipped[: len(GROUP_CHECKS)]} == {
         "Encoder announces no GroupSetpoint (group_setpoint 0)"
     }
+
+
+def test_the_keyed_session_runs_the_keyed_checks_only_and_passes_with_the_same_key() -> None:
+    conf = judge(key=KEY)
+    assert conf.passed, [r for r in conf.results if not r.passed]
+    assert tuple(r.name for r in conf.results) == KEYED_CHECKS
+    assert skipped(conf) == (list(UNKEYED_CHECKS), {KEYED_SESSION})
+    by_name = {r.name: r for r in conf.results}
+    assert by_name["setpoint.auth.accepted"].measured == "OPERATION_ENABLED, faults none"
+    for kind in ("unauthenticated", "bad_mac", "replayed", "plain"):  # as without them
+        assert by_name[f"setpoint.auth.{kind}"].measured.startswith("SETPOINT_TIMEOUT 41 periods")
+    assert by_name["setpoint.auth.counted"].measured == "crc +0, length +0, counter +0, value +0"
 
 
 def test_the_protocol_page_lists_every_defect_with_its_check() -> None:
@@ -109,7 +141,8 @@ def test_cli_json_report_and_exit_codes() -> None:
     assert ok.exit_code == 0, ok.output
     report = json.loads(ok.stdout)
     assert report["passed"] is True and report["counts"]["failed"] == 0
-    assert report["counts"]["skipped"] == 0 and report["skipped"] == []
+    assert report["counts"]["skipped"] == len(KEYED_CHECKS)
+    assert report["skipped"] == [{"name": n, "reason": NEEDS_KEY} for n in KEYED_CHECKS]
     assert report["counts"]["passed"] == len(report["checks"]) >= 65
     assert {"name", "passed", "measured", "expected"} == set(report["checks"][0])
     bad = runner.invoke(app, ["conformance", "--rate", "2000", "--defect", "no_e2e_fault"])
@@ -119,6 +152,36 @@ def test_cli_json_report_and_exit_codes() -> None:
         "FAIL e2e.fault: 9 rejected in a row: no fault; 10: no fault (expected E2E after 10"
         " consecutive rejected frames, not before)"
     ]
+
+
+def test_cli_keyed_session_with_a_key_file(tmp_path: Path) -> None:
+    key = tmp_path / "node1.key"
+    key.write_text(KEY.hex() + "\n")
+    key.chmod(0o600)
+    runner = CliRunner()
+    ok = runner.invoke(app, ["conformance", "--rate", "2000", "--key", str(key), "--json"])
+    assert ok.exit_code == 0, ok.output
+    report = json.loads(ok.stdout)
+    assert [c["name"] for c in report["checks"]] == list(KEYED_CHECKS)
+    assert report["counts"] == {"passed": 7, "failed": 0, "skipped": len(UNKEYED_CHECKS)}
+    assert report["target"] == "embedded simulated ECU (lockstep), keyed session"
+    args = ["conformance", "--rate", "2000", "--key", str(key)]
+    bad = runner.invoke(app, [*args, "--defect", "keyed_acts_on_plain_setpoint"])
+    assert bad.exit_code == 3
+    fails = [line for line in bad.stdout.splitlines() if line.startswith("FAIL ")]
+    assert [f.split(":")[0] for f in fails] == ["FAIL setpoint.auth.plain"]
+    shared = tmp_path / "shared.key"
+    shared.write_text(KEY.hex() + "\n")
+    shared.chmod(0o644)
+    for extra, words in (
+        (["--key", str(shared)], "accessible by group or others"),
+        (["--key", str(key), "--defect", "no_watchdog"], "a board's without a key"),
+        (["--defect", "setpoint_mac_unchecked"], "a keyed board's: give --key"),
+    ):
+        res = runner.invoke(app, ["conformance", *extra])
+        assert res.exit_code == 2, extra
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and words in lines[0], lines
 
 
 @pytest.mark.parametrize(
