@@ -91,10 +91,7 @@ def conformance(
         fail(f"unknown defect {defect!r}; choose from {', '.join(DEFECTS)}")
     if defect is not None and remote:
         fail("--defect builds the embedded simulated ECU; it cannot act on a bus")
-    key = key_or_fail(key_file)
-    if defect is not None and DEFECTS[defect].keyed != (key is not None):
-        needs = "a keyed board's: give --key" if key is None else "a board's without a key"
-        fail(f"--defect {defect} is {needs} (its check is {DEFECTS[defect].caught_by})")
+    key = session_key_or_fail(key_file, defect)
     config = bus.config_or_fail()
     if config.options and not remote:
         fail("--bus-kwargs are options of a bus: give it with -i/-c")
@@ -111,6 +108,16 @@ def conformance(
     report_conformance(conf, where, node, dropped, json_out)
     if not conf.passed:
         raise typer.Exit(exitcodes.FAULT)  # the ECU failed a check: its report says which
+
+
+def session_key_or_fail(key_file: Path | None, defect: str | None) -> bytes | None:
+    """The ``--key`` file's key (None: the session without one), or exit 2 with one line: a
+    bad key file, or a ``--defect`` of the other session (a keyed board's needs the key)."""
+    key = key_or_fail(key_file)
+    if defect is not None and DEFECTS[defect].keyed != (key is not None):
+        needs = "a keyed board's: give --key" if key is None else "a board's without a key"
+        fail(f"--defect {defect} is {needs} (its check is {DEFECTS[defect].caught_by})")
+    return key
 
 
 def conformance_on_bus(

@@ -1742,43 +1742,12 @@ class ConformanceNode:
         """A board with the kit's key: the authenticated walk to ``OPERATION_ENABLED`` in the
         drive placement, valid ``SecuredSetpoint`` frames held, then each bad kind in their
         place (docs/protocol.md, "Conformance test", the keyed session)."""
-        cfg = self.config
-        ids = {frame_id(LAYOUT_OF[c].message_type, self.node) for c in (Control, HostHeartbeat)}
-        ok = yield _Wait(
-            lambda: self.feedbacks > 0 and self.state is not None and ids <= self._synced,
-            cfg.connect_timeout_s,
-        )
-        announced = ok and (yield _Wait(lambda: self._announced_at is not None, 1.5))
-        ident, status = self.latest.get("Identity"), self.latest.get("Status")
-        why = (
-            "no Feedback, Status and FreshnessSync of Control and HostHeartbeat"
-            f" within {cfg.connect_timeout_s:g} s"
-            if not ok
-            else "no Identity, Limits and Encoder"
-            if not announced or not isinstance(ident, Identity)
-            else "Status.authentication 0: the board has no key"
-            if not isinstance(status, Status) or not status.authentication
-            else "Identity announces no drive placement"
-            if ident.protocol_version < 3 or not ident.placements & PLACEMENT_BITS[Placement.DRIVE]
-            else None
-        )
-        if why is not None or not isinstance(ident, Identity):
-            for name in KEYED_CHECKS:
-                self._check(name, False, str(why), "a board of version 3 with the kit's key")
+        ident = yield from self._keyed_board()
+        if ident is None:
             return
         T_s = ident.T_s
-        yield from self._goto(State.SWITCH_ON_DISABLED)
         table = self._table(ident, T_s)
-        for index, raw in table.items():
-            yield from self._config(ConfigOp.WRITE, index, raw)
-        ans = yield from self._config(ConfigOp.COMMIT, value=table_crc(table))
-        secured = frame_id(LAYOUT_OF[SecuredSetpoint].message_type, self.node)
-        synced = yield _Wait(lambda: secured in self._synced, cfg.settle_s)
-        if ans is None or ans.status is not ConfigStatus.OK or not synced:
-            for name in KEYED_CHECKS:
-                self._check(
-                    name, False, f"COMMIT {_said(ans)}, SecuredSetpoint synced {synced}", "OK"
-                )
+        if not (yield from self._keyed_configure(table)):
             return
         self._setpoints = True
         before = yield from self._fresh_diagnostics(wait_s=0.25)
@@ -1795,6 +1764,50 @@ class ConformanceNode:
         after = yield from self._fresh_diagnostics(wait_s=0.25)
         self._auth_counted(before, after)
         yield from self._leave_drive_placement(table)
+
+    def _keyed_board(self) -> Generator[_Wait, bool, Identity | None]:
+        """The board's announcement, if it holds a key and has the drive placement; else
+        every keyed check failed with the reason, and None."""
+        cfg = self.config
+        ids = {frame_id(LAYOUT_OF[c].message_type, self.node) for c in (Control, HostHeartbeat)}
+        ok = yield _Wait(
+            lambda: self.feedbacks > 0 and self.state is not None and ids <= self._synced,
+            cfg.connect_timeout_s,
+        )
+        announced = ok and (yield _Wait(lambda: self._announced_at is not None, 1.5))
+        ident, status = self.latest.get("Identity"), self.latest.get("Status")
+        if not ok:
+            why = (
+                "no Feedback, Status and FreshnessSync of Control and HostHeartbeat"
+                f" within {cfg.connect_timeout_s:g} s"
+            )
+        elif not announced or not isinstance(ident, Identity):
+            why = "no Identity, Limits and Encoder"
+        elif not isinstance(status, Status) or not status.authentication:
+            why = "Status.authentication 0: the board has no key"
+        elif ident.protocol_version < 3 or not ident.placements & PLACEMENT_BITS[Placement.DRIVE]:
+            why = "Identity announces no drive placement"
+        else:
+            return ident
+        for name in KEYED_CHECKS:
+            self._check(name, False, why, "a board of version 3 with the kit's key")
+        return None
+
+    def _keyed_configure(self, table: dict[ConfigIndex, int]) -> Generator[_Wait, bool, bool]:
+        """The drive placement's table written and committed, ``SecuredSetpoint``'s freshness
+        synced; else every keyed check failed."""
+        yield from self._goto(State.SWITCH_ON_DISABLED)
+        for index, raw in table.items():
+            yield from self._config(ConfigOp.WRITE, index, raw)
+        ans = yield from self._config(ConfigOp.COMMIT, value=table_crc(table))
+        secured = frame_id(LAYOUT_OF[SecuredSetpoint].message_type, self.node)
+        synced = yield _Wait(lambda: secured in self._synced, self.config.settle_s)
+        if ans is not None and ans.status is ConfigStatus.OK and synced:
+            return True
+        for name in KEYED_CHECKS:
+            measured = f"COMMIT {_said(ans)}, SecuredSetpoint synced {synced}"
+            self._check(name, False, measured, "COMMIT OK, a FreshnessSync of SecuredSetpoint")
+        return False
 
     def _keyed_accepted(self, T_s: float) -> Script:
         """The authenticated walk to ``OPERATION_ENABLED``, then three setpoint timeouts of
