@@ -5,7 +5,8 @@ plays a host that follows a script (``_script``), sends deliberately bad frames,
 to trip the watchdogs, and ends every check as one ``CheckResult`` with the number measured. Its
 phases, its checks and why it is safe on a real drive (rotor at rest) are docs/protocol.md's
 ("Conformance test"). It keeps its own alive counters, so it goes on judging an ECU whose
-counters are wrong; on the ECU's own time in lockstep its verdicts are deterministic.
+counters are wrong; on the ECU's own time in lockstep its verdicts are deterministic. With a
+key (``ConformanceConfig.key``) it runs the keyed session instead (``KEYED_CHECKS``).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from can_protocol import (
     Control,
     CurrentScheme,
     CurrentSetpoint,
+    Decoded,
     Diagnostics,
     Encoder,
     Feedback,
@@ -511,11 +513,13 @@ class ConformanceNode:
         fid = frame_id(LAYOUT_OF[message].message_type, self.node)
         return self._secoc is None or fid in self._synced
 
-    def _on_sync(self, decoded: object) -> None:
+    def _on_sync(self, decoded: Decoded | Rejection) -> None:
+        """The ECU's ``FreshnessSync``: send above it (any value, without the host's bound
+        against a forged sync: the kit judges a board on a bench, not a run to protect)."""
         if isinstance(decoded, Rejection):
             self.rejected[decoded.value] += 1
             return
-        msg = decoded.message  # type: ignore[attr-defined]
+        msg = decoded.message
         if isinstance(msg, FreshnessSync) and self._secoc is not None:
             fid = frame_id(msg.data_type, self.node)
             self._secoc.sync(fid, msg.freshness_value)
