@@ -1899,7 +1899,11 @@ class ConformanceNode:
         return [self._group_frame(1 << (self._slot % 4))]
 
     def _gp_repeat(self) -> list[Frame]:
-        assert self._gp_frame is not None  # group.accepted went before
+        if self._gp_frame is None:
+            # No valid frame of group.accepted to repeat (over a bus, a lockstep board's
+            # setpoint timeout can end that check before its first stimulus): one, then its
+            # repeats.
+            return self._gp_valid()
         self._v3_sent["counter"] += 1
         return [self._gp_frame]
 

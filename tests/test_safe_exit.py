@@ -73,8 +73,11 @@ def when_enabled(frames: list[can.Message], then: Callable[[], None]) -> threadi
     """A thread that calls ``then`` once the ECU's Status says OPERATION_ENABLED."""
 
     def watch() -> None:
-        for _ in range(3000):
-            if any(s.state is State.OPERATION_ENABLED for s in statuses(list(frames))):
+        seen = 0  # frames already looked at: each poll decodes only the new ones
+        for _ in range(12000):  # 120 s: a loaded machine can take long to enable
+            new = frames[seen:]
+            seen += len(new)
+            if any(s.state is State.OPERATION_ENABLED for s in statuses(new)):
                 then()
                 return
             threading.Event().wait(0.01)
