@@ -40,6 +40,7 @@ from cli.common import (
     SEED,
     HostRateOpt,
     JsonOut,
+    PeerTimeoutOpt,
     PlacementOpt,
     SeedOpt,
     atomic_write_text,
@@ -54,7 +55,7 @@ from cli.common import (
     stderr,
     tuned_controller_or_fail,
 )
-from cli.run import no_ecu_line, placed_or_fail
+from cli.run import PEER_TIMEOUT, no_ecu_line, placed_or_fail
 from drive.api import bus_host, run_drive
 from drive.commission import (
     METHODS,
@@ -230,6 +231,7 @@ def commission(
             " bus, host for the embedded ECU (its results reproducible bit for bit).",
         ),
     ] = None,
+    peer_timeout: PeerTimeoutOpt = 0.05,
 ) -> None:
     """Identify R, L, psi_f, J, B and the encoder offset over the bus; write the motor file.
 
@@ -239,7 +241,8 @@ def commission(
     """
     T_s = sample_period(rate)
     nodes = node_ids or [1]
-    check = check_plan_or_fail(placement, host_rate, rate, len(nodes))
+    in_range_or_fail("--peer-timeout", peer_timeout, PEER_TIMEOUT)
+    check = check_plan_or_fail(placement, host_rate, rate, len(nodes), peer_timeout)
     limits = (max_current, max_speed, max_voltage)
     in_range_or_fail("--seed", seed, SEED)
     remote = bus.given()
@@ -352,11 +355,12 @@ class CheckPlan:
 
 
 def check_plan_or_fail(
-    placement: Placement, host_rate: float | None, rate: float, nodes: int
+    placement: Placement, host_rate: float | None, rate: float, nodes: int, peer_timeout: float
 ) -> CheckPlan | None:
     """The check ``--placement drive`` asks for (None for the host placement), or exit 2 with
-    one line: a bad ``--host-rate``, several nodes."""
-    plain = host_config(1, 1.0 / rate, 0, 0.05)
+    one line: a bad ``--host-rate``, several nodes. Its host's Feedback and Status timeout is
+    ``--peer-timeout``, s."""
+    plain = host_config(1, 1.0 / rate, 0, peer_timeout)
     hc = placed_or_fail(plain, placement, host_rate, "--host-rate", rate)
     if placement is Placement.HOST:
         return None

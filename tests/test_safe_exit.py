@@ -34,6 +34,18 @@ from sim_backend.ecu import EcuConfig, EcuNode
 T_S = 1e-4
 
 
+@pytest.fixture(autouse=True)
+def python_sigint() -> Iterator[None]:
+    """Python's own SIGINT handler (KeyboardInterrupt) during each test: a handler another test
+    of the session left behind swallowed the signal, and the run went on to its end (both
+    SIGINT cases, in full runs only)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def statuses(frames: list[can.Message]) -> list[Status]:
     """Every Status among the frames, in order."""
     out = []
